@@ -1,0 +1,91 @@
+"""The material model of DESIGN section 2, as scalar kernels shared by every hot loop.
+
+f(wi, wo) = kd/pi + F(wi.h) D(h) G1(wi) G1(wo) / (4 cos_i cos_o), GGX with alpha = roughness^2,
+separable Smith G, Schlick F. The kernels work with the BTF's own unit, pi * f * cos_i.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+# Below this value of n.h or of 1 + wi.wo the half vector is undefined (wi = -wo); the lobe is 0.
+HALF_VECTOR_EPS = 1e-12
+
+
+@njit(inline="always", cache=True)
+def ggx_d(n_dot_h, alpha2):
+    """GGX normal distribution D(h) for alpha^2."""
+    c2 = n_dot_h * n_dot_h
+    den = c2 * (alpha2 - 1.0) + 1.0
+    return alpha2 / (math.pi * den * den)
+
+
+@njit(inline="always", cache=True)
+def smith_g1(n_dot_w, alpha2):
+    """Smith masking G1 for GGX: 2 cos / (cos + sqrt(alpha^2 + (1 - alpha^2) cos^2))."""
+    return 2.0 * n_dot_w / (n_dot_w + math.sqrt(alpha2 + (1.0 - alpha2) * n_dot_w * n_dot_w))
+
+
+@njit(inline="always", cache=True)
+def view_specular_factor(n_dot_wo, alpha2):
+    """G1(wo) / (4 cos_o), written so that it stays finite as cos_o -> 0."""
+    return 0.5 / (n_dot_wo + math.sqrt(alpha2 + (1.0 - alpha2) * n_dot_wo * n_dot_wo))
+
+
+@njit(inline="always", cache=True)
+def half_vector_terms(wo_dot_wi):
+    """(1 / |wi + wo|, (1 - wi.h)^5) for a pair of unit directions, or (0, 0) if wi = -wo."""
+    s = 2.0 + 2.0 * wo_dot_wi
+    if s <= HALF_VECTOR_EPS:
+        return 0.0, 0.0
+    inv_len = 1.0 / math.sqrt(s)
+    c = 1.0 - (1.0 + wo_dot_wi) * inv_len
+    c = max(c, 0.0)
+    c2 = c * c
+    return inv_len, c2 * c2 * c
+
+
+@njit(inline="always", cache=True)
+def specular_common(n_dot_wi, n_dot_wo, inv_len, alpha2, spec_o):
+    """pi * D(h) * G1(wi) * G1(wo) / (4 cos_o); multiply by F per channel for pi f_spec cos_i."""
+    n_dot_h = (n_dot_wi + n_dot_wo) * inv_len
+    if n_dot_h <= 0.0:
+        return 0.0
+    return math.pi * ggx_d(n_dot_h, alpha2) * smith_g1(n_dot_wi, alpha2) * spec_o
+
+
+@njit(parallel=True, cache=True)
+def pi_f_cos(normals, wo, wi, diffuse, f0, alpha, specular, out):
+    """pi * f(wi, wo) * cos_i at N points (normals, wo, wi (N, 3) unit; diffuse, f0 (N, 3);
+    alpha, specular (N,)), written to out (N, 3). Zero where wi or wo is below the surface."""
+    for s in prange(normals.shape[0]):
+        ndl = normals[s, 0] * wi[s, 0] + normals[s, 1] * wi[s, 1] + normals[s, 2] * wi[s, 2]
+        ndv = normals[s, 0] * wo[s, 0] + normals[s, 1] * wo[s, 1] + normals[s, 2] * wo[s, 2]
+        for c in range(3):
+            out[s, c] = 0.0
+        if ndl <= 0.0 or ndv < 0.0:
+            continue
+        common = 0.0
+        if specular[s]:
+            a2 = alpha[s] * alpha[s]
+            cos_oi = wo[s, 0] * wi[s, 0] + wo[s, 1] * wi[s, 1] + wo[s, 2] * wi[s, 2]
+            inv_len, c5 = half_vector_terms(cos_oi)
+            common = specular_common(ndl, ndv, inv_len, a2, view_specular_factor(ndv, a2))
+        else:
+            c5 = 0.0
+        for c in range(3):
+            fresnel = f0[s, c] + (1.0 - f0[s, c]) * c5
+            out[s, c] = diffuse[s, c] * ndl + fresnel * common
+
+
+def evaluate_pi_f_cos(normals, wo, wi, inputs) -> np.ndarray:
+    """Vectorised pi * f * cos_i for ShadingInputs `inputs` at N points -> (N, 3) float64."""
+    n = len(normals)
+    out = np.zeros((n, 3))
+    as64 = lambda a, shape: np.ascontiguousarray(np.broadcast_to(np.asarray(a, np.float64), shape))  # noqa: E731
+    pi_f_cos(as64(normals, (n, 3)), as64(wo, (n, 3)), as64(wi, (n, 3)), as64(inputs.diffuse, (n, 3)),
+             as64(inputs.f0, (n, 3)), as64(inputs.alpha, (n,)), np.ascontiguousarray(inputs.specular, bool), out)
+    return out

@@ -1,0 +1,115 @@
+"""open_btf: read a baked BTF and evaluate it (what the renderer and users call)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .directions import DirectionSet
+from .errors import InputError
+from .record import BakeRecord
+from .store import RawStore
+
+
+class BTF:
+    """A baked BTF and its VMF (DESIGN section 6).
+
+    directions : (D, 3) float64; resolution : (W, H); values are reflectance factors, linear RGB.
+    """
+
+    def __init__(self, layer_path: Path, record: BakeRecord):
+        self.path = Path(layer_path)
+        self.record = record
+        self.direction_set = DirectionSet(record.directions, record.direction_grid)
+        self._raw: RawStore | None = None
+        self._vmf: np.ndarray | None = None
+
+    @property
+    def directions(self) -> np.ndarray:
+        return self.record.directions
+
+    @property
+    def resolution(self) -> tuple[int, int]:
+        return self.record.resolution
+
+    def _resolve(self, rel: str) -> Path:
+        return (self.path.parent / rel).resolve()
+
+    @property
+    def raw(self) -> RawStore:
+        if self._raw is None:
+            if not self.record.raw_store:
+                raise InputError(f"{self.path}: this bake kept no raw BTF (bake with --keep-raw)")
+            self._raw = RawStore(self._resolve(self.record.raw_store))
+        return self._raw
+
+    def _check_direction(self, d: int) -> int:
+        d = int(d)
+        if not 0 <= d < len(self.directions):
+            raise IndexError(f"direction index {d} out of range 0..{len(self.directions) - 1}")
+        return d
+
+    def raw_image(self, o: int, i: int) -> np.ndarray:
+        """(H, W, 3) float32 uncompressed BTF image for view index o and light index i."""
+        return self.raw.image(self._check_direction(o), self._check_direction(i))
+
+    def image(self, o: int, i: int) -> np.ndarray:
+        """(H, W, 3) float32 BTF image. Read from the raw store until compression exists."""
+        return self.raw_image(o, i)
+
+    def vmf(self, d: int) -> np.ndarray:
+        """(H, W) float32 VMF slice of direction d: metres to the first hit, +inf if none."""
+        if self._vmf is None:
+            try:
+                self._vmf = np.load(self._resolve(self.record.vmf), mmap_mode="r")
+            except (OSError, ValueError) as exc:
+                raise InputError(f"{self.path}: cannot read the VMF: {exc}") from None
+        return np.array(self._vmf[self._check_direction(d)])
+
+    def eval(self, u, v, wo, wi) -> np.ndarray:
+        """BTF values at tile fractions (u, v) (N,) for unit directions wo, wi (N, 3) -> (N, 3).
+
+        Bilinear between texel centres (periodic), and between directions with the direction
+        set's interpolation weights (bilinear in theta, phi on the grid).
+        """
+        u = np.asarray(u, np.float64).ravel()
+        v = np.asarray(v, np.float64).ravel()
+        wo = np.asarray(wo, np.float64).reshape(-1, 3)
+        wi = np.asarray(wi, np.float64).reshape(-1, 3)
+        n = len(u)
+        if not (len(v) == len(wo) == len(wi) == n):
+            raise ValueError("u, v, wo and wi must have the same length")
+        w, h = self.resolution
+        fx = np.mod(u, 1.0) * w - 0.5
+        fy = np.mod(v, 1.0) * h - 0.5
+        x0 = np.floor(fx)
+        y0 = np.floor(fy)
+        ax = fx - x0
+        ay = fy - y0
+        x0 = x0.astype(np.int64)
+        y0 = y0.astype(np.int64)
+        iu = np.stack([x0, x0 + 1, x0, x0 + 1], axis=1) % w
+        iv = np.stack([y0, y0, y0 + 1, y0 + 1], axis=1) % h
+        wt = np.stack([(1 - ax) * (1 - ay), ax * (1 - ay), (1 - ax) * ay, ax * ay], axis=1)
+        oi, ow = self.direction_set.interpolation(wo)
+        ii, iw = self.direction_set.interpolation(wi)
+        # All 4 texels x 4 view x 4 light neighbours, as one gather.
+        shape = (n, 4, 4, 4)
+        IV = np.broadcast_to(iv[:, :, None, None], shape)
+        IU = np.broadcast_to(iu[:, :, None, None], shape)
+        O = np.broadcast_to(oi[:, None, :, None], shape)
+        I = np.broadcast_to(ii[:, None, None, :], shape)  # noqa: E741
+        weight = wt[:, :, None, None] * ow[:, None, :, None] * iw[:, None, None, :]
+        values = self.raw.gather(IV, IU, O, I).reshape(n, 64, 3)
+        return np.einsum("nk,nkc->nc", weight.reshape(n, 64), values.astype(np.float64))
+
+
+def open_btf(path) -> BTF:
+    """Open a bake: the output layer, or 'file.usda:/Path/To/Material'."""
+    from .usd.bake_layer import read_bake_layer
+    from .usd.read import split_prim_path
+
+    file, prim = split_prim_path(str(path))
+    record = read_bake_layer(file, prim)
+    return BTF(Path(file), record)

@@ -1,0 +1,191 @@
+"""Command line: argument parsing, progress display and exit codes only."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import sys
+
+from . import __version__
+from .errors import EXIT_FAILED, EXIT_OK, EXIT_USAGE, UsageError, UsdbtfError
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse, but a usage error is one line on stderr and exit code 2."""
+
+    def error(self, message):
+        self.exit(EXIT_USAGE, f"usdbtf: error: {message} (see {self.prog} --help)\n")
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be positive, got {value}")
+    return value
+
+
+def _non_negative_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be 0 or more, got {value}")
+    return value
+
+
+def _finite_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if value != value or value in (float("inf"), float("-inf")):
+        raise argparse.ArgumentTypeError(f"must be finite, got {text!r}")
+    return value
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="usdbtf", description="Bake simulated BTFs from OpenUSD meso-geometry tiles.")
+    parser.add_argument("--version", action="version", version=f"usdbtf {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    sub.required = True
+
+    b = sub.add_parser("bake", help="bake the BTF and VMF of a tile stage",
+                       description="Bake the BTF and VMF of the tile in STAGE (its default prim, or "
+                                   "STAGE:/Prim/Path) into OUT.usda and the data folder OUT.btf/.")
+    b.add_argument("stage", metavar="STAGE", help="USD stage holding the meso-geometry tile")
+    b.add_argument("-o", "--output", metavar="OUT", help="output layer (default: STAGE_btf.usda beside STAGE)")
+    b.add_argument("--directions", default="16x32", metavar="NTxNP",
+                   help="direction grid (theta x phi) or a file of 'x y z' rows (default 16x32)")
+    b.add_argument("--resolution", default="64", metavar="N|WxH", help="BTF texels (default 64)")
+    b.add_argument("--spp", type=_positive_int, default=6, metavar="N",
+                   help="N x N jittered samples per texel (default 6)")
+    b.add_argument("--bounces", type=_non_negative_int, default=0, metavar="N",
+                   help="interreflections; 0 = direct light only (the only value this version bakes)")
+    b.add_argument("--shadows", choices=("vsm", "exact"), default="vsm",
+                   help="light visibility: variance shadow maps (default) or exact embree shadow rays")
+    b.add_argument("--seed", type=_non_negative_int, default=0, help="seed of the sample jitter (default 0)")
+    b.add_argument("--time", type=_finite_float, default=None,
+                   help="time code to read (default: default values, else the first time sample)")
+    b.add_argument("--keep-raw", action="store_true",
+                   help="keep the uncompressed BTF beside the output (always kept until compression exists)")
+    b.add_argument("--preview", metavar="PNG", help="also write a PNG grid of BTF slices")
+    b.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
+    b.add_argument("--quiet", action="store_true", help="no progress bar")
+
+    i = sub.add_parser("info", help="describe a baked BTF", description="Describe the bake recorded in OUT.usda.")
+    i.add_argument("bake", metavar="OUT", help="a bake layer, or OUT.usda:/Material/Path")
+    i.add_argument("--json", action="store_true", help="print JSON on stdout")
+    return parser
+
+
+class _ProgressBar:
+    """tqdm on stderr when it is a terminal; silent otherwise."""
+
+    def __init__(self, enabled: bool):
+        self.enabled = enabled and sys.stderr.isatty()
+        self.bar = None
+        self.stage = None
+
+    def __call__(self, stage: str, done: int, total: int) -> None:
+        if not self.enabled:
+            return
+        from tqdm import tqdm
+
+        if stage != self.stage:
+            self.close()
+            self.stage = stage
+            self.bar = tqdm(total=total, desc=stage, unit="dir", file=sys.stderr, leave=False)
+        self.bar.n = done
+        self.bar.refresh()
+
+    def close(self):
+        if self.bar is not None:
+            self.bar.close()
+            self.bar = None
+
+
+def _cmd_bake(args) -> int:
+    from .directions import parse_directions
+    from .pipeline import bake
+    from .settings import BakeSettings, parse_resolution
+
+    settings = BakeSettings(directions=parse_directions(args.directions), resolution=parse_resolution(args.resolution),
+                            spp=args.spp, bounces=args.bounces, shadows=args.shadows, seed=args.seed,
+                            keep_raw=args.keep_raw, time=args.time)
+    bar = _ProgressBar(not args.quiet)
+    try:
+        summary = bake(args.stage, args.output, settings, progress=bar)
+    finally:
+        bar.close()
+    if args.preview:
+        from .preview import write_slice_grid
+        from .btf import open_btf
+
+        write_slice_grid(open_btf(summary["output"]), args.preview)
+        summary["preview"] = args.preview
+    if args.json:
+        print(json.dumps(summary, indent=1))
+    else:
+        s = summary["seconds"]
+        print(f"baked {summary['output']}: {summary['triangles']} triangles, "
+              f"{summary['directions']}x{summary['directions']} directions, "
+              f"{settings.resolution[0]}x{settings.resolution[1]} texels in {s['total']:.1f} s")
+    return EXIT_OK
+
+
+def _cmd_info(args) -> int:
+    from .btf import open_btf
+
+    btf = open_btf(args.bake)
+    rec = btf.record
+    info = {
+        "bake": str(btf.path), "material": rec.prim_path, "format_version": rec.format_version,
+        "resolution": list(rec.resolution), "directions": len(rec.directions),
+        "direction_grid": list(rec.direction_grid) if rec.direction_grid else None,
+        "tile_origin_m": list(rec.tile_origin), "tile_size_m": list(rec.tile_size),
+        "reference_height_m": rec.reference_height, "settings": rec.settings, "source": rec.source,
+        "source_prim": rec.source_prim, "raw_store": rec.raw_store, "vmf": rec.vmf,
+    }
+    if rec.raw_store:
+        info["raw_bytes"] = btf.raw.nbytes_on_disk()
+    vmf_path = btf.path.parent / rec.vmf
+    if rec.vmf and vmf_path.exists():
+        info["vmf_bytes"] = vmf_path.stat().st_size
+    if args.json:
+        print(json.dumps(info, indent=1))
+    else:
+        for key, value in info.items():
+            print(f"{key}: {value}")
+    return EXIT_OK
+
+
+def main(argv: list[str] | None = None) -> int:
+    logging.basicConfig(format="usdbtf: warning: %(message)s", level=logging.WARNING, stream=sys.stderr)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return {"bake": _cmd_bake, "info": _cmd_info}[args.command](args)
+    except UsdbtfError as exc:
+        print(f"usdbtf: error: {exc}", file=sys.stderr)
+        return exc.exit_code
+    except KeyboardInterrupt:
+        print("usdbtf: interrupted", file=sys.stderr)
+        return 130
+    except (MemoryError, OSError) as exc:
+        print(f"usdbtf: error: {exc}", file=sys.stderr)
+        return EXIT_FAILED
+    except Exception as exc:  # noqa: BLE001 - the user gets one line, developers set USDBTF_DEBUG
+        if os.environ.get("USDBTF_DEBUG"):
+            raise
+        print(f"usdbtf: internal error: {type(exc).__name__}: {exc} (set USDBTF_DEBUG=1 for a traceback)",
+              file=sys.stderr)
+        return EXIT_FAILED
+
+
+__all__ = ["main", "build_parser", "UsageError"]

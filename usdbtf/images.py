@@ -1,0 +1,48 @@
+"""Image files through OpenImageIO (texture inputs now; EXR outputs with the write-back)."""
+
+from __future__ import annotations
+
+import numpy as np
+import OpenImageIO as oiio
+
+from .errors import InputError
+
+
+def srgb_to_linear(c: np.ndarray) -> np.ndarray:
+    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
+
+
+def read_texture(path: str, *, color_space: str = "auto", is_color: bool = True) -> np.ndarray:
+    """(h, w, c) float32 image with linear values. 'auto' treats 8-bit colour images as sRGB."""
+    inp = oiio.ImageInput.open(path)
+    if inp is None:
+        raise InputError(f"cannot read texture {path}: {oiio.geterror() or 'unknown format'}")
+    try:
+        spec = inp.spec()
+        pixels = inp.read_image(0, 0, 0, spec.nchannels, "float")
+    finally:
+        inp.close()
+    if pixels is None:
+        raise InputError(f"cannot read texture {path}: {oiio.geterror()}")
+    img = np.asarray(pixels, np.float32).reshape(spec.height, spec.width, spec.nchannels)
+    if not np.all(np.isfinite(img)):
+        raise InputError(f"texture {path} contains NaN or infinite values")
+    srgb = color_space == "sRGB" or (color_space == "auto" and is_color and spec.format == oiio.UINT8)
+    if srgb:
+        img[..., :3] = srgb_to_linear(img[..., :3])
+    return img
+
+
+def write_png(path: str, rgb: np.ndarray) -> None:
+    """Write an (h, w, 3) linear image as an sRGB 8-bit PNG (values clipped to [0, 1])."""
+    c = np.clip(np.asarray(rgb, np.float64), 0.0, 1.0)
+    srgb = np.where(c <= 0.0031308, 12.92 * c, 1.055 * c ** (1 / 2.4) - 0.055)
+    out = oiio.ImageOutput.create(path)
+    if out is None:
+        raise InputError(f"cannot write {path}: {oiio.geterror()}")
+    spec = oiio.ImageSpec(c.shape[1], c.shape[0], 3, oiio.UINT8)
+    try:
+        if not out.open(path, spec) or not out.write_image((srgb * 255 + 0.5).astype(np.uint8)):
+            raise InputError(f"cannot write {path}: {out.geterror()}")
+    finally:
+        out.close()

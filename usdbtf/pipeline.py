@@ -1,0 +1,208 @@
+"""bake = read -> precompute -> shade -> write, one function per step, over plain arrays."""
+
+from __future__ import annotations
+
+import logging
+import os
+import resource
+import shutil
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from .errors import InputError, UsdbtfError
+from .precompute.hits import SampleGrid, direction_rng, sample_grid, trace_primary, trace_vmf
+from .precompute.shadows import build_shadow_map, cell_depths
+from .record import BakeRecord
+from .scene import TileScene
+from .settings import BakeSettings
+from .shade.direct import exact_visibility, prepare_view, shade_view
+from .store import RawStoreWriter, plan_layout
+from .trace import PeriodicTracer
+
+log = logging.getLogger("usdbtf")
+
+Progress = Callable[[str, int, int], None]
+
+RAW_DIR = "raw"
+VMF_FILE = "vmf.npy"
+
+
+def _no_progress(stage: str, done: int, total: int) -> None:
+    pass
+
+
+@dataclass
+class Precomputed:
+    """Per-direction data shared by every (view, light) pair."""
+
+    grid: SampleGrid
+    hit_tri: np.ndarray  # (D, N) int32, memory-mapped scratch
+    hit_b1: np.ndarray  # (D, N) float32
+    hit_b2: np.ndarray  # (D, N) float32
+    vsm_mean: np.ndarray  # (D, rows, cols) float32
+    vsm_variance: np.ndarray  # (D, rows, cols) float32
+    vmf: np.ndarray  # (D, H, W) float32
+    primary_rays: int
+
+
+def default_output(stage_path: str) -> Path:
+    p = Path(stage_path)
+    return p.with_name(f"{p.stem}_btf.usda")
+
+
+def data_dir_for(out: Path) -> Path:
+    return out.with_name(f"{out.stem}.btf")
+
+
+def precompute(scene: TileScene, tracer: PeriodicTracer, settings: BakeSettings, scratch: Path,
+               progress: Progress = _no_progress) -> Precomputed:
+    """Primary hits, variance shadow map and VMF slice of every direction (paper 3.2.1)."""
+    w, h = settings.resolution
+    grid = sample_grid(scene, w, h, settings.spp)
+    dirs = settings.directions.vectors
+    n_dirs, n = len(dirs), grid.sample_count
+    scratch.mkdir(parents=True, exist_ok=True)
+    mm = lambda name, dtype: np.lib.format.open_memmap(scratch / name, "w+", dtype, (n_dirs, n))  # noqa: E731
+    tri, b1, b2 = mm("tri.npy", np.int32), mm("b1.npy", np.float32), mm("b2.npy", np.float32)
+    rows, cols = grid.map_shape
+    mean = np.empty((n_dirs, rows, cols), np.float32)
+    variance = np.empty((n_dirs, rows, cols), np.float32)
+    vmf = np.empty((n_dirs, h, w), np.float32)
+    face_normals = scene.face_normals()
+    for d, wd in enumerate(dirs):
+        hits = trace_primary(tracer, grid, wd, direction_rng(settings.seed, d))
+        tri[d], b1[d], b2[d] = hits.tri, hits.b1, hits.b2
+        sm = build_shadow_map(cell_depths(scene, grid, hits, wd, face_normals))
+        mean[d], variance[d] = sm.mean, sm.variance
+        vmf[d] = trace_vmf(tracer, grid, wd)
+        progress("precompute", d + 1, n_dirs)
+    return Precomputed(grid, tri, b1, b2, mean, variance, vmf, n_dirs * (n + w * h))
+
+
+def shade_direct(scene: TileScene, tracer: PeriodicTracer, settings: BakeSettings, pre: Precomputed,
+                 writer: RawStoreWriter, progress: Progress = _no_progress) -> int:
+    """Direct light for every (view, light) pair, written to the raw store one view group at a
+    time. Returns the number of (hit point x light) evaluations."""
+    grid = pre.grid
+    dirs = settings.directions.vectors
+    lay = writer.layout
+    face_normals = scene.face_normals()
+    frame = (grid.origin[0], grid.origin[1], grid.cell_size[0], grid.cell_size[1], grid.z_ref)
+    evaluations = 0
+    done = 0
+    for g in range(lay.view_groups):
+        views = lay.view_range(g)
+        group = np.empty((grid.height, grid.width, len(views), len(dirs), 3), np.float32)
+        for k, o in enumerate(views):
+            view = prepare_view(scene, face_normals, np.asarray(pre.hit_tri[o]), np.asarray(pre.hit_b1[o]),
+                                np.asarray(pre.hit_b2[o]), dirs[o])
+            if settings.shadows == "exact":
+                values = shade_view(view, dirs[o], dirs, grid.samples_per_texel,
+                                    visibility=exact_visibility(tracer, view, dirs))
+            else:
+                values = shade_view(view, dirs[o], dirs, grid.samples_per_texel, vsm_mean=pre.vsm_mean,
+                                    vsm_variance=pre.vsm_variance, map_frame=frame)
+            group[:, :, k] = values.transpose(1, 0, 2).reshape(grid.height, grid.width, len(dirs), 3)
+            evaluations += int(view.valid.sum()) * len(dirs)
+            done += 1
+            progress("shade", done, len(dirs))
+        writer.write_view_group(g, group)
+    return evaluations
+
+
+def bake(stage_path: str, out: str | Path | None = None, settings: BakeSettings | None = None, *,
+         prim_path: str | None = None, progress: Progress | None = None) -> dict:
+    """Bake the tile of `stage_path` into OUT.usda and its data folder OUT.btf/.
+
+    Returns a summary (paths, counts, timings in seconds, bytes). Nothing is left behind on
+    failure; the input is never written.
+    """
+    from .usd.bake_layer import write_bake_layer
+    from .usd.read import read_tile, split_prim_path
+
+    settings = settings or BakeSettings()
+    progress = progress or _no_progress
+    if prim_path is None:
+        stage_path, prim_path = split_prim_path(str(stage_path))
+    out = Path(out) if out is not None else default_output(stage_path)
+    if out.suffix not in (".usda", ".usd", ".usdc"):
+        raise InputError(f"output must be a .usda, .usdc or .usd layer, got {out}")
+    if Path(stage_path).exists() and out.exists() and out.resolve() == Path(stage_path).resolve():
+        raise InputError("the output would overwrite the input stage; choose another -o")
+    if not out.parent.is_dir():
+        raise InputError(f"output folder {out.parent} does not exist")
+    t0 = time.perf_counter()
+    timings = {}
+    scene = read_tile(stage_path, prim_path, settings.time)
+    timings["read"] = time.perf_counter() - t0
+
+    final_dir = data_dir_for(out)
+    work = out.with_name(f".{final_dir.name}.tmp{os.getpid()}")
+    shutil.rmtree(work, ignore_errors=True)
+    try:
+        work.mkdir()
+        tracer = PeriodicTracer(scene)
+        t = time.perf_counter()
+        pre = precompute(scene, tracer, settings, work / ".scratch", progress)
+        timings["precompute"] = time.perf_counter() - t
+
+        w, h = settings.resolution
+        n_dirs = len(settings.directions)
+        writer = RawStoreWriter(work / RAW_DIR, plan_layout(h, w, n_dirs, n_dirs))
+        t = time.perf_counter()
+        evaluations = shade_direct(scene, tracer, settings, pre, writer, progress)
+        timings["shade"] = time.perf_counter() - t
+
+        t = time.perf_counter()
+        writer.finish()
+        np.save(work / VMF_FILE, pre.vmf)
+        primary_rays = pre.primary_rays
+        del pre
+        shutil.rmtree(work / ".scratch")
+        record = BakeRecord(
+            directions=settings.directions.vectors, direction_grid=settings.directions.grid,
+            resolution=settings.resolution, tile_origin=scene.origin, tile_size=scene.size,
+            reference_height=scene.z_ref, raw_store=f"./{final_dir.name}/{RAW_DIR}",
+            vmf=f"./{final_dir.name}/{VMF_FILE}", settings=settings.to_json(),
+            source=str(Path(stage_path).resolve()), source_prim=scene.tile_path)
+        _replace_dir(work, final_dir)
+        try:
+            write_bake_layer(out, record)
+        except BaseException:
+            shutil.rmtree(final_dir, ignore_errors=True)
+            raise
+        timings["write"] = time.perf_counter() - t
+    except BaseException:
+        shutil.rmtree(work, ignore_errors=True)
+        raise
+    timings["total"] = time.perf_counter() - t0
+    raw_bytes = sum(f.stat().st_size for f in (final_dir / RAW_DIR).iterdir())
+    return {
+        "output": str(out), "data": str(final_dir), "source": str(stage_path), "tile": scene.tile_path,
+        "triangles": scene.triangle_count, "tile_size_m": list(scene.size), "settings": settings.to_json(),
+        "directions": n_dirs, "primary_rays": primary_rays, "evaluations": evaluations,
+        "seconds": {k: round(v, 3) for k, v in timings.items()},
+        "primary_rays_per_second": primary_rays / max(timings["precompute"], 1e-9),
+        "evaluations_per_second": evaluations / max(timings["shade"], 1e-9),
+        "raw_bytes": raw_bytes, "vmf_bytes": (final_dir / VMF_FILE).stat().st_size,
+        "peak_memory_bytes": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024,
+        "warnings": scene.warnings,
+    }
+
+
+def _replace_dir(src: Path, dst: Path) -> None:
+    """Move a finished data folder into place, replacing an older bake's folder."""
+    old = None
+    if dst.exists():
+        old = dst.with_name(f".{dst.name}.old{os.getpid()}")
+        os.replace(dst, old)
+    os.replace(src, dst)
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
+
+
+__all__ = ["bake", "precompute", "shade_direct", "default_output", "data_dir_for", "UsdbtfError"]

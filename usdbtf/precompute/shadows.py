@@ -1,0 +1,73 @@
+"""Variance shadow maps (Donnelly and Lauritzen 2006) built from the primary hits of a direction.
+
+Each shadow-map cell holds the depth of its sample along -w, moved to the cell centre along the
+hit's tangent plane (so jitter adds no noise on planar facets); the first two moments are
+filtered with a periodic binomial kernel and stored as mean and variance.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..scene import TileScene
+from .hits import PrimaryHits, SampleGrid
+
+# The tangent-plane correction is skipped on facets seen this close to edge-on (n.w below it),
+# where a tiny change in position moves the depth a lot.
+MIN_FACET_COSINE = 0.05
+# ... and limited to this many cell diagonals, so that a hit on a small feature cannot
+# invent a depth far from what the cell really sees.
+MAX_CORRECTION_CELLS = 2.0
+
+
+@dataclass
+class ShadowMap:
+    """One direction's variance shadow map. mean, variance : (rows, cols) float32 in metres."""
+
+    mean: np.ndarray
+    variance: np.ndarray
+
+
+def escape_depth(scene: TileScene, direction: np.ndarray) -> float:
+    """Depth stored where the ray escapes: beyond anything the geometry can be, but finite so
+    that moments can be filtered."""
+    depth = scene.z_ref - scene.z_min + max(scene.size)
+    return float(2.0 * depth / max(float(direction[2]), 1e-3))
+
+
+def cell_depths(scene: TileScene, grid: SampleGrid, hits: PrimaryHits, direction: np.ndarray,
+                face_normals: np.ndarray) -> np.ndarray:
+    """(rows, cols) float64 depth of each cell's sample, moved to the cell centre."""
+    w = np.asarray(direction, np.float64)
+    depth = np.where(hits.tri >= 0, hits.depth, escape_depth(scene, w))
+    hit = np.nonzero(hits.tri >= 0)[0]
+    if len(hit):
+        n = face_normals[hits.tri[hit]]
+        n_dot_w = n @ w
+        offset = grid.cell_centres()[hit] - hits.origins[hit, :2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            correction = np.einsum("ij,ij->i", n[:, :2], offset) / n_dot_w
+        limit = MAX_CORRECTION_CELLS * float(np.hypot(*grid.cell_size))
+        ok = (np.abs(n_dot_w) >= MIN_FACET_COSINE) & (np.abs(correction) <= limit)
+        depth[hit[ok]] += correction[ok]
+    rows, cols = grid.map_shape
+    row, col = grid.cell_index()
+    out = np.empty((rows, cols))
+    out[row, col] = depth
+    return out
+
+
+def _binomial_periodic(a: np.ndarray) -> np.ndarray:
+    """Separable [1, 2, 1] / 4 filter with periodic wrap (the tile repeats)."""
+    a = 0.25 * (np.roll(a, 1, axis=0) + 2.0 * a + np.roll(a, -1, axis=0))
+    return 0.25 * (np.roll(a, 1, axis=1) + 2.0 * a + np.roll(a, -1, axis=1))
+
+
+def build_shadow_map(depths: np.ndarray) -> ShadowMap:
+    """Filtered moments of a (rows, cols) depth map, stored as mean and variance."""
+    m1 = _binomial_periodic(depths)
+    m2 = _binomial_periodic(depths * depths)
+    variance = np.maximum(m2 - m1 * m1, 0.0)
+    return ShadowMap(m1.astype(np.float32), variance.astype(np.float32))

@@ -1,0 +1,36 @@
+"""A PNG grid of BTF slices: rows are view directions, columns light directions."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .btf import BTF
+
+
+def pick_directions(btf: BTF, count: int) -> list[int]:
+    """`count` direction indices spread from the pole toward the horizon, at varying azimuths."""
+    d = btf.directions
+    theta = np.arccos(np.clip(d[:, 2], -1, 1))
+    targets = np.linspace(theta.min(), theta.max() * 0.85, count)
+    phis = np.linspace(0.0, np.pi, count, endpoint=False)
+    wanted = np.stack([np.sin(targets) * np.cos(phis), np.sin(targets) * np.sin(phis), np.cos(targets)], axis=1)
+    return [int(np.argmax(d @ w)) for w in wanted]
+
+
+def slice_grid(btf: BTF, views: list[int], lights: list[int], border: int = 2) -> np.ndarray:
+    w, h = btf.resolution
+    grid = np.ones((len(views) * (h + border) + border, len(lights) * (w + border) + border, 3), np.float32)
+    for r, o in enumerate(views):
+        for c, i in enumerate(lights):
+            y = border + r * (h + border)
+            x = border + c * (w + border)
+            # Row 0 of a BTF image is v = 0; flip so that +v points up in the picture.
+            grid[y:y + h, x:x + w] = btf.image(o, i)[::-1]
+    return grid
+
+
+def write_slice_grid(btf: BTF, path: str, count: int = 4) -> None:
+    from .images import write_png
+
+    dirs = pick_directions(btf, count)
+    write_png(path, slice_grid(btf, dirs, dirs))

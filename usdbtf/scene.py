@@ -1,0 +1,57 @@
+"""The meso-geometry tile as plain arrays (DESIGN section 1), in metres and in the tile frame."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .materials import Material
+from .scene_arrays import interpolate_corners, wrap_into_footprint  # noqa: F401 (re-exported)
+
+
+@dataclass
+class TileScene:
+    """Triangulated meso-geometry of one periodic tile.
+
+    corners : (T, 3, 3) float64, triangle corner positions in metres, tile frame (+Z up).
+    normals : (T, 3, 3) float32, unit shading normals per corner (face normals if none authored).
+    st : (T, 3, 2) float32, texture coordinates per corner (zeros where the mesh has none).
+    color : (T, 3, 3) float32, displayColor per corner (0.18 grey where none is authored).
+    material : (T,) int32, index into `materials`.
+    origin, size : footprint [x0, x0+Sx) x [y0, y0+Sy) in metres.
+    z_ref : height of the reference plane in metres (no geometry above it).
+    """
+
+    corners: np.ndarray
+    normals: np.ndarray
+    st: np.ndarray
+    color: np.ndarray
+    material: np.ndarray
+    materials: list[Material]
+    origin: tuple[float, float]
+    size: tuple[float, float]
+    z_ref: float
+    meters_per_unit: float = 1.0
+    source: str = ""
+    tile_path: str = "/"
+    time: float | None = None
+    warnings: list[str] = field(default_factory=list)
+
+    @property
+    def triangle_count(self) -> int:
+        return len(self.corners)
+
+    @property
+    def z_min(self) -> float:
+        return float(self.corners[..., 2].min())
+
+    def face_normals(self) -> np.ndarray:
+        """(T, 3) float64 unit geometric normals (right-handed corner order)."""
+        n = np.cross(self.corners[:, 1] - self.corners[:, 0], self.corners[:, 2] - self.corners[:, 0])
+        return n / np.linalg.norm(n, axis=1, keepdims=True)
+
+    def points_at(self, tri: np.ndarray, b1: np.ndarray, b2: np.ndarray) -> np.ndarray:
+        """(N, 3) positions at barycentrics (b1, b2) of triangles `tri` (b0 = 1 - b1 - b2)."""
+        c = self.corners[tri]
+        return interpolate_corners(c, b1, b2)

@@ -1,0 +1,57 @@
+"""Bake settings: validated once, recorded in the output, identical on every process."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from .directions import DirectionSet, grid_directions
+from .errors import UsageError
+
+SHADOW_MODES = ("vsm", "exact")
+
+
+@dataclass(frozen=True)
+class BakeSettings:
+    """What a bake computes. resolution is (W, H) texels; spp is per axis (spp^2 per texel)."""
+
+    directions: DirectionSet = field(default_factory=lambda: grid_directions(16, 32))
+    resolution: tuple[int, int] = (64, 64)
+    spp: int = 6
+    bounces: int = 0
+    shadows: str = "vsm"
+    seed: int = 0
+    keep_raw: bool = False
+    time: float | None = None
+
+    def __post_init__(self):
+        w, h = self.resolution
+        if w < 1 or h < 1:
+            raise UsageError(f"--resolution must be positive, got {w}x{h}")
+        if self.spp < 1:
+            raise UsageError(f"--spp must be positive, got {self.spp}")
+        if self.bounces < 0:
+            raise UsageError(f"--bounces must be 0 or more, got {self.bounces}")
+        if self.bounces > 0:
+            raise UsageError("--bounces > 0 needs interreflections, which this version does not bake yet; use --bounces 0")
+        if self.shadows not in SHADOW_MODES:
+            raise UsageError(f"--shadows must be one of {', '.join(SHADOW_MODES)}, got {self.shadows!r}")
+        if self.seed < 0:
+            raise UsageError(f"--seed must be 0 or more, got {self.seed}")
+
+    def to_json(self) -> dict:
+        return {"directions": self.directions.describe(), "resolution": list(self.resolution), "spp": self.spp,
+                "bounces": self.bounces, "shadows": self.shadows, "seed": self.seed, "time": self.time}
+
+
+def parse_resolution(text: str) -> tuple[int, int]:
+    """'64' -> (64, 64); '128x64' -> (128, 64) as (W, H)."""
+    parts = str(text).lower().split("x")
+    try:
+        values = [int(p) for p in parts]
+    except ValueError:
+        raise UsageError(f"--resolution must be N or WxH, got {text!r}") from None
+    if len(values) == 1:
+        values *= 2
+    if len(values) != 2 or min(values) < 1:
+        raise UsageError(f"--resolution must be N or WxH with positive sizes, got {text!r}")
+    return values[0], values[1]

@@ -1,0 +1,177 @@
+"""The raw BTF on disk: a chunked array [iv, iu, o, i, c] laid out for per-texel access.
+
+A chunk holds a block of texels for a group of views and every light, so that reading all
+views x lights of a block of texels (what the compressor does) touches few files, while a bake
+writes one view group at a time and never holds the whole BTF in memory.
+
+Layout: DIR/manifest.json and DIR/c.{block_row}.{block_col}.{view_group}.npy (float32, C order,
+shape (block_h, block_w, group_views, D_lights, 3); edge chunks are smaller).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InputError
+
+FORMAT_NAME = "usdbtf-raw"
+FORMAT_VERSION = 1
+DEFAULT_TEXEL_BLOCK = 8
+# A bake holds one view group of the whole texture in memory; groups are sized to this budget.
+VIEW_GROUP_BYTES = 256 * 2**20
+
+
+@dataclass(frozen=True)
+class RawLayout:
+    height: int
+    width: int
+    views: int
+    lights: int
+    texel_block: int
+    views_per_chunk: int
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        return self.height, self.width, self.views, self.lights, 3
+
+    @property
+    def block_rows(self) -> int:
+        return -(-self.height // self.texel_block)
+
+    @property
+    def block_cols(self) -> int:
+        return -(-self.width // self.texel_block)
+
+    @property
+    def view_groups(self) -> int:
+        return -(-self.views // self.views_per_chunk)
+
+    def view_range(self, group: int) -> range:
+        return range(group * self.views_per_chunk, min((group + 1) * self.views_per_chunk, self.views))
+
+    def to_json(self) -> dict:
+        return {"format": FORMAT_NAME, "version": FORMAT_VERSION, "dtype": "float32",
+                "axes": ["iv", "iu", "view", "light", "channel"], "shape": list(self.shape),
+                "chunk": [self.texel_block, self.texel_block, self.views_per_chunk, self.lights, 3]}
+
+
+def plan_layout(height: int, width: int, views: int, lights: int, texel_block: int = DEFAULT_TEXEL_BLOCK,
+                budget_bytes: int = VIEW_GROUP_BYTES) -> RawLayout:
+    per_view = height * width * lights * 3 * 4
+    group = int(np.clip(budget_bytes // max(per_view, 1), 1, views))
+    return RawLayout(height, width, views, lights, min(texel_block, max(height, width)), group)
+
+
+def _chunk_name(br: int, bc: int, g: int) -> str:
+    return f"c.{br}.{bc}.{g}.npy"
+
+
+class RawStoreWriter:
+    """Writes a raw store one view group at a time."""
+
+    def __init__(self, path: Path, layout: RawLayout):
+        self.path = Path(path)
+        self.layout = layout
+        self.path.mkdir(parents=True, exist_ok=True)
+
+    def write_view_group(self, group: int, values: np.ndarray) -> None:
+        """values : (H, W, views in group, D_lights, 3) float32."""
+        lay = self.layout
+        b = lay.texel_block
+        values = np.asarray(values, np.float32)
+        for br in range(lay.block_rows):
+            for bc in range(lay.block_cols):
+                block = np.ascontiguousarray(values[br * b:(br + 1) * b, bc * b:(bc + 1) * b])
+                target = self.path / _chunk_name(br, bc, group)
+                tmp = target.with_suffix(".tmp")
+                with open(tmp, "wb") as f:
+                    np.save(f, block)
+                os.replace(tmp, target)
+
+    def finish(self) -> None:
+        tmp = self.path / "manifest.json.tmp"
+        tmp.write_text(json.dumps(self.layout.to_json(), indent=1))
+        os.replace(tmp, self.path / "manifest.json")
+
+
+class RawStore:
+    """Read access to a raw store."""
+
+    def __init__(self, path: Path):
+        self.path = Path(path)
+        try:
+            meta = json.loads((self.path / "manifest.json").read_text())
+        except (OSError, ValueError) as exc:
+            raise InputError(f"cannot read raw BTF store {self.path}: {exc}") from None
+        if meta.get("format") != FORMAT_NAME or meta.get("version") != FORMAT_VERSION:
+            raise InputError(f"{self.path}: unsupported raw store format {meta.get('format')} v{meta.get('version')}")
+        h, w, views, lights, _ = meta["shape"]
+        block, _, group, _, _ = meta["chunk"]
+        self.layout = RawLayout(h, w, views, lights, block, group)
+        self._cache: dict[tuple[int, int, int], np.ndarray] = {}
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        return self.layout.shape
+
+    def _chunk(self, br: int, bc: int, g: int) -> np.ndarray:
+        key = (br, bc, g)
+        arr = self._cache.get(key)
+        if arr is None:
+            try:
+                arr = np.load(self.path / _chunk_name(br, bc, g), mmap_mode="r")
+            except (OSError, ValueError) as exc:
+                raise InputError(f"raw BTF chunk {_chunk_name(br, bc, g)} in {self.path} is unreadable: {exc}") from None
+            self._cache[key] = arr
+        return arr
+
+    def image(self, o: int, i: int) -> np.ndarray:
+        """(H, W, 3) float32 BTF image of view o and light i."""
+        lay = self.layout
+        g, k = divmod(int(o), lay.views_per_chunk)
+        b = lay.texel_block
+        out = np.empty((lay.height, lay.width, 3), np.float32)
+        for br in range(lay.block_rows):
+            for bc in range(lay.block_cols):
+                out[br * b:(br + 1) * b, bc * b:(bc + 1) * b] = self._chunk(br, bc, g)[:, :, k, int(i)]
+        return out
+
+    def texel_block(self, iv0: int, iv1: int, iu0: int, iu1: int) -> np.ndarray:
+        """(iv1-iv0, iu1-iu0, views, lights, 3) float32: every view and light of a block of texels."""
+        lay = self.layout
+        b = lay.texel_block
+        out = np.empty((iv1 - iv0, iu1 - iu0, lay.views, lay.lights, 3), np.float32)
+        for br in range(iv0 // b, -(-iv1 // b)):
+            for bc in range(iu0 // b, -(-iu1 // b)):
+                r0, r1 = max(iv0, br * b), min(iv1, (br + 1) * b)
+                c0, c1 = max(iu0, bc * b), min(iu1, (bc + 1) * b)
+                for g in range(lay.view_groups):
+                    views = lay.view_range(g)
+                    out[r0 - iv0:r1 - iv0, c0 - iu0:c1 - iu0, views.start:views.stop] = \
+                        self._chunk(br, bc, g)[r0 - br * b:r1 - br * b, c0 - bc * b:c1 - bc * b]
+        return out
+
+    def gather(self, iv: np.ndarray, iu: np.ndarray, o: np.ndarray, i: np.ndarray) -> np.ndarray:
+        """(N, 3) float32 values at arbitrary (iv, iu, o, i) index arrays."""
+        lay = self.layout
+        b = lay.texel_block
+        iv, iu, o, i = (np.asarray(a, np.int64).ravel() for a in np.broadcast_arrays(iv, iu, o, i))
+        key = (iv // b) * (lay.block_cols * lay.view_groups) + (iu // b) * lay.view_groups + o // lay.views_per_chunk
+        out = np.empty((len(iv), 3), np.float32)
+        order = np.argsort(key, kind="stable")
+        bounds = np.flatnonzero(np.diff(key[order])) + 1
+        for part in np.split(order, bounds):
+            if len(part) == 0:
+                continue
+            p0 = part[0]
+            chunk = self._chunk(int(iv[p0] // b), int(iu[p0] // b), int(o[p0] // lay.views_per_chunk))
+            out[part] = chunk[iv[part] % b, iu[part] % b, o[part] % lay.views_per_chunk, i[part]]
+        return out
+
+    def nbytes_on_disk(self) -> int:
+        return sum(f.stat().st_size for f in self.path.iterdir() if f.is_file())

@@ -1,0 +1,232 @@
+"""Ray casting against the periodically tiled meso-geometry, with embree behind one small API.
+
+The tile repeats in X and Y. A ray is traced inside the central cell, the prism over the footprint
+between the bottom of the geometry and the reference plane; where it leaves through a side it
+re-enters from the opposite side, so tiling is exact at every angle. Geometry that overhangs the
+footprint is handled by adding the shifted copies whose overhang reaches into the central cell.
+"""
+
+from __future__ import annotations
+
+import os
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+
+import numpy as np
+from embreex import rtcore_scene as rtcs
+from embreex.mesh_construction import TriangleMesh
+
+from .materials import cutout_mask
+from .scene import TileScene
+
+# Rays stop when they leave the slab this far (relative to the tile size) below the lowest
+# geometry or above the reference plane; the margin keeps boundary triangles inside the slab.
+SLAB_MARGIN = 1e-4
+# A ray that has crossed this many cell walls is nearly parallel to the tile and is treated as
+# escaped (it would otherwise travel sideways forever).
+MAX_CELL_CROSSINGS = 4096
+# Distance (relative to the tile size) a ray is advanced past a cut-out surface before retracing.
+CUTOUT_STEP = 1e-6
+# Below this many rays a batch is traced on one thread.
+MIN_RAYS_PER_THREAD = 20000
+
+
+@dataclass
+class Hits:
+    """First hits of N rays. tri = -1 where the ray escaped (t = inf)."""
+
+    tri: np.ndarray  # (N,) int32, triangle index into the TileScene
+    b1: np.ndarray  # (N,) float32 barycentric weight of corner 1
+    b2: np.ndarray  # (N,) float32 barycentric weight of corner 2
+    t: np.ndarray  # (N,) float64 distance travelled from the ray origin
+
+
+def thread_count() -> int:
+    return max(1, min(os.cpu_count() or 1, int(os.environ.get("USDBTF_THREADS", "0")) or (os.cpu_count() or 1)))
+
+
+class PeriodicTracer:
+    """Closest-hit and occlusion queries in the periodic tile. Thread-safe for queries."""
+
+    def __init__(self, scene: TileScene, threads: int | None = None):
+        self.scene = scene
+        self.threads = threads or thread_count()
+        self.origin = np.asarray(scene.origin, np.float64)
+        self.size = np.asarray(scene.size, np.float64)
+        scale = float(max(scene.size))
+        self.z_top = scene.z_ref + SLAB_MARGIN * scale
+        self.z_bottom = scene.z_min - SLAB_MARGIN * scale
+        self.cutout_step = CUTOUT_STEP * scale
+        mats = scene.materials
+        solid = np.ones(scene.triangle_count, bool)
+        self._textured_cutout = np.zeros(len(mats), bool)
+        for k, m in enumerate(mats):
+            if m.has_cutout and m.cutout_is_constant:
+                if float(np.asarray(m.opacity).ravel()[0]) < m.opacity_threshold:
+                    solid[scene.material == k] = False  # constant cut-out: not in the scene at all
+            elif m.has_cutout:
+                self._textured_cutout[k] = True
+        self._prim_to_tri = np.nonzero(solid)[0].astype(np.int32)
+        self._has_textured_cutout = bool(self._textured_cutout[scene.material[self._prim_to_tri]].any()) \
+            if len(self._prim_to_tri) else False
+        self._embree = rtcs.EmbreeScene()
+        self.copies = self._copy_offsets(scene.corners[solid])
+        base = (scene.corners[solid] - np.r_[self.origin, 0.0]).astype(np.float32)
+        for dx, dy in self.copies:
+            # Corners are stored relative to the footprint origin so float32 keeps its precision.
+            TriangleMesh(self._embree, base + np.array([dx, dy, 0.0], np.float32))
+        self._pool = ThreadPoolExecutor(self.threads) if self.threads > 1 else None
+
+    def _copy_offsets(self, corners: np.ndarray) -> list[tuple[float, float]]:
+        if len(corners) == 0:
+            return [(0.0, 0.0)]
+        lo = corners[..., :2].reshape(-1, 2).min(axis=0) - self.origin
+        hi = corners[..., :2].reshape(-1, 2).max(axis=0) - self.origin
+        ranges = []
+        for axis in range(2):
+            s = self.size[axis]
+            # A copy shifted by k*s is needed if it overlaps [0, s).
+            k_min = int(np.floor(-hi[axis] / s)) + 1 if hi[axis] > 0 else 1
+            k_max = int(np.ceil((s - lo[axis]) / s)) - 1
+            ks = [k for k in range(min(k_min, 0), max(k_max, 0) + 1)
+                  if lo[axis] + k * s < s and hi[axis] + k * s > 0]
+            ranges.append(ks or [0])
+        return [(kx * self.size[0], ky * self.size[1]) for kx in ranges[0] for ky in ranges[1]]
+
+    # -- queries -----------------------------------------------------------------------------
+
+    def intersect(self, origins: np.ndarray, directions: np.ndarray, t_max: np.ndarray | float = np.inf) -> Hits:
+        """Closest hits of rays (origins (N, 3), unit directions (N, 3)) in the tiled geometry."""
+        return self._trace(origins, directions, t_max, closest=True)
+
+    def occluded(self, origins: np.ndarray, directions: np.ndarray, t_max: np.ndarray | float = np.inf) -> np.ndarray:
+        """(N,) bool: whether anything lies along each ray within t_max."""
+        return self._trace(origins, directions, t_max, closest=False).tri >= 0
+
+    def _trace(self, origins, directions, t_max, closest: bool) -> Hits:
+        n = len(origins)
+        o = np.array(origins, np.float64).reshape(n, 3)
+        d = np.array(directions, np.float64).reshape(n, 3)
+        t_limit = np.broadcast_to(np.asarray(t_max, np.float64), (n,)).copy()
+        o[:, :2] = self.origin + np.mod(o[:, :2] - self.origin, self.size)  # into the central cell
+        tri = np.full(n, -1, np.int32)
+        b1 = np.zeros(n, np.float32)
+        b2 = np.zeros(n, np.float32)
+        t_total = np.full(n, np.inf)
+        travelled = np.zeros(n)
+        active = np.nonzero(np.all(np.isfinite(d), axis=1) & (np.abs(d).sum(axis=1) > 0))[0]
+        for _ in range(MAX_CELL_CROSSINGS):
+            if len(active) == 0:
+                break
+            oa, da = o[active], d[active]
+            t_exit, exit_axis, exit_sign = self._cell_exit(oa, da)
+            t_seg = np.minimum(t_exit, t_limit[active] - travelled[active])
+            prim, u, v, t_hit = self._run(oa, da, t_seg, closest)
+            hit = prim >= 0
+            if hit.any() and self._has_textured_cutout:
+                hit = self._skip_cutouts(hit, prim, u, v, t_hit, active, o, d, travelled)
+            idx = active[hit]
+            tri[idx] = self._prim_to_tri[prim[hit]]
+            b1[idx] = u[hit]
+            b2[idx] = v[hit]
+            t_total[idx] = travelled[idx] + t_hit[hit]
+            # Rays that hit nothing go on into the next cell, or stop at the slab or t_max.
+            go = ~hit & ~np.isnan(t_hit)
+            cont = go & (t_exit < t_limit[active] - travelled[active]) & (exit_axis < 2)
+            sel = active[cont]
+            o[sel] += d[sel] * t_exit[cont, None]
+            travelled[sel] += t_exit[cont]
+            for axis in range(2):
+                wall = cont & (exit_axis == axis)
+                rows = active[wall]
+                # Re-enter from the opposite wall, set exactly to avoid drifting across it.
+                lo, hi = self.origin[axis], self.origin[axis] + self.size[axis]
+                o[rows, axis] = np.where(exit_sign[wall] > 0, lo, hi)
+            # The other coordinate may sit a rounding error outside the cell: wrap it too.
+            o[sel, :2] = self.origin + np.mod(o[sel, :2] - self.origin, self.size)
+            retrace = active[np.isnan(t_hit)]  # moved past a cut-out, still in the same cell
+            active = np.concatenate([retrace, sel]) if len(retrace) else sel
+        return Hits(tri, b1, b2, t_total)
+
+    def _skip_cutouts(self, hit, prim, u, v, t_hit, active, o, d, travelled):
+        """Rays whose hit is cut out by a textured opacity restart just past it (marked as misses
+        whose t_hit is NaN so that the caller does not also move them to the next cell)."""
+        rows = np.nonzero(hit)[0]
+        tri = self._prim_to_tri[prim[rows]]
+        cut = cutout_mask(self.scene.materials, self.scene.material, self.scene.st, tri, u[rows], v[rows])
+        if not cut.any():
+            return hit
+        rows = rows[cut]
+        idx = active[rows]
+        step = t_hit[rows] + self.cutout_step
+        o[idx] += d[idx] * step[:, None]
+        travelled[idx] += step
+        hit = hit.copy()
+        hit[rows] = False
+        t_hit[rows] = np.nan  # marker: retrace from the new origin in the same cell
+        return hit
+
+    def _cell_exit(self, o: np.ndarray, d: np.ndarray):
+        """Distance to leave the central cell's prism, which wall (0 x, 1 y, 2 slab) and its side."""
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = np.full((len(o), 3), np.inf)
+            for axis in range(2):
+                lo = self.origin[axis]
+                hi = lo + self.size[axis]
+                t[:, axis] = np.where(d[:, axis] > 0, (hi - o[:, axis]) / d[:, axis],
+                                      np.where(d[:, axis] < 0, (lo - o[:, axis]) / d[:, axis], np.inf))
+            t[:, 2] = np.where(d[:, 2] > 0, (self.z_top - o[:, 2]) / d[:, 2],
+                               np.where(d[:, 2] < 0, (self.z_bottom - o[:, 2]) / d[:, 2], np.inf))
+        t = np.maximum(t, 0.0)
+        axis = np.argmin(t, axis=1)
+        t_exit = t[np.arange(len(o)), axis]
+        sign = np.sign(d[np.arange(len(o)), np.minimum(axis, 2)])
+        return t_exit, axis, sign
+
+    def _run(self, o, d, t_seg, closest: bool):
+        n = len(o)
+        if n == 0:
+            empty = np.zeros(0, np.float32)
+            return np.zeros(0, np.int32), empty, empty, np.zeros(0)
+        chunks = 1 if self._pool is None else max(1, min(self.threads, n // MIN_RAYS_PER_THREAD))
+        bounds = np.linspace(0, n, chunks + 1).astype(int)
+        o32 = (o - np.r_[self.origin, 0.0]).astype(np.float32)
+        d32 = d.astype(np.float32)
+        tfar = np.minimum(t_seg, 3.4e38).astype(np.float32)
+
+        def job(k):
+            s = slice(bounds[k], bounds[k + 1])
+            if closest:
+                r = self._embree.run(o32[s], d32[s], dists=tfar[s].copy(), output=1)
+                return r["primID"], r["geomID"], r["u"], r["v"], r["tfar"]
+            occ = self._embree.run(o32[s], d32[s], dists=tfar[s].copy(), query="OCCLUDED")
+            prim = np.where(np.asarray(occ) >= 0, 0, -1).astype(np.int32)
+            zero = np.zeros(len(prim), np.float32)
+            return prim, prim, zero, zero, tfar[s]
+
+        results = list(self._pool.map(job, range(chunks))) if chunks > 1 else [job(0)]
+        prim = np.concatenate([r[0] for r in results]).astype(np.int32)
+        u = np.concatenate([r[2] for r in results]).astype(np.float32)
+        v = np.concatenate([r[3] for r in results]).astype(np.float32)
+        t_hit = np.concatenate([r[4] for r in results]).astype(np.float64)
+        if not closest:
+            # Occlusion reports no triangle; any occluder counts (cut-outs are closest-hit only).
+            prim = np.where(prim >= 0, 0, -1).astype(np.int32)
+            if self._has_textured_cutout:
+                return self._occlusion_via_closest(o, d, t_seg, prim)
+        return prim, u, v, t_hit
+
+    def _occlusion_via_closest(self, o, d, t_seg, prim):
+        # With textured cut-outs an occluder may be transparent: resolve with closest hits.
+        rows = np.nonzero(prim >= 0)[0]
+        p2, u2, v2, t2 = self._run_closest(o[rows], d[rows], t_seg[rows])
+        out_prim = np.full(len(prim), -1, np.int32)
+        out_prim[rows] = p2
+        u = np.zeros(len(prim), np.float32)
+        v = np.zeros(len(prim), np.float32)
+        t = np.full(len(prim), np.inf)
+        u[rows], v[rows], t[rows] = u2, v2, t2
+        return out_prim, u, v, t
+
+    def _run_closest(self, o, d, t_seg):
+        return self._run(o, d, t_seg, closest=True)

@@ -1,0 +1,1 @@
+"""The USD boundary: the only package that imports pxr."""
