@@ -13,7 +13,7 @@ from typing import Callable
 
 import numpy as np
 
-from .errors import InputError, UsdbtfError
+from .errors import InputError, UsageError, UsdbtfError
 from .precompute.hits import SampleGrid, direction_rng, sample_grid, trace_primary, trace_vmf
 from .precompute.shadows import build_shadow_map, cell_depths
 from .record import BakeRecord
@@ -122,15 +122,16 @@ def bake(stage_path: str, out: str | Path | None = None, settings: BakeSettings 
     failure; the input is never written.
     """
     from .usd.bake_layer import write_bake_layer
-    from .usd.read import read_tile, split_prim_path
+    from .usd.read import check_stage_file, read_tile, split_prim_path
 
     settings = settings or BakeSettings()
     progress = progress or _no_progress
     if prim_path is None:
         stage_path, prim_path = split_prim_path(str(stage_path))
+    check_stage_file(stage_path)  # before default_output, which needs a file name
     out = Path(out) if out is not None else default_output(stage_path)
     if out.suffix not in (".usda", ".usd", ".usdc"):
-        raise InputError(f"output must be a .usda, .usdc or .usd layer, got {out}")
+        raise UsageError(f"output must be a .usda, .usdc or .usd layer, got {out}")
     if Path(stage_path).exists() and out.exists() and out.resolve() == Path(stage_path).resolve():
         raise InputError("the output would overwrite the input stage; choose another -o")
     if not out.parent.is_dir():
@@ -169,12 +170,17 @@ def bake(stage_path: str, out: str | Path | None = None, settings: BakeSettings 
             reference_height=scene.z_ref, raw_store=f"./{final_dir.name}/{RAW_DIR}",
             vmf=f"./{final_dir.name}/{VMF_FILE}", settings=settings.to_json(),
             source=str(Path(stage_path).resolve()), source_prim=scene.tile_path)
-        _replace_dir(work, final_dir)
+        old = _replace_dir(work, final_dir)
         try:
             write_bake_layer(out, record)
         except BaseException:
+            # Put an earlier bake's data folder back: its OUT.usda still points at it.
             shutil.rmtree(final_dir, ignore_errors=True)
+            if old is not None:
+                os.replace(old, final_dir)
             raise
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
         timings["write"] = time.perf_counter() - t
     except BaseException:
         shutil.rmtree(work, ignore_errors=True)
@@ -194,15 +200,21 @@ def bake(stage_path: str, out: str | Path | None = None, settings: BakeSettings 
     }
 
 
-def _replace_dir(src: Path, dst: Path) -> None:
-    """Move a finished data folder into place, replacing an older bake's folder."""
+def _replace_dir(src: Path, dst: Path) -> Path | None:
+    """Move a finished data folder into place. An older bake's folder is moved aside, not deleted:
+    returns where it went (the caller deletes it once the new layer is written), or None."""
     old = None
     if dst.exists():
         old = dst.with_name(f".{dst.name}.old{os.getpid()}")
-        os.replace(dst, old)
-    os.replace(src, dst)
-    if old is not None:
         shutil.rmtree(old, ignore_errors=True)
+        os.replace(dst, old)
+    try:
+        os.replace(src, dst)
+    except BaseException:
+        if old is not None:
+            os.replace(old, dst)
+        raise
+    return old
 
 
 __all__ = ["bake", "precompute", "shade_direct", "default_output", "data_dir_for", "UsdbtfError"]

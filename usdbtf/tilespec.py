@@ -47,6 +47,7 @@ class TileSpec:
     materials: list[MaterialSpec] = field(default_factory=list)
     tile_size: tuple[float, float] | None = None  # metres; None = XY bounding box
     tile_origin: tuple[float, float] | None = None
+    reference_height: float | None = None  # metres; None = the highest point of the geometry
     name: str = "Tile"
     doc: str = ""
 

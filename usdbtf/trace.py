@@ -137,13 +137,15 @@ class PeriodicTracer:
             o[sel] += d[sel] * t_exit[cont, None]
             travelled[sel] += t_exit[cont]
             for axis in range(2):
+                lo, hi = self.origin[axis], self.origin[axis] + self.size[axis]
+                # The other coordinate may sit a rounding error outside the cell: wrap it.
+                c = o[sel, axis]
+                o[sel, axis] = np.where((c < lo) | (c > hi), lo + np.mod(c - lo, self.size[axis]), c)
+            for axis in range(2):
                 wall = cont & (exit_axis == axis)
-                rows = active[wall]
                 # Re-enter from the opposite wall, set exactly to avoid drifting across it.
                 lo, hi = self.origin[axis], self.origin[axis] + self.size[axis]
-                o[rows, axis] = np.where(exit_sign[wall] > 0, lo, hi)
-            # The other coordinate may sit a rounding error outside the cell: wrap it too.
-            o[sel, :2] = self.origin + np.mod(o[sel, :2] - self.origin, self.size)
+                o[active[wall], axis] = np.where(exit_sign[wall] > 0, lo, hi)
             retrace = active[np.isnan(t_hit)]  # moved past a cut-out, still in the same cell
             active = np.concatenate([retrace, sel]) if len(retrace) else sel
         return Hits(tri, b1, b2, t_total)

@@ -95,18 +95,28 @@ class PrimaryHits:
     depth: np.ndarray  # (N,) float64 distance from the reference plane along -w (inf: escaped)
 
 
+def trace_from_reference_plane(tracer: PeriodicTracer, points: np.ndarray, direction: np.ndarray) -> tuple:
+    """Trace parallel rays along -w that cross the reference plane at `points` (N, 3).
+
+    Rays start a little above the plane, so that geometry lying exactly on it (the top of a
+    block) is hit rather than straddled; the returned depth is measured from the plane.
+    """
+    w = np.asarray(direction, np.float64)
+    lift = 0.5 * (tracer.z_top - tracer.scene.z_ref) / w[2]
+    hits = tracer.intersect(points + lift * w, np.broadcast_to(-w, points.shape))
+    depth = np.maximum(hits.t - lift, 0.0)
+    return hits, depth
+
+
 def trace_primary(tracer: PeriodicTracer, grid: SampleGrid, direction: np.ndarray, rng: np.random.Generator) -> PrimaryHits:
-    """Cast the parallel rays of one direction w: from the reference plane, travelling along -w."""
+    """Cast the parallel rays of one direction w through jittered points of the reference plane."""
     origins = grid.jittered_origins(rng)
-    d = np.broadcast_to(-np.asarray(direction, np.float64), origins.shape)
-    hits = tracer.intersect(origins, d)
-    return PrimaryHits(origins, hits.tri, hits.b1, hits.b2, hits.t)
+    hits, depth = trace_from_reference_plane(tracer, origins, direction)
+    return PrimaryHits(origins, hits.tri, hits.b1, hits.b2, depth)
 
 
 def trace_vmf(tracer: PeriodicTracer, grid: SampleGrid, direction: np.ndarray) -> np.ndarray:
     """VMF slice of one direction (DESIGN section 5): (H, W) distance in metres from each texel
     centre along -w to the first hit, +inf where the ray escapes."""
-    centres = grid.texel_centres()
-    d = np.broadcast_to(-np.asarray(direction, np.float64), centres.shape)
-    t = tracer.intersect(centres, d).t
-    return t.reshape(grid.height, grid.width).astype(np.float32)
+    _, depth = trace_from_reference_plane(tracer, grid.texel_centres(), direction)
+    return depth.reshape(grid.height, grid.width).astype(np.float32)

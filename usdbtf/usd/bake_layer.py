@@ -7,6 +7,7 @@ comes with the USD write-back); asset paths are relative to the layer.
 from __future__ import annotations
 
 import json
+import logging
 import os
 import re
 from pathlib import Path
@@ -16,6 +17,9 @@ from pxr import Gf, Sdf, Tf, Usd, UsdGeom, UsdShade, Vt
 
 from ..errors import InputError
 from ..record import BAKE_FORMAT_VERSION, BakeRecord
+from .diagnostics import tf_message, usd_diagnostics
+
+log = logging.getLogger("usdbtf")
 
 
 def material_name(tile_path: str) -> str:
@@ -55,19 +59,38 @@ def write_bake_layer(path: Path, record: BakeRecord) -> None:
     layer = stage.GetRootLayer()
     layer.customLayerData = {"usdbtf": {"formatVersion": BAKE_FORMAT_VERSION}}
     tmp = path.with_name(f".{path.stem}.tmp{os.getpid()}{path.suffix}")
-    if not layer.Export(str(tmp)):
-        raise InputError(f"cannot write {path}")
-    os.replace(tmp, path)
+    try:
+        with usd_diagnostics() as usd_warnings:
+            try:
+                exported = layer.Export(str(tmp))
+            except Tf.ErrorException as exc:
+                raise InputError(f"cannot write {path}: {tf_message(exc)}") from None
+        if not exported:
+            raise InputError(f"cannot write {path}")
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    for w in usd_warnings:
+        log.warning(w)
 
 
 def read_bake_layer(path: str, prim_path: str | None = None) -> BakeRecord:
     p = Path(path)
     if not p.is_file():
         raise InputError(f"no such file: {path}")
+    with usd_diagnostics() as usd_warnings:
+        record = _read_bake_layer(p, path, prim_path)
+    for w in usd_warnings:
+        log.warning(w)
+    return record
+
+
+def _read_bake_layer(p: Path, path: str, prim_path: str | None) -> BakeRecord:
     try:
         stage = Usd.Stage.Open(str(p))
     except Tf.ErrorException as exc:
-        raise InputError(f"cannot read {path}: {' '.join(str(exc).split())[:200]}") from None
+        raise InputError(f"cannot read {path}: {tf_message(exc)}") from None
     prim = stage.GetPrimAtPath(prim_path) if prim_path else stage.GetDefaultPrim()
     if not prim:
         raise InputError(f"{path}: no BTF material {'at ' + prim_path if prim_path else '(no default prim)'}")

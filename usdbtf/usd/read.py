@@ -18,6 +18,7 @@ from ..errors import InputError
 from ..materials import Material, TextureInput
 from ..scene import TileScene
 from ..images import read_texture
+from .diagnostics import tf_message, usd_diagnostics
 
 log = logging.getLogger("usdbtf")
 
@@ -44,28 +45,26 @@ def split_prim_path(spec: str) -> tuple[str, str | None]:
     return spec, None
 
 
-def open_stage(path: str) -> Usd.Stage:
-    """Open a stage read-only in spirit: usdbtf never saves the layers it reads."""
+def check_stage_file(path: str) -> Path:
+    """The stage file as a Path; an InputError if it is missing or not a file."""
     p = Path(path)
     if not p.exists():
         raise InputError(f"no such file: {path}")
     if p.is_dir():
         raise InputError(f"{path} is a directory, not a USD stage")
+    return p
+
+
+def open_stage(path: str) -> Usd.Stage:
+    """Open a stage read-only in spirit: usdbtf never saves the layers it reads."""
+    p = check_stage_file(path)
     try:
         stage = Usd.Stage.Open(str(p), Usd.Stage.LoadAll)
     except Tf.ErrorException as exc:
-        raise InputError(f"cannot read {path}: {_first_line(exc)}") from None
+        raise InputError(f"cannot read {path}: {tf_message(exc)}") from None
     if stage is None:
         raise InputError(f"cannot read {path}: not a USD stage")
     return stage
-
-
-def _first_line(exc: Exception) -> str:
-    text = " ".join(str(exc).split())
-    if "'" in text:
-        # Tf errors read "Error in 'function' at line N in file F : 'message'": keep the message.
-        text = text.split(" : ", 1)[-1].strip("' ")
-    return text[:300]
 
 
 def tile_frame_matrix(stage: Usd.Stage) -> np.ndarray:
@@ -81,16 +80,24 @@ def tile_frame_matrix(stage: Usd.Stage) -> np.ndarray:
 
 
 def read_tile(path: str, prim_path: str | None = None, time: float | None = None) -> TileScene:
-    """Read the tile at `prim_path` (default: the stage's default prim, else the whole stage)."""
-    stage = open_stage(path)
-    if prim_path is None:
-        tile = stage.GetDefaultPrim() or stage.GetPseudoRoot()
-    else:
-        tile = stage.GetPrimAtPath(prim_path) if Sdf.Path.IsValidPathString(prim_path) else Usd.Prim()
-        if not tile:
-            raise InputError(f"{path} has no prim {prim_path}")
-    reader = _TileReader(stage, tile, time)
-    return reader.read(path)
+    """Read the tile at `prim_path` (default: the stage's default prim, else the whole stage).
+
+    USD's own warnings (a missing sublayer or reference, ...) are logged as usdbtf warnings and
+    added to the scene's; they never reach stderr in USD's format.
+    """
+    with usd_diagnostics() as usd_warnings:
+        stage = open_stage(path)
+        if prim_path is None:
+            tile = stage.GetDefaultPrim() or stage.GetPseudoRoot()
+        else:
+            tile = stage.GetPrimAtPath(prim_path) if Sdf.Path.IsValidPathString(prim_path) else Usd.Prim()
+            if not tile:
+                raise InputError(f"{path} has no prim {prim_path}")
+        scene = _TileReader(stage, tile, time).read(path)
+    for w in usd_warnings:
+        log.warning(w)
+    scene.warnings.extend(usd_warnings)
+    return scene
 
 
 class _TileReader:
@@ -157,7 +164,7 @@ class _TileReader:
         try:
             xforms = inst.ComputeInstanceTransformsAtTime(self.time, self.time)
         except Tf.ErrorException as exc:
-            raise InputError(f"{prim.GetPath()}: {_first_line(exc)}") from None
+            raise InputError(f"{prim.GetPath()}: {tf_message(exc)}") from None
         indices = np.asarray(inst.GetProtoIndicesAttr().Get(self.time) or [], np.int64)
         if len(xforms) != len(indices):
             raise InputError(f"{prim.GetPath()}: instance transforms and protoIndices disagree in length")
@@ -248,12 +255,28 @@ class _TileReader:
         pv = UsdGeom.PrimvarsAPI(mesh).GetPrimvar(name)
         if not pv or not pv.HasValue():
             return None
-        values = pv.ComputeFlattened(self.time)
+        values = self._flattened(mesh, pv, width)
         if values is None:
             return None
-        values = np.asarray(values, np.float64).reshape(-1, width)
         return self._by_interpolation(str(mesh.GetPath()), name, values, pv.GetInterpolation(),
                                       n_faces, n_points, tri_face, corner, vert)
+
+    def _flattened(self, mesh, pv: UsdGeom.Primvar, width: int) -> np.ndarray | None:
+        """The primvar's values with its indices applied, (N, width), or None if it has no value
+        at this time. Out-of-range indices are an error (USD would print a warning, return None)."""
+        where = f"{mesh.GetPath()}: {pv.GetPrimvarName()}"
+        raw = pv.Get(self.time)
+        if raw is None:
+            return None
+        if pv.IsIndexed():
+            indices = np.asarray(pv.GetIndices(self.time) or [], np.int64)
+            elements = len(raw) // max(pv.GetElementSize(), 1)
+            if len(indices) and (indices.min() < 0 or indices.max() >= elements):
+                raise InputError(f"{where}: indices out of range for {elements} values")
+        values = pv.ComputeFlattened(self.time)
+        if values is None:
+            raise InputError(f"{where}: USD cannot flatten its values")
+        return np.asarray(values, np.float64).reshape(-1, width)
 
     def _by_interpolation(self, mesh_name, name, values, interp, n_faces, n_points, tri_face, corner, vert):
         expected = {UsdGeom.Tokens.constant: 1, UsdGeom.Tokens.uniform: n_faces,
@@ -283,7 +306,7 @@ class _TileReader:
         pv = UsdGeom.PrimvarsAPI(mesh).GetPrimvar("normals")
         face = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
         if pv and pv.HasValue():
-            values = np.asarray(pv.ComputeFlattened(self.time), np.float64).reshape(-1, 3)
+            values = self._flattened(mesh, pv, 3)
             interp = pv.GetInterpolation()
         elif mesh.GetNormalsAttr().HasValue():
             values = np.asarray(self._get(mesh.GetNormalsAttr(), []), np.float64).reshape(-1, 3)

@@ -36,6 +36,9 @@ def write_tile_stage(path, spec: TileSpec, *, up_axis: str = "Z", meters_per_uni
     if spec.tile_origin is not None:
         origin = (np.asarray(spec.tile_origin) + np.asarray(offset[:2])) / meters_per_unit
         root.GetPrim().CreateAttribute("usdbtf:tileOrigin", Sdf.ValueTypeNames.Float2).Set(Gf.Vec2f(*origin))
+    if spec.reference_height is not None:
+        root.GetPrim().CreateAttribute("usdbtf:referenceHeight", Sdf.ValueTypeNames.Float).Set(
+            float((spec.reference_height + offset[2]) / meters_per_unit))
     materials = {}
     if spec.materials:
         UsdGeom.Scope.Define(stage, f"/{spec.name}/Looks")

@@ -1,0 +1,198 @@
+"""Known answers of the direct-light bake (DESIGN sections 2-5)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import usdbtf
+from usdbtf.directions import explicit_directions, grid_directions
+from usdbtf.settings import BakeSettings
+from usdbtf.tilespec import MaterialSpec, MeshSpec, TileSpec, grid_mesh
+from usdbtf.usd.tile_writer import write_tile_stage
+
+SMALL = dict(directions=grid_directions(4, 8), resolution=(8, 8), spp=2)
+
+
+def box_mesh(name, lo, hi, **kwargs) -> MeshSpec:
+    """Closed axis-aligned box from corner lo to corner hi (6 quads)."""
+    (x0, y0, z0), (x1, y1, z1) = lo, hi
+    p = np.array([[x0, y0, z0], [x1, y0, z0], [x1, y1, z0], [x0, y1, z0],
+                  [x0, y0, z1], [x1, y0, z1], [x1, y1, z1], [x0, y1, z1]], float)
+    quads = [[0, 3, 2, 1], [4, 5, 6, 7], [0, 1, 5, 4], [1, 2, 6, 5], [2, 3, 7, 6], [3, 0, 4, 7]]
+    return MeshSpec(name, p, np.full(6, 4), np.array(quads).ravel(), **kwargs)
+
+
+def block_tile(height=0.25, width=0.3, kd=0.8) -> TileSpec:
+    lo, hi = 0.5 - width / 2, 0.5 + width / 2
+    return TileSpec([grid_mesh("ground", 4, 4, display_color=(kd, kd, kd)),
+                     box_mesh("block", (lo, lo, 0.0), (hi, hi, height), display_color=(kd, kd, kd))],
+                    tile_size=(1.0, 1.0), tile_origin=(0.0, 0.0))
+
+
+def bake_spec(tmp_path, spec, name="tile", stage_kwargs=None, **settings):
+    stage = write_tile_stage(tmp_path / f"{name}.usda", spec, **(stage_kwargs or {}))
+    opts = dict(SMALL)
+    opts.update(settings)
+    usdbtf.bake(str(stage), tmp_path / f"{name}_btf.usda", BakeSettings(**opts))
+    return usdbtf.open_btf(tmp_path / f"{name}_btf.usda")
+
+
+def all_images(btf):
+    d = len(btf.directions)
+    return np.array([[btf.image(o, i) for i in range(d)] for o in range(d)])  # (Do, Di, H, W, 3)
+
+
+@pytest.mark.parametrize("shadows", ["vsm", "exact"])
+def test_flat_lambertian_plane_gives_kd_cos_theta_i(tmp_path, shadows):
+    kd = (0.5, 0.25, 1.0)
+    spec = TileSpec([grid_mesh("plane", 1, 1, display_color=kd)])
+    btf = bake_spec(tmp_path, spec, shadows=shadows)
+    images = all_images(btf)
+    cos_i = btf.directions[:, 2]
+    expected = cos_i[None, :, None, None, None] * np.asarray(kd)
+    np.testing.assert_allclose(images, np.broadcast_to(expected, images.shape), rtol=1e-5, atol=1e-6)
+
+
+def reference_ggx_pi_f_cos(wo, wi, kd, f0, roughness):
+    """pi * f * cos_i on a flat plane with normal +z, from the textbook GGX formulas."""
+    a2 = roughness ** 4
+    h = wo + wi
+    h /= np.linalg.norm(h)
+    cos_o, cos_i, cos_h = wo[2], wi[2], h[2]
+    d = a2 / (np.pi * (cos_h ** 2 * (a2 - 1) + 1) ** 2)
+
+    def g1(c):
+        tan2 = (1 - c * c) / (c * c)
+        return 2 / (1 + np.sqrt(1 + a2 * tan2))
+
+    f = f0 + (1 - f0) * (1 - wi @ h) ** 5
+    brdf = kd / np.pi + f * d * g1(cos_i) * g1(cos_o) / (4 * cos_i * cos_o)
+    return np.pi * brdf * cos_i
+
+
+def test_flat_ggx_plane_gives_pi_f_cos_theta_i(tmp_path):
+    kd, f0, rough = np.array([0.2, 0.1, 0.05]), np.array([0.3, 0.5, 0.9]), 0.5
+    mat = MaterialSpec("ggx", diffuse=tuple(kd), specular=tuple(f0), roughness=rough, use_specular_workflow=True)
+    spec = TileSpec([grid_mesh("plane", 1, 1, material="ggx")], [mat])
+    btf = bake_spec(tmp_path, spec)
+    dirs = btf.directions
+    for o in range(len(dirs)):
+        for i in range(len(dirs)):
+            expected = reference_ggx_pi_f_cos(dirs[o], dirs[i], kd, f0, rough)
+            np.testing.assert_allclose(btf.image(o, i), np.broadcast_to(expected, (8, 8, 3)), rtol=2e-5, atol=1e-6)
+
+
+@pytest.mark.parametrize("shadows", ["vsm", "exact"])
+@pytest.mark.parametrize("theta_deg", [30.0, 60.0])
+def test_block_casts_shadow_of_analytic_length(tmp_path, shadows, theta_deg):
+    height, width, kd = 0.2, 0.3, 0.8
+    t = np.radians(theta_deg)
+    view = np.array([0.0, 0.0, 1.0])
+    light = np.array([np.sin(t), 0.0, np.cos(t)])  # light from +x: the shadow falls toward -x
+    btf = bake_spec(tmp_path, block_tile(height, width, kd), shadows=shadows,
+                    directions=explicit_directions([view, light]), resolution=(64, 64), spp=3)
+    img = btf.image(0, 1)[..., 0]
+    x = (np.arange(64) + 0.5) / 64
+    rows = np.abs(x - 0.5) < width / 2 - 0.03  # rows crossing the block, away from its sides
+    ground = x < 0.5 - width / 2  # texels on the -x side of the block
+    lit = kd * np.cos(t)
+    shadowed_fraction = 1.0 - img[np.ix_(rows, ground)] / lit
+    length = shadowed_fraction.sum(axis=1) / 64  # metres of shadow along each row
+    np.testing.assert_allclose(length, height * np.tan(t), atol=1.5 / 64)
+
+
+def test_vmf_of_a_plane_below_the_reference_plane_is_h_over_cos_theta(tmp_path):
+    h = 0.3
+    spec = TileSpec([grid_mesh("plane", 2, 2, display_color=(1, 1, 1))], tile_size=(1.0, 1.0),
+                    tile_origin=(0.0, 0.0), reference_height=h)
+    btf = bake_spec(tmp_path, spec)
+    for d, w in enumerate(btf.directions):
+        np.testing.assert_allclose(btf.vmf(d), h / w[2], rtol=1e-5)
+    # The plane is still lit everywhere: the BTF is cos(theta_i) as for a plane at the reference.
+    np.testing.assert_allclose(btf.image(3, 20), btf.directions[20, 2], rtol=1e-5)
+
+
+def test_see_through_tile_has_infinite_vmf_and_zero_btf(tmp_path):
+    # A strip covering half the footprint: the other half is a hole at normal view.
+    strip = grid_mesh("strip", 2, 2, size=(0.5, 1.0), display_color=(1, 1, 1))
+    spec = TileSpec([strip], tile_size=(1.0, 1.0), tile_origin=(0.0, 0.0))
+    btf = bake_spec(tmp_path, spec, directions=explicit_directions([[0, 0, 1]]))
+    vmf, img = btf.vmf(0), btf.image(0, 0)
+    assert np.all(np.isinf(vmf[:, 4:])) and np.all(vmf[:, :4] == 0)
+    assert np.all(img[:, 4:] == 0) and np.allclose(img[:, :4], 1.0)
+
+
+def test_shifting_by_half_a_tile_rolls_every_image(tmp_path):
+    spec = block_tile()
+    base = bake_spec(tmp_path, spec, name="base", resolution=(16, 16), spp=3)
+    # The same geometry moved by half a tile in x, with the footprint left in place: the block now
+    # straddles the border and the ground overhangs it, so periodic copies must fill the tile.
+    moved = block_tile()
+    moved.tile_origin = (-0.5, 0.0)  # the writer moves the origin with the offset: keep it at 0
+    shifted = bake_spec(tmp_path, moved, name="shifted", resolution=(16, 16), spp=3,
+                        stage_kwargs=dict(offset=(0.5, 0.0, 0.0)))
+    assert shifted.record.tile_origin == pytest.approx((0.0, 0.0))
+    reseeded = bake_spec(tmp_path, spec, name="reseeded", resolution=(16, 16), spp=3, seed=1)
+    a = all_images(base)
+    rolled = np.roll(a, 8, axis=3)
+    b = all_images(shifted)
+    # The jitter pattern stays with the footprint, so the shifted bake differs from the rolled one
+    # by sampling noise at edges: no more than the same bake with another seed differs from it.
+    shift_error = np.abs(rolled - b).mean()
+    noise = np.abs(a - all_images(reseeded)).mean()
+    assert 0 < noise and shift_error < 1.25 * noise
+    for d in range(len(base.directions)):
+        np.testing.assert_allclose(np.roll(base.vmf(d), 8, axis=1), shifted.vmf(d), rtol=1e-5, atol=1e-6)
+
+
+def _flat_5x5(a, tol):
+    """(..., H, W) bool: the periodic 5x5 neighbourhood of each texel varies by less than tol."""
+    pad = np.pad(a, [(0, 0)] * (a.ndim - 2) + [(2, 2), (2, 2)], mode="wrap")
+    windows = np.lib.stride_tricks.sliding_window_view(pad, (5, 5), axis=(-2, -1))
+    return windows.max(axis=(-1, -2)) - windows.min(axis=(-1, -2)) < tol
+
+
+def test_exact_and_vsm_agree_away_from_shadow_edges(tmp_path):
+    spec = block_tile()
+    opts = dict(resolution=(32, 32), spp=2)
+    vsm_bake = bake_spec(tmp_path, spec, name="vsm", shadows="vsm", **opts)
+    vsm = all_images(vsm_bake)[..., 0]
+    exact = all_images(bake_spec(tmp_path, spec, name="exact", shadows="exact", **opts))[..., 0]
+    # Away from edges: the exact image is uniform around the texel (no shadow or occlusion edge),
+    # and so is the view's depth (a filtered shadow map blurs across depth discontinuities).
+    depth = np.array([vsm_bake.vmf(o) for o in range(len(vsm_bake.directions))])
+    away = _flat_5x5(exact, 1e-3) & _flat_5x5(depth, 0.02)[:, None]
+    assert away.mean() > 0.5
+    np.testing.assert_allclose(vsm[away], exact[away], atol=0.02)
+
+
+def test_y_up_centimetre_copy_bakes_like_z_up_metre_original(tmp_path):
+    spec = block_tile()
+    z_up = bake_spec(tmp_path, spec, name="zup")
+    y_up = bake_spec(tmp_path, spec, name="yup", stage_kwargs=dict(up_axis="Y", meters_per_unit=0.01))
+    assert y_up.record.tile_size == pytest.approx(z_up.record.tile_size)
+    a, b = all_images(z_up), all_images(y_up)
+    assert np.mean(np.abs(a - b) > 1e-3) < 0.002
+    for d in range(len(z_up.directions)):
+        np.testing.assert_allclose(y_up.vmf(d), z_up.vmf(d), rtol=1e-4)
+
+
+def test_same_seed_same_numbers_other_seed_other_jitter(tmp_path):
+    spec = block_tile()
+    a = all_images(bake_spec(tmp_path, spec, name="a", seed=7))
+    b = all_images(bake_spec(tmp_path, spec, name="b", seed=7))
+    c = all_images(bake_spec(tmp_path, spec, name="c", seed=8))
+    assert np.array_equal(a, b)
+    assert not np.array_equal(a, c)
+
+
+def test_eval_at_texel_centres_and_grid_directions_equals_image(tmp_path):
+    btf = bake_spec(tmp_path, block_tile())
+    w, h = btf.resolution
+    iv, iu = np.meshgrid(np.arange(h), np.arange(w), indexing="ij")
+    u, v = (iu.ravel() + 0.5) / w, (iv.ravel() + 0.5) / h
+    for o, i in [(0, 0), (5, 17), (30, 9)]:
+        n = len(u)
+        got = btf.eval(u, v, np.tile(btf.directions[o], (n, 1)), np.tile(btf.directions[i], (n, 1)))
+        np.testing.assert_allclose(got.reshape(h, w, 3), btf.image(o, i), rtol=1e-5, atol=1e-6)
