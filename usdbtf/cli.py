@@ -112,12 +112,13 @@ class _ProgressBar:
 
 def _cmd_bake(args) -> int:
     from .directions import parse_directions
-    from .pipeline import bake
     from .settings import BakeSettings, parse_resolution
 
     settings = BakeSettings(directions=parse_directions(args.directions), resolution=parse_resolution(args.resolution),
                             spp=args.spp, bounces=args.bounces, shadows=args.shadows, seed=args.seed,
                             keep_raw=args.keep_raw, time=args.time)
+    from .pipeline import bake  # after the options are checked: a usage error needs no numba/embree
+
     bar = _ProgressBar(not args.quiet)
     try:
         summary = bake(args.stage, args.output, settings, progress=bar)

@@ -19,6 +19,7 @@ from .precompute.shadows import build_shadow_map, cell_depths
 from .record import BakeRecord
 from .scene import TileScene
 from .settings import BakeSettings
+from .shade.visibility import MapFrame
 from .shade.direct import exact_visibility, prepare_view, shade_view
 from .store import RawStoreWriter, plan_layout
 from .trace import PeriodicTracer
@@ -43,10 +44,15 @@ class Precomputed:
     hit_tri: np.ndarray  # (D, N) int32, memory-mapped scratch
     hit_b1: np.ndarray  # (D, N) float32
     hit_b2: np.ndarray  # (D, N) float32
-    vsm_mean: np.ndarray  # (D, rows, cols) float32
-    vsm_variance: np.ndarray  # (D, rows, cols) float32
+    moments: np.ndarray  # (D, rows, cols, 2) float32 variance shadow maps: depth mean, variance
     vmf: np.ndarray  # (D, H, W) float32
-    primary_rays: int
+    primary_rays: int  # rays cast: jittered samples plus texel-centre VMF rays, all directions
+    trace_seconds: float  # time spent casting them (the rest of precompute builds shadow maps)
+
+
+def map_frame(grid: SampleGrid) -> MapFrame:
+    """Shadow maps share the sample grid: one cell per primary sample (paper: 384^2 for 64^2 x 6^2)."""
+    return MapFrame(grid.origin[0], grid.origin[1], grid.cell_size[0], grid.cell_size[1], grid.z_ref)
 
 
 def default_output(stage_path: str) -> Path:
@@ -69,18 +75,19 @@ def precompute(scene: TileScene, tracer: PeriodicTracer, settings: BakeSettings,
     mm = lambda name, dtype: np.lib.format.open_memmap(scratch / name, "w+", dtype, (n_dirs, n))  # noqa: E731
     tri, b1, b2 = mm("tri.npy", np.int32), mm("b1.npy", np.float32), mm("b2.npy", np.float32)
     rows, cols = grid.map_shape
-    mean = np.empty((n_dirs, rows, cols), np.float32)
-    variance = np.empty((n_dirs, rows, cols), np.float32)
+    moments = np.empty((n_dirs, rows, cols, 2), np.float32)
     vmf = np.empty((n_dirs, h, w), np.float32)
     face_normals = scene.face_normals()
+    trace_seconds = 0.0
     for d, wd in enumerate(dirs):
+        t = time.perf_counter()
         hits = trace_primary(tracer, grid, wd, direction_rng(settings.seed, d))
-        tri[d], b1[d], b2[d] = hits.tri, hits.b1, hits.b2
-        sm = build_shadow_map(cell_depths(scene, grid, hits, wd, face_normals))
-        mean[d], variance[d] = sm.mean, sm.variance
         vmf[d] = trace_vmf(tracer, grid, wd)
+        trace_seconds += time.perf_counter() - t
+        tri[d], b1[d], b2[d] = hits.tri, hits.b1, hits.b2
+        moments[d] = build_shadow_map(cell_depths(scene, grid, hits, wd, face_normals))
         progress("precompute", d + 1, n_dirs)
-    return Precomputed(grid, tri, b1, b2, mean, variance, vmf, n_dirs * (n + w * h))
+    return Precomputed(grid, tri, b1, b2, moments, vmf, n_dirs * (n + w * h), trace_seconds)
 
 
 def shade_direct(scene: TileScene, tracer: PeriodicTracer, settings: BakeSettings, pre: Precomputed,
@@ -91,7 +98,7 @@ def shade_direct(scene: TileScene, tracer: PeriodicTracer, settings: BakeSetting
     dirs = settings.directions.vectors
     lay = writer.layout
     face_normals = scene.face_normals()
-    frame = (grid.origin[0], grid.origin[1], grid.cell_size[0], grid.cell_size[1], grid.z_ref)
+    frame = map_frame(grid)
     evaluations = 0
     done = 0
     for g in range(lay.view_groups):
@@ -101,11 +108,10 @@ def shade_direct(scene: TileScene, tracer: PeriodicTracer, settings: BakeSetting
             view = prepare_view(scene, face_normals, np.asarray(pre.hit_tri[o]), np.asarray(pre.hit_b1[o]),
                                 np.asarray(pre.hit_b2[o]), dirs[o])
             if settings.shadows == "exact":
-                values = shade_view(view, dirs[o], dirs, grid.samples_per_texel,
+                values = shade_view(view, dirs[o], dirs, grid.samples_per_texel, frame,
                                     visibility=exact_visibility(tracer, view, dirs))
             else:
-                values = shade_view(view, dirs[o], dirs, grid.samples_per_texel, vsm_mean=pre.vsm_mean,
-                                    vsm_variance=pre.vsm_variance, map_frame=frame)
+                values = shade_view(view, dirs[o], dirs, grid.samples_per_texel, frame, moments=pre.moments)
             group[:, :, k] = values.transpose(1, 0, 2).reshape(grid.height, grid.width, len(dirs), 3)
             evaluations += int(view.valid.sum()) * len(dirs)
             done += 1
@@ -161,7 +167,7 @@ def bake(stage_path: str, out: str | Path | None = None, settings: BakeSettings 
         t = time.perf_counter()
         writer.finish()
         np.save(work / VMF_FILE, pre.vmf)
-        primary_rays = pre.primary_rays
+        primary_rays, trace_seconds = pre.primary_rays, pre.trace_seconds
         del pre
         shutil.rmtree(work / ".scratch")
         record = BakeRecord(
@@ -192,7 +198,7 @@ def bake(stage_path: str, out: str | Path | None = None, settings: BakeSettings 
         "triangles": scene.triangle_count, "tile_size_m": list(scene.size), "settings": settings.to_json(),
         "directions": n_dirs, "primary_rays": primary_rays, "evaluations": evaluations,
         "seconds": {k: round(v, 3) for k, v in timings.items()},
-        "primary_rays_per_second": primary_rays / max(timings["precompute"], 1e-9),
+        "primary_rays_per_second": primary_rays / max(trace_seconds, 1e-9),
         "evaluations_per_second": evaluations / max(timings["shade"], 1e-9),
         "raw_bytes": raw_bytes, "vmf_bytes": (final_dir / VMF_FILE).stat().st_size,
         "peak_memory_bytes": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024,

@@ -7,8 +7,6 @@ filtered with a periodic binomial kernel and stored as mean and variance.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
 from ..scene import TileScene
@@ -20,14 +18,6 @@ MIN_FACET_COSINE = 0.05
 # ... and limited to this many cell diagonals, so that a hit on a small feature cannot
 # invent a depth far from what the cell really sees.
 MAX_CORRECTION_CELLS = 2.0
-
-
-@dataclass
-class ShadowMap:
-    """One direction's variance shadow map. mean, variance : (rows, cols) float32 in metres."""
-
-    mean: np.ndarray
-    variance: np.ndarray
 
 
 def escape_depth(scene: TileScene, direction: np.ndarray) -> float:
@@ -65,9 +55,9 @@ def _binomial_periodic(a: np.ndarray) -> np.ndarray:
     return 0.25 * (np.roll(a, 1, axis=1) + 2.0 * a + np.roll(a, -1, axis=1))
 
 
-def build_shadow_map(depths: np.ndarray) -> ShadowMap:
-    """Filtered moments of a (rows, cols) depth map, stored as mean and variance."""
+def build_shadow_map(depths: np.ndarray) -> np.ndarray:
+    """Filtered moments of a (rows, cols) depth map: (rows, cols, 2) float32 [mean, variance] in
+    metres and square metres (the variance is formed in float64, where it does not cancel)."""
     m1 = _binomial_periodic(depths)
     m2 = _binomial_periodic(depths * depths)
-    variance = np.maximum(m2 - m1 * m1, 0.0)
-    return ShadowMap(m1.astype(np.float32), variance.astype(np.float32))
+    return np.stack([m1, np.maximum(m2 - m1 * m1, 0.0)], axis=-1).astype(np.float32)

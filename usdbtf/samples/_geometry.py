@@ -173,15 +173,3 @@ def rectilinear_points(xs: np.ndarray, ys: np.ndarray, z: np.ndarray | float = 0
     x, y = np.meshgrid(xs, ys)
     return np.stack([x, y, np.broadcast_to(z, x.shape)], axis=-1).reshape(-1, 3)
 
-
-def rectangle_quads(corner, edge_u, edge_v, nu: int, nv: int) -> tuple[np.ndarray, np.ndarray]:
-    """A planar parallelogram corner + [0,1] edge_u + [0,1] edge_v cut into nu x nv quads.
-
-    Returns points ((nu+1)(nv+1), 3) and quads (nu*nv, 4), oriented so that their normal is
-    edge_u x edge_v.
-    """
-    s = np.arange(nu + 1) / nu
-    t = np.arange(nv + 1) / nv
-    p = (np.asarray(corner, np.float64)[None, None, :] + s[None, :, None] * np.asarray(edge_u, np.float64)
-         + t[:, None, None] * np.asarray(edge_v, np.float64))
-    return p.reshape(-1, 3), grid_quads(nu, nv).reshape(-1, 4)

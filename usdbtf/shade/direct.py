@@ -17,7 +17,7 @@ from ..brdf import half_vector_terms, specular_common, view_specular_factor
 from ..materials import evaluate_materials
 from ..scene import TileScene, interpolate_corners
 from ..trace import PeriodicTracer
-from .visibility import vsm_visibility
+from .visibility import MapFrame, vsm_visibility
 
 # Shadow rays start this far (relative to the tile size) off the surface, along its normal.
 SHADOW_RAY_OFFSET = 1e-5
@@ -60,13 +60,31 @@ def prepare_view(scene: TileScene, face_normals: np.ndarray, tri: np.ndarray, b1
                        inputs.f0.astype(np.float64), alpha2, inputs.specular & valid)
 
 
-def shade_view(view: ViewSamples, wo: np.ndarray, lights: np.ndarray, samples_per_texel: int, *,
-               vsm_mean: np.ndarray | None = None, vsm_variance: np.ndarray | None = None,
-               map_frame: tuple | None = None, visibility: np.ndarray | None = None) -> np.ndarray:
+# Texels per work item of the kernel: their samples (packed, ~64 bytes each) stay in cache while
+# every light is evaluated, and they project into a small window of each light's shadow map.
+BLOCK_TEXELS = 16
+
+# Columns of the packed per-sample record the kernel reads (float32, one row per sample): the
+# point in shadow-map units (x, y in cells, height below the plane), normal, BRDF inputs, flags.
+_UX, _UY, _H, _NX, _NY, _NZ, _NDV, _SPEC_O, _KD0, _KD1, _KD2, _F00, _F01, _F02, _A2, _FLAGS = range(16)
+_VALID, _SPECULAR = 1.0, 2.0
+
+
+def pack_view(view: ViewSamples, frame: MapFrame) -> np.ndarray:
+    """(N, 16) float32 records of the samples of one view, in kernel column order."""
+    flags = np.where(view.valid, _VALID, 0.0) + np.where(view.specular, _SPECULAR, 0.0)
+    cols = [frame.point_coords(view.position), view.normal, view.n_dot_wo[:, None], view.spec_o[:, None],
+            view.diffuse, view.f0, view.alpha2[:, None], flags[:, None]]
+    return np.ascontiguousarray(np.concatenate(cols, axis=1), np.float32)
+
+
+def shade_view(view: ViewSamples, wo: np.ndarray, lights: np.ndarray, samples_per_texel: int,
+               frame: MapFrame, *, moments: np.ndarray | None = None,
+               visibility: np.ndarray | None = None) -> np.ndarray:
     """BTF values of one view for all lights: (D_lights, texels, 3) float32.
 
-    Light visibility comes from the variance shadow maps (vsm_mean, vsm_variance (D, rows, cols)
-    with map_frame = (x0, y0, cell_x, cell_y, z_ref)) or from `visibility` (D, N) in [0, 1].
+    Light visibility comes from the variance shadow maps `moments` (D, rows, cols, 2) placed by
+    `frame`, or from `visibility` (D, N) in [0, 1] (exact shadow rays).
     """
     n_texels = len(view.valid) // samples_per_texel
     out = np.zeros((len(lights), n_texels, 3), np.float32)
@@ -74,56 +92,67 @@ def shade_view(view: ViewSamples, wo: np.ndarray, lights: np.ndarray, samples_pe
     if use_maps:
         visibility = np.zeros((1, 1), np.float32)
     else:
-        vsm_mean = vsm_variance = np.zeros((1, 1, 1), np.float32)
-        map_frame = (0.0, 0.0, 1.0, 1.0, 0.0)
-    _direct_kernel(view.valid, view.position, view.normal, view.n_dot_wo, view.spec_o, view.diffuse, view.f0,
-                   view.alpha2, view.specular, np.asarray(wo, np.float64), np.ascontiguousarray(lights, np.float64),
-                   samples_per_texel, use_maps, vsm_mean, vsm_variance, *map_frame, visibility, out)
+        moments = np.zeros((1, 1, 1, 2), np.float32)
+    _direct_kernel(pack_view(view, frame), np.asarray(wo, np.float64), np.ascontiguousarray(lights, np.float64),
+                   frame.light_constants(lights), samples_per_texel, BLOCK_TEXELS, use_maps, moments,
+                   np.ascontiguousarray(visibility, np.float32), out)
     return out
 
 
-@njit(parallel=True, cache=True, boundscheck=False)
-def _direct_kernel(valid, pos, nrm, n_dot_wo, spec_o, diffuse, f0, alpha2, specular, wo, lights, spp2,
-                   use_maps, vsm_mean, vsm_var, x0, y0, cell_x, cell_y, z_ref, visibility, out):
+@njit(parallel=True, cache=True, boundscheck=False, fastmath=True)
+def _direct_kernel(rec, wo, lights, light_consts, spp2, block, use_maps, moments, visibility, out):
+    n_lights = lights.shape[0]
     n_texels = out.shape[1]
+    n_blocks = (n_texels + block - 1) // block
     inv_spp2 = 1.0 / spp2
     map_step = 1 if use_maps else 0
-    for i in prange(lights.shape[0]):
-        wx = lights[i, 0]
-        wy = lights[i, 1]
-        wz = lights[i, 2]
-        inv_len, c5 = half_vector_terms(wo[0] * wx + wo[1] * wy + wo[2] * wz)
-        mean = vsm_mean[i * map_step]
-        var = vsm_var[i * map_step]
-        for t in range(n_texels):
-            acc0 = 0.0
-            acc1 = 0.0
-            acc2 = 0.0
-            for s in range(t * spp2, (t + 1) * spp2):
-                if not valid[s]:
-                    continue
-                ndl = nrm[s, 0] * wx + nrm[s, 1] * wy + nrm[s, 2] * wz
-                if ndl <= 0.0:
-                    continue  # light from behind the surface contributes nothing
-                if use_maps:
-                    v = vsm_visibility(pos[s, 0], pos[s, 1], pos[s, 2], wx, wy, wz, mean, var,
-                                       x0, y0, cell_x, cell_y, z_ref)
-                else:
-                    v = visibility[i, s]
-                if v <= 0.0:
-                    continue
-                dcos = ndl * v
-                acc0 += diffuse[s, 0] * dcos
-                acc1 += diffuse[s, 1] * dcos
-                acc2 += diffuse[s, 2] * dcos
-                if specular[s]:
-                    common = specular_common(ndl, n_dot_wo[s], inv_len, alpha2[s], spec_o[s]) * v
-                    acc0 += (f0[s, 0] + (1.0 - f0[s, 0]) * c5) * common
-                    acc1 += (f0[s, 1] + (1.0 - f0[s, 1]) * c5) * common
-                    acc2 += (f0[s, 2] + (1.0 - f0[s, 2]) * c5) * common
-            out[i, t, 0] = acc0 * inv_spp2
-            out[i, t, 1] = acc1 * inv_spp2
-            out[i, t, 2] = acc2 * inv_spp2
+    for b in prange(n_blocks):
+        t0 = b * block
+        t1 = min(t0 + block, n_texels)
+        for i in range(n_lights):
+            wx = lights[i, 0]
+            wy = lights[i, 1]
+            wz = lights[i, 2]
+            kx = light_consts[i, 0]
+            ky = light_consts[i, 1]
+            inv_wz = light_consts[i, 2]
+            bias = light_consts[i, 3]
+            min_var = light_consts[i, 4]
+            inv_len, c5 = half_vector_terms(wo[0] * wx + wo[1] * wy + wo[2] * wz)
+            light_map = moments[i * map_step]
+            for t in range(t0, t1):
+                acc0 = 0.0
+                acc1 = 0.0
+                acc2 = 0.0
+                for s in range(t * spp2, (t + 1) * spp2):
+                    flags = rec[s, _FLAGS]
+                    if flags == 0.0:
+                        continue  # the ray escaped: nothing seen
+                    ndl = rec[s, _NX] * wx + rec[s, _NY] * wy + rec[s, _NZ] * wz
+                    if ndl <= 0.0:
+                        continue  # light from behind the surface contributes nothing
+                    if use_maps:
+                        v = vsm_visibility(rec[s, _UX], rec[s, _UY], rec[s, _H], kx, ky, inv_wz, bias, min_var,
+                                           light_map)
+                    else:
+                        v = visibility[i, s]
+                    if v <= 0.0:
+                        continue
+                    dcos = ndl * v
+                    acc0 += rec[s, _KD0] * dcos
+                    acc1 += rec[s, _KD1] * dcos
+                    acc2 += rec[s, _KD2] * dcos
+                    if flags > _VALID:
+                        common = specular_common(ndl, rec[s, _NDV], inv_len, rec[s, _A2], rec[s, _SPEC_O]) * v
+                        f = rec[s, _F00]
+                        acc0 += (f + (1.0 - f) * c5) * common
+                        f = rec[s, _F01]
+                        acc1 += (f + (1.0 - f) * c5) * common
+                        f = rec[s, _F02]
+                        acc2 += (f + (1.0 - f) * c5) * common
+                out[i, t, 0] = acc0 * inv_spp2
+                out[i, t, 1] = acc1 * inv_spp2
+                out[i, t, 2] = acc2 * inv_spp2
 
 
 def exact_visibility(tracer: PeriodicTracer, view: ViewSamples, lights: np.ndarray) -> np.ndarray:

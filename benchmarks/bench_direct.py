@@ -1,0 +1,65 @@
+"""Direct-light bake benchmark (issue: foundation).
+
+A 100k-triangle brick tile at 16x32 directions, 64x64 texels, 6x6 samples per texel, direct light
+with variance shadow maps. Reports total time, peak memory, primary rays per second and (hit point
+x light) evaluations per second. Run on purpose:
+
+    python benchmarks/bench_direct.py [--triangles 100000] [--resolution 64] [--spp 6] [--out DIR]
+
+The bake runs in a child process (the CLI) so that its peak memory is measured alone.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+from usdbtf.samples import generate
+from usdbtf.usd.tile_writer import write_tile_stage
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--triangles", type=int, default=100_000)
+    ap.add_argument("--directions", default="16x32")
+    ap.add_argument("--resolution", default="64")
+    ap.add_argument("--spp", type=int, default=6)
+    ap.add_argument("--shadows", default="vsm")
+    ap.add_argument("--out", help="folder for the bake (default: a temporary folder, removed after)")
+    args = ap.parse_args()
+
+    with tempfile.TemporaryDirectory(dir=args.out) as work:
+        work = Path(work)
+        spec = generate("brick", triangles=args.triangles, seed=0)
+        stage = write_tile_stage(work / "brick.usda", spec)
+        cmd = [sys.executable, "-m", "usdbtf", "bake", str(stage), "-o", str(work / "brick_btf.usda"),
+               "--directions", args.directions, "--resolution", args.resolution, "--spp", str(args.spp),
+               "--shadows", args.shadows, "--json", "--quiet"]
+        run = subprocess.run(cmd, capture_output=True, text=True, env=dict(os.environ))
+        if run.returncode != 0:
+            sys.stderr.write(run.stderr)
+            return run.returncode
+        summary = json.loads(run.stdout)
+        peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss * 1024
+    result = {
+        "triangles": summary["triangles"], "directions": args.directions, "resolution": args.resolution,
+        "spp": args.spp, "shadows": args.shadows, "seconds": summary["seconds"],
+        "primary_rays": summary["primary_rays"],
+        "primary_rays_per_second_M": round(summary["primary_rays_per_second"] / 1e6, 2),
+        "evaluations": summary["evaluations"],
+        "evaluations_per_second_M": round(summary["evaluations_per_second"] / 1e6, 1),
+        "peak_memory_GB": round(peak / 1e9, 2), "raw_GB": round(summary["raw_bytes"] / 1e9, 2),
+        "cpus": os.cpu_count(),
+    }
+    print(json.dumps(result, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,35 @@
+"""Regenerate the sample stages in this folder from usdbtf.samples.
+
+    python sample_stages/regenerate.py
+
+Each stage is Z-up, in metres, with the tile as its default prim. The brick wall is kept near
+5000 triangles so the committed file stays small.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from usdbtf.samples import generate
+from usdbtf.usd.tile_writer import write_tile_stage
+
+HERE = Path(__file__).resolve().parent
+
+# stage name -> (sample, triangle target or None for the sample's coarsest exact mesh, seed)
+STAGES = {
+    "plane": ("plane", None, 0),
+    "vgroove": ("vgroove", None, 0),
+    "block": ("block", None, 0),
+    "brick": ("brick", 5000, 0),
+}
+
+
+def main() -> None:
+    for stem, (sample, triangles, seed) in STAGES.items():
+        spec = generate(sample, triangles=triangles, seed=seed)
+        path = write_tile_stage(HERE / f"{stem}.usda", spec)
+        print(f"{path.name}: {spec.triangle_count} triangles, tile {spec.tile_size} m")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,582 @@
+"""Bad input through the real command line (DESIGN section 6).
+
+Every failure is one clear line on stderr, exit 2 for a bad command line and 1 for a failed job,
+never a traceback, and leaves nothing behind: no OUT.usda, no OUT.btf/, no temporary files
+beside the output, and the input stage byte for byte as it was.
+
+Each case runs `python -m usdbtf` in a process of its own. To keep the file fast, every case
+registers itself in CASES: it writes its input files (in the main thread, with pxr) and returns
+a function that only runs the CLI and looks at files; the `results` fixture runs all of those
+concurrently once, and each test checks its case's result.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import subprocess
+import sys
+import textwrap
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+from types import SimpleNamespace
+from typing import Callable
+
+import numpy as np
+import pytest
+from pxr import Gf, Usd, UsdGeom, Vt
+
+from usdbtf.tilespec import TileSpec, grid_mesh
+from usdbtf.usd.tile_writer import write_tile_stage
+
+TINY = ["--resolution", "4", "--spp", "1", "--directions", "2x4"]
+WORKERS = min(8, max(4, os.cpu_count() or 1))
+WARNING = "usdbtf: warning:"
+QUAD = [(0.0, 0.0, 0.0), (1.0, 0.0, 0.0), (1.0, 1.0, 0.2), (0.0, 1.0, 0.0)]
+
+
+# -- helpers -----------------------------------------------------------------------------------
+
+
+def run_cli(*args, cwd=None) -> subprocess.CompletedProcess:
+    env = {k: v for k, v in os.environ.items() if k != "USDBTF_DEBUG"}
+    return subprocess.run([sys.executable, "-m", "usdbtf", *map(str, args)], capture_output=True, text=True,
+                          cwd=cwd, env=env, timeout=120)
+
+
+def sha256(path: Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def tree(folder: Path) -> dict[str, str]:
+    """Every entry under `folder` (hidden ones included) -> sha256 of files, 'dir' for folders."""
+    return {str(p.relative_to(folder)): ("dir" if p.is_dir() else sha256(p)) for p in sorted(folder.rglob("*"))}
+
+
+def error_lines(proc: subprocess.CompletedProcess, *, warnings_allowed: bool = False) -> list[str]:
+    """stderr as lines, checked to hold no traceback and (unless allowed) no warnings."""
+    assert "Traceback" not in proc.stderr, proc.stderr
+    lines = proc.stderr.splitlines()
+    if warnings_allowed:
+        lines = [line for line in lines if not line.startswith(WARNING)]
+    return lines
+
+
+def assert_one_line_failure(proc: subprocess.CompletedProcess, exit_code: int, *needles: str) -> str:
+    lines = error_lines(proc)
+    assert proc.returncode == exit_code, (proc.returncode, proc.stderr)
+    assert len(lines) == 1 and lines[0].strip(), f"expected one stderr line, got {proc.stderr!r}"
+    line = lines[0]
+    assert line.startswith("usdbtf: error:"), line
+    assert "internal error" not in line, line
+    for needle in needles:
+        assert needle.lower() in line.lower(), (needle, line)
+    assert proc.stdout == "", proc.stdout
+    return line
+
+
+def new_stage(path: Path) -> Usd.Stage:
+    stage = Usd.Stage.CreateNew(str(path))
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z)
+    UsdGeom.SetStageMetersPerUnit(stage, 1.0)
+    tile = UsdGeom.Xform.Define(stage, "/Tile")
+    stage.SetDefaultPrim(tile.GetPrim())
+    return stage
+
+
+def mesh_stage(path: Path, points, counts, indices) -> Path:
+    """A tile with one mesh, authored as given: USD accepts inconsistent counts and indices."""
+    stage = new_stage(path)
+    mesh = UsdGeom.Mesh.Define(stage, "/Tile/Mesh")
+    mesh.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(np.asarray(points, np.float32).reshape(-1, 3)))
+    mesh.CreateFaceVertexCountsAttr(Vt.IntArray(list(counts)))
+    mesh.CreateFaceVertexIndicesAttr(Vt.IntArray(list(indices)))
+    stage.GetRootLayer().Save()
+    return path
+
+
+def good_spec() -> TileSpec:
+    return TileSpec([grid_mesh("Floor", 2, 2, height=lambda x, y: 0.1 * x)])
+
+
+# -- broken stages -----------------------------------------------------------------------------
+
+
+def _no_meshes(path):
+    stage = new_stage(path)
+    UsdGeom.Xform.Define(stage, "/Tile/Empty")
+    stage.GetRootLayer().Save()
+
+
+def _only_a_cube(path):
+    stage = new_stage(path)
+    UsdGeom.Cube.Define(stage, "/Tile/Cube")  # a gprim, but not a Mesh
+    stage.GetRootLayer().Save()
+
+
+def _text(content):
+    return lambda path: path.write_text(textwrap.dedent(content))
+
+
+def _with_point(value):
+    pts = [list(p) for p in QUAD]
+    pts[1][2] = value
+    return lambda path: mesh_stage(path, pts, [4], [0, 1, 2, 3])
+
+
+def _bad_primvar_indices(path):
+    stage = new_stage(path)
+    mesh = UsdGeom.Mesh.Define(stage, "/Tile/Mesh")
+    mesh.CreatePointsAttr([Gf.Vec3f(*p) for p in QUAD])
+    mesh.CreateFaceVertexCountsAttr([4])
+    mesh.CreateFaceVertexIndicesAttr([0, 1, 2, 3])
+    pv = mesh.CreateDisplayColorPrimvar(UsdGeom.Tokens.vertex)
+    pv.Set([Gf.Vec3f(1, 0, 0), Gf.Vec3f(0, 1, 0)])
+    pv.SetIndices(Vt.IntArray([0, 1, 5, 0]))  # USD itself only warns about index 5
+    stage.GetRootLayer().Save()
+
+
+BAD_STAGES = {
+    # name: (stage file name, writer, words the error line must contain)
+    "unparsable-usda": ("tile.usda", _text('#usda 1.0\ndef Xform "Tile" {\n    this is not usda ]]]\n'),
+                        ["cannot read", "tile.usda"]),
+    "empty-usda": ("tile.usda", _text(""), ["cannot read", "tile.usda"]),
+    "binary-junk-usdc": ("tile.usdc", lambda p: p.write_bytes(b"\x00PXR-junk\xff" * 64), ["cannot read"]),
+    "unknown-format": ("tile.txt", lambda p: write_tile_stage(p.with_suffix(".usda"), good_spec()).rename(p),
+                       ["cannot read", "tile.txt"]),
+    "bad-value-syntax": ("tile.usda", _text('#usda 1.0\ndef Mesh "M" {\n    point3f[] points = [(0, 0)]\n}\n'),
+                         ["cannot read"]),
+    "no-meshes": ("tile.usda", _no_meshes, ["no meshes"]),
+    "only-a-cube": ("tile.usda", _only_a_cube, ["no meshes"]),
+    "nan-point": ("tile.usda", _with_point(float("nan")), ["NaN"]),
+    "inf-point": ("tile.usda", _with_point(float("inf")), ["infinite"]),
+    "minus-inf-point": ("tile.usda", _with_point(float("-inf")), ["infinite"]),
+    "index-too-large": ("tile.usda", lambda p: mesh_stage(p, QUAD, [4], [0, 1, 2, 4]),
+                        ["faceVertexIndices", "out of range"]),
+    "index-negative": ("tile.usda", lambda p: mesh_stage(p, QUAD, [4], [0, 1, 2, -1]),
+                       ["faceVertexIndices", "out of range"]),
+    "counts-exceed-indices": ("tile.usda", lambda p: mesh_stage(p, QUAD, [4, 3], [0, 1, 2, 3]),
+                              ["faceVertexCounts", "faceVertexIndices"]),
+    "indices-exceed-counts": ("tile.usda", lambda p: mesh_stage(p, QUAD, [3], [0, 1, 2, 3]),
+                              ["faceVertexCounts", "faceVertexIndices"]),
+    "face-with-two-corners": ("tile.usda", lambda p: mesh_stage(p, QUAD, [4, 2], [0, 1, 2, 3, 0, 1]),
+                              ["fewer than 3"]),
+    "bad-primvar-indices": ("tile.usda", _bad_primvar_indices, ["displayColor", "out of range"]),
+}
+
+
+# -- the batch of CLI runs ---------------------------------------------------------------------
+
+# name -> prepare(root folder) -> run() -> SimpleNamespace of what the test checks
+CASES: dict[str, Callable[[Path], Callable[[], SimpleNamespace]]] = {}
+
+
+def case(name: str):
+    def register(prepare):
+        assert name not in CASES, name
+        CASES[name] = prepare
+        return prepare
+    return register
+
+
+@pytest.fixture(scope="module")
+def results(tmp_path_factory):
+    base = tmp_path_factory.mktemp("cli")
+    runs = {}
+    for i, (name, prepare) in enumerate(CASES.items()):
+        root = base / f"case{i:02d}"
+        root.mkdir()
+        runs[name] = prepare(root)
+    with ThreadPoolExecutor(max_workers=WORKERS) as pool:
+        futures = {name: pool.submit(run) for name, run in runs.items()}
+        done = {name: (f.exception(), f.result() if f.exception() is None else None) for name, f in futures.items()}
+
+    def result(name: str) -> SimpleNamespace:
+        exc, value = done[name]
+        if exc is not None:
+            raise exc
+        return value
+
+    return result
+
+
+# -- cases that bake (registered first: they take longest) ---------------------------------------
+
+# Run the real CLI entry point with one step of the bake made to fail (as a full disk would).
+_FAILING_CLI = """
+import sys
+import usdbtf.pipeline
+import usdbtf.usd.bake_layer
+from usdbtf.cli import main
+
+def boom(*args, **kwargs):
+    raise OSError(28, "No space left on device (simulated)")
+
+setattr({module}, {name!r}, boom)
+raise SystemExit(main(sys.argv[1:]))
+"""
+FAILING_STEPS = {"shading": ("usdbtf.pipeline", "shade_direct"),
+                 "layer-write": ("usdbtf.usd.bake_layer", "write_bake_layer")}
+
+
+def run_failing_cli(step: str, *args) -> subprocess.CompletedProcess:
+    module, name = FAILING_STEPS[step]
+    env = {k: v for k, v in os.environ.items() if k != "USDBTF_DEBUG"}
+    return subprocess.run([sys.executable, "-c", _FAILING_CLI.format(module=module, name=name), *map(str, args)],
+                          capture_output=True, text=True, env=env, timeout=120)
+
+
+@case("rebake-fails")
+def _prepare(root):
+    """One good bake, then a failing bake over it for each failing step."""
+    stage = write_tile_stage(root / "tile.usda", good_spec())
+    (root / "out").mkdir()
+    out = root / "out" / "o.usda"
+
+    def run():
+        r = SimpleNamespace(first=run_cli("bake", stage, "-o", out, *TINY), steps={})
+        for step in FAILING_STEPS:
+            before = tree(root)
+            proc = run_failing_cli(step, "bake", stage, "-o", out, *TINY)
+            r.steps[step] = SimpleNamespace(before=before, proc=proc, after=tree(root), info=run_cli("info", out))
+        return r
+    return run
+
+
+for _step in FAILING_STEPS:
+    @case(f"bake-fails/{_step}")
+    def _prepare(root, step=_step):
+        stage = write_tile_stage(root / "tile.usda", good_spec())
+        (root / "out").mkdir()
+        before = tree(root)
+
+        def run():
+            proc = run_failing_cli(step, "bake", stage, "-o", root / "out" / "o.usda", *TINY)
+            return SimpleNamespace(proc=proc, before=before, after=tree(root))
+        return run
+
+
+@case("good-bake")
+def _prepare(root):
+    stage = write_tile_stage(root / "tile.usda", good_spec())
+    (root / "out").mkdir()
+    digest = sha256(stage)
+
+    def run():
+        out = root / "out" / "o.usda"
+        proc = run_cli("bake", stage, "-o", out, *TINY, "--json")
+        return SimpleNamespace(root=root, proc=proc, digest=digest, after=sha256(stage),
+                               info=run_cli("info", out), info_json=run_cli("info", out, "--json"),
+                               out=sorted(p.name for p in (root / "out").iterdir()),
+                               top=sorted(p.name for p in root.iterdir()))
+    return run
+
+
+def _zero_area_stage(path):
+    """A quad plus two zero-area triangles: a repeated corner and three collinear corners."""
+    points = QUAD + [(0.5, 0.5, 0.0), (0.2, 0.0, 0.0), (0.4, 0.0, 0.0), (0.6, 0.0, 0.0)]
+    return mesh_stage(path, points, [4, 3, 3], [0, 1, 2, 3, 4, 4, 1, 5, 6, 7])
+
+
+@case("zero-area")
+def _prepare(root):
+    stage = _zero_area_stage(root / "tile.usda")
+    (root / "out").mkdir()
+    digest = sha256(stage)
+
+    def run():
+        proc = run_cli("bake", stage, "-o", root / "out" / "o.usda", *TINY, "--json")
+        return SimpleNamespace(proc=proc, digest=digest, after=sha256(stage),
+                               out=sorted(p.name for p in (root / "out").iterdir()))
+    return run
+
+
+@case("composition-warnings")
+def _prepare(root):
+    stage = root / "tile.usda"
+    stage.write_text(textwrap.dedent("""\
+        #usda 1.0
+        (
+            defaultPrim = "Tile"
+            subLayers = [@./missing_sublayer.usda@]
+        )
+        def Xform "Tile"
+        {
+            def Mesh "Mesh" (prepend references = @./missing_reference.usda@)
+            {
+                int[] faceVertexCounts = [4]
+                int[] faceVertexIndices = [0, 1, 2, 3]
+                point3f[] points = [(0, 0, 0), (1, 0, 0), (1, 1, 0.2), (0, 1, 0)]
+            }
+        }
+        """))
+    digest = sha256(stage)
+    (root / "out").mkdir()
+
+    def run():
+        proc = run_cli("bake", stage, "-o", root / "out" / "o.usda", *TINY)
+        return SimpleNamespace(proc=proc, digest=digest, after=sha256(stage))
+    return run
+
+
+# -- cases that fail on their input ------------------------------------------------------------
+
+for _name, (_file, _write, _) in BAD_STAGES.items():
+    @case(f"stage/{_name}")
+    def _prepare(root, file=_file, write=_write):
+        src, out = root / "in", root / "out"
+        src.mkdir()
+        out.mkdir()
+        stage = src / file
+        write(stage)
+        before = tree(src)
+
+        def run():
+            proc = run_cli("bake", stage, "-o", out / "o.usda", *TINY, cwd=root)
+            return SimpleNamespace(proc=proc, before=before, after=tree(src), out=tree(out))
+        return run
+
+
+def _simple(name: str, setup: Callable[[Path], list]):
+    """A case that runs one CLI command (setup returns its arguments) and compares the root
+    folder before and after."""
+    @case(name)
+    def _prepare(root):
+        args = setup(root)
+        before = tree(root)
+
+        def run():
+            proc = run_cli(*args, cwd=root)
+            return SimpleNamespace(root=root, proc=proc, before=before, after=tree(root))
+        return run
+
+
+def _missing_stage(root):
+    (root / "out").mkdir()
+    return ["bake", root / "nope.usda", "-o", root / "out" / "o.usda", *TINY]
+
+
+def _stage_is_a_folder(root):
+    (root / "tile.usda").mkdir()
+    return ["bake", root / "tile.usda", *TINY]
+
+
+def _stage_is_the_current_folder(root):
+    return ["bake", ".", *TINY]  # there is no file name to derive the default output from
+
+
+def _missing_prim(root):
+    stage = write_tile_stage(root / "tile.usda", good_spec())
+    return ["bake", f"{stage}:/NoSuchPrim", *TINY]
+
+
+def _default_output(root):
+    """Without -o the output goes beside the stage: a failed bake must add nothing there."""
+    return ["bake", mesh_stage(root / "tile.usda", QUAD, [4], [0, 1, 2, 9]), *TINY]
+
+
+def _no_output_folder(root):
+    stage = write_tile_stage(root / "tile.usda", good_spec())
+    return ["bake", stage, "-o", root / "no" / "such" / "o.usda", *TINY]
+
+
+def _info_missing(root):
+    return ["info", root / "nope.usda"]
+
+
+def _info_not_a_bake(root):
+    return ["info", write_tile_stage(root / "tile.usda", good_spec()), "--json"]
+
+
+def _info_unparsable(root):
+    (root / "o.usda").write_text("#usda 1.0\n(((\n")
+    return ["info", root / "o.usda"]
+
+
+for _name, _setup in {"missing-stage": _missing_stage, "stage-is-a-folder": _stage_is_a_folder,
+                      "stage-is-the-current-folder": _stage_is_the_current_folder,
+                      "missing-prim": _missing_prim, "default-output": _default_output,
+                      "no-output-folder": _no_output_folder, "info-missing": _info_missing,
+                      "info-not-a-bake": _info_not_a_bake, "info-unparsable": _info_unparsable}.items():
+    _simple(_name, _setup)
+
+
+# -- bad command lines -------------------------------------------------------------------------
+
+BAD_OPTIONS = {
+    # name: (options replacing the tiny defaults, words the error line must contain)
+    "resolution-0": (["--resolution", "0"], ["--resolution"]),
+    "resolution-0x4": (["--resolution", "0x4"], ["--resolution"]),
+    "resolution-negative": (["--resolution", "-4"], ["--resolution"]),
+    "resolution-text": (["--resolution", "big"], ["--resolution"]),
+    "spp-0": (["--spp", "0"], ["--spp"]),
+    "spp-negative": (["--spp", "-1"], ["--spp"]),
+    "spp-fraction": (["--spp", "1.5"], ["--spp"]),
+    "directions-0x32": (["--directions", "0x32"], ["--directions"]),
+    "directions-16x0": (["--directions", "16x0"], ["--directions"]),
+    "directions-text": (["--directions", "many"], ["--directions"]),
+    "seed-negative": (["--seed", "-1"], ["--seed"]),
+    "bounces-negative": (["--bounces", "-1"], ["--bounces"]),
+    "bounces-1-not-implemented": (["--bounces", "1"], ["--bounces", "not", "--bounces 0"]),
+    "shadows-unknown": (["--shadows", "raytraced"], ["--shadows"]),
+    "time-nan": (["--time", "nan"], ["--time"]),
+    "unknown-option": (["--frobnicate"], ["--frobnicate"]),
+    "output-not-a-layer": (["-o", "OUT/o.png"], [".usda"]),
+}
+
+for _name, (_options, _) in BAD_OPTIONS.items():
+    @case(f"option/{_name}")
+    def _prepare(root, options=_options):
+        stage = write_tile_stage(root / "tile.usda", good_spec())
+        (root / "OUT").mkdir()
+        before = tree(root)
+        defaults = dict(zip(TINY[::2], TINY[1::2]))
+        for key in options[::2]:
+            defaults.pop(key, None)
+        args = ["bake", "tile.usda", *[x for kv in defaults.items() for x in kv]]
+        if "-o" not in options:
+            args += ["-o", "OUT/o.usda"]
+
+        def run():
+            proc = run_cli(*args, *options, cwd=root)
+            return SimpleNamespace(proc=proc, before=before, after=tree(root))
+        return run
+
+COMMANDS = {"no-command": [], "unknown-command": ["frobnicate"], "bake-without-stage": ["bake"],
+            "info-without-bake": ["info"]}
+HELP = {"help": ["--help"], "bake-help": ["bake", "--help"], "info-help": ["info", "--help"]}
+
+for _name, _args in {**COMMANDS, **HELP}.items():
+    _simple(f"command/{_name}", lambda root, args=_args: list(args))
+
+
+# -- the tests ---------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("name", list(BAD_STAGES))
+def test_bad_stage_fails_cleanly(results, name):
+    r = results(f"stage/{name}")
+    assert_one_line_failure(r.proc, 1, *BAD_STAGES[name][2])
+    assert r.out == {}, "partial output left behind"
+    assert r.after == r.before, "the input folder changed"
+
+
+@pytest.mark.parametrize("name, needles", [
+    ("missing-stage", ["no such file", "nope.usda"]),
+    ("stage-is-a-folder", ["directory"]),
+    ("stage-is-the-current-folder", ["directory"]),
+    ("missing-prim", ["/NoSuchPrim"]),
+    ("default-output", ["out of range"]),
+    ("no-output-folder", ["does not exist"]),
+    ("info-missing", ["no such file"]),
+    ("info-not-a-bake", ["not a usdbtf bake"]),
+    ("info-unparsable", ["cannot read"]),
+])
+def test_failed_job(results, name, needles):
+    r = results(name)
+    assert_one_line_failure(r.proc, 1, *needles)
+    assert r.after == r.before, "files were created or changed"
+
+
+@pytest.mark.parametrize("name", list(BAD_OPTIONS))
+def test_bad_option_is_usage_error(results, name):
+    r = results(f"option/{name}")
+    assert_one_line_failure(r.proc, 2, *BAD_OPTIONS[name][1])
+    assert r.after == r.before, "files were created or changed"
+
+
+@pytest.mark.parametrize("name", list(COMMANDS))
+def test_missing_or_unknown_command_is_usage_error(results, name):
+    r = results(f"command/{name}")
+    assert_one_line_failure(r.proc, 2)
+    assert r.after == r.before
+
+
+@pytest.mark.parametrize("name", list(HELP))
+def test_help(results, name):
+    proc = results(f"command/{name}").proc
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.startswith("usage:"), proc.stdout
+    assert proc.stderr == ""
+
+
+def test_good_bake(results):
+    r = results("good-bake")
+    assert r.proc.returncode == 0, r.proc.stderr
+    assert error_lines(r.proc) == []
+    summary = json.loads(r.proc.stdout)
+    assert summary["output"] == str(r.root / "out" / "o.usda")
+    assert summary["triangles"] == 8 and summary["directions"] == 8
+    assert r.after == r.digest, "the bake modified its input"
+    assert r.out == ["o.btf", "o.usda"]
+    assert r.top == ["out", "tile.usda"]
+
+
+def test_info_human(results):
+    r = results("good-bake")
+    proc = r.info
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stderr == ""
+    fields = dict(line.split(": ", 1) for line in proc.stdout.splitlines())
+    assert fields["resolution"] == "[4, 4]"
+    assert fields["directions"] == "8"
+    assert fields["direction_grid"] == "[2, 4]"
+    assert fields["source"] == str((r.root / "tile.usda").resolve())
+    assert int(fields["raw_bytes"]) > 0 and int(fields["vmf_bytes"]) > 0
+
+
+def test_info_json(results):
+    proc = results("good-bake").info_json
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stderr == ""
+    info = json.loads(proc.stdout)
+    assert info["resolution"] == [4, 4]
+    assert info["directions"] == 8
+    assert info["settings"]["spp"] == 1 and info["settings"]["bounces"] == 0
+    assert info["raw_bytes"] > 0 and info["vmf_bytes"] > 0
+
+
+def test_zero_area_faces_are_skipped_with_a_warning(results):
+    r = results("zero-area")
+    assert r.proc.returncode == 0, r.proc.stderr
+    assert error_lines(r.proc, warnings_allowed=True) == []
+    warnings = r.proc.stderr.splitlines()
+    assert len(warnings) == 1 and "zero-area" in warnings[0], warnings
+    summary = json.loads(r.proc.stdout)
+    assert summary["triangles"] == 2
+    assert any("zero-area" in w for w in summary["warnings"])
+    assert r.out == ["o.btf", "o.usda"]
+    assert r.after == r.digest, "the bake modified its input"
+
+
+def test_usd_composition_warnings_become_usdbtf_warnings(results):
+    """A missing sublayer or reference is a USD warning: it must reach the user as a usdbtf
+    warning line, not as USD's own 'Warning: in _ReportErrors at line N of stage.cpp -- ...'."""
+    r = results("composition-warnings")
+    assert r.proc.returncode == 0, r.proc.stderr
+    assert error_lines(r.proc, warnings_allowed=True) == []
+    lines = r.proc.stderr.splitlines()
+    assert len(lines) == 2, lines
+    assert any("missing_sublayer.usda" in line for line in lines)
+    assert any("missing_reference.usda" in line for line in lines)
+    assert r.after == r.digest
+
+
+@pytest.mark.parametrize("step", list(FAILING_STEPS))
+def test_failed_bake_leaves_nothing(results, step):
+    r = results(f"bake-fails/{step}")
+    assert_one_line_failure(r.proc, 1, "No space left on device")
+    assert r.after == r.before
+
+
+@pytest.mark.parametrize("step", list(FAILING_STEPS))
+def test_failed_rebake_keeps_the_previous_bake(results, step):
+    """Baking over an earlier result and failing leaves the earlier OUT.usda and OUT.btf/ intact
+    (and no temporary folders beside them)."""
+    r = results("rebake-fails")
+    assert r.first.returncode == 0, r.first.stderr
+    r = r.steps[step]
+    assert_one_line_failure(r.proc, 1, "No space left on device")
+    assert r.after == r.before
+    assert r.info.returncode == 0, r.info.stderr
