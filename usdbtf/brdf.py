@@ -57,6 +57,19 @@ def specular_common(n_dot_wi, n_dot_wo, inv_len, alpha2, spec_o):
     return math.pi * ggx_d(n_dot_h, alpha2) * smith_g1(n_dot_wi, alpha2) * spec_o
 
 
+@njit(cache=True)
+def _pair_terms(wo, lights, out):
+    for i in range(lights.shape[0]):
+        out[i, 0], out[i, 1] = half_vector_terms(wo[0] * lights[i, 0] + wo[1] * lights[i, 1] + wo[2] * lights[i, 2])
+
+
+def pair_terms(wo: np.ndarray, lights: np.ndarray) -> np.ndarray:
+    """(D, 2) float32 [1 / |wi + wo|, (1 - wi.h)^5] of view wo with every light wi."""
+    out = np.empty((len(lights), 2))
+    _pair_terms(np.asarray(wo, np.float64), np.ascontiguousarray(lights, np.float64), out)
+    return out.astype(np.float32)
+
+
 @njit(parallel=True, cache=True)
 def pi_f_cos(normals, wo, wi, diffuse, f0, alpha, specular, out):
     """pi * f(wi, wo) * cos_i at N points (normals, wo, wi (N, 3) unit; diffuse, f0 (N, 3);

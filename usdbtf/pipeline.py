@@ -52,7 +52,8 @@ class Precomputed:
 
 def map_frame(grid: SampleGrid) -> MapFrame:
     """Shadow maps share the sample grid: one cell per primary sample (paper: 384^2 for 64^2 x 6^2)."""
-    return MapFrame(grid.origin[0], grid.origin[1], grid.cell_size[0], grid.cell_size[1], grid.z_ref)
+    rows, cols = grid.map_shape
+    return MapFrame(grid.origin[0], grid.origin[1], grid.cell_size[0], grid.cell_size[1], grid.z_ref, cols, rows)
 
 
 def default_output(stage_path: str) -> Path:

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit, prange
 
-from ..brdf import half_vector_terms, specular_common, view_specular_factor
+from ..brdf import pair_terms, specular_common
 from ..materials import evaluate_materials
 from ..scene import TileScene, interpolate_corners
 from ..trace import PeriodicTracer
@@ -64,18 +64,18 @@ def prepare_view(scene: TileScene, face_normals: np.ndarray, tri: np.ndarray, b1
 # every light is evaluated, and they project into a small window of each light's shadow map.
 BLOCK_TEXELS = 16
 
-# Columns of the packed per-sample record the kernel reads (float32, one row per sample): the
+# Rows of the packed per-sample records the kernel reads (float32, one column per sample): the
 # point in shadow-map units (x, y in cells, height below the plane), normal, BRDF inputs, flags.
 _UX, _UY, _H, _NX, _NY, _NZ, _NDV, _SPEC_O, _KD0, _KD1, _KD2, _F00, _F01, _F02, _A2, _FLAGS = range(16)
 _VALID, _SPECULAR = 1.0, 2.0
 
 
 def pack_view(view: ViewSamples, frame: MapFrame) -> np.ndarray:
-    """(N, 16) float32 records of the samples of one view, in kernel column order."""
+    """(16, N) float32 records of the samples of one view (structure of arrays)."""
     flags = np.where(view.valid, _VALID, 0.0) + np.where(view.specular, _SPECULAR, 0.0)
-    cols = [frame.point_coords(view.position), view.normal, view.n_dot_wo[:, None], view.spec_o[:, None],
-            view.diffuse, view.f0, view.alpha2[:, None], flags[:, None]]
-    return np.ascontiguousarray(np.concatenate(cols, axis=1), np.float32)
+    rows = [frame.point_coords(view.position).T, view.normal.T, view.n_dot_wo[None], view.spec_o[None],
+            view.diffuse.T, view.f0.T, view.alpha2[None], flags[None]]
+    return np.ascontiguousarray(np.concatenate(rows, axis=0), np.float32)
 
 
 def shade_view(view: ViewSamples, wo: np.ndarray, lights: np.ndarray, samples_per_texel: int,
@@ -93,63 +93,73 @@ def shade_view(view: ViewSamples, wo: np.ndarray, lights: np.ndarray, samples_pe
         visibility = np.zeros((1, 1), np.float32)
     else:
         moments = np.zeros((1, 1, 1, 2), np.float32)
-    _direct_kernel(pack_view(view, frame), np.asarray(wo, np.float64), np.ascontiguousarray(lights, np.float64),
+    wo = np.asarray(wo, np.float64)
+    lights = np.ascontiguousarray(lights, np.float64)
+    _direct_kernel(pack_view(view, frame), lights.astype(np.float32), pair_terms(wo, lights),
                    frame.light_constants(lights), samples_per_texel, BLOCK_TEXELS, use_maps, moments,
                    np.ascontiguousarray(visibility, np.float32), out)
     return out
 
 
-@njit(parallel=True, cache=True, boundscheck=False, fastmath=True)
-def _direct_kernel(rec, wo, lights, light_consts, spp2, block, use_maps, moments, visibility, out):
+@njit(parallel=True, cache=True, boundscheck=False, fastmath=True, error_model="numpy")
+def _direct_kernel(rec, lights, pairs, light_consts, spp2, block, use_maps, moments, visibility, out):
+    """For each block of texels (parallel) and each light: visibility of every sample (a map lookup
+    with an early exit, scalar), then the BRDF (branch-free, so that it vectorises), then the
+    texel averages."""
     n_lights = lights.shape[0]
     n_texels = out.shape[1]
     n_blocks = (n_texels + block - 1) // block
-    inv_spp2 = 1.0 / spp2
+    inv_spp2 = np.float32(1.0 / spp2)
     map_step = 1 if use_maps else 0
+    zero = np.float32(0.0)
+    one = np.float32(1.0)
     for b in prange(n_blocks):
         t0 = b * block
         t1 = min(t0 + block, n_texels)
+        s0 = t0 * spp2
+        s1 = t1 * spp2
+        ns = s1 - s0
+        ux, uy, hh = rec[_UX, s0:s1], rec[_UY, s0:s1], rec[_H, s0:s1]
+        nx, ny, nz = rec[_NX, s0:s1], rec[_NY, s0:s1], rec[_NZ, s0:s1]
+        ndv, spec_o, a2, flags = rec[_NDV, s0:s1], rec[_SPEC_O, s0:s1], rec[_A2, s0:s1], rec[_FLAGS, s0:s1]
+        kd0, kd1, kd2 = rec[_KD0, s0:s1], rec[_KD1, s0:s1], rec[_KD2, s0:s1]
+        f00, f01, f02 = rec[_F00, s0:s1], rec[_F01, s0:s1], rec[_F02, s0:s1]
+        vis = np.empty(ns, np.float32)
+        value = np.empty((3, ns), np.float32)
         for i in range(n_lights):
-            wx = lights[i, 0]
-            wy = lights[i, 1]
-            wz = lights[i, 2]
-            kx = light_consts[i, 0]
-            ky = light_consts[i, 1]
-            inv_wz = light_consts[i, 2]
-            bias = light_consts[i, 3]
-            min_var = light_consts[i, 4]
-            inv_len, c5 = half_vector_terms(wo[0] * wx + wo[1] * wy + wo[2] * wz)
+            wx, wy, wz = lights[i, 0], lights[i, 1], lights[i, 2]
+            kx, ky, inv_wz = light_consts[i, 0], light_consts[i, 1], light_consts[i, 2]
+            bias, min_var = light_consts[i, 3], light_consts[i, 4]
+            inv_len, c5 = pairs[i, 0], pairs[i, 1]
             light_map = moments[i * map_step]
+            # Light visibility (0 where the light is behind the surface or the ray escaped).
+            for k in range(ns):
+                ndl = nx[k] * wx + ny[k] * wy + nz[k] * wz
+                if ndl <= zero or flags[k] == zero:
+                    vis[k] = zero
+                elif use_maps:
+                    vis[k] = vsm_visibility(ux[k], uy[k], hh[k], kx, ky, inv_wz, bias, min_var, light_map)
+                else:
+                    vis[k] = visibility[i, s0 + k]
+            # pi * f * cos_i * V (DESIGN section 2 in the BTF's unit).
+            for k in range(ns):
+                ndl = max(nx[k] * wx + ny[k] * wy + nz[k] * wz, np.float32(1e-6))
+                v = vis[k]
+                common = specular_common(ndl, ndv[k], inv_len, a2[k], spec_o[k]) * v
+                common = common if flags[k] > np.float32(_VALID) else zero
+                dcos = ndl * v
+                value[0, k] = kd0[k] * dcos + (f00[k] + (one - f00[k]) * c5) * common
+                value[1, k] = kd1[k] * dcos + (f01[k] + (one - f01[k]) * c5) * common
+                value[2, k] = kd2[k] * dcos + (f02[k] + (one - f02[k]) * c5) * common
+            # Texel averages over the spp^2 samples.
             for t in range(t0, t1):
-                acc0 = 0.0
-                acc1 = 0.0
-                acc2 = 0.0
-                for s in range(t * spp2, (t + 1) * spp2):
-                    flags = rec[s, _FLAGS]
-                    if flags == 0.0:
-                        continue  # the ray escaped: nothing seen
-                    ndl = rec[s, _NX] * wx + rec[s, _NY] * wy + rec[s, _NZ] * wz
-                    if ndl <= 0.0:
-                        continue  # light from behind the surface contributes nothing
-                    if use_maps:
-                        v = vsm_visibility(rec[s, _UX], rec[s, _UY], rec[s, _H], kx, ky, inv_wz, bias, min_var,
-                                           light_map)
-                    else:
-                        v = visibility[i, s]
-                    if v <= 0.0:
-                        continue
-                    dcos = ndl * v
-                    acc0 += rec[s, _KD0] * dcos
-                    acc1 += rec[s, _KD1] * dcos
-                    acc2 += rec[s, _KD2] * dcos
-                    if flags > _VALID:
-                        common = specular_common(ndl, rec[s, _NDV], inv_len, rec[s, _A2], rec[s, _SPEC_O]) * v
-                        f = rec[s, _F00]
-                        acc0 += (f + (1.0 - f) * c5) * common
-                        f = rec[s, _F01]
-                        acc1 += (f + (1.0 - f) * c5) * common
-                        f = rec[s, _F02]
-                        acc2 += (f + (1.0 - f) * c5) * common
+                acc0 = zero
+                acc1 = zero
+                acc2 = zero
+                for k in range((t - t0) * spp2, (t - t0 + 1) * spp2):
+                    acc0 += value[0, k]
+                    acc1 += value[1, k]
+                    acc2 += value[2, k]
                 out[i, t, 0] = acc0 * inv_spp2
                 out[i, t, 1] = acc1 * inv_spp2
                 out[i, t, 2] = acc2 * inv_spp2

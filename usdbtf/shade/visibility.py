@@ -25,26 +25,30 @@ MIN_VARIANCE_CELLS = 0.01
 
 @dataclass(frozen=True)
 class MapFrame:
-    """Where the shadow maps lie: cells of size (cell_x, cell_y) from (x0, y0) on z = z_ref."""
+    """Where the shadow maps lie: rows x cols cells of size (cell_x, cell_y) from (x0, y0) on z = z_ref."""
 
     x0: float
     y0: float
     cell_x: float
     cell_y: float
     z_ref: float
+    cols: int
+    rows: int
 
     def point_coords(self, points: np.ndarray) -> np.ndarray:
-        """(N, 3) points -> (N, 3) [x in cells, y in cells, height below the plane in metres]."""
+        """(N, 3) points -> (N, 3) [x in cells, y in cells, height below the plane in metres].
+        x, y are wrapped into the map, so that float32 keeps their precision."""
         p = np.asarray(points, np.float64)
-        return np.stack([(p[:, 0] - self.x0) / self.cell_x, (p[:, 1] - self.y0) / self.cell_y,
-                         self.z_ref - p[:, 2]], axis=1)
+        ux = np.mod((p[:, 0] - self.x0) / self.cell_x, self.cols)
+        uy = np.mod((p[:, 1] - self.y0) / self.cell_y, self.rows)
+        return np.stack([ux, uy, self.z_ref - p[:, 2]], axis=1)
 
     def light_constants(self, lights: np.ndarray) -> np.ndarray:
-        """(D, 3) lights -> (D, 5) [cells moved in x and y per metre of height, 1 / w_z,
+        """(D, 3) lights -> (D, 5) float32 [cells moved in x and y per metre of height, 1 / w_z,
         depth bias (m), variance floor (m^2)]."""
         w = np.asarray(lights, np.float64)
         cell = max(self.cell_x, self.cell_y)
-        out = np.empty((len(w), 5))
+        out = np.empty((len(w), 5), np.float32)
         out[:, 0] = w[:, 0] / (w[:, 2] * self.cell_x)
         out[:, 1] = w[:, 1] / (w[:, 2] * self.cell_y)
         out[:, 2] = 1.0 / w[:, 2]
@@ -53,51 +57,45 @@ class MapFrame:
         return out
 
 
-@njit(inline="always", cache=True)
+@njit(inline="always", cache=True, fastmath=True)
 def vsm_visibility(ux, uy, h, kx, ky, inv_wz, bias, min_var, moments):
     """Fraction of light reaching a point (ux, uy cells; h metres below the plane) from one
-    direction's map `moments` (rows, cols, 2) = (mean, variance) of depth, periodic."""
+    direction's map `moments` (rows, cols, 2) = (mean, variance) of depth, periodic.
+
+    Arguments are float32, and so is the arithmetic: a lookup is on the bake's hottest path.
+    """
     rows = moments.shape[0]
     cols = moments.shape[1]
-    gx = ux + h * kx
-    gy = uy + h * ky
-    gx -= cols * math.floor(gx * (1.0 / cols))
-    gy -= rows * math.floor(gy * (1.0 / rows))
-    gx -= 0.5  # sample between cell centres
-    gy -= 0.5
-    fx0 = math.floor(gx)
-    fy0 = math.floor(gy)
-    ax = gx - fx0
-    ay = gy - fy0
-    c0 = int(fx0)
-    r0 = int(fy0)
-    if c0 < 0:
-        c0 += cols
-    elif c0 >= cols:
-        c0 -= cols
-    if r0 < 0:
-        r0 += rows
-    elif r0 >= rows:
-        r0 -= rows
-    c1 = c0 + 1 if c0 + 1 < cols else 0
-    r1 = r0 + 1 if r0 + 1 < rows else 0
-    w00 = (1.0 - ax) * (1.0 - ay)
-    w01 = ax * (1.0 - ay)
-    w10 = (1.0 - ax) * ay
-    w11 = ax * ay
-    m00 = moments[r0, c0, 0]
-    m01 = moments[r0, c1, 0]
-    m10 = moments[r1, c0, 0]
-    m11 = moments[r1, c1, 0]
-    mu = w00 * m00 + w01 * m01 + w10 * m10 + w11 * m11
+    one = np.float32(1.0)
+    gx = ux + h * kx - np.float32(0.5)  # between cell centres
+    gy = uy + h * ky - np.float32(0.5)
+    ix = int(math.floor(gx))
+    iy = int(math.floor(gy))
+    ax = gx - ix
+    ay = gy - iy
+    if ix < 0 or ix >= cols:  # the tile repeats: wrap (rarely needed, so behind a branch)
+        ix %= cols
+    if iy < 0 or iy >= rows:
+        iy %= rows
+    ix1 = ix + 1 if ix + 1 < cols else 0
+    iy1 = iy + 1 if iy + 1 < rows else 0
+    m00 = moments[iy, ix, 0]
+    m01 = moments[iy, ix1, 0]
+    m10 = moments[iy1, ix, 0]
+    m11 = moments[iy1, ix1, 0]
+    mu = (one - ay) * ((one - ax) * m00 + ax * m01) + ay * ((one - ax) * m10 + ax * m11)
     d = h * inv_wz - bias
     if d <= mu:
-        return 1.0
+        return one
     # Variance of the filtered distribution: mean of the cell variances plus the spread of means.
-    var = (w00 * (moments[r0, c0, 1] + (m00 - mu) ** 2) + w01 * (moments[r0, c1, 1] + (m01 - mu) ** 2)
-           + w10 * (moments[r1, c0, 1] + (m10 - mu) ** 2) + w11 * (moments[r1, c1, 1] + (m11 - mu) ** 2))
+    w00 = (one - ax) * (one - ay)
+    w01 = ax * (one - ay)
+    w10 = (one - ax) * ay
+    w11 = ax * ay
+    var = (w00 * (moments[iy, ix, 1] + (m00 - mu) ** 2) + w01 * (moments[iy, ix1, 1] + (m01 - mu) ** 2)
+           + w10 * (moments[iy1, ix, 1] + (m10 - mu) ** 2) + w11 * (moments[iy1, ix1, 1] + (m11 - mu) ** 2))
     var = max(var, min_var)
     delta = d - mu
     p = var / (var + delta * delta)
-    p = (p - LIGHT_BLEED_REDUCTION) / (1.0 - LIGHT_BLEED_REDUCTION)
-    return min(max(p, 0.0), 1.0)
+    p = (p - np.float32(LIGHT_BLEED_REDUCTION)) * np.float32(1.0 / (1.0 - LIGHT_BLEED_REDUCTION))
+    return min(max(p, np.float32(0.0)), one)
