@@ -15,24 +15,31 @@ from numba import njit, prange
 HALF_VECTOR_EPS = 1e-12
 
 
+# Constants are float32 so that the kernels' float32 arithmetic stays float32 (a float64 constant
+# would promote it); float64 callers lose nothing that matters at BTF precision.
+PI = np.float32(math.pi)
+ONE = np.float32(1.0)
+TWO = np.float32(2.0)
+HALF = np.float32(0.5)
+
+
 @njit(inline="always", cache=True)
 def ggx_d(n_dot_h, alpha2):
     """GGX normal distribution D(h) for alpha^2."""
-    c2 = n_dot_h * n_dot_h
-    den = c2 * (alpha2 - 1.0) + 1.0
-    return alpha2 / (math.pi * den * den)
+    den = n_dot_h * n_dot_h * (alpha2 - ONE) + ONE
+    return alpha2 / (PI * den * den)
 
 
 @njit(inline="always", cache=True)
 def smith_g1(n_dot_w, alpha2):
     """Smith masking G1 for GGX: 2 cos / (cos + sqrt(alpha^2 + (1 - alpha^2) cos^2))."""
-    return 2.0 * n_dot_w / (n_dot_w + math.sqrt(alpha2 + (1.0 - alpha2) * n_dot_w * n_dot_w))
+    return TWO * n_dot_w / (n_dot_w + np.sqrt(alpha2 + (ONE - alpha2) * n_dot_w * n_dot_w))
 
 
 @njit(inline="always", cache=True)
 def view_specular_factor(n_dot_wo, alpha2):
     """G1(wo) / (4 cos_o), written so that it stays finite as cos_o -> 0."""
-    return 0.5 / (n_dot_wo + math.sqrt(alpha2 + (1.0 - alpha2) * n_dot_wo * n_dot_wo))
+    return HALF / (n_dot_wo + np.sqrt(alpha2 + (ONE - alpha2) * n_dot_wo * n_dot_wo))
 
 
 @njit(inline="always", cache=True)
@@ -50,11 +57,11 @@ def half_vector_terms(wo_dot_wi):
 
 @njit(inline="always", cache=True)
 def specular_common(n_dot_wi, n_dot_wo, inv_len, alpha2, spec_o):
-    """pi * D(h) * G1(wi) * G1(wo) / (4 cos_o); multiply by F per channel for pi f_spec cos_i."""
+    """pi * D(h) * G1(wi) * G1(wo) / (4 cos_o); multiply by F per channel for pi f_spec cos_i.
+    Branch-free (0 when h is below the surface) so that loops over points vectorise."""
     n_dot_h = (n_dot_wi + n_dot_wo) * inv_len
-    if n_dot_h <= 0.0:
-        return 0.0
-    return math.pi * ggx_d(n_dot_h, alpha2) * smith_g1(n_dot_wi, alpha2) * spec_o
+    value = PI * ggx_d(n_dot_h, alpha2) * smith_g1(n_dot_wi, alpha2) * spec_o
+    return value if n_dot_h > 0 else value * 0
 
 
 @njit(cache=True)

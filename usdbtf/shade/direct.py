@@ -103,16 +103,16 @@ def shade_view(view: ViewSamples, wo: np.ndarray, lights: np.ndarray, samples_pe
 
 @njit(parallel=True, cache=True, boundscheck=False, fastmath=True, error_model="numpy")
 def _direct_kernel(rec, lights, pairs, light_consts, spp2, block, use_maps, moments, visibility, out):
-    """For each block of texels (parallel) and each light: visibility of every sample (a map lookup
-    with an early exit, scalar), then the BRDF (branch-free, so that it vectorises), then the
-    texel averages."""
+    """For each block of texels (parallel) and each light: the visibility of every sample, then the
+    BRDF, then the texel averages. The two sample loops are branch-free so that they vectorise."""
     n_lights = lights.shape[0]
     n_texels = out.shape[1]
     n_blocks = (n_texels + block - 1) // block
     inv_spp2 = np.float32(1.0 / spp2)
-    map_step = 1 if use_maps else 0
     zero = np.float32(0.0)
     one = np.float32(1.0)
+    rows = moments.shape[1]
+    cols = moments.shape[2]
     for b in prange(n_blocks):
         t0 = b * block
         t1 = min(t0 + block, n_texels)
@@ -131,16 +131,17 @@ def _direct_kernel(rec, lights, pairs, light_consts, spp2, block, use_maps, mome
             kx, ky, inv_wz = light_consts[i, 0], light_consts[i, 1], light_consts[i, 2]
             bias, min_var = light_consts[i, 3], light_consts[i, 4]
             inv_len, c5 = pairs[i, 0], pairs[i, 1]
-            light_map = moments[i * map_step]
-            # Light visibility (0 where the light is behind the surface or the ray escaped).
-            for k in range(ns):
-                ndl = nx[k] * wx + ny[k] * wy + nz[k] * wz
-                if ndl <= zero or flags[k] == zero:
-                    vis[k] = zero
-                elif use_maps:
-                    vis[k] = vsm_visibility(ux[k], uy[k], hh[k], kx, ky, inv_wz, bias, min_var, light_map)
-                else:
-                    vis[k] = visibility[i, s0 + k]
+            # Light visibility, 0 where the light is behind the surface or the ray escaped.
+            if use_maps:
+                light_map = moments[i].ravel()
+                for k in range(ns):
+                    v = vsm_visibility(ux[k], uy[k], hh[k], kx, ky, inv_wz, bias, min_var, light_map, rows, cols)
+                    front = (nx[k] * wx + ny[k] * wy + nz[k] * wz > zero) & (flags[k] > zero)
+                    vis[k] = v if front else zero
+            else:
+                for k in range(ns):
+                    front = (nx[k] * wx + ny[k] * wy + nz[k] * wz > zero) & (flags[k] > zero)
+                    vis[k] = visibility[i, s0 + k] if front else zero
             # pi * f * cos_i * V (DESIGN section 2 in the BTF's unit).
             for k in range(ns):
                 ndl = max(nx[k] * wx + ny[k] * wy + nz[k] * wz, np.float32(1e-6))

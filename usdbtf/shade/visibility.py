@@ -57,45 +57,54 @@ class MapFrame:
         return out
 
 
-@njit(inline="always", cache=True, fastmath=True)
-def vsm_visibility(ux, uy, h, kx, ky, inv_wz, bias, min_var, moments):
+@njit(inline="always", cache=True, fastmath=True, error_model="numpy")
+def vsm_visibility(ux, uy, h, kx, ky, inv_wz, bias, min_var, moments, rows, cols):
     """Fraction of light reaching a point (ux, uy cells; h metres below the plane) from one
-    direction's map `moments` (rows, cols, 2) = (mean, variance) of depth, periodic.
+    direction's map: `moments` is its (rows, cols, 2) [mean, variance] array, flattened.
 
-    Arguments are float32, and so is the arithmetic: a lookup is on the bake's hottest path.
+    float32 and branch-free (selects, no early exit) so that a loop over points vectorises with
+    gathers: this is the bake's hottest path.
     """
-    rows = moments.shape[0]
-    cols = moments.shape[1]
     one = np.float32(1.0)
-    gx = ux + h * kx - np.float32(0.5)  # between cell centres
-    gy = uy + h * ky - np.float32(0.5)
-    ix = int(math.floor(gx))
-    iy = int(math.floor(gy))
-    ax = gx - ix
-    ay = gy - iy
-    if ix < 0 or ix >= cols:  # the tile repeats: wrap (rarely needed, so behind a branch)
-        ix %= cols
-    if iy < 0 or iy >= rows:
-        iy %= rows
-    ix1 = ix + 1 if ix + 1 < cols else 0
-    iy1 = iy + 1 if iy + 1 < rows else 0
-    m00 = moments[iy, ix, 0]
-    m01 = moments[iy, ix1, 0]
-    m10 = moments[iy1, ix, 0]
-    m11 = moments[iy1, ix1, 0]
-    mu = (one - ay) * ((one - ax) * m00 + ax * m01) + ay * ((one - ax) * m10 + ax * m11)
-    d = h * inv_wz - bias
-    if d <= mu:
-        return one
-    # Variance of the filtered distribution: mean of the cell variances plus the spread of means.
+    zero = np.float32(0.0)
+    gx = ux + h * kx
+    gy = uy + h * ky
+    # The tile repeats: wrap into the map, then sample between cell centres.
+    gx = gx - np.float32(cols) * np.floor(gx * np.float32(1.0 / cols)) - np.float32(0.5)
+    gy = gy - np.float32(rows) * np.floor(gy * np.float32(1.0 / rows)) - np.float32(0.5)
+    fx = np.floor(gx)
+    fy = np.floor(gy)
+    ax = gx - fx
+    ay = gy - fy
+    ix = np.int32(fx)
+    iy = np.int32(fy)
+    ix = ix + np.int32(cols) * (ix < 0)
+    iy = iy + np.int32(rows) * (iy < 0)
+    ix1 = ix + np.int32(1)
+    iy1 = iy + np.int32(1)
+    ix1 = ix1 * (ix1 < cols)
+    iy1 = iy1 * (iy1 < rows)
+    row0 = iy * np.int32(2 * cols)
+    row1 = iy1 * np.int32(2 * cols)
+    i00 = row0 + 2 * ix
+    i01 = row0 + 2 * ix1
+    i10 = row1 + 2 * ix
+    i11 = row1 + 2 * ix1
+    m00 = moments[i00]
+    m01 = moments[i01]
+    m10 = moments[i10]
+    m11 = moments[i11]
     w00 = (one - ax) * (one - ay)
     w01 = ax * (one - ay)
     w10 = (one - ax) * ay
     w11 = ax * ay
-    var = (w00 * (moments[iy, ix, 1] + (m00 - mu) ** 2) + w01 * (moments[iy, ix1, 1] + (m01 - mu) ** 2)
-           + w10 * (moments[iy1, ix, 1] + (m10 - mu) ** 2) + w11 * (moments[iy1, ix1, 1] + (m11 - mu) ** 2))
+    mu = w00 * m00 + w01 * m01 + w10 * m10 + w11 * m11
+    # Variance of the filtered distribution: mean of the cell variances plus the spread of means.
+    var = (w00 * (moments[i00 + 1] + (m00 - mu) ** 2) + w01 * (moments[i01 + 1] + (m01 - mu) ** 2)
+           + w10 * (moments[i10 + 1] + (m10 - mu) ** 2) + w11 * (moments[i11 + 1] + (m11 - mu) ** 2))
     var = max(var, min_var)
-    delta = d - mu
+    # Chebyshev's bound; a point no deeper than the mean (delta = 0) gets exactly 1.
+    delta = max(h * inv_wz - bias - mu, zero)
     p = var / (var + delta * delta)
     p = (p - np.float32(LIGHT_BLEED_REDUCTION)) * np.float32(1.0 / (1.0 - LIGHT_BLEED_REDUCTION))
-    return min(max(p, np.float32(0.0)), one)
+    return min(max(p, zero), one)
