@@ -54,6 +54,7 @@ def main() -> int:
         "primary_rays_per_second_M": round(summary["primary_rays_per_second"] / 1e6, 2),
         "evaluations": summary["evaluations"],
         "evaluations_per_second_M": round(summary["evaluations_per_second"] / 1e6, 1),
+        "kernel_evaluations_per_second_M": round(summary["kernel_evaluations_per_second"] / 1e6, 1),
         "peak_memory_GB": round(peak / 1e9, 2), "raw_GB": round(summary["raw_bytes"] / 1e9, 2),
         "cpus": os.cpu_count(),
     }

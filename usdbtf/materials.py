@@ -170,12 +170,15 @@ def evaluate_materials(materials: list[Material], material_of_tri: np.ndarray, s
             diffuse[sel] = interpolate_corners(color_corners[tri[sel]], b1[sel], b2[sel])
             continue
         kd = _evaluate_input(m.diffuse, st, len(sel), 3)
-        metallic = np.clip(_evaluate_input(m.metallic, st, len(sel), 1)[:, 0], 0.0, 1.0)
         rough = np.clip(_evaluate_input(m.roughness, st, len(sel), 1)[:, 0], MIN_ROUGHNESS, 1.0)
-        diffuse[sel] = (1.0 - metallic)[:, None] * kd
         if m.use_specular_workflow:
+            # UsdPreviewSurface: metallic is an input of the metallic workflow only; with
+            # useSpecularWorkflow = 1 it is ignored (kd is not darkened by an authored metallic).
+            diffuse[sel] = kd
             f0[sel] = _evaluate_input(m.specular, st, len(sel), 3)
         else:
+            metallic = np.clip(_evaluate_input(m.metallic, st, len(sel), 1)[:, 0], 0.0, 1.0)
+            diffuse[sel] = (1.0 - metallic)[:, None] * kd
             f0[sel] = DIELECTRIC_F0 * (1.0 - metallic)[:, None] + kd * metallic[:, None]
         alpha[sel] = rough * rough
         specular[sel] = True

@@ -94,13 +94,15 @@ def precompute(scene: TileScene, tracer: PeriodicTracer, settings: BakeSettings,
 def shade_direct(scene: TileScene, tracer: PeriodicTracer, settings: BakeSettings, pre: Precomputed,
                  writer: RawStoreWriter, progress: Progress = _no_progress) -> int:
     """Direct light for every (view, light) pair, written to the raw store one view group at a
-    time. Returns the number of (hit point x light) evaluations."""
+    time. Returns the number of (hit point x light) evaluations and the seconds spent in the
+    shading kernel itself (the rest is preparing hit points and writing the store)."""
     grid = pre.grid
     dirs = settings.directions.vectors
     lay = writer.layout
     face_normals = scene.face_normals()
     frame = map_frame(grid)
     evaluations = 0
+    kernel_seconds = 0.0
     done = 0
     for g in range(lay.view_groups):
         views = lay.view_range(g)
@@ -109,16 +111,19 @@ def shade_direct(scene: TileScene, tracer: PeriodicTracer, settings: BakeSetting
             view = prepare_view(scene, face_normals, np.asarray(pre.hit_tri[o]), np.asarray(pre.hit_b1[o]),
                                 np.asarray(pre.hit_b2[o]), dirs[o])
             if settings.shadows == "exact":
-                values = shade_view(view, dirs[o], dirs, grid.samples_per_texel, frame,
-                                    visibility=exact_visibility(tracer, view, dirs))
+                visibility = exact_visibility(tracer, view, dirs)
+                t = time.perf_counter()
+                values = shade_view(view, dirs[o], dirs, grid.samples_per_texel, frame, visibility=visibility)
             else:
+                t = time.perf_counter()
                 values = shade_view(view, dirs[o], dirs, grid.samples_per_texel, frame, moments=pre.moments)
+            kernel_seconds += time.perf_counter() - t
             group[:, :, k] = values.transpose(1, 0, 2).reshape(grid.height, grid.width, len(dirs), 3)
             evaluations += int(view.valid.sum()) * len(dirs)
             done += 1
             progress("shade", done, len(dirs))
         writer.write_view_group(g, group)
-    return evaluations
+    return evaluations, kernel_seconds
 
 
 def bake(stage_path: str, out: str | Path | None = None, settings: BakeSettings | None = None, *,
@@ -162,7 +167,7 @@ def bake(stage_path: str, out: str | Path | None = None, settings: BakeSettings 
         n_dirs = len(settings.directions)
         writer = RawStoreWriter(work / RAW_DIR, plan_layout(h, w, n_dirs, n_dirs))
         t = time.perf_counter()
-        evaluations = shade_direct(scene, tracer, settings, pre, writer, progress)
+        evaluations, kernel_seconds = shade_direct(scene, tracer, settings, pre, writer, progress)
         timings["shade"] = time.perf_counter() - t
 
         t = time.perf_counter()
@@ -201,6 +206,7 @@ def bake(stage_path: str, out: str | Path | None = None, settings: BakeSettings 
         "seconds": {k: round(v, 3) for k, v in timings.items()},
         "primary_rays_per_second": primary_rays / max(trace_seconds, 1e-9),
         "evaluations_per_second": evaluations / max(timings["shade"], 1e-9),
+        "kernel_evaluations_per_second": evaluations / max(kernel_seconds, 1e-9),
         "raw_bytes": raw_bytes, "vmf_bytes": (final_dir / VMF_FILE).stat().st_size,
         "peak_memory_bytes": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024,
         "warnings": scene.warnings,

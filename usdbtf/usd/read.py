@@ -162,7 +162,11 @@ class _TileReader:
         prim = inst.GetPrim()
         protos = inst.GetPrototypesRel().GetTargets()
         try:
-            xforms = inst.ComputeInstanceTransformsAtTime(self.time, self.time)
+            # The mask (invisibleIds, inactiveIds) is applied below, to the transforms and the
+            # protoIndices alike: applied by USD it would shorten the transforms only.
+            xforms = inst.ComputeInstanceTransformsAtTime(
+                self.time, self.time, UsdGeom.PointInstancer.IncludeProtoXform, UsdGeom.PointInstancer.IgnoreMask)
+            mask = np.asarray(inst.ComputeMaskAtTime(self.time), bool)
         except Tf.ErrorException as exc:
             raise InputError(f"{prim.GetPath()}: {tf_message(exc)}") from None
         indices = np.asarray(inst.GetProtoIndicesAttr().Get(self.time) or [], np.int64)
@@ -172,6 +176,8 @@ class _TileReader:
             raise InputError(f"{prim.GetPath()}: protoIndices out of range for {len(protos)} prototypes")
         instancer_world = self._matrix(self.xforms.GetLocalToWorldTransform(prim))
         inst_mats = np.array([self._matrix(m) for m in xforms]).reshape(-1, 4, 4)
+        if len(mask) == len(indices):  # an empty mask: every instance is shown
+            inst_mats, indices = inst_mats[mask], indices[mask]
         parts = []
         for k, proto_path in enumerate(protos):
             chosen = inst_mats[indices == k]
@@ -180,9 +186,7 @@ class _TileReader:
             proto = self.stage.GetPrimAtPath(proto_path)
             if not proto:
                 raise InputError(f"{prim.GetPath()}: prototype {proto_path} does not exist")
-            for mesh_prim in Usd.PrimRange(proto, Usd.TraverseInstanceProxies(Usd.PrimDefaultPredicate)):
-                if not mesh_prim.IsA(UsdGeom.Mesh):
-                    continue
+            for mesh_prim in self._prototype_meshes(proto):
                 rel, _ = self.xforms.ComputeRelativeTransform(mesh_prim, proto)
                 rel = self._matrix(rel)
                 for m in chosen:
@@ -190,6 +194,27 @@ class _TileReader:
                     if part is not None:
                         parts.append(part)
         return parts
+
+    def _prototype_meshes(self, proto: Usd.Prim) -> list[Usd.Prim]:
+        """The meshes a PointInstancer prototype draws. Prototypes are often kept under a `class`
+        or `over` prim so that ordinary traversals skip them, so abstract and undefined prims are
+        traversed here; visibility and purpose count from the prototype root down (what lies
+        above it is not part of the instance)."""
+        meshes = []
+        it = iter(Usd.PrimRange(proto, Usd.TraverseInstanceProxies(Usd.PrimIsActive & Usd.PrimIsLoaded)))
+        for p in it:
+            img = UsdGeom.Imageable(p)
+            if img:
+                vis = img.GetVisibilityAttr().Get(self.time)
+                purpose = img.GetPurposeAttr()
+                if vis == UsdGeom.Tokens.invisible or (
+                        purpose.HasAuthoredValue() and purpose.Get(self.time) not in (UsdGeom.Tokens.default_,
+                                                                                      UsdGeom.Tokens.render)):
+                    it.PruneChildren()
+                    continue
+            if p.IsA(UsdGeom.Mesh):
+                meshes.append(p)
+        return meshes
 
     # -- meshes ------------------------------------------------------------------------------
 
@@ -324,14 +349,16 @@ class _TileReader:
     # -- materials ---------------------------------------------------------------------------
 
     def _face_materials(self, mesh: UsdGeom.Mesh, n_faces: int, has_color: bool) -> np.ndarray:
+        # usdbtf evaluates UsdPreviewSurface, so it asks for the `preview` binding, which
+        # UsdShade falls back to the all-purpose binding for (as Hydra's preview renderer does).
         binding = UsdShade.MaterialBindingAPI(mesh.GetPrim())
-        default = self._material_for(binding.ComputeBoundMaterial()[0], mesh)
+        default = self._material_for(binding.ComputeBoundMaterial(UsdShade.Tokens.preview)[0], mesh)
         per_face = np.full(n_faces, default, np.int64)
         for subset in UsdShade.MaterialBindingAPI(mesh.GetPrim()).GetMaterialBindSubsets():
             faces = np.asarray(subset.GetIndicesAttr().Get(self.time) or [], np.int64)
             if len(faces) and (faces.min() < 0 or faces.max() >= n_faces):
                 raise InputError(f"{subset.GetPrim().GetPath()}: GeomSubset indices out of range for {n_faces} faces")
-            mat = UsdShade.MaterialBindingAPI(subset.GetPrim()).ComputeBoundMaterial()[0]
+            mat = UsdShade.MaterialBindingAPI(subset.GetPrim()).ComputeBoundMaterial(UsdShade.Tokens.preview)[0]
             if mat:
                 per_face[faces] = self._material_for(mat, mesh)
         return per_face
@@ -358,32 +385,59 @@ class _TileReader:
         for key, width in (("diffuseColor", 3), ("specularColor", 3), ("metallic", 1), ("roughness", 1),
                            ("opacity", 1)):
             values[key] = self._input(shader, key, width)
-        use_spec = shader.GetInput("useSpecularWorkflow")
-        threshold = shader.GetInput("opacityThreshold")
+        use_spec = self._constant(shader, "useSpecularWorkflow")
+        threshold = self._constant(shader, "opacityThreshold")
         return Material(
             name=name, diffuse=values["diffuseColor"], specular=values["specularColor"],
             metallic=values["metallic"], roughness=values["roughness"], opacity=values["opacity"],
-            use_specular_workflow=bool(use_spec and use_spec.Get(self.time)),
-            opacity_threshold=float(threshold.Get(self.time)) if threshold and threshold.Get(self.time) is not None else 0.0)
+            use_specular_workflow=bool(use_spec is not None and use_spec[0]),
+            opacity_threshold=float(threshold[0]) if threshold is not None else 0.0)
 
-    def _input(self, shader: UsdShade.Shader, key: str, width: int):
-        inp = shader.GetInput(key)
-        if not inp:
-            return None
-        sources = inp.GetConnectedSources()[0]
-        if sources:
-            src = sources[0]
-            tex = UsdShade.Shader(src.source.GetPrim())
-            if tex and tex.GetIdAttr().Get() == "UsdUVTexture":
-                return self._texture(tex, str(src.sourceName), key, width)
-            self.warnings.append(f"{shader.GetPath()}.{key}: connected to an unsupported node, using its value")
-        value = inp.Get(self.time)
+    def _source(self, inp: UsdShade.Input):
+        """What feeds a shader input: ('output', UsdShade.Output) for a node's output, or
+        ('value', attribute) for a value authored on the input itself or on the Material or
+        NodeGraph interface input it is connected to; None if nothing is authored."""
+        if inp.HasConnectedSource():
+            attrs = inp.GetValueProducingAttributes(shaderOutputsOnly=False)
+            if attrs:
+                if UsdShade.Output.IsOutput(attrs[0]):
+                    return "output", UsdShade.Output(attrs[0])
+                return "value", attrs[0]
+        return ("value", inp.GetAttr()) if inp.GetAttr().HasAuthoredValue() else None
+
+    def _value(self, shader: UsdShade.Shader, key: str, attr) -> np.ndarray | None:
+        value = attr.Get(self.time)
         if value is None:
             return None
         value = np.atleast_1d(np.asarray(value, np.float32))
         if not np.all(np.isfinite(value)):
             raise InputError(f"{shader.GetPath()}.inputs:{key} is not finite")
         return value
+
+    def _constant(self, shader: UsdShade.Shader, key: str) -> np.ndarray | None:
+        inp = shader.GetInput(key)
+        source = self._source(inp) if inp else None
+        if source is None:
+            return None
+        if source[0] == "output":
+            self.warnings.append(f"{shader.GetPath()}.{key}: connected to a node, which is not supported here; "
+                                 "using its own value")
+            return self._value(shader, key, inp.GetAttr())
+        return self._value(shader, key, source[1])
+
+    def _input(self, shader: UsdShade.Shader, key: str, width: int):
+        inp = shader.GetInput(key)
+        source = self._source(inp) if inp else None
+        if source is None:
+            return None
+        kind, what = source
+        if kind == "output":
+            node = UsdShade.Shader(what.GetPrim())
+            if node and node.GetIdAttr().Get() == "UsdUVTexture":
+                return self._texture(node, str(what.GetBaseName()), key, width)
+            self.warnings.append(f"{shader.GetPath()}.{key}: connected to an unsupported node, using its value")
+            what = inp.GetAttr()
+        return self._value(shader, key, what)
 
     def _texture(self, tex: UsdShade.Shader, output: str, key: str, width: int) -> TextureInput:
         file_input = tex.GetInput("file")
