@@ -15,7 +15,7 @@ import numpy as np
 
 from .errors import InputError, UsageError, UsdbtfError
 from .precompute.hits import SampleGrid, direction_rng, sample_grid, trace_primary, trace_vmf
-from .precompute.shadows import build_shadow_map, cell_depths
+from .precompute.shadows import shadow_map
 from .record import BakeRecord
 from .scene import TileScene
 from .settings import BakeSettings
@@ -44,7 +44,7 @@ class Precomputed:
     hit_tri: np.ndarray  # (D, N) int32, memory-mapped scratch
     hit_b1: np.ndarray  # (D, N) float32
     hit_b2: np.ndarray  # (D, N) float32
-    moments: np.ndarray  # (D, rows, cols, 2) float32 variance shadow maps: depth mean, variance
+    shadow_maps: np.ndarray  # (D, rows, cols) float32 depth per cell (variance shadow maps)
     vmf: np.ndarray  # (D, H, W) float32
     primary_rays: int  # rays cast: jittered samples plus texel-centre VMF rays, all directions
     trace_seconds: float  # time spent casting them (the rest of precompute builds shadow maps)
@@ -76,7 +76,7 @@ def precompute(scene: TileScene, tracer: PeriodicTracer, settings: BakeSettings,
     mm = lambda name, dtype: np.lib.format.open_memmap(scratch / name, "w+", dtype, (n_dirs, n))  # noqa: E731
     tri, b1, b2 = mm("tri.npy", np.int32), mm("b1.npy", np.float32), mm("b2.npy", np.float32)
     rows, cols = grid.map_shape
-    moments = np.empty((n_dirs, rows, cols, 2), np.float32)
+    maps = np.empty((n_dirs, rows, cols), np.float32)
     vmf = np.empty((n_dirs, h, w), np.float32)
     face_normals = scene.face_normals()
     trace_seconds = 0.0
@@ -86,9 +86,9 @@ def precompute(scene: TileScene, tracer: PeriodicTracer, settings: BakeSettings,
         vmf[d] = trace_vmf(tracer, grid, wd)
         trace_seconds += time.perf_counter() - t
         tri[d], b1[d], b2[d] = hits.tri, hits.b1, hits.b2
-        moments[d] = build_shadow_map(cell_depths(scene, grid, hits, wd, face_normals))
+        maps[d] = shadow_map(scene, grid, hits, wd, face_normals)
         progress("precompute", d + 1, n_dirs)
-    return Precomputed(grid, tri, b1, b2, moments, vmf, n_dirs * (n + w * h), trace_seconds)
+    return Precomputed(grid, tri, b1, b2, maps, vmf, n_dirs * (n + w * h), trace_seconds)
 
 
 def shade_direct(scene: TileScene, tracer: PeriodicTracer, settings: BakeSettings, pre: Precomputed,
@@ -116,7 +116,7 @@ def shade_direct(scene: TileScene, tracer: PeriodicTracer, settings: BakeSetting
                 values = shade_view(view, dirs[o], dirs, grid.samples_per_texel, frame, visibility=visibility)
             else:
                 t = time.perf_counter()
-                values = shade_view(view, dirs[o], dirs, grid.samples_per_texel, frame, moments=pre.moments)
+                values = shade_view(view, dirs[o], dirs, grid.samples_per_texel, frame, shadow_maps=pre.shadow_maps)
             kernel_seconds += time.perf_counter() - t
             group[:, :, k] = values.transpose(1, 0, 2).reshape(grid.height, grid.width, len(dirs), 3)
             evaluations += int(view.valid.sum()) * len(dirs)

@@ -42,7 +42,9 @@ class Hits:
 
 
 def thread_count() -> int:
-    return max(1, min(os.cpu_count() or 1, int(os.environ.get("USDBTF_THREADS", "0")) or (os.cpu_count() or 1)))
+    """Threads for ray casting: USDBTF_THREADS if set, else every CPU."""
+    cpus = os.cpu_count() or 1
+    return max(1, min(cpus, int(os.environ.get("USDBTF_THREADS", "0")) or cpus))
 
 
 class PeriodicTracer:
@@ -104,6 +106,9 @@ class PeriodicTracer:
         return self._trace(origins, directions, t_max, closest=False).tri >= 0
 
     def _trace(self, origins, directions, t_max, closest: bool) -> Hits:
+        # An occluder with a textured cut-out may be transparent where it is hit: find out from
+        # closest hits.
+        closest = closest or self._has_textured_cutout
         n = len(origins)
         o = np.array(origins, np.float64).reshape(n, 3)
         d = np.array(directions, np.float64).reshape(n, 3)
@@ -186,10 +191,9 @@ class PeriodicTracer:
         return t_exit, axis, sign
 
     def _run(self, o, d, t_seg, closest: bool):
+        """One embree query over rays split across threads (embree releases the GIL).
+        Returns (prim, b1, b2, t_hit); occlusion queries report prim 0 for any occluder."""
         n = len(o)
-        if n == 0:
-            empty = np.zeros(0, np.float32)
-            return np.zeros(0, np.int32), empty, empty, np.zeros(0)
         chunks = 1 if self._pool is None else max(1, min(self.threads, n // MIN_RAYS_PER_THREAD))
         bounds = np.linspace(0, n, chunks + 1).astype(int)
         o32 = (o - np.r_[self.origin, 0.0]).astype(np.float32)
@@ -200,35 +204,11 @@ class PeriodicTracer:
             s = slice(bounds[k], bounds[k + 1])
             if closest:
                 r = self._embree.run(o32[s], d32[s], dists=tfar[s].copy(), output=1)
-                return r["primID"], r["geomID"], r["u"], r["v"], r["tfar"]
-            occ = self._embree.run(o32[s], d32[s], dists=tfar[s].copy(), query="OCCLUDED")
-            prim = np.where(np.asarray(occ) >= 0, 0, -1).astype(np.int32)
-            zero = np.zeros(len(prim), np.float32)
-            return prim, prim, zero, zero, tfar[s]
+                return r["primID"], r["u"], r["v"], r["tfar"]
+            occ = np.asarray(self._embree.run(o32[s], d32[s], dists=tfar[s].copy(), query="OCCLUDED"))
+            zero = np.zeros(len(occ), np.float32)
+            return np.where(occ >= 0, 0, -1), zero, zero, tfar[s]
 
         results = list(self._pool.map(job, range(chunks))) if chunks > 1 else [job(0)]
-        prim = np.concatenate([r[0] for r in results]).astype(np.int32)
-        u = np.concatenate([r[2] for r in results]).astype(np.float32)
-        v = np.concatenate([r[3] for r in results]).astype(np.float32)
-        t_hit = np.concatenate([r[4] for r in results]).astype(np.float64)
-        if not closest:
-            # Occlusion reports no triangle; any occluder counts (cut-outs are closest-hit only).
-            prim = np.where(prim >= 0, 0, -1).astype(np.int32)
-            if self._has_textured_cutout:
-                return self._occlusion_via_closest(o, d, t_seg, prim)
-        return prim, u, v, t_hit
-
-    def _occlusion_via_closest(self, o, d, t_seg, prim):
-        # With textured cut-outs an occluder may be transparent: resolve with closest hits.
-        rows = np.nonzero(prim >= 0)[0]
-        p2, u2, v2, t2 = self._run_closest(o[rows], d[rows], t_seg[rows])
-        out_prim = np.full(len(prim), -1, np.int32)
-        out_prim[rows] = p2
-        u = np.zeros(len(prim), np.float32)
-        v = np.zeros(len(prim), np.float32)
-        t = np.full(len(prim), np.inf)
-        u[rows], v[rows], t[rows] = u2, v2, t2
-        return out_prim, u, v, t
-
-    def _run_closest(self, o, d, t_seg):
-        return self._run(o, d, t_seg, closest=True)
+        prim, u, v, t_hit = (np.concatenate([r[k] for r in results]) for k in range(4))
+        return prim.astype(np.int32), u.astype(np.float32), v.astype(np.float32), t_hit.astype(np.float64)

@@ -2,7 +2,7 @@
 
 Each shadow-map cell holds the depth of its sample along -w, moved to the cell centre along the
 hit's tangent plane (so jitter adds no noise on planar facets); the first two moments are
-filtered with a periodic binomial kernel and stored as mean and variance.
+formed by the bilinear lookup (usdbtf.shade.visibility).
 """
 
 from __future__ import annotations
@@ -27,9 +27,16 @@ def escape_depth(scene: TileScene, direction: np.ndarray) -> float:
     return float(2.0 * depth / max(float(direction[2]), 1e-3))
 
 
-def cell_depths(scene: TileScene, grid: SampleGrid, hits: PrimaryHits, direction: np.ndarray,
-                face_normals: np.ndarray) -> np.ndarray:
-    """(rows, cols) float64 depth of each cell's sample, moved to the cell centre."""
+def shadow_map(scene: TileScene, grid: SampleGrid, hits: PrimaryHits, direction: np.ndarray,
+               face_normals: np.ndarray) -> np.ndarray:
+    """The shadow map of one direction: (rows, cols) float32 depth of each cell's sample, moved to
+    the cell centre, in metres.
+
+    Each cell holds one sample, so its second moment is the square of its depth and need not be
+    stored: the lookup forms both moments over its bilinear footprint. (A [1 2 1] prefilter of the
+    moments was tried and removed: on a block tile it raised the mean error against exact shadow
+    rays by about 40 %, all of it false shadowing next to depth steps.)
+    """
     w = np.asarray(direction, np.float64)
     depth = np.where(hits.tri >= 0, hits.depth, escape_depth(scene, w))
     hit = np.nonzero(hits.tri >= 0)[0]
@@ -44,20 +51,6 @@ def cell_depths(scene: TileScene, grid: SampleGrid, hits: PrimaryHits, direction
         depth[hit[ok]] += correction[ok]
     rows, cols = grid.map_shape
     row, col = grid.cell_index()
-    out = np.empty((rows, cols))
+    out = np.empty((rows, cols), np.float32)
     out[row, col] = depth
     return out
-
-
-def _binomial_periodic(a: np.ndarray) -> np.ndarray:
-    """Separable [1, 2, 1] / 4 filter with periodic wrap (the tile repeats)."""
-    a = 0.25 * (np.roll(a, 1, axis=0) + 2.0 * a + np.roll(a, -1, axis=0))
-    return 0.25 * (np.roll(a, 1, axis=1) + 2.0 * a + np.roll(a, -1, axis=1))
-
-
-def build_shadow_map(depths: np.ndarray) -> np.ndarray:
-    """Filtered moments of a (rows, cols) depth map: (rows, cols, 2) float32 [mean, variance] in
-    metres and square metres (the variance is formed in float64, where it does not cancel)."""
-    m1 = _binomial_periodic(depths)
-    m2 = _binomial_periodic(depths * depths)
-    return np.stack([m1, np.maximum(m2 - m1 * m1, 0.0)], axis=-1).astype(np.float32)

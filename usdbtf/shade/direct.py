@@ -79,11 +79,11 @@ def pack_view(view: ViewSamples, frame: MapFrame) -> np.ndarray:
 
 
 def shade_view(view: ViewSamples, wo: np.ndarray, lights: np.ndarray, samples_per_texel: int,
-               frame: MapFrame, *, moments: np.ndarray | None = None,
+               frame: MapFrame, *, shadow_maps: np.ndarray | None = None,
                visibility: np.ndarray | None = None) -> np.ndarray:
     """BTF values of one view for all lights: (D_lights, texels, 3) float32.
 
-    Light visibility comes from the variance shadow maps `moments` (D, rows, cols, 2) placed by
+    Light visibility comes from the variance shadow maps `shadow_maps` (D, rows, cols) placed by
     `frame`, or from `visibility` (D, N) in [0, 1] (exact shadow rays).
     """
     n_texels = len(view.valid) // samples_per_texel
@@ -92,17 +92,17 @@ def shade_view(view: ViewSamples, wo: np.ndarray, lights: np.ndarray, samples_pe
     if use_maps:
         visibility = np.zeros((1, 1), np.float32)
     else:
-        moments = np.zeros((1, 1, 1, 2), np.float32)
+        shadow_maps = np.zeros((1, 1, 1), np.float32)
     wo = np.asarray(wo, np.float64)
     lights = np.ascontiguousarray(lights, np.float64)
     _direct_kernel(pack_view(view, frame), lights.astype(np.float32), pair_terms(wo, lights),
-                   frame.light_constants(lights), samples_per_texel, BLOCK_TEXELS, use_maps, moments,
+                   frame.light_constants(lights), samples_per_texel, BLOCK_TEXELS, use_maps, shadow_maps,
                    np.ascontiguousarray(visibility, np.float32), out)
     return out
 
 
 @njit(parallel=True, cache=True, boundscheck=False, fastmath=True, error_model="numpy")
-def _direct_kernel(rec, lights, pairs, light_consts, spp2, block, use_maps, moments, visibility, out):
+def _direct_kernel(rec, lights, pairs, light_consts, spp2, block, use_maps, shadow_maps, visibility, out):
     """For each block of texels (parallel) and each light: the visibility of every sample, then the
     BRDF, then the texel averages. The two sample loops are branch-free so that they vectorise."""
     n_lights = lights.shape[0]
@@ -111,8 +111,8 @@ def _direct_kernel(rec, lights, pairs, light_consts, spp2, block, use_maps, mome
     inv_spp2 = np.float32(1.0 / spp2)
     zero = np.float32(0.0)
     one = np.float32(1.0)
-    rows = moments.shape[1]
-    cols = moments.shape[2]
+    rows = shadow_maps.shape[1]
+    cols = shadow_maps.shape[2]
     for b in prange(n_blocks):
         t0 = b * block
         t1 = min(t0 + block, n_texels)
@@ -133,7 +133,7 @@ def _direct_kernel(rec, lights, pairs, light_consts, spp2, block, use_maps, mome
             inv_len, c5 = pairs[i, 0], pairs[i, 1]
             # Light visibility, 0 where the light is behind the surface or the ray escaped.
             if use_maps:
-                light_map = moments[i].ravel()
+                light_map = shadow_maps[i].ravel()
                 for k in range(ns):
                     v = vsm_visibility(ux[k], uy[k], hh[k], kx, ky, inv_wz, bias, min_var, light_map, rows, cols)
                     front = (nx[k] * wx + ny[k] * wy + nz[k] * wz > zero) & (flags[k] > zero)

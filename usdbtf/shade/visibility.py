@@ -58,9 +58,9 @@ class MapFrame:
 
 
 @njit(inline="always", cache=True, fastmath=True, error_model="numpy")
-def vsm_visibility(ux, uy, h, kx, ky, inv_wz, bias, min_var, moments, rows, cols):
+def vsm_visibility(ux, uy, h, kx, ky, inv_wz, bias, min_var, depths, rows, cols):
     """Fraction of light reaching a point (ux, uy cells; h metres below the plane) from one
-    direction's map: `moments` is its (rows, cols, 2) [mean, variance] array, flattened.
+    direction's shadow map, `depths` = its (rows, cols) cells flattened.
 
     float32 and branch-free (selects, no early exit) so that a loop over points vectorises with
     gathers: this is the bake's hottest path.
@@ -84,24 +84,20 @@ def vsm_visibility(ux, uy, h, kx, ky, inv_wz, bias, min_var, moments, rows, cols
     iy1 = iy + np.int32(1)
     ix1 = ix1 * (ix1 < cols)
     iy1 = iy1 * (iy1 < rows)
-    row0 = iy * np.int32(2 * cols)
-    row1 = iy1 * np.int32(2 * cols)
-    i00 = row0 + 2 * ix
-    i01 = row0 + 2 * ix1
-    i10 = row1 + 2 * ix
-    i11 = row1 + 2 * ix1
-    m00 = moments[i00]
-    m01 = moments[i01]
-    m10 = moments[i10]
-    m11 = moments[i11]
+    row0 = iy * np.int32(cols)
+    row1 = iy1 * np.int32(cols)
+    d00 = depths[row0 + ix]
+    d01 = depths[row0 + ix1]
+    d10 = depths[row1 + ix]
+    d11 = depths[row1 + ix1]
     w00 = (one - ax) * (one - ay)
     w01 = ax * (one - ay)
     w10 = (one - ax) * ay
     w11 = ax * ay
-    mu = w00 * m00 + w01 * m01 + w10 * m10 + w11 * m11
-    # Variance of the filtered distribution: mean of the cell variances plus the spread of means.
-    var = (w00 * (moments[i00 + 1] + (m00 - mu) ** 2) + w01 * (moments[i01 + 1] + (m01 - mu) ** 2)
-           + w10 * (moments[i10 + 1] + (m10 - mu) ** 2) + w11 * (moments[i11 + 1] + (m11 - mu) ** 2))
+    # First two moments of the depth over the bilinear footprint (each cell holds one sample, so
+    # its own variance is 0); the variance is formed from differences, where float32 does not cancel.
+    mu = w00 * d00 + w01 * d01 + w10 * d10 + w11 * d11
+    var = w00 * (d00 - mu) ** 2 + w01 * (d01 - mu) ** 2 + w10 * (d10 - mu) ** 2 + w11 * (d11 - mu) ** 2
     var = max(var, min_var)
     # Chebyshev's bound; a point no deeper than the mean (delta = 0) gets exactly 1.
     delta = max(h * inv_wz - bias - mu, zero)
