@@ -2,8 +2,9 @@
 
     python sample_stages/regenerate.py
 
-Each stage is Z-up, in metres, with the tile as its default prim. The brick wall is kept near
-5000 triangles so the committed file stays small.
+Each stage is Z-up, in metres, with the tile as its default prim. The brick wall and the paper's
+meso-geometries (ceiling, braid, colored_bumps, leather, spheres) are kept at 3000-5000 triangles
+so the committed files stay small; leather.usda comes with its texture, leather_color.exr.
 """
 
 from __future__ import annotations
@@ -21,6 +22,11 @@ STAGES = {
     "vgroove": ("vgroove", None, 0),
     "block": ("block", None, 0),
     "brick": ("brick", 5000, 0),
+    "ceiling": ("ceiling", 4000, 0),
+    "braid": ("braid", 4000, 0),
+    "colored_bumps": ("colored_bumps", 4000, 0),
+    "leather": ("leather", 4000, 0),
+    "spheres": ("spheres", 4000, 0),
 }
 
 

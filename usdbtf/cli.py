@@ -81,7 +81,30 @@ def build_parser() -> argparse.ArgumentParser:
     i = sub.add_parser("info", help="describe a baked BTF", description="Describe the bake recorded in OUT.usda.")
     i.add_argument("bake", metavar="OUT", help="a bake layer, or OUT.usda:/Material/Path")
     i.add_argument("--json", action="store_true", help="print JSON on stdout")
+
+    _add_samples_parser(sub)
     return parser
+
+
+def _sample_listing() -> str:
+    from .samples import SAMPLE_DESCRIPTIONS
+
+    width = max(map(len, SAMPLE_DESCRIPTIONS))
+    return "\n".join(f"  {name:<{width}}  {text}" for name, text in SAMPLE_DESCRIPTIONS.items())
+
+
+def _add_samples_parser(sub) -> None:
+    s = sub.add_parser("samples", help="write a procedural, periodic sample tile as a stage",
+                       description="Generate the sample tile NAME and write it as a Z-up stage in metres\n"
+                                   "(the tile is its default prim), ready for 'usdbtf bake'.",
+                       epilog=f"samples:\n{_sample_listing()}", formatter_class=argparse.RawDescriptionHelpFormatter)
+    s.add_argument("name", metavar="NAME", nargs="?", help="the sample to write (listed below)")
+    s.add_argument("--triangles", type=_positive_int, default=None, metavar="N",
+                   help="about N triangles, within 25%% from ~1k to ~1M (default: the sample's own)")
+    s.add_argument("-o", "--output", metavar="PATH", help="output stage (default: NAME.usda in the current folder)")
+    s.add_argument("--seed", type=_non_negative_int, default=0,
+                   help="seed of the randomised samples (brick, colored_bumps, leather; default 0)")
+    s.add_argument("--list", action="store_true", help="list the samples and exit")
 
 
 class _ProgressBar:
@@ -166,12 +189,42 @@ def _cmd_info(args) -> int:
     return EXIT_OK
 
 
+def _cmd_samples(args) -> int:
+    from pathlib import Path
+
+    from .errors import InputError
+    from .samples import SAMPLES, generate
+
+    if args.list:
+        print(_sample_listing())
+        return EXIT_OK
+    if args.name is None:
+        raise UsageError("samples needs a sample NAME, or --list (see usdbtf samples --help)")
+    if args.name not in SAMPLES:
+        raise UsageError(f"unknown sample {args.name!r}; choose one of {', '.join(SAMPLES)}")
+    out = Path(args.output) if args.output else Path(f"{args.name}.usda")
+    if out.suffix not in (".usda", ".usdc", ".usd"):
+        raise UsageError(f"output must be a .usda, .usdc or .usd stage, got {out}")
+    if not out.parent.is_dir():
+        raise InputError(f"output folder {out.parent} does not exist")
+    try:
+        spec = generate(args.name, triangles=args.triangles, seed=args.seed)
+    except ValueError as exc:
+        raise UsageError(f"sample {args.name}: {exc}") from None
+    from .usd.tile_writer import write_tile_stage
+
+    write_tile_stage(out, spec)
+    sx, sy = spec.tile_size
+    print(f"wrote {out}: {spec.name}, {spec.triangle_count} triangles, tile {sx * 1000:g} x {sy * 1000:g} mm")
+    return EXIT_OK
+
+
 def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(format="usdbtf: warning: %(message)s", level=logging.WARNING, stream=sys.stderr)
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        return {"bake": _cmd_bake, "info": _cmd_info}[args.command](args)
+        return {"bake": _cmd_bake, "info": _cmd_info, "samples": _cmd_samples}[args.command](args)
     except UsdbtfError as exc:
         print(f"usdbtf: error: {exc}", file=sys.stderr)
         return exc.exit_code

@@ -46,3 +46,28 @@ def write_png(path: str, rgb: np.ndarray) -> None:
             raise InputError(f"cannot write {path}: {out.geterror()}")
     finally:
         out.close()
+
+
+def write_texture(path: str, image: np.ndarray) -> None:
+    """Write an (h, w, c) linear image unchanged (row 0 at the top): half floats for .exr, 8 bits
+    per channel (values clipped to [0, 1], no sRGB curve) for other formats."""
+    img = np.asarray(image, np.float32)
+    if img.ndim == 2:
+        img = img[..., None]
+    if img.ndim != 3 or not np.all(np.isfinite(img)):
+        raise InputError(f"cannot write {path}: expected a finite (h, w, c) image")
+    exr = str(path).lower().endswith(".exr")
+    out = oiio.ImageOutput.create(str(path))
+    if out is None:
+        raise InputError(f"cannot write {path}: {oiio.geterror()}")
+    spec = oiio.ImageSpec(img.shape[1], img.shape[0], img.shape[2], oiio.HALF if exr else oiio.UINT8)
+    if exr:
+        spec.attribute("compression", "zip")
+        pixels = img
+    else:
+        pixels = (np.clip(img, 0.0, 1.0) * 255 + 0.5).astype(np.uint8)
+    try:
+        if not out.open(str(path), spec) or not out.write_image(pixels):
+            raise InputError(f"cannot write {path}: {out.geterror()}")
+    finally:
+        out.close()

@@ -29,8 +29,12 @@ def slice_grid(btf: BTF, views: list[int], lights: list[int], border: int = 2) -
     return grid
 
 
-def write_slice_grid(btf: BTF, path: str, count: int = 4) -> None:
+def write_slice_grid(btf: BTF, path: str, count: int = 4, min_size: int = 512) -> None:
+    """Write a count x count grid of slices as a PNG, pixels repeated so that it is at least
+    `min_size` wide (a 32-texel BTF is otherwise too small to see)."""
     from .images import write_png
 
     dirs = pick_directions(btf, count)
-    write_png(path, slice_grid(btf, dirs, dirs))
+    grid = slice_grid(btf, dirs, dirs)
+    scale = max(1, -(-min_size // grid.shape[1]))
+    write_png(path, np.repeat(np.repeat(grid, scale, axis=0), scale, axis=1))

@@ -10,7 +10,7 @@ import numpy as np
 @dataclass
 class MaterialSpec:
     """A UsdPreviewSurface. `diffuse_texture` is an image path relative to the stage (read with the
-    mesh's st primvar); values are linear."""
+    mesh's st primvar), or the name of one of the TileSpec's `textures`; values are linear."""
 
     name: str
     diffuse: tuple = (0.18, 0.18, 0.18)
@@ -43,6 +43,14 @@ class MeshSpec:
 
 @dataclass
 class TileSpec:
+    """Meshes, materials and footprint of one tile.
+
+    textures : image name (e.g. "color.exr") -> (h, w, c) float array of linear values, row 0 at
+        the top of the image (as files store it; st = (0, 0) is the bottom-left corner). The stage
+        writer saves each beside the stage as STEM_NAME and points every material whose
+        `diffuse_texture` is NAME at that file.
+    """
+
     meshes: list[MeshSpec]
     materials: list[MaterialSpec] = field(default_factory=list)
     tile_size: tuple[float, float] | None = None  # metres; None = XY bounding box
@@ -50,6 +58,7 @@ class TileSpec:
     reference_height: float | None = None  # metres; None = the highest point of the geometry
     name: str = "Tile"
     doc: str = ""
+    textures: dict[str, np.ndarray] = field(default_factory=dict)
 
     @property
     def triangle_count(self) -> int:

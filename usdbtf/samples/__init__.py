@@ -2,13 +2,22 @@
 
 Pure numpy: write a result with usdbtf.usd.tile_writer.write_tile_stage.
 
-    plane     flat Lambertian unit square (2 triangles)
-    vgroove   periodic V-groove of a given opening angle
-    block     a box on a plane
-    brick     running-bond brick wall with recessed mortar, two UsdPreviewSurface materials
+    plane          flat Lambertian unit square (2 triangles)
+    vgroove        periodic V-groove of a given opening angle
+    block          a box on a plane
+    brick          running-bond brick wall with recessed mortar, two UsdPreviewSurface materials
+
+and the paper's meso-geometries (section 5):
+
+    ceiling        coffered ceiling: recessed coffers with stepped mouldings between beams
+    braid          plain-weave braiding of elliptical strands with see-through gaps (no ground)
+    colored_bumps  bell-shaped bumps of four diffuse colours on a ground plane
+    leather        pebbled leather grain with creases, a periodic colour texture (UsdUVTexture)
+    spheres        red and green spheres floating at 2 and 3 radii over a ground (not a height field)
 
 Every generator takes `triangles`, a target met within about 25 % from ~1k to ~1M triangles (the
-analytic tiles give their coarsest exact mesh when it is None); `brick` takes a `seed`.
+analytic tiles give their coarsest exact mesh when it is None); `brick`, `colored_bumps` and
+`leather` take a `seed`.
 """
 
 from __future__ import annotations
@@ -17,14 +26,37 @@ import inspect
 from typing import Callable
 
 from ..tilespec import TileSpec
+from .braid import braid
 from .brick import brick
+from .bumps import colored_bumps
+from .ceiling import ceiling
+from .leather import leather
 from .shapes import block, plane, vgroove
+from .spheres import spheres
 
 SAMPLES: dict[str, Callable[..., TileSpec]] = {
     "plane": plane,
     "vgroove": vgroove,
     "block": block,
     "brick": brick,
+    "ceiling": ceiling,
+    "braid": braid,
+    "colored_bumps": colored_bumps,
+    "leather": leather,
+    "spheres": spheres,
+}
+
+# One line per sample, for help texts.
+SAMPLE_DESCRIPTIONS: dict[str, str] = {
+    "plane": "flat white Lambertian unit square (2 triangles)",
+    "vgroove": "periodic 90 degree V-groove, Lambertian (4 triangles)",
+    "block": "a box on a unit ground plane, Lambertian (26 triangles)",
+    "brick": "running-bond brick wall with recessed mortar joints (seeded)",
+    "ceiling": "coffered ceiling: square coffers with stepped mouldings between beams, plaster",
+    "braid": "plain-weave braiding of elliptical strands, see-through gaps, no ground",
+    "colored_bumps": "bell-shaped bumps of four diffuse colours on a ground plane (seeded)",
+    "leather": "pebbled leather grain with creases and a colour texture (seeded)",
+    "spheres": "red and green spheres floating at 2 and 3 radii over a ground; not a height field",
 }
 
 
@@ -44,4 +76,5 @@ def generate(name: str, triangles: int | None = None, seed: int = 0) -> TileSpec
     return gen(**kwargs)
 
 
-__all__ = ["SAMPLES", "generate", "plane", "vgroove", "block", "brick"]
+__all__ = ["SAMPLES", "SAMPLE_DESCRIPTIONS", "generate", "plane", "vgroove", "block", "brick", "ceiling", "braid",
+           "colored_bumps", "leather", "spheres"]

@@ -173,3 +173,24 @@ def rectilinear_points(xs: np.ndarray, ys: np.ndarray, z: np.ndarray | float = 0
     x, y = np.meshgrid(xs, ys)
     return np.stack([x, y, np.broadcast_to(z, x.shape)], axis=-1).reshape(-1, 3)
 
+
+
+def periodic_heightfield_normals(points: np.ndarray, triangles: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """(ny+1, nx+1, 3) unit vertex normals of a height field that repeats in x and y.
+
+    points (P, 3) are the (ny+1) x (nx+1) grid nodes (x fastest), triangles (T, 3). The normals
+    of the first and last node columns (and rows) are summed, so a node and its periodic copy
+    on the opposite border carry bit-identical normals.
+    """
+    n = vertex_normals(points, triangles).reshape(shape[0], shape[1], 3)
+    n[:, 0] += n[:, -1]
+    n[:, -1] = n[:, 0]
+    n[0, :] += n[-1, :]
+    n[-1, :] = n[0, :]
+    return normalize(n) + 0.0  # + 0.0: no negative zeros
+
+
+def periodic_value_noise(x: np.ndarray, y: np.ndarray, lattice: np.ndarray, size: tuple[float, float]) -> np.ndarray:
+    """Value noise that repeats exactly over a tile of `size`: the lattice (Ny, Nx) spans the tile."""
+    ny, nx = lattice.shape
+    return value_noise(x, y, lattice, (size[0] / nx, size[1] / ny), periodic=True)

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdShade, Vt
 
+from ..images import write_texture
 from ..tilespec import TileSpec
 
 
@@ -20,8 +21,12 @@ def _to_stage(points: np.ndarray, up_axis: str, meters_per_unit: float) -> np.nd
 
 def write_tile_stage(path, spec: TileSpec, *, up_axis: str = "Z", meters_per_unit: float = 1.0,
                      offset=(0.0, 0.0, 0.0)) -> Path:
-    """Write `spec` to `path` (atomically). `offset` (metres, tile frame) moves all geometry."""
+    """Write `spec` to `path` (atomically). `offset` (metres, tile frame) moves all geometry.
+
+    The spec's `textures` are written first, beside the stage, as STEM_NAME.
+    """
     path = Path(path)
+    texture_files = _write_textures(path, spec.textures)
     tmp = path.with_name(f".{path.stem}.tmp{os.getpid()}{path.suffix}")
     stage = Usd.Stage.CreateNew(str(tmp))
     UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y if up_axis == "Y" else UsdGeom.Tokens.z)
@@ -43,7 +48,7 @@ def write_tile_stage(path, spec: TileSpec, *, up_axis: str = "Z", meters_per_uni
     if spec.materials:
         UsdGeom.Scope.Define(stage, f"/{spec.name}/Looks")
     for m in spec.materials:
-        materials[m.name] = _write_material(stage, f"/{spec.name}/Looks/{m.name}", m)
+        materials[m.name] = _write_material(stage, f"/{spec.name}/Looks/{m.name}", m, texture_files)
     for mesh in spec.meshes:
         prim = UsdGeom.Mesh.Define(stage, f"/{spec.name}/{mesh.name}")
         pts = _to_stage(np.asarray(mesh.points) + np.asarray(offset), up_axis, meters_per_unit)
@@ -70,7 +75,24 @@ def write_tile_stage(path, spec: TileSpec, *, up_axis: str = "Z", meters_per_uni
     return path
 
 
-def _write_material(stage, path: str, m) -> UsdShade.Material:
+def _write_textures(stage_path: Path, textures: dict) -> dict[str, str]:
+    """Save each named image beside the stage as STEM_NAME (atomically); name -> asset path."""
+    files = {}
+    for name, image in textures.items():
+        if not name or Path(name).name != name or name.startswith("."):
+            raise ValueError(f"texture name must be a plain file name, got {name!r}")
+        target = stage_path.with_name(f"{stage_path.stem}_{name}")
+        tmp = target.with_name(f".{target.stem}.tmp{os.getpid()}{target.suffix}")
+        try:
+            write_texture(str(tmp), image)
+            os.replace(tmp, target)
+        finally:
+            tmp.unlink(missing_ok=True)
+        files[name] = f"./{target.name}"
+    return files
+
+
+def _write_material(stage, path: str, m, texture_files: dict[str, str]) -> UsdShade.Material:
     mat = UsdShade.Material.Define(stage, path)
     shader = UsdShade.Shader.Define(stage, f"{path}/PreviewSurface")
     shader.CreateIdAttr("UsdPreviewSurface")
@@ -89,7 +111,7 @@ def _write_material(stage, path: str, m) -> UsdShade.Material:
         reader.CreateInput("varname", f.Token).Set("st")
         tex = UsdShade.Shader.Define(stage, f"{path}/DiffuseTexture")
         tex.CreateIdAttr("UsdUVTexture")
-        tex.CreateInput("file", f.Asset).Set(Sdf.AssetPath(m.diffuse_texture))
+        tex.CreateInput("file", f.Asset).Set(Sdf.AssetPath(texture_files.get(m.diffuse_texture, m.diffuse_texture)))
         tex.CreateInput("wrapS", f.Token).Set("repeat")
         tex.CreateInput("wrapT", f.Token).Set("repeat")
         tex.CreateInput("sourceColorSpace", f.Token).Set("raw")
