@@ -108,7 +108,7 @@ def _write_material(stage, path: str, m, texture_files: dict[str, str]) -> UsdSh
     if m.diffuse_texture:
         reader = UsdShade.Shader.Define(stage, f"{path}/StReader")
         reader.CreateIdAttr("UsdPrimvarReader_float2")
-        reader.CreateInput("varname", f.Token).Set("st")
+        reader.CreateInput("varname", f.String).Set("st")
         tex = UsdShade.Shader.Define(stage, f"{path}/DiffuseTexture")
         tex.CreateIdAttr("UsdUVTexture")
         tex.CreateInput("file", f.Asset).Set(Sdf.AssetPath(texture_files.get(m.diffuse_texture, m.diffuse_texture)))
