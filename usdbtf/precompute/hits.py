@@ -8,6 +8,7 @@ cell (iv * spp + sv, iu * spp + su). Camera and light share one structure, as in
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -43,23 +44,25 @@ class SampleGrid:
     def cell_size(self) -> tuple[float, float]:
         return self.size[0] / (self.width * self.spp), self.size[1] / (self.height * self.spp)
 
+    @cached_property
     def cell_index(self) -> tuple[np.ndarray, np.ndarray]:
-        """(row, col) of the shadow-map cell of every sample, in sample order."""
+        """(row, col) of the shadow-map cell of every sample, in sample order (computed once)."""
         iv, iu, sv, su = np.meshgrid(np.arange(self.height), np.arange(self.width),
                                      np.arange(self.spp), np.arange(self.spp), indexing="ij")
         row = (iv * self.spp + sv).ravel()
         col = (iu * self.spp + su).ravel()
         return row, col
 
+    @cached_property
     def cell_centres(self) -> np.ndarray:
-        """(N, 2) centre of each sample's shadow-map cell, in sample order."""
-        row, col = self.cell_index()
+        """(N, 2) centre of each sample's shadow-map cell, in sample order (computed once)."""
+        row, col = self.cell_index
         cx, cy = self.cell_size
         return np.stack([self.origin[0] + (col + 0.5) * cx, self.origin[1] + (row + 0.5) * cy], axis=1)
 
     def jittered_origins(self, rng: np.random.Generator) -> np.ndarray:
         """(N, 3) ray origins on the reference plane, one uniformly jittered point per cell."""
-        row, col = self.cell_index()
+        row, col = self.cell_index
         cx, cy = self.cell_size
         jitter = rng.random((len(row), 2))
         x = self.origin[0] + (col + jitter[:, 0]) * cx

@@ -43,14 +43,14 @@ def shadow_map(scene: TileScene, grid: SampleGrid, hits: PrimaryHits, direction:
     if len(hit):
         n = face_normals[hits.tri[hit]]
         n_dot_w = n @ w
-        offset = grid.cell_centres()[hit] - hits.origins[hit, :2]
+        offset = grid.cell_centres[hit] - hits.origins[hit, :2]
         with np.errstate(divide="ignore", invalid="ignore"):
             correction = np.einsum("ij,ij->i", n[:, :2], offset) / n_dot_w
         limit = MAX_CORRECTION_CELLS * float(np.hypot(*grid.cell_size))
         ok = (np.abs(n_dot_w) >= MIN_FACET_COSINE) & (np.abs(correction) <= limit)
         depth[hit[ok]] += correction[ok]
     rows, cols = grid.map_shape
-    row, col = grid.cell_index()
+    row, col = grid.cell_index
     out = np.empty((rows, cols), np.float32)
     out[row, col] = depth
     return out

@@ -60,9 +60,13 @@ def prepare_view(scene: TileScene, face_normals: np.ndarray, tri: np.ndarray, b1
                        inputs.f0.astype(np.float64), alpha2, inputs.specular & valid)
 
 
-# Texels per work item of the kernel: their samples (packed, ~64 bytes each) stay in cache while
-# every light is evaluated, and they project into a small window of each light's shadow map.
-BLOCK_TEXELS = 16
+# Texels per work item of the kernel: their samples (packed, 64 bytes each) stay in cache while
+# the lights of a pass are evaluated, and project into a small window of each light's map.
+BLOCK_TEXELS = 64
+# Lights per pass over a view: their shadow maps stay in cache while every block reads them (the
+# 512 maps of a bake, 300 MB at 64x64 texels and 6x6 samples, do not). Measured on 2 cores at the
+# benchmark configuration: 16 per pass gave ~64 M evaluations/s, all 512 in one pass ~53 M/s.
+LIGHTS_PER_PASS = 16
 
 # Rows of the packed per-sample records the kernel reads (float32, one column per sample): the
 # point in shadow-map units (x, y in cells, height below the plane), normal, BRDF inputs, flags.
@@ -95,9 +99,14 @@ def shade_view(view: ViewSamples, wo: np.ndarray, lights: np.ndarray, samples_pe
         shadow_maps = np.zeros((1, 1, 1), np.float32)
     wo = np.asarray(wo, np.float64)
     lights = np.ascontiguousarray(lights, np.float64)
-    _direct_kernel(pack_view(view, frame), lights.astype(np.float32), pair_terms(wo, lights),
-                   frame.light_constants(lights), samples_per_texel, BLOCK_TEXELS, use_maps, shadow_maps,
-                   np.ascontiguousarray(visibility, np.float32), out)
+    rec = pack_view(view, frame)
+    lights32, pairs, consts = lights.astype(np.float32), pair_terms(wo, lights), frame.light_constants(lights)
+    visibility = np.ascontiguousarray(visibility, np.float32)
+    for g in range(0, len(lights), LIGHTS_PER_PASS):
+        sl = slice(g, g + LIGHTS_PER_PASS)
+        _direct_kernel(rec, lights32[sl], pairs[sl], consts[sl], samples_per_texel, BLOCK_TEXELS, use_maps,
+                       shadow_maps[sl] if use_maps else shadow_maps, visibility[sl] if not use_maps else visibility,
+                       out[sl])
     return out
 
 
