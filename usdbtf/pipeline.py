@@ -14,7 +14,7 @@ from typing import Callable
 import numpy as np
 
 from .errors import InputError, UsageError, UsdbtfError
-from .precompute.hits import SampleGrid, direction_rng, sample_grid, trace_primary, trace_vmf
+from .precompute.hits import SampleGrid, direction_rng, sample_grid, trace_direction
 from .precompute.shadows import shadow_map
 from .record import BakeRecord
 from .scene import TileScene
@@ -82,8 +82,7 @@ def precompute(scene: TileScene, tracer: PeriodicTracer, settings: BakeSettings,
     trace_seconds = 0.0
     for d, wd in enumerate(dirs):
         t = time.perf_counter()
-        hits = trace_primary(tracer, grid, wd, direction_rng(settings.seed, d))
-        vmf[d] = trace_vmf(tracer, grid, wd)
+        hits, vmf[d] = trace_direction(tracer, grid, wd, direction_rng(settings.seed, d))
         trace_seconds += time.perf_counter() - t
         tri[d], b1[d], b2[d] = hits.tri, hits.b1, hits.b2
         maps[d] = shadow_map(scene, grid, hits, wd, face_normals)

@@ -111,15 +111,15 @@ def trace_from_reference_plane(tracer: PeriodicTracer, points: np.ndarray, direc
     return hits, depth
 
 
-def trace_primary(tracer: PeriodicTracer, grid: SampleGrid, direction: np.ndarray, rng: np.random.Generator) -> PrimaryHits:
-    """Cast the parallel rays of one direction w through jittered points of the reference plane."""
+def trace_direction(tracer: PeriodicTracer, grid: SampleGrid, direction: np.ndarray,
+                    rng: np.random.Generator) -> tuple[PrimaryHits, np.ndarray]:
+    """The parallel rays of one direction w, cast in one batch: the jittered samples (primary
+    hits and shadow-map samples) and the texel centres (the VMF slice, DESIGN section 5: (H, W)
+    metres from each texel centre along -w to the first hit, +inf where the ray escapes)."""
     origins = grid.jittered_origins(rng)
-    hits, depth = trace_from_reference_plane(tracer, origins, direction)
-    return PrimaryHits(origins, hits.tri, hits.b1, hits.b2, depth)
-
-
-def trace_vmf(tracer: PeriodicTracer, grid: SampleGrid, direction: np.ndarray) -> np.ndarray:
-    """VMF slice of one direction (DESIGN section 5): (H, W) distance in metres from each texel
-    centre along -w to the first hit, +inf where the ray escapes."""
-    _, depth = trace_from_reference_plane(tracer, grid.texel_centres(), direction)
-    return depth.reshape(grid.height, grid.width).astype(np.float32)
+    centres = grid.texel_centres()
+    hits, depth = trace_from_reference_plane(tracer, np.concatenate([origins, centres]), direction)
+    n = len(origins)
+    primary = PrimaryHits(origins, hits.tri[:n], hits.b1[:n], hits.b2[:n], depth[:n])
+    vmf = depth[n:].reshape(grid.height, grid.width).astype(np.float32)
+    return primary, vmf
