@@ -1,6 +1,6 @@
 """Regenerate the README gallery: bake every bundled sample tile and save a PNG of BTF slices.
 
-    python scripts/make_gallery.py [--resolution 48] [--spp 3] [--directions 16x32] [--out docs/gallery]
+    python scripts/make_gallery.py [--resolution 32] [--spp 3] [--directions 16x32] [--out docs/gallery]
 
 Each PNG is a 4 x 4 grid: rows are view directions, columns light directions, from near the pole
 toward the horizon at varying azimuths (usdbtf.preview.pick_directions).
@@ -23,7 +23,7 @@ ROOT = Path(__file__).resolve().parent.parent
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--resolution", default="48")
+    ap.add_argument("--resolution", default="32")
     ap.add_argument("--spp", type=int, default=3)
     ap.add_argument("--directions", default="16x32")
     ap.add_argument("--out", default=str(ROOT / "docs" / "gallery"))

@@ -158,7 +158,7 @@ def _cmd_bake(args) -> int:
     else:
         s = summary["seconds"]
         print(f"baked {summary['output']}: {summary['triangles']} triangles, "
-              f"{summary['directions']}x{summary['directions']} directions, "
+              f"{summary['directions']} view x {summary['directions']} light directions, "
               f"{settings.resolution[0]}x{settings.resolution[1]} texels in {s['total']:.1f} s")
     return EXIT_OK
 
