@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import os
+from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -24,6 +25,8 @@ FORMAT_VERSION = 1
 DEFAULT_TEXEL_BLOCK = 8
 # A bake holds one view group of the whole texture in memory; groups are sized to this budget.
 VIEW_GROUP_BYTES = 256 * 2**20
+# Chunks a reader keeps memory-mapped (least recently used first out).
+OPEN_CHUNKS = 256
 
 
 @dataclass(frozen=True)
@@ -113,7 +116,7 @@ class RawStore:
         h, w, views, lights, _ = meta["shape"]
         block, _, group, _, _ = meta["chunk"]
         self.layout = RawLayout(h, w, views, lights, block, group)
-        self._cache: dict[tuple[int, int, int], np.ndarray] = {}
+        self._cache: OrderedDict[tuple[int, int, int], np.ndarray] = OrderedDict()
 
     @property
     def shape(self) -> tuple[int, ...]:
@@ -122,12 +125,16 @@ class RawStore:
     def _chunk(self, br: int, bc: int, g: int) -> np.ndarray:
         key = (br, bc, g)
         arr = self._cache.get(key)
-        if arr is None:
+        if arr is not None:
+            self._cache.move_to_end(key)
+        else:
             try:
                 arr = np.load(self.path / _chunk_name(br, bc, g), mmap_mode="r")
             except (OSError, ValueError) as exc:
                 raise InputError(f"raw BTF chunk {_chunk_name(br, bc, g)} in {self.path} is unreadable: {exc}") from None
             self._cache[key] = arr
+            if len(self._cache) > OPEN_CHUNKS:
+                self._cache.popitem(last=False)  # each mapping holds a file descriptor
         return arr
 
     def image(self, o: int, i: int) -> np.ndarray:
