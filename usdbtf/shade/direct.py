@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit, prange
 
-from ..brdf import pair_terms, specular_common
+from ..brdf import pair_terms, specular_common, view_specular_factor
 from ..materials import evaluate_materials
 from ..scene import TileScene, interpolate_corners
 from ..trace import PeriodicTracer
@@ -55,7 +55,7 @@ def prepare_view(scene: TileScene, face_normals: np.ndarray, tri: np.ndarray, b1
     inputs = evaluate_materials(scene.materials, scene.material, scene.st, scene.color, t, b1, b2)
     n_dot_wo = np.clip(ns @ wo, 0.0, 1.0)
     alpha2 = inputs.alpha.astype(np.float64) ** 2
-    spec_o = 0.5 / (n_dot_wo + np.sqrt(alpha2 + (1.0 - alpha2) * n_dot_wo ** 2))
+    spec_o = view_specular_factor(n_dot_wo, alpha2)
     return ViewSamples(valid, position, ns, ng, n_dot_wo, spec_o, inputs.diffuse.astype(np.float64),
                        inputs.f0.astype(np.float64), alpha2, inputs.specular & valid)
 
@@ -63,9 +63,10 @@ def prepare_view(scene: TileScene, face_normals: np.ndarray, tri: np.ndarray, b1
 # Texels per work item of the kernel: their samples (packed, 64 bytes each) stay in cache while
 # the lights of a pass are evaluated, and project into a small window of each light's map.
 BLOCK_TEXELS = 64
-# Lights per pass over a view: their shadow maps stay in cache while every block reads them (the
-# 512 maps of a bake, 300 MB at 64x64 texels and 6x6 samples, do not). Measured on 2 cores at the
-# benchmark configuration: 16 per pass gave ~64 M evaluations/s, all 512 in one pass ~53 M/s.
+# Lights per pass over a view, so that their shadow maps can stay in cache while every block reads
+# them (the 512 maps of a bake, 300 MB at 64x64 texels and 6x6 samples, cannot). On one view of
+# the benchmark this gave 60-66 M evaluations/s against 52-53 M/s for all lights in one pass; over
+# a whole bake the two measured alike (54 and 56 M/s), within this machine's noise.
 LIGHTS_PER_PASS = 16
 
 # Rows of the packed per-sample records the kernel reads (float32, one column per sample): the
