@@ -196,3 +196,17 @@ def test_eval_at_texel_centres_and_grid_directions_equals_image(tmp_path):
         n = len(u)
         got = btf.eval(u, v, np.tile(btf.directions[o], (n, 1)), np.tile(btf.directions[i], (n, 1)))
         np.testing.assert_allclose(got.reshape(h, w, 3), btf.image(o, i), rtol=1e-5, atol=1e-6)
+
+
+def test_vectorised_brdf_matches_textbook_ggx():
+    from usdbtf.brdf import evaluate_pi_f_cos
+    from usdbtf.materials import ShadingInputs
+
+    dirs = grid_directions(4, 8).vectors
+    wo, wi = np.repeat(dirs, len(dirs), axis=0), np.tile(dirs, (len(dirs), 1))
+    kd, f0, rough = np.array([0.2, 0.1, 0.05]), np.array([0.3, 0.5, 0.9]), 0.5
+    n = len(wo)
+    inputs = ShadingInputs(np.tile(kd, (n, 1)), np.tile(f0, (n, 1)), np.full(n, rough ** 2), np.ones(n, bool))
+    got = evaluate_pi_f_cos(np.tile([0.0, 0.0, 1.0], (n, 1)), wo, wi, inputs)
+    expected = np.array([reference_ggx_pi_f_cos(a, b, kd, f0, rough) for a, b in zip(wo, wi)])
+    np.testing.assert_allclose(got, expected, rtol=2e-6)

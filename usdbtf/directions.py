@@ -28,14 +28,6 @@ class DirectionSet:
     def __len__(self) -> int:
         return len(self.vectors)
 
-    @property
-    def theta(self) -> np.ndarray:
-        return np.arccos(np.clip(self.vectors[:, 2], -1.0, 1.0))
-
-    @property
-    def phi(self) -> np.ndarray:
-        return np.mod(np.arctan2(self.vectors[:, 1], self.vectors[:, 0]), 2 * np.pi)
-
     def describe(self) -> str:
         if self.grid is not None:
             return f"{self.grid[0]}x{self.grid[1]}"

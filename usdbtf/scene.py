@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .materials import Material
-from .scene_arrays import interpolate_corners, wrap_into_footprint  # noqa: F401 (re-exported)
+from .scene_arrays import interpolate_corners  # noqa: F401 (re-exported for the kernels)
 
 
 @dataclass
@@ -50,8 +50,3 @@ class TileScene:
         """(T, 3) float64 unit geometric normals (right-handed corner order)."""
         n = np.cross(self.corners[:, 1] - self.corners[:, 0], self.corners[:, 2] - self.corners[:, 0])
         return n / np.linalg.norm(n, axis=1, keepdims=True)
-
-    def points_at(self, tri: np.ndarray, b1: np.ndarray, b2: np.ndarray) -> np.ndarray:
-        """(N, 3) positions at barycentrics (b1, b2) of triangles `tri` (b0 = 1 - b1 - b2)."""
-        c = self.corners[tri]
-        return interpolate_corners(c, b1, b2)

@@ -8,10 +8,3 @@ def interpolate_corners(values: np.ndarray, b1: np.ndarray, b2: np.ndarray) -> n
     b1 = b1[:, None].astype(np.float64)
     b2 = b2[:, None].astype(np.float64)
     return values[:, 0] * (1.0 - b1 - b2) + values[:, 1] * b1 + values[:, 2] * b2
-
-
-def wrap_into_footprint(xy: np.ndarray, origin, size) -> np.ndarray:
-    """Wrap (N, 2) positions periodically into [x0, x0+Sx) x [y0, y0+Sy)."""
-    o = np.asarray(origin, dtype=np.float64)
-    s = np.asarray(size, dtype=np.float64)
-    return o + np.mod(xy - o, s)
