@@ -428,7 +428,7 @@ BAD_OPTIONS = {
 for _name, (_options, _) in BAD_OPTIONS.items():
     @case(f"option/{_name}")
     def _prepare(root, options=_options):
-        stage = write_tile_stage(root / "tile.usda", good_spec())
+        write_tile_stage(root / "tile.usda", good_spec())
         (root / "OUT").mkdir()
         before = tree(root)
         defaults = dict(zip(TINY[::2], TINY[1::2]))

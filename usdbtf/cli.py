@@ -241,4 +241,4 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_FAILED
 
 
-__all__ = ["main", "build_parser", "UsageError"]
+__all__ = ["main", "build_parser"]

@@ -13,7 +13,7 @@ from typing import Callable
 
 import numpy as np
 
-from .errors import InputError, UsageError, UsdbtfError
+from .errors import InputError, UsageError
 from .precompute.hits import SampleGrid, direction_rng, sample_grid, trace_direction
 from .precompute.shadows import shadow_map
 from .record import BakeRecord
@@ -91,7 +91,7 @@ def precompute(scene: TileScene, tracer: PeriodicTracer, settings: BakeSettings,
 
 
 def shade_direct(scene: TileScene, tracer: PeriodicTracer, settings: BakeSettings, pre: Precomputed,
-                 writer: RawStoreWriter, progress: Progress = _no_progress) -> int:
+                 writer: RawStoreWriter, progress: Progress = _no_progress) -> tuple[int, float]:
     """Direct light for every (view, light) pair, written to the raw store one view group at a
     time. Returns the number of (hit point x light) evaluations and the seconds spent in the
     shading kernel itself (the rest is preparing hit points and writing the store)."""
@@ -229,4 +229,4 @@ def _replace_dir(src: Path, dst: Path) -> Path | None:
     return old
 
 
-__all__ = ["bake", "precompute", "shade_direct", "default_output", "data_dir_for", "UsdbtfError"]
+__all__ = ["bake", "precompute", "shade_direct", "default_output", "data_dir_for"]

@@ -7,7 +7,6 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .materials import Material
-from .scene_arrays import interpolate_corners  # noqa: F401 (re-exported for the kernels)
 
 
 @dataclass

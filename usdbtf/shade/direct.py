@@ -15,7 +15,8 @@ from numba import njit, prange
 
 from ..brdf import pair_terms, specular_common, view_specular_factor
 from ..materials import evaluate_materials
-from ..scene import TileScene, interpolate_corners
+from ..scene import TileScene
+from ..scene_arrays import interpolate_corners
 from ..trace import PeriodicTracer
 from .visibility import MapFrame, vsm_visibility
 

@@ -8,7 +8,6 @@ units (cells) and per-light constants, so that a lookup needs no division.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np

@@ -1,0 +1,67 @@
+"""Direct-light kernel on one view: with shadow-map lookups, and with the lookups replaced by
+given visibility (the BRDF loop alone), to show where the kernel's time goes.
+
+    python benchmarks/bench_kernel.py [--triangles 100000] [--resolution 64] [--spp 6] [--view 300]
+
+Precomputes the benchmark tile's 16x32 directions (about a minute), then times the kernel on one
+view (best of 3 runs).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from usdbtf.directions import grid_directions
+from usdbtf.pipeline import map_frame, precompute
+from usdbtf.samples import generate
+from usdbtf.settings import BakeSettings
+from usdbtf.shade.direct import prepare_view, shade_view
+from usdbtf.trace import PeriodicTracer
+from usdbtf.usd.read import read_tile
+from usdbtf.usd.tile_writer import write_tile_stage
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--triangles", type=int, default=100_000)
+    ap.add_argument("--resolution", type=int, default=64)
+    ap.add_argument("--spp", type=int, default=6)
+    ap.add_argument("--view", type=int, default=300)
+    args = ap.parse_args()
+    with tempfile.TemporaryDirectory() as work:
+        stage = write_tile_stage(Path(work) / "brick.usda", generate("brick", triangles=args.triangles))
+        scene = read_tile(str(stage))
+        settings = BakeSettings(directions=grid_directions(16, 32), resolution=(args.resolution,) * 2, spp=args.spp)
+        pre = precompute(scene, PeriodicTracer(scene), settings, Path(work) / "scratch")
+        dirs = settings.directions.vectors
+        o = args.view
+        view = prepare_view(scene, scene.face_normals(), np.asarray(pre.hit_tri[o]), np.asarray(pre.hit_b1[o]),
+                            np.asarray(pre.hit_b2[o]), dirs[o])
+        frame = map_frame(pre.grid)
+        evaluations = int(view.valid.sum()) * len(dirs)
+
+        def rate(**visibility_source) -> float:
+            best = np.inf
+            for _ in range(3):
+                t = time.perf_counter()
+                shade_view(view, dirs[o], dirs, pre.grid.samples_per_texel, frame, **visibility_source)
+                best = min(best, time.perf_counter() - t)
+            return round(evaluations / best / 1e6, 1)
+
+        result = {
+            "view": o, "evaluations": evaluations,
+            "with_shadow_map_lookups_M_per_s": rate(shadow_maps=pre.shadow_maps),
+            "brdf_loop_alone_M_per_s": rate(visibility=np.ones((len(dirs), len(view.valid)), np.float32)),
+        }
+    print(json.dumps(result, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
