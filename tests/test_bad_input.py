@@ -216,7 +216,7 @@ def boom(*args, **kwargs):
 setattr({module}, {name!r}, boom)
 raise SystemExit(main(sys.argv[1:]))
 """
-FAILING_STEPS = {"shading": ("usdbtf.pipeline", "shade_direct"),
+FAILING_STEPS = {"shading": ("usdbtf.pipeline", "shade"),
                  "layer-write": ("usdbtf.usd.bake_layer", "write_bake_layer")}
 
 

@@ -77,28 +77,31 @@ def pair_terms(wo: np.ndarray, lights: np.ndarray) -> np.ndarray:
     return out.astype(np.float32)
 
 
+@njit(inline="always", cache=True)
+def point_pi_f_cos(n, wo, wi, kd, f0, alpha2, specular):
+    """pi * f(wi, wo) * cos_i at one point: n, wo, wi unit 3-vectors, kd and f0 RGB. Returns
+    (r, g, b), zero where wi or wo is below the surface."""
+    ndl = n[0] * wi[0] + n[1] * wi[1] + n[2] * wi[2]
+    ndv = n[0] * wo[0] + n[1] * wo[1] + n[2] * wo[2]
+    if ndl <= 0.0 or ndv < 0.0:
+        return 0.0, 0.0, 0.0
+    common = 0.0
+    c5 = 0.0
+    if specular:
+        inv_len, c5 = half_vector_terms(wo[0] * wi[0] + wo[1] * wi[1] + wo[2] * wi[2])
+        common = specular_common(ndl, ndv, inv_len, alpha2, view_specular_factor(ndv, alpha2))
+    return (kd[0] * ndl + (f0[0] + (1.0 - f0[0]) * c5) * common,
+            kd[1] * ndl + (f0[1] + (1.0 - f0[1]) * c5) * common,
+            kd[2] * ndl + (f0[2] + (1.0 - f0[2]) * c5) * common)
+
+
 @njit(parallel=True, cache=True)
 def pi_f_cos(normals, wo, wi, diffuse, f0, alpha, specular, out):
     """pi * f(wi, wo) * cos_i at N points (normals, wo, wi (N, 3) unit; diffuse, f0 (N, 3);
     alpha, specular (N,)), written to out (N, 3). Zero where wi or wo is below the surface."""
     for s in prange(normals.shape[0]):
-        ndl = normals[s, 0] * wi[s, 0] + normals[s, 1] * wi[s, 1] + normals[s, 2] * wi[s, 2]
-        ndv = normals[s, 0] * wo[s, 0] + normals[s, 1] * wo[s, 1] + normals[s, 2] * wo[s, 2]
-        for c in range(3):
-            out[s, c] = 0.0
-        if ndl <= 0.0 or ndv < 0.0:
-            continue
-        common = 0.0
-        if specular[s]:
-            a2 = alpha[s] * alpha[s]
-            cos_oi = wo[s, 0] * wi[s, 0] + wo[s, 1] * wi[s, 1] + wo[s, 2] * wi[s, 2]
-            inv_len, c5 = half_vector_terms(cos_oi)
-            common = specular_common(ndl, ndv, inv_len, a2, view_specular_factor(ndv, a2))
-        else:
-            c5 = 0.0
-        for c in range(3):
-            fresnel = f0[s, c] + (1.0 - f0[s, c]) * c5
-            out[s, c] = diffuse[s, c] * ndl + fresnel * common
+        out[s, 0], out[s, 1], out[s, 2] = point_pi_f_cos(normals[s], wo[s], wi[s], diffuse[s], f0[s],
+                                                         alpha[s] * alpha[s], specular[s])
 
 
 def evaluate_pi_f_cos(normals, wo, wi, inputs) -> np.ndarray:

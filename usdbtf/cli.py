@@ -64,8 +64,18 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--resolution", default="64", metavar="N|WxH", help="BTF texels (default 64)")
     b.add_argument("--spp", type=_positive_int, default=6, metavar="N",
                    help="N x N jittered samples per texel (default 6)")
-    b.add_argument("--bounces", type=_non_negative_int, default=0, metavar="N",
-                   help="interreflections; 0 = direct light only (the only value this version bakes)")
+    b.add_argument("--bounces", type=_non_negative_int, default=3, metavar="N",
+                   help="interreflections (default 3); 0 = direct light only")
+    b.add_argument("--gi", choices=("network", "pathtrace"), default="network",
+                   help="interreflections through the precomputed network of points (default), or by "
+                        "brute-force path tracing (the slow reference)")
+    b.add_argument("--links", type=_positive_int, default=4, metavar="N1",
+                   help="links from each direct hit point into the network (paths per point with "
+                        "--gi pathtrace; default 4)")
+    b.add_argument("--network-points", type=_positive_int, default=65536, metavar="N",
+                   help="about N network points, both sides of the surface counted (default 65536)")
+    b.add_argument("--alpha-rays", type=_positive_int, default=256, metavar="N",
+                   help="rays per network point for its visibility factor alpha (default 256)")
     b.add_argument("--shadows", choices=("vsm", "exact"), default="vsm",
                    help="light visibility: variance shadow maps (default) or exact embree shadow rays")
     b.add_argument("--seed", type=_non_negative_int, default=0, help="seed of the sample jitter (default 0)")
@@ -137,8 +147,9 @@ def _cmd_bake(args) -> int:
     from .settings import BakeSettings, parse_resolution
 
     settings = BakeSettings(directions=parse_directions(args.directions), resolution=parse_resolution(args.resolution),
-                            spp=args.spp, bounces=args.bounces, shadows=args.shadows, seed=args.seed,
-                            keep_raw=args.keep_raw, time=args.time)
+                            spp=args.spp, bounces=args.bounces, shadows=args.shadows, gi=args.gi,
+                            links=args.links, network_points=args.network_points, alpha_rays=args.alpha_rays,
+                            seed=args.seed, keep_raw=args.keep_raw, time=args.time)
     from .pipeline import bake  # after the options are checked: a usage error needs no numba/embree
 
     bar = _ProgressBar(not args.quiet)

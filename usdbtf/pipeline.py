@@ -15,12 +15,15 @@ import numpy as np
 
 from .errors import InputError, UsageError
 from .precompute.hits import SampleGrid, direction_rng, sample_grid, trace_direction
+from .precompute.network import Network, build_network, network_rng
 from .precompute.shadows import shadow_map
 from .record import BakeRecord
 from .scene import TileScene
 from .settings import BakeSettings
 from .shade.visibility import MapFrame
 from .shade.direct import exact_visibility, prepare_view, shade_view
+from .shade.indirect import LightVisibility, link_view, network_shading, shade_indirect
+from .shade.pathtrace import pathtrace_view
 from .store import RawStoreWriter, plan_layout
 from .trace import PeriodicTracer
 
@@ -48,6 +51,8 @@ class Precomputed:
     vmf: np.ndarray  # (D, H, W) float32
     primary_rays: int  # rays cast: jittered samples plus texel-centre VMF rays, all directions
     trace_seconds: float  # time spent casting them (the rest of precompute builds shadow maps)
+    network: Network | None = None  # interreflections' network of points (--gi network, --bounces > 0)
+    network_seconds: float = 0.0
 
 
 def map_frame(grid: SampleGrid) -> MapFrame:
@@ -87,21 +92,38 @@ def precompute(scene: TileScene, tracer: PeriodicTracer, settings: BakeSettings,
         tri[d], b1[d], b2[d] = hits.tri, hits.b1, hits.b2
         maps[d] = shadow_map(scene, grid, hits, wd, face_normals)
         progress("precompute", d + 1, n_dirs)
-    return Precomputed(grid, tri, b1, b2, maps, vmf, n_dirs * (n + w * h), trace_seconds)
+    network, t = None, time.perf_counter()
+    if settings.bounces > 0 and settings.gi == "network":
+        network = build_network(scene, tracer, settings.network_points, settings.alpha_rays, settings.seed)
+    return Precomputed(grid, tri, b1, b2, maps, vmf, n_dirs * (n + w * h), trace_seconds, network,
+                       time.perf_counter() - t)
 
 
-def shade_direct(scene: TileScene, tracer: PeriodicTracer, settings: BakeSettings, pre: Precomputed,
-                 writer: RawStoreWriter, progress: Progress = _no_progress) -> tuple[int, float]:
-    """Direct light for every (view, light) pair, written to the raw store one view group at a
-    time. Returns the number of (hit point x light) evaluations and the seconds spent in the
-    shading kernel itself (the rest is preparing hit points and writing the store)."""
+@dataclass
+class ShadeStats:
+    evaluations: int = 0  # (hit point x light) direct-light evaluations
+    kernel_seconds: float = 0.0  # in the direct-light kernel itself
+    indirect_seconds: float = 0.0  # interreflections: network radiance, links, their kernel
+    links: int = 0  # direct hit point -> network links that connected (or path vertices, pathtrace)
+
+
+def shade(scene: TileScene, tracer: PeriodicTracer, settings: BakeSettings, pre: Precomputed,
+          writer: RawStoreWriter, progress: Progress = _no_progress) -> ShadeStats:
+    """Direct light and interreflections for every (view, light) pair, written to the raw store
+    one view group at a time."""
     grid = pre.grid
     dirs = settings.directions.vectors
     lay = writer.layout
     face_normals = scene.face_normals()
     frame = map_frame(grid)
-    evaluations = 0
-    kernel_seconds = 0.0
+    stats = ShadeStats()
+    visibility = LightVisibility(dirs, frame, shadow_maps=pre.shadow_maps) if settings.shadows == "vsm" \
+        else LightVisibility(dirs, frame, tracer=tracer)
+    shading = None
+    if pre.network is not None:
+        t = time.perf_counter()
+        shading = network_shading(pre.network, visibility, settings.bounces, settings.seed)
+        stats.indirect_seconds += time.perf_counter() - t
     done = 0
     for g in range(lay.view_groups):
         views = lay.view_range(g)
@@ -110,19 +132,30 @@ def shade_direct(scene: TileScene, tracer: PeriodicTracer, settings: BakeSetting
             view = prepare_view(scene, face_normals, np.asarray(pre.hit_tri[o]), np.asarray(pre.hit_b1[o]),
                                 np.asarray(pre.hit_b2[o]), dirs[o])
             if settings.shadows == "exact":
-                visibility = exact_visibility(tracer, view, dirs)
+                light_visibility = exact_visibility(tracer, view, dirs)
                 t = time.perf_counter()
-                values = shade_view(view, dirs[o], dirs, grid.samples_per_texel, frame, visibility=visibility)
+                values = shade_view(view, dirs[o], dirs, grid.samples_per_texel, frame, visibility=light_visibility)
             else:
                 t = time.perf_counter()
                 values = shade_view(view, dirs[o], dirs, grid.samples_per_texel, frame, shadow_maps=pre.shadow_maps)
-            kernel_seconds += time.perf_counter() - t
+            stats.kernel_seconds += time.perf_counter() - t
+            stats.evaluations += int(view.valid.sum()) * len(dirs)
+            if settings.bounces > 0:
+                t = time.perf_counter()
+                rng = network_rng(settings.seed, 1000 + o)  # depends only on (seed, view)
+                if shading is not None:
+                    links = link_view(tracer, pre.network, view, dirs[o], settings.links, rng, settings.bounces)
+                    shade_indirect(links, shading, grid.samples_per_texel, values)
+                    stats.links += links.count
+                else:
+                    stats.links += pathtrace_view(tracer, scene, view, dirs[o], settings.links, settings.bounces,
+                                                  visibility, grid.samples_per_texel, rng, values)
+                stats.indirect_seconds += time.perf_counter() - t
             group[:, :, k] = values.transpose(1, 0, 2).reshape(grid.height, grid.width, len(dirs), 3)
-            evaluations += int(view.valid.sum()) * len(dirs)
             done += 1
             progress("shade", done, len(dirs))
         writer.write_view_group(g, group)
-    return evaluations, kernel_seconds
+    return stats
 
 
 def bake(stage_path: str, out: str | Path | None = None, settings: BakeSettings | None = None, *,
@@ -166,8 +199,12 @@ def bake(stage_path: str, out: str | Path | None = None, settings: BakeSettings 
         n_dirs = len(settings.directions)
         writer = RawStoreWriter(work / RAW_DIR, plan_layout(h, w, n_dirs, n_dirs))
         t = time.perf_counter()
-        evaluations, kernel_seconds = shade_direct(scene, tracer, settings, pre, writer, progress)
+        stats = shade(scene, tracer, settings, pre, writer, progress)
         timings["shade"] = time.perf_counter() - t
+        timings["network"] = pre.network_seconds
+        timings["indirect"] = stats.indirect_seconds
+        network_points = len(pre.network) if pre.network is not None else 0
+        network_links = int((pre.network.link >= 0).sum()) if pre.network is not None else 0
 
         t = time.perf_counter()
         writer.finish()
@@ -201,11 +238,12 @@ def bake(stage_path: str, out: str | Path | None = None, settings: BakeSettings 
     return {
         "output": str(out), "data": str(final_dir), "source": str(stage_path), "tile": scene.tile_path,
         "triangles": scene.triangle_count, "tile_size_m": list(scene.size), "settings": settings.to_json(),
-        "directions": n_dirs, "primary_rays": primary_rays, "evaluations": evaluations,
+        "directions": n_dirs, "primary_rays": primary_rays, "evaluations": stats.evaluations,
         "seconds": {k: round(v, 3) for k, v in timings.items()},
+        "network_points": network_points, "network_links": network_links, "hit_links": stats.links,
         "primary_rays_per_second": primary_rays / max(trace_seconds, 1e-9),
-        "evaluations_per_second": evaluations / max(timings["shade"], 1e-9),
-        "kernel_evaluations_per_second": evaluations / max(kernel_seconds, 1e-9),
+        "evaluations_per_second": stats.evaluations / max(timings["shade"] - stats.indirect_seconds, 1e-9),
+        "kernel_evaluations_per_second": stats.evaluations / max(stats.kernel_seconds, 1e-9),
         "raw_bytes": raw_bytes, "vmf_bytes": (final_dir / VMF_FILE).stat().st_size,
         "peak_memory_bytes": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024,
         "warnings": scene.warnings,
@@ -229,4 +267,4 @@ def _replace_dir(src: Path, dst: Path) -> Path | None:
     return old
 
 
-__all__ = ["bake", "precompute", "shade_direct", "default_output", "data_dir_for"]
+__all__ = ["bake", "precompute", "shade", "default_output", "data_dir_for"]

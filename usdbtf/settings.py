@@ -8,6 +8,7 @@ from .directions import DirectionSet, grid_directions
 from .errors import UsageError
 
 SHADOW_MODES = ("vsm", "exact")
+GI_MODES = ("network", "pathtrace")
 
 
 @dataclass(frozen=True)
@@ -17,8 +18,12 @@ class BakeSettings:
     directions: DirectionSet = field(default_factory=lambda: grid_directions(16, 32))
     resolution: tuple[int, int] = (64, 64)
     spp: int = 6
-    bounces: int = 0
+    bounces: int = 3
     shadows: str = "vsm"
+    gi: str = "network"
+    links: int = 4
+    network_points: int = 65536
+    alpha_rays: int = 256
     seed: int = 0
     keep_raw: bool = False
     time: float | None = None
@@ -31,8 +36,11 @@ class BakeSettings:
             raise UsageError(f"--spp must be positive, got {self.spp}")
         if self.bounces < 0:
             raise UsageError(f"--bounces must be 0 or more, got {self.bounces}")
-        if self.bounces > 0:
-            raise UsageError("--bounces > 0 needs interreflections, which this version does not bake yet; use --bounces 0")
+        if self.gi not in GI_MODES:
+            raise UsageError(f"--gi must be one of {', '.join(GI_MODES)}, got {self.gi!r}")
+        for name in ("links", "network_points", "alpha_rays"):
+            if getattr(self, name) < 1:
+                raise UsageError(f"--{name.replace('_', '-')} must be positive, got {getattr(self, name)}")
         if self.shadows not in SHADOW_MODES:
             raise UsageError(f"--shadows must be one of {', '.join(SHADOW_MODES)}, got {self.shadows!r}")
         if self.seed < 0:
@@ -40,7 +48,9 @@ class BakeSettings:
 
     def to_json(self) -> dict:
         return {"directions": self.directions.describe(), "resolution": list(self.resolution), "spp": self.spp,
-                "bounces": self.bounces, "shadows": self.shadows, "seed": self.seed, "time": self.time}
+                "bounces": self.bounces, "shadows": self.shadows, "gi": self.gi, "links": self.links,
+                "network_points": self.network_points, "alpha_rays": self.alpha_rays, "seed": self.seed,
+                "time": self.time}
 
 
 def parse_resolution(text: str) -> tuple[int, int]:

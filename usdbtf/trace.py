@@ -95,6 +95,11 @@ class PeriodicTracer:
             ranges.append(ks or [0])
         return [(kx * self.size[0], ky * self.size[1]) for kx in ranges[0] for ky in ranges[1]]
 
+    @property
+    def solid_triangles(self) -> np.ndarray:
+        """(K,) int32 indices of the triangles in the ray-tracing scene (constant cut-outs removed)."""
+        return self._prim_to_tri
+
     # -- queries -----------------------------------------------------------------------------
 
     def intersect(self, origins: np.ndarray, directions: np.ndarray, t_max: np.ndarray | float = np.inf) -> Hits:

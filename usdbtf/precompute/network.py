@@ -1,0 +1,387 @@
+"""The network of points that carries interreflections (paper 3.2.1), shared by every (view, light).
+
+1. Points: stratified sampling after Nehab and Shilane. The tile's box is cut into cells of a
+   kd-tree whose leaves are cubes of side `spacing` (the tile's x, y periods divided evenly, so the
+   stratification repeats with the tile); in every leaf that holds surface, the surface point
+   closest to the leaf centre is kept (chosen among dense area-uniform candidates), then points
+   closer than half a spacing to an earlier one are deleted. Surfaces are two-sided (DESIGN
+   section 2), so every surface point gives two network points, one per side.
+2. Visibility factor: alpha(x) = the cosine-weighted fraction of x's hemisphere in which a ray hits
+   the meso-geometry, from stratified rays (256 by default). The paper writes the plain solid-angle
+   integral of V; the cosine weight is what makes alpha the right normalisation for links that are
+   cosine-sampled and conditioned on hitting something (see `usdbtf/shade/indirect.py`).
+3. Links: each point gets at most one link, to a mutually visible point: a cosine-distributed
+   direction is cast; among the network points near its hit, one facing the point is chosen with
+   probability proportional to its form factor cos_x cos_y / d^2, then rechecked with a shadow ray.
+   Misses and failed rechecks are retried a few times. Links may cross tile borders: a link
+   stores its direction, not a position.
+
+Everything is seeded from (seed, stream) so any process rebuilds the same network.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from ..materials import cutout_mask, evaluate_materials
+from ..scene import TileScene
+from ..scene_arrays import interpolate_corners
+from ..trace import PeriodicTracer
+
+# Candidates drawn per wanted network point, so that each leaf has several to choose from.
+CANDIDATES_PER_POINT = 8
+# Points closer than this fraction of the spacing to an earlier point are deleted.
+MIN_DISTANCE = 0.5
+# Network points near a link ray's hit that may be chosen, and how near (in spacings).
+LINK_CANDIDATES = 8
+LINK_RADIUS = 1.5
+# Directions tried per point before it is left without a link.
+LINK_ATTEMPTS = 8
+# Ray origins are moved this far (relative to the tile size) off the surface.
+RAY_OFFSET = 1e-5
+
+
+@dataclass
+class SurfacePoints:
+    """Points on the meso-geometry, each with the side its normals face (the two sides of a
+    two-sided surface are two points)."""
+
+    position: np.ndarray  # (M, 3) float64, x, y inside the tile footprint
+    tri: np.ndarray  # (M,) int32
+    b1: np.ndarray  # (M,) float32
+    b2: np.ndarray  # (M,) float32
+    normal: np.ndarray  # (M, 3) float64 shading normal, on the point's side
+    geometric_normal: np.ndarray  # (M, 3) float64, on the point's side
+    diffuse: np.ndarray  # (M, 3) float64
+    f0: np.ndarray  # (M, 3) float64
+    alpha2: np.ndarray  # (M,) float64 GGX alpha^2
+    specular: np.ndarray  # (M,) bool
+
+    def __len__(self) -> int:
+        return len(self.tri)
+
+
+@dataclass
+class Network:
+    points: SurfacePoints
+    spacing: float  # leaf size in metres
+    alpha: np.ndarray  # (M,) float64 visibility factor
+    link: np.ndarray  # (M,) int32 linked point, -1 where none
+    link_dir: np.ndarray  # (M, 3) float64 unit direction from the point toward its link
+    index: "PointIndex"
+
+    def __len__(self) -> int:
+        return len(self.alpha)
+
+
+def surface_points(scene: TileScene, tri: np.ndarray, b1: np.ndarray, b2: np.ndarray,
+                   side: np.ndarray) -> SurfacePoints:
+    """Surface data at (tri, b1, b2), normals turned to `side` (+1: the face normal's side)."""
+    face = scene.face_normals()[tri] * side[:, None]
+    ns = interpolate_corners(scene.normals[tri].astype(np.float64), b1, b2)
+    ns /= np.maximum(np.linalg.norm(ns, axis=1, keepdims=True), 1e-30)
+    ns *= np.where(np.einsum("ij,ij->i", ns, face) < 0.0, -1.0, 1.0)[:, None]
+    position = interpolate_corners(scene.corners[tri], b1, b2)
+    origin, size = np.asarray(scene.origin), np.asarray(scene.size)
+    position[:, :2] = origin + np.mod(position[:, :2] - origin, size)
+    inputs = evaluate_materials(scene.materials, scene.material, scene.st, scene.color, tri, b1, b2)
+    return SurfacePoints(position, tri.astype(np.int32), b1.astype(np.float32), b2.astype(np.float32), ns, face,
+                         inputs.diffuse.astype(np.float64), inputs.f0.astype(np.float64),
+                         inputs.alpha.astype(np.float64) ** 2, inputs.specular.copy())
+
+
+def _candidates(scene: TileScene, tracer: PeriodicTracer, count: int, rng: np.random.Generator):
+    """Area-uniform random points on the solid triangles: (tri, b1, b2)."""
+    solid = tracer.solid_triangles
+    c = scene.corners[solid]
+    area = 0.5 * np.linalg.norm(np.cross(c[:, 1] - c[:, 0], c[:, 2] - c[:, 0]), axis=1)
+    pick = solid[np.minimum(np.searchsorted(np.cumsum(area) / area.sum(), rng.random(count)), len(solid) - 1)]
+    r1, r2 = rng.random(count), rng.random(count)
+    s = np.sqrt(r1)
+    b1, b2 = (s * (1.0 - r2)).astype(np.float32), (s * r2).astype(np.float32)
+    keep = ~cutout_mask(scene.materials, scene.material, scene.st, pick, b1, b2)
+    return pick[keep], b1[keep], b2[keep], float(area.sum())
+
+
+class LeafGrid:
+    """The kd-tree's leaves: cubes of side ~`spacing`, periodic in x and y."""
+
+    def __init__(self, scene: TileScene, spacing: float):
+        size = np.asarray(scene.size, np.float64)
+        self.counts = np.maximum(1, np.round(size / spacing)).astype(np.int64)
+        self.cell = np.r_[size / self.counts, spacing]
+        self.lo = np.r_[np.asarray(scene.origin, np.float64), scene.z_min - 1e-9]
+        self.nz = int(np.floor((scene.z_ref - scene.z_min) / spacing)) + 1
+
+    def cell_of(self, position: np.ndarray) -> np.ndarray:
+        """(N, 3) int64 leaf coordinates of points inside the footprint."""
+        c = np.floor((position - self.lo) / self.cell).astype(np.int64)
+        c[:, 0] %= self.counts[0]
+        c[:, 1] %= self.counts[1]
+        c[:, 2] = np.clip(c[:, 2], 0, self.nz - 1)
+        return c
+
+    def key(self, cell: np.ndarray) -> np.ndarray:
+        return (cell[:, 2] * self.counts[1] + cell[:, 1]) * self.counts[0] + cell[:, 0]
+
+    def centre(self, cell: np.ndarray) -> np.ndarray:
+        return self.lo + (cell + 0.5) * self.cell
+
+
+def sample_points(scene: TileScene, tracer: PeriodicTracer, target: int, rng: np.random.Generator):
+    """Stratified surface points, about `target` of them: (tri, b1, b2, spacing)."""
+    tri, b1, b2, area = _candidates(scene, tracer, CANDIDATES_PER_POINT * target, rng)
+    if len(tri) == 0:
+        return tri, b1, b2, 1.0
+    position = interpolate_corners(scene.corners[tri], b1, b2)
+    origin, size = np.asarray(scene.origin), np.asarray(scene.size)
+    position[:, :2] = origin + np.mod(position[:, :2] - origin, size)
+    spacing = np.sqrt(area / target)
+    for _ in range(3):  # a surface crosses more leaves than its area alone says: refit the spacing
+        leaves = LeafGrid(scene, spacing)
+        occupied = len(np.unique(leaves.key(leaves.cell_of(position))))
+        spacing *= np.sqrt(occupied / target)
+    leaves = LeafGrid(scene, spacing)
+    cells = leaves.cell_of(position)
+    key = leaves.key(cells)
+    dist = np.linalg.norm(position - leaves.centre(cells), axis=1)
+    order = np.lexsort((dist, key))  # by leaf, nearest to the leaf centre first
+    first = order[np.r_[True, key[order][1:] != key[order][:-1]]]
+    keep = _thin(position[first], MIN_DISTANCE * spacing, scene)
+    chosen = first[keep]
+    return tri[chosen], b1[chosen], b2[chosen], float(spacing)
+
+
+def _thin(position: np.ndarray, radius: float, scene: TileScene) -> np.ndarray:
+    """Greedy minimum distance (periodic in x, y): a point is deleted if it is closer than
+    `radius` to an earlier point that was kept."""
+    from scipy.spatial import cKDTree
+
+    tree = cKDTree(_tree_coords(position, scene), boxsize=_tree_box(scene))
+    pairs = tree.query_pairs(radius, output_type="ndarray")
+    keep = np.ones(len(position), bool)
+    if len(pairs):
+        pairs = pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))]
+        for a, b in pairs:
+            if keep[a]:
+                keep[b] = False
+    return keep
+
+
+def _tree_box(scene: TileScene) -> np.ndarray:
+    depth = scene.z_ref - scene.z_min
+    return np.array([scene.size[0], scene.size[1], 4.0 * depth + 1.0])
+
+
+def _tree_coords(position: np.ndarray, scene: TileScene) -> np.ndarray:
+    box = _tree_box(scene)
+    c = position - np.array([scene.origin[0], scene.origin[1], scene.z_min])
+    c[:, :2] = np.mod(c[:, :2], box[:2])
+    c[:, 2] = np.clip(c[:, 2], 0.0, box[2] * 0.5)
+    return np.minimum(c, np.nextafter(box, 0))
+
+
+class PointIndex:
+    """Nearest network points to arbitrary positions (periodic in x and y)."""
+
+    def __init__(self, points: SurfacePoints, scene: TileScene):
+        from scipy.spatial import cKDTree
+
+        self.scene = scene
+        self.size = np.asarray(scene.size, np.float64)
+        self.tree = cKDTree(_tree_coords(points.position, scene), boxsize=_tree_box(scene)) if len(points) else None
+
+    def near(self, position: np.ndarray, k: int, radius: float) -> tuple[np.ndarray, np.ndarray]:
+        """(N, k) indices (M where fewer were found) and (N, k, 3) offsets from `position` to each
+        point's nearest periodic copy."""
+        n = len(position)
+        if self.tree is None or n == 0:
+            return np.full((n, k), 0, np.int64) + self.tree_n, np.zeros((n, k, 3))
+        _, idx = self.tree.query(_tree_coords(position, self.scene), k=k, distance_upper_bound=radius)
+        idx = idx.reshape(n, k)
+        found = idx < self.tree.n
+        pts = self.tree.data[np.where(found, idx, 0)] + np.array([self.scene.origin[0], self.scene.origin[1],
+                                                                   self.scene.z_min])
+        offset = pts - position[:, None, :]
+        offset[..., :2] -= self.size * np.round(offset[..., :2] / self.size)  # nearest copy
+        return idx, offset
+
+    @property
+    def tree_n(self) -> int:
+        return 0 if self.tree is None else self.tree.n
+
+
+def tangent_frames(normal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two unit tangents per unit normal (N, 3), a branch-free orthonormal basis (Duff et al. 2017)."""
+    nx, ny, nz = normal[:, 0], normal[:, 1], normal[:, 2]
+    sign = np.where(nz >= 0.0, 1.0, -1.0)
+    a = -1.0 / (sign + nz)
+    b = nx * ny * a
+    t = np.stack([1.0 + sign * nx * nx * a, sign * b, -sign * nx], axis=1)
+    s = np.stack([b, sign + ny * ny * a, -ny], axis=1)
+    return t, s
+
+
+def cosine_directions(normal: np.ndarray, u1: np.ndarray, u2: np.ndarray) -> np.ndarray:
+    """Cosine-distributed unit directions about `normal` (N, 3) from uniform numbers u1, u2 (N,)."""
+    t, s = tangent_frames(normal)
+    r = np.sqrt(u1)
+    phi = 2.0 * np.pi * u2
+    z = np.sqrt(np.maximum(1.0 - u1, 0.0))
+    return (r * np.cos(phi))[:, None] * t + (r * np.sin(phi))[:, None] * s + z[:, None] * normal
+
+
+def ray_origins(tracer: PeriodicTracer, position: np.ndarray, geometric_normal: np.ndarray) -> np.ndarray:
+    return position + RAY_OFFSET * max(tracer.scene.size) * geometric_normal
+
+
+def visibility_factors(tracer: PeriodicTracer, points: SurfacePoints, rays: int, rng: np.random.Generator,
+                       batch_points: int = 4096) -> np.ndarray:
+    """alpha: cosine-weighted fraction of each point's hemisphere where a ray hits geometry,
+    from `rays` stratified directions (a sqrt(rays) x sqrt(rays) jittered grid when square)."""
+    m = len(points)
+    alpha = np.zeros(m)
+    side = int(np.sqrt(rays))
+    strata = side if side * side == rays else 0
+    for p0 in range(0, m, batch_points):
+        sl = slice(p0, min(p0 + batch_points, m))
+        n = sl.stop - sl.start
+        u = rng.random((n, rays, 2))
+        if strata:
+            k = np.arange(rays)
+            u[..., 0] = (k // strata + u[..., 0]) / strata
+            u[..., 1] = (k % strata + u[..., 1]) / strata
+        normal = np.repeat(points.normal[sl], rays, axis=0)
+        d = cosine_directions(normal, u[..., 0].ravel(), u[..., 1].ravel())
+        gn = np.repeat(points.geometric_normal[sl], rays, axis=0)
+        below = np.einsum("ij,ij->i", d, gn) <= 0.0  # into the point's own surface: blocked
+        origin = ray_origins(tracer, np.repeat(points.position[sl], rays, axis=0), gn)
+        blocked = below.copy()
+        blocked[~below] = tracer.occluded(origin[~below], d[~below])
+        alpha[sl] = blocked.reshape(n, rays).mean(axis=1)
+    return alpha
+
+
+@njit(cache=True)
+def _choose_by_form_factor(idx, offset, hit_valid, x, nx, normals, m, u):
+    """For each ray: among its candidate points (idx (N, k), offsets from the hit (N, k, 3)), pick one
+    facing the ray's origin x with probability proportional to cos_x cos_y / d^2.
+    Returns (N,) chosen index (-1 if none) and (N, 3) vectors from x to the chosen copy."""
+    n, k = idx.shape
+    chosen = np.full(n, -1, np.int64)
+    vec = np.zeros((n, 3))
+    weights = np.zeros(k)
+    for r in range(n):
+        if not hit_valid[r]:
+            continue
+        total = 0.0
+        for j in range(k):
+            weights[j] = 0.0
+            y = idx[r, j]
+            if y >= m:
+                continue
+            dx = offset[r, j, 0]
+            dy = offset[r, j, 1]
+            dz = offset[r, j, 2]
+            d2 = dx * dx + dy * dy + dz * dz
+            if d2 <= 0.0:
+                continue
+            cos_x = (nx[r, 0] * dx + nx[r, 1] * dy + nx[r, 2] * dz)
+            cos_y = -(normals[y, 0] * dx + normals[y, 1] * dy + normals[y, 2] * dz)
+            if cos_x <= 0.0 or cos_y <= 0.0:
+                continue
+            weights[j] = cos_x * cos_y / (d2 * d2)  # cosines of unnormalised vectors: / d^2 twice
+            total += weights[j]
+        if total <= 0.0:
+            continue
+        target = u[r] * total
+        acc = 0.0
+        for j in range(k):
+            acc += weights[j]
+            if weights[j] > 0.0 and (acc >= target or j == k - 1):
+                chosen[r] = idx[r, j]
+                vec[r, 0] = offset[r, j, 0]
+                vec[r, 1] = offset[r, j, 1]
+                vec[r, 2] = offset[r, j, 2]
+                break
+    return chosen, vec
+
+
+def connect(tracer: PeriodicTracer, index: PointIndex, normals: np.ndarray, spacing: float,
+            origin: np.ndarray, normal: np.ndarray, geometric_normal: np.ndarray, direction: np.ndarray,
+            u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Cast rays from surface points `origin` along `direction` and connect each to a network
+    point near its hit, chosen by form factor and rechecked for visibility.
+
+    Returns (N,) linked point (-1: none) and (N, 3) unit directions toward it."""
+    n = len(origin)
+    start = ray_origins(tracer, origin, geometric_normal)
+    ok = np.einsum("ij,ij->i", direction, geometric_normal) > 0.0
+    target = np.full(n, -1, np.int64)
+    unit = np.zeros((n, 3))
+    rows = np.nonzero(ok)[0]
+    if len(rows) == 0 or index.tree_n == 0:
+        return target, unit
+    hits = tracer.intersect(start[rows], direction[rows])
+    hit = hits.tri >= 0
+    rows, t = rows[hit], hits.t[hit]
+    hit_pos = start[rows] + direction[rows] * t[:, None]
+    hit_pos_wrapped = hit_pos.copy()
+    lo, size = np.asarray(tracer.scene.origin), np.asarray(tracer.scene.size)
+    hit_pos_wrapped[:, :2] = lo + np.mod(hit_pos[:, :2] - lo, size)
+    idx, offset = index.near(hit_pos_wrapped, LINK_CANDIDATES, LINK_RADIUS * spacing)
+    # Offsets from the ray origin x to each candidate's copy near the hit.
+    to_candidate = offset + (hit_pos - origin[rows])[:, None, :]
+    chosen, vec = _choose_by_form_factor(idx, to_candidate, np.ones(len(rows), bool), origin[rows],
+                                         normal[rows], normals, index.tree_n, u[rows])
+    good = chosen >= 0
+    rows, chosen, vec = rows[good], chosen[good], vec[good]
+    dist = np.linalg.norm(vec, axis=1)
+    d = vec / dist[:, None]
+    # Recheck: nothing between x and the chosen point (stopping short of its surface).
+    margin = 2.0 * RAY_OFFSET * max(tracer.scene.size) + 1e-3 * spacing
+    clear = ~tracer.occluded(start[rows], d, np.maximum(dist - margin, 0.0))
+    rows, chosen, d = rows[clear], chosen[clear], d[clear]
+    target[rows] = chosen
+    unit[rows] = d
+    return target, unit
+
+
+def link_network(tracer: PeriodicTracer, points: SurfacePoints, index: PointIndex, spacing: float,
+                 rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """At most one link per point: cosine-sampled directions, retried up to LINK_ATTEMPTS times."""
+    m = len(points)
+    link = np.full(m, -1, np.int32)
+    link_dir = np.zeros((m, 3))
+    todo = np.arange(m)
+    for _ in range(LINK_ATTEMPTS):
+        if len(todo) == 0:
+            break
+        u = rng.random((len(todo), 3))
+        d = cosine_directions(points.normal[todo], u[:, 0], u[:, 1])
+        target, unit = connect(tracer, index, points.normal, spacing, points.position[todo], points.normal[todo],
+                               points.geometric_normal[todo], d, u[:, 2])
+        done = target >= 0
+        link[todo[done]] = target[done]
+        link_dir[todo[done]] = unit[done]
+        todo = todo[~done]
+    return link, link_dir
+
+
+def network_rng(seed: int, stream: int) -> np.random.Generator:
+    return np.random.default_rng(np.random.SeedSequence([int(seed), 0x4E37, int(stream)]))
+
+
+def build_network(scene: TileScene, tracer: PeriodicTracer, target_points: int, alpha_rays: int,
+                  seed: int) -> Network:
+    """Points (two sides each), visibility factors and links of the tile's network."""
+    tri, b1, b2, spacing = sample_points(scene, tracer, max(1, target_points // 2), network_rng(seed, 0))
+    both = np.r_[np.ones(len(tri)), -np.ones(len(tri))]
+    points = surface_points(scene, np.r_[tri, tri], np.r_[b1, b1], np.r_[b2, b2], both)
+    index = PointIndex(points, scene)
+    alpha = visibility_factors(tracer, points, alpha_rays, network_rng(seed, 1))
+    link, link_dir = link_network(tracer, points, index, spacing, network_rng(seed, 2))
+    return Network(points, spacing, alpha, link, link_dir, index)

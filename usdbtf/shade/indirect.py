@@ -1,0 +1,286 @@
+"""Interreflections (paper 3.2.2): L = L_dir + L_ind through the network of points.
+
+Normalisation (what makes the estimator converge to the rendering equation). All radiances are in
+the BTF's unit, pi * L / E_perp. At a surface point x seen from w_o, the indirect term is
+
+    L_ind(x, w_o) = integral over the hemisphere of f(x; w_o, w) L(y(w) -> x) cos dw.
+
+* From a direct hit point, N1 link directions are drawn from the cosine density cos / pi
+  (stratified), so each link's weight is pi f(x; w_o, w) / N1, and a ray that escapes counts 0:
+  the hit fraction is alpha(x), estimated by the N1 link rays themselves. (The paper estimates
+  alpha at direct hit points with 256 extra rays; at 64^2 texels x 6^2 samples x 512 views that is
+  1.9e10 rays, hours on two cores, for a factor the link rays already estimate without bias.)
+* A network point y has one link, drawn from the cosine density *conditioned on hitting geometry*
+  (retried until it hits), whose density is cos / (pi alpha(y)); its weight is therefore
+  alpha(y) pi f(y; out, w): alpha is the cosine-weighted occluded fraction (`precompute/network.py`).
+* The linked point is the network point nearest the ray's hit, chosen by form factor: as the
+  network gets denser it converges to the hit point, and the estimator to the integral.
+
+So with Lam(y) = pi L arriving at y along its link from z = link(y), and bounces counted as the
+paper counts them,
+
+    Lam_1(y) = pi f(z; -w_y, w_l) cos V_l(z)                       (direct light at z toward y)
+    Lam_b(y) = Lam_1(y) + rr_b(y) alpha(z) pi f(z; -w_y, w_z) Lam_{b-1}(z)
+    BTF_ind(x) = sum_links pi f(x; w_o, w)/N1 [pi f(y; -w, w_l) cos V_l(y) + alpha(y) pi f(y; -w, w_y) Lam_{B-1}(y)]
+
+with Russian roulette rr_b in {0, 1/q}: a chain continues past its second bounce with probability
+q = min(1, the largest channel of its reflectance factor), the same for every light. The network's
+Lam for a light is computed once and reused by every view: no ray is traced per (view, light).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit, prange
+
+from ..brdf import evaluate_pi_f_cos, point_pi_f_cos
+from ..materials import ShadingInputs
+from ..precompute.network import Network, SurfacePoints, connect, cosine_directions, network_rng, ray_origins
+from ..trace import PeriodicTracer
+from .direct import ViewSamples
+from .visibility import MapFrame, vsm_visibility
+
+# Light visibility of many points is computed for this many points at a time (bounded memory).
+VISIBILITY_BATCH = 1 << 16
+# Russian roulette starts after this many bounces.
+ROULETTE_AFTER = 2
+
+
+def pi_f(normal, wo, wi, inputs: ShadingInputs) -> np.ndarray:
+    """(N, 3) reflectance factor pi * f(wi, wo) at N points (0 where wi or wo is below)."""
+    cos_i = np.einsum("ij,ij->i", np.asarray(normal, np.float64), np.asarray(wi, np.float64))
+    return evaluate_pi_f_cos(normal, wo, wi, inputs) / np.maximum(cos_i, 1e-12)[:, None]
+
+
+def _inputs(points: SurfacePoints, rows) -> ShadingInputs:
+    return ShadingInputs(points.diffuse[rows], points.f0[rows], np.sqrt(points.alpha2[rows]), points.specular[rows])
+
+
+# -- light visibility at arbitrary points -----------------------------------------------------
+
+
+@njit(parallel=True, cache=True, fastmath=True, error_model="numpy")
+def _vsm_points(coords, normals, lights, light_consts, shadow_maps, out):
+    rows, cols = shadow_maps.shape[1], shadow_maps.shape[2]
+    for i in prange(lights.shape[0]):
+        kx, ky, inv_wz = light_consts[i, 0], light_consts[i, 1], light_consts[i, 2]
+        bias, min_var = light_consts[i, 3], light_consts[i, 4]
+        light_map = shadow_maps[i].ravel()
+        for k in range(coords.shape[0]):
+            ndl = normals[k, 0] * lights[i, 0] + normals[k, 1] * lights[i, 1] + normals[k, 2] * lights[i, 2]
+            v = vsm_visibility(coords[k, 0], coords[k, 1], coords[k, 2], kx, ky, inv_wz, bias, min_var, light_map,
+                               rows, cols)
+            out[i, k] = v if ndl > 0 else np.float32(0.0)
+
+
+@dataclass
+class LightVisibility:
+    """How light visibility is found at points that are not primary hits: the variance shadow
+    maps (`shadow_maps`, placed by `frame`) or exact shadow rays (`tracer`)."""
+
+    lights: np.ndarray  # (D, 3) float64
+    frame: MapFrame
+    shadow_maps: np.ndarray | None = None
+    tracer: PeriodicTracer | None = None
+
+    def __call__(self, position: np.ndarray, normal: np.ndarray, geometric_normal: np.ndarray) -> np.ndarray:
+        """(D, N) float32 visibility of every light at N points, 0 where it is behind the surface."""
+        n = len(position)
+        out = np.zeros((len(self.lights), n), np.float32)
+        if self.shadow_maps is not None:
+            coords = self.frame.point_coords(position).astype(np.float32)
+            _vsm_points(coords, np.ascontiguousarray(normal, np.float32), self.lights.astype(np.float32),
+                        self.frame.light_constants(self.lights), self.shadow_maps, out)
+            return out
+        start = ray_origins(self.tracer, position, geometric_normal)
+        for i, wi in enumerate(self.lights):
+            facing = np.nonzero(normal @ wi > 0.0)[0]
+            out[i, facing] = ~self.tracer.occluded(start[facing], np.broadcast_to(wi, (len(facing), 3)))
+        return out
+
+
+# -- the network's radiance, once per light ----------------------------------------------------
+
+
+def roulette(reflectance: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """(N,) path weights after Russian roulette: 1/q with probability q, else 0."""
+    q = np.clip(reflectance.max(axis=1), 0.0, 1.0)
+    survive = rng.random(len(q)) < q
+    return np.where(survive, 1.0 / np.maximum(q, 1e-12), 0.0)
+
+
+def chain_factors(net: Network) -> np.ndarray:
+    """(M, 3) alpha(z) pi f(z; -w_y, w_z) of every point y linked to a point z that has a link."""
+    pts = net.points
+    m = len(net)
+    out = np.zeros((m, 3))
+    rows = np.nonzero(net.link >= 0)[0]
+    z = net.link[rows]
+    rows, z = rows[net.link[z] >= 0], z[net.link[z] >= 0]
+    if len(rows):
+        out[rows] = net.alpha[z, None] * pi_f(pts.normal[z], -net.link_dir[rows], net.link_dir[z], _inputs(pts, z))
+    return out
+
+
+def network_radiance(net: Network, visibility: LightVisibility, bounces: int, seed: int) -> np.ndarray:
+    """(M, D, 4) float32 per network point y and light l: [cos V_l(y), Lam_{B-1}(y) RGB].
+
+    Laid out point-major so that a link reads every light of its point from one contiguous row.
+    """
+    pts = net.points
+    lights = visibility.lights
+    m, n_lights = len(net), len(lights)
+    table = np.zeros((m, n_lights, 4), np.float32)
+    if m == 0:
+        return table
+    linked = np.nonzero(net.link >= 0)[0]
+    z = net.link[linked]
+    chain = chain_factors(net)[linked]
+    rng = network_rng(seed, 3)
+    weights = [roulette(chain, rng) if b > ROULETTE_AFTER else np.ones(len(linked)) for b in range(2, bounces)]
+    for p0 in range(0, m, VISIBILITY_BATCH):
+        sl = slice(p0, min(p0 + VISIBILITY_BATCH, m))
+        vis = visibility(pts.position[sl], pts.normal[sl], pts.geometric_normal[sl])  # (D, n)
+        cos = np.clip(pts.normal[sl] @ lights.T, 0.0, None).T  # (D, n)
+        table[sl, :, 0] = (vis * cos).T
+    if bounces < 2 or len(linked) == 0:
+        return table
+    back = -net.link_dir[linked]
+    inputs = _inputs(pts, z)
+    position, normal, gn = pts.position[z], pts.normal[z], pts.geometric_normal[z]
+    for i, wi in enumerate(lights):
+        # Direct light at z toward y, then the chain, bounce by bounce.
+        v = table[z, i, 0] / np.maximum(normal @ wi, 1e-12)
+        direct = evaluate_pi_f_cos(normal, back, np.broadcast_to(wi, normal.shape), inputs) * v[:, None]
+        lam = np.zeros((m, 3))
+        lam[linked] = direct
+        for w in weights:
+            nxt = np.zeros((m, 3))
+            nxt[linked] = direct + (chain * w[:, None]) * lam[z]
+            lam = nxt
+        table[:, i, 1:] = lam
+    return table
+
+
+# -- the links of one view's direct hit points -----------------------------------------------------
+
+
+@dataclass
+class ViewLinks:
+    """N1 links per direct hit sample of one view, in sample order (L = samples x N1)."""
+
+    target: np.ndarray  # (L,) int32 network point, 0 where the link missed (weights are 0)
+    diffuse_weight: np.ndarray  # (L, 3) float32 pi f(x)/N1 * kd(y): multiplies cos V_l(y)
+    chain_weight: np.ndarray  # (L, 3) float32 pi f(x)/N1 * alpha(y) pi f(y; -w, w_y): multiplies Lam(y)
+    weight: np.ndarray  # (L, 3) float32 pi f(x)/N1, for the specular lobe of y
+    back: np.ndarray  # (L, 3) float32 unit direction from y toward x
+    specular: np.ndarray  # (L,) bool: y has a specular lobe
+
+    @property
+    def count(self) -> int:
+        return int((self.weight.max(axis=1) > 0).sum())
+
+
+def link_view(tracer: PeriodicTracer, net: Network, view: ViewSamples, wo: np.ndarray, n1: int,
+              rng: np.random.Generator, bounces: int) -> ViewLinks:
+    """Connect every direct hit point of a view to N1 network points (stratified cosine directions)."""
+    n = len(view.valid)
+    total = n * n1
+    target = np.zeros(total, np.int64)
+    weight = np.zeros((total, 3))
+    back = np.zeros((total, 3))
+    rows = np.nonzero(view.valid)[0]
+    link_rows = (rows[:, None] * n1 + np.arange(n1)).ravel()
+    src = np.repeat(rows, n1)
+    u = rng.random((len(src), 3))
+    u[:, 0] = (np.tile(np.arange(n1), len(rows)) + u[:, 0]) / n1
+    d = cosine_directions(view.normal[src], u[:, 0], u[:, 1])
+    y, unit = connect(tracer, net.index, net.points.normal, net.spacing, view.position[src], view.normal[src],
+                      view.geometric_normal[src], d, u[:, 2])
+    ok = y >= 0
+    link_rows, src, y, unit = link_rows[ok], src[ok], y[ok], unit[ok]
+    x_inputs = ShadingInputs(view.diffuse[src], view.f0[src], np.sqrt(view.alpha2[src]), view.specular[src])
+    w = pi_f(view.normal[src], np.broadcast_to(wo, unit.shape), unit, x_inputs) / n1
+    target[link_rows], weight[link_rows], back[link_rows] = y, w, -unit
+    pts = net.points
+    diffuse_weight = np.zeros((total, 3))
+    diffuse_weight[link_rows] = w * pts.diffuse[y]
+    chain_weight = np.zeros((total, 3))
+    if bounces >= 2:
+        has = net.link[y] >= 0
+        r, yy = link_rows[has], y[has]
+        chain_weight[r] = w[has] * net.alpha[yy, None] * pi_f(pts.normal[yy], -unit[has], net.link_dir[yy],
+                                                                _inputs(pts, yy))
+    specular = np.zeros(total, bool)
+    specular[link_rows] = pts.specular[y]
+    f32 = lambda a: np.ascontiguousarray(a, np.float32)  # noqa: E731
+    return ViewLinks(target.astype(np.int32), f32(diffuse_weight), f32(chain_weight), f32(weight), f32(back), specular)
+
+
+# -- the render pass: every light of one view ----------------------------------------------------
+
+
+@njit(parallel=True, cache=True, fastmath=True, error_model="numpy")
+def _indirect_kernel(links_per_texel, target, diffuse_weight, chain_weight, weight, back, specular,
+                     pt_normal, pt_f0, pt_alpha2, lights, table, scale, out):
+    """out[l, t] += scale * sum over the links of texel t of their indirect light, for every light l.
+    The light loop is innermost: a link reads its point's row of `table` (all lights) in order."""
+    n_lights = lights.shape[0]
+    n_texels = out.shape[1]
+    zero3 = np.zeros(3, np.float32)
+    for t in prange(n_texels):
+        acc = np.zeros((n_lights, 3), np.float32)
+        for k in range(t * links_per_texel, (t + 1) * links_per_texel):
+            y = target[k]
+            wd0, wd1, wd2 = diffuse_weight[k, 0], diffuse_weight[k, 1], diffuse_weight[k, 2]
+            wc0, wc1, wc2 = chain_weight[k, 0], chain_weight[k, 1], chain_weight[k, 2]
+            row = table[y]
+            for i in range(n_lights):
+                e = row[i, 0]
+                acc[i, 0] += wd0 * e + wc0 * row[i, 1]
+                acc[i, 1] += wd1 * e + wc1 * row[i, 2]
+                acc[i, 2] += wd2 * e + wc2 * row[i, 3]
+            if specular[k]:
+                for i in range(n_lights):
+                    ndl = pt_normal[y, 0] * lights[i, 0] + pt_normal[y, 1] * lights[i, 1] + pt_normal[y, 2] * lights[i, 2]
+                    if ndl <= 0 or row[i, 0] <= 0:
+                        continue
+                    v = row[i, 0] / ndl
+                    s0, s1, s2 = point_pi_f_cos(pt_normal[y], back[k], lights[i], zero3, pt_f0[y], pt_alpha2[y], True)
+                    acc[i, 0] += weight[k, 0] * s0 * v
+                    acc[i, 1] += weight[k, 1] * s1 * v
+                    acc[i, 2] += weight[k, 2] * s2 * v
+        for i in range(n_lights):
+            out[i, t, 0] += acc[i, 0] * scale
+            out[i, t, 1] += acc[i, 1] * scale
+            out[i, t, 2] += acc[i, 2] * scale
+
+
+@dataclass
+class NetworkShading:
+    """What the render pass needs of the network, shared by every view (float32)."""
+
+    table: np.ndarray  # (M, D, 4) network_radiance
+    normal: np.ndarray  # (M, 3)
+    f0: np.ndarray  # (M, 3)
+    alpha2: np.ndarray  # (M,)
+    lights: np.ndarray  # (D, 3)
+
+
+def network_shading(net: Network, visibility: LightVisibility, bounces: int, seed: int) -> NetworkShading:
+    f32 = lambda a: np.ascontiguousarray(a, np.float32)  # noqa: E731
+    pts = net.points
+    return NetworkShading(network_radiance(net, visibility, bounces, seed), f32(pts.normal), f32(pts.f0),
+                          f32(pts.alpha2), f32(visibility.lights))
+
+
+def shade_indirect(links: ViewLinks, shading: NetworkShading, samples_per_texel: int, out: np.ndarray) -> None:
+    """Add the indirect light of one view's links to out (D_lights, texels, 3)."""
+    if len(shading.table) == 0:
+        return
+    n1 = len(links.target) // (out.shape[1] * samples_per_texel)
+    _indirect_kernel(samples_per_texel * n1, links.target, links.diffuse_weight, links.chain_weight, links.weight,
+                     links.back, links.specular, shading.normal, shading.f0, shading.alpha2, shading.lights,
+                     shading.table, np.float32(1.0 / samples_per_texel), out)
