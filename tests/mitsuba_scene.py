@@ -94,8 +94,9 @@ def copies_needed(spec, directions) -> int:
 class MitsubaTile:
     """Mitsuba scenes of one TileSpec, one per light direction, and the texel estimates."""
 
-    def __init__(self, spec, copies: int, irradiance: float = 1.0):
+    def __init__(self, spec, copies: int, irradiance: float = 1.0, integrator: dict | None = None):
         self.spec = spec
+        self.integrator = integrator or {"type": "direct"}
         self.origin, self.size, self.z_ref, self.z_min = footprint(spec)
         self.irradiance = float(irradiance)
         offsets = [(i * self.size[0], j * self.size[1], 0.0)
@@ -110,7 +111,7 @@ class MitsubaTile:
 
     def scene(self, wi):
         """A Mitsuba scene lit from unit direction wi (tile frame) with irradiance E."""
-        d = {"type": "scene", "integrator": {"type": "direct"},
+        d = {"type": "scene", "integrator": self.integrator,
              "sun": {"type": "directional", "direction": [-float(c) for c in wi],
                      "irradiance": {"type": "rgb", "value": [self.irradiance] * 3}}}
         for name, (corners, bsdf) in self._shapes.items():

@@ -30,7 +30,7 @@ from pxr import Gf, Usd, UsdGeom, Vt
 from usdbtf.tilespec import TileSpec, grid_mesh
 from usdbtf.usd.tile_writer import write_tile_stage
 
-TINY = ["--resolution", "4", "--spp", "1", "--directions", "2x4"]
+TINY = ["--resolution", "4", "--spp", "1", "--directions", "2x4", "--bounces", "0"]
 WORKERS = min(8, max(4, os.cpu_count() or 1))
 WARNING = "usdbtf: warning:"
 QUAD = [(0.0, 0.0, 0.0), (1.0, 0.0, 0.0), (1.0, 1.0, 0.2), (0.0, 1.0, 0.0)]
@@ -418,7 +418,10 @@ BAD_OPTIONS = {
     "directions-text": (["--directions", "many"], ["--directions"]),
     "seed-negative": (["--seed", "-1"], ["--seed"]),
     "bounces-negative": (["--bounces", "-1"], ["--bounces"]),
-    "bounces-1-not-implemented": (["--bounces", "1"], ["--bounces", "not", "--bounces 0"]),
+    "links-0": (["--bounces", "1", "--links", "0"], ["--links"]),
+    "network-points-0": (["--bounces", "1", "--network-points", "0"], ["--network-points"]),
+    "alpha-rays-0": (["--bounces", "1", "--alpha-rays", "0"], ["--alpha-rays"]),
+    "gi-unknown": (["--bounces", "1", "--gi", "photons"], ["--gi"]),
     "shadows-unknown": (["--shadows", "raytraced"], ["--shadows"]),
     "time-nan": (["--time", "nan"], ["--time"]),
     "unknown-option": (["--frobnicate"], ["--frobnicate"]),

@@ -11,7 +11,8 @@ from usdbtf.settings import BakeSettings
 from usdbtf.tilespec import MaterialSpec, MeshSpec, TileSpec, grid_mesh
 from usdbtf.usd.tile_writer import write_tile_stage
 
-SMALL = dict(directions=grid_directions(4, 8), resolution=(8, 8), spp=2)
+# direct light only; the simulation is checked on the raw values (keep_raw, raw_image), not the codec
+SMALL = dict(directions=grid_directions(4, 8), resolution=(8, 8), spp=2, bounces=0, keep_raw=True)
 
 
 def box_mesh(name, lo, hi, **kwargs) -> MeshSpec:
@@ -40,7 +41,7 @@ def bake_spec(tmp_path, spec, name="tile", stage_kwargs=None, **settings):
 
 def all_images(btf):
     d = len(btf.directions)
-    return np.array([[btf.image(o, i) for i in range(d)] for o in range(d)])  # (Do, Di, H, W, 3)
+    return np.array([[btf.raw_image(o, i) for i in range(d)] for o in range(d)])  # (Do, Di, H, W, 3)
 
 
 @pytest.mark.parametrize("shadows", ["vsm", "exact"])
@@ -80,7 +81,7 @@ def test_flat_ggx_plane_gives_pi_f_cos_theta_i(tmp_path):
     for o in range(len(dirs)):
         for i in range(len(dirs)):
             expected = reference_ggx_pi_f_cos(dirs[o], dirs[i], kd, f0, rough)
-            np.testing.assert_allclose(btf.image(o, i), np.broadcast_to(expected, (8, 8, 3)), rtol=2e-5, atol=1e-6)
+            np.testing.assert_allclose(btf.raw_image(o, i), np.broadcast_to(expected, (8, 8, 3)), rtol=2e-5, atol=1e-6)
 
 
 @pytest.mark.parametrize("shadows", ["vsm", "exact"])
@@ -92,7 +93,7 @@ def test_block_casts_shadow_of_analytic_length(tmp_path, shadows, theta_deg):
     light = np.array([np.sin(t), 0.0, np.cos(t)])  # light from +x: the shadow falls toward -x
     btf = bake_spec(tmp_path, block_tile(height, width, kd), shadows=shadows,
                     directions=explicit_directions([view, light]), resolution=(64, 64), spp=3)
-    img = btf.image(0, 1)[..., 0]
+    img = btf.raw_image(0, 1)[..., 0]
     x = (np.arange(64) + 0.5) / 64
     rows = np.abs(x - 0.5) < width / 2 - 0.03  # rows crossing the block, away from its sides
     ground = x < 0.5 - width / 2  # texels on the -x side of the block
@@ -110,7 +111,7 @@ def test_vmf_of_a_plane_below_the_reference_plane_is_h_over_cos_theta(tmp_path):
     for d, w in enumerate(btf.directions):
         np.testing.assert_allclose(btf.vmf(d), h / w[2], rtol=1e-5)
     # The plane is still lit everywhere: the BTF is cos(theta_i) as for a plane at the reference.
-    np.testing.assert_allclose(btf.image(3, 20), btf.directions[20, 2], rtol=1e-5)
+    np.testing.assert_allclose(btf.raw_image(3, 20), btf.directions[20, 2], rtol=1e-5)
 
 
 def test_see_through_tile_has_infinite_vmf_and_zero_btf(tmp_path):
@@ -118,7 +119,7 @@ def test_see_through_tile_has_infinite_vmf_and_zero_btf(tmp_path):
     strip = grid_mesh("strip", 2, 2, size=(0.5, 1.0), display_color=(1, 1, 1))
     spec = TileSpec([strip], tile_size=(1.0, 1.0), tile_origin=(0.0, 0.0))
     btf = bake_spec(tmp_path, spec, directions=explicit_directions([[0, 0, 1]]))
-    vmf, img = btf.vmf(0), btf.image(0, 0)
+    vmf, img = btf.vmf(0), btf.raw_image(0, 0)
     assert np.all(np.isinf(vmf[:, 4:])) and np.all(vmf[:, :4] == 0)
     assert np.all(img[:, 4:] == 0) and np.allclose(img[:, :4], 1.0)
 

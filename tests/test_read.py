@@ -154,7 +154,7 @@ def bake(tmp_path, stage, name="o", spp=2, **settings):
     """Save `stage` (a Usd.Stage) and bake it at 8x8 texels over DIRS."""
     stage.GetRootLayer().Save()
     out = tmp_path / f"{name}_btf.usda"
-    opts = dict(directions=DIRS, resolution=(8, 8), spp=spp)
+    opts = dict(directions=DIRS, resolution=(8, 8), spp=spp, bounces=0, keep_raw=True)  # raw values: no codec
     opts.update(settings)
     usdbtf.bake(stage.GetRootLayer().realPath, out, BakeSettings(**opts))
     return usdbtf.open_btf(out)
@@ -230,7 +230,7 @@ def test_hole_indices_remove_faces(tmp_path):
     vmf = btf.vmf(0)
     np.testing.assert_allclose(vmf[:, :4], 0.0, atol=1e-6)
     assert np.all(np.isinf(vmf[:, 4:]))  # rays escape through the hole
-    img = btf.image(0, 0)
+    img = btf.raw_image(0, 0)
     np.testing.assert_allclose(img[:, :4], 0.5, atol=1e-5)
     np.testing.assert_array_equal(img[:, 4:], 0.0)
 
@@ -642,7 +642,7 @@ def test_preview_surface_constants_reach_the_material_and_the_btf(tmp_path):
                 "/Tile/Looks/plain": (slice(4, 8), slice(0, 8))}
     for o in range(len(dirs)):
         for i in range(len(dirs)):
-            img = btf.image(o, i)
+            img = btf.raw_image(o, i)
             for name, (diffuse, f0, alpha) in expected.items():
                 want = ggx_btf(dirs[o], dirs[i], diffuse, f0, alpha)
                 region = img[quadrant[name]].reshape(-1, 3)
@@ -710,11 +710,11 @@ def test_diffuse_texture_is_reproduced_in_the_btf(tmp_path):
     btf = bake(tmp_path, stage, spp=6)
     expected = _box_filtered_bilinear(tex)
     # Nearest-texel alignment: each BTF texel is closest to its own texture texel.
-    img = btf.image(0, 0)
+    img = btf.raw_image(0, 0)
     np.testing.assert_allclose(img, expected, atol=0.02)
     assert np.abs(img - tex[::-1]).mean() < np.abs(img - tex).mean() / 2  # v runs up the image
     for i in range(len(btf.directions)):
-        np.testing.assert_allclose(btf.image(0, i), expected * cos_i(btf)[i], atol=0.02)
+        np.testing.assert_allclose(btf.raw_image(0, i), expected * cos_i(btf)[i], atol=0.02)
 
 
 @pytest.mark.parametrize("color_space", ["raw", "sRGB", "auto"])
@@ -759,7 +759,7 @@ def test_subset_and_collection_bindings(tmp_path):
 
     btf = bake(tmp_path, stage)
     for i in range(len(btf.directions)):
-        img = btf.image(0, i) / cos_i(btf)[i]
+        img = btf.raw_image(0, i) / cos_i(btf)[i]
         np.testing.assert_allclose(img[:4, :4], np.broadcast_to([0.8, 0.1, 0.1], (4, 4, 3)), rtol=1e-4)
         np.testing.assert_allclose(img[:4, 4:], np.broadcast_to([0.1, 0.7, 0.2], (4, 4, 3)), rtol=1e-4)
         np.testing.assert_allclose(img[4:, :4], np.broadcast_to([0.1, 0.2, 0.9], (4, 4, 3)), rtol=1e-4)
@@ -796,7 +796,7 @@ def test_display_color_interpolations_and_grey_fallback(tmp_path):
     btf = bake(tmp_path, stage, spp=6)
     for o in range(len(btf.directions)):  # includes the mirror pairs: no specular lobe anywhere
         for i in range(len(btf.directions)):
-            np.testing.assert_allclose(btf.image(o, i), albedo * cos_i(btf)[i], atol=0.01, err_msg=f"o={o} i={i}")
+            np.testing.assert_allclose(btf.raw_image(o, i), albedo * cos_i(btf)[i], atol=0.01, err_msg=f"o={o} i={i}")
 
 
 # -- 9. authored normals -------------------------------------------------------------------------
@@ -833,7 +833,7 @@ def test_authored_normals_shade_the_btf(tmp_path):
     for band, (name, (left, right)) in enumerate(rows.items()):
         for o in range(len(dirs)):
             for i in range(len(dirs)):
-                img = btf.image(o, i)[2 * band:2 * band + 2]
+                img = btf.raw_image(o, i)[2 * band:2 * band + 2]
                 for cols, n in ((slice(0, 4), left), (slice(4, 8), right)):
                     n = np.asarray(n, float) * (1 if np.dot(n, dirs[o]) >= 0 else -1)  # flipped toward the view
                     want = max(float(np.dot(n, dirs[i])), 0.0)
@@ -865,7 +865,7 @@ def test_constant_opacity_cutout_lets_rays_through(tmp_path):
         np.testing.assert_allclose(btf.vmf(d), 0.5 / w[2], rtol=1e-5)
     for o in range(len(btf.directions)):
         for i in range(len(btf.directions)):
-            np.testing.assert_allclose(btf.image(o, i), np.broadcast_to(LOWER * cos_i(btf)[i], (8, 8, 3)),
+            np.testing.assert_allclose(btf.raw_image(o, i), np.broadcast_to(LOWER * cos_i(btf)[i], (8, 8, 3)),
                                        rtol=1e-4, err_msg=f"o={o} i={i}")
 
 
@@ -875,7 +875,7 @@ def test_opacity_below_one_without_threshold_is_not_cut(tmp_path):
     bind(upper, mat)
     btf = bake(tmp_path, stage, spp=1)
     np.testing.assert_allclose(btf.vmf(0), 0.0, atol=1e-6)
-    np.testing.assert_allclose(btf.image(0, 0), np.broadcast_to(UPPER, (8, 8, 3)), rtol=1e-4)
+    np.testing.assert_allclose(btf.raw_image(0, 0), np.broadcast_to(UPPER, (8, 8, 3)), rtol=1e-4)
 
 
 @pytest.mark.parametrize("channel", ["r", "a"])
@@ -901,15 +901,15 @@ def test_textured_opacity_cuts_where_the_map_is_below_threshold(tmp_path, channe
     vmf1 = btf.vmf(1)
     np.testing.assert_allclose(vmf1[:, :4], 0.5 / dirs[1][2], rtol=1e-5)
     np.testing.assert_allclose(vmf1[:, 4:], 0.0, atol=1e-6)
-    img = btf.image(0, 0)
+    img = btf.raw_image(0, 0)
     np.testing.assert_allclose(img[:, :4], np.broadcast_to(LOWER, (8, 4, 3)), rtol=1e-4)
     np.testing.assert_allclose(img[:, 4:], np.broadcast_to(UPPER, (8, 4, 3)), rtol=1e-4)
     # Light through the hole: texel column 0 lit from +x (its light rays cross z = 0.5 at
     # u in [0.29, 0.42], cut), column 3 lit from -x (u in [0.09, 0.21], cut) ...
-    np.testing.assert_allclose(btf.image(0, 1)[:, 0], np.broadcast_to(LOWER * dirs[1][2], (8, 3)), rtol=1e-4)
-    np.testing.assert_allclose(btf.image(0, 2)[:, 3], np.broadcast_to(LOWER * dirs[2][2], (8, 3)), rtol=1e-4)
+    np.testing.assert_allclose(btf.raw_image(0, 1)[:, 0], np.broadcast_to(LOWER * dirs[1][2], (8, 3)), rtol=1e-4)
+    np.testing.assert_allclose(btf.raw_image(0, 2)[:, 3], np.broadcast_to(LOWER * dirs[2][2], (8, 3)), rtol=1e-4)
     # ... and column 2 from +x is shadowed by the opaque half (its rays cross at u in [0.54, 0.66]).
-    np.testing.assert_allclose(btf.image(0, 1)[:, 2], 0.0, atol=1e-6)
+    np.testing.assert_allclose(btf.raw_image(0, 1)[:, 2], 0.0, atol=1e-6)
 
     # With shadow maps too, the cut-out bakes exactly as the equivalent geometry (the opaque half
     # only) does, for every view and light.
@@ -923,7 +923,7 @@ def test_textured_opacity_cuts_where_the_map_is_below_threshold(tmp_path, channe
     for d in range(len(dirs)):
         np.testing.assert_allclose(mapped.vmf(d), reference.vmf(d), atol=1e-6)
         for i in range(len(dirs)):
-            np.testing.assert_allclose(mapped.image(d, i), reference.image(d, i), atol=1e-5, err_msg=f"o={d} i={i}")
+            np.testing.assert_allclose(mapped.raw_image(d, i), reference.raw_image(d, i), atol=1e-5, err_msg=f"o={d} i={i}")
 
 
 # -- 11. invisible and guide prims ---------------------------------------------------------------
@@ -947,4 +947,4 @@ def test_invisible_and_guide_prims_are_not_baked(tmp_path):
     assert scene.z_ref == pytest.approx(0.0)
     btf = bake(tmp_path, stage, spp=1)
     np.testing.assert_allclose(btf.vmf(0), 0.0, atol=1e-6)
-    np.testing.assert_allclose(btf.image(0, 0), 0.4, rtol=1e-5)
+    np.testing.assert_allclose(btf.raw_image(0, 0), 0.4, rtol=1e-5)

@@ -10,11 +10,12 @@
    the meso-geometry, from stratified rays (256 by default). The paper writes the plain solid-angle
    integral of V; the cosine weight is what makes alpha the right normalisation for links that are
    cosine-sampled and conditioned on hitting something (see `usdbtf/shade/indirect.py`).
-3. Links: each point gets at most one link, to a mutually visible point: a cosine-distributed
-   direction is cast; among the network points near its hit, one facing the point is chosen with
-   probability proportional to its form factor cos_x cos_y / d^2, then rechecked with a shadow ray.
-   Misses and failed rechecks are retried a few times. Links may cross tile borders: a link
-   stores its direction, not a position.
+3. Links: each point gets at most one link, to a mutually visible point. Its direction is one of
+   the point's alpha rays that hit, chosen uniformly: a cosine-distributed direction conditioned on
+   hitting, so every point with alpha > 0 has one. Among the network points near the hit, one
+   facing the point is chosen with probability proportional to its form factor cos_x cos_y / d^2,
+   then rechecked with a shadow ray; a failed recheck is retried along fresh cosine directions.
+   Links may cross tile borders: a link stores its direction, not a position.
 
 Everything is seeded from (seed, stream) so any process rebuilds the same network.
 """
@@ -38,7 +39,7 @@ MIN_DISTANCE = 0.5
 # Network points near a link ray's hit that may be chosen, and how near (in spacings).
 LINK_CANDIDATES = 8
 LINK_RADIUS = 1.5
-# Directions tried per point before it is left without a link.
+# Cosine-sampled directions tried for a point whose own hitting ray did not connect.
 LINK_ATTEMPTS = 8
 # Ray origins are moved this far (relative to the tile size) off the surface.
 RAY_OFFSET = 1e-5
@@ -239,11 +240,15 @@ def ray_origins(tracer: PeriodicTracer, position: np.ndarray, geometric_normal: 
 
 
 def visibility_factors(tracer: PeriodicTracer, points: SurfacePoints, rays: int, rng: np.random.Generator,
-                       batch_points: int = 4096) -> np.ndarray:
-    """alpha: cosine-weighted fraction of each point's hemisphere where a ray hits geometry,
-    from `rays` stratified directions (a sqrt(rays) x sqrt(rays) jittered grid when square)."""
+                       batch_points: int = 4096) -> tuple[np.ndarray, np.ndarray]:
+    """alpha: cosine-weighted fraction of each point's hemisphere where a ray hits geometry, from
+    `rays` stratified directions (a sqrt(rays) x sqrt(rays) jittered grid when square).
+
+    Also returns (M, 3) one of the rays that hit, chosen uniformly (NaN where none did): a
+    cosine-distributed direction conditioned on hitting, which is what a link needs."""
     m = len(points)
     alpha = np.zeros(m)
+    hit_dir = np.full((m, 3), np.nan)
     side = int(np.sqrt(rays))
     strata = side if side * side == rays else 0
     for p0 in range(0, m, batch_points):
@@ -259,10 +264,17 @@ def visibility_factors(tracer: PeriodicTracer, points: SurfacePoints, rays: int,
         gn = np.repeat(points.geometric_normal[sl], rays, axis=0)
         below = np.einsum("ij,ij->i", d, gn) <= 0.0  # into the point's own surface: blocked
         origin = ray_origins(tracer, np.repeat(points.position[sl], rays, axis=0), gn)
-        blocked = below.copy()
-        blocked[~below] = tracer.occluded(origin[~below], d[~below])
-        alpha[sl] = blocked.reshape(n, rays).mean(axis=1)
-    return alpha
+        hit = np.zeros(len(d), bool)
+        hit[~below] = tracer.occluded(origin[~below], d[~below])
+        alpha[sl] = (below | hit).reshape(n, rays).mean(axis=1)
+        # A uniformly chosen hitting ray: the k-th hit, k uniform below the point's hit count.
+        hit = hit.reshape(n, rays)
+        count = hit.sum(axis=1)
+        pick = np.floor(rng.random(n) * count).astype(np.int64)
+        rank = np.cumsum(hit, axis=1) - 1
+        rows, cols = np.nonzero(hit & (rank == pick[:, None]))
+        hit_dir[p0 + rows] = d.reshape(n, rays, 3)[rows, cols]
+    return alpha, hit_dir
 
 
 @njit(cache=True)
@@ -316,18 +328,21 @@ def connect(tracer: PeriodicTracer, index: PointIndex, normals: np.ndarray, spac
     """Cast rays from surface points `origin` along `direction` and connect each to a network
     point near its hit, chosen by form factor and rechecked for visibility.
 
-    Returns (N,) linked point (-1: none) and (N, 3) unit directions toward it."""
+    Returns (N,) linked point (-1: none), (N, 3) unit directions toward it, and (N,) whether the
+    ray hit geometry at all (a ray that hit but could not be connected is not an escape)."""
     n = len(origin)
     start = ray_origins(tracer, origin, geometric_normal)
     ok = np.einsum("ij,ij->i", direction, geometric_normal) > 0.0
     target = np.full(n, -1, np.int64)
     unit = np.zeros((n, 3))
+    any_hit = np.zeros(n, bool)
     rows = np.nonzero(ok)[0]
     if len(rows) == 0 or index.tree_n == 0:
-        return target, unit
+        return target, unit, any_hit
     hits = tracer.intersect(start[rows], direction[rows])
     hit = hits.tri >= 0
     rows, t = rows[hit], hits.t[hit]
+    any_hit[rows] = True
     hit_pos = start[rows] + direction[rows] * t[:, None]
     hit_pos_wrapped = hit_pos.copy()
     lo, size = np.asarray(tracer.scene.origin), np.asarray(tracer.scene.size)
@@ -347,23 +362,29 @@ def connect(tracer: PeriodicTracer, index: PointIndex, normals: np.ndarray, spac
     rows, chosen, d = rows[clear], chosen[clear], d[clear]
     target[rows] = chosen
     unit[rows] = d
-    return target, unit
+    return target, unit, any_hit
 
 
 def link_network(tracer: PeriodicTracer, points: SurfacePoints, index: PointIndex, spacing: float,
-                 rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-    """At most one link per point: cosine-sampled directions, retried up to LINK_ATTEMPTS times."""
+                 first_directions: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """At most one link per point: first along `first_directions` (rays known to hit, NaN where
+    none is known), then along cosine-sampled directions, up to LINK_ATTEMPTS times."""
     m = len(points)
     link = np.full(m, -1, np.int32)
     link_dir = np.zeros((m, 3))
     todo = np.arange(m)
-    for _ in range(LINK_ATTEMPTS):
+    for attempt in range(LINK_ATTEMPTS + 1):
         if len(todo) == 0:
             break
         u = rng.random((len(todo), 3))
-        d = cosine_directions(points.normal[todo], u[:, 0], u[:, 1])
-        target, unit = connect(tracer, index, points.normal, spacing, points.position[todo], points.normal[todo],
-                               points.geometric_normal[todo], d, u[:, 2])
+        if attempt == 0:
+            todo = todo[np.isfinite(first_directions[todo, 0])]
+            d = first_directions[todo]
+            u = u[:len(todo)]
+        else:
+            d = cosine_directions(points.normal[todo], u[:, 0], u[:, 1])
+        target, unit, _ = connect(tracer, index, points.normal, spacing, points.position[todo], points.normal[todo],
+                                  points.geometric_normal[todo], d, u[:, 2])
         done = target >= 0
         link[todo[done]] = target[done]
         link_dir[todo[done]] = unit[done]
@@ -382,6 +403,6 @@ def build_network(scene: TileScene, tracer: PeriodicTracer, target_points: int, 
     both = np.r_[np.ones(len(tri)), -np.ones(len(tri))]
     points = surface_points(scene, np.r_[tri, tri], np.r_[b1, b1], np.r_[b2, b2], both)
     index = PointIndex(points, scene)
-    alpha = visibility_factors(tracer, points, alpha_rays, network_rng(seed, 1))
-    link, link_dir = link_network(tracer, points, index, spacing, network_rng(seed, 2))
+    alpha, hit_dir = visibility_factors(tracer, points, alpha_rays, network_rng(seed, 1))
+    link, link_dir = link_network(tracer, points, index, spacing, hit_dir, network_rng(seed, 2))
     return Network(points, spacing, alpha, link, link_dir, index)

@@ -44,6 +44,8 @@ from .visibility import MapFrame, vsm_visibility
 
 # Light visibility of many points is computed for this many points at a time (bounded memory).
 VISIBILITY_BATCH = 1 << 16
+# A link ray that hits geometry but cannot be connected is redrawn up to this many times.
+CONNECT_RETRIES = 2
 # Russian roulette starts after this many bounces.
 ROULETTE_AFTER = 2
 
@@ -196,9 +198,17 @@ def link_view(tracer: PeriodicTracer, net: Network, view: ViewSamples, wo: np.nd
     src = np.repeat(rows, n1)
     u = rng.random((len(src), 3))
     u[:, 0] = (np.tile(np.arange(n1), len(rows)) + u[:, 0]) / n1
-    d = cosine_directions(view.normal[src], u[:, 0], u[:, 1])
-    y, unit = connect(tracer, net.index, net.points.normal, net.spacing, view.position[src], view.normal[src],
-                      view.geometric_normal[src], d, u[:, 2])
+    y = np.full(len(src), -1, np.int64)
+    unit = np.zeros((len(src), 3))
+    todo = np.arange(len(src))
+    for _ in range(1 + CONNECT_RETRIES):
+        d = cosine_directions(view.normal[src[todo]], u[todo, 0], u[todo, 1])
+        y[todo], unit[todo], hit = connect(tracer, net.index, net.points.normal, net.spacing, view.position[src[todo]],
+                                           view.normal[src[todo]], view.geometric_normal[src[todo]], d, u[todo, 2])
+        # A ray that hit geometry but found no visible network point to connect to is drawn again
+        # (an escape is a true 0): dropping it would darken creases, where such rays are common.
+        todo = todo[hit & (y[todo] < 0)]
+        u[todo] = rng.random((len(todo), 3))
     ok = y >= 0
     link_rows, src, y, unit = link_rows[ok], src[ok], y[ok], unit[ok]
     x_inputs = ShadingInputs(view.diffuse[src], view.f0[src], np.sqrt(view.alpha2[src]), view.specular[src])
