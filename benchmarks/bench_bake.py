@@ -1,10 +1,12 @@
-"""Direct-light bake benchmark (issue: foundation).
+"""Bake benchmark (issues: foundation, interreflections).
 
-A 100k-triangle brick tile at 16x32 directions, 64x64 texels, 6x6 samples per texel, direct light
-with variance shadow maps. Reports total time, peak memory, primary rays per second and (hit point
-x light) evaluations per second. Run on purpose:
+By default a 100k-triangle brick tile at 16x32 directions, 64x64 texels, 6x6 samples per texel,
+direct light with variance shadow maps (--bounces 0); --bounces 3 adds interreflections through
+the network (or --gi pathtrace, brute force). Reports total time and its parts, peak memory,
+primary rays per second and (hit point x light) evaluations per second. Run on purpose:
 
-    python benchmarks/bench_direct.py [--triangles 100000] [--resolution 64] [--spp 6] [--out DIR]
+    python benchmarks/bench_bake.py [--sample brick] [--triangles 100000] [--resolution 64] [--spp 6]
+        [--bounces 0] [--gi network] [--network-points 65536] [--links 4] [--out DIR]
 
 The bake runs in a child process (the CLI) so that its peak memory is measured alone.
 """
@@ -26,21 +28,27 @@ from usdbtf.usd.tile_writer import write_tile_stage
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sample", default="brick", help="sample tile (usdbtf samples --list)")
     ap.add_argument("--triangles", type=int, default=100_000)
     ap.add_argument("--directions", default="16x32")
     ap.add_argument("--resolution", default="64")
     ap.add_argument("--spp", type=int, default=6)
     ap.add_argument("--shadows", default="vsm")
+    ap.add_argument("--bounces", default="0")
+    ap.add_argument("--gi", default="network")
+    ap.add_argument("--network-points", default="65536")
+    ap.add_argument("--links", default="4")
     ap.add_argument("--out", help="folder for the bake (default: a temporary folder, removed after)")
     args = ap.parse_args()
 
     with tempfile.TemporaryDirectory(dir=args.out) as work:
         work = Path(work)
-        spec = generate("brick", triangles=args.triangles, seed=0)
-        stage = write_tile_stage(work / "brick.usda", spec)
-        cmd = [sys.executable, "-m", "usdbtf", "bake", str(stage), "-o", str(work / "brick_btf.usda"),
+        spec = generate(args.sample, triangles=args.triangles, seed=0)
+        stage = write_tile_stage(work / "tile.usda", spec)
+        cmd = [sys.executable, "-m", "usdbtf", "bake", str(stage), "-o", str(work / "tile_btf.usda"),
                "--directions", args.directions, "--resolution", args.resolution, "--spp", str(args.spp),
-               "--shadows", args.shadows, "--json", "--quiet"]
+               "--shadows", args.shadows, "--bounces", args.bounces, "--gi", args.gi,
+               "--network-points", args.network_points, "--links", args.links, "--json", "--quiet"]
         run = subprocess.run(cmd, capture_output=True, text=True, env=dict(os.environ))
         if run.returncode != 0:
             sys.stderr.write(run.stderr)
@@ -48,8 +56,10 @@ def main() -> int:
         summary = json.loads(run.stdout)
         peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss * 1024
     result = {
-        "triangles": summary["triangles"], "directions": args.directions, "resolution": args.resolution,
-        "spp": args.spp, "shadows": args.shadows, "seconds": summary["seconds"],
+        "sample": args.sample, "triangles": summary["triangles"], "directions": args.directions,
+        "resolution": args.resolution, "spp": args.spp, "shadows": args.shadows, "bounces": args.bounces,
+        "gi": args.gi, "network_points": summary["network_points"], "hit_links": summary["hit_links"],
+        "seconds": summary["seconds"],
         "primary_rays": summary["primary_rays"],
         "primary_rays_per_second_M": round(summary["primary_rays_per_second"] / 1e6, 2),
         "evaluations": summary["evaluations"],
