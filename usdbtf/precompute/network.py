@@ -197,10 +197,8 @@ class PointIndex:
 
     def near(self, position: np.ndarray, k: int, radius: float) -> tuple[np.ndarray, np.ndarray]:
         """(N, k) indices (M where fewer were found) and (N, k, 3) offsets from `position` to each
-        point's nearest periodic copy."""
+        point's nearest periodic copy. Needs a non-empty network."""
         n = len(position)
-        if self.tree is None or n == 0:
-            return np.full((n, k), 0, np.int64) + self.tree_n, np.zeros((n, k, 3))
         _, idx = self.tree.query(_tree_coords(position, self.scene), k=k, distance_upper_bound=radius)
         idx = idx.reshape(n, k)
         found = idx < self.tree.n
@@ -278,17 +276,16 @@ def visibility_factors(tracer: PeriodicTracer, points: SurfacePoints, rays: int,
 
 
 @njit(cache=True)
-def _choose_by_form_factor(idx, offset, hit_valid, x, nx, normals, m, u):
-    """For each ray: among its candidate points (idx (N, k), offsets from the hit (N, k, 3)), pick one
-    facing the ray's origin x with probability proportional to cos_x cos_y / d^2.
+def _choose_by_form_factor(idx, offset, nx, normals, m, u):
+    """For each ray: among its candidate points (idx (N, k); offsets (N, k, 3) from the ray's origin
+    x to each), pick one facing x, in front of x's normal nx, with probability proportional to
+    cos_x cos_y / d^2, using the uniform number u.
     Returns (N,) chosen index (-1 if none) and (N, 3) vectors from x to the chosen copy."""
     n, k = idx.shape
     chosen = np.full(n, -1, np.int64)
     vec = np.zeros((n, 3))
     weights = np.zeros(k)
     for r in range(n):
-        if not hit_valid[r]:
-            continue
         total = 0.0
         for j in range(k):
             weights[j] = 0.0
@@ -350,8 +347,7 @@ def connect(tracer: PeriodicTracer, index: PointIndex, normals: np.ndarray, spac
     idx, offset = index.near(hit_pos_wrapped, LINK_CANDIDATES, LINK_RADIUS * spacing)
     # Offsets from the ray origin x to each candidate's copy near the hit.
     to_candidate = offset + (hit_pos - origin[rows])[:, None, :]
-    chosen, vec = _choose_by_form_factor(idx, to_candidate, np.ones(len(rows), bool), origin[rows],
-                                         normal[rows], normals, index.tree_n, u[rows])
+    chosen, vec = _choose_by_form_factor(idx, to_candidate, normal[rows], normals, index.tree_n, u[rows])
     good = chosen >= 0
     rows, chosen, vec = rows[good], chosen[good], vec[good]
     dist = np.linalg.norm(vec, axis=1)
