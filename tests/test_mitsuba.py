@@ -167,7 +167,8 @@ def bakes(tmp_path_factory):
             spec = {"plane": ggx_plane_tile, **TILES}[tile]()
             stage = write_tile_stage(root / f"{tile}.usda", spec)
             out = root / f"{tile}_{shadows}_btf.usda"
-            usdbtf.bake(str(stage), out, BakeSettings(directions=DIRS, resolution=RES, spp=SPP, bounces=0, shadows=shadows))
+            usdbtf.bake(str(stage), out, BakeSettings(directions=DIRS, resolution=RES, spp=SPP, bounces=0, shadows=shadows,
+                                                      keep_raw=True))
             btf = usdbtf.open_btf(out)
             origin, size, z_ref, _ = footprint(spec)
             np.testing.assert_allclose(btf.record.tile_origin, origin, atol=1e-6)
@@ -323,7 +324,7 @@ def test_exact_shadows_match_mitsuba(bakes, mitsuba_estimates, tile, view, light
     Z_MAX sigma + ATOL, and to ATOL per texel wherever no edge lies within one texel."""
     o, i = d(*view), d(*light)
     est = mitsuba_estimates(tile, o, i)
-    check(bakes(tile, "exact").image(o, i), est, f"{tile} exact o={view} i={light}", est.flat(1))
+    check(bakes(tile, "exact").raw_image(o, i), est, f"{tile} exact o={view} i={light}", est.flat(1))
 
 
 @pytest.mark.parametrize("tile, view, light", ALL_PAIRS, ids=ALL_IDS)
@@ -332,7 +333,7 @@ def test_vsm_shadows_match_mitsuba_away_from_edges(bakes, mitsuba_estimates, til
     VSM_CLEARANCE texels, within VSM_RTOL of the value (module docstring)."""
     o, i = d(*view), d(*light)
     est = mitsuba_estimates(tile, o, i)
-    check(bakes(tile, "vsm").image(o, i), est, f"{tile} vsm o={view} i={light}", est.flat(VSM_CLEARANCE),
+    check(bakes(tile, "vsm").raw_image(o, i), est, f"{tile} vsm o={view} i={light}", est.flat(VSM_CLEARANCE),
           blocks=False, texel_rtol=VSM_RTOL)
 
 
@@ -350,7 +351,7 @@ def test_flat_ggx_plane_matches_mitsuba_for_every_pair(bakes):
         for o in range(len(DIRS)):
             values = mt.sample_values(scene, DIRS.vectors[o], rng.random((3, 2)))
             assert np.ptp(values, axis=0).max() <= 1e-6 * max(1.0, values.max())
-            img = btf.image(o, i)
+            img = btf.raw_image(o, i)
             np.testing.assert_allclose(img, np.broadcast_to(values[0], img.shape), rtol=2e-5, atol=1e-6,
                                        err_msg=f"view {o} light {i}")
             worst = max(worst, float((np.abs(img - values[0]) / np.maximum(values[0], 1e-6)).max()))

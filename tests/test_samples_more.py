@@ -32,7 +32,8 @@ def run_cli(*args, cwd) -> subprocess.CompletedProcess:
 
 def test_braid_is_see_through_at_normal_view(tmp_path):
     stage = write_tile_stage(tmp_path / "braid.usda", braid(triangles=1000))
-    settings = BakeSettings(directions=explicit_directions([[0.0, 0.0, 1.0]]), resolution=(16, 16), spp=1)
+    settings = BakeSettings(directions=explicit_directions([[0.0, 0.0, 1.0]]), resolution=(16, 16), spp=1,
+                            keep_raw=True)
     usdbtf.bake(str(stage), tmp_path / "braid_btf.usda", settings)
     btf = usdbtf.open_btf(tmp_path / "braid_btf.usda")
     vmf, image = btf.vmf(0), btf.raw_image(0, 0)

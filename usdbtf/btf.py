@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -10,6 +11,9 @@ from .directions import DirectionSet
 from .errors import InputError
 from .record import BakeRecord
 from .store import RawStore
+
+if TYPE_CHECKING:
+    from .compress.format import CompressedBTF
 
 
 class BTF:
@@ -23,6 +27,7 @@ class BTF:
         self.record = record
         self.direction_set = DirectionSet(record.directions, record.direction_grid)
         self._raw: RawStore | None = None
+        self._compressed: CompressedBTF | None = None
         self._vmf: np.ndarray | None = None
 
     @property
@@ -44,6 +49,15 @@ class BTF:
             self._raw = RawStore(self._resolve(self.record.raw_store))
         return self._raw
 
+    @property
+    def compressed(self) -> CompressedBTF | None:
+        """The decoder of the compressed form (usdbtf.compress.format), or None for a bake without one."""
+        if self._compressed is None and self.record.compressed:
+            from .compress.format import CompressedBTF
+
+            self._compressed = CompressedBTF(self._resolve(self.record.compressed))
+        return self._compressed
+
     def _check_direction(self, d: int) -> int:
         d = int(d)
         if not 0 <= d < len(self.directions):
@@ -55,8 +69,11 @@ class BTF:
         return self.raw.image(self._check_direction(o), self._check_direction(i))
 
     def image(self, o: int, i: int) -> np.ndarray:
-        """(H, W, 3) float32 BTF image. Read from the raw store until compression exists."""
-        return self.raw_image(o, i)
+        """(H, W, 3) float32 BTF image, decoded from the compressed form (from the raw store for a
+        bake made without compression)."""
+        if self.compressed is None:
+            return self.raw_image(o, i)
+        return self.compressed.image(self._check_direction(o), self._check_direction(i))
 
     def vmf(self, d: int) -> np.ndarray:
         """(H, W) float32 VMF slice of direction d: metres to the first hit, +inf if none."""
@@ -100,6 +117,8 @@ class BTF:
         IU = np.broadcast_to(iu[:, :, None, None], shape)
         O = np.broadcast_to(oi[:, None, :, None], shape)
         I = np.broadcast_to(ii[:, None, None, :], shape)  # noqa: E741
+        if self.compressed is not None:
+            return self.compressed.interpolate(iv, iu, wt, oi, ow, ii, iw)
         weight = wt[:, :, None, None] * ow[:, None, :, None] * iw[:, None, None, :]
         values = self.raw.gather(IV, IU, O, I).reshape(n, 64, 3)
         return np.einsum("nk,nkc->nc", weight.reshape(n, 64), values.astype(np.float64))

@@ -82,7 +82,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--time", type=_finite_float, default=None,
                    help="time code to read (default: default values, else the first time sample)")
     b.add_argument("--keep-raw", action="store_true",
-                   help="keep the uncompressed BTF beside the output (always kept until compression exists)")
+                   help="keep the uncompressed BTF beside the output (else deleted once compressed)")
+    _add_compression_options(b)
     b.add_argument("--preview", metavar="PNG", help="also write a PNG grid of BTF slices")
     b.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
     b.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -91,8 +92,56 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("bake", metavar="OUT", help="a bake layer, or OUT.usda:/Material/Path")
     i.add_argument("--json", action="store_true", help="print JSON on stdout")
 
+    c = sub.add_parser("compress", help="compress (again) a bake that kept its raw BTF",
+                       description="Compress the raw BTF of the bake OUT.usda (baked with --keep-raw) into "
+                                   "OUT.btf/compressed/ and record it in OUT.usda; the raw BTF is kept. With "
+                                   "--rate-distortion, sweep beta instead and plot RMSE against ratio (the "
+                                   "bake is left as it is).")
+    c.add_argument("bake", metavar="OUT", help="a bake layer, or OUT.usda:/Material/Path")
+    _add_compression_options(c)
+    c.add_argument("--rate-distortion", metavar="PNG", help="write a rate-distortion plot over --betas to PNG")
+    c.add_argument("--betas", type=_beta_list, default=(0.5, 0.65, 0.75, 0.85, 0.95), metavar="B1,B2,...",
+                   help="beta values of the rate-distortion sweep (default 0.5,0.65,0.75,0.85,0.95)")
+    c.add_argument("--json", action="store_true", help="print the compression report as JSON on stdout")
+    c.add_argument("--quiet", action="store_true", help="no progress bar")
+
     _add_samples_parser(sub)
     return parser
+
+
+def _beta(text: str) -> float:
+    value = _finite_float(text)
+    if not 0.0 < value <= 1.0:
+        raise argparse.ArgumentTypeError(f"must be in (0, 1], got {text!r}")
+    return value
+
+
+def _beta_list(text: str) -> tuple[float, ...]:
+    return tuple(_beta(t) for t in text.split(","))
+
+
+def _non_negative_float(text: str) -> float:
+    value = _finite_float(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be 0 or more, got {text!r}")
+    return value
+
+
+def _add_compression_options(p) -> None:
+    from .compress.settings import DEFAULT_BETA, DEFAULT_PCA_ERROR
+
+    p.add_argument("--beta", type=_beta, default=DEFAULT_BETA, metavar="B",
+                   help=f"NMF rank rule: keep the singular values summing to B of the total (paper eq. 3; "
+                        f"default {DEFAULT_BETA})")
+    p.add_argument("--pca-error", type=_non_negative_float, default=DEFAULT_PCA_ERROR, metavar="E",
+                   help=f"RMS error (reflectance) the PCA of the factors may add; 0 keeps every component "
+                        f"(default {DEFAULT_PCA_ERROR})")
+
+
+def _compression_line(report: dict) -> str:
+    return (f"compression: 1:{report['ratio']:.0f} ({report['compressed_bytes'] / 1e6:.2f} MB of "
+            f"{report['raw_bytes'] / 1e6:.0f} MB), RMSE {report['rmse']:.4f}, rank mean "
+            f"{report['ranks']['mean']:.1f} max {report['ranks']['max']}, {report['seconds']['total']:.1f} s")
 
 
 def _sample_listing() -> str:
@@ -150,11 +199,14 @@ def _cmd_bake(args) -> int:
                             spp=args.spp, bounces=args.bounces, shadows=args.shadows, gi=args.gi,
                             links=args.links, network_points=args.network_points, alpha_rays=args.alpha_rays,
                             seed=args.seed, keep_raw=args.keep_raw, time=args.time)
+    from .compress.settings import CompressSettings
+
+    compress = CompressSettings(beta=args.beta, pca_error=args.pca_error)
     from .pipeline import bake  # after the options are checked: a usage error needs no numba/embree
 
     bar = _ProgressBar(not args.quiet)
     try:
-        summary = bake(args.stage, args.output, settings, progress=bar)
+        summary = bake(args.stage, args.output, settings, progress=bar, compress=compress)
     finally:
         bar.close()
     if args.preview:
@@ -170,6 +222,36 @@ def _cmd_bake(args) -> int:
         print(f"baked {summary['output']}: {summary['triangles']} triangles, "
               f"{summary['directions']} view x {summary['directions']} light directions, "
               f"{settings.resolution[0]}x{settings.resolution[1]} texels in {s['total']:.1f} s")
+        print(_compression_line(summary["compression"]))
+    return EXIT_OK
+
+
+def _cmd_compress(args) -> int:
+    from .compress.settings import CompressSettings
+
+    settings = CompressSettings(beta=args.beta, pca_error=args.pca_error)
+    from .pipeline import compress_bake, rate_distortion
+
+    bar = _ProgressBar(not args.quiet)
+    try:
+        if args.rate_distortion:
+            rows = rate_distortion(args.bake, args.rate_distortion, args.betas, settings, progress=bar)
+        else:
+            report = compress_bake(args.bake, settings, progress=bar)
+    finally:
+        bar.close()
+    if args.rate_distortion:
+        if args.json:
+            print(json.dumps(rows, indent=1))
+        else:
+            for r in rows:
+                print(f"beta {r['beta']:.3f}: ratio 1:{r['ratio']:.0f}, RMSE {r['rmse']:.4f}, "
+                      f"rank mean {r['rank_mean']:.1f}, {r['seconds']:.1f} s")
+            print(f"wrote {args.rate_distortion}")
+    elif args.json:
+        print(json.dumps(report, indent=1))
+    else:
+        print(_compression_line(report))
     return EXIT_OK
 
 
@@ -188,6 +270,12 @@ def _cmd_info(args) -> int:
     }
     if rec.raw_store:
         info["raw_bytes"] = btf.raw.nbytes_on_disk()
+    elif rec.compression:
+        info["raw_bytes"] = rec.compression["raw_bytes"]  # deleted: its size as float32 RGB
+    info["compressed"] = rec.compressed
+    if rec.compressed:
+        info["compressed_bytes"] = btf.compressed.nbytes_on_disk()
+        info["compression"] = rec.compression
     vmf_path = btf.path.parent / rec.vmf
     if rec.vmf and vmf_path.exists():
         info["vmf_bytes"] = vmf_path.stat().st_size
@@ -195,7 +283,10 @@ def _cmd_info(args) -> int:
         print(json.dumps(info, indent=1))
     else:
         for key, value in info.items():
-            print(f"{key}: {value}")
+            if key != "compression":
+                print(f"{key}: {value}")
+        if rec.compression:
+            print(_compression_line(rec.compression))
     return EXIT_OK
 
 
@@ -234,7 +325,8 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        return {"bake": _cmd_bake, "info": _cmd_info, "samples": _cmd_samples}[args.command](args)
+        return {"bake": _cmd_bake, "info": _cmd_info, "samples": _cmd_samples,
+                "compress": _cmd_compress}[args.command](args)
     except UsdbtfError as exc:
         print(f"usdbtf: error: {exc}", file=sys.stderr)
         return exc.exit_code

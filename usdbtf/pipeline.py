@@ -13,6 +13,7 @@ from typing import Callable
 
 import numpy as np
 
+from .compress.settings import CompressSettings
 from .errors import InputError, UsageError
 from .precompute.hits import SampleGrid, direction_rng, sample_grid, trace_direction
 from .precompute.network import Network, build_network, network_rng
@@ -33,6 +34,7 @@ Progress = Callable[[str, int, int], None]
 
 RAW_DIR = "raw"
 VMF_FILE = "vmf.npy"
+COMPRESSED_DIR = "compressed"
 
 
 def _no_progress(stage: str, done: int, total: int) -> None:
@@ -159,8 +161,12 @@ def shade(scene: TileScene, tracer: PeriodicTracer, settings: BakeSettings, pre:
 
 
 def bake(stage_path: str, out: str | Path | None = None, settings: BakeSettings | None = None, *,
-         prim_path: str | None = None, progress: Progress | None = None) -> dict:
+         prim_path: str | None = None, progress: Progress | None = None,
+         compress: CompressSettings | None = CompressSettings()) -> dict:
     """Bake the tile of `stage_path` into OUT.usda and its data folder OUT.btf/.
+
+    The raw BTF is compressed with `compress` (usdbtf.compress) and then deleted unless
+    settings.keep_raw; compress=None skips compression and keeps the raw store.
 
     Returns a summary (paths, counts, timings in seconds, bytes). Nothing is left behind on
     failure; the input is never written.
@@ -212,10 +218,23 @@ def bake(stage_path: str, out: str | Path | None = None, settings: BakeSettings 
         primary_rays, trace_seconds = pre.primary_rays, pre.trace_seconds
         del pre
         shutil.rmtree(work / ".scratch")
+        timings["write"] = time.perf_counter() - t
+        compression, keep_raw = {}, settings.keep_raw or compress is None
+        if compress is not None:
+            from .compress import compress_store
+
+            t = time.perf_counter()
+            compression = compress_store(work / RAW_DIR, work / COMPRESSED_DIR, compress, progress)
+            timings["compress"] = time.perf_counter() - t
+        raw_bytes = sum(f.stat().st_size for f in (work / RAW_DIR).iterdir())
+        if not keep_raw:
+            shutil.rmtree(work / RAW_DIR)
+        t = time.perf_counter() - timings["write"]  # "write" goes on from here, without "compress"
         record = BakeRecord(
             directions=settings.directions.vectors, direction_grid=settings.directions.grid,
             resolution=settings.resolution, tile_origin=scene.origin, tile_size=scene.size,
-            reference_height=scene.z_ref, raw_store=f"./{final_dir.name}/{RAW_DIR}",
+            reference_height=scene.z_ref, raw_store=f"./{final_dir.name}/{RAW_DIR}" if keep_raw else "",
+            compressed=f"./{final_dir.name}/{COMPRESSED_DIR}" if compression else "", compression=compression,
             vmf=f"./{final_dir.name}/{VMF_FILE}", settings=settings.to_json(),
             source=str(Path(stage_path).resolve()), source_prim=scene.tile_path)
         old = _replace_dir(work, final_dir)
@@ -234,7 +253,6 @@ def bake(stage_path: str, out: str | Path | None = None, settings: BakeSettings 
         shutil.rmtree(work, ignore_errors=True)
         raise
     timings["total"] = time.perf_counter() - t0
-    raw_bytes = sum(f.stat().st_size for f in (final_dir / RAW_DIR).iterdir())
     return {
         "output": str(out), "data": str(final_dir), "source": str(stage_path), "tile": scene.tile_path,
         "triangles": scene.triangle_count, "tile_size_m": list(scene.size), "settings": settings.to_json(),
@@ -244,7 +262,8 @@ def bake(stage_path: str, out: str | Path | None = None, settings: BakeSettings 
         "primary_rays_per_second": primary_rays / max(trace_seconds, 1e-9),
         "evaluations_per_second": stats.evaluations / max(timings["shade"] - stats.indirect_seconds, 1e-9),
         "kernel_evaluations_per_second": stats.evaluations / max(stats.kernel_seconds, 1e-9),
-        "raw_bytes": raw_bytes, "vmf_bytes": (final_dir / VMF_FILE).stat().st_size,
+        "raw_bytes": raw_bytes, "raw_kept": keep_raw, "compression": compression,
+        "vmf_bytes": (final_dir / VMF_FILE).stat().st_size,
         "peak_memory_bytes": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024,
         "warnings": scene.warnings,
     }
@@ -267,4 +286,73 @@ def _replace_dir(src: Path, dst: Path) -> Path | None:
     return old
 
 
-__all__ = ["bake", "precompute", "shade", "default_output", "data_dir_for"]
+
+
+def compress_bake(layer: str | Path, settings: CompressSettings | None = None, *,
+                  progress: Progress | None = None) -> dict:
+    """Compress (again) the raw store of a bake made with keep_raw, into its data folder's
+    compressed/, and record it in the bake layer. Returns the compression report. On failure the
+    previous compressed form and layer stay as they were."""
+    import dataclasses
+    from pathlib import PurePosixPath
+
+    from .btf import open_btf
+    from .compress import compress_store
+    from .usd.bake_layer import write_bake_layer
+
+    btf = open_btf(layer)
+    raw = btf.raw  # InputError when the bake kept no raw store
+    rel = f"./{PurePosixPath(btf.record.raw_store).parent / COMPRESSED_DIR}"
+    final = raw.path.parent / COMPRESSED_DIR
+    work = raw.path.parent / f".{COMPRESSED_DIR}.tmp{os.getpid()}"
+    shutil.rmtree(work, ignore_errors=True)
+    try:
+        report = compress_store(raw.path, work, settings, progress)
+        old = _replace_dir(work, final)
+        try:
+            write_bake_layer(btf.path, dataclasses.replace(btf.record, compressed=rel, compression=report))
+        except BaseException:
+            shutil.rmtree(final, ignore_errors=True)
+            if old is not None:
+                os.replace(old, final)
+            raise
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
+    except BaseException:
+        shutil.rmtree(work, ignore_errors=True)
+        raise
+    return report
+
+
+def rate_distortion(layer: str | Path, png: str | Path, betas, settings: CompressSettings | None = None, *,
+                    progress: Progress | None = None) -> list[dict]:
+    """Compress a kept raw store at each beta (other settings as given), plot RMSE against ratio
+    to png, and return the points. The bake itself is not changed."""
+    import dataclasses
+
+    from .btf import open_btf
+    from .compress import compress_store
+    from .compress.plot import write_rate_distortion
+
+    settings = settings or CompressSettings()
+    btf = open_btf(layer)
+    raw = btf.raw
+    png = Path(png)
+    if not png.parent.is_dir():
+        raise InputError(f"output folder {png.parent} does not exist")
+    rows = []
+    for beta in betas:
+        work = raw.path.parent / f".rate_distortion.tmp{os.getpid()}"
+        shutil.rmtree(work, ignore_errors=True)
+        try:
+            r = compress_store(raw.path, work, dataclasses.replace(settings, beta=beta), progress)
+        finally:
+            shutil.rmtree(work, ignore_errors=True)
+        rows.append({"beta": beta, "pca_error": settings.pca_error, "ratio": r["ratio"], "rmse": r["rmse"],
+                     "nmf_rmse": r["nmf_rmse"], "rank_mean": r["ranks"]["mean"], "rank_max": r["ranks"]["max"],
+                     "compressed_bytes": r["compressed_bytes"], "seconds": r["seconds"]["total"]})
+    write_rate_distortion(rows, png, f"{btf.path.name}: pca error {settings.pca_error:g}")
+    return rows
+
+
+__all__ = ["bake", "precompute", "shade", "default_output", "data_dir_for", "compress_bake", "rate_distortion"]

@@ -15,7 +15,8 @@ class BakeRecord:
 
     directions : (D, 3) float64 unit vectors in the tile frame, shared by views and lights.
     resolution : (W, H) texels.
-    raw_store, vmf : paths relative to the layer's folder ('' when absent).
+    raw_store, vmf, compressed : paths relative to the layer's folder ('' when absent).
+    compression : the compression report (usdbtf.compress.compress_store), {} when not compressed.
     """
 
     directions: np.ndarray
@@ -31,3 +32,5 @@ class BakeRecord:
     source_prim: str = ""
     format_version: int = BAKE_FORMAT_VERSION
     prim_path: str = ""
+    compressed: str = ""
+    compression: dict = field(default_factory=dict)

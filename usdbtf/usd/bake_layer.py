@@ -51,6 +51,9 @@ def write_bake_layer(path: Path, record: BakeRecord) -> None:
     attr("referenceHeight", Sdf.ValueTypeNames.Double, float(record.reference_height))
     attr("rawStore", Sdf.ValueTypeNames.Asset, Sdf.AssetPath(record.raw_store))
     attr("vmf", Sdf.ValueTypeNames.Asset, Sdf.AssetPath(record.vmf))
+    if record.compressed:
+        attr("compressed", Sdf.ValueTypeNames.Asset, Sdf.AssetPath(record.compressed))
+        attr("compressionReport", Sdf.ValueTypeNames.String, json.dumps(record.compression, sort_keys=True))
     attr("source", Sdf.ValueTypeNames.String, record.source)
     attr("sourcePrim", Sdf.ValueTypeNames.String, record.source_prim)
     attr("bakeSettings", Sdf.ValueTypeNames.String, json.dumps(record.settings, sort_keys=True))
@@ -124,4 +127,6 @@ def _read_bake_layer(p: Path, path: str, prim_path: str | None) -> BakeRecord:
         source_prim=get("sourcePrim", required=False) or "",
         format_version=int(version),
         prim_path=str(prim.GetPath()),
+        compressed=rel(get("compressed", required=False)),
+        compression=json.loads(get("compressionReport", required=False) or "{}"),
     )

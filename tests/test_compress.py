@@ -1,0 +1,278 @@
+"""Compression (paper 3.4): NMF rank rule, round trips, streaming, decoder, colour, CLI."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import usdbtf
+from usdbtf.compress import CompressSettings, CompressedBTF, compress_store, nmf
+from usdbtf.directions import grid_directions
+from usdbtf.settings import BakeSettings
+from usdbtf.store import RawStore, RawStoreWriter, plan_layout
+from usdbtf.tilespec import TileSpec, grid_mesh
+from usdbtf.usd.tile_writer import write_tile_stage
+
+TINY = dict(directions=grid_directions(4, 8), resolution=(8, 8), spp=2, bounces=0)
+
+
+def write_store(path, btf, budget=None):
+    h, w, views, lights, _ = btf.shape
+    layout = plan_layout(h, w, views, lights, budget_bytes=budget or 2**28)
+    writer = RawStoreWriter(path, layout)
+    for g in range(layout.view_groups):
+        r = layout.view_range(g)
+        writer.write_view_group(g, btf[:, :, r.start:r.stop])
+    writer.finish()
+    return path
+
+
+def smooth_btf(h=6, w=5, n_theta=3, n_phi=6, seed=0):
+    """A plausible low-rank BTF on a direction grid: per-texel albedo x cos_i x a lobe, plus a
+    little noise (non-negative)."""
+    rng = np.random.default_rng(seed)
+    dirs = grid_directions(n_theta, n_phi).vectors
+    cos_o, cos_i = dirs[:, 2], dirs[:, 2]
+    albedo = rng.uniform(0.1, 0.9, (h, w, 1, 1, 3))
+    gloss = rng.uniform(0, 0.5, (h, w, 1, 1, 1))
+    lobe = np.maximum(dirs @ (dirs * [-1, -1, 1]).T, 0) ** 8  # mirror lobe (views x lights)
+    base = cos_i[None, :] * (1 + 0 * cos_o[:, None])
+    btf = albedo * base[None, None, :, :, None] + gloss * lobe[None, None, :, :, None] * cos_i[None, None, None, :, None]
+    btf += rng.uniform(0, 0.01, btf.shape)
+    return btf.astype(np.float32), grid_directions(n_theta, n_phi)
+
+
+def decode_all(c: CompressedBTF) -> np.ndarray:
+    h, w, n, l, _ = c.shape
+    return np.stack([np.stack([c.image(o, i) for i in range(l)], axis=2) for o in range(n)], axis=2)
+
+
+# -- the rank rule -------------------------------------------------------------------------------
+
+def test_rank_rule_is_eq3_on_singular_values():
+    sigma = np.array([[4.0, 3.0, 2.0, 1.0, 0.0], [0, 0, 0, 0, 0], [1, 1, 1, 1, 1]])
+    # cumulative fractions 0.4, 0.7, 0.9, 1.0
+    assert nmf.rank_for_beta(sigma, 0.4).tolist() == [1, 0, 2]
+    assert nmf.rank_for_beta(sigma, 0.75).tolist() == [3, 0, 4]
+    assert nmf.rank_for_beta(sigma, 1.0).tolist() == [4, 0, 5]
+
+
+def test_gram_singular_values_match_svd():
+    a = np.random.default_rng(3).random((3, 12, 30), dtype=np.float32) ** 4
+    got = nmf.singular_values(nmf.gram(a))
+    ref = np.linalg.svd(a.astype(np.float64), compute_uv=False)
+    np.testing.assert_allclose(got, ref, atol=1e-9 * ref.max())
+
+
+# -- round trips ---------------------------------------------------------------------------------
+
+def test_full_rank_round_trip_is_exact(tmp_path):
+    btf = np.random.default_rng(1).random((5, 7, 6, 6, 3), dtype=np.float32)
+    raw = write_store(tmp_path / "raw", btf)
+    report = compress_store(raw, tmp_path / "c", CompressSettings(beta=1.0, pca_error=0.0))
+    assert report["ranks"]["max"] == 6
+    got = decode_all(CompressedBTF(tmp_path / "c"))
+    np.testing.assert_allclose(got, btf, atol=2e-5)
+    assert report["rmse"] < 1e-5 and report["nmf_rmse"] < 1e-5
+
+
+def test_error_falls_as_beta_rises(tmp_path):
+    btf, _ = smooth_btf()
+    raw = write_store(tmp_path / "raw", btf)
+    errors, ranks = [], []
+    for k, beta in enumerate([0.3, 0.6, 0.9, 0.99]):
+        r = compress_store(raw, tmp_path / f"c{k}", CompressSettings(beta=beta, pca_error=0.0, iterations=50))
+        errors.append(r["rmse"])
+        ranks.append(r["ranks"]["mean"])
+        # the report's RMSE is the decoded result against the raw values
+        got = decode_all(CompressedBTF(tmp_path / f"c{k}"))
+        assert np.sqrt(np.mean((got - btf) ** 2)) == pytest.approx(r["rmse"], rel=1e-3, abs=1e-7)
+    assert ranks == sorted(ranks) and ranks[0] < ranks[-1]
+    assert all(b < a for a, b in zip(errors, errors[1:])), errors
+
+
+def test_pca_error_trades_size_for_error(tmp_path):
+    btf, _ = smooth_btf(h=8, w=8)
+    raw = write_store(tmp_path / "raw", btf)
+    loose = compress_store(raw, tmp_path / "a", CompressSettings(beta=0.9, pca_error=0.02))
+    tight = compress_store(raw, tmp_path / "b", CompressSettings(beta=0.9, pca_error=0.002))
+    assert loose["compressed_bytes"] < tight["compressed_bytes"]
+    assert tight["rmse"] < loose["rmse"] <= 0.03
+
+
+def test_factors_are_non_negative(tmp_path):
+    btf, _ = smooth_btf()
+    a = np.ascontiguousarray(btf.transpose(0, 1, 2, 4, 3)).reshape(-1, btf.shape[2], 3 * btf.shape[3])
+    f, g = nmf.factor(a, nmf.gram(a), 3, 20)
+    assert f.min() >= 0 and g.min() >= 0
+    np.testing.assert_allclose(np.linalg.norm(f, axis=2), 1, rtol=1e-5)  # unit view factors
+    raw = write_store(tmp_path / "raw", btf)
+    compress_store(raw, tmp_path / "c", CompressSettings(beta=0.8, pca_error=0.05))
+    c = CompressedBTF(tmp_path / "c")
+    for o in range(0, 18, 5):
+        assert c.view_factors(o).min() >= 0 and c.light_factors(o).min() >= 0
+
+
+def test_colour_survives(tmp_path):
+    btf, _ = smooth_btf(h=4, w=4)
+    btf[1, 2, :, :, 1:] = 0  # a saturated red texel
+    btf[1, 2, :, :, 0] *= 3
+    raw = write_store(tmp_path / "raw", btf)
+    compress_store(raw, tmp_path / "c", CompressSettings())
+    got = decode_all(CompressedBTF(tmp_path / "c"))[1, 2]
+    red = got[..., 0].mean()
+    assert red > 0.5 * btf[1, 2, ..., 0].mean()
+    assert got[..., 1:].max() < 0.05 * red
+
+
+def test_black_texels_compress_to_nothing(tmp_path):
+    btf, _ = smooth_btf(h=3, w=3)
+    btf[0, 0] = 0  # a hole: rank 0
+    raw = write_store(tmp_path / "raw", btf)
+    r = compress_store(raw, tmp_path / "c", CompressSettings())
+    assert r["ranks"]["histogram"]["0"] == 1
+    assert np.all(decode_all(CompressedBTF(tmp_path / "c"))[0, 0] == 0)
+
+
+# -- streaming -----------------------------------------------------------------------------------
+
+def test_streams_blocks_within_the_budget(tmp_path, monkeypatch):
+    btf, _ = smooth_btf(h=11, w=9)
+    raw = write_store(tmp_path / "raw", btf)
+    per_texel = btf.shape[2] * btf.shape[3] * 3 * 4
+    calls = []
+    original = RawStore.texel_block
+
+    def spy(self, iv0, iv1, iu0, iu1):
+        calls.append((iv1 - iv0) * (iu1 - iu0))
+        return original(self, iv0, iv1, iu0, iu1)
+
+    monkeypatch.setattr(RawStore, "texel_block", spy)
+    whole = compress_store(raw, tmp_path / "a", CompressSettings(beta=0.8, block_bytes=10**9))
+    calls_whole = list(calls)
+    calls.clear()
+    small = compress_store(raw, tmp_path / "b", CompressSettings(beta=0.8, block_bytes=3 * per_texel))
+    assert max(calls) <= 3 and small["peak_block_bytes"] <= 3 * per_texel
+    assert sum(calls) == 2 * 11 * 9  # every texel read once to factor and once to measure the error
+    assert len(calls) > len(calls_whole)
+    # the same numbers, whatever the blocks
+    assert small["rmse"] == pytest.approx(whole["rmse"], rel=1e-4)
+    np.testing.assert_allclose(decode_all(CompressedBTF(tmp_path / "b")), decode_all(CompressedBTF(tmp_path / "a")),
+                               atol=1e-5)
+
+
+def test_progress_is_reported(tmp_path):
+    btf, _ = smooth_btf(h=4, w=4)
+    raw = write_store(tmp_path / "raw", btf)
+    seen = []
+    compress_store(raw, tmp_path / "c", CompressSettings(block_bytes=1), progress=lambda *a: seen.append(a))
+    assert seen[-1] == ("compress", 32, 32) and len(seen) == 32
+
+
+# -- bakes, the decoder and the CLI --------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def baked(tmp_path_factory):
+    root = tmp_path_factory.mktemp("bake")
+    spec = TileSpec([grid_mesh("ground", 4, 4, display_color=(0.9, 0.1, 0.05))])
+    stage = write_tile_stage(root / "tile.usda", spec)
+    usdbtf.bake(str(stage), root / "kept_btf.usda", BakeSettings(**TINY, keep_raw=True))
+    usdbtf.bake(str(stage), root / "gone_btf.usda", BakeSettings(**TINY))
+    return root
+
+
+def test_bake_compresses_and_drops_the_raw_store(baked):
+    gone = usdbtf.open_btf(baked / "gone_btf.usda")
+    assert gone.record.raw_store == "" and not (baked / "gone_btf.btf" / "raw").exists()
+    assert gone.record.compressed == "./gone_btf.btf/compressed"
+    assert "raw" not in gone.record.compressed and "vmf" not in gone.record.compressed
+    with pytest.raises(usdbtf.InputError, match="keep-raw"):
+        gone.raw_image(0, 0)
+    kept = usdbtf.open_btf(baked / "kept_btf.usda")
+    np.testing.assert_allclose(gone.image(3, 9), kept.image(3, 9))
+    # the red plane stays red, close to its raw values
+    np.testing.assert_allclose(kept.image(3, 9), kept.raw_image(3, 9), atol=0.02)
+    img = gone.image(3, 9)
+    assert np.all(img[..., 0] > 5 * img[..., 1])
+    rep = gone.record.compression
+    assert rep["raw_bytes"] == 8 * 8 * 32 * 32 * 3 * 4 and rep["compressed_bytes"] == gone.compressed.nbytes_on_disk()
+    assert rep["ratio"] == pytest.approx(rep["raw_bytes"] / rep["compressed_bytes"])
+
+
+def test_eval_at_grid_directions_equals_image(baked):
+    btf = usdbtf.open_btf(baked / "gone_btf.usda")
+    w, h = btf.resolution
+    iv, iu = np.meshgrid(np.arange(h), np.arange(w), indexing="ij")
+    u, v = (iu.ravel() + 0.5) / w, (iv.ravel() + 0.5) / h
+    n = len(u)
+    for o, i in [(0, 0), (5, 17), (30, 9)]:
+        got = btf.eval(u, v, np.tile(btf.directions[o], (n, 1)), np.tile(btf.directions[i], (n, 1)))
+        np.testing.assert_allclose(got.reshape(h, w, 3), btf.image(o, i), rtol=1e-5, atol=1e-6)
+    # between texels and directions, eval interpolates (periodic in u, v)
+    mid = btf.eval([0.0], [0.5], [btf.directions[5]], [btf.directions[9]])
+    assert np.all(np.isfinite(mid)) and mid.min() >= 0
+
+
+def run_cli(*args, cwd):
+    env = {k: v for k, v in os.environ.items() if k != "USDBTF_DEBUG"}
+    return subprocess.run([sys.executable, "-m", "usdbtf", *map(str, args)], capture_output=True, text=True,
+                          cwd=cwd, env=env, timeout=300)
+
+
+def test_compress_cli_and_info(baked):
+    listing = sorted(p.name for p in (baked / "kept_btf.btf").iterdir())
+    proc = run_cli("compress", "kept_btf.usda", "--beta", "0.9", "--json", cwd=baked)
+    assert proc.returncode == 0, proc.stderr
+    report = json.loads(proc.stdout)
+    assert report["settings"]["beta"] == 0.9
+    assert sorted(p.name for p in (baked / "kept_btf.btf").iterdir()) == listing  # raw kept, no leftovers
+    info = json.loads(run_cli("info", "kept_btf.usda", "--json", cwd=baked).stdout)
+    assert info["compression"]["settings"]["beta"] == 0.9 and info["compressed_bytes"] == report["compressed_bytes"]
+    text = run_cli("info", "kept_btf.usda", cwd=baked).stdout
+    assert "compression: 1:" in text and "RMSE" in text
+    proc = run_cli("compress", "kept_btf.usda", "--rate-distortion", "rd.png", "--betas", "0.5,0.9", cwd=baked)
+    assert proc.returncode == 0, proc.stderr
+    assert (baked / "rd.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert sorted(p.name for p in (baked / "kept_btf.btf").iterdir()) == listing
+
+
+@pytest.mark.parametrize("args, code, words", [
+    (["compress", "gone_btf.usda"], 1, ["keep-raw"]),
+    (["compress", "missing.usda"], 1, ["missing.usda"]),
+    (["compress", "tile.usda"], 1, ["not a usdbtf bake"]),
+    (["compress", "kept_btf.usda", "--beta", "0"], 2, ["--beta"]),
+    (["compress", "kept_btf.usda", "--beta", "1.5"], 2, ["--beta"]),
+    (["compress", "kept_btf.usda", "--pca-error", "-1"], 2, ["--pca-error"]),
+    (["compress", "kept_btf.usda", "--rate-distortion", "nodir/rd.png"], 1, ["nodir"]),
+    (["bake", "tile.usda", "--beta", "x"], 2, ["--beta"]),
+])
+def test_compress_cli_bad_input(baked, args, code, words):
+    before = sorted(str(p.relative_to(baked)) for p in baked.rglob("*"))
+    proc = run_cli(*args, cwd=baked)
+    assert proc.returncode == code, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("usdbtf: error:") and "Traceback" not in proc.stderr, proc.stderr
+    assert all(w in lines[0] for w in words), lines[0]
+    assert sorted(str(p.relative_to(baked)) for p in baked.rglob("*")) == before  # no partial output
+
+
+def test_failed_compress_leaves_the_bake_as_it_was(baked, monkeypatch):
+    from usdbtf import pipeline
+
+    layer = baked / "kept_btf.usda"
+    before = layer.read_bytes()
+    listing = sorted(str(p.relative_to(baked)) for p in baked.rglob("*"))
+
+    def boom(*args, **kwargs):
+        raise OSError("disk full")
+
+    monkeypatch.setattr("usdbtf.usd.bake_layer.write_bake_layer", boom)
+    with pytest.raises(OSError):
+        pipeline.compress_bake(layer, CompressSettings(beta=0.6))
+    assert layer.read_bytes() == before
+    assert sorted(str(p.relative_to(baked)) for p in baked.rglob("*")) == listing

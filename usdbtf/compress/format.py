@@ -1,0 +1,149 @@
+"""The compressed BTF on disk, and its decoder.
+
+DIR/manifest.json   {"format": "usdbtf-nmf-pca", "version": 1, shape, per-slot component counts,
+                     the compression report}
+DIR/view_basis.npy  (D_views, Pv) float32: view basis functions, one column per component
+DIR/light_basis.npy (D_lights, Pl, 3) float32: RGB light basis functions
+DIR/view_coeffs.npy (H, W, Nv) float32: per-texel coefficient maps of the view factors
+DIR/light_coeffs.npy (H, W, Nl) float32: per-texel coefficient maps of the light factors
+
+A texel has K factor slots. Slot j keeps the first view_components[j] view components and the first
+light_components[j] light components; its coefficients are channels off_j .. off_j + P_j - 1 of the
+maps (slots one after another). Decoding, for texel t, view o, light i, channel c:
+
+    F_j(o)    = max(0, sum_p view_coeffs[t, off_j + p] * view_basis[o, p])
+    G_j(c, i) = max(0, sum_p light_coeffs[t, off_j + p] * light_basis[i, p, c])
+    BTF[t, o, i, c] = sum_j F_j(o) * G_j(c, i)
+
+Reconstructed factors are clamped at zero (PCA truncation can dip below), so every decoded factor
+is non-negative and could drive importance sampling. A slot past a texel's NMF rank has zero
+coefficients and decodes to nothing.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputError
+
+FORMAT_NAME = "usdbtf-nmf-pca"
+FORMAT_VERSION = 1
+MANIFEST = "manifest.json"
+FILES = {"view_basis": "view_basis.npy", "light_basis": "light_basis.npy",
+         "view_coeffs": "view_coeffs.npy", "light_coeffs": "light_coeffs.npy"}
+# Points decoded at once by eval: bounds the gathered coefficients to some tens of MB.
+EVAL_CHUNK_FLOATS = 8 * 2**20
+
+
+def offsets(counts: np.ndarray) -> np.ndarray:
+    """(K,) component counts -> (K + 1,) start of each slot's coefficients in a map."""
+    return np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+
+
+def to_dense(flat: np.ndarray, counts: np.ndarray) -> np.ndarray:
+    """(..., N) slot-after-slot coefficients -> (..., K, max P) zero-padded."""
+    off = offsets(counts)
+    out = np.zeros(flat.shape[:-1] + (len(counts), int(max(counts, default=0))), np.float32)
+    for j, p in enumerate(counts):
+        out[..., j, :p] = flat[..., off[j]:off[j] + p]
+    return out
+
+
+def to_flat(dense: np.ndarray, counts: np.ndarray) -> np.ndarray:
+    """Inverse of to_dense: (..., K, >= max P) -> (..., N)."""
+    return np.concatenate([dense[..., j, :p] for j, p in enumerate(counts)] + [dense[..., 0, :0]], axis=-1)
+
+
+def write_manifest(path: Path, meta: dict) -> None:
+    tmp = Path(path) / f"{MANIFEST}.tmp"
+    tmp.write_text(json.dumps({"format": FORMAT_NAME, "version": FORMAT_VERSION, **meta}, indent=1))
+    os.replace(tmp, Path(path) / MANIFEST)
+
+
+def read_manifest(path: Path) -> dict:
+    try:
+        meta = json.loads((Path(path) / MANIFEST).read_text())
+    except (OSError, ValueError) as exc:
+        raise InputError(f"cannot read the compressed BTF {path}: {exc}") from None
+    if meta.get("format") != FORMAT_NAME or meta.get("version") != FORMAT_VERSION:
+        raise InputError(f"{path}: unsupported compressed BTF format {meta.get('format')} v{meta.get('version')} "
+                         f"(this usdbtf reads {FORMAT_NAME} v{FORMAT_VERSION})")
+    return meta
+
+
+class CompressedBTF:
+    """Decoder of a compressed BTF folder. Values are float32 reflectance factors, linear RGB."""
+
+    def __init__(self, path: Path):
+        self.path = Path(path)
+        self.meta = read_manifest(self.path)
+        arrays = {}
+        for key, name in FILES.items():
+            try:
+                arrays[key] = np.load(self.path / name)
+            except (OSError, ValueError) as exc:
+                raise InputError(f"{self.path}: cannot read {name}: {exc}") from None
+        self.view_counts = np.asarray(self.meta["view_components"], np.int64)
+        self.light_counts = np.asarray(self.meta["light_components"], np.int64)
+        self.view_basis = arrays["view_basis"]  # (Dv, Pv)
+        self.light_basis = arrays["light_basis"]  # (Dl, Pl, 3)
+        h, w = self.meta["height"], self.meta["width"]
+        k = len(self.view_counts)
+        expect = {"view_coeffs": (h, w, int(self.view_counts.sum())),
+                  "light_coeffs": (h, w, int(self.light_counts.sum())),
+                  "view_basis": (self.meta["views"], int(max(self.view_counts, default=0))),
+                  "light_basis": (self.meta["lights"], int(max(self.light_counts, default=0)), 3)}
+        for key, shape in expect.items():
+            if arrays[key].shape != shape or len(self.light_counts) != k:
+                raise InputError(f"{self.path}: {FILES[key]} has shape {arrays[key].shape}, expected {shape}")
+        # Zero-padded (H, W, K, P) coefficients: one matrix product decodes every slot at once.
+        self.view_coeffs = to_dense(arrays["view_coeffs"], self.view_counts)
+        self.light_coeffs = to_dense(arrays["light_coeffs"], self.light_counts)
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        m = self.meta
+        return m["height"], m["width"], m["views"], m["lights"], 3
+
+    def view_factors(self, o: int) -> np.ndarray:
+        """(H, W, K) float32: every texel's view factors at view direction o."""
+        return np.maximum(self.view_coeffs @ self.view_basis[o], 0)
+
+    def light_factors(self, i: int) -> np.ndarray:
+        """(H, W, K, 3) float32: every texel's RGB light factors at light direction i."""
+        return np.maximum(self.light_coeffs @ self.light_basis[i], 0)
+
+    def image(self, o: int, i: int) -> np.ndarray:
+        """(H, W, 3) float32 decoded BTF image of view o and light i."""
+        return np.einsum("hwk,hwkc->hwc", self.view_factors(o), self.light_factors(i))
+
+    def interpolate(self, iv: np.ndarray, iu: np.ndarray, wt: np.ndarray, oi: np.ndarray, ow: np.ndarray,
+                    ii: np.ndarray, iw: np.ndarray) -> np.ndarray:
+        """(N, 3) float64: sum over texels t, views a and lights b of wt * ow * iw * BTF[t, o_a, i_b].
+
+        iv, iu, wt : (N, T) texel indices and weights; oi, ow / ii, iw : (N, A) direction indices and
+        weights. The BTF is bilinear in a texel's factors, so each factor is interpolated between
+        directions (after its clamp) before the products are summed.
+        """
+        n, t = iv.shape
+        k = self.view_coeffs.shape[2]
+        per_point = t * k * (oi.shape[1] * self.view_coeffs.shape[3] + ii.shape[1] * self.light_coeffs.shape[3] * 3)
+        step = max(1, EVAL_CHUNK_FLOATS // max(per_point, 1))
+        out = np.empty((n, 3))
+        for s in range(0, n, step):
+            sl = slice(s, s + step)
+            cv = self.view_coeffs[iv[sl], iu[sl]]  # (n, T, K, Pv)
+            cl = self.light_coeffs[iv[sl], iu[sl]]  # (n, T, K, Pl)
+            f = np.maximum(np.einsum("ntkp,nap->ntak", cv, self.view_basis[oi[sl]]), 0)
+            f = np.einsum("ntak,na->ntk", f, ow[sl])
+            g = np.maximum(np.einsum("ntkp,nbpc->ntbkc", cl, self.light_basis[ii[sl]]), 0)
+            g = np.einsum("ntbkc,nb->ntkc", g, iw[sl])
+            out[sl] = np.einsum("nt,ntk,ntkc->nc", wt[sl], f.astype(np.float64), g.astype(np.float64))
+        return out
+
+    def nbytes_on_disk(self) -> int:
+        return sum(f.stat().st_size for f in self.path.iterdir() if f.is_file())

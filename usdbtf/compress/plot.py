@@ -1,0 +1,34 @@
+"""Rate-distortion plot of a compression sweep (matplotlib, off-screen)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+
+def write_rate_distortion(rows: list[dict], png: Path, title: str = "") -> None:
+    """rows : dicts with beta, ratio, rmse (one point each). Written atomically to png."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4), dpi=120)
+    ax.plot([r["ratio"] for r in rows], [r["rmse"] for r in rows], "o-")
+    for r in rows:
+        ax.annotate(f"β={r['beta']:g}", (r["ratio"], r["rmse"]), textcoords="offset points", xytext=(4, 4),
+                    fontsize=8)
+    ax.set_xscale("log")
+    ax.set_xlabel("compression ratio (raw float32 RGB / compressed bytes)")
+    ax.set_ylabel("RMSE (reflectance)")
+    ax.set_title(title or "usdbtf compression: rate-distortion", fontsize=10)
+    ax.grid(True, which="both", alpha=0.3)
+    fig.tight_layout()
+    png = Path(png)
+    tmp = png.with_name(f".{png.stem}.tmp{os.getpid()}.png")
+    try:
+        fig.savefig(tmp)
+        os.replace(tmp, png)
+    finally:
+        plt.close(fig)
+        tmp.unlink(missing_ok=True)

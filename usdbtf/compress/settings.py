@@ -1,0 +1,57 @@
+"""Compression settings: validated once, recorded in the compression report."""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+
+from ..errors import UsageError
+
+DEFAULT_BETA = 0.75
+# RMS error (reflectance units) the PCA stage may add to the BTF on its own. With the default beta
+# this gives about 1:400 at RMSE 0.03-0.05 on the sample tiles (README, Compression).
+DEFAULT_PCA_ERROR = 0.025
+# HALS sweeps per texel: stop earlier once the relative fit improves by less than HALS_TOLERANCE.
+DEFAULT_ITERATIONS = 10
+HALS_TOLERANCE = 1e-3
+# Raw values held per block of texels (all views x lights x RGB of each texel, float32).
+DEFAULT_BLOCK_BYTES = 256 * 2**20
+
+
+@dataclass(frozen=True)
+class CompressSettings:
+    """How a raw BTF is compressed (paper 3.4).
+
+    beta : the rank rule of eq. 3: a texel's NMF rank is the smallest k whose first k singular values
+        sum to at least beta times the sum of all of them (0 < beta <= 1).
+    pca_error : RMS error, in reflectance units, that truncating the PCA of the factors may add (>= 0;
+        0 keeps every component of every factor: with beta = 1 the round trip is exact).
+    iterations : at most this many HALS sweeps per texel (0: the NNDSVD initialisation as it is).
+    block_bytes : memory budget for the raw values of one block of texels (at least one texel is read).
+    workers : threads factoring texels in parallel (default: the CPUs this process may use).
+    """
+
+    beta: float = DEFAULT_BETA
+    pca_error: float = DEFAULT_PCA_ERROR
+    iterations: int = DEFAULT_ITERATIONS
+    block_bytes: int = DEFAULT_BLOCK_BYTES
+    workers: int = 0
+
+    def __post_init__(self):
+        if not 0.0 < self.beta <= 1.0:
+            raise UsageError(f"--beta must be in (0, 1], got {self.beta}")
+        if not self.pca_error >= 0.0 or self.pca_error == float("inf"):
+            raise UsageError(f"--pca-error must be 0 or more, got {self.pca_error}")
+        if self.iterations < 0:
+            raise UsageError(f"NMF iterations must be 0 or more, got {self.iterations}")
+        if self.block_bytes < 1:
+            raise UsageError(f"the block budget must be positive, got {self.block_bytes}")
+        if self.workers < 0:
+            raise UsageError(f"workers must be 0 (automatic) or more, got {self.workers}")
+
+    @property
+    def threads(self) -> int:
+        return self.workers or max(1, len(os.sched_getaffinity(0)))
+
+    def to_json(self) -> dict:
+        return {"beta": self.beta, "pca_error": self.pca_error, "iterations": self.iterations}
