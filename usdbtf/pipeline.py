@@ -237,17 +237,7 @@ def bake(stage_path: str, out: str | Path | None = None, settings: BakeSettings 
             compressed=f"./{final_dir.name}/{COMPRESSED_DIR}" if compression else "", compression=compression,
             vmf=f"./{final_dir.name}/{VMF_FILE}", settings=settings.to_json(),
             source=str(Path(stage_path).resolve()), source_prim=scene.tile_path)
-        old = _replace_dir(work, final_dir)
-        try:
-            write_bake_layer(out, record)
-        except BaseException:
-            # Put an earlier bake's data folder back: its OUT.usda still points at it.
-            shutil.rmtree(final_dir, ignore_errors=True)
-            if old is not None:
-                os.replace(old, final_dir)
-            raise
-        if old is not None:
-            shutil.rmtree(old, ignore_errors=True)
+        _publish(work, final_dir, lambda: write_bake_layer(out, record))
         timings["write"] = time.perf_counter() - t
     except BaseException:
         shutil.rmtree(work, ignore_errors=True)
@@ -286,6 +276,19 @@ def _replace_dir(src: Path, dst: Path) -> Path | None:
     return old
 
 
+def _publish(src: Path, dst: Path, write_layer: Callable[[], None]) -> None:
+    """Move the finished folder src to dst, then write the layer that points at it. If the layer
+    cannot be written, the earlier folder is put back: the earlier layer still points at it."""
+    old = _replace_dir(src, dst)
+    try:
+        write_layer()
+    except BaseException:
+        shutil.rmtree(dst, ignore_errors=True)
+        if old is not None:
+            os.replace(old, dst)
+        raise
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
 
 
 def compress_bake(layer: str | Path, settings: CompressSettings | None = None, *,
@@ -308,16 +311,8 @@ def compress_bake(layer: str | Path, settings: CompressSettings | None = None, *
     shutil.rmtree(work, ignore_errors=True)
     try:
         report = compress_store(raw.path, work, settings, progress)
-        old = _replace_dir(work, final)
-        try:
-            write_bake_layer(btf.path, dataclasses.replace(btf.record, compressed=rel, compression=report))
-        except BaseException:
-            shutil.rmtree(final, ignore_errors=True)
-            if old is not None:
-                os.replace(old, final)
-            raise
-        if old is not None:
-            shutil.rmtree(old, ignore_errors=True)
+        _publish(work, final, lambda: write_bake_layer(btf.path, dataclasses.replace(
+            btf.record, compressed=rel, compression=report)))
     except BaseException:
         shutil.rmtree(work, ignore_errors=True)
         raise
@@ -348,10 +343,10 @@ def rate_distortion(layer: str | Path, png: str | Path, betas, settings: Compres
             r = compress_store(raw.path, work, dataclasses.replace(settings, beta=beta), progress)
         finally:
             shutil.rmtree(work, ignore_errors=True)
-        rows.append({"beta": beta, "pca_error": settings.pca_error, "ratio": r["ratio"], "rmse": r["rmse"],
+        rows.append({"beta": beta, "max_rmse": settings.max_rmse, "ratio": r["ratio"], "rmse": r["rmse"],
                      "nmf_rmse": r["nmf_rmse"], "rank_mean": r["ranks"]["mean"], "rank_max": r["ranks"]["max"],
                      "compressed_bytes": r["compressed_bytes"], "seconds": r["seconds"]["total"]})
-    write_rate_distortion(rows, png, f"{btf.path.name}: pca error {settings.pca_error:g}")
+    write_rate_distortion(rows, png, f"{btf.path.name}: max RMSE {settings.max_rmse:g}")
     return rows
 
 
