@@ -1,11 +1,13 @@
 """The compressed BTF on disk, and its decoder.
 
-DIR/manifest.json   {"format": "usdbtf-nmf-pca", "version": 1, shape, per-slot component counts,
-                     the compression report}
+DIR/manifest.json   {"format": "usdbtf-nmf-pca", "version": 2, shape, per-slot component counts,
+                     the compression settings}
 DIR/view_basis.npy  (D_views, Pv) float32: view basis functions, one column per component
 DIR/light_basis.npy (D_lights, Pl, 3) float32: RGB light basis functions
-DIR/view_coeffs.npy (H, W, Nv) float32: per-texel coefficient maps of the view factors
-DIR/light_coeffs.npy (H, W, Nl) float32: per-texel coefficient maps of the light factors
+DIR/view_coeffs.npy (H, W, Nv) float16: per-texel coefficient maps of the view factors
+DIR/light_coeffs.npy (H, W, Nl) float16: per-texel coefficient maps of the light factors
+                     (float32 when compressed without an error budget, or when a light factor's
+                     norm nears float16's range; version 1 wrote float32 always, and reads the same)
 
 A texel has K factor slots. Slot j keeps the first view_components[j] view components and the first
 light_components[j] light components; its coefficients are channels off_j .. off_j + P_j - 1 of the
@@ -31,7 +33,9 @@ import numpy as np
 from ..errors import InputError
 
 FORMAT_NAME = "usdbtf-nmf-pca"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+# Versions this decoder reads: 1 differs only in its float32 coefficient maps.
+READS_VERSIONS = (1, 2)
 MANIFEST = "manifest.json"
 FILES = {"view_basis": "view_basis.npy", "light_basis": "light_basis.npy",
          "view_coeffs": "view_coeffs.npy", "light_coeffs": "light_coeffs.npy"}
@@ -55,7 +59,8 @@ def to_dense(flat: np.ndarray, counts: np.ndarray) -> np.ndarray:
 
 def to_flat(dense: np.ndarray, counts: np.ndarray) -> np.ndarray:
     """Inverse of to_dense: (..., K, >= max P) -> (..., N)."""
-    return np.concatenate([dense[..., j, :p] for j, p in enumerate(counts)] + [dense[..., 0, :0]], axis=-1)
+    empty = np.zeros(dense.shape[:-2] + (0,), dense.dtype)  # also when there are no slots (K = 0)
+    return np.concatenate([dense[..., j, :p] for j, p in enumerate(counts)] + [empty], axis=-1)
 
 
 def write_manifest(path: Path, meta: dict) -> None:
@@ -69,9 +74,9 @@ def read_manifest(path: Path) -> dict:
         meta = json.loads((Path(path) / MANIFEST).read_text())
     except (OSError, ValueError) as exc:
         raise InputError(f"cannot read the compressed BTF {path}: {exc}") from None
-    if meta.get("format") != FORMAT_NAME or meta.get("version") != FORMAT_VERSION:
+    if meta.get("format") != FORMAT_NAME or meta.get("version") not in READS_VERSIONS:
         raise InputError(f"{path}: unsupported compressed BTF format {meta.get('format')} v{meta.get('version')} "
-                         f"(this usdbtf reads {FORMAT_NAME} v{FORMAT_VERSION})")
+                         f"(this usdbtf reads {FORMAT_NAME} v{', v'.join(map(str, READS_VERSIONS))})")
     return meta
 
 
