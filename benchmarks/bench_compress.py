@@ -31,7 +31,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
 TILES = ["brick", "ceiling", "braid", "colored_bumps", "leather", "spheres"]
-SETTINGS = {"default": [], "high": ["--beta", "0.95", "--pca-error", "0.017"]}
+SETTINGS = {"default": [], "high": ["--beta", "0.95", "--max-rmse", "0.02"]}
 
 
 def usdbtf(*args) -> dict:
@@ -57,9 +57,9 @@ def tile_rows(names, folder: Path) -> list[dict]:
         for label, opts in SETTINGS.items():
             r = usdbtf("compress", layer, *opts)
             rows.append({"tile": name, "setting": label, "beta": r["settings"]["beta"],
-                         "pca_error": r["settings"]["pca_error"], "ratio": round(r["ratio"]),
+                         "max_rmse": r["settings"]["max_rmse"], "ratio": round(r["ratio"]),
                          "rmse": round(r["rmse"], 4), "nmf_rmse": round(r["nmf_rmse"], 4),
-                         "rank_mean": round(r["ranks"]["mean"], 1), "rank_max": r["ranks"]["max"],
+                         "target_met": r["target_met"], "rank_mean": round(r["ranks"]["mean"], 1), "rank_max": r["ranks"]["max"],
                          "compressed_MB": round(r["compressed_bytes"] / 1e6, 2), "seconds": r["seconds"]["total"]})
             print(json.dumps(rows[-1]), flush=True)
     return rows

@@ -74,7 +74,7 @@ def test_gram_singular_values_match_svd():
 def test_full_rank_round_trip_is_exact(tmp_path):
     btf = np.random.default_rng(1).random((5, 7, 6, 6, 3), dtype=np.float32)
     raw = write_store(tmp_path / "raw", btf)
-    report = compress_store(raw, tmp_path / "c", CompressSettings(beta=1.0, pca_error=0.0))
+    report = compress_store(raw, tmp_path / "c", CompressSettings(beta=1.0, max_rmse=0.0))
     assert report["ranks"]["max"] == 6
     got = decode_all(CompressedBTF(tmp_path / "c"))
     np.testing.assert_allclose(got, btf, atol=2e-5)
@@ -86,7 +86,7 @@ def test_error_falls_as_beta_rises(tmp_path):
     raw = write_store(tmp_path / "raw", btf)
     errors, ranks = [], []
     for k, beta in enumerate([0.3, 0.6, 0.9, 0.99]):
-        r = compress_store(raw, tmp_path / f"c{k}", CompressSettings(beta=beta, pca_error=0.0, iterations=50))
+        r = compress_store(raw, tmp_path / f"c{k}", CompressSettings(beta=beta, max_rmse=0.0, iterations=50))
         errors.append(r["rmse"])
         ranks.append(r["ranks"]["mean"])
         # the report's RMSE is the decoded result against the raw values
@@ -96,13 +96,42 @@ def test_error_falls_as_beta_rises(tmp_path):
     assert all(b < a for a, b in zip(errors, errors[1:])), errors
 
 
-def test_pca_error_trades_size_for_error(tmp_path):
+def test_max_rmse_is_the_total_error(tmp_path):
+    """The PCA spends only what the NMF left: the reported RMSE (decoded against the raw values)
+    stays within max_rmse, and a looser target never makes the result larger."""
     btf, _ = smooth_btf(h=8, w=8)
     raw = write_store(tmp_path / "raw", btf)
-    loose = compress_store(raw, tmp_path / "a", CompressSettings(beta=0.9, pca_error=0.02))
-    tight = compress_store(raw, tmp_path / "b", CompressSettings(beta=0.9, pca_error=0.002))
-    assert loose["compressed_bytes"] < tight["compressed_bytes"]
-    assert tight["rmse"] < loose["rmse"] <= 0.03
+    nmf_rmse = compress_store(raw, tmp_path / "full", CompressSettings(beta=0.9, max_rmse=0.0))["nmf_rmse"]
+    sizes = []
+    for k, target in enumerate([1.2 * nmf_rmse, 1.6 * nmf_rmse, 2.5 * nmf_rmse, 4 * nmf_rmse]):
+        r = compress_store(raw, tmp_path / f"c{k}", CompressSettings(beta=0.9, max_rmse=target))
+        assert r["nmf_rmse"] == pytest.approx(nmf_rmse)  # the same NMF, whatever the target
+        assert r["rmse"] <= target and r["target_met"]
+        assert r["pca_rmse_budget"] == pytest.approx(np.sqrt(target ** 2 - nmf_rmse ** 2), rel=0.2)
+        got = decode_all(CompressedBTF(tmp_path / f"c{k}"))
+        assert np.sqrt(np.mean((got - btf) ** 2)) == pytest.approx(r["rmse"], rel=1e-3)
+        sizes.append(r["compressed_bytes"])
+    assert sizes == sorted(sizes, reverse=True) and sizes[-1] < sizes[0], sizes
+
+
+def test_unreachable_target_is_reported(tmp_path):
+    """A target below the NMF's own error cannot be met: the report says so (no faked figure), and
+    the PCA adds at most half the NMF's error in quadrature instead of keeping every component."""
+    btf, _ = smooth_btf(h=4, w=4)
+    raw = write_store(tmp_path / "raw", btf)
+    r = compress_store(raw, tmp_path / "c", CompressSettings(beta=0.5, max_rmse=1e-4))
+    assert r["nmf_rmse"] > 1e-4 and not r["target_met"]
+    assert r["nmf_rmse"] <= r["rmse"] <= np.sqrt(1.25) * r["nmf_rmse"]
+    full = compress_store(raw, tmp_path / "f", CompressSettings(beta=0.5, max_rmse=0.0))
+    assert r["compressed_bytes"] < full["compressed_bytes"]
+
+
+def test_coefficients_are_float16(tmp_path):
+    btf, _ = smooth_btf(h=4, w=4)
+    raw = write_store(tmp_path / "raw", btf)
+    r = compress_store(raw, tmp_path / "c", CompressSettings(beta=0.9))
+    assert r["coefficient_dtypes"] == ["float16", "float16"]
+    assert np.load(tmp_path / "c" / "view_coeffs.npy").dtype == np.float16
 
 
 def test_factors_are_non_negative(tmp_path):
@@ -112,7 +141,7 @@ def test_factors_are_non_negative(tmp_path):
     assert f.min() >= 0 and g.min() >= 0
     np.testing.assert_allclose(np.linalg.norm(f, axis=2), 1, rtol=1e-5)  # unit view factors
     raw = write_store(tmp_path / "raw", btf)
-    compress_store(raw, tmp_path / "c", CompressSettings(beta=0.8, pca_error=0.05))
+    compress_store(raw, tmp_path / "c", CompressSettings(beta=0.8, max_rmse=0.05))
     c = CompressedBTF(tmp_path / "c")
     for o in range(0, 18, 5):
         assert c.view_factors(o).min() >= 0 and c.light_factors(o).min() >= 0
@@ -160,18 +189,22 @@ def test_streams_blocks_within_the_budget(tmp_path, monkeypatch):
     assert max(calls) <= 3 and small["peak_block_bytes"] <= 3 * per_texel
     assert sum(calls) == 2 * 11 * 9  # every texel read once to factor and once to measure the error
     assert len(calls) > len(calls_whole)
-    # the same numbers, whatever the blocks
+    # the same numbers, whatever the blocks (up to float16 rounding of the coefficients: moments
+    # summed in another order can round a coefficient the other way)
     assert small["rmse"] == pytest.approx(whole["rmse"], rel=1e-4)
+    assert small["coefficients_per_texel"] == whole["coefficients_per_texel"]
     np.testing.assert_allclose(decode_all(CompressedBTF(tmp_path / "b")), decode_all(CompressedBTF(tmp_path / "a")),
-                               atol=1e-5)
+                               atol=1e-4)
 
 
 def test_progress_is_reported(tmp_path):
     btf, _ = smooth_btf(h=4, w=4)
     raw = write_store(tmp_path / "raw", btf)
     seen = []
-    compress_store(raw, tmp_path / "c", CompressSettings(block_bytes=1), progress=lambda *a: seen.append(a))
-    assert seen[-1] == ("compress", 32, 32) and len(seen) == 32
+    r = compress_store(raw, tmp_path / "c", CompressSettings(block_bytes=1), progress=lambda *a: seen.append(a))
+    # one step per texel (block) factored, and per texel of every encode pass
+    steps = 16 * (1 + r["encode_passes"])
+    assert seen[-1] == ("compress", steps, steps) and len(seen) == steps
 
 
 # -- bakes, the decoder and the CLI --------------------------------------------------------------
@@ -247,7 +280,8 @@ def test_compress_cli_and_info(baked):
     (["compress", "tile.usda"], 1, ["not a usdbtf bake"]),
     (["compress", "kept_btf.usda", "--beta", "0"], 2, ["--beta"]),
     (["compress", "kept_btf.usda", "--beta", "1.5"], 2, ["--beta"]),
-    (["compress", "kept_btf.usda", "--pca-error", "-1"], 2, ["--pca-error"]),
+    (["compress", "kept_btf.usda", "--max-rmse", "-1"], 2, ["--max-rmse"]),
+    (["compress", "kept_btf.usda", "--pca-error", "0.02"], 2, ["--pca-error"]),
     (["compress", "kept_btf.usda", "--rate-distortion", "nodir/rd.png"], 1, ["nodir"]),
     (["bake", "tile.usda", "--beta", "x"], 2, ["--beta"]),
 ])

@@ -128,20 +128,24 @@ def _non_negative_float(text: str) -> float:
 
 
 def _add_compression_options(p) -> None:
-    from .compress.settings import DEFAULT_BETA, DEFAULT_PCA_ERROR
+    from .compress.settings import DEFAULT_BETA, DEFAULT_MAX_RMSE
 
     p.add_argument("--beta", type=_beta, default=DEFAULT_BETA, metavar="B",
                    help=f"NMF rank rule: keep the singular values summing to B of the total (paper eq. 3; "
                         f"default {DEFAULT_BETA})")
-    p.add_argument("--pca-error", type=_non_negative_float, default=DEFAULT_PCA_ERROR, metavar="E",
-                   help=f"RMS error (reflectance) the PCA of the factors may add; 0 keeps every component "
-                        f"(default {DEFAULT_PCA_ERROR})")
+    p.add_argument("--max-rmse", type=_non_negative_float, default=DEFAULT_MAX_RMSE, metavar="E",
+                   help=f"total RMS error (reflectance) of the compressed BTF: the PCA of the factors adds "
+                        f"at most sqrt(E^2 - NMF error^2); 0 keeps every component (default {DEFAULT_MAX_RMSE})")
 
 
 def _compression_line(report: dict) -> str:
-    return (f"compression: 1:{report['ratio']:.0f} ({report['compressed_bytes'] / 1e6:.2f} MB of "
+    line = (f"compression: 1:{report['ratio']:.0f} ({report['compressed_bytes'] / 1e6:.2f} MB of "
             f"{report['raw_bytes'] / 1e6:.0f} MB), RMSE {report['rmse']:.4f}, rank mean "
             f"{report['ranks']['mean']:.1f} max {report['ranks']['max']}, {report['seconds']['total']:.1f} s")
+    if report.get("target_met") is False:  # reports of older bakes have no target
+        line += (f"; misses --max-rmse {report['max_rmse']:g}: the NMF alone has {report['nmf_rmse']:.4f} "
+                 f"at this --beta (raise it)")
+    return line
 
 
 def _sample_listing() -> str:
@@ -168,6 +172,10 @@ def _add_samples_parser(sub) -> None:
 class _ProgressBar:
     """tqdm on stderr when it is a terminal; silent otherwise."""
 
+    # What a stage counts: directions for the bake's passes, texels for compression (compress_store
+    # reports them block by block).
+    UNITS = {"compress": "texel"}
+
     def __init__(self, enabled: bool):
         self.enabled = enabled and sys.stderr.isatty()
         self.bar = None
@@ -181,7 +189,8 @@ class _ProgressBar:
         if stage != self.stage:
             self.close()
             self.stage = stage
-            self.bar = tqdm(total=total, desc=stage, unit="dir", file=sys.stderr, leave=False)
+            self.bar = tqdm(total=total, desc=stage, unit=self.UNITS.get(stage, "dir"), file=sys.stderr,
+                            leave=False)
         self.bar.n = done
         self.bar.refresh()
 
@@ -201,7 +210,7 @@ def _cmd_bake(args) -> int:
                             seed=args.seed, keep_raw=args.keep_raw, time=args.time)
     from .compress.settings import CompressSettings
 
-    compress = CompressSettings(beta=args.beta, pca_error=args.pca_error)
+    compress = CompressSettings(beta=args.beta, max_rmse=args.max_rmse)
     from .pipeline import bake  # after the options are checked: a usage error needs no numba/embree
 
     bar = _ProgressBar(not args.quiet)
@@ -229,7 +238,7 @@ def _cmd_bake(args) -> int:
 def _cmd_compress(args) -> int:
     from .compress.settings import CompressSettings
 
-    settings = CompressSettings(beta=args.beta, pca_error=args.pca_error)
+    settings = CompressSettings(beta=args.beta, max_rmse=args.max_rmse)
     from .pipeline import compress_bake, rate_distortion
 
     bar = _ProgressBar(not args.quiet)

@@ -7,14 +7,22 @@ from pathlib import Path
 
 
 def write_rate_distortion(rows: list[dict], png: Path, title: str = "") -> None:
-    """rows : dicts with beta, ratio, rmse (one point each). Written atomically to png."""
+    """rows : dicts with beta, ratio, rmse (one point each), optionally nmf_rmse (the NMF's share,
+    drawn below its point) and max_rmse (the target, a dashed line). Written atomically to png."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(6, 4), dpi=120)
-    ax.plot([r["ratio"] for r in rows], [r["rmse"] for r in rows], "o-")
+    ax.plot([r["ratio"] for r in rows], [r["rmse"] for r in rows], "o-", label="total RMSE")
+    if all("nmf_rmse" in r for r in rows):
+        ax.plot([r["ratio"] for r in rows], [r["nmf_rmse"] for r in rows], "x", color="grey",
+                label="NMF's share (before PCA)")
+    targets = {r["max_rmse"] for r in rows if "max_rmse" in r}
+    for target in targets:
+        ax.axhline(target, color="red", linestyle="--", linewidth=0.8, label=f"--max-rmse {target:g}")
+    ax.legend(fontsize=8)
     for r in rows:
         ax.annotate(f"β={r['beta']:g}", (r["ratio"], r["rmse"]), textcoords="offset points", xytext=(4, 4),
                     fontsize=8)

@@ -3,11 +3,17 @@
 1. factor: each block of texels is read from the raw store (all views x lights x RGB), each texel
    factored by NMF with the rank of eq. 3 (nmf.py); its factors go to a scratch file and into the
    second-moment matrices of the view and light factor sets (pca.py).
-2. PCA: bases from the moments; the energy of every coefficient of every slot, read back from the
-   scratch factors; components per slot for the target error.
+2. PCA: one total-error target, settings.max_rmse. The NMF's squared error is known exactly after
+   pass 1; the PCA may add what is left, max_rmse^2 - nmf_rmse^2 per BTF value. Bases come from the
+   moments, the first-order energy of every coefficient of every slot from the scratch factors;
+   the greedy allocation's budget is then searched so that the PCA error measured on the factors
+   (||F^T G - Fd^T Gd||^2, clamping and float16 rounding included) just fits.
 3. encode: each block's factors are projected onto the bases and written into the coefficient
-   maps; the block is read from the raw store again and compared with its decoded values, which
-   gives the exact RMSE of the result.
+   maps (float16); the block is read from the raw store again and compared with its decoded values,
+   which gives the exact RMSE of the result. The raw values add a cross term between the NMF
+   residual and the PCA error, so the factors' target is calibrated by what a pass measured and
+   the maps encoded again (at most MAX_ENCODES passes, plus one to write back the best): the
+   result is the smallest plan tried whose measured RMSE is within max_rmse.
 
 Memory is bounded by the block budget (a block's raw values, its float64 Gram matrices and the
 working copies of one piece per thread), whatever the resolution.
@@ -36,6 +42,25 @@ Progress = Callable[[str, int, int], None]
 PIECE = 4
 # Share of the PCA error budget that the components past the per-set cut-off may take.
 TAIL_SHARE = 0.05
+# When the NMF alone misses the target, the PCA may add this fraction of the NMF's RMS error (in
+# quadrature: the result is within 12 % of the NMF's error) instead of keeping every component.
+UNREACHABLE_SHARE = 0.5
+# Coefficient maps are stored as float16 when the PCA has an error budget: its rounding (2^-11
+# relative) is counted in that budget like any truncation, and halves the files (README,
+# Compression). Without a budget they stay float32 (exact round trip); the light maps fall back to
+# float32 if a light factor's norm (the bound of its coefficients) nears float16's maximum.
+COEFF_DTYPE = np.float16
+COEFF_MAX = 6.0e4
+# Budget search on the factors: at most this many allocations tried, stopping once the PCA error is
+# within PCA_SEARCH_TOL of its budget from below (or the bracket is that narrow).
+PCA_SEARCH_STEPS = 12
+PCA_SEARCH_TOL = 0.03
+# Encode passes (each reads the raw store again) calibrating the PCA's budget against the measured
+# RMSE: stop once it is within ENCODE_TOL (of the squared error) under the target; a pass over the
+# target aims ENCODE_MARGIN lower next.
+MAX_ENCODES = 4
+ENCODE_TOL = 0.06
+ENCODE_MARGIN = 0.05
 
 
 def _no_progress(stage: str, done: int, total: int) -> None:
@@ -94,6 +119,109 @@ def _factor_piece(a: np.ndarray, g: np.ndarray, k: int, iterations: int):
     mv = (fv * weight[:, None]).T @ fv
     ml = hv.T @ hv
     return f, h, err, mv, ml
+
+
+class _Plan:
+    """Which coefficients each factor slot keeps: slot j the first counts_v[j] view and counts_l[j]
+    light components of the bases (prefixes), stored rounded to the maps' dtypes."""
+
+    def __init__(self, counts_v, counts_l, basis_v, basis_l, dtypes):
+        self.counts_v, self.counts_l = counts_v, counts_l
+        self.slots = len(counts_v)
+        self.basis_v, self.basis_l = basis_v, basis_l
+        self.dtypes = dtypes
+        self.mask_v = np.arange(basis_v.shape[1])[None, :] < counts_v[:, None]  # (K, Pv)
+        self.mask_l = np.arange(basis_l.shape[1])[None, :] < counts_l[:, None]
+
+    @property
+    def size(self) -> int:
+        return int(self.counts_v.sum() + self.counts_l.sum())
+
+    def coefficients(self, factors) -> tuple[np.ndarray, np.ndarray]:
+        """Texels' factors -> zero-padded coefficients (m, K, Pv), (m, K, Pl) float32, as stored."""
+        m, pv, pl = len(factors), self.basis_v.shape[1], self.basis_l.shape[1]
+        cv = np.zeros((m, self.slots, pv), np.float32)
+        cl = np.zeros((m, self.slots, pl), np.float32)
+        for t_idx, (f, g) in enumerate(factors):
+            k = min(len(f), self.slots)
+            cv[t_idx, :k] = (f[:k] @ self.basis_v) * self.mask_v[:k]
+            cl[t_idx, :k] = (g[:k] @ self.basis_l) * self.mask_l[:k]
+        return cv.astype(self.dtypes[0]).astype(np.float32), cl.astype(self.dtypes[1]).astype(np.float32)
+
+    def decode(self, cv: np.ndarray, cl: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Coefficients -> clamped factors (m, K, n), (m, K, 3L), as the decoder computes them."""
+        return np.maximum(cv @ self.basis_v.T, 0), np.maximum(cl @ self.basis_l.T, 0)
+
+    def error(self, a: np.ndarray, cv: np.ndarray, cl: np.ndarray) -> float:
+        """Squared error of the decoded texels against their raw matrices a (m, n, 3L)."""
+        f, g = self.decode(cv, cl)
+        return float(nmf.squared_error(a, f, g).sum())
+
+    def factor_error(self, factors, cv: np.ndarray, cl: np.ndarray) -> float:
+        """Squared difference between the texels' NMF products F^T G and their decoded ones:
+        ||F^T G - Fd^T Gd||^2 = <F F^T, G G^T> - 2 <F Fd^T, G Gd^T> + <Fd Fd^T, Gd Gd^T> (k x k)."""
+        fd, gd = self.decode(cv, cl)
+        sq = 0.0
+        for t_idx, (f, g) in enumerate(factors):
+            k = min(len(f), self.slots)
+            a, b = fd[t_idx, :k].astype(np.float64), gd[t_idx, :k].astype(np.float64)
+            f, g = f.astype(np.float64), g.astype(np.float64)
+            sq += np.sum((f @ f.T) * (g @ g.T)) - 2 * np.sum((f[:k] @ a.T) * (g[:k] @ b.T)) + np.sum(
+                (a @ a.T) * (b @ b.T))
+        return float(sq)
+
+
+def _plan(energy_v, energy_l, basis_v, basis_l, budget: float, dtypes) -> _Plan:
+    """The greedy allocation (pca.allocate) for a squared-error budget, trimmed to the slots used."""
+    pv, pl = basis_v.shape[1], basis_l.shape[1]
+    counts_v, counts_l = allocate([energy_v, energy_l], budget)
+    # A slot decodes to F_j G_j: a slot with components on one side only would decode to 0.
+    counts_v[(counts_v == 0) & (counts_l > 0)] = min(1, pv)
+    counts_l[(counts_l == 0) & (counts_v > 0)] = min(1, pl)
+    used = np.flatnonzero((counts_v > 0) & (counts_l > 0))
+    slots = int(used[-1]) + 1 if len(used) else 0
+    counts_v, counts_l = counts_v[:slots], counts_l[:slots]
+    pv, pl = int(counts_v.max(initial=0)), int(counts_l.max(initial=0))
+    return _Plan(counts_v, counts_l, basis_v[:, :pv], basis_l[:, :pl], dtypes)
+
+
+def _search(plan_for: Callable[[float], _Plan], error: Callable[[_Plan], float], target: float):
+    """The fewest coefficients whose PCA error (measured on the factors) is at most target.
+
+    The allocation's first-order energies are only estimates (factors of a texel are not
+    orthogonal; decoding clamps), so the budget handed to it is searched: moved by target / error
+    (at least 2x, at most 16x) until the target is bracketed, then bisected geometrically. Returns
+    (plan, allocations tried); a plan with no coefficient dropped when none fits.
+    """
+    if target <= 0:
+        return plan_for(0.0), 1
+    lo, hi, best, seen = None, None, None, {}
+    budget = target
+    for step in range(1, PCA_SEARCH_STEPS + 1):
+        plan = plan_for(budget)
+        key = (plan.counts_v.tobytes(), plan.counts_l.tobytes())
+        if key not in seen:
+            seen[key] = error(plan)
+        err = seen[key]
+        if err <= target:
+            if best is None or plan.size < best.size:
+                best = plan
+            lo = budget
+            if err >= (1 - PCA_SEARCH_TOL) * target:
+                break
+        else:
+            hi = budget
+        if lo is not None and hi is not None:
+            if hi / lo < 1 + PCA_SEARCH_TOL:
+                break
+            budget = float(np.sqrt(lo * hi))
+        elif hi is not None:
+            budget *= float(np.clip(target / err, 1 / 16, 1 / 2))
+        else:
+            budget *= float(np.clip(target / max(err, 1e-300), 2, 16))
+    if best is None:
+        return plan_for(0.0), step + 1
+    return best, step
 
 
 def compress_store(raw_dir: Path, out_dir: Path, settings: CompressSettings | None = None,
@@ -167,18 +295,23 @@ def compress_store(raw_dir: Path, out_dir: Path, settings: CompressSettings | No
             progress("compress", done, total_steps)
         timings["factor"] = time.perf_counter() - t
 
-        # -- 2. PCA ---------------------------------------------------------------------------
+        # -- 2. PCA: the error budget the NMF left, bases, and the energy of every coefficient -----
         t = time.perf_counter()
         values = h * w * n * l * 3
-        budget = settings.pca_error ** 2 * values
+        # The NMF alone over the target (beta too low for it): the target cannot be met; rather than
+        # keep every component, the PCA then adds at most UNREACHABLE_SHARE of the NMF's error.
+        reachable = nmf_sq < settings.max_rmse ** 2 * values or settings.max_rmse == 0
+        target_sq = settings.max_rmse ** 2 * values if reachable else (1 + UNREACHABLE_SHARE ** 2) * nmf_sq
+        pca_sq = max(target_sq - nmf_sq, 0.0)
         lam_v, basis_v = moments_v.basis()
         lam_l, basis_l = moments_l.basis()
-        pv = components_for_tail(lam_v, TAIL_SHARE * budget)
-        pl = components_for_tail(lam_l, TAIL_SHARE * budget)
+        pv = components_for_tail(lam_v, TAIL_SHARE * pca_sq)
+        pl = components_for_tail(lam_l, TAIL_SHARE * pca_sq)
         basis_v, basis_l = basis_v[:, :pv].astype(np.float32), basis_l[:, :pl].astype(np.float32)
         slots = int(ranks.max(initial=0))
         energy_v, energy_l = np.zeros((slots, pv)), np.zeros((slots, pl))
         total_v, total_l = np.zeros(slots), np.zeros(slots)
+        light_norm = 0.0
         for b, rect in enumerate(blocks):
             iv0, iv1, iu0, iu1 = rect
             for f, g in scratch.read(b, ranks[iv0:iv1, iu0:iu1].ravel()):
@@ -188,58 +321,96 @@ def compress_store(raw_dir: Path, out_dir: Path, settings: CompressSettings | No
                 energy_l[:k] += (g @ basis_l).astype(np.float64) ** 2
                 total_v[:k] += weight  # view factors are unit vectors
                 total_l[:k] += weight
-        tail = (total_v.sum() - energy_v.sum()) + (total_l.sum() - energy_l.sum())
-        counts_v, counts_l = allocate([energy_v, energy_l], max(budget - max(tail, 0.0), 0.0))
-        # A slot decodes to F_j G_j: a slot with components on one side only would decode to 0.
-        counts_v[(counts_v == 0) & (counts_l > 0)] = min(1, pv)
-        counts_l[(counts_l == 0) & (counts_v > 0)] = min(1, pl)
-        used = np.flatnonzero((counts_v > 0) & (counts_l > 0))
-        slots = int(used[-1]) + 1 if len(used) else 0
-        counts_v, counts_l = counts_v[:slots], counts_l[:slots]
-        pv, pl = int(counts_v.max(initial=0)), int(counts_l.max(initial=0))
-        basis_v, basis_l = basis_v[:, :pv], basis_l[:, :pl]
+                light_norm = max(light_norm, float(np.sqrt(weight.max(initial=0.0))))
+        tail = max((total_v.sum() - energy_v.sum()) + (total_l.sum() - energy_l.sum()), 0.0)
+        # Coefficients of an orthonormal basis are at most the factor's norm: 1 for view factors.
+        # No PCA budget (max_rmse 0): keep float32, lossless.
+        half = pca_sq > 0
+        dtypes = (COEFF_DTYPE if half else np.float32,
+                  COEFF_DTYPE if half and light_norm < COEFF_MAX else np.float32)
+
+        def plan_for(budget: float) -> _Plan:
+            return _plan(energy_v, energy_l, basis_v, basis_l, max(budget - tail, 0.0), dtypes)
+
+        def pca_error(plan: _Plan) -> float:
+            """Squared BTF error that the plan's PCA truncation adds to the NMF factors (exact,
+            clamping and rounding included; no raw values needed)."""
+            sq = 0.0
+            for b, rect in enumerate(blocks):
+                iv0, iv1, iu0, iu1 = rect
+                factors = scratch.read(b, ranks[iv0:iv1, iu0:iu1].ravel())
+                cv, cl = plan.coefficients(factors)
+                sq += sum(pool.map(lambda s: plan.factor_error(factors[s], cv[s], cl[s]),
+                                   [slice(s, s + PIECE) for s in range(0, len(factors), PIECE)]))
+            return sq
+
+        plan, searches = _search(plan_for, pca_error, pca_sq)
         timings["pca"] = time.perf_counter() - t
 
         # -- 3. encode, and the error against the raw values -----------------------------------
         t = time.perf_counter()
-        coeffs_v = np.lib.format.open_memmap(out_dir / FILES["view_coeffs"], "w+", np.float32,
-                                             (h, w, int(counts_v.sum())))
-        coeffs_l = np.lib.format.open_memmap(out_dir / FILES["light_coeffs"], "w+", np.float32,
-                                             (h, w, int(counts_l.sum())))
-        mask_v = np.arange(pv)[None, :] < counts_v[:, None]  # (K, Pv)
-        mask_l = np.arange(pl)[None, :] < counts_l[:, None]
-        sq = 0.0
-        for b, rect in enumerate(blocks):
-            iv0, iv1, iu0, iu1 = rect
-            m = (iv1 - iv0) * (iu1 - iu0)
-            cv = np.zeros((m, slots, pv), np.float32)
-            cl = np.zeros((m, slots, pl), np.float32)
-            for t_idx, (f, g) in enumerate(scratch.read(b, ranks[iv0:iv1, iu0:iu1].ravel())):
-                k = min(len(f), slots)
-                cv[t_idx, :k] = (f[:k] @ basis_v) * mask_v[:k]
-                cl[t_idx, :k] = (g[:k] @ basis_l) * mask_l[:k]
-            coeffs_v[iv0:iv1, iu0:iu1] = to_flat(cv, counts_v).reshape(iv1 - iv0, iu1 - iu0, -1)
-            coeffs_l[iv0:iv1, iu0:iu1] = to_flat(cl, counts_l).reshape(iv1 - iv0, iu1 - iu0, -1)
-            a = read_block(rect)
 
-            def block_error(s, a=a, cv=cv, cl=cl):
-                f = np.maximum(cv[s] @ basis_v.T, 0)  # (p, K, n)
-                g = np.maximum(cl[s] @ basis_l.T, 0)  # (p, K, 3L)
-                return float(nmf.squared_error(a[s], f, g).sum())
+        def encode(plan: _Plan) -> float:
+            """Write the plan's coefficient maps; the squared error of the result against the raw store."""
+            nonlocal done
+            sq = 0.0
+            coeffs_v = np.lib.format.open_memmap(out_dir / FILES["view_coeffs"], "w+", dtypes[0],
+                                                 (h, w, int(plan.counts_v.sum())))
+            coeffs_l = np.lib.format.open_memmap(out_dir / FILES["light_coeffs"], "w+", dtypes[1],
+                                                 (h, w, int(plan.counts_l.sum())))
+            for b, rect in enumerate(blocks):
+                iv0, iv1, iu0, iu1 = rect
+                m = (iv1 - iv0) * (iu1 - iu0)
+                cv, cl = plan.coefficients(scratch.read(b, ranks[iv0:iv1, iu0:iu1].ravel()))
+                coeffs_v[iv0:iv1, iu0:iu1] = to_flat(cv, plan.counts_v).reshape(iv1 - iv0, iu1 - iu0, -1)
+                coeffs_l[iv0:iv1, iu0:iu1] = to_flat(cl, plan.counts_l).reshape(iv1 - iv0, iu1 - iu0, -1)
+                a = read_block(rect)
+                sq += sum(pool.map(lambda s: plan.error(a[s], cv[s], cl[s]),
+                                   [slice(s, s + PIECE) for s in range(0, m, PIECE)]))
+                del a
+                done += m
+                progress("compress", done, total_steps)
+            coeffs_v.flush()
+            coeffs_l.flush()
+            return sq
 
-            sq += sum(pool.map(block_error, [slice(s, s + PIECE) for s in range(0, m, PIECE)]))
-            del a
-            done += m
-            progress("compress", done, total_steps)
-        coeffs_v.flush()
-        coeffs_l.flush()
-        del coeffs_v, coeffs_l
+        # The PCA error was measured on the factors; against the raw values it differs by the cross
+        # term with the NMF residual (brick at defaults: a third of it; ceiling: more). Calibrate:
+        # scale the factors' target by what the last pass measured, keep the smallest plan within
+        # the total target, stop once one is within ENCODE_TOL of it.
+        sq, encodes = encode(plan), 1
+        best = (plan, sq) if sq <= target_sq else None
+        factor_target = pca_sq
+        while pca_sq > 0 and encodes < MAX_ENCODES and not (best and best[1] >= (1 - ENCODE_TOL) * target_sq):
+            measured = sq - nmf_sq  # what this plan's PCA added, cross term included
+            scale = pca_sq / measured if measured > 0 else 4.0
+            if sq > target_sq:
+                scale *= 1 - ENCODE_MARGIN
+            factor_target *= float(np.clip(scale, 0.25, 4.0))
+            candidate, more = _search(plan_for, pca_error, factor_target)
+            searches += more
+            if best is not None and candidate.size >= best[0].size:
+                break  # no smaller plan to try
+            plan = candidate
+            total_steps += h * w
+            sq, encodes = encode(plan), encodes + 1
+            if sq <= target_sq and (best is None or plan.size < best[0].size):
+                best = (plan, sq)
+        if best is None and pca_sq > 0:
+            best = (plan_for(0.0), None)  # every component: the NMF's error and float16 rounding only
+        if best is not None and best[0] is not plan:
+            plan = best[0]
+            total_steps += h * w
+            sq, encodes = encode(plan), encodes + 1
         timings["encode"] = time.perf_counter() - t
 
     shutil.rmtree(out_dir / ".scratch")
-    np.save(out_dir / FILES["view_basis"], basis_v)
+    counts_v, counts_l, slots = plan.counts_v, plan.counts_l, plan.slots
+    np.save(out_dir / FILES["view_basis"], plan.basis_v)
     # light basis vectors are indexed [c * lights + i]: stored as (lights, P, RGB)
-    np.save(out_dir / FILES["light_basis"], np.ascontiguousarray(basis_l.reshape(3, l, pl).transpose(1, 2, 0)))
+    pl = plan.basis_l.shape[1]
+    np.save(out_dir / FILES["light_basis"],
+            np.ascontiguousarray(plan.basis_l.reshape(3, l, pl).transpose(1, 2, 0)))
     timings["total"] = time.perf_counter() - t_start
     raw_bytes = values * 4
     hist = np.bincount(ranks.ravel())
@@ -248,12 +419,18 @@ def compress_store(raw_dir: Path, out_dir: Path, settings: CompressSettings | No
         "raw_bytes": raw_bytes,
         "rmse": float(np.sqrt(sq / values)),
         "nmf_rmse": float(np.sqrt(max(nmf_sq, 0.0) / values)),
+        "max_rmse": settings.max_rmse,
+        "target_met": bool(reachable and sq <= target_sq * (1 + 1e-9)),
+        "pca_rmse_budget": float(np.sqrt(pca_sq / values)),
         "ranks": {"mean": float(ranks.mean()), "max": int(ranks.max(initial=0)),
                   "histogram": {str(k): int(c) for k, c in enumerate(hist) if c}},
         "slots": slots,
         "view_components": counts_v.tolist(),
         "light_components": counts_l.tolist(),
         "coefficients_per_texel": int(counts_v.sum() + counts_l.sum()),
+        "coefficient_dtypes": [np.dtype(d).name for d in dtypes],
+        "pca_searches": searches,
+        "encode_passes": encodes,
         "peak_block_bytes": int(peak_block),
         "blocks": len(blocks),
         "seconds": {key: round(v, 3) for key, v in timings.items()},
