@@ -151,7 +151,7 @@ def network_radiance(net: Network, visibility: LightVisibility, bounces: int, se
         return table
     back = -net.link_dir[linked]
     inputs = _inputs(pts, z)
-    position, normal, gn = pts.position[z], pts.normal[z], pts.geometric_normal[z]
+    normal = pts.normal[z]
     for i, wi in enumerate(lights):
         # Direct light at z toward y, then the chain, bounce by bounce.
         v = table[z, i, 0] / np.maximum(normal @ wi, 1e-12)
