@@ -111,14 +111,14 @@ class BTF:
         wt = np.stack([(1 - ax) * (1 - ay), ax * (1 - ay), (1 - ax) * ay, ax * ay], axis=1)
         oi, ow = self.direction_set.interpolation(wo)
         ii, iw = self.direction_set.interpolation(wi)
+        if self.compressed is not None:
+            return self.compressed.interpolate(iv, iu, wt, oi, ow, ii, iw)
         # All 4 texels x 4 view x 4 light neighbours, as one gather.
         shape = (n, 4, 4, 4)
         IV = np.broadcast_to(iv[:, :, None, None], shape)
         IU = np.broadcast_to(iu[:, :, None, None], shape)
         O = np.broadcast_to(oi[:, None, :, None], shape)
         I = np.broadcast_to(ii[:, None, None, :], shape)  # noqa: E741
-        if self.compressed is not None:
-            return self.compressed.interpolate(iv, iu, wt, oi, ow, ii, iw)
         weight = wt[:, :, None, None] * ow[:, None, :, None] * iw[:, None, None, :]
         values = self.raw.gather(IV, IU, O, I).reshape(n, 64, 3)
         return np.einsum("nk,nkc->nc", weight.reshape(n, 64), values.astype(np.float64))

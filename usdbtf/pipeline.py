@@ -218,7 +218,7 @@ def bake(stage_path: str, out: str | Path | None = None, settings: BakeSettings 
         primary_rays, trace_seconds = pre.primary_rays, pre.trace_seconds
         del pre
         shutil.rmtree(work / ".scratch")
-        timings["write"] = time.perf_counter() - t
+        write_seconds = time.perf_counter() - t
         compression, keep_raw = {}, settings.keep_raw or compress is None
         if compress is not None:
             from .compress import compress_store
@@ -229,7 +229,7 @@ def bake(stage_path: str, out: str | Path | None = None, settings: BakeSettings 
         raw_bytes = sum(f.stat().st_size for f in (work / RAW_DIR).iterdir())
         if not keep_raw:
             shutil.rmtree(work / RAW_DIR)
-        t = time.perf_counter() - timings["write"]  # "write" goes on from here, without "compress"
+        t = time.perf_counter()
         record = BakeRecord(
             directions=settings.directions.vectors, direction_grid=settings.directions.grid,
             resolution=settings.resolution, tile_origin=scene.origin, tile_size=scene.size,
@@ -238,7 +238,7 @@ def bake(stage_path: str, out: str | Path | None = None, settings: BakeSettings 
             vmf=f"./{final_dir.name}/{VMF_FILE}", settings=settings.to_json(),
             source=str(Path(stage_path).resolve()), source_prim=scene.tile_path)
         _publish(work, final_dir, lambda: write_bake_layer(out, record))
-        timings["write"] = time.perf_counter() - t
+        timings["write"] = write_seconds + time.perf_counter() - t  # the store and the layer, not compression
     except BaseException:
         shutil.rmtree(work, ignore_errors=True)
         raise

@@ -36,6 +36,7 @@ class TileScene:
     tile_path: str = "/"
     time: float | None = None
     warnings: list[str] = field(default_factory=list)
+    _face_normals: np.ndarray | None = field(default=None, init=False, repr=False, compare=False)
 
     @property
     def triangle_count(self) -> int:
@@ -46,6 +47,10 @@ class TileScene:
         return float(self.corners[..., 2].min())
 
     def face_normals(self) -> np.ndarray:
-        """(T, 3) float64 unit geometric normals (right-handed corner order)."""
-        n = np.cross(self.corners[:, 1] - self.corners[:, 0], self.corners[:, 2] - self.corners[:, 0])
-        return n / np.linalg.norm(n, axis=1, keepdims=True)
+        """(T, 3) float64 unit geometric normals (right-handed corner order). Computed once: a scene's
+        arrays are not changed after it is read. Read-only; index it to get a copy."""
+        if self._face_normals is None:
+            n = np.cross(self.corners[:, 1] - self.corners[:, 0], self.corners[:, 2] - self.corners[:, 0])
+            self._face_normals = n / np.linalg.norm(n, axis=1, keepdims=True)
+            self._face_normals.flags.writeable = False
+        return self._face_normals

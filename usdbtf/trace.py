@@ -27,6 +27,8 @@ SLAB_MARGIN = 1e-4
 MAX_CELL_CROSSINGS = 4096
 # Distance (relative to the tile size) a ray is advanced past a cut-out surface before retracing.
 CUTOUT_STEP = 1e-6
+# Rays leaving a surface start this far (relative to the tile size) off it, along its normal.
+SURFACE_OFFSET = 1e-5
 # Below this many rays a batch is traced on one thread.
 MIN_RAYS_PER_THREAD = 20000
 
@@ -99,6 +101,22 @@ class PeriodicTracer:
     def solid_triangles(self) -> np.ndarray:
         """(K,) int32 indices of the triangles in the ray-tracing scene (constant cut-outs removed)."""
         return self._prim_to_tri
+
+    def surface_origins(self, position: np.ndarray, geometric_normal: np.ndarray) -> np.ndarray:
+        """Origins for rays leaving surface points toward the side of `geometric_normal`, moved off
+        the surface so that they do not hit it again."""
+        return position + SURFACE_OFFSET * max(self.scene.size) * geometric_normal
+
+    def light_visibility(self, position: np.ndarray, normal: np.ndarray, geometric_normal: np.ndarray,
+                         lights: np.ndarray) -> np.ndarray:
+        """(D, N) float32: 1 where light direction d reaches surface point n unoccluded (shadow rays),
+        0 where it is occluded or behind the shading normal."""
+        vis = np.zeros((len(lights), len(position)), np.float32)
+        start = self.surface_origins(position, geometric_normal)
+        for i, wi in enumerate(np.asarray(lights, np.float64)):
+            facing = np.nonzero(normal @ wi > 0.0)[0]
+            vis[i, facing] = ~self.occluded(start[facing], np.broadcast_to(wi, (len(facing), 3)))
+        return vis
 
     # -- queries -----------------------------------------------------------------------------
 

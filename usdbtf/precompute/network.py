@@ -30,7 +30,7 @@ from numba import njit
 from ..materials import cutout_mask, evaluate_materials
 from ..scene import TileScene
 from ..scene_arrays import interpolate_corners
-from ..trace import PeriodicTracer
+from ..trace import SURFACE_OFFSET, PeriodicTracer
 
 # Candidates drawn per wanted network point, so that each leaf has several to choose from.
 CANDIDATES_PER_POINT = 8
@@ -41,8 +41,6 @@ LINK_CANDIDATES = 8
 LINK_RADIUS = 1.5
 # Cosine-sampled directions tried for a point whose own hitting ray did not connect.
 LINK_ATTEMPTS = 8
-# Ray origins are moved this far (relative to the tile size) off the surface.
-RAY_OFFSET = 1e-5
 
 
 @dataclass
@@ -233,10 +231,6 @@ def cosine_directions(normal: np.ndarray, u1: np.ndarray, u2: np.ndarray) -> np.
     return (r * np.cos(phi))[:, None] * t + (r * np.sin(phi))[:, None] * s + z[:, None] * normal
 
 
-def ray_origins(tracer: PeriodicTracer, position: np.ndarray, geometric_normal: np.ndarray) -> np.ndarray:
-    return position + RAY_OFFSET * max(tracer.scene.size) * geometric_normal
-
-
 def visibility_factors(tracer: PeriodicTracer, points: SurfacePoints, rays: int, rng: np.random.Generator,
                        batch_points: int = 4096) -> tuple[np.ndarray, np.ndarray]:
     """alpha: cosine-weighted fraction of each point's hemisphere where a ray hits geometry, from
@@ -261,7 +255,7 @@ def visibility_factors(tracer: PeriodicTracer, points: SurfacePoints, rays: int,
         d = cosine_directions(normal, u[..., 0].ravel(), u[..., 1].ravel())
         gn = np.repeat(points.geometric_normal[sl], rays, axis=0)
         below = np.einsum("ij,ij->i", d, gn) <= 0.0  # into the point's own surface: blocked
-        origin = ray_origins(tracer, np.repeat(points.position[sl], rays, axis=0), gn)
+        origin = tracer.surface_origins(np.repeat(points.position[sl], rays, axis=0), gn)
         hit = np.zeros(len(d), bool)
         hit[~below] = tracer.occluded(origin[~below], d[~below])
         alpha[sl] = (below | hit).reshape(n, rays).mean(axis=1)
@@ -328,7 +322,7 @@ def connect(tracer: PeriodicTracer, index: PointIndex, normals: np.ndarray, spac
     Returns (N,) linked point (-1: none), (N, 3) unit directions toward it, and (N,) whether the
     ray hit geometry at all (a ray that hit but could not be connected is not an escape)."""
     n = len(origin)
-    start = ray_origins(tracer, origin, geometric_normal)
+    start = tracer.surface_origins(origin, geometric_normal)
     ok = np.einsum("ij,ij->i", direction, geometric_normal) > 0.0
     target = np.full(n, -1, np.int64)
     unit = np.zeros((n, 3))
@@ -353,7 +347,7 @@ def connect(tracer: PeriodicTracer, index: PointIndex, normals: np.ndarray, spac
     dist = np.linalg.norm(vec, axis=1)
     d = vec / dist[:, None]
     # Recheck: nothing between x and the chosen point (stopping short of its surface).
-    margin = 2.0 * RAY_OFFSET * max(tracer.scene.size) + 1e-3 * spacing
+    margin = 2.0 * SURFACE_OFFSET * max(tracer.scene.size) + 1e-3 * spacing
     clear = ~tracer.occluded(start[rows], d, np.maximum(dist - margin, 0.0))
     rows, chosen, d = rows[clear], chosen[clear], d[clear]
     target[rows] = chosen

@@ -20,10 +20,6 @@ from ..scene_arrays import interpolate_corners
 from ..trace import PeriodicTracer
 from .visibility import MapFrame, vsm_visibility
 
-# Shadow rays start this far (relative to the tile size) off the surface, along its normal.
-SHADOW_RAY_OFFSET = 1e-5
-
-
 @dataclass
 class ViewSamples:
     """The hit points of one view direction, ready for the kernel (N samples, texel-major)."""
@@ -181,11 +177,5 @@ def exact_visibility(tracer: PeriodicTracer, view: ViewSamples, lights: np.ndarr
     """(D_lights, N) float32 light visibility from embree shadow rays (the `exact` reference)."""
     vis = np.zeros((len(lights), len(view.valid)), np.float32)
     rows = np.nonzero(view.valid)[0]
-    scale = max(tracer.scene.size)
-    start = view.position[rows] + SHADOW_RAY_OFFSET * scale * view.geometric_normal[rows]
-    for i, wi in enumerate(np.asarray(lights, np.float64)):
-        facing = view.normal[rows] @ wi > 0.0
-        sel = rows[facing]
-        d = np.broadcast_to(wi, (len(sel), 3))
-        vis[i, sel] = ~tracer.occluded(start[facing], d)
+    vis[:, rows] = tracer.light_visibility(view.position[rows], view.normal[rows], view.geometric_normal[rows], lights)
     return vis

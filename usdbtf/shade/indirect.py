@@ -37,7 +37,7 @@ from numba import njit, prange
 
 from ..brdf import evaluate_pi_f_cos, point_pi_f_cos
 from ..materials import ShadingInputs
-from ..precompute.network import Network, SurfacePoints, connect, cosine_directions, network_rng, ray_origins
+from ..precompute.network import Network, SurfacePoints, connect, cosine_directions, network_rng
 from ..trace import PeriodicTracer
 from .direct import ViewSamples
 from .visibility import MapFrame, vsm_visibility
@@ -89,18 +89,13 @@ class LightVisibility:
 
     def __call__(self, position: np.ndarray, normal: np.ndarray, geometric_normal: np.ndarray) -> np.ndarray:
         """(D, N) float32 visibility of every light at N points, 0 where it is behind the surface."""
-        n = len(position)
-        out = np.zeros((len(self.lights), n), np.float32)
         if self.shadow_maps is not None:
+            out = np.zeros((len(self.lights), len(position)), np.float32)
             coords = self.frame.point_coords(position).astype(np.float32)
             _vsm_points(coords, np.ascontiguousarray(normal, np.float32), self.lights.astype(np.float32),
                         self.frame.light_constants(self.lights), self.shadow_maps, out)
             return out
-        start = ray_origins(self.tracer, position, geometric_normal)
-        for i, wi in enumerate(self.lights):
-            facing = np.nonzero(normal @ wi > 0.0)[0]
-            out[i, facing] = ~self.tracer.occluded(start[facing], np.broadcast_to(wi, (len(facing), 3)))
-        return out
+        return self.tracer.light_visibility(position, normal, geometric_normal, self.lights)
 
 
 # -- the network's radiance, once per light ----------------------------------------------------

@@ -15,7 +15,7 @@ from numba import njit, prange
 
 from ..brdf import point_pi_f_cos
 from ..materials import ShadingInputs
-from ..precompute.network import cosine_directions, ray_origins, surface_points
+from ..precompute.network import cosine_directions, surface_points
 from ..scene import TileScene
 from ..trace import PeriodicTracer
 from .direct import ViewSamples
@@ -56,7 +56,7 @@ def pathtrace_view(tracer: PeriodicTracer, scene: TileScene, view: ViewSamples, 
             u[:, 0] = (np.tile(np.arange(n_paths), len(texel) // n_paths) + u[:, 0]) / n_paths
         d = cosine_directions(normal, u[:, 0], u[:, 1])
         reflectance = pi_f(normal, out_dir, d, inputs)
-        hits = tracer.intersect(ray_origins(tracer, position, gn), d)
+        hits = tracer.intersect(tracer.surface_origins(position, gn), d)
         alive = (hits.tri >= 0) & (np.einsum("ij,ij->i", d, gn) > 0.0)
         beta = beta * reflectance
         if bounce > ROULETTE_AFTER:
