@@ -82,8 +82,9 @@ LIGHTS = [0, 16 * 4 + 3, 16 * 6 + 9]  # theta 5.6, 50.6 and 73.1 degrees
 
 def test_white_groove_reflects_all_light_it_receives(bakes):
     """White furnace: a periodic 90-degree V-groove with kd = 1 absorbs nothing. Direct light alone
-    leaves about 0.71 of it (measured 0.710 at 5.6 deg); 4 bounces through the network bring it
-    within 3 % of all (measured 0.992, 0.990, 0.994), as does brute-force path tracing (0.999)."""
+    leaves about 0.71 of it (measured 0.704 at 5.6 deg); 4 bounces through the network bring it
+    within 3 % of all (measured 0.985, 0.990, 1.004), as does brute-force path tracing (0.987-1.002;
+    `python benchmarks/bench_interreflections.py accuracy`)."""
     direct = bakes("groove", "direct", bounces=0)
     network = bakes("groove", "network4", bounces=4)
     paths = bakes("groove", "paths4", bounces=4, gi="pathtrace", links=16)
@@ -123,7 +124,7 @@ def test_network_agrees_with_path_tracing(bakes, tile):
     light visibility, 3 bounces, on the interreflected light alone (the bakes minus direct light).
     Over the pairs checked, the mean of the indirect light agrees within 6 % of its value and the
     4 x 4-texel block means within 0.03 on average (measured: groove -0.7 %, 0.015; glossy block
-    -2.1 %, 0.005; mostly the pathtracer's noise at 16 paths per sample, 1 % between seeds)."""
+    -2.1 %, 0.005; the block differences are mostly the path tracer's noise at 16 paths per sample)."""
     direct = bakes(tile, "direct", bounces=0)
     network = bakes(tile, "network3", bounces=3)
     paths = bakes(tile, "paths3", bounces=3, gi="pathtrace", links=16)
@@ -174,7 +175,8 @@ def test_network_agrees_with_mitsuba(bakes):
     no Russian roulette) minus its `direct` integrator at the same sample points, on the Lambertian
     coloured block, 3 bounces, exact shadows in both; mean interreflected light over 24 (view,
     light) pairs. Mitsuba's own noise here is about 1 % (two seeds differed by 0.8 %); measured
-    on 50 pairs: network -2.2 %, --gi pathtrace -1.2 %."""
+    on 50 pairs (benchmarks/bench_interreflections.py accuracy): network -1.6 %, --gi pathtrace
+    +0.2 %."""
     mitsuba_scene = pytest.importorskip("mitsuba_scene")
     spec = block_tile(glossy=False)
     exact = dict(shadows="exact", bounces=3)
