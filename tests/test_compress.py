@@ -76,7 +76,7 @@ def test_full_rank_round_trip_is_exact(tmp_path):
     raw = write_store(tmp_path / "raw", btf)
     report = compress_store(raw, tmp_path / "c", CompressSettings(beta=1.0, max_rmse=0.0))
     assert report["ranks"]["max"] == 6
-    got = decode_all(CompressedBTF(tmp_path / "c"))
+    got = decode_all(CompressedBTF.load(tmp_path / "c"))
     np.testing.assert_allclose(got, btf, atol=2e-5)
     assert report["rmse"] < 1e-5 and report["nmf_rmse"] < 1e-5
 
@@ -90,7 +90,7 @@ def test_error_falls_as_beta_rises(tmp_path):
         errors.append(r["rmse"])
         ranks.append(r["ranks"]["mean"])
         # the report's RMSE is the decoded result against the raw values
-        got = decode_all(CompressedBTF(tmp_path / f"c{k}"))
+        got = decode_all(CompressedBTF.load(tmp_path / f"c{k}"))
         assert np.sqrt(np.mean((got - btf) ** 2)) == pytest.approx(r["rmse"], rel=1e-3, abs=1e-7)
     assert ranks == sorted(ranks) and ranks[0] < ranks[-1]
     assert all(b < a for a, b in zip(errors, errors[1:])), errors
@@ -108,7 +108,7 @@ def test_max_rmse_is_the_total_error(tmp_path):
         assert r["nmf_rmse"] == pytest.approx(nmf_rmse)  # the same NMF, whatever the target
         assert r["rmse"] <= target and r["target_met"]
         assert r["pca_rmse_budget"] == pytest.approx(np.sqrt(target ** 2 - nmf_rmse ** 2), rel=0.2)
-        got = decode_all(CompressedBTF(tmp_path / f"c{k}"))
+        got = decode_all(CompressedBTF.load(tmp_path / f"c{k}"))
         assert np.sqrt(np.mean((got - btf) ** 2)) == pytest.approx(r["rmse"], rel=1e-3)
         sizes.append(r["compressed_bytes"])
     assert sizes == sorted(sizes, reverse=True) and sizes[-1] < sizes[0], sizes
@@ -142,7 +142,7 @@ def test_factors_are_non_negative(tmp_path):
     np.testing.assert_allclose(np.linalg.norm(f, axis=2), 1, rtol=1e-5)  # unit view factors
     raw = write_store(tmp_path / "raw", btf)
     compress_store(raw, tmp_path / "c", CompressSettings(beta=0.8, max_rmse=0.05))
-    c = CompressedBTF(tmp_path / "c")
+    c = CompressedBTF.load(tmp_path / "c")
     for o in range(0, 18, 5):
         assert c.view_factors(o).min() >= 0 and c.light_factors(o).min() >= 0
 
@@ -153,7 +153,7 @@ def test_colour_survives(tmp_path):
     btf[1, 2, :, :, 0] *= 3
     raw = write_store(tmp_path / "raw", btf)
     compress_store(raw, tmp_path / "c", CompressSettings())
-    got = decode_all(CompressedBTF(tmp_path / "c"))[1, 2]
+    got = decode_all(CompressedBTF.load(tmp_path / "c"))[1, 2]
     red = got[..., 0].mean()
     assert red > 0.5 * btf[1, 2, ..., 0].mean()
     assert got[..., 1:].max() < 0.05 * red
@@ -165,7 +165,7 @@ def test_black_texels_compress_to_nothing(tmp_path):
     raw = write_store(tmp_path / "raw", btf)
     r = compress_store(raw, tmp_path / "c", CompressSettings())
     assert r["ranks"]["histogram"]["0"] == 1
-    assert np.all(decode_all(CompressedBTF(tmp_path / "c"))[0, 0] == 0)
+    assert np.all(decode_all(CompressedBTF.load(tmp_path / "c"))[0, 0] == 0)
 
 
 # -- streaming -----------------------------------------------------------------------------------
@@ -193,7 +193,7 @@ def test_streams_blocks_within_the_budget(tmp_path, monkeypatch):
     # summed in another order can round a coefficient the other way)
     assert small["rmse"] == pytest.approx(whole["rmse"], rel=1e-4)
     assert small["coefficients_per_texel"] == whole["coefficients_per_texel"]
-    np.testing.assert_allclose(decode_all(CompressedBTF(tmp_path / "b")), decode_all(CompressedBTF(tmp_path / "a")),
+    np.testing.assert_allclose(decode_all(CompressedBTF.load(tmp_path / "b")), decode_all(CompressedBTF.load(tmp_path / "a")),
                                atol=1e-4)
 
 
@@ -222,8 +222,9 @@ def baked(tmp_path_factory):
 def test_bake_compresses_and_drops_the_raw_store(baked):
     gone = usdbtf.open_btf(baked / "gone_btf.usda")
     assert gone.record.raw_store == "" and not (baked / "gone_btf.btf" / "raw").exists()
-    assert gone.record.compressed == "./gone_btf.btf/compressed"
-    assert "raw" not in gone.record.compressed and "vmf" not in gone.record.compressed
+    textures = gone.texture_paths()
+    assert textures and all(p.parent == (baked / "gone_btf.btf" / "textures").resolve() for p in textures)
+    assert not any("raw" in p.name or "vmf" in p.name for p in textures)
     with pytest.raises(usdbtf.InputError, match="keep-raw"):
         gone.raw_image(0, 0)
     kept = usdbtf.open_btf(baked / "kept_btf.usda")
@@ -233,7 +234,7 @@ def test_bake_compresses_and_drops_the_raw_store(baked):
     img = gone.image(3, 9)
     assert np.all(img[..., 0] > 5 * img[..., 1])
     rep = gone.record.compression
-    assert rep["raw_bytes"] == 8 * 8 * 32 * 32 * 3 * 4 and rep["compressed_bytes"] == gone.compressed.nbytes_on_disk()
+    assert rep["raw_bytes"] == 8 * 8 * 32 * 32 * 3 * 4 and rep["compressed_bytes"] == sum(p.stat().st_size for p in textures)
     assert rep["ratio"] == pytest.approx(rep["raw_bytes"] / rep["compressed_bytes"])
 
 

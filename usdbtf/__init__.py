@@ -10,6 +10,12 @@ __version__ = "0.1.0"
 # few microseconds per call and nothing measurable in large kernels. A user's own setting wins.
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
+# USD finds plugins only until it first builds its schema registry: register usdbtf's before any
+# other usdbtf code (or the user's next line) can build it.
+from .usd.schema import register as _register_usd_plugin  # noqa: E402
+
+_register_usd_plugin()
+
 from .btf import BTF, open_btf  # noqa: E402
 from .errors import InputError, UsageError, UsdbtfError  # noqa: E402
 
@@ -21,4 +27,18 @@ def bake(stage_path, out=None, settings=None, **kwargs):
     return _bake(stage_path, out, settings, **kwargs)
 
 
-__all__ = ["BTF", "open_btf", "bake", "UsdbtfError", "InputError", "UsageError", "__version__"]
+def assign(scene_path, material_path, tile_path, tile_size=None):
+    """Give a scene's material bake settings for a tile (see usdbtf.usd.scene_form.assign)."""
+    from .usd.scene_form import assign as _assign
+
+    _assign(str(scene_path), str(material_path), str(tile_path), tile_size)
+
+
+def bake_scene(scene_path, out=None, **kwargs):
+    """Bake every material of a scene that carries bake settings (see usdbtf.scenes.bake_scene)."""
+    from .scenes import bake_scene as _bake_scene
+
+    return _bake_scene(str(scene_path), out, **kwargs)
+
+
+__all__ = ["BTF", "open_btf", "bake", "assign", "bake_scene", "UsdbtfError", "InputError", "UsageError", "__version__"]

@@ -38,8 +38,9 @@ class BTF:
     def resolution(self) -> tuple[int, int]:
         return self.record.resolution
 
-    def _resolve(self, rel: str) -> Path:
-        return (self.path.parent / rel).resolve()
+    def _resolve(self, name: str) -> Path:
+        """A file of the bake: names read back from a layer are absolute already."""
+        return (self.path.parent / self.record.data_dir / name).resolve()
 
     @property
     def raw(self) -> RawStore:
@@ -51,12 +52,24 @@ class BTF:
 
     @property
     def compressed(self) -> CompressedBTF | None:
-        """The decoder of the compressed form (usdbtf.compress.format), or None for a bake without one."""
-        if self._compressed is None and self.record.compressed:
+        """The decoder of the compressed form (usdbtf.compress.format), read from the bake's EXR
+        textures; None for a bake without one."""
+        tex = self.record.textures
+        if self._compressed is None and tex is not None:
             from .compress.format import CompressedBTF
+            from .textures import read_compressed
 
-            self._compressed = CompressedBTF(self._resolve(self.record.compressed))
+            w, h = self.resolution
+            d = len(self.directions)
+            arrays = read_compressed(self._resolve(""), tex, (h, w), d)
+            meta = {"height": h, "width": w, "views": d, "lights": d,
+                    "view_components": tex.view_components, "light_components": tex.light_components}
+            self._compressed = CompressedBTF(meta, arrays, f"{self.path}: {self.record.prim_path}")
         return self._compressed
+
+    def texture_paths(self) -> list[Path]:
+        """The compressed BTF's texture files."""
+        return [self._resolve(n) for n in (self.record.textures.files() if self.record.textures else [])]
 
     def _check_direction(self, d: int) -> int:
         d = int(d)
@@ -78,10 +91,10 @@ class BTF:
     def vmf(self, d: int) -> np.ndarray:
         """(H, W) float32 VMF slice of direction d: metres to the first hit, +inf if none."""
         if self._vmf is None:
-            try:
-                self._vmf = np.load(self._resolve(self.record.vmf), mmap_mode="r")
-            except (OSError, ValueError) as exc:
-                raise InputError(f"{self.path}: cannot read the VMF: {exc}") from None
+            from .textures import read_vmf
+
+            w, h = self.resolution
+            self._vmf = read_vmf(self._resolve(self.record.vmf), len(self.directions), (h, w), self.record.vmf_columns)
         return np.array(self._vmf[self._check_direction(d)])
 
     def eval(self, u, v, wo, wi) -> np.ndarray:

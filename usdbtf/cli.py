@@ -54,39 +54,72 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
 
-    b = sub.add_parser("bake", help="bake the BTF and VMF of a tile stage",
+    b = sub.add_parser("bake", help="bake the BTF and VMF of a tile stage, or the BTF materials of a scene",
                        description="Bake the BTF and VMF of the tile in STAGE (its default prim, or "
-                                   "STAGE:/Prim/Path) into OUT.usda and the data folder OUT.btf/.")
-    b.add_argument("stage", metavar="STAGE", help="USD stage holding the meso-geometry tile")
+                                   "STAGE:/Prim/Path) into OUT.usda and the data folder OUT.btf/. When STAGE is "
+                                   "a scene whose materials carry bake settings (usdbtf assign), bake each "
+                                   "material's tile instead and write OUT.usda as a layer that sublayers the "
+                                   "scene and adds the BTFs; the options given override the authored settings, "
+                                   "and unchanged bakes are reused from OUT.btf/.")
+    b.add_argument("stage", metavar="STAGE", help="USD stage holding the meso-geometry tile, or a scene")
     b.add_argument("-o", "--output", metavar="OUT", help="output layer (default: STAGE_btf.usda beside STAGE)")
-    b.add_argument("--directions", default="16x32", metavar="NTxNP",
+    b.add_argument("--in-place", action="store_true",
+                   help="scene form: author the BTFs into the scene's own root layer instead of a new layer")
+    b.add_argument("--directions", metavar="NTxNP",
                    help="direction grid (theta x phi) or a file of 'x y z' rows (default 16x32)")
-    b.add_argument("--resolution", default="64", metavar="N|WxH", help="BTF texels (default 64)")
-    b.add_argument("--spp", type=_positive_int, default=6, metavar="N",
-                   help="N x N jittered samples per texel (default 6)")
-    b.add_argument("--bounces", type=_non_negative_int, default=3, metavar="N",
+    b.add_argument("--resolution", metavar="N|WxH", help="BTF texels (default 64)")
+    b.add_argument("--spp", type=_positive_int, metavar="N", help="N x N jittered samples per texel (default 6)")
+    b.add_argument("--bounces", type=_non_negative_int, metavar="N",
                    help="interreflections (default 3); 0 = direct light only")
-    b.add_argument("--gi", choices=("network", "pathtrace"), default="network",
+    b.add_argument("--gi", choices=("network", "pathtrace"),
                    help="interreflections through the precomputed network of points (default), or by "
                         "brute-force path tracing (the slow reference)")
-    b.add_argument("--links", type=_positive_int, default=4, metavar="N1",
+    b.add_argument("--links", type=_positive_int, metavar="N1",
                    help="links from each direct hit point into the network (paths per point with "
                         "--gi pathtrace; default 4)")
-    b.add_argument("--network-points", type=_positive_int, default=65536, metavar="N",
+    b.add_argument("--network-points", type=_positive_int, metavar="N",
                    help="about N network points, both sides of the surface counted (default 65536)")
-    b.add_argument("--alpha-rays", type=_positive_int, default=256, metavar="N",
+    b.add_argument("--alpha-rays", type=_positive_int, metavar="N",
                    help="rays per network point for its visibility factor alpha (default 256)")
-    b.add_argument("--shadows", choices=("vsm", "exact"), default="vsm",
+    b.add_argument("--shadows", choices=("vsm", "exact"),
                    help="light visibility: variance shadow maps (default) or exact embree shadow rays")
-    b.add_argument("--seed", type=_non_negative_int, default=0, help="seed of the sample jitter (default 0)")
+    b.add_argument("--seed", type=_non_negative_int, help="seed of the sample jitter (default 0)")
     b.add_argument("--time", type=_finite_float, default=None,
                    help="time code to read (default: default values, else the first time sample)")
     b.add_argument("--keep-raw", action="store_true",
                    help="keep the uncompressed BTF beside the output (else deleted once compressed)")
-    _add_compression_options(b)
-    b.add_argument("--preview", metavar="PNG", help="also write a PNG grid of BTF slices")
+    _add_compression_options(b, defaults=False)
+    b.add_argument("--preview", metavar="PNG", help="also write a PNG grid of BTF slices (tile form)")
     b.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
     b.add_argument("--quiet", action="store_true", help="no progress bar")
+
+    a = sub.add_parser("assign", help="give a scene's material bake settings for a tile",
+                       description="Apply BtfBakeSettingsAPI to the Material MATERIAL_PATH of SCENE (defined if "
+                                   "absent) and point it at the tile stage TILE; `usdbtf bake SCENE` then bakes "
+                                   "it. This rewrites SCENE's root layer.")
+    a.add_argument("scene", metavar="SCENE", help="the scene stage to edit")
+    a.add_argument("material", metavar="MATERIAL_PATH", help="absolute prim path of the material")
+    a.add_argument("tile", metavar="TILE", help="the meso-geometry tile stage")
+    a.add_argument("--tile-size", type=_positive_float, nargs=2, metavar=("SX", "SY"),
+                   help="size of one tile repeat on the scene's surfaces, in the scene's units "
+                        "(default: the tile's own size)")
+
+    v = sub.add_parser("validate", help="check a stage with every USD validator and usdbtf's",
+                       description="Run every UsdValidation validator, usdbtf's included (BTF textures and "
+                                   "ranks, bake settings and meso-geometry), over STAGE. Prints one line per "
+                                   "finding, then Success! or Failed!; exit 0 when there are no errors, 1 "
+                                   "otherwise.")
+    v.add_argument("stage", metavar="STAGE", help="the stage to check")
+
+    pk = sub.add_parser("package", help="package a bake (or scene) and its textures as a .usdz",
+                        description="Write OUT.usda and every file it depends on into a .usdz package "
+                                    "(UsdUtils.CreateNewUsdzPackage); no partial file is left on failure.")
+    pk.add_argument("layer", metavar="OUT", help="the layer to package")
+    pk.add_argument("-o", "--output", metavar="USDZ", required=True, help="the .usdz to write")
+
+    sub.add_parser("env", help="print the environment line that lets USD hosts find usdbtf's schema",
+                   description="Print PXR_PLUGINPATH_NAME=... for DCC hosts and USD tools that do not import "
+                               "usdbtf (for example: export \"$(usdbtf env)\").")
 
     i = sub.add_parser("info", help="describe a baked BTF", description="Describe the bake recorded in OUT.usda.")
     i.add_argument("bake", metavar="OUT", help="a bake layer, or OUT.usda:/Material/Path")
@@ -127,13 +160,22 @@ def _non_negative_float(text: str) -> float:
     return value
 
 
-def _add_compression_options(p) -> None:
+def _positive_float(text: str) -> float:
+    value = _finite_float(text)
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"must be positive, got {text!r}")
+    return value
+
+
+def _add_compression_options(p, defaults: bool = True) -> None:
+    """--beta and --max-rmse; defaults=False leaves them None when not given (bake: a scene's
+    authored settings fill them)."""
     from .compress.settings import DEFAULT_BETA, DEFAULT_MAX_RMSE
 
-    p.add_argument("--beta", type=_beta, default=DEFAULT_BETA, metavar="B",
+    p.add_argument("--beta", type=_beta, default=DEFAULT_BETA if defaults else None, metavar="B",
                    help=f"NMF rank rule: keep the singular values summing to B of the total (paper eq. 3; "
                         f"default {DEFAULT_BETA})")
-    p.add_argument("--max-rmse", type=_non_negative_float, default=DEFAULT_MAX_RMSE, metavar="E",
+    p.add_argument("--max-rmse", type=_non_negative_float, default=DEFAULT_MAX_RMSE if defaults else None, metavar="E",
                    help=f"total RMS error (reflectance) of the compressed BTF: the PCA of the factors adds "
                         f"at most sqrt(E^2 - NMF error^2); 0 keeps every component (default {DEFAULT_MAX_RMSE})")
 
@@ -200,18 +242,43 @@ class _ProgressBar:
             self.bar = None
 
 
-def _cmd_bake(args) -> int:
+# bake options that are settings: (argument, BakeSettings / CompressSettings field)
+_SETTING_OPTIONS = (("spp", "spp"), ("bounces", "bounces"), ("gi", "gi"), ("links", "links"),
+                    ("network_points", "network_points"), ("alpha_rays", "alpha_rays"), ("shadows", "shadows"),
+                    ("seed", "seed"), ("time", "time"), ("beta", "beta"), ("max_rmse", "max_rmse"))
+
+
+def _given_settings(args) -> dict:
+    """The settings the command line gave explicitly (field -> value)."""
     from .directions import parse_directions
-    from .settings import BakeSettings, parse_resolution
+    from .settings import parse_resolution
 
-    settings = BakeSettings(directions=parse_directions(args.directions), resolution=parse_resolution(args.resolution),
-                            spp=args.spp, bounces=args.bounces, shadows=args.shadows, gi=args.gi,
-                            links=args.links, network_points=args.network_points, alpha_rays=args.alpha_rays,
-                            seed=args.seed, keep_raw=args.keep_raw, time=args.time)
-    from .compress.settings import CompressSettings
+    given = {field: getattr(args, arg) for arg, field in _SETTING_OPTIONS if getattr(args, arg) is not None}
+    if args.directions is not None:
+        given["directions"] = parse_directions(args.directions)
+    if args.resolution is not None:
+        given["resolution"] = parse_resolution(args.resolution)
+    if args.keep_raw:
+        given["keep_raw"] = True
+    return given
 
-    compress = CompressSettings(beta=args.beta, max_rmse=args.max_rmse)
-    from .pipeline import bake  # after the options are checked: a usage error needs no numba/embree
+
+def _cmd_bake(args) -> int:
+    from .scenes import settings_for
+
+    given = _given_settings(args)
+    settings, compress = settings_for({}, given)  # checks every option before the bake starts
+    from .usd.read import check_stage_file, split_prim_path  # after the options: a usage error needs no USD
+
+    stage_path, prim_path = split_prim_path(args.stage)
+    check_stage_file(stage_path)
+    from .usd.scene_form import is_scene, open_scene
+
+    if prim_path is None and is_scene(open_scene(stage_path)):
+        return _bake_scene(args, stage_path, given)
+    if args.in_place:
+        raise UsageError("--in-place applies to a scene whose materials carry bake settings (usdbtf assign)")
+    from .pipeline import bake
 
     bar = _ProgressBar(not args.quiet)
     try:
@@ -232,6 +299,25 @@ def _cmd_bake(args) -> int:
               f"{summary['directions']} view x {summary['directions']} light directions, "
               f"{settings.resolution[0]}x{settings.resolution[1]} texels in {s['total']:.1f} s")
         print(_compression_line(summary["compression"]))
+    return EXIT_OK
+
+
+def _bake_scene(args, scene: str, given: dict) -> int:
+    from .scenes import bake_scene
+
+    if args.preview:
+        raise UsageError("--preview applies to a tile bake; preview a scene's materials with their own layers")
+    bar = _ProgressBar(not args.quiet)
+    try:
+        summary = bake_scene(scene, args.output, overrides=given, in_place=args.in_place, progress=bar)
+    finally:
+        bar.close()
+    if args.json:
+        print(json.dumps(summary, indent=1))
+    else:
+        for m in summary["materials"]:
+            print(f"{m['material']}: {'reused the cached bake' if m['cached'] else 'baked'} {m['tile']}")
+        print(f"wrote {summary['output']}")
     return EXIT_OK
 
 
@@ -265,6 +351,8 @@ def _cmd_compress(args) -> int:
 
 
 def _cmd_info(args) -> int:
+    from pathlib import Path
+
     from .btf import open_btf
 
     btf = open_btf(args.bake)
@@ -275,17 +363,19 @@ def _cmd_info(args) -> int:
         "direction_grid": list(rec.direction_grid) if rec.direction_grid else None,
         "tile_origin_m": list(rec.tile_origin), "tile_size_m": list(rec.tile_size),
         "reference_height_m": rec.reference_height, "settings": rec.settings, "source": rec.source,
-        "source_prim": rec.source_prim, "raw_store": rec.raw_store, "vmf": rec.vmf,
+        "source_prim": rec.source_prim, "bake_hash": rec.bake_hash, "raw_store": rec.raw_store,
+        "vmf": rec.vmf, "albedo": rec.albedo,
     }
     if rec.raw_store:
         info["raw_bytes"] = btf.raw.nbytes_on_disk()
     elif rec.compression:
         info["raw_bytes"] = rec.compression["raw_bytes"]  # deleted: its size as float32 RGB
-    info["compressed"] = rec.compressed
-    if rec.compressed:
-        info["compressed_bytes"] = btf.compressed.nbytes_on_disk()
+    paths = btf.texture_paths()
+    info["textures"] = [str(p) for p in paths]
+    if rec.compression:
+        info["compressed_bytes"] = sum(p.stat().st_size for p in paths if p.exists())
         info["compression"] = rec.compression
-    vmf_path = btf.path.parent / rec.vmf
+    vmf_path = Path(rec.vmf)
     if rec.vmf and vmf_path.exists():
         info["vmf_bytes"] = vmf_path.stat().st_size
     if args.json:
@@ -296,6 +386,40 @@ def _cmd_info(args) -> int:
                 print(f"{key}: {value}")
         if rec.compression:
             print(_compression_line(rec.compression))
+    return EXIT_OK
+
+
+def _cmd_assign(args) -> int:
+    from .usd.scene_form import assign
+
+    assign(args.scene, args.material, args.tile, tuple(args.tile_size) if args.tile_size else None)
+    print(f"{args.scene}: {args.material} bakes {args.tile}")
+    return EXIT_OK
+
+
+def _cmd_validate(args) -> int:
+    from .usd.checks import validate
+
+    findings = validate(args.stage)
+    for f in findings:
+        print(f.line())
+    failed = any(f.severity == "Error" for f in findings)
+    print("Failed!" if failed else "Success!")
+    return EXIT_FAILED if failed else EXIT_OK
+
+
+def _cmd_package(args) -> int:
+    from .usd.checks import package
+
+    names = package(args.layer, args.output)
+    print(f"wrote {args.output}: {len(names)} files")
+    return EXIT_OK
+
+
+def _cmd_env(args) -> int:
+    from .usd.schema import env_line
+
+    print(env_line())
     return EXIT_OK
 
 
@@ -334,8 +458,9 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        return {"bake": _cmd_bake, "info": _cmd_info, "samples": _cmd_samples,
-                "compress": _cmd_compress}[args.command](args)
+        return {"bake": _cmd_bake, "info": _cmd_info, "samples": _cmd_samples, "compress": _cmd_compress,
+                "assign": _cmd_assign, "validate": _cmd_validate, "package": _cmd_package,
+                "env": _cmd_env}[args.command](args)
     except UsdbtfError as exc:
         print(f"usdbtf: error: {exc}", file=sys.stderr)
         return exc.exit_code

@@ -19,3 +19,9 @@ class UsageError(UsdbtfError):
     """An option or argument is invalid."""
 
     exit_code = EXIT_USAGE
+
+
+class Cancelled(UsdbtfError):
+    """The caller's cancel token was set (usdbtf.hook.process_stage); nothing was written."""
+
+    exit_code = 130

@@ -26,15 +26,20 @@ from .shade.direct import exact_visibility, prepare_view, shade_view
 from .shade.indirect import LightVisibility, link_view, network_shading, shade_indirect
 from .shade.pathtrace import pathtrace_view
 from .store import RawStoreWriter, plan_layout
+from .textures import TextureSet, write_albedo, write_compressed, write_vmf
+from .textures import vmf_columns as vmf_atlas_columns
 from .trace import PeriodicTracer
 
 log = logging.getLogger("usdbtf")
 
 Progress = Callable[[str, int, int], None]
 
-RAW_DIR = "raw"
-VMF_FILE = "vmf.npy"
-COMPRESSED_DIR = "compressed"
+# The data folder OUT.btf/ (names the layer's assets are relative to):
+RAW_DIR = "raw"  # the uncompressed BTF, kept with --keep-raw
+VMF_FILE = "vmf.exr"  # the VMF atlas
+ALBEDO_FILE = "albedo.exr"  # mean albedo: the UsdPreviewSurface fallback's diffuse texture
+TEXTURES_DIR = "textures"  # the compressed BTF's EXR textures, replaced as a whole by `usdbtf compress`
+COMPRESSED_WORK = ".compressed"  # the compressor's .npy output, converted to textures, then deleted
 
 
 def _no_progress(stage: str, done: int, total: int) -> None:
@@ -107,6 +112,7 @@ class ShadeStats:
     kernel_seconds: float = 0.0  # in the direct-light kernel itself
     indirect_seconds: float = 0.0  # interreflections: network radiance, links, their kernel
     links: int = 0  # direct hit point -> network links that connected (or path vertices, pathtrace)
+    value_sum: np.ndarray | None = None  # (H, W, 3) float64: each texel's BTF summed over every pair
 
 
 def shade(scene: TileScene, tracer: PeriodicTracer, settings: BakeSettings, pre: Precomputed,
@@ -118,7 +124,7 @@ def shade(scene: TileScene, tracer: PeriodicTracer, settings: BakeSettings, pre:
     lay = writer.layout
     face_normals = scene.face_normals()
     frame = map_frame(grid)
-    stats = ShadeStats()
+    stats = ShadeStats(value_sum=np.zeros((grid.height, grid.width, 3)))
     visibility = LightVisibility(dirs, frame, shadow_maps=pre.shadow_maps) if settings.shadows == "vsm" \
         else LightVisibility(dirs, frame, tracer=tracer)
     shading = None
@@ -157,19 +163,47 @@ def shade(scene: TileScene, tracer: PeriodicTracer, settings: BakeSettings, pre:
             done += 1
             progress("shade", done, len(dirs))
         writer.write_view_group(g, group)
+        stats.value_sum += group.sum(axis=(2, 3), dtype=np.float64)
     return stats
+
+
+def mean_albedo(value_sum: np.ndarray, directions: np.ndarray) -> np.ndarray:
+    """(H, W, 3): the mean BTF over all (view, light) pairs divided by the lights' mean cos theta_i,
+    so that a Lambertian plane gives its diffuse colour (the preview fallback's texture)."""
+    pairs = len(directions) ** 2
+    return (value_sum / pairs / max(float(np.mean(directions[:, 2])), 1e-12)).astype(np.float32)
+
+
+def publish_compressed(compressed: Path, textures: Path, report: dict) -> TextureSet:
+    """Turn the compressor's arrays (folder `compressed`, deleted afterwards) into the EXR textures
+    of folder `textures`; report's compressed bytes and ratio become those of the textures."""
+    from .compress.format import CompressedBTF, FILES
+
+    meta = CompressedBTF.load(compressed).meta  # checks the shapes
+    arrays = {key: np.load(compressed / name) for key, name in FILES.items()}
+    textures.mkdir()
+    tex = write_compressed(textures, arrays, meta["view_components"], meta["light_components"])
+    shutil.rmtree(compressed)
+    report["compressed_bytes"] = sum((textures / f).stat().st_size for f in tex.files())
+    report["ratio"] = report["raw_bytes"] / max(report["compressed_bytes"], 1)
+    prefix = lambda n: f"{textures.name}/{n}"  # noqa: E731 - names relative to the data folder
+    return TextureSet(prefix(tex.view_basis) if tex.view_basis else "",
+                      prefix(tex.light_basis) if tex.light_basis else "",
+                      [prefix(n) for n in tex.view_coeffs], [prefix(n) for n in tex.light_coeffs],
+                      tex.view_components, tex.light_components)
 
 
 def bake(stage_path: str, out: str | Path | None = None, settings: BakeSettings | None = None, *,
          prim_path: str | None = None, progress: Progress | None = None,
-         compress: CompressSettings | None = CompressSettings()) -> dict:
+         compress: CompressSettings | None = CompressSettings(), bake_hash: str = "") -> dict:
     """Bake the tile of `stage_path` into OUT.usda and its data folder OUT.btf/.
 
     The raw BTF is compressed with `compress` (usdbtf.compress) and then deleted unless
     settings.keep_raw; compress=None skips compression and keeps the raw store.
 
     Returns a summary (paths, counts, timings in seconds, bytes). Nothing is left behind on
-    failure; the input is never written.
+    failure; the input is never written. bake_hash is recorded in the layer (usdbtf.scenes' cache
+    key).
     """
     from .usd.bake_layer import write_bake_layer
     from .usd.read import check_stage_file, read_tile, split_prim_path
@@ -189,6 +223,10 @@ def bake(stage_path: str, out: str | Path | None = None, settings: BakeSettings 
     t0 = time.perf_counter()
     timings = {}
     scene = read_tile(stage_path, prim_path, settings.time)
+    if not bake_hash:
+        from .scenes import content_hash
+
+        bake_hash = content_hash(stage_path, prim_path, settings, compress)
     timings["read"] = time.perf_counter() - t0
 
     final_dir = data_dir_for(out)
@@ -214,17 +252,21 @@ def bake(stage_path: str, out: str | Path | None = None, settings: BakeSettings 
 
         t = time.perf_counter()
         writer.finish()
-        np.save(work / VMF_FILE, pre.vmf)
+        dirs = settings.directions
+        vmf_columns = vmf_atlas_columns(len(dirs), dirs.grid)
+        write_vmf(work / VMF_FILE, pre.vmf, vmf_columns)
+        write_albedo(work / ALBEDO_FILE, mean_albedo(stats.value_sum, dirs.vectors))
         primary_rays, trace_seconds = pre.primary_rays, pre.trace_seconds
         del pre
         shutil.rmtree(work / ".scratch")
         write_seconds = time.perf_counter() - t
-        compression, keep_raw = {}, settings.keep_raw or compress is None
+        compression, textures, keep_raw = {}, None, settings.keep_raw or compress is None
         if compress is not None:
             from .compress import compress_store
 
             t = time.perf_counter()
-            compression = compress_store(work / RAW_DIR, work / COMPRESSED_DIR, compress, progress)
+            compression = compress_store(work / RAW_DIR, work / COMPRESSED_WORK, compress, progress)
+            textures = publish_compressed(work / COMPRESSED_WORK, work / TEXTURES_DIR, compression)
             timings["compress"] = time.perf_counter() - t
         raw_bytes = sum(f.stat().st_size for f in (work / RAW_DIR).iterdir())
         if not keep_raw:
@@ -233,10 +275,10 @@ def bake(stage_path: str, out: str | Path | None = None, settings: BakeSettings 
         record = BakeRecord(
             directions=settings.directions.vectors, direction_grid=settings.directions.grid,
             resolution=settings.resolution, tile_origin=scene.origin, tile_size=scene.size,
-            reference_height=scene.z_ref, raw_store=f"./{final_dir.name}/{RAW_DIR}" if keep_raw else "",
-            compressed=f"./{final_dir.name}/{COMPRESSED_DIR}" if compression else "", compression=compression,
-            vmf=f"./{final_dir.name}/{VMF_FILE}", settings=settings.to_json(),
-            source=str(Path(stage_path).resolve()), source_prim=scene.tile_path)
+            reference_height=scene.z_ref, data_dir=final_dir.name, raw_store=RAW_DIR if keep_raw else "",
+            vmf=VMF_FILE, vmf_columns=vmf_columns, albedo=ALBEDO_FILE, textures=textures, compression=compression,
+            settings=settings.to_json(), source=str(Path(stage_path).resolve()), source_prim=scene.tile_path,
+            bake_hash=bake_hash)
         _publish(work, final_dir, lambda: write_bake_layer(out, record))
         timings["write"] = write_seconds + time.perf_counter() - t  # the store and the layer, not compression
     except BaseException:
@@ -293,11 +335,10 @@ def _publish(src: Path, dst: Path, write_layer: Callable[[], None]) -> None:
 
 def compress_bake(layer: str | Path, settings: CompressSettings | None = None, *,
                   progress: Progress | None = None) -> dict:
-    """Compress (again) the raw store of a bake made with keep_raw, into its data folder's
-    compressed/, and record it in the bake layer. Returns the compression report. On failure the
-    previous compressed form and layer stay as they were."""
+    """Compress (again) the raw store of a bake made with keep_raw into its data folder's
+    textures/, and record it in the bake layer. Returns the compression report. On failure the
+    previous textures and layer stay as they were."""
     import dataclasses
-    from pathlib import PurePosixPath
 
     from .btf import open_btf
     from .compress import compress_store
@@ -305,17 +346,23 @@ def compress_bake(layer: str | Path, settings: CompressSettings | None = None, *
 
     btf = open_btf(layer)
     raw = btf.raw  # InputError when the bake kept no raw store
-    rel = f"./{PurePosixPath(btf.record.raw_store).parent / COMPRESSED_DIR}"
-    final = raw.path.parent / COMPRESSED_DIR
-    work = raw.path.parent / f".{COMPRESSED_DIR}.tmp{os.getpid()}"
+    data = raw.path.parent
+    if data != data_dir_for(btf.path).resolve():  # a scene's layer: it holds more than this material
+        raise InputError(f"{layer}: usdbtf compress rewrites the layer of a tile bake; this BTF's data is in "
+                         f"{data}, so bake the scene again with the new settings")
+    work = data / f".{TEXTURES_DIR}.tmp{os.getpid()}"
     shutil.rmtree(work, ignore_errors=True)
     try:
-        report = compress_store(raw.path, work, settings, progress)
-        _publish(work, final, lambda: write_bake_layer(btf.path, dataclasses.replace(
-            btf.record, compressed=rel, compression=report)))
-    except BaseException:
+        work.mkdir()
+        report = compress_store(raw.path, work / COMPRESSED_WORK, settings, progress)
+        textures = publish_compressed(work / COMPRESSED_WORK, work / TEXTURES_DIR, report)
+        names = lambda f: os.path.relpath(f, data)  # noqa: E731 - the layer's names are relative to data
+        record = dataclasses.replace(
+            btf.record, data_dir=data.name, raw_store=names(btf.record.raw_store), vmf=names(btf.record.vmf),
+            albedo=names(btf.record.albedo), textures=textures, compression=report)
+        _publish(work / TEXTURES_DIR, data / TEXTURES_DIR, lambda: write_bake_layer(btf.path, record))
+    finally:
         shutil.rmtree(work, ignore_errors=True)
-        raise
     return report
 
 
@@ -340,7 +387,9 @@ def rate_distortion(layer: str | Path, png: str | Path, betas, settings: Compres
         work = raw.path.parent / f".rate_distortion.tmp{os.getpid()}"
         shutil.rmtree(work, ignore_errors=True)
         try:
-            r = compress_store(raw.path, work, dataclasses.replace(settings, beta=beta), progress)
+            work.mkdir()
+            r = compress_store(raw.path, work / COMPRESSED_WORK, dataclasses.replace(settings, beta=beta), progress)
+            publish_compressed(work / COMPRESSED_WORK, work / TEXTURES_DIR, r)  # sizes as a bake stores them
         finally:
             shutil.rmtree(work, ignore_errors=True)
         rows.append({"beta": beta, "max_rmse": settings.max_rmse, "ratio": r["ratio"], "rmse": r["rmse"],

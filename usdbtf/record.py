@@ -1,4 +1,4 @@
-"""What a bake recorded about itself: the plain-data twin of the bake layer's attributes."""
+"""What a bake recorded about itself: the plain-data twin of a BTF material's btf: attributes."""
 
 from __future__ import annotations
 
@@ -6,6 +6,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .textures import TextureSet
+
+# btf:formatVersion: the encoding docs/FORMAT.md describes.
 BAKE_FORMAT_VERSION = 1
 
 
@@ -15,7 +18,10 @@ class BakeRecord:
 
     directions : (D, 3) float64 unit vectors in the tile frame, shared by views and lights.
     resolution : (W, H) texels.
-    raw_store, vmf, compressed : paths relative to the layer's folder ('' when absent).
+    data_dir : the folder the texture and raw-store names below are relative to (absolute once
+        read back from a layer; the bake's own folder name while writing).
+    raw_store, vmf, albedo : names in data_dir ('' when absent).
+    textures : the compressed BTF's textures, None for a bake without compression.
     compression : the compression report (usdbtf.compress.compress_store), {} when not compressed.
     """
 
@@ -25,12 +31,16 @@ class BakeRecord:
     tile_origin: tuple[float, float]
     tile_size: tuple[float, float]
     reference_height: float
+    data_dir: str
     raw_store: str
     vmf: str
+    vmf_columns: int
+    albedo: str = ""
+    textures: TextureSet | None = None
     settings: dict = field(default_factory=dict)
     source: str = ""
     source_prim: str = ""
     format_version: int = BAKE_FORMAT_VERSION
     prim_path: str = ""
-    compressed: str = ""
     compression: dict = field(default_factory=dict)
+    bake_hash: str = ""

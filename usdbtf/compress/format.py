@@ -81,33 +81,44 @@ def read_manifest(path: Path) -> dict:
 
 
 class CompressedBTF:
-    """Decoder of a compressed BTF folder. Values are float32 reflectance factors, linear RGB."""
+    """Decoder of a compressed BTF. Values are float32 reflectance factors, linear RGB.
 
-    def __init__(self, path: Path):
-        self.path = Path(path)
-        self.meta = read_manifest(self.path)
-        arrays = {}
-        for key, name in FILES.items():
-            try:
-                arrays[key] = np.load(self.path / name)
-            except (OSError, ValueError) as exc:
-                raise InputError(f"{self.path}: cannot read {name}: {exc}") from None
-        self.view_counts = np.asarray(self.meta["view_components"], np.int64)
-        self.light_counts = np.asarray(self.meta["light_components"], np.int64)
-        self.view_basis = arrays["view_basis"]  # (Dv, Pv)
-        self.light_basis = arrays["light_basis"]  # (Dl, Pl, 3)
-        h, w = self.meta["height"], self.meta["width"]
+    meta: height, width, views, lights, view_components, light_components (the manifest's keys);
+    arrays: the FILES keys. CompressedBTF.load reads the compressor's folder; a published bake's
+    textures give the same arrays (usdbtf.textures.read_compressed).
+    """
+
+    def __init__(self, meta: dict, arrays: dict[str, np.ndarray], where: str = "compressed BTF"):
+        self.meta = meta
+        self.view_counts = np.asarray(meta["view_components"], np.int64)
+        self.light_counts = np.asarray(meta["light_components"], np.int64)
+        self.view_basis = np.asarray(arrays["view_basis"], np.float32)  # (Dv, Pv)
+        self.light_basis = np.asarray(arrays["light_basis"], np.float32)  # (Dl, Pl, 3)
+        h, w = meta["height"], meta["width"]
         k = len(self.view_counts)
         expect = {"view_coeffs": (h, w, int(self.view_counts.sum())),
                   "light_coeffs": (h, w, int(self.light_counts.sum())),
-                  "view_basis": (self.meta["views"], int(max(self.view_counts, default=0))),
-                  "light_basis": (self.meta["lights"], int(max(self.light_counts, default=0)), 3)}
+                  "view_basis": (meta["views"], int(max(self.view_counts, default=0))),
+                  "light_basis": (meta["lights"], int(max(self.light_counts, default=0)), 3)}
         for key, shape in expect.items():
             if arrays[key].shape != shape or len(self.light_counts) != k:
-                raise InputError(f"{self.path}: {FILES[key]} has shape {arrays[key].shape}, expected {shape}")
+                raise InputError(f"{where}: {key} has shape {arrays[key].shape}, expected {shape}")
         # Zero-padded (H, W, K, P) coefficients: one matrix product decodes every slot at once.
         self.view_coeffs = to_dense(arrays["view_coeffs"], self.view_counts)
         self.light_coeffs = to_dense(arrays["light_coeffs"], self.light_counts)
+
+    @classmethod
+    def load(cls, path: Path) -> "CompressedBTF":
+        """Open the compressor's output folder (manifest.json and .npy arrays)."""
+        path = Path(path)
+        meta = read_manifest(path)
+        arrays = {}
+        for key, name in FILES.items():
+            try:
+                arrays[key] = np.load(path / name)
+            except (OSError, ValueError) as exc:
+                raise InputError(f"{path}: cannot read {name}: {exc}") from None
+        return cls(meta, arrays, str(path))
 
     @property
     def shape(self) -> tuple[int, ...]:
@@ -149,6 +160,3 @@ class CompressedBTF:
             g = np.einsum("ntbkc,nb->ntkc", g, iw[sl])
             out[sl] = np.einsum("nt,ntk,ntkc->nc", wt[sl], f.astype(np.float64), g.astype(np.float64))
         return out
-
-    def nbytes_on_disk(self) -> int:
-        return sum(f.stat().st_size for f in self.path.iterdir() if f.is_file())

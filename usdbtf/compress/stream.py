@@ -446,4 +446,4 @@ def compress_store(raw_dir: Path, out_dir: Path, settings: CompressSettings | No
 def open_compressed(path: Path) -> CompressedBTF:
     if not Path(path).is_dir():
         raise InputError(f"no compressed BTF at {path}")
-    return CompressedBTF(path)
+    return CompressedBTF.load(path)

@@ -1,7 +1,17 @@
-"""The layer OUT.usda that records a bake: settings, direction vectors and where the data is.
+"""BTF materials in USD: authoring a bake onto a Material, reading it back, and the tile-form layer.
 
-Attributes live in the `usdbtf:` namespace on a Material prim (the full BTF material schema
-comes with the USD write-back); asset paths are relative to the layer.
+A BTF material (schemas/schema.usda, docs/FORMAT.md):
+
+    def Material "Brick_BTF"
+        outputs:usdbtf:surface -> BTF.outputs:surface       the BTF, for renderers that know it
+        outputs:surface        -> PreviewSurface.outputs:surface   the fallback for stock viewers
+        def Shader "BTF" (apiSchemas = ["BtfSurfaceAPI"])    btf:* attributes, EXR textures
+        def Shader "PreviewSurface"   UsdPreviewSurface, diffuseColor from the BTF's mean albedo
+        def Shader "AlbedoTexture"    UsdUVTexture of btf:albedo
+        def Shader "TexCoordReader"   UsdPrimvarReader_float2 of st
+
+Asset paths are layer-relative ('./OUT.btf/...'). The attributes are typed, so plain USD without
+usdbtf's plugin still reads them.
 """
 
 from __future__ import annotations
@@ -17,9 +27,14 @@ from pxr import Gf, Sdf, Tf, Usd, UsdGeom, UsdShade, Vt
 
 from ..errors import InputError
 from ..record import BAKE_FORMAT_VERSION, BakeRecord
+from ..textures import TextureSet
 from .diagnostics import tf_message, usd_diagnostics
+from .schema import RENDER_CONTEXT, SURFACE_API
 
 log = logging.getLogger("usdbtf")
+
+BTF_SHADER = "BTF"
+T = Sdf.ValueTypeNames
 
 
 def material_name(tile_path: str) -> str:
@@ -27,40 +42,81 @@ def material_name(tile_path: str) -> str:
     return re.sub(r"[^A-Za-z0-9_]", "_", base) + "_BTF"
 
 
-def write_bake_layer(path: Path, record: BakeRecord) -> None:
-    """Write the record to `path` atomically (temporary file beside it, then rename)."""
+def _set(prim: Usd.Prim, name: str, type_name, value) -> None:
+    prim.CreateAttribute(f"btf:{name}", type_name, False, Sdf.VariabilityUniform).Set(value)
+
+
+def _asset(prefix: str, name: str) -> Sdf.AssetPath:
+    return Sdf.AssetPath(f"{prefix}/{name}" if name and prefix else name)
+
+
+def author_btf_material(stage: Usd.Stage, material_path: str, record: BakeRecord, prefix: str) -> UsdShade.Material:
+    """Author the bake `record` on the Material at material_path (defined if it does not exist) in
+    the stage's edit target. prefix: the data folder as seen from the edit target's layer
+    ('./OUT.btf'), which record's file names are relative to; '' when the names are the asset
+    paths to author already."""
+    mat = UsdShade.Material(stage.GetPrimAtPath(material_path)) if stage.GetPrimAtPath(material_path) \
+        else UsdShade.Material.Define(stage, material_path)
+    shader = UsdShade.Shader.Define(stage, f"{material_path}/{BTF_SHADER}")
+    p = shader.GetPrim()
+    p.ApplyAPI(SURFACE_API)
+    _set(p, "formatVersion", T.Int, record.format_version)
+    _set(p, "encoding", T.Token, "nmf-pca")
+    _set(p, "directions", T.Vector3dArray, Vt.Vec3dArray.FromNumpy(np.asarray(record.directions, np.float64)))
+    _set(p, "directionGrid", T.Int2, Gf.Vec2i(*(record.direction_grid or (0, 0))))
+    _set(p, "resolution", T.Int2, Gf.Vec2i(*record.resolution))
+    _set(p, "tileOrigin", T.Double2, Gf.Vec2d(*record.tile_origin))
+    _set(p, "tileSize", T.Double2, Gf.Vec2d(*record.tile_size))
+    _set(p, "referenceHeight", T.Double, float(record.reference_height))
+    _set(p, "valueUnit", T.Token, "reflectanceFactor")
+    _set(p, "colorSpace", T.Token, "lin_rec709")
+    tex = record.textures or TextureSet()
+    _set(p, "viewComponents", T.IntArray, Vt.IntArray(tex.view_components))
+    _set(p, "lightComponents", T.IntArray, Vt.IntArray(tex.light_components))
+    _set(p, "viewBasis", T.Asset, _asset(prefix, tex.view_basis))
+    _set(p, "lightBasis", T.Asset, _asset(prefix, tex.light_basis))
+    _set(p, "viewCoefficients", T.AssetArray, Sdf.AssetPathArray([_asset(prefix, n) for n in tex.view_coeffs]))
+    _set(p, "lightCoefficients", T.AssetArray, Sdf.AssetPathArray([_asset(prefix, n) for n in tex.light_coeffs]))
+    _set(p, "albedo", T.Asset, _asset(prefix, record.albedo))
+    _set(p, "vmf", T.Asset, _asset(prefix, record.vmf))
+    _set(p, "vmfColumns", T.Int, int(record.vmf_columns))
+    if record.raw_store:
+        _set(p, "rawStore", T.Asset, _asset(prefix, record.raw_store))
+    _set(p, "source", T.String, record.source)
+    _set(p, "sourcePrim", T.String, record.source_prim)
+    _set(p, "bakeSettings", T.String, json.dumps(record.settings, sort_keys=True))
+    _set(p, "compressionReport", T.String, json.dumps(record.compression, sort_keys=True))
+    _set(p, "bakeHash", T.String, record.bake_hash)
+    p.SetDocumentation("BTF baked by usdbtf from the meso-geometry tile named in btf:source (docs/FORMAT.md).")
+    mat.CreateSurfaceOutput(RENDER_CONTEXT).ConnectToSource(shader.CreateOutput("surface", T.Token))
+    if record.albedo:
+        _author_preview(stage, mat, _asset(prefix, record.albedo))
+    return mat
+
+
+def _author_preview(stage: Usd.Stage, mat: UsdShade.Material, albedo: Sdf.AssetPath) -> None:
+    """UsdPreviewSurface fallback on outputs:surface: the BTF's mean albedo as a diffuse texture."""
+    base = str(mat.GetPath())
+    reader = UsdShade.Shader.Define(stage, f"{base}/TexCoordReader")
+    reader.SetShaderId("UsdPrimvarReader_float2")
+    reader.CreateInput("varname", T.String).Set("st")
+    tex = UsdShade.Shader.Define(stage, f"{base}/AlbedoTexture")
+    tex.SetShaderId("UsdUVTexture")
+    tex.CreateInput("file", T.Asset).Set(albedo)
+    tex.CreateInput("sourceColorSpace", T.Token).Set("raw")
+    tex.CreateInput("wrapS", T.Token).Set("repeat")
+    tex.CreateInput("wrapT", T.Token).Set("repeat")
+    tex.CreateInput("st", T.Float2).ConnectToSource(reader.CreateOutput("result", T.Float2))
+    surface = UsdShade.Shader.Define(stage, f"{base}/PreviewSurface")
+    surface.SetShaderId("UsdPreviewSurface")
+    surface.CreateInput("diffuseColor", T.Color3f).ConnectToSource(tex.CreateOutput("rgb", T.Float3))
+    surface.CreateInput("roughness", T.Float).Set(0.8)
+    mat.CreateSurfaceOutput().ConnectToSource(surface.CreateOutput("surface", T.Token))
+
+
+def export_atomically(layer: Sdf.Layer, path: Path) -> None:
+    """Export `layer` to path through a temporary file beside it, then rename."""
     path = Path(path)
-    stage = Usd.Stage.CreateInMemory()
-    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z)
-    UsdGeom.SetStageMetersPerUnit(stage, 1.0)
-    prim_path = "/" + material_name(record.source_prim or "/Tile")
-    mat = UsdShade.Material.Define(stage, prim_path)
-    stage.SetDefaultPrim(mat.GetPrim())
-    p = mat.GetPrim()
-
-    def attr(name, type_name, value):
-        p.CreateAttribute(f"usdbtf:{name}", type_name, custom=True).Set(value)
-
-    attr("formatVersion", Sdf.ValueTypeNames.Int, record.format_version)
-    attr("resolution", Sdf.ValueTypeNames.Int2, Gf.Vec2i(*record.resolution))
-    attr("directions", Sdf.ValueTypeNames.Vector3dArray, Vt.Vec3dArray.FromNumpy(np.asarray(record.directions, np.float64)))
-    if record.direction_grid is not None:
-        attr("directionGrid", Sdf.ValueTypeNames.Int2, Gf.Vec2i(*record.direction_grid))
-    attr("tileOrigin", Sdf.ValueTypeNames.Double2, Gf.Vec2d(*record.tile_origin))
-    attr("tileSize", Sdf.ValueTypeNames.Double2, Gf.Vec2d(*record.tile_size))
-    attr("referenceHeight", Sdf.ValueTypeNames.Double, float(record.reference_height))
-    attr("rawStore", Sdf.ValueTypeNames.Asset, Sdf.AssetPath(record.raw_store))
-    attr("vmf", Sdf.ValueTypeNames.Asset, Sdf.AssetPath(record.vmf))
-    if record.compressed:
-        attr("compressed", Sdf.ValueTypeNames.Asset, Sdf.AssetPath(record.compressed))
-        attr("compressionReport", Sdf.ValueTypeNames.String, json.dumps(record.compression, sort_keys=True))
-    attr("source", Sdf.ValueTypeNames.String, record.source)
-    attr("sourcePrim", Sdf.ValueTypeNames.String, record.source_prim)
-    attr("bakeSettings", Sdf.ValueTypeNames.String, json.dumps(record.settings, sort_keys=True))
-    p.SetDocumentation("BTF baked by usdbtf from the meso-geometry tile named in usdbtf:source. "
-                       "Lengths in metres, directions in the tile frame (+Z normal, +X u, +Y v).")
-    layer = stage.GetRootLayer()
-    layer.customLayerData = {"usdbtf": {"formatVersion": BAKE_FORMAT_VERSION}}
     tmp = path.with_name(f".{path.stem}.tmp{os.getpid()}{path.suffix}")
     try:
         with usd_diagnostics() as usd_warnings:
@@ -78,55 +134,121 @@ def write_bake_layer(path: Path, record: BakeRecord) -> None:
         log.warning(w)
 
 
+def write_bake_layer(path: Path, record: BakeRecord) -> None:
+    """The tile form's output: a layer holding one BTF material (its default prim), written
+    atomically. record.data_dir is the data folder's name beside the layer."""
+    stage = Usd.Stage.CreateInMemory()
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z)
+    UsdGeom.SetStageMetersPerUnit(stage, 1.0)
+    mat = author_btf_material(stage, "/" + material_name(record.source_prim or "/Tile"), record,
+                              f"./{record.data_dir}")
+    stage.SetDefaultPrim(mat.GetPrim())
+    export_atomically(stage.GetRootLayer(), path)
+
+
 def read_bake_layer(path: str, prim_path: str | None = None) -> BakeRecord:
+    """The bake recorded in a layer: the material at prim_path, else the default prim if it is a
+    BTF material, else the layer's only BTF material."""
     p = Path(path)
     if not p.is_file():
         raise InputError(f"no such file: {path}")
     with usd_diagnostics() as usd_warnings:
-        record = _read_bake_layer(p, path, prim_path)
+        try:
+            stage = Usd.Stage.Open(str(p))
+        except Tf.ErrorException as exc:
+            raise InputError(f"cannot read {path}: {tf_message(exc)}") from None
+        record = read_btf_prim(_find_btf(stage, path, prim_path), path)
     for w in usd_warnings:
         log.warning(w)
     return record
 
 
-def _read_bake_layer(p: Path, path: str, prim_path: str | None) -> BakeRecord:
-    try:
-        stage = Usd.Stage.Open(str(p))
-    except Tf.ErrorException as exc:
-        raise InputError(f"cannot read {path}: {tf_message(exc)}") from None
-    prim = stage.GetPrimAtPath(prim_path) if prim_path else stage.GetDefaultPrim()
-    if not prim:
-        raise InputError(f"{path}: no BTF material {'at ' + prim_path if prim_path else '(no default prim)'}")
+def btf_shader(prim: Usd.Prim) -> Usd.Prim | None:
+    """The BTF shader of a material (the source of outputs:usdbtf:surface), or the prim itself if
+    it is one; None otherwise."""
+    if prim.HasAPI(SURFACE_API) or "BtfSurfaceAPI" in prim.GetAppliedSchemas():
+        return prim
+    if not prim.IsA(UsdShade.Material):
+        return None
+    out = UsdShade.Material(prim).GetSurfaceOutput(RENDER_CONTEXT)
+    sources = out.GetConnectedSources()[0] if out else []
+    return sources[0].source.GetPrim() if sources else None
 
+
+def btf_materials(stage: Usd.Stage) -> list[Usd.Prim]:
+    return [p for p in stage.Traverse() if p.IsA(UsdShade.Material) and btf_shader(p) is not None]
+
+
+def _find_btf(stage: Usd.Stage, path: str, prim_path: str | None) -> Usd.Prim:
+    if prim_path:
+        prim = stage.GetPrimAtPath(prim_path)
+        if not prim:
+            raise InputError(f"{path}: no prim at {prim_path}")
+        shader = btf_shader(prim)
+        if shader is None:
+            raise InputError(f"{path}: {prim_path} is not a BTF material")
+        return shader
+    default = stage.GetDefaultPrim()
+    if default and btf_shader(default) is not None:
+        return btf_shader(default)
+    found = btf_materials(stage)
+    if len(found) == 1:
+        return btf_shader(found[0])
+    if not found:
+        raise InputError(f"{path} is not a usdbtf bake: it holds no BTF material")
+    names = ", ".join(str(p.GetPath()) for p in found[:4])
+    raise InputError(f"{path} holds {len(found)} BTF materials ({names}...): name one as {path}:/Path")
+
+
+def _resolved(attr_value, path: str) -> str:
+    """An asset's resolved absolute path; the authored path beside the layer when it does not
+    resolve (so that the error reading it names the file)."""
+    if attr_value is None or not attr_value.path:
+        return ""
+    if attr_value.resolvedPath:
+        return attr_value.resolvedPath
+    return str((Path(path).parent / attr_value.path).resolve())
+
+
+def read_btf_prim(shader: Usd.Prim, path: str) -> BakeRecord:
     def get(name, required=True):
-        a = prim.GetAttribute(f"usdbtf:{name}")
-        v = a.Get() if a else None
+        a = shader.GetAttribute(f"btf:{name}")
+        v = a.Get() if a and a.HasAuthoredValue() else None
         if v is None and required:
-            raise InputError(f"{path}: {prim.GetPath()} is not a usdbtf bake (usdbtf:{name} missing)")
+            raise InputError(f"{path}: {shader.GetPath()} is not a usdbtf bake (btf:{name} missing)")
         return v
 
     version = get("formatVersion")
     if version != BAKE_FORMAT_VERSION:
-        raise InputError(f"{path}: bake format version {version} is not supported (this usdbtf reads {BAKE_FORMAT_VERSION})")
-    grid = get("directionGrid", required=False)
-
-    def rel(asset):
-        return asset.path if asset is not None else ""
-
+        raise InputError(f"{path}: BTF format version {version} is not supported (this usdbtf reads "
+                         f"{BAKE_FORMAT_VERSION}); bake it again")
+    grid = tuple(int(x) for x in get("directionGrid"))
+    coeffs = lambda name: [_resolved(a, path) for a in (get(name, False) or [])]  # noqa: E731
+    textures = TextureSet(
+        view_basis=_resolved(get("viewBasis", False), path), light_basis=_resolved(get("lightBasis", False), path),
+        view_coeffs=coeffs("viewCoefficients"), light_coeffs=coeffs("lightCoefficients"),
+        view_components=[int(x) for x in get("viewComponents", False) or []],
+        light_components=[int(x) for x in get("lightComponents", False) or []])
+    compression = json.loads(get("compressionReport", False) or "{}")
+    material = shader.GetParent() if shader.GetParent().IsA(UsdShade.Material) else shader
     return BakeRecord(
         directions=np.asarray(get("directions"), np.float64).reshape(-1, 3),
-        direction_grid=tuple(int(x) for x in grid) if grid is not None else None,
+        direction_grid=grid if grid != (0, 0) else None,
         resolution=tuple(int(x) for x in get("resolution")),
         tile_origin=tuple(float(x) for x in get("tileOrigin")),
         tile_size=tuple(float(x) for x in get("tileSize")),
         reference_height=float(get("referenceHeight")),
-        raw_store=rel(get("rawStore", required=False)),
-        vmf=rel(get("vmf", required=False)),
-        settings=json.loads(get("bakeSettings", required=False) or "{}"),
-        source=get("source", required=False) or "",
-        source_prim=get("sourcePrim", required=False) or "",
+        data_dir="",
+        raw_store=_resolved(get("rawStore", False), path),
+        vmf=_resolved(get("vmf", False), path),
+        vmf_columns=int(get("vmfColumns", False) or 1),
+        albedo=_resolved(get("albedo", False), path),
+        textures=textures if compression else None,
+        settings=json.loads(get("bakeSettings", False) or "{}"),
+        source=get("source", False) or "",
+        source_prim=get("sourcePrim", False) or "",
         format_version=int(version),
-        prim_path=str(prim.GetPath()),
-        compressed=rel(get("compressed", required=False)),
-        compression=json.loads(get("compressionReport", required=False) or "{}"),
+        prim_path=str(material.GetPath()),
+        compression=compression,
+        bake_hash=get("bakeHash", False) or "",
     )

@@ -1,0 +1,432 @@
+"""The BTF written back into USD: schema, EXR textures, preview fallback, scene form, cache, hook,
+validate and package (issue 6)."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import re
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+import numpy as np
+import OpenImageIO as oiio
+import pytest
+from pxr import Sdf, Usd, UsdGeom, UsdShade, UsdUtils
+
+import usdbtf
+import usdbtf.hook
+from usdbtf.directions import grid_directions
+from usdbtf.errors import Cancelled, UsdbtfError
+from usdbtf.settings import BakeSettings
+from usdbtf.tilespec import TileSpec, grid_mesh
+from usdbtf.usd.checks import package, validate
+from usdbtf.usd.schema import schema_dir
+from usdbtf.usd.schema_gen import generate
+from usdbtf.usd.tile_writer import write_tile_stage
+
+TINY = BakeSettings(directions=grid_directions(4, 8), resolution=(8, 8), spp=2, bounces=0)
+GOLDEN = Path(__file__).parent / "golden" / "tiny_btf.usda"
+SCENE = """#usda 1.0
+(
+    defaultPrim = "World"
+    metersPerUnit = 0.01
+    upAxis = "Y"
+)
+
+def Xform "World"
+{
+    def Mesh "Wall" (
+        prepend apiSchemas = ["MaterialBindingAPI"]
+    )
+    {
+        int[] faceVertexCounts = [4]
+        int[] faceVertexIndices = [0, 1, 2, 3]
+        point3f[] points = [(0, 0, 0), (100, 0, 0), (100, 100, 0), (0, 100, 0)]
+        texCoord2f[] primvars:st = [(0, 0), (1, 0), (1, 1), (0, 1)] (interpolation = "vertex")
+        rel material:binding = </World/Looks/Bumps>
+    }
+
+    def Scope "Looks"
+    {
+        def Material "Bumps"
+        {
+        }
+    }
+}
+"""
+
+
+def sha256(path: Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def run_cli(*args, cwd=None, env=None) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "usdbtf", *map(str, args)], capture_output=True, text=True,
+                          cwd=cwd, env=env, timeout=600)
+
+
+def write_tile(path: Path, slope: float = 0.1) -> Path:
+    write_tile_stage(path, TileSpec([grid_mesh("Ramp", 2, 2, height=lambda x, y: slope * x,
+                                               display_color=(0.7, 0.4, 0.2))], name="Ramp"))
+    return path
+
+
+def errors_of(path) -> list[str]:
+    return [f.line() for f in validate(str(path)) if f.severity == "Error"]
+
+
+@pytest.fixture(scope="module")
+def tile_bake(tmp_path_factory):
+    root = tmp_path_factory.mktemp("tile")
+    tile = write_tile(root / "tile.usda")
+    before = sha256(tile)
+    summary = usdbtf.bake(str(tile), root / "tiny_btf.usda", TINY)
+    return root, tile, before, summary
+
+
+@pytest.fixture()
+def scene(tmp_path):
+    (tmp_path / "tiles").mkdir()
+    write_tile(tmp_path / "tiles" / "ramp.usda")
+    path = tmp_path / "scene.usda"
+    path.write_text(SCENE)
+    usdbtf.assign(str(path), "/World/Looks/Bumps", str(tmp_path / "tiles" / "ramp.usda"), tile_size=(45, 30))
+    return path
+
+
+# -- the schema ----------------------------------------------------------------------------------
+
+def test_generated_schema_files_match_schema_usda():
+    for name, text in generate(schema_dir()).items():
+        assert (schema_dir() / name).read_text() == text, f"{name} drifted: run python -m usdbtf.usd.schema_gen"
+
+
+def test_schema_is_registered_with_docs_on_every_class_and_property():
+    reg = Usd.SchemaRegistry()
+    for name in ("BtfBakeSettingsAPI", "BtfSurfaceAPI"):
+        definition = reg.FindAppliedAPIPrimDefinition(name)
+        assert definition is not None, name
+        assert definition.GetDocumentation().strip()
+        names = definition.GetPropertyNames()
+        assert names and all(n.startswith("btf:") for n in names)
+        for prop in names:
+            assert definition.GetPropertyDefinition(prop).GetDocumentation().strip(), prop
+    assert "Material" in reg.GetAPISchemaCanOnlyApplyToTypeNames("BtfBakeSettingsAPI")
+
+
+def test_env_line_lets_a_plain_usd_process_find_the_schema():
+    line = run_cli("env").stdout.strip()
+    key, _, value = line.partition("=")
+    assert key == "PXR_PLUGINPATH_NAME" and (Path(value) / "plugInfo.json").is_file()
+    env = {**os.environ, key: value}
+    code = "from pxr import Usd; print(Usd.SchemaRegistry().FindAppliedAPIPrimDefinition('BtfSurfaceAPI') is not None)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd="/")
+    assert out.stdout.strip() == "True", out.stderr
+
+
+# -- the tile form -------------------------------------------------------------------------------
+
+def test_tile_bake_has_no_validation_errors_and_leaves_the_source_alone(tile_bake):
+    root, tile, before, summary = tile_bake
+    assert sha256(tile) == before
+    assert errors_of(summary["output"]) == []
+
+
+def test_tile_bake_layer_matches_the_golden_file(tile_bake):
+    """The layer's structure and every value that does not depend on the machine; the source
+    path, the content hash and the compression report's numbers are masked."""
+    text = Path(tile_bake[3]["output"]).read_text()
+    text = re.sub(r"(btf:source = )\"[^\"]*\"", r'\1"<source>"', text)
+    text = re.sub(r"(btf:bakeHash = )\"[0-9a-f]*\"", r'\1"<hash>"', text)
+    text = re.sub(r"(btf:compressionReport = )'[^']*'", r"\1'<report>'", text)
+    if os.environ.get("USDBTF_UPDATE_GOLDEN"):
+        GOLDEN.parent.mkdir(exist_ok=True)
+        GOLDEN.write_text(text)
+    assert text == GOLDEN.read_text()
+
+
+def test_textures_are_tiled_zip_mipmapped_exr_of_at_most_four_channels(tile_bake):
+    btf = usdbtf.open_btf(tile_bake[3]["output"])
+    paths = btf.texture_paths() + [Path(btf.record.vmf), Path(btf.record.albedo)]
+    for p in paths:
+        inp = oiio.ImageInput.open(str(p))
+        spec = inp.spec()
+        assert p.suffix == ".exr" and spec.nchannels <= 4 and spec.tile_width > 0, p
+        assert spec.get_string_attribute("compression") == "zip", p
+        assert inp.seek_subimage(0, 1), f"{p} has no MIP levels"
+        inp.close()
+    coeff = oiio.ImageInput.open(str(paths[2]))
+    assert coeff.spec().format == "half"  # the compressor's float16 maps lose nothing in half
+    coeff.close()
+    layer = Sdf.Layer.FindOrOpen(tile_bake[3]["output"])
+    text = layer.ExportToString()
+    assert "@./tiny_btf.btf/" in text and str(tile_bake[0]) not in text.replace(str(tile_bake[1]), "")
+
+
+def test_preview_fallback_is_a_preview_surface_with_the_mean_albedo(tile_bake):
+    stage = Usd.Stage.Open(tile_bake[3]["output"])
+    mat = UsdShade.Material(stage.GetDefaultPrim())
+    surface = mat.ComputeSurfaceSource()[0]
+    assert surface.GetIdAttr().Get() == "UsdPreviewSurface"
+    btf = mat.ComputeSurfaceSource("usdbtf")[0]
+    assert btf.GetPrim().HasAPI("BtfSurfaceAPI")
+    tex = UsdShade.Shader(surface.GetInput("diffuseColor").GetConnectedSources()[0][0].source.GetPrim())
+    assert tex.GetInput("sourceColorSpace").Get() == "raw"
+    albedo = oiio.ImageBuf(tex.GetInput("file").Get().resolvedPath).get_pixels(oiio.FLOAT)
+    # a Lambertian ramp of diffuse (0.7, 0.4, 0.2), seen and lit from every direction: its mean
+    # albedo is the diffuse colour scaled by how much of the ramp the views see and the lights hit
+    mean = albedo.reshape(-1, 3).mean(0)
+    assert mean[0] > mean[1] > mean[2] > 0
+    np.testing.assert_allclose(mean / mean[0], [1, 0.4 / 0.7, 0.2 / 0.7], rtol=0.02)
+
+
+def test_decoded_from_textures_equals_the_compressed_arrays(tile_bake, tmp_path):
+    btf = usdbtf.open_btf(tile_bake[3]["output"])
+    img = btf.image(3, 5)
+    assert img.shape == (8, 8, 3) and np.all(np.isfinite(img))
+    u = (np.arange(8) + 0.5) / 8
+    got = btf.eval(u, np.full(8, 0.5 / 8), np.tile(btf.directions[3], (8, 1)), np.tile(btf.directions[5], (8, 1)))
+    np.testing.assert_allclose(got, img[0], atol=1e-5)
+    assert np.isinf(btf.vmf(0)).sum() == 0 and btf.vmf(0).shape == (8, 8)
+
+
+def test_plain_usd_without_the_plugin_keeps_the_data(tile_bake):
+    code = ("import sys; from pxr import Usd; s = Usd.Stage.Open(sys.argv[1]); "
+            "p = s.GetPrimAtPath(s.GetDefaultPrim().GetPath().AppendChild('BTF')); "
+            "print(Usd.SchemaRegistry().FindAppliedAPIPrimDefinition('BtfSurfaceAPI') is None, "
+            "tuple(p.GetAttribute('btf:resolution').Get()), len(p.GetAttribute('btf:directions').Get()), "
+            "p.GetAttribute('btf:viewBasis').Get().resolvedPath != '')")
+    env = {k: v for k, v in os.environ.items() if k != "PXR_PLUGINPATH_NAME"}
+    out = subprocess.run([sys.executable, "-c", code, tile_bake[3]["output"]], capture_output=True, text=True,
+                         env=env, cwd="/")
+    assert out.stdout.split() == ["True", "(8,", "8)", "32", "True"], out.stderr
+
+
+def test_textures_resolve_when_the_bake_is_referenced_from_another_folder(tile_bake, tmp_path):
+    other = tmp_path / "elsewhere" / "shot"
+    other.mkdir(parents=True)
+    ref = other / "shot.usda"
+    stage = Usd.Stage.CreateNew(str(ref))
+    prim = stage.DefinePrim("/Looks/Ramp")
+    prim.GetReferences().AddReference(os.path.relpath(tile_bake[3]["output"], other))
+    stage.GetRootLayer().Save()
+    layers, assets, unresolved = UsdUtils.ComputeAllDependencies(Sdf.AssetPath(str(ref)))
+    assert unresolved == []
+    names = {Path(a).name for a in assets}
+    assert {"vmf.exr", "albedo.exr", "view_basis.exr", "light_basis.exr"} <= names
+    btf = usdbtf.open_btf(f"{ref}:/Looks/Ramp")
+    np.testing.assert_array_equal(btf.image(2, 7), usdbtf.open_btf(tile_bake[3]["output"]).image(2, 7))
+
+
+def test_a_nan_fails_the_texture_write(tmp_path):
+    from usdbtf.textures import write_exr
+
+    pixels = np.ones((4, 4, 3), np.float32)
+    pixels[1, 2, 0] = np.nan
+    with pytest.raises(UsdbtfError, match="NaN"):
+        write_exr(tmp_path / "x.exr", pixels, half=True, periodic=True)
+    assert not (tmp_path / "x.exr").exists()
+
+
+# -- validate and package ------------------------------------------------------------------------
+
+def test_validate_reports_a_deleted_texture_by_name(tile_bake, tmp_path):
+    import shutil
+
+    copy = tmp_path / "copy"
+    shutil.copytree(tile_bake[0], copy)
+    ok = run_cli("validate", copy / "tiny_btf.usda")
+    assert ok.returncode == 0 and ok.stdout.strip().endswith("Success!"), ok.stdout + ok.stderr
+    (copy / "tiny_btf.btf" / "textures" / "light_coeffs_0.exr").unlink()
+    bad = run_cli("validate", copy / "tiny_btf.usda")
+    assert bad.returncode == 1 and bad.stdout.strip().endswith("Failed!")
+    assert "light_coeffs_0.exr" in bad.stdout and "MissingTexture" in bad.stdout
+
+
+def test_validate_reports_ranks_inconsistent_with_the_textures(tile_bake, tmp_path):
+    import shutil
+
+    copy = tmp_path / "copy"
+    shutil.copytree(tile_bake[0], copy)
+    layer = Sdf.Layer.FindOrOpen(str(copy / "tiny_btf.usda"))
+    stage = Usd.Stage.Open(layer)
+    attr = stage.GetDefaultPrim().GetChild("BTF").GetAttribute("btf:viewComponents")
+    attr.Set(list(attr.Get()) + [3])
+    layer.Save()
+    errors = errors_of(copy / "tiny_btf.usda")
+    assert any("RanksInconsistent" in e for e in errors), errors
+
+
+def test_validate_reports_bad_meso_geometry_of_a_scene_material(scene):
+    tile = scene.parent / "tiles" / "ramp.usda"
+    tile.write_text('#usda 1.0\n(\n    defaultPrim = "Empty"\n)\n\ndef Xform "Empty"\n{\n}\n')
+    errors = errors_of(scene)
+    assert any("BadMesoGeometry" in e and "/World/Looks/Bumps" in e for e in errors), errors
+
+
+def test_package_holds_the_textures_and_opens(tile_bake, tmp_path):
+    out = tmp_path / "tiny.usdz"
+    proc = run_cli("package", tile_bake[3]["output"], "-o", out)
+    assert proc.returncode == 0, proc.stderr
+    names = Sdf.ZipFile.Open(str(out)).GetFileNames()
+    assert {"tiny_btf.btf/vmf.exr", "tiny_btf.btf/albedo.exr", "tiny_btf.btf/textures/view_basis.exr"} <= set(names)
+    stage = Usd.Stage.Open(str(out))
+    shader = stage.GetDefaultPrim().GetChild("BTF")
+    assert shader.GetAttribute("btf:viewBasis").Get().resolvedPath.endswith("view_basis.exr]")
+
+
+def test_package_failure_leaves_no_partial_file(tile_bake, tmp_path, monkeypatch):
+    from pxr import UsdUtils as U
+
+    def partial(asset, path):
+        Path(path).write_bytes(b"PK partial")
+        return False
+
+    monkeypatch.setattr(U, "CreateNewUsdzPackage", partial)
+    out = tmp_path / "broken.usdz"
+    with pytest.raises(UsdbtfError, match="cannot package"):
+        package(tile_bake[3]["output"], str(out))
+    assert list(tmp_path.iterdir()) == []
+
+
+# -- the scene form ------------------------------------------------------------------------------
+
+def test_assign_authors_bake_settings_on_the_material(scene):
+    stage = Usd.Stage.Open(str(scene))
+    prim = stage.GetPrimAtPath("/World/Looks/Bumps")
+    assert prim.HasAPI("BtfBakeSettingsAPI")
+    assert prim.GetAttribute("btf:bake:tile").Get().path == "./tiles/ramp.usda"
+    assert tuple(prim.GetAttribute("btf:bake:tileSize").Get()) == (45, 30)
+    assert tuple(prim.GetAttribute("btf:bake:resolution").Get()) == (64, 64)  # the schema's fallback
+    assert errors_of(scene) == []
+
+
+def test_scene_bake_writes_a_layer_over_the_untouched_scene(scene):
+    before = sha256(scene)
+    proc = run_cli("bake", scene, "--directions", "4x8", "--resolution", "8", "--spp", "2", "--bounces", "0",
+                   "--json")
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads(proc.stdout)
+    out = scene.parent / "scene_btf.usda"
+    assert summary["output"] == str(out) and sha256(scene) == before
+    layer = Sdf.Layer.FindOrOpen(str(out))
+    assert list(layer.subLayerPaths) == ["./scene.usda"]
+    stage = Usd.Stage.Open(str(out))
+    assert UsdGeom.GetStageUpAxis(stage) == "Y" and UsdGeom.GetStageMetersPerUnit(stage) == 0.01
+    assert layer.defaultPrim == "World"
+    assert errors_of(out) == []
+    btf = usdbtf.open_btf(f"{out}:/World/Looks/Bumps")
+    assert btf.resolution == (8, 8) and len(btf.directions) == 32
+    assert btf.record.settings["resolution"] == [8, 8]  # the command line over the schema's fallback
+
+
+def test_a_second_unchanged_bake_is_a_cache_hit_and_a_change_rebakes(scene):
+    args = ("--directions", "4x8", "--resolution", "8", "--spp", "2", "--bounces", "0", "--json")
+    first = json.loads(run_cli("bake", scene, *args).stdout)["materials"][0]
+    second = json.loads(run_cli("bake", scene, *args).stdout)["materials"][0]
+    assert not first["cached"] and second["cached"] and second["hash"] == first["hash"]
+    seed = json.loads(run_cli("bake", scene, *args, "--seed", "1").stdout)["materials"][0]
+    assert not seed["cached"] and seed["hash"] != first["hash"]
+    write_tile(scene.parent / "tiles" / "ramp.usda", slope=0.2)
+    changed = json.loads(run_cli("bake", scene, *args, "--seed", "1").stdout)["materials"][0]
+    assert not changed["cached"] and changed["hash"] != seed["hash"]
+    entries = [p.name for p in (scene.parent / "scene_btf.btf").iterdir()]
+    assert entries == [f"Bumps-{changed['hash'][:12]}"]  # stale bakes are pruned
+
+
+def test_in_place_only_when_asked(scene):
+    proc = run_cli("bake", scene, "--in-place", "--directions", "4x8", "--resolution", "8", "--spp", "2",
+                   "--bounces", "0")
+    assert proc.returncode == 0, proc.stderr
+    stage = Usd.Stage.Open(str(scene))
+    assert stage.GetPrimAtPath("/World/Looks/Bumps/BTF").HasAPI("BtfSurfaceAPI")
+    assert not (scene.parent / "scene_btf.usda").exists() and (scene.parent / "scene.btf").is_dir()
+    assert errors_of(scene) == []
+
+
+def test_source_layers_are_locked_while_baking(scene, monkeypatch):
+    import usdbtf.pipeline
+
+    seen = []
+    real = usdbtf.pipeline.bake
+
+    def spy(*args, **kwargs):
+        layer = Sdf.Layer.Find(str(scene))
+        seen.append((layer.permissionToEdit, layer.permissionToSave))
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(usdbtf.pipeline, "bake", spy)
+    from usdbtf.scenes import bake_scene
+
+    bake_scene(str(scene), overrides={"directions": grid_directions(4, 8), "resolution": (8, 8), "spp": 2,
+                                      "bounces": 0})
+    assert seen == [(False, False)]
+    layer = Sdf.Layer.Find(str(scene))
+    assert layer is None or (layer.permissionToEdit and layer.permissionToSave)
+
+
+# -- the hook ------------------------------------------------------------------------------------
+
+def test_hook_bakes_into_the_exported_stage_reports_progress_and_is_idempotent(scene):
+    exported = scene.parent / "export.usda"  # what a DCC exporter just wrote
+    exported.write_text(scene.read_text())
+    stage = Usd.Stage.Open(str(exported))
+    calls = []
+    overrides = {"directions": grid_directions(4, 8), "resolution": (8, 8), "spp": 2, "bounces": 0}
+    first = usdbtf.hook.process_stage(stage, progress=lambda f, m: calls.append((f, m)), overrides=overrides)
+    assert [r["cached"] for r in first] == [False]
+    fractions = [f for f, _ in calls]
+    assert fractions == sorted(fractions) and fractions[-1] == 1.0 and 0 <= fractions[0]
+    assert stage.GetPrimAtPath("/World/Looks/Bumps/BTF").HasAPI("BtfSurfaceAPI")
+    stage.GetRootLayer().Save()  # the exporter saves as usual
+    assert (scene.parent / "export_btf.btf").is_dir() and errors_of(exported) == []
+    assert "@./export_btf.btf/" in exported.read_text()
+    saved = sha256(exported)
+    again = usdbtf.hook.process_stage(Usd.Stage.Open(str(exported)), overrides=overrides)
+    assert [r["cached"] for r in again] == [True]
+    Usd.Stage.Open(str(exported)).GetRootLayer().Save()
+    assert sha256(exported) == saved
+
+
+def test_hook_into_a_session_layer_authors_absolute_paths(scene):
+    stage = Usd.Stage.Open(str(scene))
+    stage.SetEditTarget(stage.GetSessionLayer())
+    before = sha256(scene)
+    overrides = {"directions": grid_directions(4, 8), "resolution": (8, 8), "spp": 2, "bounces": 0}
+    usdbtf.hook.process_stage(stage, cache_dir=scene.parent / "cache", overrides=overrides)
+    shader = stage.GetPrimAtPath("/World/Looks/Bumps/BTF")
+    path = shader.GetAttribute("btf:vmf").Get().path
+    assert Path(path).is_absolute() and Path(path).is_file()
+    assert sha256(scene) == before
+
+
+def test_hook_cancel_stops_before_anything_is_written(scene):
+    stage = Usd.Stage.Open(str(scene))
+    stage.SetEditTarget(stage.GetSessionLayer())
+    token = threading.Event()
+    token.set()
+    with pytest.raises(Cancelled):
+        usdbtf.hook.process_stage(stage, cancel=token, cache_dir=scene.parent / "cache")
+    assert not stage.GetPrimAtPath("/World/Looks/Bumps/BTF")
+    assert not (scene.parent / "cache").exists() or not any((scene.parent / "cache").iterdir())
+
+
+def test_hook_cancel_during_a_bake_leaves_no_partial_cache_entry(scene):
+    stage = Usd.Stage.Open(str(scene))
+    stage.SetEditTarget(stage.GetSessionLayer())
+    token = threading.Event()
+
+    def progress(fraction, message):
+        if "shade" in message:
+            token.set()
+
+    overrides = {"directions": grid_directions(4, 8), "resolution": (8, 8), "spp": 2, "bounces": 0}
+    with pytest.raises(Cancelled):
+        usdbtf.hook.process_stage(stage, progress=progress, cancel=token, cache_dir=scene.parent / "cache",
+                                  overrides=overrides)
+    assert not stage.GetPrimAtPath("/World/Looks/Bumps/BTF")
+    assert list((scene.parent / "cache").iterdir()) == []

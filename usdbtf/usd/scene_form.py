@@ -1,0 +1,192 @@
+"""The scene form at the USD boundary: materials that carry bake settings (BtfBakeSettingsAPI),
+authoring them (`usdbtf assign`), and the layer that adds the baked BTFs to a scene.
+
+The orchestration (what to bake, the cache) is usdbtf.scenes; this module only reads and writes USD.
+"""
+
+from __future__ import annotations
+
+import os
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Iterator
+
+from pxr import Gf, Sdf, Tf, Usd, UsdGeom, UsdShade, UsdUtils
+
+from ..errors import InputError
+from ..record import BakeRecord
+from .bake_layer import author_btf_material, export_atomically
+from .diagnostics import tf_message, usd_diagnostics
+from .read import open_stage, read_tile
+from .schema import BAKE_API
+
+# BakeSettings / CompressSettings field <- btf:bake: attribute
+SETTING_ATTRIBUTES = {"directionGrid": "direction_grid", "resolution": "resolution", "spp": "spp",
+                      "bounces": "bounces", "gi": "gi", "links": "links", "networkPoints": "network_points",
+                      "alphaRays": "alpha_rays", "shadows": "shadows", "seed": "seed", "beta": "beta",
+                      "maxRmse": "max_rmse"}
+
+
+@dataclass
+class Assignment:
+    """One material to bake: its tile and the settings authored on it."""
+
+    material: str  # prim path in the scene
+    tile: str  # the tile stage, resolved
+    tile_prim: str | None  # None: the tile stage's default prim
+    tile_size: tuple[float, float]  # one repeat on the scene's surfaces, scene units; (0, 0): the tile's own
+    authored: dict = field(default_factory=dict)  # setting field -> value, only those authored
+
+    def check_tile(self) -> None:
+        """InputError unless the tile stage reads as a bakeable tile."""
+        read_tile(self.tile, self.tile_prim)
+
+
+def has_bake_settings(prim: Usd.Prim) -> bool:
+    return BAKE_API in prim.GetAppliedSchemas() or prim.HasAPI(BAKE_API)
+
+
+def find_assignments(stage: Usd.Stage) -> list[Assignment]:
+    return [read_assignment(p) for p in stage.Traverse() if p.IsA(UsdShade.Material) and has_bake_settings(p)]
+
+
+def read_assignment(prim: Usd.Prim) -> Assignment:
+    def authored(name):
+        a = prim.GetAttribute(f"btf:bake:{name}")
+        return a.Get() if a and a.HasAuthoredValue() else None
+
+    tile = authored("tile")
+    if tile is None or not tile.path:
+        raise InputError(f"material {prim.GetPath()} has bake settings but no btf:bake:tile")
+    if not tile.resolvedPath:
+        raise InputError(f"material {prim.GetPath()}: tile stage {tile.path} not found")
+    values = {}
+    for name, key in SETTING_ATTRIBUTES.items():
+        v = authored(name)
+        if v is not None:
+            values[key] = tuple(int(x) for x in v) if isinstance(v, Gf.Vec2i) else v
+    size = authored("tileSize")
+    return Assignment(str(prim.GetPath()), tile.resolvedPath, authored("tilePrim") or None,
+                      tuple(float(x) for x in size) if size is not None else (0.0, 0.0), values)
+
+
+def open_scene(path: str) -> Usd.Stage:
+    with usd_diagnostics():
+        return open_stage(path)
+
+
+def is_scene(stage: Usd.Stage) -> bool:
+    """A stage is a scene (not a bare tile) when some material carries bake settings."""
+    return any(p.IsA(UsdShade.Material) and has_bake_settings(p) for p in stage.Traverse())
+
+
+def tile_dependencies(tile: str) -> list[str]:
+    """Every file the tile stage reads (its layers and textures), resolved, sorted."""
+    with usd_diagnostics():
+        layers, assets, _unresolved = UsdUtils.ComputeAllDependencies(Sdf.AssetPath(tile))
+    return sorted({layer.realPath for layer in layers if layer.realPath} | {str(a) for a in assets})
+
+
+@contextmanager
+def locked(stage: Usd.Stage) -> Iterator[None]:
+    """The stage's layers cannot be edited or saved in the block (the bake only reads them)."""
+    layers = [layer for layer in stage.GetUsedLayers() if not layer.anonymous]
+    before = [(layer.permissionToEdit, layer.permissionToSave) for layer in layers]
+    for layer in layers:
+        layer.SetPermissionToEdit(False)
+        layer.SetPermissionToSave(False)
+    try:
+        yield
+    finally:
+        for layer, (edit, save) in zip(layers, before):
+            layer.SetPermissionToEdit(edit)
+            layer.SetPermissionToSave(save)
+
+
+def layer_folder(stage: Usd.Stage) -> Path | None:
+    """The folder of the stage's edit target layer, None for an anonymous layer."""
+    real = stage.GetEditTarget().GetLayer().realPath
+    return Path(real).parent if real else None
+
+
+def author_results(stage: Usd.Stage, results: list[tuple[str, BakeRecord]]) -> None:
+    """Author each (material path, record with names relative to the edit target's folder)."""
+    for material, record in results:
+        author_btf_material(stage, material, record, "")
+
+
+def write_scene_layer(out: Path, source: Path, results: list[tuple[str, BakeRecord]]) -> None:
+    """A new layer beside the source that sublayers it (and copies its upAxis, metersPerUnit and
+    defaultPrim, which a new layer would otherwise read as Y-up centimetres) and adds the BTFs."""
+    with usd_diagnostics():
+        src_stage = open_stage(str(source))
+        layer = Sdf.Layer.CreateAnonymous(out.suffix)
+        layer.subLayerPaths.append(str(source.resolve()))  # composes while authoring; relative below
+        stage = Usd.Stage.Open(layer)
+        UsdGeom.SetStageUpAxis(stage, UsdGeom.GetStageUpAxis(src_stage))
+        UsdGeom.SetStageMetersPerUnit(stage, UsdGeom.GetStageMetersPerUnit(src_stage))
+        if src_stage.GetRootLayer().defaultPrim:
+            layer.defaultPrim = src_stage.GetRootLayer().defaultPrim
+        author_results(stage, results)
+        rel = Path(os.path.relpath(source.resolve(), out.resolve().parent)).as_posix()
+        layer.subLayerPaths[0] = rel if rel.startswith("../") else f"./{rel}"
+    export_atomically(layer, out)
+
+
+def _edit_layer(path: Path, edit) -> None:
+    """Apply edit(stage) to the root layer of the stage at path and write it back atomically; on
+    failure the file and the in-memory layer stay as they were."""
+    with usd_diagnostics():
+        try:
+            layer = Sdf.Layer.FindOrOpen(str(path))
+        except Tf.ErrorException as exc:
+            raise InputError(f"cannot read {path}: {tf_message(exc)}") from None
+        if layer is None:
+            raise InputError(f"cannot read {path}: not a USD layer")
+    try:
+        with usd_diagnostics():
+            stage = Usd.Stage.Open(layer)
+            stage.SetEditTarget(stage.GetRootLayer())
+            edit(stage)
+        export_atomically(layer, path)
+    finally:
+        with usd_diagnostics():
+            layer.Reload(True)  # drops unsaved edits on failure; re-reads the new file on success
+
+
+def write_in_place(source: Path, results: list[tuple[str, BakeRecord]]) -> None:
+    """--in-place: author the BTFs into the source's root layer itself."""
+    _edit_layer(source, lambda stage: author_results(stage, results))
+
+
+def assign(scene_path: str, material_path: str, tile_path: str, tile_size: tuple[float, float] | None = None) -> None:
+    """Give the material at material_path (defined if absent) bake settings for tile_path: applies
+    BtfBakeSettingsAPI and authors btf:bake:tile (relative to the scene) and btf:bake:tileSize in
+    the scene's root layer, which is rewritten atomically. The user asked for this edit."""
+    scene = Path(scene_path)
+    if not scene.is_file():
+        raise InputError(f"no such file: {scene_path}")
+    tile = Path(tile_path)
+    if not tile.is_file():
+        raise InputError(f"no such file: {tile_path}")
+    if not Sdf.Path.IsValidPathString(material_path) or not Sdf.Path(material_path).IsAbsolutePath():
+        raise InputError(f"not an absolute prim path: {material_path}")
+    if tile_size is not None and not all(s > 0 for s in tile_size):
+        raise InputError(f"--tile-size must be positive, got {tile_size[0]:g} {tile_size[1]:g}")
+    rel = Path(os.path.relpath(tile.resolve(), scene.resolve().parent)).as_posix()
+
+    def edit(stage: Usd.Stage) -> None:
+        prim = stage.GetPrimAtPath(material_path)
+        if prim and not prim.IsA(UsdShade.Material):
+            raise InputError(f"{scene_path}: {material_path} is a {prim.GetTypeName() or 'typeless prim'}, "
+                             f"not a Material")
+        p = (UsdShade.Material(prim) if prim else UsdShade.Material.Define(stage, material_path)).GetPrim()
+        p.ApplyAPI(BAKE_API)
+        p.CreateAttribute("btf:bake:tile", Sdf.ValueTypeNames.Asset, False, Sdf.VariabilityUniform).Set(
+            Sdf.AssetPath(rel if rel.startswith("../") else f"./{rel}"))
+        if tile_size is not None:
+            p.CreateAttribute("btf:bake:tileSize", Sdf.ValueTypeNames.Float2, False, Sdf.VariabilityUniform).Set(
+                Gf.Vec2f(*tile_size))
+
+    _edit_layer(scene, edit)

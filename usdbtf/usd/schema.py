@@ -1,0 +1,53 @@
+"""usdbtf's codeless USD schemas (schemas/): names, and their registration with USD.
+
+USD builds its schema and validation registries once, from the plugins known at that moment, so
+usdbtf registers its plugin when it is imported (usdbtf/__init__.py). A host that built its
+registries first (or that never imports usdbtf, like a DCC's USD viewer) finds the plugin through
+PXR_PLUGINPATH_NAME: `usdbtf env` prints the line.
+"""
+
+from __future__ import annotations
+
+import logging
+from importlib import resources
+from pathlib import Path
+
+log = logging.getLogger("usdbtf")
+
+PLUGIN_NAME = "usdBtf"
+LIBRARY_PREFIX = "UsdBtf"
+BAKE_API = "BtfBakeSettingsAPI"  # on a Material: the tile and bake settings
+SURFACE_API = "BtfSurfaceAPI"  # on the Shader of outputs:usdbtf:surface: the baked BTF
+RENDER_CONTEXT = "usdbtf"  # the material output outputs:usdbtf:surface
+SCHEMA_VERSION = 1
+
+_registered = False
+
+
+def schema_dir() -> Path:
+    """The folder holding plugInfo.json: usdbtf/schemas when installed, schemas/ in a checkout."""
+    return Path(str(resources.files("usdbtf.schemas")))
+
+
+def env_line() -> str:
+    """The environment setting that lets any USD host find the schema."""
+    return f"PXR_PLUGINPATH_NAME={schema_dir()}"
+
+
+def register() -> None:
+    """Register the plugin (schemas and validator metadata) and usdbtf's validators. Idempotent."""
+    global _registered
+    if _registered:
+        return
+    _registered = True
+    if not (schema_dir() / "plugInfo.json").is_file():  # only while schema_gen makes it the first time
+        return
+    from pxr import Plug, Usd
+
+    Plug.Registry().RegisterPlugins(str(schema_dir()))
+    if Usd.SchemaRegistry().FindAppliedAPIPrimDefinition(SURFACE_API) is None:
+        log.warning("USD built its schema registry before usdbtf was imported, so the BTF schemas are "
+                    "unknown in this process (the data still reads); set %s", env_line())
+    from .validators import register_validators
+
+    register_validators()

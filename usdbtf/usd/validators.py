@@ -1,0 +1,123 @@
+"""usdbtf's UsdValidation validators, declared in schemas/plugInfo.json (generated from VALIDATORS)
+and implemented here; `usdbtf validate` runs them with every validator USD has."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from pxr import Usd, UsdValidation
+
+from ..errors import UsdbtfError
+from .schema import PLUGIN_NAME
+
+
+@dataclass(frozen=True)
+class ValidatorInfo:
+    doc: str
+    schema_types: tuple[str, ...]
+
+
+VALIDATORS = {
+    "BtfTexturesValidator": ValidatorInfo(
+        "A baked BTF's textures exist and read, and agree with its directions, resolution and the "
+        "components per factor slot (its ranks): coefficient channels, basis sizes, VMF atlas.",
+        ("UsdBtfSurfaceAPI",)),
+    "BtfBakeSettingsValidator": ValidatorInfo(
+        "A material's bake settings are in range and its meso-geometry tile stage opens and holds "
+        "a bakeable tile (meshes, finite points, valid indices).",
+        ("UsdBtfBakeSettingsAPI",)),
+}
+
+
+def _error(prim: Usd.Prim, name: str, message: str) -> UsdValidation.ValidationError:
+    site = UsdValidation.ValidationErrorSite(prim.GetStage(), prim.GetPath())
+    return UsdValidation.ValidationError(name, UsdValidation.ValidationErrorType.Error, [site], message)
+
+
+def texture_problems(prim: Usd.Prim) -> list[tuple[str, str]]:
+    """(error name, message) for each problem of the BTF on prim (a BtfSurfaceAPI shader)."""
+    from ..textures import image_shape, vmf_columns  # noqa: F401 - image I/O only when validating
+    from .bake_layer import read_btf_prim
+
+    layer = prim.GetStage().GetRootLayer().realPath or "stage"
+    try:
+        rec = read_btf_prim(prim, layer)
+    except UsdbtfError as exc:
+        return [("NotABtf", str(exc))]
+    problems: list[tuple[str, str]] = []
+    shapes = {}
+    tex = rec.textures
+    files = {"btf:vmf": rec.vmf, "btf:albedo": rec.albedo}
+    if tex is not None:
+        files.update({"btf:viewBasis": tex.view_basis, "btf:lightBasis": tex.light_basis})
+        files.update({f"btf:viewCoefficients[{k}]": f for k, f in enumerate(tex.view_coeffs)})
+        files.update({f"btf:lightCoefficients[{k}]": f for k, f in enumerate(tex.light_coeffs)})
+    for attr, path in files.items():
+        if not path:
+            continue
+        if not Path(path).is_file():
+            problems.append(("MissingTexture", f"{prim.GetPath()}.{attr}: texture {path} does not exist"))
+            continue
+        try:
+            shapes[attr] = image_shape(Path(path))
+        except UsdbtfError as exc:
+            problems.append(("UnreadableTexture", f"{prim.GetPath()}.{attr}: {exc}"))
+    w, h = rec.resolution
+    d = len(rec.directions)
+    for attr in ("btf:albedo",) + tuple(a for a in shapes if "Coefficients" in a):
+        if attr in shapes and shapes[attr][:2] != (h, w):
+            problems.append(("BadTextureShape", f"{prim.GetPath()}.{attr} is {shapes[attr][1]}x{shapes[attr][0]}, "
+                                                f"but btf:resolution is {w}x{h}"))
+    if "btf:vmf" in shapes:
+        cols = rec.vmf_columns
+        want = (-(-d // cols) * h, cols * w)
+        if shapes["btf:vmf"][:2] != want:
+            problems.append(("BadTextureShape", f"{prim.GetPath()}.btf:vmf atlas is {shapes['btf:vmf'][1]}x"
+                                                f"{shapes['btf:vmf'][0]}, expected {want[1]}x{want[0]}"))
+    if tex is not None:
+        for side in ("view", "light"):
+            counts = getattr(tex, f"{side}_components")
+            coeffs = [a for a in shapes if a.startswith(f"btf:{side}Coefficients")]
+            if len(coeffs) == len(getattr(tex, f"{side}_coeffs")):
+                channels = sum(shapes[a][2] for a in coeffs)
+                if channels != sum(counts):
+                    problems.append(("RanksInconsistent", f"{prim.GetPath()}: btf:{side}Components sum to "
+                                     f"{sum(counts)} coefficients, but the {side} coefficient textures hold {channels}"))
+            basis = f"btf:{side}Basis"
+            want = (max(counts, default=0), d, 1 if side == "view" else 3)
+            if basis in shapes and shapes[basis] != want:
+                problems.append(("RanksInconsistent", f"{prim.GetPath()}.{basis} is {shapes[basis][1]}x"
+                                 f"{shapes[basis][0]} with {shapes[basis][2]} channels, expected {want[1]}x{want[0]} "
+                                 f"with {want[2]} for {d} directions and btf:{side}Components {list(counts)}"))
+    return problems
+
+
+def settings_problems(prim: Usd.Prim) -> list[tuple[str, str]]:
+    """(error name, message) for each problem of a material's bake settings and tile."""
+    from .scene_form import read_assignment
+
+    try:
+        assignment = read_assignment(prim)
+        assignment.check_tile()
+    except UsdbtfError as exc:
+        return [("BadMesoGeometry", f"{prim.GetPath()}: {exc}")]
+    return []
+
+
+def _prim_validator(problems):
+    def validate(prim, time_range=None):
+        return [_error(prim, name, message) for name, message in problems(prim)]
+
+    return validate
+
+
+def register_validators() -> None:
+    registry = UsdValidation.ValidationRegistry()
+    for name, problems in (("BtfTexturesValidator", texture_problems), ("BtfBakeSettingsValidator", settings_problems)):
+        full = f"{PLUGIN_NAME}:{name}"
+        if not registry.HasValidator(full):
+            registry.RegisterPluginPrimValidator(full, _prim_validator(problems))
+
+
+__all__ = ["VALIDATORS", "register_validators", "texture_problems", "settings_problems"]
