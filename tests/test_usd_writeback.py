@@ -184,6 +184,24 @@ def test_preview_fallback_is_a_preview_surface_with_the_mean_albedo(tile_bake):
     np.testing.assert_allclose(mean / mean[0], [1, 0.4 / 0.7, 0.2 / 0.7], rtol=0.02)
 
 
+def test_tile_textures_are_oriented_like_usd_uv_textures(tmp_path):
+    """st = (0, 0) is the bottom-left of a UsdUVTexture image: the half of the tile at low v (red
+    here) must be the bottom half of the albedo file, and of every tile-space texture."""
+    red, blue = (0.8, 0.05, 0.05), (0.05, 0.05, 0.8)
+    tile = tmp_path / "halves.usda"
+    write_tile_stage(tile, TileSpec([grid_mesh("Low", 2, 1, size=(1.0, 0.5), display_color=red),
+                                     grid_mesh("High", 2, 1, origin=(0.0, 0.5), size=(1.0, 0.5), display_color=blue)],
+                                    name="Halves"))
+    summary = usdbtf.bake(str(tile), tmp_path / "halves_btf.usda", TINY)
+    btf = usdbtf.open_btf(summary["output"])
+    top_rows = oiio.ImageBuf(btf.record.albedo).get_pixels(oiio.FLOAT)[:4].reshape(-1, 3).mean(0)
+    assert top_rows[2] > 5 * top_rows[0]  # the top of the image is high v: blue
+    img = btf.image(0, 0)
+    assert img[:4, :, 0].mean() > 5 * img[:4, :, 2].mean()  # BTF rows iv < H/2: red
+    vmf_file = oiio.ImageBuf(btf.record.vmf).get_pixels(oiio.FLOAT)[:, :, 0]
+    np.testing.assert_array_equal(vmf_file[-8:, :8], btf.vmf(0)[::-1])  # direction 0: bottom-left cell
+
+
 def test_decoded_from_textures_equals_the_compressed_arrays(tile_bake, tmp_path):
     btf = usdbtf.open_btf(tile_bake[3]["output"])
     img = btf.image(3, 5)
@@ -430,3 +448,53 @@ def test_hook_cancel_during_a_bake_leaves_no_partial_cache_entry(scene):
                                   overrides=overrides)
     assert not stage.GetPrimAtPath("/World/Looks/Bumps/BTF")
     assert list((scene.parent / "cache").iterdir()) == []
+
+
+# -- bad input to the new commands -----------------------------------------------------------------
+
+def _set_spp_zero(scene):
+    stage = Usd.Stage.Open(str(scene))
+    stage.GetPrimAtPath("/World/Looks/Bumps").CreateAttribute("btf:bake:spp", Sdf.ValueTypeNames.Int).Set(0)
+    stage.GetRootLayer().Save()
+
+
+def _point_at_missing_tile(scene):
+    (scene.parent / "tiles" / "ramp.usda").unlink()
+
+
+BAD_COMMANDS = {
+    # name: (arguments with {scene} and {tile}, prepare(scene) or None, exit code, words of the error line)
+    "assign-missing-scene": (["assign", "{dir}/nope.usda", "/World/Looks/Bumps", "{tile}"], None, 1, ["no such file"]),
+    "assign-missing-tile": (["assign", "{scene}", "/World/Looks/Bumps", "{dir}/nope.usda"], None, 1, ["no such file"]),
+    "assign-not-a-material": (["assign", "{scene}", "/World/Wall", "{tile}"], None, 1, ["not a Material"]),
+    "assign-relative-path": (["assign", "{scene}", "Looks/Bumps", "{tile}"], None, 1, ["absolute prim path"]),
+    "assign-zero-tile-size": (["assign", "{scene}", "/World/Looks/Bumps", "{tile}", "--tile-size", "0", "3"], None, 2,
+                              ["--tile-size"]),
+    "validate-missing": (["validate", "{dir}/nope.usda"], None, 1, ["no such file"]),
+    "package-not-usdz": (["package", "{scene}", "-o", "{dir}/out.zip"], None, 2, [".usdz"]),
+    "package-missing": (["package", "{dir}/nope.usda", "-o", "{dir}/out.usdz"], None, 1, ["no such file"]),
+    "bake-tile-in-place": (["bake", "{tile}", "--in-place"], None, 2, ["--in-place"]),
+    "bake-scene-missing-tile": (["bake", "{scene}"], _point_at_missing_tile, 1, ["/World/Looks/Bumps", "not found"]),
+    "bake-scene-bad-setting": (["bake", "{scene}", "--directions", "4x8"], _set_spp_zero, 1,
+                               ["/World/Looks/Bumps", "spp"]),
+}
+
+
+@pytest.mark.parametrize("name", list(BAD_COMMANDS))
+def test_bad_input_to_the_scene_commands_fails_cleanly(scene, name):
+    args, prepare, code, needles = BAD_COMMANDS[name]
+    tile = scene.parent / "tiles" / "ramp.usda"
+    if prepare is not None:
+        prepare(scene)
+    before = {p: sha256(p) for p in scene.parent.rglob("*") if p.is_file()}
+    proc = run_cli(*[a.format(scene=scene, tile=tile, dir=scene.parent) for a in args])
+    lines = [line for line in proc.stderr.splitlines() if line.strip()]
+    assert proc.returncode == code and len(lines) == 1 and lines[0].startswith("usdbtf: error:"), proc.stderr
+    assert "internal error" not in lines[0] and all(n in lines[0] for n in needles), lines[0]
+    assert {p: sha256(p) for p in scene.parent.rglob("*") if p.is_file()} == before
+
+
+@pytest.mark.parametrize("command", ["assign", "validate", "package", "env"])
+def test_new_commands_have_help(command):
+    proc = run_cli(command, "--help")
+    assert proc.returncode == 0 and "usage:" in proc.stdout

@@ -2,7 +2,12 @@
 
 Each array of the compressed form (usdbtf.compress.format) and the VMF becomes tiled, zip-compressed,
 MIP-mapped EXR files of at most 4 channels; docs/FORMAT.md specifies the layout. Readers use MIP
-level 0, which holds the data exactly as the compressor left it:
+level 0, which holds the data exactly as the compressor left it.
+
+Tile-space textures (coefficients, albedo, VMF) follow UsdUVTexture's orientation, t = 0 at the
+bottom row of the image, so texel (iu, iv) is at st = ((iu + 1/2) / W, (iv + 1/2) / H) and any
+renderer can sample them with the surface's st: arrays indexed [iv, iu] are flipped upside down
+into the file. Pixel formats:
 
 - coefficient maps: half (the compressor already rounded them to float16, so nothing is lost), or
   float when the compressor kept float32;
@@ -98,20 +103,25 @@ def image_shape(path: Path) -> tuple[int, int, int]:
     return spec.height, spec.width, spec.nchannels
 
 
+def flip_rows(a: np.ndarray) -> np.ndarray:
+    """[iv, ...] arrays <-> image rows counted from the top (the flip is its own inverse)."""
+    return a[::-1]
+
+
 def _write_channels(folder: Path, stem: str, maps: np.ndarray) -> list[str]:
     """(H, W, N) maps -> files stem_0.exr, stem_1.exr ... of at most 4 channels each."""
     names = []
     half = maps.dtype == np.float16
     for k, start in enumerate(range(0, maps.shape[2], MAX_CHANNELS)):
         name = f"{stem}_{k}.exr"
-        write_exr(folder / name, maps[:, :, start:start + MAX_CHANNELS], half=half, periodic=True)
+        write_exr(folder / name, flip_rows(maps[:, :, start:start + MAX_CHANNELS]), half=half, periodic=True)
         names.append(name)
     return names
 
 
 def _read_channels(folder: Path, names: list[str], shape: tuple[int, int]) -> np.ndarray:
     h, w = shape
-    parts = [read_exr(folder / n) for n in names]
+    parts = [flip_rows(read_exr(folder / n)) for n in names]
     for n, p in zip(names, parts):
         if p.shape[:2] != (h, w):
             raise InputError(f"{folder / n} is {p.shape[1]}x{p.shape[0]}, expected the BTF's {w}x{h} texels")
@@ -156,20 +166,21 @@ def vmf_columns(directions: int, grid: tuple[int, int] | None) -> int:
 
 
 def write_vmf(path: Path, vmf: np.ndarray, columns: int) -> None:
-    """(D, H, W) VMF -> one atlas image, direction d in cell (d // columns, d % columns)."""
+    """(D, H, W) VMF -> one atlas image: direction d in cell row d // columns (counted from the
+    bottom, like t), column d % columns; unused cells are +inf."""
     d, h, w = vmf.shape
     rows = -(-d // columns)
     atlas = np.full((rows * h, columns * w), np.inf, np.float32)
     for k in range(d):
         r, c = divmod(k, columns)
         atlas[r * h:(r + 1) * h, c * w:(c + 1) * w] = vmf[k]
-    write_exr(path, atlas, half=False, periodic=False)
+    write_exr(path, flip_rows(atlas), half=False, periodic=False)
 
 
 def read_vmf(path: Path, directions: int, shape: tuple[int, int], columns: int) -> np.ndarray:
     """The (D, H, W) VMF from its atlas."""
     h, w = shape
-    atlas = read_exr(path)[:, :, 0]
+    atlas = flip_rows(read_exr(path)[:, :, 0])
     rows = -(-directions // columns)
     if atlas.shape != (rows * h, columns * w):
         raise InputError(f"{path}: VMF atlas is {atlas.shape[1]}x{atlas.shape[0]}, expected "
@@ -179,4 +190,5 @@ def read_vmf(path: Path, directions: int, shape: tuple[int, int], columns: int) 
 
 
 def write_albedo(path: Path, albedo: np.ndarray) -> None:
-    write_exr(path, albedo, half=True, periodic=True)
+    """(H, W, 3) [iv, iu] mean albedo, for UsdUVTexture."""
+    write_exr(path, flip_rows(albedo), half=True, periodic=True)

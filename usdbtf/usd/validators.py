@@ -37,7 +37,7 @@ def _error(prim: Usd.Prim, name: str, message: str) -> UsdValidation.ValidationE
 
 def texture_problems(prim: Usd.Prim) -> list[tuple[str, str]]:
     """(error name, message) for each problem of the BTF on prim (a BtfSurfaceAPI shader)."""
-    from ..textures import image_shape, vmf_columns  # noqa: F401 - image I/O only when validating
+    from ..textures import image_shape  # image I/O only when validating
     from .bake_layer import read_btf_prim
 
     layer = prim.GetStage().GetRootLayer().realPath or "stage"
