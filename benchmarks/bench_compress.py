@@ -102,10 +102,14 @@ def big_row(folder: Path) -> dict:
     if not (big / "manifest.json").exists():
         make_big_store(folder / f"{layer.stem}.btf" / "raw", big)
     make_seconds = time.perf_counter() - t
+    # compressed, then published as a bake publishes it (EXR textures): the ratio counts those
     code = ("import json, sys; from pathlib import Path; from usdbtf.compress import compress_store; "
-            "r = compress_store(Path(sys.argv[1]), Path(sys.argv[2])); print(json.dumps(r))")
+            "from usdbtf.pipeline import publish_compressed; out = Path(sys.argv[2]); "
+            "r = compress_store(Path(sys.argv[1]), out / 'arrays'); "
+            "publish_compressed(out / 'arrays', out / 'textures', r); print(json.dumps(r))")
     out = folder / "big_compressed"
     shutil.rmtree(out, ignore_errors=True)
+    out.mkdir()
     t = time.perf_counter()
     run = subprocess.run([sys.executable, "-c", code, str(big), str(out)], capture_output=True, text=True)
     wall = time.perf_counter() - t

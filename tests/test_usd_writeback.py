@@ -212,6 +212,41 @@ def test_decoded_from_textures_equals_the_compressed_arrays(tile_bake, tmp_path)
     assert np.isinf(btf.vmf(0)).sum() == 0 and btf.vmf(0).shape == (8, 8)
 
 
+def test_docs_format_md_alone_decodes_the_stage(tile_bake):
+    """A third party's decoder, written from docs/FORMAT.md with plain pxr and OpenImageIO only,
+    gives what usdbtf's reader gives."""
+    stage = Usd.Stage.Open(tile_bake[3]["output"])
+    mat = UsdShade.Material(stage.GetDefaultPrim())
+    shader = mat.GetSurfaceOutput("usdbtf").GetConnectedSources()[0][0].source.GetPrim()
+    get = lambda name: shader.GetAttribute(f"btf:{name}").Get()  # noqa: E731
+    assert get("formatVersion") == 1 and get("encoding") == "nmf-pca"
+    w, h = get("resolution")
+    d = len(get("directions"))
+
+    def pixels(asset):  # level 0, rows top first
+        return oiio.ImageBuf(asset.resolvedPath).get_pixels(oiio.FLOAT)
+
+    def coefficients(assets):  # channels file after file, rows bottom first
+        return np.concatenate([pixels(a)[::-1] for a in assets], axis=2)
+
+    vc, lc = coefficients(get("viewCoefficients")), coefficients(get("lightCoefficients"))
+    bv, bl = pixels(get("viewBasis"))[:, :, 0], pixels(get("lightBasis"))  # (P, D), (Q, D, 3)
+    P, Q = list(get("viewComponents")), list(get("lightComponents"))
+    ours = usdbtf.open_btf(tile_bake[3]["output"])
+    for o, i in [(0, 0), (5, 17), (31, 2)]:
+        out = np.zeros((h, w, 3))
+        for j in range(len(P)):
+            f = np.maximum(vc[:, :, sum(P[:j]):sum(P[:j + 1])] @ bv[:P[j], o], 0)
+            g = np.maximum(np.einsum("hwq,qc->hwc", lc[:, :, sum(Q[:j]):sum(Q[:j + 1])], bl[:Q[j], i]), 0)
+            out += f[:, :, None] * g
+        np.testing.assert_allclose(out, ours.image(o, i), rtol=1e-5, atol=1e-6)
+    cols = get("vmfColumns")
+    atlas = pixels(get("vmf"))[::-1, :, 0]  # rows bottom first
+    for k in (0, 9, 31):
+        r, c = divmod(k, cols)
+        np.testing.assert_array_equal(atlas[r * h:(r + 1) * h, c * w:(c + 1) * w], ours.vmf(k))
+
+
 def test_plain_usd_without_the_plugin_keeps_the_data(tile_bake):
     code = ("import sys; from pxr import Usd; s = Usd.Stage.Open(sys.argv[1]); "
             "p = s.GetPrimAtPath(s.GetDefaultPrim().GetPath().AppendChild('BTF')); "
