@@ -127,7 +127,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     c = sub.add_parser("compress", help="compress (again) a bake that kept its raw BTF",
                        description="Compress the raw BTF of the bake OUT.usda (baked with --keep-raw) into "
-                                   "OUT.btf/compressed/ and record it in OUT.usda; the raw BTF is kept. With "
+                                   "OUT.btf/textures/ and record it in OUT.usda; the raw BTF is kept. With "
                                    "--rate-distortion, sweep beta instead and plot RMSE against ratio (the "
                                    "bake is left as it is).")
     c.add_argument("bake", metavar="OUT", help="a bake layer, or OUT.usda:/Material/Path")

@@ -12,22 +12,28 @@ def srgb_to_linear(c: np.ndarray) -> np.ndarray:
     return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
 
 
-def read_texture(path: str, *, color_space: str = "auto", is_color: bool = True) -> np.ndarray:
-    """(h, w, c) float32 image with linear values. 'auto' treats 8-bit colour images as sRGB."""
-    inp = oiio.ImageInput.open(path)
+def read_pixels(path, what: str = "image") -> tuple[np.ndarray, oiio.TypeDesc]:
+    """(h, w, c) float32 pixels of an image file's first subimage at MIP level 0, and the pixel
+    format the file stores. An unreadable file is an InputError naming `what` and the path."""
+    inp = oiio.ImageInput.open(str(path))
     if inp is None:
-        raise InputError(f"cannot read texture {path}: {oiio.geterror() or 'unknown format'}")
+        raise InputError(f"cannot read {what} {path}: {oiio.geterror() or 'unknown format'}")
     try:
         spec = inp.spec()
         pixels = inp.read_image(0, 0, 0, spec.nchannels, "float")
     finally:
         inp.close()
     if pixels is None:
-        raise InputError(f"cannot read texture {path}: {oiio.geterror()}")
-    img = np.asarray(pixels, np.float32).reshape(spec.height, spec.width, spec.nchannels)
+        raise InputError(f"cannot read {what} {path}: {oiio.geterror()}")
+    return np.asarray(pixels, np.float32).reshape(spec.height, spec.width, spec.nchannels), spec.format
+
+
+def read_texture(path: str, *, color_space: str = "auto", is_color: bool = True) -> np.ndarray:
+    """(h, w, c) float32 image with linear values. 'auto' treats 8-bit colour images as sRGB."""
+    img, stored = read_pixels(path, "texture")
     if not np.all(np.isfinite(img)):
         raise InputError(f"texture {path} contains NaN or infinite values")
-    srgb = color_space == "sRGB" or (color_space == "auto" and is_color and spec.format == oiio.UINT8)
+    srgb = color_space == "sRGB" or (color_space == "auto" and is_color and stored == oiio.UINT8)
     if srgb:
         img[..., :3] = srgb_to_linear(img[..., :3])
     return img

@@ -81,7 +81,7 @@ def bake_cached(tile: str, tile_prim: str | None, settings: BakeSettings, compre
     if layer.is_file():
         try:
             record = read_bake_layer(str(layer))
-            if record.bake_hash == key:
+            if record.bake_hash == key and (record.raw_store or not settings.keep_raw):
                 return record, True
         except UsdbtfError:
             pass  # a damaged entry is baked again

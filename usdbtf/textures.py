@@ -26,6 +26,7 @@ import numpy as np
 import OpenImageIO as oiio
 
 from .errors import InputError, UsdbtfError
+from .images import read_pixels
 
 TILE = 64
 MAX_CHANNELS = 4
@@ -80,17 +81,7 @@ def write_exr(path: Path, pixels: np.ndarray, *, half: bool, periodic: bool) -> 
 
 def read_exr(path: Path) -> np.ndarray:
     """(h, w, c) float32 pixels of MIP level 0."""
-    inp = oiio.ImageInput.open(str(path))
-    if inp is None:
-        raise InputError(f"cannot read {path}: {oiio.geterror() or 'not an image'}")
-    try:
-        spec = inp.spec()
-        pixels = inp.read_image(0, 0, 0, spec.nchannels, "float")
-    finally:
-        inp.close()
-    if pixels is None:
-        raise InputError(f"cannot read {path}: {oiio.geterror()}")
-    return np.asarray(pixels, np.float32).reshape(spec.height, spec.width, spec.nchannels)
+    return read_pixels(path, "texture")[0]
 
 
 def image_shape(path: Path) -> tuple[int, int, int]:
