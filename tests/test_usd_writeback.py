@@ -300,6 +300,19 @@ def test_validate_reports_a_deleted_texture_by_name(tile_bake, tmp_path):
     assert "light_coeffs_0.exr" in bad.stdout and "MissingTexture" in bad.stdout
 
 
+def test_validators_work_when_usd_built_its_registries_before_usdbtf_was_imported(tile_bake, tmp_path):
+    import shutil
+
+    copy = tmp_path / "copy"
+    shutil.copytree(tile_bake[0], copy)
+    (copy / "tiny_btf.btf" / "vmf.exr").unlink()
+    code = ("import sys; from pxr import Usd, UsdValidation; UsdValidation.ValidationRegistry().GetOrLoadAllValidators(); "
+            "Usd.SchemaRegistry(); import usdbtf; from usdbtf.usd.checks import validate; "
+            "print([f.identifier for f in validate(sys.argv[1])])")
+    out = subprocess.run([sys.executable, "-c", code, str(copy / "tiny_btf.usda")], capture_output=True, text=True)
+    assert "usdBtf:BtfTexturesValidator.MissingTexture" in out.stdout, out.stdout + out.stderr
+
+
 def test_validate_reports_ranks_inconsistent_with_the_textures(tile_bake, tmp_path):
     import shutil
 

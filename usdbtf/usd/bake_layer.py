@@ -29,7 +29,7 @@ from ..errors import InputError
 from ..record import BAKE_FORMAT_VERSION, BakeRecord
 from ..textures import TextureSet
 from .diagnostics import tf_message, usd_diagnostics
-from .schema import RENDER_CONTEXT, SURFACE_API
+from .schema import RENDER_CONTEXT, SURFACE_API, has_applied_schema
 
 log = logging.getLogger("usdbtf")
 
@@ -166,7 +166,7 @@ def read_bake_layer(path: str, prim_path: str | None = None) -> BakeRecord:
 def btf_shader(prim: Usd.Prim) -> Usd.Prim | None:
     """The BTF shader of a material (the source of outputs:usdbtf:surface), or the prim itself if
     it is one; None otherwise."""
-    if prim.HasAPI(SURFACE_API) or "BtfSurfaceAPI" in prim.GetAppliedSchemas():
+    if has_applied_schema(prim, SURFACE_API):
         return prim
     if not prim.IsA(UsdShade.Material):
         return None

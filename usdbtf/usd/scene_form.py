@@ -19,7 +19,7 @@ from ..record import BakeRecord
 from .bake_layer import author_btf_material, export_atomically
 from .diagnostics import tf_message, usd_diagnostics
 from .read import open_stage, read_tile
-from .schema import BAKE_API
+from .schema import BAKE_API, has_applied_schema
 
 # BakeSettings / CompressSettings field <- btf:bake: attribute
 SETTING_ATTRIBUTES = {"directionGrid": "direction_grid", "resolution": "resolution", "spp": "spp",
@@ -43,12 +43,8 @@ class Assignment:
         read_tile(self.tile, self.tile_prim)
 
 
-def has_bake_settings(prim: Usd.Prim) -> bool:
-    return BAKE_API in prim.GetAppliedSchemas() or prim.HasAPI(BAKE_API)
-
-
 def find_assignments(stage: Usd.Stage) -> list[Assignment]:
-    return [read_assignment(p) for p in stage.Traverse() if p.IsA(UsdShade.Material) and has_bake_settings(p)]
+    return [read_assignment(p) for p in stage.Traverse() if p.IsA(UsdShade.Material) and has_applied_schema(p, BAKE_API)]
 
 
 def read_assignment(prim: Usd.Prim) -> Assignment:
@@ -78,7 +74,7 @@ def open_scene(path: str) -> Usd.Stage:
 
 def is_scene(stage: Usd.Stage) -> bool:
     """A stage is a scene (not a bare tile) when some material carries bake settings."""
-    return any(p.IsA(UsdShade.Material) and has_bake_settings(p) for p in stage.Traverse())
+    return any(p.IsA(UsdShade.Material) and has_applied_schema(p, BAKE_API) for p in stage.Traverse())
 
 
 def tile_dependencies(tile: str) -> list[str]:

@@ -34,6 +34,16 @@ def env_line() -> str:
     return f"PXR_PLUGINPATH_NAME={schema_dir()}"
 
 
+def has_applied_schema(prim, name: str) -> bool:
+    """Whether the API schema `name` is applied to prim, also where USD does not know the schema
+    (plugin not registered): then GetAppliedSchemas leaves it out, but the composed apiSchemas
+    metadata still lists it."""
+    if name in prim.GetAppliedSchemas():
+        return True
+    listed = prim.GetMetadata("apiSchemas")
+    return listed is not None and name in listed.ApplyOperations([])
+
+
 def register() -> None:
     """Register the plugin (schemas and validator metadata) and usdbtf's validators. Idempotent."""
     global _registered

@@ -6,10 +6,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from pxr import Usd, UsdValidation
+from pxr import Tf, Usd, UsdValidation
 
 from ..errors import UsdbtfError
-from .schema import PLUGIN_NAME
+from .schema import BAKE_API, PLUGIN_NAME, SURFACE_API, has_applied_schema
 
 
 @dataclass(frozen=True)
@@ -105,19 +105,33 @@ def settings_problems(prim: Usd.Prim) -> list[tuple[str, str]]:
     return []
 
 
-def _prim_validator(problems):
+def _prim_validator(problems, schema: str):
     def validate(prim, time_range=None):
+        if not has_applied_schema(prim, schema):  # when registered without schema types, below
+            return []
         return [_error(prim, name, message) for name, message in problems(prim)]
 
     return validate
 
 
 def register_validators() -> None:
+    """Register the implementations of plugInfo's validators. When USD built its validation
+    registry before usdbtf registered its plugin, plugInfo's metadata is missing: the same
+    validators are then registered with their metadata given here, for every prim (they check
+    the applied schema themselves)."""
     registry = UsdValidation.ValidationRegistry()
-    for name, problems in (("BtfTexturesValidator", texture_problems), ("BtfBakeSettingsValidator", settings_problems)):
+    for name, problems, schema in (("BtfTexturesValidator", texture_problems, SURFACE_API),
+                                   ("BtfBakeSettingsValidator", settings_problems, BAKE_API)):
         full = f"{PLUGIN_NAME}:{name}"
-        if not registry.HasValidator(full):
-            registry.RegisterPluginPrimValidator(full, _prim_validator(problems))
+        if registry.HasValidator(full):
+            continue
+        validate = _prim_validator(problems, schema)
+        try:
+            registry.RegisterPluginPrimValidator(full, validate)
+        except Tf.ErrorException:
+            metadata = UsdValidation.ValidatorMetadata(name=full, doc=VALIDATORS[name].doc, keywords=[PLUGIN_NAME],
+                                                       schemaTypes=[], isSuite=False)
+            registry.RegisterPrimValidator(metadata, validate)
 
 
 __all__ = ["VALIDATORS", "register_validators", "texture_problems", "settings_problems"]
