@@ -3,6 +3,7 @@ validate and package (issue 6)."""
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import os
@@ -33,7 +34,10 @@ GOLDEN = Path(__file__).parent / "golden" / "tiny_btf.usda"
 SCENE = """#usda 1.0
 (
     defaultPrim = "World"
+    endTimeCode = 48
     metersPerUnit = 0.01
+    startTimeCode = 1
+    timeCodesPerSecond = 30
     upAxis = "Y"
 )
 
@@ -118,10 +122,12 @@ def test_schema_is_registered_with_docs_on_every_class_and_property():
     assert "Material" in reg.GetAPISchemaCanOnlyApplyToTypeNames("BtfBakeSettingsAPI")
 
 
-def test_env_line_lets_a_plain_usd_process_find_the_schema():
-    line = run_cli("env").stdout.strip()
+def test_env_line_lets_a_plain_usd_process_find_the_schema(tmp_path):
+    host = str(tmp_path / "host_plugins")  # a DCC's own plugin path is kept, after ours
+    line = run_cli("env", env={**os.environ, "PXR_PLUGINPATH_NAME": host}).stdout.strip()
     key, _, value = line.partition("=")
-    assert key == "PXR_PLUGINPATH_NAME" and (Path(value) / "plugInfo.json").is_file()
+    ours, *rest = value.split(os.pathsep)
+    assert key == "PXR_PLUGINPATH_NAME" and (Path(ours) / "plugInfo.json").is_file() and rest == [host]
     env = {**os.environ, key: value}
     code = "from pxr import Usd; print(Usd.SchemaRegistry().FindAppliedAPIPrimDefinition('BtfSurfaceAPI') is not None)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd="/")
@@ -249,7 +255,7 @@ def test_docs_format_md_alone_decodes_the_stage(tile_bake):
 
 def test_plain_usd_without_the_plugin_keeps_the_data(tile_bake):
     code = ("import sys; from pxr import Usd; s = Usd.Stage.Open(sys.argv[1]); "
-            "p = s.GetPrimAtPath(s.GetDefaultPrim().GetPath().AppendChild('BTF')); "
+            "p = s.GetPrimAtPath(s.GetDefaultPrim().GetPath().AppendChild('usdbtf_BTF')); "
             "print(Usd.SchemaRegistry().FindAppliedAPIPrimDefinition('BtfSurfaceAPI') is None, "
             "tuple(p.GetAttribute('btf:resolution').Get()), len(p.GetAttribute('btf:directions').Get()), "
             "p.GetAttribute('btf:viewBasis').Get().resolvedPath != '')")
@@ -320,11 +326,17 @@ def test_validate_reports_ranks_inconsistent_with_the_textures(tile_bake, tmp_pa
     shutil.copytree(tile_bake[0], copy)
     layer = Sdf.Layer.FindOrOpen(str(copy / "tiny_btf.usda"))
     stage = Usd.Stage.Open(layer)
-    attr = stage.GetDefaultPrim().GetChild("BTF").GetAttribute("btf:viewComponents")
+    attr = stage.GetDefaultPrim().GetChild("usdbtf_BTF").GetAttribute("btf:viewComponents")
     attr.Set(list(attr.Get()) + [3])
     layer.Save()
     errors = errors_of(copy / "tiny_btf.usda")
     assert any("RanksInconsistent" in e for e in errors), errors
+
+
+def test_validate_reports_bad_bake_settings_of_a_scene_material(scene):
+    _set_spp_zero(scene)
+    errors = errors_of(scene)
+    assert any("BadBakeSettings" in e and "spp" in e for e in errors), errors
 
 
 def test_validate_reports_bad_meso_geometry_of_a_scene_material(scene):
@@ -341,8 +353,30 @@ def test_package_holds_the_textures_and_opens(tile_bake, tmp_path):
     names = Sdf.ZipFile.Open(str(out)).GetFileNames()
     assert {"tiny_btf.btf/vmf.exr", "tiny_btf.btf/albedo.exr", "tiny_btf.btf/textures/view_basis.exr"} <= set(names)
     stage = Usd.Stage.Open(str(out))
-    shader = stage.GetDefaultPrim().GetChild("BTF")
+    shader = stage.GetDefaultPrim().GetChild("usdbtf_BTF")
     assert shader.GetAttribute("btf:viewBasis").Get().resolvedPath.endswith("view_basis.exr]")
+
+
+def test_a_packaged_bake_validates_and_opens_with_open_btf(tile_bake, tmp_path):
+    out = tmp_path / "tiny.usdz"
+    package(tile_bake[3]["output"], str(out))
+    assert errors_of(out) == []
+    np.testing.assert_array_equal(usdbtf.open_btf(out).image(4, 6), usdbtf.open_btf(tile_bake[3]["output"]).image(4, 6))
+
+
+def test_package_of_a_bake_that_kept_its_raw_store_leaves_the_store_out(tmp_path):
+    tile = write_tile(tmp_path / "tile.usda")
+    summary = usdbtf.bake(str(tile), tmp_path / "kept_btf.usda", dataclasses.replace(TINY, keep_raw=True))
+    assert usdbtf.open_btf(summary["output"]).raw_image(0, 0).shape == (8, 8, 3)
+    names = package(summary["output"], str(tmp_path / "kept.usdz"))
+    assert names and not any("/raw" in n for n in names)
+    # compressed again with other settings, it no longer claims the hash of the first settings
+    from usdbtf.compress.settings import CompressSettings
+    from usdbtf.pipeline import compress_bake
+
+    assert usdbtf.open_btf(summary["output"]).record.bake_hash
+    compress_bake(summary["output"], CompressSettings(beta=0.9))
+    assert usdbtf.open_btf(summary["output"]).record.bake_hash == ""
 
 
 def test_package_failure_leaves_no_partial_file(tile_bake, tmp_path, monkeypatch):
@@ -384,6 +418,7 @@ def test_scene_bake_writes_a_layer_over_the_untouched_scene(scene):
     stage = Usd.Stage.Open(str(out))
     assert UsdGeom.GetStageUpAxis(stage) == "Y" and UsdGeom.GetStageMetersPerUnit(stage) == 0.01
     assert layer.defaultPrim == "World"
+    assert (stage.GetTimeCodesPerSecond(), stage.GetStartTimeCode(), stage.GetEndTimeCode()) == (30, 1, 48)
     assert errors_of(out) == []
     btf = usdbtf.open_btf(f"{out}:/World/Looks/Bumps")
     assert btf.resolution == (8, 8) and len(btf.directions) == 32
@@ -404,12 +439,22 @@ def test_a_second_unchanged_bake_is_a_cache_hit_and_a_change_rebakes(scene):
     assert entries == [f"Bumps-{changed['hash'][:12]}"]  # stale bakes are pruned
 
 
+def test_compress_refuses_a_scene_cache_entry(scene):
+    from usdbtf.pipeline import compress_bake
+
+    run_cli("bake", scene, "--directions", "4x8", "--resolution", "8", "--spp", "2", "--bounces", "0",
+            "--keep-raw")
+    entry = next((scene.parent / "scene_btf.btf").iterdir()) / "bake.usda"
+    with pytest.raises(UsdbtfError, match="bake the scene again"):
+        compress_bake(entry)
+
+
 def test_in_place_only_when_asked(scene):
     proc = run_cli("bake", scene, "--in-place", "--directions", "4x8", "--resolution", "8", "--spp", "2",
                    "--bounces", "0")
     assert proc.returncode == 0, proc.stderr
     stage = Usd.Stage.Open(str(scene))
-    assert stage.GetPrimAtPath("/World/Looks/Bumps/BTF").HasAPI("BtfSurfaceAPI")
+    assert stage.GetPrimAtPath("/World/Looks/Bumps/usdbtf_BTF").HasAPI("BtfSurfaceAPI")
     assert not (scene.parent / "scene_btf.usda").exists() and (scene.parent / "scene.btf").is_dir()
     assert errors_of(scene) == []
 
@@ -447,7 +492,7 @@ def test_hook_bakes_into_the_exported_stage_reports_progress_and_is_idempotent(s
     assert [r["cached"] for r in first] == [False]
     fractions = [f for f, _ in calls]
     assert fractions == sorted(fractions) and fractions[-1] == 1.0 and 0 <= fractions[0]
-    assert stage.GetPrimAtPath("/World/Looks/Bumps/BTF").HasAPI("BtfSurfaceAPI")
+    assert stage.GetPrimAtPath("/World/Looks/Bumps/usdbtf_BTF").HasAPI("BtfSurfaceAPI")
     stage.GetRootLayer().Save()  # the exporter saves as usual
     assert (scene.parent / "export_btf.btf").is_dir() and errors_of(exported) == []
     assert "@./export_btf.btf/" in exported.read_text()
@@ -464,10 +509,32 @@ def test_hook_into_a_session_layer_authors_absolute_paths(scene):
     before = sha256(scene)
     overrides = {"directions": grid_directions(4, 8), "resolution": (8, 8), "spp": 2, "bounces": 0}
     usdbtf.hook.process_stage(stage, cache_dir=scene.parent / "cache", overrides=overrides)
-    shader = stage.GetPrimAtPath("/World/Looks/Bumps/BTF")
+    shader = stage.GetPrimAtPath("/World/Looks/Bumps/usdbtf_BTF")
     path = shader.GetAttribute("btf:vmf").Get().path
     assert Path(path).is_absolute() and Path(path).is_file()
     assert sha256(scene) == before
+
+
+def test_hook_never_prunes_a_cache_it_was_given(scene):
+    cache = scene.parent / "shared_cache"
+    other = cache / "Other-0123456789ab"  # another stage's bake in the same cache
+    other.mkdir(parents=True)
+    stage = Usd.Stage.Open(str(scene))
+    stage.SetEditTarget(stage.GetSessionLayer())
+    usdbtf.hook.process_stage(stage, cache_dir=cache, overrides={"directions": grid_directions(4, 8),
+                                                                 "resolution": (8, 8), "spp": 2, "bounces": 0})
+    assert other.is_dir()
+
+
+def test_cancel_tokens():
+    from concurrent.futures import Future
+
+    from usdbtf.scenes import is_cancelled
+
+    future = Future()
+    assert not is_cancelled(future) and not is_cancelled(None) and not is_cancelled(lambda: False)
+    future.cancel()
+    assert is_cancelled(future) and is_cancelled(lambda: True) and is_cancelled(True)
 
 
 def test_hook_cancel_stops_before_anything_is_written(scene):
@@ -477,7 +544,7 @@ def test_hook_cancel_stops_before_anything_is_written(scene):
     token.set()
     with pytest.raises(Cancelled):
         usdbtf.hook.process_stage(stage, cancel=token, cache_dir=scene.parent / "cache")
-    assert not stage.GetPrimAtPath("/World/Looks/Bumps/BTF")
+    assert not stage.GetPrimAtPath("/World/Looks/Bumps/usdbtf_BTF")
     assert not (scene.parent / "cache").exists() or not any((scene.parent / "cache").iterdir())
 
 
@@ -494,7 +561,7 @@ def test_hook_cancel_during_a_bake_leaves_no_partial_cache_entry(scene):
     with pytest.raises(Cancelled):
         usdbtf.hook.process_stage(stage, progress=progress, cancel=token, cache_dir=scene.parent / "cache",
                                   overrides=overrides)
-    assert not stage.GetPrimAtPath("/World/Looks/Bumps/BTF")
+    assert not stage.GetPrimAtPath("/World/Looks/Bumps/usdbtf_BTF")
     assert list((scene.parent / "cache").iterdir()) == []
 
 

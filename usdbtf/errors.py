@@ -22,6 +22,7 @@ class UsageError(UsdbtfError):
 
 
 class Cancelled(UsdbtfError):
-    """The caller's cancel token was set (usdbtf.hook.process_stage); nothing was written."""
+    """The caller's cancel token was set (usdbtf.hook.process_stage): the bake in progress left
+    nothing behind."""
 
     exit_code = 130

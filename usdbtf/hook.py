@@ -15,7 +15,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any, Callable
 
-from .scenes import bake_assignments, prune_cache, relative_record
+from .scenes import bake_assignments, entry_of, prune_cache, relative_record
 
 # Share of a material's bake each pipeline stage reports, for one smooth fraction.
 _STAGE_SPAN = {"precompute": (0.0, 0.2), "shade": (0.2, 0.85), "compress": (0.85, 1.0)}
@@ -36,9 +36,12 @@ def process_stage(stage, progress: Callable[[float, str], None] | None = None, c
                   cache_dir: str | Path | None = None, overrides: dict | None = None) -> list[dict]:
     """Bake (or reuse) the BTF of every material with bake settings in `stage` (a Usd.Stage) and
     author it in the stage's edit target. progress(fraction in [0, 1], message) is called as work
-    proceeds; cancel (a threading.Event, a callable or a flag) stops it between steps with
-    usdbtf.errors.Cancelled, leaving the stage and the cache as they were. Returns one dict per
-    material: material, cached, hash, tile."""
+    proceeds; cancel (a threading.Event, a callable or a flag) stops it at the next progress step
+    with usdbtf.errors.Cancelled: the stage gains nothing and the bake in progress leaves nothing
+    behind, while materials baked before it stay in the cache (valid bakes, reused next time).
+    A given cache_dir (or the shared ~/.cache/usdbtf) is never pruned; the layer's own cache loses
+    the entries none of this stage's materials use. Returns one dict per material: material,
+    cached, hash, tile."""
     from .usd.scene_form import author_results, find_assignments, layer_folder
 
     assignments = find_assignments(stage)
@@ -59,7 +62,8 @@ def process_stage(stage, progress: Callable[[float, str], None] | None = None, c
     results = bake_assignments(assignments, cache, overrides, on_stage if progress else None, cancel, on_material)
     base = layer_folder(stage)
     author_results(stage, [(r["material"], relative_record(r["record"], base)) for r in results])
-    prune_cache(cache, {Path(r["record"].vmf).parent.parent.name for r in results})
+    if cache_dir is None and base is not None:  # the layer's own cache; a given or shared one is left alone
+        prune_cache(cache, {entry_of(r["record"]) for r in results})
     if progress is not None:
         progress(1.0, f"{len(results)} BTF material(s) done")
     return [{k: v for k, v in r.items() if k != "record"} for r in results]

@@ -347,9 +347,11 @@ def compress_bake(layer: str | Path, settings: CompressSettings | None = None, *
     btf = open_btf(layer)
     raw = btf.raw  # InputError when the bake kept no raw store
     data = raw.path.parent
-    if data != data_dir_for(btf.path).resolve():  # a scene's layer: it holds more than this material
-        raise InputError(f"{layer}: usdbtf compress rewrites the layer of a tile bake; this BTF's data is in "
-                         f"{data}, so bake the scene again with the new settings")
+    from .scenes import is_cache_entry
+
+    if data != data_dir_for(btf.path).resolve() or is_cache_entry(btf.path):  # a scene's layer or cache
+        raise InputError(f"{layer}: usdbtf compress rewrites the layer of a tile bake; this BTF belongs to a "
+                         f"scene's bakes, so bake the scene again with the new settings")
     work = data / f".{TEXTURES_DIR}.tmp{os.getpid()}"
     shutil.rmtree(work, ignore_errors=True)
     try:
@@ -359,7 +361,8 @@ def compress_bake(layer: str | Path, settings: CompressSettings | None = None, *
         names = lambda f: os.path.relpath(f, data)  # noqa: E731 - the layer's names are relative to data
         record = dataclasses.replace(
             btf.record, data_dir=data.name, raw_store=names(btf.record.raw_store), vmf=names(btf.record.vmf),
-            albedo=names(btf.record.albedo), textures=textures, compression=report)
+            albedo=names(btf.record.albedo), textures=textures, compression=report,
+            bake_hash="")  # the hash covered the old compression settings: no cache may take this for it
         _publish(work / TEXTURES_DIR, data / TEXTURES_DIR, lambda: write_bake_layer(btf.path, record))
     finally:
         shutil.rmtree(work, ignore_errors=True)

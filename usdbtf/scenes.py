@@ -22,6 +22,7 @@ from typing import Any, Callable
 from .compress.settings import CompressSettings
 from .directions import grid_directions
 from .errors import Cancelled, InputError, UsdbtfError
+from .paths import layer_relative
 from .record import BAKE_FORMAT_VERSION, BakeRecord
 from .settings import BakeSettings
 
@@ -47,18 +48,23 @@ def settings_for(authored: dict, overrides: dict | None = None) -> tuple[BakeSet
 
 
 def content_hash(tile: str, tile_prim: str | None, settings: BakeSettings, compress: CompressSettings | None) -> str:
-    """sha256 of everything a bake's numbers depend on: the tile's files (layers and textures, by
-    name relative to the tile and content), the tile prim and the settings. keep_raw is left out:
-    it changes what is kept, not the numbers."""
+    """sha256 of everything a bake's numbers depend on: usdbtf's version, the tile's layers and
+    textures (by name relative to the tile, and content: a layer's unsaved edits included), the
+    tile prim and the settings. keep_raw is left out: it changes what is kept, not the numbers."""
+    from . import __version__
     from .usd.scene_form import tile_dependencies
 
     h = hashlib.sha256()
-    h.update(json.dumps({"format": BAKE_FORMAT_VERSION, "prim": tile_prim, "settings": settings.to_json(),
-                         "compress": compress.to_json() if compress else None}, sort_keys=True).encode())
+    h.update(json.dumps({"usdbtf": __version__, "format": BAKE_FORMAT_VERSION, "prim": tile_prim,
+                         "settings": settings.to_json(), "compress": compress.to_json() if compress else None},
+                        sort_keys=True).encode())
     base = Path(tile).resolve().parent
-    for f in tile_dependencies(tile):
-        h.update(os.path.relpath(f, base).encode() + b"\0")
-        with open(f, "rb") as fh:
+    for path, content in tile_dependencies(tile):
+        h.update(os.path.relpath(path, base).encode() + b"\0")
+        if content is not None:
+            h.update(content)
+            continue
+        with open(path, "rb") as fh:
             for chunk in iter(lambda: fh.read(1 << 20), b""):
                 h.update(chunk)
     return h.hexdigest()
@@ -105,10 +111,7 @@ def relative_record(record: BakeRecord, base: Path | None) -> BakeRecord:
     """record (absolute file names, as read back) with names relative to base ('./...'), or kept
     absolute when base is None (an anonymous layer)."""
     def rel(name: str) -> str:
-        if not name or base is None:
-            return name
-        r = Path(os.path.relpath(name, base)).as_posix()
-        return r if r.startswith("../") else f"./{r}"
+        return layer_relative(name, base) if name and base is not None else name
 
     tex = record.textures
     if tex is not None:
@@ -127,7 +130,8 @@ def is_cancelled(token: Any) -> bool:
         return bool(token.is_set())
     if callable(token):
         return bool(token())
-    return bool(getattr(token, "cancelled", token))
+    flag = getattr(token, "cancelled", token)
+    return bool(flag() if callable(flag) else flag)  # a Future's cancelled is a method
 
 
 def bake_assignments(assignments, cache: Path, overrides: dict | None = None, progress: Progress | None = None,
@@ -157,8 +161,19 @@ def bake_assignments(assignments, cache: Path, overrides: dict | None = None, pr
     return results
 
 
+def entry_of(record: BakeRecord) -> str:
+    """The cache entry (NAME-HASH folder) a record read from the cache lives in."""
+    return Path(record.vmf).parent.parent.name
+
+
+def is_cache_entry(layer: Path) -> bool:
+    """Whether a bake layer is a cache entry's CACHE/NAME-HASH/bake.usda."""
+    return layer.name == "bake.usda" and bool(CACHE_ENTRY.match(layer.parent.name))
+
+
 def prune_cache(cache: Path, keep: set[str]) -> None:
-    """Delete cache entries (NAME-HASH folders) that no material uses any more."""
+    """Delete cache entries (NAME-HASH folders) that no material uses any more. Only for a cache
+    that belongs to one output layer: a shared cache's other entries may be another stage's."""
     if not cache.is_dir():
         return
     for entry in cache.iterdir():
@@ -202,6 +217,6 @@ def bake_scene(scene_path: str, out: str | Path | None = None, *, overrides: dic
         write_in_place(scene, authored)
     else:
         write_scene_layer(out, scene, authored)
-    prune_cache(cache, {Path(r["record"].vmf).parent.parent.name for r in results})
+    prune_cache(cache, {entry_of(r["record"]) for r in results})
     return {"output": str(out), "data": str(cache), "source": str(scene), "in_place": in_place,
             "materials": [{k: v for k, v in r.items() if k != "record"} for r in results]}

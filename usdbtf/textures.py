@@ -14,7 +14,8 @@ into the file. Pixel formats:
 - bases: float (they multiply every coefficient, and half would round each decoded value by ~1e-3);
 - VMF: float, because it holds +inf where rays escape and maketx's half conversion clamps infinity
   to 65504;
-- albedo (the preview fallback's diffuse texture): half.
+- albedo (the preview fallback's diffuse texture): half where its range allows (it always has on
+  the sample tiles), float otherwise.
 """
 
 from __future__ import annotations
@@ -180,6 +181,10 @@ def read_vmf(path: Path, directions: int, shape: tuple[int, int], columns: int) 
                      for k in range(directions)])
 
 
+HALF_MAX = 65504.0
+
+
 def write_albedo(path: Path, albedo: np.ndarray) -> None:
-    """(H, W, 3) [iv, iu] mean albedo, for UsdUVTexture."""
-    write_exr(path, flip_rows(albedo), half=True, periodic=True)
+    """(H, W, 3) [iv, iu] mean albedo, for UsdUVTexture: half, unless a value is beyond its range."""
+    fits = bool(np.all(np.abs(albedo[np.isfinite(albedo)]) <= HALF_MAX))
+    write_exr(path, flip_rows(albedo), half=fits, periodic=True)

@@ -3,15 +3,16 @@
 A BTF material (schemas/schema.usda, docs/FORMAT.md):
 
     def Material "Brick_BTF"
-        outputs:usdbtf:surface -> BTF.outputs:surface       the BTF, for renderers that know it
-        outputs:surface        -> PreviewSurface.outputs:surface   the fallback for stock viewers
-        def Shader "BTF" (apiSchemas = ["BtfSurfaceAPI"])    btf:* attributes, EXR textures
-        def Shader "PreviewSurface"   UsdPreviewSurface, diffuseColor from the BTF's mean albedo
-        def Shader "AlbedoTexture"    UsdUVTexture of btf:albedo
-        def Shader "TexCoordReader"   UsdPrimvarReader_float2 of st
+        outputs:usdbtf:surface -> usdbtf_BTF.outputs:surface       the BTF, for renderers that know it
+        outputs:surface -> usdbtf_PreviewSurface.outputs:surface   the fallback for stock viewers
+        def Shader "usdbtf_BTF" (apiSchemas = ["BtfSurfaceAPI"])   btf:* attributes, EXR textures
+        def Shader "usdbtf_PreviewSurface"  UsdPreviewSurface, diffuseColor from the mean albedo
+        def Shader "usdbtf_AlbedoTexture"   UsdUVTexture of btf:albedo
+        def Shader "usdbtf_TexCoordReader"  UsdPrimvarReader_float2 of st
 
-Asset paths are layer-relative ('./OUT.btf/...'). The attributes are typed, so plain USD without
-usdbtf's plugin still reads them.
+The children's prefix keeps them apart from a scene material's own shaders. Asset paths are
+layer-relative ('./OUT.btf/...'). The attributes are typed, so plain USD without usdbtf's plugin
+still reads them.
 """
 
 from __future__ import annotations
@@ -29,11 +30,13 @@ from ..errors import InputError
 from ..record import BAKE_FORMAT_VERSION, BakeRecord
 from ..textures import TextureSet
 from .diagnostics import tf_message, usd_diagnostics
+from .packages import local_file
 from .schema import RENDER_CONTEXT, SURFACE_API, has_applied_schema
 
 log = logging.getLogger("usdbtf")
 
-BTF_SHADER = "BTF"
+SHADER_PREFIX = "usdbtf_"
+BTF_SHADER = SHADER_PREFIX + "BTF"
 T = Sdf.ValueTypeNames
 
 
@@ -70,18 +73,24 @@ def author_btf_material(stage: Usd.Stage, material_path: str, record: BakeRecord
     _set(p, "referenceHeight", T.Double, float(record.reference_height))
     _set(p, "valueUnit", T.Token, "reflectanceFactor")
     _set(p, "colorSpace", T.Token, "lin_rec709")
-    tex = record.textures or TextureSet()
-    _set(p, "viewComponents", T.IntArray, Vt.IntArray(tex.view_components))
-    _set(p, "lightComponents", T.IntArray, Vt.IntArray(tex.light_components))
-    _set(p, "viewBasis", T.Asset, _asset(prefix, tex.view_basis))
-    _set(p, "lightBasis", T.Asset, _asset(prefix, tex.light_basis))
-    _set(p, "viewCoefficients", T.AssetArray, Sdf.AssetPathArray([_asset(prefix, n) for n in tex.view_coeffs]))
-    _set(p, "lightCoefficients", T.AssetArray, Sdf.AssetPathArray([_asset(prefix, n) for n in tex.light_coeffs]))
+    tex = record.textures
+    texture_attributes = ("viewComponents", "lightComponents", "viewBasis", "lightBasis", "viewCoefficients",
+                          "lightCoefficients")
+    if tex is not None:
+        _set(p, "viewComponents", T.IntArray, Vt.IntArray(tex.view_components))
+        _set(p, "lightComponents", T.IntArray, Vt.IntArray(tex.light_components))
+        _set(p, "viewBasis", T.Asset, _asset(prefix, tex.view_basis))
+        _set(p, "lightBasis", T.Asset, _asset(prefix, tex.light_basis))
+        _set(p, "viewCoefficients", T.AssetArray, Sdf.AssetPathArray([_asset(prefix, n) for n in tex.view_coeffs]))
+        _set(p, "lightCoefficients", T.AssetArray, Sdf.AssetPathArray([_asset(prefix, n) for n in tex.light_coeffs]))
     _set(p, "albedo", T.Asset, _asset(prefix, record.albedo))
     _set(p, "vmf", T.Asset, _asset(prefix, record.vmf))
     _set(p, "vmfColumns", T.Int, int(record.vmf_columns))
-    if record.raw_store:
-        _set(p, "rawStore", T.Asset, _asset(prefix, record.raw_store))
+    if record.raw_store:  # a folder of usdbtf's own blocks, not a USD asset (packages leave it out)
+        _set(p, "rawStore", T.String, _asset(prefix, record.raw_store).path)
+    # A bake authored again over an earlier one (--in-place, the hook) drops what it no longer has.
+    for name in (() if record.raw_store else ("rawStore",)) + (texture_attributes if tex is None else ()):
+        p.RemoveProperty(f"btf:{name}")
     _set(p, "source", T.String, record.source)
     _set(p, "sourcePrim", T.String, record.source_prim)
     _set(p, "bakeSettings", T.String, json.dumps(record.settings, sort_keys=True))
@@ -97,17 +106,17 @@ def author_btf_material(stage: Usd.Stage, material_path: str, record: BakeRecord
 def _author_preview(stage: Usd.Stage, mat: UsdShade.Material, albedo: Sdf.AssetPath) -> None:
     """UsdPreviewSurface fallback on outputs:surface: the BTF's mean albedo as a diffuse texture."""
     base = str(mat.GetPath())
-    reader = UsdShade.Shader.Define(stage, f"{base}/TexCoordReader")
+    reader = UsdShade.Shader.Define(stage, f"{base}/{SHADER_PREFIX}TexCoordReader")
     reader.SetShaderId("UsdPrimvarReader_float2")
     reader.CreateInput("varname", T.String).Set("st")
-    tex = UsdShade.Shader.Define(stage, f"{base}/AlbedoTexture")
+    tex = UsdShade.Shader.Define(stage, f"{base}/{SHADER_PREFIX}AlbedoTexture")
     tex.SetShaderId("UsdUVTexture")
     tex.CreateInput("file", T.Asset).Set(albedo)
     tex.CreateInput("sourceColorSpace", T.Token).Set("raw")
     tex.CreateInput("wrapS", T.Token).Set("repeat")
     tex.CreateInput("wrapT", T.Token).Set("repeat")
     tex.CreateInput("st", T.Float2).ConnectToSource(reader.CreateOutput("result", T.Float2))
-    surface = UsdShade.Shader.Define(stage, f"{base}/PreviewSurface")
+    surface = UsdShade.Shader.Define(stage, f"{base}/{SHADER_PREFIX}PreviewSurface")
     surface.SetShaderId("UsdPreviewSurface")
     surface.CreateInput("diffuseColor", T.Color3f).ConnectToSource(tex.CreateOutput("rgb", T.Float3))
     surface.CreateInput("roughness", T.Float).Set(0.8)
@@ -200,19 +209,42 @@ def _find_btf(stage: Usd.Stage, path: str, prim_path: str | None) -> Usd.Prim:
     raise InputError(f"{path} holds {len(found)} BTF materials ({names}...): name one as {path}:/Path")
 
 
-def _resolved(attr_value, path: str) -> str:
-    """An asset's resolved absolute path; the authored path beside the layer when it does not
-    resolve (so that the error reading it names the file)."""
-    if attr_value is None or not attr_value.path:
+def _authoring_folder(attr: Usd.Attribute, path: str) -> Path:
+    """The folder of the strongest layer that authors attr (relative paths are relative to it)."""
+    stack = attr.GetPropertyStack(Usd.TimeCode.Default())
+    real = stack[0].layer.realPath if stack else ""
+    return Path(real).parent if real else Path(path).parent
+
+
+def _resolved(attr: Usd.Attribute, path: str, value: Sdf.AssetPath | None = None) -> str:
+    """The resolved path of attr's asset (or of `value`, one of its elements), as a local file (a
+    package's member is extracted first); the authored path beside its layer when it does not
+    resolve, so that the error names the file."""
+    if value is None:
+        value = attr.Get() if attr else None
+    if value is None or not value.path:
         return ""
-    if attr_value.resolvedPath:
-        return attr_value.resolvedPath
-    return str((Path(path).parent / attr_value.path).resolve())
+    if value.resolvedPath:
+        return local_file(value.resolvedPath)
+    return str((_authoring_folder(attr, path) / value.path).resolve())
+
+
+def _json(shader: Usd.Prim, name: str, text: str | None, path: str) -> dict:
+    try:
+        value = json.loads(text or "{}")
+    except ValueError as exc:
+        raise InputError(f"{path}: {shader.GetPath()}.btf:{name} is not valid JSON ({exc})") from None
+    if not isinstance(value, dict):
+        raise InputError(f"{path}: {shader.GetPath()}.btf:{name} is not a JSON object")
+    return value
 
 
 def read_btf_prim(shader: Usd.Prim, path: str) -> BakeRecord:
+    def attr(name):
+        return shader.GetAttribute(f"btf:{name}")
+
     def get(name, required=True):
-        a = shader.GetAttribute(f"btf:{name}")
+        a = attr(name)
         v = a.Get() if a and a.HasAuthoredValue() else None
         if v is None and required:
             raise InputError(f"{path}: {shader.GetPath()} is not a usdbtf bake (btf:{name} missing)")
@@ -222,14 +254,19 @@ def read_btf_prim(shader: Usd.Prim, path: str) -> BakeRecord:
     if version != BAKE_FORMAT_VERSION:
         raise InputError(f"{path}: BTF format version {version} is not supported (this usdbtf reads "
                          f"{BAKE_FORMAT_VERSION}); bake it again")
-    grid = tuple(int(x) for x in get("directionGrid"))
-    coeffs = lambda name: [_resolved(a, path) for a in (get(name, False) or [])]  # noqa: E731
-    textures = TextureSet(
-        view_basis=_resolved(get("viewBasis", False), path), light_basis=_resolved(get("lightBasis", False), path),
-        view_coeffs=coeffs("viewCoefficients"), light_coeffs=coeffs("lightCoefficients"),
-        view_components=[int(x) for x in get("viewComponents", False) or []],
-        light_components=[int(x) for x in get("lightComponents", False) or []])
-    compression = json.loads(get("compressionReport", False) or "{}")
+    grid = tuple(int(x) for x in (get("directionGrid", False) or (0, 0)))
+    columns = int(get("vmfColumns", False) or 0)
+    if get("vmf", False) is not None and columns < 1:
+        raise InputError(f"{path}: {shader.GetPath()}.btf:vmfColumns must be at least 1, got {columns}")
+    textures = None
+    if get("viewComponents", False) is not None:  # compressed (FORMAT.md: the components say so)
+        coeffs = lambda name: [_resolved(attr(name), path, a) for a in (get(name, False) or [])]  # noqa: E731
+        textures = TextureSet(
+            view_basis=_resolved(attr("viewBasis"), path), light_basis=_resolved(attr("lightBasis"), path),
+            view_coeffs=coeffs("viewCoefficients"), light_coeffs=coeffs("lightCoefficients"),
+            view_components=[int(x) for x in get("viewComponents")],
+            light_components=[int(x) for x in get("lightComponents", False) or []])
+    raw = get("rawStore", False)
     material = shader.GetParent() if shader.GetParent().IsA(UsdShade.Material) else shader
     return BakeRecord(
         directions=np.asarray(get("directions"), np.float64).reshape(-1, 3),
@@ -239,16 +276,16 @@ def read_btf_prim(shader: Usd.Prim, path: str) -> BakeRecord:
         tile_size=tuple(float(x) for x in get("tileSize")),
         reference_height=float(get("referenceHeight")),
         data_dir="",
-        raw_store=_resolved(get("rawStore", False), path),
-        vmf=_resolved(get("vmf", False), path),
-        vmf_columns=int(get("vmfColumns", False) or 1),
-        albedo=_resolved(get("albedo", False), path),
-        textures=textures if compression else None,
-        settings=json.loads(get("bakeSettings", False) or "{}"),
+        raw_store=str((_authoring_folder(attr("rawStore"), path) / raw).resolve()) if raw else "",
+        vmf=_resolved(attr("vmf"), path),
+        vmf_columns=max(columns, 1),
+        albedo=_resolved(attr("albedo"), path),
+        textures=textures,
+        settings=_json(shader, "bakeSettings", get("bakeSettings", False), path),
         source=get("source", False) or "",
         source_prim=get("sourcePrim", False) or "",
         format_version=int(version),
         prim_path=str(material.GetPath()),
-        compression=compression,
+        compression=_json(shader, "compressionReport", get("compressionReport", False), path),
         bake_hash=get("bakeHash", False) or "",
     )

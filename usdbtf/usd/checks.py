@@ -6,10 +6,10 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-from pxr import Sdf, UsdUtils, UsdValidation
+from pxr import Sdf, Tf, UsdUtils, UsdValidation
 
 from ..errors import InputError, UsageError
-from .diagnostics import usd_diagnostics
+from .diagnostics import tf_message, usd_diagnostics
 from .read import open_stage
 
 
@@ -57,11 +57,15 @@ def package(layer: str, out: str) -> list[str]:
         raise InputError(f"output folder {out_path.parent} does not exist")
     tmp = out_path.with_name(f".{out_path.stem}.tmp{os.getpid()}.usdz")
     try:
-        with usd_diagnostics():
+        with usd_diagnostics() as warnings:
             open_stage(layer)  # a clear error for an unreadable layer
-            ok = UsdUtils.CreateNewUsdzPackage(Sdf.AssetPath(str(Path(layer).resolve())), str(tmp))
+            try:
+                ok = UsdUtils.CreateNewUsdzPackage(Sdf.AssetPath(str(Path(layer).resolve())), str(tmp))
+            except Tf.ErrorException as exc:
+                raise InputError(f"cannot package {layer}: {tf_message(exc)}") from None
         if not ok:
-            raise InputError(f"cannot package {layer}: USD could not write the usdz")
+            why = warnings[0] if warnings else "USD could not write the usdz"
+            raise InputError(f"cannot package {layer}: {why}")
         with usd_diagnostics():
             zip_file = Sdf.ZipFile.Open(str(tmp))
             names = list(zip_file.GetFileNames()) if zip_file else []

@@ -6,7 +6,7 @@ The orchestration (what to bake, the cache) is usdbtf.scenes; this module only r
 
 from __future__ import annotations
 
-import os
+import logging
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -15,11 +15,15 @@ from typing import Iterator
 from pxr import Gf, Sdf, Tf, Usd, UsdGeom, UsdShade, UsdUtils
 
 from ..errors import InputError
+from ..paths import layer_relative
 from ..record import BakeRecord
 from .bake_layer import author_btf_material, export_atomically
 from .diagnostics import tf_message, usd_diagnostics
 from .read import open_stage, read_tile
 from .schema import BAKE_API, has_applied_schema
+
+log = logging.getLogger("usdbtf")
+TIMING_FIELDS = ("timeCodesPerSecond", "framesPerSecond", "startTimeCode", "endTimeCode")
 
 # BakeSettings / CompressSettings field <- btf:bake: attribute
 SETTING_ATTRIBUTES = {"directionGrid": "direction_grid", "resolution": "resolution", "spp": "spp",
@@ -77,11 +81,20 @@ def is_scene(stage: Usd.Stage) -> bool:
     return any(p.IsA(UsdShade.Material) and has_applied_schema(p, BAKE_API) for p in stage.Traverse())
 
 
-def tile_dependencies(tile: str) -> list[str]:
-    """Every file the tile stage reads (its layers and textures), resolved, sorted."""
-    with usd_diagnostics():
-        layers, assets, _unresolved = UsdUtils.ComputeAllDependencies(Sdf.AssetPath(tile))
-    return sorted({layer.realPath for layer in layers if layer.realPath} | {str(a) for a in assets})
+def tile_dependencies(tile: str) -> list[tuple[str, bytes | None]]:
+    """What a bake of the tile stage reads, sorted by path: (path, content) for each layer and
+    texture. content is a layer's text when it is open with unsaved edits (the bake reads those,
+    not the file), else None (read the file); an unresolved dependency has content b''."""
+    with usd_diagnostics() as warnings:
+        layers, assets, unresolved = UsdUtils.ComputeAllDependencies(Sdf.AssetPath(tile))
+    for w in warnings:
+        log.warning(w)
+    found = {str(a): None for a in assets}
+    for layer in layers:
+        if layer.realPath:
+            found[layer.realPath] = layer.ExportToString().encode() if layer.dirty else None
+    found.update({str(u): b"" for u in unresolved})
+    return sorted(found.items())
 
 
 @contextmanager
@@ -122,11 +135,14 @@ def write_scene_layer(out: Path, source: Path, results: list[tuple[str, BakeReco
         stage = Usd.Stage.Open(layer)
         UsdGeom.SetStageUpAxis(stage, UsdGeom.GetStageUpAxis(src_stage))
         UsdGeom.SetStageMetersPerUnit(stage, UsdGeom.GetStageMetersPerUnit(src_stage))
-        if src_stage.GetRootLayer().defaultPrim:
-            layer.defaultPrim = src_stage.GetRootLayer().defaultPrim
+        root = src_stage.GetRootLayer()
+        if root.defaultPrim:
+            layer.defaultPrim = root.defaultPrim
+        for key in TIMING_FIELDS:  # a new root layer would read the scene's time as 24 fps, 0 - 0
+            if root.pseudoRoot.HasInfo(key):
+                layer.pseudoRoot.SetInfo(key, root.pseudoRoot.GetInfo(key))
         author_results(stage, results)
-        rel = Path(os.path.relpath(source.resolve(), out.resolve().parent)).as_posix()
-        layer.subLayerPaths[0] = rel if rel.startswith("../") else f"./{rel}"
+        layer.subLayerPaths[0] = layer_relative(source, out.parent)
     export_atomically(layer, out)
 
 
@@ -170,7 +186,7 @@ def assign(scene_path: str, material_path: str, tile_path: str, tile_size: tuple
         raise InputError(f"not an absolute prim path: {material_path}")
     if tile_size is not None and not all(s > 0 for s in tile_size):
         raise InputError(f"--tile-size must be positive, got {tile_size[0]:g} {tile_size[1]:g}")
-    rel = Path(os.path.relpath(tile.resolve(), scene.resolve().parent)).as_posix()
+    rel = layer_relative(tile, scene.parent)
 
     def edit(stage: Usd.Stage) -> None:
         prim = stage.GetPrimAtPath(material_path)
@@ -180,7 +196,7 @@ def assign(scene_path: str, material_path: str, tile_path: str, tile_size: tuple
         p = (UsdShade.Material(prim) if prim else UsdShade.Material.Define(stage, material_path)).GetPrim()
         p.ApplyAPI(BAKE_API)
         p.CreateAttribute("btf:bake:tile", Sdf.ValueTypeNames.Asset, False, Sdf.VariabilityUniform).Set(
-            Sdf.AssetPath(rel if rel.startswith("../") else f"./{rel}"))
+            Sdf.AssetPath(rel))
         if tile_size is not None:
             p.CreateAttribute("btf:bake:tileSize", Sdf.ValueTypeNames.Float2, False, Sdf.VariabilityUniform).Set(
                 Gf.Vec2f(*tile_size))

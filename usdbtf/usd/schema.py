@@ -9,6 +9,7 @@ PXR_PLUGINPATH_NAME: `usdbtf env` prints the line.
 from __future__ import annotations
 
 import logging
+import os
 from importlib import resources
 from pathlib import Path
 
@@ -30,8 +31,10 @@ def schema_dir() -> Path:
 
 
 def env_line() -> str:
-    """The environment setting that lets any USD host find the schema."""
-    return f"PXR_PLUGINPATH_NAME={schema_dir()}"
+    """The environment setting that lets any USD host find the schema: the schema folder ahead of
+    the PXR_PLUGINPATH_NAME already set (hosts rely on theirs)."""
+    current = [p for p in os.environ.get("PXR_PLUGINPATH_NAME", "").split(os.pathsep) if p and p != str(schema_dir())]
+    return "PXR_PLUGINPATH_NAME=" + os.pathsep.join([str(schema_dir()), *current])
 
 
 def has_applied_schema(prim, name: str) -> bool:

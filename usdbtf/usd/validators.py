@@ -95,14 +95,23 @@ def texture_problems(prim: Usd.Prim) -> list[tuple[str, str]]:
 
 def settings_problems(prim: Usd.Prim) -> list[tuple[str, str]]:
     """(error name, message) for each problem of a material's bake settings and tile."""
+    from ..scenes import settings_for
     from .scene_form import read_assignment
 
     try:
         assignment = read_assignment(prim)
+    except UsdbtfError as exc:
+        return [("MissingTile", f"{prim.GetPath()}: {exc}")]
+    problems = []
+    try:
+        settings_for(assignment.authored)
+    except UsdbtfError as exc:
+        problems.append(("BadBakeSettings", f"{prim.GetPath()}: {exc}"))
+    try:
         assignment.check_tile()
     except UsdbtfError as exc:
-        return [("BadMesoGeometry", f"{prim.GetPath()}: {exc}")]
-    return []
+        problems.append(("BadMesoGeometry", f"{prim.GetPath()}: tile {assignment.tile}: {exc}"))
+    return problems
 
 
 def _prim_validator(problems, schema: str):
