@@ -237,6 +237,7 @@ def test_docs_format_md_alone_decodes_the_stage(tile_bake):
 
     vc, lc = coefficients(get("viewCoefficients")), coefficients(get("lightCoefficients"))
     bv, bl = pixels(get("viewBasis"))[:, :, 0], pixels(get("lightBasis"))  # (P, D), (Q, D, 3)
+    assert bv.shape[1] == bl.shape[1] == d
     P, Q = list(get("viewComponents")), list(get("lightComponents"))
     ours = usdbtf.open_btf(tile_bake[3]["output"])
     for o, i in [(0, 0), (5, 17), (31, 2)]:

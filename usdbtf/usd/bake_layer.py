@@ -267,6 +267,7 @@ def read_btf_prim(shader: Usd.Prim, path: str) -> BakeRecord:
             view_components=[int(x) for x in get("viewComponents")],
             light_components=[int(x) for x in get("lightComponents", False) or []])
     raw = get("rawStore", False)
+    raw = raw.path if isinstance(raw, Sdf.AssetPath) else raw  # authored as an asset by hand
     material = shader.GetParent() if shader.GetParent().IsA(UsdShade.Material) else shader
     return BakeRecord(
         directions=np.asarray(get("directions"), np.float64).reshape(-1, 3),
