@@ -46,7 +46,10 @@ def material_name(tile_path: str) -> str:
 
 
 def _set(prim: Usd.Prim, name: str, type_name, value) -> None:
-    prim.CreateAttribute(f"btf:{name}", type_name, False, Sdf.VariabilityUniform).Set(value)
+    attr = prim.CreateAttribute(f"btf:{name}", type_name, False, Sdf.VariabilityUniform)
+    attr.Set(value)
+    if type_name in (T.Asset, T.AssetArray):
+        attr.SetColorSpace("raw")  # data, not colour: like UsdUVTexture's sourceColorSpace = raw
 
 
 def _asset(prefix: str, name: str) -> Sdf.AssetPath:
