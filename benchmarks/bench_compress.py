@@ -7,7 +7,8 @@
    bakes (brick): 2x2 copies, each rolled, mirrored and tinted differently; compressed with the
    defaults in a child process, which reports time and peak memory (RSS).
 
-    python benchmarks/bench_compress.py [--bakes DIR] [--tiles brick,leather,...] [--no-big] [--out DIR]
+    python benchmarks/bench_compress.py [--bakes DIR] [--tiles brick,leather,...] [--settings default,high]
+                                        [--no-big] [--out DIR]
 
 --bakes reuses bakes named DIR/NAME_btf.usda (made with --keep-raw) instead of baking; --out is where
 bakes and the big store go (default: a temporary folder, removed after; needs ~30 GB for the big
@@ -50,11 +51,12 @@ def bake(name: str, folder: Path) -> Path:
     return out
 
 
-def tile_rows(names, folder: Path) -> list[dict]:
+def tile_rows(names, folder: Path, settings=tuple(SETTINGS)) -> list[dict]:
     rows = []
     for name in names:
         layer = bake(name, folder)
-        for label, opts in SETTINGS.items():
+        for label in settings:
+            opts = SETTINGS[label]
             r = usdbtf("compress", layer, *opts)
             rows.append({"tile": name, "setting": label, "beta": r["settings"]["beta"],
                          "max_rmse": r["settings"]["max_rmse"], "ratio": round(r["ratio"]),
@@ -129,6 +131,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--bakes", help="folder of existing bakes NAME_btf.usda (made with --keep-raw)")
     ap.add_argument("--tiles", default=",".join(TILES))
+    ap.add_argument("--settings", default=",".join(SETTINGS), help=f"of {', '.join(SETTINGS)} (default: all)")
     ap.add_argument("--no-big", action="store_true", help="skip the 64x64 x 512 x 512 store")
     ap.add_argument("--no-tiles", action="store_true", help="skip the sample tiles")
     ap.add_argument("--out", help="folder for bakes and the big store (default: temporary, removed)")
@@ -137,7 +140,8 @@ def main() -> int:
         folder = Path(args.bakes) if args.bakes else Path(work)
         result = {}
         if not args.no_tiles:
-            result["tiles"] = tile_rows([t for t in args.tiles.split(",") if t], folder)
+            result["tiles"] = tile_rows([t for t in args.tiles.split(",") if t], folder,
+                                        [c for c in args.settings.split(",") if c])
         if not args.no_big:
             result["big"] = big_row(folder)
             print(json.dumps(result["big"]), flush=True)
