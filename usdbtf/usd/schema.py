@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import logging
 import os
-from importlib import resources
 from pathlib import Path
 
 log = logging.getLogger("usdbtf")
@@ -26,8 +25,15 @@ _registered = False
 
 
 def schema_dir() -> Path:
-    """The folder holding plugInfo.json: usdbtf/schemas when installed, schemas/ in a checkout."""
-    return Path(str(resources.files("usdbtf.schemas")))
+    """The folder holding plugInfo.json: usdbtf/schemas when installed (the package usdbtf.schemas),
+    schemas/ beside usdbtf/ in a checkout (the code imported from the source tree, as pytest does
+    from the repository root)."""
+    package = Path(__file__).resolve().parent.parent
+    for folder in (package / "schemas", package.parent / "schemas"):
+        if (folder / "schema.usda").is_file():
+            return folder
+    raise RuntimeError(f"usdbtf's schema files are missing (looked in {package / 'schemas'} and "
+                       f"{package.parent / 'schemas'}); reinstall usdbtf")
 
 
 def env_line() -> str:
