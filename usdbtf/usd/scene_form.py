@@ -6,7 +6,6 @@ The orchestration (what to bake, the cache) is usdbtf.scenes; this module only r
 
 from __future__ import annotations
 
-import logging
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -22,7 +21,6 @@ from .diagnostics import tf_message, usd_diagnostics
 from .read import open_stage, read_tile
 from .schema import BAKE_API, has_applied_schema
 
-log = logging.getLogger("usdbtf")
 TIMING_FIELDS = ("timeCodesPerSecond", "framesPerSecond", "startTimeCode", "endTimeCode")
 
 # BakeSettings / CompressSettings field <- btf:bake: attribute
@@ -85,10 +83,8 @@ def tile_dependencies(tile: str) -> list[tuple[str, bytes | None]]:
     """What a bake of the tile stage reads, sorted by path: (path, content) for each layer and
     texture. content is a layer's text when it is open with unsaved edits (the bake reads those,
     not the file), else None (read the file); an unresolved dependency has content b''."""
-    with usd_diagnostics() as warnings:
+    with usd_diagnostics():  # the tile's warnings are the bake's to report, when it reads the tile
         layers, assets, unresolved = UsdUtils.ComputeAllDependencies(Sdf.AssetPath(tile))
-    for w in warnings:
-        log.warning(w)
     found = {str(a): None for a in assets}
     for layer in layers:
         if layer.realPath:
