@@ -168,6 +168,13 @@ def test_textures_are_tiled_zip_mipmapped_exr_of_at_most_four_channels(tile_bake
     coeff = oiio.ImageInput.open(str(paths[2]))
     assert coeff.spec().format == "half"  # the compressor's float16 maps lose nothing in half
     coeff.close()
+    # the report's payload is the level-0 pixel data: what the decoder reads
+    level0 = 0
+    for p in btf.texture_paths():
+        spec = oiio.ImageInput.open(str(p)).spec()
+        level0 += spec.width * spec.height * spec.nchannels * (2 if spec.format == "half" else 4)
+    rep = btf.record.compression
+    assert rep["payload_bytes"] == level0 < rep["compressed_bytes"] == sum(p.stat().st_size for p in btf.texture_paths())
     layer = Sdf.Layer.FindOrOpen(tile_bake[3]["output"])
     text = layer.ExportToString()
     assert "@./tiny_btf.btf/" in text and str(tile_bake[0]) not in text.replace(str(tile_bake[1]), "")

@@ -186,6 +186,10 @@ def publish_compressed(compressed: Path, textures: Path, report: dict) -> Textur
     shutil.rmtree(compressed)
     report["compressed_bytes"] = sum((textures / f).stat().st_size for f in tex.files())
     report["ratio"] = report["raw_bytes"] / max(report["compressed_bytes"], 1)
+    # What the decoder reads, without file headers and MIP levels (which add about a third): the
+    # figure to compare with the paper's ratios, which count the factors' values only.
+    report["payload_bytes"] = sum(int(a.nbytes) for a in arrays.values())
+    report["payload_ratio"] = report["raw_bytes"] / max(report["payload_bytes"], 1)
     prefix = lambda n: f"{textures.name}/{n}"  # noqa: E731 - names relative to the data folder
     return TextureSet(prefix(tex.view_basis) if tex.view_basis else "",
                       prefix(tex.light_basis) if tex.light_basis else "",
