@@ -215,14 +215,23 @@ def test_tile_textures_are_oriented_like_usd_uv_textures(tmp_path):
     np.testing.assert_array_equal(vmf_file[-8:, :8], btf.vmf(0)[::-1])  # direction 0: bottom-left cell
 
 
-def test_decoded_from_textures_equals_the_compressed_arrays(tile_bake, tmp_path):
-    btf = usdbtf.open_btf(tile_bake[3]["output"])
-    img = btf.image(3, 5)
-    assert img.shape == (8, 8, 3) and np.all(np.isfinite(img))
-    u = (np.arange(8) + 0.5) / 8
-    got = btf.eval(u, np.full(8, 0.5 / 8), np.tile(btf.directions[3], (8, 1)), np.tile(btf.directions[5], (8, 1)))
-    np.testing.assert_allclose(got, img[0], atol=1e-5)
-    assert np.isinf(btf.vmf(0)).sum() == 0 and btf.vmf(0).shape == (8, 8)
+def test_textures_give_back_the_compressors_arrays_and_the_vmf_exactly(tmp_path):
+    from usdbtf.textures import read_compressed, read_vmf, write_compressed, write_vmf
+
+    rng = np.random.default_rng(5)
+    arrays = {"view_basis": rng.standard_normal((12, 3)).astype(np.float32),
+              "light_basis": rng.standard_normal((12, 2, 3)).astype(np.float32),
+              "view_coeffs": rng.standard_normal((5, 7, 6)).astype(np.float16),  # 2 files: 4 + 2 channels
+              "light_coeffs": rng.standard_normal((5, 7, 3)).astype(np.float16)}
+    tex = write_compressed(tmp_path, arrays, [3, 2, 1], [2, 1, 0])
+    assert len(tex.view_coeffs) == 2 and len(tex.light_coeffs) == 1
+    back = read_compressed(tmp_path, tex, (5, 7), 12)
+    for key, value in arrays.items():
+        np.testing.assert_array_equal(back[key], value.astype(np.float32), err_msg=key)
+    vmf = rng.uniform(0.001, 0.01, (10, 5, 7)).astype(np.float32)
+    vmf[3, 1, 2] = np.inf  # an escaping ray stays +inf
+    write_vmf(tmp_path / "vmf.exr", vmf, 4)
+    np.testing.assert_array_equal(read_vmf(tmp_path / "vmf.exr", 10, (5, 7), 4), vmf)
 
 
 def test_docs_format_md_alone_decodes_the_stage(tile_bake):
@@ -481,11 +490,11 @@ def test_source_layers_are_locked_while_baking(scene, monkeypatch):
     monkeypatch.setattr(usdbtf.pipeline, "bake", spy)
     from usdbtf.scenes import bake_scene
 
+    held = Sdf.Layer.FindOrOpen(str(scene))  # kept open: the bake's stage shares this layer
     bake_scene(str(scene), overrides={"directions": grid_directions(4, 8), "resolution": (8, 8), "spp": 2,
                                       "bounces": 0})
     assert seen == [(False, False)]
-    layer = Sdf.Layer.Find(str(scene))
-    assert layer is None or (layer.permissionToEdit and layer.permissionToSave)
+    assert held.permissionToEdit and held.permissionToSave  # unlocked again
 
 
 # -- the hook ------------------------------------------------------------------------------------

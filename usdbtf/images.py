@@ -12,12 +12,18 @@ def srgb_to_linear(c: np.ndarray) -> np.ndarray:
     return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
 
 
-def read_pixels(path, what: str = "image") -> tuple[np.ndarray, oiio.TypeDesc]:
-    """(h, w, c) float32 pixels of an image file's first subimage at MIP level 0, and the pixel
-    format the file stores. An unreadable file is an InputError naming `what` and the path."""
+def open_image(path, what: str = "image") -> oiio.ImageInput:
+    """An open ImageInput; an unreadable file is an InputError naming `what` and the path."""
     inp = oiio.ImageInput.open(str(path))
     if inp is None:
         raise InputError(f"cannot read {what} {path}: {oiio.geterror() or 'unknown format'}")
+    return inp
+
+
+def read_pixels(path, what: str = "image") -> tuple[np.ndarray, oiio.TypeDesc]:
+    """(h, w, c) float32 pixels of an image file's first subimage at MIP level 0, and the pixel
+    format the file stores."""
+    inp = open_image(path, what)
     try:
         spec = inp.spec()
         pixels = inp.read_image(0, 0, 0, spec.nchannels, "float")

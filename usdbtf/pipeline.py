@@ -177,10 +177,9 @@ def mean_albedo(value_sum: np.ndarray, directions: np.ndarray) -> np.ndarray:
 def publish_compressed(compressed: Path, textures: Path, report: dict) -> TextureSet:
     """Turn the compressor's arrays (folder `compressed`, deleted afterwards) into the EXR textures
     of folder `textures`; report's compressed bytes and ratio become those of the textures."""
-    from .compress.format import CompressedBTF, FILES
+    from .compress.format import load_arrays
 
-    meta = CompressedBTF.load(compressed).meta  # checks the shapes
-    arrays = {key: np.load(compressed / name) for key, name in FILES.items()}
+    meta, arrays = load_arrays(compressed)
     textures.mkdir()
     tex = write_compressed(textures, arrays, meta["view_components"], meta["light_components"])
     shutil.rmtree(compressed)

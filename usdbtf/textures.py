@@ -27,7 +27,7 @@ import numpy as np
 import OpenImageIO as oiio
 
 from .errors import InputError, UsdbtfError
-from .images import read_pixels
+from .images import open_image, read_pixels
 
 TILE = 64
 MAX_CHANNELS = 4
@@ -67,6 +67,9 @@ def write_exr(path: Path, pixels: np.ndarray, *, half: bool, periodic: bool) -> 
     fmt = "half" if half else "float"
     spec = oiio.ImageSpec(w, h, c, fmt)
     spec.channelnames = CHANNEL_NAMES[c]
+    # No channel is alpha. A 4-channel spec defaults to alpha in channel 3, which maketx clamps to
+    # [0, 1] (measured: PCA coefficients in A came back clipped).
+    spec.alpha_channel = -1
     buf = oiio.ImageBuf(spec)
     buf.set_pixels(oiio.ROI(), pixels)
     config = oiio.ImageSpec()
@@ -87,9 +90,7 @@ def read_exr(path: Path) -> np.ndarray:
 
 def image_shape(path: Path) -> tuple[int, int, int]:
     """(h, w, channels) of an image file, without reading its pixels."""
-    inp = oiio.ImageInput.open(str(path))
-    if inp is None:
-        raise InputError(f"cannot read {path}: {oiio.geterror() or 'not an image'}")
+    inp = open_image(path, "texture")
     spec = inp.spec()
     inp.close()
     return spec.height, spec.width, spec.nchannels
@@ -157,12 +158,17 @@ def vmf_columns(directions: int, grid: tuple[int, int] | None) -> int:
     return grid[1] if grid else int(np.ceil(np.sqrt(directions)))
 
 
+def vmf_atlas_shape(directions: int, shape: tuple[int, int], columns: int) -> tuple[int, int]:
+    """(rows, columns) of pixels of the VMF atlas of `directions` cells of shape (H, W)."""
+    h, w = shape
+    return -(-directions // columns) * h, columns * w
+
+
 def write_vmf(path: Path, vmf: np.ndarray, columns: int) -> None:
     """(D, H, W) VMF -> one atlas image: direction d in cell row d // columns (counted from the
     bottom, like t), column d % columns; unused cells are +inf."""
     d, h, w = vmf.shape
-    rows = -(-d // columns)
-    atlas = np.full((rows * h, columns * w), np.inf, np.float32)
+    atlas = np.full(vmf_atlas_shape(d, (h, w), columns), np.inf, np.float32)
     for k in range(d):
         r, c = divmod(k, columns)
         atlas[r * h:(r + 1) * h, c * w:(c + 1) * w] = vmf[k]
@@ -173,10 +179,10 @@ def read_vmf(path: Path, directions: int, shape: tuple[int, int], columns: int) 
     """The (D, H, W) VMF from its atlas."""
     h, w = shape
     atlas = flip_rows(read_exr(path)[:, :, 0])
-    rows = -(-directions // columns)
-    if atlas.shape != (rows * h, columns * w):
+    want = vmf_atlas_shape(directions, shape, columns)
+    if atlas.shape != want:
         raise InputError(f"{path}: VMF atlas is {atlas.shape[1]}x{atlas.shape[0]}, expected "
-                         f"{columns * w}x{rows * h} for {directions} directions of {w}x{h} texels")
+                         f"{want[1]}x{want[0]} for {directions} directions of {w}x{h} texels")
     return np.stack([atlas[(k // columns) * h:(k // columns + 1) * h, (k % columns) * w:(k % columns + 1) * w]
                      for k in range(directions)])
 

@@ -80,6 +80,19 @@ def read_manifest(path: Path) -> dict:
     return meta
 
 
+def load_arrays(path: Path) -> tuple[dict, dict[str, np.ndarray]]:
+    """The compressor's output folder as (manifest, {FILES key: array as stored})."""
+    path = Path(path)
+    meta = read_manifest(path)
+    arrays = {}
+    for key, name in FILES.items():
+        try:
+            arrays[key] = np.load(path / name)
+        except (OSError, ValueError) as exc:
+            raise InputError(f"{path}: cannot read {name}: {exc}") from None
+    return meta, arrays
+
+
 class CompressedBTF:
     """Decoder of a compressed BTF. Values are float32 reflectance factors, linear RGB.
 
@@ -110,14 +123,7 @@ class CompressedBTF:
     @classmethod
     def load(cls, path: Path) -> "CompressedBTF":
         """Open the compressor's output folder (manifest.json and .npy arrays)."""
-        path = Path(path)
-        meta = read_manifest(path)
-        arrays = {}
-        for key, name in FILES.items():
-            try:
-                arrays[key] = np.load(path / name)
-            except (OSError, ValueError) as exc:
-                raise InputError(f"{path}: cannot read {name}: {exc}") from None
+        meta, arrays = load_arrays(path)
         return cls(meta, arrays, str(path))
 
     @property

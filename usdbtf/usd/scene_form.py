@@ -37,7 +37,6 @@ class Assignment:
     material: str  # prim path in the scene
     tile: str  # the tile stage, resolved
     tile_prim: str | None  # None: the tile stage's default prim
-    tile_size: tuple[float, float]  # one repeat on the scene's surfaces, scene units; (0, 0): the tile's own
     authored: dict = field(default_factory=dict)  # setting field -> value, only those authored
 
     def check_tile(self) -> None:
@@ -64,9 +63,8 @@ def read_assignment(prim: Usd.Prim) -> Assignment:
         v = authored(name)
         if v is not None:
             values[key] = tuple(int(x) for x in v) if isinstance(v, Gf.Vec2i) else v
-    size = authored("tileSize")
-    return Assignment(str(prim.GetPath()), tile.resolvedPath, authored("tilePrim") or None,
-                      tuple(float(x) for x in size) if size is not None else (0.0, 0.0), values)
+    # btf:bake:tileSize is the renderer's (world-space charts to tile repeats): the bake ignores it.
+    return Assignment(str(prim.GetPath()), tile.resolvedPath, authored("tilePrim") or None, values)
 
 
 def open_scene(path: str) -> Usd.Stage:

@@ -37,7 +37,7 @@ def _error(prim: Usd.Prim, name: str, message: str) -> UsdValidation.ValidationE
 
 def texture_problems(prim: Usd.Prim) -> list[tuple[str, str]]:
     """(error name, message) for each problem of the BTF on prim (a BtfSurfaceAPI shader)."""
-    from ..textures import image_shape  # image I/O only when validating
+    from ..textures import image_shape, vmf_atlas_shape  # image I/O only when validating
     from .bake_layer import read_btf_prim
 
     layer = prim.GetStage().GetRootLayer().realPath or "stage"
@@ -70,8 +70,7 @@ def texture_problems(prim: Usd.Prim) -> list[tuple[str, str]]:
             problems.append(("BadTextureShape", f"{prim.GetPath()}.{attr} is {shapes[attr][1]}x{shapes[attr][0]}, "
                                                 f"but btf:resolution is {w}x{h}"))
     if "btf:vmf" in shapes:
-        cols = rec.vmf_columns
-        want = (-(-d // cols) * h, cols * w)
+        want = vmf_atlas_shape(d, (h, w), rec.vmf_columns)
         if shapes["btf:vmf"][:2] != want:
             problems.append(("BadTextureShape", f"{prim.GetPath()}.btf:vmf atlas is {shapes['btf:vmf'][1]}x"
                                                 f"{shapes['btf:vmf'][0]}, expected {want[1]}x{want[0]}"))
