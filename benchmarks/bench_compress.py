@@ -60,6 +60,7 @@ def tile_rows(names, folder: Path, settings=tuple(SETTINGS)) -> list[dict]:
             r = usdbtf("compress", layer, *opts)
             rows.append({"tile": name, "setting": label, "beta": r["settings"]["beta"],
                          "max_rmse": r["settings"]["max_rmse"], "ratio": round(r["ratio"]),
+                         "payload_ratio": round(r["payload_ratio"]),
                          "rmse": round(r["rmse"], 4), "nmf_rmse": round(r["nmf_rmse"], 4),
                          "target_met": r["target_met"], "rank_mean": round(r["ranks"]["mean"], 1), "rank_max": r["ranks"]["max"],
                          "compressed_MB": round(r["compressed_bytes"] / 1e6, 2), "seconds": r["seconds"]["total"]})
