@@ -413,6 +413,7 @@ BAD_OPTIONS = {
     "spp-0": (["--spp", "0"], ["--spp"]),
     "spp-negative": (["--spp", "-1"], ["--spp"]),
     "spp-fraction": (["--spp", "1.5"], ["--spp"]),
+    "spp-too-many": (["--spp", "65"], ["--spp", "64"]),
     "directions-0x32": (["--directions", "0x32"], ["--directions"]),
     "directions-16x0": (["--directions", "16x0"], ["--directions"]),
     "directions-text": (["--directions", "many"], ["--directions"]),

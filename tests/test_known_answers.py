@@ -55,6 +55,17 @@ def test_flat_lambertian_plane_gives_kd_cos_theta_i(tmp_path, shadows):
     np.testing.assert_allclose(images, np.broadcast_to(expected, images.shape), rtol=1e-5, atol=1e-6)
 
 
+@pytest.mark.parametrize("spp, resolution", [(9, (8, 8)), (64, (2, 1))])
+def test_flat_plane_at_many_samples_per_texel(tmp_path, spp, resolution):
+    """Past 8x8 samples the kernel's blocks hold fewer texels (one at the 64x64 maximum)."""
+    kd = (0.5, 0.25, 1.0)
+    spec = TileSpec([grid_mesh("plane", 1, 1, display_color=kd)])
+    btf = bake_spec(tmp_path, spec, spp=spp, resolution=resolution, directions=grid_directions(2, 4))
+    images = all_images(btf)
+    expected = btf.directions[:, 2][None, :, None, None, None] * np.asarray(kd)
+    np.testing.assert_allclose(images, np.broadcast_to(expected, images.shape), rtol=1e-5, atol=1e-6)
+
+
 def reference_ggx_pi_f_cos(wo, wi, kd, f0, roughness):
     """pi * f * cos_i on a flat plane with normal +z, from the textbook GGX formulas."""
     a2 = roughness ** 4

@@ -135,17 +135,20 @@ def shade(scene: TileScene, tracer: PeriodicTracer, settings: BakeSettings, pre:
     done = 0
     for g in range(lay.view_groups):
         views = lay.view_range(g)
-        group = np.empty((grid.height, grid.width, len(views), len(dirs), 3), np.float32)
+        # texel-major, as the store keeps it: each view's values are written in place
+        group = np.empty((grid.height * grid.width, len(views), len(dirs), 3), np.float32)
         for k, o in enumerate(views):
             view = prepare_view(scene, face_normals, np.asarray(pre.hit_tri[o]), np.asarray(pre.hit_b1[o]),
                                 np.asarray(pre.hit_b2[o]), dirs[o])
             if settings.shadows == "exact":
                 light_visibility = exact_visibility(tracer, view, dirs)
                 t = time.perf_counter()
-                values = shade_view(view, dirs[o], dirs, grid.samples_per_texel, frame, visibility=light_visibility)
+                values = shade_view(view, dirs[o], dirs, grid.samples_per_texel, frame, visibility=light_visibility,
+                                    out=group[:, k])
             else:
                 t = time.perf_counter()
-                values = shade_view(view, dirs[o], dirs, grid.samples_per_texel, frame, shadow_maps=pre.shadow_maps)
+                values = shade_view(view, dirs[o], dirs, grid.samples_per_texel, frame, shadow_maps=pre.shadow_maps,
+                                    out=group[:, k])
             stats.kernel_seconds += time.perf_counter() - t
             stats.evaluations += int(view.valid.sum()) * len(dirs)
             if settings.bounces > 0:
@@ -159,11 +162,11 @@ def shade(scene: TileScene, tracer: PeriodicTracer, settings: BakeSettings, pre:
                     stats.links += pathtrace_view(tracer, scene, view, dirs[o], settings.links, settings.bounces,
                                                   visibility, grid.samples_per_texel, rng, values)
                 stats.indirect_seconds += time.perf_counter() - t
-            group[:, :, k] = values.transpose(1, 0, 2).reshape(grid.height, grid.width, len(dirs), 3)
+            # float32 over the lights, float64 over the views: summing the group in float64 took 7 % of the bake
+            stats.value_sum += values.sum(axis=1).reshape(grid.height, grid.width, 3)
             done += 1
             progress("shade", done, len(dirs))
-        writer.write_view_group(g, group)
-        stats.value_sum += group.sum(axis=(2, 3), dtype=np.float64)
+        writer.write_view_group(g, group.reshape(grid.height, grid.width, len(views), len(dirs), 3))
     return stats
 
 

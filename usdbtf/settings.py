@@ -8,6 +8,9 @@ from .directions import DirectionSet, grid_directions
 from .errors import UsageError
 
 SHADOW_MODES = ("vsm", "exact")
+# Samples per texel are at most MAX_SPP x MAX_SPP (4096): the direct-light kernel holds one
+# texel's samples in a fixed stack buffer (shade/direct.py).
+MAX_SPP = 64
 GI_MODES = ("network", "pathtrace")
 
 
@@ -32,8 +35,8 @@ class BakeSettings:
         w, h = self.resolution
         if w < 1 or h < 1:
             raise UsageError(f"--resolution must be positive, got {w}x{h}")
-        if self.spp < 1:
-            raise UsageError(f"--spp must be positive, got {self.spp}")
+        if not 1 <= self.spp <= MAX_SPP:
+            raise UsageError(f"--spp must be from 1 to {MAX_SPP}, got {self.spp}")
         if self.bounces < 0:
             raise UsageError(f"--bounces must be 0 or more, got {self.bounces}")
         if self.gi not in GI_MODES:

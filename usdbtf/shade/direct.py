@@ -17,7 +17,9 @@ from ..brdf import pair_terms, specular_common, view_specular_factor
 from ..materials import evaluate_materials
 from ..scene import TileScene
 from ..scene_arrays import interpolate_corners
+from ..settings import MAX_SPP
 from ..trace import PeriodicTracer
+from .stack import stack_f32
 from .visibility import MapFrame, vsm_visibility
 
 @dataclass
@@ -65,6 +67,9 @@ BLOCK_TEXELS = 64
 # the benchmark this gave 60-66 M evaluations/s against 52-53 M/s for all lights in one pass; over
 # a whole bake the two measured alike (54 and 56 M/s), within this machine's noise.
 LIGHTS_PER_PASS = 16
+# The kernel holds a block's light visibility in a stack buffer of this many samples (16 KB), so
+# blocks shrink at more than 8x8 samples per texel, down to one texel at the largest spp.
+MAX_BLOCK_SAMPLES = MAX_SPP * MAX_SPP
 
 # Rows of the packed per-sample records the kernel reads (float32, one column per sample): the
 # point in shadow-map units (x, y in cells, height below the plane), normal, BRDF inputs, flags.
@@ -82,14 +87,16 @@ def pack_view(view: ViewSamples, frame: MapFrame) -> np.ndarray:
 
 def shade_view(view: ViewSamples, wo: np.ndarray, lights: np.ndarray, samples_per_texel: int,
                frame: MapFrame, *, shadow_maps: np.ndarray | None = None,
-               visibility: np.ndarray | None = None) -> np.ndarray:
-    """BTF values of one view for all lights: (D_lights, texels, 3) float32.
+               visibility: np.ndarray | None = None, out: np.ndarray | None = None) -> np.ndarray:
+    """BTF values of one view for all lights: (texels, D_lights, 3) float32, written into `out`
+    (which may be a view into the raw store's group) or a new array.
 
     Light visibility comes from the variance shadow maps `shadow_maps` (D, rows, cols) placed by
     `frame`, or from `visibility` (D, N) in [0, 1] (exact shadow rays).
     """
     n_texels = len(view.valid) // samples_per_texel
-    out = np.zeros((len(lights), n_texels, 3), np.float32)
+    if out is None:
+        out = np.empty((n_texels, len(lights), 3), np.float32)
     use_maps = visibility is None
     if use_maps:
         visibility = np.zeros((1, 1), np.float32)
@@ -100,20 +107,22 @@ def shade_view(view: ViewSamples, wo: np.ndarray, lights: np.ndarray, samples_pe
     rec = pack_view(view, frame)
     lights32, pairs, consts = lights.astype(np.float32), pair_terms(wo, lights), frame.light_constants(lights)
     visibility = np.ascontiguousarray(visibility, np.float32)
+    block = max(1, min(BLOCK_TEXELS, MAX_BLOCK_SAMPLES // samples_per_texel))
     for g in range(0, len(lights), LIGHTS_PER_PASS):
         sl = slice(g, g + LIGHTS_PER_PASS)
-        _direct_kernel(rec, lights32[sl], pairs[sl], consts[sl], samples_per_texel, BLOCK_TEXELS, use_maps,
+        _direct_kernel(rec, lights32[sl], pairs[sl], consts[sl], samples_per_texel, block, use_maps,
                        shadow_maps[sl] if use_maps else shadow_maps, visibility[sl] if not use_maps else visibility,
-                       out[sl])
+                       out[:, sl])
     return out
 
 
 @njit(parallel=True, cache=True, boundscheck=False, fastmath=True, error_model="numpy")
 def _direct_kernel(rec, lights, pairs, light_consts, spp2, block, use_maps, shadow_maps, visibility, out):
-    """For each block of texels (parallel) and each light: the visibility of every sample, then the
-    BRDF, then the texel averages. The two sample loops are branch-free so that they vectorise."""
+    """For each block of texels (parallel) and each light: the visibility of every sample (into a
+    stack buffer, see stack.py), then the BRDF, then the texel averages. The sample loops are
+    branch-free so that they vectorise."""
     n_lights = lights.shape[0]
-    n_texels = out.shape[1]
+    n_texels = out.shape[0]
     n_blocks = (n_texels + block - 1) // block
     inv_spp2 = np.float32(1.0 / spp2)
     zero = np.float32(0.0)
@@ -131,7 +140,7 @@ def _direct_kernel(rec, lights, pairs, light_consts, spp2, block, use_maps, shad
         ndv, spec_o, a2, flags = rec[_NDV, s0:s1], rec[_SPEC_O, s0:s1], rec[_A2, s0:s1], rec[_FLAGS, s0:s1]
         kd0, kd1, kd2 = rec[_KD0, s0:s1], rec[_KD1, s0:s1], rec[_KD2, s0:s1]
         f00, f01, f02 = rec[_F00, s0:s1], rec[_F01, s0:s1], rec[_F02, s0:s1]
-        vis = np.empty(ns, np.float32)
+        vis = stack_f32(MAX_BLOCK_SAMPLES)
         value = np.empty((3, ns), np.float32)
         for i in range(n_lights):
             wx, wy, wz = lights[i, 0], lights[i, 1], lights[i, 2]
@@ -168,9 +177,9 @@ def _direct_kernel(rec, lights, pairs, light_consts, spp2, block, use_maps, shad
                     acc0 += value[0, k]
                     acc1 += value[1, k]
                     acc2 += value[2, k]
-                out[i, t, 0] = acc0 * inv_spp2
-                out[i, t, 1] = acc1 * inv_spp2
-                out[i, t, 2] = acc2 * inv_spp2
+                out[t, i, 0] = acc0 * inv_spp2
+                out[t, i, 1] = acc1 * inv_spp2
+                out[t, i, 2] = acc2 * inv_spp2
 
 
 def exact_visibility(tracer: PeriodicTracer, view: ViewSamples, lights: np.ndarray) -> np.ndarray:

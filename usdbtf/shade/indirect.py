@@ -230,10 +230,10 @@ def link_view(tracer: PeriodicTracer, net: Network, view: ViewSamples, wo: np.nd
 @njit(parallel=True, cache=True, fastmath=True, error_model="numpy")
 def _indirect_kernel(links_per_texel, target, diffuse_weight, chain_weight, weight, back, specular,
                      pt_normal, pt_f0, pt_alpha2, lights, table, scale, out):
-    """out[l, t] += scale * sum over the links of texel t of their indirect light, for every light l.
+    """out[t, l] += scale * sum over the links of texel t of their indirect light, for every light l.
     The light loop is innermost: a link reads its point's row of `table` (all lights) in order."""
     n_lights = lights.shape[0]
-    n_texels = out.shape[1]
+    n_texels = out.shape[0]
     zero3 = np.zeros(3, np.float32)
     for t in prange(n_texels):
         acc = np.zeros((n_lights, 3), np.float32)
@@ -258,9 +258,9 @@ def _indirect_kernel(links_per_texel, target, diffuse_weight, chain_weight, weig
                     acc[i, 1] += weight[k, 1] * s1 * v
                     acc[i, 2] += weight[k, 2] * s2 * v
         for i in range(n_lights):
-            out[i, t, 0] += acc[i, 0] * scale
-            out[i, t, 1] += acc[i, 1] * scale
-            out[i, t, 2] += acc[i, 2] * scale
+            out[t, i, 0] += acc[i, 0] * scale
+            out[t, i, 1] += acc[i, 1] * scale
+            out[t, i, 2] += acc[i, 2] * scale
 
 
 @dataclass
@@ -282,10 +282,10 @@ def network_shading(net: Network, visibility: LightVisibility, bounces: int, see
 
 
 def shade_indirect(links: ViewLinks, shading: NetworkShading, samples_per_texel: int, out: np.ndarray) -> None:
-    """Add the indirect light of one view's links to out (D_lights, texels, 3)."""
+    """Add the indirect light of one view's links to out (texels, D_lights, 3)."""
     if len(shading.table) == 0:
         return
-    n1 = len(links.target) // (out.shape[1] * samples_per_texel)
+    n1 = len(links.target) // (out.shape[0] * samples_per_texel)
     _indirect_kernel(samples_per_texel * n1, links.target, links.diffuse_weight, links.chain_weight, links.weight,
                      links.back, links.specular, shading.normal, shading.f0, shading.alpha2, shading.lights,
                      shading.table, np.float32(1.0 / samples_per_texel), out)

@@ -24,7 +24,7 @@ from .indirect import ROULETTE_AFTER, VISIBILITY_BATCH, LightVisibility, pi_f, r
 
 @njit(parallel=True, cache=True, fastmath=True, error_model="numpy")
 def _vertex_kernel(texel, normal, wo, kd, f0, alpha2, specular, beta, lights, vis, scale, out):
-    """out[l, texel[v]] += scale * beta[v] * pi f(v; wo, l) cos V_l(v), for every light l (parallel)."""
+    """out[texel[v], l] += scale * beta[v] * pi f(v; wo, l) cos V_l(v), for every light l (parallel)."""
     for i in prange(lights.shape[0]):
         for v in range(texel.shape[0]):
             if vis[i, v] <= 0:
@@ -32,15 +32,15 @@ def _vertex_kernel(texel, normal, wo, kd, f0, alpha2, specular, beta, lights, vi
             r, g, b = point_pi_f_cos(normal[v], wo[v], lights[i], kd[v], f0[v], alpha2[v], specular[v])
             t = texel[v]
             s = vis[i, v] * scale
-            out[i, t, 0] += beta[v, 0] * r * s
-            out[i, t, 1] += beta[v, 1] * g * s
-            out[i, t, 2] += beta[v, 2] * b * s
+            out[t, i, 0] += beta[v, 0] * r * s
+            out[t, i, 1] += beta[v, 1] * g * s
+            out[t, i, 2] += beta[v, 2] * b * s
 
 
 def pathtrace_view(tracer: PeriodicTracer, scene: TileScene, view: ViewSamples, wo: np.ndarray, n_paths: int,
                    bounces: int, visibility: LightVisibility, samples_per_texel: int, rng: np.random.Generator,
                    out: np.ndarray) -> int:
-    """Add the indirect light of one view to out (D_lights, texels, 3); returns the path vertices."""
+    """Add the indirect light of one view to out (texels, D_lights, 3); returns the path vertices."""
     rows = np.repeat(np.nonzero(view.valid)[0], n_paths)
     texel = rows // samples_per_texel
     position, normal, gn = view.position[rows], view.normal[rows], view.geometric_normal[rows]

@@ -85,10 +85,11 @@ def vsm_visibility(ux, uy, h, kx, ky, inv_wz, bias, min_var, depths, rows, cols)
     iy1 = iy1 * (iy1 < rows)
     row0 = iy * np.int32(cols)
     row1 = iy1 * np.int32(cols)
-    d00 = depths[row0 + ix]
-    d01 = depths[row0 + ix1]
-    d10 = depths[row1 + ix]
-    d11 = depths[row1 + ix1]
+    # Unsigned indices (all are in the map): numba adds no negative-index wrap-around to them.
+    d00 = depths[np.uint32(row0 + ix)]
+    d01 = depths[np.uint32(row0 + ix1)]
+    d10 = depths[np.uint32(row1 + ix)]
+    d11 = depths[np.uint32(row1 + ix1)]
     w00 = (one - ax) * (one - ay)
     w01 = ax * (one - ay)
     w10 = (one - ax) * ay
