@@ -3,7 +3,8 @@
 By default a 100k-triangle brick tile at 16x32 directions, 64x64 texels, 6x6 samples per texel,
 direct light with variance shadow maps (--bounces 0); --bounces 3 adds interreflections through
 the network (or --gi pathtrace, brute force). Reports total time and its parts, peak memory,
-primary rays per second and (hit point x light) evaluations per second. Run on purpose:
+primary rays per second, (hit point x light) evaluations per second, and the compression's
+ratio, RMSE and time. Run on purpose:
 
     python benchmarks/bench_bake.py [--sample brick] [--triangles 100000] [--resolution 64] [--spp 6]
         [--bounces 0] [--gi network] [--network-points 65536] [--links 4] [--out DIR]
@@ -66,6 +67,8 @@ def main() -> int:
         "evaluations_per_second_M": round(summary["evaluations_per_second"] / 1e6, 1),
         "kernel_evaluations_per_second_M": round(summary["kernel_evaluations_per_second"] / 1e6, 1),
         "peak_memory_GB": round(peak / 1e9, 2), "raw_GB": round(summary["raw_bytes"] / 1e9, 2),
+        "compression": {key: summary["compression"].get(key) for key in
+                        ("ratio", "payload_ratio", "rmse", "nmf_rmse", "target_met", "compressed_bytes", "seconds")},
         "cpus": os.cpu_count(),
     }
     print(json.dumps(result, indent=1))
