@@ -159,6 +159,20 @@ def test_colour_survives(tmp_path):
     assert got[..., 1:].max() < 0.05 * red
 
 
+def test_inconsistent_compressed_arrays_are_refused_before_publishing(tmp_path):
+    """Both readers of the compressor's folder, the decoder and the bake's texture publisher
+    (load_arrays), check the arrays against the manifest's component counts."""
+    from usdbtf.compress.format import load_arrays
+
+    btf, _ = smooth_btf(h=3, w=3)
+    compress_store(write_store(tmp_path / "raw", btf), tmp_path / "c", CompressSettings())
+    coeffs = np.load(tmp_path / "c" / "view_coeffs.npy")
+    np.save(tmp_path / "c" / "view_coeffs.npy", coeffs[:, :, 1:])  # one coefficient map short
+    for read in (load_arrays, CompressedBTF.load):
+        with pytest.raises(usdbtf.InputError, match="view_coeffs has shape"):
+            read(tmp_path / "c")
+
+
 def test_black_texels_compress_to_nothing(tmp_path):
     btf, _ = smooth_btf(h=3, w=3)
     btf[0, 0] = 0  # a hole: rank 0

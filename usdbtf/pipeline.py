@@ -140,15 +140,11 @@ def shade(scene: TileScene, tracer: PeriodicTracer, settings: BakeSettings, pre:
         for k, o in enumerate(views):
             view = prepare_view(scene, face_normals, np.asarray(pre.hit_tri[o]), np.asarray(pre.hit_b1[o]),
                                 np.asarray(pre.hit_b2[o]), dirs[o])
-            if settings.shadows == "exact":
-                light_visibility = exact_visibility(tracer, view, dirs)
-                t = time.perf_counter()
-                values = shade_view(view, dirs[o], dirs, grid.samples_per_texel, frame, visibility=light_visibility,
-                                    out=group[:, k])
-            else:
-                t = time.perf_counter()
-                values = shade_view(view, dirs[o], dirs, grid.samples_per_texel, frame, shadow_maps=pre.shadow_maps,
-                                    out=group[:, k])
+            # exact shadow rays are traced before the kernel's clock starts
+            light = ({"visibility": exact_visibility(tracer, view, dirs)} if settings.shadows == "exact"
+                     else {"shadow_maps": pre.shadow_maps})
+            t = time.perf_counter()
+            values = shade_view(view, dirs[o], dirs, grid.samples_per_texel, frame, **light, out=group[:, k])
             stats.kernel_seconds += time.perf_counter() - t
             stats.evaluations += int(view.valid.sum()) * len(dirs)
             if settings.bounces > 0:
@@ -162,7 +158,7 @@ def shade(scene: TileScene, tracer: PeriodicTracer, settings: BakeSettings, pre:
                     stats.links += pathtrace_view(tracer, scene, view, dirs[o], settings.links, settings.bounces,
                                                   visibility, grid.samples_per_texel, rng, values)
                 stats.indirect_seconds += time.perf_counter() - t
-            # float32 over the lights, float64 over the views: summing the group in float64 took 7 % of the bake
+            # float32 over the lights (a float64 pass over the whole group was slow), float64 over the views
             stats.value_sum += values.sum(axis=1).reshape(grid.height, grid.width, 3)
             done += 1
             progress("shade", done, len(dirs))

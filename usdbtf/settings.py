@@ -8,8 +8,8 @@ from .directions import DirectionSet, grid_directions
 from .errors import UsageError
 
 SHADOW_MODES = ("vsm", "exact")
-# Samples per texel are at most MAX_SPP x MAX_SPP (4096): the direct-light kernel holds one
-# texel's samples in a fixed stack buffer (shade/direct.py).
+# Samples per texel are at most MAX_SPP x MAX_SPP (4096): the direct-light kernel holds the light
+# visibility of a block's samples, at least one texel's, in a fixed stack buffer (shade/direct.py).
 MAX_SPP = 64
 GI_MODES = ("network", "pathtrace")
 

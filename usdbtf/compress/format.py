@@ -80,8 +80,23 @@ def read_manifest(path: Path) -> dict:
     return meta
 
 
+def check_shapes(meta: dict, arrays: dict[str, np.ndarray], where: str) -> None:
+    """InputError unless the arrays' shapes agree with the manifest's size and component counts."""
+    view_counts, light_counts = meta["view_components"], meta["light_components"]
+    if len(view_counts) != len(light_counts):
+        raise InputError(f"{where}: {len(view_counts)} view slots but {len(light_counts)} light slots")
+    h, w = meta["height"], meta["width"]
+    expect = {"view_coeffs": (h, w, int(sum(view_counts))),
+              "light_coeffs": (h, w, int(sum(light_counts))),
+              "view_basis": (meta["views"], int(max(view_counts, default=0))),
+              "light_basis": (meta["lights"], int(max(light_counts, default=0)), 3)}
+    for key, shape in expect.items():
+        if arrays[key].shape != shape:
+            raise InputError(f"{where}: {key} has shape {arrays[key].shape}, expected {shape}")
+
+
 def load_arrays(path: Path) -> tuple[dict, dict[str, np.ndarray]]:
-    """The compressor's output folder as (manifest, {FILES key: array as stored})."""
+    """The compressor's output folder as (manifest, {FILES key: array as stored}), shapes checked."""
     path = Path(path)
     meta = read_manifest(path)
     arrays = {}
@@ -90,6 +105,7 @@ def load_arrays(path: Path) -> tuple[dict, dict[str, np.ndarray]]:
             arrays[key] = np.load(path / name)
         except (OSError, ValueError) as exc:
             raise InputError(f"{path}: cannot read {name}: {exc}") from None
+    check_shapes(meta, arrays, str(path))
     return meta, arrays
 
 
@@ -107,15 +123,7 @@ class CompressedBTF:
         self.light_counts = np.asarray(meta["light_components"], np.int64)
         self.view_basis = np.asarray(arrays["view_basis"], np.float32)  # (Dv, Pv)
         self.light_basis = np.asarray(arrays["light_basis"], np.float32)  # (Dl, Pl, 3)
-        h, w = meta["height"], meta["width"]
-        k = len(self.view_counts)
-        expect = {"view_coeffs": (h, w, int(self.view_counts.sum())),
-                  "light_coeffs": (h, w, int(self.light_counts.sum())),
-                  "view_basis": (meta["views"], int(max(self.view_counts, default=0))),
-                  "light_basis": (meta["lights"], int(max(self.light_counts, default=0)), 3)}
-        for key, shape in expect.items():
-            if arrays[key].shape != shape or len(self.light_counts) != k:
-                raise InputError(f"{where}: {key} has shape {arrays[key].shape}, expected {shape}")
+        check_shapes(meta, arrays, where)
         # Zero-padded (H, W, K, P) coefficients: one matrix product decodes every slot at once.
         self.view_coeffs = to_dense(arrays["view_coeffs"], self.view_counts)
         self.light_coeffs = to_dense(arrays["light_coeffs"], self.light_counts)
