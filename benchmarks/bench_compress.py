@@ -1,18 +1,19 @@
 """Compression benchmark (issue: compression).
 
-1. Sample tiles: each bundled sample stage baked at 16x32 directions, 32x32 texels, 3x3 samples,
-   direct light, raw store kept; compressed with the defaults and at a high-quality setting.
-   Reports ratio, RMSE, ranks and time per tile.
+1. Sample tiles: each bundled sample stage baked at 16x32 directions, 64x64 texels (the bake's
+   default; --resolution), 3x3 samples, direct light, raw store kept; compressed with the defaults
+   and at a high-quality setting. Reports ratio, RMSE, ranks and time per tile.
 2. Big: a 64x64-texel raw store at 16x32 = 512 x 512 directions (12.9 GB) made from one of those
    bakes (brick): 2x2 copies, each rolled, mirrored and tinted differently; compressed with the
    defaults in a child process, which reports time and peak memory (RSS).
 
     python benchmarks/bench_compress.py [--bakes DIR] [--tiles brick,leather,...] [--settings default,high]
-                                        [--no-big] [--out DIR]
+                                        [--resolution N] [--no-big] [--out DIR]
 
---bakes reuses bakes named DIR/NAME_btf.usda (made with --keep-raw) instead of baking; --out is where
-bakes and the big store go (default: a temporary folder, removed after; needs ~30 GB for the big
-store).
+--bakes reuses bakes named DIR/NAME_Npx_btf.usda (made with --keep-raw) and bakes the missing ones
+there; --out is where bakes and the big store go (default: a temporary folder, removed after). A
+tile's bake that the benchmark made is removed once measured (one at 64x64 texels is 12.9 GB); the
+big store needs ~30 GB.
 """
 
 from __future__ import annotations
@@ -43,18 +44,25 @@ def usdbtf(*args) -> dict:
     return json.loads(run.stdout)
 
 
-def bake(name: str, folder: Path) -> Path:
-    out = folder / f"{name}_btf.usda"
-    if not out.exists():
-        usdbtf("bake", ROOT / "sample_stages" / f"{name}.usda", "-o", out, "--directions", "16x32",
-               "--resolution", "32", "--spp", "3", "--bounces", "0", "--keep-raw")
-    return out
+def bake(name: str, folder: Path, resolution: int) -> tuple[Path, bool]:
+    """(the bake layer, whether it was made now rather than found in folder)."""
+    out = folder / f"{name}_{resolution}px_btf.usda"
+    if out.exists():
+        return out, False
+    usdbtf("bake", ROOT / "sample_stages" / f"{name}.usda", "-o", out, "--directions", "16x32",
+           "--resolution", resolution, "--spp", "3", "--bounces", "0", "--keep-raw")
+    return out, True
 
 
-def tile_rows(names, folder: Path, settings=tuple(SETTINGS)) -> list[dict]:
+def remove_bake(layer: Path) -> None:
+    shutil.rmtree(layer.with_suffix(".btf"), ignore_errors=True)
+    layer.unlink(missing_ok=True)
+
+
+def tile_rows(names, folder: Path, resolution: int, settings=tuple(SETTINGS)) -> list[dict]:
     rows = []
     for name in names:
-        layer = bake(name, folder)
+        layer, made = bake(name, folder, resolution)
         for label in settings:
             opts = SETTINGS[label]
             r = usdbtf("compress", layer, *opts)
@@ -63,8 +71,12 @@ def tile_rows(names, folder: Path, settings=tuple(SETTINGS)) -> list[dict]:
                          "payload_ratio": round(r["payload_ratio"]),
                          "rmse": round(r["rmse"], 4), "nmf_rmse": round(r["nmf_rmse"], 4),
                          "target_met": r["target_met"], "rank_mean": round(r["ranks"]["mean"], 1), "rank_max": r["ranks"]["max"],
-                         "compressed_MB": round(r["compressed_bytes"] / 1e6, 2), "seconds": r["seconds"]["total"]})
+                         "compressed_MB": round(r["compressed_bytes"] / 1e6, 2), "seconds": r["seconds"]["total"],
+                         "resolution": resolution, "quantisation_step": round(r["quantisation_step"], 4),
+                         "coefficients_per_texel": r["coefficients_per_texel"]})
             print(json.dumps(rows[-1]), flush=True)
+        if made:
+            remove_bake(layer)
     return rows
 
 
@@ -99,7 +111,7 @@ def make_big_store(src: Path, dst: Path, copies: int = 2) -> None:
 
 
 def big_row(folder: Path) -> dict:
-    layer = bake("brick", folder)
+    layer, _ = bake("brick", folder, 32)  # 2x2 copies of it make the 64x64-texel store
     big = folder / "big_raw"
     t = time.perf_counter()
     if not (big / "manifest.json").exists():
@@ -133,6 +145,7 @@ def main() -> int:
     ap.add_argument("--bakes", help="folder of existing bakes NAME_btf.usda (made with --keep-raw)")
     ap.add_argument("--tiles", default=",".join(TILES))
     ap.add_argument("--settings", default=",".join(SETTINGS), help=f"of {', '.join(SETTINGS)} (default: all)")
+    ap.add_argument("--resolution", type=int, default=64, help="texels per side of the tile bakes (default 64)")
     ap.add_argument("--no-big", action="store_true", help="skip the 64x64 x 512 x 512 store")
     ap.add_argument("--no-tiles", action="store_true", help="skip the sample tiles")
     ap.add_argument("--out", help="folder for bakes and the big store (default: temporary, removed)")
@@ -141,7 +154,7 @@ def main() -> int:
         folder = Path(args.bakes) if args.bakes else Path(work)
         result = {}
         if not args.no_tiles:
-            result["tiles"] = tile_rows([t for t in args.tiles.split(",") if t], folder,
+            result["tiles"] = tile_rows([t for t in args.tiles.split(",") if t], folder, args.resolution,
                                         [c for c in args.settings.split(",") if c])
         if not args.no_big:
             result["big"] = big_row(folder)

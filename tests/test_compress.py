@@ -12,6 +12,7 @@ import pytest
 
 import usdbtf
 from usdbtf.compress import CompressSettings, CompressedBTF, compress_store, nmf
+from usdbtf.compress.stream import LIGHT_STEP, quantise
 from usdbtf.directions import grid_directions
 from usdbtf.settings import BakeSettings
 from usdbtf.store import RawStore, RawStoreWriter, plan_layout
@@ -130,8 +131,33 @@ def test_coefficients_are_float16(tmp_path):
     btf, _ = smooth_btf(h=4, w=4)
     raw = write_store(tmp_path / "raw", btf)
     r = compress_store(raw, tmp_path / "c", CompressSettings(beta=0.9))
-    assert r["coefficient_dtypes"] == ["float16", "float16"]
-    assert np.load(tmp_path / "c" / "view_coeffs.npy").dtype == np.float16
+    assert r["coefficient_dtypes"] == ["float16", "float16"] and r["basis_dtype"] == "float16"
+    for name in ("view_coeffs", "light_coeffs", "view_basis", "light_basis"):
+        assert np.load(tmp_path / "c" / f"{name}.npy").dtype == np.float16
+    lossless = compress_store(raw, tmp_path / "f", CompressSettings(beta=0.9, max_rmse=0.0))
+    assert lossless["basis_dtype"] == "float32" and lossless["quantisation_step"] == 0
+
+
+def test_quantise_rounds_to_power_of_two_steps():
+    c = np.random.default_rng(3).standard_normal((50, 20)).astype(np.float32)
+    q = quantise(c, 0.3)  # the step rounds to 0.25
+    assert np.array_equal(q / 0.25, np.round(q / 0.25)) and np.abs(q - c).max() <= 0.125
+    assert np.array_equal(q.astype(np.float16).astype(np.float32), q)  # exact in float16
+    steps = np.array([0.0, 0.1, 3.0] * 10 + [1.0] * 20)[:, None]  # a step per row, 0: left alone
+    rows = quantise(c, steps)
+    assert np.array_equal(rows[0], c[0]) and np.array_equal(rows[2] / 4, np.round(rows[2] / 4))
+
+
+def test_light_coefficients_lie_on_the_quantisation_grid(tmp_path):
+    """With an error budget every light coefficient is a multiple of one power of two (README,
+    Compression), and the error is still within the target."""
+    btf, _ = smooth_btf(h=8, w=8)
+    raw = write_store(tmp_path / "raw", btf)
+    r = compress_store(raw, tmp_path / "c", CompressSettings(beta=0.9, max_rmse=0.05))
+    assert r["quantisation_step"] > 0 and r["rmse"] <= 0.05
+    grid = 2.0 ** np.round(np.log2(LIGHT_STEP * r["quantisation_step"]))
+    light = np.load(tmp_path / "c" / "light_coeffs.npy").astype(np.float64) / grid
+    assert np.array_equal(light, np.round(light)) and (light == 0).any()
 
 
 def test_factors_are_non_negative(tmp_path):
@@ -201,7 +227,8 @@ def test_streams_blocks_within_the_budget(tmp_path, monkeypatch):
     calls.clear()
     small = compress_store(raw, tmp_path / "b", CompressSettings(beta=0.8, block_bytes=3 * per_texel))
     assert max(calls) <= 3 and small["peak_block_bytes"] <= 3 * per_texel
-    assert sum(calls) == 2 * 11 * 9  # every texel read once to factor and once to measure the error
+    # every texel read once to factor, and once in each encode pass to measure the error
+    assert sum(calls) == (1 + small["encode_passes"]) * 11 * 9
     assert len(calls) > len(calls_whole)
     # the same numbers, whatever the blocks (up to float16 rounding of the coefficients: moments
     # summed in another order can round a coefficient the other way)

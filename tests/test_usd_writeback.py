@@ -20,6 +20,7 @@ from pxr import Sdf, Usd, UsdGeom, UsdShade, UsdUtils
 
 import usdbtf
 import usdbtf.hook
+from usdbtf import textures
 from usdbtf.directions import grid_directions
 from usdbtf.errors import Cancelled, UsdbtfError
 from usdbtf.settings import BakeSettings
@@ -153,6 +154,35 @@ def test_tile_bake_layer_matches_the_golden_file(tile_bake):
         GOLDEN.parent.mkdir(exist_ok=True)
         GOLDEN.write_text(text)
     assert text == GOLDEN.read_text()
+
+
+def mip_levels(path):
+    inp = oiio.ImageInput.open(str(path))
+    levels = []
+    while inp.seek_subimage(0, len(levels)):
+        levels.append(inp.read_image("float"))
+    inp.close()
+    return levels
+
+
+def test_mip_levels_of_quantised_maps_are_rounded_to_level_0s_grid(tmp_path):
+    """Coefficient maps are quantised; their MIP levels (box averages) are rounded to the finest
+    power-of-two grid of each channel at level 0, within half of it of maketx's own levels, and
+    level 0 is untouched."""
+    rng = np.random.default_rng(5)
+    grids = np.array([2.0 ** -3, 2.0 ** -6, 2.0 ** -1, 0.0])  # the last channel is all zero
+    safe = np.where(grids > 0, grids, 1)
+    pixels = np.round(rng.standard_normal((16, 12, 4)) / safe) * grids
+    textures.write_exr(tmp_path / "g.exr", pixels, half=True, periodic=True, grid_mips=True)
+    textures.write_exr(tmp_path / "m.exr", pixels, half=True, periodic=True)
+    rounded, plain = mip_levels(tmp_path / "g.exr"), mip_levels(tmp_path / "m.exr")
+    assert len(rounded) == len(plain) > 3
+    np.testing.assert_array_equal(rounded[0], pixels.astype(np.float32))
+    np.testing.assert_array_equal(textures.finest_grid(rounded[0]), [*grids[:3], np.inf])
+    for got, box in zip(rounded[1:], plain[1:]):
+        assert np.array_equal(got / safe, np.round(got / safe))
+        assert np.all(np.abs(got - box) <= grids / 2 + 1e-7)
+    assert (tmp_path / "g.exr").stat().st_size < (tmp_path / "m.exr").stat().st_size
 
 
 def test_textures_are_tiled_zip_mipmapped_exr_of_at_most_four_channels(tile_bake):

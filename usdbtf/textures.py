@@ -10,8 +10,13 @@ renderer can sample them with the surface's st: arrays indexed [iv, iu] are flip
 into the file. Pixel formats:
 
 - coefficient maps: half (the compressor already rounded them to float16, so nothing is lost), or
-  float when the compressor kept float32;
-- bases: float (they multiply every coefficient, and half would round each decoded value by ~1e-3);
+  float when the compressor kept float32. The compressor also quantised them, so that most values
+  have few significant bits; the MIP levels of half maps (box averages, with full precision) are
+  rounded to the finest power-of-two grid that their channel uses at level 0, so that they
+  compress like level 0 (on ceiling, 8.0 MB of coefficient files became 3.0) with an error no
+  larger than level 0's own quantisation;
+- bases: half when the compressor rounded them to float16 (whenever it had an error budget: the
+  rounding is measured with the rest of its error), float when it kept float32 (a lossless bake);
 - VMF: float, because it holds +inf where rays escape and maketx's half conversion clamps infinity
   to 65504;
 - albedo (the preview fallback's diffuse texture): half where its range allows (it always has on
@@ -53,9 +58,10 @@ class TextureSet:
         return [f for f in [self.view_basis, self.light_basis, *self.view_coeffs, *self.light_coeffs] if f]
 
 
-def write_exr(path: Path, pixels: np.ndarray, *, half: bool, periodic: bool) -> None:
+def write_exr(path: Path, pixels: np.ndarray, *, half: bool, periodic: bool, grid_mips: bool = False) -> None:
     """Write (h, w, c <= 4) pixels as a tiled, zip-compressed, MIP-mapped EXR (box-filtered levels,
-    the linear average of each 2 x 2 block). A NaN is a bug upstream: it fails the bake."""
+    the linear average of each 2 x 2 block; with grid_mips rounded to level 0's grid, see
+    round_mip_levels). A NaN is a bug upstream: it fails the bake."""
     pixels = np.ascontiguousarray(pixels, np.float32)
     if pixels.ndim == 2:
         pixels = pixels[:, :, None]
@@ -81,6 +87,43 @@ def write_exr(path: Path, pixels: np.ndarray, *, half: bool, periodic: bool) -> 
     config.attribute("oiio:ColorSpace", "Raw")
     if not oiio.ImageBufAlgo.make_texture(oiio.MakeTxTexture, buf, str(path), config):
         raise UsdbtfError(f"cannot write {path}: {oiio.geterror()}")
+    if grid_mips:
+        round_mip_levels(Path(path))
+
+
+def finest_grid(pixels: np.ndarray) -> np.ndarray:
+    """(c,) per channel of (..., c) float32 values: the largest power of two that every value is a
+    multiple of (inf for a channel of zeros)."""
+    v = np.asarray(pixels, np.float32).reshape(-1, pixels.shape[-1])
+    mantissa, exponent = np.frexp(v)  # v = m 2^e, 0.5 <= |m| < 1: m 2^24 is an integer
+    m = np.abs(mantissa * 2.0 ** 24).astype(np.int64)
+    lowest_bit = (m & -m).astype(np.float64) * np.exp2(exponent.astype(np.float64) - 24)
+    return np.where(v != 0, lowest_bit, np.inf).min(axis=0, initial=np.inf)
+
+
+def round_mip_levels(path: Path) -> None:
+    """Round the MIP levels past 0 of a texture to the finest power-of-two grid of each channel at
+    level 0, in place (level 0 and the metadata stay as they are).
+
+    A box average of values on a grid g is within g / 2 of that grid, so the rounding adds no more
+    error than the quantisation already left in any texel of level 0."""
+    inp = open_image(path, "texture")
+    levels = []
+    while inp.seek_subimage(0, len(levels)):
+        levels.append((oiio.ImageSpec(inp.spec()), np.asarray(inp.read_image("float"), np.float32)))
+    inp.close()
+    grid = finest_grid(levels[0][1])
+    grid = np.where(np.isfinite(grid), grid, 0.0)
+    safe = np.where(grid > 0, grid, 1.0)
+    tmp = path.with_name(path.name + ".tmp.exr")
+    out = oiio.ImageOutput.create(str(tmp))
+    for level, (spec, pixels) in enumerate(levels):
+        if level:
+            pixels = np.where(grid > 0, np.round(pixels / safe) * safe, pixels).astype(np.float32)
+        if not (out.open(str(tmp), spec, "AppendMIPLevel" if level else "Create") and out.write_image(pixels)):
+            raise UsdbtfError(f"cannot write {path}: {out.geterror()}")
+    out.close()
+    tmp.replace(path)
 
 
 def read_exr(path: Path) -> np.ndarray:
@@ -107,7 +150,8 @@ def _write_channels(folder: Path, stem: str, maps: np.ndarray) -> list[str]:
     half = maps.dtype == np.float16
     for k, start in enumerate(range(0, maps.shape[2], MAX_CHANNELS)):
         name = f"{stem}_{k}.exr"
-        write_exr(folder / name, flip_rows(maps[:, :, start:start + MAX_CHANNELS]), half=half, periodic=True)
+        write_exr(folder / name, flip_rows(maps[:, :, start:start + MAX_CHANNELS]), half=half, periodic=True,
+                  grid_mips=half)
         names.append(name)
     return names
 
@@ -127,10 +171,10 @@ def write_compressed(folder: Path, arrays: dict[str, np.ndarray], view_component
                      light_components=[int(x) for x in light_components])
     vb, lb = arrays["view_basis"], arrays["light_basis"]  # (D, Pv), (D, Pl, 3)
     if vb.shape[1]:
-        write_exr(folder / VIEW_BASIS, vb.T[:, :, None], half=False, periodic=False)
+        write_exr(folder / VIEW_BASIS, vb.T[:, :, None], half=vb.dtype == np.float16, periodic=False)
         out.view_basis = VIEW_BASIS
     if lb.shape[1]:
-        write_exr(folder / LIGHT_BASIS, lb.transpose(1, 0, 2), half=False, periodic=False)
+        write_exr(folder / LIGHT_BASIS, lb.transpose(1, 0, 2), half=lb.dtype == np.float16, periodic=False)
         out.light_basis = LIGHT_BASIS
     out.view_coeffs = _write_channels(folder, "view_coeffs", arrays["view_coeffs"])
     out.light_coeffs = _write_channels(folder, "light_coeffs", arrays["light_coeffs"])

@@ -2,8 +2,9 @@
 
 DIR/manifest.json   {"format": "usdbtf-nmf-pca", "version": 2, shape, per-slot component counts,
                      the compression settings}
-DIR/view_basis.npy  (D_views, Pv) float32: view basis functions, one column per component
-DIR/light_basis.npy (D_lights, Pl, 3) float32: RGB light basis functions
+DIR/view_basis.npy  (D_views, Pv) float16: view basis functions, one column per component
+DIR/light_basis.npy (D_lights, Pl, 3) float16: RGB light basis functions
+                     (both float32 when compressed without an error budget; readers take either)
 DIR/view_coeffs.npy (H, W, Nv) float16: per-texel coefficient maps of the view factors
 DIR/light_coeffs.npy (H, W, Nl) float16: per-texel coefficient maps of the light factors
                      (float32 when compressed without an error budget, or when a light factor's

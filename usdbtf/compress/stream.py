@@ -6,8 +6,10 @@
 2. PCA: one total-error target, settings.max_rmse. The NMF's squared error is known exactly after
    pass 1; the PCA may add what is left, max_rmse^2 - nmf_rmse^2 per BTF value. Bases come from the
    moments, the first-order energy of every coefficient of every slot from the scratch factors;
-   the greedy allocation's budget is then searched so that the PCA error measured on the factors
-   (||F^T G - Fd^T Gd||^2, clamping and float16 rounding included) just fits.
+   the greedy allocation's budget is then searched so that the truncation's error measured on the
+   factors (||F^T G - Fd^T Gd||^2, clamping and float16 rounding included) fits TRUNCATION_SHARE
+   of the PCA's target, and then the quantisation step of the kept coefficients so that the whole
+   PCA error just fits.
 3. encode: each block's factors are projected onto the bases and written into the coefficient
    maps (float16); the block is read from the raw store again and compared with its decoded values,
    which gives the exact RMSE of the result. The raw values add a cross term between the NMF
@@ -55,6 +57,16 @@ COEFF_MAX = 6.0e4
 # within PCA_SEARCH_TOL of its budget from below (or the bracket is that narrow).
 PCA_SEARCH_STEPS = 12
 PCA_SEARCH_TOL = 0.03
+# Of the PCA's squared-error target, the share that truncation (the components each slot keeps)
+# may take; quantising the kept coefficients takes the rest. The coefficients are rounded to
+# power-of-two steps, so a float16 coefficient keeps few significant bits and many become 0, which
+# the textures' zip compression turns into bytes. Measured on ceiling (32x32 texels, defaults):
+# shares 0.55, 0.7, 0.85 and 0.95 gave 1:339, 1:361, 1:375 and 1:357 on disk.
+TRUNCATION_SHARE = 0.85
+# A view coefficient's error stays in its slot's colour (it scales F_j, and G_j holds the RGB); a
+# light coefficient's error does not, since the light basis mixes the channels: on a saturated red
+# texel it shows as green and blue. So light coefficients are quantised this much finer.
+LIGHT_STEP = 0.25
 # Encode passes (each reads the raw store again) calibrating the PCA's budget against the measured
 # RMSE: stop once it is within ENCODE_TOL (of the squared error) under the target; a pass over the
 # target aims ENCODE_MARGIN lower next.
@@ -121,21 +133,45 @@ def _factor_piece(a: np.ndarray, g: np.ndarray, k: int, iterations: int):
     return f, h, err, mv, ml
 
 
+def quantise(c: np.ndarray, step) -> np.ndarray:
+    """c rounded to multiples of step rounded to a power of two (step broadcasts against c; a
+    step of 0 leaves c as it is). A multiple n 2^e with |n| < 2048 is exact in float16."""
+    step = np.asarray(step, np.float64)
+    with np.errstate(divide="ignore"):
+        grid = np.exp2(np.round(np.log2(step)))
+    safe = np.where(grid > 0, grid, 1.0)
+    return np.where(grid > 0, np.round(c / safe) * safe, c).astype(c.dtype)
+
+
 class _Plan:
     """Which coefficients each factor slot keeps: slot j the first counts_v[j] view and counts_l[j]
-    light components of the bases (prefixes), stored rounded to the maps' dtypes."""
+    light components of the bases (prefixes), quantised with `step` and stored rounded to the maps'
+    dtypes.
 
-    def __init__(self, counts_v, counts_l, basis_v, basis_l, dtypes):
+    step is in the BTF's units: a view coefficient of slot j is rounded to a power of two near
+    step / ||G_j|| (its error costs ||G_j|| times as much), so that it adds about step^2 / 12 to the
+    squared error, and a light coefficient to one near LIGHT_STEP * step. 0: no quantisation.
+    """
+
+    def __init__(self, counts_v, counts_l, basis_v, basis_l, dtypes, step: float = 0.0):
         self.counts_v, self.counts_l = counts_v, counts_l
         self.slots = len(counts_v)
         self.basis_v, self.basis_l = basis_v, basis_l
         self.dtypes = dtypes
+        self.step = float(step)
         self.mask_v = np.arange(basis_v.shape[1])[None, :] < counts_v[:, None]  # (K, Pv)
         self.mask_l = np.arange(basis_l.shape[1])[None, :] < counts_l[:, None]
 
     @property
     def size(self) -> int:
         return int(self.counts_v.sum() + self.counts_l.sum())
+
+    @property
+    def key(self) -> tuple:
+        return self.counts_v.tobytes(), self.counts_l.tobytes(), self.step
+
+    def with_step(self, step: float) -> "_Plan":
+        return _Plan(self.counts_v, self.counts_l, self.basis_v, self.basis_l, self.dtypes, step)
 
     def coefficients(self, factors) -> tuple[np.ndarray, np.ndarray]:
         """Texels' factors -> zero-padded coefficients (m, K, Pv), (m, K, Pl) float32, as stored."""
@@ -146,6 +182,11 @@ class _Plan:
             k = min(len(f), self.slots)
             cv[t_idx, :k] = (f[:k] @ self.basis_v) * self.mask_v[:k]
             cl[t_idx, :k] = (g[:k] @ self.basis_l) * self.mask_l[:k]
+            if self.step > 0:
+                norm = np.sqrt(np.einsum("ij,ij->i", g[:k], g[:k], dtype=np.float64))
+                with np.errstate(divide="ignore"):
+                    cv[t_idx, :k] = quantise(cv[t_idx, :k], np.where(norm > 0, self.step / norm, 0.0)[:, None])
+                cl[t_idx, :k] = quantise(cl[t_idx, :k], LIGHT_STEP * self.step)
         return cv.astype(self.dtypes[0]).astype(np.float32), cl.astype(self.dtypes[1]).astype(np.float32)
 
     def decode(self, cv: np.ndarray, cl: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -185,43 +226,60 @@ def _plan(energy_v, energy_l, basis_v, basis_l, budget: float, dtypes) -> _Plan:
     return _Plan(counts_v, counts_l, basis_v[:, :pv], basis_l[:, :pl], dtypes)
 
 
-def _search(plan_for: Callable[[float], _Plan], error: Callable[[_Plan], float], target: float):
-    """The fewest coefficients whose PCA error (measured on the factors) is at most target.
+def _largest_within(plan_at: Callable[[float], _Plan], error: Callable[[_Plan], float], target: float,
+                    start: float, seen: dict) -> _Plan | None:
+    """plan_at(x) for the largest x tried whose error is at most target (None if none was).
 
-    The allocation's first-order energies are only estimates (factors of a texel are not
-    orthogonal; decoding clamps), so the budget handed to it is searched: moved by target / error
-    (at least 2x, at most 16x) until the target is bracketed, then bisected geometrically. Returns
-    (plan, allocations tried); a plan with no coefficient dropped when none fits.
+    plan_at drops or coarsens more as x grows, and its error is measured exactly (seen caches it by
+    plan). From start, x moves by target / error (at least 2x, at most 16x) until the target is
+    bracketed, then bisects geometrically, stopping within PCA_SEARCH_TOL of the target from below
+    or once the bracket is that narrow; at most PCA_SEARCH_STEPS plans.
     """
-    if target <= 0:
-        return plan_for(0.0), 1
-    lo, hi, best, seen = None, None, None, {}
-    budget = target
-    for step in range(1, PCA_SEARCH_STEPS + 1):
-        plan = plan_for(budget)
-        key = (plan.counts_v.tobytes(), plan.counts_l.tobytes())
-        if key not in seen:
-            seen[key] = error(plan)
-        err = seen[key]
+    lo = hi = best = None
+    x = start
+    for _ in range(PCA_SEARCH_STEPS):
+        plan = plan_at(x)
+        if plan.key not in seen:
+            seen[plan.key] = error(plan)
+        err = seen[plan.key]
         if err <= target:
-            if best is None or plan.size < best.size:
-                best = plan
-            lo = budget
+            best, lo = plan, x  # the largest feasible x so far: bisection only raises lo
             if err >= (1 - PCA_SEARCH_TOL) * target:
                 break
         else:
-            hi = budget
+            hi = x
         if lo is not None and hi is not None:
             if hi / lo < 1 + PCA_SEARCH_TOL:
                 break
-            budget = float(np.sqrt(lo * hi))
+            x = float(np.sqrt(lo * hi))
         elif hi is not None:
-            budget *= float(np.clip(target / err, 1 / 16, 1 / 2))
+            x *= float(np.clip(target / err, 1 / 16, 1 / 2))
         else:
-            budget *= float(np.clip(target / max(err, 1e-300), 2, 16))
-    if best is None:
-        return plan_for(0.0), step + 1
-    return best, step
+            x *= float(np.clip(target / max(err, 1e-300), 2, 16))
+    return best
+
+
+def _search(plan_for: Callable[[float], _Plan], error: Callable[[_Plan], float], target: float,
+            texels: int) -> tuple[_Plan, int]:
+    """The cheapest plan whose PCA error (measured on the factors) is at most target.
+
+    First the truncation: the greedy allocation's first-order energies are only estimates (factors
+    of a texel are not orthogonal; decoding clamps), so the budget handed to it is searched until
+    the error fits TRUNCATION_SHARE of the target. Then the largest quantisation step of the kept
+    coefficients that fits the whole target, from the uniform quantiser's estimate (step^2 / 12 per
+    coefficient). Returns (plan, plans measured); every coefficient, unquantised, when none fits.
+    """
+    if target <= 0:
+        return plan_for(0.0), 1
+    seen = {}
+    share = TRUNCATION_SHARE * target
+    truncated = _largest_within(plan_for, error, share, share, seen)
+    if truncated is None:
+        return plan_for(0.0), len(seen) + 1
+    room = target - seen[truncated.key]
+    start = float(np.sqrt(12 * room / max(texels * truncated.size, 1)))
+    quantised = _largest_within(truncated.with_step, error, target, start, seen) if room > 0 else None
+    return quantised or truncated, len(seen)
 
 
 def compress_store(raw_dir: Path, out_dir: Path, settings: CompressSettings | None = None,
@@ -307,7 +365,12 @@ def compress_store(raw_dir: Path, out_dir: Path, settings: CompressSettings | No
         lam_l, basis_l = moments_l.basis()
         pv = components_for_tail(lam_v, TAIL_SHARE * pca_sq)
         pl = components_for_tail(lam_l, TAIL_SHARE * pca_sq)
-        basis_v, basis_l = basis_v[:, :pv].astype(np.float32), basis_l[:, :pl].astype(np.float32)
+        # With a PCA budget the bases are stored as float16 too (relative rounding 2^-11, measured
+        # with everything else; lossless without a budget), and the plans use them so rounded.
+        half = pca_sq > 0
+        basis_dtype = COEFF_DTYPE if half else np.float32
+        basis_v = basis_v[:, :pv].astype(basis_dtype).astype(np.float32)
+        basis_l = basis_l[:, :pl].astype(basis_dtype).astype(np.float32)
         slots = int(ranks.max(initial=0))
         energy_v, energy_l = np.zeros((slots, pv)), np.zeros((slots, pl))
         total_v, total_l = np.zeros(slots), np.zeros(slots)
@@ -325,7 +388,6 @@ def compress_store(raw_dir: Path, out_dir: Path, settings: CompressSettings | No
         tail = max((total_v.sum() - energy_v.sum()) + (total_l.sum() - energy_l.sum()), 0.0)
         # Coefficients of an orthonormal basis are at most the factor's norm: 1 for view factors.
         # No PCA budget (max_rmse 0): keep float32, lossless.
-        half = pca_sq > 0
         dtypes = (COEFF_DTYPE if half else np.float32,
                   COEFF_DTYPE if half and light_norm < COEFF_MAX else np.float32)
 
@@ -344,7 +406,7 @@ def compress_store(raw_dir: Path, out_dir: Path, settings: CompressSettings | No
                                    [slice(s, s + PIECE) for s in range(0, len(factors), PIECE)]))
             return sq
 
-        plan, searches = _search(plan_for, pca_error, pca_sq)
+        plan, searches = _search(plan_for, pca_error, pca_sq, h * w)
         timings["pca"] = time.perf_counter() - t
 
         # -- 3. encode, and the error against the raw values -----------------------------------
@@ -378,26 +440,30 @@ def compress_store(raw_dir: Path, out_dir: Path, settings: CompressSettings | No
         # term with the NMF residual (brick at defaults: a third of it; ceiling: more). Calibrate:
         # scale the factors' target by what the last pass measured, keep the smallest plan within
         # the total target, stop once one is within ENCODE_TOL of it.
-        sq, encodes = encode(plan), 1
-        best = (plan, sq) if sq <= target_sq else None
+        # Plans are ordered by the factors' target they were searched for: a larger one truncates
+        # and quantises at least as much, so it is the smaller file.
         factor_target = pca_sq
+        sq, encodes = encode(plan), 1
+        best = (plan, sq, factor_target) if sq <= target_sq else None
         while pca_sq > 0 and encodes < MAX_ENCODES and not (best and best[1] >= (1 - ENCODE_TOL) * target_sq):
             measured = sq - nmf_sq  # what this plan's PCA added, cross term included
             scale = pca_sq / measured if measured > 0 else 4.0
             if sq > target_sq:
                 scale *= 1 - ENCODE_MARGIN
             factor_target *= float(np.clip(scale, 0.25, 4.0))
-            candidate, more = _search(plan_for, pca_error, factor_target)
-            searches += more
-            if best is not None and candidate.size >= best[0].size:
+            if best is not None and factor_target <= best[2]:
                 break  # no smaller plan to try
+            candidate, more = _search(plan_for, pca_error, factor_target, h * w)
+            searches += more
+            if candidate.key == plan.key or (best is not None and candidate.key == best[0].key):
+                break  # the search gave a plan already measured
             plan = candidate
             total_steps += h * w
             sq, encodes = encode(plan), encodes + 1
-            if sq <= target_sq and (best is None or plan.size < best[0].size):
-                best = (plan, sq)
+            if sq <= target_sq and (best is None or factor_target > best[2]):
+                best = (plan, sq, factor_target)
         if best is None and pca_sq > 0:
-            best = (plan_for(0.0), None)  # every component: the NMF's error and float16 rounding only
+            best = (plan_for(0.0), None, 0.0)  # every component: the NMF's error and float16 rounding only
         if best is not None and best[0] is not plan:
             plan = best[0]
             total_steps += h * w
@@ -406,11 +472,11 @@ def compress_store(raw_dir: Path, out_dir: Path, settings: CompressSettings | No
 
     shutil.rmtree(out_dir / ".scratch")
     counts_v, counts_l, slots = plan.counts_v, plan.counts_l, plan.slots
-    np.save(out_dir / FILES["view_basis"], plan.basis_v)
+    np.save(out_dir / FILES["view_basis"], plan.basis_v.astype(basis_dtype))
     # light basis vectors are indexed [c * lights + i]: stored as (lights, P, RGB)
     pl = plan.basis_l.shape[1]
     np.save(out_dir / FILES["light_basis"],
-            np.ascontiguousarray(plan.basis_l.reshape(3, l, pl).transpose(1, 2, 0)))
+            np.ascontiguousarray(plan.basis_l.reshape(3, l, pl).transpose(1, 2, 0)).astype(basis_dtype))
     timings["total"] = time.perf_counter() - t_start
     raw_bytes = values * 4
     hist = np.bincount(ranks.ravel())
@@ -429,6 +495,8 @@ def compress_store(raw_dir: Path, out_dir: Path, settings: CompressSettings | No
         "light_components": counts_l.tolist(),
         "coefficients_per_texel": int(counts_v.sum() + counts_l.sum()),
         "coefficient_dtypes": [np.dtype(d).name for d in dtypes],
+        "basis_dtype": np.dtype(basis_dtype).name,
+        "quantisation_step": plan.step,
         "pca_searches": searches,
         "encode_passes": encodes,
         "peak_block_bytes": int(peak_block),
