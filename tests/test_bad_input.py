@@ -381,6 +381,14 @@ def _no_output_folder(root):
     return ["bake", stage, "-o", root / "no" / "such" / "o.usda", *TINY]
 
 
+def _raw_store_too_big(root):
+    """8192x8192 texels at 16x32 directions: a 211 TB raw BTF, refused before any work."""
+    stage = write_tile_stage(root / "tile.usda", good_spec())
+    (root / "out").mkdir()
+    return ["bake", stage, "-o", root / "out" / "o.usda", "--directions", "16x32", "--resolution", "8192",
+            "--spp", "1", "--bounces", "0"]
+
+
 def _info_missing(root):
     return ["info", root / "nope.usda"]
 
@@ -397,7 +405,8 @@ def _info_unparsable(root):
 for _name, _setup in {"missing-stage": _missing_stage, "stage-is-a-folder": _stage_is_a_folder,
                       "stage-is-the-current-folder": _stage_is_the_current_folder,
                       "missing-prim": _missing_prim, "default-output": _default_output,
-                      "no-output-folder": _no_output_folder, "info-missing": _info_missing,
+                      "no-output-folder": _no_output_folder, "raw-store-too-big": _raw_store_too_big,
+                      "info-missing": _info_missing,
                       "info-not-a-bake": _info_not_a_bake, "info-unparsable": _info_unparsable}.items():
     _simple(_name, _setup)
 
@@ -473,6 +482,7 @@ def test_bad_stage_fails_cleanly(results, name):
     ("missing-prim", ["/NoSuchPrim"]),
     ("default-output", ["out of range"]),
     ("no-output-folder", ["does not exist"]),
+    ("raw-store-too-big", ["raw BTF needs", "GB are free"]),
     ("info-missing", ["no such file"]),
     ("info-not-a-bake", ["not a usdbtf bake"]),
     ("info-unparsable", ["cannot read"]),

@@ -25,7 +25,7 @@ from .shade.visibility import MapFrame
 from .shade.direct import exact_visibility, prepare_view, shade_view
 from .shade.indirect import LightVisibility, link_view, network_shading, shade_indirect
 from .shade.pathtrace import pathtrace_view
-from .store import RawStoreWriter, plan_layout
+from .store import RawStoreWriter, plan_layout, require_free_space
 from .textures import TextureSet, write_albedo, write_compressed, write_vmf
 from .textures import vmf_columns as vmf_atlas_columns
 from .trace import PeriodicTracer
@@ -236,14 +236,16 @@ def bake(stage_path: str, out: str | Path | None = None, settings: BakeSettings 
     shutil.rmtree(work, ignore_errors=True)
     try:
         work.mkdir()
+        w, h = settings.resolution
+        n_dirs = len(settings.directions)
+        layout = plan_layout(h, w, n_dirs, n_dirs)
+        require_free_space(work, layout)
         tracer = PeriodicTracer(scene)
         t = time.perf_counter()
         pre = precompute(scene, tracer, settings, work / ".scratch", progress)
         timings["precompute"] = time.perf_counter() - t
 
-        w, h = settings.resolution
-        n_dirs = len(settings.directions)
-        writer = RawStoreWriter(work / RAW_DIR, plan_layout(h, w, n_dirs, n_dirs))
+        writer = RawStoreWriter(work / RAW_DIR, layout)
         t = time.perf_counter()
         stats = shade(scene, tracer, settings, pre, writer, progress)
         timings["shade"] = time.perf_counter() - t
