@@ -36,8 +36,8 @@ TILES = ["brick", "ceiling", "braid", "colored_bumps", "leather", "spheres"]
 SETTINGS = {"default": [], "high": ["--beta", "0.95", "--max-rmse", "0.02"]}
 
 
-def usdbtf(*args) -> dict:
-    run = subprocess.run([sys.executable, "-m", "usdbtf", *map(str, args), "--json", "--quiet"],
+def usdbtf(*args, quiet=True) -> dict:
+    run = subprocess.run([sys.executable, "-m", "usdbtf", *map(str, args), "--json", *(["--quiet"] if quiet else [])],
                          capture_output=True, text=True)
     if run.returncode != 0:
         raise SystemExit(run.stderr)
@@ -65,7 +65,10 @@ def tile_rows(names, folder: Path, resolution: int, settings=tuple(SETTINGS)) ->
         layer, made = bake(name, folder, resolution)
         for label in settings:
             opts = SETTINGS[label]
-            r = usdbtf("compress", layer, *opts)
+            if made and not opts:  # the bake has just compressed with the defaults: its report
+                r = usdbtf("info", layer, quiet=False)["compression"]
+            else:
+                r = usdbtf("compress", layer, *opts)
             rows.append({"tile": name, "setting": label, "beta": r["settings"]["beta"],
                          "max_rmse": r["settings"]["max_rmse"], "ratio": round(r["ratio"]),
                          "payload_ratio": round(r["payload_ratio"]),
