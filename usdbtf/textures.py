@@ -13,8 +13,7 @@ into the file. Pixel formats:
   float when the compressor kept float32. The compressor also quantised them, so that most values
   have few significant bits; the MIP levels of half maps (box averages, with full precision) are
   rounded to the finest power-of-two grid that their channel uses at level 0, so that they
-  compress like level 0 (on ceiling, 8.0 MB of coefficient files became 3.0) with an error no
-  larger than level 0's own quantisation;
+  compress better, with an error no larger than level 0's own quantisation;
 - bases: half when the compressor rounded them to float16 (whenever it had an error budget: the
   rounding is measured with the rest of its error), float when it kept float32 (a lossless bake);
 - VMF: float, because it holds +inf where rays escape and maketx's half conversion clamps infinity
@@ -105,8 +104,8 @@ def round_mip_levels(path: Path) -> None:
     """Round the MIP levels past 0 of a texture to the finest power-of-two grid of each channel at
     level 0, in place (level 0 and the metadata stay as they are).
 
-    A box average of values on a grid g is within g / 2 of that grid, so the rounding adds no more
-    error than the quantisation already left in any texel of level 0."""
+    Rounding moves a value by at most g / 2, and g is the channel's finest grid, so no level gets
+    more error from it than the quantisation already left in any texel of level 0."""
     inp = open_image(path, "texture")
     levels = []
     while inp.seek_subimage(0, len(levels)):

@@ -60,8 +60,9 @@ PCA_SEARCH_TOL = 0.03
 # Of the PCA's squared-error target, the share that truncation (the components each slot keeps)
 # may take; quantising the kept coefficients takes the rest. The coefficients are rounded to
 # power-of-two steps, so a float16 coefficient keeps few significant bits and many become 0, which
-# the textures' zip compression turns into bytes. Measured on ceiling (32x32 texels, defaults):
-# shares 0.55, 0.7, 0.85 and 0.95 gave 1:339, 1:361, 1:375 and 1:357 on disk.
+# the textures' zip compression turns into bytes. On ceiling's 32x32 bake at the defaults
+# (bench_compress.py with this edited, before the MIP rounding), shares 0.55, 0.7, 0.85 and 0.95
+# gave 1:339, 1:361, 1:375 and 1:357 on disk; a larger share keeps fewer channels (payload).
 TRUNCATION_SHARE = 0.85
 # A view coefficient's error stays in its slot's colour (it scales F_j, and G_j holds the RGB); a
 # light coefficient's error does not, since the light basis mixes the channels: on a saturated red
