@@ -55,7 +55,9 @@ def bake(name: str, folder: Path, resolution: int) -> tuple[Path, bool]:
 
 
 def remove_bake(layer: Path) -> None:
-    shutil.rmtree(layer.with_suffix(".btf"), ignore_errors=True)
+    from usdbtf.pipeline import data_dir_for
+
+    shutil.rmtree(data_dir_for(layer), ignore_errors=True)
     layer.unlink(missing_ok=True)
 
 
@@ -145,7 +147,7 @@ def big_row(folder: Path) -> dict:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--bakes", help="folder of existing bakes NAME_btf.usda (made with --keep-raw)")
+    ap.add_argument("--bakes", help="folder of bakes NAME_Npx_btf.usda (made with --keep-raw); missing ones are baked there")
     ap.add_argument("--tiles", default=",".join(TILES))
     ap.add_argument("--settings", default=",".join(SETTINGS), help=f"of {', '.join(SETTINGS)} (default: all)")
     ap.add_argument("--resolution", type=int, default=64, help="texels per side of the tile bakes (default 64)")

@@ -156,15 +156,6 @@ def test_tile_bake_layer_matches_the_golden_file(tile_bake):
     assert text == GOLDEN.read_text()
 
 
-def mip_levels(path):
-    inp = oiio.ImageInput.open(str(path))
-    levels = []
-    while inp.seek_subimage(0, len(levels)):
-        levels.append(inp.read_image("float"))
-    inp.close()
-    return levels
-
-
 def test_mip_levels_of_quantised_maps_are_rounded_to_level_0s_grid(tmp_path):
     """Coefficient maps are quantised; their MIP levels (box averages) are rounded to the finest
     power-of-two grid of each channel at level 0, within half of it of maketx's own levels, and
@@ -175,7 +166,7 @@ def test_mip_levels_of_quantised_maps_are_rounded_to_level_0s_grid(tmp_path):
     pixels = np.round(rng.standard_normal((16, 12, 4)) / safe) * grids
     textures.write_exr(tmp_path / "g.exr", pixels, half=True, periodic=True, grid_mips=True)
     textures.write_exr(tmp_path / "m.exr", pixels, half=True, periodic=True)
-    rounded, plain = mip_levels(tmp_path / "g.exr"), mip_levels(tmp_path / "m.exr")
+    rounded, plain = ([px for _, px in textures.read_mip_levels(tmp_path / name)] for name in ("g.exr", "m.exr"))
     assert len(rounded) == len(plain) > 3
     np.testing.assert_array_equal(rounded[0], pixels.astype(np.float32))
     np.testing.assert_array_equal(textures.finest_grid(rounded[0]), [*grids[:3], np.inf])

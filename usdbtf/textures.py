@@ -100,17 +100,23 @@ def finest_grid(pixels: np.ndarray) -> np.ndarray:
     return np.where(v != 0, lowest_bit, np.inf).min(axis=0, initial=np.inf)
 
 
+def read_mip_levels(path: Path) -> list[tuple[oiio.ImageSpec, np.ndarray]]:
+    """Every MIP level of a texture's first subimage: (its spec, (h, w, c) float32 pixels)."""
+    inp = open_image(path, "texture")
+    levels = []
+    while inp.seek_subimage(0, len(levels)):
+        levels.append((oiio.ImageSpec(inp.spec()), np.asarray(inp.read_image("float"), np.float32)))
+    inp.close()
+    return levels
+
+
 def round_mip_levels(path: Path) -> None:
     """Round the MIP levels past 0 of a texture to the finest power-of-two grid of each channel at
     level 0, in place (level 0 and the metadata stay as they are).
 
     Rounding moves a value by at most g / 2, and g is the channel's finest grid, so no level gets
     more error from it than the quantisation already left in any texel of level 0."""
-    inp = open_image(path, "texture")
-    levels = []
-    while inp.seek_subimage(0, len(levels)):
-        levels.append((oiio.ImageSpec(inp.spec()), np.asarray(inp.read_image("float"), np.float32)))
-    inp.close()
+    levels = read_mip_levels(path)
     grid = finest_grid(levels[0][1])
     grid = np.where(np.isfinite(grid), grid, 0.0)
     safe = np.where(grid > 0, grid, 1.0)

@@ -60,9 +60,8 @@ PCA_SEARCH_TOL = 0.03
 # Of the PCA's squared-error target, the share that truncation (the components each slot keeps)
 # may take; quantising the kept coefficients takes the rest. The coefficients are rounded to
 # power-of-two steps, so a float16 coefficient keeps few significant bits and many become 0, which
-# the textures' zip compression turns into bytes. On ceiling's 32x32 bake at the defaults
-# (bench_compress.py with this edited, before the MIP rounding), shares 0.55, 0.7, 0.85 and 0.95
-# gave 1:339, 1:361, 1:375 and 1:357 on disk; a larger share keeps fewer channels (payload).
+# the textures' zip compression turns into bytes. Of the shares tried on ceiling's 32x32 bake
+# (0.55 to 0.95) 0.85 gave the smallest files; a larger share keeps fewer channels (payload).
 TRUNCATION_SHARE = 0.85
 # A view coefficient's error stays in its slot's colour (it scales F_j, and G_j holds the RGB); a
 # light coefficient's error does not, since the light basis mixes the channels: on a saturated red
@@ -179,15 +178,16 @@ class _Plan:
         m, pv, pl = len(factors), self.basis_v.shape[1], self.basis_l.shape[1]
         cv = np.zeros((m, self.slots, pv), np.float32)
         cl = np.zeros((m, self.slots, pl), np.float32)
+        norm = np.zeros((m, self.slots))  # ||G_j||; 0 for slots past a texel's rank
         for t_idx, (f, g) in enumerate(factors):
             k = min(len(f), self.slots)
             cv[t_idx, :k] = (f[:k] @ self.basis_v) * self.mask_v[:k]
             cl[t_idx, :k] = (g[:k] @ self.basis_l) * self.mask_l[:k]
-            if self.step > 0:
-                norm = np.sqrt(np.einsum("ij,ij->i", g[:k], g[:k], dtype=np.float64))
-                with np.errstate(divide="ignore"):
-                    cv[t_idx, :k] = quantise(cv[t_idx, :k], np.where(norm > 0, self.step / norm, 0.0)[:, None])
-                cl[t_idx, :k] = quantise(cl[t_idx, :k], LIGHT_STEP * self.step)
+            norm[t_idx, :k] = np.sqrt(np.einsum("ij,ij->i", g[:k], g[:k], dtype=np.float64))
+        if self.step > 0:
+            with np.errstate(divide="ignore"):
+                cv = quantise(cv, np.where(norm > 0, self.step / norm, 0.0)[..., None])
+            cl = quantise(cl, LIGHT_STEP * self.step)
         return cv.astype(self.dtypes[0]).astype(np.float32), cl.astype(self.dtypes[1]).astype(np.float32)
 
     def decode(self, cv: np.ndarray, cl: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
