@@ -128,6 +128,7 @@ def round_mip_levels(path: Path) -> None:
         if not (out.open(str(tmp), spec, "AppendMIPLevel" if level else "Create") and out.write_image(pixels)):
             raise UsdbtfError(f"cannot write {path}: {out.geterror()}")
     out.close()
+    del out  # OpenEXR finishes the file when its writer is destroyed (measured: close() left it short)
     tmp.replace(path)
 
 

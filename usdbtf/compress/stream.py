@@ -65,8 +65,10 @@ PCA_SEARCH_TOL = 0.03
 TRUNCATION_SHARE = 0.85
 # A view coefficient's error stays in its slot's colour (it scales F_j, and G_j holds the RGB); a
 # light coefficient's error does not, since the light basis mixes the channels: on a saturated red
-# texel it shows as green and blue. So light coefficients are quantised this much finer.
-LIGHT_STEP = 0.25
+# texel it shows as green and blue. So light coefficients are quantised this much finer: at 1.0
+# test_colour_survives fails; 0.5 passes it, and on colored_bumps' 32x32 bake its files are 6 %
+# smaller than at 0.25 with the same chromaticity error (README, Compression).
+LIGHT_STEP = 0.5
 # Encode passes (each reads the raw store again) calibrating the PCA's budget against the measured
 # RMSE: stop once it is within ENCODE_TOL (of the squared error) under the target; a pass over the
 # target aims ENCODE_MARGIN lower next.
