@@ -66,8 +66,8 @@ TRUNCATION_SHARE = 0.85
 # A view coefficient's error stays in its slot's colour (it scales F_j, and G_j holds the RGB); a
 # light coefficient's error does not, since the light basis mixes the channels: on a saturated red
 # texel it shows as green and blue. So light coefficients are quantised this much finer: at 1.0
-# test_colour_survives fails; 0.5 passes it, and on colored_bumps' 32x32 bake its files are 6 %
-# smaller than at 0.25 with the same chromaticity error (README, Compression).
+# test_colour_survives fails; 0.5 passes it, gives colored_bumps the same chromaticity error as
+# 0.25, and files up to 12 % smaller on the 32x32 bakes (README, Compression).
 LIGHT_STEP = 0.5
 # Encode passes (each reads the raw store again) calibrating the PCA's budget against the measured
 # RMSE: stop once it is within ENCODE_TOL (of the squared error) under the target; a pass over the
