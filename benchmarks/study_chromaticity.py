@@ -22,12 +22,9 @@ MIN_SUM = 0.05
 
 def block_chromaticity_error(btf, iv0: int, iu0: int) -> np.ndarray:
     """(N,) L1 chromaticity errors of the values of one block of texels (all views and lights)."""
-    dec = btf.compressed
-    rows, cols = slice(iv0, iv0 + BLOCK), slice(iu0, iu0 + BLOCK)
-    raw = btf.raw.texel_block(iv0, iv0 + BLOCK, iu0, iu0 + BLOCK).astype(np.float64)  # (b, b, D, D, 3)
-    f = np.maximum(np.einsum("hwkp,op->hwko", dec.view_coeffs[rows, cols], dec.view_basis), 0)
-    g = np.maximum(np.einsum("hwkp,ipc->hwkic", dec.light_coeffs[rows, cols], dec.light_basis), 0)
-    decoded = np.einsum("hwko,hwkic->hwoic", f, g)
+    rect = (iv0, iv0 + BLOCK, iu0, iu0 + BLOCK)
+    raw = btf.raw.texel_block(*rect).astype(np.float64)  # (b, b, views, lights, 3)
+    decoded = btf.compressed.texel_block(*rect).astype(np.float64)
     raw_sum, dec_sum = raw.sum(-1), decoded.sum(-1)
     sel = raw_sum > MIN_SUM
     chroma_raw = raw[sel] / raw_sum[sel][:, None]
@@ -41,6 +38,8 @@ def main() -> int:
     ap.add_argument("--blocks", type=int, default=3, help="8x8 blocks of texels, spread along the diagonal")
     args = ap.parse_args()
     btf = usdbtf.open_btf(args.bake)
+    if btf.compressed is None:
+        raise SystemExit(f"{args.bake} holds no compressed BTF")
     w, h = btf.resolution
     starts = np.linspace(0, [max(h - BLOCK, 0), max(w - BLOCK, 0)], args.blocks).astype(int)
     err = np.concatenate([block_chromaticity_error(btf, int(iv), int(iu)) for iv, iu in starts])

@@ -173,6 +173,17 @@ def test_factors_are_non_negative(tmp_path):
         assert c.view_factors(o).min() >= 0 and c.light_factors(o).min() >= 0
 
 
+def test_texel_block_decodes_like_image(tmp_path):
+    """A block decoded at every direction at once holds what image(o, i) gives texel by texel."""
+    btf, _ = smooth_btf()
+    raw = write_store(tmp_path / "raw", btf)
+    compress_store(raw, tmp_path / "c", CompressSettings(beta=0.8, max_rmse=0.05))
+    c = CompressedBTF.load(tmp_path / "c")
+    block = c.texel_block(1, 4, 2, 5)
+    assert block.shape == (3, 3) + btf.shape[2:]
+    np.testing.assert_allclose(block, decode_all(c)[1:4, 2:5], rtol=1e-5, atol=1e-7)
+
+
 def test_colour_survives(tmp_path):
     btf, _ = smooth_btf(h=4, w=4)
     btf[1, 2, :, :, 1:] = 0  # a saturated red texel

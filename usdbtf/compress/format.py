@@ -152,6 +152,13 @@ class CompressedBTF:
         """(H, W, 3) float32 decoded BTF image of view o and light i."""
         return np.einsum("hwk,hwkc->hwc", self.view_factors(o), self.light_factors(i))
 
+    def texel_block(self, iv0: int, iv1: int, iu0: int, iu1: int) -> np.ndarray:
+        """(iv1 - iv0, iu1 - iu0, views, lights, 3) float32: the decoded BTF of a block of texels at
+        every view and light, laid out like RawStore.texel_block (so the two compare directly)."""
+        f = np.maximum(self.view_coeffs[iv0:iv1, iu0:iu1] @ self.view_basis.T, 0)  # (bh, bw, K, views)
+        g = np.maximum(np.einsum("hwkp,ipc->hwkic", self.light_coeffs[iv0:iv1, iu0:iu1], self.light_basis), 0)
+        return np.einsum("hwko,hwkic->hwoic", f, g)
+
     def interpolate(self, iv: np.ndarray, iu: np.ndarray, wt: np.ndarray, oi: np.ndarray, ow: np.ndarray,
                     ii: np.ndarray, iw: np.ndarray) -> np.ndarray:
         """(N, 3) float64: sum over texels t, views a and lights b of wt * ow * iw * BTF[t, o_a, i_b].
