@@ -156,46 +156,71 @@ def test_tile_bake_layer_matches_the_golden_file(tile_bake):
     assert text == GOLDEN.read_text()
 
 
-def test_mip_levels_of_quantised_maps_are_rounded_to_level_0s_grid(tmp_path):
-    """Coefficient maps are quantised; their MIP levels (box averages) are rounded to the finest
-    power-of-two grid of each channel at level 0, within half of it of maketx's own levels, and
-    level 0 is untouched."""
+def test_quantised_maps_split_into_integers_and_one_exponent_per_texel_and_slot():
+    """Every value of slot j at a texel is a multiple of a power of two: the split finds the largest
+    one, and codes * 2^exponent gives the values back exactly; values off any coarse grid (an
+    unquantised map) do not split."""
     rng = np.random.default_rng(5)
-    grids = np.array([2.0 ** -3, 2.0 ** -6, 2.0 ** -1, 0.0])  # the last channel is all zero
-    safe = np.where(grids > 0, grids, 1)
-    pixels = np.round(rng.standard_normal((16, 12, 4)) / safe) * grids
-    textures.write_exr(tmp_path / "g.exr", pixels, half=True, periodic=True, grid_mips=True)
-    textures.write_exr(tmp_path / "m.exr", pixels, half=True, periodic=True)
-    rounded, plain = ([px for _, px in textures.read_mip_levels(tmp_path / name)] for name in ("g.exr", "m.exr"))
-    assert len(rounded) == len(plain) > 3
-    np.testing.assert_array_equal(rounded[0], pixels.astype(np.float32))
-    np.testing.assert_array_equal(textures.finest_grid(rounded[0]), [*grids[:3], np.inf])
-    for got, box in zip(rounded[1:], plain[1:]):
-        assert np.array_equal(got / safe, np.round(got / safe))
-        assert np.all(np.abs(got - box) <= grids / 2 + 1e-7)
-    assert (tmp_path / "g.exr").stat().st_size < (tmp_path / "m.exr").stat().st_size
+    counts = [3, 2, 0, 4]
+    grid = 2.0 ** rng.integers(-9, 0, (6, 5, 4))  # per texel and slot
+    grid[0, 0, 1] = 2.0 ** -3
+    slot = np.repeat(np.arange(4), counts)
+    maps = (np.round(rng.standard_normal((6, 5, 9)) * 40) * grid[:, :, slot]).astype(np.float16)
+    maps[0, 0, 3:5] = [2 * 2.0 ** -3, 6 * 2.0 ** -3]  # both even multiples: the exponent is -2
+    maps[1, 1, :3] = 0  # a slot of zeros
+    codes, exponents = textures.integer_split(maps, counts)
+    np.testing.assert_array_equal(codes * np.exp2(exponents[:, :, slot]), maps.astype(np.float64))
+    assert exponents[0, 0, 1] == -2 and list(codes[0, 0, 3:5]) == [1, 3]
+    assert exponents[1, 1, 0] == 0 and not codes[1, 1, :3].any()
+    odd = (codes % 2 != 0) | (codes == 0)
+    assert all(odd[:, :, slot == j].any(axis=2).all() for j in (0, 1, 3))  # no larger power divides all
+    assert textures.integer_split(rng.standard_normal((6, 5, 9)).astype(np.float16), counts) is None
+    assert textures.integer_split(rng.standard_normal((6, 5, 9)).astype(np.float32), counts) is None
 
 
-def test_textures_are_tiled_zip_mipmapped_exr_of_at_most_four_channels(tile_bake):
+@pytest.mark.parametrize("shape", [(1, 1), (2, 3), (17, 9)])
+def test_integer_textures_give_back_the_codes_of_any_size_and_channel_count(tmp_path, shape):
+    """JPEG XL round trip, down to 1 x 1 texels and constant maps (OpenImageIO's reader fails on
+    files under about 128 bytes: the description keeps them over), with 1 to 4 channels."""
+    rng = np.random.default_rng(6)
+    for c in (1, 2, 3, 4):
+        for codes in (rng.integers(-textures.INTEGER_LIMIT, textures.INTEGER_LIMIT + 1, (*shape, c)),
+                      np.zeros((*shape, c), np.int64)):
+            textures.write_integer_image(tmp_path / "x.jxl", codes)
+            back = textures.read_integer_image(tmp_path / "x.jxl")
+            np.testing.assert_array_equal(back[:, :, :c], codes)
+            assert not back[:, :, c:].any()
+
+
+def channels_of(tex) -> int:
+    return sum(tex.view_components) + sum(tex.light_components)
+
+
+def test_textures_are_exr_and_integer_jpeg_xl_of_at_most_four_channels(tile_bake):
+    """Bases, VMF and albedo: tiled zip MIP-mapped EXR. The quantised coefficients: lossless JPEG XL
+    integers (4 uint16 channels), with their exponent textures."""
     btf = usdbtf.open_btf(tile_bake[3]["output"])
+    tex = btf.record.textures
+    assert tex.view_exponents and tex.light_exponents
+    integer = {Path(n).name for n in tex.view_coeffs + tex.light_coeffs + tex.view_exponents + tex.light_exponents}
     paths = btf.texture_paths() + [Path(btf.record.vmf), Path(btf.record.albedo)]
     for p in paths:
         inp = oiio.ImageInput.open(str(p))
         spec = inp.spec()
-        assert p.suffix == ".exr" and spec.nchannels <= 4 and spec.tile_width > 0, p
-        assert spec.get_string_attribute("compression") == "zip", p
-        assert inp.seek_subimage(0, 1), f"{p} has no MIP levels"
+        if p.name in integer:
+            assert p.suffix == ".jxl" and spec.nchannels == 4 and spec.format == "uint16", p
+        else:
+            assert p.suffix == ".exr" and spec.nchannels <= 4 and spec.tile_width > 0, p
+            assert spec.get_string_attribute("compression") == "zip", p
+            assert inp.seek_subimage(0, 1), f"{p} has no MIP levels"
         inp.close()
-    coeff = oiio.ImageInput.open(str(paths[2]))
-    assert coeff.spec().format == "half"  # the compressor's float16 maps lose nothing in half
-    coeff.close()
-    # the report's payload is the level-0 pixel data: what the decoder reads
-    level0 = 0
-    for p in btf.texture_paths():
-        spec = oiio.ImageInput.open(str(p)).spec()
-        level0 += spec.width * spec.height * spec.nchannels * (2 if spec.format == "half" else 4)
+    # the report's payload is the compressor's float16 arrays: bases and coefficients
+    bases = [oiio.ImageInput.open(str(p)).spec() for p in btf.texture_paths() if "basis" in p.name]
+    w, h = btf.resolution
+    payload = sum(b.width * b.height * b.nchannels * 2 for b in bases) + w * h * 2 * channels_of(tex)
     rep = btf.record.compression
-    assert rep["payload_bytes"] == level0 < rep["compressed_bytes"] == sum(p.stat().st_size for p in btf.texture_paths())
+    assert rep["payload_bytes"] == payload
+    assert rep["compressed_bytes"] == sum(p.stat().st_size for p in btf.texture_paths())
     layer = Sdf.Layer.FindOrOpen(tile_bake[3]["output"])
     text = layer.ExportToString()
     assert "@./tiny_btf.btf/" in text and str(tile_bake[0]) not in text.replace(str(tile_bake[1]), "")
@@ -240,12 +265,14 @@ def test_textures_give_back_the_compressors_arrays_and_the_vmf_exactly(tmp_path)
     from usdbtf.textures import read_compressed, read_vmf, write_compressed, write_vmf
 
     rng = np.random.default_rng(5)
+    quantised = (np.round(rng.standard_normal((5, 7, 6)) * 50) / 64).astype(np.float16)
     arrays = {"view_basis": rng.standard_normal((12, 3)).astype(np.float32),
               "light_basis": rng.standard_normal((12, 2, 3)).astype(np.float32),
-              "view_coeffs": rng.standard_normal((5, 7, 6)).astype(np.float16),  # 2 files: 4 + 2 channels
-              "light_coeffs": rng.standard_normal((5, 7, 3)).astype(np.float16)}
+              "view_coeffs": quantised,  # 2 integer files: 4 + 2 channels (padded to 4)
+              "light_coeffs": rng.standard_normal((5, 7, 3)).astype(np.float16)}  # off any grid: EXR values
     tex = write_compressed(tmp_path, arrays, [3, 2, 1], [2, 1, 0])
-    assert len(tex.view_coeffs) == 2 and len(tex.light_coeffs) == 1
+    assert [Path(n).suffix for n in tex.view_coeffs] == [".jxl", ".jxl"] and len(tex.view_exponents) == 1
+    assert [Path(n).suffix for n in tex.light_coeffs] == [".exr"] and tex.light_exponents == []
     back = read_compressed(tmp_path, tex, (5, 7), 12)
     for key, value in arrays.items():
         np.testing.assert_array_equal(back[key], value.astype(np.float32), err_msg=key)
@@ -262,20 +289,27 @@ def test_docs_format_md_alone_decodes_the_stage(tile_bake):
     mat = UsdShade.Material(stage.GetDefaultPrim())
     shader = mat.GetSurfaceOutput("usdbtf").GetConnectedSources()[0][0].source.GetPrim()
     get = lambda name: shader.GetAttribute(f"btf:{name}").Get()  # noqa: E731
-    assert get("formatVersion") == 1 and get("encoding") == "nmf-pca"
+    assert get("formatVersion") == 2 and get("encoding") == "nmf-pca"
     w, h = get("resolution")
     d = len(get("directions"))
 
-    def pixels(asset):  # level 0, rows top first
-        return oiio.ImageBuf(asset.resolvedPath).get_pixels(oiio.FLOAT)
+    def pixels(asset, fmt=oiio.FLOAT):  # level 0, rows top first
+        return oiio.ImageBuf(asset.resolvedPath).get_pixels(fmt)
 
-    def coefficients(assets):  # channels file after file, rows bottom first
-        return np.concatenate([pixels(a)[::-1] for a in assets], axis=2)
+    def channels(assets, fmt=oiio.FLOAT):  # file after file, rows bottom first
+        return np.concatenate([pixels(a, fmt)[::-1] for a in assets], axis=2).astype(np.float64)
 
-    vc, lc = coefficients(get("viewCoefficients")), coefficients(get("lightCoefficients"))
+    def coefficients(side, counts):
+        if not get(f"{side}Exponents"):
+            return channels(get(f"{side}Coefficients"))
+        n = channels(get(f"{side}Coefficients"), oiio.UINT16)[:, :, :sum(counts)] - 32768
+        e = channels(get(f"{side}Exponents"), oiio.UINT16)[:, :, :len(counts)] - 32768
+        return n * np.exp2(np.repeat(e, counts, axis=2))
+
+    P, Q = list(get("viewComponents")), list(get("lightComponents"))
+    vc, lc = coefficients("view", P), coefficients("light", Q)
     bv, bl = pixels(get("viewBasis"))[:, :, 0], pixels(get("lightBasis"))  # (P, D), (Q, D, 3)
     assert bv.shape[1] == bl.shape[1] == d
-    P, Q = list(get("viewComponents")), list(get("lightComponents"))
     ours = usdbtf.open_btf(tile_bake[3]["output"])
     for o, i in [(0, 0), (5, 17), (31, 2)]:
         out = np.zeros((h, w, 3))
@@ -338,10 +372,10 @@ def test_validate_reports_a_deleted_texture_by_name(tile_bake, tmp_path):
     shutil.copytree(tile_bake[0], copy)
     ok = run_cli("validate", copy / "tiny_btf.usda")
     assert ok.returncode == 0 and ok.stdout.strip().endswith("Success!"), ok.stdout + ok.stderr
-    (copy / "tiny_btf.btf" / "textures" / "light_coeffs_0.exr").unlink()
+    (copy / "tiny_btf.btf" / "textures" / "light_coeffs_0.jxl").unlink()
     bad = run_cli("validate", copy / "tiny_btf.usda")
     assert bad.returncode == 1 and bad.stdout.strip().endswith("Failed!")
-    assert "light_coeffs_0.exr" in bad.stdout and "MissingTexture" in bad.stdout
+    assert "light_coeffs_0.jxl" in bad.stdout and "MissingTexture" in bad.stdout
 
 
 def test_validators_work_when_usd_built_its_registries_before_usdbtf_was_imported(tile_bake, tmp_path):

@@ -174,8 +174,8 @@ def mean_albedo(value_sum: np.ndarray, directions: np.ndarray) -> np.ndarray:
 
 
 def publish_compressed(compressed: Path, textures: Path, report: dict) -> TextureSet:
-    """Turn the compressor's arrays (folder `compressed`, deleted afterwards) into the EXR textures
-    of folder `textures`; report's compressed bytes and ratio become those of the textures."""
+    """Turn the compressor's arrays (folder `compressed`, deleted afterwards) into the textures of
+    folder `textures`; report's compressed bytes and ratio become those of the textures."""
     from .compress.format import load_arrays
 
     meta, arrays = load_arrays(compressed)
@@ -184,15 +184,12 @@ def publish_compressed(compressed: Path, textures: Path, report: dict) -> Textur
     shutil.rmtree(compressed)
     report["compressed_bytes"] = sum((textures / f).stat().st_size for f in tex.files())
     report["ratio"] = report["raw_bytes"] / max(report["compressed_bytes"], 1)
-    # What the decoder reads, without file headers and MIP levels (which add about a third): the
-    # figure to compare with the paper's ratios, which count the factors' values only.
+    # The values the decoder uses as the compressor stored them (float16 or float32), without the
+    # textures' entropy coding and headers: the figure to compare with the paper's ratios, which
+    # count the factors' values only.
     report["payload_bytes"] = sum(int(a.nbytes) for a in arrays.values())
     report["payload_ratio"] = report["raw_bytes"] / max(report["payload_bytes"], 1)
-    prefix = lambda n: f"{textures.name}/{n}"  # noqa: E731 - names relative to the data folder
-    return TextureSet(prefix(tex.view_basis) if tex.view_basis else "",
-                      prefix(tex.light_basis) if tex.light_basis else "",
-                      [prefix(n) for n in tex.view_coeffs], [prefix(n) for n in tex.light_coeffs],
-                      tex.view_components, tex.light_components)
+    return tex.renamed(lambda n: f"{textures.name}/{n}")  # names relative to the data folder
 
 
 def bake(stage_path: str, out: str | Path | None = None, settings: BakeSettings | None = None, *,

@@ -8,8 +8,10 @@ import numpy as np
 
 from .textures import TextureSet
 
-# btf:formatVersion: the encoding docs/FORMAT.md describes.
-BAKE_FORMAT_VERSION = 1
+# btf:formatVersion: the encoding docs/FORMAT.md describes. Version 2 added the integer coefficient
+# textures with their exponent textures; version 1 (coefficients as EXR values only) reads the same.
+BAKE_FORMAT_VERSION = 2
+READS_FORMAT_VERSIONS = (1, 2)
 
 
 @dataclass

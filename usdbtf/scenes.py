@@ -113,11 +113,7 @@ def relative_record(record: BakeRecord, base: Path | None) -> BakeRecord:
     def rel(name: str) -> str:
         return layer_relative(name, base) if name and base is not None else name
 
-    tex = record.textures
-    if tex is not None:
-        tex = dataclasses.replace(tex, view_basis=rel(tex.view_basis), light_basis=rel(tex.light_basis),
-                                  view_coeffs=[rel(n) for n in tex.view_coeffs],
-                                  light_coeffs=[rel(n) for n in tex.light_coeffs])
+    tex = record.textures.renamed(rel) if record.textures is not None else None
     return dataclasses.replace(record, data_dir="", raw_store=rel(record.raw_store), vmf=rel(record.vmf),
                                albedo=rel(record.albedo), textures=tex)
 

@@ -1,29 +1,34 @@
-"""The baked BTF as EXR textures (OpenImageIO): what the bake publishes and every reader decodes.
+"""The baked BTF as textures (OpenImageIO): what the bake publishes and every reader decodes.
 
-Each array of the compressed form (usdbtf.compress.format) and the VMF becomes tiled, zip-compressed,
-MIP-mapped EXR files of at most 4 channels; docs/FORMAT.md specifies the layout. Readers use MIP
-level 0, which holds the data exactly as the compressor left it.
+Each array of the compressed form (usdbtf.compress.format) and the VMF becomes image files of at
+most 4 channels; docs/FORMAT.md specifies the layout. Tile-space textures (coefficients, albedo,
+VMF) follow UsdUVTexture's orientation, t = 0 at the bottom row of the image, so texel (iu, iv) is
+at st = ((iu + 1/2) / W, (iv + 1/2) / H) and any renderer can sample them with the surface's st:
+arrays indexed [iv, iu] are flipped upside down into the file. Formats:
 
-Tile-space textures (coefficients, albedo, VMF) follow UsdUVTexture's orientation, t = 0 at the
-bottom row of the image, so texel (iu, iv) is at st = ((iu + 1/2) / W, (iv + 1/2) / H) and any
-renderer can sample them with the surface's st: arrays indexed [iv, iu] are flipped upside down
-into the file. Pixel formats:
+- coefficient maps, quantised (whenever the compressor had an error budget): every value is an
+  integer times a power of two that its texel and factor slot share. Integer textures, lossless
+  JPEG XL with 4 uint16 channels (code = integer + 32768), and per side exponent textures of the
+  same kind, one channel per slot. JPEG XL's context-modelling entropy coder stores these in about
+  half the bytes of zip-compressed EXR (README, Compression). No MIP levels: the BTF is a sum of
+  products of coefficients, so averaged coefficients are not an averaged BTF; a renderer filters
+  what it decodes;
+- coefficient maps off any coarse grid (a lossless compression): EXR values, half or float as
+  the compressor stored them;
+- bases: EXR, half when the compressor rounded them to float16 (whenever it had an error budget:
+  the rounding is measured with the rest of its error), float when it kept float32;
+- VMF: EXR float, because it holds +inf where rays escape and maketx's half conversion clamps
+  infinity to 65504;
+- albedo (the preview fallback's diffuse texture): EXR, half where its range allows (it always has
+  on the sample tiles), float otherwise.
 
-- coefficient maps: half (the compressor already rounded them to float16, so nothing is lost), or
-  float when the compressor kept float32. The compressor also quantised them, so that most values
-  have few significant bits; the MIP levels of half maps (box averages, with full precision) are
-  rounded to the finest power-of-two grid that their channel uses at level 0, so that they
-  compress better, with an error no larger than level 0's own quantisation;
-- bases: half when the compressor rounded them to float16 (whenever it had an error budget: the
-  rounding is measured with the rest of its error), float when it kept float32 (a lossless bake);
-- VMF: float, because it holds +inf where rays escape and maketx's half conversion clamps infinity
-  to 65504;
-- albedo (the preview fallback's diffuse texture): half where its range allows (it always has on
-  the sample tiles), float otherwise.
+EXR files are tiled, zip-compressed and MIP-mapped (box-filtered levels); readers use level 0.
 """
+
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -40,6 +45,12 @@ VIEW_BASIS = "view_basis.exr"
 LIGHT_BASIS = "light_basis.exr"
 ALBEDO = "albedo.exr"
 VMF = "vmf.exr"
+# Integer coefficient textures (quantised maps): uint16 code = integer + INTEGER_OFFSET.
+INTEGER_OFFSET = 32768
+INTEGER_LIMIT = 32767
+INTEGER_NONE = 2 ** 30  # lowest_bits of a zero: larger than any float's
+INTEGER_DESCRIPTION = ("usdbtf BTF coefficients: value = (code - 32768) * 2^(exponent code - 32768), "
+                       "one exponent per texel and factor slot (docs/FORMAT.md)")
 
 
 @dataclass
@@ -52,15 +63,28 @@ class TextureSet:
     light_coeffs: list[str] = field(default_factory=list)
     view_components: list[int] = field(default_factory=list)
     light_components: list[int] = field(default_factory=list)
+    # Integer coefficient textures come with exponent textures (one channel per factor slot);
+    # coefficient textures without them hold the values themselves (EXR).
+    view_exponents: list[str] = field(default_factory=list)
+    light_exponents: list[str] = field(default_factory=list)
 
     def files(self) -> list[str]:
-        return [f for f in [self.view_basis, self.light_basis, *self.view_coeffs, *self.light_coeffs] if f]
+        return [f for f in [self.view_basis, self.light_basis, *self.view_coeffs, *self.light_coeffs,
+                            *self.view_exponents, *self.light_exponents] if f]
+
+    def renamed(self, rename) -> "TextureSet":
+        """The same set with every file name passed through rename (names that are '' stay '')."""
+        one = lambda n: rename(n) if n else n  # noqa: E731
+        return dataclasses.replace(
+            self, view_basis=one(self.view_basis), light_basis=one(self.light_basis),
+            view_coeffs=[one(n) for n in self.view_coeffs], light_coeffs=[one(n) for n in self.light_coeffs],
+            view_exponents=[one(n) for n in self.view_exponents],
+            light_exponents=[one(n) for n in self.light_exponents])
 
 
-def write_exr(path: Path, pixels: np.ndarray, *, half: bool, periodic: bool, grid_mips: bool = False) -> None:
+def write_exr(path: Path, pixels: np.ndarray, *, half: bool, periodic: bool) -> None:
     """Write (h, w, c <= 4) pixels as a tiled, zip-compressed, MIP-mapped EXR (box-filtered levels,
-    the linear average of each 2 x 2 block; with grid_mips rounded to level 0's grid, see
-    round_mip_levels). A NaN is a bug upstream: it fails the bake."""
+    the linear average of each 2 x 2 block). A NaN is a bug upstream: it fails the bake."""
     pixels = np.ascontiguousarray(pixels, np.float32)
     if pixels.ndim == 2:
         pixels = pixels[:, :, None]
@@ -86,50 +110,76 @@ def write_exr(path: Path, pixels: np.ndarray, *, half: bool, periodic: bool, gri
     config.attribute("oiio:ColorSpace", "Raw")
     if not oiio.ImageBufAlgo.make_texture(oiio.MakeTxTexture, buf, str(path), config):
         raise UsdbtfError(f"cannot write {path}: {oiio.geterror()}")
-    if grid_mips:
-        round_mip_levels(Path(path))
 
 
-def finest_grid(pixels: np.ndarray) -> np.ndarray:
-    """(c,) per channel of (..., c) float32 values: the largest power of two that every value is a
-    multiple of (inf for a channel of zeros)."""
-    v = np.asarray(pixels, np.float32).reshape(-1, pixels.shape[-1])
-    mantissa, exponent = np.frexp(v)  # v = m 2^e, 0.5 <= |m| < 1: m 2^24 is an integer
-    m = np.abs(mantissa * 2.0 ** 24).astype(np.int64)
-    lowest_bit = (m & -m).astype(np.float64) * np.exp2(exponent.astype(np.float64) - 24)
-    return np.where(v != 0, lowest_bit, np.inf).min(axis=0, initial=np.inf)
+def lowest_bits(values: np.ndarray) -> np.ndarray:
+    """Per value of a float array, the exponent e of the lowest set bit of its significand (the
+    value is an odd multiple of 2^e); INTEGER_NONE for zeros."""
+    v = np.asarray(values, np.float64)  # float16 and float32 values are exact in float64
+    mantissa, exponent = np.frexp(v)  # v = m 2^e, 0.5 <= |m| < 1: m 2^53 is an integer
+    m = np.abs(mantissa * 2.0 ** 53).astype(np.int64)
+    low = np.frexp((m & -m).astype(np.float64))[1] - 1  # m & -m: the lowest set bit, a power of two
+    return np.where(v != 0, exponent + low - 53, INTEGER_NONE)
 
 
-def read_mip_levels(path: Path) -> list[tuple[oiio.ImageSpec, np.ndarray]]:
-    """Every MIP level of a texture's first subimage: (its spec, (h, w, c) float32 pixels)."""
+def integer_split(maps: np.ndarray, counts) -> tuple[np.ndarray, np.ndarray] | None:
+    """(H, W, N) coefficient maps whose slots hold counts channels, one after another ->
+    (codes (H, W, N), exponents (H, W, K)) int32 with maps = codes * 2^exponents[slot] exactly, the
+    exponent per texel and slot as large as it can be; None when some |code| would exceed
+    INTEGER_LIMIT (the values are not on a coarse grid: an unquantised compression)."""
+    counts = np.asarray(counts, np.int64)
+    h, w, n = maps.shape
+    if n != counts.sum() or not np.isfinite(maps).all():
+        return None
+    slot = np.repeat(np.arange(len(counts)), counts)
+    low = lowest_bits(maps).reshape(h * w, n)
+    exponents = np.full((h * w, len(counts)), INTEGER_NONE, np.int64)
+    for j, (start, p) in enumerate(zip(np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(int), counts)):
+        if p:
+            exponents[:, j] = low[:, start:start + p].min(axis=1)
+    exponents[exponents == INTEGER_NONE] = 0  # a slot of zeros
+    codes = maps.reshape(h * w, n).astype(np.float64) * np.exp2(-exponents[:, slot].astype(np.float64))
+    if np.abs(codes).max(initial=0) > INTEGER_LIMIT or np.abs(exponents).max(initial=0) > INTEGER_LIMIT:
+        return None
+    return codes.astype(np.int32).reshape(h, w, n), exponents.astype(np.int32).reshape(h, w, len(counts))
+
+
+def write_integer_image(path: Path, codes: np.ndarray) -> None:
+    """(h, w, c <= 4) integers within +-INTEGER_LIMIT -> a lossless JPEG XL image of 4 uint16
+    channels (code + INTEGER_OFFSET; missing channels are 0 codes)."""
+    h, w, c = codes.shape
+    pixels = np.full((h, w, MAX_CHANNELS), INTEGER_OFFSET, np.uint16)
+    pixels[:, :, :c] = codes + INTEGER_OFFSET
+    spec = oiio.ImageSpec(w, h, MAX_CHANNELS, "uint16")
+    spec.alpha_channel = -1
+    spec.attribute("jpegxl:distance", 0.0)  # lossless (OpenImageIO's default too; said, not assumed)
+    # Also keeps the smallest files (a constant map) past the size that OpenImageIO's JPEG XL
+    # reader needs to recognise one (measured with 3.2: files under about 128 bytes fail to open).
+    spec.attribute("ImageDescription", INTEGER_DESCRIPTION)
+    out = oiio.ImageOutput.create(str(path))
+    ok = out is not None and out.open(str(path), spec) and out.write_image(pixels)
+    error = (out.geterror() if out is not None else "") or oiio.geterror()
+    if out is not None:
+        out.close()
+    del out  # the writer finishes the file when it is destroyed
+    if not ok:
+        raise UsdbtfError(f"cannot write {path}: {error or 'no JPEG XL support in OpenImageIO'}")
+
+
+def read_integer_image(path: Path) -> np.ndarray:
+    """(h, w, 4) int32 codes of an image written by write_integer_image."""
     inp = open_image(path, "texture")
-    levels = []
-    while inp.seek_subimage(0, len(levels)):
-        levels.append((oiio.ImageSpec(inp.spec()), np.asarray(inp.read_image("float"), np.float32)))
-    inp.close()
-    return levels
-
-
-def round_mip_levels(path: Path) -> None:
-    """Round the MIP levels past 0 of a texture to the finest power-of-two grid of each channel at
-    level 0, in place (level 0 and the metadata stay as they are).
-
-    Rounding moves a value by at most g / 2, and g is the channel's finest grid, so no level gets
-    more error from it than the quantisation already left in any texel of level 0."""
-    levels = read_mip_levels(path)
-    grid = finest_grid(levels[0][1])
-    grid = np.where(np.isfinite(grid), grid, 0.0)
-    safe = np.where(grid > 0, grid, 1.0)
-    tmp = path.with_name(path.name + ".tmp.exr")
-    out = oiio.ImageOutput.create(str(tmp))
-    for level, (spec, pixels) in enumerate(levels):
-        if level:
-            pixels = np.where(grid > 0, np.round(pixels / safe) * safe, pixels).astype(np.float32)
-        if not (out.open(str(tmp), spec, "AppendMIPLevel" if level else "Create") and out.write_image(pixels)):
-            raise UsdbtfError(f"cannot write {path}: {out.geterror()}")
-    out.close()
-    del out  # OpenEXR finishes the file when its writer is destroyed (measured: close() left it short)
-    tmp.replace(path)
+    try:
+        spec = inp.spec()
+        if spec.nchannels != MAX_CHANNELS or spec.format != oiio.TypeDesc("uint16"):
+            raise InputError(f"{path} is not an integer coefficient texture (4 uint16 channels expected, "
+                             f"found {spec.nchannels} {spec.format})")
+        pixels = inp.read_image(0, 0, 0, MAX_CHANNELS, "uint16")
+    finally:
+        inp.close()
+    if pixels is None:
+        raise InputError(f"cannot read texture {path}: {oiio.geterror()}")
+    return np.asarray(pixels, np.int32).reshape(spec.height, spec.width, MAX_CHANNELS) - INTEGER_OFFSET
 
 
 def read_exr(path: Path) -> np.ndarray:
@@ -153,26 +203,91 @@ def flip_rows(a: np.ndarray) -> np.ndarray:
 def _write_channels(folder: Path, stem: str, maps: np.ndarray) -> list[str]:
     """(H, W, N) maps -> files stem_0.exr, stem_1.exr ... of at most 4 channels each."""
     names = []
-    half = maps.dtype == np.float16
     for k, start in enumerate(range(0, maps.shape[2], MAX_CHANNELS)):
         name = f"{stem}_{k}.exr"
-        write_exr(folder / name, flip_rows(maps[:, :, start:start + MAX_CHANNELS]), half=half, periodic=True,
-                  grid_mips=half)
+        write_exr(folder / name, flip_rows(maps[:, :, start:start + MAX_CHANNELS]),
+                  half=maps.dtype == np.float16, periodic=True)
         names.append(name)
     return names
 
 
-def _read_channels(folder: Path, names: list[str], shape: tuple[int, int]) -> np.ndarray:
+def _write_integer_channels(folder: Path, stem: str, codes: np.ndarray) -> list[str]:
+    """(H, W, N) integers -> files stem_0.jxl, stem_1.jxl ... of 4 channels each (the last padded)."""
+    names = []
+    for k, start in enumerate(range(0, codes.shape[2], MAX_CHANNELS)):
+        name = f"{stem}_{k}.jxl"
+        write_integer_image(folder / name, flip_rows(codes[:, :, start:start + MAX_CHANNELS]))
+        names.append(name)
+    return names
+
+
+def _check_shape(path: Path, got: tuple, shape: tuple[int, int]) -> None:
     h, w = shape
+    if got[:2] != (h, w):
+        raise InputError(f"{path} is {got[1]}x{got[0]}, expected the BTF's {w}x{h} texels")
+
+
+def _read_channels(folder: Path, names: list[str], shape: tuple[int, int]) -> np.ndarray:
     parts = [flip_rows(read_exr(folder / n)) for n in names]
     for n, p in zip(names, parts):
-        if p.shape[:2] != (h, w):
-            raise InputError(f"{folder / n} is {p.shape[1]}x{p.shape[0]}, expected the BTF's {w}x{h} texels")
-    return np.concatenate(parts, axis=2) if parts else np.zeros((h, w, 0), np.float32)
+        _check_shape(folder / n, p.shape, shape)
+    return np.concatenate(parts, axis=2) if parts else np.zeros((*shape, 0), np.float32)
+
+
+def _read_integer_channels(folder: Path, names: list[str], shape: tuple[int, int], channels: int) -> np.ndarray:
+    """The first `channels` integer channels of files `names`, (H, W, channels) int32."""
+    out = np.zeros((*shape, len(names) * MAX_CHANNELS), np.int32)
+    for k, n in enumerate(names):
+        part = flip_rows(read_integer_image(folder / n))
+        _check_shape(folder / n, part.shape, shape)
+        out[:, :, k * MAX_CHANNELS:(k + 1) * MAX_CHANNELS] = part
+    if out.shape[2] < channels:
+        raise InputError(f"{folder}: {len(names)} coefficient textures hold {out.shape[2]} channels, "
+                         f"the BTF needs {channels}")
+    return out[:, :, :channels]
+
+
+def _write_side(folder: Path, side: str, maps: np.ndarray, counts) -> tuple[list[str], list[str]]:
+    """One side's coefficient maps as textures: (coefficient files, exponent files). Quantised maps
+    become integer JPEG XL textures with exponent textures (about half the bytes of EXR, measured on
+    braid's 32x32 bake: README, Compression); maps off any coarse grid stay EXR values."""
+    split = integer_split(maps, counts) if "jpegxl" in oiio.get_string_attribute("format_list").split(",") else None
+    if split is None:  # off any grid, or an OpenImageIO built without JPEG XL: the same values as EXR
+        return _write_channels(folder, f"{side}_coeffs", maps), []
+    codes, exponents = split
+    return (_write_integer_channels(folder, f"{side}_coeffs", codes),
+            _write_integer_channels(folder, f"{side}_exponents", exponents))
+
+
+def _read_side(folder: Path, coeffs: list[str], exponents: list[str], counts, shape: tuple[int, int]) -> np.ndarray:
+    """The inverse of _write_side: (H, W, N) float32 coefficient maps."""
+    if not exponents:
+        return _read_channels(folder, coeffs, shape)
+    counts = np.asarray(counts, np.int64)
+    scale = np.exp2(_read_integer_channels(folder, exponents, shape, len(counts)).astype(np.float32))
+    out = _read_integer_channels(folder, coeffs, shape, int(counts.sum())).astype(np.float32)
+    start = 0
+    for j, p in enumerate(counts):  # slot by slot: no (H, W, N) array of scales
+        out[:, :, start:start + p] *= scale[:, :, j:j + 1]
+        start += p
+    return out
+
+
+def to_value_textures(folder: Path, coeffs: list[str], exponents: list[str], counts, shape: tuple[int, int],
+                      stem: str) -> list[str]:
+    """One side's integer coefficient textures (names relative to folder) rewritten in their EXR
+    value form, as files stem_0.exr ... beside the first of them; returns their names (relative to
+    folder, like coeffs). Half where every value is exact in half, float otherwise."""
+    maps = _read_side(folder, coeffs, exponents, counts, shape)
+    half = maps.astype(np.float16)
+    exact = np.array_equal(half.astype(np.float32), maps)
+    where = Path(coeffs[0]).parent
+    names = _write_channels(folder / where, stem, half if exact else maps)
+    return [str(where / n) for n in names]
 
 
 def write_compressed(folder: Path, arrays: dict[str, np.ndarray], view_components, light_components) -> TextureSet:
-    """Publish the compressed form's arrays (usdbtf.compress.format.FILES keys) as EXR textures."""
+    """Publish the compressed form's arrays (usdbtf.compress.format.FILES keys) as textures."""
     out = TextureSet(view_components=[int(x) for x in view_components],
                      light_components=[int(x) for x in light_components])
     vb, lb = arrays["view_basis"], arrays["light_basis"]  # (D, Pv), (D, Pl, 3)
@@ -182,8 +297,8 @@ def write_compressed(folder: Path, arrays: dict[str, np.ndarray], view_component
     if lb.shape[1]:
         write_exr(folder / LIGHT_BASIS, lb.transpose(1, 0, 2), half=lb.dtype == np.float16, periodic=False)
         out.light_basis = LIGHT_BASIS
-    out.view_coeffs = _write_channels(folder, "view_coeffs", arrays["view_coeffs"])
-    out.light_coeffs = _write_channels(folder, "light_coeffs", arrays["light_coeffs"])
+    out.view_coeffs, out.view_exponents = _write_side(folder, "view", arrays["view_coeffs"], out.view_components)
+    out.light_coeffs, out.light_exponents = _write_side(folder, "light", arrays["light_coeffs"], out.light_components)
     return out
 
 
@@ -199,8 +314,10 @@ def read_compressed(folder: Path, textures: TextureSet, shape: tuple[int, int], 
             raise InputError(f"{folder / name}: basis of shape {got}, expected {want} from the material's "
                              f"directions and components")
     return {"view_basis": vb, "light_basis": lb,
-            "view_coeffs": _read_channels(folder, textures.view_coeffs, shape),
-            "light_coeffs": _read_channels(folder, textures.light_coeffs, shape)}
+            "view_coeffs": _read_side(folder, textures.view_coeffs, textures.view_exponents,
+                                      textures.view_components, shape),
+            "light_coeffs": _read_side(folder, textures.light_coeffs, textures.light_exponents,
+                                       textures.light_components, shape)}
 
 
 def vmf_columns(directions: int, grid: tuple[int, int] | None) -> int:

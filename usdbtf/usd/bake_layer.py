@@ -27,7 +27,7 @@ import numpy as np
 from pxr import Gf, Sdf, Tf, Usd, UsdGeom, UsdShade, Vt
 
 from ..errors import InputError
-from ..record import BAKE_FORMAT_VERSION, BakeRecord
+from ..record import READS_FORMAT_VERSIONS, BakeRecord
 from ..textures import TextureSet
 from .diagnostics import tf_message, usd_diagnostics
 from .packages import local_file
@@ -77,15 +77,17 @@ def author_btf_material(stage: Usd.Stage, material_path: str, record: BakeRecord
     _set(p, "valueUnit", T.Token, "reflectanceFactor")
     _set(p, "colorSpace", T.Token, "lin_rec709")
     tex = record.textures
+    texture_lists = {"viewCoefficients": tex.view_coeffs, "lightCoefficients": tex.light_coeffs,
+                     "viewExponents": tex.view_exponents, "lightExponents": tex.light_exponents} if tex is not None else {}
     texture_attributes = ("viewComponents", "lightComponents", "viewBasis", "lightBasis", "viewCoefficients",
-                          "lightCoefficients")
+                          "lightCoefficients", "viewExponents", "lightExponents")
     if tex is not None:
         _set(p, "viewComponents", T.IntArray, Vt.IntArray(tex.view_components))
         _set(p, "lightComponents", T.IntArray, Vt.IntArray(tex.light_components))
         _set(p, "viewBasis", T.Asset, _asset(prefix, tex.view_basis))
         _set(p, "lightBasis", T.Asset, _asset(prefix, tex.light_basis))
-        _set(p, "viewCoefficients", T.AssetArray, Sdf.AssetPathArray([_asset(prefix, n) for n in tex.view_coeffs]))
-        _set(p, "lightCoefficients", T.AssetArray, Sdf.AssetPathArray([_asset(prefix, n) for n in tex.light_coeffs]))
+        for name, files in texture_lists.items():
+            _set(p, name, T.AssetArray, Sdf.AssetPathArray([_asset(prefix, n) for n in files]))
     _set(p, "albedo", T.Asset, _asset(prefix, record.albedo))
     _set(p, "vmf", T.Asset, _asset(prefix, record.vmf))
     _set(p, "vmfColumns", T.Int, int(record.vmf_columns))
@@ -254,9 +256,9 @@ def read_btf_prim(shader: Usd.Prim, path: str) -> BakeRecord:
         return v
 
     version = get("formatVersion")
-    if version != BAKE_FORMAT_VERSION:
+    if version not in READS_FORMAT_VERSIONS:
         raise InputError(f"{path}: BTF format version {version} is not supported (this usdbtf reads "
-                         f"{BAKE_FORMAT_VERSION}); bake it again")
+                         f"{', '.join(map(str, READS_FORMAT_VERSIONS))}); bake it again")
     grid = tuple(int(x) for x in (get("directionGrid", False) or (0, 0)))
     columns = int(get("vmfColumns", False) or 0)
     if get("vmf", False) is not None and columns < 1:
@@ -267,6 +269,7 @@ def read_btf_prim(shader: Usd.Prim, path: str) -> BakeRecord:
         textures = TextureSet(
             view_basis=_resolved(attr("viewBasis"), path), light_basis=_resolved(attr("lightBasis"), path),
             view_coeffs=coeffs("viewCoefficients"), light_coeffs=coeffs("lightCoefficients"),
+            view_exponents=coeffs("viewExponents"), light_exponents=coeffs("lightExponents"),
             view_components=[int(x) for x in get("viewComponents")],
             light_components=[int(x) for x in get("lightComponents", False) or []])
     raw = get("rawStore", False)

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import os
+import tempfile
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -66,6 +68,7 @@ def package(layer: str, out: str) -> list[str]:
         if not ok:
             why = warnings[0] if warnings else "USD could not write the usdz"
             raise InputError(f"cannot package {layer}: {why}")
+        _value_form_package(tmp)
         with usd_diagnostics():
             zip_file = Sdf.ZipFile.Open(str(tmp))
             names = list(zip_file.GetFileNames()) if zip_file else []
@@ -73,3 +76,67 @@ def package(layer: str, out: str) -> list[str]:
     finally:
         tmp.unlink(missing_ok=True)
     return names
+
+
+def _value_form_package(usdz: Path) -> None:
+    """Rewrite the package usdz with every BTF's integer coefficient textures (JPEG XL) in their EXR
+    value form (docs/FORMAT.md, section 5): USD's packaging rules allow only some image types in
+    a .usdz (PNG, JPEG, EXR, AVIF), and the validators report any other. The decoded BTF is the
+    same; the package is larger than the bake by what the integer textures save."""
+    from ..textures import to_value_textures  # image I/O only when a package needs it
+
+    with zipfile.ZipFile(usdz) as zf:
+        names = zf.namelist()
+        if not any(n.endswith(".jxl") for n in names):
+            return
+        work = Path(tempfile.mkdtemp(prefix="usdbtf-package-", dir=usdz.parent))
+        zf.extractall(work)
+    try:
+        dropped = set()
+        for name in names:
+            if Path(name).suffix in (".usd", ".usda", ".usdc"):
+                dropped |= _value_form_layer(work, name, to_value_textures)
+        kept = [n for n in names if n not in dropped]
+        added = sorted({str(p.relative_to(work)) for p in work.rglob("*.exr")} - set(names))
+        rewritten = usdz.with_name(usdz.name + ".values")
+        writer = Sdf.ZipFileWriter.CreateNew(str(rewritten))
+        for name in kept + added:  # the root layer stays first, as a .usdz requires
+            writer.AddFile(str(work / name), name)
+        writer.Save()
+        os.replace(rewritten, usdz)
+    finally:
+        import shutil
+
+        shutil.rmtree(work, ignore_errors=True)
+        usdz.with_name(usdz.name + ".values").unlink(missing_ok=True)
+
+
+def _value_form_layer(work: Path, name: str, to_value_textures) -> set[str]:
+    """Rewrite the BTF shaders of the layer work/name that author integer coefficient textures to
+    the value form; returns the package names of the integer textures it no longer uses."""
+    layer = Sdf.Layer.FindOrOpen(str(work / name))
+    folder = (work / name).parent
+    dropped: list[str] = []
+
+    def visit(path):
+        spec = layer.GetPropertyAtPath(path.AppendProperty("btf:viewComponents")) if path.IsPrimPath() else None
+        if spec is None:
+            return
+        prim = layer.GetPrimAtPath(path)
+        value = lambda attr: prim.attributes[attr].default if attr in prim.attributes else None  # noqa: E731
+        w, h = value("btf:resolution")
+        for side in ("view", "light"):
+            exponents = [a.path for a in (value(f"btf:{side}Exponents") or [])]
+            if not exponents:
+                continue
+            coeffs = [a.path for a in value(f"btf:{side}Coefficients")]
+            counts = list(value(f"btf:{side}Components") or [])
+            values = to_value_textures(folder, coeffs, exponents, counts, (h, w), f"{side}_coeffs")
+            prim.attributes[f"btf:{side}Coefficients"].default = Sdf.AssetPathArray(values)
+            prim.attributes[f"btf:{side}Exponents"].default = Sdf.AssetPathArray([])
+            dropped.extend(str((folder / n).resolve().relative_to(work.resolve())) for n in coeffs + exponents)
+
+    layer.Traverse(Sdf.Path.absoluteRootPath, visit)
+    if dropped:
+        layer.Save()
+    return set(dropped)

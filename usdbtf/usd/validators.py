@@ -53,6 +53,8 @@ def texture_problems(prim: Usd.Prim) -> list[tuple[str, str]]:
         files.update({"btf:viewBasis": tex.view_basis, "btf:lightBasis": tex.light_basis})
         files.update({f"btf:viewCoefficients[{k}]": f for k, f in enumerate(tex.view_coeffs)})
         files.update({f"btf:lightCoefficients[{k}]": f for k, f in enumerate(tex.light_coeffs)})
+        files.update({f"btf:viewExponents[{k}]": f for k, f in enumerate(tex.view_exponents)})
+        files.update({f"btf:lightExponents[{k}]": f for k, f in enumerate(tex.light_exponents)})
     for attr, path in files.items():
         if not path:
             continue
@@ -65,7 +67,7 @@ def texture_problems(prim: Usd.Prim) -> list[tuple[str, str]]:
             problems.append(("UnreadableTexture", f"{prim.GetPath()}.{attr}: {exc}"))
     w, h = rec.resolution
     d = len(rec.directions)
-    for attr in ("btf:albedo",) + tuple(a for a in shapes if "Coefficients" in a):
+    for attr in ("btf:albedo",) + tuple(a for a in shapes if "Coefficients" in a or "Exponents" in a):
         if attr in shapes and shapes[attr][:2] != (h, w):
             problems.append(("BadTextureShape", f"{prim.GetPath()}.{attr} is {shapes[attr][1]}x{shapes[attr][0]}, "
                                                 f"but btf:resolution is {w}x{h}"))
@@ -77,12 +79,17 @@ def texture_problems(prim: Usd.Prim) -> list[tuple[str, str]]:
     if tex is not None:
         for side in ("view", "light"):
             counts = getattr(tex, f"{side}_components")
-            coeffs = [a for a in shapes if a.startswith(f"btf:{side}Coefficients")]
-            if len(coeffs) == len(getattr(tex, f"{side}_coeffs")):
-                channels = sum(shapes[a][2] for a in coeffs)
-                if channels != sum(counts):
-                    problems.append(("RanksInconsistent", f"{prim.GetPath()}: btf:{side}Components sum to "
-                                     f"{sum(counts)} coefficients, but the {side} coefficient textures hold {channels}"))
+            integers = bool(getattr(tex, f"{side}_exponents"))  # integer textures: 4 channels a file
+            for kind, listed, needed in (("Coefficients", getattr(tex, f"{side}_coeffs"), sum(counts)),
+                                         ("Exponents", getattr(tex, f"{side}_exponents"), len(counts) if integers else 0)):
+                found = [a for a in shapes if a.startswith(f"btf:{side}{kind}")]
+                if len(found) != len(listed):
+                    continue  # missing or unreadable: reported above
+                channels = sum(shapes[a][2] for a in found)
+                want = 4 * -(-needed // 4) if integers else needed
+                if channels != want:
+                    problems.append(("RanksInconsistent", f"{prim.GetPath()}: btf:{side}Components need {want} "
+                                     f"{side} {kind.lower()[:-1]} channels, but its textures hold {channels}"))
             basis = f"btf:{side}Basis"
             want = (max(counts, default=0), d, 1 if side == "view" else 3)
             if basis in shapes and shapes[basis] != want:
