@@ -282,6 +282,26 @@ def test_textures_give_back_the_compressors_arrays_and_the_vmf_exactly(tmp_path)
     np.testing.assert_array_equal(read_vmf(tmp_path / "vmf.exr", 10, (5, 7), 4), vmf)
 
 
+def test_without_jpeg_xl_quantised_maps_are_published_as_exr_values(tmp_path, monkeypatch):
+    """An OpenImageIO built without JPEG XL still publishes (and reads back) the same BTF."""
+    from usdbtf.textures import read_compressed, write_compressed
+
+    formats = textures.oiio.get_string_attribute("format_list").split(",")
+    monkeypatch.setattr(textures.oiio, "get_string_attribute",
+                        lambda name: ",".join(f for f in formats if f != "jpegxl"))
+    rng = np.random.default_rng(7)
+    arrays = {"view_basis": rng.standard_normal((12, 3)).astype(np.float16),
+              "light_basis": rng.standard_normal((12, 2, 3)).astype(np.float16),
+              "view_coeffs": (np.round(rng.standard_normal((5, 7, 6)) * 50) / 64).astype(np.float16),
+              "light_coeffs": (np.round(rng.standard_normal((5, 7, 3)) * 50) / 64).astype(np.float16)}
+    tex = write_compressed(tmp_path, arrays, [3, 2, 1], [2, 1, 0])
+    assert tex.view_exponents == tex.light_exponents == []
+    assert all(n.endswith(".exr") for n in tex.files())
+    back = read_compressed(tmp_path, tex, (5, 7), 12)
+    for key, value in arrays.items():
+        np.testing.assert_array_equal(back[key], value.astype(np.float32), err_msg=key)
+
+
 def test_docs_format_md_alone_decodes_the_stage(tile_bake):
     """A third party's decoder, written from docs/FORMAT.md with plain pxr and OpenImageIO only,
     gives what usdbtf's reader gives."""
@@ -427,6 +447,12 @@ def test_package_holds_the_textures_and_opens(tile_bake, tmp_path):
     stage = Usd.Stage.Open(str(out))
     shader = stage.GetDefaultPrim().GetChild("usdbtf_BTF")
     assert shader.GetAttribute("btf:viewBasis").Get().resolvedPath.endswith("view_basis.exr]")
+    # a .usdz holds no JPEG XL: the coefficients are in their EXR value form there
+    assert not any(n.endswith(".jxl") for n in names)
+    assert list(shader.GetAttribute("btf:viewExponents").Get()) == []
+    assert {"tiny_btf.btf/textures/view_coeffs_0.exr", "tiny_btf.btf/textures/light_coeffs_0.exr"} <= set(names)
+    # the bake itself keeps its integer textures
+    assert Path(tile_bake[3]["output"]).with_suffix(".btf").joinpath("textures", "view_coeffs_0.jxl").is_file()
 
 
 def test_a_packaged_bake_validates_and_opens_with_open_btf(tile_bake, tmp_path):
@@ -434,6 +460,19 @@ def test_a_packaged_bake_validates_and_opens_with_open_btf(tile_bake, tmp_path):
     package(tile_bake[3]["output"], str(out))
     assert errors_of(out) == []
     np.testing.assert_array_equal(usdbtf.open_btf(out).image(4, 6), usdbtf.open_btf(tile_bake[3]["output"]).image(4, 6))
+
+
+def test_a_packaged_baked_scene_validates_and_decodes_like_the_scene(scene, tmp_path):
+    """The scene form: the bake layers the scene references are rewritten in the package too."""
+    from usdbtf.scenes import bake_scene
+
+    out = bake_scene(str(scene), overrides={"directions": grid_directions(4, 8), "resolution": (8, 8), "spp": 2,
+                                            "bounces": 0})["output"]
+    package(out, str(tmp_path / "scene.usdz"))
+    assert errors_of(tmp_path / "scene.usdz") == []
+    material = "/World/Looks/Bumps"
+    np.testing.assert_array_equal(usdbtf.open_btf(f"{tmp_path / 'scene.usdz'}:{material}").image(3, 5),
+                                  usdbtf.open_btf(f"{out}:{material}").image(3, 5))
 
 
 def test_package_of_a_bake_that_kept_its_raw_store_leaves_the_store_out(tmp_path):

@@ -125,23 +125,27 @@ def lowest_bits(values: np.ndarray) -> np.ndarray:
 def integer_split(maps: np.ndarray, counts) -> tuple[np.ndarray, np.ndarray] | None:
     """(H, W, N) coefficient maps whose slots hold counts channels, one after another ->
     (codes (H, W, N), exponents (H, W, K)) int32 with maps = codes * 2^exponents[slot] exactly, the
-    exponent per texel and slot as large as it can be; None when some |code| would exceed
-    INTEGER_LIMIT (the values are not on a coarse grid: an unquantised compression)."""
-    counts = np.asarray(counts, np.int64)
+    exponent per texel and slot as large as it can be (0 for a slot of zeros); None when some
+    |code| would exceed INTEGER_LIMIT (the values are not on a coarse grid: an unquantised
+    compression). Slot by slot, so that no float64 copy of all the maps is made."""
     h, w, n = maps.shape
-    if n != counts.sum() or not np.isfinite(maps).all():
+    if n != sum(counts):
         return None
-    slot = np.repeat(np.arange(len(counts)), counts)
-    low = lowest_bits(maps).reshape(h * w, n)
-    exponents = np.full((h * w, len(counts)), INTEGER_NONE, np.int64)
-    for j, (start, p) in enumerate(zip(np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(int), counts)):
-        if p:
-            exponents[:, j] = low[:, start:start + p].min(axis=1)
-    exponents[exponents == INTEGER_NONE] = 0  # a slot of zeros
-    codes = maps.reshape(h * w, n).astype(np.float64) * np.exp2(-exponents[:, slot].astype(np.float64))
-    if np.abs(codes).max(initial=0) > INTEGER_LIMIT or np.abs(exponents).max(initial=0) > INTEGER_LIMIT:
-        return None
-    return codes.astype(np.int32).reshape(h, w, n), exponents.astype(np.int32).reshape(h, w, len(counts))
+    codes = np.zeros((h, w, n), np.int32)
+    exponents = np.zeros((h, w, len(counts)), np.int32)
+    start = 0
+    for j, p in enumerate(counts):
+        block = maps[:, :, start:start + p]
+        if not np.isfinite(block).all():
+            return None
+        e = lowest_bits(block).min(axis=2, initial=INTEGER_NONE)
+        e[e == INTEGER_NONE] = 0  # every coefficient of the slot is 0 at that texel
+        n_j = block.astype(np.float64) * np.exp2(-e.astype(np.float64))[:, :, None]
+        if np.abs(n_j).max(initial=0) > INTEGER_LIMIT:
+            return None
+        codes[:, :, start:start + p], exponents[:, :, j] = n_j, e
+        start += p
+    return codes, exponents
 
 
 def write_integer_image(path: Path, codes: np.ndarray) -> None:

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from pxr import Gf, Sdf, Tf, Usd, UsdGeom, UsdShade
+from pxr import Ar, Gf, Sdf, Tf, Usd, UsdGeom, UsdShade
 
 from ..errors import InputError
 from ..materials import Material, TextureInput
@@ -46,7 +46,12 @@ def split_prim_path(spec: str) -> tuple[str, str | None]:
 
 
 def check_stage_file(path: str) -> Path:
-    """The stage file as a Path; an InputError if it is missing or not a file."""
+    """The stage file as a Path; an InputError if it is missing or not a file. A layer inside a
+    package ('scene.usdz[tiles/ramp.usda]', as a packaged scene's tile is) needs its package."""
+    if Ar.IsPackageRelativePath(str(path)):
+        if not Path(Ar.SplitPackageRelativePathOuter(str(path))[0]).is_file():
+            raise InputError(f"no such file: {path}")
+        return Path(path)
     p = Path(path)
     if not p.exists():
         raise InputError(f"no such file: {path}")
