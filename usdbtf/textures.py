@@ -156,9 +156,10 @@ def write_integer_image(path: Path, codes: np.ndarray) -> None:
     pixels[:, :, :c] = codes + INTEGER_OFFSET
     spec = oiio.ImageSpec(w, h, MAX_CHANNELS, "uint16")
     spec.alpha_channel = -1
-    spec.attribute("jpegxl:distance", 0.0)  # lossless (OpenImageIO's default too; said, not assumed)
-    # Also keeps the smallest files (a constant map) past the size that OpenImageIO's JPEG XL
-    # reader needs to recognise one (measured with 3.2: files under about 128 bytes fail to open).
+    spec.attribute("jpegxl:distance", 0.0)  # lossless (the default too; 2.0 measured lossy)
+    # The description says how to decode the file. It also keeps the smallest files (a constant
+    # map) past the size that OpenImageIO's JPEG XL reader needs to recognise one (measured with
+    # 3.2: files under about 128 bytes fail to open; 2 channels write an empty file, hence 4).
     spec.attribute("ImageDescription", INTEGER_DESCRIPTION)
     out = oiio.ImageOutput.create(str(path))
     ok = out is not None and out.open(str(path), spec) and out.write_image(pixels)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import shutil
 import tempfile
 import zipfile
 from dataclasses import dataclass
@@ -83,8 +84,6 @@ def _value_form_package(usdz: Path) -> None:
     value form (docs/FORMAT.md, section 5): USD's packaging rules allow only some image types in
     a .usdz (PNG, JPEG, EXR, AVIF), and the validators report any other. The decoded BTF is the
     same; the package is larger than the bake by what the integer textures save."""
-    from ..textures import to_value_textures  # image I/O only when a package needs it
-
     with zipfile.ZipFile(usdz) as zf:
         names = zf.namelist()
         if not any(n.endswith(".jxl") for n in names):
@@ -95,7 +94,7 @@ def _value_form_package(usdz: Path) -> None:
         dropped = set()
         for name in names:
             if Path(name).suffix in (".usd", ".usda", ".usdc"):
-                dropped |= _value_form_layer(work, name, to_value_textures)
+                dropped |= _value_form_layer(work, name)
         kept = [n for n in names if n not in dropped]
         added = sorted({str(p.relative_to(work)) for p in work.rglob("*.exr")} - set(names))
         rewritten = usdz.with_name(usdz.name + ".values")
@@ -105,15 +104,15 @@ def _value_form_package(usdz: Path) -> None:
         writer.Save()
         os.replace(rewritten, usdz)
     finally:
-        import shutil
-
         shutil.rmtree(work, ignore_errors=True)
         usdz.with_name(usdz.name + ".values").unlink(missing_ok=True)
 
 
-def _value_form_layer(work: Path, name: str, to_value_textures) -> set[str]:
+def _value_form_layer(work: Path, name: str) -> set[str]:
     """Rewrite the BTF shaders of the layer work/name that author integer coefficient textures to
     the value form; returns the package names of the integer textures it no longer uses."""
+    from ..textures import to_value_textures  # image I/O only when a package needs it
+
     layer = Sdf.Layer.FindOrOpen(str(work / name))
     folder = (work / name).parent
     dropped: list[str] = []
