@@ -77,6 +77,7 @@ def tile_rows(names, folder: Path, resolution: int, settings=tuple(SETTINGS)) ->
                          "rmse": round(r["rmse"], 4), "nmf_rmse": round(r["nmf_rmse"], 4),
                          "target_met": r["target_met"], "rank_mean": round(r["ranks"]["mean"], 1), "rank_max": r["ranks"]["max"],
                          "compressed_MB": round(r["compressed_bytes"] / 1e6, 2), "seconds": r["seconds"]["total"],
+                         "publish_seconds": r["seconds"].get("publish"),
                          "resolution": resolution, "quantisation_step": round(r["quantisation_step"], 4),
                          "coefficients_per_texel": r["coefficients_per_texel"]})
             print(json.dumps(rows[-1]), flush=True)
@@ -122,7 +123,7 @@ def big_row(folder: Path) -> dict:
     if not (big / "manifest.json").exists():
         make_big_store(folder / f"{layer.stem}.btf" / "raw", big)
     make_seconds = time.perf_counter() - t
-    # compressed, then published as a bake publishes it (EXR textures): the ratio counts those
+    # compressed, then published as a bake publishes it (its textures): the ratio counts those
     code = ("import json, sys; from pathlib import Path; from usdbtf.compress import compress_store; "
             "from usdbtf.pipeline import publish_compressed; out = Path(sys.argv[2]); "
             "r = compress_store(Path(sys.argv[1]), out / 'arrays'); "

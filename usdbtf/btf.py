@@ -52,7 +52,7 @@ class BTF:
 
     @property
     def compressed(self) -> CompressedBTF | None:
-        """The decoder of the compressed form (usdbtf.compress.format), read from the bake's EXR
+        """The decoder of the compressed form (usdbtf.compress.format), read from the bake's
         textures; None for a bake without one."""
         tex = self.record.textures
         if self._compressed is None and tex is not None:

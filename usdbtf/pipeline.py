@@ -38,7 +38,7 @@ Progress = Callable[[str, int, int], None]
 RAW_DIR = "raw"  # the uncompressed BTF, kept with --keep-raw
 VMF_FILE = "vmf.exr"  # the VMF atlas
 ALBEDO_FILE = "albedo.exr"  # mean albedo: the UsdPreviewSurface fallback's diffuse texture
-TEXTURES_DIR = "textures"  # the compressed BTF's EXR textures, replaced as a whole by `usdbtf compress`
+TEXTURES_DIR = "textures"  # the compressed BTF's textures, replaced as a whole by `usdbtf compress`
 COMPRESSED_WORK = ".compressed"  # the compressor's .npy output, converted to textures, then deleted
 
 
@@ -178,10 +178,13 @@ def publish_compressed(compressed: Path, textures: Path, report: dict) -> Textur
     folder `textures`; report's compressed bytes and ratio become those of the textures."""
     from .compress.format import load_arrays
 
+    started = time.perf_counter()
     meta, arrays = load_arrays(compressed)
     textures.mkdir()
     tex = write_compressed(textures, arrays, meta["view_components"], meta["light_components"])
     shutil.rmtree(compressed)
+    # Not in seconds.total (the compressor's own time): writing the textures comes after it.
+    report.setdefault("seconds", {})["publish"] = round(time.perf_counter() - started, 3)
     report["compressed_bytes"] = sum((textures / f).stat().st_size for f in tex.files())
     report["ratio"] = report["raw_bytes"] / max(report["compressed_bytes"], 1)
     # The values the decoder uses as the compressor stored them (float16 or float32), without the
