@@ -181,10 +181,11 @@ def _add_compression_options(p, defaults: bool = True) -> None:
 
 
 def _compression_line(report: dict) -> str:
-    payload = f", 1:{report['payload_ratio']:.0f} without MIP levels" if "payload_ratio" in report else ""
+    payload = f", payload 1:{report['payload_ratio']:.0f}" if "payload_ratio" in report else ""
     line = (f"compression: 1:{report['ratio']:.0f} ({report['compressed_bytes'] / 1e6:.2f} MB of "
             f"{report['raw_bytes'] / 1e6:.0f} MB{payload}), RMSE {report['rmse']:.4f}, rank mean "
-            f"{report['ranks']['mean']:.1f} max {report['ranks']['max']}, {report['seconds']['total']:.1f} s")
+            f"{report['ranks']['mean']:.1f} max {report['ranks']['max']}, {report['seconds']['total']:.1f} s"
+            + (f" + {report['seconds']['publish']:.1f} s writing the textures" if "publish" in report["seconds"] else ""))
     if report.get("target_met") is False:  # reports of older bakes have no target
         line += (f"; misses --max-rmse {report['max_rmse']:g}: the NMF alone has {report['nmf_rmse']:.4f} "
                  f"at this --beta (raise it)")
