@@ -35,6 +35,7 @@ from pathlib import Path
 import numpy as np
 import OpenImageIO as oiio
 
+from .compress.format import offsets
 from .errors import InputError, UsdbtfError
 from .images import open_image, read_pixels
 
@@ -133,9 +134,9 @@ def integer_split(maps: np.ndarray, counts) -> tuple[np.ndarray, np.ndarray] | N
         return None
     codes = np.zeros((h, w, n), np.int32)
     exponents = np.zeros((h, w, len(counts)), np.int32)
-    start = 0
-    for j, p in enumerate(counts):
-        block = maps[:, :, start:start + p]
+    off = offsets(counts)
+    for j in range(len(counts)):
+        block = maps[:, :, off[j]:off[j + 1]]
         if not np.isfinite(block).all():
             return None
         e = lowest_bits(block).min(axis=2, initial=INTEGER_NONE)
@@ -143,8 +144,7 @@ def integer_split(maps: np.ndarray, counts) -> tuple[np.ndarray, np.ndarray] | N
         n_j = block.astype(np.float64) * np.exp2(-e.astype(np.float64))[:, :, None]
         if np.abs(n_j).max(initial=0) > INTEGER_LIMIT:
             return None
-        codes[:, :, start:start + p], exponents[:, :, j] = n_j, e
-        start += p
+        codes[:, :, off[j]:off[j + 1]], exponents[:, :, j] = n_j, e
     return codes, exponents
 
 
@@ -268,13 +268,11 @@ def _read_side(folder: Path, coeffs: list[str], exponents: list[str], counts, sh
     """The inverse of _write_side: (H, W, N) float32 coefficient maps."""
     if not exponents:
         return _read_channels(folder, coeffs, shape)
-    counts = np.asarray(counts, np.int64)
+    off = offsets(counts)
     scale = np.exp2(_read_integer_channels(folder, exponents, shape, len(counts)).astype(np.float32))
-    out = _read_integer_channels(folder, coeffs, shape, int(counts.sum())).astype(np.float32)
-    start = 0
-    for j, p in enumerate(counts):  # slot by slot: no (H, W, N) array of scales
-        out[:, :, start:start + p] *= scale[:, :, j:j + 1]
-        start += p
+    out = _read_integer_channels(folder, coeffs, shape, int(off[-1])).astype(np.float32)
+    for j in range(len(counts)):  # slot by slot: no (H, W, N) array of scales
+        out[:, :, off[j]:off[j + 1]] *= scale[:, :, j:j + 1]
     return out
 
 
