@@ -279,7 +279,8 @@ def bake(stage_path: str, out: str | Path | None = None, settings: BakeSettings 
         record = BakeRecord(
             directions=settings.directions.vectors, direction_grid=settings.directions.grid,
             resolution=settings.resolution, tile_origin=scene.origin, tile_size=scene.size,
-            reference_height=scene.z_ref, data_dir=final_dir.name, raw_store=RAW_DIR if keep_raw else "",
+            reference_height=scene.z_ref, tile_depth=scene.z_ref - scene.z_min, data_dir=final_dir.name,
+            raw_store=RAW_DIR if keep_raw else "",
             vmf=VMF_FILE, vmf_columns=vmf_columns, albedo=ALBEDO_FILE, textures=textures, compression=compression,
             settings=settings.to_json(), source=str(Path(stage_path).resolve()), source_prim=scene.tile_path,
             bake_hash=bake_hash)

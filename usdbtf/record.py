@@ -46,3 +46,6 @@ class BakeRecord:
     prim_path: str = ""
     compression: dict = field(default_factory=dict)
     bake_hash: str = ""
+    # Reference height minus the lowest point, metres (the renderer's shell thickness); None for a
+    # bake written before btf:tileDepth existed.
+    tile_depth: float | None = None

@@ -74,6 +74,8 @@ def author_btf_material(stage: Usd.Stage, material_path: str, record: BakeRecord
     _set(p, "tileOrigin", T.Double2, Gf.Vec2d(*record.tile_origin))
     _set(p, "tileSize", T.Double2, Gf.Vec2d(*record.tile_size))
     _set(p, "referenceHeight", T.Double, float(record.reference_height))
+    if record.tile_depth is not None:
+        _set(p, "tileDepth", T.Double, float(record.tile_depth))
     _set(p, "valueUnit", T.Token, "reflectanceFactor")
     _set(p, "colorSpace", T.Token, "lin_rec709")
     tex = record.textures
@@ -295,4 +297,9 @@ def read_btf_prim(shader: Usd.Prim, path: str) -> BakeRecord:
         prim_path=str(material.GetPath()),
         compression=_json(shader, "compressionReport", get("compressionReport", False), path),
         bake_hash=get("bakeHash", False) or "",
+        tile_depth=_optional_float(get("tileDepth", False)),
     )
+
+
+def _optional_float(value) -> float | None:
+    return None if value is None else float(value)
