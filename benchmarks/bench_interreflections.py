@@ -1,5 +1,5 @@
-"""Accuracy and equal-error figures of the interreflections (issue: interreflections), as in the
-README's "Interreflections" and "Benchmarks" sections. Run on purpose:
+"""Accuracy and equal-error figures of the interreflections (issue: interreflections), as in
+docs/INTERREFLECTIONS.md and docs/BENCHMARKS.md. Run on purpose:
 
     python benchmarks/bench_interreflections.py accuracy   # test tiles: furnace, bias vs brute force, density, Mitsuba
     python benchmarks/bench_interreflections.py equal-error  # test tile: RMSE and time against 128-path brute force

@@ -149,8 +149,8 @@ def test_quantise_rounds_to_power_of_two_steps():
 
 
 def test_light_coefficients_lie_on_the_quantisation_grid(tmp_path):
-    """With an error budget every light coefficient is a multiple of one power of two (README,
-    Compression), and the error is still within the target."""
+    """With an error budget every light coefficient is a multiple of one power of two
+    (docs/COMPRESSION.md), and the error is still within the target."""
     btf, _ = smooth_btf(h=8, w=8)
     raw = write_store(tmp_path / "raw", btf)
     r = compress_store(raw, tmp_path / "c", CompressSettings(beta=0.9, max_rmse=0.05))

@@ -10,7 +10,7 @@ arrays indexed [iv, iu] are flipped upside down into the file. Formats:
   integer times a power of two that its texel and factor slot share. Integer textures, lossless
   JPEG XL with 4 uint16 channels (code = integer + 32768), and per side exponent textures of the
   same kind, one channel per slot. JPEG XL's context-modelling entropy coder stores these in about
-  half the bytes of zip-compressed EXR (README, Compression). No MIP levels: the BTF is a sum of
+  half the bytes of zip-compressed EXR (docs/COMPRESSION.md). No MIP levels: the BTF is a sum of
   products of coefficients, so averaged coefficients are not an averaged BTF; a renderer filters
   what it decodes;
 - coefficient maps off any coarse grid (a lossless compression): EXR values, half or float as
@@ -255,7 +255,7 @@ def _read_integer_channels(folder: Path, names: list[str], shape: tuple[int, int
 def _write_side(folder: Path, side: str, maps: np.ndarray, counts) -> tuple[list[str], list[str]]:
     """One side's coefficient maps as textures: (coefficient files, exponent files). Quantised maps
     become integer JPEG XL textures with exponent textures (about half the bytes of EXR, measured on
-    braid's 32x32 bake: README, Compression); maps off any coarse grid stay EXR values."""
+    braid's 32x32 bake: docs/COMPRESSION.md); maps off any coarse grid stay EXR values."""
     split = integer_split(maps, counts) if "jpegxl" in oiio.get_string_attribute("format_list").split(",") else None
     if split is None:  # off any grid, or an OpenImageIO built without JPEG XL: the same values as EXR
         return _write_channels(folder, f"{side}_coeffs", maps), []

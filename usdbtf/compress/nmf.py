@@ -3,8 +3,8 @@
 A texel's apparent BRDF is the matrix A[o, c*L + i] = BTF[iv, iu, o, i, c]: views x (RGB x lights),
 the three colour planes side by side. A ~ F^T G with non-negative view factors F (k, n) and RGB
 light factors G (k, 3L): rho_c(o, i) = sum_j F_j(o) G_j(c*L + i). Sharing the view factors across
-the channels costs no rank (a texel needs about the rank of one channel, see README) and stores a
-third of the factors of one factorisation per channel.
+the channels costs no rank (a texel needs about the rank of one channel, see docs/COMPRESSION.md)
+and stores a third of the factors of one factorisation per channel.
 
 Every function works on a stack of m texels at once: A is (m, n, 3L) float32.
 """
@@ -30,7 +30,7 @@ def gram(a: np.ndarray) -> np.ndarray:
 
     The singular values of A are the square roots of the Gram matrix's eigenvalues. In float64 they
     come out to ~1e-8 of the largest, as exact as an SVD of the float32 data for the rank rule,
-    at half the cost (README, Compression: the measured options).
+    at half the cost (docs/COMPRESSION.md: the measured options).
     """
     a64 = a.astype(np.float64)
     return np.matmul(a64, a64.transpose(0, 2, 1))

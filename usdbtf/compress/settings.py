@@ -10,7 +10,7 @@ from ..errors import UsageError
 DEFAULT_BETA = 0.75
 # Total RMS error (reflectance units) of the compressed BTF against the raw one: the default
 # target (RMSE <= 0.05). The NMF spends what it spends at the chosen beta; the PCA of the factors
-# gets the rest, sqrt(max_rmse^2 - nmf_rmse^2) (README, Compression).
+# gets the rest, sqrt(max_rmse^2 - nmf_rmse^2) (docs/COMPRESSION.md).
 DEFAULT_MAX_RMSE = 0.05
 # HALS sweeps per texel: stop earlier once the relative fit improves by less than HALS_TOLERANCE.
 DEFAULT_ITERATIONS = 10

@@ -48,9 +48,9 @@ TAIL_SHARE = 0.05
 # quadrature: the result is within 12 % of the NMF's error) instead of keeping every component.
 UNREACHABLE_SHARE = 0.5
 # Coefficient maps are stored as float16 when the PCA has an error budget: its rounding (2^-11
-# relative) is counted in that budget like any truncation, and halves the files (README,
-# Compression). Without a budget they stay float32 (exact round trip); the light maps fall back to
-# float32 if a light factor's norm (the bound of its coefficients) nears float16's maximum.
+# relative) is counted in that budget like any truncation, and halves the files
+# (docs/COMPRESSION.md). Without a budget they stay float32 (exact round trip); the light maps fall
+# back to float32 if a light factor's norm (the bound of its coefficients) nears float16's maximum.
 COEFF_DTYPE = np.float16
 COEFF_MAX = 6.0e4
 # Budget search on the factors: at most this many allocations tried, stopping once the PCA error is
@@ -67,7 +67,7 @@ TRUNCATION_SHARE = 0.85
 # light coefficient's error does not, since the light basis mixes the channels: on a saturated red
 # texel it shows as green and blue. So light coefficients are quantised this much finer: at 1.0
 # test_colour_survives fails; 0.5 passes it, gives colored_bumps the same chromaticity error as
-# 0.25, and files up to 12 % smaller on the 32x32 bakes (README, Compression).
+# 0.25, and files up to 12 % smaller on the 32x32 bakes (docs/COMPRESSION.md).
 LIGHT_STEP = 0.5
 # Encode passes (each reads the raw store again) calibrating the PCA's budget against the measured
 # RMSE: stop once it is within ENCODE_TOL (of the squared error) under the target; a pass over the
