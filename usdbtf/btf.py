@@ -88,20 +88,25 @@ class BTF:
             return self.raw_image(o, i)
         return self.compressed.image(self._check_direction(o), self._check_direction(i))
 
-    def vmf(self, d: int) -> np.ndarray:
-        """(H, W) float32 VMF slice of direction d: metres to the first hit, +inf if none."""
+    def vmf_volume(self) -> np.ndarray:
+        """(D, H, W) float32 VMF of every direction (read once; do not modify)."""
         if self._vmf is None:
             from .textures import read_vmf
 
             w, h = self.resolution
             self._vmf = read_vmf(self._resolve(self.record.vmf), len(self.directions), (h, w), self.record.vmf_columns)
-        return np.array(self._vmf[self._check_direction(d)])
+        return self._vmf
 
-    def eval(self, u, v, wo, wi) -> np.ndarray:
+    def vmf(self, d: int) -> np.ndarray:
+        """(H, W) float32 VMF slice of direction d: metres to the first hit, +inf if none."""
+        return np.array(self.vmf_volume()[self._check_direction(d)])
+
+    def eval(self, u, v, wo, wi, *, raw: bool = False) -> np.ndarray:
         """BTF values at tile fractions (u, v) (N,) for unit directions wo, wi (N, 3) -> (N, 3).
 
         Bilinear between texel centres (periodic), and between directions with the direction
-        set's interpolation weights (bilinear in theta, phi on the grid).
+        set's interpolation weights (bilinear in theta, phi on the grid). raw=True reads the
+        uncompressed BTF kept by --keep-raw instead of the compressed one.
         """
         u = np.asarray(u, np.float64).ravel()
         v = np.asarray(v, np.float64).ravel()
@@ -124,7 +129,7 @@ class BTF:
         wt = np.stack([(1 - ax) * (1 - ay), ax * (1 - ay), (1 - ax) * ay, ax * ay], axis=1)
         oi, ow = self.direction_set.interpolation(wo)
         ii, iw = self.direction_set.interpolation(wi)
-        if self.compressed is not None:
+        if not raw and self.compressed is not None:
             return self.compressed.interpolate(iv, iu, wt, oi, ow, ii, iw)
         # All 4 texels x 4 view x 4 light neighbours, as one gather.
         shape = (n, 4, 4, 4)

@@ -37,7 +37,8 @@ from numba import njit, prange
 
 from ..brdf import evaluate_pi_f_cos, point_pi_f_cos
 from ..materials import ShadingInputs
-from ..precompute.network import Network, SurfacePoints, connect, cosine_directions, network_rng
+from ..precompute.network import Network, SurfacePoints, connect, network_rng
+from ..sampling import cosine_directions
 from ..trace import PeriodicTracer
 from .direct import ViewSamples
 from .visibility import MapFrame, vsm_visibility

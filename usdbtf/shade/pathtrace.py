@@ -15,7 +15,8 @@ from numba import njit, prange
 
 from ..brdf import point_pi_f_cos
 from ..materials import ShadingInputs
-from ..precompute.network import cosine_directions, surface_points
+from ..precompute.network import surface_points
+from ..sampling import cosine_directions
 from ..scene import TileScene
 from ..trace import PeriodicTracer
 from .direct import ViewSamples

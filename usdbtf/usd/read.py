@@ -35,6 +35,7 @@ class _Part:
     color: np.ndarray  # (T, 3, 3)
     material: np.ndarray  # (T,) int32 material index
     source: str
+    has_st: bool = True  # False: the mesh has no st primvar (st is zeros)
 
 
 def split_prim_path(spec: str) -> tuple[str, str | None]:
@@ -105,6 +106,15 @@ def read_tile(path: str, prim_path: str | None = None, time: float | None = None
     return scene
 
 
+def unit_normals(corners: np.ndarray, normals: np.ndarray) -> np.ndarray:
+    """Shading normals (T, 3, 3) of non-degenerate triangles scaled to unit length; zero-length
+    authored normals fall back to the face normal."""
+    face = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+    face /= np.linalg.norm(face, axis=1, keepdims=True)
+    length = np.linalg.norm(normals, axis=2, keepdims=True)
+    return np.where(length > 1e-12, normals / np.maximum(length, 1e-30), face[:, None, :])
+
+
 class _TileReader:
     def __init__(self, stage: Usd.Stage, tile: Usd.Prim, time: float | None):
         self.stage = stage
@@ -133,6 +143,13 @@ class _TileReader:
     # -- traversal ---------------------------------------------------------------------------
 
     def read(self, path: str) -> TileScene:
+        parts = self.parts()
+        if not parts:
+            raise InputError(f"{path}: the tile {self.tile.GetPath()} contains no meshes")
+        return self._assemble(parts, path)
+
+    def parts(self) -> list[_Part]:
+        """Every rendered mesh under the tile prim, triangulated, in world space (stage units)."""
         parts: list[_Part] = []
         it = iter(Usd.PrimRange(self.tile, Usd.TraverseInstanceProxies(Usd.PrimDefaultPredicate)))
         for prim in it:
@@ -147,9 +164,7 @@ class _TileReader:
                 part = self._read_mesh(UsdGeom.Mesh(prim), world)
                 if part is not None:
                     parts.append(part)
-        if not parts:
-            raise InputError(f"{path}: the tile {self.tile.GetPath()} contains no meshes")
-        return self._assemble(parts, path)
+        return parts
 
     def _renders(self, prim: Usd.Prim) -> bool:
         img = UsdGeom.Imageable(prim)
@@ -273,13 +288,14 @@ class _TileReader:
         corners = pts[vert]
         normals = self._normals(mesh, n_faces, len(points), tri_face, corner, vert, world, corners)
         st = self._primvar(mesh, "st", 2, n_faces, len(points), tri_face, corner, vert)
+        has_st = st is not None
         if st is None:
             st = np.zeros((len(tri_face), 3, 2))
         color = self._primvar(mesh, "displayColor", 3, n_faces, len(points), tri_face, corner, vert)
         material = self._face_materials(mesh, n_faces, color is not None)[tri_face]
         if color is None:
             color = np.broadcast_to(np.asarray(GREY), (len(tri_face), 3, 3))
-        return _Part(corners, normals, st, color, material.astype(np.int32), name)
+        return _Part(corners, normals, st, color, material.astype(np.int32), name, has_st)
 
     def _primvar(self, mesh, name, width, n_faces, n_points, tri_face, corner, vert):
         pv = UsdGeom.PrimvarsAPI(mesh).GetPrimvar(name)
@@ -493,12 +509,7 @@ class _TileReader:
         if len(corners) == 0:
             raise InputError(f"{path}: the tile has no faces with non-zero area")
 
-        # Shading normals: unit length; zero-length authored normals fall back to the face normal.
-        face = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
-        face /= np.linalg.norm(face, axis=1, keepdims=True)
-        length = np.linalg.norm(normals, axis=2, keepdims=True)
-        normals = np.where(length > 1e-12, normals / np.maximum(length, 1e-30), face[:, None, :])
-
+        normals = unit_normals(corners, normals)
         z_ref = self._reference_height(corners, to_tile)
         if corners[..., 2].max() > z_ref + 1e-9 * max(size):
             raise InputError(f"{path}: geometry rises above the reference height {z_ref}")

@@ -1,0 +1,167 @@
+"""BTF values at batches of hit points, straight from the compressed factors (docs/FORMAT.md
+section 4), in one numba kernel: per texel slot j, F_j(o) = max(0, view coefficients . view basis)
+and G_j(c, i) = max(0, light coefficients . light basis), interpolated between directions after
+the clamp, summed over slots and blended between the 4 texel neighbours.
+
+The coefficient maps are decoded from their textures once per render (BtfSampler). Blending all
+neighbours costs 4 texels x (the texel's rank) x (4 view + 12 light dot products) per value; the
+renderer picks one neighbour of each at random instead (16 times fewer), which averages to the
+same image over a pixel's samples.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, prange
+
+from ..btf import BTF
+from .lookup import direction_weights, texel_weights
+
+
+@njit(inline="always", cache=True)
+def _pick(weights, xi):
+    """Index k with probability weights[k] (they sum to 1); the rest are zeroed, k's set to 1."""
+    acc = 0.0
+    k = 3
+    for j in range(4):
+        acc += weights[j]
+        if xi < acc and weights[j] > 0.0:
+            k = j
+            break
+    while weights[k] == 0.0 and k > 0:  # rounding left xi past the last positive weight
+        k -= 1
+    for j in range(4):
+        weights[j] = 1.0 if j == k else 0.0
+
+
+@njit(parallel=True, cache=True)
+def eval_compressed(fu, fv, wo, wi, xi, view_coeffs, view_basis, light_coeffs, light_basis, view_counts,
+                    light_counts, rank, n_theta, n_phi, dirs, out):
+    """out (N, 3) = BTF(fu, fv, wo, wi) for tile fractions fu, fv (N,) and unit tile-frame
+    directions wo, wi (N, 3); 0 where either points below the surface.
+
+    view_coeffs (H, W, K, Pv), view_basis (D, Pv), light_coeffs (H, W, K, Pl), light_basis (D, Pl, 3)
+    float32; view_counts, light_counts (K,) components per slot; rank (H, W) slots in use per texel.
+    xi (N, 3) uniform numbers: with N rows, one texel, one view and one light neighbour are picked
+    with probabilities equal to their interpolation weights (stochastic filtering: the expected
+    value is the interpolated BTF at a 16th of the cost); with 0 rows every neighbour is blended.
+    """
+    height, width = rank.shape
+    for n in prange(fu.shape[0]):
+        out[n, 0] = 0.0
+        out[n, 1] = 0.0
+        out[n, 2] = 0.0
+        if wo[n, 2] <= 0.0 or wi[n, 2] <= 0.0:
+            continue
+        iu = np.empty(4, np.int64)
+        iv = np.empty(4, np.int64)
+        wt = np.empty(4)
+        oi = np.empty(4, np.int64)
+        ow = np.empty(4)
+        ii = np.empty(4, np.int64)
+        iw = np.empty(4)
+        texel_weights(fu[n], fv[n], width, height, iu, iv, wt)
+        direction_weights(wo[n, 0], wo[n, 1], wo[n, 2], n_theta, n_phi, dirs, oi, ow)
+        direction_weights(wi[n, 0], wi[n, 1], wi[n, 2], n_theta, n_phi, dirs, ii, iw)
+        if xi.shape[0]:
+            _pick(wt, xi[n, 0])
+            _pick(ow, xi[n, 1])
+            _pick(iw, xi[n, 2])
+        r = 0.0
+        g = 0.0
+        b = 0.0
+        for k in range(4):
+            if wt[k] == 0.0:
+                continue
+            y = iv[k]
+            x = iu[k]
+            for j in range(rank[y, x]):
+                f = 0.0
+                for a in range(4):
+                    if ow[a] == 0.0:
+                        continue
+                    s = 0.0
+                    for p in range(view_counts[j]):
+                        s += view_coeffs[y, x, j, p] * view_basis[oi[a], p]
+                    if s > 0.0:
+                        f += ow[a] * s
+                if f == 0.0:
+                    continue
+                g0 = 0.0
+                g1 = 0.0
+                g2 = 0.0
+                for a in range(4):
+                    if iw[a] == 0.0:
+                        continue
+                    s0 = 0.0
+                    s1 = 0.0
+                    s2 = 0.0
+                    for q in range(light_counts[j]):
+                        c = light_coeffs[y, x, j, q]
+                        s0 += c * light_basis[ii[a], q, 0]
+                        s1 += c * light_basis[ii[a], q, 1]
+                        s2 += c * light_basis[ii[a], q, 2]
+                    g0 += iw[a] * max(s0, 0.0)
+                    g1 += iw[a] * max(s1, 0.0)
+                    g2 += iw[a] * max(s2, 0.0)
+                scale = wt[k] * f
+                r += scale * g0
+                g += scale * g1
+                b += scale * g2
+        out[n, 0] = r
+        out[n, 1] = g
+        out[n, 2] = b
+
+
+class BtfSampler:
+    """One BTF, decoded once, evaluated at batches of points (the renderer's BTF lookups).
+
+    raw=True evaluates the uncompressed BTF kept by `--keep-raw` instead (slower: a gather from
+    the raw store's blocks per batch)."""
+
+    def __init__(self, btf: BTF, raw: bool = False):
+        self.btf = btf
+        self.raw = raw or btf.compressed is None
+        grid = btf.record.direction_grid
+        self.n_theta, self.n_phi = grid if grid else (0, 0)
+        self.dirs = np.ascontiguousarray(btf.directions, np.float64)
+        if self.raw:
+            _ = btf.raw  # an InputError now if the bake kept no raw BTF
+            return
+        c = btf.compressed
+        self.view_coeffs = np.ascontiguousarray(c.view_coeffs, np.float32)
+        self.light_coeffs = np.ascontiguousarray(c.light_coeffs, np.float32)
+        self.view_basis = np.ascontiguousarray(c.view_basis, np.float32)
+        self.light_basis = np.ascontiguousarray(c.light_basis, np.float32)
+        self.view_counts = np.ascontiguousarray(c.view_counts, np.int64)
+        self.light_counts = np.ascontiguousarray(c.light_counts, np.int64)
+        # Slots in use per texel: past a texel's NMF rank every coefficient is zero.
+        used = (np.abs(self.view_coeffs).max(axis=3, initial=0) > 0) & (np.abs(self.light_coeffs).max(axis=3, initial=0) > 0)
+        k = used.shape[2]
+        self.rank = np.where(used.any(axis=2), k - np.argmax(used[:, :, ::-1], axis=2), 0).astype(np.int64)
+
+    @property
+    def nbytes(self) -> int:
+        if self.raw:
+            return 0
+        return self.view_coeffs.nbytes + self.light_coeffs.nbytes
+
+    def __call__(self, fu: np.ndarray, fv: np.ndarray, wo: np.ndarray, wi: np.ndarray,
+                 xi: np.ndarray | None = None) -> np.ndarray:
+        """(N, 3) float64 BTF values (tile fractions fu, fv; tile-frame unit directions wo, wi).
+        xi (N, 3) uniform numbers pick one neighbour texel and direction each (see
+        eval_compressed); None blends them all (BTF.eval's value)."""
+        n = len(fu)
+        out = np.zeros((n, 3))
+        if n == 0:
+            return out
+        if self.raw:
+            ok = (wo[:, 2] > 0) & (wi[:, 2] > 0)
+            if ok.any():
+                out[ok] = self.btf.eval(fu[ok], fv[ok], wo[ok], wi[ok], raw=True)
+            return out
+        eval_compressed(np.ascontiguousarray(fu, np.float64), np.ascontiguousarray(fv, np.float64),
+                        np.ascontiguousarray(wo, np.float64), np.ascontiguousarray(wi, np.float64),
+                        np.zeros((0, 3)) if xi is None else np.ascontiguousarray(xi, np.float64), self.view_coeffs, self.view_basis, self.light_coeffs, self.light_basis,
+                        self.view_counts, self.light_counts, self.rank, self.n_theta, self.n_phi, self.dirs, out)
+        return out

@@ -1,0 +1,118 @@
+"""render(): scene -> shell and BTF samplers -> tracer -> pixels, one function per step."""
+
+from __future__ import annotations
+
+import resource
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..btf import BTF
+from ..errors import UsageError
+from .btf_eval import BtfSampler
+from .camera import framing_camera, image_size
+from .integrator import Integrator, Solids, render_pixels
+from .scene import RenderScene
+from .shell import build_shell
+from .tracer import SceneTracer
+
+METHODS = ("btf", "preview")
+
+
+@dataclass
+class RenderResult:
+    image: np.ndarray  # (H, W, 4) float32 linear RGBA
+    camera: str
+    stats: dict = field(default_factory=dict)
+    notes: list[str] = field(default_factory=list)
+
+
+def check_options(resolution, spp: int, bounces: int, method: str) -> None:
+    if resolution is not None:
+        if len(resolution) != 2 or min(int(x) for x in resolution) < 1:
+            raise UsageError(f"resolution must be two positive integers, got {resolution}")
+    if int(spp) < 1:
+        raise UsageError(f"spp must be at least 1, got {spp}")
+    if int(bounces) < 0:
+        raise UsageError(f"bounces must be at least 0, got {bounces}")
+    if method not in METHODS:
+        raise UsageError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
+
+
+def render_scene(scene: RenderScene, *, camera: str | None = None, resolution: tuple[int, int] | None = None,
+                 spp: int = 16, seed: int = 0, bounces: int = 1, method: str = "btf", raw: bool = False,
+                 light_at_hit: bool = False, jitter: bool = True, progress=None) -> RenderResult:
+    """Render a scene read by usdbtf.usd.render_scene.read_render_scene (see usdbtf.render.render)."""
+    from ..usd.render_scene import find_camera
+
+    check_options(resolution, spp, bounces, method)
+    timings = {}
+    notes = []
+    t = time.perf_counter()
+    cam = find_camera(scene, camera)
+    width, height = image_size(cam, None if resolution is None else tuple(int(x) for x in resolution))
+    if cam is None:
+        lo, hi = scene.bounds()
+        cam = framing_camera(lo, hi, scene.up_axis, width / height)
+        notes.append(f"{scene.source} has no camera: framing its bounds from "
+                     f"({', '.join(f'{x:.3g}' for x in cam.to_world[3, :3])})")
+    use_btf = method == "btf"
+    btf_ids = scene.btf_materials if use_btf else []
+    btfs = {m: BTF(Path(scene.source), scene.materials[m].btf) for m in btf_ids}
+    vmfs = {m: b.vmf_volume() for m, b in btfs.items()}
+    st_of = _charts(scene, btf_ids)
+    timings["read"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    shell = build_shell(scene, vmfs, st_of)
+    samplers = [BtfSampler(btfs[m], raw=raw) for m in btf_ids]
+    solids = _solids(scene, set(btf_ids))
+    lo, hi = scene.bounds()
+    tracer = SceneTracer(solids.corners, shell, extent=max(float(np.max(hi - lo)), 1e-9), centre=0.5 * (lo + hi))
+    integrator = Integrator(tracer, solids, shell, samplers, scene.lights, bounces, light_at_hit, stochastic=jitter)
+    timings["setup"] = time.perf_counter() - t
+
+    image = render_pixels(integrator, cam, width, height, spp, seed, jitter=jitter, progress=progress)
+    timings["trace"] = integrator.stats.seconds["trace"]
+    samples = width * height * spp
+    stats = {"seconds": timings, "resolution": [width, height], "spp": spp, "camera_samples": samples,
+             "rays": tracer.rays + tracer.marches, "embree_rays": tracer.rays, "shell_marches": tracer.marches,
+             "btf_evaluations": integrator.stats.btf_evaluations,
+             "samples_per_second": samples / max(timings["trace"], 1e-9),
+             "rays_per_second": (tracer.rays + tracer.marches) / max(timings["trace"], 1e-9),
+             "btf_evaluations_per_second": integrator.stats.btf_evaluations / max(timings["trace"], 1e-9),
+             "slabs": len(shell), "solid_triangles": len(solids.corners),
+             "btf_bytes": int(sum(s.nbytes for s in samplers)),
+             "peak_memory_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0}
+    return RenderResult(image=image, camera=cam.name, stats=stats, notes=notes)
+
+
+def _charts(scene: RenderScene, btf_ids) -> dict[int, np.ndarray]:
+    """xatlas st (scene units) for BTF-mapped meshes that have none."""
+    need = [k for k, m in enumerate(scene.meshes) if m.st is None and np.isin(m.material, btf_ids).any()]
+    if not need:
+        return {}
+    from .shell import weld
+    from .uv import parameterize
+
+    charts = {}
+    for k in need:
+        points, tri = weld(scene.meshes[k].corners)
+        charts[k] = np.asarray(parameterize(points, tri), np.float64)
+    return charts
+
+
+def _solids(scene: RenderScene, btf_ids: set[int]) -> Solids:
+    corners, normals, st, color, material = [], [], [], [], []
+    for mesh in scene.meshes:
+        keep = ~np.isin(mesh.material, list(btf_ids)) if btf_ids else np.ones(len(mesh.material), bool)
+        corners.append(mesh.corners[keep])
+        normals.append(mesh.normals[keep])
+        st.append(mesh.st[keep] if mesh.st is not None else np.zeros((keep.sum(), 3, 2)))
+        color.append(mesh.color[keep])
+        material.append(mesh.material[keep])
+    return Solids(corners=np.concatenate(corners), normals=np.concatenate(normals).astype(np.float64),
+                  st=np.concatenate(st).astype(np.float32), color=np.concatenate(color),
+                  material=np.concatenate(material).astype(np.int64), materials=[m.preview for m in scene.materials])

@@ -1,0 +1,147 @@
+"""Read a USD scene for rendering: meshes with their materials (BTF or UsdPreviewSurface), cameras
+and lights, into usdbtf.render.scene's plain arrays (world space, stage units).
+
+Meshes are read as the tile reader reads them (any polygon counts, instancing, PointInstancers,
+time samples); a material whose `outputs:usdbtf:surface` leads to a BTF shader carries that bake,
+in either form (a tile-form layer referenced or sublayered into the scene, or the scene form).
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+from pxr import Gf, Sdf, Usd, UsdGeom, UsdShade
+
+from ..errors import InputError
+from ..render.scene import Camera, MeshPart, RenderScene, SurfaceMaterial
+from .bake_layer import btf_shader, read_btf_prim
+from .diagnostics import usd_diagnostics
+from .lights import read_lights
+from .read import _TileReader, open_stage, unit_normals
+
+log = logging.getLogger("usdbtf")
+
+# Triangles whose area is below this fraction of the scene's squared size are dropped.
+ZERO_AREA_FRACTION = 1e-16
+
+
+class _SceneReader(_TileReader):
+    """The tile reader's traversal over a whole stage, remembering each material's prim."""
+
+    def __init__(self, stage: Usd.Stage, time: float | None):
+        super().__init__(stage, stage.GetPseudoRoot(), time)
+        self.material_prims: list[Usd.Prim | None] = []
+
+    def _material_for(self, material: UsdShade.Material, mesh: UsdGeom.Mesh) -> int:
+        count = len(self.materials)
+        index = super()._material_for(material, mesh)
+        if len(self.materials) > count:
+            self.material_prims.append(material.GetPrim() if material else None)
+        return index
+
+
+def read_render_scene(path, time: float | None = None) -> RenderScene:
+    """Everything `usdbtf render` needs from the scene at `path` (a file, or an open Usd.Stage), at
+    `time` (default: the default time, or the first time sample where an attribute has samples only)."""
+    with usd_diagnostics() as usd_warnings:
+        if isinstance(path, Usd.Stage):
+            stage = path
+            path = stage.GetRootLayer().realPath or stage.GetRootLayer().identifier
+        else:
+            stage = open_stage(str(path))
+        reader = _SceneReader(stage, time)
+        parts = reader.parts()
+        mpu = UsdGeom.GetStageMetersPerUnit(stage)
+        if not np.isfinite(mpu) or mpu <= 0:
+            raise InputError(f"{path}: metersPerUnit must be positive, got {mpu}")
+        materials = [_surface_material(m, prim, path, mpu, reader.time)
+                     for m, prim in zip(reader.materials, reader.material_prims)]
+        cameras = [_camera(UsdGeom.Camera(p), reader.time) for p in stage.Traverse() if p.IsA(UsdGeom.Camera)]
+        lights, light_warnings = read_lights(stage, reader.time)
+        up = "Y" if UsdGeom.GetStageUpAxis(stage) == UsdGeom.Tokens.y else "Z"
+    meshes = [m for m in (_mesh_part(p) for p in parts) if m is not None]
+    if not meshes:
+        raise InputError(f"{path}: the scene has no renderable mesh")
+    warnings = list(usd_warnings) + reader.warnings + light_warnings
+    for w in warnings:
+        log.warning(w)
+    return RenderScene(meshes=meshes, materials=materials, cameras=cameras, lights=lights,
+                       meters_per_unit=float(mpu), up_axis=up, source=str(path), warnings=warnings)
+
+
+def _mesh_part(part) -> MeshPart | None:
+    corners = part.corners
+    area = 0.5 * np.linalg.norm(np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]), axis=1)
+    extent = float(np.ptp(corners.reshape(-1, 3), axis=0).max()) if len(corners) else 0.0
+    keep = area > ZERO_AREA_FRACTION * extent * extent
+    if not keep.any():
+        return None
+    corners = corners[keep]
+    return MeshPart(name=part.source, corners=corners,
+                    normals=unit_normals(corners, part.normals[keep]).astype(np.float32),
+                    st=np.asarray(part.st[keep], np.float64) if part.has_st else None,
+                    color=np.asarray(part.color[keep], np.float32), material=part.material[keep].astype(np.int32))
+
+
+def _surface_material(preview, prim: Usd.Prim | None, path: str, mpu: float, time) -> SurfaceMaterial:
+    shader = btf_shader(prim) if prim is not None else None
+    if shader is None:
+        return SurfaceMaterial(name=preview.name, preview=preview, meters_per_unit=mpu)
+    record = read_btf_prim(shader, path)
+    repeat = _authored_repeat(prim, time)
+    if repeat is None:  # the tile's own size, in scene units
+        repeat = (record.tile_size[0] / mpu, record.tile_size[1] / mpu)
+    return SurfaceMaterial(name=str(prim.GetPath()), preview=preview, btf=record, repeat=repeat,
+                           meters_per_unit=mpu)
+
+
+def _authored_repeat(prim: Usd.Prim, time) -> tuple[float, float] | None:
+    """btf:bake:tileSize in scene units, None when unset or (0, 0)."""
+    attr = prim.GetAttribute("btf:bake:tileSize")
+    value = attr.Get(time) if attr and attr.HasAuthoredValue() else None
+    if value is None:
+        return None
+    size = tuple(float(x) for x in value)
+    if size == (0.0, 0.0):
+        return None
+    if len(size) != 2 or not all(np.isfinite(size)) or min(size) <= 0:
+        raise InputError(f"{prim.GetPath()}.btf:bake:tileSize must be two positive numbers, got "
+                         f"{' '.join(f'{x:g}' for x in size)}")
+    return size
+
+
+def _camera(cam: UsdGeom.Camera, time) -> Camera:
+    gf = cam.GetCamera(time)
+    name = str(cam.GetPath())
+    values = {"focalLength": gf.focalLength, "horizontalAperture": gf.horizontalAperture,
+              "verticalAperture": gf.verticalAperture}
+    for key, value in values.items():
+        if not np.isfinite(value) or value <= 0:
+            raise InputError(f"camera {name}: {key} must be positive, got {value:g}")
+    to_world = np.array(gf.transform, np.float64).reshape(4, 4)
+    if not np.all(np.isfinite(to_world)) or abs(np.linalg.det(to_world[:3, :3])) < 1e-300:
+        raise InputError(f"camera {name}: its transform is not invertible")
+    clip = gf.clippingRange
+    near, far = float(clip.min), float(clip.max)
+    if not (np.isfinite(near) and near >= 0 and far > near):
+        raise InputError(f"camera {name}: clippingRange must satisfy 0 <= near < far, got {near:g} {far:g}")
+    projection = "orthographic" if gf.projection == Gf.Camera.Orthographic else "perspective"
+    return Camera(name=name, projection=projection, focal_length=float(gf.focalLength),
+                  horizontal_aperture=float(gf.horizontalAperture), vertical_aperture=float(gf.verticalAperture),
+                  horizontal_offset=float(gf.horizontalApertureOffset),
+                  vertical_offset=float(gf.verticalApertureOffset), clipping=(near, far), to_world=to_world)
+
+
+def find_camera(scene: RenderScene, path: str | None) -> Camera | None:
+    """The camera at prim `path`, or the scene's first camera (None when it has none)."""
+    if path is None:
+        return scene.cameras[0] if scene.cameras else None
+    if not Sdf.Path.IsValidPathString(path):
+        raise InputError(f"--camera: {path!r} is not a prim path")
+    for cam in scene.cameras:
+        if cam.name == path:
+            return cam
+    names = ", ".join(c.name for c in scene.cameras) or "none"
+    raise InputError(f"{scene.source} has no camera {path} (cameras: {names})")
+
