@@ -7,6 +7,7 @@ import json
 import logging
 import os
 import sys
+from pathlib import Path
 
 from . import __version__
 from .errors import EXIT_FAILED, EXIT_OK, EXIT_USAGE, UsageError, UsdbtfError
@@ -125,6 +126,7 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("bake", metavar="OUT", help="a bake layer, or OUT.usda:/Material/Path")
     i.add_argument("--json", action="store_true", help="print JSON on stdout")
 
+    _add_render_parsers(sub)
     c = sub.add_parser("compress", help="compress (again) a bake that kept its raw BTF",
                        description="Compress the raw BTF of the bake OUT.usda (baked with --keep-raw) into "
                                    "OUT.btf/textures/ and record it in OUT.usda; the raw BTF is kept. With "
@@ -190,6 +192,95 @@ def _compression_line(report: dict) -> str:
         line += (f"; misses --max-rmse {report['max_rmse']:g}: the NMF alone has {report['nmf_rmse']:.4f} "
                  f"at this --beta (raise it)")
     return line
+
+
+def _resolution(text: str) -> tuple[int, int]:
+    parts = text.lower().split("x")
+    try:
+        w, h = (int(p) for p in parts) if len(parts) == 2 else (int(text), int(text))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected WxH, got {text!r}") from None
+    if w < 1 or h < 1:
+        raise argparse.ArgumentTypeError(f"must be positive, got {text!r}")
+    return w, h
+
+
+def _add_render_parsers(sub) -> None:
+    r = sub.add_parser("render", help="render a USD scene whose meshes carry BTF materials",
+                       description="Render SCENE with a reference path tracer: meshes bound to BTF materials "
+                                   "through an extruded shell ray-marched against the VMF (silhouettes, holes), "
+                                   "other meshes with their UsdPreviewSurface; UsdLux distant, sphere and dome "
+                                   "lights. Writes linear RGBA (.exr) or 8-bit sRGB with alpha (.png); alpha is "
+                                   "the fraction of a pixel's samples that hit geometry.")
+    r.add_argument("scene", metavar="SCENE", help="USD scene (a baked scene layer, or a scene referencing bakes)")
+    r.add_argument("-o", "--output", metavar="IMAGE", required=True, help="output image (.exr or .png)")
+    r.add_argument("--camera", metavar="PRIM", help="UsdGeom.Camera prim (default: the scene's first camera, "
+                                                     "else one that frames the scene)")
+    r.add_argument("--resolution", type=_resolution, metavar="WxH",
+                   help="image size (default 512 wide at the camera's aspect)")
+    r.add_argument("--spp", type=_positive_int, default=16, metavar="N", help="samples per pixel (default 16)")
+    r.add_argument("--seed", type=_non_negative_int, default=0, help="random seed (default 0)")
+    r.add_argument("--time", type=_finite_float, metavar="T", help="time code to render (default: the scene's)")
+    r.add_argument("--bounces", type=_non_negative_int, default=1, metavar="N",
+                   help="indirect bounces between the scene's surfaces (default 1)")
+    r.add_argument("--method", choices=("btf", "preview"), default="btf",
+                   help="btf: the BTF with VMF silhouettes (default); preview: the materials' UsdPreviewSurface "
+                        "fallback on the base mesh")
+    r.add_argument("--raw", action="store_true", help="evaluate the uncompressed BTF kept by bake --keep-raw")
+    r.add_argument("--light-at-hit", action="store_true",
+                   help="take the BTF's light direction in the slab the view ray hits, without tracing it "
+                        "through the neighbouring slabs (paper Figure 11, right)")
+    r.add_argument("--json", action="store_true", help="print timings, rays and memory as JSON")
+    r.add_argument("--quiet", action="store_true", help="no progress bar")
+    u = sub.add_parser("uv", help="write xatlas texture coordinates for BTF-mapped meshes without st",
+                       description="Parameterise every BTF-mapped mesh of SCENE that has no st primvar with "
+                                   "xatlas (charts scaled so that one st unit is one scene unit of surface) and "
+                                   "write the st into OUT.usda, a new layer over SCENE; SCENE is not modified.")
+    u.add_argument("scene", metavar="SCENE")
+    u.add_argument("-o", "--output", metavar="OUT", required=True, help="the layer to write (.usda)")
+    u.add_argument("--time", type=_finite_float, metavar="T", help="time code of the points (default: the scene's)")
+
+
+def _cmd_render(args) -> int:
+    from .render.image import check_output
+
+    check_output(args.output)  # before any work: an unwritable output fails at once
+    from .render import render_result
+
+    bar = _ProgressBar(not args.quiet)
+    bar.UNITS = {"render": "sample"}
+    try:
+        result = render_result(args.scene, camera=args.camera, resolution=args.resolution, spp=args.spp,
+                               seed=args.seed, time=args.time, bounces=args.bounces, method=args.method,
+                               raw=args.raw, light_at_hit=args.light_at_hit, progress=bar)
+    finally:
+        bar.close()
+    from .render.image import write_image
+
+    write_image(args.output, result.image)
+    for note in result.notes:
+        if not args.json:
+            print(note, file=sys.stderr)
+    if args.json:
+        print(json.dumps({"output": args.output, "camera": result.camera, "notes": result.notes, **result.stats},
+                         indent=1))
+    elif not args.quiet:
+        s = result.stats
+        print(f"rendered {args.output}: {s['resolution'][0]}x{s['resolution'][1]}, {s['spp']} spp in "
+              f"{s['seconds']['trace']:.1f} s ({s['samples_per_second'] / 1e3:.0f} k samples/s, "
+              f"{s['btf_evaluations_per_second'] / 1e3:.0f} k BTF evaluations/s), peak {s['peak_memory_mb']:.0f} MB")
+    return EXIT_OK
+
+
+def _cmd_uv(args) -> int:
+    from .usd.uv_layer import write_uv_layer
+
+    if Path(args.output).suffix not in (".usda", ".usdc", ".usd"):
+        raise UsageError(f"output must be a .usda, .usdc or .usd layer, got {args.output}")
+    meshes = write_uv_layer(args.scene, args.output, time=args.time)
+    print(f"wrote {args.output}: st for {len(meshes)} mesh{'es' if len(meshes) != 1 else ''}"
+          + (f" ({', '.join(meshes[:4])}{', ...' if len(meshes) > 4 else ''})" if meshes else ""))
+    return EXIT_OK
 
 
 def _sample_listing() -> str:
@@ -353,7 +444,6 @@ def _cmd_compress(args) -> int:
 
 
 def _cmd_info(args) -> int:
-    from pathlib import Path
 
     from .btf import open_btf
 
@@ -426,7 +516,6 @@ def _cmd_env(args) -> int:
 
 
 def _cmd_samples(args) -> int:
-    from pathlib import Path
 
     from .errors import InputError
     from .samples import SAMPLES, generate
@@ -462,7 +551,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return {"bake": _cmd_bake, "info": _cmd_info, "samples": _cmd_samples, "compress": _cmd_compress,
                 "assign": _cmd_assign, "validate": _cmd_validate, "package": _cmd_package,
-                "env": _cmd_env}[args.command](args)
+                "env": _cmd_env, "render": _cmd_render, "uv": _cmd_uv}[args.command](args)
     except UsdbtfError as exc:
         print(f"usdbtf: error: {exc}", file=sys.stderr)
         return exc.exit_code
