@@ -53,9 +53,9 @@ EXIT_EPS = 1e-9
 
 
 @njit(inline="always", cache=True)
-def _ray_triangle(o, d, v, i0, i1, i2):
-    """Moller-Trumbore, both sides: (t, b1, b2) of the ray o + t d against triangle v[i0] v[i1] v[i2]
-    (v: (6, 3) slab corners); t = inf when it misses."""
+def _ray_triangle_plane(o, d, v, i0, i1, i2):
+    """(t, b1, b2) where the ray o + t d crosses the plane of triangle v[i0] v[i1] v[i2] (v: (6, 3)
+    slab corners), barycentrics unbounded; t = inf when the ray is parallel to it."""
     e1x = v[i1, 0] - v[i0, 0]
     e1y = v[i1, 1] - v[i0, 1]
     e1z = v[i1, 2] - v[i0, 2]
@@ -78,6 +78,14 @@ def _ray_triangle(o, d, v, i0, i1, i2):
     qz = sx * e1y - sy * e1x
     b2 = (d[0] * qx + d[1] * qy + d[2] * qz) * inv
     t = (e2x * qx + e2y * qy + e2z * qz) * inv
+    return t, b1, b2
+
+
+@njit(inline="always", cache=True)
+def _ray_triangle(o, d, v, i0, i1, i2):
+    """Moller-Trumbore, both sides: (t, b1, b2) of the ray o + t d against triangle v[i0] v[i1] v[i2]
+    (v: (6, 3) slab corners); t = inf when it misses."""
+    t, b1, b2 = _ray_triangle_plane(o, d, v, i0, i1, i2)
     if b1 < -INSIDE_EPS or b2 < -INSIDE_EPS or b1 + b2 > 1.0 + INSIDE_EPS:
         return np.inf, b1, b2
     return t, b1, b2
@@ -332,6 +340,7 @@ def march(mode, origins, dirs, slab, entry_face, t_start, t_tex, t_max, seeds,
         d = dirs[r]
         p = slab[r]
         T1 = np.empty(3)
+        t0 = t_start[r]
         if entry_face[r] >= 0:
             v = np.empty((6, 3))
             corners = np.empty(3, np.int64)
@@ -341,9 +350,11 @@ def march(mode, origins, dirs, slab, entry_face, t_start, t_tex, t_max, seeds,
             t, b1, b2 = _ray_triangle_unbounded(o, d, v, corners[0], corners[1], corners[2])
             remap = np.array([0, 1, 2], np.int64)
             _tex_point(tex, depth[btf[p]], p, corners, b1, b2, remap, T1)
+            if np.isfinite(t):
+                t0 = t  # float64, where embree's float32 distance would misplace shallow hits
         else:
             T1[0], T1[1], T1[2] = t_tex[r, 0], t_tex[r, 1], t_tex[r, 2]
-        _march_one(mode, o, d, p, entry_face[r], t_start[r], T1, t_max[r], seeds[r],
+        _march_one(mode, o, d, p, entry_face[r], t0, T1, t_max[r], seeds[r],
                    bottom, top, tex, adj, adj_edge, diag, btf,
                    vmf, vmf_offset, size, depth, resolution, grid, directions, dir_offset, dir_count,
                    out_f[r], out_i[r], out_w[r])
@@ -351,8 +362,9 @@ def march(mode, origins, dirs, slab, entry_face, t_start, t_tex, t_max, seeds,
 
 @njit(inline="always", cache=True)
 def _ray_triangle_unbounded(o, d, v, i0, i1, i2):
-    """Barycentrics of the ray's crossing of the triangle's plane, clamped into the triangle."""
-    t, b1, b2 = _ray_triangle(o, d, v, i0, i1, i2)
+    """(t, b1, b2) of the ray's crossing of the triangle's plane, the barycentrics clamped into
+    the triangle (t = inf if the ray is parallel to it)."""
+    t, b1, b2 = _ray_triangle_plane(o, d, v, i0, i1, i2)
     b1 = min(max(b1, 0.0), 1.0)
     b2 = min(max(b2, 0.0), 1.0 - b1)
     return t, b1, b2

@@ -62,11 +62,13 @@ def render_scene(scene: RenderScene, *, camera: str | None = None, resolution: t
     btf_ids = scene.btf_materials if use_btf else []
     btfs = {m: BTF(Path(scene.source), scene.materials[m].btf) for m in btf_ids}
     vmfs = {m: b.vmf_volume() for m, b in btfs.items()}
-    st_of = _charts(scene, btf_ids)
+    if scene.charted:
+        notes.append(f"parameterised {len(scene.charted)} BTF-mapped mesh(es) without st with xatlas "
+                     f"(usdbtf uv writes the same st into a layer)")
     timings["read"] = time.perf_counter() - t
 
     t = time.perf_counter()
-    shell = build_shell(scene, vmfs, st_of)
+    shell = build_shell(scene, vmfs)
     samplers = [BtfSampler(btfs[m], raw=raw) for m in btf_ids]
     solids = _solids(scene, set(btf_ids))
     lo, hi = scene.bounds()
@@ -87,21 +89,6 @@ def render_scene(scene: RenderScene, *, camera: str | None = None, resolution: t
              "btf_bytes": int(sum(s.nbytes for s in samplers)),
              "peak_memory_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0}
     return RenderResult(image=image, camera=cam.name, stats=stats, notes=notes)
-
-
-def _charts(scene: RenderScene, btf_ids) -> dict[int, np.ndarray]:
-    """xatlas st (scene units) for BTF-mapped meshes that have none."""
-    need = [k for k, m in enumerate(scene.meshes) if m.st is None and np.isin(m.material, btf_ids).any()]
-    if not need:
-        return {}
-    from .shell import weld
-    from .uv import parameterize
-
-    charts = {}
-    for k in need:
-        points, tri = weld(scene.meshes[k].corners)
-        charts[k] = np.asarray(parameterize(points, tri), np.float64)
-    return charts
 
 
 def _solids(scene: RenderScene, btf_ids: set[int]) -> Solids:

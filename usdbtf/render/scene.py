@@ -65,7 +65,8 @@ class MeshPart:
     """One mesh (or one instance of it) as triangles in world space.
 
     corners : (T, 3, 3) float64; normals : (T, 3, 3) float32 unit shading normals per corner;
-    st : (T, 3, 2) float64 texture coordinates per corner, None where the mesh has no `st`;
+    st : (T, 3, 2) float64 texture coordinates per corner (xatlas charts for a BTF-mapped mesh
+    without `st`), None where a mesh has none;
     color : (T, 3, 3) float32 displayColor; material : (T,) int32 index into RenderScene.materials.
     """
 
@@ -87,6 +88,7 @@ class RenderScene:
     up_axis: str = "Z"
     source: str = ""
     warnings: list[str] = field(default_factory=list)
+    charted: list[str] = field(default_factory=list)  # meshes given xatlas st in memory
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """(lo, hi) (3,) of every mesh's corners."""

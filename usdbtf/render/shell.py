@@ -193,25 +193,24 @@ def _tile_depth(material: SurfaceMaterial, vmf: np.ndarray) -> float:
     return float(finite.max() * rec.directions[d, 2]) if finite.size else 0.0
 
 
-def build_shell(scene: RenderScene, vmfs: dict[int, np.ndarray], st_of: dict[int, np.ndarray]) -> Shell:
+def build_shell(scene: RenderScene, vmfs: dict[int, np.ndarray]) -> Shell:
     """The shell over every triangle of `scene` whose material is rendered as a BTF.
 
-    vmfs : scene material index -> (D, H, W) float32 VMF of its BTF, for each such material;
-    st_of : mesh index -> (T, 3, 2) st for meshes that have none (xatlas charts).
+    vmfs : scene material index -> (D, H, W) float32 VMF of its BTF, for each such material.
     """
     btf_ids = sorted(vmfs)
     slot = {m: k for k, m in enumerate(btf_ids)}
     table = _table([scene.materials[m] for m in btf_ids], [vmfs[m] for m in btf_ids])
     parts = []
     warnings = []
-    for mi, mesh in enumerate(scene.meshes):
-        st_all = mesh.st if mesh.st is not None else st_of.get(mi)
+    for mesh in scene.meshes:
+        st_all = mesh.st
         for m in np.unique(mesh.material):
             if int(m) not in slot:
                 continue
             sel = np.nonzero(mesh.material == m)[0]
             if st_all is None:
-                raise InputError(f"{mesh.name}: a BTF-mapped mesh needs st (or xatlas charts)")
+                raise InputError(f"{mesh.name}: a BTF-mapped mesh has no st")
             parts.append(_slabs(mesh.corners[sel], mesh.normals[sel], st_all[sel], scene.materials[int(m)],
                                 float(table.depth[slot[int(m)]]), slot[int(m)], int(m), mesh.name, warnings))
     scene.warnings.extend(warnings)

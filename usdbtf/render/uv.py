@@ -17,17 +17,22 @@ How `charts` makes them:
    normal direction and flattened again; a piece that still fails is projected orthographically
    on its mean normal. (xatlas's planar-region test chains faces whose normals differ by under
    about 0.8 degrees, so a finely tessellated tube or sphere can come back as one 'planar' chart.)
-5. Each piece is scaled isotropically so that its st area equals its surface area (the square
-   root of the area ratio), and translated so that its st start at 0 (float32 keeps its digits).
+5. Each piece is rotated so that the tile stands upright on it: t along the up direction
+   projected on the surface (on a wall, t points up; on a roof, up the slope), or on a horizontal
+   piece s along world x. Then it is scaled isotropically so that its st area equals its surface
+   area (the square root of the area ratio), and translated so that its st start at 0 (float32
+   keeps its digits).
 
-Degenerate (zero-area) triangles get no chart: their st are those of the same polygon corner in a
-non-degenerate triangle of their polygon where there is one, else a neighbouring corner's, else 0.
-The result is deterministic: xatlas's threads do not change its charts (checked by the tests), and
-the rest is single-threaded numpy and SuperLU.
+Degenerate (zero-area) triangles get no chart (-1): their st are those of the same polygon corner
+in a non-degenerate triangle of their polygon where there is one, else a neighbouring corner's of
+theirs, else 0 (without `faces` each triangle is its own polygon: zeros).
 
-Cost, measured on a 2-core machine (`python -c "import time, numpy as np; from usdbtf.render.uv
-import parameterize; from tests.test_uv import uv_sphere; p, t = uv_sphere(250, 201);
-s = time.perf_counter(); parameterize(p, t); print(time.perf_counter() - s)"`): see `charts`.
+The result is deterministic: xatlas's threads do not change its charts (the same bytes from
+repeated calls, on one core and on two), and the rest is single-threaded numpy and SuperLU.
+
+Cost: see `charts` (measured with `python -c "import sys, time; sys.path.insert(0, 'tests');
+from test_uv import uv_sphere; from usdbtf.render.uv import charts; p, t = uv_sphere(250, 201);
+s = time.perf_counter(); c = charts(p, t); print(c.count, time.perf_counter() - s)"`).
 """
 
 from __future__ import annotations
@@ -55,6 +60,10 @@ MAX_AREA_DISTORTION = 1.1
 # Cube-map bins per cube-face axis for the split of a failed piece: each bin's normals lie within
 # about 15 degrees of its centre, so even its orthographic projection distorts area by under 4 %.
 NORMAL_BINS = 3
+# A chart whose surface tilts from the horizontal by less than about this (the mean length of the
+# up direction's projection on it, per unit of its area) is horizontal: its s follows world x
+# instead of its t following up.
+HORIZONTAL = 0.1
 # Triangles with area at most this fraction of the squared bounding-box diagonal are degenerate
 # (a little above what xatlas ignores at XATLAS_HALF_DIAGONAL: 1.2e-7 / 2000^2 = 3e-14).
 DEGENERATE_AREA_FRACTION = 1e-13
@@ -77,29 +86,32 @@ class Charts:
         return int(self.chart.max()) + 1 if self.chart.size else 0
 
 
-def parameterize(points, triangles, faces=None) -> np.ndarray:
+def parameterize(points, triangles, faces=None, up=(0.0, 0.0, 1.0)) -> np.ndarray:
     """st for a triangle mesh: (T, 3, 2) float32 per corner, one st unit per scene unit of surface.
 
     points : (V, 3) float, scene units (world space, so that st are in scene units).
     triangles : (T, 3) int, corner order = winding (st keep that orientation: no mirrored charts).
     faces : optional (T,) int, the polygon each triangle comes from: corners of one polygon that
         are the same point then get the same st, so st can be authored face-varying on polygons.
+    up : the scene's up direction, (3,) (a Y-up stage: (0, 1, 0)); t follows it on each chart.
 
     See `charts` (which also returns the chart of each triangle) for the method and its cost.
     """
-    return charts(points, triangles, faces).st
+    return charts(points, triangles, faces, up).st
 
 
-def charts(points, triangles, faces=None) -> Charts:
+def charts(points, triangles, faces=None, up=(0.0, 0.0, 1.0)) -> Charts:
     """Charts and their st for a triangle mesh (see the module docstring for the method).
 
     Arguments as for `parameterize`. Raises InputError for non-finite points, bad shapes or
     out-of-range indices.
 
-    Cost: xatlas's segmentation dominates, then one sparse solve. measured (2-core machine,
-    100k-triangle UV sphere, `uv_sphere(250, 201)` in tests/test_uv.py): about 3.5 s, about
-    140 charts; memory a few hundred MB. Time grows about linearly with the triangle count
-    (CHART_TRIANGLES bounds the charts' size).
+    Cost: xatlas's segmentation dominates (about 70 %), then one sparse solve. measured (2-core
+    machine, 100k-triangle UV sphere `uv_sphere(250, 201)` of tests/test_uv.py): 4.3 to 5.4 s,
+    137 charts, about 250 MB of peak memory over the process's. A 100k-triangle gently bumped grid
+    (one xatlas 'planar' chart, one 50k-vertex solve): 3.2 s. Time grows about linearly with the
+    triangle count, since CHART_TRIANGLES bounds the size of xatlas's charts; a piece that fails
+    its check is flattened a second time.
     """
     points = np.asarray(points, np.float64)
     tri = np.asarray(triangles)
@@ -149,6 +161,7 @@ def charts(points, triangles, faces=None) -> Charts:
         uv[sub] = uv2
         piece[sub] = piece.max() + 1 + piece2
     piece = _renumber(piece)
+    uv = _upright(uv, points, tri, piece, area, np.asarray(up, np.float64))
     st = _scale_and_translate(uv, piece, area)
     if faces is not None:
         st = _polygon_consistent(st, tri, faces, live)
@@ -355,6 +368,45 @@ def _renumber(piece) -> np.ndarray:
         rank[np.argsort(first, kind="stable")] = np.arange(len(labels))
         out[ok] = rank[inverse.reshape(-1)]
     return out
+
+
+def _upright(uv, points, tri, piece, area, up) -> np.ndarray:
+    """Each piece rotated so that the up direction, as the piece's map carries it into st, points
+    along +t (area-weighted mean over the piece); a horizontal piece has world x along +s."""
+    ok = piece >= 0
+    if not ok.any():
+        return uv
+    n = int(piece.max()) + 1
+    p = piece[ok]
+    corners, flat = points[tri[ok]], uv[ok]
+    e = np.stack([corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]], axis=2)  # (n, 3, 2)
+    d = np.stack([flat[:, 1] - flat[:, 0], flat[:, 2] - flat[:, 0]], axis=2)  # (n, 2, 2)
+    gram = np.einsum("nki,nkj->nij", e, e)
+
+    norm = np.linalg.norm(up)
+    up = up / norm if norm > 0 else np.array([0.0, 0.0, 1.0])
+    up_st = _carried(e, d, gram, up, p, area[ok], n)
+    x_st = _carried(e, d, gram, np.array([1.0, 0.0, 0.0]), p, area[ok], n)
+    # Up's projection on a surface of unit area has length sin(tilt); its st image the same times
+    # the map's (near-uniform) scale, so compare against the piece's scale.
+    scale = np.sqrt(np.bincount(p, np.abs(st_areas(flat)), n) / np.bincount(p, area[ok], n))
+    tilted = np.linalg.norm(up_st, axis=1) > HORIZONTAL * scale * np.bincount(p, area[ok], n)
+    angle = np.where(tilted, np.pi / 2 - np.arctan2(up_st[:, 1], up_st[:, 0]),
+                     -np.arctan2(x_st[:, 1], x_st[:, 0]))
+    cos, sin = np.cos(angle)[p, None], np.sin(angle)[p, None]
+    rotated = uv.copy()
+    rotated[ok] = np.stack([cos * flat[..., 0] - sin * flat[..., 1], sin * flat[..., 0] + cos * flat[..., 1]], axis=-1)
+    return rotated
+
+
+def _carried(e, d, gram, direction, piece, area, n) -> np.ndarray:
+    """(pieces, 2) area-weighted sum over each piece of the st image of `direction` (its part
+    along each triangle, carried by the triangle's linear map)."""
+    c = np.linalg.solve(gram, np.einsum("nki,k->ni", e, direction)[..., None])[..., 0]
+    g = np.einsum("nij,nj->ni", d, c)
+    total = np.zeros((n, 2))
+    np.add.at(total, piece, g * area[:, None])
+    return total
 
 
 def _scale_and_translate(uv, piece, area) -> np.ndarray:

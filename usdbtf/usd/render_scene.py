@@ -15,10 +15,12 @@ from pxr import Gf, Sdf, Usd, UsdGeom, UsdShade
 
 from ..errors import InputError
 from ..render.scene import Camera, MeshPart, RenderScene, SurfaceMaterial
+from ..render.uv import parameterize
 from .bake_layer import btf_shader, read_btf_prim
 from .diagnostics import usd_diagnostics
 from .lights import read_lights
 from .read import _TileReader, open_stage, unit_normals
+from .uv_layer import btf_material_of, triangulate_mesh
 
 log = logging.getLogger("usdbtf")
 
@@ -32,6 +34,19 @@ class _SceneReader(_TileReader):
     def __init__(self, stage: Usd.Stage, time: float | None):
         super().__init__(stage, stage.GetPseudoRoot(), time)
         self.material_prims: list[Usd.Prim | None] = []
+        self.up = (0.0, 1.0, 0.0) if UsdGeom.GetStageUpAxis(stage) == UsdGeom.Tokens.y else (0.0, 0.0, 1.0)
+        self.charted: list[str] = []
+
+    def _read_mesh(self, mesh: UsdGeom.Mesh, world: np.ndarray):
+        """A BTF-mapped mesh without st gets xatlas charts in memory: the same st, from the same
+        triangles and world points, as `usdbtf uv` writes (so both render the same)."""
+        part = super()._read_mesh(mesh, world)
+        if part is not None and not part.has_st and btf_material_of(mesh.GetPrim(), self.time) is not None:
+            tm = triangulate_mesh(mesh, self.time, world)
+            part.st = parameterize(tm.points, tm.triangles, tm.face, self.up).astype(np.float64)
+            part.has_st = True
+            self.charted.append(part.source)
+        return part
 
     def _material_for(self, material: UsdShade.Material, mesh: UsdGeom.Mesh) -> int:
         count = len(self.materials)
@@ -67,7 +82,8 @@ def read_render_scene(path, time: float | None = None) -> RenderScene:
     for w in warnings:
         log.warning(w)
     return RenderScene(meshes=meshes, materials=materials, cameras=cameras, lights=lights,
-                       meters_per_unit=float(mpu), up_axis=up, source=str(path), warnings=warnings)
+                       meters_per_unit=float(mpu), up_axis=up, source=str(path), warnings=warnings,
+                       charted=reader.charted)
 
 
 def _mesh_part(part) -> MeshPart | None:

@@ -1,0 +1,117 @@
+"""Small scenes for the renderer's tests, built with pxr: a quad, a UV sphere or a backdrop, bound to
+a BTF material referenced from a tile-form bake, with a camera and lights."""
+
+from __future__ import annotations
+
+import numpy as np
+from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdShade
+
+
+def new_stage(path) -> Usd.Stage:
+    stage = Usd.Stage.CreateNew(str(path))
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z)
+    UsdGeom.SetStageMetersPerUnit(stage, 1.0)
+    stage.SetDefaultPrim(UsdGeom.Xform.Define(stage, "/World").GetPrim())
+    return stage
+
+
+def btf_material(stage, bake: str, name: str = "BTF", repeat=None) -> UsdShade.Material:
+    """A material referencing the BTF material of a tile-form bake (its default prim)."""
+    prim = stage.DefinePrim(f"/World/Looks/{name}")
+    prim.GetReferences().AddReference(str(bake))
+    if repeat is not None:
+        prim.CreateAttribute("btf:bake:tileSize", Sdf.ValueTypeNames.Float2).Set(Gf.Vec2f(*repeat))
+    return UsdShade.Material(prim)
+
+
+def preview_material(stage, name: str, color) -> UsdShade.Material:
+    mat = UsdShade.Material.Define(stage, f"/World/Looks/{name}")
+    shader = UsdShade.Shader.Define(stage, f"/World/Looks/{name}/Surface")
+    shader.CreateIdAttr("UsdPreviewSurface")
+    shader.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(*color))
+    shader.CreateInput("roughness", Sdf.ValueTypeNames.Float).Set(1.0)
+    shader.CreateInput("specularColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(0, 0, 0))
+    shader.CreateInput("useSpecularWorkflow", Sdf.ValueTypeNames.Int).Set(1)
+    mat.CreateSurfaceOutput().ConnectToSource(shader.ConnectableAPI(), "surface")
+    return mat
+
+
+def mesh(stage, path: str, points, faces, normals=None, st=None, material=None) -> UsdGeom.Mesh:
+    m = UsdGeom.Mesh.Define(stage, path)
+    m.CreatePointsAttr([Gf.Vec3f(*map(float, p)) for p in points])
+    m.CreateFaceVertexCountsAttr([len(f) for f in faces])
+    m.CreateFaceVertexIndicesAttr([int(i) for f in faces for i in f])
+    if normals is not None:
+        m.CreateNormalsAttr([Gf.Vec3f(*map(float, n)) for n in normals])
+        m.SetNormalsInterpolation(UsdGeom.Tokens.vertex)
+    if st is not None:
+        pv = UsdGeom.PrimvarsAPI(m).CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray, UsdGeom.Tokens.vertex)
+        pv.Set([Gf.Vec2f(*map(float, s)) for s in st])
+    if material is not None:
+        UsdShade.MaterialBindingAPI.Apply(m.GetPrim()).Bind(material)
+    return m
+
+
+def quad(stage, path: str, size: float, z: float = 0.0, material=None, st=True) -> UsdGeom.Mesh:
+    """A size x size quad in the XY plane from (0, 0), st = (x, y) in scene units."""
+    pts = [(0, 0, z), (size, 0, z), (size, size, z), (0, size, z)]
+    return mesh(stage, path, pts, [[0, 1, 2, 3]], normals=[(0, 0, 1)] * 4,
+                st=[(p[0], p[1]) for p in pts] if st else None, material=material)
+
+
+def uv_sphere(stage, path: str, radius: float, n_u: int = 96, n_v: int = 48, material=None, st=True):
+    """A UV sphere about the origin, st = (radius * longitude, radius * latitude) in scene units."""
+    pts, nrm, sts, faces = [], [], [], []
+    for j in range(n_v + 1):
+        lat = -np.pi / 2 + np.pi * j / n_v
+        for i in range(n_u + 1):
+            lon = 2 * np.pi * i / n_u
+            n = (np.cos(lat) * np.cos(lon), np.cos(lat) * np.sin(lon), np.sin(lat))
+            pts.append(tuple(radius * np.array(n)))
+            nrm.append(n)
+            sts.append((radius * lon, radius * lat))
+    for j in range(n_v):
+        for i in range(n_u):
+            a = j * (n_u + 1) + i
+            faces.append([a, a + 1, a + n_u + 2, a + n_u + 1])
+    return mesh(stage, path, pts, faces, normals=nrm, st=sts if st else None, material=material)
+
+
+def ortho_camera(stage, path: str, view: np.ndarray, centre, width: float, height: float, distance: float = 2.0):
+    """An orthographic camera looking along -view at `centre`, +X of its image along world +X
+    (view must not be parallel to X), width x height scene units across."""
+    z = np.asarray(view, float) / np.linalg.norm(view)
+    x = np.array([1.0, 0.0, 0.0])
+    x = x - z * (x @ z)
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    eye = np.asarray(centre, float) + distance * z
+    cam = UsdGeom.Camera.Define(stage, path)
+    cam.CreateProjectionAttr(UsdGeom.Tokens.orthographic)
+    cam.CreateHorizontalApertureAttr(float(width * 10))
+    cam.CreateVerticalApertureAttr(float(height * 10))
+    cam.CreateClippingRangeAttr(Gf.Vec2f(0.01, 10 * distance))
+    m = Gf.Matrix4d(*x, 0, *y, 0, *z, 0, *eye, 1)
+    cam.AddTransformOp().Set(m)
+    return cam
+
+
+def distant_light(stage, path: str, direction, intensity: float, angle: float = 0.0):
+    """A DistantLight whose light comes from `direction` (its +Z), irradiance `intensity`."""
+    light = UsdLux.DistantLight.Define(stage, path)
+    light.CreateIntensityAttr(float(intensity))
+    light.CreateAngleAttr(float(angle))
+    light.CreateNormalizeAttr(True)
+    z = np.asarray(direction, float) / np.linalg.norm(direction)
+    helper = np.array([1.0, 0, 0]) if abs(z[0]) < 0.9 else np.array([0, 1.0, 0])
+    x = np.cross(helper, z)
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    light.AddTransformOp().Set(Gf.Matrix4d(*x, 0, *y, 0, *z, 0, 0, 0, 0, 1))
+    return light
+
+
+def dome_light(stage, path: str, radiance: float):
+    light = UsdLux.DomeLight.Define(stage, path)
+    light.CreateIntensityAttr(float(radiance))
+    return light

@@ -1,0 +1,309 @@
+"""The renderer (usdbtf render): known answers on flat BTF-mapped quads, VMF silhouettes and holes,
+the preview method, xatlas charts, the command line and its bad input."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import usdbtf
+from usdbtf.directions import grid_directions
+from usdbtf.errors import InputError, UsageError
+from usdbtf.render import render, render_result
+from usdbtf.compress.settings import CompressSettings
+from usdbtf.settings import BakeSettings
+
+import render_scenes as rs
+
+SAMPLES = Path(__file__).resolve().parents[1] / "sample_stages"
+GRID = grid_directions(8, 16)
+
+
+@pytest.fixture(scope="session")
+def bakes(tmp_path_factory):
+    """Small bakes of the sample tiles the tests render (direct light only)."""
+    root = tmp_path_factory.mktemp("render_bakes")
+    out = {}
+    for name, res in (("plane", 4), ("block", 8), ("spheres", 16), ("braid", 32)):
+        out[name] = root / f"{name}_btf.usda"
+        # The white plane losslessly (its BTF is exactly rank one), so that it is cos(theta_i).
+        compress = CompressSettings(beta=1.0, max_rmse=0.0) if name == "plane" else CompressSettings()
+        usdbtf.bake(str(SAMPLES / f"{name}.usda"), out[name],
+                    BakeSettings(directions=GRID, resolution=(res, res), spp=2, bounces=0), compress=compress)
+    return out
+
+
+def _direction(k: int, j: int) -> np.ndarray:
+    return GRID.vectors[k * 16 + j]
+
+
+def _quad_scene(path, bake, size, view, light, intensity=2.0, dome=None):
+    """A quad with the bake's BTF seen by an orthographic camera whose view stays on it."""
+    stage = rs.new_stage(path)
+    mat = rs.btf_material(stage, bake)
+    rs.quad(stage, "/World/Quad", size, material=mat)
+    span = 0.6 * size
+    rs.ortho_camera(stage, "/World/Cam", view, (size / 2, size / 2, 0.0), span, span)
+    if light is not None:
+        rs.distant_light(stage, "/World/Sun", light, intensity)
+    if dome is not None:
+        rs.dome_light(stage, "/World/Sky", dome)
+    stage.Save()
+    return path
+
+
+# -- known answers ---------------------------------------------------------------------------
+
+def test_flat_quad_renders_the_btf_slice_of_its_view_and_light(bakes, tmp_path):
+    """An orthographic camera along grid view o over a quad that carries one tile repeat, lit by a
+    delta light along grid direction i: each pixel centre enters the shell's top (the reference
+    plane) at a point t0, and must render BTF(t0, o, i) * E / pi, the decoder's own value there.
+    The view's azimuth is 90 degrees, so image columns land on texel centres exactly."""
+    btf = usdbtf.open_btf(bakes["block"])
+    w, h = btf.resolution
+    size = btf.record.tile_size[0]
+    depth = btf.record.tile_depth
+    o, i = 2 * 16 + 4, 3 * 16 + 1
+    view, light = GRID.vectors[o], GRID.vectors[i]
+    stage = rs.new_stage(tmp_path / "quad.usda")
+    rs.quad(stage, "/World/Quad", size, material=rs.btf_material(stage, bakes["block"]))
+    centre = np.array([size / 2, size / 2, depth])  # on the reference plane, one tile depth up
+    rs.ortho_camera(stage, "/World/Cam", view, centre, size, size)
+    rs.distant_light(stage, "/World/Sun", light, 2.0)
+    stage.Save()
+    res = 2 * w
+    image = render(tmp_path / "quad.usda", resolution=(res, res), spp=1, bounces=0, jitter=False)
+    # Where each pixel centre's ray meets the reference plane: camera x is world x; camera y
+    # (y = view x X) spreads over 1 / cos(theta) along world y.
+    c = (np.arange(res) + 0.5) / res
+    fu = np.broadcast_to(c[None, :], (res, res))
+    fv = np.broadcast_to(0.5 + (0.5 - c[:, None]) / view[2], (res, res))
+    inside = (fv > 0) & (fv < 1)
+    expected = btf.eval(fu[inside], fv[inside], np.broadcast_to(view, (inside.sum(), 3)),
+                        np.broadcast_to(light, (inside.sum(), 3))) * 2.0 / np.pi
+    hit = image[..., 3][inside] == 1.0
+    # Rays entering near the quad's lower edge leave through its side before meeting the
+    # geometry; everywhere else every pixel hits.
+    assert hit.mean() > 0.6 and hit[: inside.sum() // 2].all()
+    np.testing.assert_allclose(image[..., :3][inside][hit], expected[hit], rtol=1e-4, atol=1e-6)
+
+
+def test_white_lambertian_btf_under_a_distant_light_gives_the_analytic_radiance(bakes, tmp_path):
+    """kd = 1: L = cos(theta_i) E / pi. Between the grid's rings the BTF interpolates cos(theta)
+    linearly in theta, which is within 0.5 % of it at 8 rings."""
+    light = np.array([0.3, -0.4, 0.8])
+    light /= np.linalg.norm(light)
+    scene = _quad_scene(tmp_path / "plane.usda", bakes["plane"], 1.0, (0.1, 0.2, 1.0), light, intensity=3.0)
+    image = render(scene, resolution=(16, 16), spp=1, bounces=0, jitter=False)
+    assert (image[..., 3] == 1).all()
+    np.testing.assert_allclose(image[..., :3], light[2] * 3.0 / np.pi, rtol=0.01)
+    # Picking one neighbour texel and direction at random (the default) is unbiased.
+    image = render(scene, resolution=(16, 16), spp=8, bounces=0)
+    assert image[..., :3].mean() == pytest.approx(light[2] * 3.0 / np.pi, rel=0.01)
+
+
+def test_constant_dome_on_a_white_lambertian_btf_gives_the_furnace_value(bakes, tmp_path):
+    scene = _quad_scene(tmp_path / "dome.usda", bakes["plane"], 1.0, (0.0, 0.3, 1.0), None, dome=0.5)
+    image = render(scene, resolution=(24, 24), spp=16, bounces=0)
+    # Each sample is an unbiased estimate of kd * L = L; 9216 of them. The BTF's lowest ring is at
+    # 84.4 degrees, so light from nearer the horizon is taken at that ring (clamped): 0.5 % more.
+    assert image[..., :3].mean() == pytest.approx(0.5, rel=0.02)
+
+
+# -- silhouettes and holes -------------------------------------------------------------------
+
+def _outline_radius(alpha: np.ndarray, pixel: float, threshold: float) -> float:
+    """The largest distance from the image centre (scene units) of a pixel whose alpha exceeds
+    threshold."""
+    h, w = alpha.shape
+    y, x = np.mgrid[0:h, 0:w]
+    r = np.hypot(x + 0.5 - w / 2, y + 0.5 - h / 2) * pixel
+    return float(r[alpha > threshold].max())
+
+
+def test_vmf_silhouettes_stand_out_beyond_the_base_mesh_by_the_scaled_height(bakes, tmp_path):
+    """A sphere under the floating-spheres BTF: its outline in alpha reaches past the base sphere's
+    by about the scaled meso height, never further; the preview method's stays on the sphere."""
+    btf = usdbtf.open_btf(bakes["spheres"])
+    radius = 0.5
+    repeat = 0.1  # scene units per tile: the tile's 24 mm depth becomes 60 mm
+    height = btf.record.tile_depth * repeat / btf.record.tile_size[0]
+    stage = rs.new_stage(tmp_path / "sphere.usda")
+    mat = rs.btf_material(stage, bakes["spheres"], repeat=(repeat, repeat))
+    rs.uv_sphere(stage, "/World/Ball", radius, material=mat)
+    span = 2.6 * radius
+    rs.ortho_camera(stage, "/World/Cam", (0.0, -1.0, 0.0), (0, 0, 0), span, span, distance=3.0)
+    rs.distant_light(stage, "/World/Sun", (0.2, -1.0, 0.5), 2.0)
+    stage.Save()
+    res = 130
+    pixel = span / res
+    btf_image = render(tmp_path / "sphere.usda", resolution=(res, res), spp=8, bounces=0)
+    preview = render(tmp_path / "sphere.usda", resolution=(res, res), spp=8, bounces=0, method="preview")
+    r_preview = _outline_radius(preview[..., 3], pixel, 0.0)
+    r_btf = _outline_radius(btf_image[..., 3], pixel, 0.0)
+    assert abs(r_preview - radius) <= pixel
+    assert r_btf <= radius + height + pixel
+    assert r_btf >= radius + 0.5 * height
+    # Seen edge-on, the floating spheres cover most of the band between the base's outline and
+    # the reference plane's.
+    h, w = btf_image.shape[:2]
+    y, x = np.mgrid[0:h, 0:w]
+    r = np.hypot(x + 0.5 - w / 2, y + 0.5 - h / 2) * pixel
+    band = (r > radius + pixel) & (r < radius + 0.5 * height)
+    assert btf_image[..., 3][band].mean() > 0.5
+
+
+def test_braid_holes_show_what_is_behind_the_surface(bakes, tmp_path):
+    btf = usdbtf.open_btf(bakes["braid"])
+    size = btf.record.tile_size[0]
+    stage = rs.new_stage(tmp_path / "braid.usda")
+    mat = rs.btf_material(stage, bakes["braid"])
+    rs.quad(stage, "/World/Braid", size, material=mat)
+    red = rs.preview_material(stage, "Red", (1.0, 0.0, 0.0))
+    rs.mesh(stage, "/World/Backdrop", [(-1, -1, -0.05), (1, -1, -0.05), (1, 1, -0.05), (-1, 1, -0.05)],
+            [[0, 1, 2, 3]], material=red)
+    o = 0 * 16 + 4  # the most vertical view ring
+    centre = (size / 2, size / 2, btf.record.tile_depth)  # on the reference plane
+    rs.ortho_camera(stage, "/World/Cam", GRID.vectors[o], centre, size, size)
+    # Lit along the view: what the holes show is lit through the same holes.
+    rs.distant_light(stage, "/World/Sun", GRID.vectors[o], 2.0)
+    stage.Save()
+    w, h = btf.resolution
+    image = render(tmp_path / "braid.usda", resolution=(w, h), spp=1, bounces=0, jitter=False)
+    hole = ~np.isfinite(btf.vmf(o))[::-1]
+    assert 0.03 < hole.mean() < 0.6  # the braid has holes at this view, and strands
+    # The VMF is interpolated between texels: test texels whose 8 neighbours agree with them.
+    padded = np.pad(hole, 1, mode="wrap")
+    around = [padded[1 + dy:1 + dy + h, 1 + dx:1 + dx + w] for dy in (-1, 0, 1) for dx in (-1, 0, 1)]
+    deep_hole = np.logical_and.reduce(around)
+    deep_strand = ~np.logical_or.reduce(around)
+    red_seen = image[..., 0] > 4 * image[..., 1] + 1e-3
+    assert deep_hole.sum() >= 4
+    assert red_seen[deep_hole].mean() > 0.9
+    assert red_seen[deep_strand].mean() < 0.1
+    assert (image[..., 3] == 1).all()  # every ray meets the braid or the backdrop
+
+
+# -- the scene: cameras, charts, determinism -------------------------------------------------
+
+def test_a_mesh_without_st_is_parameterised_with_xatlas_and_uv_writes_the_same_charts(bakes, tmp_path):
+    stage = rs.new_stage(tmp_path / "nost.usda")
+    mat = rs.btf_material(stage, bakes["block"], repeat=(0.25, 0.25))
+    rs.uv_sphere(stage, "/World/Ball", 0.5, n_u=24, n_v=12, material=mat, st=False)
+    rs.distant_light(stage, "/World/Sun", (0.3, -1.0, 0.6), 2.0)
+    stage.Save()
+    first = render_result(tmp_path / "nost.usda", resolution=(40, 40), spp=2, bounces=0)
+    assert any("no camera" in n for n in first.notes)  # a framing camera, said in one line
+    assert any("xatlas" in n for n in first.notes)
+    assert first.image[..., 3].mean() > 0.2 and np.isfinite(first.image).all()
+    out = tmp_path / "nost_uv.usda"
+    r = subprocess.run([sys.executable, "-m", "usdbtf", "uv", str(tmp_path / "nost.usda"), "-o", str(out)],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert "1 mesh" in r.stdout
+    again = render(out, resolution=(40, 40), spp=2, bounces=0)
+    np.testing.assert_array_equal(again, first.image)
+    r = subprocess.run([sys.executable, "-m", "usdbtf", "validate", str(out)], capture_output=True, text=True)
+    assert r.returncode == 0, r.stdout + r.stderr
+
+
+def test_same_seed_same_image_and_preview_method(bakes, tmp_path):
+    scene = _quad_scene(tmp_path / "q.usda", bakes["block"], 1.0, (0.2, -0.3, 1.0), (0.5, 0.2, 0.8), dome=0.2)
+    a = render(scene, resolution=(20, 20), spp=2, bounces=1, seed=3)
+    b = render(scene, resolution=(20, 20), spp=2, bounces=1, seed=3)
+    c = render(scene, resolution=(20, 20), spp=2, bounces=1, seed=4)
+    np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(a, c)
+    p = render(scene, resolution=(20, 20), spp=2, bounces=1, method="preview")
+    assert (p[..., 3] == 1).all() and p[..., :3].min() > 0
+
+
+# -- command line and bad input --------------------------------------------------------------
+
+def _cli(*args):
+    return subprocess.run([sys.executable, "-m", "usdbtf", *map(str, args)], capture_output=True, text=True)
+
+
+def test_render_command_writes_exr_and_png_and_reports_json(bakes, tmp_path):
+    scene = _quad_scene(tmp_path / "q.usda", bakes["block"], 1.0, (0.0, 0.0, 1.0), (0.3, 0.3, 0.9))
+    r = _cli("render", scene, "-o", tmp_path / "q.exr", "--resolution", "16x12", "--spp", "2", "--json")
+    assert r.returncode == 0, r.stderr
+    stats = json.loads(r.stdout)
+    assert stats["resolution"] == [16, 12] and stats["btf_evaluations"] > 0 and stats["peak_memory_mb"] > 0
+    from usdbtf.images import read_pixels
+
+    pixels, _ = read_pixels(tmp_path / "q.exr")
+    assert pixels.shape == (12, 16, 4)
+    r = _cli("render", scene, "-o", tmp_path / "q.png", "--resolution", "16x12", "--spp", "1", "--quiet")
+    assert r.returncode == 0 and r.stderr == ""
+    assert read_pixels(tmp_path / "q.png")[0].shape == (12, 16, 4)
+    assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith(".")) == []  # no temporaries left
+
+
+def _broken_btf(bakes, tmp_path):
+    """A copy of the block bake whose view basis texture is garbage."""
+    import shutil
+
+    folder = tmp_path / "broken"
+    shutil.copytree(bakes["block"].parent, folder)
+    layer = folder / bakes["block"].name
+    data = folder / bakes["block"].name.replace(".usda", ".btf")
+    next(data.rglob("view_basis*")).write_bytes(b"not an image")
+    return layer
+
+
+@pytest.mark.parametrize("case", ["no mesh", "missing", "corrupt texture", "nan points", "zero aperture",
+                                  "zero spp", "bad resolution", "unwritable", "bad format", "no such camera"])
+def test_bad_render_input_is_one_line_and_no_image(bakes, tmp_path, case):
+    scene = tmp_path / "s.usda"
+    out = tmp_path / "out.png"
+    extra = []
+    if case == "no mesh":
+        stage = rs.new_stage(scene)
+        rs.distant_light(stage, "/World/Sun", (0, 0, 1), 1.0)
+        stage.Save()
+    elif case == "missing":
+        scene = tmp_path / "nothing.usda"
+    elif case == "corrupt texture":
+        _quad_scene(scene, _broken_btf(bakes, tmp_path), 1.0, (0, 0, 1.0), (0, 0, 1.0))
+    elif case == "nan points":
+        stage = rs.new_stage(scene)
+        rs.mesh(stage, "/World/M", [(0, 0, 0), (1, 0, 0), (float("nan"), 1, 0)], [[0, 1, 2]])
+        stage.Save()
+    else:
+        _quad_scene(scene, bakes["block"], 1.0, (0, 0, 1.0), (0, 0, 1.0))
+        if case == "zero aperture":
+            from pxr import Usd, UsdGeom
+
+            stage = Usd.Stage.Open(str(scene))
+            UsdGeom.Camera(stage.GetPrimAtPath("/World/Cam")).GetHorizontalApertureAttr().Set(0.0)
+            stage.Save()
+        extra = {"zero spp": ["--spp", "0"], "bad resolution": ["--resolution", "0x4"],
+                 "unwritable": [], "bad format": [], "no such camera": ["--camera", "/World/Nope"],
+                 "zero aperture": []}[case]
+        if case == "unwritable":
+            out = tmp_path / "no_folder" / "out.png"
+        if case == "bad format":
+            out = tmp_path / "out.jpg"
+    r = _cli("render", scene, "-o", out, "--resolution", "8x8", "--spp", "1", *extra)
+    expected_code = 2 if case in ("zero spp", "bad resolution", "bad format") else 1
+    assert r.returncode == expected_code, (r.returncode, r.stderr)
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("usdbtf: error:"), r.stderr
+    assert "Traceback" not in r.stderr
+    assert not out.exists()
+
+
+def test_python_api_refuses_bad_options(bakes, tmp_path):
+    scene = _quad_scene(tmp_path / "q.usda", bakes["block"], 1.0, (0, 0, 1.0), (0, 0, 1.0))
+    with pytest.raises(UsageError):
+        render(scene, spp=0)
+    with pytest.raises(UsageError):
+        render(scene, method="raytrace")
+    with pytest.raises(InputError):
+        render(scene, resolution=(4, 4), spp=1, raw=True)  # the bake kept no raw BTF
