@@ -41,4 +41,6 @@ def bake_scene(scene_path, out=None, **kwargs):
     return _bake_scene(str(scene_path), out, **kwargs)
 
 
-__all__ = ["BTF", "open_btf", "bake", "assign", "bake_scene", "UsdbtfError", "InputError", "UsageError", "__version__"]
+from . import render  # noqa: E402  (callable: usdbtf.render(scene, ...) -> (H, W, 4) float32)
+
+__all__ = ["BTF", "open_btf", "bake", "assign", "bake_scene", "render", "UsdbtfError", "InputError", "UsageError", "__version__"]

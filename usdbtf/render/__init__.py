@@ -33,3 +33,14 @@ def render_result(stage_or_path, *, time: float | None = None, **options):
                   options.get("method", "btf"))
     scene = read_render_scene(stage_or_path, time)
     return render_scene(scene, **options)
+
+
+class _CallableModule(__import__("types").ModuleType):
+    """`usdbtf.render(...)` is the render function itself, while `usdbtf.render.camera` etc. stay
+    its submodules (a package attribute cannot be both otherwise)."""
+
+    def __call__(self, *args, **kwargs):
+        return render(*args, **kwargs)
+
+
+__import__("sys").modules[__name__].__class__ = _CallableModule

@@ -1,0 +1,60 @@
+"""Benchmark the renderer on the paper's Figure 13 scene (sample_stages/scenes/cylinder_spheres.usda:
+a cylinder section under the floating-spheres BTF, a distant light and a dome), run on purpose:
+
+    python benchmarks/bench_render.py [--bake OUT_btf.usda] [--resolution 512x512] [--spp 16]
+
+Bakes the scene (with the bake settings authored on its material, or the paper's defaults with
+--default-bake) unless --bake names an existing baked layer, then renders it with --method btf and
+--method preview and prints one JSON object: seconds, rays and BTF evaluations per second, peak
+memory (each render in its own process, so the peaks are its own).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+SCENE = ROOT / "sample_stages" / "scenes" / "cylinder_spheres.usda"
+
+
+def run(*args) -> dict:
+    r = subprocess.run([sys.executable, "-m", "usdbtf", *map(str, args)], capture_output=True, text=True)
+    if r.returncode:
+        raise SystemExit(r.stderr.strip())
+    return json.loads(r.stdout)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--bake", type=Path, help="an existing bake of the scene (default: bake it now)")
+    ap.add_argument("--out", type=Path, default=ROOT / "bench_out", help="folder for the bake and images")
+    ap.add_argument("--default-bake", action="store_true", help="bake at the paper's settings (16x32, 64x64)")
+    ap.add_argument("--resolution", default="512x512")
+    ap.add_argument("--spp", type=int, default=16)
+    args = ap.parse_args()
+    args.out.mkdir(exist_ok=True)
+    report = {"scene": str(SCENE.relative_to(ROOT))}
+    layer = args.bake
+    if layer is None:
+        layer = args.out / "cylinder_spheres_btf.usda"
+        extra = ["--directions", "16x32", "--resolution", "64"] if args.default_bake else []
+        t = time.perf_counter()
+        run("bake", SCENE, "-o", layer, "--json", "--quiet", *extra)
+        report["bake_seconds"] = time.perf_counter() - t
+    report["bake"] = str(layer)
+    for method in ("btf", "preview"):
+        stats = run("render", layer, "-o", args.out / f"fig13_{method}.png", "--resolution", args.resolution,
+                    "--spp", args.spp, "--method", method, "--json", "--quiet")
+        report[method] = {k: stats[k] for k in ("seconds", "resolution", "spp", "rays", "rays_per_second",
+                                                 "btf_evaluations", "btf_evaluations_per_second",
+                                                 "samples_per_second", "slabs", "peak_memory_mb")}
+    print(json.dumps(report, indent=1))
+
+
+if __name__ == "__main__":
+    main()
