@@ -32,8 +32,8 @@ def linear_to_srgb(c: np.ndarray) -> np.ndarray:
 
 
 def write_image(path, rgba: np.ndarray) -> None:
-    """Write an (H, W, 4) linear RGBA image (premultiplied: a pixel's colour is its samples'
-    mean, misses counting as black) as .exr (float) or .png (sRGB colour, linear alpha, 8 bits)."""
+    """Write an (H, W, 4) linear RGBA image (a pixel's colour is its samples' mean, the dome's
+    radiance where they miss) as .exr (float) or .png (sRGB colour, linear alpha, 8 bits)."""
     p = check_output(path)
     rgba = np.asarray(rgba, np.float32)
     tmp = p.with_name(f".{p.stem}.tmp{os.getpid()}{p.suffix}")

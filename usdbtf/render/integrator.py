@@ -17,17 +17,20 @@ import numpy as np
 
 from ..brdf import evaluate_pi_f_cos
 from ..materials import evaluate_materials
-from ..sampling import tangent_frames
+from ..sampling import cosine_directions, tangent_frames
 from ..scene_arrays import interpolate_corners
 from . import march as mk
 from .btf_eval import BtfSampler
 from .camera import generate_rays
+from .lookup import substream
 from .scene import Camera
 from .shell import Shell
 from .tracer import BTF, SOLID, SceneTracer
 
 # Camera rays traced at once: bounds the per-batch arrays to some hundreds of MB.
 BATCH_RAYS = 1 << 16
+# Random streams of a hit's rays (usdbtf.render.lookup.substream of the bounce's seeds).
+LIGHT_TAG, SHADOW_TAG, BOUNCE_TAG = 1, 2, 3
 
 
 @dataclass
@@ -80,7 +83,8 @@ class Integrator:
         for depth in range(self.bounces + 1):
             if len(alive) == 0:
                 break
-            hits = self.tracer.intersect(o, d, tm, seeds[alive] * np.uint64(8) + np.uint64(depth))
+            depth_seeds = substream(seeds, depth)  # this bounce's stream of every path
+            hits = self.tracer.intersect(o, d, tm, depth_seeds[alive])
             if depth == 0:
                 alpha = (hits.kind != 0).astype(np.float64)
                 miss = hits.kind == 0
@@ -98,8 +102,8 @@ class Integrator:
                 sel = np.nonzero(sub.kind == kind)[0]
                 if len(sel) == 0:
                     continue
-                direct, nxt = shade(_take(sub, sel), pos[sel], d[sel], seeds[alive[sel]] * np.uint64(8)
-                                    + np.uint64(depth), rng, depth < self.bounces)
+                direct, nxt = shade(_take(sub, sel), pos[sel], d[sel], depth_seeds[alive[sel]], rng,
+                                    depth < self.bounces)
                 rgb[alive[sel]] += throughput_a[sel] * direct
                 if nxt is not None:
                     k, no, nd, w = nxt
@@ -133,12 +137,13 @@ class Integrator:
             k = np.nonzero(ok)[0]
             if len(k):
                 f[k] = evaluate_pi_f_cos(ns[k], wo[k], wi[k], _rows(inputs, k))
-                vis = self.tracer.visible(start[k], wi[k], dist[k] * (1 - 1e-7) - self.tracer.offset, seeds[k])
+                vis = self.tracer.visible(start[k], wi[k], dist[k] * (1 - 1e-7) - self.tracer.offset,
+                                          substream(seeds[k], SHADOW_TAG))
                 direct[k] = f[k] / np.pi * value[k] * vis[:, None]
         if not continue_path:
             return direct, None
         u = rng.random((len(tri), 2))
-        wi = _cosine(ns, u)
+        wi = cosine_directions(ns, u[:, 0], u[:, 1])
         cos_i = np.einsum("ij,ij->i", ns, wi)
         ok = (cos_i > 1e-9) & (np.einsum("ij,ij->i", ng, wi) > 0)
         k = np.nonzero(ok)[0]
@@ -170,14 +175,14 @@ class Integrator:
         frame = self._frames(hits)
         if len(self.lights):
             wi, value, dist = self.lights.sample(pos, rng.random((n, 3)), frame[2])
-            t_end, status, w_tile = self._leave_shell(self.light_mode, pos, wi, hits, seeds)
+            t_end, status, w_tile = self._leave_shell(self.light_mode, pos, wi, hits, substream(seeds, LIGHT_TAG))
             outside = np.isin(status, (mk.LEFT_TOP, mk.LEFT_SIDE)) & (value.max(axis=1) > 0)
             vis = (status == mk.DECIDED) | outside
             k = np.nonzero(outside)[0]
             if len(k):
                 start = pos[k] + wi[k] * (t_end[k] + self.tracer.eps)[:, None]
                 vis[k] = self.tracer.visible(start, wi[k], dist[k] * (1 - 1e-7) - t_end[k] - self.tracer.eps,
-                                             seeds[k] + np.uint64(1))
+                                             substream(seeds[k], SHADOW_TAG))
             k = np.nonzero(vis & (w_tile[:, 2] > 0))[0]
             if len(k):
                 f = self._btf_values(hits.slab[k], hits.fu[k], hits.fv[k], hits.wo[k], w_tile[k], rng)
@@ -191,7 +196,7 @@ class Integrator:
         local = np.stack([r * np.cos(phi), r * np.sin(phi), np.sqrt(np.maximum(1 - u[:, 0], 0))], axis=1)
         wi = local[:, :1] * frame[0] + local[:, 1:2] * frame[1] + local[:, 2:3] * frame[2]
         wi /= np.maximum(np.linalg.norm(wi, axis=1, keepdims=True), 1e-300)
-        t_end, status, _ = self._leave_shell(mk.EXIT, pos, wi, hits, seeds + np.uint64(2))
+        t_end, status, _ = self._leave_shell(mk.EXIT, pos, wi, hits, substream(seeds, BOUNCE_TAG))
         ok = np.isin(status, (mk.LEFT_TOP, mk.LEFT_SIDE)) & (local[:, 2] > 1e-9)
         k = np.nonzero(ok)[0]
         w = self._btf_values(hits.slab[k], hits.fu[k], hits.fv[k], hits.wo[k], local[k], rng) / local[k, 2:3]
@@ -233,12 +238,6 @@ def _rows(inputs, k):
     return type(inputs)(**{name: value[k] for name, value in inputs.__dict__.items()})
 
 
-def _cosine(normals, u):
-    from ..sampling import cosine_directions
-
-    return cosine_directions(normals, u[:, 0], u[:, 1])
-
-
 def render_pixels(integrator: Integrator, camera: Camera, width: int, height: int, spp: int, seed: int,
                   jitter: bool = True, progress=None) -> np.ndarray:
     """(H, W, 4) float32 linear RGBA: the mean of `spp` samples per pixel (a box filter over the
@@ -258,7 +257,7 @@ def render_pixels(integrator: Integrator, camera: Camera, width: int, height: in
             px = ids % width + off[:, 0]
             py = ids // width + off[:, 1]
             o, d, tmax = generate_rays(camera, width, height, px, py)
-            seeds = (np.uint64(seed) * np.uint64(1_000_003) + np.uint64(s)) * np.uint64(n_pixels) + ids.astype(np.uint64)
+            seeds = substream(substream(ids.astype(np.uint64), s), seed)  # one per (pixel, sample, seed)
             rgb, alpha = integrator.radiance(o, d, tmax, seeds, rng)
             acc[ids, :3] += rgb
             acc[ids, 3] += alpha

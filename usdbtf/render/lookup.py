@@ -111,3 +111,15 @@ def hash_uniform(seed, step):
     z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
     z = z ^ (z >> np.uint64(31))
     return float(z >> np.uint64(11)) * (1.0 / 9007199254740992.0)
+
+
+def substream(seeds: np.ndarray, tag: int) -> np.ndarray:
+    """(N,) uint64 seeds of an independent stream per ray and purpose: the rays' seeds mixed with
+    `tag` (splitmix64's finaliser), so that two kernel calls never share random numbers."""
+    with np.errstate(over="ignore"):  # the mix wraps around 2^64 on purpose
+        z = np.array(seeds, np.uint64, ndmin=1) * np.uint64(0x9E3779B97F4A7C15)
+        z += np.array([tag], np.uint64) * np.uint64(0xD1B54A32D192ED03)
+        z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+        z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+        return z ^ (z >> np.uint64(31))
+

@@ -15,6 +15,7 @@ from embreex import rtcore_scene as rtcs
 from embreex.mesh_construction import TriangleMesh
 
 from . import march as mk
+from .lookup import substream
 from .shell import Shell
 
 # Rays that go on past a face start this far (relative to the scene's extent) beyond it, so
@@ -26,6 +27,9 @@ SURFACE_OFFSET = 1e-5
 MAX_ROUNDS = 32
 
 NONE, SOLID, BTF = 0, 1, 2
+# Random streams of the marches (usdbtf.render.lookup.substream), per round of a query.
+INTERSECT_TAG = 1000
+VISIBLE_TAG = 2000
 
 
 @dataclass
@@ -168,7 +172,7 @@ class SceneTracer:
             step[leaving] = tb[leaving]
             marching = np.nonzero(shell_first & enters)[0]
             if len(marching):
-                m_seeds = seeds[active[marching]] * np.uint64(MAX_ROUNDS) + np.uint64(round_)
+                m_seeds = substream(seeds[active[marching]], INTERSECT_TAG + round_)
                 t_end, fu, fv, tex, status, m_slab, _, w = self.march(
                     mk.VIEW, oa[marching], da[marching], slab[marching], code[marching], tb[marching],
                     np.zeros((len(marching), 3)), np.minimum(ts[marching], remaining[active[marching]]), m_seeds)
@@ -218,7 +222,7 @@ class SceneTracer:
             step = tb.copy()
             marching = np.nonzero(hit_b & enters)[0]
             if len(marching):
-                m_seeds = seeds[active[marching]] * np.uint64(MAX_ROUNDS) + np.uint64(round_)
+                m_seeds = substream(seeds[active[marching]], VISIBLE_TAG + round_)
                 t_end, _, _, _, status, _, _, _ = self.march(
                     mk.OCCLUDE, oa[marching], da[marching], slab[marching], code[marching], tb[marching],
                     np.zeros((len(marching), 3)), remaining[active[marching]], m_seeds)
