@@ -7,10 +7,10 @@ import numpy as np
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdShade
 
 
-def new_stage(path) -> Usd.Stage:
+def new_stage(path, up: str = "Z", meters_per_unit: float = 1.0) -> Usd.Stage:
     stage = Usd.Stage.CreateNew(str(path))
-    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z)
-    UsdGeom.SetStageMetersPerUnit(stage, 1.0)
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y if up == "Y" else UsdGeom.Tokens.z)
+    UsdGeom.SetStageMetersPerUnit(stage, meters_per_unit)
     stage.SetDefaultPrim(UsdGeom.Xform.Define(stage, "/World").GetPrim())
     return stage
 
@@ -77,11 +77,12 @@ def uv_sphere(stage, path: str, radius: float, n_u: int = 96, n_v: int = 48, mat
     return mesh(stage, path, pts, faces, normals=nrm, st=sts if st else None, material=material)
 
 
-def ortho_camera(stage, path: str, view: np.ndarray, centre, width: float, height: float, distance: float = 2.0):
-    """An orthographic camera looking along -view at `centre`, +X of its image along world +X
-    (view must not be parallel to X), width x height scene units across."""
+def ortho_camera(stage, path: str, view: np.ndarray, centre, width: float, height: float, distance: float = 2.0,
+                 image_x=(1.0, 0.0, 0.0)):
+    """An orthographic camera looking along -view at `centre`, +X of its image along image_x
+    (projected; view must not be parallel to it), width x height scene units across."""
     z = np.asarray(view, float) / np.linalg.norm(view)
-    x = np.array([1.0, 0.0, 0.0])
+    x = np.asarray(image_x, float)
     x = x - z * (x @ z)
     x /= np.linalg.norm(x)
     y = np.cross(z, x)
@@ -94,6 +95,21 @@ def ortho_camera(stage, path: str, view: np.ndarray, centre, width: float, heigh
     m = Gf.Matrix4d(*x, 0, *y, 0, *z, 0, *eye, 1)
     cam.AddTransformOp().Set(m)
     return cam
+
+
+def quad_points(size: float, up: str = "Z", scale: float = 1.0):
+    """The quad's corners, normal and st for a stage of that up axis, in units of 1 / scale
+    metres (tile frame x = X, y = -Z, z = Y on a Y-up stage)."""
+    tile = [(0, 0), (size, 0), (size, size), (0, size)]
+    if up == "Y":
+        return [(x * scale, 0.0, -y * scale) for x, y in tile], (0, 1, 0), [(x * scale, y * scale) for x, y in tile]
+    return [(x * scale, y * scale, 0.0) for x, y in tile], (0, 0, 1), [(x * scale, y * scale) for x, y in tile]
+
+
+def to_stage(v, up: str = "Z", scale: float = 1.0) -> np.ndarray:
+    """A tile-frame vector (metres) in a stage's axes and units."""
+    x, y, z = (float(c) * scale for c in v)
+    return np.array([x, z, -y]) if up == "Y" else np.array([x, y, z])
 
 
 def distant_light(stage, path: str, direction, intensity: float, angle: float = 0.0):

@@ -115,6 +115,34 @@ def test_constant_dome_on_a_white_lambertian_btf_gives_the_furnace_value(bakes, 
     assert image[..., :3].mean() == pytest.approx(0.5, rel=0.02)
 
 
+def _axes_scene(path, bake, up: str, scale: float, view, light):
+    """The block quad of one tile repeat, in a stage of the given up axis and units."""
+    btf = usdbtf.open_btf(bake)
+    size = btf.record.tile_size[0]
+    stage = rs.new_stage(path, up=up, meters_per_unit=1.0 / scale)
+    points, normal, st = rs.quad_points(size, up, scale)
+    rs.mesh(stage, "/World/Quad", points, [[0, 1, 2, 3]], normals=[normal] * 4, st=st,
+            material=rs.btf_material(stage, bake))
+    centre = rs.to_stage((size / 2, size / 2, btf.record.tile_depth), up, scale)
+    rs.ortho_camera(stage, "/World/Cam", rs.to_stage(view, up), centre, 0.6 * size * scale, 0.6 * size * scale,
+                    distance=2.0 * scale)
+    rs.distant_light(stage, "/World/Sun", rs.to_stage(light, up), 2.0)
+    stage.Save()
+    return path
+
+
+def test_up_axis_and_units_do_not_change_the_image(bakes, tmp_path):
+    """The same quad authored Z-up in metres and Y-up in centimetres: st, the tile repeat and the
+    shell's depth all follow the stage's units, so the images agree."""
+    view, light = np.array([0.0, 0.4, 1.0]), np.array([0.5, -0.3, 0.8])
+    metres = _axes_scene(tmp_path / "m.usda", bakes["block"], "Z", 1.0, view, light)
+    centimetres = _axes_scene(tmp_path / "cm.usda", bakes["block"], "Y", 100.0, view, light)
+    a = render(metres, resolution=(24, 24), spp=1, bounces=0, jitter=False)
+    b = render(centimetres, resolution=(24, 24), spp=1, bounces=0, jitter=False)
+    assert a[..., 3].mean() > 0.9
+    np.testing.assert_allclose(b, a, rtol=1e-3, atol=1e-4)
+
+
 # -- silhouettes and holes -------------------------------------------------------------------
 
 def _outline_radius(alpha: np.ndarray, pixel: float, threshold: float) -> float:

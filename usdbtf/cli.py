@@ -258,9 +258,9 @@ def _cmd_render(args) -> int:
     from .render.image import write_image
 
     write_image(args.output, result.image)
-    for note in result.notes:
-        if not args.json:
-            print(note, file=sys.stderr)
+    if not args.json:  # --json carries them in its "notes"
+        for note in result.notes:
+            print(f"usdbtf: note: {note}", file=sys.stderr)
     if args.json:
         print(json.dumps({"output": args.output, "camera": result.camera, "notes": result.notes, **result.stats},
                          indent=1))

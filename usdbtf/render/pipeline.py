@@ -58,6 +58,9 @@ def render_scene(scene: RenderScene, *, camera: str | None = None, resolution: t
         cam = framing_camera(lo, hi, scene.up_axis, width / height)
         notes.append(f"{scene.source} has no camera: framing its bounds from "
                      f"({', '.join(f'{x:.3g}' for x in cam.to_world[3, :3])})")
+    if len(scene.lights) == 0:
+        notes.append(f"{scene.source} has no lights the renderer supports (UsdLux DistantLight, SphereLight, "
+                     "DomeLight): its surfaces render black")
     use_btf = method == "btf"
     btf_ids = scene.btf_materials if use_btf else []
     btfs = {m: BTF(Path(scene.source), scene.materials[m].btf) for m in btf_ids}

@@ -30,6 +30,7 @@ from ..errors import InputError
 from ..images import read_texture
 from ..render.lights import DistantLight, DomeLight, LightSet, SphereLight
 from .diagnostics import usd_diagnostics
+from .read import renders
 
 # Texture layouts the renderer reads: 'automatic' is taken to be lat-long (the only layout an
 # image file can carry without extra metadata, and what every common HDRI is).
@@ -133,7 +134,7 @@ class _LightReader:
         predicate = Usd.TraverseInstanceProxies(Usd.PrimDefaultPredicate)  # active, loaded, defined
         it = iter(Usd.PrimRange.Stage(self.stage, predicate))
         for prim in it:
-            if not self._renders(prim):
+            if not renders(prim, self.time):
                 it.PruneChildren()
                 continue
             if not prim.HasAPI(UsdLux.LightAPI):
@@ -152,14 +153,6 @@ class _LightReader:
                 self._note_ignored_controls(prim)
                 lights.append(light)
         return lights
-
-    def _renders(self, prim: Usd.Prim) -> bool:
-        img = UsdGeom.Imageable(prim)
-        if not img:
-            return True
-        if img.ComputeVisibility(self.time) == UsdGeom.Tokens.invisible:
-            return False
-        return img.ComputePurpose() in (UsdGeom.Tokens.default_, UsdGeom.Tokens.render)
 
     # -- values ------------------------------------------------------------------------------
 

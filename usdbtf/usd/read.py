@@ -106,6 +106,49 @@ def read_tile(path: str, prim_path: str | None = None, time: float | None = None
     return scene
 
 
+def renders(prim: Usd.Prim, time: Usd.TimeCode) -> bool:
+    """Whether prim is drawn in a final render at `time`: visible, of default or render purpose."""
+    img = UsdGeom.Imageable(prim)
+    if not img:
+        return True
+    if img.ComputeVisibility(time) == UsdGeom.Tokens.invisible:
+        return False
+    return img.ComputePurpose() in (UsdGeom.Tokens.default_, UsdGeom.Tokens.render)
+
+
+def _value(attr, time: Usd.TimeCode, default):
+    if not attr or not attr.HasValue():
+        return default
+    value = attr.Get(time)
+    return default if value is None else value
+
+
+def mesh_topology(mesh: UsdGeom.Mesh, time: Usd.TimeCode, world: np.ndarray):
+    """(points (V, 3), faceVertexCounts, faceVertexIndices, holeIndices) of a mesh at `time`,
+    checked, or None when it has no faces. world: its (4, 4) local-to-world matrix, checked too.
+    An InputError names the mesh and the problem."""
+    name = str(mesh.GetPath())
+    points = np.asarray(_value(mesh.GetPointsAttr(), time, []), np.float64).reshape(-1, 3)
+    counts = np.asarray(_value(mesh.GetFaceVertexCountsAttr(), time, []), np.int64)
+    indices = np.asarray(_value(mesh.GetFaceVertexIndicesAttr(), time, []), np.int64)
+    if len(counts) == 0:
+        return None
+    if not np.all(np.isfinite(points)):
+        raise InputError(f"{name}: points contain NaN or infinite values")
+    if np.any(counts < 3):
+        raise InputError(f"{name}: faceVertexCounts has a face with fewer than 3 vertices")
+    if counts.sum() != len(indices):
+        raise InputError(f"{name}: faceVertexCounts sum to {counts.sum()} but faceVertexIndices has {len(indices)} entries")
+    if len(indices) and (indices.min() < 0 or indices.max() >= len(points)):
+        raise InputError(f"{name}: faceVertexIndices out of range for {len(points)} points")
+    if not np.all(np.isfinite(world)):
+        raise InputError(f"{name}: transform contains NaN or infinite values")
+    holes = np.asarray(_value(mesh.GetHoleIndicesAttr(), time, []), np.int64)
+    if len(holes) and (holes.min() < 0 or holes.max() >= len(counts)):
+        raise InputError(f"{name}: holeIndices out of range for {len(counts)} faces")
+    return points, counts, indices, holes
+
+
 def unit_normals(corners: np.ndarray, normals: np.ndarray) -> np.ndarray:
     """Shading normals (T, 3, 3) of non-degenerate triangles scaled to unit length; zero-length
     authored normals fall back to the face normal."""
@@ -167,12 +210,7 @@ class _TileReader:
         return parts
 
     def _renders(self, prim: Usd.Prim) -> bool:
-        img = UsdGeom.Imageable(prim)
-        if not img:
-            return True
-        if img.ComputeVisibility(self.time) == UsdGeom.Tokens.invisible:
-            return False
-        return img.ComputePurpose() in (UsdGeom.Tokens.default_, UsdGeom.Tokens.render)
+        return renders(prim, self.time)
 
     @staticmethod
     def _matrix(m: Gf.Matrix4d) -> np.ndarray:
@@ -239,38 +277,19 @@ class _TileReader:
     # -- meshes ------------------------------------------------------------------------------
 
     def _get(self, attr, default=None):
-        if not attr or not attr.HasValue():
-            return default
-        value = attr.Get(self.time)
-        return default if value is None else value
+        return _value(attr, self.time, default)
 
     def _read_mesh(self, mesh: UsdGeom.Mesh, world: np.ndarray) -> _Part | None:
         prim = mesh.GetPrim()
         name = str(prim.GetPath())
-        points = np.asarray(self._get(mesh.GetPointsAttr(), []), np.float64).reshape(-1, 3)
-        counts = np.asarray(self._get(mesh.GetFaceVertexCountsAttr(), []), np.int64)
-        indices = np.asarray(self._get(mesh.GetFaceVertexIndicesAttr(), []), np.int64)
-        if len(counts) == 0:
+        topology = mesh_topology(mesh, self.time, world)
+        if topology is None:
             self.warnings.append(f"{name}: mesh has no faces, skipped")
             return None
-        if not np.all(np.isfinite(points)):
-            raise InputError(f"{name}: points contain NaN or infinite values")
-        if np.any(counts < 3):
-            raise InputError(f"{name}: faceVertexCounts has a face with fewer than 3 vertices")
-        if counts.sum() != len(indices):
-            raise InputError(f"{name}: faceVertexCounts sum to {counts.sum()} but faceVertexIndices has {len(indices)} entries")
-        if len(indices) and (indices.min() < 0 or indices.max() >= len(points)):
-            raise InputError(f"{name}: faceVertexIndices out of range for {len(points)} points")
-        if not np.all(np.isfinite(world)):
-            raise InputError(f"{name}: transform contains NaN or infinite values")
-
+        points, counts, indices, holes = topology
         n_faces = len(counts)
-        holes = np.asarray(self._get(mesh.GetHoleIndicesAttr(), []), np.int64)
         keep_face = np.ones(n_faces, bool)
-        if len(holes):
-            if holes.min() < 0 or holes.max() >= n_faces:
-                raise InputError(f"{name}: holeIndices out of range for {n_faces} faces")
-            keep_face[holes] = False
+        keep_face[holes] = False
 
         # Fan triangulation: face f with c corners -> triangles (0, k, k+1), k = 1 .. c-2.
         starts = np.concatenate([[0], np.cumsum(counts)[:-1]])

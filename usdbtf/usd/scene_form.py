@@ -119,22 +119,28 @@ def author_results(stage: Usd.Stage, results: list[tuple[str, BakeRecord]]) -> N
         author_btf_material(stage, material, record, "")
 
 
+def overlay_layer(src_stage: Usd.Stage, source: Path, suffix: str) -> tuple[Sdf.Layer, Usd.Stage]:
+    """An anonymous layer that sublayers `source` (by its absolute path, so that it composes while
+    being authored), and a stage on it. It copies the source's upAxis, metersPerUnit, defaultPrim
+    and timing: a new root layer would otherwise read as Y-up centimetres at 24 fps."""
+    layer = Sdf.Layer.CreateAnonymous(suffix)
+    layer.subLayerPaths.append(str(source.resolve()))
+    stage = Usd.Stage.Open(layer)
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.GetStageUpAxis(src_stage))
+    UsdGeom.SetStageMetersPerUnit(stage, UsdGeom.GetStageMetersPerUnit(src_stage))
+    root = src_stage.GetRootLayer()
+    if root.defaultPrim:
+        layer.defaultPrim = root.defaultPrim
+    for key in TIMING_FIELDS:
+        if root.pseudoRoot.HasInfo(key):
+            layer.pseudoRoot.SetInfo(key, root.pseudoRoot.GetInfo(key))
+    return layer, stage
+
+
 def write_scene_layer(out: Path, source: Path, results: list[tuple[str, BakeRecord]]) -> None:
-    """A new layer beside the source that sublayers it (and copies its upAxis, metersPerUnit and
-    defaultPrim, which a new layer would otherwise read as Y-up centimetres) and adds the BTFs."""
+    """A new layer beside the source that sublayers it (overlay_layer) and adds the BTFs."""
     with usd_diagnostics():
-        src_stage = open_stage(str(source))
-        layer = Sdf.Layer.CreateAnonymous(out.suffix)
-        layer.subLayerPaths.append(str(source.resolve()))  # composes while authoring; relative below
-        stage = Usd.Stage.Open(layer)
-        UsdGeom.SetStageUpAxis(stage, UsdGeom.GetStageUpAxis(src_stage))
-        UsdGeom.SetStageMetersPerUnit(stage, UsdGeom.GetStageMetersPerUnit(src_stage))
-        root = src_stage.GetRootLayer()
-        if root.defaultPrim:
-            layer.defaultPrim = root.defaultPrim
-        for key in TIMING_FIELDS:  # a new root layer would read the scene's time as 24 fps, 0 - 0
-            if root.pseudoRoot.HasInfo(key):
-                layer.pseudoRoot.SetInfo(key, root.pseudoRoot.GetInfo(key))
+        layer, stage = overlay_layer(open_stage(str(source)), source, out.suffix)
         author_results(stage, results)
         layer.subLayerPaths[0] = layer_relative(source, out.parent)
     export_atomically(layer, out)

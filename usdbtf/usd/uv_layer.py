@@ -22,8 +22,8 @@ from ..paths import layer_relative
 from ..render.uv import fan_triangulate, parameterize
 from .bake_layer import btf_shader, export_atomically
 from .diagnostics import usd_diagnostics
-from .read import open_stage
-from .scene_form import TIMING_FIELDS
+from .read import mesh_topology, open_stage
+from .scene_form import overlay_layer
 
 log = logging.getLogger("usdbtf")
 
@@ -74,31 +74,12 @@ def triangulate_mesh(mesh: UsdGeom.Mesh, time: Usd.TimeCode, world: np.ndarray) 
     Raises InputError for the geometry errors usdbtf.usd.read rejects (non-finite points, faces of
     fewer than 3 corners, counts and indices that disagree, out-of-range indices).
     """
-    name = str(mesh.GetPath())
-
-    def get(attr, default):
-        value = attr.Get(time) if attr and attr.HasValue() else None
-        return default if value is None else value
-
-    points = np.asarray(get(mesh.GetPointsAttr(), []), np.float64).reshape(-1, 3)
-    counts = np.asarray(get(mesh.GetFaceVertexCountsAttr(), []), np.int64)
-    indices = np.asarray(get(mesh.GetFaceVertexIndicesAttr(), []), np.int64)
-    if len(counts) == 0:
+    topology = mesh_topology(mesh, time, world)
+    if topology is None:
         return None
-    if not np.all(np.isfinite(points)):
-        raise InputError(f"{name}: points contain NaN or infinite values")
-    if np.any(counts < 3):
-        raise InputError(f"{name}: faceVertexCounts has a face with fewer than 3 vertices")
-    if counts.sum() != len(indices):
-        raise InputError(f"{name}: faceVertexCounts sum to {counts.sum()} but faceVertexIndices has {len(indices)} entries")
-    if len(indices) and (indices.min() < 0 or indices.max() >= len(points)):
-        raise InputError(f"{name}: faceVertexIndices out of range for {len(points)} points")
-    if not np.all(np.isfinite(world)):
-        raise InputError(f"{name}: transform contains NaN or infinite values")
-    holes = np.asarray(get(mesh.GetHoleIndicesAttr(), []), np.int64)
-    if len(holes) and (holes.min() < 0 or holes.max() >= len(counts)):
-        raise InputError(f"{name}: holeIndices out of range for {len(counts)} faces")
-    left_handed = get(mesh.GetOrientationAttr(), UsdGeom.Tokens.rightHanded) == UsdGeom.Tokens.leftHanded
+    points, counts, indices, holes = topology
+    orientation = mesh.GetOrientationAttr().Get(time) if mesh.GetOrientationAttr().HasValue() else None
+    left_handed = orientation == UsdGeom.Tokens.leftHanded
     corner, face = fan_triangulate(counts, holes, flip=left_handed != (np.linalg.det(world[:3, :3]) < 0))
     return TriangulatedMesh(points @ world[:3, :3] + world[3, :3], indices[corner], corner, face, len(indices))
 
@@ -130,17 +111,7 @@ def write_uv_layer(scene_path: str, out_path: str, time=None) -> list[str]:
         xforms = UsdGeom.XformCache(code)
         targets, warnings = _meshes_needing_st(stage, code, xforms)
 
-        layer = Sdf.Layer.CreateAnonymous(out.suffix or ".usda")
-        layer.subLayerPaths.append(str(scene.resolve()))  # composes while authoring; relative below
-        authoring = Usd.Stage.Open(layer)
-        UsdGeom.SetStageUpAxis(authoring, UsdGeom.GetStageUpAxis(stage))
-        UsdGeom.SetStageMetersPerUnit(authoring, UsdGeom.GetStageMetersPerUnit(stage))
-        root = stage.GetRootLayer()
-        if root.defaultPrim:
-            layer.defaultPrim = root.defaultPrim
-        for key in TIMING_FIELDS:
-            if root.pseudoRoot.HasInfo(key):
-                layer.pseudoRoot.SetInfo(key, root.pseudoRoot.GetInfo(key))
+        layer, authoring = overlay_layer(stage, scene, out.suffix or ".usda")
         layer.documentation = "st in scene units for BTF-mapped meshes that had none (usdbtf.usd.uv_layer)."
         up = (0.0, 1.0, 0.0) if UsdGeom.GetStageUpAxis(stage) == UsdGeom.Tokens.y else (0.0, 0.0, 1.0)
         done = []
