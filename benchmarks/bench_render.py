@@ -3,10 +3,13 @@ a cylinder section under the floating-spheres BTF, a distant light and a dome), 
 
     python benchmarks/bench_render.py [--bake OUT_btf.usda] [--resolution 512x512] [--spp 16]
 
-Bakes the scene (with the bake settings authored on its material, or the paper's defaults with
---default-bake) unless --bake names an existing baked layer, then renders it with --method btf and
---method preview and prints one JSON object: seconds, rays and BTF evaluations per second, peak
-memory (each render in its own process, so the peaks are its own).
+Bakes the scene with the bake settings authored on its material (8x16 directions, 32x32 texels)
+unless --bake names an existing baked layer of it. With --default-bake it instead bakes the
+spheres tile at usdbtf's defaults (16x32 directions, 64x64 texels, 6x6 samples, 3 bounces; reused
+from OUT/spheres_default_btf.usda when there) and renders the scene through a layer that
+references that bake on the scene's material. Then it renders with --method btf and --method
+preview and prints one JSON object: seconds, rays and BTF evaluations per second, peak memory
+(each render in its own process, so the peaks are its own).
 """
 
 from __future__ import annotations
@@ -29,22 +32,45 @@ def run(*args) -> dict:
     return json.loads(r.stdout)
 
 
+def with_tile_bake(tile_bake: Path, out: Path) -> Path:
+    """A layer over the scene whose spheres material references a tile-form bake."""
+    from pxr import Sdf, Usd, UsdGeom
+
+    scene = Usd.Stage.Open(str(SCENE))
+    stage = Usd.Stage.CreateNew(str(out))
+    stage.GetRootLayer().subLayerPaths.append(str(SCENE))
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.GetStageUpAxis(scene))  # a new layer would read as Y-up cm
+    UsdGeom.SetStageMetersPerUnit(stage, UsdGeom.GetStageMetersPerUnit(scene))
+    material = stage.OverridePrim(Sdf.Path("/World/Looks/Spheres"))
+    material.GetReferences().AddReference(str(tile_bake.resolve()))
+    stage.Save()
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--bake", type=Path, help="an existing bake of the scene (default: bake it now)")
     ap.add_argument("--out", type=Path, default=ROOT / "bench_out", help="folder for the bake and images")
-    ap.add_argument("--default-bake", action="store_true", help="bake at the paper's settings (16x32, 64x64)")
+    ap.add_argument("--default-bake", action="store_true",
+                    help="the spheres tile baked at usdbtf's defaults instead of the scene's settings")
     ap.add_argument("--resolution", default="512x512")
     ap.add_argument("--spp", type=int, default=16)
     args = ap.parse_args()
     args.out.mkdir(exist_ok=True)
     report = {"scene": str(SCENE.relative_to(ROOT))}
     layer = args.bake
-    if layer is None:
+    if layer is None and args.default_bake:
+        tile_bake = args.out / "spheres_default_btf.usda"
+        if not tile_bake.exists():
+            t = time.perf_counter()
+            run("bake", ROOT / "sample_stages" / "spheres.usda", "-o", tile_bake, "--json", "--quiet")
+            report["bake_seconds"] = time.perf_counter() - t
+        layer = with_tile_bake(tile_bake, args.out / "cylinder_spheres_default.usda")
+        report["tile_bake"] = str(tile_bake)
+    elif layer is None:
         layer = args.out / "cylinder_spheres_btf.usda"
-        extra = ["--directions", "16x32", "--resolution", "64"] if args.default_bake else []
         t = time.perf_counter()
-        run("bake", SCENE, "-o", layer, "--json", "--quiet", *extra)
+        run("bake", SCENE, "-o", layer, "--json", "--quiet")
         report["bake_seconds"] = time.perf_counter() - t
     report["bake"] = str(layer)
     for method in ("btf", "preview"):

@@ -273,19 +273,22 @@ def test_render_command_writes_exr_and_png_and_reports_json(bakes, tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith(".")) == []  # no temporaries left
 
 
-def _broken_btf(bakes, tmp_path):
-    """A copy of the block bake whose view basis texture is garbage."""
+def _broken_btf(bakes, tmp_path, how: str):
+    """A copy of the block bake whose view basis texture is garbage, or whose VMF is gone."""
     import shutil
 
     folder = tmp_path / "broken"
     shutil.copytree(bakes["block"].parent, folder)
     layer = folder / bakes["block"].name
     data = folder / bakes["block"].name.replace(".usda", ".btf")
-    next(data.rglob("view_basis*")).write_bytes(b"not an image")
+    if how == "corrupt":
+        next(data.rglob("view_basis*")).write_bytes(b"not an image")
+    else:
+        next(data.rglob("vmf*")).unlink()
     return layer
 
 
-@pytest.mark.parametrize("case", ["no mesh", "missing", "corrupt texture", "nan points", "zero aperture",
+@pytest.mark.parametrize("case", ["no mesh", "missing", "corrupt texture", "missing vmf", "nan points", "zero aperture",
                                   "zero spp", "bad resolution", "unwritable", "bad format", "no such camera"])
 def test_bad_render_input_is_one_line_and_no_image(bakes, tmp_path, case):
     scene = tmp_path / "s.usda"
@@ -297,8 +300,8 @@ def test_bad_render_input_is_one_line_and_no_image(bakes, tmp_path, case):
         stage.Save()
     elif case == "missing":
         scene = tmp_path / "nothing.usda"
-    elif case == "corrupt texture":
-        _quad_scene(scene, _broken_btf(bakes, tmp_path), 1.0, (0, 0, 1.0), (0, 0, 1.0))
+    elif case in ("corrupt texture", "missing vmf"):
+        _quad_scene(scene, _broken_btf(bakes, tmp_path, case.split()[0]), 1.0, (0, 0, 1.0), (0, 0, 1.0))
     elif case == "nan points":
         stage = rs.new_stage(scene)
         rs.mesh(stage, "/World/M", [(0, 0, 0), (1, 0, 0), (float("nan"), 1, 0)], [[0, 1, 2]])
