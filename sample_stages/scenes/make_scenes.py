@@ -79,15 +79,14 @@ def quad_mesh(points, quads, normals, st=None, st_indices=None) -> MeshData:
     return MeshData(points, np.full(len(quads), 4), quads.reshape(-1), normals, st, st_indices)
 
 
-def plane(origin, u_axis, v_axis, u_size: float, v_size: float, u_cells: int, v_cells: int,
-          st_origin=(0.0, 0.0)) -> MeshData:
+def plane(origin, u_axis, v_axis, u_size: float, v_size: float, u_cells: int, v_cells: int) -> MeshData:
     """A flat rectangle from origin along the unit vectors u_axis and v_axis (normal u x v), with
-    st = st_origin + distance along (u, v)."""
+    st = the distance along (u, v)."""
     o, u, v = (np.asarray(a, float) for a in (origin, u_axis, v_axis))
     su, sv = np.meshgrid(np.linspace(0, u_size, u_cells + 1), np.linspace(0, v_size, v_cells + 1), indexing="ij")
     points = o + su[..., None] * u + sv[..., None] * v
     normal = np.cross(u, v)
-    st = np.stack([su + st_origin[0], sv + st_origin[1]], axis=-1)
+    st = np.stack([su, sv], axis=-1)
     return quad_mesh(points.reshape(-1, 3), grid_quads(u_cells + 1, v_cells + 1),
                      np.tile(normal, (points.size // 3, 1)), st.reshape(-1, 2))
 
@@ -114,13 +113,10 @@ def superellipse(theta: np.ndarray, exponent: float) -> tuple[np.ndarray, np.nda
     return np.sign(s) * np.abs(s) ** (2 / exponent), np.sign(c) * np.abs(c) ** (2 / exponent)
 
 
-def chart_lengths(points: np.ndarray, axis: int) -> np.ndarray:
-    """Arc length along the grid lines of `axis` (0 or 1) of a (n, n, 3) grid, zero on the middle
-    line (n odd)."""
-    steps = np.linalg.norm(np.diff(points, axis=axis), axis=-1)
-    run = np.concatenate([np.zeros_like(steps.take([0], axis=axis)), np.cumsum(steps, axis=axis)], axis=axis)
-    middle = run.take([points.shape[axis] // 2], axis=axis)
-    return run - middle
+def middle_lengths(line: np.ndarray) -> np.ndarray:
+    """Arc length along a polyline (n, 3), n odd, from its middle point (negative before it)."""
+    run = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(line, axis=0), axis=1))])
+    return run - run[len(line) // 2]
 
 
 def pillow(half_size: float, half_thickness: float, exponent: float, cells: int) -> MeshData:
@@ -128,10 +124,12 @@ def pillow(half_size: float, half_thickness: float, exponent: float, cells: int)
     edges, where both meet vertically so that the surface is smooth there. Local frame: the square
     in XY, thickness along Z.
 
-    st (faceVarying): on each sheet, the arc length along its x and y grid lines from the middle
-    (unit-speed along the grid lines, a little sheared towards the corners, as a real pillow's
-    fabric gathers there); the back sheet's t is negated so that (s, t, normal) stays right-handed,
-    which makes the seams along y = +-half_size texture seams."""
+    st (faceVarying): s is the arc length along the middle grid line across x, t along the one
+    across y, from the middle, and st is their product grid. So st has unit speed along those two
+    lines and its axes are nearly orthogonal everywhere. Towards the edges, which are shorter than
+    the middle lines, more st fits into less surface (the pattern gathers there, as a real pillow's
+    fabric does), but st never folds. The back sheet's t is negated so that (s, t, normal) stays
+    right-handed, which makes the edges y = +-half_size texture seams."""
     n = cells + 1
     assert n % 2 == 1, "an odd number of cells leaves no grid line through the middle"
     u, fu = superellipse(np.linspace(-math.pi / 2, math.pi / 2, n), exponent)
@@ -154,9 +152,10 @@ def pillow(half_size: float, half_thickness: float, exponent: float, cells: int)
     quads_back = ids_back.reshape(-1)[grid[:, ::-1]]  # reversed: the back sheet faces -Z
     quads = np.concatenate([quads_front, quads_back])
 
-    st_front = np.stack([chart_lengths(front, 0), chart_lengths(front, 1)], axis=-1).reshape(-1, 2)
-    st_back = np.stack([chart_lengths(back, 0), -chart_lengths(back, 1)], axis=-1).reshape(-1, 2)
-    st = np.concatenate([st_front, st_back])
+    mid = n // 2
+    S, T = np.meshgrid(middle_lengths(front[:, mid]), middle_lengths(front[mid, :]), indexing="ij")
+    # the back's middle lines are the front's mirrored: the same lengths
+    st = np.concatenate([np.stack([S, T], axis=-1).reshape(-1, 2), np.stack([S, -T], axis=-1).reshape(-1, 2)])
     st_indices = np.concatenate([grid, n * n + grid[:, ::-1]]).reshape(-1)  # per face corner
     return quad_mesh(points, quads, area_weighted_normals(points, quads), st, st_indices)
 
@@ -165,12 +164,14 @@ def revolve(profile_rz: np.ndarray, profile_normals: np.ndarray, segments: int) 
     """The surface of revolution about Z of a profile (r, z) that starts and ends on the axis
     (r = 0: one vertex each, closed by triangle fans). Its normals are the profile's, which face
     right of its direction of travel. No st."""
-    inner = profile_rz[1:-1]
     phi = 2 * math.pi * np.arange(segments) / segments
-    c, s = np.cos(phi), np.sin(phi)
-    ring = np.stack([inner[:, :1] * c, inner[:, :1] * s, np.broadcast_to(inner[:, 1:], (len(inner), segments))], axis=-1)
-    nin = profile_normals[1:-1]
-    ring_n = np.stack([nin[:, :1] * c, nin[:, :1] * s, np.broadcast_to(nin[:, 1:], (len(nin), segments))], axis=-1)
+
+    def around(rz):  # (m, 2) -> (m, segments, 3): each (r, z) swept round the axis
+        r, z = rz[:, :1], rz[:, 1:]
+        return np.stack([r * np.cos(phi), r * np.sin(phi), np.broadcast_to(z, (len(rz), segments))], axis=-1)
+
+    inner = profile_rz[1:-1]
+    ring, ring_n = around(inner), around(profile_normals[1:-1])
     first, last = 0, 1 + len(inner) * segments
     points = np.concatenate([[[0.0, 0.0, profile_rz[0, 1]]], ring.reshape(-1, 3), [[0.0, 0.0, profile_rz[-1, 1]]]])
     normals = np.concatenate([[[0.0, 0.0, profile_normals[0, 1]]], ring_n.reshape(-1, 3),
@@ -347,6 +348,8 @@ def add_btf_material(stage, path: str, tile: str, tile_size, albedo, **settings)
     for name, value in settings.items():
         if isinstance(value, tuple):
             uniform(name, Sdf.ValueTypeNames.Int2, Gf.Vec2i(*value))
+        elif isinstance(value, float):
+            uniform(name, Sdf.ValueTypeNames.Float, value)
         else:
             uniform(name, Sdf.ValueTypeNames.Int, value)
     return material
@@ -384,18 +387,22 @@ CYLINDER_RADIUS = 1.0
 CYLINDER_ARC = 75.0  # degrees
 CYLINDER_LENGTH = 0.6
 SPHERES_REPEAT = 0.06  # 1.5 x the 40 mm tile: about 22 repeats round the arc, 10 along the axis
+# The glossy spheres need a higher NMF rank than the default beta 0.75 gives: its compressed BTF
+# is off by RMSE 0.44, this one's by 0.15 (still above the 0.05 target), for about a minute more
+# of baking.
+SPHERES_BETA = 0.95
 
 
 def cylinder_spheres(stage) -> None:
     """Figure 13: floating spheres on a section of a large cylinder, lying on the floor with its
     axis along X. The camera is a little below the top, so its view grazes the surface there and
     the spheres stand out along the outline against the sky; the open ends stay out of its view."""
-    looks = "/World/Looks"
-    spheres = add_btf_material(stage, f"{looks}/Spheres", "spheres.usda", (SPHERES_REPEAT, SPHERES_REPEAT),
-                               (0.4, 0.35, 0.3), directionGrid=(8, 16), resolution=(32, 32), spp=3, bounces=2)
+    spheres = add_btf_material(stage, "/World/Looks/Spheres", "spheres.usda", (SPHERES_REPEAT, SPHERES_REPEAT),
+                               (0.4, 0.35, 0.3), directionGrid=(8, 16), resolution=(32, 32), spp=3, bounces=2,
+                               beta=SPHERES_BETA)
     lift = -CYLINDER_RADIUS * math.cos(math.radians(CYLINDER_ARC / 2))  # the arc's edges on the floor
-    add_mesh(stage, "/World/Cylinder", cylinder_section(CYLINDER_RADIUS, CYLINDER_ARC, CYLINDER_LENGTH, 60, 12, lift),
-             spheres)
+    section = cylinder_section(CYLINDER_RADIUS, CYLINDER_ARC, CYLINDER_LENGTH, 60, 12, lift)
+    add_mesh(stage, "/World/Cylinder", section, spheres)
     add_ground(stage)
     add_camera(stage, eye=(-0.15, -1.5, 0.11), target=(0.05, 0.0, 0.1), focal_length=50.0, aspect=16 / 9)
     add_lights(stage, sky_direction(35.0, 215.0))
@@ -415,7 +422,7 @@ def pillow_scene(stage, tile: str, repeat: float, albedo, settings: dict) -> Non
     local = pillow(PILLOW_HALF_SIZE, PILLOW_HALF_THICKNESS, PILLOW_EXPONENT, PILLOW_CELLS)
     # upright: its local Z (the front) towards -Y, the camera; local Y up; then recline about X
     upright = np.array([[1, 0, 0], [0, 0, -1], [0, 1, 0]], float)
-    rotation = rotation_x(PILLOW_RECLINE) @ upright
+    rotation = rotation_x(-PILLOW_RECLINE) @ upright  # negative: the top away from the camera
     lowest = (local.points @ rotation.T)[:, 2].min()
     add_mesh(stage, "/World/Pillow", transformed(local, rotation, (0, 0, -lowest)), material)
     add_ground(stage)
@@ -439,14 +446,16 @@ def pillow_braid(stage) -> None:
                  dict(directionGrid=(8, 16), resolution=(64, 64), spp=3, bounces=2))
 
 
-CEILING_REPEAT = 0.08  # a 64 mm coffer between 16 mm beams: about 11 round the belly
+CEILING_REPEAT = 0.08  # a 64 mm coffer between 16 mm beams: about 12 round the belly
+CEILING_BETA = 0.85  # the default 0.75 misses the 0.05 RMSE target on this tile (0.064); 0.85 meets it
 
 
 def vase_ceiling(stage) -> None:
     """Figure 1: the coffered-ceiling tile on a vase, a thick-walled surface of revolution. The
     vase has no st on purpose: the renderer parameterises it (xatlas)."""
     material = add_btf_material(stage, "/World/Looks/Ceiling", "ceiling.usda", (CEILING_REPEAT, CEILING_REPEAT),
-                                (0.8, 0.76, 0.64), directionGrid=(8, 16), resolution=(64, 64), spp=3, bounces=2)
+                                (0.8, 0.76, 0.64), directionGrid=(8, 16), resolution=(64, 64), spp=3, bounces=2,
+                                beta=CEILING_BETA)
     profile, normals = vase_profile()
     add_mesh(stage, "/World/Vase", revolve(profile, normals, VASE_SEGMENTS), material)
     add_ground(stage)
@@ -455,28 +464,22 @@ def vase_ceiling(stage) -> None:
 
 
 BRICK_SIZE = (0.45, 0.3)  # the tile's own size: life-size bricks
-BRICK_TEXELS = (64, 43)  # square texels of 7 mm, so the 10 mm joints are resolved
-WALL_HALF_WIDTH = 1.2  # each of the two halves
+BRICK_TEXELS = (64, 43)  # square texels of 7 mm: each 10 mm joint spans more than one
+WALL_WIDTH = 2.4
 WALL_HEIGHT = 1.2
 RAKE = 78.0  # degrees between the sun and the wall's normal: the joints cast long shadows
 RAKE_RISE = 35.0  # degrees above level, within the wall's plane
 
 
-def brick_wall(stage) -> None:
-    """Figure 9: a flat brick wall in light raking from the left. The left half's material is baked
-    with direct light only (bounces 0), the right half's with interreflections (bounces 3, the
-    default), so one render compares them side by side; st runs on across the halves."""
-    looks = "/World/Looks"
-    common = dict(directionGrid=(8, 16), resolution=BRICK_TEXELS, spp=3)
-    direct = add_btf_material(stage, f"{looks}/BrickDirect", "brick.usda", BRICK_SIZE, (0.3, 0.12, 0.07),
-                              bounces=0, **common)
-    full = add_btf_material(stage, f"{looks}/BrickInterreflected", "brick.usda", BRICK_SIZE, (0.3, 0.12, 0.07),
-                            bounces=3, **common)
-    w, h = WALL_HALF_WIDTH, WALL_HEIGHT
+def wall_scene(stage, bounces: int) -> None:
+    """A flat brick wall in light raking from the left, its BTF baked with the given bounces. The
+    two brick scenes differ only in that, so that their renders compare side by side (one wall
+    mesh each: two BTF meshes meeting edge to edge would each end their shell there)."""
+    material = add_btf_material(stage, "/World/Looks/Brick", "brick.usda", BRICK_SIZE, (0.3, 0.12, 0.07),
+                                directionGrid=(8, 16), resolution=BRICK_TEXELS, spp=3, bounces=bounces)
     # the face is the plane y = 0, seen from -Y: s along +X, t up, normal X x Z = -Y
-    add_mesh(stage, "/World/WallDirect", plane((-w, 0, 0), (1, 0, 0), (0, 0, 1), w, h, 8, 8), direct)
-    add_mesh(stage, "/World/WallInterreflected", plane((0, 0, 0), (1, 0, 0), (0, 0, 1), w, h, 8, 8, st_origin=(w, 0)),
-             full)
+    wall = plane((-WALL_WIDTH / 2, 0, 0), (1, 0, 0), (0, 0, 1), WALL_WIDTH, WALL_HEIGHT, 16, 8)
+    add_mesh(stage, "/World/Wall", wall, material)
     add_ground(stage)
     add_camera(stage, eye=(0.9, -3.3, 0.95), target=(0.0, 0.0, 0.6), focal_length=40.0, aspect=3 / 2)
     # raking: RAKE degrees off the wall's normal, from the left and RAKE_RISE degrees above level
@@ -485,12 +488,25 @@ def brick_wall(stage) -> None:
     add_lights(stage, math.cos(rake) * normal + math.sin(rake) * (math.cos(rise) * left + math.sin(rise) * up))
 
 
+def brick_wall(stage) -> None:
+    """Figure 9: the brick tile on a wall in raking light, with interreflections (3 bounces, the
+    default); brick_wall_direct is the same with direct light only."""
+    wall_scene(stage, bounces=3)
+
+
+def brick_wall_direct(stage) -> None:
+    """Figure 9: the brick tile on a wall in raking light, direct light only (bounces 0);
+    brick_wall is the same with interreflections."""
+    wall_scene(stage, bounces=0)
+
+
 SCENES = {
     "cylinder_spheres": cylinder_spheres,
     "pillow_leather": pillow_leather,
     "pillow_braid": pillow_braid,
     "vase_ceiling": vase_ceiling,
     "brick_wall": brick_wall,
+    "brick_wall_direct": brick_wall_direct,
 }
 
 
@@ -501,6 +517,7 @@ def write_scenes(folder) -> list[Path]:
     paths = []
     for name, build in SCENES.items():
         stage = new_stage()
+        stage.GetDefaultPrim().SetDocumentation(" ".join(build.__doc__.split()))  # what usdview shows
         build(stage)
         path = folder / f"{name}.usda"
         stage.GetRootLayer().Export(str(path))
