@@ -240,6 +240,30 @@ def test_a_mesh_without_st_is_parameterised_with_xatlas_and_uv_writes_the_same_c
     assert r.returncode == 0, r.stdout + r.stderr
 
 
+def test_scene_form_preview_texture_repeats_with_the_btf(tmp_path):
+    """The scene form's UsdPreviewSurface fallback scales st by 1 / btf:bake:tileSize
+    (UsdTransform2d), and the renderer's preview method reads that transform."""
+    from pxr import Gf, Sdf, Usd
+
+    from usdbtf.usd.render_scene import read_render_scene
+
+    stage = rs.new_stage(tmp_path / "scene.usda")
+    rs.quad(stage, "/World/Quad", 1.0, material=rs.preview_material(stage, "Block", (0.5, 0.5, 0.5)))
+    stage.Save()
+    usdbtf.assign(tmp_path / "scene.usda", "/World/Looks/Block", SAMPLES / "block.usda", tile_size=(0.25, 0.5))
+    stage = Usd.Stage.Open(str(tmp_path / "scene.usda"))
+    material = stage.GetPrimAtPath("/World/Looks/Block")
+    material.CreateAttribute("btf:bake:directionGrid", Sdf.ValueTypeNames.Int2).Set(Gf.Vec2i(2, 4))
+    material.CreateAttribute("btf:bake:resolution", Sdf.ValueTypeNames.Int2).Set(Gf.Vec2i(4, 4))
+    material.CreateAttribute("btf:bake:bounces", Sdf.ValueTypeNames.Int).Set(0)
+    stage.Save()
+    summary = usdbtf.bake_scene(tmp_path / "scene.usda")
+    scene = read_render_scene(summary["output"])
+    (material,) = [m for m in scene.materials if m.btf is not None]
+    assert material.repeat == pytest.approx((0.25, 0.5))
+    np.testing.assert_allclose(material.preview.diffuse.st_matrix, np.diag([4.0, 2.0]), rtol=1e-6)
+
+
 def test_same_seed_same_image_and_preview_method(bakes, tmp_path):
     scene = _quad_scene(tmp_path / "q.usda", bakes["block"], 1.0, (0.2, -0.3, 1.0), (0.5, 0.2, 0.8), dome=0.2)
     a = render(scene, resolution=(20, 20), spp=2, bounces=1, seed=3)

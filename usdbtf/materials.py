@@ -43,9 +43,13 @@ class TextureInput:
     bias: np.ndarray = field(default_factory=lambda: np.zeros(4, np.float32))
     fallback: np.ndarray = field(default_factory=lambda: np.array([0, 0, 0, 1], np.float32))
     path: str = ""
+    # A UsdTransform2d between the st primvar and the texture: st' = st @ st_matrix + st_offset.
+    st_matrix: np.ndarray = field(default_factory=lambda: np.eye(2))
+    st_offset: np.ndarray = field(default_factory=lambda: np.zeros(2))
 
     def sample(self, st: np.ndarray) -> np.ndarray:
         """Bilinear lookup at (N, 2) texture coordinates -> (N, len(channels))."""
+        st = np.asarray(st, np.float64) @ self.st_matrix + self.st_offset
         img = self.image
         h, w = img.shape[:2]
         x = st[:, 0] * w - 0.5

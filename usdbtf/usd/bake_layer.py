@@ -106,23 +106,41 @@ def author_btf_material(stage: Usd.Stage, material_path: str, record: BakeRecord
     p.SetDocumentation("BTF baked by usdbtf from the meso-geometry tile named in btf:source (docs/FORMAT.md).")
     mat.CreateSurfaceOutput(RENDER_CONTEXT).ConnectToSource(shader.CreateOutput("surface", T.Token))
     if record.albedo:
-        _author_preview(stage, mat, _asset(prefix, record.albedo))
+        _author_preview(stage, mat, _asset(prefix, record.albedo), _repeat(stage, mat, record))
     return mat
 
 
-def _author_preview(stage: Usd.Stage, mat: UsdShade.Material, albedo: Sdf.AssetPath) -> None:
-    """UsdPreviewSurface fallback on outputs:surface: the BTF's mean albedo as a diffuse texture."""
+def _repeat(stage: Usd.Stage, mat: UsdShade.Material, record: BakeRecord) -> tuple[float, float]:
+    """The st units one tile repeat spans (docs/CONVENTIONS.md): the material's btf:bake:tileSize
+    when authored (the scene form), else the tile's size in the stage's units (for a tile-form
+    layer, whose stage is in metres: right wherever it is used in a metre scene)."""
+    attr = mat.GetPrim().GetAttribute("btf:bake:tileSize")
+    size = attr.Get() if attr and attr.HasAuthoredValue() else None
+    if size is not None and min(float(x) for x in size) > 0:
+        return float(size[0]), float(size[1])
+    mpu = UsdGeom.GetStageMetersPerUnit(stage)
+    return record.tile_size[0] / mpu, record.tile_size[1] / mpu
+
+
+def _author_preview(stage: Usd.Stage, mat: UsdShade.Material, albedo: Sdf.AssetPath,
+                    repeat: tuple[float, float]) -> None:
+    """UsdPreviewSurface fallback on outputs:surface: the BTF's mean albedo as a diffuse texture,
+    st scaled by a UsdTransform2d so that it repeats with the BTF (every `repeat` st units)."""
     base = str(mat.GetPath())
     reader = UsdShade.Shader.Define(stage, f"{base}/{SHADER_PREFIX}TexCoordReader")
     reader.SetShaderId("UsdPrimvarReader_float2")
     reader.CreateInput("varname", T.String).Set("st")
+    to_tile = UsdShade.Shader.Define(stage, f"{base}/{SHADER_PREFIX}TileRepeat")
+    to_tile.SetShaderId("UsdTransform2d")
+    to_tile.CreateInput("in", T.Float2).ConnectToSource(reader.CreateOutput("result", T.Float2))
+    to_tile.CreateInput("scale", T.Float2).Set(Gf.Vec2f(1.0 / repeat[0], 1.0 / repeat[1]))
     tex = UsdShade.Shader.Define(stage, f"{base}/{SHADER_PREFIX}AlbedoTexture")
     tex.SetShaderId("UsdUVTexture")
     tex.CreateInput("file", T.Asset).Set(albedo)
     tex.CreateInput("sourceColorSpace", T.Token).Set("raw")
     tex.CreateInput("wrapS", T.Token).Set("repeat")
     tex.CreateInput("wrapT", T.Token).Set("repeat")
-    tex.CreateInput("st", T.Float2).ConnectToSource(reader.CreateOutput("result", T.Float2))
+    tex.CreateInput("st", T.Float2).ConnectToSource(to_tile.CreateOutput("result", T.Float2))
     surface = UsdShade.Shader.Define(stage, f"{base}/{SHADER_PREFIX}PreviewSurface")
     surface.SetShaderId("UsdPreviewSurface")
     surface.CreateInput("diffuseColor", T.Color3f).ConnectToSource(tex.CreateOutput("rgb", T.Float3))

@@ -497,9 +497,36 @@ class _TileReader:
             v = inp.Get(self.time) if inp else None
             return np.asarray(default if v is None else v, np.float32)
 
+        st_matrix, st_offset = self._st_transform(tex)
         return TextureInput(image=image, channels=channels, wrap_s=self._token(tex, "wrapS", "useMetadata"),
                             wrap_t=self._token(tex, "wrapT", "useMetadata"), scale=vec4("scale", (1, 1, 1, 1)),
-                            bias=vec4("bias", (0, 0, 0, 0)), fallback=vec4("fallback", (0, 0, 0, 1)), path=path)
+                            bias=vec4("bias", (0, 0, 0, 0)), fallback=vec4("fallback", (0, 0, 0, 1)), path=path,
+                            st_matrix=st_matrix, st_offset=st_offset)
+
+    def _st_transform(self, tex: UsdShade.Shader) -> tuple[np.ndarray, np.ndarray]:
+        """The affine map of a UsdTransform2d feeding the texture's st (identity without one):
+        scale, then rotate counter-clockwise by `rotation` degrees, then translate, as
+        UsdPreviewSurface specifies. Any other node there is read as the st primvar itself."""
+        inp = tex.GetInput("st")
+        source = self._source(inp) if inp else None
+        node = UsdShade.Shader(source[1].GetPrim()) if source and source[0] == "output" else None
+        if not node or node.GetIdAttr().Get() != "UsdTransform2d":
+            return np.eye(2), np.zeros(2)
+
+        def value(name, default):
+            i = node.GetInput(name)
+            v = i.Get(self.time) if i else None
+            v = np.asarray(default if v is None else v, np.float64)
+            if not np.all(np.isfinite(v)):
+                raise InputError(f"{node.GetPath()}.inputs:{name} is not finite")
+            return v
+
+        scale = value("scale", (1.0, 1.0))
+        angle = np.radians(float(value("rotation", 0.0)))
+        c, s = np.cos(angle), np.sin(angle)
+        # Row vectors: st @ (diag(scale) @ R^T), R the counter-clockwise rotation.
+        matrix = np.diag(scale) @ np.array([[c, s], [-s, c]])
+        return matrix, value("translation", (0.0, 0.0))
 
     def _token(self, shader, name, default):
         inp = shader.GetInput(name)
