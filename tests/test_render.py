@@ -107,6 +107,20 @@ def test_white_lambertian_btf_under_a_distant_light_gives_the_analytic_radiance(
     assert image[..., :3].mean() == pytest.approx(light[2] * 3.0 / np.pi, rel=0.01)
 
 
+def test_hits_on_the_face_between_two_slabs_still_see_the_light(bakes, tmp_path):
+    """Looking straight down a quad whose diagonal runs through pixel centres: those rays travel
+    in the side face shared by its two slabs, and their shadow rays start on it."""
+    light = np.array([-1.0, 0.0, 0.3])
+    light /= np.linalg.norm(light)
+    stage = rs.new_stage(tmp_path / "diagonal.usda")
+    rs.quad(stage, "/World/Quad", 1.0, material=rs.btf_material(stage, bakes["plane"]))
+    rs.ortho_camera(stage, "/World/Cam", (0.0, 0.0, 1.0), (0.5, 0.5, 0.0), 1.0, 1.0)
+    rs.distant_light(stage, "/World/Sun", light, 3.0)
+    stage.Save()
+    image = render(tmp_path / "diagonal.usda", resolution=(16, 16), spp=1, bounces=0, jitter=False)
+    np.testing.assert_allclose(image[..., :3], light[2] * 3.0 / np.pi, rtol=0.02)
+
+
 def test_constant_dome_on_a_white_lambertian_btf_gives_the_furnace_value(bakes, tmp_path):
     scene = _quad_scene(tmp_path / "dome.usda", bakes["plane"], 1.0, (0.0, 0.3, 1.0), None, dome=0.5)
     image = render(scene, resolution=(24, 24), spp=16, bounces=0)

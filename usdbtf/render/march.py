@@ -208,6 +208,17 @@ def _march_one(mode, o, d, p, entry_face, t_cur, T1, t_max, seed,
                 best_b1 = b1
                 best_b2 = b2
         if best_f < 0:
+            # The ray starts on a face it is leaving through (a hit on the face between two
+            # slabs): that face, at once.
+            for f in range(8):
+                if f == entry_face:
+                    continue
+                _face_corners(diag, p, f, corners)
+                t, b1, b2 = _ray_triangle(o, d, v, corners[0], corners[1], corners[2])
+                if abs(t - t_cur) <= EXIT_EPS * scale and _leaves(v, corners, d):
+                    best_t, best_f, best_b1, best_b2 = max(t, t_cur), f, b1, b2
+                    break
+        if best_f < 0:
             res_i[0] = LOST
             res_f[0] = t_cur
             return
@@ -235,8 +246,10 @@ def _march_one(mode, o, d, p, entry_face, t_cur, T1, t_max, seed,
             height = resolution[m, 1]
             dirs = directions[dir_offset[m]:dir_offset[m] + dir_count[m]]
             xi = hash_uniform(seed, step)
-            if mode == LIGHT and step == 0:
-                res_w[0], res_w[1], res_w[2] = ux, uy, uz  # the default light direction
+            if mode == LIGHT and not have_wi:
+                # The hit's own slab (or, from a hit on a face, the first with a segment): the
+                # default light direction.
+                res_w[0], res_w[1], res_w[2] = ux, uy, uz
                 have_wi = True
             elif mode == LIGHT and uz <= 0.0:
                 res_w[0], res_w[1], res_w[2] = ux, uy, uz  # heads into the surface: no light
@@ -370,31 +383,38 @@ def _ray_triangle_unbounded(o, d, v, i0, i1, i2):
     return t, b1, b2
 
 
+@njit(inline="always", cache=True)
+def _leaves(v, corners, d):
+    """Whether direction d crosses the face (corners of the slab v (6, 3)) outward: its normal,
+    turned away from the slab's centre, points along d."""
+    a, b, c = corners[0], corners[1], corners[2]
+    nx = (v[b, 1] - v[a, 1]) * (v[c, 2] - v[a, 2]) - (v[b, 2] - v[a, 2]) * (v[c, 1] - v[a, 1])
+    ny = (v[b, 2] - v[a, 2]) * (v[c, 0] - v[a, 0]) - (v[b, 0] - v[a, 0]) * (v[c, 2] - v[a, 2])
+    nz = (v[b, 0] - v[a, 0]) * (v[c, 1] - v[a, 1]) - (v[b, 1] - v[a, 1]) * (v[c, 0] - v[a, 0])
+    # Outward: from the slab's centre toward the face's centre.
+    ox = oy = oz = 0.0
+    fx = fy = fz = 0.0
+    for k in range(6):
+        ox += v[k, 0] / 6
+        oy += v[k, 1] / 6
+        oz += v[k, 2] / 6
+    for k in range(3):
+        fx += v[corners[k], 0] / 3
+        fy += v[corners[k], 1] / 3
+        fz += v[corners[k], 2] / 3
+    if nx * (fx - ox) + ny * (fy - oy) + nz * (fz - oz) < 0:
+        nx, ny, nz = -nx, -ny, -nz
+    return nx * d[0] + ny * d[1] + nz * d[2] > 0
+
+
 @njit(parallel=True, cache=True)
 def entering(dirs, slab, face, bottom, top, diag, out):
     """out (N,) bool: whether a ray with direction dirs[n] crossing `face` of `slab` enters the
-    slab (its face normal, turned away from the slab's centre, faces the ray)."""
+    slab (does not leave through it)."""
     for r in prange(dirs.shape[0]):
         v = np.empty((6, 3))
         corners = np.empty(3, np.int64)
         p = slab[r]
         _load_slab(bottom, top, p, v)
         _face_corners(diag, p, face[r], corners)
-        a, b, c = corners[0], corners[1], corners[2]
-        nx = (v[b, 1] - v[a, 1]) * (v[c, 2] - v[a, 2]) - (v[b, 2] - v[a, 2]) * (v[c, 1] - v[a, 1])
-        ny = (v[b, 2] - v[a, 2]) * (v[c, 0] - v[a, 0]) - (v[b, 0] - v[a, 0]) * (v[c, 2] - v[a, 2])
-        nz = (v[b, 0] - v[a, 0]) * (v[c, 1] - v[a, 1]) - (v[b, 1] - v[a, 1]) * (v[c, 0] - v[a, 0])
-        # Outward: from the slab's centre toward the face's centre.
-        ox = oy = oz = 0.0
-        fx = fy = fz = 0.0
-        for k in range(6):
-            ox += v[k, 0] / 6
-            oy += v[k, 1] / 6
-            oz += v[k, 2] / 6
-        for k in range(3):
-            fx += v[corners[k], 0] / 3
-            fy += v[corners[k], 1] / 3
-            fz += v[corners[k], 2] / 3
-        if nx * (fx - ox) + ny * (fy - oy) + nz * (fz - oz) < 0:
-            nx, ny, nz = -nx, -ny, -nz
-        out[r] = nx * dirs[r, 0] + ny * dirs[r, 1] + nz * dirs[r, 2] < 0
+        out[r] = not _leaves(v, corners, dirs[r])
