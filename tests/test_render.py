@@ -31,10 +31,12 @@ def bakes(tmp_path_factory):
     out = {}
     for name, res in (("plane", 4), ("block", 8), ("spheres", 16), ("braid", 32)):
         out[name] = root / f"{name}_btf.usda"
-        # The white plane losslessly (its BTF is exactly rank one), so that it is cos(theta_i).
+        # The white plane losslessly (its BTF is exactly rank one), so that it is cos(theta_i);
+        # the block keeps its raw BTF for --raw.
         compress = CompressSettings(beta=1.0, max_rmse=0.0) if name == "plane" else CompressSettings()
         usdbtf.bake(str(SAMPLES / f"{name}.usda"), out[name],
-                    BakeSettings(directions=GRID, resolution=(res, res), spp=2, bounces=0), compress=compress)
+                    BakeSettings(directions=GRID, resolution=(res, res), spp=2, bounces=0, keep_raw=name == "block"),
+                    compress=compress)
     return out
 
 
@@ -59,7 +61,8 @@ def _quad_scene(path, bake, size, view, light, intensity=2.0, dome=None):
 
 # -- known answers ---------------------------------------------------------------------------
 
-def test_flat_quad_renders_the_btf_slice_of_its_view_and_light(bakes, tmp_path):
+@pytest.mark.parametrize("raw", [False, True], ids=["compressed", "raw"])
+def test_flat_quad_renders_the_btf_slice_of_its_view_and_light(bakes, tmp_path, raw):
     """An orthographic camera along grid view o over a quad that carries one tile repeat, lit by a
     delta light along grid direction i: each pixel centre enters the shell's top (the reference
     plane) at a point t0, and must render BTF(t0, o, i) * E / pi, the decoder's own value there.
@@ -77,7 +80,7 @@ def test_flat_quad_renders_the_btf_slice_of_its_view_and_light(bakes, tmp_path):
     rs.distant_light(stage, "/World/Sun", light, 2.0)
     stage.Save()
     res = 2 * w
-    image = render(tmp_path / "quad.usda", resolution=(res, res), spp=1, bounces=0, jitter=False)
+    image = render(tmp_path / "quad.usda", resolution=(res, res), spp=1, bounces=0, jitter=False, raw=raw)
     # Where each pixel centre's ray meets the reference plane: camera x is world x; camera y
     # (y = view x X) spreads over 1 / cos(theta) along world y.
     c = (np.arange(res) + 0.5) / res
@@ -85,7 +88,7 @@ def test_flat_quad_renders_the_btf_slice_of_its_view_and_light(bakes, tmp_path):
     fv = np.broadcast_to(0.5 + (0.5 - c[:, None]) / view[2], (res, res))
     inside = (fv > 0) & (fv < 1)
     expected = btf.eval(fu[inside], fv[inside], np.broadcast_to(view, (inside.sum(), 3)),
-                        np.broadcast_to(light, (inside.sum(), 3))) * 2.0 / np.pi
+                        np.broadcast_to(light, (inside.sum(), 3)), raw=raw) * 2.0 / np.pi
     hit = image[..., 3][inside] == 1.0
     # Rays entering near the quad's lower edge leave through its side before meeting the
     # geometry; everywhere else every pixel hits.
@@ -374,5 +377,6 @@ def test_python_api_refuses_bad_options(bakes, tmp_path):
         render(scene, spp=0)
     with pytest.raises(UsageError):
         render(scene, method="raytrace")
+    plane = _quad_scene(tmp_path / "p.usda", bakes["plane"], 1.0, (0, 0, 1.0), (0, 0, 1.0))
     with pytest.raises(InputError):
-        render(scene, resolution=(4, 4), spp=1, raw=True)  # the bake kept no raw BTF
+        render(plane, resolution=(4, 4), spp=1, raw=True)  # the bake kept no raw BTF
