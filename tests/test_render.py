@@ -124,6 +124,49 @@ def test_hits_on_the_face_between_two_slabs_still_see_the_light(bakes, tmp_path)
     np.testing.assert_allclose(image[..., :3], light[2] * 3.0 / np.pi, rtol=0.02)
 
 
+def test_light_direction_at_the_hit_slab_equals_the_traced_one_on_a_flat_surface(bakes, tmp_path):
+    """--light-at-hit (paper Figure 11, right) skips the traversal; on a flat quad every slab has
+    the same light direction, so both give the same image."""
+    scene = _quad_scene(tmp_path / "q.usda", bakes["block"], 1.0, (0.2, -0.3, 1.0), (0.5, 0.2, 0.5))
+    traced = render(scene, resolution=(24, 24), spp=1, bounces=0, jitter=False)
+    at_hit = render(scene, resolution=(24, 24), spp=1, bounces=0, jitter=False, light_at_hit=True)
+    assert traced[..., :3].mean() > 0.1
+    np.testing.assert_allclose(at_hit, traced, atol=1e-6)
+
+
+def test_a_solid_roof_shadows_a_btf_floor(bakes, tmp_path):
+    """Light the meso-geometry shadows inside the shell must still be tested against the scene."""
+    for k, light in enumerate(((0.3, -0.4, 0.8), (0.9, 0.1, 0.2))):
+        scene = tmp_path / f"roof{k}.usda"
+        stage = rs.new_stage(scene)
+        rs.quad(stage, "/World/Floor", 1.0, material=rs.btf_material(stage, bakes["block"]))
+        grey = rs.preview_material(stage, "Grey", (0.5, 0.5, 0.5))
+        rs.mesh(stage, "/World/Roof", [(-20, -20, 1), (20, -20, 1), (20, 20, 1), (-20, 20, 1)], [[0, 1, 2, 3]],
+                material=grey)
+        rs.ortho_camera(stage, "/World/Cam", (0.0, 0.0, 1.0), (0.5, 0.5, 0.3), 0.6, 0.6, distance=0.5)
+        rs.distant_light(stage, "/World/Sun", light, 2.0)
+        stage.Save()
+        image = render(scene, resolution=(24, 24), spp=2, bounces=0)
+        assert image[..., 3].min() == 1.0
+        assert image[..., :3].max() == 0.0, light
+
+
+def test_triangles_of_opposite_winding_map_the_tile_alike(bakes, tmp_path):
+    """A quad split into two triangles that run their shared edge the same way (windings that
+    disagree) renders as the consistently wound quad does."""
+    images = []
+    for name, faces in (("same", [[0, 1, 2], [0, 2, 3]]), ("mixed", [[0, 1, 2], [0, 3, 2]])):
+        stage = rs.new_stage(tmp_path / f"{name}.usda")
+        pts = [(0, 0, 0), (1, 0, 0), (1, 1, 0), (0, 1, 0)]
+        rs.mesh(stage, "/World/Quad", pts, faces, normals=[(0, 0, 1)] * 4, st=[p[:2] for p in pts],
+                material=rs.btf_material(stage, bakes["block"]))
+        rs.ortho_camera(stage, "/World/Cam", (0.2, 0.3, 1.0), (0.5, 0.5, 0.0), 0.6, 0.6)
+        rs.distant_light(stage, "/World/Sun", (0.4, -0.2, 0.8), 2.0)
+        stage.Save()
+        images.append(render(tmp_path / f"{name}.usda", resolution=(32, 32), spp=1, bounces=0, jitter=False))
+    np.testing.assert_allclose(images[1], images[0], atol=1e-5)
+
+
 def test_constant_dome_on_a_white_lambertian_btf_gives_the_furnace_value(bakes, tmp_path):
     scene = _quad_scene(tmp_path / "dome.usda", bakes["plane"], 1.0, (0.0, 0.3, 1.0), None, dome=0.5)
     image = render(scene, resolution=(24, 24), spp=16, bounces=0)
@@ -375,8 +418,10 @@ def test_python_api_refuses_bad_options(bakes, tmp_path):
     scene = _quad_scene(tmp_path / "q.usda", bakes["block"], 1.0, (0, 0, 1.0), (0, 0, 1.0))
     with pytest.raises(UsageError):
         render(scene, spp=0)
-    with pytest.raises(UsageError):
-        render(scene, method="raytrace")
+    for bad in ({"method": "raytrace"}, {"spp": "x"}, {"spp": 1.5}, {"resolution": 16}, {"resolution": (8, 0)},
+                {"seed": -1}, {"bounces": True}):
+        with pytest.raises(UsageError):
+            render(scene, **bad)
     plane = _quad_scene(tmp_path / "p.usda", bakes["plane"], 1.0, (0, 0, 1.0), (0, 0, 1.0))
     with pytest.raises(InputError):
         render(plane, resolution=(4, 4), spp=1, raw=True)  # the bake kept no raw BTF

@@ -30,7 +30,7 @@ def render_result(stage_or_path, *, time: float | None = None, **options):
     from .pipeline import check_options, render_scene
 
     check_options(options.get("resolution"), options.get("spp", 16), options.get("bounces", 1),
-                  options.get("method", "btf"))
+                  options.get("method", "btf"), options.get("seed", 0))
     scene = read_render_scene(stage_or_path, time)
     return render_scene(scene, **options)
 

@@ -30,7 +30,7 @@ from .tracer import BTF, SOLID, SceneTracer
 # Camera rays traced at once: bounds the per-batch arrays to some hundreds of MB.
 BATCH_RAYS = 1 << 16
 # Random streams of a hit's rays (usdbtf.render.lookup.substream of the bounce's seeds).
-LIGHT_TAG, SHADOW_TAG, BOUNCE_TAG = 1, 2, 3
+LIGHT_TAG, SHADOW_TAG, BOUNCE_TAG, EXIT_TAG = 1, 2, 3, 4
 
 
 @dataclass
@@ -54,6 +54,7 @@ class RenderStats:
     seconds: dict = field(default_factory=dict)
     camera_rays: int = 0
     btf_evaluations: int = 0
+    lost_rays: int = 0  # marches that found no way out of a slab (counted as misses / unlit)
 
 
 class Integrator:
@@ -163,8 +164,8 @@ class Integrator:
         return out
 
     def _leave_shell(self, mode, pos, wi, hits, seeds):
-        """March from BTF hits toward wi out of their own slab and shell: (t_end, status, w, slab, face)."""
-        t_end, _, _, _, status, slab, face, w = self.tracer.march(
+        """March from BTF hits toward wi out of their own slab and shell: (t_end, status, w)."""
+        t_end, _, _, _, status, _, _, w = self.tracer.march(
             mode, pos, wi, hits.slab, np.full(len(pos), -1), np.zeros(len(pos)), hits.tex,
             np.full(len(pos), np.inf), seeds)
         return t_end, status, w
@@ -176,14 +177,23 @@ class Integrator:
         if len(self.lights):
             wi, value, dist = self.lights.sample(pos, rng.random((n, 3)), frame[2])
             t_end, status, w_tile = self._leave_shell(self.light_mode, pos, wi, hits, substream(seeds, LIGHT_TAG))
-            outside = np.isin(status, (mk.LEFT_TOP, mk.LEFT_SIDE)) & (value.max(axis=1) > 0)
-            vis = (status == mk.DECIDED) | outside
+            self.stats.lost_rays += int((status == mk.LOST).sum())
+            lit = (w_tile[:, 2] > 0) & (value.max(axis=1) > 0)
+            # A light direction decided inside the shell (the paper's rule) still needs the rest
+            # of the scene: the way out of the shell, without the VMF, and on from there.
+            decided = np.nonzero(lit & (status == mk.DECIDED))[0]
+            if len(decided):
+                t_out, out_status, _ = self._leave_shell(mk.EXIT, pos[decided], wi[decided], _take(hits, decided),
+                                                         substream(seeds[decided], EXIT_TAG))
+                t_end[decided], status[decided] = t_out, out_status
+            outside = lit & np.isin(status, (mk.LEFT_TOP, mk.LEFT_SIDE))
+            vis = np.zeros(n, bool)
             k = np.nonzero(outside)[0]
             if len(k):
                 start = pos[k] + wi[k] * (t_end[k] + self.tracer.eps)[:, None]
                 vis[k] = self.tracer.visible(start, wi[k], dist[k] * (1 - 1e-7) - t_end[k] - self.tracer.eps,
                                              substream(seeds[k], SHADOW_TAG))
-            k = np.nonzero(vis & (w_tile[:, 2] > 0))[0]
+            k = np.nonzero(vis)[0]
             if len(k):
                 f = self._btf_values(hits.slab[k], hits.fu[k], hits.fv[k], hits.wo[k], w_tile[k], rng)
                 direct[k] = f / np.pi * value[k]
@@ -197,6 +207,7 @@ class Integrator:
         wi = local[:, :1] * frame[0] + local[:, 1:2] * frame[1] + local[:, 2:3] * frame[2]
         wi /= np.maximum(np.linalg.norm(wi, axis=1, keepdims=True), 1e-300)
         t_end, status, _ = self._leave_shell(mk.EXIT, pos, wi, hits, substream(seeds, BOUNCE_TAG))
+        self.stats.lost_rays += int((status == mk.LOST).sum())
         ok = np.isin(status, (mk.LEFT_TOP, mk.LEFT_SIDE)) & (local[:, 2] > 1e-9)
         k = np.nonzero(ok)[0]
         w = self._btf_values(hits.slab[k], hits.fu[k], hits.fv[k], hits.wo[k], local[k], rng) / local[k, 2:3]

@@ -18,11 +18,12 @@ Modes:
 - OCCLUDE: shadow rays through a shell they did not start in: any segment, either way, occludes
   where its line meets the meso-geometry.
 - LIGHT: a shadow ray leaving a BTF hit. The slab of the hit is skipped (the BTF holds its own
-  shadows); the direction there is the default light direction. A later slab whose VMF finds the
-  meso-geometry on the ray, or in which the ray heads down into the surface, decides the light
-  direction instead (the paper's rule), and the march stops there.
-- EXIT: a ray leaving a BTF hit that only needs its way out (indirect rays, or the light
-  direction taken at the hit slab only: Figure 11 right).
+  shadows); the direction there is the default light direction. A later slab whose segment's line
+  meets the meso-geometry (as in OCCLUDE) between the reference plane and the segment's entry, or
+  in which the ray heads down into the surface, decides the light direction instead (the paper's
+  rule), and the march stops there (DECIDED).
+- EXIT: a ray leaving a BTF hit that only needs its way out: indirect rays, and the light
+  direction taken at the hit slab only (Figure 11, right), which it reports like LIGHT.
 """
 
 from __future__ import annotations
@@ -43,8 +44,8 @@ MAX_SLABS = 4096
 INSIDE_EPS = 1e-9
 # A texture-space segment shorter than this (metres) gives no direction.
 MIN_SEGMENT = 1e-12
-# LIGHT mode: an occluder closer than this fraction of the tile depth to the ray's start along its
-# line is the hit's own surface, not a shadow.
+# LIGHT mode: an occluder within this fraction of the tile depth of a slab's entry point, along the
+# segment's line, is taken for the surface the ray just left, not for a shadow.
 LIGHT_BIAS = 0.02
 # A hit is kept this fraction of its segment away from the slab's faces.
 HIT_INSET = 1e-4
@@ -168,7 +169,7 @@ def _coverage(table_vmf, off, width, height, n_theta, n_phi, dirs, sx, sy, t0x, 
 
 @njit(cache=True)
 def _march_one(mode, o, d, p, entry_face, t_cur, T1, t_max, seed,
-               bottom, top, tex, adj, adj_edge, diag, btf,
+               bottom, top, tex, adj, adj_edge, adj_same, diag, btf,
                vmf, vmf_offset, size, depth, resolution, grid, directions, dir_offset, dir_count,
                res_f, res_i, res_w):
     """March one ray; results in res_f (t_end, frac_u, frac_v, Tx, Ty, Tz), res_i (status, slab,
@@ -246,11 +247,16 @@ def _march_one(mode, o, d, p, entry_face, t_cur, T1, t_max, seed,
             height = resolution[m, 1]
             dirs = directions[dir_offset[m]:dir_offset[m] + dir_count[m]]
             xi = hash_uniform(seed, step)
-            if mode == LIGHT and not have_wi:
+            if (mode == LIGHT or mode == EXIT) and not have_wi:
                 # The hit's own slab (or, from a hit on a face, the first with a segment): the
                 # default light direction.
                 res_w[0], res_w[1], res_w[2] = ux, uy, uz
                 have_wi = True
+                if mode == LIGHT and uz <= 0.0:  # the light is below the surface here: no light
+                    res_i[0] = DECIDED
+                    res_i[1] = p
+                    res_f[0] = t_exit
+                    return
             elif mode == LIGHT and uz <= 0.0:
                 res_w[0], res_w[1], res_w[2] = ux, uy, uz  # heads into the surface: no light
                 res_i[0] = DECIDED
@@ -322,9 +328,14 @@ def _march_one(mode, o, d, p, entry_face, t_cur, T1, t_max, seed,
             res_i[0] = LEFT_SIDE
             return
         e2 = adj_edge[p, e]
-        # The exit point in q's texture mapping: q's corners e2, e2 + 1 are p's e + 1, e.
-        remap[e] = (e2 + 1) % 3
-        remap[(e + 1) % 3] = e2
+        # The exit point in q's texture mapping: q's corners e2, e2 + 1 are p's e + 1, e (or e,
+        # e + 1 where the two triangles' windings disagree).
+        if adj_same[p, e]:
+            remap[e] = e2
+            remap[(e + 1) % 3] = (e2 + 1) % 3
+        else:
+            remap[e] = (e2 + 1) % 3
+            remap[(e + 1) % 3] = e2
         remap[(e + 2) % 3] = (e2 + 2) % 3
         m_q = btf[q]
         _tex_point(tex, depth[m_q], q, corners, best_b1, best_b2, remap, T1)
@@ -332,13 +343,11 @@ def _march_one(mode, o, d, p, entry_face, t_cur, T1, t_max, seed,
         p = q
         t_cur = t_exit
     res_i[0] = LOST
-    if mode == LIGHT and not have_wi:
-        res_w[0], res_w[1], res_w[2] = 0.0, 0.0, -1.0
 
 
 @njit(parallel=True, cache=True)
 def march(mode, origins, dirs, slab, entry_face, t_start, t_tex, t_max, seeds,
-          bottom, top, tex, adj, adj_edge, diag, btf,
+          bottom, top, tex, adj, adj_edge, adj_same, diag, btf,
           vmf, vmf_offset, size, depth, resolution, grid, directions, dir_offset, dir_count,
           out_f, out_i, out_w):
     """March N rays in parallel (see the module docstring for the modes).
@@ -368,7 +377,7 @@ def march(mode, origins, dirs, slab, entry_face, t_start, t_tex, t_max, seeds,
         else:
             T1[0], T1[1], T1[2] = t_tex[r, 0], t_tex[r, 1], t_tex[r, 2]
         _march_one(mode, o, d, p, entry_face[r], t0, T1, t_max[r], seeds[r],
-                   bottom, top, tex, adj, adj_edge, diag, btf,
+                   bottom, top, tex, adj, adj_edge, adj_same, diag, btf,
                    vmf, vmf_offset, size, depth, resolution, grid, directions, dir_offset, dir_count,
                    out_f[r], out_i[r], out_w[r])
 

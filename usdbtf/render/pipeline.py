@@ -29,14 +29,22 @@ class RenderResult:
     notes: list[str] = field(default_factory=list)
 
 
-def check_options(resolution, spp: int, bounces: int, method: str) -> None:
+def _integer(value, name: str, minimum: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
+        raise UsageError(f"{name} must be an integer of at least {minimum}, got {value!r}")
+    return int(value)
+
+
+def check_options(resolution, spp, bounces, method, seed=0) -> None:
+    """UsageError unless the render options are what render() documents."""
     if resolution is not None:
-        if len(resolution) != 2 or min(int(x) for x in resolution) < 1:
-            raise UsageError(f"resolution must be two positive integers, got {resolution}")
-    if int(spp) < 1:
-        raise UsageError(f"spp must be at least 1, got {spp}")
-    if int(bounces) < 0:
-        raise UsageError(f"bounces must be at least 0, got {bounces}")
+        if not isinstance(resolution, (tuple, list)) or len(resolution) != 2:
+            raise UsageError(f"resolution must be (width, height), got {resolution!r}")
+        for x in resolution:
+            _integer(x, "resolution", 1)
+    _integer(spp, "spp", 1)
+    _integer(bounces, "bounces", 0)
+    _integer(seed, "seed", 0)
     if method not in METHODS:
         raise UsageError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
 
@@ -47,7 +55,7 @@ def render_scene(scene: RenderScene, *, camera: str | None = None, resolution: t
     """Render a scene read by usdbtf.usd.render_scene.read_render_scene (see usdbtf.render.render)."""
     from ..usd.render_scene import find_camera
 
-    check_options(resolution, spp, bounces, method)
+    check_options(resolution, spp, bounces, method, seed)
     timings = {}
     notes = []
     t = time.perf_counter()
@@ -61,6 +69,9 @@ def render_scene(scene: RenderScene, *, camera: str | None = None, resolution: t
     if len(scene.lights) == 0:
         notes.append(f"{scene.source} has no lights the renderer supports (UsdLux DistantLight, SphereLight, "
                      "DomeLight): its surfaces render black")
+    cut_out = sorted({m.name for m in _used_previews(scene) if m.has_cutout})
+    if cut_out:
+        notes.append(f"opacityThreshold cut-outs render opaque in this renderer ({', '.join(cut_out[:3])})")
     use_btf = method == "btf"
     btf_ids = scene.btf_materials if use_btf else []
     btfs = {m: BTF(Path(scene.source), scene.materials[m].btf) for m in btf_ids}
@@ -88,10 +99,20 @@ def render_scene(scene: RenderScene, *, camera: str | None = None, resolution: t
              "samples_per_second": samples / max(timings["trace"], 1e-9),
              "rays_per_second": (tracer.rays + tracer.marches) / max(timings["trace"], 1e-9),
              "btf_evaluations_per_second": integrator.stats.btf_evaluations / max(timings["trace"], 1e-9),
+             "lost_rays": tracer.lost + integrator.stats.lost_rays,
              "slabs": len(shell), "solid_triangles": len(solids.corners),
              "btf_bytes": int(sum(s.nbytes for s in samplers)),
              "peak_memory_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0}
+    if stats["lost_rays"]:
+        notes.append(f"{stats['lost_rays']} of {stats['rays']} rays found no way through the shell and were counted "
+                     "as misses (a sign of a folded or self-intersecting shell)")
     return RenderResult(image=image, camera=cam.name, stats=stats, notes=notes)
+
+
+def _used_previews(scene: RenderScene) -> list:
+    """The UsdPreviewSurface materials the scene's meshes use."""
+    used = np.unique(np.concatenate([m.material for m in scene.meshes]))
+    return [scene.materials[int(k)].preview for k in used]
 
 
 def _solids(scene: RenderScene, btf_ids: set[int]) -> Solids:

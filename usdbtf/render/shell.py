@@ -22,8 +22,8 @@ from .scene import RenderScene, SurfaceMaterial
 # Face codes of a slab: 0 the base triangle, 1 the top, 2 + 2 e + j the j-th triangle of the side
 # face over edge e (corners e, e + 1).
 BOTTOM, TOP = 0, 1
-# Welding: corners closer than this fraction of the mesh's extent are one vertex.
-WELD_FRACTION = 1e-9
+# Welding: corners in one cell of a grid this fine (relative to the mesh's extent) are one vertex.
+WELD_FRACTION = 1e-6
 # A flat tile (depth 0) still gets a slab this thick (relative to its footprint), so that rays can
 # enter and leave it; the VMF distances of a flat tile are 0, met at once.
 MIN_DEPTH_FRACTION = 1e-3
@@ -59,7 +59,8 @@ class Shell:
 
     bottom, top : (P, 3, 3) float64 world corners; tex : (P, 3, 2) float64 tile x, y (metres) of the
     corners; adj : (P, 3) int64 slab across edge e (-1 on a border), adj_edge : (P, 3) its edge
-    index there; diag : (P, 3) bool side-face diagonal (True: from corner e's base to corner
+    index there, adj_same : (P, 3) bool whether it runs that edge the same way (windings that
+    disagree); diag : (P, 3) bool side-face diagonal (True: from corner e's base to corner
     e + 1's top); btf : (P,) int64 index into `table` and `materials`; material : (P,) int64 scene
     material; normals, tangents, bitangents : (P, 3, 3) float64 per-corner frame (unit normals,
     st derivatives) for directions sampled at a hit.
@@ -72,6 +73,7 @@ class Shell:
     tex: np.ndarray
     adj: np.ndarray
     adj_edge: np.ndarray
+    adj_same: np.ndarray
     diag: np.ndarray
     btf: np.ndarray
     material: np.ndarray
@@ -93,7 +95,7 @@ def weld(corners: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     (to WELD_FRACTION of the extent) merged into one vertex."""
     flat = corners.reshape(-1, 3)
     extent = float(np.ptp(flat, axis=0).max()) or 1.0
-    key = np.round((flat - flat.min(axis=0)) / (WELD_FRACTION * extent * 1e3)).astype(np.int64)
+    key = np.round((flat - flat.min(axis=0)) / (WELD_FRACTION * extent)).astype(np.int64)
     _, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
     return flat[first], inverse.reshape(-1, 3).astype(np.int64)
 
@@ -115,9 +117,10 @@ def vertex_normals(points: np.ndarray, tri: np.ndarray, corner_normals: np.ndarr
     return acc / np.maximum(np.linalg.norm(acc, axis=1, keepdims=True), 1e-300)
 
 
-def adjacency(tri: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(T, 3) neighbour across edge e = (corner e, corner e + 1) and its edge index there; -1 where
-    the edge is a border or is shared by more than two triangles (non-manifold)."""
+def adjacency(tri: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(T, 3) neighbour across edge e = (corner e, corner e + 1), its edge index there (-1 where
+    the edge is a border or is shared by more than two triangles: non-manifold), and whether the
+    neighbour runs the edge the same way (the two windings disagree)."""
     t = len(tri)
     a = tri
     b = np.roll(tri, -1, axis=1)
@@ -139,7 +142,11 @@ def adjacency(tri: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     adj_edge[owner[k], edge[k]] = edge[k + 1]
     adj[owner[k + 1], edge[k + 1]] = owner[k]
     adj_edge[owner[k + 1], edge[k + 1]] = edge[k]
-    return adj, adj_edge
+    start = tri[owner, edge]  # the corner each (owner, edge) runs from
+    same = np.zeros((t, 3), bool)
+    same[owner[k], edge[k]] = start[k] == start[k + 1]
+    same[owner[k + 1], edge[k + 1]] = same[owner[k], edge[k]]
+    return adj, adj_edge, same
 
 
 def corner_tangents(corners: np.ndarray, st: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -215,11 +222,7 @@ def build_shell(scene: RenderScene, vmfs: dict[int, np.ndarray]) -> Shell:
                                 float(table.depth[slot[int(m)]]), slot[int(m)], int(m), mesh.name, warnings))
     scene.warnings.extend(warnings)
     if not parts:
-        empty3 = np.zeros((0, 3, 3))
-        return Shell(empty3, empty3, np.zeros((0, 3, 2)), np.zeros((0, 3), np.int64), np.zeros((0, 3), np.int64),
-                     np.zeros((0, 3), bool), np.zeros(0, np.int64), np.zeros(0, np.int64), empty3, empty3, empty3,
-                     np.zeros((0, 3, 3), np.float32), np.zeros(0, np.int64), np.zeros(0, np.int64), table,
-                     [scene.materials[m] for m in btf_ids])
+        parts = [_no_slabs()]
     # Slab indices of later parts shift by the slabs before them.
     start = np.cumsum([0] + [len(p["bottom"]) for p in parts])[:-1]
     for s, p in zip(start, parts):
@@ -243,7 +246,7 @@ def _slabs(corners, normals, st, material: SurfaceMaterial, depth: float, btf_sl
     bottom = points[tri]
     top = bottom + thickness * vn[tri]
     tex = np.stack([st[..., 0] / sx, st[..., 1] / sy], axis=-1)  # tile metres
-    adj, adj_edge = adjacency(tri)
+    adj, adj_edge, adj_same = adjacency(tri)
     diag = tri < np.roll(tri, -1, axis=1)
     dpds, dpdt = corner_tangents(corners, st)
     n_slabs = len(tri)
@@ -260,12 +263,25 @@ def _slabs(corners, normals, st, material: SurfaceMaterial, depth: float, btf_sl
             faces.append(np.take_along_axis(six, local[:, :, None], axis=1))
             slab_ids.append(border)
             codes.append(np.full(len(border), 2 + 2 * e + j))
-    return {"bottom": bottom, "top": top, "tex": tex, "adj": adj, "adj_edge": adj_edge, "diag": diag,
+    return {"bottom": bottom, "top": top, "tex": tex, "adj": adj, "adj_edge": adj_edge, "adj_same": adj_same,
+            "diag": diag,
             "btf": np.full(n_slabs, btf_slot, np.int64), "material": np.full(n_slabs, scene_material, np.int64),
             "normals": vn[tri], "tangents": smooth_tangents(tri, st, dpds),
             "bitangents": smooth_tangents(tri, st, dpdt),
             "faces": np.concatenate(faces).astype(np.float32), "face_slab": np.concatenate(slab_ids),
             "face_code": np.concatenate(codes)}
+
+
+def _no_slabs() -> dict:
+    """_slabs' arrays for no triangles at all (a scene without BTF-mapped meshes)."""
+    def empty(*shape, dtype=np.float64):
+        return np.zeros((0,) + shape, dtype)
+
+    return {"bottom": empty(3, 3), "top": empty(3, 3), "tex": empty(3, 2), "adj": empty(3, dtype=np.int64),
+            "adj_edge": empty(3, dtype=np.int64), "adj_same": empty(3, dtype=bool), "diag": empty(3, dtype=bool),
+            "btf": empty(dtype=np.int64), "material": empty(dtype=np.int64), "normals": empty(3, 3),
+            "tangents": empty(3, 3), "bitangents": empty(3, 3), "faces": empty(3, 3, dtype=np.float32),
+            "face_slab": empty(dtype=np.int64), "face_code": empty(dtype=np.int64)}
 
 
 def side_triangle(diag: np.ndarray, a: int, b: int, j: int) -> np.ndarray:

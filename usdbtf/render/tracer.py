@@ -74,6 +74,9 @@ class SceneTracer:
         self._shell = _embree_scene(shell.faces.astype(np.float64), self.centre)
         self.rays = 0  # embree rays and march starts, for the statistics
         self._marches = 0
+        # Marches that found no way out of a slab, and rays past MAX_ROUNDS: both end as "nothing
+        # hit" (a miss, or an unoccluded shadow ray), and are counted so the statistics show them.
+        self.lost = 0
 
     # -- embree -----------------------------------------------------------------------------
 
@@ -114,7 +117,7 @@ class SceneTracer:
                      np.ascontiguousarray(slab, np.int64), np.ascontiguousarray(face, np.int64),
                      np.ascontiguousarray(t_start, np.float64), np.ascontiguousarray(tex, np.float64),
                      np.ascontiguousarray(t_max, np.float64), np.ascontiguousarray(seeds, np.uint64),
-                     s.bottom, s.top, s.tex, s.adj, s.adj_edge, s.diag, s.btf,
+                     s.bottom, s.top, s.tex, s.adj, s.adj_edge, s.adj_same, s.diag, s.btf,
                      t.vmf, t.vmf_offset, t.size, t.depth, t.resolution, t.grid, t.directions, t.dir_offset,
                      t.dir_count, out_f, out_i, out_w)
         return (out_f[:, 0], out_f[:, 1], out_f[:, 2], out_f[:, 3:6], out_i[:, 0], out_i[:, 1], out_i[:, 2],
@@ -192,12 +195,14 @@ class SceneTracer:
                 out = np.isin(status, (mk.LEFT_TOP, mk.LEFT_BOTTOM, mk.LEFT_SIDE))
                 go_on[marching[out]] = True
                 step[marching[out]] = t_end[out]
+                self.lost += int((status == mk.LOST).sum())
             sel = active[go_on]
             advance = step[go_on] + self.eps
             o[sel] += d[sel] * advance[:, None]
             travelled[sel] += advance
             remaining[sel] -= advance
             active = sel[remaining[sel] > 0]
+        self.lost += len(active)
         return hits
 
     def visible(self, origins: np.ndarray, directions: np.ndarray, t_max: np.ndarray, seeds: np.ndarray) -> np.ndarray:
@@ -229,11 +234,13 @@ class SceneTracer:
                 vis[active[marching[status == mk.HIT]]] = False
                 go_on[marching] = np.isin(status, (mk.LEFT_TOP, mk.LEFT_BOTTOM, mk.LEFT_SIDE))
                 step[marching] = t_end
+                self.lost += int((status == mk.LOST).sum())
             sel = active[go_on]
             advance = step[go_on] + self.eps
             o[sel] += d[sel] * advance[:, None]
             remaining[sel] -= advance
             active = sel[remaining[sel] > 0]
+        self.lost += len(active)
         return vis
 
     @property
