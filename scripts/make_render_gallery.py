@@ -3,8 +3,8 @@ authored settings and render it with usdbtf render.
 
     python scripts/make_render_gallery.py [--bakes out/scenes] [--resolution 480x270] [--spp 64]
 
-Bakes go to --bakes (reused when they are up to date: the scene form's cache), pictures to
-docs/gallery/render_NAME.png. Prints one line per scene with the bake and render times.
+Bakes and the renders' EXR go to --bakes (bakes are reused when they are up to date: the scene
+form's cache), opaque sRGB pictures to docs/gallery/render_NAME.png. Prints one line per scene with the bake and render times.
 """
 
 from __future__ import annotations
@@ -15,6 +15,8 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+
+from usdbtf.images import read_pixels, write_png
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENES = ROOT / "sample_stages" / "scenes"
@@ -43,8 +45,11 @@ def main() -> int:
         t = time.perf_counter()
         usdbtf("bake", scene, "-o", layer, "--json", "--quiet")
         baked = time.perf_counter() - t
-        stats = usdbtf("render", layer, "-o", args.out / f"render_{scene.stem}.png", "--resolution", args.resolution,
-                       "--spp", args.spp, "--json", "--quiet")
+        exr = args.bakes / f"{scene.stem}.exr"
+        stats = usdbtf("render", layer, "-o", exr, "--resolution", args.resolution, "--spp", args.spp, "--json",
+                       "--quiet")
+        # Opaque pictures for the README: the dome as rendered behind the silhouettes.
+        write_png(str(args.out / f"render_{scene.stem}.png"), read_pixels(exr)[0][..., :3])
         print(f"{scene.stem}: bake {baked:.0f} s, render {stats['seconds']['trace']:.0f} s")
     return 0
 

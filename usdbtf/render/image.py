@@ -41,6 +41,9 @@ def write_image(path, rgba: np.ndarray) -> None:
         pixels = np.concatenate([linear_to_srgb(rgba[..., :3]), np.clip(rgba[..., 3:], 0, 1)], axis=-1)
         pixels = (pixels * 255 + 0.5).astype(np.uint8)
         spec = oiio.ImageSpec(rgba.shape[1], rgba.shape[0], 4, oiio.UINT8)
+        # The colour is written as rendered: OpenImageIO would otherwise divide it by alpha (PNG
+        # stores straight alpha), which blackens the dome where camera rays miss (A = 0).
+        spec.attribute("oiio:UnassociatedAlpha", 1)
     else:
         pixels = rgba
         spec = oiio.ImageSpec(rgba.shape[1], rgba.shape[0], 4, oiio.FLOAT)
