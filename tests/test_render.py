@@ -203,6 +203,28 @@ def test_up_axis_and_units_do_not_change_the_image(bakes, tmp_path):
     np.testing.assert_allclose(b, a, rtol=1e-3, atol=1e-4)
 
 
+def test_decoded_factor_tables_and_the_coefficients_give_the_same_btf(bakes):
+    """The sampler's two paths (factors decoded at every direction, or computed at each lookup)
+    agree with each other and with BTF.eval, blended and picked."""
+    from usdbtf.render.btf_eval import BtfSampler
+
+    btf = usdbtf.open_btf(bakes["spheres"])
+    tables, factors = BtfSampler(btf), BtfSampler(btf, table_budget=0)
+    assert tables.view_table is not None and factors.view_table is None
+    rng = np.random.default_rng(1)
+    n = 500
+    fu, fv = rng.random(n), rng.random(n)
+    wo, wi = (np.abs(rng.normal(size=(n, 3))) for _ in range(2))  # upper hemisphere
+    wo /= np.linalg.norm(wo, axis=1, keepdims=True)
+    wi /= np.linalg.norm(wi, axis=1, keepdims=True)
+    xi = rng.random((n, 3))
+    expected = btf.eval(fu, fv, wo, wi)
+    scale = np.abs(expected).max()
+    np.testing.assert_allclose(tables(fu, fv, wo, wi), expected, atol=1e-5 * scale)
+    np.testing.assert_allclose(factors(fu, fv, wo, wi), expected, atol=1e-5 * scale)
+    np.testing.assert_allclose(tables(fu, fv, wo, wi, xi), factors(fu, fv, wo, wi, xi), atol=1e-5 * scale)
+
+
 # -- silhouettes and holes -------------------------------------------------------------------
 
 def _outline_radius(alpha: np.ndarray, pixel: float, threshold: float) -> float:

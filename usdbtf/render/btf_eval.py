@@ -3,10 +3,12 @@ section 4), in one numba kernel: per texel slot j, F_j(o) = max(0, view coeffici
 and G_j(c, i) = max(0, light coefficients . light basis), interpolated between directions after
 the clamp, summed over slots and blended between the 4 texel neighbours.
 
-The coefficient maps are decoded from their textures once per render (BtfSampler). Blending all
-neighbours costs 4 texels x (the texel's rank) x (4 view + 12 light dot products) per value; the
-renderer picks one neighbour of each at random instead (16 times fewer), which averages to the
-same image over a pixel's samples.
+The coefficient maps are decoded from their textures once per render (BtfSampler), and, when they
+fit TABLE_BUDGET_BYTES, so are the factors themselves at every direction (eval_tables): a lookup
+then reads the factors instead of forming their dot products (measured 14x faster on the Figure 13
+bake, docs/RENDERING.md). Blending all neighbours costs 4 texels x 4 view x 4 light directions;
+the renderer picks one neighbour of each at random instead, which averages to the same image over
+a pixel's samples.
 """
 
 from __future__ import annotations
@@ -113,13 +115,76 @@ def eval_compressed(fu, fv, wo, wi, xi, view_coeffs, view_basis, light_coeffs, l
         out[n, 2] = b
 
 
+@njit(parallel=True, cache=True)
+def eval_tables(fu, fv, wo, wi, xi, view_table, light_table, rank, n_theta, n_phi, dirs, out):
+    """eval_compressed over decoded factors: view_table (H, W, D, K) = F_j(o) and light_table
+    (H, W, D, K, 3) = G_j(c, i), both already clamped at zero (the same values, fewer operations:
+    4 + 12 loads per slot instead of 4 P_j + 12 Q_j multiply-adds)."""
+    height, width = rank.shape
+    for n in prange(fu.shape[0]):
+        out[n, 0] = 0.0
+        out[n, 1] = 0.0
+        out[n, 2] = 0.0
+        if wo[n, 2] <= 0.0 or wi[n, 2] <= 0.0:
+            continue
+        iu = np.empty(4, np.int64)
+        iv = np.empty(4, np.int64)
+        wt = np.empty(4)
+        oi = np.empty(4, np.int64)
+        ow = np.empty(4)
+        ii = np.empty(4, np.int64)
+        iw = np.empty(4)
+        texel_weights(fu[n], fv[n], width, height, iu, iv, wt)
+        direction_weights(wo[n, 0], wo[n, 1], wo[n, 2], n_theta, n_phi, dirs, oi, ow)
+        direction_weights(wi[n, 0], wi[n, 1], wi[n, 2], n_theta, n_phi, dirs, ii, iw)
+        if xi.shape[0]:
+            _pick(wt, xi[n, 0])
+            _pick(ow, xi[n, 1])
+            _pick(iw, xi[n, 2])
+        r = 0.0
+        g = 0.0
+        b = 0.0
+        for k in range(4):
+            if wt[k] == 0.0:
+                continue
+            y = iv[k]
+            x = iu[k]
+            for j in range(rank[y, x]):
+                f = 0.0
+                for a in range(4):
+                    if ow[a] != 0.0:
+                        f += ow[a] * view_table[y, x, oi[a], j]
+                if f == 0.0:
+                    continue
+                g0 = 0.0
+                g1 = 0.0
+                g2 = 0.0
+                for a in range(4):
+                    if iw[a] != 0.0:
+                        g0 += iw[a] * light_table[y, x, ii[a], j, 0]
+                        g1 += iw[a] * light_table[y, x, ii[a], j, 1]
+                        g2 += iw[a] * light_table[y, x, ii[a], j, 2]
+                scale = wt[k] * f
+                r += scale * g0
+                g += scale * g1
+                b += scale * g2
+        out[n, 0] = r
+        out[n, 1] = g
+        out[n, 2] = b
+
+
+# Decoded factor tables (F and G at every direction, per texel and slot) are built when they take
+# at most this many bytes; above it, values are computed from the coefficients at each lookup.
+TABLE_BUDGET_BYTES = 1 << 30
+
+
 class BtfSampler:
     """One BTF, decoded once, evaluated at batches of points (the renderer's BTF lookups).
 
     raw=True evaluates the uncompressed BTF kept by `--keep-raw` instead (slower: a gather from
     the raw store's blocks per batch)."""
 
-    def __init__(self, btf: BTF, raw: bool = False):
+    def __init__(self, btf: BTF, raw: bool = False, table_budget: int = TABLE_BUDGET_BYTES):
         self.btf = btf
         self.raw = raw or btf.compressed is None
         grid = btf.record.direction_grid
@@ -139,12 +204,32 @@ class BtfSampler:
         used = (np.abs(self.view_coeffs).max(axis=3, initial=0) > 0) & (np.abs(self.light_coeffs).max(axis=3, initial=0) > 0)
         k = used.shape[2]
         self.rank = np.where(used.any(axis=2), k - np.argmax(used[:, :, ::-1], axis=2), 0).astype(np.int64)
+        self.view_table = self.light_table = None
+        if self.table_bytes <= table_budget:
+            self._decode_tables()
+
+    @property
+    def table_bytes(self) -> int:
+        """Bytes the decoded tables take: H x W x D x K float32 for views, 3 times that for lights."""
+        h, w, k = self.view_coeffs.shape[:3]
+        return 4 * h * w * k * (len(self.view_basis) + 3 * len(self.light_basis))
+
+    def _decode_tables(self) -> None:
+        """F_j(o) and G_j(c, i) of every texel, slot and direction, clamped, as BLAS products."""
+        h, w, k = self.view_coeffs.shape[:3]
+        self.view_table = np.ascontiguousarray(np.maximum(self.view_coeffs @ self.view_basis.T, 0)
+                                               .transpose(0, 1, 3, 2))  # (H, W, Dv, K)
+        self.light_table = np.empty((h, w, len(self.light_basis), k, 3), np.float32)
+        for c in range(3):
+            self.light_table[..., c] = np.maximum(self.light_coeffs @ self.light_basis[:, :, c].T, 0).transpose(0, 1, 3, 2)
 
     @property
     def nbytes(self) -> int:
+        """Bytes held for the BTF: the coefficient maps, and the decoded tables when built."""
         if self.raw:
             return 0
-        return self.view_coeffs.nbytes + self.light_coeffs.nbytes
+        tables = self.table_bytes if self.view_table is not None else 0
+        return self.view_coeffs.nbytes + self.light_coeffs.nbytes + tables
 
     def __call__(self, fu: np.ndarray, fv: np.ndarray, wo: np.ndarray, wi: np.ndarray,
                  xi: np.ndarray | None = None) -> np.ndarray:
@@ -160,8 +245,12 @@ class BtfSampler:
             if ok.any():
                 out[ok] = self.btf.eval(fu[ok], fv[ok], wo[ok], wi[ok], raw=True)
             return out
-        eval_compressed(np.ascontiguousarray(fu, np.float64), np.ascontiguousarray(fv, np.float64),
-                        np.ascontiguousarray(wo, np.float64), np.ascontiguousarray(wi, np.float64),
-                        np.zeros((0, 3)) if xi is None else np.ascontiguousarray(xi, np.float64), self.view_coeffs, self.view_basis, self.light_coeffs, self.light_basis,
-                        self.view_counts, self.light_counts, self.rank, self.n_theta, self.n_phi, self.dirs, out)
+        args = (np.ascontiguousarray(fu, np.float64), np.ascontiguousarray(fv, np.float64),
+                np.ascontiguousarray(wo, np.float64), np.ascontiguousarray(wi, np.float64),
+                np.zeros((0, 3)) if xi is None else np.ascontiguousarray(xi, np.float64))
+        if self.view_table is not None:
+            eval_tables(*args, self.view_table, self.light_table, self.rank, self.n_theta, self.n_phi, self.dirs, out)
+        else:
+            eval_compressed(*args, self.view_coeffs, self.view_basis, self.light_coeffs, self.light_basis,
+                            self.view_counts, self.light_counts, self.rank, self.n_theta, self.n_phi, self.dirs, out)
         return out
