@@ -447,3 +447,18 @@ def test_python_api_refuses_bad_options(bakes, tmp_path):
     plane = _quad_scene(tmp_path / "p.usda", bakes["plane"], 1.0, (0, 0, 1.0), (0, 0, 1.0))
     with pytest.raises(InputError):
         render(plane, resolution=(4, 4), spp=1, raw=True)  # the bake kept no raw BTF
+
+
+def test_the_renderer_reads_no_baker_internals_and_no_pxr():
+    """usdbtf/render/ imports neither the baker's stages (precompute, shade) nor pxr: it reads what
+    a bake publishes, through usdbtf.usd at the USD boundary."""
+    import ast
+
+    for path in (Path(usdbtf.__file__).parent / "render").glob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = [a.name for a in node.names] if isinstance(node, ast.Import) else []
+            if isinstance(node, ast.ImportFrom):
+                names = [("." * node.level) + (node.module or "")]
+            for name in names:
+                assert not name.startswith("pxr"), (path.name, name)
+                assert "precompute" not in name and ".shade" not in name, (path.name, name)

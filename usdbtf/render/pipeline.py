@@ -53,13 +53,11 @@ def render_scene(scene: RenderScene, *, camera: str | None = None, resolution: t
                  spp: int = 16, seed: int = 0, bounces: int = 1, method: str = "btf", raw: bool = False,
                  light_at_hit: bool = False, jitter: bool = True, progress=None) -> RenderResult:
     """Render a scene read by usdbtf.usd.render_scene.read_render_scene (see usdbtf.render.render)."""
-    from ..usd.render_scene import find_camera
-
     check_options(resolution, spp, bounces, method, seed)
     timings = {}
     notes = []
     t = time.perf_counter()
-    cam = find_camera(scene, camera)
+    cam = scene.find_camera(camera)
     width, height = image_size(cam, None if resolution is None else tuple(int(x) for x in resolution))
     if cam is None:
         lo, hi = scene.bounds()

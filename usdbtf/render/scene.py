@@ -10,6 +10,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..errors import InputError
 from ..materials import Material
 from ..record import BakeRecord
 
@@ -98,3 +99,13 @@ class RenderScene:
     @property
     def btf_materials(self) -> list[int]:
         return [k for k, m in enumerate(self.materials) if m.btf is not None]
+
+    def find_camera(self, path: str | None) -> Camera | None:
+        """The camera at prim `path`, or the scene's first camera (None when it has none)."""
+        if path is None:
+            return self.cameras[0] if self.cameras else None
+        for cam in self.cameras:
+            if cam.name == path:
+                return cam
+        names = ", ".join(c.name for c in self.cameras) or "none"
+        raise InputError(f"{self.source} has no camera {path} (cameras: {names})")

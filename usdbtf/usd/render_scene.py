@@ -11,7 +11,7 @@ from __future__ import annotations
 import logging
 
 import numpy as np
-from pxr import Gf, Sdf, Usd, UsdGeom, UsdShade
+from pxr import Gf, Usd, UsdGeom, UsdShade
 
 from ..errors import InputError
 from ..render.scene import Camera, MeshPart, RenderScene, SurfaceMaterial
@@ -147,17 +147,3 @@ def _camera(cam: UsdGeom.Camera, time) -> Camera:
                   horizontal_aperture=float(gf.horizontalAperture), vertical_aperture=float(gf.verticalAperture),
                   horizontal_offset=float(gf.horizontalApertureOffset),
                   vertical_offset=float(gf.verticalApertureOffset), clipping=(near, far), to_world=to_world)
-
-
-def find_camera(scene: RenderScene, path: str | None) -> Camera | None:
-    """The camera at prim `path`, or the scene's first camera (None when it has none)."""
-    if path is None:
-        return scene.cameras[0] if scene.cameras else None
-    if not Sdf.Path.IsValidPathString(path):
-        raise InputError(f"--camera: {path!r} is not a prim path")
-    for cam in scene.cameras:
-        if cam.name == path:
-            return cam
-    names = ", ".join(c.name for c in scene.cameras) or "none"
-    raise InputError(f"{scene.source} has no camera {path} (cameras: {names})")
-
