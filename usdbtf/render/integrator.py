@@ -58,6 +58,8 @@ class RenderStats:
 
 
 class Integrator:
+    """Path tracing over one scene's tracer, plain surfaces and BTF samplers (module docstring)."""
+
     def __init__(self, tracer: SceneTracer, solids: Solids, shell: Shell, samplers: list[BtfSampler], lights,
                  bounces: int, light_at_hit: bool, stochastic: bool = True):
         self.tracer = tracer
