@@ -36,6 +36,27 @@ def _pick(weights, xi):
         weights[j] = 1.0 if j == k else 0.0
 
 
+@njit(inline="always", cache=True)
+def _neighbours(n, fu, fv, wo, wi, xi, width, height, n_theta, n_phi, dirs):
+    """Point n's texel, view and light neighbours and their weights (one of each picked when xi
+    has rows)."""
+    iu = np.empty(4, np.int64)
+    iv = np.empty(4, np.int64)
+    wt = np.empty(4)
+    oi = np.empty(4, np.int64)
+    ow = np.empty(4)
+    ii = np.empty(4, np.int64)
+    iw = np.empty(4)
+    texel_weights(fu[n], fv[n], width, height, iu, iv, wt)
+    direction_weights(wo[n, 0], wo[n, 1], wo[n, 2], n_theta, n_phi, dirs, oi, ow)
+    direction_weights(wi[n, 0], wi[n, 1], wi[n, 2], n_theta, n_phi, dirs, ii, iw)
+    if xi.shape[0]:
+        _pick(wt, xi[n, 0])
+        _pick(ow, xi[n, 1])
+        _pick(iw, xi[n, 2])
+    return iu, iv, wt, oi, ow, ii, iw
+
+
 @njit(parallel=True, cache=True)
 def eval_compressed(fu, fv, wo, wi, xi, view_coeffs, view_basis, light_coeffs, light_basis, view_counts,
                     light_counts, rank, n_theta, n_phi, dirs, out):
@@ -55,20 +76,7 @@ def eval_compressed(fu, fv, wo, wi, xi, view_coeffs, view_basis, light_coeffs, l
         out[n, 2] = 0.0
         if wo[n, 2] <= 0.0 or wi[n, 2] <= 0.0:
             continue
-        iu = np.empty(4, np.int64)
-        iv = np.empty(4, np.int64)
-        wt = np.empty(4)
-        oi = np.empty(4, np.int64)
-        ow = np.empty(4)
-        ii = np.empty(4, np.int64)
-        iw = np.empty(4)
-        texel_weights(fu[n], fv[n], width, height, iu, iv, wt)
-        direction_weights(wo[n, 0], wo[n, 1], wo[n, 2], n_theta, n_phi, dirs, oi, ow)
-        direction_weights(wi[n, 0], wi[n, 1], wi[n, 2], n_theta, n_phi, dirs, ii, iw)
-        if xi.shape[0]:
-            _pick(wt, xi[n, 0])
-            _pick(ow, xi[n, 1])
-            _pick(iw, xi[n, 2])
+        iu, iv, wt, oi, ow, ii, iw = _neighbours(n, fu, fv, wo, wi, xi, width, height, n_theta, n_phi, dirs)
         r = 0.0
         g = 0.0
         b = 0.0
@@ -127,20 +135,7 @@ def eval_tables(fu, fv, wo, wi, xi, view_table, light_table, rank, n_theta, n_ph
         out[n, 2] = 0.0
         if wo[n, 2] <= 0.0 or wi[n, 2] <= 0.0:
             continue
-        iu = np.empty(4, np.int64)
-        iv = np.empty(4, np.int64)
-        wt = np.empty(4)
-        oi = np.empty(4, np.int64)
-        ow = np.empty(4)
-        ii = np.empty(4, np.int64)
-        iw = np.empty(4)
-        texel_weights(fu[n], fv[n], width, height, iu, iv, wt)
-        direction_weights(wo[n, 0], wo[n, 1], wo[n, 2], n_theta, n_phi, dirs, oi, ow)
-        direction_weights(wi[n, 0], wi[n, 1], wi[n, 2], n_theta, n_phi, dirs, ii, iw)
-        if xi.shape[0]:
-            _pick(wt, xi[n, 0])
-            _pick(ow, xi[n, 1])
-            _pick(iw, xi[n, 2])
+        iu, iv, wt, oi, ow, ii, iw = _neighbours(n, fu, fv, wo, wi, xi, width, height, n_theta, n_phi, dirs)
         r = 0.0
         g = 0.0
         b = 0.0
