@@ -462,3 +462,15 @@ def test_the_renderer_reads_no_baker_internals_and_no_pxr():
             for name in names:
                 assert not name.startswith("pxr"), (path.name, name)
                 assert "precompute" not in name and ".shade" not in name, (path.name, name)
+
+
+def test_a_shell_too_thick_for_its_mesh_is_named_in_a_warning(bakes, tmp_path, caplog):
+    """A tile repeat as large as the object (a common tileSize mistake) says so."""
+    stage = rs.new_stage(tmp_path / "thick.usda")
+    mat = rs.btf_material(stage, bakes["block"], repeat=(2.0, 2.0))  # the block's 0.25 m depth x 2
+    rs.quad(stage, "/World/Quad", 1.0, material=mat)
+    rs.distant_light(stage, "/World/Sun", (0, 0, 1.0), 1.0)
+    stage.Save()
+    with caplog.at_level("WARNING", logger="usdbtf"):
+        render(tmp_path / "thick.usda", resolution=(4, 4), spp=1, bounces=0)
+    assert any("/World/Quad" in r.message and "shell" in r.message for r in caplog.records)

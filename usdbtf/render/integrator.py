@@ -31,6 +31,7 @@ from .tracer import BTF, SOLID, SceneTracer
 BATCH_RAYS = 1 << 16
 # Random streams of a hit's rays (usdbtf.render.lookup.substream of the bounce's seeds).
 LIGHT_TAG, SHADOW_TAG, BOUNCE_TAG, EXIT_TAG = 1, 2, 3, 4
+TILE_NORMAL = np.array([0.0, 0.0, 1.0])
 
 
 @dataclass
@@ -52,7 +53,6 @@ class Solids:
 @dataclass
 class RenderStats:
     seconds: dict = field(default_factory=dict)
-    camera_rays: int = 0
     btf_evaluations: int = 0
     lost_rays: int = 0  # marches that found no way out of a slab (counted as misses / unlit)
 
@@ -139,7 +139,7 @@ class Integrator:
             f = np.zeros((len(tri), 3))
             k = np.nonzero(ok)[0]
             if len(k):
-                f[k] = evaluate_pi_f_cos(ns[k], wo[k], wi[k], _rows(inputs, k))
+                f[k] = evaluate_pi_f_cos(ns[k], wo[k], wi[k], _take(inputs, k))
                 vis = self.tracer.visible(start[k], wi[k], dist[k] * (1 - 1e-7) - self.tracer.offset,
                                           substream(seeds[k], SHADOW_TAG))
                 direct[k] = f[k] / np.pi * value[k] * vis[:, None]
@@ -150,7 +150,7 @@ class Integrator:
         cos_i = np.einsum("ij,ij->i", ns, wi)
         ok = (cos_i > 1e-9) & (np.einsum("ij,ij->i", ng, wi) > 0)
         k = np.nonzero(ok)[0]
-        w = evaluate_pi_f_cos(ns[k], wo[k], wi[k], _rows(inputs, k)) / cos_i[k, None]
+        w = evaluate_pi_f_cos(ns[k], wo[k], wi[k], _take(inputs, k)) / cos_i[k, None]
         return direct, (k, start[k], wi[k], w)
 
     # -- BTF surfaces -----------------------------------------------------------------------
@@ -203,9 +203,7 @@ class Integrator:
             return direct, None
         # Indirect light: a cosine-distributed direction in the tile frame at the hit.
         u = rng.random((n, 2))
-        r = np.sqrt(u[:, 0])
-        phi = 2 * np.pi * u[:, 1]
-        local = np.stack([r * np.cos(phi), r * np.sin(phi), np.sqrt(np.maximum(1 - u[:, 0], 0))], axis=1)
+        local = cosine_directions(np.broadcast_to(TILE_NORMAL, (n, 3)), u[:, 0], u[:, 1])
         wi = local[:, :1] * frame[0] + local[:, 1:2] * frame[1] + local[:, 2:3] * frame[2]
         wi /= np.maximum(np.linalg.norm(wi, axis=1, keepdims=True), 1e-300)
         t_end, status, _ = self._leave_shell(mk.EXIT, pos, wi, hits, substream(seeds, BOUNCE_TAG))
@@ -243,12 +241,9 @@ class Integrator:
         return t, bb, n
 
 
-def _take(hits, sel):
-    return type(hits)(**{k: v[sel] for k, v in hits.__dict__.items()})
-
-
-def _rows(inputs, k):
-    return type(inputs)(**{name: value[k] for name, value in inputs.__dict__.items()})
+def _take(arrays, sel):
+    """A dataclass of per-point arrays (Hits, ShadingInputs) restricted to the points sel."""
+    return type(arrays)(**{name: value[sel] for name, value in arrays.__dict__.items()})
 
 
 def render_pixels(integrator: Integrator, camera: Camera, width: int, height: int, spp: int, seed: int,
@@ -275,7 +270,6 @@ def render_pixels(integrator: Integrator, camera: Camera, width: int, height: in
             acc[ids, :3] += rgb
             acc[ids, 3] += alpha
             done += len(ids)
-            integrator.stats.camera_rays += len(ids)
             if progress is not None:
                 progress("render", done, total)
     integrator.stats.seconds["trace"] = time.perf_counter() - t0

@@ -24,6 +24,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..sampling import cosine_directions, tangent_frames
+
 # Rec.709 luminance weights: the rendering colour space of UsdLux colours (linear Rec.709/sRGB).
 LUMINANCE_WEIGHTS = np.array([0.2126, 0.7152, 0.0722])
 # A distant light whose cos(half angle) rounds to this or above is a delta light: its cone is
@@ -54,22 +56,11 @@ def _unit(v, what: str) -> np.ndarray:
     return v / n
 
 
-def _basis(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Two unit tangents (N, 3) completing the unit normals n (N, 3) to right-handed frames
-    (Duff et al. 2017, branchless and continuous except at n.z = 0 crossing)."""
-    sign = np.where(n[:, 2] >= 0.0, 1.0, -1.0)
-    a = -1.0 / (sign + n[:, 2])
-    b = n[:, 0] * n[:, 1] * a
-    t = np.stack([1.0 + sign * n[:, 0] ** 2 * a, sign * b, -sign * n[:, 0]], axis=-1)
-    s = np.stack([b, sign + n[:, 1] ** 2 * a, -n[:, 1]], axis=-1)
-    return t, s
-
-
 def _around(axis: np.ndarray, cos_t: np.ndarray, sin_t: np.ndarray, phi: np.ndarray) -> np.ndarray:
     """(N, 3) unit directions at polar angle (cos_t, sin_t) and azimuth phi about the unit axes
     (N, 3) or (3,)."""
     axis = np.broadcast_to(axis, (len(cos_t), 3))
-    t, s = _basis(axis)
+    t, s = tangent_frames(axis)
     d = (t * (sin_t * np.cos(phi))[:, None] + s * (sin_t * np.sin(phi))[:, None]
          + axis * cos_t[:, None])
     return d / np.linalg.norm(d, axis=1, keepdims=True)
@@ -82,13 +73,6 @@ def _cone(axis: np.ndarray, one_minus_cos: np.ndarray, u: np.ndarray, v: np.ndar
     cos_t = 1.0 - x
     sin_t = np.sqrt(np.maximum(0.0, x * (2.0 - x)))
     return _around(axis, cos_t, sin_t, TWO_PI * v)
-
-
-def _cosine_hemisphere(normals: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Directions with pdf cos(theta) / pi about the unit normals (N, 3)."""
-    sin_t = np.sqrt(u)
-    cos_t = np.sqrt(np.maximum(0.0, 1.0 - u))
-    return _around(normals, cos_t, sin_t, TWO_PI * v)
 
 
 # -- distant lights --------------------------------------------------------------------------
@@ -376,7 +360,7 @@ class DomeLight:
         n = len(points)
         if self.image is None:
             if normals is not None:  # cosine-weighted: value * cos is exactly pi L
-                wi = _cosine_hemisphere(np.asarray(normals, np.float64), u, v)
+                wi = cosine_directions(np.asarray(normals, np.float64), u, v)
                 cos = np.einsum("ij,ij->i", wi, normals)
                 value = np.where((cos > 0)[:, None], self.radiance * np.pi / np.where(cos > 0, cos, 1.0)[:, None], 0.0)
                 return wi, value, np.where(cos > 0, np.inf, 0.0)

@@ -12,12 +12,15 @@ the global vertex order), which is what makes the marching watertight.
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 
 import numpy as np
 
 from ..errors import InputError
 from .scene import RenderScene, SurfaceMaterial
+
+log = logging.getLogger("usdbtf")
 
 # Face codes of a slab: 0 the base triangle, 1 the top, 2 + 2 e + j the j-th triangle of the side
 # face over edge e (corners e, e + 1).
@@ -209,7 +212,6 @@ def build_shell(scene: RenderScene, vmfs: dict[int, np.ndarray]) -> Shell:
     slot = {m: k for k, m in enumerate(btf_ids)}
     table = _table([scene.materials[m] for m in btf_ids], [vmfs[m] for m in btf_ids])
     parts = []
-    warnings = []
     for mesh in scene.meshes:
         st_all = mesh.st
         for m in np.unique(mesh.material):
@@ -219,8 +221,7 @@ def build_shell(scene: RenderScene, vmfs: dict[int, np.ndarray]) -> Shell:
             if st_all is None:
                 raise InputError(f"{mesh.name}: a BTF-mapped mesh has no st")
             parts.append(_slabs(mesh.corners[sel], mesh.normals[sel], st_all[sel], scene.materials[int(m)],
-                                float(table.depth[slot[int(m)]]), slot[int(m)], int(m), mesh.name, warnings))
-    scene.warnings.extend(warnings)
+                                float(table.depth[slot[int(m)]]), slot[int(m)], int(m), mesh.name))
     if not parts:
         parts = [_no_slabs()]
     # Slab indices of later parts shift by the slabs before them.
@@ -233,7 +234,7 @@ def build_shell(scene: RenderScene, vmfs: dict[int, np.ndarray]) -> Shell:
 
 
 def _slabs(corners, normals, st, material: SurfaceMaterial, depth: float, btf_slot: int, scene_material: int,
-           name: str, warnings: list[str]) -> dict:
+           name: str) -> dict:
     """One mesh's slabs over its triangles of one BTF material (depth: the tile's, metres)."""
     points, tri = weld(corners)
     vn = vertex_normals(points, tri, normals.astype(np.float64))
@@ -241,7 +242,7 @@ def _slabs(corners, normals, st, material: SurfaceMaterial, depth: float, btf_sl
     thickness = sz * depth
     extent = float(np.ptp(points, axis=0).max())
     if thickness > THICK_SHELL_FRACTION * extent:
-        warnings.append(f"{name}: the BTF shell is {thickness:g} thick on a mesh {extent:g} across "
+        log.warning(f"{name}: the BTF shell is {thickness:g} thick on a mesh {extent:g} across "
                         f"(tile repeat {material.repeat[0]:g} x {material.repeat[1]:g}): check btf:bake:tileSize")
     bottom = points[tri]
     top = bottom + thickness * vn[tri]
