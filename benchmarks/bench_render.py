@@ -9,7 +9,8 @@ spheres tile at usdbtf's defaults (16x32 directions, 64x64 texels, 6x6 samples, 
 from OUT/spheres_default_btf.usda when there) and renders the scene through a layer that
 references that bake on the scene's material. Then it renders with --method btf and --method
 preview and prints one JSON object: seconds, rays and BTF evaluations per second, peak memory
-(each render in its own process, so the peaks are its own).
+(each render in its own process, so the peaks are its own), and the cost of one BTF lookup from
+the decoded factor tables and from the coefficients.
 """
 
 from __future__ import annotations
@@ -47,6 +48,36 @@ def with_tile_bake(tile_bake: Path, out: Path) -> Path:
     return out
 
 
+def lookup_costs(layer: Path, picked: int = 100_000, blended: int = 20_000) -> dict:
+    """Microseconds per BTF lookup of the scene's BTF at random points and directions, from the
+    decoded factor tables and from the coefficients, picking one neighbour of each kind (the
+    renderer's default) and blending all of them."""
+    import numpy as np
+
+    from usdbtf.btf import BTF
+    from usdbtf.render.btf_eval import BtfSampler
+    from usdbtf.usd.render_scene import read_render_scene
+
+    scene = read_render_scene(str(layer))
+    material = next(m for m in scene.materials if m.btf is not None)
+    btf = BTF(Path(scene.source), material.btf)
+    rng = np.random.default_rng(0)
+    fu, fv, xi = rng.random(picked), rng.random(picked), rng.random((picked, 3))
+    wo, wi = (np.abs(rng.normal(size=(picked, 3))) for _ in range(2))
+    wo /= np.linalg.norm(wo, axis=1, keepdims=True)
+    wi /= np.linalg.norm(wi, axis=1, keepdims=True)
+    costs = {}
+    for name, sampler in (("tables", BtfSampler(btf)), ("coefficients", BtfSampler(btf, table_budget=0))):
+        sampler(fu[:10], fv[:10], wo[:10], wi[:10], xi[:10])  # compile
+        t = time.perf_counter()
+        sampler(fu, fv, wo, wi, xi)
+        costs[f"{name}_picked_us"] = (time.perf_counter() - t) / picked * 1e6
+        t = time.perf_counter()
+        sampler(fu[:blended], fv[:blended], wo[:blended], wi[:blended])
+        costs[f"{name}_blended_us"] = (time.perf_counter() - t) / blended * 1e6
+    return costs
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--bake", type=Path, help="an existing bake of the scene (default: bake it now)")
@@ -79,6 +110,7 @@ def main() -> None:
         report[method] = {k: stats[k] for k in ("seconds", "resolution", "spp", "rays", "rays_per_second",
                                                  "btf_evaluations", "btf_evaluations_per_second",
                                                  "samples_per_second", "slabs", "peak_memory_mb")}
+    report["btf_lookup"] = lookup_costs(layer)
     print(json.dumps(report, indent=1))
 
 

@@ -5,8 +5,8 @@ the clamp, summed over slots and blended between the 4 texel neighbours.
 
 The coefficient maps are decoded from their textures once per render (BtfSampler), and, when they
 fit TABLE_BUDGET_BYTES, so are the factors themselves at every direction (eval_tables): a lookup
-then reads the factors instead of forming their dot products (measured 14x faster on the Figure 13
-bake, docs/RENDERING.md). Blending all neighbours costs 4 texels x 4 view x 4 light directions;
+then reads the factors instead of forming their dot products (11-14x faster on the Figure 13
+bake: benchmarks/bench_render.py, docs/RENDERING.md). Blending all neighbours costs 4 texels x 4 view x 4 light directions;
 the renderer picks one neighbour of each at random instead, which averages to the same image over
 a pixel's samples.
 """
