@@ -162,6 +162,13 @@ def _non_negative_float(text: str) -> float:
     return value
 
 
+def _unit_float(text: str) -> float:
+    value = _finite_float(text)
+    if not 0 <= value <= 1:
+        raise argparse.ArgumentTypeError(f"must be between 0 and 1, got {text!r}")
+    return value
+
+
 def _positive_float(text: str) -> float:
     value = _finite_float(text)
     if value <= 0:
@@ -221,17 +228,60 @@ def _add_render_parsers(sub) -> None:
     r.add_argument("--spp", type=_positive_int, default=16, metavar="N", help="samples per pixel (default 16)")
     r.add_argument("--seed", type=_non_negative_int, default=0, help="random seed (default 0)")
     r.add_argument("--time", type=_finite_float, metavar="T", help="time code to render (default: the scene's)")
-    r.add_argument("--bounces", type=_non_negative_int, default=1, metavar="N",
-                   help="indirect bounces between the scene's surfaces (default 1)")
-    r.add_argument("--method", choices=("btf", "preview"), default="btf",
+    r.add_argument("--bounces", type=_non_negative_int, metavar="N",
+                   help="indirect bounces (default 1; 3 for the ground truth, whose bounces include the tile's own "
+                        "interreflections; Russian roulette after 2)")
+    r.add_argument("--method", choices=("btf", "preview", "ground-truth"), default="btf",
                    help="btf: the BTF with VMF silhouettes (default); preview: the materials' UsdPreviewSurface "
-                        "fallback on the base mesh")
+                        "fallback on the base mesh; ground-truth: the tile each BTF was baked from, instanced on "
+                        "the mesh as real triangles and path traced (to validate the BTF with usdbtf compare)")
     r.add_argument("--raw", action="store_true", help="evaluate the uncompressed BTF kept by bake --keep-raw")
     r.add_argument("--light-at-hit", action="store_true",
                    help="take the BTF's light direction in the slab the view ray hits, without tracing it "
                         "through the neighbouring slabs (paper Figure 11, right)")
     r.add_argument("--json", action="store_true", help="print timings, rays and memory as JSON")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
+    cmp = sub.add_parser("compare", help="compare two renders: RMSE, PSNR, FLIP, coverage IoU",
+                         description="Compare image B with the reference A (.exr or .png, the same size): RMSE and "
+                                     "PSNR of the linear colour, mean and 95th-percentile LDR FLIP of the sRGB "
+                                     "images, and the soft IoU of their alpha coverage. Over the whole image and "
+                                     "over the BTF-mapped pixels (the btf.coverage channel usdbtf render writes "
+                                     "into .exr, in either image, or --mask). Exit 0 with the figures, 1 when "
+                                     "--max-flip is exceeded.")
+    cmp.add_argument("reference", metavar="A", help="the reference image (for example the ground truth)")
+    cmp.add_argument("test", metavar="B", help="the image to judge (for example the BTF render)")
+    cmp.add_argument("--heatmap", metavar="PNG", help="write A, B and the FLIP error map side by side")
+    cmp.add_argument("--mask", metavar="IMAGE", help="the BTF-mapped pixels: where this image's red channel is "
+                                                     "above 0.5 (a white-on-black mask)")
+    cmp.add_argument("--max-flip", type=_unit_float, metavar="X",
+                     help="exit 1 when the mean FLIP (over the BTF-mapped pixels, when there are any) is above X")
+    cmp.add_argument("--json", action="store_true", help="print the figures as JSON")
+    vb = sub.add_parser("validate-bake", help="render a baked scene's BTFs and their ground truth, and compare",
+                        description="Render SCENE with its BTF materials and with their ground truth (the tiles "
+                                    "they were baked from, instanced on the surfaces and path traced), with the "
+                                    "scene's camera and lights, and compare them per BTF material over the pixels "
+                                    "it covers. One line per material; exit 1 when one is over --max-flip or under "
+                                    "--min-iou (or not seen by the camera).")
+    vb.add_argument("scene", metavar="SCENE", help="a baked scene (usdbtf bake's output layer)")
+    vb.add_argument("--camera", metavar="PRIM", help="UsdGeom.Camera prim (default: the scene's first camera)")
+    vb.add_argument("--resolution", type=_resolution, metavar="WxH",
+                    help="image size (default 256 wide at the camera's aspect)")
+    vb.add_argument("--spp", type=_positive_int, default=16, metavar="N", help="BTF render samples per pixel "
+                                                                                "(default 16)")
+    vb.add_argument("--truth-spp", type=_positive_int, default=64, metavar="N",
+                    help="ground-truth samples per pixel (default 64: its noise is then near the BTF render's)")
+    vb.add_argument("--bounces", type=_non_negative_int, metavar="N", help="BTF render bounces (default 1)")
+    vb.add_argument("--truth-bounces", type=_non_negative_int, metavar="N", help="ground-truth bounces (default 3)")
+    vb.add_argument("--seed", type=_non_negative_int, default=0, help="random seed (default 0)")
+    vb.add_argument("--max-flip", type=_unit_float, default=0.10, metavar="X", help="mean FLIP allowed (default 0.10)")
+    vb.add_argument("--min-iou", type=_unit_float, default=0.95, metavar="X",
+                    help="alpha coverage IoU required (default 0.95)")
+    vb.add_argument("--noise-floor", action="store_true",
+                    help="also render the ground truth with a second seed and report their FLIP (the part of "
+                         "the figures that is noise)")
+    vb.add_argument("--output-dir", metavar="DIR", help="write btf.exr, ground_truth.exr and heatmap.png there")
+    vb.add_argument("--json", action="store_true", help="print the figures as JSON")
+    vb.add_argument("--quiet", action="store_true", help="no progress bar")
     u = sub.add_parser("uv", help="write xatlas texture coordinates for BTF-mapped meshes without st",
                        description="Parameterise every BTF-mapped mesh of SCENE that has no st primvar with "
                                    "xatlas (charts scaled so that one st unit is one scene unit of surface) and "
@@ -257,7 +307,7 @@ def _cmd_render(args) -> int:
         bar.close()
     from .render.image import write_image
 
-    write_image(args.output, result.image)
+    write_image(args.output, result.image, coverage=result.btf_coverage.sum(axis=-1))
     if not args.json:  # --json carries them in its "notes"
         for note in result.notes:
             print(f"usdbtf: note: {note}", file=sys.stderr)
@@ -270,6 +320,85 @@ def _cmd_render(args) -> int:
               f"{s['seconds']['trace']:.1f} s ({s['samples_per_second'] / 1e3:.0f} k samples/s, "
               f"{s['btf_evaluations_per_second'] / 1e3:.0f} k BTF evaluations/s), peak {s['peak_memory_mb']:.0f} MB")
     return EXIT_OK
+
+
+def _cmd_compare(args) -> int:
+    import numpy as np
+
+    from .compare import compare_images, heatmap
+    from .errors import InputError
+    from .render.image import check_output, read_image, write_srgb_png
+
+    if args.heatmap:
+        check_output(args.heatmap)
+    a, cover_a = read_image(args.reference)
+    b, cover_b = read_image(args.test)
+    mask = None
+    if args.mask:
+        m, _ = read_image(args.mask)
+        mask = m[..., 0] > 0.5
+        if mask.shape != a.shape[:2]:
+            raise InputError(f"the mask {args.mask} is not the images' size")
+    elif cover_a is not None or cover_b is not None:
+        covers = [c for c in (cover_a, cover_b) if c is not None and c.shape == a.shape[:2]]
+        mask = np.maximum.reduce(covers) > 0 if covers else None
+    result = compare_images(a, b, mask)
+    if args.heatmap:
+        write_srgb_png(args.heatmap, heatmap(a, b))
+    judged = result.mapped if result.mapped is not None and result.mapped.pixels else result.whole
+    over = args.max_flip is not None and judged.flip_mean > args.max_flip
+    if args.json:
+        print(json.dumps({"reference": args.reference, "test": args.test, **result.as_dict(),
+                          "max_flip": args.max_flip, "passed": not over}, indent=1))
+    else:
+        h, w = a.shape[:2]
+        print(_figures_line(f"whole image ({w}x{h})", result.whole))
+        if result.mapped is not None:
+            print(_figures_line(f"BTF-mapped ({result.mapped.pixels} px)", result.mapped))
+    if over:
+        print(f"usdbtf: error: mean FLIP {judged.flip_mean:.4f} is over --max-flip {args.max_flip:g}", file=sys.stderr)
+        return EXIT_FAILED
+    return EXIT_OK
+
+
+def _figures_line(label: str, f) -> str:
+    if not f.pixels:
+        return f"{label}: no pixels"
+    return (f"{label}: RMSE {f.rmse:.4f}, PSNR {f.psnr:.1f} dB, FLIP mean {f.flip_mean:.4f} p95 {f.flip_p95:.4f}, "
+            f"coverage IoU {f.coverage_iou:.4f}")
+
+
+def _cmd_validate_bake(args) -> int:
+    from .errors import InputError
+    from .render.image import write_image, write_srgb_png
+    from .validate_bake import validate_bake
+
+    out = Path(args.output_dir) if args.output_dir else None
+    if out is not None and not out.is_dir():
+        raise InputError(f"output folder {out} does not exist")
+    bar = _ProgressBar(not args.quiet)
+    bar.UNITS = {"btf render": "sample", "ground truth": "sample", "ground truth, second seed": "sample"}
+    try:
+        result = validate_bake(args.scene, camera=args.camera, resolution=args.resolution, spp=args.spp,
+                               truth_spp=args.truth_spp, bounces=args.bounces, truth_bounces=args.truth_bounces,
+                               seed=args.seed, max_flip=args.max_flip, min_iou=args.min_iou,
+                               noise_floor=args.noise_floor, progress=bar)
+    finally:
+        bar.close()
+    if out is not None:
+        write_image(out / "btf.exr", result.btf.image, coverage=result.btf.btf_coverage.sum(axis=-1))
+        write_image(out / "ground_truth.exr", result.truth.image, coverage=result.truth.btf_coverage.sum(axis=-1))
+        write_srgb_png(out / "heatmap.png", result.heatmap())
+    if args.json:
+        print(json.dumps({"scene": args.scene, **result.as_dict()}, indent=1))
+    else:
+        for note in result.notes:
+            print(f"usdbtf: note: {note}", file=sys.stderr)
+        for check in result.checks:
+            print(check.line())
+        if result.noise_flip is not None:
+            print(f"ground-truth noise (two seeds): FLIP mean {result.noise_flip:.3f}")
+    return EXIT_OK if result.passed else EXIT_FAILED
 
 
 def _cmd_uv(args) -> int:
@@ -551,7 +680,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return {"bake": _cmd_bake, "info": _cmd_info, "samples": _cmd_samples, "compress": _cmd_compress,
                 "assign": _cmd_assign, "validate": _cmd_validate, "package": _cmd_package,
-                "env": _cmd_env, "render": _cmd_render, "uv": _cmd_uv}[args.command](args)
+                "env": _cmd_env, "render": _cmd_render, "uv": _cmd_uv, "compare": _cmd_compare,
+                "validate-bake": _cmd_validate_bake}[args.command](args)
     except UsdbtfError as exc:
         print(f"usdbtf: error: {exc}", file=sys.stderr)
         return exc.exit_code

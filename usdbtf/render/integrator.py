@@ -32,6 +32,9 @@ BATCH_RAYS = 1 << 16
 # Random streams of a hit's rays (usdbtf.render.lookup.substream of the bounce's seeds).
 LIGHT_TAG, SHADOW_TAG, BOUNCE_TAG, EXIT_TAG = 1, 2, 3, 4
 TILE_NORMAL = np.array([0.0, 0.0, 1.0])
+# Paths that have bounced this often go on by Russian roulette: with the probability of their
+# throughput's largest channel (at most 1), their weight divided by it, so the mean is unchanged.
+ROULETTE_AFTER = 2
 
 
 @dataclass
@@ -44,6 +47,8 @@ class Solids:
     color: np.ndarray  # (S, 3, 3)
     material: np.ndarray  # (S,) index into `materials`
     materials: list  # usdbtf.materials.Material
+    mapped: np.ndarray  # (S,) int64: the BTF material (index in RenderScene.btf_materials) a triangle
+    # belongs to, for the BTF coverage (the preview's base mesh, the ground truth's tile), else -1
 
     def face_normals(self) -> np.ndarray:
         n = np.cross(self.corners[:, 1] - self.corners[:, 0], self.corners[:, 2] - self.corners[:, 0])
@@ -76,13 +81,15 @@ class Integrator:
     # -- one batch of camera samples --------------------------------------------------------
 
     def radiance(self, origins, directions, t_max, seeds: np.ndarray, rng: np.random.Generator):
-        """(rgb (N, 3), alpha (N,)) of camera rays."""
+        """(rgb (N, 3), alpha (N,), mapped (N,)) of camera rays: mapped is the BTF material (index
+        in RenderScene.btf_materials) of the first hit, -1 where it is not BTF-mapped."""
         n = len(origins)
         rgb = np.zeros((n, 3))
         throughput = np.ones((n, 3))
         alive = np.arange(n)
         o, d, tm = origins, directions, t_max
         alpha = np.zeros(n)
+        mapped = np.full(n, -1, np.int64)
         for depth in range(self.bounces + 1):
             if len(alive) == 0:
                 break
@@ -90,6 +97,10 @@ class Integrator:
             hits = self.tracer.intersect(o, d, tm, depth_seeds[alive])
             if depth == 0:
                 alpha = (hits.kind != 0).astype(np.float64)
+                on_btf = hits.kind == BTF
+                mapped = np.where(hits.kind == SOLID, self.solids.mapped[np.where(hits.kind == SOLID, hits.tri, 0)],
+                                  -1)
+                mapped[on_btf] = self.shell.btf[hits.slab[on_btf]]
                 miss = hits.kind == 0
                 if miss.any():
                     rgb[alive[miss]] += self.lights.dome_radiance(d[miss])
@@ -113,9 +124,13 @@ class Integrator:
                     new_o[sel[k]], new_d[sel[k]], weight[sel[k]] = no, nd, w
                     keep[sel[k]] = True
             throughput[alive] = throughput_a * weight
+            if depth + 1 >= ROULETTE_AFTER:
+                survive = np.minimum(throughput[alive].max(axis=1), 1.0)
+                keep &= rng.random(len(alive)) < survive
+                throughput[alive[keep]] /= survive[keep, None]
             alive, o, d = alive[keep], new_o[keep], new_d[keep]
             tm = np.full(len(alive), np.inf)
-        return rgb, alpha
+        return rgb, alpha, mapped
 
     # -- plain surfaces ---------------------------------------------------------------------
 
@@ -247,11 +262,13 @@ def _take(arrays, sel):
 
 
 def render_pixels(integrator: Integrator, camera: Camera, width: int, height: int, spp: int, seed: int,
-                  jitter: bool = True, progress=None) -> np.ndarray:
+                  jitter: bool = True, progress=None, btf_count: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """(H, W, 4) float32 linear RGBA: the mean of `spp` samples per pixel (a box filter over the
-    pixel), A the fraction of samples that hit something."""
+    pixel), A the fraction of samples that hit something; and (H, W, btf_count) float32 the
+    fraction whose first hit is on each BTF material."""
     n_pixels = width * height
     acc = np.zeros((n_pixels, 4))
+    coverage = np.zeros((n_pixels, btf_count))
     pixel = np.arange(n_pixels, dtype=np.int64)
     total = spp * n_pixels
     done = 0
@@ -266,11 +283,14 @@ def render_pixels(integrator: Integrator, camera: Camera, width: int, height: in
             py = ids // width + off[:, 1]
             o, d, tmax = generate_rays(camera, width, height, px, py)
             seeds = substream(substream(ids.astype(np.uint64), s), seed)  # one per (pixel, sample, seed)
-            rgb, alpha = integrator.radiance(o, d, tmax, seeds, rng)
+            rgb, alpha, mapped = integrator.radiance(o, d, tmax, seeds, rng)
             acc[ids, :3] += rgb
             acc[ids, 3] += alpha
+            on = mapped >= 0
+            np.add.at(coverage, (ids[on], mapped[on]), 1.0)
             done += len(ids)
             if progress is not None:
                 progress("render", done, total)
     integrator.stats.seconds["trace"] = time.perf_counter() - t0
-    return (acc / spp).reshape(height, width, 4).astype(np.float32)
+    return ((acc / spp).reshape(height, width, 4).astype(np.float32),
+            (coverage / spp).reshape(height, width, btf_count).astype(np.float32))

@@ -13,6 +13,7 @@ import numpy as np
 from ..errors import InputError
 from ..materials import Material
 from ..record import BakeRecord
+from ..scene import TileScene
 
 
 @dataclass
@@ -23,6 +24,7 @@ class SurfaceMaterial:
     btf : the bake behind `outputs:usdbtf:surface`, None for a plain material.
     repeat : (2,) scene units (st units) one tile repeat spans along s and t (BTF materials only).
     meters_per_unit : the scene's, to convert the tile's metres.
+    tile : the meso-geometry the BTF was baked from (read for the ground truth only).
     """
 
     name: str
@@ -30,6 +32,7 @@ class SurfaceMaterial:
     btf: BakeRecord | None = None
     repeat: tuple[float, float] = (1.0, 1.0)
     meters_per_unit: float = 1.0
+    tile: TileScene | None = None
 
     @property
     def tile_scale(self) -> tuple[float, float, float]:

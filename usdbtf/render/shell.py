@@ -233,20 +233,45 @@ def build_shell(scene: RenderScene, vmfs: dict[int, np.ndarray]) -> Shell:
     return Shell(table=table, materials=[scene.materials[m] for m in btf_ids], **cat)
 
 
-def _slabs(corners, normals, st, material: SurfaceMaterial, depth: float, btf_slot: int, scene_material: int,
-           name: str) -> dict:
-    """One mesh's slabs over its triangles of one BTF material (depth: the tile's, metres)."""
+@dataclass
+class Prisms:
+    """A mesh's triangles of one BTF material as the bases of prisms (what the shell and the
+    ground truth's instancing share): points (V, 3) and tri (P, 3) welded; normals (V, 3) unit
+    vertex normals; tex (P, 3, 2) the corners' tile coordinates in metres (st over the tile scale,
+    one repeat = one footprint); height_scale: scene units per tile metre of height."""
+
+    points: np.ndarray
+    tri: np.ndarray
+    normals: np.ndarray
+    tex: np.ndarray
+    height_scale: float
+
+    @property
+    def bottom(self) -> np.ndarray:
+        return self.points[self.tri]
+
+
+def base_prisms(corners: np.ndarray, normals: np.ndarray, st: np.ndarray, material: SurfaceMaterial) -> Prisms:
+    """The prisms over triangles (T, 3, 3) with corner normals and st (T, 3, 2) of a BTF material."""
     points, tri = weld(corners)
     vn = vertex_normals(points, tri, normals.astype(np.float64))
     sx, sy, sz = material.tile_scale
-    thickness = sz * depth
+    tex = np.stack([st[..., 0] / sx, st[..., 1] / sy], axis=-1)
+    return Prisms(points=points, tri=tri, normals=vn, tex=tex, height_scale=sz)
+
+
+def _slabs(corners, normals, st, material: SurfaceMaterial, depth: float, btf_slot: int, scene_material: int,
+           name: str) -> dict:
+    """One mesh's slabs over its triangles of one BTF material (depth: the tile's, metres)."""
+    prisms = base_prisms(corners, normals, st, material)
+    points, tri, vn, tex = prisms.points, prisms.tri, prisms.normals, prisms.tex
+    thickness = prisms.height_scale * depth
     extent = float(np.ptp(points, axis=0).max())
     if thickness > THICK_SHELL_FRACTION * extent:
         log.warning(f"{name}: the BTF shell is {thickness:g} thick on a mesh {extent:g} across "
                         f"(tile repeat {material.repeat[0]:g} x {material.repeat[1]:g}): check btf:bake:tileSize")
-    bottom = points[tri]
+    bottom = prisms.bottom
     top = bottom + thickness * vn[tri]
-    tex = np.stack([st[..., 0] / sx, st[..., 1] / sy], axis=-1)  # tile metres
     adj, adj_edge, adj_same = adjacency(tri)
     diag = tri < np.roll(tri, -1, axis=1)
     dpds, dpdt = corner_tangents(corners, st)

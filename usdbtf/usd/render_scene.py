@@ -9,6 +9,7 @@ in either form (a tile-form layer referenced or sublayered into the scene, or th
 from __future__ import annotations
 
 import logging
+from pathlib import Path
 
 import numpy as np
 from pxr import Gf, Usd, UsdGeom, UsdShade
@@ -16,16 +17,20 @@ from pxr import Gf, Usd, UsdGeom, UsdShade
 from ..errors import InputError
 from ..render.scene import Camera, MeshPart, RenderScene, SurfaceMaterial
 from ..render.uv import parameterize
+from ..scene import TileScene
 from .bake_layer import btf_shader, read_btf_prim
 from .diagnostics import usd_diagnostics
 from .lights import read_lights
-from .read import _TileReader, open_stage, unit_normals
+from .read import _TileReader, open_stage, read_tile, unit_normals
 from .uv_layer import btf_material_of, triangulate_mesh
 
 log = logging.getLogger("usdbtf")
 
 # Triangles whose area is below this fraction of the scene's squared size are dropped.
 ZERO_AREA_FRACTION = 1e-16
+# A tile whose footprint or reference height moved by more than this fraction since its bake is
+# not the tile its BTF shows.
+TILE_MATCH_FRACTION = 1e-5
 
 
 class _SceneReader(_TileReader):
@@ -56,9 +61,10 @@ class _SceneReader(_TileReader):
         return index
 
 
-def read_render_scene(path, time: float | None = None) -> RenderScene:
+def read_render_scene(path, time: float | None = None, tiles: bool = False) -> RenderScene:
     """Everything `usdbtf render` needs from the scene at `path` (a file, or an open Usd.Stage), at
-    `time` (default: the default time, or the first time sample where an attribute has samples only)."""
+    `time` (default: the default time, or the first time sample where an attribute has samples only).
+    tiles: also read the meso-geometry tile each BTF was baked from (for the ground truth)."""
     with usd_diagnostics() as usd_warnings:
         if isinstance(path, Usd.Stage):
             stage = path
@@ -72,6 +78,10 @@ def read_render_scene(path, time: float | None = None) -> RenderScene:
             raise InputError(f"{path}: metersPerUnit must be positive, got {mpu}")
         materials = [_surface_material(m, prim, path, mpu, reader.time)
                      for m, prim in zip(reader.materials, reader.material_prims)]
+        if tiles:
+            for m, prim in zip(materials, reader.material_prims):
+                if m.btf is not None:
+                    m.tile = _baked_tile(prim, m)
         cameras = [_camera(UsdGeom.Camera(p), reader.time) for p in stage.Traverse() if p.IsA(UsdGeom.Camera)]
         lights, light_warnings = read_lights(stage, reader.time)
         up = "Y" if UsdGeom.GetStageUpAxis(stage) == UsdGeom.Tokens.y else "Z"
@@ -110,6 +120,33 @@ def _surface_material(preview, prim: Usd.Prim | None, path: str, mpu: float, tim
         repeat = (record.tile_size[0] / mpu, record.tile_size[1] / mpu)
     return SurfaceMaterial(name=str(prim.GetPath()), preview=preview, btf=record, repeat=repeat,
                            meters_per_unit=mpu)
+
+
+def _baked_tile(prim: Usd.Prim, material: SurfaceMaterial) -> TileScene:
+    """The tile a BTF material was baked from: the scene form's btf:bake:tile where authored, else
+    the bake's btf:source. InputError when it is gone or no longer the tile the BTF was baked from."""
+    attr = prim.GetAttribute("btf:bake:tile")
+    asset = attr.Get() if attr and attr.HasAuthoredValue() else None
+    record = material.btf
+    if asset is not None and asset.path:
+        path = asset.resolvedPath
+        tile_prim = prim.GetAttribute("btf:bake:tilePrim").Get() if prim.HasAttribute("btf:bake:tilePrim") else None
+        if not path:
+            raise InputError(f"material {prim.GetPath()}: the ground truth needs its tile {asset.path}, not found")
+    else:
+        path, tile_prim = record.source, record.source_prim or None
+        if not path or not Path(path).is_file():
+            raise InputError(f"material {prim.GetPath()}: the ground truth needs the tile the BTF was baked from, "
+                             f"{path or '(not recorded)'}, not found")
+    tile = read_tile(path, tile_prim or None)
+    baked = (*record.tile_origin, *record.tile_size, record.reference_height)
+    now = (*tile.origin, *tile.size, tile.z_ref)
+    scale = max(max(abs(x) for x in baked), 1e-30)
+    if any(abs(a - b) > TILE_MATCH_FRACTION * scale for a, b in zip(baked, now)):
+        raise InputError(f"material {prim.GetPath()}: tile {path} has changed since it was baked (footprint and "
+                         f"reference height {' '.join(f'{x:.6g}' for x in now)} m, baked with "
+                         f"{' '.join(f'{x:.6g}' for x in baked)} m): bake it again")
+    return tile
 
 
 def _authored_repeat(prim: Usd.Prim, time) -> tuple[float, float] | None:
