@@ -131,3 +131,31 @@ def dome_light(stage, path: str, radiance: float):
     light = UsdLux.DomeLight.Define(stage, path)
     light.CreateIntensityAttr(float(radiance))
     return light
+
+
+def torus(stage, path: str, major: float, minor: float, n_u: int, n_v: int, st_size=(1.0, 1.0), material=None):
+    """A closed torus about the Z axis, its st running once round each circle over st_size (so st is
+    continuous but for the wrap from st_size back to 0)."""
+    pts, nrm, sts = [], [], []
+    for j in range(n_v):
+        v = 2 * np.pi * j / n_v
+        for i in range(n_u):
+            u = 2 * np.pi * i / n_u
+            n = np.array([np.cos(v) * np.cos(u), np.cos(v) * np.sin(u), np.sin(v)])
+            centre = np.array([major * np.cos(u), major * np.sin(u), 0.0])
+            pts.append(tuple(centre + minor * n))
+            nrm.append(tuple(n))
+    faces, corner_st = [], []
+    for j in range(n_v):
+        for i in range(n_u):
+            a, b = j * n_u + i, j * n_u + (i + 1) % n_u
+            c, d = ((j + 1) % n_v) * n_u + (i + 1) % n_u, ((j + 1) % n_v) * n_u + i
+            faces.append([a, b, c, d])
+            s0, s1 = st_size[0] * i / n_u, st_size[0] * (i + 1) / n_u
+            t0, t1 = st_size[1] * j / n_v, st_size[1] * (j + 1) / n_v
+            corner_st += [(s0, t0), (s1, t0), (s1, t1), (s0, t1)]
+    m = mesh(stage, path, pts, faces, normals=nrm, material=material)
+    # st is faceVarying: the wrap's seam gets st_size on one side and 0 on the other.
+    pv = UsdGeom.PrimvarsAPI(m).CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray, UsdGeom.Tokens.faceVarying)
+    pv.Set([Gf.Vec2f(*map(float, s)) for s in corner_st])
+    return m

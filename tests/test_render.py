@@ -372,7 +372,8 @@ def test_render_command_writes_exr_and_png_and_reports_json(bakes, tmp_path):
     from usdbtf.images import read_pixels
 
     pixels, _ = read_pixels(tmp_path / "q.exr")
-    assert pixels.shape == (12, 16, 4)
+    # RGBA and the BTF coverage, all of it on the quad the camera sees.
+    assert pixels.shape == (12, 16, 5) and (pixels[..., 4] == 1).all()
     r = _cli("render", scene, "-o", tmp_path / "q.png", "--resolution", "16x12", "--spp", "1", "--quiet")
     assert r.returncode == 0 and r.stderr == ""
     assert read_pixels(tmp_path / "q.png")[0].shape == (12, 16, 4)

@@ -234,7 +234,8 @@ def instance_tile(corners: np.ndarray, normals: np.ndarray, st: np.ndarray, mate
     flip = sign < 0
     for a in (world, n_world, st_out, color):
         a[flip] = a[flip][:, ::-1]
-    repeats = float(np.abs(np.cross(prisms.tex[:, 1] - prisms.tex[:, 0], prisms.tex[:, 2] - prisms.tex[:, 0])).sum()
-                    / (2.0 * tile.size[0] * tile.size[1]))
+    e1, e2 = prisms.tex[:, 1] - prisms.tex[:, 0], prisms.tex[:, 2] - prisms.tex[:, 0]
+    texture_area = 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]).sum()
+    repeats = float(texture_area / (tile.size[0] * tile.size[1]))
     return Instanced(corners=world, normals=n_world.astype(np.float32), st=st_out.astype(np.float32),
                      color=color.astype(np.float32), material=tile.material[tri].astype(np.int64), repeats=repeats)

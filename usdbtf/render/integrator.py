@@ -97,9 +97,9 @@ class Integrator:
             hits = self.tracer.intersect(o, d, tm, depth_seeds[alive])
             if depth == 0:
                 alpha = (hits.kind != 0).astype(np.float64)
-                on_btf = hits.kind == BTF
-                mapped = np.where(hits.kind == SOLID, self.solids.mapped[np.where(hits.kind == SOLID, hits.tri, 0)],
-                                  -1)
+                on_solid, on_btf = hits.kind == SOLID, hits.kind == BTF
+                mapped = np.full(n, -1, np.int64)
+                mapped[on_solid] = self.solids.mapped[hits.tri[on_solid]]
                 mapped[on_btf] = self.shell.btf[hits.slab[on_btf]]
                 miss = hits.kind == 0
                 if miss.any():

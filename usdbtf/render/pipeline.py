@@ -95,7 +95,7 @@ def render_scene(scene: RenderScene, *, camera: str | None = None, resolution: t
     shell = build_shell(scene, vmfs)
     samplers = [BtfSampler(btfs[m], raw=raw) for m in btf_ids]
     if method == "ground-truth":
-        solids = _with_ground_truth(scene, _solids(scene, set(scene.btf_materials)))
+        solids = ground_truth_solids(scene)
     else:
         solids = _solids(scene, set(btf_ids), mapped=method == "preview")
     lo, hi = scene.bounds()
@@ -152,9 +152,10 @@ def _solids(scene: RenderScene, btf_ids: set[int], mapped: bool = False) -> Soli
                   materials=[m.preview for m in scene.materials], mapped=slot[material])
 
 
-def _with_ground_truth(scene: RenderScene, solids: Solids) -> Solids:
-    """solids and every BTF material's tile instanced on its triangles (usdbtf.render.instancing),
-    shaded with the tile's own materials (appended to solids.materials)."""
+def ground_truth_solids(scene: RenderScene) -> Solids:
+    """The scene's plain triangles and every BTF material's tile instanced on its triangles
+    (usdbtf.render.instancing), shaded with the tile's own materials (after the scene's)."""
+    solids = _solids(scene, set(scene.btf_materials))
     parts = [solids]
     materials = list(solids.materials)
     for slot, k in enumerate(scene.btf_materials):

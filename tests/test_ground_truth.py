@@ -1,0 +1,258 @@
+"""The ground truth (render --method ground-truth), compare and validate-bake: known answers,
+watertight instancing, agreement with the BTF render, and the commands' figures and exit codes."""
+
+from __future__ import annotations
+
+import ast
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import usdbtf
+from usdbtf.compare import compare_images, flip_error
+from usdbtf.compress.settings import CompressSettings
+from usdbtf.directions import grid_directions
+from usdbtf.errors import InputError
+from usdbtf.render import render, render_result
+from usdbtf.render.image import read_image, write_image
+from usdbtf.render.instancing import instance_tile
+from usdbtf.render.pipeline import ground_truth_solids
+from usdbtf.samples import generate
+from usdbtf.settings import BakeSettings
+from usdbtf.usd.render_scene import read_render_scene
+from usdbtf.usd.tile_writer import write_tile_stage
+
+import render_scenes as rs
+
+SAMPLES = Path(__file__).resolve().parents[1] / "sample_stages"
+
+
+def _bake(tile, out, res, grid=(8, 16), compress=None):
+    usdbtf.bake(str(tile), out, BakeSettings(directions=grid_directions(*grid), resolution=(res, res), spp=2,
+                                             bounces=0), compress=compress or CompressSettings())
+    return out
+
+
+@pytest.fixture(scope="module")
+def bakes(tmp_path_factory):
+    """Small direct-light bakes, and a coarse leather tile (a periodic height field) of its own."""
+    root = tmp_path_factory.mktemp("truth_bakes")
+    leather = root / "leather.usda"
+    write_tile_stage(leather, generate("leather", triangles=400))
+    return {"plane": _bake(SAMPLES / "plane.usda", root / "plane_btf.usda", 4,
+                           compress=CompressSettings(beta=1.0, max_rmse=0.0)),
+            "vgroove": _bake(SAMPLES / "vgroove.usda", root / "vgroove_btf.usda", 4, grid=(4, 8)),
+            "bumps": _bake(SAMPLES / "colored_bumps.usda", root / "bumps_btf.usda", 32),
+            "leather": _bake(leather, root / "leather_btf.usda", 4, grid=(4, 8))}
+
+
+def _quad_scene(path, bake, size, view, light=None, intensity=2.0, dome=None, span=None):
+    stage = rs.new_stage(path)
+    rs.quad(stage, "/World/Quad", size, material=rs.btf_material(stage, bake))
+    span = span or 0.6 * size
+    rs.ortho_camera(stage, "/World/Cam", view, (size / 2, size / 2, 0.0), span, span)
+    if light is not None:
+        rs.distant_light(stage, "/World/Sun", light, intensity)
+    if dome is not None:
+        rs.dome_light(stage, "/World/Sky", dome)
+    stage.Save()
+    return path
+
+
+def _area(corners):
+    return 0.5 * np.linalg.norm(np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]), axis=1).sum()
+
+
+# -- known answers ---------------------------------------------------------------------------
+
+def test_flat_white_plane_ground_truth_is_cos_theta_and_equals_the_btf(bakes, tmp_path):
+    light = np.array([0.3, -0.4, 0.8])
+    light /= np.linalg.norm(light)
+    scene = _quad_scene(tmp_path / "plane.usda", bakes["plane"], 3.0, (0.1, 0.2, 1.0), light, intensity=3.0)
+    truth = render(scene, resolution=(16, 16), spp=1, bounces=0, jitter=False, method="ground-truth")
+    np.testing.assert_allclose(truth[..., :3], light[2] * 3.0 / np.pi, rtol=1e-5)
+    btf = render(scene, resolution=(16, 16), spp=1, bounces=0, jitter=False)
+    np.testing.assert_allclose(btf, truth, rtol=0.01)
+
+
+def test_white_vgroove_under_a_constant_dome_converges_to_the_furnace_value(bakes, tmp_path):
+    """A 90-degree white groove: without bounces a wall sees the sky over its view factor
+    1 / sqrt(2) (crossed strings), and each bounce brings the mean closer to the dome's 1."""
+    scene = _quad_scene(tmp_path / "vgroove.usda", bakes["vgroove"], 8.0, (0.0, 0.0, 1.0), dome=1.0, span=4.0)
+    means = [render(scene, resolution=(32, 32), spp=16, bounces=b, method="ground-truth")[..., :3].mean()
+             for b in (0, 1, 3, 8)]
+    assert means[0] == pytest.approx(1 / np.sqrt(2), rel=0.02)
+    assert means[0] < means[1] < means[2] < 1.02
+    assert means[3] == pytest.approx(1.0, abs=0.02)
+
+
+# -- the instancing --------------------------------------------------------------------------
+
+def test_instanced_area_is_the_tile_area_times_the_repeats_on_a_flat_quad(bakes, tmp_path):
+    scene = read_render_scene(_quad_scene(tmp_path / "q.usda", bakes["bumps"], 0.07, (0, 0, 1)), tiles=True)
+    mesh, surface = scene.meshes[0], scene.materials[scene.btf_materials[0]]
+    inst = instance_tile(mesh.corners, mesh.normals, mesh.st, surface, surface.tile)
+    sx, sy = surface.tile.size
+    assert inst.repeats == pytest.approx(0.07 ** 2 / (sx * sy), rel=1e-6)  # 3.5 x 3.5: cut tiles too
+    assert _area(inst.corners) == pytest.approx(_area(surface.tile.corners) * inst.repeats, rel=0.01)
+    # The tile's heights, lifted off the quad as they are (the quad is the tile's lowest point).
+    assert inst.corners[..., 2].min() == pytest.approx(0.0, abs=1e-12)
+    assert inst.corners[..., 2].max() == pytest.approx(surface.tile.z_ref - surface.tile.z_min, rel=1e-6)
+
+
+def test_instancing_on_a_torus_is_watertight(bakes, tmp_path):
+    """A periodic height-field tile on a closed torus (st wrapping after whole repeats): rays
+    from all around, aimed inside the tube, never slip between instanced triangles."""
+    import embreex.rtcore_scene as rtcs
+    from embreex.mesh_construction import TriangleMesh
+
+    tile = usdbtf.open_btf(bakes["leather"]).record.tile_size[0]
+    stage = rs.new_stage(tmp_path / "torus.usda")
+    mat = rs.btf_material(stage, bakes["leather"])
+    rs.torus(stage, "/World/Torus", 0.1, 0.04, 48, 20, st_size=(30 * tile, 12 * tile), material=mat)
+    stage.Save()
+    solids = ground_truth_solids(read_render_scene(tmp_path / "torus.usda", tiles=True))
+    assert (solids.mapped == 0).all() and len(solids.corners) > 100_000
+    scene = rtcs.EmbreeScene()
+    TriangleMesh(scene, solids.corners.astype(np.float32))
+    rng = np.random.default_rng(5)
+    n = 20_000
+    d = rng.normal(size=(n, 3))
+    origins = 0.5 * d / np.linalg.norm(d, axis=1, keepdims=True)
+    u = rng.uniform(0, 2 * np.pi, n)
+    targets = np.stack([0.1 * np.cos(u), 0.1 * np.sin(u), np.zeros(n)], axis=1)  # the tube's core
+    dirs = targets - origins
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    prim = scene.run(origins.astype(np.float32), dirs.astype(np.float32), output=1)["primID"]
+    assert (np.asarray(prim) >= 0).all()
+
+
+def test_a_ground_truth_over_the_memory_limit_refuses_with_its_estimate(bakes, tmp_path):
+    scene = read_render_scene(_quad_scene(tmp_path / "q.usda", bakes["bumps"], 0.07, (0, 0, 1)), tiles=True)
+    mesh, surface = scene.meshes[0], scene.materials[scene.btf_materials[0]]
+    with pytest.raises(InputError, match=r"instanced triangles, about .* GB, over the"):
+        instance_tile(mesh.corners, mesh.normals, mesh.st, surface, surface.tile, "/World/Quad", limit_bytes=1 << 20)
+
+
+def test_the_ground_truth_shares_no_btf_or_vmf_code():
+    """The instancing and compare modules must stay independent of what they check."""
+    root = Path(usdbtf.__file__).parent
+    for path in (root / "render" / "instancing.py", root / "compare.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom):
+                name = node.module or ""
+                assert name.split(".")[-1] not in ("btf", "btf_eval", "march", "lookup", "compress"), (path, name)
+
+
+# -- agreement with the BTF ------------------------------------------------------------------
+
+# Mean FLIP between the BTF render and the ground truth of the bump tile on a flat quad at 64x64 and
+# 64 spp, measured 0.074 (0.071 at 256 spp: texels and directions, not noise); the ground truth's
+# two seeds differ by 0.037 (0.022 at 256 spp). docs/VALIDATION.md has the measurement.
+BUMPS_FLIP = 0.10
+BUMPS_NOISE = 0.05
+
+
+def test_ground_truth_and_btf_agree_on_a_flat_quad_with_the_bump_tile(bakes, tmp_path):
+    view = np.array([0.3, -0.5, 0.8])
+    light = np.array([-0.4, 0.2, 0.7])
+    scene = _quad_scene(tmp_path / "bumps.usda", bakes["bumps"], 0.1, view, light / np.linalg.norm(light),
+                        dome=0.2, span=0.05)
+    opts = dict(resolution=(64, 64), spp=64, bounces=0)
+    truth = render_result(scene, method="ground-truth", **opts)
+    other = render_result(scene, method="ground-truth", seed=1, **opts)
+    btf = render_result(scene, **opts)
+    mask = truth.btf_coverage[..., 0] > 0
+    assert mask.all()
+    noise = compare_images(truth.image, other.image, mask).mapped
+    result = compare_images(truth.image, btf.image, mask).mapped
+    assert noise.flip_mean < BUMPS_NOISE
+    assert result.flip_mean < BUMPS_FLIP
+    # The BTF render may lose a ray in a million in the shell (counted in its lost_rays).
+    assert result.coverage_iou > 0.999
+
+
+# -- compare ---------------------------------------------------------------------------------
+
+def test_compare_identical_images_and_known_differences():
+    rng = np.random.default_rng(1)
+    a = np.concatenate([rng.uniform(0, 1, (32, 48, 3)), np.ones((32, 48, 1))], axis=-1).astype(np.float32)
+    same = compare_images(a, a.copy(), np.ones((32, 48), bool))
+    for f in (same.whole, same.mapped):
+        assert (f.rmse, f.flip_mean, f.flip_p95, f.coverage_iou) == (0.0, 0.0, 0.0, 1.0) and f.psnr == np.inf
+    grey = np.full((32, 48, 4), 0.2, np.float32)
+    grey[..., 3] = 1.0
+    other = grey.copy()
+    other[..., :3] = 0.3
+    other[:, 24:, 3] = 0.0  # half the alpha coverage
+    mask = np.zeros((32, 48), bool)
+    mask[:, :24] = True
+    c = compare_images(grey, other, mask)
+    assert c.whole.rmse == pytest.approx(0.1, rel=1e-5) and c.whole.psnr == pytest.approx(20.0, rel=1e-4)
+    assert c.whole.coverage_iou == pytest.approx(0.5) and c.mapped.coverage_iou == pytest.approx(1.0)
+    assert c.mapped.pixels == 32 * 24
+    # Black against white is FLIP's largest colour difference.
+    black, white = np.zeros((16, 16, 3), np.float32), np.ones((16, 16, 3), np.float32)
+    assert flip_error(black, white).mean() > 0.9
+
+
+def _cli(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "usdbtf", *map(str, args)], capture_output=True, text=True, cwd=cwd)
+
+
+def test_compare_command_figures_heatmap_and_exit_codes(tmp_path):
+    a = np.full((20, 30, 4), 0.5, np.float32)
+    b = a.copy()
+    b[..., 0] = 0.8
+    coverage = np.zeros((20, 30), np.float32)
+    coverage[:, :10] = 1.0
+    write_image(tmp_path / "a.exr", a, coverage=coverage)
+    write_image(tmp_path / "b.exr", b)
+    r = _cli("compare", tmp_path / "a.exr", tmp_path / "b.exr", "--json", "--heatmap", tmp_path / "h.png")
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    assert out["btf_mapped"]["pixels"] == 200 and out["whole"]["pixels"] == 600
+    assert out["whole"]["rmse"] == pytest.approx(np.sqrt(0.09 / 3), rel=1e-5)
+    heat, _ = read_image(tmp_path / "h.png")
+    assert heat.shape == (20, 90, 4)
+    r = _cli("compare", tmp_path / "a.exr", tmp_path / "b.exr", "--max-flip", "0.01")
+    assert r.returncode == 1 and r.stderr.strip().count("\n") == 0 and "over --max-flip" in r.stderr
+    assert "BTF-mapped (200 px)" in r.stdout
+    write_image(tmp_path / "small.exr", a[:10])
+    r = _cli("compare", tmp_path / "a.exr", tmp_path / "small.exr")
+    assert r.returncode == 1 and r.stderr.startswith("usdbtf: error: the images differ in size")
+    r = _cli("compare", tmp_path / "a.exr", tmp_path / "missing.exr")
+    assert r.returncode == 1 and "not found" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_validate_bake_prints_one_line_per_material_and_fails_over_the_threshold(bakes, tmp_path):
+    view = np.array([0.3, -0.5, 0.8])
+    scene = _quad_scene(tmp_path / "bumps.usda", bakes["bumps"], 0.1, view, (-0.4, 0.2, 0.7), dome=0.2, span=0.05)
+    args = ("validate-bake", scene, "--resolution", "32x32", "--spp", "4", "--truth-spp", "8", "--quiet")
+    # 4 and 8 spp: noise alone is near the default 0.10 (the agreement test above measures it).
+    r = _cli(*args, "--output-dir", tmp_path, "--max-flip", "0.3")
+    lines = r.stdout.strip().splitlines()
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert len(lines) == 1 and lines[0].startswith("/World/Looks/BTF: FLIP mean") and lines[0].endswith(": ok")
+    for name in ("btf.exr", "ground_truth.exr", "heatmap.png"):
+        assert (tmp_path / name).is_file()
+    assert read_image(tmp_path / "ground_truth.exr")[1] is not None  # the BTF coverage travels along
+    r = _cli(*args, "--max-flip", "0.001", "--json")
+    assert r.returncode == 1 and json.loads(r.stdout)["materials"][0]["passed"] is False
+
+
+def test_ground_truth_of_a_bake_whose_tile_is_gone_is_one_line(bakes, tmp_path):
+    import shutil
+
+    tile = tmp_path / "block.usda"
+    shutil.copy(SAMPLES / "block.usda", tile)
+    bake = _bake(tile, tmp_path / "gone_btf.usda", 4, grid=(4, 8))
+    tile.unlink()
+    scene = _quad_scene(tmp_path / "s.usda", bake, 0.1, (0, 0, 1), (0, 0, 1))
+    r = _cli("render", scene, "-o", tmp_path / "x.exr", "--method", "ground-truth", "--resolution", "8x8")
+    assert r.returncode == 1 and r.stderr.count("\n") == 1 and "baked from" in r.stderr and "not found" in r.stderr
+    assert not (tmp_path / "x.exr").exists()
