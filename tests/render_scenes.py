@@ -97,6 +97,21 @@ def ortho_camera(stage, path: str, view: np.ndarray, centre, width: float, heigh
     return cam
 
 
+def quad_scene(path, bake, size, view, light=None, intensity=2.0, dome=None, span=None):
+    """A size x size quad carrying the bake's BTF, an orthographic camera along `view` whose view
+    (span across, default 0.6 size) stays on it, and a distant light from `light` and a dome."""
+    stage = new_stage(path)
+    quad(stage, "/World/Quad", size, material=btf_material(stage, bake))
+    span = span or 0.6 * size
+    ortho_camera(stage, "/World/Cam", view, (size / 2, size / 2, 0.0), span, span)
+    if light is not None:
+        distant_light(stage, "/World/Sun", light, intensity)
+    if dome is not None:
+        dome_light(stage, "/World/Sky", dome)
+    stage.Save()
+    return path
+
+
 def quad_points(size: float, up: str = "Z", scale: float = 1.0):
     """The quad's corners, normal and st for a stage of that up axis, in units of 1 / scale
     metres (tile frame x = X, y = -Z, z = Y on a Y-up stage)."""

@@ -50,17 +50,7 @@ def bakes(tmp_path_factory):
             "leather": _bake(leather, root / "leather_btf.usda", 4, grid=(4, 8))}
 
 
-def _quad_scene(path, bake, size, view, light=None, intensity=2.0, dome=None, span=None):
-    stage = rs.new_stage(path)
-    rs.quad(stage, "/World/Quad", size, material=rs.btf_material(stage, bake))
-    span = span or 0.6 * size
-    rs.ortho_camera(stage, "/World/Cam", view, (size / 2, size / 2, 0.0), span, span)
-    if light is not None:
-        rs.distant_light(stage, "/World/Sun", light, intensity)
-    if dome is not None:
-        rs.dome_light(stage, "/World/Sky", dome)
-    stage.Save()
-    return path
+_quad_scene = rs.quad_scene
 
 
 def _area(corners):

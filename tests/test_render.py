@@ -44,19 +44,7 @@ def _direction(k: int, j: int) -> np.ndarray:
     return GRID.vectors[k * 16 + j]
 
 
-def _quad_scene(path, bake, size, view, light, intensity=2.0, dome=None):
-    """A quad with the bake's BTF seen by an orthographic camera whose view stays on it."""
-    stage = rs.new_stage(path)
-    mat = rs.btf_material(stage, bake)
-    rs.quad(stage, "/World/Quad", size, material=mat)
-    span = 0.6 * size
-    rs.ortho_camera(stage, "/World/Cam", view, (size / 2, size / 2, 0.0), span, span)
-    if light is not None:
-        rs.distant_light(stage, "/World/Sun", light, intensity)
-    if dome is not None:
-        rs.dome_light(stage, "/World/Sky", dome)
-    stage.Save()
-    return path
+_quad_scene = rs.quad_scene
 
 
 # -- known answers ---------------------------------------------------------------------------

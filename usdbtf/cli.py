@@ -212,6 +212,16 @@ def _resolution(text: str) -> tuple[int, int]:
     return w, h
 
 
+def _add_view_options(p, default_width: int) -> None:
+    """--camera, --resolution, --spp and --seed, shared by render and validate-bake."""
+    p.add_argument("--camera", metavar="PRIM", help="UsdGeom.Camera prim (default: the scene's first camera, "
+                                                     "else one that frames the scene)")
+    p.add_argument("--resolution", type=_resolution, metavar="WxH",
+                   help=f"image size (default {default_width} wide at the camera's aspect)")
+    p.add_argument("--spp", type=_positive_int, default=16, metavar="N", help="samples per pixel (default 16)")
+    p.add_argument("--seed", type=_non_negative_int, default=0, help="random seed (default 0)")
+
+
 def _add_render_parsers(sub) -> None:
     r = sub.add_parser("render", help="render a USD scene whose meshes carry BTF materials",
                        description="Render SCENE with a reference path tracer: meshes bound to BTF materials "
@@ -221,12 +231,7 @@ def _add_render_parsers(sub) -> None:
                                    "the fraction of a pixel's samples that hit geometry.")
     r.add_argument("scene", metavar="SCENE", help="USD scene (a baked scene layer, or a scene referencing bakes)")
     r.add_argument("-o", "--output", metavar="IMAGE", required=True, help="output image (.exr or .png)")
-    r.add_argument("--camera", metavar="PRIM", help="UsdGeom.Camera prim (default: the scene's first camera, "
-                                                     "else one that frames the scene)")
-    r.add_argument("--resolution", type=_resolution, metavar="WxH",
-                   help="image size (default 512 wide at the camera's aspect)")
-    r.add_argument("--spp", type=_positive_int, default=16, metavar="N", help="samples per pixel (default 16)")
-    r.add_argument("--seed", type=_non_negative_int, default=0, help="random seed (default 0)")
+    _add_view_options(r, default_width=512)
     r.add_argument("--time", type=_finite_float, metavar="T", help="time code to render (default: the scene's)")
     r.add_argument("--bounces", type=_non_negative_int, metavar="N",
                    help="indirect bounces (default 1; 3 for the ground truth, whose bounces include the tile's own "
@@ -263,16 +268,11 @@ def _add_render_parsers(sub) -> None:
                                     "it covers. One line per material; exit 1 when one is over --max-flip or under "
                                     "--min-iou (or not seen by the camera).")
     vb.add_argument("scene", metavar="SCENE", help="a baked scene (usdbtf bake's output layer)")
-    vb.add_argument("--camera", metavar="PRIM", help="UsdGeom.Camera prim (default: the scene's first camera)")
-    vb.add_argument("--resolution", type=_resolution, metavar="WxH",
-                    help="image size (default 256 wide at the camera's aspect)")
-    vb.add_argument("--spp", type=_positive_int, default=16, metavar="N", help="BTF render samples per pixel "
-                                                                                "(default 16)")
+    _add_view_options(vb, default_width=256)
     vb.add_argument("--truth-spp", type=_positive_int, default=64, metavar="N",
                     help="ground-truth samples per pixel (default 64: its noise is then near the BTF render's)")
     vb.add_argument("--bounces", type=_non_negative_int, metavar="N", help="BTF render bounces (default 1)")
     vb.add_argument("--truth-bounces", type=_non_negative_int, metavar="N", help="ground-truth bounces (default 3)")
-    vb.add_argument("--seed", type=_non_negative_int, default=0, help="random seed (default 0)")
     vb.add_argument("--max-flip", type=_unit_float, default=0.10, metavar="X", help="mean FLIP allowed (default 0.10)")
     vb.add_argument("--min-iou", type=_unit_float, default=0.95, metavar="X",
                     help="alpha coverage IoU required (default 0.95)")

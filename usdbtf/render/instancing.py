@@ -34,6 +34,8 @@ from .shell import base_prisms
 BYTES_PER_TRIANGLE = 600
 # The ground truth refuses to instance more than this fraction of the machine's memory.
 MEMORY_FRACTION = 0.5
+# Pieces mapped at once: bounds the mapping's temporaries to some hundreds of MB.
+CHUNK_PIECES = 1 << 17
 # Clipped pieces with less area than this fraction of their tile triangle's are dropped (slivers
 # where a tile vertex lies on a base edge).
 SLIVER_FRACTION = 1e-12
@@ -193,6 +195,22 @@ def instance_tile(corners: np.ndarray, normals: np.ndarray, st: np.ndarray, mate
     prisms = base_prisms(corners, normals, st, material)
     limit = memory_limit_bytes() if limit_bytes is None else limit_bytes
     slab, tri, shift, bary = _clip(prisms.tex, tile, name, limit)
+    n = len(slab)
+    out = Instanced(corners=np.zeros((n, 3, 3)), normals=np.zeros((n, 3, 3), np.float32),
+                    st=np.zeros((n, 3, 2), np.float32), color=np.zeros((n, 3, 3), np.float32),
+                    material=tile.material[tri].astype(np.int64), repeats=0.0)
+    # In chunks, so the mapping's temporaries stay small beside the result.
+    for lo in range(0, n, CHUNK_PIECES):
+        k = slice(lo, min(lo + CHUNK_PIECES, n))
+        _map_pieces(prisms, tile, slab[k], tri[k], shift[k], bary[k], out, k)
+    e1, e2 = prisms.tex[:, 1] - prisms.tex[:, 0], prisms.tex[:, 2] - prisms.tex[:, 0]
+    texture_area = 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]).sum()
+    out.repeats = float(texture_area / (tile.size[0] * tile.size[1]))
+    return out
+
+
+def _map_pieces(prisms, tile: TileScene, slab, tri, shift, bary, out: Instanced, k: slice) -> None:
+    """Map clipped pieces from the tile onto their prisms, into out[k]."""
     point = _corner_values(tile.corners, tri, bary)  # (N, 3, 3) tile frame, metres
     tex = point[..., :2] - np.asarray(tile.origin) + (shift * np.asarray(tile.size))[:, None, :]
     height = (point[..., 2] - tile.z_min) * prisms.height_scale  # scene units above the base
@@ -234,8 +252,4 @@ def instance_tile(corners: np.ndarray, normals: np.ndarray, st: np.ndarray, mate
     flip = sign < 0
     for a in (world, n_world, st_out, color):
         a[flip] = a[flip][:, ::-1]
-    e1, e2 = prisms.tex[:, 1] - prisms.tex[:, 0], prisms.tex[:, 2] - prisms.tex[:, 0]
-    texture_area = 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]).sum()
-    repeats = float(texture_area / (tile.size[0] * tile.size[1]))
-    return Instanced(corners=world, normals=n_world.astype(np.float32), st=st_out.astype(np.float32),
-                     color=color.astype(np.float32), material=tile.material[tri].astype(np.int64), repeats=repeats)
+    out.corners[k], out.normals[k], out.st[k], out.color[k] = world, n_world, st_out, color

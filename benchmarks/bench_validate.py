@@ -1,0 +1,93 @@
+"""Benchmark the BTF render against its ground truth on the paper's Figure 13 scene
+(sample_stages/scenes/cylinder_spheres.usda), run on purpose:
+
+    python benchmarks/bench_validate.py [--bake OUT_btf.usda] [--resolution 512x512] [--spp 16]
+
+Bakes the scene with its authored settings (into out/bench/, reused while up to date) unless
+--bake names a baked layer of it. Then:
+1. the BTF render at --spp, twice (seeds 0 and 1): its time and its noise, the RMSE between the
+   two seeds over the BTF-mapped pixels;
+2. the ground truth at --spp, twice: its noise there, and from it (noise falls as 1 / sqrt(spp))
+   the spp at which the ground truth is as noisy as the BTF render;
+3. the ground truth at that spp, twice: its time, its noise (checked), and the comparison with
+   the BTF render: mean and 95th-percentile FLIP and the coverage IoU over the BTF-mapped pixels.
+Prints one JSON object. Times are each render's setup and trace (the instancing and embree's
+build count as the ground truth's setup).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+SCENE = ROOT / "sample_stages" / "scenes" / "cylinder_spheres.usda"
+
+
+def mapped_rmse(a, b) -> float:
+    mask = np.maximum(a.btf_coverage, b.btf_coverage).max(axis=-1) > 0
+    d = a.image[mask][:, :3].astype(np.float64) - b.image[mask][:, :3]
+    return float(np.sqrt(np.mean(d * d)))
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--bake", type=Path, help="a baked layer of the scene (default: bake it into out/bench/)")
+    ap.add_argument("--resolution", default="512x512")
+    ap.add_argument("--spp", type=int, default=16)
+    args = ap.parse_args()
+    import usdbtf
+    from usdbtf.compare import compare_images
+    from usdbtf.render.pipeline import render_scene
+    from usdbtf.usd.render_scene import read_render_scene
+
+    layer = args.bake
+    bake_s = None
+    if layer is None:
+        out = ROOT / "out" / "bench"
+        out.mkdir(parents=True, exist_ok=True)
+        layer = out / "cylinder_spheres_btf.usda"
+        t = time.perf_counter()
+        usdbtf.bake_scene(SCENE, layer)
+        bake_s = time.perf_counter() - t
+    scene = read_render_scene(layer, tiles=True)
+    resolution = tuple(int(x) for x in args.resolution.split("x"))
+
+    def render(method, spp, seed):
+        r = render_scene(scene, resolution=resolution, spp=spp, seed=seed, method=method)
+        r.stats["total_s"] = r.stats["seconds"]["setup"] + r.stats["seconds"]["trace"]
+        return r
+
+    btf = [render("btf", args.spp, s) for s in (0, 1)]
+    btf_noise = mapped_rmse(*btf)
+    probe = [render("ground-truth", args.spp, s) for s in (0, 1)]
+    probe_noise = mapped_rmse(*probe)
+    truth_spp = max(1, math.ceil(args.spp * (probe_noise / btf_noise) ** 2))
+    truth = [render("ground-truth", truth_spp, s) for s in (0, 1)] if truth_spp != args.spp else probe
+    mask = np.maximum(btf[0].btf_coverage, truth[0].btf_coverage).max(axis=-1) > 0
+    c = compare_images(truth[0].image, btf[0].image, mask).mapped
+    b, g = btf[0].stats, truth[0].stats
+    print(json.dumps({
+        "scene": str(layer), "resolution": list(resolution), "bake_s": bake_s,
+        "btf": {"spp": args.spp, "setup_s": b["seconds"]["setup"], "trace_s": b["seconds"]["trace"],
+                "total_s": b["total_s"], "noise_rmse": btf_noise, "peak_memory_mb": b["peak_memory_mb"]},
+        "ground_truth_probe": {"spp": args.spp, "total_s": probe[0].stats["total_s"], "noise_rmse": probe_noise},
+        "ground_truth": {"spp": truth_spp, "setup_s": g["seconds"]["setup"], "trace_s": g["seconds"]["trace"],
+                         "total_s": g["total_s"], "noise_rmse": mapped_rmse(*truth),
+                         "instanced_triangles": g["instanced_triangles"], "peak_memory_mb": g["peak_memory_mb"]},
+        "time_ratio_truth_over_btf": g["total_s"] / b["total_s"],
+        "trace_ratio_truth_over_btf": g["seconds"]["trace"] / b["seconds"]["trace"],
+        "btf_vs_truth": {"flip_mean": c.flip_mean, "flip_p95": c.flip_p95, "coverage_iou": c.coverage_iou,
+                         "rmse": c.rmse, "pixels": c.pixels},
+    }, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,182 @@
+"""Regenerate the README's validation figures: the paper's comparisons (Figures 13, 11, 10 and 9),
+each a row of ground truth, BTF render(s) and FLIP maps, and the compression table (every sample
+tile rendered from its raw and its compressed BTF).
+
+    python scripts/make_validation_figures.py [--work out/validation] [--width 384] [--spp 16]
+                                              [--truth-spp 64] [--only fig13 fig9 ...]
+
+Bakes go to --work (reused while they are up to date: the scene form's cache); pictures to
+docs/validation/NAME.png and every figure to docs/validation/figures.json, whose rows the README's
+table quotes. Each row is printed as it is done.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / "sample_stages" / "scenes"))
+
+import usdbtf  # noqa: E402
+from usdbtf.compare import compare_images, flip_error  # noqa: E402
+from usdbtf.render.image import linear_to_srgb, write_srgb_png  # noqa: E402
+from usdbtf.render.pipeline import render_scene  # noqa: E402
+from usdbtf.samples.spheres import spheres  # noqa: E402
+from usdbtf.usd.read import read_tile  # noqa: E402
+from usdbtf.usd.render_scene import read_render_scene  # noqa: E402
+from usdbtf.usd.tile_writer import write_tile_stage  # noqa: E402
+
+OUT = ROOT / "docs" / "validation"
+TILES = ("plane", "vgroove", "block", "brick", "ceiling", "braid", "colored_bumps", "leather", "spheres")
+# The compression table's bakes: small enough for all nine tiles in minutes, direct light only
+# (compression sees the same kind of data either way).
+SWATCH_SETTINGS = {"resolution": (32, 32), "bounces": 0, "keep_raw": True}
+SWATCH_REPEATS = 6  # tile repeats along the cylinder's axis
+
+
+def prepare(work: Path) -> Path:
+    """The sample scenes and tiles in work/ (scenes in work/scenes/, tiles beside them), with the
+    specular-heavy spheres of Figure 13 and one swatch scene per sample tile."""
+    from make_scenes import write_scenes
+    from pxr import Gf, Sdf, Usd
+
+    scenes = work / "scenes"
+    write_scenes(scenes)
+    for p in (ROOT / "sample_stages").glob("*"):
+        if p.suffix in (".usda", ".exr"):
+            shutil.copy(p, work / p.name)
+    write_tile_stage(work / "spheres_specular.usda", spheres(specular_heavy=True))
+    text = (scenes / "cylinder_spheres.usda").read_text()
+    (scenes / "cylinder_spheres_specular.usda").write_text(text.replace("@../spheres.usda@",
+                                                                         "@../spheres_specular.usda@"))
+    for tile in TILES:
+        path = scenes / f"swatch_{tile}.usda"
+        shutil.copy(scenes / "cylinder_spheres.usda", path)
+        stage = Usd.Stage.Open(str(path))
+        mat = stage.GetPrimAtPath("/World/Looks/Spheres")
+        t = read_tile(str(work / f"{tile}.usda"))
+        repeat = 0.6 / SWATCH_REPEATS
+        mat.GetAttribute("btf:bake:tile").Set(Sdf.AssetPath(f"../{tile}.usda"))
+        mat.GetAttribute("btf:bake:tileSize").Set(Gf.Vec2f(repeat, repeat * t.size[1] / t.size[0]))
+        mat.GetAttribute("btf:bake:resolution").Set(Gf.Vec2i(*SWATCH_SETTINGS["resolution"]))
+        mat.GetAttribute("btf:bake:bounces").Set(SWATCH_SETTINGS["bounces"])
+        mat.GetAttribute("btf:bake:beta").Clear()  # the compressor's default
+        stage.GetRootLayer().Save()
+    return scenes
+
+
+def bake(scenes: Path, name: str, keep_raw: bool = False) -> tuple[Path, float]:
+    t = time.perf_counter()
+    out = scenes / f"{name}_btf.usda"
+    usdbtf.bake_scene(scenes / f"{name}.usda", out, overrides={"keep_raw": True} if keep_raw else None)
+    return out, time.perf_counter() - t
+
+
+def render(scene, width: int, spp: int, **kw):
+    cam = scene.find_camera(None)
+    return render_scene(scene, resolution=(width, round(width / cam.aspect)), spp=spp, **kw)
+
+
+def figures(reference, test) -> dict:
+    mask = np.maximum(reference.btf_coverage, test.btf_coverage).max(axis=-1) > 0
+    c = compare_images(reference.image, test.image, mask)
+    return {"flip_mean": c.mapped.flip_mean, "flip_p95": c.mapped.flip_p95, "coverage_iou": c.mapped.coverage_iou,
+            "rmse": c.mapped.rmse, "pixels": c.mapped.pixels, "whole_flip_mean": c.whole.flip_mean}
+
+
+def row(name: str, reference, tests: list) -> None:
+    """docs/validation/NAME.png: the reference, each test image, then each test's FLIP map."""
+    pictures = [linear_to_srgb(reference.image[..., :3])] + [linear_to_srgb(t.image[..., :3]) for t in tests]
+    pictures += [flip_error(reference.image[..., :3], t.image[..., :3], magma=True) for t in tests]
+    gap = np.ones((reference.image.shape[0], 4, 3))
+    strip = [p for pic in pictures for p in (pic, gap)][:-1]
+    write_srgb_png(OUT / f"{name}.png", np.concatenate(strip, axis=1))
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--work", type=Path, default=ROOT / "out" / "validation")
+    ap.add_argument("--width", type=int, default=384)
+    ap.add_argument("--spp", type=int, default=16)
+    ap.add_argument("--truth-spp", type=int, default=64)
+    ap.add_argument("--only", nargs="*", default=None, help="fig13 fig11 fig10 fig9 compression")
+    args = ap.parse_args()
+    args.work.mkdir(parents=True, exist_ok=True)
+    OUT.mkdir(parents=True, exist_ok=True)
+    scenes = prepare(args.work)
+    results_path = OUT / "figures.json"
+    results = json.loads(results_path.read_text()) if results_path.exists() else {}
+    wanted = set(args.only or ("fig13", "fig11", "fig10", "fig9", "compression"))
+    settings = {"width": args.width, "spp": args.spp, "truth_spp": args.truth_spp}
+
+    def record(key, value):
+        results[key] = {**value, **settings}
+        results_path.write_text(json.dumps(results, indent=1, sort_keys=True) + "\n")
+        print(key, json.dumps(value))
+
+    def timed(scene, spp, **kw):
+        t = time.perf_counter()
+        r = render(scene, args.width, spp, **kw)
+        r.stats["wall"] = time.perf_counter() - t
+        return r
+
+    if wanted & {"fig13", "fig11", "fig10"}:
+        layer, baked = bake(scenes, "cylinder_spheres", keep_raw=True)
+        scene = read_render_scene(layer, tiles=True)
+        truth = timed(scene, args.truth_spp, method="ground-truth")
+        btf = timed(scene, args.spp)
+        if "fig13" in wanted:
+            row("fig13_diffuse", truth, [btf])
+            record("fig13_diffuse", {**figures(truth, btf), "bake_s": baked, "btf_s": btf.stats["wall"],
+                                     "truth_s": truth.stats["wall"],
+                                     "instanced_triangles": truth.stats["instanced_triangles"]})
+        if "fig11" in wanted:
+            at_hit = timed(scene, args.spp, light_at_hit=True)
+            row("fig11", truth, [btf, at_hit])
+            record("fig11_traced", figures(truth, btf))
+            record("fig11_light_at_hit", figures(truth, at_hit))
+        if "fig10" in wanted:
+            raw = timed(scene, args.spp, raw=True)
+            row("fig10", raw, [btf])
+            record("fig10_compressed_vs_raw", figures(raw, btf))
+            record("fig10_raw_vs_truth", figures(truth, raw))
+            record("fig10_compressed_vs_truth", figures(truth, btf))
+        if "fig13" in wanted:
+            layer, baked = bake(scenes, "cylinder_spheres_specular")
+            scene = read_render_scene(layer, tiles=True)
+            truth = timed(scene, args.truth_spp, method="ground-truth")
+            btf = timed(scene, args.spp)
+            row("fig13_specular", truth, [btf])
+            record("fig13_specular", {**figures(truth, btf), "bake_s": baked, "btf_s": btf.stats["wall"],
+                                      "truth_s": truth.stats["wall"]})
+    if "fig9" in wanted:
+        direct_layer, _ = bake(scenes, "brick_wall_direct")
+        gi_layer, _ = bake(scenes, "brick_wall")
+        truth = timed(read_render_scene(gi_layer, tiles=True), args.truth_spp, method="ground-truth")
+        direct = timed(read_render_scene(direct_layer), args.spp)
+        gi = timed(read_render_scene(gi_layer), args.spp)
+        row("fig9", truth, [direct, gi])
+        record("fig9_direct", figures(truth, direct))
+        record("fig9_interreflected", figures(truth, gi))
+    if "compression" in wanted:
+        for tile in TILES:
+            layer, baked = bake(scenes, f"swatch_{tile}", keep_raw=True)
+            scene = read_render_scene(layer)
+            raw = timed(scene, args.spp, raw=True)
+            compressed = timed(scene, args.spp)
+            info = usdbtf.open_btf(f"{layer}:/World/Looks/Spheres").record.compression
+            record(f"compression_{tile}", {**figures(raw, compressed), "ratio": info.get("ratio"),
+                                           "slice_rmse": info.get("rmse"), "bake_s": baked})
+            row(f"compression_{tile}", raw, [compressed])
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
