@@ -79,7 +79,11 @@ def render_scene(scene: RenderScene, *, camera: str | None = None, resolution: t
     if len(scene.lights) == 0:
         notes.append(f"{scene.source} has no lights the renderer supports (UsdLux DistantLight, SphereLight, "
                      "DomeLight): its surfaces render black")
-    cut_out = sorted({m.name for m in _used_previews(scene) if m.has_cutout})
+    used = _used_previews(scene)
+    if method == "ground-truth":
+        used += [m for k in scene.btf_materials if scene.materials[k].tile is not None
+                 for m in scene.materials[k].tile.materials]
+    cut_out = sorted({m.name for m in used if m.has_cutout})
     if cut_out:
         notes.append(f"opacityThreshold cut-outs render opaque in this renderer ({', '.join(cut_out[:3])})")
     use_btf = method == "btf"
