@@ -6,11 +6,11 @@
 Bakes the scene with its authored settings (into out/bench/, reused while up to date) unless
 --bake names a baked layer of it. Then:
 1. the BTF render at --spp, twice (seeds 0 and 1): its time and its noise, the RMSE between the
-   two seeds over the BTF-mapped pixels;
-2. the ground truth at --spp, twice: its noise there, and from it (noise falls as 1 / sqrt(spp))
-   the spp at which the ground truth is as noisy as the BTF render;
-3. the ground truth at that spp, twice: its time, its noise (checked), and the comparison with
-   the BTF render: mean and 95th-percentile FLIP and the coverage IoU over the BTF-mapped pixels.
+   two seeds over the BTF-mapped pixels, of the colours clipped to [0, 1] as a display shows them;
+2. the ground truth at --spp, twice: its noise there; then, up to 4 times, at the spp that noise
+   predicts for the BTF's (noise falling as 1 / sqrt(spp)), until it is reached;
+3. at that spp: the ground truth's time, and the comparison with the BTF render: mean and
+   95th-percentile FLIP and the coverage IoU over the BTF-mapped pixels.
 Prints one JSON object. Times are each render's setup and trace (the instancing and embree's
 build count as the ground truth's setup).
 """
@@ -28,11 +28,15 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENE = ROOT / "sample_stages" / "scenes" / "cylinder_spheres.usda"
+MAX_STEPS = 4  # ground-truth spp steps toward the BTF's noise
+NOISE_TOLERANCE = 1.02
 
 
 def mapped_rmse(a, b) -> float:
+    """The noise of two renders as a display shows it: the RMSE of their linear colours clipped
+    to [0, 1] over the BTF-mapped pixels (unclipped, a few fireflies of glossy paths decide it)."""
     mask = np.maximum(a.btf_coverage, b.btf_coverage).max(axis=-1) > 0
-    d = a.image[mask][:, :3].astype(np.float64) - b.image[mask][:, :3]
+    d = np.clip(a.image[mask][:, :3], 0, 1).astype(np.float64) - np.clip(b.image[mask][:, :3], 0, 1)
     return float(np.sqrt(np.mean(d * d)))
 
 
@@ -68,8 +72,16 @@ def main() -> int:
     btf_noise = mapped_rmse(*btf)
     probe = [render("ground-truth", args.spp, s) for s in (0, 1)]
     probe_noise = mapped_rmse(*probe)
-    truth_spp = max(1, math.ceil(args.spp * (probe_noise / btf_noise) ** 2))
-    truth = [render("ground-truth", truth_spp, s) for s in (0, 1)] if truth_spp != args.spp else probe
+    # Noise falls as 1 / sqrt(spp) once the rare bright paths (glossy fireflies) are sampled in
+    # every pixel, more slowly before: step toward the BTF's noise until it is reached.
+    truth, truth_spp, noise, steps = probe, args.spp, probe_noise, []
+    for _ in range(MAX_STEPS):
+        if noise <= NOISE_TOLERANCE * btf_noise:
+            break
+        truth_spp = max(truth_spp + 1, math.ceil(truth_spp * (noise / btf_noise) ** 2))
+        truth = [render("ground-truth", truth_spp, s) for s in (0, 1)]
+        noise = mapped_rmse(*truth)
+        steps.append({"spp": truth_spp, "noise_rmse": noise, "total_s": truth[0].stats["total_s"]})
     mask = np.maximum(btf[0].btf_coverage, truth[0].btf_coverage).max(axis=-1) > 0
     c = compare_images(truth[0].image, btf[0].image, mask).mapped
     b, g = btf[0].stats, truth[0].stats
@@ -78,8 +90,9 @@ def main() -> int:
         "btf": {"spp": args.spp, "setup_s": b["seconds"]["setup"], "trace_s": b["seconds"]["trace"],
                 "total_s": b["total_s"], "noise_rmse": btf_noise, "peak_memory_mb": b["peak_memory_mb"]},
         "ground_truth_probe": {"spp": args.spp, "total_s": probe[0].stats["total_s"], "noise_rmse": probe_noise},
+        "ground_truth_steps": steps,
         "ground_truth": {"spp": truth_spp, "setup_s": g["seconds"]["setup"], "trace_s": g["seconds"]["trace"],
-                         "total_s": g["total_s"], "noise_rmse": mapped_rmse(*truth),
+                         "total_s": g["total_s"], "noise_rmse": noise,
                          "instanced_triangles": g["instanced_triangles"], "peak_memory_mb": g["peak_memory_mb"]},
         "time_ratio_truth_over_btf": g["total_s"] / b["total_s"],
         "trace_ratio_truth_over_btf": g["seconds"]["trace"] / b["seconds"]["trace"],
