@@ -98,7 +98,6 @@ class Integrator:
             if depth == 0:
                 alpha = (hits.kind != 0).astype(np.float64)
                 on_solid, on_btf = hits.kind == SOLID, hits.kind == BTF
-                mapped = np.full(n, -1, np.int64)
                 mapped[on_solid] = self.solids.mapped[hits.tri[on_solid]]
                 mapped[on_btf] = self.shell.btf[hits.slab[on_btf]]
                 miss = hits.kind == 0
@@ -124,7 +123,7 @@ class Integrator:
                     new_o[sel[k]], new_d[sel[k]], weight[sel[k]] = no, nd, w
                     keep[sel[k]] = True
             throughput[alive] = throughput_a * weight
-            if depth + 1 >= ROULETTE_AFTER:
+            if depth >= ROULETTE_AFTER:  # the path has bounced `depth` times
                 survive = np.minimum(throughput[alive].max(axis=1), 1.0)
                 keep &= rng.random(len(alive)) < survive
                 throughput[alive[keep]] /= survive[keep, None]
