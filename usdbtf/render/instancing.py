@@ -173,8 +173,8 @@ def _clip(base_tex: np.ndarray, tile: TileScene, name: str, limit_bytes: int):
     if count * BYTES_PER_TRIANGLE > limit_bytes:
         raise InputError(f"{name}: its ground truth needs {count:,} instanced triangles, about "
                          f"{count * BYTES_PER_TRIANGLE / 2**30:.1f} GB, over the {limit_bytes / 2**30:.1f} GB "
-                         "allowed (half of this machine's memory): render fewer BTF-mapped surfaces at once, "
-                         "or a larger tile repeat")
+                         "left for it (half of this machine's memory in all): render fewer BTF-mapped surfaces "
+                         "at once, or a larger tile repeat")
     slab, tri = np.zeros(count, np.int64), np.zeros(count, np.int64)
     shift, bary = np.zeros((count, 2), np.int64), np.zeros((count, 3, 2))
     _instance_kernel(base_tex, tile_xy, box, size, True, slab, tri, shift, bary)
@@ -191,7 +191,8 @@ def _corner_values(values: np.ndarray, tri: np.ndarray, bary: np.ndarray) -> np.
 def instance_tile(corners: np.ndarray, normals: np.ndarray, st: np.ndarray, material: SurfaceMaterial,
                   tile: TileScene, name: str = "", limit_bytes: int | None = None) -> Instanced:
     """The tile's meso-geometry on the triangles (T, 3, 3) (corner normals, st (T, 3, 2)) of one
-    BTF material, in world space (module docstring)."""
+    BTF material, in world space (module docstring). limit_bytes: the memory it may take (default
+    memory_limit_bytes()), refused in one line beyond it."""
     prisms = base_prisms(corners, normals, st, material)
     limit = memory_limit_bytes() if limit_bytes is None else limit_bytes
     slab, tri, shift, bary = _clip(prisms.tex, tile, name, limit)

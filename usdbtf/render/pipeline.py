@@ -13,7 +13,7 @@ from ..btf import BTF
 from ..errors import InputError, UsageError
 from .btf_eval import BtfSampler
 from .camera import framing_camera, image_size
-from .instancing import instance_tile
+from .instancing import BYTES_PER_TRIANGLE, instance_tile, memory_limit_bytes
 from .integrator import Integrator, Solids, render_pixels
 from .scene import RenderScene
 from .shell import build_shell
@@ -161,6 +161,7 @@ def ground_truth_solids(scene: RenderScene) -> Solids:
     (usdbtf.render.instancing), shaded with the tile's own materials (after the scene's)."""
     solids = _solids(scene, set(scene.btf_materials))
     parts = [solids]
+    budget = memory_limit_bytes()
     materials = list(solids.materials)
     for slot, k in enumerate(scene.btf_materials):
         surface = scene.materials[k]
@@ -173,7 +174,8 @@ def ground_truth_solids(scene: RenderScene) -> Solids:
             if mesh.st is None:
                 raise InputError(f"{mesh.name}: a BTF-mapped mesh has no st")
             inst = instance_tile(mesh.corners[sel], mesh.normals[sel], mesh.st[sel], surface, surface.tile,
-                                 mesh.name)
+                                 mesh.name, limit_bytes=budget)
+            budget -= len(inst.material) * BYTES_PER_TRIANGLE  # one budget for the whole scene
             parts.append(Solids(corners=inst.corners, normals=inst.normals.astype(np.float64), st=inst.st,
                                 color=inst.color, material=inst.material + len(materials), materials=[],
                                 mapped=np.full(len(inst.material), slot, np.int64)))
