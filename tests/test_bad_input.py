@@ -17,7 +17,9 @@ import json
 import os
 import subprocess
 import sys
+import signal
 import textwrap
+import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from types import SimpleNamespace
@@ -25,7 +27,7 @@ from typing import Callable
 
 import numpy as np
 import pytest
-from pxr import Gf, Usd, UsdGeom, Vt
+from pxr import Gf, Sdf, Usd, UsdGeom, Vt
 
 from usdbtf.tilespec import TileSpec, grid_mesh
 from usdbtf.usd.tile_writer import write_tile_stage
@@ -70,6 +72,7 @@ def assert_one_line_failure(proc: subprocess.CompletedProcess, exit_code: int, *
     line = lines[0]
     assert line.startswith("usdbtf: error:"), line
     assert "internal error" not in line, line
+    assert "np.float" not in line and "array(" not in line, f"numpy's repr in the message: {line}"
     for needle in needles:
         assert needle.lower() in line.lower(), (needle, line)
     assert proc.stdout == "", proc.stdout
@@ -137,6 +140,20 @@ def _bad_primvar_indices(path):
     stage.GetRootLayer().Save()
 
 
+def _scaled(factor):
+    """The quad with every coordinate multiplied by factor (float32, as USD stores points)."""
+    return lambda path: mesh_stage(path, [tuple(c * factor for c in p) for p in QUAD], [4], [0, 1, 2, 3])
+
+
+def _tile_attribute(name, type_name, value):
+    def write(path):
+        mesh_stage(path, QUAD, [4], [0, 1, 2, 3])
+        stage = Usd.Stage.Open(str(path))
+        stage.GetPrimAtPath("/Tile").CreateAttribute(name, type_name).Set(value)
+        stage.GetRootLayer().Save()
+    return write
+
+
 BAD_STAGES = {
     # name: (stage file name, writer, words the error line must contain)
     "unparsable-usda": ("tile.usda", _text('#usda 1.0\ndef Xform "Tile" {\n    this is not usda ]]]\n'),
@@ -163,6 +180,16 @@ BAD_STAGES = {
     "face-with-two-corners": ("tile.usda", lambda p: mesh_stage(p, QUAD, [4, 2], [0, 1, 2, 3, 0, 1]),
                               ["fewer than 3"]),
     "bad-primvar-indices": ("tile.usda", _bad_primvar_indices, ["displayColor", "out of range"]),
+    # Beyond what float32 arithmetic handles: a numpy overflow warning and a black BTF, or a
+    # segmentation fault, before these were refused.
+    "huge-coordinates": ("tile.usda", _scaled(1e30), ["1e+30 m from the origin", "1e+12 m"]),
+    "tiny-tile": ("tile.usda", _scaled(1e-40), ["too small", "1e-12 m"]),
+    "flat-in-x": ("tile.usda", lambda p: mesh_stage(p, [(0.0, y, z) for _, y, z in QUAD], [4], [0, 1, 2, 3]),
+                  ["positive size", "0 x 1 m"]),
+    "tile-size-as-text": ("tile.usda", _tile_attribute("usdbtf:tileSize", Sdf.ValueTypeNames.String, "1 1"),
+                          ["/Tile.usdbtf:tileSize", "must be a number", "string"]),
+    "tile-size-one-value": ("tile.usda", _tile_attribute("usdbtf:tileSize", Sdf.ValueTypeNames.Float, 1.0),
+                            ["/Tile.usdbtf:tileSize", "needs 2 values"]),
 }
 
 
@@ -594,3 +621,26 @@ def test_failed_rebake_keeps_the_previous_bake(results, step):
     assert_one_line_failure(r.proc, 1, "No space left on device")
     assert r.after == r.before
     assert r.info.returncode == 0, r.info.stderr
+
+
+@pytest.mark.parametrize("sig, code, word", [(signal.SIGTERM, 143, "terminated"), (signal.SIGINT, 130, "interrupted")])
+def test_a_signal_mid_bake_leaves_no_temporary_and_the_earlier_output(tmp_path, sig, code, word):
+    """How a farm manager (SIGTERM) or a user (Ctrl-C) cancels a bake: exit 143 or 130 with one
+    line, no temporary folder, and the earlier bake in the output and the input as they were."""
+    write_tile_stage(tmp_path / "tile.usda", good_spec())
+    assert run_cli("bake", "tile.usda", "-o", "o.usda", *TINY, cwd=tmp_path).returncode == 0
+    before = tree(tmp_path)
+    env = {k: v for k, v in os.environ.items() if k != "USDBTF_DEBUG"}
+    proc = subprocess.Popen([sys.executable, "-m", "usdbtf", "bake", "tile.usda", "-o", "o.usda", "--resolution",
+                             "64", "--directions", "16x32", "--spp", "4", "--quiet"], cwd=tmp_path, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    while not list(tmp_path.glob(".o.btf.tmp*")) and time.monotonic() < deadline and proc.poll() is None:
+        time.sleep(0.05)
+    assert proc.poll() is None, "the bake ended before it could be signalled"
+    time.sleep(0.5)  # well inside the bake
+    proc.send_signal(sig)
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == code, err
+    assert err.strip() == f"usdbtf: {word}" and "Traceback" not in err
+    assert tree(tmp_path) == before

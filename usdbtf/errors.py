@@ -26,3 +26,10 @@ class Cancelled(UsdbtfError):
     nothing behind."""
 
     exit_code = 130
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM (how a farm manager cancels a job), raised in the main thread like Ctrl-C so that
+    the same cleanup runs: temporary folders removed, earlier output left as it was."""
+
+    exit_code = 143

@@ -25,6 +25,10 @@ log = logging.getLogger("usdbtf")
 GREY = (0.18, 0.18, 0.18)
 # Faces whose area is below this fraction of the squared tile size are dropped with a warning.
 ZERO_AREA_FRACTION = 1e-14
+# The tracer, the shadow maps and the textures work in float32: a tile must keep its squared
+# lengths normal (not denormal) and its coordinates' squares finite there, with room to spare.
+MIN_TILE_SIZE_M = 1e-12
+MAX_COORDINATE_M = 1e12
 
 
 @dataclass
@@ -544,8 +548,16 @@ class _TileReader:
         material = np.concatenate([p.material for p in parts])
         if not np.all(np.isfinite(corners)):
             raise InputError(f"{path}: transformed points are not finite")
+        reach = float(np.abs(corners).max()) if corners.size else 0.0
+        if reach > MAX_COORDINATE_M:
+            raise InputError(f"{path}: the geometry reaches {reach:.3g} m from the origin, beyond the "
+                             f"{MAX_COORDINATE_M:g} m the tracer's float32 arithmetic handles (check metersPerUnit "
+                             "and the transforms)")
 
         origin, size = self._footprint(corners, to_tile)
+        if min(size) < MIN_TILE_SIZE_M:
+            raise InputError(f"{path}: the tile footprint {size[0]:.3g} x {size[1]:.3g} m is too small for the "
+                             f"tracer's float32 arithmetic (at least {MIN_TILE_SIZE_M:g} m; check metersPerUnit)")
         area = 0.5 * np.linalg.norm(np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]), axis=1)
         degenerate = area <= ZERO_AREA_FRACTION * size[0] * size[1]
         if degenerate.any():
@@ -575,25 +587,37 @@ class _TileReader:
         value = attr.Get(self.time)
         if value is None:
             return None
-        value = np.asarray(value, np.float64).ravel()
+        try:
+            value = np.asarray(value, np.float64).ravel()
+        except (TypeError, ValueError):
+            raise InputError(f"{self.tile.GetPath()}.{name} must be a number or numbers, got a "
+                             f"{attr.GetTypeName()} ({str(value)[:40]!r})") from None
         if not np.all(np.isfinite(value)):
             raise InputError(f"{self.tile.GetPath()}.{name} is not finite")
         return value
 
+    def _attr_values(self, name, count: int):
+        """_attr(name) with at least `count` values, or None when unset."""
+        value = self._attr(name)
+        if value is not None and len(value) < count:
+            raise InputError(f"{self.tile.GetPath()}.{name} needs {count} value{'s' if count > 1 else ''}, "
+                             f"got {len(value)}")
+        return value
+
     def _footprint(self, corners, to_tile):
         scale = float(np.abs(np.linalg.det(to_tile)) ** (1 / 3))  # metersPerUnit
-        size = self._attr("usdbtf:tileSize")
-        origin = self._attr("usdbtf:tileOrigin")
+        size = self._attr_values("usdbtf:tileSize", 2)
+        origin = self._attr_values("usdbtf:tileOrigin", 2)
         lo = corners[..., :2].reshape(-1, 2).min(axis=0)
         hi = corners[..., :2].reshape(-1, 2).max(axis=0)
         size = hi - lo if size is None else size[:2] * scale
         origin = lo if origin is None else origin[:2] * scale
         if np.any(size <= 0):
-            raise InputError(f"tile footprint must have a positive size, got {tuple(size)} m "
+            raise InputError(f"tile footprint must have a positive size, got {size[0]:g} x {size[1]:g} m "
                              "(author usdbtf:tileSize for a tile that is flat in X or Y)")
         return (float(origin[0]), float(origin[1])), (float(size[0]), float(size[1]))
 
     def _reference_height(self, corners, to_tile):
         scale = float(np.abs(np.linalg.det(to_tile)) ** (1 / 3))
-        h = self._attr("usdbtf:referenceHeight")
+        h = self._attr_values("usdbtf:referenceHeight", 1)
         return float(corners[..., 2].max()) if h is None else float(h[0]) * scale
