@@ -948,3 +948,18 @@ def test_invisible_and_guide_prims_are_not_baked(tmp_path):
     btf = bake(tmp_path, stage, spp=1)
     np.testing.assert_allclose(btf.vmf(0), 0.0, atol=1e-6)
     np.testing.assert_allclose(btf.raw_image(0, 0), 0.4, rtol=1e-5)
+
+
+def test_a_subdivision_surface_is_read_as_its_cage_with_one_warning(tmp_path):
+    """DESIGN: subdivision surfaces are baked as their control cage; the user is told, once for
+    every such mesh, and not for meshes that leave the scheme unauthored (USD's fallback)."""
+    stage = new_stage(tmp_path / "t.usda")
+    for k, scheme in enumerate(("catmullClark", "loop", None)):
+        m = add_grid(stage, f"/Tile/m{k}", k / 3, (k + 1) / 3)
+        if scheme:
+            m.GetSubdivisionSchemeAttr().Set(scheme)
+    scene = read(stage)
+    assert len(scene.corners) == 6  # the cages' triangles, untouched
+    subdivision = [w for w in scene.warnings if "subdivision" in w]
+    assert subdivision == ['/Tile/m0 and 1 more: a subdivision surface is read as its control cage, not its limit '
+                           'surface (subdivide it before export, or author subdivisionScheme = "none")']

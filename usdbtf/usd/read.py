@@ -171,6 +171,7 @@ class _TileReader:
         self.materials: list[Material] = []
         self._material_index: dict[str, int] = {}
         self.warnings: list[str] = []
+        self.subdivided: list[str] = []  # meshes with an authored subdivision scheme
 
     # -- time --------------------------------------------------------------------------------
 
@@ -211,6 +212,11 @@ class _TileReader:
                 part = self._read_mesh(UsdGeom.Mesh(prim), world)
                 if part is not None:
                     parts.append(part)
+        if self.subdivided:
+            more = f" and {len(self.subdivided) - 1} more" if len(self.subdivided) > 1 else ""
+            self.warnings.append(f"{self.subdivided[0]}{more}: a subdivision surface is read as its control cage, "
+                                 "not its limit surface (subdivide it before export, or author "
+                                 "subdivisionScheme = \"none\")")
         return parts
 
     def _renders(self, prim: Usd.Prim) -> bool:
@@ -291,6 +297,9 @@ class _TileReader:
             self.warnings.append(f"{name}: mesh has no faces, skipped")
             return None
         points, counts, indices, holes = topology
+        scheme = mesh.GetSubdivisionSchemeAttr()
+        if scheme.HasAuthoredValue() and scheme.Get(self.time) != UsdGeom.Tokens.none:
+            self.subdivided.append(name)
         n_faces = len(counts)
         keep_face = np.ones(n_faces, bool)
         keep_face[holes] = False
