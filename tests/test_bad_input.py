@@ -644,3 +644,22 @@ def test_a_signal_mid_bake_leaves_no_temporary_and_the_earlier_output(tmp_path, 
     assert proc.returncode == code, err
     assert err.strip() == f"usdbtf: {word}" and "Traceback" not in err
     assert tree(tmp_path) == before
+
+
+def test_a_write_cut_short_by_a_full_disk_is_one_line_and_publishes_nothing(tmp_path):
+    """A file size limit (ulimit -f) stands in for a full disk: the bake's data cannot be written."""
+    import resource
+
+    write_tile_stage(tmp_path / "tile.usda", good_spec())
+    assert run_cli("bake", "tile.usda", "-o", "o.usda", *TINY, cwd=tmp_path).returncode == 0
+    before = tree(tmp_path)
+
+    def limit():
+        resource.setrlimit(resource.RLIMIT_FSIZE, (100_000, 100_000))
+
+    env = {k: v for k, v in os.environ.items() if k != "USDBTF_DEBUG"}
+    proc = subprocess.run([sys.executable, "-m", "usdbtf", "bake", "tile.usda", "-o", "o.usda", "--resolution", "16",
+                           "--directions", "4x8", "--spp", "1", "--bounces", "0", "--quiet"], cwd=tmp_path, env=env,
+                          capture_output=True, text=True, timeout=120, preexec_fn=limit)
+    assert_one_line_failure(proc, 1, "write was cut short", "disk full")
+    assert tree(tmp_path) == before

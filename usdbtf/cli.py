@@ -675,6 +675,18 @@ def _cmd_samples(args) -> int:
     return EXIT_OK
 
 
+def _os_error_line(exc: OSError) -> str:
+    """An I/O failure in words a pipeline TD can act on: a full disk or a file size limit says so."""
+    import errno
+
+    where = f" ({exc.filename})" if exc.filename else ""
+    if exc.errno in (errno.ENOSPC, errno.EDQUOT):
+        return f"no space left on the device{where}: nothing was published"
+    if exc.errno == errno.EFBIG or "requested and" in str(exc):  # numpy's word for a short write
+        return f"a write was cut short{where} (disk full, or the file size limit of ulimit -f): nothing was published"
+    return str(exc)
+
+
 def _on_sigterm(signum, frame):
     raise Terminated()
 
@@ -699,8 +711,11 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("usdbtf: interrupted", file=sys.stderr)
         return 130
-    except (MemoryError, OSError) as exc:
-        print(f"usdbtf: error: {exc}", file=sys.stderr)
+    except MemoryError as exc:
+        print(f"usdbtf: error: out of memory{f': {exc}' if str(exc) else ''}", file=sys.stderr)
+        return EXIT_FAILED
+    except OSError as exc:
+        print(f"usdbtf: error: {_os_error_line(exc)}", file=sys.stderr)
         return EXIT_FAILED
     except Exception as exc:  # noqa: BLE001 - the user gets one line, developers set USDBTF_DEBUG
         if os.environ.get("USDBTF_DEBUG"):
