@@ -369,7 +369,8 @@ def test_render_command_writes_exr_and_png_and_reports_json(bakes, tmp_path):
 
 
 def _broken_btf(bakes, tmp_path, how: str):
-    """A copy of the block bake whose view basis texture is garbage, or whose VMF is gone."""
+    """A copy of the block bake whose view basis texture is garbage, whose VMF is cut short (an
+    EXR error OpenImageIO reports over several lines), or whose VMF is gone."""
     import shutil
 
     folder = tmp_path / "broken"
@@ -378,12 +379,16 @@ def _broken_btf(bakes, tmp_path, how: str):
     data = folder / bakes["block"].name.replace(".usda", ".btf")
     if how == "corrupt":
         next(data.rglob("view_basis*")).write_bytes(b"not an image")
+    elif how == "truncated":
+        vmf = next(data.rglob("vmf*"))
+        vmf.write_bytes(vmf.read_bytes()[:100])
     else:
         next(data.rglob("vmf*")).unlink()
     return layer
 
 
-@pytest.mark.parametrize("case", ["no mesh", "missing", "corrupt texture", "missing vmf", "nan points", "zero aperture",
+@pytest.mark.parametrize("case", ["no mesh", "missing", "corrupt texture", "truncated vmf", "missing vmf", "nan points",
+                                  "zero aperture",
                                   "zero spp", "bad resolution", "unwritable", "bad format", "no such camera"])
 def test_bad_render_input_is_one_line_and_no_image(bakes, tmp_path, case):
     scene = tmp_path / "s.usda"
@@ -395,7 +400,7 @@ def test_bad_render_input_is_one_line_and_no_image(bakes, tmp_path, case):
         stage.Save()
     elif case == "missing":
         scene = tmp_path / "nothing.usda"
-    elif case in ("corrupt texture", "missing vmf"):
+    elif case in ("corrupt texture", "truncated vmf", "missing vmf"):
         _quad_scene(scene, _broken_btf(bakes, tmp_path, case.split()[0]), 1.0, (0, 0, 1.0), (0, 0, 1.0))
     elif case == "nan points":
         stage = rs.new_stage(scene)

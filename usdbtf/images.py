@@ -12,11 +12,24 @@ def srgb_to_linear(c: np.ndarray) -> np.ndarray:
     return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
 
 
+# An OpenImageIO message longer than this is cut: the user gets one line.
+MAX_MESSAGE = 300
+
+
+def oiio_error(source=None, default: str = "unknown format") -> str:
+    """OpenImageIO's pending error (of `source`, an ImageInput or ImageOutput, else the global one)
+    as one line: its libraries can report the same failure over several lines."""
+    text = (source.geterror() if source is not None else "") or oiio.geterror()
+    lines = list(dict.fromkeys(line.strip() for line in text.splitlines() if line.strip()))
+    message = "; ".join(lines) or default
+    return message if len(message) <= MAX_MESSAGE else message[:MAX_MESSAGE - 3] + "..."
+
+
 def open_image(path, what: str = "image") -> oiio.ImageInput:
     """An open ImageInput; an unreadable file is an InputError naming `what` and the path."""
     inp = oiio.ImageInput.open(str(path))
     if inp is None:
-        raise InputError(f"cannot read {what} {path}: {oiio.geterror() or 'unknown format'}")
+        raise InputError(f"cannot read {what} {path}: {oiio_error()}")
     return inp
 
 
@@ -30,7 +43,7 @@ def read_pixels(path, what: str = "image") -> tuple[np.ndarray, oiio.TypeDesc]:
     finally:
         inp.close()
     if pixels is None:
-        raise InputError(f"cannot read {what} {path}: {oiio.geterror()}")
+        raise InputError(f"cannot read {what} {path}: {oiio_error(inp)}")
     return np.asarray(pixels, np.float32).reshape(spec.height, spec.width, spec.nchannels), spec.format
 
 
@@ -51,11 +64,11 @@ def write_png(path: str, rgb: np.ndarray) -> None:
     srgb = np.where(c <= 0.0031308, 12.92 * c, 1.055 * c ** (1 / 2.4) - 0.055)
     out = oiio.ImageOutput.create(path)
     if out is None:
-        raise InputError(f"cannot write {path}: {oiio.geterror()}")
+        raise InputError(f"cannot write {path}: {oiio_error()}")
     spec = oiio.ImageSpec(c.shape[1], c.shape[0], 3, oiio.UINT8)
     try:
         if not out.open(path, spec) or not out.write_image((srgb * 255 + 0.5).astype(np.uint8)):
-            raise InputError(f"cannot write {path}: {out.geterror()}")
+            raise InputError(f"cannot write {path}: {oiio_error(out)}")
     finally:
         out.close()
 
@@ -71,7 +84,7 @@ def write_texture(path: str, image: np.ndarray) -> None:
     exr = str(path).lower().endswith(".exr")
     out = oiio.ImageOutput.create(str(path))
     if out is None:
-        raise InputError(f"cannot write {path}: {oiio.geterror()}")
+        raise InputError(f"cannot write {path}: {oiio_error()}")
     spec = oiio.ImageSpec(img.shape[1], img.shape[0], img.shape[2], oiio.HALF if exr else oiio.UINT8)
     if exr:
         spec.attribute("compression", "zip")
@@ -80,6 +93,6 @@ def write_texture(path: str, image: np.ndarray) -> None:
         pixels = (np.clip(img, 0.0, 1.0) * 255 + 0.5).astype(np.uint8)
     try:
         if not out.open(str(path), spec) or not out.write_image(pixels):
-            raise InputError(f"cannot write {path}: {out.geterror()}")
+            raise InputError(f"cannot write {path}: {oiio_error(out)}")
     finally:
         out.close()

@@ -37,7 +37,7 @@ import OpenImageIO as oiio
 
 from .compress.format import offsets
 from .errors import InputError, UsdbtfError
-from .images import open_image, read_pixels
+from .images import oiio_error, open_image, read_pixels
 
 TILE = 64
 MAX_CHANNELS = 4
@@ -110,7 +110,7 @@ def write_exr(path: Path, pixels: np.ndarray, *, half: bool, periodic: bool) -> 
     config.attribute("wrapmodes", "periodic,periodic" if periodic else "clamp,clamp")
     config.attribute("oiio:ColorSpace", "Raw")
     if not oiio.ImageBufAlgo.make_texture(oiio.MakeTxTexture, buf, str(path), config):
-        raise UsdbtfError(f"cannot write {path}: {oiio.geterror()}")
+        raise UsdbtfError(f"cannot write {path}: {oiio_error()}")
 
 
 def lowest_bits(values: np.ndarray) -> np.ndarray:
@@ -163,7 +163,7 @@ def write_integer_image(path: Path, codes: np.ndarray) -> None:
     spec.attribute("ImageDescription", INTEGER_DESCRIPTION)
     out = oiio.ImageOutput.create(str(path))
     ok = out is not None and out.open(str(path), spec) and out.write_image(pixels)
-    error = (out.geterror() if out is not None else "") or oiio.geterror()
+    error = oiio_error(out, default="")
     if out is not None:
         out.close()
     del out  # the writer finishes the file when it is destroyed
@@ -183,7 +183,7 @@ def read_integer_image(path: Path) -> np.ndarray:
     finally:
         inp.close()
     if pixels is None:
-        raise InputError(f"cannot read texture {path}: {oiio.geterror()}")
+        raise InputError(f"cannot read texture {path}: {oiio_error(inp)}")
     return np.asarray(pixels, np.int32).reshape(spec.height, spec.width, MAX_CHANNELS) - INTEGER_OFFSET
 
 

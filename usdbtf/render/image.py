@@ -11,6 +11,7 @@ import numpy as np
 import OpenImageIO as oiio
 
 from ..errors import InputError, UsageError
+from ..images import oiio_error
 
 FORMATS = (".exr", ".png")
 COVERAGE_CHANNEL = "btf.coverage"
@@ -81,10 +82,10 @@ def _write(p: Path, pixels: np.ndarray, channels: tuple[str, ...], alpha: bool) 
         spec.alpha_channel = 3
     out = oiio.ImageOutput.create(str(tmp))
     if out is None:
-        raise InputError(f"cannot write {p}: {oiio.geterror()}")
+        raise InputError(f"cannot write {p}: {oiio_error()}")
     try:
         ok = out.open(str(tmp), spec) and out.write_image(pixels)
-        message = out.geterror()
+        message = oiio_error(out, default="")
     finally:
         out.close()
     if not ok:
@@ -101,11 +102,11 @@ def read_image(path) -> tuple[np.ndarray, np.ndarray | None]:
         raise InputError(f"image {p} not found")
     image = oiio.ImageInput.open(str(p))
     if image is None:
-        raise InputError(f"cannot read {p}: {oiio.geterror().strip() or 'not an image'}")
+        raise InputError(f"cannot read {p}: {oiio_error(default='not an image')}")
     try:
         spec = image.spec()
         pixels = image.read_image(0, 0, 0, spec.nchannels, oiio.FLOAT)
-        message = image.geterror()
+        message = oiio_error(image, default="")
     finally:
         image.close()
     if pixels is None or spec.nchannels < 3:
