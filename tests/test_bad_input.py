@@ -663,3 +663,30 @@ def test_a_write_cut_short_by_a_full_disk_is_one_line_and_publishes_nothing(tmp_
                           capture_output=True, text=True, timeout=120, preexec_fn=limit)
     assert_one_line_failure(proc, 1, "write was cut short", "disk full")
     assert tree(tmp_path) == before
+
+
+def _black_tile(path):
+    mesh_stage(path, QUAD, [4], [0, 1, 2, 3])
+    stage = Usd.Stage.Open(str(path))
+    UsdGeom.Mesh(stage.GetPrimAtPath("/Tile/Mesh")).CreateDisplayColorPrimvar().Set([Gf.Vec3f(0, 0, 0)])
+    stage.GetRootLayer().Save()
+
+
+def _vertical_tile(path):
+    mesh_stage(path, [(0.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 1.0, 1.0), (0.0, 0.0, 1.0)], [4], [0, 1, 2, 3])
+    stage = Usd.Stage.Open(str(path))
+    stage.GetPrimAtPath("/Tile").CreateAttribute("usdbtf:tileSize", Sdf.ValueTypeNames.Float2).Set(Gf.Vec2f(1, 1))
+    stage.GetRootLayer().Save()
+
+
+@pytest.mark.parametrize("writer, needle", [(_black_tile, "the BTF is zero everywhere"),
+                                            (_vertical_tile, "every face of the tile is vertical")],
+                         ids=["black", "vertical"])
+def test_a_degenerate_result_bakes_with_one_warning_in_stderr_and_json(tmp_path, writer, needle):
+    writer(tmp_path / "tile.usda")
+    proc = run_cli("bake", "tile.usda", "-o", "o.usda", *TINY, "--json", "--quiet", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    lines = error_lines(proc, warnings_allowed=True)
+    warnings = [line for line in proc.stderr.splitlines() if line.startswith(WARNING)]
+    assert lines == [] and len(warnings) == 1 and needle in warnings[0], proc.stderr
+    assert any(needle in w for w in json.loads(proc.stdout)["warnings"])

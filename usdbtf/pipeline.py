@@ -31,6 +31,8 @@ from .textures import vmf_columns as vmf_atlas_columns
 from .trace import PeriodicTracer
 
 log = logging.getLogger("usdbtf")
+# A face whose unit normal has less than this along Z is vertical (for the degenerate-tile warning).
+VERTICAL_NZ = 1e-6
 
 Progress = Callable[[str, int, int], None]
 
@@ -166,6 +168,26 @@ def shade(scene: TileScene, tracer: PeriodicTracer, settings: BakeSettings, pre:
     return stats
 
 
+def degenerate_result(scene, value_sum: np.ndarray, vmf: np.ndarray) -> list[str]:
+    """Warnings for a bake that ran but shows nothing a user would want: a BTF that is zero
+    everywhere, a VMF that never meets the geometry, a tile with no surface facing +Z. Values that
+    are not finite are refused (InputError): such a BTF must not be published."""
+    where = scene.source or "the tile"
+    if not np.all(np.isfinite(value_sum)):
+        raise InputError(f"{where}: the bake produced values that are not finite (NaN or infinite): nothing was "
+                         "published")
+    warnings = []
+    if not (np.abs(scene.face_normals()[:, 2]) > VERTICAL_NZ).any():
+        warnings.append(f"{where}: every face of the tile is vertical, none faces the surface normal +Z: is it "
+                        "modelled in another up axis?")
+    if not np.isfinite(vmf).any():
+        warnings.append(f"{where}: the VMF is infinite everywhere: no texel sees the geometry in any direction")
+    elif float(np.max(value_sum)) <= 0.0:
+        warnings.append(f"{where}: the BTF is zero everywhere (black in every view and light): check the "
+                        "materials' colours and the tile's orientation")
+    return warnings
+
+
 def mean_albedo(value_sum: np.ndarray, directions: np.ndarray) -> np.ndarray:
     """(H, W, 3): the mean BTF over all (view, light) pairs divided by the lights' mean cos theta_i,
     so that a Lambertian plane gives its diffuse colour (the preview fallback's texture)."""
@@ -254,6 +276,9 @@ def bake(stage_path: str, out: str | Path | None = None, settings: BakeSettings 
         network_points = len(pre.network) if pre.network is not None else 0
         network_links = int((pre.network.link >= 0).sum()) if pre.network is not None else 0
 
+        for warning in degenerate_result(scene, stats.value_sum, pre.vmf):
+            log.warning(warning)
+            scene.warnings.append(warning)
         t = time.perf_counter()
         writer.finish()
         dirs = settings.directions
