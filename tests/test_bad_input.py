@@ -154,6 +154,32 @@ def _tile_attribute(name, type_name, value):
     return write
 
 
+def _corrupt_png_texture(path):
+    """A quad whose diffuseColor reads a PNG with a broken header (libpng prints its own line)."""
+    import OpenImageIO as oiio
+    from pxr import UsdShade
+
+    good = path.with_name("good.png")
+    oiio.ImageBuf(oiio.ImageSpec(16, 16, 3, oiio.UINT8)).write(str(good))
+    data = good.read_bytes()
+    path.with_name("color.png").write_bytes(data[:60] + b"\x00" * 20 + data[80:])
+    good.unlink()
+    mesh_stage(path, QUAD, [4], [0, 1, 2, 3])
+    stage = Usd.Stage.Open(str(path))
+    mat = UsdShade.Material.Define(stage, "/Tile/Looks/M")
+    surface = UsdShade.Shader.Define(stage, "/Tile/Looks/M/Surface")
+    surface.CreateIdAttr("UsdPreviewSurface")
+    tex = UsdShade.Shader.Define(stage, "/Tile/Looks/M/Color")
+    tex.CreateIdAttr("UsdUVTexture")
+    tex.CreateInput("file", Sdf.ValueTypeNames.Asset).Set("./color.png")
+    surface.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).ConnectToSource(
+        tex.ConnectableAPI(), "rgb")
+    mat.CreateSurfaceOutput().ConnectToSource(surface.ConnectableAPI(), "surface")
+    mesh = stage.GetPrimAtPath("/Tile/Mesh")
+    UsdShade.MaterialBindingAPI.Apply(mesh).Bind(mat)
+    stage.GetRootLayer().Save()
+
+
 BAD_STAGES = {
     # name: (stage file name, writer, words the error line must contain)
     "unparsable-usda": ("tile.usda", _text('#usda 1.0\ndef Xform "Tile" {\n    this is not usda ]]]\n'),
@@ -188,6 +214,7 @@ BAD_STAGES = {
                   ["positive size", "0 x 1 m"]),
     "tile-size-as-text": ("tile.usda", _tile_attribute("usdbtf:tileSize", Sdf.ValueTypeNames.String, "1 1"),
                           ["/Tile.usdbtf:tileSize", "must be a number", "string"]),
+    "corrupt-png-texture": ("tile.usda", _corrupt_png_texture, ["color.png", "bad header"]),
     "tile-size-one-value": ("tile.usda", _tile_attribute("usdbtf:tileSize", Sdf.ValueTypeNames.Float, 1.0),
                             ["/Tile.usdbtf:tileSize", "needs 2 values"]),
 }

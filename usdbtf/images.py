@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import os
+import sys
+from contextlib import contextmanager
+
 import numpy as np
 import OpenImageIO as oiio
 
@@ -47,9 +51,30 @@ def read_pixels(path, what: str = "image") -> tuple[np.ndarray, oiio.TypeDesc]:
     return np.asarray(pixels, np.float32).reshape(spec.height, spec.width, spec.nchannels), spec.format
 
 
+@contextmanager
+def _quiet_c_stderr():
+    """Discard what C libraries write to stderr meanwhile (libpng prints its own "libpng error:"
+    line beside the error OpenImageIO returns): the user gets usdbtf's one line. For the reader's
+    texture loads only, which run on the main thread: fd 2 is process-wide."""
+    try:
+        sys.stderr.flush()
+        saved = os.dup(2)
+    except (OSError, ValueError):
+        yield
+        return
+    try:
+        with open(os.devnull, "wb") as sink:
+            os.dup2(sink.fileno(), 2)
+            yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+
+
 def read_texture(path: str, *, color_space: str = "auto", is_color: bool = True) -> np.ndarray:
     """(h, w, c) float32 image with linear values. 'auto' treats 8-bit colour images as sRGB."""
-    img, stored = read_pixels(path, "texture")
+    with _quiet_c_stderr():
+        img, stored = read_pixels(path, "texture")
     if not np.all(np.isfinite(img)):
         raise InputError(f"texture {path} contains NaN or infinite values")
     srgb = color_space == "sRGB" or (color_space == "auto" and is_color and stored == oiio.UINT8)
