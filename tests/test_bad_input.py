@@ -140,6 +140,16 @@ def _bad_primvar_indices(path):
     stage.GetRootLayer().Save()
 
 
+def _empty_constant_st(path):
+    """Found by tests/test_fuzz.py: a constant primvar with no value (an IndexError before)."""
+    mesh_stage(path, QUAD, [4], [0, 1, 2, 3])
+    stage = Usd.Stage.Open(str(path))
+    pv = UsdGeom.PrimvarsAPI(stage.GetPrimAtPath("/Tile/Mesh")).CreatePrimvar(
+        "st", Sdf.ValueTypeNames.TexCoord2fArray, UsdGeom.Tokens.constant)
+    pv.Set(Vt.Vec2fArray())
+    stage.GetRootLayer().Save()
+
+
 def _scaled(factor):
     """The quad with every coordinate multiplied by factor (float32, as USD stores points)."""
     return lambda path: mesh_stage(path, [tuple(c * factor for c in p) for p in QUAD], [4], [0, 1, 2, 3])
@@ -214,6 +224,7 @@ BAD_STAGES = {
                   ["positive size", "0 x 1 m"]),
     "tile-size-as-text": ("tile.usda", _tile_attribute("usdbtf:tileSize", Sdf.ValueTypeNames.String, "1 1"),
                           ["/Tile.usdbtf:tileSize", "must be a number", "string"]),
+    "empty-constant-st": ("tile.usda", _empty_constant_st, ["/Tile/Mesh", "st has 0 values", "constant"]),
     "corrupt-png-texture": ("tile.usda", _corrupt_png_texture, ["color.png", "bad header"]),
     "tile-size-one-value": ("tile.usda", _tile_attribute("usdbtf:tileSize", Sdf.ValueTypeNames.Float, 1.0),
                             ["/Tile.usdbtf:tileSize", "needs 2 values"]),

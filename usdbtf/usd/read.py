@@ -365,6 +365,8 @@ class _TileReader:
         if not np.all(np.isfinite(values)):
             raise InputError(f"{mesh_name}: {name} contains NaN or infinite values")
         if interp == UsdGeom.Tokens.constant:
+            if len(values) == 0:
+                raise InputError(f"{mesh_name}: {name} has 0 values, too few for constant interpolation")
             return np.broadcast_to(values[0], (len(tri_face), 3, values.shape[1])).copy()
         if interp == UsdGeom.Tokens.uniform:
             table, index = values, np.repeat(tri_face[:, None], 3, axis=1)

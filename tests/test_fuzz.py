@@ -1,0 +1,165 @@
+"""Property-based fuzzing of the tile reader and of a tiny bake: whatever the stage, reading it
+gives finite arrays or one InputError line, and baking it gives a finite BTF or one InputError line:
+never another exception, a Python or numpy warning, a multi-line message or numpy's repr.
+
+Stages are generated from their parts (points with NaN, infinities, denormals and 1e30; indices
+out of range; counts that disagree with the indices; normals and st of any count and
+interpolation; singular and mirroring transforms; footprint attributes of the wrong type or sign).
+The number of examples is USDBTF_FUZZ_EXAMPLES (default 150 for the reader, a fifth of it for the
+bake); `USDBTF_FUZZ_EXAMPLES=10000 python -m pytest -q tests/test_fuzz.py` is the long profile.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import tempfile
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from pxr import Gf, Sdf, Usd, UsdGeom, Vt
+
+import usdbtf
+from usdbtf.directions import grid_directions
+from usdbtf.errors import InputError
+from usdbtf.settings import BakeSettings
+from usdbtf.usd.read import read_tile
+
+EXAMPLES = int(os.environ.get("USDBTF_FUZZ_EXAMPLES", "150"))
+ODD = [math.nan, math.inf, -math.inf, 1e-40, 5e-324, 1e30, -1e30, 0.0]
+coordinate = st.one_of(st.floats(-1.0, 1.0, allow_nan=False), st.sampled_from(ODD))
+INTERPOLATIONS = ["constant", "uniform", "vertex", "varying", "faceVarying", "bogus"]
+
+
+@st.composite
+def tile_stages(draw):
+    """A recipe for a tile stage (a dict that write_stage turns into a file): a small valid mesh,
+    then a few corruptions drawn from the classes the module docstring lists."""
+    n_points = draw(st.integers(3, 8))
+    plain = st.floats(-1.0, 1.0, allow_nan=False)
+    points = [list(p) for p in draw(st.lists(st.tuples(plain, plain, plain), min_size=n_points, max_size=n_points))]
+    counts = draw(st.lists(st.sampled_from([3, 3, 4, 5]), min_size=1, max_size=4))
+    indices = draw(st.lists(st.integers(0, n_points - 1), min_size=sum(counts), max_size=sum(counts)))
+    recipe = {"points": points, "counts": counts, "indices": indices}
+    for corruption in draw(st.lists(st.sampled_from(CORRUPTIONS), max_size=2)):
+        if corruption == "odd point":
+            points[draw(st.integers(0, n_points - 1))][draw(st.integers(0, 2))] = draw(st.sampled_from(ODD))
+        elif corruption == "scale all points":
+            factor = draw(st.sampled_from([1e-40, 1e-20, 1e20, 1e30, 0.0]))
+            recipe["points"] = [[c * factor for c in p] for p in points]
+        elif corruption == "flat":
+            axis = draw(st.integers(0, 2))
+            for p in points:
+                p[axis] = 0.0
+        elif corruption == "index out of range":
+            indices[draw(st.integers(0, len(indices) - 1))] = draw(st.sampled_from([-1, n_points, n_points + 5]))
+        elif corruption == "counts disagree":
+            counts.append(draw(st.integers(0, 4)))
+        elif corruption == "small face":
+            counts[0] = draw(st.integers(0, 2))
+        elif corruption == "normals":
+            n = draw(st.integers(0, 8))
+            recipe["normals"] = (draw(st.lists(st.tuples(coordinate, coordinate, coordinate), min_size=n, max_size=n)),
+                                 draw(st.sampled_from(INTERPOLATIONS)))
+        elif corruption == "st":
+            n = draw(st.integers(0, 8))
+            recipe["st"] = (draw(st.lists(st.tuples(coordinate, coordinate), min_size=n, max_size=n)),
+                            draw(st.sampled_from(INTERPOLATIONS)))
+        elif corruption == "transform":
+            recipe["scale"] = draw(st.sampled_from([0.0, -1.0, 1e-30, 1e20, 2.0]))
+        elif corruption == "tile size":
+            recipe["tile_size"] = draw(st.one_of(st.tuples(coordinate, coordinate), st.just("big")))
+    return recipe
+
+
+CORRUPTIONS = ["odd point", "scale all points", "flat", "index out of range", "counts disagree", "small face",
+               "normals", "st", "transform", "tile size"]
+
+
+def write_stage(path: Path, recipe: dict) -> None:
+    stage = Usd.Stage.CreateNew(str(path))
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z)
+    tile = UsdGeom.Xform.Define(stage, "/Tile")
+    stage.SetDefaultPrim(tile.GetPrim())
+    if "scale" in recipe:
+        tile.AddScaleOp().Set(Gf.Vec3f(recipe["scale"], 1.0, 1.0))
+    if "tile_size" in recipe:
+        value = recipe["tile_size"]
+        kind = Sdf.ValueTypeNames.String if isinstance(value, str) else Sdf.ValueTypeNames.Float2
+        tile.GetPrim().CreateAttribute("usdbtf:tileSize", kind).Set(value if isinstance(value, str)
+                                                                    else Gf.Vec2f(*value))
+    mesh = UsdGeom.Mesh.Define(stage, "/Tile/Mesh")
+    mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
+    mesh.CreatePointsAttr(Vt.Vec3fArray([Gf.Vec3f(*p) for p in recipe["points"]]))
+    mesh.CreateFaceVertexCountsAttr(Vt.IntArray(recipe["counts"]))
+    mesh.CreateFaceVertexIndicesAttr(Vt.IntArray(recipe["indices"]))
+    if "normals" in recipe:
+        values, interpolation = recipe["normals"]
+        mesh.CreateNormalsAttr(Vt.Vec3fArray([Gf.Vec3f(*n) for n in values]))
+        mesh.GetNormalsAttr().SetMetadata("interpolation", interpolation)
+    if "st" in recipe:
+        values, interpolation = recipe["st"]
+        pv = UsdGeom.PrimvarsAPI(mesh).CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray)
+        pv.Set(Vt.Vec2fArray([Gf.Vec2f(*s) for s in values]))
+        pv.GetAttr().SetMetadata("interpolation", interpolation)
+    stage.GetRootLayer().Save()
+
+
+def _check_message(exc: InputError) -> None:
+    text = str(exc)
+    assert text and "\n" not in text, repr(text)
+    assert "np.float" not in text and "array(" not in text and "Traceback" not in text, text
+
+
+def _read_or_refuse(path: Path):
+    """The TileScene, or None after checking the InputError; any warning fails the property."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        try:
+            scene = read_tile(str(path))
+        except InputError as exc:
+            _check_message(exc)
+            return None
+    for name in ("corners", "normals", "st", "color"):
+        assert np.all(np.isfinite(getattr(scene, name))), name
+    assert all(math.isfinite(x) and x > 0 for x in scene.size)
+    return scene
+
+
+FUZZ_SETTINGS = {"deadline": None, "derandomize": True, "suppress_health_check": [HealthCheck.too_slow]}
+
+
+@settings(max_examples=EXAMPLES, **FUZZ_SETTINGS)
+@given(tile_stages())
+def test_reading_any_tile_gives_finite_arrays_or_one_input_error(recipe):
+    with tempfile.TemporaryDirectory() as folder:
+        path = Path(folder) / "tile.usda"
+        write_stage(path, recipe)
+        _read_or_refuse(path)
+
+
+@pytest.mark.slow
+@settings(max_examples=max(1, EXAMPLES // 5), **FUZZ_SETTINGS)
+@given(tile_stages())
+def test_baking_any_tile_gives_a_finite_btf_or_one_input_error(recipe):
+    with tempfile.TemporaryDirectory() as folder:
+        path = Path(folder) / "tile.usda"
+        write_stage(path, recipe)
+        if _read_or_refuse(path) is None:
+            return
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            try:
+                usdbtf.bake(str(path), Path(folder) / "o.usda",
+                            BakeSettings(directions=grid_directions(2, 4), resolution=(4, 4), spp=1, bounces=0,
+                                         keep_raw=True))
+            except InputError as exc:
+                _check_message(exc)
+                return
+        btf = usdbtf.open_btf(Path(folder) / "o.usda")
+        values = np.stack([btf.raw_image(o, i) for o in range(8) for i in range(8)])
+        assert np.all(np.isfinite(values)) and np.all(np.isfinite(btf.vmf(0)) | np.isposinf(btf.vmf(0)))
