@@ -17,6 +17,7 @@ import json
 import os
 import subprocess
 import sys
+import re
 import signal
 import textwrap
 import time
@@ -728,3 +729,34 @@ def test_a_degenerate_result_bakes_with_one_warning_in_stderr_and_json(tmp_path,
     warnings = [line for line in proc.stderr.splitlines() if line.startswith(WARNING)]
     assert lines == [] and len(warnings) == 1 and needle in warnings[0], proc.stderr
     assert any(needle in w for w in json.loads(proc.stdout)["warnings"])
+
+
+def test_the_python_api_refuses_bad_arguments_as_usage_errors(tmp_path):
+    """Argument types and ranges are UsageErrors naming the argument, not a TypeError, ValueError
+    or IndexError from inside numpy."""
+    import usdbtf
+    from usdbtf.directions import grid_directions
+    from usdbtf.errors import UsageError
+    from usdbtf.settings import BakeSettings
+
+    write_tile_stage(tmp_path / "tile.usda", good_spec())
+    usdbtf.bake(str(tmp_path / "tile.usda"), tmp_path / "o.usda",
+                BakeSettings(directions=grid_directions(2, 4), resolution=(4, 4), spp=1, bounces=0))
+    btf = usdbtf.open_btf(tmp_path / "o.usda")
+    up = [[0.0, 0.0, 1.0]]
+    refusals = {
+        "direction index -1 out of range": lambda: btf.image(-1, 0),
+        "must be an integer, got 'a'": lambda: btf.vmf("a"),
+        "the same length": lambda: btf.eval([0.5, 0.5], [0.5], up, up),
+        "u must be numbers": lambda: btf.eval("a", [0.5], up, up),
+        "wi must be finite": lambda: btf.eval([0.5], [0.5], up, [[0.0, float("nan"), 1.0]]),
+        "(N, 3) unit vectors": lambda: btf.eval([0.5], [0.5], [[0.0, 1.0]], up),
+        "settings must be a usdbtf.settings.BakeSettings": lambda: usdbtf.bake(str(tmp_path / "tile.usda"),
+                                                                              tmp_path / "p.usda", "fast"),
+        "resolution must be (W, H) integers": lambda: BakeSettings(resolution="64"),
+        "--spp must be an integer": lambda: BakeSettings(spp=2.5),
+    }
+    for needle, call in refusals.items():
+        with pytest.raises(UsageError, match=re.escape(needle)):
+            call()
+    assert btf.eval([0.5], [0.5], up, up).shape == (1, 3) and btf.image(np.int64(1), 0).shape == (4, 4, 3)

@@ -8,7 +8,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from .directions import DirectionSet
-from .errors import InputError
+from .errors import InputError, UsageError
 from .record import BakeRecord
 from .store import RawStore
 
@@ -72,9 +72,11 @@ class BTF:
         return [self._resolve(n) for n in (self.record.textures.files() if self.record.textures else [])]
 
     def _check_direction(self, d: int) -> int:
+        if isinstance(d, bool) or not isinstance(d, (int, np.integer)):
+            raise UsageError(f"a direction index must be an integer, got {d!r}")
         d = int(d)
         if not 0 <= d < len(self.directions):
-            raise IndexError(f"direction index {d} out of range 0..{len(self.directions) - 1}")
+            raise UsageError(f"direction index {d} out of range 0..{len(self.directions) - 1}")
         return d
 
     def raw_image(self, o: int, i: int) -> np.ndarray:
@@ -108,13 +110,15 @@ class BTF:
         set's interpolation weights (bilinear in theta, phi on the grid). raw=True reads the
         uncompressed BTF kept by --keep-raw instead of the compressed one.
         """
-        u = np.asarray(u, np.float64).ravel()
-        v = np.asarray(v, np.float64).ravel()
-        wo = np.asarray(wo, np.float64).reshape(-1, 3)
-        wi = np.asarray(wi, np.float64).reshape(-1, 3)
+        u, v = _finite("u", u).ravel(), _finite("v", v).ravel()
+        wo, wi = _finite("wo", wo), _finite("wi", wi)
+        if wo.shape[-1:] != (3,) or wi.shape[-1:] != (3,):
+            raise UsageError(f"wo and wi must be (N, 3) unit vectors, got shapes {wo.shape} and {wi.shape}")
+        wo, wi = wo.reshape(-1, 3), wi.reshape(-1, 3)
         n = len(u)
         if not (len(v) == len(wo) == len(wi) == n):
-            raise ValueError("u, v, wo and wi must have the same length")
+            raise UsageError(f"u, v, wo and wi must have the same length, got {len(u)}, {len(v)}, {len(wo)}, "
+                             f"{len(wi)}")
         w, h = self.resolution
         fx = np.mod(u, 1.0) * w - 0.5
         fy = np.mod(v, 1.0) * h - 0.5
@@ -150,3 +154,14 @@ def open_btf(path) -> BTF:
     file, prim = split_prim_path(str(path))
     record = read_bake_layer(file, prim)
     return BTF(Path(file), record)
+
+
+def _finite(name: str, values) -> np.ndarray:
+    """values as a float64 array, refused (UsageError) unless numeric and finite."""
+    try:
+        array = np.asarray(values, np.float64)
+    except (TypeError, ValueError):
+        raise UsageError(f"{name} must be numbers, got {str(values)[:40]!r}") from None
+    if not np.all(np.isfinite(array)):
+        raise UsageError(f"{name} must be finite")
+    return array

@@ -233,6 +233,11 @@ def bake(stage_path: str, out: str | Path | None = None, settings: BakeSettings 
     from .usd.read import check_stage_file, read_tile, split_prim_path
 
     settings = settings or BakeSettings()
+    if not isinstance(settings, BakeSettings):
+        raise UsageError(f"settings must be a usdbtf.settings.BakeSettings, got {type(settings).__name__}")
+    if compress is not None and not isinstance(compress, CompressSettings):
+        raise UsageError(f"compress must be a usdbtf.compress.settings.CompressSettings or None, got "
+                         f"{type(compress).__name__}")
     progress = progress or _no_progress
     if prim_path is None:
         stage_path, prim_path = split_prim_path(str(stage_path))

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from numbers import Integral
 
 from .directions import DirectionSet, grid_directions
 from .errors import UsageError
@@ -32,7 +33,17 @@ class BakeSettings:
     time: float | None = None
 
     def __post_init__(self):
-        w, h = self.resolution
+        if not isinstance(self.directions, DirectionSet):
+            raise UsageError(f"directions must be a DirectionSet (usdbtf.directions), got {type(self.directions).__name__}")
+        res = self.resolution
+        if (not isinstance(res, (tuple, list)) or len(res) != 2
+                or not all(isinstance(x, Integral) and not isinstance(x, bool) for x in res)):
+            raise UsageError(f"resolution must be (W, H) integers, got {res!r}")
+        for name in ("spp", "bounces", "links", "network_points", "alpha_rays", "seed"):
+            value = getattr(self, name)
+            if not isinstance(value, Integral) or isinstance(value, bool):
+                raise UsageError(f"--{name.replace('_', '-')} must be an integer, got {value!r}")
+        w, h = res
         if w < 1 or h < 1:
             raise UsageError(f"--resolution must be positive, got {w}x{h}")
         if not 1 <= self.spp <= MAX_SPP:
