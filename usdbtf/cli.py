@@ -681,7 +681,7 @@ def _os_error_line(exc: OSError) -> str:
 
     where = f" ({exc.filename})" if exc.filename else ""
     if exc.errno in (errno.ENOSPC, errno.EDQUOT):
-        return f"no space left on the device{where}: nothing was published"
+        return f"{exc.strerror or 'No space left on device'}{where}: the disk is full, nothing was published"
     if exc.errno == errno.EFBIG or "requested and" in str(exc):  # numpy's word for a short write
         return f"a write was cut short{where} (disk full, or the file size limit of ulimit -f): nothing was published"
     return str(exc)
