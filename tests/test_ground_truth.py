@@ -246,3 +246,41 @@ def test_ground_truth_of_a_bake_whose_tile_is_gone_is_one_line(bakes, tmp_path):
     r = _cli("render", scene, "-o", tmp_path / "x.exr", "--method", "ground-truth", "--resolution", "8x8")
     assert r.returncode == 1 and r.stderr.count("\n") == 1 and "baked from" in r.stderr and "not found" in r.stderr
     assert not (tmp_path / "x.exr").exists()
+
+
+def _bumps_quad(path, bake, up="Z", scale=1.0, mirror=False, light=(0.5, -0.3, 0.8)):
+    """The bump tile on a quad of 3 x 3 repeats, seen straight down by an orthographic camera, in
+    a stage of the given up axis and units; mirror runs st's s backwards (a mirroring map)."""
+    size = 3 * usdbtf.open_btf(bake).record.tile_size[0]
+    stage = rs.new_stage(path, up=up, meters_per_unit=1.0 / scale)
+    points, normal, st = rs.quad_points(size, up, scale)
+    if mirror:
+        st = [(size * scale - s, t) for s, t in st]
+    rs.mesh(stage, "/World/Quad", points, [[0, 1, 2, 3]], normals=[normal] * 4, st=st,
+            material=rs.btf_material(stage, bake, repeat=(size * scale / 3, size * scale / 3)))
+    centre = rs.to_stage((size / 2, size / 2, 0.0), up, scale)
+    rs.ortho_camera(stage, "/World/Cam", rs.to_stage((0.0, 0.0, 1.0), up), centre, 0.5 * size * scale,
+                    0.5 * size * scale, distance=2.0 * scale)
+    rs.distant_light(stage, "/World/Sun", rs.to_stage(light, up), 2.0)
+    stage.Save()
+    return path
+
+
+def test_up_axis_and_units_do_not_change_the_ground_truth(bakes, tmp_path):
+    metres = _bumps_quad(tmp_path / "m.usda", bakes["bumps"])
+    centimetres = _bumps_quad(tmp_path / "cm.usda", bakes["bumps"], up="Y", scale=100.0)
+    opts = dict(resolution=(32, 32), spp=1, bounces=0, jitter=False, method="ground-truth")
+    a, b = render(metres, **opts), render(centimetres, **opts)
+    assert a[..., 3].min() == 1.0 and a[..., :3].std() > 0.02  # the bumps show
+    np.testing.assert_allclose(b, a, rtol=1e-3, atol=1e-4)
+
+
+def test_mirrored_st_instances_the_tile_mirrored_and_keeps_its_shading(bakes, tmp_path):
+    """st running backwards along s mirrors the tile: under a light straight above and a camera
+    straight down, the image is the unmirrored one flipped left to right (a winding turned the
+    wrong way, or normals that do not follow the mirroring, would shade it differently)."""
+    opts = dict(resolution=(32, 32), spp=1, bounces=0, jitter=False, method="ground-truth")
+    plain = render(_bumps_quad(tmp_path / "a.usda", bakes["bumps"], light=(0, 0, 1)), **opts)
+    mirrored = render(_bumps_quad(tmp_path / "b.usda", bakes["bumps"], mirror=True, light=(0, 0, 1)), **opts)
+    assert plain[..., :3].std() > 0.02
+    np.testing.assert_allclose(mirrored[:, ::-1], plain, rtol=1e-3, atol=1e-4)
