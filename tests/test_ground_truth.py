@@ -233,6 +233,7 @@ def test_validate_bake_prints_one_line_per_material_and_fails_over_the_threshold
     assert read_image(tmp_path / "ground_truth.exr")[1] is not None  # the BTF coverage travels along
     r = _cli(*args, "--max-flip", "0.001", "--json")
     assert r.returncode == 1 and json.loads(r.stdout)["materials"][0]["passed"] is False
+    assert r.stderr.strip() == "usdbtf: error: 1 of 1 BTF materials failed validation (/World/Looks/BTF)"
 
 
 def test_ground_truth_of_a_bake_whose_tile_is_gone_is_one_line(bakes, tmp_path):

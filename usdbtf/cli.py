@@ -400,7 +400,12 @@ def _cmd_validate_bake(args) -> int:
             print(check.line())
         if result.noise_flip is not None:
             print(f"ground-truth noise (two seeds): FLIP mean {result.noise_flip:.3f}")
-    return EXIT_OK if result.passed else EXIT_FAILED
+    failed = [c for c in result.checks if not c.passed]
+    if failed:
+        print(f"usdbtf: error: {len(failed)} of {len(result.checks)} BTF materials failed validation "
+              f"({', '.join(c.material for c in failed[:3])}{', ...' if len(failed) > 3 else ''})", file=sys.stderr)
+        return EXIT_FAILED
+    return EXIT_OK
 
 
 def _cmd_uv(args) -> int:
