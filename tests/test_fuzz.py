@@ -1,12 +1,15 @@
-"""Property-based fuzzing of the tile reader and of a tiny bake: whatever the stage, reading it
-gives finite arrays or one InputError line, and baking it gives a finite BTF or one InputError line:
-never another exception, a Python or numpy warning, a multi-line message or numpy's repr.
+"""Property-based fuzzing of the tile reader, of a tiny bake and of a tiny render: whatever the
+stage, reading it gives finite arrays or one InputError line, baking it a finite BTF or one
+InputError line, and rendering it (with a camera of any focal length) a finite image or one
+InputError or UsageError line: never another exception, a Python or numpy warning, a multi-line
+message or numpy's repr.
 
 Stages are generated from their parts (points with NaN, infinities, denormals and 1e30; indices
 out of range; counts that disagree with the indices; normals and st of any count and
 interpolation; singular and mirroring transforms; footprint attributes of the wrong type or sign).
 The number of examples is USDBTF_FUZZ_EXAMPLES (default 150 for the reader, a fifth of it for the
-bake); `USDBTF_FUZZ_EXAMPLES=10000 python -m pytest -q tests/test_fuzz.py` is the long profile.
+bake, a third for the render); `USDBTF_FUZZ_EXAMPLES=10000 python -m pytest -q tests/test_fuzz.py
+-p no:logging` is the long profile.
 """
 
 from __future__ import annotations
@@ -21,11 +24,12 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from pxr import Gf, Sdf, Usd, UsdGeom, Vt
+from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, Vt
 
 import usdbtf
 from usdbtf.directions import grid_directions
-from usdbtf.errors import InputError
+from usdbtf.errors import InputError, UsageError
+from usdbtf.render import render
 from usdbtf.settings import BakeSettings
 from usdbtf.usd.read import read_tile
 
@@ -109,7 +113,7 @@ def write_stage(path: Path, recipe: dict) -> None:
     stage.GetRootLayer().Save()
 
 
-def _check_message(exc: InputError) -> None:
+def _check_message(exc: InputError | UsageError) -> None:
     text = str(exc)
     assert text and "\n" not in text, repr(text)
     assert "np.float" not in text and "array(" not in text and "Traceback" not in text, text
@@ -163,3 +167,30 @@ def test_baking_any_tile_gives_a_finite_btf_or_one_input_error(recipe):
         btf = usdbtf.open_btf(Path(folder) / "o.usda")
         values = np.stack([btf.raw_image(o, i) for o in range(8) for i in range(8)])
         assert np.all(np.isfinite(values)) and np.all(np.isfinite(btf.vmf(0)) | np.isposinf(btf.vmf(0)))
+
+
+@settings(max_examples=max(1, EXAMPLES // 3), **FUZZ_SETTINGS)
+@given(tile_stages(), st.sampled_from([None, 0.0, -1.0, 1e30, 1e-30, math.nan]), st.booleans())
+def test_rendering_any_scene_gives_a_finite_image_or_one_input_error(recipe, focal_length, orthographic):
+    """The same meshes as a scene to render (`render --method preview`), with a camera whose focal
+    length may be zero, negative, huge, tiny or NaN."""
+    with tempfile.TemporaryDirectory() as folder:
+        path = Path(folder) / "scene.usda"
+        write_stage(path, recipe)
+        stage = Usd.Stage.Open(str(path))
+        camera = UsdGeom.Camera.Define(stage, "/Tile/Camera")
+        camera.AddTranslateOp().Set(Gf.Vec3d(0.5, 0.5, 3.0))
+        if orthographic:
+            camera.CreateProjectionAttr(UsdGeom.Tokens.orthographic)
+        if focal_length is not None:
+            camera.CreateFocalLengthAttr(focal_length)
+        UsdLux.DistantLight.Define(stage, "/Tile/Sun")
+        stage.GetRootLayer().Save()
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            try:
+                image = render(str(path), resolution=(4, 4), spp=1, method="preview")
+            except (InputError, UsageError) as exc:
+                _check_message(exc)
+                return
+        assert image.shape == (4, 4, 4) and np.all(np.isfinite(image))
