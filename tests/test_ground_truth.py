@@ -277,11 +277,13 @@ def test_up_axis_and_units_do_not_change_the_ground_truth(bakes, tmp_path):
 
 
 def test_mirrored_st_instances_the_tile_mirrored_and_keeps_its_shading(bakes, tmp_path):
-    """st running backwards along s mirrors the tile: under a light straight above and a camera
-    straight down, the image is the unmirrored one flipped left to right (a winding turned the
-    wrong way, or normals that do not follow the mirroring, would shade it differently)."""
+    """st running backwards along s mirrors the tile: with the light mirrored too (from +X for one,
+    -X for the other) and a camera straight down, the image is the unmirrored one flipped left to
+    right. Normals that did not follow the mirroring would face the wrong light and shade the
+    bumps' flanks differently."""
     opts = dict(resolution=(32, 32), spp=1, bounces=0, jitter=False, method="ground-truth")
-    plain = render(_bumps_quad(tmp_path / "a.usda", bakes["bumps"], light=(0, 0, 1)), **opts)
-    mirrored = render(_bumps_quad(tmp_path / "b.usda", bakes["bumps"], mirror=True, light=(0, 0, 1)), **opts)
+    plain = render(_bumps_quad(tmp_path / "a.usda", bakes["bumps"], light=(0.6, 0, 0.8)), **opts)
+    mirrored = render(_bumps_quad(tmp_path / "b.usda", bakes["bumps"], mirror=True, light=(-0.6, 0, 0.8)),
+                      **opts)
     assert plain[..., :3].std() > 0.02
     np.testing.assert_allclose(mirrored[:, ::-1], plain, rtol=1e-3, atol=1e-4)

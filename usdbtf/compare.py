@@ -72,8 +72,10 @@ def _figures(a: np.ndarray, b: np.ndarray, flip_map: np.ndarray, where: np.ndarr
     return Figures(n, rmse, psnr, float(f.mean()), float(np.percentile(f, 95)), iou)
 
 
-def compare_images(reference: np.ndarray, test: np.ndarray, mask: np.ndarray | None = None) -> Comparison:
-    """Compare two (H, W, 4) linear RGBA images; mask (H, W) bool selects the BTF-mapped pixels."""
+def compare_images(reference: np.ndarray, test: np.ndarray, mask: np.ndarray | None = None,
+                   flip_map: np.ndarray | None = None) -> Comparison:
+    """Compare two (H, W, 4) linear RGBA images; mask (H, W) bool selects the BTF-mapped pixels.
+    flip_map: their flip_error, when already computed (comparing one pair over several masks)."""
     reference = np.asarray(reference, np.float32)
     test = np.asarray(test, np.float32)
     if reference.shape != test.shape or reference.ndim != 3 or reference.shape[2] != 4:
@@ -81,7 +83,8 @@ def compare_images(reference: np.ndarray, test: np.ndarray, mask: np.ndarray | N
     for name, image in (("reference", reference), ("test", test)):
         if not np.all(np.isfinite(image)):
             raise InputError(f"the {name} image has non-finite pixels")
-    flip_map = flip_error(reference[..., :3], test[..., :3])
+    if flip_map is None:
+        flip_map = flip_error(reference[..., :3], test[..., :3])
     everywhere = np.ones(reference.shape[:2], bool)
     mapped = None if mask is None else _figures(reference, test, flip_map, np.asarray(mask, bool))
     return Comparison(whole=_figures(reference, test, flip_map, everywhere), mapped=mapped, flip_map=flip_map)

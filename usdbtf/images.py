@@ -40,6 +40,12 @@ def open_image(path, what: str = "image") -> oiio.ImageInput:
 def read_pixels(path, what: str = "image") -> tuple[np.ndarray, oiio.TypeDesc]:
     """(h, w, c) float32 pixels of an image file's first subimage at MIP level 0, and the pixel
     format the file stores."""
+    pixels, spec = read_pixels_and_spec(path, what)
+    return pixels, spec.format
+
+
+def read_pixels_and_spec(path, what: str = "image") -> tuple[np.ndarray, oiio.ImageSpec]:
+    """read_pixels with the file's whole ImageSpec (its channel names, for instance)."""
     inp = open_image(path, what)
     try:
         spec = inp.spec()
@@ -48,7 +54,7 @@ def read_pixels(path, what: str = "image") -> tuple[np.ndarray, oiio.TypeDesc]:
         inp.close()
     if pixels is None:
         raise InputError(f"cannot read {what} {path}: {oiio_error(inp)}")
-    return np.asarray(pixels, np.float32).reshape(spec.height, spec.width, spec.nchannels), spec.format
+    return np.asarray(pixels, np.float32).reshape(spec.height, spec.width, spec.nchannels), spec
 
 
 @contextmanager

@@ -87,11 +87,9 @@ def validate_bake(scene_path, *, camera: str | None = None, resolution: tuple[in
     scene: RenderScene = read_render_scene(scene_path, tiles=True)
     if not scene.btf_materials:
         raise InputError(f"{scene_path}: the scene has no BTF material to validate")
-    if resolution is None and scene.find_camera(camera) is None:
-        resolution = (WIDTH, WIDTH)
-    elif resolution is None:
+    if resolution is None:
         cam = scene.find_camera(camera)
-        resolution = (WIDTH, max(1, round(WIDTH / cam.aspect)))
+        resolution = (WIDTH, WIDTH if cam is None else max(1, round(WIDTH / cam.aspect)))
     def stage(label):  # each render's progress under its own name
         return None if progress is None else (lambda _, done, total: progress(label, done, total))
 
@@ -108,8 +106,9 @@ def validate_bake(scene_path, *, camera: str | None = None, resolution: tuple[in
         mask = np.maximum(truth.btf_coverage, other.btf_coverage).max(axis=-1) > 0
         noise = float(flip_error(truth.image[..., :3], other.image[..., :3])[mask].mean()) if mask.any() else None
     checks = []
+    flip_map = flip_error(truth.image[..., :3], btf.image[..., :3])  # once for every material's mask
     for k, name in enumerate(btf.btf_materials):
         mask = np.maximum(btf.btf_coverage[..., k], truth.btf_coverage[..., k]) > 0
-        comparison = compare_images(truth.image, btf.image, mask) if mask.any() else None
+        comparison = compare_images(truth.image, btf.image, mask, flip_map) if mask.any() else None
         checks.append(MaterialCheck(name, comparison, float(max_flip), float(min_iou)))
     return BakeValidation(checks=checks, btf=btf, truth=truth, noise_flip=noise, notes=notes)

@@ -11,7 +11,7 @@ import numpy as np
 import OpenImageIO as oiio
 
 from ..errors import InputError, UsageError
-from ..images import oiio_error
+from ..images import oiio_error, read_pixels_and_spec, srgb_to_linear
 
 FORMATS = (".exr", ".png")
 COVERAGE_CHANNEL = "btf.coverage"
@@ -32,11 +32,6 @@ def check_output(path) -> Path:
 def linear_to_srgb(c: np.ndarray) -> np.ndarray:
     c = np.clip(np.asarray(c, np.float64), 0.0, 1.0)
     return np.where(c <= 0.0031308, 12.92 * c, 1.055 * c ** (1 / 2.4) - 0.055)
-
-
-def srgb_to_linear(c: np.ndarray) -> np.ndarray:
-    c = np.asarray(c, np.float64)
-    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
 
 
 def write_image(path, rgba: np.ndarray, coverage: np.ndarray | None = None) -> None:
@@ -100,18 +95,9 @@ def read_image(path) -> tuple[np.ndarray, np.ndarray | None]:
     p = Path(path)
     if not p.is_file():
         raise InputError(f"image {p} not found")
-    image = oiio.ImageInput.open(str(p))
-    if image is None:
-        raise InputError(f"cannot read {p}: {oiio_error(default='not an image')}")
-    try:
-        spec = image.spec()
-        pixels = image.read_image(0, 0, 0, spec.nchannels, oiio.FLOAT)
-        message = oiio_error(image, default="")
-    finally:
-        image.close()
-    if pixels is None or spec.nchannels < 3:
-        raise InputError(f"cannot read {p}: {message or 'it needs at least three colour channels'}")
-    pixels = np.asarray(pixels, np.float32).reshape(spec.height, spec.width, spec.nchannels)
+    pixels, spec = read_pixels_and_spec(p)
+    if spec.nchannels < 3:
+        raise InputError(f"cannot read {p}: it needs at least three colour channels")
     names = list(spec.channelnames)
     rgb = pixels[..., :3]
     if p.suffix.lower() != ".exr":
