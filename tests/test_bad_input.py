@@ -604,6 +604,7 @@ def test_info_human(results):
     assert fields["direction_grid"] == "[2, 4]"
     assert fields["source"] == str((r.root / "tile.usda").resolve())
     assert int(fields["raw_bytes"]) > 0 and int(fields["vmf_bytes"]) > 0
+    assert fields["warnings"] == "none"
 
 
 def test_info_json(results):
@@ -615,6 +616,7 @@ def test_info_json(results):
     assert info["directions"] == 8
     assert info["settings"]["spp"] == 1 and info["settings"]["bounces"] == 0
     assert info["raw_bytes"] > 0 and info["vmf_bytes"] > 0
+    assert info["warnings"] == []
 
 
 def test_zero_area_faces_are_skipped_with_a_warning(results):
@@ -729,6 +731,10 @@ def test_a_degenerate_result_bakes_with_one_warning_in_stderr_and_json(tmp_path,
     warnings = [line for line in proc.stderr.splitlines() if line.startswith(WARNING)]
     assert lines == [] and len(warnings) == 1 and needle in warnings[0], proc.stderr
     assert any(needle in w for w in json.loads(proc.stdout)["warnings"])
+    # ... and whoever opens the bake later sees it too.
+    info = run_cli("info", "o.usda", cwd=tmp_path)
+    assert info.returncode == 0 and f"warning: {warnings[0][len(WARNING):].strip()}" in info.stdout, info.stdout
+    assert any(needle in w for w in json.loads(run_cli("info", "o.usda", "--json", cwd=tmp_path).stdout)["warnings"])
 
 
 def test_the_python_api_refuses_bad_arguments_as_usage_errors(tmp_path):
@@ -760,3 +766,60 @@ def test_the_python_api_refuses_bad_arguments_as_usage_errors(tmp_path):
         with pytest.raises(UsageError, match=re.escape(needle)):
             call()
     assert btf.eval([0.5], [0.5], up, up).shape == (1, 3) and btf.image(np.int64(1), 0).shape == (4, 4, 3)
+
+
+# Run the CLI with the tile's texture deleted right after the tile was read (a network share
+# dropping a file mid-bake): the bake still reads it to hash the inputs.
+_VANISHING_TEXTURE_CLI = """
+import sys
+from pathlib import Path
+import usdbtf.usd.read
+from usdbtf.cli import main
+
+real_read_tile = usdbtf.usd.read.read_tile
+
+def read_then_lose_the_texture(*args, **kwargs):
+    scene = real_read_tile(*args, **kwargs)
+    Path({texture!r}).unlink()
+    return scene
+
+usdbtf.usd.read.read_tile = read_then_lose_the_texture
+raise SystemExit(main(sys.argv[1:]))
+"""
+
+
+def _textured_tile(path: Path) -> Path:
+    """The quad with a readable 16x16 PNG as its diffuseColor; returns the texture's path."""
+    _corrupt_png_texture(path)
+    import OpenImageIO as oiio
+
+    texture = path.with_name("color.png")
+    oiio.ImageBuf(oiio.ImageSpec(16, 16, 3, oiio.UINT8)).write(str(texture))
+    return texture
+
+
+def test_a_texture_that_disappears_mid_bake_is_one_line_naming_it(tmp_path):
+    texture = _textured_tile(tmp_path / "tile.usda")
+    env = {k: v for k, v in os.environ.items() if k != "USDBTF_DEBUG"}
+    proc = subprocess.run([sys.executable, "-c", _VANISHING_TEXTURE_CLI.format(texture=str(texture)), "bake",
+                           "tile.usda", "-o", "o.usda", *TINY], cwd=tmp_path, env=env, capture_output=True, text=True,
+                          timeout=120)
+    assert_one_line_failure(proc, 1, "color.png", "disappeared during the bake")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["tile.usda"], "output or temporary files left behind"
+
+
+def test_a_corrupt_compressed_texture_is_one_input_error_naming_it(tmp_path):
+    """open_btf reads the layer only; the first decode meets the broken texture and says which."""
+    import usdbtf
+    from usdbtf.errors import InputError
+
+    write_tile_stage(tmp_path / "tile.usda", good_spec())
+    assert run_cli("bake", "tile.usda", "-o", "o.usda", *TINY, cwd=tmp_path).returncode == 0
+    broken = next((tmp_path / "o.btf").rglob("view_basis*"))
+    broken.write_bytes(broken.read_bytes()[:64])
+    btf = usdbtf.open_btf(tmp_path / "o.usda")
+    with pytest.raises(InputError, match=re.escape(str(broken))) as caught:
+        btf.image(0, 0)
+    assert "\n" not in str(caught.value)
+    proc = run_cli("validate", "o.usda", cwd=tmp_path)
+    assert proc.returncode == 1 and broken.name in proc.stdout, proc.stdout

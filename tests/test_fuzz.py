@@ -6,7 +6,10 @@ message or numpy's repr.
 
 Stages are generated from their parts (points with NaN, infinities, denormals and 1e30; indices
 out of range; counts that disagree with the indices; normals and st of any count and
-interpolation; singular and mirroring transforms; footprint attributes of the wrong type or sign).
+interpolation; singular and mirroring transforms; footprint attributes of the wrong type or sign;
+points authored only as time samples; the mesh behind an instanceable reference or a PointInstancer
+with bad indices, counts and prototypes; materials with odd input values and missing, corrupt or 1-
+to 4-channel textures, or broken connections).
 The number of examples is USDBTF_FUZZ_EXAMPLES (default 150 for the reader, a fifth of it for the
 bake, a third for the render); `USDBTF_FUZZ_EXAMPLES=10000 python -m pytest -q tests/test_fuzz.py
 -p no:logging` is the long profile.
@@ -43,11 +46,16 @@ INTERPOLATIONS = ["constant", "uniform", "vertex", "varying", "faceVarying", "bo
 def tile_stages(draw):
     """A recipe for a tile stage (a dict that write_stage turns into a file): a small valid mesh,
     then a few corruptions drawn from the classes the module docstring lists."""
-    n_points = draw(st.integers(3, 8))
     plain = st.floats(-1.0, 1.0, allow_nan=False)
-    points = [list(p) for p in draw(st.lists(st.tuples(plain, plain, plain), min_size=n_points, max_size=n_points))]
-    counts = draw(st.lists(st.sampled_from([3, 3, 4, 5]), min_size=1, max_size=4))
-    indices = draw(st.lists(st.integers(0, n_points - 1), min_size=sum(counts), max_size=sum(counts)))
+    if draw(st.booleans()):  # a valid quad of random heights, so that each corruption is met on its own
+        points = [[x, y, draw(plain)] for x, y in ((0.0, 0.0), (1.0, 0.0), (1.0, 1.0), (0.0, 1.0))]
+        n_points, counts, indices = 4, [4], [0, 1, 2, 3]
+    else:
+        n_points = draw(st.integers(3, 8))
+        points = [list(p) for p in draw(st.lists(st.tuples(plain, plain, plain), min_size=n_points,
+                                                 max_size=n_points))]
+        counts = draw(st.lists(st.sampled_from([3, 3, 4, 5]), min_size=1, max_size=4))
+        indices = draw(st.lists(st.integers(0, n_points - 1), min_size=sum(counts), max_size=sum(counts)))
     recipe = {"points": points, "counts": counts, "indices": indices}
     for corruption in draw(st.lists(st.sampled_from(CORRUPTIONS), max_size=2)):
         if corruption == "odd point":
@@ -77,11 +85,37 @@ def tile_stages(draw):
             recipe["scale"] = draw(st.sampled_from([0.0, -1.0, 1e-30, 1e20, 2.0]))
         elif corruption == "tile size":
             recipe["tile_size"] = draw(st.one_of(st.tuples(coordinate, coordinate), st.just("big")))
+        elif corruption == "time samples only":
+            recipe["times"] = draw(st.lists(st.sampled_from([-1.0, 0.0, 1.0, 24.0, 1e9]), min_size=1, max_size=3,
+                                            unique=True))
+        elif corruption == "instanceable reference":
+            recipe["reference"] = (draw(st.sampled_from(["/Proto", "/Proto/Mesh", "/Missing"])), draw(st.booleans()))
+        elif corruption == "point instancer":
+            n = draw(st.integers(0, 4))
+            recipe["instancer"] = {
+                "indices": draw(st.lists(st.integers(-1, 2), min_size=n, max_size=n)),
+                "positions": draw(st.lists(st.tuples(coordinate, coordinate, coordinate),
+                                           min_size=draw(st.sampled_from([n, n, max(0, n - 1), n + 1])),
+                                           max_size=n + 1)),
+                "prototypes": draw(st.lists(st.sampled_from(["mesh", "missing", "empty"]), max_size=3)),
+                "orientations": draw(st.sampled_from([None, 0, n, n + 2]))}
+        elif corruption == "material":
+            recipe["material"] = {
+                "inputs": draw(st.dictionaries(st.sampled_from(list(MATERIAL_INPUTS)), st.sampled_from(ODD_VALUES),
+                                               max_size=3)),
+                "texture": draw(st.sampled_from([None, "missing", "corrupt", "empty", 1, 2, 3, 4])),
+                "output": draw(st.sampled_from(["rgb", "r", "a", "bogus"])),
+                "broken connection": draw(st.booleans())}
     return recipe
 
 
 CORRUPTIONS = ["odd point", "scale all points", "flat", "index out of range", "counts disagree", "small face",
-               "normals", "st", "transform", "tile size"]
+               "normals", "st", "transform", "tile size", "time samples only", "instanceable reference",
+               "point instancer", "material"]
+# UsdPreviewSurface inputs (and their widths) with values out of their range, or not numbers at all.
+MATERIAL_INPUTS = {"diffuseColor": 3, "specularColor": 3, "roughness": 1, "metallic": 1, "opacity": 1,
+                   "opacityThreshold": 1, "useSpecularWorkflow": 1}
+ODD_VALUES = [0.0, -1.0, 2.0, 1e30, math.nan, math.inf]
 
 
 def write_stage(path: Path, recipe: dict) -> None:
@@ -89,6 +123,16 @@ def write_stage(path: Path, recipe: dict) -> None:
     UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z)
     tile = UsdGeom.Xform.Define(stage, "/Tile")
     stage.SetDefaultPrim(tile.GetPrim())
+    mesh_path = "/Tile/Mesh"
+    if "reference" in recipe:  # the mesh lives in a class prim that the tile references
+        stage.CreateClassPrim("/Proto")
+        mesh_path = "/Proto/Mesh"
+        target, instanceable = recipe["reference"]
+        inst = stage.DefinePrim("/Tile/Inst")
+        inst.GetReferences().AddInternalReference(target)
+        inst.SetInstanceable(instanceable)
+    elif "instancer" in recipe:
+        mesh_path = _write_instancer(stage, recipe["instancer"])
     if "scale" in recipe:
         tile.AddScaleOp().Set(Gf.Vec3f(recipe["scale"], 1.0, 1.0))
     if "tile_size" in recipe:
@@ -96,9 +140,14 @@ def write_stage(path: Path, recipe: dict) -> None:
         kind = Sdf.ValueTypeNames.String if isinstance(value, str) else Sdf.ValueTypeNames.Float2
         tile.GetPrim().CreateAttribute("usdbtf:tileSize", kind).Set(value if isinstance(value, str)
                                                                     else Gf.Vec2f(*value))
-    mesh = UsdGeom.Mesh.Define(stage, "/Tile/Mesh")
+    mesh = UsdGeom.Mesh.Define(stage, mesh_path)
     mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
-    mesh.CreatePointsAttr(Vt.Vec3fArray([Gf.Vec3f(*p) for p in recipe["points"]]))
+    points = Vt.Vec3fArray([Gf.Vec3f(*p) for p in recipe["points"]])
+    if "times" in recipe:  # no default value: only samples, one of them with a point fewer
+        for k, t in enumerate(recipe["times"]):
+            mesh.CreatePointsAttr().Set(points if k % 2 == 0 else points[:-1], t)
+    else:
+        mesh.CreatePointsAttr(points)
     mesh.CreateFaceVertexCountsAttr(Vt.IntArray(recipe["counts"]))
     mesh.CreateFaceVertexIndicesAttr(Vt.IntArray(recipe["indices"]))
     if "normals" in recipe:
@@ -110,7 +159,61 @@ def write_stage(path: Path, recipe: dict) -> None:
         pv = UsdGeom.PrimvarsAPI(mesh).CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray)
         pv.Set(Vt.Vec2fArray([Gf.Vec2f(*s) for s in values]))
         pv.GetAttr().SetMetadata("interpolation", interpolation)
+    if "material" in recipe:
+        _write_material(stage, mesh, path.parent, recipe["material"])
     stage.GetRootLayer().Save()
+
+
+def _write_instancer(stage: Usd.Stage, recipe: dict) -> str:
+    """A PointInstancer whose prototypes are the mesh, a missing prim or an empty one; returns
+    the path the mesh goes to."""
+    inst = UsdGeom.PointInstancer.Define(stage, "/Tile/Instancer")
+    targets = {"mesh": "/Tile/Instancer/Protos/Mesh", "missing": "/Tile/Nowhere", "empty": "/Tile/Instancer/Protos/Empty"}
+    stage.DefinePrim("/Tile/Instancer/Protos/Empty")
+    inst.CreatePrototypesRel().SetTargets([targets[k] for k in recipe["prototypes"]])
+    inst.CreateProtoIndicesAttr(Vt.IntArray(recipe["indices"]))
+    inst.CreatePositionsAttr(Vt.Vec3fArray([Gf.Vec3f(*p) for p in recipe["positions"]]))
+    if recipe["orientations"] is not None:
+        inst.CreateOrientationsAttr(Vt.QuathArray([Gf.Quath(1, 0, 0, 0)] * recipe["orientations"]))
+    return targets["mesh"]
+
+
+def _write_material(stage: Usd.Stage, mesh: UsdGeom.Mesh, folder: Path, recipe: dict) -> None:
+    """A UsdPreviewSurface bound to the mesh, with odd input values, and a diffuse texture that may
+    be missing, corrupt, empty or have 1 to 4 channels, read through any output, or a connection
+    to a node that does not exist."""
+    from pxr import UsdShade
+
+    material = UsdShade.Material.Define(stage, "/Tile/Looks/M")
+    surface = UsdShade.Shader.Define(stage, "/Tile/Looks/M/Surface")
+    surface.CreateIdAttr("UsdPreviewSurface")
+    for name, value in recipe["inputs"].items():
+        width = MATERIAL_INPUTS[name]
+        kind = Sdf.ValueTypeNames.Color3f if width == 3 else Sdf.ValueTypeNames.Float
+        surface.CreateInput(name, kind).Set(Gf.Vec3f(value, value, value) if width == 3 else value)
+    texture = recipe["texture"]
+    if texture is not None:
+        file = folder / "color.png"
+        if isinstance(texture, int):
+            import OpenImageIO as oiio
+
+            buf = oiio.ImageBuf(oiio.ImageSpec(4, 4, texture, oiio.UINT8))
+            oiio.ImageBufAlgo.fill(buf, [0.5] * texture)
+            buf.write(str(file))
+        elif texture == "corrupt":
+            file.write_bytes(b"\x89PNG\r\n\x1a\n" + b"\x00" * 40)
+        elif texture == "empty":
+            file.write_bytes(b"")
+        node = UsdShade.Shader.Define(stage, "/Tile/Looks/M/Color")
+        node.CreateIdAttr("UsdUVTexture")
+        node.CreateInput("file", Sdf.ValueTypeNames.Asset).Set("./color.png")
+        color = surface.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f)
+        if recipe["broken connection"]:
+            color.GetAttr().AddConnection(Sdf.Path("/Tile/Looks/M/Nothing.outputs:rgb"))
+        else:
+            color.ConnectToSource(node.ConnectableAPI(), recipe["output"])
+    material.CreateSurfaceOutput().ConnectToSource(surface.ConnectableAPI(), "surface")
+    UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim()).Bind(material)
 
 
 def _check_message(exc: InputError | UsageError) -> None:

@@ -592,7 +592,7 @@ def _cmd_info(args) -> int:
         "tile_origin_m": list(rec.tile_origin), "tile_size_m": list(rec.tile_size),
         "reference_height_m": rec.reference_height, "settings": rec.settings, "source": rec.source,
         "source_prim": rec.source_prim, "bake_hash": rec.bake_hash, "raw_store": rec.raw_store,
-        "vmf": rec.vmf, "albedo": rec.albedo,
+        "vmf": rec.vmf, "albedo": rec.albedo, "warnings": rec.warnings,
     }
     if rec.raw_store:
         info["raw_bytes"] = btf.raw.nbytes_on_disk()
@@ -610,10 +610,13 @@ def _cmd_info(args) -> int:
         print(json.dumps(info, indent=1))
     else:
         for key, value in info.items():
-            if key != "compression":
+            if key not in ("compression", "warnings"):
                 print(f"{key}: {value}")
         if rec.compression:
             print(_compression_line(rec.compression))
+        print(f"warnings: {len(rec.warnings) or 'none'}")
+        for warning in rec.warnings:  # what the bake said on stderr, kept for whoever opens it later
+            print(f"warning: {warning}")
     return EXIT_OK
 
 

@@ -131,6 +131,12 @@ class Material:
         return not isinstance(self.opacity, TextureInput)
 
 
+def texture_files(materials: list[Material]) -> list[str]:
+    """The image files the materials' textures were read from, sorted."""
+    return sorted({value.path for m in materials for value in vars(m).values()
+                   if isinstance(value, TextureInput) and value.path})
+
+
 @dataclass
 class ShadingInputs:
     """BRDF parameters at N surface points (DESIGN section 2), ready for the kernels.

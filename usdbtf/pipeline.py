@@ -15,6 +15,7 @@ import numpy as np
 
 from .compress.settings import CompressSettings
 from .errors import InputError, UsageError
+from .materials import texture_files
 from .precompute.hits import SampleGrid, direction_rng, sample_grid, trace_direction
 from .precompute.network import Network, build_network, network_rng
 from .precompute.shadows import shadow_map
@@ -256,6 +257,11 @@ def bake(stage_path: str, out: str | Path | None = None, settings: BakeSettings 
         from .scenes import content_hash
 
         bake_hash = content_hash(stage_path, prim_path, settings, compress)
+    # A texture gone since it was read would be hashed as missing: the record would not say
+    # what the BTF was baked from.
+    for texture in texture_files(scene.materials):
+        if not os.path.isfile(texture):
+            raise InputError(f"texture {texture} disappeared during the bake (it was read, then moved or deleted)")
     timings["read"] = time.perf_counter() - t0
 
     final_dir = data_dir_for(out)
@@ -313,7 +319,7 @@ def bake(stage_path: str, out: str | Path | None = None, settings: BakeSettings 
             raw_store=RAW_DIR if keep_raw else "",
             vmf=VMF_FILE, vmf_columns=vmf_columns, albedo=ALBEDO_FILE, textures=textures, compression=compression,
             settings=settings.to_json(), source=str(Path(stage_path).resolve()), source_prim=scene.tile_path,
-            bake_hash=bake_hash)
+            bake_hash=bake_hash, warnings=list(scene.warnings))
         _publish(work, final_dir, lambda: write_bake_layer(out, record))
         timings["write"] = write_seconds + time.perf_counter() - t  # the store and the layer, not compression
     except BaseException:

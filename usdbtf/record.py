@@ -49,3 +49,5 @@ class BakeRecord:
     # Reference height minus the lowest point, metres (the renderer's shell thickness); None for a
     # bake written before btf:tileDepth existed.
     tile_depth: float | None = None
+    # The bake's warning lines (ignored input, a degenerate result): `usdbtf info` shows them.
+    warnings: list[str] = field(default_factory=list)

@@ -93,6 +93,8 @@ def read_image(path) -> tuple[np.ndarray, np.ndarray | None]:
     """(rgba (H, W, 4) float32 linear, coverage (H, W) or None) of an image usdbtf render wrote
     (or any RGB(A) .exr / .png: no alpha reads as 1, a .png is decoded from sRGB)."""
     p = Path(path)
+    if p.is_dir():
+        raise InputError(f"image {p} is a folder, not an image file")
     if not p.is_file():
         raise InputError(f"image {p} not found")
     pixels, spec = read_pixels_and_spec(p)

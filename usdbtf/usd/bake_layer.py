@@ -96,13 +96,16 @@ def author_btf_material(stage: Usd.Stage, material_path: str, record: BakeRecord
     if record.raw_store:  # a folder of usdbtf's own blocks, not a USD asset (packages leave it out)
         _set(p, "rawStore", T.String, _asset(prefix, record.raw_store).path)
     # A bake authored again over an earlier one (--in-place, the hook) drops what it no longer has.
-    for name in (() if record.raw_store else ("rawStore",)) + (texture_attributes if tex is None else ()):
+    dropped = (() if record.raw_store else ("rawStore",)) + (() if record.warnings else ("bakeWarnings",))
+    for name in dropped + (texture_attributes if tex is None else ()):
         p.RemoveProperty(f"btf:{name}")
     _set(p, "source", T.String, record.source)
     _set(p, "sourcePrim", T.String, record.source_prim)
     _set(p, "bakeSettings", T.String, json.dumps(record.settings, sort_keys=True))
     _set(p, "compressionReport", T.String, json.dumps(record.compression, sort_keys=True))
     _set(p, "bakeHash", T.String, record.bake_hash)
+    if record.warnings:
+        _set(p, "bakeWarnings", T.StringArray, Vt.StringArray(list(record.warnings)))
     p.SetDocumentation("BTF baked by usdbtf from the meso-geometry tile named in btf:source (docs/FORMAT.md).")
     mat.CreateSurfaceOutput(RENDER_CONTEXT).ConnectToSource(shader.CreateOutput("surface", T.Token))
     if record.albedo:
@@ -316,6 +319,7 @@ def read_btf_prim(shader: Usd.Prim, path: str) -> BakeRecord:
         compression=_json(shader, "compressionReport", get("compressionReport", False), path),
         bake_hash=get("bakeHash", False) or "",
         tile_depth=_optional_float(get("tileDepth", False)),
+        warnings=[str(w) for w in get("bakeWarnings", False) or []],
     )
 
 

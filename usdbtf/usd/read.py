@@ -166,11 +166,11 @@ class _TileReader:
     def __init__(self, stage: Usd.Stage, tile: Usd.Prim, time: float | None):
         self.stage = stage
         self.tile = tile
+        self.warnings: list[str] = []
         self.time = self._choose_time(time)
         self.xforms = UsdGeom.XformCache(self.time)
         self.materials: list[Material] = []
         self._material_index: dict[str, int] = {}
-        self.warnings: list[str] = []
         self.subdivided: list[str] = []  # meshes with an authored subdivision scheme
 
     # -- time --------------------------------------------------------------------------------
@@ -180,13 +180,25 @@ class _TileReader:
         has samples and no default (DESIGN: default time, else the first sample)."""
         if time is not None:
             return Usd.TimeCode(time)
-        first = None
+        first, animated = None, []
         for prim in Usd.PrimRange(self.tile, Usd.TraverseInstanceProxies()):
             for attr in prim.GetAttributes():
-                if attr.GetNumTimeSamples() and attr.Get(Usd.TimeCode.Default()) is None:
+                samples = attr.GetNumTimeSamples()
+                if not samples:
+                    continue
+                has_default = attr.Get(Usd.TimeCode.Default()) is not None
+                if not has_default:
                     t0 = attr.GetTimeSamples()[0]
                     first = t0 if first is None else min(first, t0)
-        return Usd.TimeCode.Default() if first is None else Usd.TimeCode(first)
+                if samples > 1 or has_default:  # some of its samples will not be read
+                    animated.append(str(attr.GetPath()))
+        chosen = Usd.TimeCode.Default() if first is None else Usd.TimeCode(first)
+        if animated:
+            more = f" and {len(animated) - 1} more" if len(animated) > 1 else ""
+            at = "the default time" if chosen.IsDefault() else f"time {chosen.GetValue():g}, its first sample"
+            self.warnings.append(f"{animated[0]}{more}: animated, but a BTF is baked at one time: read at {at} "
+                                 "(choose another with --time)")
+        return chosen
 
     # -- traversal ---------------------------------------------------------------------------
 
@@ -440,6 +452,7 @@ class _TileReader:
         for key, width in (("diffuseColor", 3), ("specularColor", 3), ("metallic", 1), ("roughness", 1),
                            ("opacity", 1)):
             values[key] = self._input(shader, key, width)
+            self._warn_out_of_range(shader, key, values[key])
         use_spec = self._constant(shader, "useSpecularWorkflow")
         threshold = self._constant(shader, "opacityThreshold")
         return Material(
@@ -447,6 +460,18 @@ class _TileReader:
             metallic=values["metallic"], roughness=values["roughness"], opacity=values["opacity"],
             use_specular_workflow=bool(use_spec is not None and use_spec[0]),
             opacity_threshold=float(threshold[0]) if threshold is not None else 0.0)
+
+    def _warn_out_of_range(self, shader: UsdShade.Shader, key: str, value) -> None:
+        """Constant inputs outside 0..1 are clamped when shading (a colour only below 0: one over 1
+        is the user's to choose); say so once, with the value."""
+        if not isinstance(value, np.ndarray) or value.size == 0:
+            return
+        low, high = float(value.min()), float(value.max())
+        top = None if key in ("diffuseColor", "specularColor") else 1.0
+        if low < 0.0 or (top is not None and high > top):
+            shown = low if low < 0.0 else high
+            self.warnings.append(f"{shader.GetPath()}.inputs:{key} is {shown:g}, outside 0..1: "
+                                 f"shaded as {min(max(shown, 0.0), 1.0):g}")
 
     def _source(self, inp: UsdShade.Input):
         """What feeds a shader input: ('output', UsdShade.Output) for a node's output, or
@@ -458,6 +483,10 @@ class _TileReader:
                 if UsdShade.Output.IsOutput(attrs[0]):
                     return "output", UsdShade.Output(attrs[0])
                 return "value", attrs[0]
+        elif inp.GetAttr().HasAuthoredConnections():
+            targets = ", ".join(str(t) for t in inp.GetAttr().GetConnections())
+            self.warnings.append(f"{inp.GetAttr().GetPath()}: connected to {targets}, which does not exist: "
+                                 "using the input's own value or default")
         return ("value", inp.GetAttr()) if inp.GetAttr().HasAuthoredValue() else None
 
     def _value(self, shader: UsdShade.Shader, key: str, attr) -> np.ndarray | None:
