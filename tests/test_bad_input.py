@@ -18,9 +18,11 @@ import os
 import subprocess
 import sys
 import re
+import shutil
 import signal
 import textwrap
 import time
+import tomllib
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from types import SimpleNamespace
@@ -104,132 +106,14 @@ def good_spec() -> TileSpec:
     return TileSpec([grid_mesh("Floor", 2, 2, height=lambda x, y: 0.1 * x)])
 
 
-# -- broken stages -----------------------------------------------------------------------------
+# -- the corpus -------------------------------------------------------------------------------
+
+CORPUS_DIR = Path(__file__).parent / "corpus"
+CORPUS = tomllib.loads((CORPUS_DIR / "cases.toml").read_text())
 
 
-def _no_meshes(path):
-    stage = new_stage(path)
-    UsdGeom.Xform.Define(stage, "/Tile/Empty")
-    stage.GetRootLayer().Save()
-
-
-def _only_a_cube(path):
-    stage = new_stage(path)
-    UsdGeom.Cube.Define(stage, "/Tile/Cube")  # a gprim, but not a Mesh
-    stage.GetRootLayer().Save()
-
-
-def _text(content):
-    return lambda path: path.write_text(textwrap.dedent(content))
-
-
-def _with_point(value):
-    pts = [list(p) for p in QUAD]
-    pts[1][2] = value
-    return lambda path: mesh_stage(path, pts, [4], [0, 1, 2, 3])
-
-
-def _bad_primvar_indices(path):
-    stage = new_stage(path)
-    mesh = UsdGeom.Mesh.Define(stage, "/Tile/Mesh")
-    mesh.CreatePointsAttr([Gf.Vec3f(*p) for p in QUAD])
-    mesh.CreateFaceVertexCountsAttr([4])
-    mesh.CreateFaceVertexIndicesAttr([0, 1, 2, 3])
-    pv = mesh.CreateDisplayColorPrimvar(UsdGeom.Tokens.vertex)
-    pv.Set([Gf.Vec3f(1, 0, 0), Gf.Vec3f(0, 1, 0)])
-    pv.SetIndices(Vt.IntArray([0, 1, 5, 0]))  # USD itself only warns about index 5
-    stage.GetRootLayer().Save()
-
-
-def _empty_constant_st(path):
-    """Found by tests/test_fuzz.py: a constant primvar with no value (an IndexError before)."""
-    mesh_stage(path, QUAD, [4], [0, 1, 2, 3])
-    stage = Usd.Stage.Open(str(path))
-    pv = UsdGeom.PrimvarsAPI(stage.GetPrimAtPath("/Tile/Mesh")).CreatePrimvar(
-        "st", Sdf.ValueTypeNames.TexCoord2fArray, UsdGeom.Tokens.constant)
-    pv.Set(Vt.Vec2fArray())
-    stage.GetRootLayer().Save()
-
-
-def _scaled(factor):
-    """The quad with every coordinate multiplied by factor (float32, as USD stores points)."""
-    return lambda path: mesh_stage(path, [tuple(c * factor for c in p) for p in QUAD], [4], [0, 1, 2, 3])
-
-
-def _tile_attribute(name, type_name, value):
-    def write(path):
-        mesh_stage(path, QUAD, [4], [0, 1, 2, 3])
-        stage = Usd.Stage.Open(str(path))
-        stage.GetPrimAtPath("/Tile").CreateAttribute(name, type_name).Set(value)
-        stage.GetRootLayer().Save()
-    return write
-
-
-def _corrupt_png_texture(path):
-    """A quad whose diffuseColor reads a PNG with a broken header (libpng prints its own line)."""
-    import OpenImageIO as oiio
-    from pxr import UsdShade
-
-    good = path.with_name("good.png")
-    oiio.ImageBuf(oiio.ImageSpec(16, 16, 3, oiio.UINT8)).write(str(good))
-    data = good.read_bytes()
-    path.with_name("color.png").write_bytes(data[:60] + b"\x00" * 20 + data[80:])
-    good.unlink()
-    mesh_stage(path, QUAD, [4], [0, 1, 2, 3])
-    stage = Usd.Stage.Open(str(path))
-    mat = UsdShade.Material.Define(stage, "/Tile/Looks/M")
-    surface = UsdShade.Shader.Define(stage, "/Tile/Looks/M/Surface")
-    surface.CreateIdAttr("UsdPreviewSurface")
-    tex = UsdShade.Shader.Define(stage, "/Tile/Looks/M/Color")
-    tex.CreateIdAttr("UsdUVTexture")
-    tex.CreateInput("file", Sdf.ValueTypeNames.Asset).Set("./color.png")
-    surface.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).ConnectToSource(
-        tex.ConnectableAPI(), "rgb")
-    mat.CreateSurfaceOutput().ConnectToSource(surface.ConnectableAPI(), "surface")
-    mesh = stage.GetPrimAtPath("/Tile/Mesh")
-    UsdShade.MaterialBindingAPI.Apply(mesh).Bind(mat)
-    stage.GetRootLayer().Save()
-
-
-BAD_STAGES = {
-    # name: (stage file name, writer, words the error line must contain)
-    "unparsable-usda": ("tile.usda", _text('#usda 1.0\ndef Xform "Tile" {\n    this is not usda ]]]\n'),
-                        ["cannot read", "tile.usda"]),
-    "empty-usda": ("tile.usda", _text(""), ["cannot read", "tile.usda"]),
-    "binary-junk-usdc": ("tile.usdc", lambda p: p.write_bytes(b"\x00PXR-junk\xff" * 64), ["cannot read"]),
-    "unknown-format": ("tile.txt", lambda p: write_tile_stage(p.with_suffix(".usda"), good_spec()).rename(p),
-                       ["cannot read", "tile.txt"]),
-    "bad-value-syntax": ("tile.usda", _text('#usda 1.0\ndef Mesh "M" {\n    point3f[] points = [(0, 0)]\n}\n'),
-                         ["cannot read"]),
-    "no-meshes": ("tile.usda", _no_meshes, ["no meshes"]),
-    "only-a-cube": ("tile.usda", _only_a_cube, ["no meshes"]),
-    "nan-point": ("tile.usda", _with_point(float("nan")), ["NaN"]),
-    "inf-point": ("tile.usda", _with_point(float("inf")), ["infinite"]),
-    "minus-inf-point": ("tile.usda", _with_point(float("-inf")), ["infinite"]),
-    "index-too-large": ("tile.usda", lambda p: mesh_stage(p, QUAD, [4], [0, 1, 2, 4]),
-                        ["faceVertexIndices", "out of range"]),
-    "index-negative": ("tile.usda", lambda p: mesh_stage(p, QUAD, [4], [0, 1, 2, -1]),
-                       ["faceVertexIndices", "out of range"]),
-    "counts-exceed-indices": ("tile.usda", lambda p: mesh_stage(p, QUAD, [4, 3], [0, 1, 2, 3]),
-                              ["faceVertexCounts", "faceVertexIndices"]),
-    "indices-exceed-counts": ("tile.usda", lambda p: mesh_stage(p, QUAD, [3], [0, 1, 2, 3]),
-                              ["faceVertexCounts", "faceVertexIndices"]),
-    "face-with-two-corners": ("tile.usda", lambda p: mesh_stage(p, QUAD, [4, 2], [0, 1, 2, 3, 0, 1]),
-                              ["fewer than 3"]),
-    "bad-primvar-indices": ("tile.usda", _bad_primvar_indices, ["displayColor", "out of range"]),
-    # Beyond what float32 arithmetic handles: a numpy overflow warning and a black BTF, or a
-    # segmentation fault, before these were refused.
-    "huge-coordinates": ("tile.usda", _scaled(1e30), ["1e+30 m from the origin", "1e+12 m"]),
-    "tiny-tile": ("tile.usda", _scaled(1e-40), ["too small", "1e-12 m"]),
-    "flat-in-x": ("tile.usda", lambda p: mesh_stage(p, [(0.0, y, z) for _, y, z in QUAD], [4], [0, 1, 2, 3]),
-                  ["positive size", "0 x 1 m"]),
-    "tile-size-as-text": ("tile.usda", _tile_attribute("usdbtf:tileSize", Sdf.ValueTypeNames.String, "1 1"),
-                          ["/Tile.usdbtf:tileSize", "must be a number", "string"]),
-    "empty-constant-st": ("tile.usda", _empty_constant_st, ["/Tile/Mesh", "st has 0 values", "constant"]),
-    "corrupt-png-texture": ("tile.usda", _corrupt_png_texture, ["color.png", "bad header"]),
-    "tile-size-one-value": ("tile.usda", _tile_attribute("usdbtf:tileSize", Sdf.ValueTypeNames.Float, 1.0),
-                            ["/Tile.usdbtf:tileSize", "needs 2 values"]),
-}
+def corpus_args(args: list[str]) -> list[str]:
+    return [x for a in args for x in (TINY if a == "@tiny" else [a])]
 
 
 # -- the batch of CLI runs ---------------------------------------------------------------------
@@ -386,191 +270,48 @@ def _prepare(root):
     return run
 
 
-# -- cases that fail on their input ------------------------------------------------------------
+# -- the corpus's cases and the help ----------------------------------------------------------
 
-for _name, (_file, _write, _) in BAD_STAGES.items():
-    @case(f"stage/{_name}")
-    def _prepare(root, file=_file, write=_write):
-        src, out = root / "in", root / "out"
-        src.mkdir()
-        out.mkdir()
-        stage = src / file
-        write(stage)
-        before = tree(src)
-
-        def run():
-            proc = run_cli("bake", stage, "-o", out / "o.usda", *TINY, cwd=root)
-            return SimpleNamespace(proc=proc, before=before, after=tree(src), out=tree(out))
-        return run
-
-
-def _simple(name: str, setup: Callable[[Path], list]):
-    """A case that runs one CLI command (setup returns its arguments) and compares the root
-    folder before and after."""
-    @case(name)
-    def _prepare(root):
-        args = setup(root)
-        before = tree(root)
-
-        def run():
-            proc = run_cli(*args, cwd=root)
-            return SimpleNamespace(root=root, proc=proc, before=before, after=tree(root))
-        return run
-
-
-def _missing_stage(root):
-    (root / "out").mkdir()
-    return ["bake", root / "nope.usda", "-o", root / "out" / "o.usda", *TINY]
-
-
-def _stage_is_a_folder(root):
-    (root / "tile.usda").mkdir()
-    return ["bake", root / "tile.usda", *TINY]
-
-
-def _stage_is_the_current_folder(root):
-    return ["bake", ".", *TINY]  # there is no file name to derive the default output from
-
-
-def _missing_prim(root):
-    stage = write_tile_stage(root / "tile.usda", good_spec())
-    return ["bake", f"{stage}:/NoSuchPrim", *TINY]
-
-
-def _default_output(root):
-    """Without -o the output goes beside the stage: a failed bake must add nothing there."""
-    return ["bake", mesh_stage(root / "tile.usda", QUAD, [4], [0, 1, 2, 9]), *TINY]
-
-
-def _no_output_folder(root):
-    stage = write_tile_stage(root / "tile.usda", good_spec())
-    return ["bake", stage, "-o", root / "no" / "such" / "o.usda", *TINY]
-
-
-def _raw_store_too_big(root):
-    """8192x8192 texels at 16x32 directions: a 211 TB raw BTF, refused before any work."""
-    stage = write_tile_stage(root / "tile.usda", good_spec())
-    (root / "out").mkdir()
-    return ["bake", stage, "-o", root / "out" / "o.usda", "--directions", "16x32", "--resolution", "8192",
-            "--spp", "1", "--bounces", "0"]
-
-
-def _info_missing(root):
-    return ["info", root / "nope.usda"]
-
-
-def _info_not_a_bake(root):
-    return ["info", write_tile_stage(root / "tile.usda", good_spec()), "--json"]
-
-
-def _info_unparsable(root):
-    (root / "o.usda").write_text("#usda 1.0\n(((\n")
-    return ["info", root / "o.usda"]
-
-
-for _name, _setup in {"missing-stage": _missing_stage, "stage-is-a-folder": _stage_is_a_folder,
-                      "stage-is-the-current-folder": _stage_is_the_current_folder,
-                      "missing-prim": _missing_prim, "default-output": _default_output,
-                      "no-output-folder": _no_output_folder, "raw-store-too-big": _raw_store_too_big,
-                      "info-missing": _info_missing,
-                      "info-not-a-bake": _info_not_a_bake, "info-unparsable": _info_unparsable}.items():
-    _simple(_name, _setup)
-
-
-# -- bad command lines -------------------------------------------------------------------------
-
-BAD_OPTIONS = {
-    # name: (options replacing the tiny defaults, words the error line must contain)
-    "resolution-0": (["--resolution", "0"], ["--resolution"]),
-    "resolution-0x4": (["--resolution", "0x4"], ["--resolution"]),
-    "resolution-negative": (["--resolution", "-4"], ["--resolution"]),
-    "resolution-text": (["--resolution", "big"], ["--resolution"]),
-    "spp-0": (["--spp", "0"], ["--spp"]),
-    "spp-negative": (["--spp", "-1"], ["--spp"]),
-    "spp-fraction": (["--spp", "1.5"], ["--spp"]),
-    "spp-too-many": (["--spp", "65"], ["--spp", "64"]),
-    "directions-0x32": (["--directions", "0x32"], ["--directions"]),
-    "directions-16x0": (["--directions", "16x0"], ["--directions"]),
-    "directions-text": (["--directions", "many"], ["--directions"]),
-    "seed-negative": (["--seed", "-1"], ["--seed"]),
-    "bounces-negative": (["--bounces", "-1"], ["--bounces"]),
-    "links-0": (["--bounces", "1", "--links", "0"], ["--links"]),
-    "network-points-0": (["--bounces", "1", "--network-points", "0"], ["--network-points"]),
-    "alpha-rays-0": (["--bounces", "1", "--alpha-rays", "0"], ["--alpha-rays"]),
-    "gi-unknown": (["--bounces", "1", "--gi", "photons"], ["--gi"]),
-    "shadows-unknown": (["--shadows", "raytraced"], ["--shadows"]),
-    "time-nan": (["--time", "nan"], ["--time"]),
-    "unknown-option": (["--frobnicate"], ["--frobnicate"]),
-    "output-not-a-layer": (["-o", "OUT/o.png"], [".usda"]),
-}
-
-for _name, (_options, _) in BAD_OPTIONS.items():
-    @case(f"option/{_name}")
-    def _prepare(root, options=_options):
-        write_tile_stage(root / "tile.usda", good_spec())
+for _name, _case in CORPUS.items():
+    @case(f"corpus/{_name}")
+    def _prepare(root, spec=_case):
+        if "files" in spec:
+            shutil.copytree(CORPUS_DIR / spec["files"], root, dirs_exist_ok=True)
         (root / "OUT").mkdir()
         before = tree(root)
-        defaults = dict(zip(TINY[::2], TINY[1::2]))
-        for key in options[::2]:
-            defaults.pop(key, None)
-        args = ["bake", "tile.usda", *[x for kv in defaults.items() for x in kv]]
-        if "-o" not in options:
-            args += ["-o", "OUT/o.usda"]
 
         def run():
-            proc = run_cli(*args, *options, cwd=root)
+            proc = run_cli(*corpus_args(spec["args"]), cwd=root)
             return SimpleNamespace(proc=proc, before=before, after=tree(root))
         return run
 
-COMMANDS = {"no-command": [], "unknown-command": ["frobnicate"], "bake-without-stage": ["bake"],
-            "info-without-bake": ["info"]}
+
 HELP = {"help": ["--help"], "bake-help": ["bake", "--help"], "info-help": ["info", "--help"]}
 
-for _name, _args in {**COMMANDS, **HELP}.items():
-    _simple(f"command/{_name}", lambda root, args=_args: list(args))
+for _name, _args in HELP.items():
+    @case(f"command/{_name}")
+    def _prepare(root, args=_args):
+        return lambda: SimpleNamespace(proc=run_cli(*args, cwd=root))
 
 
 # -- the tests ---------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("name", list(BAD_STAGES))
-def test_bad_stage_fails_cleanly(results, name):
-    r = results(f"stage/{name}")
-    assert_one_line_failure(r.proc, 1, *BAD_STAGES[name][2])
-    assert r.out == {}, "partial output left behind"
-    assert r.after == r.before, "the input folder changed"
-
-
-@pytest.mark.parametrize("name, needles", [
-    ("missing-stage", ["no such file", "nope.usda"]),
-    ("stage-is-a-folder", ["directory"]),
-    ("stage-is-the-current-folder", ["directory"]),
-    ("missing-prim", ["/NoSuchPrim"]),
-    ("default-output", ["out of range"]),
-    ("no-output-folder", ["does not exist"]),
-    ("raw-store-too-big", ["raw BTF needs", "GB are free"]),
-    ("info-missing", ["no such file"]),
-    ("info-not-a-bake", ["not a usdbtf bake"]),
-    ("info-unparsable", ["cannot read"]),
-])
-def test_failed_job(results, name, needles):
-    r = results(name)
-    assert_one_line_failure(r.proc, 1, *needles)
+@pytest.mark.parametrize("name", list(CORPUS))
+def test_bad_input_fails_cleanly(results, name):
+    """One line with the case's fragments, its exit code, and nothing created, changed or left
+    behind (no partial output, no temporary folder, the input as it was)."""
+    spec = CORPUS[name]
+    r = results(f"corpus/{name}")
+    assert_one_line_failure(r.proc, spec["exit"], *spec["message"])
     assert r.after == r.before, "files were created or changed"
 
 
-@pytest.mark.parametrize("name", list(BAD_OPTIONS))
-def test_bad_option_is_usage_error(results, name):
-    r = results(f"option/{name}")
-    assert_one_line_failure(r.proc, 2, *BAD_OPTIONS[name][1])
-    assert r.after == r.before, "files were created or changed"
-
-
-@pytest.mark.parametrize("name", list(COMMANDS))
-def test_missing_or_unknown_command_is_usage_error(results, name):
-    r = results(f"command/{name}")
-    assert_one_line_failure(r.proc, 2)
-    assert r.after == r.before
+def test_the_corpus_covers_every_class_and_its_files_exist():
+    classes = {spec["class"] for spec in CORPUS.values()}
+    assert len(classes) >= 12, classes
+    used = {spec["files"] for spec in CORPUS.values() if "files" in spec}
+    assert used == {p.name for p in CORPUS_DIR.iterdir() if p.is_dir()}, "a corpus folder no case uses, or a missing one"
 
 
 @pytest.mark.parametrize("name", list(HELP))
@@ -789,10 +530,10 @@ raise SystemExit(main(sys.argv[1:]))
 
 
 def _textured_tile(path: Path) -> Path:
-    """The quad with a readable 16x16 PNG as its diffuseColor; returns the texture's path."""
-    _corrupt_png_texture(path)
+    """The corpus's quad with a PNG as its diffuseColor, the PNG made readable; returns its path."""
     import OpenImageIO as oiio
 
+    shutil.copytree(CORPUS_DIR / "corrupt-png-texture", path.parent, dirs_exist_ok=True)
     texture = path.with_name("color.png")
     oiio.ImageBuf(oiio.ImageSpec(16, 16, 3, oiio.UINT8)).write(str(texture))
     return texture
@@ -823,3 +564,26 @@ def test_a_corrupt_compressed_texture_is_one_input_error_naming_it(tmp_path):
     assert "\n" not in str(caught.value)
     proc = run_cli("validate", "o.usda", cwd=tmp_path)
     assert proc.returncode == 1 and broken.name in proc.stdout, proc.stdout
+
+
+def test_the_resource_estimate_counts_the_arrays_and_refuses_what_does_not_fit(tmp_path):
+    """The shadow maps are D x W x H x spp^2 float32 and grow with the square of --spp; a bake
+    refuses in one line when the estimate exceeds the memory it is given, and not otherwise."""
+    from usdbtf.budget import bake_footprint, require_resources
+    from usdbtf.directions import grid_directions
+    from usdbtf.errors import UsdbtfError
+    from usdbtf.settings import BakeSettings
+
+    def footprint(spp, bounces=0):
+        return bake_footprint(BakeSettings(directions=grid_directions(8, 16), resolution=(64, 32), spp=spp,
+                                           bounces=bounces), triangles=5000)
+
+    small, large = footprint(4), footprint(8)
+    assert small.phases["shade"]["shadow maps"] == 128 * 64 * 32 * 16 * 4
+    assert large.phases["shade"]["shadow maps"] == 4 * small.phases["shade"]["shadow maps"]
+    assert small.disk["raw BTF"] == 64 * 32 * 128 * 128 * 12
+    assert footprint(4, bounces=1).phase_bytes("shade") > small.phase_bytes("shade")
+    require_resources(tmp_path, small, memory=small.memory)
+    with pytest.raises(UsdbtfError, match="the bake needs about .* of memory .* but the machine has") as caught:
+        require_resources(tmp_path, small, memory=small.memory - 1)
+    assert "\n" not in str(caught.value)

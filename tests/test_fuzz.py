@@ -36,6 +36,7 @@ from usdbtf.render import render
 from usdbtf.settings import BakeSettings
 from usdbtf.usd.read import read_tile
 
+pytestmark = pytest.mark.fuzz
 EXAMPLES = int(os.environ.get("USDBTF_FUZZ_EXAMPLES", "150"))
 ODD = [math.nan, math.inf, -math.inf, 1e-40, 5e-324, 1e30, -1e30, 0.0]
 coordinate = st.one_of(st.floats(-1.0, 1.0, allow_nan=False), st.sampled_from(ODD))

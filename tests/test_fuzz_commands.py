@@ -38,6 +38,7 @@ from usdbtf.settings import BakeSettings
 
 from test_fuzz import EXAMPLES, FUZZ_SETTINGS, tile_stages, write_stage
 
+pytestmark = pytest.mark.fuzz
 WARNING = "usdbtf: warning:"
 
 

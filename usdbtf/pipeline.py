@@ -14,6 +14,7 @@ from typing import Callable
 import numpy as np
 
 from .compress.settings import CompressSettings
+from .budget import bake_footprint, require_resources
 from .errors import InputError, UsageError
 from .materials import texture_files
 from .precompute.hits import SampleGrid, direction_rng, sample_grid, trace_direction
@@ -26,7 +27,7 @@ from .shade.visibility import MapFrame
 from .shade.direct import exact_visibility, prepare_view, shade_view
 from .shade.indirect import LightVisibility, link_view, network_shading, shade_indirect
 from .shade.pathtrace import pathtrace_view
-from .store import RawStoreWriter, plan_layout, require_free_space
+from .store import RawStoreWriter, plan_layout
 from .textures import TextureSet, write_albedo, write_compressed, write_vmf
 from .textures import vmf_columns as vmf_atlas_columns
 from .trace import PeriodicTracer
@@ -272,7 +273,8 @@ def bake(stage_path: str, out: str | Path | None = None, settings: BakeSettings 
         w, h = settings.resolution
         n_dirs = len(settings.directions)
         layout = plan_layout(h, w, n_dirs, n_dirs)
-        require_free_space(work, layout)
+        require_resources(work, bake_footprint(settings, scene.triangle_count, layout,
+                                               compress.block_bytes if compress else None))
         tracer = PeriodicTracer(scene)
         t = time.perf_counter()
         pre = precompute(scene, tracer, settings, work / ".scratch", progress)

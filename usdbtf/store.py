@@ -12,14 +12,13 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from .errors import InputError, UsdbtfError
+from .errors import InputError
 
 FORMAT_NAME = "usdbtf-raw"
 FORMAT_VERSION = 1
@@ -69,17 +68,6 @@ def plan_layout(height: int, width: int, views: int, lights: int, texel_block: i
     per_view = height * width * lights * 3 * 4
     group = int(np.clip(budget_bytes // max(per_view, 1), 1, views))
     return RawLayout(height, width, views, lights, min(texel_block, max(height, width)), group)
-
-
-def require_free_space(folder: Path, layout: RawLayout) -> None:
-    """UsdbtfError unless the disk holding folder has room for the raw store: a bake checks before
-    it starts, rather than failing hours in (numpy's message for a full disk is "N requested and M
-    written")."""
-    need = int(np.prod(layout.shape, dtype=np.float64)) * 4
-    free = shutil.disk_usage(folder).free
-    if need > free:
-        raise UsdbtfError(f"the raw BTF needs {need / 1e9:.1f} GB in {folder} but {free / 1e9:.1f} GB are free "
-                          f"(fewer texels or directions need less)")
 
 
 def _chunk_name(br: int, bc: int, g: int) -> str:

@@ -196,8 +196,7 @@ class _TileReader:
         if animated:
             more = f" and {len(animated) - 1} more" if len(animated) > 1 else ""
             at = "the default time" if chosen.IsDefault() else f"time {chosen.GetValue():g}, its first sample"
-            self.warnings.append(f"{animated[0]}{more}: animated, but a BTF is baked at one time: read at {at} "
-                                 "(choose another with --time)")
+            self.warnings.append(f"{animated[0]}{more}: animated, read at {at} only (choose another time with --time)")
         return chosen
 
     # -- traversal ---------------------------------------------------------------------------

@@ -1,0 +1,131 @@
+"""What a bake will need, estimated from its settings before it starts, and checked against the
+machine: memory per phase and disk (docs/BAKING.md#memory-and-disk).
+
+The estimate counts the arrays each phase holds at once (sizes known from the settings) plus
+per-sample working sets calibrated by benchmarks/study_bake_memory.py. It is meant to be a little
+high: a bake it lets through should not run out of memory hours in, and one it refuses would
+have.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+
+from .errors import UsdbtfError
+from .store import RawLayout
+
+# What any bake holds beyond the tile reader's process: compiled kernels, embree, thread pools
+# (measured 0.38 GB on a 5k-triangle tile).
+FIXED_BYTES = 450 * 10**6
+# Bytes per jittered sample while one direction is traced (its origins, ray and hit buffers).
+TRACE_BYTES_PER_SAMPLE = 96
+# Bytes per sample while one view is shaded (its hit points, normals and BRDF inputs in float64,
+# the kernel's packed records, texture lookups).
+VIEW_BYTES_PER_SAMPLE = 800
+# Bytes per sample and link while one view is linked into the network of points.
+LINK_BYTES_PER_SAMPLE = 120
+# Bytes per network point and light (its radiance table, 4 float32) and per point (its geometry).
+NETWORK_BYTES_PER_POINT_LIGHT = 16
+NETWORK_BYTES_PER_POINT = 400
+# Bytes per tile triangle (the arrays of the tile, embree's scene and the periodic tracer's cells).
+TRIANGLE_BYTES = 600
+# Compression holds up to this many copies of one block of raw values (float64 Gram matrices and
+# moments per piece, working copies per thread, the decoded block): 3.7 GB measured for a 252 MB
+# block at 16x32 directions.
+COMPRESS_BLOCK_COPIES = 16
+# Bytes per primary-hit record in the scratch files (triangle, b1, b2). They are memory-mapped, and
+# counted in memory too: their pages stay resident while the views are shaded.
+HIT_BYTES = 12
+
+
+@dataclass(frozen=True)
+class BakeFootprint:
+    """phases: for each phase (precompute, shade, compress), the bytes of what it holds at once,
+    by name; disk: the bytes the bake writes (raw store, scratch), by name."""
+
+    phases: dict[str, dict[str, int]]
+    disk: dict[str, int]
+
+    def phase_bytes(self, phase: str) -> int:
+        return sum(self.phases[phase].values())
+
+    @property
+    def largest_phase(self) -> str:
+        return max(self.phases, key=self.phase_bytes)
+
+    @property
+    def memory(self) -> int:
+        return self.phase_bytes(self.largest_phase)
+
+    @property
+    def disk_total(self) -> int:
+        return sum(self.disk.values())
+
+
+def bake_footprint(settings, triangles: int, layout: RawLayout | None = None,
+                   block_bytes: int | None = None) -> BakeFootprint:
+    """The memory and disk a bake of `triangles` with `settings` (usdbtf.settings.BakeSettings)
+    needs. layout: the raw store's (default: planned from the settings); block_bytes: the
+    compressor's block budget (default: its default)."""
+    from .compress.settings import DEFAULT_BLOCK_BYTES
+    from .store import plan_layout
+
+    w, h = settings.resolution
+    d = len(settings.directions)
+    layout = layout or plan_layout(h, w, d, d)
+    samples = w * h * settings.spp * settings.spp
+    hits = d * samples * HIT_BYTES
+    resident = {"kernels and libraries": FIXED_BYTES, "shadow maps": d * samples * 4, "VMF": d * w * h * 4,
+                "tile": triangles * TRIANGLE_BYTES, "primary hits": hits}
+    precompute = {**resident, "tracing one direction": samples * TRACE_BYTES_PER_SAMPLE}
+    shade = {**resident, "one view group": 2 * h * w * layout.views_per_chunk * d * 12,
+             "shading one view": samples * VIEW_BYTES_PER_SAMPLE}
+    if settings.bounces > 0 and settings.gi == "network":
+        points = settings.network_points
+        shade["network"] = points * (d * NETWORK_BYTES_PER_POINT_LIGHT + NETWORK_BYTES_PER_POINT)
+        shade["linking one view"] = samples * settings.links * LINK_BYTES_PER_SAMPLE
+    raw = h * w * d * d * 12
+    compress = {"kernels and libraries": FIXED_BYTES,
+                "compressing one block": COMPRESS_BLOCK_COPIES * min(raw, block_bytes or DEFAULT_BLOCK_BYTES)}
+    return BakeFootprint({"precompute": precompute, "shade": shade, "compress": compress},
+                         {"raw BTF": raw, "primary hits (scratch)": hits})
+
+
+def machine_memory() -> int:
+    """Physical memory, or the control group's limit where that is lower (a container, a farm
+    slot)."""
+    try:
+        total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        total = 8 << 30
+    for limit_file in ("/sys/fs/cgroup/memory.max", "/sys/fs/cgroup/memory/memory.limit_in_bytes"):
+        try:
+            text = Path(limit_file).read_text().strip()
+        except OSError:
+            continue
+        if text.isdigit():
+            total = min(total, int(text))
+    return total
+
+
+def _gb(n: int) -> str:
+    return f"{n / 1e9:.1f} GB"
+
+
+def require_resources(folder: Path, footprint: BakeFootprint, memory: int | None = None) -> None:
+    """UsdbtfError, before any work, when the bake's estimated memory exceeds the machine's or its
+    disk needs exceed what is free where it writes."""
+    memory = machine_memory() if memory is None else memory
+    if footprint.memory > memory:
+        top = sorted(footprint.phases[footprint.largest_phase].items(), key=lambda kv: -kv[1])[:2]
+        parts = ", ".join(f"{name} {_gb(size)}" for name, size in top)
+        raise UsdbtfError(f"the bake needs about {_gb(footprint.memory)} of memory ({parts}) but the machine has "
+                          f"{_gb(memory)} (fewer directions, texels or --spp need less)")
+    free = shutil.disk_usage(folder).free
+    if footprint.disk_total > free:
+        parts = ", ".join(f"{name} {_gb(size)}" for name, size in footprint.disk.items())
+        raise UsdbtfError(f"the raw BTF needs {_gb(footprint.disk_total)} in {folder} ({parts}) but {_gb(free)} "
+                          f"are free (fewer texels or directions need less)")
