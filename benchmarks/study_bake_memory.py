@@ -30,13 +30,14 @@ def resident_bytes() -> int:
 def measure(stage: str, res: int, dirs: str, spp: int, bounces: int) -> dict:
     import usdbtf
     from usdbtf.budget import bake_footprint
+    from usdbtf.compress.settings import CompressSettings
     from usdbtf.directions import parse_directions
     from usdbtf.settings import BakeSettings
     from usdbtf.usd.read import read_tile
 
     settings = BakeSettings(directions=parse_directions(dirs), resolution=(res, res), spp=spp, bounces=bounces)
     scene = read_tile(stage)
-    estimate = bake_footprint(settings, scene.triangle_count)
+    estimate = bake_footprint(settings, scene.triangle_count, compress=CompressSettings())
     phase, peaks, stop = ["setup"], {}, threading.Event()
     base = resident_bytes()
 

@@ -17,8 +17,11 @@ bake, a third for the render); `USDBTF_FUZZ_EXAMPLES=10000 python -m pytest -q t
 
 from __future__ import annotations
 
+import contextlib
+import io
 import math
 import os
+import sys
 import tempfile
 import warnings
 from pathlib import Path
@@ -217,6 +220,34 @@ def _write_material(stage: Usd.Stage, mesh: UsdGeom.Mesh, folder: Path, recipe: 
     UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim()).Bind(material)
 
 
+@contextlib.contextmanager
+def captured_output():
+    """What the block writes: Python's sys.stdout and sys.stderr ("stdout", "stderr"), and what
+    reaches file descriptors 1 and 2 beneath them, from C++ (USD, OpenImageIO, libpng): "stdout"
+    gets fd 1 too, "c_stderr" is fd 2."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    with tempfile.TemporaryFile() as out_fd, tempfile.TemporaryFile() as err_fd:
+        saved = os.dup(1), os.dup(2)
+        text_out, text_err = io.StringIO(), io.StringIO()
+        captured = {}
+        try:
+            os.dup2(out_fd.fileno(), 1)
+            os.dup2(err_fd.fileno(), 2)
+            with contextlib.redirect_stdout(text_out), contextlib.redirect_stderr(text_err):
+                yield captured
+        finally:
+            os.dup2(saved[0], 1)
+            os.dup2(saved[1], 2)
+            os.close(saved[0])
+            os.close(saved[1])
+            out_fd.seek(0)
+            err_fd.seek(0)
+            captured["stdout"] = text_out.getvalue() + out_fd.read().decode(errors="replace")
+            captured["stderr"] = text_err.getvalue()
+            captured["c_stderr"] = err_fd.read().decode(errors="replace")
+
+
 def _check_message(exc: InputError | UsageError) -> None:
     text = str(exc)
     assert text and "\n" not in text, repr(text)
@@ -225,13 +256,16 @@ def _check_message(exc: InputError | UsageError) -> None:
 
 def _read_or_refuse(path: Path):
     """The TileScene, or None after checking the InputError; any warning fails the property."""
-    with warnings.catch_warnings():
+    with warnings.catch_warnings(), captured_output() as captured:
         warnings.simplefilter("error")
         try:
             scene = read_tile(str(path))
         except InputError as exc:
+            scene = None
             _check_message(exc)
-            return None
+    assert captured["c_stderr"] == "", f"USD or a library printed: {captured['c_stderr']!r}"
+    if scene is None:
+        return None
     for name in ("corners", "normals", "st", "color"):
         assert np.all(np.isfinite(getattr(scene, name))), name
     assert all(math.isfinite(x) and x > 0 for x in scene.size)

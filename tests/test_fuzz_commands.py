@@ -14,8 +14,6 @@ USDBTF_FUZZ_EXAMPLES scales the counts as there.
 
 from __future__ import annotations
 
-import contextlib
-import io
 import json
 import logging
 import math
@@ -36,35 +34,10 @@ from usdbtf.directions import grid_directions
 from usdbtf.errors import InputError, UsageError
 from usdbtf.settings import BakeSettings
 
-from test_fuzz import EXAMPLES, FUZZ_SETTINGS, tile_stages, write_stage
+from test_fuzz import EXAMPLES, FUZZ_SETTINGS, captured_output, tile_stages, write_stage
 
 pytestmark = pytest.mark.fuzz
 WARNING = "usdbtf: warning:"
-
-
-@contextlib.contextmanager
-def _captured_fds():
-    """Python's sys.stdout/stderr and the file descriptors 1 and 2 beneath them, captured."""
-    sys.stdout.flush()
-    sys.stderr.flush()
-    with tempfile.TemporaryFile() as out_fd, tempfile.TemporaryFile() as err_fd:
-        saved = os.dup(1), os.dup(2)
-        text_out, text_err = io.StringIO(), io.StringIO()
-        captured = {}
-        try:
-            os.dup2(out_fd.fileno(), 1)
-            os.dup2(err_fd.fileno(), 2)
-            with contextlib.redirect_stdout(text_out), contextlib.redirect_stderr(text_err):
-                yield captured
-        finally:
-            os.dup2(saved[0], 1)
-            os.dup2(saved[1], 2)
-            os.close(saved[0])
-            os.close(saved[1])
-            out_fd.seek(0)
-            err_fd.seek(0)
-            captured["stdout"] = text_out.getvalue() + out_fd.read().decode(errors="replace")
-            captured["stderr"] = text_err.getvalue() + err_fd.read().decode(errors="replace")
 
 
 def run_main(*args) -> tuple[int, str, str]:
@@ -75,14 +48,14 @@ def run_main(*args) -> tuple[int, str, str]:
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("error")  # a Python or numpy warning fails the property
-            with _captured_fds() as captured:
+            with captured_output() as captured:
                 try:
                     code = main([str(a) for a in args])
                 except SystemExit as exc:
                     code = exc.code
     finally:
         root.handlers, root.level = handlers, level
-    return code, captured["stdout"], captured["stderr"]
+    return code, captured["stdout"], captured["stderr"] + captured["c_stderr"]
 
 
 def check_outcome(code: int, stderr: str) -> None:

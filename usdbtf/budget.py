@@ -21,7 +21,7 @@ from .store import RawLayout
 # (measured 0.38 GB on a 5k-triangle tile).
 FIXED_BYTES = 450 * 10**6
 # Bytes per jittered sample while one direction is traced (its origins, ray and hit buffers).
-TRACE_BYTES_PER_SAMPLE = 96
+TRACE_BYTES_PER_SAMPLE = 320
 # Bytes per sample while one view is shaded (its hit points, normals and BRDF inputs in float64,
 # the kernel's packed records, texture lookups).
 VIEW_BYTES_PER_SAMPLE = 800
@@ -30,12 +30,15 @@ LINK_BYTES_PER_SAMPLE = 120
 # Bytes per network point and light (its radiance table, 4 float32) and per point (its geometry).
 NETWORK_BYTES_PER_POINT_LIGHT = 16
 NETWORK_BYTES_PER_POINT = 400
+NETWORK_BATCH = 4096  # usdbtf.precompute.network.visibility_factors' batch_points
 # Bytes per tile triangle (the arrays of the tile, embree's scene and the periodic tracer's cells).
 TRIANGLE_BYTES = 600
-# Compression holds up to this many copies of one block of raw values (float64 Gram matrices and
-# moments per piece, working copies per thread, the decoded block): 3.7 GB measured for a 252 MB
-# block at 16x32 directions.
-COMPRESS_BLOCK_COPIES = 16
+# Compression holds about two copies of one block of raw values (the block, its decoded values),
+# and per texel being factored (threads x texels per piece) this many copies of its raw values
+# (Gram matrix, NMF working arrays in float64). Fitted to 3.7 GB measured at 16x32 directions
+# (3.1 MB a texel) and 0.7 GB at 8x16 (0.2 MB a texel), 2 threads, 256 MB blocks.
+COMPRESS_BLOCK_COPIES = 2
+COMPRESS_TEXEL_COPIES = 128
 # Bytes per primary-hit record in the scratch files (triangle, b1, b2). They are memory-mapped, and
 # counted in memory too: their pages stay resident while the views are shaded.
 HIT_BYTES = 12
@@ -65,12 +68,12 @@ class BakeFootprint:
         return sum(self.disk.values())
 
 
-def bake_footprint(settings, triangles: int, layout: RawLayout | None = None,
-                   block_bytes: int | None = None) -> BakeFootprint:
+def bake_footprint(settings, triangles: int, layout: RawLayout | None = None, compress=None) -> BakeFootprint:
     """The memory and disk a bake of `triangles` with `settings` (usdbtf.settings.BakeSettings)
-    needs. layout: the raw store's (default: planned from the settings); block_bytes: the
-    compressor's block budget (default: its default)."""
-    from .compress.settings import DEFAULT_BLOCK_BYTES
+    needs. layout: the raw store's (default: planned from the settings); compress: the
+    CompressSettings it compresses with (None: no compression phase).
+    """
+    from .compress.stream import PIECE
     from .store import plan_layout
 
     w, h = settings.resolution
@@ -85,13 +88,19 @@ def bake_footprint(settings, triangles: int, layout: RawLayout | None = None,
              "shading one view": samples * VIEW_BYTES_PER_SAMPLE}
     if settings.bounces > 0 and settings.gi == "network":
         points = settings.network_points
+        # visibility factors are traced for NETWORK_BATCH points at a time, alpha_rays each
+        precompute["building the network"] = (points * NETWORK_BYTES_PER_POINT + min(points, NETWORK_BATCH)
+                                              * settings.alpha_rays * TRACE_BYTES_PER_SAMPLE)
         shade["network"] = points * (d * NETWORK_BYTES_PER_POINT_LIGHT + NETWORK_BYTES_PER_POINT)
         shade["linking one view"] = samples * settings.links * LINK_BYTES_PER_SAMPLE
     raw = h * w * d * d * 12
-    compress = {"kernels and libraries": FIXED_BYTES,
-                "compressing one block": COMPRESS_BLOCK_COPIES * min(raw, block_bytes or DEFAULT_BLOCK_BYTES)}
-    return BakeFootprint({"precompute": precompute, "shade": shade, "compress": compress},
-                         {"raw BTF": raw, "primary hits (scratch)": hits})
+    phases = {"precompute": precompute, "shade": shade}
+    if compress is not None:
+        texel = d * d * 12
+        phases["compress"] = {"kernels and libraries": FIXED_BYTES,
+                              "one block of raw values": COMPRESS_BLOCK_COPIES * min(raw, compress.block_bytes),
+                              "factoring texels": COMPRESS_TEXEL_COPIES * compress.threads * PIECE * texel}
+    return BakeFootprint(phases, {"raw BTF": raw, "primary hits (scratch)": hits})
 
 
 def machine_memory() -> int:
