@@ -162,6 +162,13 @@ def unit_normals(corners: np.ndarray, normals: np.ndarray) -> np.ndarray:
     return np.where(length > 1e-12, normals / np.maximum(length, 1e-30), face[:, None, :])
 
 
+def _normal_matrix(m: np.ndarray) -> np.ndarray:
+    """What row-vector normals are multiplied by when points are (p @ m): inv(m)^T up to a positive
+    factor, as the cofactor matrix, which a singular m (a scale of 0) has too."""
+    cofactor = np.stack([np.cross(m[1], m[2]), np.cross(m[2], m[0]), np.cross(m[0], m[1])])
+    return -cofactor if np.linalg.det(m) < 0 else cofactor
+
+
 class _TileReader:
     def __init__(self, stage: Usd.Stage, tile: Usd.Prim, time: float | None):
         self.stage = stage
@@ -409,7 +416,7 @@ class _TileReader:
         else:
             n = self._by_interpolation(str(mesh.GetPath()), "normals", values, interp, n_faces, n_points,
                                        tri_face, corner, vert)
-            n = n @ np.linalg.inv(world[:3, :3]).T
+            n = n @ _normal_matrix(world[:3, :3])
         return n
 
     # -- materials ---------------------------------------------------------------------------
