@@ -312,6 +312,8 @@ def test_the_corpus_covers_every_class_and_its_files_exist():
     assert len(classes) >= 12, classes
     used = {spec["files"] for spec in CORPUS.values() if "files" in spec}
     assert used == {p.name for p in CORPUS_DIR.iterdir() if p.is_dir()}, "a corpus folder no case uses, or a missing one"
+    readme = (CORPUS_DIR.parents[1] / "README.md").read_text()
+    assert f"a corpus of {len(CORPUS)} bad inputs in {len(classes)} classes" in readme, "the README's count is stale"
 
 
 @pytest.mark.parametrize("name", list(HELP))

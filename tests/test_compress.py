@@ -80,6 +80,30 @@ def test_full_rank_round_trip_is_exact(tmp_path):
     got = decode_all(CompressedBTF.load(tmp_path / "c"))
     np.testing.assert_allclose(got, btf, atol=2e-5)
     assert report["rmse"] < 1e-5 and report["nmf_rmse"] < 1e-5
+    assert report["slice_flip"]["mean"] < 1e-3 and report["slice_flip"]["pairs"] == 32
+    assert report["target_met"], "an exact round trip meets the lossless target"
+
+
+def test_relative_rmse_and_slice_flip_say_what_the_rmse_means_on_a_dark_btf(tmp_path):
+    """The same factorisation of a BTF and of a copy ten times darker: the RMSE falls tenfold, the
+    relative RMSE stays; slice FLIP covers the sampled slices and orders mean below p95."""
+    from usdbtf.compare import flip_error
+    from usdbtf.compress.quality import slice_pairs
+
+    btf, _ = smooth_btf(h=8, w=8)
+    reports = {}
+    for name, scale in (("bright", 1.0), ("dark", 0.1)):
+        raw = write_store(tmp_path / f"raw_{name}", btf * scale)
+        reports[name] = compress_store(raw, tmp_path / f"c_{name}", CompressSettings(beta=0.5, max_rmse=0.0))
+        decoded = CompressedBTF.load(tmp_path / f"c_{name}")
+        rms = float(np.sqrt(np.mean((btf * scale).astype(np.float64) ** 2)))
+        assert reports[name]["relative_rmse"] == pytest.approx(reports[name]["rmse"] / rms, rel=1e-4)
+        o, i = slice_pairs(btf.shape[2], btf.shape[3])[0]
+        first = flip_error(btf[:, :, o, i] * scale, decoded.image(o, i))
+        assert reports[name]["slice_flip"]["worst_slice_mean"] >= first.mean() - 1e-6
+    assert reports["dark"]["rmse"] == pytest.approx(0.1 * reports["bright"]["rmse"], rel=0.05)
+    assert reports["dark"]["relative_rmse"] == pytest.approx(reports["bright"]["relative_rmse"], rel=0.05)
+    assert 0 < reports["bright"]["slice_flip"]["mean"] <= reports["bright"]["slice_flip"]["p95"]
 
 
 def test_error_falls_as_beta_rises(tmp_path):

@@ -30,6 +30,7 @@ from hypothesis import strategies as st
 
 import usdbtf
 from usdbtf.cli import main
+from usdbtf.compress.settings import CompressSettings
 from usdbtf.directions import grid_directions
 from usdbtf.errors import InputError, UsageError
 from usdbtf.settings import BakeSettings
@@ -208,7 +209,8 @@ def _call_or_refuse(call):
 
 
 @settings(max_examples=max(1, EXAMPLES), **FUZZ_SETTINGS)
-@given(st.sampled_from(["image", "raw_image", "vmf", "eval", "settings"]), ODD_ARGUMENTS, ODD_ARGUMENTS,
+@given(st.sampled_from(["image", "raw_image", "vmf", "eval", "settings", "more settings", "compress settings"]),
+       ODD_ARGUMENTS, ODD_ARGUMENTS,
        ODD_ARGUMENTS, ODD_ARGUMENTS)
 def test_the_api_gives_a_result_or_a_usage_error(small_btf, function, a, b, c, d):
     if function in ("image", "raw_image"):
@@ -220,5 +222,9 @@ def test_the_api_gives_a_result_or_a_usage_error(small_btf, function, a, b, c, d
     elif function == "eval":
         result = _call_or_refuse(lambda: small_btf.eval(a, b, c, d))
         assert result is None or (result.shape[-1] == 3 and np.all(np.isfinite(result)))
-    else:
+    elif function == "settings":
         _call_or_refuse(lambda: BakeSettings(resolution=a, spp=b, bounces=c, seed=d))
+    elif function == "more settings":
+        _call_or_refuse(lambda: BakeSettings(time=a, keep_raw=b, shadows=c, gi=d))
+    else:
+        _call_or_refuse(lambda: CompressSettings(beta=a, max_rmse=b, iterations=c, workers=d))

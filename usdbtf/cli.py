@@ -194,7 +194,11 @@ def _add_compression_options(p, defaults: bool = True) -> None:
 def _compression_line(report: dict) -> str:
     payload = f", payload 1:{report['payload_ratio']:.0f}" if "payload_ratio" in report else ""
     line = (f"compression: 1:{report['ratio']:.0f} ({report['compressed_bytes'] / 1e6:.2f} MB of "
-            f"{report['raw_bytes'] / 1e6:.0f} MB{payload}), RMSE {report['rmse']:.4f}, rank mean "
+            f"{report['raw_bytes'] / 1e6:.0f} MB{payload}), RMSE {report['rmse']:.4f}"
+            + (f" ({100 * report['relative_rmse']:.1f} % of the BTF's RMS)" if "relative_rmse" in report else "")
+            + (f", slice FLIP mean {report['slice_flip']['mean']:.3f} p95 {report['slice_flip']['p95']:.3f}"
+               if "slice_flip" in report else "")
+            + f", rank mean "
             f"{report['ranks']['mean']:.1f} max {report['ranks']['max']}, {report['seconds']['total']:.1f} s"
             + (f" + {report['seconds']['publish']:.1f} s writing the textures" if "publish" in report["seconds"] else ""))
     if report.get("target_met") is False:  # reports of older bakes have no target

@@ -438,7 +438,8 @@ def rate_distortion(layer: str | Path, png: str | Path, betas, settings: Compres
         finally:
             shutil.rmtree(work, ignore_errors=True)
         rows.append({"beta": beta, "max_rmse": settings.max_rmse, "ratio": r["ratio"], "rmse": r["rmse"],
-                     "nmf_rmse": r["nmf_rmse"], "target_met": r["target_met"],
+                     "nmf_rmse": r["nmf_rmse"], "target_met": r["target_met"], "relative_rmse": r["relative_rmse"],
+                     "flip_mean": r["slice_flip"]["mean"], "flip_p95": r["slice_flip"]["p95"],
                      "rank_mean": r["ranks"]["mean"], "rank_max": r["ranks"]["max"],
                      "compressed_bytes": r["compressed_bytes"], "seconds": r["seconds"]["total"]})
     write_rate_distortion(rows, png, f"{btf.path.name}: max RMSE {settings.max_rmse:g}")

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import math
+
 from dataclasses import dataclass, field
-from numbers import Integral
+from numbers import Integral, Real
 
 from .directions import DirectionSet, grid_directions
 from .errors import UsageError
@@ -59,6 +61,11 @@ class BakeSettings:
             raise UsageError(f"--shadows must be one of {', '.join(SHADOW_MODES)}, got {self.shadows!r}")
         if self.seed < 0:
             raise UsageError(f"--seed must be 0 or more, got {self.seed}")
+        if not isinstance(self.keep_raw, bool):
+            raise UsageError(f"keep_raw must be True or False, got {self.keep_raw!r}")
+        if self.time is not None and (not isinstance(self.time, Real) or isinstance(self.time, bool)
+                                      or not math.isfinite(self.time)):
+            raise UsageError(f"--time must be a finite number or None, got {self.time!r}")
 
     def to_json(self) -> dict:
         return {"directions": self.directions.describe(), "resolution": list(self.resolution), "spp": self.spp,

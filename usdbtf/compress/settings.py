@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass
+from numbers import Integral, Real
 
 from ..errors import UsageError
 
@@ -44,6 +45,12 @@ class CompressSettings:
     workers: int = 0
 
     def __post_init__(self):
+        for name, kind in (("beta", Real), ("max_rmse", Real), ("iterations", Integral), ("block_bytes", Integral),
+                           ("workers", Integral)):
+            value = getattr(self, name)
+            if not isinstance(value, kind) or isinstance(value, bool):
+                what = "an integer" if kind is Integral else "a number"
+                raise UsageError(f"{name} must be {what}, got {value!r}")
         if not 0.0 < self.beta <= 1.0:
             raise UsageError(f"--beta must be in (0, 1], got {self.beta}")
         if not self.max_rmse >= 0.0 or self.max_rmse == float("inf"):

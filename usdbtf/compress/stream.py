@@ -36,6 +36,7 @@ from ..store import RawStore
 from . import nmf
 from .format import FILES, CompressedBTF, to_flat, write_manifest
 from .pca import Moments, allocate, components_for_tail
+from .quality import slice_flip
 from .settings import CompressSettings
 
 Progress = Callable[[str, int, int], None]
@@ -47,6 +48,9 @@ TAIL_SHARE = 0.05
 # When the NMF alone misses the target, the PCA may add this fraction of the NMF's RMS error (in
 # quadrature: the result is within 12 % of the NMF's error) instead of keeping every component.
 UNREACHABLE_SHARE = 0.5
+# With --max-rmse 0 (lossless) the target is met when the round trip is exact up to float32
+# arithmetic: an RMSE this far below the BTF's RMS value.
+LOSSLESS_RELATIVE_RMSE = 1e-5
 # Coefficient maps are stored as float16 when the PCA has an error budget: its rounding (2^-11
 # relative) is counted in that budget like any truncation, and halves the files
 # (docs/COMPRESSION.md). Without a budget they stay float32 (exact round trip); the light maps fall
@@ -309,7 +313,7 @@ def compress_store(raw_dir: Path, out_dir: Path, settings: CompressSettings | No
     scratch = _Scratch(out_dir / ".scratch", n, cols)
     ranks = np.zeros((h, w), np.int64)
     moments_v, moments_l = Moments(n), Moments(cols)
-    nmf_sq = 0.0
+    nmf_sq = raw_sq = 0.0
     peak_block = 0
     total_steps = 2 * h * w
     done = 0
@@ -328,6 +332,7 @@ def compress_store(raw_dir: Path, out_dir: Path, settings: CompressSettings | No
         for b, rect in enumerate(blocks):
             a = read_block(rect)
             m = len(a)
+            raw_sq += float(np.einsum("tij,tij->", a, a, dtype=np.float64))
             pieces = [slice(s, s + PIECE) for s in range(0, m, PIECE)]
             grams = list(pool.map(lambda s: nmf.gram(a[s]), pieces))
             sigma = np.concatenate(list(pool.map(nmf.singular_values, grams)))
@@ -487,9 +492,12 @@ def compress_store(raw_dir: Path, out_dir: Path, settings: CompressSettings | No
         "settings": settings.to_json(),
         "raw_bytes": raw_bytes,
         "rmse": float(np.sqrt(sq / values)),
+        # the error relative to the BTF's own RMS value: what the same RMSE means on a dark tile
+        "relative_rmse": float(np.sqrt(sq / raw_sq)) if raw_sq > 0 else 0.0,
         "nmf_rmse": float(np.sqrt(max(nmf_sq, 0.0) / values)),
         "max_rmse": settings.max_rmse,
-        "target_met": bool(reachable and sq <= target_sq * (1 + 1e-9)),
+        "target_met": bool(reachable and (sq <= target_sq * (1 + 1e-9)
+                                          or settings.max_rmse == 0 and sq <= LOSSLESS_RELATIVE_RMSE ** 2 * raw_sq)),
         "pca_rmse_budget": float(np.sqrt(pca_sq / values)),
         "ranks": {"mean": float(ranks.mean()), "max": int(ranks.max(initial=0)),
                   "histogram": {str(k): int(c) for k, c in enumerate(hist) if c}},
@@ -509,6 +517,9 @@ def compress_store(raw_dir: Path, out_dir: Path, settings: CompressSettings | No
     write_manifest(out_dir, {"height": h, "width": w, "views": n, "lights": l, "channels": 3,
                              "view_components": counts_v.tolist(), "light_components": counts_l.tolist(),
                              "settings": settings.to_json()})
+    t = time.perf_counter()
+    report["slice_flip"] = slice_flip(store, CompressedBTF.load(out_dir))
+    report["seconds"]["slice_flip"] = round(time.perf_counter() - t, 3)
     report["compressed_bytes"] = sum(f.stat().st_size for f in out_dir.iterdir() if f.is_file())
     report["ratio"] = raw_bytes / report["compressed_bytes"]
     return report

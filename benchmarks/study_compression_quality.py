@@ -1,0 +1,76 @@
+"""How the compression looks at its settings: ratio, RMSE, RMSE relative to the BTF's RMS, and slice
+FLIP (usdbtf.compress.quality) on small bakes, including a dark copy of a tile.
+
+    python benchmarks/study_compression_quality.py [--tiles plane,colored_bumps,...] [--settings "" "--beta 1 --max-rmse 0"]
+                                                   [--resolution 32] [--directions 8x16] [--out DIR]
+
+Each tile is baked once (direct light, 2x2 samples, raw kept) and compressed again with each
+setting (`usdbtf compress`). A tile named dark_NAME is NAME with every material's diffuse colour
+and displayColor times 0.1. Prints one JSON line per (tile, setting); docs/COMPRESSION.md quotes
+them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import shlex
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def write_tile(name: str, path: Path) -> Path:
+    from usdbtf.samples import generate
+    from usdbtf.usd.tile_writer import write_tile_stage
+
+    dark = name.startswith("dark_")
+    spec = generate(name[len("dark_"):] if dark else name)
+    if dark:
+        spec.materials = [dataclasses.replace(m, diffuse=tuple(0.1 * c for c in m.diffuse)) for m in spec.materials]
+        spec.meshes = [dataclasses.replace(m, display_color=None if m.display_color is None
+                                           else tuple(0.1 * c for c in m.display_color)) for m in spec.meshes]
+        spec.textures = {k: 0.1 * v for k, v in spec.textures.items()}
+    return write_tile_stage(path, spec)
+
+
+def usdbtf(*args) -> dict:
+    run = subprocess.run([sys.executable, "-m", "usdbtf", *map(str, args), "--json", "--quiet"],
+                         capture_output=True, text=True)
+    if run.returncode != 0:
+        raise SystemExit(run.stderr)
+    return json.loads(run.stdout)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--tiles", default="plane,dark_block,block,colored_bumps,spheres")
+    parser.add_argument("--settings", nargs="+", default=[""], help="compress options, one string per setting")
+    parser.add_argument("--resolution", type=int, default=32)
+    parser.add_argument("--directions", default="8x16")
+    parser.add_argument("--out", type=Path, default=None)
+    args = parser.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = args.out or Path(tmp)
+        folder.mkdir(parents=True, exist_ok=True)
+        for name in args.tiles.split(","):
+            stage = write_tile(name, folder / f"{name}.usda")
+            out = folder / f"{name}_btf.usda"
+            usdbtf("bake", stage, "-o", out, "--directions", args.directions, "--resolution", args.resolution,
+                   "--spp", "2", "--bounces", "0", "--keep-raw")
+            for options in args.settings:
+                r = usdbtf("compress", out, *shlex.split(options))
+                print(json.dumps({"tile": name, "settings": options or "defaults", "ratio": round(r["ratio"], 1),
+                                  "rmse": round(r["rmse"], 4), "relative_rmse": round(r["relative_rmse"], 4),
+                                  "slice_flip_mean": round(r["slice_flip"]["mean"], 4),
+                                  "slice_flip_p95": round(r["slice_flip"]["p95"], 4),
+                                  "target_met": r["target_met"], "rank_mean": round(r["ranks"]["mean"], 1),
+                                  "seconds": r["seconds"]["total"]}), flush=True)
+
+
+if __name__ == "__main__":
+    main()
