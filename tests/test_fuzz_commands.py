@@ -197,6 +197,42 @@ def small_btf(tmp_path_factory):
     return usdbtf.open_btf(folder / "o.usda")
 
 
+@settings(max_examples=max(1, EXAMPLES // 5), **FUZZ_SETTINGS)
+@given(tile_stages(), st.sampled_from(["btf", "ground-truth"]),
+       st.sampled_from([None, (0.5, 0.5), (0.0, 1.0), (-1.0, 1.0), (1e30, 1e30), (1e-30, 1e-30)]))
+def test_rendering_any_btf_mapped_mesh_gives_a_finite_image_or_one_error(small_btf, recipe, method, repeat):
+    """The generated meshes carrying a BTF material (the module's small bake, repeated over any
+    tile size), rendered with the BTF and as the ground truth of its instanced tile."""
+    from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdShade
+
+    from usdbtf.render import render
+
+    with tempfile.TemporaryDirectory() as folder:
+        path = Path(folder) / "scene.usda"
+        write_stage(path, recipe)
+        stage = Usd.Stage.Open(str(path))
+        look = stage.DefinePrim("/Tile/Looks/BTF")
+        look.GetReferences().AddReference(str(small_btf.path))
+        if repeat is not None:
+            look.CreateAttribute("btf:bake:tileSize", Sdf.ValueTypeNames.Float2).Set(Gf.Vec2f(*repeat))
+        for prim in list(stage.Traverse()) + [stage.GetPrimAtPath("/Proto/Mesh")]:
+            if prim and prim.IsA(UsdGeom.Mesh):
+                UsdShade.MaterialBindingAPI.Apply(prim).Bind(UsdShade.Material(look))
+        UsdGeom.Camera.Define(stage, "/Tile/Camera").AddTranslateOp().Set(Gf.Vec3d(0.5, 0.5, 3.0))
+        UsdLux.DistantLight.Define(stage, "/Tile/Sun")
+        stage.GetRootLayer().Save()
+        with warnings.catch_warnings(), captured_output() as captured:
+            warnings.simplefilter("error")
+            try:
+                image = render(str(path), resolution=(4, 4), spp=1, method=method)
+            except (InputError, UsageError) as exc:
+                image = None
+                text = str(exc)
+                assert text and "\n" not in text and "np.float" not in text and "array(" not in text, text
+        assert captured["c_stderr"] == "", captured["c_stderr"]
+        assert image is None or (image.shape == (4, 4, 4) and np.all(np.isfinite(image)))
+
+
 def _call_or_refuse(call):
     with warnings.catch_warnings():
         warnings.simplefilter("error")

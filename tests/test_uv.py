@@ -503,3 +503,16 @@ def test_bad_scenes_are_one_line_input_errors(tmp_path, btf_bake, scene):
     with pytest.raises(InputError, match="/World/Box: points contain NaN"):
         write_uv_layer(str(bad), str(tmp_path / "out.usda"))
     assert not (tmp_path / "out.usda").exists()
+
+
+def test_a_sheet_and_its_reverse_get_finite_charts_without_numpy_warnings():
+    """Found by tests/test_fuzz_commands.py: two faces that cancel (one triangle and the same one
+    reversed) have no mean normal; the projection and the distortion check divided by zero."""
+    import warnings
+
+    points = np.array([[0.0, 0.0, 0.0], [0.0, 1.0, 1.0], [0.0, 0.0, 0.09375]])
+    triangles = np.array([[0, 1, 2], [0, 2, 1]])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        st = uv.parameterize(points, triangles, np.array([0, 0]))
+    assert st.shape == (2, 3, 2) and np.all(np.isfinite(st))

@@ -318,9 +318,10 @@ def _bad_pieces(uv, area, piece, n_pieces) -> np.ndarray:
     """(pieces,) bool: a triangle folds over, or its area ratio strays from its piece's by more
     than MAX_AREA_DISTORTION."""
     signed = st_areas(uv)
-    ratio = signed / area
-    piece_ratio = np.bincount(piece, np.abs(signed), n_pieces) / np.bincount(piece, area, n_pieces)
-    relative = ratio / piece_ratio[piece]
+    with np.errstate(invalid="ignore", divide="ignore"):  # a flattened-away piece gives NaN: wrong
+        ratio = signed / area
+        piece_ratio = np.bincount(piece, np.abs(signed), n_pieces) / np.bincount(piece, area, n_pieces)
+        relative = ratio / piece_ratio[piece]
     wrong = ~((relative > 1 / MAX_AREA_DISTORTION) & (relative < MAX_AREA_DISTORTION))  # NaN is wrong too
     return np.bincount(piece, wrong, n_pieces) > 0
 
@@ -349,7 +350,14 @@ def _project(points, tri, piece) -> np.ndarray:
     inverse = inverse.reshape(-1)
     mean = np.zeros((len(labels), 3))
     np.add.at(mean, inverse, normal)
-    mean /= np.maximum(np.linalg.norm(mean, axis=1, keepdims=True), np.finfo(float).tiny)
+    cancelled = np.linalg.norm(mean, axis=1) == 0
+    if cancelled.any():  # faces that cancel (a sheet and its reverse): the largest face's normal
+        largest = np.zeros(len(labels), np.int64)
+        order = np.argsort(np.linalg.norm(normal, axis=1), kind="stable")
+        largest[inverse[order]] = order  # the last write, the largest face, wins
+        mean[cancelled] = normal[largest[cancelled]]
+    length = np.linalg.norm(mean, axis=1, keepdims=True)
+    mean = np.where(length > 0, mean / np.maximum(length, np.finfo(float).tiny), [0.0, 0.0, 1.0])
     helper = np.eye(3)[np.argmin(np.abs(mean), axis=1)]
     tangent = np.cross(helper, mean)
     tangent /= np.linalg.norm(tangent, axis=1, keepdims=True)
@@ -417,7 +425,10 @@ def _scale_and_translate(uv, piece, area) -> np.ndarray:
         return st
     n = int(piece.max()) + 1
     p = piece[ok]
-    ratio = np.bincount(p, area[ok], n) / np.bincount(p, np.abs(st_areas(uv[ok])), n)
+    st_area = np.bincount(p, np.abs(st_areas(uv[ok])), n)
+    # a piece flattened to no st area (all its faces edge-on) keeps its projection's scale
+    ratio = np.bincount(p, area[ok], n) / np.where(st_area > 0, st_area, 1.0)
+    ratio[st_area <= 0] = 1.0
     scaled = uv[ok] * np.sqrt(ratio)[p, None, None]
     lo = np.full((n, 2), np.inf)
     np.minimum.at(lo, np.repeat(p, 3), scaled.reshape(-1, 2))
