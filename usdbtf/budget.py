@@ -99,7 +99,7 @@ def bake_footprint(settings, triangles: int, layout: RawLayout | None = None, co
         texel = d * d * 12
         phases["compress"] = {"kernels and libraries": FIXED_BYTES,
                               "one block of raw values": COMPRESS_BLOCK_COPIES * min(raw, compress.block_bytes),
-                              "factoring texels": COMPRESS_TEXEL_COPIES * compress.threads * PIECE * texel}
+                              "factoring texels": COMPRESS_TEXEL_COPIES * min(w * h, compress.threads * PIECE) * texel}
     return BakeFootprint(phases, {"raw BTF": raw, "primary hits (scratch)": hits})
 
 
@@ -125,16 +125,16 @@ def _gb(n: int) -> str:
 
 
 def require_resources(folder: Path, footprint: BakeFootprint, memory: int | None = None) -> None:
-    """UsdbtfError, before any work, when the bake's estimated memory exceeds the machine's or its
-    disk needs exceed what is free where it writes."""
+    """UsdbtfError, before any work, when the bake's disk needs exceed what is free where it writes
+    or its estimated memory exceeds the machine's."""
+    free = shutil.disk_usage(folder).free
+    if footprint.disk_total > free:
+        parts = ", ".join(f"{name} {_gb(size)}" for name, size in footprint.disk.items())
+        raise UsdbtfError(f"the raw BTF needs {_gb(footprint.disk_total)} in {folder} ({parts}) but {_gb(free)} "
+                          f"are free (fewer texels or directions need less)")
     memory = machine_memory() if memory is None else memory
     if footprint.memory > memory:
         top = sorted(footprint.phases[footprint.largest_phase].items(), key=lambda kv: -kv[1])[:2]
         parts = ", ".join(f"{name} {_gb(size)}" for name, size in top)
         raise UsdbtfError(f"the bake needs about {_gb(footprint.memory)} of memory ({parts}) but the machine has "
                           f"{_gb(memory)} (fewer directions, texels or --spp need less)")
-    free = shutil.disk_usage(folder).free
-    if footprint.disk_total > free:
-        parts = ", ".join(f"{name} {_gb(size)}" for name, size in footprint.disk.items())
-        raise UsdbtfError(f"the raw BTF needs {_gb(footprint.disk_total)} in {folder} ({parts}) but {_gb(free)} "
-                          f"are free (fewer texels or directions need less)")

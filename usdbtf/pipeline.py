@@ -273,7 +273,7 @@ def bake(stage_path: str, out: str | Path | None = None, settings: BakeSettings 
         w, h = settings.resolution
         n_dirs = len(settings.directions)
         layout = plan_layout(h, w, n_dirs, n_dirs)
-        require_resources(work, bake_footprint(settings, scene.triangle_count, layout, compress))
+        require_resources(work.parent, bake_footprint(settings, scene.triangle_count, layout, compress))
         tracer = PeriodicTracer(scene)
         t = time.perf_counter()
         pre = precompute(scene, tracer, settings, work / ".scratch", progress)
