@@ -248,7 +248,7 @@ def captured_output():
             captured["c_stderr"] = err_fd.read().decode(errors="replace")
 
 
-def _check_message(exc: InputError | UsageError) -> None:
+def check_message(exc: InputError | UsageError) -> None:
     text = str(exc)
     assert text and "\n" not in text, repr(text)
     assert "np.float" not in text and "array(" not in text and "Traceback" not in text, text
@@ -262,7 +262,7 @@ def _read_or_refuse(path: Path):
             scene = read_tile(str(path))
         except InputError as exc:
             scene = None
-            _check_message(exc)
+            check_message(exc)
     assert captured["c_stderr"] == "", f"USD or a library printed: {captured['c_stderr']!r}"
     if scene is None:
         return None
@@ -300,7 +300,7 @@ def test_baking_any_tile_gives_a_finite_btf_or_one_input_error(recipe):
                             BakeSettings(directions=grid_directions(2, 4), resolution=(4, 4), spp=1, bounces=0,
                                          keep_raw=True))
             except InputError as exc:
-                _check_message(exc)
+                check_message(exc)
                 return
         btf = usdbtf.open_btf(Path(folder) / "o.usda")
         values = np.stack([btf.raw_image(o, i) for o in range(8) for i in range(8)])
@@ -329,6 +329,6 @@ def test_rendering_any_scene_gives_a_finite_image_or_one_input_error(recipe, foc
             try:
                 image = render(str(path), resolution=(4, 4), spp=1, method="preview")
             except (InputError, UsageError) as exc:
-                _check_message(exc)
+                check_message(exc)
                 return
         assert image.shape == (4, 4, 4) and np.all(np.isfinite(image))

@@ -8,8 +8,9 @@ nothing else reaches stderr. The API's functions give their result or a UsageErr
 
 `compare` gets images of any size and channel count (EXR with NaN, infinities and a btf.coverage
 channel; PNG of 1 to 4 channels), truncated, empty or random files, folders and missing paths, and
-any --max-flip. `validate`, `package` and `assign` get the tile stages of tests/test_fuzz.py.
-USDBTF_FUZZ_EXAMPLES scales the counts as there.
+any --max-flip. `validate`, `package` and `assign` get the tile stages of tests/test_fuzz.py, and
+so does the renderer, with a BTF material bound over any tile size (`--method btf` and
+`ground-truth`). USDBTF_FUZZ_EXAMPLES scales the counts as there.
 """
 
 from __future__ import annotations
@@ -35,7 +36,7 @@ from usdbtf.directions import grid_directions
 from usdbtf.errors import InputError, UsageError
 from usdbtf.settings import BakeSettings
 
-from test_fuzz import EXAMPLES, FUZZ_SETTINGS, captured_output, tile_stages, write_stage
+from test_fuzz import EXAMPLES, FUZZ_SETTINGS, captured_output, check_message, tile_stages, write_stage
 
 pytestmark = pytest.mark.fuzz
 WARNING = "usdbtf: warning:"
@@ -227,8 +228,7 @@ def test_rendering_any_btf_mapped_mesh_gives_a_finite_image_or_one_error(small_b
                 image = render(str(path), resolution=(4, 4), spp=1, method=method)
             except (InputError, UsageError) as exc:
                 image = None
-                text = str(exc)
-                assert text and "\n" not in text and "np.float" not in text and "array(" not in text, text
+                check_message(exc)
         assert captured["c_stderr"] == "", captured["c_stderr"]
         assert image is None or (image.shape == (4, 4, 4) and np.all(np.isfinite(image)))
 
@@ -239,8 +239,7 @@ def _call_or_refuse(call):
         try:
             return call()
         except (UsageError, InputError) as exc:
-            text = str(exc)
-            assert text and "\n" not in text and "np.float" not in text and "array(" not in text, text
+            check_message(exc)
             return None
 
 
