@@ -18,8 +18,6 @@ from __future__ import annotations
 import json
 import logging
 import math
-import os
-import sys
 import tempfile
 import warnings
 from pathlib import Path
