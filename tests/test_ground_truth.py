@@ -128,6 +128,22 @@ def test_a_ground_truth_over_the_memory_limit_refuses_with_its_estimate(bakes, t
         instance_tile(mesh.corners, mesh.normals, mesh.st, surface, surface.tile, "/World/Quad", limit_bytes=1 << 20)
 
 
+def test_a_surface_of_astronomical_repeats_is_refused_before_the_count(bakes, tmp_path, monkeypatch):
+    """Found by tests/test_fuzz_commands.py: a BTF-mapped quad 1e20 m across (1e44 repeats of the
+    tile) looped over its repeats for good; the repeats bound the count before it is taken."""
+    from usdbtf.render import instancing
+
+    scene = read_render_scene(_quad_scene(tmp_path / "q.usda", bakes["bumps"], 0.07, (0, 0, 1)), tiles=True)
+    mesh, surface = scene.meshes[0], scene.materials[scene.btf_materials[0]]
+
+    def count_pass(*args):
+        raise AssertionError("the count pass ran")
+
+    monkeypatch.setattr(instancing, "_instance_kernel", count_pass)
+    with pytest.raises(InputError, match=r"needs [\d.]+e\+\d+ instanced triangles"):
+        instance_tile(mesh.corners * 1e21, mesh.normals, mesh.st * 1e21, surface, surface.tile, "/World/Quad")
+
+
 def test_the_ground_truth_shares_no_btf_or_vmf_code():
     """The instancing and compare modules must stay independent of what they check."""
     root = Path(usdbtf.__file__).parent

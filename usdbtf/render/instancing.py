@@ -168,17 +168,27 @@ def _clip(base_tex: np.ndarray, tile: TileScene, name: str, limit_bytes: int):
                     tile_xy[..., 1].min(axis=1), tile_xy[..., 1].max(axis=1)], axis=1)
     size = np.asarray(tile.size, np.float64)
     base_tex = np.ascontiguousarray(base_tex, np.float64)
+    # Every repeat holds every tile triangle at least once: refuse what cannot fit before the count
+    # pass, whose loops run over the repeats (1e40 of them for a huge surface).
+    e1, e2 = base_tex[:, 1] - base_tex[:, 0], base_tex[:, 2] - base_tex[:, 0]
+    repeats = 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]).sum() / (size[0] * size[1])
+    _refuse_over(repeats * len(tile_xy), name, limit_bytes)
     none_i, none_s, none_b = np.zeros(0, np.int64), np.zeros((0, 2), np.int64), np.zeros((0, 3, 2))
     count = _instance_kernel(base_tex, tile_xy, box, size, False, none_i, none_i, none_s, none_b)
-    if count * BYTES_PER_TRIANGLE > limit_bytes:
-        raise InputError(f"{name}: its ground truth needs {count:,} instanced triangles, about "
-                         f"{count * BYTES_PER_TRIANGLE / 2**30:.1f} GB, over the {limit_bytes / 2**30:.1f} GB "
-                         "left for it (half of this machine's memory in all): render fewer BTF-mapped surfaces "
-                         "at once, or a larger tile repeat")
+    _refuse_over(count, name, limit_bytes)
     slab, tri = np.zeros(count, np.int64), np.zeros(count, np.int64)
     shift, bary = np.zeros((count, 2), np.int64), np.zeros((count, 3, 2))
     _instance_kernel(base_tex, tile_xy, box, size, True, slab, tri, shift, bary)
     return slab, tri, shift, bary
+
+
+def _refuse_over(triangles: float, name: str, limit_bytes: int) -> None:
+    if triangles * BYTES_PER_TRIANGLE > limit_bytes:
+        shown = f"{triangles:,.0f}" if triangles < 1e12 else f"{triangles:.2g}"
+        raise InputError(f"{name}: its ground truth needs {shown} instanced triangles, about "
+                         f"{triangles * BYTES_PER_TRIANGLE / 2**30:.3g} GB, over the {limit_bytes / 2**30:.1f} GB "
+                         "left for it (half of this machine's memory in all): render fewer BTF-mapped surfaces "
+                         "at once, or a larger tile repeat")
 
 
 def _corner_values(values: np.ndarray, tri: np.ndarray, bary: np.ndarray) -> np.ndarray:
