@@ -573,8 +573,9 @@ def _cmd_compress(args) -> int:
             print(json.dumps(rows, indent=1))
         else:
             for r in rows:
-                print(f"beta {r['beta']:.3f}: ratio 1:{r['ratio']:.0f}, RMSE {r['rmse']:.4f}, "
-                      f"rank mean {r['rank_mean']:.1f}, {r['seconds']:.1f} s")
+                print(f"beta {r['beta']:.3f}: ratio 1:{r['ratio']:.0f}, RMSE {r['rmse']:.4f}, slice FLIP mean "
+                      f"{r['flip_mean']:.3f} p95 {r['flip_p95']:.3f}, rank mean {r['rank_mean']:.1f}, "
+                      f"{r['seconds']:.1f} s")
             print(f"wrote {args.rate_distortion}")
     elif args.json:
         print(json.dumps(report, indent=1))

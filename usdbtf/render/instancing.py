@@ -17,7 +17,6 @@ Nothing here reads a BTF or a VMF; the ground truth must stay independent of the
 from __future__ import annotations
 
 import math
-import os
 from dataclasses import dataclass
 
 import numpy as np
@@ -56,12 +55,10 @@ class Instanced:
 
 
 def memory_limit_bytes() -> int:
-    """MEMORY_FRACTION of the machine's physical memory."""
-    try:
-        total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
-    except (ValueError, OSError, AttributeError):
-        total = 8 << 30
-    return int(MEMORY_FRACTION * total)
+    """MEMORY_FRACTION of the machine's memory (physical, or its control group's limit)."""
+    from ..budget import machine_memory
+
+    return int(MEMORY_FRACTION * machine_memory())
 
 
 @njit(cache=True)
