@@ -5,15 +5,15 @@ FLIP (usdbtf.compress.quality) on small bakes, including a dark copy of a tile.
                                                    [--resolution 32] [--directions 8x16] [--out DIR]
 
 Each tile is baked once (direct light, 2x2 samples, raw kept) and compressed again with each
-setting (`usdbtf compress`). A tile named dark_NAME is NAME with every material's diffuse colour
-and displayColor times 0.1. Prints one JSON line per (tile, setting); docs/COMPRESSION.md quotes
+setting (`usdbtf compress`). A tile named dark_NAME is NAME with every material's diffuse colour,
+displayColor and colour texture times 0.1; glossy_spheres is spheres with the paper's 0.3/0.7
+diffuse/specular split. Prints one JSON line per (tile, setting); docs/COMPRESSION.md quotes
 them.
 """
 
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import shlex
 import subprocess
@@ -25,16 +25,17 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 def write_tile(name: str, path: Path) -> Path:
-    from usdbtf.samples import generate
+    """The sample `name`, or a variant: dark_NAME (albedo x 0.1), glossy_spheres (the paper's 0.3
+    diffuse / 0.7 specular spheres, Figure 13)."""
+    from usdbtf.samples import darkened, generate, spheres
     from usdbtf.usd.tile_writer import write_tile_stage
 
-    dark = name.startswith("dark_")
-    spec = generate(name[len("dark_"):] if dark else name)
-    if dark:
-        spec.materials = [dataclasses.replace(m, diffuse=tuple(0.1 * c for c in m.diffuse)) for m in spec.materials]
-        spec.meshes = [dataclasses.replace(m, display_color=None if m.display_color is None
-                                           else tuple(0.1 * c for c in m.display_color)) for m in spec.meshes]
-        spec.textures = {k: 0.1 * v for k, v in spec.textures.items()}
+    if name == "glossy_spheres":
+        spec = spheres(specular_heavy=True)
+    elif name.startswith("dark_"):
+        spec = darkened(generate(name[len("dark_"):]), 0.1)
+    else:
+        spec = generate(name)
     return write_tile_stage(path, spec)
 
 

@@ -262,8 +262,9 @@ def test_streams_blocks_within_the_budget(tmp_path, monkeypatch):
     calls.clear()
     small = compress_store(raw, tmp_path / "b", CompressSettings(beta=0.8, block_bytes=3 * per_texel))
     assert max(calls) <= 3 and small["peak_block_bytes"] <= 3 * per_texel
-    # every texel read once to factor, and once in each encode pass to measure the error
-    assert sum(calls) == (1 + small["encode_passes"]) * 11 * 9
+    # every texel read once to measure the levels (a relative target), once to factor, and once in
+    # each encode pass to measure the error
+    assert sum(calls) == (2 + small["encode_passes"]) * 11 * 9
     assert len(calls) > len(calls_whole)
     # the same numbers, whatever the blocks (up to float16 rounding of the coefficients: moments
     # summed in another order can round a coefficient the other way)
@@ -278,8 +279,9 @@ def test_progress_is_reported(tmp_path):
     raw = write_store(tmp_path / "raw", btf)
     seen = []
     r = compress_store(raw, tmp_path / "c", CompressSettings(block_bytes=1), progress=lambda *a: seen.append(a))
-    # one step per texel (block) factored, and per texel of every encode pass
-    steps = 16 * (1 + r["encode_passes"])
+    # one step per texel (block) measured for the levels (a relative target), factored, and in
+    # every encode pass
+    steps = 16 * (2 + r["encode_passes"])
     assert seen[-1] == ("compress", steps, steps) and len(seen) == steps
 
 
@@ -387,3 +389,99 @@ def test_failed_compress_leaves_the_bake_as_it_was(baked, monkeypatch):
         pipeline.compress_bake(layer, CompressSettings(beta=0.6))
     assert layer.read_bytes() == before
     assert sorted(str(p.relative_to(baked)) for p in baked.rglob("*")) == listing
+
+
+# -- the default error target: relative, the same on every material ------------------------------
+
+def _sample_bake(root, name: str, factor: float = 1.0):
+    """A tiny bake (raw kept) of a sample tile, darkened by factor."""
+    from usdbtf.samples import darkened, generate
+
+    spec = generate(name)
+    stage = write_tile_stage(root / f"{name}_{factor:g}.usda", darkened(spec, factor) if factor != 1 else spec)
+    out = root / f"{name}_{factor:g}_btf.usda"
+    summary = usdbtf.bake(str(stage), out, BakeSettings(**TINY, keep_raw=True))
+    return out, summary["compression"]
+
+
+def test_rank_one_plane_round_trips_within_float16_rounding(tmp_path):
+    """A flat white plane's BTF is exactly rank one: at the default setting it comes back within
+    float16 rounding (2^-11 relative), at least as small as the error budget would make it."""
+    out, report = _sample_bake(tmp_path, "plane")
+    assert report["ranks"]["max"] == 1 and report["target_met"]
+    assert report["relative_rmse"] < 2.0 ** -11
+    btf = usdbtf.open_btf(out)
+    for o, i in ((0, 0), (5, 17), (31, 3)):
+        np.testing.assert_allclose(btf.image(o, i), btf.raw_image(o, i), rtol=2.0 ** -10, atol=1e-6)
+
+
+def test_a_dark_copy_compresses_to_the_same_relative_error(tmp_path):
+    """Albedo x 0.1 does not change what the default target keeps: the relative error is the
+    original's within 20 % (an absolute target would spend the whole signal on the dark copy)."""
+    _, bright = _sample_bake(tmp_path, "block")
+    _, dark = _sample_bake(tmp_path, "block", 0.1)
+    assert bright["target_met"] and dark["target_met"]
+    assert dark["relative_rmse"] == pytest.approx(bright["relative_rmse"], rel=0.2)
+    assert dark["slice_flip"]["mean"] < 0.05
+
+
+@pytest.mark.parametrize("name", ["vgroove", "colored_bumps", "leather", "spheres"])
+def test_default_target_is_met_as_reported(tmp_path, name):
+    """The report's target_met is what the decoded BTF shows: its level-normalised error within the
+    relative target, on the sample tiles' small bakes."""
+    from usdbtf.compress.settings import DEFAULT_MAX_RELATIVE_RMSE
+
+    _, report = _sample_bake(tmp_path, name)
+    assert report["target_met"] and report["error_target"] == "relative"
+    assert report["normalised_rmse"] <= DEFAULT_MAX_RELATIVE_RMSE * (1 + 1e-6)
+
+
+def test_lossless_is_lossless_at_high_rank(tmp_path):
+    """--max-rmse 0 (and --max-relative-rmse 0) is an exact round trip on a BTF of high rank,
+    whose NMF would not converge: texels HALS does not reproduce are stored at full rank."""
+    btf, _ = smooth_btf(h=6, w=6, n_theta=4, n_phi=8)
+    btf += np.random.default_rng(3).uniform(0, 0.2, btf.shape).astype(np.float32)  # full rank
+    raw = write_store(tmp_path / "raw", btf)
+    for k, settings in enumerate((CompressSettings(max_rmse=0.0), CompressSettings(max_relative_rmse=0.0),
+                                  CompressSettings(beta=1.0, max_rmse=0.0))):
+        report = compress_store(raw, tmp_path / f"c{k}", settings)
+        got = decode_all(CompressedBTF.load(tmp_path / f"c{k}"))
+        np.testing.assert_allclose(got, btf, atol=2e-5)
+        assert report["target_met"] and report["relative_rmse"] < 1e-5
+
+
+def test_a_beta_under_one_keeps_its_ranks_when_lossless(tmp_path):
+    """An explicit beta is the paper's rank rule: with target 0 the PCA keeps every component, the
+    NMF's error stands and the report says the target was missed."""
+    btf, _ = smooth_btf()
+    raw = write_store(tmp_path / "raw", btf)
+    full = compress_store(raw, tmp_path / "f", CompressSettings(beta=1.0, max_rmse=0.0))
+    half = compress_store(raw, tmp_path / "h", CompressSettings(beta=0.5, max_rmse=0.0))
+    assert half["ranks"]["mean"] < full["ranks"]["mean"] and not half["target_met"]
+    assert half["rmse"] == pytest.approx(half["nmf_rmse"], rel=1e-3)
+
+
+def test_error_driven_rank_rule_is_the_svd_tail():
+    sigma = np.array([[4.0, 2.0, 1.0, 0.5], [1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0]])
+    # tails (sum of squares past k): 21.25, 5.25, 1.25, 0.25, 0 for the first texel
+    got = nmf.rank_for_error(sigma, np.array([1.25, 0.0, 0.0]))
+    assert got.tolist() == [2, 1, 0]
+    assert nmf.rank_for_error(sigma[:1], np.array([0.2])).tolist() == [4]
+    assert nmf.rank_for_error(sigma[:1], np.array([30.0])).tolist() == [0]
+
+
+def test_level_normalisation_is_exact_and_undone_on_the_stored_arrays(tmp_path):
+    """The gains are powers of two: a BTF with one dark corner and one dark light direction decodes
+    like its raw values with the dark parts held to the same relative error as the rest."""
+    from usdbtf.compress.stream import level_gain
+
+    assert level_gain(np.array([1.0, 0.25, 1e-9, 4.0]), 1.0).tolist() == [1.0, 2.0, 16.0, 0.5]
+    btf, _ = smooth_btf(h=8, w=8)
+    btf[:4, :4] *= 0.05  # a dark corner
+    btf[:, :, :, 3] *= 0.05  # a dark light
+    raw = write_store(tmp_path / "raw", btf)
+    r = compress_store(raw, tmp_path / "c", CompressSettings(max_relative_rmse=0.01))
+    got = decode_all(CompressedBTF.load(tmp_path / "c"))
+    rel = lambda a, b: float(np.sqrt(np.mean((a - b) ** 2) / np.mean(b ** 2)))  # noqa: E731
+    assert r["target_met"] and rel(got, btf) == pytest.approx(r["relative_rmse"], rel=1e-3)
+    assert rel(got[:4, :4], btf[:4, :4]) < 0.03 and rel(got[:, :, :, 3], btf[:, :, :, 3]) < 0.03

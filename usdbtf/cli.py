@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import logging
 import os
@@ -13,6 +14,9 @@ from pathlib import Path
 
 from . import __version__
 from .errors import EXIT_FAILED, EXIT_OK, EXIT_USAGE, Terminated, UsageError, UsdbtfError
+
+# Relative error targets of `usdbtf compress --rate-distortion` unless --betas is given.
+RATE_DISTORTION_TARGETS = (0.002, 0.005, 0.01, 0.02, 0.05)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -132,13 +136,18 @@ def build_parser() -> argparse.ArgumentParser:
     c = sub.add_parser("compress", help="compress (again) a bake that kept its raw BTF",
                        description="Compress the raw BTF of the bake OUT.usda (baked with --keep-raw) into "
                                    "OUT.btf/textures/ and record it in OUT.usda; the raw BTF is kept. With "
-                                   "--rate-distortion, sweep beta instead and plot RMSE against ratio (the "
-                                   "bake is left as it is).")
+                                   "--rate-distortion, sweep error targets (or betas) instead and plot error "
+                                   "and slice FLIP against ratio (the bake is left as it is).")
     c.add_argument("bake", metavar="OUT", help="a bake layer, or OUT.usda:/Material/Path")
     _add_compression_options(c)
-    c.add_argument("--rate-distortion", metavar="PNG", help="write a rate-distortion plot over --betas to PNG")
-    c.add_argument("--betas", type=_beta_list, default=(0.5, 0.65, 0.75, 0.85, 0.95), metavar="B1,B2,...",
-                   help="beta values of the rate-distortion sweep (default 0.5,0.65,0.75,0.85,0.95)")
+    c.add_argument("--rate-distortion", metavar="PNG",
+                   help="write a rate-distortion plot over --targets (or --betas) to PNG")
+    sweep = c.add_mutually_exclusive_group()
+    sweep.add_argument("--targets", type=_target_list, default=RATE_DISTORTION_TARGETS, metavar="R1,R2,...",
+                       help="relative error targets of the rate-distortion sweep (default "
+                            f"{','.join(map(str, RATE_DISTORTION_TARGETS))})")
+    sweep.add_argument("--betas", type=_beta_list, default=None, metavar="B1,B2,...",
+                       help="sweep the paper's rank rule over these betas instead, at the error target given")
     c.add_argument("--json", action="store_true", help="print the compression report as JSON on stdout")
     c.add_argument("--quiet", action="store_true", help="no progress bar")
 
@@ -155,6 +164,10 @@ def _beta(text: str) -> float:
 
 def _beta_list(text: str) -> tuple[float, ...]:
     return tuple(_beta(t) for t in text.split(","))
+
+
+def _target_list(text: str) -> tuple[float, ...]:
+    return tuple(_non_negative_float(t) for t in text.split(","))
 
 
 def _non_negative_float(text: str) -> float:
@@ -179,16 +192,22 @@ def _positive_float(text: str) -> float:
 
 
 def _add_compression_options(p, defaults: bool = True) -> None:
-    """--beta and --max-rmse; defaults=False leaves them None when not given (bake: a scene's
-    authored settings fill them)."""
-    from .compress.settings import DEFAULT_BETA, DEFAULT_MAX_RMSE
+    """--max-relative-rmse or --max-rmse, and --beta; defaults=False leaves them None when not given
+    (bake: a scene's authored settings fill them)."""
+    from .compress.settings import DEFAULT_MAX_RELATIVE_RMSE
 
-    p.add_argument("--beta", type=_beta, default=DEFAULT_BETA if defaults else None, metavar="B",
-                   help=f"NMF rank rule: keep the singular values summing to B of the total (paper eq. 3; "
-                        f"default {DEFAULT_BETA})")
-    p.add_argument("--max-rmse", type=_non_negative_float, default=DEFAULT_MAX_RMSE if defaults else None, metavar="E",
-                   help=f"total RMS error (reflectance) of the compressed BTF: the PCA of the factors adds "
-                        f"at most sqrt(E^2 - NMF error^2); 0 keeps every component (default {DEFAULT_MAX_RMSE})")
+    target = p.add_mutually_exclusive_group()
+    target.add_argument("--max-relative-rmse", type=_non_negative_float, metavar="R",
+                        default=DEFAULT_MAX_RELATIVE_RMSE if defaults else None,
+                        help=f"error target: RMS error of the compressed BTF relative to its RMS value, on the "
+                             f"BTF with every texel, view and light brought to one level, so that dark tiles, "
+                             f"texels and grazing lights keep their detail; 0 is lossless "
+                             f"(default {DEFAULT_MAX_RELATIVE_RMSE})")
+    target.add_argument("--max-rmse", type=_non_negative_float, default=None, metavar="E",
+                        help="an absolute error target instead: total RMS error in reflectance units")
+    p.add_argument("--beta", type=_beta, default=None, metavar="B",
+                   help="rank each texel's NMF by the paper's rule (eq. 3: keep the singular values summing "
+                        "to B of the total) instead of by the error target")
 
 
 def _compression_line(report: dict) -> str:
@@ -202,8 +221,12 @@ def _compression_line(report: dict) -> str:
             f"{report['ranks']['mean']:.1f} max {report['ranks']['max']}, {report['seconds']['total']:.1f} s"
             + (f" + {report['seconds']['publish']:.1f} s writing the textures" if "publish" in report["seconds"] else ""))
     if report.get("target_met") is False:  # reports of older bakes have no target
-        line += (f"; misses --max-rmse {report['max_rmse']:g}: the NMF alone has {report['nmf_rmse']:.4f} "
-                 f"at this --beta (raise it)")
+        if report.get("max_rmse") is None:
+            target, nmf = f"--max-relative-rmse {report['max_relative_rmse']:g}", f"{report['nmf_error']:.4f}"
+        else:
+            target, nmf = f"--max-rmse {report['max_rmse']:g}", f"{report.get('nmf_error', report['nmf_rmse']):.4f}"
+        line += f"; misses {target}: the NMF alone has {nmf}" + (
+            " at this --beta (raise it)" if report["settings"].get("beta") is not None else "")
     return line
 
 
@@ -478,7 +501,8 @@ class _ProgressBar:
 # bake options that are settings: (argument, BakeSettings / CompressSettings field)
 _SETTING_OPTIONS = (("spp", "spp"), ("bounces", "bounces"), ("gi", "gi"), ("links", "links"),
                     ("network_points", "network_points"), ("alpha_rays", "alpha_rays"), ("shadows", "shadows"),
-                    ("seed", "seed"), ("time", "time"), ("beta", "beta"), ("max_rmse", "max_rmse"))
+                    ("seed", "seed"), ("time", "time"), ("beta", "beta"), ("max_rmse", "max_rmse"),
+                    ("max_relative_rmse", "max_relative_rmse"))
 
 
 def _given_settings(args) -> dict:
@@ -557,13 +581,18 @@ def _bake_scene(args, scene: str, given: dict) -> int:
 def _cmd_compress(args) -> int:
     from .compress.settings import CompressSettings
 
-    settings = CompressSettings(beta=args.beta, max_rmse=args.max_rmse)
+    settings = CompressSettings(beta=args.beta, max_rmse=args.max_rmse, max_relative_rmse=args.max_relative_rmse)
     from .pipeline import compress_bake, rate_distortion
 
     bar = _ProgressBar(not args.quiet)
     try:
         if args.rate_distortion:
-            rows = rate_distortion(args.bake, args.rate_distortion, args.betas, settings, progress=bar)
+            if args.betas:
+                points = [(f"β={b:g}", dataclasses.replace(settings, beta=b)) for b in args.betas]
+            else:
+                points = [(f"R={t:g}", dataclasses.replace(settings, max_rmse=None, max_relative_rmse=t))
+                          for t in args.targets]
+            rows = rate_distortion(args.bake, args.rate_distortion, points, progress=bar)
         else:
             report = compress_bake(args.bake, settings, progress=bar)
     finally:
@@ -573,7 +602,8 @@ def _cmd_compress(args) -> int:
             print(json.dumps(rows, indent=1))
         else:
             for r in rows:
-                print(f"beta {r['beta']:.3f}: ratio 1:{r['ratio']:.0f}, RMSE {r['rmse']:.4f}, slice FLIP mean "
+                print(f"{r['label']}: ratio 1:{r['ratio']:.0f}, RMSE {r['rmse']:.4f} "
+                      f"({100 * r['relative_rmse']:.2f} %), slice FLIP mean "
                       f"{r['flip_mean']:.3f} p95 {r['flip_p95']:.3f}, rank mean {r['rank_mean']:.1f}, "
                       f"{r['seconds']:.1f} s")
             print(f"wrote {args.rate_distortion}")

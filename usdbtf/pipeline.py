@@ -411,38 +411,37 @@ def compress_bake(layer: str | Path, settings: CompressSettings | None = None, *
     return report
 
 
-def rate_distortion(layer: str | Path, png: str | Path, betas, settings: CompressSettings | None = None, *,
+def rate_distortion(layer: str | Path, png: str | Path, points: list[tuple[str, CompressSettings]], *,
                     progress: Progress | None = None) -> list[dict]:
-    """Compress a kept raw store at each beta (other settings as given), plot RMSE against ratio
-    to png, and return the points. The bake itself is not changed."""
-    import dataclasses
-
+    """Compress a kept raw store at each of points ((label, settings), for example one per error
+    target or per beta), plot error and slice FLIP against ratio to png, and return the rows. The
+    bake itself is not changed."""
     from .btf import open_btf
     from .compress import compress_store
     from .compress.plot import write_rate_distortion
 
-    settings = settings or CompressSettings()
     btf = open_btf(layer)
     raw = btf.raw
     png = Path(png)
     if not png.parent.is_dir():
         raise InputError(f"output folder {png.parent} does not exist")
     rows = []
-    for beta in betas:
+    for label, settings in points:
         work = raw.path.parent / f".rate_distortion.tmp{os.getpid()}"
         shutil.rmtree(work, ignore_errors=True)
         try:
             work.mkdir()
-            r = compress_store(raw.path, work / COMPRESSED_WORK, dataclasses.replace(settings, beta=beta), progress)
+            r = compress_store(raw.path, work / COMPRESSED_WORK, settings, progress)
             publish_compressed(work / COMPRESSED_WORK, work / TEXTURES_DIR, r)  # sizes as a bake stores them
         finally:
             shutil.rmtree(work, ignore_errors=True)
-        rows.append({"beta": beta, "max_rmse": settings.max_rmse, "ratio": r["ratio"], "rmse": r["rmse"],
-                     "nmf_rmse": r["nmf_rmse"], "target_met": r["target_met"], "relative_rmse": r["relative_rmse"],
-                     "flip_mean": r["slice_flip"]["mean"], "flip_p95": r["slice_flip"]["p95"],
-                     "rank_mean": r["ranks"]["mean"], "rank_max": r["ranks"]["max"],
-                     "compressed_bytes": r["compressed_bytes"], "seconds": r["seconds"]["total"]})
-    write_rate_distortion(rows, png, f"{btf.path.name}: max RMSE {settings.max_rmse:g}")
+        rows.append({"label": label, "settings": settings.to_json(), "ratio": r["ratio"], "rmse": r["rmse"],
+                     "relative_rmse": r["relative_rmse"], "normalised_rmse": r["normalised_rmse"],
+                     "target_met": r["target_met"], "flip_mean": r["slice_flip"]["mean"],
+                     "flip_p95": r["slice_flip"]["p95"], "rank_mean": r["ranks"]["mean"],
+                     "rank_max": r["ranks"]["max"], "compressed_bytes": r["compressed_bytes"],
+                     "seconds": r["seconds"]["total"]})
+    write_rate_distortion(rows, png, btf.path.name)
     return rows
 
 

@@ -28,13 +28,17 @@ from .settings import BakeSettings
 
 Progress = Callable[[str, int, int], None]
 CACHE_ENTRY = re.compile(r".+-[0-9a-f]{12}$")
-COMPRESS_FIELDS = ("beta", "max_rmse")
+COMPRESS_FIELDS = ("beta", "max_rmse", "max_relative_rmse")
+# Two ways to give the error target: an explicit one of them replaces an authored other.
+ERROR_TARGETS = ("max_rmse", "max_relative_rmse")
 
 
 def settings_for(authored: dict, overrides: dict | None = None) -> tuple[BakeSettings, CompressSettings]:
     """Bake and compression settings from a material's authored values, with overrides (the
     command line's explicit options) winning; the rest are the defaults."""
-    values = {**authored, **(overrides or {})}
+    overrides = overrides or {}
+    values = {**{k: v for k, v in authored.items() if not (k in ERROR_TARGETS and set(ERROR_TARGETS) & set(overrides))},
+              **overrides}
     grid = values.pop("direction_grid", None)
     if grid is not None and "directions" not in values:
         values["directions"] = grid_directions(int(grid[0]), int(grid[1]))

@@ -54,6 +54,20 @@ def rank_for_beta(sigma: np.ndarray, beta: float) -> np.ndarray:
     return np.where(total[:, 0] > 0, np.minimum(k, np.count_nonzero(sigma, axis=1)), 0)
 
 
+def rank_for_error(sigma: np.ndarray, budget: np.ndarray) -> np.ndarray:
+    """The error-driven rank rule: per texel, the smallest k whose SVD tail, the squared error of
+    the best rank-k approximation (sum of sigma_i^2 for i > k), is at most budget. sigma (m, r)
+    descending, budget (m,) squared error. Singular values below RANK_EPS * sigma_1 count as zero
+    (budget 0 gives the numerical rank); an all-zero texel has rank 0."""
+    sigma = np.where(sigma >= RANK_EPS * sigma[:, :1], sigma, 0.0)
+    lam = sigma * sigma
+    # tail[:, k] = sum over i >= k of lam[:, i]: the error of keeping the first k
+    tail = np.cumsum(lam[:, ::-1], axis=1)[:, ::-1]
+    tail = np.concatenate([tail, np.zeros((len(lam), 1))], axis=1)
+    k = np.argmax(tail <= np.asarray(budget, np.float64)[:, None] * (1 + 1e-12), axis=1)
+    return np.minimum(k, np.count_nonzero(sigma, axis=1))
+
+
 def top_singular_vectors(a: np.ndarray, g: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Leading k singular triplets of each A from its Gram matrix, by subspace iteration.
 
@@ -68,8 +82,11 @@ def top_singular_vectors(a: np.ndarray, g: np.ndarray, k: int) -> tuple[np.ndarr
     lam, w = np.linalg.eigh(np.matmul(q.transpose(0, 2, 1), np.matmul(g, q)))
     u = np.matmul(q, w[:, :, ::-1][:, :, :k]).transpose(0, 2, 1)  # (m, k, n)
     s = np.sqrt(np.maximum(lam[:, ::-1][:, :k], 0.0))
-    v = np.matmul(u.astype(np.float32), a) / np.maximum(s, _TINY)[:, :, None].astype(np.float32)
-    return u, s, v
+    # singular values at float32 rounding (a rank asked past the numerical one) give no direction
+    live = s > RANK_EPS * s[:, :1]
+    s = np.where(live, s, 0.0)
+    v = np.matmul(u.astype(np.float32), a) / np.where(live, s, 1.0)[:, :, None].astype(np.float32)
+    return u, s, np.where(live[:, :, None], v, 0.0).astype(np.float32)
 
 
 def nndsvd(a: np.ndarray, g: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
@@ -149,7 +166,8 @@ def normalise(w: np.ndarray, h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.take_along_axis(w, order[:, :, None], 1), np.take_along_axis(h, order[:, :, None], 1)
 
 
-def factor(a: np.ndarray, g: np.ndarray, k: int, iterations: int) -> tuple[np.ndarray, np.ndarray]:
+def factor(a: np.ndarray, g: np.ndarray, k: int, iterations: int,
+           tol: float = HALS_TOLERANCE) -> tuple[np.ndarray, np.ndarray]:
     """Rank-k NMF of each texel of a stack that shares rank k: view factors F (m, k, n), unit-norm,
     and RGB light factors G (m, k, 3L), float32, non-negative, A ~ F^T G.
 
@@ -160,7 +178,7 @@ def factor(a: np.ndarray, g: np.ndarray, k: int, iterations: int) -> tuple[np.nd
         w = np.broadcast_to(np.eye(n, dtype=np.float32), (m, n, n)).copy()
         return normalise(w, a.astype(np.float32, copy=True))
     w, h = nndsvd(a, g, k)
-    w, h = hals(a, w, h, iterations)
+    w, h = hals(a, w, h, iterations, tol)
     return normalise(w, h)
 
 

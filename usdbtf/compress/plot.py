@@ -7,9 +7,9 @@ from pathlib import Path
 
 
 def write_rate_distortion(rows: list[dict], png: Path, title: str = "") -> None:
-    """rows : dicts with beta, ratio, rmse (one point each), optionally nmf_rmse (the NMF's share,
-    drawn below its point), max_rmse (the target, a dashed line) and flip_mean, flip_p95 (slice
-    FLIP, usdbtf.compress.quality, in a second panel). Written atomically to png."""
+    """rows : dicts with label, ratio, relative_rmse (one point each), optionally normalised_rmse
+    (the error a relative target bounds) and flip_mean, flip_p95 (slice FLIP,
+    usdbtf.compress.quality, in a second panel). Written atomically to png."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -18,29 +18,32 @@ def write_rate_distortion(rows: list[dict], png: Path, title: str = "") -> None:
     with_flip = all("flip_mean" in r for r in rows)
     fig, axes = plt.subplots(1, 2 if with_flip else 1, figsize=(11 if with_flip else 6, 4), dpi=120, squeeze=False)
     ax = axes[0, 0]
-    ax.plot([r["ratio"] for r in rows], [r["rmse"] for r in rows], "o-", label="total RMSE")
-    if all("nmf_rmse" in r for r in rows):
-        ax.plot([r["ratio"] for r in rows], [r["nmf_rmse"] for r in rows], "x", color="grey",
-                label="NMF's share (before PCA)")
-    targets = {r["max_rmse"] for r in rows if "max_rmse" in r}
-    for target in targets:
-        ax.axhline(target, color="red", linestyle="--", linewidth=0.8, label=f"--max-rmse {target:g}")
+    ratios = [r["ratio"] for r in rows]
+    ax.plot(ratios, [100 * r["relative_rmse"] for r in rows], "o-", label="RMSE / the BTF's RMS")
+    if all(r.get("normalised_rmse") is not None for r in rows):
+        ax.plot(ratios, [100 * r["normalised_rmse"] for r in rows], "x--", color="grey",
+                label="the same, level-normalised (what --max-relative-rmse bounds)")
     ax.legend(fontsize=8)
     for r in rows:
-        ax.annotate(f"β={r['beta']:g}", (r["ratio"], r["rmse"]), textcoords="offset points", xytext=(4, 4),
+        ax.annotate(r["label"], (r["ratio"], 100 * r["relative_rmse"]), textcoords="offset points", xytext=(4, 4),
                     fontsize=8)
+    ax.set_yscale("log")
     ax.set_xscale("log")
     ax.set_xlabel("compression ratio (raw float32 RGB / compressed bytes)")
-    ax.set_ylabel("RMSE (reflectance)")
-    ax.set_title(title or "usdbtf compression: rate-distortion", fontsize=10)
+    ax.set_ylabel("relative RMSE (%)")
+    ax.set_title(f"{title}: rate-distortion" if title else "usdbtf compression: rate-distortion", fontsize=10)
     ax.grid(True, which="both", alpha=0.3)
     if with_flip:
         fx = axes[0, 1]
         ratios = [r["ratio"] for r in rows]
         fx.plot(ratios, [r["flip_mean"] for r in rows], "o-", label="mean")
+        for r in rows:
+            fx.annotate(r["label"], (r["ratio"], r["flip_mean"]), textcoords="offset points", xytext=(4, 4),
+                        fontsize=8)
         fx.plot(ratios, [r["flip_p95"] for r in rows], "s--", label="95th percentile")
         fx.axhline(0.05, color="red", linestyle=":", linewidth=0.8, label="0.05: differences start to show")
         fx.set_xscale("log")
+        fx.set_yscale("log")
         fx.set_xlabel("compression ratio")
         fx.set_ylabel("slice FLIP (sRGB, raw vs decoded)")
         fx.set_title("as a viewer sees it", fontsize=10)

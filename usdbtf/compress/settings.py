@@ -8,11 +8,16 @@ from numbers import Integral, Real
 
 from ..errors import UsageError
 
+# The paper's rank rule (eq. 3) at this beta is what `--beta` without a value used to mean; it is
+# used only when a beta is given. Without one, each texel's rank is the smallest whose SVD tail fits
+# the texel's share of the error target (stream.py).
 DEFAULT_BETA = 0.75
-# Total RMS error (reflectance units) of the compressed BTF against the raw one: the issue's default
-# target (RMSE <= 0.05). The NMF spends what it spends at the chosen beta; the PCA of the factors
-# gets the rest, sqrt(max_rmse^2 - nmf_rmse^2) (docs/COMPRESSION.md).
-DEFAULT_MAX_RMSE = 0.05
+# The default error target: the RMSE of the compressed BTF relative to the BTF's own level, measured
+# on the level-normalised BTF (each texel, view and light scaled to a common level, stream.py), so
+# that a dark tile, a dark texel and a grazing light are held to the same relative error as a
+# bright one. 0.5 %: the smallest of the targets tried whose slice FLIP stays under 0.02 on the
+# sample tiles (docs/COMPRESSION.md).
+DEFAULT_MAX_RELATIVE_RMSE = 0.005
 # HALS sweeps per texel: stop earlier once the relative fit improves by less than HALS_TOLERANCE.
 DEFAULT_ITERATIONS = 10
 HALS_TOLERANCE = 1e-3
@@ -24,37 +29,46 @@ DEFAULT_BLOCK_BYTES = 256 * 2**20
 class CompressSettings:
     """How a raw BTF is compressed (paper 3.4).
 
-    beta : the rank rule of eq. 3: a texel's NMF rank is the smallest k whose first k singular values
-        sum to at least beta times the sum of all of them (0 < beta <= 1).
-    max_rmse : the total RMS error, in reflectance units, that the compressed BTF may have against the
-        raw one (>= 0). The NMF's error at this beta is known exactly after the factor pass; the PCA
+    max_relative_rmse : the error target (the default): the RMS error of the compressed BTF against the
+        raw one, relative to the raw one's RMS value, both measured on the level-normalised BTF
+        (every texel, view and light scaled by a power of two to a common level: docs/COMPRESSION.md).
+        It means the same on a white and on a dark tile, and in a dark corner of one. 0: lossless.
+    max_rmse : an absolute error target instead (None: use max_relative_rmse): the total RMS error,
+        in reflectance units, that the compressed BTF may have against the raw one (>= 0). The NMF's error at this beta is known exactly after the factor pass; the PCA
         truncation may add what is left, sqrt(max_rmse^2 - nmf_rmse^2), and the encoder checks the
         result against the raw values, calibrating the PCA until it is just within. If the NMF
         alone is over the target (beta too low for it), the target cannot be met: the PCA adds at
         most half the NMF's error (in quadrature) and the report says target_met false. 0 keeps
-        every component of every factor: with beta = 1 the round trip is exact.
+        every component of every factor, and the round trip is exact.
+    beta : None (the default): each texel's NMF rank is the smallest whose SVD tail fits its share
+        of the error target. A number: the paper's rank rule (eq. 3) instead, the smallest k whose
+        first k singular values sum to at least beta times the sum of all of them (0 < beta <= 1).
     iterations : at most this many HALS sweeps per texel (0: the NNDSVD initialisation as it is).
     block_bytes : memory budget for the raw values of one block of texels (at least one texel is read).
     workers : threads factoring texels in parallel (default: the CPUs this process may use).
     """
 
-    beta: float = DEFAULT_BETA
-    max_rmse: float = DEFAULT_MAX_RMSE
+    beta: float | None = None
+    max_rmse: float | None = None
+    max_relative_rmse: float = DEFAULT_MAX_RELATIVE_RMSE
     iterations: int = DEFAULT_ITERATIONS
     block_bytes: int = DEFAULT_BLOCK_BYTES
     workers: int = 0
 
     def __post_init__(self):
-        for name, kind in (("beta", Real), ("max_rmse", Real), ("iterations", Integral), ("block_bytes", Integral),
-                           ("workers", Integral)):
+        for name, kind in (("beta", Real), ("max_rmse", Real), ("max_relative_rmse", Real), ("iterations", Integral),
+                           ("block_bytes", Integral), ("workers", Integral)):
             value = getattr(self, name)
+            if value is None and name in ("beta", "max_rmse"):
+                continue
             if not isinstance(value, kind) or isinstance(value, bool):
                 what = "an integer" if kind is Integral else "a number"
                 raise UsageError(f"{name} must be {what}, got {value!r}")
-        if not 0.0 < self.beta <= 1.0:
+        if self.beta is not None and not 0.0 < self.beta <= 1.0:
             raise UsageError(f"--beta must be in (0, 1], got {self.beta}")
-        if not self.max_rmse >= 0.0 or self.max_rmse == float("inf"):
-            raise UsageError(f"--max-rmse must be 0 or more, got {self.max_rmse}")
+        for name, value in (("--max-rmse", self.max_rmse), ("--max-relative-rmse", self.max_relative_rmse)):
+            if value is not None and (not value >= 0.0 or value == float("inf")):
+                raise UsageError(f"{name} must be 0 or more, got {value}")
         if self.iterations < 0:
             raise UsageError(f"NMF iterations must be 0 or more, got {self.iterations}")
         if self.block_bytes < 1:
@@ -66,5 +80,21 @@ class CompressSettings:
     def threads(self) -> int:
         return self.workers or max(1, len(os.sched_getaffinity(0)))
 
+    @property
+    def relative(self) -> bool:
+        """Whether the error target is relative (no absolute max_rmse given)."""
+        return self.max_rmse is None
+
+    @property
+    def target(self) -> float:
+        """The error target in its own units: relative RMSE, or RMSE in reflectance units."""
+        return self.max_relative_rmse if self.relative else self.max_rmse
+
+    @property
+    def lossless(self) -> bool:
+        return self.target == 0
+
     def to_json(self) -> dict:
-        return {"beta": self.beta, "max_rmse": self.max_rmse, "iterations": self.iterations}
+        return {"beta": self.beta, "max_rmse": self.max_rmse,
+                "max_relative_rmse": self.max_relative_rmse if self.relative else None,
+                "iterations": self.iterations}

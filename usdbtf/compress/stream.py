@@ -37,12 +37,30 @@ from . import nmf
 from .format import FILES, CompressedBTF, to_flat, write_manifest
 from .pca import Moments, allocate, components_for_tail
 from .quality import slice_flip
-from .settings import CompressSettings
+from .settings import HALS_TOLERANCE, CompressSettings
 
 Progress = Callable[[str, int, int], None]
 
 # Texels per task handed to a thread (small enough to balance 2 threads over a block).
 PIECE = 4
+# A relative target is measured on the level-normalised BTF (Levels): texels, views and lights
+# darker than this fraction of the BTF's RMS are held to the error of that level, not their own
+# (a black hole or a light below the horizon would otherwise take every bit).
+LEVEL_FLOOR = 1 / 16
+# The error-driven rank rule: of a texel's share of the target (squared error), the NMF may take
+# NMF_SHARE and the PCA the rest; the first rank tried is the smallest whose SVD tail fits SVD_SHARE
+# of the NMF's part (NMF error is above the SVD's at the same rank), and a texel whose NMF misses its
+# part is factored again at the rank whose tail fits a quarter of it.
+NMF_SHARE = 0.5
+SVD_SHARE = 0.5
+# Lossless (target 0): HALS runs longer and to a tighter tolerance at the numerical rank; a texel
+# it still does not reproduce (within LOSSLESS_RELATIVE_RMSE of its level) is stored at full rank.
+LOSSLESS_ITERATIONS = 100
+LOSSLESS_TOLERANCE = 1e-7
+# A quantisation step is used only if it makes the coefficient maps' entropy at least this much
+# smaller than the same plan unquantised: on simple data (a flat plane) it would spend the error
+# budget and save nothing.
+QUANTISE_MIN_GAIN = 0.05
 # Share of the PCA error budget that the components past the per-set cut-off may take.
 TAIL_SHARE = 0.05
 # When the NMF alone misses the target, the PCA may add this fraction of the NMF's RMS error (in
@@ -128,15 +146,146 @@ class _Scratch:
         return out
 
 
-def _factor_piece(a: np.ndarray, g: np.ndarray, k: int, iterations: int):
-    """NMF of texels sharing rank k, with their contributions to the PCA moments (float32 products)."""
-    f, h = nmf.factor(a, g, k, iterations)
-    err = nmf.squared_error(a, f, h)
-    fv, hv = f.reshape(-1, f.shape[2]), h.reshape(-1, h.shape[2])
+def level_gain(mean_square: np.ndarray, mean: float) -> np.ndarray:
+    """Per texel, view or light of mean square `mean_square`: the power of two nearest the gain that
+    brings its RMS to the BTF's, sqrt(mean / mean_square), at most 1 / LEVEL_FLOOR (a black texel
+    or direction is held to the error of one LEVEL_FLOOR of the BTF's level). 1 for a black BTF."""
+    if not mean > 0:
+        return np.ones(np.shape(mean_square))
+    ms = np.maximum(mean_square, LEVEL_FLOOR ** 2 * mean)
+    return np.exp2(np.round(0.5 * np.log2(mean / ms)))
+
+
+class Levels:
+    """The level-normalised BTF of a relative error target: A'[t, o, c*L + i] = A[t, o, c*L + i] *
+    texel[t] * view[o] * light[i], every gain a power of two (so scaling is exact in float16 and
+    float32, and undoing it on the stored bases and light coefficients too). The compressor works
+    on A' throughout; its squared errors are the BTF's, weighted by the squared gains."""
+
+    def __init__(self, texel: np.ndarray, view: np.ndarray, light: np.ndarray):
+        self.texel = texel.astype(np.float32)  # (H, W)
+        self.view = view.astype(np.float32)  # (n,)
+        self.light = light.astype(np.float32)  # (L,)
+        self.cols = np.tile(self.light, 3)  # (3L,): columns c*L + i
+
+    @classmethod
+    def unit(cls, height: int, width: int, views: int, lights: int) -> "Levels":
+        """No scaling: an absolute target, or a lossless one."""
+        return cls(np.ones((height, width)), np.ones(views), np.ones(lights))
+
+    def texels(self, rect) -> np.ndarray:
+        iv0, iv1, iu0, iu1 = rect
+        return self.texel[iv0:iv1, iu0:iu1].ravel()
+
+    def apply(self, a: np.ndarray, rect) -> np.ndarray:
+        """(m, n, 3L) texel matrices of block rect -> their normalised values (in place)."""
+        a *= self.texels(rect)[:, None, None]
+        a *= self.view[None, :, None]
+        a *= self.cols[None, None, :]
+        return a
+
+    def unweighted(self, r: np.ndarray, texels: np.ndarray) -> np.ndarray:
+        """(m, n, 3L) differences of normalised values -> the same in the BTF's units."""
+        return r / texels[:, None, None] / self.view[None, :, None] / self.cols[None, None, :]
+
+
+def _squares(a: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(m, n, 3L) -> sums of squares per texel (m,), per view (n,) and per column (3L,), float64."""
+    sq = np.square(a, dtype=np.float64)
+    return sq.sum(axis=(1, 2)), sq.sum(axis=(0, 2)), sq.sum(axis=(0, 1))
+
+
+def measure_levels(store: RawStore, blocks, pool, texels_done: Callable[[int], None]) -> Levels:
+    """One pass over the raw store: the mean squares of every texel, view and light, and from them
+    the gains of the level-normalised BTF. texels_done(m) after each block of m texels."""
+    lay = store.layout
+    n, l = lay.views, lay.lights
+    texel_sq = np.zeros((lay.height, lay.width))
+    view_sq, col_sq = np.zeros(n), np.zeros(3 * l)
+    for rect in blocks:
+        iv0, iv1, iu0, iu1 = rect
+        a = texel_matrices(store.texel_block(iv0, iv1, iu0, iu1))
+        parts = list(pool.map(_squares, [a[s:s + PIECE] for s in range(0, len(a), PIECE)]))
+        a = None  # free the block before the next is read
+        texel_sq[iv0:iv1, iu0:iu1] = np.concatenate([p[0] for p in parts]).reshape(iv1 - iv0, iu1 - iu0)
+        view_sq += sum(p[1] for p in parts)
+        col_sq += sum(p[2] for p in parts)
+        texels_done((iv1 - iv0) * (iu1 - iu0))
+    texels = texel_sq.size
+    mean = float(texel_sq.sum()) / max(texels * n * 3 * l, 1)
+    return Levels(level_gain(texel_sq / (n * 3 * l), mean), level_gain(view_sq / (texels * 3 * l), mean),
+                  level_gain(col_sq.reshape(3, l).sum(axis=0) / (texels * 3 * n), mean))
+
+
+def _factor_piece(a: np.ndarray, g: np.ndarray, k: int, iterations: int, tol: float):
+    """NMF of texels sharing rank k: factors and each texel's squared error."""
+    f, h = nmf.factor(a, g, k, iterations, tol)
+    return f, h, nmf.squared_error(a, f, h)
+
+
+def _moments(factors) -> tuple[np.ndarray, np.ndarray]:
+    """Texels' contributions to the PCA moments: view factors weighted by ||G_j||^2, light factors.
+    In float64: float32 products left the bases, and so the plans, dependent on how the texels were
+    split into blocks (the order of the sums)."""
+    fv = np.concatenate([f for f, _ in factors]).astype(np.float64)
+    hv = np.concatenate([g for _, g in factors]).astype(np.float64)
     weight = np.einsum("ij,ij->i", hv, hv)
-    mv = (fv * weight[:, None]).T @ fv
-    ml = hv.T @ hv
-    return f, h, err, mv, ml
+    return (fv * weight[:, None]).T @ fv, hv.T @ hv
+
+
+def factor_block(a: np.ndarray, rank_rule: Callable[[np.ndarray, np.ndarray], np.ndarray],
+                 budget: np.ndarray | None, settings: CompressSettings, pool):
+    """NMF of every texel of a block: (factors [(F, G)] per texel, ranks (m,), squared errors (m,)).
+
+    a (m, n, 3L) normalised texel matrices; rank_rule(sigma, budget) the first rank of each texel;
+    budget (m,) each texel's squared-error share for the NMF, or None (the paper's rule: the rank
+    stands whatever its error). A texel over its budget is factored again at a higher rank (the
+    one whose SVD tail fits a quarter of it, at least one more); with a budget of 0 (lossless) at
+    full rank, where the factorisation is exact.
+    """
+    m, n, cols = a.shape
+    pieces = [slice(s, s + PIECE) for s in range(0, m, PIECE)]
+    grams = list(pool.map(lambda s: nmf.gram(a[s]), pieces))
+    sigma = np.concatenate(list(pool.map(nmf.singular_values, grams)))
+    g = np.concatenate(grams)
+    del grams
+    lossless = budget is not None and not budget.any()
+    iterations = max(settings.iterations, LOSSLESS_ITERATIONS) if lossless else settings.iterations
+    tol = LOSSLESS_TOLERANCE if lossless else HALS_TOLERANCE
+    empty = (np.zeros((0, n), np.float32), np.zeros((0, cols), np.float32))
+    factors, errors = [empty] * m, np.zeros(m)
+
+    def run(texels: np.ndarray) -> None:
+        jobs = []
+        k = ranks[texels]
+        for kk in np.unique(k[k > 0]):
+            idx = texels[k == kk]
+            jobs += [(idx[s:s + PIECE], int(kk)) for s in range(0, len(idx), PIECE)]
+        results = pool.map(lambda job: _factor_piece(a[job[0]], g[job[0]], job[1], iterations, tol), jobs)
+        for (idx, _), (f, h, err) in zip(jobs, results):
+            for pos, t_idx in enumerate(idx):
+                factors[t_idx] = (f[pos], h[pos])
+            errors[idx] = err
+
+    ranks = rank_rule(sigma, budget)
+    run(np.arange(m))
+    if budget is not None:
+        if lossless:  # the exact round trip asked for: what the NMF did not reproduce goes to full rank
+            level = np.einsum("mij,mij->m", a, a, dtype=np.float64)
+            over = (errors > LOSSLESS_RELATIVE_RMSE ** 2 * level) & (ranks < n)
+            higher = np.full(int(over.sum()), n)
+        else:
+            over = (errors > budget) & (ranks < n)
+            higher = np.minimum(np.maximum(ranks[over] + 1, nmf.rank_for_error(sigma[over], budget[over] / 4)), n)
+        if over.any():
+            ranks[over] = higher
+            run(np.flatnonzero(over))
+        # what is still over its budget (HALS converges slowly at high rank) goes to full rank
+        over = (errors > budget) & (ranks < n) if not lossless else np.zeros(m, bool)
+        if over.any():
+            ranks[over] = n
+            run(np.flatnonzero(over))
+    return factors, ranks, errors
 
 
 def quantise(c: np.ndarray, step) -> np.ndarray:
@@ -200,10 +349,14 @@ class _Plan:
         """Coefficients -> clamped factors (m, K, n), (m, K, 3L), as the decoder computes them."""
         return np.maximum(cv @ self.basis_v.T, 0), np.maximum(cl @ self.basis_l.T, 0)
 
-    def error(self, a: np.ndarray, cv: np.ndarray, cl: np.ndarray) -> float:
-        """Squared error of the decoded texels against their raw matrices a (m, n, 3L)."""
+    def errors(self, a: np.ndarray, cv: np.ndarray, cl: np.ndarray, levels: "Levels",
+               gains: np.ndarray) -> tuple[float, float]:
+        """Squared error of the decoded texels against their normalised matrices a (m, n, 3L), and
+        the same in the BTF's units (levels' gains, gains those of the m texels, divided out)."""
         f, g = self.decode(cv, cl)
-        return float(nmf.squared_error(a, f, g).sum())
+        r = a - np.matmul(f.transpose(0, 2, 1), g)
+        return (float(np.square(r, dtype=np.float64).sum()),
+                float(np.square(levels.unweighted(r, gains), dtype=np.float64).sum()))
 
     def factor_error(self, factors, cv: np.ndarray, cl: np.ndarray) -> float:
         """Squared difference between the texels' NMF products F^T G and their decoded ones:
@@ -267,14 +420,15 @@ def _largest_within(plan_at: Callable[[float], _Plan], error: Callable[[_Plan], 
 
 
 def _search(plan_for: Callable[[float], _Plan], error: Callable[[_Plan], float], target: float,
-            texels: int) -> tuple[_Plan, int]:
+            texels: int, bits: Callable[[_Plan], float]) -> tuple[_Plan, int]:
     """The cheapest plan whose PCA error (measured on the factors) is at most target.
 
     First the truncation: the greedy allocation's first-order energies are only estimates (factors
     of a texel are not orthogonal; decoding clamps), so the budget handed to it is searched until
     the error fits TRUNCATION_SHARE of the target. Then the largest quantisation step of the kept
     coefficients that fits the whole target, from the uniform quantiser's estimate (step^2 / 12 per
-    coefficient). Returns (plan, plans measured); every coefficient, unquantised, when none fits.
+    coefficient), kept only if it lowers the maps' entropy (bits) by QUANTISE_MIN_GAIN. Returns
+    (plan, plans measured); every coefficient, unquantised, when none fits.
     """
     if target <= 0:
         return plan_for(0.0), 1
@@ -286,7 +440,20 @@ def _search(plan_for: Callable[[float], _Plan], error: Callable[[_Plan], float],
     room = target - seen[truncated.key]
     start = float(np.sqrt(12 * room / max(texels * truncated.size, 1)))
     quantised = _largest_within(truncated.with_step, error, target, start, seen) if room > 0 else None
+    if quantised is not None and not bits(quantised) < (1 - QUANTISE_MIN_GAIN) * bits(truncated):
+        quantised = None
     return quantised or truncated, len(seen)
+
+
+def _entropy_bits(maps: np.ndarray) -> float:
+    """Order-0 entropy of (T, N) stored coefficients, channel by channel, in bits: what an entropy
+    coder needs at least, the measure by which quantisation must earn its error."""
+    bits = 0.0
+    for channel in maps.T:
+        _, counts = np.unique(channel, return_counts=True)
+        p = counts / len(channel)
+        bits -= float(len(channel) * np.sum(p * np.log2(p)))
+    return bits
 
 
 def compress_store(raw_dir: Path, out_dir: Path, settings: CompressSettings | None = None,
@@ -295,7 +462,9 @@ def compress_store(raw_dir: Path, out_dir: Path, settings: CompressSettings | No
 
     The report: raw_bytes (float32 RGB, H*W*D*D*3*4 as the paper counts them), compressed_bytes
     (the files written), ratio (raw / compressed), rmse (over all BTF values, against the raw
-    store), nmf_rmse (the factors before PCA), ranks (mean, max, histogram), components, seconds.
+    store), relative_rmse (over the BTF's RMS), normalised_rmse (the same on the level-normalised
+    BTF: what a relative target bounds), nmf_rmse (the factors before PCA), target_met, ranks
+    (mean, max, histogram), components, slice_flip, seconds.
     """
     from threadpoolctl import threadpool_limits
 
@@ -307,67 +476,85 @@ def compress_store(raw_dir: Path, out_dir: Path, settings: CompressSettings | No
     h, w, n, l = lay.height, lay.width, lay.views, lay.lights
     cols = 3 * l
     per_texel = n * l * 3 * 4
+    values = h * w * n * l * 3
     blocks = texel_blocks(h, w, lay.texel_block, max(1, settings.block_bytes // per_texel))
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True)
     scratch = _Scratch(out_dir / ".scratch", n, cols)
     ranks = np.zeros((h, w), np.int64)
     moments_v, moments_l = Moments(n), Moments(cols)
-    nmf_sq = raw_sq = 0.0
+    nmf_sq = raw_sq = normalised_sq = 0.0
     peak_block = 0
-    total_steps = 2 * h * w
+    normalise = settings.relative and not settings.lossless
+    total_steps = (3 if normalise else 2) * h * w
     done = 0
     timings = {}
 
-    def read_block(rect):
-        nonlocal peak_block
-        iv0, iv1, iu0, iu1 = rect
-        a = texel_matrices(store.texel_block(iv0, iv1, iu0, iu1))
-        peak_block = max(peak_block, a.nbytes)
-        return a
-
     with threadpool_limits(1), ThreadPoolExecutor(settings.threads) as pool:
+        # -- 0. levels (relative targets): the gains of the level-normalised BTF ---------------
+        t = time.perf_counter()
+        def texels_done(m: int) -> None:
+            nonlocal done
+            done += m
+            progress("compress", done, total_steps)
+
+        if normalise:
+            levels = measure_levels(store, blocks, pool, texels_done)
+        else:
+            levels = Levels.unit(h, w, n, l)
+        timings["levels"] = time.perf_counter() - t
+
+        def read_block(rect) -> np.ndarray:
+            """The block's texel matrices, level-normalised (the raw values' squared sum added to raw_sq
+            when counting)."""
+            nonlocal peak_block
+            iv0, iv1, iu0, iu1 = rect
+            a = texel_matrices(store.texel_block(iv0, iv1, iu0, iu1))
+            peak_block = max(peak_block, a.nbytes)
+            return levels.apply(a, rect)
+
         # -- 1. factor ------------------------------------------------------------------------
         t = time.perf_counter()
+        # Each texel's share of the target, as a squared error of its normalised values; the NMF
+        # may take NMF_SHARE of it (the rank rule aims at SVD_SHARE of that), the PCA the rest.
+        # Lossless unless a beta under 1 asks for fewer ranks: every texel's budget is 0, an exact
+        # round trip (a beta under 1 keeps its ranks, and the PCA keeps every component).
+        exact = settings.lossless and (settings.beta is None or settings.beta == 1)
+        if settings.beta is not None:
+            rank_rule = lambda sigma, budget: nmf.rank_for_beta(sigma, settings.beta)  # noqa: E731
+        else:
+            rank_rule = lambda sigma, budget: nmf.rank_for_error(sigma, SVD_SHARE * budget)  # noqa: E731
         for b, rect in enumerate(blocks):
             a = read_block(rect)
             m = len(a)
-            raw_sq += float(np.einsum("tij,tij->", a, a, dtype=np.float64))
-            pieces = [slice(s, s + PIECE) for s in range(0, m, PIECE)]
-            grams = list(pool.map(lambda s: nmf.gram(a[s]), pieces))
-            sigma = np.concatenate(list(pool.map(nmf.singular_values, grams)))
-            g = np.concatenate(grams)
-            del grams
-            k = nmf.rank_for_beta(sigma, settings.beta)
-            jobs = []
-            for kk in np.unique(k[k > 0]):
-                idx = np.flatnonzero(k == kk)
-                jobs += [(idx[s:s + PIECE], int(kk)) for s in range(0, len(idx), PIECE)]
-            results = list(pool.map(lambda job: _factor_piece(a[job[0]], g[job[0]], job[1], settings.iterations),
-                                    jobs))
-            factors = [(np.zeros((0, n), np.float32), np.zeros((0, cols), np.float32))] * m
-            for (idx, _), (f, hh, err, mv, ml) in zip(jobs, results):
-                for pos, t_idx in enumerate(idx):
-                    factors[t_idx] = (f[pos], hh[pos])
-                nmf_sq += float(err.sum())
+            texel_sq = np.einsum("tij,tij->t", a, a, dtype=np.float64)
+            normalised_sq += float(texel_sq.sum())
+            raw_sq += float(np.square(levels.unweighted(a, levels.texels(rect)), dtype=np.float64).sum()) \
+                if normalise else float(texel_sq.sum())
+            share = settings.target ** 2 * (texel_sq if settings.relative else np.full(m, n * cols))
+            budget = np.zeros(m) if exact else None if settings.beta is not None else NMF_SHARE * share
+            factors, k, errors = factor_block(a, rank_rule, budget, settings, pool)
+            nmf_sq += float(errors.sum())
+            pieces = [factors[s:s + PIECE] for s in range(0, m, PIECE)]
+            for mv, ml in pool.map(_moments, [p for p in pieces if any(len(f) for f, _ in p)]):
                 moments_v.matrix += mv
                 moments_l.matrix += ml
             # texels of rank 0 (all zero) have no factors and no error
             scratch.write(b, factors)
             iv0, iv1, iu0, iu1 = rect
             ranks[iv0:iv1, iu0:iu1] = k.reshape(iv1 - iv0, iu1 - iu0)
-            del a, g, results, factors
-            done += m
-            progress("compress", done, total_steps)
+            del a, factors, pieces
+            texels_done(m)
         timings["factor"] = time.perf_counter() - t
 
         # -- 2. PCA: the error budget the NMF left, bases, and the energy of every coefficient -----
         t = time.perf_counter()
-        values = h * w * n * l * 3
+        # The whole target as a squared error of the normalised values.
+        full_sq = settings.target ** 2 * (normalised_sq if settings.relative else values)
         # The NMF alone over the target (beta too low for it): the target cannot be met; rather than
         # keep every component, the PCA then adds at most UNREACHABLE_SHARE of the NMF's error.
-        reachable = nmf_sq < settings.max_rmse ** 2 * values or settings.max_rmse == 0
-        target_sq = settings.max_rmse ** 2 * values if reachable else (1 + UNREACHABLE_SHARE ** 2) * nmf_sq
+        reachable = nmf_sq < full_sq or settings.lossless
+        target_sq = full_sq if reachable else (1 + UNREACHABLE_SHARE ** 2) * nmf_sq
         pca_sq = max(target_sq - nmf_sq, 0.0)
         lam_v, basis_v = moments_v.basis()
         lam_l, basis_l = moments_l.basis()
@@ -384,46 +571,61 @@ def compress_store(raw_dir: Path, out_dir: Path, settings: CompressSettings | No
         total_v, total_l = np.zeros(slots), np.zeros(slots)
         light_norm = 0.0
         for b, rect in enumerate(blocks):
-            iv0, iv1, iu0, iu1 = rect
-            for f, g in scratch.read(b, ranks[iv0:iv1, iu0:iu1].ravel()):
+            gains = levels.texels(rect)
+            for (f, g), gain in zip(scratch.read(b, ranks[rect[0]:rect[1], rect[2]:rect[3]].ravel()), gains):
                 k = len(f)
                 weight = np.einsum("ij,ij->i", g, g).astype(np.float64)
                 energy_v[:k] += weight[:, None] * (f @ basis_v).astype(np.float64) ** 2
                 energy_l[:k] += (g @ basis_l).astype(np.float64) ** 2
                 total_v[:k] += weight  # view factors are unit vectors
                 total_l[:k] += weight
-                light_norm = max(light_norm, float(np.sqrt(weight.max(initial=0.0))))
+                # the bound of the stored light coefficients (in the BTF's units)
+                light_norm = max(light_norm, float(np.sqrt(weight.max(initial=0.0))) / float(gain))
         tail = max((total_v.sum() - energy_v.sum()) + (total_l.sum() - energy_l.sum()), 0.0)
-        # Coefficients of an orthonormal basis are at most the factor's norm: 1 for view factors.
-        # No PCA budget (max_rmse 0): keep float32, lossless.
+        # Coefficients of an orthonormal basis are at most the factor's norm: 1 for view factors;
+        # stored view coefficients are those, light coefficients are divided by the texel's gain.
+        # No PCA budget (lossless): keep float32.
         dtypes = (COEFF_DTYPE if half else np.float32,
                   COEFF_DTYPE if half and light_norm < COEFF_MAX else np.float32)
 
         def plan_for(budget: float) -> _Plan:
             return _plan(energy_v, energy_l, basis_v, basis_l, max(budget - tail, 0.0), dtypes)
 
+        def block_factors(b: int):
+            rect = blocks[b]
+            return scratch.read(b, ranks[rect[0]:rect[1], rect[2]:rect[3]].ravel())
+
         def pca_error(plan: _Plan) -> float:
-            """Squared BTF error that the plan's PCA truncation adds to the NMF factors (exact,
+            """Squared error that the plan's PCA truncation adds to the NMF factors (exact,
             clamping and rounding included; no raw values needed)."""
             sq = 0.0
-            for b, rect in enumerate(blocks):
-                iv0, iv1, iu0, iu1 = rect
-                factors = scratch.read(b, ranks[iv0:iv1, iu0:iu1].ravel())
+            for b in range(len(blocks)):
+                factors = block_factors(b)
                 cv, cl = plan.coefficients(factors)
                 sq += sum(pool.map(lambda s: plan.factor_error(factors[s], cv[s], cl[s]),
                                    [slice(s, s + PIECE) for s in range(0, len(factors), PIECE)]))
             return sq
 
-        plan, searches = _search(plan_for, pca_error, pca_sq, h * w)
+        def stored_bits(plan: _Plan) -> float:
+            """The entropy of the plan's coefficient maps (as stored)."""
+            parts_v, parts_l = [], []
+            for b in range(len(blocks)):
+                cv, cl = plan.coefficients(block_factors(b))
+                parts_v.append(to_flat(cv, plan.counts_v).astype(dtypes[0]))
+                parts_l.append(to_flat(cl, plan.counts_l).astype(dtypes[1]))
+            return _entropy_bits(np.concatenate(parts_v)) + _entropy_bits(np.concatenate(parts_l))
+
+        plan, searches = _search(plan_for, pca_error, pca_sq, h * w, stored_bits)
         timings["pca"] = time.perf_counter() - t
 
         # -- 3. encode, and the error against the raw values -----------------------------------
         t = time.perf_counter()
+        measured = {}
 
         def encode(plan: _Plan) -> float:
-            """Write the plan's coefficient maps; the squared error of the result against the raw store."""
-            nonlocal done
-            sq = 0.0
+            """Write the plan's coefficient maps; the squared error of the result against the raw
+            store (normalised values; measured["raw"] gets the error in the BTF's units)."""
+            sq = sq_raw = 0.0
             coeffs_v = np.lib.format.open_memmap(out_dir / FILES["view_coeffs"], "w+", dtypes[0],
                                                  (h, w, int(plan.counts_v.sum())))
             coeffs_l = np.lib.format.open_memmap(out_dir / FILES["light_coeffs"], "w+", dtypes[1],
@@ -431,17 +633,22 @@ def compress_store(raw_dir: Path, out_dir: Path, settings: CompressSettings | No
             for b, rect in enumerate(blocks):
                 iv0, iv1, iu0, iu1 = rect
                 m = (iv1 - iv0) * (iu1 - iu0)
-                cv, cl = plan.coefficients(scratch.read(b, ranks[iv0:iv1, iu0:iu1].ravel()))
+                gains = levels.texels(rect)
+                cv, cl = plan.coefficients(block_factors(b))
                 coeffs_v[iv0:iv1, iu0:iu1] = to_flat(cv, plan.counts_v).reshape(iv1 - iv0, iu1 - iu0, -1)
-                coeffs_l[iv0:iv1, iu0:iu1] = to_flat(cl, plan.counts_l).reshape(iv1 - iv0, iu1 - iu0, -1)
+                # a power-of-two gain: dividing it out is exact
+                coeffs_l[iv0:iv1, iu0:iu1] = (to_flat(cl, plan.counts_l) / gains[:, None]).reshape(
+                    iv1 - iv0, iu1 - iu0, -1)
                 a = read_block(rect)
-                sq += sum(pool.map(lambda s: plan.error(a[s], cv[s], cl[s]),
-                                   [slice(s, s + PIECE) for s in range(0, m, PIECE)]))
-                del a
-                done += m
-                progress("compress", done, total_steps)
+                for s_sq, s_raw in pool.map(lambda s: plan.errors(a[s], cv[s], cl[s], levels, gains[s]),
+                                            [slice(s, s + PIECE) for s in range(0, m, PIECE)]):
+                    sq += s_sq
+                    sq_raw += s_raw
+                a = None  # free the block before the next is read
+                texels_done(m)
             coeffs_v.flush()
             coeffs_l.flush()
+            measured["raw"] = sq_raw
             return sq
 
         # The PCA error was measured on the factors; against the raw values it differs by the cross
@@ -454,14 +661,14 @@ def compress_store(raw_dir: Path, out_dir: Path, settings: CompressSettings | No
         sq, encodes = encode(plan), 1
         best = (plan, sq, factor_target) if sq <= target_sq else None
         while pca_sq > 0 and encodes < MAX_ENCODES and not (best and best[1] >= (1 - ENCODE_TOL) * target_sq):
-            measured = sq - nmf_sq  # what this plan's PCA added, cross term included
-            scale = pca_sq / measured if measured > 0 else 4.0
+            added = sq - nmf_sq  # what this plan's PCA added, cross term included
+            scale = pca_sq / added if added > 0 else 4.0
             if sq > target_sq:
                 scale *= 1 - ENCODE_MARGIN
             factor_target *= float(np.clip(scale, 0.25, 4.0))
             if best is not None and factor_target <= best[2]:
                 break  # no smaller plan to try
-            candidate, more = _search(plan_for, pca_error, factor_target, h * w)
+            candidate, more = _search(plan_for, pca_error, factor_target, h * w, stored_bits)
             searches += more
             if candidate.key == plan.key or (best is not None and candidate.key == best[0].key):
                 break  # the search gave a plan already measured
@@ -480,25 +687,36 @@ def compress_store(raw_dir: Path, out_dir: Path, settings: CompressSettings | No
 
     shutil.rmtree(out_dir / ".scratch")
     counts_v, counts_l, slots = plan.counts_v, plan.counts_l, plan.slots
-    np.save(out_dir / FILES["view_basis"], plan.basis_v.astype(basis_dtype))
+    # the bases in the BTF's units: the normalisation's gains divided out (powers of two: exact)
+    np.save(out_dir / FILES["view_basis"], (plan.basis_v / levels.view[:, None]).astype(basis_dtype))
     # light basis vectors are indexed [c * lights + i]: stored as (lights, P, RGB)
     pl = plan.basis_l.shape[1]
-    np.save(out_dir / FILES["light_basis"],
-            np.ascontiguousarray(plan.basis_l.reshape(3, l, pl).transpose(1, 2, 0)).astype(basis_dtype))
+    light_basis = (plan.basis_l / levels.cols[:, None]).reshape(3, l, pl).transpose(1, 2, 0)
+    np.save(out_dir / FILES["light_basis"], np.ascontiguousarray(light_basis).astype(basis_dtype))
     timings["total"] = time.perf_counter() - t_start
     raw_bytes = values * 4
     hist = np.bincount(ranks.ravel())
+    sq_raw = measured["raw"]
+    lossless_met = settings.lossless and sq_raw <= LOSSLESS_RELATIVE_RMSE ** 2 * raw_sq
     report = {
         "settings": settings.to_json(),
         "raw_bytes": raw_bytes,
-        "rmse": float(np.sqrt(sq / values)),
-        # the error relative to the BTF's own RMS value: what the same RMSE means on a dark tile
-        "relative_rmse": float(np.sqrt(sq / raw_sq)) if raw_sq > 0 else 0.0,
-        "nmf_rmse": float(np.sqrt(max(nmf_sq, 0.0) / values)),
+        "error_target": "relative" if settings.relative else "absolute",
+        "max_relative_rmse": settings.max_relative_rmse if settings.relative else None,
         "max_rmse": settings.max_rmse,
-        "target_met": bool(reachable and (sq <= target_sq * (1 + 1e-9)
-                                          or settings.max_rmse == 0 and sq <= LOSSLESS_RELATIVE_RMSE ** 2 * raw_sq)),
-        "pca_rmse_budget": float(np.sqrt(pca_sq / values)),
+        "rank_rule": "error" if settings.beta is None else "beta",
+        "rmse": float(np.sqrt(sq_raw / values)),
+        # the error relative to the BTF's own RMS value: what the same RMSE means on a dark tile
+        "relative_rmse": float(np.sqrt(sq_raw / raw_sq)) if raw_sq > 0 else 0.0,
+        # the same on the level-normalised BTF (equal to relative_rmse for an absolute target)
+        "normalised_rmse": float(np.sqrt(sq / normalised_sq)) if normalised_sq > 0 else 0.0,
+        # the NMF's error in the target's measure (the RMSE for an absolute target)
+        "nmf_error": float(np.sqrt(nmf_sq / (normalised_sq if settings.relative else values)))
+        if normalised_sq > 0 else 0.0,
+        "nmf_rmse": None if normalise else float(np.sqrt(nmf_sq / values)),
+        "nmf_share": float(nmf_sq / sq) if sq > 0 else 0.0,
+        "target_met": bool(lossless_met or not settings.lossless and reachable and sq <= target_sq * (1 + 1e-9)),
+        "pca_rmse_budget": float(np.sqrt(pca_sq / values)) if not normalise else None,
         "ranks": {"mean": float(ranks.mean()), "max": int(ranks.max(initial=0)),
                   "histogram": {str(k): int(c) for k, c in enumerate(hist) if c}},
         "slots": slots,

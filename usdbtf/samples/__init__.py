@@ -22,6 +22,7 @@ analytic tiles give their coarsest exact mesh when it is None); `brick`, `colore
 
 from __future__ import annotations
 
+import dataclasses
 import inspect
 from typing import Callable
 
@@ -76,5 +77,15 @@ def generate(name: str, triangles: int | None = None, seed: int = 0) -> TileSpec
     return gen(**kwargs)
 
 
-__all__ = ["SAMPLES", "SAMPLE_DESCRIPTIONS", "generate", "plane", "vgroove", "block", "brick", "ceiling", "braid",
+def darkened(spec: TileSpec, factor: float) -> TileSpec:
+    """A copy of spec whose diffuse colours, displayColors and colour textures are times factor
+    (a dark variant of a material: the compression tests' and benchmarks' dark tiles)."""
+    scale = lambda c: None if c is None else tuple(factor * x for x in c)  # noqa: E731
+    return dataclasses.replace(
+        spec, materials=[dataclasses.replace(m, diffuse=scale(m.diffuse)) for m in spec.materials],
+        meshes=[dataclasses.replace(m, display_color=scale(m.display_color)) for m in spec.meshes],
+        textures={k: factor * v for k, v in spec.textures.items()})
+
+
+__all__ = ["SAMPLES", "SAMPLE_DESCRIPTIONS", "generate", "darkened", "plane", "vgroove", "block", "brick", "ceiling", "braid",
            "colored_bumps", "leather", "spheres"]
