@@ -197,12 +197,18 @@ def channels_of(tex) -> int:
 
 
 def test_textures_are_exr_and_integer_jpeg_xl_of_at_most_four_channels(tile_bake):
-    """Bases, VMF and albedo: tiled zip MIP-mapped EXR. The quantised coefficients: lossless JPEG XL
-    integers (4 uint16 channels), with their exponent textures."""
+    """Bases, VMF and albedo: tiled zip MIP-mapped EXR. Quantised coefficients (a side with
+    exponent textures): lossless JPEG XL integers (4 uint16 channels), one atlas per side and kind;
+    coefficients off any coarse grid: EXR values."""
     btf = usdbtf.open_btf(tile_bake[3]["output"])
     tex = btf.record.textures
-    assert tex.view_exponents and tex.light_exponents
-    integer = {Path(n).name for n in tex.view_coeffs + tex.light_coeffs + tex.view_exponents + tex.light_exponents}
+    assert tex.view_exponents or tex.light_exponents, "the fixture's bake quantises at least one side"
+    integer = set()
+    for side in ("view", "light"):
+        coeffs, exponents = getattr(tex, f"{side}_coeffs"), getattr(tex, f"{side}_exponents")
+        assert len(coeffs) == 1 and len(exponents) <= 1, "a small BTF has one atlas per side and kind"
+        if exponents:
+            integer |= {Path(n).name for n in coeffs + exponents}
     paths = btf.texture_paths() + [Path(btf.record.vmf), Path(btf.record.albedo)]
     for p in paths:
         inp = oiio.ImageInput.open(str(p))
@@ -268,10 +274,11 @@ def test_textures_give_back_the_compressors_arrays_and_the_vmf_exactly(tmp_path)
     quantised = (np.round(rng.standard_normal((5, 7, 6)) * 50) / 64).astype(np.float16)
     arrays = {"view_basis": rng.standard_normal((12, 3)).astype(np.float32),
               "light_basis": rng.standard_normal((12, 2, 3)).astype(np.float32),
-              "view_coeffs": quantised,  # 2 integer files: 4 + 2 channels (padded to 4)
+              "view_coeffs": quantised,  # one integer atlas of 2 cells: 4 + 2 channels (padded to 4)
               "light_coeffs": rng.standard_normal((5, 7, 3)).astype(np.float16)}  # off any grid: EXR values
     tex = write_compressed(tmp_path, arrays, [3, 2, 1], [2, 1, 0])
-    assert [Path(n).suffix for n in tex.view_coeffs] == [".jxl", ".jxl"] and len(tex.view_exponents) == 1
+    assert [Path(n).suffix for n in tex.view_coeffs] == [".jxl"] and len(tex.view_exponents) == 1
+    assert oiio.ImageInput.open(str(tmp_path / tex.view_coeffs[0])).spec().width == 2 * 7  # 2 cells side by side
     assert [Path(n).suffix for n in tex.light_coeffs] == [".exr"] and tex.light_exponents == []
     back = read_compressed(tmp_path, tex, (5, 7), 12)
     for key, value in arrays.items():
@@ -302,6 +309,44 @@ def test_without_jpeg_xl_quantised_maps_are_published_as_exr_values(tmp_path, mo
         np.testing.assert_array_equal(back[key], value.astype(np.float32), err_msg=key)
 
 
+def test_thousands_of_channels_are_a_handful_of_files_and_version_2_files_still_read(tmp_path, monkeypatch):
+    """Coefficient maps of any rank are one atlas per side and kind (pages only past
+    ATLAS_MAX_PIXELS); the single-cell files of format version 2 read the same."""
+    from usdbtf.textures import TextureSet, read_compressed, write_compressed, write_exr
+
+    rng = np.random.default_rng(9)
+    counts = [40] * 25  # 1000 channels: 250 files in format version 2
+    arrays = {"view_basis": rng.standard_normal((12, 40)).astype(np.float16),
+              "light_basis": rng.standard_normal((12, 40, 3)).astype(np.float16),
+              "view_coeffs": (np.round(rng.standard_normal((5, 7, 1000)) * 50) / 64).astype(np.float16),
+              "light_coeffs": rng.standard_normal((5, 7, 1000)).astype(np.float16)}
+    (tmp_path / "one").mkdir()
+    tex = write_compressed(tmp_path / "one", arrays, counts, counts)
+    assert len(tex.files()) == 5  # 2 bases, 2 coefficient atlases, 1 exponent atlas
+    monkeypatch.setattr(textures, "ATLAS_MAX_PIXELS", 5 * 7 * 100)  # 100 cells a page
+    (tmp_path / "paged").mkdir()
+    paged = write_compressed(tmp_path / "paged", arrays, counts, counts)
+    assert len(paged.view_coeffs) == len(paged.light_coeffs) == 3
+    for folder, t in ((tmp_path / "one", tex), (tmp_path / "paged", paged)):
+        back = read_compressed(folder, t, (5, 7), 12)
+        for key, value in arrays.items():
+            np.testing.assert_array_equal(back[key], value.astype(np.float32), err_msg=key)
+    # format version 2: one file per 4 channels (the last EXR one with fewer), rows flipped, no atlas
+    old = tmp_path / "v2"
+    old.mkdir()
+    small = {k: v[..., :6] if "coeffs" in k else v[:, :3] for k, v in arrays.items()}
+    write_exr(old / "vb.exr", small["view_basis"].T[:, :, None], half=True, periodic=False)
+    write_exr(old / "lb.exr", small["light_basis"].transpose(1, 0, 2), half=True, periodic=False)
+    write_exr(old / "v0.exr", small["view_coeffs"][::-1, :, :4], half=True, periodic=True)
+    write_exr(old / "v1.exr", small["view_coeffs"][::-1, :, 4:], half=True, periodic=True)
+    write_exr(old / "l0.exr", small["light_coeffs"][::-1, :, :4], half=True, periodic=True)
+    write_exr(old / "l1.exr", small["light_coeffs"][::-1, :, 4:], half=True, periodic=True)
+    v2 = TextureSet("vb.exr", "lb.exr", ["v0.exr", "v1.exr"], ["l0.exr", "l1.exr"], [3, 2, 1], [3, 2, 1])
+    back = read_compressed(old, v2, (5, 7), 12)
+    for key, value in small.items():
+        np.testing.assert_array_equal(back[key], value.astype(np.float32), err_msg=key)
+
+
 def test_docs_format_md_alone_decodes_the_stage(tile_bake):
     """A third party's decoder, written from docs/FORMAT.md with plain pxr and OpenImageIO only,
     gives what usdbtf's reader gives."""
@@ -309,15 +354,22 @@ def test_docs_format_md_alone_decodes_the_stage(tile_bake):
     mat = UsdShade.Material(stage.GetDefaultPrim())
     shader = mat.GetSurfaceOutput("usdbtf").GetConnectedSources()[0][0].source.GetPrim()
     get = lambda name: shader.GetAttribute(f"btf:{name}").Get()  # noqa: E731
-    assert get("formatVersion") == 2 and get("encoding") == "nmf-pca"
+    assert get("formatVersion") == 3 and get("encoding") == "nmf-pca"
     w, h = get("resolution")
     d = len(get("directions"))
 
     def pixels(asset, fmt=oiio.FLOAT):  # level 0, rows top first
         return oiio.ImageBuf(asset.resolvedPath).get_pixels(fmt)
 
-    def channels(assets, fmt=oiio.FLOAT):  # file after file, rows bottom first
-        return np.concatenate([pixels(a, fmt)[::-1] for a in assets], axis=2).astype(np.float64)
+    def channels(assets, fmt=oiio.FLOAT):  # atlas cells (rows bottom first) file after file, 4 channels a cell
+        cells = []
+        for a in assets:
+            atlas = pixels(a, fmt)[::-1]
+            columns = atlas.shape[1] // w
+            for k in range(atlas.shape[0] // h * columns):
+                r, c = divmod(k, columns)
+                cells.append(atlas[r * h:(r + 1) * h, c * w:(c + 1) * w])
+        return np.concatenate(cells, axis=2).astype(np.float64)
 
     def coefficients(side, counts):
         if not get(f"{side}Exponents"):
@@ -452,7 +504,9 @@ def test_package_holds_the_textures_and_opens(tile_bake, tmp_path):
     assert list(shader.GetAttribute("btf:viewExponents").Get()) == []
     assert {"tiny_btf.btf/textures/view_coeffs_0.exr", "tiny_btf.btf/textures/light_coeffs_0.exr"} <= set(names)
     # the bake itself keeps its integer textures
-    assert Path(tile_bake[3]["output"]).with_suffix(".btf").joinpath("textures", "view_coeffs_0.jxl").is_file()
+    tex = usdbtf.open_btf(tile_bake[3]["output"]).record.textures
+    integer = [n for n in tex.view_coeffs + tex.light_coeffs if n.endswith(".jxl")]
+    assert integer and all(Path(n).is_file() for n in integer)
 
 
 def test_a_packaged_bake_validates_and_opens_with_open_btf(tile_bake, tmp_path):

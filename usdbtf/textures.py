@@ -1,7 +1,10 @@
 """The baked BTF as textures (OpenImageIO): what the bake publishes and every reader decodes.
 
 Each array of the compressed form (usdbtf.compress.format) and the VMF becomes image files of at
-most 4 channels; docs/FORMAT.md specifies the layout. Tile-space textures (coefficients, albedo,
+most 4 channels; docs/FORMAT.md specifies the layout. Coefficient and exponent maps have as many
+channels as the BTF's rank needs (thousands): they are packed 4 channels a cell into atlases
+(atlas_pages), one file per side and kind unless the BTF is very large, so that asset managers,
+packages and file systems see a handful of files, not one per 4 channels (format version 2). Tile-space textures (coefficients, albedo,
 VMF) follow UsdUVTexture's orientation, t = 0 at the bottom row of the image, so texel (iu, iv) is
 at st = ((iu + 1/2) / W, (iv + 1/2) / H) and any renderer can sample them with the surface's st:
 arrays indexed [iv, iu] are flipped upside down into the file. Formats:
@@ -48,6 +51,8 @@ ALBEDO = "albedo.exr"
 VMF = "vmf.exr"
 # Integer coefficient textures (quantised maps): uint16 code = integer + INTEGER_OFFSET.
 INTEGER_OFFSET = 32768
+# Pixels of one coefficient atlas page at most (16 M: 128 MB of 4 uint16 channels while written).
+ATLAS_MAX_PIXELS = 2 ** 24
 INTEGER_LIMIT = 32767
 INTEGER_NONE = 2 ** 30  # lowest_bits of a zero: larger than any float's
 INTEGER_DESCRIPTION = ("usdbtf BTF coefficients: value = (code - 32768) * 2^(exponent code - 32768), "
@@ -205,47 +210,106 @@ def flip_rows(a: np.ndarray) -> np.ndarray:
     return a[::-1]
 
 
-def _write_channels(folder: Path, stem: str, maps: np.ndarray) -> list[str]:
-    """(H, W, N) maps -> files stem_0.exr, stem_1.exr ... of at most 4 channels each."""
-    names = []
-    for k, start in enumerate(range(0, maps.shape[2], MAX_CHANNELS)):
-        name = f"{stem}_{k}.exr"
-        write_exr(folder / name, flip_rows(maps[:, :, start:start + MAX_CHANNELS]),
-                  half=maps.dtype == np.float16, periodic=True)
+def atlas_pages(channels: int, shape: tuple[int, int]) -> list[tuple[int, int, int]]:
+    """How `channels` coefficient channels of (H, W) maps are packed (format version 3): groups of 4
+    channels are cells of an atlas, pages of at most ATLAS_MAX_PIXELS pixels (one page unless the
+    BTF is very large). Per page: (cells, rows, columns), columns = ceil(sqrt(cells)), so that a
+    page is about square; cell k of a page sits in cell row k // columns counted from the bottom
+    (like t), column k % columns, and unused cells are zero."""
+    h, w = shape
+    cells = -(-channels // MAX_CHANNELS)
+    per_page = max(1, ATLAS_MAX_PIXELS // (h * w))
+    pages = []
+    for start in range(0, cells, per_page):
+        n = min(per_page, cells - start)
+        columns = int(np.ceil(np.sqrt(n)))
+        pages.append((n, -(-n // columns), columns))
+    return pages
+
+
+def to_atlas(cells: np.ndarray, columns: int, fill: float = 0.0) -> np.ndarray:
+    """(N, H, W, ...) cells -> (rows * H, columns * W, ...) atlas, rows counted from the bottom as
+    arrays [iv] are: cell k in cell row k // columns, column k % columns; unused cells `fill`."""
+    n, h, w = cells.shape[:3]
+    atlas = np.full((-(-n // columns) * h, columns * w) + cells.shape[3:], fill, cells.dtype)
+    for k in range(n):
+        r, c = divmod(k, columns)
+        atlas[r * h:(r + 1) * h, c * w:(c + 1) * w] = cells[k]
+    return atlas
+
+
+def from_atlas(atlas: np.ndarray, shape: tuple[int, int], count: int, columns: int) -> np.ndarray:
+    """The first `count` (H, W, ...) cells of an atlas (the inverse of to_atlas)."""
+    h, w = shape
+    return np.stack([atlas[(k // columns) * h:(k // columns + 1) * h, (k % columns) * w:(k % columns + 1) * w]
+                     for k in range(count)])
+
+
+def _channel_cells(maps: np.ndarray) -> np.ndarray:
+    """(H, W, N) maps -> (ceil(N / 4), H, W, 4) cells of 4 channels, the last zero-padded."""
+    h, w, n = maps.shape
+    padded = np.zeros((h, w, MAX_CHANNELS * -(-n // MAX_CHANNELS)), maps.dtype)
+    padded[:, :, :n] = maps
+    return padded.reshape(h, w, -1, MAX_CHANNELS).transpose(2, 0, 1, 3)
+
+
+def _write_atlases(folder: Path, stem: str, maps: np.ndarray, suffix: str, write) -> list[str]:
+    """(H, W, N) maps -> atlas files stem_0.suffix ... (atlas_pages), each written by write(path, pixels)."""
+    h, w, n = maps.shape
+    cells = _channel_cells(maps)
+    names, start = [], 0
+    for k, (count, _, columns) in enumerate(atlas_pages(n, (h, w))):
+        name = f"{stem}_{k}.{suffix}"
+        write(folder / name, flip_rows(to_atlas(cells[start:start + count], columns)))
         names.append(name)
+        start += count
     return names
+
+
+def _write_channels(folder: Path, stem: str, maps: np.ndarray) -> list[str]:
+    """(H, W, N) maps -> EXR atlases stem_0.exr ... of 4-channel cells."""
+    half = maps.dtype == np.float16
+    return _write_atlases(folder, stem, maps, "exr", lambda path, px: write_exr(path, px, half=half, periodic=False))
 
 
 def _write_integer_channels(folder: Path, stem: str, codes: np.ndarray) -> list[str]:
-    """(H, W, N) integers -> files stem_0.jxl, stem_1.jxl ... of 4 channels each (the last padded)."""
-    names = []
-    for k, start in enumerate(range(0, codes.shape[2], MAX_CHANNELS)):
-        name = f"{stem}_{k}.jxl"
-        write_integer_image(folder / name, flip_rows(codes[:, :, start:start + MAX_CHANNELS]))
-        names.append(name)
-    return names
+    """(H, W, N) integers -> JPEG XL atlases stem_0.jxl ... of 4-channel cells."""
+    return _write_atlases(folder, stem, codes, "jxl", write_integer_image)
 
 
-def _check_shape(path: Path, got: tuple, shape: tuple[int, int]) -> None:
+def _check_cells(path: Path, got: tuple, shape: tuple[int, int]) -> tuple[int, int]:
+    """(cells, columns) of a coefficient texture of pixel shape got: an atlas of (H, W) cells (a
+    single cell before format version 3)."""
     h, w = shape
-    if got[:2] != (h, w):
-        raise InputError(f"{path} is {got[1]}x{got[0]}, expected the BTF's {w}x{h} texels")
+    if got[0] % h or got[1] % w or got[0] == 0 or got[1] == 0:
+        raise InputError(f"{path} is {got[1]}x{got[0]}, not an atlas of the BTF's {w}x{h} texels")
+    return (got[0] // h) * (got[1] // w), got[1] // w
 
 
-def _read_channels(folder: Path, names: list[str], shape: tuple[int, int]) -> np.ndarray:
-    parts = [flip_rows(read_exr(folder / n)) for n in names]
-    for n, p in zip(names, parts):
-        _check_shape(folder / n, p.shape, shape)
-    return np.concatenate(parts, axis=2) if parts else np.zeros((*shape, 0), np.float32)
+def _file_channels(path: Path, pixels: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """One coefficient texture's pixels (rows top first) -> (H, W, cells * channels): its cells'
+    channels, cell after cell."""
+    cells, columns = _check_cells(path, pixels.shape, shape)
+    parts = from_atlas(flip_rows(pixels), shape, cells, columns)  # (cells, H, W, c)
+    return np.concatenate(list(parts), axis=2)
+
+
+def _read_channels(folder: Path, names: list[str], shape: tuple[int, int], channels: int) -> np.ndarray:
+    """The first `channels` value channels of EXR files `names`, (H, W, channels) float32."""
+    return _first_channels(folder, names, [_file_channels(folder / n, read_exr(folder / n), shape) for n in names],
+                           shape, channels, np.float32)
 
 
 def _read_integer_channels(folder: Path, names: list[str], shape: tuple[int, int], channels: int) -> np.ndarray:
     """The first `channels` integer channels of files `names`, (H, W, channels) int32."""
-    out = np.zeros((*shape, len(names) * MAX_CHANNELS), np.int32)
-    for k, n in enumerate(names):
-        part = flip_rows(read_integer_image(folder / n))
-        _check_shape(folder / n, part.shape, shape)
-        out[:, :, k * MAX_CHANNELS:(k + 1) * MAX_CHANNELS] = part
+    parts = [_file_channels(folder / n, read_integer_image(folder / n), shape) for n in names]
+    return _first_channels(folder, names, parts, shape, channels, np.int32)
+
+
+def _first_channels(folder: Path, names: list[str], parts: list[np.ndarray], shape: tuple[int, int], channels: int,
+                    dtype) -> np.ndarray:
+    """The first `channels` of the files' channels (parts), one file after another: the rest is padding."""
+    out = np.concatenate(parts, axis=2) if parts else np.zeros((*shape, 0), dtype)
     if out.shape[2] < channels:
         raise InputError(f"{folder}: {len(names)} coefficient textures hold {out.shape[2]} channels, "
                          f"the BTF needs {channels}")
@@ -267,7 +331,7 @@ def _write_side(folder: Path, side: str, maps: np.ndarray, counts) -> tuple[list
 def _read_side(folder: Path, coeffs: list[str], exponents: list[str], counts, shape: tuple[int, int]) -> np.ndarray:
     """The inverse of _write_side: (H, W, N) float32 coefficient maps."""
     if not exponents:
-        return _read_channels(folder, coeffs, shape)
+        return _read_channels(folder, coeffs, shape, int(sum(counts)))
     off = offsets(counts)
     scale = np.exp2(_read_integer_channels(folder, exponents, shape, len(counts)).astype(np.float32))
     out = _read_integer_channels(folder, coeffs, shape, int(off[-1])).astype(np.float32)
@@ -337,12 +401,7 @@ def vmf_atlas_shape(directions: int, shape: tuple[int, int], columns: int) -> tu
 def write_vmf(path: Path, vmf: np.ndarray, columns: int) -> None:
     """(D, H, W) VMF -> one atlas image: direction d in cell row d // columns (counted from the
     bottom, like t), column d % columns; unused cells are +inf."""
-    d, h, w = vmf.shape
-    atlas = np.full(vmf_atlas_shape(d, (h, w), columns), np.inf, np.float32)
-    for k in range(d):
-        r, c = divmod(k, columns)
-        atlas[r * h:(r + 1) * h, c * w:(c + 1) * w] = vmf[k]
-    write_exr(path, flip_rows(atlas), half=False, periodic=False)
+    write_exr(path, flip_rows(to_atlas(vmf.astype(np.float32), columns, np.inf)), half=False, periodic=False)
 
 
 def read_vmf(path: Path, directions: int, shape: tuple[int, int], columns: int) -> np.ndarray:
@@ -353,8 +412,7 @@ def read_vmf(path: Path, directions: int, shape: tuple[int, int], columns: int) 
     if atlas.shape != want:
         raise InputError(f"{path}: VMF atlas is {atlas.shape[1]}x{atlas.shape[0]}, expected "
                          f"{want[1]}x{want[0]} for {directions} directions of {w}x{h} texels")
-    return np.stack([atlas[(k // columns) * h:(k // columns + 1) * h, (k % columns) * w:(k % columns + 1) * w]
-                     for k in range(directions)])
+    return from_atlas(atlas, shape, directions, columns)
 
 
 HALF_MAX = 65504.0

@@ -3,9 +3,12 @@
 nmf.py (per-texel factorisation and rank rule), pca.py (bases and components), stream.py (the
 streaming driver), format.py (the files on disk and the decoder), settings.py (CompressSettings).
 
-Two settings: beta picks each texel's NMF rank (paper eq. 3); max_rmse is the one error target, the
-total RMSE against the raw BTF. The PCA spends only what the NMF left of it,
-sqrt(max_rmse^2 - nmf_rmse^2), checked against the raw values when encoding (stream.py).
+One error target: by default max_relative_rmse, the RMSE relative to the BTF's RMS value measured
+on the level-normalised BTF (every texel, view and light brought to one level by a power of two),
+so that it means the same on a dark tile, a dark texel or a grazing light as on a bright one; or
+an absolute max_rmse. Each texel's NMF rank is the smallest whose SVD tail fits its share of the
+target (or the paper's eq. 3, when a beta is given); the PCA spends what the NMF left, checked
+against the raw values when encoding (stream.py).
 """
 
 from .format import CompressedBTF

@@ -1,21 +1,29 @@
 """compress_store: raw store -> compressed BTF, streaming blocks of texels (paper 3.4).
 
+0. levels (a relative target): one pass over the raw store measures the mean square of every
+   texel, view and light; their power-of-two gains (Levels) define the level-normalised BTF the
+   compressor works on, so that the relative target holds dark texels and grazing directions to
+   the same relative error as bright ones. Absolute targets work on the BTF as it is.
 1. factor: each block of texels is read from the raw store (all views x lights x RGB), each texel
-   factored by NMF with the rank of eq. 3 (nmf.py); its factors go to a scratch file and into the
-   second-moment matrices of the view and light factor sets (pca.py).
-2. PCA: one total-error target, settings.max_rmse. The NMF's squared error is known exactly after
-   pass 1; the PCA may add what is left, max_rmse^2 - nmf_rmse^2 per BTF value. Bases come from the
-   moments, the first-order energy of every coefficient of every slot from the scratch factors;
-   the greedy allocation's budget is then searched so that the truncation's error measured on the
-   factors (||F^T G - Fd^T Gd||^2, clamping and float16 rounding included) fits TRUNCATION_SHARE
-   of the PCA's target, and then the quantisation step of the kept coefficients so that the whole
-   PCA error just fits.
+   factored by NMF (nmf.py) at the smallest rank whose SVD tail fits its share of the target
+   (NMF_SHARE; refined, and at full rank where HALS cannot reach it), or at the rank of eq. 3 when a
+   beta is given; its factors go to a scratch file and into the second-moment matrices of the view
+   and light factor sets (pca.py).
+2. PCA: the NMF's squared error is known exactly after pass 1; the PCA may add what is left of the
+   target. Bases come from the moments, the first-order energy of every coefficient of every slot
+   from the scratch factors; the greedy allocation's budget is then searched so that the
+   truncation's error measured on the factors (||F^T G - Fd^T Gd||^2, clamping and float16
+   rounding included) fits TRUNCATION_SHARE of the PCA's target, and then the quantisation step
+   of the kept coefficients so that the whole PCA error just fits (kept only where it lowers the
+   maps' entropy: QUANTISE_MIN_GAIN).
 3. encode: each block's factors are projected onto the bases and written into the coefficient
    maps (float16); the block is read from the raw store again and compared with its decoded values,
-   which gives the exact RMSE of the result. The raw values add a cross term between the NMF
+   which gives the exact error of the result. The raw values add a cross term between the NMF
    residual and the PCA error, so the factors' target is calibrated by what a pass measured and
    the maps encoded again (at most MAX_ENCODES passes, plus one to write back the best): the
-   result is the smallest plan tried whose measured RMSE is within max_rmse.
+   result is the smallest plan tried whose measured error is within the target. The stored bases
+   and light coefficients have the levels' gains divided out (exact: powers of two), so a decoder
+   never sees the normalisation.
 
 Memory is bounded by the block budget (a block's raw values, its float64 Gram matrices and the
 working copies of one piece per thread), whatever the resolution.
@@ -53,6 +61,8 @@ LEVEL_FLOOR = 1 / 16
 # part is factored again at the rank whose tail fits a quarter of it.
 NMF_SHARE = 0.5
 SVD_SHARE = 0.5
+# A texel whose error-driven rank is over this share of full rank is stored at full rank at once.
+FULL_RANK_SHARE = 0.5
 # Lossless (target 0): HALS runs longer and to a tighter tolerance at the numerical rank; a texel
 # it still does not reproduce (within LOSSLESS_RELATIVE_RMSE of its level) is stored at full rank.
 LOSSLESS_ITERATIONS = 100
@@ -240,8 +250,10 @@ def factor_block(a: np.ndarray, rank_rule: Callable[[np.ndarray, np.ndarray], np
     a (m, n, 3L) normalised texel matrices; rank_rule(sigma, budget) the first rank of each texel;
     budget (m,) each texel's squared-error share for the NMF, or None (the paper's rule: the rank
     stands whatever its error). A texel over its budget is factored again at a higher rank (the
-    one whose SVD tail fits a quarter of it, at least one more); with a budget of 0 (lossless) at
-    full rank, where the factorisation is exact.
+    one whose SVD tail fits a quarter of it, at least one more), and one still over it at full
+    rank, where the factorisation is exact (with a budget of 0, lossless, every texel the first
+    try did not reproduce). Full rank, and no NMF error, is also what the PCA compresses best
+    where most texels miss (measured: docs/COMPRESSION.md).
     """
     m, n, cols = a.shape
     pieces = [slice(s, s + PIECE) for s in range(0, m, PIECE)]
@@ -268,6 +280,10 @@ def factor_block(a: np.ndarray, rank_rule: Callable[[np.ndarray, np.ndarray], np
             errors[idx] = err
 
     ranks = rank_rule(sigma, budget)
+    if budget is not None and not lossless:
+        # past FULL_RANK_SHARE of full rank HALS does not reach a tight budget (block, 8x16
+        # directions: every texel tried there went on to full rank): go there at once
+        ranks[ranks > FULL_RANK_SHARE * n] = n
     run(np.arange(m))
     if budget is not None:
         if lossless:  # the exact round trip asked for: what the NMF did not reproduce goes to full rank
@@ -280,7 +296,8 @@ def factor_block(a: np.ndarray, rank_rule: Callable[[np.ndarray, np.ndarray], np
         if over.any():
             ranks[over] = higher
             run(np.flatnonzero(over))
-        # what is still over its budget (HALS converges slowly at high rank) goes to full rank
+        # HALS converges slowly at high rank: a texel still over its budget goes to full rank,
+        # where the factorisation is exact (F = I, G = A) and costs the PCA nothing of its budget
         over = (errors > budget) & (ranks < n) if not lossless else np.zeros(m, bool)
         if over.any():
             ranks[over] = n

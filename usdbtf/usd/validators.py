@@ -37,7 +37,7 @@ def _error(prim: Usd.Prim, name: str, message: str) -> UsdValidation.ValidationE
 
 def texture_problems(prim: Usd.Prim) -> list[tuple[str, str]]:
     """(error name, message) for each problem of the BTF on prim (a BtfSurfaceAPI shader)."""
-    from ..textures import image_shape, vmf_atlas_shape  # image I/O only when validating
+    from ..textures import atlas_pages, image_shape, vmf_atlas_shape  # image I/O only when validating
     from .bake_layer import read_btf_prim
 
     layer = prim.GetStage().GetRootLayer().realPath or "stage"
@@ -67,10 +67,15 @@ def texture_problems(prim: Usd.Prim) -> list[tuple[str, str]]:
             problems.append(("UnreadableTexture", f"{prim.GetPath()}.{attr}: {exc}"))
     w, h = rec.resolution
     d = len(rec.directions)
+    atlases = rec.format_version >= 3  # coefficient textures are atlases of (H, W) cells
     for attr in ("btf:albedo",) + tuple(a for a in shapes if "Coefficients" in a or "Exponents" in a):
-        if attr in shapes and shapes[attr][:2] != (h, w):
-            problems.append(("BadTextureShape", f"{prim.GetPath()}.{attr} is {shapes[attr][1]}x{shapes[attr][0]}, "
-                                                f"but btf:resolution is {w}x{h}"))
+        if attr not in shapes:
+            continue
+        rows, cols = shapes[attr][:2]
+        cells = atlases and attr != "btf:albedo"
+        if (rows % h or cols % w) if cells else (rows, cols) != (h, w):
+            problems.append(("BadTextureShape", f"{prim.GetPath()}.{attr} is {cols}x{rows}, but btf:resolution is "
+                                                f"{w}x{h}" + (" (an atlas of such cells)" if cells else "")))
     if "btf:vmf" in shapes:
         want = vmf_atlas_shape(d, (h, w), rec.vmf_columns)
         if shapes["btf:vmf"][:2] != want:
@@ -85,6 +90,14 @@ def texture_problems(prim: Usd.Prim) -> list[tuple[str, str]]:
                 found = [a for a in shapes if a.startswith(f"btf:{side}{kind}")]
                 if len(found) != len(listed):
                     continue  # missing or unreadable: reported above
+                if atlases:  # the writer's layout is fixed by the channel count
+                    want = [(rows * h, cols * w, 4) for _, rows, cols in atlas_pages(needed, (h, w))] if needed else []
+                    got = [shapes[a] for a in found]
+                    if got != want:
+                        problems.append(("RanksInconsistent", f"{prim.GetPath()}: btf:{side}Components need {needed} "
+                                         f"{side} {kind.lower()[:-1]} channels in atlases of shapes {want}, but its "
+                                         f"textures are {got}"))
+                    continue
                 channels = sum(shapes[a][2] for a in found)
                 want = 4 * -(-needed // 4) if integers else needed
                 if channels != want:
