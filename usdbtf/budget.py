@@ -73,7 +73,7 @@ def bake_footprint(settings, triangles: int, layout: RawLayout | None = None, co
     needs. layout: the raw store's (default: planned from the settings); compress: the
     CompressSettings it compresses with (None: no compression phase).
     """
-    from .compress.stream import PIECE
+    from .compress.stream import PIECE, lossy_rank_cap
     from .store import plan_layout
 
     w, h = settings.resolution
@@ -95,12 +95,17 @@ def bake_footprint(settings, triangles: int, layout: RawLayout | None = None, co
         shade["linking one view"] = samples * settings.links * LINK_BYTES_PER_SAMPLE
     raw = h * w * d * d * 12
     phases = {"precompute": precompute, "shade": shade}
+    disk = {"raw BTF": raw, "primary hits (scratch)": hits}
     if compress is not None:
+        # the NMF factors of every texel, at the highest rank the target may give (full rank when
+        # lossless): F (k, d) and G (k, 3d) float32
+        rank = d if compress.lossless else lossy_rank_cap(d, 3 * d)
+        disk["NMF factors (scratch)"] = h * w * rank * 4 * d * 4
         texel = d * d * 12
         phases["compress"] = {"kernels and libraries": FIXED_BYTES,
                               "one block of raw values": COMPRESS_BLOCK_COPIES * min(raw, compress.block_bytes),
                               "factoring texels": COMPRESS_TEXEL_COPIES * min(w * h, compress.threads * PIECE) * texel}
-    return BakeFootprint(phases, {"raw BTF": raw, "primary hits (scratch)": hits})
+    return BakeFootprint(phases, disk)
 
 
 def machine_memory() -> int:

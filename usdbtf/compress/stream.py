@@ -63,6 +63,13 @@ NMF_SHARE = 0.5
 SVD_SHARE = 0.5
 # A texel whose error-driven rank is over this share of full rank is stored at full rank at once.
 FULL_RANK_SHARE = 0.5
+# The cost a lossy target may spend on a texel: ranks up to CAP_RANK at CAP_VIEWS views (full rank
+# at 8x16 directions). A rank-k texel costs HALS about k^2 (n + 3L) a sweep, and a full-rank one
+# the PCA's searches a reconstruction of its n x 3L values a step: at 8x16 directions block's 32x32
+# bake compressed in 90 s, while at 16x32 (n = 512) full rank for an 8x8-texel colored_bumps bake
+# had not finished after 10 minutes. So past CAP_VIEWS views the rank stops where k^2 (n + 3L)
+# equals that of full rank at CAP_VIEWS (64 at 16x32), and the target may be missed (reported).
+CAP_VIEWS = CAP_RANK = 128
 # Lossless (target 0): HALS runs longer and to a tighter tolerance at the numerical rank; a texel
 # it still does not reproduce (within LOSSLESS_RELATIVE_RMSE of its level) is stored at full rank.
 LOSSLESS_ITERATIONS = 100
@@ -243,6 +250,13 @@ def _moments(factors) -> tuple[np.ndarray, np.ndarray]:
     return (fv * weight[:, None]).T @ fv, hv.T @ hv
 
 
+def lossy_rank_cap(views: int, cols: int) -> int:
+    """The highest rank a lossy target may give a texel of `views` x `cols` values (see CAP_RANK)."""
+    if views <= CAP_VIEWS:
+        return views
+    return max(1, int(CAP_RANK * np.sqrt((CAP_VIEWS + 3 * CAP_VIEWS) / (views + cols))))
+
+
 def factor_block(a: np.ndarray, rank_rule: Callable[[np.ndarray, np.ndarray], np.ndarray],
                  budget: np.ndarray | None, settings: CompressSettings, pool):
     """NMF of every texel of a block: (factors [(F, G)] per texel, ranks (m,), squared errors (m,)).
@@ -280,10 +294,12 @@ def factor_block(a: np.ndarray, rank_rule: Callable[[np.ndarray, np.ndarray], np
             errors[idx] = err
 
     ranks = rank_rule(sigma, budget)
+    top = lossy_rank_cap(n, cols)
     if budget is not None and not lossless:
         # past FULL_RANK_SHARE of full rank HALS does not reach a tight budget (block, 8x16
-        # directions: every texel tried there went on to full rank): go there at once
-        ranks[ranks > FULL_RANK_SHARE * n] = n
+        # directions: every texel tried there went on to full rank): go to the top at once
+        ranks[ranks > FULL_RANK_SHARE * n] = top
+        ranks = np.minimum(ranks, top)
     run(np.arange(m))
     if budget is not None:
         if lossless:  # the exact round trip asked for: what the NMF did not reproduce goes to full rank
@@ -291,14 +307,15 @@ def factor_block(a: np.ndarray, rank_rule: Callable[[np.ndarray, np.ndarray], np
             over = (errors > LOSSLESS_RELATIVE_RMSE ** 2 * level) & (ranks < n)
             higher = np.full(int(over.sum()), n)
         else:
-            over = (errors > budget) & (ranks < n)
-            higher = np.minimum(np.maximum(ranks[over] + 1, nmf.rank_for_error(sigma[over], budget[over] / 4)), n)
+            over = (errors > budget) & (ranks < top)
+            higher = np.minimum(np.maximum(ranks[over] + 1, nmf.rank_for_error(sigma[over], budget[over] / 4)), top)
         if over.any():
             ranks[over] = higher
             run(np.flatnonzero(over))
         # HALS converges slowly at high rank: a texel still over its budget goes to full rank,
         # where the factorisation is exact (F = I, G = A) and costs the PCA nothing of its budget
-        over = (errors > budget) & (ranks < n) if not lossless else np.zeros(m, bool)
+        # (where full rank is affordable; past MAX_LOSSY_RANK views the target may be missed)
+        over = (errors > budget) & (ranks < top) if not lossless and top == n else np.zeros(m, bool)
         if over.any():
             ranks[over] = n
             run(np.flatnonzero(over))
