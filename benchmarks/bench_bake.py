@@ -68,7 +68,8 @@ def main() -> int:
         "kernel_evaluations_per_second_M": round(summary["kernel_evaluations_per_second"] / 1e6, 1),
         "peak_memory_GB": round(peak / 1e9, 2), "raw_GB": round(summary["raw_bytes"] / 1e9, 2),
         "compression": {key: summary["compression"].get(key) for key in
-                        ("ratio", "payload_ratio", "rmse", "nmf_rmse", "target_met", "compressed_bytes", "seconds")},
+                        ("ratio", "payload_ratio", "rmse", "relative_rmse", "nmf_error", "target_met", "compressed_bytes",
+                         "seconds")},
         "cpus": os.cpu_count(),
     }
     print(json.dumps(result, indent=1))

@@ -33,7 +33,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
 TILES = ["brick", "ceiling", "braid", "colored_bumps", "leather", "spheres"]
-SETTINGS = {"default": [], "high": ["--beta", "0.95", "--max-rmse", "0.02"]}
+SETTINGS = {"default": [], "old": ["--max-rmse", "0.05", "--beta", "0.75"], "high": ["--beta", "0.95", "--max-rmse", "0.02"]}
 
 
 def usdbtf(*args, quiet=True) -> dict:
@@ -72,9 +72,12 @@ def tile_rows(names, folder: Path, resolution: int, settings=tuple(SETTINGS)) ->
             else:
                 r = usdbtf("compress", layer, *opts)
             rows.append({"tile": name, "setting": label, "beta": r["settings"]["beta"],
-                         "max_rmse": r["settings"]["max_rmse"], "ratio": round(r["ratio"]),
-                         "payload_ratio": round(r["payload_ratio"]),
-                         "rmse": round(r["rmse"], 4), "nmf_rmse": round(r["nmf_rmse"], 4),
+                         "max_rmse": r["settings"]["max_rmse"],
+                         "max_relative_rmse": r["settings"].get("max_relative_rmse"), "ratio": round(r["ratio"]),
+                         "payload_ratio": round(r["payload_ratio"]), "rmse": round(r["rmse"], 4),
+                         "relative_rmse": round(r["relative_rmse"], 4), "nmf_error": round(r["nmf_error"], 4),
+                         "slice_flip_mean": round(r["slice_flip"]["mean"], 4),
+                         "slice_flip_p95": round(r["slice_flip"]["p95"], 4),
                          "target_met": r["target_met"], "rank_mean": round(r["ranks"]["mean"], 1), "rank_max": r["ranks"]["max"],
                          "compressed_MB": round(r["compressed_bytes"] / 1e6, 2), "seconds": r["seconds"]["total"],
                          "publish_seconds": r["seconds"].get("publish"),

@@ -8,15 +8,12 @@ from numbers import Integral, Real
 
 from ..errors import UsageError
 
-# The paper's rank rule (eq. 3) at this beta is what `--beta` without a value used to mean; it is
-# used only when a beta is given. Without one, each texel's rank is the smallest whose SVD tail fits
-# the texel's share of the error target (stream.py).
-DEFAULT_BETA = 0.75
 # The default error target: the RMSE of the compressed BTF relative to the BTF's own level, measured
 # on the level-normalised BTF (each texel, view and light scaled to a common level, stream.py), so
 # that a dark tile, a dark texel and a grazing light are held to the same relative error as a
-# bright one. 0.5 %: the smallest of the targets tried whose slice FLIP stays under 0.02 on the
-# sample tiles (docs/COMPRESSION.md).
+# bright one. 0.5 % keeps the mean slice FLIP under 0.02 on five of the eight study tiles (32x32
+# texels, 8x16 directions); 1 % gave colored_bumps 0.009 at 1:13 against 0.008 at 1:10, and block
+# 0.026 (p95 0.10) against 0.023 (0.09): docs/COMPRESSION.md.
 DEFAULT_MAX_RELATIVE_RMSE = 0.005
 # HALS sweeps per texel: stop earlier once the relative fit improves by less than HALS_TOLERANCE.
 DEFAULT_ITERATIONS = 10
@@ -34,7 +31,8 @@ class CompressSettings:
         (every texel, view and light scaled by a power of two to a common level: docs/COMPRESSION.md).
         It means the same on a white and on a dark tile, and in a dark corner of one. 0: lossless.
     max_rmse : an absolute error target instead (None: use max_relative_rmse): the total RMS error,
-        in reflectance units, that the compressed BTF may have against the raw one (>= 0). The NMF's error at this beta is known exactly after the factor pass; the PCA
+        in reflectance units, that the compressed BTF may have against the raw one (>= 0).
+    Either target is total: the NMF's error is known exactly after the factor pass; the PCA
         truncation may add what is left, sqrt(max_rmse^2 - nmf_rmse^2), and the encoder checks the
         result against the raw values, calibrating the PCA until it is just within. If the NMF
         alone is over the target (beta too low for it), the target cannot be met: the PCA adds at

@@ -527,6 +527,7 @@ def compress_store(raw_dir: Path, out_dir: Path, settings: CompressSettings | No
     with threadpool_limits(1), ThreadPoolExecutor(settings.threads) as pool:
         # -- 0. levels (relative targets): the gains of the level-normalised BTF ---------------
         t = time.perf_counter()
+
         def texels_done(m: int) -> None:
             nonlocal done
             done += m
@@ -539,8 +540,7 @@ def compress_store(raw_dir: Path, out_dir: Path, settings: CompressSettings | No
         timings["levels"] = time.perf_counter() - t
 
         def read_block(rect) -> np.ndarray:
-            """The block's texel matrices, level-normalised (the raw values' squared sum added to raw_sq
-            when counting)."""
+            """The block's texel matrices, level-normalised."""
             nonlocal peak_block
             iv0, iv1, iu0, iu1 = rect
             a = texel_matrices(store.texel_block(iv0, iv1, iu0, iu1))
