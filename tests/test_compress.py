@@ -485,3 +485,14 @@ def test_level_normalisation_is_exact_and_undone_on_the_stored_arrays(tmp_path):
     rel = lambda a, b: float(np.sqrt(np.mean((a - b) ** 2) / np.mean(b ** 2)))  # noqa: E731
     assert r["target_met"] and rel(got, btf) == pytest.approx(r["relative_rmse"], rel=1e-3)
     assert rel(got[:4, :4], btf[:4, :4]) < 0.03 and rel(got[:, :, :, 3], btf[:, :, :, 3]) < 0.03
+
+
+def test_an_explicit_error_target_replaces_an_authored_one_of_the_other_kind():
+    from usdbtf.scenes import settings_for
+
+    _, c = settings_for({"max_rmse": 0.05, "beta": 0.9}, {"max_relative_rmse": 0.01})
+    assert c.relative and c.target == 0.01 and c.beta == 0.9
+    _, c = settings_for({"max_relative_rmse": 0.002}, {"max_rmse": 0.1})
+    assert not c.relative and c.target == 0.1
+    _, c = settings_for({"max_rmse": 0.05}, {})
+    assert not c.relative and c.target == 0.05

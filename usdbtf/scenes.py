@@ -37,8 +37,8 @@ def settings_for(authored: dict, overrides: dict | None = None) -> tuple[BakeSet
     """Bake and compression settings from a material's authored values, with overrides (the
     command line's explicit options) winning; the rest are the defaults."""
     overrides = overrides or {}
-    values = {**{k: v for k, v in authored.items() if not (k in ERROR_TARGETS and set(ERROR_TARGETS) & set(overrides))},
-              **overrides}
+    explicit_target = bool(set(ERROR_TARGETS) & set(overrides))
+    values = {**{k: v for k, v in authored.items() if not (explicit_target and k in ERROR_TARGETS)}, **overrides}
     grid = values.pop("direction_grid", None)
     if grid is not None and "directions" not in values:
         values["directions"] = grid_directions(int(grid[0]), int(grid[1]))
