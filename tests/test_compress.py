@@ -427,13 +427,19 @@ def test_a_dark_copy_compresses_to_the_same_relative_error(tmp_path):
 
 @pytest.mark.parametrize("name", ["vgroove", "colored_bumps", "leather", "spheres"])
 def test_default_target_is_met_as_reported(tmp_path, name):
-    """The report's target_met is what the decoded BTF shows: its level-normalised error within the
-    relative target, on the sample tiles' small bakes."""
+    """On the sample tiles' small bakes the target is met, and the report's error is what the
+    published BTF decodes to against its raw values."""
     from usdbtf.compress.settings import DEFAULT_MAX_RELATIVE_RMSE
 
-    _, report = _sample_bake(tmp_path, name)
+    out, report = _sample_bake(tmp_path, name)
     assert report["target_met"] and report["error_target"] == "relative"
     assert report["normalised_rmse"] <= DEFAULT_MAX_RELATIVE_RMSE * (1 + 1e-6)
+    btf = usdbtf.open_btf(out)
+    h, w = btf.resolution[1], btf.resolution[0]
+    raw = btf.raw.texel_block(0, h, 0, w).astype(np.float64)
+    decoded = btf.compressed.texel_block(0, h, 0, w)
+    assert np.sqrt(np.mean((decoded - raw) ** 2) / np.mean(raw ** 2)) == pytest.approx(report["relative_rmse"],
+                                                                                        rel=1e-3, abs=1e-6)
 
 
 def test_lossless_is_lossless_at_high_rank(tmp_path):

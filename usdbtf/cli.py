@@ -221,11 +221,10 @@ def _compression_line(report: dict) -> str:
             f"{report['ranks']['mean']:.1f} max {report['ranks']['max']}, {report['seconds']['total']:.1f} s"
             + (f" + {report['seconds']['publish']:.1f} s writing the textures" if "publish" in report["seconds"] else ""))
     if report.get("target_met") is False:  # reports of older bakes have no target
-        if report.get("max_rmse") is None:
-            target, nmf = f"--max-relative-rmse {report['max_relative_rmse']:g}", f"{report['nmf_error']:.4f}"
-        else:
-            target, nmf = f"--max-rmse {report['max_rmse']:g}", f"{report.get('nmf_error', report['nmf_rmse']):.4f}"
-        line += f"; misses {target}: the NMF alone has {nmf}" + (
+        target = (f"--max-relative-rmse {report['max_relative_rmse']:g}" if report.get("max_rmse") is None
+                  else f"--max-rmse {report['max_rmse']:g}")
+        nmf = report.get("nmf_error", report.get("nmf_rmse"))  # reports before nmf_error have nmf_rmse
+        line += f"; misses {target}: the NMF alone has {nmf:.4f}" + (
             " at this --beta (raise it)" if report["settings"].get("beta") is not None else "")
     return line
 

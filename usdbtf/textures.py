@@ -4,10 +4,11 @@ Each array of the compressed form (usdbtf.compress.format) and the VMF becomes i
 most 4 channels; docs/FORMAT.md specifies the layout. Coefficient and exponent maps have as many
 channels as the BTF's rank needs (thousands): they are packed 4 channels a cell into atlases
 (atlas_pages), one file per side and kind unless the BTF is very large, so that asset managers,
-packages and file systems see a handful of files, not one per 4 channels (format version 2). Tile-space textures (coefficients, albedo,
-VMF) follow UsdUVTexture's orientation, t = 0 at the bottom row of the image, so texel (iu, iv) is
-at st = ((iu + 1/2) / W, (iv + 1/2) / H) and any renderer can sample them with the surface's st:
-arrays indexed [iv, iu] are flipped upside down into the file. Formats:
+packages and file systems see a handful of files, not one per 4 channels (format version 2).
+Tile-space textures (coefficients, albedo, VMF) follow UsdUVTexture's orientation, t = 0 at the
+bottom row of the image, so texel (iu, iv) is at st = ((iu + 1/2) / W, (iv + 1/2) / H) and any
+renderer can sample them with the surface's st: arrays indexed [iv, iu] are flipped upside down
+into the file. Formats:
 
 - coefficient maps, quantised (whenever the compressor had an error budget): every value is an
   integer times a power of two that its texel and factor slot share. Integer textures, lossless

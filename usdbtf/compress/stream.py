@@ -179,7 +179,8 @@ class Levels:
     float32, and undoing it on the stored bases and light coefficients too). The compressor works
     on A' throughout; its squared errors are the BTF's, weighted by the squared gains."""
 
-    def __init__(self, texel: np.ndarray, view: np.ndarray, light: np.ndarray):
+    def __init__(self, texel: np.ndarray, view: np.ndarray, light: np.ndarray, raw_sq: float = 0.0):
+        self.raw_sq = raw_sq  # the raw BTF's sum of squares, as measured
         self.texel = texel.astype(np.float32)  # (H, W)
         self.view = view.astype(np.float32)  # (n,)
         self.light = light.astype(np.float32)  # (L,)
@@ -231,7 +232,7 @@ def measure_levels(store: RawStore, blocks, pool, texels_done: Callable[[int], N
     texels = texel_sq.size
     mean = float(texel_sq.sum()) / max(texels * n * 3 * l, 1)
     return Levels(level_gain(texel_sq / (n * 3 * l), mean), level_gain(view_sq / (texels * 3 * l), mean),
-                  level_gain(col_sq.reshape(3, l).sum(axis=0) / (texels * 3 * n), mean))
+                  level_gain(col_sq.reshape(3, l).sum(axis=0) / (texels * 3 * n), mean), float(texel_sq.sum()))
 
 
 def _factor_piece(a: np.ndarray, g: np.ndarray, k: int, iterations: int, tol: float):
@@ -258,14 +259,14 @@ def lossy_rank_cap(views: int, cols: int) -> int:
 
 
 def factor_block(a: np.ndarray, rank_rule: Callable[[np.ndarray, np.ndarray], np.ndarray],
-                 budget: np.ndarray | None, settings: CompressSettings, pool):
+                 budget: np.ndarray | None, lossless: bool, settings: CompressSettings, pool):
     """NMF of every texel of a block: (factors [(F, G)] per texel, ranks (m,), squared errors (m,)).
 
     a (m, n, 3L) normalised texel matrices; rank_rule(sigma, budget) the first rank of each texel;
     budget (m,) each texel's squared-error share for the NMF, or None (the paper's rule: the rank
-    stands whatever its error). A texel over its budget is factored again at a higher rank (the
-    one whose SVD tail fits a quarter of it, at least one more), and one still over it at full
-    rank, where the factorisation is exact (with a budget of 0, lossless, every texel the first
+    stands whatever its error); lossless: an exact round trip is asked for (budget 0). A texel
+    over its budget is factored again at a higher rank (the one whose SVD tail fits a quarter of
+    it, at least one more), and one still over it at full rank, where the factorisation is exact (with a budget of 0, lossless, every texel the first
     try did not reproduce). Full rank, and no NMF error, is also what the PCA compresses best
     where most texels miss (measured: docs/COMPRESSION.md).
     """
@@ -275,7 +276,6 @@ def factor_block(a: np.ndarray, rank_rule: Callable[[np.ndarray, np.ndarray], np
     sigma = np.concatenate(list(pool.map(nmf.singular_values, grams)))
     g = np.concatenate(grams)
     del grams
-    lossless = budget is not None and not budget.any()
     iterations = max(settings.iterations, LOSSLESS_ITERATIONS) if lossless else settings.iterations
     tol = LOSSLESS_TOLERANCE if lossless else HALS_TOLERANCE
     empty = (np.zeros((0, n), np.float32), np.zeros((0, cols), np.float32))
@@ -314,7 +314,7 @@ def factor_block(a: np.ndarray, rank_rule: Callable[[np.ndarray, np.ndarray], np
             run(np.flatnonzero(over))
         # HALS converges slowly at high rank: a texel still over its budget goes to full rank,
         # where the factorisation is exact (F = I, G = A) and costs the PCA nothing of its budget
-        # (where full rank is affordable; past MAX_LOSSY_RANK views the target may be missed)
+        # (where full rank is affordable; past CAP_VIEWS views the target may be missed)
         over = (errors > budget) & (ranks < top) if not lossless and top == n else np.zeros(m, bool)
         if over.any():
             ranks[over] = n
@@ -517,7 +517,7 @@ def compress_store(raw_dir: Path, out_dir: Path, settings: CompressSettings | No
     scratch = _Scratch(out_dir / ".scratch", n, cols)
     ranks = np.zeros((h, w), np.int64)
     moments_v, moments_l = Moments(n), Moments(cols)
-    nmf_sq = raw_sq = normalised_sq = 0.0
+    nmf_sq = normalised_sq = 0.0
     peak_block = 0
     normalise = settings.relative and not settings.lossless
     total_steps = (3 if normalise else 2) * h * w
@@ -563,11 +563,9 @@ def compress_store(raw_dir: Path, out_dir: Path, settings: CompressSettings | No
             m = len(a)
             texel_sq = np.einsum("tij,tij->t", a, a, dtype=np.float64)
             normalised_sq += float(texel_sq.sum())
-            raw_sq += float(np.square(levels.unweighted(a, levels.texels(rect)), dtype=np.float64).sum()) \
-                if normalise else float(texel_sq.sum())
             share = settings.target ** 2 * (texel_sq if settings.relative else np.full(m, n * cols))
             budget = np.zeros(m) if exact else None if settings.beta is not None else NMF_SHARE * share
-            factors, k, errors = factor_block(a, rank_rule, budget, settings, pool)
+            factors, k, errors = factor_block(a, rank_rule, budget, exact, settings, pool)
             nmf_sq += float(errors.sum())
             pieces = [factors[s:s + PIECE] for s in range(0, m, PIECE)]
             for mv, ml in pool.map(_moments, [p for p in pieces if any(len(f) for f, _ in p)]):
@@ -580,6 +578,7 @@ def compress_store(raw_dir: Path, out_dir: Path, settings: CompressSettings | No
             del a, factors, pieces
             texels_done(m)
         timings["factor"] = time.perf_counter() - t
+        raw_sq = levels.raw_sq if normalise else normalised_sq
 
         # -- 2. PCA: the error budget the NMF left, bases, and the energy of every coefficient -----
         t = time.perf_counter()
@@ -604,9 +603,12 @@ def compress_store(raw_dir: Path, out_dir: Path, settings: CompressSettings | No
         energy_v, energy_l = np.zeros((slots, pv)), np.zeros((slots, pl))
         total_v, total_l = np.zeros(slots), np.zeros(slots)
         light_norm = 0.0
+        def block_factors(b: int):
+            rect = blocks[b]
+            return scratch.read(b, ranks[rect[0]:rect[1], rect[2]:rect[3]].ravel())
+
         for b, rect in enumerate(blocks):
-            gains = levels.texels(rect)
-            for (f, g), gain in zip(scratch.read(b, ranks[rect[0]:rect[1], rect[2]:rect[3]].ravel()), gains):
+            for (f, g), gain in zip(block_factors(b), levels.texels(rect)):
                 k = len(f)
                 weight = np.einsum("ij,ij->i", g, g).astype(np.float64)
                 energy_v[:k] += weight[:, None] * (f @ basis_v).astype(np.float64) ** 2
@@ -624,10 +626,6 @@ def compress_store(raw_dir: Path, out_dir: Path, settings: CompressSettings | No
 
         def plan_for(budget: float) -> _Plan:
             return _plan(energy_v, energy_l, basis_v, basis_l, max(budget - tail, 0.0), dtypes)
-
-        def block_factors(b: int):
-            rect = blocks[b]
-            return scratch.read(b, ranks[rect[0]:rect[1], rect[2]:rect[3]].ravel())
 
         def pca_error(plan: _Plan) -> float:
             """Squared error that the plan's PCA truncation adds to the NMF factors (exact,
@@ -654,11 +652,10 @@ def compress_store(raw_dir: Path, out_dir: Path, settings: CompressSettings | No
 
         # -- 3. encode, and the error against the raw values -----------------------------------
         t = time.perf_counter()
-        measured = {}
 
-        def encode(plan: _Plan) -> float:
+        def encode(plan: _Plan) -> tuple[float, float]:
             """Write the plan's coefficient maps; the squared error of the result against the raw
-            store (normalised values; measured["raw"] gets the error in the BTF's units)."""
+            store, of the normalised values and in the BTF's units."""
             sq = sq_raw = 0.0
             coeffs_v = np.lib.format.open_memmap(out_dir / FILES["view_coeffs"], "w+", dtypes[0],
                                                  (h, w, int(plan.counts_v.sum())))
@@ -682,8 +679,7 @@ def compress_store(raw_dir: Path, out_dir: Path, settings: CompressSettings | No
                 texels_done(m)
             coeffs_v.flush()
             coeffs_l.flush()
-            measured["raw"] = sq_raw
-            return sq
+            return sq, sq_raw
 
         # The PCA error was measured on the factors; against the raw values it differs by the cross
         # term with the NMF residual (brick at defaults: a third of it; ceiling: more). Calibrate:
@@ -692,7 +688,7 @@ def compress_store(raw_dir: Path, out_dir: Path, settings: CompressSettings | No
         # Plans are ordered by the factors' target they were searched for: a larger one truncates
         # and quantises at least as much, so it is the smaller file.
         factor_target = pca_sq
-        sq, encodes = encode(plan), 1
+        (sq, sq_raw), encodes = encode(plan), 1
         best = (plan, sq, factor_target) if sq <= target_sq else None
         while pca_sq > 0 and encodes < MAX_ENCODES and not (best and best[1] >= (1 - ENCODE_TOL) * target_sq):
             added = sq - nmf_sq  # what this plan's PCA added, cross term included
@@ -708,7 +704,7 @@ def compress_store(raw_dir: Path, out_dir: Path, settings: CompressSettings | No
                 break  # the search gave a plan already measured
             plan = candidate
             total_steps += h * w
-            sq, encodes = encode(plan), encodes + 1
+            (sq, sq_raw), encodes = encode(plan), encodes + 1
             if sq <= target_sq and (best is None or factor_target > best[2]):
                 best = (plan, sq, factor_target)
         if best is None and pca_sq > 0:
@@ -716,7 +712,7 @@ def compress_store(raw_dir: Path, out_dir: Path, settings: CompressSettings | No
         if best is not None and best[0] is not plan:
             plan = best[0]
             total_steps += h * w
-            sq, encodes = encode(plan), encodes + 1
+            (sq, sq_raw), encodes = encode(plan), encodes + 1
         timings["encode"] = time.perf_counter() - t
 
     shutil.rmtree(out_dir / ".scratch")
@@ -730,8 +726,8 @@ def compress_store(raw_dir: Path, out_dir: Path, settings: CompressSettings | No
     timings["total"] = time.perf_counter() - t_start
     raw_bytes = values * 4
     hist = np.bincount(ranks.ravel())
-    sq_raw = measured["raw"]
     lossless_met = settings.lossless and sq_raw <= LOSSLESS_RELATIVE_RMSE ** 2 * raw_sq
+    target_scale = normalised_sq if settings.relative else values  # what the target's squared error is over
     report = {
         "settings": settings.to_json(),
         "raw_bytes": raw_bytes,
@@ -745,8 +741,7 @@ def compress_store(raw_dir: Path, out_dir: Path, settings: CompressSettings | No
         # the same on the level-normalised BTF (equal to relative_rmse for an absolute target)
         "normalised_rmse": float(np.sqrt(sq / normalised_sq)) if normalised_sq > 0 else 0.0,
         # the NMF's error in the target's measure (the RMSE for an absolute target)
-        "nmf_error": float(np.sqrt(nmf_sq / (normalised_sq if settings.relative else values)))
-        if normalised_sq > 0 else 0.0,
+        "nmf_error": float(np.sqrt(nmf_sq / target_scale)) if target_scale > 0 else 0.0,
         "nmf_rmse": None if normalise else float(np.sqrt(nmf_sq / values)),
         "nmf_share": float(nmf_sq / sq) if sq > 0 else 0.0,
         "target_met": bool(lossless_met or not settings.lossless and reachable and sq <= target_sq * (1 + 1e-9)),

@@ -87,5 +87,5 @@ def darkened(spec: TileSpec, factor: float) -> TileSpec:
         textures={k: factor * v for k, v in spec.textures.items()})
 
 
-__all__ = ["SAMPLES", "SAMPLE_DESCRIPTIONS", "generate", "darkened", "plane", "vgroove", "block", "brick", "ceiling", "braid",
-           "colored_bumps", "leather", "spheres"]
+__all__ = ["SAMPLES", "SAMPLE_DESCRIPTIONS", "generate", "darkened", "plane", "vgroove", "block", "brick", "ceiling",
+           "braid", "colored_bumps", "leather", "spheres"]
