@@ -2,10 +2,10 @@
 FLIP (usdbtf.compress.quality) on small bakes, including a dark copy of a tile.
 
     python benchmarks/study_compression_quality.py [--tiles plane,colored_bumps,...] [--settings "" "--beta 1 --max-rmse 0"]
-                                                   [--resolution 32] [--directions 8x16] [--out DIR]
+                                                   [--resolution 32] [--directions 8x16] [--out DIR [--reuse]]
 
 Each tile is baked once (direct light, 2x2 samples, raw kept) and compressed again with each
-setting (`usdbtf compress`). A tile named dark_NAME is NAME with every material's diffuse colour,
+setting (`usdbtf compress`); --reuse takes the bakes already in --out as they are. A tile named dark_NAME is NAME with every material's diffuse colour,
 displayColor and colour texture times 0.1; glossy_spheres is spheres with the paper's 0.3/0.7
 diffuse/specular split. Prints one JSON line per (tile, setting); docs/COMPRESSION.md quotes
 them.
@@ -54,15 +54,19 @@ def main() -> None:
     parser.add_argument("--resolution", type=int, default=32)
     parser.add_argument("--directions", default="8x16")
     parser.add_argument("--out", type=Path, default=None)
+    parser.add_argument("--reuse", action="store_true", help="compress the bakes already in --out again")
     args = parser.parse_args()
+    if args.reuse and args.out is None:
+        parser.error("--reuse needs --out")
     with tempfile.TemporaryDirectory() as tmp:
         folder = args.out or Path(tmp)
         folder.mkdir(parents=True, exist_ok=True)
         for name in args.tiles.split(","):
-            stage = write_tile(name, folder / f"{name}.usda")
             out = folder / f"{name}_btf.usda"
-            usdbtf("bake", stage, "-o", out, "--directions", args.directions, "--resolution", args.resolution,
-                   "--spp", "2", "--bounces", "0", "--keep-raw")
+            if not (args.reuse and out.exists()):
+                stage = write_tile(name, folder / f"{name}.usda")
+                usdbtf("bake", stage, "-o", out, "--directions", args.directions, "--resolution", args.resolution,
+                       "--spp", "2", "--bounces", "0", "--keep-raw")
             for options in args.settings:
                 r = usdbtf("compress", out, *shlex.split(options))
                 print(json.dumps({"tile": name, "settings": options or "defaults", "ratio": round(r["ratio"], 1),

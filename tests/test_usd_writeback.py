@@ -354,7 +354,7 @@ def test_docs_format_md_alone_decodes_the_stage(tile_bake):
     mat = UsdShade.Material(stage.GetDefaultPrim())
     shader = mat.GetSurfaceOutput("usdbtf").GetConnectedSources()[0][0].source.GetPrim()
     get = lambda name: shader.GetAttribute(f"btf:{name}").Get()  # noqa: E731
-    assert get("formatVersion") == 3 and get("encoding") == "nmf-pca"
+    assert get("formatVersion") == 4 and get("encoding") in ("nmf-pca", "nmf-pca-sqrt")
     w, h = get("resolution")
     d = len(get("directions"))
 
@@ -389,6 +389,8 @@ def test_docs_format_md_alone_decodes_the_stage(tile_bake):
             f = np.maximum(vc[:, :, sum(P[:j]):sum(P[:j + 1])] @ bv[:P[j], o], 0)
             g = np.maximum(np.einsum("hwq,qc->hwc", lc[:, :, sum(Q[:j]):sum(Q[:j + 1])], bl[:Q[j], i]), 0)
             out += f[:, :, None] * g
+        if get("encoding") == "nmf-pca-sqrt":
+            out = out ** 2
         np.testing.assert_allclose(out, ours.image(o, i), rtol=1e-5, atol=1e-6)
     cols = get("vmfColumns")
     atlas = pixels(get("vmf"))[::-1, :, 0]  # rows bottom first

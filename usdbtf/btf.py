@@ -63,7 +63,8 @@ class BTF:
             d = len(self.directions)
             arrays = read_compressed(self._resolve(""), tex, (h, w), d)
             meta = {"height": h, "width": w, "views": d, "lights": d,
-                    "view_components": tex.view_components, "light_components": tex.light_components}
+                    "view_components": tex.view_components, "light_components": tex.light_components,
+                    "encoding": tex.encoding}
             self._compressed = CompressedBTF(meta, arrays, f"{self.path}: {self.record.prim_path}")
         return self._compressed
 

@@ -20,7 +20,7 @@ from .materials import texture_files
 from .precompute.hits import SampleGrid, direction_rng, sample_grid, trace_direction
 from .precompute.network import Network, build_network, network_rng
 from .precompute.shadows import shadow_map
-from .record import BakeRecord
+from .record import BAKE_FORMAT_VERSION, BakeRecord
 from .scene import TileScene
 from .settings import BakeSettings
 from .shade.visibility import MapFrame
@@ -205,7 +205,7 @@ def publish_compressed(compressed: Path, textures: Path, report: dict) -> Textur
     started = time.perf_counter()
     meta, arrays = load_arrays(compressed)
     textures.mkdir()
-    tex = write_compressed(textures, arrays, meta["view_components"], meta["light_components"])
+    tex = write_compressed(textures, arrays, meta["view_components"], meta["light_components"], meta["encoding"])
     shutil.rmtree(compressed)
     # Not in seconds.total (the compressor's own time): writing the textures comes after it.
     report.setdefault("seconds", {})["publish"] = round(time.perf_counter() - started, 3)
@@ -404,6 +404,7 @@ def compress_bake(layer: str | Path, settings: CompressSettings | None = None, *
         record = dataclasses.replace(
             btf.record, data_dir=data.name, raw_store=names(btf.record.raw_store), vmf=names(btf.record.vmf),
             albedo=names(btf.record.albedo), textures=textures, compression=report,
+            format_version=BAKE_FORMAT_VERSION,  # the textures are written in today's format
             bake_hash="")  # the hash covered the old compression settings: no cache may take this for it
         _publish(work / TEXTURES_DIR, data / TEXTURES_DIR, lambda: write_bake_layer(btf.path, record))
     finally:

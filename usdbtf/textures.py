@@ -74,6 +74,8 @@ class TextureSet:
     # coefficient textures without them hold the values themselves (EXR).
     view_exponents: list[str] = field(default_factory=list)
     light_exponents: list[str] = field(default_factory=list)
+    # How the factors' sum becomes a value: "linear" (it is the value) or "sqrt" (its square is).
+    encoding: str = "linear"
 
     def files(self) -> list[str]:
         return [f for f in [self.view_basis, self.light_basis, *self.view_coeffs, *self.light_coeffs,
@@ -354,10 +356,11 @@ def to_value_textures(folder: Path, coeffs: list[str], exponents: list[str], cou
     return [str(where / n) for n in names]
 
 
-def write_compressed(folder: Path, arrays: dict[str, np.ndarray], view_components, light_components) -> TextureSet:
+def write_compressed(folder: Path, arrays: dict[str, np.ndarray], view_components, light_components,
+                     encoding: str = "linear") -> TextureSet:
     """Publish the compressed form's arrays (usdbtf.compress.format.FILES keys) as textures."""
     out = TextureSet(view_components=[int(x) for x in view_components],
-                     light_components=[int(x) for x in light_components])
+                     light_components=[int(x) for x in light_components], encoding=encoding)
     vb, lb = arrays["view_basis"], arrays["light_basis"]  # (D, Pv), (D, Pl, 3)
     if vb.shape[1]:
         write_exr(folder / VIEW_BASIS, vb.T[:, :, None], half=vb.dtype == np.float16, periodic=False)

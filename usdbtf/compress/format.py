@@ -1,7 +1,7 @@
 """The compressed BTF on disk, and its decoder.
 
-DIR/manifest.json   {"format": "usdbtf-nmf-pca", "version": 2, shape, per-slot component counts,
-                     the compression settings}
+DIR/manifest.json   {"format": "usdbtf-nmf-pca", "version": 3, shape, per-slot component counts,
+                     the value encoding, the compression settings}
 DIR/view_basis.npy  (D_views, Pv) float16: view basis functions, one column per component
 DIR/light_basis.npy (D_lights, Pl, 3) float16: RGB light basis functions
                      (both float32 when compressed without an error budget; readers take either)
@@ -16,7 +16,13 @@ maps (slots one after another). Decoding, for texel t, view o, light i, channel 
 
     F_j(o)    = max(0, sum_p view_coeffs[t, off_j + p] * view_basis[o, p])
     G_j(c, i) = max(0, sum_p light_coeffs[t, off_j + p] * light_basis[i, p, c])
-    BTF[t, o, i, c] = sum_j F_j(o) * G_j(c, i)
+    S[t, o, i, c]   = sum_j F_j(o) * G_j(c, i)
+    BTF[t, o, i, c] = S            (encoding "linear")
+                      S^2          (encoding "sqrt": the factors approximate the BTF's square root)
+
+The square root spreads a fixed error the way the eye sees it (sRGB is close to a square-root
+curve): a shadow at 0 decodes to e^2 instead of e (docs/COMPRESSION.md). Version 2 and older
+are "linear".
 
 Reconstructed factors are clamped at zero (PCA truncation can dip below), so every decoded factor
 is non-negative and could drive importance sampling. A slot past a texel's NMF rank has zero
@@ -34,9 +40,12 @@ import numpy as np
 from ..errors import InputError
 
 FORMAT_NAME = "usdbtf-nmf-pca"
-FORMAT_VERSION = 2
-# Versions this decoder reads: 1 differs only in its float32 coefficient maps.
-READS_VERSIONS = (1, 2)
+FORMAT_VERSION = 3
+# Versions this decoder reads: 1 differs only in its float32 coefficient maps, 1 and 2 in having no
+# "encoding" (they are "linear").
+READS_VERSIONS = (1, 2, 3)
+# How the factors' sum S becomes a BTF value.
+ENCODINGS = ("linear", "sqrt")
 MANIFEST = "manifest.json"
 FILES = {"view_basis": "view_basis.npy", "light_basis": "light_basis.npy",
          "view_coeffs": "view_coeffs.npy", "light_coeffs": "light_coeffs.npy"}
@@ -78,7 +87,20 @@ def read_manifest(path: Path) -> dict:
     if meta.get("format") != FORMAT_NAME or meta.get("version") not in READS_VERSIONS:
         raise InputError(f"{path}: unsupported compressed BTF format {meta.get('format')} v{meta.get('version')} "
                          f"(this usdbtf reads {FORMAT_NAME} v{', v'.join(map(str, READS_VERSIONS))})")
+    if meta.setdefault("encoding", "linear") not in ENCODINGS:
+        raise InputError(f"{path}: unknown value encoding {meta['encoding']!r} (this usdbtf reads "
+                         f"{', '.join(ENCODINGS)})")
     return meta
+
+
+def encode_values(btf: np.ndarray, encoding: str) -> np.ndarray:
+    """BTF values -> what the factors approximate (the inverse of decode_values; a new array)."""
+    return np.sqrt(np.maximum(btf, 0)) if encoding == "sqrt" else np.array(btf, np.float32)
+
+
+def decode_values(s: np.ndarray, encoding: str) -> np.ndarray:
+    """The factors' sum S -> BTF values (in place for "sqrt")."""
+    return np.square(s, out=s) if encoding == "sqrt" else s
 
 
 def check_shapes(meta: dict, arrays: dict[str, np.ndarray], where: str) -> None:
@@ -113,13 +135,17 @@ def load_arrays(path: Path) -> tuple[dict, dict[str, np.ndarray]]:
 class CompressedBTF:
     """Decoder of a compressed BTF. Values are float32 reflectance factors, linear RGB.
 
-    meta: height, width, views, lights, view_components, light_components (the manifest's keys);
+    meta: height, width, views, lights, view_components, light_components and encoding (the
+    manifest's keys; a missing encoding is "linear");
     arrays: the FILES keys. CompressedBTF.load reads the compressor's folder; a published bake's
     textures give the same arrays (usdbtf.textures.read_compressed).
     """
 
     def __init__(self, meta: dict, arrays: dict[str, np.ndarray], where: str = "compressed BTF"):
         self.meta = meta
+        self.encoding = meta.get("encoding", "linear")
+        if self.encoding not in ENCODINGS:
+            raise InputError(f"{where}: unknown value encoding {self.encoding!r}")
         self.view_counts = np.asarray(meta["view_components"], np.int64)
         self.light_counts = np.asarray(meta["light_components"], np.int64)
         self.view_basis = np.asarray(arrays["view_basis"], np.float32)  # (Dv, Pv)
@@ -150,26 +176,26 @@ class CompressedBTF:
 
     def image(self, o: int, i: int) -> np.ndarray:
         """(H, W, 3) float32 decoded BTF image of view o and light i."""
-        return np.einsum("hwk,hwkc->hwc", self.view_factors(o), self.light_factors(i))
+        return decode_values(np.einsum("hwk,hwkc->hwc", self.view_factors(o), self.light_factors(i)), self.encoding)
 
     def texel_block(self, iv0: int, iv1: int, iu0: int, iu1: int) -> np.ndarray:
         """(iv1 - iv0, iu1 - iu0, views, lights, 3) float32: the decoded BTF of a block of texels at
         every view and light, laid out like RawStore.texel_block (so the two compare directly)."""
         f = np.maximum(self.view_coeffs[iv0:iv1, iu0:iu1] @ self.view_basis.T, 0)  # (bh, bw, K, views)
         g = np.maximum(np.einsum("hwkp,ipc->hwkic", self.light_coeffs[iv0:iv1, iu0:iu1], self.light_basis), 0)
-        return np.einsum("hwko,hwkic->hwoic", f, g)
+        return decode_values(np.einsum("hwko,hwkic->hwoic", f, g), self.encoding)
 
     def interpolate(self, iv: np.ndarray, iu: np.ndarray, wt: np.ndarray, oi: np.ndarray, ow: np.ndarray,
                     ii: np.ndarray, iw: np.ndarray) -> np.ndarray:
         """(N, 3) float64: sum over texels t, views a and lights b of wt * ow * iw * BTF[t, o_a, i_b].
 
         iv, iu, wt : (N, T) texel indices and weights; oi, ow / ii, iw : (N, A) direction indices and
-        weights. The BTF is bilinear in a texel's factors, so each factor is interpolated between
-        directions (after its clamp) before the products are summed.
+        weights: the decoded values at the neighbouring grid points, blended.
         """
         n, t = iv.shape
         k = self.view_coeffs.shape[2]
-        per_point = t * k * (oi.shape[1] * self.view_coeffs.shape[3] + ii.shape[1] * self.light_coeffs.shape[3] * 3)
+        a, b = oi.shape[1], ii.shape[1]
+        per_point = t * (k * (self.view_coeffs.shape[3] + self.light_coeffs.shape[3]) + k * (a + 3 * b) + 3 * a * b)
         step = max(1, EVAL_CHUNK_FLOATS // max(per_point, 1))
         out = np.empty((n, 3))
         for s in range(0, n, step):
@@ -177,8 +203,8 @@ class CompressedBTF:
             cv = self.view_coeffs[iv[sl], iu[sl]]  # (n, T, K, Pv)
             cl = self.light_coeffs[iv[sl], iu[sl]]  # (n, T, K, Pl)
             f = np.maximum(np.einsum("ntkp,nap->ntak", cv, self.view_basis[oi[sl]]), 0)
-            f = np.einsum("ntak,na->ntk", f, ow[sl])
             g = np.maximum(np.einsum("ntkp,nbpc->ntbkc", cl, self.light_basis[ii[sl]]), 0)
-            g = np.einsum("ntbkc,nb->ntkc", g, iw[sl])
-            out[sl] = np.einsum("nt,ntk,ntkc->nc", wt[sl], f.astype(np.float64), g.astype(np.float64))
+            values = decode_values(np.einsum("ntak,ntbkc->ntabc", f.astype(np.float64), g.astype(np.float64)),
+                                   self.encoding)
+            out[sl] = np.einsum("nt,na,nb,ntabc->nc", wt[sl], ow[sl], iw[sl], values)
         return out

@@ -1,5 +1,11 @@
 """compress_store: raw store -> compressed BTF, streaming blocks of texels (paper 3.4).
 
+The values compressed: with a relative target, the square roots of the BTF's values (a decoder
+squares the factors' sum: format.py), so that an error is spread the way sRGB and the eye spread it
+and a shadow is not lifted off black; absolute and lossless targets compress the values as they are.
+Errors and gains below are of the values compressed; the report's rmse and relative_rmse are of
+the decoded BTF against the raw one.
+
 0. levels (a relative target): one pass over the raw store measures the mean square of every
    texel, view and light; their power-of-two gains (Levels) define the level-normalised BTF the
    compressor works on, so that the relative target holds dark texels and grazing directions to
@@ -33,6 +39,7 @@ from __future__ import annotations
 
 import shutil
 import time
+import zlib
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Callable
@@ -42,7 +49,7 @@ import numpy as np
 from ..errors import InputError
 from ..store import RawStore
 from . import nmf
-from .format import FILES, CompressedBTF, to_flat, write_manifest
+from .format import FILES, CompressedBTF, encode_values, to_flat, write_manifest
 from .pca import Moments, allocate, components_for_tail
 from .quality import slice_flip
 from .settings import HALS_TOLERANCE, CompressSettings
@@ -213,16 +220,22 @@ def _squares(a: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return sq.sum(axis=(1, 2)), sq.sum(axis=(0, 2)), sq.sum(axis=(0, 1))
 
 
-def measure_levels(store: RawStore, blocks, pool, texels_done: Callable[[int], None]) -> Levels:
-    """One pass over the raw store: the mean squares of every texel, view and light, and from them
-    the gains of the level-normalised BTF. texels_done(m) after each block of m texels."""
+def measure_levels(store: RawStore, blocks, pool, texels_done: Callable[[int], None], encoding: str) -> Levels:
+    """One pass over the raw store: the mean squares of every texel, view and light of the values
+    compressed (the BTF in `encoding`), and from them the gains of the level-normalised BTF; the
+    raw BTF's own sum of squares. texels_done(m) after each block of m texels."""
     lay = store.layout
     n, l = lay.views, lay.lights
     texel_sq = np.zeros((lay.height, lay.width))
     view_sq, col_sq = np.zeros(n), np.zeros(3 * l)
+    raw_sq = 0.0
     for rect in blocks:
         iv0, iv1, iu0, iu1 = rect
-        a = texel_matrices(store.texel_block(iv0, iv1, iu0, iu1))
+        block = store.texel_block(iv0, iv1, iu0, iu1)
+        flat = block.ravel()
+        raw_sq += float(np.einsum("i,i->", flat, flat, dtype=np.float64))
+        a = texel_matrices(encode_values(block, encoding))
+        block = flat = None
         parts = list(pool.map(_squares, [a[s:s + PIECE] for s in range(0, len(a), PIECE)]))
         a = None  # free the block before the next is read
         texel_sq[iv0:iv1, iu0:iu1] = np.concatenate([p[0] for p in parts]).reshape(iv1 - iv0, iu1 - iu0)
@@ -232,7 +245,7 @@ def measure_levels(store: RawStore, blocks, pool, texels_done: Callable[[int], N
     texels = texel_sq.size
     mean = float(texel_sq.sum()) / max(texels * n * 3 * l, 1)
     return Levels(level_gain(texel_sq / (n * 3 * l), mean), level_gain(view_sq / (texels * 3 * l), mean),
-                  level_gain(col_sq.reshape(3, l).sum(axis=0) / (texels * 3 * n), mean), float(texel_sq.sum()))
+                  level_gain(col_sq.reshape(3, l).sum(axis=0) / (texels * 3 * n), mean), raw_sq)
 
 
 def _factor_piece(a: np.ndarray, g: np.ndarray, k: int, iterations: int, tol: float):
@@ -362,6 +375,9 @@ class _Plan:
     def with_step(self, step: float) -> "_Plan":
         return _Plan(self.counts_v, self.counts_l, self.basis_v, self.basis_l, self.dtypes, step)
 
+    def with_dtypes(self, dtypes) -> "_Plan":
+        return _Plan(self.counts_v, self.counts_l, self.basis_v, self.basis_l, dtypes, self.step)
+
     def coefficients(self, factors) -> tuple[np.ndarray, np.ndarray]:
         """Texels' factors -> zero-padded coefficients (m, K, Pv), (m, K, Pl) float32, as stored."""
         m, pv, pl = len(factors), self.basis_v.shape[1], self.basis_l.shape[1]
@@ -384,13 +400,17 @@ class _Plan:
         return np.maximum(cv @ self.basis_v.T, 0), np.maximum(cl @ self.basis_l.T, 0)
 
     def errors(self, a: np.ndarray, cv: np.ndarray, cl: np.ndarray, levels: "Levels",
-               gains: np.ndarray) -> tuple[float, float]:
+               gains: np.ndarray, encoding: str) -> tuple[float, float]:
         """Squared error of the decoded texels against their normalised matrices a (m, n, 3L), and
-        the same in the BTF's units (levels' gains, gains those of the m texels, divided out)."""
+        that of the decoded BTF against the raw one, in the BTF's units (levels' gains, gains those
+        of the m texels, divided out; squared back for the "sqrt" encoding)."""
         f, g = self.decode(cv, cl)
-        r = a - np.matmul(f.transpose(0, 2, 1), g)
-        return (float(np.square(r, dtype=np.float64).sum()),
-                float(np.square(levels.unweighted(r, gains), dtype=np.float64).sum()))
+        d = np.matmul(f.transpose(0, 2, 1), g)
+        r = a - d
+        btf_r = levels.unweighted(r, gains)
+        if encoding == "sqrt":  # raw - decoded = s^2 - d^2 = (s - d)(s + d)
+            btf_r *= levels.unweighted(a + d, gains)
+        return float(np.square(r, dtype=np.float64).sum()), float(np.square(btf_r, dtype=np.float64).sum())
 
     def factor_error(self, factors, cv: np.ndarray, cl: np.ndarray) -> float:
         """Squared difference between the texels' NMF products F^T G and their decoded ones:
@@ -490,6 +510,14 @@ def _entropy_bits(maps: np.ndarray) -> float:
     return bits
 
 
+def _half_pays(*arrays: np.ndarray) -> bool:
+    """Whether float16 copies of float32 arrays deflate (as the textures' zip compression does) to
+    at least QUANTISE_MIN_GAIN of their float32 size less than the arrays themselves."""
+    packed = lambda a: len(zlib.compress(np.ascontiguousarray(a).tobytes(), 6))  # noqa: E731
+    saved = sum(packed(a.astype(np.float32)) - packed(a.astype(np.float16)) for a in arrays)
+    return saved >= QUANTISE_MIN_GAIN * sum(a.size * 4 for a in arrays)
+
+
 def compress_store(raw_dir: Path, out_dir: Path, settings: CompressSettings | None = None,
                    progress: Progress | None = None) -> dict:
     """Compress the raw store in raw_dir into the (new) folder out_dir. Returns the report.
@@ -520,6 +548,7 @@ def compress_store(raw_dir: Path, out_dir: Path, settings: CompressSettings | No
     nmf_sq = normalised_sq = 0.0
     peak_block = 0
     normalise = settings.relative and not settings.lossless
+    encoding = "sqrt" if normalise else "linear"
     total_steps = (3 if normalise else 2) * h * w
     done = 0
     timings = {}
@@ -534,16 +563,16 @@ def compress_store(raw_dir: Path, out_dir: Path, settings: CompressSettings | No
             progress("compress", done, total_steps)
 
         if normalise:
-            levels = measure_levels(store, blocks, pool, texels_done)
+            levels = measure_levels(store, blocks, pool, texels_done, encoding)
         else:
             levels = Levels.unit(h, w, n, l)
         timings["levels"] = time.perf_counter() - t
 
         def read_block(rect) -> np.ndarray:
-            """The block's texel matrices, level-normalised."""
+            """The block's texel matrices of the values compressed, level-normalised."""
             nonlocal peak_block
             iv0, iv1, iu0, iu1 = rect
-            a = texel_matrices(store.texel_block(iv0, iv1, iu0, iu1))
+            a = texel_matrices(encode_values(store.texel_block(iv0, iv1, iu0, iu1), encoding))
             peak_block = max(peak_block, a.nbytes)
             return levels.apply(a, rect)
 
@@ -597,8 +626,9 @@ def compress_store(raw_dir: Path, out_dir: Path, settings: CompressSettings | No
         # with everything else; lossless without a budget), and the plans use them so rounded.
         half = pca_sq > 0
         basis_dtype = COEFF_DTYPE if half else np.float32
-        basis_v = basis_v[:, :pv].astype(basis_dtype).astype(np.float32)
-        basis_l = basis_l[:, :pl].astype(basis_dtype).astype(np.float32)
+        exact_v, exact_l = basis_v[:, :pv], basis_l[:, :pl]
+        basis_v = exact_v.astype(basis_dtype).astype(np.float32)
+        basis_l = exact_l.astype(basis_dtype).astype(np.float32)
         slots = int(ranks.max(initial=0))
         energy_v, energy_l = np.zeros((slots, pv)), np.zeros((slots, pl))
         total_v, total_l = np.zeros(slots), np.zeros(slots)
@@ -638,16 +668,29 @@ def compress_store(raw_dir: Path, out_dir: Path, settings: CompressSettings | No
                                    [slice(s, s + PIECE) for s in range(0, len(factors), PIECE)]))
             return sq
 
-        def stored_bits(plan: _Plan) -> float:
-            """The entropy of the plan's coefficient maps (as stored)."""
+        def stored_maps(plan: _Plan) -> tuple[np.ndarray, np.ndarray]:
+            """The plan's view and light coefficient maps (texels, channels), as stored."""
             parts_v, parts_l = [], []
             for b in range(len(blocks)):
                 cv, cl = plan.coefficients(block_factors(b))
-                parts_v.append(to_flat(cv, plan.counts_v).astype(dtypes[0]))
-                parts_l.append(to_flat(cl, plan.counts_l).astype(dtypes[1]))
-            return _entropy_bits(np.concatenate(parts_v)) + _entropy_bits(np.concatenate(parts_l))
+                parts_v.append(to_flat(cv, plan.counts_v).astype(plan.dtypes[0]))
+                parts_l.append(to_flat(cl, plan.counts_l).astype(plan.dtypes[1]))
+            return np.concatenate(parts_v), np.concatenate(parts_l)
+
+        def stored_bits(plan: _Plan) -> float:
+            """The entropy of the plan's coefficient maps (as stored)."""
+            return sum(_entropy_bits(maps) for maps in stored_maps(plan))
 
         plan, searches = _search(plan_for, pca_error, pca_sq, h * w, stored_bits)
+        if half and plan.step == 0:
+            # Unquantised maps and bases stay float32 where float16 would not make them smaller (a
+            # flat plane's constant maps and smooth bases): its rounding, which the square of the
+            # "sqrt" encoding doubles, would be error bought for nothing.
+            dtypes = tuple(dtype if _half_pays(maps) else np.float32
+                           for dtype, maps in zip(dtypes, stored_maps(plan.with_dtypes((np.float32, np.float32)))))
+            if not _half_pays(exact_v, exact_l):
+                basis_dtype, basis_v, basis_l = np.float32, exact_v, exact_l
+            plan = _Plan(plan.counts_v, plan.counts_l, basis_v, basis_l, dtypes, plan.step)
         timings["pca"] = time.perf_counter() - t
 
         # -- 3. encode, and the error against the raw values -----------------------------------
@@ -671,7 +714,7 @@ def compress_store(raw_dir: Path, out_dir: Path, settings: CompressSettings | No
                 coeffs_l[iv0:iv1, iu0:iu1] = (to_flat(cl, plan.counts_l) / gains[:, None]).reshape(
                     iv1 - iv0, iu1 - iu0, -1)
                 a = read_block(rect)
-                for s_sq, s_raw in pool.map(lambda s: plan.errors(a[s], cv[s], cl[s], levels, gains[s]),
+                for s_sq, s_raw in pool.map(lambda s: plan.errors(a[s], cv[s], cl[s], levels, gains[s], encoding),
                                             [slice(s, s + PIECE) for s in range(0, m, PIECE)]):
                     sq += s_sq
                     sq_raw += s_raw
@@ -735,6 +778,7 @@ def compress_store(raw_dir: Path, out_dir: Path, settings: CompressSettings | No
         "max_relative_rmse": settings.max_relative_rmse if settings.relative else None,
         "max_rmse": settings.max_rmse,
         "rank_rule": "error" if settings.beta is None else "beta",
+        "value_encoding": encoding,
         "rmse": float(np.sqrt(sq_raw / values)),
         # the error relative to the BTF's own RMS value: what the same RMSE means on a dark tile
         "relative_rmse": float(np.sqrt(sq_raw / raw_sq)) if raw_sq > 0 else 0.0,
@@ -763,7 +807,7 @@ def compress_store(raw_dir: Path, out_dir: Path, settings: CompressSettings | No
     }
     write_manifest(out_dir, {"height": h, "width": w, "views": n, "lights": l, "channels": 3,
                              "view_components": counts_v.tolist(), "light_components": counts_l.tolist(),
-                             "settings": settings.to_json()})
+                             "encoding": encoding, "settings": settings.to_json()})
     t = time.perf_counter()
     report["slice_flip"] = slice_flip(store, CompressedBTF.load(out_dir))
     report["seconds"]["slice_flip"] = round(time.perf_counter() - t, 3)

@@ -1,14 +1,14 @@
 """BTF values at batches of hit points, straight from the compressed factors (docs/FORMAT.md
 section 4), in one numba kernel: per texel slot j, F_j(o) = max(0, view coefficients . view basis)
-and G_j(c, i) = max(0, light coefficients . light basis), interpolated between directions after
-the clamp, summed over slots and blended between the 4 texel neighbours.
+and G_j(c, i) = max(0, light coefficients . light basis), summed over slots (and squared for the
+"sqrt" encoding) at the neighbouring texels and grid directions, and blended between them.
 
 The coefficient maps are decoded from their textures once per render (BtfSampler), and, when they
 fit TABLE_BUDGET_BYTES, so are the factors themselves at every direction (eval_tables): a lookup
 then reads the factors instead of forming their dot products (11-14x faster on the Figure 13
-bake: benchmarks/bench_render.py, docs/RENDERING.md). Blending all neighbours costs 4 texels x 4 view x 4 light directions;
-the renderer picks one neighbour of each at random instead, which averages to the same image over
-a pixel's samples.
+bake: benchmarks/bench_render.py, docs/RENDERING.md). Blending all neighbours costs 4 texels x 4 view x 4 light
+directions; the renderer picks one neighbour of each at random instead, which averages to the same
+image over a pixel's samples.
 """
 
 from __future__ import annotations
@@ -59,15 +59,17 @@ def _neighbours(n, fu, fv, wo, wi, xi, width, height, n_theta, n_phi, dirs):
 
 @njit(parallel=True, cache=True)
 def eval_compressed(fu, fv, wo, wi, xi, view_coeffs, view_basis, light_coeffs, light_basis, view_counts,
-                    light_counts, rank, n_theta, n_phi, dirs, out):
+                    light_counts, rank, square, n_theta, n_phi, dirs, out):
     """out (N, 3) = BTF(fu, fv, wo, wi) for tile fractions fu, fv (N,) and unit tile-frame
     directions wo, wi (N, 3); 0 where either points below the surface.
 
     view_coeffs (H, W, K, Pv), view_basis (D, Pv), light_coeffs (H, W, K, Pl), light_basis (D, Pl, 3)
-    float32; view_counts, light_counts (K,) components per slot; rank (H, W) slots in use per texel.
+    float32; view_counts, light_counts (K,) components per slot; rank (H, W) slots in use per texel;
+    square: the factors' sum is the square root of the value (encoding "sqrt").
     xi (N, 3) uniform numbers: with N rows, one texel, one view and one light neighbour are picked
     with probabilities equal to their interpolation weights (stochastic filtering: the expected
-    value is the interpolated BTF at a 16th of the cost); with 0 rows every neighbour is blended.
+    value is the interpolated BTF at a 16th of the cost); with 0 rows the values at every
+    neighbouring (texel, view, light) grid point are blended.
     """
     height, width = rank.shape
     for n in prange(fu.shape[0]):
@@ -77,57 +79,48 @@ def eval_compressed(fu, fv, wo, wi, xi, view_coeffs, view_basis, light_coeffs, l
         if wo[n, 2] <= 0.0 or wi[n, 2] <= 0.0:
             continue
         iu, iv, wt, oi, ow, ii, iw = _neighbours(n, fu, fv, wo, wi, xi, width, height, n_theta, n_phi, dirs)
-        r = 0.0
-        g = 0.0
-        b = 0.0
         for k in range(4):
-            if wt[k] == 0.0:
-                continue
             y = iv[k]
             x = iu[k]
-            for j in range(rank[y, x]):
-                f = 0.0
-                for a in range(4):
-                    if ow[a] == 0.0:
-                        continue
-                    s = 0.0
-                    for p in range(view_counts[j]):
-                        s += view_coeffs[y, x, j, p] * view_basis[oi[a], p]
-                    if s > 0.0:
-                        f += ow[a] * s
-                if f == 0.0:
-                    continue
-                g0 = 0.0
-                g1 = 0.0
-                g2 = 0.0
-                for a in range(4):
-                    if iw[a] == 0.0:
+            for a in range(4):
+                for b in range(4):
+                    weight = wt[k] * ow[a] * iw[b]
+                    if weight == 0.0:
                         continue
                     s0 = 0.0
                     s1 = 0.0
                     s2 = 0.0
-                    for q in range(light_counts[j]):
-                        c = light_coeffs[y, x, j, q]
-                        s0 += c * light_basis[ii[a], q, 0]
-                        s1 += c * light_basis[ii[a], q, 1]
-                        s2 += c * light_basis[ii[a], q, 2]
-                    g0 += iw[a] * max(s0, 0.0)
-                    g1 += iw[a] * max(s1, 0.0)
-                    g2 += iw[a] * max(s2, 0.0)
-                scale = wt[k] * f
-                r += scale * g0
-                g += scale * g1
-                b += scale * g2
-        out[n, 0] = r
-        out[n, 1] = g
-        out[n, 2] = b
+                    for j in range(rank[y, x]):
+                        f = 0.0
+                        for p in range(view_counts[j]):
+                            f += view_coeffs[y, x, j, p] * view_basis[oi[a], p]
+                        if f <= 0.0:
+                            continue
+                        g0 = 0.0
+                        g1 = 0.0
+                        g2 = 0.0
+                        for q in range(light_counts[j]):
+                            c = light_coeffs[y, x, j, q]
+                            g0 += c * light_basis[ii[b], q, 0]
+                            g1 += c * light_basis[ii[b], q, 1]
+                            g2 += c * light_basis[ii[b], q, 2]
+                        s0 += f * max(g0, 0.0)
+                        s1 += f * max(g1, 0.0)
+                        s2 += f * max(g2, 0.0)
+                    if square:
+                        s0 *= s0
+                        s1 *= s1
+                        s2 *= s2
+                    out[n, 0] += weight * s0
+                    out[n, 1] += weight * s1
+                    out[n, 2] += weight * s2
 
 
 @njit(parallel=True, cache=True)
-def eval_tables(fu, fv, wo, wi, xi, view_table, light_table, rank, n_theta, n_phi, dirs, out):
+def eval_tables(fu, fv, wo, wi, xi, view_table, light_table, rank, square, n_theta, n_phi, dirs, out):
     """eval_compressed over decoded factors: view_table (H, W, D, K) = F_j(o) and light_table
     (H, W, D, K, 3) = G_j(c, i), both already clamped at zero (the same values, fewer operations:
-    4 + 12 loads per slot instead of 4 P_j + 12 Q_j multiply-adds)."""
+    4 loads per slot instead of P_j + 3 Q_j multiply-adds)."""
     height, width = rank.shape
     for n in prange(fu.shape[0]):
         out[n, 0] = 0.0
@@ -136,36 +129,29 @@ def eval_tables(fu, fv, wo, wi, xi, view_table, light_table, rank, n_theta, n_ph
         if wo[n, 2] <= 0.0 or wi[n, 2] <= 0.0:
             continue
         iu, iv, wt, oi, ow, ii, iw = _neighbours(n, fu, fv, wo, wi, xi, width, height, n_theta, n_phi, dirs)
-        r = 0.0
-        g = 0.0
-        b = 0.0
         for k in range(4):
-            if wt[k] == 0.0:
-                continue
             y = iv[k]
             x = iu[k]
-            for j in range(rank[y, x]):
-                f = 0.0
-                for a in range(4):
-                    if ow[a] != 0.0:
-                        f += ow[a] * view_table[y, x, oi[a], j]
-                if f == 0.0:
-                    continue
-                g0 = 0.0
-                g1 = 0.0
-                g2 = 0.0
-                for a in range(4):
-                    if iw[a] != 0.0:
-                        g0 += iw[a] * light_table[y, x, ii[a], j, 0]
-                        g1 += iw[a] * light_table[y, x, ii[a], j, 1]
-                        g2 += iw[a] * light_table[y, x, ii[a], j, 2]
-                scale = wt[k] * f
-                r += scale * g0
-                g += scale * g1
-                b += scale * g2
-        out[n, 0] = r
-        out[n, 1] = g
-        out[n, 2] = b
+            for a in range(4):
+                for b in range(4):
+                    weight = wt[k] * ow[a] * iw[b]
+                    if weight == 0.0:
+                        continue
+                    s0 = 0.0
+                    s1 = 0.0
+                    s2 = 0.0
+                    for j in range(rank[y, x]):
+                        f = view_table[y, x, oi[a], j]
+                        s0 += f * light_table[y, x, ii[b], j, 0]
+                        s1 += f * light_table[y, x, ii[b], j, 1]
+                        s2 += f * light_table[y, x, ii[b], j, 2]
+                    if square:
+                        s0 *= s0
+                        s1 *= s1
+                        s2 *= s2
+                    out[n, 0] += weight * s0
+                    out[n, 1] += weight * s1
+                    out[n, 2] += weight * s2
 
 
 # Decoded factor tables (F and G at every direction, per texel and slot) are built when they take
@@ -195,6 +181,7 @@ class BtfSampler:
         self.light_basis = np.ascontiguousarray(c.light_basis, np.float32)
         self.view_counts = np.ascontiguousarray(c.view_counts, np.int64)
         self.light_counts = np.ascontiguousarray(c.light_counts, np.int64)
+        self.square = c.encoding == "sqrt"
         # Slots in use per texel: past a texel's NMF rank every coefficient is zero.
         used = (np.abs(self.view_coeffs).max(axis=3, initial=0) > 0) & (np.abs(self.light_coeffs).max(axis=3, initial=0) > 0)
         k = used.shape[2]
@@ -244,8 +231,10 @@ class BtfSampler:
                 np.ascontiguousarray(wo, np.float64), np.ascontiguousarray(wi, np.float64),
                 np.zeros((0, 3)) if xi is None else np.ascontiguousarray(xi, np.float64))
         if self.view_table is not None:
-            eval_tables(*args, self.view_table, self.light_table, self.rank, self.n_theta, self.n_phi, self.dirs, out)
+            eval_tables(*args, self.view_table, self.light_table, self.rank, self.square, self.n_theta, self.n_phi,
+                        self.dirs, out)
         else:
             eval_compressed(*args, self.view_coeffs, self.view_basis, self.light_coeffs, self.light_basis,
-                            self.view_counts, self.light_counts, self.rank, self.n_theta, self.n_phi, self.dirs, out)
+                            self.view_counts, self.light_counts, self.rank, self.square, self.n_theta, self.n_phi,
+                            self.dirs, out)
         return out

@@ -37,6 +37,9 @@ log = logging.getLogger("usdbtf")
 
 SHADER_PREFIX = "usdbtf_"
 BTF_SHADER = SHADER_PREFIX + "BTF"
+# btf:encoding, per value encoding of the compressed form (usdbtf.compress.format.ENCODINGS): "nmf-pca"
+# decodes to the factors' sum, "nmf-pca-sqrt" to its square.
+ENCODING_TOKENS = {"linear": "nmf-pca", "sqrt": "nmf-pca-sqrt"}
 T = Sdf.ValueTypeNames
 
 
@@ -67,7 +70,7 @@ def author_btf_material(stage: Usd.Stage, material_path: str, record: BakeRecord
     p = shader.GetPrim()
     p.ApplyAPI(SURFACE_API)
     _set(p, "formatVersion", T.Int, record.format_version)
-    _set(p, "encoding", T.Token, "nmf-pca")
+    _set(p, "encoding", T.Token, ENCODING_TOKENS[record.textures.encoding if record.textures else "linear"])
     _set(p, "directions", T.Vector3dArray, Vt.Vec3dArray.FromNumpy(np.asarray(record.directions, np.float64)))
     _set(p, "directionGrid", T.Int2, Gf.Vec2i(*(record.direction_grid or (0, 0))))
     _set(p, "resolution", T.Int2, Gf.Vec2i(*record.resolution))
@@ -286,6 +289,11 @@ def read_btf_prim(shader: Usd.Prim, path: str) -> BakeRecord:
     columns = int(get("vmfColumns", False) or 0)
     if get("vmf", False) is not None and columns < 1:
         raise InputError(f"{path}: {shader.GetPath()}.btf:vmfColumns must be at least 1, got {columns}")
+    token = get("encoding", False) or "nmf-pca"
+    encoding = {t: e for e, t in ENCODING_TOKENS.items()}.get(str(token))
+    if encoding is None:
+        raise InputError(f"{path}: {shader.GetPath()}.btf:encoding {token!r} is not one this usdbtf decodes "
+                         f"({', '.join(ENCODING_TOKENS.values())})")
     textures = None
     if get("viewComponents", False) is not None:  # compressed (FORMAT.md: the components say so)
         coeffs = lambda name: [_resolved(attr(name), path, a) for a in (get(name, False) or [])]  # noqa: E731
@@ -294,7 +302,7 @@ def read_btf_prim(shader: Usd.Prim, path: str) -> BakeRecord:
             view_coeffs=coeffs("viewCoefficients"), light_coeffs=coeffs("lightCoefficients"),
             view_exponents=coeffs("viewExponents"), light_exponents=coeffs("lightExponents"),
             view_components=[int(x) for x in get("viewComponents")],
-            light_components=[int(x) for x in get("lightComponents", False) or []])
+            light_components=[int(x) for x in get("lightComponents", False) or []], encoding=encoding)
     raw = get("rawStore", False)
     raw = raw.path if isinstance(raw, Sdf.AssetPath) else raw  # authored as an asset by hand
     material = shader.GetParent() if shader.GetParent().IsA(UsdShade.Material) else shader
