@@ -568,6 +568,20 @@ def test_a_corrupt_compressed_texture_is_one_input_error_naming_it(tmp_path):
     assert proc.returncode == 1 and broken.name in proc.stdout, proc.stdout
 
 
+def test_an_encoding_this_usdbtf_does_not_decode_is_one_line(tmp_path):
+    """btf:encoding says how the factors become values: one the reader does not know is refused
+    (by info and validate alike), never decoded as if it were another."""
+    write_tile_stage(tmp_path / "tile.usda", good_spec())
+    assert run_cli("bake", "tile.usda", "-o", "o.usda", *TINY, cwd=tmp_path).returncode == 0
+    layer = tmp_path / "o.usda"
+    text = layer.read_text()
+    assert 'btf:encoding = "nmf-pca-sqrt"' in text
+    layer.write_text(text.replace('btf:encoding = "nmf-pca-sqrt"', 'btf:encoding = "nmf-pca-cube"'))
+    assert_one_line_failure(run_cli("info", "o.usda", cwd=tmp_path), 1, "nmf-pca-cube", "btf:encoding")
+    proc = run_cli("validate", "o.usda", cwd=tmp_path)
+    assert proc.returncode == 1 and "nmf-pca-cube" in proc.stdout, proc.stdout
+
+
 def test_the_resource_estimate_counts_the_arrays_and_refuses_what_does_not_fit(tmp_path):
     """The shadow maps are D x W x H x spp^2 float32 and grow with the square of --spp; a bake
     refuses in one line when the estimate exceeds the memory it is given, and not otherwise."""

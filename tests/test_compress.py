@@ -415,6 +415,31 @@ def test_rank_one_plane_round_trips_within_float16_rounding(tmp_path):
         np.testing.assert_allclose(btf.image(o, i), btf.raw_image(o, i), rtol=2.0 ** -10, atol=1e-6)
 
 
+def _black_lift(btf) -> float:
+    """The mean decoded value where the raw BTF is black (shadows, holes), over the BTF's RMS."""
+    _, _, views, lights, _ = btf.raw.shape
+    pairs = [(o, i) for o in range(views) for i in range(0, lights, 3)]
+    raw = np.array([btf.raw_image(o, i) for o, i in pairs])
+    decoded = np.array([btf.image(o, i) for o, i in pairs])
+    assert (raw == 0).mean() > 0.1, "the tile should have shadows"
+    return float(decoded[raw == 0].mean() / np.sqrt(np.mean(raw.astype(np.float64) ** 2)))
+
+
+def test_shadows_stay_black_at_the_default(tmp_path):
+    """The default (relative) target compresses the square root of the BTF: an error e there
+    decodes to e^2 on black, so shadows are not lifted the way sRGB would show. At the same RMSE,
+    an absolute target (which compresses the values as they are) lifts them over 100x more."""
+    from usdbtf.pipeline import compress_bake
+
+    out, report = _sample_bake(tmp_path, "block")
+    assert report["value_encoding"] == "sqrt" and usdbtf.open_btf(out).compressed.encoding == "sqrt"
+    sqrt_lift = _black_lift(usdbtf.open_btf(out))
+    linear = compress_bake(out, CompressSettings(max_rmse=report["rmse"]))
+    assert linear["value_encoding"] == "linear" and linear["rmse"] <= report["rmse"] * 1.001
+    linear_lift = _black_lift(usdbtf.open_btf(out))
+    assert sqrt_lift < 1e-4 and linear_lift > 100 * sqrt_lift, (sqrt_lift, linear_lift)
+
+
 def test_a_dark_copy_compresses_to_the_same_relative_error(tmp_path):
     """Albedo x 0.1 does not change what the default target keeps: the relative error is the
     original's within 20 % (an absolute target would spend the whole signal on the dark copy)."""
