@@ -519,7 +519,7 @@ def test_level_normalisation_is_exact_and_undone_on_the_stored_arrays(tmp_path):
 
 
 def test_an_explicit_error_target_replaces_an_authored_one_of_the_other_kind():
-    from usdbtf.scenes import settings_for
+    from usdbtf.settings import settings_for
 
     _, c = settings_for({"max_rmse": 0.05, "beta": 0.9}, {"max_relative_rmse": 0.01})
     assert c.relative and c.target == 0.01 and c.beta == 0.9

@@ -2,7 +2,7 @@
 
 import os
 
-__version__ = "0.1.0"
+from .version import __version__
 
 # numba's parallel kernels run on OpenMP. Its default spin-waiting costs a whole scheduler time
 # slice (~8 ms) per kernel call when the cores are busy with anything else (measured: 8 ms against
@@ -12,7 +12,7 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 # USD finds plugins only until it first builds its schema registry: register usdbtf's before any
 # other usdbtf code (or the user's next line) can build it.
-from .usd.schema import register as _register_usd_plugin  # noqa: E402
+from .usd.plugin import register as _register_usd_plugin  # noqa: E402
 
 _register_usd_plugin()
 

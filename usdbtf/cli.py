@@ -12,7 +12,7 @@ import sys
 import threading
 from pathlib import Path
 
-from . import __version__
+from .version import __version__
 from .errors import EXIT_FAILED, EXIT_OK, EXIT_USAGE, Terminated, UsageError, UsdbtfError
 
 # Relative error targets of `usdbtf compress --rate-distortion` unless --betas is given.
@@ -520,7 +520,7 @@ def _given_settings(args) -> dict:
 
 
 def _cmd_bake(args) -> int:
-    from .scenes import settings_for
+    from .settings import settings_for
 
     given = _given_settings(args)
     settings, compress = settings_for({}, given)  # checks every option before the bake starts

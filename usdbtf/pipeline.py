@@ -13,13 +13,15 @@ from typing import Callable
 
 import numpy as np
 
-from .compress.settings import CompressSettings
 from .budget import bake_footprint, require_resources
+from .cache import content_hash, is_cache_entry
+from .compress.settings import CompressSettings
 from .errors import InputError, UsageError
 from .materials import texture_files
 from .precompute.hits import SampleGrid, direction_rng, sample_grid, trace_direction
 from .precompute.network import Network, build_network, network_rng
 from .precompute.shadows import shadow_map
+from .publish import publish
 from .record import BAKE_FORMAT_VERSION, BakeRecord
 from .scene import TileScene
 from .settings import BakeSettings
@@ -255,8 +257,6 @@ def bake(stage_path: str, out: str | Path | None = None, settings: BakeSettings 
     timings = {}
     scene = read_tile(stage_path, prim_path, settings.time)
     if not bake_hash:
-        from .scenes import content_hash
-
         bake_hash = content_hash(stage_path, prim_path, settings, compress)
     # A texture gone since it was read would be hashed as missing: the record would not say
     # what the BTF was baked from.
@@ -321,7 +321,7 @@ def bake(stage_path: str, out: str | Path | None = None, settings: BakeSettings 
             vmf=VMF_FILE, vmf_columns=vmf_columns, albedo=ALBEDO_FILE, textures=textures, compression=compression,
             settings=settings.to_json(), source=str(Path(stage_path).resolve()), source_prim=scene.tile_path,
             bake_hash=bake_hash, warnings=list(scene.warnings))
-        _publish(work, final_dir, lambda: write_bake_layer(out, record))
+        publish(work, final_dir, lambda: write_bake_layer(out, record))
         timings["write"] = write_seconds + time.perf_counter() - t  # the store and the layer, not compression
     except BaseException:
         shutil.rmtree(work, ignore_errors=True)
@@ -343,38 +343,6 @@ def bake(stage_path: str, out: str | Path | None = None, settings: BakeSettings 
     }
 
 
-def _replace_dir(src: Path, dst: Path) -> Path | None:
-    """Move a finished data folder into place. An older bake's folder is moved aside, not deleted:
-    returns where it went (the caller deletes it once the new layer is written), or None."""
-    old = None
-    if dst.exists():
-        old = dst.with_name(f".{dst.name}.old{os.getpid()}")
-        shutil.rmtree(old, ignore_errors=True)
-        os.replace(dst, old)
-    try:
-        os.replace(src, dst)
-    except BaseException:
-        if old is not None:
-            os.replace(old, dst)
-        raise
-    return old
-
-
-def _publish(src: Path, dst: Path, write_layer: Callable[[], None]) -> None:
-    """Move the finished folder src to dst, then write the layer that points at it. If the layer
-    cannot be written, the earlier folder is put back: the earlier layer still points at it."""
-    old = _replace_dir(src, dst)
-    try:
-        write_layer()
-    except BaseException:
-        shutil.rmtree(dst, ignore_errors=True)
-        if old is not None:
-            os.replace(old, dst)
-        raise
-    if old is not None:
-        shutil.rmtree(old, ignore_errors=True)
-
-
 def compress_bake(layer: str | Path, settings: CompressSettings | None = None, *,
                   progress: Progress | None = None) -> dict:
     """Compress (again) the raw store of a bake made with keep_raw into its data folder's
@@ -389,8 +357,6 @@ def compress_bake(layer: str | Path, settings: CompressSettings | None = None, *
     btf = open_btf(layer)
     raw = btf.raw  # InputError when the bake kept no raw store
     data = raw.path.parent
-    from .scenes import is_cache_entry
-
     if data != data_dir_for(btf.path).resolve() or is_cache_entry(btf.path):  # a scene's layer or cache
         raise InputError(f"{layer}: usdbtf compress rewrites the layer of a tile bake; this BTF belongs to a "
                          f"scene's bakes, so bake the scene again with the new settings")
@@ -406,7 +372,7 @@ def compress_bake(layer: str | Path, settings: CompressSettings | None = None, *
             albedo=names(btf.record.albedo), textures=textures, compression=report,
             format_version=BAKE_FORMAT_VERSION,  # the textures are written in today's format
             bake_hash="")  # the hash covered the old compression settings: no cache may take this for it
-        _publish(work / TEXTURES_DIR, data / TEXTURES_DIR, lambda: write_bake_layer(btf.path, record))
+        publish(work / TEXTURES_DIR, data / TEXTURES_DIR, lambda: write_bake_layer(btf.path, record))
     finally:
         shutil.rmtree(work, ignore_errors=True)
     return report

@@ -11,69 +11,21 @@ hands over (usdbtf.hook.process_stage).
 from __future__ import annotations
 
 import dataclasses
-import hashlib
-import json
 import os
 import re
 import shutil
 from pathlib import Path
 from typing import Any, Callable
 
+from .cache import CACHE_ENTRY, content_hash
 from .compress.settings import CompressSettings
-from .directions import grid_directions
 from .errors import Cancelled, InputError, UsdbtfError
 from .paths import layer_relative
-from .record import BAKE_FORMAT_VERSION, BakeRecord
-from .settings import BakeSettings
+from .publish import replace_dir
+from .record import BakeRecord
+from .settings import BakeSettings, settings_for
 
 Progress = Callable[[str, int, int], None]
-CACHE_ENTRY = re.compile(r".+-[0-9a-f]{12}$")
-COMPRESS_FIELDS = ("beta", "max_rmse", "max_relative_rmse")
-# Two ways to give the error target: an explicit one of them replaces an authored other.
-ERROR_TARGETS = ("max_rmse", "max_relative_rmse")
-
-
-def settings_for(authored: dict, overrides: dict | None = None) -> tuple[BakeSettings, CompressSettings]:
-    """Bake and compression settings from a material's authored values, with overrides (the
-    command line's explicit options) winning; the rest are the defaults."""
-    overrides = overrides or {}
-    explicit_target = bool(set(ERROR_TARGETS) & set(overrides))
-    values = {**{k: v for k, v in authored.items() if not (explicit_target and k in ERROR_TARGETS)}, **overrides}
-    grid = values.pop("direction_grid", None)
-    if grid is not None and "directions" not in values:
-        values["directions"] = grid_directions(int(grid[0]), int(grid[1]))
-    if "resolution" in values:
-        values["resolution"] = tuple(int(x) for x in values["resolution"])
-    compress = {k: float(values.pop(k)) for k in COMPRESS_FIELDS if k in values}
-    try:
-        return BakeSettings(**values), CompressSettings(**compress)
-    except TypeError as exc:
-        raise InputError(f"bad bake settings: {exc}") from None
-
-
-def content_hash(tile: str, tile_prim: str | None, settings: BakeSettings, compress: CompressSettings | None) -> str:
-    """sha256 of everything a bake's numbers depend on: usdbtf's version, the tile's layers and
-    textures (by name relative to the tile, and content: a layer's unsaved edits included), the
-    tile prim and the settings. keep_raw is left out: it changes what is kept, not the numbers."""
-    from . import __version__
-    from .usd.scene_form import tile_dependencies
-
-    h = hashlib.sha256()
-    h.update(json.dumps({"usdbtf": __version__, "format": BAKE_FORMAT_VERSION, "prim": tile_prim,
-                         "settings": settings.to_json(), "compress": compress.to_json() if compress else None},
-                        sort_keys=True).encode())
-    base = Path(tile).resolve().parent
-    for path, content in tile_dependencies(tile):
-        h.update(os.path.relpath(path, base).encode() + b"\0")
-        if content is not None:
-            h.update(content)
-            continue
-        with open(path, "rb") as fh:
-            for chunk in iter(lambda: fh.read(1 << 20), b""):
-                h.update(chunk)
-    return h.hexdigest()
-
-
 def _entry_name(material: str, key: str) -> str:
     return re.sub(r"[^A-Za-z0-9_]", "_", material.rsplit("/", 1)[-1]) + "-" + key[:12]
 
@@ -82,7 +34,7 @@ def bake_cached(tile: str, tile_prim: str | None, settings: BakeSettings, compre
                 cache: Path, name: str, progress: Progress | None = None) -> tuple[BakeRecord, bool]:
     """The bake of (tile, settings) from the cache folder, baked into it first if absent.
     Returns (record read back from the cached layer, whether it was a cache hit)."""
-    from .pipeline import _replace_dir, bake
+    from .pipeline import bake
     from .usd.bake_layer import read_bake_layer
 
     key = content_hash(tile, tile_prim, settings, compress)
@@ -102,7 +54,7 @@ def bake_cached(tile: str, tile_prim: str | None, settings: BakeSettings, compre
         work.mkdir()
         bake(tile, work / "bake.usda", settings, prim_path=tile_prim, progress=progress, compress=compress,
              bake_hash=key)
-        old = _replace_dir(work, entry)
+        old = replace_dir(work, entry)
         if old is not None:
             shutil.rmtree(old, ignore_errors=True)
     except BaseException:
@@ -164,11 +116,6 @@ def bake_assignments(assignments, cache: Path, overrides: dict | None = None, pr
 def entry_of(record: BakeRecord) -> str:
     """The cache entry (NAME-HASH folder) a record read from the cache lives in."""
     return Path(record.vmf).parent.parent.name
-
-
-def is_cache_entry(layer: Path) -> bool:
-    """Whether a bake layer is a cache entry's CACHE/NAME-HASH/bake.usda."""
-    return layer.name == "bake.usda" and bool(CACHE_ENTRY.match(layer.parent.name))
 
 
 def prune_cache(cache: Path, keep: set[str]) -> None:

@@ -7,8 +7,9 @@ import math
 from dataclasses import dataclass, field
 from numbers import Integral, Real
 
+from .compress.settings import CompressSettings
 from .directions import DirectionSet, grid_directions
-from .errors import UsageError
+from .errors import InputError, UsageError
 
 SHADOW_MODES = ("vsm", "exact")
 # Samples per texel are at most MAX_SPP x MAX_SPP (4096): the direct-light kernel holds the light
@@ -86,3 +87,26 @@ def parse_resolution(text: str) -> tuple[int, int]:
     if len(values) != 2 or min(values) < 1:
         raise UsageError(f"--resolution must be N or WxH with positive sizes, got {text!r}")
     return values[0], values[1]
+
+
+COMPRESS_FIELDS = ("beta", "max_rmse", "max_relative_rmse")
+# Two ways to give the error target: an explicit one of them replaces an authored other.
+ERROR_TARGETS = ("max_rmse", "max_relative_rmse")
+
+
+def settings_for(authored: dict, overrides: dict | None = None) -> tuple[BakeSettings, CompressSettings]:
+    """Bake and compression settings from a material's authored values, with overrides (the
+    command line's explicit options) winning; the rest are the defaults."""
+    overrides = overrides or {}
+    explicit_target = bool(set(ERROR_TARGETS) & set(overrides))
+    values = {**{k: v for k, v in authored.items() if not (explicit_target and k in ERROR_TARGETS)}, **overrides}
+    grid = values.pop("direction_grid", None)
+    if grid is not None and "directions" not in values:
+        values["directions"] = grid_directions(int(grid[0]), int(grid[1]))
+    if "resolution" in values:
+        values["resolution"] = tuple(int(x) for x in values["resolution"])
+    compress = {k: float(values.pop(k)) for k in COMPRESS_FIELDS if k in values}
+    try:
+        return BakeSettings(**values), CompressSettings(**compress)
+    except TypeError as exc:
+        raise InputError(f"bad bake settings: {exc}") from None

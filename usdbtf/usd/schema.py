@@ -53,8 +53,9 @@ def has_applied_schema(prim, name: str) -> bool:
     return listed is not None and name in listed.ApplyOperations([])
 
 
-def register() -> None:
-    """Register the plugin (schemas and validator metadata) and usdbtf's validators. Idempotent."""
+def register_plugin() -> None:
+    """Register the plugin (schemas and validator metadata; usdbtf.usd.plugin.register adds the
+    validators' code). Idempotent."""
     global _registered
     if _registered:
         return
@@ -67,6 +68,3 @@ def register() -> None:
     if Usd.SchemaRegistry().FindAppliedAPIPrimDefinition(SURFACE_API) is None:
         log.warning("USD built its schema registry before usdbtf was imported, so the BTF schemas are "
                     "unknown in this process (the data still reads); set %s", env_line())
-    from .validators import register_validators
-
-    register_validators()

@@ -114,7 +114,7 @@ def texture_problems(prim: Usd.Prim) -> list[tuple[str, str]]:
 
 def settings_problems(prim: Usd.Prim) -> list[tuple[str, str]]:
     """(error name, message) for each problem of a material's bake settings and tile."""
-    from ..scenes import settings_for
+    from ..settings import settings_for
     from .scene_form import read_assignment
 
     try:
