@@ -95,6 +95,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="time code to read (default: default values, else the first time sample)")
     b.add_argument("--keep-raw", action="store_true",
                    help="keep the uncompressed BTF beside the output (else deleted once compressed)")
+    b.add_argument("--resume", action="store_true",
+                   help="continue an unfinished bake of the same inputs and settings into OUT (killed, "
+                        "or out of disk) from the view groups it finished; keep the work if this run fails too")
+    b.add_argument("--shard", metavar="K/N",
+                   help="render farms: shade only the K-th of N slices of the view groups into OUT's work "
+                        "area and publish nothing; `usdbtf merge OUT` publishes once all N are done")
     _add_compression_options(b, defaults=False)
     b.add_argument("--preview", metavar="PNG", help="also write a PNG grid of BTF slices (tile form)")
     b.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
@@ -150,6 +156,13 @@ def build_parser() -> argparse.ArgumentParser:
                        help="sweep the paper's rank rule over these betas instead, at the error target given")
     c.add_argument("--json", action="store_true", help="print the compression report as JSON on stdout")
     c.add_argument("--quiet", action="store_true", help="no progress bar")
+
+    m = sub.add_parser("merge", help="publish a bake whose shards (bake --shard K/N) are all done",
+                       description="Check that every shard of the bake into OUT.usda is done and from the same "
+                                   "inputs and settings, then compress and publish it as one bake would.")
+    m.add_argument("output", metavar="OUT", help="the output layer the shards were baked into (-o OUT)")
+    m.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
+    m.add_argument("--quiet", action="store_true", help="no progress bar")
 
     _add_samples_parser(sub)
     return parser
@@ -535,12 +548,19 @@ def _cmd_bake(args) -> int:
     if args.in_place:
         raise UsageError("--in-place applies to a scene whose materials carry bake settings (usdbtf assign)")
     from .pipeline import bake
+    from .workarea import parse_shard
 
+    shard = parse_shard(args.shard) if args.shard is not None else None
+    if shard is not None and args.preview:
+        raise UsageError("--preview needs the whole bake: give it to usdbtf merge's bake instead of a shard")
     bar = _ProgressBar(not args.quiet)
     try:
-        summary = bake(args.stage, args.output, settings, progress=bar, compress=compress)
+        summary = bake(args.stage, args.output, settings, progress=bar, compress=compress, resume=args.resume,
+                       shard=shard)
     finally:
         bar.close()
+    if shard is not None:
+        return _print_shard(summary, args.json)
     if args.preview:
         from .preview import write_slice_grid
         from .btf import open_btf
@@ -558,9 +578,38 @@ def _cmd_bake(args) -> int:
     return EXIT_OK
 
 
+def _print_shard(summary: dict, as_json: bool) -> int:
+    if as_json:
+        print(json.dumps(summary, indent=1))
+    else:
+        k, n = summary["shard"]
+        left = summary["view_groups_left"]
+        print(f"shard {k}/{n} of {summary['output']} done in {summary['seconds']['total']:.1f} s; "
+              + (f"{left} view groups of other shards left" if left else f"all shards done: usdbtf merge {summary['output']}"))
+    return EXIT_OK
+
+
+def _cmd_merge(args) -> int:
+    from .pipeline import merge
+
+    bar = _ProgressBar(not args.quiet)
+    try:
+        summary = merge(args.output, progress=bar)
+    finally:
+        bar.close()
+    if args.json:
+        print(json.dumps(summary, indent=1))
+    else:
+        print(f"merged {summary['output']} in {summary['seconds']['total']:.1f} s")
+        print(_compression_line(summary["compression"]))
+    return EXIT_OK
+
+
 def _bake_scene(args, scene: str, given: dict) -> int:
     from .scenes import bake_scene
 
+    if args.shard is not None or args.resume:
+        raise UsageError("--shard and --resume apply to a tile bake; a scene's bakes are cached and reused instead")
     if args.preview:
         raise UsageError("--preview applies to a tile bake; preview a scene's materials with their own layers")
     bar = _ProgressBar(not args.quiet)
@@ -743,7 +792,7 @@ def main(argv: list[str] | None = None) -> int:
         return {"bake": _cmd_bake, "info": _cmd_info, "samples": _cmd_samples, "compress": _cmd_compress,
                 "assign": _cmd_assign, "validate": _cmd_validate, "package": _cmd_package,
                 "env": _cmd_env, "render": _cmd_render, "uv": _cmd_uv, "compare": _cmd_compare,
-                "validate-bake": _cmd_validate_bake}[args.command](args)
+                "validate-bake": _cmd_validate_bake, "merge": _cmd_merge}[args.command](args)
     except UsdbtfError as exc:
         print(f"usdbtf: error: {exc}", file=sys.stderr)
         return exc.exit_code

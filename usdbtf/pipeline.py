@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import os
 import resource
@@ -33,6 +34,7 @@ from .store import RawStoreWriter, plan_layout
 from .textures import TextureSet, write_albedo, write_compressed, write_vmf
 from .textures import vmf_columns as vmf_atlas_columns
 from .trace import PeriodicTracer
+from .workarea import GroupResult, WorkArea, shard_groups
 
 log = logging.getLogger("usdbtf")
 # A face whose unit normal has less than this along Z is vertical (for the degenerate-tile warning).
@@ -112,35 +114,28 @@ def precompute(scene: TileScene, tracer: PeriodicTracer, settings: BakeSettings,
                        time.perf_counter() - t)
 
 
-@dataclass
-class ShadeStats:
-    evaluations: int = 0  # (hit point x light) direct-light evaluations
-    kernel_seconds: float = 0.0  # in the direct-light kernel itself
-    indirect_seconds: float = 0.0  # interreflections: network radiance, links, their kernel
-    links: int = 0  # direct hit point -> network links that connected (or path vertices, pathtrace)
-    value_sum: np.ndarray | None = None  # (H, W, 3) float64: each texel's BTF summed over every pair
-
-
 def shade(scene: TileScene, tracer: PeriodicTracer, settings: BakeSettings, pre: Precomputed,
-          writer: RawStoreWriter, progress: Progress = _no_progress) -> ShadeStats:
-    """Direct light and interreflections for every (view, light) pair, written to the raw store
-    one view group at a time."""
+          writer: RawStoreWriter, groups, group_done: Callable[[int, GroupResult], None],
+          progress: Progress = _no_progress, views_done: int = 0) -> float:
+    """Direct light and interreflections for every (view, light) pair of the view groups `groups`,
+    written to the raw store one view group at a time; group_done(g, result) after each.
+    Returns the seconds spent on the network's radiance (once per run)."""
     grid = pre.grid
     dirs = settings.directions.vectors
     lay = writer.layout
     face_normals = scene.face_normals()
     frame = map_frame(grid)
-    stats = ShadeStats(value_sum=np.zeros((grid.height, grid.width, 3)))
     visibility = LightVisibility(dirs, frame, shadow_maps=pre.shadow_maps) if settings.shadows == "vsm" \
         else LightVisibility(dirs, frame, tracer=tracer)
-    shading = None
-    if pre.network is not None:
+    shading, network_seconds = None, 0.0
+    if pre.network is not None and len(groups):
         t = time.perf_counter()
         shading = network_shading(pre.network, visibility, settings.bounces, settings.seed)
-        stats.indirect_seconds += time.perf_counter() - t
-    done = 0
-    for g in range(lay.view_groups):
+        network_seconds = time.perf_counter() - t
+    done = views_done
+    for g in groups:
         views = lay.view_range(g)
+        result = GroupResult(np.zeros((grid.height, grid.width, 3)))
         # texel-major, as the store keeps it: each view's values are written in place
         group = np.empty((grid.height * grid.width, len(views), len(dirs), 3), np.float32)
         for k, o in enumerate(views):
@@ -151,25 +146,26 @@ def shade(scene: TileScene, tracer: PeriodicTracer, settings: BakeSettings, pre:
                      else {"shadow_maps": pre.shadow_maps})
             t = time.perf_counter()
             values = shade_view(view, dirs[o], dirs, grid.samples_per_texel, frame, **light, out=group[:, k])
-            stats.kernel_seconds += time.perf_counter() - t
-            stats.evaluations += int(view.valid.sum()) * len(dirs)
+            result.kernel_seconds += time.perf_counter() - t
+            result.evaluations += int(view.valid.sum()) * len(dirs)
             if settings.bounces > 0:
                 t = time.perf_counter()
                 rng = network_rng(settings.seed, 1000 + o)  # depends only on (seed, view)
                 if shading is not None:
                     links = link_view(tracer, pre.network, view, dirs[o], settings.links, rng, settings.bounces)
                     shade_indirect(links, shading, grid.samples_per_texel, values)
-                    stats.links += links.count
+                    result.links += links.count
                 else:
-                    stats.links += pathtrace_view(tracer, scene, view, dirs[o], settings.links, settings.bounces,
-                                                  visibility, grid.samples_per_texel, rng, values)
-                stats.indirect_seconds += time.perf_counter() - t
+                    result.links += pathtrace_view(tracer, scene, view, dirs[o], settings.links, settings.bounces,
+                                                   visibility, grid.samples_per_texel, rng, values)
+                result.indirect_seconds += time.perf_counter() - t
             # float32 over the lights (a float64 pass over the whole group was slow), float64 over the views
-            stats.value_sum += values.sum(axis=1).reshape(grid.height, grid.width, 3)
+            result.value_sum += values.sum(axis=1).reshape(grid.height, grid.width, 3)
             done += 1
             progress("shade", done, len(dirs))
         writer.write_view_group(g, group.reshape(grid.height, grid.width, len(views), len(dirs), 3))
-    return stats
+        group_done(g, result)
+    return network_seconds
 
 
 def degenerate_result(scene, value_sum: np.ndarray, vmf: np.ndarray) -> list[str]:
@@ -223,15 +219,22 @@ def publish_compressed(compressed: Path, textures: Path, report: dict) -> Textur
 
 def bake(stage_path: str, out: str | Path | None = None, settings: BakeSettings | None = None, *,
          prim_path: str | None = None, progress: Progress | None = None,
-         compress: CompressSettings | None = CompressSettings(), bake_hash: str = "") -> dict:
+         compress: CompressSettings | None = CompressSettings(), bake_hash: str = "", resume: bool = False,
+         shard: tuple[int, int] | None = None, merge: bool = False) -> dict:
     """Bake the tile of `stage_path` into OUT.usda and its data folder OUT.btf/.
 
     The raw BTF is compressed with `compress` (usdbtf.compress) and then deleted unless
     settings.keep_raw; compress=None skips compression and keeps the raw store.
 
-    Returns a summary (paths, counts, timings in seconds, bytes). Nothing is left behind on
-    failure; the input is never written. bake_hash is recorded in the layer (usdbtf.scenes' cache
-    key).
+    The bake's units (view groups) are done in its work area (usdbtf.workarea). resume: continue
+    the unfinished bake there, if it is one of the same inputs and settings, and keep the work
+    area if this run fails too; otherwise a failure leaves nothing behind. shard (K, N): shade only
+    the K-th of N slices of the view groups into the work area and publish nothing (`merge`
+    publishes once every shard is done). merge: shade nothing; publish the work area's bake,
+    refusing (InputError) if any shard is missing.
+
+    Returns a summary (paths, counts, timings in seconds, bytes; for a shard, what it did). The
+    input is never written. bake_hash is recorded in the layer (usdbtf.scenes' cache key).
     """
     from .usd.bake_layer import write_bake_layer
     from .usd.read import check_stage_file, read_tile, split_prim_path
@@ -266,81 +269,160 @@ def bake(stage_path: str, out: str | Path | None = None, settings: BakeSettings 
     timings["read"] = time.perf_counter() - t0
 
     final_dir = data_dir_for(out)
-    work = out.with_name(f".{final_dir.name}.tmp{os.getpid()}")
-    shutil.rmtree(work, ignore_errors=True)
-    try:
-        work.mkdir()
-        w, h = settings.resolution
-        n_dirs = len(settings.directions)
-        layout = plan_layout(h, w, n_dirs, n_dirs)
-        require_resources(work.parent, bake_footprint(settings, scene.triangle_count, layout, compress))
+    area = WorkArea(out, final_dir)
+    work = area.path
+    w, h = settings.resolution
+    n_dirs = len(settings.directions)
+    layout = plan_layout(h, w, n_dirs, n_dirs)
+    job = {"bake_hash": bake_hash, "stage": str(Path(stage_path).resolve()), "prim": prim_path,
+           "settings": settings.to_full_json(), "compress": compress.to_json() if compress else None,
+           "view_groups": layout.view_groups}
+    keep_work = resume or shard is not None or merge
+    with area.locked(shared=shard is not None):
+        try:
+            return _bake_units(scene, stage_path, out, settings, compress, bake_hash, area, job, layout, shard,
+                               merge, keep_work, timings, t0, progress, write_bake_layer)
+        except BaseException:
+            if not keep_work:
+                shutil.rmtree(work, ignore_errors=True)
+            raise
+
+
+def _bake_units(scene, stage_path, out: Path, settings: BakeSettings, compress, bake_hash: str, area: WorkArea,
+                job: dict, layout, shard, merge: bool, keep_work: bool, timings: dict, t0: float, progress,
+                write_bake_layer) -> dict:
+    """bake() once its inputs are read and its lock held: the units not done yet, then (unless a
+    shard) the publication of the whole."""
+    work, final_dir = area.path, data_dir_for(out)
+    w, h = settings.resolution
+    n_dirs = len(settings.directions)
+    done_before = area.open(job, resume=keep_work)
+    mine = [g for g in shard_groups(shard, layout.view_groups) if g not in area.done_groups()]
+    if merge and area.missing(layout.view_groups):
+        raise InputError(_missing_shards(area, layout.view_groups, out))
+    require_resources(work.parent, bake_footprint(settings, scene.triangle_count, layout, compress))
+    pre, timings["precompute"], network_seconds = None, 0.0, 0.0
+    timings["shade"] = 0.0
+    if mine or area.load_precompute() is None:
         tracer = PeriodicTracer(scene)
         t = time.perf_counter()
         pre = precompute(scene, tracer, settings, work / ".scratch", progress)
         timings["precompute"] = time.perf_counter() - t
-
-        writer = RawStoreWriter(work / RAW_DIR, layout)
+        area.save_precompute(pre.vmf, {
+            "primary_rays": pre.primary_rays, "trace_seconds": pre.trace_seconds,
+            "network_seconds": pre.network_seconds, "network_points": len(pre.network) if pre.network else 0,
+            "network_links": int((pre.network.link >= 0).sum()) if pre.network is not None else 0})
+        writer = RawStoreWriter(area.raw, layout)
         t = time.perf_counter()
-        stats = shade(scene, tracer, settings, pre, writer, progress)
+        network_seconds = shade(scene, tracer, settings, pre, writer, mine,
+                                lambda g, r: area.save_group(g, dataclasses.replace(r, shard=shard)), progress,
+                                views_done=sum(len(layout.view_range(g)) for g in area.done_groups()))
         timings["shade"] = time.perf_counter() - t
-        timings["network"] = pre.network_seconds
-        timings["indirect"] = stats.indirect_seconds
-        network_points = len(pre.network) if pre.network is not None else 0
-        network_links = int((pre.network.link >= 0).sum()) if pre.network is not None else 0
-
-        for warning in degenerate_result(scene, stats.value_sum, pre.vmf):
-            log.warning(warning)
-            scene.warnings.append(warning)
-        t = time.perf_counter()
-        writer.finish()
-        dirs = settings.directions
-        vmf_columns = vmf_atlas_columns(len(dirs), dirs.grid)
-        write_vmf(work / VMF_FILE, pre.vmf, vmf_columns)
-        write_albedo(work / ALBEDO_FILE, mean_albedo(stats.value_sum, dirs.vectors))
-        primary_rays, trace_seconds = pre.primary_rays, pre.trace_seconds
         del pre
-        shutil.rmtree(work / ".scratch")
-        write_seconds = time.perf_counter() - t
-        compression, textures, keep_raw = {}, None, settings.keep_raw or compress is None
-        if compress is not None:
-            from .compress import compress_store
+        shutil.rmtree(work / ".scratch", ignore_errors=True)
+    vmf, counters = area.load_precompute()
+    if shard is not None:
+        left = area.missing(layout.view_groups)
+        timings["total"] = time.perf_counter() - t0
+        return {"output": str(out), "shard": list(shard), "view_groups": [mine[0], mine[-1]] if mine else [],
+                "view_groups_done_before": done_before, "view_groups_left": len(left), "work": str(work),
+                "seconds": {k: round(v, 3) for k, v in timings.items()}}
+    missing = area.missing(layout.view_groups)
+    if missing:  # a lost shard's groups, or a run cut short: nothing to publish yet
+        raise InputError(_missing_shards(area, layout.view_groups, out))
+    # Sums over the groups in group order, whichever process shaded each: the same bytes every way.
+    results = [area.load_group(g) for g in range(layout.view_groups)]
+    value_sum = np.zeros((h, w, 3))
+    for r in results:
+        value_sum += r.value_sum
+    evaluations = sum(r.evaluations for r in results)
+    links = sum(r.links for r in results)
+    kernel_seconds = sum(r.kernel_seconds for r in results)
+    indirect_seconds = network_seconds + sum(r.indirect_seconds for r in results)
+    timings["network"] = counters["network_seconds"]
+    timings["indirect"] = indirect_seconds
 
-            t = time.perf_counter()
-            compression = compress_store(work / RAW_DIR, work / COMPRESSED_WORK, compress, progress)
-            textures = publish_compressed(work / COMPRESSED_WORK, work / TEXTURES_DIR, compression)
-            timings["compress"] = time.perf_counter() - t
-        raw_bytes = sum(f.stat().st_size for f in (work / RAW_DIR).iterdir())
-        if not keep_raw:
-            shutil.rmtree(work / RAW_DIR)
+    for warning in degenerate_result(scene, value_sum, vmf):
+        log.warning(warning)
+        scene.warnings.append(warning)
+    t = time.perf_counter()
+    RawStoreWriter(area.raw, layout).finish()
+    dirs = settings.directions
+    vmf_columns = vmf_atlas_columns(len(dirs), dirs.grid)
+    write_vmf(work / VMF_FILE, vmf, vmf_columns)
+    write_albedo(work / ALBEDO_FILE, mean_albedo(value_sum, dirs.vectors))
+    del vmf
+    write_seconds = time.perf_counter() - t
+    compression, textures, keep_raw = {}, None, settings.keep_raw or compress is None
+    if compress is not None:
+        from .compress import compress_store
+
         t = time.perf_counter()
-        record = BakeRecord(
-            directions=settings.directions.vectors, direction_grid=settings.directions.grid,
-            resolution=settings.resolution, tile_origin=scene.origin, tile_size=scene.size,
-            reference_height=scene.z_ref, tile_depth=scene.z_ref - scene.z_min, data_dir=final_dir.name,
-            raw_store=RAW_DIR if keep_raw else "",
-            vmf=VMF_FILE, vmf_columns=vmf_columns, albedo=ALBEDO_FILE, textures=textures, compression=compression,
-            settings=settings.to_json(), source=str(Path(stage_path).resolve()), source_prim=scene.tile_path,
-            bake_hash=bake_hash, warnings=list(scene.warnings))
-        publish(work, final_dir, lambda: write_bake_layer(out, record))
-        timings["write"] = write_seconds + time.perf_counter() - t  # the store and the layer, not compression
-    except BaseException:
-        shutil.rmtree(work, ignore_errors=True)
-        raise
+        compression = compress_store(area.raw, work / COMPRESSED_WORK, compress, progress)
+        textures = publish_compressed(work / COMPRESSED_WORK, work / TEXTURES_DIR, compression)
+        timings["compress"] = time.perf_counter() - t
+    raw_bytes = sum(f.stat().st_size for f in area.raw.iterdir())
+    if not keep_raw:
+        shutil.rmtree(area.raw)
+    t = time.perf_counter()
+    record = BakeRecord(
+        directions=settings.directions.vectors, direction_grid=settings.directions.grid,
+        resolution=settings.resolution, tile_origin=scene.origin, tile_size=scene.size,
+        reference_height=scene.z_ref, tile_depth=scene.z_ref - scene.z_min, data_dir=final_dir.name,
+        raw_store=RAW_DIR if keep_raw else "",
+        vmf=VMF_FILE, vmf_columns=vmf_columns, albedo=ALBEDO_FILE, textures=textures, compression=compression,
+        settings=settings.to_json(), source=str(Path(stage_path).resolve()), source_prim=scene.tile_path,
+        bake_hash=bake_hash, warnings=list(scene.warnings))
+    area.strip()
+    publish(work, final_dir, lambda: write_bake_layer(out, record))
+    timings["write"] = write_seconds + time.perf_counter() - t  # the store and the layer, not compression
     timings["total"] = time.perf_counter() - t0
+    shading_seconds = max(timings["shade"] - indirect_seconds + network_seconds, 1e-9)
     return {
         "output": str(out), "data": str(final_dir), "source": str(stage_path), "tile": scene.tile_path,
         "triangles": scene.triangle_count, "tile_size_m": list(scene.size), "settings": settings.to_json(),
-        "directions": n_dirs, "primary_rays": primary_rays, "evaluations": stats.evaluations,
+        "directions": n_dirs, "primary_rays": counters["primary_rays"], "evaluations": evaluations,
         "seconds": {k: round(v, 3) for k, v in timings.items()},
-        "network_points": network_points, "network_links": network_links, "hit_links": stats.links,
-        "primary_rays_per_second": primary_rays / max(trace_seconds, 1e-9),
-        "evaluations_per_second": stats.evaluations / max(timings["shade"] - stats.indirect_seconds, 1e-9),
-        "kernel_evaluations_per_second": stats.evaluations / max(stats.kernel_seconds, 1e-9),
+        "network_points": counters["network_points"], "network_links": counters["network_links"], "hit_links": links,
+        "primary_rays_per_second": counters["primary_rays"] / max(counters["trace_seconds"], 1e-9),
+        "evaluations_per_second": evaluations / shading_seconds,
+        "kernel_evaluations_per_second": evaluations / max(kernel_seconds, 1e-9),
+        "view_groups_resumed": done_before,
         "raw_bytes": raw_bytes, "raw_kept": keep_raw, "compression": compression,
         "vmf_bytes": (final_dir / VMF_FILE).stat().st_size,
         "peak_memory_bytes": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024,
         "warnings": scene.warnings,
     }
+
+
+def merge(out: str | Path, *, progress: Progress | None = None) -> dict:
+    """Publish the bake into `out` whose shards (bake(..., shard=(K, N))) are all done: the stage,
+    prim and settings are those the shards recorded in the work area; the tile is read again, and a
+    change since the shards ran is refused. Returns bake()'s summary."""
+    out = Path(out)
+    area = WorkArea(out, data_dir_for(out))
+    job = area.job() if area.path.is_dir() else None
+    if job is None:
+        raise InputError(f"{out}: no shards to merge (no work area {area.path}: bake with --shard K/N first, "
+                         f"with -o {out})")
+    compress = CompressSettings.from_json(job["compress"]) if job["compress"] is not None else None
+    return bake(job["stage"], out, BakeSettings.from_full_json(job["settings"]), prim_path=job["prim"],
+                progress=progress, compress=compress, merge=True)
+
+
+def _missing_shards(area: WorkArea, groups: int, out: Path) -> str:
+    """One line naming what is not done: the shards (K/N, from the shards that did run) or the
+    view groups."""
+    missing = area.missing(groups)
+    shards = {r.shard for r in (area.load_group(g) for g in area.done_groups()) if r.shard}
+    if len({n for _, n in shards}) == 1:
+        n = next(iter(shards))[1]
+        lost = sorted({k for k in range(1, n + 1) if set(shard_groups((k, n), groups)) & set(missing)})
+        return (f"{out}: shard{'s' if len(lost) > 1 else ''} {', '.join(f'{k}/{n}' for k in lost)} of the bake "
+                f"{'are' if len(lost) > 1 else 'is'} missing ({len(missing)} of {groups} view groups not shaded): "
+                f"run usdbtf bake ... --shard K/{n} for {'them' if len(lost) > 1 else 'it'}, then merge")
+    return (f"{out}: {len(missing)} of {groups} view groups are not shaded yet: run usdbtf bake ... --resume "
+            f"(or the missing --shard K/N), then merge")
 
 
 def compress_bake(layer: str | Path, settings: CompressSettings | None = None, *,

@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import math
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from numbers import Integral, Real
+
+import numpy as np
 
 from .compress.settings import CompressSettings
 from .directions import DirectionSet, grid_directions
@@ -67,6 +69,21 @@ class BakeSettings:
         if self.time is not None and (not isinstance(self.time, Real) or isinstance(self.time, bool)
                                       or not math.isfinite(self.time)):
             raise UsageError(f"--time must be a finite number or None, got {self.time!r}")
+
+    def to_full_json(self) -> dict:
+        """Every field, as JSON that from_full_json turns back into these settings exactly (the
+        directions as their vectors): a work area's record of its bake."""
+        out = {f.name: getattr(self, f.name) for f in fields(self)}
+        out["directions"] = {"vectors": self.directions.vectors.tolist(),
+                             "grid": list(self.directions.grid) if self.directions.grid else None}
+        out["resolution"] = list(self.resolution)
+        return out
+
+    @classmethod
+    def from_full_json(cls, value: dict) -> "BakeSettings":
+        d = value["directions"]
+        directions = DirectionSet(np.asarray(d["vectors"], np.float64), tuple(d["grid"]) if d["grid"] else None)
+        return cls(**{**value, "directions": directions, "resolution": tuple(value["resolution"])})
 
     def to_json(self) -> dict:
         return {"directions": self.directions.describe(), "resolution": list(self.resolution), "spp": self.spp,

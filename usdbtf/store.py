@@ -23,8 +23,11 @@ from .errors import InputError
 FORMAT_NAME = "usdbtf-raw"
 FORMAT_VERSION = 1
 DEFAULT_TEXEL_BLOCK = 8
-# A bake holds one view group of the whole texture in memory; groups are sized to this budget.
+# A bake holds one view group of the whole texture in memory; groups are sized to this budget,
+# and are at least MIN_VIEW_GROUPS (when there are that many views): they are the units a bake
+# resumes from and a farm's shards divide (usdbtf.workarea).
 VIEW_GROUP_BYTES = 256 * 2**20
+MIN_VIEW_GROUPS = 16
 # Chunks a reader keeps memory-mapped (least recently used first out).
 OPEN_CHUNKS = 256
 
@@ -66,7 +69,7 @@ class RawLayout:
 def plan_layout(height: int, width: int, views: int, lights: int, texel_block: int = DEFAULT_TEXEL_BLOCK,
                 budget_bytes: int = VIEW_GROUP_BYTES) -> RawLayout:
     per_view = height * width * lights * 3 * 4
-    group = int(np.clip(budget_bytes // max(per_view, 1), 1, views))
+    group = int(np.clip(budget_bytes // max(per_view, 1), 1, max(1, -(-views // MIN_VIEW_GROUPS))))
     return RawLayout(height, width, views, lights, min(texel_block, max(height, width)), group)
 
 

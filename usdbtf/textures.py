@@ -117,6 +117,7 @@ def write_exr(path: Path, pixels: np.ndarray, *, half: bool, periodic: bool) -> 
     config.attribute("maketx:filtername", "box")
     config.attribute("wrapmodes", "periodic,periodic" if periodic else "clamp,clamp")
     config.attribute("oiio:ColorSpace", "Raw")
+    config.attribute("DateTime", "")  # no creation time: the same bake gives the same bytes
     if not oiio.ImageBufAlgo.make_texture(oiio.MakeTxTexture, buf, str(path), config):
         raise UsdbtfError(f"cannot write {path}: {oiio_error()}")
 

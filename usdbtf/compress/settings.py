@@ -92,6 +92,13 @@ class CompressSettings:
     def lossless(self) -> bool:
         return self.target == 0
 
+    @classmethod
+    def from_json(cls, value: dict) -> "CompressSettings":
+        """The settings to_json recorded (the ones the numbers depend on)."""
+        relative = value.get("max_relative_rmse")
+        return cls(beta=value.get("beta"), max_rmse=value.get("max_rmse"), iterations=value["iterations"],
+                   max_relative_rmse=DEFAULT_MAX_RELATIVE_RMSE if relative is None else relative)
+
     def to_json(self) -> dict:
         return {"beta": self.beta, "max_rmse": self.max_rmse,
                 "max_relative_rmse": self.max_relative_rmse if self.relative else None,

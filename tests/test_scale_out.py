@@ -1,0 +1,135 @@
+"""A bake split into units: farm shards merged, a bake killed and resumed, and one process all give
+the same bytes; what cannot be merged or resumed is refused in one line."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from test_bad_input import assert_one_line_failure, run_cli, tree
+
+from usdbtf.samples import generate
+from usdbtf.usd.tile_writer import write_tile_stage
+
+# Small, with interreflections (the network is part of every unit's input), 32 directions: 16
+# view groups (usdbtf.store.MIN_VIEW_GROUPS).
+SMALL = ["--directions", "4x8", "--resolution", "8", "--spp", "2", "--bounces", "1", "--network-points", "512",
+         "--alpha-rays", "16", "--quiet"]
+# Slow enough per view group to be killed between groups.
+SLOWER = ["--directions", "4x8", "--resolution", "16", "--spp", "6", "--bounces", "1", "--network-points", "2048",
+          "--alpha-rays", "32", "--quiet"]
+
+
+def published(root: Path, name: str) -> dict[str, str]:
+    """The data folder's files (sha256 each)."""
+    return tree(root / f"{name}.btf")
+
+
+def figures(root: Path, name: str) -> dict:
+    """The bake's compression report, less its timings."""
+    import usdbtf
+
+    report = dict(usdbtf.open_btf(root / f"{name}.usda").record.compression)
+    report.pop("seconds")
+    return report
+
+
+@pytest.fixture(scope="module")
+def tile(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("scale_out")
+    write_tile_stage(root / "tile.usda", generate("block"))
+    return root
+
+
+def _bake(root: Path, out: str, *args) -> subprocess.CompletedProcess:
+    proc = run_cli("bake", "tile.usda", "-o", out, *args, cwd=root)
+    assert proc.returncode == 0, proc.stderr
+    return proc
+
+
+def test_shards_merged_and_a_killed_bake_resumed_give_the_bytes_of_one_process(tile):
+    _bake(tile, "one.usda", *SMALL)
+    # three shards, in any order, then the merge
+    for k in (3, 1, 2):
+        proc = _bake(tile, "shards.usda", *SMALL, "--shard", f"{k}/3")
+        assert not (tile / "shards.usda").exists(), "a shard published"
+    assert "all shards done" in proc.stdout
+    merged = run_cli("merge", "shards.usda", "--json", cwd=tile)
+    assert merged.returncode == 0, merged.stderr
+    assert published(tile, "shards") == published(tile, "one")
+    assert figures(tile, "shards") == figures(tile, "one")
+    assert not any(p.name.startswith(".") for p in tile.iterdir()), "work area or lock left behind"
+
+    # killed (SIGKILL: nothing can clean up) once some view groups are done, then resumed
+    _bake(tile, "slow_one.usda", *SLOWER)
+    env = {k: v for k, v in os.environ.items() if k != "USDBTF_DEBUG"}
+    victim = subprocess.Popen([sys.executable, "-m", "usdbtf", "bake", "tile.usda", "-o", "slow.usda", *SLOWER],
+                              cwd=tile, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    groups = tile / ".slow.btf.work" / "groups"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and len(list(groups.glob("*.json")) if groups.is_dir() else []) < 3:
+        time.sleep(0.02)
+    victim.send_signal(signal.SIGKILL)
+    victim.wait()
+    done = len(list(groups.glob("*.json")))
+    assert 3 <= done < 16, f"{done} view groups done when killed: the test needs a bake cut short"
+    resumed = run_cli("bake", "tile.usda", "-o", "slow.usda", *SLOWER, "--resume", "--json", cwd=tile)
+    assert resumed.returncode == 0, resumed.stderr
+    assert json.loads(resumed.stdout)["view_groups_resumed"] >= done
+    assert published(tile, "slow") == published(tile, "slow_one")
+    assert figures(tile, "slow") == figures(tile, "slow_one")
+
+
+def test_a_merge_with_a_shard_missing_names_it_and_publishes_nothing(tile):
+    for k in (1, 3):
+        _bake(tile, "gap.usda", *SMALL, "--shard", f"{k}/3")
+    before = tree(tile)
+    assert_one_line_failure(run_cli("merge", "gap.usda", cwd=tile), 1, "shard 2/3", "missing")
+    assert tree(tile) == before and not (tile / "gap.usda").exists()
+
+
+def test_a_shard_of_other_settings_is_refused(tile):
+    _bake(tile, "mixed.usda", *SMALL, "--shard", "1/2")
+    before = tree(tile)
+    proc = run_cli("bake", "tile.usda", "-o", "mixed.usda", *SMALL, "--seed", "7", "--shard", "2/2", cwd=tile)
+    assert_one_line_failure(proc, 1, "other inputs, settings")
+    assert tree(tile) == before
+
+
+def test_a_resume_after_the_tile_changed_is_refused(tmp_path):
+    write_tile_stage(tmp_path / "tile.usda", generate("block"))
+    _bake(tmp_path, "o.usda", *SMALL, "--shard", "1/2")  # an unfinished bake
+    write_tile_stage(tmp_path / "tile.usda", generate("brick"))
+    before = tree(tmp_path)
+    proc = run_cli("bake", "tile.usda", "-o", "o.usda", *SMALL, "--resume", cwd=tmp_path)
+    assert_one_line_failure(proc, 1, "changed since it ran")
+    assert tree(tmp_path) == before
+    assert_one_line_failure(run_cli("merge", "o.usda", cwd=tmp_path), 1, "changed since it ran")
+
+
+def test_a_second_bake_into_a_locked_output_is_refused(tile):
+    from usdbtf.pipeline import data_dir_for
+    from usdbtf.workarea import WorkArea
+
+    out = tile / "locked.usda"
+    with WorkArea(out, data_dir_for(out)).locked(shared=False):
+        before = tree(tile)
+        for args in (SMALL, [*SMALL, "--shard", "1/2"]):
+            assert_one_line_failure(run_cli("bake", "tile.usda", "-o", "locked.usda", *args, cwd=tile), 1,
+                                    "another bake is writing")
+        assert tree(tile) == before
+    assert not (tile / ".locked.usda.lock").exists(), "the lock file outlived its holder"
+
+
+def test_merge_without_shards_and_bad_shard_specs_are_one_line(tile):
+    assert_one_line_failure(run_cli("merge", "nothing.usda", cwd=tile), 1, "no shards to merge")
+    for spec in ("0/3", "4/3", "a/b", "3"):
+        assert_one_line_failure(run_cli("bake", "tile.usda", "-o", "x.usda", *SMALL, "--shard", spec, cwd=tile), 2,
+                                "--shard")
