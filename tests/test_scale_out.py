@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from test_bad_input import assert_one_line_failure, run_cli, tree
+from test_bad_input import assert_one_line_failure, error_lines, run_cli, tree
 
 from usdbtf.samples import generate
 from usdbtf.usd.tile_writer import write_tile_stage
@@ -133,3 +133,31 @@ def test_merge_without_shards_and_bad_shard_specs_are_one_line(tile):
     for spec in ("0/3", "4/3", "a/b", "3"):
         assert_one_line_failure(run_cli("bake", "tile.usda", "-o", "x.usda", *SMALL, "--shard", spec, cwd=tile), 2,
                                 "--shard")
+
+
+def test_a_local_dask_cluster_bakes_the_bytes_of_one_process(tile):
+    if not (tile / "one.usda").exists():
+        _bake(tile, "one.usda", *SMALL)
+    proc = run_cli("bake", "tile.usda", "-o", "dask.usda", *SMALL, "--workers", "2", "--json", cwd=tile)
+    assert proc.returncode == 0, proc.stderr
+    assert error_lines(proc) == [], "dask's own log lines reached stderr"
+    summary = json.loads(proc.stdout)
+    assert summary["cluster"]["workers"] == 2 and summary["cluster"]["shards"] == 2
+    assert published(tile, "dask") == published(tile, "one")
+    assert figures(tile, "dask") == figures(tile, "one")
+
+
+def test_a_scheduler_that_does_not_answer_is_one_line(tile):
+    before = tree(tile)
+    proc = run_cli("bake", "tile.usda", "-o", "far.usda", *SMALL, "--scheduler", "tcp://127.0.0.1:9", cwd=tile)
+    assert_one_line_failure(proc, 1, "cannot reach the Dask scheduler", "tcp://127.0.0.1:9")
+    assert tree(tile) == before
+
+
+def test_an_in_process_bake_does_not_import_dask(tmp_path):
+    write_tile_stage(tmp_path / "tile.usda", generate("plane"))
+    code = ("import sys, usdbtf; from usdbtf.cli import main; main(['bake', 'tile.usda', '-o', 'o.usda', "
+            "'--directions', '2x4', '--resolution', '4', '--spp', '1', '--bounces', '0', '--quiet']); "
+            "print('dask' in sys.modules or 'distributed' in sys.modules)")
+    proc = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0 and proc.stdout.strip().splitlines()[-1] == "False", proc.stdout + proc.stderr

@@ -98,9 +98,16 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--resume", action="store_true",
                    help="continue an unfinished bake of the same inputs and settings into OUT (killed, "
                         "or out of disk) from the view groups it finished; keep the work if this run fails too")
-    b.add_argument("--shard", metavar="K/N",
-                   help="render farms: shade only the K-th of N slices of the view groups into OUT's work "
-                        "area and publish nothing; `usdbtf merge OUT` publishes once all N are done")
+    scale = b.add_mutually_exclusive_group()
+    scale.add_argument("--shard", metavar="K/N",
+                       help="render farms: shade only the K-th of N slices of the view groups into OUT's work "
+                            "area and publish nothing; `usdbtf merge OUT` publishes once all N are done")
+    scale.add_argument("--workers", type=_positive_int, metavar="N",
+                       help="shade on a Dask LocalCluster of N processes, then compress here (needs "
+                            "usdbtf[cluster])")
+    scale.add_argument("--scheduler", metavar="ADDRESS",
+                       help="shade on the Dask cluster at ADDRESS (tcp://host:8786), whose workers see this "
+                            "file system, then compress here (needs usdbtf[cluster])")
     _add_compression_options(b, defaults=False)
     b.add_argument("--preview", metavar="PNG", help="also write a PNG grid of BTF slices (tile form)")
     b.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
@@ -555,8 +562,14 @@ def _cmd_bake(args) -> int:
         raise UsageError("--preview needs the whole bake: give it to usdbtf merge's bake instead of a shard")
     bar = _ProgressBar(not args.quiet)
     try:
-        summary = bake(args.stage, args.output, settings, progress=bar, compress=compress, resume=args.resume,
-                       shard=shard)
+        if args.workers is not None or args.scheduler is not None:
+            from .cluster import bake_on_cluster
+
+            summary = bake_on_cluster(args.stage, args.output, settings, compress, workers=args.workers,
+                                      scheduler=args.scheduler, resume=args.resume, progress=bar)
+        else:
+            summary = bake(args.stage, args.output, settings, progress=bar, compress=compress, resume=args.resume,
+                           shard=shard)
     finally:
         bar.close()
     if shard is not None:
@@ -608,8 +621,9 @@ def _cmd_merge(args) -> int:
 def _bake_scene(args, scene: str, given: dict) -> int:
     from .scenes import bake_scene
 
-    if args.shard is not None or args.resume:
-        raise UsageError("--shard and --resume apply to a tile bake; a scene's bakes are cached and reused instead")
+    if args.shard is not None or args.resume or args.workers is not None or args.scheduler is not None:
+        raise UsageError("--shard, --resume, --workers and --scheduler apply to a tile bake; a scene's bakes are "
+                         "cached and reused instead")
     if args.preview:
         raise UsageError("--preview applies to a tile bake; preview a scene's materials with their own layers")
     bar = _ProgressBar(not args.quiet)

@@ -119,12 +119,16 @@ class WorkArea:
         except (OSError, ValueError) as exc:
             raise InputError(f"cannot read the work area {self.path}: {exc}") from None
 
+    def discard(self) -> None:
+        """Remove an unfinished bake's work area, with a note."""
+        log.warning(f"removed the unfinished bake's work area {self.path} (bake with --resume to continue one)")
+        shutil.rmtree(self.path)
+
     def open(self, job: dict, *, resume: bool) -> int:
         """Start the work area for `job`, or continue the one there (resume). Returns the view
         groups already done. Refuses (InputError) to continue a work area of another job."""
         if self.path.exists() and not resume:
-            log.warning(f"removed the unfinished bake's work area {self.path} (bake with --resume to continue one)")
-            shutil.rmtree(self.path)
+            self.discard()
         if self.job() is None:
             (self.path / GROUPS).mkdir(parents=True, exist_ok=True)
             _write_json(self.path / JOB, job, exclusive=True)

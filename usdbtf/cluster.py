@@ -1,0 +1,123 @@
+"""A bake on a Dask cluster: its shards (usdbtf.workarea) as tasks, then the merge in this process.
+
+`usdbtf bake ... --workers N` starts a LocalCluster of N worker processes; `--scheduler ADDRESS`
+submits to a running cluster whose workers see the same file system (the work area is where the
+shards meet). Each task is `bake(..., shard=(k, N))`: it builds its own embree scene (they do not
+pickle) and recomputes the precompute, which is deterministic, so any worker may run any shard and
+the merge publishes the bytes one process would. dask is imported only here.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+
+from .errors import InputError, UsageError
+
+# How often the work area is counted for the progress bar while the shards run.
+POLL_SECONDS = 0.5
+SCHEDULER_TIMEOUT = "10s"
+
+
+def _run_shard(stage: str, out: str, settings, compress, prim_path, shard: tuple[int, int], threads: int) -> dict:
+    """One shard, in a worker process. numba's threads are limited to the worker's share of the
+    machine's cores: N workers each with every core would oversubscribe them."""
+    import numba
+
+    numba.set_num_threads(max(1, min(threads, numba.config.NUMBA_NUM_THREADS)))
+    from .pipeline import bake
+
+    return bake(stage, out, settings, prim_path=prim_path, compress=compress, shard=shard)
+
+
+def _client(workers: int | None, scheduler: str | None):
+    # The scheduler's and workers' own log lines are for cluster operators, not on a bake's stderr
+    # (a user's setting wins; worker processes inherit it).
+    os.environ.setdefault("DASK_LOGGING__DISTRIBUTED", "error")
+    try:
+        from dask.distributed import Client, LocalCluster
+    except ImportError:
+        raise UsageError("--workers and --scheduler need dask: pip install 'usdbtf[cluster]'") from None
+    if scheduler is not None:
+        try:
+            return Client(scheduler, timeout=SCHEDULER_TIMEOUT), None
+        except (OSError, TimeoutError) as exc:
+            raise InputError(f"cannot reach the Dask scheduler at {scheduler}: {exc}") from None
+    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None)
+    return Client(cluster), cluster
+
+
+def bake_on_cluster(stage_path: str, out: str | Path | None, settings, compress, *, workers: int | None = None,
+                    scheduler: str | None = None, resume: bool = False, progress=None) -> dict:
+    """Bake as shards on a Dask cluster, then merge. Without resume an unfinished bake's work area
+    is removed first (with a note), as an in-process bake does. Returns the merge's summary with a
+    "cluster" entry (workers, shards, and the seconds the shards and the merge took)."""
+    from .pipeline import data_dir_for, default_output, merge
+    from .usd.read import check_stage_file, split_prim_path
+    from .workarea import WorkArea
+
+    stage, prim_path = split_prim_path(str(stage_path))
+    check_stage_file(stage)
+    out = Path(out) if out is not None else default_output(stage)
+    if not out.parent.is_dir():
+        raise InputError(f"output folder {out.parent} does not exist")
+    started = time.perf_counter()
+    area = WorkArea(out, data_dir_for(out))
+    client, cluster = _client(workers, scheduler)
+    # shared with the shards: a whole bake of the same output started meanwhile is refused
+    with area.locked(shared=True):
+        if not resume and area.path.exists():
+            area.discard()
+        try:
+            shards = _run_shards(client, stage, out, settings, compress, prim_path, scheduler, progress)
+        finally:
+            client.close()
+            if cluster is not None:
+                cluster.close()
+    merge_started = time.perf_counter()
+    summary = merge(out, progress=progress)
+    summary["seconds"]["shade"] = round(shards[0], 3)  # the cluster's, in place of the merge's none
+    summary["seconds"]["total"] = round(time.perf_counter() - started, 3)
+    summary["cluster"] = {"workers": shards[1], "shards": shards[2],
+                          "scheduler": scheduler or "LocalCluster", "shards_seconds": round(shards[0], 3),
+                          "merge_seconds": round(time.perf_counter() - merge_started, 3),
+                          "total_seconds": round(time.perf_counter() - started, 3)}
+    return summary
+
+
+def _run_shards(client, stage, out, settings, compress, prim_path, scheduler, progress) -> tuple[float, int, int]:
+    """Every shard on the cluster, one per worker; returns (seconds, workers, shards)."""
+    from .store import plan_layout
+
+    started = time.perf_counter()
+    n = len(client.scheduler_info()["workers"]) or 1
+    cores = os.cpu_count() or 1
+    threads = max(1, cores // n) if scheduler is None else cores  # a cluster's own machines: all theirs
+    w, h = settings.resolution
+    d = len(settings.directions)
+    layout = plan_layout(h, w, d, d)
+    shards = min(n, layout.view_groups)
+    tasks = [(k, shards) for k in range(1, shards + 1)]
+    futures = client.map(_run_shard, [stage] * shards, [str(out)] * shards, [settings] * shards,
+                         [compress] * shards, [prim_path] * shards, tasks, [threads] * shards, pure=False)
+    _follow(futures, out, d, layout.views_per_chunk, progress)
+    for f in futures:
+        f.result()  # a shard's error, raised here as it was in its worker
+    return time.perf_counter() - started, n, shards
+
+
+def _follow(futures, out: Path, views: int, views_per_group: int, progress) -> None:
+    """Until every shard has ended: the views done, counted from the work area's markers, into
+    progress (the same bar as an in-process bake's)."""
+    from .pipeline import data_dir_for
+    from .workarea import GROUPS, WorkArea
+
+    area = WorkArea(out, data_dir_for(out))
+    while True:
+        finished = all(f.done() for f in futures)
+        if progress is not None and (area.path / GROUPS).is_dir():
+            progress("shade", min(views, views_per_group * len(area.done_groups())), views)
+        if finished:
+            return
+        time.sleep(POLL_SECONDS)
