@@ -11,6 +11,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from test_bad_input import assert_one_line_failure, error_lines, run_cli, tree
@@ -161,3 +162,18 @@ def test_an_in_process_bake_does_not_import_dask(tmp_path):
             "print('dask' in sys.modules or 'distributed' in sys.modules)")
     proc = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0 and proc.stdout.strip().splitlines()[-1] == "False", proc.stdout + proc.stderr
+
+
+def test_a_float16_raw_store_halves_the_disk_and_changes_the_compression_by_its_rounding(tile):
+    import usdbtf
+
+    bakes = {}
+    for dtype in ("float32", "float16"):
+        proc = _bake(tile, f"raw_{dtype}.usda", *SMALL, "--keep-raw", "--raw-dtype", dtype, "--json")
+        bakes[dtype] = json.loads(proc.stdout)
+    assert bakes["float16"]["raw_bytes"] < 0.52 * bakes["float32"]["raw_bytes"]
+    a, b = (usdbtf.open_btf(tile / f"raw_{d}.usda") for d in ("float32", "float16"))
+    raw32, raw16 = a.raw.texel_block(0, 8, 0, 8), b.raw.texel_block(0, 8, 0, 8)
+    assert np.sqrt(np.mean((raw16 - raw32) ** 2) / np.mean(raw32 ** 2)) < 2.0 ** -11
+    r32, r16 = a.record.compression, b.record.compression
+    assert abs(r16["relative_rmse"] - r32["relative_rmse"]) < 0.05 * r32["relative_rmse"]

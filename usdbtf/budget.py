@@ -78,7 +78,7 @@ def bake_footprint(settings, triangles: int, layout: RawLayout | None = None, co
 
     w, h = settings.resolution
     d = len(settings.directions)
-    layout = layout or plan_layout(h, w, d, d)
+    layout = layout or plan_layout(h, w, d, d, dtype=settings.raw_dtype)
     samples = w * h * settings.spp * settings.spp
     hits = d * samples * HIT_BYTES
     resident = {"kernels and libraries": FIXED_BYTES, "shadow maps": d * samples * 4, "VMF": d * w * h * 4,
@@ -93,9 +93,9 @@ def bake_footprint(settings, triangles: int, layout: RawLayout | None = None, co
                                               * settings.alpha_rays * TRACE_BYTES_PER_SAMPLE)
         shade["network"] = points * (d * NETWORK_BYTES_PER_POINT_LIGHT + NETWORK_BYTES_PER_POINT)
         shade["linking one view"] = samples * settings.links * LINK_BYTES_PER_SAMPLE
-    raw = h * w * d * d * 12
+    raw = h * w * d * d * 12  # float32, as shaded and as the compressor reads it
     phases = {"precompute": precompute, "shade": shade}
-    disk = {"raw BTF": raw, "primary hits (scratch)": hits}
+    disk = {"raw BTF": raw // 2 if settings.raw_dtype == "float16" else raw, "primary hits (scratch)": hits}
     if compress is not None:
         # the NMF factors of every texel, at the highest rank the target may give (full rank when
         # lossless): F (k, d) and G (k, 3d) float32

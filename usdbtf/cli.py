@@ -95,6 +95,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="time code to read (default: default values, else the first time sample)")
     b.add_argument("--keep-raw", action="store_true",
                    help="keep the uncompressed BTF beside the output (else deleted once compressed)")
+    b.add_argument("--raw-dtype", choices=("float32", "float16"),
+                   help="the uncompressed BTF's values on disk: float32 (default), or float16 at half the "
+                        "disk (relative rounding 2^-11, far under the compression's error)")
     b.add_argument("--resume", action="store_true",
                    help="continue an unfinished bake of the same inputs and settings into OUT (killed, "
                         "or out of disk) from the view groups it finished; keep the work if this run fails too")
@@ -220,8 +223,8 @@ def _add_compression_options(p, defaults: bool = True) -> None:
     target.add_argument("--max-relative-rmse", type=_non_negative_float, metavar="R",
                         default=DEFAULT_MAX_RELATIVE_RMSE if defaults else None,
                         help=f"error target: RMS error of the compressed BTF relative to its RMS value, on the "
-                             f"BTF with every texel, view and light brought to one level, so that dark tiles, "
-                             f"texels and grazing lights keep their detail; 0 is lossless "
+                             f"square roots of the BTF with every texel, view and light brought to one level, "
+                             f"so that dark tiles, shadows and grazing lights keep their detail; 0 is lossless "
                              f"(default {DEFAULT_MAX_RELATIVE_RMSE})")
     target.add_argument("--max-rmse", type=_non_negative_float, default=None, metavar="E",
                         help="an absolute error target instead: total RMS error in reflectance units")
@@ -521,7 +524,7 @@ class _ProgressBar:
 _SETTING_OPTIONS = (("spp", "spp"), ("bounces", "bounces"), ("gi", "gi"), ("links", "links"),
                     ("network_points", "network_points"), ("alpha_rays", "alpha_rays"), ("shadows", "shadows"),
                     ("seed", "seed"), ("time", "time"), ("beta", "beta"), ("max_rmse", "max_rmse"),
-                    ("max_relative_rmse", "max_relative_rmse"))
+                    ("max_relative_rmse", "max_relative_rmse"), ("raw_dtype", "raw_dtype"))
 
 
 def _given_settings(args) -> dict:

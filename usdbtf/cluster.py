@@ -96,7 +96,7 @@ def _run_shards(client, stage, out, settings, compress, prim_path, scheduler, pr
     threads = max(1, cores // n) if scheduler is None else cores  # a cluster's own machines: all theirs
     w, h = settings.resolution
     d = len(settings.directions)
-    layout = plan_layout(h, w, d, d)
+    layout = plan_layout(h, w, d, d, dtype=settings.raw_dtype)
     shards = min(n, layout.view_groups)
     tasks = [(k, shards) for k in range(1, shards + 1)]
     futures = client.map(_run_shard, [stage] * shards, [str(out)] * shards, [settings] * shards,

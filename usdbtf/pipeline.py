@@ -273,7 +273,7 @@ def bake(stage_path: str, out: str | Path | None = None, settings: BakeSettings 
     work = area.path
     w, h = settings.resolution
     n_dirs = len(settings.directions)
-    layout = plan_layout(h, w, n_dirs, n_dirs)
+    layout = plan_layout(h, w, n_dirs, n_dirs, dtype=settings.raw_dtype)
     job = {"bake_hash": bake_hash, "stage": str(Path(stage_path).resolve()), "prim": prim_path,
            "settings": settings.to_full_json(), "compress": compress.to_json() if compress else None,
            "view_groups": layout.view_groups}

@@ -18,6 +18,9 @@ SHADOW_MODES = ("vsm", "exact")
 # visibility of a block's samples, at least one texel's, in a fixed stack buffer (shade/direct.py).
 MAX_SPP = 64
 GI_MODES = ("network", "pathtrace")
+# The raw store's values: float32, or float16 at half the disk (relative rounding 2^-11, values
+# up to 65504: docs/FARM.md).
+RAW_DTYPES = ("float32", "float16")
 
 
 @dataclass(frozen=True)
@@ -36,6 +39,7 @@ class BakeSettings:
     seed: int = 0
     keep_raw: bool = False
     time: float | None = None
+    raw_dtype: str = "float32"
 
     def __post_init__(self):
         if not isinstance(self.directions, DirectionSet):
@@ -64,6 +68,8 @@ class BakeSettings:
             raise UsageError(f"--shadows must be one of {', '.join(SHADOW_MODES)}, got {self.shadows!r}")
         if self.seed < 0:
             raise UsageError(f"--seed must be 0 or more, got {self.seed}")
+        if self.raw_dtype not in RAW_DTYPES:
+            raise UsageError(f"--raw-dtype must be one of {', '.join(RAW_DTYPES)}, got {self.raw_dtype!r}")
         if not isinstance(self.keep_raw, bool):
             raise UsageError(f"keep_raw must be True or False, got {self.keep_raw!r}")
         if self.time is not None and (not isinstance(self.time, Real) or isinstance(self.time, bool)
@@ -89,7 +95,7 @@ class BakeSettings:
         return {"directions": self.directions.describe(), "resolution": list(self.resolution), "spp": self.spp,
                 "bounces": self.bounces, "shadows": self.shadows, "gi": self.gi, "links": self.links,
                 "network_points": self.network_points, "alpha_rays": self.alpha_rays, "seed": self.seed,
-                "time": self.time}
+                "time": self.time, "raw_dtype": self.raw_dtype}
 
 
 def parse_resolution(text: str) -> tuple[int, int]:

@@ -4,8 +4,9 @@ A chunk holds a block of texels for a group of views and every light, so that re
 views x lights of a block of texels (what the compressor does) touches few files, while a bake
 writes one view group at a time and never holds the whole BTF in memory.
 
-Layout: DIR/manifest.json and DIR/c.{block_row}.{block_col}.{view_group}.npy (float32, C order,
-shape (block_h, block_w, group_views, D_lights, 3); edge chunks are smaller).
+Layout: DIR/manifest.json and DIR/c.{block_row}.{block_col}.{view_group}.npy (float32, or float16
+with --raw-dtype float16; C order, shape (block_h, block_w, group_views, D_lights, 3); edge chunks
+are smaller).
 """
 
 from __future__ import annotations
@@ -40,6 +41,7 @@ class RawLayout:
     lights: int
     texel_block: int
     views_per_chunk: int
+    dtype: str = "float32"  # of the values on disk; readers return float32
 
     @property
     def shape(self) -> tuple[int, ...]:
@@ -61,16 +63,16 @@ class RawLayout:
         return range(group * self.views_per_chunk, min((group + 1) * self.views_per_chunk, self.views))
 
     def to_json(self) -> dict:
-        return {"format": FORMAT_NAME, "version": FORMAT_VERSION, "dtype": "float32",
+        return {"format": FORMAT_NAME, "version": FORMAT_VERSION, "dtype": self.dtype,
                 "axes": ["iv", "iu", "view", "light", "channel"], "shape": list(self.shape),
                 "chunk": [self.texel_block, self.texel_block, self.views_per_chunk, self.lights, 3]}
 
 
 def plan_layout(height: int, width: int, views: int, lights: int, texel_block: int = DEFAULT_TEXEL_BLOCK,
-                budget_bytes: int = VIEW_GROUP_BYTES) -> RawLayout:
-    per_view = height * width * lights * 3 * 4
-    group = int(np.clip(budget_bytes // max(per_view, 1), 1, max(1, -(-views // MIN_VIEW_GROUPS))))
-    return RawLayout(height, width, views, lights, min(texel_block, max(height, width)), group)
+                budget_bytes: int = VIEW_GROUP_BYTES, dtype: str = "float32") -> RawLayout:
+    per_view = height * width * lights * 3 * 4  # a view group is shaded in float32
+    group = int(np.clip(budget_bytes // max(per_view, 1), 1, max(1, views // MIN_VIEW_GROUPS)))
+    return RawLayout(height, width, views, lights, min(texel_block, max(height, width)), group, dtype)
 
 
 def _chunk_name(br: int, bc: int, g: int) -> str:
@@ -86,13 +88,16 @@ class RawStoreWriter:
         self.path.mkdir(parents=True, exist_ok=True)
 
     def write_view_group(self, group: int, values: np.ndarray) -> None:
-        """values : (H, W, views in group, D_lights, 3) float32."""
+        """values : (H, W, views in group, D_lights, 3) float32, stored as the layout's dtype."""
         lay = self.layout
         b = lay.texel_block
         values = np.asarray(values, np.float32)
+        if lay.dtype == "float16" and np.abs(values).max(initial=0) > np.finfo(np.float16).max:
+            raise InputError(f"BTF values up to {float(np.abs(values).max()):g} do not fit a float16 raw store "
+                             f"(at most {float(np.finfo(np.float16).max):g}): bake with --raw-dtype float32")
         for br in range(lay.block_rows):
             for bc in range(lay.block_cols):
-                block = np.ascontiguousarray(values[br * b:(br + 1) * b, bc * b:(bc + 1) * b])
+                block = np.ascontiguousarray(values[br * b:(br + 1) * b, bc * b:(bc + 1) * b], lay.dtype)
                 target = self.path / _chunk_name(br, bc, group)
                 tmp = target.with_suffix(".tmp")
                 with open(tmp, "wb") as f:
@@ -118,7 +123,10 @@ class RawStore:
             raise InputError(f"{self.path}: unsupported raw store format {meta.get('format')} v{meta.get('version')}")
         h, w, views, lights, _ = meta["shape"]
         block, _, group, _, _ = meta["chunk"]
-        self.layout = RawLayout(h, w, views, lights, block, group)
+        dtype = meta.get("dtype", "float32")
+        if dtype not in ("float32", "float16"):
+            raise InputError(f"{self.path}: raw store values of type {dtype!r} are not supported")
+        self.layout = RawLayout(h, w, views, lights, block, group, dtype)
         self._cache: OrderedDict[tuple[int, int, int], np.ndarray] = OrderedDict()
 
     @property

@@ -9,12 +9,12 @@ from numbers import Integral, Real
 from ..errors import UsageError
 
 # The default error target: the RMSE of the compressed BTF relative to the BTF's own level, measured
-# on the level-normalised BTF (each texel, view and light scaled to a common level, stream.py), so
-# that a dark tile, a dark texel and a grazing light are held to the same relative error as a
-# bright one. 0.5 % keeps the mean slice FLIP under 0.02 on five of the eight study tiles (32x32
-# texels, 8x16 directions); 1 % gave colored_bumps 0.009 at 1:13 against 0.008 at 1:10, and block
-# 0.026 (p95 0.10) against 0.023 (0.09): docs/COMPRESSION.md.
-DEFAULT_MAX_RELATIVE_RMSE = 0.005
+# on the level-normalised square roots of the BTF (each texel, view and light scaled to a common
+# level, stream.py), so that a dark tile, a dark texel, a shadow and a grazing light are held to the
+# same relative error as a bright one. 1 % keeps the slice FLIP under 0.02 (mean) and 0.05 (p95) on
+# all eight study tiles (32x32 texels, 8x16 directions; worst: block, 0.015 / 0.034), at ratios 4 to
+# 30 % higher than 0.5 % (docs/COMPRESSION.md).
+DEFAULT_MAX_RELATIVE_RMSE = 0.01
 # HALS sweeps per texel: stop earlier once the relative fit improves by less than HALS_TOLERANCE.
 DEFAULT_ITERATIONS = 10
 HALS_TOLERANCE = 1e-3
@@ -27,9 +27,10 @@ class CompressSettings:
     """How a raw BTF is compressed (paper 3.4).
 
     max_relative_rmse : the error target (the default): the RMS error of the compressed BTF against the
-        raw one, relative to the raw one's RMS value, both measured on the level-normalised BTF
-        (every texel, view and light scaled by a power of two to a common level: docs/COMPRESSION.md).
-        It means the same on a white and on a dark tile, and in a dark corner of one. 0: lossless.
+        raw one, relative to the raw one's RMS value, both measured on the level-normalised square
+        roots of the BTF (every texel, view and light scaled by a power of two to a common level; a
+        decoder squares: docs/COMPRESSION.md). It means the same on a white and on a dark tile, and
+        in a dark corner of one. 0: lossless.
     max_rmse : an absolute error target instead (None: use max_relative_rmse): the total RMS error,
         in reflectance units, that the compressed BTF may have against the raw one (>= 0).
     Either target is total: the NMF's error is known exactly after the factor pass; the PCA
