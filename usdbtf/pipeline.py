@@ -236,7 +236,6 @@ def bake(stage_path: str, out: str | Path | None = None, settings: BakeSettings 
     Returns a summary (paths, counts, timings in seconds, bytes; for a shard, what it did). The
     input is never written. bake_hash is recorded in the layer (usdbtf.scenes' cache key).
     """
-    from .usd.bake_layer import write_bake_layer
     from .usd.read import check_stage_file, read_tile, split_prim_path
 
     settings = settings or BakeSettings()
@@ -280,23 +279,24 @@ def bake(stage_path: str, out: str | Path | None = None, settings: BakeSettings 
     keep_work = resume or shard is not None or merge
     with area.locked(shared=shard is not None):
         try:
-            return _bake_units(scene, stage_path, out, settings, compress, bake_hash, area, job, layout, shard,
-                               merge, keep_work, timings, t0, progress, write_bake_layer)
+            return _bake_units(scene, stage_path, out, settings, compress, area, job, layout, shard=shard,
+                               merge=merge, resume=keep_work, timings=timings, t0=t0, progress=progress)
         except BaseException:
             if not keep_work:
                 shutil.rmtree(work, ignore_errors=True)
             raise
 
 
-def _bake_units(scene, stage_path, out: Path, settings: BakeSettings, compress, bake_hash: str, area: WorkArea,
-                job: dict, layout, shard, merge: bool, keep_work: bool, timings: dict, t0: float, progress,
-                write_bake_layer) -> dict:
+def _bake_units(scene: TileScene, stage_path: str, out: Path, settings: BakeSettings, compress, area: WorkArea,
+                job: dict, layout, *, shard, merge: bool, resume: bool, timings: dict, t0: float, progress) -> dict:
     """bake() once its inputs are read and its lock held: the units not done yet, then (unless a
     shard) the publication of the whole."""
+    from .usd.bake_layer import write_bake_layer
+
     work, final_dir = area.path, data_dir_for(out)
     w, h = settings.resolution
     n_dirs = len(settings.directions)
-    done_before = area.open(job, resume=keep_work)
+    done_before = area.open(job, resume=resume)
     mine = [g for g in shard_groups(shard, layout.view_groups) if g not in area.done_groups()]
     if merge and area.missing(layout.view_groups):
         raise InputError(_missing_shards(area, layout.view_groups, out))
@@ -372,7 +372,7 @@ def _bake_units(scene, stage_path, out: Path, settings: BakeSettings, compress, 
         raw_store=RAW_DIR if keep_raw else "",
         vmf=VMF_FILE, vmf_columns=vmf_columns, albedo=ALBEDO_FILE, textures=textures, compression=compression,
         settings=settings.to_json(), source=str(Path(stage_path).resolve()), source_prim=scene.tile_path,
-        bake_hash=bake_hash, warnings=list(scene.warnings))
+        bake_hash=job["bake_hash"], warnings=list(scene.warnings))
     area.strip()
     publish(work, final_dir, lambda: write_bake_layer(out, record))
     timings["write"] = write_seconds + time.perf_counter() - t  # the store and the layer, not compression
