@@ -419,7 +419,7 @@ def test_a_signal_mid_bake_leaves_no_temporary_and_the_earlier_output(tmp_path, 
                              "64", "--directions", "16x32", "--spp", "4", "--quiet"], cwd=tmp_path, env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 60
-    while not list(tmp_path.glob(".o.btf.tmp*")) and time.monotonic() < deadline and proc.poll() is None:
+    while not (tmp_path / ".o.btf.work").exists() and time.monotonic() < deadline and proc.poll() is None:
         time.sleep(0.05)
     assert proc.poll() is None, "the bake ended before it could be signalled"
     time.sleep(0.5)  # well inside the bake
