@@ -833,4 +833,17 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_FAILED
 
 
-__all__ = ["main", "build_parser"]
+def run() -> None:
+    """The `usdbtf` program: main(), then exit. A bake stopped by a signal or Ctrl-C has cleaned up by
+    the time main() returns, but its worker threads may still be tracing a batch nobody will use
+    (minutes of a network's visibility rays), and Python's exit would wait for them: so the
+    process ends at once."""
+    code = main()
+    if code in (Terminated.exit_code, 130):
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    raise SystemExit(code)
+
+
+__all__ = ["main", "run", "build_parser"]
