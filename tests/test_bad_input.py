@@ -415,16 +415,23 @@ def test_a_signal_mid_bake_leaves_no_temporary_and_the_earlier_output(tmp_path, 
     assert run_cli("bake", "tile.usda", "-o", "o.usda", *TINY, cwd=tmp_path).returncode == 0
     before = tree(tmp_path)
     env = {k: v for k, v in os.environ.items() if k != "USDBTF_DEBUG"}
+    # A suite started in the background (`cmd &`) passes SIGINT on ignored, as the shell does for
+    # background jobs; the bake must be signalled as from a terminal or a farm manager.
     proc = subprocess.Popen([sys.executable, "-m", "usdbtf", "bake", "tile.usda", "-o", "o.usda", "--resolution",
                              "64", "--directions", "16x32", "--spp", "4", "--quiet"], cwd=tmp_path, env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.monotonic() + 60
     while not (tmp_path / ".o.btf.work").exists() and time.monotonic() < deadline and proc.poll() is None:
         time.sleep(0.05)
     assert proc.poll() is None, "the bake ended before it could be signalled"
     time.sleep(0.5)  # well inside the bake
     proc.send_signal(sig)
-    out, err = proc.communicate(timeout=120)
+    try:
+        out, err = proc.communicate(timeout=120)
+    except subprocess.TimeoutExpired:
+        proc.kill()  # not left computing for the rest of the suite
+        raise
     assert proc.returncode == code, err
     assert err.strip() == f"usdbtf: {word}" and "Traceback" not in err
     assert tree(tmp_path) == before
