@@ -562,7 +562,7 @@ def _cmd_bake(args) -> int:
 
     shard = parse_shard(args.shard) if args.shard is not None else None
     if shard is not None and args.preview:
-        raise UsageError("--preview needs the whole bake: give it to usdbtf merge's bake instead of a shard")
+        raise UsageError("--preview applies to a whole bake, not to a shard")
     bar = _ProgressBar(not args.quiet)
     try:
         if args.workers is not None or args.scheduler is not None:
