@@ -1,3 +1,4 @@
 from .cli import run
 
-run()
+if __name__ == "__main__":  # not in a worker process that multiprocessing spawns from this module
+    run()

@@ -103,6 +103,9 @@ COEFF_MAX = 6.0e4
 # within PCA_SEARCH_TOL of its budget from below (or the bracket is that narrow).
 PCA_SEARCH_STEPS = 12
 PCA_SEARCH_TOL = 0.03
+# The budgets and steps the searches try lie on a grid of 2^(1/SEARCH_GRID) (1.1 %, finer than
+# PCA_SEARCH_TOL): see _on_grid.
+SEARCH_GRID = 64
 # Of the PCA's squared-error target, the share that truncation (the components each slot keeps)
 # may take; quantising the kept coefficients takes the rest. The coefficients are rounded to
 # power-of-two steps, so a float16 coefficient keeps few significant bits and many become 0, which
@@ -452,6 +455,7 @@ def _largest_within(plan_at: Callable[[float], _Plan], error: Callable[[_Plan], 
     lo = hi = best = None
     x = start
     for _ in range(PCA_SEARCH_STEPS):
+        x = _on_grid(x)
         plan = plan_at(x)
         if plan.key not in seen:
             seen[plan.key] = error(plan)
@@ -471,6 +475,13 @@ def _largest_within(plan_at: Callable[[float], _Plan], error: Callable[[_Plan], 
         else:
             x *= float(np.clip(target / max(err, 1e-300), 2, 16))
     return best
+
+
+def _on_grid(x: float) -> float:
+    """x rounded to the nearest power of 2^(1/SEARCH_GRID): the searches move by measured errors,
+    whose last bits depend on the process's arithmetic (memory alignment, libraries loaded), and
+    on a grid those bits cannot change the plan, so one process or many give the same bytes."""
+    return float(np.exp2(np.round(np.log2(x) * SEARCH_GRID) / SEARCH_GRID)) if x > 0 else x
 
 
 def _search(plan_for: Callable[[float], _Plan], error: Callable[[_Plan], float], target: float,
