@@ -114,6 +114,29 @@ def test_block_casts_shadow_of_analytic_length(tmp_path, shadows, theta_deg):
     np.testing.assert_allclose(length, height * np.tan(t), atol=1.5 / 64)
 
 
+@pytest.mark.parametrize("threads", [1, 2])
+def test_a_grazing_ray_crosses_thirty_cells_to_the_block_it_must_hit(tmp_path, threads):
+    from usdbtf.trace import PeriodicTracer
+    from usdbtf.usd.read import read_tile
+
+    # Level at z = 0.1 beside the blocks (y = 0.05), drifting 0.01 in y per tile in x: it reaches
+    # the -y face of a block (y = 0.35) after 30 tiles, at x = 30.5, inside that block's x range.
+    scene = read_tile(str(write_tile_stage(tmp_path / "block.usda", block_tile(height=0.25, width=0.3))))
+    tracer = PeriodicTracer(scene, threads=threads)
+    direction = np.array([1.0, 0.01, 0.0]) / np.hypot(1.0, 0.01)
+    n = 50000  # enough rays for every thread
+    origins = np.tile([0.5, 0.05, 0.1], (n, 1)) + np.c_[np.zeros(n), np.zeros(n), np.linspace(0, 0.1, n)]
+    hits = tracer.intersect(origins, np.tile(direction, (n, 1)))
+    assert np.all(hits.tri >= 0)
+    np.testing.assert_allclose(hits.t, 30.0 * np.hypot(1.0, 0.01), rtol=1e-6)
+    corners = scene.corners[hits.tri]
+    assert np.allclose(corners[..., 1], 0.35)  # the -y face
+    short = np.where(np.arange(n) % 2 == 0, 29.0, 31.0)
+    assert np.array_equal(tracer.occluded(origins, np.tile(direction, (n, 1)), short), np.arange(n) % 2 == 1)
+    # Exactly along x it never reaches a block: given up after the crossing limit, as escaped.
+    assert np.all(tracer.intersect(origins[:10], np.tile([1.0, 0.0, 0.0], (10, 1))).tri < 0)
+
+
 def test_vmf_of_a_plane_below_the_reference_plane_is_h_over_cos_theta(tmp_path):
     h = 0.3
     spec = TileSpec([grid_mesh("plane", 2, 2, display_color=(1, 1, 1))], tile_size=(1.0, 1.0),

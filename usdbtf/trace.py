@@ -13,6 +13,7 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit, prange
 from embreex import rtcore_scene as rtcs
 from embreex.mesh_construction import TriangleMesh
 
@@ -31,6 +32,8 @@ CUTOUT_STEP = 1e-6
 SURFACE_OFFSET = 1e-5
 # Below this many rays a batch is traced on one thread.
 MIN_RAYS_PER_THREAD = 20000
+# Shadow rays of several lights are traced together, about this many at a time (bounded memory).
+SHADOW_RAYS_PER_QUERY = 1 << 20
 
 
 @dataclass
@@ -111,11 +114,15 @@ class PeriodicTracer:
                          lights: np.ndarray) -> np.ndarray:
         """(D, N) float32: 1 where light direction d reaches surface point n unoccluded (shadow rays),
         0 where it is occluded or behind the shading normal."""
+        lights = np.asarray(lights, np.float64)
         vis = np.zeros((len(lights), len(position)), np.float32)
         start = self.surface_origins(position, geometric_normal)
-        for i, wi in enumerate(np.asarray(lights, np.float64)):
-            facing = np.nonzero(normal @ wi > 0.0)[0]
-            vis[i, facing] = ~self.occluded(start[facing], np.broadcast_to(wi, (len(facing), 3)))
+        # Several lights share one query, so that a small view's rays still fill every thread.
+        per_query = max(1, SHADOW_RAYS_PER_QUERY // max(1, len(position)))
+        for i0 in range(0, len(lights), per_query):
+            light, point = np.nonzero(lights[i0:i0 + per_query] @ np.asarray(normal, np.float64).T > 0.0)
+            blocked = self.occluded(start[point], lights[i0 + light])
+            vis[i0 + light, point] = ~blocked
         return vis
 
     # -- queries -----------------------------------------------------------------------------
@@ -143,85 +150,44 @@ class PeriodicTracer:
         t_total = np.full(n, np.inf)
         travelled = np.zeros(n)
         active = np.nonzero(np.all(np.isfinite(d), axis=1) & (np.abs(d).sum(axis=1) > 0))[0]
+        cell = np.array([self.origin[0], self.origin[1], self.size[0], self.size[1], self.z_bottom, self.z_top])
         for _ in range(MAX_CELL_CROSSINGS):
             if len(active) == 0:
                 break
-            oa, da = o[active], d[active]
-            t_exit, exit_axis, exit_sign = self._cell_exit(oa, da)
-            t_seg = np.minimum(t_exit, t_limit[active] - travelled[active])
-            prim, u, v, t_hit = self._run(oa, da, t_seg, closest)
-            hit = prim >= 0
-            if hit.any() and self._has_textured_cutout:
-                hit = self._skip_cutouts(hit, prim, u, v, t_hit, active, o, d, travelled)
-            idx = active[hit]
-            tri[idx] = self._prim_to_tri[prim[hit]]
-            b1[idx] = u[hit]
-            b2[idx] = v[hit]
-            t_total[idx] = travelled[idx] + t_hit[hit]
-            # Rays that hit nothing go on into the next cell, or stop at the slab or t_max.
-            go = ~hit & ~np.isnan(t_hit)
-            cont = go & (t_exit < t_limit[active] - travelled[active]) & (exit_axis < 2)
-            sel = active[cont]
-            o[sel] += d[sel] * t_exit[cont, None]
-            travelled[sel] += t_exit[cont]
-            for axis in range(2):
-                lo, hi = self.origin[axis], self.origin[axis] + self.size[axis]
-                # The other coordinate may sit a rounding error outside the cell: wrap it.
-                c = o[sel, axis]
-                o[sel, axis] = np.where((c < lo) | (c > hi), lo + np.mod(c - lo, self.size[axis]), c)
-            for axis in range(2):
-                wall = cont & (exit_axis == axis)
-                # Re-enter from the opposite wall, set exactly to avoid drifting across it.
-                lo, hi = self.origin[axis], self.origin[axis] + self.size[axis]
-                o[active[wall], axis] = np.where(exit_sign[wall] > 0, lo, hi)
-            retrace = active[np.isnan(t_hit)]  # moved past a cut-out, still in the same cell
-            active = np.concatenate([retrace, sel]) if len(retrace) else sel
+            o32, d32, tfar, t_exit, exit_axis = _cell_segments(o, d, active, t_limit, travelled, cell)
+            prim, u, v, t_hit = self._run(o32, d32, tfar, closest)
+            if self._has_textured_cutout:
+                self._skip_cutouts(prim, u, v, t_hit, active, o, d, travelled)
+            # Hits are recorded; rays that hit nothing go on into the next cell, or stop at the
+            # slab or t_max; rays moved past a cut-out are traced again from where they are.
+            state = _cross_cells(o, d, active, t_exit, exit_axis, prim, u, v, t_hit, t_limit, travelled, cell,
+                                 self._prim_to_tri, tri, b1, b2, t_total)
+            active = np.concatenate([active[state == RETRACE], active[state == NEXT_CELL]])
         return Hits(tri, b1, b2, t_total)
 
-    def _skip_cutouts(self, hit, prim, u, v, t_hit, active, o, d, travelled):
-        """Rays whose hit is cut out by a textured opacity restart just past it (marked as misses
-        whose t_hit is NaN so that the caller does not also move them to the next cell)."""
-        rows = np.nonzero(hit)[0]
+    def _skip_cutouts(self, prim, u, v, t_hit, active, o, d, travelled) -> None:
+        """Rays whose hit is cut out by a textured opacity restart just past it: their prim is set
+        to -1 and their t_hit to NaN, the mark of a ray to trace again in the same cell."""
+        rows = np.nonzero(prim >= 0)[0]
         tri = self._prim_to_tri[prim[rows]]
         cut = cutout_mask(self.scene.materials, self.scene.material, self.scene.st, tri, u[rows], v[rows])
         if not cut.any():
-            return hit
+            return
         rows = rows[cut]
         idx = active[rows]
         step = t_hit[rows] + self.cutout_step
         o[idx] += d[idx] * step[:, None]
         travelled[idx] += step
-        hit = hit.copy()
-        hit[rows] = False
-        t_hit[rows] = np.nan  # marker: retrace from the new origin in the same cell
-        return hit
+        prim[rows] = -1
+        t_hit[rows] = np.nan
 
-    def _cell_exit(self, o: np.ndarray, d: np.ndarray):
-        """Distance to leave the central cell's prism, which wall (0 x, 1 y, 2 slab) and its side."""
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t = np.full((len(o), 3), np.inf)
-            for axis in range(2):
-                lo = self.origin[axis]
-                hi = lo + self.size[axis]
-                t[:, axis] = np.where(d[:, axis] > 0, (hi - o[:, axis]) / d[:, axis],
-                                      np.where(d[:, axis] < 0, (lo - o[:, axis]) / d[:, axis], np.inf))
-            t[:, 2] = np.where(d[:, 2] > 0, (self.z_top - o[:, 2]) / d[:, 2],
-                               np.where(d[:, 2] < 0, (self.z_bottom - o[:, 2]) / d[:, 2], np.inf))
-        t = np.maximum(t, 0.0)
-        axis = np.argmin(t, axis=1)
-        t_exit = t[np.arange(len(o)), axis]
-        sign = np.sign(d[np.arange(len(o)), np.minimum(axis, 2)])
-        return t_exit, axis, sign
-
-    def _run(self, o, d, t_seg, closest: bool):
-        """One embree query over rays split across threads (embree releases the GIL).
-        Returns (prim, b1, b2, t_hit); occlusion queries report prim 0 for any occluder."""
-        n = len(o)
+    def _run(self, o32, d32, tfar, closest: bool):
+        """One embree query over rays (float32, origins relative to the footprint origin) split
+        across threads (embree releases the GIL). Returns (prim, b1, b2, t_hit); occlusion queries
+        report prim 0 for any occluder."""
+        n = len(o32)
         chunks = 1 if self._pool is None else max(1, min(self.threads, n // MIN_RAYS_PER_THREAD))
         bounds = np.linspace(0, n, chunks + 1).astype(int)
-        o32 = (o - np.r_[self.origin, 0.0]).astype(np.float32)
-        d32 = d.astype(np.float32)
-        tfar = np.minimum(t_seg, 3.4e38).astype(np.float32)
 
         def job(k):
             s = slice(bounds[k], bounds[k + 1])
@@ -235,3 +201,86 @@ class PeriodicTracer:
         results = list(self._pool.map(job, range(chunks))) if chunks > 1 else [job(0)]
         prim, u, v, t_hit = (np.concatenate([r[k] for r in results]) for k in range(4))
         return prim.astype(np.int32), u.astype(np.float32), v.astype(np.float32), t_hit.astype(np.float64)
+
+
+# -- the cell crossing, compiled: one pass before and one after each embree query ---------------
+
+# What a ray does after a segment: it is finished, traced again in the same cell, or goes on into
+# the next cell.
+DONE, RETRACE, NEXT_CELL = 0, 1, 2
+
+
+@njit(parallel=True, cache=True)
+def _cell_segments(o, d, active, t_limit, travelled, cell):
+    """For the active rays: the segment inside the central cell's prism, as embree's float32 input
+    (origins relative to the footprint origin, tfar), and the distance to the cell's wall and which
+    wall it is (0 x, 1 y, 2 the slab). cell = (x0, y0, width, depth, z_bottom, z_top)."""
+    n = len(active)
+    o32 = np.empty((n, 3), np.float32)
+    d32 = np.empty((n, 3), np.float32)
+    tfar = np.empty(n, np.float32)
+    t_exit = np.empty(n)
+    exit_axis = np.empty(n, np.int8)
+    for j in prange(n):
+        r = active[j]
+        best = np.inf
+        axis = 0
+        for a in range(3):
+            if a < 2:
+                lo, hi = cell[a], cell[a] + cell[2 + a]
+            else:
+                lo, hi = cell[4], cell[5]
+            if d[r, a] > 0:
+                t = (hi - o[r, a]) / d[r, a]
+            elif d[r, a] < 0:
+                t = (lo - o[r, a]) / d[r, a]
+            else:
+                t = np.inf
+            t = max(t, 0.0)
+            if t < best:  # the first wall on ties
+                best = t
+                axis = a
+        t_exit[j] = best
+        exit_axis[j] = axis
+        tfar[j] = np.float32(min(min(best, t_limit[r] - travelled[r]), 3.4e38))
+        o32[j, 0] = np.float32(o[r, 0] - cell[0])
+        o32[j, 1] = np.float32(o[r, 1] - cell[1])
+        o32[j, 2] = np.float32(o[r, 2])
+        for a in range(3):
+            d32[j, a] = np.float32(d[r, a])
+    return o32, d32, tfar, t_exit, exit_axis
+
+
+@njit(parallel=True, cache=True)
+def _cross_cells(o, d, active, t_exit, exit_axis, prim, u, v, t_hit, t_limit, travelled, cell, prim_to_tri,
+                 tri, b1, b2, t_total):
+    """Records the hits of one segment per active ray and moves the rays that go on to the opposite
+    wall of the cell (periodic re-entry). Returns each active ray's state (DONE, RETRACE, NEXT_CELL)."""
+    n = len(active)
+    state = np.zeros(n, np.int8)
+    for j in prange(n):
+        r = active[j]
+        if prim[j] >= 0:
+            tri[r] = prim_to_tri[prim[j]]
+            b1[r] = u[j]
+            b2[r] = v[j]
+            t_total[r] = travelled[r] + t_hit[j]
+            continue
+        if np.isnan(t_hit[j]):
+            state[j] = RETRACE
+            continue
+        if not (t_exit[j] < t_limit[r] - travelled[r] and exit_axis[j] < 2):
+            continue
+        state[j] = NEXT_CELL
+        for a in range(3):
+            o[r, a] += d[r, a] * t_exit[j]
+        travelled[r] += t_exit[j]
+        for a in range(2):
+            # The other coordinate may sit a rounding error outside the cell: wrap it.
+            lo, size = cell[a], cell[2 + a]
+            if o[r, a] < lo or o[r, a] > lo + size:
+                o[r, a] = lo + (o[r, a] - lo) % size
+        # Re-enter from the opposite wall, set exactly to avoid drifting across it.
+        a = exit_axis[j]
+        o[r, a] = cell[a] if d[r, a] > 0 else cell[a] + cell[2 + a]
+    return state

@@ -25,7 +25,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from ..materials import cutout_mask, evaluate_materials
 from ..scene import TileScene
@@ -40,6 +40,8 @@ MIN_DISTANCE = 0.5
 # Network points near a link ray's hit that may be chosen, and how near (in spacings).
 LINK_CANDIDATES = 8
 LINK_RADIUS = 1.5
+# The point index's grid has at most this many cells per network point.
+MAX_CELLS_PER_POINT = 8
 # Cosine-sampled directions tried for a point whose own hitting ray did not connect.
 LINK_ATTEMPTS = 8
 
@@ -185,31 +187,96 @@ def _tree_coords(position: np.ndarray, scene: TileScene) -> np.ndarray:
 
 
 class PointIndex:
-    """Nearest network points to arbitrary positions (periodic in x and y)."""
+    """The network points within `radius` of arbitrary positions, nearest first (periodic in x and
+    y): a uniform grid of cells at least `radius` wide, so that a query searches the 3 x 3 x 3 cells
+    around it, in one compiled, threaded pass."""
 
-    def __init__(self, points: SurfacePoints, scene: TileScene):
-        from scipy.spatial import cKDTree
+    def __init__(self, points: SurfacePoints, scene: TileScene, radius: float):
+        self.radius = float(radius)
+        size = np.asarray(scene.size, np.float64)
+        side = self.radius
+        while True:  # cells at least `radius` wide, and not many more cells than points (bounded memory)
+            counts = np.maximum(1, np.floor(size / side)).astype(np.int64)  # cells tile the period
+            layers = int(np.floor(max(scene.z_ref - scene.z_min, 0.0) / side)) + 1
+            if counts[0] * counts[1] * layers <= max(MAX_CELLS_PER_POINT * len(points), 64):
+                break
+            side *= 1.25
+        self.shape = np.array([counts[0], counts[1], layers], np.int64)
+        # x0, y0, z0, the cell's three sides, the period
+        self.frame = np.array([scene.origin[0], scene.origin[1], scene.z_min, *(size / counts), side, *size])
+        position = np.ascontiguousarray(points.position, np.float64)
+        cell = _grid_cells(position, self.frame, self.shape)
+        self.order = np.argsort(cell, kind="stable")
+        self.starts = np.searchsorted(cell[self.order], np.arange(int(np.prod(self.shape)) + 1))
+        self.position = position[self.order]
 
-        self.scene = scene
-        self.size = np.asarray(scene.size, np.float64)
-        self.tree = cKDTree(_tree_coords(points.position, scene), boxsize=_tree_box(scene)) if len(points) else None
-
-    def near(self, position: np.ndarray, k: int, radius: float) -> tuple[np.ndarray, np.ndarray]:
-        """(N, k) indices (M where fewer were found) and (N, k, 3) offsets from `position` to each
-        point's nearest periodic copy. Needs a non-empty network."""
-        n = len(position)
-        _, idx = self.tree.query(_tree_coords(position, self.scene), k=k, distance_upper_bound=radius)
-        idx = idx.reshape(n, k)
-        found = idx < self.tree.n
-        pts = self.tree.data[np.where(found, idx, 0)] + np.array([self.scene.origin[0], self.scene.origin[1],
-                                                                   self.scene.z_min])
-        offset = pts - position[:, None, :]
-        offset[..., :2] -= self.size * np.round(offset[..., :2] / self.size)  # nearest copy
-        return idx, offset
+    def near(self, position: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """(N, k) indices of the k points nearest each position within the radius (M where fewer
+        are), and (N, k, 3) offsets from `position` to each point's nearest periodic copy."""
+        return _grid_nearest(np.ascontiguousarray(position, np.float64), self.position, self.order, self.starts,
+                             self.frame, self.shape, int(k), self.radius ** 2)
 
     @property
     def tree_n(self) -> int:
-        return 0 if self.tree is None else self.tree.n
+        return len(self.order)
+
+
+@njit(cache=True)
+def _grid_cell(x, y, z, frame, shape):
+    """Cell coordinates of a point of the footprint (clamped into the grid)."""
+    cx = min(max(int(np.floor((x - frame[0]) / frame[3])), 0), shape[0] - 1)
+    cy = min(max(int(np.floor((y - frame[1]) / frame[4])), 0), shape[1] - 1)
+    cz = min(max(int(np.floor((z - frame[2]) / frame[5])), 0), shape[2] - 1)
+    return cx, cy, cz
+
+
+@njit(cache=True)
+def _grid_cells(position, frame, shape):
+    cells = np.empty(len(position), np.int64)
+    for i in range(len(position)):
+        cx, cy, cz = _grid_cell(position[i, 0], position[i, 1], position[i, 2], frame, shape)
+        cells[i] = (cz * shape[1] + cy) * shape[0] + cx
+    return cells
+
+
+@njit(parallel=True, cache=True)
+def _grid_nearest(query, position, order, starts, frame, shape, k, radius2):
+    n, m = len(query), len(order)
+    idx = np.full((n, k), m, np.int64)
+    offset = np.zeros((n, k, 3))
+    dist2 = np.full((n, k), np.inf)
+    sx, sy = frame[6], frame[7]
+    for q in prange(n):
+        px, py, pz = query[q, 0], query[q, 1], query[q, 2]
+        cx, cy, cz = _grid_cell(frame[0] + (px - frame[0]) % sx, frame[1] + (py - frame[1]) % sy, pz, frame, shape)
+        # the neighbouring columns, each once even where the period holds fewer than three
+        for a in range(min(3, shape[0])):
+            ix = (cx - 1 + a) % shape[0] if shape[0] >= 3 else a
+            for b in range(min(3, shape[1])):
+                iy = (cy - 1 + b) % shape[1] if shape[1] >= 3 else b
+                for iz in range(max(cz - 1, 0), min(cz + 2, shape[2])):
+                    cell = (iz * shape[1] + iy) * shape[0] + ix
+                    for s in range(starts[cell], starts[cell + 1]):
+                        dx = position[s, 0] - px
+                        dy = position[s, 1] - py
+                        dz = position[s, 2] - pz
+                        dx -= sx * np.round(dx / sx)  # the nearest copy
+                        dy -= sy * np.round(dy / sy)
+                        d2 = dx * dx + dy * dy + dz * dz
+                        if d2 > radius2 or d2 >= dist2[q, k - 1]:
+                            continue
+                        j = k - 1  # insert, keeping the row sorted (ties: the first found first)
+                        while j > 0 and dist2[q, j - 1] > d2:
+                            dist2[q, j] = dist2[q, j - 1]
+                            idx[q, j] = idx[q, j - 1]
+                            offset[q, j] = offset[q, j - 1]
+                            j -= 1
+                        dist2[q, j] = d2
+                        idx[q, j] = order[s]
+                        offset[q, j, 0] = dx
+                        offset[q, j, 1] = dy
+                        offset[q, j, 2] = dz
+    return idx, offset
 
 
 def visibility_factors(tracer: PeriodicTracer, points: SurfacePoints, rays: int, rng: np.random.Generator,
@@ -319,7 +386,7 @@ def connect(tracer: PeriodicTracer, index: PointIndex, normals: np.ndarray, spac
     hit_pos_wrapped = hit_pos.copy()
     lo, size = np.asarray(tracer.scene.origin), np.asarray(tracer.scene.size)
     hit_pos_wrapped[:, :2] = lo + np.mod(hit_pos[:, :2] - lo, size)
-    idx, offset = index.near(hit_pos_wrapped, LINK_CANDIDATES, LINK_RADIUS * spacing)
+    idx, offset = index.near(hit_pos_wrapped, LINK_CANDIDATES)
     # Offsets from the ray origin x to each candidate's copy near the hit.
     to_candidate = offset + (hit_pos - origin[rows])[:, None, :]
     chosen, vec = _choose_by_form_factor(idx, to_candidate, normal[rows], normals, index.tree_n, u[rows])
@@ -373,7 +440,7 @@ def build_network(scene: TileScene, tracer: PeriodicTracer, target_points: int, 
     tri, b1, b2, spacing = sample_points(scene, tracer, max(1, target_points // 2), network_rng(seed, 0))
     both = np.r_[np.ones(len(tri)), -np.ones(len(tri))]
     points = surface_points(scene, np.r_[tri, tri], np.r_[b1, b1], np.r_[b2, b2], both)
-    index = PointIndex(points, scene)
+    index = PointIndex(points, scene, LINK_RADIUS * spacing)
     alpha, hit_dir = visibility_factors(tracer, points, alpha_rays, network_rng(seed, 1))
     link, link_dir = link_network(tracer, points, index, spacing, hit_dir, network_rng(seed, 2))
     return Network(points, spacing, alpha, link, link_dir, index)
