@@ -7,9 +7,11 @@ primary rays per second, (hit point x light) evaluations per second, and the com
 ratio, RMSE and time. Run on purpose:
 
     python benchmarks/bench_bake.py [--sample brick] [--triangles 100000] [--resolution 64] [--spp 6]
-        [--bounces 0] [--gi network] [--network-points 65536] [--links 4] [--out DIR]
+        [--bounces 0] [--gi network] [--network-points 65536] [--links 4] [--out DIR] [--shade-only]
 
-The bake runs in a child process (the CLI) so that its peak memory is measured alone.
+The bake runs in a child process (the CLI) so that its peak memory is measured alone. --shade-only
+stops before compression (the bake runs as its own only farm shard, `--shard 1/1`) and reports the
+shading's parts: the direct-light kernel, the interreflections, and the CPU time over the wall time.
 """
 
 from __future__ import annotations
@@ -40,6 +42,7 @@ def main() -> int:
     ap.add_argument("--network-points", default="65536")
     ap.add_argument("--links", default="4")
     ap.add_argument("--out", help="folder for the bake (default: a temporary folder, removed after)")
+    ap.add_argument("--shade-only", action="store_true", help="stop before compression (--shard 1/1)")
     args = ap.parse_args()
 
     with tempfile.TemporaryDirectory(dir=args.out) as work:
@@ -50,12 +53,28 @@ def main() -> int:
                "--directions", args.directions, "--resolution", args.resolution, "--spp", str(args.spp),
                "--shadows", args.shadows, "--bounces", args.bounces, "--gi", args.gi,
                "--network-points", args.network_points, "--links", args.links, "--json", "--quiet"]
+        if args.shade_only:
+            cmd += ["--shard", "1/1"]
         run = subprocess.run(cmd, capture_output=True, text=True, env=dict(os.environ))
         if run.returncode != 0:
             sys.stderr.write(run.stderr)
             return run.returncode
         summary = json.loads(run.stdout)
-        peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss * 1024
+        usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+        peak = usage.ru_maxrss * 1024
+    if args.shade_only:
+        seconds = summary["seconds"]
+        print(json.dumps({
+            "sample": args.sample, "directions": args.directions, "resolution": args.resolution, "spp": args.spp,
+            "shadows": args.shadows, "bounces": args.bounces, "gi": args.gi, "seconds": seconds,
+            "direct_light_shading": round(seconds["shade"] - seconds["indirect"], 2),
+            # the network's construction (in the precompute) counted with the interreflections
+            "interreflections_over_direct_light": round((seconds["indirect"] + seconds["network"]) / max(
+                seconds["shade"] - seconds["indirect"], 1e-9), 2),
+            "cpu_seconds": round(usage.ru_utime + usage.ru_stime, 1),
+            "cores_busy": round((usage.ru_utime + usage.ru_stime) / max(seconds["total"], 1e-9), 2),
+            "peak_memory_GB": round(peak / 1e9, 2), "cpus": os.cpu_count()}, indent=1))
+        return 0
     result = {
         "sample": args.sample, "triangles": summary["triangles"], "directions": args.directions,
         "resolution": args.resolution, "spp": args.spp, "shadows": args.shadows, "bounces": args.bounces,

@@ -76,6 +76,18 @@ def _bake(root: Path, out: str, *args) -> subprocess.CompletedProcess:
     return proc
 
 
+def test_kernels_compiled_afresh_shade_the_bytes_of_kernels_from_the_cache(tile, tmp_path):
+    """A worker that compiles the numba kernels itself (an empty cache) and one that loads them
+    give the same raw BTF: seen in CI, where a first bake compiled them and the next ones loaded."""
+    _bake(tile, "cached.usda", *SMALL)
+    env = {k: v for k, v in os.environ.items() if k != "USDBTF_DEBUG"}
+    proc = subprocess.run([sys.executable, "-m", "usdbtf", "bake", "tile.usda", "-o", "fresh.usda", *SMALL],
+                          cwd=tile, env={**env, "NUMBA_CACHE_DIR": str(tmp_path / "empty_cache")},
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    assert raw_and_vmf(tile, "fresh") == raw_and_vmf(tile, "cached")
+
+
 def test_shards_merged_and_a_killed_bake_resumed_shade_the_bytes_of_one_process(tile):
     """The units (view groups, the precompute) give byte-identical raw stores, VMF and albedo
     however they are run; the merges of the same raw store, byte-identical textures too."""

@@ -323,6 +323,10 @@ def _bake_units(scene: TileScene, stage_path: str, out: Path, settings: BakeSett
     vmf, counters = area.load_precompute()
     if shard is not None:
         left = area.missing(layout.view_groups)
+        mine_done = [area.load_group(g) for g in mine]
+        timings["direct_kernel"] = sum(r.kernel_seconds for r in mine_done)
+        timings["indirect"] = network_seconds + sum(r.indirect_seconds for r in mine_done)
+        timings["network"] = counters["network_seconds"] if mine else 0.0
         timings["total"] = time.perf_counter() - t0
         return {"output": str(out), "shard": list(shard), "view_groups": [mine[0], mine[-1]] if mine else [],
                 "view_groups_done_before": done_before, "view_groups_left": len(left), "work": str(work),

@@ -64,7 +64,7 @@ def _inputs(points: SurfacePoints, rows) -> ShadingInputs:
 # -- light visibility at arbitrary points -----------------------------------------------------
 
 
-@njit(parallel=True, cache=True, fastmath=True, error_model="numpy")
+@njit(parallel=True, cache=True, error_model="numpy")
 def _vsm_points(coords, normals, lights, light_consts, shadow_maps, out):
     rows, cols = shadow_maps.shape[1], shadow_maps.shape[2]
     for i in prange(lights.shape[0]):
@@ -228,7 +228,7 @@ def link_view(tracer: PeriodicTracer, net: Network, view: ViewSamples, wo: np.nd
 # -- the render pass: every light of one view ----------------------------------------------------
 
 
-@njit(parallel=True, cache=True, fastmath=True, error_model="numpy")
+@njit(parallel=True, cache=True, error_model="numpy")
 def _indirect_kernel(links_per_texel, target, diffuse_weight, chain_weight, weight, back, specular,
                      pt_normal, pt_f0, pt_alpha2, lights, table, scale, out):
     """out[t, l] += scale * sum over the links of texel t of their indirect light, for every light l.

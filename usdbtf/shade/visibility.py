@@ -56,7 +56,7 @@ class MapFrame:
         return out
 
 
-@njit(inline="always", cache=True, fastmath=True, error_model="numpy")
+@njit(inline="always", cache=True, error_model="numpy")
 def vsm_visibility(ux, uy, h, kx, ky, inv_wz, bias, min_var, depths, rows, cols):
     """Fraction of light reaching a point (ux, uy cells; h metres below the plane) from one
     direction's shadow map, `depths` = its (rows, cols) cells flattened.
