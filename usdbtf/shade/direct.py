@@ -127,7 +127,7 @@ def _direct_kernel(rec, lights, pairs, light_consts, spp2, block, use_maps, shad
     n_lights = lights.shape[0]
     n_texels = out.shape[0]
     n_blocks = (n_texels + block - 1) // block
-    inv_spp2 = np.float32(1.0 / spp2)
+    inv_spp = 1.0 / spp2
     zero = np.float32(0.0)
     one = np.float32(1.0)
     rows = shadow_maps.shape[1]
@@ -171,18 +171,19 @@ def _direct_kernel(rec, lights, pairs, light_consts, spp2, block, use_maps, shad
                 value[0, k] = kd0[k] * dcos + (f00[k] + (one - f00[k]) * c5) * common
                 value[1, k] = kd1[k] * dcos + (f01[k] + (one - f01[k]) * c5) * common
                 value[2, k] = kd2[k] * dcos + (f02[k] + (one - f02[k]) * c5) * common
-            # Texel averages over the spp^2 samples.
+            # Texel averages over the spp^2 samples, summed in float64: in order, without fastmath,
+            # a float32 sum of 64 x 64 samples drifts by 4e-5.
             for t in range(t0, t1):
-                acc0 = zero
-                acc1 = zero
-                acc2 = zero
+                acc0 = 0.0
+                acc1 = 0.0
+                acc2 = 0.0
                 for k in range((t - t0) * spp2, (t - t0 + 1) * spp2):
                     acc0 += value[0, k]
                     acc1 += value[1, k]
                     acc2 += value[2, k]
-                out[t, i, 0] = acc0 * inv_spp2
-                out[t, i, 1] = acc1 * inv_spp2
-                out[t, i, 2] = acc2 * inv_spp2
+                out[t, i, 0] = np.float32(acc0 * inv_spp)
+                out[t, i, 1] = np.float32(acc1 * inv_spp)
+                out[t, i, 2] = np.float32(acc2 * inv_spp)
 
 
 def exact_visibility(tracer: PeriodicTracer, view: ViewSamples, lights: np.ndarray) -> np.ndarray:
