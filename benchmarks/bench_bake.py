@@ -67,10 +67,9 @@ def main() -> int:
         print(json.dumps({
             "sample": args.sample, "directions": args.directions, "resolution": args.resolution, "spp": args.spp,
             "shadows": args.shadows, "bounces": args.bounces, "gi": args.gi, "seconds": seconds,
-            "direct_light_shading": round(seconds["shade"] - seconds["indirect"], 2),
             # the network's construction (in the precompute) counted with the interreflections
             "interreflections_over_direct_light": round((seconds["indirect"] + seconds["network"]) / max(
-                seconds["shade"] - seconds["indirect"], 1e-9), 2),
+                seconds["direct"], 1e-9), 2),
             "cpu_seconds": round(usage.ru_utime + usage.ru_stime, 1),
             "cores_busy": round((usage.ru_utime + usage.ru_stime) / max(seconds["total"], 1e-9), 2),
             "peak_memory_GB": round(peak / 1e9, 2), "cpus": os.cpu_count()}, indent=1))

@@ -134,6 +134,7 @@ def shade(scene: TileScene, tracer: PeriodicTracer, settings: BakeSettings, pre:
         network_seconds = time.perf_counter() - t
     done = views_done
     for g in groups:
+        started = time.perf_counter()
         views = lay.view_range(g)
         result = GroupResult(np.zeros((grid.height, grid.width, 3)))
         # texel-major, as the store keeps it: each view's values are written in place
@@ -164,6 +165,7 @@ def shade(scene: TileScene, tracer: PeriodicTracer, settings: BakeSettings, pre:
             done += 1
             progress("shade", done, len(dirs))
         writer.write_view_group(g, group.reshape(grid.height, grid.width, len(views), len(dirs), 3))
+        result.seconds = time.perf_counter() - started
         group_done(g, result)
     return network_seconds
 
@@ -303,6 +305,7 @@ def _bake_units(scene: TileScene, stage_path: str, out: Path, settings: BakeSett
     require_resources(work.parent, bake_footprint(settings, scene.triangle_count, layout, compress))
     pre, timings["precompute"], network_seconds = None, 0.0, 0.0
     timings["shade"] = 0.0
+    shaded_now = []  # this run's view groups
     if mine or area.load_precompute() is None:
         tracer = PeriodicTracer(scene)
         t = time.perf_counter()
@@ -313,9 +316,13 @@ def _bake_units(scene: TileScene, stage_path: str, out: Path, settings: BakeSett
             "network_seconds": pre.network_seconds, "network_points": len(pre.network) if pre.network else 0,
             "network_links": int((pre.network.link >= 0).sum()) if pre.network is not None else 0})
         writer = RawStoreWriter(area.raw, layout)
+
+        def group_done(g: int, result: GroupResult) -> None:
+            area.save_group(g, dataclasses.replace(result, shard=shard))
+            shaded_now.append(result)
+
         t = time.perf_counter()
-        network_seconds = shade(scene, tracer, settings, pre, writer, mine,
-                                lambda g, r: area.save_group(g, dataclasses.replace(r, shard=shard)), progress,
+        network_seconds = shade(scene, tracer, settings, pre, writer, mine, group_done, progress,
                                 views_done=sum(len(layout.view_range(g)) for g in area.done_groups()))
         timings["shade"] = time.perf_counter() - t
         del pre
@@ -323,11 +330,10 @@ def _bake_units(scene: TileScene, stage_path: str, out: Path, settings: BakeSett
     vmf, counters = area.load_precompute()
     if shard is not None:
         left = area.missing(layout.view_groups)
-        mine_done = [area.load_group(g) for g in mine]
-        timings["direct_kernel"] = sum(r.kernel_seconds for r in mine_done)
-        timings["indirect"] = network_seconds + sum(r.indirect_seconds for r in mine_done)
-        timings["network"] = counters["network_seconds"] if mine else 0.0
-        timings["total"] = time.perf_counter() - t0
+        shading = _shading_figures(shaded_now, network_seconds)
+        timings.update(direct=shading["direct_seconds"], direct_kernel=shading["kernel_seconds"],
+                       indirect=shading["indirect_seconds"],
+                       network=counters["network_seconds"] if mine else 0.0, total=time.perf_counter() - t0)
         return {"output": str(out), "shard": list(shard), "view_groups": [mine[0], mine[-1]] if mine else [],
                 "view_groups_done_before": done_before, "view_groups_left": len(left), "work": str(work),
                 "seconds": {k: round(v, 3) for k, v in timings.items()}}
@@ -339,12 +345,9 @@ def _bake_units(scene: TileScene, stage_path: str, out: Path, settings: BakeSett
     value_sum = np.zeros((h, w, 3))
     for r in results:
         value_sum += r.value_sum
-    evaluations = sum(r.evaluations for r in results)
-    links = sum(r.links for r in results)
-    kernel_seconds = sum(r.kernel_seconds for r in results)
-    indirect_seconds = network_seconds + sum(r.indirect_seconds for r in results)
-    timings["network"] = counters["network_seconds"]
-    timings["indirect"] = indirect_seconds
+    shading = _shading_figures(results, network_seconds)
+    timings.update(network=counters["network_seconds"], direct=shading["direct_seconds"],
+                   indirect=shading["indirect_seconds"])
 
     for warning in degenerate_result(scene, value_sum, vmf):
         log.warning(warning)
@@ -381,22 +384,32 @@ def _bake_units(scene: TileScene, stage_path: str, out: Path, settings: BakeSett
     publish(work, final_dir, lambda: write_bake_layer(out, record))
     timings["write"] = write_seconds + time.perf_counter() - t  # the store and the layer, not compression
     timings["total"] = time.perf_counter() - t0
-    shading_seconds = max(timings["shade"] - indirect_seconds + network_seconds, 1e-9)
     return {
         "output": str(out), "data": str(final_dir), "source": str(stage_path), "tile": scene.tile_path,
         "triangles": scene.triangle_count, "tile_size_m": list(scene.size), "settings": settings.to_json(),
-        "directions": n_dirs, "primary_rays": counters["primary_rays"], "evaluations": evaluations,
+        "directions": n_dirs, "primary_rays": counters["primary_rays"], "evaluations": shading["evaluations"],
         "seconds": {k: round(v, 3) for k, v in timings.items()},
-        "network_points": counters["network_points"], "network_links": counters["network_links"], "hit_links": links,
+        "network_points": counters["network_points"], "network_links": counters["network_links"],
+        "hit_links": shading["links"],
         "primary_rays_per_second": counters["primary_rays"] / max(counters["trace_seconds"], 1e-9),
-        "evaluations_per_second": evaluations / shading_seconds,
-        "kernel_evaluations_per_second": evaluations / max(kernel_seconds, 1e-9),
+        "evaluations_per_second": shading["evaluations"] / max(shading["direct_seconds"], 1e-9),
+        "kernel_evaluations_per_second": shading["evaluations"] / max(shading["kernel_seconds"], 1e-9),
         "view_groups_resumed": done_before,
         "raw_bytes": raw_bytes, "raw_kept": keep_raw, "compression": compression,
         "vmf_bytes": (final_dir / VMF_FILE).stat().st_size,
         "peak_memory_bytes": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024,
         "warnings": scene.warnings,
     }
+
+
+def _shading_figures(results: list[GroupResult], network_seconds: float) -> dict:
+    """Totals over view groups' results, whichever runs shaded them: direct-light evaluations,
+    links, and seconds (the direct light's, its kernel's, the interreflections' with this run's
+    network radiance)."""
+    return {"evaluations": sum(r.evaluations for r in results), "links": sum(r.links for r in results),
+            "direct_seconds": sum(r.seconds - r.indirect_seconds for r in results),
+            "kernel_seconds": sum(r.kernel_seconds for r in results),
+            "indirect_seconds": network_seconds + sum(r.indirect_seconds for r in results)}
 
 
 def merge(out: str | Path, *, progress: Progress | None = None) -> dict:

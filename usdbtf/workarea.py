@@ -69,8 +69,9 @@ class GroupResult:
     value_sum: np.ndarray  # (H, W, 3) float64: the group's BTF values summed per texel
     evaluations: int = 0
     links: int = 0
-    kernel_seconds: float = 0.0
-    indirect_seconds: float = 0.0
+    seconds: float = 0.0  # shading the group, all of it
+    kernel_seconds: float = 0.0  # of which in the direct-light kernel
+    indirect_seconds: float = 0.0  # of which on interreflections
     shard: tuple[int, int] | None = None  # the shard that shaded it
 
 
@@ -150,8 +151,9 @@ class WorkArea:
             np.save(f, result.value_sum)
         os.replace(tmp, folder / f"{g}.npy")
         _write_json(folder / f"{g}.json", {
-            "evaluations": result.evaluations, "links": result.links, "kernel_seconds": result.kernel_seconds,
-            "indirect_seconds": result.indirect_seconds, "shard": list(result.shard) if result.shard else None})
+            "evaluations": result.evaluations, "links": result.links, "seconds": result.seconds,
+            "kernel_seconds": result.kernel_seconds, "indirect_seconds": result.indirect_seconds,
+            "shard": list(result.shard) if result.shard else None})
 
     def load_group(self, g: int) -> GroupResult:
         folder = self.path / GROUPS

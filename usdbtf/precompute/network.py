@@ -383,10 +383,7 @@ def connect(tracer: PeriodicTracer, index: PointIndex, normals: np.ndarray, spac
     rows, t = rows[hit], hits.t[hit]
     any_hit[rows] = True
     hit_pos = start[rows] + direction[rows] * t[:, None]
-    hit_pos_wrapped = hit_pos.copy()
-    lo, size = np.asarray(tracer.scene.origin), np.asarray(tracer.scene.size)
-    hit_pos_wrapped[:, :2] = lo + np.mod(hit_pos[:, :2] - lo, size)
-    idx, offset = index.near(hit_pos_wrapped, LINK_CANDIDATES)
+    idx, offset = index.near(hit_pos, LINK_CANDIDATES)  # the index wraps positions into the tile
     # Offsets from the ray origin x to each candidate's copy near the hit.
     to_candidate = offset + (hit_pos - origin[rows])[:, None, :]
     chosen, vec = _choose_by_form_factor(idx, to_candidate, normal[rows], normals, index.tree_n, u[rows])

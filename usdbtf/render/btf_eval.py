@@ -57,6 +57,19 @@ def _neighbours(n, fu, fv, wo, wi, xi, width, height, n_theta, n_phi, dirs):
     return iu, iv, wt, oi, ow, ii, iw
 
 
+@njit(inline="always", cache=True)
+def _add_grid_point(out, n, weight, s0, s1, s2, square):
+    """out[n] += weight x the value at one (texel, view, light) grid point whose factors sum to
+    (s0, s1, s2): that sum, or its square for the "sqrt" encoding."""
+    if square:
+        s0 *= s0
+        s1 *= s1
+        s2 *= s2
+    out[n, 0] += weight * s0
+    out[n, 1] += weight * s1
+    out[n, 2] += weight * s2
+
+
 @njit(parallel=True, cache=True)
 def eval_compressed(fu, fv, wo, wi, xi, view_coeffs, view_basis, light_coeffs, light_basis, view_counts,
                     light_counts, rank, square, n_theta, n_phi, dirs, out):
@@ -72,6 +85,7 @@ def eval_compressed(fu, fv, wo, wi, xi, view_coeffs, view_basis, light_coeffs, l
     neighbouring (texel, view, light) grid point are blended.
     """
     height, width = rank.shape
+    rank_cap = view_coeffs.shape[2]
     for n in prange(fu.shape[0]):
         out[n, 0] = 0.0
         out[n, 1] = 0.0
@@ -79,10 +93,19 @@ def eval_compressed(fu, fv, wo, wi, xi, view_coeffs, view_basis, light_coeffs, l
         if wo[n, 2] <= 0.0 or wi[n, 2] <= 0.0:
             continue
         iu, iv, wt, oi, ow, ii, iw = _neighbours(n, fu, fv, wo, wi, xi, width, height, n_theta, n_phi, dirs)
+        view_factor = np.empty(rank_cap)
         for k in range(4):
             y = iv[k]
             x = iu[k]
             for a in range(4):
+                if wt[k] * ow[a] == 0.0:
+                    continue
+                # F_j at this view, once for all four light neighbours
+                for j in range(rank[y, x]):
+                    f = 0.0
+                    for p in range(view_counts[j]):
+                        f += view_coeffs[y, x, j, p] * view_basis[oi[a], p]
+                    view_factor[j] = f
                 for b in range(4):
                     weight = wt[k] * ow[a] * iw[b]
                     if weight == 0.0:
@@ -91,9 +114,7 @@ def eval_compressed(fu, fv, wo, wi, xi, view_coeffs, view_basis, light_coeffs, l
                     s1 = 0.0
                     s2 = 0.0
                     for j in range(rank[y, x]):
-                        f = 0.0
-                        for p in range(view_counts[j]):
-                            f += view_coeffs[y, x, j, p] * view_basis[oi[a], p]
+                        f = view_factor[j]
                         if f <= 0.0:
                             continue
                         g0 = 0.0
@@ -107,13 +128,7 @@ def eval_compressed(fu, fv, wo, wi, xi, view_coeffs, view_basis, light_coeffs, l
                         s0 += f * max(g0, 0.0)
                         s1 += f * max(g1, 0.0)
                         s2 += f * max(g2, 0.0)
-                    if square:
-                        s0 *= s0
-                        s1 *= s1
-                        s2 *= s2
-                    out[n, 0] += weight * s0
-                    out[n, 1] += weight * s1
-                    out[n, 2] += weight * s2
+                    _add_grid_point(out, n, weight, s0, s1, s2, square)
 
 
 @njit(parallel=True, cache=True)
@@ -145,13 +160,7 @@ def eval_tables(fu, fv, wo, wi, xi, view_table, light_table, rank, square, n_the
                         s0 += f * light_table[y, x, ii[b], j, 0]
                         s1 += f * light_table[y, x, ii[b], j, 1]
                         s2 += f * light_table[y, x, ii[b], j, 2]
-                    if square:
-                        s0 *= s0
-                        s1 *= s1
-                        s2 *= s2
-                    out[n, 0] += weight * s0
-                    out[n, 1] += weight * s1
-                    out[n, 2] += weight * s2
+                    _add_grid_point(out, n, weight, s0, s1, s2, square)
 
 
 # Decoded factor tables (F and G at every direction, per texel and slot) are built when they take
