@@ -11,7 +11,10 @@ ratio, RMSE and time. Run on purpose:
 
 The bake runs in a child process (the CLI) so that its peak memory is measured alone. --shade-only
 stops before compression (the bake runs as its own only farm shard, `--shard 1/1`) and reports the
-shading's parts: the direct-light kernel, the interreflections, and the CPU time over the wall time.
+shading's parts (each timed on the thread that did it: they overlap) and the CPU time over the
+wall time; with --bounces over 0 it bakes once more without interreflections, and reports the
+wall time interreflections add to the shading, the network's construction included, over the
+shading without them.
 """
 
 from __future__ import annotations
@@ -27,6 +30,24 @@ from pathlib import Path
 
 from usdbtf.samples import generate
 from usdbtf.usd.tile_writer import write_tile_stage
+
+
+def bake(args, stage: Path, out: Path, bounces: str) -> tuple[dict, float, int]:
+    """Bake in a child process: (its --json summary, its CPU seconds, the children's peak RSS)."""
+    cmd = [sys.executable, "-m", "usdbtf", "bake", str(stage), "-o", str(out),
+           "--directions", args.directions, "--resolution", args.resolution, "--spp", str(args.spp),
+           "--shadows", args.shadows, "--bounces", bounces, "--gi", args.gi,
+           "--network-points", args.network_points, "--links", args.links, "--json", "--quiet"]
+    if args.shade_only:
+        cmd += ["--shard", "1/1"]
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    run = subprocess.run(cmd, capture_output=True, text=True, env=dict(os.environ))
+    if run.returncode != 0:
+        sys.stderr.write(run.stderr)
+        raise SystemExit(run.returncode)
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = after.ru_utime + after.ru_stime - before.ru_utime - before.ru_stime
+    return json.loads(run.stdout), cpu, after.ru_maxrss * 1024
 
 
 def main() -> int:
@@ -49,30 +70,25 @@ def main() -> int:
         work = Path(work)
         spec = generate(args.sample, triangles=args.triangles, seed=0)
         stage = write_tile_stage(work / "tile.usda", spec)
-        cmd = [sys.executable, "-m", "usdbtf", "bake", str(stage), "-o", str(work / "tile_btf.usda"),
-               "--directions", args.directions, "--resolution", args.resolution, "--spp", str(args.spp),
-               "--shadows", args.shadows, "--bounces", args.bounces, "--gi", args.gi,
-               "--network-points", args.network_points, "--links", args.links, "--json", "--quiet"]
-        if args.shade_only:
-            cmd += ["--shard", "1/1"]
-        run = subprocess.run(cmd, capture_output=True, text=True, env=dict(os.environ))
-        if run.returncode != 0:
-            sys.stderr.write(run.stderr)
-            return run.returncode
-        summary = json.loads(run.stdout)
-        usage = resource.getrusage(resource.RUSAGE_CHILDREN)
-        peak = usage.ru_maxrss * 1024
+        summary, cpu, peak = bake(args, stage, work / "tile_btf.usda", args.bounces)
+        direct_only = None
+        if args.shade_only and args.bounces != "0":
+            direct_only, _, _ = bake(args, stage, work / "direct_btf.usda", "0")
     if args.shade_only:
         seconds = summary["seconds"]
-        print(json.dumps({
+        report = {
             "sample": args.sample, "directions": args.directions, "resolution": args.resolution, "spp": args.spp,
             "shadows": args.shadows, "bounces": args.bounces, "gi": args.gi, "seconds": seconds,
-            # the network's construction (in the precompute) counted with the interreflections
-            "interreflections_over_direct_light": round((seconds["indirect"] + seconds["network"]) / max(
-                seconds["direct"], 1e-9), 2),
-            "cpu_seconds": round(usage.ru_utime + usage.ru_stime, 1),
-            "cores_busy": round((usage.ru_utime + usage.ru_stime) / max(seconds["total"], 1e-9), 2),
-            "peak_memory_GB": round(peak / 1e9, 2), "cpus": os.cpu_count()}, indent=1))
+            "cpu_seconds": round(cpu, 1), "cores_busy": round(cpu / max(seconds["total"], 1e-9), 2),
+            "peak_memory_GB": round(peak / 1e9, 2), "cpus": os.cpu_count()}
+        if direct_only is not None:
+            # What interreflections add to the shading's wall time (the network's construction, in
+            # the precompute, counted with them), over the same bake's shading without them.
+            shade_direct = direct_only["seconds"]["shade"]
+            report["shade_without_interreflections"] = shade_direct
+            report["interreflections_over_direct_light"] = round(
+                (seconds["shade"] + seconds["network"] - shade_direct) / max(shade_direct, 1e-9), 2)
+        print(json.dumps(report, indent=1))
         return 0
     result = {
         "sample": args.sample, "triangles": summary["triangles"], "directions": args.directions,

@@ -88,6 +88,19 @@ def test_kernels_compiled_afresh_shade_the_bytes_of_kernels_from_the_cache(tile,
     assert raw_and_vmf(tile, "fresh") == raw_and_vmf(tile, "cached")
 
 
+def test_views_prepared_beside_the_kernels_shade_the_bytes_of_views_shaded_in_order(tile):
+    """A view's hit points and links are prepared on a thread while the previous view's kernels run
+    (omp threading layer); under numba's workqueue layer, which cannot take kernels from two
+    threads, a bake runs in order: both give the same raw BTF."""
+    _bake(tile, "cached.usda", *SMALL)
+    env = {k: v for k, v in os.environ.items() if k != "USDBTF_DEBUG"}
+    proc = subprocess.run([sys.executable, "-m", "usdbtf", "bake", "tile.usda", "-o", "in_order.usda", *SMALL],
+                          cwd=tile, env={**env, "NUMBA_THREADING_LAYER": "workqueue"},
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    assert raw_and_vmf(tile, "in_order") == raw_and_vmf(tile, "cached")
+
+
 def test_shards_merged_and_a_killed_bake_resumed_shade_the_bytes_of_one_process(tile):
     """The units (view groups, the precompute) give byte-identical raw stores, VMF and albedo
     however they are run; the merges of the same raw store, byte-identical textures too."""

@@ -95,7 +95,7 @@ def point_pi_f_cos(n, wo, wi, kd, f0, alpha2, specular):
             kd[2] * ndl + (f0[2] + (1.0 - f0[2]) * c5) * common)
 
 
-@njit(parallel=True, cache=True)
+@njit(parallel=True, cache=True, nogil=True)
 def pi_f_cos(normals, wo, wi, diffuse, f0, alpha, specular, out):
     """pi * f(wi, wo) * cos_i at N points (normals, wo, wi (N, 3) unit; diffuse, f0 (N, 3);
     alpha, specular (N,)), written to out (N, 3). Zero where wi or wo is below the surface."""

@@ -8,9 +8,11 @@ import os
 import resource
 import shutil
 import time
+from collections import deque
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Iterator
 
 import numpy as np
 
@@ -27,8 +29,9 @@ from .record import BAKE_FORMAT_VERSION, BakeRecord
 from .scene import TileScene
 from .settings import BakeSettings
 from .shade.visibility import MapFrame
-from .shade.direct import exact_visibility, prepare_view, shade_view
-from .shade.indirect import LightVisibility, link_view, network_shading, shade_indirect
+from .sampling import cosine_directions
+from .shade.direct import ViewSamples, exact_visibility, prepare_view, shade_view
+from .shade.indirect import LightVisibility, ViewLinks, link_view, network_shading, shade_indirect
 from .shade.pathtrace import pathtrace_view
 from .store import RawStoreWriter, plan_layout
 from .textures import TextureSet, write_albedo, write_compressed, write_vmf
@@ -114,6 +117,53 @@ def precompute(scene: TileScene, tracer: PeriodicTracer, settings: BakeSettings,
                        time.perf_counter() - t)
 
 
+@dataclass
+class _ViewInputs:
+    view: ViewSamples
+    visibility: np.ndarray | None  # (D, N) exact light visibility, with --shadows exact
+    links: ViewLinks | None  # with the network
+    prepare_seconds: float  # the view's hit points and exact shadow rays
+    link_seconds: float
+
+
+def _view_rng(settings: BakeSettings, o: int) -> np.random.Generator:
+    """The interreflections' random numbers of view o: they depend only on (seed, view)."""
+    return network_rng(settings.seed, 1000 + o)
+
+
+def _one_ahead(fn: Callable, items: list) -> Iterator:
+    """fn(item) for each item in order, each computed on a thread while the caller works on the one
+    before. The kernels release the GIL, so the numpy and embree work of preparing a view fills
+    the cores between and beside them; every result is the same as in order (nothing is shared).
+    In order on the caller's thread where numba's threading layer cannot take parallel kernels
+    from two threads at once (workqueue)."""
+    if not _threads_may_share_numba():
+        yield from map(fn, items)
+        return
+    with ThreadPoolExecutor(1, thread_name_prefix="usdbtf-view") as pool:
+        pending = deque(pool.submit(fn, item) for item in items[:1])
+        for item in items[1:]:
+            pending.append(pool.submit(fn, item))
+            yield pending.popleft().result()
+            # at most two views' inputs held: the one in use and the next
+        while pending:
+            yield pending.popleft().result()
+
+
+def _threads_may_share_numba() -> bool:
+    """Whether numba's threading layer (omp or tbb; not workqueue) runs parallel kernels launched
+    from two threads at once. The layer is chosen at the first parallel launch: one is made here if
+    none was yet."""
+    import numba
+
+    try:
+        layer = numba.threading_layer()
+    except ValueError:
+        cosine_directions(np.array([[0.0, 0.0, 1.0]]), np.zeros(1), np.zeros(1))
+        layer = numba.threading_layer()
+    return layer != "workqueue"
+
+
 def shade(scene: TileScene, tracer: PeriodicTracer, settings: BakeSettings, pre: Precomputed,
           writer: RawStoreWriter, groups, group_done: Callable[[int, GroupResult], None],
           progress: Progress = _no_progress, views_done: int = 0) -> float:
@@ -132,34 +182,48 @@ def shade(scene: TileScene, tracer: PeriodicTracer, settings: BakeSettings, pre:
         t = time.perf_counter()
         shading = network_shading(pre.network, visibility, settings.bounces, settings.seed)
         network_seconds = time.perf_counter() - t
+    exact = settings.shadows == "exact"
+    linked = settings.bounces > 0 and shading is not None
+
+    def view_inputs(o: int) -> _ViewInputs:
+        """What view o's kernels need that is not the kernels' own work: its hit points, its exact
+        shadow rays and its links (numpy and embree: run on a thread, beside the previous view's kernels)."""
+        t = time.perf_counter()
+        view = prepare_view(scene, face_normals, np.asarray(pre.hit_tri[o]), np.asarray(pre.hit_b1[o]),
+                            np.asarray(pre.hit_b2[o]), dirs[o])
+        visibility_rays = exact_visibility(tracer, view, dirs) if exact else None
+        links, prepared = None, time.perf_counter()
+        if linked:
+            links = link_view(tracer, pre.network, view, dirs[o], settings.links, _view_rng(settings, o),
+                              settings.bounces)
+        return _ViewInputs(view, visibility_rays, links, prepared - t, time.perf_counter() - prepared)
+
+    group_views = [list(lay.view_range(g)) for g in groups]
+    inputs = _one_ahead(view_inputs, [o for views in group_views for o in views])
     done = views_done
-    for g in groups:
+    for g, views in zip(groups, group_views):
         started = time.perf_counter()
-        views = lay.view_range(g)
         result = GroupResult(np.zeros((grid.height, grid.width, 3)))
         # texel-major, as the store keeps it: each view's values are written in place
         group = np.empty((grid.height * grid.width, len(views), len(dirs), 3), np.float32)
         for k, o in enumerate(views):
-            view = prepare_view(scene, face_normals, np.asarray(pre.hit_tri[o]), np.asarray(pre.hit_b1[o]),
-                                np.asarray(pre.hit_b2[o]), dirs[o])
-            # exact shadow rays are traced before the kernel's clock starts
-            light = ({"visibility": exact_visibility(tracer, view, dirs)} if settings.shadows == "exact"
-                     else {"shadow_maps": pre.shadow_maps})
+            ready = next(inputs)
+            view = ready.view
+            light = {"visibility": ready.visibility} if exact else {"shadow_maps": pre.shadow_maps}
             t = time.perf_counter()
             values = shade_view(view, dirs[o], dirs, grid.samples_per_texel, frame, **light, out=group[:, k])
             result.kernel_seconds += time.perf_counter() - t
+            result.direct_seconds += time.perf_counter() - t + ready.prepare_seconds
             result.evaluations += int(view.valid.sum()) * len(dirs)
             if settings.bounces > 0:
                 t = time.perf_counter()
-                rng = network_rng(settings.seed, 1000 + o)  # depends only on (seed, view)
-                if shading is not None:
-                    links = link_view(tracer, pre.network, view, dirs[o], settings.links, rng, settings.bounces)
-                    shade_indirect(links, shading, grid.samples_per_texel, values)
-                    result.links += links.count
+                if ready.links is not None:
+                    shade_indirect(ready.links, shading, grid.samples_per_texel, values)
+                    result.links += ready.links.count
                 else:
                     result.links += pathtrace_view(tracer, scene, view, dirs[o], settings.links, settings.bounces,
-                                                   visibility, grid.samples_per_texel, rng, values)
-                result.indirect_seconds += time.perf_counter() - t
+                                                   visibility, grid.samples_per_texel, _view_rng(settings, o), values)
+                result.indirect_seconds += time.perf_counter() - t + ready.link_seconds
             # float32 over the lights (a float64 pass over the whole group was slow), float64 over the views
             result.value_sum += values.sum(axis=1).reshape(grid.height, grid.width, 3)
             done += 1
@@ -404,10 +468,10 @@ def _bake_units(scene: TileScene, stage_path: str, out: Path, settings: BakeSett
 
 def _shading_figures(results: list[GroupResult], network_seconds: float) -> dict:
     """Totals over view groups' results, whichever runs shaded them: direct-light evaluations,
-    links, and seconds (the direct light's, its kernel's, the interreflections' with this run's
-    network radiance)."""
+    links, and the seconds of work (GroupResult) of the direct light, its kernel, and the
+    interreflections with this run's network radiance."""
     return {"evaluations": sum(r.evaluations for r in results), "links": sum(r.links for r in results),
-            "direct_seconds": sum(r.seconds - r.indirect_seconds for r in results),
+            "direct_seconds": sum(r.direct_seconds for r in results),
             "kernel_seconds": sum(r.kernel_seconds for r in results),
             "indirect_seconds": network_seconds + sum(r.indirect_seconds for r in results)}
 

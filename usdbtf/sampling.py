@@ -1,25 +1,61 @@
-"""Direction sampling shared by the baker and the renderer."""
+"""Direction sampling shared by the baker and the renderer.
+
+Compiled: a GI bake draws a few directions per hit point of every view (about 20 M at 16x32
+directions and 16x16 texels), and the numpy version's temporaries made sampling a tenth of the
+interreflections' time.
+"""
 
 from __future__ import annotations
 
 import numpy as np
+from numba import njit, prange
+
+
+@njit(inline="always")
+def _frame(nx, ny, nz):
+    """Two unit tangents of a unit normal, a branch-free orthonormal basis (Duff et al. 2017)."""
+    sign = 1.0 if nz >= 0.0 else -1.0
+    a = -1.0 / (sign + nz)
+    b = nx * ny * a
+    return 1.0 + sign * nx * nx * a, sign * b, -sign * nx, b, sign + ny * ny * a, -ny
+
+
+@njit(parallel=True, cache=True, nogil=True)
+def _tangent_frames(normal, t, s):
+    for r in prange(normal.shape[0]):
+        t[r, 0], t[r, 1], t[r, 2], s[r, 0], s[r, 1], s[r, 2] = _frame(normal[r, 0], normal[r, 1], normal[r, 2])
+
+
+@njit(parallel=True, cache=True, nogil=True)
+def _cosine_directions(normal, u1, u2, out):
+    for r in prange(normal.shape[0]):
+        nx, ny, nz = normal[r, 0], normal[r, 1], normal[r, 2]
+        t0, t1, t2, s0, s1, s2 = _frame(nx, ny, nz)
+        radius = np.sqrt(u1[r])
+        phi = 2.0 * np.pi * u2[r]
+        x, y = radius * np.cos(phi), radius * np.sin(phi)
+        z = np.sqrt(max(1.0 - u1[r], 0.0))
+        out[r, 0] = x * t0 + y * s0 + z * nx
+        out[r, 1] = x * t1 + y * s1 + z * ny
+        out[r, 2] = x * t2 + y * s2 + z * nz
+
+
+def _rows(a: np.ndarray, shape) -> np.ndarray:
+    return np.ascontiguousarray(np.broadcast_to(np.asarray(a, np.float64), shape))
 
 
 def tangent_frames(normal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Two unit tangents per unit normal (N, 3), a branch-free orthonormal basis (Duff et al. 2017)."""
-    nx, ny, nz = normal[:, 0], normal[:, 1], normal[:, 2]
-    sign = np.where(nz >= 0.0, 1.0, -1.0)
-    a = -1.0 / (sign + nz)
-    b = nx * ny * a
-    t = np.stack([1.0 + sign * nx * nx * a, sign * b, -sign * nx], axis=1)
-    s = np.stack([b, sign + ny * ny * a, -ny], axis=1)
+    """Two unit tangents per unit normal (N, 3) float64, so that (t, s, normal) is orthonormal."""
+    normal = _rows(normal, np.shape(normal))
+    t, s = np.empty_like(normal), np.empty_like(normal)
+    _tangent_frames(normal, t, s)
     return t, s
 
 
 def cosine_directions(normal: np.ndarray, u1: np.ndarray, u2: np.ndarray) -> np.ndarray:
     """Cosine-distributed unit directions about `normal` (N, 3) from uniform numbers u1, u2 (N,)."""
-    t, s = tangent_frames(normal)
-    r = np.sqrt(u1)
-    phi = 2.0 * np.pi * u2
-    z = np.sqrt(np.maximum(1.0 - u1, 0.0))
-    return (r * np.cos(phi))[:, None] * t + (r * np.sin(phi))[:, None] * s + z[:, None] * normal
+    normal = _rows(normal, np.shape(normal))
+    n = len(normal)
+    out = np.empty((n, 3))
+    _cosine_directions(normal, _rows(u1, (n,)), _rows(u2, (n,)), out)
+    return out

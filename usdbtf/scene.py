@@ -37,6 +37,7 @@ class TileScene:
     time: float | None = None
     warnings: list[str] = field(default_factory=list)
     _face_normals: np.ndarray | None = field(default=None, init=False, repr=False, compare=False)
+    _z_min: float | None = field(default=None, init=False, repr=False, compare=False)
 
     @property
     def triangle_count(self) -> int:
@@ -44,7 +45,10 @@ class TileScene:
 
     @property
     def z_min(self) -> float:
-        return float(self.corners[..., 2].min())
+        """The lowest corner's height (computed once, like face_normals)."""
+        if self._z_min is None:
+            self._z_min = float(self.corners[..., 2].min())
+        return self._z_min
 
     def face_normals(self) -> np.ndarray:
         """(T, 3) float64 unit geometric normals (right-handed corner order). Computed once: a scene's

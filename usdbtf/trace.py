@@ -210,7 +210,7 @@ class PeriodicTracer:
 DONE, RETRACE, NEXT_CELL = 0, 1, 2
 
 
-@njit(parallel=True, cache=True)
+@njit(parallel=True, cache=True, nogil=True)
 def _cell_segments(o, d, active, t_limit, travelled, cell):
     """For the active rays: the segment inside the central cell's prism, as embree's float32 input
     (origins relative to the footprint origin, tfar), and the distance to the cell's wall and which
@@ -251,7 +251,7 @@ def _cell_segments(o, d, active, t_limit, travelled, cell):
     return o32, d32, tfar, t_exit, exit_axis
 
 
-@njit(parallel=True, cache=True)
+@njit(parallel=True, cache=True, nogil=True)
 def _cross_cells(o, d, active, t_exit, exit_axis, prim, u, v, t_hit, t_limit, travelled, cell, prim_to_tri,
                  tri, b1, b2, t_total):
     """Records the hits of one segment per active ray and moves the rays that go on to the opposite

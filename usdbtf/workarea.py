@@ -69,9 +69,13 @@ class GroupResult:
     value_sum: np.ndarray  # (H, W, 3) float64: the group's BTF values summed per texel
     evaluations: int = 0
     links: int = 0
+    # Seconds: the group's wall time, and the work of its parts, each timed on the thread that did
+    # it. A view is prepared (hit points, exact shadow rays, links) beside the kernels of the view
+    # before it, so the parts may add up to more than the wall time.
     seconds: float = 0.0  # shading the group, all of it
+    direct_seconds: float = 0.0  # direct light: view preparation, exact shadow rays, the kernel
     kernel_seconds: float = 0.0  # of which in the direct-light kernel
-    indirect_seconds: float = 0.0  # of which on interreflections
+    indirect_seconds: float = 0.0  # interreflections: links and the gathering kernel (or path tracing)
     shard: tuple[int, int] | None = None  # the shard that shaded it
 
 
@@ -152,7 +156,8 @@ class WorkArea:
         os.replace(tmp, folder / f"{g}.npy")
         _write_json(folder / f"{g}.json", {
             "evaluations": result.evaluations, "links": result.links, "seconds": result.seconds,
-            "kernel_seconds": result.kernel_seconds, "indirect_seconds": result.indirect_seconds,
+            "direct_seconds": result.direct_seconds, "kernel_seconds": result.kernel_seconds,
+            "indirect_seconds": result.indirect_seconds,
             "shard": list(result.shard) if result.shard else None})
 
     def load_group(self, g: int) -> GroupResult:

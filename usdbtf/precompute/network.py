@@ -221,7 +221,7 @@ class PointIndex:
         return len(self.order)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _grid_cell(x, y, z, frame, shape):
     """Cell coordinates of a point of the footprint (clamped into the grid)."""
     cx = min(max(int(np.floor((x - frame[0]) / frame[3])), 0), shape[0] - 1)
@@ -230,7 +230,7 @@ def _grid_cell(x, y, z, frame, shape):
     return cx, cy, cz
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _grid_cells(position, frame, shape):
     cells = np.empty(len(position), np.int64)
     for i in range(len(position)):
@@ -239,7 +239,7 @@ def _grid_cells(position, frame, shape):
     return cells
 
 
-@njit(parallel=True, cache=True)
+@njit(parallel=True, cache=True, nogil=True)
 def _grid_nearest(query, position, order, starts, frame, shape, k, radius2):
     n, m = len(query), len(order)
     idx = np.full((n, k), m, np.int64)
@@ -317,7 +317,7 @@ def visibility_factors(tracer: PeriodicTracer, points: SurfacePoints, rays: int,
     return alpha, hit_dir
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _choose_by_form_factor(idx, offset, nx, normals, m, u):
     """For each ray: among its candidate points (idx (N, k); offsets (N, k, 3) from the ray's origin
     x to each), pick one facing x, in front of x's normal nx, with probability proportional to

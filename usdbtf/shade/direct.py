@@ -119,7 +119,7 @@ def shade_view(view: ViewSamples, wo: np.ndarray, lights: np.ndarray, samples_pe
 # No fastmath in the shading kernels: with it, code compiled afresh and code loaded from numba's
 # cache rounded differently (last bits of the raw BTF), so one process and many disagreed; without
 # it the kernel measured as fast (bench_kernel.py: 238 against 246 M/s with lookups, 443 against 432 alone).
-@njit(parallel=True, cache=True, boundscheck=False, error_model="numpy")
+@njit(parallel=True, cache=True, nogil=True, boundscheck=False, error_model="numpy")
 def _direct_kernel(rec, lights, pairs, light_consts, spp2, block, use_maps, shadow_maps, visibility, out):
     """For each block of texels (parallel) and each light: the visibility of every sample (into a
     stack buffer, see stack.py), then the BRDF, then the texel averages. The sample loops are

@@ -64,7 +64,7 @@ def _inputs(points: SurfacePoints, rows) -> ShadingInputs:
 # -- light visibility at arbitrary points -----------------------------------------------------
 
 
-@njit(parallel=True, cache=True, error_model="numpy")
+@njit(parallel=True, cache=True, nogil=True, error_model="numpy")
 def _vsm_points(coords, normals, lights, light_consts, shadow_maps, out):
     rows, cols = shadow_maps.shape[1], shadow_maps.shape[2]
     for i in prange(lights.shape[0]):
@@ -175,10 +175,7 @@ class ViewLinks:
     weight: np.ndarray  # (L, 3) float32 pi f(x)/N1, for the specular lobe of y
     back: np.ndarray  # (L, 3) float32 unit direction from y toward x
     specular: np.ndarray  # (L,) bool: y has a specular lobe
-
-    @property
-    def count(self) -> int:
-        return int((self.weight.max(axis=1) > 0).sum())
+    count: int  # links that carry light (a weight above 0)
 
 
 def link_view(tracer: PeriodicTracer, net: Network, view: ViewSamples, wo: np.ndarray, n1: int,
@@ -186,9 +183,6 @@ def link_view(tracer: PeriodicTracer, net: Network, view: ViewSamples, wo: np.nd
     """Connect every direct hit point of a view to N1 network points (stratified cosine directions)."""
     n = len(view.valid)
     total = n * n1
-    target = np.zeros(total, np.int64)
-    weight = np.zeros((total, 3))
-    back = np.zeros((total, 3))
     rows = np.nonzero(view.valid)[0]
     link_rows = (rows[:, None] * n1 + np.arange(n1)).ravel()
     src = np.repeat(rows, n1)
@@ -209,26 +203,31 @@ def link_view(tracer: PeriodicTracer, net: Network, view: ViewSamples, wo: np.nd
     link_rows, src, y, unit = link_rows[ok], src[ok], y[ok], unit[ok]
     x_inputs = ShadingInputs(view.diffuse[src], view.f0[src], np.sqrt(view.alpha2[src]), view.specular[src])
     w = pi_f(view.normal[src], np.broadcast_to(wo, unit.shape), unit, x_inputs) / n1
-    target[link_rows], weight[link_rows], back[link_rows] = y, w, -unit
     pts = net.points
-    diffuse_weight = np.zeros((total, 3))
-    diffuse_weight[link_rows] = w * pts.diffuse[y]
-    chain_weight = np.zeros((total, 3))
+
+    def per_link(values: np.ndarray) -> np.ndarray:
+        """(linked, 3) values of the linked rows -> (L, 3) float32, 0 for the links that missed."""
+        out = np.zeros((total, 3), np.float32)
+        out[link_rows] = values
+        return out
+
+    chain = np.zeros((len(y), 3))
     if bounces >= 2:
         has = net.link[y] >= 0
-        r, yy = link_rows[has], y[has]
-        chain_weight[r] = w[has] * net.alpha[yy, None] * pi_f(pts.normal[yy], -unit[has], net.link_dir[yy],
-                                                                _inputs(pts, yy))
+        yy = y[has]
+        chain[has] = w[has] * net.alpha[yy, None] * pi_f(pts.normal[yy], -unit[has], net.link_dir[yy], _inputs(pts, yy))
+    target = np.zeros(total, np.int32)
+    target[link_rows] = y
     specular = np.zeros(total, bool)
     specular[link_rows] = pts.specular[y]
-    f32 = lambda a: np.ascontiguousarray(a, np.float32)  # noqa: E731
-    return ViewLinks(target.astype(np.int32), f32(diffuse_weight), f32(chain_weight), f32(weight), f32(back), specular)
+    return ViewLinks(target, per_link(w * pts.diffuse[y]), per_link(chain), per_link(w), per_link(-unit), specular,
+                     int(np.count_nonzero(w.max(axis=1, initial=0.0) > 0)))
 
 
 # -- the render pass: every light of one view ----------------------------------------------------
 
 
-@njit(parallel=True, cache=True, error_model="numpy")
+@njit(parallel=True, cache=True, nogil=True, error_model="numpy")
 def _indirect_kernel(links_per_texel, target, diffuse_weight, chain_weight, weight, back, specular,
                      pt_normal, pt_f0, pt_alpha2, lights, table, scale, out):
     """out[t, l] += scale * sum over the links of texel t of their indirect light, for every light l.

@@ -23,7 +23,7 @@ from .direct import ViewSamples
 from .indirect import ROULETTE_AFTER, VISIBILITY_BATCH, LightVisibility, pi_f, roulette
 
 
-@njit(parallel=True, cache=True, error_model="numpy")
+@njit(parallel=True, cache=True, nogil=True, error_model="numpy")
 def _vertex_kernel(texel, normal, wo, kd, f0, alpha2, specular, beta, lights, vis, scale, out):
     """out[texel[v], l] += scale * beta[v] * pi f(v; wo, l) cos V_l(v), for every light l (parallel)."""
     for i in prange(lights.shape[0]):
