@@ -41,6 +41,7 @@ from ..precompute.network import Network, SurfacePoints, connect, network_rng
 from ..sampling import cosine_directions
 from ..trace import PeriodicTracer
 from .direct import ViewSamples
+from .stack import stack_f32
 from .visibility import MapFrame, vsm_visibility
 
 # Light visibility of many points is computed for this many points at a time (bounded memory).
@@ -49,6 +50,8 @@ VISIBILITY_BATCH = 1 << 16
 CONNECT_RETRIES = 2
 # Russian roulette starts after this many bounces.
 ROULETTE_AFTER = 2
+# The gathering kernel sums this many lights at a time (a texel's sums of them on the stack, 12 KB).
+LIGHT_CHUNK = 1024
 
 
 def pi_f(normal, wo, wi, inputs: ShadingInputs) -> np.ndarray:
@@ -123,14 +126,16 @@ def chain_factors(net: Network) -> np.ndarray:
 
 
 def network_radiance(net: Network, visibility: LightVisibility, bounces: int, seed: int) -> np.ndarray:
-    """(M, D, 4) float32 per network point y and light l: [cos V_l(y), Lam_{B-1}(y) RGB].
+    """(M, 4, D) float32 per network point y, quantity and light l: [cos V_l(y), Lam_{B-1}(y) RGB].
 
-    Laid out point-major so that a link reads every light of its point from one contiguous row.
+    Laid out point-major so that a link reads every light of its point from one contiguous row,
+    each quantity over the lights in order, so that the gathering kernel's light loop runs on
+    consecutive values (it vectorises).
     """
     pts = net.points
     lights = visibility.lights
     m, n_lights = len(net), len(lights)
-    table = np.zeros((m, n_lights, 4), np.float32)
+    table = np.zeros((m, 4, n_lights), np.float32)
     if m == 0:
         return table
     linked = np.nonzero(net.link >= 0)[0]
@@ -142,7 +147,7 @@ def network_radiance(net: Network, visibility: LightVisibility, bounces: int, se
         sl = slice(p0, min(p0 + VISIBILITY_BATCH, m))
         vis = visibility(pts.position[sl], pts.normal[sl], pts.geometric_normal[sl])  # (D, n)
         cos = np.clip(pts.normal[sl] @ lights.T, 0.0, None).T  # (D, n)
-        table[sl, :, 0] = (vis * cos).T
+        table[sl, 0] = (vis * cos).T
     if bounces < 2 or len(linked) == 0:
         return table
     back = -net.link_dir[linked]
@@ -150,7 +155,7 @@ def network_radiance(net: Network, visibility: LightVisibility, bounces: int, se
     normal = pts.normal[z]
     for i, wi in enumerate(lights):
         # Direct light at z toward y, then the chain, bounce by bounce.
-        v = table[z, i, 0] / np.maximum(normal @ wi, 1e-12)
+        v = table[z, 0, i] / np.maximum(normal @ wi, 1e-12)
         direct = evaluate_pi_f_cos(normal, back, np.broadcast_to(wi, normal.shape), inputs) * v[:, None]
         lam = np.zeros((m, 3))
         lam[linked] = direct
@@ -158,7 +163,7 @@ def network_radiance(net: Network, visibility: LightVisibility, bounces: int, se
             nxt = np.zeros((m, 3))
             nxt[linked] = direct + (chain * w[:, None]) * lam[z]
             lam = nxt
-        table[:, i, 1:] = lam
+        table[:, 1:, i] = lam
     return table
 
 
@@ -231,43 +236,50 @@ def link_view(tracer: PeriodicTracer, net: Network, view: ViewSamples, wo: np.nd
 def _indirect_kernel(links_per_texel, target, diffuse_weight, chain_weight, weight, back, specular,
                      pt_normal, pt_f0, pt_alpha2, lights, table, scale, out):
     """out[t, l] += scale * sum over the links of texel t of their indirect light, for every light l.
-    The light loop is innermost: a link reads its point's row of `table` (all lights) in order."""
+    The light loop is innermost: a link reads its point's rows of `table` (all lights) in order.
+    The sums are kept per colour in stack buffers (stack.py) of LIGHT_CHUNK lights, so that LLVM
+    can tell them from the table and vectorise the light loop."""
     n_lights = lights.shape[0]
     n_texels = out.shape[0]
     zero3 = np.zeros(3, np.float32)
     for t in prange(n_texels):
-        acc = np.zeros((n_lights, 3), np.float32)
-        for k in range(t * links_per_texel, (t + 1) * links_per_texel):
-            y = target[k]
-            wd0, wd1, wd2 = diffuse_weight[k, 0], diffuse_weight[k, 1], diffuse_weight[k, 2]
-            wc0, wc1, wc2 = chain_weight[k, 0], chain_weight[k, 1], chain_weight[k, 2]
-            row = table[y]
-            for i in range(n_lights):
-                e = row[i, 0]
-                acc[i, 0] += wd0 * e + wc0 * row[i, 1]
-                acc[i, 1] += wd1 * e + wc1 * row[i, 2]
-                acc[i, 2] += wd2 * e + wc2 * row[i, 3]
-            if specular[k]:
-                for i in range(n_lights):
-                    ndl = pt_normal[y, 0] * lights[i, 0] + pt_normal[y, 1] * lights[i, 1] + pt_normal[y, 2] * lights[i, 2]
-                    if ndl <= 0 or row[i, 0] <= 0:
-                        continue
-                    v = row[i, 0] / ndl
-                    s0, s1, s2 = point_pi_f_cos(pt_normal[y], back[k], lights[i], zero3, pt_f0[y], pt_alpha2[y], True)
-                    acc[i, 0] += weight[k, 0] * s0 * v
-                    acc[i, 1] += weight[k, 1] * s1 * v
-                    acc[i, 2] += weight[k, 2] * s2 * v
-        for i in range(n_lights):
-            out[t, i, 0] += acc[i, 0] * scale
-            out[t, i, 1] += acc[i, 1] * scale
-            out[t, i, 2] += acc[i, 2] * scale
+        acc0, acc1, acc2 = stack_f32(LIGHT_CHUNK), stack_f32(LIGHT_CHUNK), stack_f32(LIGHT_CHUNK)
+        for i0 in range(0, n_lights, LIGHT_CHUNK):
+            n = min(LIGHT_CHUNK, n_lights - i0)
+            for i in range(n):
+                acc0[i], acc1[i], acc2[i] = 0.0, 0.0, 0.0
+            for k in range(t * links_per_texel, (t + 1) * links_per_texel):
+                y = target[k]
+                wd0, wd1, wd2 = diffuse_weight[k, 0], diffuse_weight[k, 1], diffuse_weight[k, 2]
+                wc0, wc1, wc2 = chain_weight[k, 0], chain_weight[k, 1], chain_weight[k, 2]
+                for i in range(n):
+                    e = table[y, 0, i0 + i]
+                    acc0[i] += wd0 * e + wc0 * table[y, 1, i0 + i]
+                    acc1[i] += wd1 * e + wc1 * table[y, 2, i0 + i]
+                    acc2[i] += wd2 * e + wc2 * table[y, 3, i0 + i]
+                if specular[k]:
+                    for i in range(n):
+                        light = lights[i0 + i]
+                        e = table[y, 0, i0 + i]
+                        ndl = pt_normal[y, 0] * light[0] + pt_normal[y, 1] * light[1] + pt_normal[y, 2] * light[2]
+                        if ndl <= 0 or e <= 0:
+                            continue
+                        v = e / ndl
+                        s0, s1, s2 = point_pi_f_cos(pt_normal[y], back[k], light, zero3, pt_f0[y], pt_alpha2[y], True)
+                        acc0[i] += weight[k, 0] * s0 * v
+                        acc1[i] += weight[k, 1] * s1 * v
+                        acc2[i] += weight[k, 2] * s2 * v
+            for i in range(n):
+                out[t, i0 + i, 0] += acc0[i] * scale
+                out[t, i0 + i, 1] += acc1[i] * scale
+                out[t, i0 + i, 2] += acc2[i] * scale
 
 
 @dataclass
 class NetworkShading:
     """What the render pass needs of the network, shared by every view (float32)."""
 
-    table: np.ndarray  # (M, D, 4) network_radiance
+    table: np.ndarray  # (M, 4, D) network_radiance
     normal: np.ndarray  # (M, 3)
     f0: np.ndarray  # (M, 3)
     alpha2: np.ndarray  # (M,)
