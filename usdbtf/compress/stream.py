@@ -58,6 +58,8 @@ Progress = Callable[[str, int, int], None]
 
 # Texels per task handed to a thread (small enough to balance 2 threads over a block).
 PIECE = 4
+# Texels per task when a plan's coefficients are computed (one matrix product per rank in it).
+COEFFICIENT_PIECE = 32
 # A relative target is measured on the level-normalised BTF (Levels): texels, views and lights
 # darker than this fraction of the BTF's RMS are held to the error of that level, not their own
 # (a black hole or a light below the horizon would otherwise take every bit).
@@ -212,9 +214,19 @@ class Levels:
         a *= self.cols[None, None, :]
         return a
 
-    def unweighted(self, r: np.ndarray, texels: np.ndarray) -> np.ndarray:
-        """(m, n, 3L) differences of normalised values -> the same in the BTF's units."""
-        return r / texels[:, None, None] / self.view[None, :, None] / self.cols[None, None, :]
+    def unweight(self, r: np.ndarray, texels: np.ndarray) -> np.ndarray:
+        """(m, n, 3L) differences of normalised values -> the same in the BTF's units, in place.
+        The gains are powers of two: multiplying by their inverses is dividing by them, exactly."""
+        r *= (1 / texels)[:, None, None]
+        r *= (1 / self.view)[None, :, None]
+        r *= (1 / self.cols)[None, None, :]
+        return r
+
+
+def _sum_of_squares(a: np.ndarray) -> float:
+    """The sum of a's squares, accumulated in float64 (without a float64 copy of a)."""
+    flat = a.reshape(-1)
+    return float(np.einsum("i,i->", flat, flat, dtype=np.float64))
 
 
 def _squares(a: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -387,11 +399,14 @@ class _Plan:
         cv = np.zeros((m, self.slots, pv), np.float32)
         cl = np.zeros((m, self.slots, pl), np.float32)
         norm = np.zeros((m, self.slots))  # ||G_j||; 0 for slots past a texel's rank
-        for t_idx, (f, g) in enumerate(factors):
-            k = min(len(f), self.slots)
-            cv[t_idx, :k] = (f[:k] @ self.basis_v) * self.mask_v[:k]
-            cl[t_idx, :k] = (g[:k] @ self.basis_l) * self.mask_l[:k]
-            norm[t_idx, :k] = np.sqrt(np.einsum("ij,ij->i", g[:k], g[:k], dtype=np.float64))
+        kept = np.array([min(len(f), self.slots) for f, _ in factors], np.int64)
+        for k in np.unique(kept[kept > 0]):  # texels of one rank at once: one product each side
+            idx = np.flatnonzero(kept == k)
+            f = np.stack([factors[t_idx][0][:k] for t_idx in idx])
+            g = np.stack([factors[t_idx][1][:k] for t_idx in idx])
+            cv[idx, :k] = (f @ self.basis_v) * self.mask_v[:k]
+            cl[idx, :k] = (g @ self.basis_l) * self.mask_l[:k]
+            norm[idx, :k] = np.sqrt(np.einsum("tij,tij->ti", g, g, dtype=np.float64))
         if self.step > 0:
             with np.errstate(divide="ignore"):
                 cv = quantise(cv, np.where(norm > 0, self.step / norm, 0.0)[..., None])
@@ -409,11 +424,14 @@ class _Plan:
         of the m texels, divided out; squared back for the "sqrt" encoding)."""
         f, g = self.decode(cv, cl)
         d = np.matmul(f.transpose(0, 2, 1), g)
-        r = a - d
-        btf_r = levels.unweighted(r, gains)
+        # in place: blocks of (n, 3L) values per texel, where numpy's temporaries were most of the time
+        r = np.subtract(a, d)
+        sq = _sum_of_squares(r)
+        btf_r = levels.unweight(r, gains)
         if encoding == "sqrt":  # raw - decoded = s^2 - d^2 = (s - d)(s + d)
-            btf_r *= levels.unweighted(a + d, gains)
-        return float(np.square(r, dtype=np.float64).sum()), float(np.square(btf_r, dtype=np.float64).sum())
+            d += a
+            btf_r *= levels.unweight(d, gains)
+        return sq, _sum_of_squares(btf_r)
 
     def factor_error(self, factors, cv: np.ndarray, cl: np.ndarray) -> float:
         """Squared difference between the texels' NMF products F^T G and their decoded ones:
@@ -668,13 +686,22 @@ def compress_store(raw_dir: Path, out_dir: Path, settings: CompressSettings | No
         def plan_for(budget: float) -> _Plan:
             return _plan(energy_v, energy_l, basis_v, basis_l, max(budget - tail, 0.0), dtypes)
 
+        def coefficients(plan: _Plan, factors) -> tuple[np.ndarray, np.ndarray]:
+            """plan.coefficients of a block's factors, COEFFICIENT_PIECE texels a task on the pool
+            (pieces of a fixed size, whatever the threads: the same products every way)."""
+            parts = list(pool.map(lambda s: plan.coefficients(factors[s:s + COEFFICIENT_PIECE]),
+                                  range(0, len(factors), COEFFICIENT_PIECE)))
+            if not parts:
+                return plan.coefficients(factors)
+            return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
+
         def pca_error(plan: _Plan) -> float:
             """Squared error that the plan's PCA truncation adds to the NMF factors (exact,
             clamping and rounding included; no raw values needed)."""
             sq = 0.0
             for b in range(len(blocks)):
                 factors = block_factors(b)
-                cv, cl = plan.coefficients(factors)
+                cv, cl = coefficients(plan, factors)
                 sq += sum(pool.map(lambda s: plan.factor_error(factors[s], cv[s], cl[s]),
                                    [slice(s, s + PIECE) for s in range(0, len(factors), PIECE)]))
             return sq
@@ -683,7 +710,7 @@ def compress_store(raw_dir: Path, out_dir: Path, settings: CompressSettings | No
             """The plan's view and light coefficient maps (texels, channels), as stored."""
             parts_v, parts_l = [], []
             for b in range(len(blocks)):
-                cv, cl = plan.coefficients(block_factors(b))
+                cv, cl = coefficients(plan, block_factors(b))
                 parts_v.append(to_flat(cv, plan.counts_v).astype(plan.dtypes[0]))
                 parts_l.append(to_flat(cl, plan.counts_l).astype(plan.dtypes[1]))
             return np.concatenate(parts_v), np.concatenate(parts_l)
@@ -719,7 +746,7 @@ def compress_store(raw_dir: Path, out_dir: Path, settings: CompressSettings | No
                 iv0, iv1, iu0, iu1 = rect
                 m = (iv1 - iv0) * (iu1 - iu0)
                 gains = levels.texels(rect)
-                cv, cl = plan.coefficients(block_factors(b))
+                cv, cl = coefficients(plan, block_factors(b))
                 coeffs_v[iv0:iv1, iu0:iu1] = to_flat(cv, plan.counts_v).reshape(iv1 - iv0, iu1 - iu0, -1)
                 # a power-of-two gain: dividing it out is exact
                 coeffs_l[iv0:iv1, iu0:iu1] = (to_flat(cl, plan.counts_l) / gains[:, None]).reshape(

@@ -252,19 +252,21 @@ def _indirect_kernel(links_per_texel, target, diffuse_weight, chain_weight, weig
                 y = target[k]
                 wd0, wd1, wd2 = diffuse_weight[k, 0], diffuse_weight[k, 1], diffuse_weight[k, 2]
                 wc0, wc1, wc2 = chain_weight[k, 0], chain_weight[k, 1], chain_weight[k, 2]
+                # 1-D views of the rows: indexing them vectorises, indexing the 3-D table did not
+                e, r, g, b = (table[y, 0, i0:i0 + n], table[y, 1, i0:i0 + n], table[y, 2, i0:i0 + n],
+                              table[y, 3, i0:i0 + n])
                 for i in range(n):
-                    e = table[y, 0, i0 + i]
-                    acc0[i] += wd0 * e + wc0 * table[y, 1, i0 + i]
-                    acc1[i] += wd1 * e + wc1 * table[y, 2, i0 + i]
-                    acc2[i] += wd2 * e + wc2 * table[y, 3, i0 + i]
+                    acc0[i] += wd0 * e[i] + wc0 * r[i]
+                    acc1[i] += wd1 * e[i] + wc1 * g[i]
+                    acc2[i] += wd2 * e[i] + wc2 * b[i]
                 if specular[k]:
                     for i in range(n):
                         light = lights[i0 + i]
-                        e = table[y, 0, i0 + i]
+                        e_i = e[i]
                         ndl = pt_normal[y, 0] * light[0] + pt_normal[y, 1] * light[1] + pt_normal[y, 2] * light[2]
-                        if ndl <= 0 or e <= 0:
+                        if ndl <= 0 or e_i <= 0:
                             continue
-                        v = e / ndl
+                        v = e_i / ndl
                         s0, s1, s2 = point_pi_f_cos(pt_normal[y], back[k], light, zero3, pt_f0[y], pt_alpha2[y], True)
                         acc0[i] += weight[k, 0] * s0 * v
                         acc1[i] += weight[k, 1] * s1 * v
