@@ -36,8 +36,8 @@ def main() -> int:
     f32 = lambda *shape: rng.random(shape, dtype=np.float32)  # noqa: E731
     unit = lambda n: (v := rng.normal(size=(n, 3))) / np.linalg.norm(v, axis=1, keepdims=True)  # noqa: E731
     shading = NetworkShading(table=f32(args.points, 4, args.lights), normal=unit(args.points).astype(np.float32),
-                             f0=np.full((args.points, 3), 0.04, np.float32), alpha2=np.full(args.points, 0.1, np.float32),
-                             lights=unit(args.lights).astype(np.float32))
+                             f0=np.full((args.points, 3), 0.04, np.float32),
+                             alpha2=np.full(args.points, 0.1, np.float32), lights=unit(args.lights).astype(np.float32))
     specular = rng.random(n_links) < args.specular
     links = ViewLinks(rng.integers(0, args.points, n_links).astype(np.int32), f32(n_links, 3), f32(n_links, 3),
                       f32(n_links, 3), unit(n_links).astype(np.float32), specular, n_links)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import logging
 import os
@@ -199,38 +200,40 @@ def shade(scene: TileScene, tracer: PeriodicTracer, settings: BakeSettings, pre:
         return _ViewInputs(view, visibility_rays, links, prepared - t, time.perf_counter() - prepared)
 
     group_views = [list(lay.view_range(g)) for g in groups]
-    inputs = _one_ahead(view_inputs, [o for views in group_views for o in views])
-    done = views_done
-    for g, views in zip(groups, group_views):
-        started = time.perf_counter()
-        result = GroupResult(np.zeros((grid.height, grid.width, 3)))
-        # texel-major, as the store keeps it: each view's values are written in place
-        group = np.empty((grid.height * grid.width, len(views), len(dirs), 3), np.float32)
-        for k, o in enumerate(views):
-            ready = next(inputs)
-            view = ready.view
-            light = {"visibility": ready.visibility} if exact else {"shadow_maps": pre.shadow_maps}
-            t = time.perf_counter()
-            values = shade_view(view, dirs[o], dirs, grid.samples_per_texel, frame, **light, out=group[:, k])
-            result.kernel_seconds += time.perf_counter() - t
-            result.direct_seconds += time.perf_counter() - t + ready.prepare_seconds
-            result.evaluations += int(view.valid.sum()) * len(dirs)
-            if settings.bounces > 0:
+    # closed on the way out, also by an error: the view being prepared is finished and dropped
+    with contextlib.closing(_one_ahead(view_inputs, [o for views in group_views for o in views])) as inputs:
+        done = views_done
+        for g, views in zip(groups, group_views):
+            started = time.perf_counter()
+            result = GroupResult(np.zeros((grid.height, grid.width, 3)))
+            # texel-major, as the store keeps it: each view's values are written in place
+            group = np.empty((grid.height * grid.width, len(views), len(dirs), 3), np.float32)
+            for k, o in enumerate(views):
+                ready = next(inputs)
+                view = ready.view
+                light = {"visibility": ready.visibility} if exact else {"shadow_maps": pre.shadow_maps}
                 t = time.perf_counter()
-                if ready.links is not None:
-                    shade_indirect(ready.links, shading, grid.samples_per_texel, values)
-                    result.links += ready.links.count
-                else:
-                    result.links += pathtrace_view(tracer, scene, view, dirs[o], settings.links, settings.bounces,
-                                                   visibility, grid.samples_per_texel, _view_rng(settings, o), values)
-                result.indirect_seconds += time.perf_counter() - t + ready.link_seconds
-            # float32 over the lights (a float64 pass over the whole group was slow), float64 over the views
-            result.value_sum += values.sum(axis=1).reshape(grid.height, grid.width, 3)
-            done += 1
-            progress("shade", done, len(dirs))
-        writer.write_view_group(g, group.reshape(grid.height, grid.width, len(views), len(dirs), 3))
-        result.seconds = time.perf_counter() - started
-        group_done(g, result)
+                values = shade_view(view, dirs[o], dirs, grid.samples_per_texel, frame, **light, out=group[:, k])
+                result.kernel_seconds += time.perf_counter() - t
+                result.direct_seconds += time.perf_counter() - t + ready.prepare_seconds
+                result.evaluations += int(view.valid.sum()) * len(dirs)
+                if settings.bounces > 0:
+                    t = time.perf_counter()
+                    if ready.links is not None:
+                        shade_indirect(ready.links, shading, grid.samples_per_texel, values)
+                        result.links += ready.links.count
+                    else:
+                        result.links += pathtrace_view(tracer, scene, view, dirs[o], settings.links,
+                                                       settings.bounces, visibility, grid.samples_per_texel,
+                                                       _view_rng(settings, o), values)
+                    result.indirect_seconds += time.perf_counter() - t + ready.link_seconds
+                # float32 over the lights (a float64 pass over the whole group was slow), float64 over the views
+                result.value_sum += values.sum(axis=1).reshape(grid.height, grid.width, 3)
+                done += 1
+                progress("shade", done, len(dirs))
+            writer.write_view_group(g, group.reshape(grid.height, grid.width, len(views), len(dirs), 3))
+            result.seconds = time.perf_counter() - started
+            group_done(g, result)
     return network_seconds
 
 
