@@ -76,15 +76,19 @@ def _bake(root: Path, out: str, *args) -> subprocess.CompletedProcess:
     return proc
 
 
+def _bake_with_numba_env(root: Path, out: str, **numba_env: str) -> None:
+    """The SMALL bake into `out` with extra environment variables for numba (NUMBA_...)."""
+    env = {k: v for k, v in os.environ.items() if k != "USDBTF_DEBUG"}
+    proc = subprocess.run([sys.executable, "-m", "usdbtf", "bake", "tile.usda", "-o", out, *SMALL],
+                          cwd=root, env={**env, **numba_env}, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+
+
 def test_kernels_compiled_afresh_shade_the_bytes_of_kernels_from_the_cache(tile, tmp_path):
     """A worker that compiles the numba kernels itself (an empty cache) and one that loads them
     give the same raw BTF: seen in CI, where a first bake compiled them and the next ones loaded."""
     _bake(tile, "cached.usda", *SMALL)
-    env = {k: v for k, v in os.environ.items() if k != "USDBTF_DEBUG"}
-    proc = subprocess.run([sys.executable, "-m", "usdbtf", "bake", "tile.usda", "-o", "fresh.usda", *SMALL],
-                          cwd=tile, env={**env, "NUMBA_CACHE_DIR": str(tmp_path / "empty_cache")},
-                          capture_output=True, text=True, timeout=600)
-    assert proc.returncode == 0, proc.stderr
+    _bake_with_numba_env(tile, "fresh.usda", NUMBA_CACHE_DIR=str(tmp_path / "empty_cache"))
     assert raw_and_vmf(tile, "fresh") == raw_and_vmf(tile, "cached")
 
 
@@ -93,11 +97,7 @@ def test_views_prepared_beside_the_kernels_shade_the_bytes_of_views_shaded_in_or
     (omp threading layer); under numba's workqueue layer, which cannot take kernels from two
     threads, a bake runs in order: both give the same raw BTF."""
     _bake(tile, "cached.usda", *SMALL)
-    env = {k: v for k, v in os.environ.items() if k != "USDBTF_DEBUG"}
-    proc = subprocess.run([sys.executable, "-m", "usdbtf", "bake", "tile.usda", "-o", "in_order.usda", *SMALL],
-                          cwd=tile, env={**env, "NUMBA_THREADING_LAYER": "workqueue"},
-                          capture_output=True, text=True, timeout=600)
-    assert proc.returncode == 0, proc.stderr
+    _bake_with_numba_env(tile, "in_order.usda", NUMBA_THREADING_LAYER="workqueue")
     assert raw_and_vmf(tile, "in_order") == raw_and_vmf(tile, "cached")
 
 

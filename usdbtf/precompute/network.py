@@ -216,8 +216,7 @@ class PointIndex:
         return _grid_nearest(np.ascontiguousarray(position, np.float64), self.position, self.order, self.starts,
                              self.frame, self.shape, int(k), self.radius ** 2)
 
-    @property
-    def tree_n(self) -> int:
+    def __len__(self) -> int:
         return len(self.order)
 
 
@@ -376,7 +375,7 @@ def connect(tracer: PeriodicTracer, index: PointIndex, normals: np.ndarray, spac
     unit = np.zeros((n, 3))
     any_hit = np.zeros(n, bool)
     rows = np.nonzero(ok)[0]
-    if len(rows) == 0 or index.tree_n == 0:
+    if len(rows) == 0 or len(index) == 0:
         return target, unit, any_hit
     hits = tracer.intersect(start[rows], direction[rows])
     hit = hits.tri >= 0
@@ -386,7 +385,7 @@ def connect(tracer: PeriodicTracer, index: PointIndex, normals: np.ndarray, spac
     idx, offset = index.near(hit_pos, LINK_CANDIDATES)  # the index wraps positions into the tile
     # Offsets from the ray origin x to each candidate's copy near the hit.
     to_candidate = offset + (hit_pos - origin[rows])[:, None, :]
-    chosen, vec = _choose_by_form_factor(idx, to_candidate, normal[rows], normals, index.tree_n, u[rows])
+    chosen, vec = _choose_by_form_factor(idx, to_candidate, normal[rows], normals, len(index), u[rows])
     good = chosen >= 0
     rows, chosen, vec = rows[good], chosen[good], vec[good]
     dist = np.linalg.norm(vec, axis=1)
