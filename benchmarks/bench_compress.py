@@ -75,7 +75,7 @@ def tile_rows(names, folder: Path, resolution: int, settings=tuple(SETTINGS)) ->
                          "max_rmse": r["settings"]["max_rmse"],
                          "max_relative_rmse": r["settings"].get("max_relative_rmse"), "ratio": round(r["ratio"]),
                          "payload_ratio": round(r["payload_ratio"]), "rmse": round(r["rmse"], 4),
-                         "relative_rmse": round(r["relative_rmse"], 4), "nmf_error": round(r["nmf_error"], 4),
+                         "relative_rmse": round(r["relative_rmse"], 4), "nmf_error": r.get("nmf_error") and round(r["nmf_error"], 4),
                          "slice_flip_mean": round(r["slice_flip"]["mean"], 4),
                          "slice_flip_p95": round(r["slice_flip"]["p95"], 4),
                          "target_met": r["target_met"], "rank_mean": round(r["ranks"]["mean"], 1), "rank_max": r["ranks"]["max"],
@@ -144,7 +144,7 @@ def big_row(folder: Path) -> dict:
     return {"store": "64x64 texels x 512 x 512 directions", "raw_GB": round(r["raw_bytes"] / 1e9, 2),
             "make_store_s": round(make_seconds, 1), "compress_s": round(wall, 1), "seconds": r["seconds"],
             "peak_memory_GB": round(peak / 1e9, 2), "peak_block_MB": round(r["peak_block_bytes"] / 1e6),
-            "ratio": round(r["ratio"]), "rmse": round(r["rmse"], 4), "nmf_rmse": round(r["nmf_rmse"], 4),
+            "ratio": round(r["ratio"]), "rmse": round(r["rmse"], 4), "nmf_rmse": r.get("nmf_rmse") and round(r["nmf_rmse"], 4),
             "rank_mean": round(r["ranks"]["mean"], 1), "rank_max": r["ranks"]["max"],
             "threads": len(os.sched_getaffinity(0))}
 

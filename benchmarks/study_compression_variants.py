@@ -54,7 +54,7 @@ def main() -> None:
         print(json.dumps({"settings": args.settings, "set": args.set, "ratio": round(r["ratio"], 2),
                           "relative_rmse": round(r["relative_rmse"], 5),
                           "normalised_rmse": round(r["normalised_rmse"], 5),
-                          "nmf_error": round(r["nmf_error"], 5), "target_met": r["target_met"],
+                          "nmf_error": r.get("nmf_error") and round(r["nmf_error"], 5), "target_met": r["target_met"],
                           "rank_mean": round(r["ranks"]["mean"], 1), "full_rank_texels": full,
                           "quantisation_step": r["quantisation_step"],
                           "slice_flip_mean": round(r["slice_flip"]["mean"], 4),

@@ -582,8 +582,8 @@ def test_an_encoding_this_usdbtf_does_not_decode_is_one_line(tmp_path):
     assert run_cli("bake", "tile.usda", "-o", "o.usda", *TINY, cwd=tmp_path).returncode == 0
     layer = tmp_path / "o.usda"
     text = layer.read_text()
-    assert 'btf:encoding = "nmf-pca-sqrt"' in text
-    layer.write_text(text.replace('btf:encoding = "nmf-pca-sqrt"', 'btf:encoding = "nmf-pca-cube"'))
+    assert 'btf:encoding = "tucker-sqrt"' in text
+    layer.write_text(text.replace('btf:encoding = "tucker-sqrt"', 'btf:encoding = "nmf-pca-cube"'))
     assert_one_line_failure(run_cli("info", "o.usda", cwd=tmp_path), 1, "nmf-pca-cube", "btf:encoding")
     proc = run_cli("validate", "o.usda", cwd=tmp_path)
     assert proc.returncode == 1 and "nmf-pca-cube" in proc.stdout, proc.stdout

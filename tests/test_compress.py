@@ -12,6 +12,7 @@ import pytest
 
 import usdbtf
 from usdbtf.compress import CompressSettings, CompressedBTF, compress_store, nmf
+from usdbtf.compress.format import SQUARED
 from usdbtf.compress.stream import LIGHT_STEP, quantise
 from usdbtf.directions import grid_directions
 from usdbtf.settings import BakeSettings
@@ -227,10 +228,10 @@ def test_inconsistent_compressed_arrays_are_refused_before_publishing(tmp_path):
 
     btf, _ = smooth_btf(h=3, w=3)
     compress_store(write_store(tmp_path / "raw", btf), tmp_path / "c", CompressSettings())
-    coeffs = np.load(tmp_path / "c" / "view_coeffs.npy")
-    np.save(tmp_path / "c" / "view_coeffs.npy", coeffs[:, :, 1:])  # one coefficient map short
+    coeffs = np.load(tmp_path / "c" / "light_coeffs.npy")
+    np.save(tmp_path / "c" / "light_coeffs.npy", coeffs[:, :, 1:])  # one coefficient map short
     for read in (load_arrays, CompressedBTF.load):
-        with pytest.raises(usdbtf.InputError, match="view_coeffs has shape"):
+        with pytest.raises(usdbtf.InputError, match="light_coeffs has shape"):
             read(tmp_path / "c")
 
 
@@ -279,9 +280,9 @@ def test_progress_is_reported(tmp_path):
     raw = write_store(tmp_path / "raw", btf)
     seen = []
     r = compress_store(raw, tmp_path / "c", CompressSettings(block_bytes=1), progress=lambda *a: seen.append(a))
-    # one step per texel (block) measured for the levels (a relative target), factored, and in
-    # every encode pass
-    steps = 16 * (2 + r["encode_passes"])
+    # one step per texel (block) in each pass over the raw store: the Tucker transform's four
+    # (levels, moments, cores, the error); the NMF's levels, factors and every encode pass
+    steps = 16 * r["passes"] if "passes" in r else 16 * (2 + r["encode_passes"])
     assert seen[-1] == ("compress", steps, steps) and len(seen) == steps
 
 
@@ -432,7 +433,7 @@ def test_shadows_stay_black_at_the_default(tmp_path):
     from usdbtf.pipeline import compress_bake
 
     out, report = _sample_bake(tmp_path, "block")
-    assert report["value_encoding"] == "sqrt" and usdbtf.open_btf(out).compressed.encoding == "sqrt"
+    assert report["value_encoding"] in SQUARED and usdbtf.open_btf(out).compressed.encoding in SQUARED
     sqrt_lift = _black_lift(usdbtf.open_btf(out))
     linear = compress_bake(out, CompressSettings(max_rmse=report["rmse"]))
     assert linear["value_encoding"] == "linear" and linear["rmse"] <= report["rmse"] * 1.001
@@ -527,3 +528,35 @@ def test_an_explicit_error_target_replaces_an_authored_one_of_the_other_kind():
     assert not c.relative and c.target == 0.1
     _, c = settings_for({"max_rmse": 0.05}, {})
     assert not c.relative and c.target == 0.05
+
+
+# -- the Tucker transform (the default) ----------------------------------------------------------
+
+def test_the_tucker_report_is_what_the_decoder_gives(tmp_path):
+    """The default compresses by the Tucker transform; the report's error against the raw values
+    is the decoder's (CompressedBTF, which the renderer and the published textures follow), and
+    the error it knows from its cores alone is within the target."""
+    btf, _ = smooth_btf(h=6, w=5, n_theta=4, n_phi=8)
+    r = compress_store(write_store(tmp_path / "raw", btf), tmp_path / "c", CompressSettings(block_bytes=2**16))
+    assert r["value_encoding"] == "tucker-sqrt" and r["target_met"] and r["normalised_rmse"] <= 0.01 * (1 + 1e-9)
+    decoded = CompressedBTF.load(tmp_path / "c").texel_block(0, 6, 0, 5).astype(np.float64)
+    rmse = np.sqrt(np.mean((decoded - btf) ** 2))
+    assert abs(rmse - r["rmse"]) <= 1e-6 * r["rmse"] + 1e-9
+    assert r["relative_rmse"] == pytest.approx(rmse / np.sqrt(np.mean(btf.astype(np.float64) ** 2)), rel=1e-5)
+
+
+def test_the_tucker_default_meets_a_target_the_nmf_misses_at_16x32_directions(tmp_path):
+    """At 16x32 directions a texel's NMF rank is capped (CAP_RANK: 64 of 512 views), and a tile of
+    sharp shadows misses the default target there; the Tucker transform meets it."""
+    from usdbtf.samples import generate
+
+    stage = write_tile_stage(tmp_path / "cb.usda", generate("colored_bumps"))
+    settings = BakeSettings(directions=grid_directions(16, 32), resolution=(4, 4), spp=1, bounces=0, keep_raw=True)
+    out = tmp_path / "cb_btf.usda"
+    tucker = usdbtf.bake(str(stage), out, settings)["compression"]
+    from usdbtf.pipeline import compress_bake
+
+    nmf = compress_bake(str(out), CompressSettings(method="nmf-pca"))
+    assert tucker["value_encoding"] == "tucker-sqrt" and tucker["target_met"]
+    assert nmf["value_encoding"] == "sqrt" and not nmf["target_met"] and nmf["ranks"]["max"] == 64
+    assert tucker["slice_flip"]["mean"] < nmf["slice_flip"]["mean"] / 2

@@ -192,10 +192,6 @@ def test_integer_textures_give_back_the_codes_of_any_size_and_channel_count(tmp_
             assert not back[:, :, c:].any()
 
 
-def channels_of(tex) -> int:
-    return sum(tex.view_components) + sum(tex.light_components)
-
-
 def test_textures_are_exr_and_integer_jpeg_xl_of_at_most_four_channels(tile_bake):
     """Bases, VMF and albedo: tiled zip MIP-mapped EXR. Quantised coefficients (a side with
     exponent textures): lossless JPEG XL integers (4 uint16 channels), one atlas per side and kind;
@@ -206,7 +202,9 @@ def test_textures_are_exr_and_integer_jpeg_xl_of_at_most_four_channels(tile_bake
     integer = set()
     for side in ("view", "light"):
         coeffs, exponents = getattr(tex, f"{side}_coeffs"), getattr(tex, f"{side}_exponents")
-        assert len(coeffs) == 1 and len(exponents) <= 1, "a small BTF has one atlas per side and kind"
+        # (a side without coefficients has no files: the view side of tucker-sqrt)
+        files = 1 if sum(getattr(tex, f"{side}_components")) else 0
+        assert len(coeffs) == files and len(exponents) <= files, "a small BTF has one atlas per side and kind"
         if exponents:
             integer |= {Path(n).name for n in coeffs + exponents}
     paths = btf.texture_paths() + [Path(btf.record.vmf), Path(btf.record.albedo)]
@@ -220,11 +218,14 @@ def test_textures_are_exr_and_integer_jpeg_xl_of_at_most_four_channels(tile_bake
             assert spec.get_string_attribute("compression") == "zip", p
             assert inp.seek_subimage(0, 1), f"{p} has no MIP levels"
         inp.close()
-    # the report's payload is the compressor's float16 arrays: bases and coefficients
+    # the report's payload is the compressor's arrays (of the dtypes it reports): bases and coefficients
+    rep = btf.record.compression
+    size = lambda name: np.dtype(name).itemsize  # noqa: E731
     bases = [oiio.ImageInput.open(str(p)).spec() for p in btf.texture_paths() if "basis" in p.name]
     w, h = btf.resolution
-    payload = sum(b.width * b.height * b.nchannels * 2 for b in bases) + w * h * 2 * channels_of(tex)
-    rep = btf.record.compression
+    view_dtype, light_dtype = rep["coefficient_dtypes"]
+    payload = sum(b.width * b.height * b.nchannels * size(rep["basis_dtype"]) for b in bases) + w * h * (
+        sum(tex.view_components) * size(view_dtype) + sum(tex.light_components) * size(light_dtype))
     assert rep["payload_bytes"] == payload
     assert rep["compressed_bytes"] == sum(p.stat().st_size for p in btf.texture_paths())
     layer = Sdf.Layer.FindOrOpen(tile_bake[3]["output"])
@@ -354,7 +355,8 @@ def test_docs_format_md_alone_decodes_the_stage(tile_bake):
     mat = UsdShade.Material(stage.GetDefaultPrim())
     shader = mat.GetSurfaceOutput("usdbtf").GetConnectedSources()[0][0].source.GetPrim()
     get = lambda name: shader.GetAttribute(f"btf:{name}").Get()  # noqa: E731
-    assert get("formatVersion") == 4 and get("encoding") in ("nmf-pca", "nmf-pca-sqrt")
+    assert get("formatVersion") == 5 and get("encoding") in ("nmf-pca", "nmf-pca-sqrt", "tucker-sqrt")
+    tucker = get("encoding") == "tucker-sqrt"
     w, h = get("resolution")
     d = len(get("directions"))
 
@@ -379,17 +381,18 @@ def test_docs_format_md_alone_decodes_the_stage(tile_bake):
         return n * np.exp2(np.repeat(e, counts, axis=2))
 
     P, Q = list(get("viewComponents")), list(get("lightComponents"))
-    vc, lc = coefficients("view", P), coefficients("light", Q)
-    bv, bl = pixels(get("viewBasis"))[:, :, 0], pixels(get("lightBasis"))  # (P, D), (Q, D, 3)
+    vc, lc = None if tucker else coefficients("view", P), coefficients("light", Q)
+    bv, bl = pixels(get("viewBasis"))[:, :, 0], pixels(get("lightBasis"))  # (P or K, D), (Q, D, 3)
     assert bv.shape[1] == bl.shape[1] == d
     ours = usdbtf.open_btf(tile_bake[3]["output"])
+    clamp = (lambda x: x) if tucker else (lambda x: np.maximum(x, 0))  # noqa: E731
     for o, i in [(0, 0), (5, 17), (31, 2)]:
         out = np.zeros((h, w, 3))
-        for j in range(len(P)):
-            f = np.maximum(vc[:, :, sum(P[:j]):sum(P[:j + 1])] @ bv[:P[j], o], 0)
-            g = np.maximum(np.einsum("hwq,qc->hwc", lc[:, :, sum(Q[:j]):sum(Q[:j + 1])], bl[:Q[j], i]), 0)
-            out += f[:, :, None] * g
-        if get("encoding") == "nmf-pca-sqrt":
+        for j in range(len(Q)):
+            f = bv[j, o] if tucker else np.maximum(vc[:, :, sum(P[:j]):sum(P[:j + 1])] @ bv[:P[j], o], 0)
+            g = clamp(np.einsum("hwq,qc->hwc", lc[:, :, sum(Q[:j]):sum(Q[:j + 1])], bl[:Q[j], i]))
+            out += (f if tucker else f[:, :, None]) * g
+        if get("encoding") in ("nmf-pca-sqrt", "tucker-sqrt"):
             out = out ** 2
         np.testing.assert_allclose(out, ours.image(o, i), rtol=1e-5, atol=1e-6)
     cols = get("vmfColumns")
@@ -504,9 +507,10 @@ def test_package_holds_the_textures_and_opens(tile_bake, tmp_path):
     # a .usdz holds no JPEG XL: the coefficients are in their EXR value form there
     assert not any(n.endswith(".jxl") for n in names)
     assert list(shader.GetAttribute("btf:viewExponents").Get()) == []
-    assert {"tiny_btf.btf/textures/view_coeffs_0.exr", "tiny_btf.btf/textures/light_coeffs_0.exr"} <= set(names)
-    # the bake itself keeps its integer textures
     tex = usdbtf.open_btf(tile_bake[3]["output"]).record.textures
+    sides = [side for side in ("view", "light") if sum(getattr(tex, f"{side}_components"))]
+    assert {f"tiny_btf.btf/textures/{side}_coeffs_0.exr" for side in sides} <= set(names) and "light" in sides
+    # the bake itself keeps its integer textures
     integer = [n for n in tex.view_coeffs + tex.light_coeffs if n.endswith(".jxl")]
     assert integer and all(Path(n).is_file() for n in integer)
 

@@ -217,7 +217,7 @@ def _positive_float(text: str) -> float:
 def _add_compression_options(p, defaults: bool = True) -> None:
     """--max-relative-rmse or --max-rmse, and --beta; defaults=False leaves them None when not given
     (bake: a scene's authored settings fill them)."""
-    from .compress.settings import DEFAULT_MAX_RELATIVE_RMSE
+    from .compress.settings import DEFAULT_MAX_RELATIVE_RMSE, METHODS
 
     target = p.add_mutually_exclusive_group()
     target.add_argument("--max-relative-rmse", type=_non_negative_float, metavar="R",
@@ -230,7 +230,11 @@ def _add_compression_options(p, defaults: bool = True) -> None:
                         help="an absolute error target instead: total RMS error in reflectance units")
     p.add_argument("--beta", type=_beta, default=None, metavar="B",
                    help="rank each texel's NMF by the paper's rule (eq. 3: keep the singular values summing "
-                        "to B of the total) instead of by the error target")
+                        "to B of the total) instead of by the error target (implies --compression-method nmf-pca)")
+    p.add_argument("--compression-method", choices=METHODS, default=METHODS[0] if defaults else None,
+                   help="tucker (default): shared view and light bases and a quantised core per texel; nmf-pca: the "
+                        "paper's per-texel NMF and PCA across texels (always used for --max-rmse, a lossless "
+                        "target or --beta)")
 
 
 def _compression_line(report: dict) -> str:
@@ -524,7 +528,8 @@ class _ProgressBar:
 _SETTING_OPTIONS = (("spp", "spp"), ("bounces", "bounces"), ("gi", "gi"), ("links", "links"),
                     ("network_points", "network_points"), ("alpha_rays", "alpha_rays"), ("shadows", "shadows"),
                     ("seed", "seed"), ("time", "time"), ("beta", "beta"), ("max_rmse", "max_rmse"),
-                    ("max_relative_rmse", "max_relative_rmse"), ("raw_dtype", "raw_dtype"))
+                    ("max_relative_rmse", "max_relative_rmse"), ("raw_dtype", "raw_dtype"),
+                    ("compression_method", "method"))
 
 
 def _given_settings(args) -> dict:
@@ -646,7 +651,8 @@ def _bake_scene(args, scene: str, given: dict) -> int:
 def _cmd_compress(args) -> int:
     from .compress.settings import CompressSettings
 
-    settings = CompressSettings(beta=args.beta, max_rmse=args.max_rmse, max_relative_rmse=args.max_relative_rmse)
+    settings = CompressSettings(beta=args.beta, max_rmse=args.max_rmse, max_relative_rmse=args.max_relative_rmse,
+                                method=args.compression_method)
     from .pipeline import compress_bake, rate_distortion
 
     bar = _ProgressBar(not args.quiet)
@@ -799,6 +805,15 @@ def _on_sigterm(signum, frame):
     raise Terminated()
 
 
+def _interrupted(exc: KeyboardInterrupt) -> int:
+    """The line and exit code of a bake stopped by SIGTERM (Terminated) or Ctrl-C."""
+    if isinstance(exc, Terminated):
+        print("usdbtf: terminated", file=sys.stderr)
+        return Terminated.exit_code
+    print("usdbtf: interrupted", file=sys.stderr)
+    return 130
+
+
 def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(format="usdbtf: warning: %(message)s", level=logging.WARNING, stream=sys.stderr)
     if threading.current_thread() is threading.main_thread():
@@ -813,12 +828,8 @@ def main(argv: list[str] | None = None) -> int:
     except UsdbtfError as exc:
         print(f"usdbtf: error: {exc}", file=sys.stderr)
         return exc.exit_code
-    except Terminated:
-        print("usdbtf: terminated", file=sys.stderr)
-        return Terminated.exit_code
-    except KeyboardInterrupt:
-        print("usdbtf: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:
+        return _interrupted(exc)
     except MemoryError as exc:
         print(f"usdbtf: error: out of memory{f': {exc}' if str(exc) else ''}", file=sys.stderr)
         return EXIT_FAILED
@@ -826,6 +837,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"usdbtf: error: {_os_error_line(exc)}", file=sys.stderr)
         return EXIT_FAILED
     except Exception as exc:  # noqa: BLE001 - the user gets one line, developers set USDBTF_DEBUG
+        # A signal whose handler raised as compiled code was returning reaches us wrapped: CPython
+        # turns "a result with an exception set" into a SystemError caused by the interrupt.
+        if isinstance(exc, SystemError) and isinstance(exc.__cause__ or exc.__context__, KeyboardInterrupt):
+            return _interrupted(exc.__cause__ or exc.__context__)
         if os.environ.get("USDBTF_DEBUG"):
             raise
         print(f"usdbtf: internal error: {type(exc).__name__}: {exc} (set USDBTF_DEBUG=1 for a traceback)",

@@ -8,13 +8,15 @@ import numpy as np
 
 from .textures import TextureSet
 
-# btf:formatVersion: the encoding docs/FORMAT.md describes. Version 4 adds btf:encoding
+# btf:formatVersion: the encoding docs/FORMAT.md describes. Version 5 adds btf:encoding "tucker-sqrt"
+# (shared view and light bases, a core per texel: the view factors are the view basis's columns,
+# unclamped). Version 4 adds btf:encoding
 # "nmf-pca-sqrt" (the factors approximate the square root of the BTF). Version 3 packs the coefficient and
 # exponent textures into atlases (a handful of files whatever the rank); version 2 added the
 # integer coefficient textures with their exponent textures, one cell of 4 channels a file; version
 # 1 (coefficients as EXR values only). A single-cell file is an atlas of one cell, so all read the same.
-BAKE_FORMAT_VERSION = 4
-READS_FORMAT_VERSIONS = (1, 2, 3, 4)
+BAKE_FORMAT_VERSION = 5
+READS_FORMAT_VERSIONS = (1, 2, 3, 4, 5)
 
 
 @dataclass

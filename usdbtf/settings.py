@@ -129,6 +129,8 @@ def settings_for(authored: dict, overrides: dict | None = None) -> tuple[BakeSet
     if "resolution" in values:
         values["resolution"] = tuple(int(x) for x in values["resolution"])
     compress = {k: float(values.pop(k)) for k in COMPRESS_FIELDS if k in values}
+    if "method" in values:
+        compress["method"] = str(values.pop("method"))
     try:
         return BakeSettings(**values), CompressSettings(**compress)
     except TypeError as exc:

@@ -39,7 +39,7 @@ from pathlib import Path
 import numpy as np
 import OpenImageIO as oiio
 
-from .compress.format import offsets
+from .compress.format import basis_widths, offsets
 from .errors import InputError, UsdbtfError
 from .images import oiio_error, open_image, read_pixels
 
@@ -74,7 +74,9 @@ class TextureSet:
     # coefficient textures without them hold the values themselves (EXR).
     view_exponents: list[str] = field(default_factory=list)
     light_exponents: list[str] = field(default_factory=list)
-    # How the factors' sum becomes a value: "linear" (it is the value) or "sqrt" (its square is).
+    # How the factors are formed and their sum becomes a value (usdbtf.compress.format.ENCODINGS):
+    # "linear" (it is the value), "sqrt" (its square is), "tucker-sqrt" (view factors are the view
+    # basis's columns, no clamping, the square).
     encoding: str = "linear"
 
     def files(self) -> list[str]:
@@ -323,7 +325,10 @@ def _first_channels(folder: Path, names: list[str], parts: list[np.ndarray], sha
 def _write_side(folder: Path, side: str, maps: np.ndarray, counts) -> tuple[list[str], list[str]]:
     """One side's coefficient maps as textures: (coefficient files, exponent files). Quantised maps
     become integer JPEG XL textures with exponent textures (about half the bytes of EXR, measured on
-    braid's 32x32 bake: docs/COMPRESSION.md); maps off any coarse grid stay EXR values."""
+    braid's 32x32 bake: docs/COMPRESSION.md); maps off any coarse grid stay EXR values. A side
+    without coefficients (the view side of "tucker-sqrt") has no files."""
+    if maps.shape[2] == 0:
+        return [], []
     split = integer_split(maps, counts) if "jpegxl" in oiio.get_string_attribute("format_list").split(",") else None
     if split is None:  # off any grid, or an OpenImageIO built without JPEG XL: the same values as EXR
         return _write_channels(folder, f"{side}_coeffs", maps), []
@@ -376,7 +381,7 @@ def write_compressed(folder: Path, arrays: dict[str, np.ndarray], view_component
 
 def read_compressed(folder: Path, textures: TextureSet, shape: tuple[int, int], directions: int) -> dict[str, np.ndarray]:
     """The compressed form's arrays back from the textures (the inverse of write_compressed)."""
-    pv, pl = max(textures.view_components, default=0), max(textures.light_components, default=0)
+    pv, pl = basis_widths(textures.view_components, textures.light_components, textures.encoding)
     vb = read_exr(folder / textures.view_basis)[:, :, 0].T if textures.view_basis else np.zeros((directions, 0), np.float32)
     lb = read_exr(folder / textures.light_basis).transpose(1, 0, 2) if textures.light_basis \
         else np.zeros((directions, 0, 3), np.float32)

@@ -1,6 +1,6 @@
 """The compressed BTF on disk, and its decoder.
 
-DIR/manifest.json   {"format": "usdbtf-nmf-pca", "version": 3, shape, per-slot component counts,
+DIR/manifest.json   {"format": "usdbtf-nmf-pca", "version": 4, shape, per-slot component counts,
                      the value encoding, the compression settings}
 DIR/view_basis.npy  (D_views, Pv) float16: view basis functions, one column per component
 DIR/light_basis.npy (D_lights, Pl, 3) float16: RGB light basis functions
@@ -20,12 +20,18 @@ maps (slots one after another). Decoding, for texel t, view o, light i, channel 
     BTF[t, o, i, c] = S            (encoding "linear")
                       S^2          (encoding "sqrt": the factors approximate the BTF's square root)
 
+Encoding "tucker-sqrt" (version 4; the default) has no view coefficients (view_components all 0,
+view_coeffs (H, W, 0)); slot j's view factor is the view basis's column j, and nothing is clamped:
+
+    F_j(o) = view_basis[o, j],  G_j(c, i) = sum_p light_coeffs[t, off_j + p] * light_basis[i, p, c]
+    BTF = (sum_j F_j(o) * G_j(c, i))^2
+
 The square root spreads a fixed error the way the eye sees it (sRGB is close to a square-root
 curve): a shadow at 0 decodes to e^2 instead of e (docs/COMPRESSION.md). Version 2 and older
 are "linear".
 
-Reconstructed factors are clamped at zero (PCA truncation can dip below), so every decoded factor
-is non-negative and could drive importance sampling. A slot past a texel's NMF rank has zero
+Reconstructed factors of "linear" and "sqrt" are clamped at zero (PCA truncation can dip below),
+so every decoded factor is non-negative and could drive importance sampling. A slot past a texel's NMF rank has zero
 coefficients and decodes to nothing.
 """
 
@@ -40,12 +46,16 @@ import numpy as np
 from ..errors import InputError
 
 FORMAT_NAME = "usdbtf-nmf-pca"
-FORMAT_VERSION = 3
+FORMAT_VERSION = 4
 # Versions this decoder reads: 1 differs only in its float32 coefficient maps, 1 and 2 in having no
-# "encoding" (they are "linear").
-READS_VERSIONS = (1, 2, 3)
-# How the factors' sum S becomes a BTF value.
-ENCODINGS = ("linear", "sqrt")
+# "encoding" (they are "linear"), 3 in having no "tucker-sqrt".
+READS_VERSIONS = (1, 2, 3, 4)
+# How the factors are formed and their sum S becomes a BTF value: "linear" (S), "sqrt" (S^2), both
+# with clamped factors from coefficients; "tucker-sqrt" (S^2): slot j's view factor is column j of
+# the view basis itself, and no factor is clamped (the square keeps every value non-negative).
+ENCODINGS = ("linear", "sqrt", "tucker-sqrt")
+SQUARED = ("sqrt", "tucker-sqrt")
+TUCKER = "tucker-sqrt"
 MANIFEST = "manifest.json"
 FILES = {"view_basis": "view_basis.npy", "light_basis": "light_basis.npy",
          "view_coeffs": "view_coeffs.npy", "light_coeffs": "light_coeffs.npy"}
@@ -95,16 +105,29 @@ def read_manifest(path: Path) -> dict:
 
 def encode_values(btf: np.ndarray, encoding: str) -> np.ndarray:
     """BTF values -> what the factors approximate (the inverse of decode_values; a new array)."""
-    if encoding != "sqrt":
+    if encoding not in SQUARED:
         return np.array(btf, np.float32)
     # in place on one new array: numpy's chained temporaries ran 3-5x slower on blocks this size
     out = np.maximum(btf, 0)
     return np.sqrt(out, out=out)
 
 
+def texel_matrices(block: np.ndarray) -> np.ndarray:
+    """(bh, bw, views, lights, 3) -> (bh*bw, views, 3*lights) float32: [o, c*lights + i]."""
+    bh, bw, n, l, _ = block.shape
+    return np.ascontiguousarray(block.transpose(0, 1, 2, 4, 3)).reshape(bh * bw, n, 3 * l)
+
+
 def decode_values(s: np.ndarray, encoding: str) -> np.ndarray:
     """The factors' sum S -> BTF values (in place for "sqrt")."""
-    return np.square(s, out=s) if encoding == "sqrt" else s
+    return np.square(s, out=s) if encoding in SQUARED else s
+
+
+def basis_widths(view_counts, light_counts, encoding: str) -> tuple[int, int]:
+    """Columns of the view and light bases: the most components a slot keeps; for "tucker-sqrt"
+    the view basis has a column per slot (slot j's view factor)."""
+    pv = len(light_counts) if encoding == TUCKER else int(max(view_counts, default=0))
+    return pv, int(max(light_counts, default=0))
 
 
 def check_shapes(meta: dict, arrays: dict[str, np.ndarray], where: str) -> None:
@@ -113,10 +136,13 @@ def check_shapes(meta: dict, arrays: dict[str, np.ndarray], where: str) -> None:
     if len(view_counts) != len(light_counts):
         raise InputError(f"{where}: {len(view_counts)} view slots but {len(light_counts)} light slots")
     h, w = meta["height"], meta["width"]
+    pv, pl = basis_widths(view_counts, light_counts, meta.get("encoding", "linear"))
+    if meta.get("encoding") == TUCKER and any(view_counts):
+        raise InputError(f"{where}: a tucker-sqrt BTF has no view coefficients, but view_components are {view_counts}")
     expect = {"view_coeffs": (h, w, int(sum(view_counts))),
               "light_coeffs": (h, w, int(sum(light_counts))),
-              "view_basis": (meta["views"], int(max(view_counts, default=0))),
-              "light_basis": (meta["lights"], int(max(light_counts, default=0)), 3)}
+              "view_basis": (meta["views"], pv),
+              "light_basis": (meta["lights"], pl, 3)}
     for key, shape in expect.items():
         if arrays[key].shape != shape:
             raise InputError(f"{where}: {key} has shape {arrays[key].shape}, expected {shape}")
@@ -170,13 +196,19 @@ class CompressedBTF:
         m = self.meta
         return m["height"], m["width"], m["views"], m["lights"], 3
 
+    def _factors(self, x: np.ndarray) -> np.ndarray:
+        """Reconstructed factors as the encoding uses them: clamped at zero but for "tucker-sqrt"."""
+        return x if self.encoding == TUCKER else np.maximum(x, 0)
+
     def view_factors(self, o: int) -> np.ndarray:
         """(H, W, K) float32: every texel's view factors at view direction o."""
+        if self.encoding == TUCKER:
+            return np.broadcast_to(self.view_basis[o], self.light_coeffs.shape[:3])
         return np.maximum(self.view_coeffs @ self.view_basis[o], 0)
 
     def light_factors(self, i: int) -> np.ndarray:
         """(H, W, K, 3) float32: every texel's RGB light factors at light direction i."""
-        return np.maximum(self.light_coeffs @ self.light_basis[i], 0)
+        return self._factors(self.light_coeffs @ self.light_basis[i])
 
     def image(self, o: int, i: int) -> np.ndarray:
         """(H, W, 3) float32 decoded BTF image of view o and light i."""
@@ -185,8 +217,10 @@ class CompressedBTF:
     def texel_block(self, iv0: int, iv1: int, iu0: int, iu1: int) -> np.ndarray:
         """(iv1 - iv0, iu1 - iu0, views, lights, 3) float32: the decoded BTF of a block of texels at
         every view and light, laid out like RawStore.texel_block (so the two compare directly)."""
+        g = self._factors(np.einsum("hwkp,ipc->hwkic", self.light_coeffs[iv0:iv1, iu0:iu1], self.light_basis))
+        if self.encoding == TUCKER:
+            return decode_values(np.einsum("ok,hwkic->hwoic", self.view_basis, g), self.encoding)
         f = np.maximum(self.view_coeffs[iv0:iv1, iu0:iu1] @ self.view_basis.T, 0)  # (bh, bw, K, views)
-        g = np.maximum(np.einsum("hwkp,ipc->hwkic", self.light_coeffs[iv0:iv1, iu0:iu1], self.light_basis), 0)
         return decode_values(np.einsum("hwko,hwkic->hwoic", f, g), self.encoding)
 
     def interpolate(self, iv: np.ndarray, iu: np.ndarray, wt: np.ndarray, oi: np.ndarray, ow: np.ndarray,
@@ -197,17 +231,20 @@ class CompressedBTF:
         weights: the decoded values at the neighbouring grid points, blended.
         """
         n, t = iv.shape
-        k = self.view_coeffs.shape[2]
+        k = self.light_coeffs.shape[2]
         a, b = oi.shape[1], ii.shape[1]
         per_point = t * (k * (self.view_coeffs.shape[3] + self.light_coeffs.shape[3]) + k * (a + 3 * b) + 3 * a * b)
         step = max(1, EVAL_CHUNK_FLOATS // max(per_point, 1))
         out = np.empty((n, 3))
         for s in range(0, n, step):
             sl = slice(s, s + step)
-            cv = self.view_coeffs[iv[sl], iu[sl]]  # (n, T, K, Pv)
             cl = self.light_coeffs[iv[sl], iu[sl]]  # (n, T, K, Pl)
-            f = np.maximum(np.einsum("ntkp,nap->ntak", cv, self.view_basis[oi[sl]]), 0)
-            g = np.maximum(np.einsum("ntkp,nbpc->ntbkc", cl, self.light_basis[ii[sl]]), 0)
+            if self.encoding == TUCKER:
+                f = np.broadcast_to(self.view_basis[oi[sl]][:, None], (len(cl), t, a, k))
+            else:
+                cv = self.view_coeffs[iv[sl], iu[sl]]  # (n, T, K, Pv)
+                f = np.maximum(np.einsum("ntkp,nap->ntak", cv, self.view_basis[oi[sl]]), 0)
+            g = self._factors(np.einsum("ntkp,nbpc->ntbkc", cl, self.light_basis[ii[sl]]))
             values = decode_values(np.einsum("ntak,ntbkc->ntabc", f.astype(np.float64), g.astype(np.float64)),
                                    self.encoding)
             out[sl] = np.einsum("nt,na,nb,ntabc->nc", wt[sl], ow[sl], iw[sl], values)

@@ -20,6 +20,8 @@ DEFAULT_ITERATIONS = 10
 HALS_TOLERANCE = 1e-3
 # Raw values held per block of texels (all views x lights x RGB of each texel, float32).
 DEFAULT_BLOCK_BYTES = 256 * 2**20
+# Compression methods (CompressSettings.method).
+METHODS = ("tucker", "nmf-pca")
 
 
 @dataclass(frozen=True)
@@ -45,6 +47,10 @@ class CompressSettings:
     iterations : at most this many HALS sweeps per texel (0: the NNDSVD initialisation as it is).
     block_bytes : memory budget for the raw values of one block of texels (at least one texel is read).
     workers : threads factoring texels in parallel (default: the CPUs this process may use).
+    method : "tucker" (the default): a relative, lossy target without beta is compressed by the
+        Tucker transform (tucker.py: shared view and light bases, a quantised core per texel);
+        "nmf-pca": the paper's per-texel NMF and PCA across texels, which an absolute or lossless
+        target or a beta always use.
     """
 
     beta: float | None = None
@@ -53,6 +59,7 @@ class CompressSettings:
     iterations: int = DEFAULT_ITERATIONS
     block_bytes: int = DEFAULT_BLOCK_BYTES
     workers: int = 0
+    method: str = "tucker"
 
     def __post_init__(self):
         for name, kind in (("beta", Real), ("max_rmse", Real), ("max_relative_rmse", Real), ("iterations", Integral),
@@ -74,6 +81,8 @@ class CompressSettings:
             raise UsageError(f"the block budget must be positive, got {self.block_bytes}")
         if self.workers < 0:
             raise UsageError(f"workers must be 0 (automatic) or more, got {self.workers}")
+        if self.method not in METHODS:
+            raise UsageError(f"the compression method must be one of {', '.join(METHODS)}, got {self.method!r}")
 
     @property
     def threads(self) -> int:
@@ -93,14 +102,21 @@ class CompressSettings:
     def lossless(self) -> bool:
         return self.target == 0
 
+    @property
+    def tucker(self) -> bool:
+        """Whether the Tucker transform compresses (method "tucker" with a relative, lossy target
+        and no beta); otherwise the NMF and PCA do."""
+        return self.method == "tucker" and self.relative and not self.lossless and self.beta is None
+
     @classmethod
     def from_json(cls, value: dict) -> "CompressSettings":
         """The settings to_json recorded (the ones the numbers depend on)."""
         relative = value.get("max_relative_rmse")
         return cls(beta=value.get("beta"), max_rmse=value.get("max_rmse"), iterations=value["iterations"],
-                   max_relative_rmse=DEFAULT_MAX_RELATIVE_RMSE if relative is None else relative)
+                   max_relative_rmse=DEFAULT_MAX_RELATIVE_RMSE if relative is None else relative,
+                   method=value.get("method", "nmf-pca"))  # recorded before the Tucker method: the NMF's
 
     def to_json(self) -> dict:
         return {"beta": self.beta, "max_rmse": self.max_rmse,
                 "max_relative_rmse": self.max_relative_rmse if self.relative else None,
-                "iterations": self.iterations}
+                "iterations": self.iterations, "method": self.method}

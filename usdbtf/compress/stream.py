@@ -1,5 +1,9 @@
 """compress_store: raw store -> compressed BTF, streaming blocks of texels (paper 3.4).
 
+The default (a relative, lossy target without beta) is the Tucker transform of tucker.py, after
+pass 0 below; the passes 1-3 are the paper's NMF and PCA (CompressSettings.method "nmf-pca", and
+always for an absolute or lossless target or a beta).
+
 The values compressed: with a relative target, the square roots of the BTF's values (a decoder
 squares the factors' sum: format.py), so that an error is spread the way sRGB and the eye spread it
 and a shadow is not lifted off black; absolute and lossless targets compress the values as they are.
@@ -48,8 +52,9 @@ import numpy as np
 
 from ..errors import InputError
 from ..store import RawStore
-from . import nmf
-from .format import FILES, CompressedBTF, encode_values, to_flat, write_manifest
+from . import nmf, tucker
+from .entropy import QUANTISE_MIN_GAIN, entropy_bits, quantising_pays
+from .format import FILES, SQUARED, TUCKER, CompressedBTF, encode_values, texel_matrices, to_flat, write_manifest
 from .pca import Moments, allocate, components_for_tail
 from .quality import slice_flip
 from .settings import HALS_TOLERANCE, CompressSettings
@@ -83,10 +88,6 @@ CAP_VIEWS = CAP_RANK = 128
 # it still does not reproduce (within LOSSLESS_RELATIVE_RMSE of its level) is stored at full rank.
 LOSSLESS_ITERATIONS = 100
 LOSSLESS_TOLERANCE = 1e-7
-# A quantisation step is used only if it makes the coefficient maps' entropy at least this much
-# smaller than the same plan unquantised: on simple data (a flat plane) it would spend the error
-# budget and save nothing.
-QUANTISE_MIN_GAIN = 0.05
 # Share of the PCA error budget that the components past the per-set cut-off may take.
 TAIL_SHARE = 0.05
 # When the NMF alone misses the target, the PCA may add this fraction of the NMF's RMS error (in
@@ -144,12 +145,6 @@ def texel_blocks(height: int, width: int, chunk: int, texels: int) -> list[tuple
                 for iu in range(c0, c_end, bw):
                     out.append((iv, min(iv + bh, r_end), iu, min(iu + bw, c_end)))
     return out
-
-
-def texel_matrices(block: np.ndarray) -> np.ndarray:
-    """(bh, bw, views, lights, 3) -> (bh*bw, views, 3*lights) float32: [o, c*lights + i]."""
-    bh, bw, n, l, _ = block.shape
-    return np.ascontiguousarray(block.transpose(0, 1, 2, 4, 3)).reshape(bh * bw, n, 3 * l)
 
 
 class _Scratch:
@@ -428,7 +423,7 @@ class _Plan:
         r = np.subtract(a, d)
         sq = _sum_of_squares(r)
         btf_r = levels.unweight(r, gains)
-        if encoding == "sqrt":  # raw - decoded = s^2 - d^2 = (s - d)(s + d)
+        if encoding in SQUARED:  # raw - decoded = s^2 - d^2 = (s - d)(s + d)
             d += a
             btf_r *= levels.unweight(d, gains)
         return sq, _sum_of_squares(btf_r)
@@ -523,20 +518,9 @@ def _search(plan_for: Callable[[float], _Plan], error: Callable[[_Plan], float],
     room = target - seen[truncated.key]
     start = float(np.sqrt(12 * room / max(texels * truncated.size, 1)))
     quantised = _largest_within(truncated.with_step, error, target, start, seen) if room > 0 else None
-    if quantised is not None and not bits(quantised) < (1 - QUANTISE_MIN_GAIN) * bits(truncated):
+    if quantised is not None and not quantising_pays(bits(truncated), bits(quantised)):
         quantised = None
     return quantised or truncated, len(seen)
-
-
-def _entropy_bits(maps: np.ndarray) -> float:
-    """Order-0 entropy of (T, N) stored coefficients, channel by channel, in bits: what an entropy
-    coder needs at least, the measure by which quantisation must earn its error."""
-    bits = 0.0
-    for channel in maps.T:
-        _, counts = np.unique(channel, return_counts=True)
-        p = counts / len(channel)
-        bits -= float(len(channel) * np.sum(p * np.log2(p)))
-    return bits
 
 
 def _half_pays(*arrays: np.ndarray) -> bool:
@@ -571,14 +555,13 @@ def compress_store(raw_dir: Path, out_dir: Path, settings: CompressSettings | No
     blocks = texel_blocks(h, w, lay.texel_block, max(1, settings.block_bytes // per_texel))
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True)
-    scratch = _Scratch(out_dir / ".scratch", n, cols)
     ranks = np.zeros((h, w), np.int64)
     moments_v, moments_l = Moments(n), Moments(cols)
     nmf_sq = normalised_sq = 0.0
     peak_block = 0
     normalise = settings.relative and not settings.lossless
-    encoding = "sqrt" if normalise else "linear"
-    total_steps = (3 if normalise else 2) * h * w
+    encoding = TUCKER if settings.tucker else "sqrt" if normalise else "linear"
+    total_steps = (4 if settings.tucker else 3 if normalise else 2) * h * w
     done = 0
     timings = {}
 
@@ -605,6 +588,18 @@ def compress_store(raw_dir: Path, out_dir: Path, settings: CompressSettings | No
             peak_block = max(peak_block, a.nbytes)
             return levels.apply(a, rect)
 
+        if settings.tucker:
+            figures = tucker.compress(store, out_dir, blocks, read_block, levels, settings.target ** 2, pool,
+                                      texels_done, timings)
+            t = time.perf_counter()
+            sq_raw = tucker.raw_error(store, blocks, out_dir, figures["light_components"], pool, texels_done)
+            timings["error"] = time.perf_counter() - t
+    if settings.tucker:
+        return _tucker_report(store, out_dir, settings, figures, sq_raw, levels.raw_sq, timings, t_start, peak_block,
+                              len(blocks))
+
+    scratch = _Scratch(out_dir / ".scratch", n, cols)
+    with threadpool_limits(1), ThreadPoolExecutor(settings.threads) as pool:
         # -- 1. factor ------------------------------------------------------------------------
         t = time.perf_counter()
         # Each texel's share of the target, as a squared error of its normalised values; the NMF
@@ -717,7 +712,7 @@ def compress_store(raw_dir: Path, out_dir: Path, settings: CompressSettings | No
 
         def stored_bits(plan: _Plan) -> float:
             """The entropy of the plan's coefficient maps (as stored)."""
-            return sum(_entropy_bits(maps) for maps in stored_maps(plan))
+            return sum(entropy_bits(maps) for maps in stored_maps(plan))
 
         plan, searches = _search(plan_for, pca_error, pca_sq, h * w, stored_bits)
         if half and plan.step == 0:
@@ -843,15 +838,62 @@ def compress_store(raw_dir: Path, out_dir: Path, settings: CompressSettings | No
         "blocks": len(blocks),
         "seconds": {key: round(v, 3) for key, v in timings.items()},
     }
-    write_manifest(out_dir, {"height": h, "width": w, "views": n, "lights": l, "channels": 3,
-                             "view_components": counts_v.tolist(), "light_components": counts_l.tolist(),
+    return _finish(store, out_dir, report, settings, counts_v.tolist(), counts_l.tolist(), encoding)
+
+
+def _finish(store: RawStore, out_dir: Path, report: dict, settings: CompressSettings, view_components: list,
+            light_components: list, encoding: str) -> dict:
+    """Write the manifest beside the arrays; add slice FLIP, the bytes and the ratio to the report."""
+    lay = store.layout
+    write_manifest(out_dir, {"height": lay.height, "width": lay.width, "views": lay.views, "lights": lay.lights,
+                             "channels": 3, "view_components": view_components, "light_components": light_components,
                              "encoding": encoding, "settings": settings.to_json()})
     t = time.perf_counter()
     report["slice_flip"] = slice_flip(store, CompressedBTF.load(out_dir))
     report["seconds"]["slice_flip"] = round(time.perf_counter() - t, 3)
     report["compressed_bytes"] = sum(f.stat().st_size for f in out_dir.iterdir() if f.is_file())
-    report["ratio"] = raw_bytes / report["compressed_bytes"]
+    report["ratio"] = report["raw_bytes"] / report["compressed_bytes"]
     return report
+
+
+def _tucker_report(store: RawStore, out_dir: Path, settings: CompressSettings, figures: dict, sq_raw: float,
+                   raw_sq: float, timings: dict, t_start: float, peak_block: int, blocks: int) -> dict:
+    """The report of a Tucker compression (tucker.py), with the keys of the NMF's where they apply:
+    a texel's "rank" is the slots (view components) up to the last its core uses."""
+    lay = store.layout
+    values = lay.height * lay.width * lay.views * lay.lights * 3
+    timings["total"] = time.perf_counter() - t_start
+    slots, counts, ranks = figures["slots"], figures["light_components"], figures["ranks"]
+    sq, normalised_sq = figures["error_sq"], figures["normalised_sq"]
+    report = {
+        "settings": settings.to_json(),
+        "raw_bytes": values * 4,
+        "error_target": "relative",
+        "max_relative_rmse": settings.max_relative_rmse,
+        "max_rmse": None,
+        "rank_rule": "tucker",
+        "value_encoding": TUCKER,
+        "rmse": float(np.sqrt(sq_raw / values)),
+        "relative_rmse": float(np.sqrt(sq_raw / raw_sq)) if raw_sq > 0 else 0.0,
+        "normalised_rmse": float(np.sqrt(sq / normalised_sq)) if normalised_sq > 0 else 0.0,
+        "truncation_error": float(np.sqrt(figures["truncation_sq"] / normalised_sq)) if normalised_sq > 0 else 0.0,
+        "target_met": bool(sq <= figures["target_sq"] * (1 + 1e-9)),
+        "basis_components": list(figures["components"]),
+        "ranks": {"mean": float(ranks.mean()), "max": int(ranks.max(initial=0)),
+                  "histogram": {str(k): int(c) for k, c in enumerate(np.bincount(ranks.ravel())) if c}},
+        "slots": slots,
+        "view_components": [0] * slots,
+        "light_components": counts,
+        "coefficients_per_texel": int(sum(counts)),
+        "coefficient_dtypes": ["float32", "float32"],
+        "basis_dtype": "float32",
+        "quantisation_step": figures["step"],
+        "passes": 4,  # over the raw store: levels, moments, cores, the error
+        "peak_block_bytes": int(peak_block),
+        "blocks": blocks,
+        "seconds": {key: round(v, 3) for key, v in timings.items()},
+    }
+    return _finish(store, out_dir, report, settings, [0] * slots, counts, TUCKER)
 
 
 def open_compressed(path: Path) -> CompressedBTF:

@@ -1,7 +1,8 @@
 """BTF values at batches of hit points, straight from the compressed factors (docs/FORMAT.md
 section 4), in one numba kernel: per texel slot j, F_j(o) = max(0, view coefficients . view basis)
 and G_j(c, i) = max(0, light coefficients . light basis), summed over slots (and squared for the
-"sqrt" encoding) at the neighbouring texels and grid directions, and blended between them.
+"sqrt" encodings) at the neighbouring texels and grid directions, and blended between them. For
+"tucker-sqrt", F_j(o) is column j of the view basis and no factor is clamped.
 
 The coefficient maps are decoded from their textures once per render (BtfSampler), and, when they
 fit TABLE_BUDGET_BYTES, so are the factors themselves at every direction (eval_tables): a lookup
@@ -17,6 +18,7 @@ import numpy as np
 from numba import njit, prange
 
 from ..btf import BTF
+from ..compress.format import SQUARED, TUCKER
 from .lookup import direction_weights, texel_weights
 
 
@@ -72,20 +74,21 @@ def _add_grid_point(out, n, weight, s0, s1, s2, square):
 
 @njit(parallel=True, cache=True)
 def eval_compressed(fu, fv, wo, wi, xi, view_coeffs, view_basis, light_coeffs, light_basis, view_counts,
-                    light_counts, rank, square, n_theta, n_phi, dirs, out):
+                    light_counts, rank, square, tucker, n_theta, n_phi, dirs, out):
     """out (N, 3) = BTF(fu, fv, wo, wi) for tile fractions fu, fv (N,) and unit tile-frame
     directions wo, wi (N, 3); 0 where either points below the surface.
 
     view_coeffs (H, W, K, Pv), view_basis (D, Pv), light_coeffs (H, W, K, Pl), light_basis (D, Pl, 3)
     float32; view_counts, light_counts (K,) components per slot; rank (H, W) slots in use per texel;
-    square: the factors' sum is the square root of the value (encoding "sqrt").
+    square: the factors' sum is the square root of the value (encodings "sqrt", "tucker-sqrt");
+    tucker: slot j's view factor is view_basis[o, j] and no factor is clamped ("tucker-sqrt").
     xi (N, 3) uniform numbers: with N rows, one texel, one view and one light neighbour are picked
     with probabilities equal to their interpolation weights (stochastic filtering: the expected
     value is the interpolated BTF at a 16th of the cost); with 0 rows the values at every
     neighbouring (texel, view, light) grid point are blended.
     """
     height, width = rank.shape
-    rank_cap = view_coeffs.shape[2]
+    rank_cap = light_coeffs.shape[2]
     for n in prange(fu.shape[0]):
         out[n, 0] = 0.0
         out[n, 1] = 0.0
@@ -102,10 +105,13 @@ def eval_compressed(fu, fv, wo, wi, xi, view_coeffs, view_basis, light_coeffs, l
                     continue
                 # F_j at this view, once for all four light neighbours
                 for j in range(rank[y, x]):
+                    if tucker:
+                        view_factor[j] = view_basis[oi[a], j]
+                        continue
                     f = 0.0
                     for p in range(view_counts[j]):
                         f += view_coeffs[y, x, j, p] * view_basis[oi[a], p]
-                    view_factor[j] = f
+                    view_factor[j] = max(f, 0.0)
                 for b in range(4):
                     weight = wt[k] * ow[a] * iw[b]
                     if weight == 0.0:
@@ -115,7 +121,7 @@ def eval_compressed(fu, fv, wo, wi, xi, view_coeffs, view_basis, light_coeffs, l
                     s2 = 0.0
                     for j in range(rank[y, x]):
                         f = view_factor[j]
-                        if f <= 0.0:
+                        if f == 0.0:
                             continue
                         g0 = 0.0
                         g1 = 0.0
@@ -125,17 +131,21 @@ def eval_compressed(fu, fv, wo, wi, xi, view_coeffs, view_basis, light_coeffs, l
                             g0 += c * light_basis[ii[b], q, 0]
                             g1 += c * light_basis[ii[b], q, 1]
                             g2 += c * light_basis[ii[b], q, 2]
-                        s0 += f * max(g0, 0.0)
-                        s1 += f * max(g1, 0.0)
-                        s2 += f * max(g2, 0.0)
+                        if not tucker:
+                            g0 = max(g0, 0.0)
+                            g1 = max(g1, 0.0)
+                            g2 = max(g2, 0.0)
+                        s0 += f * g0
+                        s1 += f * g1
+                        s2 += f * g2
                     _add_grid_point(out, n, weight, s0, s1, s2, square)
 
 
 @njit(parallel=True, cache=True)
 def eval_tables(fu, fv, wo, wi, xi, view_table, light_table, rank, square, n_theta, n_phi, dirs, out):
     """eval_compressed over decoded factors: view_table (H, W, D, K) = F_j(o) and light_table
-    (H, W, D, K, 3) = G_j(c, i), both already clamped at zero (the same values, fewer operations:
-    4 loads per slot instead of P_j + 3 Q_j multiply-adds)."""
+    (H, W, D, K, 3) = G_j(c, i), both already clamped at zero where the encoding clamps (the same
+    values, fewer operations: 4 loads per slot instead of P_j + 3 Q_j multiply-adds)."""
     height, width = rank.shape
     for n in prange(fu.shape[0]):
         out[n, 0] = 0.0
@@ -190,9 +200,13 @@ class BtfSampler:
         self.light_basis = np.ascontiguousarray(c.light_basis, np.float32)
         self.view_counts = np.ascontiguousarray(c.view_counts, np.int64)
         self.light_counts = np.ascontiguousarray(c.light_counts, np.int64)
-        self.square = c.encoding == "sqrt"
-        # Slots in use per texel: past a texel's NMF rank every coefficient is zero.
-        used = (np.abs(self.view_coeffs).max(axis=3, initial=0) > 0) & (np.abs(self.light_coeffs).max(axis=3, initial=0) > 0)
+        self.square = c.encoding in SQUARED
+        self.tucker = c.encoding == TUCKER
+        # Slots in use per texel: past a texel's NMF rank every coefficient is zero (a Tucker
+        # slot's view factor is a basis column: its light coefficients alone say).
+        used = np.abs(self.light_coeffs).max(axis=3, initial=0) > 0
+        if not self.tucker:
+            used &= np.abs(self.view_coeffs).max(axis=3, initial=0) > 0
         k = used.shape[2]
         self.rank = np.where(used.any(axis=2), k - np.argmax(used[:, :, ::-1], axis=2), 0).astype(np.int64)
         self.view_table = self.light_table = None
@@ -201,25 +215,31 @@ class BtfSampler:
 
     @property
     def table_bytes(self) -> int:
-        """Bytes the decoded tables take: H x W x D x K float32 for views, 3 times that for lights."""
-        h, w, k = self.view_coeffs.shape[:3]
-        return 4 * h * w * k * (len(self.view_basis) + 3 * len(self.light_basis))
+        """Bytes the decoded tables take: H x W x D x K float32 for views (none for Tucker, whose
+        view factors are the basis), 3 times that for lights."""
+        h, w, k = self.light_coeffs.shape[:3]
+        return 4 * h * w * k * ((0 if self.tucker else len(self.view_basis)) + 3 * len(self.light_basis))
 
     def _decode_tables(self) -> None:
-        """F_j(o) and G_j(c, i) of every texel, slot and direction, clamped, as BLAS products."""
-        h, w, k = self.view_coeffs.shape[:3]
-        self.view_table = np.ascontiguousarray(np.maximum(self.view_coeffs @ self.view_basis.T, 0)
-                                               .transpose(0, 1, 3, 2))  # (H, W, Dv, K)
+        """F_j(o) and G_j(c, i) of every texel, slot and direction, clamped (but for Tucker), as BLAS
+        products."""
+        h, w, k = self.light_coeffs.shape[:3]
+        clamp = (lambda x: x) if self.tucker else (lambda x: np.maximum(x, 0))
+        if self.tucker:  # the same view factors at every texel: the basis, not a copy per texel
+            self.view_table = np.broadcast_to(self.view_basis[None, None, :, :k], (h, w, len(self.view_basis), k))
+        else:
+            self.view_table = np.ascontiguousarray(np.maximum(self.view_coeffs @ self.view_basis.T, 0)
+                                                   .transpose(0, 1, 3, 2))  # (H, W, Dv, K)
         self.light_table = np.empty((h, w, len(self.light_basis), k, 3), np.float32)
         for c in range(3):
-            self.light_table[..., c] = np.maximum(self.light_coeffs @ self.light_basis[:, :, c].T, 0).transpose(0, 1, 3, 2)
+            self.light_table[..., c] = clamp(self.light_coeffs @ self.light_basis[:, :, c].T).transpose(0, 1, 3, 2)
 
     @property
     def nbytes(self) -> int:
         """Bytes held for the BTF: the coefficient maps, and the decoded tables when built."""
         if self.raw:
             return 0
-        tables = self.table_bytes if self.view_table is not None else 0
+        tables = self.table_bytes if self.light_table is not None else 0
         return self.view_coeffs.nbytes + self.light_coeffs.nbytes + tables
 
     def __call__(self, fu: np.ndarray, fv: np.ndarray, wo: np.ndarray, wi: np.ndarray,
@@ -244,6 +264,7 @@ class BtfSampler:
                         self.dirs, out)
         else:
             eval_compressed(*args, self.view_coeffs, self.view_basis, self.light_coeffs, self.light_basis,
-                            self.view_counts, self.light_counts, self.rank, self.square, self.n_theta, self.n_phi,
+                            self.view_counts, self.light_counts, self.rank, self.square, self.tucker,
+                            self.n_theta, self.n_phi,
                             self.dirs, out)
         return out

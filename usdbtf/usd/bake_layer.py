@@ -38,8 +38,9 @@ log = logging.getLogger("usdbtf")
 SHADER_PREFIX = "usdbtf_"
 BTF_SHADER = SHADER_PREFIX + "BTF"
 # btf:encoding, per value encoding of the compressed form (usdbtf.compress.format.ENCODINGS): "nmf-pca"
-# decodes to the factors' sum, "nmf-pca-sqrt" to its square.
-ENCODING_TOKENS = {"linear": "nmf-pca", "sqrt": "nmf-pca-sqrt"}
+# decodes to the factors' sum, "nmf-pca-sqrt" to its square, "tucker-sqrt" to the square of a sum
+# whose view factors are the view basis's columns and whose factors are not clamped.
+ENCODING_TOKENS = {"linear": "nmf-pca", "sqrt": "nmf-pca-sqrt", "tucker-sqrt": "tucker-sqrt"}
 T = Sdf.ValueTypeNames
 
 

@@ -27,7 +27,8 @@ TIMING_FIELDS = ("timeCodesPerSecond", "framesPerSecond", "startTimeCode", "endT
 SETTING_ATTRIBUTES = {"directionGrid": "direction_grid", "resolution": "resolution", "spp": "spp",
                       "bounces": "bounces", "gi": "gi", "links": "links", "networkPoints": "network_points",
                       "alphaRays": "alpha_rays", "shadows": "shadows", "seed": "seed", "beta": "beta",
-                      "maxRmse": "max_rmse", "maxRelativeRmse": "max_relative_rmse"}
+                      "maxRmse": "max_rmse", "maxRelativeRmse": "max_relative_rmse",
+                      "compressionMethod": "method"}
 
 
 @dataclass

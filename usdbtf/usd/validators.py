@@ -8,6 +8,7 @@ from pathlib import Path
 
 from pxr import Tf, Usd, UsdValidation
 
+from ..compress.format import basis_widths
 from ..errors import UsdbtfError
 from .schema import BAKE_API, PLUGIN_NAME, SURFACE_API, has_applied_schema
 
@@ -104,7 +105,8 @@ def texture_problems(prim: Usd.Prim) -> list[tuple[str, str]]:
                     problems.append(("RanksInconsistent", f"{prim.GetPath()}: btf:{side}Components need {want} "
                                      f"{side} {kind.lower()[:-1]} channels, but its textures hold {channels}"))
             basis = f"btf:{side}Basis"
-            want = (max(counts, default=0), d, 1 if side == "view" else 3)
+            widths = basis_widths(tex.view_components, tex.light_components, tex.encoding)
+            want = (widths[side == "light"], d, 1 if side == "view" else 3)
             if basis in shapes and shapes[basis] != want:
                 problems.append(("RanksInconsistent", f"{prim.GetPath()}.{basis} is {shapes[basis][1]}x"
                                  f"{shapes[basis][0]} with {shapes[basis][2]} channels, expected {want[1]}x{want[0]} "

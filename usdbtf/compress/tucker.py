@@ -1,0 +1,245 @@
+"""The default compression of a relative error target: a Tucker transform ("tucker-sqrt").
+
+Every texel's level-normalised matrix A'_t (views x RGB lights, of the BTF's square roots) is
+written in one view basis U and one light basis W shared by the whole BTF, the leading
+eigenvectors of its two second-moment matrices sum_t A'_t A'_t^T and sum_t A'_t^T A'_t:
+
+    A'_t ~ U D_t W^T,   D_t = U^T A'_t W   (Kv x Kl, the texel's core)
+
+and each core is quantised with one step q for the whole BTF, which the textures' entropy coder
+turns into bytes (most coefficients round to 0). Both bases are orthonormal, so every error is
+known exactly on the cores, without decoding: dropping components costs ||A'||^2 - sum ||D_t||^2,
+and quantising costs sum (D_t - q round(D_t / q))^2. The step is the largest that fits what the
+truncation left of the target.
+
+Against the per-texel NMF and PCA (stream.py), measured on the braid at 16x32 directions
+(docs/COMPRESSION.md): at 16x32 directions a texel needs rank 120 to 140 for a 1 % error, which
+the NMF does not reach, while the shared bases and a per-texel core hold that error at about
+twice the ratio of a per-texel SVD coded the same way.
+
+In the compressed form (format.py) slot a's view factor is view basis column a (U / the view
+gains) and its light coefficients are row a of the core (q round(D_t / q) / the texel's gain; its
+light basis is W q / the light gains), so a stored coefficient is an integer times a power of two.
+"""
+
+from __future__ import annotations
+
+import shutil
+import time
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+from numba import njit, prange
+
+from ..store import RawStore
+from .entropy import entropy_bits, quantising_pays
+from .format import FILES, offsets, texel_matrices
+
+# Of the squared-error target, the share that the dropped basis components may take (split evenly
+# between the view and the light basis); quantisation takes the rest.
+TRUNCATION_SHARE = 0.1
+# Texels per task handed to a thread.
+PIECE = 4
+# Stored coefficients are integers up to this size (the integer textures' range, textures.py).
+INTEGER_LIMIT = 32767
+# Bisection steps of the quantisation step search (each one pass over the cores).
+STEP_SEARCH = 24
+# Texels of cores read at once when scanning them.
+CORE_CHUNK = 256
+# Core coefficients whose entropy decides whether quantising pays (_quantising_pays).
+PAYS_SAMPLE = 512
+
+
+def _moments_piece(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(m, n, 3L) float32 -> sum_t A_t A_t^T (n, n) and sum_t A_t^T A_t (3L, 3L), float64."""
+    m, n, cols = a.shape
+    rows = a.reshape(m * n, cols)
+    views = np.ascontiguousarray(a.transpose(1, 0, 2)).reshape(n, m * cols)
+    return (views @ views.T).astype(np.float64), (rows.T @ rows).astype(np.float64)
+
+
+def leading_basis(moments: np.ndarray, tail_budget: float) -> tuple[np.ndarray, float]:
+    """The fewest leading eigenvectors of a second-moment matrix whose dropped eigenvalues sum to
+    at most tail_budget: (basis (d, k) float32, that sum)."""
+    lam, vec = np.linalg.eigh(moments)
+    lam, vec = np.maximum(lam[::-1], 0.0), vec[:, ::-1]
+    tail = np.concatenate([np.cumsum(lam[::-1])[::-1], [0.0]])  # tail[k]: the error of keeping k
+    k = int(np.argmax(tail <= tail_budget))
+    return np.ascontiguousarray(vec[:, :k], np.float32), float(tail[k])
+
+
+@njit(parallel=True, cache=True, nogil=True)
+def _quantisation_error(cores, step):
+    """sum over cores of (d - step round(d / step))^2, in float64."""
+    m = cores.shape[0]
+    per = np.zeros(m)
+    for t in prange(m):
+        acc = 0.0
+        c = cores[t].ravel()
+        for x in c:
+            e = x - step * np.round(x / step)
+            acc += e * e
+        per[t] = acc
+    return per.sum()
+
+
+def _last_used(used: np.ndarray) -> np.ndarray:
+    """(r, c) bool -> (r,) per row, 1 + the index of its last True (0 for none)."""
+    if used.shape[1] == 0:
+        return np.zeros(len(used), np.int64)
+    return np.where(used.any(axis=1), used.shape[1] - np.argmax(used[:, ::-1], axis=1), 0)
+
+
+def _stored(cores: np.ndarray, step: float) -> np.ndarray:
+    """Cores as stored (before the texels' gains): integers for a step, the values themselves for 0."""
+    return np.round(cores / step) if step > 0 else np.array(cores, np.float32)
+
+
+def _quantising_pays(cores: np.ndarray, step: float) -> bool:
+    """Whether the step lowers the order-0 entropy of the leading core coefficients (those of the
+    first slot, PAYS_SAMPLE at most) by QUANTISE_MIN_GAIN against the values unquantised."""
+    sample = cores.reshape(len(cores), -1)[:, :PAYS_SAMPLE]
+    return quantising_pays(entropy_bits(sample), entropy_bits(np.round(sample / step)))
+
+
+def quantisation_step(cores: np.ndarray, budget: float) -> float:
+    """The largest step whose quantisation error over cores (T, Kv, Kl) fits budget (squared), by
+    bisection in log space; at least what keeps every integer within INTEGER_LIMIT."""
+    peak = float(np.abs(cores).max(initial=0.0))
+    floor = peak / INTEGER_LIMIT
+    if peak == 0.0:
+        return 0.0
+    lo, hi = floor, 2 * peak
+    if _quantisation_error(cores, lo) > budget:
+        return lo  # the target is out of reach of the integer range: the finest step it allows
+    for _ in range(STEP_SEARCH):
+        mid = float(np.sqrt(lo * hi))
+        if _quantisation_error(cores, mid) <= budget:
+            lo = mid
+        else:
+            hi = mid
+    return lo
+
+
+def compress(store: RawStore, out_dir: Path, blocks, read_block: Callable, levels, target_sq_share: float,
+             pool, texels_done: Callable[[int], None], timings: dict) -> dict:
+    """Compress the raw store's level-normalised square roots (read_block(rect) gives a block's
+    texel matrices) into out_dir's arrays. target_sq_share: the target as a share of the normalised
+    BTF's squared sum (max_relative_rmse^2). Returns the figures the report needs."""
+    lay = store.layout
+    h, w, n, l = lay.height, lay.width, lay.views, lay.lights
+    cols = 3 * l
+    # -- 1. the two second-moment matrices ------------------------------------------------------
+    t = time.perf_counter()
+    moments_v, moments_l = np.zeros((n, n)), np.zeros((cols, cols))
+    for rect in blocks:
+        a = read_block(rect)
+        for mv, ml in pool.map(_moments_piece, [a[s:s + PIECE] for s in range(0, len(a), PIECE)]):
+            moments_v += mv
+            moments_l += ml
+        texels_done(len(a))
+        a = None
+    normalised_sq = float(np.trace(moments_v))
+    target_sq = target_sq_share * normalised_sq
+    basis_v, tail_v = leading_basis(moments_v, TRUNCATION_SHARE / 2 * target_sq)
+    basis_l, tail_l = leading_basis(moments_l, TRUNCATION_SHARE / 2 * target_sq)
+    kv, kl = basis_v.shape[1], basis_l.shape[1]
+    timings["moments"] = time.perf_counter() - t
+
+    # -- 2. the cores ------------------------------------------------------------------------------
+    t = time.perf_counter()
+    scratch = out_dir / ".scratch"
+    scratch.mkdir()
+    cores = np.lib.format.open_memmap(scratch / "cores.npy", "w+", np.float32, (h * w, kv, kl))
+    core_sq = 0.0
+    start = 0
+    for rect in blocks:
+        a = read_block(rect)
+        m = len(a)
+        parts = list(pool.map(lambda s: basis_v.T @ (a[s] @ basis_l), [slice(s, s + PIECE) for s in range(0, m, PIECE)]))
+        block = np.concatenate(parts)
+        core_sq += float(np.einsum("i,i->", block.ravel(), block.ravel(), dtype=np.float64))
+        cores[start:start + m] = block
+        start += m
+        texels_done(m)
+        a = block = parts = None
+    truncation_sq = max(normalised_sq - core_sq, 0.0)
+    timings["cores"] = time.perf_counter() - t
+
+    # -- 3. one quantisation step, the largest within what the truncation left ------------------------
+    t = time.perf_counter()
+    values = np.asarray(cores)  # a plain array over the memory map, for the compiled kernel
+    step = quantisation_step(values, max(target_sq - truncation_sq, 0.0))
+    if step > 0 and not _quantising_pays(values, step):
+        step = 0.0  # simple data (a flat plane): quantising would spend the budget and save nothing
+    quantisation_sq = float(_quantisation_error(values, step)) if step > 0 else 0.0
+    timings["step"] = time.perf_counter() - t
+
+    # -- 4. the stored arrays: slot a = view component a ------------------------------------------------
+    t = time.perf_counter()
+    used = np.zeros((kv, kl), bool)  # positions where some texel's stored core is not 0
+    for start in range(0, h * w, CORE_CHUNK):
+        used |= (_stored(values[start:start + CORE_CHUNK], step) != 0).any(axis=0)
+    # each slot keeps the light components up to its last one in use (a prefix)
+    counts = _last_used(used)
+    slots = int(np.flatnonzero(counts)[-1]) + 1 if counts.any() else 0
+    counts = counts[:slots]
+    coeffs = np.lib.format.open_memmap(out_dir / FILES["light_coeffs"], "w+", np.float32, (h, w, int(counts.sum())))
+    ranks = np.zeros((h, w), np.int64)  # per texel, the slots up to its last one with a coefficient
+    start = 0
+    for rect in blocks:
+        iv0, iv1, iu0, iu1 = rect
+        m = (iv1 - iv0) * (iu1 - iu0)
+        q = _stored(values[start:start + m, :slots], step)
+        ranks[iv0:iv1, iu0:iu1] = _last_used((q != 0).any(axis=2)).reshape(iv1 - iv0, iu1 - iu0)
+        q /= levels.texels(rect)[:, None, None]  # the texels' gains are powers of two: exact
+        kept = [q[:, j, :c] for j, c in enumerate(counts)] + [np.zeros((m, 0), np.float32)]  # no slots: a black BTF
+        coeffs[iv0:iv1, iu0:iu1] = np.concatenate(kept, axis=1).reshape(iv1 - iv0, iu1 - iu0, -1)
+        start += m
+    coeffs.flush()
+    del coeffs, cores
+    values = None
+    shutil.rmtree(scratch)
+    np.save(out_dir / FILES["view_coeffs"], np.zeros((h, w, 0), np.float32))
+    pl = int(counts.max(initial=0))
+    np.save(out_dir / FILES["view_basis"], np.ascontiguousarray(basis_v[:, :slots] / levels.view[:, None]))
+    # light basis vectors are indexed [c * lights + i]: stored as (lights, P, RGB), the step folded in
+    light_basis = (basis_l[:, :pl] * np.float32(step or 1.0) / levels.cols[:, None]).reshape(3, l, pl).transpose(1, 2, 0)
+    np.save(out_dir / FILES["light_basis"], np.ascontiguousarray(light_basis, np.float32))
+    timings["write"] = time.perf_counter() - t
+    return {"normalised_sq": normalised_sq, "target_sq": target_sq, "error_sq": truncation_sq + quantisation_sq,
+            "truncation_sq": truncation_sq, "components": (kv, kl), "slots": slots,
+            "light_components": counts.tolist(), "step": step, "ranks": ranks}
+
+
+def _error_piece(raw: np.ndarray, coeffs: np.ndarray, view_basis: np.ndarray, light_rows: np.ndarray) -> float:
+    """Squared error, in the BTF's units, of decoded texels (coeffs (m, K, P)) against raw (m, n, 3L)."""
+    d = view_basis @ coeffs @ light_rows.T  # (m, n, 3L): the square roots
+    np.square(d, out=d)
+    np.subtract(raw, d, out=d)
+    flat = d.reshape(-1)
+    return float(np.einsum("i,i->", flat, flat, dtype=np.float64))
+
+
+def raw_error(store: RawStore, blocks, out_dir: Path, counts, pool, texels_done: Callable[[int], None]) -> float:
+    """The squared error of the stored arrays' decoded BTF against the raw store, in its units."""
+    view_basis = np.load(out_dir / FILES["view_basis"])
+    light_basis = np.load(out_dir / FILES["light_basis"])  # (L, P, 3)
+    l, p, _ = light_basis.shape
+    light_rows = np.ascontiguousarray(light_basis.transpose(2, 0, 1).reshape(3 * l, p))
+    coeffs = np.load(out_dir / FILES["light_coeffs"], mmap_mode="r")
+    off = offsets(np.asarray(counts))
+    sq = 0.0
+    for rect in blocks:
+        iv0, iv1, iu0, iu1 = rect
+        raw = texel_matrices(store.texel_block(iv0, iv1, iu0, iu1))
+        m = len(raw)
+        flat = np.asarray(coeffs[iv0:iv1, iu0:iu1]).reshape(m, -1)
+        dense = np.zeros((m, len(counts), p), np.float32)
+        for j, c in enumerate(counts):
+            dense[:, j, :c] = flat[:, off[j]:off[j] + c]
+        sq += sum(pool.map(lambda s: _error_piece(raw[s], dense[s], view_basis, light_rows),
+                           [slice(s, s + PIECE) for s in range(0, m, PIECE)]))
+        texels_done(m)
+    return sq
