@@ -39,6 +39,9 @@ TRIANGLE_BYTES = 600
 # (3.1 MB a texel) and 0.7 GB at 8x16 (0.2 MB a texel), 2 threads, 256 MB blocks.
 COMPRESS_BLOCK_COPIES = 2
 COMPRESS_TEXEL_COPIES = 128
+# The Tucker transform holds a few copies of the texels a thread transforms (the values, their
+# product with the light basis, the decoded values of the error pass).
+TUCKER_TEXEL_COPIES = 4
 # Bytes per primary-hit record in the scratch files (triangle, b1, b2). They are memory-mapped, and
 # counted in memory too: their pages stay resident while the views are shaded.
 HIT_BYTES = 12
@@ -97,14 +100,25 @@ def bake_footprint(settings, triangles: int, layout: RawLayout | None = None, co
     phases = {"precompute": precompute, "shade": shade}
     disk = {"raw BTF": raw // 2 if settings.raw_dtype == "float16" else raw, "primary hits (scratch)": hits}
     if compress is not None:
-        # the NMF factors of every texel, at the highest rank the target may give (full rank when
-        # lossless): F (k, d) and G (k, 3d) float32
-        rank = d if compress.lossless else lossy_rank_cap(d, 3 * d)
-        disk["NMF factors (scratch)"] = h * w * rank * 4 * d * 4
         texel = d * d * 12
-        phases["compress"] = {"kernels and libraries": FIXED_BYTES,
-                              "one block of raw values": COMPRESS_BLOCK_COPIES * min(raw, compress.block_bytes),
-                              "factoring texels": COMPRESS_TEXEL_COPIES * min(w * h, compress.threads * PIECE) * texel}
+        block = {"kernels and libraries": FIXED_BYTES,
+                 "one block of raw values": COMPRESS_BLOCK_COPIES * min(raw, compress.block_bytes)}
+        if compress.tucker:
+            # every texel's core, float32: at most D view x 3D light components, and the light
+            # basis keeps about D or fewer at a lossy target (braid, 16x32 directions, 1 %: 544)
+            disk["Tucker cores (scratch)"] = h * w * d * d * 4
+            # the two moment matrices (D^2 and 9 D^2 float64), their eigendecompositions, and each
+            # thread's share of the sums (float32, then float64)
+            phases["compress"] = {**block, "moment matrices": 28 * d * d * 8,
+                                  "summing the moments": compress.threads * 9 * d * d * 12,
+                                  "transforming texels": TUCKER_TEXEL_COPIES * min(w * h, compress.threads * PIECE) * texel}
+        else:
+            # the NMF factors of every texel, at the highest rank the target may give (full rank
+            # when lossless): F (k, d) and G (k, 3d) float32
+            rank = d if compress.lossless else lossy_rank_cap(d, 3 * d)
+            disk["NMF factors (scratch)"] = h * w * rank * 4 * d * 4
+            phases["compress"] = {**block, "factoring texels": COMPRESS_TEXEL_COPIES * min(w * h, compress.threads * PIECE)
+                                  * texel}
     return BakeFootprint(phases, disk)
 
 

@@ -270,7 +270,7 @@ def publish_compressed(compressed: Path, textures: Path, report: dict) -> Textur
     from .compress.format import load_arrays
 
     started = time.perf_counter()
-    meta, arrays = load_arrays(compressed)
+    meta, arrays = load_arrays(compressed, mmap=True)  # written a page of atlases at a time
     textures.mkdir()
     tex = write_compressed(textures, arrays, meta["view_components"], meta["light_components"], meta["encoding"])
     shutil.rmtree(compressed)

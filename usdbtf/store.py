@@ -12,6 +12,7 @@ are smaller).
 from __future__ import annotations
 
 import json
+import mmap
 import os
 from collections import OrderedDict
 from dataclasses import dataclass
@@ -193,3 +194,17 @@ class RawStore:
 
     def nbytes_on_disk(self) -> int:
         return sum(f.stat().st_size for f in self.path.iterdir() if f.is_file())
+
+
+def release_pages(array) -> None:
+    """Drop the resident pages of a memory-mapped array (np.memmap, np.load's mmap_mode, or a view
+    of one). A mapping keeps every page it touched resident, and counted in the process's memory,
+    until it is unmapped: a pass over a map of gigabytes would hold all of it. The data stays in
+    the file (and the page cache); a later access reads it again. No-op for other arrays."""
+    while array is not None:
+        mapping = array if isinstance(array, mmap.mmap) else getattr(array, "_mmap", None)
+        if mapping is not None:
+            if hasattr(mapping, "madvise"):
+                mapping.madvise(mmap.MADV_DONTNEED)
+            return
+        array = getattr(array, "base", None)

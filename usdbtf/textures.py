@@ -35,6 +35,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 import OpenImageIO as oiio
@@ -42,6 +43,7 @@ import OpenImageIO as oiio
 from .compress.format import basis_widths, offsets
 from .errors import InputError, UsdbtfError
 from .images import oiio_error, open_image, read_pixels
+from .store import release_pages
 
 TILE = 64
 MAX_CHANNELS = 4
@@ -134,29 +136,47 @@ def lowest_bits(values: np.ndarray) -> np.ndarray:
     return np.where(v != 0, exponent + low - 53, INTEGER_NONE)
 
 
-def integer_split(maps: np.ndarray, counts) -> tuple[np.ndarray, np.ndarray] | None:
-    """(H, W, N) coefficient maps whose slots hold counts channels, one after another ->
-    (codes (H, W, N), exponents (H, W, K)) int32 with maps = codes * 2^exponents[slot] exactly, the
-    exponent per texel and slot as large as it can be (0 for a slot of zeros); None when some
-    |code| would exceed INTEGER_LIMIT (the values are not on a coarse grid: an unquantised
-    compression). Slot by slot, so that no float64 copy of all the maps is made."""
+def slot_exponents(maps: np.ndarray, counts) -> np.ndarray | None:
+    """(H, W, N) coefficient maps whose slots hold counts channels, one after another -> (H, W, K)
+    int32 exponents, per texel and slot the largest e with every coefficient of the slot a
+    multiple of 2^e (0 for a slot of zeros); None when some integer coefficient / 2^e would exceed
+    INTEGER_LIMIT (the values are not on a coarse grid: an unquantised compression). Slot by slot,
+    so that no float64 copy of all the maps is made (they may be a memory map)."""
     h, w, n = maps.shape
     if n != sum(counts):
         return None
-    codes = np.zeros((h, w, n), np.int32)
     exponents = np.zeros((h, w, len(counts)), np.int32)
     off = offsets(counts)
     for j in range(len(counts)):
-        block = maps[:, :, off[j]:off[j + 1]]
+        block = np.asarray(maps[:, :, off[j]:off[j + 1]])
         if not np.isfinite(block).all():
             return None
         e = lowest_bits(block).min(axis=2, initial=INTEGER_NONE)
         e[e == INTEGER_NONE] = 0  # every coefficient of the slot is 0 at that texel
-        n_j = block.astype(np.float64) * np.exp2(-e.astype(np.float64))[:, :, None]
-        if np.abs(n_j).max(initial=0) > INTEGER_LIMIT:
+        if np.abs(block.astype(np.float64) * np.exp2(-e.astype(np.float64))[:, :, None]).max(initial=0) > INTEGER_LIMIT:
             return None
-        codes[:, :, off[j]:off[j + 1]], exponents[:, :, j] = n_j, e
-    return codes, exponents
+        exponents[:, :, j] = e
+        release_pages(maps)
+    return exponents
+
+
+def integer_codes(maps: np.ndarray, exponents: np.ndarray, counts, c0: int, c1: int) -> np.ndarray:
+    """The integer codes (H, W, c1 - c0) int32 of channels c0 .. c1 - 1 of the maps: each value
+    over 2^(its texel and slot's exponent), exactly."""
+    slot = np.repeat(np.arange(len(counts)), counts)[c0:c1]
+    scale = np.exp2(-exponents[:, :, slot].astype(np.float64))
+    codes = (np.asarray(maps[:, :, c0:c1], np.float64) * scale).astype(np.int32)
+    release_pages(maps)
+    return codes
+
+
+def integer_split(maps: np.ndarray, counts) -> tuple[np.ndarray, np.ndarray] | None:
+    """(H, W, N) coefficient maps -> (codes (H, W, N), exponents (H, W, K)) int32 with maps = codes *
+    2^exponents[slot] exactly (slot_exponents, integer_codes); None off any coarse grid."""
+    exponents = slot_exponents(maps, counts)
+    if exponents is None:
+        return None
+    return integer_codes(maps, exponents, counts, 0, maps.shape[2]), exponents
 
 
 def write_integer_image(path: Path, codes: np.ndarray) -> None:
@@ -259,14 +279,16 @@ def _channel_cells(maps: np.ndarray) -> np.ndarray:
     return padded.reshape(h, w, -1, MAX_CHANNELS).transpose(2, 0, 1, 3)
 
 
-def _write_atlases(folder: Path, stem: str, maps: np.ndarray, suffix: str, write) -> list[str]:
-    """(H, W, N) maps -> atlas files stem_0.suffix ... (atlas_pages), each written by write(path, pixels)."""
-    h, w, n = maps.shape
-    cells = _channel_cells(maps)
+def _write_atlases(folder: Path, stem: str, channels: int, shape: tuple[int, int], suffix: str, write,
+                   maps_of: Callable[[int, int], np.ndarray]) -> list[str]:
+    """`channels` channels of (H, W) maps -> atlas files stem_0.suffix ... (atlas_pages), each written
+    by write(path, pixels). maps_of(c0, c1) gives channels c0 .. c1 - 1 as (H, W, c1 - c0): one
+    page's channels are made at a time, so a BTF of many pages is never all in memory."""
     names, start = [], 0
-    for k, (count, _, columns) in enumerate(atlas_pages(n, (h, w))):
+    for k, (count, _, columns) in enumerate(atlas_pages(channels, shape)):
+        c0, c1 = MAX_CHANNELS * start, min(MAX_CHANNELS * (start + count), channels)
         name = f"{stem}_{k}.{suffix}"
-        write(folder / name, flip_rows(to_atlas(cells[start:start + count], columns)))
+        write(folder / name, flip_rows(to_atlas(_channel_cells(maps_of(c0, c1)), columns)))
         names.append(name)
         start += count
     return names
@@ -275,12 +297,22 @@ def _write_atlases(folder: Path, stem: str, maps: np.ndarray, suffix: str, write
 def _write_channels(folder: Path, stem: str, maps: np.ndarray) -> list[str]:
     """(H, W, N) maps -> EXR atlases stem_0.exr ... of 4-channel cells."""
     half = maps.dtype == np.float16
-    return _write_atlases(folder, stem, maps, "exr", lambda path, px: write_exr(path, px, half=half, periodic=False))
+    h, w, n = maps.shape
+    return _write_atlases(folder, stem, n, (h, w), "exr", lambda path, px: write_exr(path, px, half=half, periodic=False),
+                          lambda c0, c1: _read_released(maps, c0, c1))
+
+
+def _read_released(maps: np.ndarray, c0: int, c1: int) -> np.ndarray:
+    """Channels c0 .. c1 - 1 of maps, a copy; the pages of a memory-mapped maps released."""
+    out = np.array(maps[:, :, c0:c1])
+    release_pages(maps)
+    return out
 
 
 def _write_integer_channels(folder: Path, stem: str, codes: np.ndarray) -> list[str]:
     """(H, W, N) integers -> JPEG XL atlases stem_0.jxl ... of 4-channel cells."""
-    return _write_atlases(folder, stem, codes, "jxl", write_integer_image)
+    h, w, n = codes.shape
+    return _write_atlases(folder, stem, n, (h, w), "jxl", write_integer_image, lambda c0, c1: codes[:, :, c0:c1])
 
 
 def _check_cells(path: Path, got: tuple, shape: tuple[int, int]) -> tuple[int, int]:
@@ -327,14 +359,16 @@ def _write_side(folder: Path, side: str, maps: np.ndarray, counts) -> tuple[list
     become integer JPEG XL textures with exponent textures (about half the bytes of EXR, measured on
     braid's 32x32 bake: docs/COMPRESSION.md); maps off any coarse grid stay EXR values. A side
     without coefficients (the view side of "tucker-sqrt") has no files."""
-    if maps.shape[2] == 0:
+    h, w, n = maps.shape
+    if n == 0:
         return [], []
-    split = integer_split(maps, counts) if "jpegxl" in oiio.get_string_attribute("format_list").split(",") else None
-    if split is None:  # off any grid, or an OpenImageIO built without JPEG XL: the same values as EXR
+    jpegxl = "jpegxl" in oiio.get_string_attribute("format_list").split(",")
+    exponents = slot_exponents(maps, counts) if jpegxl else None
+    if exponents is None:  # off any grid, or an OpenImageIO built without JPEG XL: the same values as EXR
         return _write_channels(folder, f"{side}_coeffs", maps), []
-    codes, exponents = split
-    return (_write_integer_channels(folder, f"{side}_coeffs", codes),
-            _write_integer_channels(folder, f"{side}_exponents", exponents))
+    coeffs = _write_atlases(folder, f"{side}_coeffs", n, (h, w), "jxl", write_integer_image,
+                            lambda c0, c1: integer_codes(maps, exponents, counts, c0, c1))
+    return coeffs, _write_integer_channels(folder, f"{side}_exponents", exponents)
 
 
 def _read_side(folder: Path, coeffs: list[str], exponents: list[str], counts, shape: tuple[int, int]) -> np.ndarray:

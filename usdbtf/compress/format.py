@@ -44,6 +44,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
+from ..store import release_pages
 
 FORMAT_NAME = "usdbtf-nmf-pca"
 FORMAT_VERSION = 4
@@ -61,6 +62,8 @@ FILES = {"view_basis": "view_basis.npy", "light_basis": "light_basis.npy",
          "view_coeffs": "view_coeffs.npy", "light_coeffs": "light_coeffs.npy"}
 # Points decoded at once by eval: bounds the gathered coefficients to some tens of MB.
 EVAL_CHUNK_FLOATS = 8 * 2**20
+# Texels decoded at once by CompressedBTF.images.
+IMAGE_TEXELS = 256
 
 
 def offsets(counts: np.ndarray) -> np.ndarray:
@@ -148,14 +151,15 @@ def check_shapes(meta: dict, arrays: dict[str, np.ndarray], where: str) -> None:
             raise InputError(f"{where}: {key} has shape {arrays[key].shape}, expected {shape}")
 
 
-def load_arrays(path: Path) -> tuple[dict, dict[str, np.ndarray]]:
-    """The compressor's output folder as (manifest, {FILES key: array as stored}), shapes checked."""
+def load_arrays(path: Path, mmap: bool = False) -> tuple[dict, dict[str, np.ndarray]]:
+    """The compressor's output folder as (manifest, {FILES key: array as stored}), shapes checked;
+    mmap: the arrays memory-mapped, read-only (a paper-size BTF's maps are gigabytes)."""
     path = Path(path)
     meta = read_manifest(path)
     arrays = {}
     for key, name in FILES.items():
         try:
-            arrays[key] = np.load(path / name)
+            arrays[key] = np.load(path / name, mmap_mode="r" if mmap else None)
         except (OSError, ValueError) as exc:
             raise InputError(f"{path}: cannot read {name}: {exc}") from None
     check_shapes(meta, arrays, str(path))
@@ -181,14 +185,28 @@ class CompressedBTF:
         self.view_basis = np.asarray(arrays["view_basis"], np.float32)  # (Dv, Pv)
         self.light_basis = np.asarray(arrays["light_basis"], np.float32)  # (Dl, Pl, 3)
         check_shapes(meta, arrays, where)
-        # Zero-padded (H, W, K, P) coefficients: one matrix product decodes every slot at once.
-        self.view_coeffs = to_dense(arrays["view_coeffs"], self.view_counts)
-        self.light_coeffs = to_dense(arrays["light_coeffs"], self.light_counts)
+        self._flat = {"view": arrays["view_coeffs"], "light": arrays["light_coeffs"]}  # (H, W, N) as stored
+        self._dense: dict[str, np.ndarray] = {}
+
+    # Zero-padded (H, W, K, P) coefficients: one matrix product decodes every slot at once. Made
+    # when first asked for (at the paper's size a Tucker BTF's are gigabytes; images do without).
+    @property
+    def view_coeffs(self) -> np.ndarray:
+        return self._dense_coeffs("view", self.view_counts)
+
+    @property
+    def light_coeffs(self) -> np.ndarray:
+        return self._dense_coeffs("light", self.light_counts)
+
+    def _dense_coeffs(self, side: str, counts: np.ndarray) -> np.ndarray:
+        if side not in self._dense:
+            self._dense[side] = to_dense(self._flat[side], counts)
+        return self._dense[side]
 
     @classmethod
-    def load(cls, path: Path) -> "CompressedBTF":
-        """Open the compressor's output folder (manifest.json and .npy arrays)."""
-        meta, arrays = load_arrays(path)
+    def load(cls, path: Path, mmap: bool = False) -> "CompressedBTF":
+        """Open the compressor's output folder (manifest.json and .npy arrays; mmap: memory-mapped)."""
+        meta, arrays = load_arrays(path, mmap)
         return cls(meta, arrays, str(path))
 
     @property
@@ -212,7 +230,30 @@ class CompressedBTF:
 
     def image(self, o: int, i: int) -> np.ndarray:
         """(H, W, 3) float32 decoded BTF image of view o and light i."""
+        if self.encoding == TUCKER:
+            return self.images([(o, i)])[0]
         return decode_values(np.einsum("hwk,hwkc->hwc", self.view_factors(o), self.light_factors(i)), self.encoding)
+
+    def images(self, pairs) -> list[np.ndarray]:
+        """image(o, i) of every (view, light) pair. For "tucker-sqrt" a value is linear in the
+        stored coefficients before the square, S[t, c] = sum_n L[t, n] M[n, c] with M[n, c] = Bv[o, j]
+        Bl[i, p, c] for channel n = off_j + p: so all pairs come from one pass over the maps, a
+        block of texels at a time, without their zero-padded copy."""
+        pairs = [(int(o), int(i)) for o, i in pairs]
+        if self.encoding != TUCKER:
+            return [self.image(o, i) for o, i in pairs]
+        h, w = self.meta["height"], self.meta["width"]
+        slot = np.repeat(np.arange(len(self.light_counts)), self.light_counts)
+        comp = np.concatenate([np.arange(c) for c in self.light_counts] + [np.zeros(0, np.int64)])
+        m = np.stack([self.view_basis[o, slot][:, None] * self.light_basis[i, comp, :] for o, i in pairs], axis=1)
+        m = m.reshape(len(slot), 3 * len(pairs))  # (N, pairs x 3)
+        flat = self._flat["light"].reshape(h * w, len(slot))
+        s = np.empty((h * w, m.shape[1]), np.float32)
+        for t in range(0, h * w, IMAGE_TEXELS):
+            s[t:t + IMAGE_TEXELS] = np.asarray(flat[t:t + IMAGE_TEXELS], np.float32) @ m
+            release_pages(flat)
+        s = decode_values(s, self.encoding).reshape(h, w, len(pairs), 3)
+        return [np.ascontiguousarray(s[:, :, k]) for k in range(len(pairs))]
 
     def texel_block(self, iv0: int, iv1: int, iu0: int, iu1: int) -> np.ndarray:
         """(iv1 - iv0, iu1 - iu0, views, lights, 3) float32: the decoded BTF of a block of texels at

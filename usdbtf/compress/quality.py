@@ -24,11 +24,13 @@ def slice_pairs(views: int, lights: int, count: int = SLICE_SAMPLE) -> np.ndarra
 def slice_flip(raw, decoded, count: int = SLICE_SAMPLE) -> dict:
     """FLIP of the decoded slices against the raw ones, over `count` sampled pairs: the mean and
     95th percentile over all their texels, and the mean of the worst slice. raw (a RawStore) and
-    decoded (a CompressedBTF) give image(o, i) -> (H, W, 3) linear RGB."""
+    decoded (a CompressedBTF, images(pairs)) give image(o, i) -> (H, W, 3) linear RGB."""
     from ..compare import flip_error
 
     _, _, views, lights, _ = decoded.shape
-    maps = [flip_error(raw.image(o, i), decoded.image(o, i)) for o, i in slice_pairs(views, lights, count)]
+    pairs = slice_pairs(views, lights, count)
+    images = decoded.images(pairs)
+    maps = [flip_error(raw.image(o, i), image) for (o, i), image in zip(pairs, images)]
     texels = np.concatenate([m.ravel() for m in maps])
     return {"pairs": len(maps), "mean": float(texels.mean()), "p95": float(np.percentile(texels, 95)),
             "worst_slice_mean": float(max(m.mean() for m in maps))}

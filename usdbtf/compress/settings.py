@@ -11,10 +11,11 @@ from ..errors import UsageError
 # The default error target: the RMSE of the compressed BTF relative to the BTF's own level, measured
 # on the level-normalised square roots of the BTF (each texel, view and light scaled to a common
 # level, stream.py), so that a dark tile, a dark texel, a shadow and a grazing light are held to the
-# same relative error as a bright one. 1 % keeps the slice FLIP under 0.02 (mean) and 0.05 (p95) on
-# all eight study tiles (32x32 texels, 8x16 directions; worst: block, 0.015 / 0.034), at ratios 4 to
-# 30 % higher than 0.5 % (docs/COMPRESSION.md).
-DEFAULT_MAX_RELATIVE_RMSE = 0.01
+# same relative error as a bright one. With the Tucker transform, 0.8 % keeps the slice FLIP under
+# 0.02 (mean) and 0.05 (p95) on all eight study tiles (32x32 texels, 8x16 directions; worst:
+# spheres, 0.018 / 0.039), where 1 % left the spheres at 0.021 for 10 % more ratio
+# (docs/COMPRESSION.md).
+DEFAULT_MAX_RELATIVE_RMSE = 0.008
 # HALS sweeps per texel: stop earlier once the relative fit improves by less than HALS_TOLERANCE.
 DEFAULT_ITERATIONS = 10
 HALS_TOLERANCE = 1e-3
@@ -35,8 +36,10 @@ class CompressSettings:
         in a dark corner of one. 0: lossless.
     max_rmse : an absolute error target instead (None: use max_relative_rmse): the total RMS error,
         in reflectance units, that the compressed BTF may have against the raw one (>= 0).
-    Either target is total: the NMF's error is known exactly after the factor pass; the PCA
-        truncation may add what is left, sqrt(max_rmse^2 - nmf_rmse^2), and the encoder checks the
+    Either target is total. The Tucker transform (the default method) knows its error exactly on
+        its cores and spends the target on one quantisation step. For the NMF method, the NMF's
+        error is known exactly after the factor pass; the PCA truncation may add what is left,
+        sqrt(max_rmse^2 - nmf_rmse^2), and the encoder checks the
         result against the raw values, calibrating the PCA until it is just within. If the NMF
         alone is over the target (beta too low for it), the target cannot be met: the PCA adds at
         most half the NMF's error (in quadrature) and the report says target_met false. 0 keeps

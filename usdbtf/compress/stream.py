@@ -849,7 +849,7 @@ def _finish(store: RawStore, out_dir: Path, report: dict, settings: CompressSett
                              "channels": 3, "view_components": view_components, "light_components": light_components,
                              "encoding": encoding, "settings": settings.to_json()})
     t = time.perf_counter()
-    report["slice_flip"] = slice_flip(store, CompressedBTF.load(out_dir))
+    report["slice_flip"] = slice_flip(store, CompressedBTF.load(out_dir, mmap=True))
     report["seconds"]["slice_flip"] = round(time.perf_counter() - t, 3)
     report["compressed_bytes"] = sum(f.stat().st_size for f in out_dir.iterdir() if f.is_file())
     report["ratio"] = report["raw_bytes"] / report["compressed_bytes"]

@@ -32,7 +32,7 @@ from typing import Callable
 import numpy as np
 from numba import njit, prange
 
-from ..store import RawStore
+from ..store import RawStore, release_pages
 from .entropy import entropy_bits, quantising_pays
 from .format import FILES, offsets, texel_matrices
 
@@ -69,8 +69,18 @@ def leading_basis(moments: np.ndarray, tail_budget: float) -> tuple[np.ndarray, 
     return np.ascontiguousarray(vec[:, :k], np.float32), float(tail[k])
 
 
+def _quantisation_error(cores: np.ndarray, step: float) -> float:
+    """sum over cores of (d - step round(d / step))^2, in float64; a chunk of texels at a time, whose
+    pages of the memory-mapped cores are then released."""
+    total = 0.0
+    for start in range(0, len(cores), CORE_CHUNK):
+        total += _chunk_quantisation_error(cores[start:start + CORE_CHUNK], step)
+        release_pages(cores)
+    return total
+
+
 @njit(parallel=True, cache=True, nogil=True)
-def _quantisation_error(cores, step):
+def _chunk_quantisation_error(cores, step):
     """sum over cores of (d - step round(d / step))^2, in float64."""
     m = cores.shape[0]
     per = np.zeros(m)
@@ -92,8 +102,11 @@ def _last_used(used: np.ndarray) -> np.ndarray:
 
 
 def _stored(cores: np.ndarray, step: float) -> np.ndarray:
-    """Cores as stored (before the texels' gains): integers for a step, the values themselves for 0."""
-    return np.round(cores / step) if step > 0 else np.array(cores, np.float32)
+    """Cores as stored (before the texels' gains), float32: integers for a step (rounded in float64,
+    as _quantisation_error counts them), the values themselves for 0."""
+    if step == 0:
+        return np.array(cores, np.float32)
+    return np.round(np.asarray(cores, np.float64) / step).astype(np.float32)
 
 
 def _quantising_pays(cores: np.ndarray, step: float) -> bool:
@@ -106,7 +119,10 @@ def _quantising_pays(cores: np.ndarray, step: float) -> bool:
 def quantisation_step(cores: np.ndarray, budget: float) -> float:
     """The largest step whose quantisation error over cores (T, Kv, Kl) fits budget (squared), by
     bisection in log space; at least what keeps every integer within INTEGER_LIMIT."""
-    peak = float(np.abs(cores).max(initial=0.0))
+    peak = 0.0
+    for start in range(0, len(cores), CORE_CHUNK):
+        peak = max(peak, float(np.abs(cores[start:start + CORE_CHUNK]).max(initial=0.0)))
+        release_pages(cores)
     floor = peak / INTEGER_LIMIT
     if peak == 0.0:
         return 0.0
@@ -161,6 +177,7 @@ def compress(store: RawStore, out_dir: Path, blocks, read_block: Callable, level
         block = np.concatenate(parts)
         core_sq += float(np.einsum("i,i->", block.ravel(), block.ravel(), dtype=np.float64))
         cores[start:start + m] = block
+        release_pages(cores)
         start += m
         texels_done(m)
         a = block = parts = None
@@ -181,6 +198,7 @@ def compress(store: RawStore, out_dir: Path, blocks, read_block: Callable, level
     used = np.zeros((kv, kl), bool)  # positions where some texel's stored core is not 0
     for start in range(0, h * w, CORE_CHUNK):
         used |= (_stored(values[start:start + CORE_CHUNK], step) != 0).any(axis=0)
+        release_pages(cores)
     # each slot keeps the light components up to its last one in use (a prefix)
     counts = _last_used(used)
     slots = int(np.flatnonzero(counts)[-1]) + 1 if counts.any() else 0
@@ -196,6 +214,8 @@ def compress(store: RawStore, out_dir: Path, blocks, read_block: Callable, level
         q /= levels.texels(rect)[:, None, None]  # the texels' gains are powers of two: exact
         kept = [q[:, j, :c] for j, c in enumerate(counts)] + [np.zeros((m, 0), np.float32)]  # no slots: a black BTF
         coeffs[iv0:iv1, iu0:iu1] = np.concatenate(kept, axis=1).reshape(iv1 - iv0, iu1 - iu0, -1)
+        release_pages(cores)
+        release_pages(coeffs)
         start += m
     coeffs.flush()
     del coeffs, cores
@@ -241,5 +261,6 @@ def raw_error(store: RawStore, blocks, out_dir: Path, counts, pool, texels_done:
             dense[:, j, :c] = flat[:, off[j]:off[j] + c]
         sq += sum(pool.map(lambda s: _error_piece(raw[s], dense[s], view_basis, light_rows),
                            [slice(s, s + PIECE) for s in range(0, m, PIECE)]))
+        release_pages(coeffs)
         texels_done(m)
     return sq
