@@ -3,9 +3,13 @@ FLIP (usdbtf.compress.quality) on small bakes, including a dark copy of a tile.
 
     python benchmarks/study_compression_quality.py [--tiles plane,colored_bumps,...] [--settings "" "--beta 1 --max-rmse 0"]
                                                    [--resolution 32] [--directions 8x16] [--out DIR [--reuse]]
+    python benchmarks/study_compression_quality.py --resolution 64 --directions 16x32 --bake-only [--out DIR]
 
 Each tile is baked once (direct light, 2x2 samples, raw kept) and compressed again with each
-setting (`usdbtf compress`); --reuse takes the bakes already in --out as they are. A tile named dark_NAME is NAME with every material's diffuse colour,
+setting (`usdbtf compress`); --reuse takes the bakes already in --out as they are. --bake-only
+reports each bake's own compression (the defaults) and keeps no raw store, for sizes whose raw
+stores would not all fit on disk (64x64 texels at 16x32 directions: 12.9 GB each); its lines add
+the bake's time and peak memory. A tile named dark_NAME is NAME with every material's diffuse colour,
 displayColor and colour texture times 0.1; glossy_spheres is spheres with the paper's 0.3/0.7
 diffuse/specular split. Prints one JSON line per (tile, setting); docs/COMPRESSION.md quotes
 them.
@@ -55,6 +59,8 @@ def main() -> None:
     parser.add_argument("--directions", default="8x16")
     parser.add_argument("--out", type=Path, default=None)
     parser.add_argument("--reuse", action="store_true", help="compress the bakes already in --out again")
+    parser.add_argument("--bake-only", action="store_true",
+                        help="report the bakes' own compression at the defaults; keep no raw store")
     args = parser.parse_args()
     if args.reuse and args.out is None:
         parser.error("--reuse needs --out")
@@ -63,18 +69,26 @@ def main() -> None:
         folder.mkdir(parents=True, exist_ok=True)
         for name in args.tiles.split(","):
             out = folder / f"{name}_btf.usda"
+            bake = ["--directions", args.directions, "--resolution", args.resolution, "--spp", "2", "--bounces", "0"]
+            if args.bake_only:
+                baked = usdbtf("bake", write_tile(name, folder / f"{name}.usda"), "-o", out, *bake)
+                print(json.dumps({**figures(name, "defaults", baked["compression"]),
+                                  "bake_seconds": baked["seconds"], "peak_memory_gb": round(baked["peak_memory_bytes"] / 1e9, 2)}),
+                      flush=True)
+                continue
             if not (args.reuse and out.exists()):
-                stage = write_tile(name, folder / f"{name}.usda")
-                usdbtf("bake", stage, "-o", out, "--directions", args.directions, "--resolution", args.resolution,
-                       "--spp", "2", "--bounces", "0", "--keep-raw")
+                usdbtf("bake", write_tile(name, folder / f"{name}.usda"), "-o", out, *bake, "--keep-raw")
             for options in args.settings:
-                r = usdbtf("compress", out, *shlex.split(options))
-                print(json.dumps({"tile": name, "settings": options or "defaults", "ratio": round(r["ratio"], 1),
-                                  "rmse": round(r["rmse"], 4), "relative_rmse": round(r["relative_rmse"], 4),
-                                  "slice_flip_mean": round(r["slice_flip"]["mean"], 4),
-                                  "slice_flip_p95": round(r["slice_flip"]["p95"], 4),
-                                  "target_met": r["target_met"], "rank_mean": round(r["ranks"]["mean"], 1),
-                                  "seconds": r["seconds"]["total"]}), flush=True)
+                print(json.dumps(figures(name, options or "defaults", usdbtf("compress", out, *shlex.split(options)))),
+                      flush=True)
+
+
+def figures(name: str, setting: str, r: dict) -> dict:
+    """One line of the study: a compression report's figures."""
+    return {"tile": name, "settings": setting, "ratio": round(r["ratio"], 1), "rmse": round(r["rmse"], 4),
+            "relative_rmse": round(r["relative_rmse"], 4), "slice_flip_mean": round(r["slice_flip"]["mean"], 4),
+            "slice_flip_p95": round(r["slice_flip"]["p95"], 4), "target_met": r["target_met"],
+            "rank_mean": round(r["ranks"]["mean"], 1), "seconds": r["seconds"]}
 
 
 if __name__ == "__main__":

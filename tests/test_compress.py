@@ -560,3 +560,25 @@ def test_the_tucker_default_meets_a_target_the_nmf_misses_at_16x32_directions(tm
     assert tucker["value_encoding"] == "tucker-sqrt" and tucker["target_met"]
     assert nmf["value_encoding"] == "sqrt" and not nmf["target_met"] and nmf["ranks"]["max"] == 64
     assert tucker["slice_flip"]["mean"] < nmf["slice_flip"]["mean"] / 2
+
+
+@pytest.mark.parametrize("sample_misses", ["one texel", "every texel"])
+def test_the_sampled_step_search_finds_the_full_searchs_step(sample_misses):
+    """Past STEP_SAMPLE texels the step is first sought on a sample of them; the exact passes
+    around that estimate give a step that fits the budget and that the full search would give
+    (to its precision), also where the sample is a poor guide: one texel off the sample's stride
+    far larger, or every sampled texel 0."""
+    from usdbtf.compress import tucker
+
+    rng = np.random.default_rng(3)
+    cores = rng.laplace(0, 1, (4 * tucker.STEP_SAMPLE + 7, 6, 9)).astype(np.float32)
+    if sample_misses == "one texel":
+        cores[5] *= 40
+    else:
+        cores[::4] = 0  # the sample's stride is 4
+    budget = 0.02 * float(np.sum(cores.astype(np.float64) ** 2))
+    peak = float(np.abs(cores).max())
+    full = tucker._bisect(lambda q: tucker._quantisation_error(cores, q) <= budget, peak / 32767, 2 * peak, 40)
+    step = tucker.quantisation_step(cores, budget)
+    assert tucker._quantisation_error(cores, step) <= budget
+    assert full / tucker.STEP_PRECISION <= step <= full

@@ -33,12 +33,14 @@ EXR files are tiled, zip-compressed and MIP-mapped (box-filtered levels); reader
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
 import OpenImageIO as oiio
+from numba import njit, prange
 
 from .compress.format import basis_widths, offsets
 from .errors import InputError, UsdbtfError
@@ -57,7 +59,13 @@ INTEGER_OFFSET = 32768
 # Pixels of one coefficient atlas page at most (16 M: 128 MB of 4 uint16 channels while written).
 ATLAS_MAX_PIXELS = 2 ** 24
 INTEGER_LIMIT = 32767
-INTEGER_NONE = 2 ** 30  # lowest_bits of a zero: larger than any float's
+INTEGER_NONE = 2 ** 30  # the lowest set bit of a zero: larger than any float's
+# libjxl's encoder effort (1-9, its default 7). Measured on the braid's Tucker codes (32x32 texels,
+# 16x32 directions, docs/COMPRESSION.md): effort 5 writes 4.6 % more bytes in 44 % of effort 7's
+# time, effort 3 12 % more in 14 %.
+JPEGXL_EFFORT = 5
+# Bytes of coefficient maps scanned at once while publishing (the rest of a memory map released).
+PUBLISH_CHUNK_BYTES = 2 ** 28
 INTEGER_DESCRIPTION = ("usdbtf BTF coefficients: value = (code - 32768) * 2^(exponent code - 32768), "
                        "one exponent per texel and factor slot (docs/FORMAT.md)")
 
@@ -126,48 +134,76 @@ def write_exr(path: Path, pixels: np.ndarray, *, half: bool, periodic: bool) -> 
         raise UsdbtfError(f"cannot write {path}: {oiio_error()}")
 
 
-def lowest_bits(values: np.ndarray) -> np.ndarray:
-    """Per value of a float array, the exponent e of the lowest set bit of its significand (the
-    value is an odd multiple of 2^e); INTEGER_NONE for zeros."""
-    v = np.asarray(values, np.float64)  # float16 and float32 values are exact in float64
-    mantissa, exponent = np.frexp(v)  # v = m 2^e, 0.5 <= |m| < 1: m 2^53 is an integer
-    m = np.abs(mantissa * 2.0 ** 53).astype(np.int64)
-    low = np.frexp((m & -m).astype(np.float64))[1] - 1  # m & -m: the lowest set bit, a power of two
-    return np.where(v != 0, exponent + low - 53, INTEGER_NONE)
-
-
 def slot_exponents(maps: np.ndarray, counts) -> np.ndarray | None:
     """(H, W, N) coefficient maps whose slots hold counts channels, one after another -> (H, W, K)
     int32 exponents, per texel and slot the largest e with every coefficient of the slot a
     multiple of 2^e (0 for a slot of zeros); None when some integer coefficient / 2^e would exceed
-    INTEGER_LIMIT (the values are not on a coarse grid: an unquantised compression). Slot by slot,
-    so that no float64 copy of all the maps is made (they may be a memory map)."""
+    INTEGER_LIMIT (the values are not on a coarse grid: an unquantised compression). A few rows
+    of texels at a time, whose pages of a memory-mapped maps are then released."""
     h, w, n = maps.shape
     if n != sum(counts):
         return None
     exponents = np.zeros((h, w, len(counts)), np.int32)
     off = offsets(counts)
-    for j in range(len(counts)):
-        block = np.asarray(maps[:, :, off[j]:off[j + 1]])
-        if not np.isfinite(block).all():
+    rows = max(1, PUBLISH_CHUNK_BYTES // max(1, w * n * maps.itemsize))
+    for r0 in range(0, h, rows):
+        if not _slot_exponents(_kernel_values(maps[r0:r0 + rows]), off, exponents[r0:r0 + rows]):
             return None
-        e = lowest_bits(block).min(axis=2, initial=INTEGER_NONE)
-        e[e == INTEGER_NONE] = 0  # every coefficient of the slot is 0 at that texel
-        if np.abs(block.astype(np.float64) * np.exp2(-e.astype(np.float64))[:, :, None]).max(initial=0) > INTEGER_LIMIT:
-            return None
-        exponents[:, :, j] = e
         release_pages(maps)
     return exponents
+
+
+def _kernel_values(values: np.ndarray) -> np.ndarray:
+    """A plain array of the values for a compiled kernel: float16 (which numba lacks) as float32,
+    exactly."""
+    return values.astype(np.float32) if values.dtype == np.float16 else np.asarray(values)
+
+
+@njit(parallel=True, cache=True, nogil=True)
+def _slot_exponents(maps, off, out):
+    """slot_exponents of a block of rows into out; False where a value is not finite or an integer
+    would exceed INTEGER_LIMIT. Per value, the lowest set bit of its significand: v = m 2^(e - 53)
+    with the integer m = |v| / 2^(e - 53) (frexp), whose lowest bit is m & -m."""
+    h, w, _ = maps.shape
+    bad = np.zeros(h, np.bool_)
+    for i in prange(h):
+        for j in range(w):
+            for s in range(len(off) - 1):
+                low, peak = INTEGER_NONE, 0.0
+                for c in range(off[s], off[s + 1]):
+                    v = np.float64(maps[i, j, c])
+                    if not np.isfinite(v):
+                        bad[i] = True
+                    elif v != 0.0:
+                        mantissa, e = math.frexp(v)
+                        m = np.int64(abs(mantissa) * 2.0 ** 53)
+                        low = min(low, e - 53 + math.frexp(np.float64(m & -m))[1] - 1)
+                        peak = max(peak, abs(v))
+                if low == INTEGER_NONE:
+                    low = 0  # every coefficient of the slot is 0 at that texel
+                if math.ldexp(peak, -low) > INTEGER_LIMIT:
+                    bad[i] = True
+                out[i, j, s] = low
+    return not bad.any()
 
 
 def integer_codes(maps: np.ndarray, exponents: np.ndarray, counts, c0: int, c1: int) -> np.ndarray:
     """The integer codes (H, W, c1 - c0) int32 of channels c0 .. c1 - 1 of the maps: each value
     over 2^(its texel and slot's exponent), exactly."""
-    slot = np.repeat(np.arange(len(counts)), counts)[c0:c1]
-    scale = np.exp2(-exponents[:, :, slot].astype(np.float64))
-    codes = (np.asarray(maps[:, :, c0:c1], np.float64) * scale).astype(np.int32)
+    slot = np.repeat(np.arange(len(counts)), counts)[c0:c1].astype(np.int64)
+    codes = np.empty((*maps.shape[:2], c1 - c0), np.int32)
+    _integer_codes(_kernel_values(maps[:, :, c0:c1]), exponents, slot, codes)
     release_pages(maps)
     return codes
+
+
+@njit(parallel=True, cache=True, nogil=True)
+def _integer_codes(maps, exponents, slot, out):
+    h, w, n = maps.shape
+    for i in prange(h):
+        for j in range(w):
+            for c in range(n):
+                out[i, j, c] = np.int32(math.ldexp(np.float64(maps[i, j, c]), -exponents[i, j, slot[c]]))
 
 
 def integer_split(maps: np.ndarray, counts) -> tuple[np.ndarray, np.ndarray] | None:
@@ -188,6 +224,7 @@ def write_integer_image(path: Path, codes: np.ndarray) -> None:
     spec = oiio.ImageSpec(w, h, MAX_CHANNELS, "uint16")
     spec.alpha_channel = -1
     spec.attribute("jpegxl:distance", 0.0)  # lossless (the default too; 2.0 measured lossy)
+    spec.attribute("jpegxl:effort", JPEGXL_EFFORT)
     # The description says how to decode the file. It also keeps the smallest files (a constant
     # map) past the size that OpenImageIO's JPEG XL reader needs to recognise one (measured with
     # 3.2: files under about 128 bytes fail to open; 2 channels write an empty file, hence 4).

@@ -45,6 +45,11 @@ PIECE = 4
 INTEGER_LIMIT = 32767
 # Bisection steps of the quantisation step search (each one pass over the cores).
 STEP_SEARCH = 24
+# The step search's sample of texels, the factor its answer is bracketed by, and how close the
+# exact bisections within that bracket come to the step (from a bracket of 1.1 ** 2: 6 passes).
+STEP_SAMPLE = 128
+STEP_BRACKET = 1.1
+STEP_PRECISION = 1.003
 # Texels of cores read at once when scanning them.
 CORE_CHUNK = 256
 # Core coefficients whose entropy decides whether quantising pays (_quantising_pays).
@@ -116,9 +121,22 @@ def _quantising_pays(cores: np.ndarray, step: float) -> bool:
     return quantising_pays(entropy_bits(sample), entropy_bits(np.round(sample / step)))
 
 
+def _bisect(fits: Callable[[float], bool], lo: float, hi: float, steps: int) -> float:
+    """The largest step found in [lo, hi] by `steps` bisections in log space, given fits(lo)."""
+    for _ in range(steps):
+        mid = float(np.sqrt(lo * hi))
+        if fits(mid):
+            lo = mid
+        else:
+            hi = mid
+    return lo
+
+
 def quantisation_step(cores: np.ndarray, budget: float) -> float:
-    """The largest step whose quantisation error over cores (T, Kv, Kl) fits budget (squared), by
-    bisection in log space; at least what keeps every integer within INTEGER_LIMIT."""
+    """The largest step whose quantisation error over cores (T, Kv, Kl) fits budget (squared); at
+    least what keeps every integer within INTEGER_LIMIT. Each full pass reads every core, so the
+    search runs on an evenly spaced sample of STEP_SAMPLE texels first (its error, scaled, is an
+    estimate) and then needs only a bracket of its answer and a few exact passes within it."""
     peak = 0.0
     for start in range(0, len(cores), CORE_CHUNK):
         peak = max(peak, float(np.abs(cores[start:start + CORE_CHUNK]).max(initial=0.0)))
@@ -126,16 +144,30 @@ def quantisation_step(cores: np.ndarray, budget: float) -> float:
     floor = peak / INTEGER_LIMIT
     if peak == 0.0:
         return 0.0
-    lo, hi = floor, 2 * peak
-    if _quantisation_error(cores, lo) > budget:
-        return lo  # the target is out of reach of the integer range: the finest step it allows
-    for _ in range(STEP_SEARCH):
-        mid = float(np.sqrt(lo * hi))
-        if _quantisation_error(cores, mid) <= budget:
-            lo = mid
-        else:
-            hi = mid
-    return lo
+
+    def fits(step: float) -> bool:
+        return _quantisation_error(cores, step) <= budget
+
+    if not fits(floor):
+        return floor  # the target is out of reach of the integer range: the finest step it allows
+    stride = max(1, len(cores) // STEP_SAMPLE)
+    if stride == 1:
+        return _bisect(fits, floor, 2 * peak, STEP_SEARCH)
+    sample = np.array(cores[::stride])
+    release_pages(cores)
+    scale = len(cores) / len(sample)
+    estimate = _bisect(lambda q: _chunk_quantisation_error(sample, q) * scale <= budget, floor, 2 * peak,
+                       STEP_SEARCH)
+    lo, hi = max(estimate / STEP_BRACKET, floor), min(estimate * STEP_BRACKET, 2 * peak)
+    factor = STEP_BRACKET
+    while lo > floor and not fits(lo):  # a poor estimate: widen the bracket down, faster each time
+        factor *= factor
+        lo, hi = max(lo / factor, floor), lo
+    factor = STEP_BRACKET
+    while hi < 2 * peak and fits(hi):  # or up
+        factor *= factor
+        lo, hi = hi, min(hi * factor, 2 * peak)
+    return _bisect(fits, lo, hi, max(0, int(np.ceil(np.log2(np.log(hi / lo) / np.log(STEP_PRECISION))))))
 
 
 def compress(store: RawStore, out_dir: Path, blocks, read_block: Callable, levels, target_sq_share: float,
