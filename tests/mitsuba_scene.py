@@ -1,4 +1,5 @@
-"""Mitsuba 3 (scalar_rgb) twin of a usdbtf tile, for the independent-renderer check of test_mitsuba.
+"""Mitsuba 3 (scalar_rgb) twin of a usdbtf tile, for the independent-renderer check of test_mitsuba
+and the brute-force comparison of benchmarks/bench_brute_force.py.
 
 The tile is rebuilt from its TileSpec arrays (not from usdbtf's reader), replicated over enough
 periodic copies that every ray through the central tile -- the view ray down to its first hit and
@@ -10,12 +11,15 @@ Materials follow DESIGN section 2:
   GGX `roughconductor`, alpha = roughness^2, material 'none' (F = 1, which is Schlick with F0 = 1).
   Mitsuba's GGX uses the separable Smith G1(wi) G1(wo) (checked numerically in test_mitsuba).
 Anything else raises NotImplementedError rather than being approximated (Mitsuba has no
-diffuse + Schlick-GGX layer that equals DESIGN's sum exactly).
+diffuse + Schlick-GGX layer that equals DESIGN's sum exactly). Meshes with normals carry them as
+vertex normals (DESIGN's interpolated shading normals); without, the face normal shades.
 
 One `directional` emitter with irradiance E (perpendicular to its direction) lights the tile from
 wi; Mitsuba's `direction` is the direction light travels, -wi. The `direct` integrator with a delta
 emitter is noise-free per ray: the only randomness of the estimate is where the rays start inside
-a texel.
+a texel. Two ways to estimate texels: hand-built rays one at a time (`sample_values`, any point
+set), or whole images through Mitsuba's own threaded render loop (`texel_image`, uniformly random
+rays over each texel), whose orthographic sensor is sheared so that its pixels are the texels.
 """
 
 from __future__ import annotations
@@ -34,17 +38,16 @@ import drjit as dr  # noqa: E402  (after the variant is chosen)
 RAY_START_OFFSET = 1e-4
 
 
-def fan_triangles(points, face_counts, face_indices) -> np.ndarray:
-    """(T, 3, 3) corners of the fan triangulation of a polygon mesh."""
-    points = np.asarray(points, np.float64)
+def fan_corners(face_counts, face_indices) -> np.ndarray:
+    """(T, 3) point indices of the corners of the fan triangulation of a polygon mesh."""
     tris = []
     start = 0
     for n in np.asarray(face_counts, int):
         face = np.asarray(face_indices[start:start + n], int)
         for k in range(1, n - 1):
-            tris.append(points[[face[0], face[k], face[k + 1]]])
+            tris.append((face[0], face[k], face[k + 1]))
         start += n
-    return np.array(tris, np.float64).reshape(-1, 3, 3)
+    return np.array(tris, np.int64).reshape(-1, 3)
 
 
 def footprint(spec):
@@ -70,14 +73,18 @@ def bsdf_for(mesh, materials) -> dict:
     raise NotImplementedError(f"material {m.name} has no exact Mitsuba twin here")
 
 
-def _mi_mesh(name: str, corners: np.ndarray, bsdf: dict):
+def _mi_mesh(name: str, corners: np.ndarray, bsdf: dict, normals: np.ndarray | None = None):
+    """A Mitsuba mesh of separate triangles (T, 3, 3); normals (T, 3, 3) at the corners are the
+    interpolated shading normals (DESIGN section 2), without them it is the face normal."""
     t = len(corners)
     props = mi.Properties()
     props["bsdf"] = mi.load_dict(bsdf)
-    mesh = mi.Mesh(name, 3 * t, t, props=props)  # no vertex normals: shading normal = face normal
+    mesh = mi.Mesh(name, 3 * t, t, props=props, has_vertex_normals=normals is not None)
     params = mi.traverse(mesh)
     params["vertex_positions"] = dr.scalar.ArrayXf(np.ascontiguousarray(corners, np.float32).ravel())
     params["faces"] = dr.scalar.ArrayXu(np.arange(3 * t, dtype=np.uint32))
+    if normals is not None:
+        params["vertex_normals"] = dr.scalar.ArrayXf(np.ascontiguousarray(normals, np.float32).ravel())
     params.update()
     return mesh
 
@@ -103,10 +110,12 @@ class MitsubaTile:
                    for i in range(-copies, copies + 1) for j in range(-copies, copies + 1)]
         self._shapes = {}
         for k, m in enumerate(spec.meshes):
-            base = fan_triangles(m.points, m.face_counts, m.face_indices)
+            tris = fan_corners(m.face_counts, m.face_indices)
+            base = np.asarray(m.points, np.float64)[tris]
             tiled = np.concatenate([base + np.asarray(off) for off in offsets])
-            self._shapes[f"mesh{k}"] = (tiled, bsdf_for(m, spec.materials))
-        self.triangles = sum(len(c) for c, _ in self._shapes.values())
+            normals = None if m.normals is None else np.tile(np.asarray(m.normals, np.float64)[tris], (len(offsets), 1, 1))
+            self._shapes[f"mesh{k}"] = (tiled, bsdf_for(m, spec.materials), normals)
+        self.triangles = sum(len(c) for c, _, _ in self._shapes.values())
         self.rays = 0
 
     def scene(self, wi):
@@ -114,9 +123,45 @@ class MitsubaTile:
         d = {"type": "scene", "integrator": self.integrator,
              "sun": {"type": "directional", "direction": [-float(c) for c in wi],
                      "irradiance": {"type": "rgb", "value": [self.irradiance] * 3}}}
-        for name, (corners, bsdf) in self._shapes.items():
-            d[name] = _mi_mesh(name, corners, bsdf)
+        for name, (corners, bsdf, normals) in self._shapes.items():
+            d[name] = _mi_mesh(name, corners, bsdf, normals)
         return mi.load_dict(d)
+
+    @staticmethod
+    def set_light(scene, wi) -> None:
+        """Light the scene from unit direction wi instead (the emitter's travel direction is -wi,
+        its local +Z), without rebuilding the scene."""
+        params = mi.traverse(scene)
+        up = [1.0, 0.0, 0.0] if abs(wi[2]) > 0.9 else [0.0, 0.0, 1.0]
+        params["sun.to_world"] = mi.ScalarTransform4f().look_at(origin=[0.0, 0.0, 0.0],
+                                                                target=[-float(c) for c in wi], up=up)
+        params.update()
+
+    def sensor(self, wo, resolution, spp: int):
+        """An orthographic sensor whose film's pixels are the texels: its camera-to-world map is
+        sheared so that pixel (column iu, row counted from the bottom iv) starts its rays, along
+        -wo, on texel (iu, iv)'s square of the reference plane (moved RAY_START_OFFSET up along wo),
+        and a box filter averages each pixel's rays over that square, as a BTF value does."""
+        wo = np.asarray(wo, np.float64)
+        centre = np.array([*(self.origin + self.size / 2), self.z_ref]) + RAY_START_OFFSET * wo
+        m = np.eye(4)
+        m[:3, 0] = [-self.size[0] / 2, 0.0, 0.0]  # camera +x is the film's left
+        m[:3, 1] = [0.0, self.size[1] / 2, 0.0]
+        m[:3, 2] = -wo
+        m[:3, 3] = centre
+        w, h = resolution
+        return mi.load_dict({"type": "orthographic", "to_world": mi.ScalarTransform4f(m.tolist()),
+                             "near_clip": 1e-7, "far_clip": 1e4,
+                             "film": {"type": "hdrfilm", "width": w, "height": h, "rfilter": {"type": "box"},
+                                      "pixel_format": "rgb"},
+                             "sampler": {"type": "independent", "sample_count": spp}})
+
+    def texel_image(self, scene, sensor, spp: int, seed: int) -> np.ndarray:
+        """(H, W, 3) pi L / E per texel, [iv, iu] (rows counted from the bottom), from spp rays
+        uniformly at random over each texel's square (mi.render: Mitsuba's own threaded loop)."""
+        image = np.array(mi.render(scene, sensor=sensor, spp=spp, seed=seed), np.float64)[::-1, :, :3]
+        self.rays += image.shape[0] * image.shape[1] * spp
+        return image * (math.pi / self.irradiance)
 
     def sample_values(self, scene, wo, points: np.ndarray) -> np.ndarray:
         """pi L(x, wo) / E (N, 3) of the parallel rays through reference-plane points x (N, 2),

@@ -1,0 +1,148 @@
+"""A whole bake against what a user would do instead: path trace every (view, light) image with Mitsuba 3.
+
+    python benchmarks/bench_brute_force.py [--directions 16x32] [--resolution 16] [--spp 2] [--bounces 2]
+                                           [--pairs 8] [--reference-spp 8192] [--out DIR]
+
+The tile is the floating spheres, Lambertian (each material's diffuse colour, no specular lobe:
+the Mitsuba twin of tests/mitsuba_scene.py is exact only for Lambertian and pure GGX surfaces).
+
+1. usdbtf bakes it at the given settings, compression included: the bake's wall time T.
+2. For `pairs` (view, light) pairs drawn from the direction set (seeded), Mitsuba 3 renders
+   every texel's BTF value (pi L / E over the rays through the texel's square: a sheared
+   orthographic sensor, `MitsubaTile.sensor`) with the `path` integrator at bounces + 2 path
+   segments, at reference_spp rays a texel: the converged reference.
+3. usdbtf's error: the RMSE of its decoded images on those pairs against the reference, relative
+   to the reference's RMS value.
+4. Mitsuba's error at 1, 2, 4, ... rays a texel (other seeds) and its seconds an image; the ray
+   count N whose error equals usdbtf's, interpolated on log-log axes.
+5. Brute force: every (view, light) image at N rays a texel, i.e. views x lights times the
+   seconds of one image at N (measured on the pairs, interpolated linearly in N); the speed-up is
+   that over T.
+
+The reference's own noise is in every error (its variance is Mitsuba's at reference_spp), so
+N comes out a little low, in the brute force's favour. Prints one JSON line; docs/FARM.md quotes it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / "tests"))
+
+
+def lambertian_spheres():
+    """The spheres sample with every material Lambertian: the mesh's display colour is the
+    material's diffuse colour, and the mesh has no material."""
+    from usdbtf.samples import generate
+
+    spec = generate("spheres")
+    diffuse = {m.name: tuple(m.diffuse) for m in spec.materials}
+    meshes = [dataclasses.replace(m, material=None, display_color=diffuse[m.material]) for m in spec.meshes]
+    return dataclasses.replace(spec, meshes=meshes, materials=[], doc="Lambertian " + spec.doc)
+
+
+def relative_rmse(images: np.ndarray, reference: np.ndarray) -> float:
+    return float(np.sqrt(np.mean((images - reference) ** 2) / np.mean(reference ** 2)))
+
+
+def rays_for_error(counts: list[int], errors: list[float], target: float) -> float:
+    """The ray count at which Mitsuba's error falls to target, log-log interpolated between the
+    measured counts (extrapolated as error ~ N^-1/2 past the last)."""
+    logs_n, logs_e = np.log(counts), np.log(errors)
+    if target >= errors[0]:
+        return float(counts[0])
+    if target < errors[-1]:
+        return float(counts[-1] * (errors[-1] / target) ** 2)
+    return float(np.exp(np.interp(np.log(target), logs_e[::-1], logs_n[::-1])))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--directions", default="16x32")
+    parser.add_argument("--resolution", type=int, default=16)
+    parser.add_argument("--spp", default="2")
+    parser.add_argument("--bounces", type=int, default=2)
+    parser.add_argument("--pairs", type=int, default=8)
+    parser.add_argument("--reference-spp", type=int, default=8192)
+    parser.add_argument("--max-spp", type=int, default=1024, help="Mitsuba's largest ray count a texel")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", type=Path, default=Path("/tmp/usdbtf_bench_brute_force"))
+    args = parser.parse_args()
+    args.out.mkdir(parents=True, exist_ok=True)
+
+    import usdbtf
+    from usdbtf.usd.tile_writer import write_tile_stage
+
+    from mitsuba_scene import MitsubaTile, copies_needed
+
+    spec = lambertian_spheres()
+    stage = write_tile_stage(args.out / "spheres_lambertian.usda", spec)
+    out = args.out / "spheres_lambertian_btf.usda"
+    start = time.perf_counter()
+    run = subprocess.run([sys.executable, "-m", "usdbtf", "bake", str(stage), "-o", str(out), "--directions",
+                          args.directions, "--resolution", str(args.resolution), "--spp", args.spp, "--bounces",
+                          str(args.bounces), "--json", "--quiet"], capture_output=True, text=True)
+    bake_seconds = time.perf_counter() - start
+    if run.returncode:
+        raise SystemExit(run.stderr)
+    baked = json.loads(run.stdout)
+    btf = usdbtf.open_btf(out)
+    directions = btf.directions
+    count = len(directions)
+
+    rng = np.random.default_rng(args.seed)
+    pairs = [(int(o), int(i)) for o, i in rng.integers(0, count, (args.pairs, 2))]
+    tile = MitsubaTile(spec, copies_needed(spec, directions), integrator={"type": "path", "max_depth": args.bounces + 2})
+    scene = tile.scene(directions[0])
+    resolution = (args.resolution, args.resolution)
+
+    def render(spp: int, seed: int) -> tuple[np.ndarray, float]:
+        """The pairs' images at spp rays a texel, and the seconds an image took."""
+        images, seconds = [], 0.0
+        for k, (o, i) in enumerate(pairs):
+            tile.set_light(scene, directions[i])
+            sensor = tile.sensor(directions[o], resolution, spp)
+            t = time.perf_counter()
+            images.append(tile.texel_image(scene, sensor, spp, seed + k))
+            seconds += time.perf_counter() - t
+        return np.stack(images), seconds / len(pairs)
+
+    render(1, 0)  # the first render pays for Mitsuba's set-up
+    reference, reference_seconds = render(args.reference_spp, 10 ** 6)
+    usdbtf_images = np.stack([btf.image(o, i) for o, i in pairs]).astype(np.float64)
+    usdbtf_error = relative_rmse(usdbtf_images, reference)
+    counts, errors, seconds = [], [], []
+    n = 1
+    while n <= args.max_spp:
+        images, s = render(n, 1000 * n)
+        counts.append(n)
+        errors.append(relative_rmse(images, reference))
+        seconds.append(s)
+        n *= 2
+    rays = rays_for_error(counts, errors, usdbtf_error)
+    slope, intercept = np.polyfit(counts, seconds, 1)
+    image_seconds = intercept + slope * rays
+    brute = count * count * image_seconds
+    print(json.dumps({
+        "directions": args.directions, "resolution": args.resolution, "spp": args.spp, "bounces": args.bounces,
+        "triangles": baked["triangles"], "mitsuba_triangles": tile.triangles, "pairs": pairs,
+        "usdbtf_seconds": round(bake_seconds, 1), "usdbtf_seconds_split": baked["seconds"],
+        "usdbtf_error": round(usdbtf_error, 4), "ratio": round(baked["compression"]["ratio"], 1),
+        "mitsuba": [{"spp": c, "error": round(e, 4), "seconds_per_image": round(s, 4)}
+                    for c, e, s in zip(counts, errors, seconds)],
+        "reference_spp": args.reference_spp, "reference_seconds_per_image": round(reference_seconds, 3),
+        "mitsuba_spp_for_usdbtf_error": round(rays, 1), "mitsuba_seconds_per_image": round(image_seconds, 4),
+        "brute_force_seconds": round(brute, 1), "speed_up": round(brute / bake_seconds, 1)}), flush=True)
+
+
+if __name__ == "__main__":
+    main()
