@@ -251,13 +251,13 @@ def test_streams_blocks_within_the_budget(tmp_path, monkeypatch):
     raw = write_store(tmp_path / "raw", btf)
     per_texel = btf.shape[2] * btf.shape[3] * 3 * 4
     calls = []
-    original = RawStore.texel_block
+    original = RawStore.chunk_parts  # every read of a block of texels goes through it
 
     def spy(self, iv0, iv1, iu0, iu1):
         calls.append((iv1 - iv0) * (iu1 - iu0))
         return original(self, iv0, iv1, iu0, iu1)
 
-    monkeypatch.setattr(RawStore, "texel_block", spy)
+    monkeypatch.setattr(RawStore, "chunk_parts", spy)
     whole = compress_store(raw, tmp_path / "a", CompressSettings(beta=0.8, block_bytes=10**9))
     calls_whole = list(calls)
     calls.clear()

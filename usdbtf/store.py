@@ -163,17 +163,24 @@ class RawStore:
     def texel_block(self, iv0: int, iv1: int, iu0: int, iu1: int) -> np.ndarray:
         """(iv1-iv0, iu1-iu0, views, lights, 3) float32: every view and light of a block of texels."""
         lay = self.layout
-        b = lay.texel_block
         out = np.empty((iv1 - iv0, iu1 - iu0, lay.views, lay.lights, 3), np.float32)
+        for part, (r, c), views in self.chunk_parts(iv0, iv1, iu0, iu1):
+            out[r:r + part.shape[0], c:c + part.shape[1], views.start:views.stop] = part
+        return out
+
+    def chunk_parts(self, iv0: int, iv1: int, iu0: int, iu1: int):
+        """The pieces of the chunks that hold a block of texels, one at a time: (values (rows,
+        columns, the chunk's views, lights, 3), a view of the chunk's memory map; (row, column)
+        where they start in the block; the range of views they hold)."""
+        lay = self.layout
+        b = lay.texel_block
         for br in range(iv0 // b, -(-iv1 // b)):
             for bc in range(iu0 // b, -(-iu1 // b)):
                 r0, r1 = max(iv0, br * b), min(iv1, (br + 1) * b)
                 c0, c1 = max(iu0, bc * b), min(iu1, (bc + 1) * b)
                 for g in range(lay.view_groups):
-                    views = lay.view_range(g)
-                    out[r0 - iv0:r1 - iv0, c0 - iu0:c1 - iu0, views.start:views.stop] = \
-                        self._chunk(br, bc, g)[r0 - br * b:r1 - br * b, c0 - bc * b:c1 - bc * b]
-        return out
+                    part = self._chunk(br, bc, g)[r0 - br * b:r1 - br * b, c0 - bc * b:c1 - bc * b]
+                    yield part, (r0 - iv0, c0 - iu0), lay.view_range(g)
 
     def gather(self, iv: np.ndarray, iu: np.ndarray, o: np.ndarray, i: np.ndarray) -> np.ndarray:
         """(N, 3) float32 values at arbitrary (iv, iu, o, i) index arrays."""

@@ -199,6 +199,7 @@ def integer_codes(maps: np.ndarray, exponents: np.ndarray, counts, c0: int, c1: 
 
 @njit(parallel=True, cache=True, nogil=True)
 def _integer_codes(maps, exponents, slot, out):
+    """integer_codes into out: channel c of texel (i, j) over 2^exponents[i, j, slot[c]]."""
     h, w, n = maps.shape
     for i in prange(h):
         for j in range(w):

@@ -42,6 +42,7 @@ import os
 from pathlib import Path
 
 import numpy as np
+from numba import njit, prange
 
 from ..errors import InputError
 from ..store import release_pages
@@ -119,6 +120,44 @@ def texel_matrices(block: np.ndarray) -> np.ndarray:
     """(bh, bw, views, lights, 3) -> (bh*bw, views, 3*lights) float32: [o, c*lights + i]."""
     bh, bw, n, l, _ = block.shape
     return np.ascontiguousarray(block.transpose(0, 1, 2, 4, 3)).reshape(bh * bw, n, 3 * l)
+
+
+def read_texel_matrices(store, rect, encoding: str, gains=None) -> np.ndarray:
+    """texel_matrices of the values compressed (encode_values) of the raw store's block rect =
+    (iv0, iv1, iu0, iu1), times gains = (per texel of the block (m,), per view (n,), per column
+    (3L,)) where given: one compiled pass from the chunks' memory maps, the same values as
+    texel_matrices(encode_values(texel_block)) scaled (the gains are powers of two, so any order
+    of the products is exact)."""
+    iv0, iv1, iu0, iu1 = rect
+    lay = store.layout
+    bw, m, n, l = iu1 - iu0, (iv1 - iv0) * (iu1 - iu0), lay.views, lay.lights
+    texel_gain, view_gain, col_gain = gains if gains is not None else \
+        (np.ones(m, np.float32), np.ones(n, np.float32), np.ones(3 * l, np.float32))
+    out = np.empty((m, n, 3 * l), np.float32)
+    for part, (r, c), views in store.chunk_parts(iv0, iv1, iu0, iu1):
+        values = part.astype(np.float32) if part.dtype == np.float16 else np.asarray(part)  # numba has no float16
+        _fill_texel_matrices(values, out, r, c, bw, views.start, texel_gain, view_gain, col_gain,
+                             encoding in SQUARED)
+    return out
+
+
+@njit(parallel=True, cache=True, nogil=True)
+def _fill_texel_matrices(values, out, r, c, bw, v0, texel_gain, view_gain, col_gain, square_root):
+    """One chunk piece (rows, columns, views, L, 3) into out[(r + row) * bw + c + column, v0 + view,
+    channel * L + light], its square root where asked, times the texel's, view's and column's gains."""
+    rows, cols, nv, l, _ = values.shape
+    for k in prange(rows * cols):
+        row = k // cols
+        col = k - row * cols
+        t = (r + row) * bw + c + col
+        for o in range(nv):
+            g = texel_gain[t] * view_gain[v0 + o]
+            for i in range(l):
+                for ch in range(3):
+                    x = values[row, col, o, i, ch]
+                    if square_root:
+                        x = np.sqrt(x) if x > 0 else np.float32(0.0)
+                    out[t, v0 + o, ch * l + i] = x * g * col_gain[ch * l + i]
 
 
 def decode_values(s: np.ndarray, encoding: str) -> np.ndarray:

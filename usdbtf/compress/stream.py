@@ -54,7 +54,8 @@ from ..errors import InputError
 from ..store import RawStore
 from . import nmf, tucker
 from .entropy import QUANTISE_MIN_GAIN, entropy_bits, quantising_pays
-from .format import FILES, SQUARED, TUCKER, CompressedBTF, encode_values, texel_matrices, to_flat, write_manifest
+from .format import (FILES, SQUARED, TUCKER, CompressedBTF, encode_values, read_texel_matrices, texel_matrices,
+                     to_flat, write_manifest)
 from .pca import Moments, allocate, components_for_tail
 from .quality import slice_flip
 from .settings import HALS_TOLERANCE, CompressSettings
@@ -201,13 +202,6 @@ class Levels:
     def texels(self, rect) -> np.ndarray:
         iv0, iv1, iu0, iu1 = rect
         return self.texel[iv0:iv1, iu0:iu1].ravel()
-
-    def apply(self, a: np.ndarray, rect) -> np.ndarray:
-        """(m, n, 3L) texel matrices of block rect -> their normalised values (in place)."""
-        a *= self.texels(rect)[:, None, None]
-        a *= self.view[None, :, None]
-        a *= self.cols[None, None, :]
-        return a
 
     def unweight(self, r: np.ndarray, texels: np.ndarray) -> np.ndarray:
         """(m, n, 3L) differences of normalised values -> the same in the BTF's units, in place.
@@ -583,10 +577,9 @@ def compress_store(raw_dir: Path, out_dir: Path, settings: CompressSettings | No
         def read_block(rect) -> np.ndarray:
             """The block's texel matrices of the values compressed, level-normalised."""
             nonlocal peak_block
-            iv0, iv1, iu0, iu1 = rect
-            a = texel_matrices(encode_values(store.texel_block(iv0, iv1, iu0, iu1), encoding))
+            a = read_texel_matrices(store, rect, encoding, (levels.texels(rect), levels.view, levels.cols))
             peak_block = max(peak_block, a.nbytes)
-            return levels.apply(a, rect)
+            return a
 
         if settings.tucker:
             figures = tucker.compress(store, out_dir, blocks, read_block, levels, settings.target ** 2, pool,

@@ -34,7 +34,7 @@ from numba import njit, prange
 
 from ..store import RawStore, release_pages
 from .entropy import entropy_bits, quantising_pays
-from .format import FILES, offsets, texel_matrices
+from .format import FILES, offsets, read_texel_matrices
 
 # Of the squared-error target, the share that the dropped basis components may take (split evenly
 # between the view and the light basis); quantisation takes the rest.
@@ -285,7 +285,7 @@ def raw_error(store: RawStore, blocks, out_dir: Path, counts, pool, texels_done:
     sq = 0.0
     for rect in blocks:
         iv0, iv1, iu0, iu1 = rect
-        raw = texel_matrices(store.texel_block(iv0, iv1, iu0, iu1))
+        raw = read_texel_matrices(store, rect, "linear")
         m = len(raw)
         flat = np.asarray(coeffs[iv0:iv1, iu0:iu1]).reshape(m, -1)
         dense = np.zeros((m, len(counts), p), np.float32)
