@@ -20,7 +20,10 @@ the Mitsuba twin of tests/mitsuba_scene.py is exact only for Lambertian and pure
    that over T.
 
 The reference's own noise is in every error (its variance is Mitsuba's at reference_spp), so
-N comes out a little low, in the brute force's favour. Prints one JSON line; docs/FARM.md quotes it.
+N comes out a little low, in the brute force's favour. Mitsuba's scene holds at most --copies
+periodic copies of the tile on each side: a ray that leaves them at a grazing angle sees black,
+in the reference and the brute force alike, which usdbtf's periodic tracer never does (an error
+counted against usdbtf, again in the brute force's favour). Prints one JSON line; docs/FARM.md quotes it.
 """
 
 from __future__ import annotations
@@ -74,6 +77,9 @@ def main() -> None:
     parser.add_argument("--pairs", type=int, default=8)
     parser.add_argument("--reference-spp", type=int, default=8192)
     parser.add_argument("--max-spp", type=int, default=1024, help="Mitsuba's largest ray count a texel")
+    parser.add_argument("--copies", type=int, default=8,
+                        help="periodic copies of the tile on each side in Mitsuba's scene, at most (the "
+                             "bound that no ray leaves them, copies_needed, is 26 at 16x32 directions: 56 M triangles)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=Path("/tmp/usdbtf_bench_brute_force"))
     args = parser.parse_args()
@@ -101,7 +107,8 @@ def main() -> None:
 
     rng = np.random.default_rng(args.seed)
     pairs = [(int(o), int(i)) for o, i in rng.integers(0, count, (args.pairs, 2))]
-    tile = MitsubaTile(spec, copies_needed(spec, directions), integrator={"type": "path", "max_depth": args.bounces + 2})
+    copies = min(args.copies, copies_needed(spec, directions))
+    tile = MitsubaTile(spec, copies, integrator={"type": "path", "max_depth": args.bounces + 2})
     scene = tile.scene(directions[0])
     resolution = (args.resolution, args.resolution)
 
@@ -134,7 +141,7 @@ def main() -> None:
     brute = count * count * image_seconds
     print(json.dumps({
         "directions": args.directions, "resolution": args.resolution, "spp": args.spp, "bounces": args.bounces,
-        "triangles": baked["triangles"], "mitsuba_triangles": tile.triangles, "pairs": pairs,
+        "triangles": baked["triangles"], "mitsuba_copies": copies, "mitsuba_triangles": tile.triangles, "pairs": pairs,
         "usdbtf_seconds": round(bake_seconds, 1), "usdbtf_seconds_split": baked["seconds"],
         "usdbtf_error": round(usdbtf_error, 4), "ratio": round(baked["compression"]["ratio"], 1),
         "mitsuba": [{"spp": c, "error": round(e, 4), "seconds_per_image": round(s, 4)}

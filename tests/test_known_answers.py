@@ -245,3 +245,36 @@ def test_vectorised_brdf_matches_textbook_ggx():
     got = evaluate_pi_f_cos(np.tile([0.0, 0.0, 1.0], (n, 1)), wo, wi, inputs)
     expected = np.array([reference_ggx_pi_f_cos(a, b, kd, f0, rough) for a, b in zip(wo, wi)])
     np.testing.assert_allclose(got, expected, rtol=2e-6)
+
+
+
+def test_a_glossy_point_lit_from_behind_its_shading_normal_is_black_not_nan():
+    """The direct kernel floors n.wi at 1e-6 for a light behind the shading normal (whose
+    visibility is then 0). That floor can push the GGX term's n.h past 1, onto D's pole, and
+    infinity times a visibility of 0 was NaN: a colored_bumps bake at 64x64 texels, 2x2 samples
+    and 16x32 directions was refused for it. These are the four samples of its texel (35, 19) in
+    view 420, bit for bit, lit by light 308 (the normals tilt away from it: n.wi = -0.15)."""
+    from usdbtf.brdf import evaluate_pi_f_cos
+    from usdbtf.materials import ShadingInputs
+    from usdbtf.shade.direct import ViewSamples, shade_view
+    from usdbtf.shade.visibility import MapFrame
+
+    dirs = grid_directions(16, 32).vectors
+    wo, wi = dirs[420], dirs[308]
+    normal = np.array([[float.fromhex(x) for x in n] for n in [
+        ("0x1.dcc186p-2", "0x1.19c670p-1", "0x1.62db1cp-1"), ("0x1.fc560cp-2", "0x1.0a6fdcp-1", "0x1.63be84p-1"),
+        ("0x1.a16b7cp-2", "0x1.2b6b8ap-1", "0x1.67121ap-1"), ("0x1.e9c572p-2", "0x1.0e1caep-1", "0x1.6776d6p-1")]])
+    n_dot_wo = np.array([float.fromhex(x) for x in ("0x1.bb010ep-1", "0x1.bb87aap-1", "0x1.b3c80ap-1", "0x1.b89670p-1")])
+    spec_o = np.array([float.fromhex(x) for x in ("0x1.273ce0p-2", "0x1.26e4cap-2", "0x1.2c0bc4p-2", "0x1.28d450p-2")])
+    alpha2 = np.full(4, float.fromhex("0x1.a36e32p-6"))  # roughness 0.4
+    kd, f0 = np.array([0.7, 0.55, 0.06]), np.full(3, 0.04)
+    view = ViewSamples(valid=np.ones(4, bool), position=np.zeros((4, 3)), normal=normal, geometric_normal=normal,
+                       n_dot_wo=n_dot_wo, spec_o=spec_o, diffuse=np.tile(kd, (4, 1)), f0=np.tile(f0, (4, 1)),
+                       alpha2=alpha2, specular=np.ones(4, bool))
+    frame = MapFrame(0.0, 0.0, 1.0, 1.0, 0.0, 1, 1)
+    lights = np.stack([wi, wo])  # from behind, and from the viewer (in front of every sample)
+    got = shade_view(view, wo, lights, 4, frame, visibility=np.ones((2, 4), np.float32))[0]
+    assert (normal @ wi < 0).all() and np.array_equal(got[0], np.zeros(3, np.float32))
+    inputs = ShadingInputs(view.diffuse, view.f0, np.sqrt(alpha2), np.ones(4, bool))
+    expected = evaluate_pi_f_cos(normal, np.tile(wo, (4, 1)), np.tile(wo, (4, 1)), inputs).mean(axis=0)
+    np.testing.assert_allclose(got[1], expected, rtol=1e-5)

@@ -58,8 +58,11 @@ def half_vector_terms(wo_dot_wi):
 @njit(inline="always", cache=True)
 def specular_common(n_dot_wi, n_dot_wo, inv_len, alpha2, spec_o):
     """pi * D(h) * G1(wi) * G1(wo) / (4 cos_o); multiply by F per channel for pi f_spec cos_i.
-    Branch-free (0 when h is below the surface) so that loops over points vectorise."""
-    n_dot_h = (n_dot_wi + n_dot_wo) * inv_len
+    Branch-free (0 when h is below the surface) so that loops over points vectorise. n.h is held
+    at 1: the direct kernel floors n.wi at 1e-6 for a light behind the surface, whose visibility
+    is then 0, and that floor can push the sum past 1 up to D's pole (1 - n.h^2 (1 - alpha^2) = 0),
+    where an infinite D times a visibility of 0 would be NaN."""
+    n_dot_h = min((n_dot_wi + n_dot_wo) * inv_len, ONE)
     value = PI * ggx_d(n_dot_h, alpha2) * smith_g1(n_dot_wi, alpha2) * spec_o
     return value if n_dot_h > 0 else value * 0
 
