@@ -106,12 +106,38 @@ def _last_used(used: np.ndarray) -> np.ndarray:
     return np.where(used.any(axis=1), used.shape[1] - np.argmax(used[:, ::-1], axis=1), 0)
 
 
-def _stored(cores: np.ndarray, step: float) -> np.ndarray:
-    """Cores as stored (before the texels' gains), float32: integers for a step (rounded in float64,
-    as _quantisation_error counts them), the values themselves for 0."""
-    if step == 0:
-        return np.array(cores, np.float32)
-    return np.round(np.asarray(cores, np.float64) / step).astype(np.float32)
+@njit(inline="always", cache=True)
+def _stored_value(x, step):
+    """A core coefficient as stored (before its texel's gain): the integer round(x / step), rounded
+    in float64 as _quantisation_error counts it; the value itself for a step of 0."""
+    return np.float32(np.round(np.float64(x) / step)) if step > 0 else np.float32(x)
+
+
+@njit(parallel=True, cache=True, nogil=True)
+def _mark_used(cores, step, used):
+    """used[j, k] |= some texel of cores (m, Kv, Kl) stores a coefficient other than 0 there."""
+    m, kv, kl = cores.shape
+    for j in prange(kv):
+        for t in range(m):
+            for k in range(kl):
+                if not used[j, k] and _stored_value(cores[t, j, k], step) != 0:
+                    used[j, k] = True
+
+
+@njit(parallel=True, cache=True, nogil=True)
+def _stored_maps(cores, step, counts, off, gains, out, ranks):
+    """Texel t's stored light coefficients into out[t] (m, sum counts): slot j's first counts[j]
+    stored core values over the texel's gain (a power of two: exact); ranks[t], 1 + its last slot
+    with a coefficient other than 0."""
+    for t in prange(cores.shape[0]):
+        rank = 0
+        for j in range(len(counts)):
+            for k in range(counts[j]):
+                q = _stored_value(cores[t, j, k], step)
+                out[t, off[j] + k] = q / gains[t]
+                if q != 0:
+                    rank = j + 1
+        ranks[t] = rank
 
 
 def _quantising_pays(cores: np.ndarray, step: float) -> bool:
@@ -227,9 +253,9 @@ def compress(store: RawStore, out_dir: Path, blocks, read_block: Callable, level
 
     # -- 4. the stored arrays: slot a = view component a ------------------------------------------------
     t = time.perf_counter()
-    used = np.zeros((kv, kl), bool)  # positions where some texel's stored core is not 0
+    used = np.zeros((kv, kl), np.bool_)  # positions where some texel's stored core is not 0
     for start in range(0, h * w, CORE_CHUNK):
-        used |= (_stored(values[start:start + CORE_CHUNK], step) != 0).any(axis=0)
+        _mark_used(values[start:start + CORE_CHUNK], step, used)
         release_pages(cores)
     # each slot keeps the light components up to its last one in use (a prefix)
     counts = _last_used(used)
@@ -237,15 +263,15 @@ def compress(store: RawStore, out_dir: Path, blocks, read_block: Callable, level
     counts = counts[:slots]
     coeffs = np.lib.format.open_memmap(out_dir / FILES["light_coeffs"], "w+", np.float32, (h, w, int(counts.sum())))
     ranks = np.zeros((h, w), np.int64)  # per texel, the slots up to its last one with a coefficient
+    off = offsets(counts)
     start = 0
     for rect in blocks:
         iv0, iv1, iu0, iu1 = rect
         m = (iv1 - iv0) * (iu1 - iu0)
-        q = _stored(values[start:start + m, :slots], step)
-        ranks[iv0:iv1, iu0:iu1] = _last_used((q != 0).any(axis=2)).reshape(iv1 - iv0, iu1 - iu0)
-        q /= levels.texels(rect)[:, None, None]  # the texels' gains are powers of two: exact
-        kept = [q[:, j, :c] for j, c in enumerate(counts)] + [np.zeros((m, 0), np.float32)]  # no slots: a black BTF
-        coeffs[iv0:iv1, iu0:iu1] = np.concatenate(kept, axis=1).reshape(iv1 - iv0, iu1 - iu0, -1)
+        maps, block_ranks = np.empty((m, int(off[-1])), np.float32), np.empty(m, np.int64)
+        _stored_maps(values[start:start + m], step, counts, off, levels.texels(rect), maps, block_ranks)
+        coeffs[iv0:iv1, iu0:iu1] = maps.reshape(iv1 - iv0, iu1 - iu0, -1)
+        ranks[iv0:iv1, iu0:iu1] = block_ranks.reshape(iv1 - iv0, iu1 - iu0)
         release_pages(cores)
         release_pages(coeffs)
         start += m
