@@ -189,11 +189,17 @@ def _slot_exponents(maps, off, out):
 
 def integer_codes(maps: np.ndarray, exponents: np.ndarray, counts, c0: int, c1: int) -> np.ndarray:
     """The integer codes (H, W, c1 - c0) int32 of channels c0 .. c1 - 1 of the maps: each value
-    over 2^(its texel and slot's exponent), exactly."""
+    over 2^(its texel and slot's exponent), exactly. A few rows of texels at a time, the pages of a
+    memory-mapped maps released after each: reading a slice of every texel at once made the whole
+    file resident (the kernel's read-ahead; measured 2.4 GB for one page of a 2 GB map)."""
+    h, w, n = maps.shape
     slot = np.repeat(np.arange(len(counts)), counts)[c0:c1].astype(np.int64)
-    codes = np.empty((*maps.shape[:2], c1 - c0), np.int32)
-    _integer_codes(_kernel_values(maps[:, :, c0:c1]), exponents, slot, codes)
-    release_pages(maps)
+    codes = np.empty((h, w, c1 - c0), np.int32)
+    rows = max(1, PUBLISH_CHUNK_BYTES // max(1, w * n * maps.itemsize))
+    for r0 in range(0, h, rows):
+        _integer_codes(_kernel_values(maps[r0:r0 + rows, :, c0:c1]), exponents[r0:r0 + rows], slot,
+                       codes[r0:r0 + rows])
+        release_pages(maps)
     return codes
 
 

@@ -142,8 +142,15 @@ def _stored_maps(cores, step, counts, off, gains, out, ranks):
 
 def _quantising_pays(cores: np.ndarray, step: float) -> bool:
     """Whether the step lowers the order-0 entropy of the leading core coefficients (those of the
-    first slot, PAYS_SAMPLE at most) by QUANTISE_MIN_GAIN against the values unquantised."""
-    sample = cores.reshape(len(cores), -1)[:, :PAYS_SAMPLE]
+    first slot, PAYS_SAMPLE at most) by QUANTISE_MIN_GAIN against the values unquantised. Copied a
+    chunk of texels at a time, their pages then released: a slice of every texel at once made
+    the whole memory-mapped file resident (read-ahead)."""
+    sample = []
+    for start in range(0, len(cores), CORE_CHUNK):
+        chunk = cores[start:start + CORE_CHUNK]
+        sample.append(np.array(chunk.reshape(len(chunk), -1)[:, :PAYS_SAMPLE]))
+        release_pages(cores)
+    sample = np.concatenate(sample)
     return quantising_pays(entropy_bits(sample), entropy_bits(np.round(sample / step)))
 
 
