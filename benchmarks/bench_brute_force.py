@@ -59,7 +59,9 @@ def relative_rmse(images: np.ndarray, reference: np.ndarray) -> float:
 
 def rays_for_error(counts: list[int], errors: list[float], target: float) -> float:
     """The ray count at which Mitsuba's error falls to target, log-log interpolated between the
-    measured counts (extrapolated as error ~ N^-1/2 past the last)."""
+    measured counts (extrapolated as error ~ N^-1/2 past the last). The errors are made
+    non-increasing first (a noisy sweep), as interpolation needs."""
+    errors = list(np.minimum.accumulate(errors))
     logs_n, logs_e = np.log(counts), np.log(errors)
     if target >= errors[0]:
         return float(counts[0])
