@@ -145,12 +145,17 @@ def slot_exponents(maps: np.ndarray, counts) -> np.ndarray | None:
         return None
     exponents = np.zeros((h, w, len(counts)), np.int32)
     off = offsets(counts)
-    rows = max(1, PUBLISH_CHUNK_BYTES // max(1, w * n * maps.itemsize))
+    rows = _chunk_rows(maps)
     for r0 in range(0, h, rows):
         if not _slot_exponents(_kernel_values(maps[r0:r0 + rows]), off, exponents[r0:r0 + rows]):
             return None
         release_pages(maps)
     return exponents
+
+
+def _chunk_rows(maps: np.ndarray) -> int:
+    """Rows of texels of (H, W, N) maps in PUBLISH_CHUNK_BYTES (at least one)."""
+    return max(1, PUBLISH_CHUNK_BYTES // max(1, maps.shape[1] * maps.shape[2] * maps.itemsize))
 
 
 def _kernel_values(values: np.ndarray) -> np.ndarray:
@@ -195,7 +200,7 @@ def integer_codes(maps: np.ndarray, exponents: np.ndarray, counts, c0: int, c1: 
     h, w, n = maps.shape
     slot = np.repeat(np.arange(len(counts)), counts)[c0:c1].astype(np.int64)
     codes = np.empty((h, w, c1 - c0), np.int32)
-    rows = max(1, PUBLISH_CHUNK_BYTES // max(1, w * n * maps.itemsize))
+    rows = _chunk_rows(maps)
     for r0 in range(0, h, rows):
         _integer_codes(_kernel_values(maps[r0:r0 + rows, :, c0:c1]), exponents[r0:r0 + rows], slot,
                        codes[r0:r0 + rows])
