@@ -437,6 +437,28 @@ def test_a_signal_mid_bake_leaves_no_temporary_and_the_earlier_output(tmp_path, 
     assert tree(tmp_path) == before
 
 
+@pytest.mark.parametrize("sig, code, word", [(signal.SIGTERM, 143, "terminated"), (signal.SIGINT, 130, "interrupted")])
+def test_a_signal_that_surfaces_as_another_error_is_still_an_interrupt(monkeypatch, capsys, sig, code, word):
+    """A signal whose handler raises while compiled code returns reaches the command as CPython's
+    SystemError "returned a result with an exception set", sometimes without the interrupt in its
+    chain (seen in CI on a Ctrl-C inside a numba kernel): the user still sees one line and 130 or
+    143, and main() leaves the process's signal handlers as it found them."""
+    from usdbtf import cli
+
+    def command_interrupted_inside_compiled_code(args):
+        try:
+            signal.raise_signal(sig)
+        except KeyboardInterrupt:
+            pass
+        raise SystemError("CPUDispatcher(<function _cell_segments>) returned a result with an exception set")
+
+    monkeypatch.setattr(cli, "_cmd_env", command_interrupted_inside_compiled_code)
+    handlers = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
+    assert cli.main(["env"]) == code
+    assert capsys.readouterr().err.strip() == f"usdbtf: {word}"
+    assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == handlers
+
+
 def test_a_write_cut_short_by_a_full_disk_is_one_line_and_publishes_nothing(tmp_path):
     """A file size limit (ulimit -f) stands in for a full disk: the bake's data cannot be written."""
     import resource

@@ -801,8 +801,31 @@ def _os_error_line(exc: OSError) -> str:
     return str(exc)
 
 
-def _on_sigterm(signum, frame):
-    raise Terminated()
+class _Signals:
+    """SIGTERM and Ctrl-C raise in the main thread while main() runs, and the interrupt is recorded:
+    raised while compiled code returns or inside a library's cleanup, it can reach main() as another
+    error (CPython's SystemError "returned a result with an exception set", with or without the
+    interrupt as its cause), and the user must still see "interrupted", not an internal error."""
+
+    def __init__(self) -> None:
+        self.received: KeyboardInterrupt | None = None
+        self._previous: dict[int, object] = {}
+
+    def _raise(self, signum, frame):
+        self.received = Terminated() if signum == signal.SIGTERM else KeyboardInterrupt()
+        raise self.received
+
+    def __enter__(self) -> "_Signals":
+        if threading.current_thread() is threading.main_thread():
+            self._previous[signal.SIGTERM] = signal.signal(signal.SIGTERM, self._raise)
+            # An ignored SIGINT (a job started in the background) stays ignored.
+            if signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+                self._previous[signal.SIGINT] = signal.signal(signal.SIGINT, self._raise)
+        return self
+
+    def __exit__(self, *exc_info) -> None:
+        for signum, handler in self._previous.items():
+            signal.signal(signum, handler)
 
 
 def _interrupted(exc: KeyboardInterrupt) -> int:
@@ -816,36 +839,42 @@ def _interrupted(exc: KeyboardInterrupt) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(format="usdbtf: warning: %(message)s", level=logging.WARNING, stream=sys.stderr)
-    if threading.current_thread() is threading.main_thread():
-        signal.signal(signal.SIGTERM, _on_sigterm)
     parser = build_parser()
     args = parser.parse_args(argv)
+    with _Signals() as signals:
+        return _run_command(args, signals)
+
+
+def _run_command(args: argparse.Namespace, signals: _Signals) -> int:
     try:
         return {"bake": _cmd_bake, "info": _cmd_info, "samples": _cmd_samples, "compress": _cmd_compress,
                 "assign": _cmd_assign, "validate": _cmd_validate, "package": _cmd_package,
                 "env": _cmd_env, "render": _cmd_render, "uv": _cmd_uv, "compare": _cmd_compare,
                 "validate-bake": _cmd_validate_bake, "merge": _cmd_merge}[args.command](args)
-    except UsdbtfError as exc:
-        print(f"usdbtf: error: {exc}", file=sys.stderr)
-        return exc.exit_code
     except KeyboardInterrupt as exc:
         return _interrupted(exc)
-    except MemoryError as exc:
+    except Exception as exc:
+        if signals.received is not None:  # the interrupt's aftermath, reaching us as another error
+            return _interrupted(signals.received)
+        return _failed(exc)
+
+
+def _failed(exc: Exception) -> int:
+    """One line on stderr for an error that ended a command, and its exit code."""
+    if isinstance(exc, UsdbtfError):
+        print(f"usdbtf: error: {exc}", file=sys.stderr)
+        return exc.exit_code
+    if isinstance(exc, MemoryError):
         print(f"usdbtf: error: out of memory{f': {exc}' if str(exc) else ''}", file=sys.stderr)
         return EXIT_FAILED
-    except OSError as exc:
+    if isinstance(exc, OSError):
         print(f"usdbtf: error: {_os_error_line(exc)}", file=sys.stderr)
         return EXIT_FAILED
-    except Exception as exc:  # noqa: BLE001 - the user gets one line, developers set USDBTF_DEBUG
-        # A signal whose handler raised as compiled code was returning reaches us wrapped: CPython
-        # turns "a result with an exception set" into a SystemError caused by the interrupt.
-        if isinstance(exc, SystemError) and isinstance(exc.__cause__ or exc.__context__, KeyboardInterrupt):
-            return _interrupted(exc.__cause__ or exc.__context__)
-        if os.environ.get("USDBTF_DEBUG"):
-            raise
-        print(f"usdbtf: internal error: {type(exc).__name__}: {exc} (set USDBTF_DEBUG=1 for a traceback)",
-              file=sys.stderr)
-        return EXIT_FAILED
+    if os.environ.get("USDBTF_DEBUG"):
+        raise exc
+    print(f"usdbtf: internal error: {type(exc).__name__}: {exc} (set USDBTF_DEBUG=1 for a traceback)",
+          file=sys.stderr)
+    return EXIT_FAILED
 
 
 def run() -> None:
