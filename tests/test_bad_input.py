@@ -453,10 +453,16 @@ def test_a_signal_that_surfaces_as_another_error_is_still_an_interrupt(monkeypat
         raise SystemError("CPUDispatcher(<function _cell_segments>) returned a result with an exception set")
 
     monkeypatch.setattr(cli, "_cmd_env", command_interrupted_inside_compiled_code)
-    handlers = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
-    assert cli.main(["env"]) == code
-    assert capsys.readouterr().err.strip() == f"usdbtf: {word}"
-    assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == handlers
+    # Python's own Ctrl-C handler, as at a terminal: a suite started in the background (`cmd &`)
+    # inherits SIGINT ignored, and main() leaves an ignored SIGINT ignored.
+    suite_sigint = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        handlers = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
+        assert cli.main(["env"]) == code
+        assert capsys.readouterr().err.strip() == f"usdbtf: {word}"
+        assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == handlers
+    finally:
+        signal.signal(signal.SIGINT, suite_sigint)
 
 
 def test_a_write_cut_short_by_a_full_disk_is_one_line_and_publishes_nothing(tmp_path):
