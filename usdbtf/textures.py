@@ -60,10 +60,11 @@ INTEGER_OFFSET = 32768
 ATLAS_MAX_PIXELS = 2 ** 24
 INTEGER_LIMIT = 32767
 INTEGER_NONE = 2 ** 30  # the lowest set bit of a zero: larger than any float's
-# libjxl's encoder effort (1-9, its default 7). Measured on the braid's Tucker codes (32x32 texels,
-# 16x32 directions, docs/COMPRESSION.md): effort 5 writes 4.6 % more bytes in 44 % of effort 7's
-# time, effort 3 12 % more in 14 %.
-JPEGXL_EFFORT = 5
+# libjxl's encoder effort (1-9, its default 7): lossless at every effort, so it trades only bytes
+# for time. Measured on the Tucker codes of the braid and of the spheres at 64x64 texels and 16x32
+# directions (docs/COMPRESSION.md): effort 3 writes 5 to 7 % more bytes than effort 5 in under a
+# third of its time, which keeps a 64x64-texel bake's publishing to a few minutes on 2 cores.
+JPEGXL_EFFORT = 3
 # Bytes of coefficient maps scanned at once while publishing (the rest of a memory map released).
 PUBLISH_CHUNK_BYTES = 2 ** 28
 INTEGER_DESCRIPTION = ("usdbtf BTF coefficients: value = (code - 32768) * 2^(exponent code - 32768), "
