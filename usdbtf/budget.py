@@ -104,9 +104,12 @@ def bake_footprint(settings, triangles: int, layout: RawLayout | None = None, co
         block = {"kernels and libraries": FIXED_BYTES,
                  "one block of raw values": COMPRESS_BLOCK_COPIES * min(raw, compress.block_bytes)}
         if compress.tucker:
-            # every texel's core, float32: at most D view x 3D light components, and the light
-            # basis keeps about D or fewer at a lossy target (braid, 16x32 directions, 1 %: 544)
+            # every texel's core, float32: at most D view x 3D light components; at the default
+            # target the view basis keeps about D and the light basis D to 2.3 D (64x64 texels,
+            # 16x32 directions: braid 615, spheres 1,172 of 1,536). The stored coefficient maps
+            # (nearly every core coefficient) are written while the cores are still on disk.
             disk["Tucker cores (scratch)"] = h * w * d * d * 4
+            disk["stored coefficients (scratch)"] = h * w * d * d * 4
             # the two moment matrices (D^2 and 9 D^2 float64), their eigendecompositions, and each
             # thread's share of the sums (float32, then float64)
             phases["compress"] = {**block, "moment matrices": 28 * d * d * 8,
