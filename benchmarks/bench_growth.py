@@ -3,15 +3,16 @@ for sizes this machine cannot hold (docs/FARM.md).
 
     python benchmarks/bench_growth.py [--tile ceiling] [--triangles 900000]
                                       [--sizes 16x16@16x32,16x16@20x40,32x32@16x32,64x64@16x32]
-                                      [--spp 2] [--bounces 0] [--target 128x128@20x40] [--out DIR]
+                                      [--spp 2] [--bounces 0] [--target 128x128@20x40]
+                                      [--bake-options "--raw-dtype float16"] [--out DIR]
 
 Each size (texels@directions) is one in-process bake at the defaults of compression, run as its
 own process: its wall time and the bake's split, its peak resident memory (the child's own
 maximum, from wait4) and the peak disk of its output folder and work area (polled every second).
-Then each figure is fitted as c * texels^a * pairs^b, pairs = directions^2 (least squares in
-logs, over the sizes that vary each), and the fit is evaluated at --target (and at 128x128 texels
-at 16x32 directions) beside the raw store's exact size there. Prints one JSON line per bake and
-one per prediction.
+Then each figure's growth is measured as exponents of texels and of pairs (pairs = directions^2),
+each between the two largest sizes that vary only it (where fixed costs weigh least), and the
+largest bake is extrapolated with them to --target (and to 128x128 texels at 16x32 directions),
+beside the raw store's exact size there. Prints one JSON line per bake and one per prediction.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shlex
 import shutil
 import subprocess
 import sys
@@ -51,7 +53,7 @@ def folder_bytes(paths: list[Path]) -> int:
     return total
 
 
-def bake(stage: Path, out: Path, size: str, spp: str, bounces: str) -> dict:
+def bake(stage: Path, out: Path, size: str, spp: str, bounces: str, options: list[str]) -> dict:
     """One bake in its own process: the bake's summary, wall seconds, peak RSS and peak disk."""
     w, h, a, b = parse_size(size)
     shutil.rmtree(out.with_suffix(".btf"), ignore_errors=True)
@@ -67,7 +69,8 @@ def bake(stage: Path, out: Path, size: str, spp: str, bounces: str) -> dict:
     started = time.perf_counter()
     with open(out.with_suffix(".json"), "w") as summary_file:
         proc = subprocess.Popen([sys.executable, "-m", "usdbtf", "bake", stage, "-o", out, "--resolution", f"{w}x{h}",
-                                 "--directions", f"{a}x{b}", "--spp", spp, "--bounces", bounces, "--json", "--quiet"],
+                                 "--directions", f"{a}x{b}", "--spp", spp, "--bounces", bounces, "--json", "--quiet",
+                                 *options],
                                 stdout=summary_file, stderr=subprocess.PIPE)
         _, status, usage = os.wait4(proc.pid, 0)
     wall = time.perf_counter() - started
@@ -83,17 +86,20 @@ def bake(stage: Path, out: Path, size: str, spp: str, bounces: str) -> dict:
             "ratio": round(summary["compression"]["ratio"], 1)}
 
 
-def fit(rows: list[dict], key) -> tuple[float, float, float]:
-    """(log c, a, b) of key(row) ~ c * texels^a * pairs^b; an exponent that no two rows vary is 1."""
-    x = np.array([[1.0, np.log(r["texels"]), np.log(float(r["directions"]) ** 2)] for r in rows])
-    y = np.log([max(key(r), 1e-9) for r in rows])
-    free = [0] + [j for j in (1, 2) if np.ptp(x[:, j]) > 0]
-    fixed = np.ones(3)
-    fixed[free] = 0.0
-    coef = np.linalg.lstsq(x[:, free], y - x @ fixed, rcond=None)[0]
-    out = fixed.copy()
-    out[free] = coef
-    return float(out[0]), float(out[1]), float(out[2])
+def growth(rows: list[dict], key, along: str, fixed: str) -> float:
+    """The exponent of key's growth along `along` ("texels" or "pairs"), measured between the two
+    rows largest in it that share `fixed`: the largest sizes, where fixed costs weigh least."""
+    best = None
+    for i, r in enumerate(rows):
+        for q in rows[i + 1:]:
+            if r[fixed] == q[fixed] and r[along] != q[along]:
+                lo, hi = sorted((r, q), key=lambda x: x[along])
+                if best is None or (hi[along], lo[along]) > (best[1][along], best[0][along]):
+                    best = (lo, hi)
+    if best is None:
+        return 1.0  # no two sizes vary it: assume proportional
+    lo, hi = best
+    return float(np.log(max(key(hi), 1e-9) / max(key(lo), 1e-9)) / np.log(hi[along] / lo[along]))
 
 
 def main() -> None:
@@ -104,6 +110,7 @@ def main() -> None:
     parser.add_argument("--spp", default="2")
     parser.add_argument("--bounces", default="0")
     parser.add_argument("--target", default="128x128@20x40")
+    parser.add_argument("--bake-options", default="", help='more bake options, e.g. "--raw-dtype float16"')
     parser.add_argument("--out", type=Path, default=Path("/tmp/usdbtf_bench_growth"))
     args = parser.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
@@ -113,20 +120,37 @@ def main() -> None:
     rows = []
     for size in args.sizes.split(","):
         rows.append(bake(stage, args.out / f"{args.tile}_{size.replace('@', '_')}_btf.usda", size, args.spp,
-                         args.bounces))
-        print(json.dumps({"tile": args.tile, "spp": args.spp, "bounces": args.bounces, **rows[-1]}), flush=True)
+                         args.bounces, shlex.split(args.bake_options)))
+        print(json.dumps({"tile": args.tile, "spp": args.spp, "bounces": args.bounces, "options": args.bake_options,
+                          **rows[-1]}), flush=True)
+    for line in predictions(rows, [args.target, "128x128@16x32"]):
+        print(json.dumps(line))
+
+
+def predictions(rows: list[dict], targets: list[str]) -> list[dict]:
+    """The largest bake of rows extrapolated to each target size with the measured exponents."""
+    for r in rows:
+        r["pairs"] = r["directions"] ** 2
     figures = {"wall_seconds": lambda r: r["wall_seconds"], "peak_rss_gb": lambda r: r["peak_rss_gb"],
                "peak_disk_gb": lambda r: r["peak_disk_gb"],
                "shade_seconds": lambda r: r["seconds"].get("shade", 0.0),
                "compress_seconds": lambda r: r["seconds"].get("compress", 0.0)}
-    fits = {name: fit(rows, key) for name, key in figures.items()}
-    for target in dict.fromkeys([args.target, "128x128@16x32"]):
+    # Nothing a bake holds shrinks as it grows: a falling figure (the peak memory, bounded by the
+    # compressor's blocks rather than by the texels) is taken as flat, not extrapolated downwards.
+    exponents = {name: (max(growth(rows, key, "texels", "pairs"), 0.0), max(growth(rows, key, "pairs", "texels"), 0.0))
+                 for name, key in figures.items()}
+    reference = max(rows, key=lambda r: (r["texels"] * r["pairs"], r["texels"]))
+    out = []
+    for target in dict.fromkeys(targets):
         w, h, a, b = parse_size(target)
-        texels, pairs = w * h, float(a * b) ** 2
-        prediction = {name: round(float(np.exp(c) * texels ** ea * pairs ** eb), 2) for name, (c, ea, eb) in fits.items()}
-        print(json.dumps({"predicted": target, **prediction,
-                          "raw_store_gb_float32": round(texels * pairs * 3 * 4 / 2**30, 1),
-                          "exponents": {name: [round(ea, 2), round(eb, 2)] for name, (_, ea, eb) in fits.items()}}))
+        texels, pairs = w * h, (a * b) ** 2
+        prediction = {name: round(key(reference) * (texels / reference["texels"]) ** exponents[name][0]
+                                  * (pairs / reference["pairs"]) ** exponents[name][1], 2)
+                      for name, key in figures.items()}
+        out.append({"predicted": target, "from": reference["size"], **prediction,
+                    "raw_store_gb_float32": round(texels * pairs * 3 * 4 / 2**30, 1),
+                    "exponents_texels_pairs": {n: [round(x, 2) for x in e] for n, e in exponents.items()}})
+    return out
 
 
 if __name__ == "__main__":
