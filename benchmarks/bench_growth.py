@@ -67,22 +67,24 @@ def bake(stage: Path, out: Path, size: str, spp: str, bounces: str, options: lis
     watcher = threading.Thread(target=watch, daemon=True)
     watcher.start()
     started = time.perf_counter()
-    with open(out.with_suffix(".json"), "w") as summary_file:
+    # stdout and stderr to files, not pipes: wait4 does not drain a pipe, and a full one would stall the bake
+    with open(out.with_suffix(".json"), "w") as summary_file, open(out.with_suffix(".err"), "w") as errors:
         proc = subprocess.Popen([sys.executable, "-m", "usdbtf", "bake", stage, "-o", out, "--resolution", f"{w}x{h}",
                                  "--directions", f"{a}x{b}", "--spp", spp, "--bounces", bounces, "--json", "--quiet",
                                  *options],
-                                stdout=summary_file, stderr=subprocess.PIPE)
+                                stdout=summary_file, stderr=errors)
         _, status, usage = os.wait4(proc.pid, 0)
     wall = time.perf_counter() - started
     done.set()
     watcher.join()
     if status != 0:
-        raise SystemExit(f"{size}: the bake failed: {proc.stderr.read().decode()}")
+        raise SystemExit(f"{size}: the bake failed: {out.with_suffix('.err').read_text()}")
     summary = json.loads(out.with_suffix(".json").read_text())
+    published = folder_bytes([out.with_suffix(".btf")])
     return {"size": size, "texels": w * h, "directions": a * b, "wall_seconds": round(wall, 1),
             "seconds": summary["seconds"], "peak_rss_gb": round(usage.ru_maxrss * 1024 / 2**30, 2),
-            "peak_disk_gb": round(max(peak_disk[0], folder_bytes([out.with_suffix(".btf")])) / 2**30, 2),
-            "published_mb": round(folder_bytes([out.with_suffix(".btf")]) / 2**20, 1),
+            "peak_disk_gb": round(max(peak_disk[0], published) / 2**30, 2),
+            "published_mb": round(published / 2**20, 1),
             "ratio": round(summary["compression"]["ratio"], 1)}
 
 
