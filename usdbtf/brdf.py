@@ -12,7 +12,7 @@ import numpy as np
 from numba import njit, prange
 
 # Below this value of n.h or of 1 + wi.wo the half vector is undefined (wi = -wo); the lobe is 0.
-HALF_VECTOR_EPS = 1e-12
+HALF_VECTOR_EPS = np.float32(1e-12)
 
 
 # Constants are float32 so that the kernels' float32 arithmetic stays float32 (a float64 constant
@@ -21,6 +21,7 @@ PI = np.float32(math.pi)
 ONE = np.float32(1.0)
 TWO = np.float32(2.0)
 HALF = np.float32(0.5)
+ZERO = np.float32(0.0)
 
 
 @njit(inline="always", cache=True)
@@ -44,15 +45,14 @@ def view_specular_factor(n_dot_wo, alpha2):
 
 @njit(inline="always", cache=True)
 def half_vector_terms(wo_dot_wi):
-    """(1 / |wi + wo|, (1 - wi.h)^5) for a pair of unit directions, or (0, 0) if wi = -wo."""
-    s = 2.0 + 2.0 * wo_dot_wi
-    if s <= HALF_VECTOR_EPS:
-        return 0.0, 0.0
-    inv_len = 1.0 / math.sqrt(s)
-    c = 1.0 - (1.0 + wo_dot_wi) * inv_len
-    c = max(c, 0.0)
+    """(1 / |wi + wo|, (1 - wi.h)^5) for a pair of unit directions, or (0, 0) if wi = -wo.
+    Branch-free (selects), so that loops over lights vectorise; of the type of wo_dot_wi."""
+    s = TWO + TWO * wo_dot_wi
+    inv_len = ONE / np.sqrt(max(s, HALF_VECTOR_EPS))
+    c = max(ONE - (ONE + wo_dot_wi) * inv_len, ZERO)
     c2 = c * c
-    return inv_len, c2 * c2 * c
+    defined = s > HALF_VECTOR_EPS
+    return (inv_len if defined else inv_len * 0), (c2 * c2 * c if defined else c * 0)
 
 
 @njit(inline="always", cache=True)

@@ -35,7 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit, prange
 
-from ..brdf import evaluate_pi_f_cos, point_pi_f_cos
+from ..brdf import evaluate_pi_f_cos, half_vector_terms, specular_common, view_specular_factor
 from ..materials import ShadingInputs
 from ..precompute.network import Network, SurfacePoints, connect, network_rng
 from ..sampling import cosine_directions
@@ -52,6 +52,9 @@ CONNECT_RETRIES = 2
 ROULETTE_AFTER = 2
 # The gathering kernel sums this many lights at a time (a texel's sums of them on the stack, 12 KB).
 LIGHT_CHUNK = 1024
+# The specular loop holds cos_i at least this (where the light is behind the point its lobe is dropped).
+LOBE_EPS = np.float32(1e-6)
+ZERO = np.float32(0.0)
 
 
 def pi_f(normal, wo, wi, inputs: ShadingInputs) -> np.ndarray:
@@ -234,14 +237,17 @@ def link_view(tracer: PeriodicTracer, net: Network, view: ViewSamples, wo: np.nd
 
 @njit(parallel=True, cache=True, nogil=True, error_model="numpy")
 def _indirect_kernel(links_per_texel, target, diffuse_weight, chain_weight, weight, back, specular,
-                     pt_normal, pt_f0, pt_alpha2, lights, table, scale, out):
+                     pt_normal, pt_f0, pt_alpha2, light_axes, table, scale, out):
     """out[t, l] += scale * sum over the links of texel t of their indirect light, for every light l.
     The light loop is innermost: a link reads its point's rows of `table` (all lights) in order.
     The sums are kept per colour in stack buffers (stack.py) of LIGHT_CHUNK lights, so that LLVM
-    can tell them from the table and vectorise the light loop."""
-    n_lights = lights.shape[0]
+    can tell them from the table and vectorise the light loop. The specular lobe of a linked point
+    is evaluated for every light without a branch (a select, not a `continue`), with the link's
+    own terms taken out of the loop and the lights as three coordinate rows (light_axes (3, D)),
+    so that it vectorises too: lights behind the point or in its shadow give 0."""
+    n_lights = light_axes.shape[1]
     n_texels = out.shape[0]
-    zero3 = np.zeros(3, np.float32)
+    lx, ly, lz = light_axes[0], light_axes[1], light_axes[2]
     for t in prange(n_texels):
         acc0, acc1, acc2 = stack_f32(LIGHT_CHUNK), stack_f32(LIGHT_CHUNK), stack_f32(LIGHT_CHUNK)
         for i0 in range(0, n_lights, LIGHT_CHUNK):
@@ -259,18 +265,31 @@ def _indirect_kernel(links_per_texel, target, diffuse_weight, chain_weight, weig
                     acc0[i] += wd0 * e[i] + wc0 * r[i]
                     acc1[i] += wd1 * e[i] + wc1 * g[i]
                     acc2[i] += wd2 * e[i] + wc2 * b[i]
-                if specular[k]:
-                    for i in range(n):
-                        light = lights[i0 + i]
-                        e_i = e[i]
-                        ndl = pt_normal[y, 0] * light[0] + pt_normal[y, 1] * light[1] + pt_normal[y, 2] * light[2]
-                        if ndl <= 0 or e_i <= 0:
-                            continue
-                        v = e_i / ndl
-                        s0, s1, s2 = point_pi_f_cos(pt_normal[y], back[k], light, zero3, pt_f0[y], pt_alpha2[y], True)
-                        acc0[i] += weight[k, 0] * s0 * v
-                        acc1[i] += weight[k, 1] * s1 * v
-                        acc2[i] += weight[k, 2] * s2 * v
+                if not specular[k]:
+                    continue
+                nx, ny, nz = pt_normal[y, 0], pt_normal[y, 1], pt_normal[y, 2]
+                bx, by, bz = back[k, 0], back[k, 1], back[k, 2]
+                n_dot_wo = nx * bx + ny * by + nz * bz  # wo: from y back toward x
+                if n_dot_wo < 0:
+                    continue
+                alpha2 = pt_alpha2[y]
+                spec_o = view_specular_factor(n_dot_wo, alpha2)
+                # weight * F = weight * f0 + weight * (1 - f0) * (1 - wi.h)^5, per colour
+                w0, w1, w2 = weight[k, 0], weight[k, 1], weight[k, 2]
+                f0w0, f0w1, f0w2 = w0 * pt_f0[y, 0], w1 * pt_f0[y, 1], w2 * pt_f0[y, 2]
+                fcw0, fcw1, fcw2 = w0 - f0w0, w1 - f0w1, w2 - f0w2
+                for i in range(n):
+                    j = i0 + i
+                    n_dot_wi = nx * lx[j] + ny * ly[j] + nz * lz[j]
+                    lit = (n_dot_wi > 0) & (e[i] > 0)
+                    n_dot_wi = max(n_dot_wi, LOBE_EPS)  # finite where the select below drops it
+                    inv_len, c5 = half_vector_terms(bx * lx[j] + by * ly[j] + bz * lz[j])
+                    # the lobe times the visibility V = e / cos_i
+                    lobe = specular_common(n_dot_wi, n_dot_wo, inv_len, alpha2, spec_o) * (e[i] / n_dot_wi)
+                    lobe = lobe if lit else ZERO
+                    acc0[i] += (f0w0 + fcw0 * c5) * lobe
+                    acc1[i] += (f0w1 + fcw1 * c5) * lobe
+                    acc2[i] += (f0w2 + fcw2 * c5) * lobe
             for i in range(n):
                 out[t, i0 + i, 0] += acc0[i] * scale
                 out[t, i0 + i, 1] += acc1[i] * scale
@@ -301,5 +320,6 @@ def shade_indirect(links: ViewLinks, shading: NetworkShading, samples_per_texel:
         return
     n1 = len(links.target) // (out.shape[0] * samples_per_texel)
     _indirect_kernel(samples_per_texel * n1, links.target, links.diffuse_weight, links.chain_weight, links.weight,
-                     links.back, links.specular, shading.normal, shading.f0, shading.alpha2, shading.lights,
+                     links.back, links.specular, shading.normal, shading.f0, shading.alpha2,
+                     np.ascontiguousarray(shading.lights.T),
                      shading.table, np.float32(1.0 / samples_per_texel), out)
