@@ -263,9 +263,9 @@ def test_streams_blocks_within_the_budget(tmp_path, monkeypatch):
     calls.clear()
     small = compress_store(raw, tmp_path / "b", CompressSettings(beta=0.8, block_bytes=3 * per_texel))
     assert max(calls) <= 3 and small["peak_block_bytes"] <= 3 * per_texel
-    # every texel read once to measure the levels (a relative target), once to factor, and once in
-    # each encode pass to measure the error
-    assert sum(calls) == (2 + small["encode_passes"]) * 11 * 9
+    # every texel read once to factor, and once in each encode pass to measure the error: the
+    # levels (a relative target) come from the sums the store kept with each view group
+    assert sum(calls) == (1 + small["encode_passes"]) * 11 * 9
     assert len(calls) > len(calls_whole)
     # the same numbers, whatever the blocks (up to float16 rounding of the coefficients: moments
     # summed in another order can round a coefficient the other way)
@@ -280,10 +280,17 @@ def test_progress_is_reported(tmp_path):
     raw = write_store(tmp_path / "raw", btf)
     seen = []
     r = compress_store(raw, tmp_path / "c", CompressSettings(block_bytes=1), progress=lambda *a: seen.append(a))
-    # one step per texel (block) in each pass over the raw store: the Tucker transform's four
-    # (levels, moments, cores, the error); the NMF's levels, factors and every encode pass
-    steps = 16 * r["passes"] if "passes" in r else 16 * (2 + r["encode_passes"])
+    # one step per texel (block) in each pass over the raw store: the Tucker transform's three
+    # (moments, cores, the error; the levels come from the sums the store kept)
+    assert r["passes"] == 3
+    steps = 16 * r["passes"]
     assert seen[-1] == ("compress", steps, steps) and len(seen) == steps
+    # and one more, the levels', from a store without them
+    for g in range(RawStore(raw).layout.view_groups):
+        (raw / f"s.{g}.npy").unlink()
+    seen.clear()
+    r = compress_store(raw, tmp_path / "d", CompressSettings(block_bytes=1), progress=lambda *a: seen.append(a))
+    assert r["passes"] == 4 and seen[-1] == ("compress", 64, 64) and len(seen) == 64
 
 
 # -- bakes, the decoder and the CLI --------------------------------------------------------------
@@ -582,3 +589,22 @@ def test_the_sampled_step_search_finds_the_full_searchs_step(sample_misses):
     step = tucker.quantisation_step(cores, budget)
     assert tucker._quantisation_error(cores, step) <= budget
     assert full / tucker.STEP_PRECISION <= step <= full
+
+
+def test_the_levels_from_the_kept_sums_are_those_of_a_pass_over_the_store(tmp_path):
+    from concurrent.futures import ThreadPoolExecutor
+
+    from usdbtf.compress.format import TUCKER
+    from usdbtf.compress.stream import levels_from_sums, measure_levels, texel_blocks
+
+    btf, _ = smooth_btf(h=9, w=7)
+    btf[2, 3] *= 1e-3  # a dark texel, to get a gain above 1
+    store = RawStore(write_store(tmp_path / "raw", btf, budget=9 * 7 * 18 * 3 * 4 * 3))
+    assert store.layout.view_groups > 1
+    kept = levels_from_sums(store.level_sums(), store.layout)
+    with ThreadPoolExecutor(1) as pool:
+        passed = measure_levels(store, texel_blocks(9, 7, store.layout.texel_block, 16), pool, lambda m: None, TUCKER)
+    for name in ("texel", "view", "light"):
+        np.testing.assert_array_equal(getattr(kept, name), getattr(passed, name))
+    assert kept.texel.max() > 1
+    np.testing.assert_allclose(kept.raw_sq, passed.raw_sq, rtol=1e-6)

@@ -55,3 +55,28 @@ def test_a_float16_store_takes_half_the_disk_and_rounds_like_float16(tmp_path):
     with pytest.raises(InputError, match="float16"):
         RawStoreWriter(tmp_path / "big", plan_layout(h, w, views, lights, dtype="float16")).write_view_group(
             0, np.full((h, w, 1, lights, 3), 1e5, np.float32))
+
+
+def test_the_level_sums_kept_with_each_view_group_are_those_of_the_values_as_stored(tmp_path):
+    h, w, views, lights = 11, 9, 7, 4
+    # signed values: the sums of max(v, 0) and of v^2 must tell them apart
+    btf = (np.random.default_rng(4).normal(size=(h, w, views, lights, 3)) * 3).astype(np.float32)
+    for dtype in ("float32", "float16"):
+        layout = plan_layout(h, w, views, lights, texel_block=8, budget_bytes=h * w * lights * 3 * 4 * 2, dtype=dtype)
+        assert layout.view_groups > 1
+        writer = RawStoreWriter(tmp_path / dtype, layout)
+        for g in range(layout.view_groups):
+            r = layout.view_range(g)
+            writer.write_view_group(g, btf[:, :, r.start:r.stop])
+        writer.finish()
+        store = RawStore(tmp_path / dtype)
+        stored = store.texel_block(0, h, 0, w).astype(np.float64)
+        positive = np.maximum(stored, 0)
+        sums = store.level_sums()
+        np.testing.assert_allclose(sums.texel, positive.sum(axis=(2, 3, 4)), rtol=1e-12)
+        np.testing.assert_allclose(sums.view, positive.sum(axis=(0, 1, 3, 4)), rtol=1e-12)
+        np.testing.assert_allclose(sums.channel_light, positive.sum(axis=(0, 1, 2)).T, rtol=1e-12)
+        np.testing.assert_allclose(sums.squares, np.square(stored).sum(), rtol=1e-12)
+        # a store without them (written before they were kept) has none
+        (tmp_path / dtype / "s.1.npy").unlink()
+        assert RawStore(tmp_path / dtype).level_sums() is None

@@ -6,7 +6,10 @@ writes one view group at a time and never holds the whole BTF in memory.
 
 Layout: DIR/manifest.json and DIR/c.{block_row}.{block_col}.{view_group}.npy (float32, or float16
 with --raw-dtype float16; C order, shape (block_h, block_w, group_views, D_lights, 3); edge chunks
-are smaller).
+are smaller). Beside each view group's chunks, DIR/s.{view_group}.npy holds the sums the
+compressor's levels need, of the values as stored (float64: per texel, per view of the group and per
+(channel, light) the sum of max(value, 0), then the sum of value^2), so that it need not read the
+whole store once more for them.
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from numba import njit
 
 from .errors import InputError
 
@@ -80,6 +84,52 @@ def _chunk_name(br: int, bc: int, g: int) -> str:
     return f"c.{br}.{bc}.{g}.npy"
 
 
+def _sums_name(g: int) -> str:
+    return f"s.{g}.npy"
+
+
+@dataclass
+class LevelSums:
+    """Sums over a raw store's values v (as stored) that the compressor's levels are made of:
+    sum of max(v, 0) per texel, per view and per (channel, light); sum of v^2 over all."""
+
+    texel: np.ndarray  # (H, W) float64
+    view: np.ndarray  # (views,)
+    channel_light: np.ndarray  # (3, lights)
+    squares: float
+
+
+@njit(cache=True, nogil=True)
+def _add_chunk_sums(block, texel, view, channel_light):
+    """Adds one chunk's (rows, cols, views, lights, 3) float32 values into the sums (float64, in a
+    fixed order: the same numbers whichever process writes the group); returns its sum of squares."""
+    rows, cols, nv, nl, _ = block.shape
+    squares = 0.0
+    for r in range(rows):
+        for c in range(cols):
+            t = 0.0
+            for o in range(nv):
+                v_sum = 0.0
+                for i in range(nl):
+                    for ch in range(3):
+                        x = np.float64(block[r, c, o, i, ch])
+                        squares += x * x
+                        if x > 0:
+                            v_sum += x
+                            channel_light[ch, i] += x
+                view[o] += v_sum
+                t += v_sum
+            texel[r, c] += t
+    return squares
+
+
+def _save(target: Path, array: np.ndarray) -> None:
+    tmp = target.with_suffix(".tmp")
+    with open(tmp, "wb") as f:
+        np.save(f, array)
+    os.replace(tmp, target)
+
+
 class RawStoreWriter:
     """Writes a raw store one view group at a time."""
 
@@ -96,14 +146,16 @@ class RawStoreWriter:
         if lay.dtype == "float16" and np.abs(values).max(initial=0) > np.finfo(np.float16).max:
             raise InputError(f"BTF values up to {float(np.abs(values).max()):g} do not fit a float16 raw store "
                              f"(at most {float(np.finfo(np.float16).max):g}): bake with --raw-dtype float32")
+        texel = np.zeros((lay.height, lay.width))
+        view, channel_light = np.zeros(values.shape[2]), np.zeros((3, lay.lights))
+        squares = 0.0
         for br in range(lay.block_rows):
             for bc in range(lay.block_cols):
                 block = np.ascontiguousarray(values[br * b:(br + 1) * b, bc * b:(bc + 1) * b], lay.dtype)
-                target = self.path / _chunk_name(br, bc, group)
-                tmp = target.with_suffix(".tmp")
-                with open(tmp, "wb") as f:
-                    np.save(f, block)
-                os.replace(tmp, target)
+                _save(self.path / _chunk_name(br, bc, group), block)
+                squares += _add_chunk_sums(block.astype(np.float32, copy=False), texel[br * b:(br + 1) * b, bc * b:(bc + 1) * b],
+                                           view, channel_light)
+        _save(self.path / _sums_name(group), np.concatenate([texel.ravel(), view, channel_light.ravel(), [squares]]))
 
     def finish(self) -> None:
         tmp = self.path / "manifest.json.tmp"
@@ -198,6 +250,26 @@ class RawStore:
             chunk = self._chunk(int(iv[p0] // b), int(iu[p0] // b), int(o[p0] // lay.views_per_chunk))
             out[part] = chunk[iv[part] % b, iu[part] % b, o[part] % lay.views_per_chunk, i[part]]
         return out
+
+    def level_sums(self) -> LevelSums | None:
+        """The stored values' LevelSums, added up over the view groups in order; None where a
+        group has none (a store written before they were kept)."""
+        lay = self.layout
+        hw, total = lay.height * lay.width, LevelSums(np.zeros((lay.height, lay.width)), np.zeros(lay.views),
+                                                      np.zeros((3, lay.lights)), 0.0)
+        for g in range(lay.view_groups):
+            views = lay.view_range(g)
+            try:
+                sums = np.load(self.path / _sums_name(g))
+            except (OSError, ValueError):
+                return None
+            if sums.shape != (hw + len(views) + 3 * lay.lights + 1,):
+                return None
+            total.texel += sums[:hw].reshape(lay.height, lay.width)
+            total.view[views.start:views.stop] = sums[hw:hw + len(views)]
+            total.channel_light += sums[hw + len(views):-1].reshape(3, lay.lights)
+            total.squares += float(sums[-1])
+        return total
 
     def nbytes_on_disk(self) -> int:
         return sum(f.stat().st_size for f in self.path.iterdir() if f.is_file())

@@ -51,7 +51,7 @@ from typing import Callable
 import numpy as np
 
 from ..errors import InputError
-from ..store import RawStore
+from ..store import LevelSums, RawStore
 from . import nmf, tucker
 from .entropy import QUANTISE_MIN_GAIN, entropy_bits, quantising_pays
 from .format import (FILES, SQUARED, TUCKER, CompressedBTF, encode_values, read_texel_matrices, texel_matrices,
@@ -224,6 +224,12 @@ def _squares(a: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return sq.sum(axis=(1, 2)), sq.sum(axis=(0, 2)), sq.sum(axis=(0, 1))
 
 
+def levels_from_sums(kept: LevelSums, layout) -> Levels:
+    """The Levels of a square-root encoding from the sums the bake kept beside the raw store's view
+    groups (the square of a value's square root is the value): no pass over the store."""
+    return _levels(kept.texel, kept.view, kept.channel_light.ravel(), kept.squares, layout.views, layout.lights)
+
+
 def measure_levels(store: RawStore, blocks, pool, texels_done: Callable[[int], None], encoding: str) -> Levels:
     """One pass over the raw store: the mean squares of every texel, view and light of the values
     compressed (the BTF in `encoding`), and from them the gains of the level-normalised BTF; the
@@ -246,6 +252,12 @@ def measure_levels(store: RawStore, blocks, pool, texels_done: Callable[[int], N
         view_sq += sum(p[1] for p in parts)
         col_sq += sum(p[2] for p in parts)
         texels_done((iv1 - iv0) * (iu1 - iu0))
+    return _levels(texel_sq, view_sq, col_sq, raw_sq, n, l)
+
+
+def _levels(texel_sq: np.ndarray, view_sq: np.ndarray, col_sq: np.ndarray, raw_sq: float, n: int, l: int) -> Levels:
+    """Levels from the sums of squares of the values compressed per texel (H, W), view (n,) and
+    column (3L,), and the raw BTF's sum of squares."""
     texels = texel_sq.size
     mean = float(texel_sq.sum()) / max(texels * n * 3 * l, 1)
     return Levels(level_gain(texel_sq / (n * 3 * l), mean), level_gain(view_sq / (texels * 3 * l), mean),
@@ -555,7 +567,10 @@ def compress_store(raw_dir: Path, out_dir: Path, settings: CompressSettings | No
     peak_block = 0
     normalise = settings.relative and not settings.lossless
     encoding = TUCKER if settings.tucker else "sqrt" if normalise else "linear"
-    total_steps = (4 if settings.tucker else 3 if normalise else 2) * h * w
+    kept = store.level_sums() if normalise else None  # a relative target's encodings are square roots
+    levels_pass = normalise and kept is None
+    passes = (3 if settings.tucker else 2) + levels_pass  # over the raw store (the NMF's encode passes come on top)
+    total_steps = passes * h * w
     done = 0
     timings = {}
 
@@ -568,8 +583,10 @@ def compress_store(raw_dir: Path, out_dir: Path, settings: CompressSettings | No
             done += m
             progress("compress", done, total_steps)
 
-        if normalise:
+        if levels_pass:
             levels = measure_levels(store, blocks, pool, texels_done, encoding)
+        elif normalise:
+            levels = levels_from_sums(kept, lay)
         else:
             levels = Levels.unit(h, w, n, l)
         timings["levels"] = time.perf_counter() - t
@@ -589,7 +606,7 @@ def compress_store(raw_dir: Path, out_dir: Path, settings: CompressSettings | No
             timings["error"] = time.perf_counter() - t
     if settings.tucker:
         return _tucker_report(store, out_dir, settings, figures, sq_raw, levels.raw_sq, timings, t_start, peak_block,
-                              len(blocks))
+                              len(blocks), passes)
 
     scratch = _Scratch(out_dir / ".scratch", n, cols)
     with threadpool_limits(1), ThreadPoolExecutor(settings.threads) as pool:
@@ -850,7 +867,7 @@ def _finish(store: RawStore, out_dir: Path, report: dict, settings: CompressSett
 
 
 def _tucker_report(store: RawStore, out_dir: Path, settings: CompressSettings, figures: dict, sq_raw: float,
-                   raw_sq: float, timings: dict, t_start: float, peak_block: int, blocks: int) -> dict:
+                   raw_sq: float, timings: dict, t_start: float, peak_block: int, blocks: int, passes: int) -> dict:
     """The report of a Tucker compression (tucker.py), with the keys of the NMF's where they apply:
     a texel's "rank" is the slots (view components) up to the last its core uses."""
     lay = store.layout
@@ -881,7 +898,7 @@ def _tucker_report(store: RawStore, out_dir: Path, settings: CompressSettings, f
         "coefficient_dtypes": ["float32", "float32"],
         "basis_dtype": "float32",
         "quantisation_step": figures["step"],
-        "passes": 4,  # over the raw store: levels, moments, cores, the error
+        "passes": passes,  # over the raw store: (levels,) moments, cores, the error
         "peak_block_bytes": int(peak_block),
         "blocks": blocks,
         "seconds": {key: round(v, 3) for key, v in timings.items()},
