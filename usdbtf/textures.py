@@ -384,24 +384,35 @@ def _file_channels(path: Path, pixels: np.ndarray, shape: tuple[int, int]) -> np
 
 def _read_channels(folder: Path, names: list[str], shape: tuple[int, int], channels: int) -> np.ndarray:
     """The first `channels` value channels of EXR files `names`, (H, W, channels) float32."""
-    return _first_channels(folder, names, [_file_channels(folder / n, read_exr(folder / n), shape) for n in names],
-                           shape, channels, np.float32)
+    parts = (_file_channels(folder / n, read_exr(folder / n), shape) for n in names)
+    return _first_channels(folder, names, parts, shape, channels, np.float32)
 
 
-def _read_integer_channels(folder: Path, names: list[str], shape: tuple[int, int], channels: int) -> np.ndarray:
-    """The first `channels` integer channels of files `names`, (H, W, channels) int32."""
-    parts = [_file_channels(folder / n, read_integer_image(folder / n), shape) for n in names]
-    return _first_channels(folder, names, parts, shape, channels, np.int32)
+def _read_integer_channels(folder: Path, names: list[str], shape: tuple[int, int], channels: int,
+                           dtype=np.int32) -> np.ndarray:
+    """The first `channels` integer channels of files `names`, (H, W, channels) of dtype (the
+    codes are at most 16 bits: exact in float32 too)."""
+    parts = (_file_channels(folder / n, read_integer_image(folder / n), shape) for n in names)
+    return _first_channels(folder, names, parts, shape, channels, dtype)
 
 
-def _first_channels(folder: Path, names: list[str], parts: list[np.ndarray], shape: tuple[int, int], channels: int,
+def _first_channels(folder: Path, names: list[str], parts, shape: tuple[int, int], channels: int,
                     dtype) -> np.ndarray:
-    """The first `channels` of the files' channels (parts), one file after another: the rest is padding."""
-    out = np.concatenate(parts, axis=2) if parts else np.zeros((*shape, 0), dtype)
-    if out.shape[2] < channels:
-        raise InputError(f"{folder}: {len(names)} coefficient textures hold {out.shape[2]} channels, "
+    """The first `channels` of the files' channels (parts, read one file at a time), one file after
+    another, into one array: at the paper's size the maps are gigabytes, and a file at a time holds
+    them once. The rest is padding."""
+    out = np.empty((*shape, channels), dtype)
+    filled = 0
+    for part in parts:
+        take = min(part.shape[2], channels - filled)
+        out[:, :, filled:filled + take] = part[:, :, :take]
+        filled += take
+        if filled == channels:
+            break
+    if filled < channels:
+        raise InputError(f"{folder}: {len(names)} coefficient textures hold {filled} channels, "
                          f"the BTF needs {channels}")
-    return out[:, :, :channels]
+    return out
 
 
 def _write_side(folder: Path, side: str, maps: np.ndarray, counts) -> tuple[list[str], list[str]]:
@@ -427,7 +438,7 @@ def _read_side(folder: Path, coeffs: list[str], exponents: list[str], counts, sh
         return _read_channels(folder, coeffs, shape, int(sum(counts)))
     off = offsets(counts)
     scale = np.exp2(_read_integer_channels(folder, exponents, shape, len(counts)).astype(np.float32))
-    out = _read_integer_channels(folder, coeffs, shape, int(off[-1])).astype(np.float32)
+    out = _read_integer_channels(folder, coeffs, shape, int(off[-1]), np.float32)
     for j in range(len(counts)):  # slot by slot: no (H, W, N) array of scales
         out[:, :, off[j]:off[j + 1]] *= scale[:, :, j:j + 1]
     return out

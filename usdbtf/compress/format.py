@@ -237,6 +237,11 @@ class CompressedBTF:
     def light_coeffs(self) -> np.ndarray:
         return self._dense_coeffs("light", self.light_counts)
 
+    def flat_coeffs(self, side: str) -> np.ndarray:
+        """(H, W, N) coefficient maps of side "view" or "light" as stored: slot j's at offsets(counts)[j]
+        onward, without the dense form's padding."""
+        return self._flat[side]
+
     def _dense_coeffs(self, side: str, counts: np.ndarray) -> np.ndarray:
         if side not in self._dense:
             self._dense[side] = to_dense(self._flat[side], counts)

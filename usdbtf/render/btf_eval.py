@@ -18,7 +18,7 @@ import numpy as np
 from numba import njit, prange
 
 from ..btf import BTF
-from ..compress.format import SQUARED, TUCKER
+from ..compress.format import SQUARED, TUCKER, offsets, to_dense
 from .lookup import direction_weights, texel_weights
 
 
@@ -74,12 +74,13 @@ def _add_grid_point(out, n, weight, s0, s1, s2, square):
 
 @njit(parallel=True, cache=True)
 def eval_compressed(fu, fv, wo, wi, xi, view_coeffs, view_basis, light_coeffs, light_basis, view_counts,
-                    light_counts, rank, square, tucker, n_theta, n_phi, dirs, out):
+                    light_counts, view_off, light_off, rank, square, tucker, n_theta, n_phi, dirs, out):
     """out (N, 3) = BTF(fu, fv, wo, wi) for tile fractions fu, fv (N,) and unit tile-frame
     directions wo, wi (N, 3); 0 where either points below the surface.
 
-    view_coeffs (H, W, K, Pv), view_basis (D, Pv), light_coeffs (H, W, K, Pl), light_basis (D, Pl, 3)
-    float32; view_counts, light_counts (K,) components per slot; rank (H, W) slots in use per texel;
+    view_coeffs (H, W, Nv), view_basis (D, Pv), light_coeffs (H, W, Nl), light_basis (D, Pl, 3)
+    float32, the coefficient maps as stored (slot j's components from view_off[j], light_off[j]
+    on); view_counts, light_counts (K,) components per slot; rank (H, W) slots in use per texel;
     square: the factors' sum is the square root of the value (encodings "sqrt", "tucker-sqrt");
     tucker: slot j's view factor is view_basis[o, j] and no factor is clamped ("tucker-sqrt").
     xi (N, 3) uniform numbers: with N rows, one texel, one view and one light neighbour are picked
@@ -88,7 +89,7 @@ def eval_compressed(fu, fv, wo, wi, xi, view_coeffs, view_basis, light_coeffs, l
     neighbouring (texel, view, light) grid point are blended.
     """
     height, width = rank.shape
-    rank_cap = light_coeffs.shape[2]
+    rank_cap = light_counts.shape[0]
     for n in prange(fu.shape[0]):
         out[n, 0] = 0.0
         out[n, 1] = 0.0
@@ -110,7 +111,7 @@ def eval_compressed(fu, fv, wo, wi, xi, view_coeffs, view_basis, light_coeffs, l
                         continue
                     f = 0.0
                     for p in range(view_counts[j]):
-                        f += view_coeffs[y, x, j, p] * view_basis[oi[a], p]
+                        f += view_coeffs[y, x, view_off[j] + p] * view_basis[oi[a], p]
                     view_factor[j] = max(f, 0.0)
                 for b in range(4):
                     weight = wt[k] * ow[a] * iw[b]
@@ -127,7 +128,7 @@ def eval_compressed(fu, fv, wo, wi, xi, view_coeffs, view_basis, light_coeffs, l
                         g1 = 0.0
                         g2 = 0.0
                         for q in range(light_counts[j]):
-                            c = light_coeffs[y, x, j, q]
+                            c = light_coeffs[y, x, light_off[j] + q]
                             g0 += c * light_basis[ii[b], q, 0]
                             g1 += c * light_basis[ii[b], q, 1]
                             g2 += c * light_basis[ii[b], q, 2]
@@ -194,21 +195,27 @@ class BtfSampler:
             _ = btf.raw  # an InputError now if the bake kept no raw BTF
             return
         c = btf.compressed
-        self.view_coeffs = np.ascontiguousarray(c.view_coeffs, np.float32)
-        self.light_coeffs = np.ascontiguousarray(c.light_coeffs, np.float32)
+        # The coefficient maps as stored, (H, W, N) float32: the dense (H, W, K, max P) form pads
+        # every slot to the longest (twice the bytes on a paper-size Tucker BTF).
+        self.view_coeffs = np.ascontiguousarray(c.flat_coeffs("view"), np.float32)
+        self.light_coeffs = np.ascontiguousarray(c.flat_coeffs("light"), np.float32)
         self.view_basis = np.ascontiguousarray(c.view_basis, np.float32)
         self.light_basis = np.ascontiguousarray(c.light_basis, np.float32)
         self.view_counts = np.ascontiguousarray(c.view_counts, np.int64)
         self.light_counts = np.ascontiguousarray(c.light_counts, np.int64)
+        self.view_off, self.light_off = offsets(self.view_counts), offsets(self.light_counts)
         self.square = c.encoding in SQUARED
         self.tucker = c.encoding == TUCKER
         # Slots in use per texel: past a texel's NMF rank every coefficient is zero (a Tucker
-        # slot's view factor is a basis column: its light coefficients alone say).
-        used = np.abs(self.light_coeffs).max(axis=3, initial=0) > 0
-        if not self.tucker:
-            used &= np.abs(self.view_coeffs).max(axis=3, initial=0) > 0
-        k = used.shape[2]
-        self.rank = np.where(used.any(axis=2), k - np.argmax(used[:, :, ::-1], axis=2), 0).astype(np.int64)
+        # slot's view factor is a basis column: its light coefficients alone say). Slot by slot:
+        # no temporary the size of the maps.
+        h, w = self.light_coeffs.shape[:2]
+        self.rank = np.zeros((h, w), np.int64)
+        for j in range(len(self.light_counts)):
+            used = np.any(self.light_coeffs[:, :, self.light_off[j]:self.light_off[j + 1]] != 0, axis=2)
+            if not self.tucker:
+                used &= np.any(self.view_coeffs[:, :, self.view_off[j]:self.view_off[j + 1]] != 0, axis=2)
+            self.rank[used] = j + 1
         self.view_table = self.light_table = None
         if self.table_bytes <= table_budget:
             self._decode_tables()
@@ -217,22 +224,26 @@ class BtfSampler:
     def table_bytes(self) -> int:
         """Bytes the decoded tables take: H x W x D x K float32 for views (none for Tucker, whose
         view factors are the basis), 3 times that for lights."""
-        h, w, k = self.light_coeffs.shape[:3]
+        h, w = self.light_coeffs.shape[:2]
+        k = len(self.light_counts)
         return 4 * h * w * k * ((0 if self.tucker else len(self.view_basis)) + 3 * len(self.light_basis))
 
     def _decode_tables(self) -> None:
         """F_j(o) and G_j(c, i) of every texel, slot and direction, clamped (but for Tucker), as BLAS
         products."""
-        h, w, k = self.light_coeffs.shape[:3]
+        h, w = self.light_coeffs.shape[:2]
+        k = len(self.light_counts)
         clamp = (lambda x: x) if self.tucker else (lambda x: np.maximum(x, 0))
         if self.tucker:  # the same view factors at every texel: the basis, not a copy per texel
             self.view_table = np.broadcast_to(self.view_basis[None, None, :, :k], (h, w, len(self.view_basis), k))
         else:
-            self.view_table = np.ascontiguousarray(np.maximum(self.view_coeffs @ self.view_basis.T, 0)
+            view_coeffs = to_dense(self.view_coeffs, self.view_counts)
+            self.view_table = np.ascontiguousarray(np.maximum(view_coeffs @ self.view_basis.T, 0)
                                                    .transpose(0, 1, 3, 2))  # (H, W, Dv, K)
+        light_coeffs = to_dense(self.light_coeffs, self.light_counts)
         self.light_table = np.empty((h, w, len(self.light_basis), k, 3), np.float32)
         for c in range(3):
-            self.light_table[..., c] = clamp(self.light_coeffs @ self.light_basis[:, :, c].T).transpose(0, 1, 3, 2)
+            self.light_table[..., c] = clamp(light_coeffs @ self.light_basis[:, :, c].T).transpose(0, 1, 3, 2)
 
     @property
     def nbytes(self) -> int:
@@ -264,7 +275,8 @@ class BtfSampler:
                         self.dirs, out)
         else:
             eval_compressed(*args, self.view_coeffs, self.view_basis, self.light_coeffs, self.light_basis,
-                            self.view_counts, self.light_counts, self.rank, self.square, self.tucker,
+                            self.view_counts, self.light_counts, self.view_off, self.light_off, self.rank,
+                            self.square, self.tucker,
                             self.n_theta, self.n_phi,
                             self.dirs, out)
         return out
