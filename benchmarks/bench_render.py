@@ -48,12 +48,23 @@ def with_tile_bake(tile_bake: Path, out: Path) -> Path:
     return out
 
 
+def random_lookups(n: int, seed: int = 0):
+    """n random BTF lookups above the surface: tile fractions fu, fv (n,), uniform numbers xi (n, 3)
+    and unit directions wo, wi (n, 3) with z > 0."""
+    import numpy as np
+
+    rng = np.random.default_rng(seed)
+    fu, fv, xi = rng.random(n), rng.random(n), rng.random((n, 3))
+    wo, wi = (np.abs(rng.normal(size=(n, 3))) for _ in range(2))
+    wo /= np.linalg.norm(wo, axis=1, keepdims=True)
+    wi /= np.linalg.norm(wi, axis=1, keepdims=True)
+    return fu, fv, wo, wi, xi
+
+
 def lookup_costs(layer: Path, picked: int = 100_000, blended: int = 20_000) -> dict:
     """Microseconds per BTF lookup of the scene's BTF at random points and directions, from the
     decoded factor tables and from the coefficients, picking one neighbour of each kind (the
     renderer's default) and blending all of them."""
-    import numpy as np
-
     from usdbtf.btf import BTF
     from usdbtf.render.btf_eval import BtfSampler
     from usdbtf.usd.render_scene import read_render_scene
@@ -61,11 +72,7 @@ def lookup_costs(layer: Path, picked: int = 100_000, blended: int = 20_000) -> d
     scene = read_render_scene(str(layer))
     material = next(m for m in scene.materials if m.btf is not None)
     btf = BTF(Path(scene.source), material.btf)
-    rng = np.random.default_rng(0)
-    fu, fv, xi = rng.random(picked), rng.random(picked), rng.random((picked, 3))
-    wo, wi = (np.abs(rng.normal(size=(picked, 3))) for _ in range(2))
-    wo /= np.linalg.norm(wo, axis=1, keepdims=True)
-    wi /= np.linalg.norm(wi, axis=1, keepdims=True)
+    fu, fv, wo, wi, xi = random_lookups(picked)
     costs = {}
     for name, sampler in (("tables", BtfSampler(btf)), ("coefficients", BtfSampler(btf, table_budget=0))):
         sampler(fu[:10], fv[:10], wo[:10], wi[:10], xi[:10])  # compile

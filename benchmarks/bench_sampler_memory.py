@@ -17,6 +17,7 @@ import time
 
 import numpy as np
 
+from bench_render import random_lookups  # the same lookups as its lookup costs
 from usdbtf.btf import open_btf
 from usdbtf.render.btf_eval import BtfSampler
 
@@ -31,12 +32,8 @@ def main() -> None:
     started = time.perf_counter()
     sampler = BtfSampler(btf, table_budget=0)  # from the coefficients, as at the paper's size
     built = time.perf_counter() - started
-    rng = np.random.default_rng(0)
     n = args.lookups
-    fu, fv, xi = rng.random(n), rng.random(n), rng.random((n, 3))
-    wo, wi = (np.abs(rng.normal(size=(n, 3))) for _ in range(2))
-    wo /= np.linalg.norm(wo, axis=1, keepdims=True)
-    wi /= np.linalg.norm(wi, axis=1, keepdims=True)
+    fu, fv, wo, wi, xi = random_lookups(n)
     sampler(fu[:10], fv[:10], wo[:10], wi[:10], xi[:10])  # compile
     started = time.perf_counter()
     values = sampler(fu, fv, wo, wi, xi)

@@ -51,7 +51,7 @@ from typing import Callable
 import numpy as np
 
 from ..errors import InputError
-from ..store import LevelSums, RawStore
+from ..store import LevelSums, RawLayout, RawStore
 from . import nmf, tucker
 from .entropy import QUANTISE_MIN_GAIN, entropy_bits, quantising_pays
 from .format import (FILES, SQUARED, TUCKER, CompressedBTF, encode_values, read_texel_matrices, texel_matrices,
@@ -224,7 +224,7 @@ def _squares(a: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return sq.sum(axis=(1, 2)), sq.sum(axis=(0, 2)), sq.sum(axis=(0, 1))
 
 
-def levels_from_sums(kept: LevelSums, layout) -> Levels:
+def levels_from_sums(kept: LevelSums, layout: RawLayout) -> Levels:
     """The Levels of a square-root encoding from the sums the bake kept beside the raw store's view
     groups (the square of a value's square root is the value): no pass over the store."""
     return _levels(kept.texel, kept.view, kept.channel_light.ravel(), kept.squares, layout.views, layout.lights)

@@ -195,8 +195,8 @@ class BtfSampler:
             _ = btf.raw  # an InputError now if the bake kept no raw BTF
             return
         c = btf.compressed
-        # The coefficient maps as stored, (H, W, N) float32: the dense (H, W, K, max P) form pads
-        # every slot to the longest (twice the bytes on a paper-size Tucker BTF).
+        # The coefficient maps as stored, (H, W, N) float32, read with each slot's offset: the
+        # zero-padded (H, W, K, max P) form would be a second copy of gigabytes at the paper's size.
         self.view_coeffs = np.ascontiguousarray(c.flat_coeffs("view"), np.float32)
         self.light_coeffs = np.ascontiguousarray(c.flat_coeffs("light"), np.float32)
         self.view_basis = np.ascontiguousarray(c.view_basis, np.float32)

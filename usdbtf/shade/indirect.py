@@ -35,7 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit, prange
 
-from ..brdf import evaluate_pi_f_cos, half_vector_terms, specular_common, view_specular_factor
+from ..brdf import ZERO, evaluate_pi_f_cos, half_vector_terms, specular_common, view_specular_factor
 from ..materials import ShadingInputs
 from ..precompute.network import Network, SurfacePoints, connect, network_rng
 from ..sampling import cosine_directions
@@ -54,7 +54,6 @@ ROULETTE_AFTER = 2
 LIGHT_CHUNK = 1024
 # The specular loop holds cos_i at least this (where the light is behind the point its lobe is dropped).
 LOBE_EPS = np.float32(1e-6)
-ZERO = np.float32(0.0)
 
 
 def pi_f(normal, wo, wi, inputs: ShadingInputs) -> np.ndarray:
