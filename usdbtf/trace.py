@@ -140,17 +140,15 @@ class PeriodicTracer:
         # closest hits.
         closest = closest or self._has_textured_cutout
         n = len(origins)
-        o = np.array(origins, np.float64).reshape(n, 3)
-        d = np.array(directions, np.float64).reshape(n, 3)
-        t_limit = np.broadcast_to(np.asarray(t_max, np.float64), (n,)).copy()
-        o[:, :2] = self.origin + np.mod(o[:, :2] - self.origin, self.size)  # into the central cell
+        cell = np.array([self.origin[0], self.origin[1], self.size[0], self.size[1], self.z_bottom, self.z_top])
+        o, d, t_limit, active = _start_rays(np.asarray(origins, np.float64).reshape(n, 3),
+                                            np.asarray(directions, np.float64).reshape(n, 3),
+                                            np.broadcast_to(np.asarray(t_max, np.float64), (n,)), cell)
         tri = np.full(n, -1, np.int32)
         b1 = np.zeros(n, np.float32)
         b2 = np.zeros(n, np.float32)
         t_total = np.full(n, np.inf)
         travelled = np.zeros(n)
-        active = np.nonzero(np.all(np.isfinite(d), axis=1) & (np.abs(d).sum(axis=1) > 0))[0]
-        cell = np.array([self.origin[0], self.origin[1], self.size[0], self.size[1], self.z_bottom, self.z_top])
         for _ in range(MAX_CELL_CROSSINGS):
             if len(active) == 0:
                 break
@@ -208,6 +206,27 @@ class PeriodicTracer:
 # What a ray does after a segment: it is finished, traced again in the same cell, or goes on into
 # the next cell.
 DONE, RETRACE, NEXT_CELL = 0, 1, 2
+
+
+@njit(cache=True, nogil=True)
+def _start_rays(origins, directions, t_max, cell):
+    """Copies of the rays with origins moved into the central cell (periodic in x and y), their
+    distance limits, and the rays to trace: those with a finite, non-zero direction."""
+    n = len(origins)
+    o = np.empty((n, 3))
+    d = np.empty((n, 3))
+    t_limit = np.empty(n)
+    keep = np.empty(n, np.bool_)
+    for r in range(n):
+        for a in range(3):
+            o[r, a] = origins[r, a]
+            d[r, a] = directions[r, a]
+        for a in range(2):
+            o[r, a] = cell[a] + (o[r, a] - cell[a]) % cell[2 + a]
+        t_limit[r] = t_max[r]
+        keep[r] = (np.isfinite(d[r, 0]) and np.isfinite(d[r, 1]) and np.isfinite(d[r, 2])
+                   and abs(d[r, 0]) + abs(d[r, 1]) + abs(d[r, 2]) > 0)
+    return o, d, t_limit, np.nonzero(keep)[0]
 
 
 @njit(parallel=True, cache=True, nogil=True)

@@ -210,11 +210,17 @@ class PointIndex:
         self.starts = np.searchsorted(cell[self.order], np.arange(int(np.prod(self.shape)) + 1))
         self.position = position[self.order]
 
-    def near(self, position: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
-        """(N, k) indices of the k points nearest each position within the radius (M where fewer
-        are), and (N, k, 3) offsets from `position` to each point's nearest periodic copy."""
-        return _grid_nearest(np.ascontiguousarray(position, np.float64), self.position, self.order, self.starts,
-                             self.frame, self.shape, int(k), self.radius ** 2)
+    def link_hits(self, start: np.ndarray, direction: np.ndarray, t: np.ndarray, origin: np.ndarray,
+                  normal: np.ndarray, normals: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """For rays from surface points `origin` (normals `normal`) that were cast from `start` along
+        `direction` and hit at distance t: the network point connected to each, chosen by form factor
+        among the LINK_CANDIDATES nearest the hit within the radius with the uniform number u
+        (_choose_by_form_factor). Returns (N,) point (-1: none faces the ray's origin), (N, 3)
+        unit directions from the origin toward its copy near the hit, and (N,) distances to it."""
+        f64 = lambda a: np.ascontiguousarray(a, np.float64)  # noqa: E731
+        return _link_hits(f64(start), f64(direction), f64(t), f64(origin), f64(normal), f64(normals), f64(u),
+                          self.position, self.order, self.starts, self.frame, self.shape, LINK_CANDIDATES,
+                          self.radius ** 2)
 
     def __len__(self) -> int:
         return len(self.order)
@@ -238,44 +244,74 @@ def _grid_cells(position, frame, shape):
     return cells
 
 
+@njit(cache=True, nogil=True)
+def _grid_nearest(px, py, pz, position, order, starts, frame, shape, radius2, idx, offset, dist2):
+    """The len(idx) points nearest (px, py, pz) within the radius, nearest first, into idx (their
+    index; untouched where fewer are), offset (to each point's nearest periodic copy) and dist2
+    (squared distances; inf to start with)."""
+    k = len(idx)
+    sx, sy = frame[6], frame[7]
+    cx, cy, cz = _grid_cell(frame[0] + (px - frame[0]) % sx, frame[1] + (py - frame[1]) % sy, pz, frame, shape)
+    # the neighbouring columns, each once even where the period holds fewer than three
+    for a in range(min(3, shape[0])):
+        ix = (cx - 1 + a) % shape[0] if shape[0] >= 3 else a
+        for b in range(min(3, shape[1])):
+            iy = (cy - 1 + b) % shape[1] if shape[1] >= 3 else b
+            for iz in range(max(cz - 1, 0), min(cz + 2, shape[2])):
+                cell = (iz * shape[1] + iy) * shape[0] + ix
+                for s in range(starts[cell], starts[cell + 1]):
+                    dx = position[s, 0] - px
+                    dy = position[s, 1] - py
+                    dz = position[s, 2] - pz
+                    dx -= sx * np.round(dx / sx)  # the nearest copy
+                    dy -= sy * np.round(dy / sy)
+                    d2 = dx * dx + dy * dy + dz * dz
+                    if d2 > radius2 or d2 >= dist2[k - 1]:
+                        continue
+                    j = k - 1  # insert, keeping the row sorted (ties: the first found first)
+                    while j > 0 and dist2[j - 1] > d2:
+                        dist2[j] = dist2[j - 1]
+                        idx[j] = idx[j - 1]
+                        offset[j] = offset[j - 1]
+                        j -= 1
+                    dist2[j] = d2
+                    idx[j] = order[s]
+                    offset[j, 0] = dx
+                    offset[j, 1] = dy
+                    offset[j, 2] = dz
+
+
 @njit(parallel=True, cache=True, nogil=True)
-def _grid_nearest(query, position, order, starts, frame, shape, k, radius2):
-    n, m = len(query), len(order)
+def _link_hits(start, direction, t, origin, normal, normals, u, position, order, starts, frame, shape, k, radius2):
+    """PointIndex.link_hits, one ray per iteration."""
+    n, m = len(t), len(order)
+    chosen = np.full(n, -1, np.int64)
+    unit = np.zeros((n, 3))
+    dist = np.zeros(n)
     idx = np.full((n, k), m, np.int64)
     offset = np.zeros((n, k, 3))
     dist2 = np.full((n, k), np.inf)
-    sx, sy = frame[6], frame[7]
-    for q in prange(n):
-        px, py, pz = query[q, 0], query[q, 1], query[q, 2]
-        cx, cy, cz = _grid_cell(frame[0] + (px - frame[0]) % sx, frame[1] + (py - frame[1]) % sy, pz, frame, shape)
-        # the neighbouring columns, each once even where the period holds fewer than three
-        for a in range(min(3, shape[0])):
-            ix = (cx - 1 + a) % shape[0] if shape[0] >= 3 else a
-            for b in range(min(3, shape[1])):
-                iy = (cy - 1 + b) % shape[1] if shape[1] >= 3 else b
-                for iz in range(max(cz - 1, 0), min(cz + 2, shape[2])):
-                    cell = (iz * shape[1] + iy) * shape[0] + ix
-                    for s in range(starts[cell], starts[cell + 1]):
-                        dx = position[s, 0] - px
-                        dy = position[s, 1] - py
-                        dz = position[s, 2] - pz
-                        dx -= sx * np.round(dx / sx)  # the nearest copy
-                        dy -= sy * np.round(dy / sy)
-                        d2 = dx * dx + dy * dy + dz * dz
-                        if d2 > radius2 or d2 >= dist2[q, k - 1]:
-                            continue
-                        j = k - 1  # insert, keeping the row sorted (ties: the first found first)
-                        while j > 0 and dist2[q, j - 1] > d2:
-                            dist2[q, j] = dist2[q, j - 1]
-                            idx[q, j] = idx[q, j - 1]
-                            offset[q, j] = offset[q, j - 1]
-                            j -= 1
-                        dist2[q, j] = d2
-                        idx[q, j] = order[s]
-                        offset[q, j, 0] = dx
-                        offset[q, j, 1] = dy
-                        offset[q, j, 2] = dz
-    return idx, offset
+    weights = np.zeros((n, k))
+    for r in prange(n):
+        hx = start[r, 0] + direction[r, 0] * t[r]
+        hy = start[r, 1] + direction[r, 1] * t[r]
+        hz = start[r, 2] + direction[r, 2] * t[r]
+        _grid_nearest(hx, hy, hz, position, order, starts, frame, shape, radius2, idx[r], offset[r], dist2[r])
+        # offsets from the ray's origin x to each candidate's copy near the hit
+        for j in range(k):
+            offset[r, j, 0] += hx - origin[r, 0]
+            offset[r, j, 1] += hy - origin[r, 1]
+            offset[r, j, 2] += hz - origin[r, 2]
+        j = _choose_by_form_factor(idx[r], offset[r], normal[r], normals, m, u[r], weights[r])
+        if j < 0:
+            continue
+        chosen[r] = idx[r, j]
+        dx, dy, dz = offset[r, j, 0], offset[r, j, 1], offset[r, j, 2]
+        dist[r] = np.sqrt(dx * dx + dy * dy + dz * dz)
+        unit[r, 0] = dx / dist[r]
+        unit[r, 1] = dy / dist[r]
+        unit[r, 2] = dz / dist[r]
+    return chosen, unit, dist
 
 
 def visibility_factors(tracer: PeriodicTracer, points: SurfacePoints, rays: int, rng: np.random.Generator,
@@ -317,47 +353,38 @@ def visibility_factors(tracer: PeriodicTracer, points: SurfacePoints, rays: int,
 
 
 @njit(cache=True, nogil=True)
-def _choose_by_form_factor(idx, offset, nx, normals, m, u):
-    """For each ray: among its candidate points (idx (N, k); offsets (N, k, 3) from the ray's origin
-    x to each), pick one facing x, in front of x's normal nx, with probability proportional to
-    cos_x cos_y / d^2, using the uniform number u.
-    Returns (N,) chosen index (-1 if none) and (N, 3) vectors from x to the chosen copy."""
-    n, k = idx.shape
-    chosen = np.full(n, -1, np.int64)
-    vec = np.zeros((n, 3))
-    weights = np.zeros(k)
-    for r in range(n):
-        total = 0.0
-        for j in range(k):
-            weights[j] = 0.0
-            y = idx[r, j]
-            if y >= m:
-                continue
-            dx = offset[r, j, 0]
-            dy = offset[r, j, 1]
-            dz = offset[r, j, 2]
-            d2 = dx * dx + dy * dy + dz * dz
-            if d2 <= 0.0:
-                continue
-            cos_x = (nx[r, 0] * dx + nx[r, 1] * dy + nx[r, 2] * dz)
-            cos_y = -(normals[y, 0] * dx + normals[y, 1] * dy + normals[y, 2] * dz)
-            if cos_x <= 0.0 or cos_y <= 0.0:
-                continue
-            weights[j] = cos_x * cos_y / (d2 * d2)  # cosines of unnormalised vectors: / d^2 twice
-            total += weights[j]
-        if total <= 0.0:
+def _choose_by_form_factor(idx, offset, nx, normals, m, u, weights):
+    """Among a ray's candidate points (idx (k,), M where none; offsets (k, 3) from the ray's origin
+    x to each), the one facing x, in front of x's normal nx, chosen with probability proportional
+    to cos_x cos_y / d^2 using the uniform number u. Returns its position in idx, -1 if none."""
+    k = len(idx)
+    total = 0.0
+    for j in range(k):
+        weights[j] = 0.0
+        y = idx[j]
+        if y >= m:
             continue
-        target = u[r] * total
-        acc = 0.0
-        for j in range(k):
-            acc += weights[j]
-            if weights[j] > 0.0 and (acc >= target or j == k - 1):
-                chosen[r] = idx[r, j]
-                vec[r, 0] = offset[r, j, 0]
-                vec[r, 1] = offset[r, j, 1]
-                vec[r, 2] = offset[r, j, 2]
-                break
-    return chosen, vec
+        dx = offset[j, 0]
+        dy = offset[j, 1]
+        dz = offset[j, 2]
+        d2 = dx * dx + dy * dy + dz * dz
+        if d2 <= 0.0:
+            continue
+        cos_x = (nx[0] * dx + nx[1] * dy + nx[2] * dz)
+        cos_y = -(normals[y, 0] * dx + normals[y, 1] * dy + normals[y, 2] * dz)
+        if cos_x <= 0.0 or cos_y <= 0.0:
+            continue
+        weights[j] = cos_x * cos_y / (d2 * d2)  # cosines of unnormalised vectors: / d^2 twice
+        total += weights[j]
+    if total <= 0.0:
+        return -1
+    target = u * total
+    acc = 0.0
+    for j in range(k):
+        acc += weights[j]
+        if weights[j] > 0.0 and (acc >= target or j == k - 1):
+            return j
+    return -1
 
 
 def connect(tracer: PeriodicTracer, index: PointIndex, normals: np.ndarray, spacing: float,
@@ -381,15 +408,9 @@ def connect(tracer: PeriodicTracer, index: PointIndex, normals: np.ndarray, spac
     hit = hits.tri >= 0
     rows, t = rows[hit], hits.t[hit]
     any_hit[rows] = True
-    hit_pos = start[rows] + direction[rows] * t[:, None]
-    idx, offset = index.near(hit_pos, LINK_CANDIDATES)  # the index wraps positions into the tile
-    # Offsets from the ray origin x to each candidate's copy near the hit.
-    to_candidate = offset + (hit_pos - origin[rows])[:, None, :]
-    chosen, vec = _choose_by_form_factor(idx, to_candidate, normal[rows], normals, len(index), u[rows])
+    chosen, d, dist = index.link_hits(start[rows], direction[rows], t, origin[rows], normal[rows], normals, u[rows])
     good = chosen >= 0
-    rows, chosen, vec = rows[good], chosen[good], vec[good]
-    dist = np.linalg.norm(vec, axis=1)
-    d = vec / dist[:, None]
+    rows, chosen, d, dist = rows[good], chosen[good], d[good], dist[good]
     # Recheck: nothing between x and the chosen point (stopping short of its surface).
     margin = 2.0 * SURFACE_OFFSET * max(tracer.scene.size) + 1e-3 * spacing
     clear = ~tracer.occluded(start[rows], d, np.maximum(dist - margin, 0.0))
