@@ -10,7 +10,7 @@ import resource
 import shutil
 import time
 from collections import deque
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Iterator
@@ -151,6 +151,21 @@ def _one_ahead(fn: Callable, items: list) -> Iterator:
             yield pending.popleft().result()
 
 
+@contextlib.contextmanager
+def _store_thread() -> Iterator[Callable]:
+    """submit(fn, *args) -> a future: on one thread beside the caller's where numba allows it (the
+    store's sums are compiled), else run at once. Leaving waits for what was submitted."""
+    if not _threads_may_share_numba():
+        def run_now(fn, *args):
+            future = Future()
+            future.set_result(fn(*args))
+            return future
+        yield run_now
+        return
+    with ThreadPoolExecutor(1, thread_name_prefix="usdbtf-store") as pool:
+        yield pool.submit
+
+
 def _threads_may_share_numba() -> bool:
     """Whether numba's threading layer (omp or tbb; not workqueue) runs parallel kernels launched
     from two threads at once. The layer is chosen at the first parallel launch: one is made here if
@@ -200,13 +215,28 @@ def shade(scene: TileScene, tracer: PeriodicTracer, settings: BakeSettings, pre:
         return _ViewInputs(view, visibility_rays, links, prepared - t, time.perf_counter() - prepared)
 
     group_views = [list(lay.view_range(g)) for g in groups]
-    # closed on the way out, also by an error: the view being prepared is finished and dropped
-    with contextlib.closing(_one_ahead(view_inputs, [o for views in group_views for o in views])) as inputs:
+
+    def store_group(g: int, group: np.ndarray, result: GroupResult, started: float) -> GroupResult:
+        """The group's value sums and its raw values written (on the store thread, beside the next
+        group's kernels: the write is a tenth of a view's time per view at the paper's size)."""
+        for k in range(group.shape[1]):
+            # float32 over the lights (a float64 pass over the whole group was slow), float64 over the views
+            result.value_sum += group[:, k].sum(axis=1).reshape(grid.height, grid.width, 3)
+        writer.write_view_group(g, group.reshape(grid.height, grid.width, group.shape[1], len(dirs), 3))
+        result.seconds = time.perf_counter() - started
+        return result
+
+    # closed on the way out, also by an error: the view being prepared is finished and dropped, the
+    # group being written is written (without its completion mark, so a resume shades it again)
+    with contextlib.closing(_one_ahead(view_inputs, [o for views in group_views for o in views])) as inputs, \
+            _store_thread() as store:
         done = views_done
+        stored = None  # (group, future) of the group being written
         for g, views in zip(groups, group_views):
             started = time.perf_counter()
             result = GroupResult(np.zeros((grid.height, grid.width, 3)))
-            # texel-major, as the store keeps it: each view's values are written in place
+            # texel-major, as the store keeps it: each view's values are written in place (two groups
+            # are held: this one and the one being written, as budget.py counts)
             group = np.empty((grid.height * grid.width, len(views), len(dirs), 3), np.float32)
             for k, o in enumerate(views):
                 ready = next(inputs)
@@ -227,13 +257,14 @@ def shade(scene: TileScene, tracer: PeriodicTracer, settings: BakeSettings, pre:
                                                        settings.bounces, visibility, grid.samples_per_texel,
                                                        _view_rng(settings, o), values)
                     result.indirect_seconds += time.perf_counter() - t + ready.link_seconds
-                # float32 over the lights (a float64 pass over the whole group was slow), float64 over the views
-                result.value_sum += values.sum(axis=1).reshape(grid.height, grid.width, 3)
                 done += 1
                 progress("shade", done, len(dirs))
-            writer.write_view_group(g, group.reshape(grid.height, grid.width, len(views), len(dirs), 3))
-            result.seconds = time.perf_counter() - started
-            group_done(g, result)
+            if stored is not None:
+                group_done(stored[0], stored[1].result())
+            stored = g, store(store_group, g, group, result, started)
+            group = values = None
+        if stored is not None:
+            group_done(stored[0], stored[1].result())
     return network_seconds
 
 
