@@ -178,6 +178,24 @@ def test_quantised_maps_split_into_integers_and_one_exponent_per_texel_and_slot(
     assert textures.integer_split(rng.standard_normal((6, 5, 9)).astype(np.float32), counts) is None
 
 
+def test_an_integer_atlas_page_holds_its_channels_codes_as_the_atlas_places_them():
+    """The compiled page of JPEG XL pixels is the codes (integer_codes) of its channels in
+    4-channel cells, placed by to_atlas, rows from the top, offset; padding channels and unused
+    cells are 0 codes."""
+    rng = np.random.default_rng(7)
+    counts = [5, 0, 9, 9]
+    slot = np.repeat(np.arange(4), counts)
+    maps = (np.round(rng.standard_normal((7, 5, 23)) * 40) * 2.0 ** rng.integers(-9, 0, (7, 5, 4))[:, :, slot])
+    maps = maps.astype(np.float32)
+    exponents = textures.slot_exponents(maps, counts)
+    for c0, c1, columns in [(0, 23, 3), (4, 20, 2), (8, 9, 1), (20, 23, 1)]:
+        codes = textures.integer_codes(maps, exponents, counts, c0, c1)
+        want = textures.flip_rows(textures.to_atlas(textures._channel_cells(codes), columns)) + textures.INTEGER_OFFSET
+        got = textures.integer_atlas(maps, exponents, counts, c0, c1, columns)
+        assert got.dtype == np.uint16
+        np.testing.assert_array_equal(got, want)
+
+
 @pytest.mark.parametrize("shape", [(1, 1), (2, 3), (17, 9)])
 def test_integer_textures_give_back_the_codes_of_any_size_and_channel_count(tmp_path, shape):
     """JPEG XL round trip, down to 1 x 1 texels and constant maps (OpenImageIO's reader fails on

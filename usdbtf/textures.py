@@ -209,6 +209,12 @@ def integer_codes(maps: np.ndarray, exponents: np.ndarray, counts, c0: int, c1: 
     return codes
 
 
+@njit(inline="always", cache=True)
+def _code(value, exponent):
+    """A coefficient's integer code: the value over 2^exponent, exactly."""
+    return np.int32(math.ldexp(np.float64(value), -exponent))
+
+
 @njit(parallel=True, cache=True, nogil=True)
 def _integer_codes(maps, exponents, slot, out):
     """integer_codes into out: channel c of texel (i, j) over 2^exponents[i, j, slot[c]]."""
@@ -216,7 +222,39 @@ def _integer_codes(maps, exponents, slot, out):
     for i in prange(h):
         for j in range(w):
             for c in range(n):
-                out[i, j, c] = np.int32(math.ldexp(np.float64(maps[i, j, c]), -exponents[i, j, slot[c]]))
+                out[i, j, c] = _code(maps[i, j, c], exponents[i, j, slot[c]])
+
+
+def integer_atlas(maps: np.ndarray, exponents: np.ndarray, counts, c0: int, c1: int, columns: int) -> np.ndarray:
+    """The JPEG XL pixels of the atlas page of channels c0 .. c1 - 1 (their integer codes in 4-channel
+    cells, `columns` cells a row, as to_atlas places them, rows from the top): uint16 code +
+    INTEGER_OFFSET, the padding 0 codes. One compiled pass from the maps to the pixels, a few rows of
+    texels at a time (the pages of a memory-mapped maps released after each); numpy's cells,
+    atlas and flip of the codes were a third of a paper-size bake's publishing."""
+    h, w, _ = maps.shape
+    cells = -(-(c1 - c0) // MAX_CHANNELS)
+    pixels = np.full((-(-cells // columns) * h, columns * w, MAX_CHANNELS), INTEGER_OFFSET, np.uint16)
+    slot = np.repeat(np.arange(len(counts)), counts)[c0:c1].astype(np.int64)
+    rows = _chunk_rows(maps)
+    for r0 in range(0, h, rows):
+        _integer_atlas(_kernel_values(maps[r0:r0 + rows, :, c0:c1]), exponents[r0:r0 + rows], slot, r0, h,
+                       columns, pixels)
+        release_pages(maps)
+    return pixels
+
+
+@njit(parallel=True, cache=True, nogil=True)
+def _integer_atlas(maps, exponents, slot, r0, h, columns, out):
+    """integer_atlas for the texel rows r0 .. r0 + len(maps) - 1 of an (h, w) map."""
+    rows, w, n = maps.shape
+    top = out.shape[0] - 1
+    for t in prange(rows * w):
+        i, j = t // w, t % w
+        for c in range(n):
+            k = c // MAX_CHANNELS
+            y = top - ((k // columns) * h + r0 + i)
+            out[y, (k % columns) * w + j, c % MAX_CHANNELS] = np.uint16(_code(maps[i, j, c], exponents[i, j, slot[c]])
+                                                                        + INTEGER_OFFSET)
 
 
 def integer_split(maps: np.ndarray, counts) -> tuple[np.ndarray, np.ndarray] | None:
@@ -234,6 +272,12 @@ def write_integer_image(path: Path, codes: np.ndarray) -> None:
     h, w, c = codes.shape
     pixels = np.full((h, w, MAX_CHANNELS), INTEGER_OFFSET, np.uint16)
     pixels[:, :, :c] = codes + INTEGER_OFFSET
+    write_code_pixels(path, pixels)
+
+
+def write_code_pixels(path: Path, pixels: np.ndarray) -> None:
+    """(h, w, 4) uint16 pixels (code + INTEGER_OFFSET) -> a lossless JPEG XL image."""
+    h, w, _ = pixels.shape
     spec = oiio.ImageSpec(w, h, MAX_CHANNELS, "uint16")
     spec.alpha_channel = -1
     spec.attribute("jpegxl:distance", 0.0)  # lossless (the default too; 2.0 measured lossy)
@@ -334,11 +378,19 @@ def _write_atlases(folder: Path, stem: str, channels: int, shape: tuple[int, int
     """`channels` channels of (H, W) maps -> atlas files stem_0.suffix ... (atlas_pages), each written
     by write(path, pixels). maps_of(c0, c1) gives channels c0 .. c1 - 1 as (H, W, c1 - c0): one
     page's channels are made at a time, so a BTF of many pages is never all in memory."""
+    return _write_pages(folder, stem, channels, shape, suffix, lambda path, c0, c1, columns: write(
+        path, flip_rows(to_atlas(_channel_cells(maps_of(c0, c1)), columns))))
+
+
+def _write_pages(folder: Path, stem: str, channels: int, shape: tuple[int, int], suffix: str,
+                 write_page: Callable[[Path, int, int, int], None]) -> list[str]:
+    """Atlas files stem_0.suffix ... of `channels` channels of (H, W) maps (atlas_pages), page k
+    written by write_page(path, c0, c1, columns) from channels c0 .. c1 - 1."""
     names, start = [], 0
     for k, (count, _, columns) in enumerate(atlas_pages(channels, shape)):
         c0, c1 = MAX_CHANNELS * start, min(MAX_CHANNELS * (start + count), channels)
         name = f"{stem}_{k}.{suffix}"
-        write(folder / name, flip_rows(to_atlas(_channel_cells(maps_of(c0, c1)), columns)))
+        write_page(folder / name, c0, c1, columns)
         names.append(name)
         start += count
     return names
@@ -427,8 +479,8 @@ def _write_side(folder: Path, side: str, maps: np.ndarray, counts) -> tuple[list
     exponents = slot_exponents(maps, counts) if jpegxl else None
     if exponents is None:  # off any grid, or an OpenImageIO built without JPEG XL: the same values as EXR
         return _write_channels(folder, f"{side}_coeffs", maps), []
-    coeffs = _write_atlases(folder, f"{side}_coeffs", n, (h, w), "jxl", write_integer_image,
-                            lambda c0, c1: integer_codes(maps, exponents, counts, c0, c1))
+    coeffs = _write_pages(folder, f"{side}_coeffs", n, (h, w), "jxl", lambda path, c0, c1, columns: write_code_pixels(
+        path, integer_atlas(maps, exponents, counts, c0, c1, columns)))
     return coeffs, _write_integer_channels(folder, f"{side}_exponents", exponents)
 
 
