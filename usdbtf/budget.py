@@ -87,7 +87,8 @@ def bake_footprint(settings, triangles: int, layout: RawLayout | None = None, co
     resident = {"kernels and libraries": FIXED_BYTES, "shadow maps": d * samples * 4, "VMF": d * w * h * 4,
                 "tile": triangles * TRIANGLE_BYTES, "primary hits": hits}
     precompute = {**resident, "tracing one direction": samples * TRACE_BYTES_PER_SAMPLE}
-    shade = {**resident, "one view group": 2 * h * w * layout.views_per_chunk * d * 12,
+    group = h * w * layout.views_per_chunk * d * 12
+    shade = {**resident, "two view groups (one shaded, one being written)": 2 * group,
              "shading one view": samples * VIEW_BYTES_PER_SAMPLE}
     if settings.bounces > 0 and settings.gi == "network":
         points = settings.network_points

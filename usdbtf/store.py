@@ -29,9 +29,9 @@ from .errors import InputError
 FORMAT_NAME = "usdbtf-raw"
 FORMAT_VERSION = 1
 DEFAULT_TEXEL_BLOCK = 8
-# A bake holds one view group of the whole texture in memory; groups are sized to this budget,
-# and are at least MIN_VIEW_GROUPS (when there are that many views): they are the units a bake
-# resumes from and a farm's shards divide (usdbtf.workarea).
+# A bake holds two view groups of the whole texture in memory (one shaded, one being written),
+# each sized to this budget, and there are at least MIN_VIEW_GROUPS (when there are that many
+# views): they are the units a bake resumes from and a farm's shards divide (usdbtf.workarea).
 VIEW_GROUP_BYTES = 256 * 2**20
 MIN_VIEW_GROUPS = 16
 # Chunks a reader keeps memory-mapped (least recently used first out).
