@@ -16,8 +16,9 @@ the Mitsuba twin of tests/mitsuba_scene.py is exact only for Lambertian and pure
 4. Mitsuba's error at 1, 2, 4, ... rays a texel (other seeds) and its seconds an image; the ray
    count N whose error equals usdbtf's, interpolated on log-log axes.
 5. Brute force: every (view, light) image at N rays a texel, i.e. views x lights times the
-   seconds of one image at N (measured on the pairs, interpolated linearly in N); the speed-up is
-   that over T.
+   seconds of one image at N: the pairs rendered TIMING_REPEATS times at floor(N) and at
+   floor(N) + 1 rays, the median time of each, interpolated linearly in N (a sweep's single
+   timings of millisecond images jitter by as much as they measure); the speed-up is that over T.
 
 The reference's own noise is in every error (its variance is Mitsuba's at reference_spp), so
 N comes out a little low, in the brute force's favour. Mitsuba's scene holds at most --copies
@@ -39,6 +40,8 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
+# Renders of the pairs timed at each ray count next to the matching one (the median is kept).
+TIMING_REPEATS = 7
 sys.path.insert(0, str(ROOT / "tests"))
 
 
@@ -138,8 +141,13 @@ def main() -> None:
         seconds.append(s)
         n *= 2
     rays = rays_for_error(counts, errors, usdbtf_error)
-    slope, intercept = np.polyfit(counts, seconds, 1)
-    image_seconds = intercept + slope * rays
+    # An image at a few rays a texel takes milliseconds, mostly fixed cost with a jitter as large
+    # (one sweep's times were not even monotonic in the rays): timed again at the two ray counts
+    # around `rays`, the median of TIMING_REPEATS renders of the pairs each, interpolated linearly.
+    lo = max(1, int(np.floor(rays)))
+    at = {n: float(np.median([render(n, 10 ** 7 + 100 * n + r)[1] for r in range(TIMING_REPEATS)]))
+          for n in {lo, lo + 1}}
+    image_seconds = at[lo] + (at[lo + 1] - at[lo]) * (rays - lo)
     brute = count * count * image_seconds
     print(json.dumps({
         "directions": args.directions, "resolution": args.resolution, "spp": args.spp, "bounces": args.bounces,
@@ -150,6 +158,7 @@ def main() -> None:
                     for c, e, s in zip(counts, errors, seconds)],
         "reference_spp": args.reference_spp, "reference_seconds_per_image": round(reference_seconds, 3),
         "mitsuba_spp_for_usdbtf_error": round(rays, 1), "mitsuba_seconds_per_image": round(image_seconds, 4),
+        "mitsuba_median_seconds_per_image": {str(n): round(v, 4) for n, v in sorted(at.items())},
         "brute_force_seconds": round(brute, 1), "speed_up": round(brute / bake_seconds, 1)}), flush=True)
 
 
