@@ -46,6 +46,8 @@ from .visibility import MapFrame, vsm_visibility
 
 # Light visibility of many points is computed for this many points at a time (bounded memory).
 VISIBILITY_BATCH = 1 << 16
+# The network's radiance is chained for this many lights at a time (points x 3 x this float64).
+RADIANCE_LIGHTS = 32
 # A link ray that hits geometry but cannot be connected is redrawn up to this many times.
 CONNECT_RETRIES = 2
 # Russian roulette starts after this many bounces.
@@ -148,24 +150,32 @@ def network_radiance(net: Network, visibility: LightVisibility, bounces: int, se
     for p0 in range(0, m, VISIBILITY_BATCH):
         sl = slice(p0, min(p0 + VISIBILITY_BATCH, m))
         vis = visibility(pts.position[sl], pts.normal[sl], pts.geometric_normal[sl])  # (D, n)
-        cos = np.clip(pts.normal[sl] @ lights.T, 0.0, None).T  # (D, n)
-        table[sl, 0] = (vis * cos).T
+        cos = pts.normal[sl] @ lights.T  # (n, D), in place from here: the table's layout
+        np.clip(cos, 0.0, None, out=cos)
+        table[sl, 0] = np.multiply(cos, vis.T, out=cos)
     if bounces < 2 or len(linked) == 0:
         return table
     back = -net.link_dir[linked]
     inputs = _inputs(pts, z)
     normal = pts.normal[z]
-    for i, wi in enumerate(lights):
-        # Direct light at z toward y, then the chain, bounce by bounce.
-        v = table[z, 0, i] / np.maximum(normal @ wi, 1e-12)
-        direct = evaluate_pi_f_cos(normal, back, np.broadcast_to(wi, normal.shape), inputs) * v[:, None]
-        lam = np.zeros((m, 3))
-        lam[linked] = direct
-        for w in weights:
-            nxt = np.zeros((m, 3))
-            nxt[linked] = direct + (chain * w[:, None]) * lam[z]
-            lam = nxt
-        table[:, 1:, i] = lam
+    # Lam of RADIANCE_LIGHTS lights at a time, light-major, then into the table's rows at once:
+    # written a light at a time, every point's row was revisited 512 times (a quarter of the time).
+    block = np.empty((min(RADIANCE_LIGHTS, n_lights), m, 3))
+    for i0 in range(0, n_lights, len(block)):
+        count = min(len(block), n_lights - i0)
+        for k in range(count):
+            wi = lights[i0 + k]
+            # Direct light at z toward y, then the chain, bounce by bounce.
+            v = table[z, 0, i0 + k] / np.maximum(normal @ wi, 1e-12)
+            direct = evaluate_pi_f_cos(normal, back, np.broadcast_to(wi, normal.shape), inputs) * v[:, None]
+            lam = np.zeros((m, 3))
+            lam[linked] = direct
+            for w in weights:
+                nxt = np.zeros((m, 3))
+                nxt[linked] = direct + (chain * w[:, None]) * lam[z]
+                lam = nxt
+            block[k] = lam
+        table[:, 1:, i0:i0 + count] = block[:count].transpose(1, 2, 0)
     return table
 
 
