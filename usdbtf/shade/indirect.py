@@ -160,7 +160,7 @@ def network_radiance(net: Network, visibility: LightVisibility, bounces: int, se
     normal = pts.normal[z]
     # Lam of RADIANCE_LIGHTS lights at a time, light-major, then into the table's rows at once:
     # written a light at a time, every point's row was revisited 512 times (a quarter of the time).
-    block = np.empty((min(RADIANCE_LIGHTS, n_lights), m, 3))
+    block = np.empty((max(1, min(RADIANCE_LIGHTS, n_lights)), m, 3))
     for i0 in range(0, n_lights, len(block)):
         count = min(len(block), n_lights - i0)
         for k in range(count):
