@@ -218,7 +218,7 @@ def shade(scene: TileScene, tracer: PeriodicTracer, settings: BakeSettings, pre:
 
     def store_group(g: int, group: np.ndarray, result: GroupResult, started: float) -> GroupResult:
         """The group's value sums and its raw values written (on the store thread, beside the next
-        group's kernels: at the paper's size a group's write took 0.5 to 1.3 s of the main thread)."""
+        group's kernels: at the paper's size a group's write took 0.2 to 1.3 s of the main thread)."""
         for k in range(group.shape[1]):
             # float32 over the lights (a float64 pass over the whole group was slow), float64 over the views
             result.value_sum += group[:, k].sum(axis=1).reshape(grid.height, grid.width, 3)
