@@ -12,7 +12,8 @@ runs once, then:
    seconds a view (its embree queries and compiled kernels use every core);
 2. shading: `pipeline.shade` on `groups` view groups from `first-group` (10 views each at this
    size), writing a real raw store: wall seconds a view without the network's radiance (computed
-   once per bake), and the cores kept busy.
+   once per bake, reported apart), and the cores kept busy over the whole call (the network's
+   radiance included).
 
 Prints one JSON line. Everything goes to a temporary folder.
 """
@@ -89,7 +90,7 @@ def main() -> int:
         "link_seconds_per_view": round(link_wall, 3), "link_cpu_seconds_per_view": round(link_cpu, 3),
         "views_shaded": shaded, "network_radiance_seconds": round(network_seconds, 1),
         "shade_seconds_per_view": round((wall - network_seconds) / shaded, 3),
-        "cores_busy_while_shading": round(cpu / wall, 2)}))
+        "cores_busy_in_shade": round(cpu / wall, 2)}))
     return 0
 
 
