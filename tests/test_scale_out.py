@@ -197,8 +197,49 @@ def test_a_local_dask_cluster_bakes_the_bytes_of_one_process(tile):
     assert error_lines(proc) == [], "dask's own log lines reached stderr"
     summary = json.loads(proc.stdout)
     assert summary["cluster"]["workers"] == 2 and summary["cluster"]["shards"] == 2
+    # the compression's three passes over the raw store ran on the cluster, a task a block
+    assert summary["cluster"]["compression_units"] == 3 * summary["compression"]["blocks"]
     assert raw_and_vmf(tile, "dask") == raw_and_vmf(tile, "one")
     assert_same_compression(tile, "dask", "one")
+
+
+def test_compression_units_on_a_cluster_write_the_arrays_and_report_of_one_process(tile, tmp_path):
+    """The Tucker passes' units (a block each) on two worker processes, each with one thread, give
+    the files and figures of the passes run in this process with two: the blocks' results are
+    reduced in block order whichever worker ran them."""
+    from dask.distributed import Client, LocalCluster
+
+    from usdbtf.cluster import ClusterUnits
+    from usdbtf.compress import compress_store
+    from usdbtf.compress.settings import CompressSettings
+
+    if not (tile / "one.usda").exists():
+        _bake(tile, "one.usda", *SMALL)
+    raw = tile / "one.btf" / "raw"
+    settings = CompressSettings(block_bytes=4 * 32 * 32 * 3 * 4, workers=2)  # 4 texels a block: 16 blocks
+    here = compress_store(raw, tmp_path / "here", settings)
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster, \
+            Client(cluster) as client:
+        units = ClusterUnits(client, threads=1)
+        there = compress_store(raw, tmp_path / "there", settings, units=units)
+    assert here["blocks"] == 16 and units.tasks == 3 * 16
+    assert tree(tmp_path / "there") == tree(tmp_path / "here")
+    here.pop("seconds"), there.pop("seconds")
+    assert there == here
+
+
+def test_a_merge_on_a_local_cluster_publishes_the_bytes_of_a_merge_here(tile):
+    for k in (1, 2):
+        _bake(tile, "farm.usda", *SMALL, "--shard", f"{k}/2")
+    merged = run_cli("merge", "farm.usda", "--workers", "2", "--json", cwd=tile)
+    assert merged.returncode == 0, merged.stderr
+    assert error_lines(merged) == []
+    summary = json.loads(merged.stdout)
+    assert summary["cluster"]["compression_units"] == 3 * summary["compression"]["blocks"]
+    for k in (1, 2):
+        _bake(tile, "farm_here.usda", *SMALL, "--shard", f"{k}/2")
+    assert run_cli("merge", "farm_here.usda", cwd=tile).returncode == 0
+    assert published(tile, "farm") == published(tile, "farm_here")
 
 
 def test_a_scheduler_that_does_not_answer_is_one_line(tile):

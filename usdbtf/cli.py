@@ -106,11 +106,11 @@ def build_parser() -> argparse.ArgumentParser:
                        help="render farms: shade only the K-th of N slices of the view groups into OUT's work "
                             "area and publish nothing; `usdbtf merge OUT` publishes once all N are done")
     scale.add_argument("--workers", type=_positive_int, metavar="N",
-                       help="shade on a Dask LocalCluster of N processes, then compress here (needs "
-                            "usdbtf[cluster])")
+                       help="shade on a Dask LocalCluster of N processes, and run the compression's passes "
+                            "over the raw BTF on them (needs usdbtf[cluster])")
     scale.add_argument("--scheduler", metavar="ADDRESS",
-                       help="shade on the Dask cluster at ADDRESS (tcp://host:8786), whose workers see this "
-                            "file system, then compress here (needs usdbtf[cluster])")
+                       help="shade and run the compression's passes on the Dask cluster at ADDRESS "
+                            "(tcp://host:8786), whose workers see this file system (needs usdbtf[cluster])")
     _add_compression_options(b, defaults=False)
     b.add_argument("--preview", metavar="PNG", help="also write a PNG grid of BTF slices (tile form)")
     b.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
@@ -171,6 +171,12 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Check that every shard of the bake into OUT.usda is done and from the same "
                                    "inputs and settings, then compress and publish it as one bake would.")
     m.add_argument("output", metavar="OUT", help="the output layer the shards were baked into (-o OUT)")
+    cluster = m.add_mutually_exclusive_group()
+    cluster.add_argument("--workers", type=_positive_int, metavar="N",
+                         help="run the compression's passes over the raw BTF on a Dask LocalCluster of N processes "
+                              "(needs usdbtf[cluster])")
+    cluster.add_argument("--scheduler", metavar="ADDRESS",
+                         help="run them on the Dask cluster at ADDRESS, whose workers see this file system")
     m.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
     m.add_argument("--quiet", action="store_true", help="no progress bar")
 
@@ -615,7 +621,12 @@ def _cmd_merge(args) -> int:
 
     bar = _ProgressBar(not args.quiet)
     try:
-        summary = merge(args.output, progress=bar)
+        if args.workers is not None or args.scheduler is not None:
+            from .cluster import merge_on_cluster
+
+            summary = merge_on_cluster(args.output, workers=args.workers, scheduler=args.scheduler, progress=bar)
+        else:
+            summary = merge(args.output, progress=bar)
     finally:
         bar.close()
     if args.json:

@@ -1,16 +1,20 @@
-"""A bake on a Dask cluster: its shards (usdbtf.workarea) as tasks, then the merge in this process.
+"""A bake on a Dask cluster: its shards (usdbtf.workarea) as tasks, then the merge in this process,
+whose compression hands its passes over the raw store (block by block) to the same workers.
 
 `usdbtf bake ... --workers N` starts a LocalCluster of N worker processes; `--scheduler ADDRESS`
 submits to a running cluster whose workers see the same file system (the work area is where the
 shards meet). Each task is `bake(..., shard=(k, N))`: it builds its own embree scene (they do not
 pickle) and recomputes the precompute, which is deterministic, so any worker may run any shard and
-the merge publishes the bytes one process would. dask is imported only here.
+the merge publishes the bytes one process would. The compression's units (usdbtf.compress.tucker's
+block_*) are pure functions of the raw store and their arguments, reduced here in block order, so
+they too give the same bytes on any worker. dask is imported only here.
 """
 
 from __future__ import annotations
 
 import os
 import time
+from collections import deque
 from pathlib import Path
 
 from .errors import InputError, UsageError
@@ -18,17 +22,69 @@ from .errors import InputError, UsageError
 # How often the work area is counted for the progress bar while the shards run.
 POLL_SECONDS = 0.5
 SCHEDULER_TIMEOUT = "10s"
+# Compression units in flight per worker: enough to keep each busy while the parent takes the
+# results in block order, few enough that the results waiting (a block's cores: tens of MB) stay small.
+UNITS_IN_FLIGHT = 2
+
+
+def _limit_numba(threads: int) -> None:
+    import numba
+
+    numba.set_num_threads(max(1, min(threads, numba.config.NUMBA_NUM_THREADS)))
 
 
 def _run_shard(stage: str, out: str, settings, compress, prim_path, shard: tuple[int, int], threads: int) -> dict:
     """One shard, in a worker process. numba's threads are limited to the worker's share of the
     machine's cores: N workers each with every core would oversubscribe them."""
-    import numba
-
-    numba.set_num_threads(max(1, min(threads, numba.config.NUMBA_NUM_THREADS)))
+    _limit_numba(threads)
     from .pipeline import bake
 
     return bake(stage, out, settings, prim_path=prim_path, compress=compress, shard=shard)
+
+
+def _run_unit(unit, raw_dir: str, rect, threads: int, shared: tuple):
+    """One compression unit, in a worker process: the store opened here, a thread pool of the
+    worker's share of the cores, BLAS on one thread a task (as in-process)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from threadpoolctl import threadpool_limits
+
+    from .store import RawStore
+
+    _limit_numba(threads)
+    with threadpool_limits(1), ThreadPoolExecutor(threads) as pool:
+        return unit(RawStore(raw_dir), rect, pool, *shared)
+
+
+class ClusterUnits:
+    """A compression's runner (usdbtf.compress.compress_store's units) on a Dask cluster: each
+    block's unit is a task, at most UNITS_IN_FLIGHT per worker at once, the results yielded in
+    block order. The workers read the raw store and the compressed arrays at the paths this
+    process gives (a shared file system, as for the shards)."""
+
+    def __init__(self, client, threads: int):
+        self.client, self.threads = client, threads
+        self.tasks = 0  # units submitted, for the summary
+
+    def __call__(self, unit, store, pool, blocks, *shared):
+        client = self.client
+        shared_future = client.scatter([tuple(shared)], broadcast=True)[0]  # once, not per task
+        window = UNITS_IN_FLIGHT * max(1, len(client.scheduler_info()["workers"]))
+        pending, waiting = iter(blocks), deque()
+
+        def submit_next() -> None:
+            rect = next(pending, None)
+            if rect is not None:
+                waiting.append(client.submit(_run_unit, unit, str(store.path), rect, self.threads, shared_future,
+                                             pure=False))
+                self.tasks += 1
+
+        for _ in range(window):
+            submit_next()
+        while waiting:
+            result = waiting.popleft().result()  # a unit's error, raised here as it was in its worker
+            submit_next()
+            yield result
 
 
 def _client(workers: int | None, scheduler: str | None):
@@ -65,24 +121,46 @@ def bake_on_cluster(stage_path: str, out: str | Path | None, settings, compress,
     started = time.perf_counter()
     area = WorkArea(out, data_dir_for(out))
     client, cluster = _client(workers, scheduler)
-    # shared with the shards: a whole bake of the same output started meanwhile is refused
-    with area.locked(shared=True):
-        if not resume and area.path.exists():
-            area.discard()
-        try:
+    try:
+        # shared with the shards: a whole bake of the same output started meanwhile is refused
+        with area.locked(shared=True):
+            if not resume and area.path.exists():
+                area.discard()
             shards = _run_shards(client, stage, out, settings, compress, prim_path, scheduler, progress)
-        finally:
-            client.close()
-            if cluster is not None:
-                cluster.close()
-    merge_started = time.perf_counter()
-    summary = merge(out, progress=progress)
+        merge_started = time.perf_counter()
+        units = ClusterUnits(client, _worker_threads(client, scheduler))
+        summary = merge(out, progress=progress, compress_units=units)
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
     summary["seconds"]["shade"] = round(shards[0], 3)  # the cluster's, in place of the merge's none
     summary["seconds"]["total"] = round(time.perf_counter() - started, 3)
     summary["cluster"] = {"workers": shards[1], "shards": shards[2],
                           "scheduler": scheduler or "LocalCluster", "shards_seconds": round(shards[0], 3),
                           "merge_seconds": round(time.perf_counter() - merge_started, 3),
-                          "total_seconds": round(time.perf_counter() - started, 3)}
+                          "compression_units": units.tasks, "total_seconds": round(time.perf_counter() - started, 3)}
+    return summary
+
+
+def merge_on_cluster(out: str | Path, *, workers: int | None = None, scheduler: str | None = None,
+                     progress=None) -> dict:
+    """usdbtf merge with the compression's passes on a Dask cluster (a farm's merge task that fans
+    out to one): pipeline.merge's summary with a "cluster" entry."""
+    from .pipeline import merge
+
+    started = time.perf_counter()
+    client, cluster = _client(workers, scheduler)
+    try:
+        units = ClusterUnits(client, _worker_threads(client, scheduler))
+        summary = merge(out, progress=progress, compress_units=units)
+        n = len(client.scheduler_info()["workers"])
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+    summary["cluster"] = {"workers": n, "scheduler": scheduler or "LocalCluster", "compression_units": units.tasks,
+                          "merge_seconds": round(time.perf_counter() - started, 3)}
     return summary
 
 
@@ -92,8 +170,7 @@ def _run_shards(client, stage, out, settings, compress, prim_path, scheduler, pr
 
     started = time.perf_counter()
     n = len(client.scheduler_info()["workers"]) or 1
-    cores = os.cpu_count() or 1
-    threads = max(1, cores // n) if scheduler is None else cores  # a cluster's own machines: all theirs
+    threads = _worker_threads(client, scheduler)
     w, h = settings.resolution
     d = len(settings.directions)
     layout = plan_layout(h, w, d, d, dtype=settings.raw_dtype)
@@ -105,6 +182,13 @@ def _run_shards(client, stage, out, settings, compress, prim_path, scheduler, pr
     for f in futures:
         f.result()  # a shard's error, raised here as it was in its worker
     return time.perf_counter() - started, n, shards
+
+
+def _worker_threads(client, scheduler: str | None) -> int:
+    """The threads each worker's tasks use: this machine's cores divided among a LocalCluster's
+    workers; all of a machine's cores on a cluster of its own machines (one worker a machine)."""
+    cores = os.cpu_count() or 1
+    return max(1, cores // (len(client.scheduler_info()["workers"]) or 1)) if scheduler is None else cores
 
 
 def _follow(futures, out: Path, views: int, views_per_group: int, progress) -> None:

@@ -320,7 +320,7 @@ def publish_compressed(compressed: Path, textures: Path, report: dict) -> Textur
 def bake(stage_path: str, out: str | Path | None = None, settings: BakeSettings | None = None, *,
          prim_path: str | None = None, progress: Progress | None = None,
          compress: CompressSettings | None = CompressSettings(), bake_hash: str = "", resume: bool = False,
-         shard: tuple[int, int] | None = None, merge: bool = False) -> dict:
+         shard: tuple[int, int] | None = None, merge: bool = False, compress_units=None) -> dict:
     """Bake the tile of `stage_path` into OUT.usda and its data folder OUT.btf/.
 
     The raw BTF is compressed with `compress` (usdbtf.compress) and then deleted unless
@@ -331,7 +331,8 @@ def bake(stage_path: str, out: str | Path | None = None, settings: BakeSettings 
     area if this run fails too; otherwise a failure leaves nothing behind. shard (K, N): shade only
     the K-th of N slices of the view groups into the work area and publish nothing (`merge`
     publishes once every shard is done). merge: shade nothing; publish the work area's bake,
-    refusing (InputError) if any shard is missing.
+    refusing (InputError) if any shard is missing. compress_units: where the compression's passes
+    over the raw store run (usdbtf.compress.compress_store's units; None: in this process).
 
     Returns a summary (paths, counts, timings in seconds, bytes; for a shard, what it did). The
     input is never written. bake_hash is recorded in the layer (usdbtf.scenes' cache key).
@@ -380,7 +381,8 @@ def bake(stage_path: str, out: str | Path | None = None, settings: BakeSettings 
     with area.locked(shared=shard is not None):
         try:
             return _bake_units(scene, stage_path, out, settings, compress, area, job, layout, shard=shard,
-                               merge=merge, resume=keep_work, timings=timings, t0=t0, progress=progress)
+                               merge=merge, resume=keep_work, timings=timings, t0=t0, progress=progress,
+                               compress_units=compress_units)
         except BaseException:
             if not keep_work:
                 shutil.rmtree(work, ignore_errors=True)
@@ -388,7 +390,8 @@ def bake(stage_path: str, out: str | Path | None = None, settings: BakeSettings 
 
 
 def _bake_units(scene: TileScene, stage_path: str, out: Path, settings: BakeSettings, compress, area: WorkArea,
-                job: dict, layout, *, shard, merge: bool, resume: bool, timings: dict, t0: float, progress) -> dict:
+                job: dict, layout, *, shard, merge: bool, resume: bool, timings: dict, t0: float, progress,
+                compress_units) -> dict:
     """bake() once its inputs are read and its lock held: the units not done yet, then (unless a
     shard) the publication of the whole."""
     from .usd.bake_layer import write_bake_layer
@@ -463,7 +466,7 @@ def _bake_units(scene: TileScene, stage_path: str, out: Path, settings: BakeSett
         from .compress import compress_store
 
         t = time.perf_counter()
-        compression = compress_store(area.raw, work / COMPRESSED_WORK, compress, progress)
+        compression = compress_store(area.raw, work / COMPRESSED_WORK, compress, progress, compress_units)
         textures = publish_compressed(work / COMPRESSED_WORK, work / TEXTURES_DIR, compression)
         timings["compress"] = time.perf_counter() - t
     raw_bytes = sum(f.stat().st_size for f in area.raw.iterdir())
@@ -510,10 +513,10 @@ def _shading_figures(results: list[GroupResult], network_seconds: float) -> dict
             "indirect_seconds": network_seconds + sum(r.indirect_seconds for r in results)}
 
 
-def merge(out: str | Path, *, progress: Progress | None = None) -> dict:
+def merge(out: str | Path, *, progress: Progress | None = None, compress_units=None) -> dict:
     """Publish the bake into `out` whose shards (bake(..., shard=(K, N))) are all done: the stage,
     prim and settings are those the shards recorded in the work area; the tile is read again, and a
-    change since the shards ran is refused. Returns bake()'s summary."""
+    change since the shards ran is refused. compress_units: as bake's. Returns bake()'s summary."""
     out = Path(out)
     area = WorkArea(out, data_dir_for(out))
     job = area.job() if area.path.is_dir() else None
@@ -522,7 +525,7 @@ def merge(out: str | Path, *, progress: Progress | None = None) -> dict:
                          f"with -o {out})")
     compress = CompressSettings.from_json(job["compress"]) if job["compress"] is not None else None
     return bake(job["stage"], out, BakeSettings.from_full_json(job["settings"]), prim_path=job["prim"],
-                progress=progress, compress=compress, merge=True)
+                progress=progress, compress=compress, merge=True, compress_units=compress_units)
 
 
 def _missing_shards(area: WorkArea, groups: int, out: Path) -> str:

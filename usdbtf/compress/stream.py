@@ -538,8 +538,12 @@ def _half_pays(*arrays: np.ndarray) -> bool:
 
 
 def compress_store(raw_dir: Path, out_dir: Path, settings: CompressSettings | None = None,
-                   progress: Progress | None = None) -> dict:
+                   progress: Progress | None = None, units: Callable | None = None) -> dict:
     """Compress the raw store in raw_dir into the (new) folder out_dir. Returns the report.
+
+    units: where the Tucker transform's passes over the raw store run (tucker.run_here, the
+    default: this process; usdbtf.cluster.ClusterUnits: a Dask cluster's workers, which see
+    raw_dir and out_dir at the same paths); the same bytes either way. The NMF runs here.
 
     The report: raw_bytes (float32 RGB, H*W*D*D*3*4 as the paper counts them), compressed_bytes
     (the files written), ratio (raw / compressed), rmse (over all BTF values, against the raw
@@ -599,11 +603,13 @@ def compress_store(raw_dir: Path, out_dir: Path, settings: CompressSettings | No
             return a
 
         if settings.tucker:
-            figures = tucker.compress(store, out_dir, blocks, read_block, levels, settings.target ** 2, pool,
-                                      texels_done, timings)
+            units = units or tucker.run_here
+            figures = tucker.compress(store, out_dir, blocks, levels, settings.target ** 2, pool, units, texels_done,
+                                      timings)
             t = time.perf_counter()
-            sq_raw = tucker.raw_error(store, blocks, out_dir, figures["light_components"], pool, texels_done)
+            sq_raw = tucker.raw_error(store, blocks, out_dir, figures["light_components"], pool, units, texels_done)
             timings["error"] = time.perf_counter() - t
+            peak_block = max((r[1] - r[0]) * (r[3] - r[2]) for r in blocks) * per_texel  # a block, float32
     if settings.tucker:
         return _tucker_report(store, out_dir, settings, figures, sq_raw, levels.raw_sq, timings, t_start, peak_block,
                               len(blocks), passes)

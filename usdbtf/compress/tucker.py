@@ -34,7 +34,7 @@ from numba import njit, prange
 
 from ..store import RawStore, release_pages
 from .entropy import entropy_bits, quantising_pays
-from .format import FILES, offsets, read_texel_matrices
+from .format import FILES, TUCKER, offsets, read_texel_matrices
 
 # Of the squared-error target, the share that the dropped basis components may take (split evenly
 # between the view and the light basis); quantisation takes the rest.
@@ -62,6 +62,63 @@ def _moments_piece(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     rows = a.reshape(m * n, cols)
     views = np.ascontiguousarray(a.transpose(1, 0, 2)).reshape(n, m * cols)
     return (views @ views.T).astype(np.float64), (rows.T @ rows).astype(np.float64)
+
+
+# -- The units of the passes over the raw store --------------------------------------------------
+# Each is a function of (store, rect, pool, *shared) for one block of texels: a pure function of
+# the raw store and its arguments, so that a runner may hand the blocks to any process (a Dask
+# worker: usdbtf.cluster) and the parent reduces the results in block order, the same bytes every way.
+
+def read_block(store: RawStore, rect, levels) -> np.ndarray:
+    """The block's level-normalised square roots, texel matrices (m, n, 3L) float32."""
+    return read_texel_matrices(store, rect, TUCKER, (levels.texels(rect), levels.view, levels.cols))
+
+
+def block_moments(store: RawStore, rect, pool, levels) -> tuple[np.ndarray, np.ndarray]:
+    """Pass 1: the block's share of sum_t A_t A_t^T and sum_t A_t^T A_t (float64), its pieces summed
+    in order."""
+    a = read_block(store, rect, levels)
+    mv = ml = None
+    for pv, pl in pool.map(_moments_piece, [a[s:s + PIECE] for s in range(0, len(a), PIECE)]):
+        if mv is None:
+            mv, ml = pv, pl
+        else:
+            mv += pv
+            ml += pl
+    return mv, ml
+
+
+def block_cores(store: RawStore, rect, pool, levels, basis_v: np.ndarray, basis_l: np.ndarray) -> np.ndarray:
+    """Pass 2: the block's cores U^T A'_t W, (m, Kv, Kl) float32."""
+    a = read_block(store, rect, levels)
+    return np.concatenate(list(pool.map(lambda s: basis_v.T @ (a[s] @ basis_l),
+                                        [slice(s, s + PIECE) for s in range(0, len(a), PIECE)])))
+
+
+def block_error(store: RawStore, rect, pool, out_dir: Path, counts) -> float:
+    """Pass 3: the squared error, in the BTF's units, of the block's texels decoded from out_dir's
+    stored arrays against the raw store."""
+    view_basis = np.load(out_dir / FILES["view_basis"])
+    light_basis = np.load(out_dir / FILES["light_basis"])  # (L, P, 3)
+    l, p, _ = light_basis.shape
+    light_rows = np.ascontiguousarray(light_basis.transpose(2, 0, 1).reshape(3 * l, p))
+    coeffs = np.load(out_dir / FILES["light_coeffs"], mmap_mode="r")
+    off = offsets(np.asarray(counts))
+    iv0, iv1, iu0, iu1 = rect
+    raw = read_texel_matrices(store, rect, "linear")
+    m = len(raw)
+    flat = np.asarray(coeffs[iv0:iv1, iu0:iu1]).reshape(m, -1)
+    dense = np.zeros((m, len(counts), p), np.float32)
+    for j, c in enumerate(counts):
+        dense[:, j, :c] = flat[:, off[j]:off[j] + c]
+    return sum(pool.map(lambda s: _error_piece(raw[s], dense[s], view_basis, light_rows),
+                        [slice(s, s + PIECE) for s in range(0, m, PIECE)]))
+
+
+def run_here(unit: Callable, store: RawStore, pool, blocks, *shared):
+    """The runner of an in-process compression: the units one block after another on this process's
+    thread pool, their results in block order."""
+    return (unit(store, rect, pool, *shared) for rect in blocks)
 
 
 def leading_basis(moments: np.ndarray, tail_budget: float) -> tuple[np.ndarray, float]:
@@ -203,24 +260,22 @@ def quantisation_step(cores: np.ndarray, budget: float) -> float:
     return _bisect(fits, lo, hi, max(0, int(np.ceil(np.log2(np.log(hi / lo) / np.log(STEP_PRECISION))))))
 
 
-def compress(store: RawStore, out_dir: Path, blocks, read_block: Callable, levels, target_sq_share: float,
-             pool, texels_done: Callable[[int], None], timings: dict) -> dict:
-    """Compress the raw store's level-normalised square roots (read_block(rect) gives a block's
-    texel matrices) into out_dir's arrays. target_sq_share: the target as a share of the normalised
-    BTF's squared sum (max_relative_rmse^2). Returns the figures the report needs."""
+def compress(store: RawStore, out_dir: Path, blocks, levels, target_sq_share: float, pool, units: Callable,
+             texels_done: Callable[[int], None], timings: dict) -> dict:
+    """Compress the raw store's level-normalised square roots into out_dir's arrays; the passes over
+    the raw store run as units (block_moments, block_cores) on units(unit, store, pool, blocks,
+    *shared) (run_here, or a cluster's runner). target_sq_share: the target as a share of the
+    normalised BTF's squared sum (max_relative_rmse^2). Returns the figures the report needs."""
     lay = store.layout
     h, w, n, l = lay.height, lay.width, lay.views, lay.lights
     cols = 3 * l
-    # -- 1. the two second-moment matrices ------------------------------------------------------
+    # -- 1. the two second-moment matrices, the blocks' shares summed in block order ----------------
     t = time.perf_counter()
     moments_v, moments_l = np.zeros((n, n)), np.zeros((cols, cols))
-    for rect in blocks:
-        a = read_block(rect)
-        for mv, ml in pool.map(_moments_piece, [a[s:s + PIECE] for s in range(0, len(a), PIECE)]):
-            moments_v += mv
-            moments_l += ml
-        texels_done(len(a))
-        a = None
+    for rect, (mv, ml) in zip(blocks, units(block_moments, store, pool, blocks, levels)):
+        moments_v += mv
+        moments_l += ml
+        texels_done((rect[1] - rect[0]) * (rect[3] - rect[2]))
     normalised_sq = float(np.trace(moments_v))
     target_sq = target_sq_share * normalised_sq
     basis_v, tail_v = leading_basis(moments_v, TRUNCATION_SHARE / 2 * target_sq)
@@ -235,17 +290,14 @@ def compress(store: RawStore, out_dir: Path, blocks, read_block: Callable, level
     cores = np.lib.format.open_memmap(scratch / "cores.npy", "w+", np.float32, (h * w, kv, kl))
     core_sq = 0.0
     start = 0
-    for rect in blocks:
-        a = read_block(rect)
-        m = len(a)
-        parts = list(pool.map(lambda s: basis_v.T @ (a[s] @ basis_l), [slice(s, s + PIECE) for s in range(0, m, PIECE)]))
-        block = np.concatenate(parts)
+    for block in units(block_cores, store, pool, blocks, levels, basis_v, basis_l):
+        m = len(block)
         core_sq += float(np.einsum("i,i->", block.ravel(), block.ravel(), dtype=np.float64))
         cores[start:start + m] = block
         release_pages(cores)
         start += m
         texels_done(m)
-        a = block = parts = None
+        block = None
     truncation_sq = max(normalised_sq - core_sq, 0.0)
     timings["cores"] = time.perf_counter() - t
 
@@ -307,25 +359,12 @@ def _error_piece(raw: np.ndarray, coeffs: np.ndarray, view_basis: np.ndarray, li
     return float(np.einsum("i,i->", flat, flat, dtype=np.float64))
 
 
-def raw_error(store: RawStore, blocks, out_dir: Path, counts, pool, texels_done: Callable[[int], None]) -> float:
-    """The squared error of the stored arrays' decoded BTF against the raw store, in its units."""
-    view_basis = np.load(out_dir / FILES["view_basis"])
-    light_basis = np.load(out_dir / FILES["light_basis"])  # (L, P, 3)
-    l, p, _ = light_basis.shape
-    light_rows = np.ascontiguousarray(light_basis.transpose(2, 0, 1).reshape(3 * l, p))
-    coeffs = np.load(out_dir / FILES["light_coeffs"], mmap_mode="r")
-    off = offsets(np.asarray(counts))
+def raw_error(store: RawStore, blocks, out_dir: Path, counts, pool, units: Callable,
+              texels_done: Callable[[int], None]) -> float:
+    """The squared error of the stored arrays' decoded BTF against the raw store, in its units: the
+    blocks' errors (block_error, on units) summed in block order."""
     sq = 0.0
-    for rect in blocks:
-        iv0, iv1, iu0, iu1 = rect
-        raw = read_texel_matrices(store, rect, "linear")
-        m = len(raw)
-        flat = np.asarray(coeffs[iv0:iv1, iu0:iu1]).reshape(m, -1)
-        dense = np.zeros((m, len(counts), p), np.float32)
-        for j, c in enumerate(counts):
-            dense[:, j, :c] = flat[:, off[j]:off[j] + c]
-        sq += sum(pool.map(lambda s: _error_piece(raw[s], dense[s], view_basis, light_rows),
-                           [slice(s, s + PIECE) for s in range(0, m, PIECE)]))
-        release_pages(coeffs)
-        texels_done(m)
+    for rect, block_sq in zip(blocks, units(block_error, store, pool, blocks, out_dir, list(counts))):
+        sq += block_sq
+        texels_done((rect[1] - rect[0]) * (rect[3] - rect[2]))
     return sq
