@@ -638,7 +638,8 @@ def test_the_resource_estimate_counts_the_arrays_and_refuses_what_does_not_fit(t
     tucker = bake_footprint(BakeSettings(directions=grid_directions(8, 16), resolution=(64, 32), spp=4),
                             triangles=5000, compress=CompressSettings())
     assert tucker.disk["Tucker cores (scratch)"] == tucker.disk["stored coefficients (scratch)"] == 64 * 32 * 128 * 128 * 4
-    assert tucker.disk_total == small.disk_total + 2 * 64 * 32 * 128 * 128 * 4
+    assert tucker.disk["compression checkpoint"] == 2 * (128 ** 2 + (3 * 128) ** 2) * 8  # two saves of the moments
+    assert tucker.disk_total == small.disk_total + 2 * 64 * 32 * 128 * 128 * 4 + tucker.disk["compression checkpoint"]
     assert footprint(4, bounces=1).phase_bytes("shade") > small.phase_bytes("shade")
     require_resources(tmp_path, small, memory=small.memory)
     with pytest.raises(UsdbtfError, match="the bake needs about .* of memory .* but the machine has") as caught:

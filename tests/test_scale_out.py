@@ -228,6 +228,87 @@ def test_compression_units_on_a_cluster_write_the_arrays_and_report_of_one_proce
     assert there == here
 
 
+class Killed(Exception):
+    """A compression cut short by the test, where a SIGKILL would have stopped it."""
+
+
+def _dies_after(unit_name: str, blocks: int):
+    """A runner of compression units (compress_store's units) that stops the compression once it
+    has handed over `blocks` results of the pass whose unit is `unit_name`."""
+    from usdbtf.compress import tucker
+
+    def units(unit, store, pool, todo, *shared):
+        for b, result in enumerate(tucker.run_here(unit, store, pool, todo, *shared)):
+            if unit.__name__ == unit_name and b == blocks:
+                raise Killed
+            yield result
+    return units
+
+
+@pytest.mark.parametrize("unit_name, blocks", [("block_moments", 5), ("block_cores", 0), ("block_cores", 11),
+                                               ("block_error", 7)])
+def test_a_compression_cut_short_continues_from_its_checkpoint_to_the_same_bytes(tile, tmp_path, monkeypatch,
+                                                                                  unit_name, blocks):
+    from usdbtf.compress import checkpoint, compress_store
+    from usdbtf.compress.settings import CompressSettings
+
+    if not (tile / "one.usda").exists():
+        _bake(tile, "one.usda", *SMALL)
+    raw = tile / "one.btf" / "raw"
+    settings = CompressSettings(block_bytes=4 * 32 * 32 * 3 * 4)  # 16 blocks
+    whole = compress_store(raw, tmp_path / "whole", settings)
+    monkeypatch.setattr(checkpoint, "CHECKPOINT_SECONDS", 0.0)  # a save after every block
+    with pytest.raises(Killed):
+        compress_store(raw, tmp_path / "cut", settings, units=_dies_after(unit_name, blocks), resume=True)
+    resumed = compress_store(raw, tmp_path / "cut", settings, resume=True)
+    assert resumed["passes"] == whole["passes"]
+    files = lambda d: {k: v for k, v in tree(d).items() if not k.startswith(".checkpoint")}  # noqa: E731
+    assert files(tmp_path / "cut") == files(tmp_path / "whole")
+    whole.pop("seconds"), resumed.pop("seconds")
+    assert resumed == whole
+    # finished: run again, it is not repeated (publishing it may have been what was cut short)
+    again = compress_store(raw, tmp_path / "cut", settings, units=_dies_after("block_moments", 0), resume=True)
+    again.pop("seconds")
+    assert again == whole
+
+
+def test_a_compression_checkpoint_of_other_settings_is_not_continued(tile, tmp_path):
+    from usdbtf.compress import compress_store
+    from usdbtf.compress.settings import CompressSettings
+
+    if not (tile / "one.usda").exists():
+        _bake(tile, "one.usda", *SMALL)
+    raw = tile / "one.btf" / "raw"
+    with pytest.raises(Killed):
+        compress_store(raw, tmp_path / "cut", CompressSettings(max_relative_rmse=0.02),
+                       units=_dies_after("block_error", 0), resume=True)
+    other = compress_store(raw, tmp_path / "cut", CompressSettings(), resume=True)
+    fresh = compress_store(raw, tmp_path / "fresh", CompressSettings())
+    other.pop("seconds"), fresh.pop("seconds")
+    assert other == fresh
+
+
+def test_a_merge_after_one_cut_short_in_compression_or_publishing_publishes_the_same_bytes(tile):
+    """What a merge killed in its compression or its publishing leaves in the work area (the
+    compression's checkpoint, textures half written) does not stop the next merge, which
+    publishes the bytes of a merge run through."""
+    from usdbtf.pipeline import merge
+
+    for name in ("clean", "cut"):
+        for k in (1, 2):
+            _bake(tile, f"{name}.usda", *SMALL, "--shard", f"{k}/2")
+    with pytest.raises(Killed):
+        merge(tile / "cut.usda", compress_units=_dies_after("block_cores", 0))
+    work = tile / ".cut.btf.work"
+    assert (work / ".compressed" / ".checkpoint" / "checkpoint.json").is_file()
+    (work / "textures").mkdir()
+    (work / "textures" / "light_coeffs.0.jxl").write_bytes(b"half a file")
+    assert run_cli("merge", "cut.usda", cwd=tile).returncode == 0
+    assert run_cli("merge", "clean.usda", cwd=tile).returncode == 0
+    assert published(tile, "cut") == published(tile, "clean")
+    assert not (tile / "cut.btf" / ".compressed").exists()
+
+
 def test_a_merge_on_a_local_cluster_publishes_the_bytes_of_a_merge_here(tile):
     for k in (1, 2):
         _bake(tile, "farm.usda", *SMALL, "--shard", f"{k}/2")

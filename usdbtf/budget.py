@@ -111,6 +111,9 @@ def bake_footprint(settings, triangles: int, layout: RawLayout | None = None, co
             # (nearly every core coefficient) are written while the cores are still on disk.
             disk["Tucker cores (scratch)"] = h * w * d * d * 4
             disk["stored coefficients (scratch)"] = h * w * d * d * 4
+            # its checkpoint (usdbtf.compress.checkpoint): the two moment matrices, float64, saved
+            # anew before the last save is removed
+            disk["compression checkpoint"] = 2 * 10 * d * d * 8
             # the two moment matrices (D^2 and 9 D^2 float64), their eigendecompositions, and each
             # thread's share of the sums (float32, then float64)
             phases["compress"] = {**block, "moment matrices": 28 * d * d * 8,

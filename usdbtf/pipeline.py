@@ -466,7 +466,9 @@ def _bake_units(scene: TileScene, stage_path: str, out: Path, settings: BakeSett
         from .compress import compress_store
 
         t = time.perf_counter()
-        compression = compress_store(area.raw, work / COMPRESSED_WORK, compress, progress, compress_units)
+        # A compression cut short (killed) in this work area continues; textures it was publishing are redone.
+        compression = compress_store(area.raw, work / COMPRESSED_WORK, compress, progress, compress_units, resume=True)
+        shutil.rmtree(work / TEXTURES_DIR, ignore_errors=True)
         textures = publish_compressed(work / COMPRESSED_WORK, work / TEXTURES_DIR, compression)
         timings["compress"] = time.perf_counter() - t
     raw_bytes = sum(f.stat().st_size for f in area.raw.iterdir())

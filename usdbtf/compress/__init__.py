@@ -3,7 +3,8 @@ whole BTF, a quantised core per texel: tucker.py); or the paper's (3.4) per-texe
 SVD-chosen rank and PCA across texels.
 
 tucker.py (the Tucker transform), nmf.py (per-texel factorisation and rank rule), pca.py (bases
-and components), stream.py (the streaming driver), format.py (the files on disk and the decoder),
+and components), stream.py (the streaming driver), checkpoint.py (the Tucker passes' progress on
+disk, which a resumed compression continues), format.py (the files on disk and the decoder),
 settings.py (CompressSettings).
 
 One error target: by default max_relative_rmse, the RMSE relative to the BTF's RMS value measured

@@ -52,7 +52,9 @@ import numpy as np
 
 from ..errors import InputError
 from ..store import LevelSums, RawLayout, RawStore
+from ..version import __version__
 from . import nmf, tucker
+from .checkpoint import Checkpoint
 from .entropy import QUANTISE_MIN_GAIN, entropy_bits, quantising_pays
 from .format import (FILES, SQUARED, TUCKER, CompressedBTF, encode_values, read_texel_matrices, texel_matrices,
                      to_flat, write_manifest)
@@ -62,6 +64,8 @@ from .settings import HALS_TOLERANCE, CompressSettings
 
 Progress = Callable[[str, int, int], None]
 
+# The Tucker transform's checkpoint (and its cores), in the compressed folder until it is published.
+CHECKPOINT_DIR = ".checkpoint"
 # Texels per task handed to a thread (small enough to balance 2 threads over a block).
 PIECE = 4
 # Texels per task when a plan's coefficients are computed (one matrix product per rank in it).
@@ -538,8 +542,13 @@ def _half_pays(*arrays: np.ndarray) -> bool:
 
 
 def compress_store(raw_dir: Path, out_dir: Path, settings: CompressSettings | None = None,
-                   progress: Progress | None = None, units: Callable | None = None) -> dict:
+                   progress: Progress | None = None, units: Callable | None = None, resume: bool = False) -> dict:
     """Compress the raw store in raw_dir into the (new) folder out_dir. Returns the report.
+
+    resume: out_dir may hold a compression of this raw store cut short (killed): the Tucker
+    transform continues it from its checkpoint (checkpoint.py; the same bytes), anything else
+    there is removed first; a finished one keeps its checkpoint in out_dir, so that it is not
+    repeated when what comes after it (publishing) is cut short. Without resume out_dir must be new.
 
     units: where the Tucker transform's passes over the raw store run (tucker.run_here, the
     default: this process; usdbtf.cluster.ClusterUnits: a Dask cluster's workers, which see
@@ -564,7 +573,6 @@ def compress_store(raw_dir: Path, out_dir: Path, settings: CompressSettings | No
     values = h * w * n * l * 3
     blocks = texel_blocks(h, w, lay.texel_block, max(1, settings.block_bytes // per_texel))
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True)
     ranks = np.zeros((h, w), np.int64)
     moments_v, moments_l = Moments(n), Moments(cols)
     nmf_sq = normalised_sq = 0.0
@@ -577,6 +585,16 @@ def compress_store(raw_dir: Path, out_dir: Path, settings: CompressSettings | No
     total_steps = passes * h * w
     done = 0
     timings = {}
+    # what a checkpoint must be of: these settings, and this raw store (its shape, and its sum of squares)
+    key = {"settings": settings.to_json(), "shape": list(lay.shape), "dtype": lay.dtype, "blocks": blocks,
+           "squares": kept.squares if kept is not None else None, "usdbtf": __version__}
+    if resume and out_dir.exists() and not (settings.tucker and Checkpoint(out_dir / CHECKPOINT_DIR, key).passes):
+        shutil.rmtree(out_dir)  # cut short before its first save, or not resumable (nmf-pca), or of other settings
+    out_dir.mkdir(parents=True, exist_ok=resume)
+    checkpoint = Checkpoint(out_dir / CHECKPOINT_DIR, key) if settings.tucker else None
+    if checkpoint is not None and checkpoint.get("report") is not None:
+        progress("compress", total_steps, total_steps)
+        return checkpoint.get("report")["report"]
 
     with threadpool_limits(1), ThreadPoolExecutor(settings.threads) as pool:
         # -- 0. levels (relative targets): the gains of the level-normalised BTF ---------------
@@ -605,14 +623,20 @@ def compress_store(raw_dir: Path, out_dir: Path, settings: CompressSettings | No
         if settings.tucker:
             units = units or tucker.run_here
             figures = tucker.compress(store, out_dir, blocks, levels, settings.target ** 2, pool, units, texels_done,
-                                      timings)
+                                      timings, checkpoint)
             t = time.perf_counter()
-            sq_raw = tucker.raw_error(store, blocks, out_dir, figures["light_components"], pool, units, texels_done)
+            sq_raw = tucker.raw_error(store, blocks, out_dir, figures["light_components"], pool, units, texels_done,
+                                      checkpoint)
             timings["error"] = time.perf_counter() - t
             peak_block = max((r[1] - r[0]) * (r[3] - r[2]) for r in blocks) * per_texel  # a block, float32
     if settings.tucker:
-        return _tucker_report(store, out_dir, settings, figures, sq_raw, levels.raw_sq, timings, t_start, peak_block,
-                              len(blocks), passes)
+        report = _tucker_report(store, out_dir, settings, figures, sq_raw, levels.raw_sq, timings, t_start,
+                                peak_block, len(blocks), passes)
+        if resume:
+            checkpoint.save("report", report=report)
+        else:
+            shutil.rmtree(checkpoint.folder)
+        return report
 
     scratch = _Scratch(out_dir / ".scratch", n, cols)
     with threadpool_limits(1), ThreadPoolExecutor(settings.threads) as pool:

@@ -24,7 +24,6 @@ light basis is W q / the light gains), so a stored coefficient is an integer tim
 
 from __future__ import annotations
 
-import shutil
 import time
 from pathlib import Path
 from typing import Callable
@@ -33,6 +32,7 @@ import numpy as np
 from numba import njit, prange
 
 from ..store import RawStore, release_pages
+from .checkpoint import Checkpoint, fold_blocks, texels
 from .entropy import entropy_bits, quantising_pays
 from .format import FILES, TUCKER, offsets, read_texel_matrices
 
@@ -261,53 +261,68 @@ def quantisation_step(cores: np.ndarray, budget: float) -> float:
 
 
 def compress(store: RawStore, out_dir: Path, blocks, levels, target_sq_share: float, pool, units: Callable,
-             texels_done: Callable[[int], None], timings: dict) -> dict:
+             texels_done: Callable[[int], None], timings: dict, checkpoint: Checkpoint) -> dict:
     """Compress the raw store's level-normalised square roots into out_dir's arrays; the passes over
     the raw store run as units (block_moments, block_cores) on units(unit, store, pool, blocks,
-    *shared) (run_here, or a cluster's runner). target_sq_share: the target as a share of the
-    normalised BTF's squared sum (max_relative_rmse^2). Returns the figures the report needs."""
+    *shared) (run_here, or a cluster's runner), and continue from what checkpoint saved (its
+    folder holds the cores). target_sq_share: the target as a share of the normalised BTF's
+    squared sum (max_relative_rmse^2). Returns the figures the report needs."""
+    written = checkpoint.get("written")
+    if written is not None:  # the stored arrays are all in out_dir
+        texels_done(2 * sum(texels(r) for r in blocks))
+        return {**written["figures"], "ranks": checkpoint.array("written", "ranks")}
     lay = store.layout
     h, w, n, l = lay.height, lay.width, lay.views, lay.lights
     cols = 3 * l
     # -- 1. the two second-moment matrices, the blocks' shares summed in block order ----------------
     t = time.perf_counter()
-    moments_v, moments_l = np.zeros((n, n)), np.zeros((cols, cols))
-    for rect, (mv, ml) in zip(blocks, units(block_moments, store, pool, blocks, levels)):
-        moments_v += mv
-        moments_l += ml
-        texels_done((rect[1] - rect[0]) * (rect[3] - rect[2]))
-    normalised_sq = float(np.trace(moments_v))
+
+    def add_moments(state: dict, b: int, result) -> None:
+        state["v"] += result[0]
+        state["l"] += result[1]
+
+    moments = fold_blocks(checkpoint, "moments", blocks, lambda todo: units(block_moments, store, pool, todo, levels),
+                          add_moments, {"v": np.zeros((n, n)), "l": np.zeros((cols, cols))}, texels_done)
+    normalised_sq = float(np.trace(moments["v"]))
     target_sq = target_sq_share * normalised_sq
-    basis_v, tail_v = leading_basis(moments_v, TRUNCATION_SHARE / 2 * target_sq)
-    basis_l, tail_l = leading_basis(moments_l, TRUNCATION_SHARE / 2 * target_sq)
+    basis_v, tail_v = leading_basis(moments["v"], TRUNCATION_SHARE / 2 * target_sq)
+    basis_l, tail_l = leading_basis(moments["l"], TRUNCATION_SHARE / 2 * target_sq)
     kv, kl = basis_v.shape[1], basis_l.shape[1]
+    moments = None
     timings["moments"] = time.perf_counter() - t
 
-    # -- 2. the cores ------------------------------------------------------------------------------
+    # -- 2. the cores, into the checkpoint's folder ---------------------------------------------------
     t = time.perf_counter()
-    scratch = out_dir / ".scratch"
-    scratch.mkdir()
-    cores = np.lib.format.open_memmap(scratch / "cores.npy", "w+", np.float32, (h * w, kv, kl))
-    core_sq = 0.0
-    start = 0
-    for block in units(block_cores, store, pool, blocks, levels, basis_v, basis_l):
-        m = len(block)
-        core_sq += float(np.einsum("i,i->", block.ravel(), block.ravel(), dtype=np.float64))
-        cores[start:start + m] = block
+    path = checkpoint.folder / "cores.npy"
+    if not path.is_file():  # what was saved of the cores and their step is of cores no longer there
+        checkpoint.passes.pop("cores", None)
+        checkpoint.passes.pop("step", None)
+    cores = np.lib.format.open_memmap(path, "r+" if checkpoint.get("cores") else "w+", np.float32, (h * w, kv, kl))
+    starts = np.cumsum([0] + [texels(r) for r in blocks])
+
+    def put_cores(state: dict, b: int, block: np.ndarray) -> None:
+        state["core_sq"] += float(np.einsum("i,i->", block.ravel(), block.ravel(), dtype=np.float64))
+        cores[starts[b]:starts[b + 1]] = block
         release_pages(cores)
-        start += m
-        texels_done(m)
-        block = None
+
+    core_sq = fold_blocks(checkpoint, "cores", blocks,
+                          lambda todo: units(block_cores, store, pool, todo, levels, basis_v, basis_l), put_cores,
+                          {"core_sq": 0.0}, texels_done, cores.flush)["core_sq"]
     truncation_sq = max(normalised_sq - core_sq, 0.0)
     timings["cores"] = time.perf_counter() - t
 
     # -- 3. one quantisation step, the largest within what the truncation left ------------------------
     t = time.perf_counter()
     values = np.asarray(cores)  # a plain array over the memory map, for the compiled kernel
-    step = quantisation_step(values, max(target_sq - truncation_sq, 0.0))
-    if step > 0 and not _quantising_pays(values, step):
-        step = 0.0  # simple data (a flat plane): quantising would spend the budget and save nothing
-    quantisation_sq = float(_quantisation_error(values, step)) if step > 0 else 0.0
+    saved_step = checkpoint.get("step")
+    if saved_step is not None:
+        step, quantisation_sq = saved_step["step"], saved_step["quantisation_sq"]
+    else:
+        step = quantisation_step(values, max(target_sq - truncation_sq, 0.0))
+        if step > 0 and not _quantising_pays(values, step):
+            step = 0.0  # simple data (a flat plane): quantising would spend the budget and save nothing
+        quantisation_sq = float(_quantisation_error(values, step)) if step > 0 else 0.0
+        checkpoint.save("step", step=step, quantisation_sq=quantisation_sq)
     timings["step"] = time.perf_counter() - t
 
     # -- 4. the stored arrays: slot a = view component a ------------------------------------------------
@@ -337,17 +352,19 @@ def compress(store: RawStore, out_dir: Path, blocks, levels, target_sq_share: fl
     coeffs.flush()
     del coeffs, cores
     values = None
-    shutil.rmtree(scratch)
     np.save(out_dir / FILES["view_coeffs"], np.zeros((h, w, 0), np.float32))
     pl = int(counts.max(initial=0))
     np.save(out_dir / FILES["view_basis"], np.ascontiguousarray(basis_v[:, :slots] / levels.view[:, None]))
     # light basis vectors are indexed [c * lights + i]: stored as (lights, P, RGB), the step folded in
     light_basis = (basis_l[:, :pl] * np.float32(step or 1.0) / levels.cols[:, None]).reshape(3, l, pl).transpose(1, 2, 0)
     np.save(out_dir / FILES["light_basis"], np.ascontiguousarray(light_basis, np.float32))
+    figures = {"normalised_sq": normalised_sq, "target_sq": target_sq, "error_sq": truncation_sq + quantisation_sq,
+               "truncation_sq": truncation_sq, "components": [kv, kl], "slots": slots,
+               "light_components": counts.tolist(), "step": step}
+    checkpoint.save("written", {"ranks": ranks}, figures=figures)
+    path.unlink()
     timings["write"] = time.perf_counter() - t
-    return {"normalised_sq": normalised_sq, "target_sq": target_sq, "error_sq": truncation_sq + quantisation_sq,
-            "truncation_sq": truncation_sq, "components": (kv, kl), "slots": slots,
-            "light_components": counts.tolist(), "step": step, "ranks": ranks}
+    return {**figures, "ranks": ranks}
 
 
 def _error_piece(raw: np.ndarray, coeffs: np.ndarray, view_basis: np.ndarray, light_rows: np.ndarray) -> float:
@@ -360,11 +377,12 @@ def _error_piece(raw: np.ndarray, coeffs: np.ndarray, view_basis: np.ndarray, li
 
 
 def raw_error(store: RawStore, blocks, out_dir: Path, counts, pool, units: Callable,
-              texels_done: Callable[[int], None]) -> float:
+              texels_done: Callable[[int], None], checkpoint: Checkpoint) -> float:
     """The squared error of the stored arrays' decoded BTF against the raw store, in its units: the
     blocks' errors (block_error, on units) summed in block order."""
-    sq = 0.0
-    for rect, block_sq in zip(blocks, units(block_error, store, pool, blocks, out_dir, list(counts))):
-        sq += block_sq
-        texels_done((rect[1] - rect[0]) * (rect[3] - rect[2]))
-    return sq
+    def add(state: dict, b: int, block_sq: float) -> None:
+        state["sq"] += block_sq
+
+    return fold_blocks(checkpoint, "error", blocks,
+                       lambda todo: units(block_error, store, pool, todo, out_dir, list(counts)), add, {"sq": 0.0},
+                       texels_done)["sq"]
