@@ -54,6 +54,13 @@ def assert_same_compression(root: Path, a: str, b: str) -> None:
         assert abs(fa[key] - fb[key]) <= 1e-3 * abs(fa[key]), (key, fa[key], fb[key])
 
 
+def usdbtf_textures(root: Path, name: str):
+    """The bake's TextureSet (the files its layer names)."""
+    import usdbtf
+
+    return usdbtf.open_btf(root / f"{name}.usda").record.textures
+
+
 def figures(root: Path, name: str) -> dict:
     """The bake's compression report, less its timings."""
     import usdbtf
@@ -197,8 +204,10 @@ def test_a_local_dask_cluster_bakes_the_bytes_of_one_process(tile):
     assert error_lines(proc) == [], "dask's own log lines reached stderr"
     summary = json.loads(proc.stdout)
     assert summary["cluster"]["workers"] == 2 and summary["cluster"]["shards"] == 2
-    # the compression's three passes over the raw store ran on the cluster, a task a block
-    assert summary["cluster"]["compression_units"] == 3 * summary["compression"]["blocks"]
+    # the compression's three passes over the raw store ran on the cluster, a task a block, and
+    # its textures' coefficient pages a task each
+    pages = len(usdbtf_textures(tile, "dask").light_coeffs)
+    assert summary["cluster"]["compression_tasks"] == 3 * summary["compression"]["blocks"] + pages
     assert raw_and_vmf(tile, "dask") == raw_and_vmf(tile, "one")
     assert_same_compression(tile, "dask", "one")
 
@@ -316,7 +325,8 @@ def test_a_merge_on_a_local_cluster_publishes_the_bytes_of_a_merge_here(tile):
     assert merged.returncode == 0, merged.stderr
     assert error_lines(merged) == []
     summary = json.loads(merged.stdout)
-    assert summary["cluster"]["compression_units"] == 3 * summary["compression"]["blocks"]
+    pages = len(usdbtf_textures(tile, "farm").light_coeffs)
+    assert summary["cluster"]["compression_tasks"] == 3 * summary["compression"]["blocks"] + pages
     for k in (1, 2):
         _bake(tile, "farm_here.usda", *SMALL, "--shard", f"{k}/2")
     assert run_cli("merge", "farm_here.usda", cwd=tile).returncode == 0

@@ -107,7 +107,7 @@ def build_parser() -> argparse.ArgumentParser:
                             "area and publish nothing; `usdbtf merge OUT` publishes once all N are done")
     scale.add_argument("--workers", type=_positive_int, metavar="N",
                        help="shade on a Dask LocalCluster of N processes, and run the compression's passes "
-                            "over the raw BTF on them (needs usdbtf[cluster])")
+                            "over the raw BTF and its textures' pages on them (needs usdbtf[cluster])")
     scale.add_argument("--scheduler", metavar="ADDRESS",
                        help="shade and run the compression's passes on the Dask cluster at ADDRESS "
                             "(tcp://host:8786), whose workers see this file system (needs usdbtf[cluster])")
@@ -173,8 +173,8 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("output", metavar="OUT", help="the output layer the shards were baked into (-o OUT)")
     cluster = m.add_mutually_exclusive_group()
     cluster.add_argument("--workers", type=_positive_int, metavar="N",
-                         help="run the compression's passes over the raw BTF on a Dask LocalCluster of N processes "
-                              "(needs usdbtf[cluster])")
+                         help="run the compression's passes over the raw BTF and its textures' pages on a Dask "
+                              "LocalCluster of N processes (needs usdbtf[cluster])")
     cluster.add_argument("--scheduler", metavar="ADDRESS",
                          help="run them on the Dask cluster at ADDRESS, whose workers see this file system")
     m.add_argument("--json", action="store_true", help="print a JSON summary on stdout")

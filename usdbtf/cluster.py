@@ -56,35 +56,69 @@ def _run_unit(unit, raw_dir: str, rect, threads: int, shared: tuple):
         return unit(RawStore(raw_dir), rect, pool, *shared)
 
 
+class _Mapped:
+    """A memory-mapped .npy file (np.load(..., mmap_mode="r")) sent to a worker as its path, not its
+    contents; the worker maps it again (a shared file system)."""
+
+    def __init__(self, array):
+        self.path, self.shape = array.filename, array.shape
+
+    def open(self):
+        import numpy as np
+
+        array = np.load(self.path, mmap_mode="r")
+        if array.shape != self.shape:
+            raise ValueError(f"{self.path} changed while a task was sent with it")
+        return array
+
+
+def _run_page(page, threads: int, args: tuple) -> None:
+    """One texture page (usdbtf.textures.coefficient_page), in a worker process."""
+    _limit_numba(threads)
+    page(*[a.open() if isinstance(a, _Mapped) else a for a in args])
+
+
 class ClusterUnits:
-    """A compression's runner (usdbtf.compress.compress_store's units) on a Dask cluster: each
-    block's unit is a task, at most UNITS_IN_FLIGHT per worker at once, the results yielded in
-    block order. The workers read the raw store and the compressed arrays at the paths this
-    process gives (a shared file system, as for the shards)."""
+    """A compression's runner on a Dask cluster: as compress_store's units, each block's unit is a
+    task, the results yielded in block order; as the textures' page runner (pages), each page of
+    coefficient maps is a task. At most UNITS_IN_FLIGHT tasks a worker at once. The workers read
+    the raw store and the compressed arrays, and write the pages, at the paths this process gives
+    (a shared file system, as for the shards)."""
 
     def __init__(self, client, threads: int):
         self.client, self.threads = client, threads
-        self.tasks = 0  # units submitted, for the summary
+        self.tasks = 0  # tasks submitted, for the summary
 
-    def __call__(self, unit, store, pool, blocks, *shared):
+    def _in_order(self, fn, calls):
+        """fn(*args) for each args of calls as tasks, a bounded number at once; their results in order."""
         client = self.client
-        shared_future = client.scatter([tuple(shared)], broadcast=True)[0]  # once, not per task
         window = UNITS_IN_FLIGHT * max(1, len(client.scheduler_info()["workers"]))
-        pending, waiting = iter(blocks), deque()
+        pending, waiting = iter(calls), deque()
 
         def submit_next() -> None:
-            rect = next(pending, None)
-            if rect is not None:
-                waiting.append(client.submit(_run_unit, unit, str(store.path), rect, self.threads, shared_future,
-                                             pure=False))
+            args = next(pending, None)
+            if args is not None:
+                waiting.append(client.submit(fn, *args, pure=False))
                 self.tasks += 1
 
         for _ in range(window):
             submit_next()
         while waiting:
-            result = waiting.popleft().result()  # a unit's error, raised here as it was in its worker
+            result = waiting.popleft().result()  # a task's error, raised here as it was in its worker
             submit_next()
             yield result
+
+    def __call__(self, unit, store, pool, blocks, *shared):
+        shared_future = self.client.scatter([tuple(shared)], broadcast=True)[0]  # once, not per task
+        return self._in_order(_run_unit, ((unit, str(store.path), rect, self.threads, shared_future) for rect in blocks))
+
+    def pages(self, page, pages: list[tuple]) -> None:
+        import numpy as np
+
+        calls = ((page, self.threads, tuple(_Mapped(a) if isinstance(a, np.memmap) else a for a in args))
+                 for args in pages)
+        for _ in self._in_order(_run_page, calls):
+            pass
 
 
 def _client(workers: int | None, scheduler: str | None):
@@ -139,7 +173,7 @@ def bake_on_cluster(stage_path: str, out: str | Path | None, settings, compress,
     summary["cluster"] = {"workers": shards[1], "shards": shards[2],
                           "scheduler": scheduler or "LocalCluster", "shards_seconds": round(shards[0], 3),
                           "merge_seconds": round(time.perf_counter() - merge_started, 3),
-                          "compression_units": units.tasks, "total_seconds": round(time.perf_counter() - started, 3)}
+                          "compression_tasks": units.tasks, "total_seconds": round(time.perf_counter() - started, 3)}
     return summary
 
 
@@ -159,7 +193,7 @@ def merge_on_cluster(out: str | Path, *, workers: int | None = None, scheduler: 
         client.close()
         if cluster is not None:
             cluster.close()
-    summary["cluster"] = {"workers": n, "scheduler": scheduler or "LocalCluster", "compression_units": units.tasks,
+    summary["cluster"] = {"workers": n, "scheduler": scheduler or "LocalCluster", "compression_tasks": units.tasks,
                           "merge_seconds": round(time.perf_counter() - started, 3)}
     return summary
 

@@ -35,7 +35,7 @@ from .shade.direct import ViewSamples, exact_visibility, prepare_view, shade_vie
 from .shade.indirect import LightVisibility, ViewLinks, link_view, network_shading, shade_indirect
 from .shade.pathtrace import pathtrace_view
 from .store import RawStoreWriter, plan_layout
-from .textures import TextureSet, write_albedo, write_compressed, write_vmf
+from .textures import TextureSet, write_albedo, write_compressed, write_pages_here, write_vmf
 from .textures import vmf_columns as vmf_atlas_columns
 from .trace import PeriodicTracer
 from .workarea import GroupResult, WorkArea, shard_groups
@@ -295,15 +295,17 @@ def mean_albedo(value_sum: np.ndarray, directions: np.ndarray) -> np.ndarray:
     return (value_sum / pairs / max(float(np.mean(directions[:, 2])), 1e-12)).astype(np.float32)
 
 
-def publish_compressed(compressed: Path, textures: Path, report: dict) -> TextureSet:
+def publish_compressed(compressed: Path, textures: Path, report: dict, pages=write_pages_here) -> TextureSet:
     """Turn the compressor's arrays (folder `compressed`, deleted afterwards) into the textures of
-    folder `textures`; report's compressed bytes and ratio become those of the textures."""
+    folder `textures` (their coefficient pages written by `pages`: textures.write_compressed);
+    report's compressed bytes and ratio become those of the textures."""
     from .compress.format import load_arrays
 
     started = time.perf_counter()
     meta, arrays = load_arrays(compressed, mmap=True)  # written a page of atlases at a time
     textures.mkdir()
-    tex = write_compressed(textures, arrays, meta["view_components"], meta["light_components"], meta["encoding"])
+    tex = write_compressed(textures, arrays, meta["view_components"], meta["light_components"], meta["encoding"],
+                           pages)
     shutil.rmtree(compressed)
     # Not in seconds.total (the compressor's own time): writing the textures comes after it.
     report.setdefault("seconds", {})["publish"] = round(time.perf_counter() - started, 3)
@@ -332,7 +334,8 @@ def bake(stage_path: str, out: str | Path | None = None, settings: BakeSettings 
     the K-th of N slices of the view groups into the work area and publish nothing (`merge`
     publishes once every shard is done). merge: shade nothing; publish the work area's bake,
     refusing (InputError) if any shard is missing. compress_units: where the compression's passes
-    over the raw store run (usdbtf.compress.compress_store's units; None: in this process).
+    over the raw store and its textures' pages are written (usdbtf.cluster.ClusterUnits, as
+    compress_store's units and publish_compressed's pages; None: in this process).
 
     Returns a summary (paths, counts, timings in seconds, bytes; for a shard, what it did). The
     input is never written. bake_hash is recorded in the layer (usdbtf.scenes' cache key).
@@ -469,7 +472,8 @@ def _bake_units(scene: TileScene, stage_path: str, out: Path, settings: BakeSett
         # A compression cut short (killed) in this work area continues; textures it was publishing are redone.
         compression = compress_store(area.raw, work / COMPRESSED_WORK, compress, progress, compress_units, resume=True)
         shutil.rmtree(work / TEXTURES_DIR, ignore_errors=True)
-        textures = publish_compressed(work / COMPRESSED_WORK, work / TEXTURES_DIR, compression)
+        textures = publish_compressed(work / COMPRESSED_WORK, work / TEXTURES_DIR, compression,
+                                      compress_units.pages if compress_units is not None else write_pages_here)
         timings["compress"] = time.perf_counter() - t
     raw_bytes = sum(f.stat().st_size for f in area.raw.iterdir())
     if not keep_raw:

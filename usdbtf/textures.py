@@ -382,18 +382,37 @@ def _write_atlases(folder: Path, stem: str, channels: int, shape: tuple[int, int
         path, flip_rows(to_atlas(_channel_cells(maps_of(c0, c1)), columns))))
 
 
+def _page_plan(stem: str, channels: int, shape: tuple[int, int], suffix: str) -> list[tuple[str, int, int, int]]:
+    """The atlas files stem_0.suffix ... of `channels` channels of (H, W) maps (atlas_pages): for
+    each, (name, c0, c1, columns), page k holding channels c0 .. c1 - 1, `columns` cells a row."""
+    plan, start = [], 0
+    for k, (count, _, columns) in enumerate(atlas_pages(channels, shape)):
+        plan.append((f"{stem}_{k}.{suffix}", MAX_CHANNELS * start, min(MAX_CHANNELS * (start + count), channels),
+                     columns))
+        start += count
+    return plan
+
+
 def _write_pages(folder: Path, stem: str, channels: int, shape: tuple[int, int], suffix: str,
                  write_page: Callable[[Path, int, int, int], None]) -> list[str]:
-    """Atlas files stem_0.suffix ... of `channels` channels of (H, W) maps (atlas_pages), page k
-    written by write_page(path, c0, c1, columns) from channels c0 .. c1 - 1."""
-    names, start = [], 0
-    for k, (count, _, columns) in enumerate(atlas_pages(channels, shape)):
-        c0, c1 = MAX_CHANNELS * start, min(MAX_CHANNELS * (start + count), channels)
-        name = f"{stem}_{k}.{suffix}"
+    """The atlas files of _page_plan, page k written by write_page(path, c0, c1, columns)."""
+    plan = _page_plan(stem, channels, shape, suffix)
+    for name, c0, c1, columns in plan:
         write_page(folder / name, c0, c1, columns)
-        names.append(name)
-        start += count
-    return names
+    return [name for name, *_ in plan]
+
+
+def coefficient_page(path: Path, maps: np.ndarray, exponents: np.ndarray, counts, c0: int, c1: int,
+                     columns: int) -> None:
+    """One JPEG XL page of integer coefficient maps (integer_atlas): each page a task of its own,
+    which write_compressed's page runner may hand to another process."""
+    write_code_pixels(path, integer_atlas(maps, exponents, counts, c0, c1, columns))
+
+
+def write_pages_here(page: Callable, pages: list[tuple]) -> None:
+    """The page runner of write_compressed in this process: page(*args) for each page, in order."""
+    for args in pages:
+        page(*args)
 
 
 def _write_channels(folder: Path, stem: str, maps: np.ndarray) -> list[str]:
@@ -467,7 +486,8 @@ def _first_channels(folder: Path, names: list[str], parts, shape: tuple[int, int
     return out
 
 
-def _write_side(folder: Path, side: str, maps: np.ndarray, counts) -> tuple[list[str], list[str]]:
+def _write_side(folder: Path, side: str, maps: np.ndarray, counts,
+                pages: Callable = write_pages_here) -> tuple[list[str], list[str]]:
     """One side's coefficient maps as textures: (coefficient files, exponent files). Quantised maps
     become integer JPEG XL textures with exponent textures (about half the bytes of EXR, measured on
     braid's 32x32 bake: docs/COMPRESSION.md); maps off any coarse grid stay EXR values. A side
@@ -479,9 +499,9 @@ def _write_side(folder: Path, side: str, maps: np.ndarray, counts) -> tuple[list
     exponents = slot_exponents(maps, counts) if jpegxl else None
     if exponents is None:  # off any grid, or an OpenImageIO built without JPEG XL: the same values as EXR
         return _write_channels(folder, f"{side}_coeffs", maps), []
-    coeffs = _write_pages(folder, f"{side}_coeffs", n, (h, w), "jxl", lambda path, c0, c1, columns: write_code_pixels(
-        path, integer_atlas(maps, exponents, counts, c0, c1, columns)))
-    return coeffs, _write_integer_channels(folder, f"{side}_exponents", exponents)
+    plan = _page_plan(f"{side}_coeffs", n, (h, w), "jxl")
+    pages(coefficient_page, [(folder / name, maps, exponents, counts, c0, c1, columns) for name, c0, c1, columns in plan])
+    return [name for name, *_ in plan], _write_integer_channels(folder, f"{side}_exponents", exponents)
 
 
 def _read_side(folder: Path, coeffs: list[str], exponents: list[str], counts, shape: tuple[int, int]) -> np.ndarray:
@@ -510,8 +530,10 @@ def to_value_textures(folder: Path, coeffs: list[str], exponents: list[str], cou
 
 
 def write_compressed(folder: Path, arrays: dict[str, np.ndarray], view_components, light_components,
-                     encoding: str = "linear") -> TextureSet:
-    """Publish the compressed form's arrays (usdbtf.compress.format.FILES keys) as textures."""
+                     encoding: str = "linear", pages: Callable = write_pages_here) -> TextureSet:
+    """Publish the compressed form's arrays (usdbtf.compress.format.FILES keys) as textures. The
+    integer coefficient pages (most of the time: the JPEG XL encoder) are written by
+    pages(coefficient_page, [args of each page]): write_pages_here, or a cluster's runner."""
     out = TextureSet(view_components=[int(x) for x in view_components],
                      light_components=[int(x) for x in light_components], encoding=encoding)
     vb, lb = arrays["view_basis"], arrays["light_basis"]  # (D, Pv), (D, Pl, 3)
@@ -521,8 +543,10 @@ def write_compressed(folder: Path, arrays: dict[str, np.ndarray], view_component
     if lb.shape[1]:
         write_exr(folder / LIGHT_BASIS, lb.transpose(1, 0, 2), half=lb.dtype == np.float16, periodic=False)
         out.light_basis = LIGHT_BASIS
-    out.view_coeffs, out.view_exponents = _write_side(folder, "view", arrays["view_coeffs"], out.view_components)
-    out.light_coeffs, out.light_exponents = _write_side(folder, "light", arrays["light_coeffs"], out.light_components)
+    out.view_coeffs, out.view_exponents = _write_side(folder, "view", arrays["view_coeffs"], out.view_components,
+                                                      pages)
+    out.light_coeffs, out.light_exponents = _write_side(folder, "light", arrays["light_coeffs"],
+                                                        out.light_components, pages)
     return out
 
 
