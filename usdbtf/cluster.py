@@ -1,13 +1,15 @@
 """A bake on a Dask cluster: its shards (usdbtf.workarea) as tasks, then the merge in this process,
-whose compression hands its passes over the raw store (block by block) to the same workers.
+whose compression hands its passes over the raw store (block by block) and its textures' pages to
+the same workers.
 
 `usdbtf bake ... --workers N` starts a LocalCluster of N worker processes; `--scheduler ADDRESS`
 submits to a running cluster whose workers see the same file system (the work area is where the
 shards meet). Each task is `bake(..., shard=(k, N))`: it builds its own embree scene (they do not
 pickle) and recomputes the precompute, which is deterministic, so any worker may run any shard and
 the merge publishes the bytes one process would. The compression's units (usdbtf.compress.tucker's
-block_*) are pure functions of the raw store and their arguments, reduced here in block order, so
-they too give the same bytes on any worker. dask is imported only here.
+block_*) are pure functions of the raw store and their arguments, reduced here in block order, and
+a texture page (usdbtf.textures.coefficient_page) a function of the stored arrays, so they too
+give the same bytes on any worker. dask is imported only here.
 """
 
 from __future__ import annotations
@@ -22,8 +24,9 @@ from .errors import InputError, UsageError
 # How often the work area is counted for the progress bar while the shards run.
 POLL_SECONDS = 0.5
 SCHEDULER_TIMEOUT = "10s"
-# Compression units in flight per worker: enough to keep each busy while the parent takes the
-# results in block order, few enough that the results waiting (a block's cores: tens of MB) stay small.
+# Compression tasks in flight per worker: enough to keep each busy while the parent takes the
+# results in block order, few enough that the results waiting (a block's cores: up to 100 MB at
+# 16x32 directions) stay small.
 UNITS_IN_FLIGHT = 2
 
 
