@@ -83,6 +83,13 @@ def _bake(root: Path, out: str, *args) -> subprocess.CompletedProcess:
     return proc
 
 
+def _one_raw_store(root: Path) -> Path:
+    """The raw store of the SMALL bake one.usda (kept: --keep-raw), baked once a module."""
+    if not (root / "one.usda").exists():
+        _bake(root, "one.usda", *SMALL)
+    return root / "one.btf" / "raw"
+
+
 def _bake_with_numba_env(root: Path, out: str, **numba_env: str) -> None:
     """The SMALL bake into `out` with extra environment variables for numba (NUMBA_...)."""
     env = {k: v for k, v in os.environ.items() if k != "USDBTF_DEBUG"}
@@ -197,8 +204,7 @@ def test_merge_without_shards_and_bad_shard_specs_are_one_line(tile):
 
 
 def test_a_local_dask_cluster_bakes_the_bytes_of_one_process(tile):
-    if not (tile / "one.usda").exists():
-        _bake(tile, "one.usda", *SMALL)
+    _one_raw_store(tile)
     proc = run_cli("bake", "tile.usda", "-o", "dask.usda", *SMALL, "--workers", "2", "--json", cwd=tile)
     assert proc.returncode == 0, proc.stderr
     assert error_lines(proc) == [], "dask's own log lines reached stderr"
@@ -222,9 +228,7 @@ def test_compression_units_on_a_cluster_write_the_arrays_and_report_of_one_proce
     from usdbtf.compress import compress_store
     from usdbtf.compress.settings import CompressSettings
 
-    if not (tile / "one.usda").exists():
-        _bake(tile, "one.usda", *SMALL)
-    raw = tile / "one.btf" / "raw"
+    raw = _one_raw_store(tile)
     settings = CompressSettings(block_bytes=4 * 32 * 32 * 3 * 4, workers=2)  # 4 texels a block: 16 blocks
     here = compress_store(raw, tmp_path / "here", settings)
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster, \
@@ -261,9 +265,7 @@ def test_a_compression_cut_short_continues_from_its_checkpoint_to_the_same_bytes
     from usdbtf.compress import checkpoint, compress_store
     from usdbtf.compress.settings import CompressSettings
 
-    if not (tile / "one.usda").exists():
-        _bake(tile, "one.usda", *SMALL)
-    raw = tile / "one.btf" / "raw"
+    raw = _one_raw_store(tile)
     settings = CompressSettings(block_bytes=4 * 32 * 32 * 3 * 4)  # 16 blocks
     whole = compress_store(raw, tmp_path / "whole", settings)
     monkeypatch.setattr(checkpoint, "CHECKPOINT_SECONDS", 0.0)  # a save after every block
@@ -285,9 +287,7 @@ def test_a_compression_checkpoint_of_other_settings_is_not_continued(tile, tmp_p
     from usdbtf.compress import compress_store
     from usdbtf.compress.settings import CompressSettings
 
-    if not (tile / "one.usda").exists():
-        _bake(tile, "one.usda", *SMALL)
-    raw = tile / "one.btf" / "raw"
+    raw = _one_raw_store(tile)
     with pytest.raises(Killed):
         compress_store(raw, tmp_path / "cut", CompressSettings(max_relative_rmse=0.02),
                        units=_dies_after("block_error", 0), resume=True)
