@@ -11,7 +11,10 @@ LocalCluster of N processes on this machine (more workers than cores is simulate
 says so). Prints one JSON line per run: seconds (total, and the bake's own split), the peak
 resident memory of the largest process (the bake or a worker), the disk the output took, and
 whether its textures are the in-process bake's bytes; then the serial fraction f of Amdahl's law
-from each run's speed-up S on N workers, f = (N / S - 1) / (N - 1).
+from each run's speed-up S on N workers, f = (N / S - 1) / (N - 1); and, from the in-process run's
+phases, the serial fraction across machines (the phases that do not divide among them: the read,
+the precompute every shard repeats, and the merge's step search, stored arrays and slice FLIP) with
+Amdahl's bound on 2, 4 and 8 machines. That bound is computed, not measured on several machines.
 """
 
 from __future__ import annotations
@@ -27,6 +30,9 @@ import sys
 import time
 from pathlib import Path
 
+# The compression's phases (its report's seconds) that run in the merge only: the rest of it
+# (moments, cores, error, the coefficient pages) runs as tasks on the workers (docs/FARM.md).
+MERGE_ONLY_COMPRESSION = ("step", "write", "slice_flip")
 
 def digest(folder: Path) -> str:
     h = hashlib.sha256()
@@ -69,6 +75,13 @@ def main() -> None:
         textures = digest(data)
         reference = reference or textures
         times[n] = wall
+        if n == 1:
+            serial = (summary["seconds"]["read"] + summary["seconds"]["precompute"]
+                      + sum(summary["compression"]["seconds"].get(k, 0.0) for k in MERGE_ONLY_COMPRESSION))
+            f = serial / summary["seconds"]["total"]
+            across = {"serial_seconds": round(serial, 1), "serial_fraction": round(f, 3),
+                      "amdahl_bound": {m: round(1 / (f + (1 - f) / m), 2) for m in (2, 4, 8)},
+                      "amdahl_limit": round(1 / f, 1) if f > 0 else None}
         # the largest resident set among this script's finished children (the bake, its workers)
         peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss * 1024
         print(json.dumps({"tile": args.tile, "triangles": summary["triangles"], "directions": args.directions,
@@ -80,6 +93,7 @@ def main() -> None:
                           "ratio": round(summary["compression"]["ratio"], 1),
                           "same_bytes_as_first": textures == reference}), flush=True)
     if 1 in times:
+        print(json.dumps({"across_machines_from_phases": across}))
         for n, t in times.items():
             if n > 1:
                 speedup = times[1] / t

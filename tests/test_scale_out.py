@@ -258,6 +258,17 @@ def _dies_after(unit_name: str, blocks: int):
     return units
 
 
+def _counted(calls: dict):
+    """A runner of compression units that counts, per unit, the blocks it ran (into calls)."""
+    from usdbtf.compress import tucker
+
+    def units(unit, store, pool, todo, *shared):
+        for result in tucker.run_here(unit, store, pool, todo, *shared):
+            calls[unit.__name__] = calls.get(unit.__name__, 0) + 1
+            yield result
+    return units
+
+
 @pytest.mark.parametrize("unit_name, blocks", [("block_moments", 5), ("block_cores", 0), ("block_cores", 11),
                                                ("block_error", 7)])
 def test_a_compression_cut_short_continues_from_its_checkpoint_to_the_same_bytes(tile, tmp_path, monkeypatch,
@@ -271,7 +282,12 @@ def test_a_compression_cut_short_continues_from_its_checkpoint_to_the_same_bytes
     monkeypatch.setattr(checkpoint, "CHECKPOINT_SECONDS", 0.0)  # a save after every block
     with pytest.raises(Killed):
         compress_store(raw, tmp_path / "cut", settings, units=_dies_after(unit_name, blocks), resume=True)
-    resumed = compress_store(raw, tmp_path / "cut", settings, resume=True)
+    calls = {}
+    resumed = compress_store(raw, tmp_path / "cut", settings, units=_counted(calls), resume=True)
+    # continued from the save after the last block handed over: the passes before run no block again
+    passes = ["block_moments", "block_cores", "block_error"]
+    cut = passes.index(unit_name)
+    assert calls == {unit_name: 16 - blocks, **{p: 16 for p in passes[cut + 1:]}}
     assert resumed["passes"] == whole["passes"]
     files = lambda d: {k: v for k, v in tree(d).items() if not k.startswith(".checkpoint")}  # noqa: E731
     assert files(tmp_path / "cut") == files(tmp_path / "whole")

@@ -118,8 +118,18 @@ class ClusterUnits:
     def pages(self, page, pages: list[tuple]) -> None:
         import numpy as np
 
-        calls = ((page, self.threads, tuple(_Mapped(a) if isinstance(a, np.memmap) else a for a in args))
-                 for args in pages)
+        scattered = {}  # an array the pages share (a side's exponents) is sent once, not per page
+
+        def sent(a):
+            if isinstance(a, np.memmap):
+                return _Mapped(a)
+            if isinstance(a, np.ndarray):
+                if id(a) not in scattered:
+                    scattered[id(a)] = self.client.scatter([a], broadcast=True)[0]
+                return scattered[id(a)]
+            return a
+
+        calls = ((page, self.threads, tuple(sent(a) for a in args)) for args in pages)
         for _ in self._in_order(_run_page, calls):
             pass
 

@@ -28,13 +28,16 @@ STATE_FILE = "checkpoint.json"
 class Checkpoint:
     """The saved passes of one compression in `folder` (created if absent). `key` says what is
     compressed how (the settings, the raw store's shape, the blocks); what a folder holds for
-    another key is ignored, and overwritten by the first save."""
+    another key is ignored, and overwritten by the first save. enabled=False: a compression that
+    will not be resumed (its folder is temporary) reads and saves nothing; the folder still holds
+    the passes' scratch files (the cores)."""
 
-    def __init__(self, folder: Path, key: dict):
+    def __init__(self, folder: Path, key: dict, enabled: bool = True):
         self.folder, self.key = Path(folder), json.loads(json.dumps(key))  # as it reads back
+        self.enabled = enabled
         self.folder.mkdir(parents=True, exist_ok=True)
         try:
-            state = json.loads((self.folder / STATE_FILE).read_text())
+            state = json.loads((self.folder / STATE_FILE).read_text()) if enabled else {}
         except (OSError, ValueError):
             state = {}
         self.passes: dict = state.get("passes", {}) if state.get("key") == self.key else {}
@@ -49,10 +52,12 @@ class Checkpoint:
         return np.load(self.folder / self.passes[name]["arrays"][k])
 
     def due(self) -> bool:
-        return time.monotonic() - self._saved >= CHECKPOINT_SECONDS
+        return self.enabled and time.monotonic() - self._saved >= CHECKPOINT_SECONDS
 
     def save(self, name: str, arrays: dict[str, np.ndarray] | None = None, **values) -> None:
         """Replace pass `name`'s save with these numbers (JSON values) and arrays."""
+        if not self.enabled:
+            return
         self.serial += 1
         old = self.passes.get(name, {}).get("arrays", {})
         files = {}

@@ -588,10 +588,15 @@ def compress_store(raw_dir: Path, out_dir: Path, settings: CompressSettings | No
     # what a checkpoint must be of: these settings, and this raw store (its shape, and its sum of squares)
     key = {"settings": settings.to_json(), "shape": list(lay.shape), "dtype": lay.dtype, "blocks": blocks,
            "squares": kept.squares if kept is not None else None, "usdbtf": __version__}
-    if resume and out_dir.exists() and not (settings.tucker and Checkpoint(out_dir / CHECKPOINT_DIR, key).passes):
-        shutil.rmtree(out_dir)  # cut short before its first save, or not resumable (nmf-pca), or of other settings
+    checkpoint = None
+    if resume and out_dir.exists():
+        checkpoint = Checkpoint(out_dir / CHECKPOINT_DIR, key) if settings.tucker else None
+        if checkpoint is None or not checkpoint.passes:
+            shutil.rmtree(out_dir)  # cut short before its first save, or not resumable (nmf-pca), or of other settings
+            checkpoint = None
     out_dir.mkdir(parents=True, exist_ok=resume)
-    checkpoint = Checkpoint(out_dir / CHECKPOINT_DIR, key) if settings.tucker else None
+    if settings.tucker and checkpoint is None:
+        checkpoint = Checkpoint(out_dir / CHECKPOINT_DIR, key, enabled=resume)
     if checkpoint is not None and checkpoint.get("report") is not None:
         progress("compress", total_steps, total_steps)
         return checkpoint.get("report")["report"]

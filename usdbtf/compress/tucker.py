@@ -95,13 +95,12 @@ def block_cores(store: RawStore, rect, pool, levels, basis_v: np.ndarray, basis_
                                         [slice(s, s + PIECE) for s in range(0, len(a), PIECE)])))
 
 
-def block_error(store: RawStore, rect, pool, out_dir: Path, counts) -> float:
+def block_error(store: RawStore, rect, pool, out_dir: Path, counts, view_basis: np.ndarray,
+                light_rows: np.ndarray) -> float:
     """Pass 3: the squared error, in the BTF's units, of the block's texels decoded from out_dir's
-    stored arrays against the raw store."""
-    view_basis = np.load(out_dir / FILES["view_basis"])
-    light_basis = np.load(out_dir / FILES["light_basis"])  # (L, P, 3)
-    l, p, _ = light_basis.shape
-    light_rows = np.ascontiguousarray(light_basis.transpose(2, 0, 1).reshape(3 * l, p))
+    stored coefficients and the bases (view_basis (n, K); light_rows (3L, P): the light basis by
+    column) against the raw store."""
+    p = light_rows.shape[1]
     coeffs = np.load(out_dir / FILES["light_coeffs"], mmap_mode="r")
     off = offsets(np.asarray(counts))
     iv0, iv1, iu0, iu1 = rect
@@ -380,9 +379,14 @@ def raw_error(store: RawStore, blocks, out_dir: Path, counts, pool, units: Calla
               texels_done: Callable[[int], None], checkpoint: Checkpoint) -> float:
     """The squared error of the stored arrays' decoded BTF against the raw store, in its units: the
     blocks' errors (block_error, on units) summed in block order."""
+    view_basis = np.load(out_dir / FILES["view_basis"])
+    light_basis = np.load(out_dir / FILES["light_basis"])  # (L, P, 3)
+    l, p, _ = light_basis.shape
+    light_rows = np.ascontiguousarray(light_basis.transpose(2, 0, 1).reshape(3 * l, p))
+
     def add(state: dict, b: int, block_sq: float) -> None:
         state["sq"] += block_sq
 
     return fold_blocks(checkpoint, "error", blocks,
-                       lambda todo: units(block_error, store, pool, todo, out_dir, list(counts)), add, {"sq": 0.0},
-                       texels_done)["sq"]
+                       lambda todo: units(block_error, store, pool, todo, out_dir, list(counts), view_basis,
+                                          light_rows), add, {"sq": 0.0}, texels_done)["sq"]
