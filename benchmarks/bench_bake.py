@@ -28,7 +28,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from usdbtf.samples import generate
+from usdbtf.tools.samples import generate
 from usdbtf.usd.tile_writer import write_tile_stage
 
 

@@ -48,7 +48,7 @@ sys.path.insert(0, str(ROOT / "tests"))
 def lambertian_spheres():
     """The spheres sample with every material Lambertian: the mesh's display colour is the
     material's diffuse colour, and the mesh has no material."""
-    from usdbtf.samples import generate
+    from usdbtf.tools.samples import generate
 
     spec = generate("spheres")
     diffuse = {m.name: tuple(m.diffuse) for m in spec.materials}

@@ -55,7 +55,7 @@ def bake(name: str, folder: Path, resolution: int) -> tuple[Path, bool]:
 
 
 def remove_bake(layer: Path) -> None:
-    from usdbtf.pipeline import data_dir_for
+    from usdbtf.pipeline.bake import data_dir_for
 
     shutil.rmtree(data_dir_for(layer), ignore_errors=True)
     layer.unlink(missing_ok=True)
@@ -92,7 +92,7 @@ def tile_rows(names, folder: Path, resolution: int, settings=tuple(SETTINGS)) ->
 def make_big_store(src: Path, dst: Path, copies: int = 2) -> None:
     """(copies*H, copies*W) texels from the raw store src: copy (qy, qx) rolled by (7 qy, 13 qx)
     texels, mirrored in u when qx is odd, and its RGB scaled by a tint of its own."""
-    from usdbtf.store import RawStore, RawStoreWriter, plan_layout
+    from usdbtf.formats.store import RawStore, RawStoreWriter, plan_layout
 
     s = RawStore(src)
     h, w, n, l = s.layout.height, s.layout.width, s.layout.views, s.layout.lights
@@ -128,7 +128,7 @@ def big_row(folder: Path) -> dict:
     make_seconds = time.perf_counter() - t
     # compressed, then published as a bake publishes it (its textures): the ratio counts those
     code = ("import json, sys; from pathlib import Path; from usdbtf.compress import compress_store; "
-            "from usdbtf.pipeline import publish_compressed; out = Path(sys.argv[2]); "
+            "from usdbtf.pipeline.bake import publish_compressed; out = Path(sys.argv[2]); "
             "r = compress_store(Path(sys.argv[1]), out / 'arrays'); "
             "publish_compressed(out / 'arrays', out / 'textures', r); print(json.dumps(r))")
     out = folder / "big_compressed"

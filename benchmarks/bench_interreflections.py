@@ -21,9 +21,9 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
 import usdbtf  # noqa: E402
-from usdbtf.samples import generate  # noqa: E402
-from usdbtf.samples.shapes import vgroove  # noqa: E402
-from usdbtf.settings import BakeSettings  # noqa: E402
+from usdbtf.tools.samples import generate  # noqa: E402
+from usdbtf.tools.samples.shapes import vgroove  # noqa: E402
+from usdbtf.core.settings import BakeSettings  # noqa: E402
 from usdbtf.usd.tile_writer import write_tile_stage  # noqa: E402
 
 from test_interreflections import DIRS, GI, LIGHTS, block_means, block_tile, reflected_fraction  # noqa: E402

@@ -44,14 +44,14 @@ def main() -> int:
     ap.add_argument("--link-views", default="5,100,260,400")
     args = ap.parse_args()
 
-    from usdbtf import pipeline
+    from usdbtf.pipeline import bake as pipeline
     from usdbtf.precompute.hits import direction_rng, trace_direction
-    from usdbtf.samples import generate
-    from usdbtf.settings import BakeSettings
+    from usdbtf.tools.samples import generate
+    from usdbtf.core.settings import BakeSettings
     from usdbtf.shade.direct import prepare_view
     from usdbtf.shade.indirect import link_view
-    from usdbtf.store import RawStoreWriter, plan_layout
-    from usdbtf.trace import PeriodicTracer
+    from usdbtf.formats.store import RawStoreWriter, plan_layout
+    from usdbtf.core.trace import PeriodicTracer
     from usdbtf.usd.read import read_tile
     from usdbtf.usd.tile_writer import write_tile_stage
 

@@ -65,8 +65,8 @@ def lookup_costs(layer: Path, picked: int = 100_000, blended: int = 20_000) -> d
     """Microseconds per BTF lookup of the scene's BTF at random points and directions, from the
     decoded factor tables and from the coefficients, picking one neighbour of each kind (the
     renderer's default) and blending all of them."""
-    from usdbtf.btf import BTF
-    from usdbtf.render.btf_eval import BtfSampler
+    from usdbtf.formats.btf import BTF
+    from usdbtf.renderer.btf_eval import BtfSampler
     from usdbtf.usd.render_scene import read_render_scene
 
     scene = read_render_scene(str(layer))

@@ -18,8 +18,8 @@ import time
 import numpy as np
 
 from bench_render import random_lookups  # the same lookups as its lookup costs
-from usdbtf.btf import open_btf
-from usdbtf.render.btf_eval import BtfSampler
+from usdbtf.usd.bake_layer import open_btf
+from usdbtf.renderer.btf_eval import BtfSampler
 
 
 def main() -> None:

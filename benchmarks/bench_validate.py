@@ -47,8 +47,8 @@ def main() -> int:
     ap.add_argument("--spp", type=int, default=16)
     args = ap.parse_args()
     import usdbtf
-    from usdbtf.compare import compare_images
-    from usdbtf.render.pipeline import render_scene
+    from usdbtf.core.compare import compare_images
+    from usdbtf.renderer.pipeline import render_scene
     from usdbtf.usd.render_scene import read_render_scene
 
     layer = args.bake

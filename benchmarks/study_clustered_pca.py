@@ -28,7 +28,7 @@ from threadpoolctl import threadpool_limits
 
 from usdbtf.compress import nmf
 from usdbtf.compress.stream import texel_blocks, texel_matrices
-from usdbtf.store import RawStore
+from usdbtf.formats.store import RawStore
 
 KEPT = (0.97, 0.99, 0.995)
 

@@ -31,7 +31,7 @@ ROOT = Path(__file__).resolve().parent.parent
 def write_tile(name: str, path: Path) -> Path:
     """The sample `name`, or a variant: dark_NAME (albedo x 0.1), glossy_spheres (the paper's 0.3
     diffuse / 0.7 specular spheres, Figure 13)."""
-    from usdbtf.samples import darkened, generate, spheres
+    from usdbtf.tools.samples import darkened, generate, spheres
     from usdbtf.usd.tile_writer import write_tile_stage
 
     if name == "glossy_spheres":

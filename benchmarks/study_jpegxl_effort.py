@@ -25,9 +25,9 @@ def main() -> None:
     parser.add_argument("--efforts", default="3,4,5,7")
     args = parser.parse_args()
 
-    from usdbtf import textures
+    from usdbtf.formats import textures
     from usdbtf.compress import compress_store
-    from usdbtf.compress.format import load_arrays
+    from usdbtf.formats.compressed import load_arrays
 
     with tempfile.TemporaryDirectory() as tmp:
         compressed = Path(tmp) / "compressed"

@@ -29,10 +29,10 @@ def main() -> int:
     import render_scenes as rs
 
     import usdbtf
-    from usdbtf.compare import compare_images
-    from usdbtf.directions import grid_directions
-    from usdbtf.render import render_result
-    from usdbtf.settings import BakeSettings
+    from usdbtf.core.compare import compare_images
+    from usdbtf.core.directions import grid_directions
+    from usdbtf.tools.render import render_result
+    from usdbtf.core.settings import BakeSettings
 
     coarse = grid_directions(8, 16)
     view = coarse.vectors[2 * 16 + 4]  # 28 degrees from the normal

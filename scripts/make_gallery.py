@@ -3,7 +3,7 @@
     python scripts/make_gallery.py [--resolution 32] [--spp 3] [--directions 16x32] [--out docs/gallery]
 
 Each PNG is a 4 x 4 grid: rows are view directions, columns light directions, from near the pole
-toward the horizon at varying azimuths (usdbtf.preview.pick_directions).
+toward the horizon at varying azimuths (usdbtf.tools.preview.pick_directions).
 """
 
 from __future__ import annotations
@@ -14,9 +14,9 @@ import time
 from pathlib import Path
 
 import usdbtf
-from usdbtf.directions import parse_directions
-from usdbtf.preview import write_slice_grid
-from usdbtf.settings import BakeSettings, parse_resolution
+from usdbtf.core.directions import parse_directions
+from usdbtf.tools.preview import write_slice_grid
+from usdbtf.core.settings import BakeSettings, parse_resolution
 
 ROOT = Path(__file__).resolve().parent.parent
 

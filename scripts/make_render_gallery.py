@@ -16,7 +16,7 @@ import sys
 import time
 from pathlib import Path
 
-from usdbtf.images import read_pixels, write_png
+from usdbtf.formats.images import read_pixels, write_png
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENES = ROOT / "sample_stages" / "scenes"

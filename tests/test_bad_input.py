@@ -32,7 +32,7 @@ import numpy as np
 import pytest
 from pxr import Gf, Sdf, Usd, UsdGeom, Vt
 
-from usdbtf.tilespec import TileSpec, grid_mesh
+from usdbtf.core.tilespec import TileSpec, grid_mesh
 from usdbtf.usd.tile_writer import write_tile_stage
 
 TINY = ["--resolution", "4", "--spp", "1", "--directions", "2x4", "--bounces", "0"]
@@ -156,7 +156,7 @@ def results(tmp_path_factory):
 # Run the real CLI entry point with one step of the bake made to fail (as a full disk would).
 _FAILING_CLI = """
 import sys
-import usdbtf.pipeline
+import usdbtf.pipeline.bake
 import usdbtf.usd.bake_layer
 from usdbtf.cli import main
 
@@ -166,7 +166,7 @@ def boom(*args, **kwargs):
 setattr({module}, {name!r}, boom)
 raise SystemExit(main(sys.argv[1:]))
 """
-FAILING_STEPS = {"shading": ("usdbtf.pipeline", "shade"),
+FAILING_STEPS = {"shading": ("usdbtf.pipeline.bake", "shade"),
                  "layer-write": ("usdbtf.usd.bake_layer", "write_bake_layer")}
 
 
@@ -519,9 +519,9 @@ def test_the_python_api_refuses_bad_arguments_as_usage_errors(tmp_path):
     """Argument types and ranges are UsageErrors naming the argument, not a TypeError, ValueError
     or IndexError from inside numpy."""
     import usdbtf
-    from usdbtf.directions import grid_directions
+    from usdbtf.core.directions import grid_directions
     from usdbtf.errors import UsageError
-    from usdbtf.settings import BakeSettings
+    from usdbtf.core.settings import BakeSettings
 
     write_tile_stage(tmp_path / "tile.usda", good_spec())
     usdbtf.bake(str(tmp_path / "tile.usda"), tmp_path / "o.usda",
@@ -535,7 +535,7 @@ def test_the_python_api_refuses_bad_arguments_as_usage_errors(tmp_path):
         "u must be numbers": lambda: btf.eval("a", [0.5], up, up),
         "wi must be finite": lambda: btf.eval([0.5], [0.5], up, [[0.0, float("nan"), 1.0]]),
         "(N, 3) unit vectors": lambda: btf.eval([0.5], [0.5], [[0.0, 1.0]], up),
-        "settings must be a usdbtf.settings.BakeSettings": lambda: usdbtf.bake(str(tmp_path / "tile.usda"),
+        "settings must be a usdbtf.core.settings.BakeSettings": lambda: usdbtf.bake(str(tmp_path / "tile.usda"),
                                                                               tmp_path / "p.usda", "fast"),
         "resolution must be (W, H) integers": lambda: BakeSettings(resolution="64"),
         "--spp must be an integer": lambda: BakeSettings(spp=2.5),
@@ -620,10 +620,10 @@ def test_an_encoding_this_usdbtf_does_not_decode_is_one_line(tmp_path):
 def test_the_resource_estimate_counts_the_arrays_and_refuses_what_does_not_fit(tmp_path):
     """The shadow maps are D x W x H x spp^2 float32 and grow with the square of --spp; a bake
     refuses in one line when the estimate exceeds the memory it is given, and not otherwise."""
-    from usdbtf.budget import bake_footprint, require_resources
-    from usdbtf.directions import grid_directions
+    from usdbtf.pipeline.budget import bake_footprint, require_resources
+    from usdbtf.core.directions import grid_directions
     from usdbtf.errors import UsdbtfError
-    from usdbtf.settings import BakeSettings
+    from usdbtf.core.settings import BakeSettings
 
     def footprint(spp, bounces=0):
         return bake_footprint(BakeSettings(directions=grid_directions(8, 16), resolution=(64, 32), spp=spp,
@@ -634,7 +634,7 @@ def test_the_resource_estimate_counts_the_arrays_and_refuses_what_does_not_fit(t
     assert large.phases["shade"]["shadow maps"] == 4 * small.phases["shade"]["shadow maps"]
     assert small.disk["raw BTF"] == 64 * 32 * 128 * 128 * 12
     # the Tucker transform's cores and the coefficient maps written from them are on disk at once
-    from usdbtf.compress.settings import CompressSettings
+    from usdbtf.core.compress_settings import CompressSettings
     tucker = bake_footprint(BakeSettings(directions=grid_directions(8, 16), resolution=(64, 32), spp=4),
                             triangles=5000, compress=CompressSettings())
     assert tucker.disk["Tucker cores (scratch)"] == tucker.disk["stored coefficients (scratch)"] == 64 * 32 * 128 * 128 * 4

@@ -12,12 +12,12 @@ import pytest
 
 import usdbtf
 from usdbtf.compress import CompressSettings, CompressedBTF, compress_store, nmf
-from usdbtf.compress.format import SQUARED
+from usdbtf.formats.compressed import SQUARED
 from usdbtf.compress.stream import LIGHT_STEP, quantise
-from usdbtf.directions import grid_directions
-from usdbtf.settings import BakeSettings
-from usdbtf.store import RawStore, RawStoreWriter, plan_layout
-from usdbtf.tilespec import TileSpec, grid_mesh
+from usdbtf.core.directions import grid_directions
+from usdbtf.core.settings import BakeSettings
+from usdbtf.formats.store import RawStore, RawStoreWriter, plan_layout
+from usdbtf.core.tilespec import TileSpec, grid_mesh
 from usdbtf.usd.tile_writer import write_tile_stage
 
 TINY = dict(directions=grid_directions(4, 8), resolution=(8, 8), spp=2, bounces=0)
@@ -88,7 +88,7 @@ def test_full_rank_round_trip_is_exact(tmp_path):
 def test_relative_rmse_and_slice_flip_say_what_the_rmse_means_on_a_dark_btf(tmp_path):
     """The same factorisation of a BTF and of a copy ten times darker: the RMSE falls tenfold, the
     relative RMSE stays; slice FLIP covers the sampled slices and orders mean below p95."""
-    from usdbtf.compare import flip_error
+    from usdbtf.core.compare import flip_error
     from usdbtf.compress.quality import slice_pairs
 
     btf, _ = smooth_btf(h=8, w=8)
@@ -224,7 +224,7 @@ def test_colour_survives(tmp_path):
 def test_inconsistent_compressed_arrays_are_refused_before_publishing(tmp_path):
     """Both readers of the compressor's folder, the decoder and the bake's texture publisher
     (load_arrays), check the arrays against the manifest's component counts."""
-    from usdbtf.compress.format import load_arrays
+    from usdbtf.formats.compressed import load_arrays
 
     btf, _ = smooth_btf(h=3, w=3)
     compress_store(write_store(tmp_path / "raw", btf), tmp_path / "c", CompressSettings())
@@ -383,7 +383,7 @@ def test_compress_cli_bad_input(baked, args, code, words):
 
 
 def test_failed_compress_leaves_the_bake_as_it_was(baked, monkeypatch):
-    from usdbtf import pipeline
+    from usdbtf.pipeline import bake as pipeline
 
     layer = baked / "kept_btf.usda"
     before = layer.read_bytes()
@@ -403,7 +403,7 @@ def test_failed_compress_leaves_the_bake_as_it_was(baked, monkeypatch):
 
 def _sample_bake(root, name: str, factor: float = 1.0):
     """A tiny bake (raw kept) of a sample tile, darkened by factor."""
-    from usdbtf.samples import darkened, generate
+    from usdbtf.tools.samples import darkened, generate
 
     spec = generate(name)
     stage = write_tile_stage(root / f"{name}_{factor:g}.usda", darkened(spec, factor) if factor != 1 else spec)
@@ -437,7 +437,7 @@ def test_shadows_stay_black_at_the_default(tmp_path):
     """The default (relative) target compresses the square root of the BTF: an error e there
     decodes to e^2 on black, so shadows are not lifted the way sRGB would show. At the same RMSE,
     an absolute target (which compresses the values as they are) lifts them over 100x more."""
-    from usdbtf.pipeline import compress_bake
+    from usdbtf.pipeline.recompress import compress_bake
 
     out, report = _sample_bake(tmp_path, "block")
     assert report["value_encoding"] in SQUARED and usdbtf.open_btf(out).compressed.encoding in SQUARED
@@ -462,7 +462,7 @@ def test_a_dark_copy_compresses_to_the_same_relative_error(tmp_path):
 def test_default_target_is_met_as_reported(tmp_path, name):
     """On the sample tiles' small bakes the target is met, and the report's error is what the
     published BTF decodes to against its raw values."""
-    from usdbtf.compress.settings import DEFAULT_MAX_RELATIVE_RMSE
+    from usdbtf.core.compress_settings import DEFAULT_MAX_RELATIVE_RMSE
 
     out, report = _sample_bake(tmp_path, name)
     assert report["target_met"] and report["error_target"] == "relative"
@@ -527,7 +527,7 @@ def test_level_normalisation_is_exact_and_undone_on_the_stored_arrays(tmp_path):
 
 
 def test_an_explicit_error_target_replaces_an_authored_one_of_the_other_kind():
-    from usdbtf.settings import settings_for
+    from usdbtf.core.settings import settings_for
 
     _, c = settings_for({"max_rmse": 0.05, "beta": 0.9}, {"max_relative_rmse": 0.01})
     assert c.relative and c.target == 0.01 and c.beta == 0.9
@@ -555,13 +555,13 @@ def test_the_tucker_report_is_what_the_decoder_gives(tmp_path):
 def test_the_tucker_default_meets_a_target_the_nmf_misses_at_16x32_directions(tmp_path):
     """At 16x32 directions a texel's NMF rank is capped (CAP_RANK: 64 of 512 views), and a tile of
     sharp shadows misses the default target there; the Tucker transform meets it."""
-    from usdbtf.samples import generate
+    from usdbtf.tools.samples import generate
 
     stage = write_tile_stage(tmp_path / "cb.usda", generate("colored_bumps"))
     settings = BakeSettings(directions=grid_directions(16, 32), resolution=(4, 4), spp=1, bounces=0, keep_raw=True)
     out = tmp_path / "cb_btf.usda"
     tucker = usdbtf.bake(str(stage), out, settings)["compression"]
-    from usdbtf.pipeline import compress_bake
+    from usdbtf.pipeline.recompress import compress_bake
 
     nmf = compress_bake(str(out), CompressSettings(method="nmf-pca"))
     assert tucker["value_encoding"] == "tucker-sqrt" and tucker["target_met"]
@@ -594,7 +594,7 @@ def test_the_sampled_step_search_finds_the_full_searchs_step(sample_misses):
 def test_the_levels_from_the_kept_sums_are_those_of_a_pass_over_the_store(tmp_path):
     from concurrent.futures import ThreadPoolExecutor
 
-    from usdbtf.compress.format import TUCKER
+    from usdbtf.formats.compressed import TUCKER
     from usdbtf.compress.stream import levels_from_sums, measure_levels, texel_blocks
 
     btf, _ = smooth_btf(h=9, w=7)

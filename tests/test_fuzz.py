@@ -33,10 +33,10 @@ from hypothesis import strategies as st
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, Vt
 
 import usdbtf
-from usdbtf.directions import grid_directions
+from usdbtf.core.directions import grid_directions
 from usdbtf.errors import InputError, UsageError
-from usdbtf.render import render
-from usdbtf.settings import BakeSettings
+from usdbtf.tools.render import render
+from usdbtf.core.settings import BakeSettings
 from usdbtf.usd.read import read_tile
 
 pytestmark = pytest.mark.fuzz

@@ -29,10 +29,10 @@ from hypothesis import strategies as st
 
 import usdbtf
 from usdbtf.cli import main
-from usdbtf.compress.settings import CompressSettings
-from usdbtf.directions import grid_directions
+from usdbtf.core.compress_settings import CompressSettings
+from usdbtf.core.directions import grid_directions
 from usdbtf.errors import InputError, UsageError
-from usdbtf.settings import BakeSettings
+from usdbtf.core.settings import BakeSettings
 
 from test_fuzz import EXAMPLES, FUZZ_SETTINGS, captured_output, check_message, tile_stages, write_stage
 
@@ -186,7 +186,7 @@ ODD_ARGUMENTS = st.one_of(st.none(), st.booleans(), st.integers(-10**12, 10**12)
 
 @pytest.fixture(scope="module")
 def small_btf(tmp_path_factory):
-    from usdbtf.tilespec import TileSpec, grid_mesh
+    from usdbtf.core.tilespec import TileSpec, grid_mesh
     from usdbtf.usd.tile_writer import write_tile_stage
 
     folder = tmp_path_factory.mktemp("api")
@@ -204,7 +204,7 @@ def test_rendering_any_btf_mapped_mesh_gives_a_finite_image_or_one_error(small_b
     tile size), rendered with the BTF and as the ground truth of its instanced tile."""
     from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdShade
 
-    from usdbtf.render import render
+    from usdbtf.tools.render import render
 
     with tempfile.TemporaryDirectory() as folder:
         path = Path(folder) / "scene.usda"

@@ -13,16 +13,16 @@ import numpy as np
 import pytest
 
 import usdbtf
-from usdbtf.compare import compare_images, flip_error
-from usdbtf.compress.settings import CompressSettings
-from usdbtf.directions import grid_directions
+from usdbtf.core.compare import compare_images, flip_error
+from usdbtf.core.compress_settings import CompressSettings
+from usdbtf.core.directions import grid_directions
 from usdbtf.errors import InputError
-from usdbtf.render import render, render_result
-from usdbtf.render.image import read_image, write_image
-from usdbtf.render.instancing import instance_tile
-from usdbtf.render.pipeline import ground_truth_solids
-from usdbtf.samples import generate
-from usdbtf.settings import BakeSettings
+from usdbtf.tools.render import render, render_result
+from usdbtf.formats.render_image import read_image, write_image
+from usdbtf.renderer.instancing import instance_tile
+from usdbtf.renderer.pipeline import ground_truth_solids
+from usdbtf.tools.samples import generate
+from usdbtf.core.settings import BakeSettings
 from usdbtf.usd.render_scene import read_render_scene
 from usdbtf.usd.tile_writer import write_tile_stage
 
@@ -131,7 +131,7 @@ def test_a_ground_truth_over_the_memory_limit_refuses_with_its_estimate(bakes, t
 def test_a_surface_of_astronomical_repeats_is_refused_before_the_count(bakes, tmp_path, monkeypatch):
     """Found by tests/test_fuzz_commands.py: a BTF-mapped quad 1e20 m across (1e44 repeats of the
     tile) looped over its repeats for good; the repeats bound the count before it is taken."""
-    from usdbtf.render import instancing
+    from usdbtf.renderer import instancing
 
     scene = read_render_scene(_quad_scene(tmp_path / "q.usda", bakes["bumps"], 0.07, (0, 0, 1)), tiles=True)
     mesh, surface = scene.meshes[0], scene.materials[scene.btf_materials[0]]

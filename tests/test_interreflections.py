@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 
 import usdbtf
-from usdbtf.directions import grid_directions
-from usdbtf.samples.shapes import vgroove
-from usdbtf.settings import BakeSettings
-from usdbtf.tilespec import MaterialSpec, MeshSpec, TileSpec, grid_mesh
+from usdbtf.core.directions import grid_directions
+from usdbtf.tools.samples.shapes import vgroove
+from usdbtf.core.settings import BakeSettings
+from usdbtf.core.tilespec import MaterialSpec, MeshSpec, TileSpec, grid_mesh
 from usdbtf.usd.tile_writer import write_tile_stage
 
 DIRS = grid_directions(8, 16)

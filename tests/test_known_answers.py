@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 import usdbtf
-from usdbtf.directions import explicit_directions, grid_directions
-from usdbtf.settings import BakeSettings
-from usdbtf.tilespec import MaterialSpec, MeshSpec, TileSpec, grid_mesh
+from usdbtf.core.directions import explicit_directions, grid_directions
+from usdbtf.core.settings import BakeSettings
+from usdbtf.core.tilespec import MaterialSpec, MeshSpec, TileSpec, grid_mesh
 from usdbtf.usd.tile_writer import write_tile_stage
 
 # direct light only; the simulation is checked on the raw values (keep_raw, raw_image), not the codec
@@ -116,7 +116,7 @@ def test_block_casts_shadow_of_analytic_length(tmp_path, shadows, theta_deg):
 
 @pytest.mark.parametrize("threads", [1, 2])
 def test_a_grazing_ray_crosses_thirty_cells_to_the_block_it_must_hit(tmp_path, threads):
-    from usdbtf.trace import PeriodicTracer
+    from usdbtf.core.trace import PeriodicTracer
     from usdbtf.usd.read import read_tile
 
     # Level at z = 0.1 beside the blocks (y = 0.05), drifting 0.01 in y per tile in x: it reaches
@@ -234,8 +234,8 @@ def test_eval_at_texel_centres_and_grid_directions_equals_image(tmp_path):
 
 
 def test_vectorised_brdf_matches_textbook_ggx():
-    from usdbtf.brdf import evaluate_pi_f_cos
-    from usdbtf.materials import ShadingInputs
+    from usdbtf.core.brdf import evaluate_pi_f_cos
+    from usdbtf.core.materials import ShadingInputs
 
     dirs = grid_directions(4, 8).vectors
     wo, wi = np.repeat(dirs, len(dirs), axis=0), np.tile(dirs, (len(dirs), 1))
@@ -254,8 +254,8 @@ def test_a_glossy_point_lit_from_behind_its_shading_normal_is_black_not_nan():
     infinity times a visibility of 0 was NaN: a colored_bumps bake at 64x64 texels, 2x2 samples
     and 16x32 directions was refused for it. These are the four samples of its texel (35, 19) in
     view 420, bit for bit, lit by light 308 (the normals tilt away from it: n.wi = -0.15)."""
-    from usdbtf.brdf import evaluate_pi_f_cos
-    from usdbtf.materials import ShadingInputs
+    from usdbtf.core.brdf import evaluate_pi_f_cos
+    from usdbtf.core.materials import ShadingInputs
     from usdbtf.shade.direct import ViewSamples, shade_view
     from usdbtf.shade.visibility import MapFrame
 

@@ -64,9 +64,9 @@ import pytest
 pytest.importorskip("mitsuba")
 
 import usdbtf  # noqa: E402
-from usdbtf.directions import grid_directions  # noqa: E402
-from usdbtf.settings import BakeSettings  # noqa: E402
-from usdbtf.tilespec import MaterialSpec, MeshSpec, TileSpec  # noqa: E402
+from usdbtf.core.directions import grid_directions  # noqa: E402
+from usdbtf.core.settings import BakeSettings  # noqa: E402
+from usdbtf.core.tilespec import MaterialSpec, MeshSpec, TileSpec  # noqa: E402
 from usdbtf.usd.tile_writer import write_tile_stage  # noqa: E402
 
 from mitsuba_scene import MitsubaTile, copies_needed, footprint, mi  # noqa: E402

@@ -13,9 +13,9 @@ import pytest
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdShade, Vt
 
 import usdbtf
-from usdbtf.directions import explicit_directions
-from usdbtf.materials import evaluate_materials
-from usdbtf.settings import BakeSettings
+from usdbtf.core.directions import explicit_directions
+from usdbtf.core.materials import evaluate_materials
+from usdbtf.core.settings import BakeSettings
 from usdbtf.usd.read import read_tile
 
 # Normal, tilted toward +x, tilted toward -x (the mirror of the second about the normal).

@@ -12,11 +12,11 @@ import numpy as np
 import pytest
 
 import usdbtf
-from usdbtf.directions import grid_directions
+from usdbtf.core.directions import grid_directions
 from usdbtf.errors import InputError, UsageError
-from usdbtf.render import render, render_result
-from usdbtf.compress.settings import CompressSettings
-from usdbtf.settings import BakeSettings
+from usdbtf.tools.render import render, render_result
+from usdbtf.core.compress_settings import CompressSettings
+from usdbtf.core.settings import BakeSettings
 
 import render_scenes as rs
 
@@ -194,7 +194,7 @@ def test_up_axis_and_units_do_not_change_the_image(bakes, tmp_path):
 def test_decoded_factor_tables_and_the_coefficients_give_the_same_btf(bakes):
     """The sampler's two paths (factors decoded at every direction, or computed at each lookup)
     agree with each other and with BTF.eval, blended and picked."""
-    from usdbtf.render.btf_eval import BtfSampler
+    from usdbtf.renderer.btf_eval import BtfSampler
 
     btf = usdbtf.open_btf(bakes["spheres"])
     tables, factors = BtfSampler(btf), BtfSampler(btf, table_budget=0)
@@ -357,7 +357,7 @@ def test_render_command_writes_exr_and_png_and_reports_json(bakes, tmp_path):
     assert r.returncode == 0, r.stderr
     stats = json.loads(r.stdout)
     assert stats["resolution"] == [16, 12] and stats["btf_evaluations"] > 0 and stats["peak_memory_mb"] > 0
-    from usdbtf.images import read_pixels
+    from usdbtf.formats.images import read_pixels
 
     pixels, _ = read_pixels(tmp_path / "q.exr")
     # RGBA and the BTF coverage, all of it on the quad the camera sees.

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from usdbtf.samples import SAMPLE_DESCRIPTIONS, SAMPLES, generate
-from usdbtf.samples import block, braid, brick, ceiling, colored_bumps, leather, plane, spheres, vgroove
-from usdbtf.tilespec import TileSpec
+from usdbtf.tools.samples import SAMPLE_DESCRIPTIONS, SAMPLES, generate
+from usdbtf.tools.samples import block, braid, brick, ceiling, colored_bumps, leather, plane, spheres, vgroove
+from usdbtf.core.tilespec import TileSpec
 
 TOLERANCE = 0.25  # the promised accuracy of a triangle target
 # Reference-plane height of each sample at its default parameters (block: its height; bumps: the
@@ -319,7 +319,7 @@ def test_leather_grain_and_texture():
     assert tex.std() > 0.01  # colour variation
     assert mesh.st is not None and mesh.st.min() == 0.0 and mesh.st.max() == 1.0
     # The texture is registered with the grain (row 0 is v = 1): darker in the creases.
-    from usdbtf.materials import TextureInput
+    from usdbtf.core.materials import TextureInput
 
     red = TextureInput(image=tex, channels=(0,)).sample(mesh.st)[:, 0]
     assert np.corrcoef(red, mesh.points[:, 2])[0, 1] > 0.4

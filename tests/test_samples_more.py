@@ -14,9 +14,9 @@ import OpenImageIO as oiio
 import pytest
 
 import usdbtf
-from usdbtf.directions import explicit_directions
-from usdbtf.samples import SAMPLE_DESCRIPTIONS, SAMPLES, braid, generate, leather, spheres
-from usdbtf.settings import BakeSettings
+from usdbtf.core.directions import explicit_directions
+from usdbtf.tools.samples import SAMPLE_DESCRIPTIONS, SAMPLES, braid, generate, leather, spheres
+from usdbtf.core.settings import BakeSettings
 from usdbtf.usd.read import read_tile
 from usdbtf.usd.tile_writer import write_tile_stage
 
@@ -49,7 +49,7 @@ def test_braid_is_see_through_at_normal_view(tmp_path):
 
 
 def test_spheres_are_not_a_height_field_when_traced(tmp_path):
-    from usdbtf.trace import PeriodicTracer
+    from usdbtf.core.trace import PeriodicTracer
 
     r = 0.006
     scene = read_tile(str(write_tile_stage(tmp_path / "spheres.usda", spheres(triangles=3000, radius=r))))

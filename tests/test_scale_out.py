@@ -16,11 +16,11 @@ import pytest
 
 from test_bad_input import assert_one_line_failure, error_lines, run_cli, tree
 
-from usdbtf.samples import generate
+from usdbtf.tools.samples import generate
 from usdbtf.usd.tile_writer import write_tile_stage
 
 # Small, with interreflections (the network is part of every unit's input), 32 directions: 16
-# view groups (usdbtf.store.MIN_VIEW_GROUPS).
+# view groups (usdbtf.formats.store.MIN_VIEW_GROUPS).
 SMALL = ["--directions", "4x8", "--resolution", "8", "--spp", "2", "--bounces", "1", "--network-points", "512",
          "--alpha-rays", "16", "--keep-raw", "--quiet"]
 # Slow enough per view group to be killed between groups.
@@ -183,8 +183,8 @@ def test_a_resume_after_the_tile_changed_is_refused(tmp_path):
 
 
 def test_a_second_bake_into_a_locked_output_is_refused(tile):
-    from usdbtf.pipeline import data_dir_for
-    from usdbtf.workarea import WorkArea
+    from usdbtf.pipeline.bake import data_dir_for
+    from usdbtf.pipeline.workarea import WorkArea
 
     out = tile / "locked.usda"
     with WorkArea(out, data_dir_for(out)).locked(shared=False):
@@ -224,9 +224,9 @@ def test_compression_units_on_a_cluster_write_the_arrays_and_report_of_one_proce
     reduced in block order whichever worker ran them."""
     from dask.distributed import Client, LocalCluster
 
-    from usdbtf.cluster import ClusterUnits
+    from usdbtf.pipeline.cluster import ClusterUnits
     from usdbtf.compress import compress_store
-    from usdbtf.compress.settings import CompressSettings
+    from usdbtf.core.compress_settings import CompressSettings
 
     raw = _one_raw_store(tile)
     settings = CompressSettings(block_bytes=4 * 32 * 32 * 3 * 4, workers=2)  # 4 texels a block: 16 blocks
@@ -274,7 +274,7 @@ def _counted(calls: dict):
 def test_a_compression_cut_short_continues_from_its_checkpoint_to_the_same_bytes(tile, tmp_path, monkeypatch,
                                                                                   unit_name, blocks):
     from usdbtf.compress import checkpoint, compress_store
-    from usdbtf.compress.settings import CompressSettings
+    from usdbtf.core.compress_settings import CompressSettings
 
     raw = _one_raw_store(tile)
     settings = CompressSettings(block_bytes=4 * 32 * 32 * 3 * 4)  # 16 blocks
@@ -301,7 +301,7 @@ def test_a_compression_cut_short_continues_from_its_checkpoint_to_the_same_bytes
 
 def test_a_compression_checkpoint_of_other_settings_is_not_continued(tile, tmp_path):
     from usdbtf.compress import compress_store
-    from usdbtf.compress.settings import CompressSettings
+    from usdbtf.core.compress_settings import CompressSettings
 
     raw = _one_raw_store(tile)
     with pytest.raises(Killed):
@@ -317,7 +317,7 @@ def test_a_merge_after_one_cut_short_in_compression_or_publishing_publishes_the_
     """What a merge killed in its compression or its publishing leaves in the work area (the
     compression's checkpoint, textures half written) does not stop the next merge, which
     publishes the bytes of a merge run through."""
-    from usdbtf.pipeline import merge
+    from usdbtf.pipeline.bake import merge
 
     for name in ("clean", "cut"):
         for k in (1, 2):

@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from usdbtf.store import RawStore, RawStoreWriter, plan_layout
+from usdbtf.formats.store import RawStore, RawStoreWriter, plan_layout
 
 
 def test_round_trip_across_chunks(tmp_path):

@@ -20,11 +20,11 @@ from pxr import Sdf, Usd, UsdGeom, UsdShade, UsdUtils
 
 import usdbtf
 import usdbtf.hook
-from usdbtf import textures
-from usdbtf.directions import grid_directions
+from usdbtf.formats import textures
+from usdbtf.core.directions import grid_directions
 from usdbtf.errors import Cancelled, UsdbtfError
-from usdbtf.settings import BakeSettings
-from usdbtf.tilespec import TileSpec, grid_mesh
+from usdbtf.core.settings import BakeSettings
+from usdbtf.core.tilespec import TileSpec, grid_mesh
 from usdbtf.usd.checks import package, validate
 from usdbtf.usd.schema import schema_dir
 from usdbtf.usd.schema_gen import generate
@@ -287,7 +287,7 @@ def test_tile_textures_are_oriented_like_usd_uv_textures(tmp_path):
 
 
 def test_textures_give_back_the_compressors_arrays_and_the_vmf_exactly(tmp_path):
-    from usdbtf.textures import read_compressed, read_vmf, write_compressed, write_vmf
+    from usdbtf.formats.textures import read_compressed, read_vmf, write_compressed, write_vmf
 
     rng = np.random.default_rng(5)
     quantised = (np.round(rng.standard_normal((5, 7, 6)) * 50) / 64).astype(np.float16)
@@ -310,7 +310,7 @@ def test_textures_give_back_the_compressors_arrays_and_the_vmf_exactly(tmp_path)
 
 def test_without_jpeg_xl_quantised_maps_are_published_as_exr_values(tmp_path, monkeypatch):
     """An OpenImageIO built without JPEG XL still publishes (and reads back) the same BTF."""
-    from usdbtf.textures import read_compressed, write_compressed
+    from usdbtf.formats.textures import read_compressed, write_compressed
 
     formats = textures.oiio.get_string_attribute("format_list").split(",")
     monkeypatch.setattr(textures.oiio, "get_string_attribute",
@@ -331,7 +331,8 @@ def test_without_jpeg_xl_quantised_maps_are_published_as_exr_values(tmp_path, mo
 def test_thousands_of_channels_are_a_handful_of_files_and_version_2_files_still_read(tmp_path, monkeypatch):
     """Coefficient maps of any rank are one atlas per side and kind (pages only past
     ATLAS_MAX_PIXELS); the single-cell files of format version 2 read the same."""
-    from usdbtf.textures import TextureSet, read_compressed, write_compressed, write_exr
+    from usdbtf.core.record import TextureSet
+    from usdbtf.formats.textures import read_compressed, write_compressed, write_exr
 
     rng = np.random.default_rng(9)
     counts = [40] * 25  # 1000 channels: 250 files in format version 2
@@ -449,7 +450,7 @@ def test_textures_resolve_when_the_bake_is_referenced_from_another_folder(tile_b
 
 
 def test_a_nan_fails_the_texture_write(tmp_path):
-    from usdbtf.textures import write_exr
+    from usdbtf.formats.textures import write_exr
 
     pixels = np.ones((4, 4, 3), np.float32)
     pixels[1, 2, 0] = np.nan
@@ -542,7 +543,7 @@ def test_a_packaged_bake_validates_and_opens_with_open_btf(tile_bake, tmp_path):
 
 def test_a_packaged_baked_scene_validates_and_decodes_like_the_scene(scene, tmp_path):
     """The scene form: the bake layers the scene references are rewritten in the package too."""
-    from usdbtf.scenes import bake_scene
+    from usdbtf.pipeline.scenes import bake_scene
 
     out = bake_scene(str(scene), overrides={"directions": grid_directions(4, 8), "resolution": (8, 8), "spp": 2,
                                             "bounces": 0})["output"]
@@ -560,8 +561,8 @@ def test_package_of_a_bake_that_kept_its_raw_store_leaves_the_store_out(tmp_path
     names = package(summary["output"], str(tmp_path / "kept.usdz"))
     assert names and not any("/raw" in n for n in names)
     # compressed again with other settings, it no longer claims the hash of the first settings
-    from usdbtf.compress.settings import CompressSettings
-    from usdbtf.pipeline import compress_bake
+    from usdbtf.core.compress_settings import CompressSettings
+    from usdbtf.pipeline.recompress import compress_bake
 
     assert usdbtf.open_btf(summary["output"]).record.bake_hash
     compress_bake(summary["output"], CompressSettings(beta=0.9))
@@ -629,7 +630,7 @@ def test_a_second_unchanged_bake_is_a_cache_hit_and_a_change_rebakes(scene):
 
 
 def test_compress_refuses_a_scene_cache_entry(scene):
-    from usdbtf.pipeline import compress_bake
+    from usdbtf.pipeline.recompress import compress_bake
 
     run_cli("bake", scene, "--directions", "4x8", "--resolution", "8", "--spp", "2", "--bounces", "0",
             "--keep-raw")
@@ -649,18 +650,18 @@ def test_in_place_only_when_asked(scene):
 
 
 def test_source_layers_are_locked_while_baking(scene, monkeypatch):
-    import usdbtf.pipeline
+    import usdbtf.pipeline.bake as tile_bake
 
     seen = []
-    real = usdbtf.pipeline.bake
+    real = tile_bake.bake
 
     def spy(*args, **kwargs):
         layer = Sdf.Layer.Find(str(scene))
         seen.append((layer.permissionToEdit, layer.permissionToSave))
         return real(*args, **kwargs)
 
-    monkeypatch.setattr(usdbtf.pipeline, "bake", spy)
-    from usdbtf.scenes import bake_scene
+    monkeypatch.setattr(tile_bake, "bake", spy)
+    from usdbtf.pipeline.scenes import bake_scene
 
     held = Sdf.Layer.FindOrOpen(str(scene))  # kept open: the bake's stage shares this layer
     bake_scene(str(scene), overrides={"directions": grid_directions(4, 8), "resolution": (8, 8), "spp": 2,
@@ -718,7 +719,7 @@ def test_hook_never_prunes_a_cache_it_was_given(scene):
 def test_cancel_tokens():
     from concurrent.futures import Future
 
-    from usdbtf.scenes import is_cancelled
+    from usdbtf.pipeline.scenes import is_cancelled
 
     future = Future()
     assert not is_cancelled(future) and not is_cancelled(None) and not is_cancelled(lambda: False)

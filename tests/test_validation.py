@@ -7,8 +7,8 @@ import pytest
 from pxr import Usd, UsdValidation
 
 import usdbtf
-from usdbtf.directions import grid_directions
-from usdbtf.settings import BakeSettings
+from usdbtf.core.directions import grid_directions
+from usdbtf.core.settings import BakeSettings
 
 STAGES = sorted((Path(__file__).resolve().parent.parent / "sample_stages").glob("*.usda"))
 

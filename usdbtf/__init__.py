@@ -1,8 +1,10 @@
 """usdbtf: simulated bidirectional texture functions with silhouette details, for OpenUSD tiles."""
 
 import os
+from os import PathLike
+from typing import Any
 
-from .version import __version__
+from usdbtf.core.version import __version__
 
 # numba's parallel kernels run on OpenMP. Its default spin-waiting costs a whole scheduler time
 # slice (~8 ms) per kernel call when the cores are busy with anything else (measured: 8 ms against
@@ -12,35 +14,42 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 # USD finds plugins only until it first builds its schema registry: register usdbtf's before any
 # other usdbtf code (or the user's next line) can build it.
-from .usd.plugin import register as _register_usd_plugin  # noqa: E402
+from usdbtf.usd.plugin import register as _register_usd_plugin  # noqa: E402
 
 _register_usd_plugin()
 
-from .btf import BTF, open_btf  # noqa: E402
-from .errors import InputError, UsageError, UsdbtfError  # noqa: E402
+from usdbtf.core.compress_settings import CompressSettings  # noqa: E402
+from usdbtf.core.settings import BakeSettings  # noqa: E402
+from usdbtf.errors import InputError, UsageError, UsdbtfError  # noqa: E402
+from usdbtf.formats.btf import BTF  # noqa: E402
+from usdbtf.tools.render import render, render_result  # noqa: E402
+from usdbtf.usd.bake_layer import open_btf  # noqa: E402
 
 
-def bake(stage_path, out=None, settings=None, **kwargs):
-    """Bake a tile stage into OUT.usda + OUT.btf/ (see usdbtf.pipeline.bake)."""
-    from .pipeline import bake as _bake
+def bake(stage_path: str | PathLike, out: str | PathLike | None = None, settings: BakeSettings | None = None,
+         **options: Any) -> dict:
+    """Bake a tile stage into OUT.usda + OUT.btf/ -> the bake's summary (usdbtf.pipeline.bake.bake
+    documents the options)."""
+    from usdbtf.pipeline.bake import bake as bake_tile
 
-    return _bake(stage_path, out, settings, **kwargs)
+    return bake_tile(str(stage_path), out, settings, **options)
 
 
-def assign(scene_path, material_path, tile_path, tile_size=None):
+def assign(scene_path: str | PathLike, material_path: str, tile_path: str | PathLike,
+           tile_size: tuple[float, float] | None = None) -> None:
     """Give a scene's material bake settings for a tile (see usdbtf.usd.scene_form.assign)."""
-    from .usd.scene_form import assign as _assign
+    from usdbtf.usd.scene_form import assign as assign_tile
 
-    _assign(str(scene_path), str(material_path), str(tile_path), tile_size)
-
-
-def bake_scene(scene_path, out=None, **kwargs):
-    """Bake every material of a scene that carries bake settings (see usdbtf.scenes.bake_scene)."""
-    from .scenes import bake_scene as _bake_scene
-
-    return _bake_scene(str(scene_path), out, **kwargs)
+    assign_tile(str(scene_path), str(material_path), str(tile_path), tile_size)
 
 
-from . import render  # noqa: E402  (callable: usdbtf.render(scene, ...) -> (H, W, 4) float32)
+def bake_scene(scene_path: str | PathLike, out: str | PathLike | None = None, **options: Any) -> dict:
+    """Bake every material of a scene that carries bake settings -> the summary
+    (see usdbtf.pipeline.scenes.bake_scene)."""
+    from usdbtf.pipeline.scenes import bake_scene as bake_materials
 
-__all__ = ["BTF", "open_btf", "bake", "assign", "bake_scene", "render", "UsdbtfError", "InputError", "UsageError", "__version__"]
+    return bake_materials(str(scene_path), out, **options)
+
+
+__all__ = ["BTF", "open_btf", "bake", "assign", "bake_scene", "render", "render_result", "BakeSettings",
+           "CompressSettings", "UsdbtfError", "InputError", "UsageError", "__version__"]

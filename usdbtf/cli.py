@@ -12,8 +12,8 @@ import sys
 import threading
 from pathlib import Path
 
-from .version import __version__
-from .errors import EXIT_FAILED, EXIT_OK, EXIT_USAGE, Terminated, UsageError, UsdbtfError
+from usdbtf.core.version import __version__
+from usdbtf.errors import EXIT_FAILED, EXIT_OK, EXIT_USAGE, Terminated, UsageError, UsdbtfError
 
 # Relative error targets of `usdbtf compress --rate-distortion` unless --betas is given.
 RATE_DISTORTION_TARGETS = (0.002, 0.005, 0.01, 0.02, 0.05)
@@ -223,7 +223,7 @@ def _positive_float(text: str) -> float:
 def _add_compression_options(p, defaults: bool = True) -> None:
     """--max-relative-rmse or --max-rmse, and --beta; defaults=False leaves them None when not given
     (bake: a scene's authored settings fill them)."""
-    from .compress.settings import DEFAULT_MAX_RELATIVE_RMSE, METHODS
+    from usdbtf.core.compress_settings import DEFAULT_MAX_RELATIVE_RMSE, METHODS
 
     target = p.add_mutually_exclusive_group()
     target.add_argument("--max-relative-rmse", type=_non_negative_float, metavar="R",
@@ -353,10 +353,10 @@ def _add_render_parsers(sub) -> None:
 
 
 def _cmd_render(args) -> int:
-    from .render.image import check_output
+    from usdbtf.formats.render_image import check_output
 
     check_output(args.output)  # before any work: an unwritable output fails at once
-    from .render import render_result
+    from usdbtf.tools.render import render_result
 
     bar = _ProgressBar(not args.quiet)
     bar.UNITS = {"render": "sample"}
@@ -366,7 +366,7 @@ def _cmd_render(args) -> int:
                                raw=args.raw, light_at_hit=args.light_at_hit, progress=bar)
     finally:
         bar.close()
-    from .render.image import write_image
+    from usdbtf.formats.render_image import write_image
 
     write_image(args.output, result.image, coverage=result.btf_coverage.sum(axis=-1))
     if not args.json:  # --json carries them in its "notes"
@@ -386,9 +386,9 @@ def _cmd_render(args) -> int:
 def _cmd_compare(args) -> int:
     import numpy as np
 
-    from .compare import compare_images, heatmap
-    from .errors import InputError
-    from .render.image import check_output, read_image, write_srgb_png
+    from usdbtf.core.compare import compare_images, heatmap
+    from usdbtf.errors import InputError
+    from usdbtf.formats.render_image import check_output, read_image, write_srgb_png
 
     if args.heatmap:
         check_output(args.heatmap)
@@ -430,9 +430,9 @@ def _figures_line(label: str, f) -> str:
 
 
 def _cmd_validate_bake(args) -> int:
-    from .errors import InputError
-    from .render.image import write_image, write_srgb_png
-    from .validate_bake import validate_bake
+    from usdbtf.errors import InputError
+    from usdbtf.formats.render_image import write_image, write_srgb_png
+    from usdbtf.tools.validate_bake import validate_bake
 
     out = Path(args.output_dir) if args.output_dir else None
     if out is not None and not out.is_dir():
@@ -468,7 +468,7 @@ def _cmd_validate_bake(args) -> int:
 
 
 def _cmd_uv(args) -> int:
-    from .usd.uv_layer import write_uv_layer
+    from usdbtf.usd.uv_layer import write_uv_layer
 
     if Path(args.output).suffix not in (".usda", ".usdc", ".usd"):
         raise UsageError(f"output must be a .usda, .usdc or .usd layer, got {args.output}")
@@ -479,7 +479,7 @@ def _cmd_uv(args) -> int:
 
 
 def _sample_listing() -> str:
-    from .samples import SAMPLE_DESCRIPTIONS
+    from usdbtf.tools.samples import SAMPLE_DESCRIPTIONS
 
     width = max(map(len, SAMPLE_DESCRIPTIONS))
     return "\n".join(f"  {name:<{width}}  {text}" for name, text in SAMPLE_DESCRIPTIONS.items())
@@ -540,8 +540,8 @@ _SETTING_OPTIONS = (("spp", "spp"), ("bounces", "bounces"), ("gi", "gi"), ("link
 
 def _given_settings(args) -> dict:
     """The settings the command line gave explicitly (field -> value)."""
-    from .directions import parse_directions
-    from .settings import parse_resolution
+    from usdbtf.core.directions import parse_directions
+    from usdbtf.core.settings import parse_resolution
 
     given = {field: getattr(args, arg) for arg, field in _SETTING_OPTIONS if getattr(args, arg) is not None}
     if args.directions is not None:
@@ -554,22 +554,22 @@ def _given_settings(args) -> dict:
 
 
 def _cmd_bake(args) -> int:
-    from .settings import settings_for
+    from usdbtf.core.settings import settings_for
 
     given = _given_settings(args)
     settings, compress = settings_for({}, given)  # checks every option before the bake starts
-    from .usd.read import check_stage_file, split_prim_path  # after the options: bad ones fail first
+    from usdbtf.usd.read import check_stage_file, split_prim_path  # after the options: bad ones fail first
 
     stage_path, prim_path = split_prim_path(args.stage)
     check_stage_file(stage_path)
-    from .usd.scene_form import is_scene, open_scene
+    from usdbtf.usd.scene_form import is_scene, open_scene
 
     if prim_path is None and is_scene(open_scene(stage_path)):
         return _bake_scene(args, stage_path, given)
     if args.in_place:
         raise UsageError("--in-place applies to a scene whose materials carry bake settings (usdbtf assign)")
-    from .pipeline import bake
-    from .workarea import parse_shard
+    from usdbtf.pipeline.bake import bake
+    from usdbtf.pipeline.workarea import parse_shard
 
     shard = parse_shard(args.shard) if args.shard is not None else None
     if shard is not None and args.preview:
@@ -577,7 +577,7 @@ def _cmd_bake(args) -> int:
     bar = _ProgressBar(not args.quiet)
     try:
         if args.workers is not None or args.scheduler is not None:
-            from .cluster import bake_on_cluster
+            from usdbtf.pipeline.cluster import bake_on_cluster
 
             summary = bake_on_cluster(args.stage, args.output, settings, compress, workers=args.workers,
                                       scheduler=args.scheduler, resume=args.resume, progress=bar)
@@ -589,8 +589,8 @@ def _cmd_bake(args) -> int:
     if shard is not None:
         return _print_shard(summary, args.json)
     if args.preview:
-        from .preview import write_slice_grid
-        from .btf import open_btf
+        from usdbtf.tools.preview import write_slice_grid
+        from usdbtf.usd.bake_layer import open_btf
 
         write_slice_grid(open_btf(summary["output"]), args.preview)
         summary["preview"] = args.preview
@@ -617,12 +617,12 @@ def _print_shard(summary: dict, as_json: bool) -> int:
 
 
 def _cmd_merge(args) -> int:
-    from .pipeline import merge
+    from usdbtf.pipeline.bake import merge
 
     bar = _ProgressBar(not args.quiet)
     try:
         if args.workers is not None or args.scheduler is not None:
-            from .cluster import merge_on_cluster
+            from usdbtf.pipeline.cluster import merge_on_cluster
 
             summary = merge_on_cluster(args.output, workers=args.workers, scheduler=args.scheduler, progress=bar)
         else:
@@ -638,7 +638,7 @@ def _cmd_merge(args) -> int:
 
 
 def _bake_scene(args, scene: str, given: dict) -> int:
-    from .scenes import bake_scene
+    from usdbtf.pipeline.scenes import bake_scene
 
     if args.shard is not None or args.resume or args.workers is not None or args.scheduler is not None:
         raise UsageError("--shard, --resume, --workers and --scheduler apply to a tile bake; a scene's bakes are "
@@ -660,11 +660,11 @@ def _bake_scene(args, scene: str, given: dict) -> int:
 
 
 def _cmd_compress(args) -> int:
-    from .compress.settings import CompressSettings
+    from usdbtf.core.compress_settings import CompressSettings
 
     settings = CompressSettings(beta=args.beta, max_rmse=args.max_rmse, max_relative_rmse=args.max_relative_rmse,
                                 method=args.compression_method)
-    from .pipeline import compress_bake, rate_distortion
+    from usdbtf.pipeline.recompress import compress_bake, rate_distortion
 
     bar = _ProgressBar(not args.quiet)
     try:
@@ -698,7 +698,7 @@ def _cmd_compress(args) -> int:
 
 def _cmd_info(args) -> int:
 
-    from .btf import open_btf
+    from usdbtf.usd.bake_layer import open_btf
 
     btf = open_btf(args.bake)
     rec = btf.record
@@ -738,7 +738,7 @@ def _cmd_info(args) -> int:
 
 
 def _cmd_assign(args) -> int:
-    from .usd.scene_form import assign
+    from usdbtf.usd.scene_form import assign
 
     assign(args.scene, args.material, args.tile, tuple(args.tile_size) if args.tile_size else None)
     print(f"{args.scene}: {args.material} bakes {args.tile}")
@@ -746,7 +746,7 @@ def _cmd_assign(args) -> int:
 
 
 def _cmd_validate(args) -> int:
-    from .usd.checks import validate
+    from usdbtf.usd.checks import validate
 
     findings = validate(args.stage)
     for f in findings:
@@ -757,7 +757,7 @@ def _cmd_validate(args) -> int:
 
 
 def _cmd_package(args) -> int:
-    from .usd.checks import package
+    from usdbtf.usd.checks import package
 
     names = package(args.layer, args.output)
     print(f"wrote {args.output}: {len(names)} files")
@@ -765,7 +765,7 @@ def _cmd_package(args) -> int:
 
 
 def _cmd_env(args) -> int:
-    from .usd.schema import env_line
+    from usdbtf.usd.schema import env_line
 
     print(env_line())
     return EXIT_OK
@@ -773,8 +773,8 @@ def _cmd_env(args) -> int:
 
 def _cmd_samples(args) -> int:
 
-    from .errors import InputError
-    from .samples import SAMPLES, generate
+    from usdbtf.errors import InputError
+    from usdbtf.tools.samples import SAMPLES, generate
 
     if args.list:
         print(_sample_listing())
@@ -792,7 +792,7 @@ def _cmd_samples(args) -> int:
         spec = generate(args.name, triangles=args.triangles, seed=args.seed)
     except ValueError as exc:
         raise UsageError(f"sample {args.name}: {exc}") from None
-    from .usd.tile_writer import write_tile_stage
+    from usdbtf.usd.tile_writer import write_tile_stage
 
     write_tile_stage(out, spec)
     sx, sy = spec.tile_size

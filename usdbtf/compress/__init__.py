@@ -16,8 +16,8 @@ against the raw values when encoding (stream.py). The Tucker transform knows its
 its cores (orthonormal bases) and spends it on one quantisation step.
 """
 
-from .format import CompressedBTF
-from .settings import CompressSettings
-from .stream import compress_store
+from usdbtf.formats.compressed import CompressedBTF
+from usdbtf.core.compress_settings import CompressSettings
+from usdbtf.compress.stream import compress_store
 
 __all__ = ["CompressSettings", "CompressedBTF", "compress_store"]

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .settings import HALS_TOLERANCE
+from usdbtf.core.compress_settings import HALS_TOLERANCE
 
 # Singular values below this fraction of the largest are float32 rounding of the data, not signal:
 # they count as zero, so that beta = 1 gives the numerical rank (the float64 Gram route resolves

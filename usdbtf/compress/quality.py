@@ -25,7 +25,7 @@ def slice_flip(raw, decoded, count: int = SLICE_SAMPLE) -> dict:
     """FLIP of the decoded slices against the raw ones, over `count` sampled pairs: the mean and
     95th percentile over all their texels, and the mean of the worst slice. raw (a RawStore) and
     decoded (a CompressedBTF, images(pairs)) give image(o, i) -> (H, W, 3) linear RGB."""
-    from ..compare import flip_error
+    from usdbtf.core.compare import flip_error
 
     _, _, views, lights, _ = decoded.shape
     pairs = slice_pairs(views, lights, count)

@@ -50,17 +50,17 @@ from typing import Callable
 
 import numpy as np
 
-from ..errors import InputError
-from ..store import LevelSums, RawLayout, RawStore
-from ..version import __version__
-from . import nmf, tucker
-from .checkpoint import Checkpoint
-from .entropy import QUANTISE_MIN_GAIN, entropy_bits, quantising_pays
-from .format import (FILES, SQUARED, TUCKER, CompressedBTF, encode_values, read_texel_matrices, texel_matrices,
+from usdbtf.errors import InputError
+from usdbtf.formats.store import LevelSums, RawLayout, RawStore
+from usdbtf.core.version import __version__
+from usdbtf.compress import nmf, tucker
+from usdbtf.compress.checkpoint import Checkpoint
+from usdbtf.compress.entropy import QUANTISE_MIN_GAIN, entropy_bits, quantising_pays
+from usdbtf.formats.compressed import (FILES, SQUARED, TUCKER, CompressedBTF, encode_values, read_texel_matrices, texel_matrices,
                      to_flat, write_manifest)
-from .pca import Moments, allocate, components_for_tail
-from .quality import slice_flip
-from .settings import HALS_TOLERANCE, CompressSettings
+from usdbtf.compress.pca import Moments, allocate, components_for_tail
+from usdbtf.compress.quality import slice_flip
+from usdbtf.core.compress_settings import HALS_TOLERANCE, CompressSettings
 
 Progress = Callable[[str, int, int], None]
 
@@ -551,7 +551,7 @@ def compress_store(raw_dir: Path, out_dir: Path, settings: CompressSettings | No
     repeated when what comes after it (publishing) is cut short. Without resume out_dir must be new.
 
     units: where the Tucker transform's passes over the raw store run (tucker.run_here, the
-    default: this process; usdbtf.cluster.ClusterUnits: a Dask cluster's workers, which see
+    default: this process; usdbtf.pipeline.cluster.ClusterUnits: a Dask cluster's workers, which see
     raw_dir and out_dir at the same paths); the same bytes either way. The NMF runs here.
 
     The report: raw_bytes (float32 RGB, H*W*D*D*3*4 as the paper counts them), compressed_bytes

@@ -31,10 +31,10 @@ from typing import Callable
 import numpy as np
 from numba import njit, prange
 
-from ..store import RawStore, release_pages
-from .checkpoint import Checkpoint, fold_blocks, texels
-from .entropy import entropy_bits, quantising_pays
-from .format import FILES, TUCKER, offsets, read_texel_matrices
+from usdbtf.formats.store import RawStore, release_pages
+from usdbtf.compress.checkpoint import Checkpoint, fold_blocks, texels
+from usdbtf.compress.entropy import entropy_bits, quantising_pays
+from usdbtf.formats.compressed import FILES, TUCKER, offsets, read_texel_matrices
 
 # Of the squared-error target, the share that the dropped basis components may take (split evenly
 # between the view and the light basis); quantisation takes the rest.
@@ -67,7 +67,7 @@ def _moments_piece(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 # -- The units of the passes over the raw store --------------------------------------------------
 # Each is a function of (store, rect, pool, *shared) for one block of texels: a pure function of
 # the raw store and its arguments, so that a runner may hand the blocks to any process (a Dask
-# worker: usdbtf.cluster) and the parent reduces the results in block order, the same bytes every way.
+# worker: usdbtf.pipeline.cluster) and the parent reduces the results in block order, the same bytes every way.
 
 def read_block(store: RawStore, rect, levels) -> np.ndarray:
     """The block's level-normalised square roots, texel matrices (m, n, 3L) float32."""

@@ -9,8 +9,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..scene import TileScene
-from .hits import PrimaryHits, SampleGrid
+from usdbtf.core.scene import TileScene
+from usdbtf.core.precomputed import SampleGrid
+from usdbtf.precompute.hits import PrimaryHits
 
 # The tangent-plane correction is skipped on facets seen this close to edge-on (n.w below it),
 # where a tiny change in position moves the depth a lot.

@@ -13,14 +13,14 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit, prange
 
-from ..brdf import pair_terms, specular_common, view_specular_factor
-from ..materials import evaluate_materials
-from ..scene import TileScene
-from ..scene_arrays import interpolate_corners
-from ..settings import MAX_SPP
-from ..trace import PeriodicTracer
-from .stack import stack_f32
-from .visibility import MapFrame, vsm_visibility
+from usdbtf.core.brdf import pair_terms, specular_common, view_specular_factor
+from usdbtf.core.materials import evaluate_materials
+from usdbtf.core.scene import TileScene
+from usdbtf.core.scene_arrays import interpolate_corners
+from usdbtf.core.settings import MAX_SPP
+from usdbtf.core.trace import PeriodicTracer
+from usdbtf.shade.stack import stack_f32
+from usdbtf.shade.visibility import MapFrame, vsm_visibility
 
 @dataclass
 class ViewSamples:

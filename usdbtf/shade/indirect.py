@@ -35,14 +35,14 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit, prange
 
-from ..brdf import ZERO, evaluate_pi_f_cos, half_vector_terms, specular_common, view_specular_factor
-from ..materials import ShadingInputs
-from ..precompute.network import Network, SurfacePoints, connect, network_rng
-from ..sampling import cosine_directions
-from ..trace import PeriodicTracer
-from .direct import ViewSamples
-from .stack import stack_f32
-from .visibility import MapFrame, vsm_visibility
+from usdbtf.core.brdf import ZERO, evaluate_pi_f_cos, half_vector_terms, specular_common, view_specular_factor
+from usdbtf.core.materials import ShadingInputs
+from usdbtf.core.network import Network, SurfacePoints, connect, network_rng
+from usdbtf.core.sampling import cosine_directions
+from usdbtf.core.trace import PeriodicTracer
+from usdbtf.shade.direct import ViewSamples
+from usdbtf.shade.stack import stack_f32
+from usdbtf.shade.visibility import MapFrame, vsm_visibility
 
 # Light visibility of many points is computed for this many points at a time (bounded memory).
 VISIBILITY_BATCH = 1 << 16

@@ -13,14 +13,14 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-from ..brdf import point_pi_f_cos
-from ..materials import ShadingInputs
-from ..precompute.network import surface_points
-from ..sampling import cosine_directions
-from ..scene import TileScene
-from ..trace import PeriodicTracer
-from .direct import ViewSamples
-from .indirect import ROULETTE_AFTER, VISIBILITY_BATCH, LightVisibility, pi_f, roulette
+from usdbtf.core.brdf import point_pi_f_cos
+from usdbtf.core.materials import ShadingInputs
+from usdbtf.core.network import surface_points
+from usdbtf.core.sampling import cosine_directions
+from usdbtf.core.scene import TileScene
+from usdbtf.core.trace import PeriodicTracer
+from usdbtf.shade.direct import ViewSamples
+from usdbtf.shade.indirect import ROULETTE_AFTER, VISIBILITY_BATCH, LightVisibility, pi_f, roulette
 
 
 @njit(parallel=True, cache=True, nogil=True, error_model="numpy")

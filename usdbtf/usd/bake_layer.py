@@ -21,23 +21,25 @@ import json
 import logging
 import os
 import re
+from os import PathLike
 from pathlib import Path
 
 import numpy as np
 from pxr import Gf, Sdf, Tf, Usd, UsdGeom, UsdShade, Vt
 
-from ..errors import InputError
-from ..record import READS_FORMAT_VERSIONS, BakeRecord
-from ..textures import TextureSet
-from .diagnostics import tf_message, usd_diagnostics
-from .packages import local_file
-from .schema import RENDER_CONTEXT, SURFACE_API, has_applied_schema
+from usdbtf.errors import InputError
+from usdbtf.core.record import READS_FORMAT_VERSIONS, BakeRecord
+from usdbtf.core.record import TextureSet
+from usdbtf.formats.btf import BTF
+from usdbtf.usd.diagnostics import tf_message, usd_diagnostics
+from usdbtf.usd.packages import local_file
+from usdbtf.usd.schema import RENDER_CONTEXT, SURFACE_API, has_applied_schema
 
 log = logging.getLogger("usdbtf")
 
 SHADER_PREFIX = "usdbtf_"
 BTF_SHADER = SHADER_PREFIX + "BTF"
-# btf:encoding, per value encoding of the compressed form (usdbtf.compress.format.ENCODINGS): "nmf-pca"
+# btf:encoding, per value encoding of the compressed form (usdbtf.formats.compressed.ENCODINGS): "nmf-pca"
 # decodes to the factors' sum, "nmf-pca-sqrt" to its square, "tucker-sqrt" to the square of a sum
 # whose view factors are the view basis's columns and whose factors are not clamped.
 ENCODING_TOKENS = {"linear": "nmf-pca", "sqrt": "nmf-pca-sqrt", "tucker-sqrt": "tucker-sqrt"}
@@ -334,3 +336,11 @@ def read_btf_prim(shader: Usd.Prim, path: str) -> BakeRecord:
 
 def _optional_float(value) -> float | None:
     return None if value is None else float(value)
+
+
+def open_btf(path: str | PathLike) -> BTF:
+    """Open a bake: its output layer, or 'file.usda:/Path/To/Material' (docs/DESIGN.md, interfaces)."""
+    from usdbtf.usd.read import split_prim_path
+
+    file, prim = split_prim_path(str(path))
+    return BTF(Path(file), read_bake_layer(file, prim))

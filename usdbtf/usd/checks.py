@@ -11,9 +11,9 @@ from pathlib import Path
 
 from pxr import Sdf, Tf, UsdUtils, UsdValidation
 
-from ..errors import InputError, UsageError
-from .diagnostics import tf_message, usd_diagnostics
-from .read import open_stage
+from usdbtf.errors import InputError, UsageError
+from usdbtf.usd.diagnostics import tf_message, usd_diagnostics
+from usdbtf.usd.read import open_stage
 
 
 @dataclass(frozen=True)
@@ -111,7 +111,7 @@ def _value_form_package(usdz: Path) -> None:
 def _value_form_layer(work: Path, name: str) -> set[str]:
     """Rewrite the BTF shaders of the layer work/name that author integer coefficient textures to
     the value form; returns the package names of the integer textures it no longer uses."""
-    from ..textures import to_value_textures  # image I/O only when a package needs it
+    from usdbtf.formats.textures import to_value_textures  # image I/O only when a package needs it
 
     layer = Sdf.Layer.FindOrOpen(str(work / name))
     folder = (work / name).parent

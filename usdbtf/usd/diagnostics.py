@@ -16,7 +16,7 @@ from typing import Iterator
 
 from pxr import Tf
 
-from ..errors import InputError
+from usdbtf.errors import InputError
 
 _MAX_CHARS = 300
 # USD appends where a composition error was found; the file is already named in the message.

@@ -1,4 +1,4 @@
-"""UsdLux lights of a stage as the renderer's lights (usdbtf.render.lights).
+"""UsdLux lights of a stage as the renderer's lights (usdbtf.core.lights).
 
 Followed (OpenUSD's UsdLux schema and its user documentation, pxr/usd/usdLux/schema.usda and
 userDoc/schemaUserDoc.usda, openusd.org/release/user_guides/schemas/usdLux/):
@@ -26,11 +26,11 @@ import math
 import numpy as np
 from pxr import Usd, UsdGeom, UsdLux
 
-from ..errors import InputError
-from ..images import read_texture
-from ..render.lights import DistantLight, DomeLight, LightSet, SphereLight
-from .diagnostics import usd_diagnostics
-from .read import renders
+from usdbtf.errors import InputError
+from usdbtf.formats.images import read_texture
+from usdbtf.core.lights import DistantLight, DomeLight, LightSet, SphereLight
+from usdbtf.usd.diagnostics import usd_diagnostics
+from usdbtf.usd.read import renders
 
 # Texture layouts the renderer reads: 'automatic' is taken to be lat-long (the only layout an
 # image file can carry without extra metadata, and what every common HDRI is).

@@ -6,9 +6,9 @@ from __future__ import annotations
 
 def register() -> None:
     """Register the plugin and usdbtf's validators. Idempotent."""
-    from .schema import register_plugin
+    from usdbtf.usd.schema import register_plugin
 
     register_plugin()
-    from .validators import register_validators  # imports pxr's validation: after the plugin is known
+    from usdbtf.usd.validators import register_validators  # imports pxr's validation: after the plugin is known
 
     register_validators()

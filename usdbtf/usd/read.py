@@ -14,11 +14,11 @@ from pathlib import Path
 import numpy as np
 from pxr import Ar, Gf, Sdf, Tf, Usd, UsdGeom, UsdShade
 
-from ..errors import InputError
-from ..materials import Material, TextureInput
-from ..scene import TileScene
-from ..images import read_texture
-from .diagnostics import tf_message, usd_diagnostics
+from usdbtf.errors import InputError
+from usdbtf.core.materials import Material, TextureInput
+from usdbtf.core.scene import TileScene
+from usdbtf.formats.images import read_texture
+from usdbtf.usd.diagnostics import tf_message, usd_diagnostics
 
 log = logging.getLogger("usdbtf")
 

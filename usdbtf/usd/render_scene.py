@@ -1,5 +1,5 @@
 """Read a USD scene for rendering: meshes with their materials (BTF or UsdPreviewSurface), cameras
-and lights, into usdbtf.render.scene's plain arrays (world space, stage units).
+and lights, into usdbtf.core.render_scene's plain arrays (world space, stage units).
 
 Meshes are read as the tile reader reads them (any polygon counts, instancing, PointInstancers,
 time samples); a material whose `outputs:usdbtf:surface` leads to a BTF shader carries that bake,
@@ -14,15 +14,15 @@ from pathlib import Path
 import numpy as np
 from pxr import Gf, Usd, UsdGeom, UsdShade
 
-from ..errors import InputError
-from ..render.scene import Camera, MeshPart, RenderScene, SurfaceMaterial
-from ..render.uv import parameterize
-from ..scene import TileScene
-from .bake_layer import btf_shader, read_btf_prim
-from .diagnostics import usd_diagnostics
-from .lights import read_lights
-from .read import _TileReader, open_stage, read_tile, unit_normals
-from .uv_layer import btf_material_of, triangulate_mesh
+from usdbtf.errors import InputError
+from usdbtf.core.render_scene import Camera, MeshPart, RenderScene, SurfaceMaterial
+from usdbtf.core.uv import parameterize
+from usdbtf.core.scene import TileScene
+from usdbtf.usd.bake_layer import btf_shader, read_btf_prim
+from usdbtf.usd.diagnostics import usd_diagnostics
+from usdbtf.usd.lights import read_lights
+from usdbtf.usd.read import _TileReader, open_stage, read_tile, unit_normals
+from usdbtf.usd.uv_layer import btf_material_of, triangulate_mesh
 
 log = logging.getLogger("usdbtf")
 

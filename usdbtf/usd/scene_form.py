@@ -1,7 +1,7 @@
 """The scene form at the USD boundary: materials that carry bake settings (BtfBakeSettingsAPI),
 authoring them (`usdbtf assign`), and the layer that adds the baked BTFs to a scene.
 
-The orchestration (what to bake, the cache) is usdbtf.scenes; this module only reads and writes USD.
+The orchestration (what to bake, the cache) is usdbtf.pipeline.scenes; this module only reads and writes USD.
 """
 
 from __future__ import annotations
@@ -13,13 +13,13 @@ from typing import Iterator
 
 from pxr import Gf, Sdf, Tf, Usd, UsdGeom, UsdShade, UsdUtils
 
-from ..errors import InputError
-from ..paths import layer_relative
-from ..record import BakeRecord
-from .bake_layer import author_btf_material, export_atomically
-from .diagnostics import tf_message, usd_diagnostics
-from .read import open_stage, read_tile
-from .schema import BAKE_API, has_applied_schema
+from usdbtf.errors import InputError
+from usdbtf.core.paths import layer_relative
+from usdbtf.core.record import BakeRecord
+from usdbtf.usd.bake_layer import author_btf_material, export_atomically
+from usdbtf.usd.diagnostics import tf_message, usd_diagnostics
+from usdbtf.usd.read import open_stage, read_tile
+from usdbtf.usd.schema import BAKE_API, has_applied_schema
 
 TIMING_FIELDS = ("timeCodesPerSecond", "framesPerSecond", "startTimeCode", "endTimeCode")
 

@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdShade, Vt
 
-from ..images import write_texture
-from ..tilespec import TileSpec
+from usdbtf.formats.images import write_texture
+from usdbtf.core.tilespec import TileSpec
 
 
 def _to_stage(points: np.ndarray, up_axis: str, meters_per_unit: float) -> np.ndarray:

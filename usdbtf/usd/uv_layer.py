@@ -1,7 +1,7 @@
 """st for BTF-mapped meshes that have none, written as a new layer over the untouched scene.
 
-A BTF is mapped through st in scene units of surface (usdbtf.render.uv); a mesh bound to a BTF
-material without an `st` primvar gets charts from usdbtf.render.uv.parameterize, authored as an
+A BTF is mapped through st in scene units of surface (usdbtf.core.uv); a mesh bound to a BTF
+material without an `st` primvar gets charts from usdbtf.core.uv.parameterize, authored as an
 indexed face-varying `primvars:st` in an `over` of the mesh, in a layer that sublayers the scene.
 The st of each polygon corner is that of the fan triangles usdbtf reads the polygon as (holes
 skipped, leftHanded orientation and mirroring transforms reversed), so reading the layer back and
@@ -17,13 +17,13 @@ from pathlib import Path
 import numpy as np
 from pxr import Sdf, Usd, UsdGeom, UsdShade, Vt
 
-from ..errors import InputError
-from ..paths import layer_relative
-from ..render.uv import fan_triangulate, parameterize
-from .bake_layer import btf_shader, export_atomically
-from .diagnostics import usd_diagnostics
-from .read import mesh_topology, open_stage
-from .scene_form import overlay_layer
+from usdbtf.errors import InputError
+from usdbtf.core.paths import layer_relative
+from usdbtf.core.uv import fan_triangulate, parameterize
+from usdbtf.usd.bake_layer import btf_shader, export_atomically
+from usdbtf.usd.diagnostics import usd_diagnostics
+from usdbtf.usd.read import mesh_topology, open_stage
+from usdbtf.usd.scene_form import overlay_layer
 
 log = logging.getLogger("usdbtf")
 
@@ -91,7 +91,7 @@ def write_uv_layer(scene_path: str, out_path: str, time=None) -> list[str]:
     gets `primvars:st` (texCoord2f[], faceVarying, indexed) in an `over`, from its points in world
     space at `time` (None: default values, else the first time sample, as usdbtf reads scenes),
     authored as a default value. st are in stage units of surface (metersPerUnit applies), with t
-    along the stage's up axis on walls (usdbtf.render.uv.parameterize).
+    along the stage's up axis on walls (usdbtf.core.uv.parameterize).
     PointInstancer prototype meshes are authored on the prototype itself, in the space of the
     instancer (an instance's own scale scales its tile, as it would a texture). Meshes inside an
     instance cannot be overridden from outside it: they are skipped with a warning. The layer

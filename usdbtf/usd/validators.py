@@ -8,9 +8,9 @@ from pathlib import Path
 
 from pxr import Tf, Usd, UsdValidation
 
-from ..compress.format import basis_widths
-from ..errors import UsdbtfError
-from .schema import BAKE_API, PLUGIN_NAME, SURFACE_API, has_applied_schema
+from usdbtf.formats.compressed import basis_widths
+from usdbtf.errors import UsdbtfError
+from usdbtf.usd.schema import BAKE_API, PLUGIN_NAME, SURFACE_API, has_applied_schema
 
 
 @dataclass(frozen=True)
@@ -38,8 +38,8 @@ def _error(prim: Usd.Prim, name: str, message: str) -> UsdValidation.ValidationE
 
 def texture_problems(prim: Usd.Prim) -> list[tuple[str, str]]:
     """(error name, message) for each problem of the BTF on prim (a BtfSurfaceAPI shader)."""
-    from ..textures import atlas_pages, image_shape, vmf_atlas_shape  # image I/O only when validating
-    from .bake_layer import read_btf_prim
+    from usdbtf.formats.textures import atlas_pages, image_shape, vmf_atlas_shape  # image I/O only when validating
+    from usdbtf.usd.bake_layer import read_btf_prim
 
     layer = prim.GetStage().GetRootLayer().realPath or "stage"
     try:
@@ -116,8 +116,8 @@ def texture_problems(prim: Usd.Prim) -> list[tuple[str, str]]:
 
 def settings_problems(prim: Usd.Prim) -> list[tuple[str, str]]:
     """(error name, message) for each problem of a material's bake settings and tile."""
-    from ..settings import settings_for
-    from .scene_form import read_assignment
+    from usdbtf.core.settings import settings_for
+    from usdbtf.usd.scene_form import read_assignment
 
     try:
         assignment = read_assignment(prim)

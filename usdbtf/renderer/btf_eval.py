@@ -1,0 +1,282 @@
+"""BTF values at batches of hit points, straight from the compressed factors (docs/FORMAT.md
+section 4), in one numba kernel: per texel slot j, F_j(o) = max(0, view coefficients . view basis)
+and G_j(c, i) = max(0, light coefficients . light basis), summed over slots (and squared for the
+"sqrt" encodings) at the neighbouring texels and grid directions, and blended between them. For
+"tucker-sqrt", F_j(o) is column j of the view basis and no factor is clamped.
+
+The coefficient maps are decoded from their textures once per render (BtfSampler), and, when they
+fit TABLE_BUDGET_BYTES, so are the factors themselves at every direction (eval_tables): a lookup
+then reads the factors instead of forming their dot products (11-14x faster on the Figure 13
+bake: benchmarks/bench_render.py, docs/RENDERING.md). Blending all neighbours costs 4 texels x 4 view x 4 light
+directions; the renderer picks one neighbour of each at random instead, which averages to the same
+image over a pixel's samples.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, prange
+
+from usdbtf.formats.btf import BTF
+from usdbtf.formats.compressed import SQUARED, TUCKER, offsets, to_dense
+from usdbtf.renderer.lookup import direction_weights, texel_weights
+
+
+@njit(inline="always", cache=True)
+def _pick(weights, xi):
+    """Index k with probability weights[k] (they sum to 1); the rest are zeroed, k's set to 1."""
+    acc = 0.0
+    k = 3
+    for j in range(4):
+        acc += weights[j]
+        if xi < acc and weights[j] > 0.0:
+            k = j
+            break
+    while weights[k] == 0.0 and k > 0:  # rounding left xi past the last positive weight
+        k -= 1
+    for j in range(4):
+        weights[j] = 1.0 if j == k else 0.0
+
+
+@njit(inline="always", cache=True)
+def _neighbours(n, fu, fv, wo, wi, xi, width, height, n_theta, n_phi, dirs):
+    """Point n's texel, view and light neighbours and their weights (one of each picked when xi
+    has rows)."""
+    iu = np.empty(4, np.int64)
+    iv = np.empty(4, np.int64)
+    wt = np.empty(4)
+    oi = np.empty(4, np.int64)
+    ow = np.empty(4)
+    ii = np.empty(4, np.int64)
+    iw = np.empty(4)
+    texel_weights(fu[n], fv[n], width, height, iu, iv, wt)
+    direction_weights(wo[n, 0], wo[n, 1], wo[n, 2], n_theta, n_phi, dirs, oi, ow)
+    direction_weights(wi[n, 0], wi[n, 1], wi[n, 2], n_theta, n_phi, dirs, ii, iw)
+    if xi.shape[0]:
+        _pick(wt, xi[n, 0])
+        _pick(ow, xi[n, 1])
+        _pick(iw, xi[n, 2])
+    return iu, iv, wt, oi, ow, ii, iw
+
+
+@njit(inline="always", cache=True)
+def _add_grid_point(out, n, weight, s0, s1, s2, square):
+    """out[n] += weight x the value at one (texel, view, light) grid point whose factors sum to
+    (s0, s1, s2): that sum, or its square for the "sqrt" encoding."""
+    if square:
+        s0 *= s0
+        s1 *= s1
+        s2 *= s2
+    out[n, 0] += weight * s0
+    out[n, 1] += weight * s1
+    out[n, 2] += weight * s2
+
+
+@njit(parallel=True, cache=True)
+def eval_compressed(fu, fv, wo, wi, xi, view_coeffs, view_basis, light_coeffs, light_basis, view_counts,
+                    light_counts, view_off, light_off, rank, square, tucker, n_theta, n_phi, dirs, out):
+    """out (N, 3) = BTF(fu, fv, wo, wi) for tile fractions fu, fv (N,) and unit tile-frame
+    directions wo, wi (N, 3); 0 where either points below the surface.
+
+    view_coeffs (H, W, Nv), view_basis (D, Pv), light_coeffs (H, W, Nl), light_basis (D, Pl, 3)
+    float32, the coefficient maps as stored (slot j's components from view_off[j], light_off[j]
+    on); view_counts, light_counts (K,) components per slot; rank (H, W) slots in use per texel;
+    square: the factors' sum is the square root of the value (encodings "sqrt", "tucker-sqrt");
+    tucker: slot j's view factor is view_basis[o, j] and no factor is clamped ("tucker-sqrt").
+    xi (N, 3) uniform numbers: with N rows, one texel, one view and one light neighbour are picked
+    with probabilities equal to their interpolation weights (stochastic filtering: the expected
+    value is the interpolated BTF at a 16th of the cost); with 0 rows the values at every
+    neighbouring (texel, view, light) grid point are blended.
+    """
+    height, width = rank.shape
+    rank_cap = light_counts.shape[0]
+    for n in prange(fu.shape[0]):
+        out[n, 0] = 0.0
+        out[n, 1] = 0.0
+        out[n, 2] = 0.0
+        if wo[n, 2] <= 0.0 or wi[n, 2] <= 0.0:
+            continue
+        iu, iv, wt, oi, ow, ii, iw = _neighbours(n, fu, fv, wo, wi, xi, width, height, n_theta, n_phi, dirs)
+        view_factor = np.empty(rank_cap)
+        for k in range(4):
+            y = iv[k]
+            x = iu[k]
+            for a in range(4):
+                if wt[k] * ow[a] == 0.0:
+                    continue
+                # F_j at this view, once for all four light neighbours
+                for j in range(rank[y, x]):
+                    if tucker:
+                        view_factor[j] = view_basis[oi[a], j]
+                        continue
+                    f = 0.0
+                    for p in range(view_counts[j]):
+                        f += view_coeffs[y, x, view_off[j] + p] * view_basis[oi[a], p]
+                    view_factor[j] = max(f, 0.0)
+                for b in range(4):
+                    weight = wt[k] * ow[a] * iw[b]
+                    if weight == 0.0:
+                        continue
+                    s0 = 0.0
+                    s1 = 0.0
+                    s2 = 0.0
+                    for j in range(rank[y, x]):
+                        f = view_factor[j]
+                        if f == 0.0:
+                            continue
+                        g0 = 0.0
+                        g1 = 0.0
+                        g2 = 0.0
+                        for q in range(light_counts[j]):
+                            c = light_coeffs[y, x, light_off[j] + q]
+                            g0 += c * light_basis[ii[b], q, 0]
+                            g1 += c * light_basis[ii[b], q, 1]
+                            g2 += c * light_basis[ii[b], q, 2]
+                        if not tucker:
+                            g0 = max(g0, 0.0)
+                            g1 = max(g1, 0.0)
+                            g2 = max(g2, 0.0)
+                        s0 += f * g0
+                        s1 += f * g1
+                        s2 += f * g2
+                    _add_grid_point(out, n, weight, s0, s1, s2, square)
+
+
+@njit(parallel=True, cache=True)
+def eval_tables(fu, fv, wo, wi, xi, view_table, light_table, rank, square, n_theta, n_phi, dirs, out):
+    """eval_compressed over decoded factors: view_table (H, W, D, K) = F_j(o) and light_table
+    (H, W, D, K, 3) = G_j(c, i), both already clamped at zero where the encoding clamps (the same
+    values, fewer operations: 4 loads per slot instead of P_j + 3 Q_j multiply-adds)."""
+    height, width = rank.shape
+    for n in prange(fu.shape[0]):
+        out[n, 0] = 0.0
+        out[n, 1] = 0.0
+        out[n, 2] = 0.0
+        if wo[n, 2] <= 0.0 or wi[n, 2] <= 0.0:
+            continue
+        iu, iv, wt, oi, ow, ii, iw = _neighbours(n, fu, fv, wo, wi, xi, width, height, n_theta, n_phi, dirs)
+        for k in range(4):
+            y = iv[k]
+            x = iu[k]
+            for a in range(4):
+                for b in range(4):
+                    weight = wt[k] * ow[a] * iw[b]
+                    if weight == 0.0:
+                        continue
+                    s0 = 0.0
+                    s1 = 0.0
+                    s2 = 0.0
+                    for j in range(rank[y, x]):
+                        f = view_table[y, x, oi[a], j]
+                        s0 += f * light_table[y, x, ii[b], j, 0]
+                        s1 += f * light_table[y, x, ii[b], j, 1]
+                        s2 += f * light_table[y, x, ii[b], j, 2]
+                    _add_grid_point(out, n, weight, s0, s1, s2, square)
+
+
+# Decoded factor tables (F and G at every direction, per texel and slot) are built when they take
+# at most this many bytes; above it, values are computed from the coefficients at each lookup.
+TABLE_BUDGET_BYTES = 1 << 30
+
+
+class BtfSampler:
+    """One BTF, decoded once, evaluated at batches of points (the renderer's BTF lookups).
+
+    raw=True evaluates the uncompressed BTF kept by `--keep-raw` instead (slower: a gather from
+    the raw store's blocks per batch)."""
+
+    def __init__(self, btf: BTF, raw: bool = False, table_budget: int = TABLE_BUDGET_BYTES):
+        self.btf = btf
+        self.raw = raw or btf.compressed is None
+        grid = btf.record.direction_grid
+        self.n_theta, self.n_phi = grid if grid else (0, 0)
+        self.dirs = np.ascontiguousarray(btf.directions, np.float64)
+        if self.raw:
+            _ = btf.raw  # an InputError now if the bake kept no raw BTF
+            return
+        c = btf.compressed
+        # The coefficient maps as stored, (H, W, N) float32, read with each slot's offset: the
+        # zero-padded (H, W, K, max P) form would be a second copy of gigabytes at the paper's size.
+        self.view_coeffs = np.ascontiguousarray(c.flat_coeffs("view"), np.float32)
+        self.light_coeffs = np.ascontiguousarray(c.flat_coeffs("light"), np.float32)
+        self.view_basis = np.ascontiguousarray(c.view_basis, np.float32)
+        self.light_basis = np.ascontiguousarray(c.light_basis, np.float32)
+        self.view_counts = np.ascontiguousarray(c.view_counts, np.int64)
+        self.light_counts = np.ascontiguousarray(c.light_counts, np.int64)
+        self.view_off, self.light_off = offsets(self.view_counts), offsets(self.light_counts)
+        self.square = c.encoding in SQUARED
+        self.tucker = c.encoding == TUCKER
+        # Slots in use per texel: past a texel's NMF rank every coefficient is zero (a Tucker
+        # slot's view factor is a basis column: its light coefficients alone say). Slot by slot:
+        # no temporary the size of the maps.
+        h, w = self.light_coeffs.shape[:2]
+        self.rank = np.zeros((h, w), np.int64)
+        for j in range(len(self.light_counts)):
+            used = np.any(self.light_coeffs[:, :, self.light_off[j]:self.light_off[j + 1]] != 0, axis=2)
+            if not self.tucker:
+                used &= np.any(self.view_coeffs[:, :, self.view_off[j]:self.view_off[j + 1]] != 0, axis=2)
+            self.rank[used] = j + 1
+        self.view_table = self.light_table = None
+        if self.table_bytes <= table_budget:
+            self._decode_tables()
+
+    @property
+    def table_bytes(self) -> int:
+        """Bytes the decoded tables take: H x W x D x K float32 for views (none for Tucker, whose
+        view factors are the basis), 3 times that for lights."""
+        h, w = self.light_coeffs.shape[:2]
+        k = len(self.light_counts)
+        return 4 * h * w * k * ((0 if self.tucker else len(self.view_basis)) + 3 * len(self.light_basis))
+
+    def _decode_tables(self) -> None:
+        """F_j(o) and G_j(c, i) of every texel, slot and direction, clamped (but for Tucker), as BLAS
+        products."""
+        h, w = self.light_coeffs.shape[:2]
+        k = len(self.light_counts)
+        clamp = (lambda x: x) if self.tucker else (lambda x: np.maximum(x, 0))
+        if self.tucker:  # the same view factors at every texel: the basis, not a copy per texel
+            self.view_table = np.broadcast_to(self.view_basis[None, None, :, :k], (h, w, len(self.view_basis), k))
+        else:
+            view_coeffs = to_dense(self.view_coeffs, self.view_counts)
+            self.view_table = np.ascontiguousarray(np.maximum(view_coeffs @ self.view_basis.T, 0)
+                                                   .transpose(0, 1, 3, 2))  # (H, W, Dv, K)
+        light_coeffs = to_dense(self.light_coeffs, self.light_counts)
+        self.light_table = np.empty((h, w, len(self.light_basis), k, 3), np.float32)
+        for c in range(3):
+            self.light_table[..., c] = clamp(light_coeffs @ self.light_basis[:, :, c].T).transpose(0, 1, 3, 2)
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes held for the BTF: the coefficient maps, and the decoded tables when built."""
+        if self.raw:
+            return 0
+        tables = self.table_bytes if self.light_table is not None else 0
+        return self.view_coeffs.nbytes + self.light_coeffs.nbytes + tables
+
+    def __call__(self, fu: np.ndarray, fv: np.ndarray, wo: np.ndarray, wi: np.ndarray,
+                 xi: np.ndarray | None = None) -> np.ndarray:
+        """(N, 3) float64 BTF values (tile fractions fu, fv; tile-frame unit directions wo, wi).
+        xi (N, 3) uniform numbers pick one neighbour texel and direction each (see
+        eval_compressed); None blends them all (BTF.eval's value)."""
+        n = len(fu)
+        out = np.zeros((n, 3))
+        if n == 0:
+            return out
+        if self.raw:
+            ok = (wo[:, 2] > 0) & (wi[:, 2] > 0)
+            if ok.any():
+                out[ok] = self.btf.eval(fu[ok], fv[ok], wo[ok], wi[ok], raw=True)
+            return out
+        args = (np.ascontiguousarray(fu, np.float64), np.ascontiguousarray(fv, np.float64),
+                np.ascontiguousarray(wo, np.float64), np.ascontiguousarray(wi, np.float64),
+                np.zeros((0, 3)) if xi is None else np.ascontiguousarray(xi, np.float64))
+        if self.view_table is not None:
+            eval_tables(*args, self.view_table, self.light_table, self.rank, self.square, self.n_theta, self.n_phi,
+                        self.dirs, out)
+        else:
+            eval_compressed(*args, self.view_coeffs, self.view_basis, self.light_coeffs, self.light_basis,
+                            self.view_counts, self.light_counts, self.view_off, self.light_off, self.rank,
+                            self.square, self.tucker,
+                            self.n_theta, self.n_phi,
+                            self.dirs, out)
+        return out

@@ -1,0 +1,295 @@
+"""The path tracer: camera rays, direct light by next-event estimation, and `bounces` indirect
+bounces, over BTF-mapped surfaces (through the shell) and plain UsdPreviewSurface ones.
+
+Radiance bookkeeping: a BTF value is pi L / E_perp with the light's cosine included, and the
+material model's kernels give pi f cos_i; both are divided by pi and multiplied by what the light
+sample delivers (its radiance over its pdf, or a delta light's irradiance). Emission is counted
+only by next-event estimation and where camera rays escape to a dome (the background), so no light
+is counted twice.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from usdbtf.core.brdf import evaluate_pi_f_cos
+from usdbtf.core.materials import evaluate_materials
+from usdbtf.core.sampling import cosine_directions, tangent_frames
+from usdbtf.core.scene_arrays import interpolate_corners
+from usdbtf.renderer import march as mk
+from usdbtf.renderer.btf_eval import BtfSampler
+from usdbtf.core.camera import generate_rays
+from usdbtf.renderer.lookup import substream
+from usdbtf.core.render_scene import Camera
+from usdbtf.renderer.shell import Shell
+from usdbtf.renderer.tracer import BTF, SOLID, SceneTracer
+
+# Camera rays traced at once: bounds the per-batch arrays to some hundreds of MB.
+BATCH_RAYS = 1 << 16
+# Random streams of a hit's rays (usdbtf.renderer.lookup.substream of the bounce's seeds).
+LIGHT_TAG, SHADOW_TAG, BOUNCE_TAG, EXIT_TAG = 1, 2, 3, 4
+TILE_NORMAL = np.array([0.0, 0.0, 1.0])
+# Paths that have bounced this often go on by Russian roulette: with the probability of their
+# throughput's largest channel (at most 1), their weight divided by it, so the mean is unchanged.
+ROULETTE_AFTER = 2
+
+
+@dataclass
+class Solids:
+    """The scene's plain triangles (everything without a BTF, or everything for --method preview)."""
+
+    corners: np.ndarray  # (S, 3, 3)
+    normals: np.ndarray  # (S, 3, 3)
+    st: np.ndarray  # (S, 3, 2)
+    color: np.ndarray  # (S, 3, 3)
+    material: np.ndarray  # (S,) index into `materials`
+    materials: list  # usdbtf.core.materials.Material
+    mapped: np.ndarray  # (S,) int64: the BTF material (index in RenderScene.btf_materials) a triangle
+    # belongs to, for the BTF coverage (the preview's base mesh, the ground truth's tile), else -1
+
+    def face_normals(self) -> np.ndarray:
+        n = np.cross(self.corners[:, 1] - self.corners[:, 0], self.corners[:, 2] - self.corners[:, 0])
+        return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+
+
+@dataclass
+class RenderStats:
+    seconds: dict = field(default_factory=dict)
+    btf_evaluations: int = 0
+    lost_rays: int = 0  # marches that found no way out of a slab (counted as misses / unlit)
+
+
+class Integrator:
+    """Path tracing over one scene's tracer, plain surfaces and BTF samplers (module docstring)."""
+
+    def __init__(self, tracer: SceneTracer, solids: Solids, shell: Shell, samplers: list[BtfSampler], lights,
+                 bounces: int, light_at_hit: bool, stochastic: bool = True):
+        self.tracer = tracer
+        self.solids = solids
+        self.solid_face_normals = solids.face_normals()
+        self.shell = shell
+        self.samplers = samplers
+        self.lights = lights
+        self.bounces = bounces
+        self.light_mode = mk.EXIT if light_at_hit else mk.LIGHT
+        self.stochastic = stochastic  # pick BTF neighbours at random (btf_eval), not blend them
+        self.stats = RenderStats()
+
+    # -- one batch of camera samples --------------------------------------------------------
+
+    def radiance(self, origins, directions, t_max, seeds: np.ndarray, rng: np.random.Generator):
+        """(rgb (N, 3), alpha (N,), mapped (N,)) of camera rays: mapped is the BTF material (index
+        in RenderScene.btf_materials) of the first hit, -1 where it is not BTF-mapped."""
+        n = len(origins)
+        rgb = np.zeros((n, 3))
+        throughput = np.ones((n, 3))
+        alive = np.arange(n)
+        o, d, tm = origins, directions, t_max
+        alpha = np.zeros(n)
+        mapped = np.full(n, -1, np.int64)
+        for depth in range(self.bounces + 1):
+            if len(alive) == 0:
+                break
+            depth_seeds = substream(seeds, depth)  # this bounce's stream of every path
+            hits = self.tracer.intersect(o, d, tm, depth_seeds[alive])
+            if depth == 0:
+                alpha = (hits.kind != 0).astype(np.float64)
+                on_solid, on_btf = hits.kind == SOLID, hits.kind == BTF
+                mapped[on_solid] = self.solids.mapped[hits.tri[on_solid]]
+                mapped[on_btf] = self.shell.btf[hits.slab[on_btf]]
+                miss = hits.kind == 0
+                if miss.any():
+                    rgb[alive[miss]] += self.lights.dome_radiance(d[miss])
+            found = hits.kind != 0
+            alive, o, d, throughput_a = alive[found], o[found], d[found], throughput[alive[found]]
+            sub = _take(hits, found)
+            pos = o + d * sub.t[:, None]
+            new_o = np.zeros_like(pos)
+            new_d = np.zeros_like(pos)
+            weight = np.zeros_like(pos)
+            keep = np.zeros(len(alive), bool)
+            for kind, shade in ((SOLID, self._shade_solid), (BTF, self._shade_btf)):
+                sel = np.nonzero(sub.kind == kind)[0]
+                if len(sel) == 0:
+                    continue
+                direct, nxt = shade(_take(sub, sel), pos[sel], d[sel], depth_seeds[alive[sel]], rng,
+                                    depth < self.bounces)
+                rgb[alive[sel]] += throughput_a[sel] * direct
+                if nxt is not None:
+                    k, no, nd, w = nxt
+                    new_o[sel[k]], new_d[sel[k]], weight[sel[k]] = no, nd, w
+                    keep[sel[k]] = True
+            throughput[alive] = throughput_a * weight
+            if depth >= ROULETTE_AFTER:  # the path has bounced `depth` times
+                survive = np.minimum(throughput[alive].max(axis=1), 1.0)
+                keep &= rng.random(len(alive)) < survive
+                throughput[alive[keep]] /= survive[keep, None]
+            alive, o, d = alive[keep], new_o[keep], new_d[keep]
+            tm = np.full(len(alive), np.inf)
+        return rgb, alpha, mapped
+
+    # -- plain surfaces ---------------------------------------------------------------------
+
+    def _shade_solid(self, hits, pos, d, seeds, rng, continue_path):
+        s = self.solids
+        tri, b1, b2 = hits.tri, hits.b1, hits.b2
+        ng = self.solid_face_normals[tri]
+        ns = interpolate_corners(s.normals[tri], b1, b2)
+        ns /= np.maximum(np.linalg.norm(ns, axis=1, keepdims=True), 1e-300)
+        # Two-sided: both normals turned toward the viewer.
+        flip = np.where(np.einsum("ij,ij->i", ng, d) > 0, -1.0, 1.0)[:, None]
+        ng, ns = ng * flip, ns * flip
+        ns = np.where(np.einsum("ij,ij->i", ns, d)[:, None] > 0, ng, ns)
+        wo = -d
+        inputs = evaluate_materials(s.materials, s.material, s.st, s.color, tri, b1, b2)
+        start = pos + self.tracer.offset * ng
+        direct = np.zeros((len(tri), 3))
+        if len(self.lights):
+            wi, value, dist = self.lights.sample(pos, rng.random((len(tri), 3)), ns)
+            ok = (np.einsum("ij,ij->i", ng, wi) > 0) & (value.max(axis=1) > 0)
+            f = np.zeros((len(tri), 3))
+            k = np.nonzero(ok)[0]
+            if len(k):
+                f[k] = evaluate_pi_f_cos(ns[k], wo[k], wi[k], _take(inputs, k))
+                vis = self.tracer.visible(start[k], wi[k], dist[k] * (1 - 1e-7) - self.tracer.offset,
+                                          substream(seeds[k], SHADOW_TAG))
+                direct[k] = f[k] / np.pi * value[k] * vis[:, None]
+        if not continue_path:
+            return direct, None
+        u = rng.random((len(tri), 2))
+        wi = cosine_directions(ns, u[:, 0], u[:, 1])
+        cos_i = np.einsum("ij,ij->i", ns, wi)
+        ok = (cos_i > 1e-9) & (np.einsum("ij,ij->i", ng, wi) > 0)
+        k = np.nonzero(ok)[0]
+        w = evaluate_pi_f_cos(ns[k], wo[k], wi[k], _take(inputs, k)) / cos_i[k, None]
+        return direct, (k, start[k], wi[k], w)
+
+    # -- BTF surfaces -----------------------------------------------------------------------
+
+    def _btf_values(self, slab, fu, fv, wo, wi, rng):
+        out = np.zeros((len(slab), 3))
+        which = self.shell.btf[slab]
+        xi = rng.random((len(slab), 3)) if self.stochastic else None
+        for m in np.unique(which):
+            k = np.nonzero(which == m)[0]
+            out[k] = self.samplers[m](fu[k], fv[k], wo[k], wi[k], None if xi is None else xi[k])
+        self.stats.btf_evaluations += len(slab)
+        return out
+
+    def _leave_shell(self, mode, pos, wi, hits, seeds):
+        """March from BTF hits toward wi out of their own slab and shell: (t_end, status, w)."""
+        t_end, _, _, _, status, _, _, w = self.tracer.march(
+            mode, pos, wi, hits.slab, np.full(len(pos), -1), np.zeros(len(pos)), hits.tex,
+            np.full(len(pos), np.inf), seeds)
+        return t_end, status, w
+
+    def _shade_btf(self, hits, pos, d, seeds, rng, continue_path):
+        n = len(pos)
+        direct = np.zeros((n, 3))
+        frame = self._frames(hits)
+        if len(self.lights):
+            wi, value, dist = self.lights.sample(pos, rng.random((n, 3)), frame[2])
+            t_end, status, w_tile = self._leave_shell(self.light_mode, pos, wi, hits, substream(seeds, LIGHT_TAG))
+            self.stats.lost_rays += int((status == mk.LOST).sum())
+            lit = (w_tile[:, 2] > 0) & (value.max(axis=1) > 0)
+            # A light direction decided inside the shell (the paper's rule) still needs the rest
+            # of the scene: the way out of the shell, without the VMF, and on from there.
+            decided = np.nonzero(lit & (status == mk.DECIDED))[0]
+            if len(decided):
+                t_out, out_status, _ = self._leave_shell(mk.EXIT, pos[decided], wi[decided], _take(hits, decided),
+                                                         substream(seeds[decided], EXIT_TAG))
+                t_end[decided], status[decided] = t_out, out_status
+            outside = lit & np.isin(status, (mk.LEFT_TOP, mk.LEFT_SIDE))
+            vis = np.zeros(n, bool)
+            k = np.nonzero(outside)[0]
+            if len(k):
+                start = pos[k] + wi[k] * (t_end[k] + self.tracer.eps)[:, None]
+                vis[k] = self.tracer.visible(start, wi[k], dist[k] * (1 - 1e-7) - t_end[k] - self.tracer.eps,
+                                             substream(seeds[k], SHADOW_TAG))
+            k = np.nonzero(vis)[0]
+            if len(k):
+                f = self._btf_values(hits.slab[k], hits.fu[k], hits.fv[k], hits.wo[k], w_tile[k], rng)
+                direct[k] = f / np.pi * value[k]
+        if not continue_path:
+            return direct, None
+        # Indirect light: a cosine-distributed direction in the tile frame at the hit.
+        u = rng.random((n, 2))
+        local = cosine_directions(np.broadcast_to(TILE_NORMAL, (n, 3)), u[:, 0], u[:, 1])
+        wi = local[:, :1] * frame[0] + local[:, 1:2] * frame[1] + local[:, 2:3] * frame[2]
+        wi /= np.maximum(np.linalg.norm(wi, axis=1, keepdims=True), 1e-300)
+        t_end, status, _ = self._leave_shell(mk.EXIT, pos, wi, hits, substream(seeds, BOUNCE_TAG))
+        self.stats.lost_rays += int((status == mk.LOST).sum())
+        ok = np.isin(status, (mk.LEFT_TOP, mk.LEFT_SIDE)) & (local[:, 2] > 1e-9)
+        k = np.nonzero(ok)[0]
+        w = self._btf_values(hits.slab[k], hits.fu[k], hits.fv[k], hits.wo[k], local[k], rng) / local[k, 2:3]
+        start = pos[k] + wi[k] * (t_end[k] + self.tracer.eps)[:, None]
+        return direct, (k, start, wi[k], w)
+
+    def _frames(self, hits):
+        """(tangent, bitangent, normal) (N, 3) each: the surface's frame at BTF hits, interpolated
+        over the slab's base triangle at the hit's texture point and orthonormalised."""
+        s = self.shell
+        tex = s.tex[hits.slab]  # (N, 3, 2)
+        e1 = tex[:, 1] - tex[:, 0]
+        e2 = tex[:, 2] - tex[:, 0]
+        q = hits.tex[:, :2] - tex[:, 0]
+        det = e1[:, 0] * e2[:, 1] - e2[:, 0] * e1[:, 1]
+        safe = np.abs(det) > 1e-300
+        det = np.where(safe, det, 1.0)
+        b1 = np.where(safe, (q[:, 0] * e2[:, 1] - e2[:, 0] * q[:, 1]) / det, 1 / 3)
+        b2 = np.where(safe, (e1[:, 0] * q[:, 1] - q[:, 0] * e1[:, 1]) / det, 1 / 3)
+        n = interpolate_corners(s.normals[hits.slab], b1, b2)
+        n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+        t = interpolate_corners(s.tangents[hits.slab], b1, b2)
+        b = interpolate_corners(s.bitangents[hits.slab], b1, b2)
+        t -= n * np.einsum("ij,ij->i", t, n)[:, None]
+        length = np.linalg.norm(t, axis=1, keepdims=True)
+        fallback, _ = tangent_frames(n)
+        t = np.where(length > 1e-12, t / np.maximum(length, 1e-300), fallback)
+        bb = np.cross(n, t)
+        # Mirrored st keeps its handedness: +Y follows dp/dt.
+        bb *= np.where(np.einsum("ij,ij->i", bb, b) < 0, -1.0, 1.0)[:, None]
+        return t, bb, n
+
+
+def _take(arrays, sel):
+    """A dataclass of per-point arrays (Hits, ShadingInputs) restricted to the points sel."""
+    return type(arrays)(**{name: value[sel] for name, value in arrays.__dict__.items()})
+
+
+def render_pixels(integrator: Integrator, camera: Camera, width: int, height: int, spp: int, seed: int,
+                  jitter: bool = True, progress=None, btf_count: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """(H, W, 4) float32 linear RGBA: the mean of `spp` samples per pixel (a box filter over the
+    pixel), A the fraction of samples that hit something; and (H, W, btf_count) float32 the
+    fraction whose first hit is on each BTF material."""
+    n_pixels = width * height
+    acc = np.zeros((n_pixels, 4))
+    coverage = np.zeros((n_pixels, btf_count))
+    pixel = np.arange(n_pixels, dtype=np.int64)
+    total = spp * n_pixels
+    done = 0
+    t0 = time.perf_counter()
+    for s in range(spp):
+        for start in range(0, n_pixels, BATCH_RAYS):
+            ids = pixel[start:start + BATCH_RAYS]
+            # One stream per (seed, sample, batch): the same numbers whatever else was rendered.
+            rng = np.random.default_rng([seed, s, start])
+            off = rng.random((len(ids), 2)) if jitter else np.full((len(ids), 2), 0.5)
+            px = ids % width + off[:, 0]
+            py = ids // width + off[:, 1]
+            o, d, tmax = generate_rays(camera, width, height, px, py)
+            seeds = substream(substream(ids.astype(np.uint64), s), seed)  # one per (pixel, sample, seed)
+            rgb, alpha, mapped = integrator.radiance(o, d, tmax, seeds, rng)
+            acc[ids, :3] += rgb
+            acc[ids, 3] += alpha
+            on = mapped >= 0
+            np.add.at(coverage, (ids[on], mapped[on]), 1.0)
+            done += len(ids)
+            if progress is not None:
+                progress("render", done, total)
+    integrator.stats.seconds["trace"] = time.perf_counter() - t0
+    return ((acc / spp).reshape(height, width, 4).astype(np.float32),
+            (coverage / spp).reshape(height, width, btf_count).astype(np.float32))
