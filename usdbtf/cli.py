@@ -558,7 +558,7 @@ def _cmd_bake(args) -> int:
 
     given = _given_settings(args)
     settings, compress = settings_for({}, given)  # checks every option before the bake starts
-    from usdbtf.usd.read import check_stage_file, split_prim_path  # after the options: bad ones fail first
+    from usdbtf.usd.stage import check_stage_file, split_prim_path  # after the options: bad ones fail first
 
     stage_path, prim_path = split_prim_path(args.stage)
     check_stage_file(stage_path)

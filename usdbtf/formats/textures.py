@@ -32,9 +32,7 @@ EXR files are tiled, zip-compressed and MIP-mapped (box-filtered levels); reader
 
 from __future__ import annotations
 
-import dataclasses
 import math
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 

@@ -126,7 +126,8 @@ def bake(stage_path: str, out: str | Path | None = None, settings: BakeSettings 
     Returns a summary (paths, counts, timings in seconds, bytes; for a shard, what it did). The
     input is never written. bake_hash is recorded in the layer (usdbtf.pipeline.scenes' cache key).
     """
-    from usdbtf.usd.read import check_stage_file, read_tile, split_prim_path
+    from usdbtf.usd.read import read_tile
+    from usdbtf.usd.stage import check_stage_file, split_prim_path
 
     settings = settings or BakeSettings()
     if not isinstance(settings, BakeSettings):
@@ -335,4 +336,4 @@ def _missing_shards(area: WorkArea, groups: int, out: Path) -> str:
             f"(or the missing --shard K/N), then merge")
 
 
-__all__ = ["bake", "precompute", "shade", "default_output", "data_dir_for", "compress_bake", "rate_distortion"]
+__all__ = ["bake", "merge", "default_output", "data_dir_for"]

@@ -157,7 +157,7 @@ def bake_on_cluster(stage_path: str, out: str | Path | None, settings, compress,
     is removed first (with a note), as an in-process bake does. Returns the merge's summary with a
     "cluster" entry (workers, shards, and the seconds the shards and the merge took)."""
     from usdbtf.pipeline.bake import data_dir_for, default_output, merge
-    from usdbtf.usd.read import check_stage_file, split_prim_path
+    from usdbtf.usd.stage import check_stage_file, split_prim_path
     from usdbtf.pipeline.workarea import WorkArea
 
     stage, prim_path = split_prim_path(str(stage_path))

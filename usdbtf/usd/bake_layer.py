@@ -340,7 +340,7 @@ def _optional_float(value) -> float | None:
 
 def open_btf(path: str | PathLike) -> BTF:
     """Open a bake: its output layer, or 'file.usda:/Path/To/Material' (docs/DESIGN.md, interfaces)."""
-    from usdbtf.usd.read import split_prim_path
+    from usdbtf.usd.stage import split_prim_path
 
     file, prim = split_prim_path(str(path))
     return BTF(Path(file), read_bake_layer(file, prim))

@@ -13,7 +13,7 @@ from pxr import Sdf, Tf, UsdUtils, UsdValidation
 
 from usdbtf.errors import InputError, UsageError
 from usdbtf.usd.diagnostics import tf_message, usd_diagnostics
-from usdbtf.usd.read import open_stage
+from usdbtf.usd.stage import open_stage
 
 
 @dataclass(frozen=True)

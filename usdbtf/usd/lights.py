@@ -30,7 +30,7 @@ from usdbtf.errors import InputError
 from usdbtf.formats.images import read_texture
 from usdbtf.core.lights import DistantLight, DomeLight, LightSet, SphereLight
 from usdbtf.usd.diagnostics import usd_diagnostics
-from usdbtf.usd.read import renders
+from usdbtf.usd.stage import renders
 
 # Texture layouts the renderer reads: 'automatic' is taken to be lat-long (the only layout an
 # image file can carry without extra metadata, and what every common HDRI is).

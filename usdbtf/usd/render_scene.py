@@ -21,7 +21,10 @@ from usdbtf.core.scene import TileScene
 from usdbtf.usd.bake_layer import btf_shader, read_btf_prim
 from usdbtf.usd.diagnostics import usd_diagnostics
 from usdbtf.usd.lights import read_lights
-from usdbtf.usd.read import _TileReader, open_stage, read_tile, unit_normals
+from usdbtf.usd.geometry import GeometryReader, MeshTriangles, unit_normals
+from usdbtf.usd.materials import MaterialReader
+from usdbtf.usd.read import read_tile
+from usdbtf.usd.stage import choose_time, open_stage
 from usdbtf.usd.uv_layer import btf_material_of, triangulate_mesh
 
 log = logging.getLogger("usdbtf")
@@ -31,34 +34,6 @@ ZERO_AREA_FRACTION = 1e-16
 # A tile whose footprint or reference height moved by more than this fraction since its bake is
 # not the tile its BTF shows.
 TILE_MATCH_FRACTION = 1e-5
-
-
-class _SceneReader(_TileReader):
-    """The tile reader's traversal over a whole stage, remembering each material's prim."""
-
-    def __init__(self, stage: Usd.Stage, time: float | None):
-        super().__init__(stage, stage.GetPseudoRoot(), time)
-        self.material_prims: list[Usd.Prim | None] = []
-        self.up = (0.0, 1.0, 0.0) if UsdGeom.GetStageUpAxis(stage) == UsdGeom.Tokens.y else (0.0, 0.0, 1.0)
-        self.charted: list[str] = []
-
-    def _read_mesh(self, mesh: UsdGeom.Mesh, world: np.ndarray):
-        """A BTF-mapped mesh without st gets xatlas charts in memory: the same st, from the same
-        triangles and world points, as `usdbtf uv` writes (so both render the same)."""
-        part = super()._read_mesh(mesh, world)
-        if part is not None and not part.has_st and btf_material_of(mesh.GetPrim(), self.time) is not None:
-            tm = triangulate_mesh(mesh, self.time, world)
-            part.st = parameterize(tm.points, tm.triangles, tm.face, self.up).astype(np.float64)
-            part.has_st = True
-            self.charted.append(part.source)
-        return part
-
-    def _material_for(self, material: UsdShade.Material, mesh: UsdGeom.Mesh) -> int:
-        count = len(self.materials)
-        index = super()._material_for(material, mesh)
-        if len(self.materials) > count:
-            self.material_prims.append(material.GetPrim() if material else None)
-        return index
 
 
 def read_render_scene(path, time: float | None = None, tiles: bool = False) -> RenderScene:
@@ -71,32 +46,54 @@ def read_render_scene(path, time: float | None = None, tiles: bool = False) -> R
             path = stage.GetRootLayer().realPath or stage.GetRootLayer().identifier
         else:
             stage = open_stage(str(path))
-        reader = _SceneReader(stage, time)
-        parts = reader.parts()
+        warnings: list[str] = []
+        at = choose_time(stage.GetPseudoRoot(), time, warnings)
+        reader = MaterialReader(at, warnings)
+        charted: list[str] = []
+        parts = GeometryReader(stage, stage.GetPseudoRoot(), at, reader, warnings,
+                               on_mesh=_chart_btf_meshes(_up_vector(stage), at, charted)).parts()
         mpu = UsdGeom.GetStageMetersPerUnit(stage)
         if not np.isfinite(mpu) or mpu <= 0:
             raise InputError(f"{path}: metersPerUnit must be positive, got {mpu}")
-        materials = [_surface_material(m, prim, path, mpu, reader.time)
-                     for m, prim in zip(reader.materials, reader.material_prims)]
+        materials = [_surface_material(m, prim, path, mpu, at)
+                     for m, prim in zip(reader.materials, reader.prims)]
         if tiles:
-            for m, prim in zip(materials, reader.material_prims):
+            for m, prim in zip(materials, reader.prims):
                 if m.btf is not None:
                     m.tile = _baked_tile(prim, m)
-        cameras = [_camera(UsdGeom.Camera(p), reader.time) for p in stage.Traverse() if p.IsA(UsdGeom.Camera)]
-        lights, light_warnings = read_lights(stage, reader.time)
+        cameras = [_camera(UsdGeom.Camera(p), at) for p in stage.Traverse() if p.IsA(UsdGeom.Camera)]
+        lights, light_warnings = read_lights(stage, at)
         up = "Y" if UsdGeom.GetStageUpAxis(stage) == UsdGeom.Tokens.y else "Z"
     meshes = [m for m in (_mesh_part(p) for p in parts) if m is not None]
     if not meshes:
         raise InputError(f"{path}: the scene has no renderable mesh")
-    warnings = list(usd_warnings) + reader.warnings + light_warnings
+    warnings = list(usd_warnings) + warnings + light_warnings
     for w in warnings:
         log.warning(w)
     return RenderScene(meshes=meshes, materials=materials, cameras=cameras, lights=lights,
                        meters_per_unit=float(mpu), up_axis=up, source=str(path), warnings=warnings,
-                       charted=reader.charted)
+                       charted=charted)
 
 
-def _mesh_part(part) -> MeshPart | None:
+def _up_vector(stage: Usd.Stage) -> tuple[float, float, float]:
+    return (0.0, 1.0, 0.0) if UsdGeom.GetStageUpAxis(stage) == UsdGeom.Tokens.y else (0.0, 0.0, 1.0)
+
+
+def _chart_btf_meshes(up: tuple[float, float, float], time: Usd.TimeCode, charted: list[str]):
+    """A BTF-mapped mesh without st gets xatlas charts in memory: the same st, from the same
+    triangles and world points, as `usdbtf uv` writes (so both render the same)."""
+
+    def chart(part: MeshTriangles, mesh: UsdGeom.Mesh, world: np.ndarray) -> None:
+        if not part.has_st and btf_material_of(mesh.GetPrim(), time) is not None:
+            tm = triangulate_mesh(mesh, time, world)
+            part.st = parameterize(tm.points, tm.triangles, tm.face, up).astype(np.float64)
+            part.has_st = True
+            charted.append(part.source)
+
+    return chart
+
+
+def _mesh_part(part: MeshTriangles) -> MeshPart | None:
     corners = part.corners
     area = 0.5 * np.linalg.norm(np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]), axis=1)
     extent = float(np.ptp(corners.reshape(-1, 3), axis=0).max()) if len(corners) else 0.0

@@ -22,7 +22,8 @@ from usdbtf.core.paths import layer_relative
 from usdbtf.core.uv import fan_triangulate, parameterize
 from usdbtf.usd.bake_layer import btf_shader, export_atomically
 from usdbtf.usd.diagnostics import usd_diagnostics
-from usdbtf.usd.read import mesh_topology, open_stage
+from usdbtf.usd.geometry import mesh_topology
+from usdbtf.usd.stage import open_stage
 from usdbtf.usd.scene_form import overlay_layer
 
 log = logging.getLogger("usdbtf")
