@@ -90,10 +90,10 @@ def main() -> None:
     args = parser.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
 
+    from mitsuba_scene import MitsubaTile, copies_needed
+
     import usdbtf
     from usdbtf.usd.tile_writer import write_tile_stage
-
-    from mitsuba_scene import MitsubaTile, copies_needed
 
     spec = lambertian_spheres()
     stage = write_tile_stage(args.out / "spheres_lambertian.usda", spec)

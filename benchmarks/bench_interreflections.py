@@ -20,13 +20,13 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
+from test_interreflections import DIRS, GI, LIGHTS, block_means, block_tile, reflected_fraction  # noqa: E402
+
 import usdbtf  # noqa: E402
+from usdbtf.core.settings import BakeSettings  # noqa: E402
 from usdbtf.tools.samples import generate  # noqa: E402
 from usdbtf.tools.samples.shapes import vgroove  # noqa: E402
-from usdbtf.core.settings import BakeSettings  # noqa: E402
 from usdbtf.usd.tile_writer import write_tile_stage  # noqa: E402
-
-from test_interreflections import DIRS, GI, LIGHTS, block_means, block_tile, reflected_fraction  # noqa: E402
 
 TILES = {"groove": lambda: vgroove(90.0, kd=1.0), "block": block_tile, "lambert": lambda: block_tile(False)}
 PAIRS = [(o, i) for o in range(0, len(DIRS), 11) for i in range(3, len(DIRS), 13)]

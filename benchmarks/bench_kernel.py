@@ -18,12 +18,12 @@ from pathlib import Path
 import numpy as np
 
 from usdbtf.core.directions import grid_directions
+from usdbtf.core.settings import BakeSettings
+from usdbtf.core.trace import PeriodicTracer
 from usdbtf.precompute.run import precompute
+from usdbtf.shade.direct import prepare_view, shade_view
 from usdbtf.shade.run import map_frame
 from usdbtf.tools.samples import generate
-from usdbtf.core.settings import BakeSettings
-from usdbtf.shade.direct import prepare_view, shade_view
-from usdbtf.core.trace import PeriodicTracer
 from usdbtf.usd.read import read_tile
 from usdbtf.usd.tile_writer import write_tile_stage
 

@@ -28,8 +28,6 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
-
 
 def cpu_seconds() -> float:
     r = resource.getrusage(resource.RUSAGE_SELF)
@@ -44,14 +42,14 @@ def main() -> int:
     ap.add_argument("--link-views", default="5,100,260,400")
     args = ap.parse_args()
 
+    from usdbtf.core.settings import BakeSettings
+    from usdbtf.core.trace import PeriodicTracer
+    from usdbtf.formats.store import RawStoreWriter, plan_layout
     from usdbtf.pipeline import bake as pipeline
     from usdbtf.precompute.hits import direction_rng, trace_direction
-    from usdbtf.tools.samples import generate
-    from usdbtf.core.settings import BakeSettings
     from usdbtf.shade.direct import prepare_view
     from usdbtf.shade.indirect import link_view
-    from usdbtf.formats.store import RawStoreWriter, plan_layout
-    from usdbtf.core.trace import PeriodicTracer
+    from usdbtf.tools.samples import generate
     from usdbtf.usd.read import read_tile
     from usdbtf.usd.tile_writer import write_tile_stage
 

@@ -16,10 +16,10 @@ import resource
 import time
 
 import numpy as np
-
 from bench_render import random_lookups  # the same lookups as its lookup costs
-from usdbtf.usd.bake_layer import open_btf
+
 from usdbtf.renderer.btf_eval import BtfSampler
+from usdbtf.usd.bake_layer import open_btf
 
 
 def main() -> None:

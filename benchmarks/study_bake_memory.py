@@ -29,10 +29,10 @@ def resident_bytes() -> int:
 
 def measure(stage: str, res: int, dirs: str, spp: int, bounces: int) -> dict:
     import usdbtf
-    from usdbtf.pipeline.budget import bake_footprint
     from usdbtf.core.compress_settings import CompressSettings
     from usdbtf.core.directions import parse_directions
     from usdbtf.core.settings import BakeSettings
+    from usdbtf.pipeline.budget import bake_footprint
     from usdbtf.usd.read import read_tile
 
     settings = BakeSettings(directions=parse_directions(dirs), resolution=(res, res), spp=spp, bounces=bounces)

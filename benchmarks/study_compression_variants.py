@@ -33,11 +33,11 @@ def main() -> None:
     parser.add_argument("--where", action="store_true", help="per sampled slice: where its FLIP comes from")
     args = parser.parse_args()
 
-    from usdbtf.core.compare import flip_error
     from usdbtf.compress import CompressedBTF, CompressSettings, compress_store, stream
     from usdbtf.compress.quality import slice_pairs
-    from usdbtf.pipeline.bake import publish_compressed
+    from usdbtf.core.compare import flip_error
     from usdbtf.formats.store import RawStore
+    from usdbtf.pipeline.bake import publish_compressed
 
     for item in args.set:
         name, value = item.split("=")

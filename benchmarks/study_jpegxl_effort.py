@@ -25,8 +25,8 @@ def main() -> None:
     parser.add_argument("--efforts", default="3,4,5,7")
     args = parser.parse_args()
 
-    from usdbtf.formats import textures
     from usdbtf.compress import compress_store
+    from usdbtf.formats import textures
     from usdbtf.formats.compressed import load_arrays
 
     with tempfile.TemporaryDirectory() as tmp:

@@ -31,8 +31,8 @@ def main() -> int:
     import usdbtf
     from usdbtf.core.compare import compare_images
     from usdbtf.core.directions import grid_directions
-    from usdbtf.tools.render import render_result
     from usdbtf.core.settings import BakeSettings
+    from usdbtf.tools.render import render_result
 
     coarse = grid_directions(8, 16)
     view = coarse.vectors[2 * 16 + 4]  # 28 degrees from the normal

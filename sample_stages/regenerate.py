@@ -1,4 +1,4 @@
-"""Regenerate the sample stages in this folder from usdbtf.samples.
+"""Regenerate the sample stages in this folder from usdbtf.tools.samples.
 
     python sample_stages/regenerate.py
 
@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from usdbtf.samples import generate
+from usdbtf.tools.samples import generate
 from usdbtf.usd.tile_writer import write_tile_stage
 
 HERE = Path(__file__).resolve().parent

@@ -15,8 +15,8 @@ from pathlib import Path
 
 import usdbtf
 from usdbtf.core.directions import parse_directions
-from usdbtf.tools.preview import write_slice_grid
 from usdbtf.core.settings import BakeSettings, parse_resolution
+from usdbtf.tools.preview import write_slice_grid
 
 ROOT = Path(__file__).resolve().parent.parent
 

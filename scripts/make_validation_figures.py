@@ -25,8 +25,8 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "sample_stages" / "scenes"))
 
 import usdbtf  # noqa: E402
-from usdbtf.core.compare import compare_images, flip_error  # noqa: E402
 from usdbtf.core.color import linear_to_srgb  # noqa: E402
+from usdbtf.core.compare import compare_images, flip_error  # noqa: E402
 from usdbtf.formats.render_image import write_srgb_png  # noqa: E402
 from usdbtf.renderer.pipeline import render_scene  # noqa: E402
 from usdbtf.tools.samples.spheres import spheres  # noqa: E402

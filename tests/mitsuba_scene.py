@@ -4,15 +4,15 @@ and the brute-force comparison of benchmarks/bench_brute_force.py.
 The tile is rebuilt from its TileSpec arrays (not from usdbtf's reader), replicated over enough
 periodic copies that every ray through the central tile -- the view ray down to its first hit and
 the shadow ray from there back up through the reference plane -- only ever meets tile copies.
-Materials follow DESIGN section 2:
+Materials follow docs/DESIGN.md section 2:
 
 - a mesh with a displayColor and no material: two-sided Lambertian `diffuse`, kd = displayColor;
 - a UsdPreviewSurface with diffuseColor 0, useSpecularWorkflow 1 and specularColor 1: two-sided
   GGX `roughconductor`, alpha = roughness^2, material 'none' (F = 1, which is Schlick with F0 = 1).
   Mitsuba's GGX uses the separable Smith G1(wi) G1(wo) (checked numerically in test_mitsuba).
 Anything else raises NotImplementedError rather than being approximated (Mitsuba has no
-diffuse + Schlick-GGX layer that equals DESIGN's sum exactly). Meshes with normals carry them as
-vertex normals (DESIGN's interpolated shading normals); without, the face normal shades.
+diffuse + Schlick-GGX layer that equals docs/DESIGN.md's sum exactly). Meshes with normals carry them as
+vertex normals (docs/DESIGN.md's interpolated shading normals); without, the face normal shades.
 
 One `directional` emitter with irradiance E (perpendicular to its direction) lights the tile from
 wi; Mitsuba's `direction` is the direction light travels, -wi. The `direct` integrator with a delta
@@ -26,9 +26,8 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
-
 import mitsuba as mi
+import numpy as np
 
 mi.set_variant("scalar_rgb")
 import drjit as dr  # noqa: E402  (after the variant is chosen)
@@ -51,7 +50,7 @@ def fan_corners(face_counts, face_indices) -> np.ndarray:
 
 
 def footprint(spec):
-    """(origin (2,), size (2,), z_ref, z_min) of a TileSpec (DESIGN section 1)."""
+    """(origin (2,), size (2,), z_ref, z_min) of a TileSpec (docs/DESIGN.md section 1)."""
     pts = np.concatenate([np.asarray(m.points, np.float64) for m in spec.meshes])
     lo, hi = pts[:, :2].min(axis=0), pts[:, :2].max(axis=0)
     origin = np.asarray(spec.tile_origin if spec.tile_origin is not None else lo, np.float64)
@@ -75,7 +74,7 @@ def bsdf_for(mesh, materials) -> dict:
 
 def _mi_mesh(name: str, corners: np.ndarray, bsdf: dict, normals: np.ndarray | None = None):
     """A Mitsuba mesh of separate triangles (T, 3, 3); normals (T, 3, 3) at the corners are the
-    interpolated shading normals (DESIGN section 2), without them it is the face normal."""
+    interpolated shading normals (docs/DESIGN.md section 2), without them it is the face normal."""
     t = len(corners)
     props = mi.Properties()
     props["bsdf"] = mi.load_dict(bsdf)

@@ -151,7 +151,7 @@ def dome_light(stage, path: str, radiance: float):
 def torus(stage, path: str, major: float, minor: float, n_u: int, n_v: int, st_size=(1.0, 1.0), material=None):
     """A closed torus about the Z axis, its st running once round each circle over st_size (so st is
     continuous but for the wrap from st_size back to 0)."""
-    pts, nrm, sts = [], [], []
+    pts, nrm = [], []
     for j in range(n_v):
         v = 2 * np.pi * j / n_v
         for i in range(n_u):

@@ -1,4 +1,4 @@
-"""Bad input through the real command line (DESIGN section 6).
+"""Bad input through the real command line (docs/DESIGN.md section 6).
 
 Every failure is one clear line on stderr, exit 2 for a bad command line and 1 for a failed job,
 never a traceback, and leaves nothing behind: no OUT.usda, no OUT.btf/, no temporary files
@@ -15,11 +15,11 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import subprocess
-import sys
 import re
 import shutil
 import signal
+import subprocess
+import sys
 import textwrap
 import time
 import tomllib
@@ -520,8 +520,8 @@ def test_the_python_api_refuses_bad_arguments_as_usage_errors(tmp_path):
     or IndexError from inside numpy."""
     import usdbtf
     from usdbtf.core.directions import grid_directions
-    from usdbtf.errors import UsageError
     from usdbtf.core.settings import BakeSettings
+    from usdbtf.errors import UsageError
 
     write_tile_stage(tmp_path / "tile.usda", good_spec())
     usdbtf.bake(str(tmp_path / "tile.usda"), tmp_path / "o.usda",
@@ -620,10 +620,10 @@ def test_an_encoding_this_usdbtf_does_not_decode_is_one_line(tmp_path):
 def test_the_resource_estimate_counts_the_arrays_and_refuses_what_does_not_fit(tmp_path):
     """The shadow maps are D x W x H x spp^2 float32 and grow with the square of --spp; a bake
     refuses in one line when the estimate exceeds the memory it is given, and not otherwise."""
-    from usdbtf.pipeline.budget import bake_footprint, require_resources
     from usdbtf.core.directions import grid_directions
-    from usdbtf.errors import UsdbtfError
     from usdbtf.core.settings import BakeSettings
+    from usdbtf.errors import UsdbtfError
+    from usdbtf.pipeline.budget import bake_footprint, require_resources
 
     def footprint(spp, bounces=0):
         return bake_footprint(BakeSettings(directions=grid_directions(8, 16), resolution=(64, 32), spp=spp,

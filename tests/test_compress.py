@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
 
@@ -11,13 +12,13 @@ import numpy as np
 import pytest
 
 import usdbtf
-from usdbtf.compress import CompressSettings, CompressedBTF, compress_store, nmf
-from usdbtf.formats.compressed import SQUARED
+from usdbtf.compress import CompressedBTF, CompressSettings, compress_store, nmf
 from usdbtf.compress.stream import LIGHT_STEP, quantise
 from usdbtf.core.directions import grid_directions
 from usdbtf.core.settings import BakeSettings
-from usdbtf.formats.store import RawStore, RawStoreWriter, plan_layout
 from usdbtf.core.tilespec import TileSpec, grid_mesh
+from usdbtf.formats.compressed import SQUARED
+from usdbtf.formats.store import RawStore, RawStoreWriter, plan_layout
 from usdbtf.usd.tile_writer import write_tile_stage
 
 TINY = dict(directions=grid_directions(4, 8), resolution=(8, 8), spp=2, bounces=0)
@@ -88,8 +89,8 @@ def test_full_rank_round_trip_is_exact(tmp_path):
 def test_relative_rmse_and_slice_flip_say_what_the_rmse_means_on_a_dark_btf(tmp_path):
     """The same factorisation of a BTF and of a copy ten times darker: the RMSE falls tenfold, the
     relative RMSE stays; slice FLIP covers the sampled slices and orders mean below p95."""
-    from usdbtf.core.compare import flip_error
     from usdbtf.compress.quality import slice_pairs
+    from usdbtf.core.compare import flip_error
 
     btf, _ = smooth_btf(h=8, w=8)
     reports = {}
@@ -355,6 +356,15 @@ def test_compress_cli_and_info(baked):
     assert info["compression"]["settings"]["beta"] == 0.9 and info["compressed_bytes"] == report["compressed_bytes"]
     text = run_cli("info", "kept_btf.usda", cwd=baked).stdout
     assert "compression: 1:" in text and "RMSE" in text
+    assert not re.search(r"\d\.\d{9}", text), text  # no float32 noise for people; --json keeps it
+
+
+def test_info_rounds_what_people_read():
+    from usdbtf.cli import _for_people
+
+    tile = [float(np.float32(0.45)), float(np.float32(0.3))]
+    assert tile != [0.45, 0.3] and _for_people(tile) == [0.45, 0.3]
+    assert _for_people({"a": (float(np.float32(0.1)), 3, "x")}) == {"a": [0.1, 3, "x"]}
     proc = run_cli("compress", "kept_btf.usda", "--rate-distortion", "rd.png", "--betas", "0.5,0.9", cwd=baked)
     assert proc.returncode == 0, proc.stderr
     assert (baked / "rd.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
@@ -383,7 +393,7 @@ def test_compress_cli_bad_input(baked, args, code, words):
 
 
 def test_failed_compress_leaves_the_bake_as_it_was(baked, monkeypatch):
-    from usdbtf.pipeline import bake as pipeline
+    from usdbtf.pipeline import recompress
 
     layer = baked / "kept_btf.usda"
     before = layer.read_bytes()
@@ -394,7 +404,7 @@ def test_failed_compress_leaves_the_bake_as_it_was(baked, monkeypatch):
 
     monkeypatch.setattr("usdbtf.usd.bake_layer.write_bake_layer", boom)
     with pytest.raises(OSError):
-        pipeline.compress_bake(layer, CompressSettings(beta=0.6))
+        recompress.compress_bake(layer, CompressSettings(beta=0.6))
     assert layer.read_bytes() == before
     assert sorted(str(p.relative_to(baked)) for p in baked.rglob("*")) == listing
 
@@ -594,8 +604,8 @@ def test_the_sampled_step_search_finds_the_full_searchs_step(sample_misses):
 def test_the_levels_from_the_kept_sums_are_those_of_a_pass_over_the_store(tmp_path):
     from concurrent.futures import ThreadPoolExecutor
 
-    from usdbtf.formats.compressed import TUCKER
     from usdbtf.compress.stream import levels_from_sums, measure_levels, texel_blocks
+    from usdbtf.formats.compressed import TUCKER
 
     btf, _ = smooth_btf(h=9, w=7)
     btf[2, 3] *= 1e-3  # a dark texel, to get a gain above 1

@@ -34,9 +34,9 @@ from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, Vt
 
 import usdbtf
 from usdbtf.core.directions import grid_directions
+from usdbtf.core.settings import BakeSettings
 from usdbtf.errors import InputError, UsageError
 from usdbtf.tools.render import render
-from usdbtf.core.settings import BakeSettings
 from usdbtf.usd.read import read_tile
 
 pytestmark = pytest.mark.fuzz

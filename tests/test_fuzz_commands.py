@@ -1,7 +1,7 @@
 """Property-based fuzzing of the commands beside `bake` and of the Python API's public functions.
 
 Commands run in-process through usdbtf.cli.main (file descriptors 1 and 2 captured, so that what
-USD, OpenImageIO or libpng print from C++ is seen too). The property is DESIGN's: exit 0, or exit 1
+USD, OpenImageIO or libpng print from C++ is seen too). The property is docs/DESIGN.md's: exit 0, or exit 1
 (a failed job) or 2 (a bad command line) with exactly one stderr line that starts `usdbtf: error:`,
 holds no numpy repr and is no internal error; warnings may come before it, one line each, and
 nothing else reaches stderr. The API's functions give their result or a UsageError or InputError.
@@ -26,15 +26,14 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from test_fuzz import EXAMPLES, FUZZ_SETTINGS, captured_output, check_message, tile_stages, write_stage
 
 import usdbtf
 from usdbtf.cli import main
 from usdbtf.core.compress_settings import CompressSettings
 from usdbtf.core.directions import grid_directions
-from usdbtf.errors import InputError, UsageError
 from usdbtf.core.settings import BakeSettings
-
-from test_fuzz import EXAMPLES, FUZZ_SETTINGS, captured_output, check_message, tile_stages, write_stage
+from usdbtf.errors import InputError, UsageError
 
 pytestmark = pytest.mark.fuzz
 WARNING = "usdbtf: warning:"

@@ -11,22 +11,21 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import render_scenes as rs
 
 import usdbtf
 from usdbtf.core.compare import compare_images, flip_error
 from usdbtf.core.compress_settings import CompressSettings
 from usdbtf.core.directions import grid_directions
+from usdbtf.core.settings import BakeSettings
 from usdbtf.errors import InputError
-from usdbtf.tools.render import render, render_result
 from usdbtf.formats.render_image import read_image, write_image
 from usdbtf.renderer.instancing import instance_tile
 from usdbtf.renderer.pipeline import ground_truth_solids
+from usdbtf.tools.render import render, render_result
 from usdbtf.tools.samples import generate
-from usdbtf.core.settings import BakeSettings
 from usdbtf.usd.render_scene import read_render_scene
 from usdbtf.usd.tile_writer import write_tile_stage
-
-import render_scenes as rs
 
 SAMPLES = Path(__file__).resolve().parents[1] / "sample_stages"
 
@@ -147,7 +146,7 @@ def test_a_surface_of_astronomical_repeats_is_refused_before_the_count(bakes, tm
 def test_the_ground_truth_shares_no_btf_or_vmf_code():
     """The instancing and compare modules must stay independent of what they check."""
     root = Path(usdbtf.__file__).parent
-    for path in (root / "render" / "instancing.py", root / "compare.py"):
+    for path in (root / "renderer" / "instancing.py", root / "core" / "compare.py"):
         for node in ast.walk(ast.parse(path.read_text())):
             if isinstance(node, ast.ImportFrom):
                 name = node.module or ""
@@ -240,13 +239,17 @@ def test_validate_bake_prints_one_line_per_material_and_fails_over_the_threshold
     scene = _quad_scene(tmp_path / "bumps.usda", bakes["bumps"], 0.1, view, (-0.4, 0.2, 0.7), dome=0.2, span=0.05)
     args = ("validate-bake", scene, "--resolution", "32x32", "--spp", "4", "--truth-spp", "8", "--quiet")
     # 4 and 8 spp: noise alone is near the default 0.10 (the agreement test above measures it).
-    r = _cli(*args, "--output-dir", tmp_path, "--max-flip", "0.3")
+    folder = tmp_path / "made" / "here"  # --output-dir makes the folder it is given
+    r = _cli(*args, "--output-dir", folder, "--max-flip", "0.3")
     lines = r.stdout.strip().splitlines()
     assert r.returncode == 0, r.stdout + r.stderr
     assert len(lines) == 1 and lines[0].startswith("/World/Looks/BTF: FLIP mean") and lines[0].endswith(": ok")
     for name in ("btf.exr", "ground_truth.exr", "heatmap.png"):
-        assert (tmp_path / name).is_file()
-    assert read_image(tmp_path / "ground_truth.exr")[1] is not None  # the BTF coverage travels along
+        assert (folder / name).is_file()
+    assert read_image(folder / "ground_truth.exr")[1] is not None  # the BTF coverage travels along
+    (tmp_path / "a_file").write_text("")
+    r = _cli(*args, "--output-dir", tmp_path / "a_file" / "below")
+    assert r.returncode == 1 and r.stderr.startswith("usdbtf: error: cannot make the output folder"), r.stderr
     r = _cli(*args, "--max-flip", "0.001", "--json")
     assert r.returncode == 1 and json.loads(r.stdout)["materials"][0]["passed"] is False
     assert r.stderr.strip() == "usdbtf: error: 1 of 1 BTF materials failed validation (/World/Looks/BTF)"

@@ -12,9 +12,9 @@ import pytest
 
 import usdbtf
 from usdbtf.core.directions import grid_directions
-from usdbtf.tools.samples.shapes import vgroove
 from usdbtf.core.settings import BakeSettings
 from usdbtf.core.tilespec import MaterialSpec, MeshSpec, TileSpec, grid_mesh
+from usdbtf.tools.samples.shapes import vgroove
 from usdbtf.usd.tile_writer import write_tile_stage
 
 DIRS = grid_directions(8, 16)

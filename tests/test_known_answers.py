@@ -1,4 +1,4 @@
-"""Known answers of the direct-light bake (DESIGN sections 2-5)."""
+"""Known answers of the direct-light bake (docs/DESIGN.md sections 2-5)."""
 
 from __future__ import annotations
 

@@ -1,87 +1,98 @@
-"""The house: usdbtf's modules depend on one another in one direction."""
+"""The house: usdbtf's layers point down (import-linter's contracts in pyproject.toml), no module
+imports one that imports it back, and docs/DEVELOPING.md's layout names every module."""
 
 from __future__ import annotations
 
-import ast
+import re
+import shutil
+import subprocess
+import sys
 from pathlib import Path
 
-import usdbtf
+import grimp
+import pytest
 
-PACKAGE = Path(usdbtf.__file__).parent
-
-
-def _module_name(path: Path) -> str:
-    parts = path.relative_to(PACKAGE.parent).with_suffix("").parts
-    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+ROOT = Path(__file__).resolve().parent.parent
+PACKAGE = ROOT / "usdbtf"
 
 
-def import_graph() -> dict[str, set[str]]:
-    """module -> the usdbtf modules it imports, at any depth of its code (imports inside functions
-    count: they still tie the modules together). `from . import x` of a submodule x is an edge to x,
-    not to the package."""
-    paths = {_module_name(p): p for p in PACKAGE.rglob("*.py")}
-    graph = {name: set() for name in paths}
-    for name, path in paths.items():
-        package = name if path.name == "__init__.py" else name.rsplit(".", 1)[0]
-        for node in ast.walk(ast.parse(path.read_text())):
-            if isinstance(node, ast.Import):
-                graph[name] |= {a.name for a in node.names if a.name in paths}
-            elif isinstance(node, ast.ImportFrom):
-                if node.level:
-                    base = package.split(".")[:len(package.split(".")) - node.level + 1]
-                    target = ".".join(base + ([node.module] if node.module else []))
-                else:
-                    target = node.module or ""
-                submodules = {f"{target}.{a.name}" for a in node.names} & set(paths)
-                names = [a for a in node.names if f"{target}.{a.name}" not in paths]
-                graph[name] |= submodules | ({target} if names and target in paths else set())
-        graph[name].discard(name)
-    return graph
+def lint_imports(root: Path) -> subprocess.CompletedProcess:
+    """import-linter over the usdbtf package found under `root`, with root's pyproject.toml."""
+    code = "import sys; from importlinter.cli import lint_imports_command; sys.exit(lint_imports_command())"
+    return subprocess.run([sys.executable, "-c", code, "--no-cache", "--no-logo", "pyproject.toml"], cwd=root,
+                          capture_output=True, text=True, env={"PYTHONPATH": str(root), "PATH": ""})
 
 
-def cycles(graph: dict[str, set[str]]) -> list[list[str]]:
-    """The strongly connected components of more than one module (Tarjan)."""
-    index, low, stack, on_stack, found = {}, {}, [], set(), []
-
-    def visit(v):
-        index[v] = low[v] = len(index)
-        stack.append(v)
-        on_stack.add(v)
-        for w in graph[v]:
-            if w not in index:
-                visit(w)
-                low[v] = min(low[v], low[w])
-            elif w in on_stack:
-                low[v] = min(low[v], index[w])
-        if low[v] == index[v]:
-            component = []
-            while True:
-                w = stack.pop()
-                on_stack.discard(w)
-                component.append(w)
-                if w == v:
-                    break
-            if len(component) > 1:
-                found.append(sorted(component))
-
-    for v in sorted(graph):
-        if v not in index:
-            visit(v)
-    return found
+def test_the_layer_contracts_hold():
+    proc = lint_imports(ROOT)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "Contracts: 2 kept, 0 broken." in proc.stdout, proc.stdout
 
 
-def test_no_module_imports_one_that_imports_it_back():
-    """Orchestration has one direction of dependency: the package's API imports the pipeline, the
-    scene form the tile bake, the USD boundary the records; never the way back."""
-    assert cycles(import_graph()) == []
+@pytest.fixture(scope="module")
+def scratch_copy(tmp_path_factory) -> Path:
+    """The package and its pyproject.toml copied, to break on purpose."""
+    root = tmp_path_factory.mktemp("house")
+    shutil.copytree(PACKAGE, root / "usdbtf", ignore=shutil.ignore_patterns("__pycache__"))
+    shutil.copy(ROOT / "pyproject.toml", root / "pyproject.toml")
+    return root
 
 
-def test_no_module_imports_the_package_root():
+@pytest.mark.parametrize("module, line, broken", [
+    ("core/scene.py", "from usdbtf.pipeline import bake", "usdbtf.core is not allowed to import usdbtf.pipeline"),
+    ("shade/direct.py", "from usdbtf.precompute import hits", "usdbtf.shade is not allowed to import usdbtf.precompute"),
+    ("formats/btf.py", "from usdbtf.usd import bake_layer", "usdbtf.formats is not allowed to import usdbtf.usd"),
+    ("renderer/march.py", "import pxr", "usdbtf.renderer is not allowed to import pxr"),
+])
+def test_an_import_against_the_layers_breaks_a_contract(scratch_copy, module, line, broken):
+    path = scratch_copy / "usdbtf" / module
+    kept = path.read_text()
+    try:
+        path.write_text(kept + f"\n{line}  # an import against the layers\n")
+        proc = lint_imports(scratch_copy)
+    finally:
+        path.write_text(kept)
+    assert proc.returncode == 1, proc.stdout + proc.stderr
+    assert broken in proc.stdout, proc.stdout
+
+
+@pytest.fixture(scope="module")
+def graph():
+    return grimp.build_graph("usdbtf", cache_dir=None)
+
+
+def test_no_module_imports_one_that_imports_it_back(graph):
+    """Within a layer too (the contracts see only between layers): no cycles, imports inside
+    functions included."""
+    cycles = []
+    for module in sorted(graph.modules):
+        for imported in sorted(graph.find_modules_directly_imported_by(module)):
+            if imported.startswith("usdbtf") and graph.chain_exists(importer=imported, imported=module):
+                cycles.append((module, imported))
+    assert cycles == []
+
+
+def test_no_module_imports_the_package_root(graph):
     """usdbtf/__init__.py is the public API and imports most of the package: a module that took
-    anything from it (its version, say) would close a circle through it."""
-    graph = import_graph()
-    assert [m for m, deps in graph.items() if "usdbtf" in deps] == []
+    anything from it would close a circle through it."""
+    assert graph.find_modules_that_directly_import("usdbtf") == set()
 
 
-def test_the_cycle_finder_finds_a_cycle():
-    assert cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
+def test_the_cycle_check_finds_a_cycle(graph):
+    graph = grimp.ImportGraph()
+    for a, b in [("a", "b"), ("b", "c"), ("c", "a"), ("d", "a")]:
+        graph.add_import(importer=a, imported=b)
+    assert graph.chain_exists(importer="a", imported="c") and graph.chain_exists(importer="c", imported="b")
+    assert not graph.chain_exists(importer="a", imported="d")
+
+
+def test_developing_md_lists_every_module():
+    text = (ROOT / "docs" / "DEVELOPING.md").read_text()
+    layout = text[text.index("## Layout"):]
+    layout = layout[:layout.index("\n## ", 1)]
+    listed = set(re.findall(r"^(usdbtf/\S+\.py)", layout, re.MULTILINE))
+    modules = {str(p.relative_to(ROOT)) for p in PACKAGE.rglob("*.py")
+               if "__pycache__" not in p.parts and (p.name != "__init__.py" or p.parent in
+                                                    (PACKAGE, PACKAGE / "compress", PACKAGE / "tools" / "samples"))}
+    assert sorted(modules - listed) == [], "modules missing from docs/DEVELOPING.md's layout"
+    assert sorted(listed - modules) == [], "docs/DEVELOPING.md lists modules that do not exist"

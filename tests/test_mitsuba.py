@@ -4,7 +4,7 @@ What is compared
 ----------------
 Slices BTF[:, :, o, i] = usdbtf's ``image(o, i)`` of small periodic tiles, baked with
 ``BakeSettings(directions=grid_directions(4, 8), resolution=(16, 16), spp=4, bounces=0)``, against the same
-quantity pi * L(x, wo) / E_perp(wi) (DESIGN section 4) rendered by Mitsuba 3 (scalar_rgb):
+quantity pi * L(x, wo) / E_perp(wi) (docs/DESIGN.md section 4) rendered by Mitsuba 3 (scalar_rgb):
 the tile's triangles (rebuilt from the TileSpec, see mitsuba_scene.py) replicated over enough
 periodic copies, a `directional` emitter of irradiance E from wi, the `direct` integrator, and
 one hand-built ray per sample from the reference plane along -wo.
@@ -19,7 +19,7 @@ Noise and tolerances
 --------------------
 With a delta light each ray's value is deterministic in both renderers; the only randomness is
 where a texel's samples fall. usdbtf takes one uniformly jittered sample in each cell of an
-spp x spp grid over the texel (DESIGN 6: "spp x spp jittered samples per texel"); Mitsuba here
+spp x spp grid over the texel (docs/DESIGN.md section 6: "spp x spp jittered samples per texel"); Mitsuba here
 takes PER_STRATUM = 8 uniform samples in each of the same cells (64 rays per texel). For a texel
 whose cells k have within-cell variance s_k^2 of the value,
 
@@ -63,13 +63,13 @@ import pytest
 
 pytest.importorskip("mitsuba")
 
+from mitsuba_scene import MitsubaTile, copies_needed, footprint, mi  # noqa: E402
+
 import usdbtf  # noqa: E402
 from usdbtf.core.directions import grid_directions  # noqa: E402
 from usdbtf.core.settings import BakeSettings  # noqa: E402
 from usdbtf.core.tilespec import MaterialSpec, MeshSpec, TileSpec  # noqa: E402
 from usdbtf.usd.tile_writer import write_tile_stage  # noqa: E402
-
-from mitsuba_scene import MitsubaTile, copies_needed, footprint, mi  # noqa: E402
 
 N_THETA, N_PHI = 4, 8  # theta = 11.25, 33.75, 56.25, 78.75 deg; phi = 0, 45, ..., 315 deg
 DIRS = grid_directions(N_THETA, N_PHI)
@@ -86,7 +86,7 @@ VSM_RTOL = 0.01
 
 
 def d(k: int, j: int) -> int:
-    """Direction index of theta ring k, azimuth j (DESIGN section 3)."""
+    """Direction index of theta ring k, azimuth j (docs/DESIGN.md section 3)."""
     return k * N_PHI + j
 
 
@@ -291,7 +291,7 @@ ALL_IDS = [i for t in TILES for i in pair_ids(t)]
 # -- the Mitsuba twin itself -----------------------------------------------------------------
 
 def test_mitsuba_twin_brdfs_match_design():
-    """Mitsuba's BSDFs used here equal DESIGN section 2's pi f cos_i: twosided diffuse = kd cos_i;
+    """Mitsuba's BSDFs used here equal docs/DESIGN.md section 2's pi f cos_i: twosided diffuse = kd cos_i;
     GGX roughconductor 'none' = pi D G1(wi) G1(wo) / (4 cos_o), separable Smith G and F = 1."""
     a = GGX_ROUGHNESS ** 2
     a2 = a * a

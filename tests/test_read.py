@@ -1,4 +1,4 @@
-"""The stage reader honours every input feature of DESIGN section 1 (and the material inputs of
+"""The stage reader honours every input feature of docs/DESIGN.md section 1 (and the material inputs of
 section 2): each test builds a stage with pxr, reads it with `read_tile` and, where the feature
 changes what is baked, bakes it tiny and checks BTF / VMF values against a known answer.
 """
@@ -589,7 +589,7 @@ def test_y_up_centimetre_stage_maps_to_the_tile_frame_in_metres(tmp_path):
 
 
 def ggx_btf(wo, wi, diffuse, f0, alpha):
-    """pi * f * cos_i on a flat plane with normal +z (DESIGN section 2), textbook formulas."""
+    """pi * f * cos_i on a flat plane with normal +z (docs/DESIGN.md section 2), textbook formulas."""
     wo, wi = np.asarray(wo, float), np.asarray(wi, float)
     h = (wo + wi) / np.linalg.norm(wo + wi)
     a2 = alpha * alpha
@@ -623,7 +623,7 @@ def test_preview_surface_constants_reach_the_material_and_the_btf(tmp_path):
     assert s.use_specular_workflow
     np.testing.assert_allclose(s.specular, ks2, rtol=1e-6)
 
-    # BRDF parameters per triangle (DESIGN section 2).
+    # BRDF parameters per triangle (docs/DESIGN.md section 2).
     tri_of = {name: np.nonzero(np.array([scene.materials[k].name for k in scene.material]) == name)[0]
               for name in by_name}
     expected = {"/Tile/Looks/metal": ((1 - m1) * kd1, 0.04 * (1 - m1) + m1 * kd1, r1 ** 2),
@@ -951,7 +951,7 @@ def test_invisible_and_guide_prims_are_not_baked(tmp_path):
 
 
 def test_a_subdivision_surface_is_read_as_its_cage_with_one_warning(tmp_path):
-    """DESIGN: subdivision surfaces are baked as their control cage; the user is told, once for
+    """docs/DESIGN.md: subdivision surfaces are baked as their control cage; the user is told, once for
     every such mesh, and not for meshes that leave the scheme unauthored (USD's fallback)."""
     stage = new_stage(tmp_path / "t.usda")
     for k, scheme in enumerate(("catmullClark", "loop", None)):

@@ -10,15 +10,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import render_scenes as rs
 
 import usdbtf
+from usdbtf.core.compress_settings import CompressSettings
 from usdbtf.core.directions import grid_directions
+from usdbtf.core.settings import BakeSettings
 from usdbtf.errors import InputError, UsageError
 from usdbtf.tools.render import render, render_result
-from usdbtf.core.compress_settings import CompressSettings
-from usdbtf.core.settings import BakeSettings
-
-import render_scenes as rs
 
 SAMPLES = Path(__file__).resolve().parents[1] / "sample_stages"
 GRID = grid_directions(8, 16)
@@ -444,11 +443,13 @@ def test_python_api_refuses_bad_options(bakes, tmp_path):
 
 
 def test_the_renderer_reads_no_baker_internals_and_no_pxr():
-    """usdbtf/render/ imports neither the baker's stages (precompute, shade) nor pxr: it reads what
+    """usdbtf/renderer/ imports neither the baker's stages (precompute, shade) nor pxr: it reads what
     a bake publishes, through usdbtf.usd at the USD boundary."""
     import ast
 
-    for path in (Path(usdbtf.__file__).parent / "render").glob("*.py"):
+    paths = sorted((Path(usdbtf.__file__).parent / "renderer").glob("*.py"))
+    assert len(paths) >= 8, paths  # the renderer's modules, not an empty folder
+    for path in paths:
         for node in ast.walk(ast.parse(path.read_text())):
             names = [a.name for a in node.names] if isinstance(node, ast.Import) else []
             if isinstance(node, ast.ImportFrom):

@@ -15,9 +15,9 @@ import pytest
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux
 from scipy import stats
 
+from usdbtf.core.lights import DistantLight, DomeLight, LightSet, SphereLight
 from usdbtf.errors import InputError
 from usdbtf.formats.images import write_texture
-from usdbtf.core.lights import DistantLight, DomeLight, LightSet, SphereLight
 from usdbtf.usd.lights import blackbody_rgb, read_lights
 
 N = 200_000  # samples per Monte Carlo estimate: about 0.2 % standard error for these lights

@@ -5,9 +5,21 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from usdbtf.tools.samples import SAMPLE_DESCRIPTIONS, SAMPLES, generate
-from usdbtf.tools.samples import block, braid, brick, ceiling, colored_bumps, leather, plane, spheres, vgroove
 from usdbtf.core.tilespec import TileSpec
+from usdbtf.tools.samples import (
+    SAMPLE_DESCRIPTIONS,
+    SAMPLES,
+    block,
+    braid,
+    brick,
+    ceiling,
+    colored_bumps,
+    generate,
+    leather,
+    plane,
+    spheres,
+    vgroove,
+)
 
 TOLERANCE = 0.25  # the promised accuracy of a triangle target
 # Reference-plane height of each sample at its default parameters (block: its height; bumps: the

@@ -15,8 +15,8 @@ import pytest
 
 import usdbtf
 from usdbtf.core.directions import explicit_directions
-from usdbtf.tools.samples import SAMPLE_DESCRIPTIONS, SAMPLES, braid, generate, leather, spheres
 from usdbtf.core.settings import BakeSettings
+from usdbtf.tools.samples import SAMPLE_DESCRIPTIONS, SAMPLES, braid, generate, leather, spheres
 from usdbtf.usd.read import read_tile
 from usdbtf.usd.tile_writer import write_tile_stage
 

@@ -13,7 +13,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from test_bad_input import assert_one_line_failure, error_lines, run_cli, tree
 
 from usdbtf.tools.samples import generate
@@ -224,9 +223,9 @@ def test_compression_units_on_a_cluster_write_the_arrays_and_report_of_one_proce
     reduced in block order whichever worker ran them."""
     from dask.distributed import Client, LocalCluster
 
-    from usdbtf.pipeline.cluster import ClusterUnits
     from usdbtf.compress import compress_store
     from usdbtf.core.compress_settings import CompressSettings
+    from usdbtf.pipeline.cluster import ClusterUnits
 
     raw = _one_raw_store(tile)
     settings = CompressSettings(block_bytes=4 * 32 * 32 * 3 * 4, workers=2)  # 4 texels a block: 16 blocks

@@ -20,11 +20,11 @@ from pxr import Sdf, Usd, UsdGeom, UsdShade, UsdUtils
 
 import usdbtf
 import usdbtf.hook
-from usdbtf.formats import textures
 from usdbtf.core.directions import grid_directions
-from usdbtf.errors import Cancelled, UsdbtfError
 from usdbtf.core.settings import BakeSettings
 from usdbtf.core.tilespec import TileSpec, grid_mesh
+from usdbtf.errors import Cancelled, UsdbtfError
+from usdbtf.formats import textures
 from usdbtf.usd.checks import package, validate
 from usdbtf.usd.schema import schema_dir
 from usdbtf.usd.schema_gen import generate

@@ -13,11 +13,11 @@ from pxr import Gf, Sdf, Usd, UsdGeom, UsdShade, Vt
 
 import usdbtf
 from usdbtf.cli import main as cli_main
-from usdbtf.core.directions import grid_directions
-from usdbtf.errors import InputError
 from usdbtf.core import uv
+from usdbtf.core.directions import grid_directions
 from usdbtf.core.settings import BakeSettings
 from usdbtf.core.tilespec import TileSpec, grid_mesh
+from usdbtf.errors import InputError
 from usdbtf.usd.checks import validate
 from usdbtf.usd.tile_writer import write_tile_stage
 from usdbtf.usd.uv_layer import btf_material_of, write_uv_layer

@@ -2,6 +2,7 @@
 
 import os
 from os import PathLike
+from pathlib import Path
 from typing import Any
 
 from usdbtf.core.version import __version__
@@ -32,7 +33,7 @@ def bake(stage_path: str | PathLike, out: str | PathLike | None = None, settings
     documents the options)."""
     from usdbtf.pipeline.bake import bake as bake_tile
 
-    return bake_tile(str(stage_path), out, settings, **options)
+    return bake_tile(str(stage_path), None if out is None else Path(out), settings, **options)
 
 
 def assign(scene_path: str | PathLike, material_path: str, tile_path: str | PathLike,
@@ -48,7 +49,7 @@ def bake_scene(scene_path: str | PathLike, out: str | PathLike | None = None, **
     (see usdbtf.pipeline.scenes.bake_scene)."""
     from usdbtf.pipeline.scenes import bake_scene as bake_materials
 
-    return bake_materials(str(scene_path), out, **options)
+    return bake_materials(str(scene_path), None if out is None else Path(out), **options)
 
 
 __all__ = ["BTF", "open_btf", "bake", "assign", "bake_scene", "render", "render_result", "BakeSettings",

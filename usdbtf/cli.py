@@ -429,14 +429,26 @@ def _figures_line(label: str, f) -> str:
             f"coverage IoU {f.coverage_iou:.4f}")
 
 
-def _cmd_validate_bake(args) -> int:
+def _check_folder_can_be_made(folder: Path) -> None:
+    """An InputError unless `folder` is a folder, or can be made in the nearest one that exists."""
     from usdbtf.errors import InputError
+
+    if folder.exists():
+        if not folder.is_dir():
+            raise InputError(f"{folder} exists and is not a folder")
+        return
+    parent = next(p for p in folder.absolute().parents if p.exists())
+    if not parent.is_dir() or not os.access(parent, os.W_OK | os.X_OK):
+        raise InputError(f"cannot make the output folder {folder}: {parent} is not a writable folder")
+
+
+def _cmd_validate_bake(args) -> int:
     from usdbtf.formats.render_image import write_image, write_srgb_png
     from usdbtf.tools.validate_bake import validate_bake
 
     out = Path(args.output_dir) if args.output_dir else None
-    if out is not None and not out.is_dir():
-        raise InputError(f"output folder {out} does not exist")
+    if out is not None:
+        _check_folder_can_be_made(out)  # made once the images exist: a failed validation leaves nothing
     bar = _ProgressBar(not args.quiet)
     bar.UNITS = {"btf render": "sample", "ground truth": "sample", "ground truth, second seed": "sample"}
     try:
@@ -447,6 +459,7 @@ def _cmd_validate_bake(args) -> int:
     finally:
         bar.close()
     if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
         write_image(out / "btf.exr", result.btf.image, coverage=result.btf.btf_coverage.sum(axis=-1))
         write_image(out / "ground_truth.exr", result.truth.image, coverage=result.truth.btf_coverage.sum(axis=-1))
         write_srgb_png(out / "heatmap.png", result.heatmap())
@@ -558,10 +571,10 @@ def _cmd_bake(args) -> int:
 
     given = _given_settings(args)
     settings, compress = settings_for({}, given)  # checks every option before the bake starts
-    from usdbtf.usd.stage import check_stage_file, split_prim_path  # after the options: bad ones fail first
+    from usdbtf.usd.stage import stage_file  # after the options: bad ones fail first
 
-    stage_path, prim_path = split_prim_path(args.stage)
-    check_stage_file(stage_path)
+    source = stage_file(args.stage)
+    stage_path, prim_path = source.path, source.prim
     from usdbtf.usd.scene_form import is_scene, open_scene
 
     if prim_path is None and is_scene(open_scene(stage_path)):
@@ -579,10 +592,10 @@ def _cmd_bake(args) -> int:
         if args.workers is not None or args.scheduler is not None:
             from usdbtf.pipeline.cluster import bake_on_cluster
 
-            summary = bake_on_cluster(args.stage, args.output, settings, compress, workers=args.workers,
+            summary = bake_on_cluster(source, args.output, settings, compress, workers=args.workers,
                                       scheduler=args.scheduler, resume=args.resume, progress=bar)
         else:
-            summary = bake(args.stage, args.output, settings, progress=bar, compress=compress, resume=args.resume,
+            summary = bake(source, args.output, settings, progress=bar, compress=compress, resume=args.resume,
                            shard=shard)
     finally:
         bar.close()
@@ -696,8 +709,19 @@ def _cmd_compress(args) -> int:
     return EXIT_OK
 
 
-def _cmd_info(args) -> int:
+def _for_people(value):
+    """Numbers as people read them: floats to 6 significant digits (a float32 0.45 read back as
+    0.44999998807907104 prints as 0.45), inside lists and dicts too; --json keeps full precision."""
+    if isinstance(value, float):
+        return float(f"{value:.6g}")
+    if isinstance(value, (list, tuple)):
+        return [_for_people(v) for v in value]
+    if isinstance(value, dict):
+        return {k: _for_people(v) for k, v in value.items()}
+    return value
 
+
+def _cmd_info(args) -> int:
     from usdbtf.usd.bake_layer import open_btf
 
     btf = open_btf(args.bake)
@@ -728,7 +752,7 @@ def _cmd_info(args) -> int:
     else:
         for key, value in info.items():
             if key not in ("compression", "warnings"):
-                print(f"{key}: {value}")
+                print(f"{key}: {_for_people(value)}")
         if rec.compression:
             print(_compression_line(rec.compression))
         print(f"warnings: {len(rec.warnings) or 'none'}")

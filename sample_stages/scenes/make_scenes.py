@@ -387,10 +387,6 @@ CYLINDER_RADIUS = 1.0
 CYLINDER_ARC = 75.0  # degrees
 CYLINDER_LENGTH = 0.6
 SPHERES_REPEAT = 0.06  # 1.5 x the 40 mm tile: about 22 repeats round the arc, 10 along the axis
-# The glossy spheres need a higher NMF rank than the default beta 0.75 gives: its compressed BTF
-# is off by RMSE 0.44, this one's by 0.15 (still above the 0.05 target), for about a minute more
-# of baking.
-SPHERES_BETA = 0.95
 
 
 def cylinder_spheres(stage) -> None:
@@ -398,8 +394,7 @@ def cylinder_spheres(stage) -> None:
     axis along X. The camera is a little below the top, so its view grazes the surface there and
     the spheres stand out along the outline against the sky; the open ends stay out of its view."""
     spheres = add_btf_material(stage, "/World/Looks/Spheres", "spheres.usda", (SPHERES_REPEAT, SPHERES_REPEAT),
-                               (0.4, 0.35, 0.3), directionGrid=(8, 16), resolution=(32, 32), spp=3, bounces=2,
-                               beta=SPHERES_BETA)
+                               (0.4, 0.35, 0.3), directionGrid=(8, 16), resolution=(32, 32), spp=3, bounces=2)
     lift = -CYLINDER_RADIUS * math.cos(math.radians(CYLINDER_ARC / 2))  # the arc's edges on the floor
     section = cylinder_section(CYLINDER_RADIUS, CYLINDER_ARC, CYLINDER_LENGTH, 60, 12, lift)
     add_mesh(stage, "/World/Cylinder", section, spheres)
@@ -447,15 +442,13 @@ def pillow_braid(stage) -> None:
 
 
 CEILING_REPEAT = 0.08  # a 64 mm coffer between 16 mm beams: about 12 round the belly
-CEILING_BETA = 0.85  # the default 0.75 misses the 0.05 RMSE target on this tile (0.064); 0.85 meets it
 
 
 def vase_ceiling(stage) -> None:
     """Figure 1: the coffered-ceiling tile on a vase, a thick-walled surface of revolution. The
     vase has no st on purpose: the renderer parameterises it (xatlas)."""
     material = add_btf_material(stage, "/World/Looks/Ceiling", "ceiling.usda", (CEILING_REPEAT, CEILING_REPEAT),
-                                (0.8, 0.76, 0.64), directionGrid=(8, 16), resolution=(64, 64), spp=3, bounces=2,
-                                beta=CEILING_BETA)
+                                (0.8, 0.76, 0.64), directionGrid=(8, 16), resolution=(64, 64), spp=3, bounces=2)
     profile, normals = vase_profile()
     add_mesh(stage, "/World/Vase", revolve(profile, normals, VASE_SEGMENTS), material)
     add_ground(stage)

@@ -4,8 +4,8 @@ SVD-chosen rank and PCA across texels.
 
 tucker.py (the Tucker transform), nmf.py (per-texel factorisation and rank rule), pca.py (bases
 and components), stream.py (the streaming driver), checkpoint.py (the Tucker passes' progress on
-disk, which a resumed compression continues), format.py (the files on disk and the decoder),
-settings.py (CompressSettings).
+disk, which a resumed compression continues); the files on disk and their decoder are
+usdbtf.formats.compressed, the settings usdbtf.core.compress_settings.
 
 One error target: by default max_relative_rmse, the RMSE relative to the BTF's RMS value measured
 on the level-normalised square roots of the BTF (every texel, view and light brought to one level
@@ -16,8 +16,8 @@ against the raw values when encoding (stream.py). The Tucker transform knows its
 its cores (orthonormal bases) and spends it on one quantisation step.
 """
 
-from usdbtf.formats.compressed import CompressedBTF
-from usdbtf.core.compress_settings import CompressSettings
 from usdbtf.compress.stream import compress_store
+from usdbtf.core.compress_settings import CompressSettings
+from usdbtf.formats.compressed import CompressedBTF
 
 __all__ = ["CompressSettings", "CompressedBTF", "compress_store"]

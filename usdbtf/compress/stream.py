@@ -50,17 +50,26 @@ from typing import Callable
 
 import numpy as np
 
-from usdbtf.errors import InputError
-from usdbtf.formats.store import LevelSums, RawLayout, RawStore
-from usdbtf.core.version import __version__
 from usdbtf.compress import nmf, tucker
 from usdbtf.compress.checkpoint import Checkpoint
 from usdbtf.compress.entropy import QUANTISE_MIN_GAIN, entropy_bits, quantising_pays
-from usdbtf.formats.compressed import (FILES, SQUARED, TUCKER, CompressedBTF, encode_values, read_texel_matrices, texel_matrices,
-                     to_flat, write_manifest)
 from usdbtf.compress.pca import Moments, allocate, components_for_tail
 from usdbtf.compress.quality import slice_flip
 from usdbtf.core.compress_settings import HALS_TOLERANCE, CompressSettings
+from usdbtf.core.version import __version__
+from usdbtf.errors import InputError
+from usdbtf.formats.compressed import (
+    FILES,
+    SQUARED,
+    TUCKER,
+    CompressedBTF,
+    encode_values,
+    read_texel_matrices,
+    texel_matrices,
+    to_flat,
+    write_manifest,
+)
+from usdbtf.formats.store import LevelSums, RawLayout, RawStore
 
 Progress = Callable[[str, int, int], None]
 
@@ -563,90 +572,147 @@ def compress_store(raw_dir: Path, out_dir: Path, settings: CompressSettings | No
     from threadpoolctl import threadpool_limits
 
     settings = settings or CompressSettings()
-    progress = progress or _no_progress
     t_start = time.perf_counter()
     store = RawStore(raw_dir)
     lay = store.layout
     h, w, n, l = lay.height, lay.width, lay.views, lay.lights
-    cols = 3 * l
     per_texel = n * l * 3 * 4
-    values = h * w * n * l * 3
     blocks = texel_blocks(h, w, lay.texel_block, max(1, settings.block_bytes // per_texel))
     out_dir = Path(out_dir)
-    ranks = np.zeros((h, w), np.int64)
-    moments_v, moments_l = Moments(n), Moments(cols)
-    nmf_sq = normalised_sq = 0.0
-    peak_block = 0
     normalise = settings.relative and not settings.lossless
     encoding = TUCKER if settings.tucker else "sqrt" if normalise else "linear"
     kept = store.level_sums() if normalise else None  # a relative target's encodings are square roots
     levels_pass = normalise and kept is None
     passes = (3 if settings.tucker else 2) + levels_pass  # over the raw store (the NMF's encode passes come on top)
-    total_steps = passes * h * w
-    done = 0
+    steps = _Steps(progress or _no_progress, passes * h * w)
     timings = {}
     # what a checkpoint must be of: these settings, and this raw store (its shape, and its sum of squares)
     key = {"settings": settings.to_json(), "shape": list(lay.shape), "dtype": lay.dtype, "blocks": blocks,
            "squares": kept.squares if kept is not None else None, "usdbtf": __version__}
-    checkpoint = None
-    if resume and out_dir.exists():
-        checkpoint = Checkpoint(out_dir / CHECKPOINT_DIR, key) if settings.tucker else None
-        if checkpoint is None or not checkpoint.passes:
-            shutil.rmtree(out_dir)  # cut short before its first save, or not resumable (nmf-pca), or of other settings
-            checkpoint = None
-    out_dir.mkdir(parents=True, exist_ok=resume)
-    if settings.tucker and checkpoint is None:
-        checkpoint = Checkpoint(out_dir / CHECKPOINT_DIR, key, enabled=resume)
+    checkpoint = _checkpoint_for(out_dir, key, settings.tucker, resume)
     if checkpoint is not None and checkpoint.get("report") is not None:
-        progress("compress", total_steps, total_steps)
+        steps.texels_done(steps.total - steps.done)
         return checkpoint.get("report")["report"]
 
     with threadpool_limits(1), ThreadPoolExecutor(settings.threads) as pool:
         # -- 0. levels (relative targets): the gains of the level-normalised BTF ---------------
         t = time.perf_counter()
-
-        def texels_done(m: int) -> None:
-            nonlocal done
-            done += m
-            progress("compress", done, total_steps)
-
         if levels_pass:
-            levels = measure_levels(store, blocks, pool, texels_done, encoding)
+            levels = measure_levels(store, blocks, pool, steps.texels_done, encoding)
         elif normalise:
             levels = levels_from_sums(kept, lay)
         else:
             levels = Levels.unit(h, w, n, l)
         timings["levels"] = time.perf_counter() - t
-
-        def read_block(rect) -> np.ndarray:
-            """The block's texel matrices of the values compressed, level-normalised."""
-            nonlocal peak_block
-            a = read_texel_matrices(store, rect, encoding, (levels.texels(rect), levels.view, levels.cols))
-            peak_block = max(peak_block, a.nbytes)
-            return a
-
         if settings.tucker:
             units = units or tucker.run_here
-            figures = tucker.compress(store, out_dir, blocks, levels, settings.target ** 2, pool, units, texels_done,
-                                      timings, checkpoint)
+            figures = tucker.compress(store, out_dir, blocks, levels, settings.target ** 2, pool, units,
+                                      steps.texels_done, timings, checkpoint)
             t = time.perf_counter()
-            sq_raw = tucker.raw_error(store, blocks, out_dir, figures["light_components"], pool, units, texels_done,
-                                      checkpoint)
+            sq_raw = tucker.raw_error(store, blocks, out_dir, figures["light_components"], pool, units,
+                                      steps.texels_done, checkpoint)
             timings["error"] = time.perf_counter() - t
-            peak_block = max((r[1] - r[0]) * (r[3] - r[2]) for r in blocks) * per_texel  # a block, float32
-    if settings.tucker:
-        report = _tucker_report(store, out_dir, settings, figures, sq_raw, levels.raw_sq, timings, t_start,
-                                peak_block, len(blocks), passes)
-        if resume:
-            checkpoint.save("report", report=report)
-        else:
-            shutil.rmtree(checkpoint.folder)
-        return report
+    if not settings.tucker:
+        run = _NmfPca(store, settings, blocks, levels, encoding, normalise, steps, out_dir)
+        with threadpool_limits(1), ThreadPoolExecutor(settings.threads) as pool:
+            report = run.compress(pool, timings)
+        timings["total"] = time.perf_counter() - t_start
+        report["seconds"] = {name: round(v, 3) for name, v in timings.items()}
+        return _finish(store, out_dir, report, settings, report["view_components"], report["light_components"],
+                       encoding)
+    peak_block = max((r[1] - r[0]) * (r[3] - r[2]) for r in blocks) * per_texel  # a block, float32
+    report = _tucker_report(store, out_dir, settings, figures, sq_raw, levels.raw_sq, timings, t_start,
+                            peak_block, len(blocks), passes)
+    if resume:
+        checkpoint.save("report", report=report)
+    else:
+        shutil.rmtree(checkpoint.folder)
+    return report
 
-    scratch = _Scratch(out_dir / ".scratch", n, cols)
-    with threadpool_limits(1), ThreadPoolExecutor(settings.threads) as pool:
-        # -- 1. factor ------------------------------------------------------------------------
+
+class _Steps:
+    """The compression's progress: texels done of the texels its passes will go through (a pass
+    that the NMF-PCA's encoding adds raises the total)."""
+
+    def __init__(self, progress: Progress, total: int):
+        self.progress = progress
+        self.total = total
+        self.done = 0
+
+    def texels_done(self, m: int) -> None:
+        self.done += m
+        self.progress("compress", self.done, self.total)
+
+
+def _checkpoint_for(out_dir: Path, key: dict, tucker_transform: bool, resume: bool) -> Checkpoint | None:
+    """The Tucker transform's checkpoint in out_dir (created here; continued on a resume when it is
+    of `key`), None for the NMF-PCA, which restarts. Whatever out_dir held that cannot be continued
+    is removed."""
+    checkpoint = None
+    if resume and out_dir.exists():
+        checkpoint = Checkpoint(out_dir / CHECKPOINT_DIR, key) if tucker_transform else None
+        if checkpoint is None or not checkpoint.passes:
+            shutil.rmtree(out_dir)  # cut short before its first save, or not resumable (nmf-pca), or of other settings
+            checkpoint = None
+    out_dir.mkdir(parents=True, exist_ok=resume)
+    if tucker_transform and checkpoint is None:
+        checkpoint = Checkpoint(out_dir / CHECKPOINT_DIR, key, enabled=resume)
+    return checkpoint
+
+
+class _NmfPca:
+    """The NMF-PCA compression (the paper's 3.2.3, `--method nmf-pca`): factor each texel's matrix
+    (NMF), find the PCA bases of the factors and the plan (components, quantisation) within the
+    error target, then encode, calibrating the plan against the raw values."""
+
+    def __init__(self, store: RawStore, settings: CompressSettings, blocks: list, levels: Levels, encoding: str,
+                 normalise: bool, steps: _Steps, out_dir: Path):
+        lay = store.layout
+        self.store, self.settings, self.blocks, self.levels = store, settings, blocks, levels
+        self.encoding, self.normalise, self.steps, self.out_dir = encoding, normalise, steps, out_dir
+        self.h, self.w, self.n, self.l = lay.height, lay.width, lay.views, lay.lights
+        self.cols = 3 * self.l
+        self.values = self.h * self.w * self.n * self.l * 3
+        self.ranks = np.zeros((self.h, self.w), np.int64)
+        self.scratch = _Scratch(out_dir / ".scratch", self.n, self.cols)
+        self.peak_block = 0
+        self.pool: ThreadPoolExecutor | None = None
+
+    def compress(self, pool: ThreadPoolExecutor, timings: dict) -> dict:
+        """Every pass on `pool`; the report without its seconds and its files' figures."""
+        self.pool = pool
         t = time.perf_counter()
+        self.factor()
+        timings["factor"] = time.perf_counter() - t
+        t = time.perf_counter()
+        plan, searches = self.search_plan()
+        timings["pca"] = time.perf_counter() - t
+        t = time.perf_counter()
+        plan, sq, sq_raw, searches, encodes = self.encode_within_target(plan, searches)
+        timings["encode"] = time.perf_counter() - t
+        shutil.rmtree(self.out_dir / ".scratch")
+        self.save_bases(plan)
+        return self.report(plan, sq, sq_raw, searches, encodes)
+
+    def read_block(self, rect) -> np.ndarray:
+        """The block's texel matrices of the values compressed, level-normalised."""
+        levels = self.levels
+        a = read_texel_matrices(self.store, rect, self.encoding, (levels.texels(rect), levels.view, levels.cols))
+        self.peak_block = max(self.peak_block, a.nbytes)
+        return a
+
+    def block_factors(self, b: int):
+        rect = self.blocks[b]
+        return self.scratch.read(b, self.ranks[rect[0]:rect[1], rect[2]:rect[3]].ravel())
+
+    # -- 1. factor ----------------------------------------------------------------------------
+
+    def factor(self) -> None:
+        """Each texel's NMF factors into the scratch folder, their ranks, the PCA's moments, and the
+        squared sums: normalised_sq (of the normalised values), nmf_sq (the NMF's error)."""
+        settings, n, cols = self.settings, self.n, self.cols
+        moments_v, moments_l = Moments(n), Moments(cols)
+        self.normalised_sq = self.nmf_sq = 0.0
         # Each texel's share of the target, as a squared error of its normalised values; the NMF
         # may take NMF_SHARE of it (the rank rule aims at SVD_SHARE of that), the PCA the rest.
         # Lossless unless a beta under 1 asks for fewer ranks: every texel's budget is 0, an exact
@@ -656,234 +722,246 @@ def compress_store(raw_dir: Path, out_dir: Path, settings: CompressSettings | No
             rank_rule = lambda sigma, budget: nmf.rank_for_beta(sigma, settings.beta)  # noqa: E731
         else:
             rank_rule = lambda sigma, budget: nmf.rank_for_error(sigma, SVD_SHARE * budget)  # noqa: E731
-        for b, rect in enumerate(blocks):
-            a = read_block(rect)
+        for b, rect in enumerate(self.blocks):
+            a = self.read_block(rect)
             m = len(a)
             texel_sq = np.einsum("tij,tij->t", a, a, dtype=np.float64)
-            normalised_sq += float(texel_sq.sum())
+            self.normalised_sq += float(texel_sq.sum())
             share = settings.target ** 2 * (texel_sq if settings.relative else np.full(m, n * cols))
             budget = np.zeros(m) if exact else None if settings.beta is not None else NMF_SHARE * share
-            factors, k, errors = factor_block(a, rank_rule, budget, exact, settings, pool)
-            nmf_sq += float(errors.sum())
+            factors, k, errors = factor_block(a, rank_rule, budget, exact, settings, self.pool)
+            self.nmf_sq += float(errors.sum())
             pieces = [factors[s:s + PIECE] for s in range(0, m, PIECE)]
-            for mv, ml in pool.map(_moments, [p for p in pieces if any(len(f) for f, _ in p)]):
+            for mv, ml in self.pool.map(_moments, [p for p in pieces if any(len(f) for f, _ in p)]):
                 moments_v.matrix += mv
                 moments_l.matrix += ml
             # texels of rank 0 (all zero) have no factors and no error
-            scratch.write(b, factors)
+            self.scratch.write(b, factors)
             iv0, iv1, iu0, iu1 = rect
-            ranks[iv0:iv1, iu0:iu1] = k.reshape(iv1 - iv0, iu1 - iu0)
+            self.ranks[iv0:iv1, iu0:iu1] = k.reshape(iv1 - iv0, iu1 - iu0)
             del a, factors, pieces
-            texels_done(m)
-        timings["factor"] = time.perf_counter() - t
-        raw_sq = levels.raw_sq if normalise else normalised_sq
+            self.steps.texels_done(m)
+        self.raw_sq = self.levels.raw_sq if self.normalise else self.normalised_sq
+        self.moments = moments_v, moments_l
 
-        # -- 2. PCA: the error budget the NMF left, bases, and the energy of every coefficient -----
-        t = time.perf_counter()
+    # -- 2. PCA: the error budget the NMF left, bases, and the energy of every coefficient -------
+
+    def search_plan(self) -> tuple[_Plan, int]:
+        """The bases, and the plan whose PCA error on the factors meets the budget the NMF left."""
+        settings = self.settings
         # The whole target as a squared error of the normalised values.
-        full_sq = settings.target ** 2 * (normalised_sq if settings.relative else values)
+        full_sq = settings.target ** 2 * (self.normalised_sq if settings.relative else self.values)
         # The NMF alone over the target (beta too low for it): the target cannot be met; rather than
         # keep every component, the PCA then adds at most UNREACHABLE_SHARE of the NMF's error.
-        reachable = nmf_sq < full_sq or settings.lossless
-        target_sq = full_sq if reachable else (1 + UNREACHABLE_SHARE ** 2) * nmf_sq
-        pca_sq = max(target_sq - nmf_sq, 0.0)
-        lam_v, basis_v = moments_v.basis()
-        lam_l, basis_l = moments_l.basis()
-        pv = components_for_tail(lam_v, TAIL_SHARE * pca_sq)
-        pl = components_for_tail(lam_l, TAIL_SHARE * pca_sq)
+        self.reachable = self.nmf_sq < full_sq or settings.lossless
+        self.target_sq = full_sq if self.reachable else (1 + UNREACHABLE_SHARE ** 2) * self.nmf_sq
+        self.pca_sq = max(self.target_sq - self.nmf_sq, 0.0)
+        lam_v, basis_v = self.moments[0].basis()
+        lam_l, basis_l = self.moments[1].basis()
+        pv = components_for_tail(lam_v, TAIL_SHARE * self.pca_sq)
+        pl = components_for_tail(lam_l, TAIL_SHARE * self.pca_sq)
         # With a PCA budget the bases are stored as float16 too (relative rounding 2^-11, measured
         # with everything else; lossless without a budget), and the plans use them so rounded.
-        half = pca_sq > 0
-        basis_dtype = COEFF_DTYPE if half else np.float32
+        half = self.pca_sq > 0
+        self.basis_dtype = COEFF_DTYPE if half else np.float32
         exact_v, exact_l = basis_v[:, :pv], basis_l[:, :pl]
-        basis_v = exact_v.astype(basis_dtype).astype(np.float32)
-        basis_l = exact_l.astype(basis_dtype).astype(np.float32)
-        slots = int(ranks.max(initial=0))
-        energy_v, energy_l = np.zeros((slots, pv)), np.zeros((slots, pl))
-        total_v, total_l = np.zeros(slots), np.zeros(slots)
-        light_norm = 0.0
-        def block_factors(b: int):
-            rect = blocks[b]
-            return scratch.read(b, ranks[rect[0]:rect[1], rect[2]:rect[3]].ravel())
-
-        for b, rect in enumerate(blocks):
-            for (f, g), gain in zip(block_factors(b), levels.texels(rect)):
-                k = len(f)
-                weight = np.einsum("ij,ij->i", g, g).astype(np.float64)
-                energy_v[:k] += weight[:, None] * (f @ basis_v).astype(np.float64) ** 2
-                energy_l[:k] += (g @ basis_l).astype(np.float64) ** 2
-                total_v[:k] += weight  # view factors are unit vectors
-                total_l[:k] += weight
-                # the bound of the stored light coefficients (in the BTF's units)
-                light_norm = max(light_norm, float(np.sqrt(weight.max(initial=0.0))) / float(gain))
-        tail = max((total_v.sum() - energy_v.sum()) + (total_l.sum() - energy_l.sum()), 0.0)
+        self.basis_v = exact_v.astype(self.basis_dtype).astype(np.float32)
+        self.basis_l = exact_l.astype(self.basis_dtype).astype(np.float32)
+        light_norm = self._coefficient_energy(pv, pl)
         # Coefficients of an orthonormal basis are at most the factor's norm: 1 for view factors;
         # stored view coefficients are those, light coefficients are divided by the texel's gain.
         # No PCA budget (lossless): keep float32.
-        dtypes = (COEFF_DTYPE if half else np.float32,
-                  COEFF_DTYPE if half and light_norm < COEFF_MAX else np.float32)
-
-        def plan_for(budget: float) -> _Plan:
-            return _plan(energy_v, energy_l, basis_v, basis_l, max(budget - tail, 0.0), dtypes)
-
-        def coefficients(plan: _Plan, factors) -> tuple[np.ndarray, np.ndarray]:
-            """plan.coefficients of a block's factors, COEFFICIENT_PIECE texels a task on the pool
-            (pieces of a fixed size, whatever the threads: the same products every way)."""
-            parts = list(pool.map(lambda s: plan.coefficients(factors[s:s + COEFFICIENT_PIECE]),
-                                  range(0, len(factors), COEFFICIENT_PIECE)))
-            if not parts:
-                return plan.coefficients(factors)
-            return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
-
-        def pca_error(plan: _Plan) -> float:
-            """Squared error that the plan's PCA truncation adds to the NMF factors (exact,
-            clamping and rounding included; no raw values needed)."""
-            sq = 0.0
-            for b in range(len(blocks)):
-                factors = block_factors(b)
-                cv, cl = coefficients(plan, factors)
-                sq += sum(pool.map(lambda s: plan.factor_error(factors[s], cv[s], cl[s]),
-                                   [slice(s, s + PIECE) for s in range(0, len(factors), PIECE)]))
-            return sq
-
-        def stored_maps(plan: _Plan) -> tuple[np.ndarray, np.ndarray]:
-            """The plan's view and light coefficient maps (texels, channels), as stored."""
-            parts_v, parts_l = [], []
-            for b in range(len(blocks)):
-                cv, cl = coefficients(plan, block_factors(b))
-                parts_v.append(to_flat(cv, plan.counts_v).astype(plan.dtypes[0]))
-                parts_l.append(to_flat(cl, plan.counts_l).astype(plan.dtypes[1]))
-            return np.concatenate(parts_v), np.concatenate(parts_l)
-
-        def stored_bits(plan: _Plan) -> float:
-            """The entropy of the plan's coefficient maps (as stored)."""
-            return sum(entropy_bits(maps) for maps in stored_maps(plan))
-
-        plan, searches = _search(plan_for, pca_error, pca_sq, h * w, stored_bits)
+        self.dtypes = (COEFF_DTYPE if half else np.float32,
+                       COEFF_DTYPE if half and light_norm < COEFF_MAX else np.float32)
+        plan, searches = _search(self.plan_for, self.pca_error, self.pca_sq, self.h * self.w, self.stored_bits)
         if half and plan.step == 0:
             # Unquantised maps and bases stay float32 where float16 would not make them smaller (a
             # flat plane's constant maps and smooth bases): its rounding, which the square of the
             # "sqrt" encoding doubles, would be error bought for nothing.
-            dtypes = tuple(dtype if _half_pays(maps) else np.float32
-                           for dtype, maps in zip(dtypes, stored_maps(plan.with_dtypes((np.float32, np.float32)))))
+            self.dtypes = tuple(dtype if _half_pays(maps) else np.float32
+                                for dtype, maps in zip(self.dtypes,
+                                                       self.stored_maps(plan.with_dtypes((np.float32, np.float32)))))
             if not _half_pays(exact_v, exact_l):
-                basis_dtype, basis_v, basis_l = np.float32, exact_v, exact_l
-            plan = _Plan(plan.counts_v, plan.counts_l, basis_v, basis_l, dtypes, plan.step)
-        timings["pca"] = time.perf_counter() - t
+                self.basis_dtype, self.basis_v, self.basis_l = np.float32, exact_v, exact_l
+            plan = _Plan(plan.counts_v, plan.counts_l, self.basis_v, self.basis_l, self.dtypes, plan.step)
+        return plan, searches
 
-        # -- 3. encode, and the error against the raw values -----------------------------------
-        t = time.perf_counter()
+    def _coefficient_energy(self, pv: int, pl: int) -> float:
+        """The energy of every coefficient slot in the bases (for the plans), the tail the bases
+        leave out; returns the bound of the stored light coefficients (in the BTF's units)."""
+        slots = int(self.ranks.max(initial=0))
+        energy_v, energy_l = np.zeros((slots, pv)), np.zeros((slots, pl))
+        total_v, total_l = np.zeros(slots), np.zeros(slots)
+        light_norm = 0.0
+        for b, rect in enumerate(self.blocks):
+            for (f, g), gain in zip(self.block_factors(b), self.levels.texels(rect)):
+                k = len(f)
+                weight = np.einsum("ij,ij->i", g, g).astype(np.float64)
+                energy_v[:k] += weight[:, None] * (f @ self.basis_v).astype(np.float64) ** 2
+                energy_l[:k] += (g @ self.basis_l).astype(np.float64) ** 2
+                total_v[:k] += weight  # view factors are unit vectors
+                total_l[:k] += weight
+                light_norm = max(light_norm, float(np.sqrt(weight.max(initial=0.0))) / float(gain))
+        self.energy_v, self.energy_l = energy_v, energy_l
+        self.tail = max((total_v.sum() - energy_v.sum()) + (total_l.sum() - energy_l.sum()), 0.0)
+        return light_norm
 
-        def encode(plan: _Plan) -> tuple[float, float]:
-            """Write the plan's coefficient maps; the squared error of the result against the raw
-            store, of the normalised values and in the BTF's units."""
-            sq = sq_raw = 0.0
-            coeffs_v = np.lib.format.open_memmap(out_dir / FILES["view_coeffs"], "w+", dtypes[0],
-                                                 (h, w, int(plan.counts_v.sum())))
-            coeffs_l = np.lib.format.open_memmap(out_dir / FILES["light_coeffs"], "w+", dtypes[1],
-                                                 (h, w, int(plan.counts_l.sum())))
-            for b, rect in enumerate(blocks):
-                iv0, iv1, iu0, iu1 = rect
-                m = (iv1 - iv0) * (iu1 - iu0)
-                gains = levels.texels(rect)
-                cv, cl = coefficients(plan, block_factors(b))
-                coeffs_v[iv0:iv1, iu0:iu1] = to_flat(cv, plan.counts_v).reshape(iv1 - iv0, iu1 - iu0, -1)
-                # a power-of-two gain: dividing it out is exact
-                coeffs_l[iv0:iv1, iu0:iu1] = (to_flat(cl, plan.counts_l) / gains[:, None]).reshape(
-                    iv1 - iv0, iu1 - iu0, -1)
-                a = read_block(rect)
-                for s_sq, s_raw in pool.map(lambda s: plan.errors(a[s], cv[s], cl[s], levels, gains[s], encoding),
-                                            [slice(s, s + PIECE) for s in range(0, m, PIECE)]):
-                    sq += s_sq
-                    sq_raw += s_raw
-                a = None  # free the block before the next is read
-                texels_done(m)
-            coeffs_v.flush()
-            coeffs_l.flush()
-            return sq, sq_raw
+    def plan_for(self, budget: float) -> _Plan:
+        return _plan(self.energy_v, self.energy_l, self.basis_v, self.basis_l, max(budget - self.tail, 0.0),
+                     self.dtypes)
 
-        # The PCA error was measured on the factors; against the raw values it differs by the cross
-        # term with the NMF residual (brick at defaults: a third of it; ceiling: more). Calibrate:
-        # scale the factors' target by what the last pass measured, keep the smallest plan within
-        # the total target, stop once one is within ENCODE_TOL of it.
-        # Plans are ordered by the factors' target they were searched for: a larger one truncates
-        # and quantises at least as much, so it is the smaller file.
+    def coefficients(self, plan: _Plan, factors) -> tuple[np.ndarray, np.ndarray]:
+        """plan.coefficients of a block's factors, COEFFICIENT_PIECE texels a task on the pool
+        (pieces of a fixed size, whatever the threads: the same products every way)."""
+        parts = list(self.pool.map(lambda s: plan.coefficients(factors[s:s + COEFFICIENT_PIECE]),
+                                   range(0, len(factors), COEFFICIENT_PIECE)))
+        if not parts:
+            return plan.coefficients(factors)
+        return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
+
+    def pca_error(self, plan: _Plan) -> float:
+        """Squared error that the plan's PCA truncation adds to the NMF factors (exact,
+        clamping and rounding included; no raw values needed)."""
+        sq = 0.0
+        for b in range(len(self.blocks)):
+            factors = self.block_factors(b)
+            cv, cl = self.coefficients(plan, factors)
+            sq += sum(self.pool.map(lambda s: plan.factor_error(factors[s], cv[s], cl[s]),
+                                    [slice(s, s + PIECE) for s in range(0, len(factors), PIECE)]))
+        return sq
+
+    def stored_maps(self, plan: _Plan) -> tuple[np.ndarray, np.ndarray]:
+        """The plan's view and light coefficient maps (texels, channels), as stored."""
+        parts_v, parts_l = [], []
+        for b in range(len(self.blocks)):
+            cv, cl = self.coefficients(plan, self.block_factors(b))
+            parts_v.append(to_flat(cv, plan.counts_v).astype(plan.dtypes[0]))
+            parts_l.append(to_flat(cl, plan.counts_l).astype(plan.dtypes[1]))
+        return np.concatenate(parts_v), np.concatenate(parts_l)
+
+    def stored_bits(self, plan: _Plan) -> float:
+        """The entropy of the plan's coefficient maps (as stored)."""
+        return sum(entropy_bits(maps) for maps in self.stored_maps(plan))
+
+    # -- 3. encode, and the error against the raw values -------------------------------------
+
+    def encode(self, plan: _Plan) -> tuple[float, float]:
+        """Write the plan's coefficient maps; the squared error of the result against the raw
+        store, of the normalised values and in the BTF's units."""
+        h, w, levels = self.h, self.w, self.levels
+        sq = sq_raw = 0.0
+        coeffs_v = np.lib.format.open_memmap(self.out_dir / FILES["view_coeffs"], "w+", self.dtypes[0],
+                                             (h, w, int(plan.counts_v.sum())))
+        coeffs_l = np.lib.format.open_memmap(self.out_dir / FILES["light_coeffs"], "w+", self.dtypes[1],
+                                             (h, w, int(plan.counts_l.sum())))
+        for b, rect in enumerate(self.blocks):
+            iv0, iv1, iu0, iu1 = rect
+            m = (iv1 - iv0) * (iu1 - iu0)
+            gains = levels.texels(rect)
+            cv, cl = self.coefficients(plan, self.block_factors(b))
+            coeffs_v[iv0:iv1, iu0:iu1] = to_flat(cv, plan.counts_v).reshape(iv1 - iv0, iu1 - iu0, -1)
+            # a power-of-two gain: dividing it out is exact
+            coeffs_l[iv0:iv1, iu0:iu1] = (to_flat(cl, plan.counts_l) / gains[:, None]).reshape(
+                iv1 - iv0, iu1 - iu0, -1)
+            a = self.read_block(rect)
+            for s_sq, s_raw in self.pool.map(
+                    lambda s: plan.errors(a[s], cv[s], cl[s], levels, gains[s], self.encoding),
+                    [slice(s, s + PIECE) for s in range(0, m, PIECE)]):
+                sq += s_sq
+                sq_raw += s_raw
+            a = None  # free the block before the next is read
+            self.steps.texels_done(m)
+        coeffs_v.flush()
+        coeffs_l.flush()
+        return sq, sq_raw
+
+    def encode_within_target(self, plan: _Plan, searches: int) -> tuple[_Plan, float, float, int, int]:
+        """The plan encoded, calibrated against the raw values: (plan, sq, sq_raw, searches, encodes).
+
+        The PCA error was measured on the factors; against the raw values it differs by the cross
+        term with the NMF residual (brick at defaults: a third of it; ceiling: more). Calibrate:
+        scale the factors' target by what the last pass measured, keep the smallest plan within
+        the total target, stop once one is within ENCODE_TOL of it. Plans are ordered by the
+        factors' target they were searched for: a larger one truncates and quantises at least as
+        much, so it is the smaller file."""
+        pca_sq, target_sq, texels = self.pca_sq, self.target_sq, self.h * self.w
         factor_target = pca_sq
-        (sq, sq_raw), encodes = encode(plan), 1
+        (sq, sq_raw), encodes = self.encode(plan), 1
         best = (plan, sq, factor_target) if sq <= target_sq else None
         while pca_sq > 0 and encodes < MAX_ENCODES and not (best and best[1] >= (1 - ENCODE_TOL) * target_sq):
-            added = sq - nmf_sq  # what this plan's PCA added, cross term included
+            added = sq - self.nmf_sq  # what this plan's PCA added, cross term included
             scale = pca_sq / added if added > 0 else 4.0
             if sq > target_sq:
                 scale *= 1 - ENCODE_MARGIN
             factor_target *= float(np.clip(scale, 0.25, 4.0))
             if best is not None and factor_target <= best[2]:
                 break  # no smaller plan to try
-            candidate, more = _search(plan_for, pca_error, factor_target, h * w, stored_bits)
+            candidate, more = _search(self.plan_for, self.pca_error, factor_target, texels, self.stored_bits)
             searches += more
             if candidate.key == plan.key or (best is not None and candidate.key == best[0].key):
                 break  # the search gave a plan already measured
             plan = candidate
-            total_steps += h * w
-            (sq, sq_raw), encodes = encode(plan), encodes + 1
+            self.steps.total += texels
+            (sq, sq_raw), encodes = self.encode(plan), encodes + 1
             if sq <= target_sq and (best is None or factor_target > best[2]):
                 best = (plan, sq, factor_target)
         if best is None and pca_sq > 0:
-            best = (plan_for(0.0), None, 0.0)  # every component: the NMF's error and float16 rounding only
+            best = (self.plan_for(0.0), None, 0.0)  # every component: the NMF's error and float16 rounding only
         if best is not None and best[0] is not plan:
             plan = best[0]
-            total_steps += h * w
-            (sq, sq_raw), encodes = encode(plan), encodes + 1
-        timings["encode"] = time.perf_counter() - t
+            self.steps.total += texels
+            (sq, sq_raw), encodes = self.encode(plan), encodes + 1
+        return plan, sq, sq_raw, searches, encodes
 
-    shutil.rmtree(out_dir / ".scratch")
-    counts_v, counts_l, slots = plan.counts_v, plan.counts_l, plan.slots
-    # the bases in the BTF's units: the normalisation's gains divided out (powers of two: exact)
-    np.save(out_dir / FILES["view_basis"], (plan.basis_v / levels.view[:, None]).astype(basis_dtype))
-    # light basis vectors are indexed [c * lights + i]: stored as (lights, P, RGB)
-    pl = plan.basis_l.shape[1]
-    light_basis = (plan.basis_l / levels.cols[:, None]).reshape(3, l, pl).transpose(1, 2, 0)
-    np.save(out_dir / FILES["light_basis"], np.ascontiguousarray(light_basis).astype(basis_dtype))
-    timings["total"] = time.perf_counter() - t_start
-    raw_bytes = values * 4
-    hist = np.bincount(ranks.ravel())
-    lossless_met = settings.lossless and sq_raw <= LOSSLESS_RELATIVE_RMSE ** 2 * raw_sq
-    target_scale = normalised_sq if settings.relative else values  # what the target's squared error is over
-    report = {
-        "settings": settings.to_json(),
-        "raw_bytes": raw_bytes,
-        "error_target": "relative" if settings.relative else "absolute",
-        "max_relative_rmse": settings.max_relative_rmse if settings.relative else None,
-        "max_rmse": settings.max_rmse,
-        "rank_rule": "error" if settings.beta is None else "beta",
-        "value_encoding": encoding,
-        "rmse": float(np.sqrt(sq_raw / values)),
-        # the error relative to the BTF's own RMS value: what the same RMSE means on a dark tile
-        "relative_rmse": float(np.sqrt(sq_raw / raw_sq)) if raw_sq > 0 else 0.0,
-        # the same on the level-normalised BTF (equal to relative_rmse for an absolute target)
-        "normalised_rmse": float(np.sqrt(sq / normalised_sq)) if normalised_sq > 0 else 0.0,
-        # the NMF's error in the target's measure (the RMSE for an absolute target)
-        "nmf_error": float(np.sqrt(nmf_sq / target_scale)) if target_scale > 0 else 0.0,
-        "nmf_rmse": None if normalise else float(np.sqrt(nmf_sq / values)),
-        "nmf_share": float(nmf_sq / sq) if sq > 0 else 0.0,
-        "target_met": bool(lossless_met or not settings.lossless and reachable and sq <= target_sq * (1 + 1e-9)),
-        "pca_rmse_budget": float(np.sqrt(pca_sq / values)) if not normalise else None,
-        "ranks": {"mean": float(ranks.mean()), "max": int(ranks.max(initial=0)),
-                  "histogram": {str(k): int(c) for k, c in enumerate(hist) if c}},
-        "slots": slots,
-        "view_components": counts_v.tolist(),
-        "light_components": counts_l.tolist(),
-        "coefficients_per_texel": int(counts_v.sum() + counts_l.sum()),
-        "coefficient_dtypes": [np.dtype(d).name for d in dtypes],
-        "basis_dtype": np.dtype(basis_dtype).name,
-        "quantisation_step": plan.step,
-        "pca_searches": searches,
-        "encode_passes": encodes,
-        "peak_block_bytes": int(peak_block),
-        "blocks": len(blocks),
-        "seconds": {key: round(v, 3) for key, v in timings.items()},
-    }
-    return _finish(store, out_dir, report, settings, counts_v.tolist(), counts_l.tolist(), encoding)
+    def save_bases(self, plan: _Plan) -> None:
+        """The bases in the BTF's units: the normalisation's gains divided out (powers of two: exact)."""
+        levels, l = self.levels, self.l
+        np.save(self.out_dir / FILES["view_basis"], (plan.basis_v / levels.view[:, None]).astype(self.basis_dtype))
+        # light basis vectors are indexed [c * lights + i]: stored as (lights, P, RGB)
+        pl = plan.basis_l.shape[1]
+        light_basis = (plan.basis_l / levels.cols[:, None]).reshape(3, l, pl).transpose(1, 2, 0)
+        np.save(self.out_dir / FILES["light_basis"], np.ascontiguousarray(light_basis).astype(self.basis_dtype))
+
+    def report(self, plan: _Plan, sq: float, sq_raw: float, searches: int, encodes: int) -> dict:
+        settings, values, ranks = self.settings, self.values, self.ranks
+        raw_sq, normalised_sq, nmf_sq, normalise = self.raw_sq, self.normalised_sq, self.nmf_sq, self.normalise
+        hist = np.bincount(ranks.ravel())
+        lossless_met = settings.lossless and sq_raw <= LOSSLESS_RELATIVE_RMSE ** 2 * raw_sq
+        target_scale = normalised_sq if settings.relative else values  # what the target's squared error is over
+        return {
+            "settings": settings.to_json(),
+            "raw_bytes": values * 4,
+            "error_target": "relative" if settings.relative else "absolute",
+            "max_relative_rmse": settings.max_relative_rmse if settings.relative else None,
+            "max_rmse": settings.max_rmse,
+            "rank_rule": "error" if settings.beta is None else "beta",
+            "value_encoding": self.encoding,
+            "rmse": float(np.sqrt(sq_raw / values)),
+            # the error relative to the BTF's own RMS value: what the same RMSE means on a dark tile
+            "relative_rmse": float(np.sqrt(sq_raw / raw_sq)) if raw_sq > 0 else 0.0,
+            # the same on the level-normalised BTF (equal to relative_rmse for an absolute target)
+            "normalised_rmse": float(np.sqrt(sq / normalised_sq)) if normalised_sq > 0 else 0.0,
+            # the NMF's error in the target's measure (the RMSE for an absolute target)
+            "nmf_error": float(np.sqrt(nmf_sq / target_scale)) if target_scale > 0 else 0.0,
+            "nmf_rmse": None if normalise else float(np.sqrt(nmf_sq / values)),
+            "nmf_share": float(nmf_sq / sq) if sq > 0 else 0.0,
+            "target_met": bool(lossless_met or not settings.lossless and self.reachable
+                               and sq <= self.target_sq * (1 + 1e-9)),
+            "pca_rmse_budget": float(np.sqrt(self.pca_sq / values)) if not normalise else None,
+            "ranks": {"mean": float(ranks.mean()), "max": int(ranks.max(initial=0)),
+                      "histogram": {str(k): int(c) for k, c in enumerate(hist) if c}},
+            "slots": plan.slots,
+            "view_components": plan.counts_v.tolist(),
+            "light_components": plan.counts_l.tolist(),
+            "coefficients_per_texel": int(plan.counts_v.sum() + plan.counts_l.sum()),
+            "coefficient_dtypes": [np.dtype(d).name for d in self.dtypes],
+            "basis_dtype": np.dtype(self.basis_dtype).name,
+            "quantisation_step": plan.step,
+            "pca_searches": searches,
+            "encode_passes": encodes,
+            "peak_block_bytes": int(self.peak_block),
+            "blocks": len(self.blocks),
+        }
 
 
 def _finish(store: RawStore, out_dir: Path, report: dict, settings: CompressSettings, view_components: list,

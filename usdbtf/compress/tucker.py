@@ -31,10 +31,10 @@ from typing import Callable
 import numpy as np
 from numba import njit, prange
 
-from usdbtf.formats.store import RawStore, release_pages
 from usdbtf.compress.checkpoint import Checkpoint, fold_blocks, texels
 from usdbtf.compress.entropy import entropy_bits, quantising_pays
 from usdbtf.formats.compressed import FILES, TUCKER, offsets, read_texel_matrices
+from usdbtf.formats.store import RawStore, release_pages
 
 # Of the squared-error target, the share that the dropped basis components may take (split evenly
 # between the view and the light basis); quantisation takes the rest.
@@ -349,7 +349,7 @@ def compress(store: RawStore, out_dir: Path, blocks, levels, target_sq_share: fl
         release_pages(coeffs)
         start += m
     coeffs.flush()
-    del coeffs, cores
+    coeffs = cores = None  # the memory maps dropped, their pages with them
     values = None
     np.save(out_dir / FILES["view_coeffs"], np.zeros((h, w, 0), np.float32))
     pl = int(counts.max(initial=0))

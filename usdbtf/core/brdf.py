@@ -1,4 +1,4 @@
-"""The material model of DESIGN section 2, as scalar kernels shared by every hot loop.
+"""The material model of docs/DESIGN.md section 2, as scalar kernels shared by every hot loop.
 
 f(wi, wo) = kd/pi + F(wi.h) D(h) G1(wi) G1(wo) / (4 cos_i cos_o), GGX with alpha = roughness^2,
 separable Smith G, Schlick F. The kernels work with the BTF's own unit, pi * f * cos_i.

@@ -14,8 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from usdbtf.errors import InputError
 from usdbtf.core.color import linear_to_srgb
+from usdbtf.errors import InputError
 
 # The pixels per degree FLIP assumes: its default, a 0.7 m viewing distance from a 4K 31.5" monitor.
 FLIP_PPD = 67.0

@@ -64,7 +64,7 @@ class CompressSettings:
     workers: int = 0
     method: str = "tucker"
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         for name, kind in (("beta", Real), ("max_rmse", Real), ("max_relative_rmse", Real), ("iterations", Integral),
                            ("block_bytes", Integral), ("workers", Integral)):
             value = getattr(self, name)
@@ -99,7 +99,7 @@ class CompressSettings:
     @property
     def target(self) -> float:
         """The error target in its own units: relative RMSE, or RMSE in reflectance units."""
-        return self.max_relative_rmse if self.relative else self.max_rmse
+        return self.max_relative_rmse if self.max_rmse is None else self.max_rmse
 
     @property
     def lossless(self) -> bool:

@@ -1,4 +1,4 @@
-"""Direction sets shared by views and lights (DESIGN section 3) and interpolation between them."""
+"""Direction sets shared by views and lights (docs/DESIGN.md section 3) and interpolation between them."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Materials as plain data and their evaluation at surface points (DESIGN section 2).
+"""Materials as plain data and their evaluation at surface points (docs/DESIGN.md section 2).
 
 A material is either a UsdPreviewSurface (inputs constant or from a UsdUVTexture) or, for meshes
 with no bound material, a pure Lambertian whose albedo is the mesh's displayColor.
@@ -139,7 +139,7 @@ def texture_files(materials: list[Material]) -> list[str]:
 
 @dataclass
 class ShadingInputs:
-    """BRDF parameters at N surface points (DESIGN section 2), ready for the kernels.
+    """BRDF parameters at N surface points (docs/DESIGN.md section 2), ready for the kernels.
 
     diffuse : (N, 3) float32, (1 - metallic) * kd
     f0 : (N, 3) float32, Schlick reflectance at normal incidence (0 where there is no lobe)

@@ -8,7 +8,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-
 # btf:formatVersion: the encoding docs/FORMAT.md describes. Version 5 adds btf:encoding "tucker-sqrt"
 # (shared view and light bases, a core per texel: the view factors are the view basis's columns,
 # unclamped). Version 4 adds btf:encoding

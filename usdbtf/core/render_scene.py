@@ -10,10 +10,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from usdbtf.errors import InputError
 from usdbtf.core.materials import Material
 from usdbtf.core.record import BakeRecord
 from usdbtf.core.scene import TileScene
+from usdbtf.errors import InputError
 
 
 @dataclass

@@ -1,4 +1,4 @@
-"""The meso-geometry tile as plain arrays (DESIGN section 1), in metres and in the tile frame."""
+"""The meso-geometry tile as plain arrays (docs/DESIGN.md section 1), in metres and in the tile frame."""
 
 from __future__ import annotations
 

@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import math
-
 from dataclasses import dataclass, field, fields
 from numbers import Integral, Real
+from typing import Any
 
 import numpy as np
 
@@ -41,7 +41,7 @@ class BakeSettings:
     time: float | None = None
     raw_dtype: str = "float32"
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         if not isinstance(self.directions, DirectionSet):
             raise UsageError(f"directions must be a DirectionSet (usdbtf.core.directions), got {type(self.directions).__name__}")
         res = self.resolution
@@ -128,7 +128,7 @@ def settings_for(authored: dict, overrides: dict | None = None) -> tuple[BakeSet
         values["directions"] = grid_directions(int(grid[0]), int(grid[1]))
     if "resolution" in values:
         values["resolution"] = tuple(int(x) for x in values["resolution"])
-    compress = {k: float(values.pop(k)) for k in COMPRESS_FIELDS if k in values}
+    compress: dict[str, Any] = {k: float(values.pop(k)) for k in COMPRESS_FIELDS if k in values}
     if "method" in values:
         compress["method"] = str(values.pop("method"))
     try:

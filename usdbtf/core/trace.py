@@ -13,9 +13,9 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit, prange
 from embreex import rtcore_scene as rtcs
 from embreex.mesh_construction import TriangleMesh
+from numba import njit, prange
 
 from usdbtf.core.materials import cutout_mask
 from usdbtf.core.scene import TileScene

@@ -8,10 +8,11 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from usdbtf.core.directions import DirectionSet
-from usdbtf.errors import InputError, UsageError
 from usdbtf.core.record import BakeRecord
+from usdbtf.errors import InputError, UsageError
 from usdbtf.formats.store import RawStore
 
 if TYPE_CHECKING:
@@ -19,7 +20,7 @@ if TYPE_CHECKING:
 
 
 class BTF:
-    """A baked BTF and its VMF (docs/DESIGN.md, interfaces).
+    """A baked BTF and its VMF (docs/DESIGN.md section 6).
 
     directions : (D, 3) float64; resolution : (W, H); values are reflectance factors, linear RGB.
     """
@@ -106,7 +107,7 @@ class BTF:
         """(H, W) float32 VMF slice of direction d: metres to the first hit, +inf if none."""
         return np.array(self.vmf_volume()[self._check_direction(d)])
 
-    def eval(self, u, v, wo, wi, *, raw: bool = False) -> np.ndarray:
+    def eval(self, u: ArrayLike, v: ArrayLike, wo: ArrayLike, wi: ArrayLike, *, raw: bool = False) -> np.ndarray:
         """BTF values at tile fractions (u, v) (N,) for unit directions wo, wi (N, 3) -> (N, 3).
 
         Bilinear between texel centres (periodic), and between directions with the direction
@@ -149,7 +150,7 @@ class BTF:
         return np.einsum("nk,nkc->nc", weight.reshape(n, 64), values.astype(np.float64))
 
 
-def _finite(name: str, values) -> np.ndarray:
+def _finite(name: str, values: ArrayLike) -> np.ndarray:
     """values as a float64 array, refused (UsageError) unless numeric and finite."""
     try:
         array = np.asarray(values, np.float64)

@@ -12,7 +12,6 @@ import OpenImageIO as oiio
 from usdbtf.core.color import srgb_to_linear
 from usdbtf.errors import InputError
 
-
 # An OpenImageIO message longer than this is cut: the user gets one line.
 MAX_MESSAGE = 300
 

@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 import OpenImageIO as oiio
 
-from usdbtf.errors import InputError, UsageError
 from usdbtf.core.color import linear_to_srgb, srgb_to_linear
+from usdbtf.errors import InputError, UsageError
 from usdbtf.formats.images import oiio_error, read_pixels_and_spec
 
 FORMATS = (".exr", ".png")

@@ -41,8 +41,8 @@ import OpenImageIO as oiio
 from numba import njit, prange
 
 from usdbtf.core.record import TextureSet
-from usdbtf.formats.compressed import basis_widths, offsets
 from usdbtf.errors import InputError, UsdbtfError
+from usdbtf.formats.compressed import basis_widths, offsets
 from usdbtf.formats.images import oiio_error, open_image, read_pixels
 from usdbtf.formats.store import release_pages
 

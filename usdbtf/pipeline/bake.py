@@ -12,25 +12,24 @@ from pathlib import Path
 
 import numpy as np
 
-from usdbtf.pipeline.budget import bake_footprint, require_resources
-from usdbtf.pipeline.cache import content_hash
 from usdbtf.core.compress_settings import CompressSettings
-from usdbtf.errors import InputError, UsageError
 from usdbtf.core.materials import texture_files
-from usdbtf.pipeline.publish import publish
-from usdbtf.core.record import BakeRecord
+from usdbtf.core.progress import Progress, no_progress
+from usdbtf.core.record import BakeRecord, TextureSet
 from usdbtf.core.scene import TileScene
 from usdbtf.core.settings import BakeSettings
-from usdbtf.formats.store import RawStoreWriter, plan_layout
-from usdbtf.core.record import TextureSet
-from usdbtf.formats.textures import write_albedo, write_compressed, write_pages_here, write_vmf
-from usdbtf.formats.textures import vmf_columns as vmf_atlas_columns
 from usdbtf.core.trace import PeriodicTracer
+from usdbtf.errors import InputError, UsageError
+from usdbtf.formats.store import RawStoreWriter, plan_layout
+from usdbtf.formats.textures import vmf_columns as vmf_atlas_columns
+from usdbtf.formats.textures import write_albedo, write_compressed, write_pages_here, write_vmf
+from usdbtf.pipeline.budget import bake_footprint, require_resources
+from usdbtf.pipeline.cache import content_hash
+from usdbtf.pipeline.publish import publish
 from usdbtf.pipeline.workarea import WorkArea, shard_groups
-from usdbtf.shade.run import GroupResult
-from usdbtf.core.progress import Progress, no_progress
 from usdbtf.precompute.run import precompute
-from usdbtf.shade.run import shade
+from usdbtf.shade.run import GroupResult, shade
+from usdbtf.usd.stage import StageFile, stage_file
 
 log = logging.getLogger("usdbtf")
 # A face whose unit normal has less than this along Z is vertical (for the degenerate-tile warning).
@@ -105,7 +104,7 @@ def publish_compressed(compressed: Path, textures: Path, report: dict, pages=wri
     return tex.renamed(lambda n: f"{textures.name}/{n}")  # names relative to the data folder
 
 
-def bake(stage_path: str, out: str | Path | None = None, settings: BakeSettings | None = None, *,
+def bake(stage_path: str | StageFile, out: str | Path | None = None, settings: BakeSettings | None = None, *,
          prim_path: str | None = None, progress: Progress | None = None,
          compress: CompressSettings | None = CompressSettings(), bake_hash: str = "", resume: bool = False,
          shard: tuple[int, int] | None = None, merge: bool = False, compress_units=None) -> dict:
@@ -127,7 +126,6 @@ def bake(stage_path: str, out: str | Path | None = None, settings: BakeSettings 
     input is never written. bake_hash is recorded in the layer (usdbtf.pipeline.scenes' cache key).
     """
     from usdbtf.usd.read import read_tile
-    from usdbtf.usd.stage import check_stage_file, split_prim_path
 
     settings = settings or BakeSettings()
     if not isinstance(settings, BakeSettings):
@@ -136,9 +134,8 @@ def bake(stage_path: str, out: str | Path | None = None, settings: BakeSettings 
         raise UsageError(f"compress must be a usdbtf.core.compress_settings.CompressSettings or None, got "
                          f"{type(compress).__name__}")
     progress = progress or no_progress
-    if prim_path is None:
-        stage_path, prim_path = split_prim_path(str(stage_path))
-    check_stage_file(stage_path)  # before default_output, which needs a file name
+    source = stage_file(stage_path, prim_path)  # before default_output, which needs a file name
+    stage_path, prim_path = source.path, source.prim
     out = Path(out) if out is not None else default_output(stage_path)
     if out.suffix not in (".usda", ".usd", ".usdc"):
         raise UsageError(f"output must be a .usda, .usdc or .usd layer, got {out}")

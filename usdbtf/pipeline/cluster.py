@@ -20,6 +20,7 @@ from collections import deque
 from pathlib import Path
 
 from usdbtf.errors import InputError, UsageError
+from usdbtf.usd.stage import StageFile
 
 # How often the work area is counted for the progress bar while the shards run.
 POLL_SECONDS = 0.5
@@ -42,7 +43,8 @@ def _run_shard(stage: str, out: str, settings, compress, prim_path, shard: tuple
     _limit_numba(threads)
     from usdbtf.pipeline.bake import bake
 
-    return bake(stage, out, settings, prim_path=prim_path, compress=compress, shard=shard)
+    # checked where the bake was asked for: a worker of a farm sees the same shared paths
+    return bake(StageFile(stage, prim_path), out, settings, compress=compress, shard=shard)
 
 
 def _run_unit(unit, raw_dir: str, rect, threads: int, shared: tuple):
@@ -151,17 +153,17 @@ def _client(workers: int | None, scheduler: str | None):
     return Client(cluster), cluster
 
 
-def bake_on_cluster(stage_path: str, out: str | Path | None, settings, compress, *, workers: int | None = None,
+def bake_on_cluster(stage_path: str | StageFile, out: str | Path | None, settings, compress, *, workers: int | None = None,
                     scheduler: str | None = None, resume: bool = False, progress=None) -> dict:
     """Bake as shards on a Dask cluster, then merge. Without resume an unfinished bake's work area
     is removed first (with a note), as an in-process bake does. Returns the merge's summary with a
     "cluster" entry (workers, shards, and the seconds the shards and the merge took)."""
     from usdbtf.pipeline.bake import data_dir_for, default_output, merge
-    from usdbtf.usd.stage import check_stage_file, split_prim_path
     from usdbtf.pipeline.workarea import WorkArea
+    from usdbtf.usd.stage import stage_file
 
-    stage, prim_path = split_prim_path(str(stage_path))
-    check_stage_file(stage)
+    source = stage_file(stage_path)
+    stage, prim_path = source.path, source.prim
     out = Path(out) if out is not None else default_output(stage)
     if not out.parent.is_dir():
         raise InputError(f"output folder {out.parent} does not exist")

@@ -21,7 +21,7 @@ from usdbtf.pipeline.scenes import bake_assignments, entry_of, prune_cache, rela
 _STAGE_SPAN = {"precompute": (0.0, 0.2), "shade": (0.2, 0.85), "compress": (0.85, 1.0)}
 
 
-def default_cache(stage) -> Path:
+def default_cache(stage: Any) -> Path:
     """STEM_btf.btf/ beside the edit target's layer; ~/.cache/usdbtf for an anonymous layer."""
     from usdbtf.usd.scene_form import layer_folder
 
@@ -32,7 +32,7 @@ def default_cache(stage) -> Path:
     return folder / f"{stem}_btf.btf"
 
 
-def process_stage(stage, progress: Callable[[float, str], None] | None = None, cancel: Any = None, *,
+def process_stage(stage: Any, progress: Callable[[float, str], None] | None = None, cancel: Any = None, *,
                   cache_dir: str | Path | None = None, overrides: dict | None = None) -> list[dict]:
     """Bake (or reuse) the BTF of every material with bake settings in `stage` (a Usd.Stage) and
     author it in the stage's edit target. progress(fraction in [0, 1], message) is called as work
@@ -47,7 +47,7 @@ def process_stage(stage, progress: Callable[[float, str], None] | None = None, c
     assignments = find_assignments(stage)
     cache = Path(cache_dir) if cache_dir is not None else default_cache(stage)
     count = max(len(assignments), 1)
-    current = {"index": 0, "name": ""}
+    current: dict[str, Any] = {"index": 0, "name": ""}
 
     def on_material(k: int, name: str) -> None:
         current.update(index=k, name=name)
@@ -55,6 +55,7 @@ def process_stage(stage, progress: Callable[[float, str], None] | None = None, c
             progress(k / count, f"{name}: baking")
 
     def on_stage(stage_name: str, done: int, total: int) -> None:
+        assert progress is not None  # passed on only with a progress callback
         lo, hi = _STAGE_SPAN.get(stage_name, (0.0, 1.0))
         within = lo + (hi - lo) * done / max(total, 1)
         progress((current["index"] + within) / count, f"{current['name']}: {stage_name} {done}/{total}")

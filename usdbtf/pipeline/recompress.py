@@ -8,12 +8,12 @@ import shutil
 from pathlib import Path
 
 from usdbtf.core.compress_settings import CompressSettings
-from usdbtf.errors import InputError, UsageError
+from usdbtf.core.progress import Progress
 from usdbtf.core.record import BAKE_FORMAT_VERSION
+from usdbtf.errors import InputError
 from usdbtf.pipeline.bake import COMPRESSED_WORK, TEXTURES_DIR, data_dir_for, publish_compressed
 from usdbtf.pipeline.cache import is_cache_entry
 from usdbtf.pipeline.publish import publish
-from usdbtf.core.progress import Progress
 
 
 def compress_bake(layer: str | Path, settings: CompressSettings | None = None, *,
@@ -23,9 +23,8 @@ def compress_bake(layer: str | Path, settings: CompressSettings | None = None, *
     previous textures and layer stay as they were."""
     import dataclasses
 
-    from usdbtf.usd.bake_layer import open_btf
     from usdbtf.compress import compress_store
-    from usdbtf.usd.bake_layer import write_bake_layer
+    from usdbtf.usd.bake_layer import open_btf, write_bake_layer
 
     btf = open_btf(layer)
     raw = btf.raw  # InputError when the bake kept no raw store
@@ -56,9 +55,9 @@ def rate_distortion(layer: str | Path, png: str | Path, points: list[tuple[str, 
     """Compress a kept raw store at each of points ((label, settings), for example one per error
     target or per beta), plot error and slice FLIP against ratio to png, and return the rows. The
     bake itself is not changed."""
-    from usdbtf.usd.bake_layer import open_btf
     from usdbtf.compress import compress_store
     from usdbtf.compress.plot import write_rate_distortion
+    from usdbtf.usd.bake_layer import open_btf
 
     btf = open_btf(layer)
     raw = btf.raw

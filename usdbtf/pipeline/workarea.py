@@ -28,13 +28,12 @@ import logging
 import os
 import shutil
 from contextlib import contextmanager
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from usdbtf.shade.run import GroupResult
 from usdbtf.errors import InputError, UsageError
+from usdbtf.shade.run import GroupResult
 
 log = logging.getLogger("usdbtf")
 

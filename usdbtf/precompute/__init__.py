@@ -1,1 +1,2 @@
-"""Per-direction precomputation (paper 3.2.1): primary hits, variance shadow maps and the VMF."""
+"""The precompute stage (paper 3.2.1): per direction the primary hits, the variance shadow map and the
+VMF slice, then the network of points; run.py drives it and hands shading a Precomputed."""

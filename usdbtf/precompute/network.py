@@ -4,8 +4,7 @@
    kd-tree whose leaves are cubes of side `spacing` (the tile's x, y periods divided evenly, so the
    stratification repeats with the tile); in every leaf that holds surface, the surface point
    closest to the leaf centre is kept (chosen among dense area-uniform candidates), then points
-   closer than half a spacing to an earlier one are deleted. Surfaces are two-sided (DESIGN
-   section 2), so every surface point gives two network points, one per side.
+   closer than half a spacing to an earlier one are deleted. Surfaces are two-sided (docs/DESIGN.md section 2), so every surface point gives two network points, one per side.
 2. Visibility factor: alpha(x) = the cosine-weighted fraction of x's hemisphere in which a ray hits
    the meso-geometry, from stratified rays (256 by default). The paper writes the plain solid-angle
    integral of V; the cosine weight is what makes alpha the right normalisation for links that are
@@ -25,10 +24,10 @@ from __future__ import annotations
 import numpy as np
 
 from usdbtf.core.materials import cutout_mask
-from usdbtf.core.scene import TileScene
-from usdbtf.core.sampling import cosine_directions
-from usdbtf.core.scene_arrays import interpolate_corners
 from usdbtf.core.network import LINK_RADIUS, Network, PointIndex, SurfacePoints, connect, network_rng, surface_points
+from usdbtf.core.sampling import cosine_directions
+from usdbtf.core.scene import TileScene
+from usdbtf.core.scene_arrays import interpolate_corners
 from usdbtf.core.trace import PeriodicTracer
 
 # Candidates drawn per wanted network point, so that each leaf has several to choose from.

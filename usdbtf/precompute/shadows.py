@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from usdbtf.core.scene import TileScene
 from usdbtf.core.precomputed import SampleGrid
+from usdbtf.core.scene import TileScene
 from usdbtf.precompute.hits import PrimaryHits
 
 # The tangent-plane correction is skipped on facets seen this close to edge-on (n.w below it),

@@ -22,9 +22,9 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from usdbtf.errors import InputError
-from usdbtf.core.scene import TileScene
 from usdbtf.core.render_scene import SurfaceMaterial
+from usdbtf.core.scene import TileScene
+from usdbtf.errors import InputError
 from usdbtf.renderer.shell import base_prisms
 
 # Memory per instanced triangle, all copies counted: corners, normals (float64), st, colour,

@@ -16,14 +16,14 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from usdbtf.core.brdf import evaluate_pi_f_cos
+from usdbtf.core.camera import generate_rays
 from usdbtf.core.materials import evaluate_materials
+from usdbtf.core.render_scene import Camera
 from usdbtf.core.sampling import cosine_directions, tangent_frames
 from usdbtf.core.scene_arrays import interpolate_corners
 from usdbtf.renderer import march as mk
 from usdbtf.renderer.btf_eval import BtfSampler
-from usdbtf.core.camera import generate_rays
 from usdbtf.renderer.lookup import substream
-from usdbtf.core.render_scene import Camera
 from usdbtf.renderer.shell import Shell
 from usdbtf.renderer.tracer import BTF, SOLID, SceneTracer
 

@@ -9,13 +9,13 @@ from pathlib import Path
 
 import numpy as np
 
-from usdbtf.formats.btf import BTF
-from usdbtf.errors import InputError, UsageError
-from usdbtf.renderer.btf_eval import BtfSampler
 from usdbtf.core.camera import framing_camera, image_size
+from usdbtf.core.render_scene import RenderScene
+from usdbtf.errors import InputError, UsageError
+from usdbtf.formats.btf import BTF
+from usdbtf.renderer.btf_eval import BtfSampler
 from usdbtf.renderer.instancing import BYTES_PER_TRIANGLE, instance_tile, memory_limit_bytes
 from usdbtf.renderer.integrator import Integrator, Solids, render_pixels
-from usdbtf.core.render_scene import RenderScene
 from usdbtf.renderer.shell import build_shell
 from usdbtf.renderer.tracer import SceneTracer
 

@@ -17,8 +17,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from usdbtf.errors import InputError
 from usdbtf.core.render_scene import RenderScene, SurfaceMaterial
+from usdbtf.errors import InputError
 
 log = logging.getLogger("usdbtf")
 

@@ -1,1 +1,2 @@
-"""The render pass kernels: direct light now, interreflections through the point network later."""
+"""The shade stage (paper 3.2.2): every (view, light) pair's direct light through the variance shadow
+maps, and the interreflections through the network of points; run.py drives it over view groups."""

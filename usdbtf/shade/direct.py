@@ -3,7 +3,7 @@
 For one view direction the hit points of its texel samples are prepared once (position, shading
 normal flipped toward the viewer, BRDF inputs); the kernel then runs over lights (parallel) x
 texels x samples, reads each light's shadow map while it is in cache, and writes the
-texel-averaged BTF values pi * f * cos_i * V (DESIGN section 4).
+texel-averaged BTF values pi * f * cos_i * V (docs/DESIGN.md section 4).
 """
 
 from __future__ import annotations
@@ -21,6 +21,7 @@ from usdbtf.core.settings import MAX_SPP
 from usdbtf.core.trace import PeriodicTracer
 from usdbtf.shade.stack import stack_f32
 from usdbtf.shade.visibility import MapFrame, vsm_visibility
+
 
 @dataclass
 class ViewSamples:
@@ -48,7 +49,7 @@ def prepare_view(scene: TileScene, face_normals: np.ndarray, tri: np.ndarray, b1
     ns = interpolate_corners(scene.normals[t].astype(np.float64), b1, b2)
     ns /= np.maximum(np.linalg.norm(ns, axis=1, keepdims=True), 1e-30)
     wo = np.asarray(wo, np.float64)
-    # Two-sided surfaces: both normals face the viewer (DESIGN section 2).
+    # Two-sided surfaces: both normals face the viewer (docs/DESIGN.md section 2).
     ng *= np.where(ng @ wo < 0.0, -1.0, 1.0)[:, None]
     ns *= np.where(ns @ wo < 0.0, -1.0, 1.0)[:, None]
     inputs = evaluate_materials(scene.materials, scene.material, scene.st, scene.color, t, b1, b2)
@@ -161,7 +162,7 @@ def _direct_kernel(rec, lights, pairs, light_consts, spp2, block, use_maps, shad
                 for k in range(ns):
                     front = (nx[k] * wx + ny[k] * wy + nz[k] * wz > zero) & (flags[k] > zero)
                     vis[k] = visibility[i, s0 + k] if front else zero
-            # pi * f * cos_i * V (DESIGN section 2 in the BTF's unit).
+            # pi * f * cos_i * V (docs/DESIGN.md section 2 in the BTF's unit).
             for k in range(ns):
                 ndl = max(nx[k] * wx + ny[k] * wy + nz[k] * wz, np.float32(1e-6))
                 v = vis[k]

@@ -37,8 +37,8 @@ def render(stage_or_path: str | PathLike | Any, camera: str | None = None, resol
 
 def render_result(stage_or_path: str | PathLike | Any, *, time: float | None = None, **options: Any) -> RenderResult:
     """render() with its statistics and notes (usdbtf.renderer.pipeline.RenderResult)."""
-    from usdbtf.usd.render_scene import read_render_scene
     from usdbtf.renderer.pipeline import check_options, render_scene
+    from usdbtf.usd.render_scene import read_render_scene
 
     check_options(options.get("resolution"), options.get("spp", 16), options.get("bounces"),
                   options.get("method", "btf"), options.get("seed", 0))

@@ -76,8 +76,8 @@ def validate_bake(scene_path, *, camera: str | None = None, resolution: tuple[in
                   truth_bounces: int | None = None, seed: int = 0, max_flip: float = MAX_FLIP,
                   min_iou: float = MIN_IOU, noise_floor: bool = False, progress=None) -> BakeValidation:
     """Render scene_path with --method btf and ground-truth and compare them per BTF material."""
-    from usdbtf.renderer.pipeline import check_options, render_scene
     from usdbtf.core.render_scene import RenderScene
+    from usdbtf.renderer.pipeline import check_options, render_scene
     from usdbtf.usd.render_scene import read_render_scene
 
     for name, value, lo, hi in (("max_flip", max_flip, 0.0, 1.0), ("min_iou", min_iou, 0.0, 1.0)):

@@ -27,9 +27,8 @@ from pathlib import Path
 import numpy as np
 from pxr import Gf, Sdf, Tf, Usd, UsdGeom, UsdShade, Vt
 
+from usdbtf.core.record import READS_FORMAT_VERSIONS, BakeRecord, TextureSet
 from usdbtf.errors import InputError
-from usdbtf.core.record import READS_FORMAT_VERSIONS, BakeRecord
-from usdbtf.core.record import TextureSet
 from usdbtf.formats.btf import BTF
 from usdbtf.usd.diagnostics import tf_message, usd_diagnostics
 from usdbtf.usd.packages import local_file
@@ -120,7 +119,7 @@ def author_btf_material(stage: Usd.Stage, material_path: str, record: BakeRecord
 
 
 def _repeat(stage: Usd.Stage, mat: UsdShade.Material, record: BakeRecord) -> tuple[float, float]:
-    """The st units one tile repeat spans (docs/CONVENTIONS.md): the material's btf:bake:tileSize
+    """The st units one tile repeat spans (docs/DESIGN.md): the material's btf:bake:tileSize
     when authored (the scene form), else the tile's size in the stage's units (for a tile-form
     layer, whose stage is in metres: right wherever it is used in a metre scene)."""
     attr = mat.GetPrim().GetAttribute("btf:bake:tileSize")
@@ -339,7 +338,7 @@ def _optional_float(value) -> float | None:
 
 
 def open_btf(path: str | PathLike) -> BTF:
-    """Open a bake: its output layer, or 'file.usda:/Path/To/Material' (docs/DESIGN.md, interfaces)."""
+    """Open a bake: its output layer, or 'file.usda:/Path/To/Material' (docs/DESIGN.md section 6)."""
     from usdbtf.usd.stage import split_prim_path
 
     file, prim = split_prim_path(str(path))

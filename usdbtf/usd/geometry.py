@@ -1,6 +1,6 @@
 """The meshes under a prim (instance proxies and PointInstancer prototypes included), fan-triangulated
 with their holes and orientation, in world space and stage units, with per-corner normals, st and
-colours and each face's material (docs/DESIGN.md, the tile)."""
+colours and each face's material (docs/DESIGN.md section 1)."""
 
 from __future__ import annotations
 

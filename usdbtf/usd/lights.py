@@ -26,9 +26,9 @@ import math
 import numpy as np
 from pxr import Usd, UsdGeom, UsdLux
 
+from usdbtf.core.lights import DistantLight, DomeLight, LightSet, SphereLight
 from usdbtf.errors import InputError
 from usdbtf.formats.images import read_texture
-from usdbtf.core.lights import DistantLight, DomeLight, LightSet, SphereLight
 from usdbtf.usd.diagnostics import usd_diagnostics
 from usdbtf.usd.stage import renders
 

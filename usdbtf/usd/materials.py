@@ -1,5 +1,5 @@
 """The materials bound to meshes (UsdShade, the `preview` purpose, GeomSubsets), read as Material data
-once each (docs/DESIGN.md, the tile): UsdPreviewSurface with constant or UsdUVTexture inputs,
+once each (docs/DESIGN.md section 1): UsdPreviewSurface with constant or UsdUVTexture inputs,
 displayColor where nothing is bound."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Read a meso-geometry tile from a USD stage into a TileScene (docs/DESIGN.md, the tile).
+"""Read a meso-geometry tile from a USD stage into a TileScene (docs/DESIGN.md section 1).
 
 Its meshes (usdbtf.usd.geometry) and materials (usdbtf.usd.materials) are flattened into one
 triangle list in the tile frame (+Z up) and in metres, over the tile's footprint and below its

@@ -12,16 +12,16 @@ import logging
 from pathlib import Path
 
 import numpy as np
-from pxr import Gf, Usd, UsdGeom, UsdShade
+from pxr import Gf, Usd, UsdGeom
 
-from usdbtf.errors import InputError
 from usdbtf.core.render_scene import Camera, MeshPart, RenderScene, SurfaceMaterial
-from usdbtf.core.uv import parameterize
 from usdbtf.core.scene import TileScene
+from usdbtf.core.uv import parameterize
+from usdbtf.errors import InputError
 from usdbtf.usd.bake_layer import btf_shader, read_btf_prim
 from usdbtf.usd.diagnostics import usd_diagnostics
-from usdbtf.usd.lights import read_lights
 from usdbtf.usd.geometry import GeometryReader, MeshTriangles, unit_normals
+from usdbtf.usd.lights import read_lights
 from usdbtf.usd.materials import MaterialReader
 from usdbtf.usd.read import read_tile
 from usdbtf.usd.stage import choose_time, open_stage

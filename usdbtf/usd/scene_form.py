@@ -13,14 +13,14 @@ from typing import Iterator
 
 from pxr import Gf, Sdf, Tf, Usd, UsdGeom, UsdShade, UsdUtils
 
-from usdbtf.errors import InputError
 from usdbtf.core.paths import layer_relative
 from usdbtf.core.record import BakeRecord
+from usdbtf.errors import InputError
 from usdbtf.usd.bake_layer import author_btf_material, export_atomically
 from usdbtf.usd.diagnostics import tf_message, usd_diagnostics
 from usdbtf.usd.read import read_tile
-from usdbtf.usd.stage import open_stage
 from usdbtf.usd.schema import BAKE_API, has_applied_schema
+from usdbtf.usd.stage import open_stage
 
 TIMING_FIELDS = ("timeCodesPerSecond", "framesPerSecond", "startTimeCode", "endTimeCode")
 

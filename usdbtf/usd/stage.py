@@ -1,8 +1,10 @@
 """Opening stages and what every reader of them shares: the prim-path syntax, the tile frame
-(docs/DESIGN.md, the tile), what renders, and the time read."""
+(docs/DESIGN.md section 1), what renders, and the time read."""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+from os import PathLike
 from pathlib import Path
 
 import numpy as np
@@ -35,6 +37,25 @@ def check_stage_file(path: str) -> Path:
     return p
 
 
+@dataclass(frozen=True)
+class StageFile:
+    """A stage file found to exist, and the prim named after its ':/' (None: its default prim).
+    Made once where the command line or the API takes the path (stage_file); what it is handed
+    to does not check it again."""
+
+    path: str
+    prim: str | None = None
+
+
+def stage_file(spec: str | PathLike | StageFile, prim: str | None = None) -> StageFile:
+    """'file.usda' or 'file.usda:/Prim' (or a path and `prim`), checked; a StageFile as it is."""
+    if isinstance(spec, StageFile):
+        return spec if prim is None else StageFile(spec.path, prim)
+    path, named = (str(spec), prim) if prim is not None else split_prim_path(str(spec))
+    check_stage_file(path)
+    return StageFile(path, named)
+
+
 def open_stage(path: str) -> Usd.Stage:
     """Open a stage read-only in spirit: usdbtf never saves the layers it reads."""
     p = check_stage_file(path)
@@ -48,7 +69,7 @@ def open_stage(path: str) -> Usd.Stage:
 
 
 def tile_frame_matrix(stage: Usd.Stage) -> np.ndarray:
-    """(3, 3) matrix taking stage row vectors to the tile frame, metres (docs/DESIGN.md, the tile)."""
+    """(3, 3) matrix taking stage row vectors to the tile frame, metres (docs/DESIGN.md section 1)."""
     mpu = UsdGeom.GetStageMetersPerUnit(stage)
     if not np.isfinite(mpu) or mpu <= 0:
         raise InputError(f"metersPerUnit must be positive, got {mpu}")

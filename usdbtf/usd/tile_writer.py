@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdShade, Vt
 
-from usdbtf.formats.images import write_texture
 from usdbtf.core.tilespec import TileSpec
+from usdbtf.formats.images import write_texture
 
 
 def _to_stage(points: np.ndarray, up_axis: str, meters_per_unit: float) -> np.ndarray:

@@ -17,14 +17,14 @@ from pathlib import Path
 import numpy as np
 from pxr import Sdf, Usd, UsdGeom, UsdShade, Vt
 
-from usdbtf.errors import InputError
 from usdbtf.core.paths import layer_relative
 from usdbtf.core.uv import fan_triangulate, parameterize
+from usdbtf.errors import InputError
 from usdbtf.usd.bake_layer import btf_shader, export_atomically
 from usdbtf.usd.diagnostics import usd_diagnostics
 from usdbtf.usd.geometry import mesh_topology
-from usdbtf.usd.stage import open_stage
 from usdbtf.usd.scene_form import overlay_layer
+from usdbtf.usd.stage import open_stage
 
 log = logging.getLogger("usdbtf")
 

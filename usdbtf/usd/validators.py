@@ -8,8 +8,8 @@ from pathlib import Path
 
 from pxr import Tf, Usd, UsdValidation
 
-from usdbtf.formats.compressed import basis_widths
 from usdbtf.errors import UsdbtfError
+from usdbtf.formats.compressed import basis_widths
 from usdbtf.usd.schema import BAKE_API, PLUGIN_NAME, SURFACE_API, has_applied_schema
 
 

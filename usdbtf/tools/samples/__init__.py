@@ -1,4 +1,4 @@
-"""Procedural, seamlessly periodic meso-geometry tiles (DESIGN section 1), as TileSpec.
+"""Procedural, seamlessly periodic meso-geometry tiles (docs/DESIGN.md section 1), as TileSpec.
 
 Pure numpy: write a result with usdbtf.usd.tile_writer.write_tile_stage.
 

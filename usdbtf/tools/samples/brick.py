@@ -24,8 +24,17 @@ from dataclasses import dataclass
 import numpy as np
 
 from usdbtf.core.tilespec import MaterialSpec, TileSpec
-from usdbtf.tools.samples._geometry import MeshBuilder, check_target, fit_cell_size, heightfield_triangles, normalize, \
-    rectilinear_points, subdivided_axis, value_noise, vertex_normals
+from usdbtf.tools.samples._geometry import (
+    MeshBuilder,
+    check_target,
+    fit_cell_size,
+    heightfield_triangles,
+    normalize,
+    rectilinear_points,
+    subdivided_axis,
+    value_noise,
+    vertex_normals,
+)
 
 BRICK_MATERIAL = MaterialSpec("Brick", diffuse=(0.30, 0.10, 0.055), roughness=0.8)
 MORTAR_MATERIAL = MaterialSpec("Mortar", diffuse=(0.40, 0.39, 0.36), roughness=0.9)

@@ -17,7 +17,14 @@ from __future__ import annotations
 import numpy as np
 
 from usdbtf.core.tilespec import MaterialSpec, TileSpec
-from usdbtf.tools.samples._geometry import MeshBuilder, check_target, divisions, fit_cell_size, grid_quads, rectilinear_points
+from usdbtf.tools.samples._geometry import (
+    MeshBuilder,
+    check_target,
+    divisions,
+    fit_cell_size,
+    grid_quads,
+    rectilinear_points,
+)
 
 GROUND_MATERIAL = MaterialSpec("Ground", diffuse=(0.55, 0.55, 0.52), roughness=0.7)
 BUMP_MATERIALS = (

@@ -23,7 +23,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from usdbtf.core.tilespec import MaterialSpec, TileSpec
-from usdbtf.tools.samples._geometry import MeshBuilder, check_target, divisions, fit_cell_size, grid_quads, rectilinear_points
+from usdbtf.tools.samples._geometry import (
+    MeshBuilder,
+    check_target,
+    divisions,
+    fit_cell_size,
+    grid_quads,
+    rectilinear_points,
+)
 
 PLASTER_MATERIAL = MaterialSpec("Plaster", diffuse=(0.80, 0.76, 0.64), roughness=0.6)
 

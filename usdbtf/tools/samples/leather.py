@@ -21,8 +21,13 @@ from __future__ import annotations
 import numpy as np
 
 from usdbtf.core.tilespec import MaterialSpec, MeshSpec, TileSpec
-from usdbtf.tools.samples._geometry import check_target, heightfield_triangles, periodic_heightfield_normals, \
-    periodic_value_noise, rectilinear_points
+from usdbtf.tools.samples._geometry import (
+    check_target,
+    heightfield_triangles,
+    periodic_heightfield_normals,
+    periodic_value_noise,
+    rectilinear_points,
+)
 
 TEXTURE_NAME = "color.exr"
 BASE_COLOR = np.array([0.20, 0.095, 0.045])  # linear brown

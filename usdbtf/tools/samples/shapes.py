@@ -9,8 +9,16 @@ from __future__ import annotations
 import numpy as np
 
 from usdbtf.core.tilespec import MeshSpec, TileSpec, grid_mesh
-from usdbtf.tools.samples._geometry import MeshBuilder, check_target, color3, divisions, fit_cell_size, grid_quads, \
-    rectilinear_points, subdivided_axis
+from usdbtf.tools.samples._geometry import (
+    MeshBuilder,
+    check_target,
+    color3,
+    divisions,
+    fit_cell_size,
+    grid_quads,
+    rectilinear_points,
+    subdivided_axis,
+)
 
 UNIT_TILE = dict(tile_size=(1.0, 1.0), tile_origin=(0.0, 0.0))
 

@@ -16,7 +16,14 @@ from __future__ import annotations
 import numpy as np
 
 from usdbtf.core.tilespec import MaterialSpec, TileSpec
-from usdbtf.tools.samples._geometry import MeshBuilder, check_target, divisions, fit_cell_size, grid_quads, rectilinear_points
+from usdbtf.tools.samples._geometry import (
+    MeshBuilder,
+    check_target,
+    divisions,
+    fit_cell_size,
+    grid_quads,
+    rectilinear_points,
+)
 
 # Base colours, scaled by the diffuse coefficient.
 RED, GREEN, GROUND = (1.0, 0.06, 0.05), (0.07, 1.0, 0.08), (1.0, 1.0, 1.0)
