@@ -34,10 +34,33 @@ from usdbtf.usd.tile_writer import write_tile_stage
 
 def bake(args, stage: Path, out: Path, bounces: str) -> tuple[dict, float, int]:
     """Bake in a child process: (its --json summary, its CPU seconds, the children's peak RSS)."""
-    cmd = [sys.executable, "-m", "usdbtf", "bake", str(stage), "-o", str(out),
-           "--directions", args.directions, "--resolution", args.resolution, "--spp", str(args.spp),
-           "--shadows", args.shadows, "--bounces", bounces, "--gi", args.gi,
-           "--network-points", args.network_points, "--links", args.links, "--json", "--quiet"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "usdbtf",
+        "bake",
+        str(stage),
+        "-o",
+        str(out),
+        "--directions",
+        args.directions,
+        "--resolution",
+        args.resolution,
+        "--spp",
+        str(args.spp),
+        "--shadows",
+        args.shadows,
+        "--bounces",
+        bounces,
+        "--gi",
+        args.gi,
+        "--network-points",
+        args.network_points,
+        "--links",
+        args.links,
+        "--json",
+        "--quiet",
+    ]
     if args.shade_only:
         cmd += ["--shard", "1/1"]
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -77,33 +100,61 @@ def main() -> int:
     if args.shade_only:
         seconds = summary["seconds"]
         report = {
-            "sample": args.sample, "directions": args.directions, "resolution": args.resolution, "spp": args.spp,
-            "shadows": args.shadows, "bounces": args.bounces, "gi": args.gi, "seconds": seconds,
-            "cpu_seconds": round(cpu, 1), "cores_busy": round(cpu / max(seconds["total"], 1e-9), 2),
-            "peak_memory_GB": round(peak / 1e9, 2), "cpus": os.cpu_count()}
+            "sample": args.sample,
+            "directions": args.directions,
+            "resolution": args.resolution,
+            "spp": args.spp,
+            "shadows": args.shadows,
+            "bounces": args.bounces,
+            "gi": args.gi,
+            "seconds": seconds,
+            "cpu_seconds": round(cpu, 1),
+            "cores_busy": round(cpu / max(seconds["total"], 1e-9), 2),
+            "peak_memory_GB": round(peak / 1e9, 2),
+            "cpus": os.cpu_count(),
+        }
         if direct_only is not None:
             # What interreflections add to the shading's wall time (the network's construction, in
             # the precompute, counted with them), over the same bake's shading without them.
             shade_direct = direct_only["seconds"]["shade"]
             report["shade_without_interreflections"] = shade_direct
             report["interreflections_over_direct_light"] = round(
-                (seconds["shade"] + seconds["network"] - shade_direct) / max(shade_direct, 1e-9), 2)
+                (seconds["shade"] + seconds["network"] - shade_direct) / max(shade_direct, 1e-9), 2
+            )
         print(json.dumps(report, indent=1))
         return 0
     result = {
-        "sample": args.sample, "triangles": summary["triangles"], "directions": args.directions,
-        "resolution": args.resolution, "spp": args.spp, "shadows": args.shadows, "bounces": args.bounces,
-        "gi": args.gi, "network_points": summary["network_points"], "hit_links": summary["hit_links"],
+        "sample": args.sample,
+        "triangles": summary["triangles"],
+        "directions": args.directions,
+        "resolution": args.resolution,
+        "spp": args.spp,
+        "shadows": args.shadows,
+        "bounces": args.bounces,
+        "gi": args.gi,
+        "network_points": summary["network_points"],
+        "hit_links": summary["hit_links"],
         "seconds": summary["seconds"],
         "primary_rays": summary["primary_rays"],
         "primary_rays_per_second_M": round(summary["primary_rays_per_second"] / 1e6, 2),
         "evaluations": summary["evaluations"],
         "evaluations_per_second_M": round(summary["evaluations_per_second"] / 1e6, 1),
         "kernel_evaluations_per_second_M": round(summary["kernel_evaluations_per_second"] / 1e6, 1),
-        "peak_memory_GB": round(peak / 1e9, 2), "raw_GB": round(summary["raw_bytes"] / 1e9, 2),
-        "compression": {key: summary["compression"].get(key) for key in
-                        ("ratio", "payload_ratio", "rmse", "relative_rmse", "nmf_error", "target_met", "compressed_bytes",
-                         "seconds")},
+        "peak_memory_GB": round(peak / 1e9, 2),
+        "raw_GB": round(summary["raw_bytes"] / 1e9, 2),
+        "compression": {
+            key: summary["compression"].get(key)
+            for key in (
+                "ratio",
+                "payload_ratio",
+                "rmse",
+                "relative_rmse",
+                "nmf_error",
+                "target_met",
+                "compressed_bytes",
+                "seconds",
+            )
+        },
         "cpus": os.cpu_count(),
     }
     print(json.dumps(result, indent=1))

@@ -57,7 +57,7 @@ def lambertian_spheres():
 
 
 def relative_rmse(images: np.ndarray, reference: np.ndarray) -> float:
-    return float(np.sqrt(np.mean((images - reference) ** 2) / np.mean(reference ** 2)))
+    return float(np.sqrt(np.mean((images - reference) ** 2) / np.mean(reference**2)))
 
 
 def rays_for_error(counts: list[int], errors: list[float], target: float) -> float:
@@ -82,9 +82,13 @@ def main() -> None:
     parser.add_argument("--pairs", type=int, default=8)
     parser.add_argument("--reference-spp", type=int, default=8192)
     parser.add_argument("--max-spp", type=int, default=1024, help="Mitsuba's largest ray count a texel")
-    parser.add_argument("--copies", type=int, default=8,
-                        help="periodic copies of the tile on each side in Mitsuba's scene, at most (the "
-                             "bound that no ray leaves them, copies_needed, is 26 at 16x32 directions: 56 M triangles)")
+    parser.add_argument(
+        "--copies",
+        type=int,
+        default=8,
+        help="periodic copies of the tile on each side in Mitsuba's scene, at most (the "
+        "bound that no ray leaves them, copies_needed, is 26 at 16x32 directions: 56 M triangles)",
+    )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=Path("/tmp/usdbtf_bench_brute_force"))
     args = parser.parse_args()
@@ -99,9 +103,29 @@ def main() -> None:
     stage = write_tile_stage(args.out / "spheres_lambertian.usda", spec)
     out = args.out / "spheres_lambertian_btf.usda"
     start = time.perf_counter()
-    run = subprocess.run([sys.executable, "-m", "usdbtf", "bake", str(stage), "-o", str(out), "--directions",
-                          args.directions, "--resolution", str(args.resolution), "--spp", args.spp, "--bounces",
-                          str(args.bounces), "--json", "--quiet"], capture_output=True, text=True)
+    run = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "usdbtf",
+            "bake",
+            str(stage),
+            "-o",
+            str(out),
+            "--directions",
+            args.directions,
+            "--resolution",
+            str(args.resolution),
+            "--spp",
+            args.spp,
+            "--bounces",
+            str(args.bounces),
+            "--json",
+            "--quiet",
+        ],
+        capture_output=True,
+        text=True,
+    )
     bake_seconds = time.perf_counter() - start
     if run.returncode:
         raise SystemExit(run.stderr)
@@ -129,7 +153,7 @@ def main() -> None:
         return np.stack(images), seconds / len(pairs)
 
     render(1, 0)  # the first render pays for Mitsuba's set-up
-    reference, reference_seconds = render(args.reference_spp, 10 ** 6)
+    reference, reference_seconds = render(args.reference_spp, 10**6)
     usdbtf_images = np.stack([btf.image(o, i) for o, i in pairs]).astype(np.float64)
     usdbtf_error = relative_rmse(usdbtf_images, reference)
     counts, errors, seconds = [], [], []
@@ -145,21 +169,39 @@ def main() -> None:
     # (one sweep's times were not even monotonic in the rays): timed again at the two ray counts
     # around `rays`, the median of TIMING_REPEATS renders of the pairs each, interpolated linearly.
     lo = max(1, int(np.floor(rays)))
-    at = {n: float(np.median([render(n, 10 ** 7 + 100 * n + r)[1] for r in range(TIMING_REPEATS)]))
-          for n in {lo, lo + 1}}
+    at = {n: float(np.median([render(n, 10**7 + 100 * n + r)[1] for r in range(TIMING_REPEATS)])) for n in {lo, lo + 1}}
     image_seconds = at[lo] + (at[lo + 1] - at[lo]) * (rays - lo)
     brute = count * count * image_seconds
-    print(json.dumps({
-        "directions": args.directions, "resolution": args.resolution, "spp": args.spp, "bounces": args.bounces,
-        "triangles": baked["triangles"], "mitsuba_copies": copies, "mitsuba_triangles": tile.triangles, "pairs": pairs,
-        "usdbtf_seconds": round(bake_seconds, 1), "usdbtf_seconds_split": baked["seconds"],
-        "usdbtf_error": round(usdbtf_error, 4), "ratio": round(baked["compression"]["ratio"], 1),
-        "mitsuba": [{"spp": c, "error": round(e, 4), "seconds_per_image": round(s, 4)}
-                    for c, e, s in zip(counts, errors, seconds)],
-        "reference_spp": args.reference_spp, "reference_seconds_per_image": round(reference_seconds, 3),
-        "mitsuba_spp_for_usdbtf_error": round(rays, 1), "mitsuba_seconds_per_image": round(image_seconds, 4),
-        "mitsuba_median_seconds_per_image": {str(n): round(v, 4) for n, v in sorted(at.items())},
-        "brute_force_seconds": round(brute, 1), "speed_up": round(brute / bake_seconds, 1)}), flush=True)
+    print(
+        json.dumps(
+            {
+                "directions": args.directions,
+                "resolution": args.resolution,
+                "spp": args.spp,
+                "bounces": args.bounces,
+                "triangles": baked["triangles"],
+                "mitsuba_copies": copies,
+                "mitsuba_triangles": tile.triangles,
+                "pairs": pairs,
+                "usdbtf_seconds": round(bake_seconds, 1),
+                "usdbtf_seconds_split": baked["seconds"],
+                "usdbtf_error": round(usdbtf_error, 4),
+                "ratio": round(baked["compression"]["ratio"], 1),
+                "mitsuba": [
+                    {"spp": c, "error": round(e, 4), "seconds_per_image": round(s, 4)}
+                    for c, e, s in zip(counts, errors, seconds)
+                ],
+                "reference_spp": args.reference_spp,
+                "reference_seconds_per_image": round(reference_seconds, 3),
+                "mitsuba_spp_for_usdbtf_error": round(rays, 1),
+                "mitsuba_seconds_per_image": round(image_seconds, 4),
+                "mitsuba_median_seconds_per_image": {str(n): round(v, 4) for n, v in sorted(at.items())},
+                "brute_force_seconds": round(brute, 1),
+                "speed_up": round(brute / bake_seconds, 1),
+            }
+        ),
+        flush=True,
+    )
 
 
 if __name__ == "__main__":

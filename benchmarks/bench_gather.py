@@ -35,12 +35,23 @@ def main() -> int:
     n_links = args.texels * samples * args.links
     f32 = lambda *shape: rng.random(shape, dtype=np.float32)  # noqa: E731
     unit = lambda n: (v := rng.normal(size=(n, 3))) / np.linalg.norm(v, axis=1, keepdims=True)  # noqa: E731
-    shading = NetworkShading(table=f32(args.points, 4, args.lights), normal=unit(args.points).astype(np.float32),
-                             f0=np.full((args.points, 3), 0.04, np.float32),
-                             alpha2=np.full(args.points, 0.1, np.float32), lights=unit(args.lights).astype(np.float32))
+    shading = NetworkShading(
+        table=f32(args.points, 4, args.lights),
+        normal=unit(args.points).astype(np.float32),
+        f0=np.full((args.points, 3), 0.04, np.float32),
+        alpha2=np.full(args.points, 0.1, np.float32),
+        lights=unit(args.lights).astype(np.float32),
+    )
     specular = rng.random(n_links) < args.specular
-    links = ViewLinks(rng.integers(0, args.points, n_links).astype(np.int32), f32(n_links, 3), f32(n_links, 3),
-                      f32(n_links, 3), unit(n_links).astype(np.float32), specular, n_links)
+    links = ViewLinks(
+        rng.integers(0, args.points, n_links).astype(np.int32),
+        f32(n_links, 3),
+        f32(n_links, 3),
+        f32(n_links, 3),
+        unit(n_links).astype(np.float32),
+        specular,
+        n_links,
+    )
     out = np.zeros((args.texels, args.lights, 3), np.float32)
     shade_indirect(links, shading, samples, out)  # compile or load the kernel
     best = np.inf
@@ -49,8 +60,19 @@ def main() -> int:
         shade_indirect(links, shading, samples, out)
         best = min(best, time.perf_counter() - t)
     terms = n_links * args.lights
-    print(json.dumps({"links": n_links, "lights": args.lights, "points": args.points, "specular": args.specular,
-                      "ms": round(best * 1e3, 2), "terms_per_second_M": round(terms / best / 1e6, 1)}, indent=1))
+    print(
+        json.dumps(
+            {
+                "links": n_links,
+                "lights": args.lights,
+                "points": args.points,
+                "specular": args.specular,
+                "ms": round(best * 1e3, 2),
+                "terms_per_second_M": round(terms / best / 1e6, 1),
+            },
+            indent=1,
+        )
+    )
     return 0
 
 

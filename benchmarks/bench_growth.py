@@ -69,10 +69,30 @@ def bake(stage: Path, out: Path, size: str, spp: str, bounces: str, options: lis
     started = time.perf_counter()
     # stdout and stderr to files, not pipes: wait4 does not drain a pipe, and a full one would stall the bake
     with open(out.with_suffix(".json"), "w") as summary_file, open(out.with_suffix(".err"), "w") as errors:
-        proc = subprocess.Popen([sys.executable, "-m", "usdbtf", "bake", stage, "-o", out, "--resolution", f"{w}x{h}",
-                                 "--directions", f"{a}x{b}", "--spp", spp, "--bounces", bounces, "--json", "--quiet",
-                                 *options],
-                                stdout=summary_file, stderr=errors)
+        proc = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "usdbtf",
+                "bake",
+                stage,
+                "-o",
+                out,
+                "--resolution",
+                f"{w}x{h}",
+                "--directions",
+                f"{a}x{b}",
+                "--spp",
+                spp,
+                "--bounces",
+                bounces,
+                "--json",
+                "--quiet",
+                *options,
+            ],
+            stdout=summary_file,
+            stderr=errors,
+        )
         _, status, usage = os.wait4(proc.pid, 0)
     wall = time.perf_counter() - started
     done.set()
@@ -81,11 +101,17 @@ def bake(stage: Path, out: Path, size: str, spp: str, bounces: str, options: lis
         raise SystemExit(f"{size}: the bake failed: {out.with_suffix('.err').read_text()}")
     summary = json.loads(out.with_suffix(".json").read_text())
     published = folder_bytes([out.with_suffix(".btf")])
-    return {"size": size, "texels": w * h, "directions": a * b, "wall_seconds": round(wall, 1),
-            "seconds": summary["seconds"], "peak_rss_gb": round(usage.ru_maxrss * 1024 / 2**30, 2),
-            "peak_disk_gb": round(max(peak_disk[0], published) / 2**30, 2),
-            "published_mb": round(published / 2**20, 1),
-            "ratio": round(summary["compression"]["ratio"], 1)}
+    return {
+        "size": size,
+        "texels": w * h,
+        "directions": a * b,
+        "wall_seconds": round(wall, 1),
+        "seconds": summary["seconds"],
+        "peak_rss_gb": round(usage.ru_maxrss * 1024 / 2**30, 2),
+        "peak_disk_gb": round(max(peak_disk[0], published) / 2**30, 2),
+        "published_mb": round(published / 2**20, 1),
+        "ratio": round(summary["compression"]["ratio"], 1),
+    }
 
 
 def growth(rows: list[dict], key, along: str, fixed: str) -> float:
@@ -93,7 +119,7 @@ def growth(rows: list[dict], key, along: str, fixed: str) -> float:
     rows largest in it that share `fixed`: the largest sizes, where fixed costs weigh least."""
     best = None
     for i, r in enumerate(rows):
-        for q in rows[i + 1:]:
+        for q in rows[i + 1 :]:
             if r[fixed] == q[fixed] and r[along] != q[along]:
                 lo, hi = sorted((r, q), key=lambda x: x[along])
                 if best is None or (hi[along], lo[along]) > (best[1][along], best[0][along]):
@@ -117,14 +143,29 @@ def main() -> None:
     args = parser.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
     stage = args.out / f"{args.tile}.usda"
-    subprocess.run([sys.executable, "-m", "usdbtf", "samples", args.tile, "--triangles", str(args.triangles),
-                    "-o", stage], check=True, capture_output=True)
+    subprocess.run(
+        [sys.executable, "-m", "usdbtf", "samples", args.tile, "--triangles", str(args.triangles), "-o", stage],
+        check=True,
+        capture_output=True,
+    )
     rows = []
     for size in args.sizes.split(","):
-        rows.append(bake(stage, args.out / f"{args.tile}_{size.replace('@', '_')}_btf.usda", size, args.spp,
-                         args.bounces, shlex.split(args.bake_options)))
-        print(json.dumps({"tile": args.tile, "spp": args.spp, "bounces": args.bounces, "options": args.bake_options,
-                          **rows[-1]}), flush=True)
+        rows.append(
+            bake(
+                stage,
+                args.out / f"{args.tile}_{size.replace('@', '_')}_btf.usda",
+                size,
+                args.spp,
+                args.bounces,
+                shlex.split(args.bake_options),
+            )
+        )
+        print(
+            json.dumps(
+                {"tile": args.tile, "spp": args.spp, "bounces": args.bounces, "options": args.bake_options, **rows[-1]}
+            ),
+            flush=True,
+        )
     for line in predictions(rows, [args.target, "128x128@16x32"]):
         print(json.dumps(line))
 
@@ -133,25 +174,42 @@ def predictions(rows: list[dict], targets: list[str]) -> list[dict]:
     """The largest bake of rows extrapolated to each target size with the measured exponents."""
     for r in rows:
         r["pairs"] = r["directions"] ** 2
-    figures = {"wall_seconds": lambda r: r["wall_seconds"], "peak_rss_gb": lambda r: r["peak_rss_gb"],
-               "peak_disk_gb": lambda r: r["peak_disk_gb"],
-               "shade_seconds": lambda r: r["seconds"].get("shade", 0.0),
-               "compress_seconds": lambda r: r["seconds"].get("compress", 0.0)}
+    figures = {
+        "wall_seconds": lambda r: r["wall_seconds"],
+        "peak_rss_gb": lambda r: r["peak_rss_gb"],
+        "peak_disk_gb": lambda r: r["peak_disk_gb"],
+        "shade_seconds": lambda r: r["seconds"].get("shade", 0.0),
+        "compress_seconds": lambda r: r["seconds"].get("compress", 0.0),
+    }
     # Nothing a bake holds shrinks as it grows: a falling figure (the peak memory, bounded by the
     # compressor's blocks rather than by the texels) is taken as flat, not extrapolated downwards.
-    exponents = {name: (max(growth(rows, key, "texels", "pairs"), 0.0), max(growth(rows, key, "pairs", "texels"), 0.0))
-                 for name, key in figures.items()}
+    exponents = {
+        name: (max(growth(rows, key, "texels", "pairs"), 0.0), max(growth(rows, key, "pairs", "texels"), 0.0))
+        for name, key in figures.items()
+    }
     reference = max(rows, key=lambda r: (r["texels"] * r["pairs"], r["texels"]))
     out = []
     for target in dict.fromkeys(targets):
         w, h, a, b = parse_size(target)
         texels, pairs = w * h, (a * b) ** 2
-        prediction = {name: round(key(reference) * (texels / reference["texels"]) ** exponents[name][0]
-                                  * (pairs / reference["pairs"]) ** exponents[name][1], 2)
-                      for name, key in figures.items()}
-        out.append({"predicted": target, "from": reference["size"], **prediction,
-                    "raw_store_gb_float32": round(texels * pairs * 3 * 4 / 2**30, 1),
-                    "exponents_texels_pairs": {n: [round(x, 2) for x in e] for n, e in exponents.items()}})
+        prediction = {
+            name: round(
+                key(reference)
+                * (texels / reference["texels"]) ** exponents[name][0]
+                * (pairs / reference["pairs"]) ** exponents[name][1],
+                2,
+            )
+            for name, key in figures.items()
+        }
+        out.append(
+            {
+                "predicted": target,
+                "from": reference["size"],
+                **prediction,
+                "raw_store_gb_float32": round(texels * pairs * 3 * 4 / 2**30, 1),
+                "exponents_texels_pairs": {n: [round(x, 2) for x in e] for n, e in exponents.items()},
+            }
+        )
     return out
 
 

@@ -3,7 +3,8 @@ docs/INTERREFLECTIONS.md and docs/BENCHMARKS.md. Run on purpose:
 
     python benchmarks/bench_interreflections.py accuracy   # test tiles: furnace, bias vs brute force, density, Mitsuba
     python benchmarks/bench_interreflections.py equal-error  # test tile: RMSE and time against 128-path brute force
-    python benchmarks/bench_interreflections.py noise        # brick, benchmark sampling at 16x16 texels: noise between seeds
+    python benchmarks/bench_interreflections.py noise        # brick, benchmark sampling at 16x16 texels:
+                                                             # noise between seeds
 
 Bakes go to a temporary folder. The test tiles and sampling are those of tests/test_interreflections.py.
 """
@@ -71,8 +72,10 @@ def accuracy(bakes: Bakes) -> dict:
     direct, _ = bakes("groove", "direct", bounces=0)
     net4, _ = bakes("groove", "net4", bounces=4)
     pt4, _ = bakes("groove", "pt4", bounces=4, gi="pathtrace", links=16)
-    out["furnace"] = {name: [round(float(reflected_fraction(b, light)[0]), 4) for light in LIGHTS]
-                      for name, b in (("direct", direct), ("network", net4), ("pathtrace", pt4))}
+    out["furnace"] = {
+        name: [round(float(reflected_fraction(b, light)[0]), 4) for light in LIGHTS]
+        for name, b in (("direct", direct), ("network", net4), ("pathtrace", pt4))
+    }
     for tile in ("groove", "block"):
         direct, _ = bakes(tile, "direct", bounces=0)
         paths, _ = bakes(tile, "pt3", bounces=3, gi="pathtrace", links=16)
@@ -90,8 +93,10 @@ def mitsuba(bakes: Bakes) -> dict:
         return {"skipped": "mitsuba is not installed"}
     spec = block_tile(glossy=False)
     direct, _ = bakes("lambert", "direct_exact", shadows="exact", bounces=0)
-    ours = {"network": bakes("lambert", "net3_exact", shadows="exact", bounces=3)[0],
-            "pathtrace": bakes("lambert", "pt3_exact", shadows="exact", bounces=3, gi="pathtrace", links=16)[0]}
+    ours = {
+        "network": bakes("lambert", "net3_exact", shadows="exact", bounces=3)[0],
+        "pathtrace": bakes("lambert", "pt3_exact", shadows="exact", bounces=3, gi="pathtrace", links=16)[0],
+    }
     copies = mitsuba_scene.copies_needed(spec, DIRS.vectors) + 1
     plain = mitsuba_scene.MitsubaTile(spec, copies, integrator={"type": "direct"})
     paths = mitsuba_scene.MitsubaTile(spec, copies, integrator={"type": "path", "max_depth": 5, "rr_depth": 100})
@@ -111,12 +116,19 @@ def equal_error(bakes: Bakes) -> dict:
     ref, _ = bakes("block", "ref128", bounces=3, gi="pathtrace", links=128)
     r = np.array([ref.raw_image(o, i) for o, i in pairs])
     out = {}
-    for name, extra in [("pathtrace 4", dict(gi="pathtrace", links=4)), ("pathtrace 16", dict(gi="pathtrace", links=16)),
-                        ("network 16k", dict()), ("network 65k", dict(network_points=65536))]:
+    for name, extra in [
+        ("pathtrace 4", dict(gi="pathtrace", links=4)),
+        ("pathtrace 16", dict(gi="pathtrace", links=16)),
+        ("network 16k", dict()),
+        ("network 65k", dict(network_points=65536)),
+    ]:
         btf, sec = bakes("block", name.replace(" ", ""), bounces=3, **extra)
         a = np.array([btf.raw_image(o, i) for o, i in pairs])
-        out[name] = {"rmse": round(float(np.sqrt(((a - r) ** 2).mean())), 4), "bias": round(float((a - r).mean()), 5),
-                     "interreflection_seconds": round(sec["network"] + sec["indirect"], 1)}
+        out[name] = {
+            "rmse": round(float(np.sqrt(((a - r) ** 2).mean())), 4),
+            "bias": round(float((a - r).mean()), 5),
+            "interreflection_seconds": round(sec["network"] + sec["indirect"], 1),
+        }
     return out
 
 
@@ -126,13 +138,18 @@ def noise(bakes: Bakes) -> dict:
     images = lambda b: np.array([b.raw_image(o, i) for o, i in pairs])  # noqa: E731
     direct = [images(bakes("brick", f"direct{s}", base=base, bounces=0, seed=s)[0]) for s in (0, 1)]
     out = {}
-    for name, extra in [("network", {}), ("pathtrace 4", dict(gi="pathtrace", links=4)),
-                        ("pathtrace 8", dict(gi="pathtrace", links=8))]:
+    for name, extra in [
+        ("network", {}),
+        ("pathtrace 4", dict(gi="pathtrace", links=4)),
+        ("pathtrace 8", dict(gi="pathtrace", links=8)),
+    ]:
         runs = [bakes("brick", f"{name.replace(' ', '')}{s}", base=base, bounces=3, seed=s, **extra) for s in (0, 1)]
         ind = [images(b) - direct[s] for s, (b, _) in enumerate(runs)]
-        out[name] = {"mean": round(float(ind[0].mean()), 5),
-                     "noise_rms": round(float(np.sqrt(((ind[0] - ind[1]) ** 2).mean() / 2)), 5),
-                     "interreflection_seconds": [round(sec["network"] + sec["indirect"], 1) for _, sec in runs]}
+        out[name] = {
+            "mean": round(float(ind[0].mean()), 5),
+            "noise_rms": round(float(np.sqrt(((ind[0] - ind[1]) ** 2).mean() / 2)), 5),
+            "interreflection_seconds": [round(sec["network"] + sec["indirect"], 1) for _, sec in runs],
+        }
     return out
 
 

@@ -42,8 +42,14 @@ def main() -> int:
         pre = precompute(scene, PeriodicTracer(scene), settings, Path(work) / "scratch")
         dirs = settings.directions.vectors
         o = args.view
-        view = prepare_view(scene, scene.face_normals(), np.asarray(pre.hit_tri[o]), np.asarray(pre.hit_b1[o]),
-                            np.asarray(pre.hit_b2[o]), dirs[o])
+        view = prepare_view(
+            scene,
+            scene.face_normals(),
+            np.asarray(pre.hit_tri[o]),
+            np.asarray(pre.hit_b1[o]),
+            np.asarray(pre.hit_b2[o]),
+            dirs[o],
+        )
         frame = map_frame(pre.grid)
         evaluations = int(view.valid.sum()) * len(dirs)
 
@@ -56,7 +62,8 @@ def main() -> int:
             return round(evaluations / best / 1e6, 1)
 
         result = {
-            "view": o, "evaluations": evaluations,
+            "view": o,
+            "evaluations": evaluations,
             "with_shadow_map_lookups_M_per_s": rate(shadow_maps=pre.shadow_maps),
             "brdf_loop_alone_M_per_s": rate(visibility=np.ones((len(dirs), len(view.valid)), np.float32)),
         }

@@ -72,8 +72,15 @@ def main() -> int:
         for timed in (False, True):  # the first pass compiles and warms up
             t, c = time.perf_counter(), cpu_seconds()
             for o, view in prepared:
-                link_view(tracer, pre.network, view, dirs[o], settings.links, pipeline._view_rng(settings, o),
-                          settings.bounces)
+                link_view(
+                    tracer,
+                    pre.network,
+                    view,
+                    dirs[o],
+                    settings.links,
+                    pipeline._view_rng(settings, o),
+                    settings.bounces,
+                )
             link_wall, link_cpu = (time.perf_counter() - t) / len(views), (cpu_seconds() - c) / len(views)
 
         layout = plan_layout(64, 64, len(dirs), len(dirs))
@@ -83,12 +90,20 @@ def main() -> int:
         network_seconds = pipeline.shade(scene, tracer, settings, pre, writer, groups, lambda g, r: None)
         wall, cpu = time.perf_counter() - t, cpu_seconds() - c
         shaded = sum(len(layout.view_range(g)) for g in groups)
-    print(json.dumps({
-        "triangles": scene.triangle_count, "precompute_seconds": round(precompute_seconds, 1),
-        "link_seconds_per_view": round(link_wall, 3), "link_cpu_seconds_per_view": round(link_cpu, 3),
-        "views_shaded": shaded, "network_radiance_seconds": round(network_seconds, 1),
-        "shade_seconds_per_view": round((wall - network_seconds) / shaded, 3),
-        "cores_busy_in_shade": round(cpu / wall, 2)}))
+    print(
+        json.dumps(
+            {
+                "triangles": scene.triangle_count,
+                "precompute_seconds": round(precompute_seconds, 1),
+                "link_seconds_per_view": round(link_wall, 3),
+                "link_cpu_seconds_per_view": round(link_cpu, 3),
+                "views_shaded": shaded,
+                "network_radiance_seconds": round(network_seconds, 1),
+                "shade_seconds_per_view": round((wall - network_seconds) / shaded, 3),
+                "cores_busy_in_shade": round(cpu / wall, 2),
+            }
+        )
+    )
     return 0
 
 

@@ -89,8 +89,11 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--bake", type=Path, help="an existing bake of the scene (default: bake it now)")
     ap.add_argument("--out", type=Path, default=ROOT / "bench_out", help="folder for the bake and images")
-    ap.add_argument("--default-bake", action="store_true",
-                    help="the spheres tile baked at usdbtf's defaults instead of the scene's settings")
+    ap.add_argument(
+        "--default-bake",
+        action="store_true",
+        help="the spheres tile baked at usdbtf's defaults instead of the scene's settings",
+    )
     ap.add_argument("--resolution", default="512x512")
     ap.add_argument("--spp", type=int, default=16)
     args = ap.parse_args()
@@ -112,11 +115,35 @@ def main() -> None:
         report["bake_seconds"] = time.perf_counter() - t
     report["bake"] = str(layer)
     for method in ("btf", "preview"):
-        stats = run("render", layer, "-o", args.out / f"fig13_{method}.png", "--resolution", args.resolution,
-                    "--spp", args.spp, "--method", method, "--json", "--quiet")
-        report[method] = {k: stats[k] for k in ("seconds", "resolution", "spp", "rays", "rays_per_second",
-                                                 "btf_evaluations", "btf_evaluations_per_second",
-                                                 "samples_per_second", "slabs", "peak_memory_mb")}
+        stats = run(
+            "render",
+            layer,
+            "-o",
+            args.out / f"fig13_{method}.png",
+            "--resolution",
+            args.resolution,
+            "--spp",
+            args.spp,
+            "--method",
+            method,
+            "--json",
+            "--quiet",
+        )
+        report[method] = {
+            k: stats[k]
+            for k in (
+                "seconds",
+                "resolution",
+                "spp",
+                "rays",
+                "rays_per_second",
+                "btf_evaluations",
+                "btf_evaluations_per_second",
+                "samples_per_second",
+                "slabs",
+                "peak_memory_mb",
+            )
+        }
     report["btf_lookup"] = lookup_costs(layer)
     print(json.dumps(report, indent=1))
 

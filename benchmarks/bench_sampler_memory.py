@@ -40,9 +40,16 @@ def main() -> None:
     looked = time.perf_counter() - started
     if args.save:
         np.save(args.save, values)
-    print(json.dumps({"held_gib": round(sampler.nbytes / 2**30, 2), "build_seconds": round(built, 1),
-                      "lookup_us": round(looked / n * 1e6, 2),
-                      "peak_rss_gib": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20, 2)}))
+    print(
+        json.dumps(
+            {
+                "held_gib": round(sampler.nbytes / 2**30, 2),
+                "build_seconds": round(built, 1),
+                "lookup_us": round(looked / n * 1e6, 2),
+                "peak_rss_gib": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20, 2),
+            }
+        )
+    )
 
 
 if __name__ == "__main__":

@@ -34,6 +34,7 @@ from pathlib import Path
 # (moments, cores, error, the coefficient pages) runs as tasks on the workers (docs/FARM.md).
 MERGE_ONLY_COMPRESSION = ("step", "write", "slice_flip")
 
+
 def digest(folder: Path) -> str:
     h = hashlib.sha256()
     for p in sorted(folder.rglob("*")):
@@ -56,17 +57,33 @@ def main() -> None:
     args.out.mkdir(parents=True, exist_ok=True)
     usdbtf = [sys.executable, "-m", "usdbtf"]
     stage = args.out / f"{args.tile}.usda"
-    subprocess.run([*usdbtf, "samples", args.tile, "--triangles", str(args.triangles), "-o", stage], check=True,
-                   capture_output=True)
-    options = ["--directions", args.directions, "--resolution", args.resolution, "--spp", args.spp,
-               "--bounces", args.bounces, "--json", "--quiet"]
+    subprocess.run(
+        [*usdbtf, "samples", args.tile, "--triangles", str(args.triangles), "-o", stage],
+        check=True,
+        capture_output=True,
+    )
+    options = [
+        "--directions",
+        args.directions,
+        "--resolution",
+        args.resolution,
+        "--spp",
+        args.spp,
+        "--bounces",
+        args.bounces,
+        "--json",
+        "--quiet",
+    ]
     times, reference = {}, None
     for n in [int(x) for x in args.workers.split(",")]:
         out = args.out / f"{args.tile}_w{n}_btf.usda"
         shutil.rmtree(out.with_suffix(".btf"), ignore_errors=True)
         started = time.perf_counter()
-        run = subprocess.run([*usdbtf, "bake", stage, "-o", out, *options, *(["--workers", str(n)] if n > 1 else [])],
-                             capture_output=True, text=True)
+        run = subprocess.run(
+            [*usdbtf, "bake", stage, "-o", out, *options, *(["--workers", str(n)] if n > 1 else [])],
+            capture_output=True,
+            text=True,
+        )
         wall = time.perf_counter() - started
         if run.returncode != 0:
             raise SystemExit(run.stderr)
@@ -76,29 +93,56 @@ def main() -> None:
         reference = reference or textures
         times[n] = wall
         if n == 1:
-            serial = (summary["seconds"]["read"] + summary["seconds"]["precompute"]
-                      + sum(summary["compression"]["seconds"].get(k, 0.0) for k in MERGE_ONLY_COMPRESSION))
+            serial = (
+                summary["seconds"]["read"]
+                + summary["seconds"]["precompute"]
+                + sum(summary["compression"]["seconds"].get(k, 0.0) for k in MERGE_ONLY_COMPRESSION)
+            )
             f = serial / summary["seconds"]["total"]
-            across = {"serial_seconds": round(serial, 1), "serial_fraction": round(f, 3),
-                      "amdahl_bound": {m: round(1 / (f + (1 - f) / m), 2) for m in (2, 4, 8)},
-                      "amdahl_limit": round(1 / f, 1) if f > 0 else None}
+            across = {
+                "serial_seconds": round(serial, 1),
+                "serial_fraction": round(f, 3),
+                "amdahl_bound": {m: round(1 / (f + (1 - f) / m), 2) for m in (2, 4, 8)},
+                "amdahl_limit": round(1 / f, 1) if f > 0 else None,
+            }
         # the largest resident set among this script's finished children (the bake, its workers)
         peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss * 1024
-        print(json.dumps({"tile": args.tile, "triangles": summary["triangles"], "directions": args.directions,
-                          "resolution": args.resolution, "spp": args.spp, "bounces": args.bounces, "workers": n,
-                          "cores": os.cpu_count(), "simulated": n > (os.cpu_count() or 1),
-                          "wall_seconds": round(wall, 1), "seconds": summary["seconds"],
-                          "peak_rss_gb_so_far": round(peak / 2**30, 2),
-                          "disk_mb": round(sum(p.stat().st_size for p in data.rglob("*") if p.is_file()) / 2**20, 1),
-                          "ratio": round(summary["compression"]["ratio"], 1),
-                          "same_bytes_as_first": textures == reference}), flush=True)
+        print(
+            json.dumps(
+                {
+                    "tile": args.tile,
+                    "triangles": summary["triangles"],
+                    "directions": args.directions,
+                    "resolution": args.resolution,
+                    "spp": args.spp,
+                    "bounces": args.bounces,
+                    "workers": n,
+                    "cores": os.cpu_count(),
+                    "simulated": n > (os.cpu_count() or 1),
+                    "wall_seconds": round(wall, 1),
+                    "seconds": summary["seconds"],
+                    "peak_rss_gb_so_far": round(peak / 2**30, 2),
+                    "disk_mb": round(sum(p.stat().st_size for p in data.rglob("*") if p.is_file()) / 2**20, 1),
+                    "ratio": round(summary["compression"]["ratio"], 1),
+                    "same_bytes_as_first": textures == reference,
+                }
+            ),
+            flush=True,
+        )
     if 1 in times:
         print(json.dumps({"across_machines_from_phases": across}))
         for n, t in times.items():
             if n > 1:
                 speedup = times[1] / t
-                print(json.dumps({"workers": n, "speedup": round(speedup, 2),
-                                  "serial_fraction": round((n / speedup - 1) / (n - 1), 3)}))
+                print(
+                    json.dumps(
+                        {
+                            "workers": n,
+                            "speedup": round(speedup, 2),
+                            "serial_fraction": round((n / speedup - 1) / (n - 1), 3),
+                        }
+                    )
+                )
 
 
 if __name__ == "__main__":

@@ -85,20 +85,48 @@ def main() -> int:
     mask = np.maximum(btf[0].btf_coverage, truth[0].btf_coverage).max(axis=-1) > 0
     c = compare_images(truth[0].image, btf[0].image, mask).mapped
     b, g = btf[0].stats, truth[0].stats
-    print(json.dumps({
-        "scene": str(layer), "resolution": list(resolution), "bake_s": bake_s,
-        "btf": {"spp": args.spp, "setup_s": b["seconds"]["setup"], "trace_s": b["seconds"]["trace"],
-                "total_s": b["total_s"], "noise_rmse": btf_noise, "peak_memory_mb": b["peak_memory_mb"]},
-        "ground_truth_probe": {"spp": args.spp, "total_s": probe[0].stats["total_s"], "noise_rmse": probe_noise},
-        "ground_truth_steps": steps,
-        "ground_truth": {"spp": truth_spp, "setup_s": g["seconds"]["setup"], "trace_s": g["seconds"]["trace"],
-                         "total_s": g["total_s"], "noise_rmse": noise,
-                         "instanced_triangles": g["instanced_triangles"], "peak_memory_mb": g["peak_memory_mb"]},
-        "time_ratio_truth_over_btf": g["total_s"] / b["total_s"],
-        "trace_ratio_truth_over_btf": g["seconds"]["trace"] / b["seconds"]["trace"],
-        "btf_vs_truth": {"flip_mean": c.flip_mean, "flip_p95": c.flip_p95, "coverage_iou": c.coverage_iou,
-                         "rmse": c.rmse, "pixels": c.pixels},
-    }, indent=1))
+    print(
+        json.dumps(
+            {
+                "scene": str(layer),
+                "resolution": list(resolution),
+                "bake_s": bake_s,
+                "btf": {
+                    "spp": args.spp,
+                    "setup_s": b["seconds"]["setup"],
+                    "trace_s": b["seconds"]["trace"],
+                    "total_s": b["total_s"],
+                    "noise_rmse": btf_noise,
+                    "peak_memory_mb": b["peak_memory_mb"],
+                },
+                "ground_truth_probe": {
+                    "spp": args.spp,
+                    "total_s": probe[0].stats["total_s"],
+                    "noise_rmse": probe_noise,
+                },
+                "ground_truth_steps": steps,
+                "ground_truth": {
+                    "spp": truth_spp,
+                    "setup_s": g["seconds"]["setup"],
+                    "trace_s": g["seconds"]["trace"],
+                    "total_s": g["total_s"],
+                    "noise_rmse": noise,
+                    "instanced_triangles": g["instanced_triangles"],
+                    "peak_memory_mb": g["peak_memory_mb"],
+                },
+                "time_ratio_truth_over_btf": g["total_s"] / b["total_s"],
+                "trace_ratio_truth_over_btf": g["seconds"]["trace"] / b["seconds"]["trace"],
+                "btf_vs_truth": {
+                    "flip_mean": c.flip_mean,
+                    "flip_p95": c.flip_p95,
+                    "coverage_iou": c.coverage_iou,
+                    "rmse": c.rmse,
+                    "pixels": c.pixels,
+                },
+            },
+            indent=1,
+        )
+    )
     return 0
 
 

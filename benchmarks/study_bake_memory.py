@@ -57,16 +57,20 @@ def measure(stage: str, res: int, dirs: str, spp: int, bounces: int) -> dict:
         seconds = time.perf_counter() - t
     stop.set()
     thread.join()
-    return {"config": f"{res}:{dirs}:{spp}:{bounces}", "seconds": round(seconds, 1),
-            "measured_gb": {k: round(v / 1e9, 3) for k, v in peaks.items()},
-            "estimate_gb": {k: round(estimate.phase_bytes(k) / 1e9, 3) for k in estimate.phases}}
+    return {
+        "config": f"{res}:{dirs}:{spp}:{bounces}",
+        "seconds": round(seconds, 1),
+        "measured_gb": {k: round(v / 1e9, 3) for k, v in peaks.items()},
+        "estimate_gb": {k: round(estimate.phase_bytes(k) / 1e9, 3) for k in estimate.phases},
+    }
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--stage", default=str(ROOT / "sample_stages" / "brick.usda"))
-    parser.add_argument("--configs", nargs="+", default=["32:8x16:4:0", "64:8x16:6:0", "32:16x32:4:0",
-                                                         "64:8x16:12:0", "32:8x16:4:1"])
+    parser.add_argument(
+        "--configs", nargs="+", default=["32:8x16:4:0", "64:8x16:6:0", "32:16x32:4:0", "64:8x16:12:0", "32:8x16:4:1"]
+    )
     parser.add_argument("--one", action="store_true", help=argparse.SUPPRESS)  # run one config here
     args = parser.parse_args()
     if args.one:

@@ -43,8 +43,10 @@ def main() -> int:
     w, h = btf.resolution
     starts = np.linspace(0, [max(h - BLOCK, 0), max(w - BLOCK, 0)], args.blocks).astype(int)
     err = np.concatenate([block_chromaticity_error(btf, int(iv), int(iu)) for iv, iu in starts])
-    print(f"chromaticity L1 error over {len(err)} values: mean {err.mean():.4f}, "
-          f"99th percentile {np.percentile(err, 99):.4f}, max {err.max():.3f}")
+    print(
+        f"chromaticity L1 error over {len(err)} values: mean {err.mean():.4f}, "
+        f"99th percentile {np.percentile(err, 99):.4f}, max {err.max():.3f}"
+    )
     return 0
 
 

@@ -44,7 +44,7 @@ def texel_factors(raw: Path, beta: float) -> tuple[np.ndarray, np.ndarray]:
             g = nmf.gram(a)
             ranks = nmf.rank_for_beta(nmf.singular_values(g), beta)
             jobs = [t for t in range(len(a)) if ranks[t] > 0]
-            for f, h in pool.map(lambda t: nmf.factor(a[t:t + 1], g[t:t + 1], int(ranks[t]), 10), jobs):
+            for f, h in pool.map(lambda t: nmf.factor(a[t : t + 1], g[t : t + 1], int(ranks[t]), 10), jobs):
                 views.append(f[0])
                 lights.append(h[0])
     return np.concatenate(views).astype(np.float64), np.concatenate(lights).astype(np.float64)
@@ -64,9 +64,12 @@ def global_bytes(x: np.ndarray, weight: np.ndarray, tail: float) -> int:
 def clustered_bytes(x: np.ndarray, weight: np.ndarray, tail: float, clusters: int) -> int:
     unit = x / np.maximum(np.linalg.norm(x, axis=1, keepdims=True), 1e-12)
     _, label = kmeans2(unit, clusters, minit="++", seed=0, iter=20)
-    parts = [(int((label == c).sum()), eigenvalues(x[label == c], weight[label == c]))
-             for c in range(clusters) if (label == c).any()]
-    left = float((weight[:, None] * x ** 2).sum())
+    parts = [
+        (int((label == c).sum()), eigenvalues(x[label == c], weight[label == c]))
+        for c in range(clusters)
+        if (label == c).any()
+    ]
+    left = float((weight[:, None] * x**2).sum())
     cost = [n * 2 + x.shape[1] * 4 for n, _ in parts]
     kept = [0] * len(parts)
     heap = [(-lam[0] / cost[c], c) for c, (_, lam) in enumerate(parts)]
@@ -97,7 +100,7 @@ def main() -> int:
     print("| factors | kept energy | global basis MB | " + " | ".join(f"{c} clusters MB" for c in clusters) + " |")
     print("|---|---|---|" + "---|" * len(clusters))
     for name, (x, weight) in sets.items():
-        total = float((weight[:, None] * x ** 2).sum())
+        total = float((weight[:, None] * x**2).sum())
         for kept in KEPT:
             tail = (1 - kept) * total
             row = [global_bytes(x, weight, tail)] + [clustered_bytes(x, weight, tail, c) for c in clusters]

@@ -1,7 +1,8 @@
 """How the compression looks at its settings: ratio, RMSE, RMSE relative to the BTF's RMS, and slice
 FLIP (usdbtf.compress.quality) on small bakes, including a dark copy of a tile.
 
-    python benchmarks/study_compression_quality.py [--tiles plane,colored_bumps,...] [--settings "" "--beta 1 --max-rmse 0"]
+    python benchmarks/study_compression_quality.py [--tiles plane,colored_bumps,...]
+                                                   [--settings "" "--beta 1 --max-rmse 0"]
                                                    [--resolution 32] [--directions 8x16] [--out DIR [--reuse]]
     python benchmarks/study_compression_quality.py --resolution 64 --directions 16x32 --bake-only [--out DIR]
 
@@ -37,15 +38,16 @@ def write_tile(name: str, path: Path) -> Path:
     if name == "glossy_spheres":
         spec = spheres(specular_heavy=True)
     elif name.startswith("dark_"):
-        spec = darkened(generate(name[len("dark_"):]), 0.1)
+        spec = darkened(generate(name[len("dark_") :]), 0.1)
     else:
         spec = generate(name)
     return write_tile_stage(path, spec)
 
 
 def usdbtf(*args) -> dict:
-    run = subprocess.run([sys.executable, "-m", "usdbtf", *map(str, args), "--json", "--quiet"],
-                         capture_output=True, text=True)
+    run = subprocess.run(
+        [sys.executable, "-m", "usdbtf", *map(str, args), "--json", "--quiet"], capture_output=True, text=True
+    )
     if run.returncode != 0:
         raise SystemExit(run.stderr)
     return json.loads(run.stdout)
@@ -59,8 +61,9 @@ def main() -> None:
     parser.add_argument("--directions", default="8x16")
     parser.add_argument("--out", type=Path, default=None)
     parser.add_argument("--reuse", action="store_true", help="compress the bakes already in --out again")
-    parser.add_argument("--bake-only", action="store_true",
-                        help="report the bakes' own compression at the defaults; keep no raw store")
+    parser.add_argument(
+        "--bake-only", action="store_true", help="report the bakes' own compression at the defaults; keep no raw store"
+    )
     args = parser.parse_args()
     if args.reuse and args.out is None:
         parser.error("--reuse needs --out")
@@ -72,23 +75,40 @@ def main() -> None:
             bake = ["--directions", args.directions, "--resolution", args.resolution, "--spp", "2", "--bounces", "0"]
             if args.bake_only:
                 baked = usdbtf("bake", write_tile(name, folder / f"{name}.usda"), "-o", out, *bake)
-                print(json.dumps({**figures(name, "defaults", baked["compression"]),
-                                  "bake_seconds": baked["seconds"], "peak_memory_gb": round(baked["peak_memory_bytes"] / 1e9, 2)}),
-                      flush=True)
+                print(
+                    json.dumps(
+                        {
+                            **figures(name, "defaults", baked["compression"]),
+                            "bake_seconds": baked["seconds"],
+                            "peak_memory_gb": round(baked["peak_memory_bytes"] / 1e9, 2),
+                        }
+                    ),
+                    flush=True,
+                )
                 continue
             if not (args.reuse and out.exists()):
                 usdbtf("bake", write_tile(name, folder / f"{name}.usda"), "-o", out, *bake, "--keep-raw")
             for options in args.settings:
-                print(json.dumps(figures(name, options or "defaults", usdbtf("compress", out, *shlex.split(options)))),
-                      flush=True)
+                print(
+                    json.dumps(figures(name, options or "defaults", usdbtf("compress", out, *shlex.split(options)))),
+                    flush=True,
+                )
 
 
 def figures(name: str, setting: str, r: dict) -> dict:
     """One line of the study: a compression report's figures."""
-    return {"tile": name, "settings": setting, "ratio": round(r["ratio"], 1), "rmse": round(r["rmse"], 4),
-            "relative_rmse": round(r["relative_rmse"], 4), "slice_flip_mean": round(r["slice_flip"]["mean"], 4),
-            "slice_flip_p95": round(r["slice_flip"]["p95"], 4), "target_met": r["target_met"],
-            "rank_mean": round(r["ranks"]["mean"], 1), "seconds": r["seconds"]}
+    return {
+        "tile": name,
+        "settings": setting,
+        "ratio": round(r["ratio"], 1),
+        "rmse": round(r["rmse"], 4),
+        "relative_rmse": round(r["relative_rmse"], 4),
+        "slice_flip_mean": round(r["slice_flip"]["mean"], 4),
+        "slice_flip_p95": round(r["slice_flip"]["p95"], 4),
+        "target_met": r["target_met"],
+        "rank_mean": round(r["ranks"]["mean"], 1),
+        "seconds": r["seconds"],
+    }
 
 
 if __name__ == "__main__":

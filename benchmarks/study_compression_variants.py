@@ -28,8 +28,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("raw", type=Path)
     parser.add_argument("--settings", default="{}", help="CompressSettings fields, as JSON")
-    parser.add_argument("--set", nargs="*", default=[], metavar="NAME=VALUE",
-                        help="constants of usdbtf.compress.stream to patch")
+    parser.add_argument(
+        "--set", nargs="*", default=[], metavar="NAME=VALUE", help="constants of usdbtf.compress.stream to patch"
+    )
     parser.add_argument("--where", action="store_true", help="per sampled slice: where its FLIP comes from")
     args = parser.parse_args()
 
@@ -51,15 +52,27 @@ def main() -> None:
         decoded = CompressedBTF.load(folder / "c")
         publish_compressed(folder / "c", folder / "textures", r)
         full = r["ranks"]["histogram"].get(str(decoded.shape[2]), 0)
-        print(json.dumps({"settings": args.settings, "set": args.set, "ratio": round(r["ratio"], 2),
-                          "relative_rmse": round(r["relative_rmse"], 5),
-                          "normalised_rmse": round(r["normalised_rmse"], 5),
-                          "nmf_error": r.get("nmf_error") and round(r["nmf_error"], 5), "target_met": r["target_met"],
-                          "rank_mean": round(r["ranks"]["mean"], 1), "full_rank_texels": full,
-                          "quantisation_step": r["quantisation_step"],
-                          "slice_flip_mean": round(r["slice_flip"]["mean"], 4),
-                          "slice_flip_p95": round(r["slice_flip"]["p95"], 4), "seconds": r["seconds"],
-                          "wall_seconds": round(time.perf_counter() - t, 1)}), flush=True)
+        print(
+            json.dumps(
+                {
+                    "settings": args.settings,
+                    "set": args.set,
+                    "ratio": round(r["ratio"], 2),
+                    "relative_rmse": round(r["relative_rmse"], 5),
+                    "normalised_rmse": round(r["normalised_rmse"], 5),
+                    "nmf_error": r.get("nmf_error") and round(r["nmf_error"], 5),
+                    "target_met": r["target_met"],
+                    "rank_mean": round(r["ranks"]["mean"], 1),
+                    "full_rank_texels": full,
+                    "quantisation_step": r["quantisation_step"],
+                    "slice_flip_mean": round(r["slice_flip"]["mean"], 4),
+                    "slice_flip_p95": round(r["slice_flip"]["p95"], 4),
+                    "seconds": r["seconds"],
+                    "wall_seconds": round(time.perf_counter() - t, 1),
+                }
+            ),
+            flush=True,
+        )
         if args.where:
             raw = RawStore(args.raw)
             _, _, views, lights, _ = decoded.shape
@@ -67,11 +80,19 @@ def main() -> None:
                 a, b = raw.image(o, i), decoded.image(o, i)
                 f = flip_error(a, b)
                 hi = f > 0.1
-                print(json.dumps({"view": int(o), "light": int(i), "flip_mean": round(float(f.mean()), 4),
-                                  "flip_p95": round(float(np.percentile(f, 95)), 4),
-                                  "share_over_0.1": round(float(hi.mean()), 4),
-                                  "raw_where_over": round(float(a[hi].mean()), 5) if hi.any() else None,
-                                  "decoded_where_over": round(float(b[hi].mean()), 5) if hi.any() else None}))
+                print(
+                    json.dumps(
+                        {
+                            "view": int(o),
+                            "light": int(i),
+                            "flip_mean": round(float(f.mean()), 4),
+                            "flip_p95": round(float(np.percentile(f, 95)), 4),
+                            "share_over_0.1": round(float(hi.mean()), 4),
+                            "raw_where_over": round(float(a[hi].mean()), 5) if hi.any() else None,
+                            "decoded_where_over": round(float(b[hi].mean()), 5) if hi.any() else None,
+                        }
+                    )
+                )
     finally:
         shutil.rmtree(folder, ignore_errors=True)
 

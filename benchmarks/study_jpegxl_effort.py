@@ -39,13 +39,22 @@ def main() -> None:
             folder.mkdir()
             textures.JPEGXL_EFFORT = effort
             start = time.perf_counter()
-            textures.write_compressed(folder, arrays, meta["view_components"], meta["light_components"],
-                                      meta["encoding"])
+            textures.write_compressed(
+                folder, arrays, meta["view_components"], meta["light_components"], meta["encoding"]
+            )
             seconds = time.perf_counter() - start
             size = sum(p.stat().st_size for p in folder.iterdir())
-            print(json.dumps({"effort": effort, "megabytes": round(size / 1e6, 2), "seconds": round(seconds, 1),
-                              "coefficients_per_second_millions": round(coefficients / seconds / 1e6, 1)}),
-                  flush=True)
+            print(
+                json.dumps(
+                    {
+                        "effort": effort,
+                        "megabytes": round(size / 1e6, 2),
+                        "seconds": round(seconds, 1),
+                        "coefficients_per_second_millions": round(coefficients / seconds / 1e6, 1),
+                    }
+                ),
+                flush=True,
+            )
 
 
 if __name__ == "__main__":

@@ -36,27 +36,42 @@ def main() -> int:
 
     coarse = grid_directions(8, 16)
     view = coarse.vectors[2 * 16 + 4]  # 28 degrees from the normal
-    lights = {"on the 8x16 grid": coarse.vectors[4 * 16 + 10],
-              "between 8x16 directions": np.array([-0.5, -0.35, 0.57]) / np.linalg.norm([-0.5, -0.35, 0.57])}
+    lights = {
+        "on the 8x16 grid": coarse.vectors[4 * 16 + 10],
+        "between 8x16 directions": np.array([-0.5, -0.35, 0.57]) / np.linalg.norm([-0.5, -0.35, 0.57]),
+    }
     for grid in ((8, 16), (16, 32)):
         bake = args.work / f"spheres_{grid[0]}x{grid[1]}_btf.usda"
         t = time.perf_counter()
         if not bake.exists():
-            usdbtf.bake(str(ROOT / "sample_stages" / "spheres.usda"), bake,
-                        BakeSettings(directions=grid_directions(*grid), resolution=(16, 16), spp=2, bounces=0,
-                                     keep_raw=True))
+            usdbtf.bake(
+                str(ROOT / "sample_stages" / "spheres.usda"),
+                bake,
+                BakeSettings(directions=grid_directions(*grid), resolution=(16, 16), spp=2, bounces=0, keep_raw=True),
+            )
         baked = time.perf_counter() - t
         size = usdbtf.open_btf(bake).record.tile_size[0]
         for name, light in lights.items():
-            scene = rs.quad_scene(args.work / f"quad_{grid[0]}x{grid[1]}.usda", bake, 4 * size, view, light,
-                                  span=2 * size)
+            scene = rs.quad_scene(
+                args.work / f"quad_{grid[0]}x{grid[1]}.usda", bake, 4 * size, view, light, span=2 * size
+            )
             opts = {"resolution": (64, 64), "spp": args.spp, "bounces": 0}
             truth = render_result(scene, method="ground-truth", **opts)
             btf = render_result(scene, raw=True, **opts)
             c = compare_images(truth.image, btf.image, truth.btf_coverage[..., 0] > 0).mapped
-            print(json.dumps({"directions": f"{grid[0]}x{grid[1]}", "light": name, "bake_s": round(baked, 1),
-                              "flip_mean": round(c.flip_mean, 4), "flip_p95": round(c.flip_p95, 4),
-                              "rmse": round(c.rmse, 4)}), flush=True)
+            print(
+                json.dumps(
+                    {
+                        "directions": f"{grid[0]}x{grid[1]}",
+                        "light": name,
+                        "bake_s": round(baked, 1),
+                        "flip_mean": round(c.flip_mean, 4),
+                        "flip_p95": round(c.flip_p95, 4),
+                        "rmse": round(c.rmse, 4),
+                    }
+                ),
+                flush=True,
+            )
     return 0
 
 

@@ -34,8 +34,9 @@ def main() -> int:
     stages = sorted((ROOT / "sample_stages").glob("*.usda"))
     if args.names:
         stages = [s for s in stages if s.stem in args.names]
-    settings = BakeSettings(directions=parse_directions(args.directions), resolution=parse_resolution(args.resolution),
-                            spp=args.spp)
+    settings = BakeSettings(
+        directions=parse_directions(args.directions), resolution=parse_resolution(args.resolution), spp=args.spp
+    )
     for stage in stages:
         t = time.perf_counter()
         with tempfile.TemporaryDirectory() as work:

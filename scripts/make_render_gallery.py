@@ -4,7 +4,8 @@ authored settings and render it with usdbtf render.
     python scripts/make_render_gallery.py [--bakes out/scenes] [--resolution 480x270] [--spp 64]
 
 Bakes and the renders' EXR go to --bakes (bakes are reused when they are up to date: the scene
-form's cache), opaque sRGB pictures to docs/gallery/render_NAME.png. Prints one line per scene with the bake and render times.
+form's cache), opaque sRGB pictures to docs/gallery/render_NAME.png. Prints one line per scene with
+the bake and render times.
 """
 
 from __future__ import annotations
@@ -46,8 +47,9 @@ def main() -> int:
         usdbtf("bake", scene, "-o", layer, "--json", "--quiet")
         baked = time.perf_counter() - t
         exr = args.bakes / f"{scene.stem}.exr"
-        stats = usdbtf("render", layer, "-o", exr, "--resolution", args.resolution, "--spp", args.spp, "--json",
-                       "--quiet")
+        stats = usdbtf(
+            "render", layer, "-o", exr, "--resolution", args.resolution, "--spp", args.spp, "--json", "--quiet"
+        )
         # Opaque pictures for the README: the dome as rendered behind the silhouettes.
         write_png(str(args.out / f"render_{scene.stem}.png"), read_pixels(exr)[0][..., :3])
         print(f"{scene.stem}: bake {baked:.0f} s, render {stats['seconds']['trace']:.0f} s")

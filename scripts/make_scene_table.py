@@ -28,8 +28,10 @@ SCENES = ROOT / "sample_stages" / "scenes"
 README = SCENES / "README.md"
 BEGIN = "<!-- scene table: written by scripts/make_scene_table.py -->"
 END = "<!-- end of the scene table -->"
-HEADER = ("| scene | figure | shape | tile, tileSize (m) | texels, directions, bounces | relative RMSE, slice FLIP "
-          "mean / p95, ratio | bake |\n| --- | --- | --- | --- | --- | --- | --- |")
+HEADER = (
+    "| scene | figure | shape | tile, tileSize (m) | texels, directions, bounces | relative RMSE, slice FLIP "
+    "mean / p95, ratio | bake |\n| --- | --- | --- | --- | --- | --- | --- |"
+)
 
 
 def usdbtf(*args) -> dict:
@@ -54,10 +56,14 @@ def describe(scene: Path) -> dict:
             if material and material.GetPrim().GetAttribute("btf:bake:tile"):
                 counts = UsdGeom.Mesh(prim).GetFaceVertexCountsAttr().Get()
                 has_st = UsdGeom.PrimvarsAPI(prim).HasPrimvar("st")
-                shapes.append(f"{prim.GetName().lower()}, {sum(c - 2 for c in counts)} tris"
-                              + ("" if has_st else ", **no st**"))
-    return {"figure": figure.group(1).strip().replace(" and ", ", ") if figure else "",
-            "shapes": shapes, "tiles": tiles}
+                shapes.append(
+                    f"{prim.GetName().lower()}, {sum(c - 2 for c in counts)} tris" + ("" if has_st else ", **no st**")
+                )
+    return {
+        "figure": figure.group(1).strip().replace(" and ", ", ") if figure else "",
+        "shapes": shapes,
+        "tiles": tiles,
+    }
 
 
 def measure(scene: Path, bakes: Path) -> str:
@@ -77,10 +83,12 @@ def measure(scene: Path, bakes: Path) -> str:
         tile, size = described["tiles"][material["material"]]
         w, h = settings["resolution"]
         flip = report["slice_flip"]
-        rows.append(f"| `{scene.name}` | {described['figure']} | {'; '.join(described['shapes'])} | `{tile}`, "
-                    f"{size[0]:g} x {size[1]:g} | {w} x {h}, {settings['directions']}, {settings['bounces']} | "
-                    f"{report['relative_rmse']:.4f}, {flip['mean']:.3f} / {flip['p95']:.3f}, "
-                    f"1:{report['ratio']:.0f} | {seconds:.0f} s |")
+        rows.append(
+            f"| `{scene.name}` | {described['figure']} | {'; '.join(described['shapes'])} | `{tile}`, "
+            f"{size[0]:g} x {size[1]:g} | {w} x {h}, {settings['directions']}, {settings['bounces']} | "
+            f"{report['relative_rmse']:.4f}, {flip['mean']:.3f} / {flip['p95']:.3f}, "
+            f"1:{report['ratio']:.0f} | {seconds:.0f} s |"
+        )
     return "\n".join(rows)
 
 
@@ -104,8 +112,10 @@ def main() -> int:
         rows[scene.name] = measure(scene, args.bakes)
         print(rows[scene.name], flush=True)
     when = datetime.date.today().isoformat()
-    note = (f"\nMeasured on {when} with `python scripts/make_scene_table.py` on {os.cpu_count()} cores "
-            "(bake: the wall time of `usdbtf bake SCENE -o OUT` into an empty folder).\n\n")
+    note = (
+        f"\nMeasured on {when} with `python scripts/make_scene_table.py` on {os.cpu_count()} cores "
+        "(bake: the wall time of `usdbtf bake SCENE -o OUT` into an empty folder).\n\n"
+    )
     README.write_text(head + BEGIN + note + HEADER + "\n" + "\n".join(rows.values()) + "\n" + END + tail)
     return 0
 

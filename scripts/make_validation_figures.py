@@ -55,8 +55,9 @@ def prepare(work: Path) -> Path:
             shutil.copy(p, work / p.name)
     write_tile_stage(work / "spheres_specular.usda", spheres(specular_heavy=True))
     text = (scenes / "cylinder_spheres.usda").read_text()
-    (scenes / "cylinder_spheres_specular.usda").write_text(text.replace("@../spheres.usda@",
-                                                                         "@../spheres_specular.usda@"))
+    (scenes / "cylinder_spheres_specular.usda").write_text(
+        text.replace("@../spheres.usda@", "@../spheres_specular.usda@")
+    )
     for tile in TILES:
         path = scenes / f"swatch_{tile}.usda"
         shutil.copy(scenes / "cylinder_spheres.usda", path)
@@ -88,8 +89,14 @@ def render(scene, width: int, spp: int, **kw):
 def figures(reference, test) -> dict:
     mask = np.maximum(reference.btf_coverage, test.btf_coverage).max(axis=-1) > 0
     c = compare_images(reference.image, test.image, mask)
-    return {"flip_mean": c.mapped.flip_mean, "flip_p95": c.mapped.flip_p95, "coverage_iou": c.mapped.coverage_iou,
-            "rmse": c.mapped.rmse, "pixels": c.mapped.pixels, "whole_flip_mean": c.whole.flip_mean}
+    return {
+        "flip_mean": c.mapped.flip_mean,
+        "flip_p95": c.mapped.flip_p95,
+        "coverage_iou": c.mapped.coverage_iou,
+        "rmse": c.mapped.rmse,
+        "pixels": c.mapped.pixels,
+        "whole_flip_mean": c.whole.flip_mean,
+    }
 
 
 def row(name: str, reference, tests: list) -> None:
@@ -135,9 +142,16 @@ def main() -> int:
         btf = timed(scene, args.spp)
         if "fig13" in wanted:
             row("fig13_diffuse", truth, [btf])
-            record("fig13_diffuse", {**figures(truth, btf), "bake_s": baked, "btf_s": btf.stats["wall"],
-                                     "truth_s": truth.stats["wall"],
-                                     "instanced_triangles": truth.stats["instanced_triangles"]})
+            record(
+                "fig13_diffuse",
+                {
+                    **figures(truth, btf),
+                    "bake_s": baked,
+                    "btf_s": btf.stats["wall"],
+                    "truth_s": truth.stats["wall"],
+                    "instanced_triangles": truth.stats["instanced_triangles"],
+                },
+            )
         if "fig11" in wanted:
             at_hit = timed(scene, args.spp, light_at_hit=True)
             row("fig11", truth, [btf, at_hit])
@@ -155,8 +169,10 @@ def main() -> int:
             truth = timed(scene, args.truth_spp, method="ground-truth")
             btf = timed(scene, args.spp)
             row("fig13_specular", truth, [btf])
-            record("fig13_specular", {**figures(truth, btf), "bake_s": baked, "btf_s": btf.stats["wall"],
-                                      "truth_s": truth.stats["wall"]})
+            record(
+                "fig13_specular",
+                {**figures(truth, btf), "bake_s": baked, "btf_s": btf.stats["wall"], "truth_s": truth.stats["wall"]},
+            )
     if "fig9" in wanted:
         direct_layer, _ = bake(scenes, "brick_wall_direct")
         gi_layer, _ = bake(scenes, "brick_wall")
@@ -173,8 +189,15 @@ def main() -> int:
             raw = timed(scene, args.spp, raw=True)
             compressed = timed(scene, args.spp)
             info = usdbtf.open_btf(f"{layer}:/World/Looks/Spheres").record.compression
-            record(f"compression_{tile}", {**figures(raw, compressed), "ratio": info.get("ratio"),
-                                           "slice_rmse": info.get("rmse"), "bake_s": baked})
+            record(
+                f"compression_{tile}",
+                {
+                    **figures(raw, compressed),
+                    "ratio": info.get("ratio"),
+                    "slice_rmse": info.get("rmse"),
+                    "bake_s": baked,
+                },
+            )
             row(f"compression_{tile}", raw, [compressed])
     return 0
 

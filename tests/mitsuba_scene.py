@@ -42,7 +42,7 @@ def fan_corners(face_counts, face_indices) -> np.ndarray:
     tris = []
     start = 0
     for n in np.asarray(face_counts, int):
-        face = np.asarray(face_indices[start:start + n], int)
+        face = np.asarray(face_indices[start : start + n], int)
         for k in range(1, n - 1):
             tris.append((face[0], face[k], face[k + 1]))
         start += n
@@ -67,8 +67,15 @@ def bsdf_for(mesh, materials) -> dict:
     if m.metallic != 0.0 or m.opacity < 1.0 or m.diffuse_texture:
         raise NotImplementedError("only metallic = 0, opaque, untextured materials are modelled")
     if m.use_specular_workflow and tuple(m.specular) == (1.0, 1.0, 1.0) and tuple(m.diffuse) == (0.0, 0.0, 0.0):
-        return {"type": "twosided", "bsdf": {"type": "roughconductor", "distribution": "ggx",
-                                             "alpha": float(m.roughness) ** 2, "material": "none"}}
+        return {
+            "type": "twosided",
+            "bsdf": {
+                "type": "roughconductor",
+                "distribution": "ggx",
+                "alpha": float(m.roughness) ** 2,
+                "material": "none",
+            },
+        }
     raise NotImplementedError(f"material {m.name} has no exact Mitsuba twin here")
 
 
@@ -105,23 +112,34 @@ class MitsubaTile:
         self.integrator = integrator or {"type": "direct"}
         self.origin, self.size, self.z_ref, self.z_min = footprint(spec)
         self.irradiance = float(irradiance)
-        offsets = [(i * self.size[0], j * self.size[1], 0.0)
-                   for i in range(-copies, copies + 1) for j in range(-copies, copies + 1)]
+        offsets = [
+            (i * self.size[0], j * self.size[1], 0.0)
+            for i in range(-copies, copies + 1)
+            for j in range(-copies, copies + 1)
+        ]
         self._shapes = {}
         for k, m in enumerate(spec.meshes):
             tris = fan_corners(m.face_counts, m.face_indices)
             base = np.asarray(m.points, np.float64)[tris]
             tiled = np.concatenate([base + np.asarray(off) for off in offsets])
-            normals = None if m.normals is None else np.tile(np.asarray(m.normals, np.float64)[tris], (len(offsets), 1, 1))
+            normals = (
+                None if m.normals is None else np.tile(np.asarray(m.normals, np.float64)[tris], (len(offsets), 1, 1))
+            )
             self._shapes[f"mesh{k}"] = (tiled, bsdf_for(m, spec.materials), normals)
         self.triangles = sum(len(c) for c, _, _ in self._shapes.values())
         self.rays = 0
 
     def scene(self, wi):
         """A Mitsuba scene lit from unit direction wi (tile frame) with irradiance E."""
-        d = {"type": "scene", "integrator": self.integrator,
-             "sun": {"type": "directional", "direction": [-float(c) for c in wi],
-                     "irradiance": {"type": "rgb", "value": [self.irradiance] * 3}}}
+        d = {
+            "type": "scene",
+            "integrator": self.integrator,
+            "sun": {
+                "type": "directional",
+                "direction": [-float(c) for c in wi],
+                "irradiance": {"type": "rgb", "value": [self.irradiance] * 3},
+            },
+        }
         for name, (corners, bsdf, normals) in self._shapes.items():
             d[name] = _mi_mesh(name, corners, bsdf, normals)
         return mi.load_dict(d)
@@ -132,8 +150,9 @@ class MitsubaTile:
         its local +Z), without rebuilding the scene."""
         params = mi.traverse(scene)
         up = [1.0, 0.0, 0.0] if abs(wi[2]) > 0.9 else [0.0, 0.0, 1.0]
-        params["sun.to_world"] = mi.ScalarTransform4f().look_at(origin=[0.0, 0.0, 0.0],
-                                                                target=[-float(c) for c in wi], up=up)
+        params["sun.to_world"] = mi.ScalarTransform4f().look_at(
+            origin=[0.0, 0.0, 0.0], target=[-float(c) for c in wi], up=up
+        )
         params.update()
 
     def sensor(self, wo, resolution, spp: int):
@@ -149,11 +168,16 @@ class MitsubaTile:
         m[:3, 2] = -wo
         m[:3, 3] = centre
         w, h = resolution
-        return mi.load_dict({"type": "orthographic", "to_world": mi.ScalarTransform4f(m.tolist()),
-                             "near_clip": 1e-7, "far_clip": 1e4,
-                             "film": {"type": "hdrfilm", "width": w, "height": h, "rfilter": {"type": "box"},
-                                      "pixel_format": "rgb"},
-                             "sampler": {"type": "independent", "sample_count": spp}})
+        return mi.load_dict(
+            {
+                "type": "orthographic",
+                "to_world": mi.ScalarTransform4f(m.tolist()),
+                "near_clip": 1e-7,
+                "far_clip": 1e4,
+                "film": {"type": "hdrfilm", "width": w, "height": h, "rfilter": {"type": "box"}, "pixel_format": "rgb"},
+                "sampler": {"type": "independent", "sample_count": spp},
+            }
+        )
 
     def texel_image(self, scene, sensor, spp: int, seed: int) -> np.ndarray:
         """(H, W, 3) pi L / E per texel, [iv, iu] (rows counted from the bottom), from spp rays
@@ -179,13 +203,15 @@ class MitsubaTile:
         self.rays += len(points)
         return out * (math.pi / self.irradiance)
 
-    def stratum_samples(self, scene, wo, resolution, strata: int, per_stratum: int,
-                        rng: np.random.Generator) -> np.ndarray:
+    def stratum_samples(
+        self, scene, wo, resolution, strata: int, per_stratum: int, rng: np.random.Generator
+    ) -> np.ndarray:
         """(H, W, strata, strata, per_stratum, 3) values at uniformly random points of every
         stratum [sv, su] of an strata x strata grid over every texel [iv, iu]."""
         w, h = resolution
-        iv, iu, sv, su, _ = np.meshgrid(np.arange(h), np.arange(w), np.arange(strata), np.arange(strata),
-                                        np.arange(per_stratum), indexing="ij")
+        iv, iu, sv, su, _ = np.meshgrid(
+            np.arange(h), np.arange(w), np.arange(strata), np.arange(strata), np.arange(per_stratum), indexing="ij"
+        )
         jitter = rng.random(iv.shape + (2,))
         x = self.origin[0] + (iu * strata + su + jitter[..., 0]) * self.size[0] / (w * strata)
         y = self.origin[1] + (iv * strata + sv + jitter[..., 1]) * self.size[1] / (h * strata)

@@ -55,8 +55,15 @@ def mesh(stage, path: str, points, faces, normals=None, st=None, material=None) 
 def quad(stage, path: str, size: float, z: float = 0.0, material=None, st=True) -> UsdGeom.Mesh:
     """A size x size quad in the XY plane from (0, 0), st = (x, y) in scene units."""
     pts = [(0, 0, z), (size, 0, z), (size, size, z), (0, size, z)]
-    return mesh(stage, path, pts, [[0, 1, 2, 3]], normals=[(0, 0, 1)] * 4,
-                st=[(p[0], p[1]) for p in pts] if st else None, material=material)
+    return mesh(
+        stage,
+        path,
+        pts,
+        [[0, 1, 2, 3]],
+        normals=[(0, 0, 1)] * 4,
+        st=[(p[0], p[1]) for p in pts] if st else None,
+        material=material,
+    )
 
 
 def uv_sphere(stage, path: str, radius: float, n_u: int = 96, n_v: int = 48, material=None, st=True):
@@ -77,8 +84,16 @@ def uv_sphere(stage, path: str, radius: float, n_u: int = 96, n_v: int = 48, mat
     return mesh(stage, path, pts, faces, normals=nrm, st=sts if st else None, material=material)
 
 
-def ortho_camera(stage, path: str, view: np.ndarray, centre, width: float, height: float, distance: float = 2.0,
-                 image_x=(1.0, 0.0, 0.0)):
+def ortho_camera(
+    stage,
+    path: str,
+    view: np.ndarray,
+    centre,
+    width: float,
+    height: float,
+    distance: float = 2.0,
+    image_x=(1.0, 0.0, 0.0),
+):
     """An orthographic camera looking along -view at `centre`, +X of its image along image_x
     (projected; view must not be parallel to it), width x height scene units across."""
     z = np.asarray(view, float) / np.linalg.norm(view)

@@ -46,8 +46,9 @@ QUAD = [(0.0, 0.0, 0.0), (1.0, 0.0, 0.0), (1.0, 1.0, 0.2), (0.0, 1.0, 0.0)]
 
 def run_cli(*args, cwd=None) -> subprocess.CompletedProcess:
     env = {k: v for k, v in os.environ.items() if k != "USDBTF_DEBUG"}
-    return subprocess.run([sys.executable, "-m", "usdbtf", *map(str, args)], capture_output=True, text=True,
-                          cwd=cwd, env=env, timeout=120)
+    return subprocess.run(
+        [sys.executable, "-m", "usdbtf", *map(str, args)], capture_output=True, text=True, cwd=cwd, env=env, timeout=120
+    )
 
 
 def sha256(path: Path) -> str:
@@ -127,6 +128,7 @@ def case(name: str):
         assert name not in CASES, name
         CASES[name] = prepare
         return prepare
+
     return register
 
 
@@ -166,15 +168,22 @@ def boom(*args, **kwargs):
 setattr({module}, {name!r}, boom)
 raise SystemExit(main(sys.argv[1:]))
 """
-FAILING_STEPS = {"shading": ("usdbtf.pipeline.bake", "shade"),
-                 "layer-write": ("usdbtf.usd.bake_layer", "write_bake_layer")}
+FAILING_STEPS = {
+    "shading": ("usdbtf.pipeline.bake", "shade"),
+    "layer-write": ("usdbtf.usd.bake_layer", "write_bake_layer"),
+}
 
 
 def run_failing_cli(step: str, *args) -> subprocess.CompletedProcess:
     module, name = FAILING_STEPS[step]
     env = {k: v for k, v in os.environ.items() if k != "USDBTF_DEBUG"}
-    return subprocess.run([sys.executable, "-c", _FAILING_CLI.format(module=module, name=name), *map(str, args)],
-                          capture_output=True, text=True, env=env, timeout=120)
+    return subprocess.run(
+        [sys.executable, "-c", _FAILING_CLI.format(module=module, name=name), *map(str, args)],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=120,
+    )
 
 
 @case("rebake-fails")
@@ -191,10 +200,12 @@ def _prepare(root):
             proc = run_failing_cli(step, "bake", stage, "-o", out, *TINY)
             r.steps[step] = SimpleNamespace(before=before, proc=proc, after=tree(root), info=run_cli("info", out))
         return r
+
     return run
 
 
 for _step in FAILING_STEPS:
+
     @case(f"bake-fails/{_step}")
     def _prepare(root, step=_step):
         stage = write_tile_stage(root / "tile.usda", good_spec())
@@ -204,6 +215,7 @@ for _step in FAILING_STEPS:
         def run():
             proc = run_failing_cli(step, "bake", stage, "-o", root / "out" / "o.usda", *TINY)
             return SimpleNamespace(proc=proc, before=before, after=tree(root))
+
         return run
 
 
@@ -216,10 +228,17 @@ def _prepare(root):
     def run():
         out = root / "out" / "o.usda"
         proc = run_cli("bake", stage, "-o", out, *TINY, "--json")
-        return SimpleNamespace(root=root, proc=proc, digest=digest, after=sha256(stage),
-                               info=run_cli("info", out), info_json=run_cli("info", out, "--json"),
-                               out=sorted(p.name for p in (root / "out").iterdir()),
-                               top=sorted(p.name for p in root.iterdir()))
+        return SimpleNamespace(
+            root=root,
+            proc=proc,
+            digest=digest,
+            after=sha256(stage),
+            info=run_cli("info", out),
+            info_json=run_cli("info", out, "--json"),
+            out=sorted(p.name for p in (root / "out").iterdir()),
+            top=sorted(p.name for p in root.iterdir()),
+        )
+
     return run
 
 
@@ -237,15 +256,18 @@ def _prepare(root):
 
     def run():
         proc = run_cli("bake", stage, "-o", root / "out" / "o.usda", *TINY, "--json")
-        return SimpleNamespace(proc=proc, digest=digest, after=sha256(stage),
-                               out=sorted(p.name for p in (root / "out").iterdir()))
+        return SimpleNamespace(
+            proc=proc, digest=digest, after=sha256(stage), out=sorted(p.name for p in (root / "out").iterdir())
+        )
+
     return run
 
 
 @case("composition-warnings")
 def _prepare(root):
     stage = root / "tile.usda"
-    stage.write_text(textwrap.dedent("""\
+    stage.write_text(
+        textwrap.dedent("""\
         #usda 1.0
         (
             defaultPrim = "Tile"
@@ -260,19 +282,22 @@ def _prepare(root):
                 point3f[] points = [(0, 0, 0), (1, 0, 0), (1, 1, 0.2), (0, 1, 0)]
             }
         }
-        """))
+        """)
+    )
     digest = sha256(stage)
     (root / "out").mkdir()
 
     def run():
         proc = run_cli("bake", stage, "-o", root / "out" / "o.usda", *TINY)
         return SimpleNamespace(proc=proc, digest=digest, after=sha256(stage))
+
     return run
 
 
 # -- the corpus's cases and the help ----------------------------------------------------------
 
 for _name, _case in CORPUS.items():
+
     @case(f"corpus/{_name}")
     def _prepare(root, spec=_case):
         if "files" in spec:
@@ -283,12 +308,14 @@ for _name, _case in CORPUS.items():
         def run():
             proc = run_cli(*corpus_args(spec["args"]), cwd=root)
             return SimpleNamespace(proc=proc, before=before, after=tree(root))
+
         return run
 
 
 HELP = {"help": ["--help"], "bake-help": ["bake", "--help"], "info-help": ["info", "--help"]}
 
 for _name, _args in HELP.items():
+
     @case(f"command/{_name}")
     def _prepare(root, args=_args):
         return lambda: SimpleNamespace(proc=run_cli(*args, cwd=root))
@@ -311,7 +338,9 @@ def test_the_corpus_covers_every_class_and_its_files_exist():
     classes = {spec["class"] for spec in CORPUS.values()}
     assert len(classes) >= 12, classes
     used = {spec["files"] for spec in CORPUS.values() if "files" in spec}
-    assert used == {p.name for p in CORPUS_DIR.iterdir() if p.is_dir()}, "a corpus folder no case uses, or a missing one"
+    assert used == {p.name for p in CORPUS_DIR.iterdir() if p.is_dir()}, (
+        "a corpus folder no case uses, or a missing one"
+    )
     readme = (CORPUS_DIR.parents[1] / "README.md").read_text()
     assert f"a corpus of {len(CORPUS)} bad inputs in {len(classes)} classes" in readme, "the README's count is stale"
 
@@ -417,10 +446,30 @@ def test_a_signal_mid_bake_leaves_no_temporary_and_the_earlier_output(tmp_path, 
     env = {k: v for k, v in os.environ.items() if k != "USDBTF_DEBUG"}
     # A suite started in the background (`cmd &`) passes SIGINT on ignored, as the shell does for
     # background jobs; the bake must be signalled as from a terminal or a farm manager.
-    proc = subprocess.Popen([sys.executable, "-m", "usdbtf", "bake", "tile.usda", "-o", "o.usda", "--resolution",
-                             "64", "--directions", "16x32", "--spp", "4", "--quiet"], cwd=tmp_path, env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "usdbtf",
+            "bake",
+            "tile.usda",
+            "-o",
+            "o.usda",
+            "--resolution",
+            "64",
+            "--directions",
+            "16x32",
+            "--spp",
+            "4",
+            "--quiet",
+        ],
+        cwd=tmp_path,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
     deadline = time.monotonic() + 60
     while not (tmp_path / ".o.btf.work").exists() and time.monotonic() < deadline and proc.poll() is None:
         time.sleep(0.05)
@@ -477,9 +526,32 @@ def test_a_write_cut_short_by_a_full_disk_is_one_line_and_publishes_nothing(tmp_
         resource.setrlimit(resource.RLIMIT_FSIZE, (100_000, 100_000))
 
     env = {k: v for k, v in os.environ.items() if k != "USDBTF_DEBUG"}
-    proc = subprocess.run([sys.executable, "-m", "usdbtf", "bake", "tile.usda", "-o", "o.usda", "--resolution", "16",
-                           "--directions", "4x8", "--spp", "1", "--bounces", "0", "--quiet"], cwd=tmp_path, env=env,
-                          capture_output=True, text=True, timeout=120, preexec_fn=limit)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "usdbtf",
+            "bake",
+            "tile.usda",
+            "-o",
+            "o.usda",
+            "--resolution",
+            "16",
+            "--directions",
+            "4x8",
+            "--spp",
+            "1",
+            "--bounces",
+            "0",
+            "--quiet",
+        ],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        preexec_fn=limit,
+    )
     assert_one_line_failure(proc, 1, "write was cut short", "disk full")
     assert tree(tmp_path) == before
 
@@ -498,9 +570,11 @@ def _vertical_tile(path):
     stage.GetRootLayer().Save()
 
 
-@pytest.mark.parametrize("writer, needle", [(_black_tile, "the BTF is zero everywhere"),
-                                            (_vertical_tile, "every face of the tile is vertical")],
-                         ids=["black", "vertical"])
+@pytest.mark.parametrize(
+    "writer, needle",
+    [(_black_tile, "the BTF is zero everywhere"), (_vertical_tile, "every face of the tile is vertical")],
+    ids=["black", "vertical"],
+)
 def test_a_degenerate_result_bakes_with_one_warning_in_stderr_and_json(tmp_path, writer, needle):
     writer(tmp_path / "tile.usda")
     proc = run_cli("bake", "tile.usda", "-o", "o.usda", *TINY, "--json", "--quiet", cwd=tmp_path)
@@ -511,7 +585,7 @@ def test_a_degenerate_result_bakes_with_one_warning_in_stderr_and_json(tmp_path,
     assert any(needle in w for w in json.loads(proc.stdout)["warnings"])
     # ... and whoever opens the bake later sees it too.
     info = run_cli("info", "o.usda", cwd=tmp_path)
-    assert info.returncode == 0 and f"warning: {warnings[0][len(WARNING):].strip()}" in info.stdout, info.stdout
+    assert info.returncode == 0 and f"warning: {warnings[0][len(WARNING) :].strip()}" in info.stdout, info.stdout
     assert any(needle in w for w in json.loads(run_cli("info", "o.usda", "--json", cwd=tmp_path).stdout)["warnings"])
 
 
@@ -524,8 +598,11 @@ def test_the_python_api_refuses_bad_arguments_as_usage_errors(tmp_path):
     from usdbtf.errors import UsageError
 
     write_tile_stage(tmp_path / "tile.usda", good_spec())
-    usdbtf.bake(str(tmp_path / "tile.usda"), tmp_path / "o.usda",
-                BakeSettings(directions=grid_directions(2, 4), resolution=(4, 4), spp=1, bounces=0))
+    usdbtf.bake(
+        str(tmp_path / "tile.usda"),
+        tmp_path / "o.usda",
+        BakeSettings(directions=grid_directions(2, 4), resolution=(4, 4), spp=1, bounces=0),
+    )
     btf = usdbtf.open_btf(tmp_path / "o.usda")
     up = [[0.0, 0.0, 1.0]]
     refusals = {
@@ -535,8 +612,9 @@ def test_the_python_api_refuses_bad_arguments_as_usage_errors(tmp_path):
         "u must be numbers": lambda: btf.eval("a", [0.5], up, up),
         "wi must be finite": lambda: btf.eval([0.5], [0.5], up, [[0.0, float("nan"), 1.0]]),
         "(N, 3) unit vectors": lambda: btf.eval([0.5], [0.5], [[0.0, 1.0]], up),
-        "settings must be a usdbtf.core.settings.BakeSettings": lambda: usdbtf.bake(str(tmp_path / "tile.usda"),
-                                                                              tmp_path / "p.usda", "fast"),
+        "settings must be a usdbtf.core.settings.BakeSettings": lambda: usdbtf.bake(
+            str(tmp_path / "tile.usda"), tmp_path / "p.usda", "fast"
+        ),
         "resolution must be (W, H) integers": lambda: BakeSettings(resolution="64"),
         "--spp must be an integer": lambda: BakeSettings(spp=2.5),
     }
@@ -579,9 +657,23 @@ def _textured_tile(path: Path) -> Path:
 def test_a_texture_that_disappears_mid_bake_is_one_line_naming_it(tmp_path):
     texture = _textured_tile(tmp_path / "tile.usda")
     env = {k: v for k, v in os.environ.items() if k != "USDBTF_DEBUG"}
-    proc = subprocess.run([sys.executable, "-c", _VANISHING_TEXTURE_CLI.format(texture=str(texture)), "bake",
-                           "tile.usda", "-o", "o.usda", *TINY], cwd=tmp_path, env=env, capture_output=True, text=True,
-                          timeout=120)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-c",
+            _VANISHING_TEXTURE_CLI.format(texture=str(texture)),
+            "bake",
+            "tile.usda",
+            "-o",
+            "o.usda",
+            *TINY,
+        ],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert_one_line_failure(proc, 1, "color.png", "disappeared during the bake")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["tile.usda"], "output or temporary files left behind"
 
@@ -626,8 +718,10 @@ def test_the_resource_estimate_counts_the_arrays_and_refuses_what_does_not_fit(t
     from usdbtf.pipeline.budget import bake_footprint, require_resources
 
     def footprint(spp, bounces=0):
-        return bake_footprint(BakeSettings(directions=grid_directions(8, 16), resolution=(64, 32), spp=spp,
-                                           bounces=bounces), triangles=5000)
+        return bake_footprint(
+            BakeSettings(directions=grid_directions(8, 16), resolution=(64, 32), spp=spp, bounces=bounces),
+            triangles=5000,
+        )
 
     small, large = footprint(4), footprint(8)
     assert small.phases["shade"]["shadow maps"] == 128 * 64 * 32 * 16 * 4
@@ -635,10 +729,16 @@ def test_the_resource_estimate_counts_the_arrays_and_refuses_what_does_not_fit(t
     assert small.disk["raw BTF"] == 64 * 32 * 128 * 128 * 12
     # the Tucker transform's cores and the coefficient maps written from them are on disk at once
     from usdbtf.core.compress_settings import CompressSettings
-    tucker = bake_footprint(BakeSettings(directions=grid_directions(8, 16), resolution=(64, 32), spp=4),
-                            triangles=5000, compress=CompressSettings())
-    assert tucker.disk["Tucker cores (scratch)"] == tucker.disk["stored coefficients (scratch)"] == 64 * 32 * 128 * 128 * 4
-    assert tucker.disk["compression checkpoint"] == 2 * (128 ** 2 + (3 * 128) ** 2) * 8  # two saves of the moments
+
+    tucker = bake_footprint(
+        BakeSettings(directions=grid_directions(8, 16), resolution=(64, 32), spp=4),
+        triangles=5000,
+        compress=CompressSettings(),
+    )
+    assert (
+        tucker.disk["Tucker cores (scratch)"] == tucker.disk["stored coefficients (scratch)"] == 64 * 32 * 128 * 128 * 4
+    )
+    assert tucker.disk["compression checkpoint"] == 2 * (128**2 + (3 * 128) ** 2) * 8  # two saves of the moments
     assert tucker.disk_total == small.disk_total + 2 * 64 * 32 * 128 * 128 * 4 + tucker.disk["compression checkpoint"]
     assert footprint(4, bounces=1).phase_bytes("shade") > small.phase_bytes("shade")
     require_resources(tmp_path, small, memory=small.memory)

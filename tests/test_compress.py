@@ -30,7 +30,7 @@ def write_store(path, btf, budget=None):
     writer = RawStoreWriter(path, layout)
     for g in range(layout.view_groups):
         r = layout.view_range(g)
-        writer.write_view_group(g, btf[:, :, r.start:r.stop])
+        writer.write_view_group(g, btf[:, :, r.start : r.stop])
     writer.finish()
     return path
 
@@ -45,7 +45,9 @@ def smooth_btf(h=6, w=5, n_theta=3, n_phi=6, seed=0):
     gloss = rng.uniform(0, 0.5, (h, w, 1, 1, 1))
     lobe = np.maximum(dirs @ (dirs * [-1, -1, 1]).T, 0) ** 8  # mirror lobe (views x lights)
     base = cos_i[None, :] * (1 + 0 * cos_o[:, None])
-    btf = albedo * base[None, None, :, :, None] + gloss * lobe[None, None, :, :, None] * cos_i[None, None, None, :, None]
+    btf = (
+        albedo * base[None, None, :, :, None] + gloss * lobe[None, None, :, :, None] * cos_i[None, None, None, :, None]
+    )
     btf += rng.uniform(0, 0.01, btf.shape)
     return btf.astype(np.float32), grid_directions(n_theta, n_phi)
 
@@ -56,6 +58,7 @@ def decode_all(c: CompressedBTF) -> np.ndarray:
 
 
 # -- the rank rule -------------------------------------------------------------------------------
+
 
 def test_rank_rule_is_eq3_on_singular_values():
     sigma = np.array([[4.0, 3.0, 2.0, 1.0, 0.0], [0, 0, 0, 0, 0], [1, 1, 1, 1, 1]])
@@ -73,6 +76,7 @@ def test_gram_singular_values_match_svd():
 
 
 # -- round trips ---------------------------------------------------------------------------------
+
 
 def test_full_rank_round_trip_is_exact(tmp_path):
     btf = np.random.default_rng(1).random((5, 7, 6, 6, 3), dtype=np.float32)
@@ -134,7 +138,7 @@ def test_max_rmse_is_the_total_error(tmp_path):
         r = compress_store(raw, tmp_path / f"c{k}", CompressSettings(beta=0.9, max_rmse=target))
         assert r["nmf_rmse"] == pytest.approx(nmf_rmse)  # the same NMF, whatever the target
         assert r["rmse"] <= target and r["target_met"]
-        assert r["pca_rmse_budget"] == pytest.approx(np.sqrt(target ** 2 - nmf_rmse ** 2), rel=0.2)
+        assert r["pca_rmse_budget"] == pytest.approx(np.sqrt(target**2 - nmf_rmse**2), rel=0.2)
         got = decode_all(CompressedBTF.load(tmp_path / f"c{k}"))
         assert np.sqrt(np.mean((got - btf) ** 2)) == pytest.approx(r["rmse"], rel=1e-3)
         sizes.append(r["compressed_bytes"])
@@ -247,6 +251,7 @@ def test_black_texels_compress_to_nothing(tmp_path):
 
 # -- streaming -----------------------------------------------------------------------------------
 
+
 def test_streams_blocks_within_the_budget(tmp_path, monkeypatch):
     btf, _ = smooth_btf(h=11, w=9)
     raw = write_store(tmp_path / "raw", btf)
@@ -272,8 +277,9 @@ def test_streams_blocks_within_the_budget(tmp_path, monkeypatch):
     # summed in another order can round a coefficient the other way)
     assert small["rmse"] == pytest.approx(whole["rmse"], rel=1e-4)
     assert small["coefficients_per_texel"] == whole["coefficients_per_texel"]
-    np.testing.assert_allclose(decode_all(CompressedBTF.load(tmp_path / "b")), decode_all(CompressedBTF.load(tmp_path / "a")),
-                               atol=1e-4)
+    np.testing.assert_allclose(
+        decode_all(CompressedBTF.load(tmp_path / "b")), decode_all(CompressedBTF.load(tmp_path / "a")), atol=1e-4
+    )
 
 
 def test_progress_is_reported(tmp_path):
@@ -295,6 +301,7 @@ def test_progress_is_reported(tmp_path):
 
 
 # -- bakes, the decoder and the CLI --------------------------------------------------------------
+
 
 @pytest.fixture(scope="module")
 def baked(tmp_path_factory):
@@ -321,7 +328,9 @@ def test_bake_compresses_and_drops_the_raw_store(baked):
     img = gone.image(3, 9)
     assert np.all(img[..., 0] > 5 * img[..., 1])
     rep = gone.record.compression
-    assert rep["raw_bytes"] == 8 * 8 * 32 * 32 * 3 * 4 and rep["compressed_bytes"] == sum(p.stat().st_size for p in textures)
+    assert rep["raw_bytes"] == 8 * 8 * 32 * 32 * 3 * 4 and rep["compressed_bytes"] == sum(
+        p.stat().st_size for p in textures
+    )
     assert rep["ratio"] == pytest.approx(rep["raw_bytes"] / rep["compressed_bytes"])
 
 
@@ -341,8 +350,9 @@ def test_eval_at_grid_directions_equals_image(baked):
 
 def run_cli(*args, cwd):
     env = {k: v for k, v in os.environ.items() if k != "USDBTF_DEBUG"}
-    return subprocess.run([sys.executable, "-m", "usdbtf", *map(str, args)], capture_output=True, text=True,
-                          cwd=cwd, env=env, timeout=300)
+    return subprocess.run(
+        [sys.executable, "-m", "usdbtf", *map(str, args)], capture_output=True, text=True, cwd=cwd, env=env, timeout=300
+    )
 
 
 def test_compress_cli_and_info(baked):
@@ -357,6 +367,10 @@ def test_compress_cli_and_info(baked):
     text = run_cli("info", "kept_btf.usda", cwd=baked).stdout
     assert "compression: 1:" in text and "RMSE" in text
     assert not re.search(r"\d\.\d{9}", text), text  # no float32 noise for people; --json keeps it
+    proc = run_cli("compress", "kept_btf.usda", "--rate-distortion", "rd.png", "--betas", "0.5,0.9", cwd=baked)
+    assert proc.returncode == 0, proc.stderr
+    assert (baked / "rd.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert sorted(p.name for p in (baked / "kept_btf.btf").iterdir()) == listing
 
 
 def test_info_rounds_what_people_read():
@@ -365,23 +379,22 @@ def test_info_rounds_what_people_read():
     tile = [float(np.float32(0.45)), float(np.float32(0.3))]
     assert tile != [0.45, 0.3] and _for_people(tile) == [0.45, 0.3]
     assert _for_people({"a": (float(np.float32(0.1)), 3, "x")}) == {"a": [0.1, 3, "x"]}
-    proc = run_cli("compress", "kept_btf.usda", "--rate-distortion", "rd.png", "--betas", "0.5,0.9", cwd=baked)
-    assert proc.returncode == 0, proc.stderr
-    assert (baked / "rd.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert sorted(p.name for p in (baked / "kept_btf.btf").iterdir()) == listing
 
 
-@pytest.mark.parametrize("args, code, words", [
-    (["compress", "gone_btf.usda"], 1, ["keep-raw"]),
-    (["compress", "missing.usda"], 1, ["missing.usda"]),
-    (["compress", "tile.usda"], 1, ["not a usdbtf bake"]),
-    (["compress", "kept_btf.usda", "--beta", "0"], 2, ["--beta"]),
-    (["compress", "kept_btf.usda", "--beta", "1.5"], 2, ["--beta"]),
-    (["compress", "kept_btf.usda", "--max-rmse", "-1"], 2, ["--max-rmse"]),
-    (["compress", "kept_btf.usda", "--pca-error", "0.02"], 2, ["--pca-error"]),
-    (["compress", "kept_btf.usda", "--rate-distortion", "nodir/rd.png"], 1, ["nodir"]),
-    (["bake", "tile.usda", "--beta", "x"], 2, ["--beta"]),
-])
+@pytest.mark.parametrize(
+    "args, code, words",
+    [
+        (["compress", "gone_btf.usda"], 1, ["keep-raw"]),
+        (["compress", "missing.usda"], 1, ["missing.usda"]),
+        (["compress", "tile.usda"], 1, ["not a usdbtf bake"]),
+        (["compress", "kept_btf.usda", "--beta", "0"], 2, ["--beta"]),
+        (["compress", "kept_btf.usda", "--beta", "1.5"], 2, ["--beta"]),
+        (["compress", "kept_btf.usda", "--max-rmse", "-1"], 2, ["--max-rmse"]),
+        (["compress", "kept_btf.usda", "--pca-error", "0.02"], 2, ["--pca-error"]),
+        (["compress", "kept_btf.usda", "--rate-distortion", "nodir/rd.png"], 1, ["nodir"]),
+        (["bake", "tile.usda", "--beta", "x"], 2, ["--beta"]),
+    ],
+)
 def test_compress_cli_bad_input(baked, args, code, words):
     before = sorted(str(p.relative_to(baked)) for p in baked.rglob("*"))
     proc = run_cli(*args, cwd=baked)
@@ -411,6 +424,7 @@ def test_failed_compress_leaves_the_bake_as_it_was(baked, monkeypatch):
 
 # -- the default error target: relative, the same on every material ------------------------------
 
+
 def _sample_bake(root, name: str, factor: float = 1.0):
     """A tiny bake (raw kept) of a sample tile, darkened by factor."""
     from usdbtf.tools.samples import darkened, generate
@@ -427,10 +441,10 @@ def test_rank_one_plane_round_trips_within_float16_rounding(tmp_path):
     float16 rounding (2^-11 relative), at least as small as the error budget would make it."""
     out, report = _sample_bake(tmp_path, "plane")
     assert report["ranks"]["max"] == 1 and report["target_met"]
-    assert report["relative_rmse"] < 2.0 ** -11
+    assert report["relative_rmse"] < 2.0**-11
     btf = usdbtf.open_btf(out)
     for o, i in ((0, 0), (5, 17), (31, 3)):
-        np.testing.assert_allclose(btf.image(o, i), btf.raw_image(o, i), rtol=2.0 ** -10, atol=1e-6)
+        np.testing.assert_allclose(btf.image(o, i), btf.raw_image(o, i), rtol=2.0**-10, atol=1e-6)
 
 
 def _black_lift(btf) -> float:
@@ -481,8 +495,9 @@ def test_default_target_is_met_as_reported(tmp_path, name):
     h, w = btf.resolution[1], btf.resolution[0]
     raw = btf.raw.texel_block(0, h, 0, w).astype(np.float64)
     decoded = btf.compressed.texel_block(0, h, 0, w)
-    assert np.sqrt(np.mean((decoded - raw) ** 2) / np.mean(raw ** 2)) == pytest.approx(report["relative_rmse"],
-                                                                                        rel=1e-3, abs=1e-6)
+    assert np.sqrt(np.mean((decoded - raw) ** 2) / np.mean(raw**2)) == pytest.approx(
+        report["relative_rmse"], rel=1e-3, abs=1e-6
+    )
 
 
 def test_lossless_is_lossless_at_high_rank(tmp_path):
@@ -491,8 +506,13 @@ def test_lossless_is_lossless_at_high_rank(tmp_path):
     btf, _ = smooth_btf(h=6, w=6, n_theta=4, n_phi=8)
     btf += np.random.default_rng(3).uniform(0, 0.2, btf.shape).astype(np.float32)  # full rank
     raw = write_store(tmp_path / "raw", btf)
-    for k, settings in enumerate((CompressSettings(max_rmse=0.0), CompressSettings(max_relative_rmse=0.0),
-                                  CompressSettings(beta=1.0, max_rmse=0.0))):
+    for k, settings in enumerate(
+        (
+            CompressSettings(max_rmse=0.0),
+            CompressSettings(max_relative_rmse=0.0),
+            CompressSettings(beta=1.0, max_rmse=0.0),
+        )
+    ):
         report = compress_store(raw, tmp_path / f"c{k}", settings)
         got = decode_all(CompressedBTF.load(tmp_path / f"c{k}"))
         np.testing.assert_allclose(got, btf, atol=2e-5)
@@ -531,7 +551,7 @@ def test_level_normalisation_is_exact_and_undone_on_the_stored_arrays(tmp_path):
     raw = write_store(tmp_path / "raw", btf)
     r = compress_store(raw, tmp_path / "c", CompressSettings(max_relative_rmse=0.01))
     got = decode_all(CompressedBTF.load(tmp_path / "c"))
-    rel = lambda a, b: float(np.sqrt(np.mean((a - b) ** 2) / np.mean(b ** 2)))  # noqa: E731
+    rel = lambda a, b: float(np.sqrt(np.mean((a - b) ** 2) / np.mean(b**2)))  # noqa: E731
     assert r["target_met"] and rel(got, btf) == pytest.approx(r["relative_rmse"], rel=1e-3)
     assert rel(got[:4, :4], btf[:4, :4]) < 0.03 and rel(got[:, :, :, 3], btf[:, :, :, 3]) < 0.03
 
@@ -548,6 +568,7 @@ def test_an_explicit_error_target_replaces_an_authored_one_of_the_other_kind():
 
 
 # -- the Tucker transform (the default) ----------------------------------------------------------
+
 
 def test_the_tucker_report_is_what_the_decoder_gives(tmp_path):
     """The default compresses by the Tucker transform; the report's error against the raw values

@@ -56,8 +56,7 @@ def tile_stages(draw):
         n_points, counts, indices = 4, [4], [0, 1, 2, 3]
     else:
         n_points = draw(st.integers(3, 8))
-        points = [list(p) for p in draw(st.lists(st.tuples(plain, plain, plain), min_size=n_points,
-                                                 max_size=n_points))]
+        points = [list(p) for p in draw(st.lists(st.tuples(plain, plain, plain), min_size=n_points, max_size=n_points))]
         counts = draw(st.lists(st.sampled_from([3, 3, 4, 5]), min_size=1, max_size=4))
         indices = draw(st.lists(st.integers(0, n_points - 1), min_size=sum(counts), max_size=sum(counts)))
     recipe = {"points": points, "counts": counts, "indices": indices}
@@ -79,46 +78,78 @@ def tile_stages(draw):
             counts[0] = draw(st.integers(0, 2))
         elif corruption == "normals":
             n = draw(st.integers(0, 8))
-            recipe["normals"] = (draw(st.lists(st.tuples(coordinate, coordinate, coordinate), min_size=n, max_size=n)),
-                                 draw(st.sampled_from(INTERPOLATIONS)))
+            recipe["normals"] = (
+                draw(st.lists(st.tuples(coordinate, coordinate, coordinate), min_size=n, max_size=n)),
+                draw(st.sampled_from(INTERPOLATIONS)),
+            )
         elif corruption == "st":
             n = draw(st.integers(0, 8))
-            recipe["st"] = (draw(st.lists(st.tuples(coordinate, coordinate), min_size=n, max_size=n)),
-                            draw(st.sampled_from(INTERPOLATIONS)))
+            recipe["st"] = (
+                draw(st.lists(st.tuples(coordinate, coordinate), min_size=n, max_size=n)),
+                draw(st.sampled_from(INTERPOLATIONS)),
+            )
         elif corruption == "transform":
             recipe["scale"] = draw(st.sampled_from([0.0, -1.0, 1e-30, 1e20, 2.0]))
         elif corruption == "tile size":
             recipe["tile_size"] = draw(st.one_of(st.tuples(coordinate, coordinate), st.just("big")))
         elif corruption == "time samples only":
-            recipe["times"] = draw(st.lists(st.sampled_from([-1.0, 0.0, 1.0, 24.0, 1e9]), min_size=1, max_size=3,
-                                            unique=True))
+            recipe["times"] = draw(
+                st.lists(st.sampled_from([-1.0, 0.0, 1.0, 24.0, 1e9]), min_size=1, max_size=3, unique=True)
+            )
         elif corruption == "instanceable reference":
             recipe["reference"] = (draw(st.sampled_from(["/Proto", "/Proto/Mesh", "/Missing"])), draw(st.booleans()))
         elif corruption == "point instancer":
             n = draw(st.integers(0, 4))
             recipe["instancer"] = {
                 "indices": draw(st.lists(st.integers(-1, 2), min_size=n, max_size=n)),
-                "positions": draw(st.lists(st.tuples(coordinate, coordinate, coordinate),
-                                           min_size=draw(st.sampled_from([n, n, max(0, n - 1), n + 1])),
-                                           max_size=n + 1)),
+                "positions": draw(
+                    st.lists(
+                        st.tuples(coordinate, coordinate, coordinate),
+                        min_size=draw(st.sampled_from([n, n, max(0, n - 1), n + 1])),
+                        max_size=n + 1,
+                    )
+                ),
                 "prototypes": draw(st.lists(st.sampled_from(["mesh", "missing", "empty"]), max_size=3)),
-                "orientations": draw(st.sampled_from([None, 0, n, n + 2]))}
+                "orientations": draw(st.sampled_from([None, 0, n, n + 2])),
+            }
         elif corruption == "material":
             recipe["material"] = {
-                "inputs": draw(st.dictionaries(st.sampled_from(list(MATERIAL_INPUTS)), st.sampled_from(ODD_VALUES),
-                                               max_size=3)),
+                "inputs": draw(
+                    st.dictionaries(st.sampled_from(list(MATERIAL_INPUTS)), st.sampled_from(ODD_VALUES), max_size=3)
+                ),
                 "texture": draw(st.sampled_from([None, "missing", "corrupt", "empty", 1, 2, 3, 4])),
                 "output": draw(st.sampled_from(["rgb", "r", "a", "bogus"])),
-                "broken connection": draw(st.booleans())}
+                "broken connection": draw(st.booleans()),
+            }
     return recipe
 
 
-CORRUPTIONS = ["odd point", "scale all points", "flat", "index out of range", "counts disagree", "small face",
-               "normals", "st", "transform", "tile size", "time samples only", "instanceable reference",
-               "point instancer", "material"]
+CORRUPTIONS = [
+    "odd point",
+    "scale all points",
+    "flat",
+    "index out of range",
+    "counts disagree",
+    "small face",
+    "normals",
+    "st",
+    "transform",
+    "tile size",
+    "time samples only",
+    "instanceable reference",
+    "point instancer",
+    "material",
+]
 # UsdPreviewSurface inputs (and their widths) with values out of their range, or not numbers at all.
-MATERIAL_INPUTS = {"diffuseColor": 3, "specularColor": 3, "roughness": 1, "metallic": 1, "opacity": 1,
-                   "opacityThreshold": 1, "useSpecularWorkflow": 1}
+MATERIAL_INPUTS = {
+    "diffuseColor": 3,
+    "specularColor": 3,
+    "roughness": 1,
+    "metallic": 1,
+    "opacity": 1,
+    "opacityThreshold": 1,
+    "useSpecularWorkflow": 1,
+}
 ODD_VALUES = [0.0, -1.0, 2.0, 1e30, math.nan, math.inf]
 
 
@@ -142,8 +173,9 @@ def write_stage(path: Path, recipe: dict) -> None:
     if "tile_size" in recipe:
         value = recipe["tile_size"]
         kind = Sdf.ValueTypeNames.String if isinstance(value, str) else Sdf.ValueTypeNames.Float2
-        tile.GetPrim().CreateAttribute("usdbtf:tileSize", kind).Set(value if isinstance(value, str)
-                                                                    else Gf.Vec2f(*value))
+        tile.GetPrim().CreateAttribute("usdbtf:tileSize", kind).Set(
+            value if isinstance(value, str) else Gf.Vec2f(*value)
+        )
     mesh = UsdGeom.Mesh.Define(stage, mesh_path)
     mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
     points = Vt.Vec3fArray([Gf.Vec3f(*p) for p in recipe["points"]])
@@ -172,7 +204,11 @@ def _write_instancer(stage: Usd.Stage, recipe: dict) -> str:
     """A PointInstancer whose prototypes are the mesh, a missing prim or an empty one; returns
     the path the mesh goes to."""
     inst = UsdGeom.PointInstancer.Define(stage, "/Tile/Instancer")
-    targets = {"mesh": "/Tile/Instancer/Protos/Mesh", "missing": "/Tile/Nowhere", "empty": "/Tile/Instancer/Protos/Empty"}
+    targets = {
+        "mesh": "/Tile/Instancer/Protos/Mesh",
+        "missing": "/Tile/Nowhere",
+        "empty": "/Tile/Instancer/Protos/Empty",
+    }
     stage.DefinePrim("/Tile/Instancer/Protos/Empty")
     inst.CreatePrototypesRel().SetTargets([targets[k] for k in recipe["prototypes"]])
     inst.CreateProtoIndicesAttr(Vt.IntArray(recipe["indices"]))
@@ -296,9 +332,11 @@ def test_baking_any_tile_gives_a_finite_btf_or_one_input_error(recipe):
         with warnings.catch_warnings():
             warnings.simplefilter("error")
             try:
-                usdbtf.bake(str(path), Path(folder) / "o.usda",
-                            BakeSettings(directions=grid_directions(2, 4), resolution=(4, 4), spp=1, bounces=0,
-                                         keep_raw=True))
+                usdbtf.bake(
+                    str(path),
+                    Path(folder) / "o.usda",
+                    BakeSettings(directions=grid_directions(2, 4), resolution=(4, 4), spp=1, bounces=0, keep_raw=True),
+                )
             except InputError as exc:
                 check_message(exc)
                 return

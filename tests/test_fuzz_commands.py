@@ -83,8 +83,13 @@ def image_files(draw):
     if kind in ("exr", "png", "truncated"):
         w, h = draw(st.integers(1, 6)), draw(st.integers(1, 6))
         channels = draw(st.integers(1, 5 if kind != "png" else 4))
-        values = draw(st.lists(st.sampled_from(ODD_PIXELS) if kind == "exr" else st.floats(0, 1),
-                               min_size=w * h * channels, max_size=w * h * channels))
+        values = draw(
+            st.lists(
+                st.sampled_from(ODD_PIXELS) if kind == "exr" else st.floats(0, 1),
+                min_size=w * h * channels,
+                max_size=w * h * channels,
+            )
+        )
         return kind, (np.asarray(values, np.float32).reshape(h, w, channels), draw(st.booleans()))
     if kind == "random":
         return kind, draw(st.binary(max_size=64))
@@ -124,8 +129,13 @@ def write_image(path: Path, spec) -> Path:
 
 
 @settings(max_examples=max(1, EXAMPLES // 3), **FUZZ_SETTINGS)
-@given(image_files(), image_files(), st.sampled_from([None, None, "same", "other"]),
-       st.sampled_from([None, "0.1", "-1", "nan", "inf", "x"]), st.booleans())
+@given(
+    image_files(),
+    image_files(),
+    st.sampled_from([None, None, "same", "other"]),
+    st.sampled_from([None, "0.1", "-1", "nan", "inf", "x"]),
+    st.booleans(),
+)
 def test_compare_gives_its_figures_or_one_error_line(a, b, mask, max_flip, heatmap):
     with tempfile.TemporaryDirectory() as folder:
         folder = Path(folder)
@@ -178,9 +188,15 @@ def test_stage_commands_give_a_result_or_one_error_line(recipe, command):
 
 # -- the Python API ----------------------------------------------------------------------------
 
-ODD_ARGUMENTS = st.one_of(st.none(), st.booleans(), st.integers(-10**12, 10**12), st.sampled_from(ODD_PIXELS),
-                          st.text(max_size=3), st.lists(st.sampled_from(ODD_PIXELS), max_size=4),
-                          st.tuples(st.integers(-2, 70), st.integers(-2, 70)))
+ODD_ARGUMENTS = st.one_of(
+    st.none(),
+    st.booleans(),
+    st.integers(-(10**12), 10**12),
+    st.sampled_from(ODD_PIXELS),
+    st.text(max_size=3),
+    st.lists(st.sampled_from(ODD_PIXELS), max_size=4),
+    st.tuples(st.integers(-2, 70), st.integers(-2, 70)),
+)
 
 
 @pytest.fixture(scope="module")
@@ -190,14 +206,20 @@ def small_btf(tmp_path_factory):
 
     folder = tmp_path_factory.mktemp("api")
     stage = write_tile_stage(folder / "tile.usda", TileSpec([grid_mesh("Floor", 2, 2, height=lambda x, y: 0.1 * x)]))
-    usdbtf.bake(str(stage), folder / "o.usda",
-                BakeSettings(directions=grid_directions(2, 4), resolution=(4, 4), spp=1, bounces=0, keep_raw=True))
+    usdbtf.bake(
+        str(stage),
+        folder / "o.usda",
+        BakeSettings(directions=grid_directions(2, 4), resolution=(4, 4), spp=1, bounces=0, keep_raw=True),
+    )
     return usdbtf.open_btf(folder / "o.usda")
 
 
 @settings(max_examples=max(1, EXAMPLES // 5), **FUZZ_SETTINGS)
-@given(tile_stages(), st.sampled_from(["btf", "ground-truth"]),
-       st.sampled_from([None, (0.5, 0.5), (0.0, 1.0), (-1.0, 1.0), (1e30, 1e30), (1e-30, 1e-30)]))
+@given(
+    tile_stages(),
+    st.sampled_from(["btf", "ground-truth"]),
+    st.sampled_from([None, (0.5, 0.5), (0.0, 1.0), (-1.0, 1.0), (1e30, 1e30), (1e-30, 1e-30)]),
+)
 def test_rendering_any_btf_mapped_mesh_gives_a_finite_image_or_one_error(small_btf, recipe, method, repeat):
     """The generated meshes carrying a BTF material (the module's small bake, repeated over any
     tile size), rendered with the BTF and as the ground truth of its instanced tile."""
@@ -241,9 +263,13 @@ def _call_or_refuse(call):
 
 
 @settings(max_examples=max(1, EXAMPLES), **FUZZ_SETTINGS)
-@given(st.sampled_from(["image", "raw_image", "vmf", "eval", "settings", "more settings", "compress settings"]),
-       ODD_ARGUMENTS, ODD_ARGUMENTS,
-       ODD_ARGUMENTS, ODD_ARGUMENTS)
+@given(
+    st.sampled_from(["image", "raw_image", "vmf", "eval", "settings", "more settings", "compress settings"]),
+    ODD_ARGUMENTS,
+    ODD_ARGUMENTS,
+    ODD_ARGUMENTS,
+    ODD_ARGUMENTS,
+)
 def test_the_api_gives_a_result_or_a_usage_error(small_btf, function, a, b, c, d):
     if function in ("image", "raw_image"):
         result = _call_or_refuse(lambda: getattr(small_btf, function)(a, b))

@@ -31,8 +31,12 @@ SAMPLES = Path(__file__).resolve().parents[1] / "sample_stages"
 
 
 def _bake(tile, out, res, grid=(8, 16), compress=None):
-    usdbtf.bake(str(tile), out, BakeSettings(directions=grid_directions(*grid), resolution=(res, res), spp=2,
-                                             bounces=0), compress=compress or CompressSettings())
+    usdbtf.bake(
+        str(tile),
+        out,
+        BakeSettings(directions=grid_directions(*grid), resolution=(res, res), spp=2, bounces=0),
+        compress=compress or CompressSettings(),
+    )
     return out
 
 
@@ -42,11 +46,14 @@ def bakes(tmp_path_factory):
     root = tmp_path_factory.mktemp("truth_bakes")
     leather = root / "leather.usda"
     write_tile_stage(leather, generate("leather", triangles=400))
-    return {"plane": _bake(SAMPLES / "plane.usda", root / "plane_btf.usda", 4,
-                           compress=CompressSettings(beta=1.0, max_rmse=0.0)),
-            "vgroove": _bake(SAMPLES / "vgroove.usda", root / "vgroove_btf.usda", 4, grid=(4, 8)),
-            "bumps": _bake(SAMPLES / "colored_bumps.usda", root / "bumps_btf.usda", 32),
-            "leather": _bake(leather, root / "leather_btf.usda", 4, grid=(4, 8))}
+    return {
+        "plane": _bake(
+            SAMPLES / "plane.usda", root / "plane_btf.usda", 4, compress=CompressSettings(beta=1.0, max_rmse=0.0)
+        ),
+        "vgroove": _bake(SAMPLES / "vgroove.usda", root / "vgroove_btf.usda", 4, grid=(4, 8)),
+        "bumps": _bake(SAMPLES / "colored_bumps.usda", root / "bumps_btf.usda", 32),
+        "leather": _bake(leather, root / "leather_btf.usda", 4, grid=(4, 8)),
+    }
 
 
 _quad_scene = rs.quad_scene
@@ -57,6 +64,7 @@ def _area(corners):
 
 
 # -- known answers ---------------------------------------------------------------------------
+
 
 def test_flat_white_plane_ground_truth_is_cos_theta_and_equals_the_btf(bakes, tmp_path):
     light = np.array([0.3, -0.4, 0.8])
@@ -72,8 +80,10 @@ def test_white_vgroove_under_a_constant_dome_converges_to_the_furnace_value(bake
     """A 90-degree white groove: without bounces a wall sees the sky over its view factor
     1 / sqrt(2) (crossed strings), and each bounce brings the mean closer to the dome's 1."""
     scene = _quad_scene(tmp_path / "vgroove.usda", bakes["vgroove"], 8.0, (0.0, 0.0, 1.0), dome=1.0, span=4.0)
-    means = [render(scene, resolution=(32, 32), spp=16, bounces=b, method="ground-truth")[..., :3].mean()
-             for b in (0, 1, 3, 8)]
+    means = [
+        render(scene, resolution=(32, 32), spp=16, bounces=b, method="ground-truth")[..., :3].mean()
+        for b in (0, 1, 3, 8)
+    ]
     assert means[0] == pytest.approx(1 / np.sqrt(2), rel=0.02)
     assert means[0] < means[1] < means[2] < 1.02
     assert means[3] == pytest.approx(1.0, abs=0.02)
@@ -81,12 +91,13 @@ def test_white_vgroove_under_a_constant_dome_converges_to_the_furnace_value(bake
 
 # -- the instancing --------------------------------------------------------------------------
 
+
 def test_instanced_area_is_the_tile_area_times_the_repeats_on_a_flat_quad(bakes, tmp_path):
     scene = read_render_scene(_quad_scene(tmp_path / "q.usda", bakes["bumps"], 0.07, (0, 0, 1)), tiles=True)
     mesh, surface = scene.meshes[0], scene.materials[scene.btf_materials[0]]
     inst = instance_tile(mesh.corners, mesh.normals, mesh.st, surface, surface.tile)
     sx, sy = surface.tile.size
-    assert inst.repeats == pytest.approx(0.07 ** 2 / (sx * sy), rel=1e-6)  # 3.5 x 3.5: cut tiles too
+    assert inst.repeats == pytest.approx(0.07**2 / (sx * sy), rel=1e-6)  # 3.5 x 3.5: cut tiles too
     assert _area(inst.corners) == pytest.approx(_area(surface.tile.corners) * inst.repeats, rel=0.01)
     # The tile's heights, lifted off the quad as they are (the quad is the tile's lowest point).
     assert inst.corners[..., 2].min() == pytest.approx(0.0, abs=1e-12)
@@ -165,8 +176,9 @@ BUMPS_NOISE = 0.05
 def test_ground_truth_and_btf_agree_on_a_flat_quad_with_the_bump_tile(bakes, tmp_path):
     view = np.array([0.3, -0.5, 0.8])
     light = np.array([-0.4, 0.2, 0.7])
-    scene = _quad_scene(tmp_path / "bumps.usda", bakes["bumps"], 0.1, view, light / np.linalg.norm(light),
-                        dome=0.2, span=0.05)
+    scene = _quad_scene(
+        tmp_path / "bumps.usda", bakes["bumps"], 0.1, view, light / np.linalg.norm(light), dome=0.2, span=0.05
+    )
     opts = dict(resolution=(64, 64), spp=64, bounces=0)
     truth = render_result(scene, method="ground-truth", **opts)
     other = render_result(scene, method="ground-truth", seed=1, **opts)
@@ -182,6 +194,7 @@ def test_ground_truth_and_btf_agree_on_a_flat_quad_with_the_bump_tile(bakes, tmp
 
 
 # -- compare ---------------------------------------------------------------------------------
+
 
 def test_compare_identical_images_and_known_differences():
     rng = np.random.default_rng(1)
@@ -276,11 +289,25 @@ def _bumps_quad(path, bake, up="Z", scale=1.0, mirror=False, light=(0.5, -0.3, 0
     points, normal, st = rs.quad_points(size, up, scale)
     if mirror:
         st = [(size * scale - s, t) for s, t in st]
-    rs.mesh(stage, "/World/Quad", points, [[0, 1, 2, 3]], normals=[normal] * 4, st=st,
-            material=rs.btf_material(stage, bake, repeat=(size * scale / 3, size * scale / 3)))
+    rs.mesh(
+        stage,
+        "/World/Quad",
+        points,
+        [[0, 1, 2, 3]],
+        normals=[normal] * 4,
+        st=st,
+        material=rs.btf_material(stage, bake, repeat=(size * scale / 3, size * scale / 3)),
+    )
     centre = rs.to_stage((size / 2, size / 2, 0.0), up, scale)
-    rs.ortho_camera(stage, "/World/Cam", rs.to_stage((0.0, 0.0, 1.0), up), centre, 0.5 * size * scale,
-                    0.5 * size * scale, distance=2.0 * scale)
+    rs.ortho_camera(
+        stage,
+        "/World/Cam",
+        rs.to_stage((0.0, 0.0, 1.0), up),
+        centre,
+        0.5 * size * scale,
+        0.5 * size * scale,
+        distance=2.0 * scale,
+    )
     rs.distant_light(stage, "/World/Sun", rs.to_stage(light, up), 2.0)
     stage.Save()
     return path
@@ -302,7 +329,6 @@ def test_mirrored_st_instances_the_tile_mirrored_and_keeps_its_shading(bakes, tm
     bumps' flanks differently."""
     opts = dict(resolution=(32, 32), spp=1, bounces=0, jitter=False, method="ground-truth")
     plain = render(_bumps_quad(tmp_path / "a.usda", bakes["bumps"], light=(0.6, 0, 0.8)), **opts)
-    mirrored = render(_bumps_quad(tmp_path / "b.usda", bakes["bumps"], mirror=True, light=(-0.6, 0, 0.8)),
-                      **opts)
+    mirrored = render(_bumps_quad(tmp_path / "b.usda", bakes["bumps"], mirror=True, light=(-0.6, 0, 0.8)), **opts)
     assert plain[..., :3].std() > 0.02
     np.testing.assert_allclose(mirrored[:, ::-1], plain, rtol=1e-3, atol=1e-4)

@@ -25,17 +25,36 @@ def block_tile(glossy: bool = True) -> TileSpec:
     """A red block (open at the bottom) on a grey ground: coloured interreflections, with a glossy
     ground (GGX, specular workflow) or, for Mitsuba, everything Lambertian (displayColor)."""
     lo, hi, top = 0.3, 0.7, 0.3
-    p = np.array([[lo, lo, 0], [hi, lo, 0], [hi, hi, 0], [lo, hi, 0],
-                  [lo, lo, top], [hi, lo, top], [hi, hi, top], [lo, hi, top]], float)
+    p = np.array(
+        [
+            [lo, lo, 0],
+            [hi, lo, 0],
+            [hi, hi, 0],
+            [lo, hi, 0],
+            [lo, lo, top],
+            [hi, lo, top],
+            [hi, hi, top],
+            [lo, hi, top],
+        ],
+        float,
+    )
     quads = [[4, 5, 6, 7], [0, 1, 5, 4], [1, 2, 6, 5], [2, 3, 7, 6], [3, 0, 4, 7]]
     red, grey = (0.9, 0.2, 0.1), (0.5, 0.5, 0.5)
     if not glossy:
-        return TileSpec([MeshSpec("block", p, np.full(5, 4), np.array(quads).ravel(), display_color=red),
-                         grid_mesh("ground", 4, 4, display_color=grey)], tile_size=(1.0, 1.0), tile_origin=(0.0, 0.0))
+        return TileSpec(
+            [
+                MeshSpec("block", p, np.full(5, 4), np.array(quads).ravel(), display_color=red),
+                grid_mesh("ground", 4, 4, display_color=grey),
+            ],
+            tile_size=(1.0, 1.0),
+            tile_origin=(0.0, 0.0),
+        )
     block = MeshSpec("block", p, np.full(5, 4), np.array(quads).ravel(), material="red")
     ground = grid_mesh("ground", 4, 4, material="glossy")
-    mats = [MaterialSpec("red", diffuse=red, roughness=1.0),
-            MaterialSpec("glossy", diffuse=grey, specular=(0.3, 0.3, 0.3), roughness=0.5, use_specular_workflow=True)]
+    mats = [
+        MaterialSpec("red", diffuse=red, roughness=1.0),
+        MaterialSpec("glossy", diffuse=grey, specular=(0.3, 0.3, 0.3), roughness=0.5, use_specular_workflow=True),
+    ]
     return TileSpec([block, ground], materials=mats, tile_size=(1.0, 1.0), tile_origin=(0.0, 0.0))
 
 

@@ -18,17 +18,33 @@ SMALL = dict(directions=grid_directions(4, 8), resolution=(8, 8), spp=2, bounces
 def box_mesh(name, lo, hi, **kwargs) -> MeshSpec:
     """Closed axis-aligned box from corner lo to corner hi (6 quads)."""
     (x0, y0, z0), (x1, y1, z1) = lo, hi
-    p = np.array([[x0, y0, z0], [x1, y0, z0], [x1, y1, z0], [x0, y1, z0],
-                  [x0, y0, z1], [x1, y0, z1], [x1, y1, z1], [x0, y1, z1]], float)
+    p = np.array(
+        [
+            [x0, y0, z0],
+            [x1, y0, z0],
+            [x1, y1, z0],
+            [x0, y1, z0],
+            [x0, y0, z1],
+            [x1, y0, z1],
+            [x1, y1, z1],
+            [x0, y1, z1],
+        ],
+        float,
+    )
     quads = [[0, 3, 2, 1], [4, 5, 6, 7], [0, 1, 5, 4], [1, 2, 6, 5], [2, 3, 7, 6], [3, 0, 4, 7]]
     return MeshSpec(name, p, np.full(6, 4), np.array(quads).ravel(), **kwargs)
 
 
 def block_tile(height=0.25, width=0.3, kd=0.8) -> TileSpec:
     lo, hi = 0.5 - width / 2, 0.5 + width / 2
-    return TileSpec([grid_mesh("ground", 4, 4, display_color=(kd, kd, kd)),
-                     box_mesh("block", (lo, lo, 0.0), (hi, hi, height), display_color=(kd, kd, kd))],
-                    tile_size=(1.0, 1.0), tile_origin=(0.0, 0.0))
+    return TileSpec(
+        [
+            grid_mesh("ground", 4, 4, display_color=(kd, kd, kd)),
+            box_mesh("block", (lo, lo, 0.0), (hi, hi, height), display_color=(kd, kd, kd)),
+        ],
+        tile_size=(1.0, 1.0),
+        tile_origin=(0.0, 0.0),
+    )
 
 
 def bake_spec(tmp_path, spec, name="tile", stage_kwargs=None, **settings):
@@ -68,11 +84,11 @@ def test_flat_plane_at_many_samples_per_texel(tmp_path, spp, resolution):
 
 def reference_ggx_pi_f_cos(wo, wi, kd, f0, roughness):
     """pi * f * cos_i on a flat plane with normal +z, from the textbook GGX formulas."""
-    a2 = roughness ** 4
+    a2 = roughness**4
     h = wo + wi
     h /= np.linalg.norm(h)
     cos_o, cos_i, cos_h = wo[2], wi[2], h[2]
-    d = a2 / (np.pi * (cos_h ** 2 * (a2 - 1) + 1) ** 2)
+    d = a2 / (np.pi * (cos_h**2 * (a2 - 1) + 1) ** 2)
 
     def g1(c):
         tan2 = (1 - c * c) / (c * c)
@@ -102,8 +118,14 @@ def test_block_casts_shadow_of_analytic_length(tmp_path, shadows, theta_deg):
     t = np.radians(theta_deg)
     view = np.array([0.0, 0.0, 1.0])
     light = np.array([np.sin(t), 0.0, np.cos(t)])  # light from +x: the shadow falls toward -x
-    btf = bake_spec(tmp_path, block_tile(height, width, kd), shadows=shadows,
-                    directions=explicit_directions([view, light]), resolution=(64, 64), spp=3)
+    btf = bake_spec(
+        tmp_path,
+        block_tile(height, width, kd),
+        shadows=shadows,
+        directions=explicit_directions([view, light]),
+        resolution=(64, 64),
+        spp=3,
+    )
     img = btf.raw_image(0, 1)[..., 0]
     x = (np.arange(64) + 0.5) / 64
     rows = np.abs(x - 0.5) < width / 2 - 0.03  # rows crossing the block, away from its sides
@@ -139,8 +161,12 @@ def test_a_grazing_ray_crosses_thirty_cells_to_the_block_it_must_hit(tmp_path, t
 
 def test_vmf_of_a_plane_below_the_reference_plane_is_h_over_cos_theta(tmp_path):
     h = 0.3
-    spec = TileSpec([grid_mesh("plane", 2, 2, display_color=(1, 1, 1))], tile_size=(1.0, 1.0),
-                    tile_origin=(0.0, 0.0), reference_height=h)
+    spec = TileSpec(
+        [grid_mesh("plane", 2, 2, display_color=(1, 1, 1))],
+        tile_size=(1.0, 1.0),
+        tile_origin=(0.0, 0.0),
+        reference_height=h,
+    )
     btf = bake_spec(tmp_path, spec)
     for d, w in enumerate(btf.directions):
         np.testing.assert_allclose(btf.vmf(d), h / w[2], rtol=1e-5)
@@ -165,8 +191,9 @@ def test_shifting_by_half_a_tile_rolls_every_image(tmp_path):
     # straddles the border and the ground overhangs it, so periodic copies must fill the tile.
     moved = block_tile()
     moved.tile_origin = (-0.5, 0.0)  # the writer moves the origin with the offset: keep it at 0
-    shifted = bake_spec(tmp_path, moved, name="shifted", resolution=(16, 16), spp=3,
-                        stage_kwargs=dict(offset=(0.5, 0.0, 0.0)))
+    shifted = bake_spec(
+        tmp_path, moved, name="shifted", resolution=(16, 16), spp=3, stage_kwargs=dict(offset=(0.5, 0.0, 0.0))
+    )
     assert shifted.record.tile_origin == pytest.approx((0.0, 0.0))
     reseeded = bake_spec(tmp_path, spec, name="reseeded", resolution=(16, 16), spp=3, seed=1)
     a = all_images(base)
@@ -241,11 +268,10 @@ def test_vectorised_brdf_matches_textbook_ggx():
     wo, wi = np.repeat(dirs, len(dirs), axis=0), np.tile(dirs, (len(dirs), 1))
     kd, f0, rough = np.array([0.2, 0.1, 0.05]), np.array([0.3, 0.5, 0.9]), 0.5
     n = len(wo)
-    inputs = ShadingInputs(np.tile(kd, (n, 1)), np.tile(f0, (n, 1)), np.full(n, rough ** 2), np.ones(n, bool))
+    inputs = ShadingInputs(np.tile(kd, (n, 1)), np.tile(f0, (n, 1)), np.full(n, rough**2), np.ones(n, bool))
     got = evaluate_pi_f_cos(np.tile([0.0, 0.0, 1.0], (n, 1)), wo, wi, inputs)
     expected = np.array([reference_ggx_pi_f_cos(a, b, kd, f0, rough) for a, b in zip(wo, wi)])
     np.testing.assert_allclose(got, expected, rtol=2e-6)
-
 
 
 def test_a_glossy_point_lit_from_behind_its_shading_normal_is_black_not_nan():
@@ -261,16 +287,35 @@ def test_a_glossy_point_lit_from_behind_its_shading_normal_is_black_not_nan():
 
     dirs = grid_directions(16, 32).vectors
     wo, wi = dirs[420], dirs[308]
-    normal = np.array([[float.fromhex(x) for x in n] for n in [
-        ("0x1.dcc186p-2", "0x1.19c670p-1", "0x1.62db1cp-1"), ("0x1.fc560cp-2", "0x1.0a6fdcp-1", "0x1.63be84p-1"),
-        ("0x1.a16b7cp-2", "0x1.2b6b8ap-1", "0x1.67121ap-1"), ("0x1.e9c572p-2", "0x1.0e1caep-1", "0x1.6776d6p-1")]])
-    n_dot_wo = np.array([float.fromhex(x) for x in ("0x1.bb010ep-1", "0x1.bb87aap-1", "0x1.b3c80ap-1", "0x1.b89670p-1")])
+    normal = np.array(
+        [
+            [float.fromhex(x) for x in n]
+            for n in [
+                ("0x1.dcc186p-2", "0x1.19c670p-1", "0x1.62db1cp-1"),
+                ("0x1.fc560cp-2", "0x1.0a6fdcp-1", "0x1.63be84p-1"),
+                ("0x1.a16b7cp-2", "0x1.2b6b8ap-1", "0x1.67121ap-1"),
+                ("0x1.e9c572p-2", "0x1.0e1caep-1", "0x1.6776d6p-1"),
+            ]
+        ]
+    )
+    n_dot_wo = np.array(
+        [float.fromhex(x) for x in ("0x1.bb010ep-1", "0x1.bb87aap-1", "0x1.b3c80ap-1", "0x1.b89670p-1")]
+    )
     spec_o = np.array([float.fromhex(x) for x in ("0x1.273ce0p-2", "0x1.26e4cap-2", "0x1.2c0bc4p-2", "0x1.28d450p-2")])
     alpha2 = np.full(4, float.fromhex("0x1.a36e32p-6"))  # roughness 0.4
     kd, f0 = np.array([0.7, 0.55, 0.06]), np.full(3, 0.04)
-    view = ViewSamples(valid=np.ones(4, bool), position=np.zeros((4, 3)), normal=normal, geometric_normal=normal,
-                       n_dot_wo=n_dot_wo, spec_o=spec_o, diffuse=np.tile(kd, (4, 1)), f0=np.tile(f0, (4, 1)),
-                       alpha2=alpha2, specular=np.ones(4, bool))
+    view = ViewSamples(
+        valid=np.ones(4, bool),
+        position=np.zeros((4, 3)),
+        normal=normal,
+        geometric_normal=normal,
+        n_dot_wo=n_dot_wo,
+        spec_o=spec_o,
+        diffuse=np.tile(kd, (4, 1)),
+        f0=np.tile(f0, (4, 1)),
+        alpha2=alpha2,
+        specular=np.ones(4, bool),
+    )
     frame = MapFrame(0.0, 0.0, 1.0, 1.0, 0.0, 1, 1)
     lights = np.stack([wi, wo])  # from behind, and from the viewer (in front of every sample)
     got = shade_view(view, wo, lights, 4, frame, visibility=np.ones((2, 4), np.float32))[0]

@@ -19,8 +19,13 @@ PACKAGE = ROOT / "usdbtf"
 def lint_imports(root: Path) -> subprocess.CompletedProcess:
     """import-linter over the usdbtf package found under `root`, with root's pyproject.toml."""
     code = "import sys; from importlinter.cli import lint_imports_command; sys.exit(lint_imports_command())"
-    return subprocess.run([sys.executable, "-c", code, "--no-cache", "--no-logo", "pyproject.toml"], cwd=root,
-                          capture_output=True, text=True, env={"PYTHONPATH": str(root), "PATH": ""})
+    return subprocess.run(
+        [sys.executable, "-c", code, "--no-cache", "--no-logo", "pyproject.toml"],
+        cwd=root,
+        capture_output=True,
+        text=True,
+        env={"PYTHONPATH": str(root), "PATH": ""},
+    )
 
 
 def test_the_layer_contracts_hold():
@@ -38,12 +43,19 @@ def scratch_copy(tmp_path_factory) -> Path:
     return root
 
 
-@pytest.mark.parametrize("module, line, broken", [
-    ("core/scene.py", "from usdbtf.pipeline import bake", "usdbtf.core is not allowed to import usdbtf.pipeline"),
-    ("shade/direct.py", "from usdbtf.precompute import hits", "usdbtf.shade is not allowed to import usdbtf.precompute"),
-    ("formats/btf.py", "from usdbtf.usd import bake_layer", "usdbtf.formats is not allowed to import usdbtf.usd"),
-    ("renderer/march.py", "import pxr", "usdbtf.renderer is not allowed to import pxr"),
-])
+@pytest.mark.parametrize(
+    "module, line, broken",
+    [
+        ("core/scene.py", "from usdbtf.pipeline import bake", "usdbtf.core is not allowed to import usdbtf.pipeline"),
+        (
+            "shade/direct.py",
+            "from usdbtf.precompute import hits",
+            "usdbtf.shade is not allowed to import usdbtf.precompute",
+        ),
+        ("formats/btf.py", "from usdbtf.usd import bake_layer", "usdbtf.formats is not allowed to import usdbtf.usd"),
+        ("renderer/march.py", "import pxr", "usdbtf.renderer is not allowed to import pxr"),
+    ],
+)
 def test_an_import_against_the_layers_breaks_a_contract(scratch_copy, module, line, broken):
     path = scratch_copy / "usdbtf" / module
     kept = path.read_text()
@@ -88,11 +100,14 @@ def test_the_cycle_check_finds_a_cycle(graph):
 
 def test_developing_md_lists_every_module():
     text = (ROOT / "docs" / "DEVELOPING.md").read_text()
-    layout = text[text.index("## Layout"):]
-    layout = layout[:layout.index("\n## ", 1)]
+    layout = text[text.index("## Layout") :]
+    layout = layout[: layout.index("\n## ", 1)]
     listed = set(re.findall(r"^(usdbtf/\S+\.py)", layout, re.MULTILINE))
-    modules = {str(p.relative_to(ROOT)) for p in PACKAGE.rglob("*.py")
-               if "__pycache__" not in p.parts and (p.name != "__init__.py" or p.parent in
-                                                    (PACKAGE, PACKAGE / "compress", PACKAGE / "tools" / "samples"))}
+    modules = {
+        str(p.relative_to(ROOT))
+        for p in PACKAGE.rglob("*.py")
+        if "__pycache__" not in p.parts
+        and (p.name != "__init__.py" or p.parent in (PACKAGE, PACKAGE / "compress", PACKAGE / "tools" / "samples"))
+    }
     assert sorted(modules - listed) == [], "modules missing from docs/DEVELOPING.md's layout"
     assert sorted(listed - modules) == [], "docs/DEVELOPING.md lists modules that do not exist"

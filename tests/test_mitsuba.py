@@ -92,6 +92,7 @@ def d(k: int, j: int) -> int:
 
 # -- tiles ------------------------------------------------------------------------------------
 
+
 def quads(name: str, faces, **kwargs) -> MeshSpec:
     """A mesh of separate quads (each a list of 4 corners, counter-clockwise seen from outside)."""
     pts = np.asarray(faces, np.float64).reshape(-1, 3)
@@ -102,20 +103,27 @@ def block_tile() -> TileSpec:
     """A 0.5 x 0.5 x 0.3 block centred on the unit ground square (12 triangles)."""
     a, b, h = 0.25, 0.75, 0.3
     ground = quads("ground", [[(0, 0, 0), (1, 0, 0), (1, 1, 0), (0, 1, 0)]], display_color=(0.7, 0.5, 0.3))
-    block = quads("block", [
-        [(a, a, h), (b, a, h), (b, b, h), (a, b, h)],
-        [(a, a, 0), (b, a, 0), (b, a, h), (a, a, h)],
-        [(b, a, 0), (b, b, 0), (b, b, h), (b, a, h)],
-        [(b, b, 0), (a, b, 0), (a, b, h), (b, b, h)],
-        [(a, b, 0), (a, a, 0), (a, a, h), (a, b, h)]], display_color=(0.2, 0.6, 0.9))
+    block = quads(
+        "block",
+        [
+            [(a, a, h), (b, a, h), (b, b, h), (a, b, h)],
+            [(a, a, 0), (b, a, 0), (b, a, h), (a, a, h)],
+            [(b, a, 0), (b, b, 0), (b, b, h), (b, a, h)],
+            [(b, b, 0), (a, b, 0), (a, b, h), (b, b, h)],
+            [(a, b, 0), (a, a, 0), (a, a, h), (a, b, h)],
+        ],
+        display_color=(0.2, 0.6, 0.9),
+    )
     return TileSpec([ground, block], tile_size=(1.0, 1.0), tile_origin=(0.0, 0.0), name="Block")
 
 
 def vgroove_tile() -> TileSpec:
     """A periodic 90-degree V-groove along y: z = |x - 1/2| over the unit square (4 triangles)."""
-    groove = quads("groove", [
-        [(0, 0, 0.5), (0.5, 0, 0), (0.5, 1, 0), (0, 1, 0.5)],
-        [(0.5, 0, 0), (1, 0, 0.5), (1, 1, 0.5), (0.5, 1, 0)]], display_color=(0.8, 0.4, 0.6))
+    groove = quads(
+        "groove",
+        [[(0, 0, 0.5), (0.5, 0, 0), (0.5, 1, 0), (0, 1, 0.5)], [(0.5, 0, 0), (1, 0, 0.5), (1, 1, 0.5), (0.5, 1, 0)]],
+        display_color=(0.8, 0.4, 0.6),
+    )
     return TileSpec([groove], tile_size=(1.0, 1.0), tile_origin=(0.0, 0.0), name="Groove")
 
 
@@ -123,8 +131,9 @@ GGX_ROUGHNESS = 0.5
 
 
 def ggx_plane_tile() -> TileSpec:
-    mat = MaterialSpec("ggx", diffuse=(0.0, 0.0, 0.0), specular=(1.0, 1.0, 1.0), roughness=GGX_ROUGHNESS,
-                       use_specular_workflow=True)
+    mat = MaterialSpec(
+        "ggx", diffuse=(0.0, 0.0, 0.0), specular=(1.0, 1.0, 1.0), roughness=GGX_ROUGHNESS, use_specular_workflow=True
+    )
     plane = quads("plane", [[(0, 0, 0), (1, 0, 0), (1, 1, 0), (0, 1, 0)]], material="ggx")
     return TileSpec([plane], [mat], tile_size=(1.0, 1.0), tile_origin=(0.0, 0.0), name="Plane")
 
@@ -155,6 +164,7 @@ PAIRS = {
 
 # -- bakes and Mitsuba estimates (module-scoped: each computed once) --------------------------
 
+
 @pytest.fixture(scope="module")
 def bakes(tmp_path_factory):
     """{(tile, shadows): BTF}, baked lazily."""
@@ -167,8 +177,11 @@ def bakes(tmp_path_factory):
             spec = {"plane": ggx_plane_tile, **TILES}[tile]()
             stage = write_tile_stage(root / f"{tile}.usda", spec)
             out = root / f"{tile}_{shadows}_btf.usda"
-            usdbtf.bake(str(stage), out, BakeSettings(directions=DIRS, resolution=RES, spp=SPP, bounces=0, shadows=shadows,
-                                                      keep_raw=True))
+            usdbtf.bake(
+                str(stage),
+                out,
+                BakeSettings(directions=DIRS, resolution=RES, spp=SPP, bounces=0, shadows=shadows, keep_raw=True),
+            )
             btf = usdbtf.open_btf(out)
             origin, size, z_ref, _ = footprint(spec)
             np.testing.assert_allclose(btf.record.tile_origin, origin, atol=1e-6)
@@ -197,7 +210,7 @@ class Estimate:
         widened = grid
         for axis in (0, 1):  # separable maximum over a (2 SPP + 1)^2 window of cells
             widened = np.max([np.roll(widened, k, axis=axis) for k in range(-SPP, SPP + 1)], axis=0)
-        per_texel = widened.reshape(h, SPP, w, SPP, 3).sum(axis=(1, 3)) / SPP ** 4
+        per_texel = widened.reshape(h, SPP, w, SPP, 3).sum(axis=(1, 3)) / SPP**4
         self.var_texel = per_texel * (1.0 + 1.0 / PER_STRATUM)  # usdbtf + Mitsuba, (H, W, 3)
 
     def flat(self, radius: int) -> np.ndarray:
@@ -244,8 +257,9 @@ def block_mean(a: np.ndarray, b: int) -> np.ndarray:
     return a.reshape(h // b, b, w // b, b, *a.shape[2:]).mean(axis=(1, 3))
 
 
-def check(got: np.ndarray, est: Estimate, label: str, texels: np.ndarray, blocks: bool = True,
-          texel_rtol: float = 0.0) -> dict:
+def check(
+    got: np.ndarray, est: Estimate, label: str, texels: np.ndarray, blocks: bool = True, texel_rtol: float = 0.0
+) -> dict:
     """Compare usdbtf's image with Mitsuba's estimate: per texel where `texels` (H, W) is true,
     within Z_MAX sigma + ATOL + texel_rtol * |Mitsuba|; per BLOCK x BLOCK block and over the whole image
     (if `blocks`) within Z_MAX sigma + ATOL. Returns the statistics; raises AssertionError
@@ -255,28 +269,41 @@ def check(got: np.ndarray, est: Estimate, label: str, texels: np.ndarray, blocks
     sigma_t = np.sqrt(est.var_texel)
     bad = (np.abs(diff) > Z_MAX * sigma_t + ATOL + texel_rtol * np.abs(est.mean)) & texels[..., None]
     for iv, iu, c in zip(*np.nonzero(bad)):
-        failures.append(f"texel iv={iv} iu={iu} c={c}: usdbtf {got[iv, iu, c]:.6f} mitsuba {est.mean[iv, iu, c]:.6f}"
-                        f" (sigma {sigma_t[iv, iu, c]:.2e})")
+        failures.append(
+            f"texel iv={iv} iu={iu} c={c}: usdbtf {got[iv, iu, c]:.6f} mitsuba {est.mean[iv, iu, c]:.6f}"
+            f" (sigma {sigma_t[iv, iu, c]:.2e})"
+        )
     sel = np.abs(diff[texels])
-    stats = {"texels": int(texels.sum()), "texel_max_abs": float(sel.max(initial=0.0)),
-             "texel_max_rel": float((sel / np.maximum(est.mean[texels], 1e-3)).max(initial=0.0)),
-             "all_texels_max_abs": float(np.abs(diff).max())}
+    stats = {
+        "texels": int(texels.sum()),
+        "texel_max_abs": float(sel.max(initial=0.0)),
+        "texel_max_rel": float((sel / np.maximum(est.mean[texels], 1e-3)).max(initial=0.0)),
+        "all_texels_max_abs": float(np.abs(diff).max()),
+    }
     if blocks:
         # blocks: variance of a mean of n texels = sum of variances / n^2 = mean of variances / n
         db = block_mean(diff, BLOCK)
-        sb = np.sqrt(block_mean(est.var_texel, BLOCK) / BLOCK ** 2)
+        sb = np.sqrt(block_mean(est.var_texel, BLOCK) / BLOCK**2)
         for bv, bu, c in zip(*np.nonzero(np.abs(db) > Z_MAX * sb + ATOL)):
-            failures.append(f"block v={bv} u={bu} c={c}: usdbtf-mitsuba {db[bv, bu, c]:+.6f} (sigma {sb[bv, bu, c]:.2e})")
+            failures.append(
+                f"block v={bv} u={bu} c={c}: usdbtf-mitsuba {db[bv, bu, c]:+.6f} (sigma {sb[bv, bu, c]:.2e})"
+            )
         dg = diff.mean(axis=(0, 1))
         sg = np.sqrt(est.var_texel.mean(axis=(0, 1)) / diff[..., 0].size)
         for c in np.nonzero(np.abs(dg) > Z_MAX * sg + ATOL)[0]:
             failures.append(f"image mean c={c}: usdbtf-mitsuba {dg[c]:+.6f} (sigma {sg[c]:.2e})")
-        stats.update(block_max_abs=float(np.abs(db).max()), block_max_sigma=float(sb.max()),
-                     block_max_z=float((np.abs(db) / (sb + ATOL)).max()),
-                     image_mean_diff=float(np.abs(dg).max()), image_sigma=float(sg.max()),
-                     image_z=float((np.abs(dg) / (sg + ATOL)).max()))
+        stats.update(
+            block_max_abs=float(np.abs(db).max()),
+            block_max_sigma=float(sb.max()),
+            block_max_z=float((np.abs(db) / (sb + ATOL)).max()),
+            image_mean_diff=float(np.abs(dg).max()),
+            image_sigma=float(sg.max()),
+            image_z=float((np.abs(dg) / (sg + ATOL)).max()),
+        )
     print(f"{label}: " + ", ".join(f"{k} {v:.3g}" for k, v in stats.items()))
-    assert not failures, f"{label}: usdbtf differs from Mitsuba at {len(failures)} places:\n  " + "\n  ".join(failures[:30])
+    assert not failures, f"{label}: usdbtf differs from Mitsuba at {len(failures)} places:\n  " + "\n  ".join(
+        failures[:30]
+    )
     return stats
 
 
@@ -290,15 +317,18 @@ ALL_IDS = [i for t in TILES for i in pair_ids(t)]
 
 # -- the Mitsuba twin itself -----------------------------------------------------------------
 
+
 def test_mitsuba_twin_brdfs_match_design():
     """Mitsuba's BSDFs used here equal docs/DESIGN.md section 2's pi f cos_i: twosided diffuse = kd cos_i;
     GGX roughconductor 'none' = pi D G1(wi) G1(wo) / (4 cos_o), separable Smith G and F = 1."""
-    a = GGX_ROUGHNESS ** 2
+    a = GGX_ROUGHNESS**2
     a2 = a * a
-    ggx = mi.load_dict({"type": "twosided", "bsdf": {"type": "roughconductor", "distribution": "ggx",
-                                                     "alpha": a, "material": "none"}})
-    lam = mi.load_dict({"type": "twosided", "bsdf": {"type": "diffuse",
-                                                     "reflectance": {"type": "rgb", "value": [0.7, 0.5, 0.3]}}})
+    ggx = mi.load_dict(
+        {"type": "twosided", "bsdf": {"type": "roughconductor", "distribution": "ggx", "alpha": a, "material": "none"}}
+    )
+    lam = mi.load_dict(
+        {"type": "twosided", "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.7, 0.5, 0.3]}}}
+    )
     g1 = lambda c: 2 * c / (c + math.sqrt(a2 + (1 - a2) * c * c))  # noqa: E731
     for o in range(len(DIRS)):
         for i in range(len(DIRS)):
@@ -318,6 +348,7 @@ def test_mitsuba_twin_brdfs_match_design():
 
 # -- the comparisons ---------------------------------------------------------------------------
 
+
 @pytest.mark.parametrize("tile, view, light", ALL_PAIRS, ids=ALL_IDS)
 def test_exact_shadows_match_mitsuba(bakes, mitsuba_estimates, tile, view, light):
     """usdbtf (--shadows exact) equals Mitsuba per 4 x 4 block and over the image within
@@ -333,8 +364,14 @@ def test_vsm_shadows_match_mitsuba_away_from_edges(bakes, mitsuba_estimates, til
     VSM_CLEARANCE texels, within VSM_RTOL of the value (module docstring)."""
     o, i = d(*view), d(*light)
     est = mitsuba_estimates(tile, o, i)
-    check(bakes(tile, "vsm").raw_image(o, i), est, f"{tile} vsm o={view} i={light}", est.flat(VSM_CLEARANCE),
-          blocks=False, texel_rtol=VSM_RTOL)
+    check(
+        bakes(tile, "vsm").raw_image(o, i),
+        est,
+        f"{tile} vsm o={view} i={light}",
+        est.flat(VSM_CLEARANCE),
+        blocks=False,
+        texel_rtol=VSM_RTOL,
+    )
 
 
 def test_flat_ggx_plane_matches_mitsuba_for_every_pair(bakes):
@@ -352,8 +389,8 @@ def test_flat_ggx_plane_matches_mitsuba_for_every_pair(bakes):
             values = mt.sample_values(scene, DIRS.vectors[o], rng.random((3, 2)))
             assert np.ptp(values, axis=0).max() <= 1e-6 * max(1.0, values.max())
             img = btf.raw_image(o, i)
-            np.testing.assert_allclose(img, np.broadcast_to(values[0], img.shape), rtol=2e-5, atol=1e-6,
-                                       err_msg=f"view {o} light {i}")
+            np.testing.assert_allclose(
+                img, np.broadcast_to(values[0], img.shape), rtol=2e-5, atol=1e-6, err_msg=f"view {o} light {i}"
+            )
             worst = max(worst, float((np.abs(img - values[0]) / np.maximum(values[0], 1e-6)).max()))
     print(f"GGX plane: {len(DIRS) ** 2} pairs, max relative difference {worst:.2e}, {mt.rays} rays")
-

@@ -36,8 +36,7 @@ def new_stage(path, up="Z", mpu=1.0, tile="/Tile"):
     return stage
 
 
-def add_mesh(stage, path, points, counts, indices, *, st=None, color=None, color_interp="constant",
-             orientation=None):
+def add_mesh(stage, path, points, counts, indices, *, st=None, color=None, color_interp="constant", orientation=None):
     mesh = UsdGeom.Mesh.Define(stage, path)
     mesh.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(np.asarray(points, np.float32).reshape(-1, 3)))
     mesh.CreateFaceVertexCountsAttr(Vt.IntArray(list(map(int, counts))))
@@ -75,8 +74,19 @@ BOX_QUADS = [[0, 3, 2, 1], [4, 5, 6, 7], [0, 1, 5, 4], [1, 2, 6, 5], [2, 3, 7, 6
 
 def box_points(lo, hi):
     (x0, y0, z0), (x1, y1, z1) = lo, hi
-    return np.array([[x0, y0, z0], [x1, y0, z0], [x1, y1, z0], [x0, y1, z0],
-                     [x0, y0, z1], [x1, y0, z1], [x1, y1, z1], [x0, y1, z1]], float)
+    return np.array(
+        [
+            [x0, y0, z0],
+            [x1, y0, z0],
+            [x1, y1, z0],
+            [x0, y1, z0],
+            [x0, y0, z1],
+            [x1, y0, z1],
+            [x1, y1, z1],
+            [x0, y1, z1],
+        ],
+        float,
+    )
 
 
 def set_tile(stage, size=None, origin=None, ref=None, tile="/Tile"):
@@ -89,8 +99,11 @@ def set_tile(stage, size=None, origin=None, ref=None, tile="/Tile"):
         prim.CreateAttribute("usdbtf:referenceHeight", Sdf.ValueTypeNames.Float).Set(float(ref))
 
 
-_TYPES = {"diffuseColor": Sdf.ValueTypeNames.Color3f, "specularColor": Sdf.ValueTypeNames.Color3f,
-          "useSpecularWorkflow": Sdf.ValueTypeNames.Int}
+_TYPES = {
+    "diffuseColor": Sdf.ValueTypeNames.Color3f,
+    "specularColor": Sdf.ValueTypeNames.Color3f,
+    "useSpecularWorkflow": Sdf.ValueTypeNames.Int,
+}
 
 
 def preview_material(stage, path, **inputs):
@@ -109,8 +122,9 @@ def matte(stage, path, kd, **inputs):
     """A UsdPreviewSurface without a visible specular lobe when the view or the light is the normal:
     specular workflow with F0 = 0, so only Schlick's (1 - wi.h)^5 < 1e-7 remains (15 degrees
     between wi and h). The mirror pair of DIRS (30 degrees) keeps a ~1e-5 specular term."""
-    return preview_material(stage, path, diffuseColor=kd, useSpecularWorkflow=1, specularColor=(0, 0, 0),
-                            roughness=1.0, **inputs)
+    return preview_material(
+        stage, path, diffuseColor=kd, useSpecularWorkflow=1, specularColor=(0, 0, 0), roughness=1.0, **inputs
+    )
 
 
 def connect_texture(stage, mat_path, shader, input_name, file, output="rgb", color_space="raw"):
@@ -213,9 +227,13 @@ def test_polygons_of_any_size_are_fan_triangulated(tmp_path):
     # Winding kept: every triangle of these counter-clockwise polygons faces +z.
     assert np.all(scene.face_normals()[:, 2] > 0)
     # The pentagon's triangles tile it exactly (a regular pentagon of circumradius 0.25).
-    area = 0.5 * np.linalg.norm(np.cross(scene.corners[:3, 1] - scene.corners[:3, 0],
-                                         scene.corners[:3, 2] - scene.corners[:3, 0]), axis=1).sum()
-    assert area == pytest.approx(2.5 * 0.25 ** 2 * math.sin(math.radians(72)), rel=1e-5)
+    area = (
+        0.5
+        * np.linalg.norm(
+            np.cross(scene.corners[:3, 1] - scene.corners[:3, 0], scene.corners[:3, 2] - scene.corners[:3, 0]), axis=1
+        ).sum()
+    )
+    assert area == pytest.approx(2.5 * 0.25**2 * math.sin(math.radians(72)), rel=1e-5)
 
 
 def test_hole_indices_remove_faces(tmp_path):
@@ -252,8 +270,14 @@ def test_left_handed_orientation_flips_the_winding(tmp_path):
     stage = new_stage(tmp_path / "boxes.usda")
     lo, hi = np.array([0.2, 0.2, 0.0]), np.array([0.4, 0.6, 0.3])
     add_mesh(stage, "/Tile/rh", box_points(lo, hi), [4] * 6, np.ravel(BOX_QUADS))
-    add_mesh(stage, "/Tile/lh", box_points(lo + [0.4, 0, 0], hi + [0.4, 0, 0]), [4] * 6,
-             np.ravel([q[::-1] for q in BOX_QUADS]), orientation=UsdGeom.Tokens.leftHanded)
+    add_mesh(
+        stage,
+        "/Tile/lh",
+        box_points(lo + [0.4, 0, 0], hi + [0.4, 0, 0]),
+        [4] * 6,
+        np.ravel([q[::-1] for q in BOX_QUADS]),
+        orientation=UsdGeom.Tokens.leftHanded,
+    )
     scene = read(stage)
     assert scene.triangle_count == 24
     _assert_outward(scene, [0.3, 0.4, 0.15], [0.7, 0.4, 0.15])
@@ -309,8 +333,7 @@ def test_nested_transforms_are_applied(tmp_path):
     add_grid(stage, "/Tile/ground", -1, 1, -1, 1, z=-1.0)
     scene = read(stage)
     # xformOpOrder [op1, op2]: p' = op1 . op2 . p (the last op applies first).
-    world = (_translate([0.5, 0.25, -0.5]) @ _rot_z(90) @ _scale([2, 1, 0.5]) @ _rot_x(30)
-             @ _translate([0.1, 0, 0]))
+    world = _translate([0.5, 0.25, -0.5]) @ _rot_z(90) @ _scale([2, 1, 0.5]) @ _rot_x(30) @ _translate([0.1, 0, 0])
     expected = _apply(world, tri.astype(np.float64))
     assert scene.triangle_count == 3
     got = [t for t in canonical_triangles(scene.corners) if min(c[2] for c in t) > -0.9]
@@ -326,8 +349,7 @@ def test_negative_scale_keeps_outward_normals(tmp_path):
     x = UsdGeom.Xform.Define(stage, "/Tile/Mirror")
     x.AddTranslateOp().Set(Gf.Vec3d(1.0, 0.0, 0.0))
     x.AddScaleOp().Set(Gf.Vec3f(-1.0, 1.0, 1.0))
-    add_mesh(stage, "/Tile/Mirror/box", box_points([0.1, 0.2, 0.0], [0.3, 0.6, 0.3]), [4] * 6,
-             np.ravel(BOX_QUADS))
+    add_mesh(stage, "/Tile/Mirror/box", box_points([0.1, 0.2, 0.0], [0.3, 0.6, 0.3]), [4] * 6, np.ravel(BOX_QUADS))
     # A plane with an authored normal under a mirror in z: the normal is mirrored too.
     y = UsdGeom.Xform.Define(stage, "/Tile/Flip")
     y.AddScaleOp().Set(Gf.Vec3f(1.0, 1.0, -1.0))
@@ -373,8 +395,12 @@ def test_instance_proxies_are_baked_with_their_instance_transform(tmp_path):
     tri = np.array([[0, 0, 0], [0.2, 0, 0], [0, 0.2, 0.1]], np.float32)
     rock = add_mesh(stage, "/Library/Rock/m", tri, [3], [0, 1, 2], color=[0, 0, 1])
     rock.AddTranslateOp().Set(Gf.Vec3d(0.0, 0.0, 0.05))
-    placements = {"/Tile/i1": ("/_bump", (0.2, 0.1, 0.0)), "/Tile/i2": ("/_bump", (0.6, 0.6, 0.0)),
-                  "/Tile/r1": ("/Library/Rock", (0.5, 0.1, 0.0)), "/Tile/r2": ("/Library/Rock", (0.1, 0.5, 0.0))}
+    placements = {
+        "/Tile/i1": ("/_bump", (0.2, 0.1, 0.0)),
+        "/Tile/i2": ("/_bump", (0.6, 0.6, 0.0)),
+        "/Tile/r1": ("/Library/Rock", (0.5, 0.1, 0.0)),
+        "/Tile/r2": ("/Library/Rock", (0.1, 0.5, 0.0)),
+    }
     for path, (proto, offset) in placements.items():
         x = UsdGeom.Xform.Define(stage, path)
         x.GetPrim().GetReferences().AddInternalReference(proto)
@@ -415,8 +441,14 @@ def _prototype(stage, root, k):
     """Prototype 0: a quad mesh with a translate of its own; prototype 1: an Xform with a scale whose
     child mesh (a triangle) has its own translate."""
     if k == 0:
-        mesh = add_mesh(stage, root, [[-0.05, -0.05, 0], [0.05, -0.05, 0], [0.05, 0.05, 0.02], [-0.05, 0.05, 0.0]],
-                        [4], [0, 1, 2, 3], color=[1, 0, 0])
+        mesh = add_mesh(
+            stage,
+            root,
+            [[-0.05, -0.05, 0], [0.05, -0.05, 0], [0.05, 0.05, 0.02], [-0.05, 0.05, 0.0]],
+            [4],
+            [0, 1, 2, 3],
+            color=[1, 0, 0],
+        )
         mesh.AddTranslateOp().Set(Gf.Vec3d(0.01, 0.0, 0.0))
         return mesh.GetPrim()
     x = UsdGeom.Xform.Define(stage, root)
@@ -436,8 +468,11 @@ def _instancer_stage(path, container="def", hide=(), deactivate=()):
         stage.CreateClassPrim(base)
     else:
         base = "/Tile/inst/Protos"
-        {"def": lambda: UsdGeom.Scope.Define(stage, base), "over": lambda: stage.OverridePrim(base),
-         "class": lambda: stage.CreateClassPrim(base)}[container]()
+        {
+            "def": lambda: UsdGeom.Scope.Define(stage, base),
+            "over": lambda: stage.OverridePrim(base),
+            "class": lambda: stage.CreateClassPrim(base),
+        }[container]()
     protos = [_prototype(stage, f"{base}/p{k}", k).GetPath() for k in range(2)]
     inst.CreatePrototypesRel().SetTargets(protos)
     inst.CreateProtoIndicesAttr(INSTANCES["indices"])
@@ -479,8 +514,9 @@ def test_point_instancer_matches_explicit_meshes(tmp_path, container):
     assert scene.triangle_count == 2 + sum(counts[k] for k in INSTANCES["indices"])
     assert reference.triangle_count == scene.triangle_count
     assert_same_triangles(scene.corners, reference.corners)
-    np.testing.assert_allclose(np.sort(scene.face_normals(), axis=0), np.sort(reference.face_normals(), axis=0),
-                               atol=1e-5)
+    np.testing.assert_allclose(
+        np.sort(scene.face_normals(), axis=0), np.sort(reference.face_normals(), axis=0), atol=1e-5
+    )
     assert sorted(map(tuple, np.round(scene.color[:, 0], 3))) == sorted(map(tuple, np.round(reference.color[:, 0], 3)))
 
 
@@ -567,7 +603,8 @@ def test_y_up_centimetre_stage_maps_to_the_tile_frame_in_metres(tmp_path):
     assert scene.z_ref == pytest.approx(0.10)
     tri = np.all(np.isclose(scene.corners[:, :, 2], 0.07), axis=1)
     assert canonical_triangles(scene.corners[tri]) == canonical_triangles(
-        [[[0.05, 0.15, 0.07], [0.3, 0.15, 0.07], [0.05, 0.4, 0.07]]])
+        [[[0.05, 0.15, 0.07], [0.3, 0.15, 0.07], [0.05, 0.4, 0.07]]]
+    )
     floor = np.all(np.isclose(scene.corners[:, :, 2], 0.05), axis=1)
     assert floor.sum() == 2
     np.testing.assert_allclose(scene.corners[floor][..., :2].min(axis=(0, 1)), [-0.5, 0.0], atol=1e-7)
@@ -607,8 +644,15 @@ def test_preview_surface_constants_reach_the_material_and_the_btf(tmp_path):
     kd1, m1, r1 = np.array([0.8, 0.4, 0.2]), 0.25, 0.6
     kd2, ks2, r2 = np.array([0.1, 0.2, 0.3]), np.array([0.5, 0.6, 0.7]), 0.7
     metal, _ = preview_material(stage, "/Tile/Looks/metal", diffuseColor=tuple(kd1), metallic=m1, roughness=r1)
-    spec, _ = preview_material(stage, "/Tile/Looks/spec", diffuseColor=tuple(kd2), useSpecularWorkflow=1,
-                               specularColor=tuple(ks2), roughness=r2, metallic=1.0)  # metallic is ignored
+    spec, _ = preview_material(
+        stage,
+        "/Tile/Looks/spec",
+        diffuseColor=tuple(kd2),
+        useSpecularWorkflow=1,
+        specularColor=tuple(ks2),
+        roughness=r2,
+        metallic=1.0,
+    )  # metallic is ignored
     plain, _ = preview_material(stage, "/Tile/Looks/plain")
     bind(add_grid(stage, "/Tile/a", 0.0, 0.5, 0.0, 0.5, color=[1, 0, 1]), metal)  # material wins
     bind(add_grid(stage, "/Tile/b", 0.5, 1.0, 0.0, 0.5), spec)
@@ -624,11 +668,14 @@ def test_preview_surface_constants_reach_the_material_and_the_btf(tmp_path):
     np.testing.assert_allclose(s.specular, ks2, rtol=1e-6)
 
     # BRDF parameters per triangle (docs/DESIGN.md section 2).
-    tri_of = {name: np.nonzero(np.array([scene.materials[k].name for k in scene.material]) == name)[0]
-              for name in by_name}
-    expected = {"/Tile/Looks/metal": ((1 - m1) * kd1, 0.04 * (1 - m1) + m1 * kd1, r1 ** 2),
-                "/Tile/Looks/spec": (kd2, ks2, r2 ** 2),
-                "/Tile/Looks/plain": (np.full(3, 0.18), np.full(3, 0.04), 0.25)}
+    tri_of = {
+        name: np.nonzero(np.array([scene.materials[k].name for k in scene.material]) == name)[0] for name in by_name
+    }
+    expected = {
+        "/Tile/Looks/metal": ((1 - m1) * kd1, 0.04 * (1 - m1) + m1 * kd1, r1**2),
+        "/Tile/Looks/spec": (kd2, ks2, r2**2),
+        "/Tile/Looks/plain": (np.full(3, 0.18), np.full(3, 0.04), 0.25),
+    }
     for name, (diffuse, f0, alpha) in expected.items():
         inputs = shading_inputs(scene, tri_of[name])
         np.testing.assert_allclose(inputs.diffuse, np.broadcast_to(diffuse, inputs.diffuse.shape), rtol=1e-5)
@@ -638,16 +685,20 @@ def test_preview_surface_constants_reach_the_material_and_the_btf(tmp_path):
 
     btf = bake(tmp_path, stage)
     dirs = btf.directions
-    quadrant = {"/Tile/Looks/metal": (slice(0, 4), slice(0, 4)), "/Tile/Looks/spec": (slice(0, 4), slice(4, 8)),
-                "/Tile/Looks/plain": (slice(4, 8), slice(0, 8))}
+    quadrant = {
+        "/Tile/Looks/metal": (slice(0, 4), slice(0, 4)),
+        "/Tile/Looks/spec": (slice(0, 4), slice(4, 8)),
+        "/Tile/Looks/plain": (slice(4, 8), slice(0, 8)),
+    }
     for o in range(len(dirs)):
         for i in range(len(dirs)):
             img = btf.raw_image(o, i)
             for name, (diffuse, f0, alpha) in expected.items():
                 want = ggx_btf(dirs[o], dirs[i], diffuse, f0, alpha)
                 region = img[quadrant[name]].reshape(-1, 3)
-                np.testing.assert_allclose(region, np.broadcast_to(want, region.shape), rtol=2e-4,
-                                           err_msg=f"{name} o={o} i={i}")
+                np.testing.assert_allclose(
+                    region, np.broadcast_to(want, region.shape), rtol=2e-4, err_msg=f"{name} o={o} i={i}"
+                )
 
 
 def test_material_interface_inputs_and_preview_purpose_binding(tmp_path):
@@ -664,11 +715,18 @@ def test_material_interface_inputs_and_preview_purpose_binding(tmp_path):
     write_image(tmp_path / "rough.exr", np.full((2, 2, 3), 0.3, np.float32))
     graph = UsdShade.NodeGraph.Define(stage, "/Tile/Looks/iface/graph")
     probe, _ = preview_material(stage, "/Tile/Looks/probe")  # a scratch shader to build the texture on
-    connect_texture(stage, "/Tile/Looks/iface/graph", UsdShade.Shader(probe.GetPrim().GetChild("Surface")),
-                    "roughness", "./rough.exr", output="r")
+    connect_texture(
+        stage,
+        "/Tile/Looks/iface/graph",
+        UsdShade.Shader(probe.GetPrim().GetChild("Surface")),
+        "roughness",
+        "./rough.exr",
+        output="r",
+    )
     graph_out = graph.CreateOutput("rough", Sdf.ValueTypeNames.Float)
-    graph_out.ConnectToSource(UsdShade.Shader(stage.GetPrimAtPath("/Tile/Looks/iface/graph/roughnessTexture"))
-                              .GetOutput("r"))
+    graph_out.ConnectToSource(
+        UsdShade.Shader(stage.GetPrimAtPath("/Tile/Looks/iface/graph/roughnessTexture")).GetOutput("r")
+    )
     shader.GetInput("roughness").ConnectToSource(graph_out)
     bind(add_grid(stage, "/Tile/a", 0.0, 0.5), mat)
     # A binding for the `preview` purpose only.
@@ -739,8 +797,9 @@ def test_subset_and_collection_bindings(tmp_path):
     # Lower half: one mesh of two faces, bound to red, with a GeomSubset binding its right face green.
     split = add_grid(stage, "/Tile/split", 0.0, 1.0, 0.0, 0.5, nx=2, color=[1, 1, 1])
     bind(split, red)
-    subset = UsdGeom.Subset.CreateGeomSubset(split, "right", UsdGeom.Tokens.face, Vt.IntArray([1]),
-                                             UsdShade.Tokens.materialBind)
+    subset = UsdGeom.Subset.CreateGeomSubset(
+        split, "right", UsdGeom.Tokens.face, Vt.IntArray([1]), UsdShade.Tokens.materialBind
+    )
     bind(subset, green)
     # Upper half: a mesh bound to blue through a collection on the tile prim; its sibling is not in it.
     coll = add_grid(stage, "/Tile/coll", 0.0, 0.5, 0.5, 1.0, color=[1, 1, 1])
@@ -772,8 +831,9 @@ def test_subset_and_collection_bindings(tmp_path):
 def test_display_color_interpolations_and_grey_fallback(tmp_path):
     stage = new_stage(tmp_path / "dc.usda")
     add_grid(stage, "/Tile/constant", 0, 1, 0.0, 0.25, color=[0.9, 0.5, 0.1])
-    add_grid(stage, "/Tile/uniform", 0, 1, 0.25, 0.5, nx=2, color=[[0.2, 0.4, 0.8], [0.7, 0.7, 0.2]],
-             color_interp="uniform")
+    add_grid(
+        stage, "/Tile/uniform", 0, 1, 0.25, 0.5, nx=2, color=[[0.2, 0.4, 0.8], [0.7, 0.7, 0.2]], color_interp="uniform"
+    )
     # Vertex colours at x = 0, 0.5, 1 (two rows of three points), linear in x within each face.
     vcol = np.array([[0.1, 0.9, 0.5], [0.5, 0.3, 0.9], [0.9, 0.6, 0.1]])
     add_grid(stage, "/Tile/vertex", 0, 1, 0.5, 0.75, nx=2, color=np.vstack([vcol, vcol]), color_interp="vertex")
@@ -786,8 +846,11 @@ def test_display_color_interpolations_and_grey_fallback(tmp_path):
     assert not inputs.specular.any()
 
     x = (np.arange(8) + 0.5) / 8
-    vertex_row = np.where((x < 0.5)[:, None], vcol[0] + (vcol[1] - vcol[0]) * (x / 0.5)[:, None],
-                          vcol[1] + (vcol[2] - vcol[1]) * ((x - 0.5) / 0.5)[:, None])
+    vertex_row = np.where(
+        (x < 0.5)[:, None],
+        vcol[0] + (vcol[1] - vcol[0]) * (x / 0.5)[:, None],
+        vcol[1] + (vcol[2] - vcol[1]) * ((x - 0.5) / 0.5)[:, None],
+    )
     albedo = np.empty((8, 8, 3))
     albedo[0:2] = [0.9, 0.5, 0.1]
     albedo[2:4, :4], albedo[2:4, 4:] = [0.2, 0.4, 0.8], [0.7, 0.7, 0.2]
@@ -813,8 +876,7 @@ def test_authored_normals_shade_the_btf(tmp_path):
     a.SetNormalsInterpolation(UsdGeom.Tokens.vertex)
     # Rows 2-3: indexed faceVarying primvars:normals, left face toward +x, right face toward -x.
     b = add_grid(stage, "/Tile/facevarying", 0, 1, 0.25, 0.5, nx=2, color=[1, 1, 1])
-    pv = UsdGeom.PrimvarsAPI(b).CreatePrimvar("normals", Sdf.ValueTypeNames.Normal3fArray,
-                                              UsdGeom.Tokens.faceVarying)
+    pv = UsdGeom.PrimvarsAPI(b).CreatePrimvar("normals", Sdf.ValueTypeNames.Normal3fArray, UsdGeom.Tokens.faceVarying)
     pv.Set([Gf.Vec3f(*TILT_X), Gf.Vec3f(*TILT_MX)])
     pv.SetIndices(Vt.IntArray([0, 0, 0, 0, 1, 1, 1, 1]))
     b.CreateNormalsAttr([Gf.Vec3f(0, 0, 1)] * 6)  # primvars:normals wins over normals
@@ -826,14 +888,18 @@ def test_authored_normals_shade_the_btf(tmp_path):
     # Rows 6-7: no normals (the face normal).
     add_grid(stage, "/Tile/none", 0, 1, 0.75, 1.0, nx=2, color=[1, 1, 1])
     scene = read(stage)
-    rows = {"vertex": (TILT_X, TILT_X), "facevarying": (TILT_X, TILT_MX), "uniform": (TILT_MX, [0, 0, 1]),
-            "none": ([0, 0, 1], [0, 0, 1])}
+    rows = {
+        "vertex": (TILT_X, TILT_X),
+        "facevarying": (TILT_X, TILT_MX),
+        "uniform": (TILT_MX, [0, 0, 1]),
+        "none": ([0, 0, 1], [0, 0, 1]),
+    }
     btf = bake(tmp_path, stage, spp=1)
     dirs = btf.directions
     for band, (name, (left, right)) in enumerate(rows.items()):
         for o in range(len(dirs)):
             for i in range(len(dirs)):
-                img = btf.raw_image(o, i)[2 * band:2 * band + 2]
+                img = btf.raw_image(o, i)[2 * band : 2 * band + 2]
                 for cols, n in ((slice(0, 4), left), (slice(4, 8), right)):
                     n = np.asarray(n, float) * (1 if np.dot(n, dirs[o]) >= 0 else -1)  # flipped toward the view
                     want = max(float(np.dot(n, dirs[i])), 0.0)
@@ -865,8 +931,12 @@ def test_constant_opacity_cutout_lets_rays_through(tmp_path):
         np.testing.assert_allclose(btf.vmf(d), 0.5 / w[2], rtol=1e-5)
     for o in range(len(btf.directions)):
         for i in range(len(btf.directions)):
-            np.testing.assert_allclose(btf.raw_image(o, i), np.broadcast_to(LOWER * cos_i(btf)[i], (8, 8, 3)),
-                                       rtol=1e-4, err_msg=f"o={o} i={i}")
+            np.testing.assert_allclose(
+                btf.raw_image(o, i),
+                np.broadcast_to(LOWER * cos_i(btf)[i], (8, 8, 3)),
+                rtol=1e-4,
+                err_msg=f"o={o} i={i}",
+            )
 
 
 def test_opacity_below_one_without_threshold_is_not_cut(tmp_path):
@@ -923,7 +993,9 @@ def test_textured_opacity_cuts_where_the_map_is_below_threshold(tmp_path, channe
     for d in range(len(dirs)):
         np.testing.assert_allclose(mapped.vmf(d), reference.vmf(d), atol=1e-6)
         for i in range(len(dirs)):
-            np.testing.assert_allclose(mapped.raw_image(d, i), reference.raw_image(d, i), atol=1e-5, err_msg=f"o={d} i={i}")
+            np.testing.assert_allclose(
+                mapped.raw_image(d, i), reference.raw_image(d, i), atol=1e-5, err_msg=f"o={d} i={i}"
+            )
 
 
 # -- 11. invisible and guide prims ---------------------------------------------------------------
@@ -961,5 +1033,7 @@ def test_a_subdivision_surface_is_read_as_its_cage_with_one_warning(tmp_path):
     scene = read(stage)
     assert len(scene.corners) == 6  # the cages' triangles, untouched
     subdivision = [w for w in scene.warnings if "subdivision" in w]
-    assert subdivision == ['/Tile/m0 and 1 more: a subdivision surface is read as its control cage, not its limit '
-                           'surface (subdivide it before export, or author subdivisionScheme = "none")']
+    assert subdivision == [
+        "/Tile/m0 and 1 more: a subdivision surface is read as its control cage, not its limit "
+        'surface (subdivide it before export, or author subdivisionScheme = "none")'
+    ]

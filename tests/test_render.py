@@ -33,9 +33,12 @@ def bakes(tmp_path_factory):
         # The white plane losslessly (its BTF is exactly rank one), so that it is cos(theta_i);
         # the block keeps its raw BTF for --raw.
         compress = CompressSettings(beta=1.0, max_rmse=0.0) if name == "plane" else CompressSettings()
-        usdbtf.bake(str(SAMPLES / f"{name}.usda"), out[name],
-                    BakeSettings(directions=GRID, resolution=(res, res), spp=2, bounces=0, keep_raw=name == "block"),
-                    compress=compress)
+        usdbtf.bake(
+            str(SAMPLES / f"{name}.usda"),
+            out[name],
+            BakeSettings(directions=GRID, resolution=(res, res), spp=2, bounces=0, keep_raw=name == "block"),
+            compress=compress,
+        )
     return out
 
 
@@ -47,6 +50,7 @@ _quad_scene = rs.quad_scene
 
 
 # -- known answers ---------------------------------------------------------------------------
+
 
 @pytest.mark.parametrize("raw", [False, True], ids=["compressed", "raw"])
 def test_flat_quad_renders_the_btf_slice_of_its_view_and_light(bakes, tmp_path, raw):
@@ -74,8 +78,17 @@ def test_flat_quad_renders_the_btf_slice_of_its_view_and_light(bakes, tmp_path, 
     fu = np.broadcast_to(c[None, :], (res, res))
     fv = np.broadcast_to(0.5 + (0.5 - c[:, None]) / view[2], (res, res))
     inside = (fv > 0) & (fv < 1)
-    expected = btf.eval(fu[inside], fv[inside], np.broadcast_to(view, (inside.sum(), 3)),
-                        np.broadcast_to(light, (inside.sum(), 3)), raw=raw) * 2.0 / np.pi
+    expected = (
+        btf.eval(
+            fu[inside],
+            fv[inside],
+            np.broadcast_to(view, (inside.sum(), 3)),
+            np.broadcast_to(light, (inside.sum(), 3)),
+            raw=raw,
+        )
+        * 2.0
+        / np.pi
+    )
     hit = image[..., 3][inside] == 1.0
     # Rays entering near the quad's lower edge leave through its side before meeting the
     # geometry; everywhere else every pixel hits.
@@ -128,8 +141,13 @@ def test_a_solid_roof_shadows_a_btf_floor(bakes, tmp_path):
         stage = rs.new_stage(scene)
         rs.quad(stage, "/World/Floor", 1.0, material=rs.btf_material(stage, bakes["block"]))
         grey = rs.preview_material(stage, "Grey", (0.5, 0.5, 0.5))
-        rs.mesh(stage, "/World/Roof", [(-20, -20, 1), (20, -20, 1), (20, 20, 1), (-20, 20, 1)], [[0, 1, 2, 3]],
-                material=grey)
+        rs.mesh(
+            stage,
+            "/World/Roof",
+            [(-20, -20, 1), (20, -20, 1), (20, 20, 1), (-20, 20, 1)],
+            [[0, 1, 2, 3]],
+            material=grey,
+        )
         rs.ortho_camera(stage, "/World/Cam", (0.0, 0.0, 1.0), (0.5, 0.5, 0.3), 0.6, 0.6, distance=0.5)
         rs.distant_light(stage, "/World/Sun", light, 2.0)
         stage.Save()
@@ -145,8 +163,15 @@ def test_triangles_of_opposite_winding_map_the_tile_alike(bakes, tmp_path):
     for name, faces in (("same", [[0, 1, 2], [0, 2, 3]]), ("mixed", [[0, 1, 2], [0, 3, 2]])):
         stage = rs.new_stage(tmp_path / f"{name}.usda")
         pts = [(0, 0, 0), (1, 0, 0), (1, 1, 0), (0, 1, 0)]
-        rs.mesh(stage, "/World/Quad", pts, faces, normals=[(0, 0, 1)] * 4, st=[p[:2] for p in pts],
-                material=rs.btf_material(stage, bakes["block"]))
+        rs.mesh(
+            stage,
+            "/World/Quad",
+            pts,
+            faces,
+            normals=[(0, 0, 1)] * 4,
+            st=[p[:2] for p in pts],
+            material=rs.btf_material(stage, bakes["block"]),
+        )
         rs.ortho_camera(stage, "/World/Cam", (0.2, 0.3, 1.0), (0.5, 0.5, 0.0), 0.6, 0.6)
         rs.distant_light(stage, "/World/Sun", (0.4, -0.2, 0.8), 2.0)
         stage.Save()
@@ -168,11 +193,13 @@ def _axes_scene(path, bake, up: str, scale: float, view, light):
     size = btf.record.tile_size[0]
     stage = rs.new_stage(path, up=up, meters_per_unit=1.0 / scale)
     points, normal, st = rs.quad_points(size, up, scale)
-    rs.mesh(stage, "/World/Quad", points, [[0, 1, 2, 3]], normals=[normal] * 4, st=st,
-            material=rs.btf_material(stage, bake))
+    rs.mesh(
+        stage, "/World/Quad", points, [[0, 1, 2, 3]], normals=[normal] * 4, st=st, material=rs.btf_material(stage, bake)
+    )
     centre = rs.to_stage((size / 2, size / 2, btf.record.tile_depth), up, scale)
-    rs.ortho_camera(stage, "/World/Cam", rs.to_stage(view, up), centre, 0.6 * size * scale, 0.6 * size * scale,
-                    distance=2.0 * scale)
+    rs.ortho_camera(
+        stage, "/World/Cam", rs.to_stage(view, up), centre, 0.6 * size * scale, 0.6 * size * scale, distance=2.0 * scale
+    )
     rs.distant_light(stage, "/World/Sun", rs.to_stage(light, up), 2.0)
     stage.Save()
     return path
@@ -213,6 +240,7 @@ def test_decoded_factor_tables_and_the_coefficients_give_the_same_btf(bakes):
 
 
 # -- silhouettes and holes -------------------------------------------------------------------
+
 
 def _outline_radius(alpha: np.ndarray, pixel: float, threshold: float) -> float:
     """The largest distance from the image centre (scene units) of a pixel whose alpha exceeds
@@ -262,8 +290,13 @@ def test_braid_holes_show_what_is_behind_the_surface(bakes, tmp_path):
     mat = rs.btf_material(stage, bakes["braid"])
     rs.quad(stage, "/World/Braid", size, material=mat)
     red = rs.preview_material(stage, "Red", (1.0, 0.0, 0.0))
-    rs.mesh(stage, "/World/Backdrop", [(-1, -1, -0.05), (1, -1, -0.05), (1, 1, -0.05), (-1, 1, -0.05)],
-            [[0, 1, 2, 3]], material=red)
+    rs.mesh(
+        stage,
+        "/World/Backdrop",
+        [(-1, -1, -0.05), (1, -1, -0.05), (1, 1, -0.05), (-1, 1, -0.05)],
+        [[0, 1, 2, 3]],
+        material=red,
+    )
     o = 0 * 16 + 4  # the most vertical view ring
     centre = (size / 2, size / 2, btf.record.tile_depth)  # on the reference plane
     rs.ortho_camera(stage, "/World/Cam", GRID.vectors[o], centre, size, size)
@@ -276,7 +309,7 @@ def test_braid_holes_show_what_is_behind_the_surface(bakes, tmp_path):
     assert 0.03 < hole.mean() < 0.6  # the braid has holes at this view, and strands
     # The VMF is interpolated between texels: test texels whose 8 neighbours agree with them.
     padded = np.pad(hole, 1, mode="wrap")
-    around = [padded[1 + dy:1 + dy + h, 1 + dx:1 + dx + w] for dy in (-1, 0, 1) for dx in (-1, 0, 1)]
+    around = [padded[1 + dy : 1 + dy + h, 1 + dx : 1 + dx + w] for dy in (-1, 0, 1) for dx in (-1, 0, 1)]
     deep_hole = np.logical_and.reduce(around)
     deep_strand = ~np.logical_or.reduce(around)
     red_seen = image[..., 0] > 4 * image[..., 1] + 1e-3
@@ -287,6 +320,7 @@ def test_braid_holes_show_what_is_behind_the_surface(bakes, tmp_path):
 
 
 # -- the scene: cameras, charts, determinism -------------------------------------------------
+
 
 def test_a_mesh_without_st_is_parameterised_with_xatlas_and_uv_writes_the_same_charts(bakes, tmp_path):
     stage = rs.new_stage(tmp_path / "nost.usda")
@@ -299,8 +333,11 @@ def test_a_mesh_without_st_is_parameterised_with_xatlas_and_uv_writes_the_same_c
     assert any("xatlas" in n for n in first.notes)
     assert first.image[..., 3].mean() > 0.2 and np.isfinite(first.image).all()
     out = tmp_path / "nost_uv.usda"
-    r = subprocess.run([sys.executable, "-m", "usdbtf", "uv", str(tmp_path / "nost.usda"), "-o", str(out)],
-                       capture_output=True, text=True)
+    r = subprocess.run(
+        [sys.executable, "-m", "usdbtf", "uv", str(tmp_path / "nost.usda"), "-o", str(out)],
+        capture_output=True,
+        text=True,
+    )
     assert r.returncode == 0, r.stderr
     assert "1 mesh" in r.stdout
     again = render(out, resolution=(40, 40), spp=2, bounces=0)
@@ -346,6 +383,7 @@ def test_same_seed_same_image_and_preview_method(bakes, tmp_path):
 
 # -- command line and bad input --------------------------------------------------------------
 
+
 def _cli(*args):
     return subprocess.run([sys.executable, "-m", "usdbtf", *map(str, args)], capture_output=True, text=True)
 
@@ -386,9 +424,23 @@ def _broken_btf(bakes, tmp_path, how: str):
     return layer
 
 
-@pytest.mark.parametrize("case", ["no mesh", "missing", "corrupt texture", "truncated vmf", "missing vmf", "nan points",
-                                  "zero aperture",
-                                  "zero spp", "bad resolution", "unwritable", "bad format", "no such camera"])
+@pytest.mark.parametrize(
+    "case",
+    [
+        "no mesh",
+        "missing",
+        "corrupt texture",
+        "truncated vmf",
+        "missing vmf",
+        "nan points",
+        "zero aperture",
+        "zero spp",
+        "bad resolution",
+        "unwritable",
+        "bad format",
+        "no such camera",
+    ],
+)
 def test_bad_render_input_is_one_line_and_no_image(bakes, tmp_path, case):
     scene = tmp_path / "s.usda"
     out = tmp_path / "out.png"
@@ -413,9 +465,14 @@ def test_bad_render_input_is_one_line_and_no_image(bakes, tmp_path, case):
             stage = Usd.Stage.Open(str(scene))
             UsdGeom.Camera(stage.GetPrimAtPath("/World/Cam")).GetHorizontalApertureAttr().Set(0.0)
             stage.Save()
-        extra = {"zero spp": ["--spp", "0"], "bad resolution": ["--resolution", "0x4"],
-                 "unwritable": [], "bad format": [], "no such camera": ["--camera", "/World/Nope"],
-                 "zero aperture": []}[case]
+        extra = {
+            "zero spp": ["--spp", "0"],
+            "bad resolution": ["--resolution", "0x4"],
+            "unwritable": [],
+            "bad format": [],
+            "no such camera": ["--camera", "/World/Nope"],
+            "zero aperture": [],
+        }[case]
         if case == "unwritable":
             out = tmp_path / "no_folder" / "out.png"
         if case == "bad format":
@@ -433,8 +490,15 @@ def test_python_api_refuses_bad_options(bakes, tmp_path):
     scene = _quad_scene(tmp_path / "q.usda", bakes["block"], 1.0, (0, 0, 1.0), (0, 0, 1.0))
     with pytest.raises(UsageError):
         render(scene, spp=0)
-    for bad in ({"method": "raytrace"}, {"spp": "x"}, {"spp": 1.5}, {"resolution": 16}, {"resolution": (8, 0)},
-                {"seed": -1}, {"bounces": True}):
+    for bad in (
+        {"method": "raytrace"},
+        {"spp": "x"},
+        {"spp": 1.5},
+        {"resolution": 16},
+        {"resolution": (8, 0)},
+        {"seed": -1},
+        {"bounces": True},
+    ):
         with pytest.raises(UsageError):
             render(scene, **bad)
     plane = _quad_scene(tmp_path / "p.usda", bakes["plane"], 1.0, (0, 0, 1.0), (0, 0, 1.0))

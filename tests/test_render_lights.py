@@ -220,7 +220,7 @@ def test_sphere_light_from_stage_radius_scale_normalize_and_point():
     assert_mc(e_sphere, 2.0 / 100)
     bulb.CreateNormalizeAttr(False)
     point, _ = only(read_lights(s))
-    assert np.allclose(point.intensity, 8.0 * math.pi * 1.0 ** 2)
+    assert np.allclose(point.intensity, 8.0 * math.pi * 1.0**2)
 
 
 def test_sphere_light_non_uniform_scale_uses_the_mean_and_says_so():
@@ -367,17 +367,23 @@ def test_a_set_of_lights_adds_their_irradiances(selection):
     ls = LightSet([sun, bulb, sky, point], selection=selection)
     assert len(ls) == 4 and ls.distant == [sun] and ls.spheres == [bulb, point] and ls.domes == [sky]
     d = np.linalg.norm(bulb.position)
-    expected = (np.array([3.0, 2.0, 1.0]) * math.cos(math.radians(30))
-                + math.pi * 10 * (0.5 / d) ** 2 * (4 / d)
-                + math.pi * np.array([0.2, 0.3, 0.4])
-                + 1.0 / 5.0 * (2 / math.sqrt(5)))
+    expected = (
+        np.array([3.0, 2.0, 1.0]) * math.cos(math.radians(30))
+        + math.pi * 10 * (0.5 / d) ** 2 * (4 / d)
+        + math.pi * np.array([0.2, 0.3, 0.4])
+        + 1.0 / 5.0 * (2 / math.sqrt(5))
+    )
     assert_mc(irradiance(ls, [0, 0, 0], [0, 0, 1], n=400_000), expected, rel_floor=2e-3)
 
 
 def test_set_pdf_integrates_to_one():
-    ls = LightSet([SphereLight(position=[0, 0, 2], radius=1.0, radiance=[1, 1, 1]),
-                   DomeLight(radiance=[0.1, 0.1, 0.1], image=hdr_image()),
-                   DistantLight(direction=[1, 0, 0], irradiance=[1, 1, 1], cos_half_angle=math.cos(0.4))])
+    ls = LightSet(
+        [
+            SphereLight(position=[0, 0, 2], radius=1.0, radiance=[1, 1, 1]),
+            DomeLight(radiance=[0.1, 0.1, 0.1], image=hdr_image()),
+            DistantLight(direction=[1, 0, 0], irradiance=[1, 1, 1], cos_half_angle=math.cos(0.4)),
+        ]
+    )
     dirs, solid = sphere_grid()
     pdf = ls.pdf(np.zeros((len(dirs), 3)), dirs)
     assert (pdf * solid).sum() == pytest.approx(1.0, rel=3e-3)
@@ -424,8 +430,13 @@ def test_invisible_inactive_and_guide_lights_give_no_light():
 
 def test_unsupported_light_types_are_skipped_with_one_warning_each():
     s = stage()
-    for kind, name in [(UsdLux.RectLight, "Rect"), (UsdLux.DiskLight, "Disk"), (UsdLux.CylinderLight, "Tube"),
-                       (UsdLux.PortalLight, "Portal"), (UsdLux.GeometryLight, "Geo")]:
+    for kind, name in [
+        (UsdLux.RectLight, "Rect"),
+        (UsdLux.DiskLight, "Disk"),
+        (UsdLux.CylinderLight, "Tube"),
+        (UsdLux.PortalLight, "Portal"),
+        (UsdLux.GeometryLight, "Geo"),
+    ]:
         kind.Define(s, f"/{name}")
     mesh = UsdGeom.Mesh.Define(s, "/Glow")
     UsdLux.MeshLightAPI.Apply(mesh.GetPrim())

@@ -24,8 +24,17 @@ from usdbtf.tools.samples import (
 TOLERANCE = 0.25  # the promised accuracy of a triangle target
 # Reference-plane height of each sample at its default parameters (block: its height; bumps: the
 # tallest bump; spheres: the top of the green spheres, centred at 3 r, r = 6 mm).
-Z_REF = {"plane": 0.0, "vgroove": 0.0, "block": 0.25, "brick": 0.0, "ceiling": 0.0, "braid": 0.0,
-         "colored_bumps": 0.0015, "leather": 0.0, "spheres": 3 * 0.006 + 0.006}
+Z_REF = {
+    "plane": 0.0,
+    "vgroove": 0.0,
+    "block": 0.25,
+    "brick": 0.0,
+    "ceiling": 0.0,
+    "braid": 0.0,
+    "colored_bumps": 0.0015,
+    "leather": 0.0,
+    "spheres": 3 * 0.006 + 0.006,
+}
 
 
 def _footprint(spec: TileSpec):
@@ -158,8 +167,17 @@ def test_brick_is_seeded_and_faces_face_up():
 
 
 def test_generate_and_registry():
-    assert set(SAMPLES) == {"plane", "vgroove", "block", "brick", "ceiling", "braid", "colored_bumps", "leather",
-                            "spheres"}
+    assert set(SAMPLES) == {
+        "plane",
+        "vgroove",
+        "block",
+        "brick",
+        "ceiling",
+        "braid",
+        "colored_bumps",
+        "leather",
+        "spheres",
+    }
     assert list(SAMPLE_DESCRIPTIONS) == list(SAMPLES)
     assert all(text and "\n" not in text for text in SAMPLE_DESCRIPTIONS.values())
     assert generate("plane").triangle_count == 2
@@ -304,8 +322,11 @@ def test_braid_weave_and_gaps():
 
 
 def test_colored_bumps_colours_and_seed():
-    a, b, c = colored_bumps(triangles=3000, seed=1), colored_bumps(triangles=3000, seed=1), \
-        colored_bumps(triangles=3000, seed=2)
+    a, b, c = (
+        colored_bumps(triangles=3000, seed=1),
+        colored_bumps(triangles=3000, seed=1),
+        colored_bumps(triangles=3000, seed=2),
+    )
     for m, n in zip(a.meshes, b.meshes):
         np.testing.assert_array_equal(m.points, n.points)
     assert not np.array_equal(a.meshes[1].points, c.meshes[1].points)

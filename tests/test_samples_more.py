@@ -26,14 +26,16 @@ PAPER_SAMPLES = ("ceiling", "braid", "colored_bumps", "leather", "spheres")
 
 def run_cli(*args, cwd) -> subprocess.CompletedProcess:
     env = {k: v for k, v in os.environ.items() if k != "USDBTF_DEBUG"}
-    return subprocess.run([sys.executable, "-m", "usdbtf", *map(str, args)], capture_output=True, text=True,
-                          cwd=cwd, env=env, timeout=120)
+    return subprocess.run(
+        [sys.executable, "-m", "usdbtf", *map(str, args)], capture_output=True, text=True, cwd=cwd, env=env, timeout=120
+    )
 
 
 def test_braid_is_see_through_at_normal_view(tmp_path):
     stage = write_tile_stage(tmp_path / "braid.usda", braid(triangles=1000))
-    settings = BakeSettings(directions=explicit_directions([[0.0, 0.0, 1.0]]), resolution=(16, 16), spp=1,
-                            keep_raw=True)
+    settings = BakeSettings(
+        directions=explicit_directions([[0.0, 0.0, 1.0]]), resolution=(16, 16), spp=1, keep_raw=True
+    )
     usdbtf.bake(str(stage), tmp_path / "braid_btf.usda", settings)
     btf = usdbtf.open_btf(tmp_path / "braid_btf.usda")
     vmf, image = btf.vmf(0), btf.raw_image(0, 0)
@@ -78,8 +80,11 @@ def test_leather_stage_references_a_readable_texture(tmp_path):
     spec = leather(triangles=2000, seed=1)
     path = write_tile_stage(tmp_path / "hide.usda", spec)
     stage = Usd.Stage.Open(str(path))
-    textures = [UsdShade.Shader(p) for p in stage.Traverse() if p.IsA(UsdShade.Shader)
-                and UsdShade.Shader(p).GetIdAttr().Get() == "UsdUVTexture"]
+    textures = [
+        UsdShade.Shader(p)
+        for p in stage.Traverse()
+        if p.IsA(UsdShade.Shader) and UsdShade.Shader(p).GetIdAttr().Get() == "UsdUVTexture"
+    ]
     assert len(textures) == 1
     asset = textures[0].GetInput("file").Get()
     assert asset.path == "./hide_color.exr"
@@ -110,8 +115,12 @@ def test_samples_command(tmp_path):
     assert default.returncode == 0, default.stderr
     assert (tmp_path / "leather.usda").is_file() and (tmp_path / "leather_color.exr").is_file()
 
-    for args, needle in ((["samples", "teapot"], "teapot"), (["samples", "brick", "--triangles", "0"], "triangles"),
-                         (["samples"], "NAME"), (["samples", "brick", "-o", tmp_path / "x.txt"], ".usda")):
+    for args, needle in (
+        (["samples", "teapot"], "teapot"),
+        (["samples", "brick", "--triangles", "0"], "triangles"),
+        (["samples"], "NAME"),
+        (["samples", "brick", "-o", tmp_path / "x.txt"], ".usda"),
+    ):
         bad = run_cli(*args, cwd=tmp_path)
         lines = bad.stderr.splitlines()
         assert bad.returncode == 2, (args, bad.stderr)

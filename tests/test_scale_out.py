@@ -20,11 +20,39 @@ from usdbtf.usd.tile_writer import write_tile_stage
 
 # Small, with interreflections (the network is part of every unit's input), 32 directions: 16
 # view groups (usdbtf.formats.store.MIN_VIEW_GROUPS).
-SMALL = ["--directions", "4x8", "--resolution", "8", "--spp", "2", "--bounces", "1", "--network-points", "512",
-         "--alpha-rays", "16", "--keep-raw", "--quiet"]
+SMALL = [
+    "--directions",
+    "4x8",
+    "--resolution",
+    "8",
+    "--spp",
+    "2",
+    "--bounces",
+    "1",
+    "--network-points",
+    "512",
+    "--alpha-rays",
+    "16",
+    "--keep-raw",
+    "--quiet",
+]
 # Slow enough per view group to be killed between groups.
-SLOWER = ["--directions", "4x8", "--resolution", "16", "--spp", "6", "--bounces", "1", "--network-points", "2048",
-          "--alpha-rays", "32", "--keep-raw", "--quiet"]
+SLOWER = [
+    "--directions",
+    "4x8",
+    "--resolution",
+    "16",
+    "--spp",
+    "6",
+    "--bounces",
+    "1",
+    "--network-points",
+    "2048",
+    "--alpha-rays",
+    "32",
+    "--keep-raw",
+    "--quiet",
+]
 
 
 def published(root: Path, name: str) -> dict[str, str]:
@@ -92,8 +120,14 @@ def _one_raw_store(root: Path) -> Path:
 def _bake_with_numba_env(root: Path, out: str, **numba_env: str) -> None:
     """The SMALL bake into `out` with extra environment variables for numba (NUMBA_...)."""
     env = {k: v for k, v in os.environ.items() if k != "USDBTF_DEBUG"}
-    proc = subprocess.run([sys.executable, "-m", "usdbtf", "bake", "tile.usda", "-o", out, *SMALL],
-                          cwd=root, env={**env, **numba_env}, capture_output=True, text=True, timeout=600)
+    proc = subprocess.run(
+        [sys.executable, "-m", "usdbtf", "bake", "tile.usda", "-o", out, *SMALL],
+        cwd=root,
+        env={**env, **numba_env},
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert proc.returncode == 0, proc.stderr
 
 
@@ -137,8 +171,13 @@ def test_shards_merged_and_a_killed_bake_resumed_shade_the_bytes_of_one_process(
     # killed (SIGKILL: nothing can clean up) once some view groups are done, then resumed
     _bake(tile, "slow_one.usda", *SLOWER)
     env = {k: v for k, v in os.environ.items() if k != "USDBTF_DEBUG"}
-    victim = subprocess.Popen([sys.executable, "-m", "usdbtf", "bake", "tile.usda", "-o", "slow.usda", *SLOWER],
-                              cwd=tile, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    victim = subprocess.Popen(
+        [sys.executable, "-m", "usdbtf", "bake", "tile.usda", "-o", "slow.usda", *SLOWER],
+        cwd=tile,
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     groups = tile / ".slow.btf.work" / "groups"
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and len(list(groups.glob("*.json")) if groups.is_dir() else []) < 3:
@@ -189,8 +228,9 @@ def test_a_second_bake_into_a_locked_output_is_refused(tile):
     with WorkArea(out, data_dir_for(out)).locked(shared=False):
         before = tree(tile)
         for args in (SMALL, [*SMALL, "--shard", "1/2"]):
-            assert_one_line_failure(run_cli("bake", "tile.usda", "-o", "locked.usda", *args, cwd=tile), 1,
-                                    "another bake is writing")
+            assert_one_line_failure(
+                run_cli("bake", "tile.usda", "-o", "locked.usda", *args, cwd=tile), 1, "another bake is writing"
+            )
         assert tree(tile) == before
     assert not (tile / ".locked.usda.lock").exists(), "the lock file outlived its holder"
 
@@ -198,8 +238,9 @@ def test_a_second_bake_into_a_locked_output_is_refused(tile):
 def test_merge_without_shards_and_bad_shard_specs_are_one_line(tile):
     assert_one_line_failure(run_cli("merge", "nothing.usda", cwd=tile), 1, "no shards to merge")
     for spec in ("0/3", "4/3", "a/b", "3"):
-        assert_one_line_failure(run_cli("bake", "tile.usda", "-o", "x.usda", *SMALL, "--shard", spec, cwd=tile), 2,
-                                "--shard")
+        assert_one_line_failure(
+            run_cli("bake", "tile.usda", "-o", "x.usda", *SMALL, "--shard", spec, cwd=tile), 2, "--shard"
+        )
 
 
 def test_a_local_dask_cluster_bakes_the_bytes_of_one_process(tile):
@@ -230,8 +271,10 @@ def test_compression_units_on_a_cluster_write_the_arrays_and_report_of_one_proce
     raw = _one_raw_store(tile)
     settings = CompressSettings(block_bytes=4 * 32 * 32 * 3 * 4, workers=2)  # 4 texels a block: 16 blocks
     here = compress_store(raw, tmp_path / "here", settings)
-    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster, \
-            Client(cluster) as client:
+    with (
+        LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster,
+        Client(cluster) as client,
+    ):
         units = ClusterUnits(client, threads=1)
         there = compress_store(raw, tmp_path / "there", settings, units=units)
     assert here["blocks"] == 16 and units.tasks == 3 * 16
@@ -254,6 +297,7 @@ def _dies_after(unit_name: str, blocks: int):
             if unit.__name__ == unit_name and b == blocks:
                 raise Killed
             yield result
+
     return units
 
 
@@ -265,13 +309,16 @@ def _counted(calls: dict):
         for result in tucker.run_here(unit, store, pool, todo, *shared):
             calls[unit.__name__] = calls.get(unit.__name__, 0) + 1
             yield result
+
     return units
 
 
-@pytest.mark.parametrize("unit_name, blocks", [("block_moments", 5), ("block_cores", 0), ("block_cores", 11),
-                                               ("block_error", 7)])
-def test_a_compression_cut_short_continues_from_its_checkpoint_to_the_same_bytes(tile, tmp_path, monkeypatch,
-                                                                                  unit_name, blocks):
+@pytest.mark.parametrize(
+    "unit_name, blocks", [("block_moments", 5), ("block_cores", 0), ("block_cores", 11), ("block_error", 7)]
+)
+def test_a_compression_cut_short_continues_from_its_checkpoint_to_the_same_bytes(
+    tile, tmp_path, monkeypatch, unit_name, blocks
+):
     from usdbtf.compress import checkpoint, compress_store
     from usdbtf.core.compress_settings import CompressSettings
 
@@ -286,7 +333,7 @@ def test_a_compression_cut_short_continues_from_its_checkpoint_to_the_same_bytes
     # continued from the save after the last block handed over: the passes before run no block again
     passes = ["block_moments", "block_cores", "block_error"]
     cut = passes.index(unit_name)
-    assert calls == {unit_name: 16 - blocks, **{p: 16 for p in passes[cut + 1:]}}
+    assert calls == {unit_name: 16 - blocks, **{p: 16 for p in passes[cut + 1 :]}}
     assert resumed["passes"] == whole["passes"]
     files = lambda d: {k: v for k, v in tree(d).items() if not k.startswith(".checkpoint")}  # noqa: E731
     assert files(tmp_path / "cut") == files(tmp_path / "whole")
@@ -304,8 +351,13 @@ def test_a_compression_checkpoint_of_other_settings_is_not_continued(tile, tmp_p
 
     raw = _one_raw_store(tile)
     with pytest.raises(Killed):
-        compress_store(raw, tmp_path / "cut", CompressSettings(max_relative_rmse=0.02),
-                       units=_dies_after("block_error", 0), resume=True)
+        compress_store(
+            raw,
+            tmp_path / "cut",
+            CompressSettings(max_relative_rmse=0.02),
+            units=_dies_after("block_error", 0),
+            resume=True,
+        )
     other = compress_store(raw, tmp_path / "cut", CompressSettings(), resume=True)
     fresh = compress_store(raw, tmp_path / "fresh", CompressSettings())
     other.pop("seconds"), fresh.pop("seconds")
@@ -357,9 +409,11 @@ def test_a_scheduler_that_does_not_answer_is_one_line(tile):
 
 def test_an_in_process_bake_does_not_import_dask(tmp_path):
     write_tile_stage(tmp_path / "tile.usda", generate("plane"))
-    code = ("import sys, usdbtf; from usdbtf.cli import main; main(['bake', 'tile.usda', '-o', 'o.usda', "
-            "'--directions', '2x4', '--resolution', '4', '--spp', '1', '--bounces', '0', '--quiet']); "
-            "print('dask' in sys.modules or 'distributed' in sys.modules)")
+    code = (
+        "import sys, usdbtf; from usdbtf.cli import main; main(['bake', 'tile.usda', '-o', 'o.usda', "
+        "'--directions', '2x4', '--resolution', '4', '--spp', '1', '--bounces', '0', '--quiet']); "
+        "print('dask' in sys.modules or 'distributed' in sys.modules)"
+    )
     proc = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0 and proc.stdout.strip().splitlines()[-1] == "False", proc.stdout + proc.stderr
 
@@ -374,6 +428,6 @@ def test_a_float16_raw_store_halves_the_disk_and_changes_the_compression_by_its_
     assert bakes["float16"]["raw_bytes"] < 0.52 * bakes["float32"]["raw_bytes"]
     a, b = (usdbtf.open_btf(tile / f"raw_{d}.usda") for d in ("float32", "float16"))
     raw32, raw16 = a.raw.texel_block(0, 8, 0, 8), b.raw.texel_block(0, 8, 0, 8)
-    assert np.sqrt(np.mean((raw16 - raw32) ** 2) / np.mean(raw32 ** 2)) < 2.0 ** -11
+    assert np.sqrt(np.mean((raw16 - raw32) ** 2) / np.mean(raw32**2)) < 2.0**-11
     r32, r16 = a.record.compression, b.record.compression
     assert abs(r16["relative_rmse"] - r32["relative_rmse"]) < 0.05 * r32["relative_rmse"]

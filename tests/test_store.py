@@ -17,7 +17,7 @@ def test_round_trip_across_chunks(tmp_path):
     writer = RawStoreWriter(tmp_path / "raw", layout)
     for g in range(layout.view_groups):
         r = layout.view_range(g)
-        writer.write_view_group(g, btf[:, :, r.start:r.stop])
+        writer.write_view_group(g, btf[:, :, r.start : r.stop])
     writer.finish()
 
     store = RawStore(tmp_path / "raw")
@@ -43,7 +43,7 @@ def test_a_float16_store_takes_half_the_disk_and_rounds_like_float16(tmp_path):
         writer = RawStoreWriter(tmp_path / dtype, layout)
         for g in range(layout.view_groups):
             r = layout.view_range(g)
-            writer.write_view_group(g, btf[:, :, r.start:r.stop])
+            writer.write_view_group(g, btf[:, :, r.start : r.stop])
         writer.finish()
         stores[dtype] = RawStore(tmp_path / dtype)
     half = stores["float16"].texel_block(0, h, 0, w)
@@ -54,7 +54,8 @@ def test_a_float16_store_takes_half_the_disk_and_rounds_like_float16(tmp_path):
     assert stores["float16"].nbytes_on_disk() - payload / 2 == stores["float32"].nbytes_on_disk() - payload
     with pytest.raises(InputError, match="float16"):
         RawStoreWriter(tmp_path / "big", plan_layout(h, w, views, lights, dtype="float16")).write_view_group(
-            0, np.full((h, w, 1, lights, 3), 1e5, np.float32))
+            0, np.full((h, w, 1, lights, 3), 1e5, np.float32)
+        )
 
 
 def test_the_level_sums_kept_with_each_view_group_are_those_of_the_values_as_stored(tmp_path):
@@ -67,7 +68,7 @@ def test_the_level_sums_kept_with_each_view_group_are_those_of_the_values_as_sto
         writer = RawStoreWriter(tmp_path / dtype, layout)
         for g in range(layout.view_groups):
             r = layout.view_range(g)
-            writer.write_view_group(g, btf[:, :, r.start:r.stop])
+            writer.write_view_group(g, btf[:, :, r.start : r.stop])
         writer.finish()
         store = RawStore(tmp_path / dtype)
         stored = store.texel_block(0, h, 0, w).astype(np.float64)

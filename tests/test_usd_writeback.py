@@ -70,13 +70,16 @@ def sha256(path: Path) -> str:
 
 
 def run_cli(*args, cwd=None, env=None) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "usdbtf", *map(str, args)], capture_output=True, text=True,
-                          cwd=cwd, env=env, timeout=600)
+    return subprocess.run(
+        [sys.executable, "-m", "usdbtf", *map(str, args)], capture_output=True, text=True, cwd=cwd, env=env, timeout=600
+    )
 
 
 def write_tile(path: Path, slope: float = 0.1) -> Path:
-    write_tile_stage(path, TileSpec([grid_mesh("Ramp", 2, 2, height=lambda x, y: slope * x,
-                                               display_color=(0.7, 0.4, 0.2))], name="Ramp"))
+    write_tile_stage(
+        path,
+        TileSpec([grid_mesh("Ramp", 2, 2, height=lambda x, y: slope * x, display_color=(0.7, 0.4, 0.2))], name="Ramp"),
+    )
     return path
 
 
@@ -104,6 +107,7 @@ def scene(tmp_path):
 
 
 # -- the schema ----------------------------------------------------------------------------------
+
 
 def test_generated_schema_files_match_schema_usda():
     for name, text in generate(schema_dir()).items():
@@ -137,6 +141,7 @@ def test_env_line_lets_a_plain_usd_process_find_the_schema(tmp_path):
 
 # -- the tile form -------------------------------------------------------------------------------
 
+
 def test_tile_bake_has_no_validation_errors_and_leaves_the_source_alone(tile_bake):
     root, tile, before, summary = tile_bake
     assert sha256(tile) == before
@@ -163,10 +168,10 @@ def test_quantised_maps_split_into_integers_and_one_exponent_per_texel_and_slot(
     rng = np.random.default_rng(5)
     counts = [3, 2, 0, 4]
     grid = 2.0 ** rng.integers(-9, 0, (6, 5, 4))  # per texel and slot
-    grid[0, 0, 1] = 2.0 ** -3
+    grid[0, 0, 1] = 2.0**-3
     slot = np.repeat(np.arange(4), counts)
     maps = (np.round(rng.standard_normal((6, 5, 9)) * 40) * grid[:, :, slot]).astype(np.float16)
-    maps[0, 0, 3:5] = [2 * 2.0 ** -3, 6 * 2.0 ** -3]  # both even multiples: the exponent is -2
+    maps[0, 0, 3:5] = [2 * 2.0**-3, 6 * 2.0**-3]  # both even multiples: the exponent is -2
     maps[1, 1, :3] = 0  # a slot of zeros
     codes, exponents = textures.integer_split(maps, counts)
     np.testing.assert_array_equal(codes * np.exp2(exponents[:, :, slot]), maps.astype(np.float64))
@@ -185,7 +190,7 @@ def test_an_integer_atlas_page_holds_its_channels_codes_as_the_atlas_places_them
     rng = np.random.default_rng(7)
     counts = [5, 0, 9, 9]
     slot = np.repeat(np.arange(4), counts)
-    maps = (np.round(rng.standard_normal((7, 5, 23)) * 40) * 2.0 ** rng.integers(-9, 0, (7, 5, 4))[:, :, slot])
+    maps = np.round(rng.standard_normal((7, 5, 23)) * 40) * 2.0 ** rng.integers(-9, 0, (7, 5, 4))[:, :, slot]
     maps = maps.astype(np.float32)
     exponents = textures.slot_exponents(maps, counts)
     for c0, c1, columns in [(0, 23, 3), (4, 20, 2), (8, 9, 1), (20, 23, 1)]:
@@ -202,8 +207,10 @@ def test_integer_textures_give_back_the_codes_of_any_size_and_channel_count(tmp_
     files under about 128 bytes: the description keeps them over), with 1 to 4 channels."""
     rng = np.random.default_rng(6)
     for c in (1, 2, 3, 4):
-        for codes in (rng.integers(-textures.INTEGER_LIMIT, textures.INTEGER_LIMIT + 1, (*shape, c)),
-                      np.zeros((*shape, c), np.int64)):
+        for codes in (
+            rng.integers(-textures.INTEGER_LIMIT, textures.INTEGER_LIMIT + 1, (*shape, c)),
+            np.zeros((*shape, c), np.int64),
+        ):
             textures.write_integer_image(tmp_path / "x.jxl", codes)
             back = textures.read_integer_image(tmp_path / "x.jxl")
             np.testing.assert_array_equal(back[:, :, :c], codes)
@@ -243,7 +250,8 @@ def test_textures_are_exr_and_integer_jpeg_xl_of_at_most_four_channels(tile_bake
     w, h = btf.resolution
     view_dtype, light_dtype = rep["coefficient_dtypes"]
     payload = sum(b.width * b.height * b.nchannels * size(rep["basis_dtype"]) for b in bases) + w * h * (
-        sum(tex.view_components) * size(view_dtype) + sum(tex.light_components) * size(light_dtype))
+        sum(tex.view_components) * size(view_dtype) + sum(tex.light_components) * size(light_dtype)
+    )
     assert rep["payload_bytes"] == payload
     assert rep["compressed_bytes"] == sum(p.stat().st_size for p in btf.texture_paths())
     layer = Sdf.Layer.FindOrOpen(tile_bake[3]["output"])
@@ -273,9 +281,16 @@ def test_tile_textures_are_oriented_like_usd_uv_textures(tmp_path):
     here) must be the bottom half of the albedo file, and of every tile-space texture."""
     red, blue = (0.8, 0.05, 0.05), (0.05, 0.05, 0.8)
     tile = tmp_path / "halves.usda"
-    write_tile_stage(tile, TileSpec([grid_mesh("Low", 2, 1, size=(1.0, 0.5), display_color=red),
-                                     grid_mesh("High", 2, 1, origin=(0.0, 0.5), size=(1.0, 0.5), display_color=blue)],
-                                    name="Halves"))
+    write_tile_stage(
+        tile,
+        TileSpec(
+            [
+                grid_mesh("Low", 2, 1, size=(1.0, 0.5), display_color=red),
+                grid_mesh("High", 2, 1, origin=(0.0, 0.5), size=(1.0, 0.5), display_color=blue),
+            ],
+            name="Halves",
+        ),
+    )
     summary = usdbtf.bake(str(tile), tmp_path / "halves_btf.usda", TINY)
     btf = usdbtf.open_btf(summary["output"])
     top_rows = oiio.ImageBuf(btf.record.albedo).get_pixels(oiio.FLOAT)[:4].reshape(-1, 3).mean(0)
@@ -291,10 +306,12 @@ def test_textures_give_back_the_compressors_arrays_and_the_vmf_exactly(tmp_path)
 
     rng = np.random.default_rng(5)
     quantised = (np.round(rng.standard_normal((5, 7, 6)) * 50) / 64).astype(np.float16)
-    arrays = {"view_basis": rng.standard_normal((12, 3)).astype(np.float32),
-              "light_basis": rng.standard_normal((12, 2, 3)).astype(np.float32),
-              "view_coeffs": quantised,  # one integer atlas of 2 cells: 4 + 2 channels (padded to 4)
-              "light_coeffs": rng.standard_normal((5, 7, 3)).astype(np.float16)}  # off any grid: EXR values
+    arrays = {
+        "view_basis": rng.standard_normal((12, 3)).astype(np.float32),
+        "light_basis": rng.standard_normal((12, 2, 3)).astype(np.float32),
+        "view_coeffs": quantised,  # one integer atlas of 2 cells: 4 + 2 channels (padded to 4)
+        "light_coeffs": rng.standard_normal((5, 7, 3)).astype(np.float16),
+    }  # off any grid: EXR values
     tex = write_compressed(tmp_path, arrays, [3, 2, 1], [2, 1, 0])
     assert [Path(n).suffix for n in tex.view_coeffs] == [".jxl"] and len(tex.view_exponents) == 1
     assert oiio.ImageInput.open(str(tmp_path / tex.view_coeffs[0])).spec().width == 2 * 7  # 2 cells side by side
@@ -313,13 +330,16 @@ def test_without_jpeg_xl_quantised_maps_are_published_as_exr_values(tmp_path, mo
     from usdbtf.formats.textures import read_compressed, write_compressed
 
     formats = textures.oiio.get_string_attribute("format_list").split(",")
-    monkeypatch.setattr(textures.oiio, "get_string_attribute",
-                        lambda name: ",".join(f for f in formats if f != "jpegxl"))
+    monkeypatch.setattr(
+        textures.oiio, "get_string_attribute", lambda name: ",".join(f for f in formats if f != "jpegxl")
+    )
     rng = np.random.default_rng(7)
-    arrays = {"view_basis": rng.standard_normal((12, 3)).astype(np.float16),
-              "light_basis": rng.standard_normal((12, 2, 3)).astype(np.float16),
-              "view_coeffs": (np.round(rng.standard_normal((5, 7, 6)) * 50) / 64).astype(np.float16),
-              "light_coeffs": (np.round(rng.standard_normal((5, 7, 3)) * 50) / 64).astype(np.float16)}
+    arrays = {
+        "view_basis": rng.standard_normal((12, 3)).astype(np.float16),
+        "light_basis": rng.standard_normal((12, 2, 3)).astype(np.float16),
+        "view_coeffs": (np.round(rng.standard_normal((5, 7, 6)) * 50) / 64).astype(np.float16),
+        "light_coeffs": (np.round(rng.standard_normal((5, 7, 3)) * 50) / 64).astype(np.float16),
+    }
     tex = write_compressed(tmp_path, arrays, [3, 2, 1], [2, 1, 0])
     assert tex.view_exponents == tex.light_exponents == []
     assert all(n.endswith(".exr") for n in tex.files())
@@ -336,10 +356,12 @@ def test_thousands_of_channels_are_a_handful_of_files_and_version_2_files_still_
 
     rng = np.random.default_rng(9)
     counts = [40] * 25  # 1000 channels: 250 files in format version 2
-    arrays = {"view_basis": rng.standard_normal((12, 40)).astype(np.float16),
-              "light_basis": rng.standard_normal((12, 40, 3)).astype(np.float16),
-              "view_coeffs": (np.round(rng.standard_normal((5, 7, 1000)) * 50) / 64).astype(np.float16),
-              "light_coeffs": rng.standard_normal((5, 7, 1000)).astype(np.float16)}
+    arrays = {
+        "view_basis": rng.standard_normal((12, 40)).astype(np.float16),
+        "light_basis": rng.standard_normal((12, 40, 3)).astype(np.float16),
+        "view_coeffs": (np.round(rng.standard_normal((5, 7, 1000)) * 50) / 64).astype(np.float16),
+        "light_coeffs": rng.standard_normal((5, 7, 1000)).astype(np.float16),
+    }
     (tmp_path / "one").mkdir()
     tex = write_compressed(tmp_path / "one", arrays, counts, counts)
     assert len(tex.files()) == 5  # 2 bases, 2 coefficient atlases, 1 exponent atlas
@@ -389,14 +411,14 @@ def test_docs_format_md_alone_decodes_the_stage(tile_bake):
             columns = atlas.shape[1] // w
             for k in range(atlas.shape[0] // h * columns):
                 r, c = divmod(k, columns)
-                cells.append(atlas[r * h:(r + 1) * h, c * w:(c + 1) * w])
+                cells.append(atlas[r * h : (r + 1) * h, c * w : (c + 1) * w])
         return np.concatenate(cells, axis=2).astype(np.float64)
 
     def coefficients(side, counts):
         if not get(f"{side}Exponents"):
             return channels(get(f"{side}Coefficients"))
-        n = channels(get(f"{side}Coefficients"), oiio.UINT16)[:, :, :sum(counts)] - 32768
-        e = channels(get(f"{side}Exponents"), oiio.UINT16)[:, :, :len(counts)] - 32768
+        n = channels(get(f"{side}Coefficients"), oiio.UINT16)[:, :, : sum(counts)] - 32768
+        e = channels(get(f"{side}Exponents"), oiio.UINT16)[:, :, : len(counts)] - 32768
         return n * np.exp2(np.repeat(e, counts, axis=2))
 
     P, Q = list(get("viewComponents")), list(get("lightComponents"))
@@ -408,28 +430,31 @@ def test_docs_format_md_alone_decodes_the_stage(tile_bake):
     for o, i in [(0, 0), (5, 17), (31, 2)]:
         out = np.zeros((h, w, 3))
         for j in range(len(Q)):
-            f = bv[j, o] if tucker else np.maximum(vc[:, :, sum(P[:j]):sum(P[:j + 1])] @ bv[:P[j], o], 0)
-            g = clamp(np.einsum("hwq,qc->hwc", lc[:, :, sum(Q[:j]):sum(Q[:j + 1])], bl[:Q[j], i]))
+            f = bv[j, o] if tucker else np.maximum(vc[:, :, sum(P[:j]) : sum(P[: j + 1])] @ bv[: P[j], o], 0)
+            g = clamp(np.einsum("hwq,qc->hwc", lc[:, :, sum(Q[:j]) : sum(Q[: j + 1])], bl[: Q[j], i]))
             out += (f if tucker else f[:, :, None]) * g
         if get("encoding") in ("nmf-pca-sqrt", "tucker-sqrt"):
-            out = out ** 2
+            out = out**2
         np.testing.assert_allclose(out, ours.image(o, i), rtol=1e-5, atol=1e-6)
     cols = get("vmfColumns")
     atlas = pixels(get("vmf"))[::-1, :, 0]  # rows bottom first
     for k in (0, 9, 31):
         r, c = divmod(k, cols)
-        np.testing.assert_array_equal(atlas[r * h:(r + 1) * h, c * w:(c + 1) * w], ours.vmf(k))
+        np.testing.assert_array_equal(atlas[r * h : (r + 1) * h, c * w : (c + 1) * w], ours.vmf(k))
 
 
 def test_plain_usd_without_the_plugin_keeps_the_data(tile_bake):
-    code = ("import sys; from pxr import Usd; s = Usd.Stage.Open(sys.argv[1]); "
-            "p = s.GetPrimAtPath(s.GetDefaultPrim().GetPath().AppendChild('usdbtf_BTF')); "
-            "print(Usd.SchemaRegistry().FindAppliedAPIPrimDefinition('BtfSurfaceAPI') is None, "
-            "tuple(p.GetAttribute('btf:resolution').Get()), len(p.GetAttribute('btf:directions').Get()), "
-            "p.GetAttribute('btf:viewBasis').Get().resolvedPath != '')")
+    code = (
+        "import sys; from pxr import Usd; s = Usd.Stage.Open(sys.argv[1]); "
+        "p = s.GetPrimAtPath(s.GetDefaultPrim().GetPath().AppendChild('usdbtf_BTF')); "
+        "print(Usd.SchemaRegistry().FindAppliedAPIPrimDefinition('BtfSurfaceAPI') is None, "
+        "tuple(p.GetAttribute('btf:resolution').Get()), len(p.GetAttribute('btf:directions').Get()), "
+        "p.GetAttribute('btf:viewBasis').Get().resolvedPath != '')"
+    )
     env = {k: v for k, v in os.environ.items() if k != "PXR_PLUGINPATH_NAME"}
-    out = subprocess.run([sys.executable, "-c", code, tile_bake[3]["output"]], capture_output=True, text=True,
-                         env=env, cwd="/")
+    out = subprocess.run(
+        [sys.executable, "-c", code, tile_bake[3]["output"]], capture_output=True, text=True, env=env, cwd="/"
+    )
     assert out.stdout.split() == ["True", "(8,", "8)", "32", "True"], out.stderr
 
 
@@ -461,6 +486,7 @@ def test_a_nan_fails_the_texture_write(tmp_path):
 
 # -- validate and package ------------------------------------------------------------------------
 
+
 def test_validate_reports_a_deleted_texture_by_name(tile_bake, tmp_path):
     import shutil
 
@@ -480,9 +506,11 @@ def test_validators_work_when_usd_built_its_registries_before_usdbtf_was_importe
     copy = tmp_path / "copy"
     shutil.copytree(tile_bake[0], copy)
     (copy / "tiny_btf.btf" / "vmf.exr").unlink()
-    code = ("import sys; from pxr import Usd, UsdValidation; UsdValidation.ValidationRegistry().GetOrLoadAllValidators(); "
-            "Usd.SchemaRegistry(); import usdbtf; from usdbtf.usd.checks import validate; "
-            "print([f.identifier for f in validate(sys.argv[1])])")
+    code = (
+        "import sys; from pxr import Usd, UsdValidation; UsdValidation.ValidationRegistry().GetOrLoadAllValidators(); "
+        "Usd.SchemaRegistry(); import usdbtf; from usdbtf.usd.checks import validate; "
+        "print([f.identifier for f in validate(sys.argv[1])])"
+    )
     out = subprocess.run([sys.executable, "-c", code, str(copy / "tiny_btf.usda")], capture_output=True, text=True)
     assert "usdBtf:BtfTexturesValidator.MissingTexture" in out.stdout, out.stdout + out.stderr
 
@@ -545,13 +573,16 @@ def test_a_packaged_baked_scene_validates_and_decodes_like_the_scene(scene, tmp_
     """The scene form: the bake layers the scene references are rewritten in the package too."""
     from usdbtf.pipeline.scenes import bake_scene
 
-    out = bake_scene(str(scene), overrides={"directions": grid_directions(4, 8), "resolution": (8, 8), "spp": 2,
-                                            "bounces": 0})["output"]
+    out = bake_scene(
+        str(scene), overrides={"directions": grid_directions(4, 8), "resolution": (8, 8), "spp": 2, "bounces": 0}
+    )["output"]
     package(out, str(tmp_path / "scene.usdz"))
     assert errors_of(tmp_path / "scene.usdz") == []
     material = "/World/Looks/Bumps"
-    np.testing.assert_array_equal(usdbtf.open_btf(f"{tmp_path / 'scene.usdz'}:{material}").image(3, 5),
-                                  usdbtf.open_btf(f"{out}:{material}").image(3, 5))
+    np.testing.assert_array_equal(
+        usdbtf.open_btf(f"{tmp_path / 'scene.usdz'}:{material}").image(3, 5),
+        usdbtf.open_btf(f"{out}:{material}").image(3, 5),
+    )
 
 
 def test_package_of_a_bake_that_kept_its_raw_store_leaves_the_store_out(tmp_path):
@@ -585,6 +616,7 @@ def test_package_failure_leaves_no_partial_file(tile_bake, tmp_path, monkeypatch
 
 # -- the scene form ------------------------------------------------------------------------------
 
+
 def test_assign_authors_bake_settings_on_the_material(scene):
     stage = Usd.Stage.Open(str(scene))
     prim = stage.GetPrimAtPath("/World/Looks/Bumps")
@@ -597,8 +629,7 @@ def test_assign_authors_bake_settings_on_the_material(scene):
 
 def test_scene_bake_writes_a_layer_over_the_untouched_scene(scene):
     before = sha256(scene)
-    proc = run_cli("bake", scene, "--directions", "4x8", "--resolution", "8", "--spp", "2", "--bounces", "0",
-                   "--json")
+    proc = run_cli("bake", scene, "--directions", "4x8", "--resolution", "8", "--spp", "2", "--bounces", "0", "--json")
     assert proc.returncode == 0, proc.stderr
     summary = json.loads(proc.stdout)
     out = scene.parent / "scene_btf.usda"
@@ -632,16 +663,16 @@ def test_a_second_unchanged_bake_is_a_cache_hit_and_a_change_rebakes(scene):
 def test_compress_refuses_a_scene_cache_entry(scene):
     from usdbtf.pipeline.recompress import compress_bake
 
-    run_cli("bake", scene, "--directions", "4x8", "--resolution", "8", "--spp", "2", "--bounces", "0",
-            "--keep-raw")
+    run_cli("bake", scene, "--directions", "4x8", "--resolution", "8", "--spp", "2", "--bounces", "0", "--keep-raw")
     entry = next((scene.parent / "scene_btf.btf").iterdir()) / "bake.usda"
     with pytest.raises(UsdbtfError, match="bake the scene again"):
         compress_bake(entry)
 
 
 def test_in_place_only_when_asked(scene):
-    proc = run_cli("bake", scene, "--in-place", "--directions", "4x8", "--resolution", "8", "--spp", "2",
-                   "--bounces", "0")
+    proc = run_cli(
+        "bake", scene, "--in-place", "--directions", "4x8", "--resolution", "8", "--spp", "2", "--bounces", "0"
+    )
     assert proc.returncode == 0, proc.stderr
     stage = Usd.Stage.Open(str(scene))
     assert stage.GetPrimAtPath("/World/Looks/Bumps/usdbtf_BTF").HasAPI("BtfSurfaceAPI")
@@ -664,13 +695,15 @@ def test_source_layers_are_locked_while_baking(scene, monkeypatch):
     from usdbtf.pipeline.scenes import bake_scene
 
     held = Sdf.Layer.FindOrOpen(str(scene))  # kept open: the bake's stage shares this layer
-    bake_scene(str(scene), overrides={"directions": grid_directions(4, 8), "resolution": (8, 8), "spp": 2,
-                                      "bounces": 0})
+    bake_scene(
+        str(scene), overrides={"directions": grid_directions(4, 8), "resolution": (8, 8), "spp": 2, "bounces": 0}
+    )
     assert seen == [(False, False)]
     assert held.permissionToEdit and held.permissionToSave  # unlocked again
 
 
 # -- the hook ------------------------------------------------------------------------------------
+
 
 def test_hook_bakes_into_the_exported_stage_reports_progress_and_is_idempotent(scene):
     exported = scene.parent / "export.usda"  # what a DCC exporter just wrote
@@ -711,8 +744,11 @@ def test_hook_never_prunes_a_cache_it_was_given(scene):
     other.mkdir(parents=True)
     stage = Usd.Stage.Open(str(scene))
     stage.SetEditTarget(stage.GetSessionLayer())
-    usdbtf.hook.process_stage(stage, cache_dir=cache, overrides={"directions": grid_directions(4, 8),
-                                                                 "resolution": (8, 8), "spp": 2, "bounces": 0})
+    usdbtf.hook.process_stage(
+        stage,
+        cache_dir=cache,
+        overrides={"directions": grid_directions(4, 8), "resolution": (8, 8), "spp": 2, "bounces": 0},
+    )
     assert other.is_dir()
 
 
@@ -749,13 +785,15 @@ def test_hook_cancel_during_a_bake_leaves_no_partial_cache_entry(scene):
 
     overrides = {"directions": grid_directions(4, 8), "resolution": (8, 8), "spp": 2, "bounces": 0}
     with pytest.raises(Cancelled):
-        usdbtf.hook.process_stage(stage, progress=progress, cancel=token, cache_dir=scene.parent / "cache",
-                                  overrides=overrides)
+        usdbtf.hook.process_stage(
+            stage, progress=progress, cancel=token, cache_dir=scene.parent / "cache", overrides=overrides
+        )
     assert not stage.GetPrimAtPath("/World/Looks/Bumps/usdbtf_BTF")
     assert list((scene.parent / "cache").iterdir()) == []
 
 
 # -- bad input to the new commands -----------------------------------------------------------------
+
 
 def _set_spp_zero(scene):
     stage = Usd.Stage.Open(str(scene))
@@ -773,15 +811,23 @@ BAD_COMMANDS = {
     "assign-missing-tile": (["assign", "{scene}", "/World/Looks/Bumps", "{dir}/nope.usda"], None, 1, ["no such file"]),
     "assign-not-a-material": (["assign", "{scene}", "/World/Wall", "{tile}"], None, 1, ["not a Material"]),
     "assign-relative-path": (["assign", "{scene}", "Looks/Bumps", "{tile}"], None, 1, ["absolute prim path"]),
-    "assign-zero-tile-size": (["assign", "{scene}", "/World/Looks/Bumps", "{tile}", "--tile-size", "0", "3"], None, 2,
-                              ["--tile-size"]),
+    "assign-zero-tile-size": (
+        ["assign", "{scene}", "/World/Looks/Bumps", "{tile}", "--tile-size", "0", "3"],
+        None,
+        2,
+        ["--tile-size"],
+    ),
     "validate-missing": (["validate", "{dir}/nope.usda"], None, 1, ["no such file"]),
     "package-not-usdz": (["package", "{scene}", "-o", "{dir}/out.zip"], None, 2, [".usdz"]),
     "package-missing": (["package", "{dir}/nope.usda", "-o", "{dir}/out.usdz"], None, 1, ["no such file"]),
     "bake-tile-in-place": (["bake", "{tile}", "--in-place"], None, 2, ["--in-place"]),
     "bake-scene-missing-tile": (["bake", "{scene}"], _point_at_missing_tile, 1, ["/World/Looks/Bumps", "not found"]),
-    "bake-scene-bad-setting": (["bake", "{scene}", "--directions", "4x8"], _set_spp_zero, 1,
-                               ["/World/Looks/Bumps", "spp"]),
+    "bake-scene-bad-setting": (
+        ["bake", "{scene}", "--directions", "4x8"],
+        _set_spp_zero,
+        1,
+        ["/World/Looks/Bumps", "spp"],
+    ),
 }
 
 

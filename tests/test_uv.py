@@ -70,8 +70,10 @@ def tube(segments: int, rings: int, height: float, closed: bool) -> tuple[np.nda
         angle = points[:, 0] * 2 * np.pi
         return np.stack([np.cos(angle), np.sin(angle), points[:, 1] * height], 1), tri
     angle = np.arange(segments) / segments * 2 * np.pi
-    points = np.concatenate([np.stack([np.cos(angle), np.sin(angle), np.full(segments, z * height / rings)], 1)
-                             for z in range(rings + 1)] + [[[0, 0, 0], [0, 0, height]]])
+    points = np.concatenate(
+        [np.stack([np.cos(angle), np.sin(angle), np.full(segments, z * height / rings)], 1) for z in range(rings + 1)]
+        + [[[0, 0, 0], [0, 0, height]]]
+    )
     a = np.arange(segments)
     a1 = (a + 1) % segments
     tris = []
@@ -79,8 +81,10 @@ def tube(segments: int, rings: int, height: float, closed: bool) -> tuple[np.nda
         lo, lo1 = z * segments + a, z * segments + a1
         tris += [np.stack([lo, lo1, lo1 + segments], 1), np.stack([lo, lo1 + segments, lo + segments], 1)]
     bottom, top = len(points) - 2, len(points) - 1
-    tris += [np.stack([np.full(segments, bottom), a1, a], 1),
-             np.stack([np.full(segments, top), rings * segments + a, rings * segments + a1], 1)]
+    tris += [
+        np.stack([np.full(segments, bottom), a1, a], 1),
+        np.stack([np.full(segments, top), rings * segments + a, rings * segments + a1], 1),
+    ]
     return points, np.concatenate(tris)
 
 
@@ -91,8 +95,12 @@ def edge_lengths(corners: np.ndarray) -> np.ndarray:
 
 def assert_isometric(points, tri, result: uv.Charts) -> None:
     np.testing.assert_allclose(uv.chart_area_ratios(points, tri, result.st, result.chart), 1, rtol=1e-4)
-    np.testing.assert_allclose(edge_lengths(result.st), edge_lengths(points[tri]), rtol=ISOMETRY_RTOL,
-                               atol=ISOMETRY_RTOL * edge_lengths(points[tri]).max())
+    np.testing.assert_allclose(
+        edge_lengths(result.st),
+        edge_lengths(points[tri]),
+        rtol=ISOMETRY_RTOL,
+        atol=ISOMETRY_RTOL * edge_lengths(points[tri]).max(),
+    )
     assert np.all(uv.st_areas(result.st) > 0)  # the winding's orientation: no mirrored charts
 
 
@@ -202,7 +210,7 @@ def test_polygon_corners_agree_so_that_st_can_be_face_varying():
     xatlas_chart = uv.charts(points, tri).chart
     split = [len(set(xatlas_chart[faces == f])) > 1 for f in np.unique(faces[32:-32])]
     assert sum(split) > 50  # measured: 134 of 480
-    flat = np.array([[0, 0, 0], [1, 0, 0], [2, 0, 0], [2, 1, 0.]]) + [0, 0, 5]
+    flat = np.array([[0, 0, 0], [1, 0, 0], [2, 0, 0], [2, 1, 0.0]]) + [0, 0, 5]
     points = np.concatenate([points, flat])
     k = len(points) - 4
     tri = np.concatenate([tri, [[k, k + 1, k + 2], [k, k + 2, k + 3]]])
@@ -221,7 +229,7 @@ def test_polygon_corners_agree_so_that_st_can_be_face_varying():
 
 
 def test_stretch_and_areas_known_answers():
-    points = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0.]])
+    points = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0.0]])
     tri = np.array([[0, 1, 2]])
     np.testing.assert_allclose(uv.stretch(points, tri, 2 * points[None, :, :2]), [[2, 2]])
     np.testing.assert_allclose(uv.stretch(points, tri, points[None, :, :2] * [3, 1]), [[3, 1]])
@@ -335,13 +343,19 @@ def build_scene(path: Path, btf_bake: Path, nan: bool = False) -> None:
     textured = _box(stage, "/World/Textured")
     _bind(textured.GetPrim(), brick)  # has st: left alone
     n_fv = len(textured.GetFaceVertexIndicesAttr().Get())
-    UsdGeom.PrimvarsAPI(textured).CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray,
-                                                UsdGeom.Tokens.faceVarying).Set([(0.5, 0.5)] * n_fv)
+    UsdGeom.PrimvarsAPI(textured).CreatePrimvar(
+        "st", Sdf.ValueTypeNames.TexCoord2fArray, UsdGeom.Tokens.faceVarying
+    ).Set([(0.5, 0.5)] * n_fv)
     # Left-handed, a pentagon, a hole, and BTF on a GeomSubset only.
-    mixed = _mesh(stage, "/World/Mixed", [[0, 0, 0], [1, 0, 0], [2, 0.5, 0], [1.5, 1.5, 0.2], [0, 1, 0],
-                                          [0, 2, 0], [1, 2, 0.3]],
-                  [5, 3, 4], [0, 1, 2, 3, 4, 4, 3, 6, 4, 6, 5, 4], Orientation=UsdGeom.Tokens.leftHanded,
-                  HoleIndices=[2])
+    mixed = _mesh(
+        stage,
+        "/World/Mixed",
+        [[0, 0, 0], [1, 0, 0], [2, 0.5, 0], [1.5, 1.5, 0.2], [0, 1, 0], [0, 2, 0], [1, 2, 0.3]],
+        [5, 3, 4],
+        [0, 1, 2, 3, 4, 4, 3, 6, 4, 6, 5, 4],
+        Orientation=UsdGeom.Tokens.leftHanded,
+        HoleIndices=[2],
+    )
     subset = UsdShade.MaterialBindingAPI.Apply(mixed.GetPrim()).CreateMaterialBindSubset("Bricks", Vt.IntArray([1]))
     _bind(subset.GetPrim(), brick)
     # An instance: its mesh cannot be overridden from outside.
@@ -435,8 +449,7 @@ def test_write_uv_layer_gives_btf_meshes_scene_unit_st_over_the_untouched_scene(
     np.testing.assert_allclose(t - t.min(axis=1, keepdims=True), z - z.min(axis=1, keepdims=True), atol=1e-6)
     for path in ("/World/Plain", "/World/Textured"):
         assert not layer.GetPrimAtPath(path)
-    assert np.all(np.asarray(UsdGeom.PrimvarsAPI(stage.GetPrimAtPath("/World/Textured")).GetPrimvar("st").Get())
-                  == 0.5)
+    assert np.all(np.asarray(UsdGeom.PrimvarsAPI(stage.GetPrimAtPath("/World/Textured")).GetPrimvar("st").Get()) == 0.5)
 
     assert [f.line() for f in validate(str(out)) if f.severity == "Error"] == []
     assert cli_main(["validate", str(out)]) == 0
@@ -445,8 +458,9 @@ def test_write_uv_layer_gives_btf_meshes_scene_unit_st_over_the_untouched_scene(
 
 def _specs_with_st(layer: Sdf.Layer) -> list[Sdf.Path]:
     found = []
-    layer.Traverse("/", lambda p: found.append(p.GetPrimPath()) if p.IsPropertyPath() and p.name == "primvars:st"
-                   else None)
+    layer.Traverse(
+        "/", lambda p: found.append(p.GetPrimPath()) if p.IsPropertyPath() and p.name == "primvars:st" else None
+    )
     return found
 
 

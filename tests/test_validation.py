@@ -27,8 +27,11 @@ def test_sample_stage_is_valid_usd(context, stage_path):
 @pytest.mark.parametrize("stage_path", STAGES, ids=[p.stem for p in STAGES])
 def test_sample_stage_bakes(tmp_path, stage_path):
     out = tmp_path / f"{stage_path.stem}_btf.usda"
-    usdbtf.bake(str(stage_path), out, BakeSettings(directions=grid_directions(2, 4), resolution=(8, 8), spp=2,
-                                                           network_points=2048, alpha_rays=16))
+    usdbtf.bake(
+        str(stage_path),
+        out,
+        BakeSettings(directions=grid_directions(2, 4), resolution=(8, 8), spp=2, network_points=2048, alpha_rays=16),
+    )
     btf = usdbtf.open_btf(out)
     images = np.array([btf.image(o, i) for o in range(8) for i in range(8)])
     assert np.all(np.isfinite(images)) and images.min() >= 0.0

@@ -27,8 +27,9 @@ from usdbtf.tools.render import render, render_result  # noqa: E402
 from usdbtf.usd.bake_layer import open_btf  # noqa: E402
 
 
-def bake(stage_path: str | PathLike, out: str | PathLike | None = None, settings: BakeSettings | None = None,
-         **options: Any) -> dict:
+def bake(
+    stage_path: str | PathLike, out: str | PathLike | None = None, settings: BakeSettings | None = None, **options: Any
+) -> dict:
     """Bake a tile stage into OUT.usda + OUT.btf/ -> the bake's summary (usdbtf.pipeline.bake.bake
     documents the options)."""
     from usdbtf.pipeline.bake import bake as bake_tile
@@ -36,8 +37,12 @@ def bake(stage_path: str | PathLike, out: str | PathLike | None = None, settings
     return bake_tile(str(stage_path), None if out is None else Path(out), settings, **options)
 
 
-def assign(scene_path: str | PathLike, material_path: str, tile_path: str | PathLike,
-           tile_size: tuple[float, float] | None = None) -> None:
+def assign(
+    scene_path: str | PathLike,
+    material_path: str,
+    tile_path: str | PathLike,
+    tile_size: tuple[float, float] | None = None,
+) -> None:
     """Give a scene's material bake settings for a tile (see usdbtf.usd.scene_form.assign)."""
     from usdbtf.usd.scene_form import assign as assign_tile
 
@@ -52,5 +57,18 @@ def bake_scene(scene_path: str | PathLike, out: str | PathLike | None = None, **
     return bake_materials(str(scene_path), None if out is None else Path(out), **options)
 
 
-__all__ = ["BTF", "open_btf", "bake", "assign", "bake_scene", "render", "render_result", "BakeSettings",
-           "CompressSettings", "UsdbtfError", "InputError", "UsageError", "__version__"]
+__all__ = [
+    "BTF",
+    "open_btf",
+    "bake",
+    "assign",
+    "bake_scene",
+    "render",
+    "render_result",
+    "BakeSettings",
+    "CompressSettings",
+    "UsdbtfError",
+    "InputError",
+    "UsageError",
+    "__version__",
+]

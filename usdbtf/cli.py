@@ -61,122 +61,210 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
 
-    b = sub.add_parser("bake", help="bake the BTF and VMF of a tile stage, or the BTF materials of a scene",
-                       description="Bake the BTF and VMF of the tile in STAGE (its default prim, or "
-                                   "STAGE:/Prim/Path) into OUT.usda and the data folder OUT.btf/. When STAGE is "
-                                   "a scene whose materials carry bake settings (usdbtf assign), bake each "
-                                   "material's tile instead and write OUT.usda as a layer that sublayers the "
-                                   "scene and adds the BTFs; the options given override the authored settings, "
-                                   "and unchanged bakes are reused from OUT.btf/.")
+    b = sub.add_parser(
+        "bake",
+        help="bake the BTF and VMF of a tile stage, or the BTF materials of a scene",
+        description="Bake the BTF and VMF of the tile in STAGE (its default prim, or "
+        "STAGE:/Prim/Path) into OUT.usda and the data folder OUT.btf/. When STAGE is "
+        "a scene whose materials carry bake settings (usdbtf assign), bake each "
+        "material's tile instead and write OUT.usda as a layer that sublayers the "
+        "scene and adds the BTFs; the options given override the authored settings, "
+        "and unchanged bakes are reused from OUT.btf/.",
+    )
     b.add_argument("stage", metavar="STAGE", help="USD stage holding the meso-geometry tile, or a scene")
     b.add_argument("-o", "--output", metavar="OUT", help="output layer (default: STAGE_btf.usda beside STAGE)")
-    b.add_argument("--in-place", action="store_true",
-                   help="scene form: author the BTFs into the scene's own root layer instead of a new layer")
-    b.add_argument("--directions", metavar="NTxNP",
-                   help="direction grid (theta x phi) or a file of 'x y z' rows (default 16x32)")
+    b.add_argument(
+        "--in-place",
+        action="store_true",
+        help="scene form: author the BTFs into the scene's own root layer instead of a new layer",
+    )
+    b.add_argument(
+        "--directions", metavar="NTxNP", help="direction grid (theta x phi) or a file of 'x y z' rows (default 16x32)"
+    )
     b.add_argument("--resolution", metavar="N|WxH", help="BTF texels (default 64)")
     b.add_argument("--spp", type=_positive_int, metavar="N", help="N x N jittered samples per texel (default 6)")
-    b.add_argument("--bounces", type=_non_negative_int, metavar="N",
-                   help="interreflections (default 3); 0 = direct light only")
-    b.add_argument("--gi", choices=("network", "pathtrace"),
-                   help="interreflections through the precomputed network of points (default), or by "
-                        "brute-force path tracing (the slow reference)")
-    b.add_argument("--links", type=_positive_int, metavar="N1",
-                   help="links from each direct hit point into the network (paths per point with "
-                        "--gi pathtrace; default 4)")
-    b.add_argument("--network-points", type=_positive_int, metavar="N",
-                   help="about N network points, both sides of the surface counted (default 65536)")
-    b.add_argument("--alpha-rays", type=_positive_int, metavar="N",
-                   help="rays per network point for its visibility factor alpha (default 256)")
-    b.add_argument("--shadows", choices=("vsm", "exact"),
-                   help="light visibility: variance shadow maps (default) or exact embree shadow rays")
+    b.add_argument(
+        "--bounces", type=_non_negative_int, metavar="N", help="interreflections (default 3); 0 = direct light only"
+    )
+    b.add_argument(
+        "--gi",
+        choices=("network", "pathtrace"),
+        help="interreflections through the precomputed network of points (default), or by "
+        "brute-force path tracing (the slow reference)",
+    )
+    b.add_argument(
+        "--links",
+        type=_positive_int,
+        metavar="N1",
+        help="links from each direct hit point into the network (paths per point with --gi pathtrace; default 4)",
+    )
+    b.add_argument(
+        "--network-points",
+        type=_positive_int,
+        metavar="N",
+        help="about N network points, both sides of the surface counted (default 65536)",
+    )
+    b.add_argument(
+        "--alpha-rays",
+        type=_positive_int,
+        metavar="N",
+        help="rays per network point for its visibility factor alpha (default 256)",
+    )
+    b.add_argument(
+        "--shadows",
+        choices=("vsm", "exact"),
+        help="light visibility: variance shadow maps (default) or exact embree shadow rays",
+    )
     b.add_argument("--seed", type=_non_negative_int, help="seed of the sample jitter (default 0)")
-    b.add_argument("--time", type=_finite_float, default=None,
-                   help="time code to read (default: default values, else the first time sample)")
-    b.add_argument("--keep-raw", action="store_true",
-                   help="keep the uncompressed BTF beside the output (else deleted once compressed)")
-    b.add_argument("--raw-dtype", choices=("float32", "float16"),
-                   help="the uncompressed BTF's values on disk: float32 (default), or float16 at half the "
-                        "disk (relative rounding 2^-11, far under the compression's error)")
-    b.add_argument("--resume", action="store_true",
-                   help="continue an unfinished bake of the same inputs and settings into OUT (killed, "
-                        "or out of disk) from the view groups it finished; keep the work if this run fails too")
+    b.add_argument(
+        "--time",
+        type=_finite_float,
+        default=None,
+        help="time code to read (default: default values, else the first time sample)",
+    )
+    b.add_argument(
+        "--keep-raw",
+        action="store_true",
+        help="keep the uncompressed BTF beside the output (else deleted once compressed)",
+    )
+    b.add_argument(
+        "--raw-dtype",
+        choices=("float32", "float16"),
+        help="the uncompressed BTF's values on disk: float32 (default), or float16 at half the "
+        "disk (relative rounding 2^-11, far under the compression's error)",
+    )
+    b.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue an unfinished bake of the same inputs and settings into OUT (killed, "
+        "or out of disk) from the view groups it finished; keep the work if this run fails too",
+    )
     scale = b.add_mutually_exclusive_group()
-    scale.add_argument("--shard", metavar="K/N",
-                       help="render farms: shade only the K-th of N slices of the view groups into OUT's work "
-                            "area and publish nothing; `usdbtf merge OUT` publishes once all N are done")
-    scale.add_argument("--workers", type=_positive_int, metavar="N",
-                       help="shade on a Dask LocalCluster of N processes, and run the compression's passes "
-                            "over the raw BTF and its textures' pages on them (needs usdbtf[cluster])")
-    scale.add_argument("--scheduler", metavar="ADDRESS",
-                       help="shade and run the compression's passes on the Dask cluster at ADDRESS "
-                            "(tcp://host:8786), whose workers see this file system (needs usdbtf[cluster])")
+    scale.add_argument(
+        "--shard",
+        metavar="K/N",
+        help="render farms: shade only the K-th of N slices of the view groups into OUT's work "
+        "area and publish nothing; `usdbtf merge OUT` publishes once all N are done",
+    )
+    scale.add_argument(
+        "--workers",
+        type=_positive_int,
+        metavar="N",
+        help="shade on a Dask LocalCluster of N processes, and run the compression's passes "
+        "over the raw BTF and its textures' pages on them (needs usdbtf[cluster])",
+    )
+    scale.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="shade and run the compression's passes on the Dask cluster at ADDRESS "
+        "(tcp://host:8786), whose workers see this file system (needs usdbtf[cluster])",
+    )
     _add_compression_options(b, defaults=False)
     b.add_argument("--preview", metavar="PNG", help="also write a PNG grid of BTF slices (tile form)")
     b.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
     b.add_argument("--quiet", action="store_true", help="no progress bar")
 
-    a = sub.add_parser("assign", help="give a scene's material bake settings for a tile",
-                       description="Apply BtfBakeSettingsAPI to the Material MATERIAL_PATH of SCENE (defined if "
-                                   "absent) and point it at the tile stage TILE; `usdbtf bake SCENE` then bakes "
-                                   "it. This rewrites SCENE's root layer.")
+    a = sub.add_parser(
+        "assign",
+        help="give a scene's material bake settings for a tile",
+        description="Apply BtfBakeSettingsAPI to the Material MATERIAL_PATH of SCENE (defined if "
+        "absent) and point it at the tile stage TILE; `usdbtf bake SCENE` then bakes "
+        "it. This rewrites SCENE's root layer.",
+    )
     a.add_argument("scene", metavar="SCENE", help="the scene stage to edit")
     a.add_argument("material", metavar="MATERIAL_PATH", help="absolute prim path of the material")
     a.add_argument("tile", metavar="TILE", help="the meso-geometry tile stage")
-    a.add_argument("--tile-size", type=_positive_float, nargs=2, metavar=("SX", "SY"),
-                   help="size of one tile repeat on the scene's surfaces, in the scene's units "
-                        "(default: the tile's own size)")
+    a.add_argument(
+        "--tile-size",
+        type=_positive_float,
+        nargs=2,
+        metavar=("SX", "SY"),
+        help="size of one tile repeat on the scene's surfaces, in the scene's units (default: the tile's own size)",
+    )
 
-    v = sub.add_parser("validate", help="check a stage with every USD validator and usdbtf's",
-                       description="Run every UsdValidation validator, usdbtf's included (BTF textures and "
-                                   "ranks, bake settings and meso-geometry), over STAGE. Prints one line per "
-                                   "finding, then Success! or Failed!; exit 0 when there are no errors, 1 "
-                                   "otherwise.")
+    v = sub.add_parser(
+        "validate",
+        help="check a stage with every USD validator and usdbtf's",
+        description="Run every UsdValidation validator, usdbtf's included (BTF textures and "
+        "ranks, bake settings and meso-geometry), over STAGE. Prints one line per "
+        "finding, then Success! or Failed!; exit 0 when there are no errors, 1 "
+        "otherwise.",
+    )
     v.add_argument("stage", metavar="STAGE", help="the stage to check")
 
-    pk = sub.add_parser("package", help="package a bake (or scene) and its textures as a .usdz",
-                        description="Write OUT.usda and every file it depends on into a .usdz package "
-                                    "(UsdUtils.CreateNewUsdzPackage); no partial file is left on failure.")
+    pk = sub.add_parser(
+        "package",
+        help="package a bake (or scene) and its textures as a .usdz",
+        description="Write OUT.usda and every file it depends on into a .usdz package "
+        "(UsdUtils.CreateNewUsdzPackage); no partial file is left on failure.",
+    )
     pk.add_argument("layer", metavar="OUT", help="the layer to package")
     pk.add_argument("-o", "--output", metavar="USDZ", required=True, help="the .usdz to write")
 
-    sub.add_parser("env", help="print the environment line that lets USD hosts find usdbtf's schema",
-                   description="Print PXR_PLUGINPATH_NAME=... for DCC hosts and USD tools that do not import "
-                               "usdbtf (for example: export \"$(usdbtf env)\").")
+    sub.add_parser(
+        "env",
+        help="print the environment line that lets USD hosts find usdbtf's schema",
+        description="Print PXR_PLUGINPATH_NAME=... for DCC hosts and USD tools that do not import "
+        'usdbtf (for example: export "$(usdbtf env)").',
+    )
 
     i = sub.add_parser("info", help="describe a baked BTF", description="Describe the bake recorded in OUT.usda.")
     i.add_argument("bake", metavar="OUT", help="a bake layer, or OUT.usda:/Material/Path")
     i.add_argument("--json", action="store_true", help="print JSON on stdout")
 
     _add_render_parsers(sub)
-    c = sub.add_parser("compress", help="compress (again) a bake that kept its raw BTF",
-                       description="Compress the raw BTF of the bake OUT.usda (baked with --keep-raw) into "
-                                   "OUT.btf/textures/ and record it in OUT.usda; the raw BTF is kept. With "
-                                   "--rate-distortion, sweep error targets (or betas) instead and plot error "
-                                   "and slice FLIP against ratio (the bake is left as it is).")
+    c = sub.add_parser(
+        "compress",
+        help="compress (again) a bake that kept its raw BTF",
+        description="Compress the raw BTF of the bake OUT.usda (baked with --keep-raw) into "
+        "OUT.btf/textures/ and record it in OUT.usda; the raw BTF is kept. With "
+        "--rate-distortion, sweep error targets (or betas) instead and plot error "
+        "and slice FLIP against ratio (the bake is left as it is).",
+    )
     c.add_argument("bake", metavar="OUT", help="a bake layer, or OUT.usda:/Material/Path")
     _add_compression_options(c)
-    c.add_argument("--rate-distortion", metavar="PNG",
-                   help="write a rate-distortion plot over --targets (or --betas) to PNG")
+    c.add_argument(
+        "--rate-distortion", metavar="PNG", help="write a rate-distortion plot over --targets (or --betas) to PNG"
+    )
     sweep = c.add_mutually_exclusive_group()
-    sweep.add_argument("--targets", type=_target_list, default=RATE_DISTORTION_TARGETS, metavar="R1,R2,...",
-                       help="relative error targets of the rate-distortion sweep (default "
-                            f"{','.join(map(str, RATE_DISTORTION_TARGETS))})")
-    sweep.add_argument("--betas", type=_beta_list, default=None, metavar="B1,B2,...",
-                       help="sweep the paper's rank rule over these betas instead, at the error target given")
+    sweep.add_argument(
+        "--targets",
+        type=_target_list,
+        default=RATE_DISTORTION_TARGETS,
+        metavar="R1,R2,...",
+        help="relative error targets of the rate-distortion sweep (default "
+        f"{','.join(map(str, RATE_DISTORTION_TARGETS))})",
+    )
+    sweep.add_argument(
+        "--betas",
+        type=_beta_list,
+        default=None,
+        metavar="B1,B2,...",
+        help="sweep the paper's rank rule over these betas instead, at the error target given",
+    )
     c.add_argument("--json", action="store_true", help="print the compression report as JSON on stdout")
     c.add_argument("--quiet", action="store_true", help="no progress bar")
 
-    m = sub.add_parser("merge", help="publish a bake whose shards (bake --shard K/N) are all done",
-                       description="Check that every shard of the bake into OUT.usda is done and from the same "
-                                   "inputs and settings, then compress and publish it as one bake would.")
+    m = sub.add_parser(
+        "merge",
+        help="publish a bake whose shards (bake --shard K/N) are all done",
+        description="Check that every shard of the bake into OUT.usda is done and from the same "
+        "inputs and settings, then compress and publish it as one bake would.",
+    )
     m.add_argument("output", metavar="OUT", help="the output layer the shards were baked into (-o OUT)")
     cluster = m.add_mutually_exclusive_group()
-    cluster.add_argument("--workers", type=_positive_int, metavar="N",
-                         help="run the compression's passes over the raw BTF and its textures' pages on a Dask "
-                              "LocalCluster of N processes (needs usdbtf[cluster])")
-    cluster.add_argument("--scheduler", metavar="ADDRESS",
-                         help="run them on the Dask cluster at ADDRESS, whose workers see this file system")
+    cluster.add_argument(
+        "--workers",
+        type=_positive_int,
+        metavar="N",
+        help="run the compression's passes over the raw BTF and its textures' pages on a Dask "
+        "LocalCluster of N processes (needs usdbtf[cluster])",
+    )
+    cluster.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="run them on the Dask cluster at ADDRESS, whose workers see this file system",
+    )
     m.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
     m.add_argument("--quiet", action="store_true", help="no progress bar")
 
@@ -226,39 +314,66 @@ def _add_compression_options(p, defaults: bool = True) -> None:
     from usdbtf.core.compress_settings import DEFAULT_MAX_RELATIVE_RMSE, METHODS
 
     target = p.add_mutually_exclusive_group()
-    target.add_argument("--max-relative-rmse", type=_non_negative_float, metavar="R",
-                        default=DEFAULT_MAX_RELATIVE_RMSE if defaults else None,
-                        help=f"error target: RMS error of the compressed BTF relative to its RMS value, on the "
-                             f"square roots of the BTF with every texel, view and light brought to one level, "
-                             f"so that dark tiles, shadows and grazing lights keep their detail; 0 is lossless "
-                             f"(default {DEFAULT_MAX_RELATIVE_RMSE})")
-    target.add_argument("--max-rmse", type=_non_negative_float, default=None, metavar="E",
-                        help="an absolute error target instead: total RMS error in reflectance units")
-    p.add_argument("--beta", type=_beta, default=None, metavar="B",
-                   help="rank each texel's NMF by the paper's rule (eq. 3: keep the singular values summing "
-                        "to B of the total) instead of by the error target (implies --compression-method nmf-pca)")
-    p.add_argument("--compression-method", choices=METHODS, default=METHODS[0] if defaults else None,
-                   help="tucker (default): shared view and light bases and a quantised core per texel; nmf-pca: the "
-                        "paper's per-texel NMF and PCA across texels (always used for --max-rmse, a lossless "
-                        "target or --beta)")
+    target.add_argument(
+        "--max-relative-rmse",
+        type=_non_negative_float,
+        metavar="R",
+        default=DEFAULT_MAX_RELATIVE_RMSE if defaults else None,
+        help=f"error target: RMS error of the compressed BTF relative to its RMS value, on the "
+        f"square roots of the BTF with every texel, view and light brought to one level, "
+        f"so that dark tiles, shadows and grazing lights keep their detail; 0 is lossless "
+        f"(default {DEFAULT_MAX_RELATIVE_RMSE})",
+    )
+    target.add_argument(
+        "--max-rmse",
+        type=_non_negative_float,
+        default=None,
+        metavar="E",
+        help="an absolute error target instead: total RMS error in reflectance units",
+    )
+    p.add_argument(
+        "--beta",
+        type=_beta,
+        default=None,
+        metavar="B",
+        help="rank each texel's NMF by the paper's rule (eq. 3: keep the singular values summing "
+        "to B of the total) instead of by the error target (implies --compression-method nmf-pca)",
+    )
+    p.add_argument(
+        "--compression-method",
+        choices=METHODS,
+        default=METHODS[0] if defaults else None,
+        help="tucker (default): shared view and light bases and a quantised core per texel; nmf-pca: the "
+        "paper's per-texel NMF and PCA across texels (always used for --max-rmse, a lossless "
+        "target or --beta)",
+    )
 
 
 def _compression_line(report: dict) -> str:
     payload = f", payload 1:{report['payload_ratio']:.0f}" if "payload_ratio" in report else ""
-    line = (f"compression: 1:{report['ratio']:.0f} ({report['compressed_bytes'] / 1e6:.2f} MB of "
-            f"{report['raw_bytes'] / 1e6:.0f} MB{payload}), RMSE {report['rmse']:.4f}"
-            + (f" ({100 * report['relative_rmse']:.1f} % of the BTF's RMS)" if "relative_rmse" in report else "")
-            + (f", slice FLIP mean {report['slice_flip']['mean']:.3f} p95 {report['slice_flip']['p95']:.3f}"
-               if "slice_flip" in report else "")
-            + f", rank mean "
-            f"{report['ranks']['mean']:.1f} max {report['ranks']['max']}, {report['seconds']['total']:.1f} s"
-            + (f" + {report['seconds']['publish']:.1f} s writing the textures" if "publish" in report["seconds"] else ""))
+    line = (
+        f"compression: 1:{report['ratio']:.0f} ({report['compressed_bytes'] / 1e6:.2f} MB of "
+        f"{report['raw_bytes'] / 1e6:.0f} MB{payload}), RMSE {report['rmse']:.4f}"
+        + (f" ({100 * report['relative_rmse']:.1f} % of the BTF's RMS)" if "relative_rmse" in report else "")
+        + (
+            f", slice FLIP mean {report['slice_flip']['mean']:.3f} p95 {report['slice_flip']['p95']:.3f}"
+            if "slice_flip" in report
+            else ""
+        )
+        + f", rank mean "
+        f"{report['ranks']['mean']:.1f} max {report['ranks']['max']}, {report['seconds']['total']:.1f} s"
+        + (f" + {report['seconds']['publish']:.1f} s writing the textures" if "publish" in report["seconds"] else "")
+    )
     if report.get("target_met") is False:  # reports of older bakes have no target
-        target = (f"--max-relative-rmse {report['max_relative_rmse']:g}" if report.get("max_rmse") is None
-                  else f"--max-rmse {report['max_rmse']:g}")
+        target = (
+            f"--max-relative-rmse {report['max_relative_rmse']:g}"
+            if report.get("max_rmse") is None
+            else f"--max-rmse {report['max_rmse']:g}"
+        )
         nmf = report.get("nmf_error", report.get("nmf_rmse"))  # reports before nmf_error have nmf_rmse
         line += f"; misses {target}: the NMF alone has {nmf:.4f}" + (
-            " at this --beta (raise it)" if report["settings"].get("beta") is not None else "")
+            " at this --beta (raise it)" if report["settings"].get("beta") is not None else ""
+        )
     return line
 
 
@@ -275,78 +390,124 @@ def _resolution(text: str) -> tuple[int, int]:
 
 def _add_view_options(p, default_width: int) -> None:
     """--camera, --resolution, --spp and --seed, shared by render and validate-bake."""
-    p.add_argument("--camera", metavar="PRIM", help="UsdGeom.Camera prim (default: the scene's first camera, "
-                                                     "else one that frames the scene)")
-    p.add_argument("--resolution", type=_resolution, metavar="WxH",
-                   help=f"image size (default {default_width} wide at the camera's aspect)")
+    p.add_argument(
+        "--camera",
+        metavar="PRIM",
+        help="UsdGeom.Camera prim (default: the scene's first camera, else one that frames the scene)",
+    )
+    p.add_argument(
+        "--resolution",
+        type=_resolution,
+        metavar="WxH",
+        help=f"image size (default {default_width} wide at the camera's aspect)",
+    )
     p.add_argument("--spp", type=_positive_int, default=16, metavar="N", help="samples per pixel (default 16)")
     p.add_argument("--seed", type=_non_negative_int, default=0, help="random seed (default 0)")
 
 
 def _add_render_parsers(sub) -> None:
-    r = sub.add_parser("render", help="render a USD scene whose meshes carry BTF materials",
-                       description="Render SCENE with a reference path tracer: meshes bound to BTF materials "
-                                   "through an extruded shell ray-marched against the VMF (silhouettes, holes), "
-                                   "other meshes with their UsdPreviewSurface; UsdLux distant, sphere and dome "
-                                   "lights. Writes linear RGBA (.exr) or 8-bit sRGB with alpha (.png); alpha is "
-                                   "the fraction of a pixel's samples that hit geometry.")
+    r = sub.add_parser(
+        "render",
+        help="render a USD scene whose meshes carry BTF materials",
+        description="Render SCENE with a reference path tracer: meshes bound to BTF materials "
+        "through an extruded shell ray-marched against the VMF (silhouettes, holes), "
+        "other meshes with their UsdPreviewSurface; UsdLux distant, sphere and dome "
+        "lights. Writes linear RGBA (.exr) or 8-bit sRGB with alpha (.png); alpha is "
+        "the fraction of a pixel's samples that hit geometry.",
+    )
     r.add_argument("scene", metavar="SCENE", help="USD scene (a baked scene layer, or a scene referencing bakes)")
     r.add_argument("-o", "--output", metavar="IMAGE", required=True, help="output image (.exr or .png)")
     _add_view_options(r, default_width=512)
     r.add_argument("--time", type=_finite_float, metavar="T", help="time code to render (default: the scene's)")
-    r.add_argument("--bounces", type=_non_negative_int, metavar="N",
-                   help="indirect bounces (default 1; 3 for the ground truth, whose bounces include the tile's own "
-                        "interreflections; Russian roulette after 2)")
-    r.add_argument("--method", choices=("btf", "preview", "ground-truth"), default="btf",
-                   help="btf: the BTF with VMF silhouettes (default); preview: the materials' UsdPreviewSurface "
-                        "fallback on the base mesh; ground-truth: the tile each BTF was baked from, instanced on "
-                        "the mesh as real triangles and path traced (to validate the BTF with usdbtf compare)")
+    r.add_argument(
+        "--bounces",
+        type=_non_negative_int,
+        metavar="N",
+        help="indirect bounces (default 1; 3 for the ground truth, whose bounces include the tile's own "
+        "interreflections; Russian roulette after 2)",
+    )
+    r.add_argument(
+        "--method",
+        choices=("btf", "preview", "ground-truth"),
+        default="btf",
+        help="btf: the BTF with VMF silhouettes (default); preview: the materials' UsdPreviewSurface "
+        "fallback on the base mesh; ground-truth: the tile each BTF was baked from, instanced on "
+        "the mesh as real triangles and path traced (to validate the BTF with usdbtf compare)",
+    )
     r.add_argument("--raw", action="store_true", help="evaluate the uncompressed BTF kept by bake --keep-raw")
-    r.add_argument("--light-at-hit", action="store_true",
-                   help="take the BTF's light direction in the slab the view ray hits, without tracing it "
-                        "through the neighbouring slabs (paper Figure 11, right)")
+    r.add_argument(
+        "--light-at-hit",
+        action="store_true",
+        help="take the BTF's light direction in the slab the view ray hits, without tracing it "
+        "through the neighbouring slabs (paper Figure 11, right)",
+    )
     r.add_argument("--json", action="store_true", help="print timings, rays and memory as JSON")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
-    cmp = sub.add_parser("compare", help="compare two renders: RMSE, PSNR, FLIP, coverage IoU",
-                         description="Compare image B with the reference A (.exr or .png, the same size): RMSE and "
-                                     "PSNR of the linear colour, mean and 95th-percentile LDR FLIP of the sRGB "
-                                     "images, and the soft IoU of their alpha coverage. Over the whole image and "
-                                     "over the BTF-mapped pixels (the btf.coverage channel usdbtf render writes "
-                                     "into .exr, in either image, or --mask). Exit 0 with the figures, 1 when "
-                                     "--max-flip is exceeded.")
+    cmp = sub.add_parser(
+        "compare",
+        help="compare two renders: RMSE, PSNR, FLIP, coverage IoU",
+        description="Compare image B with the reference A (.exr or .png, the same size): RMSE and "
+        "PSNR of the linear colour, mean and 95th-percentile LDR FLIP of the sRGB "
+        "images, and the soft IoU of their alpha coverage. Over the whole image and "
+        "over the BTF-mapped pixels (the btf.coverage channel usdbtf render writes "
+        "into .exr, in either image, or --mask). Exit 0 with the figures, 1 when "
+        "--max-flip is exceeded.",
+    )
     cmp.add_argument("reference", metavar="A", help="the reference image (for example the ground truth)")
     cmp.add_argument("test", metavar="B", help="the image to judge (for example the BTF render)")
     cmp.add_argument("--heatmap", metavar="PNG", help="write A, B and the FLIP error map side by side")
-    cmp.add_argument("--mask", metavar="IMAGE", help="the BTF-mapped pixels: where this image's red channel is "
-                                                     "above 0.5 (a white-on-black mask)")
-    cmp.add_argument("--max-flip", type=_unit_float, metavar="X",
-                     help="exit 1 when the mean FLIP (over the BTF-mapped pixels, when there are any) is above X")
+    cmp.add_argument(
+        "--mask",
+        metavar="IMAGE",
+        help="the BTF-mapped pixels: where this image's red channel is above 0.5 (a white-on-black mask)",
+    )
+    cmp.add_argument(
+        "--max-flip",
+        type=_unit_float,
+        metavar="X",
+        help="exit 1 when the mean FLIP (over the BTF-mapped pixels, when there are any) is above X",
+    )
     cmp.add_argument("--json", action="store_true", help="print the figures as JSON")
-    vb = sub.add_parser("validate-bake", help="render a baked scene's BTFs and their ground truth, and compare",
-                        description="Render SCENE with its BTF materials and with their ground truth (the tiles "
-                                    "they were baked from, instanced on the surfaces and path traced), with the "
-                                    "scene's camera and lights, and compare them per BTF material over the pixels "
-                                    "it covers. One line per material; exit 1 when one is over --max-flip or under "
-                                    "--min-iou (or not seen by the camera).")
+    vb = sub.add_parser(
+        "validate-bake",
+        help="render a baked scene's BTFs and their ground truth, and compare",
+        description="Render SCENE with its BTF materials and with their ground truth (the tiles "
+        "they were baked from, instanced on the surfaces and path traced), with the "
+        "scene's camera and lights, and compare them per BTF material over the pixels "
+        "it covers. One line per material; exit 1 when one is over --max-flip or under "
+        "--min-iou (or not seen by the camera).",
+    )
     vb.add_argument("scene", metavar="SCENE", help="a baked scene (usdbtf bake's output layer)")
     _add_view_options(vb, default_width=256)
-    vb.add_argument("--truth-spp", type=_positive_int, default=64, metavar="N",
-                    help="ground-truth samples per pixel (default 64: its noise is then near the BTF render's)")
+    vb.add_argument(
+        "--truth-spp",
+        type=_positive_int,
+        default=64,
+        metavar="N",
+        help="ground-truth samples per pixel (default 64: its noise is then near the BTF render's)",
+    )
     vb.add_argument("--bounces", type=_non_negative_int, metavar="N", help="BTF render bounces (default 1)")
     vb.add_argument("--truth-bounces", type=_non_negative_int, metavar="N", help="ground-truth bounces (default 3)")
     vb.add_argument("--max-flip", type=_unit_float, default=0.10, metavar="X", help="mean FLIP allowed (default 0.10)")
-    vb.add_argument("--min-iou", type=_unit_float, default=0.95, metavar="X",
-                    help="alpha coverage IoU required (default 0.95)")
-    vb.add_argument("--noise-floor", action="store_true",
-                    help="also render the ground truth with a second seed and report their FLIP (the part of "
-                         "the figures that is noise)")
+    vb.add_argument(
+        "--min-iou", type=_unit_float, default=0.95, metavar="X", help="alpha coverage IoU required (default 0.95)"
+    )
+    vb.add_argument(
+        "--noise-floor",
+        action="store_true",
+        help="also render the ground truth with a second seed and report their FLIP (the part of "
+        "the figures that is noise)",
+    )
     vb.add_argument("--output-dir", metavar="DIR", help="write btf.exr, ground_truth.exr and heatmap.png there")
     vb.add_argument("--json", action="store_true", help="print the figures as JSON")
     vb.add_argument("--quiet", action="store_true", help="no progress bar")
-    u = sub.add_parser("uv", help="write xatlas texture coordinates for BTF-mapped meshes without st",
-                       description="Parameterise every BTF-mapped mesh of SCENE that has no st primvar with "
-                                   "xatlas (charts scaled so that one st unit is one scene unit of surface) and "
-                                   "write the st into OUT.usda, a new layer over SCENE; SCENE is not modified.")
+    u = sub.add_parser(
+        "uv",
+        help="write xatlas texture coordinates for BTF-mapped meshes without st",
+        description="Parameterise every BTF-mapped mesh of SCENE that has no st primvar with "
+        "xatlas (charts scaled so that one st unit is one scene unit of surface) and "
+        "write the st into OUT.usda, a new layer over SCENE; SCENE is not modified.",
+    )
     u.add_argument("scene", metavar="SCENE")
     u.add_argument("-o", "--output", metavar="OUT", required=True, help="the layer to write (.usda)")
     u.add_argument("--time", type=_finite_float, metavar="T", help="time code of the points (default: the scene's)")
@@ -361,9 +522,19 @@ def _cmd_render(args) -> int:
     bar = _ProgressBar(not args.quiet)
     bar.UNITS = {"render": "sample"}
     try:
-        result = render_result(args.scene, camera=args.camera, resolution=args.resolution, spp=args.spp,
-                               seed=args.seed, time=args.time, bounces=args.bounces, method=args.method,
-                               raw=args.raw, light_at_hit=args.light_at_hit, progress=bar)
+        result = render_result(
+            args.scene,
+            camera=args.camera,
+            resolution=args.resolution,
+            spp=args.spp,
+            seed=args.seed,
+            time=args.time,
+            bounces=args.bounces,
+            method=args.method,
+            raw=args.raw,
+            light_at_hit=args.light_at_hit,
+            progress=bar,
+        )
     finally:
         bar.close()
     from usdbtf.formats.render_image import write_image
@@ -373,13 +544,18 @@ def _cmd_render(args) -> int:
         for note in result.notes:
             print(f"usdbtf: note: {note}", file=sys.stderr)
     if args.json:
-        print(json.dumps({"output": args.output, "camera": result.camera, "notes": result.notes, **result.stats},
-                         indent=1))
+        print(
+            json.dumps(
+                {"output": args.output, "camera": result.camera, "notes": result.notes, **result.stats}, indent=1
+            )
+        )
     elif not args.quiet:
         s = result.stats
-        print(f"rendered {args.output}: {s['resolution'][0]}x{s['resolution'][1]}, {s['spp']} spp in "
-              f"{s['seconds']['trace']:.1f} s ({s['samples_per_second'] / 1e3:.0f} k samples/s, "
-              f"{s['btf_evaluations_per_second'] / 1e3:.0f} k BTF evaluations/s), peak {s['peak_memory_mb']:.0f} MB")
+        print(
+            f"rendered {args.output}: {s['resolution'][0]}x{s['resolution'][1]}, {s['spp']} spp in "
+            f"{s['seconds']['trace']:.1f} s ({s['samples_per_second'] / 1e3:.0f} k samples/s, "
+            f"{s['btf_evaluations_per_second'] / 1e3:.0f} k BTF evaluations/s), peak {s['peak_memory_mb']:.0f} MB"
+        )
     return EXIT_OK
 
 
@@ -409,8 +585,18 @@ def _cmd_compare(args) -> int:
     judged = result.mapped if result.mapped is not None and result.mapped.pixels else result.whole
     over = args.max_flip is not None and judged.flip_mean > args.max_flip
     if args.json:
-        print(json.dumps({"reference": args.reference, "test": args.test, **result.as_dict(),
-                          "max_flip": args.max_flip, "passed": not over}, indent=1))
+        print(
+            json.dumps(
+                {
+                    "reference": args.reference,
+                    "test": args.test,
+                    **result.as_dict(),
+                    "max_flip": args.max_flip,
+                    "passed": not over,
+                },
+                indent=1,
+            )
+        )
     else:
         h, w = a.shape[:2]
         print(_figures_line(f"whole image ({w}x{h})", result.whole))
@@ -425,8 +611,10 @@ def _cmd_compare(args) -> int:
 def _figures_line(label: str, f) -> str:
     if not f.pixels:
         return f"{label}: no pixels"
-    return (f"{label}: RMSE {f.rmse:.4f}, PSNR {f.psnr:.1f} dB, FLIP mean {f.flip_mean:.4f} p95 {f.flip_p95:.4f}, "
-            f"coverage IoU {f.coverage_iou:.4f}")
+    return (
+        f"{label}: RMSE {f.rmse:.4f}, PSNR {f.psnr:.1f} dB, FLIP mean {f.flip_mean:.4f} p95 {f.flip_p95:.4f}, "
+        f"coverage IoU {f.coverage_iou:.4f}"
+    )
 
 
 def _check_folder_can_be_made(folder: Path) -> None:
@@ -452,10 +640,20 @@ def _cmd_validate_bake(args) -> int:
     bar = _ProgressBar(not args.quiet)
     bar.UNITS = {"btf render": "sample", "ground truth": "sample", "ground truth, second seed": "sample"}
     try:
-        result = validate_bake(args.scene, camera=args.camera, resolution=args.resolution, spp=args.spp,
-                               truth_spp=args.truth_spp, bounces=args.bounces, truth_bounces=args.truth_bounces,
-                               seed=args.seed, max_flip=args.max_flip, min_iou=args.min_iou,
-                               noise_floor=args.noise_floor, progress=bar)
+        result = validate_bake(
+            args.scene,
+            camera=args.camera,
+            resolution=args.resolution,
+            spp=args.spp,
+            truth_spp=args.truth_spp,
+            bounces=args.bounces,
+            truth_bounces=args.truth_bounces,
+            seed=args.seed,
+            max_flip=args.max_flip,
+            min_iou=args.min_iou,
+            noise_floor=args.noise_floor,
+            progress=bar,
+        )
     finally:
         bar.close()
     if out is not None:
@@ -474,8 +672,11 @@ def _cmd_validate_bake(args) -> int:
             print(f"ground-truth noise (two seeds): FLIP mean {result.noise_flip:.3f}")
     failed = [c for c in result.checks if not c.passed]
     if failed:
-        print(f"usdbtf: error: {len(failed)} of {len(result.checks)} BTF materials failed validation "
-              f"({', '.join(c.material for c in failed[:3])}{', ...' if len(failed) > 3 else ''})", file=sys.stderr)
+        print(
+            f"usdbtf: error: {len(failed)} of {len(result.checks)} BTF materials failed validation "
+            f"({', '.join(c.material for c in failed[:3])}{', ...' if len(failed) > 3 else ''})",
+            file=sys.stderr,
+        )
         return EXIT_FAILED
     return EXIT_OK
 
@@ -486,8 +687,10 @@ def _cmd_uv(args) -> int:
     if Path(args.output).suffix not in (".usda", ".usdc", ".usd"):
         raise UsageError(f"output must be a .usda, .usdc or .usd layer, got {args.output}")
     meshes = write_uv_layer(args.scene, args.output, time=args.time)
-    print(f"wrote {args.output}: st for {len(meshes)} mesh{'es' if len(meshes) != 1 else ''}"
-          + (f" ({', '.join(meshes[:4])}{', ...' if len(meshes) > 4 else ''})" if meshes else ""))
+    print(
+        f"wrote {args.output}: st for {len(meshes)} mesh{'es' if len(meshes) != 1 else ''}"
+        + (f" ({', '.join(meshes[:4])}{', ...' if len(meshes) > 4 else ''})" if meshes else "")
+    )
     return EXIT_OK
 
 
@@ -499,16 +702,29 @@ def _sample_listing() -> str:
 
 
 def _add_samples_parser(sub) -> None:
-    s = sub.add_parser("samples", help="write a procedural, periodic sample tile as a stage",
-                       description="Generate the sample tile NAME and write it as a Z-up stage in metres\n"
-                                   "(the tile is its default prim), ready for 'usdbtf bake'.",
-                       epilog=f"samples:\n{_sample_listing()}", formatter_class=argparse.RawDescriptionHelpFormatter)
+    s = sub.add_parser(
+        "samples",
+        help="write a procedural, periodic sample tile as a stage",
+        description="Generate the sample tile NAME and write it as a Z-up stage in metres\n"
+        "(the tile is its default prim), ready for 'usdbtf bake'.",
+        epilog=f"samples:\n{_sample_listing()}",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     s.add_argument("name", metavar="NAME", nargs="?", help="the sample to write (listed below)")
-    s.add_argument("--triangles", type=_positive_int, default=None, metavar="N",
-                   help="about N triangles, within 25%% from ~1k to ~1M (default: the sample's own)")
+    s.add_argument(
+        "--triangles",
+        type=_positive_int,
+        default=None,
+        metavar="N",
+        help="about N triangles, within 25%% from ~1k to ~1M (default: the sample's own)",
+    )
     s.add_argument("-o", "--output", metavar="PATH", help="output stage (default: NAME.usda in the current folder)")
-    s.add_argument("--seed", type=_non_negative_int, default=0,
-                   help="seed of the randomised samples (brick, colored_bumps, leather; default 0)")
+    s.add_argument(
+        "--seed",
+        type=_non_negative_int,
+        default=0,
+        help="seed of the randomised samples (brick, colored_bumps, leather; default 0)",
+    )
     s.add_argument("--list", action="store_true", help="list the samples and exit")
 
 
@@ -532,8 +748,7 @@ class _ProgressBar:
         if stage != self.stage:
             self.close()
             self.stage = stage
-            self.bar = tqdm(total=total, desc=stage, unit=self.UNITS.get(stage, "dir"), file=sys.stderr,
-                            leave=False)
+            self.bar = tqdm(total=total, desc=stage, unit=self.UNITS.get(stage, "dir"), file=sys.stderr, leave=False)
         self.bar.n = done
         self.bar.refresh()
 
@@ -544,11 +759,22 @@ class _ProgressBar:
 
 
 # bake options that are settings: (argument, BakeSettings / CompressSettings field)
-_SETTING_OPTIONS = (("spp", "spp"), ("bounces", "bounces"), ("gi", "gi"), ("links", "links"),
-                    ("network_points", "network_points"), ("alpha_rays", "alpha_rays"), ("shadows", "shadows"),
-                    ("seed", "seed"), ("time", "time"), ("beta", "beta"), ("max_rmse", "max_rmse"),
-                    ("max_relative_rmse", "max_relative_rmse"), ("raw_dtype", "raw_dtype"),
-                    ("compression_method", "method"))
+_SETTING_OPTIONS = (
+    ("spp", "spp"),
+    ("bounces", "bounces"),
+    ("gi", "gi"),
+    ("links", "links"),
+    ("network_points", "network_points"),
+    ("alpha_rays", "alpha_rays"),
+    ("shadows", "shadows"),
+    ("seed", "seed"),
+    ("time", "time"),
+    ("beta", "beta"),
+    ("max_rmse", "max_rmse"),
+    ("max_relative_rmse", "max_relative_rmse"),
+    ("raw_dtype", "raw_dtype"),
+    ("compression_method", "method"),
+)
 
 
 def _given_settings(args) -> dict:
@@ -592,11 +818,20 @@ def _cmd_bake(args) -> int:
         if args.workers is not None or args.scheduler is not None:
             from usdbtf.pipeline.cluster import bake_on_cluster
 
-            summary = bake_on_cluster(source, args.output, settings, compress, workers=args.workers,
-                                      scheduler=args.scheduler, resume=args.resume, progress=bar)
+            summary = bake_on_cluster(
+                source,
+                args.output,
+                settings,
+                compress,
+                workers=args.workers,
+                scheduler=args.scheduler,
+                resume=args.resume,
+                progress=bar,
+            )
         else:
-            summary = bake(source, args.output, settings, progress=bar, compress=compress, resume=args.resume,
-                           shard=shard)
+            summary = bake(
+                source, args.output, settings, progress=bar, compress=compress, resume=args.resume, shard=shard
+            )
     finally:
         bar.close()
     if shard is not None:
@@ -611,9 +846,11 @@ def _cmd_bake(args) -> int:
         print(json.dumps(summary, indent=1))
     else:
         s = summary["seconds"]
-        print(f"baked {summary['output']}: {summary['triangles']} triangles, "
-              f"{summary['directions']} view x {summary['directions']} light directions, "
-              f"{settings.resolution[0]}x{settings.resolution[1]} texels in {s['total']:.1f} s")
+        print(
+            f"baked {summary['output']}: {summary['triangles']} triangles, "
+            f"{summary['directions']} view x {summary['directions']} light directions, "
+            f"{settings.resolution[0]}x{settings.resolution[1]} texels in {s['total']:.1f} s"
+        )
         print(_compression_line(summary["compression"]))
     return EXIT_OK
 
@@ -624,8 +861,14 @@ def _print_shard(summary: dict, as_json: bool) -> int:
     else:
         k, n = summary["shard"]
         left = summary["view_groups_left"]
-        print(f"shard {k}/{n} of {summary['output']} done in {summary['seconds']['total']:.1f} s; "
-              + (f"{left} view groups of other shards left" if left else f"all shards done: usdbtf merge {summary['output']}"))
+        print(
+            f"shard {k}/{n} of {summary['output']} done in {summary['seconds']['total']:.1f} s; "
+            + (
+                f"{left} view groups of other shards left"
+                if left
+                else f"all shards done: usdbtf merge {summary['output']}"
+            )
+        )
     return EXIT_OK
 
 
@@ -654,8 +897,10 @@ def _bake_scene(args, scene: str, given: dict) -> int:
     from usdbtf.pipeline.scenes import bake_scene
 
     if args.shard is not None or args.resume or args.workers is not None or args.scheduler is not None:
-        raise UsageError("--shard, --resume, --workers and --scheduler apply to a tile bake; a scene's bakes are "
-                         "cached and reused instead")
+        raise UsageError(
+            "--shard, --resume, --workers and --scheduler apply to a tile bake; a scene's bakes are "
+            "cached and reused instead"
+        )
     if args.preview:
         raise UsageError("--preview applies to a tile bake; preview a scene's materials with their own layers")
     bar = _ProgressBar(not args.quiet)
@@ -675,8 +920,9 @@ def _bake_scene(args, scene: str, given: dict) -> int:
 def _cmd_compress(args) -> int:
     from usdbtf.core.compress_settings import CompressSettings
 
-    settings = CompressSettings(beta=args.beta, max_rmse=args.max_rmse, max_relative_rmse=args.max_relative_rmse,
-                                method=args.compression_method)
+    settings = CompressSettings(
+        beta=args.beta, max_rmse=args.max_rmse, max_relative_rmse=args.max_relative_rmse, method=args.compression_method
+    )
     from usdbtf.pipeline.recompress import compress_bake, rate_distortion
 
     bar = _ProgressBar(not args.quiet)
@@ -685,8 +931,10 @@ def _cmd_compress(args) -> int:
             if args.betas:
                 points = [(f"β={b:g}", dataclasses.replace(settings, beta=b)) for b in args.betas]
             else:
-                points = [(f"R={t:g}", dataclasses.replace(settings, max_rmse=None, max_relative_rmse=t))
-                          for t in args.targets]
+                points = [
+                    (f"R={t:g}", dataclasses.replace(settings, max_rmse=None, max_relative_rmse=t))
+                    for t in args.targets
+                ]
             rows = rate_distortion(args.bake, args.rate_distortion, points, progress=bar)
         else:
             report = compress_bake(args.bake, settings, progress=bar)
@@ -697,10 +945,12 @@ def _cmd_compress(args) -> int:
             print(json.dumps(rows, indent=1))
         else:
             for r in rows:
-                print(f"{r['label']}: ratio 1:{r['ratio']:.0f}, RMSE {r['rmse']:.4f} "
-                      f"({100 * r['relative_rmse']:.2f} %), slice FLIP mean "
-                      f"{r['flip_mean']:.3f} p95 {r['flip_p95']:.3f}, rank mean {r['rank_mean']:.1f}, "
-                      f"{r['seconds']:.1f} s")
+                print(
+                    f"{r['label']}: ratio 1:{r['ratio']:.0f}, RMSE {r['rmse']:.4f} "
+                    f"({100 * r['relative_rmse']:.2f} %), slice FLIP mean "
+                    f"{r['flip_mean']:.3f} p95 {r['flip_p95']:.3f}, rank mean {r['rank_mean']:.1f}, "
+                    f"{r['seconds']:.1f} s"
+                )
             print(f"wrote {args.rate_distortion}")
     elif args.json:
         print(json.dumps(report, indent=1))
@@ -727,13 +977,23 @@ def _cmd_info(args) -> int:
     btf = open_btf(args.bake)
     rec = btf.record
     info = {
-        "bake": str(btf.path), "material": rec.prim_path, "format_version": rec.format_version,
-        "resolution": list(rec.resolution), "directions": len(rec.directions),
+        "bake": str(btf.path),
+        "material": rec.prim_path,
+        "format_version": rec.format_version,
+        "resolution": list(rec.resolution),
+        "directions": len(rec.directions),
         "direction_grid": list(rec.direction_grid) if rec.direction_grid else None,
-        "tile_origin_m": list(rec.tile_origin), "tile_size_m": list(rec.tile_size),
-        "reference_height_m": rec.reference_height, "settings": rec.settings, "source": rec.source,
-        "source_prim": rec.source_prim, "bake_hash": rec.bake_hash, "raw_store": rec.raw_store,
-        "vmf": rec.vmf, "albedo": rec.albedo, "warnings": rec.warnings,
+        "tile_origin_m": list(rec.tile_origin),
+        "tile_size_m": list(rec.tile_size),
+        "reference_height_m": rec.reference_height,
+        "settings": rec.settings,
+        "source": rec.source,
+        "source_prim": rec.source_prim,
+        "bake_hash": rec.bake_hash,
+        "raw_store": rec.raw_store,
+        "vmf": rec.vmf,
+        "albedo": rec.albedo,
+        "warnings": rec.warnings,
     }
     if rec.raw_store:
         info["raw_bytes"] = btf.raw.nbytes_on_disk()
@@ -882,10 +1142,21 @@ def main(argv: list[str] | None = None) -> int:
 
 def _run_command(args: argparse.Namespace, signals: _Signals) -> int:
     try:
-        return {"bake": _cmd_bake, "info": _cmd_info, "samples": _cmd_samples, "compress": _cmd_compress,
-                "assign": _cmd_assign, "validate": _cmd_validate, "package": _cmd_package,
-                "env": _cmd_env, "render": _cmd_render, "uv": _cmd_uv, "compare": _cmd_compare,
-                "validate-bake": _cmd_validate_bake, "merge": _cmd_merge}[args.command](args)
+        return {
+            "bake": _cmd_bake,
+            "info": _cmd_info,
+            "samples": _cmd_samples,
+            "compress": _cmd_compress,
+            "assign": _cmd_assign,
+            "validate": _cmd_validate,
+            "package": _cmd_package,
+            "env": _cmd_env,
+            "render": _cmd_render,
+            "uv": _cmd_uv,
+            "compare": _cmd_compare,
+            "validate-bake": _cmd_validate_bake,
+            "merge": _cmd_merge,
+        }[args.command](args)
     except KeyboardInterrupt as exc:
         return _interrupted(exc)
     except Exception as exc:
@@ -907,8 +1178,7 @@ def _failed(exc: Exception) -> int:
         return EXIT_FAILED
     if os.environ.get("USDBTF_DEBUG"):
         raise exc
-    print(f"usdbtf: internal error: {type(exc).__name__}: {exc} (set USDBTF_DEBUG=1 for a traceback)",
-          file=sys.stderr)
+    print(f"usdbtf: internal error: {type(exc).__name__}: {exc} (set USDBTF_DEBUG=1 for a traceback)", file=sys.stderr)
     return EXIT_FAILED
 
 

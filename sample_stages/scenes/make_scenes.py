@@ -47,6 +47,7 @@ BACKDROP_ALBEDO = (0.12, 0.28, 0.55)  # a blue that the brown braid and leather 
 
 # ---------------------------------------------------------------------------- meshes as arrays
 
+
 @dataclass
 class MeshData:
     points: np.ndarray  # (N, 3)
@@ -87,12 +88,17 @@ def plane(origin, u_axis, v_axis, u_size: float, v_size: float, u_cells: int, v_
     points = o + su[..., None] * u + sv[..., None] * v
     normal = np.cross(u, v)
     st = np.stack([su, sv], axis=-1)
-    return quad_mesh(points.reshape(-1, 3), grid_quads(u_cells + 1, v_cells + 1),
-                     np.tile(normal, (points.size // 3, 1)), st.reshape(-1, 2))
+    return quad_mesh(
+        points.reshape(-1, 3),
+        grid_quads(u_cells + 1, v_cells + 1),
+        np.tile(normal, (points.size // 3, 1)),
+        st.reshape(-1, 2),
+    )
 
 
-def cylinder_section(radius: float, arc_deg: float, length: float, arc_cells: int, length_cells: int,
-                     lift: float) -> MeshData:
+def cylinder_section(
+    radius: float, arc_deg: float, length: float, arc_cells: int, length_cells: int, lift: float
+) -> MeshData:
     """The outside of a cylinder of the given radius, its axis along X at height lift, over the arc
     of arc_deg centred on the top: s runs along the axis, t along the arc (both arc lengths)."""
     half = math.radians(arc_deg) / 2
@@ -103,8 +109,9 @@ def cylinder_section(radius: float, arc_deg: float, length: float, arc_cells: in
     points = np.stack([X, radius * np.sin(PHI), lift + radius * np.cos(PHI)], axis=-1)
     st = np.stack([X + length / 2, radius * (PHI + half)], axis=-1)
     # d/ds = +X and d/dt = (0, cos phi, -sin phi): their cross product is the outward normal
-    return quad_mesh(points.reshape(-1, 3), grid_quads(length_cells + 1, arc_cells + 1),
-                     normals.reshape(-1, 3), st.reshape(-1, 2))
+    return quad_mesh(
+        points.reshape(-1, 3), grid_quads(length_cells + 1, arc_cells + 1), normals.reshape(-1, 3), st.reshape(-1, 2)
+    )
 
 
 def superellipse(theta: np.ndarray, exponent: float) -> tuple[np.ndarray, np.ndarray]:
@@ -174,8 +181,9 @@ def revolve(profile_rz: np.ndarray, profile_normals: np.ndarray, segments: int) 
     ring, ring_n = around(inner), around(profile_normals[1:-1])
     first, last = 0, 1 + len(inner) * segments
     points = np.concatenate([[[0.0, 0.0, profile_rz[0, 1]]], ring.reshape(-1, 3), [[0.0, 0.0, profile_rz[-1, 1]]]])
-    normals = np.concatenate([[[0.0, 0.0, profile_normals[0, 1]]], ring_n.reshape(-1, 3),
-                              [[0.0, 0.0, profile_normals[-1, 1]]]])
+    normals = np.concatenate(
+        [[[0.0, 0.0, profile_normals[0, 1]]], ring_n.reshape(-1, 3), [[0.0, 0.0, profile_normals[-1, 1]]]]
+    )
 
     k = np.arange(segments)
     k1 = (k + 1) % segments
@@ -191,8 +199,14 @@ def revolve(profile_rz: np.ndarray, profile_normals: np.ndarray, segments: int) 
 
 def transformed(mesh: MeshData, rotation: np.ndarray, translation) -> MeshData:
     """The mesh moved rigidly (st, in surface lengths, stays valid)."""
-    return MeshData(mesh.points @ rotation.T + np.asarray(translation), mesh.counts, mesh.indices,
-                    mesh.normals @ rotation.T, mesh.st, mesh.st_indices)
+    return MeshData(
+        mesh.points @ rotation.T + np.asarray(translation),
+        mesh.counts,
+        mesh.indices,
+        mesh.normals @ rotation.T,
+        mesh.st,
+        mesh.st_indices,
+    )
 
 
 def rotation_x(deg: float) -> np.ndarray:
@@ -207,8 +221,7 @@ VASE_WALL = 0.008  # wall thickness: the rim is a half circle of this diameter
 VASE_FLOOR = 0.02  # inside floor height
 VASE_FILLET = 0.012  # radius of the rounded edges where the walls meet the bottoms
 # outer radius at heights along the vase: foot, belly, neck and a flared lip
-VASE_RADII = ((0.0, 0.075), (0.06, 0.118), (0.15, 0.148), (0.24, 0.125), (0.33, 0.072), (0.39, 0.062),
-              (0.45, 0.09))
+VASE_RADII = ((0.0, 0.075), (0.06, 0.118), (0.15, 0.148), (0.24, 0.125), (0.33, 0.072), (0.39, 0.062), (0.45, 0.09))
 VASE_SAMPLES = 64  # profile vertices
 VASE_SEGMENTS = 48  # around the axis
 VASE_TURN_WEIGHT = 0.06  # metres of profile that a radian of turning counts for when sampling
@@ -260,6 +273,7 @@ def vase_profile() -> tuple[np.ndarray, np.ndarray]:
 
 
 # ---------------------------------------------------------------------------- USD authoring
+
 
 def rounded(a, decimals):
     return np.round(np.asarray(a, float), decimals) + 0.0  # + 0.0: no "-0" in the text
@@ -393,8 +407,17 @@ def cylinder_spheres(stage) -> None:
     """Figure 13: floating spheres on a section of a large cylinder, lying on the floor with its
     axis along X. The camera is a little below the top, so its view grazes the surface there and
     the spheres stand out along the outline against the sky; the open ends stay out of its view."""
-    spheres = add_btf_material(stage, "/World/Looks/Spheres", "spheres.usda", (SPHERES_REPEAT, SPHERES_REPEAT),
-                               (0.4, 0.35, 0.3), directionGrid=(8, 16), resolution=(32, 32), spp=3, bounces=2)
+    spheres = add_btf_material(
+        stage,
+        "/World/Looks/Spheres",
+        "spheres.usda",
+        (SPHERES_REPEAT, SPHERES_REPEAT),
+        (0.4, 0.35, 0.3),
+        directionGrid=(8, 16),
+        resolution=(32, 32),
+        spp=3,
+        bounces=2,
+    )
     lift = -CYLINDER_RADIUS * math.cos(math.radians(CYLINDER_ARC / 2))  # the arc's edges on the floor
     section = cylinder_section(CYLINDER_RADIUS, CYLINDER_ARC, CYLINDER_LENGTH, 60, 12, lift)
     add_mesh(stage, "/World/Cylinder", section, spheres)
@@ -423,22 +446,33 @@ def pillow_scene(stage, tile: str, repeat: float, albedo, settings: dict) -> Non
     add_ground(stage)
     backdrop = add_preview_material(stage, "/World/Looks/Backdrop", BACKDROP_ALBEDO, roughness=0.9)
     w, h = 2.4, 1.5
-    add_mesh(stage, "/World/Backdrop",
-             plane((-w / 2, BACKDROP_DISTANCE, 0), (1, 0, 0), (0, 0, 1), w, h, 4, 2), backdrop)  # X x Z: faces -Y
+    add_mesh(
+        stage, "/World/Backdrop", plane((-w / 2, BACKDROP_DISTANCE, 0), (1, 0, 0), (0, 0, 1), w, h, 4, 2), backdrop
+    )  # X x Z: faces -Y
     add_camera(stage, eye=(0.55, -1.45, 0.62), target=(0.0, 0.0, 0.24), focal_length=80.0, aspect=1.0)
     add_lights(stage, sky_direction(50.0, 240.0))
 
 
 def pillow_leather(stage) -> None:
     """Figures 7 and 12: the leather tile on the pillow."""
-    pillow_scene(stage, "leather.usda", 0.04, (0.2, 0.095, 0.045),
-                 dict(directionGrid=(8, 16), resolution=(64, 64), spp=3, bounces=2))
+    pillow_scene(
+        stage,
+        "leather.usda",
+        0.04,
+        (0.2, 0.095, 0.045),
+        dict(directionGrid=(8, 16), resolution=(64, 64), spp=3, bounces=2),
+    )
 
 
 def pillow_braid(stage) -> None:
     """Figures 7 and 12: the open braid on the pillow; the backdrop shows through its holes."""
-    pillow_scene(stage, "braid.usda", 0.05, (0.46, 0.31, 0.15),
-                 dict(directionGrid=(8, 16), resolution=(64, 64), spp=3, bounces=2))
+    pillow_scene(
+        stage,
+        "braid.usda",
+        0.05,
+        (0.46, 0.31, 0.15),
+        dict(directionGrid=(8, 16), resolution=(64, 64), spp=3, bounces=2),
+    )
 
 
 CEILING_REPEAT = 0.08  # a 64 mm coffer between 16 mm beams: about 12 round the belly
@@ -447,8 +481,17 @@ CEILING_REPEAT = 0.08  # a 64 mm coffer between 16 mm beams: about 12 round the 
 def vase_ceiling(stage) -> None:
     """Figure 1: the coffered-ceiling tile on a vase, a thick-walled surface of revolution. The
     vase has no st on purpose: the renderer parameterises it (xatlas)."""
-    material = add_btf_material(stage, "/World/Looks/Ceiling", "ceiling.usda", (CEILING_REPEAT, CEILING_REPEAT),
-                                (0.8, 0.76, 0.64), directionGrid=(8, 16), resolution=(64, 64), spp=3, bounces=2)
+    material = add_btf_material(
+        stage,
+        "/World/Looks/Ceiling",
+        "ceiling.usda",
+        (CEILING_REPEAT, CEILING_REPEAT),
+        (0.8, 0.76, 0.64),
+        directionGrid=(8, 16),
+        resolution=(64, 64),
+        spp=3,
+        bounces=2,
+    )
     profile, normals = vase_profile()
     add_mesh(stage, "/World/Vase", revolve(profile, normals, VASE_SEGMENTS), material)
     add_ground(stage)
@@ -468,8 +511,17 @@ def wall_scene(stage, bounces: int) -> None:
     """A flat brick wall in light raking from the left, its BTF baked with the given bounces. The
     two brick scenes differ only in that, so that their renders compare side by side (one wall
     mesh each: two BTF meshes meeting edge to edge would each end their shell there)."""
-    material = add_btf_material(stage, "/World/Looks/Brick", "brick.usda", BRICK_SIZE, (0.3, 0.12, 0.07),
-                                directionGrid=(8, 16), resolution=BRICK_TEXELS, spp=3, bounces=bounces)
+    material = add_btf_material(
+        stage,
+        "/World/Looks/Brick",
+        "brick.usda",
+        BRICK_SIZE,
+        (0.3, 0.12, 0.07),
+        directionGrid=(8, 16),
+        resolution=BRICK_TEXELS,
+        spp=3,
+        bounces=bounces,
+    )
     # the face is the plane y = 0, seen from -Y: s along +X, t up, normal X x Z = -Y
     wall = plane((-WALL_WIDTH / 2, 0, 0), (1, 0, 0), (0, 0, 1), WALL_WIDTH, WALL_HEIGHT, 16, 8)
     add_mesh(stage, "/World/Wall", wall, material)

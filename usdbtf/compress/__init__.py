@@ -10,7 +10,8 @@ usdbtf.formats.compressed, the settings usdbtf.core.compress_settings.
 One error target: by default max_relative_rmse, the RMSE relative to the BTF's RMS value measured
 on the level-normalised square roots of the BTF (every texel, view and light brought to one level
 by a power of two; decoders square), so that it means the same on a dark tile, a dark texel, a
-shadow or a grazing light as on a bright one; or an absolute max_rmse (on the values themselves). Each texel's NMF rank is the smallest whose SVD tail fits its share of the
+shadow or a grazing light as on a bright one; or an absolute max_rmse (on the values themselves).
+Each texel's NMF rank is the smallest whose SVD tail fits its share of the
 target (or the paper's eq. 3, when a beta is given); the PCA spends what the NMF left, checked
 against the raw values when encoding (stream.py). The Tucker transform knows its error exactly on
 its cores (orthonormal bases) and spends it on one quantisation step.

@@ -80,9 +80,16 @@ def texels(rect) -> int:
     return (rect[1] - rect[0]) * (rect[3] - rect[2])
 
 
-def fold_blocks(checkpoint: Checkpoint, name: str, blocks: list, results: Callable[[list], Iterable],
-                fold: Callable[[dict, int, object], None], state: dict, texels_done: Callable[[int], None],
-                before_save: Callable[[], None] = lambda: None) -> dict:
+def fold_blocks(
+    checkpoint: Checkpoint,
+    name: str,
+    blocks: list,
+    results: Callable[[list], Iterable],
+    fold: Callable[[dict, int, object], None],
+    state: dict,
+    texels_done: Callable[[int], None],
+    before_save: Callable[[], None] = lambda: None,
+) -> dict:
     """Pass `name`: fold(state, b, result) for every block b from the first one its save had not
     folded (results(blocks) gives the results of those blocks, in order), saving state (a dict of
     arrays and floats) every CHECKPOINT_SECONDS and at the end (before_save first: flush what
@@ -96,8 +103,12 @@ def fold_blocks(checkpoint: Checkpoint, name: str, blocks: list, results: Callab
 
     def save(done: int) -> None:
         before_save()
-        checkpoint.save(name, {k: v for k, v in state.items() if isinstance(v, np.ndarray)}, blocks=done,
-                        values={k: v for k, v in state.items() if not isinstance(v, np.ndarray)})
+        checkpoint.save(
+            name,
+            {k: v for k, v in state.items() if isinstance(v, np.ndarray)},
+            blocks=done,
+            values={k: v for k, v in state.items() if not isinstance(v, np.ndarray)},
+        )
 
     if first < len(blocks):
         for b, result in enumerate(results(blocks[first:]), first):

@@ -109,8 +109,9 @@ def nndsvd(a: np.ndarray, g: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray
     return x * scale, y * scale
 
 
-def hals(a: np.ndarray, w: np.ndarray, h: np.ndarray, iterations: int,
-         tol: float = HALS_TOLERANCE) -> tuple[np.ndarray, np.ndarray]:
+def hals(
+    a: np.ndarray, w: np.ndarray, h: np.ndarray, iterations: int, tol: float = HALS_TOLERANCE
+) -> tuple[np.ndarray, np.ndarray]:
     """Hierarchical alternating least squares (Cichocki and Phan 2009; Gillis 2014): A ~ W^T H.
 
     a (m, n, 3L), w (m, k, n), h (m, k, 3L) float32, non-negative; updated rows one at a time, each
@@ -129,18 +130,21 @@ def hals(a: np.ndarray, w: np.ndarray, h: np.ndarray, iterations: int,
         wa = np.matmul(wl, al)  # (m, k, 3L)
         ww = np.matmul(wl, wl.transpose(0, 2, 1))  # (m, k, k)
         for j in range(k):
-            step = (wa[:, j] - np.matmul(ww[:, j:j + 1], hl)[:, 0]) / np.maximum(ww[:, j, j], _TINY)[:, None]
+            step = (wa[:, j] - np.matmul(ww[:, j : j + 1], hl)[:, 0]) / np.maximum(ww[:, j, j], _TINY)[:, None]
             hl[:, j] = np.maximum(hl[:, j] + step, 0)
         # W rows given H
         ha = np.matmul(hl, al.transpose(0, 2, 1))  # (m, k, n)
         hh = np.matmul(hl, hl.transpose(0, 2, 1))
         for j in range(k):
-            step = (ha[:, j] - np.matmul(hh[:, j:j + 1], wl)[:, 0]) / np.maximum(hh[:, j, j], _TINY)[:, None]
+            step = (ha[:, j] - np.matmul(hh[:, j : j + 1], wl)[:, 0]) / np.maximum(hh[:, j, j], _TINY)[:, None]
             wl[:, j] = np.maximum(wl[:, j] + step, 0)
         # ||A - W^T H||^2 = ||A||^2 - 2 <W, H A^T> + <W W^T, H H^T>
         ww = np.matmul(wl, wl.transpose(0, 2, 1))
-        err = a_sq[live] - 2 * np.einsum("mkn,mkn->m", wl, ha, dtype=np.float64) + np.einsum(
-            "mij,mij->m", ww, hh, dtype=np.float64)
+        err = (
+            a_sq[live]
+            - 2 * np.einsum("mkn,mkn->m", wl, ha, dtype=np.float64)
+            + np.einsum("mij,mij->m", ww, hh, dtype=np.float64)
+        )
         if previous is not None:
             done = previous - err <= tol * np.maximum(previous, _TINY)
             if done.any():
@@ -166,8 +170,9 @@ def normalise(w: np.ndarray, h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.take_along_axis(w, order[:, :, None], 1), np.take_along_axis(h, order[:, :, None], 1)
 
 
-def factor(a: np.ndarray, g: np.ndarray, k: int, iterations: int,
-           tol: float = HALS_TOLERANCE) -> tuple[np.ndarray, np.ndarray]:
+def factor(
+    a: np.ndarray, g: np.ndarray, k: int, iterations: int, tol: float = HALS_TOLERANCE
+) -> tuple[np.ndarray, np.ndarray]:
     """Rank-k NMF of each texel of a stack that shares rank k: view factors F (m, k, n), unit-norm,
     and RGB light factors G (m, k, 3L), float32, non-negative, A ~ F^T G.
 

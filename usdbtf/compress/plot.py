@@ -21,12 +21,18 @@ def write_rate_distortion(rows: list[dict], png: Path, title: str = "") -> None:
     ratios = [r["ratio"] for r in rows]
     ax.plot(ratios, [100 * r["relative_rmse"] for r in rows], "o-", label="RMSE / the BTF's RMS")
     if all(r.get("normalised_rmse") is not None for r in rows):
-        ax.plot(ratios, [100 * r["normalised_rmse"] for r in rows], "x--", color="grey",
-                label="the same, level-normalised (what --max-relative-rmse bounds)")
+        ax.plot(
+            ratios,
+            [100 * r["normalised_rmse"] for r in rows],
+            "x--",
+            color="grey",
+            label="the same, level-normalised (what --max-relative-rmse bounds)",
+        )
     ax.legend(fontsize=8)
     for r in rows:
-        ax.annotate(r["label"], (r["ratio"], 100 * r["relative_rmse"]), textcoords="offset points", xytext=(4, 4),
-                    fontsize=8)
+        ax.annotate(
+            r["label"], (r["ratio"], 100 * r["relative_rmse"]), textcoords="offset points", xytext=(4, 4), fontsize=8
+        )
     ax.set_yscale("log")
     ax.set_xscale("log")
     ax.set_xlabel("compression ratio (raw float32 RGB / compressed bytes)")
@@ -38,8 +44,7 @@ def write_rate_distortion(rows: list[dict], png: Path, title: str = "") -> None:
         ratios = [r["ratio"] for r in rows]
         fx.plot(ratios, [r["flip_mean"] for r in rows], "o-", label="mean")
         for r in rows:
-            fx.annotate(r["label"], (r["ratio"], r["flip_mean"]), textcoords="offset points", xytext=(4, 4),
-                        fontsize=8)
+            fx.annotate(r["label"], (r["ratio"], r["flip_mean"]), textcoords="offset points", xytext=(4, 4), fontsize=8)
         fx.plot(ratios, [r["flip_p95"] for r in rows], "s--", label="95th percentile")
         fx.axhline(0.05, color="red", linestyle=":", linewidth=0.8, label="0.05: differences start to show")
         fx.set_xscale("log")

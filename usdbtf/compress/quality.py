@@ -32,5 +32,9 @@ def slice_flip(raw, decoded, count: int = SLICE_SAMPLE) -> dict:
     images = decoded.images(pairs)
     maps = [flip_error(raw.image(o, i), image) for (o, i), image in zip(pairs, images)]
     texels = np.concatenate([m.ravel() for m in maps])
-    return {"pairs": len(maps), "mean": float(texels.mean()), "p95": float(np.percentile(texels, 95)),
-            "worst_slice_mean": float(max(m.mean() for m in maps))}
+    return {
+        "pairs": len(maps),
+        "mean": float(texels.mean()),
+        "p95": float(np.percentile(texels, 95)),
+        "worst_slice_mean": float(max(m.mean() for m in maps)),
+    }

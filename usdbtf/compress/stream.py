@@ -176,9 +176,9 @@ class _Scratch:
         flat = np.fromfile(self.path / f"b{b}.f32", np.float32)
         out, pos = [], 0
         for k in ranks:
-            f = flat[pos:pos + k * self.n].reshape(k, self.n)
+            f = flat[pos : pos + k * self.n].reshape(k, self.n)
             pos += k * self.n
-            g = flat[pos:pos + k * self.cols].reshape(k, self.cols)
+            g = flat[pos : pos + k * self.cols].reshape(k, self.cols)
             pos += k * self.cols
             out.append((f, g))
         return out
@@ -190,7 +190,7 @@ def level_gain(mean_square: np.ndarray, mean: float) -> np.ndarray:
     or direction is held to the error of one LEVEL_FLOOR of the BTF's level). 1 for a black BTF."""
     if not mean > 0:
         return np.ones(np.shape(mean_square))
-    ms = np.maximum(mean_square, LEVEL_FLOOR ** 2 * mean)
+    ms = np.maximum(mean_square, LEVEL_FLOOR**2 * mean)
     return np.exp2(np.round(0.5 * np.log2(mean / ms)))
 
 
@@ -259,7 +259,7 @@ def measure_levels(store: RawStore, blocks, pool, texels_done: Callable[[int], N
         raw_sq += float(np.einsum("i,i->", flat, flat, dtype=np.float64))
         a = texel_matrices(encode_values(block, encoding))
         block = flat = None
-        parts = list(pool.map(_squares, [a[s:s + PIECE] for s in range(0, len(a), PIECE)]))
+        parts = list(pool.map(_squares, [a[s : s + PIECE] for s in range(0, len(a), PIECE)]))
         a = None  # free the block before the next is read
         texel_sq[iv0:iv1, iu0:iu1] = np.concatenate([p[0] for p in parts]).reshape(iv1 - iv0, iu1 - iu0)
         view_sq += sum(p[1] for p in parts)
@@ -273,8 +273,12 @@ def _levels(texel_sq: np.ndarray, view_sq: np.ndarray, col_sq: np.ndarray, raw_s
     column (3L,), and the raw BTF's sum of squares."""
     texels = texel_sq.size
     mean = float(texel_sq.sum()) / max(texels * n * 3 * l, 1)
-    return Levels(level_gain(texel_sq / (n * 3 * l), mean), level_gain(view_sq / (texels * 3 * l), mean),
-                  level_gain(col_sq.reshape(3, l).sum(axis=0) / (texels * 3 * n), mean), raw_sq)
+    return Levels(
+        level_gain(texel_sq / (n * 3 * l), mean),
+        level_gain(view_sq / (texels * 3 * l), mean),
+        level_gain(col_sq.reshape(3, l).sum(axis=0) / (texels * 3 * n), mean),
+        raw_sq,
+    )
 
 
 def _factor_piece(a: np.ndarray, g: np.ndarray, k: int, iterations: int, tol: float):
@@ -300,15 +304,22 @@ def lossy_rank_cap(views: int, cols: int) -> int:
     return max(1, int(CAP_RANK * np.sqrt((CAP_VIEWS + 3 * CAP_VIEWS) / (views + cols))))
 
 
-def factor_block(a: np.ndarray, rank_rule: Callable[[np.ndarray, np.ndarray], np.ndarray],
-                 budget: np.ndarray | None, lossless: bool, settings: CompressSettings, pool):
+def factor_block(
+    a: np.ndarray,
+    rank_rule: Callable[[np.ndarray, np.ndarray], np.ndarray],
+    budget: np.ndarray | None,
+    lossless: bool,
+    settings: CompressSettings,
+    pool,
+):
     """NMF of every texel of a block: (factors [(F, G)] per texel, ranks (m,), squared errors (m,)).
 
     a (m, n, 3L) normalised texel matrices; rank_rule(sigma, budget) the first rank of each texel;
     budget (m,) each texel's squared-error share for the NMF, or None (the paper's rule: the rank
     stands whatever its error); lossless: an exact round trip is asked for (budget 0). A texel
     over its budget is factored again at a higher rank (the one whose SVD tail fits a quarter of
-    it, at least one more), and one still over it at full rank, where the factorisation is exact (with a budget of 0, lossless, every texel the first
+    it, at least one more), and one still over it at full rank, where the factorisation is exact
+    (with a budget of 0, lossless, every texel the first
     try did not reproduce). Full rank, and no NMF error, is also what the PCA compresses best
     where most texels miss (measured: docs/COMPRESSION.md).
     """
@@ -328,7 +339,7 @@ def factor_block(a: np.ndarray, rank_rule: Callable[[np.ndarray, np.ndarray], np
         k = ranks[texels]
         for kk in np.unique(k[k > 0]):
             idx = texels[k == kk]
-            jobs += [(idx[s:s + PIECE], int(kk)) for s in range(0, len(idx), PIECE)]
+            jobs += [(idx[s : s + PIECE], int(kk)) for s in range(0, len(idx), PIECE)]
         results = pool.map(lambda job: _factor_piece(a[job[0]], g[job[0]], job[1], iterations, tol), jobs)
         for (idx, _), (f, h, err) in zip(jobs, results):
             for pos, t_idx in enumerate(idx):
@@ -346,7 +357,7 @@ def factor_block(a: np.ndarray, rank_rule: Callable[[np.ndarray, np.ndarray], np
     if budget is not None:
         if lossless:  # the exact round trip asked for: what the NMF did not reproduce goes to full rank
             level = np.einsum("mij,mij->m", a, a, dtype=np.float64)
-            over = (errors > LOSSLESS_RELATIVE_RMSE ** 2 * level) & (ranks < n)
+            over = (errors > LOSSLESS_RELATIVE_RMSE**2 * level) & (ranks < n)
             higher = np.full(int(over.sum()), n)
         else:
             over = (errors > budget) & (ranks < top)
@@ -431,8 +442,9 @@ class _Plan:
         """Coefficients -> clamped factors (m, K, n), (m, K, 3L), as the decoder computes them."""
         return np.maximum(cv @ self.basis_v.T, 0), np.maximum(cl @ self.basis_l.T, 0)
 
-    def errors(self, a: np.ndarray, cv: np.ndarray, cl: np.ndarray, levels: "Levels",
-               gains: np.ndarray, encoding: str) -> tuple[float, float]:
+    def errors(
+        self, a: np.ndarray, cv: np.ndarray, cl: np.ndarray, levels: "Levels", gains: np.ndarray, encoding: str
+    ) -> tuple[float, float]:
         """Squared error of the decoded texels against their normalised matrices a (m, n, 3L), and
         that of the decoded BTF against the raw one, in the BTF's units (levels' gains, gains those
         of the m texels, divided out; squared back for the "sqrt" encoding)."""
@@ -456,8 +468,11 @@ class _Plan:
             k = min(len(f), self.slots)
             a, b = fd[t_idx, :k].astype(np.float64), gd[t_idx, :k].astype(np.float64)
             f, g = f.astype(np.float64), g.astype(np.float64)
-            sq += np.sum((f @ f.T) * (g @ g.T)) - 2 * np.sum((f[:k] @ a.T) * (g[:k] @ b.T)) + np.sum(
-                (a @ a.T) * (b @ b.T))
+            sq += (
+                np.sum((f @ f.T) * (g @ g.T))
+                - 2 * np.sum((f[:k] @ a.T) * (g[:k] @ b.T))
+                + np.sum((a @ a.T) * (b @ b.T))
+            )
         return float(sq)
 
 
@@ -475,8 +490,9 @@ def _plan(energy_v, energy_l, basis_v, basis_l, budget: float, dtypes) -> _Plan:
     return _Plan(counts_v, counts_l, basis_v[:, :pv], basis_l[:, :pl], dtypes)
 
 
-def _largest_within(plan_at: Callable[[float], _Plan], error: Callable[[_Plan], float], target: float,
-                    start: float, seen: dict) -> _Plan | None:
+def _largest_within(
+    plan_at: Callable[[float], _Plan], error: Callable[[_Plan], float], target: float, start: float, seen: dict
+) -> _Plan | None:
     """plan_at(x) for the largest x tried whose error is at most target (None if none was).
 
     plan_at drops or coarsens more as x grows, and its error is measured exactly (seen caches it by
@@ -516,8 +532,13 @@ def _on_grid(x: float) -> float:
     return float(np.exp2(np.round(np.log2(x) * SEARCH_GRID) / SEARCH_GRID)) if x > 0 else x
 
 
-def _search(plan_for: Callable[[float], _Plan], error: Callable[[_Plan], float], target: float,
-            texels: int, bits: Callable[[_Plan], float]) -> tuple[_Plan, int]:
+def _search(
+    plan_for: Callable[[float], _Plan],
+    error: Callable[[_Plan], float],
+    target: float,
+    texels: int,
+    bits: Callable[[_Plan], float],
+) -> tuple[_Plan, int]:
     """The cheapest plan whose PCA error (measured on the factors) is at most target.
 
     First the truncation: the greedy allocation's first-order energies are only estimates (factors
@@ -550,8 +571,14 @@ def _half_pays(*arrays: np.ndarray) -> bool:
     return saved >= QUANTISE_MIN_GAIN * sum(a.size * 4 for a in arrays)
 
 
-def compress_store(raw_dir: Path, out_dir: Path, settings: CompressSettings | None = None,
-                   progress: Progress | None = None, units: Callable | None = None, resume: bool = False) -> dict:
+def compress_store(
+    raw_dir: Path,
+    out_dir: Path,
+    settings: CompressSettings | None = None,
+    progress: Progress | None = None,
+    units: Callable | None = None,
+    resume: bool = False,
+) -> dict:
     """Compress the raw store in raw_dir into the (new) folder out_dir. Returns the report.
 
     resume: out_dir may hold a compression of this raw store cut short (killed): the Tucker
@@ -587,8 +614,14 @@ def compress_store(raw_dir: Path, out_dir: Path, settings: CompressSettings | No
     steps = _Steps(progress or _no_progress, passes * h * w)
     timings = {}
     # what a checkpoint must be of: these settings, and this raw store (its shape, and its sum of squares)
-    key = {"settings": settings.to_json(), "shape": list(lay.shape), "dtype": lay.dtype, "blocks": blocks,
-           "squares": kept.squares if kept is not None else None, "usdbtf": __version__}
+    key = {
+        "settings": settings.to_json(),
+        "shape": list(lay.shape),
+        "dtype": lay.dtype,
+        "blocks": blocks,
+        "squares": kept.squares if kept is not None else None,
+        "usdbtf": __version__,
+    }
     checkpoint = _checkpoint_for(out_dir, key, settings.tucker, resume)
     if checkpoint is not None and checkpoint.get("report") is not None:
         steps.texels_done(steps.total - steps.done)
@@ -606,11 +639,13 @@ def compress_store(raw_dir: Path, out_dir: Path, settings: CompressSettings | No
         timings["levels"] = time.perf_counter() - t
         if settings.tucker:
             units = units or tucker.run_here
-            figures = tucker.compress(store, out_dir, blocks, levels, settings.target ** 2, pool, units,
-                                      steps.texels_done, timings, checkpoint)
+            figures = tucker.compress(
+                store, out_dir, blocks, levels, settings.target**2, pool, units, steps.texels_done, timings, checkpoint
+            )
             t = time.perf_counter()
-            sq_raw = tucker.raw_error(store, blocks, out_dir, figures["light_components"], pool, units,
-                                      steps.texels_done, checkpoint)
+            sq_raw = tucker.raw_error(
+                store, blocks, out_dir, figures["light_components"], pool, units, steps.texels_done, checkpoint
+            )
             timings["error"] = time.perf_counter() - t
     if not settings.tucker:
         run = _NmfPca(store, settings, blocks, levels, encoding, normalise, steps, out_dir)
@@ -618,11 +653,13 @@ def compress_store(raw_dir: Path, out_dir: Path, settings: CompressSettings | No
             report = run.compress(pool, timings)
         timings["total"] = time.perf_counter() - t_start
         report["seconds"] = {name: round(v, 3) for name, v in timings.items()}
-        return _finish(store, out_dir, report, settings, report["view_components"], report["light_components"],
-                       encoding)
+        return _finish(
+            store, out_dir, report, settings, report["view_components"], report["light_components"], encoding
+        )
     peak_block = max((r[1] - r[0]) * (r[3] - r[2]) for r in blocks) * per_texel  # a block, float32
-    report = _tucker_report(store, out_dir, settings, figures, sq_raw, levels.raw_sq, timings, t_start,
-                            peak_block, len(blocks), passes)
+    report = _tucker_report(
+        store, out_dir, settings, figures, sq_raw, levels.raw_sq, timings, t_start, peak_block, len(blocks), passes
+    )
     if resume:
         checkpoint.save("report", report=report)
     else:
@@ -665,8 +702,17 @@ class _NmfPca:
     (NMF), find the PCA bases of the factors and the plan (components, quantisation) within the
     error target, then encode, calibrating the plan against the raw values."""
 
-    def __init__(self, store: RawStore, settings: CompressSettings, blocks: list, levels: Levels, encoding: str,
-                 normalise: bool, steps: _Steps, out_dir: Path):
+    def __init__(
+        self,
+        store: RawStore,
+        settings: CompressSettings,
+        blocks: list,
+        levels: Levels,
+        encoding: str,
+        normalise: bool,
+        steps: _Steps,
+        out_dir: Path,
+    ):
         lay = store.layout
         self.store, self.settings, self.blocks, self.levels = store, settings, blocks, levels
         self.encoding, self.normalise, self.steps, self.out_dir = encoding, normalise, steps, out_dir
@@ -703,7 +749,7 @@ class _NmfPca:
 
     def block_factors(self, b: int):
         rect = self.blocks[b]
-        return self.scratch.read(b, self.ranks[rect[0]:rect[1], rect[2]:rect[3]].ravel())
+        return self.scratch.read(b, self.ranks[rect[0] : rect[1], rect[2] : rect[3]].ravel())
 
     # -- 1. factor ----------------------------------------------------------------------------
 
@@ -727,11 +773,11 @@ class _NmfPca:
             m = len(a)
             texel_sq = np.einsum("tij,tij->t", a, a, dtype=np.float64)
             self.normalised_sq += float(texel_sq.sum())
-            share = settings.target ** 2 * (texel_sq if settings.relative else np.full(m, n * cols))
+            share = settings.target**2 * (texel_sq if settings.relative else np.full(m, n * cols))
             budget = np.zeros(m) if exact else None if settings.beta is not None else NMF_SHARE * share
             factors, k, errors = factor_block(a, rank_rule, budget, exact, settings, self.pool)
             self.nmf_sq += float(errors.sum())
-            pieces = [factors[s:s + PIECE] for s in range(0, m, PIECE)]
+            pieces = [factors[s : s + PIECE] for s in range(0, m, PIECE)]
             for mv, ml in self.pool.map(_moments, [p for p in pieces if any(len(f) for f, _ in p)]):
                 moments_v.matrix += mv
                 moments_l.matrix += ml
@@ -750,11 +796,11 @@ class _NmfPca:
         """The bases, and the plan whose PCA error on the factors meets the budget the NMF left."""
         settings = self.settings
         # The whole target as a squared error of the normalised values.
-        full_sq = settings.target ** 2 * (self.normalised_sq if settings.relative else self.values)
+        full_sq = settings.target**2 * (self.normalised_sq if settings.relative else self.values)
         # The NMF alone over the target (beta too low for it): the target cannot be met; rather than
         # keep every component, the PCA then adds at most UNREACHABLE_SHARE of the NMF's error.
         self.reachable = self.nmf_sq < full_sq or settings.lossless
-        self.target_sq = full_sq if self.reachable else (1 + UNREACHABLE_SHARE ** 2) * self.nmf_sq
+        self.target_sq = full_sq if self.reachable else (1 + UNREACHABLE_SHARE**2) * self.nmf_sq
         self.pca_sq = max(self.target_sq - self.nmf_sq, 0.0)
         lam_v, basis_v = self.moments[0].basis()
         lam_l, basis_l = self.moments[1].basis()
@@ -771,16 +817,19 @@ class _NmfPca:
         # Coefficients of an orthonormal basis are at most the factor's norm: 1 for view factors;
         # stored view coefficients are those, light coefficients are divided by the texel's gain.
         # No PCA budget (lossless): keep float32.
-        self.dtypes = (COEFF_DTYPE if half else np.float32,
-                       COEFF_DTYPE if half and light_norm < COEFF_MAX else np.float32)
+        self.dtypes = (
+            COEFF_DTYPE if half else np.float32,
+            COEFF_DTYPE if half and light_norm < COEFF_MAX else np.float32,
+        )
         plan, searches = _search(self.plan_for, self.pca_error, self.pca_sq, self.h * self.w, self.stored_bits)
         if half and plan.step == 0:
             # Unquantised maps and bases stay float32 where float16 would not make them smaller (a
             # flat plane's constant maps and smooth bases): its rounding, which the square of the
             # "sqrt" encoding doubles, would be error bought for nothing.
-            self.dtypes = tuple(dtype if _half_pays(maps) else np.float32
-                                for dtype, maps in zip(self.dtypes,
-                                                       self.stored_maps(plan.with_dtypes((np.float32, np.float32)))))
+            self.dtypes = tuple(
+                dtype if _half_pays(maps) else np.float32
+                for dtype, maps in zip(self.dtypes, self.stored_maps(plan.with_dtypes((np.float32, np.float32))))
+            )
             if not _half_pays(exact_v, exact_l):
                 self.basis_dtype, self.basis_v, self.basis_l = np.float32, exact_v, exact_l
             plan = _Plan(plan.counts_v, plan.counts_l, self.basis_v, self.basis_l, self.dtypes, plan.step)
@@ -807,14 +856,19 @@ class _NmfPca:
         return light_norm
 
     def plan_for(self, budget: float) -> _Plan:
-        return _plan(self.energy_v, self.energy_l, self.basis_v, self.basis_l, max(budget - self.tail, 0.0),
-                     self.dtypes)
+        return _plan(
+            self.energy_v, self.energy_l, self.basis_v, self.basis_l, max(budget - self.tail, 0.0), self.dtypes
+        )
 
     def coefficients(self, plan: _Plan, factors) -> tuple[np.ndarray, np.ndarray]:
         """plan.coefficients of a block's factors, COEFFICIENT_PIECE texels a task on the pool
         (pieces of a fixed size, whatever the threads: the same products every way)."""
-        parts = list(self.pool.map(lambda s: plan.coefficients(factors[s:s + COEFFICIENT_PIECE]),
-                                   range(0, len(factors), COEFFICIENT_PIECE)))
+        parts = list(
+            self.pool.map(
+                lambda s: plan.coefficients(factors[s : s + COEFFICIENT_PIECE]),
+                range(0, len(factors), COEFFICIENT_PIECE),
+            )
+        )
         if not parts:
             return plan.coefficients(factors)
         return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
@@ -826,8 +880,12 @@ class _NmfPca:
         for b in range(len(self.blocks)):
             factors = self.block_factors(b)
             cv, cl = self.coefficients(plan, factors)
-            sq += sum(self.pool.map(lambda s: plan.factor_error(factors[s], cv[s], cl[s]),
-                                    [slice(s, s + PIECE) for s in range(0, len(factors), PIECE)]))
+            sq += sum(
+                self.pool.map(
+                    lambda s: plan.factor_error(factors[s], cv[s], cl[s]),
+                    [slice(s, s + PIECE) for s in range(0, len(factors), PIECE)],
+                )
+            )
         return sq
 
     def stored_maps(self, plan: _Plan) -> tuple[np.ndarray, np.ndarray]:
@@ -850,10 +908,12 @@ class _NmfPca:
         store, of the normalised values and in the BTF's units."""
         h, w, levels = self.h, self.w, self.levels
         sq = sq_raw = 0.0
-        coeffs_v = np.lib.format.open_memmap(self.out_dir / FILES["view_coeffs"], "w+", self.dtypes[0],
-                                             (h, w, int(plan.counts_v.sum())))
-        coeffs_l = np.lib.format.open_memmap(self.out_dir / FILES["light_coeffs"], "w+", self.dtypes[1],
-                                             (h, w, int(plan.counts_l.sum())))
+        coeffs_v = np.lib.format.open_memmap(
+            self.out_dir / FILES["view_coeffs"], "w+", self.dtypes[0], (h, w, int(plan.counts_v.sum()))
+        )
+        coeffs_l = np.lib.format.open_memmap(
+            self.out_dir / FILES["light_coeffs"], "w+", self.dtypes[1], (h, w, int(plan.counts_l.sum()))
+        )
         for b, rect in enumerate(self.blocks):
             iv0, iv1, iu0, iu1 = rect
             m = (iv1 - iv0) * (iu1 - iu0)
@@ -861,12 +921,12 @@ class _NmfPca:
             cv, cl = self.coefficients(plan, self.block_factors(b))
             coeffs_v[iv0:iv1, iu0:iu1] = to_flat(cv, plan.counts_v).reshape(iv1 - iv0, iu1 - iu0, -1)
             # a power-of-two gain: dividing it out is exact
-            coeffs_l[iv0:iv1, iu0:iu1] = (to_flat(cl, plan.counts_l) / gains[:, None]).reshape(
-                iv1 - iv0, iu1 - iu0, -1)
+            coeffs_l[iv0:iv1, iu0:iu1] = (to_flat(cl, plan.counts_l) / gains[:, None]).reshape(iv1 - iv0, iu1 - iu0, -1)
             a = self.read_block(rect)
             for s_sq, s_raw in self.pool.map(
-                    lambda s: plan.errors(a[s], cv[s], cl[s], levels, gains[s], self.encoding),
-                    [slice(s, s + PIECE) for s in range(0, m, PIECE)]):
+                lambda s: plan.errors(a[s], cv[s], cl[s], levels, gains[s], self.encoding),
+                [slice(s, s + PIECE) for s in range(0, m, PIECE)],
+            ):
                 sq += s_sq
                 sq_raw += s_raw
             a = None  # free the block before the next is read
@@ -926,7 +986,7 @@ class _NmfPca:
         settings, values, ranks = self.settings, self.values, self.ranks
         raw_sq, normalised_sq, nmf_sq, normalise = self.raw_sq, self.normalised_sq, self.nmf_sq, self.normalise
         hist = np.bincount(ranks.ravel())
-        lossless_met = settings.lossless and sq_raw <= LOSSLESS_RELATIVE_RMSE ** 2 * raw_sq
+        lossless_met = settings.lossless and sq_raw <= LOSSLESS_RELATIVE_RMSE**2 * raw_sq
         target_scale = normalised_sq if settings.relative else values  # what the target's squared error is over
         return {
             "settings": settings.to_json(),
@@ -945,11 +1005,15 @@ class _NmfPca:
             "nmf_error": float(np.sqrt(nmf_sq / target_scale)) if target_scale > 0 else 0.0,
             "nmf_rmse": None if normalise else float(np.sqrt(nmf_sq / values)),
             "nmf_share": float(nmf_sq / sq) if sq > 0 else 0.0,
-            "target_met": bool(lossless_met or not settings.lossless and self.reachable
-                               and sq <= self.target_sq * (1 + 1e-9)),
+            "target_met": bool(
+                lossless_met or not settings.lossless and self.reachable and sq <= self.target_sq * (1 + 1e-9)
+            ),
             "pca_rmse_budget": float(np.sqrt(self.pca_sq / values)) if not normalise else None,
-            "ranks": {"mean": float(ranks.mean()), "max": int(ranks.max(initial=0)),
-                      "histogram": {str(k): int(c) for k, c in enumerate(hist) if c}},
+            "ranks": {
+                "mean": float(ranks.mean()),
+                "max": int(ranks.max(initial=0)),
+                "histogram": {str(k): int(c) for k, c in enumerate(hist) if c},
+            },
             "slots": plan.slots,
             "view_components": plan.counts_v.tolist(),
             "light_components": plan.counts_l.tolist(),
@@ -964,13 +1028,31 @@ class _NmfPca:
         }
 
 
-def _finish(store: RawStore, out_dir: Path, report: dict, settings: CompressSettings, view_components: list,
-            light_components: list, encoding: str) -> dict:
+def _finish(
+    store: RawStore,
+    out_dir: Path,
+    report: dict,
+    settings: CompressSettings,
+    view_components: list,
+    light_components: list,
+    encoding: str,
+) -> dict:
     """Write the manifest beside the arrays; add slice FLIP, the bytes and the ratio to the report."""
     lay = store.layout
-    write_manifest(out_dir, {"height": lay.height, "width": lay.width, "views": lay.views, "lights": lay.lights,
-                             "channels": 3, "view_components": view_components, "light_components": light_components,
-                             "encoding": encoding, "settings": settings.to_json()})
+    write_manifest(
+        out_dir,
+        {
+            "height": lay.height,
+            "width": lay.width,
+            "views": lay.views,
+            "lights": lay.lights,
+            "channels": 3,
+            "view_components": view_components,
+            "light_components": light_components,
+            "encoding": encoding,
+            "settings": settings.to_json(),
+        },
+    )
     t = time.perf_counter()
     report["slice_flip"] = slice_flip(store, CompressedBTF.load(out_dir, mmap=True))
     report["seconds"]["slice_flip"] = round(time.perf_counter() - t, 3)
@@ -979,8 +1061,19 @@ def _finish(store: RawStore, out_dir: Path, report: dict, settings: CompressSett
     return report
 
 
-def _tucker_report(store: RawStore, out_dir: Path, settings: CompressSettings, figures: dict, sq_raw: float,
-                   raw_sq: float, timings: dict, t_start: float, peak_block: int, blocks: int, passes: int) -> dict:
+def _tucker_report(
+    store: RawStore,
+    out_dir: Path,
+    settings: CompressSettings,
+    figures: dict,
+    sq_raw: float,
+    raw_sq: float,
+    timings: dict,
+    t_start: float,
+    peak_block: int,
+    blocks: int,
+    passes: int,
+) -> dict:
     """The report of a Tucker compression (tucker.py), with the keys of the NMF's where they apply:
     a texel's "rank" is the slots (view components) up to the last its core uses."""
     lay = store.layout
@@ -1002,8 +1095,11 @@ def _tucker_report(store: RawStore, out_dir: Path, settings: CompressSettings, f
         "truncation_error": float(np.sqrt(figures["truncation_sq"] / normalised_sq)) if normalised_sq > 0 else 0.0,
         "target_met": bool(sq <= figures["target_sq"] * (1 + 1e-9)),
         "basis_components": list(figures["components"]),
-        "ranks": {"mean": float(ranks.mean()), "max": int(ranks.max(initial=0)),
-                  "histogram": {str(k): int(c) for k, c in enumerate(np.bincount(ranks.ravel())) if c}},
+        "ranks": {
+            "mean": float(ranks.mean()),
+            "max": int(ranks.max(initial=0)),
+            "histogram": {str(k): int(c) for k, c in enumerate(np.bincount(ranks.ravel())) if c},
+        },
         "slots": slots,
         "view_components": [0] * slots,
         "light_components": counts,

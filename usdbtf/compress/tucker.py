@@ -69,6 +69,7 @@ def _moments_piece(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 # the raw store and its arguments, so that a runner may hand the blocks to any process (a Dask
 # worker: usdbtf.pipeline.cluster) and the parent reduces the results in block order, the same bytes every way.
 
+
 def read_block(store: RawStore, rect, levels) -> np.ndarray:
     """The block's level-normalised square roots, texel matrices (m, n, 3L) float32."""
     return read_texel_matrices(store, rect, TUCKER, (levels.texels(rect), levels.view, levels.cols))
@@ -79,7 +80,7 @@ def block_moments(store: RawStore, rect, pool, levels) -> tuple[np.ndarray, np.n
     in order."""
     a = read_block(store, rect, levels)
     mv = ml = None
-    for pv, pl in pool.map(_moments_piece, [a[s:s + PIECE] for s in range(0, len(a), PIECE)]):
+    for pv, pl in pool.map(_moments_piece, [a[s : s + PIECE] for s in range(0, len(a), PIECE)]):
         if mv is None:
             mv, ml = pv, pl
         else:
@@ -91,12 +92,14 @@ def block_moments(store: RawStore, rect, pool, levels) -> tuple[np.ndarray, np.n
 def block_cores(store: RawStore, rect, pool, levels, basis_v: np.ndarray, basis_l: np.ndarray) -> np.ndarray:
     """Pass 2: the block's cores U^T A'_t W, (m, Kv, Kl) float32."""
     a = read_block(store, rect, levels)
-    return np.concatenate(list(pool.map(lambda s: basis_v.T @ (a[s] @ basis_l),
-                                        [slice(s, s + PIECE) for s in range(0, len(a), PIECE)])))
+    return np.concatenate(
+        list(pool.map(lambda s: basis_v.T @ (a[s] @ basis_l), [slice(s, s + PIECE) for s in range(0, len(a), PIECE)]))
+    )
 
 
-def block_error(store: RawStore, rect, pool, out_dir: Path, counts, view_basis: np.ndarray,
-                light_rows: np.ndarray) -> float:
+def block_error(
+    store: RawStore, rect, pool, out_dir: Path, counts, view_basis: np.ndarray, light_rows: np.ndarray
+) -> float:
     """Pass 3: the squared error, in the BTF's units, of the block's texels decoded from out_dir's
     stored coefficients and the bases (view_basis (n, K); light_rows (3L, P): the light basis by
     column) against the raw store."""
@@ -109,9 +112,13 @@ def block_error(store: RawStore, rect, pool, out_dir: Path, counts, view_basis: 
     flat = np.asarray(coeffs[iv0:iv1, iu0:iu1]).reshape(m, -1)
     dense = np.zeros((m, len(counts), p), np.float32)
     for j, c in enumerate(counts):
-        dense[:, j, :c] = flat[:, off[j]:off[j] + c]
-    return sum(pool.map(lambda s: _error_piece(raw[s], dense[s], view_basis, light_rows),
-                        [slice(s, s + PIECE) for s in range(0, m, PIECE)]))
+        dense[:, j, :c] = flat[:, off[j] : off[j] + c]
+    return sum(
+        pool.map(
+            lambda s: _error_piece(raw[s], dense[s], view_basis, light_rows),
+            [slice(s, s + PIECE) for s in range(0, m, PIECE)],
+        )
+    )
 
 
 def run_here(unit: Callable, store: RawStore, pool, blocks, *shared):
@@ -135,7 +142,7 @@ def _quantisation_error(cores: np.ndarray, step: float) -> float:
     pages of the memory-mapped cores are then released."""
     total = 0.0
     for start in range(0, len(cores), CORE_CHUNK):
-        total += _chunk_quantisation_error(cores[start:start + CORE_CHUNK], step)
+        total += _chunk_quantisation_error(cores[start : start + CORE_CHUNK], step)
         release_pages(cores)
     return total
 
@@ -203,7 +210,7 @@ def _quantising_pays(cores: np.ndarray, step: float) -> bool:
     the whole memory-mapped file resident (read-ahead)."""
     sample = []
     for start in range(0, len(cores), CORE_CHUNK):
-        chunk = cores[start:start + CORE_CHUNK]
+        chunk = cores[start : start + CORE_CHUNK]
         sample.append(np.array(chunk.reshape(len(chunk), -1)[:, :PAYS_SAMPLE]))
         release_pages(cores)
     sample = np.concatenate(sample)
@@ -228,7 +235,7 @@ def quantisation_step(cores: np.ndarray, budget: float) -> float:
     estimate) and then needs only a bracket of its answer and a few exact passes within it."""
     peak = 0.0
     for start in range(0, len(cores), CORE_CHUNK):
-        peak = max(peak, float(np.abs(cores[start:start + CORE_CHUNK]).max(initial=0.0)))
+        peak = max(peak, float(np.abs(cores[start : start + CORE_CHUNK]).max(initial=0.0)))
         release_pages(cores)
     floor = peak / INTEGER_LIMIT
     if peak == 0.0:
@@ -245,8 +252,7 @@ def quantisation_step(cores: np.ndarray, budget: float) -> float:
     sample = np.array(cores[::stride])
     release_pages(cores)
     scale = len(cores) / len(sample)
-    estimate = _bisect(lambda q: _chunk_quantisation_error(sample, q) * scale <= budget, floor, 2 * peak,
-                       STEP_SEARCH)
+    estimate = _bisect(lambda q: _chunk_quantisation_error(sample, q) * scale <= budget, floor, 2 * peak, STEP_SEARCH)
     lo, hi = max(estimate / STEP_BRACKET, floor), min(estimate * STEP_BRACKET, 2 * peak)
     factor = STEP_BRACKET
     while lo > floor and not fits(lo):  # a poor estimate: widen the bracket down, faster each time
@@ -259,8 +265,18 @@ def quantisation_step(cores: np.ndarray, budget: float) -> float:
     return _bisect(fits, lo, hi, max(0, int(np.ceil(np.log2(np.log(hi / lo) / np.log(STEP_PRECISION))))))
 
 
-def compress(store: RawStore, out_dir: Path, blocks, levels, target_sq_share: float, pool, units: Callable,
-             texels_done: Callable[[int], None], timings: dict, checkpoint: Checkpoint) -> dict:
+def compress(
+    store: RawStore,
+    out_dir: Path,
+    blocks,
+    levels,
+    target_sq_share: float,
+    pool,
+    units: Callable,
+    texels_done: Callable[[int], None],
+    timings: dict,
+    checkpoint: Checkpoint,
+) -> dict:
     """Compress the raw store's level-normalised square roots into out_dir's arrays; the passes over
     the raw store run as units (block_moments, block_cores) on units(unit, store, pool, blocks,
     *shared) (run_here, or a cluster's runner), and continue from what checkpoint saved (its
@@ -280,8 +296,15 @@ def compress(store: RawStore, out_dir: Path, blocks, levels, target_sq_share: fl
         state["v"] += result[0]
         state["l"] += result[1]
 
-    moments = fold_blocks(checkpoint, "moments", blocks, lambda todo: units(block_moments, store, pool, todo, levels),
-                          add_moments, {"v": np.zeros((n, n)), "l": np.zeros((cols, cols))}, texels_done)
+    moments = fold_blocks(
+        checkpoint,
+        "moments",
+        blocks,
+        lambda todo: units(block_moments, store, pool, todo, levels),
+        add_moments,
+        {"v": np.zeros((n, n)), "l": np.zeros((cols, cols))},
+        texels_done,
+    )
     normalised_sq = float(np.trace(moments["v"]))
     target_sq = target_sq_share * normalised_sq
     basis_v, tail_v = leading_basis(moments["v"], TRUNCATION_SHARE / 2 * target_sq)
@@ -301,12 +324,19 @@ def compress(store: RawStore, out_dir: Path, blocks, levels, target_sq_share: fl
 
     def put_cores(state: dict, b: int, block: np.ndarray) -> None:
         state["core_sq"] += float(np.einsum("i,i->", block.ravel(), block.ravel(), dtype=np.float64))
-        cores[starts[b]:starts[b + 1]] = block
+        cores[starts[b] : starts[b + 1]] = block
         release_pages(cores)
 
-    core_sq = fold_blocks(checkpoint, "cores", blocks,
-                          lambda todo: units(block_cores, store, pool, todo, levels, basis_v, basis_l), put_cores,
-                          {"core_sq": 0.0}, texels_done, cores.flush)["core_sq"]
+    core_sq = fold_blocks(
+        checkpoint,
+        "cores",
+        blocks,
+        lambda todo: units(block_cores, store, pool, todo, levels, basis_v, basis_l),
+        put_cores,
+        {"core_sq": 0.0},
+        texels_done,
+        cores.flush,
+    )["core_sq"]
     truncation_sq = max(normalised_sq - core_sq, 0.0)
     timings["cores"] = time.perf_counter() - t
 
@@ -328,7 +358,7 @@ def compress(store: RawStore, out_dir: Path, blocks, levels, target_sq_share: fl
     t = time.perf_counter()
     used = np.zeros((kv, kl), np.bool_)  # positions where some texel's stored core is not 0
     for start in range(0, h * w, CORE_CHUNK):
-        _mark_used(values[start:start + CORE_CHUNK], step, used)
+        _mark_used(values[start : start + CORE_CHUNK], step, used)
         release_pages(cores)
     # each slot keeps the light components up to its last one in use (a prefix)
     counts = _last_used(used)
@@ -342,7 +372,7 @@ def compress(store: RawStore, out_dir: Path, blocks, levels, target_sq_share: fl
         iv0, iv1, iu0, iu1 = rect
         m = (iv1 - iv0) * (iu1 - iu0)
         maps, block_ranks = np.empty((m, int(off[-1])), np.float32), np.empty(m, np.int64)
-        _stored_maps(values[start:start + m], step, counts, off, levels.texels(rect), maps, block_ranks)
+        _stored_maps(values[start : start + m], step, counts, off, levels.texels(rect), maps, block_ranks)
         coeffs[iv0:iv1, iu0:iu1] = maps.reshape(iv1 - iv0, iu1 - iu0, -1)
         ranks[iv0:iv1, iu0:iu1] = block_ranks.reshape(iv1 - iv0, iu1 - iu0)
         release_pages(cores)
@@ -355,11 +385,20 @@ def compress(store: RawStore, out_dir: Path, blocks, levels, target_sq_share: fl
     pl = int(counts.max(initial=0))
     np.save(out_dir / FILES["view_basis"], np.ascontiguousarray(basis_v[:, :slots] / levels.view[:, None]))
     # light basis vectors are indexed [c * lights + i]: stored as (lights, P, RGB), the step folded in
-    light_basis = (basis_l[:, :pl] * np.float32(step or 1.0) / levels.cols[:, None]).reshape(3, l, pl).transpose(1, 2, 0)
+    light_basis = (
+        (basis_l[:, :pl] * np.float32(step or 1.0) / levels.cols[:, None]).reshape(3, l, pl).transpose(1, 2, 0)
+    )
     np.save(out_dir / FILES["light_basis"], np.ascontiguousarray(light_basis, np.float32))
-    figures = {"normalised_sq": normalised_sq, "target_sq": target_sq, "error_sq": truncation_sq + quantisation_sq,
-               "truncation_sq": truncation_sq, "components": [kv, kl], "slots": slots,
-               "light_components": counts.tolist(), "step": step}
+    figures = {
+        "normalised_sq": normalised_sq,
+        "target_sq": target_sq,
+        "error_sq": truncation_sq + quantisation_sq,
+        "truncation_sq": truncation_sq,
+        "components": [kv, kl],
+        "slots": slots,
+        "light_components": counts.tolist(),
+        "step": step,
+    }
     checkpoint.save("written", {"ranks": ranks}, figures=figures)
     path.unlink()
     timings["write"] = time.perf_counter() - t
@@ -375,8 +414,16 @@ def _error_piece(raw: np.ndarray, coeffs: np.ndarray, view_basis: np.ndarray, li
     return float(np.einsum("i,i->", flat, flat, dtype=np.float64))
 
 
-def raw_error(store: RawStore, blocks, out_dir: Path, counts, pool, units: Callable,
-              texels_done: Callable[[int], None], checkpoint: Checkpoint) -> float:
+def raw_error(
+    store: RawStore,
+    blocks,
+    out_dir: Path,
+    counts,
+    pool,
+    units: Callable,
+    texels_done: Callable[[int], None],
+    checkpoint: Checkpoint,
+) -> float:
     """The squared error of the stored arrays' decoded BTF against the raw store, in its units: the
     blocks' errors (block_error, on units) summed in block order."""
     view_basis = np.load(out_dir / FILES["view_basis"])
@@ -387,6 +434,12 @@ def raw_error(store: RawStore, blocks, out_dir: Path, counts, pool, units: Calla
     def add(state: dict, b: int, block_sq: float) -> None:
         state["sq"] += block_sq
 
-    return fold_blocks(checkpoint, "error", blocks,
-                       lambda todo: units(block_error, store, pool, todo, out_dir, list(counts), view_basis,
-                                          light_rows), add, {"sq": 0.0}, texels_done)["sq"]
+    return fold_blocks(
+        checkpoint,
+        "error",
+        blocks,
+        lambda todo: units(block_error, store, pool, todo, out_dir, list(counts), view_basis, light_rows),
+        add,
+        {"sq": 0.0},
+        texels_done,
+    )["sq"]

@@ -93,9 +93,11 @@ def point_pi_f_cos(n, wo, wi, kd, f0, alpha2, specular):
     if specular:
         inv_len, c5 = half_vector_terms(wo[0] * wi[0] + wo[1] * wi[1] + wo[2] * wi[2])
         common = specular_common(ndl, ndv, inv_len, alpha2, view_specular_factor(ndv, alpha2))
-    return (kd[0] * ndl + (f0[0] + (1.0 - f0[0]) * c5) * common,
-            kd[1] * ndl + (f0[1] + (1.0 - f0[1]) * c5) * common,
-            kd[2] * ndl + (f0[2] + (1.0 - f0[2]) * c5) * common)
+    return (
+        kd[0] * ndl + (f0[0] + (1.0 - f0[0]) * c5) * common,
+        kd[1] * ndl + (f0[1] + (1.0 - f0[1]) * c5) * common,
+        kd[2] * ndl + (f0[2] + (1.0 - f0[2]) * c5) * common,
+    )
 
 
 @njit(parallel=True, cache=True, nogil=True)
@@ -103,8 +105,9 @@ def pi_f_cos(normals, wo, wi, diffuse, f0, alpha, specular, out):
     """pi * f(wi, wo) * cos_i at N points (normals, wo, wi (N, 3) unit; diffuse, f0 (N, 3);
     alpha, specular (N,)), written to out (N, 3). Zero where wi or wo is below the surface."""
     for s in prange(normals.shape[0]):
-        out[s, 0], out[s, 1], out[s, 2] = point_pi_f_cos(normals[s], wo[s], wi[s], diffuse[s], f0[s],
-                                                         alpha[s] * alpha[s], specular[s])
+        out[s, 0], out[s, 1], out[s, 2] = point_pi_f_cos(
+            normals[s], wo[s], wi[s], diffuse[s], f0[s], alpha[s] * alpha[s], specular[s]
+        )
 
 
 def evaluate_pi_f_cos(normals, wo, wi, inputs) -> np.ndarray:
@@ -112,6 +115,14 @@ def evaluate_pi_f_cos(normals, wo, wi, inputs) -> np.ndarray:
     n = len(normals)
     out = np.zeros((n, 3))
     as64 = lambda a, shape: np.ascontiguousarray(np.broadcast_to(np.asarray(a, np.float64), shape))  # noqa: E731
-    pi_f_cos(as64(normals, (n, 3)), as64(wo, (n, 3)), as64(wi, (n, 3)), as64(inputs.diffuse, (n, 3)),
-             as64(inputs.f0, (n, 3)), as64(inputs.alpha, (n,)), np.ascontiguousarray(inputs.specular, bool), out)
+    pi_f_cos(
+        as64(normals, (n, 3)),
+        as64(wo, (n, 3)),
+        as64(wi, (n, 3)),
+        as64(inputs.diffuse, (n, 3)),
+        as64(inputs.f0, (n, 3)),
+        as64(inputs.alpha, (n,)),
+        np.ascontiguousarray(inputs.specular, bool),
+        out,
+    )
     return out

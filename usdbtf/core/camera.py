@@ -83,6 +83,14 @@ def framing_camera(lo: np.ndarray, hi: np.ndarray, up_axis: str, aspect: float) 
     y = np.cross(z, x)
     to_world = np.eye(4)
     to_world[0, :3], to_world[1, :3], to_world[2, :3], to_world[3, :3] = x, y, z, eye
-    return Camera(name="<framing>", projection="perspective", focal_length=FRAMING_FOCAL_LENGTH,
-                  horizontal_aperture=FRAMING_APERTURE, vertical_aperture=v_ap, horizontal_offset=0.0,
-                  vertical_offset=0.0, clipping=(1e-3 * radius, distance + 4 * radius), to_world=to_world)
+    return Camera(
+        name="<framing>",
+        projection="perspective",
+        focal_length=FRAMING_FOCAL_LENGTH,
+        horizontal_aperture=FRAMING_APERTURE,
+        vertical_aperture=v_ap,
+        horizontal_offset=0.0,
+        vertical_offset=0.0,
+        clipping=(1e-3 * radius, distance + 4 * radius),
+        to_world=to_world,
+    )

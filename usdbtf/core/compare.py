@@ -53,8 +53,9 @@ def flip_error(reference_rgb: np.ndarray, test_rgb: np.ndarray, magma: bool = Fa
 
     ref = np.ascontiguousarray(linear_to_srgb(reference_rgb), np.float32)
     test = np.ascontiguousarray(linear_to_srgb(test_rgb), np.float32)
-    error, _, _ = flip_evaluator.evaluate(ref, test, "LDR", inputsRGB=True, applyMagma=magma,
-                                          computeMeanError=False, parameters={"ppd": FLIP_PPD})
+    error, _, _ = flip_evaluator.evaluate(
+        ref, test, "LDR", inputsRGB=True, applyMagma=magma, computeMeanError=False, parameters={"ppd": FLIP_PPD}
+    )
     return np.asarray(error, np.float32) if magma else np.asarray(error, np.float32)[..., 0]
 
 
@@ -72,8 +73,9 @@ def _figures(a: np.ndarray, b: np.ndarray, flip_map: np.ndarray, where: np.ndarr
     return Figures(n, rmse, psnr, float(f.mean()), float(np.percentile(f, 95)), iou)
 
 
-def compare_images(reference: np.ndarray, test: np.ndarray, mask: np.ndarray | None = None,
-                   flip_map: np.ndarray | None = None) -> Comparison:
+def compare_images(
+    reference: np.ndarray, test: np.ndarray, mask: np.ndarray | None = None, flip_map: np.ndarray | None = None
+) -> Comparison:
     """Compare two (H, W, 4) linear RGBA images; mask (H, W) bool selects the BTF-mapped pixels.
     flip_map: their flip_error, when already computed (comparing one pair over several masks)."""
     reference = np.asarray(reference, np.float32)

@@ -65,8 +65,14 @@ class CompressSettings:
     method: str = "tucker"
 
     def __post_init__(self) -> None:
-        for name, kind in (("beta", Real), ("max_rmse", Real), ("max_relative_rmse", Real), ("iterations", Integral),
-                           ("block_bytes", Integral), ("workers", Integral)):
+        for name, kind in (
+            ("beta", Real),
+            ("max_rmse", Real),
+            ("max_relative_rmse", Real),
+            ("iterations", Integral),
+            ("block_bytes", Integral),
+            ("workers", Integral),
+        ):
             value = getattr(self, name)
             if value is None and name in ("beta", "max_rmse"):
                 continue
@@ -115,11 +121,19 @@ class CompressSettings:
     def from_json(cls, value: dict) -> "CompressSettings":
         """The settings to_json recorded (the ones the numbers depend on)."""
         relative = value.get("max_relative_rmse")
-        return cls(beta=value.get("beta"), max_rmse=value.get("max_rmse"), iterations=value["iterations"],
-                   max_relative_rmse=DEFAULT_MAX_RELATIVE_RMSE if relative is None else relative,
-                   method=value.get("method", "nmf-pca"))  # recorded before the Tucker method: the NMF's
+        return cls(
+            beta=value.get("beta"),
+            max_rmse=value.get("max_rmse"),
+            iterations=value["iterations"],
+            max_relative_rmse=DEFAULT_MAX_RELATIVE_RMSE if relative is None else relative,
+            method=value.get("method", "nmf-pca"),
+        )  # recorded before the Tucker method: the NMF's
 
     def to_json(self) -> dict:
-        return {"beta": self.beta, "max_rmse": self.max_rmse,
-                "max_relative_rmse": self.max_relative_rmse if self.relative else None,
-                "iterations": self.iterations, "method": self.method}
+        return {
+            "beta": self.beta,
+            "max_rmse": self.max_rmse,
+            "max_relative_rmse": self.max_relative_rmse if self.relative else None,
+            "iterations": self.iterations,
+            "method": self.method,
+        }

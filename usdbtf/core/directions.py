@@ -84,7 +84,9 @@ def parse_directions(text: str) -> DirectionSet:
     try:
         rows = np.loadtxt(text, dtype=np.float64, ndmin=2)
     except (OSError, ValueError) as exc:
-        raise UsageError(f"--directions: expected NTHETAxNPHI or a file of 'x y z' rows, got {text!r} ({exc})") from None
+        raise UsageError(
+            f"--directions: expected NTHETAxNPHI or a file of 'x y z' rows, got {text!r} ({exc})"
+        ) from None
     return explicit_directions(rows)
 
 

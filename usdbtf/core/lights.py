@@ -61,8 +61,7 @@ def _around(axis: np.ndarray, cos_t: np.ndarray, sin_t: np.ndarray, phi: np.ndar
     (N, 3) or (3,)."""
     axis = np.broadcast_to(axis, (len(cos_t), 3))
     t, s = tangent_frames(axis)
-    d = (t * (sin_t * np.cos(phi))[:, None] + s * (sin_t * np.sin(phi))[:, None]
-         + axis * cos_t[:, None])
+    d = t * (sin_t * np.cos(phi))[:, None] + s * (sin_t * np.sin(phi))[:, None] + axis * cos_t[:, None]
     return d / np.linalg.norm(d, axis=1, keepdims=True)
 
 
@@ -184,7 +183,7 @@ class SphereLight:
                 raise ValueError(f"SphereLight {self.name}: a point light (radius 0) needs an intensity")
             self.intensity = _rgb(self.intensity, f"SphereLight {self.name} intensity")
         else:
-            self.intensity = self.radiance * np.pi * self.radius ** 2
+            self.intensity = self.radiance * np.pi * self.radius**2
 
     @property
     def is_point(self) -> bool:
@@ -221,7 +220,7 @@ class SphereLight:
         wi = _cone(axis, one_minus_cos, u, v)
         # Near intersection of p + t wi with the sphere (d cos - sqrt(r^2 - d^2 sin^2)).
         cos_t = np.einsum("ij,ij->i", wi, axis)
-        disc = np.maximum(0.0, self.radius ** 2 - d * d * np.maximum(0.0, 1.0 - cos_t * cos_t))
+        disc = np.maximum(0.0, self.radius**2 - d * d * np.maximum(0.0, 1.0 - cos_t * cos_t))
         dist = np.maximum(0.0, d * cos_t - np.sqrt(disc))
         value = np.zeros((n, 3))
         value[outside] = self.radiance * (TWO_PI * one_minus_cos[outside])[:, None]
@@ -243,7 +242,7 @@ class SphereLight:
             return np.full(len(origins), np.inf)
         oc = origins - self.position
         b = np.einsum("ij,ij->i", oc, directions)
-        c = np.einsum("ij,ij->i", oc, oc) - self.radius ** 2
+        c = np.einsum("ij,ij->i", oc, oc) - self.radius**2
         disc = b * b - c
         t = -b - np.sqrt(np.maximum(disc, 0.0))
         return np.where((disc >= 0) & (c > 0) & (t > 0), t, np.inf)
@@ -378,7 +377,7 @@ class DomeLight:
         # pdf_solid_angle = pdf_uv / (2 pi^2 sin(theta)): the Jacobian of (u, v) -> direction.
         pdf_uv = self._pdf_uv[row, col]
         good = (sin_t > 0) & (pdf_uv > 0)
-        scale = np.where(good, 2.0 * np.pi ** 2 * sin_t / np.where(good, pdf_uv, 1.0), 0.0)
+        scale = np.where(good, 2.0 * np.pi**2 * sin_t / np.where(good, pdf_uv, 1.0), 0.0)
         value = self.radiance * self.image[row, col].astype(np.float64) * scale[:, None]
         return wi, value, np.where(good, np.inf, 0.0)
 
@@ -389,7 +388,7 @@ class DomeLight:
                 return np.maximum(0.0, np.einsum("ij,ij->i", directions, normals)) / np.pi
             return np.full(len(directions), 1.0 / FOUR_PI)
         row, col, sin_t = self._pixel(directions)
-        return np.where(sin_t > 0, self._pdf_uv[row, col] / (2.0 * np.pi ** 2 * np.where(sin_t > 0, sin_t, 1.0)), 0.0)
+        return np.where(sin_t > 0, self._pdf_uv[row, col] / (2.0 * np.pi**2 * np.where(sin_t > 0, sin_t, 1.0)), 0.0)
 
 
 # -- the set of lights -----------------------------------------------------------------------

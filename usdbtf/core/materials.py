@@ -117,8 +117,13 @@ class Material:
     lambertian: bool = False
 
     def __post_init__(self):
-        for key, attr in (("diffuseColor", "diffuse"), ("specularColor", "specular"),
-                          ("metallic", "metallic"), ("roughness", "roughness"), ("opacity", "opacity")):
+        for key, attr in (
+            ("diffuseColor", "diffuse"),
+            ("specularColor", "specular"),
+            ("metallic", "metallic"),
+            ("roughness", "roughness"),
+            ("opacity", "opacity"),
+        ):
             if getattr(self, attr) is None:
                 setattr(self, attr, np.atleast_1d(np.asarray(PREVIEW_SURFACE_DEFAULTS[key], np.float32)))
 
@@ -133,8 +138,9 @@ class Material:
 
 def texture_files(materials: list[Material]) -> list[str]:
     """The image files the materials' textures were read from, sorted."""
-    return sorted({value.path for m in materials for value in vars(m).values()
-                   if isinstance(value, TextureInput) and value.path})
+    return sorted(
+        {value.path for m in materials for value in vars(m).values() if isinstance(value, TextureInput) and value.path}
+    )
 
 
 @dataclass
@@ -163,8 +169,15 @@ def _evaluate_input(value, st: np.ndarray, n: int, width: int) -> np.ndarray:
     return np.asarray(out, np.float32)
 
 
-def evaluate_materials(materials: list[Material], material_of_tri: np.ndarray, st_corners: np.ndarray,
-                       color_corners: np.ndarray, tri: np.ndarray, b1: np.ndarray, b2: np.ndarray) -> ShadingInputs:
+def evaluate_materials(
+    materials: list[Material],
+    material_of_tri: np.ndarray,
+    st_corners: np.ndarray,
+    color_corners: np.ndarray,
+    tri: np.ndarray,
+    b1: np.ndarray,
+    b2: np.ndarray,
+) -> ShadingInputs:
     """Evaluate every material input at N surface points (tri, b1, b2)."""
     n = len(tri)
     diffuse = np.zeros((n, 3), np.float32)
@@ -197,8 +210,14 @@ def evaluate_materials(materials: list[Material], material_of_tri: np.ndarray, s
     return ShadingInputs(diffuse, f0, alpha, specular)
 
 
-def cutout_mask(materials: list[Material], material_of_tri: np.ndarray, st_corners: np.ndarray,
-                tri: np.ndarray, b1: np.ndarray, b2: np.ndarray) -> np.ndarray:
+def cutout_mask(
+    materials: list[Material],
+    material_of_tri: np.ndarray,
+    st_corners: np.ndarray,
+    tri: np.ndarray,
+    b1: np.ndarray,
+    b2: np.ndarray,
+) -> np.ndarray:
     """(N,) bool: True where the surface is cut out (opacity < opacityThreshold)."""
     cut = np.zeros(len(tri), bool)
     mat = material_of_tri[tri]

@@ -55,8 +55,9 @@ class Network:
         return len(self.alpha)
 
 
-def surface_points(scene: TileScene, tri: np.ndarray, b1: np.ndarray, b2: np.ndarray,
-                   side: np.ndarray) -> SurfacePoints:
+def surface_points(
+    scene: TileScene, tri: np.ndarray, b1: np.ndarray, b2: np.ndarray, side: np.ndarray
+) -> SurfacePoints:
     """Surface data at (tri, b1, b2), normals turned to `side` (+1: the face normal's side)."""
     face = scene.face_normals()[tri] * side[:, None]
     ns = interpolate_corners(scene.normals[tri].astype(np.float64), b1, b2)
@@ -66,9 +67,18 @@ def surface_points(scene: TileScene, tri: np.ndarray, b1: np.ndarray, b2: np.nda
     origin, size = np.asarray(scene.origin), np.asarray(scene.size)
     position[:, :2] = origin + np.mod(position[:, :2] - origin, size)
     inputs = evaluate_materials(scene.materials, scene.material, scene.st, scene.color, tri, b1, b2)
-    return SurfacePoints(position, tri.astype(np.int32), b1.astype(np.float32), b2.astype(np.float32), ns, face,
-                         inputs.diffuse.astype(np.float64), inputs.f0.astype(np.float64),
-                         inputs.alpha.astype(np.float64) ** 2, inputs.specular.copy())
+    return SurfacePoints(
+        position,
+        tri.astype(np.int32),
+        b1.astype(np.float32),
+        b2.astype(np.float32),
+        ns,
+        face,
+        inputs.diffuse.astype(np.float64),
+        inputs.f0.astype(np.float64),
+        inputs.alpha.astype(np.float64) ** 2,
+        inputs.specular.copy(),
+    )
 
 
 class PointIndex:
@@ -95,17 +105,38 @@ class PointIndex:
         self.starts = np.searchsorted(cell[self.order], np.arange(int(np.prod(self.shape)) + 1))
         self.position = position[self.order]
 
-    def link_hits(self, start: np.ndarray, direction: np.ndarray, t: np.ndarray, origin: np.ndarray,
-                  normal: np.ndarray, normals: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def link_hits(
+        self,
+        start: np.ndarray,
+        direction: np.ndarray,
+        t: np.ndarray,
+        origin: np.ndarray,
+        normal: np.ndarray,
+        normals: np.ndarray,
+        u: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """For rays from surface points `origin` (normals `normal`) that were cast from `start` along
         `direction` and hit at distance t: the network point connected to each, chosen by form factor
         among the LINK_CANDIDATES nearest the hit within the radius with the uniform number u
         (_choose_by_form_factor). Returns (N,) point (-1: none faces the ray's origin), (N, 3)
         unit directions from the origin toward its copy near the hit, and (N,) distances to it."""
         f64 = lambda a: np.ascontiguousarray(a, np.float64)  # noqa: E731
-        return _link_hits(f64(start), f64(direction), f64(t), f64(origin), f64(normal), f64(normals), f64(u),
-                          self.position, self.order, self.starts, self.frame, self.shape, LINK_CANDIDATES,
-                          self.radius ** 2)
+        return _link_hits(
+            f64(start),
+            f64(direction),
+            f64(t),
+            f64(origin),
+            f64(normal),
+            f64(normals),
+            f64(u),
+            self.position,
+            self.order,
+            self.starts,
+            self.frame,
+            self.shape,
+            LINK_CANDIDATES,
+            self.radius**2,
+        )
 
     def __len__(self) -> int:
         return len(self.order)
@@ -217,7 +248,7 @@ def _choose_by_form_factor(idx, offset, nx, normals, m, u, weights):
         d2 = dx * dx + dy * dy + dz * dz
         if d2 <= 0.0:
             continue
-        cos_x = (nx[0] * dx + nx[1] * dy + nx[2] * dz)
+        cos_x = nx[0] * dx + nx[1] * dy + nx[2] * dz
         cos_y = -(normals[y, 0] * dx + normals[y, 1] * dy + normals[y, 2] * dz)
         if cos_x <= 0.0 or cos_y <= 0.0:
             continue
@@ -234,9 +265,17 @@ def _choose_by_form_factor(idx, offset, nx, normals, m, u, weights):
     return -1
 
 
-def connect(tracer: PeriodicTracer, index: PointIndex, normals: np.ndarray, spacing: float,
-            origin: np.ndarray, normal: np.ndarray, geometric_normal: np.ndarray, direction: np.ndarray,
-            u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def connect(
+    tracer: PeriodicTracer,
+    index: PointIndex,
+    normals: np.ndarray,
+    spacing: float,
+    origin: np.ndarray,
+    normal: np.ndarray,
+    geometric_normal: np.ndarray,
+    direction: np.ndarray,
+    u: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
     """Cast rays from surface points `origin` along `direction` and connect each to a network
     point near its hit, chosen by form factor and rechecked for visibility.
 

@@ -44,8 +44,9 @@ class SampleGrid:
     @cached_property
     def cell_index(self) -> tuple[np.ndarray, np.ndarray]:
         """(row, col) of the shadow-map cell of every sample, in sample order (computed once)."""
-        iv, iu, sv, su = np.meshgrid(np.arange(self.height), np.arange(self.width),
-                                     np.arange(self.spp), np.arange(self.spp), indexing="ij")
+        iv, iu, sv, su = np.meshgrid(
+            np.arange(self.height), np.arange(self.width), np.arange(self.spp), np.arange(self.spp), indexing="ij"
+        )
         row = (iv * self.spp + sv).ravel()
         col = (iu * self.spp + su).ravel()
         return row, col

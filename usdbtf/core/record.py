@@ -39,17 +39,31 @@ class TextureSet:
     encoding: str = "linear"
 
     def files(self) -> list[str]:
-        return [f for f in [self.view_basis, self.light_basis, *self.view_coeffs, *self.light_coeffs,
-                            *self.view_exponents, *self.light_exponents] if f]
+        return [
+            f
+            for f in [
+                self.view_basis,
+                self.light_basis,
+                *self.view_coeffs,
+                *self.light_coeffs,
+                *self.view_exponents,
+                *self.light_exponents,
+            ]
+            if f
+        ]
 
     def renamed(self, rename) -> "TextureSet":
         """The same set with every file name passed through rename (names that are '' stay '')."""
         one = lambda n: rename(n) if n else n  # noqa: E731
         return dataclasses.replace(
-            self, view_basis=one(self.view_basis), light_basis=one(self.light_basis),
-            view_coeffs=[one(n) for n in self.view_coeffs], light_coeffs=[one(n) for n in self.light_coeffs],
+            self,
+            view_basis=one(self.view_basis),
+            light_basis=one(self.light_basis),
+            view_coeffs=[one(n) for n in self.view_coeffs],
+            light_coeffs=[one(n) for n in self.light_coeffs],
             view_exponents=[one(n) for n in self.view_exponents],
-            light_exponents=[one(n) for n in self.light_exponents])
+            light_exponents=[one(n) for n in self.light_exponents],
+        )
 
 
 @dataclass

@@ -43,10 +43,15 @@ class BakeSettings:
 
     def __post_init__(self) -> None:
         if not isinstance(self.directions, DirectionSet):
-            raise UsageError(f"directions must be a DirectionSet (usdbtf.core.directions), got {type(self.directions).__name__}")
+            raise UsageError(
+                f"directions must be a DirectionSet (usdbtf.core.directions), got {type(self.directions).__name__}"
+            )
         res = self.resolution
-        if (not isinstance(res, (tuple, list)) or len(res) != 2
-                or not all(isinstance(x, Integral) and not isinstance(x, bool) for x in res)):
+        if (
+            not isinstance(res, (tuple, list))
+            or len(res) != 2
+            or not all(isinstance(x, Integral) and not isinstance(x, bool) for x in res)
+        ):
             raise UsageError(f"resolution must be (W, H) integers, got {res!r}")
         for name in ("spp", "bounces", "links", "network_points", "alpha_rays", "seed"):
             value = getattr(self, name)
@@ -72,16 +77,19 @@ class BakeSettings:
             raise UsageError(f"--raw-dtype must be one of {', '.join(RAW_DTYPES)}, got {self.raw_dtype!r}")
         if not isinstance(self.keep_raw, bool):
             raise UsageError(f"keep_raw must be True or False, got {self.keep_raw!r}")
-        if self.time is not None and (not isinstance(self.time, Real) or isinstance(self.time, bool)
-                                      or not math.isfinite(self.time)):
+        if self.time is not None and (
+            not isinstance(self.time, Real) or isinstance(self.time, bool) or not math.isfinite(self.time)
+        ):
             raise UsageError(f"--time must be a finite number or None, got {self.time!r}")
 
     def to_full_json(self) -> dict:
         """Every field, as JSON that from_full_json turns back into these settings exactly (the
         directions as their vectors): a work area's record of its bake."""
         out = {f.name: getattr(self, f.name) for f in fields(self)}
-        out["directions"] = {"vectors": self.directions.vectors.tolist(),
-                             "grid": list(self.directions.grid) if self.directions.grid else None}
+        out["directions"] = {
+            "vectors": self.directions.vectors.tolist(),
+            "grid": list(self.directions.grid) if self.directions.grid else None,
+        }
         out["resolution"] = list(self.resolution)
         return out
 
@@ -92,10 +100,20 @@ class BakeSettings:
         return cls(**{**value, "directions": directions, "resolution": tuple(value["resolution"])})
 
     def to_json(self) -> dict:
-        return {"directions": self.directions.describe(), "resolution": list(self.resolution), "spp": self.spp,
-                "bounces": self.bounces, "shadows": self.shadows, "gi": self.gi, "links": self.links,
-                "network_points": self.network_points, "alpha_rays": self.alpha_rays, "seed": self.seed,
-                "time": self.time, "raw_dtype": self.raw_dtype}
+        return {
+            "directions": self.directions.describe(),
+            "resolution": list(self.resolution),
+            "spp": self.spp,
+            "bounces": self.bounces,
+            "shadows": self.shadows,
+            "gi": self.gi,
+            "links": self.links,
+            "network_points": self.network_points,
+            "alpha_rays": self.alpha_rays,
+            "seed": self.seed,
+            "time": self.time,
+            "raw_dtype": self.raw_dtype,
+        }
 
 
 def parse_resolution(text: str) -> tuple[int, int]:

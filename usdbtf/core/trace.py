@@ -74,8 +74,9 @@ class PeriodicTracer:
             elif m.has_cutout:
                 self._textured_cutout[k] = True
         self._prim_to_tri = np.nonzero(solid)[0].astype(np.int32)
-        self._has_textured_cutout = bool(self._textured_cutout[scene.material[self._prim_to_tri]].any()) \
-            if len(self._prim_to_tri) else False
+        self._has_textured_cutout = (
+            bool(self._textured_cutout[scene.material[self._prim_to_tri]].any()) if len(self._prim_to_tri) else False
+        )
         self._embree = rtcs.EmbreeScene()
         self.copies = self._copy_offsets(scene.corners[solid])
         base = (scene.corners[solid] - np.r_[self.origin, 0.0]).astype(np.float32)
@@ -95,8 +96,7 @@ class PeriodicTracer:
             # A copy shifted by k*s is needed if it overlaps [0, s).
             k_min = int(np.floor(-hi[axis] / s)) + 1 if hi[axis] > 0 else 1
             k_max = int(np.ceil((s - lo[axis]) / s)) - 1
-            ks = [k for k in range(min(k_min, 0), max(k_max, 0) + 1)
-                  if lo[axis] + k * s < s and hi[axis] + k * s > 0]
+            ks = [k for k in range(min(k_min, 0), max(k_max, 0) + 1) if lo[axis] + k * s < s and hi[axis] + k * s > 0]
             ranges.append(ks or [0])
         return [(kx * self.size[0], ky * self.size[1]) for kx in ranges[0] for ky in ranges[1]]
 
@@ -110,8 +110,9 @@ class PeriodicTracer:
         the surface so that they do not hit it again."""
         return position + SURFACE_OFFSET * max(self.scene.size) * geometric_normal
 
-    def light_visibility(self, position: np.ndarray, normal: np.ndarray, geometric_normal: np.ndarray,
-                         lights: np.ndarray) -> np.ndarray:
+    def light_visibility(
+        self, position: np.ndarray, normal: np.ndarray, geometric_normal: np.ndarray, lights: np.ndarray
+    ) -> np.ndarray:
         """(D, N) float32: 1 where light direction d reaches surface point n unoccluded (shadow rays),
         0 where it is occluded or behind the shading normal."""
         lights = np.asarray(lights, np.float64)
@@ -120,7 +121,7 @@ class PeriodicTracer:
         # Several lights share one query, so that a small view's rays still fill every thread.
         per_query = max(1, SHADOW_RAYS_PER_QUERY // max(1, len(position)))
         for i0 in range(0, len(lights), per_query):
-            light, point = np.nonzero(lights[i0:i0 + per_query] @ np.asarray(normal, np.float64).T > 0.0)
+            light, point = np.nonzero(lights[i0 : i0 + per_query] @ np.asarray(normal, np.float64).T > 0.0)
             blocked = self.occluded(start[point], lights[i0 + light])
             vis[i0 + light, point] = ~blocked
         return vis
@@ -141,9 +142,12 @@ class PeriodicTracer:
         closest = closest or self._has_textured_cutout
         n = len(origins)
         cell = np.array([self.origin[0], self.origin[1], self.size[0], self.size[1], self.z_bottom, self.z_top])
-        o, d, t_limit, active = _start_rays(np.asarray(origins, np.float64).reshape(n, 3),
-                                            np.asarray(directions, np.float64).reshape(n, 3),
-                                            np.broadcast_to(np.asarray(t_max, np.float64), (n,)), cell)
+        o, d, t_limit, active = _start_rays(
+            np.asarray(origins, np.float64).reshape(n, 3),
+            np.asarray(directions, np.float64).reshape(n, 3),
+            np.broadcast_to(np.asarray(t_max, np.float64), (n,)),
+            cell,
+        )
         tri = np.full(n, -1, np.int32)
         b1 = np.zeros(n, np.float32)
         b2 = np.zeros(n, np.float32)
@@ -158,8 +162,25 @@ class PeriodicTracer:
                 self._skip_cutouts(prim, u, v, t_hit, active, o, d, travelled)
             # Hits are recorded; rays that hit nothing go on into the next cell, or stop at the
             # slab or t_max; rays moved past a cut-out are traced again from where they are.
-            state = _cross_cells(o, d, active, t_exit, exit_axis, prim, u, v, t_hit, t_limit, travelled, cell,
-                                 self._prim_to_tri, tri, b1, b2, t_total)
+            state = _cross_cells(
+                o,
+                d,
+                active,
+                t_exit,
+                exit_axis,
+                prim,
+                u,
+                v,
+                t_hit,
+                t_limit,
+                travelled,
+                cell,
+                self._prim_to_tri,
+                tri,
+                b1,
+                b2,
+                t_total,
+            )
             active = np.concatenate([active[state == RETRACE], active[state == NEXT_CELL]])
         return Hits(tri, b1, b2, t_total)
 
@@ -224,8 +245,12 @@ def _start_rays(origins, directions, t_max, cell):
         for a in range(2):
             o[r, a] = cell[a] + (o[r, a] - cell[a]) % cell[2 + a]
         t_limit[r] = t_max[r]
-        keep[r] = (np.isfinite(d[r, 0]) and np.isfinite(d[r, 1]) and np.isfinite(d[r, 2])
-                   and abs(d[r, 0]) + abs(d[r, 1]) + abs(d[r, 2]) > 0)
+        keep[r] = (
+            np.isfinite(d[r, 0])
+            and np.isfinite(d[r, 1])
+            and np.isfinite(d[r, 2])
+            and abs(d[r, 0]) + abs(d[r, 1]) + abs(d[r, 2]) > 0
+        )
     return o, d, t_limit, np.nonzero(keep)[0]
 
 
@@ -271,8 +296,9 @@ def _cell_segments(o, d, active, t_limit, travelled, cell):
 
 
 @njit(parallel=True, cache=True, nogil=True)
-def _cross_cells(o, d, active, t_exit, exit_axis, prim, u, v, t_hit, t_limit, travelled, cell, prim_to_tri,
-                 tri, b1, b2, t_total):
+def _cross_cells(
+    o, d, active, t_exit, exit_axis, prim, u, v, t_hit, t_limit, travelled, cell, prim_to_tri, tri, b1, b2, t_total
+):
     """Records the hits of one segment per active ray and moves the rays that go on to the opposite
     wall of the cell (periodic re-entry). Returns each active ray's state (DONE, RETRACE, NEXT_CELL)."""
     n = len(active)

@@ -135,7 +135,7 @@ def charts(points, triangles, faces=None, up=(0.0, 0.0, 1.0)) -> Charts:
     area = triangle_areas(points, tri)
     used = points[np.unique(tri)]
     diagonal = float(np.linalg.norm(used.max(axis=0) - used.min(axis=0)))
-    live = area > DEGENERATE_AREA_FRACTION * diagonal ** 2
+    live = area > DEGENERATE_AREA_FRACTION * diagonal**2
     chart = np.full(n_tri, -1, np.int64)
     if live.any():
         chart = _xatlas_charts(points, tri, area, live)
@@ -154,7 +154,7 @@ def charts(points, triangles, faces=None, up=(0.0, 0.0, 1.0)) -> Charts:
         if faces is not None:
             normal = _polygon_sums(normal, faces)
         sub = np.nonzero(redo)[0]
-        sub_chart = piece[sub] * (6 * NORMAL_BINS ** 2) + _normal_bin(normal[sub])
+        sub_chart = piece[sub] * (6 * NORMAL_BINS**2) + _normal_bin(normal[sub])
         uv2, piece2, bad2 = _flatten(points, tri[sub], sub_chart, live[sub], weld)
         still = bad2[piece2]
         uv2[still] = _project(points, tri[sub][still], piece2[still])
@@ -180,7 +180,7 @@ def _xatlas_charts(points, tri, area, live) -> np.ndarray:
     atlas = xatlas.Atlas()
     atlas.add_mesh(positions, tri.astype(np.uint32))
     options = xatlas.ChartOptions()
-    mean_area = float(area[live].mean()) * scale ** 2
+    mean_area = float(area[live].mean()) * scale**2
     if live.sum() > CHART_TRIANGLES:
         options.max_chart_area = CHART_TRIANGLES * mean_area
     pack = xatlas.PackOptions()  # packing is unused: the cheapest that still runs
@@ -222,8 +222,9 @@ def _pieces(tri, chart, live, weld) -> np.ndarray:
     if rows.size == 0:
         return piece
     key = chart[rows, None] * (weld.max() + 1) + weld[tri[rows]]  # (n, 3) chart-local vertex keys
-    edges = np.concatenate([np.sort(key[:, [0, 1]], axis=1), np.sort(key[:, [1, 2]], axis=1),
-                            np.sort(key[:, [2, 0]], axis=1)])
+    edges = np.concatenate(
+        [np.sort(key[:, [0, 1]], axis=1), np.sort(key[:, [1, 2]], axis=1), np.sort(key[:, [2, 0]], axis=1)]
+    )
     edge_id = np.unique(edges, axis=0, return_inverse=True)[1].reshape(-1)
     n = len(rows)
     node = np.tile(np.arange(n), 3)
@@ -399,8 +400,7 @@ def _upright(uv, points, tri, piece, area, up) -> np.ndarray:
     # the map's (near-uniform) scale, so compare against the piece's scale.
     scale = np.sqrt(np.bincount(p, np.abs(st_areas(flat)), n) / np.bincount(p, area[ok], n))
     tilted = np.linalg.norm(up_st, axis=1) > HORIZONTAL * scale * np.bincount(p, area[ok], n)
-    angle = np.where(tilted, np.pi / 2 - np.arctan2(up_st[:, 1], up_st[:, 0]),
-                     -np.arctan2(x_st[:, 1], x_st[:, 0]))
+    angle = np.where(tilted, np.pi / 2 - np.arctan2(up_st[:, 1], up_st[:, 0]), -np.arctan2(x_st[:, 1], x_st[:, 0]))
     cos, sin = np.cos(angle)[p, None], np.sin(angle)[p, None]
     rotated = uv.copy()
     rotated[ok] = np.stack([cos * flat[..., 0] - sin * flat[..., 1], sin * flat[..., 0] + cos * flat[..., 1]], axis=-1)
@@ -511,8 +511,8 @@ def stretch(points, triangles, st) -> np.ndarray:
         j12 = (d2[:, 0] - j11 * x2) / y2
         j22 = (d2[:, 1] - j21 * x2) / y2
     det = j11 * j22 - j12 * j21
-    frob = j11 ** 2 + j12 ** 2 + j21 ** 2 + j22 ** 2
-    root = np.sqrt(np.maximum(frob ** 2 - 4 * det ** 2, 0))
+    frob = j11**2 + j12**2 + j21**2 + j22**2
+    root = np.sqrt(np.maximum(frob**2 - 4 * det**2, 0))
     big = np.sqrt((frob + root) / 2)
     with np.errstate(invalid="ignore", divide="ignore"):
         small = det / big

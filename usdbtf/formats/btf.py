@@ -65,9 +65,15 @@ class BTF:
             w, h = self.resolution
             d = len(self.directions)
             arrays = read_compressed(self._resolve(""), tex, (h, w), d)
-            meta = {"height": h, "width": w, "views": d, "lights": d,
-                    "view_components": tex.view_components, "light_components": tex.light_components,
-                    "encoding": tex.encoding}
+            meta = {
+                "height": h,
+                "width": w,
+                "views": d,
+                "lights": d,
+                "view_components": tex.view_components,
+                "light_components": tex.light_components,
+                "encoding": tex.encoding,
+            }
             self._compressed = CompressedBTF(meta, arrays, f"{self.path}: {self.record.prim_path}")
         return self._compressed
 
@@ -121,8 +127,7 @@ class BTF:
         wo, wi = wo.reshape(-1, 3), wi.reshape(-1, 3)
         n = len(u)
         if not (len(v) == len(wo) == len(wi) == n):
-            raise UsageError(f"u, v, wo and wi must have the same length, got {len(u)}, {len(v)}, {len(wo)}, "
-                             f"{len(wi)}")
+            raise UsageError(f"u, v, wo and wi must have the same length, got {len(u)}, {len(v)}, {len(wo)}, {len(wi)}")
         w, h = self.resolution
         fx = np.mod(u, 1.0) * w - 0.5
         fy = np.mod(v, 1.0) * h - 0.5

@@ -59,8 +59,12 @@ ENCODINGS = ("linear", "sqrt", "tucker-sqrt")
 SQUARED = ("sqrt", "tucker-sqrt")
 TUCKER = "tucker-sqrt"
 MANIFEST = "manifest.json"
-FILES = {"view_basis": "view_basis.npy", "light_basis": "light_basis.npy",
-         "view_coeffs": "view_coeffs.npy", "light_coeffs": "light_coeffs.npy"}
+FILES = {
+    "view_basis": "view_basis.npy",
+    "light_basis": "light_basis.npy",
+    "view_coeffs": "view_coeffs.npy",
+    "light_coeffs": "light_coeffs.npy",
+}
 # Points decoded at once by eval: bounds the gathered coefficients to some tens of MB.
 EVAL_CHUNK_FLOATS = 8 * 2**20
 # Texels decoded at once by CompressedBTF.images.
@@ -77,7 +81,7 @@ def to_dense(flat: np.ndarray, counts: np.ndarray) -> np.ndarray:
     off = offsets(counts)
     out = np.zeros(flat.shape[:-1] + (len(counts), int(max(counts, default=0))), np.float32)
     for j, p in enumerate(counts):
-        out[..., j, :p] = flat[..., off[j]:off[j] + p]
+        out[..., j, :p] = flat[..., off[j] : off[j] + p]
     return out
 
 
@@ -99,11 +103,14 @@ def read_manifest(path: Path) -> dict:
     except (OSError, ValueError) as exc:
         raise InputError(f"cannot read the compressed BTF {path}: {exc}") from None
     if meta.get("format") != FORMAT_NAME or meta.get("version") not in READS_VERSIONS:
-        raise InputError(f"{path}: unsupported compressed BTF format {meta.get('format')} v{meta.get('version')} "
-                         f"(this usdbtf reads {FORMAT_NAME} v{', v'.join(map(str, READS_VERSIONS))})")
+        raise InputError(
+            f"{path}: unsupported compressed BTF format {meta.get('format')} v{meta.get('version')} "
+            f"(this usdbtf reads {FORMAT_NAME} v{', v'.join(map(str, READS_VERSIONS))})"
+        )
     if meta.setdefault("encoding", "linear") not in ENCODINGS:
-        raise InputError(f"{path}: unknown value encoding {meta['encoding']!r} (this usdbtf reads "
-                         f"{', '.join(ENCODINGS)})")
+        raise InputError(
+            f"{path}: unknown value encoding {meta['encoding']!r} (this usdbtf reads {', '.join(ENCODINGS)})"
+        )
     return meta
 
 
@@ -131,13 +138,13 @@ def read_texel_matrices(store, rect, encoding: str, gains=None) -> np.ndarray:
     iv0, iv1, iu0, iu1 = rect
     lay = store.layout
     bw, m, n, l = iu1 - iu0, (iv1 - iv0) * (iu1 - iu0), lay.views, lay.lights
-    texel_gain, view_gain, col_gain = gains if gains is not None else \
-        (np.ones(m, np.float32), np.ones(n, np.float32), np.ones(3 * l, np.float32))
+    texel_gain, view_gain, col_gain = (
+        gains if gains is not None else (np.ones(m, np.float32), np.ones(n, np.float32), np.ones(3 * l, np.float32))
+    )
     out = np.empty((m, n, 3 * l), np.float32)
     for part, (r, c), views in store.chunk_parts(iv0, iv1, iu0, iu1):
         values = part.astype(np.float32) if part.dtype == np.float16 else np.asarray(part)  # numba has no float16
-        _fill_texel_matrices(values, out, r, c, bw, views.start, texel_gain, view_gain, col_gain,
-                             encoding in SQUARED)
+        _fill_texel_matrices(values, out, r, c, bw, views.start, texel_gain, view_gain, col_gain, encoding in SQUARED)
     return out
 
 
@@ -181,10 +188,12 @@ def check_shapes(meta: dict, arrays: dict[str, np.ndarray], where: str) -> None:
     pv, pl = basis_widths(view_counts, light_counts, meta.get("encoding", "linear"))
     if meta.get("encoding") == TUCKER and any(view_counts):
         raise InputError(f"{where}: a tucker-sqrt BTF has no view coefficients, but view_components are {view_counts}")
-    expect = {"view_coeffs": (h, w, int(sum(view_counts))),
-              "light_coeffs": (h, w, int(sum(light_counts))),
-              "view_basis": (meta["views"], pv),
-              "light_basis": (meta["lights"], pl, 3)}
+    expect = {
+        "view_coeffs": (h, w, int(sum(view_counts))),
+        "light_coeffs": (h, w, int(sum(light_counts))),
+        "view_basis": (meta["views"], pv),
+        "light_basis": (meta["lights"], pl, 3),
+    }
     for key, shape in expect.items():
         if arrays[key].shape != shape:
             raise InputError(f"{where}: {key} has shape {arrays[key].shape}, expected {shape}")
@@ -294,7 +303,7 @@ class CompressedBTF:
         flat = self._flat["light"].reshape(h * w, len(slot))
         s = np.empty((h * w, m.shape[1]), np.float32)
         for t in range(0, h * w, IMAGE_TEXELS):
-            s[t:t + IMAGE_TEXELS] = np.asarray(flat[t:t + IMAGE_TEXELS], np.float32) @ m
+            s[t : t + IMAGE_TEXELS] = np.asarray(flat[t : t + IMAGE_TEXELS], np.float32) @ m
             release_pages(flat)
         s = decode_values(s, self.encoding).reshape(h, w, len(pairs), 3)
         return [np.ascontiguousarray(s[:, :, k]) for k in range(len(pairs))]
@@ -308,8 +317,16 @@ class CompressedBTF:
         f = np.maximum(self.view_coeffs[iv0:iv1, iu0:iu1] @ self.view_basis.T, 0)  # (bh, bw, K, views)
         return decode_values(np.einsum("hwko,hwkic->hwoic", f, g), self.encoding)
 
-    def interpolate(self, iv: np.ndarray, iu: np.ndarray, wt: np.ndarray, oi: np.ndarray, ow: np.ndarray,
-                    ii: np.ndarray, iw: np.ndarray) -> np.ndarray:
+    def interpolate(
+        self,
+        iv: np.ndarray,
+        iu: np.ndarray,
+        wt: np.ndarray,
+        oi: np.ndarray,
+        ow: np.ndarray,
+        ii: np.ndarray,
+        iw: np.ndarray,
+    ) -> np.ndarray:
         """(N, 3) float64: sum over texels t, views a and lights b of wt * ow * iw * BTF[t, o_a, i_b].
 
         iv, iu, wt : (N, T) texel indices and weights; oi, ow / ii, iw : (N, A) direction indices and
@@ -330,7 +347,8 @@ class CompressedBTF:
                 cv = self.view_coeffs[iv[sl], iu[sl]]  # (n, T, K, Pv)
                 f = np.maximum(np.einsum("ntkp,nap->ntak", cv, self.view_basis[oi[sl]]), 0)
             g = self._factors(np.einsum("ntkp,nbpc->ntbkc", cl, self.light_basis[ii[sl]]))
-            values = decode_values(np.einsum("ntak,ntbkc->ntabc", f.astype(np.float64), g.astype(np.float64)),
-                                   self.encoding)
+            values = decode_values(
+                np.einsum("ntak,ntbkc->ntabc", f.astype(np.float64), g.astype(np.float64)), self.encoding
+            )
             out[sl] = np.einsum("nt,na,nb,ntabc->nc", wt[sl], ow[sl], iw[sl], values)
         return out

@@ -22,7 +22,7 @@ def oiio_error(source=None, default: str = "unknown format") -> str:
     text = (source.geterror() if source is not None else "") or oiio.geterror()
     lines = list(dict.fromkeys(line.strip() for line in text.splitlines() if line.strip()))
     message = "; ".join(lines) or default
-    return message if len(message) <= MAX_MESSAGE else message[:MAX_MESSAGE - 3] + "..."
+    return message if len(message) <= MAX_MESSAGE else message[: MAX_MESSAGE - 3] + "..."
 
 
 def open_image(path, what: str = "image") -> oiio.ImageInput:

@@ -68,13 +68,25 @@ class RawLayout:
         return range(group * self.views_per_chunk, min((group + 1) * self.views_per_chunk, self.views))
 
     def to_json(self) -> dict:
-        return {"format": FORMAT_NAME, "version": FORMAT_VERSION, "dtype": self.dtype,
-                "axes": ["iv", "iu", "view", "light", "channel"], "shape": list(self.shape),
-                "chunk": [self.texel_block, self.texel_block, self.views_per_chunk, self.lights, 3]}
+        return {
+            "format": FORMAT_NAME,
+            "version": FORMAT_VERSION,
+            "dtype": self.dtype,
+            "axes": ["iv", "iu", "view", "light", "channel"],
+            "shape": list(self.shape),
+            "chunk": [self.texel_block, self.texel_block, self.views_per_chunk, self.lights, 3],
+        }
 
 
-def plan_layout(height: int, width: int, views: int, lights: int, texel_block: int = DEFAULT_TEXEL_BLOCK,
-                budget_bytes: int = VIEW_GROUP_BYTES, dtype: str = "float32") -> RawLayout:
+def plan_layout(
+    height: int,
+    width: int,
+    views: int,
+    lights: int,
+    texel_block: int = DEFAULT_TEXEL_BLOCK,
+    budget_bytes: int = VIEW_GROUP_BYTES,
+    dtype: str = "float32",
+) -> RawLayout:
     per_view = height * width * lights * 3 * 4  # a view group is shaded in float32
     group = int(np.clip(budget_bytes // max(per_view, 1), 1, max(1, views // MIN_VIEW_GROUPS)))
     return RawLayout(height, width, views, lights, min(texel_block, max(height, width)), group, dtype)
@@ -144,17 +156,23 @@ class RawStoreWriter:
         b = lay.texel_block
         values = np.asarray(values, np.float32)
         if lay.dtype == "float16" and np.abs(values).max(initial=0) > np.finfo(np.float16).max:
-            raise InputError(f"BTF values up to {float(np.abs(values).max()):g} do not fit a float16 raw store "
-                             f"(at most {float(np.finfo(np.float16).max):g}): bake with --raw-dtype float32")
+            raise InputError(
+                f"BTF values up to {float(np.abs(values).max()):g} do not fit a float16 raw store "
+                f"(at most {float(np.finfo(np.float16).max):g}): bake with --raw-dtype float32"
+            )
         texel = np.zeros((lay.height, lay.width))
         view, channel_light = np.zeros(values.shape[2]), np.zeros((3, lay.lights))
         squares = 0.0
         for br in range(lay.block_rows):
             for bc in range(lay.block_cols):
-                block = np.ascontiguousarray(values[br * b:(br + 1) * b, bc * b:(bc + 1) * b], lay.dtype)
+                block = np.ascontiguousarray(values[br * b : (br + 1) * b, bc * b : (bc + 1) * b], lay.dtype)
                 _save(self.path / _chunk_name(br, bc, group), block)
-                squares += _add_chunk_sums(block.astype(np.float32, copy=False), texel[br * b:(br + 1) * b, bc * b:(bc + 1) * b],
-                                           view, channel_light)
+                squares += _add_chunk_sums(
+                    block.astype(np.float32, copy=False),
+                    texel[br * b : (br + 1) * b, bc * b : (bc + 1) * b],
+                    view,
+                    channel_light,
+                )
         _save(self.path / _sums_name(group), np.concatenate([texel.ravel(), view, channel_light.ravel(), [squares]]))
 
     def finish(self) -> None:
@@ -195,7 +213,9 @@ class RawStore:
             try:
                 arr = np.load(self.path / _chunk_name(br, bc, g), mmap_mode="r")
             except (OSError, ValueError) as exc:
-                raise InputError(f"raw BTF chunk {_chunk_name(br, bc, g)} in {self.path} is unreadable: {exc}") from None
+                raise InputError(
+                    f"raw BTF chunk {_chunk_name(br, bc, g)} in {self.path} is unreadable: {exc}"
+                ) from None
             self._cache[key] = arr
             if len(self._cache) > OPEN_CHUNKS:
                 self._cache.popitem(last=False)  # each mapping holds a file descriptor
@@ -209,7 +229,7 @@ class RawStore:
         out = np.empty((lay.height, lay.width, 3), np.float32)
         for br in range(lay.block_rows):
             for bc in range(lay.block_cols):
-                out[br * b:(br + 1) * b, bc * b:(bc + 1) * b] = self._chunk(br, bc, g)[:, :, k, int(i)]
+                out[br * b : (br + 1) * b, bc * b : (bc + 1) * b] = self._chunk(br, bc, g)[:, :, k, int(i)]
         return out
 
     def texel_block(self, iv0: int, iv1: int, iu0: int, iu1: int) -> np.ndarray:
@@ -217,7 +237,7 @@ class RawStore:
         lay = self.layout
         out = np.empty((iv1 - iv0, iu1 - iu0, lay.views, lay.lights, 3), np.float32)
         for part, (r, c), views in self.chunk_parts(iv0, iv1, iu0, iu1):
-            out[r:r + part.shape[0], c:c + part.shape[1], views.start:views.stop] = part
+            out[r : r + part.shape[0], c : c + part.shape[1], views.start : views.stop] = part
         return out
 
     def chunk_parts(self, iv0: int, iv1: int, iu0: int, iu1: int):
@@ -231,7 +251,7 @@ class RawStore:
                 r0, r1 = max(iv0, br * b), min(iv1, (br + 1) * b)
                 c0, c1 = max(iu0, bc * b), min(iu1, (bc + 1) * b)
                 for g in range(lay.view_groups):
-                    part = self._chunk(br, bc, g)[r0 - br * b:r1 - br * b, c0 - bc * b:c1 - bc * b]
+                    part = self._chunk(br, bc, g)[r0 - br * b : r1 - br * b, c0 - bc * b : c1 - bc * b]
                     yield part, (r0 - iv0, c0 - iu0), lay.view_range(g)
 
     def gather(self, iv: np.ndarray, iu: np.ndarray, o: np.ndarray, i: np.ndarray) -> np.ndarray:
@@ -255,8 +275,10 @@ class RawStore:
         """The stored values' LevelSums, added up over the view groups in order; None where a
         group has none (a store written before they were kept)."""
         lay = self.layout
-        hw, total = lay.height * lay.width, LevelSums(np.zeros((lay.height, lay.width)), np.zeros(lay.views),
-                                                      np.zeros((3, lay.lights)), 0.0)
+        hw, total = (
+            lay.height * lay.width,
+            LevelSums(np.zeros((lay.height, lay.width)), np.zeros(lay.views), np.zeros((3, lay.lights)), 0.0),
+        )
         for g in range(lay.view_groups):
             views = lay.view_range(g)
             try:
@@ -266,8 +288,8 @@ class RawStore:
             if sums.shape != (hw + len(views) + 3 * lay.lights + 1,):
                 return None
             total.texel += sums[:hw].reshape(lay.height, lay.width)
-            total.view[views.start:views.stop] = sums[hw:hw + len(views)]
-            total.channel_light += sums[hw + len(views):-1].reshape(3, lay.lights)
+            total.view[views.start : views.stop] = sums[hw : hw + len(views)]
+            total.channel_light += sums[hw + len(views) : -1].reshape(3, lay.lights)
             total.squares += float(sums[-1])
         return total
 

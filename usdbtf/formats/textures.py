@@ -29,7 +29,6 @@ into the file. Formats:
 EXR files are tiled, zip-compressed and MIP-mapped (box-filtered levels); readers use level 0.
 """
 
-
 from __future__ import annotations
 
 import math
@@ -56,18 +55,20 @@ VMF = "vmf.exr"
 # Integer coefficient textures (quantised maps): uint16 code = integer + INTEGER_OFFSET.
 INTEGER_OFFSET = 32768
 # Pixels of one coefficient atlas page at most (16 M: 128 MB of 4 uint16 channels while written).
-ATLAS_MAX_PIXELS = 2 ** 24
+ATLAS_MAX_PIXELS = 2**24
 INTEGER_LIMIT = 32767
-INTEGER_NONE = 2 ** 30  # the lowest set bit of a zero: larger than any float's
+INTEGER_NONE = 2**30  # the lowest set bit of a zero: larger than any float's
 # libjxl's encoder effort (1-9, its default 7): lossless at every effort, so it trades only bytes
 # for time. Measured on the Tucker codes of the braid and of the spheres at 64x64 texels and 16x32
 # directions (docs/COMPRESSION.md): effort 3 writes 5 to 7 % more bytes than effort 5 in under a
 # third of its time, which keeps a 64x64-texel bake's publishing to a few minutes on 2 cores.
 JPEGXL_EFFORT = 3
 # Bytes of coefficient maps scanned at once while publishing (the rest of a memory map released).
-PUBLISH_CHUNK_BYTES = 2 ** 28
-INTEGER_DESCRIPTION = ("usdbtf BTF coefficients: value = (code - 32768) * 2^(exponent code - 32768), "
-                       "one exponent per texel and factor slot (docs/FORMAT.md)")
+PUBLISH_CHUNK_BYTES = 2**28
+INTEGER_DESCRIPTION = (
+    "usdbtf BTF coefficients: value = (code - 32768) * 2^(exponent code - 32768), "
+    "one exponent per texel and factor slot (docs/FORMAT.md)"
+)
 
 
 def write_exr(path: Path, pixels: np.ndarray, *, half: bool, periodic: bool) -> None:
@@ -114,7 +115,7 @@ def slot_exponents(maps: np.ndarray, counts) -> np.ndarray | None:
     off = offsets(counts)
     rows = _chunk_rows(maps)
     for r0 in range(0, h, rows):
-        if not _slot_exponents(_kernel_values(maps[r0:r0 + rows]), off, exponents[r0:r0 + rows]):
+        if not _slot_exponents(_kernel_values(maps[r0 : r0 + rows]), off, exponents[r0 : r0 + rows]):
             return None
         release_pages(maps)
     return exponents
@@ -148,7 +149,7 @@ def _slot_exponents(maps, off, out):
                         bad[i] = True
                     elif v != 0.0:
                         mantissa, e = math.frexp(v)
-                        m = np.int64(abs(mantissa) * 2.0 ** 53)
+                        m = np.int64(abs(mantissa) * 2.0**53)
                         low = min(low, e - 53 + math.frexp(np.float64(m & -m))[1] - 1)
                         peak = max(peak, abs(v))
                 if low == INTEGER_NONE:
@@ -169,8 +170,9 @@ def integer_codes(maps: np.ndarray, exponents: np.ndarray, counts, c0: int, c1: 
     codes = np.empty((h, w, c1 - c0), np.int32)
     rows = _chunk_rows(maps)
     for r0 in range(0, h, rows):
-        _integer_codes(_kernel_values(maps[r0:r0 + rows, :, c0:c1]), exponents[r0:r0 + rows], slot,
-                       codes[r0:r0 + rows])
+        _integer_codes(
+            _kernel_values(maps[r0 : r0 + rows, :, c0:c1]), exponents[r0 : r0 + rows], slot, codes[r0 : r0 + rows]
+        )
         release_pages(maps)
     return codes
 
@@ -203,8 +205,9 @@ def integer_atlas(maps: np.ndarray, exponents: np.ndarray, counts, c0: int, c1: 
     slot = np.repeat(np.arange(len(counts)), counts)[c0:c1].astype(np.int64)
     rows = _chunk_rows(maps)
     for r0 in range(0, h, rows):
-        _integer_atlas(_kernel_values(maps[r0:r0 + rows, :, c0:c1]), exponents[r0:r0 + rows], slot, r0, h,
-                       columns, pixels)
+        _integer_atlas(
+            _kernel_values(maps[r0 : r0 + rows, :, c0:c1]), exponents[r0 : r0 + rows], slot, r0, h, columns, pixels
+        )
         release_pages(maps)
     return pixels
 
@@ -219,8 +222,9 @@ def _integer_atlas(maps, exponents, slot, r0, h, columns, out):
         for c in range(n):
             k = c // MAX_CHANNELS
             y = top - ((k // columns) * h + r0 + i)
-            out[y, (k % columns) * w + j, c % MAX_CHANNELS] = np.uint16(_code(maps[i, j, c], exponents[i, j, slot[c]])
-                                                                        + INTEGER_OFFSET)
+            out[y, (k % columns) * w + j, c % MAX_CHANNELS] = np.uint16(
+                _code(maps[i, j, c], exponents[i, j, slot[c]]) + INTEGER_OFFSET
+            )
 
 
 def integer_split(maps: np.ndarray, counts) -> tuple[np.ndarray, np.ndarray] | None:
@@ -268,8 +272,10 @@ def read_integer_image(path: Path) -> np.ndarray:
     try:
         spec = inp.spec()
         if spec.nchannels != MAX_CHANNELS or spec.format != oiio.TypeDesc("uint16"):
-            raise InputError(f"{path} is not an integer coefficient texture (4 uint16 channels expected, "
-                             f"found {spec.nchannels} {spec.format})")
+            raise InputError(
+                f"{path} is not an integer coefficient texture (4 uint16 channels expected, "
+                f"found {spec.nchannels} {spec.format})"
+            )
         pixels = inp.read_image(0, 0, 0, MAX_CHANNELS, "uint16")
     finally:
         inp.close()
@@ -320,15 +326,19 @@ def to_atlas(cells: np.ndarray, columns: int, fill: float = 0.0) -> np.ndarray:
     atlas = np.full((-(-n // columns) * h, columns * w) + cells.shape[3:], fill, cells.dtype)
     for k in range(n):
         r, c = divmod(k, columns)
-        atlas[r * h:(r + 1) * h, c * w:(c + 1) * w] = cells[k]
+        atlas[r * h : (r + 1) * h, c * w : (c + 1) * w] = cells[k]
     return atlas
 
 
 def from_atlas(atlas: np.ndarray, shape: tuple[int, int], count: int, columns: int) -> np.ndarray:
     """The first `count` (H, W, ...) cells of an atlas (the inverse of to_atlas)."""
     h, w = shape
-    return np.stack([atlas[(k // columns) * h:(k // columns + 1) * h, (k % columns) * w:(k % columns + 1) * w]
-                     for k in range(count)])
+    return np.stack(
+        [
+            atlas[(k // columns) * h : (k // columns + 1) * h, (k % columns) * w : (k % columns + 1) * w]
+            for k in range(count)
+        ]
+    )
 
 
 def _channel_cells(maps: np.ndarray) -> np.ndarray:
@@ -339,13 +349,26 @@ def _channel_cells(maps: np.ndarray) -> np.ndarray:
     return padded.reshape(h, w, -1, MAX_CHANNELS).transpose(2, 0, 1, 3)
 
 
-def _write_atlases(folder: Path, stem: str, channels: int, shape: tuple[int, int], suffix: str, write,
-                   maps_of: Callable[[int, int], np.ndarray]) -> list[str]:
+def _write_atlases(
+    folder: Path,
+    stem: str,
+    channels: int,
+    shape: tuple[int, int],
+    suffix: str,
+    write,
+    maps_of: Callable[[int, int], np.ndarray],
+) -> list[str]:
     """`channels` channels of (H, W) maps -> atlas files stem_0.suffix ... (atlas_pages), each written
     by write(path, pixels). maps_of(c0, c1) gives channels c0 .. c1 - 1 as (H, W, c1 - c0): one
     page's channels are made at a time, so a BTF of many pages is never all in memory."""
-    return _write_pages(folder, stem, channels, shape, suffix, lambda path, c0, c1, columns: write(
-        path, flip_rows(to_atlas(_channel_cells(maps_of(c0, c1)), columns))))
+    return _write_pages(
+        folder,
+        stem,
+        channels,
+        shape,
+        suffix,
+        lambda path, c0, c1, columns: write(path, flip_rows(to_atlas(_channel_cells(maps_of(c0, c1)), columns))),
+    )
 
 
 def _page_plan(stem: str, channels: int, shape: tuple[int, int], suffix: str) -> list[tuple[str, int, int, int]]:
@@ -353,14 +376,21 @@ def _page_plan(stem: str, channels: int, shape: tuple[int, int], suffix: str) ->
     each, (name, c0, c1, columns), page k holding channels c0 .. c1 - 1, `columns` cells a row."""
     plan, start = [], 0
     for k, (count, _, columns) in enumerate(atlas_pages(channels, shape)):
-        plan.append((f"{stem}_{k}.{suffix}", MAX_CHANNELS * start, min(MAX_CHANNELS * (start + count), channels),
-                     columns))
+        plan.append(
+            (f"{stem}_{k}.{suffix}", MAX_CHANNELS * start, min(MAX_CHANNELS * (start + count), channels), columns)
+        )
         start += count
     return plan
 
 
-def _write_pages(folder: Path, stem: str, channels: int, shape: tuple[int, int], suffix: str,
-                 write_page: Callable[[Path, int, int, int], None]) -> list[str]:
+def _write_pages(
+    folder: Path,
+    stem: str,
+    channels: int,
+    shape: tuple[int, int],
+    suffix: str,
+    write_page: Callable[[Path, int, int, int], None],
+) -> list[str]:
     """The atlas files of _page_plan, page k written by write_page(path, c0, c1, columns)."""
     plan = _page_plan(stem, channels, shape, suffix)
     for name, c0, c1, columns in plan:
@@ -368,8 +398,9 @@ def _write_pages(folder: Path, stem: str, channels: int, shape: tuple[int, int],
     return [name for name, *_ in plan]
 
 
-def coefficient_page(path: Path, maps: np.ndarray, exponents: np.ndarray, counts, c0: int, c1: int,
-                     columns: int) -> None:
+def coefficient_page(
+    path: Path, maps: np.ndarray, exponents: np.ndarray, counts, c0: int, c1: int, columns: int
+) -> None:
     """One JPEG XL page of integer coefficient maps (integer_atlas): each page a task of its own,
     which write_compressed's page runner may hand to another process."""
     write_code_pixels(path, integer_atlas(maps, exponents, counts, c0, c1, columns))
@@ -385,8 +416,15 @@ def _write_channels(folder: Path, stem: str, maps: np.ndarray) -> list[str]:
     """(H, W, N) maps -> EXR atlases stem_0.exr ... of 4-channel cells."""
     half = maps.dtype == np.float16
     h, w, n = maps.shape
-    return _write_atlases(folder, stem, n, (h, w), "exr", lambda path, px: write_exr(path, px, half=half, periodic=False),
-                          lambda c0, c1: _read_released(maps, c0, c1))
+    return _write_atlases(
+        folder,
+        stem,
+        n,
+        (h, w),
+        "exr",
+        lambda path, px: write_exr(path, px, half=half, periodic=False),
+        lambda c0, c1: _read_released(maps, c0, c1),
+    )
 
 
 def _read_released(maps: np.ndarray, c0: int, c1: int) -> np.ndarray:
@@ -425,16 +463,16 @@ def _read_channels(folder: Path, names: list[str], shape: tuple[int, int], chann
     return _first_channels(folder, names, parts, shape, channels, np.float32)
 
 
-def _read_integer_channels(folder: Path, names: list[str], shape: tuple[int, int], channels: int,
-                           dtype=np.int32) -> np.ndarray:
+def _read_integer_channels(
+    folder: Path, names: list[str], shape: tuple[int, int], channels: int, dtype=np.int32
+) -> np.ndarray:
     """The first `channels` integer channels of files `names`, (H, W, channels) of dtype (the
     codes are at most 16 bits: exact in float32 too)."""
     parts = (_file_channels(folder / n, read_integer_image(folder / n), shape) for n in names)
     return _first_channels(folder, names, parts, shape, channels, dtype)
 
 
-def _first_channels(folder: Path, names: list[str], parts, shape: tuple[int, int], channels: int,
-                    dtype) -> np.ndarray:
+def _first_channels(folder: Path, names: list[str], parts, shape: tuple[int, int], channels: int, dtype) -> np.ndarray:
     """The first `channels` of the files' channels (parts, read one file at a time), one file after
     another, into one array: at the paper's size the maps are gigabytes, and a file at a time holds
     them once. The rest is padding."""
@@ -442,18 +480,20 @@ def _first_channels(folder: Path, names: list[str], parts, shape: tuple[int, int
     filled = 0
     for part in parts:
         take = min(part.shape[2], channels - filled)
-        out[:, :, filled:filled + take] = part[:, :, :take]
+        out[:, :, filled : filled + take] = part[:, :, :take]
         filled += take
         if filled == channels:
             break
     if filled < channels:
-        raise InputError(f"{folder}: {len(names)} coefficient textures hold {filled} channels, "
-                         f"the BTF needs {channels}")
+        raise InputError(
+            f"{folder}: {len(names)} coefficient textures hold {filled} channels, the BTF needs {channels}"
+        )
     return out
 
 
-def _write_side(folder: Path, side: str, maps: np.ndarray, counts,
-                pages: Callable = write_pages_here) -> tuple[list[str], list[str]]:
+def _write_side(
+    folder: Path, side: str, maps: np.ndarray, counts, pages: Callable = write_pages_here
+) -> tuple[list[str], list[str]]:
     """One side's coefficient maps as textures: (coefficient files, exponent files). Quantised maps
     become integer JPEG XL textures with exponent textures (about half the bytes of EXR, measured on
     braid's 32x32 bake: docs/COMPRESSION.md); maps off any coarse grid stay EXR values. A side
@@ -466,7 +506,9 @@ def _write_side(folder: Path, side: str, maps: np.ndarray, counts,
     if exponents is None:  # off any grid, or an OpenImageIO built without JPEG XL: the same values as EXR
         return _write_channels(folder, f"{side}_coeffs", maps), []
     plan = _page_plan(f"{side}_coeffs", n, (h, w), "jxl")
-    pages(coefficient_page, [(folder / name, maps, exponents, counts, c0, c1, columns) for name, c0, c1, columns in plan])
+    pages(
+        coefficient_page, [(folder / name, maps, exponents, counts, c0, c1, columns) for name, c0, c1, columns in plan]
+    )
     return [name for name, *_ in plan], _write_integer_channels(folder, f"{side}_exponents", exponents)
 
 
@@ -478,12 +520,13 @@ def _read_side(folder: Path, coeffs: list[str], exponents: list[str], counts, sh
     scale = np.exp2(_read_integer_channels(folder, exponents, shape, len(counts)).astype(np.float32))
     out = _read_integer_channels(folder, coeffs, shape, int(off[-1]), np.float32)
     for j in range(len(counts)):  # slot by slot: no (H, W, N) array of scales
-        out[:, :, off[j]:off[j + 1]] *= scale[:, :, j:j + 1]
+        out[:, :, off[j] : off[j + 1]] *= scale[:, :, j : j + 1]
     return out
 
 
-def to_value_textures(folder: Path, coeffs: list[str], exponents: list[str], counts, shape: tuple[int, int],
-                      stem: str) -> list[str]:
+def to_value_textures(
+    folder: Path, coeffs: list[str], exponents: list[str], counts, shape: tuple[int, int], stem: str
+) -> list[str]:
     """One side's integer coefficient textures (names relative to folder) rewritten in their EXR
     value form, as files stem_0.exr ... beside the first of them; returns their names (relative to
     folder, like coeffs). Half where every value is exact in half, float otherwise."""
@@ -495,13 +538,22 @@ def to_value_textures(folder: Path, coeffs: list[str], exponents: list[str], cou
     return [str(where / n) for n in names]
 
 
-def write_compressed(folder: Path, arrays: dict[str, np.ndarray], view_components, light_components,
-                     encoding: str = "linear", pages: Callable = write_pages_here) -> TextureSet:
+def write_compressed(
+    folder: Path,
+    arrays: dict[str, np.ndarray],
+    view_components,
+    light_components,
+    encoding: str = "linear",
+    pages: Callable = write_pages_here,
+) -> TextureSet:
     """Publish the compressed form's arrays (usdbtf.formats.compressed.FILES keys) as textures. The
     integer coefficient pages (most of the time: the JPEG XL encoder) are written by
     pages(coefficient_page, [args of each page]): write_pages_here, or a cluster's runner."""
-    out = TextureSet(view_components=[int(x) for x in view_components],
-                     light_components=[int(x) for x in light_components], encoding=encoding)
+    out = TextureSet(
+        view_components=[int(x) for x in view_components],
+        light_components=[int(x) for x in light_components],
+        encoding=encoding,
+    )
     vb, lb = arrays["view_basis"], arrays["light_basis"]  # (D, Pv), (D, Pl, 3)
     if vb.shape[1]:
         write_exr(folder / VIEW_BASIS, vb.T[:, :, None], half=vb.dtype == np.float16, periodic=False)
@@ -509,29 +561,46 @@ def write_compressed(folder: Path, arrays: dict[str, np.ndarray], view_component
     if lb.shape[1]:
         write_exr(folder / LIGHT_BASIS, lb.transpose(1, 0, 2), half=lb.dtype == np.float16, periodic=False)
         out.light_basis = LIGHT_BASIS
-    out.view_coeffs, out.view_exponents = _write_side(folder, "view", arrays["view_coeffs"], out.view_components,
-                                                      pages)
-    out.light_coeffs, out.light_exponents = _write_side(folder, "light", arrays["light_coeffs"],
-                                                        out.light_components, pages)
+    out.view_coeffs, out.view_exponents = _write_side(folder, "view", arrays["view_coeffs"], out.view_components, pages)
+    out.light_coeffs, out.light_exponents = _write_side(
+        folder, "light", arrays["light_coeffs"], out.light_components, pages
+    )
     return out
 
 
-def read_compressed(folder: Path, textures: TextureSet, shape: tuple[int, int], directions: int) -> dict[str, np.ndarray]:
+def read_compressed(
+    folder: Path, textures: TextureSet, shape: tuple[int, int], directions: int
+) -> dict[str, np.ndarray]:
     """The compressed form's arrays back from the textures (the inverse of write_compressed)."""
     pv, pl = basis_widths(textures.view_components, textures.light_components, textures.encoding)
-    vb = read_exr(folder / textures.view_basis)[:, :, 0].T if textures.view_basis else np.zeros((directions, 0), np.float32)
-    lb = read_exr(folder / textures.light_basis).transpose(1, 0, 2) if textures.light_basis \
+    vb = (
+        read_exr(folder / textures.view_basis)[:, :, 0].T
+        if textures.view_basis
+        else np.zeros((directions, 0), np.float32)
+    )
+    lb = (
+        read_exr(folder / textures.light_basis).transpose(1, 0, 2)
+        if textures.light_basis
         else np.zeros((directions, 0, 3), np.float32)
-    for name, got, want in ((textures.view_basis, vb.shape, (directions, pv)),
-                            (textures.light_basis, lb.shape, (directions, pl, 3))):
+    )
+    for name, got, want in (
+        (textures.view_basis, vb.shape, (directions, pv)),
+        (textures.light_basis, lb.shape, (directions, pl, 3)),
+    ):
         if got != want:
-            raise InputError(f"{folder / name}: basis of shape {got}, expected {want} from the material's "
-                             f"directions and components")
-    return {"view_basis": vb, "light_basis": lb,
-            "view_coeffs": _read_side(folder, textures.view_coeffs, textures.view_exponents,
-                                      textures.view_components, shape),
-            "light_coeffs": _read_side(folder, textures.light_coeffs, textures.light_exponents,
-                                       textures.light_components, shape)}
+            raise InputError(
+                f"{folder / name}: basis of shape {got}, expected {want} from the material's directions and components"
+            )
+    return {
+        "view_basis": vb,
+        "light_basis": lb,
+        "view_coeffs": _read_side(
+            folder, textures.view_coeffs, textures.view_exponents, textures.view_components, shape
+        ),
+        "light_coeffs": _read_side(
+            folder, textures.light_coeffs, textures.light_exponents, textures.light_components, shape
+        ),
+    }
 
 
 def vmf_columns(directions: int, grid: tuple[int, int] | None) -> int:
@@ -557,8 +626,10 @@ def read_vmf(path: Path, directions: int, shape: tuple[int, int], columns: int) 
     atlas = flip_rows(read_exr(path)[:, :, 0])
     want = vmf_atlas_shape(directions, shape, columns)
     if atlas.shape != want:
-        raise InputError(f"{path}: VMF atlas is {atlas.shape[1]}x{atlas.shape[0]}, expected "
-                         f"{want[1]}x{want[0]} for {directions} directions of {w}x{h} texels")
+        raise InputError(
+            f"{path}: VMF atlas is {atlas.shape[1]}x{atlas.shape[0]}, expected "
+            f"{want[1]}x{want[0]} for {directions} directions of {w}x{h} texels"
+        )
     return from_atlas(atlas, shape, directions, columns)
 
 

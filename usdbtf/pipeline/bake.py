@@ -59,17 +59,22 @@ def degenerate_result(scene, value_sum: np.ndarray, vmf: np.ndarray) -> list[str
     are not finite are refused (InputError): such a BTF must not be published."""
     where = scene.source or "the tile"
     if not np.all(np.isfinite(value_sum)):
-        raise InputError(f"{where}: the bake produced values that are not finite (NaN or infinite): nothing was "
-                         "published")
+        raise InputError(
+            f"{where}: the bake produced values that are not finite (NaN or infinite): nothing was published"
+        )
     warnings = []
     if not (np.abs(scene.face_normals()[:, 2]) > VERTICAL_NZ).any():
-        warnings.append(f"{where}: every face of the tile is vertical, none faces the surface normal +Z: is it "
-                        "modelled in another up axis?")
+        warnings.append(
+            f"{where}: every face of the tile is vertical, none faces the surface normal +Z: is it "
+            "modelled in another up axis?"
+        )
     if not np.isfinite(vmf).any():
         warnings.append(f"{where}: the VMF is infinite everywhere: no texel sees the geometry in any direction")
     elif float(np.max(value_sum)) <= 0.0:
-        warnings.append(f"{where}: the BTF is zero everywhere (black in every view and light): check the "
-                        "materials' colours and the tile's orientation")
+        warnings.append(
+            f"{where}: the BTF is zero everywhere (black in every view and light): check the "
+            "materials' colours and the tile's orientation"
+        )
     return warnings
 
 
@@ -89,8 +94,7 @@ def publish_compressed(compressed: Path, textures: Path, report: dict, pages=wri
     started = time.perf_counter()
     meta, arrays = load_arrays(compressed, mmap=True)  # written a page of atlases at a time
     textures.mkdir()
-    tex = write_compressed(textures, arrays, meta["view_components"], meta["light_components"], meta["encoding"],
-                           pages)
+    tex = write_compressed(textures, arrays, meta["view_components"], meta["light_components"], meta["encoding"], pages)
     shutil.rmtree(compressed)
     # Not in seconds.total (the compressor's own time): writing the textures comes after it.
     report.setdefault("seconds", {})["publish"] = round(time.perf_counter() - started, 3)
@@ -104,10 +108,20 @@ def publish_compressed(compressed: Path, textures: Path, report: dict, pages=wri
     return tex.renamed(lambda n: f"{textures.name}/{n}")  # names relative to the data folder
 
 
-def bake(stage_path: str | StageFile, out: str | Path | None = None, settings: BakeSettings | None = None, *,
-         prim_path: str | None = None, progress: Progress | None = None,
-         compress: CompressSettings | None = CompressSettings(), bake_hash: str = "", resume: bool = False,
-         shard: tuple[int, int] | None = None, merge: bool = False, compress_units=None) -> dict:
+def bake(
+    stage_path: str | StageFile,
+    out: str | Path | None = None,
+    settings: BakeSettings | None = None,
+    *,
+    prim_path: str | None = None,
+    progress: Progress | None = None,
+    compress: CompressSettings | None = CompressSettings(),
+    bake_hash: str = "",
+    resume: bool = False,
+    shard: tuple[int, int] | None = None,
+    merge: bool = False,
+    compress_units=None,
+) -> dict:
     """Bake the tile of `stage_path` into OUT.usda and its data folder OUT.btf/.
 
     The raw BTF is compressed with `compress` (usdbtf.compress) and then deleted unless
@@ -131,8 +145,9 @@ def bake(stage_path: str | StageFile, out: str | Path | None = None, settings: B
     if not isinstance(settings, BakeSettings):
         raise UsageError(f"settings must be a usdbtf.core.settings.BakeSettings, got {type(settings).__name__}")
     if compress is not None and not isinstance(compress, CompressSettings):
-        raise UsageError(f"compress must be a usdbtf.core.compress_settings.CompressSettings or None, got "
-                         f"{type(compress).__name__}")
+        raise UsageError(
+            f"compress must be a usdbtf.core.compress_settings.CompressSettings or None, got {type(compress).__name__}"
+        )
     progress = progress or no_progress
     source = stage_file(stage_path, prim_path)  # before default_output, which needs a file name
     stage_path, prim_path = source.path, source.prim
@@ -161,24 +176,58 @@ def bake(stage_path: str | StageFile, out: str | Path | None = None, settings: B
     w, h = settings.resolution
     n_dirs = len(settings.directions)
     layout = plan_layout(h, w, n_dirs, n_dirs, dtype=settings.raw_dtype)
-    job = {"bake_hash": bake_hash, "stage": str(Path(stage_path).resolve()), "prim": prim_path,
-           "settings": settings.to_full_json(), "compress": compress.to_json() if compress else None,
-           "view_groups": layout.view_groups}
+    job = {
+        "bake_hash": bake_hash,
+        "stage": str(Path(stage_path).resolve()),
+        "prim": prim_path,
+        "settings": settings.to_full_json(),
+        "compress": compress.to_json() if compress else None,
+        "view_groups": layout.view_groups,
+    }
     keep_work = resume or shard is not None or merge
     with area.locked(shared=shard is not None):
         try:
-            return _bake_units(scene, stage_path, out, settings, compress, area, job, layout, shard=shard,
-                               merge=merge, resume=keep_work, timings=timings, t0=t0, progress=progress,
-                               compress_units=compress_units)
+            return _bake_units(
+                scene,
+                stage_path,
+                out,
+                settings,
+                compress,
+                area,
+                job,
+                layout,
+                shard=shard,
+                merge=merge,
+                resume=keep_work,
+                timings=timings,
+                t0=t0,
+                progress=progress,
+                compress_units=compress_units,
+            )
         except BaseException:
             if not keep_work:
                 shutil.rmtree(work, ignore_errors=True)
             raise
 
 
-def _bake_units(scene: TileScene, stage_path: str, out: Path, settings: BakeSettings, compress, area: WorkArea,
-                job: dict, layout, *, shard, merge: bool, resume: bool, timings: dict, t0: float, progress,
-                compress_units) -> dict:
+def _bake_units(
+    scene: TileScene,
+    stage_path: str,
+    out: Path,
+    settings: BakeSettings,
+    compress,
+    area: WorkArea,
+    job: dict,
+    layout,
+    *,
+    shard,
+    merge: bool,
+    resume: bool,
+    timings: dict,
+    t0: float,
+    progress,
+    compress_units,
+) -> dict:
     """bake() once its inputs are read and its lock held: the units not done yet, then (unless a
     shard) the publication of the whole."""
     from usdbtf.usd.bake_layer import write_bake_layer
@@ -199,10 +248,16 @@ def _bake_units(scene: TileScene, stage_path: str, out: Path, settings: BakeSett
         t = time.perf_counter()
         pre = precompute(scene, tracer, settings, work / ".scratch", progress)
         timings["precompute"] = time.perf_counter() - t
-        area.save_precompute(pre.vmf, {
-            "primary_rays": pre.primary_rays, "trace_seconds": pre.trace_seconds,
-            "network_seconds": pre.network_seconds, "network_points": len(pre.network) if pre.network else 0,
-            "network_links": int((pre.network.link >= 0).sum()) if pre.network is not None else 0})
+        area.save_precompute(
+            pre.vmf,
+            {
+                "primary_rays": pre.primary_rays,
+                "trace_seconds": pre.trace_seconds,
+                "network_seconds": pre.network_seconds,
+                "network_points": len(pre.network) if pre.network else 0,
+                "network_links": int((pre.network.link >= 0).sum()) if pre.network is not None else 0,
+            },
+        )
         writer = RawStoreWriter(area.raw, layout)
 
         def group_done(g: int, result: GroupResult) -> None:
@@ -210,8 +265,17 @@ def _bake_units(scene: TileScene, stage_path: str, out: Path, settings: BakeSett
             shaded_now.append(result)
 
         t = time.perf_counter()
-        network_seconds = shade(scene, tracer, settings, pre, writer, mine, group_done, progress,
-                                views_done=sum(len(layout.view_range(g)) for g in area.done_groups()))
+        network_seconds = shade(
+            scene,
+            tracer,
+            settings,
+            pre,
+            writer,
+            mine,
+            group_done,
+            progress,
+            views_done=sum(len(layout.view_range(g)) for g in area.done_groups()),
+        )
         timings["shade"] = time.perf_counter() - t
         del pre
         shutil.rmtree(work / ".scratch", ignore_errors=True)
@@ -219,12 +283,22 @@ def _bake_units(scene: TileScene, stage_path: str, out: Path, settings: BakeSett
     if shard is not None:
         left = area.missing(layout.view_groups)
         shading = _shading_figures(shaded_now, network_seconds)
-        timings.update(direct=shading["direct_seconds"], direct_kernel=shading["kernel_seconds"],
-                       indirect=shading["indirect_seconds"],
-                       network=counters["network_seconds"] if mine else 0.0, total=time.perf_counter() - t0)
-        return {"output": str(out), "shard": list(shard), "view_groups": [mine[0], mine[-1]] if mine else [],
-                "view_groups_done_before": done_before, "view_groups_left": len(left), "work": str(work),
-                "seconds": {k: round(v, 3) for k, v in timings.items()}}
+        timings.update(
+            direct=shading["direct_seconds"],
+            direct_kernel=shading["kernel_seconds"],
+            indirect=shading["indirect_seconds"],
+            network=counters["network_seconds"] if mine else 0.0,
+            total=time.perf_counter() - t0,
+        )
+        return {
+            "output": str(out),
+            "shard": list(shard),
+            "view_groups": [mine[0], mine[-1]] if mine else [],
+            "view_groups_done_before": done_before,
+            "view_groups_left": len(left),
+            "work": str(work),
+            "seconds": {k: round(v, 3) for k, v in timings.items()},
+        }
     missing = area.missing(layout.view_groups)
     if missing:  # a lost shard's groups, or a run cut short: nothing to publish yet
         raise InputError(_missing_shards(area, layout.view_groups, out))
@@ -234,8 +308,9 @@ def _bake_units(scene: TileScene, stage_path: str, out: Path, settings: BakeSett
     for r in results:
         value_sum += r.value_sum
     shading = _shading_figures(results, network_seconds)
-    timings.update(network=counters["network_seconds"], direct=shading["direct_seconds"],
-                   indirect=shading["indirect_seconds"])
+    timings.update(
+        network=counters["network_seconds"], direct=shading["direct_seconds"], indirect=shading["indirect_seconds"]
+    )
 
     for warning in degenerate_result(scene, value_sum, vmf):
         log.warning(warning)
@@ -256,37 +331,64 @@ def _bake_units(scene: TileScene, stage_path: str, out: Path, settings: BakeSett
         # A compression cut short (killed) in this work area continues; textures it was publishing are redone.
         compression = compress_store(area.raw, work / COMPRESSED_WORK, compress, progress, compress_units, resume=True)
         shutil.rmtree(work / TEXTURES_DIR, ignore_errors=True)
-        textures = publish_compressed(work / COMPRESSED_WORK, work / TEXTURES_DIR, compression,
-                                      compress_units.pages if compress_units is not None else write_pages_here)
+        textures = publish_compressed(
+            work / COMPRESSED_WORK,
+            work / TEXTURES_DIR,
+            compression,
+            compress_units.pages if compress_units is not None else write_pages_here,
+        )
         timings["compress"] = time.perf_counter() - t
     raw_bytes = sum(f.stat().st_size for f in area.raw.iterdir())
     if not keep_raw:
         shutil.rmtree(area.raw)
     t = time.perf_counter()
     record = BakeRecord(
-        directions=settings.directions.vectors, direction_grid=settings.directions.grid,
-        resolution=settings.resolution, tile_origin=scene.origin, tile_size=scene.size,
-        reference_height=scene.z_ref, tile_depth=scene.z_ref - scene.z_min, data_dir=final_dir.name,
+        directions=settings.directions.vectors,
+        direction_grid=settings.directions.grid,
+        resolution=settings.resolution,
+        tile_origin=scene.origin,
+        tile_size=scene.size,
+        reference_height=scene.z_ref,
+        tile_depth=scene.z_ref - scene.z_min,
+        data_dir=final_dir.name,
         raw_store=RAW_DIR if keep_raw else "",
-        vmf=VMF_FILE, vmf_columns=vmf_columns, albedo=ALBEDO_FILE, textures=textures, compression=compression,
-        settings=settings.to_json(), source=str(Path(stage_path).resolve()), source_prim=scene.tile_path,
-        bake_hash=job["bake_hash"], warnings=list(scene.warnings))
+        vmf=VMF_FILE,
+        vmf_columns=vmf_columns,
+        albedo=ALBEDO_FILE,
+        textures=textures,
+        compression=compression,
+        settings=settings.to_json(),
+        source=str(Path(stage_path).resolve()),
+        source_prim=scene.tile_path,
+        bake_hash=job["bake_hash"],
+        warnings=list(scene.warnings),
+    )
     area.strip()
     publish(work, final_dir, lambda: write_bake_layer(out, record))
     timings["write"] = write_seconds + time.perf_counter() - t  # the store and the layer, not compression
     timings["total"] = time.perf_counter() - t0
     return {
-        "output": str(out), "data": str(final_dir), "source": str(stage_path), "tile": scene.tile_path,
-        "triangles": scene.triangle_count, "tile_size_m": list(scene.size), "settings": settings.to_json(),
-        "directions": n_dirs, "primary_rays": counters["primary_rays"], "evaluations": shading["evaluations"],
+        "output": str(out),
+        "data": str(final_dir),
+        "source": str(stage_path),
+        "tile": scene.tile_path,
+        "triangles": scene.triangle_count,
+        "tile_size_m": list(scene.size),
+        "settings": settings.to_json(),
+        "directions": n_dirs,
+        "primary_rays": counters["primary_rays"],
+        "evaluations": shading["evaluations"],
         "seconds": {k: round(v, 3) for k, v in timings.items()},
-        "network_points": counters["network_points"], "network_links": counters["network_links"],
+        "network_points": counters["network_points"],
+        "network_links": counters["network_links"],
         "hit_links": shading["links"],
         "primary_rays_per_second": counters["primary_rays"] / max(counters["trace_seconds"], 1e-9),
         "evaluations_per_second": shading["evaluations"] / max(shading["direct_seconds"], 1e-9),
         "kernel_evaluations_per_second": shading["evaluations"] / max(shading["kernel_seconds"], 1e-9),
         "view_groups_resumed": done_before,
-        "raw_bytes": raw_bytes, "raw_kept": keep_raw, "compression": compression,
+        "raw_bytes": raw_bytes,
+        "raw_kept": keep_raw,
+        "compression": compression,
         "vmf_bytes": (final_dir / VMF_FILE).stat().st_size,
         "peak_memory_bytes": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024,
         "warnings": scene.warnings,
@@ -297,10 +399,13 @@ def _shading_figures(results: list[GroupResult], network_seconds: float) -> dict
     """Totals over view groups' results, whichever runs shaded them: direct-light evaluations,
     links, and the seconds of work (GroupResult) of the direct light, its kernel, and the
     interreflections with this run's network radiance."""
-    return {"evaluations": sum(r.evaluations for r in results), "links": sum(r.links for r in results),
-            "direct_seconds": sum(r.direct_seconds for r in results),
-            "kernel_seconds": sum(r.kernel_seconds for r in results),
-            "indirect_seconds": network_seconds + sum(r.indirect_seconds for r in results)}
+    return {
+        "evaluations": sum(r.evaluations for r in results),
+        "links": sum(r.links for r in results),
+        "direct_seconds": sum(r.direct_seconds for r in results),
+        "kernel_seconds": sum(r.kernel_seconds for r in results),
+        "indirect_seconds": network_seconds + sum(r.indirect_seconds for r in results),
+    }
 
 
 def merge(out: str | Path, *, progress: Progress | None = None, compress_units=None) -> dict:
@@ -311,11 +416,20 @@ def merge(out: str | Path, *, progress: Progress | None = None, compress_units=N
     area = WorkArea(out, data_dir_for(out))
     job = area.job() if area.path.is_dir() else None
     if job is None:
-        raise InputError(f"{out}: no shards to merge (no work area {area.path}: bake with --shard K/N first, "
-                         f"with -o {out})")
+        raise InputError(
+            f"{out}: no shards to merge (no work area {area.path}: bake with --shard K/N first, with -o {out})"
+        )
     compress = CompressSettings.from_json(job["compress"]) if job["compress"] is not None else None
-    return bake(job["stage"], out, BakeSettings.from_full_json(job["settings"]), prim_path=job["prim"],
-                progress=progress, compress=compress, merge=True, compress_units=compress_units)
+    return bake(
+        job["stage"],
+        out,
+        BakeSettings.from_full_json(job["settings"]),
+        prim_path=job["prim"],
+        progress=progress,
+        compress=compress,
+        merge=True,
+        compress_units=compress_units,
+    )
 
 
 def _missing_shards(area: WorkArea, groups: int, out: Path) -> str:
@@ -326,11 +440,15 @@ def _missing_shards(area: WorkArea, groups: int, out: Path) -> str:
     if len({n for _, n in shards}) == 1:
         n = next(iter(shards))[1]
         lost = sorted({k for k in range(1, n + 1) if set(shard_groups((k, n), groups)) & set(missing)})
-        return (f"{out}: shard{'s' if len(lost) > 1 else ''} {', '.join(f'{k}/{n}' for k in lost)} of the bake "
-                f"{'are' if len(lost) > 1 else 'is'} missing ({len(missing)} of {groups} view groups not shaded): "
-                f"run usdbtf bake ... --shard K/{n} for {'them' if len(lost) > 1 else 'it'}, then merge")
-    return (f"{out}: {len(missing)} of {groups} view groups are not shaded yet: run usdbtf bake ... --resume "
-            f"(or the missing --shard K/N), then merge")
+        return (
+            f"{out}: shard{'s' if len(lost) > 1 else ''} {', '.join(f'{k}/{n}' for k in lost)} of the bake "
+            f"{'are' if len(lost) > 1 else 'is'} missing ({len(missing)} of {groups} view groups not shaded): "
+            f"run usdbtf bake ... --shard K/{n} for {'them' if len(lost) > 1 else 'it'}, then merge"
+        )
+    return (
+        f"{out}: {len(missing)} of {groups} view groups are not shaded yet: run usdbtf bake ... --resume "
+        f"(or the missing --shard K/N), then merge"
+    )
 
 
 __all__ = ["bake", "merge", "default_output", "data_dir_for"]

@@ -84,17 +84,26 @@ def bake_footprint(settings, triangles: int, layout: RawLayout | None = None, co
     layout = layout or plan_layout(h, w, d, d, dtype=settings.raw_dtype)
     samples = w * h * settings.spp * settings.spp
     hits = d * samples * HIT_BYTES
-    resident = {"kernels and libraries": FIXED_BYTES, "shadow maps": d * samples * 4, "VMF": d * w * h * 4,
-                "tile": triangles * TRIANGLE_BYTES, "primary hits": hits}
+    resident = {
+        "kernels and libraries": FIXED_BYTES,
+        "shadow maps": d * samples * 4,
+        "VMF": d * w * h * 4,
+        "tile": triangles * TRIANGLE_BYTES,
+        "primary hits": hits,
+    }
     precompute = {**resident, "tracing one direction": samples * TRACE_BYTES_PER_SAMPLE}
     group = h * w * layout.views_per_chunk * d * 12
-    shade = {**resident, "two view groups (one shaded, one being written)": 2 * group,
-             "shading one view": samples * VIEW_BYTES_PER_SAMPLE}
+    shade = {
+        **resident,
+        "two view groups (one shaded, one being written)": 2 * group,
+        "shading one view": samples * VIEW_BYTES_PER_SAMPLE,
+    }
     if settings.bounces > 0 and settings.gi == "network":
         points = settings.network_points
         # visibility factors are traced for NETWORK_BATCH points at a time, alpha_rays each
-        precompute["building the network"] = (points * NETWORK_BYTES_PER_POINT + min(points, NETWORK_BATCH)
-                                              * settings.alpha_rays * TRACE_BYTES_PER_SAMPLE)
+        precompute["building the network"] = (
+            points * NETWORK_BYTES_PER_POINT + min(points, NETWORK_BATCH) * settings.alpha_rays * TRACE_BYTES_PER_SAMPLE
+        )
         shade["network"] = points * (d * NETWORK_BYTES_PER_POINT_LIGHT + NETWORK_BYTES_PER_POINT)
         shade["linking one view"] = samples * settings.links * LINK_BYTES_PER_SAMPLE
     raw = h * w * d * d * 12  # float32, as shaded and as the compressor reads it
@@ -102,8 +111,10 @@ def bake_footprint(settings, triangles: int, layout: RawLayout | None = None, co
     disk = {"raw BTF": raw // 2 if settings.raw_dtype == "float16" else raw, "primary hits (scratch)": hits}
     if compress is not None:
         texel = d * d * 12
-        block = {"kernels and libraries": FIXED_BYTES,
-                 "one block of raw values": COMPRESS_BLOCK_COPIES * min(raw, compress.block_bytes)}
+        block = {
+            "kernels and libraries": FIXED_BYTES,
+            "one block of raw values": COMPRESS_BLOCK_COPIES * min(raw, compress.block_bytes),
+        }
         if compress.tucker:
             # every texel's core, float32: at most D view x 3D light components; at the default
             # target the view basis keeps about D and the light basis D to 2.3 D (64x64 texels,
@@ -116,16 +127,21 @@ def bake_footprint(settings, triangles: int, layout: RawLayout | None = None, co
             disk["compression checkpoint"] = 2 * 10 * d * d * 8
             # the two moment matrices (D^2 and 9 D^2 float64), their eigendecompositions, and each
             # thread's share of the sums (float32, then float64)
-            phases["compress"] = {**block, "moment matrices": 28 * d * d * 8,
-                                  "summing the moments": compress.threads * 9 * d * d * 12,
-                                  "transforming texels": TUCKER_TEXEL_COPIES * min(w * h, compress.threads * PIECE) * texel}
+            phases["compress"] = {
+                **block,
+                "moment matrices": 28 * d * d * 8,
+                "summing the moments": compress.threads * 9 * d * d * 12,
+                "transforming texels": TUCKER_TEXEL_COPIES * min(w * h, compress.threads * PIECE) * texel,
+            }
         else:
             # the NMF factors of every texel, at the highest rank the target may give (full rank
             # when lossless): F (k, d) and G (k, 3d) float32
             rank = d if compress.lossless else lossy_rank_cap(d, 3 * d)
             disk["NMF factors (scratch)"] = h * w * rank * 4 * d * 4
-            phases["compress"] = {**block, "factoring texels": COMPRESS_TEXEL_COPIES * min(w * h, compress.threads * PIECE)
-                                  * texel}
+            phases["compress"] = {
+                **block,
+                "factoring texels": COMPRESS_TEXEL_COPIES * min(w * h, compress.threads * PIECE) * texel,
+            }
     return BakeFootprint(phases, disk)
 
 
@@ -139,11 +155,15 @@ def require_resources(folder: Path, footprint: BakeFootprint, memory: int | None
     free = shutil.disk_usage(folder).free
     if footprint.disk_total > free:
         parts = ", ".join(f"{name} {_gb(size)}" for name, size in footprint.disk.items())
-        raise UsdbtfError(f"the raw BTF needs {_gb(footprint.disk_total)} in {folder} ({parts}) but {_gb(free)} "
-                          f"are free (fewer texels or directions need less)")
+        raise UsdbtfError(
+            f"the raw BTF needs {_gb(footprint.disk_total)} in {folder} ({parts}) but {_gb(free)} "
+            f"are free (fewer texels or directions need less)"
+        )
     memory = machine_memory() if memory is None else memory
     if footprint.memory > memory:
         top = sorted(footprint.phases[footprint.largest_phase].items(), key=lambda kv: -kv[1])[:2]
         parts = ", ".join(f"{name} {_gb(size)}" for name, size in top)
-        raise UsdbtfError(f"the bake needs about {_gb(footprint.memory)} of memory ({parts}) but the machine has "
-                          f"{_gb(memory)} (fewer directions, texels or --spp need less)")
+        raise UsdbtfError(
+            f"the bake needs about {_gb(footprint.memory)} of memory ({parts}) but the machine has "
+            f"{_gb(memory)} (fewer directions, texels or --spp need less)"
+        )

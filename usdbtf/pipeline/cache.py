@@ -24,9 +24,18 @@ def content_hash(tile: str, tile_prim: str | None, settings: BakeSettings, compr
     from usdbtf.usd.scene_form import tile_dependencies
 
     h = hashlib.sha256()
-    h.update(json.dumps({"usdbtf": __version__, "format": BAKE_FORMAT_VERSION, "prim": tile_prim,
-                         "settings": settings.to_json(), "compress": compress.to_json() if compress else None},
-                        sort_keys=True).encode())
+    h.update(
+        json.dumps(
+            {
+                "usdbtf": __version__,
+                "format": BAKE_FORMAT_VERSION,
+                "prim": tile_prim,
+                "settings": settings.to_json(),
+                "compress": compress.to_json() if compress else None,
+            },
+            sort_keys=True,
+        ).encode()
+    )
     base = Path(tile).resolve().parent
     for path, content in tile_dependencies(tile):
         h.update(os.path.relpath(path, base).encode() + b"\0")

@@ -115,7 +115,9 @@ class ClusterUnits:
 
     def __call__(self, unit, store, pool, blocks, *shared):
         shared_future = self.client.scatter([tuple(shared)], broadcast=True)[0]  # once, not per task
-        return self._in_order(_run_unit, ((unit, str(store.path), rect, self.threads, shared_future) for rect in blocks))
+        return self._in_order(
+            _run_unit, ((unit, str(store.path), rect, self.threads, shared_future) for rect in blocks)
+        )
 
     def pages(self, page, pages: list[tuple]) -> None:
         import numpy as np
@@ -153,8 +155,17 @@ def _client(workers: int | None, scheduler: str | None):
     return Client(cluster), cluster
 
 
-def bake_on_cluster(stage_path: str | StageFile, out: str | Path | None, settings, compress, *, workers: int | None = None,
-                    scheduler: str | None = None, resume: bool = False, progress=None) -> dict:
+def bake_on_cluster(
+    stage_path: str | StageFile,
+    out: str | Path | None,
+    settings,
+    compress,
+    *,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    resume: bool = False,
+    progress=None,
+) -> dict:
     """Bake as shards on a Dask cluster, then merge. Without resume an unfinished bake's work area
     is removed first (with a note), as an in-process bake does. Returns the merge's summary with a
     "cluster" entry (workers, shards, and the seconds the shards and the merge took)."""
@@ -185,15 +196,21 @@ def bake_on_cluster(stage_path: str | StageFile, out: str | Path | None, setting
             cluster.close()
     summary["seconds"]["shade"] = round(shards[0], 3)  # the cluster's, in place of the merge's none
     summary["seconds"]["total"] = round(time.perf_counter() - started, 3)
-    summary["cluster"] = {"workers": shards[1], "shards": shards[2],
-                          "scheduler": scheduler or "LocalCluster", "shards_seconds": round(shards[0], 3),
-                          "merge_seconds": round(time.perf_counter() - merge_started, 3),
-                          "compression_tasks": units.tasks, "total_seconds": round(time.perf_counter() - started, 3)}
+    summary["cluster"] = {
+        "workers": shards[1],
+        "shards": shards[2],
+        "scheduler": scheduler or "LocalCluster",
+        "shards_seconds": round(shards[0], 3),
+        "merge_seconds": round(time.perf_counter() - merge_started, 3),
+        "compression_tasks": units.tasks,
+        "total_seconds": round(time.perf_counter() - started, 3),
+    }
     return summary
 
 
-def merge_on_cluster(out: str | Path, *, workers: int | None = None, scheduler: str | None = None,
-                     progress=None) -> dict:
+def merge_on_cluster(
+    out: str | Path, *, workers: int | None = None, scheduler: str | None = None, progress=None
+) -> dict:
     """usdbtf merge with the compression's passes on a Dask cluster (a farm's merge task that fans
     out to one): pipeline.merge's summary with a "cluster" entry."""
     from usdbtf.pipeline.bake import merge
@@ -208,8 +225,12 @@ def merge_on_cluster(out: str | Path, *, workers: int | None = None, scheduler: 
         client.close()
         if cluster is not None:
             cluster.close()
-    summary["cluster"] = {"workers": n, "scheduler": scheduler or "LocalCluster", "compression_tasks": units.tasks,
-                          "merge_seconds": round(time.perf_counter() - started, 3)}
+    summary["cluster"] = {
+        "workers": n,
+        "scheduler": scheduler or "LocalCluster",
+        "compression_tasks": units.tasks,
+        "merge_seconds": round(time.perf_counter() - started, 3),
+    }
     return summary
 
 
@@ -225,8 +246,17 @@ def _run_shards(client, stage, out, settings, compress, prim_path, scheduler, pr
     layout = plan_layout(h, w, d, d, dtype=settings.raw_dtype)
     shards = min(n, layout.view_groups)
     tasks = [(k, shards) for k in range(1, shards + 1)]
-    futures = client.map(_run_shard, [stage] * shards, [str(out)] * shards, [settings] * shards,
-                         [compress] * shards, [prim_path] * shards, tasks, [threads] * shards, pure=False)
+    futures = client.map(
+        _run_shard,
+        [stage] * shards,
+        [str(out)] * shards,
+        [settings] * shards,
+        [compress] * shards,
+        [prim_path] * shards,
+        tasks,
+        [threads] * shards,
+        pure=False,
+    )
     _follow(futures, out, d, layout.views_per_chunk, progress)
     for f in futures:
         f.result()  # a shard's error, raised here as it was in its worker

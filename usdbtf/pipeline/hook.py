@@ -32,8 +32,14 @@ def default_cache(stage: Any) -> Path:
     return folder / f"{stem}_btf.btf"
 
 
-def process_stage(stage: Any, progress: Callable[[float, str], None] | None = None, cancel: Any = None, *,
-                  cache_dir: str | Path | None = None, overrides: dict | None = None) -> list[dict]:
+def process_stage(
+    stage: Any,
+    progress: Callable[[float, str], None] | None = None,
+    cancel: Any = None,
+    *,
+    cache_dir: str | Path | None = None,
+    overrides: dict | None = None,
+) -> list[dict]:
     """Bake (or reuse) the BTF of every material with bake settings in `stage` (a Usd.Stage) and
     author it in the stage's edit target. progress(fraction in [0, 1], message) is called as work
     proceeds; cancel (a threading.Event, a callable or a flag) stops it at the next progress step

@@ -16,8 +16,9 @@ from usdbtf.pipeline.cache import is_cache_entry
 from usdbtf.pipeline.publish import publish
 
 
-def compress_bake(layer: str | Path, settings: CompressSettings | None = None, *,
-                  progress: Progress | None = None) -> dict:
+def compress_bake(
+    layer: str | Path, settings: CompressSettings | None = None, *, progress: Progress | None = None
+) -> dict:
     """Compress (again) the raw store of a bake made with keep_raw into its data folder's
     textures/, and record it in the bake layer. Returns the compression report. On failure the
     previous textures and layer stay as they were."""
@@ -30,8 +31,10 @@ def compress_bake(layer: str | Path, settings: CompressSettings | None = None, *
     raw = btf.raw  # InputError when the bake kept no raw store
     data = raw.path.parent
     if data != data_dir_for(btf.path).resolve() or is_cache_entry(btf.path):  # a scene's layer or cache
-        raise InputError(f"{layer}: usdbtf compress rewrites the layer of a tile bake; this BTF belongs to a "
-                         f"scene's bakes, so bake the scene again with the new settings")
+        raise InputError(
+            f"{layer}: usdbtf compress rewrites the layer of a tile bake; this BTF belongs to a "
+            f"scene's bakes, so bake the scene again with the new settings"
+        )
     work = data / f".{TEXTURES_DIR}.tmp{os.getpid()}"
     shutil.rmtree(work, ignore_errors=True)
     try:
@@ -40,18 +43,25 @@ def compress_bake(layer: str | Path, settings: CompressSettings | None = None, *
         textures = publish_compressed(work / COMPRESSED_WORK, work / TEXTURES_DIR, report)
         names = lambda f: os.path.relpath(f, data)  # noqa: E731 - the layer's names are relative to data
         record = dataclasses.replace(
-            btf.record, data_dir=data.name, raw_store=names(btf.record.raw_store), vmf=names(btf.record.vmf),
-            albedo=names(btf.record.albedo), textures=textures, compression=report,
+            btf.record,
+            data_dir=data.name,
+            raw_store=names(btf.record.raw_store),
+            vmf=names(btf.record.vmf),
+            albedo=names(btf.record.albedo),
+            textures=textures,
+            compression=report,
             format_version=BAKE_FORMAT_VERSION,  # the textures are written in today's format
-            bake_hash="")  # the hash covered the old compression settings: no cache may take this for it
+            bake_hash="",
+        )  # the hash covered the old compression settings: no cache may take this for it
         publish(work / TEXTURES_DIR, data / TEXTURES_DIR, lambda: write_bake_layer(btf.path, record))
     finally:
         shutil.rmtree(work, ignore_errors=True)
     return report
 
 
-def rate_distortion(layer: str | Path, png: str | Path, points: list[tuple[str, CompressSettings]], *,
-                    progress: Progress | None = None) -> list[dict]:
+def rate_distortion(
+    layer: str | Path, png: str | Path, points: list[tuple[str, CompressSettings]], *, progress: Progress | None = None
+) -> list[dict]:
     """Compress a kept raw store at each of points ((label, settings), for example one per error
     target or per beta), plot error and slice FLIP against ratio to png, and return the rows. The
     bake itself is not changed."""
@@ -74,11 +84,22 @@ def rate_distortion(layer: str | Path, png: str | Path, points: list[tuple[str, 
             publish_compressed(work / COMPRESSED_WORK, work / TEXTURES_DIR, r)  # sizes as a bake stores them
         finally:
             shutil.rmtree(work, ignore_errors=True)
-        rows.append({"label": label, "settings": settings.to_json(), "ratio": r["ratio"], "rmse": r["rmse"],
-                     "relative_rmse": r["relative_rmse"], "normalised_rmse": r["normalised_rmse"],
-                     "target_met": r["target_met"], "flip_mean": r["slice_flip"]["mean"],
-                     "flip_p95": r["slice_flip"]["p95"], "rank_mean": r["ranks"]["mean"],
-                     "rank_max": r["ranks"]["max"], "compressed_bytes": r["compressed_bytes"],
-                     "seconds": r["seconds"]["total"]})
+        rows.append(
+            {
+                "label": label,
+                "settings": settings.to_json(),
+                "ratio": r["ratio"],
+                "rmse": r["rmse"],
+                "relative_rmse": r["relative_rmse"],
+                "normalised_rmse": r["normalised_rmse"],
+                "target_met": r["target_met"],
+                "flip_mean": r["slice_flip"]["mean"],
+                "flip_p95": r["slice_flip"]["p95"],
+                "rank_mean": r["ranks"]["mean"],
+                "rank_max": r["ranks"]["max"],
+                "compressed_bytes": r["compressed_bytes"],
+                "seconds": r["seconds"]["total"],
+            }
+        )
     write_rate_distortion(rows, png, btf.path.name)
     return rows

@@ -26,12 +26,21 @@ from usdbtf.pipeline.cache import CACHE_ENTRY, content_hash
 from usdbtf.pipeline.publish import replace_dir
 
 Progress = Callable[[str, int, int], None]
+
+
 def _entry_name(material: str, key: str) -> str:
     return re.sub(r"[^A-Za-z0-9_]", "_", material.rsplit("/", 1)[-1]) + "-" + key[:12]
 
 
-def bake_cached(tile: str, tile_prim: str | None, settings: BakeSettings, compress: CompressSettings,
-                cache: Path, name: str, progress: Progress | None = None) -> tuple[BakeRecord, bool]:
+def bake_cached(
+    tile: str,
+    tile_prim: str | None,
+    settings: BakeSettings,
+    compress: CompressSettings,
+    cache: Path,
+    name: str,
+    progress: Progress | None = None,
+) -> tuple[BakeRecord, bool]:
     """The bake of (tile, settings) from the cache folder, baked into it first if absent.
     Returns (record read back from the cached layer, whether it was a cache hit)."""
     from usdbtf.pipeline.bake import bake
@@ -52,8 +61,9 @@ def bake_cached(tile: str, tile_prim: str | None, settings: BakeSettings, compre
     shutil.rmtree(work, ignore_errors=True)
     try:
         work.mkdir()
-        bake(tile, work / "bake.usda", settings, prim_path=tile_prim, progress=progress, compress=compress,
-             bake_hash=key)
+        bake(
+            tile, work / "bake.usda", settings, prim_path=tile_prim, progress=progress, compress=compress, bake_hash=key
+        )
         old = replace_dir(work, entry)
         if old is not None:
             shutil.rmtree(old, ignore_errors=True)
@@ -66,12 +76,19 @@ def bake_cached(tile: str, tile_prim: str | None, settings: BakeSettings, compre
 def relative_record(record: BakeRecord, base: Path | None) -> BakeRecord:
     """record (absolute file names, as read back) with names relative to base ('./...'), or kept
     absolute when base is None (an anonymous layer)."""
+
     def rel(name: str) -> str:
         return layer_relative(name, base) if name and base is not None else name
 
     tex = record.textures.renamed(rel) if record.textures is not None else None
-    return dataclasses.replace(record, data_dir="", raw_store=rel(record.raw_store), vmf=rel(record.vmf),
-                               albedo=rel(record.albedo), textures=tex)
+    return dataclasses.replace(
+        record,
+        data_dir="",
+        raw_store=rel(record.raw_store),
+        vmf=rel(record.vmf),
+        albedo=rel(record.albedo),
+        textures=tex,
+    )
 
 
 def is_cancelled(token: Any) -> bool:
@@ -86,8 +103,14 @@ def is_cancelled(token: Any) -> bool:
     return bool(flag() if callable(flag) else flag)  # a Future's cancelled is a method
 
 
-def bake_assignments(assignments, cache: Path, overrides: dict | None = None, progress: Progress | None = None,
-                     cancel: Any = None, on_material: Callable[[int, str], None] | None = None) -> list[dict]:
+def bake_assignments(
+    assignments,
+    cache: Path,
+    overrides: dict | None = None,
+    progress: Progress | None = None,
+    cancel: Any = None,
+    on_material: Callable[[int, str], None] | None = None,
+) -> list[dict]:
     """Bake (or find in the cache) every assignment. Returns one dict per material: material,
     record (absolute names), cached, hash."""
     results = []
@@ -108,8 +131,9 @@ def bake_assignments(assignments, cache: Path, overrides: dict | None = None, pr
         except UsdbtfError as exc:  # authored values are input, not command-line usage
             raise InputError(f"material {a.material}: {exc}") from None
         record, cached = bake_cached(a.tile, a.tile_prim, settings, compress, cache, a.material, checked)
-        results.append({"material": a.material, "record": record, "cached": cached, "hash": record.bake_hash,
-                        "tile": a.tile})
+        results.append(
+            {"material": a.material, "record": record, "cached": cached, "hash": record.bake_hash, "tile": a.tile}
+        )
     return results
 
 
@@ -128,8 +152,15 @@ def prune_cache(cache: Path, keep: set[str]) -> None:
             shutil.rmtree(entry, ignore_errors=True)
 
 
-def bake_scene(scene_path: str, out: str | Path | None = None, *, overrides: dict | None = None,
-               in_place: bool = False, progress: Progress | None = None, cancel: Any = None) -> dict:
+def bake_scene(
+    scene_path: str,
+    out: str | Path | None = None,
+    *,
+    overrides: dict | None = None,
+    in_place: bool = False,
+    progress: Progress | None = None,
+    cancel: Any = None,
+) -> dict:
     """Bake every material of the scene that carries bake settings.
 
     Writes OUT (default SCENE_btf.usda beside the scene): a layer that sublayers the scene and
@@ -165,5 +196,10 @@ def bake_scene(scene_path: str, out: str | Path | None = None, *, overrides: dic
     else:
         write_scene_layer(out, scene, authored)
     prune_cache(cache, {entry_of(r["record"]) for r in results})
-    return {"output": str(out), "data": str(cache), "source": str(scene), "in_place": in_place,
-            "materials": [{k: v for k, v in r.items() if k != "record"} for r in results]}
+    return {
+        "output": str(out),
+        "data": str(cache),
+        "source": str(scene),
+        "in_place": in_place,
+        "materials": [{k: v for k, v in r.items() if k != "record"} for r in results],
+    }

@@ -83,8 +83,10 @@ class WorkArea:
             try:
                 fcntl.flock(fd, (fcntl.LOCK_SH if shared else fcntl.LOCK_EX) | fcntl.LOCK_NB)
             except BlockingIOError:
-                raise InputError(f"another bake is writing {self.out} (its lock {self.lock_path} is held): wait for "
-                                 f"it to finish{'' if shared else ', or for its shards'}") from None
+                raise InputError(
+                    f"another bake is writing {self.out} (its lock {self.lock_path} is held): wait for "
+                    f"it to finish{'' if shared else ', or for its shards'}"
+                ) from None
             try:
                 yield self
             finally:
@@ -121,8 +123,10 @@ class WorkArea:
             (self.path / GROUPS).mkdir(parents=True, exist_ok=True)
             _write_json(self.path / JOB, job, exclusive=True)
         if self.job().get("bake_hash") != job["bake_hash"]:
-            raise InputError(f"{self.path} holds a bake of other inputs, settings or usdbtf version than this one "
-                             f"(the tile or the settings changed since it ran): bake without --resume to start again")
+            raise InputError(
+                f"{self.path} holds a bake of other inputs, settings or usdbtf version than this one "
+                f"(the tile or the settings changed since it ran): bake without --resume to start again"
+            )
         return len(self.done_groups())
 
     # -- units -----------------------------------------------------------------------------
@@ -137,11 +141,18 @@ class WorkArea:
         with open(tmp, "wb") as f:
             np.save(f, result.value_sum)
         os.replace(tmp, folder / f"{g}.npy")
-        _write_json(folder / f"{g}.json", {
-            "evaluations": result.evaluations, "links": result.links, "seconds": result.seconds,
-            "direct_seconds": result.direct_seconds, "kernel_seconds": result.kernel_seconds,
-            "indirect_seconds": result.indirect_seconds,
-            "shard": list(result.shard) if result.shard else None})
+        _write_json(
+            folder / f"{g}.json",
+            {
+                "evaluations": result.evaluations,
+                "links": result.links,
+                "seconds": result.seconds,
+                "direct_seconds": result.direct_seconds,
+                "kernel_seconds": result.kernel_seconds,
+                "indirect_seconds": result.indirect_seconds,
+                "shard": list(result.shard) if result.shard else None,
+            },
+        )
 
     def load_group(self, g: int) -> GroupResult:
         folder = self.path / GROUPS

@@ -45,8 +45,9 @@ def trace_from_reference_plane(tracer: PeriodicTracer, points: np.ndarray, direc
     return hits, depth
 
 
-def trace_direction(tracer: PeriodicTracer, grid: SampleGrid, direction: np.ndarray,
-                    rng: np.random.Generator) -> tuple[PrimaryHits, np.ndarray]:
+def trace_direction(
+    tracer: PeriodicTracer, grid: SampleGrid, direction: np.ndarray, rng: np.random.Generator
+) -> tuple[PrimaryHits, np.ndarray]:
     """The parallel rays of one direction w, cast in one batch: the jittered samples (primary
     hits and shadow-map samples) and the texel centres (the VMF slice, docs/DESIGN.md section 5: (H, W)
     metres from each texel centre along -w to the first hit, +inf where the ray escapes)."""

@@ -4,7 +4,8 @@
    kd-tree whose leaves are cubes of side `spacing` (the tile's x, y periods divided evenly, so the
    stratification repeats with the tile); in every leaf that holds surface, the surface point
    closest to the leaf centre is kept (chosen among dense area-uniform candidates), then points
-   closer than half a spacing to an earlier one are deleted. Surfaces are two-sided (docs/DESIGN.md section 2), so every surface point gives two network points, one per side.
+   closer than half a spacing to an earlier one are deleted. Surfaces are two-sided
+   (docs/DESIGN.md section 2), so every surface point gives two network points, one per side.
 2. Visibility factor: alpha(x) = the cosine-weighted fraction of x's hemisphere in which a ray hits
    the meso-geometry, from stratified rays (256 by default). The paper writes the plain solid-angle
    integral of V; the cosine weight is what makes alpha the right normalisation for links that are
@@ -129,8 +130,9 @@ def _tree_coords(position: np.ndarray, scene: TileScene) -> np.ndarray:
     return np.minimum(c, np.nextafter(box, 0))
 
 
-def visibility_factors(tracer: PeriodicTracer, points: SurfacePoints, rays: int, rng: np.random.Generator,
-                       batch_points: int = 4096) -> tuple[np.ndarray, np.ndarray]:
+def visibility_factors(
+    tracer: PeriodicTracer, points: SurfacePoints, rays: int, rng: np.random.Generator, batch_points: int = 4096
+) -> tuple[np.ndarray, np.ndarray]:
     """alpha: cosine-weighted fraction of each point's hemisphere where a ray hits geometry, from
     `rays` stratified directions (a sqrt(rays) x sqrt(rays) jittered grid when square).
 
@@ -167,8 +169,14 @@ def visibility_factors(tracer: PeriodicTracer, points: SurfacePoints, rays: int,
     return alpha, hit_dir
 
 
-def link_network(tracer: PeriodicTracer, points: SurfacePoints, index: PointIndex, spacing: float,
-                 first_directions: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+def link_network(
+    tracer: PeriodicTracer,
+    points: SurfacePoints,
+    index: PointIndex,
+    spacing: float,
+    first_directions: np.ndarray,
+    rng: np.random.Generator,
+) -> tuple[np.ndarray, np.ndarray]:
     """At most one link per point: first along `first_directions` (rays known to hit, NaN where
     none is known), then along cosine-sampled directions, up to LINK_ATTEMPTS times."""
     m = len(points)
@@ -182,11 +190,20 @@ def link_network(tracer: PeriodicTracer, points: SurfacePoints, index: PointInde
         if attempt == 0:
             todo = todo[np.isfinite(first_directions[todo, 0])]
             d = first_directions[todo]
-            u = u[:len(todo)]
+            u = u[: len(todo)]
         else:
             d = cosine_directions(points.normal[todo], u[:, 0], u[:, 1])
-        target, unit, _ = connect(tracer, index, points.normal, spacing, points.position[todo], points.normal[todo],
-                                  points.geometric_normal[todo], d, u[:, 2])
+        target, unit, _ = connect(
+            tracer,
+            index,
+            points.normal,
+            spacing,
+            points.position[todo],
+            points.normal[todo],
+            points.geometric_normal[todo],
+            d,
+            u[:, 2],
+        )
         done = target >= 0
         link[todo[done]] = target[done]
         link_dir[todo[done]] = unit[done]
@@ -194,8 +211,7 @@ def link_network(tracer: PeriodicTracer, points: SurfacePoints, index: PointInde
     return link, link_dir
 
 
-def build_network(scene: TileScene, tracer: PeriodicTracer, target_points: int, alpha_rays: int,
-                  seed: int) -> Network:
+def build_network(scene: TileScene, tracer: PeriodicTracer, target_points: int, alpha_rays: int, seed: int) -> Network:
     """Points (two sides each), visibility factors and links of the tile's network."""
     tri, b1, b2, spacing = sample_points(scene, tracer, max(1, target_points // 2), network_rng(seed, 0))
     both = np.r_[np.ones(len(tri)), -np.ones(len(tri))]

@@ -18,8 +18,9 @@ from usdbtf.precompute.network import build_network
 from usdbtf.precompute.shadows import shadow_map
 
 
-def precompute(scene: TileScene, tracer: PeriodicTracer, settings: BakeSettings, scratch: Path,
-               progress: Progress = no_progress) -> Precomputed:
+def precompute(
+    scene: TileScene, tracer: PeriodicTracer, settings: BakeSettings, scratch: Path, progress: Progress = no_progress
+) -> Precomputed:
     """Primary hits, variance shadow map and VMF slice of every direction (paper 3.2.1)."""
     w, h = settings.resolution
     grid = sample_grid(scene, w, h, settings.spp)
@@ -43,5 +44,6 @@ def precompute(scene: TileScene, tracer: PeriodicTracer, settings: BakeSettings,
     network, t = None, time.perf_counter()
     if settings.bounces > 0 and settings.gi == "network":
         network = build_network(scene, tracer, settings.network_points, settings.alpha_rays, settings.seed)
-    return Precomputed(grid, tri, b1, b2, maps, vmf, n_dirs * (n + w * h), trace_seconds, network,
-                       time.perf_counter() - t)
+    return Precomputed(
+        grid, tri, b1, b2, maps, vmf, n_dirs * (n + w * h), trace_seconds, network, time.perf_counter() - t
+    )

@@ -28,8 +28,9 @@ def escape_depth(scene: TileScene, direction: np.ndarray) -> float:
     return float(2.0 * depth / max(float(direction[2]), 1e-3))
 
 
-def shadow_map(scene: TileScene, grid: SampleGrid, hits: PrimaryHits, direction: np.ndarray,
-               face_normals: np.ndarray) -> np.ndarray:
+def shadow_map(
+    scene: TileScene, grid: SampleGrid, hits: PrimaryHits, direction: np.ndarray, face_normals: np.ndarray
+) -> np.ndarray:
     """The shadow map of one direction: (rows, cols) float32 depth of each cell's sample, moved to
     the cell centre, in metres.
 

@@ -73,8 +73,28 @@ def _add_grid_point(out, n, weight, s0, s1, s2, square):
 
 
 @njit(parallel=True, cache=True)
-def eval_compressed(fu, fv, wo, wi, xi, view_coeffs, view_basis, light_coeffs, light_basis, view_counts,
-                    light_counts, view_off, light_off, rank, square, tucker, n_theta, n_phi, dirs, out):
+def eval_compressed(
+    fu,
+    fv,
+    wo,
+    wi,
+    xi,
+    view_coeffs,
+    view_basis,
+    light_coeffs,
+    light_basis,
+    view_counts,
+    light_counts,
+    view_off,
+    light_off,
+    rank,
+    square,
+    tucker,
+    n_theta,
+    n_phi,
+    dirs,
+    out,
+):
     """out (N, 3) = BTF(fu, fv, wo, wi) for tile fractions fu, fv (N,) and unit tile-frame
     directions wo, wi (N, 3); 0 where either points below the surface.
 
@@ -212,9 +232,9 @@ class BtfSampler:
         h, w = self.light_coeffs.shape[:2]
         self.rank = np.zeros((h, w), np.int64)
         for j in range(len(self.light_counts)):
-            used = np.any(self.light_coeffs[:, :, self.light_off[j]:self.light_off[j + 1]] != 0, axis=2)
+            used = np.any(self.light_coeffs[:, :, self.light_off[j] : self.light_off[j + 1]] != 0, axis=2)
             if not self.tucker:
-                used &= np.any(self.view_coeffs[:, :, self.view_off[j]:self.view_off[j + 1]] != 0, axis=2)
+                used &= np.any(self.view_coeffs[:, :, self.view_off[j] : self.view_off[j + 1]] != 0, axis=2)
             self.rank[used] = j + 1
         self.view_table = self.light_table = None
         if self.table_bytes <= table_budget:
@@ -238,8 +258,9 @@ class BtfSampler:
             self.view_table = np.broadcast_to(self.view_basis[None, None, :, :k], (h, w, len(self.view_basis), k))
         else:
             view_coeffs = to_dense(self.view_coeffs, self.view_counts)
-            self.view_table = np.ascontiguousarray(np.maximum(view_coeffs @ self.view_basis.T, 0)
-                                                   .transpose(0, 1, 3, 2))  # (H, W, Dv, K)
+            self.view_table = np.ascontiguousarray(
+                np.maximum(view_coeffs @ self.view_basis.T, 0).transpose(0, 1, 3, 2)
+            )  # (H, W, Dv, K)
         light_coeffs = to_dense(self.light_coeffs, self.light_counts)
         self.light_table = np.empty((h, w, len(self.light_basis), k, 3), np.float32)
         for c in range(3):
@@ -253,8 +274,9 @@ class BtfSampler:
         tables = self.table_bytes if self.light_table is not None else 0
         return self.view_coeffs.nbytes + self.light_coeffs.nbytes + tables
 
-    def __call__(self, fu: np.ndarray, fv: np.ndarray, wo: np.ndarray, wi: np.ndarray,
-                 xi: np.ndarray | None = None) -> np.ndarray:
+    def __call__(
+        self, fu: np.ndarray, fv: np.ndarray, wo: np.ndarray, wi: np.ndarray, xi: np.ndarray | None = None
+    ) -> np.ndarray:
         """(N, 3) float64 BTF values (tile fractions fu, fv; tile-frame unit directions wo, wi).
         xi (N, 3) uniform numbers pick one neighbour texel and direction each (see
         eval_compressed); None blends them all (BTF.eval's value)."""
@@ -267,16 +289,42 @@ class BtfSampler:
             if ok.any():
                 out[ok] = self.btf.eval(fu[ok], fv[ok], wo[ok], wi[ok], raw=True)
             return out
-        args = (np.ascontiguousarray(fu, np.float64), np.ascontiguousarray(fv, np.float64),
-                np.ascontiguousarray(wo, np.float64), np.ascontiguousarray(wi, np.float64),
-                np.zeros((0, 3)) if xi is None else np.ascontiguousarray(xi, np.float64))
+        args = (
+            np.ascontiguousarray(fu, np.float64),
+            np.ascontiguousarray(fv, np.float64),
+            np.ascontiguousarray(wo, np.float64),
+            np.ascontiguousarray(wi, np.float64),
+            np.zeros((0, 3)) if xi is None else np.ascontiguousarray(xi, np.float64),
+        )
         if self.view_table is not None:
-            eval_tables(*args, self.view_table, self.light_table, self.rank, self.square, self.n_theta, self.n_phi,
-                        self.dirs, out)
+            eval_tables(
+                *args,
+                self.view_table,
+                self.light_table,
+                self.rank,
+                self.square,
+                self.n_theta,
+                self.n_phi,
+                self.dirs,
+                out,
+            )
         else:
-            eval_compressed(*args, self.view_coeffs, self.view_basis, self.light_coeffs, self.light_basis,
-                            self.view_counts, self.light_counts, self.view_off, self.light_off, self.rank,
-                            self.square, self.tucker,
-                            self.n_theta, self.n_phi,
-                            self.dirs, out)
+            eval_compressed(
+                *args,
+                self.view_coeffs,
+                self.view_basis,
+                self.light_coeffs,
+                self.light_basis,
+                self.view_counts,
+                self.light_counts,
+                self.view_off,
+                self.light_off,
+                self.rank,
+                self.square,
+                self.tucker,
+                self.n_theta,
+                self.n_phi,
+                self.dirs,
+                out,
+            )
         return out

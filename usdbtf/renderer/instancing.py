@@ -161,8 +161,15 @@ def _clip(base_tex: np.ndarray, tile: TileScene, name: str, limit_bytes: int):
     """(slab, tile triangle, repeat shift (N, 2), corner barycentrics (N, 3, 2)) of the clipped
     pieces; InputError when they would not fit limit_bytes."""
     tile_xy = np.ascontiguousarray(tile.corners[..., :2] - np.asarray(tile.origin, np.float64))
-    box = np.stack([tile_xy[..., 0].min(axis=1), tile_xy[..., 0].max(axis=1),
-                    tile_xy[..., 1].min(axis=1), tile_xy[..., 1].max(axis=1)], axis=1)
+    box = np.stack(
+        [
+            tile_xy[..., 0].min(axis=1),
+            tile_xy[..., 0].max(axis=1),
+            tile_xy[..., 1].min(axis=1),
+            tile_xy[..., 1].max(axis=1),
+        ],
+        axis=1,
+    )
     size = np.asarray(tile.size, np.float64)
     base_tex = np.ascontiguousarray(base_tex, np.float64)
     # Every repeat holds every tile triangle at least once: refuse what cannot fit before the count
@@ -182,10 +189,12 @@ def _clip(base_tex: np.ndarray, tile: TileScene, name: str, limit_bytes: int):
 def _refuse_over(triangles: float, name: str, limit_bytes: int) -> None:
     if triangles * BYTES_PER_TRIANGLE > limit_bytes:
         shown = f"{triangles:,.0f}" if triangles < 1e12 else f"{triangles:.2g}"
-        raise InputError(f"{name}: its ground truth needs {shown} instanced triangles, about "
-                         f"{triangles * BYTES_PER_TRIANGLE / 2**30:.3g} GB, over the {limit_bytes / 2**30:.1f} GB "
-                         "left for it (half of this machine's memory in all): render fewer BTF-mapped surfaces "
-                         "at once, or a larger tile repeat")
+        raise InputError(
+            f"{name}: its ground truth needs {shown} instanced triangles, about "
+            f"{triangles * BYTES_PER_TRIANGLE / 2**30:.3g} GB, over the {limit_bytes / 2**30:.1f} GB "
+            "left for it (half of this machine's memory in all): render fewer BTF-mapped surfaces "
+            "at once, or a larger tile repeat"
+        )
 
 
 def _corner_values(values: np.ndarray, tri: np.ndarray, bary: np.ndarray) -> np.ndarray:
@@ -195,8 +204,15 @@ def _corner_values(values: np.ndarray, tri: np.ndarray, bary: np.ndarray) -> np.
     return (1.0 - u - w) * v[:, None, 0] + u * v[:, None, 1] + w * v[:, None, 2]
 
 
-def instance_tile(corners: np.ndarray, normals: np.ndarray, st: np.ndarray, material: SurfaceMaterial,
-                  tile: TileScene, name: str = "", limit_bytes: int | None = None) -> Instanced:
+def instance_tile(
+    corners: np.ndarray,
+    normals: np.ndarray,
+    st: np.ndarray,
+    material: SurfaceMaterial,
+    tile: TileScene,
+    name: str = "",
+    limit_bytes: int | None = None,
+) -> Instanced:
     """The tile's meso-geometry on the triangles (T, 3, 3) (corner normals, st (T, 3, 2)) of one
     BTF material, in world space (module docstring). limit_bytes: the memory it may take (default
     memory_limit_bytes()), refused in one line beyond it."""
@@ -204,9 +220,14 @@ def instance_tile(corners: np.ndarray, normals: np.ndarray, st: np.ndarray, mate
     limit = memory_limit_bytes() if limit_bytes is None else limit_bytes
     slab, tri, shift, bary = _clip(prisms.tex, tile, name, limit)
     n = len(slab)
-    out = Instanced(corners=np.zeros((n, 3, 3)), normals=np.zeros((n, 3, 3), np.float32),
-                    st=np.zeros((n, 3, 2), np.float32), color=np.zeros((n, 3, 3), np.float32),
-                    material=tile.material[tri].astype(np.int64), repeats=0.0)
+    out = Instanced(
+        corners=np.zeros((n, 3, 3)),
+        normals=np.zeros((n, 3, 3), np.float32),
+        st=np.zeros((n, 3, 2), np.float32),
+        color=np.zeros((n, 3, 3), np.float32),
+        material=tile.material[tri].astype(np.int64),
+        repeats=0.0,
+    )
     # In chunks, so the mapping's temporaries stay small beside the result.
     for lo in range(0, n, CHUNK_PIECES):
         k = slice(lo, min(lo + CHUNK_PIECES, n))
@@ -247,8 +268,9 @@ def _map_pieces(prisms, tile: TileScene, slab, tri, shift, bary, out: Instanced,
     del lifted
     # Normals transform by the cofactor matrix (det J times J^-T), signed so they keep their side.
     n_tile = _corner_values(tile.normals, tri, bary)
-    cof = (n_tile[..., 0:1] * np.cross(c2, c3) + n_tile[..., 1:2] * np.cross(c3, c1)
-           + n_tile[..., 2:3] * np.cross(c1, c2))
+    cof = (
+        n_tile[..., 0:1] * np.cross(c2, c3) + n_tile[..., 1:2] * np.cross(c3, c1) + n_tile[..., 2:3] * np.cross(c1, c2)
+    )
     det_j = np.einsum("ncd,ncd->nc", c1, np.cross(c2, c3))
     sign = np.where(det_j.mean(axis=1) < 0, -1.0, 1.0)
     n_world = cof * sign[:, None, None]

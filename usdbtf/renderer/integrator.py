@@ -65,8 +65,17 @@ class RenderStats:
 class Integrator:
     """Path tracing over one scene's tracer, plain surfaces and BTF samplers (module docstring)."""
 
-    def __init__(self, tracer: SceneTracer, solids: Solids, shell: Shell, samplers: list[BtfSampler], lights,
-                 bounces: int, light_at_hit: bool, stochastic: bool = True):
+    def __init__(
+        self,
+        tracer: SceneTracer,
+        solids: Solids,
+        shell: Shell,
+        samplers: list[BtfSampler],
+        lights,
+        bounces: int,
+        light_at_hit: bool,
+        stochastic: bool = True,
+    ):
         self.tracer = tracer
         self.solids = solids
         self.solid_face_normals = solids.face_normals()
@@ -115,8 +124,9 @@ class Integrator:
                 sel = np.nonzero(sub.kind == kind)[0]
                 if len(sel) == 0:
                     continue
-                direct, nxt = shade(_take(sub, sel), pos[sel], d[sel], depth_seeds[alive[sel]], rng,
-                                    depth < self.bounces)
+                direct, nxt = shade(
+                    _take(sub, sel), pos[sel], d[sel], depth_seeds[alive[sel]], rng, depth < self.bounces
+                )
                 rgb[alive[sel]] += throughput_a[sel] * direct
                 if nxt is not None:
                     k, no, nd, w = nxt
@@ -154,8 +164,9 @@ class Integrator:
             k = np.nonzero(ok)[0]
             if len(k):
                 f[k] = evaluate_pi_f_cos(ns[k], wo[k], wi[k], _take(inputs, k))
-                vis = self.tracer.visible(start[k], wi[k], dist[k] * (1 - 1e-7) - self.tracer.offset,
-                                          substream(seeds[k], SHADOW_TAG))
+                vis = self.tracer.visible(
+                    start[k], wi[k], dist[k] * (1 - 1e-7) - self.tracer.offset, substream(seeds[k], SHADOW_TAG)
+                )
                 direct[k] = f[k] / np.pi * value[k] * vis[:, None]
         if not continue_path:
             return direct, None
@@ -182,8 +193,16 @@ class Integrator:
     def _leave_shell(self, mode, pos, wi, hits, seeds):
         """March from BTF hits toward wi out of their own slab and shell: (t_end, status, w)."""
         t_end, _, _, _, status, _, _, w = self.tracer.march(
-            mode, pos, wi, hits.slab, np.full(len(pos), -1), np.zeros(len(pos)), hits.tex,
-            np.full(len(pos), np.inf), seeds)
+            mode,
+            pos,
+            wi,
+            hits.slab,
+            np.full(len(pos), -1),
+            np.zeros(len(pos)),
+            hits.tex,
+            np.full(len(pos), np.inf),
+            seeds,
+        )
         return t_end, status, w
 
     def _shade_btf(self, hits, pos, d, seeds, rng, continue_path):
@@ -199,16 +218,18 @@ class Integrator:
             # of the scene: the way out of the shell, without the VMF, and on from there.
             decided = np.nonzero(lit & (status == mk.DECIDED))[0]
             if len(decided):
-                t_out, out_status, _ = self._leave_shell(mk.EXIT, pos[decided], wi[decided], _take(hits, decided),
-                                                         substream(seeds[decided], EXIT_TAG))
+                t_out, out_status, _ = self._leave_shell(
+                    mk.EXIT, pos[decided], wi[decided], _take(hits, decided), substream(seeds[decided], EXIT_TAG)
+                )
                 t_end[decided], status[decided] = t_out, out_status
             outside = lit & np.isin(status, (mk.LEFT_TOP, mk.LEFT_SIDE))
             vis = np.zeros(n, bool)
             k = np.nonzero(outside)[0]
             if len(k):
                 start = pos[k] + wi[k] * (t_end[k] + self.tracer.eps)[:, None]
-                vis[k] = self.tracer.visible(start, wi[k], dist[k] * (1 - 1e-7) - t_end[k] - self.tracer.eps,
-                                             substream(seeds[k], SHADOW_TAG))
+                vis[k] = self.tracer.visible(
+                    start, wi[k], dist[k] * (1 - 1e-7) - t_end[k] - self.tracer.eps, substream(seeds[k], SHADOW_TAG)
+                )
             k = np.nonzero(vis)[0]
             if len(k):
                 f = self._btf_values(hits.slab[k], hits.fu[k], hits.fv[k], hits.wo[k], w_tile[k], rng)
@@ -260,8 +281,17 @@ def _take(arrays, sel):
     return type(arrays)(**{name: value[sel] for name, value in arrays.__dict__.items()})
 
 
-def render_pixels(integrator: Integrator, camera: Camera, width: int, height: int, spp: int, seed: int,
-                  jitter: bool = True, progress=None, btf_count: int = 0) -> tuple[np.ndarray, np.ndarray]:
+def render_pixels(
+    integrator: Integrator,
+    camera: Camera,
+    width: int,
+    height: int,
+    spp: int,
+    seed: int,
+    jitter: bool = True,
+    progress=None,
+    btf_count: int = 0,
+) -> tuple[np.ndarray, np.ndarray]:
     """(H, W, 4) float32 linear RGBA: the mean of `spp` samples per pixel (a box filter over the
     pixel), A the fraction of samples that hit something; and (H, W, btf_count) float32 the
     fraction whose first hit is on each BTF material."""
@@ -274,7 +304,7 @@ def render_pixels(integrator: Integrator, camera: Camera, width: int, height: in
     t0 = time.perf_counter()
     for s in range(spp):
         for start in range(0, n_pixels, BATCH_RAYS):
-            ids = pixel[start:start + BATCH_RAYS]
+            ids = pixel[start : start + BATCH_RAYS]
             # One stream per (seed, sample, batch): the same numbers whatever else was rendered.
             rng = np.random.default_rng([seed, s, start])
             off = rng.random((len(ids), 2)) if jitter else np.full((len(ids), 2), 0.5)
@@ -291,5 +321,7 @@ def render_pixels(integrator: Integrator, camera: Camera, width: int, height: in
             if progress is not None:
                 progress("render", done, total)
     integrator.stats.seconds["trace"] = time.perf_counter() - t0
-    return ((acc / spp).reshape(height, width, 4).astype(np.float32),
-            (coverage / spp).reshape(height, width, btf_count).astype(np.float32))
+    return (
+        (acc / spp).reshape(height, width, 4).astype(np.float32),
+        (coverage / spp).reshape(height, width, btf_count).astype(np.float32),
+    )

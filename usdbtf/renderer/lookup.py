@@ -105,8 +105,11 @@ def direction_weights(wx, wy, wz, n_theta, n_phi, vectors, idx, wts):
 def hash_uniform(seed, step):
     """A uniform number in [0, 1) from two integers (a splitmix64-style mix): the kernels' random
     numbers depend only on the ray's seed and the step, never on the thread that runs them."""
-    z = (np.uint64(seed) * np.uint64(0x9E3779B97F4A7C15) + np.uint64(step) * np.uint64(0xBF58476D1CE4E5B9)
-         + np.uint64(0x94D049BB133111EB))
+    z = (
+        np.uint64(seed) * np.uint64(0x9E3779B97F4A7C15)
+        + np.uint64(step) * np.uint64(0xBF58476D1CE4E5B9)
+        + np.uint64(0x94D049BB133111EB)
+    )
     z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
     z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
     z = z ^ (z >> np.uint64(31))
@@ -122,4 +125,3 @@ def substream(seeds: np.ndarray, tag: int) -> np.ndarray:
         z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
         z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
         return z ^ (z >> np.uint64(31))
-

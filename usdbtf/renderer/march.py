@@ -142,8 +142,30 @@ def _tex_point(tex, depth, p, corners, b1, b2, remap, out):
 
 
 @njit(inline="always", cache=True)
-def _coverage(table_vmf, off, width, height, n_theta, n_phi, dirs, sx, sy, t0x, t0y, wx, wy, wz, lo, hi,
-              through_base, iu, iv, wt, di, dw):
+def _coverage(
+    table_vmf,
+    off,
+    width,
+    height,
+    n_theta,
+    n_phi,
+    dirs,
+    sx,
+    sy,
+    t0x,
+    t0y,
+    wx,
+    wy,
+    wz,
+    lo,
+    hi,
+    through_base,
+    iu,
+    iv,
+    wt,
+    di,
+    dw,
+):
     """(c, mean distance): the interpolation weight of the VMF neighbours at texel t0 and direction
     w whose distance lies in [lo, hi] (any finite distance when through_base), and the weighted mean
     of those distances."""
@@ -168,10 +190,37 @@ def _coverage(table_vmf, off, width, height, n_theta, n_phi, dirs, sx, sy, t0x, 
 
 
 @njit(cache=True)
-def _march_one(mode, o, d, p, entry_face, t_cur, T1, t_max, seed,
-               bottom, top, tex, adj, adj_edge, adj_same, diag, btf,
-               vmf, vmf_offset, size, depth, resolution, grid, directions, dir_offset, dir_count,
-               res_f, res_i, res_w):
+def _march_one(
+    mode,
+    o,
+    d,
+    p,
+    entry_face,
+    t_cur,
+    T1,
+    t_max,
+    seed,
+    bottom,
+    top,
+    tex,
+    adj,
+    adj_edge,
+    adj_same,
+    diag,
+    btf,
+    vmf,
+    vmf_offset,
+    size,
+    depth,
+    resolution,
+    grid,
+    directions,
+    dir_offset,
+    dir_count,
+    res_f,
+    res_i,
+    res_w,
+):
     """March one ray; results in res_f (t_end, frac_u, frac_v, Tx, Ty, Tz), res_i (status, slab,
     face) and res_w (direction: omega_o at a VIEW hit, omega_i for LIGHT)."""
     v = np.empty((6, 3))
@@ -245,7 +294,7 @@ def _march_one(mode, o, d, p, entry_face, t_cur, T1, t_max, seed,
             moff = vmf_offset[m]
             width = resolution[m, 0]
             height = resolution[m, 1]
-            dirs = directions[dir_offset[m]:dir_offset[m] + dir_count[m]]
+            dirs = directions[dir_offset[m] : dir_offset[m] + dir_count[m]]
             xi = hash_uniform(seed, step)
             if (mode == LIGHT or mode == EXIT) and not have_wi:
                 # The hit's own slab (or, from a hit on a face, the first with a segment): the
@@ -280,8 +329,30 @@ def _march_one(mode, o, d, p, entry_face, t_cur, T1, t_max, seed,
                     if mode == LIGHT:
                         hi -= LIGHT_BIAS * dep
                     through_base = mode == VIEW and best_f == 0 and not clipped
-                    cov, dist = _coverage(vmf, moff, width, height, grid[m, 0], grid[m, 1], dirs, size[m, 0],
-                                          size[m, 1], t0x, t0y, wx, wy, wz, lo, hi, through_base, iu, iv, wt, di, dw)
+                    cov, dist = _coverage(
+                        vmf,
+                        moff,
+                        width,
+                        height,
+                        grid[m, 0],
+                        grid[m, 1],
+                        dirs,
+                        size[m, 0],
+                        size[m, 1],
+                        t0x,
+                        t0y,
+                        wx,
+                        wy,
+                        wz,
+                        lo,
+                        hi,
+                        through_base,
+                        iu,
+                        iv,
+                        wt,
+                        di,
+                        dw,
+                    )
                     if xi < cov:
                         if mode == LIGHT:
                             res_w[0], res_w[1], res_w[2] = ux, uy, uz
@@ -346,10 +417,37 @@ def _march_one(mode, o, d, p, entry_face, t_cur, T1, t_max, seed,
 
 
 @njit(parallel=True, cache=True)
-def march(mode, origins, dirs, slab, entry_face, t_start, t_tex, t_max, seeds,
-          bottom, top, tex, adj, adj_edge, adj_same, diag, btf,
-          vmf, vmf_offset, size, depth, resolution, grid, directions, dir_offset, dir_count,
-          out_f, out_i, out_w):
+def march(
+    mode,
+    origins,
+    dirs,
+    slab,
+    entry_face,
+    t_start,
+    t_tex,
+    t_max,
+    seeds,
+    bottom,
+    top,
+    tex,
+    adj,
+    adj_edge,
+    adj_same,
+    diag,
+    btf,
+    vmf,
+    vmf_offset,
+    size,
+    depth,
+    resolution,
+    grid,
+    directions,
+    dir_offset,
+    dir_count,
+    out_f,
+    out_i,
+    out_w,
+):
     """March N rays in parallel (see the module docstring for the modes).
 
     origins, dirs (N, 3) world; slab, entry_face (N,) where each starts (entry_face -1: inside the
@@ -376,10 +474,37 @@ def march(mode, origins, dirs, slab, entry_face, t_start, t_tex, t_max, seeds,
                 t0 = t  # float64, where embree's float32 distance would misplace shallow hits
         else:
             T1[0], T1[1], T1[2] = t_tex[r, 0], t_tex[r, 1], t_tex[r, 2]
-        _march_one(mode, o, d, p, entry_face[r], t0, T1, t_max[r], seeds[r],
-                   bottom, top, tex, adj, adj_edge, adj_same, diag, btf,
-                   vmf, vmf_offset, size, depth, resolution, grid, directions, dir_offset, dir_count,
-                   out_f[r], out_i[r], out_w[r])
+        _march_one(
+            mode,
+            o,
+            d,
+            p,
+            entry_face[r],
+            t0,
+            T1,
+            t_max[r],
+            seeds[r],
+            bottom,
+            top,
+            tex,
+            adj,
+            adj_edge,
+            adj_same,
+            diag,
+            btf,
+            vmf,
+            vmf_offset,
+            size,
+            depth,
+            resolution,
+            grid,
+            directions,
+            dir_offset,
+            dir_count,
+            out_f[r],
+            out_i[r],
+            out_w[r],
+        )
 
 
 @njit(inline="always", cache=True)

@@ -59,9 +59,20 @@ def check_options(resolution, spp, bounces, method, seed=0) -> None:
         raise UsageError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
 
 
-def render_scene(scene: RenderScene, *, camera: str | None = None, resolution: tuple[int, int] | None = None,
-                 spp: int = 16, seed: int = 0, bounces: int | None = None, method: str = "btf",
-                 raw: bool = False, light_at_hit: bool = False, jitter: bool = True, progress=None) -> RenderResult:
+def render_scene(
+    scene: RenderScene,
+    *,
+    camera: str | None = None,
+    resolution: tuple[int, int] | None = None,
+    spp: int = 16,
+    seed: int = 0,
+    bounces: int | None = None,
+    method: str = "btf",
+    raw: bool = False,
+    light_at_hit: bool = False,
+    jitter: bool = True,
+    progress=None,
+) -> RenderResult:
     """Render a scene read by usdbtf.usd.render_scene.read_render_scene (see usdbtf.render.render;
     the ground truth needs it read with tiles=True)."""
     check_options(resolution, spp, bounces, method, seed)
@@ -74,15 +85,23 @@ def render_scene(scene: RenderScene, *, camera: str | None = None, resolution: t
     if cam is None:
         lo, hi = scene.bounds()
         cam = framing_camera(lo, hi, scene.up_axis, width / height)
-        notes.append(f"{scene.source} has no camera: framing its bounds from "
-                     f"({', '.join(f'{x:.3g}' for x in cam.to_world[3, :3])})")
+        notes.append(
+            f"{scene.source} has no camera: framing its bounds from "
+            f"({', '.join(f'{x:.3g}' for x in cam.to_world[3, :3])})"
+        )
     if len(scene.lights) == 0:
-        notes.append(f"{scene.source} has no lights the renderer supports (UsdLux DistantLight, SphereLight, "
-                     "DomeLight): its surfaces render black")
+        notes.append(
+            f"{scene.source} has no lights the renderer supports (UsdLux DistantLight, SphereLight, "
+            "DomeLight): its surfaces render black"
+        )
     used = _used_previews(scene)
     if method == "ground-truth":
-        used += [m for k in scene.btf_materials if scene.materials[k].tile is not None
-                 for m in scene.materials[k].tile.materials]
+        used += [
+            m
+            for k in scene.btf_materials
+            if scene.materials[k].tile is not None
+            for m in scene.materials[k].tile.materials
+        ]
     cut_out = sorted({m.name for m in used if m.has_cutout})
     if cut_out:
         notes.append(f"opacityThreshold cut-outs render opaque in this renderer ({', '.join(cut_out[:3])})")
@@ -91,8 +110,10 @@ def render_scene(scene: RenderScene, *, camera: str | None = None, resolution: t
     btfs = {m: BTF(Path(scene.source), scene.materials[m].btf) for m in btf_ids}
     vmfs = {m: b.vmf_volume() for m, b in btfs.items()}
     if scene.charted:
-        notes.append(f"parameterised {len(scene.charted)} BTF-mapped mesh(es) without st with xatlas "
-                     f"(usdbtf uv writes the same st into a layer)")
+        notes.append(
+            f"parameterised {len(scene.charted)} BTF-mapped mesh(es) without st with xatlas "
+            f"(usdbtf uv writes the same st into a layer)"
+        )
     timings["read"] = time.perf_counter() - t
 
     t = time.perf_counter()
@@ -107,27 +128,45 @@ def render_scene(scene: RenderScene, *, camera: str | None = None, resolution: t
     integrator = Integrator(tracer, solids, shell, samplers, scene.lights, bounces, light_at_hit, stochastic=jitter)
     timings["setup"] = time.perf_counter() - t
 
-    image, coverage = render_pixels(integrator, cam, width, height, spp, seed, jitter=jitter, progress=progress,
-                                    btf_count=len(scene.btf_materials))
+    image, coverage = render_pixels(
+        integrator, cam, width, height, spp, seed, jitter=jitter, progress=progress, btf_count=len(scene.btf_materials)
+    )
     timings["trace"] = integrator.stats.seconds["trace"]
     samples = width * height * spp
-    stats = {"seconds": timings, "resolution": [width, height], "spp": spp, "camera_samples": samples,
-             "rays": tracer.rays + tracer.marches, "embree_rays": tracer.rays, "shell_marches": tracer.marches,
-             "btf_evaluations": integrator.stats.btf_evaluations,
-             "samples_per_second": samples / max(timings["trace"], 1e-9),
-             "rays_per_second": (tracer.rays + tracer.marches) / max(timings["trace"], 1e-9),
-             "btf_evaluations_per_second": integrator.stats.btf_evaluations / max(timings["trace"], 1e-9),
-             "lost_rays": tracer.lost + integrator.stats.lost_rays,
-             "slabs": len(shell), "solid_triangles": len(solids.corners), "bounces": bounces,
-             "btf_bytes": int(sum(s.nbytes for s in samplers)),
-             "peak_memory_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0}
+    stats = {
+        "seconds": timings,
+        "resolution": [width, height],
+        "spp": spp,
+        "camera_samples": samples,
+        "rays": tracer.rays + tracer.marches,
+        "embree_rays": tracer.rays,
+        "shell_marches": tracer.marches,
+        "btf_evaluations": integrator.stats.btf_evaluations,
+        "samples_per_second": samples / max(timings["trace"], 1e-9),
+        "rays_per_second": (tracer.rays + tracer.marches) / max(timings["trace"], 1e-9),
+        "btf_evaluations_per_second": integrator.stats.btf_evaluations / max(timings["trace"], 1e-9),
+        "lost_rays": tracer.lost + integrator.stats.lost_rays,
+        "slabs": len(shell),
+        "solid_triangles": len(solids.corners),
+        "bounces": bounces,
+        "btf_bytes": int(sum(s.nbytes for s in samplers)),
+        "peak_memory_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+    }
     if stats["lost_rays"]:
-        notes.append(f"{stats['lost_rays']} of {stats['rays']} rays found no way through the shell and were counted "
-                     "as misses (a sign of a folded or self-intersecting shell)")
+        notes.append(
+            f"{stats['lost_rays']} of {stats['rays']} rays found no way through the shell and were counted "
+            "as misses (a sign of a folded or self-intersecting shell)"
+        )
     if method == "ground-truth":
         stats["instanced_triangles"] = int((solids.mapped >= 0).sum())
-    return RenderResult(image=image, camera=cam.name, btf_coverage=coverage,
-                        btf_materials=[scene.materials[k].name for k in scene.btf_materials], stats=stats, notes=notes)
+    return RenderResult(
+        image=image,
+        camera=cam.name,
+        btf_coverage=coverage,
+        btf_materials=[scene.materials[k].name for k in scene.btf_materials],
+        stats=stats,
+        notes=notes,
+    )
 
 
 def _used_previews(scene: RenderScene) -> list:
@@ -151,9 +190,15 @@ def _solids(scene: RenderScene, btf_ids: set[int], mapped: bool = False) -> Soli
     slot = np.full(len(scene.materials), -1, np.int64)
     if mapped:
         slot[scene.btf_materials] = np.arange(len(scene.btf_materials))
-    return Solids(corners=np.concatenate(corners), normals=np.concatenate(normals).astype(np.float64),
-                  st=np.concatenate(st).astype(np.float32), color=np.concatenate(color), material=material,
-                  materials=[m.preview for m in scene.materials], mapped=slot[material])
+    return Solids(
+        corners=np.concatenate(corners),
+        normals=np.concatenate(normals).astype(np.float64),
+        st=np.concatenate(st).astype(np.float32),
+        color=np.concatenate(color),
+        material=material,
+        materials=[m.preview for m in scene.materials],
+        mapped=slot[material],
+    )
 
 
 def ground_truth_solids(scene: RenderScene) -> Solids:
@@ -173,12 +218,26 @@ def ground_truth_solids(scene: RenderScene) -> Solids:
                 continue
             if mesh.st is None:
                 raise InputError(f"{mesh.name}: a BTF-mapped mesh has no st")
-            inst = instance_tile(mesh.corners[sel], mesh.normals[sel], mesh.st[sel], surface, surface.tile,
-                                 mesh.name, limit_bytes=budget)
+            inst = instance_tile(
+                mesh.corners[sel], mesh.normals[sel], mesh.st[sel], surface, surface.tile, mesh.name, limit_bytes=budget
+            )
             budget -= len(inst.material) * BYTES_PER_TRIANGLE  # one budget for the whole scene
-            parts.append(Solids(corners=inst.corners, normals=inst.normals.astype(np.float64), st=inst.st,
-                                color=inst.color, material=inst.material + len(materials), materials=[],
-                                mapped=np.full(len(inst.material), slot, np.int64)))
+            parts.append(
+                Solids(
+                    corners=inst.corners,
+                    normals=inst.normals.astype(np.float64),
+                    st=inst.st,
+                    color=inst.color,
+                    material=inst.material + len(materials),
+                    materials=[],
+                    mapped=np.full(len(inst.material), slot, np.int64),
+                )
+            )
         materials += surface.tile.materials
-    return Solids(**{name: np.concatenate([getattr(p, name) for p in parts])
-                     for name in ("corners", "normals", "st", "color", "material", "mapped")}, materials=materials)
+    return Solids(
+        **{
+            name: np.concatenate([getattr(p, name) for p in parts])
+            for name in ("corners", "normals", "st", "color", "material", "mapped")
+        },
+        materials=materials,
+    )

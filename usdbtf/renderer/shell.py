@@ -183,13 +183,16 @@ def _table(materials: list[SurfaceMaterial], vmfs: list[np.ndarray]) -> BtfTable
         vmf=np.concatenate([v.ravel() for v in vmfs]).astype(np.float32) if vmfs else np.zeros(0, np.float32),
         vmf_offset=offsets,
         size=np.array([m.btf.tile_size for m in materials], np.float64).reshape(-1, 2),
-        depth=np.array([max(_tile_depth(m, v), MIN_DEPTH_FRACTION * max(m.btf.tile_size))
-                        for m, v in zip(materials, vmfs)], np.float64),
+        depth=np.array(
+            [max(_tile_depth(m, v), MIN_DEPTH_FRACTION * max(m.btf.tile_size)) for m, v in zip(materials, vmfs)],
+            np.float64,
+        ),
         resolution=np.array([m.btf.resolution for m in materials], np.int64).reshape(-1, 2),
         grid=np.array([m.btf.direction_grid or (0, 0) for m in materials], np.int64).reshape(-1, 2),
         directions=np.concatenate(dirs) if dirs else np.zeros((0, 3)),
         dir_offset=np.cumsum([0] + [len(d) for d in dirs])[:-1].astype(np.int64),
-        dir_count=np.array([len(d) for d in dirs], np.int64))
+        dir_count=np.array([len(d) for d in dirs], np.int64),
+    )
 
 
 def _tile_depth(material: SurfaceMaterial, vmf: np.ndarray) -> float:
@@ -220,8 +223,18 @@ def build_shell(scene: RenderScene, vmfs: dict[int, np.ndarray]) -> Shell:
             sel = np.nonzero(mesh.material == m)[0]
             if st_all is None:
                 raise InputError(f"{mesh.name}: a BTF-mapped mesh has no st")
-            parts.append(_slabs(mesh.corners[sel], mesh.normals[sel], st_all[sel], scene.materials[int(m)],
-                                float(table.depth[slot[int(m)]]), slot[int(m)], int(m), mesh.name))
+            parts.append(
+                _slabs(
+                    mesh.corners[sel],
+                    mesh.normals[sel],
+                    st_all[sel],
+                    scene.materials[int(m)],
+                    float(table.depth[slot[int(m)]]),
+                    slot[int(m)],
+                    int(m),
+                    mesh.name,
+                )
+            )
     if not parts:
         parts = [_no_slabs()]
     # Slab indices of later parts shift by the slabs before them.
@@ -260,16 +273,19 @@ def base_prisms(corners: np.ndarray, normals: np.ndarray, st: np.ndarray, materi
     return Prisms(points=points, tri=tri, normals=vn, tex=tex, height_scale=sz)
 
 
-def _slabs(corners, normals, st, material: SurfaceMaterial, depth: float, btf_slot: int, scene_material: int,
-           name: str) -> dict:
+def _slabs(
+    corners, normals, st, material: SurfaceMaterial, depth: float, btf_slot: int, scene_material: int, name: str
+) -> dict:
     """One mesh's slabs over its triangles of one BTF material (depth: the tile's, metres)."""
     prisms = base_prisms(corners, normals, st, material)
     points, tri, vn, tex = prisms.points, prisms.tri, prisms.normals, prisms.tex
     thickness = prisms.height_scale * depth
     extent = float(np.ptp(points, axis=0).max())
     if thickness > THICK_SHELL_FRACTION * extent:
-        log.warning(f"{name}: the BTF shell is {thickness:g} thick on a mesh {extent:g} across "
-                        f"(tile repeat {material.repeat[0]:g} x {material.repeat[1]:g}): check btf:bake:tileSize")
+        log.warning(
+            f"{name}: the BTF shell is {thickness:g} thick on a mesh {extent:g} across "
+            f"(tile repeat {material.repeat[0]:g} x {material.repeat[1]:g}): check btf:bake:tileSize"
+        )
     bottom = prisms.bottom
     top = bottom + thickness * vn[tri]
     adj, adj_edge, adj_same = adjacency(tri)
@@ -289,25 +305,48 @@ def _slabs(corners, normals, st, material: SurfaceMaterial, depth: float, btf_sl
             faces.append(np.take_along_axis(six, local[:, :, None], axis=1))
             slab_ids.append(border)
             codes.append(np.full(len(border), 2 + 2 * e + j))
-    return {"bottom": bottom, "top": top, "tex": tex, "adj": adj, "adj_edge": adj_edge, "adj_same": adj_same,
-            "diag": diag,
-            "btf": np.full(n_slabs, btf_slot, np.int64), "material": np.full(n_slabs, scene_material, np.int64),
-            "normals": vn[tri], "tangents": smooth_tangents(tri, st, dpds),
-            "bitangents": smooth_tangents(tri, st, dpdt),
-            "faces": np.concatenate(faces).astype(np.float32), "face_slab": np.concatenate(slab_ids),
-            "face_code": np.concatenate(codes)}
+    return {
+        "bottom": bottom,
+        "top": top,
+        "tex": tex,
+        "adj": adj,
+        "adj_edge": adj_edge,
+        "adj_same": adj_same,
+        "diag": diag,
+        "btf": np.full(n_slabs, btf_slot, np.int64),
+        "material": np.full(n_slabs, scene_material, np.int64),
+        "normals": vn[tri],
+        "tangents": smooth_tangents(tri, st, dpds),
+        "bitangents": smooth_tangents(tri, st, dpdt),
+        "faces": np.concatenate(faces).astype(np.float32),
+        "face_slab": np.concatenate(slab_ids),
+        "face_code": np.concatenate(codes),
+    }
 
 
 def _no_slabs() -> dict:
     """_slabs' arrays for no triangles at all (a scene without BTF-mapped meshes)."""
+
     def empty(*shape, dtype=np.float64):
         return np.zeros((0,) + shape, dtype)
 
-    return {"bottom": empty(3, 3), "top": empty(3, 3), "tex": empty(3, 2), "adj": empty(3, dtype=np.int64),
-            "adj_edge": empty(3, dtype=np.int64), "adj_same": empty(3, dtype=bool), "diag": empty(3, dtype=bool),
-            "btf": empty(dtype=np.int64), "material": empty(dtype=np.int64), "normals": empty(3, 3),
-            "tangents": empty(3, 3), "bitangents": empty(3, 3), "faces": empty(3, 3, dtype=np.float32),
-            "face_slab": empty(dtype=np.int64), "face_code": empty(dtype=np.int64)}
+    return {
+        "bottom": empty(3, 3),
+        "top": empty(3, 3),
+        "tex": empty(3, 2),
+        "adj": empty(3, dtype=np.int64),
+        "adj_edge": empty(3, dtype=np.int64),
+        "adj_same": empty(3, dtype=bool),
+        "diag": empty(3, dtype=bool),
+        "btf": empty(dtype=np.int64),
+        "material": empty(dtype=np.int64),
+        "normals": empty(3, 3),
+        "tangents": empty(3, 3),
+        "bitangents": empty(3, 3),
+        "faces": empty(3, 3, dtype=np.float32),
+        "face_slab": empty(dtype=np.int64),
+        "face_code": empty(dtype=np.int64),
+    }
 
 
 def side_triangle(diag: np.ndarray, a: int, b: int, j: int) -> np.ndarray:

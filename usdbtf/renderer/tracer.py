@@ -85,8 +85,12 @@ class SceneTracer:
         if scene is None or n == 0:
             return np.full(n, -1, np.int64), np.zeros(n), np.zeros(n), np.full(n, np.inf)
         self.rays += n
-        r = scene.run((o - self.centre).astype(np.float32), d.astype(np.float32),
-                      dists=np.minimum(t_max, 3.0e38).astype(np.float32), output=1)
+        r = scene.run(
+            (o - self.centre).astype(np.float32),
+            d.astype(np.float32),
+            dists=np.minimum(t_max, 3.0e38).astype(np.float32),
+            output=1,
+        )
         prim = np.asarray(r["primID"]).astype(np.int64)
         hit = prim >= 0
         t = np.where(hit, np.asarray(r["tfar"], np.float64), np.inf)
@@ -97,8 +101,12 @@ class SceneTracer:
         if scene is None or n == 0:
             return np.zeros(n, bool)
         self.rays += n
-        occ = scene.run((o - self.centre).astype(np.float32), d.astype(np.float32),
-                        dists=np.minimum(t_max, 3.0e38).astype(np.float32), query="OCCLUDED")
+        occ = scene.run(
+            (o - self.centre).astype(np.float32),
+            d.astype(np.float32),
+            dists=np.minimum(t_max, 3.0e38).astype(np.float32),
+            query="OCCLUDED",
+        )
         return np.asarray(occ) >= 0
 
     # -- marching ---------------------------------------------------------------------------
@@ -113,15 +121,38 @@ class SceneTracer:
         out_w = np.zeros((n, 3))
         if n:
             self._marches += n
-            mk.march(mode, np.ascontiguousarray(o, np.float64), np.ascontiguousarray(d, np.float64),
-                     np.ascontiguousarray(slab, np.int64), np.ascontiguousarray(face, np.int64),
-                     np.ascontiguousarray(t_start, np.float64), np.ascontiguousarray(tex, np.float64),
-                     np.ascontiguousarray(t_max, np.float64), np.ascontiguousarray(seeds, np.uint64),
-                     s.bottom, s.top, s.tex, s.adj, s.adj_edge, s.adj_same, s.diag, s.btf,
-                     t.vmf, t.vmf_offset, t.size, t.depth, t.resolution, t.grid, t.directions, t.dir_offset,
-                     t.dir_count, out_f, out_i, out_w)
-        return (out_f[:, 0], out_f[:, 1], out_f[:, 2], out_f[:, 3:6], out_i[:, 0], out_i[:, 1], out_i[:, 2],
-                out_w)
+            mk.march(
+                mode,
+                np.ascontiguousarray(o, np.float64),
+                np.ascontiguousarray(d, np.float64),
+                np.ascontiguousarray(slab, np.int64),
+                np.ascontiguousarray(face, np.int64),
+                np.ascontiguousarray(t_start, np.float64),
+                np.ascontiguousarray(tex, np.float64),
+                np.ascontiguousarray(t_max, np.float64),
+                np.ascontiguousarray(seeds, np.uint64),
+                s.bottom,
+                s.top,
+                s.tex,
+                s.adj,
+                s.adj_edge,
+                s.adj_same,
+                s.diag,
+                s.btf,
+                t.vmf,
+                t.vmf_offset,
+                t.size,
+                t.depth,
+                t.resolution,
+                t.grid,
+                t.directions,
+                t.dir_offset,
+                t.dir_count,
+                out_f,
+                out_i,
+                out_w,
+            )
+        return (out_f[:, 0], out_f[:, 1], out_f[:, 2], out_f[:, 3:6], out_i[:, 0], out_i[:, 1], out_i[:, 2], out_w)
 
     def _shell_entries(self, o, d, t_max):
         """Shell faces the rays cross first within t_max: (slab, face code, t, whether entering)."""
@@ -136,8 +167,15 @@ class SceneTracer:
         if hit.any():
             idx = np.nonzero(hit)[0]
             e = np.zeros(len(idx), bool)
-            mk.entering(np.ascontiguousarray(d[idx]), slab[idx], code[idx], self.shell.bottom, self.shell.top,
-                        self.shell.diag, e)
+            mk.entering(
+                np.ascontiguousarray(d[idx]),
+                slab[idx],
+                code[idx],
+                self.shell.bottom,
+                self.shell.top,
+                self.shell.diag,
+                e,
+            )
             enters[idx] = e
         return hit, slab, code, t, enters
 
@@ -146,9 +184,18 @@ class SceneTracer:
     def intersect(self, origins: np.ndarray, directions: np.ndarray, t_max: np.ndarray, seeds: np.ndarray) -> Hits:
         """Closest hits of rays (origins, unit directions (N, 3), t_max (N,), seeds (N,) uint64)."""
         n = len(origins)
-        hits = Hits(kind=np.zeros(n, np.int8), t=np.full(n, np.inf), tri=np.zeros(n, np.int64), b1=np.zeros(n),
-                    b2=np.zeros(n), slab=np.zeros(n, np.int64), fu=np.zeros(n), fv=np.zeros(n),
-                    wo=np.zeros((n, 3)), tex=np.zeros((n, 3)))
+        hits = Hits(
+            kind=np.zeros(n, np.int8),
+            t=np.full(n, np.inf),
+            tri=np.zeros(n, np.int64),
+            b1=np.zeros(n),
+            b2=np.zeros(n),
+            slab=np.zeros(n, np.int64),
+            fu=np.zeros(n),
+            fv=np.zeros(n),
+            wo=np.zeros((n, 3)),
+            tex=np.zeros((n, 3)),
+        )
         o = np.array(origins, np.float64)
         d = np.asarray(directions, np.float64)
         remaining = np.array(np.broadcast_to(t_max, (n,)), np.float64)
@@ -177,8 +224,16 @@ class SceneTracer:
             if len(marching):
                 m_seeds = substream(seeds[active[marching]], INTERSECT_TAG + round_)
                 t_end, fu, fv, tex, status, m_slab, _, w = self.march(
-                    mk.VIEW, oa[marching], da[marching], slab[marching], code[marching], tb[marching],
-                    np.zeros((len(marching), 3)), np.minimum(ts[marching], remaining[active[marching]]), m_seeds)
+                    mk.VIEW,
+                    oa[marching],
+                    da[marching],
+                    slab[marching],
+                    code[marching],
+                    tb[marching],
+                    np.zeros((len(marching), 3)),
+                    np.minimum(ts[marching], remaining[active[marching]]),
+                    m_seeds,
+                )
                 got = status == mk.HIT
                 idx = active[marching[got]]
                 hits.kind[idx] = BTF
@@ -229,8 +284,16 @@ class SceneTracer:
             if len(marching):
                 m_seeds = substream(seeds[active[marching]], VISIBLE_TAG + round_)
                 t_end, _, _, _, status, _, _, _ = self.march(
-                    mk.OCCLUDE, oa[marching], da[marching], slab[marching], code[marching], tb[marching],
-                    np.zeros((len(marching), 3)), remaining[active[marching]], m_seeds)
+                    mk.OCCLUDE,
+                    oa[marching],
+                    da[marching],
+                    slab[marching],
+                    code[marching],
+                    tb[marching],
+                    np.zeros((len(marching), 3)),
+                    remaining[active[marching]],
+                    m_seeds,
+                )
                 vis[active[marching[status == mk.HIT]]] = False
                 go_on[marching] = np.isin(status, (mk.LEFT_TOP, mk.LEFT_BOTTOM, mk.LEFT_SIDE))
                 step[marching] = t_end

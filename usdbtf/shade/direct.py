@@ -39,8 +39,9 @@ class ViewSamples:
     specular: np.ndarray  # (N,) bool
 
 
-def prepare_view(scene: TileScene, face_normals: np.ndarray, tri: np.ndarray, b1: np.ndarray, b2: np.ndarray,
-                 wo: np.ndarray) -> ViewSamples:
+def prepare_view(
+    scene: TileScene, face_normals: np.ndarray, tri: np.ndarray, b1: np.ndarray, b2: np.ndarray, wo: np.ndarray
+) -> ViewSamples:
     """Surface data at the primary hits (tri, b1, b2) of view direction wo."""
     valid = tri >= 0
     t = np.where(valid, tri, 0)
@@ -56,8 +57,18 @@ def prepare_view(scene: TileScene, face_normals: np.ndarray, tri: np.ndarray, b1
     n_dot_wo = np.clip(ns @ wo, 0.0, 1.0)
     alpha2 = inputs.alpha.astype(np.float64) ** 2
     spec_o = view_specular_factor(n_dot_wo, alpha2)
-    return ViewSamples(valid, position, ns, ng, n_dot_wo, spec_o, inputs.diffuse.astype(np.float64),
-                       inputs.f0.astype(np.float64), alpha2, inputs.specular & valid)
+    return ViewSamples(
+        valid,
+        position,
+        ns,
+        ng,
+        n_dot_wo,
+        spec_o,
+        inputs.diffuse.astype(np.float64),
+        inputs.f0.astype(np.float64),
+        alpha2,
+        inputs.specular & valid,
+    )
 
 
 # Texels per work item of the kernel: their samples (packed, 64 bytes each) stay in cache while
@@ -81,14 +92,30 @@ _VALID, _SPECULAR = 1.0, 2.0
 def pack_view(view: ViewSamples, frame: MapFrame) -> np.ndarray:
     """(16, N) float32 records of the samples of one view (structure of arrays)."""
     flags = np.where(view.valid, _VALID, 0.0) + np.where(view.specular, _SPECULAR, 0.0)
-    rows = [frame.point_coords(view.position).T, view.normal.T, view.n_dot_wo[None], view.spec_o[None],
-            view.diffuse.T, view.f0.T, view.alpha2[None], flags[None]]
+    rows = [
+        frame.point_coords(view.position).T,
+        view.normal.T,
+        view.n_dot_wo[None],
+        view.spec_o[None],
+        view.diffuse.T,
+        view.f0.T,
+        view.alpha2[None],
+        flags[None],
+    ]
     return np.ascontiguousarray(np.concatenate(rows, axis=0), np.float32)
 
 
-def shade_view(view: ViewSamples, wo: np.ndarray, lights: np.ndarray, samples_per_texel: int,
-               frame: MapFrame, *, shadow_maps: np.ndarray | None = None,
-               visibility: np.ndarray | None = None, out: np.ndarray | None = None) -> np.ndarray:
+def shade_view(
+    view: ViewSamples,
+    wo: np.ndarray,
+    lights: np.ndarray,
+    samples_per_texel: int,
+    frame: MapFrame,
+    *,
+    shadow_maps: np.ndarray | None = None,
+    visibility: np.ndarray | None = None,
+    out: np.ndarray | None = None,
+) -> np.ndarray:
     """BTF values of one view for all lights: (texels, D_lights, 3) float32, written into `out`
     (which may be a view into the raw store's group) or a new array.
 
@@ -111,9 +138,18 @@ def shade_view(view: ViewSamples, wo: np.ndarray, lights: np.ndarray, samples_pe
     block = max(1, min(BLOCK_TEXELS, MAX_BLOCK_SAMPLES // samples_per_texel))
     for g in range(0, len(lights), LIGHTS_PER_PASS):
         sl = slice(g, g + LIGHTS_PER_PASS)
-        _direct_kernel(rec, lights32[sl], pairs[sl], consts[sl], samples_per_texel, block, use_maps,
-                       shadow_maps[sl] if use_maps else shadow_maps, visibility[sl] if not use_maps else visibility,
-                       out[:, sl])
+        _direct_kernel(
+            rec,
+            lights32[sl],
+            pairs[sl],
+            consts[sl],
+            samples_per_texel,
+            block,
+            use_maps,
+            shadow_maps[sl] if use_maps else shadow_maps,
+            visibility[sl] if not use_maps else visibility,
+            out[:, sl],
+        )
     return out
 
 

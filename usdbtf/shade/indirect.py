@@ -80,8 +80,9 @@ def _vsm_points(coords, normals, lights, light_consts, shadow_maps, out):
         light_map = shadow_maps[i].ravel()
         for k in range(coords.shape[0]):
             ndl = normals[k, 0] * lights[i, 0] + normals[k, 1] * lights[i, 1] + normals[k, 2] * lights[i, 2]
-            v = vsm_visibility(coords[k, 0], coords[k, 1], coords[k, 2], kx, ky, inv_wz, bias, min_var, light_map,
-                               rows, cols)
+            v = vsm_visibility(
+                coords[k, 0], coords[k, 1], coords[k, 2], kx, ky, inv_wz, bias, min_var, light_map, rows, cols
+            )
             out[i, k] = v if ndl > 0 else np.float32(0.0)
 
 
@@ -100,8 +101,14 @@ class LightVisibility:
         if self.shadow_maps is not None:
             out = np.zeros((len(self.lights), len(position)), np.float32)
             coords = self.frame.point_coords(position).astype(np.float32)
-            _vsm_points(coords, np.ascontiguousarray(normal, np.float32), self.lights.astype(np.float32),
-                        self.frame.light_constants(self.lights), self.shadow_maps, out)
+            _vsm_points(
+                coords,
+                np.ascontiguousarray(normal, np.float32),
+                self.lights.astype(np.float32),
+                self.frame.light_constants(self.lights),
+                self.shadow_maps,
+                out,
+            )
             return out
         return self.tracer.light_visibility(position, normal, geometric_normal, self.lights)
 
@@ -175,7 +182,7 @@ def network_radiance(net: Network, visibility: LightVisibility, bounces: int, se
                 nxt[linked] = direct + (chain * w[:, None]) * lam[z]
                 lam = nxt
             block[k] = lam
-        table[:, 1:, i0:i0 + count] = block[:count].transpose(1, 2, 0)
+        table[:, 1:, i0 : i0 + count] = block[:count].transpose(1, 2, 0)
     return table
 
 
@@ -195,8 +202,15 @@ class ViewLinks:
     count: int  # links that carry light (a weight above 0)
 
 
-def link_view(tracer: PeriodicTracer, net: Network, view: ViewSamples, wo: np.ndarray, n1: int,
-              rng: np.random.Generator, bounces: int) -> ViewLinks:
+def link_view(
+    tracer: PeriodicTracer,
+    net: Network,
+    view: ViewSamples,
+    wo: np.ndarray,
+    n1: int,
+    rng: np.random.Generator,
+    bounces: int,
+) -> ViewLinks:
     """Connect every direct hit point of a view to N1 network points (stratified cosine directions)."""
     n = len(view.valid)
     total = n * n1
@@ -210,8 +224,17 @@ def link_view(tracer: PeriodicTracer, net: Network, view: ViewSamples, wo: np.nd
     todo = np.arange(len(src))
     for _ in range(1 + CONNECT_RETRIES):
         d = cosine_directions(view.normal[src[todo]], u[todo, 0], u[todo, 1])
-        y[todo], unit[todo], hit = connect(tracer, net.index, net.points.normal, net.spacing, view.position[src[todo]],
-                                           view.normal[src[todo]], view.geometric_normal[src[todo]], d, u[todo, 2])
+        y[todo], unit[todo], hit = connect(
+            tracer,
+            net.index,
+            net.points.normal,
+            net.spacing,
+            view.position[src[todo]],
+            view.normal[src[todo]],
+            view.geometric_normal[src[todo]],
+            d,
+            u[todo, 2],
+        )
         # A ray that hit geometry but found no visible network point to connect to is drawn again
         # (an escape is a true 0): dropping it would darken creases, where such rays are common.
         todo = todo[hit & (y[todo] < 0)]
@@ -237,16 +260,37 @@ def link_view(tracer: PeriodicTracer, net: Network, view: ViewSamples, wo: np.nd
     target[link_rows] = y
     specular = np.zeros(total, bool)
     specular[link_rows] = pts.specular[y]
-    return ViewLinks(target, per_link(w * pts.diffuse[y]), per_link(chain), per_link(w), per_link(-unit), specular,
-                     int(np.count_nonzero(w.max(axis=1, initial=0.0) > 0)))
+    return ViewLinks(
+        target,
+        per_link(w * pts.diffuse[y]),
+        per_link(chain),
+        per_link(w),
+        per_link(-unit),
+        specular,
+        int(np.count_nonzero(w.max(axis=1, initial=0.0) > 0)),
+    )
 
 
 # -- the render pass: every light of one view ----------------------------------------------------
 
 
 @njit(parallel=True, cache=True, nogil=True, error_model="numpy")
-def _indirect_kernel(links_per_texel, target, diffuse_weight, chain_weight, weight, back, specular,
-                     pt_normal, pt_f0, pt_alpha2, light_axes, table, scale, out):
+def _indirect_kernel(
+    links_per_texel,
+    target,
+    diffuse_weight,
+    chain_weight,
+    weight,
+    back,
+    specular,
+    pt_normal,
+    pt_f0,
+    pt_alpha2,
+    light_axes,
+    table,
+    scale,
+    out,
+):
     """out[t, l] += scale * sum over the links of texel t of their indirect light, for every light l.
     The light loop is innermost: a link reads its point's rows of `table` (all lights) in order.
     The sums are kept per colour in stack buffers (stack.py) of LIGHT_CHUNK lights, so that LLVM
@@ -268,8 +312,12 @@ def _indirect_kernel(links_per_texel, target, diffuse_weight, chain_weight, weig
                 wd0, wd1, wd2 = diffuse_weight[k, 0], diffuse_weight[k, 1], diffuse_weight[k, 2]
                 wc0, wc1, wc2 = chain_weight[k, 0], chain_weight[k, 1], chain_weight[k, 2]
                 # 1-D views of the rows: indexing them vectorises, indexing the 3-D table did not
-                e, r, g, b = (table[y, 0, i0:i0 + n], table[y, 1, i0:i0 + n], table[y, 2, i0:i0 + n],
-                              table[y, 3, i0:i0 + n])
+                e, r, g, b = (
+                    table[y, 0, i0 : i0 + n],
+                    table[y, 1, i0 : i0 + n],
+                    table[y, 2, i0 : i0 + n],
+                    table[y, 3, i0 : i0 + n],
+                )
                 for i in range(n):
                     acc0[i] += wd0 * e[i] + wc0 * r[i]
                     acc1[i] += wd1 * e[i] + wc1 * g[i]
@@ -319,8 +367,13 @@ class NetworkShading:
 def network_shading(net: Network, visibility: LightVisibility, bounces: int, seed: int) -> NetworkShading:
     f32 = lambda a: np.ascontiguousarray(a, np.float32)  # noqa: E731
     pts = net.points
-    return NetworkShading(network_radiance(net, visibility, bounces, seed), f32(pts.normal), f32(pts.f0),
-                          f32(pts.alpha2), f32(visibility.lights))
+    return NetworkShading(
+        network_radiance(net, visibility, bounces, seed),
+        f32(pts.normal),
+        f32(pts.f0),
+        f32(pts.alpha2),
+        f32(visibility.lights),
+    )
 
 
 def shade_indirect(links: ViewLinks, shading: NetworkShading, samples_per_texel: int, out: np.ndarray) -> None:
@@ -328,7 +381,19 @@ def shade_indirect(links: ViewLinks, shading: NetworkShading, samples_per_texel:
     if len(shading.table) == 0:
         return
     n1 = len(links.target) // (out.shape[0] * samples_per_texel)
-    _indirect_kernel(samples_per_texel * n1, links.target, links.diffuse_weight, links.chain_weight, links.weight,
-                     links.back, links.specular, shading.normal, shading.f0, shading.alpha2,
-                     np.ascontiguousarray(shading.lights.T),
-                     shading.table, np.float32(1.0 / samples_per_texel), out)
+    _indirect_kernel(
+        samples_per_texel * n1,
+        links.target,
+        links.diffuse_weight,
+        links.chain_weight,
+        links.weight,
+        links.back,
+        links.specular,
+        shading.normal,
+        shading.f0,
+        shading.alpha2,
+        np.ascontiguousarray(shading.lights.T),
+        shading.table,
+        np.float32(1.0 / samples_per_texel),
+        out,
+    )

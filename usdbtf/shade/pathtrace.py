@@ -38,9 +38,18 @@ def _vertex_kernel(texel, normal, wo, kd, f0, alpha2, specular, beta, lights, vi
             out[t, i, 2] += beta[v, 2] * b * s
 
 
-def pathtrace_view(tracer: PeriodicTracer, scene: TileScene, view: ViewSamples, wo: np.ndarray, n_paths: int,
-                   bounces: int, visibility: LightVisibility, samples_per_texel: int, rng: np.random.Generator,
-                   out: np.ndarray) -> int:
+def pathtrace_view(
+    tracer: PeriodicTracer,
+    scene: TileScene,
+    view: ViewSamples,
+    wo: np.ndarray,
+    n_paths: int,
+    bounces: int,
+    visibility: LightVisibility,
+    samples_per_texel: int,
+    rng: np.random.Generator,
+    out: np.ndarray,
+) -> int:
     """Add the indirect light of one view to out (texels, D_lights, 3); returns the path vertices."""
     rows = np.repeat(np.nonzero(view.valid)[0], n_paths)
     texel = rows // samples_per_texel
@@ -80,6 +89,17 @@ def _next_event(texel, pts, out_dir, beta, visibility: LightVisibility, scale: f
     for p0 in range(0, len(texel), VISIBILITY_BATCH):
         sl = slice(p0, min(p0 + VISIBILITY_BATCH, len(texel)))
         vis = visibility(pts.position[sl], pts.normal[sl], pts.geometric_normal[sl])
-        _vertex_kernel(texel[sl].astype(np.int64), f32(pts.normal[sl]), f32(out_dir[sl]), f32(pts.diffuse[sl]),
-                       f32(pts.f0[sl]), f32(pts.alpha2[sl]), np.ascontiguousarray(pts.specular[sl]), f32(beta[sl]),
-                       f32(visibility.lights), vis, np.float32(scale), out)
+        _vertex_kernel(
+            texel[sl].astype(np.int64),
+            f32(pts.normal[sl]),
+            f32(out_dir[sl]),
+            f32(pts.diffuse[sl]),
+            f32(pts.f0[sl]),
+            f32(pts.alpha2[sl]),
+            np.ascontiguousarray(pts.specular[sl]),
+            f32(beta[sl]),
+            f32(visibility.lights),
+            vis,
+            np.float32(scale),
+            out,
+        )

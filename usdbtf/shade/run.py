@@ -87,10 +87,12 @@ def _store_thread() -> Iterator[Callable]:
     """submit(fn, *args) -> a future: on one thread beside the caller's where numba allows it (the
     store's sums are compiled), else run at once. Leaving waits for what was submitted."""
     if not _threads_may_share_numba():
+
         def run_now(fn, *args):
             future = Future()
             future.set_result(fn(*args))
             return future
+
         yield run_now
         return
     with ThreadPoolExecutor(1, thread_name_prefix="usdbtf-store") as pool:
@@ -111,9 +113,17 @@ def _threads_may_share_numba() -> bool:
     return layer != "workqueue"
 
 
-def shade(scene: TileScene, tracer: PeriodicTracer, settings: BakeSettings, pre: Precomputed,
-          writer: RawStoreWriter, groups, group_done: Callable[[int, GroupResult], None],
-          progress: Progress = no_progress, views_done: int = 0) -> float:
+def shade(
+    scene: TileScene,
+    tracer: PeriodicTracer,
+    settings: BakeSettings,
+    pre: Precomputed,
+    writer: RawStoreWriter,
+    groups,
+    group_done: Callable[[int, GroupResult], None],
+    progress: Progress = no_progress,
+    views_done: int = 0,
+) -> float:
     """Direct light and interreflections for every (view, light) pair of the view groups `groups`,
     written to the raw store one view group at a time; group_done(g, result) after each.
     Returns the seconds spent on the network's radiance (once per run)."""
@@ -122,8 +132,11 @@ def shade(scene: TileScene, tracer: PeriodicTracer, settings: BakeSettings, pre:
     lay = writer.layout
     face_normals = scene.face_normals()
     frame = map_frame(grid)
-    visibility = LightVisibility(dirs, frame, shadow_maps=pre.shadow_maps) if settings.shadows == "vsm" \
+    visibility = (
+        LightVisibility(dirs, frame, shadow_maps=pre.shadow_maps)
+        if settings.shadows == "vsm"
         else LightVisibility(dirs, frame, tracer=tracer)
+    )
     shading, network_seconds = None, 0.0
     if pre.network is not None and len(groups):
         t = time.perf_counter()
@@ -136,13 +149,20 @@ def shade(scene: TileScene, tracer: PeriodicTracer, settings: BakeSettings, pre:
         """What view o's kernels need that is not the kernels' own work: its hit points, its exact
         shadow rays and its links (numpy and embree: run on a thread, beside the previous view's kernels)."""
         t = time.perf_counter()
-        view = prepare_view(scene, face_normals, np.asarray(pre.hit_tri[o]), np.asarray(pre.hit_b1[o]),
-                            np.asarray(pre.hit_b2[o]), dirs[o])
+        view = prepare_view(
+            scene,
+            face_normals,
+            np.asarray(pre.hit_tri[o]),
+            np.asarray(pre.hit_b1[o]),
+            np.asarray(pre.hit_b2[o]),
+            dirs[o],
+        )
         visibility_rays = exact_visibility(tracer, view, dirs) if exact else None
         links, prepared = None, time.perf_counter()
         if linked:
-            links = link_view(tracer, pre.network, view, dirs[o], settings.links, view_rng(settings, o),
-                              settings.bounces)
+            links = link_view(
+                tracer, pre.network, view, dirs[o], settings.links, view_rng(settings, o), settings.bounces
+            )
         return _ViewInputs(view, visibility_rays, links, prepared - t, time.perf_counter() - prepared)
 
     group_views = [list(lay.view_range(g)) for g in groups]
@@ -159,8 +179,10 @@ def shade(scene: TileScene, tracer: PeriodicTracer, settings: BakeSettings, pre:
 
     # closed on the way out, also by an error: the view being prepared is finished and dropped, the
     # group being written is written (without its completion mark, so a resume shades it again)
-    with contextlib.closing(_one_ahead(view_inputs, [o for views in group_views for o in views])) as inputs, \
-            _store_thread() as store:
+    with (
+        contextlib.closing(_one_ahead(view_inputs, [o for views in group_views for o in views])) as inputs,
+        _store_thread() as store,
+    ):
         done = views_done
         stored = None  # (group, future) of the group being written
         for g, views in zip(groups, group_views):
@@ -184,9 +206,18 @@ def shade(scene: TileScene, tracer: PeriodicTracer, settings: BakeSettings, pre:
                         shade_indirect(ready.links, shading, grid.samples_per_texel, values)
                         result.links += ready.links.count
                     else:
-                        result.links += pathtrace_view(tracer, scene, view, dirs[o], settings.links,
-                                                       settings.bounces, visibility, grid.samples_per_texel,
-                                                       view_rng(settings, o), values)
+                        result.links += pathtrace_view(
+                            tracer,
+                            scene,
+                            view,
+                            dirs[o],
+                            settings.links,
+                            settings.bounces,
+                            visibility,
+                            grid.samples_per_texel,
+                            view_rng(settings, o),
+                            values,
+                        )
                     result.indirect_seconds += time.perf_counter() - t + ready.link_seconds
                 done += 1
                 progress("shade", done, len(dirs))

@@ -27,10 +27,14 @@ def stack_f32(typingctx, size):
         element = context.get_value_type(types.float32)
         itemsize = context.get_abi_sizeof(element)
         array = context.make_array(array_type)(context, builder)
-        context.populate_array(array, data=cgutils.alloca_once(builder, element, size=n),
-                               shape=[context.get_constant(types.intp, n)],
-                               strides=[context.get_constant(types.intp, itemsize)],
-                               itemsize=context.get_constant(types.intp, itemsize), meminfo=None)
+        context.populate_array(
+            array,
+            data=cgutils.alloca_once(builder, element, size=n),
+            shape=[context.get_constant(types.intp, n)],
+            strides=[context.get_constant(types.intp, itemsize)],
+            itemsize=context.get_constant(types.intp, itemsize),
+            meminfo=None,
+        )
         return array._getvalue()
 
     return array_type(size), codegen

@@ -25,7 +25,7 @@ def slice_grid(btf: BTF, views: list[int], lights: list[int], border: int = 2) -
             y = border + r * (h + border)
             x = border + c * (w + border)
             # Row 0 of a BTF image is v = 0; flip so that +v points up in the picture.
-            grid[y:y + h, x:x + w] = btf.image(o, i)[::-1]
+            grid[y : y + h, x : x + w] = btf.image(o, i)[::-1]
     return grid
 
 

@@ -12,10 +12,21 @@ if TYPE_CHECKING:
     from usdbtf.renderer.pipeline import RenderResult
 
 
-def render(stage_or_path: str | PathLike | Any, camera: str | None = None, resolution: tuple[int, int] | None = None,
-           spp: int = 16, method: str = "btf", *, seed: int = 0, time: float | None = None,
-           bounces: int | None = None, raw: bool = False, light_at_hit: bool = False, jitter: bool = True,
-           progress: Callable[..., Any] | None = None) -> np.ndarray:
+def render(
+    stage_or_path: str | PathLike | Any,
+    camera: str | None = None,
+    resolution: tuple[int, int] | None = None,
+    spp: int = 16,
+    method: str = "btf",
+    *,
+    seed: int = 0,
+    time: float | None = None,
+    bounces: int | None = None,
+    raw: bool = False,
+    light_at_hit: bool = False,
+    jitter: bool = True,
+    progress: Callable[..., Any] | None = None,
+) -> np.ndarray:
     """Render a USD scene -> (H, W, 4) float32 linear RGBA (A: the fraction of a pixel's samples
     that hit geometry, where silhouettes and holes show).
 
@@ -30,9 +41,20 @@ def render(stage_or_path: str | PathLike | Any, camera: str | None = None, resol
     direction in the slab of the view hit only (paper Figure 11, right). jitter=False samples pixel
     centres (for tests that compare texel for texel).
     """
-    return render_result(stage_or_path, camera=camera, resolution=resolution, spp=spp, method=method, seed=seed,
-                         time=time, bounces=bounces, raw=raw, light_at_hit=light_at_hit, jitter=jitter,
-                         progress=progress).image
+    return render_result(
+        stage_or_path,
+        camera=camera,
+        resolution=resolution,
+        spp=spp,
+        method=method,
+        seed=seed,
+        time=time,
+        bounces=bounces,
+        raw=raw,
+        light_at_hit=light_at_hit,
+        jitter=jitter,
+        progress=progress,
+    ).image
 
 
 def render_result(stage_or_path: str | PathLike | Any, *, time: float | None = None, **options: Any) -> RenderResult:
@@ -40,8 +62,12 @@ def render_result(stage_or_path: str | PathLike | Any, *, time: float | None = N
     from usdbtf.renderer.pipeline import check_options, render_scene
     from usdbtf.usd.render_scene import read_render_scene
 
-    check_options(options.get("resolution"), options.get("spp", 16), options.get("bounces"),
-                  options.get("method", "btf"), options.get("seed", 0))
+    check_options(
+        options.get("resolution"),
+        options.get("spp", 16),
+        options.get("bounces"),
+        options.get("method", "btf"),
+        options.get("seed", 0),
+    )
     scene = read_render_scene(stage_or_path, time, tiles=options.get("method") == "ground-truth")
     return render_scene(scene, **options)
-

@@ -41,13 +41,20 @@ class MaterialCheck:
         if m is None or m.pixels == 0:
             return f"{self.material}: not seen by the camera, not checked (choose another with --camera): FAILED"
         verdict = "ok" if self.passed else "FAILED"
-        return (f"{self.material}: FLIP mean {m.flip_mean:.3f} (max {self.max_flip:g}), p95 {m.flip_p95:.3f}, "
-                f"coverage IoU {m.coverage_iou:.3f} (min {self.min_iou:g}), RMSE {m.rmse:.4f}, "
-                f"{m.pixels} px: {verdict}")
+        return (
+            f"{self.material}: FLIP mean {m.flip_mean:.3f} (max {self.max_flip:g}), p95 {m.flip_p95:.3f}, "
+            f"coverage IoU {m.coverage_iou:.3f} (min {self.min_iou:g}), RMSE {m.rmse:.4f}, "
+            f"{m.pixels} px: {verdict}"
+        )
 
     def as_dict(self) -> dict:
-        return {"material": self.material, "passed": self.passed, "max_flip": self.max_flip, "min_iou": self.min_iou,
-                **({} if self.comparison is None else self.comparison.as_dict())}
+        return {
+            "material": self.material,
+            "passed": self.passed,
+            "max_flip": self.max_flip,
+            "min_iou": self.min_iou,
+            **({} if self.comparison is None else self.comparison.as_dict()),
+        }
 
 
 @dataclass
@@ -63,18 +70,34 @@ class BakeValidation:
         return all(c.passed for c in self.checks)
 
     def as_dict(self) -> dict:
-        return {"passed": self.passed, "materials": [c.as_dict() for c in self.checks],
-                "ground_truth_noise_flip": self.noise_flip, "btf_stats": self.btf.stats, "truth_stats": self.truth.stats,
-                "notes": self.notes}
+        return {
+            "passed": self.passed,
+            "materials": [c.as_dict() for c in self.checks],
+            "ground_truth_noise_flip": self.noise_flip,
+            "btf_stats": self.btf.stats,
+            "truth_stats": self.truth.stats,
+            "notes": self.notes,
+        }
 
     def heatmap(self) -> np.ndarray:
         return heatmap(self.truth.image, self.btf.image)
 
 
-def validate_bake(scene_path, *, camera: str | None = None, resolution: tuple[int, int] | None = None,
-                  spp: int = BTF_SPP, truth_spp: int = TRUTH_SPP, bounces: int | None = None,
-                  truth_bounces: int | None = None, seed: int = 0, max_flip: float = MAX_FLIP,
-                  min_iou: float = MIN_IOU, noise_floor: bool = False, progress=None) -> BakeValidation:
+def validate_bake(
+    scene_path,
+    *,
+    camera: str | None = None,
+    resolution: tuple[int, int] | None = None,
+    spp: int = BTF_SPP,
+    truth_spp: int = TRUTH_SPP,
+    bounces: int | None = None,
+    truth_bounces: int | None = None,
+    seed: int = 0,
+    max_flip: float = MAX_FLIP,
+    min_iou: float = MIN_IOU,
+    noise_floor: bool = False,
+    progress=None,
+) -> BakeValidation:
     """Render scene_path with --method btf and ground-truth and compare them per BTF material."""
     from usdbtf.core.render_scene import RenderScene
     from usdbtf.renderer.pipeline import check_options, render_scene
@@ -90,19 +113,33 @@ def validate_bake(scene_path, *, camera: str | None = None, resolution: tuple[in
     if resolution is None:
         cam = scene.find_camera(camera)
         resolution = (WIDTH, WIDTH if cam is None else max(1, round(WIDTH / cam.aspect)))
+
     def stage(label):  # each render's progress under its own name
         return None if progress is None else (lambda _, done, total: progress(label, done, total))
 
     common = {"camera": camera, "resolution": resolution}
-    btf = render_scene(scene, spp=spp, bounces=bounces, method="btf", seed=seed, progress=stage("btf render"),
-                       **common)
-    truth = render_scene(scene, spp=truth_spp, bounces=truth_bounces, method="ground-truth", seed=seed,
-                         progress=stage("ground truth"), **common)
+    btf = render_scene(scene, spp=spp, bounces=bounces, method="btf", seed=seed, progress=stage("btf render"), **common)
+    truth = render_scene(
+        scene,
+        spp=truth_spp,
+        bounces=truth_bounces,
+        method="ground-truth",
+        seed=seed,
+        progress=stage("ground truth"),
+        **common,
+    )
     notes = list(dict.fromkeys(btf.notes + truth.notes))
     noise = None
     if noise_floor:
-        other = render_scene(scene, spp=truth_spp, bounces=truth_bounces, method="ground-truth", seed=seed + 1,
-                             progress=stage("ground truth, second seed"), **common)
+        other = render_scene(
+            scene,
+            spp=truth_spp,
+            bounces=truth_bounces,
+            method="ground-truth",
+            seed=seed + 1,
+            progress=stage("ground truth, second seed"),
+            **common,
+        )
         mask = np.maximum(truth.btf_coverage, other.btf_coverage).max(axis=-1) > 0
         noise = float(flip_error(truth.image[..., :3], other.image[..., :3])[mask].mean()) if mask.any() else None
     checks = []

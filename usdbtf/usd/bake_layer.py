@@ -66,8 +66,11 @@ def author_btf_material(stage: Usd.Stage, material_path: str, record: BakeRecord
     the stage's edit target. prefix: the data folder as seen from the edit target's layer
     ('./OUT.btf'), which record's file names are relative to; '' when the names are the asset
     paths to author already."""
-    mat = UsdShade.Material(stage.GetPrimAtPath(material_path)) if stage.GetPrimAtPath(material_path) \
+    mat = (
+        UsdShade.Material(stage.GetPrimAtPath(material_path))
+        if stage.GetPrimAtPath(material_path)
         else UsdShade.Material.Define(stage, material_path)
+    )
     shader = UsdShade.Shader.Define(stage, f"{material_path}/{BTF_SHADER}")
     p = shader.GetPrim()
     p.ApplyAPI(SURFACE_API)
@@ -84,10 +87,26 @@ def author_btf_material(stage: Usd.Stage, material_path: str, record: BakeRecord
     _set(p, "valueUnit", T.Token, "reflectanceFactor")
     _set(p, "colorSpace", T.Token, "lin_rec709")
     tex = record.textures
-    texture_lists = {"viewCoefficients": tex.view_coeffs, "lightCoefficients": tex.light_coeffs,
-                     "viewExponents": tex.view_exponents, "lightExponents": tex.light_exponents} if tex is not None else {}
-    texture_attributes = ("viewComponents", "lightComponents", "viewBasis", "lightBasis", "viewCoefficients",
-                          "lightCoefficients", "viewExponents", "lightExponents")
+    texture_lists = (
+        {
+            "viewCoefficients": tex.view_coeffs,
+            "lightCoefficients": tex.light_coeffs,
+            "viewExponents": tex.view_exponents,
+            "lightExponents": tex.light_exponents,
+        }
+        if tex is not None
+        else {}
+    )
+    texture_attributes = (
+        "viewComponents",
+        "lightComponents",
+        "viewBasis",
+        "lightBasis",
+        "viewCoefficients",
+        "lightCoefficients",
+        "viewExponents",
+        "lightExponents",
+    )
     if tex is not None:
         _set(p, "viewComponents", T.IntArray, Vt.IntArray(tex.view_components))
         _set(p, "lightComponents", T.IntArray, Vt.IntArray(tex.light_components))
@@ -130,8 +149,9 @@ def _repeat(stage: Usd.Stage, mat: UsdShade.Material, record: BakeRecord) -> tup
     return record.tile_size[0] / mpu, record.tile_size[1] / mpu
 
 
-def _author_preview(stage: Usd.Stage, mat: UsdShade.Material, albedo: Sdf.AssetPath,
-                    repeat: tuple[float, float]) -> None:
+def _author_preview(
+    stage: Usd.Stage, mat: UsdShade.Material, albedo: Sdf.AssetPath, repeat: tuple[float, float]
+) -> None:
     """UsdPreviewSurface fallback on outputs:surface: the BTF's mean albedo as a diffuse texture,
     st scaled by a UsdTransform2d so that it repeats with the BTF (every `repeat` st units)."""
     base = str(mat.GetPath())
@@ -182,8 +202,7 @@ def write_bake_layer(path: Path, record: BakeRecord) -> None:
     stage = Usd.Stage.CreateInMemory()
     UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z)
     UsdGeom.SetStageMetersPerUnit(stage, 1.0)
-    mat = author_btf_material(stage, "/" + material_name(record.source_prim or "/Tile"), record,
-                              f"./{record.data_dir}")
+    mat = author_btf_material(stage, "/" + material_name(record.source_prim or "/Tile"), record, f"./{record.data_dir}")
     stage.SetDefaultPrim(mat.GetPrim())
     export_atomically(stage.GetRootLayer(), path)
 
@@ -285,8 +304,10 @@ def read_btf_prim(shader: Usd.Prim, path: str) -> BakeRecord:
 
     version = get("formatVersion")
     if version not in READS_FORMAT_VERSIONS:
-        raise InputError(f"{path}: BTF format version {version} is not supported (this usdbtf reads "
-                         f"{', '.join(map(str, READS_FORMAT_VERSIONS))}); bake it again")
+        raise InputError(
+            f"{path}: BTF format version {version} is not supported (this usdbtf reads "
+            f"{', '.join(map(str, READS_FORMAT_VERSIONS))}); bake it again"
+        )
     grid = tuple(int(x) for x in (get("directionGrid", False) or (0, 0)))
     columns = int(get("vmfColumns", False) or 0)
     if get("vmf", False) is not None and columns < 1:
@@ -294,17 +315,24 @@ def read_btf_prim(shader: Usd.Prim, path: str) -> BakeRecord:
     token = get("encoding", False) or "nmf-pca"
     encoding = {t: e for e, t in ENCODING_TOKENS.items()}.get(str(token))
     if encoding is None:
-        raise InputError(f"{path}: {shader.GetPath()}.btf:encoding {token!r} is not one this usdbtf decodes "
-                         f"({', '.join(ENCODING_TOKENS.values())})")
+        raise InputError(
+            f"{path}: {shader.GetPath()}.btf:encoding {token!r} is not one this usdbtf decodes "
+            f"({', '.join(ENCODING_TOKENS.values())})"
+        )
     textures = None
     if get("viewComponents", False) is not None:  # compressed (FORMAT.md: the components say so)
         coeffs = lambda name: [_resolved(attr(name), path, a) for a in (get(name, False) or [])]  # noqa: E731
         textures = TextureSet(
-            view_basis=_resolved(attr("viewBasis"), path), light_basis=_resolved(attr("lightBasis"), path),
-            view_coeffs=coeffs("viewCoefficients"), light_coeffs=coeffs("lightCoefficients"),
-            view_exponents=coeffs("viewExponents"), light_exponents=coeffs("lightExponents"),
+            view_basis=_resolved(attr("viewBasis"), path),
+            light_basis=_resolved(attr("lightBasis"), path),
+            view_coeffs=coeffs("viewCoefficients"),
+            light_coeffs=coeffs("lightCoefficients"),
+            view_exponents=coeffs("viewExponents"),
+            light_exponents=coeffs("lightExponents"),
             view_components=[int(x) for x in get("viewComponents")],
-            light_components=[int(x) for x in get("lightComponents", False) or []], encoding=encoding)
+            light_components=[int(x) for x in get("lightComponents", False) or []],
+            encoding=encoding,
+        )
     raw = get("rawStore", False)
     raw = raw.path if isinstance(raw, Sdf.AssetPath) else raw  # authored as an asset by hand
     material = shader.GetParent() if shader.GetParent().IsA(UsdShade.Material) else shader

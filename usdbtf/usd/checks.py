@@ -43,8 +43,15 @@ def validate(path: str) -> list[Finding]:
         context = UsdValidation.ValidationContext(registry.GetOrLoadAllValidators())
         errors = context.Validate(stage)
     severity = {UsdValidation.ValidationErrorType.Error: "Error", UsdValidation.ValidationErrorType.Warn: "Warning"}
-    findings = [Finding(severity.get(e.GetType(), "Info"), e.GetIdentifier(), " ".join(e.GetMessage().split()),
-                        tuple(s for s in map(_site, e.GetSites()) if s)) for e in errors]
+    findings = [
+        Finding(
+            severity.get(e.GetType(), "Info"),
+            e.GetIdentifier(),
+            " ".join(e.GetMessage().split()),
+            tuple(s for s in map(_site, e.GetSites()) if s),
+        )
+        for e in errors
+    ]
     return sorted(findings, key=lambda f: (f.severity != "Error", f.identifier, f.sites, f.message))
 
 

@@ -26,7 +26,7 @@ _NOISE = re.compile(r"\s*\(instantiating stage on stage @[^@]*@ <0x[0-9a-fA-F]+>
 def diagnostic_text(text: str) -> str:
     """One line of at most _MAX_CHARS characters from a USD diagnostic's commentary."""
     text = " ".join(_NOISE.sub("", str(text)).split())
-    return text if len(text) <= _MAX_CHARS else text[:_MAX_CHARS - 3] + "..."
+    return text if len(text) <= _MAX_CHARS else text[: _MAX_CHARS - 3] + "..."
 
 
 def tf_message(exc: Exception) -> str:

@@ -46,7 +46,9 @@ def mesh_topology(mesh: UsdGeom.Mesh, time: Usd.TimeCode, world: np.ndarray):
     if np.any(counts < 3):
         raise InputError(f"{name}: faceVertexCounts has a face with fewer than 3 vertices")
     if counts.sum() != len(indices):
-        raise InputError(f"{name}: faceVertexCounts sum to {counts.sum()} but faceVertexIndices has {len(indices)} entries")
+        raise InputError(
+            f"{name}: faceVertexCounts sum to {counts.sum()} but faceVertexIndices has {len(indices)} entries"
+        )
     if len(indices) and (indices.min() < 0 or indices.max() >= len(points)):
         raise InputError(f"{name}: faceVertexIndices out of range for {len(points)} points")
     if not np.all(np.isfinite(world)):
@@ -77,9 +79,15 @@ class GeometryReader:
     """Every rendered mesh under `root` at `time`. on_mesh(triangles, mesh, world), where given, may
     complete what a mesh lacks (the scene reader charts st for BTF-mapped meshes)."""
 
-    def __init__(self, stage: Usd.Stage, root: Usd.Prim, time: Usd.TimeCode, materials: MaterialReader,
-                 warnings: list[str],
-                 on_mesh: Callable[[MeshTriangles, UsdGeom.Mesh, np.ndarray], None] | None = None):
+    def __init__(
+        self,
+        stage: Usd.Stage,
+        root: Usd.Prim,
+        time: Usd.TimeCode,
+        materials: MaterialReader,
+        warnings: list[str],
+        on_mesh: Callable[[MeshTriangles, UsdGeom.Mesh, np.ndarray], None] | None = None,
+    ):
         self.stage = stage
         self.root = root
         self.time = time
@@ -107,9 +115,11 @@ class GeometryReader:
                     parts.append(part)
         if self.subdivided:
             more = f" and {len(self.subdivided) - 1} more" if len(self.subdivided) > 1 else ""
-            self.warnings.append(f"{self.subdivided[0]}{more}: a subdivision surface is read as its control cage, "
-                                 "not its limit surface (subdivide it before export, or author "
-                                 "subdivisionScheme = \"none\")")
+            self.warnings.append(
+                f"{self.subdivided[0]}{more}: a subdivision surface is read as its control cage, "
+                "not its limit surface (subdivide it before export, or author "
+                'subdivisionScheme = "none")'
+            )
         return parts
 
     def _renders(self, prim: Usd.Prim) -> bool:
@@ -126,7 +136,8 @@ class GeometryReader:
             # The mask (invisibleIds, inactiveIds) is applied below, to the transforms and the
             # protoIndices alike: applied by USD it would shorten the transforms only.
             xforms = inst.ComputeInstanceTransformsAtTime(
-                self.time, self.time, UsdGeom.PointInstancer.IncludeProtoXform, UsdGeom.PointInstancer.IgnoreMask)
+                self.time, self.time, UsdGeom.PointInstancer.IncludeProtoXform, UsdGeom.PointInstancer.IgnoreMask
+            )
             mask = np.asarray(inst.ComputeMaskAtTime(self.time), bool)
         except Tf.ErrorException as exc:
             raise InputError(f"{prim.GetPath()}: {tf_message(exc)}") from None
@@ -169,8 +180,9 @@ class GeometryReader:
                 vis = img.GetVisibilityAttr().Get(self.time)
                 purpose = img.GetPurposeAttr()
                 if vis == UsdGeom.Tokens.invisible or (
-                        purpose.HasAuthoredValue() and purpose.Get(self.time) not in (UsdGeom.Tokens.default_,
-                                                                                      UsdGeom.Tokens.render)):
+                    purpose.HasAuthoredValue()
+                    and purpose.Get(self.time) not in (UsdGeom.Tokens.default_, UsdGeom.Tokens.render)
+                ):
                     it.PruneChildren()
                     continue
             if p.IsA(UsdGeom.Mesh):
@@ -230,8 +242,9 @@ class GeometryReader:
         values = self._flattened(mesh, pv, width)
         if values is None:
             return None
-        return self._by_interpolation(str(mesh.GetPath()), name, values, pv.GetInterpolation(),
-                                      n_faces, n_points, tri_face, corner, vert)
+        return self._by_interpolation(
+            str(mesh.GetPath()), name, values, pv.GetInterpolation(), n_faces, n_points, tri_face, corner, vert
+        )
 
     def _flattened(self, mesh, pv: UsdGeom.Primvar, width: int) -> np.ndarray | None:
         """The primvar's values with its indices applied, (N, width), or None if it has no value
@@ -251,9 +264,13 @@ class GeometryReader:
         return np.asarray(values, np.float64).reshape(-1, width)
 
     def _by_interpolation(self, mesh_name, name, values, interp, n_faces, n_points, tri_face, corner, vert):
-        expected = {UsdGeom.Tokens.constant: 1, UsdGeom.Tokens.uniform: n_faces,
-                    UsdGeom.Tokens.vertex: n_points, UsdGeom.Tokens.varying: n_points,
-                    UsdGeom.Tokens.faceVarying: int(corner.max()) + 1 if len(corner) else 0}.get(interp)
+        expected = {
+            UsdGeom.Tokens.constant: 1,
+            UsdGeom.Tokens.uniform: n_faces,
+            UsdGeom.Tokens.vertex: n_points,
+            UsdGeom.Tokens.varying: n_points,
+            UsdGeom.Tokens.faceVarying: int(corner.max()) + 1 if len(corner) else 0,
+        }.get(interp)
         if interp == UsdGeom.Tokens.faceVarying:
             expected = None  # checked below against the number of face-vertex indices
         if not np.all(np.isfinite(values)):
@@ -290,7 +307,8 @@ class GeometryReader:
         if values is None or len(values) == 0:
             n = np.repeat(face[:, None, :], 3, axis=1)
         else:
-            n = self._by_interpolation(str(mesh.GetPath()), "normals", values, interp, n_faces, n_points,
-                                       tri_face, corner, vert)
+            n = self._by_interpolation(
+                str(mesh.GetPath()), "normals", values, interp, n_faces, n_points, tri_face, corner, vert
+            )
             n = n @ _normal_matrix(world[:3, :3])
         return n

@@ -99,8 +99,9 @@ def distant_light_irradiance(emission: np.ndarray, angle_deg: float, normalize: 
     return radiance * front, math.cos(theta_max)
 
 
-def sphere_light_emission(emission: np.ndarray, radius: float, normalize: bool,
-                          treat_as_point: bool) -> tuple[float, np.ndarray, np.ndarray | None]:
+def sphere_light_emission(
+    emission: np.ndarray, radius: float, normalize: bool, treat_as_point: bool
+) -> tuple[float, np.ndarray, np.ndarray | None]:
     """(radius, radiance, intensity) of a SphereLight of world radius `radius`.
 
     With normalize the radiance is divided by the surface area 4 pi r^2. treatAsPoint (and a
@@ -109,9 +110,9 @@ def sphere_light_emission(emission: np.ndarray, radius: float, normalize: bool,
     """
     emission = np.asarray(emission, np.float64)
     if treat_as_point or radius == 0.0:
-        intensity = emission / 4.0 if normalize else emission * math.pi * radius ** 2
+        intensity = emission / 4.0 if normalize else emission * math.pi * radius**2
         return 0.0, np.zeros(3), intensity
-    radiance = emission / (4.0 * math.pi * radius ** 2) if normalize else emission
+    radiance = emission / (4.0 * math.pi * radius**2) if normalize else emission
     return radius, radiance, None
 
 
@@ -179,7 +180,7 @@ class _LightReader:
             kelvin = self._number(prim, api.GetColorTemperatureAttr(), "inputs:colorTemperature", WHITE_POINT_KELVIN)
             color = color * blackbody_rgb(kelvin)
         with np.errstate(over="ignore"):
-            emission = color * intensity * 2.0 ** exposure
+            emission = color * intensity * 2.0**exposure
         if not np.all(np.isfinite(emission)):
             raise InputError(f"{prim.GetPath()}: intensity * 2^exposure is not finite (exposure {exposure})")
         return emission
@@ -204,8 +205,9 @@ class _LightReader:
             raise InputError(f"{prim.GetPath()}: the transform is degenerate (scales +Z to 0)")
         angle = self._number(prim, UsdLux.DistantLight(prim).GetAngleAttr(), "inputs:angle", 0.53)
         irradiance, cos_half = distant_light_irradiance(self._emission(prim), angle, self._normalize(prim))
-        return DistantLight(direction=z / np.linalg.norm(z), irradiance=irradiance,
-                            cos_half_angle=cos_half, name=str(prim.GetPath()))
+        return DistantLight(
+            direction=z / np.linalg.norm(z), irradiance=irradiance, cos_half_angle=cos_half, name=str(prim.GetPath())
+        )
 
     def _sphere(self, prim) -> SphereLight | None:
         light = UsdLux.SphereLight(prim)
@@ -214,16 +216,20 @@ class _LightReader:
         scales = np.linalg.norm(lin, axis=1)
         scale = float(scales.mean())
         if scales.max() - scales.min() > UNIFORM_SCALE_TOLERANCE * max(scale, 1e-300):
-            self.warnings.append(f"{prim.GetPath()}: non-uniform scale {np.round(scales, 6).tolist()}; "
-                                 f"the sphere light's radius uses their mean {scale:g}")
+            self.warnings.append(
+                f"{prim.GetPath()}: non-uniform scale {np.round(scales, 6).tolist()}; "
+                f"the sphere light's radius uses their mean {scale:g}"
+            )
         treat = bool(self._get(light.GetTreatAsPointAttr(), False))
-        r, radiance, intensity = sphere_light_emission(self._emission(prim), radius * scale,
-                                                       self._normalize(prim), treat)
+        r, radiance, intensity = sphere_light_emission(
+            self._emission(prim), radius * scale, self._normalize(prim), treat
+        )
         if r == 0.0 and not np.any(intensity > 0):
-            self.warnings.append(f"{prim.GetPath()}: a sphere light of radius 0 without normalize emits nothing; skipped")
+            self.warnings.append(
+                f"{prim.GetPath()}: a sphere light of radius 0 without normalize emits nothing; skipped"
+            )
             return None
-        return SphereLight(position=origin, radius=r, radiance=radiance, name=str(prim.GetPath()),
-                           intensity=intensity)
+        return SphereLight(position=origin, radius=r, radiance=radiance, name=str(prim.GetPath()), intensity=intensity)
 
     def _dome(self, prim) -> DomeLight:
         path = prim.GetPath()

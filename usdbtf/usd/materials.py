@@ -57,17 +57,27 @@ class MaterialReader:
             self.warnings.append(f"{name}: surface is not a UsdPreviewSurface, shaded as 0.18 grey")
             return Material(name=name)
         values = {}
-        for key, width in (("diffuseColor", 3), ("specularColor", 3), ("metallic", 1), ("roughness", 1),
-                           ("opacity", 1)):
+        for key, width in (
+            ("diffuseColor", 3),
+            ("specularColor", 3),
+            ("metallic", 1),
+            ("roughness", 1),
+            ("opacity", 1),
+        ):
             values[key] = self._input(shader, key, width)
             self._warn_out_of_range(shader, key, values[key])
         use_spec = self._constant(shader, "useSpecularWorkflow")
         threshold = self._constant(shader, "opacityThreshold")
         return Material(
-            name=name, diffuse=values["diffuseColor"], specular=values["specularColor"],
-            metallic=values["metallic"], roughness=values["roughness"], opacity=values["opacity"],
+            name=name,
+            diffuse=values["diffuseColor"],
+            specular=values["specularColor"],
+            metallic=values["metallic"],
+            roughness=values["roughness"],
+            opacity=values["opacity"],
             use_specular_workflow=bool(use_spec is not None and use_spec[0]),
-            opacity_threshold=float(threshold[0]) if threshold is not None else 0.0)
+            opacity_threshold=float(threshold[0]) if threshold is not None else 0.0,
+        )
 
     def _warn_out_of_range(self, shader: UsdShade.Shader, key: str, value) -> None:
         """Constant inputs outside 0..1 are clamped when shading (a colour only below 0: one over 1
@@ -78,8 +88,9 @@ class MaterialReader:
         top = None if key in ("diffuseColor", "specularColor") else 1.0
         if low < 0.0 or (top is not None and high > top):
             shown = low if low < 0.0 else high
-            self.warnings.append(f"{shader.GetPath()}.inputs:{key} is {shown:g}, outside 0..1: "
-                                 f"shaded as {min(max(shown, 0.0), 1.0):g}")
+            self.warnings.append(
+                f"{shader.GetPath()}.inputs:{key} is {shown:g}, outside 0..1: shaded as {min(max(shown, 0.0), 1.0):g}"
+            )
 
     def _value(self, shader: UsdShade.Shader, key: str, attr) -> np.ndarray | None:
         value = attr.Get(self.time)
@@ -96,8 +107,9 @@ class MaterialReader:
         if source is None:
             return None
         if source[0] == "output":
-            self.warnings.append(f"{shader.GetPath()}.{key}: connected to a node, which is not supported here; "
-                                 "using its own value")
+            self.warnings.append(
+                f"{shader.GetPath()}.{key}: connected to a node, which is not supported here; using its own value"
+            )
             return self._value(shader, key, inp.GetAttr())
         return self._value(shader, key, source[1])
 

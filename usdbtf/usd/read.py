@@ -62,8 +62,14 @@ def tile_scene(stage: Usd.Stage, tile: Usd.Prim, time: float | None, path: str) 
     return _assemble(_TileAttributes(tile, at), stage, parts, materials, warnings, path)
 
 
-def _assemble(attrs: _TileAttributes, stage: Usd.Stage, parts: list[MeshTriangles], materials: MaterialReader,
-              warnings: list[str], path: str) -> TileScene:
+def _assemble(
+    attrs: _TileAttributes,
+    stage: Usd.Stage,
+    parts: list[MeshTriangles],
+    materials: MaterialReader,
+    warnings: list[str],
+    path: str,
+) -> TileScene:
     to_tile = tile_frame_matrix(stage)
     corners = np.concatenate([p.corners for p in parts]) @ to_tile
     normals = np.concatenate([p.normals for p in parts]) @ (to_tile / np.abs(np.linalg.det(to_tile)) ** (1 / 3))
@@ -74,14 +80,18 @@ def _assemble(attrs: _TileAttributes, stage: Usd.Stage, parts: list[MeshTriangle
         raise InputError(f"{path}: transformed points are not finite")
     reach = float(np.abs(corners).max()) if corners.size else 0.0
     if reach > MAX_COORDINATE_M:
-        raise InputError(f"{path}: the geometry reaches {reach:.3g} m from the origin, beyond the "
-                         f"{MAX_COORDINATE_M:g} m the tracer's float32 arithmetic handles (check metersPerUnit "
-                         "and the transforms)")
+        raise InputError(
+            f"{path}: the geometry reaches {reach:.3g} m from the origin, beyond the "
+            f"{MAX_COORDINATE_M:g} m the tracer's float32 arithmetic handles (check metersPerUnit "
+            "and the transforms)"
+        )
 
     origin, size = attrs.footprint(corners, to_tile)
     if min(size) < MIN_TILE_SIZE_M:
-        raise InputError(f"{path}: the tile footprint {size[0]:.3g} x {size[1]:.3g} m is too small for the "
-                         f"tracer's float32 arithmetic (at least {MIN_TILE_SIZE_M:g} m; check metersPerUnit)")
+        raise InputError(
+            f"{path}: the tile footprint {size[0]:.3g} x {size[1]:.3g} m is too small for the "
+            f"tracer's float32 arithmetic (at least {MIN_TILE_SIZE_M:g} m; check metersPerUnit)"
+        )
     area = 0.5 * np.linalg.norm(np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]), axis=1)
     degenerate = area <= ZERO_AREA_FRACTION * size[0] * size[1]
     if degenerate.any():
@@ -97,12 +107,22 @@ def _assemble(attrs: _TileAttributes, stage: Usd.Stage, parts: list[MeshTriangle
         raise InputError(f"{path}: geometry rises above the reference height {z_ref}")
     for w in warnings:
         log.warning(w)
-    return TileScene(corners=corners, normals=normals.astype(np.float32), st=st, color=color,
-                     material=material.astype(np.int32), materials=materials.materials, origin=origin, size=size,
-                     z_ref=z_ref, meters_per_unit=UsdGeom.GetStageMetersPerUnit(stage), source=path,
-                     tile_path=str(attrs.tile.GetPath()),
-                     time=None if attrs.time.IsDefault() else float(attrs.time.GetValue()),
-                     warnings=list(warnings))
+    return TileScene(
+        corners=corners,
+        normals=normals.astype(np.float32),
+        st=st,
+        color=color,
+        material=material.astype(np.int32),
+        materials=materials.materials,
+        origin=origin,
+        size=size,
+        z_ref=z_ref,
+        meters_per_unit=UsdGeom.GetStageMetersPerUnit(stage),
+        source=path,
+        tile_path=str(attrs.tile.GetPath()),
+        time=None if attrs.time.IsDefault() else float(attrs.time.GetValue()),
+        warnings=list(warnings),
+    )
 
 
 class _TileAttributes:
@@ -122,8 +142,10 @@ class _TileAttributes:
         try:
             value = np.asarray(value, np.float64).ravel()
         except (TypeError, ValueError):
-            raise InputError(f"{self.tile.GetPath()}.{name} must be a number or numbers, got a "
-                             f"{attr.GetTypeName()} ({str(value)[:40]!r})") from None
+            raise InputError(
+                f"{self.tile.GetPath()}.{name} must be a number or numbers, got a "
+                f"{attr.GetTypeName()} ({str(value)[:40]!r})"
+            ) from None
         if not np.all(np.isfinite(value)):
             raise InputError(f"{self.tile.GetPath()}.{name} is not finite")
         return value
@@ -132,8 +154,9 @@ class _TileAttributes:
         """_attr(name) with at least `count` values, or None when unset."""
         value = self._attr(name)
         if value is not None and len(value) < count:
-            raise InputError(f"{self.tile.GetPath()}.{name} needs {count} value{'s' if count > 1 else ''}, "
-                             f"got {len(value)}")
+            raise InputError(
+                f"{self.tile.GetPath()}.{name} needs {count} value{'s' if count > 1 else ''}, got {len(value)}"
+            )
         return value
 
     def footprint(self, corners, to_tile):
@@ -145,8 +168,10 @@ class _TileAttributes:
         size = hi - lo if size is None else size[:2] * scale
         origin = lo if origin is None else origin[:2] * scale
         if np.any(size <= 0):
-            raise InputError(f"tile footprint must have a positive size, got {size[0]:g} x {size[1]:g} m "
-                             "(author usdbtf:tileSize for a tile that is flat in X or Y)")
+            raise InputError(
+                f"tile footprint must have a positive size, got {size[0]:g} x {size[1]:g} m "
+                "(author usdbtf:tileSize for a tile that is flat in X or Y)"
+            )
         return (float(origin[0]), float(origin[1])), (float(size[0]), float(size[1]))
 
     def reference_height(self, corners, to_tile):

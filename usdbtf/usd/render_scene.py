@@ -50,13 +50,18 @@ def read_render_scene(path, time: float | None = None, tiles: bool = False) -> R
         at = choose_time(stage.GetPseudoRoot(), time, warnings)
         reader = MaterialReader(at, warnings)
         charted: list[str] = []
-        parts = GeometryReader(stage, stage.GetPseudoRoot(), at, reader, warnings,
-                               on_mesh=_chart_btf_meshes(_up_vector(stage), at, charted)).parts()
+        parts = GeometryReader(
+            stage,
+            stage.GetPseudoRoot(),
+            at,
+            reader,
+            warnings,
+            on_mesh=_chart_btf_meshes(_up_vector(stage), at, charted),
+        ).parts()
         mpu = UsdGeom.GetStageMetersPerUnit(stage)
         if not np.isfinite(mpu) or mpu <= 0:
             raise InputError(f"{path}: metersPerUnit must be positive, got {mpu}")
-        materials = [_surface_material(m, prim, path, mpu, at)
-                     for m, prim in zip(reader.materials, reader.prims)]
+        materials = [_surface_material(m, prim, path, mpu, at) for m, prim in zip(reader.materials, reader.prims)]
         if tiles:
             for m, prim in zip(materials, reader.prims):
                 if m.btf is not None:
@@ -70,9 +75,17 @@ def read_render_scene(path, time: float | None = None, tiles: bool = False) -> R
     warnings = list(usd_warnings) + warnings + light_warnings
     for w in warnings:
         log.warning(w)
-    return RenderScene(meshes=meshes, materials=materials, cameras=cameras, lights=lights,
-                       meters_per_unit=float(mpu), up_axis=up, source=str(path), warnings=warnings,
-                       charted=charted)
+    return RenderScene(
+        meshes=meshes,
+        materials=materials,
+        cameras=cameras,
+        lights=lights,
+        meters_per_unit=float(mpu),
+        up_axis=up,
+        source=str(path),
+        warnings=warnings,
+        charted=charted,
+    )
 
 
 def _up_vector(stage: Usd.Stage) -> tuple[float, float, float]:
@@ -101,10 +114,14 @@ def _mesh_part(part: MeshTriangles) -> MeshPart | None:
     if not keep.any():
         return None
     corners = corners[keep]
-    return MeshPart(name=part.source, corners=corners,
-                    normals=unit_normals(corners, part.normals[keep]).astype(np.float32),
-                    st=np.asarray(part.st[keep], np.float64) if part.has_st else None,
-                    color=np.asarray(part.color[keep], np.float32), material=part.material[keep].astype(np.int32))
+    return MeshPart(
+        name=part.source,
+        corners=corners,
+        normals=unit_normals(corners, part.normals[keep]).astype(np.float32),
+        st=np.asarray(part.st[keep], np.float64) if part.has_st else None,
+        color=np.asarray(part.color[keep], np.float32),
+        material=part.material[keep].astype(np.int32),
+    )
 
 
 def _surface_material(preview, prim: Usd.Prim | None, path: str, mpu: float, time) -> SurfaceMaterial:
@@ -115,8 +132,7 @@ def _surface_material(preview, prim: Usd.Prim | None, path: str, mpu: float, tim
     repeat = _authored_repeat(prim, time)
     if repeat is None:  # the tile's own size, in scene units
         repeat = (record.tile_size[0] / mpu, record.tile_size[1] / mpu)
-    return SurfaceMaterial(name=str(prim.GetPath()), preview=preview, btf=record, repeat=repeat,
-                           meters_per_unit=mpu)
+    return SurfaceMaterial(name=str(prim.GetPath()), preview=preview, btf=record, repeat=repeat, meters_per_unit=mpu)
 
 
 def _baked_tile(prim: Usd.Prim, material: SurfaceMaterial) -> TileScene:
@@ -133,16 +149,20 @@ def _baked_tile(prim: Usd.Prim, material: SurfaceMaterial) -> TileScene:
     else:
         path, tile_prim = record.source, record.source_prim or None
         if not path or not Path(path).is_file():
-            raise InputError(f"material {prim.GetPath()}: the ground truth needs the tile the BTF was baked from, "
-                             f"{path or '(not recorded)'}, not found")
+            raise InputError(
+                f"material {prim.GetPath()}: the ground truth needs the tile the BTF was baked from, "
+                f"{path or '(not recorded)'}, not found"
+            )
     tile = read_tile(path, tile_prim or None)
     baked = (*record.tile_origin, *record.tile_size, record.reference_height)
     now = (*tile.origin, *tile.size, tile.z_ref)
     scale = max(max(abs(x) for x in baked), 1e-30)
     if any(abs(a - b) > TILE_MATCH_FRACTION * scale for a, b in zip(baked, now)):
-        raise InputError(f"material {prim.GetPath()}: tile {path} has changed since it was baked (footprint and "
-                         f"reference height {' '.join(f'{x:.6g}' for x in now)} m, baked with "
-                         f"{' '.join(f'{x:.6g}' for x in baked)} m): bake it again")
+        raise InputError(
+            f"material {prim.GetPath()}: tile {path} has changed since it was baked (footprint and "
+            f"reference height {' '.join(f'{x:.6g}' for x in now)} m, baked with "
+            f"{' '.join(f'{x:.6g}' for x in baked)} m): bake it again"
+        )
     return tile
 
 
@@ -156,16 +176,20 @@ def _authored_repeat(prim: Usd.Prim, time) -> tuple[float, float] | None:
     if size == (0.0, 0.0):
         return None
     if len(size) != 2 or not all(np.isfinite(size)) or min(size) <= 0:
-        raise InputError(f"{prim.GetPath()}.btf:bake:tileSize must be two positive numbers, got "
-                         f"{' '.join(f'{x:g}' for x in size)}")
+        raise InputError(
+            f"{prim.GetPath()}.btf:bake:tileSize must be two positive numbers, got {' '.join(f'{x:g}' for x in size)}"
+        )
     return size
 
 
 def _camera(cam: UsdGeom.Camera, time) -> Camera:
     gf = cam.GetCamera(time)
     name = str(cam.GetPath())
-    values = {"focalLength": gf.focalLength, "horizontalAperture": gf.horizontalAperture,
-              "verticalAperture": gf.verticalAperture}
+    values = {
+        "focalLength": gf.focalLength,
+        "horizontalAperture": gf.horizontalAperture,
+        "verticalAperture": gf.verticalAperture,
+    }
     for key, value in values.items():
         if not np.isfinite(value) or value <= 0:
             raise InputError(f"camera {name}: {key} must be positive, got {value:g}")
@@ -177,7 +201,14 @@ def _camera(cam: UsdGeom.Camera, time) -> Camera:
     if not (np.isfinite(near) and near >= 0 and far > near):
         raise InputError(f"camera {name}: clippingRange must satisfy 0 <= near < far, got {near:g} {far:g}")
     projection = "orthographic" if gf.projection == Gf.Camera.Orthographic else "perspective"
-    return Camera(name=name, projection=projection, focal_length=float(gf.focalLength),
-                  horizontal_aperture=float(gf.horizontalAperture), vertical_aperture=float(gf.verticalAperture),
-                  horizontal_offset=float(gf.horizontalApertureOffset),
-                  vertical_offset=float(gf.verticalApertureOffset), clipping=(near, far), to_world=to_world)
+    return Camera(
+        name=name,
+        projection=projection,
+        focal_length=float(gf.focalLength),
+        horizontal_aperture=float(gf.horizontalAperture),
+        vertical_aperture=float(gf.verticalAperture),
+        horizontal_offset=float(gf.horizontalApertureOffset),
+        vertical_offset=float(gf.verticalApertureOffset),
+        clipping=(near, far),
+        to_world=to_world,
+    )

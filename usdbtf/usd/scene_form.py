@@ -25,11 +25,22 @@ from usdbtf.usd.stage import open_stage
 TIMING_FIELDS = ("timeCodesPerSecond", "framesPerSecond", "startTimeCode", "endTimeCode")
 
 # BakeSettings / CompressSettings field <- btf:bake: attribute
-SETTING_ATTRIBUTES = {"directionGrid": "direction_grid", "resolution": "resolution", "spp": "spp",
-                      "bounces": "bounces", "gi": "gi", "links": "links", "networkPoints": "network_points",
-                      "alphaRays": "alpha_rays", "shadows": "shadows", "seed": "seed", "beta": "beta",
-                      "maxRmse": "max_rmse", "maxRelativeRmse": "max_relative_rmse",
-                      "compressionMethod": "method"}
+SETTING_ATTRIBUTES = {
+    "directionGrid": "direction_grid",
+    "resolution": "resolution",
+    "spp": "spp",
+    "bounces": "bounces",
+    "gi": "gi",
+    "links": "links",
+    "networkPoints": "network_points",
+    "alphaRays": "alpha_rays",
+    "shadows": "shadows",
+    "seed": "seed",
+    "beta": "beta",
+    "maxRmse": "max_rmse",
+    "maxRelativeRmse": "max_relative_rmse",
+    "compressionMethod": "method",
+}
 
 
 @dataclass
@@ -47,7 +58,9 @@ class Assignment:
 
 
 def find_assignments(stage: Usd.Stage) -> list[Assignment]:
-    return [read_assignment(p) for p in stage.Traverse() if p.IsA(UsdShade.Material) and has_applied_schema(p, BAKE_API)]
+    return [
+        read_assignment(p) for p in stage.Traverse() if p.IsA(UsdShade.Material) and has_applied_schema(p, BAKE_API)
+    ]
 
 
 def read_assignment(prim: Usd.Prim) -> Assignment:
@@ -193,14 +206,17 @@ def assign(scene_path: str, material_path: str, tile_path: str, tile_size: tuple
     def edit(stage: Usd.Stage) -> None:
         prim = stage.GetPrimAtPath(material_path)
         if prim and not prim.IsA(UsdShade.Material):
-            raise InputError(f"{scene_path}: {material_path} is a {prim.GetTypeName() or 'typeless prim'}, "
-                             f"not a Material")
+            raise InputError(
+                f"{scene_path}: {material_path} is a {prim.GetTypeName() or 'typeless prim'}, not a Material"
+            )
         p = (UsdShade.Material(prim) if prim else UsdShade.Material.Define(stage, material_path)).GetPrim()
         p.ApplyAPI(BAKE_API)
         p.CreateAttribute("btf:bake:tile", Sdf.ValueTypeNames.Asset, False, Sdf.VariabilityUniform).Set(
-            Sdf.AssetPath(rel))
+            Sdf.AssetPath(rel)
+        )
         if tile_size is not None:
             p.CreateAttribute("btf:bake:tileSize", Sdf.ValueTypeNames.Float2, False, Sdf.VariabilityUniform).Set(
-                Gf.Vec2f(*tile_size))
+                Gf.Vec2f(*tile_size)
+            )
 
     _edit_layer(scene, edit)

@@ -32,8 +32,10 @@ def schema_dir() -> Path:
     for folder in (package / "schemas", package.parent / "schemas"):
         if (folder / "schema.usda").is_file():
             return folder
-    raise RuntimeError(f"usdbtf's schema files are missing (looked in {package / 'schemas'} and "
-                       f"{package.parent / 'schemas'}); reinstall usdbtf")
+    raise RuntimeError(
+        f"usdbtf's schema files are missing (looked in {package / 'schemas'} and "
+        f"{package.parent / 'schemas'}); reinstall usdbtf"
+    )
 
 
 def env_line() -> str:
@@ -66,5 +68,8 @@ def register_plugin() -> None:
 
     Plug.Registry().RegisterPlugins(str(schema_dir()))
     if Usd.SchemaRegistry().FindAppliedAPIPrimDefinition(SURFACE_API) is None:
-        log.warning("USD built its schema registry before usdbtf was imported, so the BTF schemas are "
-                    "unknown in this process (the data still reads); set %s", env_line())
+        log.warning(
+            "USD built its schema registry before usdbtf was imported, so the BTF schemas are "
+            "unknown in this process (the data still reads); set %s",
+            env_line(),
+        )

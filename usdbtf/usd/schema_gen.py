@@ -26,8 +26,8 @@ SCHEMA_KINDS = {"singleApply": "singleApplyAPI", "multipleApply": "multipleApply
 def type_name(class_name: str) -> str:
     """The TfType of a schema class: 'BtfSurfaceAPI' -> 'UsdBtfSurfaceAPI' (usdGenSchema's rule:
     the library prefix, without the class name's repeat of it)."""
-    short = LIBRARY_PREFIX[len("Usd"):]
-    return LIBRARY_PREFIX + (class_name[len(short):] if class_name.startswith(short) else class_name)
+    short = LIBRARY_PREFIX[len("Usd") :]
+    return LIBRARY_PREFIX + (class_name[len(short) :] if class_name.startswith(short) else class_name)
 
 
 def _schema_classes(source: Sdf.Layer) -> list[Sdf.PrimSpec]:
@@ -70,8 +70,18 @@ def plug_info(source: Sdf.Layer) -> str:
     validators = {"keywords": [PLUGIN_NAME]}
     for name, v in VALIDATORS.items():
         validators[name] = {"doc": v.doc, **({"schemaTypes": list(v.schema_types)} if v.schema_types else {})}
-    info = {"Plugins": [{"Info": {"Types": types, "Validators": validators}, "LibraryPath": "",
-                         "Name": PLUGIN_NAME, "ResourcePath": ".", "Root": ".", "Type": "resource"}]}
+    info = {
+        "Plugins": [
+            {
+                "Info": {"Types": types, "Validators": validators},
+                "LibraryPath": "",
+                "Name": PLUGIN_NAME,
+                "ResourcePath": ".",
+                "Root": ".",
+                "Type": "resource",
+            }
+        ]
+    }
     return json.dumps(info, indent=4, sort_keys=True) + "\n"
 
 

@@ -23,8 +23,10 @@ def input_source(inp: UsdShade.Input, warnings: list[str]):
             return "value", attrs[0]
     elif inp.GetAttr().HasAuthoredConnections():
         targets = ", ".join(str(t) for t in inp.GetAttr().GetConnections())
-        warnings.append(f"{inp.GetAttr().GetPath()}: connected to {targets}, which does not exist: "
-                             "using the input's own value or default")
+        warnings.append(
+            f"{inp.GetAttr().GetPath()}: connected to {targets}, which does not exist: "
+            "using the input's own value or default"
+        )
     return ("value", inp.GetAttr()) if inp.GetAttr().HasAuthoredValue() else None
 
 
@@ -55,10 +57,18 @@ def uv_texture(tex: UsdShade.Shader, output: str, key: str, time: Usd.TimeCode, 
         return np.asarray(default if v is None else v, np.float32)
 
     st_matrix, st_offset = st_transform(tex, time, warnings)
-    return TextureInput(image=image, channels=channels, wrap_s=token(tex, "wrapS", "useMetadata", time),
-                        wrap_t=token(tex, "wrapT", "useMetadata", time), scale=vec4("scale", (1, 1, 1, 1)),
-                        bias=vec4("bias", (0, 0, 0, 0)), fallback=vec4("fallback", (0, 0, 0, 1)), path=path,
-                        st_matrix=st_matrix, st_offset=st_offset)
+    return TextureInput(
+        image=image,
+        channels=channels,
+        wrap_s=token(tex, "wrapS", "useMetadata", time),
+        wrap_t=token(tex, "wrapT", "useMetadata", time),
+        scale=vec4("scale", (1, 1, 1, 1)),
+        bias=vec4("bias", (0, 0, 0, 0)),
+        fallback=vec4("fallback", (0, 0, 0, 1)),
+        path=path,
+        st_matrix=st_matrix,
+        st_offset=st_offset,
+    )
 
 
 def st_transform(tex: UsdShade.Shader, time: Usd.TimeCode, warnings: list[str]) -> tuple[np.ndarray, np.ndarray]:

@@ -19,8 +19,9 @@ def _to_stage(points: np.ndarray, up_axis: str, meters_per_unit: float) -> np.nd
     return p
 
 
-def write_tile_stage(path, spec: TileSpec, *, up_axis: str = "Z", meters_per_unit: float = 1.0,
-                     offset=(0.0, 0.0, 0.0)) -> Path:
+def write_tile_stage(
+    path, spec: TileSpec, *, up_axis: str = "Z", meters_per_unit: float = 1.0, offset=(0.0, 0.0, 0.0)
+) -> Path:
     """Write `spec` to `path` (atomically). `offset` (metres, tile frame) moves all geometry.
 
     The spec's `textures` are written first, beside the stage, as STEM_NAME.
@@ -37,13 +38,15 @@ def write_tile_stage(path, spec: TileSpec, *, up_axis: str = "Z", meters_per_uni
         root.GetPrim().SetDocumentation(spec.doc)
     if spec.tile_size is not None:
         root.GetPrim().CreateAttribute("usdbtf:tileSize", Sdf.ValueTypeNames.Float2).Set(
-            Gf.Vec2f(*(np.asarray(spec.tile_size) / meters_per_unit)))
+            Gf.Vec2f(*(np.asarray(spec.tile_size) / meters_per_unit))
+        )
     if spec.tile_origin is not None:
         origin = (np.asarray(spec.tile_origin) + np.asarray(offset[:2])) / meters_per_unit
         root.GetPrim().CreateAttribute("usdbtf:tileOrigin", Sdf.ValueTypeNames.Float2).Set(Gf.Vec2f(*origin))
     if spec.reference_height is not None:
         root.GetPrim().CreateAttribute("usdbtf:referenceHeight", Sdf.ValueTypeNames.Float).Set(
-            float((spec.reference_height + offset[2]) / meters_per_unit))
+            float((spec.reference_height + offset[2]) / meters_per_unit)
+        )
     materials = {}
     if spec.materials:
         UsdGeom.Scope.Define(stage, f"/{spec.name}/Looks")

@@ -142,8 +142,9 @@ def _author_st(mesh: UsdGeom.Mesh, tm: TriangulatedMesh, up) -> None:
     per_vertex = np.zeros((tm.face_vertex_count, 2), np.float32)
     per_vertex[tm.corner.reshape(-1)] = st.reshape(-1, 2)
     values, index = np.unique(per_vertex, axis=0, return_inverse=True)
-    primvar = UsdGeom.PrimvarsAPI(mesh).CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray,
-                                                      UsdGeom.Tokens.faceVarying)
+    primvar = UsdGeom.PrimvarsAPI(mesh).CreatePrimvar(
+        "st", Sdf.ValueTypeNames.TexCoord2fArray, UsdGeom.Tokens.faceVarying
+    )
     primvar.Set(Vt.Vec2fArray.FromNumpy(np.ascontiguousarray(values, np.float32)))
     primvar.SetIndices(Vt.IntArray.FromNumpy(index.reshape(-1).astype(np.int32)))
 
@@ -181,8 +182,10 @@ def _meshes_needing_st(stage: Usd.Stage, time: Usd.TimeCode, xforms: UsdGeom.Xfo
         if btf_material_of(prim, time) is None:
             return
         if prim.IsInstanceProxy():
-            warnings.append(f"{prim.GetPath()}: inside an instance, so st cannot be authored over it from "
-                            f"outside; skipped (give the instanced asset st, or make it not instanceable)")
+            warnings.append(
+                f"{prim.GetPath()}: inside an instance, so st cannot be authored over it from "
+                f"outside; skipped (give the instanced asset st, or make it not instanceable)"
+            )
             return
         targets.append((prim, world_of()))
 
@@ -200,13 +203,18 @@ def _meshes_needing_st(stage: Usd.Stage, time: Usd.TimeCode, xforms: UsdGeom.Xfo
             proto = stage.GetPrimAtPath(proto_path)
             if not proto:
                 continue  # usdbtf's reader reports a missing prototype
-            proto_local = _matrix(xforms.GetLocalTransformation(proto)[0]) if proto.IsA(UsdGeom.Xformable) \
-                else np.eye(4)
+            proto_local = (
+                _matrix(xforms.GetLocalTransformation(proto)[0]) if proto.IsA(UsdGeom.Xformable) else np.eye(4)
+            )
             # Prototypes are often kept under a `class` or `over` prim, which the default
             # traversal skips.
             sub = Usd.PrimRange(proto, Usd.TraverseInstanceProxies(Usd.PrimIsActive & Usd.PrimIsLoaded))
             for prim in sub:
                 if prim.IsA(UsdGeom.Mesh):
-                    consider(prim, lambda p=prim, pr=proto, pl=proto_local: (
-                        _matrix(xforms.ComputeRelativeTransform(p, pr)[0]) @ pl @ instancer_world))
+                    consider(
+                        prim,
+                        lambda p=prim, pr=proto, pl=proto_local: (
+                            _matrix(xforms.ComputeRelativeTransform(p, pr)[0]) @ pl @ instancer_world
+                        ),
+                    )
     return targets, warnings

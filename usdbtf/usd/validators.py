@@ -23,11 +23,13 @@ VALIDATORS = {
     "BtfTexturesValidator": ValidatorInfo(
         "A baked BTF's textures exist and read, and agree with its directions, resolution and the "
         "components per factor slot (its ranks): coefficient channels, basis sizes, VMF atlas.",
-        ("UsdBtfSurfaceAPI",)),
+        ("UsdBtfSurfaceAPI",),
+    ),
     "BtfBakeSettingsValidator": ValidatorInfo(
         "A material's bake settings are in range and its meso-geometry tile stage opens and holds "
         "a bakeable tile (meshes, finite points, valid indices).",
-        ("UsdBtfBakeSettingsAPI",)),
+        ("UsdBtfBakeSettingsAPI",),
+    ),
 }
 
 
@@ -75,19 +77,31 @@ def texture_problems(prim: Usd.Prim) -> list[tuple[str, str]]:
         rows, cols = shapes[attr][:2]
         cells = atlases and attr != "btf:albedo"
         if (rows % h or cols % w) if cells else (rows, cols) != (h, w):
-            problems.append(("BadTextureShape", f"{prim.GetPath()}.{attr} is {cols}x{rows}, but btf:resolution is "
-                                                f"{w}x{h}" + (" (an atlas of such cells)" if cells else "")))
+            problems.append(
+                (
+                    "BadTextureShape",
+                    f"{prim.GetPath()}.{attr} is {cols}x{rows}, but btf:resolution is "
+                    f"{w}x{h}" + (" (an atlas of such cells)" if cells else ""),
+                )
+            )
     if "btf:vmf" in shapes:
         want = vmf_atlas_shape(d, (h, w), rec.vmf_columns)
         if shapes["btf:vmf"][:2] != want:
-            problems.append(("BadTextureShape", f"{prim.GetPath()}.btf:vmf atlas is {shapes['btf:vmf'][1]}x"
-                                                f"{shapes['btf:vmf'][0]}, expected {want[1]}x{want[0]}"))
+            problems.append(
+                (
+                    "BadTextureShape",
+                    f"{prim.GetPath()}.btf:vmf atlas is {shapes['btf:vmf'][1]}x"
+                    f"{shapes['btf:vmf'][0]}, expected {want[1]}x{want[0]}",
+                )
+            )
     if tex is not None:
         for side in ("view", "light"):
             counts = getattr(tex, f"{side}_components")
             integers = bool(getattr(tex, f"{side}_exponents"))  # integer textures: 4 channels a file
-            for kind, listed, needed in (("Coefficients", getattr(tex, f"{side}_coeffs"), sum(counts)),
-                                         ("Exponents", getattr(tex, f"{side}_exponents"), len(counts) if integers else 0)):
+            for kind, listed, needed in (
+                ("Coefficients", getattr(tex, f"{side}_coeffs"), sum(counts)),
+                ("Exponents", getattr(tex, f"{side}_exponents"), len(counts) if integers else 0),
+            ):
                 found = [a for a in shapes if a.startswith(f"btf:{side}{kind}")]
                 if len(found) != len(listed):
                     continue  # missing or unreadable: reported above
@@ -95,22 +109,37 @@ def texture_problems(prim: Usd.Prim) -> list[tuple[str, str]]:
                     want = [(rows * h, cols * w, 4) for _, rows, cols in atlas_pages(needed, (h, w))] if needed else []
                     got = [shapes[a] for a in found]
                     if got != want:
-                        problems.append(("RanksInconsistent", f"{prim.GetPath()}: btf:{side}Components need {needed} "
-                                         f"{side} {kind.lower()[:-1]} channels in atlases of shapes {want}, but its "
-                                         f"textures are {got}"))
+                        problems.append(
+                            (
+                                "RanksInconsistent",
+                                f"{prim.GetPath()}: btf:{side}Components need {needed} "
+                                f"{side} {kind.lower()[:-1]} channels in atlases of shapes {want}, but its "
+                                f"textures are {got}",
+                            )
+                        )
                     continue
                 channels = sum(shapes[a][2] for a in found)
                 want = 4 * -(-needed // 4) if integers else needed
                 if channels != want:
-                    problems.append(("RanksInconsistent", f"{prim.GetPath()}: btf:{side}Components need {want} "
-                                     f"{side} {kind.lower()[:-1]} channels, but its textures hold {channels}"))
+                    problems.append(
+                        (
+                            "RanksInconsistent",
+                            f"{prim.GetPath()}: btf:{side}Components need {want} "
+                            f"{side} {kind.lower()[:-1]} channels, but its textures hold {channels}",
+                        )
+                    )
             basis = f"btf:{side}Basis"
             widths = basis_widths(tex.view_components, tex.light_components, tex.encoding)
             want = (widths[side == "light"], d, 1 if side == "view" else 3)
             if basis in shapes and shapes[basis] != want:
-                problems.append(("RanksInconsistent", f"{prim.GetPath()}.{basis} is {shapes[basis][1]}x"
-                                 f"{shapes[basis][0]} with {shapes[basis][2]} channels, expected {want[1]}x{want[0]} "
-                                 f"with {want[2]} for {d} directions and btf:{side}Components {list(counts)}"))
+                problems.append(
+                    (
+                        "RanksInconsistent",
+                        f"{prim.GetPath()}.{basis} is {shapes[basis][1]}x"
+                        f"{shapes[basis][0]} with {shapes[basis][2]} channels, expected {want[1]}x{want[0]} "
+                        f"with {want[2]} for {d} directions and btf:{side}Components {list(counts)}",
+                    )
+                )
     return problems
 
 
@@ -150,8 +179,10 @@ def register_validators() -> None:
     validators are then registered with their metadata given here, for every prim (they check
     the applied schema themselves)."""
     registry = UsdValidation.ValidationRegistry()
-    for name, problems, schema in (("BtfTexturesValidator", texture_problems, SURFACE_API),
-                                   ("BtfBakeSettingsValidator", settings_problems, BAKE_API)):
+    for name, problems, schema in (
+        ("BtfTexturesValidator", texture_problems, SURFACE_API),
+        ("BtfBakeSettingsValidator", settings_problems, BAKE_API),
+    ):
         full = f"{PLUGIN_NAME}:{name}"
         if registry.HasValidator(full):
             continue
@@ -159,8 +190,9 @@ def register_validators() -> None:
         try:
             registry.RegisterPluginPrimValidator(full, validate)
         except Tf.ErrorException:
-            metadata = UsdValidation.ValidatorMetadata(name=full, doc=VALIDATORS[name].doc, keywords=[PLUGIN_NAME],
-                                                       schemaTypes=[], isSuite=False)
+            metadata = UsdValidation.ValidatorMetadata(
+                name=full, doc=VALIDATORS[name].doc, keywords=[PLUGIN_NAME], schemaTypes=[], isSuite=False
+            )
             registry.RegisterPrimValidator(metadata, validate)
 
 

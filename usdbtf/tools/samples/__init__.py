@@ -82,10 +82,25 @@ def darkened(spec: TileSpec, factor: float) -> TileSpec:
     (a dark variant of a material: the compression tests' and benchmarks' dark tiles)."""
     scale = lambda c: None if c is None else tuple(factor * x for x in c)  # noqa: E731
     return dataclasses.replace(
-        spec, materials=[dataclasses.replace(m, diffuse=scale(m.diffuse)) for m in spec.materials],
+        spec,
+        materials=[dataclasses.replace(m, diffuse=scale(m.diffuse)) for m in spec.materials],
         meshes=[dataclasses.replace(m, display_color=scale(m.display_color)) for m in spec.meshes],
-        textures={k: factor * v for k, v in spec.textures.items()})
+        textures={k: factor * v for k, v in spec.textures.items()},
+    )
 
 
-__all__ = ["SAMPLES", "SAMPLE_DESCRIPTIONS", "generate", "darkened", "plane", "vgroove", "block", "brick", "ceiling",
-           "braid", "colored_bumps", "leather", "spheres"]
+__all__ = [
+    "SAMPLES",
+    "SAMPLE_DESCRIPTIONS",
+    "generate",
+    "darkened",
+    "plane",
+    "vgroove",
+    "block",
+    "brick",
+    "ceiling",
+    "braid",
+    "colored_bumps",
+    "leather",
+    "spheres",
+]

@@ -114,8 +114,9 @@ def normalize(v: np.ndarray) -> np.ndarray:
     return v / np.where(length > 0, length, 1.0)
 
 
-def value_noise(x: np.ndarray, y: np.ndarray, lattice: np.ndarray, spacing: tuple[float, float],
-                periodic: bool = False) -> np.ndarray:
+def value_noise(
+    x: np.ndarray, y: np.ndarray, lattice: np.ndarray, spacing: tuple[float, float], periodic: bool = False
+) -> np.ndarray:
     """Smooth value noise: `lattice` (Ny, Nx) random values at nodes `spacing` apart, blended with
     a smoothstep. With `periodic`, indices wrap, so the noise repeats every (Nx, Ny) spacings."""
     ny, nx = lattice.shape
@@ -164,15 +165,15 @@ class MeshBuilder:
         used[indices] = True
         remap = np.cumsum(used) - 1
         normals = normalize(np.concatenate(self.normals)[used]) if has_normals else None
-        return MeshSpec(name, points[used], counts.astype(np.int32), remap[indices].astype(np.int32),
-                        normals=normals, **kwargs)
+        return MeshSpec(
+            name, points[used], counts.astype(np.int32), remap[indices].astype(np.int32), normals=normals, **kwargs
+        )
 
 
 def rectilinear_points(xs: np.ndarray, ys: np.ndarray, z: np.ndarray | float = 0.0) -> np.ndarray:
     """(len(ys) * len(xs), 3) nodes of the grid xs x ys (x fastest) at heights z (ny+1, nx+1)."""
     x, y = np.meshgrid(xs, ys)
     return np.stack([x, y, np.broadcast_to(z, x.shape)], axis=-1).reshape(-1, 3)
-
 
 
 def periodic_heightfield_normals(points: np.ndarray, triangles: np.ndarray, shape: tuple[int, int]) -> np.ndarray:

@@ -36,8 +36,15 @@ MIN_CLEARANCE = 0.002
 CLEARANCE_SAMPLES = 65
 
 
-def braid(triangles: int | None = 20000, *, strands: int = 2, pitch: float = 0.01, width: float = 0.72,
-          thickness: float = 0.2, amplitude: float = 0.12) -> TileSpec:
+def braid(
+    triangles: int | None = 20000,
+    *,
+    strands: int = 2,
+    pitch: float = 0.01,
+    width: float = 0.72,
+    thickness: float = 0.2,
+    amplitude: float = 0.12,
+) -> TileSpec:
     """A periodic plain-weave braiding tile (see the module docstring), about `triangles` triangles.
 
     strands : strands per direction, even (2 is the smallest repeat of the weave).
@@ -58,8 +65,10 @@ def braid(triangles: int | None = 20000, *, strands: int = 2, pitch: float = 0.0
     a, b, amp = 0.5 * width * p, 0.5 * thickness * p, amplitude * p
     clearance = _crossing_clearance(a, b, amp, p)
     if clearance < MIN_CLEARANCE * p:
-        raise ValueError(f"strands intersect at the crossings (clearance {clearance:.3g} m): "
-                         "raise the amplitude or lower the thickness or width")
+        raise ValueError(
+            f"strands intersect at the crossings (clearance {clearance:.3g} m): "
+            "raise the amplitude or lower the thickness or width"
+        )
     size = strands * p
     perimeter = np.pi * (3 * (a + b) - np.sqrt((3 * a + b) * (a + 3 * b)))  # Ramanujan's ellipse perimeter
 
@@ -93,10 +102,18 @@ def braid(triangles: int | None = 20000, *, strands: int = 2, pitch: float = 0.0
         m.points[:, 2] -= z_top
         m.points += 0.0
         m.normals += 0.0
-    doc = (f"Plain-weave braiding, {strands} x {strands} strands at {p * 1000:g} mm pitch, "
-           f"{width * p * 1000:g} mm wide and {thickness * p * 1000:g} mm thick, open gaps between strands.")
-    return TileSpec(meshes, materials=[WARP_MATERIAL, WEFT_MATERIAL], tile_size=(size, size), tile_origin=(0.0, 0.0),
-                    name="Braiding", doc=doc)
+    doc = (
+        f"Plain-weave braiding, {strands} x {strands} strands at {p * 1000:g} mm pitch, "
+        f"{width * p * 1000:g} mm wide and {thickness * p * 1000:g} mm thick, open gaps between strands."
+    )
+    return TileSpec(
+        meshes,
+        materials=[WARP_MATERIAL, WEFT_MATERIAL],
+        tile_size=(size, size),
+        tile_origin=(0.0, 0.0),
+        name="Braiding",
+        doc=doc,
+    )
 
 
 def _path(t: np.ndarray, amp: float, p: float):
@@ -119,8 +136,12 @@ def _strand(size, centre, a, b, amp, p, along, around):
     z = zc[:, None] + b * s[None, :]
     pts = np.stack([x, y, z], axis=-1)
     # Outward normal of (t, centre + a cos phi, zc(t) + b sin phi): (-a s zc', b c, a s).
-    nrm = normalize(np.stack([-a * s[None, :] * slope[:, None], np.broadcast_to(b * c, x.shape),
-                              np.broadcast_to(a * s, x.shape)], axis=-1))
+    nrm = normalize(
+        np.stack(
+            [-a * s[None, :] * slope[:, None], np.broadcast_to(b * c, x.shape), np.broadcast_to(a * s, x.shape)],
+            axis=-1,
+        )
+    )
     pts[-1], nrm[-1] = pts[0], nrm[0]
     pts[-1, :, 0] = size
     # Quads (ring i, node k) -> (i, k), (i, k+1), (i+1, k+1), (i+1, k): node k+1 wraps to 0.

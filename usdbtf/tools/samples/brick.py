@@ -85,9 +85,19 @@ class _Layout:
         return n
 
 
-def brick(triangles: int | None = 20000, seed: int = 0, *, brick_size=(0.215, 0.065), joint: float = 0.010,
-          bricks_per_row: int = 2, rows: int = 4, mortar_depth: float = 0.008, bevel: float = 0.003,
-          relief: float = 0.0003, mortar_relief: float = 0.0004) -> TileSpec:
+def brick(
+    triangles: int | None = 20000,
+    seed: int = 0,
+    *,
+    brick_size=(0.215, 0.065),
+    joint: float = 0.010,
+    bricks_per_row: int = 2,
+    rows: int = 4,
+    mortar_depth: float = 0.008,
+    bevel: float = 0.003,
+    relief: float = 0.0003,
+    mortar_relief: float = 0.0004,
+) -> TileSpec:
     """A periodic running-bond brick wall tile (see the module docstring), about `triangles` triangles.
 
     Default tile: 2 x 4 bricks of 215 x 65 mm with 10 mm joints, Sx x Sy = 0.45 x 0.30 m.
@@ -111,8 +121,11 @@ def brick(triangles: int | None = 20000, seed: int = 0, *, brick_size=(0.215, 0.
     mx, my = L + joint, H + joint
     size = (bricks_per_row * mx, rows * my)
 
-    bricks = [_draw_brick(rng, k * mx + (r % 2) * 0.5 * mx + 0.5 * joint, r * my + 0.5 * joint, L, H)
-              for r in range(rows) for k in range(bricks_per_row)]
+    bricks = [
+        _draw_brick(rng, k * mx + (r % 2) * 0.5 * mx + 0.5 * joint, r * my + 0.5 * joint, L, H)
+        for r in range(rows)
+        for k in range(bricks_per_row)
+    ]
     mortar_lattices = []
     for s in MORTAR_NOISE_SPACING:
         shape = (max(1, round(size[1] / s)), max(1, round(size[0] / s)))
@@ -145,12 +158,22 @@ def brick(triangles: int | None = 20000, seed: int = 0, *, brick_size=(0.215, 0.
     mortar_mesh = MeshBuilder()
     _add_mortar(mortar_mesh, xs, ys, zm - z_top, lay.mortar_keep)
 
-    meshes = [brick_mesh.build("Bricks", material=BRICK_MATERIAL.name),
-              mortar_mesh.build("Mortar", material=MORTAR_MATERIAL.name)]
-    doc = (f"Running-bond brick wall, {bricks_per_row} x {rows} bricks of {L * 1000:g} x {H * 1000:g} mm, "
-           f"{joint * 1000:g} mm joints recessed {mortar_depth * 1000:g} mm, seed {seed}.")
-    return TileSpec(meshes, materials=[BRICK_MATERIAL, MORTAR_MATERIAL], tile_size=size, tile_origin=(0.0, 0.0),
-                    name="BrickWall", doc=doc)
+    meshes = [
+        brick_mesh.build("Bricks", material=BRICK_MATERIAL.name),
+        mortar_mesh.build("Mortar", material=MORTAR_MATERIAL.name),
+    ]
+    doc = (
+        f"Running-bond brick wall, {bricks_per_row} x {rows} bricks of {L * 1000:g} x {H * 1000:g} mm, "
+        f"{joint * 1000:g} mm joints recessed {mortar_depth * 1000:g} mm, seed {seed}."
+    )
+    return TileSpec(
+        meshes,
+        materials=[BRICK_MATERIAL, MORTAR_MATERIAL],
+        tile_size=size,
+        tile_origin=(0.0, 0.0),
+        name="BrickWall",
+        doc=doc,
+    )
 
 
 def _draw_brick(rng, x0, y0, L, H) -> _Brick:
@@ -159,8 +182,9 @@ def _draw_brick(rng, x0, y0, L, H) -> _Brick:
     tilt = tuple(rng.normal(0.0, TILT_STD, 2))
     lattices = [rng.standard_normal((int(np.ceil(H / s)) + 2, int(np.ceil(L / s)) + 2)) for s in FACE_NOISE_SPACING]
     k = rng.poisson(PITS_PER_BRICK)
-    pits = np.stack([rng.uniform(0, L, k), rng.uniform(0, H, k), rng.uniform(*PIT_RADIUS, k),
-                     rng.uniform(*PIT_DEPTH, k)], axis=1)
+    pits = np.stack(
+        [rng.uniform(0, L, k), rng.uniform(0, H, k), rng.uniform(*PIT_RADIUS, k), rng.uniform(*PIT_DEPTH, k)], axis=1
+    )
     return _Brick(x0, y0, base, tilt, lattices, pits)
 
 
@@ -228,9 +252,9 @@ def _add_brick(mesh: MeshBuilder, b: _Brick, u, v, cut, z, z_bottom, sx) -> None
         pts[:, cut, 0] = sx  # exactly on the border
         pieces = [(0, cut, 0.0), (cut, nu, sx)]
     for i0, i1, shift in pieces:
-        p = pts[:, i0:i1 + 1].copy()
+        p = pts[:, i0 : i1 + 1].copy()
         p[..., 0] -= shift
-        n = nrm[:, i0:i1 + 1]
+        n = nrm[:, i0 : i1 + 1]
         mesh.add(p, heightfield_triangles(p[..., 2]), n)
         # Sides, each walked so that cross(-z, along) points out of the brick.
         sides = [(p[0, :], (0.0, -1.0, 0.0)), (p[-1, ::-1], (0.0, 1.0, 0.0))]

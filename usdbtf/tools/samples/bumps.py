@@ -47,8 +47,15 @@ MIN_SECTORS, MIN_RINGS = 8, 2
 HIDDEN_MARGIN = 1e-3
 
 
-def colored_bumps(triangles: int | None = 20000, seed: int = 0, *, size: float = 0.02, bumps_per_side: int = 4,
-                  height: float = 0.0015, colors: int = 4) -> TileSpec:
+def colored_bumps(
+    triangles: int | None = 20000,
+    seed: int = 0,
+    *,
+    size: float = 0.02,
+    bumps_per_side: int = 4,
+    height: float = 0.0015,
+    colors: int = 4,
+) -> TileSpec:
     """A periodic tile of coloured bumps on a ground plane (see the module docstring).
 
     size (tile side) and height (the tallest bump) in metres; bumps_per_side^2 bumps in `colors`
@@ -88,7 +95,7 @@ def colored_bumps(triangles: int | None = 20000, seed: int = 0, *, size: float =
         sectors, rings, _, keep = layout(c)
         return int(np.sum(sectors * (2 * rings - 1))) + 2 * int(keep.sum())
 
-    area = size * size + float(np.sum(np.pi * radius ** 2 * 0.5))
+    area = size * size + float(np.sum(np.pi * radius**2 * 0.5))
     sectors, rings, m, keep = layout(fit_cell_size(count, target, np.sqrt(2.0 * area / target)))
 
     ground = MeshBuilder()
@@ -106,10 +113,13 @@ def colored_bumps(triangles: int | None = 20000, seed: int = 0, *, size: float =
         if builder.faces:
             meshes.append(builder.build(f"{mat.name}Bumps", material=mat.name))
             materials.append(mat)
-    doc = (f"{n} coloured bell-shaped bumps up to {height * 1000:g} mm high on a {size * 1000:g} mm "
-           f"ground tile, {colors} colours, seed {seed}.")
-    return TileSpec(meshes, materials=materials, tile_size=(size, size), tile_origin=(0.0, 0.0),
-                    name="ColoredBumps", doc=doc)
+    doc = (
+        f"{n} coloured bell-shaped bumps up to {height * 1000:g} mm high on a {size * 1000:g} mm "
+        f"ground tile, {colors} colours, seed {seed}."
+    )
+    return TileSpec(
+        meshes, materials=materials, tile_size=(size, size), tile_origin=(0.0, 0.0), name="ColoredBumps", doc=doc
+    )
 
 
 def _bell(rho: np.ndarray, radius: float, h: float):
@@ -118,7 +128,7 @@ def _bell(rho: np.ndarray, radius: float, h: float):
     g = np.exp(-0.5 * (rho / sigma) ** 2)
     g_rim = np.exp(-0.5 * (radius / sigma) ** 2)
     z = h * (g - g_rim) / (1.0 - g_rim)
-    slope = -h * rho / sigma ** 2 * g / (1.0 - g_rim)
+    slope = -h * rho / sigma**2 * g / (1.0 - g_rim)
     return z, slope
 
 
@@ -145,7 +155,7 @@ def _ground_cells(m: int, size: float, centres: np.ndarray, inner: np.ndarray) -
         if under.shape[0] < 2 or under.shape[1] < 2:
             continue
         cell = under[:-1, :-1] & under[:-1, 1:] & under[1:, 1:] & under[1:, :-1]  # convex: corners suffice
-        keep[j0:j1 - 1, i0:i1 - 1] &= ~cell
+        keep[j0 : j1 - 1, i0 : i1 - 1] &= ~cell
     return keep
 
 
@@ -156,8 +166,10 @@ def _bump(centre, radius: float, h: float, sectors: int, rings: int):
     z, slope = _bell(rho, radius, h)
     z[-1] = 0.0  # the rim sits exactly on the ground
     c, s = np.cos(phi), np.sin(phi)
-    ring_pts = np.stack([centre[0] + rho[:, None] * c, centre[1] + rho[:, None] * s,
-                         np.broadcast_to(z[:, None], (rings, sectors))], axis=-1).reshape(-1, 3)
+    ring_pts = np.stack(
+        [centre[0] + rho[:, None] * c, centre[1] + rho[:, None] * s, np.broadcast_to(z[:, None], (rings, sectors))],
+        axis=-1,
+    ).reshape(-1, 3)
     nrm = np.stack([-slope[:, None] * c, -slope[:, None] * s, np.ones((rings, sectors))], axis=-1).reshape(-1, 3)
     pts = np.concatenate([[[centre[0], centre[1], h]], ring_pts])
     nrm = np.concatenate([[[0.0, 0.0, 1.0]], nrm])
@@ -166,8 +178,9 @@ def _bump(centre, radius: float, h: float, sectors: int, rings: int):
     k1 = (k + 1) % sectors
     fan = np.stack([np.zeros(sectors, int), 1 + k, 1 + k1], axis=1)
     j = np.arange(rings - 1)[:, None]
-    quads = np.stack([1 + j * sectors + k, 1 + (j + 1) * sectors + k, 1 + (j + 1) * sectors + k1,
-                      1 + j * sectors + k1], axis=-1).reshape(-1, 4)
+    quads = np.stack(
+        [1 + j * sectors + k, 1 + (j + 1) * sectors + k, 1 + (j + 1) * sectors + k1, 1 + j * sectors + k1], axis=-1
+    ).reshape(-1, 4)
     # One face arity per part: the fan's triangles, and each (planar) ring quad split in two.
     tris = np.concatenate([fan, quads[:, [0, 1, 2]], quads[:, [0, 2, 3]]])
     return pts, tris, nrm

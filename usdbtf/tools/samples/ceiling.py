@@ -51,8 +51,14 @@ class _Part:
     nz: np.ndarray
 
 
-def ceiling(triangles: int | None = 20000, *, size: float = 0.5, beam_width: float = 0.1, depth: float = 0.07,
-            panel: float = 0.2) -> TileSpec:
+def ceiling(
+    triangles: int | None = 20000,
+    *,
+    size: float = 0.5,
+    beam_width: float = 0.1,
+    depth: float = 0.07,
+    panel: float = 0.2,
+) -> TileSpec:
     """A periodic coffered-ceiling tile (see the module docstring), about `triangles` triangles.
 
     size (tile side S), beam_width (a whole beam, half of it at each tile border) and depth (beam top
@@ -70,8 +76,10 @@ def ceiling(triangles: int | None = 20000, *, size: float = 0.5, beam_width: flo
     if not half_beam > unit:
         raise ValueError(f"beam_width must exceed 2 depth / {PROFILE_UNITS:g} for the rounded beam edge")
     if not (panel > 0 and floor_end > half_beam + 6.5 * unit):
-        raise ValueError("the mouldings and the central panel do not fit in the coffer: "
-                         "use a larger size or a smaller beam_width, depth or panel")
+        raise ValueError(
+            "the mouldings and the central panel do not fit in the coffer: "
+            "use a larger size or a smaller beam_width, depth or panel"
+        )
 
     def parts(cell):
         return _profile(half_beam, unit, floor_end, cell)
@@ -104,10 +112,18 @@ def ceiling(triangles: int | None = 20000, *, size: float = 0.5, beam_width: flo
     mesh.add(pts, grid_quads(m, m), np.broadcast_to((0.0, 0.0, 1.0), pts.shape))
 
     spec_mesh = mesh.build("Coffer", material=PLASTER_MATERIAL.name)
-    doc = (f"Coffered ceiling: one {size * 1000:g} mm coffer between {beam_width * 1000:g} mm beams, "
-           f"{depth * 1000:g} mm deep, stepped mouldings and a raised central panel.")
-    return TileSpec([spec_mesh], materials=[PLASTER_MATERIAL], tile_size=(size, size), tile_origin=(0.0, 0.0),
-                    name="CofferedCeiling", doc=doc)
+    doc = (
+        f"Coffered ceiling: one {size * 1000:g} mm coffer between {beam_width * 1000:g} mm beams, "
+        f"{depth * 1000:g} mm deep, stepped mouldings and a raised central panel."
+    )
+    return TileSpec(
+        [spec_mesh],
+        materials=[PLASTER_MATERIAL],
+        tile_size=(size, size),
+        tile_origin=(0.0, 0.0),
+        name="CofferedCeiling",
+        doc=doc,
+    )
 
 
 def _line(p0, p1, cell) -> _Part:
@@ -139,20 +155,28 @@ def _arc(centre, radius, a0, a1, cell, end) -> _Part:
 
 def _profile(hb: float, u: float, floor_end: float, cell: float) -> list[_Part]:
     """The moulding profile from the beam's centre line (d = 0) to the central panel's edge."""
-    k = {"edge": (hb, -u), "drop": (hb, -3 * u), "fillet": (hb + 1.5 * u, -3 * u),
-         "bevel": (hb + 3 * u, -4.5 * u), "cove": (hb + 4.5 * u, -6 * u), "step": (hb + 5.5 * u, -6 * u),
-         "floor": (hb + 5.5 * u, -7 * u), "floor_end": (floor_end, -7 * u), "panel": (floor_end + u, -6 * u)}
+    k = {
+        "edge": (hb, -u),
+        "drop": (hb, -3 * u),
+        "fillet": (hb + 1.5 * u, -3 * u),
+        "bevel": (hb + 3 * u, -4.5 * u),
+        "cove": (hb + 4.5 * u, -6 * u),
+        "step": (hb + 5.5 * u, -6 * u),
+        "floor": (hb + 5.5 * u, -7 * u),
+        "floor_end": (floor_end, -7 * u),
+        "panel": (floor_end + u, -6 * u),
+    }
     return [
-        _line((0.0, 0.0), (hb - u, 0.0), cell),                             # beam top
-        _arc((hb - u, -u), u, 90.0, 0.0, cell, k["edge"]),                  # rounded beam edge
-        _line(k["edge"], k["drop"], cell),                                  # vertical drop
-        _line(k["drop"], k["fillet"], cell),                                # fillet
-        _line(k["fillet"], k["bevel"], cell),                               # 45 degree bevel
+        _line((0.0, 0.0), (hb - u, 0.0), cell),  # beam top
+        _arc((hb - u, -u), u, 90.0, 0.0, cell, k["edge"]),  # rounded beam edge
+        _line(k["edge"], k["drop"], cell),  # vertical drop
+        _line(k["drop"], k["fillet"], cell),  # fillet
+        _line(k["fillet"], k["bevel"], cell),  # 45 degree bevel
         _arc((hb + 4.5 * u, -4.5 * u), 1.5 * u, 180.0, 270.0, cell, k["cove"]),  # cove
-        _line(k["cove"], k["step"], cell),                                  # fillet
-        _line(k["step"], k["floor"], cell),                                 # drop to the floor
-        _line(k["floor"], k["floor_end"], cell),                            # coffer floor
-        _line(k["floor_end"], k["panel"], cell),                            # bevel up to the panel
+        _line(k["cove"], k["step"], cell),  # fillet
+        _line(k["step"], k["floor"], cell),  # drop to the floor
+        _line(k["floor"], k["floor_end"], cell),  # coffer floor
+        _line(k["floor_end"], k["panel"], cell),  # bevel up to the panel
     ]
 
 

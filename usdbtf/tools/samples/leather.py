@@ -53,9 +53,17 @@ GRADIENT_STEP = 1e-4
 FINE_PER_CELL = 3
 
 
-def leather(triangles: int | None = 50000, seed: int = 0, *, size: float = 0.02, cells: int = 12,
-            grain: float = 0.00025, wrinkle: float = 0.00012, fine_relief: float = 0.00002,
-            texture_size: int = 64) -> TileSpec:
+def leather(
+    triangles: int | None = 50000,
+    seed: int = 0,
+    *,
+    size: float = 0.02,
+    cells: int = 12,
+    grain: float = 0.00025,
+    wrinkle: float = 0.00012,
+    fine_relief: float = 0.00002,
+    texture_size: int = 64,
+) -> TileSpec:
     """A periodic leather-grain tile (see the module docstring), about `triangles` triangles.
 
     size (tile side), grain (pebble height), wrinkle (crease depth), fine_relief in metres;
@@ -87,15 +95,37 @@ def leather(triangles: int | None = 50000, seed: int = 0, *, size: float = 0.02,
     tris = heightfield_triangles(z).reshape(-1, 3)
     normals = periodic_heightfield_normals(pts, tris, z.shape).reshape(-1, 3)
     st = np.stack([gx / size, gy / size], axis=-1).reshape(-1, 2)
-    material = MaterialSpec("Leather", diffuse=tuple(BASE_COLOR), specular=(0.05, 0.05, 0.05), roughness=0.5,
-                            use_specular_workflow=True, diffuse_texture=TEXTURE_NAME)
-    mesh = MeshSpec("Grain", pts, np.full(len(tris), 3, np.int32), tris.ravel().astype(np.int32), normals=normals,
-                    st=st, material=material.name)
+    material = MaterialSpec(
+        "Leather",
+        diffuse=tuple(BASE_COLOR),
+        specular=(0.05, 0.05, 0.05),
+        roughness=0.5,
+        use_specular_workflow=True,
+        diffuse_texture=TEXTURE_NAME,
+    )
+    mesh = MeshSpec(
+        "Grain",
+        pts,
+        np.full(len(tris), 3, np.int32),
+        tris.ravel().astype(np.int32),
+        normals=normals,
+        st=st,
+        material=material.name,
+    )
     texture = _color_texture(field, mottle, size, texture_size)
-    doc = (f"Leather grain, {cells} x {cells} pebbles over {size * 1000:g} mm, grain {grain * 1e6:g} um, "
-           f"wrinkles {wrinkle * 1e6:g} um, seed {seed}; diffuse colour from {TEXTURE_NAME}.")
-    return TileSpec([mesh], materials=[material], tile_size=(size, size), tile_origin=(0.0, 0.0), name="Leather",
-                    doc=doc, textures={TEXTURE_NAME: texture})
+    doc = (
+        f"Leather grain, {cells} x {cells} pebbles over {size * 1000:g} mm, grain {grain * 1e6:g} um, "
+        f"wrinkles {wrinkle * 1e6:g} um, seed {seed}; diffuse colour from {TEXTURE_NAME}."
+    )
+    return TileSpec(
+        [mesh],
+        materials=[material],
+        tile_size=(size, size),
+        tile_origin=(0.0, 0.0),
+        name="Leather",
+        doc=doc,
+        textures={TEXTURE_NAME: texture},
+    )
 
 
 class _GrainField:
@@ -105,8 +135,10 @@ class _GrainField:
         self.size, self.cells = size, cells
         self.grain, self.wrinkle_depth, self.relief = grain, wrinkle, fine_relief
         self.features = rng.uniform(*JITTER, (cells, cells, 2))  # (cy, cx, xy) in cell units
-        self.wrinkle_lattices = [rng.standard_normal((WRINKLE_LATTICE, WRINKLE_LATTICE)),
-                                 rng.standard_normal((2 * WRINKLE_LATTICE, 2 * WRINKLE_LATTICE))]
+        self.wrinkle_lattices = [
+            rng.standard_normal((WRINKLE_LATTICE, WRINKLE_LATTICE)),
+            rng.standard_normal((2 * WRINKLE_LATTICE, 2 * WRINKLE_LATTICE)),
+        ]
         fine = FINE_PER_CELL * cells
         self.fine_lattice = rng.standard_normal((fine, fine))
 
@@ -130,8 +162,9 @@ class _GrainField:
 
     def _wrinkle_noise(self, x, y) -> np.ndarray:
         s = (self.size, self.size)
-        return (periodic_value_noise(x, y, self.wrinkle_lattices[0], s)
-                + 0.5 * periodic_value_noise(x, y, self.wrinkle_lattices[1], s))
+        return periodic_value_noise(x, y, self.wrinkle_lattices[0], s) + 0.5 * periodic_value_noise(
+            x, y, self.wrinkle_lattices[1], s
+        )
 
     def wrinkle(self, x, y) -> np.ndarray:
         """0 to 1 (the bottom of a wrinkle): a crease of even width along the noise's zero lines."""
@@ -140,7 +173,7 @@ class _GrainField:
         gx = (self._wrinkle_noise(x + h, y) - self._wrinkle_noise(x - h, y)) / (2 * h)
         gy = (self._wrinkle_noise(x, y + h) - self._wrinkle_noise(x, y - h)) / (2 * h)
         r = np.abs(n) / np.maximum(np.hypot(gx, gy), 1e-12)
-        return np.exp(-(r / (WRINKLE_WIDTH * self.size / self.cells)) ** 2)
+        return np.exp(-((r / (WRINKLE_WIDTH * self.size / self.cells)) ** 2))
 
     def crease(self, x, y) -> np.ndarray:
         """0 (flat) to 1 (the bottom of a crease) for the pebble borders and the wrinkles."""
@@ -161,8 +194,9 @@ def _color_texture(field: _GrainField, mottle, size: float, res: int) -> np.ndar
     """(res, res, 3) linear colours at the texel centres, row 0 at the top (v = 1)."""
     c = (np.arange(res) + 0.5) / res * size
     gx, gy = np.meshgrid(c, c)  # row = v upward
-    m = periodic_value_noise(gx, gy, mottle[0], (size, size)) + 0.5 * periodic_value_noise(gx, gy, mottle[1],
-                                                                                           (size, size))
+    m = periodic_value_noise(gx, gy, mottle[0], (size, size)) + 0.5 * periodic_value_noise(
+        gx, gy, mottle[1], (size, size)
+    )
     shade = (1.0 + MOTTLE * np.tanh(m)) * (1.0 - CREASE_DARKENING * field.crease(gx, gy))
     rgb = BASE_COLOR[None, None, :] * shade[..., None]
     return rgb[::-1].astype(np.float32)

@@ -58,15 +58,17 @@ def vgroove(angle_deg: float = 90.0, kd=1.0, *, triangles: int | None = None) ->
     if target is not None:
         cell = fit_cell_size(lambda c: 2 * np.prod(cells(c)), target, np.sqrt(2.0 * slant / target))
     nx, ny = cells(cell)
-    mesh = grid_mesh("Groove", nx, ny, height=lambda x, y: depth * (np.abs(2.0 * x - 1.0) - 1.0),
-                     display_color=color3(kd))
+    mesh = grid_mesh(
+        "Groove", nx, ny, height=lambda x, y: depth * (np.abs(2.0 * x - 1.0) - 1.0), display_color=color3(kd)
+    )
     mesh.points[:, 2] += 0.0  # no negative zeros on the ridges
     doc = f"Periodic V-groove, opening angle {angle_deg} deg, depth {depth:.6g} m, kd = {color3(kd)}."
     return TileSpec([mesh], name="VGroove", doc=doc, **UNIT_TILE)
 
 
-def block(height: float = 0.25, width: float = 0.5, kd=1.0, *, ground_kd=None,
-          triangles: int | None = None) -> TileSpec:
+def block(
+    height: float = 0.25, width: float = 0.5, kd=1.0, *, ground_kd=None, triangles: int | None = None
+) -> TileSpec:
     """A box `width` x `width` x `height` centred on a unit ground plane at z = 0.
 
     The ground is cut out under the box and shares its vertices along the box's base edges, so the
@@ -104,7 +106,7 @@ def block(height: float = 0.25, width: float = 0.5, kd=1.0, *, ground_kd=None,
 
     # Box: the top and four sides, on the ground grid's own node lines.
     box = MeshBuilder()
-    edge = axis[ia:ib + 1]
+    edge = axis[ia : ib + 1]
     box.add(rectilinear_points(edge, edge, height), grid_quads(ib - ia, ib - ia))
     zs = subdivided_axis([0.0, height], cell)
     lo, hi = np.full_like(edge, a), np.full_like(edge, b)

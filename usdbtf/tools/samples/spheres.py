@@ -34,8 +34,9 @@ RED_HEIGHT, GREEN_HEIGHT = 2.0, 3.0
 MIN_LONGITUDES, MIN_BANDS = 8, 4
 
 
-def spheres(triangles: int | None = 20000, *, spacing: float = 0.02, radius: float = 0.006,
-            specular_heavy: bool = False) -> TileSpec:
+def spheres(
+    triangles: int | None = 20000, *, spacing: float = 0.02, radius: float = 0.006, specular_heavy: bool = False
+) -> TileSpec:
     """A periodic tile of red and green spheres floating over a ground (see the module docstring).
 
     spacing (centre distance of neighbouring spheres) and radius in metres, radius < spacing / 2.
@@ -46,12 +47,23 @@ def spheres(triangles: int | None = 20000, *, spacing: float = 0.02, radius: flo
         raise ValueError("spacing must be positive and radius in (0, spacing / 2)")
     s, r = float(spacing), float(radius)
     kd, ks = (0.3, 0.7) if specular_heavy else (0.7, 0.3)
-    mats = {name: MaterialSpec(name, diffuse=tuple(kd * c for c in base), specular=(ks, ks, ks),
-                               roughness=ROUGHNESS, use_specular_workflow=True)
-            for name, base in (("Red", RED), ("Green", GREEN), ("Ground", GROUND))}
+    mats = {
+        name: MaterialSpec(
+            name,
+            diffuse=tuple(kd * c for c in base),
+            specular=(ks, ks, ks),
+            roughness=ROUGHNESS,
+            use_specular_workflow=True,
+        )
+        for name, base in (("Red", RED), ("Green", GREEN), ("Ground", GROUND))
+    }
     size = 2.0 * s
-    layout = [("Red", (0.5 * s, 0.5 * s, RED_HEIGHT * r)), ("Red", (1.5 * s, 1.5 * s, RED_HEIGHT * r)),
-              ("Green", (1.5 * s, 0.5 * s, GREEN_HEIGHT * r)), ("Green", (0.5 * s, 1.5 * s, GREEN_HEIGHT * r))]
+    layout = [
+        ("Red", (0.5 * s, 0.5 * s, RED_HEIGHT * r)),
+        ("Red", (1.5 * s, 1.5 * s, RED_HEIGHT * r)),
+        ("Green", (1.5 * s, 0.5 * s, GREEN_HEIGHT * r)),
+        ("Green", (0.5 * s, 1.5 * s, GREEN_HEIGHT * r)),
+    ]
 
     def counts(c):
         lon = max(MIN_LONGITUDES, int(round(2 * np.pi * r / c)))
@@ -74,12 +86,23 @@ def spheres(triangles: int | None = 20000, *, spacing: float = 0.02, radius: flo
     for name, centre in layout:
         pts, tris, nrm = _uv_sphere(np.asarray(centre), r, lon, bands)
         balls[name].add(pts, tris, nrm)
-    meshes = [ground.build("Ground", material="Ground"), balls["Red"].build("RedSpheres", material="Red"),
-              balls["Green"].build("GreenSpheres", material="Green")]
-    doc = (f"Red (centre at {RED_HEIGHT:g} r) and green ({GREEN_HEIGHT:g} r) spheres of radius {r * 1000:g} mm, "
-           f"{s * 1000:g} mm apart, over a ground; diffuse {kd:g}, specular {ks:g}.")
-    return TileSpec(meshes, materials=[mats["Red"], mats["Green"], mats["Ground"]], tile_size=(size, size),
-                    tile_origin=(0.0, 0.0), name="Spheres", doc=doc)
+    meshes = [
+        ground.build("Ground", material="Ground"),
+        balls["Red"].build("RedSpheres", material="Red"),
+        balls["Green"].build("GreenSpheres", material="Green"),
+    ]
+    doc = (
+        f"Red (centre at {RED_HEIGHT:g} r) and green ({GREEN_HEIGHT:g} r) spheres of radius {r * 1000:g} mm, "
+        f"{s * 1000:g} mm apart, over a ground; diffuse {kd:g}, specular {ks:g}."
+    )
+    return TileSpec(
+        meshes,
+        materials=[mats["Red"], mats["Green"], mats["Ground"]],
+        tile_size=(size, size),
+        tile_origin=(0.0, 0.0),
+        name="Spheres",
+        doc=doc,
+    )
 
 
 def _uv_sphere(centre: np.ndarray, r: float, lon: int, bands: int):
