@@ -10,7 +10,7 @@ runs once, then:
 
 1. links: `link_view` alone on the views `link-views`, twice (the second timed): seconds and CPU
    seconds a view (its embree queries and compiled kernels use every core);
-2. shading: `pipeline.shade` on `groups` view groups from `first-group` (10 views each at this
+2. shading: `usdbtf.shade.run.shade` on `groups` view groups from `first-group` (10 views each at this
    size), writing a real raw store: wall seconds a view without the network's radiance (computed
    once per bake, reported apart), and the cores kept busy over the whole call (the network's
    radiance included).
@@ -45,10 +45,11 @@ def main() -> int:
     from usdbtf.core.settings import BakeSettings
     from usdbtf.core.trace import PeriodicTracer
     from usdbtf.formats.store import RawStoreWriter, plan_layout
-    from usdbtf.pipeline import bake as pipeline
     from usdbtf.precompute.hits import direction_rng, trace_direction
+    from usdbtf.precompute.run import precompute
     from usdbtf.shade.direct import prepare_view
     from usdbtf.shade.indirect import link_view
+    from usdbtf.shade.run import shade, view_rng
     from usdbtf.tools.samples import generate
     from usdbtf.usd.read import read_tile
     from usdbtf.usd.tile_writer import write_tile_stage
@@ -61,7 +62,7 @@ def main() -> int:
         scene = read_tile(str(stage))
         tracer = PeriodicTracer(scene)
         t = time.perf_counter()
-        pre = pipeline.precompute(scene, tracer, settings, Path(tmp) / "scratch")
+        pre = precompute(scene, tracer, settings, Path(tmp) / "scratch")
         precompute_seconds = time.perf_counter() - t
 
         views = [int(v) for v in args.link_views.split(",")]
@@ -78,7 +79,7 @@ def main() -> int:
                     view,
                     dirs[o],
                     settings.links,
-                    pipeline._view_rng(settings, o),
+                    view_rng(settings, o),
                     settings.bounces,
                 )
             link_wall, link_cpu = (time.perf_counter() - t) / len(views), (cpu_seconds() - c) / len(views)
@@ -87,7 +88,7 @@ def main() -> int:
         groups = list(range(args.first_group, args.first_group + args.groups))
         writer = RawStoreWriter(Path(tmp) / "raw", layout)
         t, c = time.perf_counter(), cpu_seconds()
-        network_seconds = pipeline.shade(scene, tracer, settings, pre, writer, groups, lambda g, r: None)
+        network_seconds = shade(scene, tracer, settings, pre, writer, groups, lambda g, r: None)
         wall, cpu = time.perf_counter() - t, cpu_seconds() - c
         shaded = sum(len(layout.view_range(g)) for g in groups)
     print(

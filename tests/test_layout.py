@@ -111,3 +111,22 @@ def test_developing_md_lists_every_module():
     }
     assert sorted(modules - listed) == [], "modules missing from docs/DEVELOPING.md's layout"
     assert sorted(listed - modules) == [], "docs/DEVELOPING.md lists modules that do not exist"
+
+
+def test_the_public_api_keeps_its_names_and_signatures():
+    import inspect
+
+    import usdbtf
+    import usdbtf.hook
+
+    def params(fn):
+        return list(inspect.signature(fn).parameters)
+
+    assert inspect.isfunction(usdbtf.render)  # a function, not a module that swaps its class
+    assert params(usdbtf.bake) == ["stage_path", "out", "settings", "options"]
+    assert params(usdbtf.bake_scene) == ["scene_path", "out", "options"]
+    assert params(usdbtf.assign) == ["scene_path", "material_path", "tile_path", "tile_size"]
+    assert params(usdbtf.open_btf) == ["path"]
+    assert params(usdbtf.render)[:5] == ["stage_or_path", "camera", "resolution", "spp", "method"]
+    assert params(usdbtf.hook.process_stage) == ["stage", "progress", "cancel", "cache_dir", "overrides"]
+    assert all(hasattr(usdbtf, name) for name in usdbtf.__all__)

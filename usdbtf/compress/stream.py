@@ -56,6 +56,7 @@ from usdbtf.compress.entropy import QUANTISE_MIN_GAIN, entropy_bits, quantising_
 from usdbtf.compress.pca import Moments, allocate, components_for_tail
 from usdbtf.compress.quality import slice_flip
 from usdbtf.core.compress_settings import HALS_TOLERANCE, CompressSettings
+from usdbtf.core.progress import Progress, no_progress
 from usdbtf.core.version import __version__
 from usdbtf.errors import InputError
 from usdbtf.formats.compressed import (
@@ -70,8 +71,6 @@ from usdbtf.formats.compressed import (
     write_manifest,
 )
 from usdbtf.formats.store import LevelSums, RawLayout, RawStore
-
-Progress = Callable[[str, int, int], None]
 
 # The Tucker transform's checkpoint (and its cores), in the compressed folder until it is published.
 CHECKPOINT_DIR = ".checkpoint"
@@ -141,10 +140,6 @@ LIGHT_STEP = 0.5
 MAX_ENCODES = 4
 ENCODE_TOL = 0.06
 ENCODE_MARGIN = 0.05
-
-
-def _no_progress(stage: str, done: int, total: int) -> None:
-    pass
 
 
 def texel_blocks(height: int, width: int, chunk: int, texels: int) -> list[tuple[int, int, int, int]]:
@@ -611,7 +606,7 @@ def compress_store(
     kept = store.level_sums() if normalise else None  # a relative target's encodings are square roots
     levels_pass = normalise and kept is None
     passes = (3 if settings.tucker else 2) + levels_pass  # over the raw store (the NMF's encode passes come on top)
-    steps = _Steps(progress or _no_progress, passes * h * w)
+    steps = _Steps(progress or no_progress, passes * h * w)
     timings = {}
     # what a checkpoint must be of: these settings, and this raw store (its shape, and its sum of squares)
     key = {

@@ -1,4 +1,6 @@
-"""bake = read -> precompute -> shade -> write, one function per step, over plain arrays."""
+"""The tile bake: read the tile (usdbtf.usd), precompute (usdbtf.precompute.run), shade
+(usdbtf.shade.run) into the raw store, compress and publish, over a work area that resumes and
+runs as farm shards; and the merge of those shards."""
 
 from __future__ import annotations
 
@@ -34,7 +36,6 @@ from usdbtf.usd.stage import StageFile, stage_file
 log = logging.getLogger("usdbtf")
 # A face whose unit normal has less than this along Z is vertical (for the degenerate-tile warning).
 VERTICAL_NZ = 1e-6
-
 
 # The data folder OUT.btf/ (names the layer's assets are relative to):
 RAW_DIR = "raw"  # the uncompressed BTF, kept with --keep-raw

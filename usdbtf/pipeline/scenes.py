@@ -19,13 +19,12 @@ from typing import Any, Callable
 
 from usdbtf.core.compress_settings import CompressSettings
 from usdbtf.core.paths import layer_relative
+from usdbtf.core.progress import Progress
 from usdbtf.core.record import BakeRecord
 from usdbtf.core.settings import BakeSettings, settings_for
 from usdbtf.errors import Cancelled, InputError, UsdbtfError
 from usdbtf.pipeline.cache import CACHE_ENTRY, content_hash
 from usdbtf.pipeline.publish import replace_dir
-
-Progress = Callable[[str, int, int], None]
 
 
 def _entry_name(material: str, key: str) -> str:
