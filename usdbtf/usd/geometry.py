@@ -98,7 +98,7 @@ class GeometryReader:
         self.subdivided: list[str] = []  # meshes with an authored subdivision scheme
 
     def parts(self) -> list[MeshTriangles]:
-        """Every rendered mesh under the tile prim, triangulated, in world space (stage units)."""
+        """Every rendered mesh under the root, triangulated, in world space (stage units)."""
         parts: list[MeshTriangles] = []
         it = iter(Usd.PrimRange(self.root, Usd.TraverseInstanceProxies(Usd.PrimDefaultPredicate)))
         for prim in it:

@@ -70,6 +70,8 @@ def _assemble(
     warnings: list[str],
     path: str,
 ) -> TileScene:
+    """The parts in the tile frame and metres, over the footprint, checked (float32 range,
+    degenerate faces, nothing above the reference height)."""
     to_tile = tile_frame_matrix(stage)
     corners = np.concatenate([p.corners for p in parts]) @ to_tile
     normals = np.concatenate([p.normals for p in parts]) @ (to_tile / np.abs(np.linalg.det(to_tile)) ** (1 / 3))
