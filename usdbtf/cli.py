@@ -61,6 +61,15 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
 
+    _add_bake_parser(sub)
+    _add_stage_parsers(sub)
+    _add_render_parsers(sub)
+    _add_compress_parsers(sub)
+    _add_samples_parser(sub)
+    return parser
+
+
+def _add_bake_parser(sub) -> None:
     b = sub.add_parser(
         "bake",
         help="bake the BTF and VMF of a tile stage, or the BTF materials of a scene",
@@ -164,6 +173,9 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
     b.add_argument("--quiet", action="store_true", help="no progress bar")
 
+
+def _add_stage_parsers(sub) -> None:
+    """assign, validate, package, env and info: the commands about stages and bakes."""
     a = sub.add_parser(
         "assign",
         help="give a scene's material bake settings for a tile",
@@ -212,7 +224,9 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("bake", metavar="OUT", help="a bake layer, or OUT.usda:/Material/Path")
     i.add_argument("--json", action="store_true", help="print JSON on stdout")
 
-    _add_render_parsers(sub)
+
+def _add_compress_parsers(sub) -> None:
+    """compress (again) and merge (a sharded bake's shards)."""
     c = sub.add_parser(
         "compress",
         help="compress (again) a bake that kept its raw BTF",
@@ -267,9 +281,6 @@ def build_parser() -> argparse.ArgumentParser:
     )
     m.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
     m.add_argument("--quiet", action="store_true", help="no progress bar")
-
-    _add_samples_parser(sub)
-    return parser
 
 
 def _beta(text: str) -> float:

@@ -231,16 +231,66 @@ def _bake_units(
 ) -> dict:
     """bake() once its inputs are read and its lock held: the units not done yet, then (unless a
     shard) the publication of the whole."""
-    from usdbtf.usd.bake_layer import write_bake_layer
-
-    work, final_dir = area.path, data_dir_for(out)
-    w, h = settings.resolution
-    n_dirs = len(settings.directions)
     done_before = area.open(job, resume=resume)
     mine = [g for g in shard_groups(shard, layout.view_groups) if g not in area.done_groups()]
     if merge and area.missing(layout.view_groups):
         raise InputError(_missing_shards(area, layout.view_groups, out))
-    require_resources(work.parent, bake_footprint(settings, scene.triangle_count, layout, compress))
+    require_resources(area.path.parent, bake_footprint(settings, scene.triangle_count, layout, compress))
+    shaded_now, network_seconds = _shade_groups(scene, settings, area, layout, mine, shard, timings, progress)
+    vmf, counters = area.load_precompute()
+    if shard is not None:
+        left = area.missing(layout.view_groups)
+        shading = _shading_figures(shaded_now, network_seconds)
+        timings.update(
+            direct=shading["direct_seconds"],
+            direct_kernel=shading["kernel_seconds"],
+            indirect=shading["indirect_seconds"],
+            network=counters["network_seconds"] if mine else 0.0,
+            total=time.perf_counter() - t0,
+        )
+        return {
+            "output": str(out),
+            "shard": list(shard),
+            "view_groups": [mine[0], mine[-1]] if mine else [],
+            "view_groups_done_before": done_before,
+            "view_groups_left": len(left),
+            "work": str(area.path),
+            "seconds": {k: round(v, 3) for k, v in timings.items()},
+        }
+    return _publish(
+        scene,
+        stage_path,
+        out,
+        settings,
+        compress,
+        area,
+        job,
+        layout,
+        vmf,
+        counters,
+        network_seconds=network_seconds,
+        done_before=done_before,
+        timings=timings,
+        t0=t0,
+        progress=progress,
+        compress_units=compress_units,
+    )
+
+
+def _shade_groups(
+    scene: TileScene,
+    settings: BakeSettings,
+    area: WorkArea,
+    layout,
+    mine: list[int],
+    shard,
+    timings: dict,
+    progress,
+) -> tuple[list[GroupResult], float]:
+    """Precompute (unless a finished run left nothing to shade and saved its VMF), then shade the
+    view groups `mine` into the work area's raw store. Returns this run's group results and the
+    seconds of the network's radiance."""
+    work = area.path
     pre, timings["precompute"], network_seconds = None, 0.0, 0.0
     timings["shade"] = 0.0
     shaded_now = []  # this run's view groups
@@ -280,26 +330,34 @@ def _bake_units(
         timings["shade"] = time.perf_counter() - t
         del pre
         shutil.rmtree(work / ".scratch", ignore_errors=True)
-    vmf, counters = area.load_precompute()
-    if shard is not None:
-        left = area.missing(layout.view_groups)
-        shading = _shading_figures(shaded_now, network_seconds)
-        timings.update(
-            direct=shading["direct_seconds"],
-            direct_kernel=shading["kernel_seconds"],
-            indirect=shading["indirect_seconds"],
-            network=counters["network_seconds"] if mine else 0.0,
-            total=time.perf_counter() - t0,
-        )
-        return {
-            "output": str(out),
-            "shard": list(shard),
-            "view_groups": [mine[0], mine[-1]] if mine else [],
-            "view_groups_done_before": done_before,
-            "view_groups_left": len(left),
-            "work": str(work),
-            "seconds": {k: round(v, 3) for k, v in timings.items()},
-        }
+    return shaded_now, network_seconds
+
+
+def _publish(
+    scene: TileScene,
+    stage_path: str,
+    out: Path,
+    settings: BakeSettings,
+    compress,
+    area: WorkArea,
+    job: dict,
+    layout,
+    vmf: np.ndarray,
+    counters: dict,
+    *,
+    network_seconds: float,
+    done_before: int,
+    timings: dict,
+    t0: float,
+    progress,
+    compress_units,
+) -> dict:
+    """Every view group shaded: the VMF and albedo textures, the compression, the bake record, and
+    the data folder and layer published in one step. Returns the bake's summary."""
+    from usdbtf.usd.bake_layer import write_bake_layer
+
+    work, final_dir = area.path, data_dir_for(out)
+    w, h = settings.resolution
     missing = area.missing(layout.view_groups)
     if missing:  # a lost shard's groups, or a run cut short: nothing to publish yet
         raise InputError(_missing_shards(area, layout.view_groups, out))
@@ -376,7 +434,7 @@ def _bake_units(
         "triangles": scene.triangle_count,
         "tile_size_m": list(scene.size),
         "settings": settings.to_json(),
-        "directions": n_dirs,
+        "directions": len(settings.directions),
         "primary_rays": counters["primary_rays"],
         "evaluations": shading["evaluations"],
         "seconds": {k: round(v, 3) for k, v in timings.items()},
