@@ -523,6 +523,37 @@ def test_the_renderer_reads_no_baker_internals_and_no_pxr():
                 assert "precompute" not in name and ".shade" not in name, (path.name, name)
 
 
+@pytest.mark.parametrize("inward", [False, True], ids=["outward", "inward"])
+def test_a_closed_mesh_whose_normals_point_inward_is_named_in_a_warning(bakes, tmp_path, caplog, inward):
+    """A sphere wound and normalled inward grows its shell into itself and renders near-black:
+    said in one warning naming the mesh; the same sphere facing out says nothing."""
+    stage = rs.new_stage(tmp_path / "sphere.usda")
+    mat = rs.btf_material(stage, bakes["block"], repeat=(0.05, 0.05))
+    sphere = rs.uv_sphere(stage, "/World/Sphere", 0.5, n_u=24, n_v=12, material=mat)
+    if inward:
+        counts = list(sphere.GetFaceVertexCountsAttr().Get())
+        indices = list(sphere.GetFaceVertexIndicesAttr().Get())
+        starts = np.cumsum([0] + counts)
+        sphere.GetFaceVertexIndicesAttr().Set([i for a, b in zip(starts[:-1], starts[1:]) for i in indices[a:b][::-1]])
+        sphere.GetNormalsAttr().Set([-n for n in sphere.GetNormalsAttr().Get()])
+    rs.distant_light(stage, "/World/Sun", (0.3, -0.4, 0.8), 1.0)
+    stage.Save()
+    with caplog.at_level("WARNING", logger="usdbtf"):
+        render(tmp_path / "sphere.usda", resolution=(4, 4), spp=1, bounces=0)
+    said = [r.message for r in caplog.records if "point inward" in r.message]
+    assert len(said) == (1 if inward else 0), said
+    assert all(m.startswith("/World/Sphere: a closed mesh") for m in said)
+
+
+def test_an_open_mesh_has_no_inside():
+    from usdbtf.renderer.shell import adjacency, faces_inward
+
+    points = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], float)
+    tri = np.array([[0, 1, 2], [0, 2, 3]])
+    down = np.tile([0.0, 0.0, -1.0], (4, 1))
+    assert not faces_inward(points, tri, down, adjacency(tri)[0])
+
+
 def test_a_shell_too_thick_for_its_mesh_is_named_in_a_warning(bakes, tmp_path, caplog):
     """A tile repeat as large as the object (a common tileSize mistake) says so."""
     stage = rs.new_stage(tmp_path / "thick.usda")

@@ -273,6 +273,21 @@ def base_prisms(corners: np.ndarray, normals: np.ndarray, st: np.ndarray, materi
     return Prisms(points=points, tri=tri, normals=vn, tex=tex, height_scale=sz)
 
 
+def faces_inward(points: np.ndarray, tri: np.ndarray, normals: np.ndarray, adj: np.ndarray) -> bool:
+    """Whether a closed mesh (every edge shared by two triangles) has its vertex normals pointing
+    into the volume it encloses: the flux of the position field through the surface along the
+    normals, sum(area * (centroid - centre) . n) = 3 x the enclosed volume, is negative. Open
+    meshes have no inside: False."""
+    if len(tri) == 0 or (adj < 0).any():
+        return False
+    corners = points[tri]
+    area = 0.5 * np.linalg.norm(np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]), axis=1)
+    n = normals[tri].mean(axis=1)
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+    centroid = corners.mean(axis=1) - points.mean(axis=0)
+    return float(np.sum(area * np.einsum("ij,ij->i", centroid, n))) < 0.0
+
+
 def _slabs(
     corners, normals, st, material: SurfaceMaterial, depth: float, btf_slot: int, scene_material: int, name: str
 ) -> dict:
@@ -289,6 +304,11 @@ def _slabs(
     bottom = prisms.bottom
     top = bottom + thickness * vn[tri]
     adj, adj_edge, adj_same = adjacency(tri)
+    if faces_inward(points, tri, vn, adj):
+        log.warning(
+            f"{name}: a closed mesh whose normals point inward: its BTF shell grows into it and renders "
+            "dark; flip its normals (or its winding and orientation)"
+        )
     diag = tri < np.roll(tri, -1, axis=1)
     dpds, dpdt = corner_tangents(corners, st)
     n_slabs = len(tri)
