@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import render_scenes as rs
+from pxr import UsdGeom
 
 import usdbtf
 from usdbtf.core.compress_settings import CompressSettings
@@ -523,25 +524,34 @@ def test_the_renderer_reads_no_baker_internals_and_no_pxr():
                 assert "precompute" not in name and ".shade" not in name, (path.name, name)
 
 
-@pytest.mark.parametrize("inward", [False, True], ids=["outward", "inward"])
-def test_a_closed_mesh_whose_normals_point_inward_is_named_in_a_warning(bakes, tmp_path, caplog, inward):
+@pytest.mark.parametrize(
+    "case, warned",
+    [("outward", False), ("inward", True), ("wound inward, no normals", True), ("left-handed, no normals", False)],
+)
+def test_a_closed_mesh_whose_normals_point_inward_is_named_in_a_warning(bakes, tmp_path, caplog, case, warned):
     """A sphere wound and normalled inward grows its shell into itself and renders near-black:
-    said in one warning naming the mesh; the same sphere facing out says nothing."""
+    said in one warning naming the mesh. Facing out says nothing, and so does a sphere wound the
+    other way that says so (orientation = leftHanded): its face normals point out."""
     stage = rs.new_stage(tmp_path / "sphere.usda")
     mat = rs.btf_material(stage, bakes["block"], repeat=(0.05, 0.05))
     sphere = rs.uv_sphere(stage, "/World/Sphere", 0.5, n_u=24, n_v=12, material=mat)
-    if inward:
+    if case != "outward":
         counts = list(sphere.GetFaceVertexCountsAttr().Get())
         indices = list(sphere.GetFaceVertexIndicesAttr().Get())
         starts = np.cumsum([0] + counts)
         sphere.GetFaceVertexIndicesAttr().Set([i for a, b in zip(starts[:-1], starts[1:]) for i in indices[a:b][::-1]])
-        sphere.GetNormalsAttr().Set([-n for n in sphere.GetNormalsAttr().Get()])
+        if case == "inward":
+            sphere.GetNormalsAttr().Set([-n for n in sphere.GetNormalsAttr().Get()])
+        else:
+            sphere.GetNormalsAttr().Clear()
+    if case.startswith("left-handed"):
+        sphere.CreateOrientationAttr(UsdGeom.Tokens.leftHanded)
     rs.distant_light(stage, "/World/Sun", (0.3, -0.4, 0.8), 1.0)
     stage.Save()
     with caplog.at_level("WARNING", logger="usdbtf"):
         render(tmp_path / "sphere.usda", resolution=(4, 4), spp=1, bounces=0)
     said = [r.message for r in caplog.records if "point inward" in r.message]
-    assert len(said) == (1 if inward else 0), said
+    assert len(said) == (1 if warned else 0), said
     assert all(m.startswith("/World/Sphere: a closed mesh") for m in said)
 
 
