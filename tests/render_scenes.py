@@ -36,6 +36,18 @@ def preview_material(stage, name: str, color) -> UsdShade.Material:
     return mat
 
 
+def glossy_material(stage, name: str, color, roughness: float, metallic: float) -> UsdShade.Material:
+    """A UsdPreviewSurface in the metallic workflow (a GGX lobe over a diffuse base)."""
+    mat = UsdShade.Material.Define(stage, f"/World/Looks/{name}")
+    shader = UsdShade.Shader.Define(stage, f"/World/Looks/{name}/Surface")
+    shader.CreateIdAttr("UsdPreviewSurface")
+    shader.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(*color))
+    shader.CreateInput("roughness", Sdf.ValueTypeNames.Float).Set(float(roughness))
+    shader.CreateInput("metallic", Sdf.ValueTypeNames.Float).Set(float(metallic))
+    mat.CreateSurfaceOutput().ConnectToSource(shader.ConnectableAPI(), "surface")
+    return mat
+
+
 def mesh(stage, path: str, points, faces, normals=None, st=None, material=None) -> UsdGeom.Mesh:
     m = UsdGeom.Mesh.Define(stage, path)
     m.CreatePointsAttr([Gf.Vec3f(*map(float, p)) for p in points])

@@ -564,6 +564,98 @@ def test_an_open_mesh_has_no_inside():
     assert not faces_inward(points, tri, down, adjacency(tri)[0])
 
 
+def _plain_render(path, seeds=(0, 1), **options):
+    """The preview render (plain surfaces only) of a scene, once per seed: (S, H, W, 4)."""
+    from usdbtf.renderer.pipeline import render_scene
+    from usdbtf.usd.render_scene import read_render_scene
+
+    scene = read_render_scene(str(path))
+    return np.stack([render_scene(scene, method="preview", seed=s, **options).image for s in seeds])
+
+
+def _ball_on_ground(path, material, sun=True, dome=0.3):
+    stage = rs.new_stage(path)
+    rs.uv_sphere(stage, "/World/Ball", 0.5, material=material(stage), st=False)
+    ground = rs.preview_material(stage, "Ground", (0.5, 0.5, 0.5))
+    rs.mesh(
+        stage,
+        "/World/Ground",
+        [(-3, -3, -0.5), (3, -3, -0.5), (3, 3, -0.5), (-3, 3, -0.5)],
+        [[0, 1, 2, 3]],
+        normals=[(0, 0, 1)] * 4,
+        material=ground,
+    )
+    if sun:
+        rs.distant_light(stage, "/World/Sun", (0.3, -0.5, 0.8), 3.0, angle=1.0)
+    if dome:
+        rs.dome_light(stage, "/World/Dome", dome)
+    stage.Save()
+    return path
+
+
+def _glossy_ball(path, roughness, metallic):
+    return _ball_on_ground(path, lambda stage: rs.glossy_material(stage, "Ball", (0.8, 0.7, 0.5), roughness, metallic))
+
+
+@pytest.mark.parametrize("metallic", [1.0, 0.0], ids=["metal", "plastic"])
+def test_brdf_sampling_with_mis_converges_to_the_cosine_estimate(tmp_path, metallic):
+    """A glossy ball (roughness 0.5) on a ground under a sun (1 degree) and a dome, rendered with
+    the BRDF sampled and weighed against the lights (MIS) and with cosine bounces and light
+    samples only: 8 x 8-pixel blocks agree within 5 sigma (sigma from four seeds of each). At a
+    roughness of 0.1 the cosine estimate is too heavy-tailed to converge in a test's samples (it
+    reads 4 % low in places at 256 spp), which is what MIS is for."""
+    scene = _glossy_ball(tmp_path / "ball.usda", 0.5, metallic)
+    options = dict(resolution=(48, 48), spp=16, bounces=2, seeds=(0, 1, 2, 3))
+    means, sigmas = {}, {}
+    for mode in ("mis", "cosine"):
+        blocks = (
+            _plain_render(scene, brdf_sampling=mode, **options)[..., :3].reshape(4, 6, 8, 6, 8, 3).mean(axis=(2, 4))
+        )
+        means[mode], sigmas[mode] = blocks.mean(axis=0), blocks.std(axis=0, ddof=1) / 2
+    z = np.abs(means["mis"] - means["cosine"]) / np.sqrt(sigmas["mis"] ** 2 + sigmas["cosine"] ** 2 + 1e-12)
+    assert z.max() < 5.0, z.max()
+    assert means["mis"].mean() == pytest.approx(means["cosine"].mean(), rel=0.005)
+
+
+@pytest.mark.parametrize("roughness, metallic, most", [(0.1, 1.0, 0.5), (0.5, 0.0, 0.75)], ids=["metal", "plastic"])
+def test_brdf_sampling_with_mis_is_less_noisy(tmp_path, roughness, metallic, most):
+    """Two seeds of the glossy ball differ less with MIS than with cosine bounces at equal samples
+    (measured at 16 spp: RMS 0.028 against 0.118 on the rough-0.1 metal, 0.008 against 0.017 on
+    the rough-0.5 plastic)."""
+    scene = _glossy_ball(tmp_path / "ball.usda", roughness, metallic)
+
+    def noise(mode):
+        a, b = _plain_render(scene, brdf_sampling=mode, resolution=(48, 48), spp=16, bounces=2)[..., :3]
+        return float(np.sqrt(((a - b) ** 2).mean()))
+
+    assert noise("mis") < most * noise("cosine")
+
+
+@pytest.mark.parametrize("brdf_sampling", ["mis", "cosine"])
+def test_a_white_lambertian_ball_under_a_constant_dome_is_as_bright_as_the_dome(tmp_path, brdf_sampling):
+    """The white furnace: a convex white diffuser under a uniform dome of radiance 1 returns
+    radiance 1 everywhere, however the light is found (light samples, bounces, both weighed)."""
+    stage = rs.new_stage(tmp_path / "furnace.usda")
+    rs.uv_sphere(stage, "/World/Ball", 0.5, material=rs.preview_material(stage, "White", (1.0, 1.0, 1.0)), st=False)
+    rs.dome_light(stage, "/World/Dome", 1.0)
+    stage.Save()
+    image = _plain_render(
+        tmp_path / "furnace.usda", seeds=(0,), resolution=(32, 32), spp=16, bounces=2, brdf_sampling=brdf_sampling
+    )[0]
+    ball = image[..., 3] == 1.0
+    assert ball.sum() > 100
+    assert image[ball, :3].mean() == pytest.approx(1.0, abs=0.01)
+    assert np.abs(image[ball, :3] - 1.0).max() < 0.35  # no pixel far off (16 samples each)
+
+
+def test_an_unknown_brdf_sampling_is_a_usage_error(tmp_path):
+    stage = rs.new_stage(tmp_path / "q.usda")
+    rs.quad(stage, "/World/Quad", 1.0, material=rs.preview_material(stage, "Grey", (0.5, 0.5, 0.5)))
+    stage.Save()
+    with pytest.raises(UsageError, match="brdf_sampling"):
+        _plain_render(tmp_path / "q.usda", seeds=(0,), resolution=(4, 4), spp=1, brdf_sampling="uniform")
+
+
 def test_a_shell_too_thick_for_its_mesh_is_named_in_a_warning(bakes, tmp_path, caplog):
     """A tile repeat as large as the object (a common tileSize mistake) says so."""
     stage = rs.new_stage(tmp_path / "thick.usda")

@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from usdbtf.core.sampling import cosine_directions, tangent_frames
+from usdbtf.core.sampling import cosine_directions, power_heuristic, tangent_frames
 
 # Rec.709 luminance weights: the rendering colour space of UsdLux colours (linear Rec.709/sRGB).
 LUMINANCE_WEIGHTS = np.array([0.2126, 0.7152, 0.0722])
@@ -483,6 +483,33 @@ class LightSet:
             distance[m] = d
         return wi, value, distance
 
+    def for_mis(self) -> tuple["LightSet", list]:
+        """The lights split for multiple importance sampling with a BRDF: (those only light
+        sampling finds, delta and sphere lights, as a LightSet that picks one of them a point;
+        the domes and distant lights with an angle, which a BRDF-sampled ray also finds as it
+        leaves the scene: each gets a light sample of its own at every point, weighed against the
+        BRDF's density, and `escaped_radiance` weighs the other way). One sample for both kinds
+        would spend its share on a dome that the BRDF samples as well, and leave the sun out."""
+        escaping = [light for light in self.lights if _found_by_escaping_rays(light)]
+        others = [light for light in self.lights if not _found_by_escaping_rays(light)]
+        return LightSet(others, self.selection), escaping
+
+    def escaped_radiance(
+        self, points: np.ndarray, directions: np.ndarray, normals: np.ndarray | None, brdf_density: np.ndarray
+    ) -> np.ndarray:
+        """(N, 3) what BRDF-sampled rays from `points` that leave the scene along unit `directions`
+        bring back from the domes and the distant lights with an angle, each weighed against its
+        own light sample at the point (`for_mis`; the power heuristic). normals: those the light
+        samples at the points were drawn with."""
+        points = np.asarray(points, np.float64).reshape(-1, 3)
+        directions = np.asarray(directions, np.float64).reshape(-1, 3)
+        out = np.zeros((len(points), 3))
+        for light in self.lights:
+            if _found_by_escaping_rays(light) and len(points):
+                light_density = light.pdf(points, directions, normals)
+                out += light.radiance_along(directions) * power_heuristic(brdf_density, light_density)[:, None]
+        return out
+
     def pdf(self, points: np.ndarray, directions: np.ndarray, normals: np.ndarray | None = None) -> np.ndarray:
         """(N,) solid-angle density of `sample` producing the unit directions at the points, the
         choice of light included (delta lights add nothing): what multiple importance sampling
@@ -530,3 +557,8 @@ class LightSet:
             t = np.where(nearer, tk, t)
             radiance[nearer] = light.radiance
         return t, radiance
+
+
+def _found_by_escaping_rays(light) -> bool:
+    """Lights a ray that leaves the scene sees: domes, and distant lights with an angle."""
+    return isinstance(light, DomeLight) or (isinstance(light, DistantLight) and not light.is_delta)

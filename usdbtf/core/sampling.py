@@ -59,3 +59,15 @@ def cosine_directions(normal: np.ndarray, u1: np.ndarray, u2: np.ndarray) -> np.
     out = np.empty((n, 3))
     _cosine_directions(normal, _rows(u1, (n,)), _rows(u2, (n,)), out)
     return out
+
+
+def power_heuristic(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a^2 / (a^2 + b^2), the weight of the strategy of density a against one of density b (Veach
+    1997); 1 where b is 0 and a is not, 0 where a is 0; an infinite density (a delta) wins."""
+    a = np.asarray(a, np.float64)
+    b = np.asarray(b, np.float64)
+    with np.errstate(invalid="ignore", over="ignore"):
+        ratio = np.where(np.isinf(a), 0.0, (b / np.where(a > 0, a, 1.0)) ** 2)
+        weight = 1.0 / (1.0 + ratio)
+    weight = np.where(np.isinf(b) & ~np.isinf(a), 0.0, weight)
+    return np.where(a > 0, weight, 0.0)

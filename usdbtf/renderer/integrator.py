@@ -3,9 +3,17 @@ bounces, over BTF-mapped surfaces (through the shell) and plain UsdPreviewSurfac
 
 Radiance bookkeeping: a BTF value is pi L / E_perp with the light's cosine included, and the
 material model's kernels give pi f cos_i; both are divided by pi and multiplied by what the light
-sample delivers (its radiance over its pdf, or a delta light's irradiance). Emission is counted
-only by next-event estimation and where camera rays escape to a dome (the background), so no light
-is counted twice.
+sample delivers (its radiance over its pdf, or a delta light's irradiance).
+
+Plain surfaces sample their BRDF (usdbtf.core.brdf_sampling: the cosine or GGX's visible normals)
+and weigh it against light sampling by multiple importance sampling (the power heuristic): a light
+sample's weight counts against the BRDF's density of its direction, and a bounce that leaves the
+scene brings back the domes and distant lights with an angle, weighed the other way
+(LightSet.escaped_radiance). Delta and sphere lights are found by light sampling only. BTF
+surfaces bounce by the cosine and count light by next-event estimation only (their bounces bring
+no emission back), and camera rays that escape see the dome: no light is counted twice.
+`brdf_sampling="cosine"` is the earlier estimator (cosine bounces, next-event estimation only),
+kept to check the two against each other.
 """
 
 from __future__ import annotations
@@ -16,11 +24,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from usdbtf.core.brdf import evaluate_pi_f_cos
+from usdbtf.core.brdf_sampling import brdf_pdf, sample_brdf, specular_probability
 from usdbtf.core.camera import generate_rays
 from usdbtf.core.materials import evaluate_materials
 from usdbtf.core.render_scene import Camera
-from usdbtf.core.sampling import cosine_directions, tangent_frames
+from usdbtf.core.sampling import cosine_directions, power_heuristic, tangent_frames
 from usdbtf.core.scene_arrays import interpolate_corners
+from usdbtf.errors import UsageError
 from usdbtf.renderer import march as mk
 from usdbtf.renderer.btf_eval import BtfSampler
 from usdbtf.renderer.lookup import substream
@@ -31,10 +41,14 @@ from usdbtf.renderer.tracer import BTF, SOLID, SceneTracer
 BATCH_RAYS = 1 << 16
 # Random streams of a hit's rays (usdbtf.renderer.lookup.substream of the bounce's seeds).
 LIGHT_TAG, SHADOW_TAG, BOUNCE_TAG, EXIT_TAG = 1, 2, 3, 4
+# The shadow rays of the lights sampled one each (MIS), a stream each from this tag on.
+ESCAPING_TAG = 16
 TILE_NORMAL = np.array([0.0, 0.0, 1.0])
 # Paths that have bounced this often go on by Russian roulette: with the probability of their
 # throughput's largest channel (at most 1), their weight divided by it, so the mean is unchanged.
 ROULETTE_AFTER = 2
+# How plain surfaces bounce (the module docstring).
+BRDF_SAMPLING = ("mis", "cosine")
 
 
 @dataclass
@@ -75,7 +89,10 @@ class Integrator:
         bounces: int,
         light_at_hit: bool,
         stochastic: bool = True,
+        brdf_sampling: str = "mis",
     ):
+        if brdf_sampling not in BRDF_SAMPLING:
+            raise UsageError(f"brdf_sampling must be one of {', '.join(BRDF_SAMPLING)}, got {brdf_sampling!r}")
         self.tracer = tracer
         self.solids = solids
         self.solid_face_normals = solids.face_normals()
@@ -85,6 +102,9 @@ class Integrator:
         self.bounces = bounces
         self.light_mode = mk.EXIT if light_at_hit else mk.LIGHT
         self.stochastic = stochastic  # pick BTF neighbours at random (btf_eval), not blend them
+        self.mis = brdf_sampling == "mis"
+        # With MIS: one sample among the lights only light sampling finds, one of each other light.
+        self.sampled_alone, self.escaping = lights.for_mis()
         self.stats = RenderStats()
 
     # -- one batch of camera samples --------------------------------------------------------
@@ -99,6 +119,7 @@ class Integrator:
         o, d, tm = origins, directions, t_max
         alpha = np.zeros(n)
         mapped = np.full(n, -1, np.int64)
+        came_from = None  # the bounce that cast each ray: _Bounce (its MIS density, point, normal)
         for depth in range(self.bounces + 1):
             if len(alive) == 0:
                 break
@@ -112,6 +133,12 @@ class Integrator:
                 miss = hits.kind == 0
                 if miss.any():
                     rgb[alive[miss]] += self.lights.dome_radiance(d[miss])
+            elif came_from is not None:
+                escaped = np.nonzero((hits.kind == 0) & np.isfinite(came_from.density))[0]
+                if len(escaped):
+                    rgb[alive[escaped]] += throughput[alive[escaped]] * self.lights.escaped_radiance(
+                        came_from.point[escaped], d[escaped], came_from.normal[escaped], came_from.density[escaped]
+                    )
             found = hits.kind != 0
             alive, o, d, throughput_a = alive[found], o[found], d[found], throughput[alive[found]]
             sub = _take(hits, found)
@@ -119,6 +146,7 @@ class Integrator:
             new_o = np.zeros_like(pos)
             new_d = np.zeros_like(pos)
             weight = np.zeros_like(pos)
+            bounce = _Bounce(np.full(len(pos), np.nan), np.zeros_like(pos), np.zeros_like(pos))
             keep = np.zeros(len(alive), bool)
             for kind, shade in ((SOLID, self._shade_solid), (BTF, self._shade_btf)):
                 sel = np.nonzero(sub.kind == kind)[0]
@@ -129,8 +157,10 @@ class Integrator:
                 )
                 rgb[alive[sel]] += throughput_a[sel] * direct
                 if nxt is not None:
-                    k, no, nd, w = nxt
+                    k, no, nd, w, cast = nxt
                     new_o[sel[k]], new_d[sel[k]], weight[sel[k]] = no, nd, w
+                    if cast is not None:
+                        bounce.density[sel[k]], bounce.point[sel[k]], bounce.normal[sel[k]] = cast
                     keep[sel[k]] = True
             throughput[alive] = throughput_a * weight
             if depth >= ROULETTE_AFTER:  # the path has bounced `depth` times
@@ -138,6 +168,7 @@ class Integrator:
                 keep &= rng.random(len(alive)) < survive
                 throughput[alive[keep]] /= survive[keep, None]
             alive, o, d = alive[keep], new_o[keep], new_d[keep]
+            came_from = _Bounce(bounce.density[keep], bounce.point[keep], bounce.normal[keep])
             tm = np.full(len(alive), np.inf)
         return rgb, alpha, mapped
 
@@ -156,27 +187,54 @@ class Integrator:
         wo = -d
         inputs = evaluate_materials(s.materials, s.material, s.st, s.color, tri, b1, b2)
         start = pos + self.tracer.offset * ng
+        # A bounce follows: light samples share the light with it (MIS), else they carry it all.
+        mis = self.mis and continue_path
+        p_spec = specular_probability(inputs) if self.mis else None
         direct = np.zeros((len(tri), 3))
-        if len(self.lights):
-            wi, value, dist = self.lights.sample(pos, rng.random((len(tri), 3)), ns)
-            ok = (np.einsum("ij,ij->i", ng, wi) > 0) & (value.max(axis=1) > 0)
-            f = np.zeros((len(tri), 3))
-            k = np.nonzero(ok)[0]
-            if len(k):
-                f[k] = evaluate_pi_f_cos(ns[k], wo[k], wi[k], _take(inputs, k))
-                vis = self.tracer.visible(
-                    start[k], wi[k], dist[k] * (1 - 1e-7) - self.tracer.offset, substream(seeds[k], SHADOW_TAG)
-                )
-                direct[k] = f[k] / np.pi * value[k] * vis[:, None]
+        if not mis:
+            if len(self.lights):
+                wi, value, dist = self.lights.sample(pos, rng.random((len(tri), 3)), ns)
+                direct += self._light_sample(ns, ng, wo, inputs, start, seeds, wi, value, dist)
+        else:
+            if len(self.sampled_alone):
+                wi, value, dist = self.sampled_alone.sample(pos, rng.random((len(tri), 3)), ns)
+                direct += self._light_sample(ns, ng, wo, inputs, start, seeds, wi, value, dist)
+            for j, light in enumerate(self.escaping):
+                u = rng.random((len(tri), 2))
+                wi, value, dist = light.sample(pos, u[:, 0], u[:, 1], ns)
+                weight = power_heuristic(light.pdf(pos, wi, ns), brdf_pdf(ns, wo, wi, inputs, p_spec))
+                tag = substream(seeds, ESCAPING_TAG + j)
+                direct += self._light_sample(ns, ng, wo, inputs, start, tag, wi, value * weight[:, None], dist)
         if not continue_path:
             return direct, None
-        u = rng.random((len(tri), 2))
-        wi = cosine_directions(ns, u[:, 0], u[:, 1])
+        if not self.mis:
+            u = rng.random((len(tri), 2))
+            wi = cosine_directions(ns, u[:, 0], u[:, 1])
+            cos_i = np.einsum("ij,ij->i", ns, wi)
+            ok = (cos_i > 1e-9) & (np.einsum("ij,ij->i", ng, wi) > 0)
+            k = np.nonzero(ok)[0]
+            w = evaluate_pi_f_cos(ns[k], wo[k], wi[k], _take(inputs, k)) / cos_i[k, None]
+            return direct, (k, start[k], wi[k], w, None)
+        wi = sample_brdf(ns, wo, inputs, rng.random((len(tri), 3)), p_spec)
+        density = brdf_pdf(ns, wo, wi, inputs, p_spec)
         cos_i = np.einsum("ij,ij->i", ns, wi)
-        ok = (cos_i > 1e-9) & (np.einsum("ij,ij->i", ng, wi) > 0)
+        ok = (cos_i > 1e-9) & (np.einsum("ij,ij->i", ng, wi) > 0) & (density > 0)
         k = np.nonzero(ok)[0]
-        w = evaluate_pi_f_cos(ns[k], wo[k], wi[k], _take(inputs, k)) / cos_i[k, None]
-        return direct, (k, start[k], wi[k], w)
+        w = evaluate_pi_f_cos(ns[k], wo[k], wi[k], _take(inputs, k)) / np.pi / density[k, None]
+        return direct, (k, start[k], wi[k], w, (density[k], pos[k], ns[k]))
+
+    def _light_sample(self, ns, ng, wo, inputs, start, seeds, wi, value, dist):
+        """(N, 3) the light one sample per point brings: pi f cos_i / pi times value (L_i over its
+        density, weighed), where the shadow ray from `start` toward wi reaches the light."""
+        direct = np.zeros((len(wi), 3))
+        k = np.nonzero((np.einsum("ij,ij->i", ng, wi) > 0) & (value.max(axis=1) > 0))[0]
+        if len(k):
+            f = evaluate_pi_f_cos(ns[k], wo[k], wi[k], _take(inputs, k))
+            vis = self.tracer.visible(
+                start[k], wi[k], dist[k] * (1 - 1e-7) - self.tracer.offset, substream(seeds[k], SHADOW_TAG)
+            )
+            direct[k] = f / np.pi * value[k] * vis[:, None]
+        return direct
 
     # -- BTF surfaces -----------------------------------------------------------------------
 
@@ -247,7 +305,7 @@ class Integrator:
         k = np.nonzero(ok)[0]
         w = self._btf_values(hits.slab[k], hits.fu[k], hits.fv[k], hits.wo[k], local[k], rng) / local[k, 2:3]
         start = pos[k] + wi[k] * (t_end[k] + self.tracer.eps)[:, None]
-        return direct, (k, start, wi[k], w)
+        return direct, (k, start, wi[k], w, None)
 
     def _frames(self, hits):
         """(tangent, bitangent, normal) (N, 3) each: the surface's frame at BTF hits, interpolated
@@ -274,6 +332,16 @@ class Integrator:
         # Mirrored st keeps its handedness: +Y follows dp/dt.
         bb *= np.where(np.einsum("ij,ij->i", bb, b) < 0, -1.0, 1.0)[:, None]
         return t, bb, n
+
+
+@dataclass
+class _Bounce:
+    """What the bounce that cast each ray knew, for the light its ray finds leaving the scene:
+    its BRDF density (MIS; NaN: the ray brings back no emission), its point and shading normal."""
+
+    density: np.ndarray  # (N,)
+    point: np.ndarray  # (N, 3)
+    normal: np.ndarray  # (N, 3)
 
 
 def _take(arrays, sel):

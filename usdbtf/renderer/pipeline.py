@@ -72,9 +72,11 @@ def render_scene(
     light_at_hit: bool = False,
     jitter: bool = True,
     progress=None,
+    brdf_sampling: str = "mis",
 ) -> RenderResult:
-    """Render a scene read by usdbtf.usd.render_scene.read_render_scene (see usdbtf.render.render;
-    the ground truth needs it read with tiles=True)."""
+    """Render a scene read by usdbtf.usd.render_scene.read_render_scene (see usdbtf.render; the
+    ground truth needs it read with tiles=True). brdf_sampling: "mis" (the default) or "cosine",
+    how plain surfaces bounce (usdbtf.renderer.integrator)."""
     check_options(resolution, spp, bounces, method, seed)
     bounces = DEFAULT_BOUNCES[method] if bounces is None else bounces
     timings = {}
@@ -125,7 +127,17 @@ def render_scene(
         solids = _solids(scene, set(btf_ids), mapped=method == "preview")
     lo, hi = scene.bounds()
     tracer = SceneTracer(solids.corners, shell, extent=max(float(np.max(hi - lo)), 1e-9), centre=0.5 * (lo + hi))
-    integrator = Integrator(tracer, solids, shell, samplers, scene.lights, bounces, light_at_hit, stochastic=jitter)
+    integrator = Integrator(
+        tracer,
+        solids,
+        shell,
+        samplers,
+        scene.lights,
+        bounces,
+        light_at_hit,
+        stochastic=jitter,
+        brdf_sampling=brdf_sampling,
+    )
     timings["setup"] = time.perf_counter() - t
 
     image, coverage = render_pixels(
