@@ -332,3 +332,62 @@ def test_mirrored_st_instances_the_tile_mirrored_and_keeps_its_shading(bakes, tm
     mirrored = render(_bumps_quad(tmp_path / "b.usda", bakes["bumps"], mirror=True, light=(-0.6, 0, 0.8)), **opts)
     assert plain[..., :3].std() > 0.02
     np.testing.assert_allclose(mirrored[:, ::-1], plain, rtol=1e-3, atol=1e-4)
+
+
+# -- usdbtf instance -------------------------------------------------------------------------
+
+
+def test_instance_writes_the_ground_truths_geometry_as_usd_that_renders_like_it(bakes, tmp_path):
+    """`usdbtf instance` over a scene with the bumps BTF (colored, textured by displayColor) and the
+    leather one: the layer validates, holds the ground truth's instanced triangles (count and
+    area), deactivates the base meshes, and renders (as plain geometry) like the ground truth."""
+    view = np.array([0.3, -0.5, 0.8])
+    scene = _quad_scene(tmp_path / "bumps.usda", bakes["bumps"], 0.1, view, (-0.4, 0.2, 0.7), dome=0.2, span=0.05)
+    out = tmp_path / "instanced.usda"
+    r = _cli("instance", scene, "-o", out, "--json")
+    assert r.returncode == 0, r.stderr
+    summary = json.loads(r.stdout)
+    solids = ground_truth_solids(read_render_scene(str(scene), tiles=True))
+    instanced = solids.mapped >= 0
+    assert summary["triangles"] == int(instanced.sum())
+    assert summary["area"] == pytest.approx(_area(solids.corners[instanced]), rel=1e-5)
+    from usdbtf.usd.checks import validate
+
+    assert validate(str(out)) == []
+    from pxr import Usd
+
+    stage = Usd.Stage.Open(str(out))
+    assert not stage.GetPrimAtPath("/World/Quad").IsActive()
+    assert stage.GetPrimAtPath("/World/usdbtf_instanced").IsValid()
+    options = dict(resolution=(40, 40), spp=8, bounces=2)
+    truth = render(scene, method="ground-truth", **options)
+    plain = render(out, method="preview", **options)
+    figures = compare_images(truth, plain).whole
+    assert figures.rmse < 3e-3 and figures.flip_mean < 0.01, figures  # the same triangles, the same paths
+
+
+@pytest.mark.parametrize(
+    "args, code, words",
+    [
+        (["-o", "x.txt"], 2, [".usda"]),
+        (["-o", "missing/x.usda"], 1, ["does not exist"]),
+        (["-o", "plain.usda"], 1, ["layer of the scene"]),
+    ],
+)
+def test_instance_refuses_in_one_line(tmp_path, args, code, words):
+    stage = rs.new_stage(tmp_path / "plain.usda")
+    rs.quad(stage, "/World/Quad", 1.0, material=rs.preview_material(stage, "Grey", (0.5, 0.5, 0.5)))
+    stage.Save()
+    r = _cli("instance", "plain.usda", *args, cwd=tmp_path)
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode == code and len(lines) == 1 and "Traceback" not in r.stderr, r.stderr
+    assert all(w in lines[0] for w in words), lines[0]
+
+
+def test_instance_of_a_scene_without_btf_says_so(tmp_path):
+    stage = rs.new_stage(tmp_path / "plain.usda")
+    rs.quad(stage, "/World/Quad", 1.0, material=rs.preview_material(stage, "Grey", (0.5, 0.5, 0.5)))
+    stage.Save()
+    r = _cli("instance", "plain.usda", "-o", "out.usda", cwd=tmp_path)
+    assert r.returncode == 1 and "no mesh carries a BTF material" in r.stderr
+    assert not (tmp_path / "out.usda").exists()

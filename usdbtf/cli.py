@@ -523,6 +523,33 @@ def _add_render_parsers(sub) -> None:
     u.add_argument("-o", "--output", metavar="OUT", required=True, help="the layer to write (.usda)")
     u.add_argument("--time", type=_finite_float, metavar="T", help="time code of the points (default: the scene's)")
 
+    i = sub.add_parser(
+        "instance",
+        help="write the ground truth's meso-geometry of a baked scene as USD meshes",
+        description="Write OUT, a new layer over the baked SCENE in which every BTF-mapped mesh gives "
+        "way to the meso-geometry its tile instances on it (what --method ground-truth traces), as "
+        "plain meshes bound to the tile's own materials: any USD renderer can then render the real "
+        "geometry. SCENE is not modified. Use .usdc for large tiles.",
+    )
+    i.add_argument("scene", metavar="SCENE")
+    i.add_argument("-o", "--output", metavar="OUT", required=True, help="the layer to write (.usda, .usdc)")
+    i.add_argument("--time", type=_finite_float, metavar="T", help="time code to read (default: the scene's)")
+    i.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
+
+
+def _cmd_instance(args) -> int:
+    from usdbtf.tools.instance import instance_scene
+
+    summary = instance_scene(args.scene, args.output, time=args.time)
+    if args.json:
+        print(json.dumps(summary, indent=1))
+    else:
+        print(
+            f"wrote {summary['output']}: {summary['triangles']:,} triangles in {summary['meshes']} meshes, "
+            f"{summary['materials']} tile materials"
+        )
+    return EXIT_OK
+
 
 def _cmd_render(args) -> int:
     from usdbtf.formats.render_image import check_output
@@ -1164,6 +1191,7 @@ def _run_command(args: argparse.Namespace, signals: _Signals) -> int:
             "env": _cmd_env,
             "render": _cmd_render,
             "uv": _cmd_uv,
+            "instance": _cmd_instance,
             "compare": _cmd_compare,
             "validate-bake": _cmd_validate_bake,
             "merge": _cmd_merge,

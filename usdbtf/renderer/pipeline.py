@@ -14,7 +14,7 @@ from usdbtf.core.render_scene import RenderScene
 from usdbtf.errors import InputError, UsageError
 from usdbtf.formats.btf import BTF
 from usdbtf.renderer.btf_eval import BtfSampler
-from usdbtf.renderer.instancing import BYTES_PER_TRIANGLE, instance_tile, memory_limit_bytes
+from usdbtf.renderer.instancing import BYTES_PER_TRIANGLE, Instanced, instance_tile, memory_limit_bytes
 from usdbtf.renderer.integrator import Integrator, Solids, render_pixels
 from usdbtf.renderer.shell import build_shell
 from usdbtf.renderer.tracer import SceneTracer
@@ -213,13 +213,21 @@ def _solids(scene: RenderScene, btf_ids: set[int], mapped: bool = False) -> Soli
     )
 
 
-def ground_truth_solids(scene: RenderScene) -> Solids:
-    """The scene's plain triangles and every BTF material's tile instanced on its triangles
-    (usdbtf.renderer.instancing), shaded with the tile's own materials (after the scene's)."""
-    solids = _solids(scene, set(scene.btf_materials))
-    parts = [solids]
+@dataclass
+class InstancedPart:
+    """One BTF material's tile instanced on one mesh's triangles of that material."""
+
+    slot: int  # the BTF material's index in RenderScene.btf_materials
+    material: int  # its index in RenderScene.materials
+    mesh: str  # the base mesh's prim path
+    geometry: Instanced
+
+
+def instanced_tiles(scene: RenderScene) -> list[InstancedPart]:
+    """Every BTF material's tile instanced on the triangles it covers (usdbtf.renderer.instancing),
+    within one memory budget for the whole scene. The scene must be read with its tiles."""
     budget = memory_limit_bytes()
-    materials = list(solids.materials)
+    parts = []
     for slot, k in enumerate(scene.btf_materials):
         surface = scene.materials[k]
         if surface.tile is None:
@@ -233,19 +241,34 @@ def ground_truth_solids(scene: RenderScene) -> Solids:
             inst = instance_tile(
                 mesh.corners[sel], mesh.normals[sel], mesh.st[sel], surface, surface.tile, mesh.name, limit_bytes=budget
             )
-            budget -= len(inst.material) * BYTES_PER_TRIANGLE  # one budget for the whole scene
-            parts.append(
-                Solids(
-                    corners=inst.corners,
-                    normals=inst.normals.astype(np.float64),
-                    st=inst.st,
-                    color=inst.color,
-                    material=inst.material + len(materials),
-                    materials=[],
-                    mapped=np.full(len(inst.material), slot, np.int64),
-                )
+            budget -= len(inst.material) * BYTES_PER_TRIANGLE
+            parts.append(InstancedPart(slot, k, mesh.name, inst))
+    return parts
+
+
+def ground_truth_solids(scene: RenderScene) -> Solids:
+    """The scene's plain triangles and every BTF material's tile instanced on its triangles
+    (instanced_tiles), shaded with the tile's own materials (after the scene's)."""
+    solids = _solids(scene, set(scene.btf_materials))
+    parts = [solids]
+    materials = list(solids.materials)
+    offsets = {}  # a BTF material's first index among `materials`
+    for k in scene.btf_materials:
+        offsets[k] = len(materials)
+        materials += scene.materials[k].tile.materials if scene.materials[k].tile is not None else []
+    for part in instanced_tiles(scene):
+        inst = part.geometry
+        parts.append(
+            Solids(
+                corners=inst.corners,
+                normals=inst.normals.astype(np.float64),
+                st=inst.st,
+                color=inst.color,
+                material=inst.material + offsets[part.material],
+                materials=[],
+                mapped=np.full(len(inst.material), part.slot, np.int64),
             )
-        materials += surface.tile.materials
+        )
     return Solids(
         **{
             name: np.concatenate([getattr(p, name) for p in parts])
