@@ -57,13 +57,15 @@ from __future__ import annotations
 
 import math
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 pytest.importorskip("mitsuba")
 
-from mitsuba_scene import MitsubaTile, copies_needed, footprint, mi  # noqa: E402
+import mitsuba_scene as ms  # noqa: E402
+from mitsuba_scene import MitsubaTile, copies_needed, dr, footprint, mi  # noqa: E402
 
 import usdbtf  # noqa: E402
 from usdbtf.core.directions import grid_directions  # noqa: E402
@@ -394,3 +396,83 @@ def test_flat_ggx_plane_matches_mitsuba_for_every_pair(bakes):
             )
             worst = max(worst, float((np.abs(img - values[0]) / np.maximum(values[0], 1e-6)).max()))
     print(f"GGX plane: {len(DIRS) ** 2} pairs, max relative difference {worst:.2e}, {mt.rays} rays")
+
+
+# -- the ground truth's geometry, rendered by Mitsuba from `usdbtf instance`'s layer -----------
+
+
+def _mitsuba_meshes_of(layer: Path) -> list:
+    """Every active mesh of a USD layer as a Mitsuba mesh (read here with pxr alone, not usdbtf's
+    reader): triangles in world space, their displayColor as a two-sided diffuse reflectance."""
+    from pxr import Usd, UsdGeom
+
+    stage = Usd.Stage.Open(str(layer))
+    xforms = UsdGeom.XformCache()
+    meshes = []
+    for prim in stage.Traverse():
+        if not prim.IsA(UsdGeom.Mesh):
+            continue
+        mesh = UsdGeom.Mesh(prim)
+        counts = np.asarray(mesh.GetFaceVertexCountsAttr().Get())
+        assert (counts == 3).all()  # the instanced layer writes triangles
+        world = np.array(xforms.GetLocalToWorldTransform(prim), np.float64).reshape(4, 4)
+        points = np.asarray(mesh.GetPointsAttr().Get(), np.float64) @ world[:3, :3] + world[3, :3]
+        corners = points[np.asarray(mesh.GetFaceVertexIndicesAttr().Get()).reshape(-1, 3)]
+        color = np.asarray(UsdGeom.PrimvarsAPI(mesh).GetPrimvar("displayColor").Get(), np.float32)
+        bsdf = {
+            "type": "twosided",
+            "bsdf": {"type": "diffuse", "reflectance": {"type": "mesh_attribute", "name": "vertex_color"}},
+        }
+        m = ms._mi_mesh(str(prim.GetPath()), corners, bsdf)
+        m.add_attribute("vertex_color", 3, dr.scalar.ArrayXf(color.reshape(-1, 3).ravel()))
+        meshes.append(m)
+    return meshes
+
+
+def test_the_ground_truths_geometry_renders_in_mitsuba_as_in_usdbtf(tmp_path):
+    """The block tile instanced on a quad (`usdbtf instance`), seen straight down in an orthographic
+    view that stays on the quad, under a delta sun and a constant dome with 2 bounces: Mitsuba's
+    path tracer (max_depth 4) on the written layer's triangles and usdbtf's `--method
+    ground-truth` agree in the image's mean within 1.5 % (measured: 0.3 %), in the spread of its
+    pixels (the block's shadows and faces) within 5 % (0.3 %), and in every one of 4 x 4 blocks
+    within 4 % of the mean (1.4 %)."""
+    import render_scenes as rs
+
+    from usdbtf.tools.instance import instance_scene
+    from usdbtf.tools.render import render
+
+    tile = write_tile_stage(tmp_path / "block.usda", block_tile())
+    bake = tmp_path / "block_btf.usda"
+    usdbtf.bake(str(tile), bake, BakeSettings(directions=grid_directions(4, 8), resolution=(4, 4), spp=2, bounces=0))
+    light, intensity, dome, span = np.array([0.3, -0.4, 0.85]), 2.0, 0.2, 2.0
+    scene = rs.quad_scene(tmp_path / "scene.usda", bake, 3.0, (0.0, 0.0, 1.0), light, intensity, dome, span)
+    layer = tmp_path / "instanced.usda"
+    instance_scene(str(scene), str(layer))
+    ours = np.mean(
+        [render(scene, method="ground-truth", resolution=(32, 32), spp=64, bounces=2, seed=s)[..., :3] for s in (0, 1)],
+        axis=0,
+    )
+    centre = np.array([1.5, 1.5, 0.0])
+    mi_scene = mi.load_dict(
+        {
+            "type": "scene",
+            "integrator": {"type": "path", "max_depth": 4, "rr_depth": 100},
+            "sensor": {
+                "type": "orthographic",
+                "to_world": mi.ScalarTransform4f().look_at(
+                    origin=list(centre + [0, 0, 2.0]), target=list(centre), up=[0, 1, 0]
+                )
+                @ mi.ScalarTransform4f().scale([span / 2, span / 2, 1.0]),
+                "film": {"type": "hdrfilm", "width": 32, "height": 32, "rfilter": {"type": "box"}},
+                "sampler": {"type": "independent", "sample_count": 256},
+            },
+            "sun": {"type": "directional", "direction": list(-light / np.linalg.norm(light)), "irradiance": intensity},
+            "sky": {"type": "constant", "radiance": dome},
+            **{f"mesh{k}": m for k, m in enumerate(_mitsuba_meshes_of(layer))},
+        }
+    )
+    theirs = np.array(mi.render(mi_scene, seed=3), np.float64)[..., :3]
+    assert ours.mean() == pytest.approx(theirs.mean(), rel=0.015)
+    assert ours.std() == pytest.approx(theirs.std(), rel=0.05)
+    blocks = lambda a: a.reshape(4, 8, 4, 8, 3).mean(axis=(1, 3, 4))  # noqa: E731
+    assert np.abs(blocks(ours) - blocks(theirs)).max() < 0.04 * ours.mean()
