@@ -666,3 +666,68 @@ def test_a_shell_too_thick_for_its_mesh_is_named_in_a_warning(bakes, tmp_path, c
     with caplog.at_level("WARNING", logger="usdbtf"):
         render(tmp_path / "thick.usda", resolution=(4, 4), spp=1, bounces=0)
     assert any("/World/Quad" in r.message and "shell" in r.message for r in caplog.records)
+
+
+def test_parallax_view_interpolation_sees_what_the_view_sees_on_a_sunken_striped_plane(tmp_path):
+    """Stripes 0.25 m below the reference plane: which stripe a texel shows moves with the view
+    direction (parallax). Between grid view directions, the lookup that reprojects the point seen
+    into each neighbouring grid view (BtfSampler.reproject) returns the stripe the view really
+    sees (measured: a mean error below 1e-4 of the red channel's kd cos(theta_i)); blending the
+    neighbouring grid views at the same texel mixes stripes (0.064)."""
+    from usdbtf.core.tilespec import MeshSpec, TileSpec
+    from usdbtf.renderer.btf_eval import BtfSampler
+    from usdbtf.usd.tile_writer import write_tile_stage
+
+    depth, n_stripes = 0.25, 8
+    colors = [(0.8, 0.1, 0.1), (0.1, 0.1, 0.8)]
+    meshes = [
+        MeshSpec(
+            f"stripe{k}",
+            np.array(
+                [
+                    (k / n_stripes, 0, 0),
+                    ((k + 1) / n_stripes, 0, 0),
+                    ((k + 1) / n_stripes, 1, 0),
+                    (k / n_stripes, 1, 0),
+                ],
+                float,
+            ),
+            np.array([4]),
+            np.arange(4),
+            display_color=colors[k % 2],
+        )
+        for k in range(n_stripes)
+    ]
+    tile = write_tile_stage(
+        tmp_path / "stripes.usda",
+        TileSpec(meshes, tile_size=(1.0, 1.0), tile_origin=(0.0, 0.0), reference_height=depth, name="Stripes"),
+    )
+    out = tmp_path / "stripes_btf.usda"
+    grid = grid_directions(8, 16)
+    usdbtf.bake(
+        str(tile),
+        out,
+        BakeSettings(directions=grid, resolution=(32, 32), spp=4, bounces=0, keep_raw=True),
+        compress=None,
+    )
+    sampler = BtfSampler(usdbtf.open_btf(out), raw=True)
+    rng = np.random.default_rng(5)
+    n, draws = 400, 48
+    fu, fv = rng.random(n), rng.random(n)
+    theta, phi = np.radians(rng.uniform(20, 55, n)), rng.uniform(0, 2 * np.pi, n)
+    wo = np.stack([np.sin(theta) * np.cos(phi), np.sin(theta) * np.sin(phi), np.cos(theta)], axis=1)
+    wi = np.tile(grid.vectors[0], (n, 1))  # a grid light: only the view is interpolated
+    seen = np.stack([fu - depth * wo[:, 0] / wo[:, 2], fv - depth * wo[:, 1] / wo[:, 2], np.full(n, -depth)], axis=1)
+    stripe = np.floor(np.mod(seen[:, 0], 1.0) * n_stripes).astype(int)
+    truth = np.array([colors[k % 2][0] for k in stripe]) * grid.vectors[0][2]  # red: kd cos(theta_i)
+    # away from stripe edges (1.5 texels), where texel averages mix the stripes anyway
+    edge = np.abs(np.mod(seen[:, 0] * n_stripes + 0.5, 1.0) - 0.5) / n_stripes
+    keep = edge > 1.5 / 32
+
+    def lookup(hit):
+        values = [sampler(fu, fv, wo, wi, rng.random((n, 3)), hit)[:, 0] for _ in range(draws)]
+        return np.mean(values, axis=0)
+
+    parallax = np.abs(lookup(seen) - truth)[keep].mean()
+    blend = np.abs(lookup(None) - truth)[keep].mean()
+    assert parallax < 0.03 and parallax < 0.25 * blend, (parallax, blend)

@@ -194,6 +194,25 @@ def eval_tables(fu, fv, wo, wi, xi, view_table, light_table, rank, square, n_the
                     _add_grid_point(out, n, weight, s0, s1, s2, square)
 
 
+@njit(parallel=True, cache=True)
+def picked_views(wo, xi, n_theta, n_phi, dirs, out):
+    """out (N,) the view neighbour of each wo that eval_compressed picks with xi[:, 1]."""
+    for n in prange(wo.shape[0]):
+        oi = np.empty(4, np.int64)
+        ow = np.empty(4)
+        direction_weights(wo[n, 0], wo[n, 1], wo[n, 2], n_theta, n_phi, dirs, oi, ow)
+        _pick(ow, xi[n, 1])
+        k = 0
+        while ow[k] == 0.0:
+            k += 1
+        out[n] = oi[k]
+
+
+# A point seen at a texel counts as hidden from a neighbouring view direction when that direction's
+# VMF meets the geometry this fraction of the tile's depth short of it.
+PARALLAX_OCCLUSION = 0.1
+
+
 # Decoded factor tables (F and G at every direction, per texel and slot) are built when they take
 # at most this many bytes; above it, values are computed from the coefficients at each lookup.
 TABLE_BUDGET_BYTES = 1 << 30
@@ -207,6 +226,7 @@ class BtfSampler:
 
     def __init__(self, btf: BTF, raw: bool = False, table_budget: int = TABLE_BUDGET_BYTES):
         self.btf = btf
+        self._vmf = None  # read at the first parallax lookup
         self.raw = raw or btf.compressed is None
         grid = btf.record.direction_grid
         self.n_theta, self.n_phi = grid if grid else (0, 0)
@@ -274,16 +294,54 @@ class BtfSampler:
         tables = self.table_bytes if self.light_table is not None else 0
         return self.view_coeffs.nbytes + self.light_coeffs.nbytes + tables
 
+    def reproject(self, fu, fv, wo, xi, hit) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """View interpolation that follows parallax: (fu, fv, wo) with wo replaced by the grid view
+        direction xi[:, 1] picks (as the blend would) and fu, fv by the texel where that direction
+        sees the point the view saw, hit (N, 3) in tile metres (z <= 0 below the reference plane,
+        the march's VMF hit). Blending the neighbouring views at one texel instead would show each
+        view's own point there: floating and tall geometry doubled. Where the neighbour's VMF says
+        the point is hidden from it, the texel stays."""
+        idx = np.empty(len(fu), np.int64)
+        picked_views(wo, xi, self.n_theta, self.n_phi, self.dirs, idx)
+        w = self.dirs[idx]
+        up = np.maximum(-hit[:, 2], 0.0) / np.maximum(w[:, 2], 1e-6)  # from the point up to the plane along w
+        sx, sy = self.btf.record.tile_size
+        fu2 = (hit[:, 0] + w[:, 0] * up) / sx
+        fv2 = (hit[:, 1] + w[:, 1] * up) / sy
+        if self._vmf is None:
+            self._vmf = self.btf.vmf_volume()
+        h, width = self._vmf.shape[1:]
+        iu = np.floor(np.mod(fu2, 1.0) * width).astype(np.int64) % width
+        iv = np.floor(np.mod(fv2, 1.0) * h).astype(np.int64) % h
+        depth = self.btf.record.tile_depth or float(np.max(-hit[:, 2], initial=0.0))
+        hidden = self._vmf[idx, iv, iu] < up - PARALLAX_OCCLUSION * depth
+        return np.where(hidden, fu, fu2), np.where(hidden, fv, fv2), w
+
     def __call__(
-        self, fu: np.ndarray, fv: np.ndarray, wo: np.ndarray, wi: np.ndarray, xi: np.ndarray | None = None
+        self,
+        fu: np.ndarray,
+        fv: np.ndarray,
+        wo: np.ndarray,
+        wi: np.ndarray,
+        xi: np.ndarray | None = None,
+        hit: np.ndarray | None = None,
     ) -> np.ndarray:
         """(N, 3) float64 BTF values (tile fractions fu, fv; tile-frame unit directions wo, wi).
         xi (N, 3) uniform numbers pick one neighbour texel and direction each (see
-        eval_compressed); None blends them all (BTF.eval's value)."""
+        eval_compressed); None blends them all (BTF.eval's value). hit (N, 3): the points seen, in
+        tile metres, for view interpolation that follows parallax (reproject; with xi, on a grid)."""
         n = len(fu)
         out = np.zeros((n, 3))
         if n == 0:
             return out
+        if hit is not None and xi is not None and self.n_theta:
+            fu, fv, wo = self.reproject(
+                np.asarray(fu, np.float64),
+                np.asarray(fv, np.float64),
+                np.ascontiguousarray(wo, np.float64),
+                np.ascontiguousarray(xi, np.float64),
+                np.asarray(hit, np.float64),
+            )
         if self.raw:
             ok = (wo[:, 2] > 0) & (wi[:, 2] > 0)
             if ok.any():

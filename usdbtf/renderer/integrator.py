@@ -49,6 +49,8 @@ TILE_NORMAL = np.array([0.0, 0.0, 1.0])
 ROULETTE_AFTER = 2
 # How plain surfaces bounce (the module docstring).
 BRDF_SAMPLING = ("mis", "cosine")
+# How BTF lookups interpolate between grid view directions (usdbtf.renderer.btf_eval.reproject).
+VIEW_INTERPOLATION = ("parallax", "blend")
 
 
 @dataclass
@@ -90,7 +92,12 @@ class Integrator:
         light_at_hit: bool,
         stochastic: bool = True,
         brdf_sampling: str = "mis",
+        view_interpolation: str = "parallax",
     ):
+        if view_interpolation not in VIEW_INTERPOLATION:
+            raise UsageError(
+                f"view_interpolation must be one of {', '.join(VIEW_INTERPOLATION)}, got {view_interpolation!r}"
+            )
         if brdf_sampling not in BRDF_SAMPLING:
             raise UsageError(f"brdf_sampling must be one of {', '.join(BRDF_SAMPLING)}, got {brdf_sampling!r}")
         self.tracer = tracer
@@ -103,6 +110,8 @@ class Integrator:
         self.light_mode = mk.EXIT if light_at_hit else mk.LIGHT
         self.stochastic = stochastic  # pick BTF neighbours at random (btf_eval), not blend them
         self.mis = brdf_sampling == "mis"
+        # Between grid views: the neighbour's texel that sees the same point, or the same texel.
+        self.parallax = view_interpolation == "parallax"
         # With MIS: one sample among the lights only light sampling finds, one of each other light.
         self.sampled_alone, self.escaping = lights.for_mis()
         self.stats = RenderStats()
@@ -238,13 +247,18 @@ class Integrator:
 
     # -- BTF surfaces -----------------------------------------------------------------------
 
-    def _btf_values(self, slab, fu, fv, wo, wi, rng):
+    def _btf_values(self, slab, fu, fv, wo, wi, rng, tex):
+        """BTF values at hits (their slabs, tile fractions, view and light in the tile frame, and
+        tex: the points seen, in tile metres, when the view interpolation follows parallax)."""
         out = np.zeros((len(slab), 3))
         which = self.shell.btf[slab]
         xi = rng.random((len(slab), 3)) if self.stochastic else None
+        hit = tex if self.parallax else None
         for m in np.unique(which):
             k = np.nonzero(which == m)[0]
-            out[k] = self.samplers[m](fu[k], fv[k], wo[k], wi[k], None if xi is None else xi[k])
+            out[k] = self.samplers[m](
+                fu[k], fv[k], wo[k], wi[k], None if xi is None else xi[k], None if hit is None else hit[k]
+            )
         self.stats.btf_evaluations += len(slab)
         return out
 
@@ -290,7 +304,7 @@ class Integrator:
                 )
             k = np.nonzero(vis)[0]
             if len(k):
-                f = self._btf_values(hits.slab[k], hits.fu[k], hits.fv[k], hits.wo[k], w_tile[k], rng)
+                f = self._btf_values(hits.slab[k], hits.fu[k], hits.fv[k], hits.wo[k], w_tile[k], rng, hits.tex[k])
                 direct[k] = f / np.pi * value[k]
         if not continue_path:
             return direct, None
@@ -303,7 +317,8 @@ class Integrator:
         self.stats.lost_rays += int((status == mk.LOST).sum())
         ok = np.isin(status, (mk.LEFT_TOP, mk.LEFT_SIDE)) & (local[:, 2] > 1e-9)
         k = np.nonzero(ok)[0]
-        w = self._btf_values(hits.slab[k], hits.fu[k], hits.fv[k], hits.wo[k], local[k], rng) / local[k, 2:3]
+        f = self._btf_values(hits.slab[k], hits.fu[k], hits.fv[k], hits.wo[k], local[k], rng, hits.tex[k])
+        w = f / local[k, 2:3]
         start = pos[k] + wi[k] * (t_end[k] + self.tracer.eps)[:, None]
         return direct, (k, start, wi[k], w, None)
 

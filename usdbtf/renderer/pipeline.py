@@ -73,10 +73,12 @@ def render_scene(
     jitter: bool = True,
     progress=None,
     brdf_sampling: str = "mis",
+    view_interpolation: str = "parallax",
 ) -> RenderResult:
     """Render a scene read by usdbtf.usd.render_scene.read_render_scene (see usdbtf.render; the
     ground truth needs it read with tiles=True). brdf_sampling: "mis" (the default) or "cosine",
-    how plain surfaces bounce (usdbtf.renderer.integrator)."""
+    how plain surfaces bounce; view_interpolation: "parallax" (the default) or "blend", how BTF
+    lookups interpolate between grid view directions (usdbtf.renderer.integrator)."""
     check_options(resolution, spp, bounces, method, seed)
     bounces = DEFAULT_BOUNCES[method] if bounces is None else bounces
     timings = {}
@@ -137,6 +139,7 @@ def render_scene(
         light_at_hit,
         stochastic=jitter,
         brdf_sampling=brdf_sampling,
+        view_interpolation=view_interpolation,
     )
     timings["setup"] = time.perf_counter() - t
 
