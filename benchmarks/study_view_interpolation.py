@@ -35,6 +35,7 @@ def main() -> int:
     ap.add_argument("--truth-spp", type=int, default=128)
     ap.add_argument("--png")
     ap.add_argument("--noise-floor", action="store_true")
+    ap.add_argument("--light-lookups", default="blend", choices=("blend", "pick"))
     args = ap.parse_args()
     resolution = parse_resolution(args.resolution)
     scene = read_render_scene(args.scene, tiles=True)
@@ -42,13 +43,22 @@ def main() -> int:
     mask = truth.btf_coverage.sum(axis=-1) > 0.5
     images = [truth.image]
     for mode in ("blend", "parallax"):
-        btf = render_scene(scene, method="btf", resolution=resolution, spp=args.spp, seed=0, view_interpolation=mode)
+        btf = render_scene(
+            scene,
+            method="btf",
+            resolution=resolution,
+            spp=args.spp,
+            seed=0,
+            view_interpolation=mode,
+            light_lookups=args.light_lookups,
+        )
         images.append(btf.image)
         f = compare_images(truth.image, btf.image, mask=mask).mapped
         print(
             json.dumps(
                 {
                     "view_interpolation": mode,
+                    "light_lookups": args.light_lookups,
                     "spp": args.spp,
                     "truth_spp": args.truth_spp,
                     "flip_mean": round(f.flip_mean, 4),
@@ -66,7 +76,9 @@ def main() -> int:
             ("ground_truth", "ground-truth", args.truth_spp, (7, 8)),
             ("btf_parallax", "btf", args.spp, (0, 1)),
         ):
-            again = render_scene(scene, method=method, resolution=resolution, spp=spp, seed=seeds[1])
+            again = render_scene(
+                scene, method=method, resolution=resolution, spp=spp, seed=seeds[1], light_lookups=args.light_lookups
+            )
             first = truth.image if method == "ground-truth" else images[2]
             floors[name] = round(compare_images(first, again.image, mask=mask).mapped.flip_mean, 4)
         print(json.dumps({"two_seed_flip_mean": floors}), flush=True)

@@ -39,9 +39,9 @@ def _pick(weights, xi):
 
 
 @njit(inline="always", cache=True)
-def _neighbours(n, fu, fv, wo, wi, xi, width, height, n_theta, n_phi, dirs):
-    """Point n's texel, view and light neighbours and their weights (one of each picked when xi
-    has rows)."""
+def _neighbours(n, fu, fv, wo, wi, xi, pick_light, width, height, n_theta, n_phi, dirs):
+    """Point n's texel, view and light neighbours and their weights (one texel and one view picked
+    when xi has rows, and one light too with pick_light)."""
     iu = np.empty(4, np.int64)
     iv = np.empty(4, np.int64)
     wt = np.empty(4)
@@ -55,7 +55,8 @@ def _neighbours(n, fu, fv, wo, wi, xi, width, height, n_theta, n_phi, dirs):
     if xi.shape[0]:
         _pick(wt, xi[n, 0])
         _pick(ow, xi[n, 1])
-        _pick(iw, xi[n, 2])
+        if pick_light:
+            _pick(iw, xi[n, 2])
     return iu, iv, wt, oi, ow, ii, iw
 
 
@@ -79,6 +80,7 @@ def eval_compressed(
     wo,
     wi,
     xi,
+    pick_light,
     view_coeffs,
     view_basis,
     light_coeffs,
@@ -103,10 +105,11 @@ def eval_compressed(
     on); view_counts, light_counts (K,) components per slot; rank (H, W) slots in use per texel;
     square: the factors' sum is the square root of the value (encodings "sqrt", "tucker-sqrt");
     tucker: slot j's view factor is view_basis[o, j] and no factor is clamped ("tucker-sqrt").
-    xi (N, 3) uniform numbers: with N rows, one texel, one view and one light neighbour are picked
-    with probabilities equal to their interpolation weights (stochastic filtering: the expected
-    value is the interpolated BTF at a 16th of the cost); with 0 rows the values at every
-    neighbouring (texel, view, light) grid point are blended.
+    xi (N, 3) uniform numbers: with N rows, one texel, one view and (pick_light) one light
+    neighbour are picked with probabilities equal to their interpolation weights (stochastic
+    filtering: the expected value is the interpolated BTF at a 16th of the cost; without
+    pick_light the four lights are blended, a quarter of that saving spent on less noise); with 0
+    rows the values at every neighbouring (texel, view, light) grid point are blended.
     """
     height, width = rank.shape
     rank_cap = light_counts.shape[0]
@@ -116,7 +119,7 @@ def eval_compressed(
         out[n, 2] = 0.0
         if wo[n, 2] <= 0.0 or wi[n, 2] <= 0.0:
             continue
-        iu, iv, wt, oi, ow, ii, iw = _neighbours(n, fu, fv, wo, wi, xi, width, height, n_theta, n_phi, dirs)
+        iu, iv, wt, oi, ow, ii, iw = _neighbours(n, fu, fv, wo, wi, xi, pick_light, width, height, n_theta, n_phi, dirs)
         view_factor = np.empty(rank_cap)
         for k in range(4):
             y = iv[k]
@@ -163,7 +166,7 @@ def eval_compressed(
 
 
 @njit(parallel=True, cache=True)
-def eval_tables(fu, fv, wo, wi, xi, view_table, light_table, rank, square, n_theta, n_phi, dirs, out):
+def eval_tables(fu, fv, wo, wi, xi, pick_light, view_table, light_table, rank, square, n_theta, n_phi, dirs, out):
     """eval_compressed over decoded factors: view_table (H, W, D, K) = F_j(o) and light_table
     (H, W, D, K, 3) = G_j(c, i), both already clamped at zero where the encoding clamps (the same
     values, fewer operations: 4 loads per slot instead of P_j + 3 Q_j multiply-adds)."""
@@ -174,7 +177,7 @@ def eval_tables(fu, fv, wo, wi, xi, view_table, light_table, rank, square, n_the
         out[n, 2] = 0.0
         if wo[n, 2] <= 0.0 or wi[n, 2] <= 0.0:
             continue
-        iu, iv, wt, oi, ow, ii, iw = _neighbours(n, fu, fv, wo, wi, xi, width, height, n_theta, n_phi, dirs)
+        iu, iv, wt, oi, ow, ii, iw = _neighbours(n, fu, fv, wo, wi, xi, pick_light, width, height, n_theta, n_phi, dirs)
         for k in range(4):
             y = iv[k]
             x = iu[k]
@@ -325,11 +328,13 @@ class BtfSampler:
         wi: np.ndarray,
         xi: np.ndarray | None = None,
         hit: np.ndarray | None = None,
+        blend_lights: bool = False,
     ) -> np.ndarray:
         """(N, 3) float64 BTF values (tile fractions fu, fv; tile-frame unit directions wo, wi).
         xi (N, 3) uniform numbers pick one neighbour texel and direction each (see
         eval_compressed); None blends them all (BTF.eval's value). hit (N, 3): the points seen, in
-        tile metres, for view interpolation that follows parallax (reproject; with xi, on a grid)."""
+        tile metres, for view interpolation that follows parallax (reproject; with xi, on a grid).
+        blend_lights: with xi, blend the four neighbouring light directions instead of picking one."""
         n = len(fu)
         out = np.zeros((n, 3))
         if n == 0:
@@ -353,6 +358,7 @@ class BtfSampler:
             np.ascontiguousarray(wo, np.float64),
             np.ascontiguousarray(wi, np.float64),
             np.zeros((0, 3)) if xi is None else np.ascontiguousarray(xi, np.float64),
+            not blend_lights,
         )
         if self.view_table is not None:
             eval_tables(

@@ -51,6 +51,9 @@ ROULETTE_AFTER = 2
 BRDF_SAMPLING = ("mis", "cosine")
 # How BTF lookups interpolate between grid view directions (usdbtf.renderer.btf_eval.reproject).
 VIEW_INTERPOLATION = ("parallax", "blend")
+# How BTF lookups take the neighbouring grid light directions: blended (four lookups), or one
+# picked with its weight's probability (one lookup: a glossy tile's value jumps between them).
+LIGHT_LOOKUPS = ("blend", "pick")
 
 
 @dataclass
@@ -93,7 +96,10 @@ class Integrator:
         stochastic: bool = True,
         brdf_sampling: str = "mis",
         view_interpolation: str = "parallax",
+        light_lookups: str = "blend",
     ):
+        if light_lookups not in LIGHT_LOOKUPS:
+            raise UsageError(f"light_lookups must be one of {', '.join(LIGHT_LOOKUPS)}, got {light_lookups!r}")
         if view_interpolation not in VIEW_INTERPOLATION:
             raise UsageError(
                 f"view_interpolation must be one of {', '.join(VIEW_INTERPOLATION)}, got {view_interpolation!r}"
@@ -112,6 +118,8 @@ class Integrator:
         self.mis = brdf_sampling == "mis"
         # Between grid views: the neighbour's texel that sees the same point, or the same texel.
         self.parallax = view_interpolation == "parallax"
+        # Between grid lights: all four neighbours weighed, or one picked at random.
+        self.blend_lights = light_lookups == "blend"
         # With MIS: one sample among the lights only light sampling finds, one of each other light.
         self.sampled_alone, self.escaping = lights.for_mis()
         self.stats = RenderStats()
@@ -257,7 +265,13 @@ class Integrator:
         for m in np.unique(which):
             k = np.nonzero(which == m)[0]
             out[k] = self.samplers[m](
-                fu[k], fv[k], wo[k], wi[k], None if xi is None else xi[k], None if hit is None else hit[k]
+                fu[k],
+                fv[k],
+                wo[k],
+                wi[k],
+                None if xi is None else xi[k],
+                None if hit is None else hit[k],
+                blend_lights=self.blend_lights,
             )
         self.stats.btf_evaluations += len(slab)
         return out

@@ -74,11 +74,13 @@ def render_scene(
     progress=None,
     brdf_sampling: str = "mis",
     view_interpolation: str = "parallax",
+    light_lookups: str = "blend",
 ) -> RenderResult:
     """Render a scene read by usdbtf.usd.render_scene.read_render_scene (see usdbtf.render; the
     ground truth needs it read with tiles=True). brdf_sampling: "mis" (the default) or "cosine",
     how plain surfaces bounce; view_interpolation: "parallax" (the default) or "blend", how BTF
-    lookups interpolate between grid view directions (usdbtf.renderer.integrator)."""
+    lookups interpolate between grid view directions; light_lookups: "blend" (the default) or
+    "pick", how they take the neighbouring grid light directions (usdbtf.renderer.integrator)."""
     check_options(resolution, spp, bounces, method, seed)
     bounces = DEFAULT_BOUNCES[method] if bounces is None else bounces
     timings = {}
@@ -140,6 +142,7 @@ def render_scene(
         stochastic=jitter,
         brdf_sampling=brdf_sampling,
         view_interpolation=view_interpolation,
+        light_lookups=light_lookups,
     )
     timings["setup"] = time.perf_counter() - t
 
