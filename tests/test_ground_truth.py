@@ -358,7 +358,10 @@ def test_instance_writes_the_ground_truths_geometry_as_usd_that_renders_like_it(
 
     stage = Usd.Stage.Open(str(out))
     assert not stage.GetPrimAtPath("/World/Quad").IsActive()
-    assert stage.GetPrimAtPath("/World/usdbtf_instanced").IsValid()
+    scope = stage.GetPrimAtPath("/World/usdbtf_instanced")
+    assert scope.IsValid()
+    written = [p for p in scope.GetChildren() if p.GetTypeName() == "Mesh"]
+    assert len(written) == summary["meshes"] > 1  # one prim each: no two share a name
     options = dict(resolution=(40, 40), spp=8, bounces=2)
     truth = render(scene, method="ground-truth", **options)
     plain = render(out, method="preview", **options)

@@ -73,15 +73,20 @@ def graph():
     return grimp.build_graph("usdbtf", cache_dir=None)
 
 
-def test_no_module_imports_one_that_imports_it_back(graph):
-    """Within a layer too (the contracts see only between layers): no cycles, imports inside
-    functions included."""
+def import_cycles(graph) -> list[tuple[str, str]]:
+    """(module, imported) pairs of usdbtf modules where `imported` leads back to `module`."""
     cycles = []
     for module in sorted(graph.modules):
         for imported in sorted(graph.find_modules_directly_imported_by(module)):
             if imported.startswith("usdbtf") and graph.chain_exists(importer=imported, imported=module):
                 cycles.append((module, imported))
-    assert cycles == []
+    return cycles
+
+
+def test_no_module_imports_one_that_imports_it_back(graph):
+    """Within a layer too (the contracts see only between layers): no cycles, imports inside
+    functions included."""
+    assert import_cycles(graph) == []
 
 
 def test_no_module_imports_the_package_root(graph):
@@ -90,12 +95,16 @@ def test_no_module_imports_the_package_root(graph):
     assert graph.find_modules_that_directly_import("usdbtf") == set()
 
 
-def test_the_cycle_check_finds_a_cycle(graph):
+def test_the_cycle_check_finds_a_cycle():
     graph = grimp.ImportGraph()
-    for a, b in [("a", "b"), ("b", "c"), ("c", "a"), ("d", "a")]:
+    for a, b in [
+        ("usdbtf.a", "usdbtf.b"),
+        ("usdbtf.b", "usdbtf.c"),
+        ("usdbtf.c", "usdbtf.a"),
+        ("usdbtf.d", "usdbtf.a"),
+    ]:
         graph.add_import(importer=a, imported=b)
-    assert graph.chain_exists(importer="a", imported="c") and graph.chain_exists(importer="c", imported="b")
-    assert not graph.chain_exists(importer="a", imported="d")
+    assert import_cycles(graph) == [("usdbtf.a", "usdbtf.b"), ("usdbtf.b", "usdbtf.c"), ("usdbtf.c", "usdbtf.a")]
 
 
 def test_developing_md_lists_every_module():

@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from usdbtf.core.brdf import ggx_d, smith_g1
+from usdbtf.core.lights import luminance
 from usdbtf.core.materials import ShadingInputs
 from usdbtf.core.sampling import cosine_directions, tangent_frames
 
@@ -22,16 +23,12 @@ ALPHA_MIN = 1e-3
 LOBE_FLOOR = 0.1
 
 
-def _luminance(rgb: np.ndarray) -> np.ndarray:
-    return rgb @ np.array([0.2126, 0.7152, 0.0722])
-
-
 def specular_probability(inputs: ShadingInputs) -> np.ndarray:
     """(N,) the probability of sampling the GGX lobe: its reflectance at normal incidence against
     the diffuse albedo, each lobe present at least LOBE_FLOOR; 0 without a specular lobe, 1 without
     a diffuse one."""
-    spec = np.where(inputs.specular, _luminance(np.asarray(inputs.f0, np.float64)), 0.0)
-    diff = _luminance(np.asarray(inputs.diffuse, np.float64))
+    spec = np.where(inputs.specular, luminance(inputs.f0), 0.0)
+    diff = luminance(inputs.diffuse)
     total = spec + diff
     p = np.where(total > 0, spec / np.where(total > 0, total, 1.0), 0.0)
     both = (spec > 0) & (diff > 0)

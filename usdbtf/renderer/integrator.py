@@ -206,7 +206,7 @@ class Integrator:
         start = pos + self.tracer.offset * ng
         # A bounce follows: light samples share the light with it (MIS), else they carry it all.
         mis = self.mis and continue_path
-        p_spec = specular_probability(inputs) if self.mis else None
+        p_spec = specular_probability(inputs) if mis else None
         direct = np.zeros((len(tri), 3))
         if not mis:
             if len(self.lights):

@@ -26,8 +26,9 @@ def instance_scene(scene_path: str, out_path: str, *, time: float | None = None)
     if not out.parent.is_dir():
         raise InputError(f"output folder {out.parent} does not exist")
     with usd_diagnostics():
-        refuse_a_scene_layer(open_stage(scene_path), out_path)  # before the work, not after
-    scene = read_render_scene(scene_path, time, tiles=True)
+        stage = open_stage(scene_path)  # once: checked, read and written over
+    refuse_a_scene_layer(stage, out_path)  # before the work, not after
+    scene = read_render_scene(stage, time, tiles=True)
     if not scene.btf_materials:
         raise InputError(f"{scene_path}: no mesh carries a BTF material: nothing to instance")
     parts = []
@@ -46,5 +47,5 @@ def instance_scene(scene_path: str, out_path: str, *, time: float | None = None)
                 material=g.material,
             )
         )
-    summary = write_instanced_layer(scene_path, out_path, parts)
+    summary = write_instanced_layer(stage, scene_path, out_path, parts)
     return {"output": str(out), "source": str(scene_path), **summary}

@@ -11,14 +11,13 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from pxr import Gf, Sdf, UsdGeom, UsdShade, Vt
+from pxr import Gf, Sdf, Usd, UsdGeom, UsdShade, Vt
 
 from usdbtf.core.paths import layer_relative
 from usdbtf.errors import InputError
 from usdbtf.usd.bake_layer import export_atomically
 from usdbtf.usd.diagnostics import usd_diagnostics
 from usdbtf.usd.scene_form import overlay_layer
-from usdbtf.usd.stage import open_stage
 
 log = logging.getLogger("usdbtf")
 
@@ -40,15 +39,14 @@ class InstancedMeshes:
     material: np.ndarray  # (T,) index into tile_materials
 
 
-def write_instanced_layer(scene_path: str, out_path: str, parts: list[InstancedMeshes]) -> dict:
-    """Write at out_path a layer that sublayers the scene, deactivates every base mesh of `parts`
-    and adds their triangles, one mesh per part and tile material, two-sided as usdbtf shades
-    them, with faceVarying normals, st and displayColor. Materials are references to the tile's
-    material prims, so their textures resolve as in the tile. Written atomically; the scene is
-    not modified. Returns the meshes, triangles and area written."""
+def write_instanced_layer(stage: Usd.Stage, scene_path: str, out_path: str, parts: list[InstancedMeshes]) -> dict:
+    """Write at out_path a layer that sublayers the scene (`stage`, opened from scene_path),
+    deactivates every base mesh of `parts` and adds their triangles, one mesh per part and tile
+    material, two-sided as usdbtf shades them, with faceVarying normals, st and displayColor.
+    Materials are references to the tile's material prims, so their textures resolve as in the
+    tile. Written atomically; the scene is not modified. Returns the meshes, triangles and area written."""
     scene, out = Path(scene_path), Path(out_path)
     with usd_diagnostics() as usd_warnings:
-        stage = open_stage(scene_path)
         refuse_a_scene_layer(stage, out_path)
         layer, authoring = overlay_layer(stage, scene, out.suffix or ".usda")
         layer.documentation = "The meso-geometry of the scene's BTFs instanced as meshes (usdbtf instance)."
@@ -70,7 +68,7 @@ def write_instanced_layer(scene_path: str, out_path: str, parts: list[InstancedM
             for m in np.unique(part.material):
                 sel = np.nonzero(part.material == m)[0]
                 name = part.tile_materials[int(m)]
-                mesh = UsdGeom.Mesh.Define(authoring, scope.AppendChild(f"part{i}_{_identifier(name)}"))
+                mesh = UsdGeom.Mesh.Define(authoring, scope.AppendChild(f"part{i}_m{int(m)}_{_identifier(name)}"))
                 _author_triangles(mesh, part, sel)
                 if name != "<displayColor>":
                     key = (str(Path(part.tile_file).resolve()), name)
@@ -92,7 +90,7 @@ def write_instanced_layer(scene_path: str, out_path: str, parts: list[InstancedM
     return {"meshes": meshes, "triangles": triangles, "area": area, "materials": len(looks), "warnings": warnings}
 
 
-def refuse_a_scene_layer(stage, out_path: str) -> None:
+def refuse_a_scene_layer(stage: Usd.Stage, out_path: str) -> None:
     """InputError when out_path is one of the scene's own layers: the layer must be a new file."""
     used = {Path(layer.realPath).resolve() for layer in stage.GetUsedLayers() if layer.realPath}
     if Path(out_path).resolve() in used:
