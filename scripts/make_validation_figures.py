@@ -99,6 +99,33 @@ def figures(reference, test) -> dict:
     }
 
 
+VALIDATION = ROOT / "docs" / "VALIDATION.md"
+TABLE_BEGIN = "<!-- compression table: written by scripts/make_validation_figures.py -->"
+TABLE_END = "<!-- end of the compression table -->"
+
+
+def write_compression_table(results: dict) -> None:
+    """docs/VALIDATION.md's table of the compression seen in renders, between its markers, from
+    the figures just measured (sorted by mean FLIP)."""
+    rows = [(results[f"compression_{t}"], t) for t in TILES if f"compression_{t}" in results]
+    rows.sort(key=lambda r: r[0]["flip_mean"])
+    lines = ["| tile | ratio | slice RMSE | mean FLIP, raw vs compressed | p95 |", "| --- | --- | --- | --- | --- |"]
+    lines += [
+        f"| {t} | 1:{r['ratio']:.0f} | {r['slice_rmse']:.4f} | {r['flip_mean']:.3f} | {r['flip_p95']:.3f} |"
+        for r, t in rows
+    ]
+    text = VALIDATION.read_text()
+    head, rest = text.split(TABLE_BEGIN, 1)
+    _, tail = rest.split(TABLE_END, 1)
+    VALIDATION.write_text(head + TABLE_BEGIN + "\n" + "\n".join(lines) + "\n" + TABLE_END + tail)
+
+
+def noise_floor(first, scene, width: int, spp: int, **kw) -> float:
+    """Mean FLIP between a render and the same render with seed 1 (first is seed 0's), over the
+    BTF-mapped pixels: the part of a figure that is Monte Carlo noise."""
+    return figures(first, render(scene, width, spp, seed=1, **kw))["flip_mean"]
+
+
 def row(name: str, reference, tests: list) -> None:
     """docs/validation/NAME.png: the reference, each test image, then each test's FLIP map."""
     pictures = [linear_to_srgb(reference.image[..., :3])] + [linear_to_srgb(t.image[..., :3]) for t in tests]
@@ -150,6 +177,8 @@ def main() -> int:
                     "btf_s": btf.stats["wall"],
                     "truth_s": truth.stats["wall"],
                     "instanced_triangles": truth.stats["instanced_triangles"],
+                    "truth_two_seed_flip": noise_floor(truth, scene, args.width, args.truth_spp, method="ground-truth"),
+                    "btf_two_seed_flip": noise_floor(btf, scene, args.width, args.spp),
                 },
             )
         if "fig11" in wanted:
@@ -176,12 +205,20 @@ def main() -> int:
     if "fig9" in wanted:
         direct_layer, _ = bake(scenes, "brick_wall_direct")
         gi_layer, _ = bake(scenes, "brick_wall")
-        truth = timed(read_render_scene(gi_layer, tiles=True), args.truth_spp, method="ground-truth")
+        gi_scene = read_render_scene(gi_layer, tiles=True)
+        truth = timed(gi_scene, args.truth_spp, method="ground-truth")
         direct = timed(read_render_scene(direct_layer), args.spp)
-        gi = timed(read_render_scene(gi_layer), args.spp)
+        gi = timed(gi_scene, args.spp)
         row("fig9", truth, [direct, gi])
         record("fig9_direct", figures(truth, direct))
-        record("fig9_interreflected", figures(truth, gi))
+        record(
+            "fig9_interreflected",
+            {
+                **figures(truth, gi),
+                "truth_two_seed_flip": noise_floor(truth, gi_scene, args.width, args.truth_spp, method="ground-truth"),
+                "btf_two_seed_flip": noise_floor(gi, gi_scene, args.width, args.spp),
+            },
+        )
     if "compression" in wanted:
         for tile in TILES:
             layer, baked = bake(scenes, f"swatch_{tile}", keep_raw=True)
@@ -199,6 +236,7 @@ def main() -> int:
                 },
             )
             row(f"compression_{tile}", raw, [compressed])
+        write_compression_table(results)
     return 0
 
 
