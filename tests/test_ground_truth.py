@@ -268,6 +268,36 @@ def test_validate_bake_prints_one_line_per_material_and_fails_over_the_threshold
     assert r.stderr.strip() == "usdbtf: error: 1 of 1 BTF materials failed validation (/World/Looks/BTF)"
 
 
+def test_explain_on_a_plane_tile_reports_every_cause_near_zero(tmp_path):
+    """A flat white plane under a delta light: its BTF is exact (cos theta_i at every texel and
+    direction), so no cause has anything to explain. Every variant's FLIP is the default's within
+    0.01, both noise floors are under 0.01, and the text names every cause."""
+    bake = tmp_path / "plane_btf.usda"
+    usdbtf.bake(
+        str(SAMPLES / "plane.usda"),
+        bake,
+        BakeSettings(directions=grid_directions(8, 16), resolution=(4, 4), spp=2, bounces=0, keep_raw=True),
+    )
+    scene = _quad_scene(tmp_path / "plane.usda", bake, 3.0, (0.2, -0.3, 1.0), (0.3, 0.4, 0.8), intensity=3.0)
+    args = ("validate-bake", scene, "--resolution", "24x24", "--spp", "2", "--truth-spp", "4", "--quiet", "--explain")
+    r = _cli(*args, "--json")
+    assert r.returncode == 0, r.stderr
+    (explained,) = json.loads(r.stdout)["explain"]
+    assert explained["btf_noise_flip"] < 0.01 and explained["truth_noise_flip"] < 0.01, explained
+    causes = {c["cause"]: c for c in explained["causes"]}
+    assert set(causes) == {
+        "compression",
+        "view interpolation",
+        "light interpolation and shadows",
+        "light direction",
+        "texel resolution and filtering",
+    }
+    for cause in causes.values():
+        assert abs(cause["difference"]) < 0.01, cause
+    text = _cli(*args).stdout
+    assert all(name in text for name in causes) and "Monte Carlo noise" in text
+
+
 def test_ground_truth_of_a_bake_whose_tile_is_gone_is_one_line(bakes, tmp_path):
     import shutil
 

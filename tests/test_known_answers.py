@@ -323,3 +323,42 @@ def test_a_glossy_point_lit_from_behind_its_shading_normal_is_black_not_nan():
     inputs = ShadingInputs(view.diffuse, view.f0, np.sqrt(alpha2), np.ones(4, bool))
     expected = evaluate_pi_f_cos(normal, np.tile(wo, (4, 1)), np.tile(wo, (4, 1)), inputs).mean(axis=0)
     np.testing.assert_allclose(got[1], expected, rtol=1e-5)
+
+
+def test_direction_weights_are_continuous_through_the_pole_and_agree_with_the_renderers():
+    """On the grid, inside the first ring the weights blend toward the pole (docs/FORMAT.md section
+    3): at the zenith they no longer depend on which phi atan2 gives (+0 and -0 gave directions
+    11 degrees apart on the 8 x 16 grid, the first ring's 0 and 180 degrees), they are continuous
+    as a direction crosses the pole along a meridian (the zenith itself, whose phi is undefined,
+    takes the meridian of phi 0), and at a first-ring direction they pick it alone. The
+    renderer's kernel (usdbtf.renderer.lookup.direction_weights) gives the same weights."""
+    from usdbtf.renderer.lookup import direction_weights
+
+    directions = grid_directions(8, 16)
+
+    def dense(w):
+        idx, wts = directions.interpolation(np.asarray(w, float))
+        out = np.zeros((len(idx), len(directions.vectors)))
+        np.add.at(out, (np.arange(len(idx))[:, None], idx), wts)
+        return out
+
+    zenith = dense([[0.0, 0.0, 1.0], [-0.0, -0.0, 1.0], [0.0, -0.0, 1.0]])
+    np.testing.assert_allclose(zenith[1], zenith[0], atol=1e-12)
+    np.testing.assert_allclose(zenith[2], zenith[0], atol=1e-12)
+    # A path across the pole, along phi = 30 degrees and on through 210.
+    t = np.linspace(-0.2, 0.2, 400)  # not through the zenith itself
+    path = np.column_stack([np.sin(t) * np.cos(np.radians(30)), np.sin(t) * np.sin(np.radians(30)), np.cos(t)])
+    steps = np.abs(np.diff(dense(path), axis=0)).sum(axis=1)
+    assert steps.max() < 0.05, steps.max()  # 1 milliradian steps: no jump
+    np.testing.assert_allclose(dense(directions.vectors[:16]), np.eye(len(directions.vectors))[:16], atol=1e-9)
+    rng = np.random.default_rng(2)
+    w = rng.normal(size=(300, 3))
+    w[:, 2] = np.abs(w[:, 2]) * 30  # many inside the first ring
+    w /= np.linalg.norm(w, axis=1, keepdims=True)
+    idx, wts = directions.interpolation(w)
+    vectors = np.ascontiguousarray(directions.vectors, np.float64)
+    for n in range(len(w)):
+        ki, kw = np.empty(4, np.int64), np.empty(4)
+        direction_weights(w[n, 0], w[n, 1], w[n, 2], 8, 16, vectors, ki, kw)
+        np.testing.assert_array_equal(ki, idx[n])
+        np.testing.assert_allclose(kw, wts[n], atol=1e-12)

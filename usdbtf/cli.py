@@ -509,6 +509,13 @@ def _add_render_parsers(sub) -> None:
         help="also render the ground truth with a second seed and report their FLIP (the part of "
         "the figures that is noise)",
     )
+    vb.add_argument(
+        "--explain",
+        action="store_true",
+        help="also render the variants that change one part of the BTF render each (compression, "
+        "view and light interpolation, light direction, texels) and both renders with a second seed, "
+        "and print per material what each one does to the FLIP and which setting to change",
+    )
     vb.add_argument("--output-dir", metavar="DIR", help="write btf.exr, ground_truth.exr and heatmap.png there")
     vb.add_argument("--json", action="store_true", help="print the figures as JSON")
     vb.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -670,13 +677,14 @@ def _check_folder_can_be_made(folder: Path) -> None:
 
 def _cmd_validate_bake(args) -> int:
     from usdbtf.formats.render_image import write_image, write_srgb_png
-    from usdbtf.tools.validate_bake import validate_bake
+    from usdbtf.tools.validate_bake import CAUSES, validate_bake
 
     out = Path(args.output_dir) if args.output_dir else None
     if out is not None:
         _check_folder_can_be_made(out)  # made once the images exist: a failed validation leaves nothing
     bar = _ProgressBar(not args.quiet)
     bar.UNITS = {"btf render": "sample", "ground truth": "sample", "ground truth, second seed": "sample"}
+    bar.UNITS.update({"btf render, second seed": "sample", **{cause[0]: "sample" for cause in CAUSES}})
     try:
         result = validate_bake(
             args.scene,
@@ -690,6 +698,7 @@ def _cmd_validate_bake(args) -> int:
             max_flip=args.max_flip,
             min_iou=args.min_iou,
             noise_floor=args.noise_floor,
+            explain=args.explain,
             progress=bar,
         )
     finally:
@@ -708,6 +717,8 @@ def _cmd_validate_bake(args) -> int:
             print(check.line())
         if result.noise_flip is not None:
             print(f"ground-truth noise (two seeds): FLIP mean {result.noise_flip:.3f}")
+        for explanation in result.explanations:
+            print("\n".join(explanation.lines()))
     failed = [c for c in result.checks if not c.passed]
     if failed:
         print(

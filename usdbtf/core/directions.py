@@ -38,7 +38,9 @@ class DirectionSet:
 
         w : (N, 3) unit vectors. Returns (indices (N, 4) int64, weights (N, 4) float64) with
         weights summing to 1. On the grid: bilinear in (theta, phi), phi periodic, theta
-        clamped to the first and last rings. Otherwise: the 3 nearest directions weighted by
+        clamped to the last ring; inside the first ring (theta below its polar angle) blended
+        toward the pole, valued as the mean of the two phi neighbours and the two opposite them,
+        so the weights are continuous through the pole. Otherwise: the 3 nearest directions weighted by
         the inverse of their angular distance (an exact hit gets all the weight), padded
         with a zero-weight fourth entry.
         """
@@ -104,6 +106,16 @@ def _grid_weights(w: np.ndarray, n_theta: int, n_phi: int):
     j1 = (j0 + 1) % n_phi
     idx = np.stack([k0 * n_phi + j0, k0 * n_phi + j1, k1 * n_phi + j0, k1 * n_phi + j1], axis=1)
     wts = np.stack([(1 - at) * (1 - ap), (1 - at) * ap, at * (1 - ap), at * ap], axis=1)
+    # Inside the first ring: toward the pole, whose value is the mean of the two phi neighbours
+    # and the two opposite them (so that the weights are continuous through the pole).
+    cap = np.nonzero(theta < 0.25 * np.pi / n_theta)[0]
+    if len(cap):
+        a = theta[cap] / (0.25 * np.pi / n_theta)
+        opposite = n_phi // 2
+        j0c, j1c, apc = j0[cap], j1[cap], ap[cap]
+        idx[cap] = np.stack([j0c, j1c, (j0c + opposite) % n_phi, (j1c + opposite) % n_phi], axis=1)
+        near, far = 0.5 * (1 + a), 0.5 * (1 - a)
+        wts[cap] = np.stack([(1 - apc) * near, apc * near, (1 - apc) * far, apc * far], axis=1)
     return idx, wts
 
 

@@ -113,12 +113,23 @@ class BTF:
         """(H, W) float32 VMF slice of direction d: metres to the first hit, +inf if none."""
         return np.array(self.vmf_volume()[self._check_direction(d)])
 
-    def eval(self, u: ArrayLike, v: ArrayLike, wo: ArrayLike, wi: ArrayLike, *, raw: bool = False) -> np.ndarray:
+    def eval(
+        self,
+        u: ArrayLike,
+        v: ArrayLike,
+        wo: ArrayLike,
+        wi: ArrayLike,
+        *,
+        raw: bool = False,
+        lights: tuple[np.ndarray, np.ndarray] | None = None,
+    ) -> np.ndarray:
         """BTF values at tile fractions (u, v) (N,) for unit directions wo, wi (N, 3) -> (N, 3).
 
         Bilinear between texel centres (periodic), and between directions with the direction
         set's interpolation weights (bilinear in theta, phi on the grid). raw=True reads the
-        uncompressed BTF kept by --keep-raw instead of the compressed one.
+        uncompressed BTF kept by --keep-raw instead of the compressed one. lights: (indices,
+        weights), both (N, 4), the light directions to blend instead of wi's neighbours (the
+        renderer's shadow-keeping choice of them).
         """
         u, v = _finite("u", u).ravel(), _finite("v", v).ravel()
         wo, wi = _finite("wo", wo), _finite("wi", wi)
@@ -141,7 +152,7 @@ class BTF:
         iv = np.stack([y0, y0, y0 + 1, y0 + 1], axis=1) % h
         wt = np.stack([(1 - ax) * (1 - ay), ax * (1 - ay), (1 - ax) * ay, ax * ay], axis=1)
         oi, ow = self.direction_set.interpolation(wo)
-        ii, iw = self.direction_set.interpolation(wi)
+        ii, iw = self.direction_set.interpolation(wi) if lights is None else lights
         if not raw and self.compressed is not None:
             return self.compressed.interpolate(iv, iu, wt, oi, ow, ii, iw)
         # All 4 texels x 4 view x 4 light neighbours, as one gather.

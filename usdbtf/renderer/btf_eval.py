@@ -19,6 +19,7 @@ from numba import njit, prange
 
 from usdbtf.formats.btf import BTF
 from usdbtf.formats.compressed import SQUARED, TUCKER, offsets, to_dense
+from usdbtf.renderer.light_shadows import shadowed_light_weights
 from usdbtf.renderer.lookup import direction_weights, texel_weights
 
 
@@ -39,9 +40,10 @@ def _pick(weights, xi):
 
 
 @njit(inline="always", cache=True)
-def _neighbours(n, fu, fv, wo, wi, xi, pick_light, width, height, n_theta, n_phi, dirs):
+def _neighbours(n, fu, fv, wo, wi, xi, pick_light, light_idx, light_w, width, height, n_theta, n_phi, dirs):
     """Point n's texel, view and light neighbours and their weights (one texel and one view picked
-    when xi has rows, and one light too with pick_light)."""
+    when xi has rows, and one light too with pick_light). With rows, light_idx, light_w (N, 4) are
+    the light neighbours and weights (usdbtf.renderer.light_shadows) instead of wi's."""
     iu = np.empty(4, np.int64)
     iv = np.empty(4, np.int64)
     wt = np.empty(4)
@@ -51,7 +53,12 @@ def _neighbours(n, fu, fv, wo, wi, xi, pick_light, width, height, n_theta, n_phi
     iw = np.empty(4)
     texel_weights(fu[n], fv[n], width, height, iu, iv, wt)
     direction_weights(wo[n, 0], wo[n, 1], wo[n, 2], n_theta, n_phi, dirs, oi, ow)
-    direction_weights(wi[n, 0], wi[n, 1], wi[n, 2], n_theta, n_phi, dirs, ii, iw)
+    if light_idx.shape[0]:
+        for k in range(4):
+            ii[k] = light_idx[n, k]
+            iw[k] = light_w[n, k]
+    else:
+        direction_weights(wi[n, 0], wi[n, 1], wi[n, 2], n_theta, n_phi, dirs, ii, iw)
     if xi.shape[0]:
         _pick(wt, xi[n, 0])
         _pick(ow, xi[n, 1])
@@ -81,6 +88,8 @@ def eval_compressed(
     wi,
     xi,
     pick_light,
+    light_idx,
+    light_w,
     view_coeffs,
     view_basis,
     light_coeffs,
@@ -110,6 +119,8 @@ def eval_compressed(
     filtering: the expected value is the interpolated BTF at a 16th of the cost; without
     pick_light the four lights are blended, a quarter of that saving spent on less noise); with 0
     rows the values at every neighbouring (texel, view, light) grid point are blended.
+    light_idx, light_w (N, 4) int64 and float64, or with 0 rows: the light neighbours and their
+    weights, when something other than wi's interpolation chose them (light_shadows).
     """
     height, width = rank.shape
     rank_cap = light_counts.shape[0]
@@ -119,7 +130,9 @@ def eval_compressed(
         out[n, 2] = 0.0
         if wo[n, 2] <= 0.0 or wi[n, 2] <= 0.0:
             continue
-        iu, iv, wt, oi, ow, ii, iw = _neighbours(n, fu, fv, wo, wi, xi, pick_light, width, height, n_theta, n_phi, dirs)
+        iu, iv, wt, oi, ow, ii, iw = _neighbours(
+            n, fu, fv, wo, wi, xi, pick_light, light_idx, light_w, width, height, n_theta, n_phi, dirs
+        )
         view_factor = np.empty(rank_cap)
         for k in range(4):
             y = iv[k]
@@ -166,7 +179,9 @@ def eval_compressed(
 
 
 @njit(parallel=True, cache=True)
-def eval_tables(fu, fv, wo, wi, xi, pick_light, view_table, light_table, rank, square, n_theta, n_phi, dirs, out):
+def eval_tables(
+    fu, fv, wo, wi, xi, pick_light, light_idx, light_w, view_table, light_table, rank, square, n_theta, n_phi, dirs, out
+):
     """eval_compressed over decoded factors: view_table (H, W, D, K) = F_j(o) and light_table
     (H, W, D, K, 3) = G_j(c, i), both already clamped at zero where the encoding clamps (the same
     values, fewer operations: 4 loads per slot instead of P_j + 3 Q_j multiply-adds)."""
@@ -177,7 +192,9 @@ def eval_tables(fu, fv, wo, wi, xi, pick_light, view_table, light_table, rank, s
         out[n, 2] = 0.0
         if wo[n, 2] <= 0.0 or wi[n, 2] <= 0.0:
             continue
-        iu, iv, wt, oi, ow, ii, iw = _neighbours(n, fu, fv, wo, wi, xi, pick_light, width, height, n_theta, n_phi, dirs)
+        iu, iv, wt, oi, ow, ii, iw = _neighbours(
+            n, fu, fv, wo, wi, xi, pick_light, light_idx, light_w, width, height, n_theta, n_phi, dirs
+        )
         for k in range(4):
             y = iv[k]
             x = iu[k]
@@ -297,6 +314,28 @@ class BtfSampler:
         tables = self.table_bytes if self.light_table is not None else 0
         return self.view_coeffs.nbytes + self.light_coeffs.nbytes + tables
 
+    @property
+    def vmf(self) -> np.ndarray:
+        """(D, H, W) float32 VMF, read at the first lookup that needs it."""
+        if self._vmf is None:
+            self._vmf = self.btf.vmf_volume()
+        return self._vmf
+
+    def _tile_depth(self, hit: np.ndarray) -> float:
+        """The tile's depth in metres (for bakes that did not record it: the deepest point seen)."""
+        return self.btf.record.tile_depth or float(np.max(-hit[:, 2], initial=0.0))
+
+    def shadowed_lights(self, hit: np.ndarray, wi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(indices, weights) (N, 4) of the light neighbours of wi to blend at the points seen, hit
+        (tile metres): those whose baked shadow agrees with the VMF's for wi (light_shadows)."""
+        idx = np.empty((len(wi), 4), np.int64)
+        weights = np.empty((len(wi), 4))
+        sx, sy = self.btf.record.tile_size
+        shadowed_light_weights(
+            hit, wi, self.vmf, self.dirs, self.n_theta, self.n_phi, sx, sy, self._tile_depth(hit), idx, weights
+        )
+        return idx, weights
+
     def reproject(self, fu, fv, wo, xi, hit) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """View interpolation that follows parallax: (fu, fv, wo) with wo replaced by the grid view
         direction xi[:, 1] picks (as the blend would) and fu, fv by the texel where that direction
@@ -311,13 +350,12 @@ class BtfSampler:
         sx, sy = self.btf.record.tile_size
         fu2 = (hit[:, 0] + w[:, 0] * up) / sx
         fv2 = (hit[:, 1] + w[:, 1] * up) / sy
-        if self._vmf is None:
-            self._vmf = self.btf.vmf_volume()
-        h, width = self._vmf.shape[1:]
+        vmf = self.vmf
+        h, width = vmf.shape[1:]
         iu = np.floor(np.mod(fu2, 1.0) * width).astype(np.int64) % width
         iv = np.floor(np.mod(fv2, 1.0) * h).astype(np.int64) % h
-        depth = self.btf.record.tile_depth or float(np.max(-hit[:, 2], initial=0.0))
-        hidden = self._vmf[idx, iv, iu] < up - PARALLAX_OCCLUSION * depth
+        depth = self._tile_depth(hit)
+        hidden = vmf[idx, iv, iu] < up - PARALLAX_OCCLUSION * depth
         return np.where(hidden, fu, fu2), np.where(hidden, fv, fv2), w
 
     def __call__(
@@ -329,36 +367,53 @@ class BtfSampler:
         xi: np.ndarray | None = None,
         hit: np.ndarray | None = None,
         blend_lights: bool = False,
+        parallax: bool = True,
+        keep_shadows: bool = False,
+        nearest_texel: bool = False,
     ) -> np.ndarray:
         """(N, 3) float64 BTF values (tile fractions fu, fv; tile-frame unit directions wo, wi).
         xi (N, 3) uniform numbers pick one neighbour texel and direction each (see
         eval_compressed); None blends them all (BTF.eval's value). hit (N, 3): the points seen, in
-        tile metres, for view interpolation that follows parallax (reproject; with xi, on a grid).
-        blend_lights: with xi, blend the four neighbouring light directions instead of picking one."""
+        tile metres, for view interpolation that follows parallax (reproject; with xi, on a grid;
+        parallax=False leaves it off) and, with keep_shadows, for light neighbours chosen by their
+        shadows (usdbtf.renderer.light_shadows). blend_lights: with xi, blend the light neighbours
+        instead of picking one. nearest_texel: the texel under each point instead of the
+        bilinear blend of four (what a coarser texel grid costs: validate-bake --explain)."""
         n = len(fu)
         out = np.zeros((n, 3))
         if n == 0:
             return out
-        if hit is not None and xi is not None and self.n_theta:
-            fu, fv, wo = self.reproject(
-                np.asarray(fu, np.float64),
-                np.asarray(fv, np.float64),
-                np.ascontiguousarray(wo, np.float64),
-                np.ascontiguousarray(xi, np.float64),
-                np.asarray(hit, np.float64),
-            )
+        fu = np.ascontiguousarray(fu, np.float64)
+        fv = np.ascontiguousarray(fv, np.float64)
+        wo = np.ascontiguousarray(wo, np.float64)
+        wi = np.ascontiguousarray(wi, np.float64)
+        on_grid = hit is not None and self.n_theta > 0
+        if on_grid:
+            hit = np.ascontiguousarray(hit, np.float64)
+        light_idx, light_w = np.zeros((0, 4), np.int64), np.zeros((0, 4))
+        if on_grid and keep_shadows:
+            light_idx, light_w = self.shadowed_lights(hit, wi)
+        if on_grid and parallax and xi is not None:
+            fu, fv, wo = self.reproject(fu, fv, wo, np.ascontiguousarray(xi, np.float64), hit)
+        if nearest_texel:
+            width, height = self.btf.resolution
+            fu = (np.floor(np.mod(fu, 1.0) * width) + 0.5) / width
+            fv = (np.floor(np.mod(fv, 1.0) * height) + 0.5) / height
         if self.raw:
             ok = (wo[:, 2] > 0) & (wi[:, 2] > 0)
             if ok.any():
-                out[ok] = self.btf.eval(fu[ok], fv[ok], wo[ok], wi[ok], raw=True)
+                lights = (light_idx[ok], light_w[ok]) if len(light_idx) else None
+                out[ok] = self.btf.eval(fu[ok], fv[ok], wo[ok], wi[ok], raw=True, lights=lights)
             return out
         args = (
-            np.ascontiguousarray(fu, np.float64),
-            np.ascontiguousarray(fv, np.float64),
-            np.ascontiguousarray(wo, np.float64),
-            np.ascontiguousarray(wi, np.float64),
+            fu,
+            fv,
+            wo,
+            wi,
             np.zeros((0, 3)) if xi is None else np.ascontiguousarray(xi, np.float64),
             not blend_lights,
+            light_idx,
+            light_w,
         )
         if self.view_table is not None:
             eval_tables(

@@ -54,6 +54,16 @@ VIEW_INTERPOLATION = ("parallax", "blend")
 # How BTF lookups take the neighbouring grid light directions: blended (four lookups), or one
 # picked with its weight's probability (one lookup: a glossy tile's value jumps between them).
 LIGHT_LOOKUPS = ("blend", "pick")
+# Which grid light directions BTF lookups take: those whose baked shadow agrees with the VMF's
+# shadow for the light (usdbtf.renderer.light_shadows), or all four (shadows cross-fade).
+SHADOW_INTERPOLATION = ("vmf", "blend")
+# Which texels BTF lookups read: the four around the point, blended, or the one under it.
+TEXEL_FILTER = ("bilinear", "nearest")
+
+
+def _check_choice(name: str, value: str, choices: tuple[str, ...]) -> None:
+    if value not in choices:
+        raise UsageError(f"{name} must be one of {', '.join(choices)}, got {value!r}")
 
 
 @dataclass
@@ -97,15 +107,14 @@ class Integrator:
         brdf_sampling: str = "mis",
         view_interpolation: str = "parallax",
         light_lookups: str = "blend",
+        shadow_interpolation: str = "vmf",
+        texel_filter: str = "bilinear",
     ):
-        if light_lookups not in LIGHT_LOOKUPS:
-            raise UsageError(f"light_lookups must be one of {', '.join(LIGHT_LOOKUPS)}, got {light_lookups!r}")
-        if view_interpolation not in VIEW_INTERPOLATION:
-            raise UsageError(
-                f"view_interpolation must be one of {', '.join(VIEW_INTERPOLATION)}, got {view_interpolation!r}"
-            )
-        if brdf_sampling not in BRDF_SAMPLING:
-            raise UsageError(f"brdf_sampling must be one of {', '.join(BRDF_SAMPLING)}, got {brdf_sampling!r}")
+        _check_choice("texel_filter", texel_filter, TEXEL_FILTER)
+        _check_choice("shadow_interpolation", shadow_interpolation, SHADOW_INTERPOLATION)
+        _check_choice("light_lookups", light_lookups, LIGHT_LOOKUPS)
+        _check_choice("view_interpolation", view_interpolation, VIEW_INTERPOLATION)
+        _check_choice("brdf_sampling", brdf_sampling, BRDF_SAMPLING)
         self.tracer = tracer
         self.solids = solids
         self.solid_face_normals = solids.face_normals()
@@ -120,6 +129,8 @@ class Integrator:
         self.parallax = view_interpolation == "parallax"
         # Between grid lights: all four neighbours weighed, or one picked at random.
         self.blend_lights = light_lookups == "blend"
+        self.keep_shadows = shadow_interpolation == "vmf"
+        self.nearest_texel = texel_filter == "nearest"
         # With MIS: one sample among the lights only light sampling finds, one of each other light.
         self.sampled_alone, self.escaping = lights.for_mis()
         self.stats = RenderStats()
@@ -257,11 +268,10 @@ class Integrator:
 
     def _btf_values(self, slab, fu, fv, wo, wi, rng, tex):
         """BTF values at hits (their slabs, tile fractions, view and light in the tile frame, and
-        tex: the points seen, in tile metres, when the view interpolation follows parallax)."""
+        tex: the points seen, in tile metres, for the interpolations that follow them)."""
         out = np.zeros((len(slab), 3))
         which = self.shell.btf[slab]
         xi = rng.random((len(slab), 3)) if self.stochastic else None
-        hit = tex if self.parallax else None
         for m in np.unique(which):
             k = np.nonzero(which == m)[0]
             out[k] = self.samplers[m](
@@ -270,8 +280,11 @@ class Integrator:
                 wo[k],
                 wi[k],
                 None if xi is None else xi[k],
-                None if hit is None else hit[k],
+                tex[k],
                 blend_lights=self.blend_lights,
+                parallax=self.parallax,
+                keep_shadows=self.keep_shadows,
+                nearest_texel=self.nearest_texel,
             )
         self.stats.btf_evaluations += len(slab)
         return out

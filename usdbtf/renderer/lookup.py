@@ -47,9 +47,11 @@ def texel_weights(fu, fv, width, height, iu, iv, wt):
 def direction_weights(wx, wy, wz, n_theta, n_phi, vectors, idx, wts):
     """Indices idx (4,) and weights wts (4,) of the directions interpolating the unit vector w.
 
-    On a grid (n_theta > 0): bilinear in (theta, phi), phi periodic, theta clamped to the first and
-    last rings. Otherwise (vectors (D, 3)): the 3 nearest directions weighted by the inverse of
-    their angular distance, the fourth entry of weight 0.
+    On a grid (n_theta > 0): bilinear in (theta, phi), phi periodic, theta clamped to the last
+    ring; inside the first ring, blended toward the pole, valued as the mean of the two phi
+    neighbours and the two opposite them (continuous through the pole). Otherwise (vectors
+    (D, 3)): the 3 nearest directions weighted by the inverse of their angular distance, the
+    fourth entry of weight 0.
     """
     if n_theta > 0:
         theta = math.acos(min(1.0, max(-1.0, wz)))
@@ -73,6 +75,16 @@ def direction_weights(wx, wy, wz, n_theta, n_phi, vectors, idx, wts):
         wts[1] = (1 - at) * ap
         wts[2] = at * (1 - ap)
         wts[3] = at * ap
+        cap = 0.25 * math.pi / n_theta  # the first ring's polar angle
+        if theta < cap:  # toward the pole, as usdbtf.core.directions does
+            a = theta / cap
+            opposite = n_phi // 2
+            idx[2] = (j0 + opposite) % n_phi
+            idx[3] = (j1 + opposite) % n_phi
+            wts[0] = (1 - ap) * 0.5 * (1 + a)
+            wts[1] = ap * 0.5 * (1 + a)
+            wts[2] = (1 - ap) * 0.5 * (1 - a)
+            wts[3] = ap * 0.5 * (1 - a)
         return
     # Explicit set: keep the 3 largest cosines.
     best = np.full(3, -2.0)

@@ -75,12 +75,16 @@ def render_scene(
     brdf_sampling: str = "mis",
     view_interpolation: str = "parallax",
     light_lookups: str = "blend",
+    shadow_interpolation: str = "vmf",
+    texel_filter: str = "bilinear",
 ) -> RenderResult:
     """Render a scene read by usdbtf.usd.render_scene.read_render_scene (see usdbtf.render; the
     ground truth needs it read with tiles=True). brdf_sampling: "mis" (the default) or "cosine",
     how plain surfaces bounce; view_interpolation: "parallax" (the default) or "blend", how BTF
     lookups interpolate between grid view directions; light_lookups: "blend" (the default) or
-    "pick", how they take the neighbouring grid light directions (usdbtf.renderer.integrator)."""
+    "pick", how they take the neighbouring grid light directions; shadow_interpolation: "vmf" (the
+    default) or "blend", which of those they take; texel_filter: "bilinear" (the default) or
+    "nearest" (usdbtf.renderer.integrator)."""
     check_options(resolution, spp, bounces, method, seed)
     bounces = DEFAULT_BOUNCES[method] if bounces is None else bounces
     timings = {}
@@ -143,6 +147,8 @@ def render_scene(
         brdf_sampling=brdf_sampling,
         view_interpolation=view_interpolation,
         light_lookups=light_lookups,
+        shadow_interpolation=shadow_interpolation,
+        texel_filter=texel_filter,
     )
     timings["setup"] = time.perf_counter() - t
 

@@ -57,6 +57,113 @@ class MaterialCheck:
         }
 
 
+# validate-bake --explain: each cause of a BTF render's error, the render variant that changes
+# that part alone (render_scene options), and the setting a pipeline user would change.
+CAUSES = (
+    (
+        "compression",
+        "the raw BTF instead of the compressed one",
+        {"raw": True},
+        "re-compress tighter (usdbtf recompress --max-relative-rmse)",
+    ),
+    (
+        "view interpolation",
+        "grid views blended at one texel instead of following parallax",
+        {"view_interpolation": "blend"},
+        "more --directions (the view grid is coarse for this geometry's parallax)",
+    ),
+    (
+        "light interpolation and shadows",
+        "grid lights blended with their shadows cross-faded instead of kept",
+        {"shadow_interpolation": "blend"},
+        "more --directions (the light grid is coarse for these shadows and highlights)",
+    ),
+    (
+        "light direction",
+        "the light direction taken at the hit instead of traced through the slabs",
+        {"light_at_hit": True},
+        "a finer mesh, or a smaller tile against the surface's curvature",
+    ),
+    (
+        "texel resolution and filtering",
+        "the nearest texel instead of four blended",
+        {"texel_filter": "nearest"},
+        "more --resolution (the texels are coarse against the pixels)",
+    ),
+)
+
+
+@dataclass
+class CauseFigure:
+    """One row of --explain for one material: the FLIP against the ground truth of the variant
+    that changes one part of the BTF render (None: not measured, with why in `note`)."""
+
+    cause: str
+    variant: str
+    flip: float | None
+    default_flip: float
+    advice: str
+    note: str = ""
+
+    @property
+    def difference(self) -> float | None:
+        return None if self.flip is None else self.flip - self.default_flip
+
+    def line(self) -> str:
+        if self.flip is None:
+            return f"  {self.cause}: not measured ({self.note})"
+        d = self.difference
+        if self.cause == "compression":  # the variant is the BTF without this error
+            share = f"accounts for {-d:+.3f}" if abs(d) >= 0.005 else "accounts for none of it"
+            return f"  {self.cause}: FLIP {self.flip:.3f} with {self.variant} ({share}); if large: {self.advice}"
+        return (
+            f"  {self.cause}: FLIP {self.flip:.3f} with {self.variant} ({d:+.3f}); "
+            f"a large rise says this part matters here: {self.advice}"
+        )
+
+    def as_dict(self) -> dict:
+        return {
+            "cause": self.cause,
+            "variant": self.variant,
+            "flip_mean": self.flip,
+            "difference": self.difference,
+            "advice": self.advice,
+            "note": self.note,
+        }
+
+
+@dataclass
+class Explanation:
+    """validate-bake --explain for one material: the noise floors and one CauseFigure per cause."""
+
+    material: str
+    flip: float
+    btf_noise: float | None
+    truth_noise: float | None
+    causes: list[CauseFigure]
+
+    def lines(self) -> list[str]:
+        noise = (
+            f"  Monte Carlo noise: two seeds differ by FLIP {_fmt(self.btf_noise)} (BTF) and "
+            f"{_fmt(self.truth_noise)} (ground truth); the figure is bias only where both are well "
+            "under it: raise --spp and --truth-spp until they are"
+        )
+        return [f"{self.material}: FLIP mean {self.flip:.3f}, explained:", noise] + [c.line() for c in self.causes]
+
+    def as_dict(self) -> dict:
+        return {
+            "material": self.material,
+            "flip_mean": self.flip,
+            "btf_noise_flip": self.btf_noise,
+            "truth_noise_flip": self.truth_noise,
+            "causes": [c.as_dict() for c in self.causes],
+        }
+
+
+def _fmt(x: float | None) -> str:
+    return "-" if x is None else f"{x:.3f}"
+
+
 @dataclass
 class BakeValidation:
     checks: list[MaterialCheck]
@@ -64,6 +171,7 @@ class BakeValidation:
     truth: object
     noise_flip: float | None = None  # mean FLIP between two seeds of the ground truth, when measured
     notes: list[str] = field(default_factory=list)
+    explanations: list[Explanation] = field(default_factory=list)  # --explain, per material
 
     @property
     def passed(self) -> bool:
@@ -77,6 +185,7 @@ class BakeValidation:
             "btf_stats": self.btf.stats,
             "truth_stats": self.truth.stats,
             "notes": self.notes,
+            **({"explain": [e.as_dict() for e in self.explanations]} if self.explanations else {}),
         }
 
     def heatmap(self) -> np.ndarray:
@@ -96,9 +205,12 @@ def validate_bake(
     max_flip: float = MAX_FLIP,
     min_iou: float = MIN_IOU,
     noise_floor: bool = False,
+    explain: bool = False,
     progress=None,
 ) -> BakeValidation:
-    """Render scene_path with --method btf and ground-truth and compare them per BTF material."""
+    """Render scene_path with --method btf and ground-truth and compare them per BTF material.
+    noise_floor: render the ground truth with a second seed too. explain: render the variants of
+    CAUSES and the BTF with a second seed too (implies noise_floor), for BakeValidation.explanations."""
     from usdbtf.core.render_scene import RenderScene
     from usdbtf.renderer.pipeline import check_options, render_scene
     from usdbtf.usd.render_scene import read_render_scene
@@ -130,7 +242,8 @@ def validate_bake(
     )
     notes = list(dict.fromkeys(btf.notes + truth.notes))
     noise = None
-    if noise_floor:
+    other = None
+    if noise_floor or explain:
         other = render_scene(
             scene,
             spp=truth_spp,
@@ -148,4 +261,52 @@ def validate_bake(
         mask = np.maximum(btf.btf_coverage[..., k], truth.btf_coverage[..., k]) > 0
         comparison = compare_images(truth.image, btf.image, mask, flip_map) if mask.any() else None
         checks.append(MaterialCheck(name, comparison, float(max_flip), float(min_iou)))
-    return BakeValidation(checks=checks, btf=btf, truth=truth, noise_flip=noise, notes=notes)
+    result = BakeValidation(checks=checks, btf=btf, truth=truth, noise_flip=noise, notes=notes)
+    if explain:
+
+        def variant(label, seed=seed, **options):
+            return render_scene(
+                scene, spp=spp, bounces=bounces, method="btf", seed=seed, progress=stage(label), **common, **options
+            )
+
+        btf_again = variant("btf render, second seed", seed=seed + 1)
+        result.explanations = _explain(result, variant, btf_again, other)
+    return result
+
+
+def _explain(result: BakeValidation, variant, btf_again, truth_again) -> list[Explanation]:
+    """One Explanation per seen material: each CAUSES variant rendered (variant(label, **options))
+    and compared with the ground truth over the material's pixels."""
+    btf, truth = result.btf, result.truth
+    figures = {}  # cause -> (flip per material index, or None with a note)
+    for cause, _, options, _ in CAUSES:
+        try:
+            image = variant(cause, **options).image
+        except InputError as e:  # a bake without --keep-raw has no raw BTF: said, not fatal
+            figures[cause] = (None, str(e).split(": ", 1)[-1])
+            continue
+        flip_map = flip_error(truth.image[..., :3], image[..., :3])
+        figures[cause] = (flip_map, "")
+    btf_noise_map = flip_error(btf.image[..., :3], btf_again.image[..., :3])
+    truth_noise_map = flip_error(truth.image[..., :3], truth_again.image[..., :3])
+    out = []
+    for k, check in enumerate(result.checks):
+        if check.comparison is None or check.comparison.mapped is None or check.comparison.mapped.pixels == 0:
+            continue
+        mask = np.maximum(btf.btf_coverage[..., k], truth.btf_coverage[..., k]) > 0
+        default = check.comparison.mapped.flip_mean
+        rows = []
+        for cause, text, _, advice in CAUSES:
+            flip_map, note = figures[cause]
+            value = None if flip_map is None else float(flip_map[mask].mean())
+            rows.append(CauseFigure(cause, text, value, default, advice, note))
+        out.append(
+            Explanation(
+                check.material,
+                default,
+                float(btf_noise_map[mask].mean()),
+                float(truth_noise_map[mask].mean()),
+                rows,
+            )
+        )
+    return out
