@@ -731,3 +731,30 @@ def test_parallax_view_interpolation_sees_what_the_view_sees_on_a_sunken_striped
     parallax = np.abs(lookup(seen) - truth)[keep].mean()
     blend = np.abs(lookup(None) - truth)[keep].mean()
     assert parallax < 0.03 and parallax < 0.25 * blend, (parallax, blend)
+
+
+def test_rendering_to_a_noise_target_stops_where_the_estimate_says_and_keeps_the_same_numbers(bakes, tmp_path):
+    """--noise E: the samples are the first N of the fixed-count render (bit for bit), N is a power
+    of two from 8 on, a looser target takes no more samples than a tighter one, and the estimate
+    (two halves of the samples) says what two seeds at N samples measure, within a factor 1.5."""
+    scene = rs.quad_scene(tmp_path / "s.usda", bakes["block"], 0.12, (0.3, -0.2, 1.0), (-0.4, 0.3, 0.8), dome=0.5)
+    loose = render_result(scene, resolution=(32, 32), spp=256, noise=0.05, method="btf")
+    tight = render_result(scene, resolution=(32, 32), spp=256, noise=0.02, method="btf")
+    n_loose, n_tight = loose.stats["spp"], tight.stats["spp"]
+    assert n_loose in (8, 16, 32, 64, 128, 256) and n_loose <= n_tight <= 256
+    assert tight.stats["noise_target"] == 0.02 and tight.stats["spp_limit"] == 256
+    fixed = render_result(scene, resolution=(32, 32), spp=n_tight, method="btf")
+    np.testing.assert_array_equal(fixed.image, tight.image)
+    other = render_result(scene, resolution=(32, 32), spp=n_tight, method="btf", seed=1)
+    a, b = tight.image[..., :3], other.image[..., :3]
+    measured = np.sqrt(np.mean((a - b) ** 2) / 2) / np.sqrt(np.mean(a**2))  # one image's noise
+    assert 0.02 / 1.5 / 2 < measured < 0.02 * 1.5, (measured, n_tight)
+    with pytest.raises(UsageError, match="noise"):
+        render_result(scene, resolution=(8, 8), noise=0.0)
+
+
+def test_a_noise_target_not_reached_is_said(bakes, tmp_path):
+    scene = rs.quad_scene(tmp_path / "s.usda", bakes["block"], 0.12, (0.3, -0.2, 1.0), (-0.4, 0.3, 0.8), dome=0.5)
+    result = render_result(scene, resolution=(16, 16), spp=8, noise=0.001, method="btf")
+    assert result.stats["spp"] == 8 and result.stats["noise"] > 0.001
+    assert any("noise target 0.001 was not reached in 8 samples" in note for note in result.notes), result.notes

@@ -414,6 +414,13 @@ def _add_view_options(p, default_width: int) -> None:
     )
     p.add_argument("--spp", type=_positive_int, default=16, metavar="N", help="samples per pixel (default 16)")
     p.add_argument("--seed", type=_non_negative_int, default=0, help="random seed (default 0)")
+    p.add_argument(
+        "--noise",
+        type=_unit_float,
+        metavar="E",
+        help="render until the image's estimated relative noise (from its two halves of samples) is at "
+        "most E, for example 0.01; the spp options are then the most samples a pixel takes",
+    )
 
 
 def _add_render_parsers(sub) -> None:
@@ -579,6 +586,7 @@ def _cmd_render(args) -> int:
             raw=args.raw,
             light_at_hit=args.light_at_hit,
             progress=bar,
+            noise=args.noise,
         )
     finally:
         bar.close()
@@ -699,6 +707,7 @@ def _cmd_validate_bake(args) -> int:
             min_iou=args.min_iou,
             noise_floor=args.noise_floor,
             explain=args.explain,
+            noise=args.noise,
             progress=bar,
         )
     finally:

@@ -89,6 +89,8 @@ class RenderStats:
     seconds: dict = field(default_factory=dict)
     btf_evaluations: int = 0
     lost_rays: int = 0  # marches that found no way out of a slab (counted as misses / unlit)
+    samples: int = 0  # samples a pixel taken (fewer than asked when a noise target was met)
+    noise: float | None = None  # the image's estimated relative noise, when rendered to a target
 
 
 class Integrator:
@@ -401,18 +403,24 @@ def render_pixels(
     jitter: bool = True,
     progress=None,
     btf_count: int = 0,
+    noise: float | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """(H, W, 4) float32 linear RGBA: the mean of `spp` samples per pixel (a box filter over the
     pixel), A the fraction of samples that hit something; and (H, W, btf_count) float32 the
-    fraction whose first hit is on each BTF material."""
+    fraction whose first hit is on each BTF material.
+
+    noise: stop before `spp` once the image's estimated noise is at most this (image_noise, checked
+    at 8, 16, 32, ... samples); integrator.stats.samples says how many were taken."""
     n_pixels = width * height
-    acc = np.zeros((n_pixels, 4))
+    halves = np.zeros((2, n_pixels, 4))  # even and odd samples, for the noise estimate
     coverage = np.zeros((n_pixels, btf_count))
     pixel = np.arange(n_pixels, dtype=np.int64)
     total = spp * n_pixels
     done = 0
+    taken = spp
     t0 = time.perf_counter()
     for s in range(spp):
+        acc = halves[s % 2]
         for start in range(0, n_pixels, BATCH_RAYS):
             ids = pixel[start : start + BATCH_RAYS]
             # One stream per (seed, sample, batch): the same numbers whatever else was rendered.
@@ -430,8 +438,33 @@ def render_pixels(
             done += len(ids)
             if progress is not None:
                 progress("render", done, total)
+        n = s + 1
+        if noise is not None and n >= NOISE_CHECK_FROM and n & (n - 1) == 0 and n < spp:
+            if image_noise(halves[0] / (n // 2), halves[1] / (n // 2)) <= noise:
+                taken = n
+                if progress is not None:
+                    progress("render", total, total)
+                break
     integrator.stats.seconds["trace"] = time.perf_counter() - t0
+    integrator.stats.samples = taken
+    if noise is not None and taken >= 2:
+        integrator.stats.noise = image_noise(halves[0] / (taken // 2), halves[1] / ((taken + 1) // 2))
     return (
-        (acc / spp).reshape(height, width, 4).astype(np.float32),
-        (coverage / spp).reshape(height, width, btf_count).astype(np.float32),
+        (halves.sum(axis=0) / taken).reshape(height, width, 4).astype(np.float32),
+        (coverage / taken).reshape(height, width, btf_count).astype(np.float32),
     )
+
+
+# Renders to a noise target check it from this many samples a pixel on (fewer say little).
+NOISE_CHECK_FROM = 8
+
+
+def image_noise(a: np.ndarray, b: np.ndarray) -> float:
+    """The estimated noise of the mean of two independent half renders a, b (N, 4) of the same
+    image: the RMS over pixels of (a - b) / 2 (the standard error of their mean, per pixel) over
+    the RMS of the mean, in RGB. 0 for an image that is black."""
+    mean = 0.5 * (a[:, :3] + b[:, :3])
+    scale = float(np.sqrt(np.mean(mean**2)))
+    if scale == 0.0:
+        return 0.0
+    return float(np.sqrt(np.mean((0.5 * (a[:, :3] - b[:, :3])) ** 2))) / scale

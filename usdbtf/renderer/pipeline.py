@@ -44,8 +44,10 @@ def _integer(value, name: str, minimum: int) -> int:
     return int(value)
 
 
-def check_options(resolution, spp, bounces, method, seed=0) -> None:
+def check_options(resolution, spp, bounces, method, seed=0, noise=None) -> None:
     """UsageError unless the render options are what render() documents."""
+    if noise is not None and (isinstance(noise, bool) or not isinstance(noise, (int, float)) or not 0 < noise <= 1):
+        raise UsageError(f"noise must be a number in (0, 1], got {noise!r}")
     if resolution is not None:
         if not isinstance(resolution, (tuple, list)) or len(resolution) != 2:
             raise UsageError(f"resolution must be (width, height), got {resolution!r}")
@@ -77,6 +79,7 @@ def render_scene(
     light_lookups: str = "blend",
     shadow_interpolation: str = "vmf",
     texel_filter: str = "bilinear",
+    noise: float | None = None,
 ) -> RenderResult:
     """Render a scene read by usdbtf.usd.render_scene.read_render_scene (see usdbtf.render; the
     ground truth needs it read with tiles=True). brdf_sampling: "mis" (the default) or "cosine",
@@ -84,8 +87,10 @@ def render_scene(
     lookups interpolate between grid view directions; light_lookups: "blend" (the default) or
     "pick", how they take the neighbouring grid light directions; shadow_interpolation: "vmf" (the
     default) or "blend", which of those they take; texel_filter: "bilinear" (the default) or
-    "nearest" (usdbtf.renderer.integrator)."""
-    check_options(resolution, spp, bounces, method, seed)
+    "nearest" (usdbtf.renderer.integrator). noise: render until the image's estimated relative
+    noise is at most this (usdbtf.renderer.integrator.image_noise), spp samples at most; the stats'
+    "spp" says how many were taken."""
+    check_options(resolution, spp, bounces, method, seed, noise)
     bounces = DEFAULT_BOUNCES[method] if bounces is None else bounces
     timings = {}
     notes = []
@@ -153,14 +158,25 @@ def render_scene(
     timings["setup"] = time.perf_counter() - t
 
     image, coverage = render_pixels(
-        integrator, cam, width, height, spp, seed, jitter=jitter, progress=progress, btf_count=len(scene.btf_materials)
+        integrator,
+        cam,
+        width,
+        height,
+        spp,
+        seed,
+        jitter=jitter,
+        progress=progress,
+        btf_count=len(scene.btf_materials),
+        noise=noise,
     )
     timings["trace"] = integrator.stats.seconds["trace"]
-    samples = width * height * spp
+    taken = integrator.stats.samples
+    samples = width * height * taken
     stats = {
         "seconds": timings,
         "resolution": [width, height],
-        "spp": spp,
+        "spp": taken,
+        **({} if noise is None else {"noise_target": noise, "noise": integrator.stats.noise, "spp_limit": spp}),
         "camera_samples": samples,
         "rays": tracer.rays + tracer.marches,
         "embree_rays": tracer.rays,
@@ -180,6 +196,11 @@ def render_scene(
         notes.append(
             f"{stats['lost_rays']} of {stats['rays']} rays found no way through the shell and were counted "
             "as misses (a sign of a folded or self-intersecting shell)"
+        )
+    if noise is not None and (integrator.stats.noise or 0.0) > noise:
+        notes.append(
+            f"the noise target {noise:g} was not reached in {spp} samples a pixel (estimated "
+            f"{integrator.stats.noise:.3g}): raise the samples"
         )
     if method == "ground-truth":
         stats["instanced_triangles"] = int((solids.mapped >= 0).sum())

@@ -26,6 +26,7 @@ def render(
     light_at_hit: bool = False,
     jitter: bool = True,
     progress: Callable[..., Any] | None = None,
+    noise: float | None = None,
 ) -> np.ndarray:
     """Render a USD scene -> (H, W, 4) float32 linear RGBA (A: the fraction of a pixel's samples
     that hit geometry, where silhouettes and holes show).
@@ -39,7 +40,9 @@ def render(
     tile's own interreflections; Russian roulette after 2).
     raw : evaluate the uncompressed BTF a --keep-raw bake kept. light_at_hit : take the light
     direction in the slab of the view hit only (paper Figure 11, right). jitter=False samples pixel
-    centres (for tests that compare texel for texel).
+    centres (for tests that compare texel for texel). noise : render until the image's estimated
+    relative noise (the RMS of the two halves' difference over 2, over the RMS of the image) is at
+    most this, spp samples a pixel at most (checked at 8, 16, 32, ...).
     """
     return render_result(
         stage_or_path,
@@ -54,6 +57,7 @@ def render(
         light_at_hit=light_at_hit,
         jitter=jitter,
         progress=progress,
+        noise=noise,
     ).image
 
 
@@ -68,6 +72,7 @@ def render_result(stage_or_path: str | PathLike | Any, *, time: float | None = N
         options.get("bounces"),
         options.get("method", "btf"),
         options.get("seed", 0),
+        options.get("noise"),
     )
     scene = read_render_scene(stage_or_path, time, tiles=options.get("method") == "ground-truth")
     return render_scene(scene, **options)

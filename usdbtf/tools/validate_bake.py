@@ -206,11 +206,14 @@ def validate_bake(
     min_iou: float = MIN_IOU,
     noise_floor: bool = False,
     explain: bool = False,
+    noise: float | None = None,
     progress=None,
 ) -> BakeValidation:
     """Render scene_path with --method btf and ground-truth and compare them per BTF material.
     noise_floor: render the ground truth with a second seed too. explain: render the variants of
-    CAUSES and the BTF with a second seed too (implies noise_floor), for BakeValidation.explanations."""
+    CAUSES and the BTF with a second seed too (implies noise_floor), for BakeValidation.explanations.
+    noise: render every image to this estimated relative noise (render_scene's noise), spp and
+    truth_spp samples at most."""
     from usdbtf.core.render_scene import RenderScene
     from usdbtf.renderer.pipeline import check_options, render_scene
     from usdbtf.usd.render_scene import read_render_scene
@@ -218,7 +221,7 @@ def validate_bake(
     for name, value, lo, hi in (("max_flip", max_flip, 0.0, 1.0), ("min_iou", min_iou, 0.0, 1.0)):
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not lo <= value <= hi:
             raise UsageError(f"{name} must be a number in [{lo:g}, {hi:g}], got {value!r}")
-    check_options(resolution, truth_spp, truth_bounces, "ground-truth", seed)
+    check_options(resolution, truth_spp, truth_bounces, "ground-truth", seed, noise)
     scene: RenderScene = read_render_scene(scene_path, tiles=True)
     if not scene.btf_materials:
         raise InputError(f"{scene_path}: the scene has no BTF material to validate")
@@ -229,7 +232,7 @@ def validate_bake(
     def stage(label):  # each render's progress under its own name
         return None if progress is None else (lambda _, done, total: progress(label, done, total))
 
-    common = {"camera": camera, "resolution": resolution}
+    common = {"camera": camera, "resolution": resolution, "noise": noise}
     btf = render_scene(scene, spp=spp, bounces=bounces, method="btf", seed=seed, progress=stage("btf render"), **common)
     truth = render_scene(
         scene,
