@@ -6,8 +6,9 @@ tile rendered from its raw and its compressed BTF).
                                               [--truth-spp 64] [--only fig13 fig9 ...]
 
 Bakes go to --work (reused while they are up to date: the scene form's cache); pictures to
-docs/validation/NAME.png and every figure to docs/validation/figures.json, whose rows the README's
-table quotes. Each row is printed as it is done.
+docs/validation/NAME.png and every figure to docs/validation/figures.json, from which it writes the
+README's validation table (--tables-only: only that, and the compression table, from the json).
+Each row is printed as it is done.
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ sys.path.insert(0, str(ROOT / "sample_stages" / "scenes"))
 import usdbtf  # noqa: E402
 from usdbtf.core.color import linear_to_srgb  # noqa: E402
 from usdbtf.core.compare import compare_images, flip_error  # noqa: E402
+from usdbtf.core.directions import grid_directions  # noqa: E402
 from usdbtf.formats.render_image import write_srgb_png  # noqa: E402
 from usdbtf.renderer.pipeline import render_scene  # noqa: E402
 from usdbtf.tools.samples.spheres import spheres  # noqa: E402
@@ -74,10 +76,16 @@ def prepare(work: Path) -> Path:
     return scenes
 
 
-def bake(scenes: Path, name: str, keep_raw: bool = False) -> tuple[Path, float]:
+def bake(scenes: Path, name: str, keep_raw: bool = False, directions=None) -> tuple[Path, float]:
+    """The scene's bake at its authored settings, or at `directions` (n_theta, n_phi) instead."""
     t = time.perf_counter()
-    out = scenes / f"{name}_btf.usda"
-    usdbtf.bake_scene(scenes / f"{name}.usda", out, overrides={"keep_raw": True} if keep_raw else None)
+    overrides = {"keep_raw": True} if keep_raw else {}
+    suffix = ""
+    if directions is not None:
+        overrides["directions"] = grid_directions(*directions)
+        suffix = f"_{directions[0]}x{directions[1]}"
+    out = scenes / f"{name}{suffix}_btf.usda"
+    usdbtf.bake_scene(scenes / f"{name}.usda", out, overrides=overrides or None)
     return out, time.perf_counter() - t
 
 
@@ -114,10 +122,50 @@ def write_compression_table(results: dict) -> None:
         f"| {t} | 1:{r['ratio']:.0f} | {r['slice_rmse']:.4f} | {r['flip_mean']:.3f} | {r['flip_p95']:.3f} |"
         for r, t in rows
     ]
-    text = VALIDATION.read_text()
-    head, rest = text.split(TABLE_BEGIN, 1)
-    _, tail = rest.split(TABLE_END, 1)
-    VALIDATION.write_text(head + TABLE_BEGIN + "\n" + "\n".join(lines) + "\n" + TABLE_END + tail)
+    _between(VALIDATION, TABLE_BEGIN, TABLE_END, lines)
+
+
+README = ROOT / "README.md"
+README_BEGIN = "<!-- validation table: written by scripts/make_validation_figures.py -->"
+README_END = "<!-- end of the validation table -->"
+# The README's rows: figures.json key, the row's name, what the ground truth is compared with.
+README_ROWS = (
+    ("fig13_diffuse", "Figure 13, spheres diffuse 0.7 / specular 0.3, 2 bounces", "BTF, 8x16 directions (authored)"),
+    ("fig13_diffuse_16x32", "Figure 13, the same", "BTF, 16x32 directions (the paper's)"),
+    ("fig13_specular", "Figure 13, spheres diffuse 0.3 / specular 0.7", "BTF, 8x16 directions"),
+    ("fig11_traced", "Figure 11", "BTF, light traced through the slabs"),
+    ("fig11_light_at_hit", "Figure 11", "BTF, light direction at the hit's slab"),
+    ("fig10_raw_vs_truth", "Figure 10", "uncompressed BTF (`--raw`)"),
+    ("fig10_compressed_vs_raw", "Figure 10", "compressed against uncompressed (same seed)"),
+    ("fig9_direct", "Figure 9, brick wall", "BTF, direct light only"),
+    ("fig9_interreflected", "Figure 9, brick wall", "BTF, 3 bounces"),
+)
+
+
+def _between(path: Path, begin: str, end: str, lines: list[str]) -> None:
+    """Replace what lies between the markers begin and end in path with lines."""
+    text = path.read_text()
+    head, rest = text.split(begin, 1)
+    _, tail = rest.split(end, 1)
+    path.write_text(head + begin + "\n" + "\n".join(lines) + "\n" + end + tail)
+
+
+def write_readme_table(results: dict) -> None:
+    """README.md's validation table, between its markers, from figures.json."""
+    lines = [
+        "| row | ground truth vs | mean FLIP | FLIP p95 | coverage IoU | noise floor: ground truth, BTF |",
+        "| --- | --- | --- | --- | --- | --- |",
+    ]
+    for key, name, versus in README_ROWS:
+        r = results.get(key)
+        if r is None:
+            continue
+        floors = ", ".join(f"{r[k]:.3f}" if k in r else "-" for k in ("truth_two_seed_flip", "btf_two_seed_flip"))
+        floors = "" if floors == "-, -" else floors
+        lines.append(
+            f"| {name} | {versus} | {r['flip_mean']:.3f} | {r['flip_p95']:.3f} | {r['coverage_iou']:.3f} | {floors} |"
+        )
+    _between(README, README_BEGIN, README_END, lines)
 
 
 def noise_floor(first, scene, width: int, spp: int, **kw) -> float:
@@ -142,7 +190,13 @@ def main() -> int:
     ap.add_argument("--spp", type=int, default=16)
     ap.add_argument("--truth-spp", type=int, default=64)
     ap.add_argument("--only", nargs="*", default=None, help="fig13 fig11 fig10 fig9 compression")
+    ap.add_argument("--tables-only", action="store_true", help="rewrite the tables from figures.json, render nothing")
     args = ap.parse_args()
+    if args.tables_only:
+        results = json.loads((OUT / "figures.json").read_text())
+        write_readme_table(results)
+        write_compression_table(results)
+        return 0
     args.work.mkdir(parents=True, exist_ok=True)
     OUT.mkdir(parents=True, exist_ok=True)
     scenes = prepare(args.work)
@@ -168,7 +222,20 @@ def main() -> int:
         truth = timed(scene, args.truth_spp, method="ground-truth")
         btf = timed(scene, args.spp)
         if "fig13" in wanted:
-            row("fig13_diffuse", truth, [btf])
+            # The paper's direction set beside the scene's authored 8 x 16.
+            fine_layer, fine_baked = bake(scenes, "cylinder_spheres", directions=(16, 32))
+            fine_scene = read_render_scene(fine_layer)
+            fine = timed(fine_scene, args.spp)
+            row("fig13_diffuse", truth, [btf, fine])
+            record(
+                "fig13_diffuse_16x32",
+                {
+                    **figures(truth, fine),
+                    "bake_s": fine_baked,
+                    "btf_s": fine.stats["wall"],
+                    "btf_two_seed_flip": noise_floor(fine, fine_scene, args.width, args.spp),
+                },
+            )
             record(
                 "fig13_diffuse",
                 {
@@ -237,6 +304,7 @@ def main() -> int:
             )
             row(f"compression_{tile}", raw, [compressed])
         write_compression_table(results)
+    write_readme_table(results)
     return 0
 
 

@@ -14,6 +14,7 @@ import render_scenes as rs
 from pxr import UsdGeom
 
 import usdbtf
+from usdbtf.core.compare import flip_error
 from usdbtf.core.compress_settings import CompressSettings
 from usdbtf.core.directions import grid_directions
 from usdbtf.core.settings import BakeSettings
@@ -758,3 +759,27 @@ def test_a_noise_target_not_reached_is_said(bakes, tmp_path):
     result = render_result(scene, resolution=(16, 16), spp=8, noise=0.001, method="btf")
     assert result.stats["spp"] == 8 and result.stats["noise"] > 0.001
     assert any("noise target 0.001 was not reached in 8 samples" in note for note in result.notes), result.notes
+
+
+def test_rays_through_a_border_wall_do_not_see_the_tiles_beyond_the_edge(bakes, tmp_path):
+    """The floating spheres on a quad, seen obliquely across its front edge. A ray that enters the
+    shell through the border wall comes from beyond the edge, where the periodic VMF's line still
+    meets spheres the surface does not carry: the ground truth shows the bare tile ground along
+    the edge (no red or green there), and so must the BTF render. Measured on this scene: the
+    strip's mean FLIP against the ground truth 0.587 and its chroma 0.153 when such rays took the
+    VMF's first hit wherever it lay; 0.464 and 0.127 now (what is left: the bilinear VMF neighbours
+    at the phantoms' outline, and a ground point shaded from above that has a sphere above it)."""
+    stage = rs.new_stage(tmp_path / "edge.usda")
+    rs.quad(stage, "/World/Quad", 0.12, material=rs.btf_material(stage, bakes["spheres"]))
+    rs.ortho_camera(stage, "/World/Cam", np.array([0, -1.0, 0.8]), (0.06, 0.0, 0.0), 0.06, 0.06)
+    rs.distant_light(stage, "/World/Sun", (0.3, -0.4, 1.0), 3.0)
+    stage.Save()
+    common = dict(resolution=(64, 64), spp=16, seed=1, bounces=0)
+    truth = render_result(tmp_path / "edge.usda", method="ground-truth", **common).image
+    btf = render_result(tmp_path / "edge.usda", method="btf", **common).image
+    rows = np.nonzero(truth[:, :, 3].mean(axis=1) > 0.5)[0]
+    strip = slice(rows.max() - 8, rows.max() + 1)  # the quad's rows along its front edge
+    flip = flip_error(truth[..., :3], btf[..., :3])[strip].mean()
+    chroma = np.ptp(btf[strip, :, :3], axis=-1).mean()
+    assert np.ptp(truth[strip, :, :3], axis=-1).mean() < 0.01  # the ground truth: grey ground only
+    assert flip < 0.5 and chroma < 0.14, (flip, chroma)

@@ -5,11 +5,12 @@ and G_j(c, i) = max(0, light coefficients . light basis), summed over slots (and
 "tucker-sqrt", F_j(o) is column j of the view basis and no factor is clamped.
 
 The coefficient maps are decoded from their textures once per render (BtfSampler), and, when they
-fit TABLE_BUDGET_BYTES, so are the factors themselves at every direction (eval_tables): a lookup
-then reads the factors instead of forming their dot products (11-14x faster on the Figure 13
-bake: benchmarks/bench_render.py, docs/RENDERING.md). Blending all neighbours costs 4 texels x 4 view x 4 light
-directions; the renderer picks one neighbour of each at random instead, which averages to the same
-image over a pixel's samples.
+fit the table budget (default_table_budget), so are the factors themselves at every direction
+(eval_tables): a lookup then reads the factors instead of forming their dot products (11-14x
+faster on the Figure 13 bake: benchmarks/bench_render.py, docs/RENDERING.md). Blending all
+neighbours costs 4 texels x 4 view x 4 light directions; the renderer picks one texel and one view
+neighbour at random instead, which averages to the same image over a pixel's samples, and takes
+the light neighbours that keep the point's shadow (usdbtf.renderer.light_shadows).
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
+from usdbtf.core.machine import machine_memory
 from usdbtf.formats.btf import BTF
 from usdbtf.formats.compressed import SQUARED, TUCKER, offsets, to_dense
 from usdbtf.renderer.light_shadows import shadowed_light_weights
@@ -234,8 +236,14 @@ PARALLAX_OCCLUSION = 0.1
 
 
 # Decoded factor tables (F and G at every direction, per texel and slot) are built when they take
-# at most this many bytes; above it, values are computed from the coefficients at each lookup.
+# at most a quarter of the machine's memory, shared among a render's BTFs, and never less than
+# this many bytes; above it, values are computed from the coefficients at each lookup.
 TABLE_BUDGET_BYTES = 1 << 30
+
+
+def default_table_budget(btf_count: int = 1) -> int:
+    """Bytes of decoded tables each of a render's btf_count BTFs may take (see TABLE_BUDGET_BYTES)."""
+    return max(TABLE_BUDGET_BYTES, machine_memory() // 4 // max(btf_count, 1))
 
 
 class BtfSampler:
@@ -244,9 +252,9 @@ class BtfSampler:
     raw=True evaluates the uncompressed BTF kept by `--keep-raw` instead (slower: a gather from
     the raw store's blocks per batch)."""
 
-    def __init__(self, btf: BTF, raw: bool = False, table_budget: int = TABLE_BUDGET_BYTES):
+    def __init__(self, btf: BTF, raw: bool = False, table_budget: int | None = None):
         self.btf = btf
-        self._vmf = None  # read at the first parallax lookup
+        self._vmf = None  # read at the first lookup that needs it (the vmf property)
         self.raw = raw or btf.compressed is None
         grid = btf.record.direction_grid
         self.n_theta, self.n_phi = grid if grid else (0, 0)
@@ -277,7 +285,7 @@ class BtfSampler:
                 used &= np.any(self.view_coeffs[:, :, self.view_off[j] : self.view_off[j + 1]] != 0, axis=2)
             self.rank[used] = j + 1
         self.view_table = self.light_table = None
-        if self.table_bytes <= table_budget:
+        if self.table_bytes <= (default_table_budget() if table_budget is None else table_budget):
             self._decode_tables()
 
     @property

@@ -14,7 +14,11 @@ Edges of silhouettes and holes are thereby anti-aliased like the BTF's own texel
 
 Modes:
 - VIEW: camera and indirect rays entering from outside. Only segments that go down in texture
-  space can hit (the BTF describes the surface from above); a hit ends the march.
+  space can hit (the BTF describes the surface from above); a hit ends the march. A ray that
+  enters through a border wall (an open mesh's edge) comes from beyond the edge, where the
+  periodic VMF still shows tiles the surface does not carry: its segments count only what they
+  meet themselves, and where the VMF's line is blocked before the segment, the ray takes the base
+  point it reaches, shaded as seen from above.
 - OCCLUDE: shadow rays through a shell they did not start in: any segment, either way, occludes
   where its line meets the meso-geometry.
 - LIGHT: a shadow ray leaving a BTF hit. The slab of the hit is skipped (the BTF holds its own
@@ -167,8 +171,8 @@ def _coverage(
     dw,
 ):
     """(c, mean distance): the interpolation weight of the VMF neighbours at texel t0 and direction
-    w whose distance lies in [lo, hi] (any finite distance when through_base), and the weighted mean
-    of those distances."""
+    w whose distance lies in [lo, hi] (any finite one from lo on when through_base), and the
+    weighted mean of those distances."""
     texel_weights(t0x / sx, t0y / sy, width, height, iu, iv, wt)
     direction_weights(wx, wy, wz, n_theta, n_phi, dirs, di, dw)
     cov = 0.0
@@ -183,7 +187,7 @@ def _coverage(
             if w == 0.0:
                 continue
             v = table_vmf[base + iv[k] * width + iu[k]]
-            if (v >= lo and v <= hi) or (through_base and v < np.inf):
+            if v >= lo and (v <= hi or (through_base and v < np.inf)):
                 cov += w
                 dist += w * v
     return cov, (dist / cov if cov > 0 else 0.0)
@@ -233,6 +237,10 @@ def _march_one(
     di = np.empty(4, np.int64)
     dw = np.empty(4)
     have_wi = False
+    # A ray that enters the shell through a border side wall comes from beyond the mesh's edge,
+    # where the periodic VMF still shows geometry that the surface does not carry: only what each
+    # segment itself meets counts, not what the VMF's line meets before it.
+    own_segment_only = entry_face >= 2 and (mode == VIEW or mode == OCCLUDE)
     res_i[0] = LOST
     res_i[1] = p
     res_i[2] = -1
@@ -324,7 +332,7 @@ def _march_one(
                     up = -thz / wz  # distance from Th up to the reference plane
                     t0x = thx + wx * up
                     t0y = thy + wy * up
-                    lo = -np.inf
+                    lo = up if own_segment_only else -np.inf
                     hi = up + length
                     if mode == LIGHT:
                         hi -= LIGHT_BIAS * dep
@@ -375,6 +383,21 @@ def _march_one(
                             res_w[0], res_w[1], res_w[2] = wx, wy, wz
                         else:
                             res_f[0] = t_exit
+                        return
+                    if own_segment_only and through_base:
+                        # Seen from beyond the border, the VMF's line meets geometry before this
+                        # segment that the surface does not carry, and says nothing of the segment
+                        # itself: the ray reaches the base. Shade that point as seen from above
+                        # (the parallax lookup finds the texel that sees it).
+                        res_i[0] = HIT
+                        res_i[1] = p
+                        lam = 1 - HIT_INSET
+                        res_f[0] = t_cur + lam * (t_exit - t_cur)
+                        for c in range(3):
+                            res_f[3 + c] = T1[c] + lam * (T2[c] - T1[c])
+                        res_f[1] = res_f[3] / size[m, 0]
+                        res_f[2] = res_f[4] / size[m, 1]
+                        res_w[0], res_w[1], res_w[2] = 0.0, 0.0, 1.0
                         return
         if clipped:
             res_i[0] = TMAX

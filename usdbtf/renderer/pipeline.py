@@ -13,7 +13,7 @@ from usdbtf.core.camera import framing_camera, image_size
 from usdbtf.core.render_scene import RenderScene
 from usdbtf.errors import InputError, UsageError
 from usdbtf.formats.btf import BTF
-from usdbtf.renderer.btf_eval import BtfSampler
+from usdbtf.renderer.btf_eval import BtfSampler, default_table_budget
 from usdbtf.renderer.instancing import BYTES_PER_TRIANGLE, Instanced, instance_tile, memory_limit_bytes
 from usdbtf.renderer.integrator import Integrator, Solids, render_pixels
 from usdbtf.renderer.shell import build_shell
@@ -133,7 +133,8 @@ def render_scene(
 
     t = time.perf_counter()
     shell = build_shell(scene, vmfs)
-    samplers = [BtfSampler(btfs[m], raw=raw) for m in btf_ids]
+    budget = default_table_budget(len(btf_ids))
+    samplers = [BtfSampler(btfs[m], raw=raw, table_budget=budget) for m in btf_ids]
     if method == "ground-truth":
         solids = ground_truth_solids(scene)
     else:
