@@ -11,7 +11,8 @@ sample's weight counts against the BRDF's density of its direction, and a bounce
 scene brings back the domes and distant lights with an angle, weighed the other way
 (LightSet.escaped_radiance). Delta and sphere lights are found by light sampling only. BTF
 surfaces bounce by the cosine and count light by next-event estimation only (their bounces bring
-no emission back), and camera rays that escape see the dome: no light is counted twice.
+no emission back), one sample among the delta and sphere lights and one of each other light, and
+camera rays that escape see the dome: no light is counted twice.
 `brdf_sampling="cosine"` is the earlier estimator (cosine bounces, next-event estimation only),
 kept to check the two against each other.
 """
@@ -310,31 +311,16 @@ class Integrator:
         n = len(pos)
         direct = np.zeros((n, 3))
         frame = self._frames(hits)
-        if len(self.lights):
-            wi, value, dist = self.lights.sample(pos, rng.random((n, 3)), frame[2])
-            t_end, status, w_tile = self._leave_shell(self.light_mode, pos, wi, hits, substream(seeds, LIGHT_TAG))
-            self.stats.lost_rays += int((status == mk.LOST).sum())
-            lit = (w_tile[:, 2] > 0) & (value.max(axis=1) > 0)
-            # A light direction decided inside the shell (the paper's rule) still needs the rest
-            # of the scene: the way out of the shell, without the VMF, and on from there.
-            decided = np.nonzero(lit & (status == mk.DECIDED))[0]
-            if len(decided):
-                t_out, out_status, _ = self._leave_shell(
-                    mk.EXIT, pos[decided], wi[decided], _take(hits, decided), substream(seeds[decided], EXIT_TAG)
-                )
-                t_end[decided], status[decided] = t_out, out_status
-            outside = lit & np.isin(status, (mk.LEFT_TOP, mk.LEFT_SIDE))
-            vis = np.zeros(n, bool)
-            k = np.nonzero(outside)[0]
-            if len(k):
-                start = pos[k] + wi[k] * (t_end[k] + self.tracer.eps)[:, None]
-                vis[k] = self.tracer.visible(
-                    start, wi[k], dist[k] * (1 - 1e-7) - t_end[k] - self.tracer.eps, substream(seeds[k], SHADOW_TAG)
-                )
-            k = np.nonzero(vis)[0]
-            if len(k):
-                f = self._btf_values(hits.slab[k], hits.fu[k], hits.fv[k], hits.wo[k], w_tile[k], rng, hits.tex[k])
-                direct[k] = f / np.pi * value[k]
+        # One light sample among the delta and sphere lights and one of each dome and distant light
+        # with an angle, as on plain surfaces: one sample among them all, picked by irradiance,
+        # leaves a sun out of a quarter of the hits under a dome a third as bright.
+        if len(self.sampled_alone):
+            wi, value, dist = self.sampled_alone.sample(pos, rng.random((n, 3)), frame[2])
+            direct += self._btf_light_sample(hits, pos, seeds, rng, wi, value, dist)
+        for j, light in enumerate(self.escaping):
+            u = rng.random((n, 2))
+            wi, value, dist = light.sample(pos, u[:, 0], u[:, 1], frame[2])
+            direct += self._btf_light_sample(hits, pos, substream(seeds, ESCAPING_TAG + j), rng, wi, value, dist)
         if not continue_path:
             return direct, None
         # Indirect light: a cosine-distributed direction in the tile frame at the hit.
@@ -350,6 +336,37 @@ class Integrator:
         w = f / local[k, 2:3]
         start = pos[k] + wi[k] * (t_end[k] + self.tracer.eps)[:, None]
         return direct, (k, start, wi[k], w, None)
+
+    def _btf_light_sample(self, hits, pos, seeds, rng, wi, value, dist):
+        """(N, 3) the light one sample per BTF hit brings (wi, L_i over its density, distance): the
+        BTF value for the light direction where the way out of the shell and the scene beyond
+        reach the light."""
+        n = len(pos)
+        direct = np.zeros((n, 3))
+        t_end, status, w_tile = self._leave_shell(self.light_mode, pos, wi, hits, substream(seeds, LIGHT_TAG))
+        self.stats.lost_rays += int((status == mk.LOST).sum())
+        lit = (w_tile[:, 2] > 0) & (value.max(axis=1) > 0)
+        # A light direction decided inside the shell (the paper's rule) still needs the rest of the
+        # scene: the way out of the shell, without the VMF, and on from there.
+        decided = np.nonzero(lit & (status == mk.DECIDED))[0]
+        if len(decided):
+            t_out, out_status, _ = self._leave_shell(
+                mk.EXIT, pos[decided], wi[decided], _take(hits, decided), substream(seeds[decided], EXIT_TAG)
+            )
+            t_end[decided], status[decided] = t_out, out_status
+        outside = lit & np.isin(status, (mk.LEFT_TOP, mk.LEFT_SIDE))
+        vis = np.zeros(n, bool)
+        k = np.nonzero(outside)[0]
+        if len(k):
+            start = pos[k] + wi[k] * (t_end[k] + self.tracer.eps)[:, None]
+            vis[k] = self.tracer.visible(
+                start, wi[k], dist[k] * (1 - 1e-7) - t_end[k] - self.tracer.eps, substream(seeds[k], SHADOW_TAG)
+            )
+        k = np.nonzero(vis)[0]
+        if len(k):
+            f = self._btf_values(hits.slab[k], hits.fu[k], hits.fv[k], hits.wo[k], w_tile[k], rng, hits.tex[k])
+            direct[k] = f / np.pi * value[k]
+        return direct
 
     def _frames(self, hits):
         """(tangent, bitangent, normal) (N, 3) each: the surface's frame at BTF hits, interpolated

@@ -64,7 +64,7 @@ CAUSES = (
         "compression",
         "the raw BTF instead of the compressed one",
         {"raw": True},
-        "re-compress tighter (usdbtf recompress --max-relative-rmse)",
+        "re-compress tighter (usdbtf compress OUT.usda --max-relative-rmse R)",
     ),
     (
         "view interpolation",
