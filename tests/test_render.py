@@ -758,7 +758,7 @@ def test_a_noise_target_not_reached_is_said(bakes, tmp_path):
     scene = rs.quad_scene(tmp_path / "s.usda", bakes["block"], 0.12, (0.3, -0.2, 1.0), (-0.4, 0.3, 0.8), dome=0.5)
     result = render_result(scene, resolution=(16, 16), spp=8, noise=0.001, method="btf")
     assert result.stats["spp"] == 8 and result.stats["noise"] > 0.001
-    assert any("noise target 0.001 was not reached in 8 samples" in note for note in result.notes), result.notes
+    assert any("btf render did not reach the noise target 0.001 in 8 samples" in n for n in result.notes), result.notes
 
 
 def test_rays_through_a_border_wall_do_not_see_the_tiles_beyond_the_edge(bakes, tmp_path):

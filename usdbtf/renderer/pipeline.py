@@ -200,7 +200,7 @@ def render_scene(
         )
     if noise is not None and (integrator.stats.noise or 0.0) > noise:
         notes.append(
-            f"the noise target {noise:g} was not reached in {spp} samples a pixel (estimated "
+            f"the {method} render did not reach the noise target {noise:g} in {spp} samples a pixel (estimated "
             f"{integrator.stats.noise:.3g}): raise the samples"
         )
     if method == "ground-truth":
