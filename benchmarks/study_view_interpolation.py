@@ -23,6 +23,7 @@ import numpy as np
 from usdbtf.core.compare import compare_images
 from usdbtf.core.settings import parse_resolution
 from usdbtf.formats.render_image import write_srgb_png
+from usdbtf.renderer.btf_eval import BtfLookups
 from usdbtf.renderer.pipeline import render_scene
 from usdbtf.usd.render_scene import read_render_scene
 
@@ -49,8 +50,7 @@ def main() -> int:
             resolution=resolution,
             spp=args.spp,
             seed=0,
-            view_interpolation=mode,
-            light_lookups=args.light_lookups,
+            lookups=BtfLookups(view_interpolation=mode, light_lookups=args.light_lookups),
         )
         images.append(btf.image)
         f = compare_images(truth.image, btf.image, mask=mask).mapped
@@ -77,7 +77,12 @@ def main() -> int:
             ("btf_parallax", "btf", args.spp, (0, 1)),
         ):
             again = render_scene(
-                scene, method=method, resolution=resolution, spp=spp, seed=seeds[1], light_lookups=args.light_lookups
+                scene,
+                method=method,
+                resolution=resolution,
+                spp=spp,
+                seed=seeds[1],
+                lookups=BtfLookups(light_lookups=args.light_lookups),
             )
             first = truth.image if method == "ground-truth" else images[2]
             floors[name] = round(compare_images(first, again.image, mask=mask).mapped.flip_mean, 4)

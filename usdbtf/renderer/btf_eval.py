@@ -15,10 +15,13 @@ the light neighbours that keep the point's shadow (usdbtf.renderer.light_shadows
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 from numba import njit, prange
 
 from usdbtf.core.machine import machine_memory
+from usdbtf.errors import UsageError
 from usdbtf.formats.btf import BTF
 from usdbtf.formats.compressed import SQUARED, TUCKER, offsets, to_dense
 from usdbtf.renderer.light_shadows import shadowed_light_weights
@@ -230,6 +233,36 @@ def picked_views(wo, xi, n_theta, n_phi, dirs, out):
         out[n] = oi[k]
 
 
+@dataclass(frozen=True)
+class BtfLookups:
+    """How the renderer's BTF lookups interpolate between grid texels and directions
+    (docs/RENDERING.md, "BTF evaluation"); each field's first choice is the default.
+
+    view_interpolation: "parallax", each grid view neighbour read at the texel where it sees the
+    point the view saw (reproject), or "blend", read at the same texel. light_lookups: "blend" the
+    light neighbours, or "pick" one with its weight's probability. shadow_interpolation: "vmf",
+    only the light neighbours whose baked shadow agrees with the VMF's for the light
+    (usdbtf.renderer.light_shadows), or "blend" them all (shadows cross-fade). texel_filter:
+    "bilinear", four texels, or "nearest", the one under the point."""
+
+    view_interpolation: str = "parallax"
+    light_lookups: str = "blend"
+    shadow_interpolation: str = "vmf"
+    texel_filter: str = "bilinear"
+
+    CHOICES = {
+        "view_interpolation": ("parallax", "blend"),
+        "light_lookups": ("blend", "pick"),
+        "shadow_interpolation": ("vmf", "blend"),
+        "texel_filter": ("bilinear", "nearest"),
+    }
+
+    def __post_init__(self):
+        for name, choices in self.CHOICES.items():
+            if getattr(self, name) not in choices:
+                raise UsageError(f"{name} must be one of {', '.join(choices)}, got {getattr(self, name)!r}")
+
+
 # A point seen at a texel counts as hidden from a neighbouring view direction when that direction's
 # VMF meets the geometry this fraction of the tile's depth short of it.
 PARALLAX_OCCLUSION = 0.1
@@ -374,19 +407,13 @@ class BtfSampler:
         wi: np.ndarray,
         xi: np.ndarray | None = None,
         hit: np.ndarray | None = None,
-        blend_lights: bool = False,
-        parallax: bool = True,
-        keep_shadows: bool = False,
-        nearest_texel: bool = False,
+        lookups: BtfLookups = BtfLookups(),
     ) -> np.ndarray:
         """(N, 3) float64 BTF values (tile fractions fu, fv; tile-frame unit directions wo, wi).
-        xi (N, 3) uniform numbers pick one neighbour texel and direction each (see
-        eval_compressed); None blends them all (BTF.eval's value). hit (N, 3): the points seen, in
-        tile metres, for view interpolation that follows parallax (reproject; with xi, on a grid;
-        parallax=False leaves it off) and, with keep_shadows, for light neighbours chosen by their
-        shadows (usdbtf.renderer.light_shadows). blend_lights: with xi, blend the light neighbours
-        instead of picking one. nearest_texel: the texel under each point instead of the
-        bilinear blend of four (what a coarser texel grid costs: validate-bake --explain)."""
+        xi (N, 3) uniform numbers pick one neighbour texel and view direction each, and with
+        light_lookups "pick" one light (see eval_compressed); None blends them all (BTF.eval's
+        value). hit (N, 3): the points seen, in tile metres, which the parallax view interpolation
+        (reproject; with xi, on a grid) and the shadow-keeping light lookups follow."""
         n = len(fu)
         out = np.zeros((n, 3))
         if n == 0:
@@ -399,11 +426,11 @@ class BtfSampler:
         if on_grid:
             hit = np.ascontiguousarray(hit, np.float64)
         light_idx, light_w = np.zeros((0, 4), np.int64), np.zeros((0, 4))
-        if on_grid and keep_shadows:
+        if on_grid and lookups.shadow_interpolation == "vmf":
             light_idx, light_w = self.shadowed_lights(hit, wi)
-        if on_grid and parallax and xi is not None:
+        if on_grid and lookups.view_interpolation == "parallax" and xi is not None:
             fu, fv, wo = self.reproject(fu, fv, wo, np.ascontiguousarray(xi, np.float64), hit)
-        if nearest_texel:
+        if lookups.texel_filter == "nearest":
             width, height = self.btf.resolution
             fu = (np.floor(np.mod(fu, 1.0) * width) + 0.5) / width
             fv = (np.floor(np.mod(fv, 1.0) * height) + 0.5) / height
@@ -419,7 +446,7 @@ class BtfSampler:
             wo,
             wi,
             np.zeros((0, 3)) if xi is None else np.ascontiguousarray(xi, np.float64),
-            not blend_lights,
+            lookups.light_lookups == "pick",
             light_idx,
             light_w,
         )

@@ -33,7 +33,7 @@ from usdbtf.core.sampling import cosine_directions, power_heuristic, tangent_fra
 from usdbtf.core.scene_arrays import interpolate_corners
 from usdbtf.errors import UsageError
 from usdbtf.renderer import march as mk
-from usdbtf.renderer.btf_eval import BtfSampler
+from usdbtf.renderer.btf_eval import BtfLookups, BtfSampler
 from usdbtf.renderer.lookup import substream
 from usdbtf.renderer.shell import Shell
 from usdbtf.renderer.tracer import BTF, SOLID, SceneTracer
@@ -50,21 +50,6 @@ TILE_NORMAL = np.array([0.0, 0.0, 1.0])
 ROULETTE_AFTER = 2
 # How plain surfaces bounce (the module docstring).
 BRDF_SAMPLING = ("mis", "cosine")
-# How BTF lookups interpolate between grid view directions (usdbtf.renderer.btf_eval.reproject).
-VIEW_INTERPOLATION = ("parallax", "blend")
-# How BTF lookups take the neighbouring grid light directions: blended (four lookups), or one
-# picked with its weight's probability (one lookup: a glossy tile's value jumps between them).
-LIGHT_LOOKUPS = ("blend", "pick")
-# Which grid light directions BTF lookups take: those whose baked shadow agrees with the VMF's
-# shadow for the light (usdbtf.renderer.light_shadows), or all four (shadows cross-fade).
-SHADOW_INTERPOLATION = ("vmf", "blend")
-# Which texels BTF lookups read: the four around the point, blended, or the one under it.
-TEXEL_FILTER = ("bilinear", "nearest")
-
-
-def _check_choice(name: str, value: str, choices: tuple[str, ...]) -> None:
-    if value not in choices:
-        raise UsageError(f"{name} must be one of {', '.join(choices)}, got {value!r}")
 
 
 @dataclass
@@ -108,16 +93,10 @@ class Integrator:
         light_at_hit: bool,
         stochastic: bool = True,
         brdf_sampling: str = "mis",
-        view_interpolation: str = "parallax",
-        light_lookups: str = "blend",
-        shadow_interpolation: str = "vmf",
-        texel_filter: str = "bilinear",
+        lookups: BtfLookups = BtfLookups(),
     ):
-        _check_choice("texel_filter", texel_filter, TEXEL_FILTER)
-        _check_choice("shadow_interpolation", shadow_interpolation, SHADOW_INTERPOLATION)
-        _check_choice("light_lookups", light_lookups, LIGHT_LOOKUPS)
-        _check_choice("view_interpolation", view_interpolation, VIEW_INTERPOLATION)
-        _check_choice("brdf_sampling", brdf_sampling, BRDF_SAMPLING)
+        if brdf_sampling not in BRDF_SAMPLING:
+            raise UsageError(f"brdf_sampling must be one of {', '.join(BRDF_SAMPLING)}, got {brdf_sampling!r}")
         self.tracer = tracer
         self.solids = solids
         self.solid_face_normals = solids.face_normals()
@@ -128,12 +107,7 @@ class Integrator:
         self.light_mode = mk.EXIT if light_at_hit else mk.LIGHT
         self.stochastic = stochastic  # pick BTF neighbours at random (btf_eval), not blend them
         self.mis = brdf_sampling == "mis"
-        # Between grid views: the neighbour's texel that sees the same point, or the same texel.
-        self.parallax = view_interpolation == "parallax"
-        # Between grid lights: all four neighbours weighed, or one picked at random.
-        self.blend_lights = light_lookups == "blend"
-        self.keep_shadows = shadow_interpolation == "vmf"
-        self.nearest_texel = texel_filter == "nearest"
+        self.lookups = lookups  # how BTF lookups interpolate (btf_eval.BtfLookups)
         # With MIS: one sample among the lights only light sampling finds, one of each other light.
         self.sampled_alone, self.escaping = lights.for_mis()
         self.stats = RenderStats()
@@ -284,10 +258,7 @@ class Integrator:
                 wi[k],
                 None if xi is None else xi[k],
                 tex[k],
-                blend_lights=self.blend_lights,
-                parallax=self.parallax,
-                keep_shadows=self.keep_shadows,
-                nearest_texel=self.nearest_texel,
+                lookups=self.lookups,
             )
         self.stats.btf_evaluations += len(slab)
         return out

@@ -13,7 +13,7 @@ from usdbtf.core.camera import framing_camera, image_size
 from usdbtf.core.render_scene import RenderScene
 from usdbtf.errors import InputError, UsageError
 from usdbtf.formats.btf import BTF
-from usdbtf.renderer.btf_eval import BtfSampler, default_table_budget
+from usdbtf.renderer.btf_eval import BtfLookups, BtfSampler, default_table_budget
 from usdbtf.renderer.instancing import BYTES_PER_TRIANGLE, Instanced, instance_tile, memory_limit_bytes
 from usdbtf.renderer.integrator import Integrator, Solids, render_pixels
 from usdbtf.renderer.shell import build_shell
@@ -75,21 +75,15 @@ def render_scene(
     jitter: bool = True,
     progress=None,
     brdf_sampling: str = "mis",
-    view_interpolation: str = "parallax",
-    light_lookups: str = "blend",
-    shadow_interpolation: str = "vmf",
-    texel_filter: str = "bilinear",
+    lookups: BtfLookups = BtfLookups(),
     noise: float | None = None,
 ) -> RenderResult:
     """Render a scene read by usdbtf.usd.render_scene.read_render_scene (see usdbtf.render; the
     ground truth needs it read with tiles=True). brdf_sampling: "mis" (the default) or "cosine",
-    how plain surfaces bounce; view_interpolation: "parallax" (the default) or "blend", how BTF
-    lookups interpolate between grid view directions; light_lookups: "blend" (the default) or
-    "pick", how they take the neighbouring grid light directions; shadow_interpolation: "vmf" (the
-    default) or "blend", which of those they take; texel_filter: "bilinear" (the default) or
-    "nearest" (usdbtf.renderer.integrator). noise: render until the image's estimated relative
-    noise is at most this (usdbtf.renderer.integrator.image_noise), spp samples at most; the stats'
-    "spp" says how many were taken."""
+    how plain surfaces bounce; lookups: how BTF lookups interpolate (BtfLookups). noise: render
+    until the image's estimated relative noise is at most this
+    (usdbtf.renderer.integrator.image_noise), spp samples at most; the stats' "spp" says how many
+    were taken."""
     check_options(resolution, spp, bounces, method, seed, noise)
     bounces = DEFAULT_BOUNCES[method] if bounces is None else bounces
     timings = {}
@@ -151,10 +145,7 @@ def render_scene(
         light_at_hit,
         stochastic=jitter,
         brdf_sampling=brdf_sampling,
-        view_interpolation=view_interpolation,
-        light_lookups=light_lookups,
-        shadow_interpolation=shadow_interpolation,
-        texel_filter=texel_filter,
+        lookups=lookups,
     )
     timings["setup"] = time.perf_counter() - t
 

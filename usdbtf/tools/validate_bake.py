@@ -15,6 +15,7 @@ import numpy as np
 
 from usdbtf.core.compare import Comparison, compare_images, flip_error, heatmap
 from usdbtf.errors import InputError, UsageError
+from usdbtf.renderer.btf_eval import BtfLookups
 
 # Defaults: the thresholds the paper's comparisons meet (docs/VALIDATION.md), and the budget.
 MAX_FLIP = 0.10
@@ -69,13 +70,13 @@ CAUSES = (
     (
         "view interpolation",
         "grid views blended at one texel instead of following parallax",
-        {"view_interpolation": "blend"},
+        {"lookups": BtfLookups(view_interpolation="blend")},
         "more --directions (the view grid is coarse for this geometry's parallax)",
     ),
     (
         "light interpolation and shadows",
         "grid lights blended with their shadows cross-faded instead of kept",
-        {"shadow_interpolation": "blend"},
+        {"lookups": BtfLookups(shadow_interpolation="blend")},
         "more --directions (the light grid is coarse for these shadows and highlights)",
     ),
     (
@@ -87,7 +88,7 @@ CAUSES = (
     (
         "texel resolution and filtering",
         "the nearest texel instead of four blended",
-        {"texel_filter": "nearest"},
+        {"lookups": BtfLookups(texel_filter="nearest")},
         "more --resolution (the texels are coarse against the pixels)",
     ),
 )
