@@ -227,12 +227,14 @@ def main() -> int:
             fine_scene = read_render_scene(fine_layer)
             fine = timed(fine_scene, args.spp)
             row("fig13_diffuse", truth, [btf, fine])
+            truth_floor = noise_floor(truth, scene, args.width, args.truth_spp, method="ground-truth")
             record(
                 "fig13_diffuse_16x32",
                 {
                     **figures(truth, fine),
                     "bake_s": fine_baked,
                     "btf_s": fine.stats["wall"],
+                    "truth_two_seed_flip": truth_floor,  # the same ground truth as the 8x16 row's
                     "btf_two_seed_flip": noise_floor(fine, fine_scene, args.width, args.spp),
                 },
             )
@@ -244,7 +246,7 @@ def main() -> int:
                     "btf_s": btf.stats["wall"],
                     "truth_s": truth.stats["wall"],
                     "instanced_triangles": truth.stats["instanced_triangles"],
-                    "truth_two_seed_flip": noise_floor(truth, scene, args.width, args.truth_spp, method="ground-truth"),
+                    "truth_two_seed_flip": truth_floor,
                     "btf_two_seed_flip": noise_floor(btf, scene, args.width, args.spp),
                 },
             )
