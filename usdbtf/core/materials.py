@@ -112,6 +112,8 @@ class Material:
     metallic: object = None
     roughness: object = None
     opacity: object = None
+    # A tangent-space normal map (a TextureInput, decoded by its scale and bias), or None.
+    normal: object = None
     use_specular_workflow: bool = False
     opacity_threshold: float = 0.0
     lambertian: bool = False
@@ -208,6 +210,51 @@ def evaluate_materials(
     np.clip(diffuse, 0.0, None, out=diffuse)
     np.clip(f0, 0.0, 1.0, out=f0)
     return ShadingInputs(diffuse, f0, alpha, specular)
+
+
+def shading_normals(
+    materials: list[Material],
+    material_of_tri: np.ndarray,
+    corners: np.ndarray,
+    normals: np.ndarray,
+    st_corners: np.ndarray,
+    tri: np.ndarray,
+    b1: np.ndarray,
+    b2: np.ndarray,
+) -> np.ndarray:
+    """(N, 3) float64 unit shading normals at (tri, b1, b2): the interpolated vertex normals, bent by
+    the material's normal map where it has one. The map is in the tangent frame +X = dp/ds,
+    +Y = dp/dt (per triangle), orthonormalised against the interpolated normal, which is +Z."""
+    ns = interpolate_corners(normals[tri].astype(np.float64), b1, b2)
+    ns /= np.maximum(np.linalg.norm(ns, axis=1, keepdims=True), 1e-30)
+    mapped = [k for k, m in enumerate(materials) if m.normal is not None]
+    if not mapped or not len(tri):
+        return ns
+    for k in mapped:
+        sel = np.nonzero(material_of_tri[tri] == k)[0]
+        if not len(sel):
+            continue
+        t_sel = tri[sel]
+        st = interpolate_corners(st_corners[t_sel], b1[sel], b2[sel])
+        local = np.asarray(materials[k].normal.sample(st), np.float64)[:, :3]
+        p, uv = corners[t_sel].astype(np.float64), st_corners[t_sel].astype(np.float64)
+        e1, e2 = p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]
+        d1, d2 = uv[:, 1] - uv[:, 0], uv[:, 2] - uv[:, 0]
+        det = d1[:, 0] * d2[:, 1] - d2[:, 0] * d1[:, 1]
+        ok = np.abs(det) > 1e-30  # a triangle without st area has no tangent frame: left unmapped
+        det = np.where(ok, det, 1.0)[:, None]
+        dp_ds = (e1 * d2[:, 1:] - e2 * d1[:, 1:]) / det
+        dp_dt = (e2 * d1[:, :1] - e1 * d2[:, :1]) / det
+        n = ns[sel]
+        t = dp_ds - n * np.einsum("ij,ij->i", dp_ds, n)[:, None]
+        t /= np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-30)
+        b = np.cross(n, t)
+        b *= np.where(np.einsum("ij,ij->i", b, dp_dt) < 0.0, -1.0, 1.0)[:, None]  # mirrored st
+        bent = t * local[:, :1] + b * local[:, 1:2] + n * local[:, 2:3]
+        length = np.linalg.norm(bent, axis=1, keepdims=True)
+        ok &= length[:, 0] > 1e-12
+        ns[sel[ok]] = bent[ok] / length[ok]
+    return ns
 
 
 def cutout_mask(

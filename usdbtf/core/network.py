@@ -10,7 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit, prange
 
-from usdbtf.core.materials import evaluate_materials
+from usdbtf.core.materials import evaluate_materials, shading_normals
 from usdbtf.core.scene import TileScene
 from usdbtf.core.scene_arrays import interpolate_corners
 from usdbtf.core.trace import SURFACE_OFFSET, PeriodicTracer
@@ -60,8 +60,7 @@ def surface_points(
 ) -> SurfacePoints:
     """Surface data at (tri, b1, b2), normals turned to `side` (+1: the face normal's side)."""
     face = scene.face_normals()[tri] * side[:, None]
-    ns = interpolate_corners(scene.normals[tri].astype(np.float64), b1, b2)
-    ns /= np.maximum(np.linalg.norm(ns, axis=1, keepdims=True), 1e-30)
+    ns = shading_normals(scene.materials, scene.material, scene.corners, scene.normals, scene.st, tri, b1, b2)
     ns *= np.where(np.einsum("ij,ij->i", ns, face) < 0.0, -1.0, 1.0)[:, None]
     position = interpolate_corners(scene.corners[tri], b1, b2)
     origin, size = np.asarray(scene.origin), np.asarray(scene.size)

@@ -75,6 +75,8 @@ class BakeRecord:
     data_dir : the folder the texture and raw-store names below are relative to (absolute once
         read back from a layer; the bake's own folder name while writing).
     raw_store, vmf, albedo : names in data_dir ('' when absent).
+    fallback : the UsdPreviewSurface fallback's maps, {input name: name in data_dir}
+        (usdbtf.formats.textures.FALLBACK_MAPS); {} for a bake that has only the albedo.
     textures : the compressed BTF's textures, None for a bake without compression.
     compression : the compression report (usdbtf.compress.compress_store), {} when not compressed.
     """
@@ -90,6 +92,7 @@ class BakeRecord:
     vmf: str
     vmf_columns: int
     albedo: str = ""
+    fallback: dict[str, str] = field(default_factory=dict)
     textures: TextureSet | None = None
     settings: dict = field(default_factory=dict)
     source: str = ""
@@ -103,3 +106,15 @@ class BakeRecord:
     tile_depth: float | None = None
     # The bake's warning lines (ignored input, a degenerate result): `usdbtf info` shows them.
     warnings: list[str] = field(default_factory=list)
+
+    def renamed(self, rename) -> "BakeRecord":
+        """The same record with every data file name passed through rename (names that are '' stay '')."""
+        one = lambda n: rename(n) if n else n  # noqa: E731
+        return dataclasses.replace(
+            self,
+            raw_store=one(self.raw_store),
+            vmf=one(self.vmf),
+            albedo=one(self.albedo),
+            fallback={k: one(v) for k, v in self.fallback.items()},
+            textures=self.textures.renamed(rename) if self.textures is not None else None,
+        )

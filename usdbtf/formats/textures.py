@@ -24,7 +24,10 @@ into the file. Formats:
 - VMF: EXR float, because it holds +inf where rays escape and maketx's half conversion clamps
   infinity to 65504;
 - albedo (the preview fallback's diffuse texture): EXR, half where its range allows (it always has
-  on the sample tiles), float otherwise.
+  on the sample tiles), float otherwise;
+- the fallback's maps (FALLBACK_MAPS: diffuse and specular colour, roughness, normal, height, occlusion, opacity):
+  EXR half. The normal is stored as 0.5 + 0.5 n, the convention a UsdUVTexture's scale 2 and bias
+  -1 undo (what texturing tools write and DCC importers expect).
 
 EXR files are tiled, zip-compressed and MIP-mapped (box-filtered levels); readers use level 0.
 """
@@ -52,6 +55,16 @@ VIEW_BASIS = "view_basis.exr"
 LIGHT_BASIS = "light_basis.exr"
 ALBEDO = "albedo.exr"
 VMF = "vmf.exr"
+# The UsdPreviewSurface fallback's maps (usdbtf.shade.relief), by the input each drives.
+FALLBACK_MAPS = {
+    "diffuseColor": "fallback_diffuse.exr",
+    "specularColor": "fallback_specular.exr",
+    "roughness": "fallback_roughness.exr",
+    "normal": "fallback_normal.exr",
+    "displacement": "fallback_height.exr",
+    "occlusion": "fallback_occlusion.exr",
+    "opacity": "fallback_opacity.exr",
+}
 # Integer coefficient textures (quantised maps): uint16 code = integer + INTEGER_OFFSET.
 INTEGER_OFFSET = 32768
 # Pixels of one coefficient atlas page at most (16 M: 128 MB of 4 uint16 channels while written).
@@ -640,3 +653,27 @@ def write_albedo(path: Path, albedo: np.ndarray) -> None:
     """(H, W, 3) [iv, iu] mean albedo, for UsdUVTexture: half, unless a value is beyond its range."""
     fits = bool(np.all(np.abs(albedo[np.isfinite(albedo)]) <= HALF_MAX))
     write_exr(path, flip_rows(albedo), half=fits, periodic=True)
+
+
+def encode_normal_map(normal: np.ndarray) -> np.ndarray:
+    """Unit tangent-space normals (..., 3) -> the stored 0.5 + 0.5 n (a UsdUVTexture's scale 2 and
+    bias -1 decode it)."""
+    return 0.5 + 0.5 * np.asarray(normal, np.float32)
+
+
+def write_fallback_maps(folder: Path, maps: dict[str, np.ndarray]) -> dict[str, str]:
+    """Write the fallback's [iv, iu] maps ({input: (H, W) or (H, W, 3)}, keys of FALLBACK_MAPS, the
+    normal as unit vectors) into folder as half EXR. Returns {input: file name}."""
+    names = {}
+    for key, pixels in maps.items():
+        name = FALLBACK_MAPS[key]
+        write_exr(
+            folder / name, flip_rows(encode_normal_map(pixels) if key == "normal" else pixels), half=True, periodic=True
+        )
+        names[key] = name
+    return names
+
+
+def read_fallback_map(path: str | Path) -> np.ndarray:
+    """One fallback map as written ([iv, iu], the normal still encoded): (H, W, C) float32."""
+    return flip_rows(read_pixels(path, "fallback map")[0])

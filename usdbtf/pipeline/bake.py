@@ -24,12 +24,13 @@ from usdbtf.core.trace import PeriodicTracer
 from usdbtf.errors import InputError, UsageError
 from usdbtf.formats.store import RawStoreWriter, plan_layout
 from usdbtf.formats.textures import vmf_columns as vmf_atlas_columns
-from usdbtf.formats.textures import write_albedo, write_compressed, write_pages_here, write_vmf
+from usdbtf.formats.textures import write_albedo, write_compressed, write_fallback_maps, write_pages_here, write_vmf
 from usdbtf.pipeline.budget import bake_footprint, require_resources
 from usdbtf.pipeline.cache import content_hash
 from usdbtf.pipeline.publish import publish
 from usdbtf.pipeline.workarea import WorkArea, shard_groups
 from usdbtf.precompute.run import precompute
+from usdbtf.shade.relief import fallback_maps
 from usdbtf.shade.run import GroupResult, shade
 from usdbtf.usd.stage import StageFile, stage_file
 
@@ -382,6 +383,10 @@ def _publish(
     write_albedo(work / ALBEDO_FILE, mean_albedo(value_sum, dirs.vectors))
     del vmf
     write_seconds = time.perf_counter() - t
+    t = time.perf_counter()
+    maps = fallback_maps(PeriodicTracer(scene), settings.resolution, settings.seed)
+    fallback = write_fallback_maps(work, maps)
+    timings["fallback"] = time.perf_counter() - t
     compression, textures, keep_raw = {}, None, settings.keep_raw or compress is None
     if compress is not None:
         from usdbtf.compress import compress_store
@@ -414,6 +419,7 @@ def _publish(
         vmf=VMF_FILE,
         vmf_columns=vmf_columns,
         albedo=ALBEDO_FILE,
+        fallback=fallback,
         textures=textures,
         compression=compression,
         settings=settings.to_json(),

@@ -43,11 +43,8 @@ def compress_bake(
         textures = publish_compressed(work / COMPRESSED_WORK, work / TEXTURES_DIR, report)
         names = lambda f: os.path.relpath(f, data)  # noqa: E731 - the layer's names are relative to data
         record = dataclasses.replace(
-            btf.record,
+            btf.record.renamed(names),
             data_dir=data.name,
-            raw_store=names(btf.record.raw_store),
-            vmf=names(btf.record.vmf),
-            albedo=names(btf.record.albedo),
             textures=textures,
             compression=report,
             format_version=BAKE_FORMAT_VERSION,  # the textures are written in today's format

@@ -79,15 +79,7 @@ def relative_record(record: BakeRecord, base: Path | None) -> BakeRecord:
     def rel(name: str) -> str:
         return layer_relative(name, base) if name and base is not None else name
 
-    tex = record.textures.renamed(rel) if record.textures is not None else None
-    return dataclasses.replace(
-        record,
-        data_dir="",
-        raw_store=rel(record.raw_store),
-        vmf=rel(record.vmf),
-        albedo=rel(record.albedo),
-        textures=tex,
-    )
+    return dataclasses.replace(record.renamed(rel), data_dir="")
 
 
 def is_cancelled(token: Any) -> bool:

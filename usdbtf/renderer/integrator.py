@@ -27,7 +27,7 @@ import numpy as np
 from usdbtf.core.brdf import evaluate_pi_f_cos
 from usdbtf.core.brdf_sampling import brdf_pdf, sample_brdf, specular_probability
 from usdbtf.core.camera import generate_rays
-from usdbtf.core.materials import evaluate_materials
+from usdbtf.core.materials import evaluate_materials, shading_normals
 from usdbtf.core.render_scene import Camera
 from usdbtf.core.sampling import cosine_directions, power_heuristic, tangent_frames
 from usdbtf.core.scene_arrays import interpolate_corners
@@ -183,8 +183,7 @@ class Integrator:
         s = self.solids
         tri, b1, b2 = hits.tri, hits.b1, hits.b2
         ng = self.solid_face_normals[tri]
-        ns = interpolate_corners(s.normals[tri], b1, b2)
-        ns /= np.maximum(np.linalg.norm(ns, axis=1, keepdims=True), 1e-300)
+        ns = shading_normals(s.materials, s.material, s.corners, s.normals, s.st, tri, b1, b2)
         # Two-sided: both normals turned toward the viewer.
         flip = np.where(np.einsum("ij,ij->i", ng, d) > 0, -1.0, 1.0)[:, None]
         ng, ns = ng * flip, ns * flip

@@ -14,7 +14,7 @@ import numpy as np
 from numba import njit, prange
 
 from usdbtf.core.brdf import pair_terms, specular_common, view_specular_factor
-from usdbtf.core.materials import evaluate_materials
+from usdbtf.core.materials import evaluate_materials, shading_normals
 from usdbtf.core.scene import TileScene
 from usdbtf.core.scene_arrays import interpolate_corners
 from usdbtf.core.settings import MAX_SPP
@@ -47,8 +47,7 @@ def prepare_view(
     t = np.where(valid, tri, 0)
     position = interpolate_corners(scene.corners[t], b1, b2)
     ng = face_normals[t]
-    ns = interpolate_corners(scene.normals[t].astype(np.float64), b1, b2)
-    ns /= np.maximum(np.linalg.norm(ns, axis=1, keepdims=True), 1e-30)
+    ns = shading_normals(scene.materials, scene.material, scene.corners, scene.normals, scene.st, t, b1, b2)
     wo = np.asarray(wo, np.float64)
     # Two-sided surfaces: both normals face the viewer (docs/DESIGN.md section 2).
     ng *= np.where(ng @ wo < 0.0, -1.0, 1.0)[:, None]

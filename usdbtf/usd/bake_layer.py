@@ -6,9 +6,12 @@ A BTF material (schemas/schema.usda, docs/FORMAT.md):
         outputs:usdbtf:surface -> usdbtf_BTF.outputs:surface       the BTF, for renderers that know it
         outputs:surface -> usdbtf_PreviewSurface.outputs:surface   the fallback for stock viewers
         def Shader "usdbtf_BTF" (apiSchemas = ["BtfSurfaceAPI"])   btf:* attributes, EXR textures
-        def Shader "usdbtf_PreviewSurface"  UsdPreviewSurface, diffuseColor from the mean albedo
-        def Shader "usdbtf_AlbedoTexture"   UsdUVTexture of btf:albedo
+        def Shader "usdbtf_PreviewSurface"  UsdPreviewSurface: diffuse colour, roughness, normal,
+                                            displacement, occlusion (and opacity) from the fallback maps
+        def Shader "usdbtf_AlbedoTexture"   UsdUVTexture of btf:fallback:diffuseColor (or btf:albedo)
+        def Shader "usdbtf_NormalTexture"   ... one UsdUVTexture per map
         def Shader "usdbtf_TexCoordReader"  UsdPrimvarReader_float2 of st
+        def Shader "usdbtf_TileRepeat"      UsdTransform2d: st to tile repeats
 
 The children's prefix keeps them apart from a scene material's own shaders. Asset paths are
 layer-relative ('./OUT.btf/...'). The attributes are typed, so plain USD without usdbtf's plugin
@@ -31,6 +34,7 @@ from usdbtf.core.record import READS_FORMAT_VERSIONS, BakeRecord, TextureSet
 from usdbtf.errors import InputError
 from usdbtf.formats.btf import BTF
 from usdbtf.usd.diagnostics import tf_message, usd_diagnostics
+from usdbtf.usd.materialx import author_materialx, fallback_network
 from usdbtf.usd.packages import local_file
 from usdbtf.usd.schema import RENDER_CONTEXT, SURFACE_API, has_applied_schema
 
@@ -115,6 +119,11 @@ def author_btf_material(stage: Usd.Stage, material_path: str, record: BakeRecord
         for name, files in texture_lists.items():
             _set(p, name, T.AssetArray, Sdf.AssetPathArray([_asset(prefix, n) for n in files]))
     _set(p, "albedo", T.Asset, _asset(prefix, record.albedo))
+    for key in FALLBACK_INPUTS:
+        if key in record.fallback:
+            _set(p, f"fallback:{key}", T.Asset, _asset(prefix, record.fallback[key]))
+        else:
+            p.RemoveProperty(f"btf:fallback:{key}")
     _set(p, "vmf", T.Asset, _asset(prefix, record.vmf))
     _set(p, "vmfColumns", T.Int, int(record.vmf_columns))
     if record.raw_store:  # a folder of usdbtf's own blocks, not a USD asset (packages leave it out)
@@ -133,7 +142,10 @@ def author_btf_material(stage: Usd.Stage, material_path: str, record: BakeRecord
     p.SetDocumentation("BTF baked by usdbtf from the meso-geometry tile named in btf:source (docs/FORMAT.md).")
     mat.CreateSurfaceOutput(RENDER_CONTEXT).ConnectToSource(shader.CreateOutput("surface", T.Token))
     if record.albedo:
-        _author_preview(stage, mat, _asset(prefix, record.albedo), _repeat(stage, mat, record))
+        repeat = _repeat(stage, mat, record)
+        _author_preview(stage, mat, record, prefix, repeat)
+        if record.fallback:
+            author_materialx(stage, mat, fallback_network(record, prefix, repeat))
     return mat
 
 
@@ -149,11 +161,30 @@ def _repeat(stage: Usd.Stage, mat: UsdShade.Material, record: BakeRecord) -> tup
     return record.tile_size[0] / mpu, record.tile_size[1] / mpu
 
 
+# The fallback's maps: the UsdPreviewSurface input each drives, its texture shader's name, the
+# texture output it reads and that output's type.
+FALLBACK_INPUTS = {
+    "diffuseColor": ("AlbedoTexture", "rgb", T.Float3, T.Color3f),
+    "specularColor": ("SpecularTexture", "rgb", T.Float3, T.Color3f),
+    "roughness": ("RoughnessTexture", "r", T.Float, T.Float),
+    "normal": ("NormalTexture", "rgb", T.Float3, T.Normal3f),
+    "displacement": ("HeightTexture", "r", T.Float, T.Float),
+    "occlusion": ("OcclusionTexture", "r", T.Float, T.Float),
+    "opacity": ("OpacityTexture", "r", T.Float, T.Float),
+}
+# Without a fitted roughness map the fallback is matte (a bake from before the maps).
+FALLBACK_ROUGHNESS = 0.8
+# Where the fallback has an opacity map, texels less than half covered are cut out.
+FALLBACK_OPACITY_THRESHOLD = 0.5
+
+
 def _author_preview(
-    stage: Usd.Stage, mat: UsdShade.Material, albedo: Sdf.AssetPath, repeat: tuple[float, float]
+    stage: Usd.Stage, mat: UsdShade.Material, record: BakeRecord, prefix: str, repeat: tuple[float, float]
 ) -> None:
-    """UsdPreviewSurface fallback on outputs:surface: the BTF's mean albedo as a diffuse texture,
-    st scaled by a UsdTransform2d so that it repeats with the BTF (every `repeat` st units)."""
+    """UsdPreviewSurface fallback on outputs:surface, its st scaled by a UsdTransform2d so that it
+    repeats with the BTF (every `repeat` st units): the fitted diffuse and specular colours (the
+    mean albedo alone for a bake without maps), roughness, normal, displacement, occlusion and, for a tile with holes,
+    opacity (docs/USD.md#the-fallback)."""
     base = str(mat.GetPath())
     reader = UsdShade.Shader.Define(stage, f"{base}/{SHADER_PREFIX}TexCoordReader")
     reader.SetShaderId("UsdPrimvarReader_float2")
@@ -162,17 +193,46 @@ def _author_preview(
     to_tile.SetShaderId("UsdTransform2d")
     to_tile.CreateInput("in", T.Float2).ConnectToSource(reader.CreateOutput("result", T.Float2))
     to_tile.CreateInput("scale", T.Float2).Set(Gf.Vec2f(1.0 / repeat[0], 1.0 / repeat[1]))
-    tex = UsdShade.Shader.Define(stage, f"{base}/{SHADER_PREFIX}AlbedoTexture")
-    tex.SetShaderId("UsdUVTexture")
-    tex.CreateInput("file", T.Asset).Set(albedo)
-    tex.CreateInput("sourceColorSpace", T.Token).Set("raw")
-    tex.CreateInput("wrapS", T.Token).Set("repeat")
-    tex.CreateInput("wrapT", T.Token).Set("repeat")
-    tex.CreateInput("st", T.Float2).ConnectToSource(to_tile.CreateOutput("result", T.Float2))
+    tile_st = to_tile.CreateOutput("result", T.Float2)
     surface = UsdShade.Shader.Define(stage, f"{base}/{SHADER_PREFIX}PreviewSurface")
     surface.SetShaderId("UsdPreviewSurface")
-    surface.CreateInput("diffuseColor", T.Color3f).ConnectToSource(tex.CreateOutput("rgb", T.Float3))
-    surface.CreateInput("roughness", T.Float).Set(0.8)
+    files = {"diffuseColor": record.albedo, **record.fallback}
+    # The height map is in metres of tile; on the surface the tile is scaled to one repeat.
+    height_scale = repeat[0] / record.tile_size[0]
+    scale_bias = {
+        "normal": ((2.0, 2.0, 2.0, 1.0), (-1.0, -1.0, -1.0, 0.0)),
+        "displacement": ((height_scale,) * 3 + (1.0,), (0.0, 0.0, 0.0, 0.0)),
+    }
+    for key, (shader_name, output, output_type, input_type) in FALLBACK_INPUTS.items():
+        path = f"{base}/{SHADER_PREFIX}{shader_name}"
+        if key not in files:  # a map an earlier bake authored here and this one has not
+            surface.GetPrim().RemoveProperty(f"inputs:{key}")
+            stage.RemovePrim(path)
+            continue
+        inp = surface.CreateInput(key, input_type)
+        tex = UsdShade.Shader.Define(stage, path)
+        tex.SetShaderId("UsdUVTexture")
+        tex.CreateInput("file", T.Asset).Set(_asset(prefix, files[key]))
+        tex.CreateInput("sourceColorSpace", T.Token).Set("raw")
+        tex.CreateInput("wrapS", T.Token).Set("repeat")
+        tex.CreateInput("wrapT", T.Token).Set("repeat")
+        tex.CreateInput("st", T.Float2).ConnectToSource(tile_st)
+        if key in scale_bias:
+            scale, bias = scale_bias[key]
+            tex.CreateInput("scale", T.Float4).Set(Gf.Vec4f(*scale))
+            tex.CreateInput("bias", T.Float4).Set(Gf.Vec4f(*bias))
+        inp.ConnectToSource(tex.CreateOutput(output, output_type))
+    if "roughness" not in files:
+        surface.CreateInput("roughness", T.Float).Set(FALLBACK_ROUGHNESS)
+    # The fitted lobes are the specular workflow's (a grey specular colour, no metallic).
+    if "specularColor" in files:
+        surface.CreateInput("useSpecularWorkflow", T.Int).Set(1)
+    else:
+        surface.GetPrim().RemoveProperty("inputs:useSpecularWorkflow")
+    if "opacity" in files:
+        surface.CreateInput("opacityThreshold", T.Float).Set(FALLBACK_OPACITY_THRESHOLD)
+    else:
+        surface.GetPrim().RemoveProperty("inputs:opacityThreshold")
     mat.CreateSurfaceOutput().ConnectToSource(surface.CreateOutput("surface", T.Token))
 
 
@@ -348,6 +408,7 @@ def read_btf_prim(shader: Usd.Prim, path: str) -> BakeRecord:
         vmf=_resolved(attr("vmf"), path),
         vmf_columns=max(columns, 1),
         albedo=_resolved(attr("albedo"), path),
+        fallback={k: f for k in FALLBACK_INPUTS if (f := _resolved(attr(f"fallback:{k}"), path))},
         textures=textures,
         settings=_json(shader, "bakeSettings", get("bakeSettings", False), path),
         source=get("source", False) or "",

@@ -9,7 +9,7 @@ import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
-from pxr import Sdf, Tf, UsdUtils, UsdValidation
+from pxr import Sdf, Sdr, Tf, UsdShade, UsdUtils, UsdValidation
 
 from usdbtf.errors import InputError, UsageError
 from usdbtf.usd.diagnostics import tf_message, usd_diagnostics
@@ -52,7 +52,40 @@ def validate(path: str) -> list[Finding]:
         )
         for e in errors
     ]
+    if not _usd_knows_materialx():
+        findings = [f for f in findings if not _unregistered_materialx_node(f)] + _materialx_findings(stage)
     return sorted(findings, key=lambda f: (f.severity != "Error", f.identifier, f.sites, f.message))
+
+
+def _usd_knows_materialx() -> bool:
+    """Whether this USD has the usdMtlx plugin (usd-core's wheels do not), so that Sdr knows the
+    MaterialX nodes a BTF material's mtlx network uses."""
+    return Sdr.Registry().GetShaderNodeByIdentifier("ND_standard_surface_surfaceshader") is not None
+
+
+def _unregistered_materialx_node(finding: Finding) -> bool:
+    return finding.identifier.endswith("MissingShaderIdInRegistry") and "shaderId 'ND_" in finding.message
+
+
+def _materialx_findings(stage) -> list[Finding]:
+    """Without usdMtlx, MaterialX's own validation checks each BTF material's mtlx network in its
+    place (usdbtf.usd.materialx); without the materialx package either, a warning says it was not checked."""
+    from usdbtf.usd.bake_layer import btf_materials
+    from usdbtf.usd.materialx import NODE_PREFIX, validate_materialx
+
+    findings = []
+    for prim in btf_materials(stage):
+        if not any(c.GetName().startswith(NODE_PREFIX) for c in prim.GetChildren()):
+            continue
+        site = (str(prim.GetPath()),)
+        try:
+            valid, message = validate_materialx(UsdShade.Material(prim))
+        except InputError as exc:
+            findings.append(Finding("Warning", "usdbtf:MaterialXNotChecked", str(exc), site))
+            continue
+        if not valid:
+            findings.append(Finding("Error", "usdbtf:MaterialXValidation", " ".join(message.split()), site))
+    return findings
 
 
 def package(layer: str, out: str) -> list[str]:

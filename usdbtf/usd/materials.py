@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 from pxr import Usd, UsdGeom, UsdShade
 
-from usdbtf.core.materials import Material
+from usdbtf.core.materials import Material, TextureInput
 from usdbtf.errors import InputError
 from usdbtf.usd.textures import input_source, uv_texture
 
@@ -66,6 +66,7 @@ class MaterialReader:
         ):
             values[key] = self._input(shader, key, width)
             self._warn_out_of_range(shader, key, values[key])
+        normal = self._input(shader, "normal", 3)
         use_spec = self._constant(shader, "useSpecularWorkflow")
         threshold = self._constant(shader, "opacityThreshold")
         return Material(
@@ -75,6 +76,7 @@ class MaterialReader:
             metallic=values["metallic"],
             roughness=values["roughness"],
             opacity=values["opacity"],
+            normal=normal if isinstance(normal, TextureInput) else None,  # a constant normal bends nothing
             use_specular_workflow=bool(use_spec is not None and use_spec[0]),
             opacity_threshold=float(threshold[0]) if threshold is not None else 0.0,
         )

@@ -52,6 +52,7 @@ def texture_problems(prim: Usd.Prim) -> list[tuple[str, str]]:
     shapes = {}
     tex = rec.textures
     files = {"btf:vmf": rec.vmf, "btf:albedo": rec.albedo}
+    files.update({f"btf:fallback:{key}": f for key, f in rec.fallback.items()})
     if tex is not None:
         files.update({"btf:viewBasis": tex.view_basis, "btf:lightBasis": tex.light_basis})
         files.update({f"btf:viewCoefficients[{k}]": f for k, f in enumerate(tex.view_coeffs)})
