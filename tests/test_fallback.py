@@ -54,7 +54,8 @@ def test_a_broken_materialx_network_does_not_validate(groove):
 
 def test_preview_surface_and_materialx_show_the_same_maps_at_the_same_repeat(groove):
     """Both fallbacks read the same diffuse, roughness and normal files, repeat with the same st
-    scale, and the diffuse file is the tile's colour (a Lambertian groove: kd everywhere)."""
+    scale; the diffuse file is the tile's colour, darkened to the BTF's mean albedo where the
+    groove shadows itself, so its hue stays the tile's."""
     out, stage, mat = groove
     preview = UsdShade.Shader(mat.ComputeSurfaceSource()[0])
     mtlx = UsdShade.Shader(mat.GetPrim().GetChild(NODE_PREFIX + "surface"))
@@ -68,4 +69,6 @@ def test_preview_surface_and_materialx_show_the_same_maps_at_the_same_repeat(gro
         UsdShade.Shader(repeat).GetInput("scale").Get(), UsdShade.Shader(tile_st).GetInput("in2").Get()
     )
     diffuse = read_fallback_map(_texture_file(preview, "diffuseColor"))
-    np.testing.assert_allclose(diffuse, np.broadcast_to([0.8, 0.5, 0.2], diffuse.shape), atol=1e-3)
+    kd = np.array([0.8, 0.5, 0.2])
+    assert np.all(diffuse <= kd + 1e-3) and diffuse.mean() < 0.99 * kd.mean()
+    np.testing.assert_allclose(diffuse / diffuse[..., :1], np.broadcast_to(kd / kd[0], diffuse.shape), rtol=2e-3)

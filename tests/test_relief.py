@@ -13,6 +13,7 @@ from usdbtf.core.precomputed import sample_grid
 from usdbtf.core.settings import BakeSettings
 from usdbtf.core.tilespec import MaterialSpec, MeshSpec, TileSpec
 from usdbtf.core.trace import PeriodicTracer
+from usdbtf.formats.images import read_pixels
 from usdbtf.shade.relief import relief_maps
 from usdbtf.tools.samples.shapes import plane, vgroove
 from usdbtf.usd.read import read_tile
@@ -116,7 +117,8 @@ def test_the_normal_map_bends_the_shading_normal_in_the_st_frame():
 def test_the_v_grooves_fallback_renders_its_two_facets(tmp_path):
     """The baked V-groove's fallback on a flat quad, seen straight down under a sun 30 degrees off
     +Z toward +X: the maps' normals light the left facets with cos 15 degrees and the right ones
-    with cos 75 degrees (the albedo-only fallback gave one flat shade); radiance kd E cos / pi."""
+    with cos 75 degrees (the albedo-only fallback gave one flat shade); radiance kd E cos / pi with
+    kd the fallback's diffuse map where the pixel sees it."""
     bake = tmp_path / "groove_btf.usda"
     usdbtf.bake(
         str(write_tile_stage(tmp_path / "groove.usda", vgroove(90.0))),
@@ -125,10 +127,17 @@ def test_the_v_grooves_fallback_renders_its_two_facets(tmp_path):
     )
     sun = (np.sin(np.radians(30)), 0.0, np.cos(np.radians(30)))
     scene = rs.quad_scene(tmp_path / "scene.usda", bake, 8.0, (0, 0, 1), light=sun, intensity=2.0, span=4.0)
-    image = usdbtf.render(scene, resolution=(64, 64), spp=4, bounces=0, method="preview")
+    image = usdbtf.render(scene, resolution=(64, 64), spp=4, bounces=0, method="preview", jitter=False)
     x = 2.0 + (np.arange(64) + 0.5) * 4.0 / 64  # the camera spans 4 tile repeats from x = 2
     u = np.mod(x, 1.0)
+    pixels, _ = read_pixels(usdbtf.open_btf(bake).record.fallback["diffuseColor"])
+    kd = TextureInput(image=pixels, channels=(0,)).sample(np.stack([u, np.full(64, 0.5)], axis=1))[:, 0]
     left, right = (u > 0.1) & (u < 0.4), (u > 0.6) & (u < 0.9)
     shade = image[8:-8, :, 0]
-    np.testing.assert_allclose(shade[:, left], 2.0 * np.cos(np.radians(15)) / np.pi, rtol=0.02)
-    np.testing.assert_allclose(shade[:, right], 2.0 * np.cos(np.radians(75)) / np.pi, rtol=0.02)
+    assert kd.min() > 0.3  # darkened where the groove shadows itself, not black
+    np.testing.assert_allclose(
+        shade[:, left], np.broadcast_to(kd[left] * 2 * np.cos(np.radians(15)) / np.pi, (48, 16)), rtol=0.02
+    )
+    np.testing.assert_allclose(
+        shade[:, right], np.broadcast_to(kd[right] * 2 * np.cos(np.radians(75)) / np.pi, (48, 16)), rtol=0.02
+    )

@@ -224,6 +224,41 @@ def _add_stage_parsers(sub) -> None:
     i.add_argument("bake", metavar="OUT", help="a bake layer, or OUT.usda:/Material/Path")
     i.add_argument("--json", action="store_true", help="print JSON on stdout")
 
+    ex = sub.add_parser(
+        "export",
+        help="write a BTF in a research interchange format (ubo2014: Bonn's DFMF .btf)",
+        description="Write the BTF of OUT.usda as a DFMF .btf file, the format of the UBO2014 "
+        "measured BTFs: each RGB channel a truncated SVD of its (view, light) pairs x texels "
+        "matrix in half floats (docs/FORMAT.md#interchange-ubo2014).",
+    )
+    ex.add_argument("bake", metavar="OUT", help="a bake layer, or OUT.usda:/Material/Path")
+    ex.add_argument("--format", default="ubo2014", choices=["ubo2014"], help="the format (default ubo2014)")
+    ex.add_argument("-o", "--output", metavar="NAME.btf", required=True, help="the file to write")
+    ex.add_argument(
+        "--components",
+        type=int,
+        default=128,
+        help="the most SVD components a channel keeps (default 128; fewer where --max-relative-rmse allows)",
+    )
+    ex.add_argument(
+        "--max-relative-rmse",
+        type=float,
+        default=0.005,
+        help="each channel keeps the fewest components whose truncation error is within this share "
+        "of its norm (default 0.005; 0: all --components)",
+    )
+
+    im = sub.add_parser(
+        "import",
+        help="turn a DFMF .btf (UBO2014) into a BTF material",
+        description="Read a DFMF .btf file (the UBO2014 measured BTFs' format) and write it as a "
+        "BTF material layer OUT.usda with its data in OUT.btf/: compressed like a bake, flat "
+        "(no VMF: the surface lies on the reference plane), the mean albedo as its fallback. "
+        "`usdbtf assign` puts it on a mesh; `usdbtf render` renders it.",
+    )
+    im.add_argument("source", metavar="NAME.btf", help="the DFMF file")
+    im.add_argument("-o", "--output", metavar="OUT.usda", required=True, help="the layer to write")
+
 
 def _add_compress_parsers(sub) -> None:
     """compress (again) and merge (a sharded bake's shards)."""
@@ -1106,6 +1141,35 @@ def _cmd_package(args) -> int:
     return EXIT_OK
 
 
+def _cmd_export(args) -> int:
+    from usdbtf.pipeline.interchange import export_btf
+
+    if args.max_relative_rmse < 0:
+        raise UsageError(f"--max-relative-rmse must be 0 or more, got {args.max_relative_rmse}")
+    s = export_btf(
+        args.bake, args.output, args.format, components=args.components, max_relative_rmse=args.max_relative_rmse
+    )
+    errors = ", ".join(f"{e:.2%}" for e in s["relative_rmse"])
+    print(
+        f"wrote {s['output']}: {s['bytes'] / 1e6:.2f} MB, components {'/'.join(map(str, s['components']))} "
+        f"(R/G/B), truncation error {errors}, {s['seconds']:.1f} s"
+    )
+    return EXIT_OK
+
+
+def _cmd_import(args) -> int:
+    from usdbtf.pipeline.interchange import import_btf
+
+    s = import_btf(args.source, args.output)
+    w, h = s["resolution"]
+    print(
+        f"wrote {s['output']}: {w}x{h} texels, {s['directions']} view x {s['directions']} light directions, "
+        f"tile {s['tile_size_m'][0] * 1000:.1f} x {s['tile_size_m'][1] * 1000:.1f} mm, compression 1:{s['ratio']:.0f}, "
+        f"{s['seconds']:.1f} s"
+    )
+    return EXIT_OK
+
+
 def _cmd_env(args) -> int:
     from usdbtf.usd.schema import env_line
 
@@ -1208,6 +1272,8 @@ def _run_command(args: argparse.Namespace, signals: _Signals) -> int:
             "assign": _cmd_assign,
             "validate": _cmd_validate,
             "package": _cmd_package,
+            "export": _cmd_export,
+            "import": _cmd_import,
             "env": _cmd_env,
             "render": _cmd_render,
             "uv": _cmd_uv,

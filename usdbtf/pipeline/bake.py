@@ -380,11 +380,12 @@ def _publish(
     dirs = settings.directions
     vmf_columns = vmf_atlas_columns(len(dirs), dirs.grid)
     write_vmf(work / VMF_FILE, vmf, vmf_columns)
-    write_albedo(work / ALBEDO_FILE, mean_albedo(value_sum, dirs.vectors))
+    albedo = mean_albedo(value_sum, dirs.vectors)
+    write_albedo(work / ALBEDO_FILE, albedo)
     del vmf
     write_seconds = time.perf_counter() - t
     t = time.perf_counter()
-    maps = fallback_maps(PeriodicTracer(scene), settings.resolution, settings.seed)
+    maps = fallback_maps(PeriodicTracer(scene), settings.resolution, settings.seed, albedo)
     fallback = write_fallback_maps(work, maps)
     timings["fallback"] = time.perf_counter() - t
     compression, textures, keep_raw = {}, None, settings.keep_raw or compress is None
