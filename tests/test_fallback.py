@@ -72,3 +72,30 @@ def test_preview_surface_and_materialx_show_the_same_maps_at_the_same_repeat(gro
     kd = np.array([0.8, 0.5, 0.2])
     assert np.all(diffuse <= kd + 1e-3) and diffuse.mean() < 0.99 * kd.mean()
     np.testing.assert_allclose(diffuse / diffuse[..., :1], np.broadcast_to(kd / kd[0], diffuse.shape), rtol=2e-3)
+
+
+def test_assign_finds_a_material_by_name_and_authors_its_bake_settings(tmp_path):
+    """What the Blender add-on relies on: a DCC names its materials, not their paths."""
+    import render_scenes as rs
+
+    from usdbtf.usd.scene_form import assign
+
+    stage = rs.new_stage(tmp_path / "scene.usda")
+    rs.quad(stage, "/World/Quad", 1.0, material=rs.preview_material(stage, "Bricks", (0.5, 0.2, 0.1)))
+    rs.preview_material(stage, "Twin", (0.5, 0.5, 0.5))
+    stage.DefinePrim("/World/Other/Twin", "Material")
+    stage.Save()
+    del stage
+    tile = write_tile_stage(tmp_path / "groove.usda", vgroove(90.0))
+    settings = {"direction_grid": (4, 8), "resolution": (16, 16), "spp": 2, "bounces": 0}
+    path = assign(str(tmp_path / "scene.usda"), "Bricks", str(tile), (0.5, 0.5), settings)
+    assert path == "/World/Looks/Bricks"
+    scene = Usd.Stage.Open(str(tmp_path / "scene.usda"))
+    mat = scene.GetPrimAtPath(path)
+    assert tuple(mat.GetAttribute("btf:bake:directionGrid").Get()) == (4, 8)
+    assert tuple(mat.GetAttribute("btf:bake:resolution").Get()) == (16, 16)
+    assert mat.GetAttribute("btf:bake:spp").Get() == 2 and mat.GetAttribute("btf:bake:bounces").Get() == 0
+    with pytest.raises(usdbtf.InputError, match="2 Materials are named 'Twin'"):
+        assign(str(tmp_path / "scene.usda"), "Twin", str(tile))
+    with pytest.raises(usdbtf.InputError, match="0 Materials are named 'Nothing'"):
+        assign(str(tmp_path / "scene.usda"), "Nothing", str(tile))

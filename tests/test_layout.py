@@ -116,7 +116,10 @@ def test_developing_md_lists_every_module():
         str(p.relative_to(ROOT))
         for p in PACKAGE.rglob("*.py")
         if "__pycache__" not in p.parts
-        and (p.name != "__init__.py" or p.parent in (PACKAGE, PACKAGE / "compress", PACKAGE / "tools" / "samples"))
+        and (
+            p.name != "__init__.py"
+            or p.parent in (PACKAGE, PACKAGE / "compress", PACKAGE / "tools" / "samples", PACKAGE / "blender")
+        )
     }
     assert sorted(modules - listed) == [], "modules missing from docs/DEVELOPING.md's layout"
     assert sorted(listed - modules) == [], "docs/DEVELOPING.md lists modules that do not exist"

@@ -7,6 +7,7 @@ import dataclasses
 import json
 import logging
 import os
+import shutil
 import signal
 import sys
 import threading
@@ -179,12 +180,17 @@ def _add_stage_parsers(sub) -> None:
     a = sub.add_parser(
         "assign",
         help="give a scene's material bake settings for a tile",
-        description="Apply BtfBakeSettingsAPI to the Material MATERIAL_PATH of SCENE (defined if "
-        "absent) and point it at the tile stage TILE; `usdbtf bake SCENE` then bakes "
-        "it. This rewrites SCENE's root layer.",
+        description="Apply BtfBakeSettingsAPI to the Material MATERIAL of SCENE (a prim path, "
+        "defined if absent, or the name of the one Material so named) and point it at the tile "
+        "stage TILE, with the bake settings given; `usdbtf bake SCENE` then bakes it. This "
+        "rewrites SCENE's root layer.",
     )
     a.add_argument("scene", metavar="SCENE", help="the scene stage to edit")
-    a.add_argument("material", metavar="MATERIAL_PATH", help="absolute prim path of the material")
+    a.add_argument(
+        "material",
+        metavar="MATERIAL",
+        help="absolute prim path of the material, or the name of the one Material prim so named",
+    )
     a.add_argument("tile", metavar="TILE", help="the meso-geometry tile stage")
     a.add_argument(
         "--tile-size",
@@ -193,6 +199,10 @@ def _add_stage_parsers(sub) -> None:
         metavar=("SX", "SY"),
         help="size of one tile repeat on the scene's surfaces, in the scene's units (default: the tile's own size)",
     )
+    a.add_argument("--directions", metavar="NTxNP", help="the material's direction grid (btf:bake:directionGrid)")
+    a.add_argument("--resolution", metavar="N|WxH", help="the material's BTF texels (btf:bake:resolution)")
+    a.add_argument("--spp", type=_positive_int, metavar="N", help="the material's samples per texel (btf:bake:spp)")
+    a.add_argument("--bounces", type=_non_negative_int, metavar="N", help="the material's interreflections")
 
     v = sub.add_parser(
         "validate",
@@ -247,6 +257,15 @@ def _add_stage_parsers(sub) -> None:
         help="each channel keeps the fewest components whose truncation error is within this share "
         "of its norm (default 0.005; 0: all --components)",
     )
+
+    ba = sub.add_parser(
+        "blender-addon",
+        help="write the Blender add-on as an installable .zip",
+        description="Write usdbtf's Blender add-on (Blender 4.2 and later: Edit > Preferences > Get "
+        "Extensions > Install from Disk) as ZIP. It exports USD with BTFs by running this usdbtf "
+        "(docs/BLENDER.md).",
+    )
+    ba.add_argument("-o", "--output", metavar="ZIP", default="usdbtf_blender.zip", help="(default usdbtf_blender.zip)")
 
     im = sub.add_parser(
         "import",
@@ -822,18 +841,24 @@ def _add_samples_parser(sub) -> None:
 
 
 class _ProgressBar:
-    """tqdm on stderr when it is a terminal; silent otherwise."""
+    """tqdm on stderr when it is a terminal; silent otherwise. With USDBTF_PROGRESS=lines (for hosts
+    that run usdbtf, such as the Blender add-on), one JSON line per update on stderr instead:
+    {"stage": ..., "done": ..., "total": ...}."""
 
     # What a stage counts: directions for the bake's passes, texels for compression (compress_store
     # reports them block by block).
     UNITS = {"compress": "texel"}
 
     def __init__(self, enabled: bool):
-        self.enabled = enabled and sys.stderr.isatty()
+        self.lines = enabled and os.environ.get("USDBTF_PROGRESS") == "lines"
+        self.enabled = enabled and sys.stderr.isatty() and not self.lines
         self.bar = None
         self.stage = None
 
     def __call__(self, stage: str, done: int, total: int) -> None:
+        if self.lines:
+            print(json.dumps({"stage": stage, "done": int(done), "total": int(total)}), file=sys.stderr, flush=True)
+            return
         if not self.enabled:
             return
         from tqdm import tqdm
@@ -1115,10 +1140,23 @@ def _cmd_info(args) -> int:
 
 
 def _cmd_assign(args) -> int:
+    from usdbtf.core.directions import parse_directions
+    from usdbtf.core.settings import parse_resolution
     from usdbtf.usd.scene_form import assign
 
-    assign(args.scene, args.material, args.tile, tuple(args.tile_size) if args.tile_size else None)
-    print(f"{args.scene}: {args.material} bakes {args.tile}")
+    settings: dict = {}
+    if args.directions is not None:
+        grid = parse_directions(args.directions).grid
+        if grid is None:
+            raise UsageError("assign --directions takes a grid NTxNP (a direction file is a bake option)")
+        settings["direction_grid"] = grid
+    if args.resolution is not None:
+        settings["resolution"] = parse_resolution(args.resolution)
+    for key in ("spp", "bounces"):
+        if getattr(args, key) is not None:
+            settings[key] = getattr(args, key)
+    path = assign(args.scene, args.material, args.tile, tuple(args.tile_size) if args.tile_size else None, settings)
+    print(f"{args.scene}: {path} bakes {args.tile}")
     return EXIT_OK
 
 
@@ -1167,6 +1205,15 @@ def _cmd_import(args) -> int:
         f"tile {s['tile_size_m'][0] * 1000:.1f} x {s['tile_size_m'][1] * 1000:.1f} mm, compression 1:{s['ratio']:.0f}, "
         f"{s['seconds']:.1f} s"
     )
+    return EXIT_OK
+
+
+def _cmd_blender_addon(args) -> int:
+    from usdbtf.tools.blender_addon import write_addon_zip
+
+    names = write_addon_zip(args.output)
+    command = shutil.which("usdbtf") or f"{sys.executable} -m usdbtf"
+    print(f"wrote {args.output}: {', '.join(names)}; in its preferences, set the usdbtf command to {command}")
     return EXIT_OK
 
 
@@ -1274,6 +1321,7 @@ def _run_command(args: argparse.Namespace, signals: _Signals) -> int:
             "package": _cmd_package,
             "export": _cmd_export,
             "import": _cmd_import,
+            "blender-addon": _cmd_blender_addon,
             "env": _cmd_env,
             "render": _cmd_render,
             "uv": _cmd_uv,

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from usdbtf.core.materials import DIELECTRIC_F0
 from usdbtf.core.precomputed import SampleGrid, sample_grid
 from usdbtf.core.sampling import cosine_directions
 from usdbtf.core.trace import PeriodicTracer
@@ -132,4 +133,8 @@ def fallback_maps(
     }
     if relief.coverage.min() < 1.0:
         maps["opacity"] = relief.coverage
+    if np.all(np.abs(relief.specular - DIELECTRIC_F0) <= 1e-3):
+        # Every surface a dielectric of the metallic workflow: the fallback is that workflow itself
+        # (metallic 0), which importers read exactly (Blender's takes a specular colour for a tint).
+        del maps["specularColor"]
     return maps

@@ -187,36 +187,71 @@ def write_in_place(source: Path, results: list[tuple[str, BakeRecord]]) -> None:
     _edit_layer(source, lambda stage: author_results(stage, results))
 
 
-def assign(scene_path: str, material_path: str, tile_path: str, tile_size: tuple[float, float] | None = None) -> None:
-    """Give the material at material_path (defined if absent) bake settings for tile_path: applies
-    BtfBakeSettingsAPI and authors btf:bake:tile (relative to the scene) and btf:bake:tileSize in
-    the scene's root layer, which is rewritten atomically. The user asked for this edit."""
+# Bake settings `assign` may author on the material (its keyword, the btf:bake: attribute, its type).
+ASSIGNABLE = {
+    "direction_grid": ("directionGrid", Sdf.ValueTypeNames.Int2),
+    "resolution": ("resolution", Sdf.ValueTypeNames.Int2),
+    "spp": ("spp", Sdf.ValueTypeNames.Int),
+    "bounces": ("bounces", Sdf.ValueTypeNames.Int),
+}
+
+
+def assign(
+    scene_path: str,
+    material: str,
+    tile_path: str,
+    tile_size: tuple[float, float] | None = None,
+    settings: dict | None = None,
+) -> str:
+    """Give a material bake settings for tile_path: applies BtfBakeSettingsAPI and authors
+    btf:bake:tile (relative to the scene), btf:bake:tileSize and the `settings` given (keys of
+    ASSIGNABLE: direction_grid and resolution (a, b), spp, bounces) in the scene's root layer, which
+    is rewritten atomically. The user asked for this edit.
+
+    material : an absolute prim path (a Material, defined if absent), or the name of exactly one
+    Material prim in the scene (what a DCC's exporter called it). Returns the material's path."""
     scene = Path(scene_path)
     if not scene.is_file():
         raise InputError(f"no such file: {scene_path}")
     tile = Path(tile_path)
     if not tile.is_file():
         raise InputError(f"no such file: {tile_path}")
-    if not Sdf.Path.IsValidPathString(material_path) or not Sdf.Path(material_path).IsAbsolutePath():
-        raise InputError(f"not an absolute prim path: {material_path}")
+    by_name = "/" not in material and Sdf.Path.IsValidIdentifier(material)
+    if not by_name and (not Sdf.Path.IsValidPathString(material) or not Sdf.Path(material).IsAbsolutePath()):
+        raise InputError(f"not an absolute prim path: {material}")
     if tile_size is not None and not all(s > 0 for s in tile_size):
         raise InputError(f"--tile-size must be positive, got {tile_size[0]:g} {tile_size[1]:g}")
+    settings = dict(settings or {})
+    unknown = set(settings) - set(ASSIGNABLE)
+    if unknown:
+        raise ValueError(f"assign cannot author {', '.join(sorted(unknown))}")
     rel = layer_relative(tile, scene.parent)
+    found = []
 
     def edit(stage: Usd.Stage) -> None:
-        prim = stage.GetPrimAtPath(material_path)
+        path = _material_named(stage, material, scene_path) if by_name else material
+        prim = stage.GetPrimAtPath(path)
         if prim and not prim.IsA(UsdShade.Material):
-            raise InputError(
-                f"{scene_path}: {material_path} is a {prim.GetTypeName() or 'typeless prim'}, not a Material"
-            )
-        p = (UsdShade.Material(prim) if prim else UsdShade.Material.Define(stage, material_path)).GetPrim()
+            raise InputError(f"{scene_path}: {path} is a {prim.GetTypeName() or 'typeless prim'}, not a Material")
+        p = (UsdShade.Material(prim) if prim else UsdShade.Material.Define(stage, path)).GetPrim()
         p.ApplyAPI(BAKE_API)
-        p.CreateAttribute("btf:bake:tile", Sdf.ValueTypeNames.Asset, False, Sdf.VariabilityUniform).Set(
-            Sdf.AssetPath(rel)
-        )
+        uniform = lambda name, kind: p.CreateAttribute(f"btf:bake:{name}", kind, False, Sdf.VariabilityUniform)  # noqa: E731
+        uniform("tile", Sdf.ValueTypeNames.Asset).Set(Sdf.AssetPath(rel))
         if tile_size is not None:
-            p.CreateAttribute("btf:bake:tileSize", Sdf.ValueTypeNames.Float2, False, Sdf.VariabilityUniform).Set(
-                Gf.Vec2f(*tile_size)
-            )
+            uniform("tileSize", Sdf.ValueTypeNames.Float2).Set(Gf.Vec2f(*tile_size))
+        for key, value in settings.items():
+            name, kind = ASSIGNABLE[key]
+            uniform(name, kind).Set(Gf.Vec2i(*value) if kind == Sdf.ValueTypeNames.Int2 else int(value))
+        found.append(path)
 
     _edit_layer(scene, edit)
+    return found[0]
+
+
+def _material_named(stage: Usd.Stage, name: str, scene_path: str) -> str:
+    """The path of the one Material prim called `name`; an InputError for none or several."""
+    matches = [str(p.GetPath()) for p in stage.Traverse() if p.IsA(UsdShade.Material) and p.GetName() == name]
+    if len(matches) != 1:
+        where = f": {', '.join(matches)}" if matches else ""
+        raise InputError(f"{scene_path}: {len(matches)} Materials are named {name!r}{where} (give its path)")
+    return matches[0]
