@@ -9,7 +9,8 @@ made with today's bake), rendered with usdbtf's renderer (`ground-truth`, `btf`,
 albedo-only fallback is the preview with the maps disconnected in a session layer), and compared
 with FLIP over the BTF-mapped pixels. It writes docs/fallback/SCENE.png (ground truth | BTF |
 fallback | albedo-only, then the three FLIP maps), docs/fallback/figures.json, and the table in
-docs/ECOSYSTEM.md between its markers. The noise floors are two seeds of each render.
+docs/ECOSYSTEM.md and the README between its markers (--tables-only: from the json alone). The
+noise floors are two seeds of each render.
 """
 
 from __future__ import annotations
@@ -35,6 +36,7 @@ from usdbtf.usd.render_scene import read_render_scene  # noqa: E402
 
 OUT = ROOT / "docs" / "fallback"
 DOC = ROOT / "docs" / "ECOSYSTEM.md"
+README = ROOT / "README.md"
 TABLE_BEGIN = "<!-- fallback table: written by scripts/compare_fallbacks.py -->"
 TABLE_END = "<!-- end of the fallback table -->"
 COLUMNS = ("btf", "fallback", "albedo_only")
@@ -76,9 +78,10 @@ def write_table(results: dict) -> None:
         f"BTF and fallbacks {r['spp']} spp, ground truth {r['truth_spp']} spp."
     )
     lines.append(TABLE_END)
-    text = DOC.read_text()
-    start, end = text.index(TABLE_BEGIN), text.index(TABLE_END) + len(TABLE_END)
-    DOC.write_text(text[:start] + "\n".join(lines) + text[end:])
+    for doc in (DOC, README):
+        text = doc.read_text()
+        start, end = text.index(TABLE_BEGIN), text.index(TABLE_END) + len(TABLE_END)
+        doc.write_text(text[:start] + "\n".join(lines) + text[end:])
 
 
 def main() -> int:
@@ -88,7 +91,11 @@ def main() -> int:
     ap.add_argument("--spp", type=int, default=16)
     ap.add_argument("--truth-spp", type=int, default=64)
     ap.add_argument("--scenes", nargs="*", default=["brick_wall", "cylinder_spheres"])
+    ap.add_argument("--tables-only", action="store_true", help="rewrite the tables from figures.json, render nothing")
     args = ap.parse_args()
+    if args.tables_only:
+        write_table(json.loads((OUT / "figures.json").read_text()))
+        return 0
     args.work.mkdir(parents=True, exist_ok=True)
     OUT.mkdir(parents=True, exist_ok=True)
     scenes = prepare(args.work)

@@ -91,3 +91,41 @@ def test_the_addon_zip_installs_as_a_blender_extension(tmp_path):
     assert r.returncode == 0, r.stderr
     result = _blender("install", tmp_path / "usdbtf_blender.zip", home=tmp_path / "home")
     assert result == {"install": ["FINISHED"], "enabled": True, "panel": True, "operator": True}
+
+
+def _bake_settings_module():
+    """usdbtf/blender/bake_settings.py loaded by path, as Blender loads the add-on's files: the
+    package's __init__ imports bpy."""
+    import importlib.util
+
+    path = Path(usdbtf.__file__).parent / "blender" / "bake_settings.py"
+    spec = importlib.util.spec_from_file_location("usdbtf_blender_bake_settings", path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # dataclasses look their module up while the class is made
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_the_export_hook_writes_bake_settings_that_usdbtf_bakes(tmp_path):
+    """What the USD export hook does where Blender's Python has pxr, on a stage laid out like
+    Blender's export (materials under /root/_materials, named with USD's identifiers): the tagged
+    material gets BtfBakeSettingsAPI and its settings, and `usdbtf bake` bakes it."""
+    import render_scenes as rs
+
+    settings = _bake_settings_module()
+    assert settings.usd_name("Groove Material.001") == "Groove_Material_001"
+    assert settings.usd_name("1st") == "_1st"
+    stage = rs.new_stage(tmp_path / "scene.usda")
+    rs.quad(stage, "/root/Plane", 1.0, material=UsdShade.Material.Define(stage, "/root/_materials/Groove_Material"))
+    tile = write_tile_stage(tmp_path / "tiles" / "groove.usda", vgroove(90.0))
+    bake = settings.MaterialBake("Groove Material", str(tile), (0.25, 0.25), (4, 8), 8, 2, 0)
+    written = settings.author_bake_settings(stage, [bake], str(tmp_path))
+    stage.Save()
+    assert written == ["/root/_materials/Groove_Material"]
+    mat = stage.GetPrimAtPath(written[0])
+    assert mat.GetAttribute("btf:bake:tile").Get().path == "tiles/groove.usda"
+    assert tuple(mat.GetAttribute("btf:bake:directionGrid").Get()) == (4, 8)
+    summary = usdbtf.bake_scene(tmp_path / "scene.usda", tmp_path / "scene_btf.usda")
+    assert [m["material"] for m in summary["materials"]] == ["/root/_materials/Groove_Material"]
+    baked = usdbtf.open_btf(f"{tmp_path / 'scene_btf.usda'}:/root/_materials/Groove_Material")
+    assert baked.resolution == (8, 8) and len(baked.directions) == 32

@@ -84,6 +84,9 @@ def test_a_truncated_export_keeps_what_its_error_target_needs(exported):
     expected = _images(btf, everything)
     got = dfmf.values(np.arange(n * n))
     assert np.sqrt(((got - expected) ** 2).sum() / (expected**2).sum()) <= 0.05
+    assert summary["warnings"] == []
+    short = export_btf(bake, root / "short.btf", components=2, max_relative_rmse=0.001)
+    assert short["components"] == [2, 2, 2] and "components a channel leave a truncation error" in short["warnings"][0]
 
 
 def test_export_then_import_round_trips(exported):
@@ -166,3 +169,38 @@ def test_btf_extractor_reads_the_export_with_the_same_values(exported):
         expected = btf.image(o, i)
         got = np.array(images[f"{o},{i}"], np.float32)
         assert np.abs(got - expected).max() <= 2e-3 * max(np.abs(expected).max(), 1e-3)
+
+
+def test_a_measured_style_file_decodes_its_log_yuv_and_gains_the_cosine(tmp_path):
+    """UBO2014's own encoding: colour model 11 (log luminance, U/Y, V/Y) and values without the
+    light's cosine (cosine flag 0). A file of one RGB per texel, constant over the pairs, imports
+    as that colour times cos theta_i (BT.601's YUV, which model 11 inverts)."""
+    from usdbtf.formats.ubo2014 import LOG_EPSILON, LOG_YUV_MODEL, Dfmf, angles_of, write_dfmf
+
+    rgb = np.array([[[0.6, 0.3, 0.1], [0.2, 0.5, 0.7]], [[0.9, 0.9, 0.9], [0.05, 0.1, 0.02]]])  # [iv, iu]
+    y = rgb @ [0.299, 0.587, 0.114]
+    u, v = 0.492 * (rgb[..., 2] - y), 0.877 * (rgb[..., 0] - y)
+    channels = np.stack([np.log(y + LOG_EPSILON), u / (y + LOG_EPSILON), v / (y + LOG_EPSILON)], axis=-1)
+    per_texel = channels[::-1].reshape(4, 3)  # texel t = y * W + x, y = 0 the top row
+    dirs = grid_directions(2, 4).vectors
+    n = len(dirs)
+    angles = angles_of(dirs)
+    ones = np.ones((n * n, 1))
+    dfmf = Dfmf(
+        views=angles,
+        lights=angles,
+        width=2,
+        height=2,
+        u=[ones] * 3,
+        sxv=[per_texel[:, k : k + 1] for k in range(3)],
+        color_model=LOG_YUV_MODEL,
+        cosine_flag=0,
+        pixels_per_mm=0.2,
+    )
+    write_dfmf(tmp_path / "measured.btf", dfmf)
+    import_btf(tmp_path / "measured.btf", tmp_path / "measured.usda", compress=LOSSLESS)
+    btf = usdbtf.open_btf(tmp_path / "measured.usda")
+    assert btf.record.tile_size == pytest.approx((0.01, 0.01))  # 2 texels at 0.2 per mm: 10 mm
+    for o, i in [(0, 0), (3, 5), (7, 2)]:
+        # half-float factors and the log: within a few parts in a thousand
+        np.testing.assert_allclose(btf.image(o, i), rgb * dirs[i, 2], rtol=5e-3, atol=1e-3)

@@ -247,8 +247,8 @@ def _add_stage_parsers(sub) -> None:
     ex.add_argument(
         "--components",
         type=int,
-        default=128,
-        help="the most SVD components a channel keeps (default 128; fewer where --max-relative-rmse allows)",
+        help="the most SVD components a channel keeps (default: as many as 2 GB of factors hold; fewer "
+        "where --max-relative-rmse allows)",
     )
     ex.add_argument(
         "--max-relative-rmse",
@@ -847,7 +847,7 @@ class _ProgressBar:
 
     # What a stage counts: directions for the bake's passes, texels for compression (compress_store
     # reports them block by block).
-    UNITS = {"compress": "texel"}
+    UNITS = {"compress": "texel", "export": "block"}
 
     def __init__(self, enabled: bool):
         self.lines = enabled and os.environ.get("USDBTF_PROGRESS") == "lines"
@@ -1184,9 +1184,18 @@ def _cmd_export(args) -> int:
 
     if args.max_relative_rmse < 0:
         raise UsageError(f"--max-relative-rmse must be 0 or more, got {args.max_relative_rmse}")
-    s = export_btf(
-        args.bake, args.output, args.format, components=args.components, max_relative_rmse=args.max_relative_rmse
-    )
+    bar = _ProgressBar(True)
+    try:
+        s = export_btf(
+            args.bake,
+            args.output,
+            args.format,
+            components=args.components,
+            max_relative_rmse=args.max_relative_rmse,
+            progress=bar,
+        )
+    finally:
+        bar.close()
     errors = ", ".join(f"{e:.2%}" for e in s["relative_rmse"])
     print(
         f"wrote {s['output']}: {s['bytes'] / 1e6:.2f} MB, components {'/'.join(map(str, s['components']))} "

@@ -5,8 +5,9 @@ The matrix of a paper-size BTF (262,144 pairs x 4,096 texels x 3 channels) is 12
 it is never formed. A randomised range finder (Halko, Martinsson and Tropp 2011) needs only
 products with blocks of its columns: Y = A Omega (one pass over the texel blocks), `power` passes
 of Y = A (A^T Y) (each block's A_b (A_b^T Y) summed, one pass each), Q = orth(Y), then B = Q^T A
-(one pass) and the small SVD of B. Memory: Y and Q (pairs x m per channel, m = components +
-OVERSAMPLE) and one block.
+(one pass) and the small SVD of B. Memory: Y and Q (pairs x m per channel in float64, m = components
++ OVERSAMPLE: 0.9 GB for 3 channels at 16 x 32 directions and m = 144) and one block of texels (a
+row at least, about BLOCK_BYTES).
 """
 
 from __future__ import annotations
@@ -18,7 +19,9 @@ import numpy as np
 
 OVERSAMPLE = 16
 POWER_ITERATIONS = 1
-BLOCK_TEXELS = 256
+# A block's decoded values (and the decoder's intermediates, about as large again) stay near this:
+# at 16 x 32 directions, 262,144 pairs x 3 channels, one 64-texel row is 200 MB in float32.
+BLOCK_BYTES = 2**28
 
 
 @dataclass
@@ -37,20 +40,28 @@ def factor_pairs(
     max_components: int,
     max_relative_rmse: float,
     seed: int = 0,
+    progress: Callable[[str, int, int], None] | None = None,
 ) -> PairFactors:
     """Factor the BTF that read_block(iv0, iv1, iu0, iu1) -> (bh, bw, V, L, 3) returns, shape
     (H, W, V, L). Each channel keeps the fewest components (at most max_components) whose
-    truncation error is within max_relative_rmse of its norm (0: all max_components)."""
+    truncation error is within max_relative_rmse of its norm (0: all max_components). progress
+    (stage, done, total) hears of every block read, over all passes."""
     h, w, views, lights = shape
     rows, texels = views * lights, h * w
     m = min(max_components + OVERSAMPLE, rows, texels)
     rng = np.random.default_rng(seed)
-    rows_per_block = max(1, BLOCK_TEXELS // w)
+    rows_per_block = max(1, BLOCK_BYTES // (rows * 3 * 4 * w))
     blocks = [(iv0, min(iv0 + rows_per_block, h)) for iv0 in range(0, h, rows_per_block)]
+
+    passes = 2 + POWER_ITERATIONS
+    read = [0]
 
     def columns(iv0: int, iv1: int) -> tuple[np.ndarray, np.ndarray]:
         """The block's matrix columns (3, rows, texels in block) and their texel indices."""
-        block = np.asarray(read_block(iv0, iv1, 0, w), np.float64)  # (bh, w, V, L, 3)
+        if progress is not None:
+            progress("export", read[0], passes * len(blocks))
+        read[0] += 1
+        block = np.asarray(read_block(iv0, iv1, 0, w), np.float32)  # (bh, w, V, L, 3)
         a = block.reshape(iv1 - iv0, w, rows, 3).transpose(3, 2, 0, 1)  # (3, rows, bh, w)
         y_rows = h - 1 - np.arange(iv0, iv1)
         t = (y_rows[:, None] * w + np.arange(w)[None, :]).ravel()

@@ -311,11 +311,31 @@ class CompressedBTF:
     def texel_block(self, iv0: int, iv1: int, iu0: int, iu1: int) -> np.ndarray:
         """(iv1 - iv0, iu1 - iu0, views, lights, 3) float32: the decoded BTF of a block of texels at
         every view and light, laid out like RawStore.texel_block (so the two compare directly)."""
-        g = self._factors(np.einsum("hwkp,ipc->hwkic", self.light_coeffs[iv0:iv1, iu0:iu1], self.light_basis))
         if self.encoding == TUCKER:
-            return decode_values(np.einsum("ok,hwkic->hwoic", self.view_basis, g), self.encoding)
+            return self._tucker_block(iv0, iv1, iu0, iu1)
+        g = self._factors(np.einsum("hwkp,ipc->hwkic", self.light_coeffs[iv0:iv1, iu0:iu1], self.light_basis))
         f = np.maximum(self.view_coeffs[iv0:iv1, iu0:iu1] @ self.view_basis.T, 0)  # (bh, bw, K, views)
         return decode_values(np.einsum("hwko,hwkic->hwoic", f, g), self.encoding)
+
+    def _tucker_block(self, iv0: int, iv1: int, iu0: int, iu1: int) -> np.ndarray:
+        """texel_block for "tucker-sqrt" from the stored coefficients, as matrix products: per slot j,
+        G_j = L_j (texels x P_j) @ the light basis' first P_j components (P_j x lights * 3), then
+        S = view basis (views x K) @ G per texel. No zero-padded copy of the maps (gigabytes at the
+        paper's size) and no einsum loops (a paper-size texel row: about a second)."""
+        h, w = iv1 - iv0, iu1 - iu0
+        views, lights = self.meta["views"], self.meta["lights"]
+        flat = np.asarray(self._flat["light"][iv0:iv1, iu0:iu1], np.float32).reshape(h * w, -1)
+        if "light_rows" not in self._dense:  # (P, lights * 3): component p's values at every (light, channel)
+            self._dense["light_rows"] = np.ascontiguousarray(
+                self.light_basis.transpose(1, 0, 2).reshape(-1, lights * 3)
+            )
+        rows = self._dense["light_rows"]
+        g = np.zeros((h * w, len(self.light_counts), lights * 3), np.float32)
+        for j, (start, count) in enumerate(zip(offsets(self.light_counts)[:-1], self.light_counts)):
+            if count:
+                g[:, j] = flat[:, start : start + count] @ rows[:count]
+        s = np.matmul(self.view_basis[:, : len(self.light_counts)], g)  # (texels, views, lights * 3)
+        return decode_values(s, self.encoding).reshape(h, w, views, lights, 3)
 
     def interpolate(
         self,

@@ -6,6 +6,7 @@ such a file into a BTF material, flat and without a VMF, that `usdbtf render` re
 from __future__ import annotations
 
 import json
+import logging
 import shutil
 import time
 from pathlib import Path
@@ -32,11 +33,21 @@ from usdbtf.pipeline.bake import (
 )
 from usdbtf.pipeline.publish import publish
 
+log = logging.getLogger("usdbtf")
+
 FORMATS = ("ubo2014",)
-# The export's default truncation: each channel keeps the components for a 0.5 % relative error
-# (below the compressed BTF's own), at most DEFAULT_COMPONENTS.
-DEFAULT_COMPONENTS = 128
+# The export's default truncation: each channel keeps the components a 0.5 % relative error needs
+# (below the compressed BTF's own), at most what FACTOR_BYTES of the SVD's factors (pairs x
+# components, float64, the range and its basis, 3 channels) hold: every component of a BTF of
+# 32 x 32 texels at 8 x 16 directions; about 150 at the paper's 64 x 64 and 16 x 32.
 DEFAULT_RELATIVE_RMSE = 0.005
+FACTOR_BYTES = 2**31
+
+
+def default_components(pairs: int, texels: int) -> int:
+    from usdbtf.compress.pair_svd import OVERSAMPLE
+
+    return int(max(1, min(texels, FACTOR_BYTES // (3 * pairs * 8 * 2) - OVERSAMPLE)))
 
 
 def export_btf(
@@ -44,26 +55,29 @@ def export_btf(
     out: str | Path,
     fmt: str = "ubo2014",
     *,
-    components: int = DEFAULT_COMPONENTS,
+    components: int | None = None,
     max_relative_rmse: float = DEFAULT_RELATIVE_RMSE,
     progress: Progress | None = None,
 ) -> dict:
     """Write the BTF of `layer` (a bake, or file.usda:/Material) as a DFMF file at `out`: each RGB
     channel a truncated SVD of its pairs x texels matrix, decoded from the published textures (or
-    from the raw store of a bake without them). Returns a summary."""
+    from the raw store of a bake without them), with the fewest components (at most `components`,
+    default default_components) whose error is within max_relative_rmse. A channel that misses the
+    target warns. Returns a summary."""
     from usdbtf.compress.pair_svd import factor_pairs
     from usdbtf.usd.bake_layer import open_btf
 
     if fmt not in FORMATS:
         raise InputError(f"unknown export format {fmt!r} (usdbtf writes {', '.join(FORMATS)})")
-    if components < 1:
+    if components is not None and components < 1:
         raise InputError(f"--components must be at least 1, got {components}")
     t0 = time.perf_counter()
     btf = open_btf(layer)
     source = btf.compressed if btf.compressed is not None else btf.raw
     w, h = btf.resolution
     d = len(btf.directions)
-    factors = factor_pairs(source.texel_block, (h, w, d, d), components, max_relative_rmse)
+    components = components or default_components(d * d, w * h)
+    factors = factor_pairs(source.texel_block, (h, w, d, d), components, max_relative_rmse, progress=progress)
     angles = angles_of(btf.directions)
     rec = btf.record
     dfmf = Dfmf(
@@ -81,7 +95,17 @@ def export_btf(
         xml=json.dumps({"source": rec.source, "prim": rec.prim_path, "tileSize": list(rec.tile_size)}),
     )
     write_dfmf(out, dfmf)
+    missed = [e for e in factors.relative_rmse if e > max_relative_rmse]
+    warnings = []
+    if max_relative_rmse > 0 and missed:
+        warnings.append(
+            f"{out}: {components} components a channel leave a truncation error of up to {max(missed):.1%} "
+            f"(target {max_relative_rmse:.1%}); the BTF needs more (--components) than this export holds"
+        )
+        for line in warnings:
+            log.warning(line)
     return {
+        "warnings": warnings,
         "output": str(out),
         "components": [int(u.shape[1]) for u in factors.u],
         "relative_rmse": factors.relative_rmse,

@@ -175,6 +175,8 @@ def author_materialx(stage: Usd.Stage, mat: UsdShade.Material, nodes: list[Node]
         mat.CreateDisplacementOutput(RENDER_CONTEXT).ConnectToSource(shaders["displacement"][1])
     else:
         mat.GetPrim().RemoveProperty(f"outputs:{RENDER_CONTEXT}:displacement")
+    # UsdMtlx's MaterialXConfigAPI: readers upgrade a network without a version as MaterialX 1.38.
+    mat.GetPrim().AddAppliedSchema("MaterialXConfigAPI")
     mat.GetPrim().CreateAttribute("config:mtlx:version", T.String, custom=False).Set(MATERIALX_VERSION)
 
 
