@@ -76,6 +76,7 @@ def main() -> int:
     ap.add_argument("--out", type=Path, default=ROOT / "out" / "interchange")
     ap.add_argument("--no-table", action="store_true")
     args = ap.parse_args()
+    load = os.getloadavg()[0]  # another job on the cores shows here
     results = [measure(bake, args.out / str(k)) for k, bake in enumerate(args.bakes)]
     print(json.dumps(results, indent=1))
     if args.no_table:
@@ -93,7 +94,12 @@ def main() -> int:
             f"directions | {r['export_s']} s, {r['export_peak_gb']} GB peak | {detail} | {r['file_mb']} MB | "
             f"{r['import_s']} s, {r['import_peak_gb']} GB peak | {r['round_trip_relative_rmse']:.2%} |"
         )
-    rows += ["", f"`python benchmarks/bench_interchange.py {' '.join(args.bakes)}`", END]
+    rows += [
+        "",
+        f"`python benchmarks/bench_interchange.py {' '.join(args.bakes)}` ({os.cpu_count()} cores, load average "
+        f"{load:.1f} when it started, {os.getloadavg()[0]:.1f} when it ended: above 0.5 another job shared the cores).",
+        END,
+    ]
     text = DOC.read_text()
     start, end = text.index(BEGIN), text.index(END) + len(END)
     DOC.write_text(text[:start] + "\n".join(rows) + text[end:])

@@ -26,7 +26,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from make_validation_figures import bake, figures, noise_floor, prepare, render  # noqa: E402
-from pxr import Usd, UsdShade  # noqa: E402
+from pxr import Sdf, Usd, UsdShade  # noqa: E402
 
 from usdbtf.core.color import linear_to_srgb  # noqa: E402
 from usdbtf.core.compare import flip_error  # noqa: E402
@@ -54,8 +54,8 @@ def albedo_only(layer: Path) -> Usd.Stage:
             if key != "diffuseColor" and surface.GetInput(key):
                 surface.GetInput(key).GetAttr().Block()
                 surface.GetInput(key).ClearSources()
-        surface.GetInput("roughness").Set(FALLBACK_ROUGHNESS)
-        surface.GetInput("useSpecularWorkflow").Set(0)
+        surface.CreateInput("roughness", Sdf.ValueTypeNames.Float).Set(FALLBACK_ROUGHNESS)
+        surface.CreateInput("useSpecularWorkflow", Sdf.ValueTypeNames.Int).Set(0)
         albedo = btf_shader(prim).GetAttribute("btf:albedo").Get()
         texture = UsdShade.Shader(surface.GetInput("diffuseColor").GetConnectedSources()[0][0].source.GetPrim())
         texture.GetInput("file").Set(albedo)
