@@ -204,3 +204,24 @@ def test_a_measured_style_file_decodes_its_log_yuv_and_gains_the_cosine(tmp_path
     for o, i in [(0, 0), (3, 5), (7, 2)]:
         # half-float factors and the log: within a few parts in a thousand
         np.testing.assert_allclose(btf.image(o, i), rgb * dirs[i, 2], rtol=5e-3, atol=1e-3)
+
+
+def test_the_reported_truncation_error_is_the_real_one_on_16_million_values_a_channel():
+    """A pairs x texels matrix of 16,384 x 1,024 a channel, the size of a sample scene's BTF (a
+    known spectrum: rank 40 plus noise): the error the factorisation reports for the components it
+    keeps is the measured one, within its target, with fewer components than allowed."""
+    from usdbtf.compress.pair_svd import factor_pairs
+
+    rng = np.random.default_rng(4)
+    h = w = 32
+    views = lights = 128
+    # Values about 1, as a BTF's are.
+    a = rng.standard_normal((3, views * lights, 40)) @ rng.standard_normal((3, 40, h * w)) / np.sqrt(40)
+    a += 0.02 * rng.standard_normal(a.shape)
+    # The block reader's layout: (bh, w, V, L, 3) with texel t = y * W + x, y = H - 1 - iv.
+    values = a.transpose(2, 1, 0).reshape(h, w, views, lights, 3)[::-1].astype(np.float32)
+    factors = factor_pairs(lambda iv0, iv1, iu0, iu1: values[iv0:iv1, iu0:iu1], (h, w, views, lights), 200, 0.025)
+    for c in range(3):
+        actual = np.linalg.norm(a[c] - factors.u[c] @ factors.sxv[c].T) / np.linalg.norm(a[c])
+        assert factors.relative_rmse[c] == pytest.approx(actual, abs=2e-3)
+        assert actual <= 0.025 and factors.u[c].shape[1] < 200

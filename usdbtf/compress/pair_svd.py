@@ -73,7 +73,8 @@ def factor_pairs(
     for iv0, iv1 in blocks:
         a, t = columns(iv0, iv1)
         y += a @ omega[t]
-        norm2 += (a * a).sum(axis=(1, 2))
+        # A float32 accumulator over millions of values loses per cents: accumulate in float64.
+        norm2 += np.sum(np.square(a), axis=(1, 2), dtype=np.float64)
     for _ in range(POWER_ITERATIONS):
         q = np.stack([np.linalg.qr(y[c])[0] for c in range(3)])
         y = np.zeros_like(q)
