@@ -30,8 +30,10 @@ from usdbtf.core.sampling import cosine_directions
 from usdbtf.core.trace import PeriodicTracer
 from usdbtf.shade.direct import prepare_view
 
-# Occlusion rays per jittered sample.
+# Occlusion rays per jittered sample, traced for this many samples at a time (4 M rays: about
+# 200 MB of origins and directions).
 OCCLUSION_RAYS = 16
+OCCLUSION_SAMPLES_AT_ONCE = 2**18
 UP = np.array([0.0, 0.0, 1.0])
 
 
@@ -74,8 +76,9 @@ def relief_maps(tracer: PeriodicTracer, grid: SampleGrid, rng: np.random.Generat
     normal /= np.maximum(np.linalg.norm(normal, axis=-1, keepdims=True), 1e-30)
 
     sky = np.zeros(len(hit))
-    idx = np.nonzero(hit)[0]
-    if len(idx):
+    hits_at = np.nonzero(hit)[0]
+    for first in range(0, len(hits_at), OCCLUSION_SAMPLES_AT_ONCE):  # bounded memory: a chunk at a time
+        idx = hits_at[first : first + OCCLUSION_SAMPLES_AT_ONCE]
         start = tracer.surface_origins(view.position[idx], view.geometric_normal[idx])
         n = np.repeat(view.normal[idx], OCCLUSION_RAYS, axis=0)
         u = rng.random((2, len(n)))
