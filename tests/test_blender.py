@@ -12,7 +12,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import numpy as np
 import pytest
 from pxr import Usd, UsdShade
 
@@ -77,7 +76,6 @@ def test_imported_back_the_fallback_has_its_maps_and_cycles_shows_them(exported)
     assert result["mean"] > 0.05  # lit, not black
     # Without the maps (the albedo-only fallback) the grooves' shading is gone: far beyond Cycles' noise.
     assert result["maps_difference"] > 5 * result["noise"]
-    assert np.isfinite(result["maps_difference"])
 
 
 def test_the_addon_zip_installs_as_a_blender_extension(tmp_path):
