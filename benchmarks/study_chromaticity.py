@@ -3,7 +3,7 @@
 For some 8x8 blocks of texels of a bake that kept its raw BTF, every view and light: the L1
 distance between the chromaticities (r, g, b divided by r + g + b) of the raw and the decoded
 values, where the raw r + g + b exceeds 0.05. Prints the mean, the 99th percentile and the maximum.
-Used to choose LIGHT_STEP (usdbtf/compress/stream.py): edit it, `usdbtf compress OUT.usda`, run this.
+Used to choose LIGHT_STEP (usdbtf/compress/nmf_pca.py): edit it, `usdbtf compress OUT.usda`, run this.
 
     python benchmarks/study_chromaticity.py OUT.usda [--blocks 3]
 """

@@ -27,7 +27,8 @@ from scipy.cluster.vq import kmeans2
 from threadpoolctl import threadpool_limits
 
 from usdbtf.compress import nmf
-from usdbtf.compress.stream import texel_blocks, texel_matrices
+from usdbtf.compress.blocks import texel_blocks
+from usdbtf.formats.compressed import texel_matrices
 from usdbtf.formats.store import RawStore
 
 KEPT = (0.97, 0.99, 0.995)

@@ -2,14 +2,14 @@
 its slice FLIP comes from: the measurements behind docs/COMPRESSION.md's choices.
 
     python benchmarks/study_compression_variants.py RAW_DIR [--settings '{"max_relative_rmse": 0.01}']
-                                                    [--set FULL_RANK_SHARE=1.0 ...] [--where]
+                                                    [--set nmf_pca.FULL_RANK_SHARE=1.0 ...] [--where]
 
 RAW_DIR is a bake's raw store (OUT.btf/raw of a bake made with --keep-raw, for example the study
 bakes of benchmarks/study_compression_quality.py --out DIR). --settings: CompressSettings fields as
-JSON; --set: constants of usdbtf.compress.stream patched for this run. The result is published as
-textures (in a temporary folder) so the ratio is the one on disk. Prints one JSON line; with
---where, then one line per sampled slice: its FLIP, and the mean raw and decoded values where FLIP
-is over 0.1.
+JSON; --set: constants of usdbtf.compress modules patched for this run (MODULE.NAME; a bare NAME
+is nmf_pca's). The result is published as textures (in a temporary folder) so the ratio is the one
+on disk. Prints one JSON line; with --where, then one line per sampled slice: its FLIP, and the
+mean raw and decoded values where FLIP is over 0.1.
 """
 
 from __future__ import annotations
@@ -29,22 +29,30 @@ def main() -> None:
     parser.add_argument("raw", type=Path)
     parser.add_argument("--settings", default="{}", help="CompressSettings fields, as JSON")
     parser.add_argument(
-        "--set", nargs="*", default=[], metavar="NAME=VALUE", help="constants of usdbtf.compress.stream to patch"
+        "--set",
+        nargs="*",
+        default=[],
+        metavar="MODULE.NAME=VALUE",
+        help="constants of a usdbtf.compress module to patch (tucker.STEP_SAMPLE=64)",
     )
     parser.add_argument("--where", action="store_true", help="per sampled slice: where its FLIP comes from")
     args = parser.parse_args()
 
-    from usdbtf.compress import CompressedBTF, CompressSettings, compress_store, stream
+    import importlib
+
+    from usdbtf.compress import CompressedBTF, CompressSettings, compress_store
     from usdbtf.compress.quality import slice_pairs
     from usdbtf.core.compare import flip_error
     from usdbtf.formats.store import RawStore
     from usdbtf.pipeline.bake import publish_compressed
 
     for item in args.set:
-        name, value = item.split("=")
-        if not hasattr(stream, name):
-            raise SystemExit(f"usdbtf.compress.stream has no {name}")
-        setattr(stream, name, type(getattr(stream, name))(float(value)))
+        target, value = item.split("=")
+        module_name, _, name = target.rpartition(".")
+        module = importlib.import_module(f"usdbtf.compress.{module_name or 'nmf_pca'}")
+        if not hasattr(module, name):
+            raise SystemExit(f"{module.__name__} has no {name}")
+        setattr(module, name, type(getattr(module, name))(float(value)))
     folder = Path(tempfile.mkdtemp())
     try:
         t = time.perf_counter()

@@ -13,7 +13,7 @@ import pytest
 
 import usdbtf
 from usdbtf.compress import CompressedBTF, CompressSettings, compress_store, nmf
-from usdbtf.compress.stream import LIGHT_STEP, quantise
+from usdbtf.compress.nmf_pca import LIGHT_STEP, quantise
 from usdbtf.core.directions import grid_directions
 from usdbtf.core.settings import BakeSettings
 from usdbtf.core.tilespec import TileSpec, grid_mesh
@@ -542,7 +542,7 @@ def test_error_driven_rank_rule_is_the_svd_tail():
 def test_level_normalisation_is_exact_and_undone_on_the_stored_arrays(tmp_path):
     """The gains are powers of two: a BTF with one dark corner and one dark light direction decodes
     like its raw values with the dark parts held to the same relative error as the rest."""
-    from usdbtf.compress.stream import level_gain
+    from usdbtf.compress.levels import level_gain
 
     assert level_gain(np.array([1.0, 0.25, 1e-9, 4.0]), 1.0).tolist() == [1.0, 2.0, 16.0, 0.5]
     btf, _ = smooth_btf(h=8, w=8)
@@ -625,7 +625,8 @@ def test_the_sampled_step_search_finds_the_full_searchs_step(sample_misses):
 def test_the_levels_from_the_kept_sums_are_those_of_a_pass_over_the_store(tmp_path):
     from concurrent.futures import ThreadPoolExecutor
 
-    from usdbtf.compress.stream import levels_from_sums, measure_levels, texel_blocks
+    from usdbtf.compress.blocks import texel_blocks
+    from usdbtf.compress.levels import levels_from_sums, measure_levels
     from usdbtf.formats.compressed import TUCKER
 
     btf, _ = smooth_btf(h=9, w=7)

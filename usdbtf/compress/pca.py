@@ -8,7 +8,7 @@ view factor F_j costs ||G_j|| e in the BTF while an error in G_j costs it unscal
 moments are weighted by ||G_j||^2, and every coefficient's squared value (times that weight) is
 what dropping it adds to the BTF's squared error, to first order (the factors of a texel are not
 orthogonal, and decoding clamps reconstructed factors at zero). Because it is only first order, the
-driver (stream.py) searches the budget handed to `allocate` until the exactly measured PCA error
+NMF-PCA (nmf_pca.py) searches the budget handed to `allocate` until the exactly measured PCA error
 fits what the total target max_rmse leaves after the NMF.
 """
 

@@ -12,7 +12,7 @@ known exactly on the cores, without decoding: dropping components costs ||A'||^2
 and quantising costs sum (D_t - q round(D_t / q))^2. The step is the largest that fits what the
 truncation left of the target.
 
-Against the per-texel NMF and PCA (stream.py), measured on the braid at 16x32 directions
+Against the per-texel NMF and PCA (nmf_pca.py), measured on the braid at 16x32 directions
 (docs/COMPRESSION.md): at 16x32 directions a texel needs rank 120 to 140 for a 1 % error, which
 the NMF does not reach, while the shared bases and a per-texel core hold that error at about
 twice the ratio of a per-texel SVD coded the same way.
@@ -33,6 +33,8 @@ from numba import njit, prange
 
 from usdbtf.compress.checkpoint import Checkpoint, fold_blocks, texels
 from usdbtf.compress.entropy import entropy_bits, quantising_pays
+from usdbtf.compress.report import finish
+from usdbtf.core.compress_settings import CompressSettings
 from usdbtf.formats.compressed import FILES, TUCKER, offsets, read_texel_matrices
 from usdbtf.formats.store import RawStore, release_pages
 
@@ -443,3 +445,86 @@ def raw_error(
         {"sq": 0.0},
         texels_done,
     )["sq"]
+
+
+def compress_store(
+    store: RawStore,
+    out_dir: Path,
+    settings: CompressSettings,
+    blocks,
+    levels,
+    pool,
+    units: Callable | None,
+    steps,
+    timings: dict,
+    t_start: float,
+    checkpoint: Checkpoint,
+    passes: int,
+) -> dict:
+    """The Tucker transform of the raw store into out_dir's arrays and manifest (compress, then the
+    error against the raw values); returns the report."""
+    units = units or run_here
+    done = steps.texels_done
+    figures = compress(store, out_dir, blocks, levels, settings.target**2, pool, units, done, timings, checkpoint)
+    t = time.perf_counter()
+    sq_raw = raw_error(store, blocks, out_dir, figures["light_components"], pool, units, done, checkpoint)
+    timings["error"] = time.perf_counter() - t
+    lay = store.layout
+    peak_block = max((r[1] - r[0]) * (r[3] - r[2]) for r in blocks) * lay.views * lay.lights * 3 * 4  # float32
+    return _report(
+        store, out_dir, settings, figures, sq_raw, levels.raw_sq, timings, t_start, peak_block, len(blocks), passes
+    )
+
+
+def _report(
+    store: RawStore,
+    out_dir: Path,
+    settings: CompressSettings,
+    figures: dict,
+    sq_raw: float,
+    raw_sq: float,
+    timings: dict,
+    t_start: float,
+    peak_block: int,
+    blocks: int,
+    passes: int,
+) -> dict:
+    """The report of a Tucker compression (tucker.py), with the keys of the NMF's where they apply:
+    a texel's "rank" is the slots (view components) up to the last its core uses."""
+    lay = store.layout
+    values = lay.height * lay.width * lay.views * lay.lights * 3
+    timings["total"] = time.perf_counter() - t_start
+    slots, counts, ranks = figures["slots"], figures["light_components"], figures["ranks"]
+    sq, normalised_sq = figures["error_sq"], figures["normalised_sq"]
+    report = {
+        "settings": settings.to_json(),
+        "raw_bytes": values * 4,
+        "error_target": "relative",
+        "max_relative_rmse": settings.max_relative_rmse,
+        "max_rmse": None,
+        "rank_rule": "tucker",
+        "value_encoding": TUCKER,
+        "rmse": float(np.sqrt(sq_raw / values)),
+        "relative_rmse": float(np.sqrt(sq_raw / raw_sq)) if raw_sq > 0 else 0.0,
+        "normalised_rmse": float(np.sqrt(sq / normalised_sq)) if normalised_sq > 0 else 0.0,
+        "truncation_error": float(np.sqrt(figures["truncation_sq"] / normalised_sq)) if normalised_sq > 0 else 0.0,
+        "target_met": bool(sq <= figures["target_sq"] * (1 + 1e-9)),
+        "basis_components": list(figures["components"]),
+        "ranks": {
+            "mean": float(ranks.mean()),
+            "max": int(ranks.max(initial=0)),
+            "histogram": {str(k): int(c) for k, c in enumerate(np.bincount(ranks.ravel())) if c},
+        },
+        "slots": slots,
+        "view_components": [0] * slots,
+        "light_components": counts,
+        "coefficients_per_texel": int(sum(counts)),
+        "coefficient_dtypes": ["float32", "float32"],
+        "basis_dtype": "float32",
+        "quantisation_step": figures["step"],
+        "passes": passes,  # over the raw store: (levels,) moments, cores, the error
+        "peak_block_bytes": int(peak_block),
+        "blocks": blocks,
+        "seconds": {key: round(v, 3) for key, v in timings.items()},
+    }
+    return finish(store, out_dir, report, settings, [0] * slots, counts, TUCKER)

@@ -10,7 +10,7 @@ from usdbtf.errors import UsageError
 
 # The default error target: the RMSE of the compressed BTF relative to the BTF's own level, measured
 # on the level-normalised square roots of the BTF (each texel, view and light scaled to a common
-# level, stream.py), so that a dark tile, a dark texel, a shadow and a grazing light are held to the
+# level, compress/levels.py), so that a dark tile, a dark texel, a shadow and a grazing light are held to the
 # same relative error as a bright one. With the Tucker transform, 0.8 % keeps the slice FLIP under
 # 0.02 (mean) and 0.05 (p95) on all eight study tiles (32x32 texels, 8x16 directions; worst:
 # spheres, 0.018 / 0.039), where 1 % left the spheres at 0.021 for 10 % more ratio

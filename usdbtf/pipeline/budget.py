@@ -76,7 +76,8 @@ def bake_footprint(settings, triangles: int, layout: RawLayout | None = None, co
     needs. layout: the raw store's (default: planned from the settings); compress: the
     CompressSettings it compresses with (None: no compression phase).
     """
-    from usdbtf.compress.stream import PIECE, lossy_rank_cap
+    from usdbtf.compress.blocks import PIECE
+    from usdbtf.compress.nmf_pca import lossy_rank_cap
     from usdbtf.formats.store import plan_layout
 
     w, h = settings.resolution
