@@ -214,6 +214,33 @@ def test_texel_block_decodes_like_image(tmp_path):
     np.testing.assert_allclose(block, decode_all(c)[1:4, 2:5], rtol=1e-5, atol=1e-7)
 
 
+def test_tucker_interpolation_blends_the_decoded_values(tmp_path):
+    """BTF.eval's blend of a Tucker BTF (compiled, from the stored coefficients) is the weighted sum
+    of the values texel_block decodes, and makes no zero-padded copy of the maps."""
+    btf, _ = smooth_btf()
+    raw = write_store(tmp_path / "raw", btf)
+    compress_store(raw, tmp_path / "c", CompressSettings())
+    c = CompressedBTF.load(tmp_path / "c")
+    assert c.encoding == "tucker-sqrt"
+    h, w, views, lights, _ = c.shape
+    full = c.texel_block(0, h, 0, w)
+    rng = np.random.default_rng(3)
+    n = 40
+    iv, iu = rng.integers(0, h, (n, 4)), rng.integers(0, w, (n, 4))
+    oi, ii = rng.integers(0, views, (n, 4)), rng.integers(0, lights, (n, 4))
+    wt, ow, iw = (rng.random((n, 4)) * (rng.random((n, 4)) > 0.2) for _ in range(3))
+    want = np.einsum(
+        "nt,na,nb,ntabc->nc",
+        wt,
+        ow,
+        iw,
+        full[iv[:, :, None, None], iu[:, :, None, None], oi[:, None, :, None], ii[:, None, None, :]],
+    )
+    got = c.interpolate(iv, iu, wt, oi, ow, ii, iw)
+    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-7)
+    assert not c._dense.get("light")  # the stored coefficients only
+
+
 def test_colour_survives(tmp_path):
     btf, _ = smooth_btf(h=4, w=4)
     btf[1, 2, :, :, 1:] = 0  # a saturated red texel
@@ -371,6 +398,31 @@ def test_compress_cli_and_info(baked):
     assert proc.returncode == 0, proc.stderr
     assert (baked / "rd.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert sorted(p.name for p in (baked / "kept_btf.btf").iterdir()) == listing
+
+
+def test_rate_distortion_compares_every_method_on_one_chart(baked):
+    """A sweep of error targets runs each method at each target (the one that ran is in the row),
+    and a larger target is never a larger file within a method; the bake stays as it was."""
+    listing = sorted(p.name for p in (baked / "kept_btf.btf").iterdir())
+    proc = run_cli(
+        "compress", "kept_btf.usda", "--rate-distortion", "rd2.png", "--targets", "0.02,0.08", "--json", cwd=baked
+    )
+    assert proc.returncode == 0, proc.stderr
+    rows = json.loads(proc.stdout)
+    assert [(r["method"], r["label"]) for r in rows] == [
+        ("tucker", "R=0.02"),
+        ("tucker", "R=0.08"),
+        ("nmf-pca", "R=0.02"),
+        ("nmf-pca", "R=0.08"),
+    ]
+    for method in ("tucker", "nmf-pca"):
+        fine, coarse = [r for r in rows if r["method"] == method]
+        assert coarse["compressed_bytes"] <= fine["compressed_bytes"]
+        assert fine["normalised_rmse"] <= 0.02 * (1 + 1e-6) and coarse["normalised_rmse"] <= 0.08 * (1 + 1e-6)
+    assert (baked / "rd2.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert sorted(p.name for p in (baked / "kept_btf.btf").iterdir()) == listing
+    proc = run_cli("compress", "kept_btf.usda", "--rate-distortion", "rd3.png", "--methods", "svd", cwd=baked)
+    assert proc.returncode == 2 and "--methods" in proc.stderr and "Traceback" not in proc.stderr
 
 
 def test_info_rounds_what_people_read():

@@ -352,6 +352,8 @@ class CompressedBTF:
         iv, iu, wt : (N, T) texel indices and weights; oi, ow / ii, iw : (N, A) direction indices and
         weights: the decoded values at the neighbouring grid points, blended.
         """
+        if self.encoding == TUCKER:
+            return self._tucker_interpolate(iv, iu, wt, oi, ow, ii, iw)
         n, t = iv.shape
         k = self.light_coeffs.shape[2]
         a, b = oi.shape[1], ii.shape[1]
@@ -361,14 +363,75 @@ class CompressedBTF:
         for s in range(0, n, step):
             sl = slice(s, s + step)
             cl = self.light_coeffs[iv[sl], iu[sl]]  # (n, T, K, Pl)
-            if self.encoding == TUCKER:
-                f = np.broadcast_to(self.view_basis[oi[sl]][:, None], (len(cl), t, a, k))
-            else:
-                cv = self.view_coeffs[iv[sl], iu[sl]]  # (n, T, K, Pv)
-                f = np.maximum(np.einsum("ntkp,nap->ntak", cv, self.view_basis[oi[sl]]), 0)
+            cv = self.view_coeffs[iv[sl], iu[sl]]  # (n, T, K, Pv)
+            f = np.maximum(np.einsum("ntkp,nap->ntak", cv, self.view_basis[oi[sl]]), 0)
             g = self._factors(np.einsum("ntkp,nbpc->ntbkc", cl, self.light_basis[ii[sl]]))
             values = decode_values(
                 np.einsum("ntak,ntbkc->ntabc", f.astype(np.float64), g.astype(np.float64)), self.encoding
             )
             out[sl] = np.einsum("nt,na,nb,ntabc->nc", wt[sl], ow[sl], iw[sl], values)
         return out
+
+    def _tucker_interpolate(self, iv, iu, wt, oi, ow, ii, iw) -> np.ndarray:
+        """interpolate for "tucker-sqrt", compiled, from the stored coefficients: no zero-padded
+        copy of the maps (5 GB at the paper's size) and per (texel, light) one pass over the texel's
+        coefficients, whatever the views blended."""
+        out = np.empty((len(iv), 3))
+        flat = np.asarray(self._flat["light"])  # a memory map stays one: the kernel reads the rows it needs
+        if flat.dtype != np.float32 or not flat.flags.c_contiguous:
+            flat = np.ascontiguousarray(flat, np.float32)
+        _tucker_values(
+            flat.reshape(-1, flat.shape[-1]),
+            offsets(self.light_counts),
+            self.view_basis,
+            self.light_basis,
+            np.asarray(iv, np.int64) * self.meta["width"] + np.asarray(iu, np.int64),
+            np.asarray(wt, np.float64),
+            np.asarray(oi, np.int64),
+            np.asarray(ow, np.float64),
+            np.asarray(ii, np.int64),
+            np.asarray(iw, np.float64),
+            out,
+        )
+        return out
+
+
+@njit(parallel=True, cache=True, nogil=True)
+def _tucker_values(flat, off, view_basis, light_basis, texel, wt, oi, ow, ii, iw, out):
+    """out[q] = sum over texels t, views a, lights b of wt ow iw (sum_j Bv[o_a, j] G_j)^2, with
+    G_j[c] = sum_p L[t, off_j + p] Bl[i_b, p, c]: slot j's light factor at light i_b (RGB)."""
+    slots = len(off) - 1
+    for q in prange(texel.shape[0]):
+        g = np.empty((slots, 3))
+        acc = np.zeros(3)
+        for t in range(texel.shape[1]):
+            if wt[q, t] == 0.0:
+                continue
+            row = flat[texel[q, t]]
+            for b in range(ii.shape[1]):
+                if iw[q, b] == 0.0:
+                    continue
+                basis = light_basis[ii[q, b]]
+                for j in range(slots):
+                    s0 = s1 = s2 = 0.0
+                    for p in range(off[j + 1] - off[j]):
+                        x = np.float64(row[off[j] + p])
+                        s0 += x * basis[p, 0]
+                        s1 += x * basis[p, 1]
+                        s2 += x * basis[p, 2]
+                    g[j, 0], g[j, 1], g[j, 2] = s0, s1, s2
+                for a in range(oi.shape[1]):
+                    if ow[q, a] == 0.0:
+                        continue
+                    views = view_basis[oi[q, a]]
+                    v0 = v1 = v2 = 0.0
+                    for j in range(slots):
+                        x = np.float64(views[j])
+                        v0 += x * g[j, 0]
+                        v1 += x * g[j, 1]
+                        v2 += x * g[j, 2]
+                    w = wt[q, t] * ow[q, a] * iw[q, b]
+                    acc[0] += w * v0 * v0
+                    acc[1] += w * v1 * v1
+                    acc[2] += w * v2 * v2
+        out[q, 0], out[q, 1], out[q, 2] = acc[0], acc[1], acc[2]
