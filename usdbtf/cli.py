@@ -17,7 +17,7 @@ from usdbtf.core.version import __version__
 from usdbtf.errors import EXIT_FAILED, EXIT_OK, EXIT_USAGE, Terminated, UsageError, UsdbtfError
 
 # Relative error targets of `usdbtf compress --rate-distortion` unless --betas is given.
-RATE_DISTORTION_TARGETS = (0.002, 0.005, 0.01, 0.02, 0.05)
+RATE_DISTORTION_TARGETS = (0.004, 0.008, 0.016, 0.032, 0.064, 0.128)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -292,7 +292,17 @@ def _add_compress_parsers(sub) -> None:
     c.add_argument("bake", metavar="OUT", help="a bake layer, or OUT.usda:/Material/Path")
     _add_compression_options(c)
     c.add_argument(
-        "--rate-distortion", metavar="PNG", help="write a rate-distortion plot over --targets (or --betas) to PNG"
+        "--rate-distortion",
+        metavar="PNG",
+        help="write a rate-distortion plot of every method (--methods) over --targets, or of the NMF over "
+        "--betas, to PNG",
+    )
+    c.add_argument(
+        "--methods",
+        type=_method_list,
+        default=None,
+        metavar="M1,M2",
+        help="the methods a rate-distortion sweep compares (default: all of tucker,nmf-pca)",
     )
     sweep = c.add_mutually_exclusive_group()
     sweep.add_argument(
@@ -346,6 +356,16 @@ def _beta(text: str) -> float:
 
 def _beta_list(text: str) -> tuple[float, ...]:
     return tuple(_beta(t) for t in text.split(","))
+
+
+def _method_list(text: str) -> tuple[str, ...]:
+    from usdbtf.core.compress_settings import METHODS
+
+    methods = tuple(t.strip() for t in text.split(","))
+    unknown = [m for m in methods if m not in METHODS]
+    if unknown or not methods:
+        raise argparse.ArgumentTypeError(f"methods are among {','.join(METHODS)}, got {text!r}")
+    return methods
 
 
 def _target_list(text: str) -> tuple[float, ...]:
@@ -1046,11 +1066,14 @@ def _cmd_compress(args) -> int:
     bar = _ProgressBar(not args.quiet)
     try:
         if args.rate_distortion:
-            if args.betas:
-                points = [(f"β={b:g}", dataclasses.replace(settings, beta=b)) for b in args.betas]
+            if args.betas:  # the NMF's rank rule: one method
+                points = [(f"β={b:g}", dataclasses.replace(settings, beta=b, method="nmf-pca")) for b in args.betas]
             else:
+                from usdbtf.core.compress_settings import METHODS
+
                 points = [
-                    (f"R={t:g}", dataclasses.replace(settings, max_rmse=None, max_relative_rmse=t))
+                    (f"R={t:g}", dataclasses.replace(settings, method=m, max_rmse=None, max_relative_rmse=t))
+                    for m in args.methods or METHODS
                     for t in args.targets
                 ]
             rows = rate_distortion(args.bake, args.rate_distortion, points, progress=bar)
@@ -1064,7 +1087,7 @@ def _cmd_compress(args) -> int:
         else:
             for r in rows:
                 print(
-                    f"{r['label']}: ratio 1:{r['ratio']:.0f}, RMSE {r['rmse']:.4f} "
+                    f"{r['method']} {r['label']}: ratio 1:{r['ratio']:.0f}, RMSE {r['rmse']:.4f} "
                     f"({100 * r['relative_rmse']:.2f} %), slice FLIP mean "
                     f"{r['flip_mean']:.3f} p95 {r['flip_p95']:.3f}, rank mean {r['rank_mean']:.1f}, "
                     f"{r['seconds']:.1f} s"

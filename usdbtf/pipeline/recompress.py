@@ -59,9 +59,9 @@ def compress_bake(
 def rate_distortion(
     layer: str | Path, png: str | Path, points: list[tuple[str, CompressSettings]], *, progress: Progress | None = None
 ) -> list[dict]:
-    """Compress a kept raw store at each of points ((label, settings), for example one per error
-    target or per beta), plot error and slice FLIP against ratio to png, and return the rows. The
-    bake itself is not changed."""
+    """Compress a kept raw store at each of points ((label, settings), for example one per method
+    and error target, or per beta), plot error and slice FLIP against ratio to png (a line per
+    method), and return the rows. The bake itself is not changed."""
     from usdbtf.compress import compress_store
     from usdbtf.compress.plot import write_rate_distortion
     from usdbtf.usd.bake_layer import open_btf
@@ -84,6 +84,7 @@ def rate_distortion(
         rows.append(
             {
                 "label": label,
+                "method": "tucker" if settings.tucker else "nmf-pca",  # the one that ran
                 "settings": settings.to_json(),
                 "ratio": r["ratio"],
                 "rmse": r["rmse"],
