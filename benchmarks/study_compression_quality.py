@@ -3,17 +3,21 @@ FLIP (usdbtf.compress.quality) on small bakes, including a dark copy of a tile.
 
     python benchmarks/study_compression_quality.py [--tiles plane,colored_bumps,...]
                                                    [--settings "" "--beta 1 --max-rmse 0"]
-                                                   [--resolution 32] [--directions 8x16] [--out DIR [--reuse]]
+                                                   [--resolution 32] [--directions 8x16] [--spp 6]
+                                                   [--out DIR [--reuse]]
     python benchmarks/study_compression_quality.py --resolution 64 --directions 16x32 --bake-only [--out DIR]
 
-Each tile is baked once (direct light, 2x2 samples, raw kept) and compressed again with each
-setting (`usdbtf compress`); --reuse takes the bakes already in --out as they are. --bake-only
-reports each bake's own compression (the defaults) and keeps no raw store, for sizes whose raw
-stores would not all fit on disk (64x64 texels at 16x32 directions: 12.9 GB each); its lines add
-the bake's time and peak memory. A tile named dark_NAME is NAME with every material's diffuse colour,
-displayColor and colour texture times 0.1; glossy_spheres is spheres with the paper's 0.3/0.7
-diffuse/specular split. Prints one JSON line per (tile, setting); docs/COMPRESSION.md quotes
-them.
+Each tile is baked once (direct light, --spp N x N samples, by default the bake's own 6x6, raw
+kept) and compressed again with each setting (`usdbtf compress`); --reuse takes the bakes already
+in --out as they are. --bake-only reports each bake's own compression (the defaults) and keeps no
+raw store, for sizes whose raw stores would not all fit on disk (64x64 texels at 16x32
+directions: 12.9 GB each); its lines add the bake's time and peak memory. A tile named dark_NAME
+is NAME with every material's diffuse colour, displayColor and colour texture times 0.1;
+glossy_spheres is spheres with the paper's 0.3/0.7 diffuse/specular split. Prints one JSON line
+per (tile, setting); docs/COMPRESSION.md quotes them. Until 2026-12-24 the bakes took 2x2
+samples, whose aliasing the compressor stored as detail: the braid at 32x32 texels and 16x32
+directions compresses to 1:25 at 2x2 and 1:42 at 6x6, at the same target and slice FLIP
+(docs/COMPRESSION.md, "What limits the ratio").
 """
 
 from __future__ import annotations
@@ -59,6 +63,7 @@ def main() -> None:
     parser.add_argument("--settings", nargs="+", default=[""], help="compress options, one string per setting")
     parser.add_argument("--resolution", type=int, default=32)
     parser.add_argument("--directions", default="8x16")
+    parser.add_argument("--spp", type=int, default=6, help="N x N samples a texel (the bake's default)")
     parser.add_argument("--out", type=Path, default=None)
     parser.add_argument("--reuse", action="store_true", help="compress the bakes already in --out again")
     parser.add_argument(
@@ -72,7 +77,8 @@ def main() -> None:
         folder.mkdir(parents=True, exist_ok=True)
         for name in args.tiles.split(","):
             out = folder / f"{name}_btf.usda"
-            bake = ["--directions", args.directions, "--resolution", args.resolution, "--spp", "2", "--bounces", "0"]
+            bake = ["--directions", args.directions, "--resolution", args.resolution, "--spp", args.spp]
+            bake += ["--bounces", "0"]
             if args.bake_only:
                 baked = usdbtf("bake", write_tile(name, folder / f"{name}.usda"), "-o", out, *bake)
                 print(
