@@ -534,6 +534,29 @@ def test_a_dark_copy_compresses_to_the_same_relative_error(tmp_path):
     assert dark["slice_flip"]["mean"] < 0.05
 
 
+def test_dark_glossy_and_bright_tiles_meet_the_same_visual_target_at_the_default(tmp_path):
+    """The default is invisible on a bright tile, its copy at a tenth of the albedo and the
+    paper's glossy spheres (0.3 diffuse, 0.7 specular) alike: slice FLIP mean and 95th percentile
+    within what the issue calls invisible (usdbtf.compress.plot). At 16x16 texels and 8x16
+    directions (measured: 0.012 / 0.030, 0.006 / 0.015, 0.019 / 0.039); at 4x8 directions the
+    glossy highlights, one or two directions wide, miss it (0.024 / 0.048: docs/COMPRESSION.md)."""
+    from usdbtf.compress.plot import INVISIBLE_FLIP_MEAN, INVISIBLE_FLIP_P95
+    from usdbtf.tools.samples import darkened, generate, spheres
+
+    settings = BakeSettings(directions=grid_directions(8, 16), resolution=(16, 16), spp=2, bounces=0)
+    tiles = {
+        "bright": generate("block"),
+        "dark": darkened(generate("block"), 0.1),
+        "glossy": spheres(specular_heavy=True),
+    }
+    for name, spec in tiles.items():
+        stage = write_tile_stage(tmp_path / f"{name}.usda", spec)
+        report = usdbtf.bake(str(stage), tmp_path / f"{name}_btf.usda", settings)["compression"]
+        flip = report["slice_flip"]
+        assert report["target_met"], name
+        assert flip["mean"] <= INVISIBLE_FLIP_MEAN and flip["p95"] <= INVISIBLE_FLIP_P95, (name, flip)
+
+
 @pytest.mark.parametrize("name", ["vgroove", "colored_bumps", "leather", "spheres"])
 def test_default_target_is_met_as_reported(tmp_path, name):
     """On the sample tiles' small bakes the target is met, and the report's error is what the
