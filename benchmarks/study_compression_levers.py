@@ -1,7 +1,7 @@
 """Levers on the size of a compressed BTF at the default's error, measured on one kept raw store
 with one bit estimate, so that they compare (docs/COMPRESSION.md, "What limits the ratio").
 
-    python benchmarks/study_compression_levers.py OUT.usda [--levers tucker,clusters,texel-basis,aligned]
+    python benchmarks/study_compression_levers.py OUT.usda [--levers tucker,clusters,texel-basis,texel-dct,...]
                                                   [--clusters 4,16] [--target 0.008] [--cells 1]
 
 OUT.usda is a bake made with --keep-raw; the whole BTF is read into memory (32x32 texels at 16x32
@@ -13,6 +13,8 @@ directions: 3.2 GB as float32 texel matrices, twice that at the peak), so keep t
   Mueller et al. 2003); the same target over all, the bases' float16 values counted.
 - texel-basis: the cores rotated into the eigenvectors of the texel mode (a third Tucker mode);
   its T x T basis counted in float16.
+- texel-dct, texel-haar: the cores transformed over the texel grid by a fixed orthonormal 2D DCT
+  or Haar wavelet instead (nothing stored, inverted in T log T operations a coefficient).
 - aligned: not a coder but a model's error. Each (texel, view) is re-indexed by the surface cell
   its ray hits (the VMF's depth; cells of a texel's size, `--cells` times finer), and each cell keeps
   one light vector, the mean of the values seen there: for a Lambertian tile without antialiasing
@@ -135,6 +137,45 @@ def lever_texel_basis(a, target_sq: float, share: float) -> dict:
     }
 
 
+def haar2(x: np.ndarray, levels: int) -> np.ndarray:
+    """Orthonormal 2D Haar transform over the first two axes of x (H, W, ...), `levels` deep."""
+    y = x.astype(np.float32, copy=True)
+    h, w = y.shape[:2]
+    for _ in range(levels):
+        if h % 2 or w % 2:
+            break
+        part = y[:h, :w]
+        a, b = part[0::2], part[1::2]
+        rows = np.concatenate([(a + b) / np.sqrt(2), (a - b) / np.sqrt(2)])
+        a, b = rows[:, 0::2], rows[:, 1::2]
+        y[:h, :w] = np.concatenate([(a + b) / np.sqrt(2), (a - b) / np.sqrt(2)], axis=1)
+        h, w = h // 2, w // 2
+    return y
+
+
+def lever_texel_transform(a, shape: tuple[int, int], kind: str, target_sq: float, share: float) -> dict:
+    """The cores transformed over the texel grid by a fixed orthonormal transform (kind "dct": a 2D
+    DCT-II; "haar": a 2D Haar wavelet), which a decoder inverts in T log T a coefficient."""
+    from scipy.fft import dctn
+
+    t = len(a)
+    cores, truncation, basis_values = tucker_cores(a, share * target_sq)
+    grid = cores.reshape(shape + cores.shape[1:])
+    if kind == "dct":
+        moved = dctn(grid, type=2, axes=(0, 1), norm="ortho", workers=2).astype(np.float32)
+    else:
+        moved = haar2(grid, int(np.log2(min(shape))))
+    del cores, grid
+    step, coefficient_bytes, nonzero = coded([moved.reshape(t, -1)], target_sq - truncation)
+    return {
+        "lever": f"texel-{kind}",
+        "step": step,
+        "nonzero_per_texel": nonzero / t,
+        "coefficient_bytes": coefficient_bytes,
+        "basis_bytes": 2 * basis_values,
+    }
+
+
 def lever_aligned(btf, cells_per_texel: float) -> dict:
     """The error left by one light vector per surface cell (module docstring)."""
     from usdbtf.compress.quality import slice_pairs
@@ -193,7 +234,7 @@ def lever_aligned(btf, cells_per_texel: float) -> dict:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("bake", type=Path)
-    parser.add_argument("--levers", default="tucker,clusters,texel-basis,aligned")
+    parser.add_argument("--levers", default="tucker,clusters,texel-basis,texel-dct,texel-haar,aligned")
     parser.add_argument("--clusters", default="4,16")
     parser.add_argument("--target", type=float, default=0.008, help="relative RMSE of the level-normalised roots")
     parser.add_argument("--cells", type=float, default=1.0, help="aligned: cells per texel edge")
@@ -212,7 +253,7 @@ def main() -> None:
     raw_bytes = lay.height * lay.width * lay.views * lay.lights * 3 * 4
     common = {"bake": str(args.bake), "texels": [lay.height, lay.width], "directions": lay.views, "target": args.target}
     with threadpool_limits(2):
-        if {"tucker", "clusters", "texel-basis"} & set(levers):
+        if {"tucker", "clusters", "texel-basis", "texel-dct", "texel-haar"} & set(levers):
             a = read_block(store, (0, lay.height, 0, lay.width), levels_from_sums(store.level_sums(), lay))
             total_sq = float(np.einsum("i,i->", a.ravel(), a.ravel(), dtype=np.float64))
             target_sq = args.target**2 * total_sq
@@ -223,6 +264,12 @@ def main() -> None:
                 row = lever_clusters(a, k, target_sq, total_sq, TRUNCATION_SHARE)
                 row["ratio"] = raw_bytes / (row["coefficient_bytes"] + row["basis_bytes"])
                 print(json.dumps({**common, **row, "seconds": round(time.perf_counter() - t, 1)}), flush=True)
+            for kind in ("dct", "haar"):
+                if f"texel-{kind}" in levers:
+                    t = time.perf_counter()
+                    row = lever_texel_transform(a, (lay.height, lay.width), kind, target_sq, TRUNCATION_SHARE)
+                    row["ratio"] = raw_bytes / (row["coefficient_bytes"] + row["basis_bytes"])
+                    print(json.dumps({**common, **row, "seconds": round(time.perf_counter() - t, 1)}), flush=True)
             if "texel-basis" in levers:
                 t = time.perf_counter()
                 row = lever_texel_basis(a, target_sq, TRUNCATION_SHARE)

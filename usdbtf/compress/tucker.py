@@ -31,6 +31,7 @@ from typing import Callable
 import numpy as np
 from numba import njit, prange
 
+from usdbtf.compress.blocks import PIECE
 from usdbtf.compress.checkpoint import Checkpoint, fold_blocks, texels
 from usdbtf.compress.entropy import entropy_bits, quantising_pays
 from usdbtf.compress.report import finish
@@ -41,8 +42,6 @@ from usdbtf.formats.store import RawStore, release_pages
 # Of the squared-error target, the share that the dropped basis components may take (split evenly
 # between the view and the light basis); quantisation takes the rest.
 TRUNCATION_SHARE = 0.1
-# Texels per task handed to a thread.
-PIECE = 4
 # Stored coefficients are integers up to this size (the integer textures' range, textures.py).
 INTEGER_LIMIT = 32767
 # Bisection steps of the quantisation step search (each one pass over the cores).
