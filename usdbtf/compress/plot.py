@@ -33,6 +33,17 @@ def _by_method(rows: list[dict]) -> dict[str, list[dict]]:
     return {m: sorted(g, key=lambda r: r["ratio"]) for m, g in groups.items()}
 
 
+def _annotate(ax, group: list[dict], key: str) -> None:
+    """Each point's label; points of one method that coincide (a method whose error stops falling,
+    such as the NMF at its rank cap) get one label naming the first and last of them."""
+    spots: dict[tuple, list[str]] = {}
+    for r in group:
+        spots.setdefault((round(r["ratio"], 6), round(r[key], 9)), []).append(r["label"])
+    for (ratio, value), labels in spots.items():
+        text = labels[0] if len(labels) == 1 else f"{labels[0]} to {labels[-1]}"
+        ax.annotate(text, (ratio, value), textcoords="offset points", xytext=(4, 4), fontsize=7)
+
+
 def _others(ax) -> None:
     """The paper's range of ratios and Havran's, shaded; the ratio usdbtf aims at, a line."""
     ratios = [ratio for _, ratio, _ in PAPER_TABLE_2]
@@ -57,8 +68,7 @@ def write_rate_distortion(rows: list[dict], png: Path, title: str = "") -> None:
     for method, group in groups.items():
         line = ax.plot([r["ratio"] for r in group], [r["rmse"] for r in group], "o-", label=method or "usdbtf")
         colours[method] = line[0].get_color()
-        for r in group:
-            ax.annotate(r["label"], (r["ratio"], r["rmse"]), textcoords="offset points", xytext=(4, 4), fontsize=7)
+        _annotate(ax, group, "rmse")
     ax.plot(
         [ratio for _, ratio, _ in PAPER_TABLE_2],
         [rmse for _, _, rmse in PAPER_TABLE_2],
@@ -82,10 +92,7 @@ def write_rate_distortion(rows: list[dict], png: Path, title: str = "") -> None:
             colour = colours[method]
             fx.plot(ratios, [r["flip_mean"] for r in group], "o-", color=colour, label=f"{method}: mean")
             fx.plot(ratios, [r["flip_p95"] for r in group], "s--", color=colour, alpha=0.6, label=f"{method}: p95")
-            for r in group:
-                fx.annotate(
-                    r["label"], (r["ratio"], r["flip_mean"]), textcoords="offset points", xytext=(4, 4), fontsize=7
-                )
+            _annotate(fx, group, "flip_mean")
         fx.axhline(INVISIBLE_FLIP_MEAN, color="red", linestyle=":", linewidth=0.8, label="invisible: mean 0.02")
         fx.axhline(INVISIBLE_FLIP_P95, color="red", linestyle="--", linewidth=0.6, label="and p95 0.05")
         _others(fx)
@@ -94,7 +101,7 @@ def write_rate_distortion(rows: list[dict], png: Path, title: str = "") -> None:
         fx.set_xlabel("compression ratio")
         fx.set_ylabel("slice FLIP (sRGB, raw vs decoded)")
         fx.set_title("as a viewer sees it (the paper gives no FLIP)", fontsize=10)
-        fx.legend(fontsize=7)
+        fx.legend(fontsize=7, loc="lower right")
         fx.grid(True, which="both", alpha=0.3)
     fig.tight_layout()
     png = Path(png)
