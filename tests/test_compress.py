@@ -421,8 +421,9 @@ def test_rate_distortion_compares_every_method_on_one_chart(baked):
         assert fine["normalised_rmse"] <= 0.02 * (1 + 1e-6) and coarse["normalised_rmse"] <= 0.08 * (1 + 1e-6)
     assert (baked / "rd2.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert sorted(p.name for p in (baked / "kept_btf.btf").iterdir()) == listing
-    proc = run_cli("compress", "kept_btf.usda", "--rate-distortion", "rd3.png", "--methods", "svd", cwd=baked)
-    assert proc.returncode == 2 and "--methods" in proc.stderr and "Traceback" not in proc.stderr
+    for bad in (["--rate-distortion", "rd3.png", "--methods", "svd"], ["--methods", "tucker"]):
+        proc = run_cli("compress", "kept_btf.usda", *bad, cwd=baked)
+        assert proc.returncode == 2 and "--methods" in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
 
 
 def test_info_rounds_what_people_read():

@@ -1058,6 +1058,8 @@ def _bake_scene(args, scene: str, given: dict) -> int:
 def _cmd_compress(args) -> int:
     from usdbtf.core.compress_settings import CompressSettings
 
+    if not args.rate_distortion and (args.methods or args.betas):
+        raise UsageError(f"{'--methods' if args.methods else '--betas'} is for --rate-distortion PNG")
     settings = CompressSettings(
         beta=args.beta, max_rmse=args.max_rmse, max_relative_rmse=args.max_relative_rmse, method=args.compression_method
     )
