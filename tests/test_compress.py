@@ -400,12 +400,14 @@ def test_compress_cli_and_info(baked):
     assert sorted(p.name for p in (baked / "kept_btf.btf").iterdir()) == listing
 
 
-def test_rate_distortion_compares_every_method_on_one_chart(baked):
-    """A sweep of error targets runs each method at each target (the one that ran is in the row),
-    and a larger target is never a larger file within a method; the bake stays as it was."""
-    listing = sorted(p.name for p in (baked / "kept_btf.btf").iterdir())
+def test_rate_distortion_compares_every_method_on_one_chart(baked, tmp_path):
+    """A sweep of error targets runs each method at each target (the one that ran is in the row);
+    on a tile with shadows a coarser target is a smaller file within each method, each target
+    met; the bake stays as it was."""
+    out, _ = _sample_bake(tmp_path, "block")
+    listing = sorted(p.name for p in out.with_suffix(".btf").iterdir())
     proc = run_cli(
-        "compress", "kept_btf.usda", "--rate-distortion", "rd2.png", "--targets", "0.02,0.08", "--json", cwd=baked
+        "compress", out.name, "--rate-distortion", "rd.png", "--targets", "0.02,0.08", "--json", cwd=tmp_path
     )
     assert proc.returncode == 0, proc.stderr
     rows = json.loads(proc.stdout)
@@ -417,10 +419,11 @@ def test_rate_distortion_compares_every_method_on_one_chart(baked):
     ]
     for method in ("tucker", "nmf-pca"):
         fine, coarse = [r for r in rows if r["method"] == method]
-        assert coarse["compressed_bytes"] <= fine["compressed_bytes"]
+        assert coarse["compressed_bytes"] < fine["compressed_bytes"], method
+        assert fine["target_met"] and coarse["target_met"], method
         assert fine["normalised_rmse"] <= 0.02 * (1 + 1e-6) and coarse["normalised_rmse"] <= 0.08 * (1 + 1e-6)
-    assert (baked / "rd2.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert sorted(p.name for p in (baked / "kept_btf.btf").iterdir()) == listing
+    assert (tmp_path / "rd.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert sorted(p.name for p in out.with_suffix(".btf").iterdir()) == listing
     for bad in (["--rate-distortion", "rd3.png", "--methods", "svd"], ["--methods", "tucker"]):
         proc = run_cli("compress", "kept_btf.usda", *bad, cwd=baked)
         assert proc.returncode == 2 and "--methods" in proc.stderr and "Traceback" not in proc.stderr, proc.stderr

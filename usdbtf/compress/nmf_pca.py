@@ -772,13 +772,14 @@ def compress(
     blocks: list,
     levels: Levels,
     encoding: str,
+    normalise: bool,
     steps: Steps,
     pool: ThreadPoolExecutor,
     timings: dict,
     t_start: float,
 ) -> dict:
-    """The NMF-PCA of the raw store into out_dir's arrays and manifest, on `pool`; returns the report."""
-    normalise = settings.relative and not settings.lossless
+    """The NMF-PCA of the raw store into out_dir's arrays and manifest, on `pool`; returns the report.
+    normalise: the values are level-normalised (a relative, lossy target)."""
     report = _NmfPca(store, settings, blocks, levels, encoding, normalise, steps, out_dir).compress(pool, timings)
     timings["total"] = time.perf_counter() - t_start
     report["seconds"] = {name: round(v, 3) for name, v in timings.items()}

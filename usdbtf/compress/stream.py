@@ -100,7 +100,9 @@ def compress_store(
             levels = Levels.unit(h, w, n, l)
         timings["levels"] = time.perf_counter() - t
         if not settings.tucker:
-            return nmf_pca.compress(store, out_dir, settings, blocks, levels, encoding, steps, pool, timings, t_start)
+            return nmf_pca.compress(
+                store, out_dir, settings, blocks, levels, encoding, normalise, steps, pool, timings, t_start
+            )
         report = tucker.compress_store(
             store, out_dir, settings, blocks, levels, pool, units, steps, timings, t_start, checkpoint, passes
         )
