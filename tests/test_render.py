@@ -649,6 +649,49 @@ def test_a_white_lambertian_ball_under_a_constant_dome_is_as_bright_as_the_dome(
     assert np.abs(image[ball, :3] - 1.0).max() < 0.35  # no pixel far off (16 samples each)
 
 
+def _btf_renders(scene, brdf_sampling, seeds=(0, 1, 2, 3), spp=16):
+    """(S, H, W, 3) renders of a BTF scene with one bounce, once per seed."""
+    from usdbtf.renderer.pipeline import render_scene
+    from usdbtf.usd.render_scene import read_render_scene
+
+    read = read_render_scene(str(scene))
+    options = dict(resolution=(48, 48), spp=spp, bounces=1, brdf_sampling=brdf_sampling)
+    return np.stack([render_scene(read, seed=s, **options).image[..., :3] for s in seeds])
+
+
+@pytest.mark.parametrize("brdf_sampling", ["mis", "cosine"])
+def test_a_white_lambertian_btf_under_a_constant_dome_is_as_bright_as_the_dome(bakes, tmp_path, brdf_sampling):
+    """The white furnace on a BTF: the white plane's BTF under a uniform dome of radiance 1 returns
+    its albedo, 1 (within the grid's 0.6 % quadrature over cos theta_i), whether the dome is found by
+    light samples alone ("cosine") or by them and bounces drawn from the light importance, weighed
+    (MIS)."""
+    scene = _quad_scene(tmp_path / "furnace.usda", bakes["plane"], 3.0, (0.5, 0.2, 0.8), dome=1.0)
+    image = _btf_renders(scene, brdf_sampling, seeds=(0,))[0]
+    assert image.mean() == pytest.approx(1.0, abs=0.01)
+
+
+def test_bounces_drawn_from_the_light_importance_converge_to_the_cosine_estimate_with_less_noise(bakes, tmp_path):
+    """The glossy spheres' BTF on a quad under a dome, with a sun: 8 x 8-pixel blocks of the MIS
+    render (bounces drawn from the BTF's light importance, weighed against the lights) agree with
+    the cosine estimator's (cosine bounces, light samples only) within 5 sigma (eight seeds each:
+    with four, sigma itself is too uncertain), and two seeds differ less (measured: relative noise
+    a seed 0.21 against 0.45 under the dome alone, 16 spp)."""
+    btf = usdbtf.open_btf(bakes["spheres"])
+    assert btf.light_importance() is not None
+    size = 3 * btf.record.tile_size[0]
+    scene = _quad_scene(tmp_path / "glossy.usda", bakes["spheres"], size, (0.5, 0.2, 0.8), (-0.4, 0.3, 0.8), dome=1.0)
+    means, sigmas, noise = {}, {}, {}
+    for mode in ("mis", "cosine"):
+        images = _btf_renders(scene, mode, seeds=range(8), spp=8)
+        blocks = images.reshape(8, 6, 8, 6, 8, 3).mean(axis=(2, 4))
+        means[mode], sigmas[mode] = blocks.mean(axis=0), blocks.std(axis=0, ddof=1) / np.sqrt(8)
+        noise[mode] = float(np.sqrt(((images[0] - images[1]) ** 2).mean() / 2))
+    z = np.abs(means["mis"] - means["cosine"]) / np.sqrt(sigmas["mis"] ** 2 + sigmas["cosine"] ** 2 + 1e-12)
+    assert z.max() < 5.0, z.max()
+    assert means["mis"].mean() == pytest.approx(means["cosine"].mean(), rel=0.01)
+    assert noise["mis"] < 0.75 * noise["cosine"], noise
+
+
 def test_an_unknown_brdf_sampling_is_a_usage_error(tmp_path):
     stage = rs.new_stage(tmp_path / "q.usda")
     rs.quad(stage, "/World/Quad", 1.0, material=rs.preview_material(stage, "Grey", (0.5, 0.5, 0.5)))

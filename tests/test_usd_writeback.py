@@ -6,6 +6,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import math
 import os
 import re
 import subprocess
@@ -396,7 +397,7 @@ def test_docs_format_md_alone_decodes_the_stage(tile_bake):
     mat = UsdShade.Material(stage.GetDefaultPrim())
     shader = mat.GetSurfaceOutput("usdbtf").GetConnectedSources()[0][0].source.GetPrim()
     get = lambda name: shader.GetAttribute(f"btf:{name}").Get()  # noqa: E731
-    assert get("formatVersion") == 5 and get("encoding") in ("nmf-pca", "nmf-pca-sqrt", "tucker-sqrt")
+    assert get("formatVersion") == 6 and get("encoding") in ("nmf-pca", "nmf-pca-sqrt", "tucker-sqrt")
     tucker = get("encoding") == "tucker-sqrt"
     w, h = get("resolution")
     d = len(get("directions"))
@@ -441,6 +442,21 @@ def test_docs_format_md_alone_decodes_the_stage(tile_bake):
     for k in (0, 9, 31):
         r, c = divmod(k, cols)
         np.testing.assert_array_equal(atlas[r * h : (r + 1) * h, c * w : (c + 1) * w], ours.vmf(k))
+    # the light importance: C x C pixels a texel, view cells in rows, light cells in columns
+    n_theta, n_phi = get("directionGrid")
+    rings, sectors = math.gcd(n_theta, 4), math.gcd(n_phi, 8)
+    cells = rings * sectors
+    blocks = pixels(get("lightImportance"))[::-1, :, 0].reshape(h, cells, w, cells)
+    cell = [(k // (n_theta // rings)) * sectors + j // (n_phi // sectors) for k in range(n_theta) for j in range(n_phi)]
+    ring_edges = np.cos(np.arange(n_theta + 1) * np.pi / 2 / n_theta)
+    omega = np.repeat((ring_edges[:-1] - ring_edges[1:]) * 2 * np.pi / n_phi, n_phi)
+    for iv, iu in ((0, 0), (3, 5)):
+        grey = np.mean([ours.image(o, i)[iv, iu] for o in range(d) for i in range(d)], axis=1).reshape(d, d)
+        want = np.zeros((cells, cells))
+        for o in range(d):
+            for i in range(d):
+                want[cell[o], cell[i]] += grey[o, i] * omega[i] / np.pi / cell.count(cell[o])
+        np.testing.assert_allclose(blocks[iv, :, iu], want, rtol=0.02, atol=2e-3)
 
 
 def test_plain_usd_without_the_plugin_keeps_the_data(tile_bake):

@@ -1136,6 +1136,7 @@ def _cmd_info(args) -> int:
         "raw_store": rec.raw_store,
         "vmf": rec.vmf,
         "albedo": rec.albedo,
+        "light_importance": rec.light_importance,
         "warnings": rec.warnings,
     }
     if rec.raw_store:

@@ -8,15 +8,16 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-# btf:formatVersion: the encoding docs/FORMAT.md describes. Version 5 adds btf:encoding "tucker-sqrt"
-# (shared view and light bases, a core per texel: the view factors are the view basis's columns,
-# unclamped). Version 4 adds btf:encoding
-# "nmf-pca-sqrt" (the factors approximate the square root of the BTF). Version 3 packs the coefficient and
-# exponent textures into atlases (a handful of files whatever the rank); version 2 added the
-# integer coefficient textures with their exponent textures, one cell of 4 channels a file; version
-# 1 (coefficients as EXR values only). A single-cell file is an atlas of one cell, so all read the same.
-BAKE_FORMAT_VERSION = 5
-READS_FORMAT_VERSIONS = (1, 2, 3, 4, 5)
+# btf:formatVersion: the encoding docs/FORMAT.md describes. Version 6 adds btf:lightImportance (what
+# the renderer samples bounces off a BTF from; older bakes render with cosine bounces). Version 5
+# adds btf:encoding "tucker-sqrt" (shared view and light bases, a core per texel: the view factors
+# are the view basis's columns, unclamped). Version 4 adds btf:encoding "nmf-pca-sqrt" (the factors
+# approximate the square root of the BTF). Version 3 packs the coefficient and exponent textures
+# into atlases (a handful of files whatever the rank); version 2 added the integer coefficient
+# textures with their exponent textures, one cell of 4 channels a file; version 1 (coefficients as
+# EXR values only). A single-cell file is an atlas of one cell, so all read the same.
+BAKE_FORMAT_VERSION = 6
+READS_FORMAT_VERSIONS = (1, 2, 3, 4, 5, 6)
 
 
 @dataclass
@@ -74,7 +75,8 @@ class BakeRecord:
     resolution : (W, H) texels.
     data_dir : the folder the texture and raw-store names below are relative to (absolute once
         read back from a layer; the bake's own folder name while writing).
-    raw_store, vmf, albedo : names in data_dir ('' when absent).
+    raw_store, vmf, albedo, light_importance : names in data_dir ('' when absent; a light
+        importance needs a direction grid, usdbtf.core.light_cells).
     fallback : the UsdPreviewSurface fallback's maps, {input name: name in data_dir}
         (usdbtf.formats.textures.FALLBACK_MAPS); {} for a bake that has only the albedo.
     textures : the compressed BTF's textures, None for a bake without compression.
@@ -92,6 +94,7 @@ class BakeRecord:
     vmf: str
     vmf_columns: int
     albedo: str = ""
+    light_importance: str = ""
     fallback: dict[str, str] = field(default_factory=dict)
     textures: TextureSet | None = None
     settings: dict = field(default_factory=dict)
@@ -115,6 +118,7 @@ class BakeRecord:
             raw_store=one(self.raw_store),
             vmf=one(self.vmf),
             albedo=one(self.albedo),
+            light_importance=one(self.light_importance),
             fallback={k: one(v) for k, v in self.fallback.items()},
             textures=self.textures.renamed(rename) if self.textures is not None else None,
         )

@@ -11,6 +11,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from usdbtf.core.directions import DirectionSet
+from usdbtf.core.light_cells import LightImportance, cell_count
 from usdbtf.core.record import BakeRecord
 from usdbtf.errors import InputError, UsageError
 from usdbtf.formats.store import RawStore
@@ -108,6 +109,19 @@ class BTF:
             w, h = self.resolution
             self._vmf = read_vmf(self._resolve(self.record.vmf), len(self.directions), (h, w), self.record.vmf_columns)
         return self._vmf
+
+    def light_importance(self) -> LightImportance | None:
+        """What bounces off the BTF are sampled from (usdbtf.core.light_cells): per texel and view
+        cell, the albedo through each light cell; None for a bake without one (written before
+        format version 6, or on directions that are not a grid)."""
+        grid = self.record.direction_grid
+        if not self.record.light_importance or grid is None:
+            return None
+        from usdbtf.formats.textures import read_light_importance
+
+        w, h = self.resolution
+        table = read_light_importance(self._resolve(self.record.light_importance), (h, w), cell_count(grid))
+        return LightImportance(table, grid)
 
     def vmf(self, d: int) -> np.ndarray:
         """(H, W) float32 VMF slice of direction d: metres to the first hit, +inf if none."""

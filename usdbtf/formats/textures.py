@@ -55,6 +55,7 @@ VIEW_BASIS = "view_basis.exr"
 LIGHT_BASIS = "light_basis.exr"
 ALBEDO = "albedo.exr"
 VMF = "vmf.exr"
+LIGHT_IMPORTANCE = "light_importance.exr"
 # The UsdPreviewSurface fallback's maps (usdbtf.shade.relief), by the input each drives.
 FALLBACK_MAPS = {
     "diffuseColor": "fallback_diffuse.exr",
@@ -647,6 +648,27 @@ def read_vmf(path: Path, directions: int, shape: tuple[int, int], columns: int) 
 
 
 HALF_MAX = 65504.0
+
+
+def write_light_importance(path: Path, table: np.ndarray) -> None:
+    """(H, W, C, C) light importance (usdbtf.core.light_cells) -> one half EXR of H*C x W*C pixels:
+    texel (iv, iu) a block of C x C, view cell v in its row v and light cell c in its column c,
+    rows counted from the bottom like t (FORMAT.md section 5)."""
+    h, w, c, _ = table.shape
+    pixels = np.minimum(table, HALF_MAX).transpose(0, 2, 1, 3).reshape(h * c, w * c)
+    write_exr(path, flip_rows(pixels), half=True, periodic=False)
+
+
+def read_light_importance(path: Path, shape: tuple[int, int], cells: int) -> np.ndarray:
+    """The (H, W, C, C) light importance from its texture (the inverse of write_light_importance)."""
+    h, w = shape
+    pixels = flip_rows(read_exr(path)[:, :, 0])
+    if pixels.shape != (h * cells, w * cells):
+        raise InputError(
+            f"{path}: light importance is {pixels.shape[1]}x{pixels.shape[0]}, expected "
+            f"{w * cells}x{h * cells} for {cells} direction cells of {w}x{h} texels"
+        )
+    return np.ascontiguousarray(pixels.reshape(h, cells, w, cells).transpose(0, 2, 1, 3))
 
 
 def write_albedo(path: Path, albedo: np.ndarray) -> None:

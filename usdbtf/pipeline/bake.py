@@ -22,9 +22,16 @@ from usdbtf.core.scene import TileScene
 from usdbtf.core.settings import BakeSettings
 from usdbtf.core.trace import PeriodicTracer
 from usdbtf.errors import InputError, UsageError
-from usdbtf.formats.store import RawStoreWriter, plan_layout
+from usdbtf.formats.store import RawStore, RawStoreWriter, plan_layout
 from usdbtf.formats.textures import vmf_columns as vmf_atlas_columns
-from usdbtf.formats.textures import write_albedo, write_compressed, write_fallback_maps, write_pages_here, write_vmf
+from usdbtf.formats.textures import (
+    write_albedo,
+    write_compressed,
+    write_fallback_maps,
+    write_light_importance,
+    write_pages_here,
+    write_vmf,
+)
 from usdbtf.pipeline.budget import bake_footprint, require_resources
 from usdbtf.pipeline.cache import content_hash
 from usdbtf.pipeline.publish import publish
@@ -42,6 +49,7 @@ VERTICAL_NZ = 1e-6
 RAW_DIR = "raw"  # the uncompressed BTF, kept with --keep-raw
 VMF_FILE = "vmf.exr"  # the VMF atlas
 ALBEDO_FILE = "albedo.exr"  # mean albedo: the UsdPreviewSurface fallback's diffuse texture
+LIGHT_IMPORTANCE_FILE = "light_importance.exr"  # what bounces off the BTF are sampled from
 TEXTURES_DIR = "textures"  # the compressed BTF's textures, replaced as a whole by `usdbtf compress`
 COMPRESSED_WORK = ".compressed"  # the compressor's .npy output, converted to textures, then deleted
 
@@ -384,6 +392,12 @@ def _publish(
     write_albedo(work / ALBEDO_FILE, albedo)
     del vmf
     write_seconds = time.perf_counter() - t
+    if dirs.grid is not None:  # what the renderer samples bounces from: one pass over the raw store
+        from usdbtf.compress.importance import light_importance
+
+        t = time.perf_counter()
+        write_light_importance(work / LIGHT_IMPORTANCE_FILE, light_importance(RawStore(area.raw), dirs.grid))
+        timings["light_importance"] = time.perf_counter() - t
     t = time.perf_counter()
     maps = fallback_maps(PeriodicTracer(scene), settings.resolution, settings.seed, albedo)
     fallback = write_fallback_maps(work, maps)
@@ -420,6 +434,7 @@ def _publish(
         vmf=VMF_FILE,
         vmf_columns=vmf_columns,
         albedo=ALBEDO_FILE,
+        light_importance=LIGHT_IMPORTANCE_FILE if dirs.grid is not None else "",
         fallback=fallback,
         textures=textures,
         compression=compression,

@@ -289,6 +289,8 @@ class BtfSampler:
         self.btf = btf
         self._vmf = None  # read at the first lookup that needs it (the vmf property)
         self.raw = raw or btf.compressed is None
+        # what bounces off the BTF are drawn from (usdbtf.core.light_cells); None: the cosine
+        self.importance = btf.light_importance()
         grid = btf.record.direction_grid
         self.n_theta, self.n_phi = grid if grid else (0, 0)
         self.dirs = np.ascontiguousarray(btf.directions, np.float64)

@@ -287,25 +287,57 @@ class Integrator:
         if len(self.sampled_alone):
             wi, value, dist = self.sampled_alone.sample(pos, rng.random((n, 3)), frame[2])
             direct += self._btf_light_sample(hits, pos, seeds, rng, wi, value, dist)
+        # A bounce follows: the lights its ray can find share their light with it (MIS).
+        mis = self.mis and continue_path
         for j, light in enumerate(self.escaping):
             u = rng.random((n, 2))
             wi, value, dist = light.sample(pos, u[:, 0], u[:, 1], frame[2])
+            if mis:
+                local = np.stack([np.einsum("ij,ij->i", wi, axis) for axis in frame], axis=1)
+                weight = power_heuristic(light.pdf(pos, wi, frame[2]), self._btf_bounce_density(hits, local))
+                value = value * weight[:, None]
             direct += self._btf_light_sample(hits, pos, substream(seeds, ESCAPING_TAG + j), rng, wi, value, dist)
         if not continue_path:
             return direct, None
-        # Indirect light: a cosine-distributed direction in the tile frame at the hit.
-        u = rng.random((n, 2))
-        local = cosine_directions(np.broadcast_to(TILE_NORMAL, (n, 3)), u[:, 0], u[:, 1])
+        # Indirect light: a direction in the tile frame at the hit, drawn from the BTF's light
+        # importance (with MIS; the cosine for a bake without one, and for brdf_sampling "cosine").
+        local, density = self._btf_bounce(hits, rng.random((n, 3)))
         wi = local[:, :1] * frame[0] + local[:, 1:2] * frame[1] + local[:, 2:3] * frame[2]
         wi /= np.maximum(np.linalg.norm(wi, axis=1, keepdims=True), 1e-300)
         t_end, status, _ = self._leave_shell(mk.EXIT, pos, wi, hits, substream(seeds, BOUNCE_TAG))
         self.stats.lost_rays += int((status == mk.LOST).sum())
-        ok = np.isin(status, (mk.LEFT_TOP, mk.LEFT_SIDE)) & (local[:, 2] > 1e-9)
+        ok = np.isin(status, (mk.LEFT_TOP, mk.LEFT_SIDE)) & (local[:, 2] > 1e-9) & (density > 0)
         k = np.nonzero(ok)[0]
         f = self._btf_values(hits.slab[k], hits.fu[k], hits.fv[k], hits.wo[k], local[k], rng, hits.tex[k])
-        w = f / local[k, 2:3]
+        w = f / np.pi / density[k, None]
         start = pos[k] + wi[k] * (t_end[k] + self.tracer.eps)[:, None]
-        return direct, (k, start, wi[k], w, None)
+        return direct, (k, start, wi[k], w, (density[k], pos[k], frame[2][k]) if self.mis else None)
+
+    def _btf_bounce(self, hits, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(tile-frame directions (N, 3), their densities (N,)) of bounces off BTF hits, from
+        uniform numbers u (N, 3): drawn from each BTF's light importance with MIS, else the cosine."""
+        n = len(u)
+        local = cosine_directions(np.broadcast_to(TILE_NORMAL, (n, 3)), u[:, 1], u[:, 2])
+        density = local[:, 2] / np.pi
+        if self.mis:
+            which = self.shell.btf[hits.slab]
+            for m in np.unique(which):
+                importance = self.samplers[m].importance
+                if importance is not None:
+                    k = np.nonzero(which == m)[0]
+                    local[k], density[k] = importance.sample(hits.fu[k], hits.fv[k], hits.wo[k], u[k])
+        return local, density
+
+    def _btf_bounce_density(self, hits, local: np.ndarray) -> np.ndarray:
+        """(N,) the density _btf_bounce draws tile-frame directions local (N, 3) with at the hits."""
+        density = np.maximum(local[:, 2], 0.0) / np.pi
+        which = self.shell.btf[hits.slab]
+        for m in np.unique(which):
+            importance = self.samplers[m].importance
+            if importance is not None:
+                k = np.nonzero(which == m)[0]
+                density[k] = importance.density(hits.fu[k], hits.fv[k], hits.wo[k], local[k])
+        return density
 
     def _btf_light_sample(self, hits, pos, seeds, rng, wi, value, dist):
         """(N, 3) the light one sample per BTF hit brings (wi, L_i over its density, distance): the

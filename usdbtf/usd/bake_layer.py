@@ -119,6 +119,10 @@ def author_btf_material(stage: Usd.Stage, material_path: str, record: BakeRecord
         for name, files in texture_lists.items():
             _set(p, name, T.AssetArray, Sdf.AssetPathArray([_asset(prefix, n) for n in files]))
     _set(p, "albedo", T.Asset, _asset(prefix, record.albedo))
+    if record.light_importance:
+        _set(p, "lightImportance", T.Asset, _asset(prefix, record.light_importance))
+    else:
+        p.RemoveProperty("btf:lightImportance")
     for key in FALLBACK_INPUTS:
         if key in record.fallback:
             _set(p, f"fallback:{key}", T.Asset, _asset(prefix, record.fallback[key]))
@@ -408,6 +412,7 @@ def read_btf_prim(shader: Usd.Prim, path: str) -> BakeRecord:
         vmf=_resolved(attr("vmf"), path),
         vmf_columns=max(columns, 1),
         albedo=_resolved(attr("albedo"), path),
+        light_importance=_resolved(attr("lightImportance"), path),
         fallback={k: f for k in FALLBACK_INPUTS if (f := _resolved(attr(f"fallback:{k}"), path))},
         textures=textures,
         settings=_json(shader, "bakeSettings", get("bakeSettings", False), path),

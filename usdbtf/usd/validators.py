@@ -40,6 +40,7 @@ def _error(prim: Usd.Prim, name: str, message: str) -> UsdValidation.ValidationE
 
 def texture_problems(prim: Usd.Prim) -> list[tuple[str, str]]:
     """(error name, message) for each problem of the BTF on prim (a BtfSurfaceAPI shader)."""
+    from usdbtf.core.light_cells import cell_count
     from usdbtf.formats.textures import atlas_pages, image_shape, vmf_atlas_shape  # image I/O only when validating
     from usdbtf.usd.bake_layer import read_btf_prim
 
@@ -51,7 +52,7 @@ def texture_problems(prim: Usd.Prim) -> list[tuple[str, str]]:
     problems: list[tuple[str, str]] = []
     shapes = {}
     tex = rec.textures
-    files = {"btf:vmf": rec.vmf, "btf:albedo": rec.albedo}
+    files = {"btf:vmf": rec.vmf, "btf:albedo": rec.albedo, "btf:lightImportance": rec.light_importance}
     files.update({f"btf:fallback:{key}": f for key, f in rec.fallback.items()})
     if tex is not None:
         files.update({"btf:viewBasis": tex.view_basis, "btf:lightBasis": tex.light_basis})
@@ -93,6 +94,17 @@ def texture_problems(prim: Usd.Prim) -> list[tuple[str, str]]:
                     "BadTextureShape",
                     f"{prim.GetPath()}.btf:vmf atlas is {shapes['btf:vmf'][1]}x"
                     f"{shapes['btf:vmf'][0]}, expected {want[1]}x{want[0]}",
+                )
+            )
+    if "btf:lightImportance" in shapes:
+        cells = cell_count(rec.direction_grid) if rec.direction_grid else 0
+        if shapes["btf:lightImportance"][:2] != (h * cells, w * cells):
+            problems.append(
+                (
+                    "BadTextureShape",
+                    f"{prim.GetPath()}.btf:lightImportance is {shapes['btf:lightImportance'][1]}x"
+                    f"{shapes['btf:lightImportance'][0]}, expected {w * cells}x{h * cells}"
+                    + ("" if cells else " (it needs a btf:directionGrid)"),
                 )
             )
     if tex is not None:
