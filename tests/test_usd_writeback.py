@@ -24,7 +24,7 @@ import usdbtf.hook
 from usdbtf.core.directions import grid_directions
 from usdbtf.core.settings import BakeSettings
 from usdbtf.core.tilespec import TileSpec, grid_mesh
-from usdbtf.errors import Cancelled, UsdbtfError
+from usdbtf.errors import Cancelled, InputError, UsdbtfError
 from usdbtf.formats import textures
 from usdbtf.usd.checks import package, validate
 from usdbtf.usd.schema import schema_dir
@@ -514,6 +514,47 @@ def test_validate_reports_a_deleted_texture_by_name(tile_bake, tmp_path):
     bad = run_cli("validate", copy / "tiny_btf.usda")
     assert bad.returncode == 1 and bad.stdout.strip().endswith("Failed!")
     assert "light_coeffs_0.jxl" in bad.stdout and "MissingTexture" in bad.stdout
+
+
+def test_validate_reports_a_light_importance_of_the_wrong_shape(tile_bake, tmp_path):
+    import shutil
+
+    copy = tmp_path / "copy"
+    shutil.copytree(tile_bake[0], copy)
+    textures.write_exr(copy / "tiny_btf.btf" / "light_importance.exr", np.zeros((8, 8)), half=True, periodic=False)
+    bad = run_cli("validate", copy / "tiny_btf.usda")
+    assert bad.returncode == 1 and "BadTextureShape" in bad.stdout and "lightImportance is 8x8" in bad.stdout
+
+
+def _btf_shader(layer):
+    stage = Usd.Stage.Open(str(layer))
+    mat = UsdShade.Material(stage.GetDefaultPrim())
+    return stage, mat.GetSurfaceOutput("usdbtf").GetConnectedSources()[0][0].source.GetPrim()
+
+
+def test_older_format_versions_open_without_a_light_importance_and_newer_ones_are_refused(tile_bake, tmp_path):
+    """A version-5 bake (before btf:lightImportance) opens and its renderer bounces by the cosine;
+    a version this usdbtf does not know is refused in one line that says what to do."""
+    import shutil
+
+    from usdbtf.renderer.btf_eval import BtfSampler
+
+    copy = tmp_path / "copy"
+    shutil.copytree(tile_bake[0], copy)
+    layer = copy / "tiny_btf.usda"
+    assert usdbtf.open_btf(layer).light_importance() is not None
+    stage, shader = _btf_shader(layer)
+    shader.RemoveProperty("btf:lightImportance")
+    shader.GetAttribute("btf:formatVersion").Set(5)
+    stage.GetRootLayer().Save()
+    old = usdbtf.open_btf(layer)
+    assert old.record.format_version == 5 and old.light_importance() is None
+    assert BtfSampler(old).importance is None
+    assert old.image(3, 5).shape == (8, 8, 3)
+    shader.GetAttribute("btf:formatVersion").Set(7)
+    stage.GetRootLayer().Save()
+    with pytest.raises(InputError, match="format version 7 is not supported .* bake it again"):
+        usdbtf.open_btf(layer)
 
 
 def test_validators_work_when_usd_built_its_registries_before_usdbtf_was_imported(tile_bake, tmp_path):

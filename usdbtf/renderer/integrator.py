@@ -10,9 +10,10 @@ and weigh it against light sampling by multiple importance sampling (the power h
 sample's weight counts against the BRDF's density of its direction, and a bounce that leaves the
 scene brings back the domes and distant lights with an angle, weighed the other way
 (LightSet.escaped_radiance). Delta and sphere lights are found by light sampling only. BTF
-surfaces bounce by the cosine and count light by next-event estimation only (their bounces bring
-no emission back), one sample among the delta and sphere lights and one of each other light, and
-camera rays that escape see the dome: no light is counted twice.
+surfaces do the same with their light importance (usdbtf.core.light_cells) as the density their
+bounces are drawn with (the cosine for a bake without one), one light sample among the delta and
+sphere lights and one of each other light, and camera rays that escape see the dome: no light is
+counted twice.
 `brdf_sampling="cosine"` is the earlier estimator (cosine bounces, next-event estimation only),
 kept to check the two against each other.
 """
