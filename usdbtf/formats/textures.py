@@ -85,9 +85,10 @@ INTEGER_DESCRIPTION = (
 )
 
 
-def write_exr(path: Path, pixels: np.ndarray, *, half: bool, periodic: bool) -> None:
+def write_exr(path: Path, pixels: np.ndarray, *, half: bool, periodic: bool, mip: bool = True) -> None:
     """Write (h, w, c <= 4) pixels as a tiled, zip-compressed, MIP-mapped EXR (box-filtered levels,
-    the linear average of each 2 x 2 block). A NaN is a bug upstream: it fails the bake."""
+    the linear average of each 2 x 2 block; mip=False: level 0 alone, for data no renderer
+    filters). A NaN is a bug upstream: it fails the bake."""
     pixels = np.ascontiguousarray(pixels, np.float32)
     if pixels.ndim == 2:
         pixels = pixels[:, :, None]
@@ -112,6 +113,18 @@ def write_exr(path: Path, pixels: np.ndarray, *, half: bool, periodic: bool) -> 
     config.attribute("wrapmodes", "periodic,periodic" if periodic else "clamp,clamp")
     config.attribute("oiio:ColorSpace", "Raw")
     config.attribute("DateTime", "")  # no creation time: the same bake gives the same bytes
+    if not mip:
+        spec.tile_width = spec.tile_height = TILE
+        spec.attribute("compression", "zip")
+        spec.attribute("oiio:ColorSpace", "Raw")
+        out = oiio.ImageOutput.create(str(path))
+        ok = out is not None and out.open(str(path), spec) and out.write_image(pixels)
+        error = oiio_error(out, default="")
+        if out is not None:
+            out.close()
+        if not ok:
+            raise UsdbtfError(f"cannot write {path}: {error}")
+        return
     if not oiio.ImageBufAlgo.make_texture(oiio.MakeTxTexture, buf, str(path), config):
         raise UsdbtfError(f"cannot write {path}: {oiio_error()}")
 
@@ -650,13 +663,21 @@ def read_vmf(path: Path, directions: int, shape: tuple[int, int], columns: int) 
 HALF_MAX = 65504.0
 
 
+IMPORTANCE_BITS = 6
+
+
 def write_light_importance(path: Path, table: np.ndarray) -> None:
     """(H, W, C, C) light importance (usdbtf.core.light_cells) -> one half EXR of H*C x W*C pixels:
     texel (iv, iu) a block of C x C, view cell v in its row v and light cell c in its column c,
     rows counted from the bottom like t (FORMAT.md section 5)."""
     h, w, c, _ = table.shape
-    pixels = np.minimum(table, HALF_MAX).transpose(0, 2, 1, 3).reshape(h * c, w * c)
-    write_exr(path, flip_rows(pixels), half=True, periodic=False)
+    # A sampling density needs no more than IMPORTANCE_BITS significant bits (1.6 % steps), and no
+    # MIP levels: on Figure 13's 32x32-texel bake the file is 1.20 MB, 2.44 MB MIP-mapped at full
+    # half precision (the zeroed low bits zip away).
+    mantissa, exponent = np.frexp(np.minimum(table, HALF_MAX).astype(np.float64))
+    rounded = np.ldexp(np.round(mantissa * 2**IMPORTANCE_BITS) / 2**IMPORTANCE_BITS, exponent)
+    pixels = rounded.transpose(0, 2, 1, 3).reshape(h * c, w * c)
+    write_exr(path, flip_rows(pixels), half=True, periodic=False, mip=False)
 
 
 def read_light_importance(path: Path, shape: tuple[int, int], cells: int) -> np.ndarray:
