@@ -503,6 +503,42 @@ def test_rank_one_plane_round_trips_within_float16_rounding(tmp_path):
         np.testing.assert_allclose(btf.image(o, i), btf.raw_image(o, i), rtol=2.0**-10, atol=1e-6)
 
 
+def _separable_rank_two(h=6, w=5, n_theta=3, n_phi=6, seed=4):
+    """A BTF whose square roots (what a relative target compresses) have rank exactly two, in
+    (view x light) and across texels: (albedo(t) cos_o cos_i + gloss(t) lobe_o(o) lobe_i(i))^2,
+    grey, so that the colour channels add no rank either."""
+    rng = np.random.default_rng(seed)
+    z = grid_directions(n_theta, n_phi).vectors[:, 2]
+    albedo = rng.uniform(0.1, 0.9, (h, w, 1, 1, 1))
+    gloss = rng.uniform(0.0, 0.5, (h, w, 1, 1, 1))
+    root = albedo * np.outer(z, z)[None, None, :, :, None] + gloss * np.outer(z**8, z**4)[None, None, :, :, None]
+    return np.broadcast_to(root**2, (h, w, len(z), len(z), 3)).astype(np.float32)
+
+
+@pytest.mark.parametrize("method", ["tucker", "nmf-pca"])
+def test_every_method_round_trips_a_btf_of_known_low_rank_and_a_constant_one(tmp_path, method):
+    """Known answers for each method. A BTF of rank two (in the square roots it compresses) is
+    found as rank two, two view and two light components (Tucker) or two factors a texel (NMF),
+    and comes back within a tight target, relative 1e-3 (both methods are lossy by design and
+    spend the target on quantisation; below about 1e-4 their float16 storage cannot meet it and
+    the report says so): every value within 1 % of the largest (measured 0.41 and 0.58 %). A
+    constant BTF comes back at the default as that one value everywhere."""
+    btf = _separable_rank_two()
+    settings = CompressSettings(max_relative_rmse=1e-3, method=method)
+    report = compress_store(write_store(tmp_path / "raw", btf), tmp_path / "low", settings)
+    assert report["target_met"]
+    if method == "tucker":
+        assert report["basis_components"] == [2, 2]
+    else:
+        assert report["ranks"]["max"] == 2
+    error = np.abs(decode_all(CompressedBTF.load(tmp_path / "low")) - btf).max()
+    assert error <= 0.01 * btf.max(), error / btf.max()
+    constant = np.full((6, 5, 18, 18, 3), 0.37, np.float32)
+    report = compress_store(write_store(tmp_path / "raw1", constant), tmp_path / "one", CompressSettings(method=method))
+    decoded = decode_all(CompressedBTF.load(tmp_path / "one"))
+    assert report["target_met"] and np.ptp(decoded) <= 2.0**-11 and decoded.mean() == pytest.approx(0.37, rel=2.0**-10)
+
+
 def _black_lift(btf) -> float:
     """The mean decoded value where the raw BTF is black (shadows, holes), over the BTF's RMS."""
     _, _, views, lights, _ = btf.raw.shape
