@@ -6,8 +6,9 @@ OUT.btf/raw is the raw store of a bake made with --keep-raw. It is compressed on
 defaults (`compress_store`, into a temporary folder); then the compressed arrays are published as
 textures (`textures.write_compressed`, what a bake writes) once per effort, with
 `textures.JPEGXL_EFFORT` set to it. Prints one JSON line per effort: the bytes of every texture
-file, the seconds publishing took and the coefficients written per second. docs/COMPRESSION.md
-quotes it; the choice of JPEG XL's effort is made there.
+file, the seconds publishing took, the coefficients written per second, and the seconds reading
+the textures back took (what opening the BTF costs a renderer). docs/COMPRESSION.md quotes it;
+the choice of JPEG XL's effort is made there.
 """
 
 from __future__ import annotations
@@ -39,11 +40,14 @@ def main() -> None:
             folder.mkdir()
             textures.JPEGXL_EFFORT = effort
             start = time.perf_counter()
-            textures.write_compressed(
+            tex = textures.write_compressed(
                 folder, arrays, meta["view_components"], meta["light_components"], meta["encoding"]
             )
             seconds = time.perf_counter() - start
             size = sum(p.stat().st_size for p in folder.iterdir())
+            start = time.perf_counter()
+            textures.read_compressed(folder, tex, (meta["height"], meta["width"]), meta["views"])
+            read_seconds = time.perf_counter() - start
             print(
                 json.dumps(
                     {
@@ -51,6 +55,7 @@ def main() -> None:
                         "megabytes": round(size / 1e6, 2),
                         "seconds": round(seconds, 1),
                         "coefficients_per_second_millions": round(coefficients / seconds / 1e6, 1),
+                        "read_seconds": round(read_seconds, 1),
                     }
                 ),
                 flush=True,
