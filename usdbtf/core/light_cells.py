@@ -13,7 +13,9 @@ light it reflects that arrives through each light cell:
 Omega_i the solid angle of grid direction i, so that sum_c E[t, v, c] is texel t's directional
 albedo, averaged over the view cell (a quadrature of 1/pi int BTF dw_i). Sampling picks a cell with
 probability E / sum E and a direction uniformly in its solid angle, mixed with the cosine (a share
-DEFENSIVE of the samples), so no direction the coarse cells call dark is left unsampled.
+DEFENSIVE of the samples), so no direction the coarse cells call dark is left unsampled. A hit reads
+the row of the texel under it and of its view direction's cell, without interpolating: the table is
+a density to draw from, and the renderer divides by the same density it drew with.
 """
 
 from __future__ import annotations
@@ -82,6 +84,7 @@ def _cell_index(x, y, z, rings, sectors, half_sector):
 
 @njit(inline="always", cache=True)
 def _cell_solid_angle(a, rings, sectors):
+    """The solid angle of a cell of ring block a."""
     return (math.cos(a * 0.5 * math.pi / rings) - math.cos((a + 1) * 0.5 * math.pi / rings)) * (2.0 * math.pi / sectors)
 
 
