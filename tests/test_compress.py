@@ -539,6 +539,29 @@ def test_every_method_round_trips_a_btf_of_known_low_rank_and_a_constant_one(tmp
     assert report["target_met"] and np.ptp(decoded) <= 2.0**-11 and decoded.mean() == pytest.approx(0.37, rel=2.0**-10)
 
 
+def test_compressing_a_bake_from_before_the_light_importance_writes_one(tmp_path):
+    """`usdbtf compress` of a version-5 bake (no btf:lightImportance) writes the table from the
+    kept raw store, as a bake would have, and keeps it when it compresses again."""
+    from pxr import Usd, UsdShade
+
+    from usdbtf.pipeline.recompress import compress_bake
+
+    out, _ = _sample_bake(tmp_path, "block")
+    baked = usdbtf.open_btf(out).light_importance().table
+    stage = Usd.Stage.Open(str(out))
+    shader = UsdShade.Material(stage.GetDefaultPrim()).GetSurfaceOutput("usdbtf").GetConnectedSources()[0][0].source
+    shader.GetPrim().RemoveProperty("btf:lightImportance")
+    shader.GetPrim().GetAttribute("btf:formatVersion").Set(5)
+    stage.GetRootLayer().Save()
+    del stage, shader  # USD's layer registry would otherwise hand back this layer as edited here
+    assert usdbtf.open_btf(out).light_importance() is None
+    for _ in range(2):
+        compress_bake(out, CompressSettings(max_relative_rmse=0.02))
+        again = usdbtf.open_btf(out)
+        assert again.record.format_version == 6 and again.record.light_importance.endswith("light_importance.exr")
+        np.testing.assert_array_equal(again.light_importance().table, baked)
+
+
 def _black_lift(btf) -> float:
     """The mean decoded value where the raw BTF is black (shadows, holes), over the BTF's RMS."""
     _, _, views, lights, _ = btf.raw.shape

@@ -11,7 +11,13 @@ from usdbtf.core.compress_settings import CompressSettings
 from usdbtf.core.progress import Progress
 from usdbtf.core.record import BAKE_FORMAT_VERSION
 from usdbtf.errors import InputError
-from usdbtf.pipeline.bake import COMPRESSED_WORK, TEXTURES_DIR, data_dir_for, publish_compressed
+from usdbtf.pipeline.bake import (
+    COMPRESSED_WORK,
+    LIGHT_IMPORTANCE_FILE,
+    TEXTURES_DIR,
+    data_dir_for,
+    publish_compressed,
+)
 from usdbtf.pipeline.cache import is_cache_entry
 from usdbtf.pipeline.publish import publish
 
@@ -50,6 +56,15 @@ def compress_bake(
             format_version=BAKE_FORMAT_VERSION,  # the textures are written in today's format
             bake_hash="",
         )  # the hash covered the old compression settings: no cache may take this for it
+        grid = record.direction_grid
+        # baked before format version 6 had it, or written here by an earlier `usdbtf compress`
+        # into the textures/ that this one replaces
+        if grid is not None and (not record.light_importance or Path(record.light_importance).parts[0] == TEXTURES_DIR):
+            from usdbtf.compress.importance import light_importance
+            from usdbtf.formats.textures import write_light_importance
+
+            write_light_importance(work / TEXTURES_DIR / LIGHT_IMPORTANCE_FILE, light_importance(raw, grid))
+            record = dataclasses.replace(record, light_importance=f"{TEXTURES_DIR}/{LIGHT_IMPORTANCE_FILE}")
         publish(work / TEXTURES_DIR, data / TEXTURES_DIR, lambda: write_bake_layer(btf.path, record))
     finally:
         shutil.rmtree(work, ignore_errors=True)
