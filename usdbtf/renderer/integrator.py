@@ -305,11 +305,14 @@ class Integrator:
         local, density = self._btf_bounce(hits, rng.random((n, 3)))
         wi = local[:, :1] * frame[0] + local[:, 1:2] * frame[1] + local[:, 2:3] * frame[2]
         wi /= np.maximum(np.linalg.norm(wi, axis=1, keepdims=True), 1e-300)
-        t_end, status, _ = self._leave_shell(mk.EXIT, pos, wi, hits, substream(seeds, BOUNCE_TAG))
+        t_end, status, w_tile = self._leave_shell(mk.EXIT, pos, wi, hits, substream(seeds, BOUNCE_TAG))
         self.stats.lost_rays += int((status == mk.LOST).sum())
-        ok = np.isin(status, (mk.LEFT_TOP, mk.LEFT_SIDE)) & (local[:, 2] > 1e-9) & (density > 0)
+        ok = np.isin(status, (mk.LEFT_TOP, mk.LEFT_SIDE)) & (w_tile[:, 2] > 1e-9) & (density > 0)
         k = np.nonzero(ok)[0]
-        f = self._btf_values(hits.slab[k], hits.fu[k], hits.fv[k], hits.wo[k], local[k], rng, hits.tex[k])
+        # The BTF at the direction the way out gives in the slab's texture space, as a light sample
+        # along wi takes it (_btf_light_sample): the two strategies then integrate the same values,
+        # which MIS needs (on a curved mesh the slab's direction differs from the frame's, local).
+        f = self._btf_values(hits.slab[k], hits.fu[k], hits.fv[k], hits.wo[k], w_tile[k], rng, hits.tex[k])
         w = f / np.pi / density[k, None]
         start = pos[k] + wi[k] * (t_end[k] + self.tracer.eps)[:, None]
         return direct, (k, start, wi[k], w, (density[k], pos[k], frame[2][k]) if self.mis else None)
