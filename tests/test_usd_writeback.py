@@ -490,6 +490,23 @@ def test_textures_resolve_when_the_bake_is_referenced_from_another_folder(tile_b
     np.testing.assert_array_equal(btf.image(2, 7), usdbtf.open_btf(tile_bake[3]["output"]).image(2, 7))
 
 
+def test_the_light_importance_texture_round_trips_to_six_bits_and_has_no_time_in_it(tmp_path):
+    """Written twice a second apart, the same bytes (no creation time: bakes are reproducible);
+    read back, the values to 6 significant bits and the layout of FORMAT.md section 5."""
+    import time
+
+    table = np.random.default_rng(5).random((3, 5, 32, 32)).astype(np.float32)
+    textures.write_light_importance(tmp_path / "a.exr", table)
+    time.sleep(1.1)
+    textures.write_light_importance(tmp_path / "b.exr", table)
+    assert (tmp_path / "a.exr").read_bytes() == (tmp_path / "b.exr").read_bytes()
+    back = textures.read_light_importance(tmp_path / "a.exr", (3, 5), 32)
+    np.testing.assert_allclose(back, table, rtol=2.0**-6)
+    pixels = textures.read_exr(tmp_path / "a.exr")[::-1, :, 0]  # rows from the bottom
+    assert pixels.shape == (3 * 32, 5 * 32)
+    assert pixels[2 * 32 + 7, 4 * 32 + 9] == back[2, 4, 7, 9]
+
+
 def test_a_nan_fails_the_texture_write(tmp_path):
     from usdbtf.formats.textures import write_exr
 

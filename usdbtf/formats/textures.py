@@ -55,7 +55,6 @@ VIEW_BASIS = "view_basis.exr"
 LIGHT_BASIS = "light_basis.exr"
 ALBEDO = "albedo.exr"
 VMF = "vmf.exr"
-LIGHT_IMPORTANCE = "light_importance.exr"
 # The UsdPreviewSurface fallback's maps (usdbtf.shade.relief), by the input each drives.
 FALLBACK_MAPS = {
     "diffuseColor": "fallback_diffuse.exr",
@@ -103,6 +102,9 @@ def write_exr(path: Path, pixels: np.ndarray, *, half: bool, periodic: bool, mip
     # No channel is alpha. A 4-channel spec defaults to alpha in channel 3, which maketx clamps to
     # [0, 1] (measured: PCA coefficients in A came back clipped).
     spec.alpha_channel = -1
+    if not mip:
+        _write_tiled(path, spec, pixels)
+        return
     buf = oiio.ImageBuf(spec)
     buf.set_pixels(oiio.ROI(), pixels)
     config = oiio.ImageSpec()
@@ -113,20 +115,24 @@ def write_exr(path: Path, pixels: np.ndarray, *, half: bool, periodic: bool, mip
     config.attribute("wrapmodes", "periodic,periodic" if periodic else "clamp,clamp")
     config.attribute("oiio:ColorSpace", "Raw")
     config.attribute("DateTime", "")  # no creation time: the same bake gives the same bytes
-    if not mip:
-        spec.tile_width = spec.tile_height = TILE
-        spec.attribute("compression", "zip")
-        spec.attribute("oiio:ColorSpace", "Raw")
-        out = oiio.ImageOutput.create(str(path))
-        ok = out is not None and out.open(str(path), spec) and out.write_image(pixels)
-        error = oiio_error(out, default="")
-        if out is not None:
-            out.close()
-        if not ok:
-            raise UsdbtfError(f"cannot write {path}: {error}")
-        return
     if not oiio.ImageBufAlgo.make_texture(oiio.MakeTxTexture, buf, str(path), config):
         raise UsdbtfError(f"cannot write {path}: {oiio_error()}")
+
+
+def _write_tiled(path: Path, spec: oiio.ImageSpec, pixels: np.ndarray) -> None:
+    """pixels as a tiled, zip-compressed EXR of one level, without a creation time: the same pixels
+    give the same bytes."""
+    spec.tile_width = spec.tile_height = TILE
+    spec.attribute("compression", "zip")
+    spec.attribute("oiio:ColorSpace", "Raw")
+    spec.attribute("DateTime", "")  # else OpenEXR's writer stamps the time
+    out = oiio.ImageOutput.create(str(path))
+    ok = out is not None and out.open(str(path), spec) and out.write_image(pixels)
+    error = oiio_error(out, default="")
+    if out is not None:
+        out.close()
+    if not ok:
+        raise UsdbtfError(f"cannot write {path}: {error}")
 
 
 def slot_exponents(maps: np.ndarray, counts) -> np.ndarray | None:
