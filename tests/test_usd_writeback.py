@@ -390,12 +390,17 @@ def test_thousands_of_channels_are_a_handful_of_files_and_version_2_files_still_
         np.testing.assert_array_equal(back[key], value.astype(np.float32), err_msg=key)
 
 
+def _btf_shader(layer):
+    """(stage, the BTF shader prim) of a bake layer."""
+    stage = Usd.Stage.Open(str(layer))
+    mat = UsdShade.Material(stage.GetDefaultPrim())
+    return stage, mat.GetSurfaceOutput("usdbtf").GetConnectedSources()[0][0].source.GetPrim()
+
+
 def test_docs_format_md_alone_decodes_the_stage(tile_bake):
     """A third party's decoder, written from docs/FORMAT.md with plain pxr and OpenImageIO only,
     gives what usdbtf's reader gives."""
-    stage = Usd.Stage.Open(tile_bake[3]["output"])
-    mat = UsdShade.Material(stage.GetDefaultPrim())
-    shader = mat.GetSurfaceOutput("usdbtf").GetConnectedSources()[0][0].source.GetPrim()
+    _, shader = _btf_shader(tile_bake[3]["output"])
     get = lambda name: shader.GetAttribute(f"btf:{name}").Get()  # noqa: E731
     assert get("formatVersion") == 6 and get("encoding") in ("nmf-pca", "nmf-pca-sqrt", "tucker-sqrt")
     tucker = get("encoding") == "tucker-sqrt"
@@ -541,12 +546,6 @@ def test_validate_reports_a_light_importance_of_the_wrong_shape(tile_bake, tmp_p
     textures.write_exr(copy / "tiny_btf.btf" / "light_importance.exr", np.zeros((8, 8)), half=True, periodic=False)
     bad = run_cli("validate", copy / "tiny_btf.usda")
     assert bad.returncode == 1 and "BadTextureShape" in bad.stdout and "lightImportance is 8x8" in bad.stdout
-
-
-def _btf_shader(layer):
-    stage = Usd.Stage.Open(str(layer))
-    mat = UsdShade.Material(stage.GetDefaultPrim())
-    return stage, mat.GetSurfaceOutput("usdbtf").GetConnectedSources()[0][0].source.GetPrim()
 
 
 def test_older_format_versions_open_without_a_light_importance_and_newer_ones_are_refused(tile_bake, tmp_path):
