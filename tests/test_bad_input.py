@@ -388,6 +388,7 @@ def test_info_json(results):
     assert info["directions"] == 8
     assert info["settings"]["spp"] == 1 and info["settings"]["bounces"] == 0
     assert info["raw_bytes"] > 0 and info["vmf_bytes"] > 0
+    assert info["light_importance"].endswith("light_importance.exr") and info["light_importance_bytes"] > 0
     assert info["warnings"] == []
 
 

@@ -1148,9 +1148,9 @@ def _cmd_info(args) -> int:
     if rec.compression:
         info["compressed_bytes"] = sum(p.stat().st_size for p in paths if p.exists())
         info["compression"] = rec.compression
-    vmf_path = Path(rec.vmf)
-    if rec.vmf and vmf_path.exists():
-        info["vmf_bytes"] = vmf_path.stat().st_size
+    for key, name in (("vmf_bytes", rec.vmf), ("light_importance_bytes", rec.light_importance)):
+        if name and Path(name).exists():
+            info[key] = Path(name).stat().st_size
     if args.json:
         print(json.dumps(info, indent=1))
     else:
