@@ -219,14 +219,21 @@ def test_up_axis_and_units_do_not_change_the_image(bakes, tmp_path):
     np.testing.assert_allclose(b, a, rtol=1e-3, atol=1e-4)
 
 
-def test_decoded_factor_tables_and_the_coefficients_give_the_same_btf(bakes):
-    """The sampler's two paths (factors decoded at every direction, or computed at each lookup)
-    agree with each other and with BTF.eval, blended and picked."""
+@pytest.mark.parametrize("tile", ["spheres", "plane"])  # the Tucker transform, the NMF (lossless)
+def test_decoded_values_factor_tables_and_the_coefficients_give_the_same_btf(bakes, tile):
+    """The sampler's three paths (every value decoded in half precision, the factors decoded at
+    every direction, or the factors computed at each lookup) agree with each other and with
+    BTF.eval, blended and picked; the default is the values, and the coefficients under no budget."""
     from usdbtf.renderer.btf_eval import BtfSampler
 
-    btf = usdbtf.open_btf(bakes["spheres"])
-    tables, factors = BtfSampler(btf), BtfSampler(btf, table_budget=0)
-    assert tables.view_table is not None and factors.view_table is None
+    btf = usdbtf.open_btf(bakes[tile])
+    assert btf.compressed.encoding == {"spheres": "tucker-sqrt", "plane": "linear"}[tile]
+    values = BtfSampler(usdbtf.open_btf(bakes[tile]))
+    tables, factors = BtfSampler(btf, form="tables"), BtfSampler(btf, table_budget=0)
+    assert (values.form, tables.form, factors.form) == ("values", "tables", "coefficients")
+    assert values.light_coeffs is None and values.nbytes == values.value_bytes
+    if tile == "spheres":  # the Tucker slots are about as many as the views: half the tables' bytes
+        assert values.value_bytes < tables.table_bytes
     rng = np.random.default_rng(1)
     n = 500
     fu, fv = rng.random(n), rng.random(n)
@@ -239,6 +246,9 @@ def test_decoded_factor_tables_and_the_coefficients_give_the_same_btf(bakes):
     np.testing.assert_allclose(tables(fu, fv, wo, wi), expected, atol=1e-5 * scale)
     np.testing.assert_allclose(factors(fu, fv, wo, wi), expected, atol=1e-5 * scale)
     np.testing.assert_allclose(tables(fu, fv, wo, wi, xi), factors(fu, fv, wo, wi, xi), atol=1e-5 * scale)
+    # half precision: 11 significant bits of each grid point's value
+    np.testing.assert_allclose(values(fu, fv, wo, wi), expected, rtol=2e-3, atol=1e-5 * scale)
+    np.testing.assert_allclose(values(fu, fv, wo, wi, xi), factors(fu, fv, wo, wi, xi), rtol=2e-3, atol=1e-5 * scale)
 
 
 # -- silhouettes and holes -------------------------------------------------------------------

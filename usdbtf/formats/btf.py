@@ -78,6 +78,11 @@ class BTF:
             self._compressed = CompressedBTF(meta, arrays, f"{self.path}: {self.record.prim_path}")
         return self._compressed
 
+    def forget_compressed(self) -> None:
+        """Drop the compressed form read from the textures (gigabytes at the paper's size); the
+        next use of `compressed` reads it again."""
+        self._compressed = None
+
     def texture_paths(self) -> list[Path]:
         """The compressed BTF's texture files."""
         return [self._resolve(n) for n in (self.record.textures.files() if self.record.textures else [])]

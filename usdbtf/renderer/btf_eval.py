@@ -4,10 +4,14 @@ and G_j(c, i) = max(0, light coefficients . light basis), summed over slots (and
 "sqrt" encodings) at the neighbouring texels and grid directions, and blended between them. For
 "tucker-sqrt", F_j(o) is column j of the view basis and no factor is clamped.
 
-The coefficient maps are decoded from their textures once per render (BtfSampler), and, when they
-fit the table budget (default_table_budget), so are the factors themselves at every direction
-(eval_tables): a lookup then reads the factors instead of forming their dot products (11-14x
-faster on the Figure 13 bake: benchmarks/bench_render.py, docs/RENDERING.md). Blending all
+The coefficient maps are decoded from their textures once per render (BtfSampler). What is decoded
+from them then depends on what fits the table budget (default_table_budget), fastest first: the
+values themselves at every texel and direction pair, in half precision (eval_values: one read a
+grid point; a Tucker BTF's values take half the bytes of its factor tables, whose slots number
+about its views), or the factors at every direction (eval_tables: a dot product over the slots a
+grid point, 11-14x faster than the coefficients on the Figure 13 bake), or nothing (eval_compressed,
+the factors formed from the coefficients at each lookup; benchmarks/bench_render.py,
+docs/RENDERING.md). Blending all
 neighbours costs 4 texels x 4 view x 4 light directions; the renderer picks one texel and one view
 neighbour at random instead, which averages to the same image over a pixel's samples, and takes
 the light neighbours that keep the point's shadow (usdbtf.renderer.light_shadows).
@@ -220,6 +224,39 @@ def eval_tables(
 
 
 @njit(parallel=True, cache=True)
+def eval_values(fu, fv, wo, wi, xi, pick_light, light_idx, light_w, values, half, n_theta, n_phi, dirs, out):
+    """eval_compressed over decoded values: values (H, W, D, D, 3) uint16, the bits of each grid
+    point's half-precision value (view, then light), and half (65536,) float32 the value of each
+    bit pattern (numba has no float16)."""
+    height, width = values.shape[:2]
+    for n in prange(fu.shape[0]):
+        out[n, 0] = 0.0
+        out[n, 1] = 0.0
+        out[n, 2] = 0.0
+        if wo[n, 2] <= 0.0 or wi[n, 2] <= 0.0:
+            continue
+        iu, iv, wt, oi, ow, ii, iw = _neighbours(
+            n, fu, fv, wo, wi, xi, pick_light, light_idx, light_w, width, height, n_theta, n_phi, dirs
+        )
+        for k in range(4):
+            for a in range(4):
+                for b in range(4):
+                    weight = wt[k] * ow[a] * iw[b]
+                    if weight == 0.0:
+                        continue
+                    point = values[iv[k], iu[k], oi[a], ii[b]]
+                    out[n, 0] += weight * half[point[0]]
+                    out[n, 1] += weight * half[point[1]]
+                    out[n, 2] += weight * half[point[2]]
+
+
+# The float32 value of every half-precision bit pattern: eval_values' decoder.
+HALF_VALUES = np.arange(1 << 16, dtype=np.uint16).view(np.float16).astype(np.float32)
+# Bytes of float32 work per block of texels while their values are decoded.
+VALUE_BLOCK_BYTES = 64 << 20
+
+
+@njit(parallel=True, cache=True)
 def picked_views(wo, xi, n_theta, n_phi, dirs, out):
     """out (N,) the view neighbour of each wo that eval_compressed picks with xi[:, 1]."""
     for n in prange(wo.shape[0]):
@@ -285,7 +322,14 @@ class BtfSampler:
     raw=True evaluates the uncompressed BTF kept by `--keep-raw` instead (slower: a gather from
     the raw store's blocks per batch)."""
 
-    def __init__(self, btf: BTF, raw: bool = False, table_budget: int | None = None):
+    FORMS = ("values", "tables", "coefficients")
+
+    def __init__(self, btf: BTF, raw: bool = False, table_budget: int | None = None, form: str | None = None):
+        """form: what is decoded for the lookups (FORMS; None: the first that fits table_budget,
+        default_table_budget() when None): every value, the factor tables, or only the
+        coefficient maps."""
+        if form is not None and form not in self.FORMS:
+            raise UsageError(f"form must be one of {', '.join(self.FORMS)}, got {form!r}")
         self.btf = btf
         self._vmf = None  # read at the first lookup that needs it (the vmf property)
         self.raw = raw or btf.compressed is None
@@ -294,6 +338,7 @@ class BtfSampler:
         grid = btf.record.direction_grid
         self.n_theta, self.n_phi = grid if grid else (0, 0)
         self.dirs = np.ascontiguousarray(btf.directions, np.float64)
+        self.form = "raw"
         if self.raw:
             _ = btf.raw  # an InputError now if the bake kept no raw BTF
             return
@@ -312,22 +357,38 @@ class BtfSampler:
         # Slots in use per texel: past a texel's NMF rank every coefficient is zero (a Tucker
         # slot's view factor is a basis column: its light coefficients alone say). Slot by slot:
         # no temporary the size of the maps.
-        h, w = self.light_coeffs.shape[:2]
+        self.texels = h, w = self.light_coeffs.shape[:2]
         self.rank = np.zeros((h, w), np.int64)
         for j in range(len(self.light_counts)):
             used = np.any(self.light_coeffs[:, :, self.light_off[j] : self.light_off[j + 1]] != 0, axis=2)
             if not self.tucker:
                 used &= np.any(self.view_coeffs[:, :, self.view_off[j] : self.view_off[j + 1]] != 0, axis=2)
             self.rank[used] = j + 1
-        self.view_table = self.light_table = None
-        if self.table_bytes <= (default_table_budget() if table_budget is None else table_budget):
+        self.view_table = self.light_table = self.values = None
+        budget = default_table_budget() if table_budget is None else table_budget
+        if form is None:
+            fits = {"values": self.value_bytes <= budget, "tables": self.table_bytes <= budget}
+            form = next((f for f in self.FORMS if fits.get(f, True)), "coefficients")
+        if form == "values" and not self._decode_values():
+            form = "tables"  # a value past half precision's range: the factors instead
+        if form == "tables":
             self._decode_tables()
+        self.form = form
+        if form == "values":  # the lookups need nothing else: the coefficient maps (gigabytes) go
+            self.view_coeffs = self.light_coeffs = None
+            btf.forget_compressed()
+
+    @property
+    def value_bytes(self) -> int:
+        """Bytes the decoded values take: H x W x D x D x RGB half floats."""
+        h, w = self.texels
+        return 2 * 3 * h * w * len(self.view_basis) * len(self.light_basis)
 
     @property
     def table_bytes(self) -> int:
         """Bytes the decoded tables take: H x W x D x K float32 for views (none for Tucker, whose
         view factors are the basis), 3 times that for lights."""
-        h, w = self.light_coeffs.shape[:2]
+        h, w = self.texels
         k = len(self.light_counts)
         return 4 * h * w * k * ((0 if self.tucker else len(self.view_basis)) + 3 * len(self.light_basis))
 
@@ -349,11 +410,42 @@ class BtfSampler:
         for c in range(3):
             self.light_table[..., c] = clamp(light_coeffs @ self.light_basis[:, :, c].T).transpose(0, 1, 3, 2)
 
+    def _decode_values(self) -> bool:
+        """Every grid point's value, in half precision, a block of texels at a time as BLAS
+        products: for Tucker (U C_t) W^T, the cheaper order, for the NMF the clamped factors
+        F_t G_t; squared for the "sqrt" encodings. False (nothing kept) where a value does not fit
+        half precision."""
+        h, w = self.light_coeffs.shape[:2]
+        d_view, d_light, k = len(self.view_basis), len(self.light_basis), len(self.light_counts)
+        values = np.empty((h * w, d_view, d_light, 3), np.float16)
+        # light basis as (P, D x RGB): a product's rows are then (D, RGB) images of a slot
+        light_rows = np.ascontiguousarray(self.light_basis.transpose(1, 0, 2).reshape(-1, d_light * 3))
+        light_coeffs = self.light_coeffs.reshape(h * w, self.light_coeffs.shape[2])
+        view_coeffs = self.view_coeffs.reshape(h * w, self.view_coeffs.shape[2])
+        block = max(1, VALUE_BLOCK_BYTES // (4 * d_view * d_light * 3))
+        for start in range(0, h * w, block):
+            stop = min(start + block, h * w)
+            light = to_dense(light_coeffs[start:stop], self.light_counts)  # (m, K, P)
+            if self.tucker:
+                a = (self.view_basis[:, :k] @ light) @ light_rows  # (m, D, D x RGB)
+            else:
+                view = np.maximum(to_dense(view_coeffs[start:stop], self.view_counts) @ self.view_basis.T, 0)
+                a = view.transpose(0, 2, 1) @ np.maximum(light @ light_rows, 0)  # F (m, D, K) G (m, K, D x RGB)
+            if self.square:
+                np.square(a, out=a)
+            if not np.isfinite(a).all() or np.abs(a).max(initial=0.0) > np.finfo(np.float16).max:
+                return False
+            values[start:stop] = a.reshape(stop - start, d_view, d_light, 3)
+        self.values = values.reshape(h, w, d_view, d_light, 3).view(np.uint16)
+        return True
+
     @property
     def nbytes(self) -> int:
-        """Bytes held for the BTF: the coefficient maps, and the decoded tables when built."""
+        """Bytes held for the BTF: the coefficient maps, and the decoded values or tables when built."""
         if self.raw:
             return 0
+        if self.values is not None:
+            return self.value_bytes
         tables = self.table_bytes if self.light_table is not None else 0
         return self.view_coeffs.nbytes + self.light_coeffs.nbytes + tables
 
@@ -452,7 +544,9 @@ class BtfSampler:
             light_idx,
             light_w,
         )
-        if self.view_table is not None:
+        if self.values is not None:
+            eval_values(*args, self.values, HALF_VALUES, self.n_theta, self.n_phi, self.dirs, out)
+        elif self.view_table is not None:
             eval_tables(
                 *args,
                 self.view_table,

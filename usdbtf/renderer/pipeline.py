@@ -38,6 +38,22 @@ class RenderResult:
     notes: list[str] = field(default_factory=list)
 
 
+class BtfCache:
+    """The BTFs of renders of one scene, read and decoded once for all of them: pass the same
+    BtfCache to each render_scene call (validate-bake's renders do). Decoding a BTF's values can
+    take longer than rendering it (docs/RENDERING.md); the cache holds them until it is dropped."""
+
+    def __init__(self) -> None:
+        self._samplers: dict[tuple, BtfSampler] = {}
+
+    def sampler(self, scene: RenderScene, material: str, raw: bool, budget: int) -> BtfSampler:
+        key = (str(scene.source), material, raw, budget)
+        if key not in self._samplers:
+            btf = BTF(Path(scene.source), scene.materials[material].btf)
+            self._samplers[key] = BtfSampler(btf, raw=raw, table_budget=budget)
+        return self._samplers[key]
+
+
 def _integer(value, name: str, minimum: int) -> int:
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
         raise UsageError(f"{name} must be an integer of at least {minimum}, got {value!r}")
@@ -77,13 +93,15 @@ def render_scene(
     brdf_sampling: str = "mis",
     lookups: BtfLookups = BtfLookups(),
     noise: float | None = None,
+    cache: BtfCache | None = None,
 ) -> RenderResult:
     """Render a scene read by usdbtf.usd.render_scene.read_render_scene (see usdbtf.render; the
     ground truth needs it read with tiles=True). brdf_sampling: "mis" (the default) or "cosine",
     how plain surfaces bounce; lookups: how BTF lookups interpolate (BtfLookups). noise: render
     until the image's estimated relative noise is at most this
     (usdbtf.renderer.integrator.image_noise), spp samples at most; the stats' "spp" says how many
-    were taken."""
+    were taken. cache: a BtfCache shared by renders of this scene, so that each BTF is read and
+    decoded once."""
     check_options(resolution, spp, bounces, method, seed, noise)
     bounces = DEFAULT_BOUNCES[method] if bounces is None else bounces
     timings = {}
@@ -116,8 +134,10 @@ def render_scene(
         notes.append(f"opacityThreshold cut-outs render opaque in this renderer ({', '.join(cut_out[:3])})")
     use_btf = method == "btf"
     btf_ids = scene.btf_materials if use_btf else []
-    btfs = {m: BTF(Path(scene.source), scene.materials[m].btf) for m in btf_ids}
-    vmfs = {m: b.vmf_volume() for m, b in btfs.items()}
+    cache = BtfCache() if cache is None else cache
+    budget = default_table_budget(len(btf_ids))
+    samplers = [cache.sampler(scene, m, raw, budget) for m in btf_ids]
+    vmfs = {m: s.vmf for m, s in zip(btf_ids, samplers)}
     if scene.charted:
         notes.append(
             f"parameterised {len(scene.charted)} BTF-mapped mesh(es) without st with xatlas "
@@ -127,8 +147,6 @@ def render_scene(
 
     t = time.perf_counter()
     shell = build_shell(scene, vmfs)
-    budget = default_table_budget(len(btf_ids))
-    samplers = [BtfSampler(btfs[m], raw=raw, table_budget=budget) for m in btf_ids]
     if method == "ground-truth":
         solids = ground_truth_solids(scene)
     else:
@@ -182,6 +200,7 @@ def render_scene(
         "solid_triangles": len(solids.corners),
         "bounces": bounces,
         "btf_bytes": int(sum(s.nbytes for s in samplers)),
+        "btf_lookups": [s.form for s in samplers],  # what each BTF's lookups read: BtfSampler.FORMS or "raw"
         "peak_memory_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
     }
     if stats["lost_rays"]:

@@ -216,7 +216,7 @@ def validate_bake(
     noise: render every image to this estimated relative noise (render_scene's noise), spp and
     truth_spp samples at most."""
     from usdbtf.core.render_scene import RenderScene
-    from usdbtf.renderer.pipeline import check_options, render_scene
+    from usdbtf.renderer.pipeline import BtfCache, check_options, render_scene
     from usdbtf.usd.render_scene import read_render_scene
 
     for name, value, lo, hi in (("max_flip", max_flip, 0.0, 1.0), ("min_iou", min_iou, 0.0, 1.0)):
@@ -234,7 +234,10 @@ def validate_bake(
         return None if progress is None else (lambda _, done, total: progress(label, done, total))
 
     common = {"camera": camera, "resolution": resolution, "noise": noise}
-    btf = render_scene(scene, spp=spp, bounces=bounces, method="btf", seed=seed, progress=stage("btf render"), **common)
+    btfs = BtfCache()  # every BTF render below reads and decodes the BTFs once
+    btf = render_scene(
+        scene, spp=spp, bounces=bounces, method="btf", seed=seed, progress=stage("btf render"), cache=btfs, **common
+    )
     truth = render_scene(
         scene,
         spp=truth_spp,
@@ -270,7 +273,15 @@ def validate_bake(
 
         def variant(label, seed=seed, **options):
             return render_scene(
-                scene, spp=spp, bounces=bounces, method="btf", seed=seed, progress=stage(label), **common, **options
+                scene,
+                spp=spp,
+                bounces=bounces,
+                method="btf",
+                seed=seed,
+                progress=stage(label),
+                cache=btfs,
+                **common,
+                **options,
             )
 
         btf_again = variant("btf render, second seed", seed=seed + 1)
