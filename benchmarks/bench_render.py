@@ -10,7 +10,7 @@ from OUT/spheres_default_btf.usda when there) and renders the scene through a la
 references that bake on the scene's material. Then it renders with --method btf and --method
 preview and prints one JSON object: seconds, rays and BTF evaluations per second, peak memory
 (each render in its own process, so the peaks are its own), and the cost of one BTF lookup from
-the decoded factor tables and from the coefficients.
+each form the sampler can decode (the values, the factor tables, the coefficients).
 """
 
 from __future__ import annotations
@@ -62,19 +62,20 @@ def random_lookups(n: int, seed: int = 0):
 
 
 def lookup_costs(layer: Path, picked: int = 100_000, blended: int = 20_000) -> dict:
-    """Microseconds per BTF lookup of the scene's BTF at random points and directions, from the
-    decoded factor tables and from the coefficients, picking one neighbour of each kind (the
-    renderer's default) and blending all of them."""
+    """Microseconds per BTF lookup of the scene's BTF at random points and directions, from each
+    form the sampler can decode (BtfSampler.FORMS: the values, the factor tables, the
+    coefficients), picking one neighbour of each kind (the renderer's default) and blending all
+    of them."""
     from usdbtf.formats.btf import BTF
     from usdbtf.renderer.btf_eval import BtfSampler
     from usdbtf.usd.render_scene import read_render_scene
 
     scene = read_render_scene(str(layer))
     material = next(m for m in scene.materials if m.btf is not None)
-    btf = BTF(Path(scene.source), material.btf)
     fu, fv, wo, wi, xi = random_lookups(picked)
     costs = {}
-    for name, sampler in (("tables", BtfSampler(btf)), ("coefficients", BtfSampler(btf, table_budget=0))):
+    for name in BtfSampler.FORMS:
+        sampler = BtfSampler(BTF(Path(scene.source), material.btf), form=name)
         sampler(fu[:10], fv[:10], wo[:10], wi[:10], xi[:10])  # compile
         t = time.perf_counter()
         sampler(fu, fv, wo, wi, xi)

@@ -11,8 +11,9 @@ Bakes the scene with its authored settings (into out/bench/, reused while up to 
    predicts for the BTF's (noise falling as 1 / sqrt(spp)), until it is reached;
 3. at that spp: the ground truth's time, and the comparison with the BTF render: mean and
    95th-percentile FLIP and the coverage IoU over the BTF-mapped pixels.
-Prints one JSON object. Times are each render's setup and trace (the instancing and embree's
-build count as the ground truth's setup).
+Prints one JSON object. Times are each render's read (the BTF's textures read and decoded, once
+for all the BTF renders), setup and trace (the instancing and embree's build count as the ground
+truth's setup).
 """
 
 from __future__ import annotations
@@ -48,7 +49,7 @@ def main() -> int:
     args = ap.parse_args()
     import usdbtf
     from usdbtf.core.compare import compare_images
-    from usdbtf.renderer.pipeline import render_scene
+    from usdbtf.renderer.pipeline import BtfCache, render_scene
     from usdbtf.usd.render_scene import read_render_scene
 
     layer = args.bake
@@ -63,9 +64,12 @@ def main() -> int:
     scene = read_render_scene(layer, tiles=True)
     resolution = tuple(int(x) for x in args.resolution.split("x"))
 
+    btfs = BtfCache()  # the BTF read and decoded once, by the first render (its read_s)
+
     def render(method, spp, seed):
-        r = render_scene(scene, resolution=resolution, spp=spp, seed=seed, method=method)
-        r.stats["total_s"] = r.stats["seconds"]["setup"] + r.stats["seconds"]["trace"]
+        r = render_scene(scene, resolution=resolution, spp=spp, seed=seed, method=method, cache=btfs)
+        seconds = r.stats["seconds"]
+        r.stats["total_s"] = seconds["read"] + seconds["setup"] + seconds["trace"]
         return r
 
     btf = [render("btf", args.spp, s) for s in (0, 1)]
@@ -93,7 +97,9 @@ def main() -> int:
                 "bake_s": bake_s,
                 "btf": {
                     "spp": args.spp,
+                    "read_s": b["seconds"]["read"],
                     "setup_s": b["seconds"]["setup"],
+                    "lookups": b["btf_lookups"],
                     "trace_s": b["seconds"]["trace"],
                     "total_s": b["total_s"],
                     "noise_rmse": btf_noise,
@@ -107,6 +113,7 @@ def main() -> int:
                 "ground_truth_steps": steps,
                 "ground_truth": {
                     "spp": truth_spp,
+                    "read_s": g["seconds"]["read"],
                     "setup_s": g["seconds"]["setup"],
                     "trace_s": g["seconds"]["trace"],
                     "total_s": g["total_s"],
