@@ -34,11 +34,10 @@ NOISE_TOLERANCE = 1.02
 
 
 def mapped_rmse(a, b) -> float:
-    """The noise of two renders as a display shows it: the RMSE of their linear colours clipped
-    to [0, 1] over the BTF-mapped pixels (unclipped, a few fireflies of glossy paths decide it)."""
-    mask = np.maximum(a.btf_coverage, b.btf_coverage).max(axis=-1) > 0
-    d = np.clip(a.image[mask][:, :3], 0, 1).astype(np.float64) - np.clip(b.image[mask][:, :3], 0, 1)
-    return float(np.sqrt(np.mean(d * d)))
+    """The noise of two renders (RenderResults) as a display shows it, over the BTF-mapped pixels."""
+    from usdbtf.core.compare import display_noise
+
+    return display_noise(a.image, b.image, np.maximum(a.btf_coverage, b.btf_coverage).max(axis=-1) > 0)
 
 
 def main() -> int:

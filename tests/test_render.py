@@ -726,10 +726,11 @@ def test_parallax_view_interpolation_sees_what_the_view_sees_on_a_sunken_striped
     """Stripes 0.25 m below the reference plane: which stripe a texel shows moves with the view
     direction (parallax). Between grid view directions, the lookup that reprojects the point seen
     into each neighbouring grid view (BtfSampler.reproject) returns the stripe the view really
-    sees (measured: a mean error below 1e-4 of the red channel's kd cos(theta_i)); blending the
-    neighbouring grid views at the same texel mixes stripes (0.064)."""
+    sees (measured: a mean error below 1e-4 of the red channel's kd cos(theta_i)), picking one
+    view a lookup or blending all four; blending the neighbouring grid views at the same texel
+    mixes stripes (0.064)."""
     from usdbtf.core.tilespec import MeshSpec, TileSpec
-    from usdbtf.renderer.btf_eval import BtfSampler
+    from usdbtf.renderer.btf_eval import BtfLookups, BtfSampler
     from usdbtf.usd.tile_writer import write_tile_stage
 
     depth, n_stripes = 0.25, 8
@@ -778,13 +779,22 @@ def test_parallax_view_interpolation_sees_what_the_view_sees_on_a_sunken_striped
     edge = np.abs(np.mod(seen[:, 0] * n_stripes + 0.5, 1.0) - 0.5) / n_stripes
     keep = edge > 1.5 / 32
 
-    def lookup(hit):
-        values = [sampler(fu, fv, wo, wi, rng.random((n, 3)), hit)[:, 0] for _ in range(draws)]
-        return np.mean(values, axis=0)
+    def lookup(hit, **options):  # the mean of the draws, and their spread (per point, averaged)
+        values = [sampler(fu, fv, wo, wi, rng.random((n, 3)), hit, BtfLookups(**options))[:, 0] for _ in range(draws)]
+        return np.mean(values, axis=0), np.std(values, axis=0)[keep].mean()
 
-    parallax = np.abs(lookup(seen) - truth)[keep].mean()
-    blend = np.abs(lookup(None) - truth)[keep].mean()
+    parallax, picked_spread = lookup(seen)
+    parallax = np.abs(parallax - truth)[keep].mean()
+    blend = np.abs(lookup(None)[0] - truth)[keep].mean()
     assert parallax < 0.03 and parallax < 0.25 * blend, (parallax, blend)
+    # all four views blended, each at its own texel: as right, and each draw nearer the mean
+    blended, blended_spread = lookup(seen, view_lookups="blend")
+    blended = np.abs(blended - truth)[keep].mean()
+    assert blended < 0.03 and blended < 0.25 * blend and blended_spread < 0.5 * picked_spread, (
+        blended,
+        blended_spread,
+        picked_spread,
+    )
 
 
 def test_rendering_to_a_noise_target_stops_where_the_estimate_says_and_keeps_the_same_numbers(bakes, tmp_path):

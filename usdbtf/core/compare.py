@@ -46,6 +46,14 @@ class Comparison:
         return {"whole": self.whole.as_dict(), "btf_mapped": None if self.mapped is None else self.mapped.as_dict()}
 
 
+def display_noise(a: np.ndarray, b: np.ndarray, where: np.ndarray) -> float:
+    """The noise of two renders of one image (two seeds) as a display shows it: the RMSE of their
+    linear colours clipped to [0, 1] over the pixels `where` (H, W) is true (unclipped, a few
+    fireflies of glossy paths decide it)."""
+    d = np.clip(a[where][:, :3], 0, 1).astype(np.float64) - np.clip(b[where][:, :3], 0, 1)
+    return float(np.sqrt(np.mean(d * d)))
+
+
 def flip_error(reference_rgb: np.ndarray, test_rgb: np.ndarray, magma: bool = False) -> np.ndarray:
     """The LDR FLIP error map of two linear RGB images (H, W, 3): (H, W) in [0, 1], or with magma
     its colour-mapped (H, W, 3) picture."""

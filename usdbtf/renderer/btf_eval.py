@@ -257,6 +257,18 @@ VALUE_BLOCK_BYTES = 64 << 20
 
 
 @njit(parallel=True, cache=True)
+def view_neighbours(wo, n_theta, n_phi, dirs, idx, weights):
+    """idx, weights (N, 4): the grid view neighbours of each wo and their blend weights."""
+    for n in prange(wo.shape[0]):
+        oi = np.empty(4, np.int64)
+        ow = np.empty(4)
+        direction_weights(wo[n, 0], wo[n, 1], wo[n, 2], n_theta, n_phi, dirs, oi, ow)
+        for a in range(4):
+            idx[n, a] = oi[a]
+            weights[n, a] = ow[a]
+
+
+@njit(parallel=True, cache=True)
 def picked_views(wo, xi, n_theta, n_phi, dirs, out):
     """out (N,) the view neighbour of each wo that eval_compressed picks with xi[:, 1]."""
     for n in prange(wo.shape[0]):
@@ -276,19 +288,23 @@ class BtfLookups:
     (docs/RENDERING.md, "BTF evaluation"); each field's first choice is the default.
 
     view_interpolation: "parallax", each grid view neighbour read at the texel where it sees the
-    point the view saw (reproject), or "blend", read at the same texel. light_lookups: "blend" the
+    point the view saw (reproject), or "blend", read at the same texel. view_lookups (with
+    parallax): "pick" one view neighbour with its weight's probability, or "blend" all four, each
+    at its own texel (a lookup per neighbour). light_lookups: "blend" the
     light neighbours, or "pick" one with its weight's probability. shadow_interpolation: "vmf",
     only the light neighbours whose baked shadow agrees with the VMF's for the light
     (usdbtf.renderer.light_shadows), or "blend" them all (shadows cross-fade). texel_filter:
     "bilinear", four texels, or "nearest", the one under the point."""
 
     view_interpolation: str = "parallax"
+    view_lookups: str = "pick"
     light_lookups: str = "blend"
     shadow_interpolation: str = "vmf"
     texel_filter: str = "bilinear"
 
     CHOICES = {
         "view_interpolation": ("parallax", "blend"),
+        "view_lookups": ("pick", "blend"),
         "light_lookups": ("blend", "pick"),
         "shadow_interpolation": ("vmf", "blend"),
         "texel_filter": ("bilinear", "nearest"),
@@ -480,6 +496,11 @@ class BtfSampler:
         the point is hidden from it, the texel stays."""
         idx = np.empty(len(fu), np.int64)
         picked_views(wo, xi, self.n_theta, self.n_phi, self.dirs, idx)
+        return *self.reproject_to(fu, fv, idx, hit), self.dirs[idx]
+
+    def reproject_to(self, fu, fv, idx, hit) -> tuple[np.ndarray, np.ndarray]:
+        """The tile fractions where grid views idx (N,) see the points hit (reproject): fu, fv
+        where the view's VMF says the point is hidden from it."""
         w = self.dirs[idx]
         up = np.maximum(-hit[:, 2], 0.0) / np.maximum(w[:, 2], 1e-6)  # from the point up to the plane along w
         sx, sy = self.btf.record.tile_size
@@ -491,7 +512,7 @@ class BtfSampler:
         iv = np.floor(np.mod(fv2, 1.0) * h).astype(np.int64) % h
         depth = self._tile_depth(hit)
         hidden = vmf[idx, iv, iu] < up - PARALLAX_OCCLUSION * depth
-        return np.where(hidden, fu, fu2), np.where(hidden, fv, fv2), w
+        return np.where(hidden, fu, fu2), np.where(hidden, fv, fv2)
 
     def __call__(
         self,
@@ -523,7 +544,32 @@ class BtfSampler:
         if on_grid and lookups.shadow_interpolation == "vmf":
             light_idx, light_w = self.shadowed_lights(hit, wi)
         if on_grid and lookups.view_interpolation == "parallax" and xi is not None:
-            fu, fv, wo = self.reproject(fu, fv, wo, np.ascontiguousarray(xi, np.float64), hit)
+            xi = np.ascontiguousarray(xi, np.float64)
+            if lookups.view_lookups == "blend":
+                return self._blend_views(fu, fv, wo, wi, xi, hit, light_idx, light_w, lookups)
+            fu, fv, wo = self.reproject(fu, fv, wo, xi, hit)
+        return self._evaluate(fu, fv, wo, wi, xi, light_idx, light_w, lookups)
+
+    def _blend_views(self, fu, fv, wo, wi, xi, hit, light_idx, light_w, lookups) -> np.ndarray:
+        """The four grid view neighbours of each wo, each read at the texel where it sees hit
+        (reproject_to), blended by their weights."""
+        n = len(fu)
+        idx, weights = np.empty((n, 4), np.int64), np.empty((n, 4))
+        view_neighbours(wo, self.n_theta, self.n_phi, self.dirs, idx, weights)
+        out = np.zeros((n, 3))
+        for a in range(4):
+            k = np.flatnonzero(weights[:, a] > 0)
+            if len(k) == 0:
+                continue
+            fu_a, fv_a = self.reproject_to(fu[k], fv[k], idx[k, a], hit[k])
+            lights = (light_idx[k], light_w[k]) if len(light_idx) else (light_idx, light_w)
+            value = self._evaluate(fu_a, fv_a, self.dirs[idx[k, a]], wi[k], xi[k], *lights, lookups)
+            out[k] += weights[k, a, None] * value
+        return out
+
+    def _evaluate(self, fu, fv, wo, wi, xi, light_idx, light_w, lookups) -> np.ndarray:
+        """__call__ after the view lookups' reprojection: the form's kernel."""
+        out = np.zeros((len(fu), 3))
         if lookups.texel_filter == "nearest":
             width, height = self.btf.resolution
             fu = (np.floor(np.mod(fu, 1.0) * width) + 0.5) / width

@@ -1,0 +1,66 @@
+"""What blending the four grid view neighbours of a BTF lookup (each at the texel where it sees the
+point, BtfLookups(view_lookups="blend")) buys against picking one of them per lookup (the
+default), at equal samples and at equal time:
+
+    python benchmarks/study_view_lookups.py BAKED_SCENE_btf.usda [--resolution 256x144] [--spp 16]
+
+BAKED_SCENE_btf.usda is a baked scene (`usdbtf bake sample_stages/scenes/cylinder_spheres.usda`).
+Each way renders the BTF twice (seeds 0 and 1; the BTF read and decoded once for all, BtfCache)
+and prints one JSON line: the trace seconds of each seed, the noise (usdbtf.core.compare.
+display_noise over the BTF-mapped pixels) and the two seeds' mean FLIP, and noise^2 x trace
+seconds, the figure to compare (lower: less time for the same noise).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+import numpy as np
+
+from usdbtf.core.compare import display_noise, flip_error
+from usdbtf.core.settings import parse_resolution
+from usdbtf.renderer.btf_eval import BtfLookups
+from usdbtf.renderer.pipeline import BtfCache, render_scene
+from usdbtf.usd.render_scene import read_render_scene
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("scene")
+    ap.add_argument("--resolution", default="256x144")
+    ap.add_argument("--spp", type=int, default=16)
+    args = ap.parse_args()
+    resolution = parse_resolution(args.resolution)
+    scene = read_render_scene(args.scene)
+    cache = BtfCache()
+    render_scene(scene, resolution=(32, 18), spp=1, cache=cache)  # the BTF read, the kernels compiled
+    for way in BtfLookups.CHOICES["view_lookups"]:
+        lookups = BtfLookups(view_lookups=way)
+        renders = [
+            render_scene(scene, resolution=resolution, spp=args.spp, seed=seed, cache=cache, lookups=lookups)
+            for seed in (0, 1)
+        ]
+        a, b = renders
+        mask = np.maximum(a.btf_coverage, b.btf_coverage).max(axis=-1) > 0
+        noise = display_noise(a.image, b.image, mask)
+        trace = [r.stats["seconds"]["trace"] for r in renders]
+        print(
+            json.dumps(
+                {
+                    "view_lookups": way,
+                    "spp": args.spp,
+                    "trace_seconds": [round(t, 3) for t in trace],
+                    "noise_rmse": round(noise, 4),
+                    "two_seed_flip_mean": round(float(flip_error(a.image[..., :3], b.image[..., :3])[mask].mean()), 4),
+                    "noise_squared_x_seconds": round(noise**2 * float(np.mean(trace)), 5),
+                }
+            ),
+            flush=True,
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
