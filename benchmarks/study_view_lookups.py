@@ -1,6 +1,6 @@
 """What blending the four grid view neighbours of a BTF lookup (each at the texel where it sees the
-point, BtfLookups(view_lookups="blend")) buys against picking one of them per lookup (the
-default), at equal samples and at equal time:
+point, BtfLookups(view_lookups="blend"), the default) buys against picking one of them per
+lookup, at equal samples and at equal time:
 
     python benchmarks/study_view_lookups.py BAKED_SCENE_btf.usda [--resolution 256x144] [--spp 16]
 
@@ -35,8 +35,10 @@ def main() -> int:
     resolution = parse_resolution(args.resolution)
     scene = read_render_scene(args.scene)
     cache = BtfCache()
-    render_scene(scene, resolution=(32, 18), spp=1, cache=cache)  # the BTF read, the kernels compiled
-    for way in BtfLookups.CHOICES["view_lookups"]:
+    ways = BtfLookups.CHOICES["view_lookups"]
+    for way in ways:  # the BTF read once, each way's kernels compiled, before anything is timed
+        render_scene(scene, resolution=(32, 18), spp=1, cache=cache, lookups=BtfLookups(view_lookups=way))
+    for way in ways:
         lookups = BtfLookups(view_lookups=way)
         renders = [
             render_scene(scene, resolution=resolution, spp=args.spp, seed=seed, cache=cache, lookups=lookups)

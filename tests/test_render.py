@@ -797,6 +797,31 @@ def test_parallax_view_interpolation_sees_what_the_view_sees_on_a_sunken_striped
     )
 
 
+def test_the_view_blend_of_the_values_kernel_equals_one_lookup_pass_per_view_neighbour(bakes):
+    """view_lookups="blend" from decoded values runs in one kernel (eval_values_blending_views);
+    from the factor tables, one lookup pass per view neighbour. The same xi, the same values (to
+    half precision), with the shadow-keeping light lookups and without, blended and picked lights."""
+    from usdbtf.renderer.btf_eval import BtfLookups, BtfSampler
+
+    values = BtfSampler(usdbtf.open_btf(bakes["spheres"]))
+    tables = BtfSampler(usdbtf.open_btf(bakes["spheres"]), form="tables")
+    assert values.form == "values"
+    rng = np.random.default_rng(4)
+    n = 2000
+    fu, fv = rng.random(n), rng.random(n)
+    wo, wi = (np.abs(rng.normal(size=(n, 3))) + [0, 0, 0.2] for _ in range(2))
+    wo /= np.linalg.norm(wo, axis=1, keepdims=True)
+    wi /= np.linalg.norm(wi, axis=1, keepdims=True)
+    depth = usdbtf.open_btf(bakes["spheres"]).record.tile_depth
+    hit = np.stack([rng.random(n) * 0.04, rng.random(n) * 0.04, -rng.random(n) * depth], axis=1)
+    xi = rng.random((n, 3))
+    for options in ({}, {"shadow_interpolation": "blend"}, {"light_lookups": "pick"}):
+        lookups = BtfLookups(view_lookups="blend", **options)
+        a, b = values(fu, fv, wo, wi, xi, hit, lookups), tables(fu, fv, wo, wi, xi, hit, lookups)
+        assert np.abs(b).max() > 0
+        np.testing.assert_allclose(a, b, rtol=2e-3, atol=1e-5 * np.abs(b).max(), err_msg=str(options))
+
+
 def test_rendering_to_a_noise_target_stops_where_the_estimate_says_and_keeps_the_same_numbers(bakes, tmp_path):
     """--noise E: the samples are the first N of the fixed-count render (bit for bit), N is a power
     of two from 8 on, a looser target takes no more samples than a tighter one, and the estimate

@@ -12,13 +12,16 @@ about its views), or the factors at every direction (eval_tables: a dot product 
 grid point, 11-14x faster than the coefficients on the Figure 13 bake), or nothing (eval_compressed,
 the factors formed from the coefficients at each lookup; benchmarks/bench_render.py,
 docs/RENDERING.md). Blending all
-neighbours costs 4 texels x 4 view x 4 light directions; the renderer picks one texel and one view
-neighbour at random instead, which averages to the same image over a pixel's samples, and takes
-the light neighbours that keep the point's shadow (usdbtf.renderer.light_shadows).
+neighbours costs 4 texels x 4 view x 4 light directions; the renderer picks one texel at random
+instead, which averages to the same image over a pixel's samples, blends the four view neighbours
+each at the texel where it sees the point (parallax; from the values in one kernel,
+eval_values_blending_views), and takes the light neighbours that keep the point's shadow
+(usdbtf.renderer.light_shadows).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -250,6 +253,100 @@ def eval_values(fu, fv, wo, wi, xi, pick_light, light_idx, light_w, values, half
                     out[n, 2] += weight * half[point[2]]
 
 
+@njit(inline="always", cache=True)
+def _seen_from(hx, hy, hz, view, dirs, vmf, sx, sy, hidden_margin, fu, fv):
+    """The tile fractions where grid view `view` sees the point (hx, hy, hz) (tile metres, z <= 0
+    below the reference plane): projected up along it to the plane; fu, fv where that view's VMF
+    meets the geometry more than hidden_margin (metres) short of the point (hidden from it)."""
+    wx, wy, wz = dirs[view, 0], dirs[view, 1], dirs[view, 2]
+    up = max(-hz, 0.0) / max(wz, 1e-6)
+    f = (hx + wx * up) / sx
+    g = (hy + wy * up) / sy
+    height, width = vmf.shape[1], vmf.shape[2]
+    iu = int(math.floor((f - math.floor(f)) * width)) % width
+    iv = int(math.floor((g - math.floor(g)) * height)) % height
+    if vmf[view, iv, iu] < up - hidden_margin:
+        return fu, fv
+    return f, g
+
+
+@njit(parallel=True, cache=True)
+def reprojected(fu, fv, idx, hit, dirs, vmf, sx, sy, hidden_margin, fu_out, fv_out):
+    """fu_out, fv_out (N,): where grid views idx (N,) see the points hit (N, 3) (_seen_from)."""
+    for n in prange(fu.shape[0]):
+        fu_out[n], fv_out[n] = _seen_from(
+            hit[n, 0], hit[n, 1], hit[n, 2], idx[n], dirs, vmf, sx, sy, hidden_margin, fu[n], fv[n]
+        )
+
+
+@njit(parallel=True, cache=True)
+def eval_values_blending_views(
+    fu,
+    fv,
+    wo,
+    wi,
+    xi,
+    pick_light,
+    light_idx,
+    light_w,
+    hit,
+    vmf,
+    sx,
+    sy,
+    hidden_margin,
+    values,
+    half,
+    n_theta,
+    n_phi,
+    dirs,
+    out,
+):
+    """eval_values with every grid view neighbour of wo read at the texel where it sees hit
+    (_seen_from) and blended, in one pass: the same values as evaluating each view neighbour in
+    turn (BtfSampler._blend_views), without the passes of numpy between. xi (N, 3) picks the
+    texel (and with pick_light the light) as eval_compressed does."""
+    height, width = values.shape[:2]
+    for n in prange(fu.shape[0]):
+        out[n, 0] = 0.0
+        out[n, 1] = 0.0
+        out[n, 2] = 0.0
+        if wo[n, 2] <= 0.0 or wi[n, 2] <= 0.0:
+            continue
+        oi = np.empty(4, np.int64)
+        ow = np.empty(4)
+        ii = np.empty(4, np.int64)
+        iw = np.empty(4)
+        iu = np.empty(4, np.int64)
+        iv = np.empty(4, np.int64)
+        wt = np.empty(4)
+        direction_weights(wo[n, 0], wo[n, 1], wo[n, 2], n_theta, n_phi, dirs, oi, ow)
+        if light_idx.shape[0]:
+            for b in range(4):
+                ii[b] = light_idx[n, b]
+                iw[b] = light_w[n, b]
+        else:
+            direction_weights(wi[n, 0], wi[n, 1], wi[n, 2], n_theta, n_phi, dirs, ii, iw)
+        if pick_light:
+            _pick(iw, xi[n, 2])
+        for a in range(4):
+            if ow[a] == 0.0:
+                continue
+            f, g = _seen_from(hit[n, 0], hit[n, 1], hit[n, 2], oi[a], dirs, vmf, sx, sy, hidden_margin, fu[n], fv[n])
+            texel_weights(f, g, width, height, iu, iv, wt)
+            _pick(wt, xi[n, 0])
+            for k in range(4):
+                if wt[k] == 0.0:
+                    continue
+                for b in range(4):
+                    weight = ow[a] * wt[k] * iw[b]
+                    if weight == 0.0:
+                        continue
+                    point = values[iv[k], iu[k], oi[a], ii[b]]
+                    out[n, 0] += weight * half[point[0]]
+                    out[n, 1] += weight * half[point[1]]
+                    out[n, 2] += weight * half[point[2]]
+
+
 # The float32 value of every half-precision bit pattern: eval_values' decoder.
 HALF_VALUES = np.arange(1 << 16, dtype=np.uint16).view(np.float16).astype(np.float32)
 # Bytes of float32 work per block of texels while their values are decoded.
@@ -289,22 +386,22 @@ class BtfLookups:
 
     view_interpolation: "parallax", each grid view neighbour read at the texel where it sees the
     point the view saw (reproject), or "blend", read at the same texel. view_lookups (with
-    parallax): "pick" one view neighbour with its weight's probability, or "blend" all four, each
-    at its own texel (a lookup per neighbour). light_lookups: "blend" the
+    parallax): "blend" all four view neighbours, each at its own texel, or "pick" one with its
+    weight's probability. light_lookups: "blend" the
     light neighbours, or "pick" one with its weight's probability. shadow_interpolation: "vmf",
     only the light neighbours whose baked shadow agrees with the VMF's for the light
     (usdbtf.renderer.light_shadows), or "blend" them all (shadows cross-fade). texel_filter:
     "bilinear", four texels, or "nearest", the one under the point."""
 
     view_interpolation: str = "parallax"
-    view_lookups: str = "pick"
+    view_lookups: str = "blend"
     light_lookups: str = "blend"
     shadow_interpolation: str = "vmf"
     texel_filter: str = "bilinear"
 
     CHOICES = {
         "view_interpolation": ("parallax", "blend"),
-        "view_lookups": ("pick", "blend"),
+        "view_lookups": ("blend", "pick"),
         "light_lookups": ("blend", "pick"),
         "shadow_interpolation": ("vmf", "blend"),
         "texel_filter": ("bilinear", "nearest"),
@@ -355,6 +452,7 @@ class BtfSampler:
         self.n_theta, self.n_phi = grid if grid else (0, 0)
         self.dirs = np.ascontiguousarray(btf.directions, np.float64)
         self.form = "raw"
+        self.view_table = self.light_table = self.values = None
         if self.raw:
             _ = btf.raw  # an InputError now if the bake kept no raw BTF
             return
@@ -380,7 +478,6 @@ class BtfSampler:
             if not self.tucker:
                 used &= np.any(self.view_coeffs[:, :, self.view_off[j] : self.view_off[j + 1]] != 0, axis=2)
             self.rank[used] = j + 1
-        self.view_table = self.light_table = self.values = None
         budget = default_table_budget() if table_budget is None else table_budget
         if form is None:
             fits = {"values": self.value_bytes <= budget, "tables": self.table_bytes <= budget}
@@ -501,18 +598,12 @@ class BtfSampler:
     def reproject_to(self, fu, fv, idx, hit) -> tuple[np.ndarray, np.ndarray]:
         """The tile fractions where grid views idx (N,) see the points hit (reproject): fu, fv
         where the view's VMF says the point is hidden from it."""
-        w = self.dirs[idx]
-        up = np.maximum(-hit[:, 2], 0.0) / np.maximum(w[:, 2], 1e-6)  # from the point up to the plane along w
+        fu_out, fv_out = np.empty(len(fu)), np.empty(len(fu))
         sx, sy = self.btf.record.tile_size
-        fu2 = (hit[:, 0] + w[:, 0] * up) / sx
-        fv2 = (hit[:, 1] + w[:, 1] * up) / sy
-        vmf = self.vmf
-        h, width = vmf.shape[1:]
-        iu = np.floor(np.mod(fu2, 1.0) * width).astype(np.int64) % width
-        iv = np.floor(np.mod(fv2, 1.0) * h).astype(np.int64) % h
-        depth = self._tile_depth(hit)
-        hidden = vmf[idx, iv, iu] < up - PARALLAX_OCCLUSION * depth
-        return np.where(hidden, fu, fu2), np.where(hidden, fv, fv2)
+        margin = PARALLAX_OCCLUSION * self._tile_depth(hit)
+        idx = np.ascontiguousarray(idx, np.int64)
+        reprojected(fu, fv, idx, hit, self.dirs, self.vmf, sx, sy, margin, fu_out, fv_out)
+        return fu_out, fv_out
 
     def __call__(
         self,
@@ -552,11 +643,19 @@ class BtfSampler:
 
     def _blend_views(self, fu, fv, wo, wi, xi, hit, light_idx, light_w, lookups) -> np.ndarray:
         """The four grid view neighbours of each wo, each read at the texel where it sees hit
-        (reproject_to), blended by their weights."""
+        (reproject_to), blended by their weights: in one kernel from the values, else one
+        lookup pass per neighbour."""
         n = len(fu)
+        out = np.zeros((n, 3))
+        if self.values is not None and lookups.texel_filter == "bilinear":
+            sx, sy = self.btf.record.tile_size
+            margin = PARALLAX_OCCLUSION * self._tile_depth(hit)
+            pick_light = lookups.light_lookups == "pick"
+            args = (fu, fv, wo, wi, xi, pick_light, light_idx, light_w, hit, self.vmf, sx, sy, margin)
+            eval_values_blending_views(*args, self.values, HALF_VALUES, self.n_theta, self.n_phi, self.dirs, out)
+            return out
         idx, weights = np.empty((n, 4), np.int64), np.empty((n, 4))
         view_neighbours(wo, self.n_theta, self.n_phi, self.dirs, idx, weights)
-        out = np.zeros((n, 3))
         for a in range(4):
             k = np.flatnonzero(weights[:, a] > 0)
             if len(k) == 0:
