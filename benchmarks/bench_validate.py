@@ -11,9 +11,9 @@ Bakes the scene with its authored settings (into out/bench/, reused while up to 
    predicts for the BTF's (noise falling as 1 / sqrt(spp)), until it is reached;
 3. at that spp: the ground truth's time, and the comparison with the BTF render: mean and
    95th-percentile FLIP and the coverage IoU over the BTF-mapped pixels.
-Prints one JSON object. Times are each render's read (the BTF's textures read and decoded, once
-for all the BTF renders), setup and trace (the instancing and embree's build count as the ground
-truth's setup).
+Prints one JSON object. Times are each render's setup and trace (the instancing and embree's
+build count as the ground truth's setup), after a small render of each method has loaded the
+compiled kernels and read and decoded the BTF (btf_read_s: once for all the BTF renders).
 """
 
 from __future__ import annotations
@@ -63,14 +63,17 @@ def main() -> int:
     scene = read_render_scene(layer, tiles=True)
     resolution = tuple(int(x) for x in args.resolution.split("x"))
 
-    btfs = BtfCache()  # the BTF read and decoded once, by the first render (its read_s)
+    btfs = BtfCache()  # the BTF read and decoded once, by the warm-up render below
 
     def render(method, spp, seed):
         r = render_scene(scene, resolution=resolution, spp=spp, seed=seed, method=method, cache=btfs)
-        seconds = r.stats["seconds"]
-        r.stats["total_s"] = seconds["read"] + seconds["setup"] + seconds["trace"]
+        r.stats["total_s"] = r.stats["seconds"]["setup"] + r.stats["seconds"]["trace"]
         return r
 
+    t = time.perf_counter()
+    render_scene(scene, resolution=(16, 9), spp=1, cache=btfs)  # compiled kernels loaded, the BTF decoded
+    btf_read_s = time.perf_counter() - t
+    render_scene(scene, resolution=(16, 9), spp=1, method="ground-truth")
     btf = [render("btf", args.spp, s) for s in (0, 1)]
     btf_noise = mapped_rmse(*btf)
     probe = [render("ground-truth", args.spp, s) for s in (0, 1)]
@@ -96,10 +99,11 @@ def main() -> int:
                 "bake_s": bake_s,
                 "btf": {
                     "spp": args.spp,
-                    "read_s": b["seconds"]["read"],
+                    "btf_read_s": btf_read_s,
                     "setup_s": b["seconds"]["setup"],
                     "lookups": b["btf_lookups"],
                     "trace_s": b["seconds"]["trace"],
+                    "trace_s_second_seed": btf[1].stats["seconds"]["trace"],
                     "total_s": b["total_s"],
                     "noise_rmse": btf_noise,
                     "peak_memory_mb": b["peak_memory_mb"],
@@ -112,7 +116,6 @@ def main() -> int:
                 "ground_truth_steps": steps,
                 "ground_truth": {
                     "spp": truth_spp,
-                    "read_s": g["seconds"]["read"],
                     "setup_s": g["seconds"]["setup"],
                     "trace_s": g["seconds"]["trace"],
                     "total_s": g["total_s"],
