@@ -59,7 +59,9 @@ def test_flat_quad_renders_the_btf_slice_of_its_view_and_light(bakes, tmp_path, 
     """An orthographic camera along grid view o over a quad that carries one tile repeat, lit by a
     delta light along grid direction i: each pixel centre enters the shell's top (the reference
     plane) at a point t0, and must render BTF(t0, o, i) * E / pi, the decoder's own value there.
-    The view's azimuth is 90 degrees, so image columns land on texel centres exactly."""
+    The view's azimuth is 90 degrees, so image columns land on texel centres exactly. The
+    renderer reads a compressed BTF's values decoded in half precision (BtfSampler.form
+    "values"): to within its rounding, 2^-11 of a value, against the raw store's float32 to 1e-4."""
     btf = usdbtf.open_btf(bakes["block"])
     w, h = btf.resolution
     size = btf.record.tile_size[0]
@@ -95,7 +97,8 @@ def test_flat_quad_renders_the_btf_slice_of_its_view_and_light(bakes, tmp_path, 
     # Rays entering near the quad's lower edge leave through its side before meeting the
     # geometry; everywhere else every pixel hits.
     assert hit.mean() > 0.6 and hit[: inside.sum() // 2].all()
-    np.testing.assert_allclose(image[..., :3][inside][hit], expected[hit], rtol=1e-4, atol=1e-6)
+    rtol = 1e-4 if raw else 2.0**-11
+    np.testing.assert_allclose(image[..., :3][inside][hit], expected[hit], rtol=rtol, atol=1e-6)
 
 
 def test_white_lambertian_btf_under_a_distant_light_gives_the_analytic_radiance(bakes, tmp_path):

@@ -226,6 +226,14 @@ def eval_tables(
                     _add_grid_point(out, n, weight, s0, s1, s2, square)
 
 
+@njit(inline="always", cache=True)
+def _add_value(out, n, weight, point, half):
+    """out[n] += weight x one grid point's value, point (3,) the bits of its half-precision RGB."""
+    out[n, 0] += weight * half[point[0]]
+    out[n, 1] += weight * half[point[1]]
+    out[n, 2] += weight * half[point[2]]
+
+
 @njit(parallel=True, cache=True)
 def eval_values(fu, fv, wo, wi, xi, pick_light, light_idx, light_w, values, half, n_theta, n_phi, dirs, out):
     """eval_compressed over decoded values: values (H, W, D, D, 3) uint16, the bits of each grid
@@ -247,10 +255,7 @@ def eval_values(fu, fv, wo, wi, xi, pick_light, light_idx, light_w, values, half
                     weight = wt[k] * ow[a] * iw[b]
                     if weight == 0.0:
                         continue
-                    point = values[iv[k], iu[k], oi[a], ii[b]]
-                    out[n, 0] += weight * half[point[0]]
-                    out[n, 1] += weight * half[point[1]]
-                    out[n, 2] += weight * half[point[2]]
+                    _add_value(out, n, weight, values[iv[k], iu[k], oi[a], ii[b]], half)
 
 
 @njit(inline="always", cache=True)
@@ -304,13 +309,15 @@ def eval_values_blending_views(
     """eval_values with every grid view neighbour of wo read at the texel where it sees hit
     (_seen_from) and blended, in one pass: the same values as evaluating each view neighbour in
     turn (BtfSampler._blend_views), without the passes of numpy between. xi (N, 3) picks the
-    texel (and with pick_light the light) as eval_compressed does."""
+    texel (and with pick_light the light) as eval_compressed does. As there, a light below the
+    surface gives 0; a view below it still gives its grid neighbours' values (a view neighbour's
+    lookup sees only the grid direction)."""
     height, width = values.shape[:2]
     for n in prange(fu.shape[0]):
         out[n, 0] = 0.0
         out[n, 1] = 0.0
         out[n, 2] = 0.0
-        if wo[n, 2] <= 0.0 or wi[n, 2] <= 0.0:
+        if wi[n, 2] <= 0.0:
             continue
         oi = np.empty(4, np.int64)
         ow = np.empty(4)
@@ -341,10 +348,7 @@ def eval_values_blending_views(
                     weight = ow[a] * wt[k] * iw[b]
                     if weight == 0.0:
                         continue
-                    point = values[iv[k], iu[k], oi[a], ii[b]]
-                    out[n, 0] += weight * half[point[0]]
-                    out[n, 1] += weight * half[point[1]]
-                    out[n, 2] += weight * half[point[2]]
+                    _add_value(out, n, weight, values[iv[k], iu[k], oi[a], ii[b]], half)
 
 
 # The float32 value of every half-precision bit pattern: eval_values' decoder.
