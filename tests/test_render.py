@@ -786,7 +786,7 @@ def test_parallax_view_interpolation_sees_what_the_view_sees_on_a_sunken_striped
         values = [sampler(fu, fv, wo, wi, rng.random((n, 3)), hit, BtfLookups(**options))[:, 0] for _ in range(draws)]
         return np.mean(values, axis=0), np.std(values, axis=0)[keep].mean()
 
-    parallax, picked_spread = lookup(seen)
+    parallax, picked_spread = lookup(seen, view_lookups="pick")
     parallax = np.abs(parallax - truth)[keep].mean()
     blend = np.abs(lookup(None)[0] - truth)[keep].mean()
     assert parallax < 0.03 and parallax < 0.25 * blend, (parallax, blend)
