@@ -472,16 +472,8 @@ class BtfSampler:
         self.view_off, self.light_off = offsets(self.view_counts), offsets(self.light_counts)
         self.square = c.encoding in SQUARED
         self.tucker = c.encoding == TUCKER
-        # Slots in use per texel: past a texel's NMF rank every coefficient is zero (a Tucker
-        # slot's view factor is a basis column: its light coefficients alone say). Slot by slot:
-        # no temporary the size of the maps.
-        self.texels = h, w = self.light_coeffs.shape[:2]
-        self.rank = np.zeros((h, w), np.int64)
-        for j in range(len(self.light_counts)):
-            used = np.any(self.light_coeffs[:, :, self.light_off[j] : self.light_off[j + 1]] != 0, axis=2)
-            if not self.tucker:
-                used &= np.any(self.view_coeffs[:, :, self.view_off[j] : self.view_off[j + 1]] != 0, axis=2)
-            self.rank[used] = j + 1
+        self.texels = self.light_coeffs.shape[:2]
+        self.rank = None  # the slots in use per texel, for the lookups over slots (_slots_in_use)
         budget = default_table_budget() if table_budget is None else table_budget
         if form is None:
             fits = {"values": self.value_bytes <= budget, "tables": self.table_bytes <= budget}
@@ -490,10 +482,24 @@ class BtfSampler:
             form = "tables"  # a value past half precision's range: the factors instead
         if form == "tables":
             self._decode_tables()
+        if form != "values":
+            self.rank = self._slots_in_use()
         self.form = form
         if form == "values":  # the lookups need nothing else: the coefficient maps (gigabytes) go
             self.view_coeffs = self.light_coeffs = None
             btf.forget_compressed()
+
+    def _slots_in_use(self) -> np.ndarray:
+        """(H, W) int64 per texel, the slots up to its last in use: past a texel's NMF rank every
+        coefficient is zero (a Tucker slot's view factor is a basis column: its light coefficients
+        alone say). Slot by slot: no temporary the size of the maps."""
+        rank = np.zeros(self.texels, np.int64)
+        for j in range(len(self.light_counts)):
+            used = np.any(self.light_coeffs[:, :, self.light_off[j] : self.light_off[j + 1]] != 0, axis=2)
+            if not self.tucker:
+                used &= np.any(self.view_coeffs[:, :, self.view_off[j] : self.view_off[j + 1]] != 0, axis=2)
+            rank[used] = j + 1
+        return rank
 
     @property
     def value_bytes(self) -> int:
