@@ -459,7 +459,7 @@ def test_a_signal_mid_bake_leaves_no_temporary_and_the_earlier_output(tmp_path, 
             "--resolution",
             "64",
             "--directions",
-            "16x32",
+            "8x16",  # minutes of work, but a raw BTF of 0.8 GB: the free-disk check must not end it first
             "--spp",
             "4",
             "--quiet",
