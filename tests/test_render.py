@@ -662,13 +662,13 @@ def test_a_white_lambertian_ball_under_a_constant_dome_is_as_bright_as_the_dome(
     assert np.abs(image[ball, :3] - 1.0).max() < 0.35  # no pixel far off (16 samples each)
 
 
-def _btf_renders(scene, brdf_sampling, seeds=(0, 1, 2, 3), spp=16):
-    """(S, H, W, 3) renders of a BTF scene with one bounce, once per seed."""
+def _btf_renders(scene, brdf_sampling, seeds=(0, 1, 2, 3), spp=16, **options):
+    """(S, H, W, 3) renders of a BTF scene with one bounce, once per seed (options: render_scene's)."""
     from usdbtf.renderer.pipeline import render_scene
     from usdbtf.usd.render_scene import read_render_scene
 
     read = read_render_scene(str(scene))
-    options = dict(resolution=(48, 48), spp=spp, bounces=1, brdf_sampling=brdf_sampling)
+    options.update(resolution=(48, 48), spp=spp, bounces=1, brdf_sampling=brdf_sampling)
     return np.stack([render_scene(read, seed=s, **options).image[..., :3] for s in seeds])
 
 
@@ -683,26 +683,57 @@ def test_a_white_lambertian_btf_under_a_constant_dome_is_as_bright_as_the_dome(b
     assert image.mean() == pytest.approx(1.0, abs=0.01)
 
 
-def test_bounces_drawn_from_the_light_importance_converge_to_the_cosine_estimate_with_less_noise(bakes, tmp_path):
-    """The glossy spheres' BTF on a quad under a dome, with a sun: 8 x 8-pixel blocks of the MIS
-    render (bounces drawn from the BTF's light importance, weighed against the lights) agree with
-    the cosine estimator's (cosine bounces, light samples only) within 5 sigma (eight seeds each:
-    with four, sigma itself is too uncertain), and two seeds differ less (measured: relative noise
-    a seed 0.21 against 0.45 under the dome alone, 16 spp)."""
+def _agree_blockwise(images: dict) -> dict:
+    """Two sets of renders (name -> (8 seeds, 48, 48, 3)) agree: 8 x 8-pixel blocks within 5 sigma
+    (eight seeds each: with four, sigma itself is too uncertain) and the means within 1 %. Returns
+    each set's noise: the RMS difference of its first two seeds over sqrt(2)."""
+    means, sigmas, noise = {}, {}, {}
+    for name, stack in images.items():
+        blocks = stack.reshape(8, 6, 8, 6, 8, 3).mean(axis=(2, 4))
+        means[name], sigmas[name] = blocks.mean(axis=0), blocks.std(axis=0, ddof=1) / np.sqrt(8)
+        noise[name] = float(np.sqrt(((stack[0] - stack[1]) ** 2).mean() / 2))
+    a, b = images
+    z = np.abs(means[a] - means[b]) / np.sqrt(sigmas[a] ** 2 + sigmas[b] ** 2 + 1e-12)
+    assert z.max() < 5.0, z.max()
+    assert means[a].mean() == pytest.approx(means[b].mean(), rel=0.01)
+    return noise
+
+
+def _glossy_quad(bakes, tmp_path):
+    """The glossy spheres' BTF on a quad under a constant dome, with a sun."""
     btf = usdbtf.open_btf(bakes["spheres"])
     assert btf.light_importance() is not None
     size = 3 * btf.record.tile_size[0]
-    scene = _quad_scene(tmp_path / "glossy.usda", bakes["spheres"], size, (0.5, 0.2, 0.8), (-0.4, 0.3, 0.8), dome=1.0)
-    means, sigmas, noise = {}, {}, {}
-    for mode in ("mis", "cosine"):
-        images = _btf_renders(scene, mode, seeds=range(8), spp=8)
-        blocks = images.reshape(8, 6, 8, 6, 8, 3).mean(axis=(2, 4))
-        means[mode], sigmas[mode] = blocks.mean(axis=0), blocks.std(axis=0, ddof=1) / np.sqrt(8)
-        noise[mode] = float(np.sqrt(((images[0] - images[1]) ** 2).mean() / 2))
-    z = np.abs(means["mis"] - means["cosine"]) / np.sqrt(sigmas["mis"] ** 2 + sigmas["cosine"] ** 2 + 1e-12)
-    assert z.max() < 5.0, z.max()
-    assert means["mis"].mean() == pytest.approx(means["cosine"].mean(), rel=0.01)
+    return _quad_scene(tmp_path / "glossy.usda", bakes["spheres"], size, (0.5, 0.2, 0.8), (-0.4, 0.3, 0.8), dome=1.0)
+
+
+def test_bounces_drawn_from_the_light_importance_converge_to_the_cosine_estimate_with_less_noise(bakes, tmp_path):
+    """The glossy spheres' quad, its dome found by light samples and bounces (no control variate):
+    the MIS render (bounces drawn from the BTF's light importance, weighed against the lights)
+    agrees with the cosine estimator's (cosine bounces, light samples only), and two seeds differ
+    less (measured: relative noise a seed 0.21 against 0.45 under the dome alone, 16 spp)."""
+    scene = _glossy_quad(bakes, tmp_path)
+    images = {mode: _btf_renders(scene, mode, seeds=range(8), spp=8, dome_control=False) for mode in ("mis", "cosine")}
+    noise = _agree_blockwise(images)
     assert noise["mis"] < 0.75 * noise["cosine"], noise
+
+
+def test_a_constant_dome_by_its_control_variate_converges_to_the_same_image_with_less_noise(bakes, tmp_path):
+    """The glossy spheres' quad: its constant dome taken at the BTF hits by the control variate
+    (the BTF's integral over the lights, plus a light sample of what differs from it) agrees with
+    the MIS estimator reading the same interpolant (the lights blended), and two seeds differ far
+    less: on a flat open surface only the sun's sample and the pixels' jitter are left (measured:
+    RMS 0.047 against 0.141 a seed, 8 spp)."""
+    from usdbtf.renderer.btf_eval import BtfLookups
+
+    scene = _glossy_quad(bakes, tmp_path)
+    blend = BtfLookups(shadow_interpolation="blend")
+    images = {
+        control: _btf_renders(scene, "mis", seeds=range(8), spp=8, dome_control=control, lookups=blend)
+        for control in (True, False)
+    }
+    noise = _agree_blockwise(images)
+    assert noise[True] < 0.5 * noise[False], noise
 
 
 def test_an_unknown_brdf_sampling_is_a_usage_error(tmp_path):

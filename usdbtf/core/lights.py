@@ -391,6 +391,11 @@ class DomeLight:
         return np.where(sin_t > 0, self._pdf_uv[row, col] / (2.0 * np.pi**2 * np.where(sin_t > 0, sin_t, 1.0)), 0.0)
 
 
+def is_constant_dome(light) -> bool:
+    """A dome of one radiance in every direction (no image)."""
+    return isinstance(light, DomeLight) and light.image is None
+
+
 # -- the set of lights -----------------------------------------------------------------------
 
 SELECTIONS = ("irradiance", "uniform")
@@ -495,19 +500,29 @@ class LightSet:
         return LightSet(others, self.selection), escaping
 
     def escaped_radiance(
-        self, points: np.ndarray, directions: np.ndarray, normals: np.ndarray | None, brdf_density: np.ndarray
+        self,
+        points: np.ndarray,
+        directions: np.ndarray,
+        normals: np.ndarray | None,
+        brdf_density: np.ndarray,
+        constant_domes: np.ndarray | None = None,
     ) -> np.ndarray:
         """(N, 3) what BRDF-sampled rays from `points` that leave the scene along unit `directions`
         bring back from the domes and the distant lights with an angle, each weighed against its
         own light sample at the point (`for_mis`; the power heuristic). normals: those the light
-        samples at the points were drawn with."""
+        samples at the points were drawn with. constant_domes (N,) bool: False where the point took
+        the constant domes' light whole by other means (a BTF hit's control variate), so a ray
+        from it brings none of theirs back."""
         points = np.asarray(points, np.float64).reshape(-1, 3)
         directions = np.asarray(directions, np.float64).reshape(-1, 3)
         out = np.zeros((len(points), 3))
         for light in self.lights:
             if _found_by_escaping_rays(light) and len(points):
                 light_density = light.pdf(points, directions, normals)
-                out += light.radiance_along(directions) * power_heuristic(brdf_density, light_density)[:, None]
+                weight = power_heuristic(brdf_density, light_density)
+                if constant_domes is not None and is_constant_dome(light):
+                    weight = np.where(constant_domes, weight, 0.0)
+                out += light.radiance_along(directions) * weight[:, None]
         return out
 
     def pdf(self, points: np.ndarray, directions: np.ndarray, normals: np.ndarray | None = None) -> np.ndarray:

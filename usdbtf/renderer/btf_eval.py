@@ -351,6 +351,26 @@ def eval_values_blending_views(
                     _add_value(out, n, weight, values[iv[k], iu[k], oi[a], ii[b]], half)
 
 
+# Rings and meridians of the quadrature that integrates the light interpolation's weights.
+WEIGHT_QUADRATURE = (256, 512)
+
+
+def light_integral_weights(dirs: np.ndarray, n_theta: int, n_phi: int) -> np.ndarray:
+    """(D,) the solid angle each grid direction's interpolation weight integrates to over the
+    hemisphere (they sum to 2 pi): sum_i w_i f_i is then the integral of the interpolated f, to
+    the quadrature's precision (midpoints of WEIGHT_QUADRATURE cells, exact solid angles)."""
+    rings, meridians = WEIGHT_QUADRATURE
+    edges = np.linspace(0.0, 0.5 * np.pi, rings + 1)
+    theta = 0.5 * (edges[:-1] + edges[1:])
+    phi = (np.arange(meridians) + 0.5) * (2 * np.pi / meridians)
+    t, p = np.meshgrid(theta, phi, indexing="ij")
+    w = np.ascontiguousarray(np.stack([np.sin(t) * np.cos(p), np.sin(t) * np.sin(p), np.cos(t)], -1).reshape(-1, 3))
+    solid = np.repeat((np.cos(edges[:-1]) - np.cos(edges[1:])) * (2 * np.pi / meridians), meridians)
+    idx, weights = np.empty((len(w), 4), np.int64), np.empty((len(w), 4))
+    view_neighbours(w, n_theta, n_phi, np.ascontiguousarray(dirs, np.float64), idx, weights)
+    return np.bincount(idx.ravel(), (weights * solid[:, None]).ravel(), minlength=len(dirs))
+
+
 # The float32 value of every half-precision bit pattern: eval_values' decoder.
 HALF_VALUES = np.arange(1 << 16, dtype=np.uint16).view(np.float16).astype(np.float32)
 # Bytes of float32 work per block of texels while their values are decoded.
@@ -449,6 +469,7 @@ class BtfSampler:
             raise UsageError(f"form must be one of {', '.join(self.FORMS)}, got {form!r}")
         self.btf = btf
         self._vmf = None  # read at the first lookup that needs it (the vmf property)
+        self._ambient = None  # built at the first lookup that needs it (the ambient_values property)
         self.raw = raw or btf.compressed is None
         # what bounces off the BTF are drawn from (usdbtf.core.light_cells); None: the cosine
         self.importance = btf.light_importance()
@@ -533,19 +554,27 @@ class BtfSampler:
         for c in range(3):
             self.light_table[..., c] = clamp(light_coeffs @ self.light_basis[:, :, c].T).transpose(0, 1, 3, 2)
 
-    def _decode_values(self) -> bool:
-        """Every grid point's value, in half precision, a block of texels at a time as BLAS
-        products: for Tucker (U C_t) W^T, the cheaper order, for the NMF the clamped factors
-        F_t G_t; squared for the "sqrt" encodings. False (nothing kept) where a value does not fit
-        half precision."""
-        h, w = self.light_coeffs.shape[:2]
-        d_view, d_light, k = len(self.view_basis), len(self.light_basis), len(self.light_counts)
-        values = np.empty((h * w, d_view, d_light, 3), np.float16)
+    def _value_blocks(self):
+        """Every grid point's value, a block of texels at a time: (start, stop, values (m, D, D, 3)
+        float32) over the row-major texels, as BLAS products: for Tucker (U C_t) W^T, the cheaper
+        order, for the NMF the clamped factors F_t G_t; squared for the "sqrt" encodings. From the
+        raw store's blocks for a raw sampler."""
+        d_view, d_light = len(self.dirs), len(self.dirs)
+        block = max(1, VALUE_BLOCK_BYTES // (4 * d_view * d_light * 3))
+        if self.raw:
+            store = self.btf.raw
+            h, w = store.shape[:2]
+            rows = max(1, block // w)
+            for r0 in range(0, h, rows):
+                r1 = min(h, r0 + rows)
+                yield r0 * w, r1 * w, store.texel_block(r0, r1, 0, w).reshape((r1 - r0) * w, d_view, d_light, 3)
+            return
+        h, w = self.texels
+        k = len(self.light_counts)
         # light basis as (P, D x RGB): a product's rows are then (D, RGB) images of a slot
         light_rows = np.ascontiguousarray(self.light_basis.transpose(1, 0, 2).reshape(-1, d_light * 3))
         light_coeffs = self.light_coeffs.reshape(h * w, self.light_coeffs.shape[2])
         view_coeffs = self.view_coeffs.reshape(h * w, self.view_coeffs.shape[2])
-        block = max(1, VALUE_BLOCK_BYTES // (4 * d_view * d_light * 3))
         for start in range(0, h * w, block):
             stop = min(start + block, h * w)
             light = to_dense(light_coeffs[start:stop], self.light_counts)  # (m, K, P)
@@ -556,11 +585,40 @@ class BtfSampler:
                 a = view.transpose(0, 2, 1) @ np.maximum(light @ light_rows, 0)  # F (m, D, K) G (m, K, D x RGB)
             if self.square:
                 np.square(a, out=a)
+            yield start, stop, a.reshape(stop - start, d_view, d_light, 3)
+
+    def _decode_values(self) -> bool:
+        """Every grid point's value, in half precision (_value_blocks). False (nothing kept) where a
+        value does not fit half precision."""
+        h, w = self.texels
+        d = len(self.dirs)
+        values = np.empty((h * w, d, d, 3), np.float16)
+        for start, stop, a in self._value_blocks():
             if not np.isfinite(a).all() or np.abs(a).max(initial=0.0) > np.finfo(np.float16).max:
                 return False
-            values[start:stop] = a.reshape(stop - start, d_view, d_light, 3)
-        self.values = values.reshape(h, w, d_view, d_light, 3).view(np.uint16)
+            values[start:stop] = a
+        self.values = values.reshape(h, w, d, d, 3).view(np.uint16)
         return True
+
+    @property
+    def ambient_values(self) -> np.ndarray:
+        """(H, W, D, 1, 3) uint16, the half-precision bits of each texel's and grid view's
+        integral over the lights divided by pi (ambient's table), built at the first call."""
+        if self._ambient is None:
+            weights = light_integral_weights(self.dirs, self.n_theta, self.n_phi).astype(np.float32) / np.float32(np.pi)
+            h, w = self.btf.resolution[1], self.btf.resolution[0]
+            out = np.empty((h * w, len(self.dirs), 3), np.float32)
+            if self.values is not None:
+                flat = self.values.reshape(h * w, len(self.dirs), len(self.dirs), 3)
+                block = max(1, VALUE_BLOCK_BYTES // (4 * flat[0].size))
+                for start in range(0, h * w, block):
+                    a = HALF_VALUES[flat[start : start + block]]
+                    out[start : start + block] = np.einsum("tvlc,l->tvc", a, weights)
+            else:
+                for start, stop, a in self._value_blocks():
+                    out[start:stop] = np.einsum("tvlc,l->tvc", a, weights)
+            self._ambient = out.astype(np.float16).reshape(h, w, len(self.dirs), 1, 3).view(np.uint16)
+        return self._ambient
 
     @property
     def nbytes(self) -> int:
@@ -644,25 +702,58 @@ class BtfSampler:
         light_idx, light_w = np.zeros((0, 4), np.int64), np.zeros((0, 4))
         if on_grid and lookups.shadow_interpolation == "vmf":
             light_idx, light_w = self.shadowed_lights(hit, wi)
-        if on_grid and lookups.view_interpolation == "parallax" and xi is not None:
+        return self._lookup(fu, fv, wo, wi, xi, hit, light_idx, light_w, lookups, None)
+
+    def ambient(
+        self,
+        fu: np.ndarray,
+        fv: np.ndarray,
+        wo: np.ndarray,
+        xi: np.ndarray | None = None,
+        hit: np.ndarray | None = None,
+        lookups: BtfLookups = BtfLookups(),
+    ) -> np.ndarray:
+        """(N, 3) the integral over the light hemisphere, divided by pi, of the BTF as __call__
+        reads it with the same arguments and its lights blended (shadow_interpolation and
+        light_lookups "blend"): what a constant dome of radiance 1 gives the points, their shadows
+        within the tile included, and nothing else in its way. Exact to the interpolant (the grid
+        lights' weights integrated once, light_integral_weights), so a control variate built on it
+        keeps the render unbiased."""
+        n = len(fu)
+        if n == 0:
+            return np.zeros((0, 3))
+        up = np.zeros((n, 3))
+        up[:, 2] = 1.0  # any light above the surface: the table's one "light" is the integral
+        light_idx, light_w = np.zeros((n, 4), np.int64), np.zeros((n, 4))
+        light_w[:, 0] = 1.0
+        args = [np.ascontiguousarray(a, np.float64) for a in (fu, fv, wo)]
+        if hit is not None:
+            hit = np.ascontiguousarray(hit, np.float64)
+        return self._lookup(*args, up, xi, hit, light_idx, light_w, lookups, self.ambient_values)
+
+    def _lookup(self, fu, fv, wo, wi, xi, hit, light_idx, light_w, lookups, table) -> np.ndarray:
+        """__call__ once the light neighbours are known: the view interpolation, then the form's
+        kernel; table (H, W, D, L, 3) half bits: read these values instead of the BTF's."""
+        if hit is not None and self.n_theta > 0 and lookups.view_interpolation == "parallax" and xi is not None:
             xi = np.ascontiguousarray(xi, np.float64)
             if lookups.view_lookups == "blend":
-                return self._blend_views(fu, fv, wo, wi, xi, hit, light_idx, light_w, lookups)
+                return self._blend_views(fu, fv, wo, wi, xi, hit, light_idx, light_w, lookups, table)
             fu, fv, wo = self.reproject(fu, fv, wo, xi, hit)
-        return self._evaluate(fu, fv, wo, wi, xi, light_idx, light_w, lookups)
+        return self._evaluate(fu, fv, wo, wi, xi, light_idx, light_w, lookups, table)
 
-    def _blend_views(self, fu, fv, wo, wi, xi, hit, light_idx, light_w, lookups) -> np.ndarray:
+    def _blend_views(self, fu, fv, wo, wi, xi, hit, light_idx, light_w, lookups, table=None) -> np.ndarray:
         """The four grid view neighbours of each wo, each read at the texel where it sees hit
         (reproject_to), blended by their weights: in one kernel from the values, else one
         lookup pass per neighbour."""
         n = len(fu)
         out = np.zeros((n, 3))
-        if self.values is not None and lookups.texel_filter == "bilinear":
+        values = self.values if table is None else table
+        if values is not None and lookups.texel_filter == "bilinear":
             sx, sy = self.btf.record.tile_size
             margin = PARALLAX_OCCLUSION * self._tile_depth(hit)
             pick_light = lookups.light_lookups == "pick"
             args = (fu, fv, wo, wi, xi, pick_light, light_idx, light_w, hit, self.vmf, sx, sy, margin)
-            eval_values_blending_views(*args, self.values, HALF_VALUES, self.n_theta, self.n_phi, self.dirs, out)
+            eval_values_blending_views(*args, values, HALF_VALUES, self.n_theta, self.n_phi, self.dirs, out)
             return out
         idx, weights = np.empty((n, 4), np.int64), np.empty((n, 4))
         view_neighbours(wo, self.n_theta, self.n_phi, self.dirs, idx, weights)
@@ -672,18 +763,19 @@ class BtfSampler:
                 continue
             fu_a, fv_a = self.reproject_to(fu[k], fv[k], idx[k, a], hit[k])
             lights = (light_idx[k], light_w[k]) if len(light_idx) else (light_idx, light_w)
-            value = self._evaluate(fu_a, fv_a, self.dirs[idx[k, a]], wi[k], xi[k], *lights, lookups)
+            value = self._evaluate(fu_a, fv_a, self.dirs[idx[k, a]], wi[k], xi[k], *lights, lookups, table)
             out[k] += weights[k, a, None] * value
         return out
 
-    def _evaluate(self, fu, fv, wo, wi, xi, light_idx, light_w, lookups) -> np.ndarray:
-        """__call__ after the view lookups' reprojection: the form's kernel."""
+    def _evaluate(self, fu, fv, wo, wi, xi, light_idx, light_w, lookups, table=None) -> np.ndarray:
+        """__call__ after the view lookups' reprojection: the form's kernel (the values kernel
+        over table, when given)."""
         out = np.zeros((len(fu), 3))
         if lookups.texel_filter == "nearest":
             width, height = self.btf.resolution
             fu = (np.floor(np.mod(fu, 1.0) * width) + 0.5) / width
             fv = (np.floor(np.mod(fv, 1.0) * height) + 0.5) / height
-        if self.raw:
+        if self.raw and table is None:
             ok = (wo[:, 2] > 0) & (wi[:, 2] > 0)
             if ok.any():
                 lights = (light_idx[ok], light_w[ok]) if len(light_idx) else None
@@ -699,8 +791,9 @@ class BtfSampler:
             light_idx,
             light_w,
         )
-        if self.values is not None:
-            eval_values(*args, self.values, HALF_VALUES, self.n_theta, self.n_phi, self.dirs, out)
+        if table is not None or self.values is not None:
+            values = self.values if table is None else table
+            eval_values(*args, values, HALF_VALUES, self.n_theta, self.n_phi, self.dirs, out)
         elif self.view_table is not None:
             eval_tables(
                 *args,

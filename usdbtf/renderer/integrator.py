@@ -21,13 +21,14 @@ kept to check the two against each other.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from usdbtf.core.brdf import evaluate_pi_f_cos
 from usdbtf.core.brdf_sampling import brdf_pdf, sample_brdf, specular_probability
 from usdbtf.core.camera import generate_rays
+from usdbtf.core.lights import is_constant_dome
 from usdbtf.core.materials import evaluate_materials, shading_normals
 from usdbtf.core.render_scene import Camera
 from usdbtf.core.sampling import cosine_directions, power_heuristic, tangent_frames
@@ -95,6 +96,7 @@ class Integrator:
         stochastic: bool = True,
         brdf_sampling: str = "mis",
         lookups: BtfLookups = BtfLookups(),
+        dome_control: bool = True,
     ):
         if brdf_sampling not in BRDF_SAMPLING:
             raise UsageError(f"brdf_sampling must be one of {', '.join(BRDF_SAMPLING)}, got {brdf_sampling!r}")
@@ -109,6 +111,9 @@ class Integrator:
         self.stochastic = stochastic  # pick BTF neighbours at random (btf_eval), not blend them
         self.mis = brdf_sampling == "mis"
         self.lookups = lookups  # how BTF lookups interpolate (btf_eval.BtfLookups)
+        # Constant domes at BTF hits by a control variate (_btf_dome), read with the lights blended.
+        self.dome_control = dome_control
+        self.dome_lookups = replace(lookups, shadow_interpolation="blend", light_lookups="blend")
         # With MIS: one sample among the lights only light sampling finds, one of each other light.
         self.sampled_alone, self.escaping = lights.for_mis()
         self.stats = RenderStats()
@@ -143,7 +148,11 @@ class Integrator:
                 escaped = np.nonzero((hits.kind == 0) & np.isfinite(came_from.density))[0]
                 if len(escaped):
                     rgb[alive[escaped]] += throughput[alive[escaped]] * self.lights.escaped_radiance(
-                        came_from.point[escaped], d[escaped], came_from.normal[escaped], came_from.density[escaped]
+                        came_from.point[escaped],
+                        d[escaped],
+                        came_from.normal[escaped],
+                        came_from.density[escaped],
+                        came_from.constant_domes[escaped],
                     )
             found = hits.kind != 0
             alive, o, d, throughput_a = alive[found], o[found], d[found], throughput[alive[found]]
@@ -152,7 +161,7 @@ class Integrator:
             new_o = np.zeros_like(pos)
             new_d = np.zeros_like(pos)
             weight = np.zeros_like(pos)
-            bounce = _Bounce(np.full(len(pos), np.nan), np.zeros_like(pos), np.zeros_like(pos))
+            bounce = _Bounce(np.full(len(pos), np.nan), np.zeros_like(pos), np.zeros_like(pos), np.ones(len(pos), bool))
             keep = np.zeros(len(alive), bool)
             for kind, shade in ((SOLID, self._shade_solid), (BTF, self._shade_btf)):
                 sel = np.nonzero(sub.kind == kind)[0]
@@ -166,7 +175,13 @@ class Integrator:
                     k, no, nd, w, cast = nxt
                     new_o[sel[k]], new_d[sel[k]], weight[sel[k]] = no, nd, w
                     if cast is not None:
-                        bounce.density[sel[k]], bounce.point[sel[k]], bounce.normal[sel[k]] = cast
+                        cast_density, cast_point, cast_normal, cast_domes = cast
+                        bounce.density[sel[k]], bounce.point[sel[k]], bounce.normal[sel[k]] = (
+                            cast_density,
+                            cast_point,
+                            cast_normal,
+                        )
+                        bounce.constant_domes[sel[k]] = cast_domes
                     keep[sel[k]] = True
             throughput[alive] = throughput_a * weight
             if depth >= ROULETTE_AFTER:  # the path has bounced `depth` times
@@ -174,7 +189,9 @@ class Integrator:
                 keep &= rng.random(len(alive)) < survive
                 throughput[alive[keep]] /= survive[keep, None]
             alive, o, d = alive[keep], new_o[keep], new_d[keep]
-            came_from = _Bounce(bounce.density[keep], bounce.point[keep], bounce.normal[keep])
+            came_from = _Bounce(
+                bounce.density[keep], bounce.point[keep], bounce.normal[keep], bounce.constant_domes[keep]
+            )
             tm = np.full(len(alive), np.inf)
         return rgb, alpha, mapped
 
@@ -226,7 +243,7 @@ class Integrator:
         ok = (cos_i > 1e-9) & (np.einsum("ij,ij->i", ng, wi) > 0) & (density > 0)
         k = np.nonzero(ok)[0]
         w = evaluate_pi_f_cos(ns[k], wo[k], wi[k], _take(inputs, k)) / np.pi / density[k, None]
-        return direct, (k, start[k], wi[k], w, (density[k], pos[k], ns[k]))
+        return direct, (k, start[k], wi[k], w, (density[k], pos[k], ns[k], True))
 
     def _light_sample(self, ns, ng, wo, inputs, start, seeds, wi, value, dist):
         """(N, 3) the light one sample per point brings: pi f cos_i / pi times value (L_i over its
@@ -243,12 +260,15 @@ class Integrator:
 
     # -- BTF surfaces -----------------------------------------------------------------------
 
-    def _btf_values(self, slab, fu, fv, wo, wi, rng, tex):
+    def _btf_values(self, slab, fu, fv, wo, wi, rng, tex, xi=None, lookups=None):
         """BTF values at hits (their slabs, tile fractions, view and light in the tile frame, and
-        tex: the points seen, in tile metres, for the interpolations that follow them)."""
+        tex: the points seen, in tile metres, for the interpolations that follow them). xi: the
+        numbers that pick neighbours (drawn here when None and the lookups pick); lookups: other
+        than the integrator's."""
         out = np.zeros((len(slab), 3))
         which = self.shell.btf[slab]
-        xi = rng.random((len(slab), 3)) if self.stochastic else None
+        if xi is None and self.stochastic:
+            xi = rng.random((len(slab), 3))
         for m in np.unique(which):
             k = np.nonzero(which == m)[0]
             out[k] = self.samplers[m](
@@ -258,9 +278,21 @@ class Integrator:
                 wi[k],
                 None if xi is None else xi[k],
                 tex[k],
-                lookups=self.lookups,
+                lookups=self.lookups if lookups is None else lookups,
             )
         self.stats.btf_evaluations += len(slab)
+        return out
+
+    def _btf_ambient(self, hits, xi):
+        """(N, 3) BtfSampler.ambient at BTF hits, with the neighbours xi picks."""
+        out = np.zeros((len(hits.slab), 3))
+        which = self.shell.btf[hits.slab]
+        for m in np.unique(which):
+            k = np.nonzero(which == m)[0]
+            out[k] = self.samplers[m].ambient(
+                hits.fu[k], hits.fv[k], hits.wo[k], None if xi is None else xi[k], hits.tex[k], self.dome_lookups
+            )
+        self.stats.btf_evaluations += len(hits.slab)
         return out
 
     def _leave_shell(self, mode, pos, wi, hits, seeds):
@@ -288,9 +320,13 @@ class Integrator:
         if len(self.sampled_alone):
             wi, value, dist = self.sampled_alone.sample(pos, rng.random((n, 3)), frame[2])
             direct += self._btf_light_sample(hits, pos, seeds, rng, wi, value, dist)
-        # A bounce follows: the lights its ray can find share their light with it (MIS).
+        # A bounce follows: the lights its ray can find share their light with it (MIS), but for
+        # the constant domes, whose light a control variate takes whole (_btf_dome).
         mis = self.mis and continue_path
         for j, light in enumerate(self.escaping):
+            if self.dome_control and is_constant_dome(light):
+                direct += self._btf_dome(hits, pos, frame, substream(seeds, ESCAPING_TAG + j), rng, light)
+                continue
             u = rng.random((n, 2))
             wi, value, dist = light.sample(pos, u[:, 0], u[:, 1], frame[2])
             if mis:
@@ -315,7 +351,40 @@ class Integrator:
         f = self._btf_values(hits.slab[k], hits.fu[k], hits.fv[k], hits.wo[k], w_tile[k], rng, hits.tex[k])
         w = f / np.pi / density[k, None]
         start = pos[k] + wi[k] * (t_end[k] + self.tracer.eps)[:, None]
-        return direct, (k, start, wi[k], w, (density[k], pos[k], frame[2][k]) if self.mis else None)
+        cast = (density[k], pos[k], frame[2][k], not self.dome_control) if self.mis else None
+        return direct, (k, start, wi[k], w, cast)
+
+    def _btf_dome(self, hits, pos, frame, seeds, rng, dome):
+        """(N, 3) a constant dome's light at BTF hits, by a control variate: its radiance c times
+        the BTF's integral over the lights (BtfSampler.ambient: exactly what the dome gives a flat
+        tile with nothing else in its way), plus one cosine-distributed light sample of what differs
+        from that, the light through the shell and the scene minus c times the BTF there. Both read
+        the BTF with the lights blended (self.dome_lookups), with the same neighbours picked, so on
+        a flat open surface the two cancel and the dome adds no noise; the sample stays unbiased
+        where the scene hides part of the dome or the surface curves. Bounces from the hits then
+        bring none of the dome back (escaped_radiance's constant_domes)."""
+        n = len(pos)
+        xi = rng.random((n, 3)) if self.stochastic else None
+        u = rng.random((n, 2))
+        wi, value, dist = dome.sample(pos, u[:, 0], u[:, 1], frame[2])  # value = pi c / cos
+        through = self._btf_light_sample(hits, pos, seeds, rng, wi, value, dist, xi=xi, lookups=self.dome_lookups)
+        local = np.stack([np.einsum("ij,ij->i", wi, axis) for axis in frame], axis=1)
+        k = np.nonzero((local[:, 2] > 0) & (value.max(axis=1) > 0))[0]
+        control = np.zeros((n, 3))
+        if len(k):
+            f = self._btf_values(
+                hits.slab[k],
+                hits.fu[k],
+                hits.fv[k],
+                hits.wo[k],
+                local[k],
+                rng,
+                hits.tex[k],
+                xi=None if xi is None else xi[k],
+                lookups=self.dome_lookups,
+            )
+            control[k] = f / np.pi * value[k]
+        return dome.radiance * self._btf_ambient(hits, xi) + through - control
 
     def _btf_bounce(self, hits, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(tile-frame directions (N, 3), their densities (N,)) of bounces off BTF hits, from
@@ -343,10 +412,10 @@ class Integrator:
                 density[k] = importance.density(hits.fu[k], hits.fv[k], hits.wo[k], local[k])
         return density
 
-    def _btf_light_sample(self, hits, pos, seeds, rng, wi, value, dist):
+    def _btf_light_sample(self, hits, pos, seeds, rng, wi, value, dist, xi=None, lookups=None):
         """(N, 3) the light one sample per BTF hit brings (wi, L_i over its density, distance): the
         BTF value for the light direction where the way out of the shell and the scene beyond
-        reach the light."""
+        reach the light. xi, lookups: as _btf_values takes them (per hit)."""
         n = len(pos)
         direct = np.zeros((n, 3))
         t_end, status, w_tile = self._leave_shell(self.light_mode, pos, wi, hits, substream(seeds, LIGHT_TAG))
@@ -370,7 +439,17 @@ class Integrator:
             )
         k = np.nonzero(vis)[0]
         if len(k):
-            f = self._btf_values(hits.slab[k], hits.fu[k], hits.fv[k], hits.wo[k], w_tile[k], rng, hits.tex[k])
+            f = self._btf_values(
+                hits.slab[k],
+                hits.fu[k],
+                hits.fv[k],
+                hits.wo[k],
+                w_tile[k],
+                rng,
+                hits.tex[k],
+                xi=None if xi is None else xi[k],
+                lookups=lookups,
+            )
             direct[k] = f / np.pi * value[k]
         return direct
 
@@ -404,11 +483,14 @@ class Integrator:
 @dataclass
 class _Bounce:
     """What the bounce that cast each ray knew, for the light its ray finds leaving the scene:
-    its BRDF density (MIS; NaN: the ray brings back no emission), its point and shading normal."""
+    its BRDF density (MIS; NaN: the ray brings back no emission), its point and shading normal,
+    and whether the ray brings back the constant domes (not from a BTF hit that took their light
+    by its control variate)."""
 
     density: np.ndarray  # (N,)
     point: np.ndarray  # (N, 3)
     normal: np.ndarray  # (N, 3)
+    constant_domes: np.ndarray  # (N,) bool
 
 
 def _take(arrays, sel):

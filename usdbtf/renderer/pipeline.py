@@ -92,12 +92,15 @@ def render_scene(
     progress=None,
     brdf_sampling: str = "mis",
     lookups: BtfLookups = BtfLookups(),
+    dome_control: bool = True,
     noise: float | None = None,
     cache: BtfCache | None = None,
 ) -> RenderResult:
     """Render a scene read by usdbtf.usd.render_scene.read_render_scene (see usdbtf.render; the
     ground truth needs it read with tiles=True). brdf_sampling: "mis" (the default) or "cosine",
-    how plain surfaces bounce; lookups: how BTF lookups interpolate (BtfLookups). noise: render
+    how plain surfaces bounce; lookups: how BTF lookups interpolate (BtfLookups); dome_control:
+    constant domes at BTF hits by their control variate (Integrator._btf_dome), else light
+    samples weighed against the bounces as other lights are (to compare the two). noise: render
     until the image's estimated relative noise is at most this
     (usdbtf.renderer.integrator.image_noise), spp samples at most; the stats' "spp" says how many
     were taken. cache: a BtfCache shared by renders of this scene, so that each BTF is read and
@@ -164,6 +167,7 @@ def render_scene(
         stochastic=jitter,
         brdf_sampling=brdf_sampling,
         lookups=lookups,
+        dome_control=dome_control,
     )
     timings["setup"] = time.perf_counter() - t
 
