@@ -1,12 +1,16 @@
 """How much the light importance buys the bounces off BTF surfaces (docs/RENDERING.md, "Bounces off
-BTF surfaces"): a sample tile's BTF on a quad under a dome of radiance 1, rendered by three
-estimators with the same seeds.
+BTF surfaces", "Constant domes by a control variate"): a sample tile's BTF on a quad under a dome
+of radiance 1, rendered by four estimators with the same seeds.
 
     python benchmarks/study_btf_bounces.py [--tiles plane,spheres] [--spp 16] [--seeds 4]
 
 - "earlier": cosine bounces, light samples only (brdf_sampling="cosine");
 - "mis-cosine": cosine bounces weighed against the dome's light samples (MIS), the table unused;
-- "mis-importance": bounces drawn from the BTF's light importance, MIS (the default).
+- "mis-importance": bounces drawn from the BTF's light importance, MIS;
+- "control-variate": the dome by its control variate, bounces from the light importance (the
+  default; it reads the BTF with the lights blended, the others keep shadows, so on a tile with
+  shadows their means differ by what the two interpolants do).
+The first three take the dome by light samples and bounces (dome_control=False).
 
 Each tile is baked once (16x16 texels, 8x16 directions, 2x2 samples, direct light) into
 out/study_btf_bounces/; 48x48 pixels, 1 bounce. Prints one JSON line per tile and estimator: the
@@ -26,7 +30,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 
-ESTIMATORS = ("earlier", "mis-cosine", "mis-importance")
+ESTIMATORS = ("earlier", "mis-cosine", "mis-importance", "control-variate")
 
 
 def main() -> None:
@@ -70,7 +74,13 @@ def main() -> None:
             images = np.stack(
                 [
                     render_scene(
-                        scene, resolution=(48, 48), spp=args.spp, seed=s, bounces=1, brdf_sampling=sampling
+                        scene,
+                        resolution=(48, 48),
+                        spp=args.spp,
+                        seed=s,
+                        bounces=1,
+                        brdf_sampling=sampling,
+                        dome_control=estimator == "control-variate",
                     ).image[..., :3]
                     for s in range(args.seeds)
                 ]

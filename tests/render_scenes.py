@@ -124,15 +124,16 @@ def ortho_camera(
     return cam
 
 
-def quad_scene(path, bake, size, view, light=None, intensity=2.0, dome=None, span=None):
+def quad_scene(path, bake, size, view, light=None, intensity=2.0, dome=None, span=None, sun_angle=0.0):
     """A size x size quad carrying the bake's BTF, an orthographic camera along `view` whose view
-    (span across, default 0.6 size) stays on it, and a distant light from `light` and a dome."""
+    (span across, default 0.6 size) stays on it, and a distant light from `light` (sun_angle
+    degrees wide) and a dome."""
     stage = new_stage(path)
     quad(stage, "/World/Quad", size, material=btf_material(stage, bake))
     span = span or 0.6 * size
     ortho_camera(stage, "/World/Cam", view, (size / 2, size / 2, 0.0), span, span)
     if light is not None:
-        distant_light(stage, "/World/Sun", light, intensity)
+        distant_light(stage, "/World/Sun", light, intensity, sun_angle)
     if dome is not None:
         dome_light(stage, "/World/Sky", dome)
     stage.Save()

@@ -859,8 +859,10 @@ def test_the_view_blend_of_the_values_kernel_equals_one_lookup_pass_per_view_nei
 def test_rendering_to_a_noise_target_stops_where_the_estimate_says_and_keeps_the_same_numbers(bakes, tmp_path):
     """--noise E: the samples are the first N of the fixed-count render (bit for bit), N is a power
     of two from 8 on, a looser target takes no more samples than a tighter one, and the estimate
-    (two halves of the samples) says what two seeds at N samples measure, within a factor 1.5."""
-    scene = rs.quad_scene(tmp_path / "s.usda", bakes["block"], 0.12, (0.3, -0.2, 1.0), (-0.4, 0.3, 0.8), dome=0.5)
+    (two halves of the samples) says what two seeds at N samples measure, within a factor 1.5.
+    The sun is 20 degrees wide, so that its light samples leave noise to target (the dome's control
+    variate leaves next to none on a flat quad)."""
+    scene = _noisy_block_quad(bakes, tmp_path)
     loose = render_result(scene, resolution=(32, 32), spp=256, noise=0.05, method="btf")
     tight = render_result(scene, resolution=(32, 32), spp=256, noise=0.02, method="btf")
     n_loose, n_tight = loose.stats["spp"], tight.stats["spp"]
@@ -876,8 +878,14 @@ def test_rendering_to_a_noise_target_stops_where_the_estimate_says_and_keeps_the
         render_result(scene, resolution=(8, 8), noise=0.0)
 
 
+def _noisy_block_quad(bakes, tmp_path):
+    """The block tile's BTF on a quad under a dome and a sun 20 degrees wide."""
+    view, sun = (0.3, -0.2, 1.0), (-0.4, 0.3, 0.8)
+    return rs.quad_scene(tmp_path / "s.usda", bakes["block"], 0.12, view, sun, dome=0.5, sun_angle=20.0)
+
+
 def test_a_noise_target_not_reached_is_said(bakes, tmp_path):
-    scene = rs.quad_scene(tmp_path / "s.usda", bakes["block"], 0.12, (0.3, -0.2, 1.0), (-0.4, 0.3, 0.8), dome=0.5)
+    scene = _noisy_block_quad(bakes, tmp_path)
     result = render_result(scene, resolution=(16, 16), spp=8, noise=0.001, method="btf")
     assert result.stats["spp"] == 8 and result.stats["noise"] > 0.001
     assert any("btf render did not reach the noise target 0.001 in 8 samples" in n for n in result.notes), result.notes

@@ -22,6 +22,7 @@ eval_values_blending_views), and takes the light neighbours that keep the point'
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -554,7 +555,7 @@ class BtfSampler:
         for c in range(3):
             self.light_table[..., c] = clamp(light_coeffs @ self.light_basis[:, :, c].T).transpose(0, 1, 3, 2)
 
-    def _value_blocks(self):
+    def _value_blocks(self) -> Iterator[tuple[int, int, np.ndarray]]:
         """Every grid point's value, a block of texels at a time: (start, stop, values (m, D, D, 3)
         float32) over the row-major texels, as BLAS products: for Tucker (U C_t) W^T, the cheaper
         order, for the NMF the clamped factors F_t G_t; squared for the "sqrt" encodings. From the

@@ -12,8 +12,9 @@ scene brings back the domes and distant lights with an angle, weighed the other 
 (LightSet.escaped_radiance). Delta and sphere lights are found by light sampling only. BTF
 surfaces do the same with their light importance (usdbtf.core.light_cells) as the density their
 bounces are drawn with (the cosine for a bake without one), one light sample among the delta and
-sphere lights and one of each other light, and camera rays that escape see the dome: no light is
-counted twice.
+sphere lights and one of each other light, but for constant domes, which they take by a control
+variate (_btf_dome: the BTF's integral over the lights, plus a sample of what differs) and their
+bounces then do not bring back; camera rays that escape see the dome: no light is counted twice.
 `brdf_sampling="cosine"` is the earlier estimator (cosine bounces, next-event estimation only),
 kept to check the two against each other.
 """
