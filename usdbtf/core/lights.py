@@ -510,9 +510,9 @@ class LightSet:
         """(N, 3) what BRDF-sampled rays from `points` that leave the scene along unit `directions`
         bring back from the domes and the distant lights with an angle, each weighed against its
         own light sample at the point (`for_mis`; the power heuristic). normals: those the light
-        samples at the points were drawn with. constant_domes (N,) bool: False where the point took
-        the constant domes' light whole by other means (a BTF hit's control variate), so a ray
-        from it brings none of theirs back."""
+        samples at the points were drawn with. constant_domes (N,): the share of the constant
+        domes' light the rays bring back, less than 1 where the points took the rest by other
+        means (a BTF hit's control variate)."""
         points = np.asarray(points, np.float64).reshape(-1, 3)
         directions = np.asarray(directions, np.float64).reshape(-1, 3)
         out = np.zeros((len(points), 3))
@@ -521,7 +521,7 @@ class LightSet:
                 light_density = light.pdf(points, directions, normals)
                 weight = power_heuristic(brdf_density, light_density)
                 if constant_domes is not None and is_constant_dome(light):
-                    weight = np.where(constant_domes, weight, 0.0)
+                    weight = weight * constant_domes
                 out += light.radiance_along(directions) * weight[:, None]
         return out
 

@@ -51,6 +51,9 @@ TILE_NORMAL = np.array([0.0, 0.0, 1.0])
 # Paths that have bounced this often go on by Russian roulette: with the probability of their
 # throughput's largest channel (at most 1), their weight divided by it, so the mean is unchanged.
 ROULETTE_AFTER = 2
+# Tilts of a BTF hit's normal from the scene's up axis, degrees, up to which a constant dome is
+# taken all by its control variate, and past which none of it is (Integrator._dome_share).
+DOME_CONTROL_FULL, DOME_CONTROL_NONE = 25.0, 60.0
 # How plain surfaces bounce (the module docstring).
 BRDF_SAMPLING = ("mis", "cosine")
 
@@ -98,6 +101,7 @@ class Integrator:
         brdf_sampling: str = "mis",
         lookups: BtfLookups = BtfLookups(),
         dome_control: bool = True,
+        up: np.ndarray = TILE_NORMAL,
     ):
         if brdf_sampling not in BRDF_SAMPLING:
             raise UsageError(f"brdf_sampling must be one of {', '.join(BRDF_SAMPLING)}, got {brdf_sampling!r}")
@@ -114,6 +118,7 @@ class Integrator:
         self.lookups = lookups  # how BTF lookups interpolate (btf_eval.BtfLookups)
         # Constant domes at BTF hits by a control variate (_btf_dome), read with the lights blended.
         self.dome_control = dome_control
+        self.up = np.asarray(up, np.float64)  # the scene's up axis (_dome_share)
         self.dome_lookups = replace(lookups, shadow_interpolation="blend", light_lookups="blend")
         # With MIS: one sample among the lights only light sampling finds, one of each other light.
         self.sampled_alone, self.escaping = lights.for_mis()
@@ -162,7 +167,7 @@ class Integrator:
             new_o = np.zeros_like(pos)
             new_d = np.zeros_like(pos)
             weight = np.zeros_like(pos)
-            bounce = _Bounce(np.full(len(pos), np.nan), np.zeros_like(pos), np.zeros_like(pos), np.ones(len(pos), bool))
+            bounce = _Bounce(np.full(len(pos), np.nan), np.zeros_like(pos), np.zeros_like(pos), np.ones(len(pos)))
             keep = np.zeros(len(alive), bool)
             for kind, shade in ((SOLID, self._shade_solid), (BTF, self._shade_btf)):
                 sel = np.nonzero(sub.kind == kind)[0]
@@ -244,7 +249,7 @@ class Integrator:
         ok = (cos_i > 1e-9) & (np.einsum("ij,ij->i", ng, wi) > 0) & (density > 0)
         k = np.nonzero(ok)[0]
         w = evaluate_pi_f_cos(ns[k], wo[k], wi[k], _take(inputs, k)) / np.pi / density[k, None]
-        return direct, (k, start[k], wi[k], w, (density[k], pos[k], ns[k], True))
+        return direct, (k, start[k], wi[k], w, (density[k], pos[k], ns[k], 1.0))
 
     def _light_sample(self, ns, ng, wo, inputs, start, seeds, wi, value, dist):
         """(N, 3) the light one sample per point brings: pi f cos_i / pi times value (L_i over its
@@ -324,17 +329,26 @@ class Integrator:
         # A bounce follows: the lights its ray can find share their light with it (MIS), but for
         # the constant domes, whose light a control variate takes whole (_btf_dome).
         mis = self.mis and continue_path
+        dome_share = self._dome_share(frame[2])
         for j, light in enumerate(self.escaping):
-            if self.dome_control and is_constant_dome(light):
-                direct += self._btf_dome(hits, pos, frame, substream(seeds, ESCAPING_TAG + j), rng, light)
+            tag = substream(seeds, ESCAPING_TAG + j)
+            share = dome_share if is_constant_dome(light) else np.zeros(n)
+            k = np.nonzero(share > 0)[0]
+            if len(k):
+                on = _take(hits, k), pos[k], tuple(axis[k] for axis in frame), tag[k]
+                direct[k] += share[k, None] * self._btf_dome(*on, rng, light)
+            k = np.nonzero(share < 1)[0]
+            if len(k) == 0:
                 continue
-            u = rng.random((n, 2))
-            wi, value, dist = light.sample(pos, u[:, 0], u[:, 1], frame[2])
+            sub, p, f = _take(hits, k), pos[k], tuple(axis[k] for axis in frame)
+            u = rng.random((len(k), 2))
+            wi, value, dist = light.sample(p, u[:, 0], u[:, 1], f[2])
+            value = value * (1.0 - share[k, None])
             if mis:
-                local = np.stack([np.einsum("ij,ij->i", wi, axis) for axis in frame], axis=1)
-                weight = power_heuristic(light.pdf(pos, wi, frame[2]), self._btf_bounce_density(hits, local))
+                local = np.stack([np.einsum("ij,ij->i", wi, axis) for axis in f], axis=1)
+                weight = power_heuristic(light.pdf(p, wi, f[2]), self._btf_bounce_density(sub, local))
                 value = value * weight[:, None]
-            direct += self._btf_light_sample(hits, pos, substream(seeds, ESCAPING_TAG + j), rng, wi, value, dist)
+            direct[k] += self._btf_light_sample(sub, p, tag[k], rng, wi, value, dist)
         if not continue_path:
             return direct, None
         # Indirect light: a direction in the tile frame at the hit, drawn from the BTF's light
@@ -352,8 +366,20 @@ class Integrator:
         f = self._btf_values(hits.slab[k], hits.fu[k], hits.fv[k], hits.wo[k], w_tile[k], rng, hits.tex[k])
         w = f / np.pi / density[k, None]
         start = pos[k] + wi[k] * (t_end[k] + self.tracer.eps)[:, None]
-        cast = (density[k], pos[k], frame[2][k], not self.dome_control) if self.mis else None
+        cast = (density[k], pos[k], frame[2][k], 1.0 - dome_share[k]) if self.mis else None
         return direct, (k, start, wi[k], w, cast)
+
+    def _dome_share(self, normals: np.ndarray) -> np.ndarray:
+        """(N,) how much of a constant dome's light BTF hits with these normals take by its control
+        variate (_btf_dome); light samples weighed against the bounces take the rest. The control
+        variate is quiet where the dome is open, and noisier than MIS with the light importance
+        where the scene hides much of it, as a floor does half the sky from a wall: all of it up to
+        DOME_CONTROL_FULL degrees from the scene's up axis, none past DOME_CONTROL_NONE, blended
+        between (both estimators are unbiased, so any share is)."""
+        if not self.dome_control:
+            return np.zeros(len(normals))
+        tilt = np.degrees(np.arccos(np.clip(normals @ self.up, -1.0, 1.0)))
+        return np.clip((DOME_CONTROL_NONE - tilt) / (DOME_CONTROL_NONE - DOME_CONTROL_FULL), 0.0, 1.0)
 
     def _btf_dome(self, hits, pos, frame, seeds, rng, dome):
         """(N, 3) a constant dome's light at BTF hits, by a control variate: its radiance c times
@@ -363,7 +389,8 @@ class Integrator:
         the BTF with the lights blended (self.dome_lookups), with the same neighbours picked, so on
         a flat open surface the two cancel and the dome adds no noise; the sample stays unbiased
         where the scene hides part of the dome or the surface curves. Bounces from the hits then
-        bring none of the dome back (escaped_radiance's constant_domes)."""
+        bring back only the share of the dome this did not take (_dome_share; escaped_radiance's
+        constant_domes)."""
         n = len(pos)
         xi = rng.random((n, 3)) if self.stochastic else None
         u = rng.random((n, 2))
@@ -485,13 +512,13 @@ class Integrator:
 class _Bounce:
     """What the bounce that cast each ray knew, for the light its ray finds leaving the scene:
     its BRDF density (MIS; NaN: the ray brings back no emission), its point and shading normal,
-    and whether the ray brings back the constant domes (not from a BTF hit that took their light
-    by its control variate)."""
+    and the share of the constant domes' light the ray brings back (less than 1 from a BTF hit
+    that took the rest by their control variate)."""
 
     density: np.ndarray  # (N,)
     point: np.ndarray  # (N, 3)
     normal: np.ndarray  # (N, 3)
-    constant_domes: np.ndarray  # (N,) bool
+    constant_domes: np.ndarray  # (N,) float
 
 
 def _take(arrays, sel):

@@ -168,6 +168,7 @@ def render_scene(
         brdf_sampling=brdf_sampling,
         lookups=lookups,
         dome_control=dome_control,
+        up=np.array([0.0, 1.0, 0.0]) if scene.up_axis == "Y" else np.array([0.0, 0.0, 1.0]),
     )
     timings["setup"] = time.perf_counter() - t
 
