@@ -384,8 +384,8 @@ class Integrator:
     def _btf_dome(self, hits, pos, frame, seeds, rng, dome):
         """(N, 3) a constant dome's light at BTF hits, by a control variate: its radiance c times
         the BTF's integral over the lights (BtfSampler.ambient: exactly what the dome gives a flat
-        tile with nothing else in its way), plus one cosine-distributed light sample of what differs
-        from that, the light through the shell and the scene minus c times the BTF there. Both read
+        tile with nothing else in its way), plus one light sample (drawn as the bounces are) of what
+        differs from that, the light through the shell and the scene minus c times the BTF there. Both read
         the BTF with the lights blended (self.dome_lookups), with the same neighbours picked, so on
         a flat open surface the two cancel and the dome adds no noise; the sample stays unbiased
         where the scene hides part of the dome or the surface curves. Bounces from the hits then
@@ -393,11 +393,15 @@ class Integrator:
         constant_domes)."""
         n = len(pos)
         xi = rng.random((n, 3)) if self.stochastic else None
-        u = rng.random((n, 2))
-        wi, value, dist = dome.sample(pos, u[:, 0], u[:, 1], frame[2])  # value = pi c / cos
+        # Drawn as the bounces are, from the light importance: the BTF over the density then stays
+        # near the albedo, so a sample the scene blocks takes away little more than the mean.
+        local, density = self._btf_bounce(hits, rng.random((n, 3)))
+        wi = local[:, :1] * frame[0] + local[:, 1:2] * frame[1] + local[:, 2:3] * frame[2]
+        wi /= np.maximum(np.linalg.norm(wi, axis=1, keepdims=True), 1e-300)
+        value = dome.radiance * np.where(density > 0, 1.0 / np.where(density > 0, density, 1.0), 0.0)[:, None]
+        dist = np.full(n, np.inf)
         through = self._btf_light_sample(hits, pos, seeds, rng, wi, value, dist, xi=xi, lookups=self.dome_lookups)
-        local = np.stack([np.einsum("ij,ij->i", wi, axis) for axis in frame], axis=1)
-        k = np.nonzero((local[:, 2] > 0) & (value.max(axis=1) > 0))[0]
+        k = np.nonzero((local[:, 2] > 0) & (density > 0))[0]
         control = np.zeros((n, 3))
         if len(k):
             f = self._btf_values(
