@@ -718,6 +718,20 @@ def test_bounces_drawn_from_the_light_importance_converge_to_the_cosine_estimate
     assert noise["mis"] < 0.75 * noise["cosine"], noise
 
 
+def test_a_wall_takes_its_constant_dome_by_mis_not_by_the_control_variate(bakes, tmp_path):
+    """Where the BTF surface stands upright (its normal 90 degrees from the scene's up axis: here
+    the quad read as if the stage were Y-up), a floor would hide half its sky, and the control
+    variate would add noise: the dome is all MIS there, the image the same with and without it."""
+    import dataclasses
+
+    from usdbtf.renderer.pipeline import render_scene
+    from usdbtf.usd.render_scene import read_render_scene
+
+    wall = dataclasses.replace(read_render_scene(str(_glossy_quad(bakes, tmp_path))), up_axis="Y")
+    images = [render_scene(wall, resolution=(24, 24), spp=4, dome_control=c).image for c in (True, False)]
+    np.testing.assert_array_equal(images[0], images[1])
+
+
 def test_a_constant_dome_by_its_control_variate_converges_to_the_same_image_with_less_noise(bakes, tmp_path):
     """The glossy spheres' quad: its constant dome taken at the BTF hits by the control variate
     (the BTF's integral over the lights, plus a light sample of what differs from it) agrees with

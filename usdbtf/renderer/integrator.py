@@ -12,9 +12,10 @@ scene brings back the domes and distant lights with an angle, weighed the other 
 (LightSet.escaped_radiance). Delta and sphere lights are found by light sampling only. BTF
 surfaces do the same with their light importance (usdbtf.core.light_cells) as the density their
 bounces are drawn with (the cosine for a bake without one), one light sample among the delta and
-sphere lights and one of each other light, but for constant domes, which they take by a control
-variate (_btf_dome: the BTF's integral over the lights, plus a sample of what differs) and their
-bounces then do not bring back; camera rays that escape see the dome: no light is counted twice.
+sphere lights and one of each other light, but for constant domes, of which they take a share
+(by the normal's tilt from the scene's up axis) by a control variate (_btf_dome: the BTF's integral
+over the lights, plus a sample of what differs) that their bounces then do not bring back; camera
+rays that escape see the dome: no light is counted twice.
 `brdf_sampling="cosine"` is the earlier estimator (cosine bounces, next-event estimation only),
 kept to check the two against each other.
 """
@@ -327,7 +328,7 @@ class Integrator:
             wi, value, dist = self.sampled_alone.sample(pos, rng.random((n, 3)), frame[2])
             direct += self._btf_light_sample(hits, pos, seeds, rng, wi, value, dist)
         # A bounce follows: the lights its ray can find share their light with it (MIS), but for
-        # the constant domes, whose light a control variate takes whole (_btf_dome).
+        # the share of the constant domes that their control variate takes (_dome_share, _btf_dome).
         mis = self.mis and continue_path
         dome_share = self._dome_share(frame[2])
         for j, light in enumerate(self.escaping):
