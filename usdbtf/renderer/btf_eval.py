@@ -352,6 +352,11 @@ def eval_values_blending_views(
                     _add_value(out, n, weight, values[iv[k], iu[k], oi[a], ii[b]], half)
 
 
+def _float64(*arrays):
+    """The arrays as C-contiguous float64 (what the kernels take); None stays None."""
+    return tuple(None if a is None else np.ascontiguousarray(a, np.float64) for a in arrays)
+
+
 # Rings and meridians of the quadrature that integrates the light interpolation's weights.
 WEIGHT_QUADRATURE = (256, 512)
 
@@ -560,20 +565,20 @@ class BtfSampler:
         float32) over the row-major texels, as BLAS products: for Tucker (U C_t) W^T, the cheaper
         order, for the NMF the clamped factors F_t G_t; squared for the "sqrt" encodings. From the
         raw store's blocks for a raw sampler."""
-        d_view, d_light = len(self.dirs), len(self.dirs)
-        block = max(1, VALUE_BLOCK_BYTES // (4 * d_view * d_light * 3))
+        d = len(self.dirs)  # views and lights share one direction set
+        block = max(1, VALUE_BLOCK_BYTES // (4 * d * d * 3))
         if self.raw:
             store = self.btf.raw
             h, w = store.shape[:2]
             rows = max(1, block // w)
             for r0 in range(0, h, rows):
                 r1 = min(h, r0 + rows)
-                yield r0 * w, r1 * w, store.texel_block(r0, r1, 0, w).reshape((r1 - r0) * w, d_view, d_light, 3)
+                yield r0 * w, r1 * w, store.texel_block(r0, r1, 0, w).reshape((r1 - r0) * w, d, d, 3)
             return
         h, w = self.texels
         k = len(self.light_counts)
         # light basis as (P, D x RGB): a product's rows are then (D, RGB) images of a slot
-        light_rows = np.ascontiguousarray(self.light_basis.transpose(1, 0, 2).reshape(-1, d_light * 3))
+        light_rows = np.ascontiguousarray(self.light_basis.transpose(1, 0, 2).reshape(-1, d * 3))
         light_coeffs = self.light_coeffs.reshape(h * w, self.light_coeffs.shape[2])
         view_coeffs = self.view_coeffs.reshape(h * w, self.view_coeffs.shape[2])
         for start in range(0, h * w, block):
@@ -586,7 +591,7 @@ class BtfSampler:
                 a = view.transpose(0, 2, 1) @ np.maximum(light @ light_rows, 0)  # F (m, D, K) G (m, K, D x RGB)
             if self.square:
                 np.square(a, out=a)
-            yield start, stop, a.reshape(stop - start, d_view, d_light, 3)
+            yield start, stop, a.reshape(stop - start, d, d, 3)
 
     def _decode_values(self) -> bool:
         """Every grid point's value, in half precision (_value_blocks). False (nothing kept) where a
@@ -607,7 +612,7 @@ class BtfSampler:
         integral over the lights divided by pi (ambient's table), built at the first call."""
         if self._ambient is None:
             weights = light_integral_weights(self.dirs, self.n_theta, self.n_phi).astype(np.float32) / np.float32(np.pi)
-            h, w = self.btf.resolution[1], self.btf.resolution[0]
+            w, h = self.btf.resolution
             out = np.empty((h * w, len(self.dirs), 3), np.float32)
             if self.values is not None:
                 flat = self.values.reshape(h * w, len(self.dirs), len(self.dirs), 3)
@@ -689,17 +694,10 @@ class BtfSampler:
         light_lookups "pick" one light (see eval_compressed); None blends them all (BTF.eval's
         value). hit (N, 3): the points seen, in tile metres, which the parallax view interpolation
         (reproject; with xi, on a grid) and the shadow-keeping light lookups follow."""
-        n = len(fu)
-        out = np.zeros((n, 3))
-        if n == 0:
-            return out
-        fu = np.ascontiguousarray(fu, np.float64)
-        fv = np.ascontiguousarray(fv, np.float64)
-        wo = np.ascontiguousarray(wo, np.float64)
-        wi = np.ascontiguousarray(wi, np.float64)
+        if len(fu) == 0:
+            return np.zeros((0, 3))
+        fu, fv, wo, wi, hit = _float64(fu, fv, wo, wi, hit)
         on_grid = hit is not None and self.n_theta > 0
-        if on_grid:
-            hit = np.ascontiguousarray(hit, np.float64)
         light_idx, light_w = np.zeros((0, 4), np.int64), np.zeros((0, 4))
         if on_grid and lookups.shadow_interpolation == "vmf":
             light_idx, light_w = self.shadowed_lights(hit, wi)
@@ -727,10 +725,8 @@ class BtfSampler:
         up[:, 2] = 1.0  # any light above the surface: the table's one "light" is the integral
         light_idx, light_w = np.zeros((n, 4), np.int64), np.zeros((n, 4))
         light_w[:, 0] = 1.0
-        args = [np.ascontiguousarray(a, np.float64) for a in (fu, fv, wo)]
-        if hit is not None:
-            hit = np.ascontiguousarray(hit, np.float64)
-        return self._lookup(*args, up, xi, hit, light_idx, light_w, lookups, self.ambient_values)
+        fu, fv, wo, hit = _float64(fu, fv, wo, hit)
+        return self._lookup(fu, fv, wo, up, xi, hit, light_idx, light_w, lookups, self.ambient_values)
 
     def _lookup(self, fu, fv, wo, wi, xi, hit, light_idx, light_w, lookups, table) -> np.ndarray:
         """__call__ once the light neighbours are known: the view interpolation, then the form's

@@ -267,27 +267,32 @@ class Integrator:
 
     # -- BTF surfaces -----------------------------------------------------------------------
 
-    def _btf_values(self, slab, fu, fv, wo, wi, rng, tex, xi=None, lookups=None):
-        """BTF values at hits (their slabs, tile fractions, view and light in the tile frame, and
-        tex: the points seen, in tile metres, for the interpolations that follow them). xi: the
-        numbers that pick neighbours (drawn here when None and the lookups pick); lookups: other
-        than the integrator's."""
-        out = np.zeros((len(slab), 3))
-        which = self.shell.btf[slab]
-        if xi is None and self.stochastic:
-            xi = rng.random((len(slab), 3))
+    def _btf_values(self, hits, k, wi, rng, xi=None, lookups=None):
+        """BTF values at the BTF hits k (indices into hits: their slabs, tile fractions, views in
+        the tile frame and the points seen, in tile metres, for the interpolations that follow
+        them) for the tile-frame lights wi (len(k), 3). xi: the numbers that pick neighbours, one
+        row per hit of hits (drawn here when None and the lookups pick); lookups: other than the
+        integrator's."""
+        out = np.zeros((len(k), 3))
+        which = self.shell.btf[hits.slab[k]]
+        picks = None
+        if xi is not None:
+            picks = xi[k]
+        elif self.stochastic:
+            picks = rng.random((len(k), 3))
         for m in np.unique(which):
-            k = np.nonzero(which == m)[0]
-            out[k] = self.samplers[m](
-                fu[k],
-                fv[k],
-                wo[k],
-                wi[k],
-                None if xi is None else xi[k],
-                tex[k],
+            j = np.nonzero(which == m)[0]
+            h = k[j]
+            out[j] = self.samplers[m](
+                hits.fu[h],
+                hits.fv[h],
+                hits.wo[h],
+                wi[j],
+                None if picks is None else picks[j],
+                hits.tex[h],
                 lookups=self.lookups if lookups is None else lookups,
             )
-        self.stats.btf_evaluations += len(slab)
+        self.stats.btf_evaluations += len(k)
         return out
 
     def _btf_ambient(self, hits, xi):
@@ -364,7 +369,7 @@ class Integrator:
         # The BTF at the direction the way out gives in the slab's texture space, as a light sample
         # along wi takes it (_btf_light_sample): the two strategies then integrate the same values,
         # which MIS needs (on a curved mesh the slab's direction differs from the frame's, local).
-        f = self._btf_values(hits.slab[k], hits.fu[k], hits.fv[k], hits.wo[k], w_tile[k], rng, hits.tex[k])
+        f = self._btf_values(hits, k, w_tile[k], rng)
         w = f / np.pi / density[k, None]
         start = pos[k] + wi[k] * (t_end[k] + self.tracer.eps)[:, None]
         cast = (density[k], pos[k], frame[2][k], 1.0 - dome_share[k]) if self.mis else None
@@ -405,17 +410,7 @@ class Integrator:
         k = np.nonzero((local[:, 2] > 0) & (density > 0))[0]
         control = np.zeros((n, 3))
         if len(k):
-            f = self._btf_values(
-                hits.slab[k],
-                hits.fu[k],
-                hits.fv[k],
-                hits.wo[k],
-                local[k],
-                rng,
-                hits.tex[k],
-                xi=None if xi is None else xi[k],
-                lookups=self.dome_lookups,
-            )
+            f = self._btf_values(hits, k, local[k], rng, xi=xi, lookups=self.dome_lookups)
             control[k] = f / np.pi * value[k]
         return dome.radiance * self._btf_ambient(hits, xi) + through - control
 
@@ -472,17 +467,7 @@ class Integrator:
             )
         k = np.nonzero(vis)[0]
         if len(k):
-            f = self._btf_values(
-                hits.slab[k],
-                hits.fu[k],
-                hits.fv[k],
-                hits.wo[k],
-                w_tile[k],
-                rng,
-                hits.tex[k],
-                xi=None if xi is None else xi[k],
-                lookups=lookups,
-            )
+            f = self._btf_values(hits, k, w_tile[k], rng, xi=xi, lookups=lookups)
             direct[k] = f / np.pi * value[k]
         return direct
 
