@@ -18,10 +18,10 @@ from pathlib import Path
 import numpy as np
 
 from usdbtf.core.directions import grid_directions
-from usdbtf.core.settings import BakeSettings
+from usdbtf.core.settings import LIGHT_FOOTPRINTS, BakeSettings
 from usdbtf.core.trace import PeriodicTracer
 from usdbtf.precompute.run import precompute
-from usdbtf.shade.direct import prepare_view, shade_view
+from usdbtf.shade.direct import light_strata, prepare_view, shade_view
 from usdbtf.shade.run import map_frame
 from usdbtf.tools.samples import generate
 from usdbtf.usd.read import read_tile
@@ -53,20 +53,24 @@ def main() -> int:
         frame = map_frame(pre.grid)
         evaluations = int(view.valid.sum()) * len(dirs)
 
-        def rate(**visibility_source) -> float:
+        spp2 = pre.grid.samples_per_texel
+        strata = {fp: light_strata(settings.directions, spp2, fp) for fp in LIGHT_FOOTPRINTS}
+
+        def rate(footprint: str, **visibility_source) -> float:
             best = np.inf
             for _ in range(3):
                 t = time.perf_counter()
-                shade_view(view, dirs[o], dirs, pre.grid.samples_per_texel, frame, **visibility_source)
+                shade_view(view, dirs[o], dirs, spp2, frame, **visibility_source, strata=strata[footprint])
                 best = min(best, time.perf_counter() - t)
             return round(evaluations / best / 1e6, 1)
 
-        result = {
-            "view": o,
-            "evaluations": evaluations,
-            "with_shadow_map_lookups_M_per_s": rate(shadow_maps=pre.shadow_maps),
-            "brdf_loop_alone_M_per_s": rate(visibility=np.ones((len(dirs), len(view.valid)), np.float32)),
-        }
+        ones = np.ones((len(dirs), len(view.valid)), np.float32)
+        result: dict = {"view": o, "evaluations": evaluations}
+        for fp in LIGHT_FOOTPRINTS:  # the footprint's cost: the lobe at each sample's own direction
+            result[f"{fp}_footprint"] = {
+                "with_shadow_map_lookups_M_per_s": rate(fp, shadow_maps=pre.shadow_maps),
+                "brdf_loop_alone_M_per_s": rate(fp, visibility=ones),
+            }
     print(json.dumps(result, indent=1))
     return 0
 

@@ -618,6 +618,7 @@ def test_the_python_api_refuses_bad_arguments_as_usage_errors(tmp_path):
         ),
         "resolution must be (W, H) integers": lambda: BakeSettings(resolution="64"),
         "--spp must be an integer": lambda: BakeSettings(spp=2.5),
+        "--light-footprint must be one of cell, point": lambda: BakeSettings(light_footprint="area"),
     }
     for needle, call in refusals.items():
         with pytest.raises(UsageError, match=re.escape(needle)):

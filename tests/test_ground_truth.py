@@ -291,11 +291,32 @@ def test_explain_on_a_plane_tile_reports_every_cause_near_zero(tmp_path):
         "light interpolation and shadows",
         "light direction",
         "texel resolution and filtering",
+        "interreflection depth",
     }
     for cause in causes.values():
         assert abs(cause["difference"]) < 0.01, cause
     text = _cli(*args).stdout
     assert all(name in text for name in causes) and "Monte Carlo noise" in text
+
+
+def test_explain_finds_the_light_a_direct_light_bake_of_a_groove_misses(tmp_path):
+    """A white V-groove baked with direct light only (--bounces 0) against a ground truth whose
+    light bounces 3 times in the grooves: the interreflection depth cause renders the ground truth
+    at the bake's 0 bounces, which the BTF matches, and so accounts for most of the figure
+    (measured: FLIP 0.399 against the 3-bounce ground truth, 0.089 against the 0-bounce one)."""
+    bake = tmp_path / "groove_btf.usda"
+    usdbtf.bake(
+        str(SAMPLES / "vgroove.usda"),
+        bake,
+        BakeSettings(directions=grid_directions(8, 16), resolution=(8, 8), spp=2, bounces=0),
+    )
+    scene = _quad_scene(tmp_path / "groove.usda", bake, 3.0, (0.2, -0.3, 1.0), (0.3, 0.4, 0.8), intensity=3.0)
+    args = ("validate-bake", scene, "--resolution", "32x32", "--spp", "4", "--truth-spp", "16", "--quiet", "--explain")
+    r = _cli(*args, "--json")
+    (explained,) = json.loads(r.stdout)["explain"]
+    depth = {c["cause"]: c for c in explained["causes"]}["interreflection depth"]
+    assert depth["variant"] == "the ground truth at the bake's --bounces (0, not 3)"
+    assert depth["difference"] < -0.5 * explained["flip_mean"], depth
 
 
 def test_ground_truth_of_a_bake_whose_tile_is_gone_is_one_line(bakes, tmp_path):

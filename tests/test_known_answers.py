@@ -99,16 +99,90 @@ def reference_ggx_pi_f_cos(wo, wi, kd, f0, roughness):
     return np.pi * brdf * cos_i
 
 
-def test_flat_ggx_plane_gives_pi_f_cos_theta_i(tmp_path):
+def cell_stratum_centres(n_theta, n_phi, k, j, m):
+    """The m x m equal-solid-angle strata centres of grid direction (k, j)'s cell (docs/DESIGN.md
+    section 4), written out here from the contract: uniform in cos theta over the ring, in phi
+    over the sector."""
+    c0, c1 = np.cos(k * np.pi / 2 / n_theta), np.cos((k + 1) * np.pi / 2 / n_theta)
+    out = []
+    for a in range(m):
+        cos_t = c0 - (a + 0.5) / m * (c0 - c1)
+        for b in range(m):
+            phi = (j - 0.5 + (b + 0.5) / m) * 2 * np.pi / n_phi
+            s = np.sqrt(1 - cos_t**2)
+            out.append([s * np.cos(phi), s * np.sin(phi), cos_t])
+    return np.array(out)
+
+
+@pytest.mark.parametrize("footprint", ["point", "cell"])
+def test_flat_ggx_plane_gives_pi_f_cos_theta_i(tmp_path, footprint):
+    """At the light itself (point), or with the lobe averaged over the light's cell (cell: the 2 x
+    2 samples of a texel take the cell's 4 strata) and the diffuse term at the light."""
     kd, f0, rough = np.array([0.2, 0.1, 0.05]), np.array([0.3, 0.5, 0.9]), 0.5
     mat = MaterialSpec("ggx", diffuse=tuple(kd), specular=tuple(f0), roughness=rough, use_specular_workflow=True)
     spec = TileSpec([grid_mesh("plane", 1, 1, material="ggx")], [mat])
-    btf = bake_spec(tmp_path, spec)
+    btf = bake_spec(tmp_path, spec, light_footprint=footprint)
     dirs = btf.directions
+    black = np.zeros(3)
     for o in range(len(dirs)):
         for i in range(len(dirs)):
-            expected = reference_ggx_pi_f_cos(dirs[o], dirs[i], kd, f0, rough)
+            if footprint == "point":
+                expected = reference_ggx_pi_f_cos(dirs[o], dirs[i], kd, f0, rough)
+            else:
+                lobe = [
+                    reference_ggx_pi_f_cos(dirs[o], w, black, f0, rough)
+                    for w in cell_stratum_centres(4, 8, *divmod(i, 8), 2)
+                ]
+                expected = kd * dirs[i, 2] + np.mean(lobe, axis=0)
             np.testing.assert_allclose(btf.raw_image(o, i), np.broadcast_to(expected, (8, 8, 3)), rtol=2e-5, atol=1e-6)
+
+
+def test_the_cell_footprint_keeps_a_glossy_planes_energy_at_grazing_views():
+    """A flat glossy plane (kd 0.2, F0 0.3, roughness 0.3) seen from every ring of the 8x16 grid:
+    the light it reflects, as the renderer integrates it from the grid lights (sum of BTF x the
+    cell's solid angle / pi), against the integral of its BRDF (a 256 x 512 quadrature of the
+    vectorised BRDF, itself checked against the textbook above). With the lobe at the lights
+    (point) the sum overshoots wherever the lobe is narrower than a cell: measured 1.3x at 51 deg,
+    1.8x at 62, 2.9x at 73, 7.3x at 84 (the mirror direction falls on a grid light). With the lobe
+    averaged over the cell at 6 x 6 samples: within 0.3 % up to 62 deg, 2.6 % low at 73, and 26 %
+    low at 84 deg, where the lobe is narrower than a stratum (it converges there with more
+    samples: 0.995 at 24 x 24)."""
+    from usdbtf.core.brdf import evaluate_pi_f_cos, view_specular_factor
+    from usdbtf.core.light_cells import direction_solid_angles
+    from usdbtf.core.materials import ShadingInputs
+    from usdbtf.shade.direct import ViewSamples, light_strata, shade_view
+    from usdbtf.shade.visibility import MapFrame
+
+    grid, n = (8, 16), 36
+    kd, f0, roughness = 0.2, 0.3, 0.3
+    alpha2 = roughness**4
+    dirs = grid_directions(*grid)
+    fine = grid_directions(256, 512).vectors
+    fine_omega = direction_solid_angles((256, 512))
+    frame = MapFrame(0.0, 0.0, 1.0, 1.0, 0.0, 1, 1)
+    up = np.tile([0.0, 0.0, 1.0], (n, 1))
+    ratios = {}
+    for k in range(grid[0]):
+        wo = dirs.vectors[k * grid[1]]
+        m = len(fine)
+        inputs = ShadingInputs(np.full((m, 3), kd), np.full((m, 3), f0), np.full(m, roughness**2), np.ones(m, bool))
+        exact = (
+            evaluate_pi_f_cos(np.tile([0.0, 0.0, 1.0], (m, 1)), np.tile(wo, (m, 1)), fine, inputs)[:, 0] @ fine_omega
+        )
+        view = ViewSamples(
+            np.ones(n, bool), np.zeros((n, 3)), up, up, np.full(n, wo[2]),
+            np.full(n, float(view_specular_factor(wo[2], alpha2))), np.full((n, 3), kd), np.full((n, 3), f0),
+            np.full(n, alpha2), np.ones(n, bool),
+        )  # fmt: skip
+        for footprint in ("point", "cell"):
+            strata = light_strata(dirs, n, footprint)
+            ones = np.ones((len(dirs), n), np.float32)
+            values = shade_view(view, wo, dirs.vectors, n, frame, visibility=ones, strata=strata)[0, :, 0]
+            ratios[footprint, k] = values @ direction_solid_angles(grid) / exact
+    assert ratios["point", 7] > 5.0 and ratios["point", 6] > 2.5
+    for k in range(6):
+        assert abs(ratios["cell", k] - 1) < 0.01, (k, ratios["cell", k])
+    assert abs(ratios["cell", 6] - 1) < 0.05 and 0.6 < ratios["cell", 7] < 1.0
 
 
 @pytest.mark.parametrize("shadows", ["vsm", "exact"])
@@ -362,3 +436,39 @@ def test_direction_weights_are_continuous_through_the_pole_and_agree_with_the_re
         direction_weights(w[n, 0], w[n, 1], w[n, 2], 8, 16, vectors, ki, kw)
         np.testing.assert_array_equal(ki, idx[n])
         np.testing.assert_allclose(kw, wts[n], atol=1e-12)
+
+
+def test_cell_strata_tile_each_cell_and_every_texel_takes_each_stratum_once():
+    """cell_strata's strata lie inside their direction's cell and have equal solid angle (their cos
+    theta are evenly spaced across the ring); light_strata gives a texel's spp^2 samples each
+    stratum once, and under `point`, off the grid or at one sample the light itself."""
+    from usdbtf.core.directions import cell_strata
+    from usdbtf.shade.direct import light_strata
+
+    dirs = grid_directions(4, 8)
+    strata = cell_strata(dirs, 3)
+    theta = np.degrees(np.arccos(strata[..., 2]))
+    phi = np.degrees(np.arctan2(strata[..., 1], strata[..., 0]))
+    k, j = np.divmod(np.arange(32), 8)
+    assert ((theta >= 22.5 * k[:, None]) & (theta <= 22.5 * (k[:, None] + 1))).all()
+    off = (phi - 45.0 * j[:, None] + 180.0) % 360.0 - 180.0
+    assert (np.abs(off) <= 22.5).all()
+    steps = np.diff(strata[..., 2].reshape(32, 3, 3)[:, :, 0], axis=1)
+    np.testing.assert_allclose(steps, steps[:, :1].repeat(2, axis=1))
+    per_sample = light_strata(dirs, 9, "cell")
+    for i in range(32):
+        assert sorted(map(tuple, per_sample[i])) == sorted(map(tuple, strata[i]))
+    assert len({tuple(r) for r in per_sample[5, :3]}) == 3  # a sample row does not keep one stratum row
+    listed = explicit_directions(dirs.vectors)
+    for d, same in (
+        (dirs, light_strata(dirs, 9, "point")),
+        (dirs, light_strata(dirs, 1, "cell")),
+        (listed, light_strata(listed, 9, "cell")),
+    ):
+        np.testing.assert_array_equal(same, np.repeat(d.vectors[:, None], same.shape[1], axis=1))
+
+
+def test_bakes_recorded_before_the_light_footprint_read_as_point():
+    old = {k: v for k, v in BakeSettings().to_full_json().items() if k != "light_footprint"}
+    assert BakeSettings.from_full_json(old).light_footprint == "point"
+    assert BakeSettings.from_full_json(BakeSettings().to_full_json()).light_footprint == "cell"

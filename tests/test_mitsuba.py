@@ -173,8 +173,8 @@ def bakes(tmp_path_factory):
     root = tmp_path_factory.mktemp("mitsuba")
     cache = {}
 
-    def get(tile: str, shadows: str):
-        key = (tile, shadows)
+    def get(tile: str, shadows: str, light_footprint: str = "cell"):
+        key = (tile, shadows, light_footprint)
         if key not in cache:
             spec = {"plane": ggx_plane_tile, **TILES}[tile]()
             stage = write_tile_stage(root / f"{tile}.usda", spec)
@@ -182,7 +182,15 @@ def bakes(tmp_path_factory):
             usdbtf.bake(
                 str(stage),
                 out,
-                BakeSettings(directions=DIRS, resolution=RES, spp=SPP, bounces=0, shadows=shadows, keep_raw=True),
+                BakeSettings(
+                    directions=DIRS,
+                    resolution=RES,
+                    spp=SPP,
+                    bounces=0,
+                    shadows=shadows,
+                    light_footprint=light_footprint,
+                    keep_raw=True,
+                ),
             )
             btf = usdbtf.open_btf(out)
             origin, size, z_ref, _ = footprint(spec)
@@ -377,10 +385,11 @@ def test_vsm_shadows_match_mitsuba_away_from_edges(bakes, mitsuba_estimates, til
 
 
 def test_flat_ggx_plane_matches_mitsuba_for_every_pair(bakes):
-    """A flat GGX plane (kd 0, F0 1, roughness 0.5): every texel of every (view, light) image
-    equals Mitsuba's roughconductor. The value is the same at every point, so Mitsuba needs only
-    a few rays per pair and there is no sampling noise: rtol 2e-5 (float32 in both; measured 2.4e-6)."""
-    btf = bakes("plane", "exact")
+    """A flat GGX plane (kd 0, F0 1, roughness 0.5) with the lobe at the light itself
+    (`--light-footprint point`): every texel of every (view, light) image equals Mitsuba's
+    roughconductor. The value is the same at every point, so Mitsuba needs only a few rays per
+    pair and there is no sampling noise: rtol 2e-5 (float32 in both; measured 2.4e-6)."""
+    btf = bakes("plane", "exact", "point")
     spec = ggx_plane_tile()
     mt = MitsubaTile(spec, copies=1)
     rng = np.random.default_rng(3)
@@ -396,6 +405,37 @@ def test_flat_ggx_plane_matches_mitsuba_for_every_pair(bakes):
             )
             worst = max(worst, float((np.abs(img - values[0]) / np.maximum(values[0], 1e-6)).max()))
     print(f"GGX plane: {len(DIRS) ** 2} pairs, max relative difference {worst:.2e}, {mt.rays} rays")
+
+
+def test_flat_ggx_plane_with_the_cell_footprint_is_mitsubas_lobe_averaged_over_the_cell(bakes):
+    """The same plane under the default `--light-footprint cell` (docs/DESIGN.md section 4): each
+    image equals the mean of Mitsuba's roughconductor lit from each of the light's SPP x SPP
+    strata in turn (the strata written out from the contract here, not taken from usdbtf), for
+    every light and a quarter of the views; same tolerance as the point test."""
+    btf = bakes("plane", "exact")
+    mt = MitsubaTile(ggx_plane_tile(), copies=1)
+    rng = np.random.default_rng(4)
+    n_theta, n_phi = DIRS.grid
+    edges = np.cos(np.arange(n_theta + 1) * (0.5 * np.pi / n_theta))
+    centre = (np.arange(SPP) + 0.5) / SPP
+    views = range(0, len(DIRS), 4)
+    scene = mt.scene(DIRS.vectors[0])
+    for i in range(len(DIRS)):
+        k, j = divmod(i, n_phi)
+        cos_t = edges[k] - centre * (edges[k] - edges[k + 1])
+        phi = (j - 0.5 + centre) * (2 * np.pi / n_phi)
+        sums = np.zeros((len(views), 3))
+        for c in cos_t:
+            for p in phi:
+                s = math.sqrt(1 - c * c)
+                mt.set_light(scene, np.array([s * math.cos(p), s * math.sin(p), c]))
+                for n, o in enumerate(views):
+                    sums[n] += mt.sample_values(scene, DIRS.vectors[o], rng.random((1, 2)))[0]
+        for n, o in enumerate(views):
+            img = btf.raw_image(o, i)
+            np.testing.assert_allclose(
+                img, np.broadcast_to(sums[n] / SPP**2, img.shape), rtol=2e-5, atol=1e-6, err_msg=f"view {o} light {i}"
+            )
 
 
 # -- the ground truth's geometry, rendered by Mitsuba from `usdbtf instance`'s layer -----------

@@ -125,6 +125,13 @@ def _add_bake_parser(sub) -> None:
         choices=("vsm", "exact"),
         help="light visibility: variance shadow maps (default) or exact embree shadow rays",
     )
+    b.add_argument(
+        "--light-footprint",
+        choices=("cell", "point"),
+        help="a grid light's glossy highlight: averaged over the light's cell of the grid (default; "
+        "the BTF then holds the energy its interpolation spreads over the cell) or at the light's "
+        "own direction (a point sample, like a measured BTF)",
+    )
     b.add_argument("--seed", type=_non_negative_int, help="seed of the sample jitter (default 0)")
     b.add_argument(
         "--time",
@@ -905,6 +912,7 @@ _SETTING_OPTIONS = (
     ("network_points", "network_points"),
     ("alpha_rays", "alpha_rays"),
     ("shadows", "shadows"),
+    ("light_footprint", "light_footprint"),
     ("seed", "seed"),
     ("time", "time"),
     ("beta", "beta"),

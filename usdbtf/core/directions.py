@@ -61,6 +61,28 @@ def grid_directions(n_theta: int, n_phi: int) -> DirectionSet:
     return DirectionSet(vectors.reshape(-1, 3), grid=(n_theta, n_phi))
 
 
+def cell_strata(directions: DirectionSet, per_axis: int) -> np.ndarray:
+    """(D, per_axis^2, 3) the centres of per_axis x per_axis strata of equal solid angle over each
+    grid direction's cell (theta in [k, k + 1] x 90deg / Ntheta, phi in [j - 1/2, j + 1/2] x
+    360deg / Nphi; strata uniform in cos theta and phi), row-major in (theta, phi). Off the grid,
+    or with one stratum, each direction is its only stratum: explicit lists have no cells."""
+    v = directions.vectors
+    if directions.grid is None or per_axis == 1:
+        return np.repeat(v[:, None, :], per_axis * per_axis, axis=1)
+    n_theta, n_phi = directions.grid
+    edges = np.cos(np.arange(n_theta + 1) * (0.5 * np.pi / n_theta))
+    u = (np.arange(per_axis) + 0.5) / per_axis
+    cos_t = edges[:-1, None] - u[None, :] * (edges[:-1] - edges[1:])[:, None]  # (n_theta, m)
+    phi = (np.arange(n_phi)[:, None] - 0.5 + u[None, :]) * (2 * np.pi / n_phi)  # (n_phi, m)
+    sin_t = np.sqrt(1.0 - cos_t**2)
+    shape = (n_theta, n_phi, per_axis, per_axis)
+    ct = np.broadcast_to(cos_t[:, None, :, None], shape)
+    st = np.broadcast_to(sin_t[:, None, :, None], shape)
+    ph = np.broadcast_to(phi[None, :, None, :], shape)
+    out = np.stack([st * np.cos(ph), st * np.sin(ph), ct], axis=-1)
+    return out.reshape(n_theta * n_phi, per_axis * per_axis, 3)
+
+
 def explicit_directions(vectors) -> DirectionSet:
     """An arbitrary set of upper-hemisphere unit vectors (normalised here)."""
     v = np.asarray(vectors, dtype=np.float64)

@@ -18,6 +18,9 @@ SHADOW_MODES = ("vsm", "exact")
 # visibility of a block's samples, at least one texel's, in a fixed stack buffer (shade/direct.py).
 MAX_SPP = 64
 GI_MODES = ("network", "pathtrace")
+# How a grid light meets a glossy lobe (docs/DESIGN.md section 4): averaged over the light's cell,
+# or at the light's own direction.
+LIGHT_FOOTPRINTS = ("cell", "point")
 # The raw store's values: float32, or float16 at half the disk (relative rounding 2^-11, values
 # up to 65504: docs/FARM.md).
 RAW_DTYPES = ("float32", "float16")
@@ -32,6 +35,7 @@ class BakeSettings:
     spp: int = 6
     bounces: int = 3
     shadows: str = "vsm"
+    light_footprint: str = "cell"
     gi: str = "network"
     links: int = 4
     network_points: int = 65536
@@ -71,6 +75,10 @@ class BakeSettings:
                 raise UsageError(f"--{name.replace('_', '-')} must be positive, got {getattr(self, name)}")
         if self.shadows not in SHADOW_MODES:
             raise UsageError(f"--shadows must be one of {', '.join(SHADOW_MODES)}, got {self.shadows!r}")
+        if self.light_footprint not in LIGHT_FOOTPRINTS:
+            raise UsageError(
+                f"--light-footprint must be one of {', '.join(LIGHT_FOOTPRINTS)}, got {self.light_footprint!r}"
+            )
         if self.seed < 0:
             raise UsageError(f"--seed must be 0 or more, got {self.seed}")
         if self.raw_dtype not in RAW_DTYPES:
@@ -96,6 +104,8 @@ class BakeSettings:
     @classmethod
     def from_full_json(cls, value: dict) -> "BakeSettings":
         d = value["directions"]
+        # records older than the setting were baked with the lobe at the light itself
+        value = {"light_footprint": "point", **value}
         directions = DirectionSet(np.asarray(d["vectors"], np.float64), tuple(d["grid"]) if d["grid"] else None)
         return cls(**{**value, "directions": directions, "resolution": tuple(value["resolution"])})
 
@@ -106,6 +116,7 @@ class BakeSettings:
             "spp": self.spp,
             "bounces": self.bounces,
             "shadows": self.shadows,
+            "light_footprint": self.light_footprint,
             "gi": self.gi,
             "links": self.links,
             "network_points": self.network_points,

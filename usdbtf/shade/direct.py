@@ -8,12 +8,14 @@ texel-averaged BTF values pi * f * cos_i * V (docs/DESIGN.md section 4).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 from numba import njit, prange
 
 from usdbtf.core.brdf import pair_terms, specular_common, view_specular_factor
+from usdbtf.core.directions import DirectionSet, cell_strata
 from usdbtf.core.materials import evaluate_materials, shading_normals
 from usdbtf.core.scene import TileScene
 from usdbtf.core.scene_arrays import interpolate_corners
@@ -104,6 +106,21 @@ def pack_view(view: ViewSamples, frame: MapFrame) -> np.ndarray:
     return np.ascontiguousarray(np.concatenate(rows, axis=0), np.float32)
 
 
+def light_strata(directions: DirectionSet, samples_per_texel: int, footprint: str) -> np.ndarray:
+    """(D, samples_per_texel, 3): the direction at which each sample of a texel evaluates the
+    specular lobe of each light (docs/DESIGN.md section 4). Under the `cell` footprint on a grid,
+    the texel's spp^2 samples take the spp^2 strata of the light's cell, one each, in an order that
+    does not follow the samples' rows (stratum (s g) mod spp^2, g coprime near 0.618 spp^2), so the
+    texel average is also the lobe's average over the cell; under `point`, every sample takes the
+    light itself."""
+    per_axis = math.isqrt(samples_per_texel) if footprint == "cell" else 1
+    strata = cell_strata(directions, per_axis)
+    n = per_axis * per_axis
+    step = next(g for g in range(max(1, round(0.618 * n)), 2 * n + 1) if math.gcd(g, n) == 1)
+    order = (np.arange(samples_per_texel) * step) % n
+    return np.ascontiguousarray(strata[:, order])
+
+
 def shade_view(
     view: ViewSamples,
     wo: np.ndarray,
@@ -113,13 +130,17 @@ def shade_view(
     *,
     shadow_maps: np.ndarray | None = None,
     visibility: np.ndarray | None = None,
+    strata: np.ndarray | None = None,
     out: np.ndarray | None = None,
 ) -> np.ndarray:
     """BTF values of one view for all lights: (texels, D_lights, 3) float32, written into `out`
     (which may be a view into the raw store's group) or a new array.
 
     Light visibility comes from the variance shadow maps `shadow_maps` (D, rows, cols) placed by
-    `frame`, or from `visibility` (D, N) in [0, 1] (exact shadow rays).
+    `frame`, or from `visibility` (D, N) in [0, 1] (exact shadow rays). `strata` (D,
+    samples_per_texel, 3) from `light_strata` gives the direction each sample evaluates the
+    specular lobe at; without it every sample takes the light itself (the `point` footprint). The
+    diffuse term and the visibility are always the light's own.
     """
     n_texels = len(view.valid) // samples_per_texel
     if out is None:
@@ -132,7 +153,9 @@ def shade_view(
     wo = np.asarray(wo, np.float64)
     lights = np.ascontiguousarray(lights, np.float64)
     rec = pack_view(view, frame)
-    lights32, pairs, consts = lights.astype(np.float32), pair_terms(wo, lights), frame.light_constants(lights)
+    if strata is None:
+        strata = np.repeat(lights[:, None, :], samples_per_texel, axis=1)
+    lights32, consts = lights.astype(np.float32), frame.light_constants(lights)
     visibility = np.ascontiguousarray(visibility, np.float32)
     block = max(1, min(BLOCK_TEXELS, MAX_BLOCK_SAMPLES // samples_per_texel))
     for g in range(0, len(lights), LIGHTS_PER_PASS):
@@ -140,7 +163,7 @@ def shade_view(
         _direct_kernel(
             rec,
             lights32[sl],
-            pairs[sl],
+            _lobe_rows(wo, strata[sl], block),
             consts[sl],
             samples_per_texel,
             block,
@@ -152,14 +175,30 @@ def shade_view(
     return out
 
 
+# Rows of a light's lobe records, one column per sample of a block (the block's texels repeat the
+# same strata): the direction the sample evaluates the lobe at, 1 / |wi + wo|, (1 - wi.h)^5.
+_LX, _LY, _LZ, _INV_LEN, _C5 = range(5)
+
+
+def _lobe_rows(wo: np.ndarray, strata: np.ndarray, block: int) -> np.ndarray:
+    """(D, 5, block * spp^2) float32 lobe records of the D lights whose strata are `strata` (D,
+    spp^2, 3), laid out like a block's samples so that the kernel's sample loop reads them in step
+    (and vectorises)."""
+    n_lights, spp2 = strata.shape[:2]
+    pairs = pair_terms(wo, strata.reshape(-1, 3)).reshape(n_lights, spp2, 2)
+    rows = np.concatenate([strata.transpose(0, 2, 1), pairs.transpose(0, 2, 1)], axis=1)
+    return np.ascontiguousarray(np.tile(rows, (1, 1, block)), np.float32)
+
+
 # No fastmath in the shading kernels: with it, code compiled afresh and code loaded from numba's
 # cache rounded differently (last bits of the raw BTF), so one process and many disagreed; without
 # it the kernel measured as fast (bench_kernel.py: 238 against 246 M/s with lookups, 443 against 432 alone).
 @njit(parallel=True, cache=True, nogil=True, boundscheck=False, error_model="numpy")
-def _direct_kernel(rec, lights, pairs, light_consts, spp2, block, use_maps, shadow_maps, visibility, out):
+def _direct_kernel(rec, lights, lobes, light_consts, spp2, block, use_maps, shadow_maps, visibility, out):
     """For each block of texels (parallel) and each light: the visibility of every sample (into a
-    stack buffer, see stack.py), then the BRDF, then the texel averages. The sample loops are
-    branch-free so that they vectorise."""
+    stack buffer, see stack.py), then the BRDF (the specular lobe at the sample's stratum of the
+    light, from lobes[i]), then the texel averages. The sample loops are branch-free so that they
+    vectorise."""
     n_lights = lights.shape[0]
     n_texels = out.shape[0]
     n_blocks = (n_texels + block - 1) // block
@@ -185,7 +224,6 @@ def _direct_kernel(rec, lights, pairs, light_consts, spp2, block, use_maps, shad
             wx, wy, wz = lights[i, 0], lights[i, 1], lights[i, 2]
             kx, ky, inv_wz = light_consts[i, 0], light_consts[i, 1], light_consts[i, 2]
             bias, min_var = light_consts[i, 3], light_consts[i, 4]
-            inv_len, c5 = pairs[i, 0], pairs[i, 1]
             # Light visibility, 0 where the light is behind the surface or the ray escaped.
             if use_maps:
                 light_map = shadow_maps[i].ravel()
@@ -197,16 +235,21 @@ def _direct_kernel(rec, lights, pairs, light_consts, spp2, block, use_maps, shad
                 for k in range(ns):
                     front = (nx[k] * wx + ny[k] * wy + nz[k] * wz > zero) & (flags[k] > zero)
                     vis[k] = visibility[i, s0 + k] if front else zero
-            # pi * f * cos_i * V (docs/DESIGN.md section 2 in the BTF's unit).
+            # pi * f * cos_i * V (docs/DESIGN.md section 2 in the BTF's unit), the lobe at the
+            # sample's stratum (the light itself under the point footprint).
+            lx, ly, lz = lobes[i, _LX], lobes[i, _LY], lobes[i, _LZ]
+            inv_len, c5 = lobes[i, _INV_LEN], lobes[i, _C5]
             for k in range(ns):
                 ndl = max(nx[k] * wx + ny[k] * wy + nz[k] * wz, np.float32(1e-6))
+                ndl_lobe = max(nx[k] * lx[k] + ny[k] * ly[k] + nz[k] * lz[k], np.float32(1e-6))
                 v = vis[k]
-                common = specular_common(ndl, ndv[k], inv_len, a2[k], spec_o[k]) * v
+                common = specular_common(ndl_lobe, ndv[k], inv_len[k], a2[k], spec_o[k]) * v
                 common = common if flags[k] > np.float32(_VALID) else zero
                 dcos = ndl * v
-                value[0, k] = kd0[k] * dcos + (f00[k] + (one - f00[k]) * c5) * common
-                value[1, k] = kd1[k] * dcos + (f01[k] + (one - f01[k]) * c5) * common
-                value[2, k] = kd2[k] * dcos + (f02[k] + (one - f02[k]) * c5) * common
+                fresnel = c5[k]
+                value[0, k] = kd0[k] * dcos + (f00[k] + (one - f00[k]) * fresnel) * common
+                value[1, k] = kd1[k] * dcos + (f01[k] + (one - f01[k]) * fresnel) * common
+                value[2, k] = kd2[k] * dcos + (f02[k] + (one - f02[k]) * fresnel) * common
             # Texel averages over the spp^2 samples, summed in float64: in order, without fastmath,
             # a float32 sum of 64 x 64 samples drifts by 4e-5.
             for t in range(t0, t1):

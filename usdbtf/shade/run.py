@@ -20,7 +20,7 @@ from usdbtf.core.scene import TileScene
 from usdbtf.core.settings import BakeSettings
 from usdbtf.core.trace import PeriodicTracer
 from usdbtf.formats.store import RawStoreWriter
-from usdbtf.shade.direct import ViewSamples, exact_visibility, prepare_view, shade_view
+from usdbtf.shade.direct import ViewSamples, exact_visibility, light_strata, prepare_view, shade_view
 from usdbtf.shade.indirect import LightVisibility, ViewLinks, link_view, network_shading, shade_indirect
 from usdbtf.shade.pathtrace import pathtrace_view
 from usdbtf.shade.visibility import MapFrame
@@ -132,6 +132,7 @@ def shade(
     lay = writer.layout
     face_normals = scene.face_normals()
     frame = map_frame(grid)
+    strata = light_strata(settings.directions, grid.samples_per_texel, settings.light_footprint)
     visibility = (
         LightVisibility(dirs, frame, shadow_maps=pre.shadow_maps)
         if settings.shadows == "vsm"
@@ -196,7 +197,9 @@ def shade(
                 view = ready.view
                 light = {"visibility": ready.visibility} if exact else {"shadow_maps": pre.shadow_maps}
                 t = time.perf_counter()
-                values = shade_view(view, dirs[o], dirs, grid.samples_per_texel, frame, **light, out=group[:, k])
+                values = shade_view(
+                    view, dirs[o], dirs, grid.samples_per_texel, frame, **light, strata=strata, out=group[:, k]
+                )
                 result.kernel_seconds += time.perf_counter() - t
                 result.direct_seconds += time.perf_counter() - t + ready.prepare_seconds
                 result.evaluations += int(view.valid.sum()) * len(dirs)

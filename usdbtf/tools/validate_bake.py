@@ -94,6 +94,17 @@ CAUSES = (
 )
 
 
+# The cause of --explain whose variant is a ground truth instead: the meso-geometry path traced with
+# the bake's own bounces (the interreflections the BTF holds), against the BTF render as it is.
+DEPTH_CAUSE = (
+    "interreflection depth",
+    "the ground truth at the bake's --bounces",
+    "bake more --bounces (the ground truth's light bounces more often in the tile than the bake's)",
+)
+# Causes whose variant takes that part's error away (rather than adding to it).
+REMOVING_CAUSES = ("compression", DEPTH_CAUSE[0])
+
+
 @dataclass
 class CauseFigure:
     """One row of --explain for one material: the FLIP against the ground truth of the variant
@@ -114,7 +125,7 @@ class CauseFigure:
         if self.flip is None:
             return f"  {self.cause}: not measured ({self.note})"
         d = self.difference
-        if self.cause == "compression":  # the variant is the BTF without this error
+        if self.cause in REMOVING_CAUSES:  # the variant is the render without this error
             share = f"accounts for {-d:+.3f}" if abs(d) >= 0.005 else "accounts for none of it"
             return f"  {self.cause}: FLIP {self.flip:.3f} with {self.variant} ({share}); if large: {self.advice}"
         return (
@@ -216,7 +227,7 @@ def validate_bake(
     noise: render every image to this estimated relative noise (render_scene's noise), spp and
     truth_spp samples at most."""
     from usdbtf.core.render_scene import RenderScene
-    from usdbtf.renderer.pipeline import BtfCache, check_options, render_scene
+    from usdbtf.renderer.pipeline import DEFAULT_BOUNCES, BtfCache, check_options, render_scene
     from usdbtf.usd.render_scene import read_render_scene
 
     for name, value, lo, hi in (("max_flip", max_flip, 0.0, 1.0), ("min_iou", min_iou, 0.0, 1.0)):
@@ -284,15 +295,42 @@ def validate_bake(
                 **options,
             )
 
+        def truth_at(bake_bounces: int):
+            return render_scene(
+                scene,
+                spp=truth_spp,
+                bounces=bake_bounces,
+                method="ground-truth",
+                seed=seed,
+                progress=stage(f"ground truth at {bake_bounces} bounces"),
+                **common,
+            )
+
         btf_again = variant("btf render, second seed", seed=seed + 1)
-        result.explanations = _explain(result, variant, btf_again, other)
+        truth_depth = DEFAULT_BOUNCES["ground-truth"] if truth_bounces is None else truth_bounces
+        depth = [_bake_bounces(scene.materials[k].btf) for k in scene.btf_materials]
+        result.explanations = _explain(result, variant, btf_again, other, depth, truth_depth, truth_at)
     return result
 
 
-def _explain(result: BakeValidation, variant, btf_again, truth_again) -> list[Explanation]:
+def _bake_bounces(record) -> int | None:
+    """The --bounces a material's BTF was baked with (None when its record does not say)."""
+    value = record.settings.get("bounces") if record is not None else None
+    return value if isinstance(value, int) and not isinstance(value, bool) else None
+
+
+def _explain(
+    result: BakeValidation, variant, btf_again, truth_again, depth, truth_bounces, truth_at
+) -> list[Explanation]:
     """One Explanation per seen material: each CAUSES variant rendered (variant(label, **options))
-    and compared with the ground truth over the material's pixels."""
+    and compared with the ground truth over the material's pixels; then the interreflection depth:
+    the BTF render against the ground truth rendered with the material's bake bounces (depth[k];
+    truth_at(bounces) renders it, once per distinct count), where they differ from truth_bounces."""
     btf, truth = result.btf, result.truth
+    depth_maps = {
+        b: flip_error(truth_at(b).image[..., :3], btf.image[..., :3])
+        for b in sorted({b for b in depth if b is not None and b != truth_bounces})
+    }
     figures = {}  # cause -> (flip per material index, or None with a note)
     for cause, _, options, _ in CAUSES:
         try:
@@ -315,6 +353,18 @@ def _explain(result: BakeValidation, variant, btf_again, truth_again) -> list[Ex
             flip_map, note = figures[cause]
             value = None if flip_map is None else float(flip_map[mask].mean())
             rows.append(CauseFigure(cause, text, value, default, advice, note))
+        cause, text, advice = DEPTH_CAUSE
+        b = depth[k]
+        if b is None or b == truth_bounces:
+            note = (
+                "the bake's record gives no --bounces"
+                if b is None
+                else f"the bake's {b} bounces are the ground truth's"
+            )
+            rows.append(CauseFigure(cause, text, None, default, advice, note))
+        else:
+            value = float(depth_maps[b][mask].mean())
+            rows.append(CauseFigure(cause, f"{text} ({b}, not {truth_bounces})", value, default, advice))
         out.append(
             Explanation(
                 check.material,

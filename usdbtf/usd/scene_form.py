@@ -35,6 +35,7 @@ SETTING_ATTRIBUTES = {
     "networkPoints": "network_points",
     "alphaRays": "alpha_rays",
     "shadows": "shadows",
+    "lightFootprint": "light_footprint",
     "seed": "seed",
     "beta": "beta",
     "maxRmse": "max_rmse",
