@@ -130,7 +130,7 @@ README_BEGIN = "<!-- validation table: written by scripts/make_validation_figure
 README_END = "<!-- end of the validation table -->"
 # The README's rows: figures.json key, the row's name, what the ground truth is compared with.
 README_ROWS = (
-    ("fig13_diffuse", "Figure 13, spheres diffuse 0.7 / specular 0.3, 2 bounces", "BTF, 8x16 directions (authored)"),
+    ("fig13_diffuse", "Figure 13, spheres diffuse 0.7 / specular 0.3, 3 bounces", "BTF, 8x16 directions (authored)"),
     ("fig13_diffuse_16x32", "Figure 13, the same", "BTF, 16x32 directions (the paper's)"),
     ("fig13_specular", "Figure 13, spheres diffuse 0.3 / specular 0.7", "BTF, 8x16 directions"),
     ("fig11_traced", "Figure 11", "BTF, light traced through the slabs"),

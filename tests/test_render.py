@@ -927,3 +927,32 @@ def test_rays_through_a_border_wall_do_not_see_the_tiles_beyond_the_edge(bakes, 
     chroma = np.ptp(btf[strip, :, :3], axis=-1).mean()
     assert np.ptp(truth[strip, :, :3], axis=-1).mean() < 0.01  # the ground truth: grey ground only
     assert flip < 0.5 and chroma < 0.14, (flip, chroma)
+
+
+def test_the_vmf_hit_test_meets_a_level_surface_at_its_depth_in_every_direction():
+    """The VMF of a level surface h below the reference plane is h / cos(theta_a) at grid direction
+    a. Read along any direction w between the grid's (and past its last ring, where the lookup is
+    clamped to it: 87.2 degrees on 16x32, 84.4 on 8x16) the march's hit test must meet it at
+    h / cos(theta_w), the distance at which w is h deep; taking the ring's distance as it is would
+    put a ray at 89.5 degrees 11 times too short on 8x16 (5.6 times on 16x32): ground where a
+    grazing ray passes over."""
+    from usdbtf.renderer.march import _coverage
+
+    h = 0.3
+    for n_theta, n_phi in ((8, 16), (16, 32)):
+        dirs = grid_directions(n_theta, n_phi).vectors
+        width = height = 4
+        vmf = np.repeat(h / dirs[:, 2], width * height).astype(np.float32)  # [direction][texel]
+        scratch = [np.zeros(4, np.int64), np.zeros(4, np.int64), np.zeros(4), np.zeros(4, np.int64), np.zeros(4)]
+        for theta in (10.0, 37.0, 61.0, 80.0, 86.0, 88.0, 89.5):
+            t, p = np.radians(theta), np.radians(123.0)
+            w = (np.sin(t) * np.cos(p), np.sin(t) * np.sin(p), np.cos(t))
+            exact = h / w[2]
+            cov, dist = _coverage(
+                vmf, 0, width, height, n_theta, n_phi, dirs, 1.0, 1.0, 0.3, 0.6, *w, 0.0, 1.5 * exact, False, *scratch
+            )
+            assert cov == pytest.approx(1.0) and dist == pytest.approx(exact, rel=1e-5), (n_theta, theta, dist, exact)
+            cov, _ = _coverage(
+                vmf, 0, width, height, n_theta, n_phi, dirs, 1.0, 1.0, 0.3, 0.6, *w, 0.0, 0.9 * exact, False, *scratch
+            )
+            assert cov == 0.0, (n_theta, theta)

@@ -128,6 +128,20 @@ def test_schema_is_registered_with_docs_on_every_class_and_property():
     assert "Material" in reg.GetAPISchemaCanOnlyApplyToTypeNames("BtfBakeSettingsAPI")
 
 
+def test_every_setting_the_scene_form_reads_is_in_the_schema_and_reaches_the_bake(scene):
+    """Each btf:bake: attribute the scene form maps to a setting is declared by BtfBakeSettingsAPI
+    (so stock validators know it), and an authored one reaches the material's bake settings."""
+    from usdbtf.usd.scene_form import SETTING_ATTRIBUTES, find_assignments
+
+    declared = Usd.SchemaRegistry().FindAppliedAPIPrimDefinition("BtfBakeSettingsAPI").GetPropertyNames()
+    assert {f"btf:bake:{name}" for name in SETTING_ATTRIBUTES} <= set(declared)
+    stage = Usd.Stage.Open(str(scene))
+    material = stage.GetPrimAtPath("/World/Looks/Bumps")
+    material.GetAttribute("btf:bake:lightFootprint").Set("point")
+    (assignment,) = find_assignments(stage)
+    assert assignment.authored["light_footprint"] == "point"
+
+
 def test_env_line_lets_a_plain_usd_process_find_the_schema(tmp_path):
     host = str(tmp_path / "host_plugins")  # a DCC's own plugin path is kept, after ours
     line = run_cli("env", env={**os.environ, "PXR_PLUGINPATH_NAME": host}).stdout.strip()

@@ -406,7 +406,9 @@ SPHERES_REPEAT = 0.06  # 1.5 x the 40 mm tile: about 22 repeats round the arc, 1
 def cylinder_spheres(stage) -> None:
     """Figure 13: floating spheres on a section of a large cylinder, lying on the floor with its
     axis along X. The camera is a little below the top, so its view grazes the surface there and
-    the spheres stand out along the outline against the sky; the open ends stay out of its view."""
+    the spheres stand out along the outline against the sky; the open ends stay out of its view.
+    Its BTF bakes the 3 bounces of the ground truth's default (at 2 the BTF held 3 % less light
+    than the ground truth in the tile: validate-bake --explain's interreflection depth)."""
     spheres = add_btf_material(
         stage,
         "/World/Looks/Spheres",
@@ -416,7 +418,7 @@ def cylinder_spheres(stage) -> None:
         directionGrid=(8, 16),
         resolution=(32, 32),
         spp=3,
-        bounces=2,
+        bounces=3,
     )
     lift = -CYLINDER_RADIUS * math.cos(math.radians(CYLINDER_ARC / 2))  # the arc's edges on the floor
     section = cylinder_section(CYLINDER_RADIUS, CYLINDER_ARC, CYLINDER_LENGTH, 60, 12, lift)

@@ -172,7 +172,11 @@ def _coverage(
 ):
     """(c, mean distance): the interpolation weight of the VMF neighbours at texel t0 and direction
     w whose distance lies in [lo, hi] (any finite one from lo on when through_base), and the
-    weighted mean of those distances."""
+    weighted mean of those distances. A neighbour direction's distance is taken at its depth: the
+    point it meets lies v cos(theta_a) below the reference plane, which w reaches after
+    v cos(theta_a) / cos(theta_w) (exact for a level surface; between rings the two differ little,
+    but past the last ring, where w is clamped to it, a grazing w travels far longer than the
+    ring's direction before it gets as deep)."""
     texel_weights(t0x / sx, t0y / sy, width, height, iu, iv, wt)
     direction_weights(wx, wy, wz, n_theta, n_phi, dirs, di, dw)
     cov = 0.0
@@ -182,11 +186,12 @@ def _coverage(
         if dw[a] == 0.0:
             continue
         base = off + di[a] * plane
+        to_w = dirs[di[a], 2] / wz
         for k in range(4):
             w = dw[a] * wt[k]
             if w == 0.0:
                 continue
-            v = table_vmf[base + iv[k] * width + iu[k]]
+            v = table_vmf[base + iv[k] * width + iu[k]] * to_w
             if v >= lo and (v <= hi or (through_base and v < np.inf)):
                 cov += w
                 dist += w * v
