@@ -1,5 +1,6 @@
 """Direct-light kernel on one view: with shadow-map lookups, and with the lookups replaced by
-given visibility (the BRDF loop alone), to show where the kernel's time goes.
+given visibility (the BRDF loop alone), to show where the kernel's time goes; under each
+--light-footprint (the lobe at each sample's stratum of the light's cell, or at the light).
 
     python benchmarks/bench_kernel.py [--triangles 100000] [--resolution 64] [--spp 6] [--view 300]
 
