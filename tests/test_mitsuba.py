@@ -66,6 +66,7 @@ pytest.importorskip("mitsuba")
 
 import mitsuba_scene as ms  # noqa: E402
 from mitsuba_scene import MitsubaTile, copies_needed, dr, footprint, mi  # noqa: E402
+from test_known_answers import cell_stratum_centres  # noqa: E402
 
 import usdbtf  # noqa: E402
 from usdbtf.core.directions import grid_directions  # noqa: E402
@@ -410,27 +411,19 @@ def test_flat_ggx_plane_matches_mitsuba_for_every_pair(bakes):
 def test_flat_ggx_plane_with_the_cell_footprint_is_mitsubas_lobe_averaged_over_the_cell(bakes):
     """The same plane under the default `--light-footprint cell` (docs/DESIGN.md section 4): each
     image equals the mean of Mitsuba's roughconductor lit from each of the light's SPP x SPP
-    strata in turn (the strata written out from the contract here, not taken from usdbtf), for
+    strata in turn (written out from the contract in test_known_answers, not taken from usdbtf), for
     every light and a quarter of the views; same tolerance as the point test."""
     btf = bakes("plane", "exact")
     mt = MitsubaTile(ggx_plane_tile(), copies=1)
     rng = np.random.default_rng(4)
-    n_theta, n_phi = DIRS.grid
-    edges = np.cos(np.arange(n_theta + 1) * (0.5 * np.pi / n_theta))
-    centre = (np.arange(SPP) + 0.5) / SPP
     views = range(0, len(DIRS), 4)
     scene = mt.scene(DIRS.vectors[0])
     for i in range(len(DIRS)):
-        k, j = divmod(i, n_phi)
-        cos_t = edges[k] - centre * (edges[k] - edges[k + 1])
-        phi = (j - 0.5 + centre) * (2 * np.pi / n_phi)
         sums = np.zeros((len(views), 3))
-        for c in cos_t:
-            for p in phi:
-                s = math.sqrt(1 - c * c)
-                mt.set_light(scene, np.array([s * math.cos(p), s * math.sin(p), c]))
-                for n, o in enumerate(views):
-                    sums[n] += mt.sample_values(scene, DIRS.vectors[o], rng.random((1, 2)))[0]
+        for w in cell_stratum_centres(*DIRS.grid, *divmod(i, DIRS.grid[1]), SPP):
+            mt.set_light(scene, w)
+            for n, o in enumerate(views):
+                sums[n] += mt.sample_values(scene, DIRS.vectors[o], rng.random((1, 2)))[0]
         for n, o in enumerate(views):
             img = btf.raw_image(o, i)
             np.testing.assert_allclose(
