@@ -21,6 +21,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from doc_table import write_marked  # benchmarks/, beside this script
 
 ROOT = Path(__file__).resolve().parents[1]
 DOC = ROOT / "docs" / "ECOSYSTEM.md"
@@ -100,9 +101,7 @@ def main() -> int:
         f"{load:.1f} when it started, {os.getloadavg()[0]:.1f} when it ended: above 0.5 another job shared the cores).",
         END,
     ]
-    text = DOC.read_text()
-    start, end = text.index(BEGIN), text.index(END) + len(END)
-    DOC.write_text(text[:start] + "\n".join(rows) + text[end:])
+    write_marked(DOC, BEGIN, END, rows)
     return 0
 
 

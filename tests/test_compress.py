@@ -416,9 +416,11 @@ def test_rate_distortion_compares_every_method_on_one_chart(baked, tmp_path):
         ("tucker", "R=0.08"),
         ("nmf-pca", "R=0.02"),
         ("nmf-pca", "R=0.08"),
+        ("tucker", "FLIP 0.016,0.04"),  # the default, visual target
     ]
+    assert rows[-1]["target_met"] and rows[-1]["settings"]["max_slice_flip"] == [0.016, 0.04]
     for method in ("tucker", "nmf-pca"):
-        fine, coarse = [r for r in rows if r["method"] == method]
+        fine, coarse = [r for r in rows if r["method"] == method and r["label"].startswith("R=")]
         assert coarse["compressed_bytes"] < fine["compressed_bytes"], method
         assert fine["target_met"] and coarse["target_met"], method
         assert fine["normalised_rmse"] <= 0.02 * (1 + 1e-6) and coarse["normalised_rmse"] <= 0.08 * (1 + 1e-6)
@@ -622,13 +624,12 @@ def test_dark_glossy_and_bright_tiles_meet_the_same_visual_target_at_the_default
 
 @pytest.mark.parametrize("name", ["vgroove", "colored_bumps", "leather", "spheres"])
 def test_default_target_is_met_as_reported(tmp_path, name):
-    """On the sample tiles' small bakes the target is met, and the report's error is what the
-    published BTF decodes to against its raw values."""
-    from usdbtf.core.compress_settings import DEFAULT_MAX_RELATIVE_RMSE
-
+    """On the sample tiles' small bakes the default (visual) target is met, and the report's error
+    is what the published BTF decodes to against its raw values."""
     out, report = _sample_bake(tmp_path, name)
-    assert report["target_met"] and report["error_target"] == "relative"
-    assert report["normalised_rmse"] <= DEFAULT_MAX_RELATIVE_RMSE * (1 + 1e-6)
+    limits, search = report["max_slice_flip"], report["visual_search"]
+    assert report["target_met"] and report["error_target"] == "visual"
+    assert search is None or (search["mean"] <= limits[0] and search["p95"] <= limits[1]), search
     btf = usdbtf.open_btf(out)
     h, w = btf.resolution[1], btf.resolution[0]
     raw = btf.raw.texel_block(0, h, 0, w).astype(np.float64)
@@ -721,17 +722,19 @@ def test_the_tucker_report_is_what_the_decoder_gives(tmp_path):
     assert r["relative_rmse"] == pytest.approx(rmse / np.sqrt(np.mean(btf.astype(np.float64) ** 2)), rel=1e-5)
 
 
-def test_the_tucker_default_meets_a_target_the_nmf_misses_at_16x32_directions(tmp_path):
+def test_the_tucker_transform_meets_an_rmse_target_the_nmf_misses_at_16x32_directions(tmp_path):
     """At 16x32 directions a texel's NMF rank is capped (CAP_RANK: 64 of 512 views), and a tile of
-    sharp shadows misses the default target there; the Tucker transform meets it."""
+    sharp shadows misses the relative RMSE default there; the Tucker transform meets it."""
+    from usdbtf.core.compress_settings import DEFAULT_MAX_RELATIVE_RMSE
     from usdbtf.tools.samples import generate
 
     stage = write_tile_stage(tmp_path / "cb.usda", generate("colored_bumps"))
     settings = BakeSettings(directions=grid_directions(16, 32), resolution=(4, 4), spp=1, bounces=0, keep_raw=True)
     out = tmp_path / "cb_btf.usda"
-    tucker = usdbtf.bake(str(stage), out, settings)["compression"]
+    usdbtf.bake(str(stage), out, settings)
     from usdbtf.pipeline.recompress import compress_bake
 
+    tucker = compress_bake(str(out), CompressSettings(max_relative_rmse=DEFAULT_MAX_RELATIVE_RMSE))
     nmf = compress_bake(str(out), CompressSettings(method="nmf-pca"))
     assert tucker["value_encoding"] == "tucker-sqrt" and tucker["target_met"]
     assert nmf["value_encoding"] == "sqrt" and not nmf["target_met"] and nmf["ranks"]["max"] == 64
@@ -778,3 +781,103 @@ def test_the_levels_from_the_kept_sums_are_those_of_a_pass_over_the_store(tmp_pa
         np.testing.assert_array_equal(getattr(kept, name), getattr(passed, name))
     assert kept.texel.max() > 1
     np.testing.assert_allclose(kept.raw_sq, passed.raw_sq, rtol=1e-6)
+
+
+# -- the visual target (the Tucker transform's default) -------------------------------------------
+
+
+def test_the_visual_search_measures_the_slices_the_decoder_gives(tmp_path):
+    """The default target is visual: the search decodes its slices from the cores at each trial
+    step; at the chosen step its FLIP is that of the decoder's slices of the same pairs against
+    the raw ones, so it judges what is written. A block tile (shadows and edges) compressed in
+    several blocks of texels, so that the cores' order is not the texel grid's."""
+    from usdbtf.compress.plot import INVISIBLE_FLIP_MEAN, INVISIBLE_FLIP_P95
+    from usdbtf.compress.visual import search_pairs
+    from usdbtf.core.compare import flip_error
+
+    out, _ = _sample_bake(tmp_path, "block")
+    raw = usdbtf.open_btf(out).raw
+    report = compress_store(raw.path, tmp_path / "c", CompressSettings(block_bytes=2**17))
+    assert report["blocks"] > 2 and report["error_target"] == "visual" and report["target_met"], report
+    search, limits = report["visual_search"], report["max_slice_flip"]
+    assert search["mean"] <= limits[0] and search["p95"] <= limits[1] and search["pairs"] == 16 * 4
+    views, lights = search_pairs(*raw.shape[2:4])
+    pairs = [(o, i) for o, row in zip(views, lights) for i in row]
+    decoded = CompressedBTF.load(tmp_path / "c").images(pairs)
+    gain = np.float32(search["exposure"])
+    maps = np.concatenate([flip_error(raw.image(o, i) * gain, d * gain).ravel() for (o, i), d in zip(pairs, decoded)])
+    assert maps.mean() == pytest.approx(search["mean"], abs=2e-4)
+    assert np.percentile(maps, 95) == pytest.approx(search["p95"], abs=2e-3)
+    flip = report["slice_flip"]  # the report's own sample, drawn apart from the search's
+    assert flip["mean"] <= INVISIBLE_FLIP_MEAN and flip["p95"] <= INVISIBLE_FLIP_P95, flip
+
+
+def test_the_visual_step_is_the_coarsest_within_the_limits():
+    """On a figure that grows with the step the search returns a step within the limits whose next
+    coarser one (by the inner ladder's ratio) is not; the ladder moves down from its anchor and up
+    as far as it must; a floor that fails is returned with its figure, a ceiling that passes too."""
+    from usdbtf.compress import visual
+
+    calls = []
+
+    def flip(steps):
+        calls.append(len(steps))
+        return [(0.01 * q, 0.02 * q) for q in steps]
+
+    inner = visual.LADDER_RATIO ** (1 / (visual.INNER + 1))
+    for anchor in (1e-3, 1.3, 400.0):  # below, near and far above the answer
+        calls.clear()
+        step, figure = visual.visual_step(flip, anchor, 1e-6, 1e6, (0.016, 0.05))  # mean binds: q <= 1.6
+        assert 1.6 / inner <= step <= 1.6 and figure == (0.01 * step, 0.02 * step), anchor
+        ladders = np.log(max(anchor / 1.6, 1.6 / anchor)) / np.log(visual.LADDER_RATIO**visual.LADDER)
+        assert len(calls) <= 2 + int(ladders) + 1, calls
+    step, figure = visual.visual_step(flip, 1.0, 5.0, 10.0, (0.016, 0.05))
+    assert step == 5.0 and figure == (0.05, 0.1)
+    step, _ = visual.visual_step(flip, 1.0, 1e-6, 1.0, (0.016, 0.05))
+    assert step == 1.0
+
+
+def test_the_visual_decoder_kernel_is_the_quantised_tucker_sum():
+    from usdbtf.compress.visual import _decode_slices
+
+    rng = np.random.default_rng(5)
+    cores = rng.laplace(0, 1, (7, 5, 6)).astype(np.float32)
+    view_rows = rng.normal(size=(5, 3)).astype(np.float32)  # (Kv, V)
+    light_rows = rng.normal(size=(3, 2, 3, 6)).astype(np.float32)  # (V, P, RGB, Kl)
+    steps = np.array([0.3, 1.1])
+    out = np.empty((2, 7, 3, 2, 3))
+    _decode_slices(cores, steps, view_rows, light_rows, out)
+    for s, q in enumerate(steps):
+        quantised = q * np.round(cores.astype(np.float64) / q)
+        want = np.einsum("jv,tjk,vpck->tvpc", view_rows, quantised, light_rows)
+        np.testing.assert_allclose(out[s], want, rtol=1e-5, atol=1e-5)
+
+
+def test_the_visual_target_is_the_default_and_an_rmse_target_replaces_it():
+    from usdbtf.core.compress_settings import DEFAULT_MAX_SLICE_FLIP
+    from usdbtf.core.settings import settings_for
+    from usdbtf.errors import UsageError
+
+    default = CompressSettings()
+    assert default.visual and default.slice_flip_limits == DEFAULT_MAX_SLICE_FLIP and default.tucker
+    assert CompressSettings.from_json(default.to_json()) == CompressSettings(max_slice_flip=DEFAULT_MAX_SLICE_FLIP)
+    rmse = CompressSettings(max_relative_rmse=0.008)
+    assert not rmse.visual and CompressSettings.from_json(rmse.to_json()) == rmse
+    assert not CompressSettings(method="nmf-pca").visual and CompressSettings(method="nmf-pca").target == 0.008
+    old = {"beta": None, "max_rmse": None, "max_relative_rmse": 0.008, "iterations": 10, "method": "tucker"}
+    assert not CompressSettings.from_json(old).visual  # a record from before the visual target
+    for bad, words in (
+        (dict(max_slice_flip=(0.02, 0.05), max_relative_rmse=0.01), "not both"),
+        (dict(max_slice_flip=(0.02, 0.05), method="nmf-pca"), "nmf-pca"),
+        (dict(max_slice_flip=(0.02, 0.05), beta=0.9), "--beta"),
+        (dict(max_slice_flip=(0.0, 0.05)), "(0, 1]"),
+        (dict(max_slice_flip=(0.02,)), "MEAN,P95"),
+    ):
+        with pytest.raises(UsageError, match=re.escape(words)):
+            CompressSettings(**bad)
+    _, c = settings_for({"max_relative_rmse": 0.002}, {"max_slice_flip": (0.01, 0.03)})
+    assert c.visual and c.slice_flip_limits == (0.01, 0.03)
+    _, c = settings_for({"max_slice_flip": (0.01, 0.03)}, {"max_relative_rmse": 0.004})
+    assert not c.visual and c.target == 0.004
+    _, c = settings_for({"max_slice_flip": (0.01, 0.03)}, {})
+    assert c.slice_flip_limits == (0.01, 0.03)

@@ -379,6 +379,13 @@ def _target_list(text: str) -> tuple[float, ...]:
     return tuple(_non_negative_float(t) for t in text.split(","))
 
 
+def _slice_flip_limits(text: str) -> tuple[float, float]:
+    values = tuple(_finite_float(t) for t in text.split(","))
+    if len(values) != 2 or not all(0 < v <= 1 for v in values):
+        raise argparse.ArgumentTypeError(f"must be MEAN,P95, two numbers in (0, 1], got {text!r}")
+    return values  # type: ignore[return-value]
+
+
 def _non_negative_float(text: str) -> float:
     value = _finite_float(text)
     if value < 0:
@@ -401,20 +408,30 @@ def _positive_float(text: str) -> float:
 
 
 def _add_compression_options(p, defaults: bool = True) -> None:
-    """--max-relative-rmse or --max-rmse, and --beta; defaults=False leaves them None when not given
-    (bake: a scene's authored settings fill them)."""
-    from usdbtf.core.compress_settings import DEFAULT_MAX_RELATIVE_RMSE, METHODS
+    """--max-slice-flip, --max-relative-rmse or --max-rmse, --beta and --compression-method;
+    defaults=False leaves the method None when not given (bake: a scene's authored settings fill
+    it). No target given: the visual one (the NMF method: the relative RMSE default)."""
+    from usdbtf.core.compress_settings import DEFAULT_MAX_RELATIVE_RMSE, DEFAULT_MAX_SLICE_FLIP, METHODS
 
     target = p.add_mutually_exclusive_group()
+    target.add_argument(
+        "--max-slice-flip",
+        type=_slice_flip_limits,
+        metavar="MEAN,P95",
+        default=None,
+        help="the visual target (the default, %s): the coarsest quantisation whose BTF slices keep "
+        "within this FLIP (mean and 95th percentile) against the uncompressed ones"
+        % ",".join(f"{x:g}" for x in DEFAULT_MAX_SLICE_FLIP),
+    )
     target.add_argument(
         "--max-relative-rmse",
         type=_non_negative_float,
         metavar="R",
-        default=DEFAULT_MAX_RELATIVE_RMSE if defaults else None,
-        help=f"error target: RMS error of the compressed BTF relative to its RMS value, on the "
+        default=None,
+        help=f"an RMSE target instead: RMS error of the compressed BTF relative to its RMS value, on the "
         f"square roots of the BTF with every texel, view and light brought to one level, "
         f"so that dark tiles, shadows and grazing lights keep their detail; 0 is lossless "
-        f"(default {DEFAULT_MAX_RELATIVE_RMSE})",
+        f"(the nmf-pca method's default {DEFAULT_MAX_RELATIVE_RMSE})",
     )
     target.add_argument(
         "--max-rmse",
@@ -456,7 +473,13 @@ def _compression_line(report: dict) -> str:
         f"{report['ranks']['mean']:.1f} max {report['ranks']['max']}, {report['seconds']['total']:.1f} s"
         + (f" + {report['seconds']['publish']:.1f} s writing the textures" if "publish" in report["seconds"] else "")
     )
-    if report.get("target_met") is False:  # reports of older bakes have no target
+    if report.get("target_met") is False and report.get("error_target") == "visual":
+        search = report["visual_search"]
+        line += (
+            f"; misses --max-slice-flip {','.join(f'{x:g}' for x in report['max_slice_flip'])}: the finest "
+            f"quantisation's slices have FLIP {search['mean']:.3f} / {search['p95']:.3f}"
+        )
+    elif report.get("target_met") is False:  # reports of older bakes have no target
         target = (
             f"--max-relative-rmse {report['max_relative_rmse']:g}"
             if report.get("max_rmse") is None
@@ -918,6 +941,7 @@ _SETTING_OPTIONS = (
     ("beta", "beta"),
     ("max_rmse", "max_rmse"),
     ("max_relative_rmse", "max_relative_rmse"),
+    ("max_slice_flip", "max_slice_flip"),
     ("raw_dtype", "raw_dtype"),
     ("compression_method", "method"),
 )
@@ -1069,7 +1093,11 @@ def _cmd_compress(args) -> int:
     if not args.rate_distortion and (args.methods or args.betas):
         raise UsageError(f"{'--methods' if args.methods else '--betas'} is for --rate-distortion PNG")
     settings = CompressSettings(
-        beta=args.beta, max_rmse=args.max_rmse, max_relative_rmse=args.max_relative_rmse, method=args.compression_method
+        beta=args.beta,
+        max_rmse=args.max_rmse,
+        max_relative_rmse=args.max_relative_rmse,
+        max_slice_flip=args.max_slice_flip,
+        method=args.compression_method,
     )
     from usdbtf.pipeline.recompress import compress_bake, rate_distortion
 
@@ -1081,11 +1109,18 @@ def _cmd_compress(args) -> int:
             else:
                 from usdbtf.core.compress_settings import METHODS
 
+                methods = args.methods or METHODS
+                rmse = dataclasses.replace(settings, max_rmse=None, max_slice_flip=None)
                 points = [
-                    (f"R={t:g}", dataclasses.replace(settings, method=m, max_rmse=None, max_relative_rmse=t))
-                    for m in args.methods or METHODS
+                    (f"R={t:g}", dataclasses.replace(rmse, method=m, max_relative_rmse=t))
+                    for m in methods
                     for t in args.targets
                 ]
+                if "tucker" in methods:  # and the visual target, the default
+                    visual = dataclasses.replace(rmse, method="tucker", max_relative_rmse=None, beta=None)
+                    limits = visual.slice_flip_limits if args.max_slice_flip is None else args.max_slice_flip
+                    visual = dataclasses.replace(visual, max_slice_flip=limits)
+                    points.append(("FLIP " + ",".join(f"{x:g}" for x in limits), visual))
             rows = rate_distortion(args.bake, args.rate_distortion, points, progress=bar)
         else:
             report = compress_bake(args.bake, settings, progress=bar)

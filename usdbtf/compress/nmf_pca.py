@@ -729,7 +729,7 @@ class _NmfPca:
             "settings": settings.to_json(),
             "raw_bytes": values * 4,
             "error_target": "relative" if settings.relative else "absolute",
-            "max_relative_rmse": settings.max_relative_rmse if settings.relative else None,
+            "max_relative_rmse": settings.relative_rmse if settings.relative else None,
             "max_rmse": settings.max_rmse,
             "rank_rule": "error" if settings.beta is None else "beta",
             "value_encoding": self.encoding,

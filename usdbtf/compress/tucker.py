@@ -34,7 +34,9 @@ from numba import njit, prange
 from usdbtf.compress.blocks import PIECE
 from usdbtf.compress.checkpoint import Checkpoint, fold_blocks, texels
 from usdbtf.compress.entropy import entropy_bits, quantising_pays
+from usdbtf.compress.quantise import stored_value
 from usdbtf.compress.report import finish
+from usdbtf.compress.visual import SliceSearch, visual_step
 from usdbtf.core.compress_settings import CompressSettings
 from usdbtf.formats.compressed import FILES, TUCKER, offsets, read_texel_matrices
 from usdbtf.formats.store import RawStore, release_pages
@@ -170,13 +172,6 @@ def _last_used(used: np.ndarray) -> np.ndarray:
     return np.where(used.any(axis=1), used.shape[1] - np.argmax(used[:, ::-1], axis=1), 0)
 
 
-@njit(inline="always", cache=True)
-def _stored_value(x, step):
-    """A core coefficient as stored (before its texel's gain): the integer round(x / step), rounded
-    in float64 as _quantisation_error counts it; the value itself for a step of 0."""
-    return np.float32(np.round(np.float64(x) / step)) if step > 0 else np.float32(x)
-
-
 @njit(parallel=True, cache=True, nogil=True)
 def _mark_used(cores, step, used):
     """used[j, k] |= some texel of cores (m, Kv, Kl) stores a coefficient other than 0 there."""
@@ -184,7 +179,7 @@ def _mark_used(cores, step, used):
     for j in prange(kv):
         for t in range(m):
             for k in range(kl):
-                if not used[j, k] and _stored_value(cores[t, j, k], step) != 0:
+                if not used[j, k] and stored_value(cores[t, j, k], step) != 0:
                     used[j, k] = True
 
 
@@ -197,7 +192,7 @@ def _stored_maps(cores, step, counts, off, gains, out, ranks):
         rank = 0
         for j in range(len(counts)):
             for k in range(counts[j]):
-                q = _stored_value(cores[t, j, k], step)
+                q = stored_value(cores[t, j, k], step)
                 out[t, off[j] + k] = q / gains[t]
                 if q != 0:
                     rank = j + 1
@@ -229,17 +224,33 @@ def _bisect(fits: Callable[[float], bool], lo: float, hi: float, steps: int) -> 
     return lo
 
 
+def _step_range(cores: np.ndarray) -> tuple[float, float]:
+    """The steps worth trying on cores (T, Kv, Kl): from what keeps every integer within
+    INTEGER_LIMIT to twice the largest coefficient (every one rounds to 0); (0, 0) for zero cores."""
+    peak = 0.0
+    for start in range(0, len(cores), CORE_CHUNK):
+        peak = max(peak, float(np.abs(cores[start : start + CORE_CHUNK]).max(initial=0.0)))
+        release_pages(cores)
+    return peak / INTEGER_LIMIT, 2 * peak
+
+
+def _estimated_step(cores: np.ndarray, budget: float, floor: float, ceiling: float) -> float:
+    """The largest step whose quantisation error fits budget on an evenly spaced sample of
+    STEP_SAMPLE texels, the error scaled to all of them."""
+    stride = max(1, len(cores) // STEP_SAMPLE)
+    sample = np.array(cores[::stride])
+    release_pages(cores)
+    scale = len(cores) / len(sample)
+    return _bisect(lambda q: _chunk_quantisation_error(sample, q) * scale <= budget, floor, ceiling, STEP_SEARCH)
+
+
 def quantisation_step(cores: np.ndarray, budget: float) -> float:
     """The largest step whose quantisation error over cores (T, Kv, Kl) fits budget (squared); at
     least what keeps every integer within INTEGER_LIMIT. Each full pass reads every core, so the
     search runs on an evenly spaced sample of STEP_SAMPLE texels first (its error, scaled, is an
     estimate) and then needs only a bracket of its answer and a few exact passes within it."""
-    peak = 0.0
-    for start in range(0, len(cores), CORE_CHUNK):
-        peak = max(peak, float(np.abs(cores[start : start + CORE_CHUNK]).max(initial=0.0)))
-        release_pages(cores)
-    floor = peak / INTEGER_LIMIT
-    if peak == 0.0:
+    floor, ceiling = _step_range(cores)
+    if ceiling == 0.0:
         return 0.0
 
     def fits(step: float) -> bool:
@@ -247,23 +258,39 @@ def quantisation_step(cores: np.ndarray, budget: float) -> float:
 
     if not fits(floor):
         return floor  # the target is out of reach of the integer range: the finest step it allows
-    stride = max(1, len(cores) // STEP_SAMPLE)
-    if stride == 1:
-        return _bisect(fits, floor, 2 * peak, STEP_SEARCH)
-    sample = np.array(cores[::stride])
-    release_pages(cores)
-    scale = len(cores) / len(sample)
-    estimate = _bisect(lambda q: _chunk_quantisation_error(sample, q) * scale <= budget, floor, 2 * peak, STEP_SEARCH)
-    lo, hi = max(estimate / STEP_BRACKET, floor), min(estimate * STEP_BRACKET, 2 * peak)
+    if len(cores) // STEP_SAMPLE <= 1:  # the sample would be every texel: bisect exactly
+        return _bisect(fits, floor, ceiling, STEP_SEARCH)
+    estimate = _estimated_step(cores, budget, floor, ceiling)
+    lo, hi = max(estimate / STEP_BRACKET, floor), min(estimate * STEP_BRACKET, ceiling)
     factor = STEP_BRACKET
     while lo > floor and not fits(lo):  # a poor estimate: widen the bracket down, faster each time
         factor *= factor
         lo, hi = max(lo / factor, floor), lo
     factor = STEP_BRACKET
-    while hi < 2 * peak and fits(hi):  # or up
+    while hi < ceiling and fits(hi):  # or up
         factor *= factor
-        lo, hi = hi, min(hi * factor, 2 * peak)
+        lo, hi = hi, min(hi * factor, ceiling)
     return _bisect(fits, lo, hi, max(0, int(np.ceil(np.log2(np.log(hi / lo) / np.log(STEP_PRECISION))))))
+
+
+def _visual_step(store: RawStore, cores: np.ndarray, blocks, basis_v, basis_l, levels, budget, limits):
+    """The visual target's step (visual.py): the coarsest whose slices keep within limits, the
+    search starting from the (estimated) step of the RMSE budget. Returns (step, the search's
+    figures)."""
+    floor, ceiling = _step_range(cores)
+    if ceiling == 0.0:
+        return 0.0, None
+    w = store.layout.width
+    order = np.concatenate([(np.arange(r[0], r[1])[:, None] * w + np.arange(r[2], r[3])).ravel() for r in blocks])
+    search = SliceSearch(store, cores, order, basis_v, basis_l, levels)
+    step, flip = visual_step(search.flip, _estimated_step(cores, budget, floor, ceiling), floor, ceiling, limits)
+    return step, {
+        "pairs": search.pairs,
+        "exposure": search.exposure,
+        "mean": flip[0],
+        "p95": flip[1],
+        "passes": search.passes,
+    }
 
 
 def compress(
@@ -277,12 +304,14 @@ def compress(
     texels_done: Callable[[int], None],
     timings: dict,
     checkpoint: Checkpoint,
+    visual: tuple[float, float] | None = None,
 ) -> dict:
     """Compress the raw store's level-normalised square roots into out_dir's arrays; the passes over
     the raw store run as units (block_moments, block_cores) on units(unit, store, pool, blocks,
     *shared) (run_here, or a cluster's runner), and continue from what checkpoint saved (its
     folder holds the cores). target_sq_share: the target as a share of the normalised BTF's
-    squared sum (max_relative_rmse^2). Returns the figures the report needs."""
+    squared sum (max_relative_rmse^2); visual: the visual target's (mean, p95) slice FLIP, which
+    then decides the step (the target's RMSE still decides the bases). Returns the figures the report needs."""
     written = checkpoint.get("written")
     if written is not None:  # the stored arrays are all in out_dir
         texels_done(2 * sum(texels(r) for r in blocks))
@@ -346,13 +375,18 @@ def compress(
     values = np.asarray(cores)  # a plain array over the memory map, for the compiled kernel
     saved_step = checkpoint.get("step")
     if saved_step is not None:
-        step, quantisation_sq = saved_step["step"], saved_step["quantisation_sq"]
+        step, quantisation_sq, search = saved_step["step"], saved_step["quantisation_sq"], saved_step["search"]
     else:
-        step = quantisation_step(values, max(target_sq - truncation_sq, 0.0))
+        budget = max(target_sq - truncation_sq, 0.0)
+        search = None
+        if visual is None:
+            step = quantisation_step(values, budget)
+        else:
+            step, search = _visual_step(store, values, blocks, basis_v, basis_l, levels, budget, visual)
         if step > 0 and not _quantising_pays(values, step):
-            step = 0.0  # simple data (a flat plane): quantising would spend the budget and save nothing
+            step, search = 0.0, None  # simple data (a flat plane): quantising would spend the budget and save nothing
         quantisation_sq = float(_quantisation_error(values, step)) if step > 0 else 0.0
-        checkpoint.save("step", step=step, quantisation_sq=quantisation_sq)
+        checkpoint.save("step", step=step, quantisation_sq=quantisation_sq, search=search)
     timings["step"] = time.perf_counter() - t
 
     # -- 4. the stored arrays: slot a = view component a ------------------------------------------------
@@ -399,11 +433,18 @@ def compress(
         "slots": slots,
         "light_components": counts.tolist(),
         "step": step,
+        "visual_search": search,
     }
     checkpoint.save("written", {"ranks": ranks}, figures=figures)
     path.unlink()
     timings["write"] = time.perf_counter() - t
     return {**figures, "ranks": ranks}
+
+
+def _visual_met(search: dict | None, limits: tuple[float, float]) -> bool:
+    """Whether the visual search's slices at the chosen step are within limits (no search: the
+    step is 0, the cores exact)."""
+    return search is None or (search["mean"] <= limits[0] and search["p95"] <= limits[1])
 
 
 def _error_piece(raw: np.ndarray, coeffs: np.ndarray, view_basis: np.ndarray, light_rows: np.ndarray) -> float:
@@ -464,7 +505,10 @@ def compress_store(
     error against the raw values); returns the report."""
     units = units or run_here
     done = steps.texels_done
-    figures = compress(store, out_dir, blocks, levels, settings.target**2, pool, units, done, timings, checkpoint)
+    visual = settings.slice_flip_limits if settings.visual else None
+    figures = compress(
+        store, out_dir, blocks, levels, settings.target**2, pool, units, done, timings, checkpoint, visual
+    )
     t = time.perf_counter()
     sq_raw = raw_error(store, blocks, out_dir, figures["light_components"], pool, units, done, checkpoint)
     timings["error"] = time.perf_counter() - t
@@ -498,16 +542,20 @@ def _report(
     report = {
         "settings": settings.to_json(),
         "raw_bytes": values * 4,
-        "error_target": "relative",
-        "max_relative_rmse": settings.max_relative_rmse,
+        "error_target": "visual" if settings.visual else "relative",
+        "max_relative_rmse": settings.relative_rmse,  # a visual target's bases are of the default's
         "max_rmse": None,
+        "max_slice_flip": list(settings.slice_flip_limits) if settings.visual else None,
+        "visual_search": figures["visual_search"],
         "rank_rule": "tucker",
         "value_encoding": TUCKER,
         "rmse": float(np.sqrt(sq_raw / values)),
         "relative_rmse": float(np.sqrt(sq_raw / raw_sq)) if raw_sq > 0 else 0.0,
         "normalised_rmse": float(np.sqrt(sq / normalised_sq)) if normalised_sq > 0 else 0.0,
         "truncation_error": float(np.sqrt(figures["truncation_sq"] / normalised_sq)) if normalised_sq > 0 else 0.0,
-        "target_met": bool(sq <= figures["target_sq"] * (1 + 1e-9)),
+        "target_met": _visual_met(figures["visual_search"], settings.slice_flip_limits)
+        if settings.visual
+        else bool(sq <= figures["target_sq"] * (1 + 1e-9)),
         "basis_components": list(figures["components"]),
         "ranks": {
             "mean": float(ranks.mean()),

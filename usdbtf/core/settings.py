@@ -142,8 +142,8 @@ def parse_resolution(text: str) -> tuple[int, int]:
 
 
 COMPRESS_FIELDS = ("beta", "max_rmse", "max_relative_rmse")
-# Two ways to give the error target: an explicit one of them replaces an authored other.
-ERROR_TARGETS = ("max_rmse", "max_relative_rmse")
+# Three ways to give the error target: an explicit one of them replaces an authored other.
+ERROR_TARGETS = ("max_rmse", "max_relative_rmse", "max_slice_flip")
 
 
 def settings_for(authored: dict, overrides: dict | None = None) -> tuple[BakeSettings, CompressSettings]:
@@ -158,6 +158,8 @@ def settings_for(authored: dict, overrides: dict | None = None) -> tuple[BakeSet
     if "resolution" in values:
         values["resolution"] = tuple(int(x) for x in values["resolution"])
     compress: dict[str, Any] = {k: float(values.pop(k)) for k in COMPRESS_FIELDS if k in values}
+    if "max_slice_flip" in values:
+        compress["max_slice_flip"] = tuple(float(x) for x in values.pop("max_slice_flip"))
     if "method" in values:
         compress["method"] = str(values.pop("method"))
     try:

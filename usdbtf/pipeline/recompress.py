@@ -112,6 +112,8 @@ def rate_distortion(
                 "rank_max": r["ranks"]["max"],
                 "compressed_bytes": r["compressed_bytes"],
                 "seconds": r["seconds"]["total"],
+                "step_seconds": r["seconds"].get("step"),
+                "visual_search": r.get("visual_search"),
             }
         )
     write_rate_distortion(rows, png, btf.path.name)

@@ -40,6 +40,7 @@ SETTING_ATTRIBUTES = {
     "beta": "beta",
     "maxRmse": "max_rmse",
     "maxRelativeRmse": "max_relative_rmse",
+    "maxSliceFlip": "max_slice_flip",
     "compressionMethod": "method",
 }
 
