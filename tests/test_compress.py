@@ -451,6 +451,19 @@ def test_info_rounds_what_people_read():
         (["compress", "kept_btf.usda", "--pca-error", "0.02"], 2, ["--pca-error"]),
         (["compress", "kept_btf.usda", "--rate-distortion", "nodir/rd.png"], 1, ["nodir"]),
         (["bake", "tile.usda", "--beta", "x"], 2, ["--beta"]),
+        (["compress", "kept_btf.usda", "--max-slice-flip", "0.02"], 2, ["--max-slice-flip", "MEAN,P95"]),
+        (["compress", "kept_btf.usda", "--max-slice-flip", "0.02,2"], 2, ["--max-slice-flip"]),
+        (
+            ["compress", "kept_btf.usda", "--max-slice-flip", "0.02,0.05", "--max-relative-rmse", "0.01"],
+            2,
+            ["--max-slice-flip", "--max-relative-rmse"],
+        ),
+        (
+            ["compress", "kept_btf.usda", "--max-slice-flip", "0.02,0.05", "--compression-method", "nmf-pca"],
+            2,
+            ["--max-slice-flip", "nmf-pca"],
+        ),
+        (["bake", "tile.usda", "--max-slice-flip", "0.02,0.05", "--beta", "0.9"], 2, ["--max-slice-flip", "--beta"]),
     ],
 )
 def test_compress_cli_bad_input(baked, args, code, words):

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import OpenImageIO as oiio
 import pytest
-from pxr import Sdf, Usd, UsdGeom, UsdShade, UsdUtils
+from pxr import Gf, Sdf, Usd, UsdGeom, UsdShade, UsdUtils
 
 import usdbtf
 import usdbtf.hook
@@ -138,8 +138,13 @@ def test_every_setting_the_scene_form_reads_is_in_the_schema_and_reaches_the_bak
     stage = Usd.Stage.Open(str(scene))
     material = stage.GetPrimAtPath("/World/Looks/Bumps")
     material.GetAttribute("btf:bake:lightFootprint").Set("point")
+    material.GetAttribute("btf:bake:maxSliceFlip").Set(Gf.Vec2f(0.01, 0.03))
     (assignment,) = find_assignments(stage)
     assert assignment.authored["light_footprint"] == "point"
+    from usdbtf.core.settings import settings_for
+
+    _, compress = settings_for(assignment.authored)
+    assert compress.visual and compress.slice_flip_limits == pytest.approx((0.01, 0.03))
 
 
 def test_env_line_lets_a_plain_usd_process_find_the_schema(tmp_path):

@@ -375,7 +375,7 @@ def compress(
     values = np.asarray(cores)  # a plain array over the memory map, for the compiled kernel
     saved_step = checkpoint.get("step")
     if saved_step is not None:
-        step, quantisation_sq, search = saved_step["step"], saved_step["quantisation_sq"], saved_step["search"]
+        step, quantisation_sq, search = saved_step["step"], saved_step["quantisation_sq"], saved_step.get("search")
     else:
         budget = max(target_sq - truncation_sq, 0.0)
         search = None

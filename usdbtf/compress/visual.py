@@ -2,10 +2,10 @@
 slices stay within a slice FLIP limit (mean and 95th percentile) against the raw ones.
 
 An RMSE target holds every BTF to the same relative error, but what a viewer sees of that error
-differs from tile to tile: at 0.8 % the braid's slices sit at FLIP 0.012 / 0.026 and the spheres'
-at 0.013 / 0.034, both well inside the 0.02 / 0.05 where differences start to be seen
-(docs/COMPRESSION.md). The visual target spends that headroom: it keeps the bases the RMSE
-default chose and coarsens the one step until the slices would show it.
+differs from tile to tile: at 0.8 % the braid's slices sit at FLIP 0.015 / 0.032 and the spheres'
+at 0.014 / 0.034, inside the 0.02 / 0.05 where differences start to be seen (docs/COMPRESSION.md).
+The visual target spends that headroom: it keeps the bases the RMSE default chose and coarsens
+the one step until the slices would show it.
 
 The search decodes its slices from the cores themselves, for several steps in one pass over them
 (the cores of a paper-size BTF are gigabytes): slice (o, i) of texel t at step q is
@@ -35,7 +35,8 @@ SEARCH_VIEWS = 16
 SEARCH_LIGHTS = 4
 SEARCH_SEED = 1
 # Steps tried per pass over the cores: first a ladder of LADDER steps 2^(1/2) apart from just
-# under the RMSE default's step (the braid's answer is 1.8 times it, the spheres' 1.3), then
+# under the RMSE default's step (the braid's and the spheres' errors came out at 1.35 and 1.25
+# times the default's), then
 # INNER steps within the bracket it found (to 2^(1/8): 9 % of the step).
 LADDER = 5
 LADDER_RATIO = 2**0.5
@@ -93,7 +94,6 @@ class SliceSearch:
         row-major (H, W) grid."""
         lay = store.layout
         self.shape = (lay.height, lay.width)
-        self.lights = lay.lights
         self.cores = cores
         self.views, self.light_sel = search_pairs(lay.views, lay.lights)
         raw = [[store.image(int(o), int(i)) for i in lights] for o, lights in zip(self.views, self.light_sel)]
@@ -147,12 +147,11 @@ def visual_step(
     floor: float,
     ceiling: float,
     limits: tuple[float, float],
-) -> tuple[float, tuple[float, float] | None]:
+) -> tuple[float, tuple[float, float]]:
     """The coarsest step in [floor, ceiling] whose slice FLIP (flip(steps) -> [(mean, p95)]) is
     within limits, with that FLIP; the step before the first that fails, so that a search over
     a figure that is not quite monotone stays on the side that passes. floor and its FLIP when
-    even floor fails (None if floor was never tried). anchor: where the ladder starts (the RMSE
-    default's step)."""
+    even floor fails. anchor: where the ladder starts (the RMSE default's step)."""
 
     def within(f: tuple[float, float]) -> bool:
         return f[0] <= limits[0] and f[1] <= limits[1]
