@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from usdbtf.core.compare import Comparison, compare_images, flip_error, heatmap
+from usdbtf.core.compress_settings import DEFAULT_MAX_SLICE_FLIP
 from usdbtf.errors import InputError, UsageError
 from usdbtf.renderer.btf_eval import BtfLookups
 
@@ -65,7 +66,9 @@ CAUSES = (
         "compression",
         "the raw BTF instead of the compressed one",
         {"raw": True},
-        "re-compress tighter (usdbtf compress OUT.usda --max-relative-rmse R)",
+        "re-compress tighter (usdbtf compress OUT.usda --max-slice-flip MEAN,P95 under the default "
+        + ",".join(f"{x:g}" for x in DEFAULT_MAX_SLICE_FLIP)
+        + ")",
     ),
     (
         "view interpolation",
