@@ -8,16 +8,17 @@ from numbers import Integral, Real
 
 from usdbtf.errors import UsageError
 
-# The default error target: the RMSE of the compressed BTF relative to the BTF's own level, measured
-# on the level-normalised square roots of the BTF (each texel, view and light scaled to a common
-# level, compress/levels.py), so that a dark tile, a dark texel, a shadow and a grazing light are held to the
-# same relative error as a bright one. With the Tucker transform, 0.8 % keeps the slice FLIP under
-# 0.02 (mean) and 0.05 (p95) on all eight study tiles (32x32 texels, 8x16 directions; worst:
-# spheres, 0.018 / 0.039), where 1 % left the spheres at 0.021 for 10 % more ratio
-# (docs/COMPRESSION.md).
+# The relative RMSE target's default (the NMF method's default target, the default of both methods
+# until the visual target, and the visual target's bases): the RMSE of the compressed BTF relative
+# to the BTF's own level, measured on the level-normalised square roots of the BTF (each texel,
+# view and light scaled to a common level, compress/levels.py), so that a dark tile, a dark texel,
+# a shadow and a grazing light are held to the same relative error as a bright one. With the
+# Tucker transform, 0.8 % kept the slice FLIP under 0.02 (mean) and 0.05 (p95) on all eight study
+# tiles (32x32 texels, 8x16 directions; worst: spheres, 0.018 / 0.039), where 1 % left the spheres
+# at 0.021 for 10 % more ratio (docs/COMPRESSION.md).
 DEFAULT_MAX_RELATIVE_RMSE = 0.008
 # The default target of the Tucker transform: the visual one, the slice FLIP (mean, 95th
-# percentile) that its quantisation step is coarsened to (compress/visual.py), a margin under the
+# percentile) that its quantisation step is fitted to (compress/visual.py), a margin under the
 # 0.02 / 0.05 where differences start to be seen, so that the report's own sample of slices, drawn
 # apart from the search's, stays inside those too (docs/COMPRESSION.md).
 DEFAULT_MAX_SLICE_FLIP = (0.016, 0.04)
