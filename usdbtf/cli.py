@@ -1117,9 +1117,10 @@ def _cmd_compress(args) -> int:
                     for t in args.targets
                 ]
                 if "tucker" in methods:  # and the visual target, the default
-                    visual = dataclasses.replace(rmse, method="tucker", max_relative_rmse=None, beta=None)
-                    limits = visual.slice_flip_limits if args.max_slice_flip is None else args.max_slice_flip
-                    visual = dataclasses.replace(visual, max_slice_flip=limits)
+                    limits = settings.slice_flip_limits  # --max-slice-flip, or the default
+                    visual = dataclasses.replace(
+                        rmse, method="tucker", max_relative_rmse=None, beta=None, max_slice_flip=limits
+                    )
                     points.append(("FLIP " + ",".join(f"{x:g}" for x in limits), visual))
             rows = rate_distortion(args.bake, args.rate_distortion, points, progress=bar)
         else:
