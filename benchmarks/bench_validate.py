@@ -2,6 +2,7 @@
 (sample_stages/scenes/cylinder_spheres.usda), run on purpose:
 
     python benchmarks/bench_validate.py [--bake OUT_btf.usda] [--resolution 512x512] [--spp 16]
+                                        [--footprint-filter mip|none]
 
 Bakes the scene with its authored settings (into out/bench/, reused while up to date) unless
 --bake names a baked layer of it. Then:
@@ -45,9 +46,16 @@ def main() -> int:
     ap.add_argument("--bake", type=Path, help="a baked layer of the scene (default: bake it into out/bench/)")
     ap.add_argument("--resolution", default="512x512")
     ap.add_argument("--spp", type=int, default=16)
+    ap.add_argument(
+        "--footprint-filter",
+        choices=("mip", "none"),
+        default="mip",
+        help="the BTF lookups' footprint filter (BtfLookups.footprint_filter; none: as before 2026-12-24)",
+    )
     args = ap.parse_args()
     import usdbtf
     from usdbtf.core.compare import compare_images
+    from usdbtf.renderer.btf_eval import BtfLookups
     from usdbtf.renderer.pipeline import BtfCache, render_scene
     from usdbtf.usd.render_scene import read_render_scene
 
@@ -65,8 +73,10 @@ def main() -> int:
 
     btfs = BtfCache()  # the BTF read and decoded once, by the warm-up render below
 
+    lookups = BtfLookups(footprint_filter=args.footprint_filter)
+
     def render(method, spp, seed):
-        r = render_scene(scene, resolution=resolution, spp=spp, seed=seed, method=method, cache=btfs)
+        r = render_scene(scene, resolution=resolution, spp=spp, seed=seed, method=method, cache=btfs, lookups=lookups)
         r.stats["total_s"] = r.stats["seconds"]["setup"] + r.stats["seconds"]["trace"]
         return r
 
@@ -99,6 +109,7 @@ def main() -> int:
                 "bake_s": bake_s,
                 "btf": {
                     "spp": args.spp,
+                    "footprint_filter": args.footprint_filter,
                     "btf_read_s": btf_read_s,
                     "setup_s": b["seconds"]["setup"],
                     "lookups": b["btf_lookups"],

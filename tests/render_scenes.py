@@ -4,6 +4,7 @@ a BTF material referenced from a tile-form bake, with a camera and lights."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdShade
 
 
@@ -202,3 +203,19 @@ def torus(stage, path: str, major: float, minor: float, n_u: int, n_v: int, st_s
     pv = UsdGeom.PrimvarsAPI(m).CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray, UsdGeom.Tokens.faceVarying)
     pv.Set([Gf.Vec2f(*map(float, s)) for s in corner_st])
     return m
+
+
+def agree_blockwise(images: dict) -> dict:
+    """Two sets of renders (name -> (8 seeds, 48, 48, 3)) agree: 8 x 8-pixel blocks within 5 sigma
+    (eight seeds each: with four, sigma itself is too uncertain) and the means within 1 %. Returns
+    each set's noise: the RMS difference of its first two seeds over sqrt(2)."""
+    means, sigmas, noise = {}, {}, {}
+    for name, stack in images.items():
+        blocks = stack.reshape(8, 6, 8, 6, 8, 3).mean(axis=(2, 4))
+        means[name], sigmas[name] = blocks.mean(axis=0), blocks.std(axis=0, ddof=1) / np.sqrt(8)
+        noise[name] = float(np.sqrt(((stack[0] - stack[1]) ** 2).mean() / 2))
+    a, b = images
+    z = np.abs(means[a] - means[b]) / np.sqrt(sigmas[a] ** 2 + sigmas[b] ** 2 + 1e-12)
+    assert z.max() < 5.0, z.max()
+    assert means[a].mean() == pytest.approx(means[b].mean(), rel=0.01)
+    return noise

@@ -291,6 +291,7 @@ def test_explain_on_a_plane_tile_reports_every_cause_near_zero(tmp_path):
         "light interpolation and shadows",
         "light direction",
         "texel resolution and filtering",
+        "pixel footprint",
         "interreflection depth",
     }
     for cause in causes.values():

@@ -683,22 +683,6 @@ def test_a_white_lambertian_btf_under_a_constant_dome_is_as_bright_as_the_dome(b
     assert image.mean() == pytest.approx(1.0, abs=0.01)
 
 
-def _agree_blockwise(images: dict) -> dict:
-    """Two sets of renders (name -> (8 seeds, 48, 48, 3)) agree: 8 x 8-pixel blocks within 5 sigma
-    (eight seeds each: with four, sigma itself is too uncertain) and the means within 1 %. Returns
-    each set's noise: the RMS difference of its first two seeds over sqrt(2)."""
-    means, sigmas, noise = {}, {}, {}
-    for name, stack in images.items():
-        blocks = stack.reshape(8, 6, 8, 6, 8, 3).mean(axis=(2, 4))
-        means[name], sigmas[name] = blocks.mean(axis=0), blocks.std(axis=0, ddof=1) / np.sqrt(8)
-        noise[name] = float(np.sqrt(((stack[0] - stack[1]) ** 2).mean() / 2))
-    a, b = images
-    z = np.abs(means[a] - means[b]) / np.sqrt(sigmas[a] ** 2 + sigmas[b] ** 2 + 1e-12)
-    assert z.max() < 5.0, z.max()
-    assert means[a].mean() == pytest.approx(means[b].mean(), rel=0.01)
-    return noise
-
-
 def _glossy_quad(bakes, tmp_path):
     """The glossy spheres' BTF on a quad under a constant dome, with a sun."""
     btf = usdbtf.open_btf(bakes["spheres"])
@@ -714,7 +698,7 @@ def test_bounces_drawn_from_the_light_importance_converge_to_the_cosine_estimate
     less (measured: relative noise a seed 0.21 against 0.45 under the dome alone, 16 spp)."""
     scene = _glossy_quad(bakes, tmp_path)
     images = {mode: _btf_renders(scene, mode, seeds=range(8), spp=8, dome_control=False) for mode in ("mis", "cosine")}
-    noise = _agree_blockwise(images)
+    noise = rs.agree_blockwise(images)
     assert noise["mis"] < 0.75 * noise["cosine"], noise
 
 
@@ -746,7 +730,7 @@ def test_a_constant_dome_by_its_control_variate_converges_to_the_same_image_with
         control: _btf_renders(scene, "mis", seeds=range(8), spp=8, dome_control=control, lookups=blend)
         for control in (True, False)
     }
-    noise = _agree_blockwise(images)
+    noise = rs.agree_blockwise(images)
     assert noise[True] < 0.5 * noise[False], noise
 
 

@@ -66,6 +66,17 @@ def generate_rays(camera: Camera, width: int, height: int, px: np.ndarray, py: n
     return origins, directions, (t_far - t_near) * length
 
 
+def pixel_cone(camera: Camera, width: int) -> tuple[float, float]:
+    """(width at the ray's origin, growth per unit of distance along it) of a pixel's footprint
+    across the ray, in scene units: a cone around each camera ray (the image centre's pixel size,
+    for the BTF lookups' footprint filter; the origins are on the near plane)."""
+    scale = float(np.linalg.norm(camera.to_world[0, :3]))  # a scaled camera scales its apertures
+    if camera.projection == "orthographic":
+        return camera.horizontal_aperture * APERTURE_UNIT * scale / width, 0.0
+    spread = camera.horizontal_aperture / (camera.focal_length * width)
+    return spread * camera.clipping[0] * scale, spread
+
+
 def framing_camera(lo: np.ndarray, hi: np.ndarray, up_axis: str, aspect: float) -> Camera:
     """A perspective camera that frames the box (lo, hi), from above and in front."""
     centre = 0.5 * (lo + hi)

@@ -32,6 +32,7 @@ from usdbtf.core.machine import machine_memory
 from usdbtf.errors import UsageError
 from usdbtf.formats.btf import BTF
 from usdbtf.formats.compressed import SQUARED, TUCKER, offsets, to_dense
+from usdbtf.renderer.footprint import Levels, half_pyramid, pick_levels, pyramid_bytes
 from usdbtf.renderer.light_shadows import shadowed_light_weights
 from usdbtf.renderer.lookup import direction_weights, texel_weights
 
@@ -235,18 +236,36 @@ def _add_value(out, n, weight, point, half):
     out[n, 2] += weight * half[point[2]]
 
 
+@njit(inline="always", cache=True)
+def _add_level_value(out, n, weight, values, upper, upper_off, lv, y, x, o, i, half):
+    """out[n] += weight x the value at texel (y, x), view o, light i of level lv: of values (H, W,
+    D, L, 3) at level 0, else of the flat levels above it (upper, upper_off: footprint.Levels)."""
+    if lv == 0:
+        _add_value(out, n, weight, values[y, x, o, i], half)
+        return
+    d, lights = values.shape[2], values.shape[3]
+    at = upper_off[lv] + (((y * (values.shape[1] >> lv) + x) * d + o) * lights + i) * 3
+    out[n, 0] += weight * half[upper[at]]
+    out[n, 1] += weight * half[upper[at + 1]]
+    out[n, 2] += weight * half[upper[at + 2]]
+
+
 @njit(parallel=True, cache=True)
-def eval_values(fu, fv, wo, wi, xi, pick_light, light_idx, light_w, values, half, n_theta, n_phi, dirs, out):
+def eval_values(
+    fu, fv, wo, wi, xi, pick_light, light_idx, light_w, values, level, upper, upper_off, half, n_theta, n_phi, dirs, out
+):
     """eval_compressed over decoded values: values (H, W, D, D, 3) uint16, the bits of each grid
     point's half-precision value (view, then light), and half (65536,) float32 the value of each
-    bit pattern (numba has no float16)."""
-    height, width = values.shape[:2]
+    bit pattern (numba has no float16). level (N,) int64: the level each point reads (of upper,
+    upper_off: usdbtf.renderer.footprint.Levels); empty: level 0 throughout."""
     for n in prange(fu.shape[0]):
         out[n, 0] = 0.0
         out[n, 1] = 0.0
         out[n, 2] = 0.0
         if wo[n, 2] <= 0.0 or wi[n, 2] <= 0.0:
             continue
+        lv = level[n] if level.shape[0] else 0
+        height, width = values.shape[0] >> lv, values.shape[1] >> lv
         iu, iv, wt, oi, ow, ii, iw = _neighbours(
             n, fu, fv, wo, wi, xi, pick_light, light_idx, light_w, width, height, n_theta, n_phi, dirs
         )
@@ -256,7 +275,7 @@ def eval_values(fu, fv, wo, wi, xi, pick_light, light_idx, light_w, values, half
                     weight = wt[k] * ow[a] * iw[b]
                     if weight == 0.0:
                         continue
-                    _add_value(out, n, weight, values[iv[k], iu[k], oi[a], ii[b]], half)
+                    _add_level_value(out, n, weight, values, upper, upper_off, lv, iv[k], iu[k], oi[a], ii[b], half)
 
 
 @njit(inline="always", cache=True)
@@ -301,6 +320,9 @@ def eval_values_blending_views(
     sy,
     hidden_margin,
     values,
+    level,
+    upper,
+    upper_off,
     half,
     n_theta,
     n_phi,
@@ -310,16 +332,17 @@ def eval_values_blending_views(
     """eval_values with every grid view neighbour of wo read at the texel where it sees hit
     (_seen_from) and blended, in one pass: the same values as evaluating each view neighbour in
     turn (BtfSampler._blend_views), without the passes of numpy between. xi (N, 3) picks the
-    texel (and with pick_light the light) as eval_compressed does. As there, a light below the
-    surface gives 0; a view below it still gives its grid neighbours' values (a view neighbour's
-    lookup sees only the grid direction)."""
-    height, width = values.shape[:2]
+    texel (and with pick_light the light) as eval_compressed does, level the level as eval_values
+    takes it. As there, a light below the surface gives 0; a view below it still gives its grid
+    neighbours' values (a view neighbour's lookup sees only the grid direction)."""
     for n in prange(fu.shape[0]):
         out[n, 0] = 0.0
         out[n, 1] = 0.0
         out[n, 2] = 0.0
         if wi[n, 2] <= 0.0:
             continue
+        lv = level[n] if level.shape[0] else 0
+        height, width = values.shape[0] >> lv, values.shape[1] >> lv
         oi = np.empty(4, np.int64)
         ow = np.empty(4)
         ii = np.empty(4, np.int64)
@@ -349,7 +372,19 @@ def eval_values_blending_views(
                     weight = ow[a] * wt[k] * iw[b]
                     if weight == 0.0:
                         continue
-                    _add_value(out, n, weight, values[iv[k], iu[k], oi[a], ii[b]], half)
+                    _add_level_value(out, n, weight, values, upper, upper_off, lv, iv[k], iu[k], oi[a], ii[b], half)
+
+
+# The kernels' level arguments where every point reads level 0.
+_LEVEL_0 = (np.zeros(0, np.int64), np.zeros(0, np.uint16), np.zeros(1, np.int64))
+
+
+def _level_args(picked) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(level, upper, upper_off) for the values kernels from picked (level (N,), Levels) or None."""
+    if picked is None:
+        return _LEVEL_0
+    level, levels = picked
+    return np.ascontiguousarray(level, np.int64), levels.flat, levels.offsets
 
 
 def _float64(*arrays):
@@ -421,13 +456,16 @@ class BtfLookups:
     light neighbours, or "pick" one with its weight's probability. shadow_interpolation: "vmf",
     only the light neighbours whose baked shadow agrees with the VMF's for the light
     (usdbtf.renderer.light_shadows), or "blend" them all (shadows cross-fade). texel_filter:
-    "bilinear", four texels, or "nearest", the one under the point."""
+    "bilinear", four texels, or "nearest", the one under the point. footprint_filter: "mip", a
+    lookup given its footprint reads the decoded values' level whose texels are that wide
+    (usdbtf.renderer.footprint), or "none", level 0 always."""
 
     view_interpolation: str = "parallax"
     view_lookups: str = "blend"
     light_lookups: str = "blend"
     shadow_interpolation: str = "vmf"
     texel_filter: str = "bilinear"
+    footprint_filter: str = "mip"
 
     CHOICES = {
         "view_interpolation": ("parallax", "blend"),
@@ -435,6 +473,7 @@ class BtfLookups:
         "light_lookups": ("blend", "pick"),
         "shadow_interpolation": ("vmf", "blend"),
         "texel_filter": ("bilinear", "nearest"),
+        "footprint_filter": ("mip", "none"),
     }
 
     def __post_init__(self):
@@ -476,6 +515,7 @@ class BtfSampler:
         self.btf = btf
         self._vmf = None  # read at the first lookup that needs it (the vmf property)
         self._ambient = None  # built at the first lookup that needs it (the ambient_values property)
+        self._levels = {}  # the filtered levels of the values and of ambient's table (_levels_of)
         self.raw = raw or btf.compressed is None
         # what bounces off the BTF are drawn from (usdbtf.core.light_cells); None: the cosine
         self.importance = btf.light_importance()
@@ -503,7 +543,9 @@ class BtfSampler:
         self.rank = None  # the slots in use per texel, for the lookups over slots (_slots_in_use)
         budget = default_table_budget() if table_budget is None else table_budget
         if form is None:
-            fits = {"values": self.value_bytes <= budget, "tables": self.table_bytes <= budget}
+            h, w = self.texels
+            values_bytes = self.value_bytes + pyramid_bytes(self.value_bytes, h, w)  # with its levels
+            fits = {"values": values_bytes <= budget, "tables": self.table_bytes <= budget}
             form = next((f for f in self.FORMS if fits.get(f, True)), "coefficients")
         if form == "values" and not self._decode_values():
             form = "tables"  # a value past half precision's range: the factors instead
@@ -628,13 +670,15 @@ class BtfSampler:
 
     @property
     def nbytes(self) -> int:
-        """Bytes held for the BTF: the coefficient maps, and the decoded values or tables when built."""
+        """Bytes held for the BTF: the coefficient maps, and the decoded values or tables and the
+        filtered levels when built."""
+        levels = sum(table.nbytes for table in self._levels.values())
         if self.raw:
-            return 0
+            return levels
         if self.values is not None:
-            return self.value_bytes
+            return self.value_bytes + levels
         tables = self.table_bytes if self.light_table is not None else 0
-        return self.view_coeffs.nbytes + self.light_coeffs.nbytes + tables
+        return self.view_coeffs.nbytes + self.light_coeffs.nbytes + tables + levels
 
     @property
     def vmf(self) -> np.ndarray:
@@ -688,12 +732,15 @@ class BtfSampler:
         xi: np.ndarray | None = None,
         hit: np.ndarray | None = None,
         lookups: BtfLookups = BtfLookups(),
+        footprint: np.ndarray | None = None,
     ) -> np.ndarray:
         """(N, 3) float64 BTF values (tile fractions fu, fv; tile-frame unit directions wo, wi).
         xi (N, 3) uniform numbers pick one neighbour texel and view direction each, and with
         light_lookups "pick" one light (see eval_compressed); None blends them all (BTF.eval's
         value). hit (N, 3): the points seen, in tile metres, which the parallax view interpolation
-        (reproject; with xi, on a grid) and the shadow-keeping light lookups follow."""
+        (reproject; with xi, on a grid) and the shadow-keeping light lookups follow. footprint
+        (N,): how wide each lookup's pixel is on the tile, in tile metres, for the footprint filter
+        (with xi, from the decoded values; _filtered)."""
         if len(fu) == 0:
             return np.zeros((0, 3))
         fu, fv, wo, wi, hit = _float64(fu, fv, wo, wi, hit)
@@ -701,7 +748,7 @@ class BtfSampler:
         light_idx, light_w = np.zeros((0, 4), np.int64), np.zeros((0, 4))
         if on_grid and lookups.shadow_interpolation == "vmf":
             light_idx, light_w = self.shadowed_lights(hit, wi)
-        return self._lookup(fu, fv, wo, wi, xi, hit, light_idx, light_w, lookups, None)
+        return self._filtered(fu, fv, wo, wi, xi, hit, light_idx, light_w, lookups, footprint, "values")
 
     def ambient(
         self,
@@ -711,6 +758,7 @@ class BtfSampler:
         xi: np.ndarray | None = None,
         hit: np.ndarray | None = None,
         lookups: BtfLookups = BtfLookups(),
+        footprint: np.ndarray | None = None,
     ) -> np.ndarray:
         """(N, 3) the integral over the light hemisphere, divided by pi, of the BTF as __call__
         reads it with the same arguments and its lights blended (shadow_interpolation and
@@ -726,21 +774,49 @@ class BtfSampler:
         light_idx, light_w = np.zeros((n, 4), np.int64), np.zeros((n, 4))
         light_w[:, 0] = 1.0
         fu, fv, wo, hit = _float64(fu, fv, wo, hit)
-        return self._lookup(fu, fv, wo, up, xi, hit, light_idx, light_w, lookups, self.ambient_values)
+        return self._filtered(fu, fv, wo, up, xi, hit, light_idx, light_w, lookups, footprint, "ambient")
 
-    def _lookup(self, fu, fv, wo, wi, xi, hit, light_idx, light_w, lookups, table) -> np.ndarray:
+    def _levels_of(self, name: str) -> Levels | None:
+        """The filtered levels (usdbtf.renderer.footprint.half_pyramid) of the decoded values
+        (name "values"; None where they are not decoded) or of ambient's table ("ambient"), built
+        at the first lookup that reads them."""
+        if name not in self._levels:
+            base = self.values if name == "values" else self.ambient_values
+            if base is None:
+                return None
+            self._levels[name] = half_pyramid(base)
+        return self._levels[name]
+
+    def _filtered(self, fu, fv, wo, wi, xi, hit, light_idx, light_w, lookups, footprint, name) -> np.ndarray:
+        """_lookup over the values or ambient's table (name, _levels_of), each point at the level
+        its footprint picks (pick_levels, with what xi's texel column leaves it to pick its texel).
+        Without a footprint or xi, or with footprint_filter "none", level 0 throughout."""
+        base = None if name == "values" else self.ambient_values
+        levels = None
+        if footprint is not None and xi is not None and lookups.footprint_filter == "mip":
+            levels = self._levels_of(name)
+        if levels is None or levels.count == 1:
+            return self._lookup(fu, fv, wo, wi, xi, hit, light_idx, light_w, lookups, base)
+        (width, height), (sx, sy) = self.btf.resolution, self.btf.record.tile_size
+        texels = np.asarray(footprint, np.float64) * math.sqrt(width * height / (sx * sy))
+        xi = np.array(xi, np.float64)
+        level, xi[:, 0] = pick_levels(texels, xi[:, 0], levels.count)
+        return self._lookup(fu, fv, wo, wi, xi, hit, light_idx, light_w, lookups, base, (level, levels))
+
+    def _lookup(self, fu, fv, wo, wi, xi, hit, light_idx, light_w, lookups, table, picked=None) -> np.ndarray:
         """__call__ once the light neighbours are known: the view interpolation, then the form's
-        kernel; table (H, W, D, L, 3) half bits: read these values instead of the BTF's."""
+        kernel; table (H, W, D, L, 3) half bits: read these values instead of the BTF's; picked:
+        (level (N,), Levels), the level each point reads of table's or the values' levels."""
         if hit is not None and self.n_theta > 0 and lookups.view_interpolation == "parallax" and xi is not None:
             xi = np.ascontiguousarray(xi, np.float64)
             if lookups.view_lookups == "blend":
-                return self._blend_views(fu, fv, wo, wi, xi, hit, light_idx, light_w, lookups, table)
+                return self._blend_views(fu, fv, wo, wi, xi, hit, light_idx, light_w, lookups, table, picked)
             fu, fv, wo = self.reproject(fu, fv, wo, xi, hit)
-        return self._evaluate(fu, fv, wo, wi, xi, light_idx, light_w, lookups, table)
+        return self._evaluate(fu, fv, wo, wi, xi, light_idx, light_w, lookups, table, picked)
 
-    def _blend_views(self, fu, fv, wo, wi, xi, hit, light_idx, light_w, lookups, table=None) -> np.ndarray:
-        """The four grid view neighbours of each wo, each read at the texel where it sees hit
-        (reproject_to), blended by their weights: in one kernel from the values, else one
+    def _blend_views(self, fu, fv, wo, wi, xi, hit, light_idx, light_w, lookups, table=None, picked=None):
+        """(N, 3) the four grid view neighbours of each wo, each read at the texel where it sees
+        hit (reproject_to), blended by their weights: in one kernel from the values, else one
         lookup pass per neighbour."""
         n = len(fu)
         out = np.zeros((n, 3))
@@ -750,7 +826,8 @@ class BtfSampler:
             margin = PARALLAX_OCCLUSION * self._tile_depth(hit)
             pick_light = lookups.light_lookups == "pick"
             args = (fu, fv, wo, wi, xi, pick_light, light_idx, light_w, hit, self.vmf, sx, sy, margin)
-            eval_values_blending_views(*args, values, HALF_VALUES, self.n_theta, self.n_phi, self.dirs, out)
+            levels = _level_args(picked)
+            eval_values_blending_views(*args, values, *levels, HALF_VALUES, self.n_theta, self.n_phi, self.dirs, out)
             return out
         idx, weights = np.empty((n, 4), np.int64), np.empty((n, 4))
         view_neighbours(wo, self.n_theta, self.n_phi, self.dirs, idx, weights)
@@ -760,16 +837,19 @@ class BtfSampler:
                 continue
             fu_a, fv_a = self.reproject_to(fu[k], fv[k], idx[k, a], hit[k])
             lights = (light_idx[k], light_w[k]) if len(light_idx) else (light_idx, light_w)
-            value = self._evaluate(fu_a, fv_a, self.dirs[idx[k, a]], wi[k], xi[k], *lights, lookups, table)
+            picked_k = None if picked is None else (picked[0][k], picked[1])
+            value = self._evaluate(fu_a, fv_a, self.dirs[idx[k, a]], wi[k], xi[k], *lights, lookups, table, picked_k)
             out[k] += weights[k, a, None] * value
         return out
 
-    def _evaluate(self, fu, fv, wo, wi, xi, light_idx, light_w, lookups, table=None) -> np.ndarray:
+    def _evaluate(self, fu, fv, wo, wi, xi, light_idx, light_w, lookups, table=None, picked=None) -> np.ndarray:
         """__call__ after the view lookups' reprojection: the form's kernel (the values kernel
-        over table, when given)."""
+        over table, when given, at the levels picked, when given)."""
         out = np.zeros((len(fu), 3))
         if lookups.texel_filter == "nearest":
-            width, height = self.btf.resolution
+            width, height = self.btf.resolution if table is None else (table.shape[1], table.shape[0])
+            if picked is not None:  # the texel centres of each point's level
+                width, height = width >> picked[0], height >> picked[0]
             fu = (np.floor(np.mod(fu, 1.0) * width) + 0.5) / width
             fv = (np.floor(np.mod(fv, 1.0) * height) + 0.5) / height
         if self.raw and table is None:
@@ -790,7 +870,8 @@ class BtfSampler:
         )
         if table is not None or self.values is not None:
             values = self.values if table is None else table
-            eval_values(*args, values, HALF_VALUES, self.n_theta, self.n_phi, self.dirs, out)
+            levels = _level_args(picked)
+            eval_values(*args, values, *levels, HALF_VALUES, self.n_theta, self.n_phi, self.dirs, out)
         elif self.view_table is not None:
             eval_tables(
                 *args,

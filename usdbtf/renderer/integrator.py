@@ -29,7 +29,7 @@ import numpy as np
 
 from usdbtf.core.brdf import evaluate_pi_f_cos
 from usdbtf.core.brdf_sampling import brdf_pdf, sample_brdf, specular_probability
-from usdbtf.core.camera import generate_rays
+from usdbtf.core.camera import generate_rays, pixel_cone
 from usdbtf.core.lights import is_constant_dome
 from usdbtf.core.materials import evaluate_materials, shading_normals
 from usdbtf.core.render_scene import Camera
@@ -55,6 +55,9 @@ ROULETTE_AFTER = 2
 # Tilts of a BTF hit's normal from the scene's up axis, degrees, up to which a constant dome is
 # taken all by its control variate, and past which none of it is (Integrator._dome_share).
 DOME_CONTROL_FULL, DOME_CONTROL_NONE = 25.0, 60.0
+# A camera pixel's footprint on a BTF surface widens as 1 / sqrt(cos) of its slant (the width of a
+# square of its area), up to this cosine: past it the footprint is a streak no square describes.
+FOOTPRINT_MIN_COS = 0.05
 # How plain surfaces bounce (the module docstring).
 BRDF_SAMPLING = ("mis", "cosine")
 
@@ -123,13 +126,17 @@ class Integrator:
         self.dome_lookups = replace(lookups, shadow_interpolation="blend", light_lookups="blend")
         # With MIS: one sample among the lights only light sampling finds, one of each other light.
         self.sampled_alone, self.escaping = lights.for_mis()
+        self.texture_scale = shell.texture_scale()  # tile metres per world unit, per slab
         self.stats = RenderStats()
 
     # -- one batch of camera samples --------------------------------------------------------
 
-    def radiance(self, origins, directions, t_max, seeds: np.ndarray, rng: np.random.Generator):
+    def radiance(self, origins, directions, t_max, seeds: np.ndarray, rng: np.random.Generator, cone=None):
         """(rgb (N, 3), alpha (N,), mapped (N,)) of camera rays: mapped is the BTF material (index
-        in RenderScene.btf_materials) of the first hit, -1 where it is not BTF-mapped."""
+        in RenderScene.btf_materials) of the first hit, -1 where it is not BTF-mapped. cone: (width
+        at the origin, growth per unit of distance) of the part of the pixel each ray stands for
+        (usdbtf.core.camera.pixel_cone), the footprint of the BTF lookups at the camera rays' hits;
+        None: points."""
         n = len(origins)
         rgb = np.zeros((n, 3))
         throughput = np.ones((n, 3))
@@ -164,6 +171,8 @@ class Integrator:
             found = hits.kind != 0
             alive, o, d, throughput_a = alive[found], o[found], d[found], throughput[alive[found]]
             sub = _take(hits, found)
+            if depth == 0 and cone is not None:
+                self._set_footprints(sub, cone)
             pos = o + d * sub.t[:, None]
             new_o = np.zeros_like(pos)
             new_d = np.zeros_like(pos)
@@ -201,6 +210,14 @@ class Integrator:
             )
             tm = np.full(len(alive), np.inf)
         return rgb, alpha, mapped
+
+    def _set_footprints(self, hits, cone) -> None:
+        """hits.footprint at BTF hits of camera rays: the ray's width at the hit (cone), in tile
+        metres, widened for the surface's slant to the width of a square of the footprint's area
+        (an ellipse 1 / cos_o times as long as wide), up to 1 / FOOTPRINT_MIN_COS."""
+        k = np.flatnonzero(hits.kind == BTF)
+        width = (cone[0] + cone[1] * hits.t[k]) * self.texture_scale[hits.slab[k]]
+        hits.footprint[k] = width / np.sqrt(np.maximum(np.abs(hits.wo[k, 2]), FOOTPRINT_MIN_COS))
 
     # -- plain surfaces ---------------------------------------------------------------------
 
@@ -291,6 +308,7 @@ class Integrator:
                 None if picks is None else picks[j],
                 hits.tex[h],
                 lookups=self.lookups if lookups is None else lookups,
+                footprint=hits.footprint[h],
             )
         self.stats.btf_evaluations += len(k)
         return out
@@ -302,7 +320,13 @@ class Integrator:
         for m in np.unique(which):
             k = np.nonzero(which == m)[0]
             out[k] = self.samplers[m].ambient(
-                hits.fu[k], hits.fv[k], hits.wo[k], None if xi is None else xi[k], hits.tex[k], self.dome_lookups
+                hits.fu[k],
+                hits.fv[k],
+                hits.wo[k],
+                None if xi is None else xi[k],
+                hits.tex[k],
+                self.dome_lookups,
+                footprint=hits.footprint[k],
             )
         self.stats.btf_evaluations += len(hits.slab)
         return out
@@ -541,6 +565,10 @@ def render_pixels(
     total = spp * n_pixels
     done = 0
     taken = spp
+    # Each of the spp samples stands for 1 / spp of the pixel: its lookups average over that much
+    # (a footprint 1 / sqrt(spp) of the pixel's width), so the filter's blur vanishes as the samples
+    # grow while a far surface's texels, many to a sample, come averaged instead of one at random.
+    cone = tuple(c / np.sqrt(spp) for c in pixel_cone(camera, width))
     t0 = time.perf_counter()
     for s in range(spp):
         acc = halves[s % 2]
@@ -553,7 +581,7 @@ def render_pixels(
             py = ids // width + off[:, 1]
             o, d, tmax = generate_rays(camera, width, height, px, py)
             seeds = substream(substream(ids.astype(np.uint64), s), seed)  # one per (pixel, sample, seed)
-            rgb, alpha, mapped = integrator.radiance(o, d, tmax, seeds, rng)
+            rgb, alpha, mapped = integrator.radiance(o, d, tmax, seeds, rng, cone)
             acc[ids, :3] += rgb
             acc[ids, 3] += alpha
             on = mapped >= 0

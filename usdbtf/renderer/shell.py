@@ -92,6 +92,14 @@ class Shell:
     def __len__(self) -> int:
         return len(self.bottom)
 
+    def texture_scale(self) -> np.ndarray:
+        """(P,) tile metres per world unit of each slab's base triangle (the square root of its
+        area's ratio), for the width of a pixel's footprint in the tile."""
+        world = np.cross(self.bottom[:, 1] - self.bottom[:, 0], self.bottom[:, 2] - self.bottom[:, 0])
+        e1, e2 = self.tex[:, 1] - self.tex[:, 0], self.tex[:, 2] - self.tex[:, 0]
+        tex = np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
+        return np.sqrt(tex / np.maximum(np.linalg.norm(world, axis=1), 1e-300))
+
 
 def weld(corners: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(T, 3, 3) triangle corners -> (points (V, 3), triangles (T, 3) int64), corners that coincide

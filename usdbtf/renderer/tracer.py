@@ -38,7 +38,8 @@ class Hits:
 
     Solid hits: tri (index into the tracer's solid triangles), b1, b2 barycentrics.
     BTF hits: slab, fu, fv (the texel's tile fractions, where the BTF is read), wo (N, 3) the view
-    direction in the tile frame, tex (N, 3) the texture point of the hit.
+    direction in the tile frame, tex (N, 3) the texture point of the hit, footprint (N,) the width
+    of the camera pixel's footprint there in tile metres (0 where no one set it: a point).
     """
 
     kind: np.ndarray
@@ -51,6 +52,7 @@ class Hits:
     fv: np.ndarray
     wo: np.ndarray
     tex: np.ndarray
+    footprint: np.ndarray
 
 
 def _embree_scene(triangles: np.ndarray, origin: np.ndarray):
@@ -195,6 +197,7 @@ class SceneTracer:
             fv=np.zeros(n),
             wo=np.zeros((n, 3)),
             tex=np.zeros((n, 3)),
+            footprint=np.zeros(n),
         )
         o = np.array(origins, np.float64)
         d = np.asarray(directions, np.float64)

@@ -94,6 +94,13 @@ CAUSES = (
         {"lookups": BtfLookups(texel_filter="nearest")},
         "more --resolution (the texels are coarse against the pixels)",
     ),
+    (
+        "pixel footprint",
+        "every lookup at the texels' own level instead of its footprint's",
+        {"lookups": BtfLookups(footprint_filter="none")},
+        "more --spp if the figure falls instead (the filter averages each sample's share of the pixel, "
+        + "which shrinks as the samples grow)",
+    ),
 )
 
 
