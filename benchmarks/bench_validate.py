@@ -2,7 +2,7 @@
 (sample_stages/scenes/cylinder_spheres.usda), run on purpose:
 
     python benchmarks/bench_validate.py [--bake OUT_btf.usda] [--resolution 512x512] [--spp 16]
-                                        [--footprint-filter mip|none]
+                                        [--footprint-filter mip|none] [--pixel-sampling sobol|random]
 
 Bakes the scene with its authored settings (into out/bench/, reused while up to date) unless
 --bake names a baked layer of it. Then:
@@ -52,6 +52,12 @@ def main() -> int:
         default="mip",
         help="the BTF lookups' footprint filter (BtfLookups.footprint_filter; none: as before 2026-12-24)",
     )
+    ap.add_argument(
+        "--pixel-sampling",
+        choices=("sobol", "random"),
+        default="sobol",
+        help="where samples lie in their pixels, both renders (render_pixels; random: as before 2026-12-24)",
+    )
     args = ap.parse_args()
     import usdbtf
     from usdbtf.core.compare import compare_images
@@ -76,7 +82,8 @@ def main() -> int:
     lookups = BtfLookups(footprint_filter=args.footprint_filter)
 
     def render(method, spp, seed):
-        r = render_scene(scene, resolution=resolution, spp=spp, seed=seed, method=method, cache=btfs, lookups=lookups)
+        options = dict(method=method, cache=btfs, lookups=lookups, pixel_sampling=args.pixel_sampling)
+        r = render_scene(scene, resolution=resolution, spp=spp, seed=seed, **options)
         r.stats["total_s"] = r.stats["seconds"]["setup"] + r.stats["seconds"]["trace"]
         return r
 
@@ -110,6 +117,7 @@ def main() -> int:
                 "btf": {
                     "spp": args.spp,
                     "footprint_filter": args.footprint_filter,
+                    "pixel_sampling": args.pixel_sampling,
                     "btf_read_s": btf_read_s,
                     "setup_s": b["seconds"]["setup"],
                     "lookups": b["btf_lookups"],

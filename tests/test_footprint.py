@@ -92,8 +92,7 @@ def test_a_footprint_as_wide_as_the_tile_reads_the_mean_of_its_texels(block_bake
 
 def _far_quad_renders(bake, path, lookups, seeds):
     """(S, 48, 48, 3) renders of a quad of 120 x 120 block tiles seen from above at a slant, 96
-    tiles across the image (a pixel about 16 texels wide, 8 for each of its 4 samples), sun and
-    dome, one seed each."""
+    tiles across the image (a pixel about 16 texels wide), sun and dome, one seed each."""
     from usdbtf.renderer.pipeline import render_scene
     from usdbtf.usd.render_scene import read_render_scene
 
@@ -107,8 +106,8 @@ def _far_quad_renders(bake, path, lookups, seeds):
 def test_a_far_patterned_surface_renders_the_same_image_with_far_less_noise(block_bake, tmp_path):
     """Many block tiles under each pixel: with the footprint filter the image agrees with the
     unfiltered one (8 x 8-pixel blocks within their noise, the means within 1 %), and two seeds of
-    it differ far less, the tile's pattern no longer sampled a texel at a time (measured: RMS 0.014
-    against 0.070 a seed; 0.052 against 0.079 with 40 tiles, 5 texels a pixel)."""
+    it differ far less, the tile's pattern no longer sampled a texel at a time (measured: RMS 0.012
+    against 0.087 a seed; 0.037 against 0.071 with 40 tiles, 5 texels a pixel)."""
     images = {
         name: _far_quad_renders(block_bake, tmp_path / f"{name}.usda", BtfLookups(footprint_filter=name), range(8))
         for name in ("mip", "none")

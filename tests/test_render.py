@@ -734,12 +734,13 @@ def test_a_constant_dome_by_its_control_variate_converges_to_the_same_image_with
     assert noise[True] < 0.5 * noise[False], noise
 
 
-def test_an_unknown_brdf_sampling_is_a_usage_error(tmp_path):
+@pytest.mark.parametrize("option, value", [("brdf_sampling", "uniform"), ("pixel_sampling", "halton")])
+def test_an_unknown_sampling_is_a_usage_error(tmp_path, option, value):
     stage = rs.new_stage(tmp_path / "q.usda")
     rs.quad(stage, "/World/Quad", 1.0, material=rs.preview_material(stage, "Grey", (0.5, 0.5, 0.5)))
     stage.Save()
-    with pytest.raises(UsageError, match="brdf_sampling"):
-        _plain_render(tmp_path / "q.usda", seeds=(0,), resolution=(4, 4), spp=1, brdf_sampling="uniform")
+    with pytest.raises(UsageError, match=option):
+        _plain_render(tmp_path / "q.usda", seeds=(0,), resolution=(4, 4), spp=1, **{option: value})
 
 
 def test_a_shell_too_thick_for_its_mesh_is_named_in_a_warning(bakes, tmp_path, caplog):
@@ -940,3 +941,42 @@ def test_the_vmf_hit_test_meets_a_level_surface_at_its_depth_in_every_direction(
                 vmf, 0, width, height, n_theta, n_phi, dirs, 1.0, 1.0, 0.3, 0.6, *w, 0.0, 0.9 * exact, False, *scratch
             )
             assert cov == 0.0, (n_theta, theta)
+
+
+def test_every_power_of_two_of_a_pixels_first_samples_is_stratified_in_both_axes():
+    """pixel_offsets: in each pixel, the first 2^k samples fall one in each of the 2^k cells
+    2^-a x 2^-b (a + b = k) of the pixel, whatever its shift; and over pixels, any one sample's
+    position is uniform (the shifts are)."""
+    from usdbtf.core.sampling import pixel_offsets
+
+    rng = np.random.default_rng(3)
+    shifts = rng.integers(0, 1 << 32, (2000, 2), dtype=np.uint64)
+    points = np.stack([pixel_offsets(s, shifts) for s in range(64)])  # (samples, pixels, 2)
+    assert points.min() >= 0.0 and points.max() < 1.0
+    for k in range(7):
+        first = points[: 1 << k, :50]
+        for a in range(k + 1):
+            cells = np.floor(first[..., 0] * 2**a) * 2 ** (k - a) + np.floor(first[..., 1] * 2 ** (k - a))
+            assert all(len(np.unique(cells[:, p])) == 1 << k for p in range(50)), (k, a)
+    for s in (0, 5):
+        counts, _, _ = np.histogram2d(points[s, :, 0], points[s, :, 1], bins=4, range=[[0, 1], [0, 1]])
+        assert counts.min() > 0.7 * counts.mean() and counts.max() < 1.3 * counts.mean()
+
+
+def test_stratified_pixel_samples_render_the_same_image_with_less_noise(tmp_path):
+    """A grey ball on a ground under a sun: its outline and its shadow's edge cross pixels. With
+    the samples' positions stratified (the default) the image agrees with independent positions
+    (8 x 8-pixel blocks within their noise, the means within 1 %), and two seeds differ less
+    (measured: RMS 0.0049 against 0.0086 a seed, 16 spp, direct light; 0.0041 with all 16 in one
+    sequence, whose even and odd halves would not be independent for the noise estimate)."""
+
+    def grey(stage):
+        return rs.preview_material(stage, "Ball", (0.6, 0.6, 0.6))
+
+    scene = _ball_on_ground(tmp_path / "ball.usda", grey, dome=None)
+    images = {
+        mode: _plain_render(scene, seeds=range(8), resolution=(48, 48), spp=16, bounces=0, pixel_sampling=mode)[..., :3]
+        for mode in ("sobol", "random")
+    }
+    noise = rs.agree_blockwise(images)
+    assert noise["sobol"] < 0.7 * noise["random"], noise

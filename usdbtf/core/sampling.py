@@ -71,3 +71,28 @@ def power_heuristic(a: np.ndarray, b: np.ndarray) -> np.ndarray:
         weight = 1.0 / (1.0 + ratio)
     weight = np.where(np.isinf(b) & ~np.isinf(a), 0.0, weight)
     return np.where(a > 0, weight, 0.0)
+
+
+def _sobol_2d(index: int) -> tuple[int, int]:
+    """The index-th point of the first two dimensions of the Sobol sequence, as 32-bit integers
+    (x = index's bits reversed; y from the direction numbers of x + 1, v_k = v_(k-1) ^ v_(k-1) >> 1)."""
+    x = int(f"{index:032b}"[::-1], 2)
+    y, v = 0, 1 << 31
+    while index:
+        if index & 1:
+            y ^= v
+        index >>= 1
+        v ^= v >> 1
+    return x, y
+
+
+def pixel_offsets(sample: int, shifts: np.ndarray) -> np.ndarray:
+    """(N, 2) positions in [0, 1)^2 inside N pixels for their sample number `sample`: the 2-D Sobol
+    sequence, XOR-shifted by each pixel's own random shifts (N, 2) uint32. Every pixel's first 2^k
+    samples then fall one in each of its 2^k cells of any shape 2^-a x 2^-b with a + b = k (a
+    (0, k, 2)-net: stratified in both axes at once, whatever k), each pixel's set independent of its
+    neighbours' and uniform: an unbiased pixel integral with less of the image's own variance than
+    independent jitter."""
+    x, y = _sobol_2d(sample)
+    point = np.array([x, y], np.uint32) ^ np.asarray(shifts, np.uint32)
+    return point.astype(np.float64) * (1.0 / 4294967296.0)

@@ -33,7 +33,7 @@ from usdbtf.core.camera import generate_rays, pixel_cone
 from usdbtf.core.lights import is_constant_dome
 from usdbtf.core.materials import evaluate_materials, shading_normals
 from usdbtf.core.render_scene import Camera
-from usdbtf.core.sampling import cosine_directions, power_heuristic, tangent_frames
+from usdbtf.core.sampling import cosine_directions, pixel_offsets, power_heuristic, tangent_frames
 from usdbtf.core.scene_arrays import interpolate_corners
 from usdbtf.errors import UsageError
 from usdbtf.renderer import march as mk
@@ -58,6 +58,11 @@ DOME_CONTROL_FULL, DOME_CONTROL_NONE = 25.0, 60.0
 # A camera pixel's footprint on a BTF surface widens as 1 / sqrt(cos) of its slant (the width of a
 # square of its area), up to this cosine: past it the footprint is a streak no square describes.
 FOOTPRINT_MIN_COS = 0.05
+# Where samples lie in their pixel (render_pixels).
+PIXEL_SAMPLING = ("sobol", "random")
+# The random streams of each pixel's shifts of its sample positions (render_pixels; this tag and
+# the next): past any sample number, so that they are no sample's stream.
+PIXEL_SHIFT_TAG = 1 << 32
 # How plain surfaces bounce (the module docstring).
 BRDF_SAMPLING = ("mis", "cosine")
 
@@ -551,10 +556,15 @@ def render_pixels(
     progress=None,
     btf_count: int = 0,
     noise: float | None = None,
+    pixel_sampling: str = "sobol",
 ) -> tuple[np.ndarray, np.ndarray]:
     """(H, W, 4) float32 linear RGBA: the mean of `spp` samples per pixel (a box filter over the
     pixel), A the fraction of samples that hit something; and (H, W, btf_count) float32 the
     fraction whose first hit is on each BTF material.
+
+    pixel_sampling: where in its pixel each sample lies (with jitter): "sobol", the even samples and
+    the odd ones each a (0, 2)-sequence shifted for the pixel (usdbtf.core.sampling.pixel_offsets),
+    or "random", independent uniform positions.
 
     noise: stop before `spp` once the image's estimated noise is at most this (image_noise, checked
     at 8, 16, 32, ... samples); integrator.stats.samples says how many were taken."""
@@ -565,10 +575,14 @@ def render_pixels(
     total = spp * n_pixels
     done = 0
     taken = spp
-    # Each of the spp samples stands for 1 / spp of the pixel: its lookups average over that much
-    # (a footprint 1 / sqrt(spp) of the pixel's width), so the filter's blur vanishes as the samples
-    # grow while a far surface's texels, many to a sample, come averaged instead of one at random.
-    cone = tuple(c / np.sqrt(spp) for c in pixel_cone(camera, width))
+    cone = pixel_cone(camera, width)
+    if pixel_sampling not in PIXEL_SAMPLING:
+        raise UsageError(f"pixel_sampling must be one of {', '.join(PIXEL_SAMPLING)}, got {pixel_sampling!r}")
+    # Each pixel's digital shifts of its sample positions (pixel_offsets), from its seed: one pair
+    # for the even samples and one for the odd, so that the two halves the noise estimate compares
+    # are independent stratified sets (the even points of one Sobol sequence share a half-pixel).
+    shift_bits = [substream(substream(pixel.astype(np.uint64), seed), PIXEL_SHIFT_TAG + h) for h in (0, 1)]
+    pixel_shifts = [np.stack([b & np.uint64(0xFFFFFFFF), b >> np.uint64(32)], axis=1) for b in shift_bits]
     t0 = time.perf_counter()
     for s in range(spp):
         acc = halves[s % 2]
@@ -576,12 +590,22 @@ def render_pixels(
             ids = pixel[start : start + BATCH_RAYS]
             # One stream per (seed, sample, batch): the same numbers whatever else was rendered.
             rng = np.random.default_rng([seed, s, start])
-            off = rng.random((len(ids), 2)) if jitter else np.full((len(ids), 2), 0.5)
+            if not jitter:
+                off = np.full((len(ids), 2), 0.5)
+            elif pixel_sampling == "sobol":
+                off = pixel_offsets(s // 2, pixel_shifts[s % 2][start : start + BATCH_RAYS])
+            else:
+                off = rng.random((len(ids), 2))
             px = ids % width + off[:, 0]
             py = ids // width + off[:, 1]
             o, d, tmax = generate_rays(camera, width, height, px, py)
             seeds = substream(substream(ids.astype(np.uint64), s), seed)  # one per (pixel, sample, seed)
-            rgb, alpha, mapped = integrator.radiance(o, d, tmax, seeds, rng, cone)
+            # Sample s stands for 1 / (s + 1) of its pixel, its share once s + 1 are taken: its
+            # lookups average over that much (footprint.py), so the filter's blur vanishes as the
+            # samples grow (and a sample's filter does not depend on how many follow it), while a
+            # far surface's texels, many to a sample, come averaged instead of one at random.
+            share = 1.0 / np.sqrt(s + 1)
+            rgb, alpha, mapped = integrator.radiance(o, d, tmax, seeds, rng, (cone[0] * share, cone[1] * share))
             acc[ids, :3] += rgb
             acc[ids, 3] += alpha
             on = mapped >= 0

@@ -95,6 +95,7 @@ def render_scene(
     dome_control: bool = True,
     noise: float | None = None,
     cache: BtfCache | None = None,
+    pixel_sampling: str = "sobol",
 ) -> RenderResult:
     """Render a scene read by usdbtf.usd.render_scene.read_render_scene (see usdbtf.render; the
     ground truth needs it read with tiles=True). brdf_sampling: "mis" (the default) or "cosine",
@@ -104,7 +105,7 @@ def render_scene(
     until the image's estimated relative noise is at most this
     (usdbtf.renderer.integrator.image_noise), spp samples at most; the stats' "spp" says how many
     were taken. cache: a BtfCache shared by renders of this scene, so that each BTF is read and
-    decoded once."""
+    decoded once. pixel_sampling: where samples lie in their pixels (render_pixels)."""
     check_options(resolution, spp, bounces, method, seed, noise)
     bounces = DEFAULT_BOUNCES[method] if bounces is None else bounces
     timings = {}
@@ -183,6 +184,7 @@ def render_scene(
         progress=progress,
         btf_count=len(scene.btf_materials),
         noise=noise,
+        pixel_sampling=pixel_sampling,
     )
     timings["trace"] = integrator.stats.seconds["trace"]
     taken = integrator.stats.samples
