@@ -27,7 +27,7 @@ def block_bake(tmp_path_factory):
     usdbtf.bake(
         str(SAMPLES / "block.usda"),
         out,
-        BakeSettings(directions=GRID, resolution=(8, 8), spp=2, bounces=0),
+        BakeSettings(directions=GRID, resolution=(8, 8), spp=2, bounces=0, keep_raw=True),
     )
     return out
 
@@ -88,6 +88,23 @@ def test_a_footprint_as_wide_as_the_tile_reads_the_mean_of_its_texels(block_bake
     np.testing.assert_array_equal(plain, off)
     assert plain.std(axis=0).max() > 10 * filtered.std(axis=0).max()
     assert sampler.nbytes == sampler.value_bytes + sampler._levels["values"].nbytes
+
+
+def test_without_decoded_values_nothing_is_filtered_the_dome_integral_included(block_bake):
+    """A raw sampler (--raw) reads no decoded values, so it has no levels: its lookups and its
+    light integrals (the dome's control variate) both stay at level 0 whatever the footprint, or
+    the control would subtract values of another level than its integral's."""
+    sampler = BtfSampler(usdbtf.open_btf(block_bake), raw=True)
+    rng = np.random.default_rng(4)
+    n = 32
+    fu, fv = rng.random(n), rng.random(n)
+    wo = np.tile(GRID.vectors[2 * 16 + 3], (n, 1))
+    xi = rng.random((n, 3))
+    wide = np.full(n, 2.0 * sampler.btf.record.tile_size[0])
+    np.testing.assert_array_equal(sampler.ambient(fu, fv, wo, xi, footprint=wide), sampler.ambient(fu, fv, wo, xi))
+    wi = np.tile(GRID.vectors[16 + 7], (n, 1))
+    np.testing.assert_array_equal(sampler(fu, fv, wo, wi, xi, footprint=wide), sampler(fu, fv, wo, wi, xi))
+    assert not sampler._levels
 
 
 def _far_quad_renders(bake, path, lookups, seeds):

@@ -778,13 +778,13 @@ class BtfSampler:
 
     def _levels_of(self, name: str) -> Levels | None:
         """The filtered levels (usdbtf.renderer.footprint.half_pyramid) of the decoded values
-        (name "values"; None where they are not decoded) or of ambient's table ("ambient"), built
-        at the first lookup that reads them."""
+        (name "values") or of ambient's table ("ambient"), built at the first lookup that reads
+        them; None for both where the values are not decoded (the dome's control variate needs
+        its integral and its values filtered alike)."""
+        if self.values is None:
+            return None
         if name not in self._levels:
-            base = self.values if name == "values" else self.ambient_values
-            if base is None:
-                return None
-            self._levels[name] = half_pyramid(base)
+            self._levels[name] = half_pyramid(self.values if name == "values" else self.ambient_values)
         return self._levels[name]
 
     def _filtered(self, fu, fv, wo, wi, xi, hit, light_idx, light_w, lookups, footprint, name) -> np.ndarray:
@@ -847,7 +847,7 @@ class BtfSampler:
         over table, when given, at the levels picked, when given)."""
         out = np.zeros((len(fu), 3))
         if lookups.texel_filter == "nearest":
-            width, height = self.btf.resolution if table is None else (table.shape[1], table.shape[0])
+            width, height = self.btf.resolution
             if picked is not None:  # the texel centres of each point's level
                 width, height = width >> picked[0], height >> picked[0]
             fu = (np.floor(np.mod(fu, 1.0) * width) + 0.5) / width
