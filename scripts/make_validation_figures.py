@@ -30,6 +30,7 @@ from usdbtf.core.color import linear_to_srgb  # noqa: E402
 from usdbtf.core.compare import compare_images, flip_error  # noqa: E402
 from usdbtf.core.directions import grid_directions  # noqa: E402
 from usdbtf.formats.render_image import write_srgb_png  # noqa: E402
+from usdbtf.renderer.btf_eval import BtfLookups  # noqa: E402
 from usdbtf.renderer.pipeline import render_scene  # noqa: E402
 from usdbtf.tools.samples.spheres import spheres  # noqa: E402
 from usdbtf.usd.read import read_tile  # noqa: E402
@@ -87,6 +88,10 @@ def bake(scenes: Path, name: str, keep_raw: bool = False, directions=None) -> tu
     out = scenes / f"{name}{suffix}_btf.usda"
     usdbtf.bake_scene(scenes / f"{name}.usda", out, overrides=overrides or None)
     return out, time.perf_counter() - t
+
+
+# The lookups of a render compared with the raw BTF's, which has no filtered levels.
+UNFILTERED = BtfLookups(footprint_filter="none")
 
 
 def render(scene, width: int, spp: int, **kw):
@@ -257,8 +262,11 @@ def main() -> int:
             record("fig11_light_at_hit", figures(truth, at_hit))
         if "fig10" in wanted:
             raw = timed(scene, args.spp, raw=True)
-            row("fig10", raw, [btf])
-            record("fig10_compressed_vs_raw", figures(raw, btf))
+            # The raw BTF has no decoded values to filter: the compressed one is compared with it
+            # unfiltered too, so that the figure is the compression's alone.
+            unfiltered = timed(scene, args.spp, lookups=UNFILTERED)
+            row("fig10", raw, [unfiltered])
+            record("fig10_compressed_vs_raw", figures(raw, unfiltered))
             record("fig10_raw_vs_truth", figures(truth, raw))
             record("fig10_compressed_vs_truth", figures(truth, btf))
         if "fig13" in wanted:
@@ -293,7 +301,7 @@ def main() -> int:
             layer, baked = bake(scenes, f"swatch_{tile}", keep_raw=True)
             scene = read_render_scene(layer)
             raw = timed(scene, args.spp, raw=True)
-            compressed = timed(scene, args.spp)
+            compressed = timed(scene, args.spp, lookups=UNFILTERED)  # as fig10's
             info = usdbtf.open_btf(f"{layer}:/World/Looks/Spheres").record.compression
             record(
                 f"compression_{tile}",
