@@ -42,26 +42,28 @@ def mapped_rmse(a, b) -> float:
 
 
 def main() -> int:
+    from usdbtf.renderer.btf_eval import BtfLookups
+    from usdbtf.renderer.integrator import PIXEL_SAMPLING
+
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--bake", type=Path, help="a baked layer of the scene (default: bake it into out/bench/)")
     ap.add_argument("--resolution", default="512x512")
     ap.add_argument("--spp", type=int, default=16)
     ap.add_argument(
         "--footprint-filter",
-        choices=("mip", "none"),
-        default="mip",
+        choices=BtfLookups.CHOICES["footprint_filter"],
+        default=BtfLookups.footprint_filter,
         help="the BTF lookups' footprint filter (BtfLookups.footprint_filter; none: as before 2026-12-24)",
     )
     ap.add_argument(
         "--pixel-sampling",
-        choices=("sobol", "random"),
-        default="sobol",
+        choices=PIXEL_SAMPLING,
+        default=PIXEL_SAMPLING[0],
         help="where samples lie in their pixels, both renders (render_pixels; random: as before 2026-12-24)",
     )
     args = ap.parse_args()
     import usdbtf
     from usdbtf.core.compare import compare_images
-    from usdbtf.renderer.btf_eval import BtfLookups
     from usdbtf.renderer.pipeline import BtfCache, render_scene
     from usdbtf.usd.render_scene import read_render_scene
 

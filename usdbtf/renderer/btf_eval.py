@@ -799,6 +799,8 @@ class BtfSampler:
             return self._lookup(fu, fv, wo, wi, xi, hit, light_idx, light_w, lookups, base)
         (width, height), (sx, sy) = self.btf.resolution, self.btf.record.tile_size
         texels = np.asarray(footprint, np.float64) * math.sqrt(width * height / (sx * sy))
+        if not (texels > 1.0).any():  # all at level 0 (a bounce's hits, a near surface)
+            return self._lookup(fu, fv, wo, wi, xi, hit, light_idx, light_w, lookups, base)
         xi = np.array(xi, np.float64)
         level, xi[:, 0] = pick_levels(texels, xi[:, 0], levels.count)
         return self._lookup(fu, fv, wo, wi, xi, hit, light_idx, light_w, lookups, base, (level, levels))
