@@ -3,6 +3,7 @@
 
     python benchmarks/bench_validate.py [--bake OUT_btf.usda] [--resolution 512x512] [--spp 16]
                                         [--footprint-filter mip|none] [--pixel-sampling sobol|random]
+                                        [--texel-lookups blend|pick]
 
 Bakes the scene with its authored settings (into out/bench/, reused while up to date) unless
 --bake names a baked layer of it. Then:
@@ -12,7 +13,8 @@ Bakes the scene with its authored settings (into out/bench/, reused while up to 
    predicts for the BTF's (noise falling as 1 / sqrt(spp)), until it is reached;
 3. at that spp: the ground truth's time, and the comparison with the BTF render: mean and
    95th-percentile FLIP and the coverage IoU over the BTF-mapped pixels.
-Prints one JSON object. Times are each render's setup and trace (the instancing and embree's
+Prints one JSON object. Times are the mean over the two seeds of each render's setup and trace
+(the mean, because one render's time on this shared machine varies by 10 to 20 %; the instancing and embree's
 build count as the ground truth's setup), after a small render of each method has loaded the
 compiled kernels and read and decoded the BTF (btf_read_s: once for all the BTF renders).
 """
@@ -56,6 +58,12 @@ def main() -> int:
         help="the BTF lookups' footprint filter (BtfLookups.footprint_filter; none: as before 2026-12-24)",
     )
     ap.add_argument(
+        "--texel-lookups",
+        choices=BtfLookups.CHOICES["texel_lookups"],
+        default=BtfLookups.texel_lookups,
+        help="the BTF lookups' texels: four blended, or one picked (BtfLookups.texel_lookups; pick: before 2026-12-25)",
+    )
+    ap.add_argument(
         "--pixel-sampling",
         choices=PIXEL_SAMPLING,
         default=PIXEL_SAMPLING[0],
@@ -81,13 +89,16 @@ def main() -> int:
 
     btfs = BtfCache()  # the BTF read and decoded once, by the warm-up render below
 
-    lookups = BtfLookups(footprint_filter=args.footprint_filter)
+    lookups = BtfLookups(footprint_filter=args.footprint_filter, texel_lookups=args.texel_lookups)
 
     def render(method, spp, seed):
         options = dict(method=method, cache=btfs, lookups=lookups, pixel_sampling=args.pixel_sampling)
         r = render_scene(scene, resolution=resolution, spp=spp, seed=seed, **options)
         r.stats["total_s"] = r.stats["seconds"]["setup"] + r.stats["seconds"]["trace"]
         return r
+
+    def seconds(renders, part):  # the mean over the two seeds
+        return float(np.mean([r.stats[part] if part == "total_s" else r.stats["seconds"][part] for r in renders]))
 
     t = time.perf_counter()
     render_scene(scene, resolution=(16, 9), spp=1, cache=btfs)  # compiled kernels loaded, the BTF decoded
@@ -106,8 +117,9 @@ def main() -> int:
         truth_spp = max(truth_spp + 1, math.ceil(truth_spp * (noise / btf_noise) ** 2))
         truth = [render("ground-truth", truth_spp, s) for s in (0, 1)]
         noise = mapped_rmse(*truth)
-        steps.append({"spp": truth_spp, "noise_rmse": noise, "total_s": truth[0].stats["total_s"]})
+        steps.append({"spp": truth_spp, "noise_rmse": noise, "total_s": seconds(truth, "total_s")})
     mask = np.maximum(btf[0].btf_coverage, truth[0].btf_coverage).max(axis=-1) > 0
+
     c = compare_images(truth[0].image, btf[0].image, mask).mapped
     b, g = btf[0].stats, truth[0].stats
     print(
@@ -119,33 +131,35 @@ def main() -> int:
                 "btf": {
                     "spp": args.spp,
                     "footprint_filter": args.footprint_filter,
+                    "texel_lookups": args.texel_lookups,
                     "pixel_sampling": args.pixel_sampling,
                     "btf_read_s": btf_read_s,
-                    "setup_s": b["seconds"]["setup"],
+                    "setup_s": seconds(btf, "setup"),
                     "lookups": b["btf_lookups"],
-                    "trace_s": b["seconds"]["trace"],
-                    "trace_s_second_seed": btf[1].stats["seconds"]["trace"],
-                    "total_s": b["total_s"],
+                    "trace_s": seconds(btf, "trace"),
+                    "trace_s_each_seed": [r.stats["seconds"]["trace"] for r in btf],
+                    "total_s": seconds(btf, "total_s"),
                     "noise_rmse": btf_noise,
                     "peak_memory_mb": b["peak_memory_mb"],
                 },
                 "ground_truth_probe": {
                     "spp": args.spp,
-                    "total_s": probe[0].stats["total_s"],
+                    "total_s": seconds(probe, "total_s"),
                     "noise_rmse": probe_noise,
                 },
                 "ground_truth_steps": steps,
                 "ground_truth": {
                     "spp": truth_spp,
-                    "setup_s": g["seconds"]["setup"],
-                    "trace_s": g["seconds"]["trace"],
-                    "total_s": g["total_s"],
+                    "setup_s": seconds(truth, "setup"),
+                    "trace_s": seconds(truth, "trace"),
+                    "trace_s_each_seed": [r.stats["seconds"]["trace"] for r in truth],
+                    "total_s": seconds(truth, "total_s"),
                     "noise_rmse": noise,
                     "instanced_triangles": g["instanced_triangles"],
                     "peak_memory_mb": g["peak_memory_mb"],
                 },
-                "time_ratio_truth_over_btf": g["total_s"] / b["total_s"],
-                "trace_ratio_truth_over_btf": g["seconds"]["trace"] / b["seconds"]["trace"],
+                "time_ratio_truth_over_btf": seconds(truth, "total_s") / seconds(btf, "total_s"),
+                "trace_ratio_truth_over_btf": seconds(truth, "trace") / seconds(btf, "trace"),
                 "btf_vs_truth": {
                     "flip_mean": c.flip_mean,
                     "flip_p95": c.flip_p95,

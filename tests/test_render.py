@@ -830,6 +830,19 @@ def test_parallax_view_interpolation_sees_what_the_view_sees_on_a_sunken_striped
     )
 
 
+def _random_lookups(layer, n, rng, lift):
+    """(fu, fv, wo, wi, hit) of n random lookups of a baked tile: directions of the upper
+    hemisphere (z lifted by `lift` before normalising, away from grazing), points seen at random
+    depths within the tile."""
+    fu, fv = rng.random(n), rng.random(n)
+    wo, wi = (np.abs(rng.normal(size=(n, 3))) + [0, 0, lift] for _ in range(2))
+    wo /= np.linalg.norm(wo, axis=1, keepdims=True)
+    wi /= np.linalg.norm(wi, axis=1, keepdims=True)
+    depth = usdbtf.open_btf(layer).record.tile_depth
+    hit = np.stack([rng.random(n) * 0.04, rng.random(n) * 0.04, -rng.random(n) * depth], axis=1)
+    return fu, fv, wo, wi, hit
+
+
 def test_the_view_blend_of_the_values_kernel_equals_one_lookup_pass_per_view_neighbour(bakes):
     """view_lookups="blend" from decoded values runs in one kernel (eval_values_blending_views);
     from the factor tables, one lookup pass per view neighbour. The same xi, the same values (to
@@ -841,18 +854,38 @@ def test_the_view_blend_of_the_values_kernel_equals_one_lookup_pass_per_view_nei
     assert values.form == "values"
     rng = np.random.default_rng(4)
     n = 2000
-    fu, fv = rng.random(n), rng.random(n)
-    wo, wi = (np.abs(rng.normal(size=(n, 3))) + [0, 0, 0.2] for _ in range(2))
-    wo /= np.linalg.norm(wo, axis=1, keepdims=True)
-    wi /= np.linalg.norm(wi, axis=1, keepdims=True)
-    depth = usdbtf.open_btf(bakes["spheres"]).record.tile_depth
-    hit = np.stack([rng.random(n) * 0.04, rng.random(n) * 0.04, -rng.random(n) * depth], axis=1)
+    fu, fv, wo, wi, hit = _random_lookups(bakes["spheres"], n, rng, 0.2)
     xi = rng.random((n, 3))
-    for options in ({}, {"shadow_interpolation": "blend"}, {"light_lookups": "pick"}):
+    for options in ({}, {"shadow_interpolation": "blend"}, {"light_lookups": "pick"}, {"texel_lookups": "pick"}):
         lookups = BtfLookups(view_lookups="blend", **options)
         a, b = values(fu, fv, wo, wi, xi, hit, lookups), tables(fu, fv, wo, wi, xi, hit, lookups)
         assert np.abs(b).max() > 0
         np.testing.assert_allclose(a, b, rtol=2e-3, atol=1e-5 * np.abs(b).max(), err_msg=str(options))
+
+
+def test_blended_texels_are_the_mean_of_picked_ones_without_their_spread(bakes):
+    """texel_lookups "blend" (the default) reads the four texels around each point (per view
+    neighbour, at its reprojection) where "pick" reads one by its weight: over many draws the picks
+    average to the blend, and the blend gives every draw the same value (nothing else is picked
+    with the views and lights blended and no footprint)."""
+    from usdbtf.renderer.btf_eval import BtfLookups, BtfSampler
+
+    sampler = BtfSampler(usdbtf.open_btf(bakes["spheres"]))
+    assert sampler.form == "values"
+    rng = np.random.default_rng(8)
+    n, draws = 500, 256
+    fu, fv, wo, wi, hit = _random_lookups(bakes["spheres"], n, rng, 0.3)
+
+    def draw(way):
+        lookups = BtfLookups(texel_lookups=way)
+        return np.stack([sampler(fu, fv, wo, wi, rng.random((n, 3)), hit, lookups) for _ in range(draws)])
+
+    picked, blended = draw("pick"), draw("blend")
+    assert np.ptp(blended, axis=0).max() == 0.0
+    spread = picked.std(axis=0)
+    assert spread.mean() > 0.05 * np.abs(blended[0]).mean()  # the texels differ: the test can fail
+    error = np.abs(picked.mean(axis=0) - blended[0])
+    assert error.mean() < 4 * spread.mean() / np.sqrt(draws), (error.mean(), spread.mean())
 
 
 def test_rendering_to_a_noise_target_stops_where_the_estimate_says_and_keeps_the_same_numbers(bakes, tmp_path):

@@ -12,11 +12,12 @@ about its views), or the factors at every direction (eval_tables: a dot product 
 grid point, 11-14x faster than the coefficients on the Figure 13 bake), or nothing (eval_compressed,
 the factors formed from the coefficients at each lookup; benchmarks/bench_render.py,
 docs/RENDERING.md). Blending all
-neighbours costs 4 texels x 4 view x 4 light directions; the renderer picks one texel at random
-instead, which averages to the same image over a pixel's samples, blends the four view neighbours
-each at the texel where it sees the point (parallax; from the values in one kernel,
-eval_values_blending_views), and takes the light neighbours that keep the point's shadow
-(usdbtf.renderer.light_shadows).
+neighbours costs 4 texels x 4 view x 4 light directions; the renderer blends the four view
+neighbours each at the four texels around where it sees the point (parallax; from the values in
+one kernel, eval_values_blending_views), and takes the light neighbours that keep the point's
+shadow (usdbtf.renderer.light_shadows). Picking one texel or one light at random instead
+(BtfLookups.texel_lookups, light_lookups "pick") averages to the same image over a pixel's
+samples at less cost a lookup and more noise.
 """
 
 from __future__ import annotations
@@ -54,10 +55,11 @@ def _pick(weights, xi):
 
 
 @njit(inline="always", cache=True)
-def _neighbours(n, fu, fv, wo, wi, xi, pick_light, light_idx, light_w, width, height, n_theta, n_phi, dirs):
-    """Point n's texel, view and light neighbours and their weights (one texel and one view picked
-    when xi has rows, and one light too with pick_light). With rows, light_idx, light_w (N, 4) are
-    the light neighbours and weights (usdbtf.renderer.light_shadows) instead of wi's."""
+def _neighbours(n, fu, fv, wo, wi, xi, pick_texel, pick_light, light_idx, light_w, width, height, n_theta, n_phi, dirs):
+    """Point n's texel, view and light neighbours and their weights (one view picked when xi has
+    rows, and one texel too with pick_texel, one light with pick_light). With rows, light_idx,
+    light_w (N, 4) are the light neighbours and weights (usdbtf.renderer.light_shadows) instead of
+    wi's."""
     iu = np.empty(4, np.int64)
     iv = np.empty(4, np.int64)
     wt = np.empty(4)
@@ -74,7 +76,8 @@ def _neighbours(n, fu, fv, wo, wi, xi, pick_light, light_idx, light_w, width, he
     else:
         direction_weights(wi[n, 0], wi[n, 1], wi[n, 2], n_theta, n_phi, dirs, ii, iw)
     if xi.shape[0]:
-        _pick(wt, xi[n, 0])
+        if pick_texel:
+            _pick(wt, xi[n, 0])
         _pick(ow, xi[n, 1])
         if pick_light:
             _pick(iw, xi[n, 2])
@@ -101,6 +104,7 @@ def eval_compressed(
     wo,
     wi,
     xi,
+    pick_texel,
     pick_light,
     light_idx,
     light_w,
@@ -128,11 +132,11 @@ def eval_compressed(
     on); view_counts, light_counts (K,) components per slot; rank (H, W) slots in use per texel;
     square: the factors' sum is the square root of the value (encodings "sqrt", "tucker-sqrt");
     tucker: slot j's view factor is view_basis[o, j] and no factor is clamped ("tucker-sqrt").
-    xi (N, 3) uniform numbers: with N rows, one texel, one view and (pick_light) one light
-    neighbour are picked with probabilities equal to their interpolation weights (stochastic
-    filtering: the expected value is the interpolated BTF at a 16th of the cost; without
-    pick_light the four lights are blended, a quarter of that saving spent on less noise); with 0
-    rows the values at every neighbouring (texel, view, light) grid point are blended.
+    xi (N, 3) uniform numbers: with N rows, one view neighbour is picked with probability equal to
+    its interpolation weight, and with pick_texel one texel, with pick_light one light (stochastic
+    filtering: the expected value is the interpolated BTF at up to a 16th of the cost, at the price
+    of noise); with 0 rows the values at every neighbouring (texel, view, light) grid point are
+    blended.
     light_idx, light_w (N, 4) int64 and float64, or with 0 rows: the light neighbours and their
     weights, when something other than wi's interpolation chose them (light_shadows).
     """
@@ -145,7 +149,7 @@ def eval_compressed(
         if wo[n, 2] <= 0.0 or wi[n, 2] <= 0.0:
             continue
         iu, iv, wt, oi, ow, ii, iw = _neighbours(
-            n, fu, fv, wo, wi, xi, pick_light, light_idx, light_w, width, height, n_theta, n_phi, dirs
+            n, fu, fv, wo, wi, xi, pick_texel, pick_light, light_idx, light_w, width, height, n_theta, n_phi, dirs
         )
         view_factor = np.empty(rank_cap)
         for k in range(4):
@@ -194,7 +198,23 @@ def eval_compressed(
 
 @njit(parallel=True, cache=True)
 def eval_tables(
-    fu, fv, wo, wi, xi, pick_light, light_idx, light_w, view_table, light_table, rank, square, n_theta, n_phi, dirs, out
+    fu,
+    fv,
+    wo,
+    wi,
+    xi,
+    pick_texel,
+    pick_light,
+    light_idx,
+    light_w,
+    view_table,
+    light_table,
+    rank,
+    square,
+    n_theta,
+    n_phi,
+    dirs,
+    out,
 ):
     """eval_compressed over decoded factors: view_table (H, W, D, K) = F_j(o) and light_table
     (H, W, D, K, 3) = G_j(c, i), both already clamped at zero where the encoding clamps (the same
@@ -207,7 +227,7 @@ def eval_tables(
         if wo[n, 2] <= 0.0 or wi[n, 2] <= 0.0:
             continue
         iu, iv, wt, oi, ow, ii, iw = _neighbours(
-            n, fu, fv, wo, wi, xi, pick_light, light_idx, light_w, width, height, n_theta, n_phi, dirs
+            n, fu, fv, wo, wi, xi, pick_texel, pick_light, light_idx, light_w, width, height, n_theta, n_phi, dirs
         )
         for k in range(4):
             y = iv[k]
@@ -252,7 +272,24 @@ def _add_level_value(out, n, weight, values, upper, upper_off, lv, y, x, o, i, h
 
 @njit(parallel=True, cache=True)
 def eval_values(
-    fu, fv, wo, wi, xi, pick_light, light_idx, light_w, values, level, upper, upper_off, half, n_theta, n_phi, dirs, out
+    fu,
+    fv,
+    wo,
+    wi,
+    xi,
+    pick_texel,
+    pick_light,
+    light_idx,
+    light_w,
+    values,
+    level,
+    upper,
+    upper_off,
+    half,
+    n_theta,
+    n_phi,
+    dirs,
+    out,
 ):
     """eval_compressed over decoded values: values (H, W, D, D, 3) uint16, the bits of each grid
     point's half-precision value (view, then light), and half (65536,) float32 the value of each
@@ -267,7 +304,7 @@ def eval_values(
         lv = level[n] if level.shape[0] else 0
         height, width = values.shape[0] >> lv, values.shape[1] >> lv
         iu, iv, wt, oi, ow, ii, iw = _neighbours(
-            n, fu, fv, wo, wi, xi, pick_light, light_idx, light_w, width, height, n_theta, n_phi, dirs
+            n, fu, fv, wo, wi, xi, pick_texel, pick_light, light_idx, light_w, width, height, n_theta, n_phi, dirs
         )
         for k in range(4):
             for a in range(4):
@@ -311,6 +348,7 @@ def eval_values_blending_views(
     wo,
     wi,
     xi,
+    pick_texel,
     pick_light,
     light_idx,
     light_w,
@@ -332,8 +370,8 @@ def eval_values_blending_views(
     """eval_values with every grid view neighbour of wo read at the texel where it sees hit
     (_seen_from) and blended, in one pass: the same values as evaluating each view neighbour in
     turn (BtfSampler._blend_views), without the passes of numpy between. xi (N, 3) picks the
-    texel (and with pick_light the light) as eval_compressed does, level the level as eval_values
-    takes it. As there, a light below the surface gives 0; a view below it still gives its grid
+    texel with pick_texel and the light with pick_light as eval_compressed does, level the level as
+    eval_values takes it. As there, a light below the surface gives 0; a view below it still gives its grid
     neighbours' values (a view neighbour's lookup sees only the grid direction)."""
     for n in prange(fu.shape[0]):
         out[n, 0] = 0.0
@@ -364,7 +402,8 @@ def eval_values_blending_views(
                 continue
             f, g = _seen_from(hit[n, 0], hit[n, 1], hit[n, 2], oi[a], dirs, vmf, sx, sy, hidden_margin, fu[n], fv[n])
             texel_weights(f, g, width, height, iu, iv, wt)
-            _pick(wt, xi[n, 0])
+            if pick_texel:
+                _pick(wt, xi[n, 0])
             for k in range(4):
                 if wt[k] == 0.0:
                     continue
@@ -452,7 +491,9 @@ class BtfLookups:
     view_interpolation: "parallax", each grid view neighbour read at the texel where it sees the
     point the view saw (reproject), or "blend", read at the same texel. view_lookups (with
     parallax): "blend" all four view neighbours, each at its own texel, or "pick" one with its
-    weight's probability. light_lookups: "blend" the
+    weight's probability. texel_lookups: "blend" the four texels around the point (bilinear), or
+    "pick" one with its weight's probability (a quarter of the reads; measured noisier for the same
+    time from decoded values, docs/RENDERING.md). light_lookups: "blend" the
     light neighbours, or "pick" one with its weight's probability. shadow_interpolation: "vmf",
     only the light neighbours whose baked shadow agrees with the VMF's for the light
     (usdbtf.renderer.light_shadows), or "blend" them all (shadows cross-fade). texel_filter:
@@ -462,6 +503,7 @@ class BtfLookups:
 
     view_interpolation: str = "parallax"
     view_lookups: str = "blend"
+    texel_lookups: str = "blend"
     light_lookups: str = "blend"
     shadow_interpolation: str = "vmf"
     texel_filter: str = "bilinear"
@@ -470,6 +512,7 @@ class BtfLookups:
     CHOICES = {
         "view_interpolation": ("parallax", "blend"),
         "view_lookups": ("blend", "pick"),
+        "texel_lookups": ("blend", "pick"),
         "light_lookups": ("blend", "pick"),
         "shadow_interpolation": ("vmf", "blend"),
         "texel_filter": ("bilinear", "nearest"),
@@ -735,9 +778,10 @@ class BtfSampler:
         footprint: np.ndarray | None = None,
     ) -> np.ndarray:
         """(N, 3) float64 BTF values (tile fractions fu, fv; tile-frame unit directions wo, wi).
-        xi (N, 3) uniform numbers pick one neighbour texel and view direction each, and with
-        light_lookups "pick" one light (see eval_compressed); None blends them all (BTF.eval's
-        value). hit (N, 3): the points seen, in tile metres, which the parallax view interpolation
+        xi (N, 3) uniform numbers for the lookups' random picks (lookups: a view direction,
+        without parallax or with view_lookups "pick"; a texel and a light where texel_lookups and
+        light_lookups pick; the footprint's level; see eval_compressed); None blends them all at
+        one texel (BTF.eval's value). hit (N, 3): the points seen, in tile metres, which the parallax view interpolation
         (reproject; with xi, on a grid) and the shadow-keeping light lookups follow. footprint
         (N,): how wide each lookup's pixel is on the tile, in tile metres, for the footprint filter
         (with xi, from the decoded values; _filtered)."""
@@ -826,8 +870,8 @@ class BtfSampler:
         if values is not None and lookups.texel_filter == "bilinear":
             sx, sy = self.btf.record.tile_size
             margin = PARALLAX_OCCLUSION * self._tile_depth(hit)
-            pick_light = lookups.light_lookups == "pick"
-            args = (fu, fv, wo, wi, xi, pick_light, light_idx, light_w, hit, self.vmf, sx, sy, margin)
+            picks = lookups.texel_lookups == "pick", lookups.light_lookups == "pick"
+            args = (fu, fv, wo, wi, xi, *picks, light_idx, light_w, hit, self.vmf, sx, sy, margin)
             levels = _level_args(picked)
             eval_values_blending_views(*args, values, *levels, HALF_VALUES, self.n_theta, self.n_phi, self.dirs, out)
             return out
@@ -866,6 +910,7 @@ class BtfSampler:
             wo,
             wi,
             np.zeros((0, 3)) if xi is None else np.ascontiguousarray(xi, np.float64),
+            lookups.texel_lookups == "pick",
             lookups.light_lookups == "pick",
             light_idx,
             light_w,

@@ -1,11 +1,13 @@
-"""What blending the four grid view neighbours of a BTF lookup (each at the texel where it sees the
-point, BtfLookups(view_lookups="blend"), the default) buys against picking one of them per
-lookup, at equal samples and at equal time:
+"""What blending a BTF lookup's neighbours buys against picking one of them per lookup, at equal
+samples and at equal time: the four grid views (each at the texel where it sees the point,
+BtfLookups.view_lookups), the four texels around the point (texel_lookups) or the light
+neighbours (light_lookups), the others at their defaults:
 
-    python benchmarks/study_view_lookups.py BAKED_SCENE_btf.usda [--resolution 256x144] [--spp 16]
+    python benchmarks/study_lookups.py BAKED_SCENE_btf.usda [--option view_lookups]
+                                       [--resolution 256x144] [--spp 16]
 
 BAKED_SCENE_btf.usda is a baked scene (`usdbtf bake sample_stages/scenes/cylinder_spheres.usda`).
-Each way renders the BTF twice (seeds 0 and 1; the BTF read and decoded once for all, BtfCache)
+Each way of the option renders the BTF twice (seeds 0 and 1; the BTF read and decoded once for all, BtfCache)
 and prints one JSON line: the trace seconds of each seed, the noise (usdbtf.core.compare.
 display_noise over the BTF-mapped pixels) and the two seeds' mean FLIP, and noise^2 x trace
 seconds, the figure to compare (lower: less time for the same noise).
@@ -29,17 +31,17 @@ from usdbtf.usd.render_scene import read_render_scene
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("scene")
+    ap.add_argument("--option", choices=("view_lookups", "texel_lookups", "light_lookups"), default="view_lookups")
     ap.add_argument("--resolution", default="256x144")
     ap.add_argument("--spp", type=int, default=16)
     args = ap.parse_args()
     resolution = parse_resolution(args.resolution)
     scene = read_render_scene(args.scene)
     cache = BtfCache()
-    ways = BtfLookups.CHOICES["view_lookups"]
-    for way in ways:  # the BTF read once, each way's kernels compiled, before anything is timed
-        render_scene(scene, resolution=(32, 18), spp=1, cache=cache, lookups=BtfLookups(view_lookups=way))
-    for way in ways:
-        lookups = BtfLookups(view_lookups=way)
+    ways = [BtfLookups(**{args.option: way}) for way in BtfLookups.CHOICES[args.option]]
+    for lookups in ways:  # the BTF read once, each way's kernels compiled, before anything is timed
+        render_scene(scene, resolution=(32, 18), spp=1, cache=cache, lookups=lookups)
+    for lookups in ways:
         renders = [
             render_scene(scene, resolution=resolution, spp=args.spp, seed=seed, cache=cache, lookups=lookups)
             for seed in (0, 1)
@@ -51,7 +53,7 @@ def main() -> int:
         print(
             json.dumps(
                 {
-                    "view_lookups": way,
+                    args.option: getattr(lookups, args.option),
                     "spp": args.spp,
                     "trace_seconds": [round(t, 3) for t in trace],
                     "noise_rmse": round(noise, 4),
