@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import render_scenes as rs
-from pxr import UsdGeom
+from pxr import Usd, UsdGeom
 
 import usdbtf
 from usdbtf.core.compare import flip_error
@@ -663,12 +663,13 @@ def test_a_white_lambertian_ball_under_a_constant_dome_is_as_bright_as_the_dome(
 
 
 def _btf_renders(scene, brdf_sampling, seeds=(0, 1, 2, 3), spp=16, **options):
-    """(S, H, W, 3) renders of a BTF scene with one bounce, once per seed (options: render_scene's)."""
+    """(S, H, W, 3) renders of a BTF scene, one bounce unless options say, once per seed (options:
+    render_scene's)."""
     from usdbtf.renderer.pipeline import render_scene
     from usdbtf.usd.render_scene import read_render_scene
 
     read = read_render_scene(str(scene))
-    options.update(resolution=(48, 48), spp=spp, bounces=1, brdf_sampling=brdf_sampling)
+    options = {"bounces": 1, **options, "resolution": (48, 48), "spp": spp, "brdf_sampling": brdf_sampling}
     return np.stack([render_scene(read, seed=s, **options).image[..., :3] for s in seeds])
 
 
@@ -732,6 +733,39 @@ def test_a_constant_dome_by_its_control_variate_converges_to_the_same_image_with
     }
     noise = rs.agree_blockwise(images)
     assert noise[True] < 0.5 * noise[False], noise
+
+
+def test_a_dome_half_hidden_by_a_wall_comes_out_the_same_by_the_control_variate_and_by_mis(bakes, tmp_path):
+    """A black wall beside the glossy spheres' quad hides part of its constant dome, so the control
+    variate's light sample (what differs from the dome's integral) carries light there: whether
+    the bounce that follows is that sample (bounces 1) or the sample is a ray of its own (bounces
+    0), the image agrees with the dome taken by MIS."""
+    from usdbtf.renderer.btf_eval import BtfLookups
+
+    btf = usdbtf.open_btf(bakes["spheres"])
+    size = 3 * btf.record.tile_size[0]
+    path = _quad_scene(tmp_path / "walled.usda", bakes["spheres"], size, (0.5, 0.2, 0.8), dome=1.0)
+    stage = Usd.Stage.Open(str(path))
+    x, far, high = 0.15 * size, 2 * size, 0.5 * size  # away from the camera's rays, which head to +x
+    black = rs.preview_material(stage, "Black", (0.0, 0.0, 0.0))
+    rs.mesh(
+        stage,
+        "/World/Wall",
+        [(x, -far, 0), (x, far, 0), (x, far, high), (x, -far, high)],
+        [[0, 1, 2, 3]],
+        material=black,
+    )
+    stage.Save()
+    blend = BtfLookups(shadow_interpolation="blend")  # the interpolant the control variate reads
+    renders = {
+        (control, bounces): _btf_renders(
+            path, "mis", seeds=range(8), spp=8, dome_control=control, lookups=blend, bounces=bounces
+        )
+        for control, bounces in ((True, 1), (False, 1), (True, 0))
+    }
+    assert renders[True, 1].mean() < 0.95 * renders[True, 1][:, :, -8:].mean()  # the wall's side is darker
+    rs.agree_blockwise({"control": renders[True, 1], "mis": renders[False, 1]})
+    rs.agree_blockwise({"bounce": renders[True, 1], "own ray": renders[True, 0]})
 
 
 @pytest.mark.parametrize("option, value", [("brdf_sampling", "uniform"), ("pixel_sampling", "halton")])

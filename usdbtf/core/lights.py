@@ -505,14 +505,14 @@ class LightSet:
         directions: np.ndarray,
         normals: np.ndarray | None,
         brdf_density: np.ndarray,
-        constant_domes: np.ndarray | None = None,
+        dome_control: np.ndarray | None = None,
     ) -> np.ndarray:
         """(N, 3) what BRDF-sampled rays from `points` that leave the scene along unit `directions`
         bring back from the domes and the distant lights with an angle, each weighed against its
         own light sample at the point (`for_mis`; the power heuristic). normals: those the light
-        samples at the points were drawn with. constant_domes (N,): the share of the constant
-        domes' light the rays bring back, less than 1 where the points took the rest by other
-        means (a BTF hit's control variate)."""
+        samples at the points were drawn with. dome_control (N,): the share s of the constant
+        domes' light that the rays bring back unweighed, as the light sample of a control variate
+        (a BTF hit's); the rest, 1 - s, is weighed as above."""
         points = np.asarray(points, np.float64).reshape(-1, 3)
         directions = np.asarray(directions, np.float64).reshape(-1, 3)
         out = np.zeros((len(points), 3))
@@ -520,8 +520,8 @@ class LightSet:
             if _found_by_escaping_rays(light) and len(points):
                 light_density = light.pdf(points, directions, normals)
                 weight = power_heuristic(brdf_density, light_density)
-                if constant_domes is not None and is_constant_dome(light):
-                    weight = weight * constant_domes
+                if dome_control is not None and is_constant_dome(light):
+                    weight = dome_control + (1.0 - dome_control) * weight
                 out += light.radiance_along(directions) * weight[:, None]
         return out
 

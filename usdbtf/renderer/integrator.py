@@ -171,7 +171,7 @@ class Integrator:
                         d[escaped],
                         came_from.normal[escaped],
                         came_from.density[escaped],
-                        came_from.constant_domes[escaped],
+                        came_from.dome_control[escaped],
                     )
             found = hits.kind != 0
             alive, o, d, throughput_a = alive[found], o[found], d[found], throughput[alive[found]]
@@ -182,7 +182,7 @@ class Integrator:
             new_o = np.zeros_like(pos)
             new_d = np.zeros_like(pos)
             weight = np.zeros_like(pos)
-            bounce = _Bounce(np.full(len(pos), np.nan), np.zeros_like(pos), np.zeros_like(pos), np.ones(len(pos)))
+            bounce = _Bounce(np.full(len(pos), np.nan), np.zeros_like(pos), np.zeros_like(pos), np.zeros(len(pos)))
             keep = np.zeros(len(alive), bool)
             for kind, shade in ((SOLID, self._shade_solid), (BTF, self._shade_btf)):
                 sel = np.nonzero(sub.kind == kind)[0]
@@ -202,7 +202,7 @@ class Integrator:
                             cast_point,
                             cast_normal,
                         )
-                        bounce.constant_domes[sel[k]] = cast_domes
+                        bounce.dome_control[sel[k]] = cast_domes
                     keep[sel[k]] = True
             throughput[alive] = throughput_a * weight
             if depth >= ROULETTE_AFTER:  # the path has bounced `depth` times
@@ -211,7 +211,7 @@ class Integrator:
                 throughput[alive[keep]] /= survive[keep, None]
             alive, o, d = alive[keep], new_o[keep], new_d[keep]
             came_from = _Bounce(
-                bounce.density[keep], bounce.point[keep], bounce.normal[keep], bounce.constant_domes[keep]
+                bounce.density[keep], bounce.point[keep], bounce.normal[keep], bounce.dome_control[keep]
             )
             tm = np.full(len(alive), np.inf)
         return rgb, alpha, mapped
@@ -272,7 +272,7 @@ class Integrator:
         ok = (cos_i > 1e-9) & (np.einsum("ij,ij->i", ng, wi) > 0) & (density > 0)
         k = np.nonzero(ok)[0]
         w = evaluate_pi_f_cos(ns[k], wo[k], wi[k], _take(inputs, k)) / np.pi / density[k, None]
-        return direct, (k, start[k], wi[k], w, (density[k], pos[k], ns[k], 1.0))
+        return direct, (k, start[k], wi[k], w, (density[k], pos[k], ns[k], 0.0))
 
     def _light_sample(self, ns, ng, wo, inputs, start, seeds, wi, value, dist):
         """(N, 3) the light one sample per point brings: pi f cos_i / pi times value (L_i over its
@@ -365,13 +365,21 @@ class Integrator:
         # the share of the constant domes that their control variate takes (_dome_share, _btf_dome).
         mis = self.mis and continue_path
         dome_share = self._dome_share(frame[2])
+        controlled = np.zeros(n, bool)  # the hits where a constant dome's control variate works
+        # The control variate's numbers: the same neighbours for its integral, its control and its
+        # light sample. With MIS a bounce that follows is that light sample too (its ray finds the
+        # dome, escaped_radiance), drawn first: one ray out of the shell and the scene, not two.
+        xi = rng.random((n, 3)) if self.stochastic else None
+        bounce = self._btf_bounce(hits, rng.random((n, 3))) if mis else None
         for j, light in enumerate(self.escaping):
             tag = substream(seeds, ESCAPING_TAG + j)
             share = dome_share if is_constant_dome(light) else np.zeros(n)
             k = np.nonzero(share > 0)[0]
             if len(k):
-                on = _take(hits, k), pos[k], tuple(axis[k] for axis in frame), tag[k]
-                direct[k] += share[k, None] * self._btf_dome(*on, rng, light)
+                controlled[k] = True
+                on = _take(hits, k), pos[k], tuple(axis[k] for axis in frame), tag[k], rng, light
+                drawn = None if bounce is None else (bounce[0][k], bounce[1][k])
+                direct[k] += share[k, None] * self._btf_dome(*on, None if xi is None else xi[k], drawn)
             k = np.nonzero(share < 1)[0]
             if len(k) == 0:
                 continue
@@ -388,20 +396,28 @@ class Integrator:
             return direct, None
         # Indirect light: a direction in the tile frame at the hit, drawn from the BTF's light
         # importance (with MIS; the cosine for a bake without one, and for brdf_sampling "cosine").
-        local, density = self._btf_bounce(hits, rng.random((n, 3)))
+        local, density = bounce if bounce is not None else self._btf_bounce(hits, rng.random((n, 3)))
         wi = local[:, :1] * frame[0] + local[:, 1:2] * frame[1] + local[:, 2:3] * frame[2]
         wi /= np.maximum(np.linalg.norm(wi, axis=1, keepdims=True), 1e-300)
         t_end, status, w_tile = self._leave_shell(mk.EXIT, pos, wi, hits, substream(seeds, BOUNCE_TAG))
         self.stats.lost_rays += int((status == mk.LOST).sum())
         ok = np.isin(status, (mk.LEFT_TOP, mk.LEFT_SIDE)) & (w_tile[:, 2] > 1e-9) & (density > 0)
-        k = np.nonzero(ok)[0]
         # The BTF at the direction the way out gives in the slab's texture space, as a light sample
         # along wi takes it (_btf_light_sample): the two strategies then integrate the same values,
         # which MIS needs (on a curved mesh the slab's direction differs from the frame's, local).
-        f = self._btf_values(hits, k, w_tile[k], rng)
-        w = f / np.pi / density[k, None]
+        # Where the ray is a dome's control-variate sample too, read as the control variate reads.
+        if bounce is None:  # the control variates drew their own light samples
+            controlled[:] = False
+        f = np.zeros((n, 3))
+        for group, lookups in ((ok & ~controlled, None), (ok & controlled, self.dome_lookups)):
+            g = np.nonzero(group)[0]
+            picks = None if xi is None or lookups is None else xi
+            f[g] = self._btf_values(hits, g, w_tile[g], rng, xi=picks, lookups=lookups)
+        k = np.nonzero(ok)[0]
+        w = f[k] / np.pi / density[k, None]
         start = pos[k] + wi[k] * (t_end[k] + self.tracer.eps)[:, None]
-        cast = (density[k], pos[k], frame[2][k], 1.0 - dome_share[k]) if self.mis else None
+        # The share of the constant domes its ray brings back for the control variate, unweighed.
+        cast = (density[k], pos[k], frame[2][k], dome_share[k] * controlled[k]) if self.mis else None
         return direct, (k, start, wi[k], w, cast)
 
     def _dome_share(self, normals: np.ndarray) -> np.ndarray:
@@ -416,26 +432,33 @@ class Integrator:
         tilt = np.degrees(np.arccos(np.clip(normals @ self.up, -1.0, 1.0)))
         return np.clip((DOME_CONTROL_NONE - tilt) / (DOME_CONTROL_NONE - DOME_CONTROL_FULL), 0.0, 1.0)
 
-    def _btf_dome(self, hits, pos, frame, seeds, rng, dome):
+    def _btf_dome(self, hits, pos, frame, seeds, rng, dome, xi, drawn=None):
         """(N, 3) a constant dome's light at BTF hits, by a control variate: its radiance c times
         the BTF's integral over the lights (BtfSampler.ambient: exactly what the dome gives a flat
         tile with nothing else in its way), plus one light sample (drawn as the bounces are) of what
-        differs from that, the light through the shell and the scene minus c times the BTF there. Both read
-        the BTF with the lights blended (self.dome_lookups), with the same neighbours picked, so on
-        a flat open surface the two cancel and the dome adds no noise; the sample stays unbiased
-        where the scene hides part of the dome or the surface curves. Bounces from the hits then
-        bring back only the share of the dome this did not take (_dome_share; escaped_radiance's
-        constant_domes)."""
+        differs from that, the light through the shell and the scene minus c times the BTF there.
+        Both read the BTF with the lights blended (self.dome_lookups), with the same neighbours
+        picked (xi), so on a flat open surface the two cancel and the dome adds no noise; the sample
+        stays unbiased where the scene hides part of the dome or the surface curves. Bounces from
+        the hits bring back only the share of the dome this did not take (_dome_share).
+
+        drawn: (tile-frame directions, densities) of the bounce that follows, which is then the
+        light sample: this returns c times the integral minus the control, and the bounce's ray
+        brings the light through (escaped_radiance's dome_control). None: the sample is drawn and
+        traced here. Either way its light direction is the hit slab's (the march's EXIT mode),
+        where the control reads the BTF."""
         n = len(pos)
-        xi = rng.random((n, 3)) if self.stochastic else None
         # Drawn as the bounces are, from the light importance: the BTF over the density then stays
         # near the albedo, so a sample the scene blocks takes away little more than the mean.
-        local, density = self._btf_bounce(hits, rng.random((n, 3)))
-        wi = local[:, :1] * frame[0] + local[:, 1:2] * frame[1] + local[:, 2:3] * frame[2]
-        wi /= np.maximum(np.linalg.norm(wi, axis=1, keepdims=True), 1e-300)
+        local, density = drawn if drawn is not None else self._btf_bounce(hits, rng.random((n, 3)))
         value = dome.radiance * np.where(density > 0, 1.0 / np.where(density > 0, density, 1.0), 0.0)[:, None]
-        dist = np.full(n, np.inf)
-        through = self._btf_light_sample(hits, pos, seeds, rng, wi, value, dist, xi=xi, lookups=self.dome_lookups)
+        through = np.zeros((n, 3))
+        if drawn is None:
+            wi = local[:, :1] * frame[0] + local[:, 1:2] * frame[1] + local[:, 2:3] * frame[2]
+            wi /= np.maximum(np.linalg.norm(wi, axis=1, keepdims=True), 1e-300)
+            dist = np.full(n, np.inf)
+            lookups = self.dome_lookups
+            through = self._btf_light_sample(hits, pos, seeds, rng, wi, value, dist, xi, lookups, mk.EXIT)
         k = np.nonzero((local[:, 2] > 0) & (density > 0))[0]
         control = np.zeros((n, 3))
         if len(k):
@@ -469,13 +492,15 @@ class Integrator:
                 density[k] = importance.density(hits.fu[k], hits.fv[k], hits.wo[k], local[k])
         return density
 
-    def _btf_light_sample(self, hits, pos, seeds, rng, wi, value, dist, xi=None, lookups=None):
+    def _btf_light_sample(self, hits, pos, seeds, rng, wi, value, dist, xi=None, lookups=None, mode=None):
         """(N, 3) the light one sample per BTF hit brings (wi, L_i over its density, distance): the
         BTF value for the light direction where the way out of the shell and the scene beyond
-        reach the light. xi, lookups: as _btf_values takes them (per hit)."""
+        reach the light. xi, lookups: as _btf_values takes them (per hit); mode: the march's rule
+        for the light direction (None: self.light_mode)."""
         n = len(pos)
         direct = np.zeros((n, 3))
-        t_end, status, w_tile = self._leave_shell(self.light_mode, pos, wi, hits, substream(seeds, LIGHT_TAG))
+        mode = self.light_mode if mode is None else mode
+        t_end, status, w_tile = self._leave_shell(mode, pos, wi, hits, substream(seeds, LIGHT_TAG))
         self.stats.lost_rays += int((status == mk.LOST).sum())
         lit = (w_tile[:, 2] > 0) & (value.max(axis=1) > 0)
         # A light direction decided inside the shell (the paper's rule) still needs the rest of the
@@ -531,13 +556,13 @@ class Integrator:
 class _Bounce:
     """What the bounce that cast each ray knew, for the light its ray finds leaving the scene:
     its BRDF density (MIS; NaN: the ray brings back no emission), its point and shading normal,
-    and the share of the constant domes' light the ray brings back (less than 1 from a BTF hit
-    that took the rest by their control variate)."""
+    and the share of the constant domes' light the ray brings back unweighed, as the light sample
+    of its BTF hit's control variate (_btf_dome; 0 elsewhere): MIS weighs the rest."""
 
     density: np.ndarray  # (N,)
     point: np.ndarray  # (N, 3)
     normal: np.ndarray  # (N, 3)
-    constant_domes: np.ndarray  # (N,) float
+    dome_control: np.ndarray  # (N,) float
 
 
 def _take(arrays, sel):
