@@ -64,21 +64,22 @@ def random_lookups(n: int, seed: int = 0):
 def lookup_costs(layer: Path, picked: int = 100_000, blended: int = 20_000) -> dict:
     """Microseconds per BTF lookup of the scene's BTF at random points and directions, from each
     form the sampler can decode (BtfSampler.FORMS: the values, the factor tables, the
-    coefficients), picking one neighbour of each kind (the renderer's default) and blending all
-    of them."""
+    coefficients), picking one neighbour of each kind (texel, view, light: stochastic filtering)
+    and blending all of them (BTF.eval's value)."""
     from usdbtf.formats.btf import BTF
-    from usdbtf.renderer.btf_eval import BtfSampler
+    from usdbtf.renderer.btf_eval import BtfLookups, BtfSampler
     from usdbtf.usd.render_scene import read_render_scene
 
     scene = read_render_scene(str(layer))
     material = next(m for m in scene.materials if m.btf is not None)
     fu, fv, wo, wi, xi = random_lookups(picked)
     costs = {}
+    pick = BtfLookups(texel_lookups="pick", light_lookups="pick")
     for name in BtfSampler.FORMS:
         sampler = BtfSampler(BTF(Path(scene.source), material.btf), form=name)
-        sampler(fu[:10], fv[:10], wo[:10], wi[:10], xi[:10])  # compile
+        sampler(fu[:10], fv[:10], wo[:10], wi[:10], xi[:10], lookups=pick)  # compile
         t = time.perf_counter()
-        sampler(fu, fv, wo, wi, xi)
+        sampler(fu, fv, wo, wi, xi, lookups=pick)
         costs[f"{name}_picked_us"] = (time.perf_counter() - t) / picked * 1e6
         t = time.perf_counter()
         sampler(fu[:blended], fv[:blended], wo[:blended], wi[:blended])
