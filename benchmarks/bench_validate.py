@@ -119,7 +119,6 @@ def main() -> int:
         noise = mapped_rmse(*truth)
         steps.append({"spp": truth_spp, "noise_rmse": noise, "total_s": seconds(truth, "total_s")})
     mask = np.maximum(btf[0].btf_coverage, truth[0].btf_coverage).max(axis=-1) > 0
-
     c = compare_images(truth[0].image, btf[0].image, mask).mapped
     b, g = btf[0].stats, truth[0].stats
     print(
