@@ -864,6 +864,30 @@ def test_parallax_view_interpolation_sees_what_the_view_sees_on_a_sunken_striped
     )
 
 
+def test_a_floating_spheres_shadow_stays_dark_seen_between_grid_views(bakes, tmp_path):
+    """Floating spheres under a sun along a grid light, seen by an orthographic camera between
+    grid views: where the ground truth's ground lies deep in a sphere's shadow, the BTF render is
+    dark too. The march finds the point seen where every grid view neighbour's VMF has it behind
+    a surface, and each neighbour reads the texel where it sees that point; one from which the
+    point is hidden takes no part. Read at the view's own texel instead, such a neighbour brought
+    the lit ground beside the shadow in, and the point taken at the mean of the neighbours' VMF
+    distances at one texel lay in mid-air beside the sphere (measured on a 32x32-texel bake: the
+    shadow's core at 0.167 of a lit ground of about 0.4 before, 0.017 since; at a grid view,
+    0.003)."""
+    from scipy.ndimage import binary_erosion
+
+    size = usdbtf.open_btf(bakes["spheres"]).record.tile_size[0]
+    theta, phi = np.radians(56.0), np.radians(259.0)
+    view = np.array([np.sin(theta) * np.cos(phi), np.sin(theta) * np.sin(phi), np.cos(theta)])
+    path = rs.quad_scene(tmp_path / "q.usda", bakes["spheres"], 4 * size, view, _direction(4, 9), 3.0, span=1.5 * size)
+    truth = render(path, resolution=(96, 96), spp=16, bounces=0, method="ground-truth")[..., :3].mean(-1)
+    image = render(path, resolution=(96, 96), spp=16, bounces=0)[..., :3].mean(-1)
+    core = binary_erosion(truth < 0.01, iterations=2)
+    lit = np.quantile(truth, 0.9)
+    assert core.sum() > 300 and lit > 0.2, (core.sum(), lit)
+    assert image[core].mean() < 0.1 * lit, (image[core].mean(), lit)
+
+
 def _random_lookups(layer, n, rng, lift):
     """(fu, fv, wo, wi, hit) of n random lookups of a baked tile: directions of the upper
     hemisphere (z lifted by `lift` before normalising, away from grazing), points seen at random

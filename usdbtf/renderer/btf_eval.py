@@ -332,6 +332,30 @@ def _seen_from(hx, hy, hz, view, dirs, vmf, sx, sy, hidden_margin, fu, fv):
     return f, g
 
 
+@njit(inline="always", cache=True)
+def _keep_seeing_views(hx, hy, hz, oi, ow, dirs, vmf, sx, sy, hidden_margin):
+    """Zero the weights ow of the view neighbours oi from which the point (hx, hy, hz) is hidden
+    (_seen_from) and renormalise the rest; all four stay where none sees it. A hidden
+    neighbour's texel shows what hides the point (a floating sphere, lit) or, read at the view's
+    own texel, another point: either brings its light into the point's shadow."""
+    seen = 0.0
+    for a in range(4):
+        if ow[a] == 0.0:
+            continue
+        f, _ = _seen_from(hx, hy, hz, oi[a], dirs, vmf, sx, sy, hidden_margin, np.nan, np.nan)
+        if f == f:
+            seen += ow[a]
+        else:
+            oi[a] = -1 - oi[a]  # marked hidden until the sum is known
+    for a in range(4):
+        if oi[a] < 0:
+            oi[a] = -1 - oi[a]
+            if seen > 0.0:
+                ow[a] = 0.0
+        elif seen > 0.0:
+            ow[a] = ow[a] / seen
+
+
 @njit(parallel=True, cache=True)
 def reprojected(fu, fv, idx, hit, dirs, vmf, sx, sy, hidden_margin, fu_out, fv_out):
     """fu_out, fv_out (N,): where grid views idx (N,) see the points hit (N, 3) (_seen_from)."""
@@ -389,6 +413,7 @@ def eval_values_blending_views(
         iv = np.empty(4, np.int64)
         wt = np.empty(4)
         direction_weights(wo[n, 0], wo[n, 1], wo[n, 2], n_theta, n_phi, dirs, oi, ow)
+        _keep_seeing_views(hit[n, 0], hit[n, 1], hit[n, 2], oi, ow, dirs, vmf, sx, sy, hidden_margin)
         if light_idx.shape[0]:
             for b in range(4):
                 ii[b] = light_idx[n, b]
@@ -470,12 +495,28 @@ def view_neighbours(wo, n_theta, n_phi, dirs, idx, weights):
 
 
 @njit(parallel=True, cache=True)
-def picked_views(wo, xi, n_theta, n_phi, dirs, out):
-    """out (N,) the view neighbour of each wo that eval_compressed picks with xi[:, 1]."""
+def view_neighbours_seeing(wo, hit, n_theta, n_phi, dirs, vmf, sx, sy, hidden_margin, idx, weights):
+    """view_neighbours, with the weights of the neighbours from which the points hit (N, 3) are
+    hidden moved to those that see them (_keep_seeing_views)."""
     for n in prange(wo.shape[0]):
         oi = np.empty(4, np.int64)
         ow = np.empty(4)
         direction_weights(wo[n, 0], wo[n, 1], wo[n, 2], n_theta, n_phi, dirs, oi, ow)
+        _keep_seeing_views(hit[n, 0], hit[n, 1], hit[n, 2], oi, ow, dirs, vmf, sx, sy, hidden_margin)
+        for a in range(4):
+            idx[n, a] = oi[a]
+            weights[n, a] = ow[a]
+
+
+@njit(parallel=True, cache=True)
+def picked_views(wo, xi, hit, n_theta, n_phi, dirs, vmf, sx, sy, hidden_margin, out):
+    """out (N,) the view neighbour of each wo that sees the point hit (view_neighbours_seeing)
+    picked with xi[:, 1]."""
+    for n in prange(wo.shape[0]):
+        oi = np.empty(4, np.int64)
+        ow = np.empty(4)
+        direction_weights(wo[n, 0], wo[n, 1], wo[n, 2], n_theta, n_phi, dirs, oi, ow)
+        _keep_seeing_views(hit[n, 0], hit[n, 1], hit[n, 2], oi, ow, dirs, vmf, sx, sy, hidden_margin)
         _pick(ow, xi[n, 1])
         k = 0
         while ow[k] == 0.0:
@@ -750,10 +791,14 @@ class BtfSampler:
         direction xi[:, 1] picks (as the blend would) and fu, fv by the texel where that direction
         sees the point the view saw, hit (N, 3) in tile metres (z <= 0 below the reference plane,
         the march's VMF hit). Blending the neighbouring views at one texel instead would show each
-        view's own point there: floating and tall geometry doubled. Where the neighbour's VMF says
-        the point is hidden from it, the texel stays."""
+        view's own point there: floating and tall geometry doubled. The pick is among the
+        neighbours that see the point (view_neighbours_seeing); where none does, among all four,
+        and for a hidden one the texel stays."""
         idx = np.empty(len(fu), np.int64)
-        picked_views(wo, xi, self.n_theta, self.n_phi, self.dirs, idx)
+        sx, sy = self.btf.record.tile_size
+        margin = PARALLAX_OCCLUSION * self._tile_depth(hit)
+        hit = np.ascontiguousarray(hit, np.float64)
+        picked_views(wo, xi, hit, self.n_theta, self.n_phi, self.dirs, self.vmf, sx, sy, margin, idx)
         return *self.reproject_to(fu, fv, idx, hit), self.dirs[idx]
 
     def reproject_to(self, fu, fv, idx, hit) -> tuple[np.ndarray, np.ndarray]:
@@ -876,7 +921,10 @@ class BtfSampler:
             eval_values_blending_views(*args, values, *levels, HALF_VALUES, self.n_theta, self.n_phi, self.dirs, out)
             return out
         idx, weights = np.empty((n, 4), np.int64), np.empty((n, 4))
-        view_neighbours(wo, self.n_theta, self.n_phi, self.dirs, idx, weights)
+        sx, sy = self.btf.record.tile_size
+        margin = PARALLAX_OCCLUSION * self._tile_depth(hit)
+        hit = np.ascontiguousarray(hit, np.float64)
+        view_neighbours_seeing(wo, hit, self.n_theta, self.n_phi, self.dirs, self.vmf, sx, sy, margin, idx, weights)
         for a in range(4):
             k = np.flatnonzero(weights[:, a] > 0)
             if len(k) == 0:

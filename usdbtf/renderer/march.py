@@ -14,7 +14,11 @@ Edges of silhouettes and holes are thereby anti-aliased like the BTF's own texel
 
 Modes:
 - VIEW: camera and indirect rays entering from outside. Only segments that go down in texture
-  space can hit (the BTF describes the surface from above); a hit ends the march. A ray that
+  space can hit (the BTF describes the surface from above); a hit ends the march. Each segment
+  is searched step by step for the point where it first lies behind the surface of every grid
+  view neighbour of its direction, each read along its own line through the point (the depth
+  maps' consensus, exact for a convex occluder; _first_inside), so that the point seen is one
+  those views see; a segment that reaches the base meets it as the coverage test says. A ray that
   enters through a border wall (an open mesh's edge) comes from beyond the edge, where the
   periodic VMF still shows tiles the surface does not carry: its segments count only what they
   meet themselves, and where the VMF's line is blocked before the segment, the ray takes the base
@@ -55,6 +59,17 @@ LIGHT_BIAS = 0.02
 HIT_INSET = 1e-4
 # Exit faces are searched beyond the entry by this fraction of the slab's size.
 EXIT_EPS = 1e-9
+# VIEW mode's search for the point where a segment enters the geometry (_first_inside): steps of
+# at most a texel across and a sixteenth of the tile's depth down, at most this many per segment, a
+# step counting as inside once this fraction of the tile's depth behind every view neighbour's
+# surface, then halved this often towards the entry.
+VIEW_DEPTH_STEPS = 16
+VIEW_MAX_STEPS = 96
+VIEW_TOLERANCE = 0.02
+VIEW_BISECTIONS = 6
+# Neighbours of less weight than this take no part in it: a direction a rounding error off a grid
+# meridian gives a neighbour a weight of 1e-15, which must not veto the others.
+VIEW_MIN_WEIGHT = 1e-9
 
 
 @njit(inline="always", cache=True)
@@ -196,6 +211,69 @@ def _coverage(
                 cov += w
                 dist += w * v
     return cov, (dist / cov if cov > 0 else 0.0)
+
+
+@njit(inline="always", cache=True)
+def _behind_every_view(table_vmf, off, width, height, dirs, di, dw, sx, sy, qx, qy, qz, tol, xi, iu, iv, wt):
+    """Whether the point (qx, qy, qz) (tile metres, z <= 0) lies behind the first surface of every
+    grid direction di[a] of weight dw[a] >= VIEW_MIN_WEIGHT: inside the geometry, not merely hidden
+    from one of them. Each direction's VMF is read where its own line through the point enters the
+    reference plane, and the bilinear weight of its texels that have the point behind their
+    surface (by tol to 2 tol, a ramp) must exceed xi, so that, as in _coverage, an edge between
+    texels is anti-aliased by the rays' numbers rather than snapped to a texel's border."""
+    plane = width * height
+    for a in range(4):
+        if dw[a] < VIEW_MIN_WEIGHT:
+            continue
+        up = max(-qz, 0.0) / dirs[di[a], 2]
+        texel_weights((qx + dirs[di[a], 0] * up) / sx, (qy + dirs[di[a], 1] * up) / sy, width, height, iu, iv, wt)
+        base = off + di[a] * plane
+        hidden = 0.0
+        for k in range(4):
+            # How far behind texel k's surface, in units of tol, up to 1: a ramp rather than a
+            # step, so that the point found moves continuously with the ray.
+            hidden += wt[k] * min(max((up - table_vmf[base + iv[k] * width + iu[k]]) / tol - 1.0, 0.0), 1.0)
+        if hidden <= xi:
+            return False
+    return True
+
+
+@njit(inline="always", cache=True)
+def _first_inside(
+    table_vmf, off, width, height, n_theta, n_phi, dirs, sx, sy, dep,
+    thx, thy, thz, ux, uy, uz, length, xi, iu, iv, wt, di, dw,
+):  # fmt: skip
+    """Distance along the segment from its upper end (thx, thy, thz) down along (ux, uy, uz)
+    (uz < 0) to where it first enters the geometry as the VMFs of the view's grid neighbours
+    see it (_behind_every_view), refined by bisection; -1 where it does not within length. The
+    neighbours' depth maps are read along each one's own line through the point, so the point
+    found is one the neighbours see, not a blend of what each sees at the segment's texel."""
+    direction_weights(-ux, -uy, -uz, n_theta, n_phi, dirs, di, dw)
+    texel = min(sx / width, sy / height)
+    across = math.sqrt(ux * ux + uy * uy)
+    step = min(texel / max(across, 1e-12), dep / VIEW_DEPTH_STEPS / max(-uz, 1e-12))
+    # (A segment across the slab's whole depth is exactly VIEW_DEPTH_STEPS steps long: rounding must
+    # not add one, or the same ray in other units would be stepped elsewhere.)
+    steps = min(max(int(math.ceil(length / max(step, 1e-12) - 1e-6)), 1), VIEW_MAX_STEPS)
+    tol = VIEW_TOLERANCE * dep
+    prev = 0.0
+    for k in range(1, steps + 1):
+        t = length * k / steps
+        qx, qy, qz = thx + ux * t, thy + uy * t, thz + uz * t
+        if _behind_every_view(table_vmf, off, width, height, dirs, di, dw, sx, sy, qx, qy, qz, tol, xi, iu, iv, wt):
+            lo, hi = prev, t
+            for _ in range(VIEW_BISECTIONS):
+                mid = 0.5 * (lo + hi)
+                qx, qy, qz = thx + ux * mid, thy + uy * mid, thz + uz * mid
+                if _behind_every_view(
+                    table_vmf, off, width, height, dirs, di, dw, sx, sy, qx, qy, qz, tol, xi, iu, iv, wt
+                ):
+                    hi = mid
+                else:
+                    lo = mid
+            return hi
+        prev = t
+    return -1.0
 
 
 @njit(cache=True)
@@ -342,30 +420,38 @@ def _march_one(
                     if mode == LIGHT:
                         hi -= LIGHT_BIAS * dep
                     through_base = mode == VIEW and best_f == 0 and not clipped
-                    cov, dist = _coverage(
-                        vmf,
-                        moff,
-                        width,
-                        height,
-                        grid[m, 0],
-                        grid[m, 1],
-                        dirs,
-                        size[m, 0],
-                        size[m, 1],
-                        t0x,
-                        t0y,
-                        wx,
-                        wy,
-                        wz,
-                        lo,
-                        hi,
-                        through_base,
-                        iu,
-                        iv,
-                        wt,
-                        di,
-                        dw,
-                    )
+                    skip_coverage = False
+                    if mode == VIEW and not own_segment_only:
+                        # Where the segment enters the geometry as the view neighbours see it, each
+                        # along its own line: the coverage below reads them all at the segment's
+                        # texel, where each sees another point (blending their depths put the point
+                        # in mid-air beside a sphere and moved the lookups off its shadow).
+                        s_in = _first_inside(
+                            vmf, moff, width, height, grid[m, 0], grid[m, 1], dirs, size[m, 0], size[m, 1], dep,
+                            thx, thy, thz, ux, uy, uz, length, hash_uniform(seed, 0), iu, iv, wt, di, dw,
+                        )  # fmt: skip
+                        # (One number a ray, not a slab's: the same ray in other units may cross one
+                        # more slab, a sliver, at an edge.)
+                        if s_in >= 0.0:
+                            s_in = min(max(s_in, HIT_INSET * length), (1 - HIT_INSET) * length)
+                            res_i[0] = HIT
+                            res_i[1] = p
+                            res_f[0] = t_cur + s_in / length * (t_exit - t_cur)
+                            res_f[1] = t0x / size[m, 0]
+                            res_f[2] = t0y / size[m, 1]
+                            res_f[3] = thx + ux * s_in
+                            res_f[4] = thy + uy * s_in
+                            res_f[5] = thz + uz * s_in
+                            res_w[0], res_w[1], res_w[2] = wx, wy, wz
+                            return
+                        # Nothing met: only a segment that reaches the base still hits it there.
+                        skip_coverage = not through_base
+                    cov, dist = 0.0, 0.0
+                    if not skip_coverage:
+                        cov, dist = _coverage(
+                            vmf, moff, width, height, grid[m, 0], grid[m, 1], dirs, size[m, 0], size[m, 1],
+                            t0x, t0y, wx, wy, wz, lo, hi, through_base, iu, iv, wt, di, dw,
+                        )  # fmt: skip
                     if xi < cov:
                         if mode == LIGHT:
                             res_w[0], res_w[1], res_w[2] = ux, uy, uz
