@@ -271,7 +271,13 @@ def _first_inside(
                     hi = mid
                 else:
                     lo = mid
-            return hi
+            # Back from the ramp's crossing, (1 + xi) tol behind the neighbours' surface, to the
+            # surface itself: a point seen inside the surface it lies on misleads what follows (a
+            # brick wall rendered 6 % too bright with it).
+            back = 0.0
+            for a in range(4):
+                back += dw[a] * dirs[di[a], 2]
+            return max(hi - (1.0 + xi) * tol * back / max(-uz, 1e-12), 0.0)
         prev = t
     return -1.0
 
