@@ -436,8 +436,8 @@ def _march_one(
                             vmf, moff, width, height, grid[m, 0], grid[m, 1], dirs, size[m, 0], size[m, 1], dep,
                             thx, thy, thz, ux, uy, uz, length, hash_uniform(seed, 0), iu, iv, wt, di, dw,
                         )  # fmt: skip
-                        # (One number a ray, not a slab's: the same ray in other units may cross one
-                        # more slab, a sliver, at an edge.)
+                        # (One number a ray rather than a slab's, so that the point found does not
+                        # depend on how the ray's path is cut into slabs.)
                         if s_in >= 0.0:
                             s_in = min(max(s_in, HIT_INSET * length), (1 - HIT_INSET) * length)
                             res_i[0] = HIT
