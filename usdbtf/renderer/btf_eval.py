@@ -333,27 +333,26 @@ def _seen_from(hx, hy, hz, view, dirs, vmf, sx, sy, hidden_margin, fu, fv):
 
 
 @njit(inline="always", cache=True)
-def _keep_seeing_views(hx, hy, hz, oi, ow, dirs, vmf, sx, sy, hidden_margin):
+def _keep_seeing_views(hx, hy, hz, oi, ow, dirs, vmf, sx, sy, hidden_margin, fu, fv, seen_u, seen_v):
     """Zero the weights ow of the view neighbours oi from which the point (hx, hy, hz) is hidden
-    (_seen_from) and renormalise the rest; all four stay where none sees it. A hidden
-    neighbour's texel shows what hides the point (a floating sphere, lit) or, read at the view's
-    own texel, another point: either brings its light into the point's shadow."""
+    (_seen_from) and renormalise the rest; all four stay where none sees it. seen_u, seen_v (4,)
+    get where each neighbour sees the point (fu, fv for a hidden one, as _seen_from has it). A
+    hidden neighbour's texel shows what hides the point (a floating sphere, lit) or, read at the
+    view's own texel, another point: either brings its light into the point's shadow."""
     seen = 0.0
     for a in range(4):
-        if ow[a] == 0.0:
-            continue
-        f, _ = _seen_from(hx, hy, hz, oi[a], dirs, vmf, sx, sy, hidden_margin, np.nan, np.nan)
-        if f == f:
-            seen += ow[a]
-        else:
-            oi[a] = -1 - oi[a]  # marked hidden until the sum is known
+        seen_u[a], seen_v[a] = fu, fv
+        if ow[a] > 0.0:
+            # NaN where hidden, until the weights are known
+            seen_u[a], seen_v[a] = _seen_from(hx, hy, hz, oi[a], dirs, vmf, sx, sy, hidden_margin, np.nan, np.nan)
+            if seen_u[a] == seen_u[a]:
+                seen += ow[a]
     for a in range(4):
-        if oi[a] < 0:
-            oi[a] = -1 - oi[a]
-            if seen > 0.0:
-                ow[a] = 0.0
-        elif seen > 0.0:
-            ow[a] = ow[a] / seen
+        hidden = seen_u[a] != seen_u[a]
+        if hidden:
+            seen_u[a], seen_v[a] = fu, fv
+        if seen > 0.0:
+            ow[a] = 0.0 if hidden else ow[a] / seen
 
 
 @njit(parallel=True, cache=True)
@@ -413,7 +412,11 @@ def eval_values_blending_views(
         iv = np.empty(4, np.int64)
         wt = np.empty(4)
         direction_weights(wo[n, 0], wo[n, 1], wo[n, 2], n_theta, n_phi, dirs, oi, ow)
-        _keep_seeing_views(hit[n, 0], hit[n, 1], hit[n, 2], oi, ow, dirs, vmf, sx, sy, hidden_margin)
+        seen_u = np.empty(4)
+        seen_v = np.empty(4)
+        _keep_seeing_views(
+            hit[n, 0], hit[n, 1], hit[n, 2], oi, ow, dirs, vmf, sx, sy, hidden_margin, fu[n], fv[n], seen_u, seen_v
+        )
         if light_idx.shape[0]:
             for b in range(4):
                 ii[b] = light_idx[n, b]
@@ -425,8 +428,7 @@ def eval_values_blending_views(
         for a in range(4):
             if ow[a] == 0.0:
                 continue
-            f, g = _seen_from(hit[n, 0], hit[n, 1], hit[n, 2], oi[a], dirs, vmf, sx, sy, hidden_margin, fu[n], fv[n])
-            texel_weights(f, g, width, height, iu, iv, wt)
+            texel_weights(seen_u[a], seen_v[a], width, height, iu, iv, wt)
             if pick_texel:
                 _pick(wt, xi[n, 0])
             for k in range(4):
@@ -502,7 +504,10 @@ def view_neighbours_seeing(wo, hit, n_theta, n_phi, dirs, vmf, sx, sy, hidden_ma
         oi = np.empty(4, np.int64)
         ow = np.empty(4)
         direction_weights(wo[n, 0], wo[n, 1], wo[n, 2], n_theta, n_phi, dirs, oi, ow)
-        _keep_seeing_views(hit[n, 0], hit[n, 1], hit[n, 2], oi, ow, dirs, vmf, sx, sy, hidden_margin)
+        seen_u, seen_v = np.empty(4), np.empty(4)  # where each neighbour sees the point: not needed here
+        _keep_seeing_views(
+            hit[n, 0], hit[n, 1], hit[n, 2], oi, ow, dirs, vmf, sx, sy, hidden_margin, 0.0, 0.0, seen_u, seen_v
+        )
         for a in range(4):
             idx[n, a] = oi[a]
             weights[n, a] = ow[a]
@@ -516,7 +521,10 @@ def picked_views(wo, xi, hit, n_theta, n_phi, dirs, vmf, sx, sy, hidden_margin, 
         oi = np.empty(4, np.int64)
         ow = np.empty(4)
         direction_weights(wo[n, 0], wo[n, 1], wo[n, 2], n_theta, n_phi, dirs, oi, ow)
-        _keep_seeing_views(hit[n, 0], hit[n, 1], hit[n, 2], oi, ow, dirs, vmf, sx, sy, hidden_margin)
+        seen_u, seen_v = np.empty(4), np.empty(4)  # where each neighbour sees the point: not needed here
+        _keep_seeing_views(
+            hit[n, 0], hit[n, 1], hit[n, 2], oi, ow, dirs, vmf, sx, sy, hidden_margin, 0.0, 0.0, seen_u, seen_v
+        )
         _pick(ow, xi[n, 1])
         k = 0
         while ow[k] == 0.0:
