@@ -12,7 +12,9 @@ unless --bake names baked layers of sample scenes. Then, for each:
 2. the ground truth at --spp, twice: its noise there; then, up to 4 times, at the spp that noise
    predicts for the BTF's (noise falling as 1 / sqrt(spp)), until it is reached;
 3. at that spp: the ground truth's time, and the comparison with the BTF render: mean and
-   95th-percentile FLIP and the coverage IoU over the BTF-mapped pixels.
+   95th-percentile FLIP and the coverage IoU over the BTF-mapped pixels, beside the noise floors
+   that FLIP holds (the mean FLIP between the two seeds of each render, same pixels): the figure
+   is bias and noise together, and the floors say how much of it is noise.
 Prints one JSON object per scene; --write-table writes their table into docs/VALIDATION.md
 (between its markers). Times are the mean over the two seeds of each render's setup and trace
 (the mean, because one render's time on this shared machine varies by 10 to 20 %; the instancing and embree's
@@ -141,6 +143,10 @@ def measure(layer: Path, args, lookups) -> dict:
         steps.append({"spp": truth_spp, "noise_rmse": noise, "total_s": seconds(truth, "total_s")})
     mask = np.maximum(btf[0].btf_coverage, truth[0].btf_coverage).max(axis=-1) > 0
     c = compare_images(truth[0].image, btf[0].image, mask).mapped
+    floors = {
+        name: compare_images(a.image, b.image, mask).mapped.flip_mean
+        for name, (a, b) in (("btf", btf), ("ground_truth", truth))
+    }
     b, g = btf[0].stats, truth[0].stats
     return {
         "scene": str(layer),
@@ -179,6 +185,7 @@ def measure(layer: Path, args, lookups) -> dict:
             "coverage_iou": c.coverage_iou,
             "rmse": c.rmse,
             "pixels": c.pixels,
+            "noise_floor_flip": floors,
         },
     }
 
@@ -198,8 +205,8 @@ def write_table(results: list[dict], args) -> None:
         "",
         f"| baked scene | BTF: noise at {args.spp} spp, trace (two seeds) | ground truth at that noise: spp, trace "
         "(two seeds), instanced triangles | the ground truth's time over the BTF's at equal noise: trace, with setup "
-        "| mean FLIP, p95, coverage IoU |",
-        "| --- | --- | --- | --- | --- |",
+        "| mean FLIP, p95, coverage IoU | noise floors: ground truth, BTF (FLIP of two seeds) |",
+        "| --- | --- | --- | --- | --- | --- |",
     ]
     for r in results:
         b, g, c = r["btf"], r["ground_truth"], r["btf_vs_truth"]
@@ -207,7 +214,8 @@ def write_table(results: list[dict], args) -> None:
             f"| `{Path(r['scene']).name}` | {b['noise_rmse']:.4f}, {pair(b['trace_s_each_seed'])} s "
             f"| {g['spp']} spp, {pair(g['trace_s_each_seed'])} s, {g['instanced_triangles']:,} "
             f"| **{r['trace_ratio_truth_over_btf']:.2f}x**, {r['time_ratio_truth_over_btf']:.2f}x "
-            f"| {c['flip_mean']:.3f}, {c['flip_p95']:.3f}, {c['coverage_iou']:.3f} |"
+            f"| {c['flip_mean']:.3f}, {c['flip_p95']:.3f}, {c['coverage_iou']:.3f} "
+            f"| {c['noise_floor_flip']['ground_truth']:.3f}, {c['noise_floor_flip']['btf']:.3f} |"
         )
     lines.append(TABLE_END)
     write_marked(TABLE_DOC, TABLE_BEGIN, TABLE_END, lines)

@@ -921,6 +921,42 @@ def test_the_view_blend_of_the_values_kernel_equals_one_lookup_pass_per_view_nei
         np.testing.assert_allclose(a, b, rtol=2e-3, atol=1e-5 * np.abs(b).max(), err_msg=str(options))
 
 
+def test_a_lookup_beside_an_outline_reads_only_the_texels_that_see_its_point(bakes):
+    """Where a floating sphere's outline runs between the texels around a point of the ground, the
+    texels that see the sphere (their VMF far short of the point) take no part in the point's
+    value: on a grid view and light, the value is that of the texel that sees the ground alone,
+    from the decoded values (one kernel) and from the factor tables (a pass per texel) alike;
+    blended by position, a third of the sphere's colour came in."""
+    from usdbtf.renderer.btf_eval import PARALLAX_OCCLUSION, BtfLookups, BtfSampler
+
+    btf = usdbtf.open_btf(bakes["spheres"])
+    (width, height), (sx, sy) = btf.resolution, btf.record.tile_size
+    view, light = 5 * 16 + 4, 3 * 16 + 7
+    d = btf.directions[view]
+    vmf = btf.vmf(view)
+    ground = np.isclose(vmf * d[2], btf.record.tile_depth, rtol=0.02)
+    image = btf.image(view, light)
+    # texel (row j, column i) sees the ground, its right-hand neighbour a sphere, far in front
+    margin = PARALLAX_OCCLUSION * btf.record.tile_depth
+    right = np.roll(vmf, -1, axis=1)
+    pairs = np.argwhere(ground & (right < vmf - 3 * margin))
+    assert len(pairs) >= 4, len(pairs)
+    j, i = pairs[:, 0], pairs[:, 1]
+    assert (np.abs(image[j, i] - image[j, (i + 1) % width]).max(axis=1) > 0.05).any()  # the two differ
+    # a third of the way to the right-hand texel, on the ground's depth along the view
+    fu, fv = (i + 0.5 + 1 / 3) / width, (j + 0.5) / height
+    up = vmf[j, i].astype(np.float64)
+    hit = np.stack([fu * sx - d[0] * up, fv * sy - d[1] * up, -d[2] * up], axis=1)
+    n = len(fu)
+    wo, wi = np.tile(d, (n, 1)), np.tile(btf.directions[light], (n, 1))
+    xi = np.random.default_rng(2).random((n, 3))
+    lookups = BtfLookups(shadow_interpolation="blend")
+    for form in ("values", "tables"):
+        sampler = BtfSampler(usdbtf.open_btf(bakes["spheres"]), form=form)
+        got = sampler(fu, fv, wo, wi, xi, hit, lookups)
+        np.testing.assert_allclose(got, image[j, i], rtol=2e-3, atol=1e-4, err_msg=form)
+
+
 def test_blended_texels_are_the_mean_of_picked_ones_without_their_spread(bakes):
     """texel_lookups "blend" (the default) reads the four texels around each point (per view
     neighbour, at its reprojection) where "pick" reads one by its weight: over many draws the picks

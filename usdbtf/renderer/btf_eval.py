@@ -336,9 +336,10 @@ def _seen_from(hx, hy, hz, view, dirs, vmf, sx, sy, hidden_margin, fu, fv):
 def _keep_seeing_views(hx, hy, hz, oi, ow, dirs, vmf, sx, sy, hidden_margin, fu, fv, seen_u, seen_v):
     """Zero the weights ow of the view neighbours oi from which the point (hx, hy, hz) is hidden
     (_seen_from) and renormalise the rest; all four stay where none sees it. seen_u, seen_v (4,)
-    get where each neighbour sees the point (fu, fv for a hidden one, as _seen_from has it). A
-    hidden neighbour's texel shows what hides the point (a floating sphere, lit) or, read at the
-    view's own texel, another point: either brings its light into the point's shadow."""
+    get where each neighbour sees the point (fu, fv for a hidden one, as _seen_from has it).
+    Returns whether any does. A hidden neighbour's texel shows what hides the point (a floating
+    sphere, lit) or, read at the view's own texel, another point: either brings its light into
+    the point's shadow."""
     seen = 0.0
     for a in range(4):
         seen_u[a], seen_v[a] = fu, fv
@@ -353,15 +354,58 @@ def _keep_seeing_views(hx, hy, hz, oi, ow, dirs, vmf, sx, sy, hidden_margin, fu,
             seen_u[a], seen_v[a] = fu, fv
         if seen > 0.0:
             ow[a] = 0.0 if hidden else ow[a] / seen
+    return seen > 0.0
+
+
+@njit(inline="always", cache=True)
+def _keep_texels_seeing(hz, view, dirs, vmf, hidden_margin, iu, iv, wt):
+    """Zero the weights wt of the texels iu, iv (4,) from which grid view `view` does not see the
+    point at depth hz below the reference plane, and renormalise the rest; all stay where none
+    sees it. A texel sees the point where its VMF distance is the point's along the view, within
+    hidden_margin: where a sphere's outline crosses the four, the others show the sphere in front
+    of the point or the ground far behind it, which blending would bring into its shading."""
+    up = max(-hz, 0.0) / max(dirs[view, 2], 1e-6)
+    kept = 0.0
+    for k in range(4):
+        if wt[k] > 0.0 and abs(vmf[view, iv[k], iu[k]] - up) <= hidden_margin:
+            kept += wt[k]
+    if kept > 0.0:
+        for k in range(4):
+            wt[k] = wt[k] / kept if abs(vmf[view, iv[k], iu[k]] - up) <= hidden_margin else 0.0
 
 
 @njit(parallel=True, cache=True)
-def reprojected(fu, fv, idx, hit, dirs, vmf, sx, sy, hidden_margin, fu_out, fv_out):
-    """fu_out, fv_out (N,): where grid views idx (N,) see the points hit (N, 3) (_seen_from)."""
+def texels_seeing(fu, fv, view, hit, level, sharp, dirs, vmf, sx, sy, hidden_margin, nearest, pick, xi, cu, cv, cw):
+    """The texels a lookup of grid view view[n] reads for the point hit[n], as
+    eval_values_blending_views reads them: the four bilinear ones of the point's level (level
+    (N,), or none: level 0) where the view sees the point (_seen_from), at level 0 and where sharp
+    (N,) holds (none: everywhere) only those that see it (_keep_texels_seeing); around (fu, fv)[n],
+    all four, where it is hidden from the view.
+    With nearest, the nearest alone; with pick, one of them picked by xi[n, 0]. Written as their
+    centres' tile fractions cu, cv and their weights cw (N, 4), for the lookups that take a
+    position rather than texels (a texel's centre reads that texel alone)."""
+    height0, width0 = vmf.shape[1], vmf.shape[2]
     for n in prange(fu.shape[0]):
-        fu_out[n], fv_out[n] = _seen_from(
-            hit[n, 0], hit[n, 1], hit[n, 2], idx[n], dirs, vmf, sx, sy, hidden_margin, fu[n], fv[n]
-        )
+        iu = np.empty(4, np.int64)
+        iv = np.empty(4, np.int64)
+        wt = np.empty(4)
+        lv = level[n] if level.shape[0] else 0
+        width, height = width0 >> lv, height0 >> lv
+        f, g = _seen_from(hit[n, 0], hit[n, 1], hit[n, 2], view[n], dirs, vmf, sx, sy, hidden_margin, np.nan, np.nan)
+        seen = f == f
+        texel_weights(f if seen else fu[n], g if seen else fv[n], width, height, iu, iv, wt)
+        if nearest:
+            best = np.argmax(wt)
+            for k in range(4):
+                wt[k] = 1.0 if k == best else 0.0
+        elif lv == 0 and seen and (sharp.shape[0] == 0 or sharp[n]):
+            _keep_texels_seeing(hit[n, 2], view[n], dirs, vmf, hidden_margin, iu, iv, wt)
+        if pick:
+            _pick(wt, xi[n, 0])
+        for k in range(4):
+            cu[n, k] = (iu[k] + 0.5) / width
+            cv[n, k] = (iv[k] + 0.5) / height
+            cw[n, k] = wt[k]
 
 
 @njit(parallel=True, cache=True)
@@ -376,6 +420,7 @@ def eval_values_blending_views(
     light_idx,
     light_w,
     hit,
+    sharp,
     vmf,
     sx,
     sy,
@@ -390,12 +435,14 @@ def eval_values_blending_views(
     dirs,
     out,
 ):
-    """eval_values with every grid view neighbour of wo read at the texel where it sees hit
-    (_seen_from) and blended, in one pass: the same values as evaluating each view neighbour in
-    turn (BtfSampler._blend_views), without the passes of numpy between. xi (N, 3) picks the
-    texel with pick_texel and the light with pick_light as eval_compressed does, level the level as
-    eval_values takes it. As there, a light below the surface gives 0; a view below it still gives its grid
-    neighbours' values (a view neighbour's lookup sees only the grid direction)."""
+    """eval_values with every grid view neighbour of wo read at the texels where it sees hit
+    (_seen_from; at level 0 and where sharp (N,) holds, or everywhere for an empty sharp, only
+    those that see it: _keep_texels_seeing) and blended, in one pass: the same values as
+    evaluating each view neighbour in turn (BtfSampler._blend_views), without the passes of numpy
+    between. xi (N, 3) picks the texel with pick_texel and the light with pick_light as
+    eval_compressed does, level the level as eval_values takes it. As there, a light below the
+    surface gives 0; a view below it still gives its grid neighbours' values (a view neighbour's
+    lookup sees only the grid direction)."""
     for n in prange(fu.shape[0]):
         out[n, 0] = 0.0
         out[n, 1] = 0.0
@@ -414,7 +461,7 @@ def eval_values_blending_views(
         direction_weights(wo[n, 0], wo[n, 1], wo[n, 2], n_theta, n_phi, dirs, oi, ow)
         seen_u = np.empty(4)
         seen_v = np.empty(4)
-        _keep_seeing_views(
+        seeing = _keep_seeing_views(
             hit[n, 0], hit[n, 1], hit[n, 2], oi, ow, dirs, vmf, sx, sy, hidden_margin, fu[n], fv[n], seen_u, seen_v
         )
         if light_idx.shape[0]:
@@ -429,6 +476,8 @@ def eval_values_blending_views(
             if ow[a] == 0.0:
                 continue
             texel_weights(seen_u[a], seen_v[a], width, height, iu, iv, wt)
+            if lv == 0 and seeing and (sharp.shape[0] == 0 or sharp[n]):
+                _keep_texels_seeing(hit[n, 2], oi[a], dirs, vmf, hidden_margin, iu, iv, wt)
             if pick_texel:
                 _pick(wt, xi[n, 0])
             for k in range(4):
@@ -451,6 +500,18 @@ def _level_args(picked) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         return _LEVEL_0
     level, levels = picked
     return np.ascontiguousarray(level, np.int64), levels.flat, levels.offsets
+
+
+def _rows(rows, light_idx, light_w, picked, sharp):
+    """((light_idx, light_w), picked, sharp) of the lookups `rows` only (the light neighbours,
+    where given per point; the levels picked and which lookups are sharp, where any)."""
+    lights = (light_idx[rows], light_w[rows]) if len(light_idx) else (light_idx, light_w)
+    return lights, None if picked is None else (picked[0][rows], picked[1]), None if sharp is None else sharp[rows]
+
+
+def _sharp_arg(sharp):
+    """sharp (N,) bool for the kernels, as (0,) for all."""
+    return np.zeros(0, np.bool_) if sharp is None else np.ascontiguousarray(sharp, np.bool_)
 
 
 def _float64(*arrays):
@@ -794,30 +855,40 @@ class BtfSampler:
         )
         return idx, weights
 
-    def reproject(self, fu, fv, wo, xi, hit) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """View interpolation that follows parallax: (fu, fv, wo) with wo replaced by the grid view
-        direction xi[:, 1] picks (as the blend would) and fu, fv by the texel where that direction
-        sees the point the view saw, hit (N, 3) in tile metres (z <= 0 below the reference plane,
-        the march's VMF hit). Blending the neighbouring views at one texel instead would show each
-        view's own point there: floating and tall geometry doubled. The pick is among the
-        neighbours that see the point (view_neighbours_seeing); where none does, among all four,
-        and for a hidden one the texel stays."""
-        idx = np.empty(len(fu), np.int64)
+    def pick_view(self, wo, xi, hit) -> np.ndarray:
+        """(N,) the grid view neighbour of each wo that xi[:, 1] picks (as the blend would weigh
+        it) among those that see the point the view saw, hit (N, 3) in tile metres (z <= 0 below
+        the reference plane, the march's VMF hit; view_neighbours_seeing); where none does, among
+        all four."""
+        idx = np.empty(len(wo), np.int64)
         sx, sy = self.btf.record.tile_size
         margin = PARALLAX_OCCLUSION * self._tile_depth(hit)
-        hit = np.ascontiguousarray(hit, np.float64)
         picked_views(wo, xi, hit, self.n_theta, self.n_phi, self.dirs, self.vmf, sx, sy, margin, idx)
-        return *self.reproject_to(fu, fv, idx, hit), self.dirs[idx]
+        return idx
 
-    def reproject_to(self, fu, fv, idx, hit) -> tuple[np.ndarray, np.ndarray]:
-        """The tile fractions where grid views idx (N,) see the points hit (reproject): fu, fv
-        where the view's VMF says the point is hidden from it."""
-        fu_out, fv_out = np.empty(len(fu)), np.empty(len(fu))
+    def _read_seeing(self, fu, fv, view, wi, xi, hit, light_idx, light_w, lookups, table, picked, sharp) -> np.ndarray:
+        """(N, 3) grid views view (N,) read where they see the points hit (texels_seeing: blending
+        them there rather than at (fu, fv) follows parallax, without it floating and tall geometry
+        doubles), one lookup pass per texel; where a view does not see its point, at (fu, fv)."""
+        n = len(fu)
+        out = np.zeros((n, 3))
+        cu, cv, cw = np.empty((n, 4)), np.empty((n, 4)), np.empty((n, 4))
         sx, sy = self.btf.record.tile_size
         margin = PARALLAX_OCCLUSION * self._tile_depth(hit)
-        idx = np.ascontiguousarray(idx, np.int64)
-        reprojected(fu, fv, idx, hit, self.dirs, self.vmf, sx, sy, margin, fu_out, fv_out)
-        return fu_out, fv_out
+        level = np.zeros(0, np.int64) if picked is None else np.ascontiguousarray(picked[0], np.int64)
+        nearest, pick = lookups.texel_filter == "nearest", lookups.texel_lookups == "pick"
+        view = np.ascontiguousarray(view, np.int64)
+        args = (fu, fv, view, hit, level, _sharp_arg(sharp), self.dirs, self.vmf, sx, sy, margin, nearest, pick, xi)
+        texels_seeing(*args, cu, cv, cw)
+        for k in range(4):
+            m = np.flatnonzero(cw[:, k] > 0)
+            if len(m) == 0:
+                continue
+            lights, picked_m, _ = _rows(m, light_idx, light_w, picked, None)
+            wo = self.dirs[view[m]]
+            value = self._evaluate(cu[m, k], cv[m, k], wo, wi[m], xi[m], *lights, lookups, table, picked_m)
+            out[m] += cw[m, k, None] * value
+        return out
 
     def __call__(
         self,
@@ -887,36 +958,44 @@ class BtfSampler:
     def _filtered(self, fu, fv, wo, wi, xi, hit, light_idx, light_w, lookups, footprint, name) -> np.ndarray:
         """_lookup over the values or ambient's table (name, _levels_of), each point at the level
         its footprint picks (pick_levels, with what xi's texel column leaves it to pick its texel).
-        Without a footprint or xi, or with footprint_filter "none", level 0 throughout."""
+        Without a footprint or xi, or with footprint_filter "none", level 0 throughout. Lookups
+        whose footprint is wider than a texel stand for the mean of the texels under it, which a
+        refinement of one point's own texels (_keep_texels_seeing) would not keep: they blend
+        theirs by position alone (`sharp`)."""
         base = None if name == "values" else self.ambient_values
+        sharp = None  # all within a texel (a bounce's hits, a near surface)
+        if footprint is not None:
+            (width, height), (sx, sy) = self.btf.resolution, self.btf.record.tile_size
+            texels = np.asarray(footprint, np.float64) * math.sqrt(width * height / (sx * sy))
+            sharp = None if (texels <= 1.0).all() else texels <= 1.0
         levels = None
-        if footprint is not None and xi is not None and lookups.footprint_filter == "mip":
+        if sharp is not None and xi is not None and lookups.footprint_filter == "mip":
             levels = self._levels_of(name)
         if levels is None or levels.count == 1:
-            return self._lookup(fu, fv, wo, wi, xi, hit, light_idx, light_w, lookups, base)
-        (width, height), (sx, sy) = self.btf.resolution, self.btf.record.tile_size
-        texels = np.asarray(footprint, np.float64) * math.sqrt(width * height / (sx * sy))
-        if not (texels > 1.0).any():  # all at level 0 (a bounce's hits, a near surface)
-            return self._lookup(fu, fv, wo, wi, xi, hit, light_idx, light_w, lookups, base)
+            return self._lookup(fu, fv, wo, wi, xi, hit, light_idx, light_w, lookups, base, None, sharp)
         xi = np.array(xi, np.float64)
         level, xi[:, 0] = pick_levels(texels, xi[:, 0], levels.count)
-        return self._lookup(fu, fv, wo, wi, xi, hit, light_idx, light_w, lookups, base, (level, levels))
+        return self._lookup(fu, fv, wo, wi, xi, hit, light_idx, light_w, lookups, base, (level, levels), sharp)
 
-    def _lookup(self, fu, fv, wo, wi, xi, hit, light_idx, light_w, lookups, table, picked=None) -> np.ndarray:
+    def _lookup(
+        self, fu, fv, wo, wi, xi, hit, light_idx, light_w, lookups, table, picked=None, sharp=None
+    ) -> np.ndarray:
         """__call__ once the light neighbours are known: the view interpolation, then the form's
         kernel; table (H, W, D, L, 3) half bits: read these values instead of the BTF's; picked:
-        (level (N,), Levels), the level each point reads of table's or the values' levels."""
+        (level (N,), Levels), the level each point reads of table's or the values' levels; sharp
+        (N,) bool: the lookups whose texels are those that see their point (None: all)."""
         if hit is not None and self.n_theta > 0 and lookups.view_interpolation == "parallax" and xi is not None:
             xi = np.ascontiguousarray(xi, np.float64)
             if lookups.view_lookups == "blend":
-                return self._blend_views(fu, fv, wo, wi, xi, hit, light_idx, light_w, lookups, table, picked)
-            fu, fv, wo = self.reproject(fu, fv, wo, xi, hit)
+                return self._blend_views(fu, fv, wo, wi, xi, hit, light_idx, light_w, lookups, table, picked, sharp)
+            view = self.pick_view(wo, xi, hit)
+            return self._read_seeing(fu, fv, view, wi, xi, hit, light_idx, light_w, lookups, table, picked, sharp)
         return self._evaluate(fu, fv, wo, wi, xi, light_idx, light_w, lookups, table, picked)
 
-    def _blend_views(self, fu, fv, wo, wi, xi, hit, light_idx, light_w, lookups, table=None, picked=None):
-        """(N, 3) the four grid view neighbours of each wo, each read at the texel where it sees
-        hit (reproject_to), blended by their weights: in one kernel from the values, else one
-        lookup pass per neighbour."""
+    def _blend_views(self, fu, fv, wo, wi, xi, hit, light_idx, light_w, lookups, table=None, picked=None, sharp=None):
+        """(N, 3) the four grid view neighbours of each wo, each read at the texels where it sees
+        hit (texels_seeing), blended by their weights: in one kernel from the values, else one
+        lookup pass per neighbour and texel (_read_seeing)."""
         n = len(fu)
         out = np.zeros((n, 3))
         values = self.values if table is None else table
@@ -924,7 +1003,7 @@ class BtfSampler:
             sx, sy = self.btf.record.tile_size
             margin = PARALLAX_OCCLUSION * self._tile_depth(hit)
             picks = lookups.texel_lookups == "pick", lookups.light_lookups == "pick"
-            args = (fu, fv, wo, wi, xi, *picks, light_idx, light_w, hit, self.vmf, sx, sy, margin)
+            args = (fu, fv, wo, wi, xi, *picks, light_idx, light_w, hit, _sharp_arg(sharp), self.vmf, sx, sy, margin)
             levels = _level_args(picked)
             eval_values_blending_views(*args, values, *levels, HALF_VALUES, self.n_theta, self.n_phi, self.dirs, out)
             return out
@@ -937,10 +1016,9 @@ class BtfSampler:
             k = np.flatnonzero(weights[:, a] > 0)
             if len(k) == 0:
                 continue
-            fu_a, fv_a = self.reproject_to(fu[k], fv[k], idx[k, a], hit[k])
-            lights = (light_idx[k], light_w[k]) if len(light_idx) else (light_idx, light_w)
-            picked_k = None if picked is None else (picked[0][k], picked[1])
-            value = self._evaluate(fu_a, fv_a, self.dirs[idx[k, a]], wi[k], xi[k], *lights, lookups, table, picked_k)
+            lights, picked_k, sharp_k = _rows(k, light_idx, light_w, picked, sharp)
+            args = (fu[k], fv[k], idx[k, a], wi[k], xi[k], hit[k], *lights, lookups, table, picked_k, sharp_k)
+            value = self._read_seeing(*args)
             out[k] += weights[k, a, None] * value
         return out
 
