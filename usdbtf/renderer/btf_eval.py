@@ -316,14 +316,20 @@ def eval_values(
 
 
 @njit(inline="always", cache=True)
+def _distance_up(hz, view, dirs):
+    """How far the point at depth hz (z <= 0 below the reference plane) lies from the plane along
+    grid view `view`: what its VMF distance is where that view sees the point."""
+    return max(-hz, 0.0) / max(dirs[view, 2], 1e-6)
+
+
+@njit(inline="always", cache=True)
 def _seen_from(hx, hy, hz, view, dirs, vmf, sx, sy, hidden_margin, fu, fv):
     """The tile fractions where grid view `view` sees the point (hx, hy, hz) (tile metres, z <= 0
     below the reference plane): projected up along it to the plane; fu, fv where that view's VMF
     meets the geometry more than hidden_margin (metres) short of the point (hidden from it)."""
-    wx, wy, wz = dirs[view, 0], dirs[view, 1], dirs[view, 2]
-    up = max(-hz, 0.0) / max(wz, 1e-6)
-    f = (hx + wx * up) / sx
-    g = (hy + wy * up) / sy
+    up = _distance_up(hz, view, dirs)
+    f = (hx + dirs[view, 0] * up) / sx
+    g = (hy + dirs[view, 1] * up) / sy
     height, width = vmf.shape[1], vmf.shape[2]
     iu = int(math.floor((f - math.floor(f)) * width)) % width
     iv = int(math.floor((g - math.floor(g)) * height)) % height
@@ -364,7 +370,7 @@ def _keep_texels_seeing(hz, view, dirs, vmf, hidden_margin, iu, iv, wt):
     sees it. A texel sees the point where its VMF distance is the point's along the view, within
     hidden_margin: where a sphere's outline crosses the four, the others show the sphere in front
     of the point or the ground far behind it, which blending would bring into its shading."""
-    up = max(-hz, 0.0) / max(dirs[view, 2], 1e-6)
+    up = _distance_up(hz, view, dirs)
     kept = 0.0
     for k in range(4):
         if wt[k] > 0.0 and abs(vmf[view, iv[k], iu[k]] - up) <= hidden_margin:
