@@ -957,6 +957,86 @@ def test_a_lookup_beside_an_outline_reads_only_the_texels_that_see_its_point(bak
         np.testing.assert_allclose(got, image[j, i], rtol=2e-3, atol=1e-4, err_msg=form)
 
 
+def _grazing_case():
+    """A view 86 degrees from the normal, 10 degrees off a grid azimuth (its neighbours: two of the
+    top ring of an 8x16 grid, 84.4 degrees), a point 5 mm below the reference plane, and a VMF
+    (D, 4, 4) in which every direction meets the geometry 1 mm deep (the point hidden from all),
+    to be opened per direction."""
+    from usdbtf.renderer.lookup import direction_weights
+
+    dirs = np.ascontiguousarray(grid_directions(8, 16).vectors)
+    theta, phi = np.radians(86.0), np.radians(10.0)
+    wo = np.array([np.sin(theta) * np.cos(phi), np.sin(theta) * np.sin(phi), np.cos(theta)])
+    oi, ow = np.empty(4, np.int64), np.empty(4)
+    direction_weights(wo[0], wo[1], wo[2], 8, 16, dirs, oi, ow)
+    assert set(oi[ow > 0] // 16) == {7}, oi  # the top ring's two neighbours (84.4 degrees)
+    return dirs, wo, oi, ow, np.full((len(dirs), 4, 4), 0.001), np.array([0.013, 0.021, -0.005])
+
+
+def _up(point, d):
+    return -point[2] / d[2]
+
+
+def test_the_march_counts_space_between_the_view_neighbours_lines_as_open_where_steeper_views_see_it():
+    """Near the horizon a point can be behind the surface of both grid view neighbours and yet lie
+    in open space (between floating spheres): it is inside the geometry only if the directions of
+    the neighbours' azimuths up to 22.5 degrees steeper have it behind their surface too."""
+    from usdbtf.renderer.march import _behind_every_view
+
+    dirs, wo, oi, ow, vmf, q = _grazing_case()
+    size, tol = 0.04, 0.0005
+
+    def inside(v):
+        iu, iv, wt = np.empty(4, np.int64), np.empty(4, np.int64), np.empty(4)
+        flat = np.ascontiguousarray(v.reshape(-1))
+        return _behind_every_view(flat, 0, 4, 4, 16, dirs, oi, ow, size, size, *q, tol, 0.5, iu, iv, wt)
+
+    assert inside(vmf)
+    for a in oi[ow > 0]:
+        for ring in (6, 5):  # 73.1 and 61.9 degrees at the neighbour's azimuth: one sees past the point
+            opened = vmf.copy()
+            opened[ring * 16 + a % 16] = 1.0
+            assert not inside(opened), (a, ring)
+        opened = vmf.copy()
+        opened[4 * 16 + a % 16] = 1.0  # 50.6 degrees: more than 22.5 steeper, not asked
+        assert inside(opened)
+        opened = vmf.copy()
+        opened[a] = 1.0  # the neighbour itself sees past it
+        assert not inside(opened)
+
+
+def test_a_lookup_hidden_from_every_view_neighbour_reads_the_nearest_steeper_view_that_meets_it():
+    """A point no grid view neighbour sees is read from the nearest direction up to 22.5 degrees
+    steeper at a neighbour's azimuth whose VMF meets it there (not one that looks past it into the
+    ground); with none, all four neighbours stay as they were."""
+    from usdbtf.renderer.btf_eval import _keep_seeing_views
+
+    dirs, wo, oi, ow, vmf, q = _grazing_case()
+    size, margin = 0.04, 0.0005
+    seen_u, seen_v = np.empty(4), np.empty(4)
+
+    def keep(v):
+        o, w = oi.copy(), ow.copy()
+        seeing = _keep_seeing_views(*q, o, w, 16, dirs, v, size, size, margin, 0.3, 0.6, seen_u, seen_v)
+        return seeing, o, w
+
+    seeing, o, w = keep(vmf)
+    assert not seeing and (o == oi).all() and (w == ow).all()
+    a = int(np.argmax(ow))
+    steeper = 6 * 16 + oi[a] % 16
+    meets = vmf.copy()
+    meets[steeper] = _up(q, dirs[steeper])  # its VMF meets the point
+    meets[5 * 16 + oi[a] % 16] = _up(q, dirs[5 * 16 + oi[a] % 16])
+    seeing, o, w = keep(meets)
+    assert seeing and o[a] == steeper and w[a] == pytest.approx(1.0) and w.sum() == pytest.approx(1.0)
+    d = dirs[steeper]
+    assert (seen_u[a], seen_v[a]) == pytest.approx(((q[0] + d[0] * _up(q, d)) / size, (q[1] + d[1] * _up(q, d)) / size))
+    past = vmf.copy()
+    past[steeper] = 1.0  # looks past the point into what lies behind it
+    seeing, o, w = keep(past)
+    assert not seeing and (o == oi).all()
+
+
 def test_blended_texels_are_the_mean_of_picked_ones_without_their_spread(bakes):
     """texel_lookups "blend" (the default) reads the four texels around each point (per view
     neighbour, at its reprojection) where "pick" reads one by its weight: over many draws the picks

@@ -35,7 +35,7 @@ from usdbtf.formats.btf import BTF
 from usdbtf.formats.compressed import SQUARED, TUCKER, offsets, to_dense
 from usdbtf.renderer.footprint import Levels, half_pyramid, pick_levels, pyramid_bytes
 from usdbtf.renderer.light_shadows import shadowed_light_weights
-from usdbtf.renderer.lookup import direction_weights, texel_weights
+from usdbtf.renderer.lookup import direction_weights, steeper_rings, texel_weights
 
 
 @njit(inline="always", cache=True)
@@ -339,13 +339,27 @@ def _seen_from(hx, hy, hz, view, dirs, vmf, sx, sy, hidden_margin, fu, fv):
 
 
 @njit(inline="always", cache=True)
-def _keep_seeing_views(hx, hy, hz, oi, ow, dirs, vmf, sx, sy, hidden_margin, fu, fv, seen_u, seen_v):
+def _meets_point(hz, view, f, g, dirs, vmf, hidden_margin):
+    """Whether grid view `view`'s VMF at tile fractions (f, g) meets the geometry at the point at
+    depth hz, within hidden_margin: not short of it (hidden) and not past it (the point then lies
+    in space that view looks through)."""
+    height, width = vmf.shape[1], vmf.shape[2]
+    iu = int(math.floor((f - math.floor(f)) * width)) % width
+    iv = int(math.floor((g - math.floor(g)) * height)) % height
+    return abs(vmf[view, iv, iu] - _distance_up(hz, view, dirs)) <= hidden_margin
+
+
+@njit(inline="always", cache=True)
+def _keep_seeing_views(hx, hy, hz, oi, ow, n_phi, dirs, vmf, sx, sy, hidden_margin, fu, fv, seen_u, seen_v):
     """Zero the weights ow of the view neighbours oi from which the point (hx, hy, hz) is hidden
-    (_seen_from) and renormalise the rest; all four stay where none sees it. seen_u, seen_v (4,)
-    get where each neighbour sees the point (fu, fv for a hidden one, as _seen_from has it).
-    Returns whether any does. A hidden neighbour's texel shows what hides the point (a floating
-    sphere, lit) or, read at the view's own texel, another point: either brings its light into
-    the point's shadow."""
+    (_seen_from) and renormalise the rest. Where none sees it, each neighbour gives way to the
+    nearest of the grid directions up to STEEPER_DEGREES steeper at its azimuth whose VMF meets
+    the point (_meets_point)
+    (oi changed; near the horizon, what lies between tall or floating geometry), and all four stay
+    where none of those does either. seen_u, seen_v (4,) get where each neighbour sees the point
+    (fu, fv for a hidden one, as _seen_from has it). Returns whether any does. A hidden
+    neighbour's texel shows what hides the point (a floating sphere, lit) or, read at the view's
+    own texel, another point: either brings its light into the point's shadow."""
     seen = 0.0
     for a in range(4):
         seen_u[a], seen_v[a] = fu, fv
@@ -354,6 +368,18 @@ def _keep_seeing_views(hx, hy, hz, oi, ow, dirs, vmf, sx, sy, hidden_margin, fu,
             seen_u[a], seen_v[a] = _seen_from(hx, hy, hz, oi[a], dirs, vmf, sx, sy, hidden_margin, np.nan, np.nan)
             if seen_u[a] == seen_u[a]:
                 seen += ow[a]
+    if seen == 0.0 and n_phi > 0:  # (an explicit direction set has no rings)
+        for a in range(4):
+            if ow[a] == 0.0:
+                continue
+            ring, azimuth = divmod(oi[a], n_phi)
+            for r in range(ring - 1, max(ring - steeper_rings(len(dirs) // n_phi), 0) - 1, -1):
+                b = r * n_phi + azimuth
+                f, g = _seen_from(hx, hy, hz, b, dirs, vmf, sx, sy, hidden_margin, np.nan, np.nan)
+                if f == f and _meets_point(hz, b, f, g, dirs, vmf, hidden_margin):
+                    oi[a], seen_u[a], seen_v[a] = b, f, g
+                    seen += ow[a]
+                    break
     for a in range(4):
         hidden = seen_u[a] != seen_u[a]
         if hidden:
@@ -467,8 +493,9 @@ def eval_values_blending_views(
         direction_weights(wo[n, 0], wo[n, 1], wo[n, 2], n_theta, n_phi, dirs, oi, ow)
         seen_u = np.empty(4)
         seen_v = np.empty(4)
+        hx, hy, hz = hit[n, 0], hit[n, 1], hit[n, 2]
         seeing = _keep_seeing_views(
-            hit[n, 0], hit[n, 1], hit[n, 2], oi, ow, dirs, vmf, sx, sy, hidden_margin, fu[n], fv[n], seen_u, seen_v
+            hx, hy, hz, oi, ow, n_phi, dirs, vmf, sx, sy, hidden_margin, fu[n], fv[n], seen_u, seen_v
         )
         if light_idx.shape[0]:
             for b in range(4):
@@ -573,7 +600,7 @@ def view_neighbours_seeing(wo, hit, n_theta, n_phi, dirs, vmf, sx, sy, hidden_ma
         direction_weights(wo[n, 0], wo[n, 1], wo[n, 2], n_theta, n_phi, dirs, oi, ow)
         seen_u, seen_v = np.empty(4), np.empty(4)  # where each neighbour sees the point: not needed here
         _keep_seeing_views(
-            hit[n, 0], hit[n, 1], hit[n, 2], oi, ow, dirs, vmf, sx, sy, hidden_margin, 0.0, 0.0, seen_u, seen_v
+            hit[n, 0], hit[n, 1], hit[n, 2], oi, ow, n_phi, dirs, vmf, sx, sy, hidden_margin, 0.0, 0.0, seen_u, seen_v
         )
         for a in range(4):
             idx[n, a] = oi[a]
@@ -590,7 +617,7 @@ def picked_views(wo, xi, hit, n_theta, n_phi, dirs, vmf, sx, sy, hidden_margin, 
         direction_weights(wo[n, 0], wo[n, 1], wo[n, 2], n_theta, n_phi, dirs, oi, ow)
         seen_u, seen_v = np.empty(4), np.empty(4)  # where each neighbour sees the point: not needed here
         _keep_seeing_views(
-            hit[n, 0], hit[n, 1], hit[n, 2], oi, ow, dirs, vmf, sx, sy, hidden_margin, 0.0, 0.0, seen_u, seen_v
+            hit[n, 0], hit[n, 1], hit[n, 2], oi, ow, n_phi, dirs, vmf, sx, sy, hidden_margin, 0.0, 0.0, seen_u, seen_v
         )
         _pick(ow, xi[n, 1])
         k = 0

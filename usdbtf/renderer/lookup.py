@@ -13,6 +13,18 @@ from numba import njit
 # Angular distance floor of the inverse-distance weights of explicit direction sets (an exact hit
 # takes all the weight), as in usdbtf.core.directions.
 MIN_ANGLE = 1e-9
+# Near the horizon the space between tall or floating geometry can be hidden from both grid views
+# around a view direction (they look past it on either side) and yet be open: the grid directions up
+# to this many degrees steeper at the same azimuths still see into it. The march carves with them
+# (march._behind_every_view) and the lookups read them where no view neighbour sees the point
+# (btf_eval._keep_seeing_views).
+STEEPER_DEGREES = 22.5
+
+
+@njit(inline="always", cache=True)
+def steeper_rings(n_theta):
+    """How many rings of an n_theta-ring grid STEEPER_DEGREES spans (at least one)."""
+    return max(int(n_theta * STEEPER_DEGREES / 90.0 + 0.5), 1)
 
 
 @njit(inline="always", cache=True)

@@ -18,11 +18,12 @@ Modes:
   is searched step by step for the point where it first lies behind the surface of every grid
   view neighbour of its direction, each read along its own line through the point (the depth
   maps' consensus, exact for a convex occluder; _first_inside), so that the point seen is one
-  those views see; a segment that reaches the base meets it as the coverage test says. A ray that
-  enters through a border wall (an open mesh's edge) comes from beyond the edge, where the
-  periodic VMF still shows tiles the surface does not carry: its segments count only what they
-  meet themselves, and where the VMF's line is blocked before the segment, the ray takes the base
-  point it reaches, shaded as seen from above.
+  those views see; near the horizon, the directions up to 22.5 degrees steeper at the
+  neighbours' azimuths carve the open space that both neighbours miss. A segment that reaches
+  the base meets it as the coverage test says. A ray that enters through a border wall (an open
+  mesh's edge) comes from beyond the edge, where the periodic VMF still shows tiles the surface
+  does not carry: its segments count only what they meet themselves, and where the VMF's line is
+  blocked before the segment, the ray takes the base point it reaches, shaded as seen from above.
 - OCCLUDE: shadow rays through a shell they did not start in: any segment, either way, occludes
   where its line meets the meso-geometry.
 - LIGHT: a shadow ray leaving a BTF hit. The slab of the hit is skipped (the BTF holds its own
@@ -41,7 +42,7 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from usdbtf.renderer.lookup import direction_weights, hash_uniform, texel_weights
+from usdbtf.renderer.lookup import direction_weights, hash_uniform, steeper_rings, texel_weights
 
 VIEW, OCCLUDE, LIGHT, EXIT = 0, 1, 2, 3
 # How a march ended.
@@ -70,6 +71,11 @@ VIEW_BISECTIONS = 6
 # Neighbours of less weight than this take no part in it: a direction a rounding error off a grid
 # meridian gives a neighbour a weight of 1e-15, which must not veto the others.
 VIEW_MIN_WEIGHT = 1e-9
+# Only view neighbours this near the horizon (cos theta at most this: 75 degrees) are carved by
+# the steeper directions of their azimuth (_behind_every_view); at steeper views the space the
+# neighbours jointly miss is small, and carving there moved the points seen (Figure 13's middle
+# rows worse, docs/RENDERING.md).
+CARVING_COS = 0.2588
 
 
 @njit(inline="always", cache=True)
@@ -214,27 +220,43 @@ def _coverage(
 
 
 @njit(inline="always", cache=True)
-def _behind_every_view(table_vmf, off, width, height, dirs, di, dw, sx, sy, qx, qy, qz, tol, xi, iu, iv, wt):
+def _hidden_share(table_vmf, off, width, height, dirs, a, sx, sy, qx, qy, qz, tol, iu, iv, wt):
+    """The bilinear weight of grid direction a's texels that have the point (qx, qy, qz) (tile
+    metres, z <= 0) behind their surface, each read where a's line through the point enters the
+    reference plane; by tol to 2 tol behind, a ramp, so that the point found moves continuously
+    with the ray."""
+    up = max(-qz, 0.0) / dirs[a, 2]
+    texel_weights((qx + dirs[a, 0] * up) / sx, (qy + dirs[a, 1] * up) / sy, width, height, iu, iv, wt)
+    base = off + a * width * height
+    hidden = 0.0
+    for k in range(4):
+        hidden += wt[k] * min(max((up - table_vmf[base + iv[k] * width + iu[k]]) / tol - 1.0, 0.0), 1.0)
+    return hidden
+
+
+@njit(inline="always", cache=True)
+def _behind_every_view(table_vmf, off, width, height, n_phi, dirs, di, dw, sx, sy, qx, qy, qz, tol, xi, iu, iv, wt):
     """Whether the point (qx, qy, qz) (tile metres, z <= 0) lies behind the first surface of every
     grid direction di[a] of weight dw[a] >= VIEW_MIN_WEIGHT: inside the geometry, not merely hidden
-    from one of them. Each direction's VMF is read where its own line through the point enters the
-    reference plane, and the bilinear weight of its texels that have the point behind their
-    surface (by tol to 2 tol, a ramp) must exceed xi, so that, as in _coverage, an edge between
-    texels is anti-aliased by the rays' numbers rather than snapped to a texel's border."""
-    plane = width * height
+    from one of them. A direction's hidden share (_hidden_share) must exceed xi, so that, as in
+    _coverage, an edge between texels is anti-aliased by the rays' numbers rather than snapped to
+    a texel's border. A point behind all of them may still lie in space that none of them sees
+    (between floating spheres, from near the horizon): for a neighbour past CARVING_COS it counts
+    as inside only if the grid directions of its azimuth up to STEEPER_DEGREES steeper (lookup.py)
+    have it behind their surface too."""
     for a in range(4):
         if dw[a] < VIEW_MIN_WEIGHT:
             continue
-        up = max(-qz, 0.0) / dirs[di[a], 2]
-        texel_weights((qx + dirs[di[a], 0] * up) / sx, (qy + dirs[di[a], 1] * up) / sy, width, height, iu, iv, wt)
-        base = off + di[a] * plane
-        hidden = 0.0
-        for k in range(4):
-            # How far behind texel k's surface, in units of tol, up to 1: a ramp rather than a
-            # step, so that the point found moves continuously with the ray.
-            hidden += wt[k] * min(max((up - table_vmf[base + iv[k] * width + iu[k]]) / tol - 1.0, 0.0), 1.0)
-        if hidden <= xi:
+        if _hidden_share(table_vmf, off, width, height, dirs, di[a], sx, sy, qx, qy, qz, tol, iu, iv, wt) <= xi:
             return False
+    for a in range(4):
+        if n_phi == 0 or dw[a] < VIEW_MIN_WEIGHT or dirs[di[a], 2] > CARVING_COS:
+            continue  # (an explicit direction set has no rings)
+        ring, azimuth = divmod(di[a], n_phi)
+        for r in range(max(ring - steeper_rings(len(dirs) // n_phi), 0), ring):
+            b = r * n_phi + azimuth
+            if _hidden_share(table_vmf, off, width, height, dirs, b, sx, sy, qx, qy, qz, tol, iu, iv, wt) <= xi:
+                return False
     return True
 
 
@@ -260,13 +282,15 @@ def _first_inside(
     for k in range(1, steps + 1):
         t = length * k / steps
         qx, qy, qz = thx + ux * t, thy + uy * t, thz + uz * t
-        if _behind_every_view(table_vmf, off, width, height, dirs, di, dw, sx, sy, qx, qy, qz, tol, xi, iu, iv, wt):
+        if _behind_every_view(
+            table_vmf, off, width, height, n_phi, dirs, di, dw, sx, sy, qx, qy, qz, tol, xi, iu, iv, wt
+        ):
             lo, hi = prev, t
             for _ in range(VIEW_BISECTIONS):
                 mid = 0.5 * (lo + hi)
                 qx, qy, qz = thx + ux * mid, thy + uy * mid, thz + uz * mid
                 if _behind_every_view(
-                    table_vmf, off, width, height, dirs, di, dw, sx, sy, qx, qy, qz, tol, xi, iu, iv, wt
+                    table_vmf, off, width, height, n_phi, dirs, di, dw, sx, sy, qx, qy, qz, tol, xi, iu, iv, wt
                 ):
                     hi = mid
                 else:
