@@ -1,9 +1,9 @@
-"""Regenerate the README's validation figures: the paper's comparisons (Figures 13, 11, 10 and 9),
-each a row of ground truth, BTF render(s) and FLIP maps, and the compression table (every sample
-tile rendered from its raw and its compressed BTF).
+"""Regenerate the README's validation figures: the paper's comparisons (Figures 13, 11, 10 and 9,
+and its pillows and vase), each a row of ground truth, BTF render(s) and FLIP maps, and the
+compression table (every sample tile rendered from its raw and its compressed BTF).
 
     python scripts/make_validation_figures.py [--work out/validation] [--width 384] [--spp 16]
-                                              [--truth-spp 64] [--only fig13 fig9 ...]
+                                              [--truth-spp 64] [--only fig13 fig9 pillows ...]
 
 Bakes go to --work (reused while they are up to date: the scene form's cache); pictures to
 docs/validation/NAME.png and every figure to docs/validation/figures.json, from which it writes the
@@ -38,6 +38,8 @@ from usdbtf.usd.render_scene import read_render_scene  # noqa: E402
 from usdbtf.usd.tile_writer import write_tile_stage  # noqa: E402
 
 OUT = ROOT / "docs" / "validation"
+# The paper's pillows and vase (its Figure 1 and video): one BTF each, rendered at its authored bake.
+OBJECTS = ("pillow_braid", "pillow_leather", "vase_ceiling")
 TILES = ("plane", "vgroove", "block", "brick", "ceiling", "braid", "colored_bumps", "leather", "spheres")
 # The compression table's bakes: small enough for all nine tiles in minutes, direct light only
 # (compression sees the same kind of data either way).
@@ -144,6 +146,9 @@ README_ROWS = (
     ("fig10_compressed_vs_raw", "Figure 10", "compressed against uncompressed (same seed)"),
     ("fig9_direct", "Figure 9, brick wall", "BTF, direct light only"),
     ("fig9_interreflected", "Figure 9, brick wall", "BTF, 3 bounces"),
+    ("pillow_braid", "Pillow, braid", "BTF, 8x16 directions, 2 bounces"),
+    ("pillow_leather", "Pillow, leather", "BTF, 8x16 directions, 2 bounces"),
+    ("vase_ceiling", "Vase, carved ceiling", "BTF, 8x16 directions, 2 bounces"),
 )
 
 
@@ -194,7 +199,7 @@ def main() -> int:
     ap.add_argument("--width", type=int, default=384)
     ap.add_argument("--spp", type=int, default=16)
     ap.add_argument("--truth-spp", type=int, default=64)
-    ap.add_argument("--only", nargs="*", default=None, help="fig13 fig11 fig10 fig9 compression")
+    ap.add_argument("--only", nargs="*", default=None, help="fig13 fig11 fig10 fig9 pillows compression")
     ap.add_argument("--tables-only", action="store_true", help="rewrite the tables from figures.json, render nothing")
     args = ap.parse_args()
     if args.tables_only:
@@ -207,7 +212,7 @@ def main() -> int:
     scenes = prepare(args.work)
     results_path = OUT / "figures.json"
     results = json.loads(results_path.read_text()) if results_path.exists() else {}
-    wanted = set(args.only or ("fig13", "fig11", "fig10", "fig9", "compression"))
+    wanted = set(args.only or ("fig13", "fig11", "fig10", "fig9", "pillows", "compression"))
     settings = {"width": args.width, "spp": args.spp, "truth_spp": args.truth_spp}
 
     def record(key, value):
@@ -296,6 +301,24 @@ def main() -> int:
                 "btf_two_seed_flip": noise_floor(gi, gi_scene, args.width, args.spp),
             },
         )
+    if "pillows" in wanted:
+        for name in OBJECTS:
+            layer, baked = bake(scenes, name)
+            scene = read_render_scene(layer, tiles=True)
+            truth = timed(scene, args.truth_spp, method="ground-truth")
+            btf = timed(scene, args.spp)
+            row(name, truth, [btf])
+            record(
+                name,
+                {
+                    **figures(truth, btf),
+                    "bake_s": baked,
+                    "btf_s": btf.stats["wall"],
+                    "truth_s": truth.stats["wall"],
+                    "truth_two_seed_flip": noise_floor(truth, scene, args.width, args.truth_spp, method="ground-truth"),
+                    "btf_two_seed_flip": noise_floor(btf, scene, args.width, args.spp),
+                },
+            )
     if "compression" in wanted:
         for tile in TILES:
             layer, baked = bake(scenes, f"swatch_{tile}", keep_raw=True)

@@ -352,11 +352,10 @@ def _meets_point(hz, view, f, g, dirs, vmf, hidden_margin):
 @njit(inline="always", cache=True)
 def _keep_seeing_views(hx, hy, hz, oi, ow, n_phi, dirs, vmf, sx, sy, hidden_margin, fu, fv, seen_u, seen_v):
     """Zero the weights ow of the view neighbours oi from which the point (hx, hy, hz) is hidden
-    (_seen_from) and renormalise the rest. Where none sees it, each neighbour gives way to the
-    nearest of the grid directions up to STEEPER_DEGREES steeper at its azimuth whose VMF meets
-    the point (_meets_point)
-    (oi changed; near the horizon, what lies between tall or floating geometry), and all four stay
-    where none of those does either. seen_u, seen_v (4,) get where each neighbour sees the point
+    (_seen_from) and renormalise the rest. Where none sees it (near the horizon, what lies between
+    tall or floating geometry), each neighbour gives way in oi to the nearest of the grid
+    directions up to STEEPER_DEGREES steeper at its azimuth whose VMF meets the point
+    (_meets_point), and all four stay where none of those does either. seen_u, seen_v (4,) get where each neighbour sees the point
     (fu, fv for a hidden one, as _seen_from has it). Returns whether any does. A hidden
     neighbour's texel shows what hides the point (a floating sphere, lit) or, read at the view's
     own texel, another point: either brings its light into the point's shadow."""
