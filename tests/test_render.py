@@ -334,6 +334,38 @@ def test_braid_holes_show_what_is_behind_the_surface(bakes, tmp_path):
     assert (image[..., 3] == 1).all()  # every ray meets the braid or the backdrop
 
 
+def test_the_braid_met_from_below_blocks_the_lines_it_blocks_from_above(bakes, tmp_path):
+    """A line meets the meso-geometry or not whichever way it is travelled: seen from below (from
+    inside a closed mesh, from behind an open one) the braid covers the pixels whose lines it
+    covers from above, and between its strands the backdrop beyond shows; what it covers is its
+    underside, lit by the sun from below (before, the surface was see-through from below: no pixel
+    covered)."""
+    btf = usdbtf.open_btf(bakes["braid"])
+    size, depth = btf.record.tile_size[0], btf.record.tile_depth
+    view = GRID.vectors[0 * 16 + 4]  # the most vertical view ring
+    w, h = btf.resolution
+    covered = {}
+    for side, backdrop_z, camera_view in (("above", -0.05, view), ("below", depth + 0.05, -view)):
+        stage = rs.new_stage(tmp_path / f"{side}.usda")
+        rs.quad(stage, "/World/Braid", size, material=rs.btf_material(stage, bakes["braid"]))
+        grey = rs.preview_material(stage, "Grey", (0.5, 0.5, 0.5))
+        z = backdrop_z
+        corners = [(-1, -1, z), (1, -1, z), (1, 1, z), (-1, 1, z)]
+        rs.mesh(stage, "/World/Backdrop", corners, [[0, 1, 2, 3]], material=grey)
+        rs.ortho_camera(stage, "/World/Cam", camera_view, (size / 2, size / 2, depth), size, size)
+        rs.distant_light(stage, "/World/Sun", camera_view, 2.0)  # from the camera's side
+        stage.Save()
+        result = render_result(tmp_path / f"{side}.usda", resolution=(w, h), spp=1, bounces=0, jitter=False)
+        assert (result.image[..., 3] == 1).all()  # every ray meets the braid or the backdrop
+        covered[side] = result.btf_coverage.max(axis=-1) > 0.5
+        if side == "below":
+            assert result.image[covered[side], :3].max(axis=-1).min() > 0.02  # the underside, lit
+    # The camera below looks the other way along the same lines: its image rows run the other way.
+    above, below = covered["above"], covered["below"][::-1]
+    assert 0.4 < above.mean() < 0.97  # the braid has holes at this view, and strands
+    assert (above == below).mean() > 0.9
+
+
 # -- the scene: cameras, charts, determinism -------------------------------------------------
 
 

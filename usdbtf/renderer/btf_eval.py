@@ -355,10 +355,11 @@ def _keep_seeing_views(hx, hy, hz, oi, ow, n_phi, dirs, vmf, sx, sy, hidden_marg
     (_seen_from) and renormalise the rest. Where none sees it (near the horizon, what lies between
     tall or floating geometry), each neighbour gives way in oi to the nearest of the grid
     directions up to STEEPER_DEGREES steeper at its azimuth whose VMF meets the point
-    (_meets_point), and all four stay where none of those does either. seen_u, seen_v (4,) get where each neighbour sees the point
-    (fu, fv for a hidden one, as _seen_from has it). Returns whether any does. A hidden
-    neighbour's texel shows what hides the point (a floating sphere, lit) or, read at the view's
-    own texel, another point: either brings its light into the point's shadow."""
+    (_meets_point), and all four stay where none of those does either. seen_u, seen_v (4,) get
+    where each neighbour sees the point (fu, fv for a hidden one, as _seen_from has it). Returns
+    whether any does. A hidden neighbour's texel shows what hides the point (a floating sphere,
+    lit) or, read at the view's own texel, another point: either brings its light into the
+    point's shadow."""
     seen = 0.0
     for a in range(4):
         seen_u[a], seen_v[a] = fu, fv

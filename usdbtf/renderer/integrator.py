@@ -31,7 +31,7 @@ from usdbtf.core.brdf import evaluate_pi_f_cos
 from usdbtf.core.brdf_sampling import brdf_pdf, sample_brdf, specular_probability
 from usdbtf.core.camera import generate_rays, pixel_cone
 from usdbtf.core.lights import is_constant_dome
-from usdbtf.core.materials import evaluate_materials, shading_normals
+from usdbtf.core.materials import ShadingInputs, evaluate_materials, shading_normals
 from usdbtf.core.render_scene import Camera
 from usdbtf.core.sampling import cosine_directions, pixel_offsets, power_heuristic, tangent_frames
 from usdbtf.core.scene_arrays import interpolate_corners
@@ -40,7 +40,7 @@ from usdbtf.renderer import march as mk
 from usdbtf.renderer.btf_eval import BtfLookups, BtfSampler
 from usdbtf.renderer.lookup import substream
 from usdbtf.renderer.shell import Shell
-from usdbtf.renderer.tracer import BTF, SOLID, SceneTracer
+from usdbtf.renderer.tracer import BTF, SOLID, UNDERSIDE, SceneTracer
 
 # Camera rays traced at once: bounds the per-batch arrays to some hundreds of MB.
 BATCH_RAYS = 1 << 16
@@ -157,7 +157,7 @@ class Integrator:
             hits = self.tracer.intersect(o, d, tm, depth_seeds[alive])
             if depth == 0:
                 alpha = (hits.kind != 0).astype(np.float64)
-                on_solid, on_btf = hits.kind == SOLID, hits.kind == BTF
+                on_solid, on_btf = hits.kind == SOLID, np.isin(hits.kind, (BTF, UNDERSIDE))
                 mapped[on_solid] = self.solids.mapped[hits.tri[on_solid]]
                 mapped[on_btf] = self.shell.btf[hits.slab[on_btf]]
                 miss = hits.kind == 0
@@ -184,7 +184,7 @@ class Integrator:
             weight = np.zeros_like(pos)
             bounce = _Bounce(np.full(len(pos), np.nan), np.zeros_like(pos), np.zeros_like(pos), np.zeros(len(pos)))
             keep = np.zeros(len(alive), bool)
-            for kind, shade in ((SOLID, self._shade_solid), (BTF, self._shade_btf)):
+            for kind, shade in ((SOLID, self._shade_solid), (BTF, self._shade_btf), (UNDERSIDE, self._shade_underside)):
                 sel = np.nonzero(sub.kind == kind)[0]
                 if len(sel) == 0:
                     continue
@@ -235,23 +235,29 @@ class Integrator:
         flip = np.where(np.einsum("ij,ij->i", ng, d) > 0, -1.0, 1.0)[:, None]
         ng, ns = ng * flip, ns * flip
         ns = np.where(np.einsum("ij,ij->i", ns, d)[:, None] > 0, ng, ns)
-        wo = -d
         inputs = evaluate_materials(s.materials, s.material, s.st, s.color, tri, b1, b2)
+        return self._shade_plain(pos, d, ng, ns, inputs, seeds, rng, continue_path)
+
+    def _shade_plain(self, pos, d, ng, ns, inputs, seeds, rng, continue_path):
+        """Direct light and the next bounce at points of a UsdPreviewSurface BRDF (inputs), with
+        geometric and shading normals ng, ns facing the rays d."""
+        wo = -d
+        n_points = len(pos)
         start = pos + self.tracer.offset * ng
         # A bounce follows: light samples share the light with it (MIS), else they carry it all.
         mis = self.mis and continue_path
         p_spec = specular_probability(inputs) if mis else None
-        direct = np.zeros((len(tri), 3))
+        direct = np.zeros((n_points, 3))
         if not mis:
             if len(self.lights):
-                wi, value, dist = self.lights.sample(pos, rng.random((len(tri), 3)), ns)
+                wi, value, dist = self.lights.sample(pos, rng.random((n_points, 3)), ns)
                 direct += self._light_sample(ns, ng, wo, inputs, start, seeds, wi, value, dist)
         else:
             if len(self.sampled_alone):
-                wi, value, dist = self.sampled_alone.sample(pos, rng.random((len(tri), 3)), ns)
+                wi, value, dist = self.sampled_alone.sample(pos, rng.random((n_points, 3)), ns)
                 direct += self._light_sample(ns, ng, wo, inputs, start, seeds, wi, value, dist)
             for j, light in enumerate(self.escaping):
-                u = rng.random((len(tri), 2))
+                u = rng.random((n_points, 2))
                 wi, value, dist = light.sample(pos, u[:, 0], u[:, 1], ns)
                 weight = power_heuristic(light.pdf(pos, wi, ns), brdf_pdf(ns, wo, wi, inputs, p_spec))
                 tag = substream(seeds, ESCAPING_TAG + j)
@@ -259,14 +265,14 @@ class Integrator:
         if not continue_path:
             return direct, None
         if not self.mis:
-            u = rng.random((len(tri), 2))
+            u = rng.random((n_points, 2))
             wi = cosine_directions(ns, u[:, 0], u[:, 1])
             cos_i = np.einsum("ij,ij->i", ns, wi)
             ok = (cos_i > 1e-9) & (np.einsum("ij,ij->i", ng, wi) > 0)
             k = np.nonzero(ok)[0]
             w = evaluate_pi_f_cos(ns[k], wo[k], wi[k], _take(inputs, k)) / cos_i[k, None]
             return direct, (k, start[k], wi[k], w, None)
-        wi = sample_brdf(ns, wo, inputs, rng.random((len(tri), 3)), p_spec)
+        wi = sample_brdf(ns, wo, inputs, rng.random((n_points, 3)), p_spec)
         density = brdf_pdf(ns, wo, wi, inputs, p_spec)
         cos_i = np.einsum("ij,ij->i", ns, wi)
         ok = (cos_i > 1e-9) & (np.einsum("ij,ij->i", ng, wi) > 0) & (density > 0)
@@ -286,6 +292,19 @@ class Integrator:
             )
             direct[k] = f / np.pi * value[k] * vis[:, None]
         return direct
+
+    def _shade_underside(self, hits, pos, d, seeds, rng, continue_path):
+        """The meso-geometry of a BTF surface met from below (inside a closed mesh, behind an
+        open one). Its BTF records the surface seen from above only: the underside is shaded as a
+        Lambertian surface facing the ray, of the albedo the BTF gives the same line seen from
+        above (BtfSampler.ambient: the top of the geometry the line meets, the tile's own shadows
+        and interreflections included), lit by what reaches it through the shell from below."""
+        n = self._frames(hits)[2]
+        n = n * np.where(np.einsum("ij,ij->i", n, d) > 0, -1.0, 1.0)[:, None]
+        albedo = np.clip(self._btf_ambient(hits, None), 0.0, 1.0).astype(np.float32)
+        k = len(pos)
+        inputs = ShadingInputs(albedo, np.zeros((k, 3), np.float32), np.ones(k, np.float32), np.zeros(k, bool))
+        return self._shade_plain(pos, d, n, n, inputs, seeds, rng, continue_path)
 
     # -- BTF surfaces -----------------------------------------------------------------------
 

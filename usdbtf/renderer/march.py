@@ -13,9 +13,12 @@ ray hits when a random number is below c (at the weighted mean of those neighbou
 Edges of silhouettes and holes are thereby anti-aliased like the BTF's own texel averages.
 
 Modes:
-- VIEW: camera and indirect rays entering from outside. Only segments that go down in texture
-  space can hit (the BTF describes the surface from above); a hit ends the march. Each segment
-  is searched step by step for the point where it first lies behind the surface of every grid
+- VIEW: camera and indirect rays entering from outside. Segments that go down in texture space
+  hit the surface the BTF describes, seen from above; a hit ends the march. A ray that entered
+  through the base (from inside a closed mesh, from behind an open one) meets the meso-geometry
+  where its segment's line does, as OCCLUDE finds it (a line meets the geometry or not whichever
+  way it is travelled): HIT_BELOW, the underside, which the BTF does not describe. Each downward
+  segment is searched step by step for the point where it first lies behind the surface of every grid
   view neighbour of its direction, each read along its own line through the point (the depth
   maps' consensus, exact for a convex occluder; _first_inside), so that the point seen is one
   those views see; near the horizon, the directions up to 22.5 degrees steeper at the
@@ -45,8 +48,8 @@ from numba import njit, prange
 from usdbtf.renderer.lookup import direction_weights, hash_uniform, steeper_rings, texel_weights
 
 VIEW, OCCLUDE, LIGHT, EXIT = 0, 1, 2, 3
-# How a march ended.
-LEFT_TOP, LEFT_BOTTOM, LEFT_SIDE, HIT, TMAX, LOST, DECIDED = 0, 1, 2, 3, 4, 5, 6
+# How a march ended (HIT_BELOW: a VIEW ray from below the surface met the meso-geometry).
+LEFT_TOP, LEFT_BOTTOM, LEFT_SIDE, HIT, TMAX, LOST, DECIDED, HIT_BELOW = 0, 1, 2, 3, 4, 5, 6, 7
 # Slabs a ray may cross before it is given up (LOST): a ray parallel to the surface would walk on.
 MAX_SLABS = 4096
 # Barycentric tolerance of a point on a face (edges and corners belong to both faces).
@@ -354,6 +357,9 @@ def _march_one(
     # where the periodic VMF still shows geometry that the surface does not carry: only what each
     # segment itself meets counts, not what the VMF's line meets before it.
     own_segment_only = entry_face >= 2 and (mode == VIEW or mode == OCCLUDE)
+    # A VIEW ray that enters through the base comes from inside a closed mesh or from behind an
+    # open one: it meets the meso-geometry where its line does (as OCCLUDE finds it), from below.
+    from_below = entry_face == 0 and mode == VIEW
     res_i[0] = LOST
     res_i[1] = p
     res_i[2] = -1
@@ -433,7 +439,7 @@ def _march_one(
                 res_i[1] = p
                 res_f[0] = t_exit
                 return
-            elif (mode == VIEW and uz < 0.0) or mode == OCCLUDE or mode == LIGHT:
+            elif (mode == VIEW and (uz < 0.0 or from_below)) or mode == OCCLUDE or mode == LIGHT:
                 # The segment's upper end Th and the direction w pointing up along it.
                 if uz < 0.0:
                     wx, wy, wz = -ux, -uy, -uz
@@ -451,7 +457,7 @@ def _march_one(
                         hi -= LIGHT_BIAS * dep
                     through_base = mode == VIEW and best_f == 0 and not clipped
                     skip_coverage = False
-                    if mode == VIEW and not own_segment_only:
+                    if mode == VIEW and uz < 0.0 and not own_segment_only:
                         # Where the segment enters the geometry as the view neighbours see it, each
                         # along its own line: the coverage below reads them all at the segment's
                         # texel, where each sees another point (blending their depths put the point
@@ -488,6 +494,18 @@ def _march_one(
                             res_i[0] = DECIDED
                             res_i[1] = p
                             res_f[0] = t_exit
+                            return
+                        if mode == VIEW and uz > 0.0:
+                            # The VMF knows where the line first meets the geometry from above, not
+                            # its underside: the hit is put where the ray entered this slab, and
+                            # reports the texel, view and point of the line seen from above.
+                            res_i[0] = HIT_BELOW
+                            res_i[1] = p
+                            res_f[0] = t_cur
+                            res_f[1] = t0x / size[m, 0]
+                            res_f[2] = t0y / size[m, 1]
+                            res_f[3], res_f[4], res_f[5] = t0x - wx * dist, t0y - wy * dist, -wz * dist
+                            res_w[0], res_w[1], res_w[2] = wx, wy, wz
                             return
                         res_i[0] = HIT
                         res_i[1] = p

@@ -26,7 +26,9 @@ SURFACE_OFFSET = 1e-5
 # A ray crossing more shell pieces and faces than this is given up.
 MAX_ROUNDS = 32
 
-NONE, SOLID, BTF = 0, 1, 2
+# UNDERSIDE: the meso-geometry of a BTF surface met from below (march.HIT_BELOW), which its BTF,
+# a record of the surface seen from above, does not describe.
+NONE, SOLID, BTF, UNDERSIDE = 0, 1, 2, 3
 # Random streams of the marches (usdbtf.renderer.lookup.substream), per round of a query.
 INTERSECT_TAG = 1000
 VISIBLE_TAG = 2000
@@ -34,12 +36,15 @@ VISIBLE_TAG = 2000
 
 @dataclass
 class Hits:
-    """First hits of N rays: kind NONE, SOLID or BTF; t the distance from the ray's origin.
+    """First hits of N rays: kind NONE, SOLID, BTF or UNDERSIDE; t the distance from the ray's
+    origin.
 
     Solid hits: tri (index into the tracer's solid triangles), b1, b2 barycentrics.
     BTF hits: slab, fu, fv (the texel's tile fractions, where the BTF is read), wo (N, 3) the view
     direction in the tile frame, tex (N, 3) the texture point of the hit, footprint (N,) the width
     of the camera pixel's footprint there in tile metres (0 where no one set it: a point).
+    Underside hits (t where the ray entered the slab from below): slab, and fu, fv, wo, tex of the
+    BTF hit that the same line travelled the other way, from above, would give.
     """
 
     kind: np.ndarray
@@ -237,12 +242,13 @@ class SceneTracer:
                     np.minimum(ts[marching], remaining[active[marching]]),
                     m_seeds,
                 )
-                got = status == mk.HIT
-                idx = active[marching[got]]
-                hits.kind[idx] = BTF
-                hits.t[idx] = travelled[idx] + t_end[got]
-                hits.slab[idx], hits.fu[idx], hits.fv[idx] = m_slab[got], fu[got], fv[got]
-                hits.wo[idx], hits.tex[idx] = w[got], tex[got]
+                for ended, kind in ((mk.HIT, BTF), (mk.HIT_BELOW, UNDERSIDE)):
+                    got = status == ended
+                    idx = active[marching[got]]
+                    hits.kind[idx] = kind
+                    hits.t[idx] = travelled[idx] + t_end[got]
+                    hits.slab[idx], hits.fu[idx], hits.fv[idx] = m_slab[got], fu[got], fv[got]
+                    hits.wo[idx], hits.tex[idx] = w[got], tex[got]
                 # Stopped at the solid behind: that is the hit.
                 at_solid = (status == mk.TMAX) & (prim[marching] >= 0) & (ts[marching] <= remaining[active[marching]])
                 k = marching[at_solid]
