@@ -232,7 +232,7 @@ class Integrator:
         ng = self.solid_face_normals[tri]
         ns = shading_normals(s.materials, s.material, s.corners, s.normals, s.st, tri, b1, b2)
         # Two-sided: both normals turned toward the viewer.
-        flip = np.where(np.einsum("ij,ij->i", ng, d) > 0, -1.0, 1.0)[:, None]
+        flip = _facing(ng, d)
         ng, ns = ng * flip, ns * flip
         ns = np.where(np.einsum("ij,ij->i", ns, d)[:, None] > 0, ng, ns)
         inputs = evaluate_materials(s.materials, s.material, s.st, s.color, tri, b1, b2)
@@ -300,7 +300,7 @@ class Integrator:
         above (BtfSampler.ambient: the top of the geometry the line meets, the tile's own shadows
         and interreflections included), lit by what reaches it through the shell from below."""
         n = self._frames(hits)[2]
-        n = n * np.where(np.einsum("ij,ij->i", n, d) > 0, -1.0, 1.0)[:, None]
+        n = n * _facing(n, d)
         albedo = np.clip(self._btf_ambient(hits, None), 0.0, 1.0).astype(np.float32)
         k = len(pos)
         inputs = ShadingInputs(albedo, np.zeros((k, 3), np.float32), np.ones(k, np.float32), np.zeros(k, bool))
@@ -582,6 +582,11 @@ class _Bounce:
     point: np.ndarray  # (N, 3)
     normal: np.ndarray  # (N, 3)
     dome_control: np.ndarray  # (N,) float
+
+
+def _facing(normals: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """(N, 1) the sign that turns each normal toward the viewer of the rays d."""
+    return np.where(np.einsum("ij,ij->i", normals, d) > 0, -1.0, 1.0)[:, None]
 
 
 def _take(arrays, sel):
